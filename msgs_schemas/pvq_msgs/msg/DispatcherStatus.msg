@@ -1,0 +1,28 @@
+# Status of one dispatch of the OPF dispatcher, on /dispatcher/status.
+
+uint8 ALARM_NONE = 0
+uint8 ALARM_OPF_FAILED = 1         # the OPF failed: the last feasible commands are held
+uint8 ALARM_INPUTS_MISSING = 2     # some inputs were stale or absent: see missing_inputs
+uint8 ALARM_BAD_INPUT = 3          # some telemetry was rejected (NaN, inf, negative rating, ...)
+
+std_msgs/Header header
+uint64 dispatch_id
+bool enabled                   # false: no-support baseline, commands are 0
+string solver_status           # IPOPT return status, e.g. Solve_Succeeded
+bool success
+uint32 iterations
+float64 solve_ms               # wall time of the OPF solve
+float64 cycle_ms               # wall time from the dispatch tick to the last command published
+float64 objective_losses_kw    # optimal active losses
+float64 v_substation_pu        # substation voltage setpoint issued
+uint32[] inverter_bus
+float64[] inverter_p_mw        # the PV real power used as input
+float64[] inverter_input_age_s # age of each PV input (-1 = none, the case file value was used)
+float64[] q_cmd_mvar           # command issued to each inverter
+uint32[] load_bus              # monitored load buses
+float64[] load_p_mw            # load real power used as input
+float64[] load_q_mvar
+float64[] load_input_age_s
+string[] missing_inputs        # e.g. inverter/bus5, meter/bus4
+uint8 alarm
+string alarm_text

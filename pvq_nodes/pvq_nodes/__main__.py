@@ -1,0 +1,5 @@
+import sys
+
+from pvq_nodes.cli import main
+
+sys.exit(main())

@@ -1,0 +1,58 @@
+"""The ``pvq`` command line. Each sub-command lives in its own module with a ``register(subparsers)``."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# Sub-command modules, in the order ``pvq --help`` lists them. A module that fails to import (for
+# example one that needs rclpy when ROS is not set up) only disables its own sub-commands.
+COMMAND_MODULES = (
+    "pvq_nodes.cli.grid_cmd",      # pf, opf
+    "pvq_nodes.cli.plant_cmd",     # plant curve, plant step
+    "pvq_nodes.cli.run_cmd",       # run
+    "pvq_nodes.cli.ros_cmd",       # topic, node, bag
+    "pvq_nodes.cli.experiment_cmd",
+)
+
+
+class CliError(Exception):
+    """A user error: printed as one line ``pvq: error: ...`` with exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2, like argparse but without the usage dump
+        raise CliError(message)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="pvq", description="PV reactive-power SCADA emulation over ROS 2 / DDS.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name == name:
+                continue  # not written yet
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        return int(args.func(args) or 0)
+    except CliError as exc:
+        print(f"pvq: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("pvq: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

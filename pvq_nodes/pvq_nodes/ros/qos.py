@@ -1,0 +1,53 @@
+"""QoS profiles of the pvq graph, every policy spelled out.
+
+* Telemetry is a periodic measurement: the newest sample matters, an old one is worth little, so it is
+  best-effort with a short queue. (A RELIABLE link hides loss by retransmitting; SCADA telemetry over a lossy
+  link should show the loss.) Its deadline is set per link by the subscriber from the telemetry period.
+* Commands and setpoints are sparse and each one matters: reliable, keep-last with a small queue, and
+  transient-local so that a late-joining (or restarted) inverter still gets the last command in force.
+* Feeder state is the physics coupling between processes of the emulation, not a SCADA link: reliable.
+* Status is for people and recorders: reliable, transient-local depth 1 so `topic echo` sees the latest.
+"""
+
+from rclpy.duration import Duration
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
+                       ReliabilityPolicy)
+
+CLOCK_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
+)
+
+TELEMETRY_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=5,
+    reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
+    liveliness=LivelinessPolicy.AUTOMATIC,
+)
+
+COMMAND_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=5,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    liveliness=LivelinessPolicy.AUTOMATIC,
+)
+
+STATE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=5,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
+
+STATUS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+
+def with_deadline(profile: QoSProfile, deadline_s: float, lease_s: float | None = None) -> QoSProfile:
+    """A copy of ``profile`` with a deadline (and optionally a liveliness lease) for link supervision."""
+    copy = QoSProfile(
+        history=profile.history, depth=profile.depth, reliability=profile.reliability,
+        durability=profile.durability, liveliness=profile.liveliness,
+    )
+    copy.deadline = Duration(seconds=deadline_s)
+    if lease_s is not None:
+        copy.liveliness_lease_duration = Duration(seconds=lease_s)
+    return copy

@@ -1,0 +1,31 @@
+"""Topic and service names of the pvq graph, in one place (see docs/architecture.md)."""
+
+CLOCK = "/clock"
+SCENARIO_PROGRESS = "/scenario/progress"
+GRID_STATE = "/grid/state"
+SUBSTATION_SETPOINT = "/substation/v_setpoint"
+DISPATCHER_STATUS = "/dispatcher/status"
+
+
+def inverter_telemetry(bus: int) -> str:
+    return f"/inverter/bus{int(bus)}/telemetry"
+
+
+def inverter_command(bus: int) -> str:
+    return f"/inverter/bus{int(bus)}/q_cmd"
+
+
+def meter_telemetry(bus: int) -> str:
+    return f"/meter/bus{int(bus)}/telemetry"
+
+
+def breaker_service(bus: int) -> str:
+    return f"/meter/bus{int(bus)}/operate_breaker"
+
+
+def inverter_node_name(bus: int) -> str:
+    return f"inverter_bus{int(bus)}"
+
+
+def meter_node_name(bus: int) -> str:
+    return f"meter_bus{int(bus)}"

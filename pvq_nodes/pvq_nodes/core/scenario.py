@@ -1,0 +1,1072 @@
+"""Scenario files: one YAML file describes a whole run (network, timing, plants, loads, dispatch).
+
+The format is the contract of ``docs/architecture.md`` ("Scenario files"); :func:`load_scenario` reads and
+validates a file *before anything starts*, and :func:`node_parameters` turns the result into the parameters of
+every node ("Node parameters"), which :func:`write_params_file` writes as one ROS 2 params file.
+
+Every problem raises :class:`ScenarioError`, whose message names the file and the field path, e.g.::
+
+    variable_load.yaml: loads[1].schedule[0].at_s: must be within [0, duration_s = 2.0], got -1.0 (line 41)
+
+Sign conventions are those of :mod:`pvq_nodes.core.network`: load convention for loads and breaker branches
+(positive ``q_mvar`` inductive), generator convention for plants.
+
+Notes on the YAML dialect: PyYAML reads YAML 1.1, where ``1e-3`` (no dot) would be a *string*; scenario files
+are read with a loader that takes ``1e-3``, ``5E3`` and ``1.5e3`` as numbers. Duplicate keys in one mapping are
+an error (PyYAML would silently keep the last).
+
+This module imports no ROS code.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import os
+import re
+from dataclasses import dataclass, field as dc_field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import yaml
+
+from .breakers import BreakerAction, BreakerPanel, LoadBranch, ScheduledOperation
+from .casefile import CaseFileError, read_case, shipped_cases
+from .network import Network, NetworkError
+from .profiles import Profile, ProfileError, profile_points, short_repr
+
+__all__ = [
+    "DispatchSpec",
+    "LoadSpec",
+    "PlantModel",
+    "PlantSpec",
+    "Scenario",
+    "ScenarioError",
+    "load_scenario",
+    "node_parameters",
+    "scenario_summary_text",
+    "shipped_scenarios",
+    "write_params_file",
+    "NODE_SCENARIO_CLOCK",
+    "NODE_FEEDER_SOLVER",
+    "NODE_OPF_DISPATCHER",
+    "NODE_RECORDER",
+    "inverter_node_name",
+    "meter_node_name",
+]
+
+_SCENARIOS_DIR = Path(__file__).resolve().parents[1] / "data" / "scenarios"
+_SCENARIO_SUFFIXES = (".yaml", ".yml")
+_MAX_FILE_BYTES = 1024 * 1024
+
+# Node names (docs/architecture.md "Processes"); the same as pvq_nodes.ros.topics, kept here so that the core
+# does not import the ROS side.
+NODE_SCENARIO_CLOCK = "scenario_clock"
+NODE_FEEDER_SOLVER = "feeder_solver"
+NODE_OPF_DISPATCHER = "opf_dispatcher"
+NODE_RECORDER = "recorder"
+
+
+def inverter_node_name(bus: int) -> str:
+    """``inverter_bus<N>``, the node of the plant at bus ``N``."""
+    return f"inverter_bus{int(bus)}"
+
+
+def meter_node_name(bus: int) -> str:
+    """``meter_bus<N>``, the node of the load meter at bus ``N``."""
+    return f"meter_bus{int(bus)}"
+
+
+# Ranges that are physical plausibility limits rather than hard model limits.
+IRRADIANCE_MAX_W_M2 = 2000.0
+TEMPERATURE_RANGE_C = (-60.0, 100.0)
+V_SUBSTATION_RANGE_PU = (0.8, 1.2)
+
+_NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")
+_IDENT_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,63}")
+_BREAKER_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}")
+
+
+# ================================================================================================
+# errors
+# ================================================================================================
+class ScenarioError(ValueError):
+    """A scenario file (or an override) that cannot be used.
+
+    :ivar path: the scenario file (a :class:`~pathlib.Path`; for an unknown shipped name, that name).
+    :ivar field: the field path, e.g. ``"loads[1].schedule[0].at_s"``; ``""`` for the file as a whole.
+    :ivar message: what is wrong, naming the offending value.
+    :ivar line: 1-based line of the field in the file when known, else ``None``.
+
+    ``str()`` is ``"<file>: <field>: <message>"`` (``"<file>: <message>"`` without a field), followed by
+    ``" (line N)"`` when the line is known.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], field: str, message: str, line: int | None = None,
+                 display: str | None = None) -> None:
+        self.path = Path(os.fspath(path))
+        self.field = field
+        self.message = message
+        self.line = line
+        self.display = display if display is not None else os.fspath(path)
+        super().__init__(str(self))
+
+    def __str__(self) -> str:
+        parts = [self.display]
+        if self.field:
+            parts.append(self.field)
+        parts.append(self.message)
+        text = ": ".join(parts)
+        return f"{text} (line {self.line})" if self.line is not None else text
+
+    def __reduce__(self):  # keep the attributes through pickling
+        return (self.__class__, (self.path, self.field, self.message, self.line, self.display))
+
+
+# ================================================================================================
+# the data model
+# ================================================================================================
+class PlantModel(str, enum.Enum):
+    """Which inverter/PV model a plant node runs (compares equal to its string value)."""
+
+    REDUCED = "reduced"       # first-order P and Q response with time constant response_time_s
+    DETAILED = "detailed"     # the switching-level model (the physics work package)
+
+
+@dataclass(frozen=True)
+class DispatchSpec:
+    """The ``dispatch`` section: how and when the OPF dispatcher commands the inverters."""
+
+    enabled: bool = True                   # False = no-support baseline: Qcmd 0 to every inverter
+    period_s: float = 0.25                 # dispatch period in sim time (the thesis' 0.25 s)
+    first_at_s: float = 0.25               # time of the first dispatch
+    monitored_loads: tuple[int, ...] = ()  # meter buses whose telemetry the OPF uses
+    command_valid_for_s: float = 1.0       # validity written into each Qcmd
+
+
+@dataclass(frozen=True)
+class PlantSpec:
+    """One PV plant (one ``inverter_node``). Generator convention for its output."""
+
+    bus: int
+    s_rating_mva: float                    # inverter apparent-power rating
+    p_rated_mw: float                      # array output at 1000 W/m2 and 25 C
+    irradiance_w_m2: Profile
+    temperature_c: Profile = dc_field(default_factory=lambda: Profile.constant(25.0))
+    model: PlantModel = PlantModel.REDUCED
+    response_time_s: float = 0.02          # first-order time constant of P and Q (reduced model)
+
+    @property
+    def node_name(self) -> str:
+        return inverter_node_name(self.bus)
+
+
+@dataclass(frozen=True)
+class LoadSpec:
+    """One metered load bus (one ``load_meter_node``). Load convention for every power.
+
+    With ``branches`` the bus load is the sum over the closed branches, switched by ``schedule`` and the
+    breaker service. Without (the file's entry has no ``branches`` list) the bus has no breakers and meters
+    the constant load ``constant_p_mw + j constant_q_mvar``, the bus's load in the case file.
+    """
+
+    bus: int
+    branches: tuple[LoadBranch, ...] = ()
+    schedule: tuple[ScheduledOperation, ...] = ()
+    constant_p_mw: float = 0.0
+    constant_q_mvar: float = 0.0
+
+    @property
+    def node_name(self) -> str:
+        return meter_node_name(self.bus)
+
+    @property
+    def from_case(self) -> bool:
+        """True for a constant (case-file) load without breakers."""
+        return not self.branches
+
+    def panel(self) -> BreakerPanel:
+        """A fresh :class:`BreakerPanel` in the initial state with this bus's schedule (empty for a constant
+        load: use :attr:`initial_p_mw` / :attr:`initial_q_mvar` then)."""
+        return BreakerPanel(self.branches, self.schedule)
+
+    @property
+    def initial_p_mw(self) -> float:
+        """The load at t = 0: closed branches, or the constant load."""
+        if self.from_case:
+            return float(self.constant_p_mw)
+        return float(sum(b.p_mw for b in self.branches if b.closed))
+
+    @property
+    def initial_q_mvar(self) -> float:
+        if self.from_case:
+            return float(self.constant_q_mvar)
+        return float(sum(b.q_mvar for b in self.branches if b.closed))
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario. Build it with :func:`load_scenario`; the fields mirror the YAML keys.
+
+    ``network`` is the spec as written in the file (a shipped case name or a path); ``network_path`` the
+    absolute path of the case file it names and ``case`` the network read from it, unchanged.
+    """
+
+    name: str
+    description: str
+    network: str
+    network_path: Path
+    case: Network
+    duration_s: float
+    real_time_factor: float
+    clock_step_s: float
+    telemetry_period_s: float
+    solver_period_s: float
+    v_substation_pu: float
+    dispatch: DispatchSpec
+    plants: tuple[PlantSpec, ...]
+    loads: tuple[LoadSpec, ...] = ()
+    source: Path | None = None             # the scenario file, absolute
+
+    # ----- lookups ---------------------------------------------------------------------------------
+    @property
+    def plant_buses(self) -> list[int]:
+        return [p.bus for p in self.plants]
+
+    @property
+    def meter_buses(self) -> list[int]:
+        return [ld.bus for ld in self.loads]
+
+    def plant(self, bus: int) -> PlantSpec:
+        """The plant at ``bus``; :class:`KeyError` naming the plant buses otherwise."""
+        for plant in self.plants:
+            if plant.bus == bus:
+                return plant
+        raise KeyError(f"no plant at bus {bus}; plant buses: {self.plant_buses}")
+
+    def load(self, bus: int) -> LoadSpec:
+        """The load entry at ``bus``; :class:`KeyError` naming the meter buses otherwise."""
+        for entry in self.loads:
+            if entry.bus == bus:
+                return entry
+        raise KeyError(f"no load entry at bus {bus}; meter buses: {self.meter_buses}")
+
+    # ----- derived ---------------------------------------------------------------------------------
+    def network_model(self, *, initial_loads: bool = False) -> Network:
+        """The case with exactly the scenario's plants as inverters (``Network.with_inverters`` with
+        ``replace_existing=True``: case-file inverters at other buses are dropped, as no node drives them).
+
+        :param initial_loads: also set every metered bus's load to its initial closed-branch sum.
+        """
+        network = self.case.with_inverters({p.bus: p.s_rating_mva for p in self.plants}, replace_existing=True)
+        if initial_loads and self.loads:
+            network = network.with_loads({ld.bus: (ld.initial_p_mw, ld.initial_q_mvar) for ld in self.loads})
+        return network
+
+    @property
+    def wall_time_s(self) -> float:
+        """Expected wall-clock length of the run at :attr:`real_time_factor`."""
+        return self.duration_s / self.real_time_factor
+
+
+# ================================================================================================
+# YAML reading: numbers like 1e-3, duplicate keys, line numbers
+# ================================================================================================
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that reads ``1e-3`` / ``1.5e3`` as floats and rejects duplicate mapping keys."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        if isinstance(node, yaml.MappingNode):
+            seen: set = set()
+            for key_node, _ in node.value:
+                if isinstance(key_node, yaml.ScalarNode):
+                    key = (key_node.tag, key_node.value)
+                    if key in seen:
+                        raise yaml.constructor.ConstructorError(
+                            "while constructing a mapping", node.start_mark,
+                            f"found duplicate key {key_node.value!r}", key_node.start_mark)
+                    seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+_EXP_FLOAT_RE = re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$")
+_Loader.add_implicit_resolver("tag:yaml.org,2002:float", _EXP_FLOAT_RE, list("-+0123456789"))
+
+
+class _Quoted(str):
+    """A string value written double-quoted, so that rcl never reads ``"1e3"`` or ``"nan"`` as a number."""
+
+
+class _Dumper(yaml.SafeDumper):
+    """SafeDumper that quotes :class:`_Quoted` values and knows the same floats as :class:`_Loader`."""
+
+
+_Dumper.add_implicit_resolver("tag:yaml.org,2002:float", _EXP_FLOAT_RE, list("-+0123456789"))
+_Dumper.add_representer(_Quoted, lambda d, s: d.represent_scalar("tag:yaml.org,2002:str", str(s), style='"'))
+_Dumper.add_representer(tuple, lambda d, t: d.represent_list(list(t)))
+
+_Segment = str | int
+
+
+def _fmt_field(segments: Sequence[_Segment]) -> str:
+    """``("loads", 1, "schedule", 0, "at_s")`` -> ``"loads[1].schedule[0].at_s"``."""
+    out = ""
+    for seg in segments:
+        if isinstance(seg, int):
+            out += f"[{seg}]"
+        else:
+            out += f".{seg}" if out else str(seg)
+    return out
+
+
+_short = short_repr
+
+
+class _Ctx:
+    """The file being validated: raises :class:`ScenarioError` with the field path and its line."""
+
+    def __init__(self, path: Path, display: str, root: yaml.Node | None,
+                 overridden: Sequence[tuple[_Segment, ...]] = ()) -> None:
+        self.path = path
+        self.display = display
+        self.root = root
+        self.overridden = tuple(overridden)
+
+    def error(self, segments: Sequence[_Segment], message: str) -> ScenarioError:
+        segments = tuple(segments)
+        for over in self.overridden:
+            if segments[: len(over)] == over:
+                return ScenarioError(self.path, _fmt_field(segments), f"{message} (set by an override)",
+                                     display=self.display)
+        return ScenarioError(self.path, _fmt_field(segments), message, self._line(segments), self.display)
+
+    def _line(self, segments: Sequence[_Segment]) -> int | None:
+        node = self.root
+        if node is None:
+            return None
+        line = node.start_mark.line + 1
+        for seg in segments:
+            nxt = None
+            if isinstance(node, yaml.MappingNode) and isinstance(seg, str):
+                for key_node, value_node in node.value:
+                    if isinstance(key_node, yaml.ScalarNode) and key_node.value == seg:
+                        nxt = value_node
+                        break
+            elif isinstance(node, yaml.SequenceNode) and isinstance(seg, int) and 0 <= seg < len(node.value):
+                nxt = node.value[seg]
+            if nxt is None:
+                break
+            node = nxt
+            line = node.start_mark.line + 1
+        return line
+
+    # ----- typed getters ---------------------------------------------------------------------------
+    def mapping(self, value: Any, segments: Sequence[_Segment], allowed: Sequence[str],
+                required: Sequence[str] = ()) -> Mapping[str, Any]:
+        if not isinstance(value, Mapping):
+            raise self.error(segments, f"must be a mapping with keys {', '.join(allowed)}; got {_short(value)}")
+        for key in value:
+            if not isinstance(key, str) or key not in allowed:
+                simple = isinstance(key, str) and _IDENT_RE.fullmatch(key) is not None
+                where = tuple(segments) + (key,) if simple else segments
+                raise self.error(where, f"unknown key {_short(key)}; allowed keys: {', '.join(allowed)}")
+        for key in required:
+            if key not in value:
+                raise self.error(tuple(segments) + (key,), "required key missing")
+        return value
+
+    def sequence(self, value: Any, segments: Sequence[_Segment], what: str) -> list:
+        if not isinstance(value, list):
+            raise self.error(segments, f"must be a list of {what}, got {_short(value)}")
+        return value
+
+    def number(self, value: Any, segments: Sequence[_Segment], *, gt: float | None = None,
+               ge: float | None = None, le: float | None = None, unit: str = "") -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.error(segments, f"must be a number, got {_short(value)}")
+        try:
+            number = float(value)
+        except OverflowError:
+            number = math.inf
+        if not math.isfinite(number):
+            raise self.error(segments, f"must be a finite number, got {_short(value)}")
+        if gt is not None and not number > gt:
+            raise self.error(segments, f"must be > {_num(gt)}{unit}, got {_num(number)}")
+        if ge is not None and not number >= ge:
+            raise self.error(segments, f"must be >= {_num(ge)}{unit}, got {_num(number)}")
+        if le is not None and not number <= le:
+            raise self.error(segments, f"must be <= {_num(le)}{unit}, got {_num(number)}")
+        return number
+
+    def integer(self, value: Any, segments: Sequence[_Segment]) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.error(segments, f"must be an integer, got {_short(value)}")
+        return int(value)
+
+    def boolean(self, value: Any, segments: Sequence[_Segment]) -> bool:
+        if not isinstance(value, bool):
+            raise self.error(segments, f"must be true or false, got {_short(value)}")
+        return value
+
+    def string(self, value: Any, segments: Sequence[_Segment]) -> str:
+        if not isinstance(value, str):
+            raise self.error(segments, f"must be a string, got {_short(value)}")
+        return value
+
+
+def _num(value: float) -> str:
+    """A number for a message, as the float the loader uses (``-1`` in the file reads ``-1.0``)."""
+    return repr(float(value))
+
+
+# ================================================================================================
+# finding and reading files
+# ================================================================================================
+def shipped_scenarios() -> dict[str, Path]:
+    """The scenario files shipped with the package, by name (file name without extension), sorted."""
+    found: dict[str, Path] = {}
+    if _SCENARIOS_DIR.is_dir():
+        for path in sorted(_SCENARIOS_DIR.iterdir()):
+            if path.is_file() and path.suffix.lower() in _SCENARIO_SUFFIXES:
+                found.setdefault(path.stem, path)
+    return found
+
+
+def _is_bare_name(text: str) -> bool:
+    return os.sep not in text and "/" not in text and not Path(text).suffix
+
+
+def _locate(path_or_name: str | os.PathLike[str]) -> tuple[Path, str]:
+    """The scenario file for a shipped name or a path, and how messages should name it."""
+    if isinstance(path_or_name, str) and _is_bare_name(path_or_name):
+        shipped = shipped_scenarios()
+        if path_or_name in shipped:
+            return shipped[path_or_name], shipped[path_or_name].name
+        if not Path(path_or_name).is_file():
+            names = ", ".join(shipped) or "(none)"
+            raise ScenarioError(path_or_name, "", f"not a shipped scenario name and no such file; "
+                                                  f"shipped scenarios: {names}")
+    try:
+        path = Path(os.fspath(path_or_name))
+    except TypeError:
+        raise ScenarioError("<scenario>", "", f"expected a scenario name or path, got {_short(path_or_name)}") \
+            from None
+    return path, os.fspath(path)
+
+
+def _read_text(path: Path, display: str) -> str:
+    try:
+        if not path.is_file():
+            what = "not a regular file" if path.exists() else "no such file"
+            raise ScenarioError(path, "", what, display=display)
+        size = path.stat().st_size
+        if size > _MAX_FILE_BYTES:
+            raise ScenarioError(path, "", f"file too large for a scenario ({size} bytes, limit "
+                                          f"{_MAX_FILE_BYTES})", display=display)
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(path, "", f"not UTF-8 text ({exc.reason} at byte {exc.start})", display=display) \
+            from None
+    except OSError as exc:
+        raise ScenarioError(path, "", f"cannot read: {exc.strerror or exc}", display=display) from None
+
+
+def _parse_yaml(text: str, path: Path, display: str) -> tuple[Any, yaml.Node | None]:
+    """The document and its node tree (for line numbers). YAML errors become :class:`ScenarioError`."""
+    try:
+        loader = _Loader(text)
+        try:
+            root = loader.get_single_node()
+            data = loader.construct_document(root) if root is not None else None
+        finally:
+            loader.dispose()
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        problem = " ".join(str(exc.problem or exc.context or "invalid YAML").split())
+        line = mark.line + 1 if mark is not None else None
+        raise ScenarioError(path, "", f"invalid YAML: {problem}", line, display) from None
+    except yaml.YAMLError as exc:
+        raise ScenarioError(path, "", f"invalid YAML: {' '.join(str(exc).split())}", display=display) from None
+    except RecursionError:
+        raise ScenarioError(path, "", "invalid YAML: nested too deeply", display=display) from None
+    return data, root
+
+
+# ================================================================================================
+# overrides
+# ================================================================================================
+_OVERRIDE_TOKEN_RE = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)|\[(\d+)\]")
+
+
+def _split_override_key(key: str) -> tuple[_Segment, ...] | None:
+    """``"plants[0].bus"`` / ``"dispatch.enabled"`` -> segments, or ``None`` if malformed."""
+    segments: list[_Segment] = []
+    pos = 0
+    while pos < len(key):
+        if segments and key[pos] == ".":
+            pos += 1
+            match = _OVERRIDE_TOKEN_RE.match(key, pos)
+            if match is None or match.group(1) is None:
+                return None
+        else:
+            match = _OVERRIDE_TOKEN_RE.match(key, pos)
+            # the first token is a name; later ones without a dot must be indices
+            if match is None or (match.group(1) is None) != bool(segments):
+                return None
+        segments.append(match.group(1) if match.group(1) is not None else int(match.group(2)))
+        pos = match.end()
+    return tuple(segments) if segments else None
+
+
+def _flatten_overrides(overrides: Mapping[Any, Any], prefix: tuple[_Segment, ...] = ()
+                       ) -> list[tuple[tuple[_Segment, ...], Any]]:
+    """Nested dicts and dotted keys to ``(segments, value)`` leaves. Dicts merge; everything else replaces."""
+    leaves: list[tuple[tuple[_Segment, ...], Any]] = []
+    for key, value in overrides.items():
+        segments = _split_override_key(key) if isinstance(key, str) else None
+        if segments is None:
+            raise ValueError(f"override key {_short(key)} is not a field path such as 'dispatch.enabled' "
+                             f"or 'plants[0].irradiance_w_m2'")
+        path = prefix + segments
+        if isinstance(value, Mapping) and value and not _looks_like_profile(value):
+            leaves.extend(_flatten_overrides(value, path))
+        else:
+            leaves.append((path, value))
+    return leaves
+
+
+def _looks_like_profile(value: Mapping[Any, Any]) -> bool:
+    return set(value) <= {"t_s", "value"}
+
+
+def _apply_overrides(data: Any, overrides: Mapping[Any, Any], ctx: _Ctx) -> tuple[Any, list[tuple[_Segment, ...]]]:
+    """A deep copy of ``data`` with the overrides set; the overridden paths (for messages)."""
+    if not isinstance(overrides, Mapping):
+        raise ScenarioError(ctx.path, "", f"overrides must be a mapping, got {_short(overrides)}",
+                            display=ctx.display)
+    try:
+        leaves = _flatten_overrides(overrides)
+    except ValueError as exc:
+        raise ScenarioError(ctx.path, "", str(exc), display=ctx.display) from None
+    data = _copy_plain(data)
+    if data is None:
+        data = {}
+    paths = []
+    for segments, value in leaves:
+        node = data
+        for depth, seg in enumerate(segments[:-1]):
+            nxt_seg = segments[depth + 1]
+            if isinstance(seg, str):
+                if not isinstance(node, dict):
+                    raise ctx.error(segments[:depth], "cannot apply the override: not a mapping here")
+                if seg not in node or node[seg] is None:
+                    node[seg] = [] if isinstance(nxt_seg, int) else {}
+                node = node[seg]
+            else:
+                if not isinstance(node, list) or not 0 <= seg < len(node):
+                    raise ScenarioError(ctx.path, _fmt_field(segments[: depth + 1]),
+                                        "cannot apply the override: no such list entry", display=ctx.display)
+                node = node[seg]
+        last = segments[-1]
+        if isinstance(last, str):
+            if not isinstance(node, dict):
+                raise ScenarioError(ctx.path, _fmt_field(segments[:-1]),
+                                    "cannot apply the override: not a mapping here", display=ctx.display)
+            node[last] = _copy_plain(value)
+        else:
+            if not isinstance(node, list) or not 0 <= last < len(node):
+                raise ScenarioError(ctx.path, _fmt_field(segments), "cannot apply the override: no such list "
+                                    "entry", display=ctx.display)
+            node[last] = _copy_plain(value)
+        paths.append(segments)
+    return data, paths
+
+
+def _copy_plain(value: Any, _memo: dict[int, Any] | None = None) -> Any:
+    """A copy of nested dicts/lists (tuples become lists); leaves are shared.
+
+    Shared sub-structures (YAML aliases) stay shared and cycles stay cycles, so copying is linear in the
+    size of the document as written, never in its expanded size.
+    """
+    memo: dict[int, Any] = {} if _memo is None else _memo
+    if not isinstance(value, (Mapping, list, tuple)):
+        return value
+    key = id(value)
+    if key in memo:
+        return memo[key]
+    if isinstance(value, Mapping):
+        out_map: dict[Any, Any] = {}
+        memo[key] = out_map
+        for k, v in value.items():
+            out_map[k] = _copy_plain(v, memo)
+        return out_map
+    out_list: list[Any] = []
+    memo[key] = out_list
+    out_list.extend(_copy_plain(v, memo) for v in value)
+    return out_list
+
+
+# ================================================================================================
+# validation
+# ================================================================================================
+_TOP_KEYS = ("name", "description", "network", "duration_s", "real_time_factor", "clock_step_s",
+             "telemetry_period_s", "solver_period_s", "v_substation_pu", "dispatch", "plants", "loads")
+_DISPATCH_KEYS = ("enabled", "period_s", "first_at_s", "monitored_loads", "command_valid_for_s")
+_PLANT_KEYS = ("bus", "s_rating_mva", "p_rated_mw", "model", "response_time_s", "irradiance_w_m2",
+               "temperature_c")
+_LOAD_KEYS = ("bus", "branches", "schedule")
+_BRANCH_KEYS = ("breaker", "p_mw", "q_mvar", "closed")
+_OPERATION_KEYS = ("at_s", "breaker", "action")
+
+DEFAULT_CLOCK_STEP_S = 0.005
+DEFAULT_TELEMETRY_PERIOD_S = 0.02
+DEFAULT_SOLVER_PERIOD_S = 0.02
+DEFAULT_REAL_TIME_FACTOR = 1.0
+DEFAULT_DISPATCH_PERIOD_S = 0.25
+DEFAULT_RESPONSE_TIME_S = 0.02
+DEFAULT_TEMPERATURE_C = 25.0
+P_RATED_SHARE = 0.9                     # default p_rated_mw = 0.9 * s_rating_mva
+VALID_FOR_PERIODS = 4.0                 # default command_valid_for_s = 4 * period_s
+THESIS_MONITORED_LOADS = (4, 6)
+
+
+def load_scenario(path_or_name: str | os.PathLike[str], *, overrides: Mapping[str, Any] | None = None
+                  ) -> Scenario:
+    """Read and validate a scenario: a shipped name (see :func:`shipped_scenarios`) or a YAML file path.
+
+    :param overrides: values set on top of the file before validation, as nested mappings
+        (``{"dispatch": {"enabled": False}}``) or field paths (``{"dispatch.enabled": False,
+        "plants[0].irradiance_w_m2": 500, "real_time_factor": 2.0}``). Mappings merge; other values replace.
+    :raises ScenarioError: anything wrong, naming the file and the field path.
+    """
+    path, display = _locate(path_or_name)
+    text = _read_text(path, display)
+    data, root = _parse_yaml(text, path, display)
+    ctx = _Ctx(path, display, root)
+    if overrides:
+        data, over_paths = _apply_overrides(data, overrides, ctx)
+        ctx = _Ctx(path, display, root, over_paths)
+    if data is None:
+        raise ScenarioError(path, "", "empty file; a scenario is a mapping with keys " + ", ".join(_TOP_KEYS),
+                            display=display)
+    return _build_scenario(data, path, ctx)
+
+
+def _build_scenario(data: Any, path: Path, ctx: _Ctx) -> Scenario:
+    top = ctx.mapping(data, (), _TOP_KEYS, required=("network", "duration_s", "plants"))
+
+    name = path.stem
+    if "name" in top:
+        name = ctx.string(top["name"], ("name",))
+        if not _NAME_RE.fullmatch(name):
+            raise ctx.error(("name",), f"must be 1-64 letters, digits, '_', '.' or '-' starting with a letter "
+                                       f"or digit, got {_short(name)}")
+    description = ""
+    if top.get("description") is not None:
+        description = ctx.string(top["description"], ("description",))
+
+    network_spec, network_path, case = _read_network(top["network"], path, ctx)
+
+    duration_s = ctx.number(top["duration_s"], ("duration_s",), gt=0.0)
+    rtf = ctx.number(top.get("real_time_factor", DEFAULT_REAL_TIME_FACTOR), ("real_time_factor",), gt=0.0)
+    clock_step_s = ctx.number(top.get("clock_step_s", DEFAULT_CLOCK_STEP_S), ("clock_step_s",), gt=0.0)
+    if clock_step_s > duration_s:
+        raise ctx.error(("clock_step_s",), f"must be <= duration_s = {_num(duration_s)}, got {_num(clock_step_s)}")
+    telemetry_period_s = ctx.number(top.get("telemetry_period_s", DEFAULT_TELEMETRY_PERIOD_S),
+                                    ("telemetry_period_s",), gt=0.0)
+    solver_period_s = ctx.number(top.get("solver_period_s", DEFAULT_SOLVER_PERIOD_S), ("solver_period_s",),
+                                 gt=0.0)
+
+    slack = case.slack_bus
+    if "v_substation_pu" in top:
+        lo, hi = V_SUBSTATION_RANGE_PU
+        v_substation_pu = ctx.number(top["v_substation_pu"], ("v_substation_pu",), ge=lo, le=hi)
+    else:
+        v_substation_pu = float(slack.v_pu)
+
+    plants = _read_plants(top["plants"], case, ctx)
+    loads = _read_loads(top.get("loads", []), case, duration_s, ctx)
+    dispatch = _read_dispatch(top.get("dispatch", {}), case, loads, duration_s, solver_period_s, ctx)
+
+    return Scenario(name=name, description=description, network=network_spec, network_path=network_path,
+                    case=case, duration_s=duration_s, real_time_factor=rtf, clock_step_s=clock_step_s,
+                    telemetry_period_s=telemetry_period_s, solver_period_s=solver_period_s,
+                    v_substation_pu=v_substation_pu, dispatch=dispatch, plants=plants, loads=loads,
+                    source=path.resolve())
+
+
+def _read_network(value: Any, path: Path, ctx: _Ctx) -> tuple[str, Path, Network]:
+    """Resolve ``network`` (a shipped case name, or a path relative to the scenario file) and read it."""
+    spec = ctx.string(value, ("network",))
+    if not spec.strip():
+        raise ctx.error(("network",), f"must name a case; shipped cases: {', '.join(shipped_cases())}")
+    shipped = shipped_cases()
+    if _is_bare_name(spec) and spec in shipped:
+        target: str | Path = spec
+    else:
+        candidate = Path(os.path.expanduser(spec))
+        target = candidate if candidate.is_absolute() else path.resolve().parent / candidate
+    try:
+        case = read_case(target)
+    except CaseFileError as exc:
+        raise ctx.error(("network",), f"cannot read case {spec!r}: {exc}") from None
+    except (NetworkError, OSError, ValueError) as exc:
+        raise ctx.error(("network",), f"cannot read case {spec!r}: {exc}") from None
+    case_path = Path(case.source) if case.source else None
+    if case_path is None or not case_path.is_file():
+        case_path = shipped[spec] if isinstance(target, str) else Path(target)
+    return spec, case_path.resolve(), case
+
+
+def _read_profile(value: Any, segments: tuple[_Segment, ...], ctx: _Ctx, lo: float, hi: float,
+                  unit: str) -> Profile:
+    try:
+        profile = Profile.from_spec(value, _fmt_field(segments))
+    except ProfileError as exc:
+        sub = _split_override_key(exc.field) if exc.field else None
+        raise ctx.error(sub if sub is not None else segments, exc.reason) from None
+    for i, v in enumerate(profile.values):
+        if not lo <= v <= hi:
+            where = segments if len(profile.values) == 1 and not isinstance(value, Mapping) \
+                else segments + ("value", i)
+            raise ctx.error(where, f"must be within [{_num(lo)}, {_num(hi)}] {unit}, got {_num(v)}")
+    return profile
+
+
+def _read_plants(value: Any, case: Network, ctx: _Ctx) -> tuple[PlantSpec, ...]:
+    entries = ctx.sequence(value, ("plants",), "plant mappings")
+    if not entries:
+        raise ctx.error(("plants",), "needs at least one plant (the dispatcher has nothing to command)")
+    slack = case.slack_bus.number
+    case_inverters = {g.bus: g for g in case.inverters}
+    plants: list[PlantSpec] = []
+    seen: dict[int, int] = {}
+    for i, entry in enumerate(entries):
+        at = ("plants", i)
+        raw = ctx.mapping(entry, at, _PLANT_KEYS, required=("bus", "irradiance_w_m2"))
+        bus = _bus(raw["bus"], at + ("bus",), case, ctx)
+        if bus == slack:
+            raise ctx.error(at + ("bus",), f"bus {bus} is the slack (substation) bus; a plant must be elsewhere")
+        if bus in seen:
+            raise ctx.error(at + ("bus",), f"bus {bus} already has a plant (plants[{seen[bus]}])")
+        seen[bus] = i
+        if "s_rating_mva" in raw:
+            s_rating = ctx.number(raw["s_rating_mva"], at + ("s_rating_mva",), gt=0.0)
+        elif bus in case_inverters:
+            s_rating = float(case_inverters[bus].s_rating_mva)
+            if not s_rating > 0:
+                raise ctx.error(at + ("s_rating_mva",), f"the case's generator at bus {bus} has no apparent-power "
+                                                         f"rating; give s_rating_mva")
+        else:
+            raise ctx.error(at + ("bus",), f"bus {bus} has no inverter in the case (inverter buses: "
+                                           f"{sorted(case_inverters) or 'none'}); give s_rating_mva to place one")
+        if "p_rated_mw" in raw:
+            p_rated = ctx.number(raw["p_rated_mw"], at + ("p_rated_mw",), gt=0.0)
+            if p_rated > s_rating:
+                raise ctx.error(at + ("p_rated_mw",), f"must be <= s_rating_mva = {_num(s_rating)}, "
+                                                      f"got {_num(p_rated)}")
+        else:
+            p_rated = P_RATED_SHARE * s_rating
+        model = PlantModel.REDUCED
+        if "model" in raw:
+            text = ctx.string(raw["model"], at + ("model",))
+            try:
+                model = PlantModel(text)
+            except ValueError:
+                raise ctx.error(at + ("model",), f"must be one of {', '.join(m.value for m in PlantModel)}, "
+                                                 f"got {_short(text)}") from None
+        response = ctx.number(raw.get("response_time_s", DEFAULT_RESPONSE_TIME_S), at + ("response_time_s",),
+                              ge=0.0)
+        irradiance = _read_profile(raw["irradiance_w_m2"], at + ("irradiance_w_m2",), ctx, 0.0,
+                                   IRRADIANCE_MAX_W_M2, "W/m2")
+        temperature = _read_profile(raw.get("temperature_c", DEFAULT_TEMPERATURE_C), at + ("temperature_c",),
+                                    ctx, *TEMPERATURE_RANGE_C, "C")
+        plants.append(PlantSpec(bus=bus, s_rating_mva=s_rating, p_rated_mw=p_rated, irradiance_w_m2=irradiance,
+                                temperature_c=temperature, model=model, response_time_s=response))
+    return tuple(plants)
+
+
+def _bus(value: Any, segments: tuple[_Segment, ...], case: Network, ctx: _Ctx) -> int:
+    bus = ctx.integer(value, segments)
+    if not case.has_bus(bus):
+        numbers = case.bus_numbers
+        shown = ", ".join(map(str, numbers[:20])) + (", ..." if len(numbers) > 20 else "")
+        raise ctx.error(segments, f"no bus {bus} in network {case.name!r} (buses: {shown})")
+    return bus
+
+
+def _read_loads(value: Any, case: Network, duration_s: float, ctx: _Ctx) -> tuple[LoadSpec, ...]:
+    if value is None:
+        return ()
+    entries = ctx.sequence(value, ("loads",), "load mappings")
+    loads: list[LoadSpec] = []
+    seen: dict[int, int] = {}
+    for i, entry in enumerate(entries):
+        at = ("loads", i)
+        raw = ctx.mapping(entry, at, _LOAD_KEYS, required=("bus",))
+        bus = _bus(raw["bus"], at + ("bus",), case, ctx)
+        if bus in seen:
+            raise ctx.error(at + ("bus",), f"bus {bus} already has a load entry (loads[{seen[bus]}])")
+        seen[bus] = i
+        constant = (0.0, 0.0)
+        if "branches" in raw:
+            branches = _read_branches(raw["branches"], at + ("branches",), ctx)
+        else:
+            case_bus = case.buses[case.bus_index(bus)]
+            branches = ()
+            constant = (float(case_bus.p_load_mw), float(case_bus.q_load_mvar))
+        names = [b.breaker for b in branches]
+        schedule: list[ScheduledOperation] = []
+        raw_schedule = raw.get("schedule")
+        ops = ctx.sequence(raw_schedule if raw_schedule is not None else [], at + ("schedule",),
+                           "operations {at_s, breaker, action}")
+        if ops and not branches:
+            raise ctx.error(at + ("schedule",), f"bus {bus} has no breakers (no branches list: it meters its "
+                                                f"case-file load); a schedule needs branches")
+        for k, op in enumerate(ops):
+            where = at + ("schedule", k)
+            raw_op = ctx.mapping(op, where, _OPERATION_KEYS, required=_OPERATION_KEYS)
+            at_s = ctx.number(raw_op["at_s"], where + ("at_s",))
+            if not 0.0 <= at_s <= duration_s:
+                raise ctx.error(where + ("at_s",), f"must be within [0, duration_s = {_num(duration_s)}], "
+                                                   f"got {_num(at_s)}")
+            breaker = ctx.string(raw_op["breaker"], where + ("breaker",))
+            if breaker not in names:
+                raise ctx.error(where + ("breaker",), f"unknown breaker {_short(breaker)}; breakers at bus {bus}: "
+                                                      f"{', '.join(names)}")
+            action_text = raw_op["action"]
+            try:
+                action = BreakerAction.parse(action_text)
+            except ValueError as exc:
+                raise ctx.error(where + ("action",), str(exc)) from None
+            schedule.append(ScheduledOperation(at_s, breaker, action))
+        loads.append(LoadSpec(bus=bus, branches=branches, schedule=tuple(schedule), constant_p_mw=constant[0],
+                              constant_q_mvar=constant[1]))
+    return tuple(loads)
+
+
+def _read_branches(value: Any, segments: tuple[_Segment, ...], ctx: _Ctx) -> tuple[LoadBranch, ...]:
+    entries = ctx.sequence(value, segments, "branch mappings {breaker, p_mw, q_mvar, closed}")
+    if not entries:
+        raise ctx.error(segments, "needs at least one branch; leave the key out to meter the case-file load")
+    branches: list[LoadBranch] = []
+    seen: dict[str, int] = {}
+    for j, entry in enumerate(entries):
+        at = segments + (j,)
+        raw = ctx.mapping(entry, at, _BRANCH_KEYS, required=("breaker", "p_mw", "q_mvar"))
+        name = ctx.string(raw["breaker"], at + ("breaker",))
+        if not _BREAKER_RE.fullmatch(name):
+            raise ctx.error(at + ("breaker",), f"must be 1-64 letters, digits, '_', '.' or '-', got {_short(name)}")
+        if name in seen:
+            raise ctx.error(at + ("breaker",), f"duplicate breaker name {name!r} (also branches[{seen[name]}])")
+        seen[name] = j
+        p_mw = ctx.number(raw["p_mw"], at + ("p_mw",))
+        q_mvar = ctx.number(raw["q_mvar"], at + ("q_mvar",))
+        closed = ctx.boolean(raw.get("closed", True), at + ("closed",))
+        branches.append(LoadBranch(name, p_mw, q_mvar, closed))
+    return tuple(branches)
+
+
+def _read_dispatch(value: Any, case: Network, loads: Sequence[LoadSpec], duration_s: float,
+                   solver_period_s: float, ctx: _Ctx) -> DispatchSpec:
+    at = ("dispatch",)
+    raw = ctx.mapping(value if value is not None else {}, at, _DISPATCH_KEYS)
+    enabled = ctx.boolean(raw.get("enabled", True), at + ("enabled",))
+    period_s = ctx.number(raw.get("period_s", DEFAULT_DISPATCH_PERIOD_S), at + ("period_s",), gt=0.0)
+    if period_s < solver_period_s:
+        raise ctx.error(at + ("period_s",), f"must be >= solver_period_s = {_num(solver_period_s)}, "
+                                            f"got {_num(period_s)}")
+    first_at_s = ctx.number(raw.get("first_at_s", period_s), at + ("first_at_s",), ge=0.0)
+    if first_at_s > duration_s:
+        raise ctx.error(at + ("first_at_s",), f"must be <= duration_s = {_num(duration_s)}, got {_num(first_at_s)}")
+    valid_for = ctx.number(raw.get("command_valid_for_s", VALID_FOR_PERIODS * period_s),
+                           at + ("command_valid_for_s",), gt=0.0)
+    meter_buses = [ld.bus for ld in loads]
+    if "monitored_loads" in raw and raw["monitored_loads"] is not None:
+        entries = ctx.sequence(raw["monitored_loads"], at + ("monitored_loads",), "meter bus numbers")
+        if not entries and meter_buses:
+            raise ctx.error(at + ("monitored_loads",), f"must name at least one meter bus ({meter_buses}); "
+                                                       f"leave the key out for the default")
+        monitored: list[int] = []
+        for k, entry in enumerate(entries):
+            bus = ctx.integer(entry, at + ("monitored_loads", k))
+            if bus not in meter_buses:
+                raise ctx.error(at + ("monitored_loads", k), f"bus {bus} has no loads entry (meter buses: "
+                                                              f"{meter_buses or 'none'})")
+            if bus in monitored:
+                raise ctx.error(at + ("monitored_loads", k), f"bus {bus} listed twice")
+            monitored.append(bus)
+    else:
+        monitored = _default_monitored(case, meter_buses)
+    return DispatchSpec(enabled=enabled, period_s=period_s, first_at_s=first_at_s,
+                        monitored_loads=tuple(monitored), command_valid_for_s=valid_for)
+
+
+def _default_monitored(case: Network, meter_buses: Sequence[int]) -> list[int]:
+    """The thesis' Bus4 and Bus6 (those of them that are metered) on the thesis case; else every meter bus."""
+    if case.name == "thesis":
+        thesis = [b for b in THESIS_MONITORED_LOADS if b in meter_buses]
+        if thesis:
+            return thesis
+    return list(meter_buses)
+
+
+# ================================================================================================
+# node parameters
+# ================================================================================================
+def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | None = None
+                    ) -> dict[str, dict[str, dict[str, Any]]]:
+    """The parameters of every node of a run: ``{node_name: {"ros__parameters": {...}}}``.
+
+    Follows docs/architecture.md "Node parameters": doubles are Python floats, integers ints, lists are
+    lists with one element type. ``network`` is the case file's absolute path.
+
+    Empty lists are never emitted: rcl's YAML parser cannot give ``[]`` a type (rclpy would take it as a
+    byte array), so a list parameter that would be empty is *left out* and the node uses its declared
+    empty default of the right type. This happens for ``schedule_*`` of a meter without a schedule,
+    ``meter_buses`` and ``monitored_loads`` when no bus is metered, and ``recorder.topics`` (always left
+    out: every topic is recorded). ``recorder.output_dir`` is left out when ``output_dir`` is None.
+
+    A metered bus without ``branches`` gets no ``breaker_*`` / ``schedule_*`` keys but ``p_mw`` and
+    ``q_mvar`` (its case-file load): the meter node's constant-load mode.
+
+    :param output_dir: the bag folder the recorder creates (made absolute).
+    """
+    common = {"use_sim_time": True}
+    network = str(scenario.network_path)
+    plant_buses = [int(p.bus) for p in scenario.plants]
+    plant_ratings = [float(p.s_rating_mva) for p in scenario.plants]
+    meter_buses = [int(ld.bus) for ld in scenario.loads]
+
+    params: dict[str, dict[str, Any]] = {}
+    params[NODE_SCENARIO_CLOCK] = {**common, "duration_s": float(scenario.duration_s),
+                                   "real_time_factor": float(scenario.real_time_factor),
+                                   "clock_step_s": float(scenario.clock_step_s)}
+    solver = {**common, "network": network, "solve_period_s": float(scenario.solver_period_s),
+              "plant_buses": plant_buses, "meter_buses": meter_buses, "plant_s_rating_mva": plant_ratings,
+              "v_substation_pu": float(scenario.v_substation_pu)}
+    params[NODE_FEEDER_SOLVER] = solver
+    for plant in scenario.plants:
+        irr_t, irr_v = profile_points(plant.irradiance_w_m2)
+        tmp_t, tmp_v = profile_points(plant.temperature_c)
+        params[plant.node_name] = {**common, "bus": int(plant.bus), "s_rating_mva": float(plant.s_rating_mva),
+                                   "p_rated_mw": float(plant.p_rated_mw), "model": plant.model.value,
+                                   "response_time_s": float(plant.response_time_s),
+                                   "telemetry_period_s": float(scenario.telemetry_period_s),
+                                   "irradiance_t_s": irr_t, "irradiance_w_m2": irr_v,
+                                   "temperature_t_s": tmp_t, "temperature_c": tmp_v}
+    for load in scenario.loads:
+        meter: dict[str, Any] = {**common, "bus": int(load.bus),
+                                 "telemetry_period_s": float(scenario.telemetry_period_s)}
+        if load.from_case:
+            # no breakers: the meter's constant-load mode, given the case-file load directly
+            meter.update({"p_mw": float(load.constant_p_mw), "q_mvar": float(load.constant_q_mvar)})
+        else:
+            meter.update({"breaker_names": [b.breaker for b in load.branches],
+                          "breaker_p_mw": [float(b.p_mw) for b in load.branches],
+                          "breaker_q_mvar": [float(b.q_mvar) for b in load.branches],
+                          "breaker_closed": [bool(b.closed) for b in load.branches],
+                          "schedule_at_s": [float(op.at_s) for op in load.schedule],
+                          "schedule_breaker": [op.breaker for op in load.schedule],
+                          "schedule_action": [op.action.value for op in load.schedule]})
+        params[load.node_name] = meter
+    dispatch = scenario.dispatch
+    params[NODE_OPF_DISPATCHER] = {**common, "network": network, "enabled": bool(dispatch.enabled),
+                                   "period_s": float(dispatch.period_s), "first_at_s": float(dispatch.first_at_s),
+                                   "plant_buses": list(plant_buses), "plant_s_rating_mva": list(plant_ratings),
+                                   "monitored_loads": [int(b) for b in dispatch.monitored_loads],
+                                   "command_valid_for_s": float(dispatch.command_valid_for_s)}
+    recorder: dict[str, Any] = {**common}
+    if output_dir is not None:
+        recorder["output_dir"] = str(Path(os.fspath(output_dir)).expanduser().resolve())
+    params[NODE_RECORDER] = recorder
+
+    for node in params.values():
+        for key in [k for k, v in node.items() if isinstance(v, list) and not v]:
+            del node[key]
+    return {name: {"ros__parameters": values} for name, values in params.items()}
+
+
+def write_params_file(scenario: Scenario, path: str | os.PathLike[str], **kw: Any) -> Path:
+    """Write :func:`node_parameters` (``kw`` passed on) as a ROS 2 params YAML file; returns the path.
+
+    String values are written double-quoted, so that rcl never mistakes a name such as ``"1e3"`` for a
+    number; floats keep a decimal point (``2.0``) so that rcl reads them as doubles.
+    """
+    params = node_parameters(scenario, **kw)
+    out = Path(os.fspath(path))
+    header = (f"# ROS 2 parameters of scenario {scenario.name!r}, generated by pvq_nodes.core.scenario\n"
+              f"# from {scenario.source or '(no file)'}; edit the scenario, not this file.\n")
+    text = yaml.dump(_quote_strings(params), Dumper=_Dumper, default_flow_style=None, sort_keys=False,
+                     width=110, allow_unicode=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(header + text, encoding="utf-8")
+    return out
+
+
+def _quote_strings(value: Any) -> Any:
+    """Mark every string *value* (not mapping keys) for double-quoting."""
+    if isinstance(value, Mapping):
+        return {k: _quote_strings(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_quote_strings(v) for v in value]
+    if isinstance(value, str):
+        return _Quoted(value)
+    return value
+
+
+def read_params_file(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read a params file written by :func:`write_params_file` back (with the same YAML dialect)."""
+    with open(os.fspath(path), encoding="utf-8") as stream:
+        return yaml.load(stream, Loader=_Loader)  # noqa: S506 - _Loader is a SafeLoader
+
+
+# ================================================================================================
+# --dry-run summary
+# ================================================================================================
+def _profile_text(profile: Profile, unit: str) -> str:
+    if len(profile.t_s) == 1:
+        return f"{profile.values[0]:g} {unit}"
+    points = ", ".join(f"{v:g}@{t:g}s" for t, v in zip(profile.t_s, profile.values))
+    return f"{points} {unit} (linear, held outside)"
+
+
+def scenario_summary_text(scenario: Scenario) -> str:
+    """A human-readable description of a validated scenario, for ``pvq run --dry-run``."""
+    case = scenario.case
+    lines = [f"scenario {scenario.name}" + (f" ({scenario.source})" if scenario.source else "")]
+    if scenario.description:
+        for text_line in scenario.description.strip().splitlines():
+            lines.append(f"  {text_line.strip()}")
+    lines.append(f"network   {scenario.network} -> {scenario.network_path}: {case.n_bus} buses, "
+                 f"{len(case.branches)} branches, slack bus {case.slack_bus.number}, "
+                 f"V setpoint {scenario.v_substation_pu:.4f} pu")
+    lines.append(f"timing    {scenario.duration_s:g} s sim at real-time factor {scenario.real_time_factor:g} "
+                 f"(about {scenario.wall_time_s:.1f} s wall); clock step {scenario.clock_step_s:g} s, "
+                 f"telemetry {scenario.telemetry_period_s:g} s, power flow {scenario.solver_period_s:g} s")
+    d = scenario.dispatch
+    if d.enabled:
+        lines.append(f"dispatch  OPF every {d.period_s:g} s from {d.first_at_s:g} s, monitored loads "
+                     f"{list(d.monitored_loads) or 'none'}, commands valid {d.command_valid_for_s:g} s")
+    else:
+        lines.append("dispatch  disabled (no-support baseline: Qcmd 0 to every inverter)")
+    lines.append(f"plants    {len(scenario.plants)}")
+    for p in scenario.plants:
+        lines.append(f"  bus {p.bus}: S {p.s_rating_mva:g} MVA, P rated {p.p_rated_mw:g} MW, {p.model.value} model "
+                     f"(tau {p.response_time_s:g} s); irradiance {_profile_text(p.irradiance_w_m2, 'W/m2')}; "
+                     f"temperature {_profile_text(p.temperature_c, 'C')}")
+    lines.append(f"loads     {len(scenario.loads)} metered")
+    for ld in scenario.loads:
+        power = f"{ld.initial_p_mw:g} MW {ld.initial_q_mvar:+g} Mvar"
+        lines.append(f"  bus {ld.bus}: {power} constant (case-file load, no breakers)" if ld.from_case
+                     else f"  bus {ld.bus}: initially {power}")
+        for b in ld.branches:
+            lines.append(f"    {b.breaker}: {b.p_mw:g} MW {b.q_mvar:+g} Mvar, {'closed' if b.closed else 'open'}")
+        for op in sorted(ld.schedule, key=lambda o: o.at_s):
+            lines.append(f"    at {op.at_s:g} s: {op.action.value} {op.breaker}")
+    unmetered = [b for b in case.load_buses if b not in scenario.meter_buses]
+    if unmetered:
+        lines.append(f"unmetered case-file loads at buses {unmetered} (fixed in the feeder solver)")
+    nodes = list(node_parameters(scenario))
+    lines.append(f"nodes     {len(nodes)}: {', '.join(nodes)}")
+    return "\n".join(lines)

@@ -1,0 +1,1 @@
+"""Independent reference solvers (pandapower, PYPOWER) used as test oracles. Test code only."""

@@ -1,0 +1,113 @@
+"""``pvq run``: one scenario run over real DDS, every node in its own process, then the report.
+
+    pvq run SCENARIO [--rtf X] [--out DIR] [--domain-id N] [--no-plots] [--dry-run]
+
+SCENARIO is a shipped scenario name (constant_q, irradiance_ramp, variable_load, objective) or a YAML path. It
+is validated before anything starts (a bad file: one line naming the file and field, exit code 2). The run
+writes ``DIR`` (default ``runs/<scenario>-<YYYYmmdd-HHMMSS>``): ``params.yaml``, ``logs/<node>.log``, ``bag/``,
+``summary.json``, ``summary.txt`` and PNG figures. ``objective`` runs twice, with and without inverter support,
+into ``DIR/with_support`` and ``DIR/without_support``, and compares the utility's reactive power.
+
+Exit codes: 0 success; 1 a node died or the run failed (the message names the node and quotes its log);
+2 bad usage or scenario; 130/143 interrupted by SIGINT/SIGTERM (the nodes are stopped, the bag is closed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+from pvq_nodes.cli import CliError
+
+DOMAIN_ID_MAX = 232
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    run = subparsers.add_parser(
+        "run", help="run a scenario: every node in its own process, recorded to a bag, summarised",
+        description="Run a scenario over real DDS (every node in its own process), record every topic to an "
+                    "MCAP bag and write summary.json, summary.txt and figures like thesis 5.1-5.12.")
+    run.add_argument("scenario", metavar="SCENARIO",
+                     help="shipped scenario name (constant_q, irradiance_ramp, variable_load, objective) or a path")
+    run.add_argument("--rtf", type=float, default=None, metavar="X",
+                     help="real-time factor: sim seconds per wall second (default: the scenario's)")
+    run.add_argument("--out", type=Path, default=None, metavar="DIR",
+                     help="output folder (default runs/<scenario>-<YYYYmmdd-HHMMSS>)")
+    run.add_argument("--domain-id", type=int, default=None, metavar="N",
+                     help="ROS_DOMAIN_ID of the run (default: derived from the pid, within 100..200)")
+    run.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
+    run.add_argument("--dry-run", action="store_true",
+                     help="validate the scenario and show the processes that would run; start nothing")
+    run.set_defaults(func=run_command)
+
+
+def _load(args: argparse.Namespace):
+    from pvq_nodes.core.scenario import ScenarioError, load_scenario
+
+    overrides = {}
+    if args.rtf is not None:
+        if not math.isfinite(args.rtf) or args.rtf <= 0:
+            raise CliError(f"--rtf {args.rtf:g}: must be a positive number of sim seconds per wall second")
+        overrides["real_time_factor"] = float(args.rtf)
+    if args.domain_id is not None and not 0 <= args.domain_id <= DOMAIN_ID_MAX:
+        raise CliError(f"--domain-id {args.domain_id}: must be within 0..{DOMAIN_ID_MAX}")
+    try:
+        return load_scenario(args.scenario, overrides=overrides or None)
+    except ScenarioError as exc:
+        raise CliError(str(exc)) from None
+
+
+def run_command(args: argparse.Namespace) -> int:
+    from pvq_nodes.launch.runner import (OBJECTIVE_SCENARIO, RunError, default_out_dir, plan_run, run_objective,
+                                         run_scenario)
+    from pvq_nodes.launch.supervisor import default_domain_id
+
+    scenario = _load(args)
+    out_dir = args.out if args.out is not None else default_out_dir(scenario.name)
+    domain_id = default_domain_id() if args.domain_id is None else args.domain_id
+    comparison = scenario.name == OBJECTIVE_SCENARIO
+
+    if args.dry_run:
+        from pvq_nodes.core.scenario import scenario_summary_text
+        print(scenario_summary_text(scenario))
+        print()
+        runs = ("with_support", "without_support") if comparison else ("",)
+        for sub in runs:
+            plan = plan_run(scenario, Path(out_dir) / sub, domain_id=domain_id)
+            print(f"output    {plan.out_dir}" + (f"  ({sub.replace('_', ' ')})" if sub else ""))
+        print(f"domain    ROS_DOMAIN_ID={plan.domain_id}, "
+              f"ROS_AUTOMATIC_DISCOVERY_RANGE={plan.env['ROS_AUTOMATIC_DISCOVERY_RANGE']}")
+        print(f"clock     waits for {plan.expected_subscribers} /clock subscriptions")
+        print("processes (start order):")
+        for line in plan.command_lines():
+            print(f"  {line}")
+        return 0
+
+    try:
+        if comparison:
+            result = run_objective(scenario, out_dir, domain_id=domain_id, plots=not args.no_plots)
+        else:
+            result = run_scenario(scenario, out_dir, domain_id=domain_id, plots=not args.no_plots)
+    except RunError as exc:
+        raise CliError(str(exc)) from None
+    if result.ok:
+        summary = result.summary or {}
+        lines = [f"pvq run: {scenario.name} done in {result.wall_time_s:.1f} s wall -> {result.out_dir}"]
+        if comparison:
+            lines.append(f"  utility Q (second half): {_fmt(summary.get('utility_q_mvar_without_support'))} Mvar "
+                         f"without support, {_fmt(summary.get('utility_q_mvar_with_support'))} Mvar with "
+                         f"support, difference {_fmt(summary.get('utility_q_mvar_difference'))} Mvar")
+        else:
+            q = summary.get("utility_q_mvar") or {}
+            lines.append(f"  losses {_fmt(summary.get('energy_losses_kwh'), '.6f')} kWh, utility Q mean "
+                         f"{_fmt(q.get('mean'))} Mvar, V {_fmt(summary.get('v_min_pu'))}.."
+                         f"{_fmt(summary.get('v_max_pu'))} pu, {len(summary.get('dispatches') or [])} dispatches")
+        lines.append(f"  {result.out_dir / 'summary.txt'}")
+        print("\n".join(lines), file=sys.stderr)
+    return result.exit_code
+
+
+def _fmt(value, spec: str = ".4f") -> str:
+    return "-" if value is None else format(value, spec)

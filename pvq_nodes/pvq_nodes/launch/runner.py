@@ -1,0 +1,518 @@
+"""One scenario run: the params file, every node in its own process in order, the wait for the end, the report.
+
+What :func:`execute` does with a :class:`RunPlan` (see docs/architecture.md for the processes and topics)::
+
+    <out>/params.yaml      node parameters of every node (pvq_nodes.core.scenario.write_params_file)
+    <out>/logs/<node>.log  stdout + stderr of each node process
+    <out>/bag/             the recorder's MCAP rosbag2 bag
+    <out>/summary.json     the numbers (pvq_nodes.report.summary), <out>/summary.txt the same for people
+    <out>/*.png            figures like thesis 5.1-5.12 (pvq_nodes.report.plots)
+
+Start order: the recorder (until it has joined the ROS graph), then the inverters and meters, the feeder
+solver and the dispatcher (until they have joined the graph and the recorder subscribes to their topics),
+then the scenario clock, which itself waits for ``expected_subscribers`` ``/clock`` subscriptions before time
+starts. The run ends when the clock exits 0 at ``duration_s``; the others are then stopped with SIGINT
+(escalating to SIGTERM, SIGKILL), the recorder last so that its bag holds everything. A node that exits
+before the end fails the run (:class:`RunResult.exit_code` 1 and a message naming it); SIGINT/SIGTERM to the
+launcher stops the run the same way (exit code 130/143). Every child is reaped in all cases.
+
+A launcher-side rclpy node (in its own context, with the run's domain id, no signal handlers of its own)
+watches the graph during start-up and ``/scenario/progress`` for the progress line.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any, Callable, Mapping, TextIO
+
+from pvq_nodes.core.scenario import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK,
+                                     Scenario, write_params_file)
+from pvq_nodes.ros import topics
+
+from .supervisor import (ProcessDied, ProcessSpec, StartupTimeout, StopRequested, Supervisor, default_domain_id,
+                         describe_returncode, launch_environment)
+
+__all__ = [
+    "RunError",
+    "RunPlan",
+    "RunResult",
+    "OBJECTIVE_SCENARIO",
+    "default_out_dir",
+    "execute",
+    "node_module",
+    "plan_run",
+    "run_objective",
+    "run_scenario",
+]
+
+#: The scenario whose run is a comparison with and without inverter support (thesis 5.4).
+OBJECTIVE_SCENARIO = "objective"
+
+#: Parameter of scenario_clock: how many /clock subscriptions to wait for before time starts.
+EXPECTED_SUBSCRIBERS_PARAM = "expected_subscribers"
+
+RECORDER_UP_TIMEOUT_S = 30.0
+#: The recorder's log line once its bag is open and it searches for topics (recorder_node.py).
+RECORDER_UP_LOG = re.compile(r"\[recorder\]: recording .* to ")
+NODES_UP_TIMEOUT_S = 90.0
+RECORDER_TOPICS_TIMEOUT_S = 20.0
+#: The run must end within this many times its expected wall time, plus the margin below.
+WATCHDOG_FACTOR = 3.0
+WATCHDOG_MARGIN_S = 60.0
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_SIGINT = 130
+EXIT_SIGTERM = 143
+
+_MODULES = {
+    NODE_RECORDER: "recorder_node",
+    NODE_SCENARIO_CLOCK: "scenario_clock_node",
+    NODE_FEEDER_SOLVER: "feeder_solver_node",
+    NODE_OPF_DISPATCHER: "opf_dispatcher_node",
+}
+_INVERTER_NAME = re.compile(r"^inverter_bus\d+$")
+_METER_NAME = re.compile(r"^meter_bus\d+$")
+
+
+class RunError(Exception):
+    """A run could not be prepared (output folder exists, params file not writable, unknown node name)."""
+
+
+def node_module(name: str) -> str:
+    """The ``pvq_nodes.nodes`` module that runs the node called ``name``.
+
+    :raises RunError: a name the architecture does not know.
+    """
+    if name in _MODULES:
+        return f"pvq_nodes.nodes.{_MODULES[name]}"
+    if _INVERTER_NAME.match(name):
+        return "pvq_nodes.nodes.inverter_node"
+    if _METER_NAME.match(name):
+        return "pvq_nodes.nodes.load_meter_node"
+    raise RunError(f"no node executable for node name {name!r}")
+
+
+def default_out_dir(scenario_name: str, *, root: str | Path = "runs", now: datetime | None = None) -> Path:
+    """``runs/<scenario>-<YYYYmmdd-HHMMSS>`` (a ``-2``, ``-3``, ... suffix if that exists already)."""
+    stamp = (now or datetime.now()).strftime("%Y%m%d-%H%M%S")
+    base = Path(root) / f"{scenario_name}-{stamp}"
+    candidate, k = base, 2
+    while candidate.exists():
+        candidate = base.with_name(f"{base.name}-{k}")
+        k += 1
+    return candidate
+
+
+# ----- the plan ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RunPlan:
+    """Everything one run needs, decided before anything starts.
+
+    :ivar specs: every process in start order: recorder, field devices, solver, dispatcher, clock.
+    :ivar expected_subscribers: /clock subscriptions the clock waits for (one per sim-time node).
+    :ivar recorder_topics: topics the recorder must subscribe to before the clock starts.
+    """
+
+    scenario: Scenario
+    out_dir: Path
+    params_path: Path
+    bag_dir: Path
+    logs_dir: Path
+    domain_id: int
+    specs: tuple[ProcessSpec, ...]
+    expected_subscribers: int
+    recorder_topics: tuple[str, ...]
+    env: Mapping[str, str] = field(default_factory=dict, repr=False)
+
+    @property
+    def node_names(self) -> list[str]:
+        return [spec.name for spec in self.specs]
+
+    def command_lines(self) -> list[str]:
+        """The command of every process, for ``--dry-run`` and the logs."""
+        return [" ".join(spec.argv) for spec in self.specs]
+
+
+def _start_rank(name: str) -> int:
+    if name == NODE_RECORDER:
+        return 0
+    if _INVERTER_NAME.match(name) or _METER_NAME.match(name):
+        return 1
+    if name == NODE_FEEDER_SOLVER:
+        return 2
+    if name == NODE_OPF_DISPATCHER:
+        return 3
+    if name == NODE_SCENARIO_CLOCK:
+        return 5
+    return 4
+
+
+def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None = None,
+             python: str | None = None, base_env: Mapping[str, str] | None = None) -> RunPlan:
+    """The processes, files and environment of a run of ``scenario`` into ``out_dir`` (nothing is written).
+
+    :raises RunError: a node name without an executable.
+    :raises ValueError: a domain id outside 0..232.
+    """
+    from pvq_nodes.core.scenario import node_parameters
+
+    out = Path(out_dir).expanduser().resolve()
+    domain = default_domain_id() if domain_id is None else int(domain_id)
+    env = launch_environment(domain, base_env)
+    env.setdefault("ROS_LOG_DIR", str(out / "logs" / "ros"))
+    params_path = out / "params.yaml"
+    bag_dir = out / "bag"
+    logs_dir = out / "logs"
+    params = node_parameters(scenario, output_dir=bag_dir)
+    names = sorted(params, key=lambda n: (_start_rank(n), n))
+    sim_time_nodes = [n for n in names if n != NODE_SCENARIO_CLOCK
+                      and params[n]["ros__parameters"].get("use_sim_time", False)]
+    expected = len(sim_time_nodes)
+    exe = python or sys.executable
+    specs = []
+    for name in names:
+        argv = [exe, "-m", node_module(name), "--ros-args", "-r", f"__node:={name}", "--params-file", str(params_path)]
+        if name == NODE_SCENARIO_CLOCK:
+            argv += ["-p", f"{EXPECTED_SUBSCRIBERS_PARAM}:={expected}"]
+        specs.append(ProcessSpec(name, tuple(argv), logs_dir / f"{name}.log"))
+    recorded = [topics.GRID_STATE, topics.SUBSTATION_SETPOINT, topics.DISPATCHER_STATUS]
+    for plant in scenario.plants:
+        recorded += [topics.inverter_telemetry(plant.bus), topics.inverter_command(plant.bus)]
+    for load in scenario.loads:
+        recorded.append(topics.meter_telemetry(load.bus))
+    return RunPlan(scenario=scenario, out_dir=out, params_path=params_path, bag_dir=bag_dir, logs_dir=logs_dir,
+                   domain_id=domain, specs=tuple(specs), expected_subscribers=expected,
+                   recorder_topics=tuple(recorded), env=env)
+
+
+def prepare(plan: RunPlan) -> None:
+    """Create the output folder, the logs folder and the params file.
+
+    :raises RunError: the bag folder exists already (the recorder never overwrites), or a file cannot be written.
+    """
+    if plan.bag_dir.exists():
+        raise RunError(f"output folder {plan.out_dir} already holds a bag; choose another --out")
+    try:
+        plan.logs_dir.mkdir(parents=True, exist_ok=True)
+        write_params_file(plan.scenario, plan.params_path, output_dir=plan.bag_dir)
+    except OSError as exc:
+        raise RunError(f"cannot write the run folder {plan.out_dir}: {exc}") from None
+
+
+# ----- the result -------------------------------------------------------------------------------------------
+@dataclass
+class RunResult:
+    """How a run ended.
+
+    :ivar exit_code: 0 success, 1 a node died / the run failed, 130/143 stopped by SIGINT/SIGTERM.
+    :ivar message: one line saying why the run failed ('' on success).
+    :ivar failed_node: the node that died, if that is why.
+    :ivar nodes: exit code of every node (negative = ended by that signal).
+    :ivar summary: the content of summary.json (None if the bag could not be read).
+    """
+
+    out_dir: Path
+    exit_code: int
+    message: str = ""
+    failed_node: str | None = None
+    nodes: dict[str, int | None] = field(default_factory=dict)
+    summary: dict[str, Any] | None = None
+    figures: list[Path] = field(default_factory=list)
+    wall_time_s: float = 0.0
+    series: Any = field(default=None, repr=False)  # the decoded RunSeries (pvq_nodes.report.summary)
+
+    @property
+    def ok(self) -> bool:
+        return self.exit_code == EXIT_OK
+
+
+# ----- the launcher's own ROS node --------------------------------------------------------------------------
+class _GraphWatcher:
+    """A hidden rclpy node in a context of its own: graph checks and ``/scenario/progress``. Not a sim-time node."""
+
+    def __init__(self, domain_id: int) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from rclpy.signals import SignalHandlerOptions
+        from std_msgs.msg import Float64
+
+        self._context = Context()
+        rclpy.init(args=[], context=self._context, domain_id=domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.node = Node(f"_pvq_launcher_{os.getpid()}", context=self._context, start_parameter_services=False,
+                         enable_rosout=False)
+        self._executor = SingleThreadedExecutor(context=self._context)
+        self._executor.add_node(self.node)
+        self.progress_s: float | None = None
+        self._progress_wall_s = 0.0
+        self.first_progress: tuple[float, float] | None = None  # (sim s, monotonic s)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.BEST_EFFORT,
+                         durability=DurabilityPolicy.VOLATILE)  # compatible with any publisher
+        self.node.create_subscription(Float64, topics.SCENARIO_PROGRESS, self.on_progress, qos)
+
+    def on_progress(self, msg: Any) -> None:
+        self.progress_s = float(msg.data)
+        self._progress_wall_s = time.monotonic()
+        if self.first_progress is None:
+            self.first_progress = (self.progress_s, self._progress_wall_s)
+
+    def spin(self, timeout_s: float) -> None:
+        self._executor.spin_once(timeout_sec=timeout_s)
+
+    def node_names(self) -> set[str]:
+        return {name for name, _ns in self.node.get_node_names_and_namespaces()}
+
+    def subscribed_topics(self, node_name: str) -> set[str]:
+        try:
+            return {t for t, _types in self.node.get_subscriber_names_and_types_by_node(node_name, "/")}
+        except Exception:  # noqa: BLE001 - the node left the graph between the two calls
+            return set()
+
+    def measured_rtf(self) -> float | None:
+        """Sim seconds per wall second between the first and the latest progress message (None: too early)."""
+        if self.first_progress is None or self.progress_s is None:
+            return None
+        sim0, wall0 = self.first_progress
+        wall = self._progress_wall_s - wall0
+        return (self.progress_s - sim0) / wall if wall > 0.5 else None
+
+    def close(self) -> None:
+        try:
+            self._executor.shutdown(timeout_sec=1.0)
+            self.node.destroy_node()
+        finally:
+            self._context.try_shutdown()
+
+
+class _Progress:
+    """The progress line on stderr: rewritten in place on a terminal, one line per quarter otherwise."""
+
+    def __init__(self, stream: TextIO | None, duration_s: float, rtf: float) -> None:
+        self._stream = stream
+        self._duration_s = duration_s
+        self._rtf = rtf
+        self._tty = bool(stream is not None and hasattr(stream, "isatty") and stream.isatty())
+        self._last_print = 0.0
+        self._quarter = 0
+        self._shown = False
+
+    def line(self, t_s: float, rtf: float | None) -> str:
+        return f"  t = {t_s:.2f} / {self._duration_s:.2f} s sim  (rtf {self._rtf if rtf is None else rtf:.2f})"
+
+    def update(self, t_s: float | None, rtf: float | None, *, force: bool = False) -> None:
+        if self._stream is None or t_s is None:
+            return
+        if self._tty:
+            now = time.monotonic()
+            if force or now - self._last_print >= 0.1:
+                self._stream.write("\r" + self.line(t_s, rtf))
+                self._stream.flush()
+                self._last_print = now
+                self._shown = True
+        else:
+            quarter = int(4 * t_s / self._duration_s + 1e-9) if self._duration_s > 0 else 0
+            if quarter > self._quarter:
+                self._quarter = quarter
+                self._stream.write(self.line(t_s, rtf) + "\n")
+                self._stream.flush()
+
+    def finish(self) -> None:
+        if self._stream is not None and self._tty and self._shown:
+            self._stream.write("\n")
+            self._stream.flush()
+            self._shown = False
+
+
+# ----- running ----------------------------------------------------------------------------------------------
+def _say(stream: TextIO | None, text: str) -> None:
+    if stream is not None:
+        stream.write(text + "\n")
+        stream.flush()
+
+
+def execute(plan: RunPlan, *, plots: bool = True, stream: TextIO | None = sys.stderr,
+            interrupt_timeout_s: float = 10.0, terminate_timeout_s: float = 5.0,
+            on_tick: Callable[[Supervisor, float | None], None] | None = None) -> RunResult:
+    """Run ``plan`` to its end and write the report. Never leaves a process running.
+
+    :param stream: where the progress line and notes go (``None`` = quiet).
+    :param on_tick: called about every 50 ms during the run with the supervisor and the last sim time seen
+        (for tests and tools that act on the running processes).
+    :raises RunError: the run folder cannot be prepared (nothing was started).
+    """
+    prepare(plan)
+    scenario = plan.scenario
+    t_wall0 = time.monotonic()
+    supervisor = Supervisor(env=plan.env, interrupt_timeout_s=interrupt_timeout_s,
+                            terminate_timeout_s=terminate_timeout_s)
+    if threading.current_thread() is threading.main_thread():
+        supervisor.install_signal_handlers()
+    progress = _Progress(stream, scenario.duration_s, scenario.real_time_factor)
+    exit_code, message, failed_node = EXIT_OK, "", None
+    watcher: _GraphWatcher | None = None
+    _say(stream, f"pvq run: {scenario.name} -> {plan.out_dir}  (ROS_DOMAIN_ID={plan.domain_id}; "
+                 f"e.g. ROS_DOMAIN_ID={plan.domain_id} pvq topic echo /grid/state)")
+    try:
+        watcher = _GraphWatcher(plan.domain_id)
+        _run_processes(plan, supervisor, watcher, progress, stream, on_tick)
+    except ProcessDied as exc:
+        exit_code, message, failed_node = EXIT_FAILED, f"pvq run: {exc}", exc.name
+    except StopRequested as exc:
+        exit_code = EXIT_SIGTERM if exc.signum == signal.SIGTERM else EXIT_SIGINT
+        message = f"pvq run: interrupted ({signal.Signals(exc.signum).name}); stopping the nodes"
+    except StartupTimeout as exc:
+        exit_code, message = EXIT_FAILED, f"pvq run: {exc}"
+    finally:
+        progress.finish()
+        if message:
+            _say(stream, message)
+        try:
+            codes = supervisor.stop_all(last=(NODE_RECORDER,))
+        finally:
+            supervisor.close()
+            if watcher is not None:
+                watcher.close()
+    nodes = {name: codes.get(name) for name in plan.node_names if name in codes}
+    result = RunResult(out_dir=plan.out_dir, exit_code=exit_code, message=message, failed_node=failed_node,
+                       nodes=nodes, wall_time_s=time.monotonic() - t_wall0)
+    late = {n: c for n, c in nodes.items() if c not in (0, None) and n != failed_node}
+    if late and exit_code == EXIT_OK:
+        _say(stream, "pvq run: warning: nodes ended with an error while stopping: "
+                     + ", ".join(f"{n} ({describe_returncode(c)})" for n, c in late.items()))
+    _report(plan, result, plots=plots, stream=stream)
+    return result
+
+
+def _run_processes(plan: RunPlan, supervisor: Supervisor, watcher: _GraphWatcher, progress: _Progress,
+                   stream: TextIO | None, on_tick: Callable[[Supervisor, float | None], None] | None) -> None:
+    specs = {spec.name: spec for spec in plan.specs}
+    recorder = supervisor.start(specs[NODE_RECORDER])
+    supervisor.wait_until(lambda: bool(RECORDER_UP_LOG.search(recorder.log_text()))
+                          or NODE_RECORDER in watcher.node_names(), RECORDER_UP_TIMEOUT_S,
+                          "the recorder to start (its log line or its node in the ROS graph)", between=watcher.spin)
+    middle = [name for name in plan.node_names if name not in (NODE_RECORDER, NODE_SCENARIO_CLOCK)]
+    for name in middle:
+        supervisor.start(specs[name])
+    supervisor.wait_until(lambda: set(middle) <= watcher.node_names(), NODES_UP_TIMEOUT_S,
+                          "the nodes to join the ROS graph (" + ", ".join(middle) + ")", between=watcher.spin)
+    wanted = set(plan.recorder_topics)
+    try:
+        supervisor.wait_until(lambda: wanted <= watcher.subscribed_topics(NODE_RECORDER), RECORDER_TOPICS_TIMEOUT_S,
+                              "the recorder to subscribe to every topic", between=watcher.spin)
+    except StartupTimeout:
+        missing = sorted(wanted - watcher.subscribed_topics(NODE_RECORDER))
+        _say(stream, f"pvq run: warning: the recorder does not record {', '.join(missing)} yet; starting anyway")
+    supervisor.start(specs[NODE_SCENARIO_CLOCK])
+    clock = supervisor.process(NODE_SCENARIO_CLOCK)
+    deadline = time.monotonic() + WATCHDOG_FACTOR * plan.scenario.wall_time_s + WATCHDOG_MARGIN_S
+    while True:
+        watcher.spin(0.05)
+        progress.update(watcher.progress_s, watcher.measured_rtf())
+        if on_tick is not None:
+            on_tick(supervisor, watcher.progress_s)
+        code = clock.returncode
+        if code is not None:
+            if code != 0:
+                raise ProcessDied(NODE_SCENARIO_CLOCK, code, clock.log_tail())
+            supervisor.check_alive(ignore=(NODE_SCENARIO_CLOCK,))
+            progress.update(plan.scenario.duration_s, watcher.measured_rtf(), force=True)
+            return
+        supervisor.check_alive(ignore=(NODE_SCENARIO_CLOCK,))
+        if time.monotonic() > deadline:
+            raise StartupTimeout(f"the run did not end: the scenario clock still runs "
+                                 f"{WATCHDOG_FACTOR:g} x {plan.scenario.wall_time_s:.1f} s + {WATCHDOG_MARGIN_S:g} s "
+                                 f"after it started (last sim time {watcher.progress_s})")
+
+
+def _result_text(result: RunResult) -> str:
+    if result.exit_code == EXIT_OK:
+        return "ok"
+    return result.message.removeprefix("pvq run: ") or f"failed (exit code {result.exit_code})"
+
+
+def _report(plan: RunPlan, result: RunResult, *, plots: bool, stream: TextIO | None) -> None:
+    """Read the bag, write summary.json / summary.txt and the figures; a bag problem fails the run."""
+    from pvq_nodes.report import load_series, summarize, write_summary
+    from pvq_nodes.ros.bag import BagError
+
+    scenario = plan.scenario
+    try:
+        series = load_series(plan.bag_dir)
+    except (BagError, ValueError) as exc:
+        note = f"pvq run: cannot read the bag {plan.bag_dir}: {exc}"
+        _say(stream, note)
+        if result.exit_code == EXIT_OK:
+            result.exit_code, result.message = EXIT_FAILED, note
+        return
+    substation = scenario.case.slack_bus.number
+    result.summary = summarize(
+        series, scenario=scenario.name, network=scenario.network, duration_s=scenario.duration_s,
+        rtf=scenario.real_time_factor, nodes=result.nodes, substation_bus=substation,
+        extra={"result": _result_text(result), "exit_code": result.exit_code, "dispatch_enabled":
+               scenario.dispatch.enabled, "domain_id": plan.domain_id, "wall_time_s": round(result.wall_time_s, 3),
+               "out_dir": str(plan.out_dir)})
+    write_summary(result.summary, plan.out_dir)
+    if plots:
+        from pvq_nodes.report.plots import plot_run
+        result.figures = plot_run(series, plan.out_dir, title=scenario.name, duration_s=scenario.duration_s,
+                                  substation_bus=substation)
+    result.series = series
+
+
+def run_scenario(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None = None, plots: bool = True,
+                 stream: TextIO | None = sys.stderr, **kw: Any) -> RunResult:
+    """Plan and :func:`execute` one run of ``scenario`` into ``out_dir``."""
+    return execute(plan_run(scenario, out_dir, domain_id=domain_id), plots=plots, stream=stream, **kw)
+
+
+def run_objective(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None = None, plots: bool = True,
+                  stream: TextIO | None = sys.stderr, **kw: Any) -> RunResult:
+    """Thesis 5.4: run ``scenario`` with dispatch enabled and disabled (``<out>/with_support``,
+    ``<out>/without_support``) and write the comparison to ``<out>/summary.json``.
+
+    The top-level summary is the with-support run's, plus ``utility_q_mvar_with_support``,
+    ``utility_q_mvar_without_support`` (mean substation Q over the second half of each run) and
+    ``utility_q_mvar_difference`` (without - with). The first failing run ends it (its result is returned).
+    """
+    from pvq_nodes.report import objective_comparison, write_summary
+
+    out = Path(out_dir).expanduser().resolve()
+    with_support = dataclasses.replace(scenario, dispatch=dataclasses.replace(scenario.dispatch, enabled=True))
+    without_support = dataclasses.replace(scenario, dispatch=dataclasses.replace(scenario.dispatch, enabled=False))
+    domain = default_domain_id() if domain_id is None else domain_id
+    results = {}
+    for key, variant in (("without_support", without_support), ("with_support", with_support)):
+        _say(stream, f"pvq run: {scenario.name}, {key.replace('_', ' ')}")
+        result = run_scenario(variant, out / key, domain_id=domain, plots=plots, stream=stream, **kw)
+        results[key] = result
+        if not result.ok:
+            return result
+    with_r, without_r = results["with_support"], results["without_support"]
+    if with_r.summary is None or without_r.summary is None:  # pragma: no cover - a bag problem fails the run
+        return with_r if with_r.summary is None else without_r
+    summary = dict(with_r.summary)
+    summary.update(objective_comparison(with_r.summary, without_r.summary))
+    summary["runs"] = {"with_support": str(out / "with_support"), "without_support": str(out / "without_support")}
+    summary["nodes_without_support"] = dict(without_r.nodes)
+    summary["out_dir"] = str(out)
+    summary["wall_time_s"] = round(with_r.wall_time_s + without_r.wall_time_s, 3)
+    write_summary(summary, out)
+    figures: list[Path] = []
+    if plots:
+        from pvq_nodes.report.plots import plot_objective
+        figures.append(plot_objective(with_r.series, without_r.series, out, duration_s=scenario.duration_s, substation_bus=summary.get("substation_bus")))
+    return RunResult(out_dir=out, exit_code=EXIT_OK, nodes=with_r.nodes, summary=summary, figures=figures,
+                     wall_time_s=summary["wall_time_s"])

@@ -1,0 +1,479 @@
+"""Start, watch and stop the processes of one run. Plain POSIX process handling: this module imports no ROS code.
+
+Every process is started in its own process group (so a Ctrl-C at the terminal reaches the launcher only, and the
+launcher decides who is stopped when) with its stdout and stderr in one log file. Stopping is an escalation per
+process group, each step with a timeout::
+
+    SIGINT  --(interrupt_timeout_s)-->  SIGTERM  --(terminate_timeout_s)-->  SIGKILL  --> reaped
+
+:meth:`Supervisor.stop_all` stops every process but the ``last`` ones first, then the ``last`` ones (the recorder,
+so that the bag holds everything the others published). :meth:`Supervisor.close` does that for whatever still
+runs and is idempotent; it is registered with :mod:`atexit`, so nothing is left running when the launcher leaves
+through an exception.
+
+A typical launcher::
+
+    with Supervisor(env=launch_environment(domain_id)) as sup:
+        sup.start(ProcessSpec("recorder", argv, log_path))
+        ...
+        while sup.process("scenario_clock").running:
+            sup.check_alive(ignore=("scenario_clock",))     # raises ProcessDied
+            time.sleep(0.05)
+        sup.stop_all(last=("recorder",))
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import re
+import signal
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable, Mapping, Sequence
+
+__all__ = [
+    "DOMAIN_ID_MAX",
+    "ManagedProcess",
+    "ProcessDied",
+    "ProcessSpec",
+    "ProcessStartError",
+    "StartupTimeout",
+    "StopRequested",
+    "Supervisor",
+    "SupervisorError",
+    "default_domain_id",
+    "describe_returncode",
+    "launch_environment",
+]
+
+#: Largest ROS_DOMAIN_ID whose DDS ports stay valid on Linux (ROS 2 documentation: 0..101 safe, 0..232 valid).
+DOMAIN_ID_MAX = 232
+
+#: Range of the default, pid-derived domain ids, kept away from the ids people pick by hand (0, 1, 42, ...).
+DEFAULT_DOMAIN_RANGE = (100, 200)
+
+#: Lines of a log quoted when a process died.
+LOG_TAIL_LINES = 8
+
+
+class SupervisorError(Exception):
+    """Base class of the supervisor's errors."""
+
+
+class ProcessStartError(SupervisorError):
+    """A process could not be started (no such executable, log directory not writable, duplicate name)."""
+
+
+class ProcessDied(SupervisorError):
+    """A supervised process ended while it was supposed to run.
+
+    :ivar name: the process name (the ROS node name).
+    :ivar returncode: ``Popen.returncode`` (negative = killed by that signal).
+    :ivar log_tail: the last lines of its log.
+    """
+
+    def __init__(self, name: str, returncode: int, log_tail: Sequence[str]) -> None:
+        self.name = name
+        self.returncode = returncode
+        self.log_tail = tuple(log_tail)
+        tail = " | ".join(line.strip() for line in self.log_tail if line.strip()) or "(log empty)"
+        super().__init__(f"node {name} died ({describe_returncode(returncode)}); last log lines: {tail}")
+
+
+class StartupTimeout(SupervisorError):
+    """A process did not become ready (its log line, a graph condition) within the time allowed."""
+
+
+class StopRequested(SupervisorError):
+    """The launcher received SIGINT or SIGTERM; the run is being stopped.
+
+    :ivar signum: the signal received.
+    """
+
+    def __init__(self, signum: int) -> None:
+        self.signum = signum
+        super().__init__(f"stopped by {signal.Signals(signum).name}")
+
+
+def describe_returncode(returncode: int | None) -> str:
+    """``"exit code 1"``, ``"signal 9 (SIGKILL)"`` or ``"running"`` for a ``Popen.returncode``."""
+    if returncode is None:
+        return "running"
+    if returncode < 0:
+        try:
+            name = signal.Signals(-returncode).name
+        except ValueError:
+            name = "unknown signal"
+        return f"signal {-returncode} ({name})"
+    return f"exit code {returncode}"
+
+
+def default_domain_id(pid: int | None = None) -> int:
+    """A ROS_DOMAIN_ID in 100..200 derived from the launcher's pid, so that parallel runs do not cross-talk."""
+    low, high = DEFAULT_DOMAIN_RANGE
+    return low + (os.getpid() if pid is None else pid) % (high - low + 1)
+
+
+def launch_environment(domain_id: int, base: Mapping[str, str] | None = None) -> dict[str, str]:
+    """The environment of every node of a run: ``base`` (default: the caller's) plus the run's settings.
+
+    ``ROS_DOMAIN_ID`` is always set to ``domain_id``; ``ROS_AUTOMATIC_DISCOVERY_RANGE`` defaults to
+    ``LOCALHOST`` (kept if the caller set it); Python output is unbuffered and ROS console output uncoloured,
+    so that the logs are complete and readable while the run goes on.
+
+    :raises ValueError: ``domain_id`` outside 0..232.
+    """
+    if not 0 <= int(domain_id) <= DOMAIN_ID_MAX:
+        raise ValueError(f"ROS domain id must be within 0..{DOMAIN_ID_MAX}, got {domain_id}")
+    env = dict(os.environ if base is None else base)
+    env["ROS_DOMAIN_ID"] = str(int(domain_id))
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env["PYTHONUNBUFFERED"] = "1"
+    env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+    env.setdefault("RCUTILS_LOGGING_BUFFERED_STREAM", "0")
+    return env
+
+
+@dataclass(frozen=True)
+class ProcessSpec:
+    """What to run: ``argv`` under ``name``, its stdout and stderr appended to ``log_path``.
+
+    ``env`` (optional) replaces the supervisor's environment for this process; ``cwd`` its working directory.
+    """
+
+    name: str
+    argv: tuple[str, ...]
+    log_path: Path
+    env: Mapping[str, str] | None = None
+    cwd: Path | None = None
+
+    def __post_init__(self) -> None:
+        if not self.name:
+            raise ValueError("ProcessSpec.name must not be empty")
+        if not self.argv:
+            raise ValueError(f"ProcessSpec {self.name!r}: argv must not be empty")
+        object.__setattr__(self, "argv", tuple(str(a) for a in self.argv))
+        object.__setattr__(self, "log_path", Path(self.log_path))
+
+
+@dataclass
+class ManagedProcess:
+    """One started process. ``returncode`` is ``None`` while it runs (negative = ended by that signal)."""
+
+    spec: ProcessSpec
+    popen: subprocess.Popen
+    started_monotonic_s: float
+    ended_monotonic_s: float | None = None
+    signals_sent: list[str] = field(default_factory=list)
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    @property
+    def returncode(self) -> int | None:
+        code = self.popen.poll()
+        if code is not None and self.ended_monotonic_s is None:
+            self.ended_monotonic_s = time.monotonic()
+        return code
+
+    @property
+    def running(self) -> bool:
+        return self.returncode is None
+
+    def log_tail(self, lines: int = LOG_TAIL_LINES) -> list[str]:
+        """The last ``lines`` non-empty lines of the log (read from the file, which the process writes)."""
+        try:
+            with open(self.spec.log_path, "rb") as handle:
+                handle.seek(0, os.SEEK_END)
+                size = handle.tell()
+                handle.seek(max(0, size - 64 * 1024))
+                text = handle.read().decode("utf-8", errors="replace")
+        except OSError:
+            return []
+        return [line for line in text.splitlines() if line.strip()][-lines:]
+
+    def log_text(self) -> str:
+        """The whole log so far ('' if it cannot be read)."""
+        try:
+            return self.spec.log_path.read_text(encoding="utf-8", errors="replace")
+        except OSError:
+            return ""
+
+    def send_signal(self, signum: int) -> bool:
+        """Send ``signum`` to the process group; ``False`` if the process has already ended (nothing sent).
+
+        A reaped pid is never signalled (it could have been reused).
+        """
+        if self.popen.poll() is not None:
+            return False
+        try:
+            os.killpg(self.popen.pid, signum)
+        except ProcessLookupError:
+            return False
+        except PermissionError:  # the group is gone and the id taken by someone else's group: signal the pid
+            try:
+                self.popen.send_signal(signum)
+            except ProcessLookupError:
+                return False
+        self.signals_sent.append(signal.Signals(signum).name)
+        return True
+
+
+class Supervisor:
+    """Starts processes in their own process groups, watches them and stops them in order.
+
+    :param env: environment of the processes (default: the launcher's own, see :func:`launch_environment`).
+    :param interrupt_timeout_s: how long a process gets to end after SIGINT before SIGTERM.
+    :param terminate_timeout_s: how long after SIGTERM before SIGKILL.
+    """
+
+    def __init__(self, *, env: Mapping[str, str] | None = None, interrupt_timeout_s: float = 8.0,
+                 terminate_timeout_s: float = 4.0) -> None:
+        if interrupt_timeout_s < 0 or terminate_timeout_s < 0:
+            raise ValueError("stop timeouts must be >= 0")
+        self._env = dict(os.environ if env is None else env)
+        self.interrupt_timeout_s = float(interrupt_timeout_s)
+        self.terminate_timeout_s = float(terminate_timeout_s)
+        self._processes: dict[str, ManagedProcess] = {}
+        self._closed = False
+        self._stop_signal: int | None = None
+        self._force = False
+        self._previous_handlers: dict[int, object] = {}
+        atexit.register(self.close)
+
+    # ----- starting -----------------------------------------------------------------------------------
+    def start(self, spec: ProcessSpec) -> ManagedProcess:
+        """Start ``spec`` now, in a new process group, output appended to ``spec.log_path``.
+
+        :raises ProcessStartError: the name is taken, the supervisor is closed, or the process cannot start.
+        """
+        if self._closed:
+            raise ProcessStartError(f"cannot start {spec.name}: the supervisor is closed")
+        if spec.name in self._processes:
+            raise ProcessStartError(f"cannot start {spec.name}: a process of that name was already started")
+        try:
+            spec.log_path.parent.mkdir(parents=True, exist_ok=True)
+            log = open(spec.log_path, "ab", buffering=0)
+        except OSError as exc:
+            raise ProcessStartError(f"cannot start {spec.name}: log file {spec.log_path}: {exc}") from None
+        try:
+            popen = subprocess.Popen(
+                list(spec.argv), stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                env=dict(self._env if spec.env is None else spec.env),
+                cwd=None if spec.cwd is None else str(spec.cwd),
+                process_group=0, close_fds=True,
+            )
+        except OSError as exc:
+            raise ProcessStartError(f"cannot start {spec.name} ({spec.argv[0]}): {exc}") from None
+        finally:
+            log.close()  # the child holds its own copy of the descriptor
+        proc = ManagedProcess(spec=spec, popen=popen, started_monotonic_s=time.monotonic())
+        self._processes[spec.name] = proc
+        return proc
+
+    # ----- looking at processes -----------------------------------------------------------------------
+    @property
+    def processes(self) -> dict[str, ManagedProcess]:
+        """Every process started, by name, in start order."""
+        return dict(self._processes)
+
+    def process(self, name: str) -> ManagedProcess:
+        """The process started under ``name``.
+
+        :raises KeyError: no such process (the message lists the names).
+        """
+        try:
+            return self._processes[name]
+        except KeyError:
+            raise KeyError(f"no process named {name!r} (started: {', '.join(self._processes) or 'none'})") from None
+
+    def pid(self, name: str) -> int:
+        """The pid (= process group id) of the process ``name``."""
+        return self.process(name).pid
+
+    def returncodes(self) -> dict[str, int | None]:
+        """``{name: returncode}`` of every process (``None`` = still running)."""
+        return {name: proc.returncode for name, proc in self._processes.items()}
+
+    def check_alive(self, ignore: Iterable[str] = ()) -> None:
+        """Raise :class:`ProcessDied` for the first process (start order) that has ended, except ``ignore``.
+
+        Also raises :class:`StopRequested` when a stop signal was received (see :meth:`install_signal_handlers`).
+        """
+        self.raise_if_stop_requested()
+        skip = set(ignore)
+        for name, proc in self._processes.items():
+            if name in skip:
+                continue
+            code = proc.returncode
+            if code is not None:
+                raise ProcessDied(name, code, proc.log_tail())
+
+    def wait_until(self, condition: Callable[[], bool], timeout_s: float, what: str, *,
+                   ignore: Iterable[str] = (), poll_s: float = 0.05,
+                   between: Callable[[float], None] | None = None) -> None:
+        """Wait until ``condition()`` is true, checking the processes (:meth:`check_alive`) all the while.
+
+        :param between: called with the time to wait between checks instead of sleeping (e.g. a ROS spin).
+        :raises StartupTimeout: not true within ``timeout_s`` (the message says ``what`` was waited for).
+        :raises ProcessDied: a process (not in ``ignore``) ended meanwhile.
+        """
+        deadline = time.monotonic() + timeout_s
+        ignore = tuple(ignore)
+        while True:
+            if condition():
+                return
+            self.check_alive(ignore=ignore)
+            if time.monotonic() >= deadline:
+                raise StartupTimeout(f"timed out after {timeout_s:g} s waiting for {what}")
+            if between is None:
+                time.sleep(poll_s)
+            else:
+                between(poll_s)
+
+    def wait_for_log(self, name: str, pattern: str | re.Pattern, timeout_s: float) -> re.Match:
+        """Wait until the log of ``name`` matches ``pattern`` (``re.search``, multi-line); return the match.
+
+        Only ``name`` itself is watched: a match in the log of a process that has ended is still returned.
+
+        :raises StartupTimeout: no match within ``timeout_s``.
+        :raises ProcessDied: ``name`` ended without logging a match.
+        :raises StopRequested: the launcher received a stop signal meanwhile.
+        """
+        regex = re.compile(pattern, re.MULTILINE) if isinstance(pattern, str) else pattern
+        proc = self.process(name)
+        found: list[re.Match] = []
+
+        def matched() -> bool:
+            hit = regex.search(proc.log_text())
+            if hit:
+                found.append(hit)
+            return hit is not None
+
+        others = [other for other in self._processes if other != name]
+        self.wait_until(matched, timeout_s, f"{name} to log {regex.pattern!r}", ignore=others)
+        return found[0]
+
+    def wait_for_exit(self, name: str, timeout_s: float) -> int | None:
+        """Wait up to ``timeout_s`` for ``name`` to end; its returncode, or ``None`` if it still runs."""
+        proc = self.process(name)
+        try:
+            proc.popen.wait(timeout=max(0.0, timeout_s))
+        except subprocess.TimeoutExpired:
+            return None
+        return proc.returncode
+
+    # ----- stopping -----------------------------------------------------------------------------------
+    def stop(self, names: Iterable[str], *, interrupt_timeout_s: float | None = None,
+             terminate_timeout_s: float | None = None) -> dict[str, int]:
+        """Stop ``names`` together: SIGINT, then SIGTERM, then SIGKILL to those still running; reap all.
+
+        Processes that already ended are only reaped. Returns ``{name: returncode}``.
+        After a second stop signal to the launcher (see :meth:`install_signal_handlers`) the waits are cut
+        short and the processes killed.
+        """
+        procs = [self.process(name) for name in names]
+        t_int = self.interrupt_timeout_s if interrupt_timeout_s is None else interrupt_timeout_s
+        t_term = self.terminate_timeout_s if terminate_timeout_s is None else terminate_timeout_s
+        for signum, timeout_s in ((signal.SIGINT, t_int), (signal.SIGTERM, t_term), (signal.SIGKILL, 30.0)):
+            alive = [p for p in procs if p.running]
+            if not alive:
+                break
+            if self._force and signum != signal.SIGKILL:
+                continue
+            for proc in alive:
+                proc.send_signal(signum)
+            self._wait_all(alive, timeout_s, interruptible=signum != signal.SIGKILL)
+        return {proc.name: proc.popen.wait() for proc in procs}
+
+    def _wait_all(self, procs: Sequence[ManagedProcess], timeout_s: float, *, interruptible: bool) -> None:
+        deadline = time.monotonic() + timeout_s
+        while any(p.running for p in procs):
+            if time.monotonic() >= deadline or (interruptible and self._force):
+                return
+            time.sleep(0.02)
+
+    def stop_all(self, *, last: Iterable[str] = ()) -> dict[str, int]:
+        """Stop every process but ``last`` (together), then the ``last`` ones in the given order; reap all."""
+        last = [name for name in last if name in self._processes]
+        first = [name for name in self._processes if name not in last]
+        codes = self.stop(first) if first else {}
+        for name in last:
+            codes.update(self.stop([name]))
+        return {name: codes[name] for name in self._processes}
+
+    def kill_all(self) -> None:
+        """SIGKILL every process still running and reap it (the emergency exit)."""
+        for proc in self._processes.values():
+            proc.send_signal(signal.SIGKILL)
+        for proc in self._processes.values():
+            try:
+                proc.popen.wait(timeout=30.0)
+            except subprocess.TimeoutExpired:  # pragma: no cover - a process in uninterruptible sleep
+                pass
+
+    def close(self, *, last: Iterable[str] = ("recorder",)) -> None:
+        """Stop whatever still runs (:meth:`stop_all`, ``last`` at the end) and refuse new starts. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if any(p.running for p in self._processes.values()):
+                self.stop_all(last=last)
+        finally:
+            self.kill_all()
+            self.restore_signal_handlers()
+            atexit.unregister(self.close)
+
+    def __enter__(self) -> "Supervisor":
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    # ----- the launcher's own signals -----------------------------------------------------------------
+    def install_signal_handlers(self, signums: Sequence[int] = (signal.SIGINT, signal.SIGTERM)) -> None:
+        """Turn SIGINT/SIGTERM to the launcher into a stop request (:class:`StopRequested` from the checks).
+
+        A second signal while stopping cuts the SIGINT/SIGTERM waits short (processes are killed).
+        Only possible from the main thread; :meth:`close` restores the previous handlers.
+        """
+        for signum in signums:
+            self._previous_handlers[signum] = signal.signal(signum, self._on_signal)
+
+    def restore_signal_handlers(self) -> None:
+        """Put back the handlers replaced by :meth:`install_signal_handlers`."""
+        while self._previous_handlers:
+            signum, handler = self._previous_handlers.popitem()
+            try:
+                signal.signal(signum, handler)  # type: ignore[arg-type]
+            except (ValueError, TypeError):  # not the main thread / handler not restorable
+                pass
+
+    def _on_signal(self, signum: int, _frame: object) -> None:
+        if self._stop_signal is None:
+            self._stop_signal = signum
+        else:
+            self._force = True
+
+    @property
+    def stop_signal(self) -> int | None:
+        """The first stop signal received by the launcher, ``None`` if none."""
+        return self._stop_signal
+
+    def request_stop(self, signum: int = signal.SIGINT) -> None:
+        """Act as if the launcher had received ``signum`` (for callers with their own signal handling)."""
+        self._on_signal(signum, None)
+
+    def raise_if_stop_requested(self) -> None:
+        """:raises StopRequested: a stop signal was received."""
+        if self._stop_signal is not None:
+            raise StopRequested(self._stop_signal)

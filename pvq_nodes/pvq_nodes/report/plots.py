@@ -1,0 +1,137 @@
+"""Figures of a run in the manner of thesis figures 5.1-5.12 (matplotlib, Agg backend, PNG files).
+
+* ``inverter_bus<N>.png``: P and Q of the inverter with the dispatcher's Qcmd (figures 5.1-5.6, 5.9, 5.10),
+  and the capability bounds +-sqrt(S^2 - P^2) dotted;
+* ``load_bus<N>.png``: real and reactive load of each meter (figures 5.7, 5.8);
+* ``utility_q.png``: reactive power supplied by the utility at the substation bus (figures 5.11, 5.12);
+* ``bus_voltages.png``: every bus voltage magnitude;
+* ``utility_q_comparison.png`` (objective runs): with and without inverter support on one axis.
+
+Axis ranges follow the thesis (+-1 MW/Mvar for inverters, -2..10 for loads, -6..6 Mvar for the utility),
+widened when the data do not fit. Generator convention for inverters and the utility, load convention for loads.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402 - the backend must be chosen first
+
+from .summary import RunSeries  # noqa: E402
+
+__all__ = ["plot_objective", "plot_run"]
+
+_DPI = 110
+_SIZE_IN = (8.0, 4.0)
+
+
+def _limits(values: Sequence[float], lo: float, hi: float) -> tuple[float, float]:
+    finite = [v for v in values if math.isfinite(v)]
+    if not finite:
+        return lo, hi
+    low, high = min(finite), max(finite)
+    pad = 0.05 * max(high - low, abs(hi - lo) * 0.1, 1e-6)
+    return min(lo, low - pad), max(hi, high + pad)
+
+
+def _axes(title: str, ylabel: str, duration_s: float | None):
+    fig, ax = plt.subplots(figsize=_SIZE_IN)
+    ax.set_title(title)
+    ax.set_xlabel("time (s, simulated)")
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    if duration_s:
+        ax.set_xlim(0.0, duration_s)
+        ax.set_xticks([duration_s * k / 8 for k in range(9)])
+    return fig, ax
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=_DPI)
+    plt.close(fig)
+    return path
+
+
+def plot_run(series: RunSeries, out_dir: str | Path, *, title: str = "", duration_s: float | None = None,
+             substation_bus: int | None = None) -> list[Path]:
+    """Write the figures of one run into ``out_dir``; returns their paths (a figure without data is skipped)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    prefix = f"{title}: " if title else ""
+    written: list[Path] = []
+
+    for bus, samples in sorted(series.inverters.items()):
+        if not samples:
+            continue
+        t = [s.t_s for s in samples]
+        fig, ax = _axes(f"{prefix}inverter at Bus{bus}", "power output (MW & Mvar)", duration_s)
+        cap = [math.sqrt(max(0.0, s.s_rating_mva ** 2 - s.p_mw ** 2)) for s in samples]
+        ax.plot(t, cap, ":", color="grey", linewidth=1, label="±sqrt(S²-P²)")
+        ax.plot(t, [-c for c in cap], ":", color="grey", linewidth=1)
+        ax.plot(t, [s.p_mw for s in samples], label=f"P{bus}")
+        ax.plot(t, [s.q_mvar for s in samples], label=f"Q{bus}")
+        commands = series.commands.get(bus, [])
+        values = [s.p_mw for s in samples] + [s.q_mvar for s in samples]
+        if commands:
+            t_cmd = [c.t_s for c in commands] + ([t[-1]] if t[-1] > commands[-1].t_s else [])
+            q_cmd = [c.q_mvar for c in commands] + ([commands[-1].q_mvar] if t[-1] > commands[-1].t_s else [])
+            ax.step(t_cmd, q_cmd, where="post", linestyle="--", label=f"Qcmd{bus}")
+            values += q_cmd
+        else:
+            ax.plot(t, [s.q_cmd_mvar for s in samples], "--", label=f"Qcmd{bus} (in force)")
+        ax.set_ylim(*_limits(values, -1.0, 1.0))
+        ax.legend(loc="lower right", fontsize="small", ncol=4)
+        written.append(_save(fig, out / f"inverter_bus{bus}.png"))
+
+    for bus, samples in sorted(series.meters.items()):
+        if not samples:
+            continue
+        t = [s.t_s for s in samples]
+        fig, ax = _axes(f"{prefix}load at Bus{bus}", f"Bus{bus} load (MW & Mvar)", duration_s)
+        ax.plot(t, [s.p_mw for s in samples], label=f"P{bus}")
+        ax.plot(t, [s.q_mvar for s in samples], label=f"Q{bus}")
+        ax.set_ylim(*_limits([s.p_mw for s in samples] + [s.q_mvar for s in samples], -2.0, 10.0))
+        ax.legend(loc="upper right", fontsize="small")
+        written.append(_save(fig, out / f"load_bus{bus}.png"))
+
+    if series.grid:
+        t = [s.t_s for s in series.grid]
+        q = [s.q_substation_mvar for s in series.grid]
+        where = f"Bus{substation_bus}" if substation_bus is not None else "the substation"
+        fig, ax = _axes(f"{prefix}reactive power supplied by the utility at {where}", "reactive power (Mvar)",
+                        duration_s)
+        ax.plot(t, q, label=f"Q{substation_bus if substation_bus is not None else ''}")
+        ax.set_ylim(*_limits(q, -6.0, 6.0))
+        ax.legend(loc="upper right", fontsize="small")
+        written.append(_save(fig, out / "utility_q.png"))
+
+        fig, ax = _axes(f"{prefix}bus voltages", "voltage magnitude (pu)", duration_s)
+        buses = series.grid[-1].bus
+        for k, bus in enumerate(buses):
+            ax.plot(t, [s.v_pu[k] if k < len(s.v_pu) else math.nan for s in series.grid], label=f"Bus{bus}")
+        ax.legend(loc="best", fontsize="small", ncol=min(len(buses), 3))
+        written.append(_save(fig, out / "bus_voltages.png"))
+    return written
+
+
+def plot_objective(with_support: RunSeries, without_support: RunSeries, out_dir: str | Path, *,
+                   duration_s: float | None = None, substation_bus: int | None = None) -> Path:
+    """``utility_q_comparison.png``: the utility's Q with and without inverter support (figures 5.11/5.12)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    where = f"Bus{substation_bus}" if substation_bus is not None else "the substation"
+    fig, ax = _axes(f"reactive power supplied by the utility at {where}", "reactive power (Mvar)", duration_s)
+    values: list[float] = []
+    for series, label in ((without_support, "without inverter support"), (with_support, "with inverter support")):
+        q = [s.q_substation_mvar for s in series.grid]
+        ax.plot([s.t_s for s in series.grid], q, label=label)
+        values += q
+    ax.set_ylim(*_limits(values, -6.0, 6.0))
+    ax.legend(loc="upper right", fontsize="small")
+    return _save(fig, out / "utility_q_comparison.png")

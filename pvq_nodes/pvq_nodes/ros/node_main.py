@@ -11,23 +11,37 @@ from rclpy.node import Node
 
 
 class NodeConfigError(ValueError):
-    """A node parameter failed validation at start-up; the message names the parameter and the value."""
+    """A node parameter failed validation at start-up; the message names the parameter and the value.
+
+    :param node_name: the node that refused it (optional; ``run_node`` prints it before the message,
+        since the node object itself does not exist when its constructor fails).
+    """
+
+    def __init__(self, message: str, *, node_name: str | None = None) -> None:
+        super().__init__(message)
+        self.node_name = node_name
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Init rclpy, build the node, spin until Ctrl-C / SIGTERM / the node asks to stop, shut down cleanly.
 
-    Returns the process exit code: 0 on a normal end, 2 on a configuration error (printed as one line).
+    Returns the process exit code: 0 on a normal end, 2 on a configuration error (printed as one line),
+    including a command line or params file that rcl cannot parse.
     A node ends its own run by calling ``rclpy.shutdown()`` from a callback (e.g. the clock at the end).
     """
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except RuntimeError as exc:          # rclpy's RCLError: e.g. "Couldn't parse params file"
+        print(f"error: {str(exc).splitlines()[0] if str(exc) else exc!r}", file=sys.stderr)
+        return 2
     node = None
     code = 0
     try:
         node = factory()
         rclpy.spin(node)
     except NodeConfigError as exc:
-        print(f"{getattr(node, 'get_name', lambda: 'node')()}: error: {exc}", file=sys.stderr)
+        name = node.get_name() if node is not None else (exc.node_name or "node")
+        print(f"{name}: error: {exc}", file=sys.stderr)
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -1,0 +1,201 @@
+"""recorder_node: every topic of the pvq graph (or a chosen few) into an MCAP rosbag2 bag.
+
+The rosbag2 recorder rebuilt on ``rosbags``: topics are discovered every ``discovery_period_s``; each new
+topic with at least one publisher gets a raw subscription (the CDR bytes are stored untouched) whose
+reliability and durability mirror its publishers', and a bag connection carrying the publishers' offered QoS
+profiles. Each message is stamped with its wall-clock receive time (``received_timestamp`` of the message
+info, ns since the epoch), as rosbag2 does by default; ``/clock`` is recorded like any other topic.
+
+Parameters:
+
+* ``output_dir`` (string, required): the bag folder to create; an existing path is refused.
+* ``topics`` (string[], default empty = every non-hidden topic discovered).
+* ``discovery_period_s`` (double, 0.5): how often the graph is searched for new topics (steady clock, so
+  discovery runs before ``/clock`` starts).
+* ``flush_period_s`` (double, 1.0; 0 = never): how often the pending MCAP chunk is pushed to the file,
+  which bounds what a SIGKILL loses (see :mod:`pvq_nodes.ros.bag`: a killed recorder leaves no
+  ``metadata.yaml``, so the bag needs recovery).
+
+A topic whose type cannot be imported or described (no .msg definition), has several types, or whose
+publishers' type hash differs from the local definition is logged once and skipped, never fatal.
+The bag is closed by :meth:`RecorderNode.close`, which ``run_node`` calls in its ``finally`` on Ctrl-C,
+SIGTERM or a normal shutdown.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+import time
+from pathlib import Path
+
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
+
+from pvq_nodes.ros.bag import BagError, BagWriter, make_typestore
+from pvq_nodes.ros.graph import GraphError, adapt_qos, expand_topic, message_class
+from pvq_nodes.ros.node_main import NodeConfigError, run_node
+from pvq_nodes.ros.params import declare_double, declare_string, declare_string_array
+
+NODE_NAME = "recorder"
+SUBSCRIPTION_DEPTH = 100  # keep-last queue of each recording subscription (bursts must not be dropped)
+
+RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=SUBSCRIPTION_DEPTH,
+                        reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+
+
+class RecorderNode(Node):
+    """Discovers topics, subscribes raw with publisher-compatible QoS, writes every message to the bag."""
+
+    def __init__(self, **node_kwargs: object) -> None:
+        super().__init__(NODE_NAME, **node_kwargs)
+        self._bag: BagWriter | None = None
+        output_dir = declare_string(self, "output_dir", "", "bag folder to create (must not exist)",
+                                    allow_empty=False)
+        topics = declare_string_array(self, "topics", "topics to record; empty = every topic discovered")
+        discovery_period_s = declare_double(
+            self, "discovery_period_s", 0.5, "period of the search for new topics (steady clock)",
+            min_value=0.01, max_value=60.0)
+        flush_period_s = declare_double(
+            self, "flush_period_s", 1.0, "period of pushing buffered data to the file; 0 = only on close",
+            min_value=0.0, max_value=3600.0)
+
+        path = Path(output_dir).expanduser()
+        if path.exists():
+            raise NodeConfigError(f"parameter 'output_dir': {path} exists already; refusing to overwrite it",
+                                  node_name=self.get_name())
+        try:
+            self._wanted = {expand_topic(self, t) for t in topics} or None
+        except GraphError as exc:
+            raise NodeConfigError(f"parameter 'topics': {exc}", node_name=self.get_name()) from None
+        try:
+            self._bag = BagWriter(path, make_typestore()).open()
+        except BagError as exc:
+            raise NodeConfigError(f"parameter 'output_dir': {exc}", node_name=self.get_name()) from None
+
+        self._subscriptions_by_topic: dict[str, object] = {}
+        self._skipped: dict[str, str] = {}
+        self._write_errors = 0
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._discovery_timer = self.create_timer(discovery_period_s, self.on_discovery, clock=steady)
+        self._flush_timer = (self.create_timer(flush_period_s, self.on_flush, clock=steady)
+                             if flush_period_s > 0 else None)
+        self.get_logger().info(
+            f"recording {'every topic' if self._wanted is None else ', '.join(sorted(self._wanted))} "
+            f"to {path}")
+        self.on_discovery()
+
+    @property
+    def bag_path(self) -> Path | None:
+        return self._bag.path if self._bag is not None else None
+
+    @property
+    def recorded_topics(self) -> dict[str, str]:
+        return self._bag.topics if self._bag is not None else {}
+
+    def _skip(self, topic: str, reason: str) -> None:
+        if self._skipped.get(topic) != reason:
+            self._skipped[topic] = reason
+            self.get_logger().error(f"not recording {topic}: {reason}")
+
+    def on_discovery(self) -> None:
+        """Subscribe to every wanted topic that appeared since the last search and has a publisher."""
+        if self._bag is None or not self._bag.is_open:
+            return
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._subscriptions_by_topic:
+                continue
+            if self._wanted is None:
+                if topic_or_service_is_hidden(topic):
+                    continue
+            elif topic not in self._wanted:
+                continue
+            try:
+                self._start_recording(topic, list(types))
+            except Exception as exc:  # noqa: BLE001 - one bad topic must never stop the recording
+                self._skip(topic, f"{type(exc).__name__}: {exc}")
+
+    def _start_recording(self, topic: str, types: list[str]) -> None:
+        if len(types) != 1:
+            self._skip(topic, f"it has {len(types)} types ({', '.join(types)})")
+            return
+        msgtype = types[0]
+        publishers = list(self.get_publishers_info_by_topic(topic))
+        if not publishers:
+            return  # only subscribers so far: its publishers' QoS are unknown; look again next time
+        try:
+            msg_class = message_class(msgtype)
+        except GraphError as exc:
+            self._skip(topic, str(exc))
+            return
+        try:
+            local_hash = self._bag.type_hash(msgtype)
+        except BagError as exc:
+            self._skip(topic, str(exc))
+            return
+        remote_hashes = {str(p.topic_type_hash) for p in publishers}
+        foreign = sorted(h for h in remote_hashes  # an unset hash (version 0, all zeros) is not compared
+                         if h.startswith("RIHS01_") and set(h[len("RIHS01_"):]) != {"0"} and h != local_hash)
+        if foreign:
+            self._skip(topic, f"its publishers' type hash {foreign[0]} differs from the local definition of "
+                              f"{msgtype} ({local_hash})")
+            return
+        qos, warnings = adapt_qos(RECORD_QOS, publishers)
+        for warning in warnings:
+            self.get_logger().warning(f"{topic}: {warning}")
+        self._bag.add_topic(topic, msgtype, [p.qos_profile for p in publishers])
+        self._subscriptions_by_topic[topic] = self.create_subscription(
+            msg_class, topic, functools.partial(self.on_message, topic), qos, raw=True)
+        self._skipped.pop(topic, None)
+        self.get_logger().info(
+            f"recording {topic} [{msgtype}] ({qos.reliability.name.lower()}, {qos.durability.name.lower()})")
+
+    def on_message(self, topic: str, data: bytes, info: dict) -> None:
+        """Write one raw message, stamped with its receive time (wall clock, ns)."""
+        if self._bag is None or not self._bag.is_open:
+            return
+        timestamp_ns = int(info.get("received_timestamp") or 0) or time.time_ns()
+        try:
+            self._bag.write(topic, timestamp_ns, data)
+            if self._bag.message_count(topic) == 1:
+                self.get_logger().info(f"first message on {topic}")
+        except Exception as exc:  # noqa: BLE001 - a failing write is logged, the recording goes on
+            self._write_errors += 1
+            if self._write_errors <= 5:
+                self.get_logger().error(f"cannot write a message of {topic}: {exc}")
+
+    def on_flush(self) -> None:
+        if self._bag is not None and self._bag.is_open:
+            try:
+                self._bag.flush()
+            except Exception as exc:  # noqa: BLE001
+                self.get_logger().warning(f"cannot flush {self._bag.path}: {exc}")
+
+    def close(self) -> None:
+        """Close the bag (writes the MCAP summary and metadata.yaml); idempotent."""
+        bag, self._bag = self._bag, None
+        if bag is None:
+            return
+        try:
+            bag.close()
+        finally:
+            counts = bag.message_counts
+            summary = f"closed {bag.path}: {sum(counts.values())} messages on {len(counts)} topics"
+            if self.context.ok():
+                self.get_logger().info(summary)
+            else:  # after Ctrl-C the context is shut down and /rosout can no longer be published
+                print(f"[{NODE_NAME}] {summary}", file=sys.stderr)
+
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(RecorderNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -249,18 +249,32 @@ class Network:
         return replace(self, name=name)
 
 
-def radial_feeder(n_bus: int, *, inverter_share: float = 0.1, s_inverter_mva: float = 0.5,
+def radial_feeder(n_bus: int, *, inverter_share: float = 0.1, s_inverter_mva: float | None = None,
                   base_kv: float = 12.47, s_base_mva: float = 1.0, seed: int = 0,
-                  r_ohm: Sequence[float] = (0.05, 0.3), x_over_r: float = 0.8,
-                  p_load_mw: Sequence[float] = (0.005, 0.05), power_factor: float = 0.95) -> Network:
+                  r_ohm: Sequence[float] | None = None, x_over_r: float = 0.8,
+                  p_load_mw: Sequence[float] | None = None, power_factor: float = 0.95) -> Network:
     """A synthetic radial feeder of ``n_bus`` buses (bus 1 the substation), reproducible from ``seed``.
 
     Each new bus hangs off a random earlier bus, biased towards the most recent ones so that the feeder
-    has long trunks and short laterals. Every bus but the substation carries a load; ``inverter_share``
-    of them carry an inverter of ``s_inverter_mva``.
+    has long trunks and short laterals (depth about ``n_bus / 2``). Every bus but the substation carries a
+    load; ``inverter_share`` of them carry an inverter of ``s_inverter_mva``.
+
+    Defaults scale with size so that every feeder is feasible within 0.95-1.05 pu: up to 50 buses the
+    branch resistance is drawn from 0.05-0.3 ohm, the load from 0.005-0.05 MW and inverters are 0.5 MVA;
+    beyond 50 buses all three are multiplied by ``50 / n_bus``. The voltage drop grows with total load
+    times trunk resistance (both proportional to ``n_bus``), so it stays at about 2 % (1,000 and 5,000
+    buses: lowest voltage about 0.98 pu at a 1.0 pu substation) and the inverter capacity stays about 1.8
+    times the load. Explicit ``r_ohm`` / ``p_load_mw`` / ``s_inverter_mva`` are used as given.
     """
     if n_bus < 2:
         raise NetworkError(f"a radial feeder needs at least 2 buses, got {n_bus}")
+    scale = min(1.0, 50.0 / n_bus)
+    if r_ohm is None:
+        r_ohm = (0.05 * scale, 0.3 * scale)
+    if p_load_mw is None:
+        p_load_mw = (0.005 * scale, 0.05 * scale)
+    if s_inverter_mva is None:
+        s_inverter_mva = 0.5 * scale
     rng = np.random.default_rng(seed)
     z_base_ohm = base_kv ** 2 / s_base_mva
     tan_phi = np.tan(np.arccos(power_factor))

@@ -1,0 +1,181 @@
+"""feeder_solver_node: the physical feeder -- an AC power flow of the actual injections, on ``/grid/state``.
+
+At start-up it reads the case file ``network``, puts an inverter of ``plant_s_rating_mva`` at every plant bus
+(:meth:`Network.with_inverters`) and builds the :class:`~pvq_nodes.core.powerflow.PowerFlowSolver` once.
+Every ``solve_period_s`` of sim time it solves with
+
+* the latest P and Q of every plant's telemetry (0 before the first),
+* the latest P and Q of every meter's telemetry (the case file's load before the first); every other bus
+  keeps its case-file load,
+* the latest substation setpoint from ``/substation/v_setpoint`` (initially ``v_substation_pu``, by
+  default the case file's slack voltage),
+
+warm-started from the previous solution, and publishes ``FeederState``. When the power flow does not
+converge it publishes ``converged: false`` with the last good voltages, logs the error and keeps running.
+
+Parameters (docs/architecture.md): ``network``, ``solve_period_s``, ``plant_buses``, ``meter_buses``,
+``plant_s_rating_mva``, ``v_substation_pu``.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import sys
+import time
+
+from pvq_msgs.msg import FeederState, InverterTelemetry, LoadMeterTelemetry, VoltageSetpoint
+from rclpy.node import Node
+
+from pvq_nodes.core.casefile import read_case
+from pvq_nodes.core.network import Network, NetworkError
+from pvq_nodes.core.powerflow import PowerFlowNotConverged, PowerFlowSolver
+from pvq_nodes.ros import topics
+from pvq_nodes.ros.convert import failed_feeder_state_msg, feeder_state_msg
+from pvq_nodes.ros.node_main import run_node
+from pvq_nodes.ros.params import (config_error, declare_double, declare_double_array, declare_int_array,
+                                  declare_string, require_same_length)
+from pvq_nodes.ros.qos import COMMAND_QOS, STATE_QOS, TELEMETRY_QOS
+
+NODE_NAME = "feeder_solver"
+
+
+def build_feeder(node: Node, case: Network, plant_buses: list[int], ratings_mva: list[float],
+                 meter_buses: list[int]) -> Network:
+    """The case with exactly the scenario's plants as inverters.
+
+    :raises NodeConfigError: a plant or meter bus that the case does not have, or a plant at the slack bus.
+    """
+    for name, buses in (("meter_buses", meter_buses), ("plant_buses", plant_buses)):
+        for k, bus in enumerate(buses):
+            if not case.has_bus(bus):
+                raise config_error(node, name, f"element [{k}] = {bus} is not a bus of {case.name!r} "
+                                               f"(buses: {case.bus_numbers})")
+    try:
+        return case.with_inverters(list(zip(plant_buses, ratings_mva)))
+    except NetworkError as exc:
+        raise config_error(node, "plant_buses", str(exc)) from None
+
+
+class FeederSolverNode(Node):
+    """Solves the feeder's power flow from the devices' telemetry and publishes the state."""
+
+    def __init__(self, **node_kwargs: object) -> None:
+        super().__init__(NODE_NAME, **node_kwargs)
+        network = declare_string(self, "network", "", "case file: absolute path or shipped case name",
+                                 allow_empty=False)
+        solve_period_s = declare_double(self, "solve_period_s", 0.02, "power-flow period in sim time, s",
+                                        min_value=0.0, min_exclusive=True, max_value=3600.0)
+        plant_buses = declare_int_array(self, "plant_buses", "bus of each PV plant", min_value=1, unique=True)
+        meter_buses = declare_int_array(self, "meter_buses", "bus of each load meter", min_value=1, unique=True)
+        ratings = declare_double_array(self, "plant_s_rating_mva", "rating of each plant (plant_buses order), MVA",
+                                       min_value=0.0, min_exclusive=True)
+        v_setpoint = declare_double(self, "v_substation_pu", math.nan,
+                                    "initial substation voltage, pu (NaN: the case file's)",
+                                    min_value=0.5, max_value=1.5, allow_nan=True)
+        require_same_length(self, "plant_buses",
+                            {"plant_buses": len(plant_buses), "plant_s_rating_mva": len(ratings)})
+        try:
+            case = read_case(network)
+        except (ValueError, OSError) as exc:
+            raise config_error(self, "network", str(exc)) from None
+        self._network = build_feeder(self, case, plant_buses, ratings, meter_buses)
+        try:
+            self._solver = PowerFlowSolver(self._network)
+        except NetworkError as exc:
+            raise config_error(self, "network", str(exc)) from None
+
+        self._p_inv_mw = {bus: 0.0 for bus in plant_buses}
+        self._q_inv_mvar = {bus: 0.0 for bus in plant_buses}
+        self._loads = {bus: (self._network.buses[self._network.bus_index(bus)].p_load_mw,
+                             self._network.buses[self._network.bus_index(bus)].q_load_mvar)
+                       for bus in meter_buses}
+        self._v_slack_pu = float(self._network.slack_bus.v_pu) if math.isnan(v_setpoint) else v_setpoint
+        self._setpoint_sequence: int | None = None
+        self._v0 = None
+        self._last_good: FeederState | None = None
+        self._failures = 0
+        self._warned: set[str] = set()
+
+        self._state_pub = self.create_publisher(FeederState, topics.GRID_STATE, STATE_QOS)
+        for bus in plant_buses:
+            self.create_subscription(InverterTelemetry, topics.inverter_telemetry(bus),
+                                     functools.partial(self.on_inverter_telemetry, bus), TELEMETRY_QOS)
+        for bus in meter_buses:
+            self.create_subscription(LoadMeterTelemetry, topics.meter_telemetry(bus),
+                                     functools.partial(self.on_meter_telemetry, bus), TELEMETRY_QOS)
+        self.create_subscription(VoltageSetpoint, topics.SUBSTATION_SETPOINT, self.on_setpoint, COMMAND_QOS)
+        self._timer = self.create_timer(solve_period_s, self.on_solve_timer)
+        self.get_logger().info(
+            f"feeder {self._network.name!r}: {self._network.n_bus} buses, plants at {plant_buses}, meters at "
+            f"{meter_buses}; power flow every {solve_period_s:g} s from V = {self._v_slack_pu:g} pu")
+
+    # ----- inputs -----------------------------------------------------------------------------------
+    def on_inverter_telemetry(self, bus: int, msg: InverterTelemetry) -> None:
+        """Take a plant's actual P and Q (generator convention) as its injection."""
+        if not (math.isfinite(msg.p_mw) and math.isfinite(msg.q_mvar)):
+            self._warn_once(f"inverter{bus}", f"non-finite telemetry from the plant at bus {bus} ignored "
+                                              f"(p_mw={msg.p_mw}, q_mvar={msg.q_mvar})")
+            return
+        self._p_inv_mw[bus] = float(msg.p_mw)
+        self._q_inv_mvar[bus] = float(msg.q_mvar)
+
+    def on_meter_telemetry(self, bus: int, msg: LoadMeterTelemetry) -> None:
+        """Take a meter's P and Q (load convention) as its bus load."""
+        if not (math.isfinite(msg.p_mw) and math.isfinite(msg.q_mvar)):
+            self._warn_once(f"meter{bus}", f"non-finite telemetry from the meter at bus {bus} ignored "
+                                           f"(p_mw={msg.p_mw}, q_mvar={msg.q_mvar})")
+            return
+        self._loads[bus] = (float(msg.p_mw), float(msg.q_mvar))
+
+    def on_setpoint(self, msg: VoltageSetpoint) -> None:
+        """Apply a newer substation voltage setpoint (the regulator follows it at once)."""
+        if not (math.isfinite(msg.v_pu) and msg.v_pu > 0.0):
+            self._warn_once("setpoint", f"substation setpoint {msg.v_pu} pu ignored (must be positive)")
+            return
+        if self._setpoint_sequence is not None and int(msg.sequence) <= self._setpoint_sequence:
+            return
+        self._setpoint_sequence = int(msg.sequence)
+        self._v_slack_pu = float(msg.v_pu)
+
+    # ----- the physics ------------------------------------------------------------------------------
+    def on_solve_timer(self) -> None:
+        """Solve the power flow with the latest injections and publish ``/grid/state``."""
+        stamp = self.get_clock().now().to_msg()
+        t_start = time.perf_counter()
+        try:
+            result = self._solver.solve(p_inv_mw=self._p_inv_mw, q_inv_mvar=self._q_inv_mvar, loads=self._loads,
+                                        v_slack_pu=self._v_slack_pu, v0=self._v0)
+        except (PowerFlowNotConverged, ValueError) as exc:
+            self._failures += 1
+            iterations = getattr(exc, "iterations", 0)
+            self.get_logger().error(f"power flow failed ({self._failures} so far): {exc}",
+                                    throttle_duration_sec=1.0)
+            msg = failed_feeder_state_msg(self._last_good, self._network, stamp=stamp, iterations=iterations,
+                                          solve_ms=(time.perf_counter() - t_start) * 1e3,
+                                          v_substation_pu=self._v_slack_pu)
+            self._state_pub.publish(msg)
+            return
+        self._v0 = result.v
+        msg = feeder_state_msg(self._network, result, stamp=stamp, p_inv_mw=self._p_inv_mw,
+                               q_inv_mvar=self._q_inv_mvar, loads=self._loads, v_substation_pu=self._v_slack_pu)
+        self._last_good = msg
+        self._state_pub.publish(msg)
+
+    def _warn_once(self, key: str, text: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            self.get_logger().warning(text)
+
+    @property
+    def network(self) -> Network:
+        return self._network
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``feeder_solver_node``."""
+    return run_node(FeederSolverNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

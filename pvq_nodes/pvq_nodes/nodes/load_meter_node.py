@@ -1,0 +1,180 @@
+"""load_meter_node: one load bus -- switched load branches behind breakers, their timed logic, a meter.
+
+Every ``telemetry_period_s`` of sim time the node applies the scheduled breaker operations that are due
+(:class:`pvq_nodes.core.breakers.BreakerPanel`, thesis section 4.3) and publishes ``LoadMeterTelemetry`` on
+``/meter/bus<N>/telemetry``: P and Q drawn by the closed branches (load convention, positive Q inductive),
+the bus voltage from the latest ``/grid/state`` (NaN until the first arrives) and every breaker's state.
+
+The service ``/meter/bus<N>/operate_breaker`` (``pvq_msgs/srv/OperateBreaker``) opens or closes one breaker
+now; when the state changes, telemetry is published immediately.
+
+Without breaker parameters the node meters a constant load, ``p_mw`` / ``q_mvar``; left unset (NaN) they are
+the load of the bus in the case file ``network``.
+
+Parameters (docs/architecture.md): ``bus``, ``telemetry_period_s``, ``breaker_names``, ``breaker_p_mw``,
+``breaker_q_mvar``, ``breaker_closed``, ``schedule_at_s``, ``schedule_breaker``, ``schedule_action``;
+``network``, ``p_mw``, ``q_mvar`` (constant load only).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+from pvq_msgs.msg import FeederState, LoadMeterTelemetry
+from pvq_msgs.srv import OperateBreaker
+from rclpy.node import Node
+
+from pvq_nodes.core.breakers import BreakerAction, BreakerError, BreakerPanel, LoadBranch, ScheduledOperation
+from pvq_nodes.core.casefile import read_case
+from pvq_nodes.ros import topics
+from pvq_nodes.ros.convert import (NS_PER_S, BreakerActionError, breaker_action_from_msg, bus_voltage_pu,
+                                   load_meter_msg)
+from pvq_nodes.ros.node_main import run_node
+from pvq_nodes.ros.params import (config_error, declare_bool_array, declare_double, declare_double_array,
+                                  declare_int, declare_string, declare_string_array, require_same_length)
+from pvq_nodes.ros.qos import STATE_QOS, TELEMETRY_QOS
+
+NODE_NAME = "meter"
+
+
+class LoadMeterNode(Node):
+    """The breakers and meter of one load bus."""
+
+    def __init__(self, **node_kwargs: object) -> None:
+        super().__init__(NODE_NAME, **node_kwargs)
+        self._bus = declare_int(self, "bus", 0, "case-file bus number of the load", min_value=1)
+        telemetry_period_s = declare_double(self, "telemetry_period_s", 0.02, "telemetry period in sim time, s",
+                                            min_value=0.0, min_exclusive=True, max_value=3600.0)
+        self._panel = self._panel_from_params()
+        self._constant = self._constant_load_from_params(needed=not self._panel.names)
+
+        self._v_pu = math.nan
+        self._telemetry_pub = self.create_publisher(LoadMeterTelemetry, topics.meter_telemetry(self._bus),
+                                                    TELEMETRY_QOS)
+        self.create_subscription(FeederState, topics.GRID_STATE, self.on_grid_state, STATE_QOS)
+        self._service = self.create_service(OperateBreaker, topics.breaker_service(self._bus),
+                                            self.on_operate_breaker)
+        self._timer = self.create_timer(telemetry_period_s, self.on_telemetry_timer)
+        if self._panel.names:
+            self.get_logger().info(f"meter at bus {self._bus}: {self._panel!r}")
+        else:
+            self.get_logger().info(f"meter at bus {self._bus}: constant load {self._constant[0]:g} MW "
+                                   f"{self._constant[1]:+g} Mvar")
+
+    # ----- set-up -----------------------------------------------------------------------------------
+    def _panel_from_params(self) -> BreakerPanel:
+        names = declare_string_array(self, "breaker_names", "breaker of each load branch")
+        p_mw = declare_double_array(self, "breaker_p_mw", "real power of each branch, MW (load convention)")
+        q_mvar = declare_double_array(self, "breaker_q_mvar",
+                                      "reactive power of each branch, Mvar (positive inductive)")
+        closed = declare_bool_array(self, "breaker_closed", "initial state of each breaker (true = closed)")
+        at_s = declare_double_array(self, "schedule_at_s", "sim time of each scheduled operation, s",
+                                    min_value=0.0)
+        sched_breaker = declare_string_array(self, "schedule_breaker", "breaker of each scheduled operation")
+        sched_action = declare_string_array(self, "schedule_action", "open or close, per scheduled operation")
+        require_same_length(self, "breaker_names", {"breaker_names": len(names), "breaker_p_mw": len(p_mw),
+                                              "breaker_q_mvar": len(q_mvar), "breaker_closed": len(closed)})
+        require_same_length(self, "schedule_at_s", {"schedule_at_s": len(at_s),
+                                                    "schedule_breaker": len(sched_breaker),
+                                              "schedule_action": len(sched_action)})
+        try:
+            branches = [LoadBranch(n, p, q, c) for n, p, q, c in zip(names, p_mw, q_mvar, closed)]
+        except BreakerError as exc:
+            raise config_error(self, "breaker_names", str(exc)) from None
+        schedule = []
+        for k, (t, name, action) in enumerate(zip(at_s, sched_breaker, sched_action)):
+            try:
+                schedule.append(ScheduledOperation(t, name, BreakerAction.parse(action)))
+            except ValueError as exc:
+                raise config_error(self, "schedule_action", f"element [{k}]: {exc}") from None
+        try:
+            return BreakerPanel(branches, schedule)
+        except BreakerError as exc:
+            which = "schedule_breaker" if "schedule" in str(exc) else "breaker_names"
+            raise config_error(self, which, str(exc)) from None
+
+    def _constant_load_from_params(self, needed: bool) -> tuple[float, float]:
+        """``(p_mw, q_mvar)`` of the constant load; the case file is read only when it is ``needed``."""
+        network = declare_string(self, "network", "", "case file (path or shipped name) giving the default load")
+        p_mw = declare_double(self, "p_mw", math.nan,
+                              "constant load without breakers, MW (NaN: the case file's load at the bus)",
+                              allow_nan=True)
+        q_mvar = declare_double(self, "q_mvar", math.nan,
+                                "constant load without breakers, Mvar (NaN: the case file's load at the bus)",
+                                allow_nan=True)
+        if not needed:
+            return 0.0, 0.0
+        if math.isnan(p_mw) or math.isnan(q_mvar):
+            if not network:
+                missing = "p_mw" if math.isnan(p_mw) else "q_mvar"
+                raise config_error(self, missing, f"not set, and no 'network' to take the case-file load of bus "
+                                                  f"{self._bus} from (or give breaker_names)")
+            try:
+                case = read_case(network)
+                bus = case.buses[case.bus_index(self._bus)]
+            except (ValueError, OSError) as exc:
+                raise config_error(self, "network", str(exc)) from None
+            except KeyError as exc:
+                raise config_error(self, "bus", str(exc.args[0])) from None
+            p_mw = bus.p_load_mw if math.isnan(p_mw) else p_mw
+            q_mvar = bus.q_load_mvar if math.isnan(q_mvar) else q_mvar
+        return p_mw, q_mvar
+
+    # ----- callbacks --------------------------------------------------------------------------------
+    def on_grid_state(self, msg: FeederState) -> None:
+        """Take this bus's voltage magnitude from the feeder state."""
+        v_pu = bus_voltage_pu(msg, self._bus)
+        if v_pu is not None:
+            self._v_pu = v_pu
+
+    def on_telemetry_timer(self) -> None:
+        """Apply the scheduled operations due and publish the telemetry."""
+        now_s = self.get_clock().now().nanoseconds / NS_PER_S
+        for op in self._panel.advance(now_s):
+            self.get_logger().info(f"t = {now_s:.3f} s: scheduled {op.action.value} of {op.breaker} "
+                                   f"(due at {op.at_s:g} s)")
+        self.publish_telemetry()
+
+    def on_operate_breaker(self, request: OperateBreaker.Request,
+                           response: OperateBreaker.Response) -> OperateBreaker.Response:
+        """Open or close one breaker now; publish telemetry at once if its state changed."""
+        now_s = self.get_clock().now().nanoseconds / NS_PER_S
+        self._panel.advance(now_s)
+        try:
+            action = breaker_action_from_msg(request.action)
+        except BreakerActionError as exc:
+            response.success = False
+            response.reason = str(exc)
+            response.closed = self._panel.is_closed(request.breaker) if request.breaker in self._panel.names \
+                else False
+            return response
+        before = self._panel.closed
+        result = self._panel.operate(request.breaker, action)
+        response.success = result.success
+        response.reason = result.reason
+        response.closed = result.closed
+        self.get_logger().info(f"t = {now_s:.3f} s: operate_breaker {request.breaker} {action.value}: "
+                               f"{'ok' if result.success else 'refused'} ({result.reason})")
+        if self._panel.closed != before:
+            self.publish_telemetry()
+        return response
+
+    def publish_telemetry(self) -> None:
+        """Publish P, Q of the closed branches (or the constant load), the bus voltage and the breakers."""
+        if self._panel.names:
+            p_mw, q_mvar = self._panel.p_mw, self._panel.q_mvar
+        else:
+            p_mw, q_mvar = self._constant
+        self._telemetry_pub.publish(load_meter_msg(
+            stamp=self.get_clock().now().to_msg(), bus=self._bus, p_mw=p_mw, q_mvar=q_mvar, v_pu=self._v_pu,
+            breaker_names=self._panel.names, breaker_closed=self._panel.closed))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``load_meter_node``."""
+    return run_node(LoadMeterNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

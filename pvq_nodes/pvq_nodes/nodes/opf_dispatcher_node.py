@@ -1,0 +1,214 @@
+"""opf_dispatcher_node: the central controller -- every ``period_s`` of sim time, an OPF and one Qcmd per inverter.
+
+At start-up it reads the case file ``network``, puts the plants in as inverters (``plant_s_rating_mva``) and
+builds the OPF once (:func:`pvq_nodes.core.dispatch.build_opf`; the build time is logged). It keeps the
+latest ``InverterTelemetry`` P of every plant and ``LoadMeterTelemetry`` P/Q of every monitored load
+(``monitored_loads``) with their stamps; unmonitored loads come from the case file.
+
+Dispatch ticks are at ``first_at_s + k * period_s`` of sim time exactly. One ROS timer on the sim clock,
+created at start-up, fires on a grid that contains every tick: its period is the largest step that puts both
+``first_at_s`` and ``period_s`` on its grid (``period_s`` itself when ``first_at_s`` is a multiple of it).
+Each call dispatches the latest tick due (``first_at_s + k * period_s <= now``) unless it was dispatched
+already. So a call that comes late -- the process was busy, or the clock had already run when the node
+started (rcl then skips the missed timer periods) -- still dispatches the tick it missed, late, instead of
+dropping it; ticks older than the latest due one are superseded by it.
+
+Each dispatch (logic in :class:`pvq_nodes.core.dispatch.Dispatcher`) publishes, in this order:
+
+1. one ``ReactivePowerCommand`` per inverter on ``/inverter/bus<N>/q_cmd`` (``sequence`` = dispatch id,
+   ``issue_time`` = now, ``valid_for_s`` = ``command_valid_for_s``): the OPF's Q, or 0 when ``enabled`` is
+   false (no-support baseline), or the last successful commands when the OPF fails;
+2. the ``VoltageSetpoint`` on ``/substation/v_setpoint`` (the OPF's substation voltage; disabled: the case
+   file's);
+3. ``DispatcherStatus`` on ``/dispatcher/status`` with the inputs used and their ages, the solver's status,
+   iterations and time, ``cycle_ms`` (wall time from the tick to the last command published), the optimal
+   losses in kW and the alarm.
+
+Time stamps: the status' ``header.stamp`` is the dispatch tick, the grid time the dispatch was due; the
+commands' and setpoint's ``header.stamp`` and ``issue_time`` are the sim time at which they were issued
+("now" in the callback). The two differ by the process's scheduling latency (0 or one clock step on an idle
+host; more on a loaded one, which is logged when it exceeds a tenth of the period). Input ages are measured
+from the issue time.
+
+Parameters (docs/architecture.md): ``network``, ``enabled``, ``period_s``, ``first_at_s``, ``plant_buses``,
+``plant_s_rating_mva``, ``monitored_loads``, ``command_valid_for_s``.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import sys
+import time
+
+from pvq_msgs.msg import (DispatcherStatus, InverterTelemetry, LoadMeterTelemetry, ReactivePowerCommand,
+                          VoltageSetpoint)
+from rclpy.node import Node
+
+from pvq_nodes.core.casefile import read_case
+from pvq_nodes.core.dispatch import DispatchConfigError, Dispatcher, build_opf
+from pvq_nodes.core.network import NetworkError
+from pvq_nodes.ros import topics
+from pvq_nodes.ros.convert import (NS_PER_S, dispatcher_status_msg, ns_to_time_msg, q_command_msg, setpoint_msg,
+                                   time_msg_to_s)
+from pvq_nodes.ros.node_main import run_node
+from pvq_nodes.ros.params import (config_error, declare_bool, declare_double, declare_double_array,
+                                  declare_int_array, declare_string, require_same_length)
+from pvq_nodes.ros.qos import COMMAND_QOS, STATUS_QOS, TELEMETRY_QOS
+
+NODE_NAME = "opf_dispatcher"
+COMMAND_VALIDITY_PERIODS = 4.0      # command_valid_for_s not given: 4 * period_s
+MIN_TICK_NS = 1_000_000             # the tick timer never runs on a grid finer than 1 ms of sim time
+
+
+def tick_grid_ns(first_ns: int, period_ns: int, start_ns: int) -> int:
+    """Period of a timer started at ``start_ns`` whose grid contains every ``first_ns + k * period_ns``.
+
+    That is ``gcd((first_ns - start_ns) mod period_ns, period_ns)``; 0 when that step would be finer than
+    :data:`MIN_TICK_NS` (then the ticks cannot all be exact).
+    """
+    step = math.gcd((first_ns - start_ns) % period_ns, period_ns)
+    return step if step >= MIN_TICK_NS else 0
+
+
+class OpfDispatcherNode(Node):
+    """Runs the dispatch on the sim-time grid and publishes commands, setpoint and status."""
+
+    def __init__(self, **node_kwargs: object) -> None:
+        super().__init__(NODE_NAME, **node_kwargs)
+        network = declare_string(self, "network", "", "case file: absolute path or shipped case name",
+                                 allow_empty=False)
+        enabled = declare_bool(self, "enabled", True, "false = no-support baseline: Qcmd 0 to every inverter")
+        period_s = declare_double(self, "period_s", 0.25, "dispatch period in sim time, s",
+                                  min_value=0.001, max_value=3600.0)
+        first_at_s = declare_double(self, "first_at_s", math.nan, "sim time of the first dispatch, s "
+                                    "(NaN: period_s)", min_value=0.0, min_exclusive=True, max_value=1e7,
+                                    allow_nan=True)
+        plant_buses = declare_int_array(self, "plant_buses", "bus of each PV plant", min_value=1, unique=True)
+        ratings = declare_double_array(self, "plant_s_rating_mva", "rating of each plant (plant_buses order), MVA",
+                                       min_value=0.0, min_exclusive=True)
+        monitored = declare_int_array(self, "monitored_loads", "load buses whose meter telemetry the OPF uses",
+                                      min_value=1, unique=True)
+        valid_for_s = declare_double(self, "command_valid_for_s", math.nan,
+                                     "validity written into each Qcmd, s (0 = no expiry; NaN: 4 * period_s)",
+                                     min_value=0.0, max_value=1e7, allow_nan=True)
+        require_same_length(self, "plant_buses",
+                            {"plant_buses": len(plant_buses), "plant_s_rating_mva": len(ratings)})
+        if math.isnan(first_at_s):
+            first_at_s = period_s
+        self._valid_for_s = COMMAND_VALIDITY_PERIODS * period_s if math.isnan(valid_for_s) else valid_for_s
+
+        try:
+            case = read_case(network)
+        except (ValueError, OSError) as exc:
+            raise config_error(self, "network", str(exc)) from None
+        for k, bus in enumerate(monitored):
+            if not case.has_bus(bus):
+                raise config_error(self, "monitored_loads", f"element [{k}] = {bus} is not a bus of {case.name!r} "
+                                                            f"(buses: {case.bus_numbers})")
+        try:
+            feeder = case.with_inverters(list(zip(plant_buses, ratings)))
+        except (NetworkError, KeyError) as exc:
+            raise config_error(self, "plant_buses", str(exc)) from None
+        t_build = time.perf_counter()
+        problem = build_opf(feeder) if enabled else None
+        build_ms = (time.perf_counter() - t_build) * 1e3
+        try:
+            self._dispatcher = Dispatcher(feeder, plant_buses, monitored, problem=problem, enabled=enabled)
+        except DispatchConfigError as exc:
+            raise config_error(self, "plant_buses", str(exc)) from None
+
+        self._command_pubs = {bus: self.create_publisher(ReactivePowerCommand, topics.inverter_command(bus),
+                                                         COMMAND_QOS) for bus in plant_buses}
+        self._setpoint_pub = self.create_publisher(VoltageSetpoint, topics.SUBSTATION_SETPOINT, COMMAND_QOS)
+        self._status_pub = self.create_publisher(DispatcherStatus, topics.DISPATCHER_STATUS, STATUS_QOS)
+        for bus in plant_buses:
+            self.create_subscription(InverterTelemetry, topics.inverter_telemetry(bus),
+                                     functools.partial(self.on_inverter_telemetry, bus), TELEMETRY_QOS)
+        for bus in monitored:
+            self.create_subscription(LoadMeterTelemetry, topics.meter_telemetry(bus),
+                                     functools.partial(self.on_meter_telemetry, bus), TELEMETRY_QOS)
+
+        self._period_ns = int(round(period_s * NS_PER_S))
+        self._first_ns = int(round(first_at_s * NS_PER_S))
+        start_ns = self.get_clock().now().nanoseconds
+        step_ns = tick_grid_ns(self._first_ns, self._period_ns, start_ns)
+        exact = step_ns > 0
+        if not exact:
+            step_ns = self._period_ns
+            self.get_logger().warning(
+                f"first_at_s {first_at_s:g} s and period_s {period_s:g} s have no common grid of at least "
+                f"{MIN_TICK_NS / 1e6:g} ms from the start time {start_ns / NS_PER_S:g} s: each tick is "
+                f"dispatched at the next call of a {period_s:g} s timer, up to {period_s:g} s late")
+        self._last_tick_ns: int | None = None
+        self._timer = self.create_timer(step_ns / NS_PER_S, self.on_tick_timer)
+        what = (f"OPF built in {build_ms:.1f} ms ({problem.n_variables} variables, {problem.n_constraints} "
+                f"constraints)" if problem is not None else "dispatch disabled (no-support baseline)")
+        self.get_logger().info(
+            f"{what}; plants {plant_buses}, monitored loads {monitored}; dispatch at {first_at_s:g} s and every "
+            f"{period_s:g} s; commands valid {self._valid_for_s:g} s")
+
+    # ----- inputs -----------------------------------------------------------------------------------
+    def on_inverter_telemetry(self, bus: int, msg: InverterTelemetry) -> None:
+        """Book a plant's measured P with its stamp (refused when not finite; reported at the next dispatch)."""
+        self._dispatcher.book.record_inverter(bus, msg.p_mw, time_msg_to_s(msg.header.stamp))
+
+    def on_meter_telemetry(self, bus: int, msg: LoadMeterTelemetry) -> None:
+        """Book a monitored load's measured P and Q with its stamp."""
+        self._dispatcher.book.record_meter(bus, msg.p_mw, msg.q_mvar, time_msg_to_s(msg.header.stamp))
+
+    # ----- dispatch ---------------------------------------------------------------------------------
+    def latest_due_tick_ns(self, now_ns: int) -> int | None:
+        """The latest dispatch tick ``first_at_s + k * period_s`` at or before ``now_ns`` (None before the first)."""
+        if now_ns < self._first_ns:
+            return None
+        return self._first_ns + (now_ns - self._first_ns) // self._period_ns * self._period_ns
+
+    def on_tick_timer(self) -> None:
+        """Timer call: dispatch the latest tick due, once."""
+        t_tick = time.perf_counter()
+        now_ns = self.get_clock().now().nanoseconds
+        tick_ns = self.latest_due_tick_ns(now_ns)
+        if tick_ns is None or (self._last_tick_ns is not None and tick_ns <= self._last_tick_ns):
+            return
+        if self._last_tick_ns is not None and tick_ns > self._last_tick_ns + self._period_ns:
+            missed = (tick_ns - self._last_tick_ns) // self._period_ns - 1
+            self.get_logger().warning(f"{missed} dispatch tick(s) before {tick_ns / NS_PER_S:g} s superseded: "
+                                      f"the node did not run in time (host overloaded?)")
+        late_ns = now_ns - tick_ns
+        if late_ns * 10 > self._period_ns:
+            self.get_logger().warning(f"dispatch due at {tick_ns / NS_PER_S:g} s runs {late_ns / 1e6:.0f} ms "
+                                      f"of sim time late")
+        self._last_tick_ns = tick_ns
+        self.dispatch(tick_ns, now_ns, t_tick)
+
+    def dispatch(self, tick_ns: int, now_ns: int, t_tick: float) -> None:
+        """Run one dispatch due at ``tick_ns``, issued at ``now_ns`` (sim time); publish commands, setpoint
+        and status. ``t_tick`` is the wall time (``perf_counter``) the tick callback started."""
+        outcome = self._dispatcher.dispatch(now_ns / NS_PER_S)
+        stamp = ns_to_time_msg(now_ns)
+        for bus, pub in self._command_pubs.items():
+            pub.publish(q_command_msg(stamp=stamp, bus=bus, q_mvar=outcome.q_cmd_mvar[bus],
+                                      dispatch_id=outcome.dispatch_id, valid_for_s=self._valid_for_s))
+        self._setpoint_pub.publish(setpoint_msg(stamp=stamp, v_pu=outcome.v_substation_pu,
+                                                dispatch_id=outcome.dispatch_id, valid_for_s=self._valid_for_s))
+        cycle_ms = (time.perf_counter() - t_tick) * 1e3
+        status = dispatcher_status_msg(outcome, stamp=ns_to_time_msg(tick_ns), cycle_ms=cycle_ms)
+        self._status_pub.publish(status)
+        if outcome.alarm:
+            self.get_logger().warning(f"dispatch {outcome.dispatch_id} at {tick_ns / NS_PER_S:g} s: "
+                                      f"{outcome.alarm.name}: {outcome.alarm_text}")
+        else:
+            q_text = ", ".join(f"bus{b} {q:+.4f}" for b, q in outcome.q_cmd_mvar.items())
+            self.get_logger().info(f"dispatch {outcome.dispatch_id} at {tick_ns / NS_PER_S:g} s: Qcmd [{q_text}] "
+                                   f"Mvar, V {outcome.v_substation_pu:.4f} pu, {outcome.solver_status} in "
+                                   f"{outcome.solve_ms:.1f} ms")
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``opf_dispatcher_node``."""
+    return run_node(OpfDispatcherNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

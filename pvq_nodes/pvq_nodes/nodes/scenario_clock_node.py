@@ -1,0 +1,148 @@
+"""scenario_clock_node: the simulated time of a run, published on ``/clock``.
+
+Sim time starts at t = 0 and advances in steps of ``clock_step_s``, one step per ``clock_step_s /
+real_time_factor`` of wall time. The sim time published is always computed from the wall time elapsed since
+the start (``k = floor(elapsed_wall * real_time_factor / clock_step_s)``), so a late callback never makes the
+clock drift: it only skips steps (every subscriber keeps the newest clock sample only anyway).
+
+Before the first sample the node waits until ``/clock`` has ``expected_subscribers`` subscriptions of other
+nodes (at most ``wait_for_subscribers_s`` of wall time, then it starts anyway with a warning), so that no
+node misses t = 0. Every 0.1 s of sim time it publishes the sim seconds elapsed on ``/scenario/progress``.
+At ``duration_s`` it publishes that exact time as the last clock sample and the process ends with code 0.
+
+Parameters (docs/architecture.md): ``duration_s``, ``real_time_factor``, ``clock_step_s``,
+``expected_subscribers`` [0], ``wait_for_subscribers_s`` [10].
+"""
+
+from __future__ import annotations
+
+import sys
+
+import rclpy
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64
+
+from pvq_nodes.ros import topics
+from pvq_nodes.ros.convert import NS_PER_S, ns_to_time_msg
+from pvq_nodes.ros.node_main import run_node
+from pvq_nodes.ros.params import declare_double, declare_int
+from pvq_nodes.ros.qos import CLOCK_QOS, STATUS_QOS
+
+NODE_NAME = "scenario_clock"
+PROGRESS_PERIOD_NS = 100_000_000       # /scenario/progress every 0.1 s of sim time
+MIN_WALL_PERIOD_S = 0.001              # the pacing timer never runs faster than 1 kHz (Python callbacks)
+WAIT_POLL_S = 0.02                     # how often the subscriber count is checked before the start
+END_LINGER_S = 0.2                     # wall time between the last clock sample and the exit
+
+
+class ScenarioClockNode(Node):
+    """Publishes ``/clock`` (rosgraph_msgs/Clock) paced by the wall clock, then ends at ``duration_s``."""
+
+    def __init__(self, **node_kwargs: object) -> None:
+        super().__init__(NODE_NAME, **node_kwargs)
+        duration_s = declare_double(self, "duration_s", 2.0, "sim time at which the run ends, s",
+                                    min_value=0.0, min_exclusive=True, max_value=1e7)
+        self._rtf = declare_double(self, "real_time_factor", 1.0, "sim seconds per wall second",
+                                   min_value=0.0, min_exclusive=True, max_value=1000.0)
+        clock_step_s = declare_double(self, "clock_step_s", 0.005, "sim time between /clock samples, s",
+                                      min_value=1e-6, max_value=10.0)
+        self._expected_subscribers = declare_int(
+            self, "expected_subscribers", 0,
+            "subscriptions of other nodes /clock must have before the clock starts", min_value=0,
+            max_value=10000)
+        self._wait_s = declare_double(self, "wait_for_subscribers_s", 10.0,
+                                      "longest wall-time wait for expected_subscribers, s",
+                                      min_value=0.0, max_value=3600.0)
+        self._duration_ns = int(round(duration_s * NS_PER_S))
+        self._step_ns = int(round(clock_step_s * NS_PER_S))
+
+        self._clock_pub = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
+        self._progress_pub = self.create_publisher(Float64, topics.SCENARIO_PROGRESS, STATUS_QOS)
+        self._wall = RosClock(clock_type=ClockType.STEADY_TIME)
+        self._created_ns = self._wall.now().nanoseconds
+        self._start_ns: int | None = None      # wall time of sim t = 0
+        self._last_sim_ns = -1
+        self._last_progress_k = -1
+        self._finished = False
+        wall_period_s = max(clock_step_s / self._rtf, MIN_WALL_PERIOD_S)
+        self._wait_timer = self.create_timer(WAIT_POLL_S, self.on_wait_timer, clock=self._wall)
+        self._pace_timer = self.create_timer(wall_period_s, self.on_pace_timer, clock=self._wall,
+                                             autostart=False)
+        self._end_timer = self.create_timer(END_LINGER_S, self.on_end_timer, clock=self._wall, autostart=False)
+        self.get_logger().info(
+            f"clock: {duration_s:g} s of sim time in steps of {clock_step_s:g} s at {self._rtf:g}x real time; "
+            f"waiting for {self._expected_subscribers} /clock subscriber(s) (at most {self._wait_s:g} s)")
+
+    # ----- start ------------------------------------------------------------------------------------
+    def other_subscribers(self) -> int:
+        """Subscriptions to ``/clock`` matched to this publisher, not counting this node's own (its time
+        source subscribes when ``use_sim_time`` is on)."""
+        me = (self.get_name(), self.get_namespace())
+        infos = self.get_subscriptions_info_by_topic(topics.CLOCK)
+        own = sum(1 for info in infos if (info.node_name, info.node_namespace) == me)
+        others_in_graph = len(infos) - own
+        return min(others_in_graph, self._clock_pub.get_subscription_count() - own)
+
+    def on_wait_timer(self) -> None:
+        """Before the start: start once enough subscribers are there, or when the wait times out."""
+        count = self.other_subscribers()
+        waited_s = (self._wall.now().nanoseconds - self._created_ns) / NS_PER_S
+        if count < self._expected_subscribers and waited_s < self._wait_s:
+            return
+        self._wait_timer.cancel()
+        if count < self._expected_subscribers:
+            self.get_logger().warning(
+                f"only {count} of {self._expected_subscribers} /clock subscriber(s) after {waited_s:.1f} s; "
+                f"starting anyway")
+        else:
+            self.get_logger().info(f"{count} /clock subscriber(s) after {waited_s:.2f} s; starting at t = 0")
+        self._start_ns = self._wall.now().nanoseconds
+        self._publish(0)
+        self._pace_timer.reset()
+
+    # ----- running ----------------------------------------------------------------------------------
+    def on_pace_timer(self) -> None:
+        """Publish the sim time that corresponds to the wall time elapsed since the start."""
+        if self._start_ns is None or self._finished:
+            return
+        elapsed_ns = self._wall.now().nanoseconds - self._start_ns
+        k = int(elapsed_ns * self._rtf) // self._step_ns
+        sim_ns = min(k * self._step_ns, self._duration_ns)
+        if sim_ns > self._last_sim_ns:
+            self._publish(sim_ns)
+        if sim_ns >= self._duration_ns:
+            self._finished = True
+            self._pace_timer.cancel()
+            self.get_logger().info(f"reached duration {self._duration_ns / NS_PER_S:g} s; ending")
+            self._end_timer.reset()
+
+    def on_end_timer(self) -> None:
+        """After a short linger (so the last samples are delivered), repeat the last clock and stop."""
+        self._end_timer.cancel()
+        self._clock_pub.publish(Clock(clock=ns_to_time_msg(self._duration_ns)))
+        rclpy.try_shutdown(context=self.context)
+
+    def _publish(self, sim_ns: int) -> None:
+        self._clock_pub.publish(Clock(clock=ns_to_time_msg(sim_ns)))
+        self._last_sim_ns = sim_ns
+        progress_k = sim_ns // PROGRESS_PERIOD_NS
+        if progress_k > self._last_progress_k or sim_ns >= self._duration_ns:
+            self._last_progress_k = progress_k
+            self._progress_pub.publish(Float64(data=sim_ns / NS_PER_S))
+
+    @property
+    def finished(self) -> bool:
+        """True once ``duration_s`` was published."""
+        return self._finished
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``scenario_clock_node``."""
+    return run_node(ScenarioClockNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,286 @@
+"""Conversions between pvq messages and the numerical core: time stamps, breaker actions, message builders.
+
+The nodes stay thin: a callback turns a message into core values with the functions here, calls the core,
+and publishes what the builders here make of the result. Nothing in this module keeps state.
+
+Time: ROS stamps (``builtin_interfaces/Time``) are converted to seconds of ROS time (sim time when
+``use_sim_time`` is on) as floats; integer nanoseconds are used where exactness matters (tick grids).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Mapping, Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Time as TimeMsg
+from pvq_msgs.msg import (DispatcherStatus, FeederState, InverterTelemetry, LoadMeterTelemetry,
+                          ReactivePowerCommand, VoltageSetpoint)
+from pvq_msgs.srv import OperateBreaker
+from rclpy.time import Time
+
+from pvq_nodes.core.breakers import BreakerAction
+from pvq_nodes.core.dispatch import DispatchOutcome
+from pvq_nodes.core.network import Network
+from pvq_nodes.core.powerflow import PowerFlowResult
+
+__all__ = [
+    "NS_PER_S",
+    "BreakerActionError",
+    "breaker_action_from_msg",
+    "bus_voltage_pu",
+    "dispatcher_status_msg",
+    "failed_feeder_state_msg",
+    "feeder_state_msg",
+    "inverter_telemetry_msg",
+    "load_meter_msg",
+    "net_injections",
+    "ns_to_time_msg",
+    "q_command_msg",
+    "s_to_time_msg",
+    "setpoint_msg",
+    "time_msg_to_ns",
+    "time_msg_to_s",
+    "time_to_s",
+]
+
+NS_PER_S = 1_000_000_000
+
+
+class BreakerActionError(ValueError):
+    """An ``OperateBreaker`` request whose ``action`` is neither ``ACTION_OPEN`` nor ``ACTION_CLOSE``."""
+
+
+# ----- time --------------------------------------------------------------------------------------------
+def time_msg_to_ns(stamp: TimeMsg) -> int:
+    """``builtin_interfaces/Time`` to integer nanoseconds."""
+    return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
+
+
+def time_msg_to_s(stamp: TimeMsg) -> float:
+    """``builtin_interfaces/Time`` to seconds."""
+    return time_msg_to_ns(stamp) / NS_PER_S
+
+
+def ns_to_time_msg(t_ns: int) -> TimeMsg:
+    """Integer nanoseconds (>= 0) to ``builtin_interfaces/Time``."""
+    if t_ns < 0:
+        raise ValueError(f"a ROS time stamp cannot be negative, got {t_ns} ns")
+    sec, nanosec = divmod(int(t_ns), NS_PER_S)
+    return TimeMsg(sec=sec, nanosec=nanosec)
+
+
+def s_to_time_msg(t_s: float) -> TimeMsg:
+    """Seconds (>= 0, finite) to ``builtin_interfaces/Time``, rounded to the nearest nanosecond."""
+    if not math.isfinite(t_s):
+        raise ValueError(f"a ROS time stamp must be finite, got {t_s}")
+    return ns_to_time_msg(int(round(t_s * NS_PER_S)))
+
+
+def time_to_s(now: Time) -> float:
+    """An ``rclpy.time.Time`` (e.g. ``node.get_clock().now()``) to seconds."""
+    return now.nanoseconds / NS_PER_S
+
+
+# ----- feeder state -----------------------------------------------------------------------------------
+def bus_voltage_pu(state: FeederState, bus: int) -> float | None:
+    """The voltage magnitude of ``bus`` in a ``/grid/state`` message, or None if the bus is not in it."""
+    for number, v_pu in zip(state.bus, state.v_pu):
+        if int(number) == int(bus):
+            return float(v_pu)
+    return None
+
+
+def feeder_state_msg(network: Network, result: PowerFlowResult, *, stamp: TimeMsg,
+                     p_inv_mw: Mapping[int, float], q_inv_mvar: Mapping[int, float],
+                     loads: Mapping[int, tuple[float, float]], v_substation_pu: float) -> FeederState:
+    """``/grid/state`` for a converged power flow.
+
+    Net injections per bus are generation minus load (generator convention): the inverter output at its bus
+    minus the bus load in force (``loads`` where given, else the case file's), and at the slack bus the
+    substation's injection minus the slack bus's load.
+
+    :param p_inv_mw: the inverter P used in the solve, by bus.
+    :param q_inv_mvar: the inverter Q used, by bus.
+    :param loads: the loads that replaced the case file's in the solve, ``{bus: (p_mw, q_mvar)}``.
+    """
+    msg = FeederState()
+    msg.header.stamp = stamp
+    msg.converged = True
+    msg.iterations = int(result.iterations)
+    msg.solve_ms = float(result.solve_ms)
+    msg.bus = [int(b) for b in result.bus_numbers]
+    msg.v_pu = [float(v) for v in np.abs(result.v)]
+    msg.angle_deg = [float(a) for a in np.rad2deg(np.angle(result.v))]
+    p_inj, q_inj = net_injections(network, result, p_inv_mw=p_inv_mw, q_inv_mvar=q_inv_mvar, loads=loads)
+    msg.p_injection_mw = p_inj
+    msg.q_injection_mvar = q_inj
+    msg.v_substation_pu = float(v_substation_pu)
+    msg.p_substation_mw = float(result.p_substation_mw)
+    msg.q_substation_mvar = float(result.q_substation_mvar)
+    msg.losses_kw = float(result.losses_mw) * 1e3
+    msg.losses_kvar = float(result.losses_mvar) * 1e3
+    return msg
+
+
+def net_injections(network: Network, result: PowerFlowResult, *, p_inv_mw: Mapping[int, float],
+                   q_inv_mvar: Mapping[int, float],
+                   loads: Mapping[int, tuple[float, float]]) -> tuple[list[float], list[float]]:
+    """Net P and Q injection of every bus (generation - load, MW / Mvar) in bus order."""
+    slack = network.slack_bus.number
+    p_out: list[float] = []
+    q_out: list[float] = []
+    for bus in network.buses:
+        p_load, q_load = loads.get(bus.number, (bus.p_load_mw, bus.q_load_mvar))
+        p_gen = float(p_inv_mw.get(bus.number, 0.0))
+        q_gen = float(q_inv_mvar.get(bus.number, 0.0))
+        if bus.number == slack:
+            p_gen += result.p_substation_mw
+            q_gen += result.q_substation_mvar
+        p_out.append(p_gen - float(p_load))
+        q_out.append(q_gen - float(q_load))
+    return p_out, q_out
+
+
+def failed_feeder_state_msg(last: FeederState | None, network: Network, *, stamp: TimeMsg,
+                            iterations: int, solve_ms: float, v_substation_pu: float) -> FeederState:
+    """``/grid/state`` after a failed power flow: ``converged`` false, the last good voltages repeated.
+
+    Before any good solution the voltages are the flat start (every bus at ``v_substation_pu``, angle 0)
+    and the powers NaN.
+    """
+    msg = FeederState()
+    msg.header.stamp = stamp
+    msg.converged = False
+    msg.iterations = int(iterations)
+    msg.solve_ms = float(solve_ms)
+    msg.v_substation_pu = float(v_substation_pu)
+    if last is not None:
+        msg.bus = list(last.bus)
+        msg.v_pu = list(last.v_pu)
+        msg.angle_deg = list(last.angle_deg)
+        msg.p_injection_mw = list(last.p_injection_mw)
+        msg.q_injection_mvar = list(last.q_injection_mvar)
+        msg.p_substation_mw = last.p_substation_mw
+        msg.q_substation_mvar = last.q_substation_mvar
+        msg.losses_kw = last.losses_kw
+        msg.losses_kvar = last.losses_kvar
+    else:
+        n = network.n_bus
+        msg.bus = [int(b) for b in network.bus_numbers]
+        msg.v_pu = [float(v_substation_pu)] * n
+        msg.angle_deg = [0.0] * n
+        msg.p_injection_mw = [math.nan] * n
+        msg.q_injection_mvar = [math.nan] * n
+        msg.p_substation_mw = math.nan
+        msg.q_substation_mvar = math.nan
+        msg.losses_kw = math.nan
+        msg.losses_kvar = math.nan
+    return msg
+
+
+# ----- breakers ---------------------------------------------------------------------------------------
+def breaker_action_from_msg(action: int) -> BreakerAction:
+    """``OperateBreaker.Request.action`` to the core's :class:`BreakerAction`.
+
+    :raises BreakerActionError: a value other than ``ACTION_OPEN`` (0) / ``ACTION_CLOSE`` (1).
+    """
+    if action == OperateBreaker.Request.ACTION_OPEN:
+        return BreakerAction.OPEN
+    if action == OperateBreaker.Request.ACTION_CLOSE:
+        return BreakerAction.CLOSE
+    raise BreakerActionError(f"action must be ACTION_OPEN ({OperateBreaker.Request.ACTION_OPEN}) or "
+                             f"ACTION_CLOSE ({OperateBreaker.Request.ACTION_CLOSE}), got {action}")
+
+
+def load_meter_msg(*, stamp: TimeMsg, bus: int, p_mw: float, q_mvar: float, v_pu: float,
+                   breaker_names: Sequence[str], breaker_closed: Sequence[bool]) -> LoadMeterTelemetry:
+    """``/meter/bus<N>/telemetry`` (load convention)."""
+    msg = LoadMeterTelemetry()
+    msg.header.stamp = stamp
+    msg.bus = int(bus)
+    msg.p_mw = float(p_mw)
+    msg.q_mvar = float(q_mvar)
+    msg.v_pu = float(v_pu)
+    msg.breaker_names = [str(n) for n in breaker_names]
+    msg.breaker_closed = [bool(c) for c in breaker_closed]
+    return msg
+
+
+# ----- dispatcher -------------------------------------------------------------------------------------
+def q_command_msg(*, stamp: TimeMsg, bus: int, q_mvar: float, dispatch_id: int,
+                  valid_for_s: float) -> ReactivePowerCommand:
+    """One ``/inverter/bus<N>/q_cmd``: ``sequence`` = ``dispatch_id``, issued at ``stamp``, unauthenticated."""
+    msg = ReactivePowerCommand()
+    msg.header.stamp = stamp
+    msg.target_bus = int(bus)
+    msg.q_mvar = float(q_mvar)
+    msg.sequence = int(dispatch_id)
+    msg.issue_time = stamp
+    msg.valid_for_s = float(valid_for_s)
+    msg.dispatch_id = int(dispatch_id)
+    return msg
+
+
+def setpoint_msg(*, stamp: TimeMsg, v_pu: float, dispatch_id: int, valid_for_s: float) -> VoltageSetpoint:
+    """``/substation/v_setpoint``: ``sequence`` = ``dispatch_id``, issued at ``stamp``."""
+    msg = VoltageSetpoint()
+    msg.header.stamp = stamp
+    msg.v_pu = float(v_pu)
+    msg.sequence = int(dispatch_id)
+    msg.issue_time = stamp
+    msg.valid_for_s = float(valid_for_s)
+    msg.dispatch_id = int(dispatch_id)
+    return msg
+
+
+def dispatcher_status_msg(outcome: DispatchOutcome, *, stamp: TimeMsg, cycle_ms: float) -> DispatcherStatus:
+    """``/dispatcher/status`` with every field of one dispatch."""
+    inputs = outcome.inputs
+    msg = DispatcherStatus()
+    msg.header.stamp = stamp
+    msg.dispatch_id = int(outcome.dispatch_id)
+    msg.enabled = bool(outcome.enabled)
+    msg.solver_status = str(outcome.solver_status)
+    msg.success = bool(outcome.success)
+    msg.iterations = max(0, int(outcome.iterations))
+    msg.solve_ms = float(outcome.solve_ms)
+    msg.cycle_ms = float(cycle_ms)
+    msg.objective_losses_kw = float(outcome.objective_losses_kw)
+    msg.v_substation_pu = float(outcome.v_substation_pu)
+    msg.inverter_bus = [int(b) for b in inputs.plant_buses]
+    msg.inverter_p_mw = [float(inputs.p_inv_mw[b]) for b in inputs.plant_buses]
+    msg.inverter_input_age_s = [float(inputs.inverter_age_s[b]) for b in inputs.plant_buses]
+    msg.q_cmd_mvar = [float(outcome.q_cmd_mvar[b]) for b in inputs.plant_buses]
+    msg.load_bus = [int(b) for b in inputs.load_buses]
+    msg.load_p_mw = [float(inputs.loads[b][0]) for b in inputs.load_buses]
+    msg.load_q_mvar = [float(inputs.loads[b][1]) for b in inputs.load_buses]
+    msg.load_input_age_s = [float(inputs.load_age_s[b]) for b in inputs.load_buses]
+    msg.missing_inputs = list(inputs.missing)
+    msg.alarm = int(outcome.alarm)
+    msg.alarm_text = str(outcome.alarm_text)
+    return msg
+
+
+def inverter_telemetry_msg(*, stamp: TimeMsg, frame_id: str, bus: int, p_mw: float, q_mvar: float,
+                           q_cmd_mvar: float, s_rating_mva: float, q_available_mvar: float, v_pu: float,
+                           irradiance_w_m2: float, temperature_c: float, control_mode: int,
+                           command_age_s: float, link_state: int, commands_rejected: int) -> InverterTelemetry:
+    """``/inverter/bus<N>/telemetry`` (generator convention)."""
+    msg = InverterTelemetry()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.bus = int(bus)
+    msg.p_mw = float(p_mw)
+    msg.q_mvar = float(q_mvar)
+    msg.q_cmd_mvar = float(q_cmd_mvar)
+    msg.s_rating_mva = float(s_rating_mva)
+    msg.q_available_mvar = float(q_available_mvar)
+    msg.v_pu = float(v_pu)
+    msg.irradiance_w_m2 = float(irradiance_w_m2)
+    msg.temperature_c = float(temperature_c)
+    msg.control_mode = int(control_mode)
+    msg.command_age_s = float(command_age_s)
+    msg.link_state = int(link_state)
+    msg.commands_rejected = int(commands_rejected)
+    return msg

@@ -152,12 +152,13 @@ def run_pf(args: argparse.Namespace) -> int:
 
 
 def run_opf(args: argparse.Namespace) -> int:
-    from pvq_nodes.core.opf import OpfFailed, OpfInputError, OpfProblem
+    from pvq_nodes.core.dispatch import build_opf
+    from pvq_nodes.core.opf import OpfFailed, OpfInputError
 
     network = load_network(args.case)
     p_inv = {bus: 0.0 for bus in network.inverter_buses} | parse_injections(args.pv, "--pv", network)
     loads = parse_loads(args.load, network)
-    problem = OpfProblem(network)
+    problem = build_opf(network)  # the dispatcher's OPF, with its options: pvq opf == one dispatch
     try:
         result = problem.solve(p_inv_mw=p_inv, loads=loads)
     except OpfInputError as exc:

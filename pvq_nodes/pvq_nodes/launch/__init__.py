@@ -4,20 +4,7 @@ scenario run (:mod:`.runner`: params file, the process set in order, waiting for
 Nothing ROS is imported here; :mod:`.runner` imports rclpy only when a run starts.
 """
 
-from .supervisor import (ManagedProcess, ProcessDied, ProcessSpec, ProcessStartError, StartupTimeout,
-                         StopRequested, Supervisor, SupervisorError, default_domain_id, describe_returncode,
-                         launch_environment)
+from . import supervisor as _supervisor
+from .supervisor import *  # noqa: F401,F403  (the names in supervisor.__all__)
 
-__all__ = [
-    "ManagedProcess",
-    "ProcessDied",
-    "ProcessSpec",
-    "ProcessStartError",
-    "StartupTimeout",
-    "StopRequested",
-    "Supervisor",
-    "SupervisorError",
-    "default_domain_id",
-    "describe_returncode",
-    "launch_environment",
-]
+__all__ = list(_supervisor.__all__)

@@ -1,4 +1,9 @@
-"""Topic and service names of the pvq graph, in one place (see docs/architecture.md)."""
+"""Topic and service names of the pvq graph, in one place (see docs/architecture.md).
+
+Node names come from the core's scenario module (which cannot import this ROS-side module).
+"""
+
+from pvq_nodes.core.scenario import inverter_node_name, meter_node_name  # noqa: F401  (re-exported)
 
 CLOCK = "/clock"
 SCENARIO_PROGRESS = "/scenario/progress"
@@ -22,10 +27,3 @@ def meter_telemetry(bus: int) -> str:
 def breaker_service(bus: int) -> str:
     return f"/meter/bus{int(bus)}/operate_breaker"
 
-
-def inverter_node_name(bus: int) -> str:
-    return f"inverter_bus{int(bus)}"
-
-
-def meter_node_name(bus: int) -> str:
-    return f"meter_bus{int(bus)}"

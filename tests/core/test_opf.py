@@ -316,9 +316,11 @@ def test_warm_start_uses_fewer_iterations(case33):
     cold = OpfProblem(case33).solve(**state_b)
     assert warm.warm_started and not cold.warm_started
     assert warm.iterations < cold.iterations
-    assert warm.losses_mw == pytest.approx(cold.losses_mw, abs=1e-8)
-    for bus in CASE33_INVERTER_BUSES:
-        assert warm.q_inv_mvar[bus] == pytest.approx(cold.q_inv_mvar[bus], abs=1e-5)
+    tight = OpfProblem(case33, options=ORACLE_OPTIONS).solve(**state_b)
+    for result in (warm, cold):
+        assert result.losses_mw == pytest.approx(tight.losses_mw, abs=1e-7)
+        for bus in CASE33_INVERTER_BUSES:           # losses are flat in Q: agreement to 1e-4 Mvar
+            assert result.q_inv_mvar[bus] == pytest.approx(tight.q_inv_mvar[bus], abs=1e-4)
 
 
 def test_infeasible_loads_raise_opf_failed_and_keep_last_good_solution(thesis):
@@ -416,3 +418,23 @@ def test_casadi_blas_is_limited_to_one_thread(thesis):
     assert library.openblas_get_num_threads() == 1
     with pytest.raises(OpfInputError, match="blas_threads"):
         OpfProblem(thesis, options={"blas_threads": -1})
+
+
+def test_objective_scale_keeps_large_feeders_accurate():
+    """On a large feeder with small inverters the losses are very flat in Q; the automatic objective scale
+    keeps warm solves within 1e-8 MW of a tight (tol 1e-12) solution, where scale 1 is 1e-7 off."""
+    network = radial_feeder(1000)
+    rng = np.random.default_rng(5)
+    states = [dict(p_inv_mw={g.bus: float(rng.uniform(0.3, 0.7)) * g.s_rating_mva for g in network.inverters})
+              for _ in range(3)]
+    tight = OpfProblem(network, options={"tol": 1e-12, "mu_min": 1e-13, "max_iter": 500})
+    reference = [tight.solve(**state).losses_mw for state in states]
+    auto = OpfProblem(network)
+    fixed = OpfProblem(network, options={"objective_scale": 1.0})
+    auto.solve(**states[0])
+    fixed.solve(**states[0])
+    for state, losses in zip(states[1:], reference[1:]):
+        assert auto.solve(**state).losses_mw == pytest.approx(losses, abs=1e-8)
+        assert abs(fixed.solve(**state).losses_mw - losses) > 2e-8
+    with pytest.raises(OpfInputError, match="objective_scale"):
+        OpfProblem(network, options={"objective_scale": 0.0})

@@ -30,11 +30,19 @@ cases); it is the objective IPOPT minimises, and for fixed parameters it differs
 
 Branch flows are written per branch (pi model, taps and phase shift as in MATPOWER), and the bus balances
 collect them through sparse incidence matrices, so the NLP stays sparse (no dense Ybus): a 5,000-bus
-feeder builds in about 3 s and re-solves in about 0.1 s (benchmarks/RESULTS.md).
+feeder builds in about 0.2 s and re-solves in about 60 ms (benchmarks/RESULTS.md).
 
 The NLP is built once in :class:`OpfProblem`; every :meth:`OpfProblem.solve` only changes the parameter
-vector ``p = [p_inv per inverter, p_load per bus, q_load per bus]`` and the bounds (availability), and
-warm-starts from the last successful solution. Sign conventions are those of :mod:`pvq_nodes.core.network`
+vector ``p = [p_inv per inverter, p_load per bus, q_load per bus, objective scale]`` and the bounds
+(availability, capability), and warm-starts from the last successful solution.
+
+Objective scale: IPOPT minimises ``sigma * losses``. Losses are very flat in the inverters' Q, and an
+interior-point method stops with every inactive bound pushing its variable away by about
+``mu / (slack * curvature)``; on a large feeder with small inverters that cost 4e-4 (1,000 buses) to 4e-2
+(5,000 buses) of the losses at ``tol=1e-8``. ``sigma`` multiplies the curvature: it is set before each warm
+solve from the last losses, ``sigma = clip(0.01 pu / losses, 1, 1000)`` (1 on the small feeders, 20-100 on
+the large ones), which brings the objective within ~1e-9 MW of a tol-1e-12 solution at no extra
+iterations there. The multipliers of the warm start are rescaled with it. Sign conventions are those of :mod:`pvq_nodes.core.network`
 (generator convention for injections, load convention for demand).
 
 This module imports no ROS code.
@@ -58,6 +66,7 @@ from .network import Network
 __all__ = [
     "ANGLE_LIMIT_DEG",
     "DEFAULT_IPOPT_OPTIONS",
+    "MX_FROM_N_BUS",
     "OpfError",
     "OpfFailed",
     "OpfInputError",
@@ -114,15 +123,29 @@ WARM_START_IPOPT_OPTIONS: dict[str, Any] = {
 
 #: ``options`` keys interpreted by pvq itself; every other key is passed to IPOPT.
 #:
-#: * ``"symbolic"``: ``"SX"`` (default; scalar expression graph, fastest here) or ``"MX"``.
+#: * ``"symbolic"``: ``"auto"`` (default: SX below :data:`MX_FROM_N_BUS` buses, MX from there), ``"SX"`` or
+#:   ``"MX"``. The formulation is written as vector operations over all branches and buses: casadi's MX
+#:   virtual machine evaluates it as fast as the scalar SX graph on large feeders (1,000 and 5,000 buses:
+#:   equal to 8 % faster) and builds the exact Hessian 12-18x faster (5,000 buses: 0.15 s against 2.6 s);
+#:   on small feeders its per-operation overhead shows (case33bw: 0.3 ms of function evaluations per solve
+#:   against 0.12 ms with SX, 2.15 against 1.88 ms in all).
 #: * ``"expand"``: with ``"MX"``, expand the graph to SX inside nlpsol (default ``False``).
 #: * ``"warm_start"``: ``"multipliers"`` (default: x, lam_x and lam_g of the last success with IPOPT's
 #:   ``warm_start_init_point``), ``"primal"`` (x only) or ``"none"`` (always the flat start).
 #: * ``"blas_threads"``: threads of casadi's bundled OpenBLAS (default 1, see
 #:   :func:`limit_casadi_blas_threads`; ``0`` leaves it alone). Process-wide for casadi's BLAS.
-PVQ_OPTION_KEYS = ("symbolic", "expand", "warm_start", "blas_threads")
+#: * ``"objective_scale"``: ``"auto"`` (default, see the module docstring) or a fixed positive factor.
+PVQ_OPTION_KEYS = ("symbolic", "expand", "warm_start", "blas_threads", "objective_scale")
 
 _WARM_START_MODES = ("multipliers", "primal", "none")
+
+#: With ``symbolic="auto"``, feeders of this many buses or more are built as casadi MX graphs, smaller ones as
+#: SX graphs (see :data:`PVQ_OPTION_KEYS`).
+MX_FROM_N_BUS = 200
+
+#: Automatic objective scale (see the module docstring): ``clip(target / losses, 1, max)``, losses in pu.
+_OBJECTIVE_SCALE_TARGET_PU = 0.01
+_OBJECTIVE_SCALE_MAX = 1000.0
 
 #: Largest relative excess of a measured inverter P over its rating that is still accepted (rounding).
 _P_RATING_TOLERANCE = 1e-9
@@ -356,16 +379,26 @@ class OpfProblem:
         t_start = time.perf_counter()
         self.network = network
         opts = dict(options or {})
-        symbolic = str(opts.pop("symbolic", "SX")).upper()
+        symbolic = str(opts.pop("symbolic", "auto")).upper()
+        if symbolic == "AUTO":
+            symbolic = "SX" if network.n_bus < MX_FROM_N_BUS else "MX"
         expand = bool(opts.pop("expand", False))
         self.warm_start_mode = str(opts.pop("warm_start", "multipliers"))
+        objective_scale = opts.pop("objective_scale", "auto")
+        if objective_scale != "auto" and not (isinstance(objective_scale, (int, float))
+                                              and not isinstance(objective_scale, bool)
+                                              and math.isfinite(objective_scale) and objective_scale > 0):
+            raise OpfInputError(f"OPF option 'objective_scale' must be 'auto' or a positive number, "
+                                f"got {objective_scale!r}")
+        self._fixed_objective_scale = None if objective_scale == "auto" else float(objective_scale)
+        self._objective_scale = self._fixed_objective_scale or 1.0
         blas_threads = opts.pop("blas_threads", 1)
         if not isinstance(blas_threads, int) or isinstance(blas_threads, bool) or blas_threads < 0:
             raise OpfInputError(f"OPF option 'blas_threads' must be a non-negative integer, got {blas_threads!r}")
         if blas_threads:
             limit_casadi_blas_threads(blas_threads)
         if symbolic not in ("SX", "MX"):
-            raise OpfInputError(f"OPF option 'symbolic' must be 'SX' or 'MX', got {symbolic!r}")
+            raise OpfInputError(f"OPF option 'symbolic' must be 'auto', 'SX' or 'MX', got {symbolic!r}")
         if self.warm_start_mode not in _WARM_START_MODES:
             raise OpfInputError(f"OPF option 'warm_start' must be one of {_WARM_START_MODES}, "
                                 f"got {self.warm_start_mode!r}")
@@ -383,8 +416,9 @@ class OpfProblem:
         self._solver_cold = self._make_solver("opf_cold", ipopt_cold, expand)
         self._solver_warm = (self._make_solver("opf_warm", ipopt_warm, expand, share_with=self._solver_cold)
                              if self.warm_start_mode == "multipliers" else self._solver_cold)
-        # Last successful solution as casadi DMs (x, lam_x, lam_g): passed back unconverted on a warm start.
-        self._last: dict[str, ca.DM] | None = None
+        # Last successful solution: casadi DMs x, lam_x, lam_g (passed back unconverted on a warm start) and
+        # the objective scale they belong to.
+        self._last: dict[str, Any] | None = None
         self.build_ms = (time.perf_counter() - t_start) * 1e3
 
     # ----- construction: variables, constraints, objective (thesis 3.3) ---------------------------
@@ -392,13 +426,13 @@ class OpfProblem:
         d = self._data
         nlp = _NlpBuilder(sym)
         va, vm, p_sub, q_sub, q_inv = self._add_variables(nlp)
-        p_inv, p_load, q_load = self._add_parameters(nlp)
+        p_inv, p_load, q_load, objective_scale = self._add_parameters(nlp)
         p_from, q_from, p_to, q_to = self._branch_flows(va, vm)
         self._add_power_balance_constraints(nlp, vm, p_sub, q_sub, q_inv, p_inv, p_load, q_load,
                                             p_from, q_from, p_to, q_to)
         self._add_branch_rating_constraints(nlp, p_from, q_from, p_to, q_to)
         losses = p_sub + ca.sum1(p_inv) - ca.sum1(p_load) if d.n_inv else p_sub - ca.sum1(p_load)
-        self._nlp = nlp.nlp(losses)
+        self._nlp = nlp.nlp(objective_scale * losses)
         self._lbx = _cat(nlp.lbx)
         self._ubx = _cat(nlp.ubx)
         self._x_flat = _cat(nlp.x0)
@@ -427,12 +461,13 @@ class OpfProblem:
         va = ca.vertcat(va_free[:s], nlp.sym.zeros(1, 1), va_free[s:]) if n_free else nlp.sym.zeros(1, 1)
         return va, vm, p_sub, q_sub, q_inv
 
-    def _add_parameters(self, nlp: _NlpBuilder) -> tuple[Any, Any, Any]:
+    def _add_parameters(self, nlp: _NlpBuilder) -> tuple[Any, Any, Any, Any]:
         d = self._data
         p_inv, self._ip_inv = nlp.parameter("p_inv", d.n_inv)
         p_load, self._ip_pl = nlp.parameter("p_load", d.n_bus)
         q_load, self._ip_ql = nlp.parameter("q_load", d.n_bus)
-        return p_inv, p_load, q_load
+        objective_scale, self._ip_scale = nlp.parameter("objective_scale", 1)
+        return p_inv, p_load, q_load, objective_scale
 
     def _branch_flows(self, va: Any, vm: Any) -> tuple[Any, Any, Any, Any]:
         """Pi-model flows into each branch at its from and to end (per unit), one expression per branch."""
@@ -442,7 +477,7 @@ class OpfProblem:
         delta = va[f] - va[t]
         cos_d, sin_d = ca.cos(delta), ca.sin(delta)
         # V_f V_t* = c + j s: every flow is linear in vf^2, vt^2, c and s. Sharing c and s between the four
-        # flows halves the exact Hessian's expression graph (5,000 buses: 680k -> 381k operations).
+        # flows halves the exact Hessian's expression graph (SX, 5,000 buses: 680k -> 381k operations).
         c = vf * vt * cos_d
         s = vf * vt * sin_d
         g_ff, b_ff, g_ft, b_ft, g_tf, b_tf, g_tt, b_tt = self._branch_admittance_dm()
@@ -551,7 +586,8 @@ class OpfProblem:
         d = self._data
         p_inv_mw_used = self._inverter_p(p_inv_mw)
         p_inv = p_inv_mw_used / self.network.s_base_mva
-        param = np.concatenate([p_inv, *self._load_vectors(loads)])
+        p_load, q_load = self._load_vectors(loads)
+        param = np.concatenate([p_inv, p_load, q_load, [self._objective_scale]])
         lbx, ubx = self._bounds_for(p_inv, available, q_fixed_mvar)
         warm = self._last is not None and self.warm_start_mode != "none"
         try:
@@ -563,7 +599,12 @@ class OpfProblem:
             warm = False
             sol, stats = self._run(False, param, lbx, ubx)
         x = np.asarray(sol["x"]).ravel()
-        self._last = {"x": sol["x"], "lam_x": sol["lam_x"], "lam_g": sol["lam_g"]}
+        self._last = {"x": sol["x"], "lam_x": sol["lam_x"], "lam_g": sol["lam_g"],
+                      "scale": float(param[-1])}
+        losses_pu = float(x[self._i_p_sub.start]) + float(p_inv.sum()) - float(p_load.sum())
+        if self._fixed_objective_scale is None:
+            self._objective_scale = float(np.clip(_OBJECTIVE_SCALE_TARGET_PU / max(abs(losses_pu), 1e-12),
+                                                  1.0, _OBJECTIVE_SCALE_MAX))
 
         base = self.network.s_base_mva
         va = np.zeros(d.n_bus)
@@ -575,7 +616,7 @@ class OpfProblem:
             status=str(stats["return_status"]),
             success=True,
             iterations=int(stats.get("iter_count", -1)),
-            losses_mw=float(sol["f"]) * base,
+            losses_mw=losses_pu * base,
             v=vm * np.exp(1j * va),
             v_pu=dict(zip(numbers, vm.tolist())),
             angle_deg=dict(zip(numbers, np.degrees(va).tolist())),
@@ -595,8 +636,10 @@ class OpfProblem:
         if warm and self._last is not None:
             args["x0"] = self._last["x"]
             if self.warm_start_mode == "multipliers":
-                args["lam_x0"] = self._last["lam_x"]
-                args["lam_g0"] = self._last["lam_g"]
+                # Multipliers scale with the objective: carry them over to this solve's scale.
+                ratio = float(param[-1]) / self._last["scale"]
+                args["lam_x0"] = self._last["lam_x"] * ratio if ratio != 1.0 else self._last["lam_x"]
+                args["lam_g0"] = self._last["lam_g"] * ratio if ratio != 1.0 else self._last["lam_g"]
             solver = self._solver_warm
         else:
             args["x0"] = self._x_flat_dm

@@ -13,6 +13,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/VoltageSetpoint.msg"
   "msg/FeederState.msg"
   "msg/DispatcherStatus.msg"
+  "msg/LinkState.msg"
   "srv/OperateBreaker.srv"
   DEPENDENCIES std_msgs builtin_interfaces
 )

@@ -29,3 +29,7 @@ uint8 control_mode
 float64 command_age_s          # age of the command in force; -1 when none was ever received
 uint8 link_state
 uint32 commands_rejected       # commands refused since start (bad authentication, stale, out of order, ...)
+uint32 commands_clipped        # accepted commands outside the capability, clipped to sqrt(S^2 - P^2)
+string last_rejection          # reason the last refused command was refused ('' = none refused)
+float64 q_cmd_received_mvar    # the last accepted command as received, before clipping (NaN = none)
+float64 command_latency_ms     # wall time from the last accepted command's publication to its reception

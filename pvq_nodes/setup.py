@@ -10,13 +10,14 @@ NODES = (
     "opf_dispatcher_node",
     "scenario_clock_node",
     "recorder_node",
+    "group_node",
 )
 
 setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
-    package_data={PACKAGE: ["data/cases/*", "data/scenarios/*"]},
+    package_data={PACKAGE: ["data/cases/*", "data/scenarios/*", "data/faults/*"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

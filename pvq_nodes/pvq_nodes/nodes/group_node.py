@@ -1,0 +1,167 @@
+"""group_node: several pvq nodes in one process, one executor, one ``/clock`` subscription.
+
+A feeder with hundreds of field devices cannot afford a Python process per device on a 2-core machine: each
+process costs ~60 MB and its own ``/clock`` subscription, and a sim-time node receives every clock tick (200 per
+sim second at the default 5 ms step). This executable builds the nodes named on its command line in one rclpy
+context (one DDS participant), spins them in one executor, and drives all their clocks from a single ``/clock``
+subscription. Topics, parameters and behaviour of every node are unchanged: each node is the same class with
+the same name and reads its parameters from the same params file.
+
+Usage (the launcher builds this command for the scenario option ``processes``)::
+
+    python -m pvq_nodes.nodes.group_node --nodes inverter_bus3,inverter_bus5,meter_bus4 \\
+        --ros-args --params-file params.yaml
+
+Exit codes as :func:`pvq_nodes.ros.node_main.run_node`: 0 at a normal end, 2 on a configuration error of any
+node (printed as ``<node>: error: ...``; no node of the group is left running). A node of the group that raises
+in a callback ends the whole process, as it would end its own: a group shares its fate, which is why the
+dispatcher, the feeder solver, the clock and the recorder are never grouped with field devices by the launcher.
+
+Shared clock: every node's :class:`rclpy.time_source.TimeSource` subscribes to ``/clock`` when
+``use_sim_time`` is true. After building each node but the first, its time source is detached from it (its
+``/clock`` subscription destroyed) and its clock is attached to the first node's time source, so one callback
+per tick sets the time of every clock of the process (rclpy's documented ``TimeSource.attach_clock``; the node
+attribute ``_time_source`` is private rclpy API, checked by tests/ros/test_group_node.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import re
+import sys
+from typing import Callable
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+from pvq_nodes.core.scenario import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
+from pvq_nodes.ros.node_main import NodeConfigError
+
+EXIT_OK = 0
+EXIT_CONFIG = 2
+
+_INVERTER = re.compile(r"inverter_bus\d+")
+_METER = re.compile(r"meter_bus\d+")
+_SINGLE_NODES = {
+    NODE_FEEDER_SOLVER: ("feeder_solver_node", "FeederSolverNode"),
+    NODE_OPF_DISPATCHER: ("opf_dispatcher_node", "OpfDispatcherNode"),
+    NODE_RECORDER: ("recorder_node", "RecorderNode"),
+    NODE_SCENARIO_CLOCK: ("scenario_clock_node", "ScenarioClockNode"),
+}
+
+
+def node_class(name: str) -> Callable[..., Node]:
+    """The node class that runs the node called ``name`` (``inverter_bus<N>``, ``meter_bus<N>``, ...).
+
+    :raises ValueError: a name no pvq node has.
+    """
+    if _INVERTER.fullmatch(name):
+        module, cls = "inverter_node", "InverterNode"
+    elif _METER.fullmatch(name):
+        module, cls = "load_meter_node", "LoadMeterNode"
+    elif name in _SINGLE_NODES:
+        module, cls = _SINGLE_NODES[name]
+    else:
+        raise ValueError(f"no pvq node is called {name!r} (inverter_bus<N>, meter_bus<N>, "
+                         f"{', '.join(sorted(_SINGLE_NODES))})")
+    return getattr(importlib.import_module(f"pvq_nodes.nodes.{module}"), cls)
+
+
+def parse_node_list(text: str) -> list[str]:
+    """``"a,b,c"`` -> ``["a", "b", "c"]``; every name known and none repeated.
+
+    :raises ValueError: empty list, unknown or repeated name.
+    """
+    names = [part.strip() for part in text.split(",") if part.strip()]
+    if not names:
+        raise ValueError("--nodes needs at least one node name")
+    seen: set[str] = set()
+    for name in names:
+        node_class(name)
+        if name in seen:
+            raise ValueError(f"--nodes names {name!r} twice")
+        seen.add(name)
+    return names
+
+
+def share_clock(host: Node, guest: Node) -> None:
+    """Drive ``guest``'s clock from ``host``'s ``/clock`` subscription and drop ``guest``'s own."""
+    guest_source = guest._time_source          # private rclpy API; see the module docstring
+    guest_source.detach_node()
+    host._time_source.attach_clock(guest.get_clock())
+
+
+def build_group(names: list[str]) -> list[Node]:
+    """Build every node of ``names`` (in the current rclpy context) and share the first one's clock.
+
+    :raises NodeConfigError: a node's parameters are invalid (the nodes built so far are destroyed).
+    """
+    nodes: list[Node] = []
+    try:
+        for name in names:
+            try:
+                node = node_class(name)(cli_args=["--ros-args", "-r", f"__node:={name}"])
+            except NodeConfigError as exc:
+                if exc.node_name is None:
+                    exc.node_name = name
+                raise
+            if nodes:
+                share_clock(nodes[0], node)
+            nodes.append(node)
+    except BaseException:
+        destroy_group(nodes)
+        raise
+    return nodes
+
+
+def destroy_group(nodes: list[Node]) -> None:
+    """Close (if the node has ``close()``) and destroy every node, last built first."""
+    for node in reversed(nodes):
+        close = getattr(node, "close", None)
+        if callable(close):
+            close()
+        node.destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``group_node``."""
+    argv = list(sys.argv if args is None else args)
+    parser = argparse.ArgumentParser(prog="group_node", description="several pvq nodes in one process")
+    parser.add_argument("--nodes", required=True, help="comma-separated node names, e.g. inverter_bus3,meter_bus4")
+    ros_args = rclpy.utilities.remove_ros_args(argv)
+    options = parser.parse_args(ros_args[1:])
+    try:
+        names = parse_node_list(options.nodes)
+    except ValueError as exc:
+        print(f"group_node: error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    try:
+        rclpy.init(args=argv)
+    except RuntimeError as exc:                 # rcl cannot parse the params file or the --ros-args
+        print(f"group_node: error: {str(exc).splitlines()[0] if str(exc) else exc!r}", file=sys.stderr)
+        return EXIT_CONFIG
+    nodes: list[Node] = []
+    code = EXIT_OK
+    executor = SingleThreadedExecutor()
+    try:
+        nodes = build_group(names)
+        for node in nodes:
+            executor.add_node(node)
+        executor.spin()
+    except NodeConfigError as exc:
+        print(f"{exc.node_name or 'group_node'}: error: {exc}", file=sys.stderr)
+        code = EXIT_CONFIG
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        destroy_group(nodes)
+        if rclpy.ok():
+            rclpy.shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

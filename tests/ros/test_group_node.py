@@ -1,0 +1,102 @@
+"""group_node: several field devices in one process behave as they do in processes of their own.
+
+A real group_node process hosts two inverters and two meters of the thesis feeder (variable_load's
+parameters); the test publishes /clock itself. Checked: the group has a single /clock subscription, every
+device publishes its telemetry on its own topic with stamps on the sim clock (so every node's clock follows
+the shared subscription), and a bad parameter of one node stops the group with exit 2 naming that node.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from pvq_msgs.msg import InverterTelemetry, LoadMeterTelemetry  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+
+from pvq_nodes.core.scenario import load_scenario, write_params_file  # noqa: E402
+from pvq_nodes.nodes.group_node import node_class, parse_node_list  # noqa: E402
+from pvq_nodes.ros import topics  # noqa: E402
+from pvq_nodes.ros.convert import NS_PER_S  # noqa: E402
+from pvq_nodes.ros.qos import CLOCK_QOS, TELEMETRY_QOS  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+GROUP = ["inverter_bus3", "inverter_bus5", "meter_bus4", "meter_bus6"]
+STARTUP_TIMEOUT_S = 60.0
+CLOCK_STEP_NS = 5_000_000
+
+
+def test_node_list_is_checked():
+    assert parse_node_list("inverter_bus3, meter_bus4") == ["inverter_bus3", "meter_bus4"]
+    for bad, words in (("", "at least one"), ("inverter_bus3,inverter_bus3", "twice"), ("pump_bus3", "pump_bus3")):
+        with pytest.raises(ValueError, match=words):
+            parse_node_list(bad)
+    assert node_class("meter_bus12").__name__ == "LoadMeterNode"
+
+
+def test_grouped_devices_share_one_clock_and_publish_their_telemetry(processes, probe, tmp_path: Path, wait_until):
+    params = write_params_file(load_scenario("variable_load"), tmp_path / "params.yaml")
+    group = processes.python("-m", "pvq_nodes.nodes.group_node", "--nodes", ",".join(GROUP),
+                             "--ros-args", "--params-file", str(params), name="group")
+    wait_until(lambda: len(probe.subscriber_nodes("/clock")) >= 1 or group.popen.poll() is not None,
+               STARTUP_TIMEOUT_S, "the group to subscribe to /clock")
+    assert group.popen.poll() is None, group.stderr
+
+    node = rclpy.create_node("_group_test", context=probe.context)
+    executor = SingleThreadedExecutor(context=probe.context)
+    executor.add_node(node)
+    clock_pub = node.create_publisher(Clock, "/clock", CLOCK_QOS)
+    stamps: dict[str, list[int]] = {}
+
+    def keep(name: str):
+        return lambda msg: stamps.setdefault(name, []).append(msg.header.stamp.sec * NS_PER_S
+                                                              + msg.header.stamp.nanosec)
+
+    for bus in (3, 5):
+        node.create_subscription(InverterTelemetry, topics.inverter_telemetry(bus), keep(f"inverter_bus{bus}"),
+                                 TELEMETRY_QOS)
+    for bus in (4, 6):
+        node.create_subscription(LoadMeterTelemetry, topics.meter_telemetry(bus), keep(f"meter_bus{bus}"),
+                                 TELEMETRY_QOS)
+    try:
+        deadline = time.monotonic() + STARTUP_TIMEOUT_S
+        while any(node.count_publishers(t) == 0 for t in (topics.inverter_telemetry(3), topics.meter_telemetry(6))):
+            executor.spin_once(timeout_sec=0.05)
+            assert time.monotonic() < deadline, "telemetry publishers of the group not discovered"
+        clock_subscribers = probe.subscriber_nodes("/clock")
+        assert len(clock_subscribers) == 1, f"one /clock subscription per group, got {clock_subscribers}"
+
+        sim_ns = 0
+        deadline = time.monotonic() + 30.0
+        while sim_ns < 400_000_000 or any(len(stamps.get(name, [])) < 5 for name in GROUP):
+            sim_ns += CLOCK_STEP_NS
+            msg = Clock()
+            msg.clock.sec, msg.clock.nanosec = divmod(sim_ns, NS_PER_S)
+            clock_pub.publish(msg)
+            executor.spin_once(timeout_sec=0.002)
+            assert time.monotonic() < deadline, f"telemetry counts {({k: len(v) for k, v in stamps.items()})}"
+        for name in GROUP:
+            seen = stamps[name]
+            assert all(0 < s <= sim_ns for s in seen), f"{name} stamps off the sim clock: {seen[:5]}"
+            assert seen == sorted(seen), f"{name} stamps go backwards"
+    finally:
+        node.destroy_node()
+        executor.shutdown()
+
+
+def test_bad_parameter_of_one_node_stops_the_group_naming_it(processes, tmp_path: Path):
+    params = write_params_file(load_scenario("variable_load", overrides={"plants[1].s_rating_mva": 0.5}),
+                               tmp_path / "params.yaml")
+    text = params.read_text().replace("telemetry_period_s: 0.02", "telemetry_period_s: -1.0", 2)
+    params.write_text(text)
+    group = processes.python("-m", "pvq_nodes.nodes.group_node", "--nodes", ",".join(GROUP),
+                             "--ros-args", "--params-file", str(params), name="group_bad")
+    assert group.wait(STARTUP_TIMEOUT_S) == 2
+    assert "telemetry_period_s" in group.stderr
+    assert group.stderr.split(":", 1)[0].strip() in GROUP

@@ -1,0 +1,81 @@
+"""``pvq scenario``: generate scenarios from any case, and check a scenario file before running it.
+
+    pvq scenario generate CASE --out FILE.yaml [--plants RULE] [--meters RULE] [--s-inverter-mva S]
+                          [--irradiance W_M2] [--duration S] [--rtf X] [--telemetry-period S]
+                          [--solver-period S] [--dispatch-period S]
+    pvq scenario check SCENARIO
+
+CASE is a shipped case (``thesis``, ``case33bw``), a case file, or ``synthetic:N[:seed=S]`` (an N-bus radial
+feeder, written as a MATPOWER file beside the scenario). Placement rules: see
+:mod:`pvq_nodes.core.scenario_gen` (``all``, ``none``, ``loads``, ``inverters``, ``every:K``, ``share:F``,
+``count:N``, ``list:B1,B2``).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from pvq_nodes.cli import CliError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    scenario = subparsers.add_parser("scenario", help="generate or check scenario files",
+                                     description="Generate scenario files from cases, or check one.")
+    verbs = scenario.add_subparsers(dest="verb", metavar="VERB", parser_class=type(scenario))
+    verbs.required = True
+
+    gen = verbs.add_parser("generate", help="a scenario from any case, plants and meters placed by rule",
+                           description="Write a scenario for CASE with plants and meters placed by rule.")
+    gen.add_argument("case", metavar="CASE", help="shipped case, case file path, or synthetic:N[:seed=S]")
+    gen.add_argument("--out", required=True, metavar="FILE.yaml", help="scenario file to write")
+    gen.add_argument("--plants", default="inverters", metavar="RULE",
+                     help="where the PV plants go (default: the case's inverter buses)")
+    gen.add_argument("--meters", default="loads", metavar="RULE",
+                     help="which buses get a load meter (default: every bus with a load)")
+    gen.add_argument("--s-inverter-mva", type=float, default=None, metavar="S",
+                     help="rating of every plant, MVA (default: the case's, else 0.5)")
+    gen.add_argument("--irradiance", type=float, default=800.0, metavar="W_M2", help="constant irradiance")
+    gen.add_argument("--duration", type=float, default=10.0, metavar="S", help="sim seconds (default 10)")
+    gen.add_argument("--rtf", type=float, default=1.0, metavar="X", help="real-time factor (default 1)")
+    gen.add_argument("--telemetry-period", type=float, default=0.1, metavar="S",
+                     help="telemetry period of every device (default 0.1 s: 10 Hz)")
+    gen.add_argument("--solver-period", type=float, default=0.1, metavar="S", help="feeder power-flow period")
+    gen.add_argument("--dispatch-period", type=float, default=0.25, metavar="S", help="OPF period (default 0.25)")
+    gen.add_argument("--force", action="store_true", help="overwrite FILE.yaml if it exists")
+    gen.set_defaults(func=run_generate)
+
+    check = verbs.add_parser("check", help="validate a scenario and print what a run would start",
+                             description="Validate a scenario file (or shipped name) and summarise it.")
+    check.add_argument("scenario", metavar="SCENARIO")
+    check.set_defaults(func=run_check)
+
+
+def run_generate(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from pvq_nodes.core.scenario_gen import GenerateError, GenerateSpec, write_generated
+
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise CliError(f"{out} exists; pass --force to overwrite it")
+    spec = GenerateSpec(network=args.case, plants=args.plants, meters=args.meters,
+                        s_inverter_mva=args.s_inverter_mva, irradiance_w_m2=args.irradiance,
+                        duration_s=args.duration, real_time_factor=args.rtf,
+                        telemetry_period_s=args.telemetry_period, solver_period_s=args.solver_period,
+                        dispatch_period_s=args.dispatch_period)
+    try:
+        path = write_generated(spec, out)
+    except GenerateError as exc:
+        raise CliError(str(exc)) from None
+    return run_check(argparse.Namespace(scenario=str(path)))
+
+
+def run_check(args: argparse.Namespace) -> int:
+    from pvq_nodes.core.scenario import ScenarioError, load_scenario, scenario_summary_text
+
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as exc:
+        raise CliError(str(exc)) from None
+    print(scenario_summary_text(scenario))
+    return 0

@@ -1,0 +1,90 @@
+"""Generated scenarios (issue 7): placement rules, synthetic feeders, the written file loads, clear errors."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pvq_nodes.core.casefile import read_case
+from pvq_nodes.core.scenario import load_scenario, node_parameters
+from pvq_nodes.core.scenario_gen import GenerateError, GenerateSpec, place_buses, write_generated
+
+CASE33 = read_case("case33bw")
+
+
+@pytest.mark.parametrize("rule, expected", [
+    ("all", list(range(2, 34))),
+    ("none", []),
+    ("every:8", [9, 17, 25, 33]),
+    ("count:3", [2, 18, 33]),
+    ("list:7,3", [7, 3]),
+])
+def test_placement_rules_select_the_buses_they_say(rule, expected):
+    assert place_buses(rule, CASE33, option="plants") == expected
+
+
+def test_share_and_loads_rules():
+    share = place_buses("share:0.25", CASE33, option="plants")
+    assert len(share) == 8 and share[0] == 2 and share[-1] == 33
+    assert place_buses("loads", CASE33, option="meters") == [b for b in range(2, 34) if b in CASE33.load_buses]
+    assert place_buses("inverters", read_case("thesis"), option="plants") == [3, 5]
+
+
+@pytest.mark.parametrize("rule, words", [
+    ("every:0", "not a placement rule"), ("share:1.5", "not a placement rule"), ("count:40", "only 32"),
+    ("list:1", "bus 1 is not a non-slack bus"), ("list:3,3", "twice"), ("random", "not a placement rule"),
+])
+def test_bad_rules_name_the_option_and_value(rule, words):
+    with pytest.raises(GenerateError, match=words) as info:
+        place_buses(rule, CASE33, option="meters")
+    assert str(info.value).startswith("meters:")
+
+
+def test_case33bw_with_a_plant_at_every_bus_loads_and_gives_node_parameters(tmp_path: Path):
+    path = write_generated(GenerateSpec(network="case33bw", plants="all", s_inverter_mva=0.1), tmp_path / "g.yaml")
+    scenario = load_scenario(path)
+    assert len(scenario.plants) == 32 and all(p.s_rating_mva == 0.1 for p in scenario.plants)
+    assert scenario.meter_buses == CASE33.load_buses
+    params = node_parameters(scenario)
+    assert sum(name.startswith("inverter_bus") for name in params) == 32
+    assert params["opf_dispatcher"]["ros__parameters"]["plant_buses"] == list(range(2, 34))
+
+
+def test_synthetic_feeder_is_written_beside_the_scenario_and_is_reproducible(tmp_path: Path):
+    spec = GenerateSpec(network="synthetic:300:seed=4", plants="count:30", meters="count:5", s_inverter_mva=0.05)
+    first = write_generated(spec, tmp_path / "a" / "s.yaml")
+    second = write_generated(spec, tmp_path / "b" / "s.yaml")
+    assert (tmp_path / "a" / "s.m").read_text() == (tmp_path / "b" / "s.m").read_text()
+    scenario = load_scenario(first)
+    assert len(scenario.case.buses) == 300 and len(scenario.plants) == 30 and len(scenario.loads) == 5
+    assert load_scenario(second).plant_buses == scenario.plant_buses
+
+
+@pytest.mark.parametrize("network, words", [("synthetic:1", "2..20000"), ("no_such_case", "network:")])
+def test_bad_network_is_named(tmp_path: Path, network, words):
+    with pytest.raises(GenerateError, match=words):
+        write_generated(GenerateSpec(network=network), tmp_path / "s.yaml")
+
+
+def test_bad_numbers_and_suffix_are_named(tmp_path: Path):
+    with pytest.raises(GenerateError, match="duration_s: must be a finite number > 0, got -1"):
+        write_generated(GenerateSpec(network="thesis", duration_s=-1.0), tmp_path / "s.yaml")
+    with pytest.raises(GenerateError, match=r"\.yaml or \.yml"):
+        write_generated(GenerateSpec(network="thesis"), tmp_path / "s.txt")
+
+
+def test_cli_generate_writes_a_scenario_and_refuses_to_overwrite(tmp_path: Path):
+    out = tmp_path / "gen.yaml"
+    cmd = [sys.executable, "-m", "pvq_nodes", "scenario", "generate", "case33bw", "--plants", "count:4",
+           "--s-inverter-mva", "0.2", "--out", str(out)]
+    first = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert first.returncode == 0, first.stderr
+    assert "plants    4" in first.stdout and out.exists()
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert again.returncode == 2 and "--force" in again.stderr
+    check = subprocess.run([sys.executable, "-m", "pvq_nodes", "scenario", "check", str(tmp_path / "nope.yaml")],
+                           capture_output=True, text=True, timeout=60)
+    assert check.returncode == 2 and "nope.yaml" in check.stderr

@@ -5,7 +5,9 @@
 * ``load_bus<N>.png``: real and reactive load of each meter (figures 5.7, 5.8);
 * ``utility_q.png``: reactive power supplied by the utility at the substation bus (figures 5.11, 5.12);
 * ``bus_voltages.png``: every bus voltage magnitude;
-* ``utility_q_comparison.png`` (objective runs): with and without inverter support on one axis.
+* ``utility_q_comparison.png`` (objective runs): with and without inverter support on one axis;
+* ``experiment_metrics.png``, ``experiment_losses_<fault>.png`` (comm-loss experiments): the metrics of every
+  variant as bars, and the feeder losses over time of each fault's runs against the baselines.
 
 Axis ranges follow the thesis (+-1 MW/Mvar for inverters, -2..10 for loads, -6..6 Mvar for the utility),
 widened when the data do not fit. Generator convention for inverters and the utility, load convention for loads.
@@ -24,7 +26,7 @@ import matplotlib.pyplot as plt  # noqa: E402 - the backend must be chosen first
 
 from .summary import RunSeries  # noqa: E402
 
-__all__ = ["plot_objective", "plot_run"]
+__all__ = ["plot_experiment", "plot_objective", "plot_run"]
 
 _DPI = 110
 _SIZE_IN = (8.0, 4.0)
@@ -135,3 +137,44 @@ def plot_objective(with_support: RunSeries, without_support: RunSeries, out_dir:
     ax.set_ylim(*_limits(values, -6.0, 6.0))
     ax.legend(loc="upper right", fontsize="small")
     return _save(fig, out / "utility_q_comparison.png")
+
+
+def plot_experiment(rows: Sequence[dict], series: dict[str, RunSeries | None], out_dir: str | Path) -> list[Path]:
+    """Figures of a comm-loss experiment (see :mod:`pvq_nodes.launch.experiment`).
+
+    :param rows: one metrics record per variant (``variant``, ``fault``, ``fallback``, ``energy_loss_kwh``,
+        ``voltage_violation_pu_s``, ``max_command_age_s``); baselines first.
+    :param series: the decoded run of each variant by its key (None when its bag could not be read).
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    labels = [str(r.get("variant")) for r in rows]
+    metrics = (("energy_loss_kwh", "energy losses (kWh)"), ("voltage_violation_pu_s", "voltage violation (pu·s)"),
+               ("max_command_age_s", "max command age (s)"))
+    fig, axes = plt.subplots(len(metrics), 1, figsize=(9.0, 2.6 * len(metrics)), sharex=True)
+    for ax, (key, ylabel) in zip(axes, metrics):
+        values = [r.get(key) if isinstance(r.get(key), (int, float)) else math.nan for r in rows]
+        colors = ["tab:green" if r.get("kind") == "baseline" else "tab:purple" if r.get("kind") == "local"
+                  else "tab:red" if r.get("failed") else "tab:blue" for r in rows]
+        ax.bar(range(len(rows)), values, color=colors)
+        ax.set_ylabel(ylabel, fontsize="small")
+        ax.grid(True, axis="y", alpha=0.3)
+    axes[-1].set_xticks(range(len(rows)))
+    axes[-1].set_xticklabels(labels, rotation=40, ha="right", fontsize="small")
+    axes[0].set_title("comm-loss experiment: green baselines, purple local strategies, blue faulted runs")
+    written.append(_save(fig, out / "experiment_metrics.png"))
+
+    faults = sorted({str(r.get("fault")) for r in rows if r.get("kind") == "fault"})
+    for fault in faults:
+        fig, ax = _axes(f"feeder losses under {fault}", "active losses (kW)", None)
+        for r in rows:
+            keep = r.get("kind") == "baseline" or r.get("fault") == fault
+            run = series.get(str(r.get("variant")))
+            if not keep or run is None or not run.grid:
+                continue
+            style = "--" if r.get("kind") == "baseline" else "-"
+            ax.plot([s.t_s for s in run.grid], [s.losses_kw for s in run.grid], style, label=str(r.get("variant")))
+        ax.legend(loc="best", fontsize="small")
+        written.append(_save(fig, out / f"experiment_losses_{fault}.png"))
+    return written

@@ -1,0 +1,94 @@
+"""``pvq experiment comm-loss``: what the grid pays when the SCADA links fail.
+
+    pvq experiment comm-loss SCENARIO [--faults F1,F2] [--fallbacks M1,M2] [--local M1,M2 | --no-local]
+                             [--out DIR] [--rtf X] [--domain-id N] [--no-plots] [--dry-run]
+    pvq experiment faults      # the shipped fault presets
+
+Runs SCENARIO once per (fault preset, fallback) pair, plus the full-communication OPF and the no-support
+baselines and the purely local strategies, each a full run over real DDS, and writes DIR/experiment.json,
+DIR/experiment.txt and figures (see :mod:`pvq_nodes.launch.experiment`). Fault presets are shipped names
+(``pvq experiment faults``) or YAML files with a ``faults:`` section.
+
+Exit codes: 0 all runs succeeded; 1 some run failed (it is still recorded); 2 bad usage, unknown preset or a
+variant that does not load (nothing is started then).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from pvq_nodes.cli import CliError
+
+DEFAULT_FAULTS = "bus5_outage,loss30,dispatcher_restart,meter_outage"
+DEFAULT_FALLBACKS = "hold,unity,volt_var"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    exp = subparsers.add_parser("experiment", help="communication-loss experiments",
+                                description="Communication-loss experiments over real DDS.")
+    verbs = exp.add_subparsers(dest="verb", metavar="VERB", parser_class=type(exp))
+    verbs.required = True
+    comm = verbs.add_parser("comm-loss", help="a scenario under each fault and fallback, against the baselines",
+                            description="Run SCENARIO for each (fault, fallback) combination and compare "
+                                        "with the full-communication OPF, no support and local strategies.")
+    comm.add_argument("scenario", metavar="SCENARIO", help="shipped scenario name or a YAML path")
+    comm.add_argument("--faults", default=DEFAULT_FAULTS, metavar="F1,F2",
+                      help=f"fault presets (default {DEFAULT_FAULTS})")
+    comm.add_argument("--fallbacks", default=DEFAULT_FALLBACKS, metavar="M1,M2",
+                      help=f"inverter fallbacks: hold, unity, volt_var, fixed_pf (default {DEFAULT_FALLBACKS})")
+    comm.add_argument("--local", default="unity,volt_var", metavar="M1,M2",
+                      help="local strategies run without a dispatcher (default unity,volt_var)")
+    comm.add_argument("--no-local", action="store_true", help="skip the local strategies")
+    comm.add_argument("--out", type=Path, default=None, metavar="DIR",
+                      help="output folder (default runs/comm-loss-<scenario>-<YYYYmmdd-HHMMSS>)")
+    comm.add_argument("--rtf", type=float, default=None, metavar="X", help="real-time factor of every run")
+    comm.add_argument("--domain-id", type=int, default=None, metavar="N", help="ROS_DOMAIN_ID of the runs")
+    comm.add_argument("--no-plots", action="store_true", help="no PNG figures")
+    comm.add_argument("--dry-run", action="store_true", help="validate every variant and list them; run nothing")
+    comm.set_defaults(func=run_comm_loss)
+
+    faults = verbs.add_parser("faults", help="list the shipped fault presets")
+    faults.set_defaults(func=run_list_faults)
+
+
+def run_list_faults(_args: argparse.Namespace) -> int:
+    from pvq_nodes.core.scenario import load_fault_preset, shipped_fault_presets
+
+    for name in sorted(shipped_fault_presets()):
+        preset = load_fault_preset(name)
+        print(f"{name:20s} {str(preset.get('description', '')).strip()}")
+    return 0
+
+
+def run_comm_loss(args: argparse.Namespace) -> int:
+    import math
+
+    from pvq_nodes.launch.experiment import ExperimentError, plan_experiment, run_experiment
+    from pvq_nodes.launch.runner import default_out_dir
+
+    if args.rtf is not None and (not math.isfinite(args.rtf) or args.rtf <= 0):
+        raise CliError(f"--rtf {args.rtf:g}: must be a positive number")
+    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
+        raise CliError(f"--domain-id {args.domain_id}: must be within 0..232")
+    local = () if args.no_local else [p.strip() for p in args.local.split(",") if p.strip()]
+    try:
+        variants = plan_experiment(args.scenario, args.faults, args.fallbacks, local=local, rtf=args.rtf)
+    except ExperimentError as exc:
+        raise CliError(str(exc)) from None
+    name = variants[0].scenario.name
+    if args.dry_run:
+        for v in variants:
+            print(f"{v.key:40s} {v.kind:9s} {v.scenario.duration_s:g} s at rtf {v.scenario.real_time_factor:g}")
+        return 0
+    out = args.out or default_out_dir(f"comm-loss-{name}")
+    try:
+        result = run_experiment(variants, out, scenario_name=name, domain_id=args.domain_id,
+                                plots=not args.no_plots, stream=sys.stderr)
+    except ExperimentError as exc:
+        raise CliError(str(exc)) from None
+    print(f"pvq experiment: wrote {result.out_dir / 'experiment.json'}", file=sys.stderr)
+    if result.failed:
+        print(f"pvq experiment: failed runs: {', '.join(result.failed)}", file=sys.stderr)
+    return result.exit_code

@@ -1,0 +1,239 @@
+"""``pvq experiment comm-loss``: one scenario under each (fault, fallback) combination, against the baselines.
+
+Every variant is a full run (:func:`pvq_nodes.launch.runner.run_scenario`: every node its own process, real
+DDS, a bag) of the same scenario with overrides:
+
+* ``<fault>__<fallback>``: the fault preset's ``faults`` section and ``fallback.mode`` = the fallback;
+* ``full_communication_opf``: no faults (the benchmark the thesis proposes its OPF as);
+* ``no_support``: no faults, ``dispatch.mode: zero`` (every Qcmd 0);
+* ``local_<mode>``: no faults, no dispatcher (``dispatch.mode: local``), every inverter on its fallback
+  ``<mode>`` from the start: the purely local strategies (unity power factor, IEEE 1547 Volt-VAR).
+
+Every variant's scenario is loaded and validated before the first run starts. Output in ``DIR``::
+
+    DIR/<variant>/...           each run's own folder (bag, summary.json, figures)
+    DIR/experiment.json         one record per (fault, fallback) + the baselines + the local strategies
+    DIR/experiment.txt          the same as a table
+    DIR/experiment_*.png        the comparison figures
+
+The metrics are those of :mod:`pvq_nodes.report.experiment`.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Mapping, Sequence, TextIO
+
+from pvq_nodes.core.scenario import Scenario, ScenarioError, load_scenario
+
+__all__ = ["ExperimentError", "ExperimentResult", "Variant", "fault_clear_times", "plan_experiment",
+           "run_experiment", "LOCAL_STRATEGIES"]
+
+#: The purely local strategies compared with the OPF (fallback modes run from the start).
+LOCAL_STRATEGIES = ("unity", "volt_var")
+OPF_BASELINE = "full_communication_opf"
+NO_SUPPORT_BASELINE = "no_support"
+
+
+class ExperimentError(ValueError):
+    """An experiment that cannot be run as asked (unknown fault preset or fallback, a variant that does not
+    load); the message names the option and the value."""
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One run of the experiment."""
+
+    key: str                      # folder name and record id
+    kind: str                     # fault | baseline | local
+    fault: str | None
+    fallback: str | None
+    scenario: Scenario
+
+
+@dataclass
+class ExperimentResult:
+    out_dir: Path
+    exit_code: int
+    records: list[dict[str, Any]] = field(default_factory=list)
+    baselines: dict[str, dict[str, Any]] = field(default_factory=dict)
+    local: list[dict[str, Any]] = field(default_factory=list)
+    failed: list[str] = field(default_factory=list)
+    figures: list[Path] = field(default_factory=list)
+
+
+def _split(text: str | Sequence[str], what: str) -> list[str]:
+    items = [p.strip() for p in (text.split(",") if isinstance(text, str) else text) if p.strip()]
+    if not items:
+        raise ExperimentError(f"--{what}: needs at least one name")
+    if len(set(items)) != len(items):
+        raise ExperimentError(f"--{what}: names one twice: {','.join(items)}")
+    return items
+
+
+def _load_variant(scenario: str, overrides: Mapping[str, Any], key: str) -> Scenario:
+    try:
+        return load_scenario(scenario, overrides=dict(overrides))
+    except ScenarioError as exc:
+        raise ExperimentError(f"variant {key}: {exc}") from None
+
+
+def plan_experiment(scenario: str, faults: str | Sequence[str], fallbacks: str | Sequence[str], *,
+                    local: Sequence[str] = LOCAL_STRATEGIES, rtf: float | None = None) -> list[Variant]:
+    """Every run of the experiment, each scenario loaded and validated (nothing starts).
+
+    :raises ExperimentError: unknown preset or fallback, or a variant whose scenario does not load.
+    """
+    from pvq_nodes.core.fallback import FALLBACK_MODES
+    from pvq_nodes.core.scenario import load_fault_preset
+
+    fault_names = _split(faults, "faults")
+    fallback_names = _split(fallbacks, "fallbacks")
+    for name in list(fallback_names) + list(local):
+        if name not in FALLBACK_MODES:
+            raise ExperimentError(f"--fallbacks: {name!r} is not a fallback (one of {', '.join(FALLBACK_MODES)})")
+    presets = {}
+    for name in fault_names:
+        try:
+            presets[name] = load_fault_preset(name)
+        except (ScenarioError, ValueError, OSError) as exc:
+            raise ExperimentError(f"--faults: {exc}") from None
+    common: dict[str, Any] = {"real_time_factor": float(rtf)} if rtf is not None else {}
+    no_faults = {**common, "faults": None}
+    variants = [
+        Variant(OPF_BASELINE, "baseline", None, None, _load_variant(scenario, no_faults, OPF_BASELINE)),
+        Variant(NO_SUPPORT_BASELINE, "baseline", None, None,
+                _load_variant(scenario, {**no_faults, "dispatch": {"mode": "zero"}}, NO_SUPPORT_BASELINE)),
+    ]
+    for mode in local:
+        key = f"local_{mode}"
+        variants.append(Variant(key, "local", None, mode, _load_variant(
+            scenario, {**no_faults, "dispatch": {"mode": "local"}, "fallback": {"mode": mode}}, key)))
+    for fault in fault_names:
+        for fallback in fallback_names:
+            key = f"{fault}__{fallback}"
+            overrides = {**common, "faults": presets[fault].get("faults"), "fallback": {"mode": fallback}}
+            variants.append(Variant(key, "fault", fault, fallback, _load_variant(scenario, overrides, key)))
+    return variants
+
+
+def fault_clear_times(scenario: Scenario) -> list[float]:
+    """Sim times at which a fault of ``scenario`` clears: outage ends, ends of loss/latency windows, restarts
+    of killed nodes, links brought back up, loss set back to 0 (sorted, unique)."""
+    times: set[float] = set()
+    table = getattr(scenario, "link_faults", None)
+    for link in getattr(table, "links", ()) or ():
+        for outage in link.outages:
+            times.add(float(outage.to_s))
+        impaired = link.loss_pct > 0 or link.latency_s > 0 or link.jitter_s > 0
+        if impaired and link.to_s is not None:
+            times.add(float(link.to_s))
+    for event in getattr(scenario, "events", ()) or ():
+        if event.restart_after_s is not None:
+            times.add(float(event.at_s + event.restart_after_s))
+    network = getattr(scenario, "network_faults", None)
+    for action in getattr(network, "actions", ()) or ():
+        if action.link == "up" or (action.loss_pct is not None and action.loss_pct == 0):
+            times.add(float(action.at_s))
+    return sorted(t for t in times if t < scenario.duration_s)
+
+
+def _metrics(bag_dir: Path, scenario: Scenario) -> dict[str, Any]:
+    from pvq_nodes.report.experiment import run_metrics
+    from pvq_nodes.ros.bag import read_messages
+
+    def decoded():
+        for message, reader in read_messages(bag_dir):
+            if message.topic == "/grid/state" or message.topic == "/faults/link_state" \
+                    or message.topic.endswith("/telemetry") and message.topic.startswith("/inverter/"):
+                yield message.topic, reader.deserialize(message.rawdata, message.msgtype)
+
+    return run_metrics(decoded(), clear_times_s=fault_clear_times(scenario),
+                       end_s=scenario.duration_s).as_dict()
+
+
+def _say(stream: TextIO | None, text: str) -> None:
+    if stream is not None:
+        print(text, file=stream, flush=True)
+
+
+def run_experiment(variants: Sequence[Variant], out_dir: str | Path, *, scenario_name: str,
+                   domain_id: int | None = None, plots: bool = True,
+                   stream: TextIO | None = sys.stderr) -> ExperimentResult:
+    """Run every variant into ``out_dir/<key>`` and write experiment.json, experiment.txt and figures.
+
+    A variant whose run fails is recorded with its exit code and message (``"failed": true``) and the
+    experiment goes on; the result's exit code is then 1.
+    """
+    from pvq_nodes.launch.runner import run_scenario
+    from pvq_nodes.report.experiment import compare, format_table
+
+    out = Path(out_dir).expanduser().resolve()
+    if out.exists() and any(out.iterdir()):
+        raise ExperimentError(f"output folder {out} exists and is not empty")
+    out.mkdir(parents=True, exist_ok=True)
+    result = ExperimentResult(out_dir=out, exit_code=0)
+    raw: dict[str, dict[str, Any]] = {}
+    series: dict[str, Any] = {}
+    for k, variant in enumerate(variants, 1):
+        _say(stream, f"pvq experiment: [{k}/{len(variants)}] {variant.key}")
+        run = run_scenario(variant.scenario, out / variant.key, domain_id=domain_id, plots=plots, stream=stream)
+        record: dict[str, Any] = {"variant": variant.key, "kind": variant.kind, "fault": variant.fault,
+                                  "fallback": variant.fallback, "run_dir": str(out / variant.key),
+                                  "exit_code": run.exit_code, "failed": not run.ok}
+        if not run.ok:
+            record["message"] = run.message
+            result.failed.append(variant.key)
+        try:
+            record.update(_metrics(out / variant.key / "bag", variant.scenario))
+        except Exception as exc:  # noqa: BLE001 - a run whose bag cannot be read is recorded, not fatal
+            record["metrics_error"] = f"{type(exc).__name__}: {exc}"
+        raw[variant.key] = record
+        series[variant.key] = run.series
+    opf = raw.get(OPF_BASELINE)
+    base = raw.get(NO_SUPPORT_BASELINE)
+    for variant in variants:
+        record = compare(raw[variant.key], opf=opf, no_support=base)
+        if variant.kind == "baseline":
+            result.baselines[variant.key] = record
+        elif variant.kind == "local":
+            result.local.append(record)
+        else:
+            result.records.append(record)
+    doc = {
+        "experiment": "comm-loss",
+        "scenario": scenario_name,
+        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "records": result.records,
+        "baselines": result.baselines,
+        "local_strategies": result.local,
+        "failed": result.failed,
+    }
+    (out / "experiment.json").write_text(json.dumps(_json_safe(doc), indent=2, allow_nan=False) + "\n")
+    table_rows = ([dict(r, fault=r["variant"], fallback="-") for r in result.baselines.values()]
+                  + [dict(r, fault="local", fallback=r["fallback"]) for r in result.local] + result.records)
+    text = f"comm-loss experiment on {scenario_name}\n\n" + format_table(table_rows)
+    (out / "experiment.txt").write_text(text)
+    _say(stream, text)
+    if plots:
+        from pvq_nodes.report.plots import plot_experiment
+        result.figures = plot_experiment(table_rows, series, out)
+    result.exit_code = 1 if result.failed else 0
+    return result
+
+
+def _json_safe(value: Any) -> Any:
+    """NaN/inf -> None, recursively (experiment.json is strict JSON)."""
+    import math
+
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value

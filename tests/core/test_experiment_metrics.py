@@ -1,0 +1,77 @@
+"""The comm-loss experiment's metrics on hand-made message streams whose answers are known in closed form."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace as NS
+
+import pytest
+
+from pvq_nodes.report.experiment import compare, format_table, run_metrics
+
+
+def stamp(t_s: float) -> NS:
+    sec = int(t_s)
+    return NS(sec=sec, nanosec=int(round((t_s - sec) * 1e9)))
+
+
+def grid(t_s: float, losses_kw: float, q_mvar: float, v_pu: tuple[float, ...]) -> tuple[str, NS]:
+    return "/grid/state", NS(header=NS(stamp=stamp(t_s)), losses_kw=losses_kw, q_substation_mvar=q_mvar, v_pu=v_pu)
+
+
+def telemetry(bus: int, t_s: float, mode: int, age_s: float = 0.1) -> tuple[str, NS]:
+    return f"/inverter/bus{bus}/telemetry", NS(header=NS(stamp=stamp(t_s)), control_mode=mode, command_age_s=age_s)
+
+
+def test_energy_utility_q_and_voltage_violation_integrals():
+    # 3600 s at 100 kW = 0.1 kWh... on a 2-point ramp: trapezoid of 100 -> 300 kW over 36 s = 2 kWh/1000
+    msgs = [grid(0.0, 100.0, 1.0, (1.0, 0.94)), grid(36.0, 300.0, 3.0, (1.06, 1.0)), grid(72.0, 300.0, 3.0, (1.0, 1.0))]
+    m = run_metrics(msgs)
+    assert m.energy_loss_kwh == pytest.approx((200.0 * 36 + 300.0 * 36) / 3600.0)
+    assert m.utility_q_mvarh == pytest.approx((2.0 * 36 + 3.0 * 36) / 3600.0)
+    # sample-and-hold: 0.01 pu low for 36 s, then 0.01 pu high for 36 s
+    assert m.voltage_violation_pu_s == pytest.approx(0.01 * 36 + 0.01 * 36)
+
+
+def test_command_age_fallback_time_and_recovery_after_a_clear():
+    msgs = [grid(0.0, 1.0, 0.0, (1.0,)), grid(3.0, 1.0, 0.0, (1.0,))]
+    for k in range(31):                      # bus 3 always dispatched; bus 5 out 1.0-1.6 s, back at 1.6
+        t = k * 0.1
+        msgs.append(telemetry(3, t, 0))
+        out = 1.0 <= t < 1.6 - 1e-9
+        msgs.append(telemetry(5, t, 1 if out else 0, age_s=0.9 if out else 0.1))
+    m = run_metrics(msgs, clear_times_s=[1.4], end_s=3.0)
+    assert m.max_command_age_s == pytest.approx(0.9)
+    assert m.fallback_s == pytest.approx(0.6)
+    assert m.recovery_s == pytest.approx(0.2)
+    assert m.recovered and m.modes_seen == ("dispatched", "hold_last")
+
+
+def test_no_recovery_before_the_end_is_reported_as_such():
+    msgs = [telemetry(5, 0.0, 0), telemetry(5, 1.0, 2), telemetry(5, 2.0, 2)]
+    m = run_metrics(msgs, clear_times_s=[1.5], end_s=2.5)
+    assert m.recovery_s is None and not m.recovered
+    assert m.energy_loss_kwh is None      # no grid samples: no number rather than a zero
+
+
+def test_recovery_zero_when_nothing_was_out_and_none_without_clear_times():
+    msgs = [telemetry(3, t / 10, 0) for t in range(10)]
+    assert run_metrics(msgs, clear_times_s=[0.5], end_s=1.0).recovery_s == 0.0
+    assert run_metrics(msgs, end_s=1.0).recovery_s is None
+
+
+def test_link_state_counts():
+    link = NS(header=NS(stamp=stamp(1.0)), link="inverter/bus5", direction="downlink", dropped=7)
+    later = NS(header=NS(stamp=stamp(2.0)), link="inverter/bus5", direction="downlink", dropped=12)
+    m = run_metrics([("/faults/link_state", link), ("/faults/link_state", later)])
+    assert m.link_state_messages == 2 and m.dropped_messages == 12
+
+
+def test_compare_against_the_baselines_and_table():
+    opf, none = {"energy_loss_kwh": 1.0}, {"energy_loss_kwh": 2.0}
+    rec = compare({"fault": "f", "fallback": "hold", "energy_loss_kwh": 1.25}, opf=opf, no_support=none)
+    assert rec["loss_vs_opf_pct"] == pytest.approx(25.0)
+    assert rec["loss_vs_no_support_pct"] == pytest.approx(-37.5)
+    assert rec["loss_recovered_pct"] == pytest.approx(75.0)
+    table = format_table([rec])
+    assert "hold" in table and "+25.00" in table and "75.0" in table
+    assert compare({"energy_loss_kwh": None}, opf=opf, no_support=none)["loss_vs_opf_pct"] is None

@@ -60,6 +60,22 @@ if [ "${#missing[@]}" -gt 0 ]; then
   PY="$(find_python)" || die "no Python 3.11 after installing it (the ROS 2 Kilted wheels are built for CPython 3.11)"
 fi
 
+# Optional: `ip` (iproute2) and `nft` (nftables) for the test hosts in network namespaces
+# (faults.network, tests marked netns; docs/multi-host.md). Installed only as root; never fatal.
+net_missing=()
+command -v ip >/dev/null 2>&1 || PATH="$PATH:/usr/sbin:/sbin" command -v ip >/dev/null 2>&1 || net_missing+=(iproute2)
+command -v nft >/dev/null 2>&1 || PATH="$PATH:/usr/sbin:/sbin" command -v nft >/dev/null 2>&1 || net_missing+=(nftables)
+if [ "${#net_missing[@]}" -gt 0 ]; then
+  if [ "$(id -u)" = 0 ]; then
+    say "installing ${net_missing[*]} (network-namespace test hosts)"
+    export DEBIAN_FRONTEND=noninteractive
+    { apt-get update -qq >/dev/null && apt-get install -y -qq --no-install-recommends "${net_missing[@]}" >/dev/null; } \
+      || say "warning: could not install ${net_missing[*]}; runs with faults.network and netns tests will be unavailable"
+  else
+    say "note: ${net_missing[*]} missing (needs root to install); runs with faults.network and netns tests unavailable"
+  fi
+fi
+
 # ---- 2. virtual environment with pinned requirements ----------------------------------------------
 if [ ! -x "$VENV/bin/python" ]; then
   say "creating $VENV with $PY"

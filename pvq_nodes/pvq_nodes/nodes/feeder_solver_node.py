@@ -8,13 +8,15 @@ Every ``solve_period_s`` of sim time it solves with
 * the latest P and Q of every meter's telemetry (the case file's load before the first); every other bus
   keeps its case-file load,
 * the latest substation setpoint from ``/substation/v_setpoint`` (initially ``v_substation_pu``, by
-  default the case file's slack voltage),
+  default the case file's slack voltage), received through the fault layer as link ``substation``,
+  direction ``downlink`` (impaired as ``link_faults`` says; the telemetry it reads is physics, never impaired),
 
 warm-started from the previous solution, and publishes ``FeederState``. When the power flow does not
 converge it publishes ``converged: false`` with the last good voltages, logs the error and keeps running.
 
 Parameters (docs/architecture.md): ``network``, ``solve_period_s``, ``plant_buses``, ``meter_buses``,
-``plant_s_rating_mva``, ``v_substation_pu``.
+``plant_s_rating_mva``, ``v_substation_pu``, ``link_faults`` (JSON of a
+:class:`~pvq_nodes.core.faults.LinkFaultTable`; only its ``substation`` downlink is applied; "" = none).
 """
 
 from __future__ import annotations
@@ -28,10 +30,12 @@ from pvq_msgs.msg import FeederState, InverterTelemetry, LoadMeterTelemetry, Vol
 from rclpy.node import Node
 
 from pvq_nodes.core.casefile import read_case
+from pvq_nodes.core.faults import FaultSpecError, LinkFaultTable
 from pvq_nodes.core.network import Network, NetworkError
 from pvq_nodes.core.powerflow import PowerFlowNotConverged, PowerFlowSolver
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.convert import failed_feeder_state_msg, feeder_state_msg
+from pvq_nodes.ros.impaired import LinkFaultLayer
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.params import (config_error, declare_double, declare_double_array, declare_int_array,
                                   declare_string, require_same_length)
@@ -73,12 +77,20 @@ class FeederSolverNode(Node):
         v_setpoint = declare_double(self, "v_substation_pu", math.nan,
                                     "initial substation voltage, pu (NaN: the case file's)",
                                     min_value=0.5, max_value=1.5, allow_nan=True)
+        link_faults = declare_string(self, "link_faults", "",
+                                     "JSON LinkFaultTable; its substation downlink impairs the setpoint (''=none)")
         require_same_length(self, "plant_buses",
                             {"plant_buses": len(plant_buses), "plant_s_rating_mva": len(ratings)})
         try:
             case = read_case(network)
         except (ValueError, OSError) as exc:
             raise config_error(self, "network", str(exc)) from None
+        try:
+            fault_table = LinkFaultTable.from_json(link_faults)
+        except FaultSpecError as exc:
+            raise config_error(self, "link_faults", str(exc)) from None
+        if fault_table is not None:
+            fault_table = fault_table.for_links(["substation"], ["downlink"])
         self._network = build_feeder(self, case, plant_buses, ratings, meter_buses)
         try:
             self._solver = PowerFlowSolver(self._network)
@@ -104,7 +116,9 @@ class FeederSolverNode(Node):
         for bus in meter_buses:
             self.create_subscription(LoadMeterTelemetry, topics.meter_telemetry(bus),
                                      functools.partial(self.on_meter_telemetry, bus), TELEMETRY_QOS)
-        self.create_subscription(VoltageSetpoint, topics.SUBSTATION_SETPOINT, self.on_setpoint, COMMAND_QOS)
+        self._faults = LinkFaultLayer(self, fault_table)
+        self._faults.subscribe(VoltageSetpoint, topics.SUBSTATION_SETPOINT, self.on_setpoint, COMMAND_QOS,
+                               link="substation", direction="downlink")
         self._timer = self.create_timer(solve_period_s, self.on_solve_timer)
         self.get_logger().info(
             f"feeder {self._network.name!r}: {self._network.n_bus} buses, plants at {plant_buses}, meters at "

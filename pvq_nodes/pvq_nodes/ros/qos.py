@@ -7,6 +7,8 @@
   transient-local so that a late-joining (or restarted) inverter still gets the last command in force.
 * Feeder state is the physics coupling between processes of the emulation, not a SCADA link: reliable.
 * Status is for people and recorders: reliable, transient-local depth 1 so `topic echo` sees the latest.
+* Link state reports (the fault layer's) are events: reliable, keep-last 20 so a burst of changes of several
+  links is not collapsed, volatile (a late joiner gets the next periodic report, within 1 s of sim time).
 """
 
 from rclpy.duration import Duration
@@ -38,6 +40,11 @@ STATE_QOS = QoSProfile(
 STATUS_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+LINK_STATE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=20,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
 )
 
 

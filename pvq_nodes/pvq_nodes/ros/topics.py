@@ -10,6 +10,7 @@ SCENARIO_PROGRESS = "/scenario/progress"
 GRID_STATE = "/grid/state"
 SUBSTATION_SETPOINT = "/substation/v_setpoint"
 DISPATCHER_STATUS = "/dispatcher/status"
+FAULTS_LINK_STATE = "/faults/link_state"
 
 
 def inverter_telemetry(bus: int) -> str:

@@ -1,0 +1,262 @@
+"""The application-layer fault layer: a node's receiving subscriptions, impaired as the scenario says.
+
+A node creates its subscriptions over SCADA links through :meth:`LinkFaultLayer.subscribe` and names the link
+and direction. For each message DDS delivers, :func:`pvq_nodes.core.faults.decide` says drop it (outage on
+the node's sim time, or random loss from the seed and the message's header stamp) or hand it over after a
+delay on the node's (sim) clock. Delayed messages wait in one queue per layer, released in order of release
+time (ties in order of arrival) by one timer on the node's clock that is re-armed for the next thing due (the
+next release, the next window boundary, the next whole second of sim time): no polling while nothing is
+queued, one timer however many subscriptions. Release is as exact as the clock: with sim time, a message is
+handed over at the first ``/clock`` step at or after its release time.
+
+The layer reports ``pvq_msgs/LinkState`` on ``/faults/link_state`` (``LINK_STATE_QOS``) for every impaired
+link it receives over: once when it starts (the first clock tick), at each change of the state or of the
+impairment in force, and at every whole second of sim time. A node without faults (``table`` ``None``, empty,
+or without an entry for a subscription) gets plain ``create_subscription`` subscriptions, no publisher and no
+timer.
+
+Callbacks are called as rclpy would call them. rclpy (Kilted, ``Subscription.callback`` setter) inspects the
+callback: if ``inspect.signature(cb).bind(msg)`` succeeds it is called ``cb(msg)``; otherwise, if it binds two
+arguments, ``cb(msg, info)`` with ``info`` the :class:`rclpy.subscription.MessageInfo` dict
+(``source_timestamp``, ``received_timestamp`` in ns of the system clock, ``publication_sequence_number``,
+``reception_sequence_number``, ``publisher_gid``). The layer applies the same rule; ``raw_info=True`` forces
+the two-argument form for a callback that accepts both (e.g. ``def cb(msg, info=None)``). A delayed message
+carries its original ``info`` (``received_timestamp`` is when DDS delivered it, not when the layer released it).
+Coroutine callbacks are not supported on impaired subscriptions.
+
+The stamp that keys random loss and jitter is ``msg.header.stamp``; a message type without a header uses the
+count of messages received on that subscription instead.
+"""
+
+from __future__ import annotations
+
+import functools
+import heapq
+import inspect
+import itertools
+import threading
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from builtin_interfaces.msg import Time as TimeMsg
+from pvq_msgs.msg import LinkState
+from rclpy.callback_groups import CallbackGroup
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.node import Node
+from rclpy.subscription import Subscription
+
+from pvq_nodes.core.faults import DIRECTIONS, LinkFaultTable, LinkImpairment, decide
+
+from . import topics
+from .qos import LINK_STATE_QOS
+
+__all__ = ["LinkFaultLayer"]
+
+_NS_PER_S = 1_000_000_000
+_MIN_WAIT_NS = 100_000            # shortest timer period used for re-arming (0.1 ms)
+_REPORT_PERIOD_NS = _NS_PER_S     # periodic reports at whole seconds of sim time
+
+
+@dataclass
+class _LinkRecord:
+    """Counts and last reported state of one impaired (link, direction)."""
+
+    impairment: LinkImpairment
+    delivered: int = 0
+    dropped: int = 0
+    reported: tuple[int, float, float, float] | None = None   # (state, loss, latency, jitter) last published
+
+
+def _takes_message_only(callback: Callable[..., Any]) -> bool:
+    """rclpy's rule: a callback that binds one argument gets the message only."""
+    try:
+        inspect.signature(callback).bind(object())
+        return True
+    except TypeError:
+        return False
+
+
+def _takes_two(callback: Callable[..., Any]) -> bool:
+    try:
+        inspect.signature(callback).bind(object(), object())
+        return True
+    except TypeError:
+        return False
+
+
+class LinkFaultLayer:
+    """Impairs one node's receiving subscriptions by a :class:`~pvq_nodes.core.faults.LinkFaultTable`.
+
+    :param node: the receiving node; its clock (sim time with ``use_sim_time``) times outages and delays.
+    :param table: the impairments this node applies (``None`` or empty = none: plain subscriptions).
+    """
+
+    def __init__(self, node: Node, table: LinkFaultTable | None) -> None:
+        self._node = node
+        self._table = table if table is not None and table.links else None
+        self._seed = table.seed if table is not None else 0
+        self._records: dict[tuple[str, str], _LinkRecord] = {}
+        self._queue: list[tuple[int, int, Callable[[], None], _LinkRecord]] = []
+        self._arrivals = itertools.count()
+        self._lock = threading.Lock()
+        self._publisher = None
+        self._timer = None
+        self._boundaries_ns: list[int] = []
+        self._next_report_ns = 0
+        self._armed_for_ns: int | None = None
+
+    # ----- public API ---------------------------------------------------------------------------------
+    @property
+    def table(self) -> LinkFaultTable | None:
+        """The impairments in force (``None`` when there are none)."""
+        return self._table
+
+    def subscribe(self, msg_type: Any, topic: str, callback: Callable[..., Any], qos: Any, *, link: str,
+                  direction: str, event_callbacks: SubscriptionEventCallbacks | None = None,
+                  raw_info: bool = False, callback_group: CallbackGroup | None = None) -> Subscription:
+        """``node.create_subscription(...)`` over ``link`` in ``direction``, impaired if the table says so.
+
+        :param raw_info: call ``callback(msg, info)`` even if it also accepts one argument.
+        :raises ValueError: ``direction`` not uplink/downlink.
+        :raises TypeError: ``raw_info`` with a callback that cannot take two arguments; a coroutine callback
+            on an impaired link.
+        """
+        if direction not in DIRECTIONS:
+            raise ValueError(f"direction must be one of {', '.join(DIRECTIONS)}, got {direction!r}")
+        if raw_info and not _takes_two(callback):
+            raise TypeError(f"raw_info=True but the callback for {topic} cannot take (msg, info)")
+        impairment = self._table.impairment(link, direction) if self._table is not None else None
+        if impairment is None:
+            if raw_info and _takes_message_only(callback):
+                user_callback = callback
+
+                def callback(msg: Any, info: Any) -> None:   # noqa: F811  (force rclpy's two-argument form)
+                    user_callback(msg, info)
+            return self._node.create_subscription(msg_type, topic, callback, qos, event_callbacks=event_callbacks,
+                                                  callback_group=callback_group)
+        if inspect.iscoroutinefunction(callback):
+            raise TypeError(f"coroutine callbacks are not supported on impaired subscriptions ({topic})")
+        key = (link, direction)
+        record = self._records.get(key)
+        if record is None:
+            record = self._records[key] = _LinkRecord(impairment)
+            self._add_boundaries(impairment)
+        wants_info = raw_info or not _takes_message_only(callback)
+        handler = functools.partial(self._on_message, record, callback, wants_info, itertools.count())
+        subscription = self._node.create_subscription(msg_type, topic, handler, qos,
+                                                      event_callbacks=event_callbacks,
+                                                      callback_group=callback_group)
+        self._start()
+        return subscription
+
+    def counts(self, link: str, direction: str) -> tuple[int, int]:
+        """``(delivered, dropped)`` so far on an impaired ``(link, direction)``; ``(0, 0)`` for any other
+        (an unimpaired subscription is a plain one and is not counted)."""
+        record = self._records.get((link, direction))
+        return (record.delivered, record.dropped) if record is not None else (0, 0)
+
+    @property
+    def pending(self) -> int:
+        """Messages held for later delivery."""
+        return len(self._queue)
+
+    # ----- receiving ------------------------------------------------------------------------------------
+    def _on_message(self, record: _LinkRecord, callback: Callable[..., Any], wants_info: bool,
+                    arrivals: itertools.count, msg: Any, info: Any) -> None:
+        """Decide on one message from DDS: drop, hand over now, or queue it for later."""
+        now_ns = self._node.get_clock().now().nanoseconds
+        header = getattr(msg, "header", None)
+        if header is not None:
+            stamp_ns = int(header.stamp.sec) * _NS_PER_S + int(header.stamp.nanosec)
+        else:
+            stamp_ns = next(arrivals)
+        decision = decide(record.impairment, self._seed, stamp_ns, now_ns / _NS_PER_S)
+        if decision.drop:
+            record.dropped += 1
+            return
+        if decision.delay_s <= 0.0:
+            record.delivered += 1
+            if wants_info:
+                callback(msg, info)
+            else:
+                callback(msg)
+            return
+        deliver = functools.partial(callback, msg, info) if wants_info else functools.partial(callback, msg)
+        release_ns = now_ns + max(1, round(decision.delay_s * _NS_PER_S))
+        with self._lock:
+            heapq.heappush(self._queue, (release_ns, next(self._arrivals), deliver, record))
+            if self._armed_for_ns is None or release_ns < self._armed_for_ns:
+                self._arm(now_ns, release_ns)
+
+    # ----- the timer: releases, state changes, periodic reports ----------------------------------------
+    def _start(self) -> None:
+        """Create the report publisher and the timer at the first impaired subscription; tick soon."""
+        if self._publisher is None:
+            self._publisher = self._node.create_publisher(LinkState, topics.FAULTS_LINK_STATE, LINK_STATE_QOS)
+            self._timer = self._node.create_timer(_MIN_WAIT_NS / _NS_PER_S, self._on_tick)
+            self._armed_for_ns = 0
+            return
+        now_ns = self._node.get_clock().now().nanoseconds
+        with self._lock:
+            self._arm(now_ns, now_ns)      # report the new link at the next tick
+
+    def _add_boundaries(self, impairment: LinkImpairment) -> None:
+        times = set(self._boundaries_ns)
+        times.update(round(t * _NS_PER_S) for t in impairment.boundaries_s())
+        self._boundaries_ns = sorted(times)
+
+    def _arm(self, now_ns: int, wake_ns: int) -> None:
+        """Make the timer fire at the first clock time >= ``wake_ns`` (call with the lock held)."""
+        self._armed_for_ns = wake_ns
+        self._timer.timer_period_ns = max(_MIN_WAIT_NS, wake_ns - now_ns)
+        self._timer.reset()
+
+    def _on_tick(self) -> None:
+        now_ns = self._node.get_clock().now().nanoseconds
+        try:
+            while True:
+                with self._lock:
+                    if not self._queue or self._queue[0][0] > now_ns:
+                        break
+                    _, _, deliver, record = heapq.heappop(self._queue)
+                record.delivered += 1
+                deliver()
+            self._report(now_ns)
+        finally:
+            with self._lock:
+                self._arm(now_ns, self._next_wake_ns(now_ns))
+
+    def _next_wake_ns(self, now_ns: int) -> int:
+        candidates = [self._next_report_ns]
+        if self._queue:
+            candidates.append(self._queue[0][0])
+        boundary = next((t for t in self._boundaries_ns if t > now_ns), None)
+        if boundary is not None:
+            candidates.append(boundary)
+        return max(now_ns + _MIN_WAIT_NS, min(candidates))
+
+    def _report(self, now_ns: int) -> None:
+        """Publish every link whose state changed, or all of them at a whole second."""
+        periodic = now_ns >= self._next_report_ns
+        if periodic:
+            self._next_report_ns = (now_ns // _REPORT_PERIOD_NS + 1) * _REPORT_PERIOD_NS
+        now_s = now_ns / _NS_PER_S
+        stamp = TimeMsg(sec=now_ns // _NS_PER_S, nanosec=now_ns % _NS_PER_S)
+        for (link, direction), record in self._records.items():
+            loss_pct, latency_s, jitter_s = record.impairment.in_force_at(now_s)
+            current = (record.impairment.state_at(now_s), loss_pct, latency_s, jitter_s)
+            if not periodic and current == record.reported:
+                continue
+            record.reported = current
+            msg = LinkState()
+            msg.header.stamp = stamp
+            msg.header.frame_id = self._node.get_name()
+            msg.link = link
+            msg.direction = direction
+            msg.state = current[0]
+            msg.loss_pct = float(loss_pct)
+            msg.latency_s = float(latency_s)
+            msg.jitter_s = float(jitter_s)
+            msg.delivered = record.delivered
+            msg.dropped = record.dropped
+            self._publisher.publish(msg)

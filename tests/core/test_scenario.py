@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import json
 import math
 import shutil
 import tempfile
@@ -17,6 +18,7 @@ from hypothesis import strategies as st
 
 from pvq_nodes.core.breakers import BreakerAction
 from pvq_nodes.core.casefile import read_case, shipped_cases
+from pvq_nodes.core.fallback import FallbackSpec
 from pvq_nodes.core.network import BusKind
 from pvq_nodes.core.profiles import Profile
 from pvq_nodes.core.scenario import (PlantModel, Scenario, ScenarioError, load_scenario,
@@ -141,11 +143,17 @@ def test_variable_load_node_parameters(tmp_path):
     assert params["feeder_solver"] == {"use_sim_time": True, "network": thesis_cf, "solve_period_s": 0.02,
                                        "plant_buses": [3, 5], "meter_buses": [2, 4, 6],
                                        "plant_s_rating_mva": [0.5, 0.5], "v_substation_pu": 1.0}
+    # the fallback parameters (docs/architecture.md "Node parameters added"), at their defaults; no faults: no
+    # link_faults key at all
+    fallback = {"fallback_mode": "hold", "reversion_timeout_s": 0.75, "ramp_time_s": 0.1,
+                "fallback_power_factor": 0.95, "fallback_pf_absorbing": False,
+                "volt_var_v_pu": [0.92, 0.98, 1.02, 1.08], "volt_var_q_pct": [44.0, 0.0, 0.0, -44.0],
+                "start_in_fallback": False, "command_deadline_s": 0.375, "liveliness_lease_s": 1.0}
     assert params["inverter_bus3"] == {"use_sim_time": True, "bus": 3, "s_rating_mva": 0.5,
                                        "p_rated_mw": pytest.approx(0.45), "model": "reduced",
                                        "response_time_s": 0.02, "telemetry_period_s": 0.02,
                                        "irradiance_t_s": [0.0], "irradiance_w_m2": [1.0],
-                                       "temperature_t_s": [0.0], "temperature_c": [25.0]}
+                                       "temperature_t_s": [0.0], "temperature_c": [25.0], **fallback}
     assert params["meter_bus4"] == {"use_sim_time": True, "bus": 4, "telemetry_period_s": 0.02,
                                     "breaker_names": ["BRK4a", "BRK4b"], "breaker_p_mw": [3.0, 1.0],
                                     "breaker_q_mvar": [1.7, 0.0], "breaker_closed": [True, False],
@@ -159,7 +167,10 @@ def test_variable_load_node_parameters(tmp_path):
     assert params["opf_dispatcher"] == {"use_sim_time": True, "network": thesis_cf, "enabled": True,
                                         "period_s": 0.25, "first_at_s": 0.25, "plant_buses": [3, 5],
                                         "plant_s_rating_mva": [0.5, 0.5], "monitored_loads": [4, 6],
-                                        "command_valid_for_s": 1.0}
+                                        "command_valid_for_s": 1.0, "staleness_limit_s": 1.0,
+                                        "telemetry_deadline_s": 0.1, "liveliness_lease_s": 1.0,
+                                        "plant_fallbacks": params["opf_dispatcher"]["plant_fallbacks"]}
+    assert json.loads(params["opf_dispatcher"]["plant_fallbacks"]) == [FallbackSpec().to_dict()] * 2
     assert params["recorder"] == {"use_sim_time": True, "output_dir": str((tmp_path / "bag").resolve())}
 
 
@@ -173,9 +184,10 @@ def _walk_values(value: Any):
 
 DOUBLE_KEYS = {"p_mw", "q_mvar", "duration_s", "real_time_factor", "clock_step_s", "solve_period_s", "v_substation_pu",
                "s_rating_mva", "p_rated_mw", "response_time_s", "telemetry_period_s", "period_s", "first_at_s",
-               "command_valid_for_s"}
+               "command_valid_for_s", "staleness_limit_s", "telemetry_deadline_s", "liveliness_lease_s",
+               "reversion_timeout_s", "ramp_time_s", "fallback_power_factor", "command_deadline_s"}
 DOUBLE_LIST_KEYS = {"plant_s_rating_mva", "irradiance_t_s", "irradiance_w_m2", "temperature_t_s", "temperature_c",
-                    "breaker_p_mw", "breaker_q_mvar", "schedule_at_s"}
+                    "breaker_p_mw", "breaker_q_mvar", "schedule_at_s", "volt_var_v_pu", "volt_var_q_pct"}
 INT_KEYS = {"bus"}
 INT_LIST_KEYS = {"plant_buses", "meter_buses", "monitored_loads"}
 

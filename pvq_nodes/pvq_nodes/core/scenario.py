@@ -1,8 +1,12 @@
-"""Scenario files: one YAML file describes a whole run (network, timing, plants, loads, dispatch).
+"""Scenario files: one YAML file describes a whole run (network, timing, plants, loads, dispatch, fallbacks,
+communication faults).
 
-The format is the contract of ``docs/architecture.md`` ("Scenario files"); :func:`load_scenario` reads and
-validates a file *before anything starts*, and :func:`node_parameters` turns the result into the parameters of
-every node ("Node parameters"), which :func:`write_params_file` writes as one ROS 2 params file.
+The format is the contract of ``docs/architecture.md`` ("Scenario files" and "Communication faults, detection
+and fallbacks"); :func:`load_scenario` reads and validates a file *before anything starts*, and
+:func:`node_parameters` turns the result into the parameters of every node ("Node parameters"), which
+:func:`write_params_file` writes as one ROS 2 params file. Fault presets (``data/faults/<name>.yaml``, for
+``pvq experiment comm-loss --faults``) are read by :func:`load_fault_preset` and merged over a scenario as an
+override of its ``faults`` section.
 
 Every problem raises :class:`ScenarioError`, whose message names the file and the field path, e.g.::
 
@@ -21,10 +25,11 @@ This module imports no ROS code.
 from __future__ import annotations
 
 import enum
+import json
 import math
 import os
 import re
-from dataclasses import dataclass, field as dc_field
+from dataclasses import dataclass, field as dc_field, replace
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -32,18 +37,27 @@ import yaml
 
 from .breakers import BreakerAction, BreakerPanel, LoadBranch, ScheduledOperation
 from .casefile import CaseFileError, read_case, shipped_cases
+from .fallback import (FALLBACK_MODES, VOLT_VAR_CATEGORY_B_Q_PCT, VOLT_VAR_CATEGORY_B_V_PU, VOLT_VAR_Q_MAX_PCT,
+                       VOLT_VAR_V_MAX_PU, VOLT_VAR_V_MIN_PU, FallbackSpec, FallbackSpecError)
+from .fault_events import KILL_SIGNALS, LINK_ACTIONS, NetworkAction, NetworkFaults, ProcessEvent
+from .faults import DIRECTIONS, LinkFaultTable, LinkImpairment, Outage
 from .network import Network, NetworkError
 from .profiles import Profile, ProfileError, profile_points, short_repr
 
 __all__ = [
+    "DispatchMode",
     "DispatchSpec",
     "LoadSpec",
     "PlantModel",
     "PlantSpec",
     "Scenario",
     "ScenarioError",
+    "fault_preset_description",
+    "load_fault_preset",
     "load_scenario",
     "node_parameters",
+    "run_node_names",
+    "shipped_fault_presets",
     "scenario_summary_text",
     "shipped_scenarios",
     "write_params_file",
@@ -51,11 +65,14 @@ __all__ = [
     "NODE_FEEDER_SOLVER",
     "NODE_OPF_DISPATCHER",
     "NODE_RECORDER",
+    "inverter_link_name",
     "inverter_node_name",
+    "meter_link_name",
     "meter_node_name",
 ]
 
 _SCENARIOS_DIR = Path(__file__).resolve().parents[1] / "data" / "scenarios"
+_FAULT_PRESETS_DIR = Path(__file__).resolve().parents[1] / "data" / "faults"
 _SCENARIO_SUFFIXES = (".yaml", ".yml")
 _MAX_FILE_BYTES = 1024 * 1024
 
@@ -77,10 +94,45 @@ def meter_node_name(bus: int) -> str:
     return f"meter_bus{int(bus)}"
 
 
+_INVERTER_NODE_RE = re.compile(r"inverter_bus(\d+)")
+
+# Link names and directions of ``faults.links`` (pvq_nodes.core.faults).
+UPLINK, DOWNLINK = DIRECTIONS
+SUBSTATION_LINK = "substation"
+ALL_LINKS = "all"
+BOTH_DIRECTIONS = "both"
+_DEVICE_LINK_RE = re.compile(r"(inverter|meter)/bus(\d+)")
+
+
+def inverter_link_name(bus: int) -> str:
+    """``inverter/bus<N>``, the SCADA link of the plant at bus ``N``."""
+    return f"inverter/bus{int(bus)}"
+
+
+def meter_link_name(bus: int) -> str:
+    """``meter/bus<N>``, the SCADA link of the load meter at bus ``N`` (uplink only)."""
+    return f"meter/bus{int(bus)}"
+
+
+def run_node_names(plant_buses: Sequence[int], meter_buses: Sequence[int],
+                   mode: DispatchMode | str = "opf") -> list[str]:
+    """The nodes a run starts, in :func:`node_parameters` order: clock, solver, inverters, meters, dispatcher
+    (not in mode ``local``), recorder."""
+    names = [NODE_SCENARIO_CLOCK, NODE_FEEDER_SOLVER]
+    names += [inverter_node_name(b) for b in plant_buses]
+    names += [meter_node_name(b) for b in meter_buses]
+    if DispatchMode(mode) is not DispatchMode.LOCAL:
+        names.append(NODE_OPF_DISPATCHER)
+    names.append(NODE_RECORDER)
+    return names
+
+
 # Ranges that are physical plausibility limits rather than hard model limits.
 IRRADIANCE_MAX_W_M2 = 2000.0
 TEMPERATURE_RANGE_C = (-60.0, 100.0)
 V_SUBSTATION_RANGE_PU = (0.8, 1.2)
+VOLT_VAR_V_RANGE_PU = (VOLT_VAR_V_MIN_PU, VOLT_VAR_V_MAX_PU)   # open interval of the Volt-VAR voltages
+VOLT_VAR_Q_LIMIT_PCT = VOLT_VAR_Q_MAX_PCT                    # |Q| of a Volt-VAR point, percent of S
 
 _NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")
 _IDENT_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,63}")
@@ -133,15 +185,45 @@ class PlantModel(str, enum.Enum):
     DETAILED = "detailed"     # the switching-level model (the physics work package)
 
 
+class DispatchMode(str, enum.Enum):
+    """What commands the inverters (``dispatch.mode``; compares equal to its string value)."""
+
+    OPF = "opf"        # the OPF dispatcher, every period_s
+    ZERO = "zero"      # the dispatcher sends Qcmd 0 to every inverter: the no-support baseline (enabled: false)
+    LOCAL = "local"    # no dispatcher process: every inverter runs its fallback from t = 0 (purely local control)
+
+
 @dataclass(frozen=True)
 class DispatchSpec:
-    """The ``dispatch`` section: how and when the OPF dispatcher commands the inverters."""
+    """The ``dispatch`` section: how and when the OPF dispatcher commands the inverters.
+
+    ``enabled`` and ``mode`` say the same thing twice (``enabled`` is the older key): ``enabled`` is False
+    exactly in mode ``zero``. Constructing with only one of them sets the other; ``DispatchSpec(enabled=False)``
+    is mode ``zero``.
+    """
 
     enabled: bool = True                   # False = no-support baseline: Qcmd 0 to every inverter
     period_s: float = 0.25                 # dispatch period in sim time (the thesis' 0.25 s)
     first_at_s: float = 0.25               # time of the first dispatch
     monitored_loads: tuple[int, ...] = ()  # meter buses whose telemetry the OPF uses
     command_valid_for_s: float = 1.0       # validity written into each Qcmd
+    mode: DispatchMode = DispatchMode.OPF
+    staleness_limit_s: float = 1.0         # an input older than this: its device is unavailable to the OPF
+    telemetry_deadline_s: float = 0.1      # QoS deadline of the dispatcher's telemetry subscriptions
+
+    def __post_init__(self) -> None:
+        mode = DispatchMode(self.mode)
+        if not self.enabled and mode is DispatchMode.OPF:
+            mode = DispatchMode.ZERO
+        if not self.enabled and mode is not DispatchMode.ZERO:
+            raise ValueError(f"dispatch enabled=False contradicts mode {mode.value!r} (enabled false = mode zero)")
+        object.__setattr__(self, "mode", mode)
+        object.__setattr__(self, "enabled", mode is not DispatchMode.ZERO)
+
+    @property
+    def runs_dispatcher(self) -> bool:
+        """True when the run starts the ``opf_dispatcher`` node (modes ``opf`` and ``zero``)."""
+        return self.mode is not DispatchMode.LOCAL
 
 
 @dataclass(frozen=True)
@@ -155,6 +237,9 @@ class PlantSpec:
     temperature_c: Profile = dc_field(default_factory=lambda: Profile.constant(25.0))
     model: PlantModel = PlantModel.REDUCED
     response_time_s: float = 0.02          # first-order time constant of P and Q (reduced model)
+    fallback: FallbackSpec = dc_field(default_factory=FallbackSpec)   # the top-level fallback + its overrides
+    command_deadline_s: float = 0.375      # QoS deadline of the inverter's command subscription
+    liveliness_lease_s: float = 1.0        # liveliness lease of its telemetry writer (the run's one value)
 
     @property
     def node_name(self) -> str:
@@ -227,8 +312,37 @@ class Scenario:
     plants: tuple[PlantSpec, ...]
     loads: tuple[LoadSpec, ...] = ()
     source: Path | None = None             # the scenario file, absolute
+    fallback: FallbackSpec = dc_field(default_factory=FallbackSpec)   # the top-level ``fallback`` section
+    liveliness_lease_s: float = 1.0        # liveliness lease of every command and telemetry writer
+    link_faults: LinkFaultTable = dc_field(default_factory=LinkFaultTable)   # ``faults.links``, expanded
+    events: tuple[ProcessEvent, ...] = ()  # ``faults.events``, sorted by at_s
+    network_faults: NetworkFaults = dc_field(default_factory=NetworkFaults)  # ``faults.network``
 
     # ----- lookups ---------------------------------------------------------------------------------
+    @property
+    def node_names(self) -> list[str]:
+        """The nodes this run starts, in :func:`node_parameters` order (no ``opf_dispatcher`` in mode local)."""
+        return run_node_names(self.plant_buses, self.meter_buses, self.dispatch.mode)
+
+    @property
+    def has_faults(self) -> bool:
+        """True when the run has any link impairment, process event or network fault."""
+        return bool(self.link_faults.links or self.events or self.network_faults.enabled)
+
+    def link_faults_for(self, node: str) -> LinkFaultTable:
+        """The part of :attr:`link_faults` that node ``node`` applies (docs/architecture.md): an inverter its
+        own downlink, ``opf_dispatcher`` every uplink, ``feeder_solver`` the substation downlink; nothing for
+        any other node. The seed is kept."""
+        if node == NODE_OPF_DISPATCHER:
+            keep = [imp for imp in self.link_faults.links if imp.direction == UPLINK]
+        elif node == NODE_FEEDER_SOLVER:
+            keep = [imp for imp in self.link_faults.links if imp.link == SUBSTATION_LINK and imp.direction == DOWNLINK]
+        else:
+            match = _INVERTER_NODE_RE.fullmatch(node)
+            own = inverter_link_name(int(match.group(1))) if match else None
+            keep = [imp for imp in self.link_faults.links if imp.link == own and imp.direction == DOWNLINK]
+        return LinkFaultTable(seed=self.link_faults.seed, links=tuple(keep))
+
     @property
     def plant_buses(self) -> list[int]:
         return [p.bus for p in self.plants]
@@ -297,12 +411,17 @@ class _Quoted(str):
     """A string value written double-quoted, so that rcl never reads ``"1e3"`` or ``"nan"`` as a number."""
 
 
+class _JsonText(str):
+    """A JSON string parameter, written single-quoted (its double quotes need no escaping)."""
+
+
 class _Dumper(yaml.SafeDumper):
     """SafeDumper that quotes :class:`_Quoted` values and knows the same floats as :class:`_Loader`."""
 
 
 _Dumper.add_implicit_resolver("tag:yaml.org,2002:float", _EXP_FLOAT_RE, list("-+0123456789"))
 _Dumper.add_representer(_Quoted, lambda d, s: d.represent_scalar("tag:yaml.org,2002:str", str(s), style='"'))
+_Dumper.add_representer(_JsonText, lambda d, s: d.represent_scalar("tag:yaml.org,2002:str", str(s), style="'"))
 _Dumper.add_representer(tuple, lambda d, t: d.represent_list(list(t)))
 
 _Segment = str | int
@@ -331,6 +450,11 @@ class _Ctx:
         self.display = display
         self.root = root
         self.overridden = tuple(overridden)
+
+    def is_overridden(self, segments: Sequence[_Segment]) -> bool:
+        """True when the value at ``segments`` was set by an override."""
+        segments = tuple(segments)
+        return any(segments[: len(over)] == over for over in self.overridden)
 
     def error(self, segments: Sequence[_Segment], message: str) -> ScenarioError:
         segments = tuple(segments)
@@ -414,6 +538,11 @@ class _Ctx:
         return value
 
 
+def _one_line(exc: BaseException) -> str:
+    """An exception's message on one line (a case name may hold a newline; a ScenarioError never does)."""
+    return " ".join(str(exc).split())
+
+
 def _num(value: float) -> str:
     """A number for a message, as the float the loader uses (``-1`` in the file reads ``-1.0``)."""
     return repr(float(value))
@@ -442,7 +571,7 @@ def _locate(path_or_name: str | os.PathLike[str]) -> tuple[Path, str]:
         shipped = shipped_scenarios()
         if path_or_name in shipped:
             return shipped[path_or_name], shipped[path_or_name].name
-        if not Path(path_or_name).is_file():
+        if not _is_file(path_or_name, "scenario", shipped):
             names = ", ".join(shipped) or "(none)"
             raise ScenarioError(path_or_name, "", f"not a shipped scenario name and no such file; "
                                                   f"shipped scenarios: {names}")
@@ -452,6 +581,16 @@ def _locate(path_or_name: str | os.PathLike[str]) -> tuple[Path, str]:
         raise ScenarioError("<scenario>", "", f"expected a scenario name or path, got {_short(path_or_name)}") \
             from None
     return path, os.fspath(path)
+
+
+def _is_file(name: str, what: str, shipped: Mapping[str, Path]) -> bool:
+    """``Path(name).is_file()``, with an OS error (a name too long for the file system) as a ScenarioError."""
+    try:
+        return Path(name).is_file()
+    except OSError as exc:
+        raise ScenarioError(name, "", f"not a shipped {what} name, and not a usable file name "
+                                      f"({exc.strerror or exc}); shipped {what}s: {', '.join(shipped) or '(none)'}"
+                            ) from None
 
 
 def _read_text(path: Path, display: str) -> str:
@@ -490,6 +629,75 @@ def _parse_yaml(text: str, path: Path, display: str) -> tuple[Any, yaml.Node | N
     except RecursionError:
         raise ScenarioError(path, "", "invalid YAML: nested too deeply", display=display) from None
     return data, root
+
+
+# ================================================================================================
+# fault presets (``pvq experiment comm-loss --faults NAME,...``)
+# ================================================================================================
+_PRESET_KEYS = ("description", "faults")
+
+
+def shipped_fault_presets() -> dict[str, Path]:
+    """The fault presets shipped with the package (``data/faults/<name>.yaml``), by name, sorted."""
+    found: dict[str, Path] = {}
+    if _FAULT_PRESETS_DIR.is_dir():
+        for path in sorted(_FAULT_PRESETS_DIR.iterdir()):
+            if path.is_file() and path.suffix.lower() in _SCENARIO_SUFFIXES:
+                found.setdefault(path.stem, path)
+    return found
+
+
+def _read_fault_preset(name_or_path: str | os.PathLike[str]) -> tuple[str, dict[str, Any]]:
+    """``(description, faults)`` of a preset file, the ``faults`` section with every key filled in."""
+    if isinstance(name_or_path, str) and _is_bare_name(name_or_path):
+        shipped = shipped_fault_presets()
+        if name_or_path in shipped:
+            path, display = shipped[name_or_path], shipped[name_or_path].name
+        elif _is_file(name_or_path, "fault preset", shipped):
+            path, display = Path(name_or_path), name_or_path
+        else:
+            raise ScenarioError(name_or_path, "", f"not a shipped fault preset name and no such file; shipped "
+                                                  f"fault presets: {', '.join(shipped) or '(none)'}")
+    else:
+        try:
+            path = Path(os.fspath(name_or_path))
+        except TypeError:
+            raise ScenarioError("<fault preset>", "", f"expected a fault preset name or path, got "
+                                                      f"{_short(name_or_path)}") from None
+        display = os.fspath(path)
+    data, root = _parse_yaml(_read_text(path, display), path, display)
+    ctx = _Ctx(path, display, root)
+    if data is None:
+        raise ScenarioError(path, "", "empty file; a fault preset is a mapping with keys description, faults",
+                            display=display)
+    top = ctx.mapping(data, (), _PRESET_KEYS, required=("faults",))
+    description = ctx.string(top["description"], ("description",)) if top.get("description") is not None else ""
+    faults = ctx.mapping(top["faults"] if top["faults"] is not None else {}, ("faults",), _FAULTS_KEYS)
+    seed = faults.get("seed")
+    if seed is not None:
+        seed = ctx.integer(seed, ("faults", "seed"))
+    section = {"seed": 0 if seed is None else seed,
+               "links": ctx.sequence(faults.get("links") or [], ("faults", "links"), "link impairments"),
+               "events": ctx.sequence(faults.get("events") or [], ("faults", "events"), "events"),
+               "network": ctx.mapping(faults.get("network") or {}, ("faults", "network"), _NETWORK_FAULT_KEYS)}
+    return description, _copy_plain(section)
+
+
+def load_fault_preset(name_or_path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The ``faults`` section of a fault preset (a shipped name, see :func:`shipped_fault_presets`, or a path),
+    with every key (``seed``, ``links``, ``events``, ``network``) filled in, so that
+    ``load_scenario(scenario, overrides={"faults": load_fault_preset(name)})`` gives the run exactly the
+    preset's faults (whatever faults the scenario file had are replaced). The preset's fields are checked
+    against the scenario there (buses, node names, duration).
+
+    :raises ScenarioError: unknown name, unreadable file, or a preset that is not ``{description, faults}``.
+    """
+    return _read_fault_preset(name_or_path)[1]
+
+
+def fault_preset_description(name_or_path: str | os.PathLike[str]) -> str:
+    """The ``description`` of a fault preset (``""`` without one)."""
+    return _read_fault_preset(name_or_path)[0]
 
 
 # ================================================================================================
@@ -610,10 +818,21 @@ def _copy_plain(value: Any, _memo: dict[int, Any] | None = None) -> Any:
 # validation
 # ================================================================================================
 _TOP_KEYS = ("name", "description", "network", "duration_s", "real_time_factor", "clock_step_s",
-             "telemetry_period_s", "solver_period_s", "v_substation_pu", "dispatch", "plants", "loads")
-_DISPATCH_KEYS = ("enabled", "period_s", "first_at_s", "monitored_loads", "command_valid_for_s")
+             "telemetry_period_s", "solver_period_s", "v_substation_pu", "dispatch", "plants", "loads",
+             "fallback", "faults")
+_DISPATCH_KEYS = ("enabled", "mode", "period_s", "first_at_s", "monitored_loads", "command_valid_for_s",
+                  "staleness_limit_s", "telemetry_deadline_s")
 _PLANT_KEYS = ("bus", "s_rating_mva", "p_rated_mw", "model", "response_time_s", "irradiance_w_m2",
-               "temperature_c")
+               "temperature_c", "fallback")
+_FALLBACK_KEYS = ("mode", "reversion_timeout_s", "ramp_time_s", "power_factor", "pf_absorbing", "volt_var",
+                  "command_deadline_s", "liveliness_lease_s")
+_VOLT_VAR_KEYS = ("v_pu", "q_pct")
+_FAULTS_KEYS = ("seed", "links", "events", "network")
+_LINK_KEYS = ("link", "direction", "outages", "loss_pct", "latency_s", "jitter_s", "from_s", "to_s")
+_OUTAGE_KEYS = ("from_s", "to_s")
+_EVENT_KEYS = ("at_s", "kill", "signal", "restart_after_s")
+_NETWORK_FAULT_KEYS = ("hosts", "actions")
+_NETWORK_ACTION_KEYS = ("at_s", "host", "link", "loss_pct")
 _LOAD_KEYS = ("bus", "branches", "schedule")
 _BRANCH_KEYS = ("breaker", "p_mw", "q_mvar", "closed")
 _OPERATION_KEYS = ("at_s", "breaker", "action")
@@ -628,6 +847,14 @@ DEFAULT_TEMPERATURE_C = 25.0
 P_RATED_SHARE = 0.9                     # default p_rated_mw = 0.9 * s_rating_mva
 VALID_FOR_PERIODS = 4.0                 # default command_valid_for_s = 4 * period_s
 THESIS_MONITORED_LOADS = (4, 6)
+STALENESS_PERIODS = 4.0                 # default dispatch.staleness_limit_s = 4 * period_s
+TELEMETRY_DEADLINE_PERIODS = 5.0        # default dispatch.telemetry_deadline_s = 5 * telemetry_period_s
+REVERSION_PERIODS = 3.0                 # default fallback.reversion_timeout_s = 3 * dispatch.period_s
+COMMAND_DEADLINE_PERIODS = 1.5          # default fallback.command_deadline_s = 1.5 * dispatch.period_s
+DEFAULT_RAMP_TIME_S = 0.1
+DEFAULT_POWER_FACTOR = 0.95
+DEFAULT_LIVELINESS_LEASE_S = 1.0
+MAX_SEED = 2**63 - 1
 
 
 def load_scenario(path_or_name: str | os.PathLike[str], *, overrides: Mapping[str, Any] | None = None
@@ -686,13 +913,20 @@ def _build_scenario(data: Any, path: Path, ctx: _Ctx) -> Scenario:
 
     plants = _read_plants(top["plants"], case, ctx)
     loads = _read_loads(top.get("loads", []), case, duration_s, ctx)
-    dispatch = _read_dispatch(top.get("dispatch", {}), case, loads, duration_s, solver_period_s, ctx)
+    dispatch = _read_dispatch(top.get("dispatch", {}), case, loads, duration_s, solver_period_s,
+                              telemetry_period_s, ctx)
+    fallback = _read_fallback(top.get("fallback"), ("fallback",), _default_fallback(dispatch), dispatch, ctx)
+    plants = tuple(_plant_with_fallback(plant, i, top["plants"][i], fallback, dispatch, ctx)
+                   for i, plant in enumerate(plants))
+    link_faults, events, network_faults = _read_faults(top.get("faults"), plants, loads, dispatch, duration_s,
+                                                       ctx)
 
     return Scenario(name=name, description=description, network=network_spec, network_path=network_path,
                     case=case, duration_s=duration_s, real_time_factor=rtf, clock_step_s=clock_step_s,
                     telemetry_period_s=telemetry_period_s, solver_period_s=solver_period_s,
                     v_substation_pu=v_substation_pu, dispatch=dispatch, plants=plants, loads=loads,
-                    source=path.resolve())
+                    source=path.resolve(), fallback=fallback.spec, liveliness_lease_s=fallback.liveliness_lease_s,
+                    link_faults=link_faults, events=events, network_faults=network_faults)
 
 
 def _read_network(value: Any, path: Path, ctx: _Ctx) -> tuple[str, Path, Network]:
@@ -709,9 +943,9 @@ def _read_network(value: Any, path: Path, ctx: _Ctx) -> tuple[str, Path, Network
     try:
         case = read_case(target)
     except CaseFileError as exc:
-        raise ctx.error(("network",), f"cannot read case {spec!r}: {exc}") from None
+        raise ctx.error(("network",), f"cannot read case {spec!r}: {_one_line(exc)}") from None
     except (NetworkError, OSError, ValueError) as exc:
-        raise ctx.error(("network",), f"cannot read case {spec!r}: {exc}") from None
+        raise ctx.error(("network",), f"cannot read case {spec!r}: {_one_line(exc)}") from None
     case_path = Path(case.source) if case.source else None
     if case_path is None or not case_path.is_file():
         case_path = shipped[spec] if isinstance(target, str) else Path(target)
@@ -868,10 +1102,10 @@ def _read_branches(value: Any, segments: tuple[_Segment, ...], ctx: _Ctx) -> tup
 
 
 def _read_dispatch(value: Any, case: Network, loads: Sequence[LoadSpec], duration_s: float,
-                   solver_period_s: float, ctx: _Ctx) -> DispatchSpec:
+                   solver_period_s: float, telemetry_period_s: float, ctx: _Ctx) -> DispatchSpec:
     at = ("dispatch",)
     raw = ctx.mapping(value if value is not None else {}, at, _DISPATCH_KEYS)
-    enabled = ctx.boolean(raw.get("enabled", True), at + ("enabled",))
+    mode = _read_dispatch_mode(raw, ctx)
     period_s = ctx.number(raw.get("period_s", DEFAULT_DISPATCH_PERIOD_S), at + ("period_s",), gt=0.0)
     if period_s < solver_period_s:
         raise ctx.error(at + ("period_s",), f"must be >= solver_period_s = {_num(solver_period_s)}, "
@@ -898,8 +1132,363 @@ def _read_dispatch(value: Any, case: Network, loads: Sequence[LoadSpec], duratio
             monitored.append(bus)
     else:
         monitored = _default_monitored(case, meter_buses)
-    return DispatchSpec(enabled=enabled, period_s=period_s, first_at_s=first_at_s,
-                        monitored_loads=tuple(monitored), command_valid_for_s=valid_for)
+    staleness_s = ctx.number(raw.get("staleness_limit_s", STALENESS_PERIODS * period_s),
+                             at + ("staleness_limit_s",), gt=0.0)
+    if not staleness_s > telemetry_period_s:
+        raise ctx.error(at + ("staleness_limit_s",), f"must be > telemetry_period_s = {_num(telemetry_period_s)} "
+                                                     f"(else inputs go stale between two telemetry messages), "
+                                                     f"got {_num(staleness_s)}")
+    deadline_s = ctx.number(raw.get("telemetry_deadline_s", TELEMETRY_DEADLINE_PERIODS * telemetry_period_s),
+                            at + ("telemetry_deadline_s",), gt=0.0)
+    if not deadline_s > telemetry_period_s:
+        raise ctx.error(at + ("telemetry_deadline_s",), f"must be > telemetry_period_s = "
+                                                        f"{_num(telemetry_period_s)} (else every period misses "
+                                                        f"it), got {_num(deadline_s)}")
+    return DispatchSpec(enabled=mode is not DispatchMode.ZERO, period_s=period_s, first_at_s=first_at_s,
+                        monitored_loads=tuple(monitored), command_valid_for_s=valid_for, mode=mode,
+                        staleness_limit_s=staleness_s, telemetry_deadline_s=deadline_s)
+
+
+def _read_dispatch_mode(raw: Mapping[str, Any], ctx: _Ctx) -> DispatchMode:
+    """``dispatch.mode`` and the older ``dispatch.enabled`` (false = mode zero), which must agree.
+
+    When they contradict and exactly one of them was set by an override, the override wins (so that
+    ``overrides={"dispatch.mode": "local"}`` works on a file that says ``enabled: true``).
+    """
+    at = ("dispatch",)
+    enabled = ctx.boolean(raw["enabled"], at + ("enabled",)) if "enabled" in raw else None
+    mode = None
+    if "mode" in raw:
+        text = ctx.string(raw["mode"], at + ("mode",))
+        try:
+            mode = DispatchMode(text)
+        except ValueError:
+            raise ctx.error(at + ("mode",), f"must be one of {', '.join(m.value for m in DispatchMode)}, "
+                                            f"got {_short(text)}") from None
+    if mode is None:
+        return DispatchMode.ZERO if enabled is False else DispatchMode.OPF
+    if enabled is None or enabled == (mode is not DispatchMode.ZERO):
+        return mode
+    mode_over, enabled_over = ctx.is_overridden(at + ("mode",)), ctx.is_overridden(at + ("enabled",))
+    if mode_over and not enabled_over:
+        return mode
+    if enabled_over and not mode_over:
+        return DispatchMode.ZERO if not enabled else DispatchMode.OPF
+    raise ctx.error(at + ("enabled",), f"{str(enabled).lower()} contradicts dispatch.mode {mode.value!r} "
+                                       f"(enabled: false is mode zero); give only mode")
+
+
+@dataclass(frozen=True)
+class _FallbackSection:
+    """One ``fallback`` mapping resolved: the spec and the two QoS values that are not part of it."""
+
+    spec: FallbackSpec
+    command_deadline_s: float
+    liveliness_lease_s: float
+
+
+def _default_fallback(dispatch: DispatchSpec) -> _FallbackSection:
+    """The documented defaults, derived from the dispatch period; mode local starts every plant in fallback."""
+    spec = FallbackSpec(mode="hold", reversion_timeout_s=REVERSION_PERIODS * dispatch.period_s,
+                        ramp_time_s=DEFAULT_RAMP_TIME_S, power_factor=DEFAULT_POWER_FACTOR, pf_absorbing=False,
+                        volt_var_v_pu=VOLT_VAR_CATEGORY_B_V_PU, volt_var_q_pct=VOLT_VAR_CATEGORY_B_Q_PCT,
+                        start_in_fallback=dispatch.mode is DispatchMode.LOCAL)
+    return _FallbackSection(spec, COMMAND_DEADLINE_PERIODS * dispatch.period_s, DEFAULT_LIVELINESS_LEASE_S)
+
+
+def _read_fallback(value: Any, at: tuple[_Segment, ...], base: _FallbackSection, dispatch: DispatchSpec,
+                   ctx: _Ctx, *, per_plant: bool = False) -> _FallbackSection:
+    """A ``fallback`` mapping over ``base`` (the defaults, or the top-level section for ``plants[i].fallback``):
+    keys given replace the base's, ``volt_var.v_pu`` and ``volt_var.q_pct`` each on its own."""
+    if value is None:
+        return base
+    raw = ctx.mapping(value, at, _FALLBACK_KEYS)
+    if per_plant and "liveliness_lease_s" in raw:
+        raise ctx.error(at + ("liveliness_lease_s",), "set it in the top-level fallback section only: the "
+                                                      "dispatcher's and every inverter's writers share one lease "
+                                                      "(DDS refuses a reader whose lease is shorter than the "
+                                                      "writer's)")
+    spec = base.spec
+    changes: dict[str, Any] = {}
+    if "mode" in raw:
+        mode = ctx.string(raw["mode"], at + ("mode",))
+        if mode not in FALLBACK_MODES:
+            raise ctx.error(at + ("mode",), f"must be one of {', '.join(FALLBACK_MODES)}, got {_short(mode)}")
+        changes["mode"] = mode
+    if "reversion_timeout_s" in raw:
+        changes["reversion_timeout_s"] = _period_bound(raw["reversion_timeout_s"], at + ("reversion_timeout_s",),
+                                                       dispatch, ctx, "commands go stale between dispatches")
+    if "ramp_time_s" in raw:
+        changes["ramp_time_s"] = ctx.number(raw["ramp_time_s"], at + ("ramp_time_s",), ge=0.0)
+    if "power_factor" in raw:
+        pf = ctx.number(raw["power_factor"], at + ("power_factor",), gt=0.0, le=1.0)
+        changes["power_factor"] = pf
+    if "pf_absorbing" in raw:
+        changes["pf_absorbing"] = ctx.boolean(raw["pf_absorbing"], at + ("pf_absorbing",))
+    if "volt_var" in raw:
+        curve_at = at + ("volt_var",)
+        curve = ctx.mapping(raw["volt_var"], curve_at, _VOLT_VAR_KEYS)
+        if "v_pu" in curve:
+            changes["volt_var_v_pu"] = _volt_var_points(curve["v_pu"], curve_at + ("v_pu",), ctx, voltage=True)
+        if "q_pct" in curve:
+            changes["volt_var_q_pct"] = _volt_var_points(curve["q_pct"], curve_at + ("q_pct",), ctx, voltage=False)
+    command_deadline_s = base.command_deadline_s
+    if "command_deadline_s" in raw:
+        command_deadline_s = _period_bound(raw["command_deadline_s"], at + ("command_deadline_s",), dispatch, ctx,
+                                           "every dispatch period misses it")
+    lease_s = base.liveliness_lease_s
+    if "liveliness_lease_s" in raw:
+        lease_s = ctx.number(raw["liveliness_lease_s"], at + ("liveliness_lease_s",), gt=0.0)
+    try:
+        spec = replace(spec, **changes)
+    except FallbackSpecError as exc:      # a limit of FallbackSpec that the checks above do not know
+        raise ctx.error(at, str(exc)) from None
+    return _FallbackSection(spec, command_deadline_s, lease_s)
+
+
+def _period_bound(value: Any, segments: tuple[_Segment, ...], dispatch: DispatchSpec, ctx: _Ctx,
+                  why: str) -> float:
+    """A time that must exceed ``dispatch.period_s`` (the command refresh interval)."""
+    number = ctx.number(value, segments, gt=0.0)
+    if not number > dispatch.period_s:
+        raise ctx.error(segments, f"must be > dispatch.period_s = {_num(dispatch.period_s)} (else {why}), "
+                                  f"got {_num(number)}")
+    return number
+
+
+def _volt_var_points(value: Any, segments: tuple[_Segment, ...], ctx: _Ctx, *, voltage: bool) -> tuple[float, ...]:
+    """Four Volt-VAR points: voltages strictly increasing within (0.5, 1.5) pu, or Q within [-100, 100] %."""
+    n_points = len(VOLT_VAR_CATEGORY_B_V_PU)
+    entries = ctx.sequence(value, segments, f"{n_points} numbers")
+    if len(entries) != n_points:
+        raise ctx.error(segments, f"must have {n_points} points, got {len(entries)}: {_short(entries)}")
+    points: list[float] = []
+    for k, entry in enumerate(entries):
+        if voltage:
+            v = ctx.number(entry, segments + (k,), gt=VOLT_VAR_V_RANGE_PU[0], unit=" pu")
+            if not v < VOLT_VAR_V_RANGE_PU[1]:
+                raise ctx.error(segments + (k,), f"must be < {_num(VOLT_VAR_V_RANGE_PU[1])} pu, got {_num(v)}")
+            if points and not v > points[-1]:
+                raise ctx.error(segments + (k,), f"voltages must increase: {_num(v)} after {_num(points[-1])}")
+        else:
+            v = ctx.number(entry, segments + (k,), ge=-VOLT_VAR_Q_LIMIT_PCT, le=VOLT_VAR_Q_LIMIT_PCT, unit=" %")
+        points.append(v)
+    return tuple(points)
+
+
+def _plant_with_fallback(plant: PlantSpec, index: int, raw_plant: Mapping[str, Any], top: _FallbackSection,
+                         dispatch: DispatchSpec, ctx: _Ctx) -> PlantSpec:
+    """``plants[index]`` with its fallback: the top-level section with the keys of ``plants[index].fallback``."""
+    section = _read_fallback(raw_plant.get("fallback"), ("plants", index, "fallback"), top, dispatch, ctx,
+                             per_plant=True)
+    return replace(plant, fallback=section.spec, command_deadline_s=section.command_deadline_s,
+                   liveliness_lease_s=section.liveliness_lease_s)
+
+
+def _read_faults(value: Any, plants: Sequence[PlantSpec], loads: Sequence[LoadSpec], dispatch: DispatchSpec,
+                 duration_s: float, ctx: _Ctx) -> tuple[LinkFaultTable, tuple[ProcessEvent, ...], NetworkFaults]:
+    """The ``faults`` section: link impairments (expanded), process events, network-namespace faults."""
+    at = ("faults",)
+    raw = ctx.mapping(value if value is not None else {}, at, _FAULTS_KEYS)
+    seed = 0
+    if raw.get("seed") is not None:
+        seed = ctx.integer(raw["seed"], at + ("seed",))
+        if not 0 <= seed <= MAX_SEED:
+            raise ctx.error(at + ("seed",), f"must be within [0, 2**63 - 1], got {seed}")
+    links = _read_links(raw.get("links"), plants, loads, duration_s, ctx)
+    nodes = run_node_names([p.bus for p in plants], [ld.bus for ld in loads], dispatch.mode)
+    events = _read_events(raw.get("events"), nodes, dispatch, duration_s, ctx)
+    network = _read_network_faults(raw.get("network"), plants, loads, duration_s, ctx)
+    return LinkFaultTable(seed=seed, links=links), events, network
+
+
+def _read_links(value: Any, plants: Sequence[PlantSpec], loads: Sequence[LoadSpec], duration_s: float,
+                ctx: _Ctx) -> tuple[LinkImpairment, ...]:
+    """``faults.links`` expanded to one :class:`LinkImpairment` per link and direction.
+
+    ``all`` is every inverter and meter link; ``both`` every direction the link has (meters have no
+    downlink, the substation no uplink). Entries that reach the same link and direction are merged: their
+    outages add up, and at most one of them may set loss, latency or jitter.
+    """
+    at = ("faults", "links")
+    entries = ctx.sequence(value if value is not None else [], at, "link impairments {link, direction, ...}")
+    plant_buses = [p.bus for p in plants]
+    meter_buses = [ld.bus for ld in loads]
+    merged: dict[tuple[str, str], tuple[LinkImpairment, int]] = {}
+    for i, entry in enumerate(entries):
+        where = at + (i,)
+        raw = ctx.mapping(entry, where, _LINK_KEYS, required=("link",))
+        targets = _link_targets(raw, where, plant_buses, meter_buses, ctx)
+        outages = _read_outages(raw.get("outages"), where + ("outages",), duration_s, ctx)
+        loss_pct = ctx.number(raw.get("loss_pct", 0.0), where + ("loss_pct",), ge=0.0, le=100.0, unit=" %")
+        latency_s = ctx.number(raw.get("latency_s", 0.0), where + ("latency_s",), ge=0.0)
+        jitter_s = ctx.number(raw.get("jitter_s", 0.0), where + ("jitter_s",), ge=0.0)
+        from_s = ctx.number(raw.get("from_s", 0.0), where + ("from_s",), ge=0.0)
+        if from_s > duration_s:
+            raise ctx.error(where + ("from_s",), f"must be <= duration_s = {_num(duration_s)}, got {_num(from_s)}")
+        to_s = None
+        if raw.get("to_s") is not None:
+            to_s = ctx.number(raw["to_s"], where + ("to_s",))
+            if not to_s > from_s:
+                raise ctx.error(where + ("to_s",), f"must be > from_s = {_num(from_s)}, got {_num(to_s)}")
+        for link, direction in targets:
+            new = LinkImpairment(link=link, direction=direction, outages=outages, loss_pct=loss_pct,
+                                 latency_s=latency_s, jitter_s=jitter_s, from_s=from_s, to_s=to_s)
+            key = (link, direction)
+            if key not in merged:
+                merged[key] = (new, i)
+                continue
+            old, j = merged[key]
+            if _window_effects(old) and _window_effects(new):
+                raise ctx.error(where, f"{link} {direction} already has loss/latency/jitter from faults.links[{j}]; "
+                                       f"only one entry per link and direction may set them")
+            window = new if _window_effects(new) else old
+            both = tuple(sorted(old.outages + new.outages, key=lambda o: (o.from_s, o.to_s)))
+            merged[key] = (replace(window, outages=both), j if window is old else i)
+    return tuple(imp for imp, _ in merged.values())
+
+
+def _window_effects(imp: LinkImpairment) -> bool:
+    return imp.loss_pct > 0.0 or imp.latency_s > 0.0 or imp.jitter_s > 0.0
+
+
+def _link_targets(raw: Mapping[str, Any], where: tuple[_Segment, ...], plant_buses: Sequence[int],
+                  meter_buses: Sequence[int], ctx: _Ctx) -> list[tuple[str, str]]:
+    """The ``(link, direction)`` pairs one ``faults.links`` entry names."""
+    link = ctx.string(raw["link"], where + ("link",))
+    direction = ctx.string(raw.get("direction", BOTH_DIRECTIONS), where + ("direction",))
+    if direction not in (*DIRECTIONS, BOTH_DIRECTIONS):
+        raise ctx.error(where + ("direction",), f"must be one of {', '.join((*DIRECTIONS, BOTH_DIRECTIONS))}, "
+                                                f"got {_short(direction)}")
+    wanted = DIRECTIONS if direction == BOTH_DIRECTIONS else (direction,)
+    if link == ALL_LINKS:
+        links = [(inverter_link_name(b), DIRECTIONS) for b in plant_buses]
+        links += [(meter_link_name(b), (UPLINK,)) for b in meter_buses]
+        return [(name, d) for name, has in links for d in wanted if d in has]
+    if link == SUBSTATION_LINK:
+        has: tuple[str, ...] = (DOWNLINK,)
+    else:
+        match = _DEVICE_LINK_RE.fullmatch(link)
+        if match is None:
+            raise ctx.error(where + ("link",), f"must be inverter/bus<N>, meter/bus<N>, substation or all, "
+                                               f"got {_short(link)}")
+        kind, bus = match.group(1), int(match.group(2))
+        if kind == "inverter" and bus not in plant_buses:
+            raise ctx.error(where + ("link",), f"bus {bus} has no plant (plant buses: {list(plant_buses)})")
+        if kind == "meter" and bus not in meter_buses:
+            raise ctx.error(where + ("link",), f"bus {bus} has no load meter (meter buses: "
+                                               f"{list(meter_buses) or 'none'})")
+        link = inverter_link_name(bus) if kind == "inverter" else meter_link_name(bus)   # no leading zeros
+        has = DIRECTIONS if kind == "inverter" else (UPLINK,)
+    if direction != BOTH_DIRECTIONS and direction not in has:
+        raise ctx.error(where + ("direction",), f"{link} has no {direction} (it has: {', '.join(has)})")
+    return [(link, d) for d in wanted if d in has]
+
+
+def _read_outages(value: Any, segments: tuple[_Segment, ...], duration_s: float, ctx: _Ctx) -> tuple[Outage, ...]:
+    entries = ctx.sequence(value if value is not None else [], segments, "outages {from_s, to_s}")
+    outages: list[Outage] = []
+    for k, entry in enumerate(entries):
+        where = segments + (k,)
+        raw = ctx.mapping(entry, where, _OUTAGE_KEYS, required=_OUTAGE_KEYS)
+        from_s = ctx.number(raw["from_s"], where + ("from_s",))
+        if not 0.0 <= from_s <= duration_s:
+            raise ctx.error(where + ("from_s",), f"must be within [0, duration_s = {_num(duration_s)}], "
+                                                 f"got {_num(from_s)}")
+        to_s = ctx.number(raw["to_s"], where + ("to_s",))
+        if not to_s > from_s:
+            raise ctx.error(where + ("to_s",), f"must be > from_s = {_num(from_s)}, got {_num(to_s)}")
+        outages.append(Outage(from_s=from_s, to_s=to_s))
+    return tuple(sorted(outages, key=lambda o: (o.from_s, o.to_s)))
+
+
+def _read_events(value: Any, nodes: Sequence[str], dispatch: DispatchSpec, duration_s: float,
+                 ctx: _Ctx) -> tuple[ProcessEvent, ...]:
+    """``faults.events``: process kills (and restarts) of the run's nodes, sorted by ``at_s``.
+
+    A node cannot be killed again while it is down (before its restart, or at all after a kill without one).
+    """
+    at = ("faults", "events")
+    entries = ctx.sequence(value if value is not None else [], at, "events {at_s, kill, signal, restart_after_s}")
+    killable = [n for n in nodes if n not in (NODE_SCENARIO_CLOCK, NODE_RECORDER)]
+    events: list[tuple[ProcessEvent, int]] = []
+    for i, entry in enumerate(entries):
+        where = at + (i,)
+        raw = ctx.mapping(entry, where, _EVENT_KEYS, required=("at_s", "kill"))
+        at_s = ctx.number(raw["at_s"], where + ("at_s",))
+        if not 0.0 <= at_s <= duration_s:
+            raise ctx.error(where + ("at_s",), f"must be within [0, duration_s = {_num(duration_s)}], "
+                                               f"got {_num(at_s)}")
+        node = ctx.string(raw["kill"], where + ("kill",))
+        if node not in killable:
+            if node in (NODE_SCENARIO_CLOCK, NODE_RECORDER):
+                why = "the run's time base" if node == NODE_SCENARIO_CLOCK else "it writes the bag"
+                raise ctx.error(where + ("kill",), f"{node} cannot be killed ({why}); nodes: {', '.join(killable)}")
+            note = " (not started in dispatch.mode local)" if node == NODE_OPF_DISPATCHER else ""
+            raise ctx.error(where + ("kill",), f"no node {_short(node)} in this run{note}; nodes: "
+                                               f"{', '.join(killable)}")
+        signal = ctx.string(raw.get("signal", KILL_SIGNALS[0]), where + ("signal",))
+        if signal not in KILL_SIGNALS:
+            raise ctx.error(where + ("signal",), f"must be one of {', '.join(KILL_SIGNALS)}, got {_short(signal)}")
+        restart = None
+        if raw.get("restart_after_s") is not None:
+            restart = ctx.number(raw["restart_after_s"], where + ("restart_after_s",), gt=0.0)
+        events.append((ProcessEvent(at_s=at_s, node=node, signal=signal, restart_after_s=restart), i))
+    events.sort(key=lambda e: e[0].at_s)
+    down_until: dict[str, tuple[float, int]] = {}
+    for event, i in events:
+        if event.node in down_until:
+            until, j = down_until[event.node]
+            if event.at_s <= until:
+                end = "for good" if math.isinf(until) else f"until {_num(until)} s"
+                raise ctx.error(at + (i, "at_s"), f"{event.node} is down {end} (faults.events[{j}]); it cannot be "
+                                                  f"killed at {_num(event.at_s)} s")
+        until = math.inf if event.restart_after_s is None else event.at_s + event.restart_after_s
+        down_until[event.node] = (until, i)
+    return tuple(e for e, _ in events)
+
+
+def _read_network_faults(value: Any, plants: Sequence[PlantSpec], loads: Sequence[LoadSpec], duration_s: float,
+                         ctx: _Ctx) -> NetworkFaults:
+    """``faults.network``: the nodes run in their own network namespace, and the timed link actions."""
+    at = ("faults", "network")
+    raw = ctx.mapping(value if value is not None else {}, at, _NETWORK_FAULT_KEYS)
+    devices = [p.node_name for p in plants] + [ld.node_name for ld in loads]
+    hosts: list[str] = []
+    for k, entry in enumerate(ctx.sequence(raw.get("hosts") or [], at + ("hosts",), "node names")):
+        host = ctx.string(entry, at + ("hosts", k))
+        if host not in devices:
+            raise ctx.error(at + ("hosts", k), f"must be an inverter or meter node of this run "
+                                               f"({', '.join(devices)}), got {_short(host)}")
+        if host in hosts:
+            raise ctx.error(at + ("hosts", k), f"{host} listed twice")
+        hosts.append(host)
+    actions: list[NetworkAction] = []
+    for k, entry in enumerate(ctx.sequence(raw.get("actions") or [], at + ("actions",),
+                                           "actions {at_s, host, link, loss_pct}")):
+        where = at + ("actions", k)
+        act = ctx.mapping(entry, where, _NETWORK_ACTION_KEYS, required=("at_s", "host"))
+        at_s = ctx.number(act["at_s"], where + ("at_s",))
+        if not 0.0 <= at_s <= duration_s:
+            raise ctx.error(where + ("at_s",), f"must be within [0, duration_s = {_num(duration_s)}], "
+                                               f"got {_num(at_s)}")
+        host = ctx.string(act["host"], where + ("host",))
+        if host not in hosts:
+            raise ctx.error(where + ("host",), f"{_short(host)} is not in faults.network.hosts "
+                                               f"({', '.join(hosts) or 'none'})")
+        link = None
+        if act.get("link") is not None:
+            link = ctx.string(act["link"], where + ("link",))
+            if link not in LINK_ACTIONS:
+                raise ctx.error(where + ("link",), f"must be one of {', '.join(LINK_ACTIONS)}, got {_short(link)}")
+        loss_pct = None
+        if act.get("loss_pct") is not None:
+            loss_pct = ctx.number(act["loss_pct"], where + ("loss_pct",), ge=0.0, le=100.0, unit=" %")
+        if link is None and loss_pct is None:
+            raise ctx.error(where, "sets nothing: give link (down|up) and/or loss_pct")
+        actions.append(NetworkAction(at_s=at_s, host=host, link=link, loss_pct=loss_pct))
+    actions.sort(key=lambda a: a.at_s)
+    return NetworkFaults(hosts=tuple(hosts), actions=tuple(actions))
 
 
 def _default_monitored(case: Network, meter_buses: Sequence[int]) -> list[int]:
@@ -930,6 +1519,14 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
     A metered bus without ``branches`` gets no ``breaker_*`` / ``schedule_*`` keys but ``p_mw`` and
     ``q_mvar`` (its case-file load): the meter node's constant-load mode.
 
+    Communication faults ("Communication faults, detection and fallbacks"): every inverter gets its fallback
+    parameters; ``link_faults`` (compact JSON of :meth:`LinkFaultTable.to_dict`) is emitted only for a node
+    that has an impairment to apply (its own downlink for an inverter, every uplink for the dispatcher, the
+    substation downlink for the feeder solver) and *left out* otherwise (the nodes' default ``""`` = none).
+    ``opf_dispatcher`` gets ``plant_fallbacks`` (JSON list of :meth:`FallbackSpec.to_dict`, plant order).
+    In ``dispatch.mode: local`` there is no ``opf_dispatcher`` entry (the node is not started) and every
+    inverter has ``start_in_fallback: true``; in mode ``zero`` the dispatcher has ``enabled: false``.
+
     :param output_dir: the bag folder the recorder creates (made absolute).
     """
     common = {"use_sim_time": True}
@@ -945,16 +1542,30 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
     solver = {**common, "network": network, "solve_period_s": float(scenario.solver_period_s),
               "plant_buses": plant_buses, "meter_buses": meter_buses, "plant_s_rating_mva": plant_ratings,
               "v_substation_pu": float(scenario.v_substation_pu)}
+    _add_link_faults(solver, scenario.link_faults_for(NODE_FEEDER_SOLVER))
     params[NODE_FEEDER_SOLVER] = solver
     for plant in scenario.plants:
         irr_t, irr_v = profile_points(plant.irradiance_w_m2)
         tmp_t, tmp_v = profile_points(plant.temperature_c)
-        params[plant.node_name] = {**common, "bus": int(plant.bus), "s_rating_mva": float(plant.s_rating_mva),
-                                   "p_rated_mw": float(plant.p_rated_mw), "model": plant.model.value,
-                                   "response_time_s": float(plant.response_time_s),
-                                   "telemetry_period_s": float(scenario.telemetry_period_s),
-                                   "irradiance_t_s": irr_t, "irradiance_w_m2": irr_v,
-                                   "temperature_t_s": tmp_t, "temperature_c": tmp_v}
+        fallback = plant.fallback
+        inverter = {**common, "bus": int(plant.bus), "s_rating_mva": float(plant.s_rating_mva),
+                    "p_rated_mw": float(plant.p_rated_mw), "model": plant.model.value,
+                    "response_time_s": float(plant.response_time_s),
+                    "telemetry_period_s": float(scenario.telemetry_period_s),
+                    "irradiance_t_s": irr_t, "irradiance_w_m2": irr_v,
+                    "temperature_t_s": tmp_t, "temperature_c": tmp_v,
+                    "fallback_mode": str(fallback.mode),
+                    "reversion_timeout_s": float(fallback.reversion_timeout_s),
+                    "ramp_time_s": float(fallback.ramp_time_s),
+                    "fallback_power_factor": float(fallback.power_factor),
+                    "fallback_pf_absorbing": bool(fallback.pf_absorbing),
+                    "volt_var_v_pu": [float(v) for v in fallback.volt_var_v_pu],
+                    "volt_var_q_pct": [float(q) for q in fallback.volt_var_q_pct],
+                    "start_in_fallback": bool(fallback.start_in_fallback),
+                    "command_deadline_s": float(plant.command_deadline_s),
+                    "liveliness_lease_s": float(plant.liveliness_lease_s)}
+        _add_link_faults(inverter, scenario.link_faults_for(plant.node_name))
+        params[plant.node_name] = inverter
     for load in scenario.loads:
         meter: dict[str, Any] = {**common, "bus": int(load.bus),
                                  "telemetry_period_s": float(scenario.telemetry_period_s)}
@@ -971,11 +1582,18 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                           "schedule_action": [op.action.value for op in load.schedule]})
         params[load.node_name] = meter
     dispatch = scenario.dispatch
-    params[NODE_OPF_DISPATCHER] = {**common, "network": network, "enabled": bool(dispatch.enabled),
-                                   "period_s": float(dispatch.period_s), "first_at_s": float(dispatch.first_at_s),
-                                   "plant_buses": list(plant_buses), "plant_s_rating_mva": list(plant_ratings),
-                                   "monitored_loads": [int(b) for b in dispatch.monitored_loads],
-                                   "command_valid_for_s": float(dispatch.command_valid_for_s)}
+    if dispatch.runs_dispatcher:
+        dispatcher = {**common, "network": network, "enabled": bool(dispatch.enabled),
+                      "period_s": float(dispatch.period_s), "first_at_s": float(dispatch.first_at_s),
+                      "plant_buses": list(plant_buses), "plant_s_rating_mva": list(plant_ratings),
+                      "monitored_loads": [int(b) for b in dispatch.monitored_loads],
+                      "command_valid_for_s": float(dispatch.command_valid_for_s),
+                      "staleness_limit_s": float(dispatch.staleness_limit_s),
+                      "telemetry_deadline_s": float(dispatch.telemetry_deadline_s),
+                      "liveliness_lease_s": float(scenario.liveliness_lease_s),
+                      "plant_fallbacks": _json([p.fallback.to_dict() for p in scenario.plants])}
+        _add_link_faults(dispatcher, scenario.link_faults_for(NODE_OPF_DISPATCHER))
+        params[NODE_OPF_DISPATCHER] = dispatcher
     recorder: dict[str, Any] = {**common}
     if output_dir is not None:
         recorder["output_dir"] = str(Path(os.fspath(output_dir)).expanduser().resolve())
@@ -985,6 +1603,21 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
         for key in [k for k, v in node.items() if isinstance(v, list) and not v]:
             del node[key]
     return {name: {"ros__parameters": values} for name, values in params.items()}
+
+
+#: String parameters that hold JSON (written single-quoted: no escapes, and never folded, as they hold no spaces).
+JSON_PARAMETERS = ("link_faults", "plant_fallbacks")
+
+
+def _json(value: Any) -> str:
+    """Compact JSON (no spaces), the form of the JSON string parameters."""
+    return json.dumps(value, separators=(",", ":"), allow_nan=False)
+
+
+def _add_link_faults(params: dict[str, Any], table: LinkFaultTable) -> None:
+    """Set ``link_faults`` when ``table`` has an impairment; leave it out otherwise."""
+    if table.links:
+        params["link_faults"] = _json(table.to_dict())
 
 
 def write_params_file(scenario: Scenario, path: str | os.PathLike[str], **kw: Any) -> Path:
@@ -1005,9 +1638,10 @@ def write_params_file(scenario: Scenario, path: str | os.PathLike[str], **kw: An
 
 
 def _quote_strings(value: Any) -> Any:
-    """Mark every string *value* (not mapping keys) for double-quoting."""
+    """Mark every string *value* (not mapping keys) for double-quoting; JSON parameters for single-quoting."""
     if isinstance(value, Mapping):
-        return {k: _quote_strings(v) for k, v in value.items()}
+        return {k: _JsonText(v) if k in JSON_PARAMETERS and isinstance(v, str) else _quote_strings(v)
+                for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [_quote_strings(v) for v in value]
     if isinstance(value, str):
@@ -1045,16 +1679,22 @@ def scenario_summary_text(scenario: Scenario) -> str:
                  f"(about {scenario.wall_time_s:.1f} s wall); clock step {scenario.clock_step_s:g} s, "
                  f"telemetry {scenario.telemetry_period_s:g} s, power flow {scenario.solver_period_s:g} s")
     d = scenario.dispatch
-    if d.enabled:
+    if d.mode is DispatchMode.OPF:
         lines.append(f"dispatch  OPF every {d.period_s:g} s from {d.first_at_s:g} s, monitored loads "
-                     f"{list(d.monitored_loads) or 'none'}, commands valid {d.command_valid_for_s:g} s")
-    else:
+                     f"{list(d.monitored_loads) or 'none'}, commands valid {d.command_valid_for_s:g} s; inputs "
+                     f"stale after {d.staleness_limit_s:g} s, telemetry deadline {d.telemetry_deadline_s:g} s")
+    elif d.mode is DispatchMode.ZERO:
         lines.append("dispatch  disabled (no-support baseline: Qcmd 0 to every inverter)")
+    else:
+        lines.append("dispatch  local (no dispatcher: every inverter runs its fallback from t = 0)")
+    lines.append(f"fallback  {_fallback_text(scenario.fallback)}; liveliness lease {scenario.liveliness_lease_s:g} s")
     lines.append(f"plants    {len(scenario.plants)}")
     for p in scenario.plants:
         lines.append(f"  bus {p.bus}: S {p.s_rating_mva:g} MVA, P rated {p.p_rated_mw:g} MW, {p.model.value} model "
                      f"(tau {p.response_time_s:g} s); irradiance {_profile_text(p.irradiance_w_m2, 'W/m2')}; "
                      f"temperature {_profile_text(p.temperature_c, 'C')}")
+        if p.fallback != scenario.fallback or p.command_deadline_s != scenario.plants[0].command_deadline_s:
+            lines.append(f"    fallback {_fallback_text(p.fallback)}; command deadline {p.command_deadline_s:g} s")
     lines.append(f"loads     {len(scenario.loads)} metered")
     for ld in scenario.loads:
         power = f"{ld.initial_p_mw:g} MW {ld.initial_q_mvar:+g} Mvar"
@@ -1067,6 +1707,42 @@ def scenario_summary_text(scenario: Scenario) -> str:
     unmetered = [b for b in case.load_buses if b not in scenario.meter_buses]
     if unmetered:
         lines.append(f"unmetered case-file loads at buses {unmetered} (fixed in the feeder solver)")
+    lines.extend(_faults_text(scenario))
     nodes = list(node_parameters(scenario))
     lines.append(f"nodes     {len(nodes)}: {', '.join(nodes)}")
     return "\n".join(lines)
+
+
+def _fallback_text(spec: FallbackSpec) -> str:
+    what = {"hold": "hold the last command", "unity": "unity power factor",
+            "volt_var": "Volt-VAR " + ", ".join(f"{q:g}%@{v:g}" for v, q in zip(spec.volt_var_v_pu,
+                                                                                  spec.volt_var_q_pct)),
+            "fixed_pf": f"fixed pf {spec.power_factor:g} {'absorbing' if spec.pf_absorbing else 'supplying'}"}
+    text = f"{what.get(spec.mode, spec.mode)} after {spec.reversion_timeout_s:g} s, ramp {spec.ramp_time_s:g} s"
+    return text + (", from t = 0" if spec.start_in_fallback else "")
+
+
+def _faults_text(scenario: Scenario) -> list[str]:
+    if not scenario.has_faults:
+        return ["faults    none"]
+    lines = [f"faults    seed {scenario.link_faults.seed}"]
+    for imp in scenario.link_faults.links:
+        parts = [f"out {o.from_s:g}-{o.to_s:g} s" for o in imp.outages]
+        effects = ([f"loss {imp.loss_pct:g}%"] if imp.loss_pct else []) + \
+            ([f"latency {imp.latency_s:g} s"] if imp.latency_s else []) + \
+            ([f"jitter {imp.jitter_s:g} s"] if imp.jitter_s else [])
+        if effects:
+            window = f"{imp.from_s:g} s to {'the end' if imp.to_s is None else format(imp.to_s, 'g') + ' s'}"
+            parts.append(f"{', '.join(effects)} from {window}")
+        lines.append(f"  {imp.link} {imp.direction}: {'; '.join(parts) or 'no effect'}")
+    for ev in scenario.events:
+        restart = "stays down" if ev.restart_after_s is None else f"restart after {ev.restart_after_s:g} s"
+        lines.append(f"  at {ev.at_s:g} s: {ev.signal} {ev.node}, {restart}")
+    net = scenario.network_faults
+    if net.enabled:
+        lines.append(f"  network namespaces (root): {', '.join(net.hosts)}")
+        for act in net.actions:
+            what = [f"link {act.link}"] if act.link else []
+            what += [f"loss {act.loss_pct:g}%"] if act.loss_pct is not None else []
+            lines.append(f"    at {act.at_s:g} s: {act.host} {', '.join(what)}")
+    return lines

@@ -54,11 +54,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_list_faults(_args: argparse.Namespace) -> int:
-    from pvq_nodes.core.scenario import load_fault_preset, shipped_fault_presets
+    from pvq_nodes.core.scenario import fault_preset_description, shipped_fault_presets
 
     for name in sorted(shipped_fault_presets()):
-        preset = load_fault_preset(name)
-        print(f"{name:20s} {str(preset.get('description', '')).strip()}")
+        print(f"{name:20s} {fault_preset_description(name).strip()}")
     return 0
 
 

@@ -116,7 +116,7 @@ def plan_experiment(scenario: str, faults: str | Sequence[str], fallbacks: str |
     for fault in fault_names:
         for fallback in fallback_names:
             key = f"{fault}__{fallback}"
-            overrides = {**common, "faults": presets[fault].get("faults"), "fallback": {"mode": fallback}}
+            overrides = {**common, "faults": presets[fault], "fallback": {"mode": fallback}}
             variants.append(Variant(key, "fault", fault, fallback, _load_variant(scenario, overrides, key)))
     return variants
 

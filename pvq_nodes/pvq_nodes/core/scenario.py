@@ -50,6 +50,7 @@ __all__ = [
     "LoadSpec",
     "PlantModel",
     "PlantSpec",
+    "ProcessLayout",
     "Scenario",
     "ScenarioError",
     "fault_preset_description",
@@ -289,6 +290,38 @@ class LoadSpec:
         return float(sum(b.q_mvar for b in self.branches if b.closed))
 
 
+PROCESS_MODES = ("per_node", "grouped")
+DEFAULT_DEVICES_PER_PROCESS = 25
+MAX_DEVICES_PER_PROCESS = 10000
+
+
+@dataclass(frozen=True)
+class ProcessLayout:
+    """The ``processes`` section: how the launcher maps nodes to processes (issue 7).
+
+    ``per_node`` (default): every node its own process. ``grouped``: the field devices (inverters and meters)
+    share processes of at most ``devices_per_process`` nodes each (:mod:`pvq_nodes.nodes.group_node`: one
+    executor, one ``/clock`` subscription), with the same topics and behaviour; the clock, feeder solver,
+    dispatcher and recorder keep their own processes, and so does a device that runs on a test host of its
+    own (``faults.network.hosts``).
+    """
+
+    mode: str = "per_node"
+    devices_per_process: int = DEFAULT_DEVICES_PER_PROCESS
+
+    @property
+    def grouped(self) -> bool:
+        return self.mode == "grouped"
+
+    def groups(self, device_nodes: Sequence[str]) -> list[list[str]]:
+        """``device_nodes`` cut into consecutive groups of at most ``devices_per_process`` (one per node when
+        not grouped)."""
+        if not self.grouped:
+            return [[name] for name in device_nodes]
+        size = self.devices_per_process
+        return [list(device_nodes[k:k + size]) for k in range(0, len(device_nodes), size)]
+
+
 @dataclass(frozen=True)
 class Scenario:
     """A validated scenario. Build it with :func:`load_scenario`; the fields mirror the YAML keys.
@@ -317,6 +350,7 @@ class Scenario:
     link_faults: LinkFaultTable = dc_field(default_factory=LinkFaultTable)   # ``faults.links``, expanded
     events: tuple[ProcessEvent, ...] = ()  # ``faults.events``, sorted by at_s
     network_faults: NetworkFaults = dc_field(default_factory=NetworkFaults)  # ``faults.network``
+    processes: ProcessLayout = dc_field(default_factory=ProcessLayout)       # ``processes``
 
     # ----- lookups ---------------------------------------------------------------------------------
     @property
@@ -819,7 +853,8 @@ def _copy_plain(value: Any, _memo: dict[int, Any] | None = None) -> Any:
 # ================================================================================================
 _TOP_KEYS = ("name", "description", "network", "duration_s", "real_time_factor", "clock_step_s",
              "telemetry_period_s", "solver_period_s", "v_substation_pu", "dispatch", "plants", "loads",
-             "fallback", "faults")
+             "fallback", "faults", "processes")
+_PROCESSES_KEYS = ("mode", "devices_per_process")
 _DISPATCH_KEYS = ("enabled", "mode", "period_s", "first_at_s", "monitored_loads", "command_valid_for_s",
                   "staleness_limit_s", "telemetry_deadline_s")
 _PLANT_KEYS = ("bus", "s_rating_mva", "p_rated_mw", "model", "response_time_s", "irradiance_w_m2",
@@ -926,7 +961,29 @@ def _build_scenario(data: Any, path: Path, ctx: _Ctx) -> Scenario:
                     telemetry_period_s=telemetry_period_s, solver_period_s=solver_period_s,
                     v_substation_pu=v_substation_pu, dispatch=dispatch, plants=plants, loads=loads,
                     source=path.resolve(), fallback=fallback.spec, liveliness_lease_s=fallback.liveliness_lease_s,
-                    link_faults=link_faults, events=events, network_faults=network_faults)
+                    link_faults=link_faults, events=events, network_faults=network_faults,
+                    processes=_read_processes(top.get("processes"), events, ctx))
+
+
+def _read_processes(value: Any, events: Sequence[ProcessEvent], ctx: _Ctx) -> ProcessLayout:
+    """The ``processes`` section (see :class:`ProcessLayout`); a scheduled kill of a grouped device is refused,
+    since it would take the other devices of its process down with it."""
+    at = ("processes",)
+    raw = ctx.mapping(value if value is not None else {}, at, _PROCESSES_KEYS)
+    mode = ctx.string(raw.get("mode", "per_node"), at + ("mode",))
+    if mode not in PROCESS_MODES:
+        raise ctx.error(at + ("mode",), f"must be one of {', '.join(PROCESS_MODES)}, got {_short(mode)}")
+    size = ctx.integer(raw.get("devices_per_process", DEFAULT_DEVICES_PER_PROCESS), at + ("devices_per_process",))
+    if not 1 <= size <= MAX_DEVICES_PER_PROCESS:
+        raise ctx.error(at + ("devices_per_process",), f"must be within 1..{MAX_DEVICES_PER_PROCESS}, got {size}")
+    layout = ProcessLayout(mode=mode, devices_per_process=size)
+    if layout.grouped:
+        for k, event in enumerate(events):
+            if _INVERTER_NODE_RE.fullmatch(event.node) or event.node.startswith("meter_bus"):
+                raise ctx.error(("faults", "events", k, "node"),
+                                f"{event.node} shares a process with other devices (processes.mode grouped); "
+                                f"kill it in a per_node run, or kill the dispatcher/solver instead")
+    return layout
 
 
 def _read_network(value: Any, path: Path, ctx: _Ctx) -> tuple[str, Path, Network]:

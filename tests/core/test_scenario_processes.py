@@ -1,0 +1,40 @@
+"""The ``processes`` scenario section (issue 7): per-node by default, grouped devices on request."""
+
+from __future__ import annotations
+
+import pytest
+
+from pvq_nodes.core.scenario import ProcessLayout, ScenarioError, load_scenario
+
+
+def test_default_is_one_process_per_node():
+    layout = load_scenario("variable_load").processes
+    assert layout == ProcessLayout() and not layout.grouped
+    assert layout.groups(["a", "b"]) == [["a"], ["b"]]
+
+
+def test_grouped_cuts_devices_into_groups_of_the_given_size():
+    scenario = load_scenario("variable_load", overrides={"processes": {"mode": "grouped", "devices_per_process": 2}})
+    devices = [n for n in scenario.node_names if n.startswith(("inverter_", "meter_"))]
+    groups = scenario.processes.groups(devices)
+    assert [len(g) for g in groups] == [2, 2, 1]
+    assert sum(groups, []) == devices
+
+
+@pytest.mark.parametrize("overrides, field, words", [
+    ({"processes.mode": "threads"}, "processes.mode", "per_node, grouped"),
+    ({"processes.devices_per_process": 0}, "processes.devices_per_process", "1..10000"),
+    ({"processes.devices_per_process": 2.5}, "processes.devices_per_process", "integer"),
+    ({"processes.mode": "grouped", "faults.events": [{"at_s": 1.0, "kill": "meter_bus4"}]},
+     "faults.events[0].node", "shares a process"),
+])
+def test_bad_processes_values_are_named(overrides, field, words):
+    with pytest.raises(ScenarioError, match=words) as info:
+        load_scenario("variable_load", overrides=overrides)
+    assert info.value.field == field
+
+
+def test_grouped_run_may_still_kill_the_dispatcher():
+    scenario = load_scenario("variable_load", overrides={
+        "processes.mode": "grouped", "faults.events": [{"at_s": 1.0, "kill": "opf_dispatcher", "restart_after_s": 0.3}]})
+    assert scenario.events[0].node == "opf_dispatcher"

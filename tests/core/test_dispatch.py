@@ -13,7 +13,9 @@ import pytest
 
 from pvq_nodes.core.casefile import read_case
 from pvq_nodes.core.dispatch import (DISPATCH_OPF_OPTIONS, NO_INPUT_AGE_S, DispatchAlarm, DispatchConfigError,
-                                     DispatchInputError, Dispatcher, InputBook, build_opf)
+                                     DispatchInputError, Dispatcher, InputBook, InputLinkState, build_opf)
+from pvq_nodes.core.fallback import (MODE_DISPATCHED, MODE_HOLD_LAST, MODE_NO_COMMAND, MODE_VOLT_VAR,
+                                     FallbackSpec)
 from pvq_nodes.core.opf import OpfProblem
 
 PLANTS = (3, 5)
@@ -213,3 +215,246 @@ def test_config_errors_name_the_problem(network):
         Dispatcher(network, PLANTS, MONITORED)
     with pytest.raises(DispatchConfigError, match="another network"):
         Dispatcher(network, PLANTS, MONITORED, problem=OpfProblem(network.with_name("other")))
+
+
+# ----- staleness, availability and link states (issue 5) ----------------------------------------------
+LIMIT_S = 1.0
+
+
+def stale_dispatcher(network, **fallbacks) -> Dispatcher:
+    """A dispatcher with a 1 s staleness limit; ``fallbacks`` by keyword ``bus5=FallbackSpec(...)``."""
+    specs = {int(key[3:]): spec for key, spec in fallbacks.items()}
+    return Dispatcher(network, PLANTS, MONITORED, problem=build_opf(network), staleness_limit_s=LIMIT_S,
+                      fallbacks=specs)
+
+
+def oracle_fixed(network, outcome) -> dict[int, float]:
+    """A fresh OPF, cold start, on the outcome's inputs with its unavailable plants fixed as it says."""
+    problem = OpfProblem(network, options=DISPATCH_OPF_OPTIONS)
+    result = problem.solve(p_inv_mw=dict(outcome.inputs.p_inv_mw), loads=dict(outcome.inputs.loads),
+                           available=dict(outcome.inputs.available), q_fixed_mvar=dict(outcome.inputs.q_fixed_mvar))
+    return dict(result.q_inv_mvar)
+
+
+def test_book_keeps_inverter_q_v_and_mode_and_old_calls_still_work():
+    book = InputBook([3], [4])
+    assert book.record_inverter(3, 0.2, 1.0)                       # the old three-argument form
+    old = book.latest_inverter(3)
+    assert old.p_mw == 0.2 and math.isnan(old.q_mvar) and math.isnan(old.v_pu) and old.control_mode is None
+    assert book.record_inverter(3, 0.25, 1.1, q_mvar=-0.1, v_pu=1.03, control_mode=MODE_HOLD_LAST)
+    new = book.latest_inverter(3)
+    assert (new.p_mw, new.q_mvar, new.v_pu, new.control_mode) == (0.25, -0.1, 1.03, MODE_HOLD_LAST)
+
+
+@pytest.mark.parametrize("kwargs, field", [({"v_pu": math.nan}, "v_pu"), ({"q_mvar": math.inf}, "q_mvar"),
+                                           ({"control_mode": -1}, "control_mode"),
+                                           ({"control_mode": 1.5}, "control_mode")])
+def test_book_refuses_bad_inverter_fields(kwargs, field):
+    book = InputBook([3], [4])
+    assert not book.record_inverter(3, 0.2, 1.0, **kwargs)
+    assert book.latest_inverter(3) is None
+    (line,) = book.take_rejections()
+    assert "inverter/bus3" in line and field in line
+
+
+def test_link_lost_mark_cleared_by_the_next_sample():
+    book = InputBook([3], [4])
+    assert book.set_link_lost("meter/bus4") and not book.set_link_lost("meter/bus4")   # changed once
+    assert book.link_lost("meter/bus4") and not book.link_lost("inverter/bus3")
+    assert not book.record_meter(4, math.nan, 0.0, 1.0)            # a refused sample still proves the link
+    assert not book.link_lost("meter/bus4")
+    with pytest.raises(DispatchInputError, match="meter/bus9"):
+        book.set_link_lost("meter/bus9")
+
+
+def test_fresh_inputs_are_available_and_ok(network):
+    d = stale_dispatcher(network)
+    feed(d, stamp_s=0.2)
+    outcome = d.dispatch(0.25)
+    inputs = outcome.inputs
+    assert inputs.available == {3: True, 5: True} and inputs.q_fixed_mvar == {}
+    assert inputs.unavailable == () and outcome.alarm == DispatchAlarm.NONE
+    assert set(inputs.inverter_link_state.values()) == {InputLinkState.OK}
+    assert set(inputs.load_link_state.values()) == {InputLinkState.OK}
+
+
+def test_never_received_input_is_stale_link_but_still_dispatched(network):
+    d = stale_dispatcher(network)
+    d.book.record_inverter(3, 0.1, 0.2)
+    inputs = d.build_inputs(0.25)
+    assert inputs.inverter_link_state == {3: InputLinkState.OK, 5: InputLinkState.STALE}
+    assert inputs.available == {3: True, 5: True} and inputs.unavailable == ()
+    assert "inverter/bus5" in inputs.missing
+
+
+def test_stale_plant_holds_its_last_command_clipped_to_its_capability(network):
+    d = stale_dispatcher(network)
+    feed(d, stamp_s=0.25, p_mw=(0.0, 0.0))
+    first = d.dispatch(0.25)
+    assert first.q_cmd_mvar[5] == pytest.approx(0.5, abs=1e-5)     # heavy load: full support
+    # bus 5's last sample says 0.4 MW: the 0.5 Mvar it holds is clipped to sqrt(0.5^2 - 0.4^2) = 0.3 Mvar.
+    d.book.record_inverter(5, 0.4, 0.3, q_mvar=0.3, v_pu=1.0, control_mode=MODE_DISPATCHED)
+    for t_s in (0.5, 1.0, 1.5):                                     # bus 3 and the meters keep reporting
+        d.book.record_inverter(3, 0.0, t_s)
+        for bus, (p, q) in HEAVY.items():
+            d.book.record_meter(bus, p, q, t_s)
+    outcome = d.dispatch(1.5)                                       # bus 5's sample is 1.2 s old
+    inputs = outcome.inputs
+    assert inputs.available == {3: True, 5: False}
+    assert inputs.q_fixed_mvar == {5: pytest.approx(0.3, abs=1e-12)}
+    assert inputs.p_inv_mw[5] == 0.4 and inputs.inverter_age_s[5] == pytest.approx(1.2)
+    assert inputs.unavailable == ("inverter/bus5",)
+    assert inputs.inverter_link_state == {3: InputLinkState.OK, 5: InputLinkState.STALE}
+    assert outcome.success and outcome.alarm == DispatchAlarm.INPUTS_MISSING
+    assert "inverter/bus5" in outcome.alarm_text and "hold" in outcome.alarm_text
+    assert outcome.q_cmd_mvar[5] == pytest.approx(0.3, abs=1e-9)  # the command matches what it holds
+    assert outcome.q_cmd_mvar == pytest.approx(oracle_fixed(network, outcome), abs=1e-6)
+
+
+def test_resumed_telemetry_makes_the_plant_available_again(network):
+    d = stale_dispatcher(network)
+    feed(d, stamp_s=0.25)
+    d.dispatch(0.25)
+    d.book.record_inverter(3, 0.0, 1.5)
+    for bus, (p, q) in HEAVY.items():
+        d.book.record_meter(bus, p, q, 1.5)
+    assert d.dispatch(1.5).inputs.available[5] is False
+    feed(d, stamp_s=1.74)
+    again = d.dispatch(1.75)
+    assert again.inputs.available == {3: True, 5: True} and again.inputs.unavailable == ()
+    assert again.alarm == DispatchAlarm.NONE
+    assert again.q_cmd_mvar == pytest.approx(oracle_q(network, again), abs=1e-6)
+
+
+def volt_var_category_b_q_mvar(v_pu: float, s_mva: float) -> float:
+    """IEEE 1547-2018 Category B, written out: +44 % below 0.92, 0 in 0.98..1.02, -44 % above 1.08."""
+    if v_pu <= 0.92:
+        return 0.44 * s_mva
+    if v_pu < 0.98:
+        return 0.44 * s_mva * (0.98 - v_pu) / 0.06
+    if v_pu <= 1.02:
+        return 0.0
+    if v_pu < 1.08:
+        return -0.44 * s_mva * (v_pu - 1.02) / 0.06
+    return -0.44 * s_mva
+
+
+@pytest.mark.parametrize("spec, expected_mvar", [
+    (FallbackSpec(mode="unity"), 0.0),
+    (FallbackSpec(mode="fixed_pf", power_factor=0.9), 0.2 * math.tan(math.acos(0.9))),
+    (FallbackSpec(mode="fixed_pf", power_factor=0.9, pf_absorbing=True), -0.2 * math.tan(math.acos(0.9))),
+    (FallbackSpec(mode="volt_var"), volt_var_category_b_q_mvar(1.05, 0.5)),
+])
+def test_stale_plant_q_is_what_its_fallback_implies(network, spec, expected_mvar):
+    d = stale_dispatcher(network, bus5=spec)
+    feed(d, stamp_s=0.25)
+    d.dispatch(0.25)
+    d.book.record_inverter(5, 0.2, 0.3, q_mvar=0.4, v_pu=1.05, control_mode=MODE_DISPATCHED)
+    d.book.record_inverter(3, 0.0, 1.5)
+    for bus, (p, q) in HEAVY.items():
+        d.book.record_meter(bus, p, q, 1.5)
+    outcome = d.dispatch(1.5)
+    assert outcome.inputs.available[5] is False
+    assert outcome.inputs.q_fixed_mvar[5] == pytest.approx(expected_mvar, abs=1e-12)
+    assert outcome.q_cmd_mvar[5] == pytest.approx(expected_mvar, abs=1e-9)
+    assert spec.mode in outcome.alarm_text
+
+
+def test_volt_var_without_reported_voltage_assumes_nominal(network):
+    d = stale_dispatcher(network, bus5=FallbackSpec(mode="volt_var"))
+    feed(d, stamp_s=0.25)                                          # old-style samples: no v_pu
+    d.book.record_inverter(3, 0.0, 1.5)
+    inputs = d.build_inputs(1.5)
+    assert inputs.q_fixed_mvar[5] == 0.0                            # 1.0 pu is inside the dead band
+    assert "1 pu assumed" in "; ".join(inputs.unavailable_details)
+
+
+def test_stale_meter_uses_the_case_file_load(network):
+    d = stale_dispatcher(network)
+    feed(d, stamp_s=0.25)
+    for t_s in (1.0, 1.5):
+        for bus in PLANTS:
+            d.book.record_inverter(bus, 0.0, t_s)
+        d.book.record_meter(6, 3.0, 1.7, t_s)
+    outcome = d.dispatch(1.5)
+    case = network.buses[network.bus_index(4)]
+    assert outcome.inputs.loads[4] == (case.p_load_mw, case.q_load_mvar) != HEAVY[4]
+    assert outcome.inputs.loads[6] == HEAVY[6]
+    assert outcome.inputs.unavailable == ("meter/bus4",)
+    assert outcome.inputs.load_link_state == {4: InputLinkState.STALE, 6: InputLinkState.OK}
+    assert outcome.inputs.available == {3: True, 5: True}
+    assert outcome.alarm == DispatchAlarm.INPUTS_MISSING and "meter/bus4" in outcome.alarm_text
+    assert outcome.q_cmd_mvar == pytest.approx(oracle_q(network, outcome), abs=1e-6)
+
+
+@pytest.mark.parametrize("mode, available", [(MODE_DISPATCHED, True), (MODE_NO_COMMAND, True),
+                                             (MODE_HOLD_LAST, False), (MODE_VOLT_VAR, False)])
+def test_plant_reporting_a_fallback_mode_is_fixed_at_its_reported_q(network, mode, available):
+    d = stale_dispatcher(network)
+    feed(d, stamp_s=0.2)
+    d.book.record_inverter(5, 0.1, 0.24, q_mvar=0.123, v_pu=1.01, control_mode=mode)
+    outcome = d.dispatch(0.25)
+    assert outcome.inputs.available[5] is available
+    assert outcome.inputs.unavailable == ()                        # fresh: not a stale input
+    assert outcome.inputs.inverter_link_state[5] == InputLinkState.OK
+    if available:
+        assert outcome.inputs.q_fixed_mvar == {} and outcome.alarm_text == ""
+    else:
+        assert outcome.inputs.q_fixed_mvar == {5: 0.123}
+        assert outcome.q_cmd_mvar[5] == pytest.approx(0.123, abs=1e-9)
+        assert f"control mode {mode}" in outcome.alarm_text and outcome.alarm == DispatchAlarm.NONE
+    assert outcome.q_cmd_mvar == pytest.approx(oracle_fixed(network, outcome), abs=1e-6)
+
+
+def test_lost_link_is_reported_until_the_next_sample(network):
+    d = stale_dispatcher(network)
+    feed(d, stamp_s=0.2)
+    d.book.set_link_lost("inverter/bus5")
+    d.book.set_link_lost("meter/bus6")
+    inputs = d.build_inputs(0.25)
+    assert inputs.inverter_link_state == {3: InputLinkState.OK, 5: InputLinkState.LOST}
+    assert inputs.load_link_state == {4: InputLinkState.OK, 6: InputLinkState.LOST}
+    assert inputs.available == {3: True, 5: True}                 # lost but not yet stale: still used
+    inputs = d.build_inputs(1.5)                                   # now stale too: LOST wins
+    assert inputs.inverter_link_state[5] == InputLinkState.LOST and inputs.available[5] is False
+    feed(d, stamp_s=1.5)
+    inputs = d.build_inputs(1.5)
+    assert set(inputs.inverter_link_state.values()) == {InputLinkState.OK}
+    assert set(inputs.load_link_state.values()) == {InputLinkState.OK}
+
+
+def test_infeasible_opf_with_a_stale_plant_holds_the_last_feasible_commands(network):
+    d = stale_dispatcher(network)
+    feed(d, stamp_s=0.25)
+    good = d.dispatch(0.25)
+    d.book.record_inverter(3, 0.0, 1.5)
+    d.book.record_meter(4, 3.0, 1.7, 1.5)
+    d.book.record_meter(6, 20.0, 8.0, 1.5)                         # far beyond what 0.95..1.05 pu allows
+    bad = d.dispatch(1.5)
+    assert not bad.success and bad.alarm == DispatchAlarm.OPF_FAILED
+    assert bad.q_cmd_mvar == good.q_cmd_mvar and bad.v_substation_pu == good.v_substation_pu
+    assert bad.inputs.unavailable == ("inverter/bus5",) and "inverter/bus5" in bad.alarm_text
+    assert "OPF failed" in bad.alarm_text and math.isnan(bad.objective_losses_kw)
+    assert d.last_issued_mvar == good.q_cmd_mvar
+
+
+def test_disabled_dispatcher_still_reports_availability(network):
+    d = Dispatcher(network, PLANTS, MONITORED, enabled=False, staleness_limit_s=LIMIT_S)
+    feed(d, stamp_s=0.2)
+    outcome = d.dispatch(1.5)
+    assert outcome.q_cmd_mvar == {3: 0.0, 5: 0.0}
+    assert outcome.inputs.available == {3: False, 5: False}
+    assert outcome.inputs.unavailable == ("inverter/bus3", "inverter/bus5", "meter/bus4", "meter/bus6")
+
+
+@pytest.mark.parametrize("limit", [0.0, -1.0, math.nan, "soon"])
+def test_bad_staleness_limit_is_a_config_error(network, limit):
+    with pytest.raises(DispatchConfigError, match="staleness_limit_s"):
+        Dispatcher(network, PLANTS, MONITORED, enabled=False, staleness_limit_s=limit)
+
+
+def test_fallback_for_a_non_plant_bus_is_a_config_error(network):
+    with pytest.raises(DispatchConfigError, match="bus 4"):
+        Dispatcher(network, PLANTS, MONITORED, enabled=False, fallbacks={4: FallbackSpec()})
+    with pytest.raises(DispatchConfigError, match="FallbackSpec"):
+        Dispatcher(network, PLANTS, MONITORED, enabled=False, fallbacks={3: {"mode": "hold"}})

@@ -3,18 +3,36 @@
 One dispatch (thesis section 4.2: every 0.25 s the interface hands the monitored values to the controller and
 returns one reactive-power command per inverter) is, in this module::
 
-    book.record_inverter(bus, p_mw, stamp_s)          # as telemetry arrives (any time)
+    book.record_inverter(bus, p_mw, stamp_s, q_mvar=..., v_pu=..., control_mode=...)   # as telemetry arrives
     book.record_meter(bus, p_mw, q_mvar, stamp_s)
+    book.set_link_lost("inverter/bus5")               # the node saw a missed deadline / lost liveliness
     outcome = dispatcher.dispatch(now_s)              # at each dispatch tick
 
-:class:`InputBook` keeps the newest measurement of every plant (real power) and of every monitored load (real
-and reactive power) with its time stamp, and refuses non-finite values. :meth:`Dispatcher.build_inputs` turns
-the book into the OPF's inputs at ``now_s``: the value used for each input, its age (``-1`` when nothing was
-ever received and the case file's value stands in), the names of the absent inputs (``inverter/bus5``,
-``meter/bus4``), and notes (a measured P above the plant rating is clipped to the rating, because the OPF
-refuses it, and the clipping is noted). :meth:`Dispatcher.dispatch` then solves the OPF (or, disabled, issues
-0 Mvar to every inverter and the case file's substation voltage: the no-support baseline) and, when the OPF
-fails, *holds the last commands* and raises the OPF-failed alarm with IPOPT's status.
+:class:`InputBook` keeps the newest measurement of every plant (real and reactive power, PCC voltage, control
+mode) and of every monitored load (real and reactive power) with its time stamp, and refuses non-finite
+values. :meth:`Dispatcher.build_inputs` turns the book into the OPF's inputs at ``now_s``: the value used for
+each input, its age (``-1`` when nothing was ever received and the case file's value stands in), the names of
+the absent inputs (``inverter/bus5``, ``meter/bus4``), the link state of each input, which plants the OPF may
+command, and notes (a measured P above the plant rating is clipped to the rating, because the OPF refuses it,
+and the clipping is noted). :meth:`Dispatcher.dispatch` then solves the OPF (or, disabled, issues 0 Mvar to
+every inverter and the case file's substation voltage: the no-support baseline) and, when the OPF fails,
+*holds the last commands* and raises the OPF-failed alarm with IPOPT's status.
+
+Unavailable devices (docs/architecture.md, "Communication faults, detection and fallbacks"):
+
+* an input older than ``staleness_limit_s`` makes its device unavailable. A plant's Q is then fixed in the
+  OPF at what its fallback (:class:`~pvq_nodes.core.fallback.FallbackSpec`) settles to,
+  :func:`~pvq_nodes.core.fallback.implied_q_mvar` with the last command issued to it, its last P and its last
+  reported PCC voltage; a monitored load is taken from the case file. Either raises INPUTS_MISSING and is
+  listed in ``unavailable``;
+* a plant whose fresh telemetry reports a fallback control mode (anything but MODE_DISPATCHED and
+  MODE_NO_COMMAND) is unavailable too: its Q is fixed at the Q it reports (noted, no alarm).
+
+The command issued to an unavailable plant is that fixed Q, so the OPF's assumption holds whether the plant
+hears the command (and follows it) or not (and stays in its fallback). An input never received stays
+available with its case-file value, as before (``missing``, INPUTS_MISSING). Link states per input: LOST when
+the node reported a missed deadline or a lost writer (until the next sample), else STALE when there is no
+sample younger than the limit, else OK.
 
 Sign conventions are those of :mod:`pvq_nodes.core.network`: inverter P and Q in the generator convention
 (positive into the grid, positive Q capacitive), loads in the load convention (positive Q inductive).
@@ -30,6 +48,7 @@ import time
 from dataclasses import dataclass
 from typing import Iterable, Mapping, Sequence
 
+from .fallback import MODE_DISPATCHED, MODE_NO_COMMAND, FallbackSpec, implied_q_mvar
 from .network import Network
 from .opf import OpfFailed, OpfInputError, OpfProblem
 
@@ -41,6 +60,7 @@ __all__ = [
     "DispatchOutcome",
     "Dispatcher",
     "InputBook",
+    "InputLinkState",
     "Measurement",
     "OpfInputs",
     "build_opf",
@@ -51,11 +71,20 @@ __all__ = [
 #: Age written for an input that was never received (the case file's value was used).
 NO_INPUT_AGE_S = -1.0
 
-#: IPOPT options of the dispatcher's OPF. The loss objective is flat in Q: at IPOPT's default ``tol`` of 1e-8
-#: a warm-started solve and a cold one of the same inputs differ by up to ~5e-6 Mvar on the thesis feeder
-#: (measured), at 1e-10 by ~3e-8 Mvar, for about the same solve time (2-3 ms). Commands are therefore
-#: reproducible from the inputs the status reports to well within 1e-6 Mvar.
-DISPATCH_OPF_OPTIONS: dict[str, float] = {"tol": 1e-10}
+#: Control modes in which a plant follows the dispatcher's next command (the others are fallbacks).
+COMMANDABLE_MODES = (MODE_DISPATCHED, MODE_NO_COMMAND)
+
+#: PCC voltage assumed for a Volt-VAR fallback when the plant never reported one.
+NOMINAL_V_PU = 1.0
+
+#: IPOPT options of the dispatcher's OPF (over :data:`pvq_nodes.core.opf.DEFAULT_IPOPT_OPTIONS`), measured on the
+#: thesis feeder against PYPOWER and a tol-1e-12 solve: with the OPF's automatic objective scale, IPOPT's
+#: default ``tol`` of 1e-8 leaves a cold solve up to 1.5e-6 Mvar from the optimum and a warm-started one up to
+#: 9e-7 Mvar from a cold one; ``tol`` 3e-9 brings both within ~5e-7 and 3e-8 Mvar, so every command is
+#: reproducible from the inputs the status reports (``pvq opf``) to well within 1e-6 Mvar. It costs ~0.3
+#: iterations per warm re-solve on case33bw with eight inverters (1.58 against 1.55 ms median) and none at
+#: 5,000 buses, where the former ``tol`` 1e-10 took 16 iterations instead of 2 (~370 ms).
+DISPATCH_OPF_OPTIONS: dict[str, float] = {"tol": 3e-9}
 
 
 def build_opf(network: Network) -> OpfProblem:
@@ -76,8 +105,16 @@ class DispatchAlarm(enum.IntEnum):
     BAD_INPUT = 3
 
 
+class InputLinkState(enum.IntEnum):
+    """The telemetry link of one input as the dispatcher sees it; values equal ``DispatcherStatus.LINK_*``."""
+
+    OK = 0        # a sample younger than the staleness limit
+    STALE = 1     # no sample younger than the staleness limit (or none at all)
+    LOST = 2      # the node reported a missed QoS deadline or a writer no longer alive (until the next sample)
+
+
 class DispatchConfigError(ValueError):
-    """The dispatcher cannot be set up: a plant or monitored load names an unusable bus."""
+    """The dispatcher cannot be set up: a plant or monitored load names an unusable bus, or a bad limit."""
 
 
 class DispatchInputError(ValueError):
@@ -96,11 +133,20 @@ def meter_input_name(bus: int) -> str:
 
 @dataclass(frozen=True)
 class Measurement:
-    """One telemetry sample: real (and for loads reactive) power with the time it was measured."""
+    """One telemetry sample with the time it was measured.
+
+    :ivar p_mw: real power (plant: generator convention; load: load convention).
+    :ivar q_mvar: reactive power; NaN when a plant's telemetry did not give it.
+    :ivar stamp_s: measurement time.
+    :ivar v_pu: a plant's PCC voltage; NaN when not given (and for loads).
+    :ivar control_mode: a plant's reported ``InverterTelemetry.MODE_*``; None when not given (and for loads).
+    """
 
     p_mw: float
     q_mvar: float
     stamp_s: float
+    v_pu: float = math.nan
+    control_mode: int | None = None
 
 
 class InputBook:
@@ -109,15 +155,18 @@ class InputBook:
     :param plant_buses: buses of the PV plants whose real power is monitored.
     :param load_buses: buses of the monitored loads.
 
-    A sample with a non-finite value or stamp is refused (not stored); the refusal is remembered until
-    :meth:`take_rejections` collects it, so that the next dispatch can raise the bad-input alarm. A sample
-    older than the one stored (stamp going backwards, e.g. reordered delivery) is ignored.
+    A sample with a non-finite value or stamp (or a control mode that is not a non-negative integer) is
+    refused (not stored); the refusal is remembered until :meth:`take_rejections` collects it, so that the next
+    dispatch can raise the bad-input alarm. A sample older than the one stored (stamp going backwards, e.g.
+    reordered delivery) is ignored. A link marked lost (:meth:`set_link_lost`) is cleared by the next sample
+    delivered on it, stored or not: the link carries messages again.
     """
 
     def __init__(self, plant_buses: Iterable[int], load_buses: Iterable[int]) -> None:
         self._inverters: dict[int, Measurement | None] = {int(b): None for b in plant_buses}
         self._meters: dict[int, Measurement | None] = {int(b): None for b in load_buses}
         self._rejections: dict[str, str] = {}
+        self._lost: set[str] = set()
 
     @property
     def plant_buses(self) -> tuple[int, ...]:
@@ -127,15 +176,38 @@ class InputBook:
     def load_buses(self) -> tuple[int, ...]:
         return tuple(self._meters)
 
-    def record_inverter(self, bus: int, p_mw: float, stamp_s: float) -> bool:
-        """Store a plant's measured real power (MW, generator convention) taken at ``stamp_s``.
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        """Every input's name: the plants' ``inverter/bus<N>``, then the loads' ``meter/bus<N>``."""
+        return (tuple(inverter_input_name(b) for b in self._inverters)
+                + tuple(meter_input_name(b) for b in self._meters))
 
-        :returns: True if stored; False if refused (non-finite) or older than the stored sample.
+    def record_inverter(self, bus: int, p_mw: float, stamp_s: float, *, q_mvar: float | None = None,
+                        v_pu: float | None = None, control_mode: int | None = None) -> bool:
+        """Store a plant's telemetry taken at ``stamp_s``: real power (MW, generator convention) and, when
+        given, its reactive power (Mvar), PCC voltage (pu) and control mode (``InverterTelemetry.MODE_*``).
+
+        :returns: True if stored; False if refused (non-finite, bad mode) or older than the stored sample.
         :raises DispatchInputError: ``bus`` is not a monitored plant.
         """
         if int(bus) not in self._inverters:
             raise DispatchInputError(f"no monitored plant at bus {bus} (plants: {list(self._inverters)})")
-        return self._store(self._inverters, int(bus), inverter_input_name(bus), p_mw, 0.0, stamp_s)
+        name = inverter_input_name(bus)
+        self._lost.discard(name)
+        values = {"p_mw": p_mw, "stamp_s": stamp_s}
+        if q_mvar is not None:
+            values["q_mvar"] = q_mvar
+        if v_pu is not None:
+            values["v_pu"] = v_pu
+        if not self._all_finite(name, values):
+            return False
+        if control_mode is not None and (isinstance(control_mode, bool) or not isinstance(control_mode, int)
+                                         or control_mode < 0):
+            self._rejections[name] = f"{name} control_mode = {control_mode!r} refused (not a mode number)"
+            return False
+        sample = Measurement(float(p_mw), math.nan if q_mvar is None else float(q_mvar), float(stamp_s),
+                             math.nan if v_pu is None else float(v_pu), control_mode)
+        return self._store(self._inverters, int(bus), sample)
 
     def record_meter(self, bus: int, p_mw: float, q_mvar: float, stamp_s: float) -> bool:
         """Store a monitored load's measured P and Q (MW, Mvar, load convention) taken at ``stamp_s``.
@@ -145,23 +217,48 @@ class InputBook:
         """
         if int(bus) not in self._meters:
             raise DispatchInputError(f"no monitored load at bus {bus} (monitored: {list(self._meters)})")
-        return self._store(self._meters, int(bus), meter_input_name(bus), p_mw, q_mvar, stamp_s)
+        name = meter_input_name(bus)
+        self._lost.discard(name)
+        if not self._all_finite(name, {"p_mw": p_mw, "q_mvar": q_mvar, "stamp_s": stamp_s}):
+            return False
+        return self._store(self._meters, int(bus), Measurement(float(p_mw), float(q_mvar), float(stamp_s)))
 
-    def _store(self, table: dict[int, Measurement | None], bus: int, name: str, p_mw: float,
-               q_mvar: float, stamp_s: float) -> bool:
-        values = {"p_mw": p_mw, "q_mvar": q_mvar, "stamp_s": stamp_s}
+    def set_link_lost(self, name: str, lost: bool = True) -> bool:
+        """Mark the telemetry link of input ``name`` (``inverter/bus<N>``, ``meter/bus<N>``) lost, or not.
+
+        :returns: True if this changed the mark.
+        :raises DispatchInputError: ``name`` is not an input of this book.
+        """
+        if name not in self.input_names:
+            raise DispatchInputError(f"no input named {name!r} (inputs: {', '.join(self.input_names)})")
+        changed = (name in self._lost) != bool(lost)
+        if lost:
+            self._lost.add(name)
+        else:
+            self._lost.discard(name)
+        return changed
+
+    def link_lost(self, name: str) -> bool:
+        """Whether the link of input ``name`` is marked lost."""
+        return name in self._lost
+
+    def _all_finite(self, name: str, values: Mapping[str, object]) -> bool:
         for field, value in values.items():
             try:
-                finite = math.isfinite(float(value))
+                finite = math.isfinite(float(value))  # type: ignore[arg-type]
             except (TypeError, ValueError):
                 finite = False
             if not finite:
                 self._rejections[name] = f"{name} {field} = {value!r} refused (not a finite number)"
                 return False
+        return True
+
+    @staticmethod
+    def _store(table: dict[int, Measurement | None], bus: int, sample: Measurement) -> bool:
         previous = table[bus]
-        if previous is not None and float(stamp_s) < previous.stamp_s:
+        if previous is not None and sample.stamp_s < previous.stamp_s:
             return False
-        table[bus] = Measurement(float(p_mw), float(q_mvar), float(stamp_s))
+        table[bus] = sample
         return True
 
     def latest_inverter(self, bus: int) -> Measurement | None:
@@ -188,11 +285,19 @@ class OpfInputs:
     :ivar p_inv_mw: real power used for every plant (measured, clipped to the rating, or the case file's).
     :ivar inverter_age_s: age of each plant input at ``now_s`` (``-1``: none received).
     :ivar load_buses: monitored loads in dispatch order.
-    :ivar loads: ``(p_mw, q_mvar)`` used for every monitored load (measured or the case file's).
+    :ivar loads: ``(p_mw, q_mvar)`` used for every monitored load (measured, or the case file's when
+        missing or stale).
     :ivar load_age_s: age of each monitored load input (``-1``: none received).
     :ivar missing: names of the inputs never received, e.g. ``("inverter/bus5", "meter/bus4")``.
     :ivar rejected: refused samples since the previous dispatch, one line each.
-    :ivar notes: adjustments made to the inputs (clipping), one line each.
+    :ivar notes: adjustments made to the inputs (clipping, a plant reporting a fallback mode), one line each.
+    :ivar available: every plant: False = the OPF keeps its Q at ``q_fixed_mvar`` (stale input, or it
+        reports a fallback mode).
+    :ivar q_fixed_mvar: the Q an unavailable plant is assumed to hold, by bus (unavailable plants only).
+    :ivar unavailable: names of the inputs older than the staleness limit, in input order.
+    :ivar unavailable_details: one line per stale input: its age and what the OPF assumed instead.
+    :ivar inverter_link_state: link state of every plant's telemetry.
+    :ivar load_link_state: link state of every monitored load's telemetry.
     """
 
     now_s: float
@@ -205,6 +310,12 @@ class OpfInputs:
     missing: tuple[str, ...]
     rejected: tuple[str, ...]
     notes: tuple[str, ...]
+    available: Mapping[int, bool]
+    q_fixed_mvar: Mapping[int, float]
+    unavailable: tuple[str, ...]
+    unavailable_details: tuple[str, ...]
+    inverter_link_state: Mapping[int, InputLinkState]
+    load_link_state: Mapping[int, InputLinkState]
 
 
 @dataclass(frozen=True)
@@ -214,7 +325,7 @@ class DispatchOutcome:
     :ivar dispatch_id: 1 for the first dispatch, +1 for each one after (the commands' sequence number).
     :ivar now_s: time of the dispatch.
     :ivar enabled: False for the no-support baseline (Q = 0, case-file substation voltage).
-    :ivar inputs: the OPF inputs used.
+    :ivar inputs: the OPF inputs used (with availability and link states).
     :ivar q_cmd_mvar: command for every plant (generator convention); on OPF failure the held ones.
     :ivar v_substation_pu: substation voltage setpoint to issue.
     :ivar success: the commands come from this dispatch's OPF (or the baseline); False = held.
@@ -252,12 +363,17 @@ class Dispatcher:
     :param problem: the OPF built once for ``network`` (required when ``enabled``; unused otherwise).
     :param enabled: False gives the no-support baseline: every command 0 Mvar, the case file's substation
         voltage, no OPF solve.
+    :param staleness_limit_s: an input older than this makes its device unavailable (``inf``: never).
+    :param fallbacks: each plant's fallback, by bus (what Q it holds when unavailable); a plant not given has
+        the default :class:`~pvq_nodes.core.fallback.FallbackSpec` (hold the last command).
     :raises DispatchConfigError: a plant that is not an inverter of ``network``, a repeated bus, an unknown
-        monitored-load bus, or ``enabled`` without a problem built for ``network``.
+        monitored-load bus, ``enabled`` without a problem built for ``network``, a staleness limit that is not
+        > 0, or a fallback for a bus that is not a plant.
     """
 
     def __init__(self, network: Network, plant_buses: Sequence[int], load_buses: Sequence[int], *,
-                 problem: OpfProblem | None = None, enabled: bool = True) -> None:
+                 problem: OpfProblem | None = None, enabled: bool = True, staleness_limit_s: float = math.inf,
+                 fallbacks: Mapping[int, FallbackSpec] | None = None) -> None:
         plants = [int(b) for b in plant_buses]
         loads = [int(b) for b in load_buses]
         inverters = {g.bus: g for g in network.inverters}
@@ -276,11 +392,26 @@ class Dispatcher:
                 raise DispatchConfigError("an enabled dispatcher needs an OpfProblem")
             if problem.network is not network:
                 raise DispatchConfigError("the OpfProblem was built for another network object")
+        try:
+            limit_ok = float(staleness_limit_s) > 0.0        # NaN compares False
+        except (TypeError, ValueError):
+            limit_ok = False
+        if not limit_ok:
+            raise DispatchConfigError(f"staleness_limit_s must be > 0 (inf: never stale), got {staleness_limit_s!r}")
+        specs: dict[int, FallbackSpec] = {bus: FallbackSpec() for bus in plants}
+        for bus, spec in (fallbacks or {}).items():
+            if int(bus) not in specs:
+                raise DispatchConfigError(f"fallback given for bus {bus}, which is not a plant (plants: {plants})")
+            if not isinstance(spec, FallbackSpec):
+                raise DispatchConfigError(f"fallback of bus {bus} must be a FallbackSpec, got {spec!r}")
+            specs[int(bus)] = spec
         self._network = network
         self._problem = problem
         self._enabled = bool(enabled)
         self._plants = tuple(plants)
         self._loads = tuple(loads)
+        self._staleness_limit_s = float(staleness_limit_s)
+        self._fallbacks = specs
         self._rating_mva = {bus: float(inverters[bus].s_rating_mva or inverters[bus].p_max_mw) for bus in plants}
         self._case_p_mw = {bus: float(inverters[bus].p_mw) for bus in plants}
         self._case_loads = {bus: (network.buses[network.bus_index(bus)].p_load_mw,
@@ -290,6 +421,7 @@ class Dispatcher:
         self._dispatch_id = 0
         self._held_q_mvar = {bus: 0.0 for bus in plants}
         self._held_v_pu = self._case_v_substation_pu
+        self._issued_q_mvar: dict[int, float | None] = {bus: None for bus in plants}
 
     # ----- properties ------------------------------------------------------------------------------
     @property
@@ -309,9 +441,23 @@ class Dispatcher:
         return self._network
 
     @property
+    def staleness_limit_s(self) -> float:
+        return self._staleness_limit_s
+
+    @property
+    def fallbacks(self) -> Mapping[int, FallbackSpec]:
+        """Every plant's fallback, by bus."""
+        return dict(self._fallbacks)
+
+    @property
     def held_commands_mvar(self) -> Mapping[int, float]:
         """The commands in force: those of the last successful dispatch (0 before any)."""
         return dict(self._held_q_mvar)
+
+    @property
+    def last_issued_mvar(self) -> Mapping[int, float | None]:
+        """The command issued to each plant at the last dispatch (None before the first)."""
+        return dict(self._issued_q_mvar)
 
     @property
     def case_v_substation_pu(self) -> float:
@@ -320,51 +466,109 @@ class Dispatcher:
 
     # ----- one dispatch ----------------------------------------------------------------------------
     def build_inputs(self, now_s: float) -> OpfInputs:
-        """The OPF inputs at ``now_s`` from the newest measurements (see :class:`OpfInputs`).
+        """The OPF inputs at ``now_s`` from the newest measurements (see :class:`OpfInputs` and the module
+        docstring for availability and link states).
 
         A plant's measured P whose magnitude exceeds its rating is clipped to the rating, with a note. Refused
         samples collected by the book since the last call are reported in ``rejected``.
         """
+        limit_s = self._staleness_limit_s
         missing: list[str] = []
         notes: list[str] = []
+        unavailable: list[str] = []
+        details: list[str] = []
         p_inv: dict[int, float] = {}
         p_age: dict[int, float] = {}
+        available: dict[int, bool] = {}
+        q_fixed: dict[int, float] = {}
+        inv_link: dict[int, InputLinkState] = {}
         for bus in self._plants:
+            name = inverter_input_name(bus)
             sample = self.book.latest_inverter(bus)
+            available[bus] = True
             if sample is None:
-                missing.append(inverter_input_name(bus))
+                missing.append(name)
                 p_inv[bus] = self._case_p_mw[bus]
                 p_age[bus] = NO_INPUT_AGE_S
+                inv_link[bus] = self._link_state(name, stale=True)
                 continue
             rating = self._rating_mva[bus]
             p_mw = sample.p_mw
             if abs(p_mw) > rating:
                 clipped = math.copysign(rating, p_mw)
-                notes.append(f"{inverter_input_name(bus)} P {p_mw:.6g} MW clipped to its rating {rating:.6g} MVA")
+                notes.append(f"{name} P {p_mw:.6g} MW clipped to its rating {rating:.6g} MVA")
                 p_mw = clipped
             p_inv[bus] = p_mw
-            p_age[bus] = _age(now_s, sample.stamp_s)
+            age_s = p_age[bus] = _age(now_s, sample.stamp_s)
+            stale = age_s > limit_s
+            inv_link[bus] = self._link_state(name, stale=stale)
+            if stale:
+                available[bus] = False
+                q_fixed[bus], how = self._fallback_q(bus, sample, p_mw)
+                unavailable.append(name)
+                details.append(f"{name} ({age_s:.3g} s old): Q fixed at {q_fixed[bus]:+.4f} Mvar ({how})")
+            elif sample.control_mode is not None and sample.control_mode not in COMMANDABLE_MODES:
+                available[bus] = False
+                if math.isfinite(sample.q_mvar):
+                    q_fixed[bus], how = sample.q_mvar, "its reported Q"
+                else:
+                    q_fixed[bus], how = self._fallback_q(bus, sample, p_mw)
+                notes.append(f"{name} reports control mode {sample.control_mode} (a fallback): Q fixed at "
+                             f"{q_fixed[bus]:+.4f} Mvar ({how})")
         loads: dict[int, tuple[float, float]] = {}
         l_age: dict[int, float] = {}
+        load_link: dict[int, InputLinkState] = {}
         for bus in self._loads:
+            name = meter_input_name(bus)
             sample = self.book.latest_meter(bus)
             if sample is None:
-                missing.append(meter_input_name(bus))
+                missing.append(name)
                 loads[bus] = self._case_loads[bus]
                 l_age[bus] = NO_INPUT_AGE_S
+                load_link[bus] = self._link_state(name, stale=True)
                 continue
-            loads[bus] = (sample.p_mw, sample.q_mvar)
-            l_age[bus] = _age(now_s, sample.stamp_s)
+            age_s = l_age[bus] = _age(now_s, sample.stamp_s)
+            stale = age_s > limit_s
+            load_link[bus] = self._link_state(name, stale=stale)
+            if stale:
+                loads[bus] = self._case_loads[bus]
+                unavailable.append(name)
+                p_case, q_case = loads[bus]
+                details.append(f"{name} ({age_s:.3g} s old): case-file load {p_case:.6g} MW, {q_case:.6g} Mvar used")
+            else:
+                loads[bus] = (sample.p_mw, sample.q_mvar)
         return OpfInputs(now_s=float(now_s), plant_buses=self._plants, p_inv_mw=p_inv, inverter_age_s=p_age,
                          load_buses=self._loads, loads=loads, load_age_s=l_age, missing=tuple(missing),
-                         rejected=self.book.take_rejections(), notes=tuple(notes))
+                         rejected=self.book.take_rejections(), notes=tuple(notes), available=available,
+                         q_fixed_mvar=q_fixed, unavailable=tuple(unavailable), unavailable_details=tuple(details),
+                         inverter_link_state=inv_link, load_link_state=load_link)
+
+    def _link_state(self, name: str, *, stale: bool) -> InputLinkState:
+        if self.book.link_lost(name):
+            return InputLinkState.LOST
+        return InputLinkState.STALE if stale else InputLinkState.OK
+
+    def _fallback_q(self, bus: int, sample: Measurement, p_mw: float) -> tuple[float, str]:
+        """What plant ``bus`` settles to in its fallback at P ``p_mw`` (the fixed Q and how it was found)."""
+        spec = self._fallbacks[bus]
+        how = f"fallback {spec.mode}"
+        v_pu = sample.v_pu
+        if spec.mode == "volt_var" and not math.isfinite(v_pu):
+            v_pu = NOMINAL_V_PU
+            how += f", no PCC voltage reported: {NOMINAL_V_PU:g} pu assumed"
+        elif spec.mode == "volt_var":
+            how += f" at {v_pu:.4f} pu"
+        q_mvar = implied_q_mvar(spec, last_command_mvar=self._issued_q_mvar[bus], p_mw=p_mw,
+                                s_rating_mva=self._rating_mva[bus], v_pu=v_pu)
+        return q_mvar, how
 
     def dispatch(self, now_s: float) -> DispatchOutcome:
         """Run one dispatch at ``now_s``: build the inputs, solve (or apply the baseline), decide the alarm.
 
-        On :class:`~pvq_nodes.core.opf.OpfFailed` (or an input the OPF refuses) the commands and setpoint
-        of the last successful dispatch are held (0 Mvar and the case-file voltage before any) and
-        ``success`` is False.
+        Unavailable plants enter the OPF with their Q fixed (:attr:`OpfInputs.q_fixed_mvar`). On
+        :class:`~pvq_nodes.core.opf.OpfFailed` (or an input the OPF refuses) the commands and setpoint of the
+        last successful dispatch are held (0 Mvar and the case-file voltage before any) and ``success`` is
+        False.
         """
         self._dispatch_id += 1
         inputs = self.build_inputs(now_s)
@@ -381,7 +585,8 @@ class Dispatcher:
                 raise DispatchConfigError("an enabled dispatcher needs an OpfProblem")
             t_start = time.perf_counter()
             try:
-                result = problem.solve(p_inv_mw=inputs.p_inv_mw, loads=inputs.loads)
+                result = problem.solve(p_inv_mw=inputs.p_inv_mw, loads=inputs.loads, available=inputs.available,
+                                       q_fixed_mvar=inputs.q_fixed_mvar)
             except OpfFailed as exc:
                 q_cmd, v_sub = dict(self._held_q_mvar), self._held_v_pu
                 success, status, iterations, losses_kw = False, exc.status, exc.iterations, math.nan
@@ -401,12 +606,17 @@ class Dispatcher:
                 success, status, iterations = True, result.status, result.iterations
                 solve_ms, losses_kw = result.solve_ms, result.losses_mw * 1e3
                 self._held_q_mvar, self._held_v_pu = dict(q_cmd), v_sub
+        self._issued_q_mvar = {bus: float(q) for bus, q in q_cmd.items()}
         if inputs.rejected:
             alarm = _worse(alarm, DispatchAlarm.BAD_INPUT)
             problems.extend(inputs.rejected)
         if inputs.missing:
             alarm = _worse(alarm, DispatchAlarm.INPUTS_MISSING)
             problems.append("no telemetry yet from " + ", ".join(inputs.missing) + " (case-file values used)")
+        if inputs.unavailable:
+            alarm = _worse(alarm, DispatchAlarm.INPUTS_MISSING)
+            problems.append(f"stale telemetry (older than {self._staleness_limit_s:g} s), treated as unavailable: "
+                            + ", ".join(inputs.unavailable_details))
         problems.extend(inputs.notes)
         return DispatchOutcome(
             dispatch_id=self._dispatch_id, now_s=float(now_s), enabled=self._enabled, inputs=inputs,

@@ -2,8 +2,24 @@
 
 At start-up it reads the case file ``network``, puts the plants in as inverters (``plant_s_rating_mva``) and
 builds the OPF once (:func:`pvq_nodes.core.dispatch.build_opf`; the build time is logged). It keeps the
-latest ``InverterTelemetry`` P of every plant and ``LoadMeterTelemetry`` P/Q of every monitored load
-(``monitored_loads``) with their stamps; unmonitored loads come from the case file.
+latest ``InverterTelemetry`` (P, Q, PCC voltage, control mode) of every plant and ``LoadMeterTelemetry`` P/Q of
+every monitored load (``monitored_loads``) with their stamps; unmonitored loads come from the case file.
+
+Telemetry links (docs/architecture.md, "Communication faults, detection and fallbacks"): every telemetry
+subscription is the uplink of ``inverter/bus<N>`` / ``meter/bus<N>`` through the fault layer
+(:class:`pvq_nodes.ros.impaired.LinkFaultLayer`, impairments from ``link_faults``). An input older than
+``staleness_limit_s`` makes its device unavailable to the OPF (a plant's Q fixed at what its fallback in
+``plant_fallbacks`` implies, a load from the case file; :class:`pvq_nodes.core.dispatch.Dispatcher`). The
+inverter telemetry subscriptions request a QoS deadline ``telemetry_deadline_s`` and a liveliness lease
+``liveliness_lease_s`` (wall time, as DDS counts them; 0 = none); a missed deadline or a writer no longer
+alive marks the link LINK_LOST until its next sample. DDS connects a writer only if it offers a deadline and
+a lease no longer than those requested: an inverter writer offering a longer one or none (e.g. an inverter
+started with ``liveliness_lease_s`` 0) is reported once (incompatible QoS) and then heard on a second,
+unsupervised subscription, so its data still arrive. The meters' telemetry writers offer neither, so the
+meter subscriptions request neither and are supervised by their liveliness events (a writer gone) and the
+staleness limit only. The command and setpoint writers offer a deadline of ``period_s`` and the lease
+``liveliness_lease_s``, no longer than what the inverters' command subscriptions request in a scenario run
+(``command_deadline_s`` > ``period_s``, the run's one lease).
 
 Dispatch ticks are at ``first_at_s + k * period_s`` of sim time exactly. One ROS timer on the sim clock,
 created at start-up, fires on a grid that contains every tick: its period is the largest step that puts both
@@ -20,9 +36,10 @@ Each dispatch (logic in :class:`pvq_nodes.core.dispatch.Dispatcher`) publishes, 
    false (no-support baseline), or the last successful commands when the OPF fails;
 2. the ``VoltageSetpoint`` on ``/substation/v_setpoint`` (the OPF's substation voltage; disabled: the case
    file's);
-3. ``DispatcherStatus`` on ``/dispatcher/status`` with the inputs used and their ages, the solver's status,
-   iterations and time, ``cycle_ms`` (wall time from the tick to the last command published), the optimal
-   losses in kW and the alarm.
+3. ``DispatcherStatus`` on ``/dispatcher/status`` with the inputs used, their ages and link states, each
+   plant's availability, the missing and unavailable inputs, the solver's status, iterations and time,
+   ``cycle_ms`` (wall time from the tick to the last command published), the optimal losses in kW and the
+   alarm.
 
 Time stamps: the status' ``header.stamp`` is the dispatch tick, the grid time the dispatch was due; the
 commands' and setpoint's ``header.stamp`` and ``issue_time`` are the sim time at which they were issued
@@ -31,34 +48,49 @@ host; more on a loaded one, which is logged when it exceeds a tenth of the perio
 from the issue time.
 
 Parameters (docs/architecture.md): ``network``, ``enabled``, ``period_s``, ``first_at_s``, ``plant_buses``,
-``plant_s_rating_mva``, ``monitored_loads``, ``command_valid_for_s``.
+``plant_s_rating_mva``, ``monitored_loads``, ``command_valid_for_s``, ``staleness_limit_s``,
+``telemetry_deadline_s``, ``liveliness_lease_s``, ``link_faults`` (JSON of a LinkFaultTable, "" = none; only
+the uplinks of this node's inputs apply), ``plant_fallbacks`` (JSON list of ``FallbackSpec.to_dict()`` in
+``plant_buses`` order; "" or "[]" = every plant the default FallbackSpec).
 """
 
 from __future__ import annotations
 
 import functools
+import json
 import math
 import sys
 import time
+from typing import Any, Callable
 
 from pvq_msgs.msg import (DispatcherStatus, InverterTelemetry, LoadMeterTelemetry, ReactivePowerCommand,
                           VoltageSetpoint)
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
 from pvq_nodes.core.casefile import read_case
-from pvq_nodes.core.dispatch import DispatchConfigError, Dispatcher, build_opf
+from pvq_nodes.core.dispatch import (DispatchConfigError, Dispatcher, build_opf, inverter_input_name,
+                                     meter_input_name)
+from pvq_nodes.core.fallback import FallbackSpec, FallbackSpecError
+from pvq_nodes.core.faults import FaultSpecError, LinkFaultTable
 from pvq_nodes.core.network import NetworkError
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.convert import (NS_PER_S, dispatcher_status_msg, ns_to_time_msg, q_command_msg, setpoint_msg,
                                    time_msg_to_s)
+from pvq_nodes.ros.impaired import LinkFaultLayer
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.params import (config_error, declare_bool, declare_double, declare_double_array,
                                   declare_int_array, declare_string, require_same_length)
-from pvq_nodes.ros.qos import COMMAND_QOS, STATUS_QOS, TELEMETRY_QOS
+from pvq_nodes.ros.qos import COMMAND_QOS, STATUS_QOS, TELEMETRY_QOS, with_deadline
 
 NODE_NAME = "opf_dispatcher"
 COMMAND_VALIDITY_PERIODS = 4.0      # command_valid_for_s not given: 4 * period_s
+STALENESS_PERIODS = 4.0             # staleness_limit_s not given: 4 * period_s
+DEFAULT_TELEMETRY_DEADLINE_S = 5 * 0.02   # 5 telemetry periods of the default 0.02 s
+DEFAULT_LIVELINESS_LEASE_S = 1.0
+MAX_QOS_TIME_S = 3600.0
 MIN_TICK_NS = 1_000_000             # the tick timer never runs on a grid finer than 1 ms of sim time
+UPLINK = "uplink"
 
 
 def tick_grid_ns(first_ns: int, period_ns: int, start_ns: int) -> int:
@@ -69,6 +101,41 @@ def tick_grid_ns(first_ns: int, period_ns: int, start_ns: int) -> int:
     """
     step = math.gcd((first_ns - start_ns) % period_ns, period_ns)
     return step if step >= MIN_TICK_NS else 0
+
+
+def parse_plant_fallbacks(node: Node, text: str, plant_buses: list[int]) -> dict[int, FallbackSpec]:
+    """The ``plant_fallbacks`` parameter: a JSON list of ``FallbackSpec`` dicts in ``plant_buses`` order, by bus;
+    ``""`` or ``[]`` = none given (every plant the default spec)."""
+    name = "plant_fallbacks"
+    if not text.strip():
+        return {}
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise config_error(node, name, f"is not valid JSON: {exc}") from None
+    if not isinstance(data, list):
+        raise config_error(node, name, f"must be a JSON list of fallback specs, got {type(data).__name__} "
+                                       f"{text!r}")
+    if not data:
+        return {}
+    if len(data) != len(plant_buses):
+        raise config_error(node, name, f"has {len(data)} entries but plant_buses has {len(plant_buses)} "
+                                       f"({plant_buses}): one spec per plant, in that order")
+    specs: dict[int, FallbackSpec] = {}
+    for k, (bus, item) in enumerate(zip(plant_buses, data)):
+        try:
+            specs[bus] = FallbackSpec.from_dict(item)
+        except (FallbackSpecError, TypeError) as exc:
+            raise config_error(node, name, f"element [{k}] (bus {bus}): {exc}") from None
+    return specs
+
+
+def parse_link_faults(node: Node, text: str) -> LinkFaultTable | None:
+    """The ``link_faults`` parameter: JSON of a :class:`LinkFaultTable`; ``""`` = no faults (None)."""
+    try:
+        return LinkFaultTable.from_json(text)
+    except (FaultSpecError, TypeError, ValueError) as exc:
+        raise config_error(node, "link_faults", str(exc)) from None
 
 
 class OpfDispatcherNode(Node):
@@ -92,10 +159,27 @@ class OpfDispatcherNode(Node):
         valid_for_s = declare_double(self, "command_valid_for_s", math.nan,
                                      "validity written into each Qcmd, s (0 = no expiry; NaN: 4 * period_s)",
                                      min_value=0.0, max_value=1e7, allow_nan=True)
+        staleness_s = declare_double(self, "staleness_limit_s", math.nan,
+                                     "an input older than this (sim s) makes its device unavailable to the OPF "
+                                     "(NaN: 4 * period_s)", min_value=0.0, min_exclusive=True, max_value=1e7,
+                                     allow_nan=True)
+        deadline_s = declare_double(self, "telemetry_deadline_s", DEFAULT_TELEMETRY_DEADLINE_S,
+                                    "QoS deadline requested on the inverter telemetry subscriptions, wall s "
+                                    "(0 = none)", min_value=0.0, max_value=MAX_QOS_TIME_S)
+        lease_s = declare_double(self, "liveliness_lease_s", DEFAULT_LIVELINESS_LEASE_S,
+                                 "liveliness lease requested of the inverter telemetry writers and offered by "
+                                 "the command writers, wall s (0 = none)", min_value=0.0, max_value=MAX_QOS_TIME_S)
+        faults = parse_link_faults(self, declare_string(self, "link_faults", "",
+                                                        "JSON of the telemetry uplink faults ('' = none)"))
+        fallbacks_text = declare_string(self, "plant_fallbacks", "",
+                                        "JSON list of each plant's FallbackSpec, plant_buses order ('' = defaults)")
         require_same_length(self, "plant_buses",
                             {"plant_buses": len(plant_buses), "plant_s_rating_mva": len(ratings)})
+        fallbacks = parse_plant_fallbacks(self, fallbacks_text, plant_buses)
         if math.isnan(first_at_s):
             first_at_s = period_s
+        if math.isnan(staleness_s):
+            staleness_s = STALENESS_PERIODS * period_s
         self._valid_for_s = COMMAND_VALIDITY_PERIODS * period_s if math.isnan(valid_for_s) else valid_for_s
 
         try:
@@ -114,20 +198,32 @@ class OpfDispatcherNode(Node):
         problem = build_opf(feeder) if enabled else None
         build_ms = (time.perf_counter() - t_build) * 1e3
         try:
-            self._dispatcher = Dispatcher(feeder, plant_buses, monitored, problem=problem, enabled=enabled)
+            self._dispatcher = Dispatcher(feeder, plant_buses, monitored, problem=problem, enabled=enabled,
+                                          staleness_limit_s=staleness_s, fallbacks=fallbacks)
         except DispatchConfigError as exc:
             raise config_error(self, "plant_buses", str(exc)) from None
 
+        # a zero Duration is the DDS default: no deadline, infinite lease
+        command_qos = with_deadline(COMMAND_QOS, period_s, lease_s if lease_s > 0.0 else None)
         self._command_pubs = {bus: self.create_publisher(ReactivePowerCommand, topics.inverter_command(bus),
-                                                         COMMAND_QOS) for bus in plant_buses}
-        self._setpoint_pub = self.create_publisher(VoltageSetpoint, topics.SUBSTATION_SETPOINT, COMMAND_QOS)
+                                                         command_qos) for bus in plant_buses}
+        self._setpoint_pub = self.create_publisher(VoltageSetpoint, topics.SUBSTATION_SETPOINT, command_qos)
         self._status_pub = self.create_publisher(DispatcherStatus, topics.DISPATCHER_STATUS, STATUS_QOS)
+
+        self._deadline_s = deadline_s
+        self._lease_s = lease_s
+        self._unsupervised: set[str] = set()
+        inputs = self._dispatcher.book.input_names
+        self._faults = LinkFaultLayer(self, faults.for_links(inputs, UPLINK) if faults is not None else None)
+        inverter_qos = with_deadline(TELEMETRY_QOS, deadline_s, lease_s if lease_s > 0.0 else None)
         for bus in plant_buses:
-            self.create_subscription(InverterTelemetry, topics.inverter_telemetry(bus),
-                                     functools.partial(self.on_inverter_telemetry, bus), TELEMETRY_QOS)
+            self._subscribe_telemetry(InverterTelemetry, topics.inverter_telemetry(bus), inverter_input_name(bus),
+                                      functools.partial(self.on_inverter_telemetry, bus), inverter_qos,
+                                      supervised=deadline_s > 0.0 or lease_s > 0.0)
         for bus in monitored:
-            self.create_subscription(LoadMeterTelemetry, topics.meter_telemetry(bus),
-                                     functools.partial(self.on_meter_telemetry, bus), TELEMETRY_QOS)
+            self._subscribe_telemetry(LoadMeterTelemetry, topics.meter_telemetry(bus), meter_input_name(bus),
+                                      functools.partial(self.on_meter_telemetry, bus), TELEMETRY_QOS,
+                                      supervised=False)
 
         self._period_ns = int(round(period_s * NS_PER_S))
         self._first_ns = int(round(first_at_s * NS_PER_S))
@@ -144,18 +240,68 @@ class OpfDispatcherNode(Node):
         self._timer = self.create_timer(step_ns / NS_PER_S, self.on_tick_timer)
         what = (f"OPF built in {build_ms:.1f} ms ({problem.n_variables} variables, {problem.n_constraints} "
                 f"constraints)" if problem is not None else "dispatch disabled (no-support baseline)")
+        impaired = sorted({imp.link for imp in self._faults.table.links}) if self._faults.table else []
+        modes = ", ".join(f"bus{b} {spec.mode}" for b, spec in self._dispatcher.fallbacks.items())
         self.get_logger().info(
             f"{what}; plants {plant_buses}, monitored loads {monitored}; dispatch at {first_at_s:g} s and every "
-            f"{period_s:g} s; commands valid {self._valid_for_s:g} s")
+            f"{period_s:g} s; commands valid {self._valid_for_s:g} s; inputs stale after {staleness_s:g} s; "
+            f"telemetry deadline {deadline_s:g} s, lease {lease_s:g} s; fallbacks [{modes}]; impaired uplinks "
+            f"{impaired or 'none'}")
 
     # ----- inputs -----------------------------------------------------------------------------------
+    def _subscribe_telemetry(self, msg_type: Any, topic: str, name: str, callback: Callable[[Any], None],
+                             qos: Any, *, supervised: bool) -> None:
+        """One telemetry subscription over the uplink of ``name``, with its link events.
+
+        ``supervised``: the QoS requests a deadline / lease, so an incompatible writer is possible; it is then
+        heard on a second subscription without them (see the module docstring).
+        """
+        events = SubscriptionEventCallbacks(
+            deadline=functools.partial(self.on_telemetry_deadline, name),
+            liveliness=functools.partial(self.on_telemetry_liveliness, name),
+            incompatible_qos=(functools.partial(self.on_telemetry_incompatible_qos, name, msg_type, topic, callback)
+                              if supervised else None))
+        self._faults.subscribe(msg_type, topic, callback, qos, link=name, direction=UPLINK, event_callbacks=events)
+
     def on_inverter_telemetry(self, bus: int, msg: InverterTelemetry) -> None:
-        """Book a plant's measured P with its stamp (refused when not finite; reported at the next dispatch)."""
-        self._dispatcher.book.record_inverter(bus, msg.p_mw, time_msg_to_s(msg.header.stamp))
+        """Book a plant's P, Q, PCC voltage and control mode with its stamp (refused when not finite; reported
+        at the next dispatch)."""
+        self._dispatcher.book.record_inverter(bus, msg.p_mw, time_msg_to_s(msg.header.stamp), q_mvar=msg.q_mvar,
+                                              v_pu=msg.v_pu, control_mode=int(msg.control_mode))
 
     def on_meter_telemetry(self, bus: int, msg: LoadMeterTelemetry) -> None:
         """Book a monitored load's measured P and Q with its stamp."""
         self._dispatcher.book.record_meter(bus, msg.p_mw, msg.q_mvar, time_msg_to_s(msg.header.stamp))
+
+    def on_telemetry_deadline(self, name: str, info: Any) -> None:
+        """QoS deadline missed on the telemetry of ``name``: its link is lost until the next sample."""
+        if name in self._unsupervised:
+            return
+        if self._dispatcher.book.set_link_lost(name):
+            self.get_logger().warning(f"telemetry link {name} lost: no sample within the {self._deadline_s:g} s "
+                                      f"deadline (missed {info.total_count} times so far)")
+
+    def on_telemetry_liveliness(self, name: str, info: Any) -> None:
+        """Liveliness changed on the telemetry of ``name``: no writer alive any more = link lost."""
+        if name in self._unsupervised:
+            return
+        if info.alive_count == 0 and (info.alive_count_change < 0 or info.not_alive_count_change > 0):
+            if self._dispatcher.book.set_link_lost(name):
+                self.get_logger().warning(f"telemetry link {name} lost: its writer is no longer alive")
+
+    def on_telemetry_incompatible_qos(self, name: str, msg_type: Any, topic: str, callback: Callable[[Any], None],
+                                      info: Any) -> None:
+        """A telemetry writer of ``name`` offers a longer deadline / lease than requested, so DDS will not
+        connect it: say so once and hear it on a subscription without deadline and lease."""
+        if name in self._unsupervised:
+            return
+        self._unsupervised.add(name)
+        policy = getattr(info.last_policy_kind, "name", str(info.last_policy_kind))
+        self.get_logger().warning(
+            f"the telemetry writer on {topic} offers QoS incompatible with the requested deadline "
+            f"{self._deadline_s:g} s / lease {self._lease_s:g} s ({policy}); {name} is now heard without "
+            f"deadline and liveliness supervision (staleness only)")
+        self._subscribe_telemetry(msg_type, topic, name, callback, TELEMETRY_QOS, supervised=False)
 
     # ----- dispatch ---------------------------------------------------------------------------------
     def latest_due_tick_ns(self, now_ns: int) -> int | None:

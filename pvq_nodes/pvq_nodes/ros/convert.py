@@ -235,7 +235,7 @@ def setpoint_msg(*, stamp: TimeMsg, v_pu: float, dispatch_id: int, valid_for_s: 
 
 
 def dispatcher_status_msg(outcome: DispatchOutcome, *, stamp: TimeMsg, cycle_ms: float) -> DispatcherStatus:
-    """``/dispatcher/status`` with every field of one dispatch."""
+    """``/dispatcher/status`` with every field of one dispatch (link states and availability included)."""
     inputs = outcome.inputs
     msg = DispatcherStatus()
     msg.header.stamp = stamp
@@ -251,12 +251,16 @@ def dispatcher_status_msg(outcome: DispatchOutcome, *, stamp: TimeMsg, cycle_ms:
     msg.inverter_bus = [int(b) for b in inputs.plant_buses]
     msg.inverter_p_mw = [float(inputs.p_inv_mw[b]) for b in inputs.plant_buses]
     msg.inverter_input_age_s = [float(inputs.inverter_age_s[b]) for b in inputs.plant_buses]
+    msg.inverter_link_state = [int(inputs.inverter_link_state[b]) for b in inputs.plant_buses]
+    msg.inverter_available = [bool(inputs.available[b]) for b in inputs.plant_buses]
     msg.q_cmd_mvar = [float(outcome.q_cmd_mvar[b]) for b in inputs.plant_buses]
     msg.load_bus = [int(b) for b in inputs.load_buses]
     msg.load_p_mw = [float(inputs.loads[b][0]) for b in inputs.load_buses]
     msg.load_q_mvar = [float(inputs.loads[b][1]) for b in inputs.load_buses]
     msg.load_input_age_s = [float(inputs.load_age_s[b]) for b in inputs.load_buses]
+    msg.load_link_state = [int(inputs.load_link_state[b]) for b in inputs.load_buses]
     msg.missing_inputs = list(inputs.missing)
+    msg.unavailable_inputs = list(inputs.unavailable)
     msg.alarm = int(outcome.alarm)
     msg.alarm_text = str(outcome.alarm_text)
     return msg
@@ -265,8 +269,15 @@ def dispatcher_status_msg(outcome: DispatchOutcome, *, stamp: TimeMsg, cycle_ms:
 def inverter_telemetry_msg(*, stamp: TimeMsg, frame_id: str, bus: int, p_mw: float, q_mvar: float,
                            q_cmd_mvar: float, s_rating_mva: float, q_available_mvar: float, v_pu: float,
                            irradiance_w_m2: float, temperature_c: float, control_mode: int,
-                           command_age_s: float, link_state: int, commands_rejected: int) -> InverterTelemetry:
-    """``/inverter/bus<N>/telemetry`` (generator convention)."""
+                           command_age_s: float, link_state: int, commands_rejected: int,
+                           commands_clipped: int = 0, last_rejection: str = "",
+                           q_cmd_received_mvar: float = math.nan,
+                           command_latency_ms: float = -1.0) -> InverterTelemetry:
+    """``/inverter/bus<N>/telemetry`` (generator convention).
+
+    :param q_cmd_received_mvar: the last accepted command before clipping (NaN = none accepted).
+    :param command_latency_ms: wall time from its publication to its reception (-1 = unknown).
+    """
     msg = InverterTelemetry()
     msg.header.stamp = stamp
     msg.header.frame_id = frame_id
@@ -283,4 +294,8 @@ def inverter_telemetry_msg(*, stamp: TimeMsg, frame_id: str, bus: int, p_mw: flo
     msg.command_age_s = float(command_age_s)
     msg.link_state = int(link_state)
     msg.commands_rejected = int(commands_rejected)
+    msg.commands_clipped = int(commands_clipped)
+    msg.last_rejection = str(last_rejection)
+    msg.q_cmd_received_mvar = float(q_cmd_received_mvar)
+    msg.command_latency_ms = float(command_latency_ms)
     return msg

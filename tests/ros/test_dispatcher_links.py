@@ -1,0 +1,317 @@
+"""The dispatcher's link supervision as a real opf_dispatcher_node process over DDS (docs/architecture.md,
+"Communication faults, detection and fallbacks").
+
+The test is the rest of the SCADA system: it publishes ``/clock`` (sim time at real-time pace, so the QoS
+deadline, counted in wall time, means what it says), the telemetry of two plants (bus 3, bus 5) and two
+monitored loads (bus 4, bus 6, the thesis' heavy loading) and records the status and the commands. Bus 5's
+telemetry writer offers what an inverter node offers (deadline 0.02 s, lease 1 s); bus 3's offers no deadline
+and no lease, which DDS cannot connect to the dispatcher's supervised subscription: the dispatcher must say so
+and still hear it. Bus 5 falls silent, then resumes: the status must report it unavailable (its Q fixed at 0
+by its ``unity`` fallback) while the commands keep coming, and available again at the next dispatch after it
+resumed.
+
+Every wait has a timeout; nothing is synchronised by a fixed sleep; the test uses its own ROS_DOMAIN_ID.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import Callable
+
+import pytest
+import yaml
+
+rclpy = pytest.importorskip("rclpy")
+
+from pvq_msgs.msg import DispatcherStatus, InverterTelemetry, LoadMeterTelemetry, ReactivePowerCommand  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from rclpy.time import Time as RosTime  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+
+from pvq_nodes.core.casefile import read_case  # noqa: E402
+from pvq_nodes.core.dispatch import Dispatcher, build_opf  # noqa: E402
+from pvq_nodes.core.fallback import FallbackSpec  # noqa: E402
+from pvq_nodes.ros import topics  # noqa: E402
+from pvq_nodes.ros.convert import dispatcher_status_msg, s_to_time_msg  # noqa: E402
+from pvq_nodes.ros.node_main import NodeConfigError  # noqa: E402
+from pvq_nodes.ros.qos import CLOCK_QOS, COMMAND_QOS, TELEMETRY_QOS, with_deadline  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+NS_PER_S = 1_000_000_000
+PLANTS = (3, 5)
+MONITORED = (4, 6)
+HEAVY = {4: (3.0, 1.7), 6: (3.0, 1.7)}       # thesis 5.3 before the breaker operations
+PERIOD_S = 0.25
+STALENESS_S = 0.5
+DEADLINE_S = 0.25                             # wall s: a test process stalled by a busy host rarely misses it
+CLOCK_STEP_NS = 5_000_000
+TELEMETRY_EVERY_STEPS = 4                     # 0.02 s
+SILENT_FROM_S = 1.0                           # bus 5 stops publishing after this dispatch ...
+RESUME_AFTER_UNAVAILABLE_S = 0.27             # ... and resumes this long after the first dispatch without it
+STARTUP_TIMEOUT_S = 45.0                      # a Python process importing rclpy and casadi on a busy 2-core host
+RUN_TIMEOUT_S = 20.0
+LINK_OK, LINK_STALE, LINK_LOST = DispatcherStatus.LINK_OK, DispatcherStatus.LINK_STALE, DispatcherStatus.LINK_LOST
+
+#: The recorder's view of the status: every message (the writer keeps only the last one for late joiners).
+STATUS_LOG_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200, reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def dispatcher_params() -> dict:
+    return {"use_sim_time": True, "network": "thesis", "enabled": True, "period_s": PERIOD_S,
+            "first_at_s": PERIOD_S, "plant_buses": list(PLANTS), "plant_s_rating_mva": [0.5, 0.5],
+            "monitored_loads": list(MONITORED), "command_valid_for_s": 1.0, "staleness_limit_s": STALENESS_S,
+            "telemetry_deadline_s": DEADLINE_S, "liveliness_lease_s": 1.0,
+            "plant_fallbacks": json.dumps([FallbackSpec().to_dict(), FallbackSpec(mode="unity").to_dict()])}
+
+
+def stamp_s(stamp) -> float:
+    return stamp.sec + stamp.nanosec / NS_PER_S
+
+
+class Rig:
+    """The test's node: clock, telemetry writers, status and command readers; steps sim time at wall pace."""
+
+    def __init__(self, domain_id: int) -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node("links_rig", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        n = self.node
+        self.clock_pub = n.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
+        # bus 5 offers what inverter_node offers; bus 3 offers nothing (infinite deadline and lease)
+        offered = {3: TELEMETRY_QOS, 5: with_deadline(TELEMETRY_QOS, 0.02, 1.0)}
+        self.inverter_pubs = {bus: n.create_publisher(InverterTelemetry, topics.inverter_telemetry(bus),
+                                                      offered[bus]) for bus in PLANTS}
+        self.meter_pubs = {bus: n.create_publisher(LoadMeterTelemetry, topics.meter_telemetry(bus), TELEMETRY_QOS)
+                           for bus in MONITORED}
+        self.status: list[DispatcherStatus] = []
+        self.commands: dict[int, list[ReactivePowerCommand]] = {bus: [] for bus in PLANTS}
+        self.readers = [n.create_subscription(DispatcherStatus, topics.DISPATCHER_STATUS, self.status.append,
+                                              STATUS_LOG_QOS)]
+        self.readers += [n.create_subscription(ReactivePowerCommand, topics.inverter_command(bus),
+                                               self.commands[bus].append, COMMAND_QOS) for bus in PLANTS]
+        self.sim_ns = 0
+        self.steps = 0
+        self.silent: set[int] = set()
+        self.last_sent_s: dict[int, float] = {}
+        self.resuming: set[int] = set()
+        self.first_resumed_s: dict[int, float] = {}
+
+    def matched(self) -> bool:
+        writers = [self.clock_pub, *self.inverter_pubs.values(), *self.meter_pubs.values()]
+        return (all(w.get_subscription_count() >= 1 for w in writers)
+                and all(r.get_publisher_count() >= 1 for r in self.readers))
+
+    def step(self) -> None:
+        """One clock step; telemetry of every device not silenced, stamped now, every 0.02 s of sim time."""
+        self.sim_ns += CLOCK_STEP_NS
+        self.steps += 1
+        stamp = RosTime(nanoseconds=self.sim_ns).to_msg()
+        self.clock_pub.publish(Clock(clock=stamp))
+        if self.steps % TELEMETRY_EVERY_STEPS:
+            return
+        for bus, pub in self.inverter_pubs.items():
+            if bus in self.silent:
+                continue
+            if bus in self.resuming:
+                self.resuming.discard(bus)
+                self.first_resumed_s[bus] = self.sim_ns / NS_PER_S
+            self.last_sent_s[bus] = self.sim_ns / NS_PER_S
+            msg = InverterTelemetry(bus=bus, p_mw=0.0, q_mvar=0.0, s_rating_mva=0.5, v_pu=1.0,
+                                    control_mode=InverterTelemetry.MODE_DISPATCHED)
+            msg.header.stamp = stamp
+            pub.publish(msg)
+        for bus, pub in self.meter_pubs.items():
+            msg = LoadMeterTelemetry(bus=bus, p_mw=HEAVY[bus][0], q_mvar=HEAVY[bus][1], v_pu=1.0)
+            msg.header.stamp = stamp
+            pub.publish(msg)
+
+    def silence(self, bus: int) -> None:
+        self.silent.add(bus)
+
+    def resume(self, bus: int) -> None:
+        self.silent.discard(bus)
+        self.resuming.add(bus)
+
+    def run_until(self, condition: Callable[[], bool], timeout_s: float, what: str, dispatcher,
+                  clock: bool = True) -> None:
+        """Spin (and, with ``clock``, step sim time at wall pace) until ``condition`` or fail naming ``what``."""
+        deadline = time.monotonic() + timeout_s
+        next_step = time.monotonic()
+        while not condition():
+            now = time.monotonic()
+            if now > deadline:
+                pytest.fail(f"timed out after {timeout_s:g} s waiting for {what}; dispatcher stderr:\n"
+                            f"{dispatcher.stderr[-3000:]}")
+            if dispatcher.popen.poll() is not None:
+                pytest.fail(f"opf_dispatcher exited with {dispatcher.popen.returncode} while waiting for {what}:\n"
+                            f"{dispatcher.stderr[-3000:]}")
+            if clock and now >= next_step:
+                self.step()
+                next_step = max(next_step + CLOCK_STEP_NS / NS_PER_S, now)
+            self.executor.spin_once(timeout_sec=max(0.0, min(next_step - time.monotonic(), 0.005)))
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def test_silent_plant_becomes_unavailable_and_returns(processes, ros_domain, tmp_path):
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump({"opf_dispatcher": {"ros__parameters": dispatcher_params()}}))
+    dispatcher = processes.python("-m", "pvq_nodes.nodes.opf_dispatcher_node", "--ros-args", "--params-file",
+                                  str(params), name="opf_dispatcher")
+    rig = Rig(int(ros_domain["ROS_DOMAIN_ID"]))
+    try:
+        # bus 3's writer matches only once the dispatcher has given up supervising it (incompatible QoS)
+        rig.run_until(rig.matched, STARTUP_TIMEOUT_S, "the dispatcher to match every writer and reader",
+                      dispatcher, clock=False)
+        rig.run_until(lambda: "/inverter/bus3/telemetry offers QoS incompatible" in dispatcher.stderr, 10.0,
+                      "the dispatcher's report of bus 3's incompatible writer", dispatcher, clock=False)
+        assert "bus5/telemetry offers" not in dispatcher.stderr
+
+        # 1. every input fresh
+        rig.run_until(lambda: any(stamp_s(s.header.stamp) >= SILENT_FROM_S - 1e-9 for s in rig.status),
+                      RUN_TIMEOUT_S, f"the dispatch at {SILENT_FROM_S:g} s", dispatcher)
+        healthy = [s for s in rig.status if stamp_s(s.header.stamp) >= 2 * PERIOD_S - 1e-9]
+        assert healthy
+        for s in healthy:
+            assert list(s.inverter_available) == [True, True] and list(s.unavailable_inputs) == []
+            # bus 3 is unsupervised (never LOST); bus 5 could show a transient LOST if this process stalls
+            assert s.inverter_link_state[0] == LINK_OK and s.inverter_link_state[1] in (LINK_OK, LINK_LOST)
+            assert list(s.load_link_state) == [LINK_OK, LINK_OK]
+            assert s.alarm == DispatcherStatus.ALARM_NONE, s.alarm_text
+            assert list(s.q_cmd_mvar) == pytest.approx([0.5, 0.5], abs=1e-4)    # heavy load: full support
+        assert any(s.inverter_link_state[1] == LINK_OK for s in healthy)
+
+        # 2. bus 5 falls silent: unavailable once its last sample is older than the staleness limit
+        rig.silence(5)
+        last_s = rig.last_sent_s[5]
+
+        def bus5_unavailable() -> DispatcherStatus | None:
+            return next((s for s in rig.status if "inverter/bus5" in s.unavailable_inputs), None)
+
+        rig.run_until(lambda: bus5_unavailable() is not None, RUN_TIMEOUT_S, "a status listing inverter/bus5 "
+                      "in unavailable_inputs", dispatcher)
+        first_out = bus5_unavailable()
+        tick_out_s = stamp_s(first_out.header.stamp)
+        # the first dispatch whose issue time is more than the limit after bus 5's last sample
+        assert last_s + STALENESS_S - PERIOD_S < tick_out_s <= last_s + STALENESS_S + PERIOD_S
+        previous = [s for s in rig.status if s.dispatch_id < first_out.dispatch_id]
+        assert previous and all(s.inverter_available[1] for s in previous)
+        assert list(first_out.inverter_available) == [True, False]
+        assert first_out.inverter_link_state[0] == LINK_OK
+        assert first_out.inverter_link_state[1] in (LINK_STALE, LINK_LOST)
+        assert first_out.inverter_input_age_s[1] > STALENESS_S
+        assert first_out.inverter_input_age_s[1] < tick_out_s - last_s + PERIOD_S
+        assert first_out.alarm == DispatcherStatus.ALARM_INPUTS_MISSING and first_out.success
+        assert "inverter/bus5" in first_out.alarm_text and "unity" in first_out.alarm_text
+        assert first_out.q_cmd_mvar[1] == pytest.approx(0.0, abs=1e-9)    # unity fallback: Q held at 0
+        assert first_out.q_cmd_mvar[0] == pytest.approx(0.5, abs=1e-4)
+        # a silent writer misses its 0.1 s deadline long before the 0.5 s limit: the link shows LOST
+        silent = [s for s in rig.status if stamp_s(s.header.stamp) > last_s + DEADLINE_S + PERIOD_S]
+        assert any(s.inverter_link_state[1] == LINK_LOST for s in silent), [list(s.inverter_link_state)
+                                                                             for s in silent]
+
+        # the commands keep coming, to both plants, with the dispatch's values
+        rig.run_until(lambda: all(any(c.dispatch_id == first_out.dispatch_id for c in rig.commands[bus])
+                                  for bus in PLANTS), 5.0, "the commands of that dispatch", dispatcher)
+        for k, bus in enumerate(PLANTS):
+            cmd = next(c for c in rig.commands[bus] if c.dispatch_id == first_out.dispatch_id)
+            assert cmd.q_mvar == first_out.q_cmd_mvar[k]
+
+        # 3. bus 5 resumes just after a dispatch: the next dispatch has it back
+        rig.run_until(lambda: rig.sim_ns / NS_PER_S >= tick_out_s + RESUME_AFTER_UNAVAILABLE_S, RUN_TIMEOUT_S,
+                      "sim time to pass the resume point", dispatcher)
+        rig.resume(5)
+        rig.run_until(lambda: 5 in rig.first_resumed_s and any(
+            stamp_s(s.header.stamp) > rig.first_resumed_s[5] for s in rig.status), RUN_TIMEOUT_S,
+            "the first dispatch after bus 5 resumed", dispatcher)
+        back = next(s for s in rig.status if stamp_s(s.header.stamp) > rig.first_resumed_s[5])
+        assert list(back.inverter_available) == [True, True], back.alarm_text
+        assert list(back.unavailable_inputs) == [] and back.inverter_link_state[0] == LINK_OK
+        assert back.inverter_link_state[1] in (LINK_OK, LINK_LOST)          # no longer STALE
+        assert back.alarm == DispatcherStatus.ALARM_NONE, back.alarm_text
+        assert 0.0 <= back.inverter_input_age_s[1] < PERIOD_S
+        assert back.q_cmd_mvar[1] == pytest.approx(0.5, abs=1e-4)
+    finally:
+        rig.close()
+
+
+# ----- the status message and the parameters, in-process ---------------------------------------------------
+def test_status_message_carries_availability_and_link_states():
+    network = read_case("thesis").with_inverters({3: 0.5, 5: 0.5})
+    d = Dispatcher(network, PLANTS, MONITORED, problem=build_opf(network), staleness_limit_s=STALENESS_S)
+    for bus in PLANTS:
+        d.book.record_inverter(bus, 0.0, 0.2)
+    for bus, (p, q) in HEAVY.items():
+        d.book.record_meter(bus, p, q, 0.2)
+    d.book.record_inverter(3, 0.0, 1.0)
+    d.book.record_meter(6, 3.0, 1.7, 1.0)
+    d.book.set_link_lost("inverter/bus5")
+    outcome = d.dispatch(1.0)
+    msg = dispatcher_status_msg(outcome, stamp=s_to_time_msg(1.0), cycle_ms=1.0)
+    assert list(msg.inverter_available) == [True, False]
+    assert list(msg.inverter_link_state) == [LINK_OK, LINK_LOST]
+    assert list(msg.load_link_state) == [LINK_STALE, LINK_OK]
+    assert list(msg.unavailable_inputs) == ["inverter/bus5", "meter/bus4"]
+    assert list(msg.missing_inputs) == []
+    assert msg.alarm == DispatcherStatus.ALARM_INPUTS_MISSING
+
+
+@pytest.mark.parametrize("overrides, needle", [
+    ({"plant_fallbacks": "[{\"mode\": \"hold\"}]"}, "has 1 entries but plant_buses has 2"),
+    ({"plant_fallbacks": "[{}, {\"mode\": \"warp\"}]"}, "element [1] (bus 5): mode"),
+    ({"plant_fallbacks": "{\"mode\": \"hold\"}"}, "must be a JSON list"),
+    ({"plant_fallbacks": "[{"}, "is not valid JSON"),
+    ({"link_faults": "{\"links\": [{\"link\": \"inverter/bus5\", \"direction\": \"sideways\"}]}"}, "direction"),
+    ({"staleness_limit_s": 0.0}, "staleness_limit_s"),
+    ({"telemetry_deadline_s": -0.1}, "telemetry_deadline_s"),
+    ({"liveliness_lease_s": 1e9}, "liveliness_lease_s"),
+])
+def test_bad_link_parameters_name_the_parameter(ros_domain, overrides, needle):
+    from pvq_nodes.nodes.opf_dispatcher_node import OpfDispatcherNode
+
+    values = {**dispatcher_params(), **overrides}
+    name = next(iter(overrides))
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=int(ros_domain["ROS_DOMAIN_ID"]))
+    try:
+        with pytest.raises(NodeConfigError) as info:
+            OpfDispatcherNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
+        assert f"parameter {name!r}" in str(info.value) and needle in str(info.value)
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+def test_link_parameters_defaults_follow_the_period(ros_domain):
+    from pvq_nodes.nodes.opf_dispatcher_node import OpfDispatcherNode
+
+    values = {k: v for k, v in dispatcher_params().items()
+              if k not in ("staleness_limit_s", "telemetry_deadline_s", "liveliness_lease_s", "plant_fallbacks")}
+    values["period_s"] = 0.5
+    values["enabled"] = False                                  # no OPF build needed here
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=int(ros_domain["ROS_DOMAIN_ID"]))
+    try:
+        node = OpfDispatcherNode(context=context, parameter_overrides=[Parameter(k, value=v)
+                                                                        for k, v in values.items()])
+        try:
+            assert node._dispatcher.staleness_limit_s == pytest.approx(2.0)   # 4 * period_s
+            assert node.get_parameter("telemetry_deadline_s").value == pytest.approx(0.1)
+            assert node.get_parameter("liveliness_lease_s").value == pytest.approx(1.0)
+            assert set(node._dispatcher.fallbacks.values()) == {FallbackSpec()}
+            assert math.isnan(node.get_parameter("staleness_limit_s").value)
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)

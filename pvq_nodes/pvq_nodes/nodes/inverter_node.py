@@ -7,9 +7,23 @@ of its bus from the latest ``/grid/state`` (1.0 pu until the first arrives) and 
 force; the model's real-power-first limiter clips the command to ``sqrt(S^2 - P^2)``. It then publishes
 ``InverterTelemetry`` on ``/inverter/bus<N>/telemetry`` (stamp = now, ``frame_id`` = node name).
 
-Commands (``/inverter/bus<N>/q_cmd``) are accepted only when ``target_bus`` is this bus, ``q_mvar`` is
-finite and ``sequence`` is newer than the last accepted one; every other command is counted in
-``commands_rejected`` (each reason is logged once).
+Commands (``/inverter/bus<N>/q_cmd``, received through the fault layer
+:class:`pvq_nodes.ros.impaired.LinkFaultLayer` as the downlink of ``inverter/bus<N>``) go through the core's
+:class:`pvq_nodes.core.fallback.ReactivePowerController`: accepted when for this bus, finite, not expired and
+newer than the last accepted one by ``(issue_time, sequence)``; every other command is counted in
+``commands_rejected`` with its reason in ``last_rejection`` (each kind of reason is logged once). A command
+older than ``reversion_timeout_s`` (or expired) hands over to the fallback (``fallback_mode``), ramp-limited
+by ``ramp_time_s``; the next fresh command brings back ``MODE_DISPATCHED``.
+
+Link supervision: the command subscription requests a QoS deadline ``command_deadline_s`` and a liveliness
+lease ``liveliness_lease_s`` (both wall time, as DDS counts them; 0 = none). A missed deadline (until the next
+command arrives) or a command writer no longer alive makes ``link_state`` LINK_LOST. The dispatcher's command
+writer must offer a deadline and a lease no longer than these, else DDS refuses to connect the two
+(incompatible QoS). The telemetry writer offers a deadline of ``telemetry_period_s`` and the lease
+``liveliness_lease_s``, so readers requesting longer ones can connect.
+
+``command_latency_ms``: wall time (system clock) at which the accepted command reached the node's callback
+(after any emulated link delay) minus its DDS source timestamp; -1 until a command was accepted.
 
 Array size: the plant's PV array is the thesis module (22 modules per string, :mod:`pvq_nodes.core.pv_array`)
 with as many strings as bring its nameplate closest to ``p_rated_mw`` (at least one), so the rating is
@@ -18,16 +32,28 @@ the detailed model has its own control dynamics and ignores it.
 
 Parameters (docs/architecture.md): ``bus``, ``s_rating_mva``, ``p_rated_mw``, ``model``, ``response_time_s``,
 ``telemetry_period_s``, ``irradiance_t_s`` / ``irradiance_w_m2``, ``temperature_t_s`` / ``temperature_c``
-(profiles: breakpoints, linear between, held outside; one value = a constant).
+(profiles: breakpoints, linear between, held outside; one value = a constant); the fallback parameters
+``fallback_mode``, ``reversion_timeout_s``, ``ramp_time_s``, ``fallback_power_factor``,
+``fallback_pf_absorbing``, ``volt_var_v_pu`` / ``volt_var_q_pct`` (4 points), ``start_in_fallback``;
+``command_deadline_s``, ``liveliness_lease_s``, ``link_faults`` (JSON of a LinkFaultTable, "" = none).
 """
 
 from __future__ import annotations
 
+import json
 import math
 import sys
+import time
+from typing import Any
 
 from pvq_msgs.msg import FeederState, InverterTelemetry, ReactivePowerCommand
+from rclpy.event_handler import QoSRequestedDeadlineMissedInfo, QoSLivelinessChangedInfo, SubscriptionEventCallbacks
 from rclpy.node import Node
+
+from pvq_nodes.core.fallback import (FALLBACK_MODES, VOLT_VAR_CATEGORY_B_Q_PCT, VOLT_VAR_CATEGORY_B_V_PU,
+                                     VOLT_VAR_POINTS, VOLT_VAR_Q_MAX_PCT, VOLT_VAR_V_MAX_PU, VOLT_VAR_V_MIN_PU,
+                                     Command, FallbackSpec, FallbackSpecError, ReactivePowerController)
+from pvq_nodes.core.faults import FaultSpecError, LinkFaultTable
 
 from pvq_nodes.core.inverter_model import (MAX_DT_S, MAX_V_PCC_PU, MIN_V_PCC_PU, MODELS, Plant,
                                            PlantInputError, PlantParameterError, make_plant)
@@ -35,14 +61,19 @@ from pvq_nodes.core.profiles import Profile
 from pvq_nodes.core.pv_array import (MAX_CELL_TEMPERATURE_C, MAX_IRRADIANCE_W_M2, MIN_CELL_TEMPERATURE_C,
                                      THESIS_MODULE_NAME, THESIS_MODULES_IN_SERIES, PvArray, load_cec_module)
 from pvq_nodes.ros import topics
-from pvq_nodes.ros.convert import NS_PER_S, bus_voltage_pu, inverter_telemetry_msg, time_msg_to_s
+from pvq_nodes.ros.convert import NS_PER_S, bus_voltage_pu, inverter_telemetry_msg, time_msg_to_ns
+from pvq_nodes.ros.impaired import LinkFaultLayer
 from pvq_nodes.ros.node_main import run_node
-from pvq_nodes.ros.params import (config_error, declare_double, declare_double_array, declare_int, declare_string,
-                                  require_same_length)
-from pvq_nodes.ros.qos import COMMAND_QOS, STATE_QOS, TELEMETRY_QOS
+from pvq_nodes.ros.params import (config_error, declare_bool, declare_double, declare_double_array, declare_int,
+                                  declare_string, require_same_length)
+from pvq_nodes.ros.qos import COMMAND_QOS, STATE_QOS, TELEMETRY_QOS, with_deadline
 
 NODE_NAME = "inverter"
 DEFAULT_P_RATED_SHARE = 0.9        # p_rated_mw not given: 0.9 * s_rating_mva (as the scenario default)
+MAX_TIME_S = 3600.0                # upper bound of the time parameters
+#: FallbackSpec field -> the node parameter that sets it
+SPEC_PARAMETERS = {"mode": "fallback_mode", "power_factor": "fallback_power_factor",
+                   "pf_absorbing": "fallback_pf_absorbing"}
 
 
 def array_for_rating(p_rated_mw: float) -> PvArray:
@@ -64,6 +95,61 @@ def profile_from_params(node: Node, name_t: str, t_s: list[float], name_v: str, 
         return Profile(tuple(t_s), tuple(values))
     except ValueError as exc:
         raise config_error(node, name_t, str(exc)) from None
+
+
+def command_from_msg(msg: ReactivePowerCommand) -> Command:
+    """The core's view of a ``ReactivePowerCommand`` (integer-nanosecond times)."""
+    return Command(target_bus=int(msg.target_bus), q_mvar=float(msg.q_mvar), sequence=int(msg.sequence),
+                   issue_time_ns=time_msg_to_ns(msg.issue_time), valid_for_s=float(msg.valid_for_s),
+                   dispatch_id=int(msg.dispatch_id), stamp_ns=time_msg_to_ns(msg.header.stamp),
+                   frame_id=str(msg.header.frame_id), auth_tag=bytes(msg.auth_tag))
+
+
+def declare_fallback(node: Node) -> FallbackSpec:
+    """The fallback parameters, each checked for its range, then the cross-field rules of :class:`FallbackSpec`."""
+    defaults = FallbackSpec()
+    values: dict[str, Any] = {
+        "mode": declare_string(node, "fallback_mode", defaults.mode, "reactive power when commands are stale",
+                               choices=FALLBACK_MODES),
+        "reversion_timeout_s": declare_double(
+            node, "reversion_timeout_s", defaults.reversion_timeout_s,
+            "a command older than this (sim time since issue) is stale, s",
+            min_value=0.0, min_exclusive=True, max_value=MAX_TIME_S),
+        "ramp_time_s": declare_double(node, "ramp_time_s", defaults.ramp_time_s,
+                                      "transitions move Q by at most S per this time (0 = a step), s",
+                                      min_value=0.0, max_value=MAX_TIME_S),
+        "power_factor": declare_double(node, "fallback_power_factor", defaults.power_factor,
+                                       "fixed_pf fallback: power factor", min_value=0.0, min_exclusive=True,
+                                       max_value=1.0),
+        "pf_absorbing": declare_bool(node, "fallback_pf_absorbing", defaults.pf_absorbing,
+                                     "fixed_pf fallback: true = absorb vars (inductive)"),
+        "volt_var_v_pu": declare_double_array(
+            node, "volt_var_v_pu", f"volt_var fallback: V1..V{VOLT_VAR_POINTS}, increasing, pu",
+            default=VOLT_VAR_CATEGORY_B_V_PU, min_value=VOLT_VAR_V_MIN_PU, max_value=VOLT_VAR_V_MAX_PU,
+            min_exclusive=True, max_exclusive=True),
+        "volt_var_q_pct": declare_double_array(
+            node, "volt_var_q_pct", f"volt_var fallback: Q1..Q{VOLT_VAR_POINTS}, percent of S, + = injection",
+            default=VOLT_VAR_CATEGORY_B_Q_PCT, min_value=-VOLT_VAR_Q_MAX_PCT, max_value=VOLT_VAR_Q_MAX_PCT),
+        "start_in_fallback": declare_bool(node, "start_in_fallback", defaults.start_in_fallback,
+                                          "run the fallback from t = 0, before any command (local control)"),
+    }
+    try:
+        return FallbackSpec.from_dict(values)
+    except FallbackSpecError as exc:
+        field_name = str(exc).split(":", 1)[0].split("[", 1)[0]
+        raise config_error(node, SPEC_PARAMETERS.get(field_name, field_name), str(exc)) from None
+
+
+def parse_link_faults(node: Node, text: str) -> LinkFaultTable | None:
+    """The ``link_faults`` parameter: JSON of a :class:`LinkFaultTable`; "" = no faults (None)."""
+    if not text.strip():
+        return None
+    try:
+        return LinkFaultTable.from_dict(json.loads(text))
+    except json.JSONDecodeError as exc:
+        raise config_error(node, "link_faults", f"is not valid JSON: {exc}") from None
+    except (FaultSpecError, TypeError, ValueError) as exc:
+        raise config_error(node, "link_faults", str(exc)) from None
 
 
 class InverterNode(Node):
@@ -98,24 +184,45 @@ class InverterNode(Node):
         self._temperature = profile_from_params(self, "temperature_t_s", tmp_t, "temperature_c", tmp_v)
         self._plant = self._make_plant(model, p_rated_mw, response_time_s)
         self._telemetry_period_s = telemetry_period_s
+        spec = declare_fallback(self)
+        deadline_s = declare_double(self, "command_deadline_s", 0.0,
+                                    "QoS deadline of the command subscription, wall s (0 = none)",
+                                    min_value=0.0, max_value=MAX_TIME_S)
+        lease_s = declare_double(self, "liveliness_lease_s", 0.0,
+                                 "liveliness lease of the command reader and telemetry writer, wall s (0 = none)",
+                                 min_value=0.0, max_value=MAX_TIME_S)
+        faults = parse_link_faults(self, declare_string(self, "link_faults", "",
+                                                        "JSON of this node's downlink faults ('' = none)"))
 
         self._v_pcc_pu = 1.0
-        self._q_cmd_mvar = 0.0
-        self._command_issue_s: float | None = None
-        self._last_sequence: int | None = None
-        self._rejected = 0
+        self._p_mw = 0.0
+        self._controller = ReactivePowerController(spec, self._bus)
+        self._deadline_missed = False
+        self._writer_seen = False
+        self._writer_alive = False
+        self._latency_ms = -1.0
         self._logged_reasons: set[str] = set()
         self._last_step_s: float | None = None
 
+        telemetry_qos = with_deadline(TELEMETRY_QOS, telemetry_period_s, lease_s if lease_s > 0.0 else None)
         self._telemetry_pub = self.create_publisher(InverterTelemetry, topics.inverter_telemetry(self._bus),
-                                                    TELEMETRY_QOS)
-        self.create_subscription(ReactivePowerCommand, topics.inverter_command(self._bus), self.on_command,
-                                 COMMAND_QOS)
+                                                    telemetry_qos)
+        # a zero Duration is the DDS default: no deadline, infinite lease
+        command_qos = with_deadline(COMMAND_QOS, deadline_s, lease_s if lease_s > 0.0 else None)
+        events = SubscriptionEventCallbacks(deadline=self.on_command_deadline_missed,
+                                            liveliness=self.on_command_liveliness)
+        self._faults = LinkFaultLayer(self, faults)
+        self._faults.subscribe(ReactivePowerCommand, topics.inverter_command(self._bus), self.on_command,
+                               command_qos, link=f"inverter/bus{self._bus}", direction="downlink",
+                               event_callbacks=events)
         self.create_subscription(FeederState, topics.GRID_STATE, self.on_grid_state, STATE_QOS)
         self._timer = self.create_timer(telemetry_period_s, self.on_telemetry_timer)
         self.get_logger().info(
             f"plant at bus {self._bus}: {model} model, S {self._s_rating_mva:g} MVA, array "
-            f"{getattr(self._plant, 'array', None)!r}; telemetry every {telemetry_period_s:g} s")
+            f"{getattr(self._plant, 'array', None)!r}; telemetry every {telemetry_period_s:g} s; fallback "
+            f"{spec.mode} after {spec.reversion_timeout_s:g} s (ramp {spec.ramp_time_s:g} s"
+            f"{', from the start' if spec.start_in_fallback else ''}); command deadline "
+            f"{deadline_s:g} s, lease {lease_s:g} s")
 
     def _make_plant(self, model: str, p_rated_mw: float, response_time_s: float) -> Plant:
         params: dict[str, float] = {"s_rating_mva": self._s_rating_mva}
@@ -127,26 +234,41 @@ class InverterNode(Node):
             raise config_error(self, "model", f"{model!r} rejects the plant parameters: {exc}") from None
 
     # ----- callbacks --------------------------------------------------------------------------------
-    def on_command(self, msg: ReactivePowerCommand) -> None:
-        """Accept a Qcmd for this bus with a newer sequence; count and log (once per reason) the others."""
-        reason = None
-        if int(msg.target_bus) != self._bus:
-            reason = f"target_bus {msg.target_bus} is not this inverter's bus {self._bus}"
-        elif not math.isfinite(msg.q_mvar):
-            reason = f"q_mvar {msg.q_mvar} is not finite"
-        elif self._last_sequence is not None and int(msg.sequence) <= self._last_sequence:
-            reason = f"sequence {msg.sequence} is not newer than {self._last_sequence}"
+    def on_command(self, msg: ReactivePowerCommand, info: dict[str, Any]) -> None:
+        """Offer a Qcmd to the controller; count and log (once per kind of reason) the refused ones."""
+        received_ns = time.time_ns()
+        self._deadline_missed = False                  # something arrived over the link
+        now_s = self.get_clock().now().nanoseconds / NS_PER_S
+        reason = self._controller.offer(command_from_msg(msg), now_s)
         if reason is not None:
-            self._rejected += 1
-            kind = reason.split(" ", 1)[0]
+            kind = reason.split(" ", 1)[0].rstrip(":")
             if kind not in self._logged_reasons:
                 self._logged_reasons.add(kind)
                 self.get_logger().warning(f"command rejected: {reason} (further rejections of this kind "
                                           f"are only counted)")
             return
-        self._q_cmd_mvar = float(msg.q_mvar)
-        self._command_issue_s = time_msg_to_s(msg.issue_time)
-        self._last_sequence = int(msg.sequence)
+        source_ns = int(info.get("source_timestamp", 0) or 0) if info else 0
+        self._latency_ms = (received_ns - source_ns) / 1e6 if source_ns > 0 else -1.0
+
+    def on_command_deadline_missed(self, event: QoSRequestedDeadlineMissedInfo) -> None:
+        """No command within ``command_deadline_s`` (wall time): the link counts as lost until one arrives."""
+        if not self._deadline_missed:
+            self.get_logger().warning(f"command deadline missed ({event.total_count} in all): link lost")
+        self._deadline_missed = True
+
+    def on_command_liveliness(self, event: QoSLivelinessChangedInfo) -> None:
+        """Track whether a command writer is alive (after one has been seen)."""
+        alive = event.alive_count > 0
+        if alive:
+            self._writer_seen = True
+        elif self._writer_seen and self._writer_alive:
+            self.get_logger().warning("the command writer is no longer alive: link lost")
+        self._writer_alive = alive
+
+    @property
+    def link_lost(self) -> bool:
+        """The command writer was alive once and is not now, or the command deadline was missed."""
+        return self._deadline_missed or (self._writer_seen and not self._writer_alive)
 
     def on_grid_state(self, msg: FeederState) -> None:
         """Take this bus's voltage magnitude as the PCC voltage."""
@@ -168,23 +290,28 @@ class InverterNode(Node):
         if v_pcc != self._v_pcc_pu:
             self._log_once("v_range", f"PCC voltage {self._v_pcc_pu:.4g} pu is outside the model's range; "
                                       f"using {v_pcc:g} pu")
+        # the controller decides Q on the plant's present P (the model's previous output)
+        decision = self._controller.step(now_s, dt_s, self._p_mw, self._s_rating_mva, v_pcc, self.link_lost)
         try:
             out = self._plant.step(dt_s, irradiance_w_m2=irradiance, temperature_c=temperature,
-                                   v_pcc_pu=v_pcc, q_cmd_mvar=self._q_cmd_mvar)
+                                   v_pcc_pu=v_pcc, q_cmd_mvar=decision.q_setpoint_mvar)
         except PlantInputError as exc:
             self._log_once("step", f"plant step refused its inputs: {exc}")
             return
         self._last_step_s = now_s
-        has_command = self._command_issue_s is not None
-        age_s = now_s - self._command_issue_s if self._command_issue_s is not None else -1.0
+        self._p_mw = out.p_mw
+        controller = self._controller
+        command = controller.command
         self._telemetry_pub.publish(inverter_telemetry_msg(
             stamp=now.to_msg(), frame_id=self.get_name(), bus=self._bus, p_mw=out.p_mw, q_mvar=out.q_mvar,
             q_cmd_mvar=out.q_cmd_limited_mvar, s_rating_mva=out.s_rating_mva,
             q_available_mvar=out.q_available_mvar, v_pu=self._v_pcc_pu, irradiance_w_m2=irradiance,
-            temperature_c=temperature,
-            control_mode=InverterTelemetry.MODE_DISPATCHED if has_command else InverterTelemetry.MODE_NO_COMMAND,
-            command_age_s=max(age_s, 0.0) if has_command else -1.0, link_state=InverterTelemetry.LINK_OK,
-            commands_rejected=self._rejected))
+            temperature_c=temperature, control_mode=decision.control_mode,
+            command_age_s=decision.command_age_s, link_state=decision.link_state,
+            commands_rejected=controller.commands_rejected, commands_clipped=controller.commands_clipped,
+            last_rejection=controller.last_rejection,
+            q_cmd_received_mvar=command.q_mvar if command is not None else math.nan,
+            command_latency_ms=self._latency_ms))
 
     def _log_once(self, key: str, text: str) -> None:
         if key not in self._logged_reasons:
@@ -193,7 +320,7 @@ class InverterNode(Node):
 
     @property
     def commands_rejected(self) -> int:
-        return self._rejected
+        return self._controller.commands_rejected
 
 
 def main(args: list[str] | None = None) -> int:

@@ -204,13 +204,15 @@ class Probe:
             self.data.commands[3].append(msg)
 
     def inject_bad_commands(self) -> None:
-        """Two commands the bus-3 inverter must refuse: another bus's, and an old sequence number."""
+        """Two commands the bus-3 inverter must refuse: another bus's, and an out-of-order one (sequence 1,
+        issued at 0.1 s: older than the dispatched commands it has accepted since 0.25 s)."""
         now = self.data.clock_ns[-1] if self.data.clock_ns else 0
         stamp = RosTime(nanoseconds=now).to_msg()
-        for target, sequence in ((5, 10**6), (3, 1)):
+        old_issue = RosTime(nanoseconds=100_000_000).to_msg()
+        for target, sequence, issued in ((5, 10**6, stamp), (3, 1, old_issue)):
             self.command_pub.publish(ReactivePowerCommand(
                 header=Header(stamp=stamp, frame_id=INJECTED_FRAME_ID), target_bus=target, q_mvar=-0.5,
-                sequence=sequence, issue_time=stamp, valid_for_s=1.0, dispatch_id=sequence))
+                sequence=sequence, issue_time=issued, valid_for_s=1.0, dispatch_id=sequence))
 
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=1.0)

@@ -144,17 +144,19 @@ def test_variable_load_node_parameters(tmp_path):
                                        "plant_buses": [3, 5], "meter_buses": [2, 4, 6],
                                        "plant_s_rating_mva": [0.5, 0.5], "v_substation_pu": 1.0}
     # the fallback parameters (docs/architecture.md "Node parameters added"), at their defaults; no faults: no
-    # link_faults key at all
+    # link_faults key at all. QoS deadlines are wall time: the sim-time 0.375 s / 0.1 s at rtf 0.5 are 0.75 / 0.2.
     fallback = {"fallback_mode": "hold", "reversion_timeout_s": 0.75, "ramp_time_s": 0.1,
                 "fallback_power_factor": 0.95, "fallback_pf_absorbing": False,
                 "volt_var_v_pu": [0.92, 0.98, 1.02, 1.08], "volt_var_q_pct": [44.0, 0.0, 0.0, -44.0],
-                "start_in_fallback": False, "command_deadline_s": 0.375, "liveliness_lease_s": 1.0}
+                "start_in_fallback": False, "command_deadline_s": 0.75, "liveliness_lease_s": 1.0,
+                "real_time_factor": 0.5}
     assert params["inverter_bus3"] == {"use_sim_time": True, "bus": 3, "s_rating_mva": 0.5,
                                        "p_rated_mw": pytest.approx(0.45), "model": "reduced",
                                        "response_time_s": 0.02, "telemetry_period_s": 0.02,
                                        "irradiance_t_s": [0.0], "irradiance_w_m2": [1.0],
                                        "temperature_t_s": [0.0], "temperature_c": [25.0], **fallback}
-    assert params["meter_bus4"] == {"use_sim_time": True, "bus": 4, "telemetry_period_s": 0.02,
+    link = {"liveliness_lease_s": 1.0, "real_time_factor": 0.5}
+    assert params["meter_bus4"] == {"use_sim_time": True, "bus": 4, "telemetry_period_s": 0.02, **link,
                                     "breaker_names": ["BRK4a", "BRK4b"], "breaker_p_mw": [3.0, 1.0],
                                     "breaker_q_mvar": [1.7, 0.0], "breaker_closed": [True, False],
                                     "schedule_at_s": [1.1, 1.1], "schedule_breaker": ["BRK4a", "BRK4b"],
@@ -162,13 +164,13 @@ def test_variable_load_node_parameters(tmp_path):
     assert params["meter_bus6"]["breaker_q_mvar"] == [1.7, -1.2]
     assert params["meter_bus6"]["schedule_at_s"] == [0.6, 0.6]
     # a meter without breakers: the constant case-file load, no breaker or schedule lists at all
-    assert params["meter_bus2"] == {"use_sim_time": True, "bus": 2, "telemetry_period_s": 0.02,
+    assert params["meter_bus2"] == {"use_sim_time": True, "bus": 2, "telemetry_period_s": 0.02, **link,
                                     "p_mw": 5.0, "q_mvar": 1.7}
     assert params["opf_dispatcher"] == {"use_sim_time": True, "network": thesis_cf, "enabled": True,
                                         "period_s": 0.25, "first_at_s": 0.25, "plant_buses": [3, 5],
                                         "plant_s_rating_mva": [0.5, 0.5], "monitored_loads": [4, 6],
                                         "command_valid_for_s": 1.0, "staleness_limit_s": 1.0,
-                                        "telemetry_deadline_s": 0.1, "liveliness_lease_s": 1.0,
+                                        "telemetry_deadline_s": 0.2, **link,
                                         "plant_fallbacks": params["opf_dispatcher"]["plant_fallbacks"]}
     assert json.loads(params["opf_dispatcher"]["plant_fallbacks"]) == [FallbackSpec().to_dict()] * 2
     assert params["recorder"] == {"use_sim_time": True, "output_dir": str((tmp_path / "bag").resolve())}

@@ -447,10 +447,11 @@ def test_fallback_parameters_per_inverter_and_for_the_dispatcher(tmp_path):
         assert p["reversion_timeout_s"] == 0.75 and p["fallback_power_factor"] == 0.95
         assert p["fallback_pf_absorbing"] is False and p["start_in_fallback"] is False
         assert p["volt_var_v_pu"] == [0.92, 0.98, 1.02, 1.08] and p["volt_var_q_pct"] == [44.0, 0.0, 0.0, -44.0]
-        assert p["command_deadline_s"] == 0.375 and p["liveliness_lease_s"] == 1.0
+        # QoS deadlines in wall time: sim 0.375 s at real-time factor 0.5
+        assert p["command_deadline_s"] == 0.75 and p["liveliness_lease_s"] == 1.0 and p["real_time_factor"] == 0.5
     dispatcher = params["opf_dispatcher"]
     assert (dispatcher["staleness_limit_s"], dispatcher["telemetry_deadline_s"], dispatcher["liveliness_lease_s"]) \
-        == (1.0, 0.1, 1.0)
+        == (1.0, 0.2, 1.0)
     fallbacks = [FallbackSpec.from_dict(d) for d in json.loads(dispatcher["plant_fallbacks"])]
     assert fallbacks == [s.plant(3).fallback, s.plant(5).fallback]                # plant_buses order
     assert [f.mode for f in fallbacks] == ["hold", "volt_var"]

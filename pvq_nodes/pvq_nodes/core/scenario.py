@@ -1584,9 +1584,15 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
     In ``dispatch.mode: local`` there is no ``opf_dispatcher`` entry (the node is not started) and every
     inverter has ``start_in_fallback: true``; in mode ``zero`` the dispatcher has ``enabled: false``.
 
+    QoS deadlines are counted by DDS in wall time: ``command_deadline_s`` and ``telemetry_deadline_s`` are
+    given to the nodes as the scenario's sim-time values divided by ``real_time_factor``, and the inverters,
+    meters and dispatcher get ``real_time_factor`` to turn the deadlines they offer (their sim-time periods)
+    into wall time the same way; so a run's supervision is the same at any real-time factor.
+
     :param output_dir: the bag folder the recorder creates (made absolute).
     """
     common = {"use_sim_time": True}
+    rtf = float(scenario.real_time_factor)
     network = str(scenario.network_path)
     plant_buses = [int(p.bus) for p in scenario.plants]
     plant_ratings = [float(p.s_rating_mva) for p in scenario.plants]
@@ -1619,13 +1625,16 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                     "volt_var_v_pu": [float(v) for v in fallback.volt_var_v_pu],
                     "volt_var_q_pct": [float(q) for q in fallback.volt_var_q_pct],
                     "start_in_fallback": bool(fallback.start_in_fallback),
-                    "command_deadline_s": float(plant.command_deadline_s),
-                    "liveliness_lease_s": float(plant.liveliness_lease_s)}
+                    "command_deadline_s": float(plant.command_deadline_s) / rtf,
+                    "liveliness_lease_s": float(plant.liveliness_lease_s),
+                    "real_time_factor": rtf}
         _add_link_faults(inverter, scenario.link_faults_for(plant.node_name))
         params[plant.node_name] = inverter
     for load in scenario.loads:
         meter: dict[str, Any] = {**common, "bus": int(load.bus),
-                                 "telemetry_period_s": float(scenario.telemetry_period_s)}
+                                 "telemetry_period_s": float(scenario.telemetry_period_s),
+                                 "liveliness_lease_s": float(scenario.liveliness_lease_s),
+                                 "real_time_factor": rtf}
         if load.from_case:
             # no breakers: the meter's constant-load mode, given the case-file load directly
             meter.update({"p_mw": float(load.constant_p_mw), "q_mvar": float(load.constant_q_mvar)})
@@ -1646,8 +1655,9 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                       "monitored_loads": [int(b) for b in dispatch.monitored_loads],
                       "command_valid_for_s": float(dispatch.command_valid_for_s),
                       "staleness_limit_s": float(dispatch.staleness_limit_s),
-                      "telemetry_deadline_s": float(dispatch.telemetry_deadline_s),
+                      "telemetry_deadline_s": float(dispatch.telemetry_deadline_s) / rtf,
                       "liveliness_lease_s": float(scenario.liveliness_lease_s),
+                      "real_time_factor": rtf,
                       "plant_fallbacks": _json([p.fallback.to_dict() for p in scenario.plants])}
         _add_link_faults(dispatcher, scenario.link_faults_for(NODE_OPF_DISPATCHER))
         params[NODE_OPF_DISPATCHER] = dispatcher

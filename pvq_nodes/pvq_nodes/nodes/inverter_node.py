@@ -19,8 +19,8 @@ Link supervision: the command subscription requests a QoS deadline ``command_dea
 lease ``liveliness_lease_s`` (both wall time, as DDS counts them; 0 = none). A missed deadline (until the next
 command arrives) or a command writer no longer alive makes ``link_state`` LINK_LOST. The dispatcher's command
 writer must offer a deadline and a lease no longer than these, else DDS refuses to connect the two
-(incompatible QoS). The telemetry writer offers a deadline of ``telemetry_period_s`` and the lease
-``liveliness_lease_s``, so readers requesting longer ones can connect.
+(incompatible QoS). The telemetry writer offers a deadline of ``telemetry_period_s / real_time_factor`` (the
+period in wall time) and the lease ``liveliness_lease_s``, so readers requesting longer ones can connect.
 
 ``command_latency_ms``: wall time (system clock) at which the accepted command reached the node's callback
 (after any emulated link delay) minus its DDS source timestamp; -1 until a command was accepted.
@@ -193,6 +193,9 @@ class InverterNode(Node):
                                  min_value=0.0, max_value=MAX_TIME_S)
         faults = parse_link_faults(self, declare_string(self, "link_faults", "",
                                                         "JSON of this node's downlink faults ('' = none)"))
+        rtf = declare_double(self, "real_time_factor", 1.0,
+                             "sim seconds per wall second of the run: offered QoS deadlines (wall time) are the "
+                             "sim-time periods divided by it", min_value=1e-6, max_value=1e6)
 
         self._v_pcc_pu = 1.0
         self._p_mw = 0.0
@@ -204,7 +207,7 @@ class InverterNode(Node):
         self._logged_reasons: set[str] = set()
         self._last_step_s: float | None = None
 
-        telemetry_qos = with_deadline(TELEMETRY_QOS, telemetry_period_s, lease_s if lease_s > 0.0 else None)
+        telemetry_qos = with_deadline(TELEMETRY_QOS, telemetry_period_s / rtf, lease_s if lease_s > 0.0 else None)
         self._telemetry_pub = self.create_publisher(InverterTelemetry, topics.inverter_telemetry(self._bus),
                                                     telemetry_qos)
         # a zero Duration is the DDS default: no deadline, infinite lease

@@ -13,7 +13,12 @@ the load of the bus in the case file ``network``.
 
 Parameters (docs/architecture.md): ``bus``, ``telemetry_period_s``, ``breaker_names``, ``breaker_p_mw``,
 ``breaker_q_mvar``, ``breaker_closed``, ``schedule_at_s``, ``schedule_breaker``, ``schedule_action``;
-``network``, ``p_mw``, ``q_mvar`` (constant load only).
+``network``, ``p_mw``, ``q_mvar`` (constant load only); ``liveliness_lease_s`` and ``real_time_factor``.
+
+Link supervision: the telemetry writer offers a QoS deadline of ``telemetry_period_s / real_time_factor`` (the
+period in wall time, as DDS counts it) and the liveliness lease ``liveliness_lease_s`` (0 = none), so that the
+dispatcher's supervised telemetry subscription (which requests longer ones) connects and notices a silent or
+dead meter.
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ from pvq_nodes.ros.convert import (NS_PER_S, BreakerActionError, breaker_action_
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.params import (config_error, declare_bool_array, declare_double, declare_double_array,
                                   declare_int, declare_string, declare_string_array, require_same_length)
-from pvq_nodes.ros.qos import STATE_QOS, TELEMETRY_QOS
+from pvq_nodes.ros.qos import STATE_QOS, TELEMETRY_QOS, with_deadline
 
 NODE_NAME = "meter"
 
@@ -49,9 +54,16 @@ class LoadMeterNode(Node):
         self._panel = self._panel_from_params()
         self._constant = self._constant_load_from_params(needed=not self._panel.names)
 
+        lease_s = declare_double(self, "liveliness_lease_s", 0.0,
+                                 "liveliness lease offered by the telemetry writer, wall s (0 = none)",
+                                 min_value=0.0, max_value=3600.0)
+        rtf = declare_double(self, "real_time_factor", 1.0, "sim seconds per wall second of the run (the offered "
+                             "deadline is telemetry_period_s divided by it)", min_value=1e-6, max_value=1e6)
+
         self._v_pu = math.nan
+        telemetry_qos = with_deadline(TELEMETRY_QOS, telemetry_period_s / rtf, lease_s if lease_s > 0.0 else None)
         self._telemetry_pub = self.create_publisher(LoadMeterTelemetry, topics.meter_telemetry(self._bus),
-                                                    TELEMETRY_QOS)
+                                                    telemetry_qos)
         self.create_subscription(FeederState, topics.GRID_STATE, self.on_grid_state, STATE_QOS)
         self._service = self.create_service(OperateBreaker, topics.breaker_service(self._bus),
                                             self.on_operate_breaker)

@@ -15,9 +15,9 @@ inverter telemetry subscriptions request a QoS deadline ``telemetry_deadline_s``
 alive marks the link LINK_LOST until its next sample. DDS connects a writer only if it offers a deadline and
 a lease no longer than those requested: an inverter writer offering a longer one or none (e.g. an inverter
 started with ``liveliness_lease_s`` 0) is reported once (incompatible QoS) and then heard on a second,
-unsupervised subscription, so its data still arrive. The meters' telemetry writers offer neither, so the
-meter subscriptions request neither and are supervised by their liveliness events (a writer gone) and the
-staleness limit only. The command and setpoint writers offer a deadline of ``period_s`` and the lease
+unsupervised subscription, so its data still arrive. The meter telemetry subscriptions are supervised the same
+way (load_meter_node offers its period and the lease). The command and setpoint writers offer a deadline of ``period_s / real_time_factor``
+(the period in wall time) and the lease
 ``liveliness_lease_s``, no longer than what the inverters' command subscriptions request in a scenario run
 (``command_deadline_s`` > ``period_s``, the run's one lease).
 
@@ -171,6 +171,9 @@ class OpfDispatcherNode(Node):
                                  "the command writers, wall s (0 = none)", min_value=0.0, max_value=MAX_QOS_TIME_S)
         faults = parse_link_faults(self, declare_string(self, "link_faults", "",
                                                         "JSON of the telemetry uplink faults ('' = none)"))
+        rtf = declare_double(self, "real_time_factor", 1.0,
+                             "sim seconds per wall second of the run: offered QoS deadlines (wall time) are the "
+                             "sim-time periods divided by it", min_value=1e-6, max_value=1e6)
         fallbacks_text = declare_string(self, "plant_fallbacks", "",
                                         "JSON list of each plant's FallbackSpec, plant_buses order ('' = defaults)")
         require_same_length(self, "plant_buses",
@@ -204,7 +207,7 @@ class OpfDispatcherNode(Node):
             raise config_error(self, "plant_buses", str(exc)) from None
 
         # a zero Duration is the DDS default: no deadline, infinite lease
-        command_qos = with_deadline(COMMAND_QOS, period_s, lease_s if lease_s > 0.0 else None)
+        command_qos = with_deadline(COMMAND_QOS, period_s / rtf, lease_s if lease_s > 0.0 else None)
         self._command_pubs = {bus: self.create_publisher(ReactivePowerCommand, topics.inverter_command(bus),
                                                          command_qos) for bus in plant_buses}
         self._setpoint_pub = self.create_publisher(VoltageSetpoint, topics.SUBSTATION_SETPOINT, command_qos)
@@ -222,8 +225,8 @@ class OpfDispatcherNode(Node):
                                       supervised=deadline_s > 0.0 or lease_s > 0.0)
         for bus in monitored:
             self._subscribe_telemetry(LoadMeterTelemetry, topics.meter_telemetry(bus), meter_input_name(bus),
-                                      functools.partial(self.on_meter_telemetry, bus), TELEMETRY_QOS,
-                                      supervised=False)
+                                      functools.partial(self.on_meter_telemetry, bus), inverter_qos,
+                                      supervised=deadline_s > 0.0 or lease_s > 0.0)
 
         self._period_ns = int(round(period_s * NS_PER_S))
         self._first_ns = int(round(first_at_s * NS_PER_S))

@@ -13,6 +13,7 @@ COMMAND_MODULES = (
     "pvq_nodes.cli.plant_cmd",     # plant curve, plant step
     "pvq_nodes.cli.run_cmd",       # run
     "pvq_nodes.cli.scenario_cmd",  # scenario generate, scenario check
+    "pvq_nodes.cli.keys_cmd",      # keys create, keys show, keys check
     "pvq_nodes.cli.ros_cmd",       # topic, node, bag
     "pvq_nodes.cli.experiment_cmd",
 )

@@ -138,9 +138,14 @@ def read_case(case: str | os.PathLike[str]) -> Network:
         path = shipped[case]
     else:
         path = Path(os.fspath(case))
-        if not path.is_file():
-            names = ", ".join(sorted(shipped)) or "(none)"
-            what = "not a regular file" if path.exists() else "no such file"
+        names = ", ".join(sorted(shipped)) or "(none)"
+        try:
+            is_file, exists = path.is_file(), path.exists()
+        except OSError as exc:            # e.g. ENAMETOOLONG: the name cannot even be looked up
+            raise CaseFileError(f"not a shipped case name and not a usable path ({exc.strerror or exc}); "
+                                f"shipped cases: {names}", path) from None
+        if not is_file:
+            what = "not a regular file" if exists else "no such file"
             raise CaseFileError(f"not a shipped case name and {what}; shipped cases: {names}", path)
     suffix = path.suffix.lower()
     if suffix in CDF_SUFFIXES:

@@ -270,3 +270,246 @@ def test_default_out_dir_is_timestamped_and_unique(tmp_path):
     assert first == tmp_path / "variable_load-20260301-140509"
     first.mkdir()
     assert default_out_dir("variable_load", root=tmp_path, now=now) == tmp_path / "variable_load-20260301-140509-2"
+
+
+# ----- scheduled process events (EventSchedule, ProcessFaults) -----------------------------------------------
+def test_process_spec_prefix_and_extra_environment_reach_the_child(sup, tmp_path):
+    script = "import os, sys; print('env', os.environ['PVQ_EXTRA'], os.environ['ROS_DOMAIN_ID'], sys.argv[1:])"
+    prefixed = ProcessSpec("wrapped", ("-c", script, "x"), tmp_path / "wrapped.log", argv_prefix=(sys.executable,),
+                           extra_env={"PVQ_EXTRA": "netns-h5"})
+    assert prefixed.command == (sys.executable, "-c", script, "x")
+    sup.start(prefixed)
+    assert sup.wait_for_exit("wrapped", 20) == 0
+    assert (tmp_path / "wrapped.log").read_text().strip() == "env netns-h5 150 ['x']"
+
+
+def event(at_s, node, sig="KILL", restart_after_s=None):
+    from pvq_nodes.core.fault_events import ProcessEvent
+    return ProcessEvent(at_s=at_s, node=node, signal=sig, restart_after_s=restart_after_s)
+
+
+def test_event_schedule_hands_out_kills_and_restarts_once_in_time_order():
+    from pvq_nodes.launch.supervisor import EventSchedule
+
+    schedule = EventSchedule([event(0.9, "opf_dispatcher", restart_after_s=0.3), event(0.5, "inverter_bus3", "TERM"),
+                              event(1.2, "meter_bus4", "INT", 0.1)])
+    assert schedule.next_at_s == 0.5
+    assert schedule.due(0.4) == []
+    first = schedule.due(0.5)
+    assert [(a.kind, a.node, a.signal, a.signum) for a in first] == [("kill", "inverter_bus3", "TERM", signal.SIGTERM)]
+    assert schedule.due(0.5) == []  # each action once
+    assert [(a.kind, a.node) for a in schedule.due(1.0)] == [("kill", "opf_dispatcher")]
+    # 0.9 + 0.3 is not exactly 1.2 in binary: still due at 1.2; a restart before a kill at the same time
+    assert [(a.kind, a.node, a.at_s) for a in schedule.due(1.2)] == [("restart", "opf_dispatcher", 1.2),
+                                                                     ("kill", "meter_bus4", 1.2)]
+    assert schedule.due(float("nan")) == [] and schedule.due(None) == []
+    assert [a.kind for a in schedule.pending] == ["restart"]
+    assert schedule.cancel_restart(2) and not schedule.cancel_restart(2)
+    assert schedule.pending == [] and schedule.next_at_s is None
+
+
+def test_event_schedule_late_clock_catches_up_with_everything_due():
+    from pvq_nodes.launch.supervisor import EventSchedule
+
+    schedule = EventSchedule([event(0.2, "a", restart_after_s=0.1), event(0.5, "a")])
+    assert [(a.kind, a.at_s) for a in schedule.due(10.0)] == [("kill", 0.2), ("restart", 0.3), ("kill", 0.5)]
+
+
+@pytest.mark.parametrize("events, message", [
+    ([event(1.0, "inverter_bus9")], r"faults.events\[0\].node: no node 'inverter_bus9' in this run"),
+    ([event(1.0, "scenario_clock")], r"faults.events\[0\].node: scenario_clock cannot be killed: sim time"),
+    ([event(1.0, "feeder_solver", "STOP")], r"faults.events\[0\].signal: must be one of KILL, TERM, INT, got 'STOP'"),
+    ([event(-1.0, "feeder_solver")], r"faults.events\[0\].at_s: must be a finite time >= 0, got -1"),
+    ([event(1.0, "feeder_solver", restart_after_s=0.0)], r"faults.events\[0\].restart_after_s: must be > 0"),
+    ([event(1.0, "feeder_solver"), event(1.5, "feeder_solver", restart_after_s=1)],
+     r"faults.events\[1\]: feeder_solver is killed at 1 s by faults.events\[0\] and not restarted"),
+    ([event(1.0, "feeder_solver", restart_after_s=0.5), event(1.4, "feeder_solver")],
+     r"faults.events\[1\].at_s: feeder_solver is down from 1 s to 1.5 s"),
+])
+def test_event_schedule_refuses_events_it_cannot_execute(events, message):
+    from pvq_nodes.launch.supervisor import EventSchedule, EventScheduleError
+
+    with pytest.raises(EventScheduleError, match=message):
+        EventSchedule(events, nodes=["feeder_solver", "scenario_clock"],
+                      protected={"scenario_clock": "sim time would start again"})
+
+
+def wait_for(condition, timeout_s=20.0):
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, "condition not met in time"
+        time.sleep(0.02)
+
+
+def faults_for(sup, events, said):
+    from pvq_nodes.launch.runner import survivable_death
+    from pvq_nodes.launch.supervisor import EventSchedule, ProcessFaults
+
+    return ProcessFaults(sup, EventSchedule(events, nodes=list(sup.processes)), tolerate=survivable_death,
+                         say=said.append, ignore=("scenario_clock",))
+
+
+def test_scheduled_kill_and_restart_is_no_failure_and_appends_to_the_log(sup, tmp_path):
+    sup.start(spec(tmp_path, "opf_dispatcher", POLITE))
+    sup.wait_for_log("opf_dispatcher", "ready", 20)
+    first_pid = sup.pid("opf_dispatcher")
+    said: list[str] = []
+    faults = faults_for(sup, [event(0.9, "opf_dispatcher", "KILL", 0.3)], said)
+    faults.step(0.5)
+    assert faults.records[0]["status"] == "not reached" and sup.process("opf_dispatcher").running
+    faults.step(0.905)
+    record = faults.records[0]
+    assert record["executed_at_s"] == 0.905 and record["pid"] == first_pid and record["wall_s"] >= 0
+    wait_for(lambda: not sup.process("opf_dispatcher").running)
+    faults.step(1.0)  # the death is the scheduled one: recorded in the event, not a failure
+    assert record["ended"] == "signal 9 (SIGKILL)" and record["exit_code"] == -9 and record["ended_at_s"] == 1.0
+    assert faults.deaths == [] and said == []
+    faults.step(1.2)
+    assert record["status"] == "restarted" and record["restarted_at_s"] == 1.2
+    new = sup.process("opf_dispatcher")
+    assert new.pid == record["new_pid"] != first_pid and new.generation == 1
+    assert [p.pid for p in sup.history] == [first_pid]
+    wait_for(lambda: new.log_text().count("ready") == 2)
+    log = new.log_text()
+    assert "---- pvq run: SIGKILL sent to pid" in log and "at t = 0.905 s sim" in log
+    assert log.index("SIGKILL sent") < log.index("restarted at t = 1.200 s sim after SIGKILL at 0.9 s") \
+        < log.rindex("ready")
+    faults.step(2.0)
+    assert faults.deaths == [] and sup.stop(["opf_dispatcher"]) == {"opf_dispatcher": 0}
+
+
+def test_restart_kills_an_instance_that_ignored_its_signal(sup, tmp_path):
+    sup.start(spec(tmp_path, "meter_bus4", STUBBORN, "term"))
+    sup.wait_for_log("meter_bus4", "ready", 20)
+    faults = faults_for(sup, [event(1.0, "meter_bus4", "TERM", 0.5)], [])
+    faults.step(1.0)
+    assert sup.process("meter_bus4").running  # SIGTERM ignored
+    faults.step(1.5)
+    record = faults.records[0]
+    assert record["status"] == "restarted" and record["ended"] == "signal 9 (SIGKILL)"
+    assert sup.history[0].signals_sent == ["SIGTERM", "SIGKILL"] and faults.deaths == []
+
+
+def test_unscheduled_death_of_a_device_is_announced_and_tolerated_but_not_of_the_solver(sup, tmp_path):
+    for name in ("inverter_bus5", "feeder_solver", "scenario_clock"):
+        sup.start(spec(tmp_path, name, POLITE))
+    for name in ("inverter_bus5", "feeder_solver", "scenario_clock"):
+        sup.wait_for_log(name, "ready", 20)
+    said: list[str] = []
+    faults = faults_for(sup, [event(1.5, "inverter_bus5", restart_after_s=0.2)], said)
+    victim = sup.pid("inverter_bus5")
+    os.kill(victim, signal.SIGKILL)
+    wait_for(lambda: not sup.process("inverter_bus5").running)
+    faults.step(0.7)
+    assert len(said) == 1 and said[0].startswith("pvq run: node inverter_bus5 died (signal 9 (SIGKILL)); last log")
+    assert said[0].endswith("(t = 0.70 s sim; the run goes on without it)")
+    assert faults.deaths == [{"node": "inverter_bus5", "pid": victim, "how": "signal 9 (SIGKILL)", "exit_code": -9,
+                              "at_s": 0.7, "wall_s": faults.deaths[0]["wall_s"], "generation": 0,
+                              "tolerated": True}]
+    faults.step(1.8)  # its scheduled kill finds nothing to kill: no restart either
+    assert faults.records[0]["status"].startswith("skipped: inverter_bus5 had already ended (signal 9")
+    assert faults.records[0]["restarted_at_s"] is None and sup.history == []
+    os.kill(sup.pid("scenario_clock"), signal.SIGKILL)  # the caller's business
+    os.kill(sup.pid("feeder_solver"), signal.SIGKILL)
+    wait_for(lambda: not sup.process("feeder_solver").running and not sup.process("scenario_clock").running)
+    with pytest.raises(ProcessDied, match=r"node feeder_solver died \(signal 9 \(SIGKILL\)\)"):
+        faults.step(1.9)
+    assert [d["node"] for d in faults.deaths] == ["inverter_bus5", "feeder_solver"]
+    assert not faults.deaths[1]["tolerated"] and len(said) == 1
+
+
+# ----- the run plan with faults and without dispatcher -------------------------------------------------------
+def test_plan_in_local_mode_has_no_dispatcher_and_waits_for_no_dispatcher_topic(tmp_path):
+    import dataclasses
+
+    from pvq_nodes.core.scenario import load_scenario
+    from pvq_nodes.launch.runner import dispatch_mode, plan_run
+
+    base = load_scenario("variable_load")
+    local = dataclasses.replace(base, dispatch=dataclasses.replace(base.dispatch, mode="local"))
+    assert dispatch_mode(local) == "local" and dispatch_mode(base) == "opf"
+    plan = plan_run(local, tmp_path / "run", domain_id=150)
+    assert "opf_dispatcher" not in plan.node_names and plan.expected_subscribers == 7
+    assert "/dispatcher/status" not in plan.recorder_topics and "/inverter/bus3/q_cmd" not in plan.recorder_topics
+    assert "/inverter/bus3/telemetry" in plan.recorder_topics and "/grid/state" in plan.recorder_topics
+    assert not plan.watches_clock
+
+
+def test_plan_with_events_watches_the_clock_and_refuses_impossible_events(tmp_path):
+    import dataclasses
+
+    from pvq_nodes.core.scenario import load_scenario
+    from pvq_nodes.launch.runner import RunError, event_schedule, plan_run, prepare
+
+    base = load_scenario("variable_load")
+    faulty = dataclasses.replace(base, events=(event(0.9, "opf_dispatcher", restart_after_s=0.3),))
+    plan = plan_run(faulty, tmp_path / "run", domain_id=150)
+    assert plan.watches_clock and plan.expected_subscribers == 9  # the launcher's /clock subscription too
+    assert [(a.kind, a.at_s) for a in event_schedule(plan).pending] == [("kill", 0.9), ("restart", 1.2)]
+    local = dataclasses.replace(faulty, dispatch=dataclasses.replace(base.dispatch, mode="local"))
+    with pytest.raises(RunError, match=r"variable_load.yaml: faults.events\[0\].node: no node 'opf_dispatcher'"):
+        prepare(plan_run(local, tmp_path / "local", domain_id=150))
+    recorder = dataclasses.replace(base, events=(event(0.5, "recorder"),))
+    with pytest.raises(RunError, match=r"recorder cannot be killed: it writes the run's bag"):
+        prepare(plan_run(recorder, tmp_path / "rec", domain_id=150))
+    assert not (tmp_path / "local").exists() and not (tmp_path / "rec").exists()  # refused before writing
+
+
+def test_node_wrapper_prefixes_one_command_and_adds_its_environment(tmp_path):
+    from pvq_nodes.core.scenario import load_scenario
+    from pvq_nodes.launch.runner import plan_run
+
+    plan = plan_run(load_scenario("variable_load"), tmp_path / "run", domain_id=150, python="/venv/python")
+    wrapped = plan.with_node_wrapper("inverter_bus5", ("ip", "netns", "exec", "pvq_h5"),
+                                     {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"})
+    spec5 = wrapped.spec("inverter_bus5")
+    assert spec5.command[:5] == ("ip", "netns", "exec", "pvq_h5", "/venv/python")
+    assert spec5.environment({"A": "1"}) == {"A": "1", "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
+    assert wrapped.spec("inverter_bus3") == plan.spec("inverter_bus3")
+    assert wrapped.command_lines()[2].startswith("ip netns exec pvq_h5 /venv/python -m pvq_nodes.nodes.inverter_node")
+    with pytest.raises(KeyError, match="no node 'inverter_bus9'"):
+        plan.with_node_wrapper("inverter_bus9")
+
+
+# ----- summaries of runs without a dispatcher and with a restarted one ---------------------------------------
+def dispatch_sample(t_s, dispatch_id):
+    from pvq_nodes.report.summary import DispatchSample
+    return DispatchSample(t_s=t_s, dispatch_id=dispatch_id, enabled=True, status="Solve_Succeeded", success=True,
+                          solve_ms=10.0, v_substation_pu=1.02, inverter_bus=(3,), inverter_p_mw=(0.01,),
+                          q_cmd_mvar=(0.4,), load_bus=(4,), load_p_mw=(3.0,), load_q_mvar=(1.7,))
+
+
+def grid_sample(t_s, q_mvar):
+    from pvq_nodes.report.summary import GridSample
+    return GridSample(t_s=t_s, converged=True, bus=(1, 2), v_pu=(1.0, 0.98), v_substation_pu=1.0,
+                      p_substation_mw=5.0, q_substation_mvar=q_mvar, losses_kw=360.0)
+
+
+def test_summary_without_dispatcher_has_no_dispatches_and_the_other_numbers():
+    from pvq_nodes.report.summary import RunSeries, format_summary, summarize
+
+    series = RunSeries(grid=[grid_sample(0.0, 2.0), grid_sample(1.0, 4.0)])
+    summary = summarize(series, scenario="local", network="thesis", duration_s=1.0, rtf=1.0,
+                        extra={"dispatch_mode": "local"})
+    assert summary["dispatches"] == []
+    assert summary["energy_losses_kwh"] == pytest.approx(0.1)
+    assert summary["utility_q_mvar"]["mean"] == pytest.approx(3.0)
+    assert "dispatches: 0 (dispatch mode local: no dispatcher" in format_summary(summary)
+
+
+def test_summary_keeps_every_dispatch_of_a_restarted_dispatcher_in_time_order():
+    from pvq_nodes.report.summary import RunSeries, format_summary, summarize
+
+    # as recorded: the restarted instance's ids start again at 1; bag order is not time order
+    series = RunSeries(grid=[grid_sample(0.0, 2.0), grid_sample(2.0, 2.0)],
+                       dispatches=[dispatch_sample(0.25, 1), dispatch_sample(1.5, 1), dispatch_sample(0.5, 2),
+                                   dispatch_sample(1.75, 2)]).sort()
+    events = [{"node": "opf_dispatcher", "signal": "KILL", "at_s": 0.9, "executed_at_s": 0.905, "wall_s": 3.2,
+               "ended": "signal 9 (SIGKILL)", "restarted_at_s": 1.2, "restart_wall_s": 3.8, "status": "restarted"}]
+    summary = summarize(series, scenario="s", network="thesis", duration_s=2.0, rtf=0.5,
+                        extra={"process_events": events, "node_deaths": []})
+    assert [(d["t_s"], d["dispatch_id"]) for d in summary["dispatches"]] == [(0.25, 1), (0.5, 2), (1.5, 1), (1.75, 2)]
+    text = format_summary(summary)
+    assert "dispatches: 4 (the dispatcher was restarted: its dispatch ids start again at 1)" in text
+    assert "opf_dispatcher: SIGKILL at 0.9 sent at 0.905 (wall 3.20), ended by signal 9 (SIGKILL), restarted at " \
+           "1.200 (wall 3.80) -- restarted" in text

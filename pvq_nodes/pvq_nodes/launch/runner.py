@@ -11,13 +11,27 @@ What :func:`execute` does with a :class:`RunPlan` (see docs/architecture.md for 
 Start order: the recorder (until it has joined the ROS graph), then the inverters and meters, the feeder
 solver and the dispatcher (until they have joined the graph and the recorder subscribes to their topics),
 then the scenario clock, which itself waits for ``expected_subscribers`` ``/clock`` subscriptions before time
-starts. The run ends when the clock exits 0 at ``duration_s``; the others are then stopped with SIGINT
-(escalating to SIGTERM, SIGKILL), the recorder last so that its bag holds everything. A node that exits
-before the end fails the run (:class:`RunResult.exit_code` 1 and a message naming it); SIGINT/SIGTERM to the
-launcher stops the run the same way (exit code 130/143). Every child is reaped in all cases.
+starts. In ``dispatch.mode: local`` there is no dispatcher. The run ends when the clock exits 0 at
+``duration_s``; the others are then stopped with SIGINT (escalating to SIGTERM, SIGKILL), the recorder last so
+that its bag holds everything. SIGINT/SIGTERM to the launcher stops the run the same way (exit code 130/143).
+Every child is reaped in all cases.
+
+Process faults (``faults.events``, docs/architecture.md "Communication faults"): at each event's sim time the
+launcher sends its signal to the node's process group and, ``restart_after_s`` later, starts the same command
+again (its log appended, with marker lines); :class:`RunResult.process_events` and ``summary.json``
+(``process_events``) record what was done when. A node that ends otherwise during the run:
+
+* a field device (``inverter_bus<N>``, ``meter_bus<N>``) or ``opf_dispatcher``: announced at once on stderr;
+  the others keep running to the end, then the run fails (exit code 1, the message names it);
+* ``scenario_clock``, ``feeder_solver``, ``recorder`` (the run cannot go on): the run is stopped at once and
+  fails naming it.
+
+Every :class:`~.supervisor.ProcessSpec` may carry an ``argv_prefix`` and ``extra_env`` (a network namespace:
+``ip netns exec NAME``): see :meth:`RunPlan.with_node_wrapper`.
 
 A launcher-side rclpy node (in its own context, with the run's domain id, no signal handlers of its own)
-watches the graph during start-up and ``/scenario/progress`` for the progress line.
+watches the graph during start-up, ``/scenario/progress`` for the progress line and, when the run has process
+events, ``/clock`` to execute them at their sim time.
 """
 
 from __future__ import annotations
@@ -34,12 +48,13 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, Callable, Mapping, TextIO
 
+from pvq_nodes.core.fault_events import ProcessEvent
 from pvq_nodes.core.scenario import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK,
-                                     Scenario, write_params_file)
+                                     DispatchMode, Scenario, write_params_file)
 from pvq_nodes.ros import topics
 
-from .supervisor import (ProcessDied, ProcessSpec, StartupTimeout, StopRequested, Supervisor, default_domain_id,
-                         describe_returncode, launch_environment)
+from .supervisor import (EventSchedule, EventScheduleError, ProcessDied, ProcessFaults, ProcessSpec, StartupTimeout,
+                         StopRequested, Supervisor, default_domain_id, describe_returncode, launch_environment)
 
 __all__ = [
     "RunError",
@@ -47,11 +62,16 @@ __all__ = [
     "RunResult",
     "OBJECTIVE_SCENARIO",
     "default_out_dir",
+    "dispatch_mode",
+    "event_schedule",
     "execute",
     "node_module",
     "plan_run",
+    "prepare",
+    "process_events",
     "run_objective",
     "run_scenario",
+    "survivable_death",
 ]
 
 #: The scenario whose run is a comparison with and without inverter support (thesis 5.4).
@@ -82,6 +102,26 @@ _MODULES = {
 }
 _INVERTER_NAME = re.compile(r"^inverter_bus\d+$")
 _METER_NAME = re.compile(r"^meter_bus\d+$")
+
+#: Nodes a process event may not kill, and why.
+UNKILLABLE_NODES = {
+    NODE_SCENARIO_CLOCK: "it is the run's time (a restart would start sim time again at 0)",
+    NODE_RECORDER: "it writes the run's bag (a restart would lose it)",
+}
+
+def survivable_death(name: str) -> bool:
+    """True for the nodes whose unscheduled death the run survives: field devices and the dispatcher."""
+    return bool(_INVERTER_NAME.match(name) or _METER_NAME.match(name) or name == NODE_OPF_DISPATCHER)
+
+
+def dispatch_mode(scenario: Scenario) -> str:
+    """``dispatch.mode`` as a string: ``opf``, ``zero`` or ``local``."""
+    return DispatchMode(scenario.dispatch.mode).value
+
+
+def process_events(scenario: Scenario) -> tuple[ProcessEvent, ...]:
+    """The scenario's ``faults.events``, in time order."""
+    return tuple(sorted(scenario.events, key=lambda e: float(e.at_s)))
 
 
 class RunError(Exception):
@@ -119,8 +159,10 @@ class RunPlan:
     """Everything one run needs, decided before anything starts.
 
     :ivar specs: every process in start order: recorder, field devices, solver, dispatcher, clock.
-    :ivar expected_subscribers: /clock subscriptions the clock waits for (one per sim-time node).
+    :ivar expected_subscribers: /clock subscriptions the clock waits for (one per sim-time node, plus the
+        launcher's own when it has process events to execute).
     :ivar recorder_topics: topics the recorder must subscribe to before the clock starts.
+    :ivar events: the process events (``faults.events``), in time order; checked by :func:`prepare`.
     """
 
     scenario: Scenario
@@ -133,14 +175,37 @@ class RunPlan:
     expected_subscribers: int
     recorder_topics: tuple[str, ...]
     env: Mapping[str, str] = field(default_factory=dict, repr=False)
+    events: tuple[ProcessEvent, ...] = ()
 
     @property
     def node_names(self) -> list[str]:
         return [spec.name for spec in self.specs]
 
+    @property
+    def watches_clock(self) -> bool:
+        """True when the launcher subscribes to /clock (to execute process events at their sim time)."""
+        return bool(self.events)
+
     def command_lines(self) -> list[str]:
         """The command of every process, for ``--dry-run`` and the logs."""
-        return [" ".join(spec.argv) for spec in self.specs]
+        return [" ".join(spec.command) for spec in self.specs]
+
+    def spec(self, name: str) -> ProcessSpec:
+        """The process of node ``name``; :class:`KeyError` naming the nodes otherwise."""
+        for spec in self.specs:
+            if spec.name == name:
+                return spec
+        raise KeyError(f"no node {name!r} in this run; nodes: {', '.join(self.node_names)}")
+
+    def with_node_wrapper(self, name: str, argv_prefix: tuple[str, ...] = (),
+                          extra_env: Mapping[str, str] | None = None) -> "RunPlan":
+        """This plan with node ``name`` started as ``argv_prefix + argv`` and ``extra_env`` over its environment
+        (e.g. ``("ip", "netns", "exec", ns)`` and the namespace's DDS settings); also kept for restarts."""
+        self.spec(name)
+        specs = tuple(dataclasses.replace(spec, argv_prefix=tuple(argv_prefix),
+                                          extra_env={**(spec.extra_env or {}), **(extra_env or {})})
+                      if spec.name == name else spec for spec in self.specs)
+        return dataclasses.replace(self, specs=specs)
 
 
 def _start_rank(name: str) -> int:
@@ -174,10 +239,13 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
     bag_dir = out / "bag"
     logs_dir = out / "logs"
     params = node_parameters(scenario, output_dir=bag_dir)
-    names = sorted(params, key=lambda n: (_start_rank(n), n))
+    local = not scenario.dispatch.runs_dispatcher
+    names = sorted((n for n in params if not (local and n == NODE_OPF_DISPATCHER)),  # (node_parameters omits it)
+                   key=lambda n: (_start_rank(n), n))
     sim_time_nodes = [n for n in names if n != NODE_SCENARIO_CLOCK
                       and params[n]["ros__parameters"].get("use_sim_time", False)]
-    expected = len(sim_time_nodes)
+    events = process_events(scenario)
+    expected = len(sim_time_nodes) + (1 if events else 0)  # + the launcher's own /clock subscription
     exe = python or sys.executable
     specs = []
     for name in names:
@@ -185,21 +253,36 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
         if name == NODE_SCENARIO_CLOCK:
             argv += ["-p", f"{EXPECTED_SUBSCRIBERS_PARAM}:={expected}"]
         specs.append(ProcessSpec(name, tuple(argv), logs_dir / f"{name}.log"))
-    recorded = [topics.GRID_STATE, topics.SUBSTATION_SETPOINT, topics.DISPATCHER_STATUS]
+    # topics whose publishers start before the clock (in mode local nobody publishes the dispatcher's)
+    recorded = [topics.GRID_STATE] + ([] if local else [topics.SUBSTATION_SETPOINT, topics.DISPATCHER_STATUS])
     for plant in scenario.plants:
-        recorded += [topics.inverter_telemetry(plant.bus), topics.inverter_command(plant.bus)]
+        recorded += [topics.inverter_telemetry(plant.bus)] + ([] if local else [topics.inverter_command(plant.bus)])
     for load in scenario.loads:
         recorded.append(topics.meter_telemetry(load.bus))
     return RunPlan(scenario=scenario, out_dir=out, params_path=params_path, bag_dir=bag_dir, logs_dir=logs_dir,
                    domain_id=domain, specs=tuple(specs), expected_subscribers=expected,
-                   recorder_topics=tuple(recorded), env=env)
+                   recorder_topics=tuple(recorded), env=env, events=events)
+
+
+def event_schedule(plan: RunPlan) -> EventSchedule:
+    """The plan's process events as an :class:`EventSchedule` (checked against the plan's nodes).
+
+    :raises RunError: an event that cannot be executed (the message names ``faults.events[i]``).
+    """
+    try:
+        return EventSchedule(plan.events, nodes=plan.node_names, protected=UNKILLABLE_NODES)
+    except EventScheduleError as exc:
+        source = plan.scenario.source.name if plan.scenario.source is not None else plan.scenario.name
+        raise RunError(f"{source}: {exc}") from None
 
 
 def prepare(plan: RunPlan) -> None:
     """Create the output folder, the logs folder and the params file.
 
-    :raises RunError: the bag folder exists already (the recorder never overwrites), or a file cannot be written.
+    :raises RunError: the bag folder exists already (the recorder never overwrites), a file cannot be written,
+        or a process event cannot be executed.
     """
+    event_schedule(plan)
     if plan.bag_dir.exists():
         raise RunError(f"output folder {plan.out_dir} already holds a bag; choose another --out")
     try:
@@ -217,8 +300,14 @@ class RunResult:
     :ivar exit_code: 0 success, 1 a node died / the run failed, 130/143 stopped by SIGINT/SIGTERM.
     :ivar message: one line saying why the run failed ('' on success).
     :ivar failed_node: the node that died, if that is why.
-    :ivar nodes: exit code of every node (negative = ended by that signal).
+    :ivar nodes: exit code of every node (negative = ended by that signal; of its last instance if restarted).
     :ivar summary: the content of summary.json (None if the bag could not be read).
+    :ivar process_events: one record per scheduled process event: ``node``, ``signal``, ``at_s`` (scheduled),
+        ``executed_at_s`` / ``wall_s`` (sim and wall time, since the launcher started, when the signal was
+        sent), ``pid``, ``ended`` (how it ended), ``restarted_at_s`` / ``restart_wall_s``, ``new_pid``,
+        ``status`` (``restarted``, ``down``, ``not reached``, ``restart not reached``, ``skipped: ...``).
+    :ivar node_deaths: every unscheduled death seen during the run: ``node``, ``how``, ``exit_code``, ``at_s``,
+        ``wall_s``, ``pid``, ``tolerated`` (the run went on).
     """
 
     out_dir: Path
@@ -230,6 +319,8 @@ class RunResult:
     figures: list[Path] = field(default_factory=list)
     wall_time_s: float = 0.0
     series: Any = field(default=None, repr=False)  # the decoded RunSeries (pvq_nodes.report.summary)
+    process_events: list[dict[str, Any]] = field(default_factory=list)
+    node_deaths: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -238,9 +329,13 @@ class RunResult:
 
 # ----- the launcher's own ROS node --------------------------------------------------------------------------
 class _GraphWatcher:
-    """A hidden rclpy node in a context of its own: graph checks and ``/scenario/progress``. Not a sim-time node."""
+    """A hidden rclpy node in a context of its own: graph checks, ``/scenario/progress`` and, with
+    ``watch_clock``, ``/clock`` (sim time to the clock step). Not a sim-time node itself."""
 
-    def __init__(self, domain_id: int) -> None:
+    #: At most this many further ready callbacks are taken per :meth:`spin` (``/clock`` comes at 1 / clock_step).
+    SPIN_BATCH = 50
+
+    def __init__(self, domain_id: int, *, watch_clock: bool = False) -> None:
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -262,15 +357,40 @@ class _GraphWatcher:
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.BEST_EFFORT,
                          durability=DurabilityPolicy.VOLATILE)  # compatible with any publisher
         self.node.create_subscription(Float64, topics.SCENARIO_PROGRESS, self.on_progress, qos)
+        self.clock_s: float | None = None
+        self._messages = 0
+        if watch_clock:
+            from rosgraph_msgs.msg import Clock
+
+            from pvq_nodes.ros.qos import CLOCK_QOS
+            self.node.create_subscription(Clock, topics.CLOCK, self.on_clock, CLOCK_QOS)
 
     def on_progress(self, msg: Any) -> None:
+        self._messages += 1
         self.progress_s = float(msg.data)
         self._progress_wall_s = time.monotonic()
         if self.first_progress is None:
             self.first_progress = (self.progress_s, self._progress_wall_s)
 
+    def on_clock(self, msg: Any) -> None:
+        self._messages += 1
+        t_s = float(msg.clock.sec) + float(msg.clock.nanosec) * 1e-9
+        self.clock_s = t_s if self.clock_s is None else max(self.clock_s, t_s)
+
+    @property
+    def sim_time_s(self) -> float | None:
+        """The latest sim time seen on /clock or /scenario/progress (``None`` before either)."""
+        seen = [t for t in (self.clock_s, self.progress_s) if t is not None]
+        return max(seen) if seen else None
+
     def spin(self, timeout_s: float) -> None:
+        """Take the callbacks that are ready (waiting up to ``timeout_s`` for the first)."""
         self._executor.spin_once(timeout_sec=timeout_s)
+        for _ in range(self.SPIN_BATCH):
+            before = self._messages
+            self._executor.spin_once(timeout_sec=0.0)
+            if self._messages == before:
+                return
 
     def node_names(self) -> set[str]:
         return {name for name, _ns in self.node.get_node_names_and_namespaces()}
@@ -350,10 +470,12 @@ def execute(plan: RunPlan, *, plots: bool = True, stream: TextIO | None = sys.st
 
     :param stream: where the progress line and notes go (``None`` = quiet).
     :param on_tick: called about every 50 ms during the run with the supervisor and the last sim time seen
-        (for tests and tools that act on the running processes).
-    :raises RunError: the run folder cannot be prepared (nothing was started).
+        (for tests and tools that act on the running processes, e.g. network faults at sim time).
+    :raises RunError: the run folder cannot be prepared, or a process event cannot be executed (nothing was
+        started).
     """
     prepare(plan)
+    schedule = event_schedule(plan)
     scenario = plan.scenario
     t_wall0 = time.monotonic()
     supervisor = Supervisor(env=plan.env, interrupt_timeout_s=interrupt_timeout_s,
@@ -361,13 +483,18 @@ def execute(plan: RunPlan, *, plots: bool = True, stream: TextIO | None = sys.st
     if threading.current_thread() is threading.main_thread():
         supervisor.install_signal_handlers()
     progress = _Progress(stream, scenario.duration_s, scenario.real_time_factor)
+    faults = ProcessFaults(supervisor, schedule, tolerate=survivable_death, ignore=(NODE_SCENARIO_CLOCK,),
+                           say=lambda text: (progress.finish(), _say(stream, text)), t0_monotonic_s=t_wall0)
     exit_code, message, failed_node = EXIT_OK, "", None
     watcher: _GraphWatcher | None = None
     _say(stream, f"pvq run: {scenario.name} -> {plan.out_dir}  (ROS_DOMAIN_ID={plan.domain_id}; "
                  f"e.g. ROS_DOMAIN_ID={plan.domain_id} pvq topic echo /grid/state)")
     try:
-        watcher = _GraphWatcher(plan.domain_id)
-        _run_processes(plan, supervisor, watcher, progress, stream, on_tick)
+        watcher = _GraphWatcher(plan.domain_id, watch_clock=plan.watches_clock)
+        _run_processes(plan, supervisor, watcher, progress, stream, on_tick, faults)
+        if faults.tolerated_deaths:
+            exit_code, message, failed_node = EXIT_FAILED, _deaths_message(faults.tolerated_deaths), \
+                faults.tolerated_deaths[0]["node"]
     except ProcessDied as exc:
         exit_code, message, failed_node = EXIT_FAILED, f"pvq run: {exc}", exc.name
     except StopRequested as exc:
@@ -387,8 +514,12 @@ def execute(plan: RunPlan, *, plots: bool = True, stream: TextIO | None = sys.st
                 watcher.close()
     nodes = {name: codes.get(name) for name in plan.node_names if name in codes}
     result = RunResult(out_dir=plan.out_dir, exit_code=exit_code, message=message, failed_node=failed_node,
-                       nodes=nodes, wall_time_s=time.monotonic() - t_wall0)
-    late = {n: c for n, c in nodes.items() if c not in (0, None) and n != failed_node}
+                       nodes=nodes, wall_time_s=time.monotonic() - t_wall0, process_events=faults.finish(),
+                       node_deaths=[dict(d) for d in faults.deaths])
+    # nodes whose end was seen during the run are reported already (a death, a scheduled kill)
+    seen = {d["node"] for d in faults.deaths} | {r["node"] for r in result.process_events
+                                                 if r["ended"] is not None and r["status"] != "restarted"}
+    late = {n: c for n, c in nodes.items() if c not in (0, None) and n != failed_node and n not in seen}
     if late and exit_code == EXIT_OK:
         _say(stream, "pvq run: warning: nodes ended with an error while stopping: "
                      + ", ".join(f"{n} ({describe_returncode(c)})" for n, c in late.items()))
@@ -396,8 +527,19 @@ def execute(plan: RunPlan, *, plots: bool = True, stream: TextIO | None = sys.st
     return result
 
 
+def _deaths_message(deaths: list[dict[str, Any]]) -> str:
+    """The failure line of a run that went on after field devices or the dispatcher died."""
+    def one(death: dict[str, Any]) -> str:
+        when = "" if death["at_s"] is None else f" at t = {death['at_s']:.2f} s sim"
+        return f"{death['node']} died during the run ({death['how']}{when})"
+    if len(deaths) == 1:
+        return f"pvq run: node {one(deaths[0])}; the run went on to its end without it"
+    return "pvq run: nodes " + "; ".join(one(d) for d in deaths) + "; the run went on to its end without them"
+
+
 def _run_processes(plan: RunPlan, supervisor: Supervisor, watcher: _GraphWatcher, progress: _Progress,
-                   stream: TextIO | None, on_tick: Callable[[Supervisor, float | None], None] | None) -> None:
+                   stream: TextIO | None, on_tick: Callable[[Supervisor, float | None], None] | None,
+                   faults: ProcessFaults) -> None:
     specs = {spec.name: spec for spec in plan.specs}
     recorder = supervisor.start(specs[NODE_RECORDER])
     supervisor.wait_until(lambda: bool(RECORDER_UP_LOG.search(recorder.log_text()))
@@ -420,17 +562,19 @@ def _run_processes(plan: RunPlan, supervisor: Supervisor, watcher: _GraphWatcher
     deadline = time.monotonic() + WATCHDOG_FACTOR * plan.scenario.wall_time_s + WATCHDOG_MARGIN_S
     while True:
         watcher.spin(0.05)
+        now_s = watcher.sim_time_s
         progress.update(watcher.progress_s, watcher.measured_rtf())
+        faults.step(now_s)  # scheduled kills and restarts; raises ProcessDied for a death the run cannot survive
         if on_tick is not None:
-            on_tick(supervisor, watcher.progress_s)
+            on_tick(supervisor, now_s)
+        supervisor.raise_if_stop_requested()
         code = clock.returncode
         if code is not None:
             if code != 0:
                 raise ProcessDied(NODE_SCENARIO_CLOCK, code, clock.log_tail())
-            supervisor.check_alive(ignore=(NODE_SCENARIO_CLOCK,))
+            faults.check_deaths(watcher.sim_time_s)
             progress.update(plan.scenario.duration_s, watcher.measured_rtf(), force=True)
             return
-        supervisor.check_alive(ignore=(NODE_SCENARIO_CLOCK,))
         if time.monotonic() > deadline:
             raise StartupTimeout(f"the run did not end: the scenario clock still runs "
                                  f"{WATCHDOG_FACTOR:g} x {plan.scenario.wall_time_s:.1f} s + {WATCHDOG_MARGIN_S:g} s "
@@ -462,8 +606,9 @@ def _report(plan: RunPlan, result: RunResult, *, plots: bool, stream: TextIO | N
         series, scenario=scenario.name, network=scenario.network, duration_s=scenario.duration_s,
         rtf=scenario.real_time_factor, nodes=result.nodes, substation_bus=substation,
         extra={"result": _result_text(result), "exit_code": result.exit_code, "dispatch_enabled":
-               scenario.dispatch.enabled, "domain_id": plan.domain_id, "wall_time_s": round(result.wall_time_s, 3),
-               "out_dir": str(plan.out_dir)})
+               scenario.dispatch.enabled, "dispatch_mode": dispatch_mode(scenario), "domain_id": plan.domain_id,
+               "wall_time_s": round(result.wall_time_s, 3), "out_dir": str(plan.out_dir),
+               "process_events": result.process_events, "node_deaths": result.node_deaths})
     write_summary(result.summary, plan.out_dir)
     if plots:
         from pvq_nodes.report.plots import plot_run
@@ -478,6 +623,12 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, *, domain_id: int | No
     return execute(plan_run(scenario, out_dir, domain_id=domain_id), plots=plots, stream=stream, **kw)
 
 
+def _with_dispatch(scenario: Scenario, *, enabled: bool) -> Scenario:
+    """``scenario`` with the OPF dispatcher on (mode ``opf``) or sending Qcmd 0 (mode ``zero``)."""
+    mode = DispatchMode.OPF if enabled else DispatchMode.ZERO
+    return dataclasses.replace(scenario, dispatch=dataclasses.replace(scenario.dispatch, enabled=enabled, mode=mode))
+
+
 def run_objective(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None = None, plots: bool = True,
                   stream: TextIO | None = sys.stderr, **kw: Any) -> RunResult:
     """Thesis 5.4: run ``scenario`` with dispatch enabled and disabled (``<out>/with_support``,
@@ -490,8 +641,8 @@ def run_objective(scenario: Scenario, out_dir: str | Path, *, domain_id: int | N
     from pvq_nodes.report import objective_comparison, write_summary
 
     out = Path(out_dir).expanduser().resolve()
-    with_support = dataclasses.replace(scenario, dispatch=dataclasses.replace(scenario.dispatch, enabled=True))
-    without_support = dataclasses.replace(scenario, dispatch=dataclasses.replace(scenario.dispatch, enabled=False))
+    with_support = _with_dispatch(scenario, enabled=True)
+    without_support = _with_dispatch(scenario, enabled=False)
     domain = default_domain_id() if domain_id is None else domain_id
     results = {}
     for key, variant in (("without_support", without_support), ("with_support", with_support)):

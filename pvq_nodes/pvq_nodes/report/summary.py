@@ -5,7 +5,9 @@ pvq_msgs types: rosbags-decoded objects, rclpy messages, ``SimpleNamespace``) in
 plain samples; :func:`summarize` turns a series into the JSON-ready summary; :func:`format_summary` into text.
 
 Times are simulation seconds, taken from each message's ``header.stamp`` (the ROS time of its publisher,
-which follows ``/clock``). Sign conventions are those of :mod:`pvq_nodes.core.network`: generator convention for
+which follows ``/clock``). A run may have no ``/dispatcher/status`` at all (``dispatch.mode: local``) or gaps
+in it (a dispatcher killed and restarted: its ``dispatch_id`` starts again at 1); every record is kept, in time
+order. Sign conventions are those of :mod:`pvq_nodes.core.network`: generator convention for
 inverter and substation powers (positive Q = supplying vars), load convention for meters (positive Q = inductive).
 """
 
@@ -323,8 +325,9 @@ def summarize(series: RunSeries, *, scenario: str, network: str, duration_s: flo
 
     Keys: ``scenario``, ``network``, ``duration_s``, ``rtf``, ``energy_losses_kwh``, ``utility_q_mvar``
     ``{mean, min, max}``, ``utility_q_mvar_second_half_mean`` (from ``duration_s / 2`` on), ``v_min_pu``,
-    ``v_max_pu``, ``dispatches`` (one :func:`dispatch_record` each), ``inverters`` and ``meters`` (per bus:
-    P/Q statistics), ``nodes`` ``{name: exit code}``, ``messages`` (count per topic), plus ``extra``.
+    ``v_max_pu``, ``dispatches`` (one :func:`dispatch_record` each, in time order, those of a restarted
+    dispatcher too; empty without a dispatcher), ``inverters`` and ``meters`` (per bus: P/Q statistics),
+    ``nodes`` ``{name: exit code}``, ``messages`` (count per topic), plus ``extra``.
     """
     v_min, v_max = voltage_range(series.grid)
     inverters = {}
@@ -424,7 +427,13 @@ def format_summary(summary: Mapping[str, Any]) -> str:
             lines.append(f"  Bus{bus_key:<6}               {_num(met['p_mw']['min']):>8}  {_num(met['p_mw']['max']):>8}  "
                          f"{_num(met['q_mvar']['min']):>8}  {_num(met['q_mvar']['max']):>8}")
     dispatches = summary.get("dispatches") or []
-    lines += ["", f"dispatches: {len(dispatches)}"]
+    note = ""
+    if summary.get("dispatch_mode") == "local":
+        note = " (dispatch mode local: no dispatcher, every inverter on its local fallback)"
+    elif any(e.get("node") == "opf_dispatcher" and e.get("restarted_at_s") is not None
+             for e in summary.get("process_events") or []):
+        note = " (the dispatcher was restarted: its dispatch ids start again at 1)"
+    lines += ["", f"dispatches: {len(dispatches)}{note}"]
     if dispatches:
         inv_buses = list(dispatches[0]["q_cmd_mvar"])
         load_buses = list(dispatches[0]["inputs"]["loads"])
@@ -442,6 +451,23 @@ def format_summary(summary: Mapping[str, Any]) -> str:
                 p, q_load = d["inputs"]["loads"].get(b, [None, None])
                 row += f"  {_num(p, '6.3f')},{_num(q_load, '7.3f')}"
             lines.append(row)
+    events = summary.get("process_events") or []
+    if events:
+        lines += ["", "process events (sim s; wall s since the launcher started)"]
+        for e in events:
+            done = "" if e.get("executed_at_s") is None else (f" sent at {_num(e['executed_at_s'], '.3f')} "
+                                                              f"(wall {_num(e.get('wall_s'), '.2f')})")
+            ended = "" if e.get("ended") is None else f", ended by {e['ended']}"
+            back = "" if e.get("restarted_at_s") is None else (f", restarted at {_num(e['restarted_at_s'], '.3f')} "
+                                                               f"(wall {_num(e.get('restart_wall_s'), '.2f')})")
+            lines.append(f"  {e.get('node')}: SIG{e.get('signal')} at {_num(e.get('at_s'), 'g')}{done}{ended}{back}"
+                         f" -- {e.get('status')}")
+    deaths = summary.get("node_deaths") or []
+    if deaths:
+        lines += ["", "unscheduled deaths"]
+        for d in deaths:
+            lines.append(f"  {d.get('node')}: {d.get('how')} at t = {_num(d.get('at_s'), '.2f')} s sim"
+                         f"{' (the run went on)' if d.get('tolerated') else ' (the run stopped)'}")
     nodes = summary.get("nodes") or {}
     if nodes:
         lines += ["", "nodes (exit code): " + ", ".join(f"{name} {code}" for name, code in nodes.items())]

@@ -75,3 +75,14 @@ def test_compare_against_the_baselines_and_table():
     table = format_table([rec])
     assert "hold" in table and "+25.00" in table and "75.0" in table
     assert compare({"energy_loss_kwh": None}, opf=opf, no_support=none)["loss_vs_opf_pct"] is None
+
+
+def test_window_holds_the_first_and_last_samples_out_to_its_edges():
+    msgs = [grid(1.0, 100.0, 2.0, (1.0,)), grid(2.0, 100.0, 2.0, (0.9,))]
+    m = run_metrics(msgs, start_s=0.0, end_s=4.0)
+    assert m.energy_loss_kwh == pytest.approx(100.0 * 4.0 / 3600.0)
+    assert m.utility_q_mvarh == pytest.approx(2.0 * 4.0 / 3600.0)
+    assert m.voltage_violation_pu_s == pytest.approx(0.05 * 2.0)      # 0.9 pu held from 2 s to 4 s
+    late = run_metrics([grid(0.5, 50.0, 0.0, (1.0,)), grid(1.0, 100.0, 0.0, (1.0,)), grid(3.0, 100.0, 0.0, (1.0,))],
+                       start_s=1.0, end_s=2.0)
+    assert late.energy_loss_kwh == pytest.approx(100.0 / 3600.0)       # samples outside the window only hold

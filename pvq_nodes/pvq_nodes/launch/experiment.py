@@ -152,7 +152,7 @@ def _metrics(bag_dir: Path, scenario: Scenario) -> dict[str, Any]:
                     or message.topic.endswith("/telemetry") and message.topic.startswith("/inverter/"):
                 yield message.topic, reader.deserialize(message.rawdata, message.msgtype)
 
-    return run_metrics(decoded(), clear_times_s=fault_clear_times(scenario),
+    return run_metrics(decoded(), clear_times_s=fault_clear_times(scenario), start_s=0.0,
                        end_s=scenario.duration_s).as_dict()
 
 

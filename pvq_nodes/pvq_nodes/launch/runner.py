@@ -102,6 +102,14 @@ _MODULES = {
 }
 _INVERTER_NAME = re.compile(r"^inverter_bus\d+$")
 _METER_NAME = re.compile(r"^meter_bus\d+$")
+#: Process name of the k-th group of field devices (scenario ``processes.mode: grouped``).
+_GROUP_NAME = re.compile(r"^devices\d+$")
+GROUP_MODULE = "pvq_nodes.nodes.group_node"
+
+
+def group_process_name(k: int) -> str:
+    """``devices<k>``: the k-th (from 1) process of grouped field devices."""
+    return f"devices{int(k)}"
 
 #: Nodes a process event may not kill, and why.
 UNKILLABLE_NODES = {
@@ -111,7 +119,8 @@ UNKILLABLE_NODES = {
 
 def survivable_death(name: str) -> bool:
     """True for the nodes whose unscheduled death the run survives: field devices and the dispatcher."""
-    return bool(_INVERTER_NAME.match(name) or _METER_NAME.match(name) or name == NODE_OPF_DISPATCHER)
+    return bool(_INVERTER_NAME.match(name) or _METER_NAME.match(name) or _GROUP_NAME.match(name)
+                or name == NODE_OPF_DISPATCHER)
 
 
 def dispatch_mode(scenario: Scenario) -> str:
@@ -179,7 +188,13 @@ class RunPlan:
 
     @property
     def node_names(self) -> list[str]:
+        """The processes of the run, by name (a group of field devices is one: ``devices<k>``)."""
         return [spec.name for spec in self.specs]
+
+    @property
+    def ros_node_names(self) -> list[str]:
+        """Every ROS node of the run (the nodes of group processes one by one)."""
+        return [node for spec in self.specs for node in spec.ros_nodes]
 
     @property
     def watches_clock(self) -> bool:
@@ -211,7 +226,7 @@ class RunPlan:
 def _start_rank(name: str) -> int:
     if name == NODE_RECORDER:
         return 0
-    if _INVERTER_NAME.match(name) or _METER_NAME.match(name):
+    if _INVERTER_NAME.match(name) or _METER_NAME.match(name) or _GROUP_NAME.match(name):
         return 1
     if name == NODE_FEEDER_SOLVER:
         return 2
@@ -242,17 +257,36 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
     local = not scenario.dispatch.runs_dispatcher
     names = sorted((n for n in params if not (local and n == NODE_OPF_DISPATCHER)),  # (node_parameters omits it)
                    key=lambda n: (_start_rank(n), n))
-    sim_time_nodes = [n for n in names if n != NODE_SCENARIO_CLOCK
-                      and params[n]["ros__parameters"].get("use_sim_time", False)]
-    events = process_events(scenario)
-    expected = len(sim_time_nodes) + (1 if events else 0)  # + the launcher's own /clock subscription
     exe = python or sys.executable
-    specs = []
+    # grouped field devices (processes.mode grouped): one group_node process per group, one /clock subscription
+    # each; a device on a test host of its own (faults.network.hosts) keeps its own process
+    hosts = set(scenario.network_faults.hosts)
+    devices = [n for n in names if (_INVERTER_NAME.match(n) or _METER_NAME.match(n)) and n not in hosts]
+    groups = scenario.processes.groups(devices) if scenario.processes.grouped else []
+    grouped = {n for group in groups for n in group}
+    group_of_first = {group[0]: k for k, group in enumerate(groups, 1)}
+    processes: list[tuple[str, tuple[str, ...]]] = []          # (process name, ROS nodes hosted)
     for name in names:
-        argv = [exe, "-m", node_module(name), "--ros-args", "-r", f"__node:={name}", "--params-file", str(params_path)]
+        if name in group_of_first:                               # a group starts where its first device would
+            k = group_of_first[name]
+            processes.append((group_process_name(k), tuple(groups[k - 1])))
+        elif name not in grouped:
+            processes.append((name, ()))
+    sim_time_processes = [p for p, hosted in processes if p != NODE_SCENARIO_CLOCK
+                          and all(params[n]["ros__parameters"].get("use_sim_time", False) for n in hosted or (p,))]
+    events = process_events(scenario)
+    expected = len(sim_time_processes) + (1 if events else 0)  # + the launcher's own /clock subscription
+    specs = []
+    for name, hosted in processes:
+        if hosted:
+            argv = [exe, "-m", GROUP_MODULE, "--nodes", ",".join(hosted), "--ros-args", "--params-file",
+                    str(params_path)]
+        else:
+            argv = [exe, "-m", node_module(name), "--ros-args", "-r", f"__node:={name}", "--params-file",
+                    str(params_path)]
         if name == NODE_SCENARIO_CLOCK:
             argv += ["-p", f"{EXPECTED_SUBSCRIBERS_PARAM}:={expected}"]
-        specs.append(ProcessSpec(name, tuple(argv), logs_dir / f"{name}.log"))
+        specs.append(ProcessSpec(name, tuple(argv), logs_dir / f"{name}.log", nodes=hosted))
     # topics whose publishers start before the clock (in mode local nobody publishes the dispatcher's)
     recorded = [topics.GRID_STATE] + ([] if local else [topics.SUBSTATION_SETPOINT, topics.DISPATCHER_STATUS])
     for plant in scenario.plants:
@@ -548,8 +582,13 @@ def _run_processes(plan: RunPlan, supervisor: Supervisor, watcher: _GraphWatcher
     middle = [name for name in plan.node_names if name not in (NODE_RECORDER, NODE_SCENARIO_CLOCK)]
     for name in middle:
         supervisor.start(specs[name])
-    supervisor.wait_until(lambda: set(middle) <= watcher.node_names(), NODES_UP_TIMEOUT_S,
-                          "the nodes to join the ROS graph (" + ", ".join(middle) + ")", between=watcher.spin)
+    middle_nodes = [node for name in middle for node in specs[name].ros_nodes]
+
+    def joined() -> bool:
+        return set(middle_nodes) <= watcher.node_names()
+
+    supervisor.wait_until(joined, NODES_UP_TIMEOUT_S,
+                          "the nodes to join the ROS graph (" + ", ".join(middle_nodes) + ")", between=watcher.spin)
     wanted = set(plan.recorder_topics)
     try:
         supervisor.wait_until(lambda: wanted <= watcher.subscribed_topics(NODE_RECORDER), RECORDER_TOPICS_TIMEOUT_S,

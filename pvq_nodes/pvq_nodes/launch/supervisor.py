@@ -168,6 +168,12 @@ class ProcessSpec:
     cwd: Path | None = None
     argv_prefix: tuple[str, ...] = ()
     extra_env: Mapping[str, str] | None = None
+    nodes: tuple[str, ...] = ()          # the ROS nodes the process hosts (empty: one, called ``name``)
+
+    @property
+    def ros_nodes(self) -> tuple[str, ...]:
+        """The ROS node names this process hosts (``(name,)`` unless it is a group process)."""
+        return self.nodes or (self.name,)
 
     def __post_init__(self) -> None:
         if not self.name:

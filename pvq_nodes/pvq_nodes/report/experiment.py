@@ -4,7 +4,10 @@ Pure: no ROS, no files. :func:`run_metrics` reduces the decoded messages of one 
 ``experiment.json`` record; :func:`compare` adds the comparisons with the full-communication OPF and the
 no-support baselines; :func:`format_table` prints the records as a table.
 
-Definitions (times in sim seconds, from each message's ``header.stamp``):
+Definitions (times in sim seconds, from each message's ``header.stamp``). Integrals run over the window
+``[t_from_s, t_to_s]`` (an experiment uses ``[0, duration_s]`` for every variant), the first and last samples held
+out to the window's edges, so that runs whose recorders caught their first or last sample a little earlier or
+later are compared over the same time:
 
 * ``energy_loss_kwh``: integral of the feeder's active losses (``/grid/state`` ``losses_kw``, trapezoid).
 * ``voltage_violation_pu_s``: integral over time of the sum over buses of the distance outside
@@ -113,6 +116,21 @@ def _collect(messages: Iterable[tuple[str, Any]]) -> _Samples:
     return s
 
 
+def _window(t: Sequence[float], y: Sequence[Any], t_from: float | None, t_to: float | None
+            ) -> tuple[list[float], list[Any]]:
+    """The samples inside ``[t_from, t_to]`` with the first and last held out to the edges."""
+    a = t[0] if t_from is None else t_from
+    b = t[-1] if t_to is None else t_to
+    inside = [(tk, yk) for tk, yk in zip(t, y) if a <= tk <= b]
+    before = [(tk, yk) for tk, yk in zip(t, y) if tk < a]
+    after = [(tk, yk) for tk, yk in zip(t, y) if tk > b]
+    first = before[-1][1] if before else (inside[0][1] if inside else after[0][1])
+    last = after[0][1] if after else (inside[-1][1] if inside else before[-1][1])
+    times = [a] + [tk for tk, _ in inside] + [b]
+    values = [first] + [yk for _, yk in inside] + [last]
+    return times, values
+
+
 def _trapezoid(t: Sequence[float], y: Sequence[float]) -> float:
     return sum(0.5 * (y[k] + y[k + 1]) * (t[k + 1] - t[k]) for k in range(len(t) - 1))
 
@@ -157,15 +175,20 @@ def _all_dispatched_from(inverter: Mapping[int, Sequence[tuple[float, int, float
 
 
 def run_metrics(messages: Iterable[tuple[str, Any]], *, clear_times_s: Sequence[float] = (),
-                end_s: float | None = None) -> RunMetrics:
+                end_s: float | None = None, start_s: float | None = None) -> RunMetrics:
     """The metrics of one run from its decoded ``(topic, message)`` pairs (any order).
 
     :param clear_times_s: sim times at which a fault cleared (see the module docstring).
-    :param end_s: end of the run (default: the last grid sample).
+    :param start_s: start of the integration window (default: the first grid sample).
+    :param end_s: end of the run and of the window (default: the last grid sample).
     """
     s = _collect(messages)
-    has_grid = len(s.grid_t) >= 2
+    has_grid = len(s.grid_t) >= 1 and (len(s.grid_t) >= 2 or (start_s is not None and end_s is not None))
     end = end_s if end_s is not None else (s.grid_t[-1] if s.grid_t else 0.0)
+    if has_grid:
+        t_loss, losses = _window(s.grid_t, s.losses_kw, start_s, end_s)
+        t_q, q_sub = _window(s.grid_t, s.q_sub_mvar, start_s, end_s)
+        t_v, v_pu = _window(s.grid_t, s.v_pu, start_s, end_s)
     ages = [a for samples in s.inverter.values() for (_t, _m, a) in samples if a >= 0 and math.isfinite(a)]
     modes = sorted({m for samples in s.inverter.values() for (_t, m, _a) in samples})
     recovery: float | None = None
@@ -180,9 +203,9 @@ def run_metrics(messages: Iterable[tuple[str, Any]], *, clear_times_s: Sequence[
             break
         recovery = max(recovery or 0.0, since - clear)
     return RunMetrics(
-        energy_loss_kwh=_trapezoid(s.grid_t, s.losses_kw) / 3600.0 if has_grid else None,
-        voltage_violation_pu_s=_violation_pu_s(s.grid_t, s.v_pu) if has_grid else None,
-        utility_q_mvarh=_trapezoid(s.grid_t, s.q_sub_mvar) / 3600.0 if has_grid else None,
+        energy_loss_kwh=_trapezoid(t_loss, losses) / 3600.0 if has_grid else None,
+        voltage_violation_pu_s=_violation_pu_s(t_v, v_pu) if has_grid else None,
+        utility_q_mvarh=_trapezoid(t_q, q_sub) / 3600.0 if has_grid else None,
         max_command_age_s=max(ages) if ages else None,
         fallback_s=sum(_fallback_s(samples) for samples in s.inverter.values()),
         recovery_s=recovery if clears else None,

@@ -35,6 +35,7 @@ from typing import Any, Mapping, Sequence
 
 import yaml
 
+from .auth import KeystoreError, device_names, load_keystore
 from .breakers import BreakerAction, BreakerPanel, LoadBranch, ScheduledOperation
 from .casefile import CaseFileError, read_case, shipped_cases
 from .fallback import (FALLBACK_MODES, VOLT_VAR_CATEGORY_B_Q_PCT, VOLT_VAR_CATEGORY_B_V_PU, VOLT_VAR_Q_MAX_PCT,
@@ -53,6 +54,7 @@ __all__ = [
     "ProcessLayout",
     "Scenario",
     "ScenarioError",
+    "SecuritySpec",
     "fault_preset_description",
     "load_fault_preset",
     "load_scenario",
@@ -290,6 +292,26 @@ class LoadSpec:
         return float(sum(b.q_mvar for b in self.branches if b.closed))
 
 
+@dataclass(frozen=True)
+class SecuritySpec:
+    """The ``security`` section: authenticated commands (docs/architecture.md, "Authenticated commands").
+
+    :ivar keystore: the keystore file (absolute), read and checked at load time to hold a key for every
+        device of the run (each plant's ``inverter/bus<N>`` and ``substation``); None = nothing is
+        authenticated (the default).
+    :ivar require_auth: with a keystore, the devices refuse untagged commands (false = transition mode: a tag
+        that is present must verify, untagged commands are accepted). False without a keystore.
+    """
+
+    keystore: Path | None = None
+    require_auth: bool = False
+
+    @property
+    def enabled(self) -> bool:
+        """True when the dispatcher signs and the devices verify."""
+        return self.keystore is not None
+
+
 PROCESS_MODES = ("per_node", "grouped")
 DEFAULT_DEVICES_PER_PROCESS = 25
 MAX_DEVICES_PER_PROCESS = 10000
@@ -351,6 +373,7 @@ class Scenario:
     events: tuple[ProcessEvent, ...] = ()  # ``faults.events``, sorted by at_s
     network_faults: NetworkFaults = dc_field(default_factory=NetworkFaults)  # ``faults.network``
     processes: ProcessLayout = dc_field(default_factory=ProcessLayout)       # ``processes``
+    security: SecuritySpec = dc_field(default_factory=SecuritySpec)          # ``security``
 
     # ----- lookups ---------------------------------------------------------------------------------
     @property
@@ -853,8 +876,9 @@ def _copy_plain(value: Any, _memo: dict[int, Any] | None = None) -> Any:
 # ================================================================================================
 _TOP_KEYS = ("name", "description", "network", "duration_s", "real_time_factor", "clock_step_s",
              "telemetry_period_s", "solver_period_s", "v_substation_pu", "dispatch", "plants", "loads",
-             "fallback", "faults", "processes")
+             "fallback", "faults", "processes", "security")
 _PROCESSES_KEYS = ("mode", "devices_per_process")
+_SECURITY_KEYS = ("keystore", "require_auth")
 _DISPATCH_KEYS = ("enabled", "mode", "period_s", "first_at_s", "monitored_loads", "command_valid_for_s",
                   "staleness_limit_s", "telemetry_deadline_s")
 _PLANT_KEYS = ("bus", "s_rating_mva", "p_rated_mw", "model", "response_time_s", "irradiance_w_m2",
@@ -892,13 +916,15 @@ DEFAULT_LIVELINESS_LEASE_S = 1.0
 MAX_SEED = 2**63 - 1
 
 
-def load_scenario(path_or_name: str | os.PathLike[str], *, overrides: Mapping[str, Any] | None = None
-                  ) -> Scenario:
+def load_scenario(path_or_name: str | os.PathLike[str], *, overrides: Mapping[str, Any] | None = None,
+                  read_keystore: bool = True) -> Scenario:
     """Read and validate a scenario: a shipped name (see :func:`shipped_scenarios`) or a YAML file path.
 
     :param overrides: values set on top of the file before validation, as nested mappings
         (``{"dispatch": {"enabled": False}}``) or field paths (``{"dispatch.enabled": False,
         "plants[0].irradiance_w_m2": 500, "real_time_factor": 2.0}``). Mappings merge; other values replace.
+    :param read_keystore: read ``security.keystore`` and check it has a key for every device (the default);
+        False only resolves its path (for ``pvq keys create``, which makes that file).
     :raises ScenarioError: anything wrong, naming the file and the field path.
     """
     path, display = _locate(path_or_name)
@@ -911,10 +937,10 @@ def load_scenario(path_or_name: str | os.PathLike[str], *, overrides: Mapping[st
     if data is None:
         raise ScenarioError(path, "", "empty file; a scenario is a mapping with keys " + ", ".join(_TOP_KEYS),
                             display=display)
-    return _build_scenario(data, path, ctx)
+    return _build_scenario(data, path, ctx, read_keystore=read_keystore)
 
 
-def _build_scenario(data: Any, path: Path, ctx: _Ctx) -> Scenario:
+def _build_scenario(data: Any, path: Path, ctx: _Ctx, *, read_keystore: bool = True) -> Scenario:
     top = ctx.mapping(data, (), _TOP_KEYS, required=("network", "duration_s", "plants"))
 
     name = path.stem
@@ -962,7 +988,42 @@ def _build_scenario(data: Any, path: Path, ctx: _Ctx) -> Scenario:
                     v_substation_pu=v_substation_pu, dispatch=dispatch, plants=plants, loads=loads,
                     source=path.resolve(), fallback=fallback.spec, liveliness_lease_s=fallback.liveliness_lease_s,
                     link_faults=link_faults, events=events, network_faults=network_faults,
-                    processes=_read_processes(top.get("processes"), events, ctx))
+                    processes=_read_processes(top.get("processes"), events, ctx),
+                    security=_read_security(top.get("security"), path, name, plants, ctx, read_keystore))
+
+
+def _read_security(value: Any, path: Path, name: str, plants: Sequence[PlantSpec], ctx: _Ctx,
+                   read_keystore: bool) -> SecuritySpec:
+    """The ``security`` section (see :class:`SecuritySpec`): the keystore path is relative to the scenario
+    file unless absolute; the file must hold a key for every device of the run."""
+    at = ("security",)
+    raw = ctx.mapping(value if value is not None else {}, at, _SECURITY_KEYS)
+    keystore: Path | None = None
+    if raw.get("keystore") is not None:
+        spec = ctx.string(raw["keystore"], at + ("keystore",))
+        if not spec.strip():
+            raise ctx.error(at + ("keystore",), "must name a keystore file (omit it, or null, for no authentication)")
+        candidate = Path(os.path.expanduser(spec))
+        keystore = (candidate if candidate.is_absolute() else path.resolve().parent / candidate).resolve()
+    if "require_auth" in raw:
+        require_auth = ctx.boolean(raw["require_auth"], at + ("require_auth",))
+        if require_auth and keystore is None:
+            raise ctx.error(at + ("require_auth",), "true needs security.keystore (or pvq run --keys FILE): the "
+                                                    "devices would have no key to check the tags with")
+    else:
+        require_auth = keystore is not None
+    if keystore is not None and read_keystore:
+        try:
+            store = load_keystore(keystore)
+        except KeystoreError as exc:
+            raise ctx.error(at + ("keystore",), _one_line(exc)) from None
+        devices = device_names(p.bus for p in plants)
+        missing = store.missing(devices)
+        if missing:
+            raise ctx.error(at + ("keystore",), f"{keystore} has no key for {', '.join(missing)} (the run needs "
+                                                f"{', '.join(devices)}); create one with `pvq keys create {name} "
+                                                f"--out {keystore}`")
+    return SecuritySpec(keystore=keystore, require_auth=require_auth)
 
 
 def _read_processes(value: Any, events: Sequence[ProcessEvent], ctx: _Ctx) -> ProcessLayout:
@@ -1510,13 +1571,16 @@ def _read_network_faults(value: Any, plants: Sequence[PlantSpec], loads: Sequenc
     """``faults.network``: the nodes run in their own network namespace, and the timed link actions."""
     at = ("faults", "network")
     raw = ctx.mapping(value if value is not None else {}, at, _NETWORK_FAULT_KEYS)
-    devices = [p.node_name for p in plants] + [ld.node_name for ld in loads]
+    # any node but the clock and the recorder (the launcher's side of the run) may have a test host of its own:
+    # field devices, and for a multi-host run also the dispatcher and the feeder solver
+    devices = [p.node_name for p in plants] + [ld.node_name for ld in loads] + [NODE_FEEDER_SOLVER,
+                                                                              NODE_OPF_DISPATCHER]
     hosts: list[str] = []
     for k, entry in enumerate(ctx.sequence(raw.get("hosts") or [], at + ("hosts",), "node names")):
         host = ctx.string(entry, at + ("hosts", k))
         if host not in devices:
-            raise ctx.error(at + ("hosts", k), f"must be an inverter or meter node of this run "
-                                               f"({', '.join(devices)}), got {_short(host)}")
+            raise ctx.error(at + ("hosts", k), f"must be a node of this run other than scenario_clock and "
+                                               f"recorder ({', '.join(devices)}), got {_short(host)}")
         if host in hosts:
             raise ctx.error(at + ("hosts", k), f"{host} listed twice")
         hosts.append(host)
@@ -1576,6 +1640,10 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
     A metered bus without ``branches`` gets no ``breaker_*`` / ``schedule_*`` keys but ``p_mw`` and
     ``q_mvar`` (its case-file load): the meter node's constant-load mode.
 
+    Authentication: with ``security.keystore``, every inverter, the feeder solver and the dispatcher get
+    ``keystore`` (the absolute path) and ``require_auth`` (``security.require_auth``); without one both are
+    *left out* (the nodes' defaults ``""`` and false: nothing authenticated), like ``link_faults``.
+
     Communication faults ("Communication faults, detection and fallbacks"): every inverter gets its fallback
     parameters; ``link_faults`` (compact JSON of :meth:`LinkFaultTable.to_dict`) is emitted only for a node
     that has an impairment to apply (its own downlink for an inverter, every uplink for the dispatcher, the
@@ -1597,6 +1665,10 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
     plant_buses = [int(p.bus) for p in scenario.plants]
     plant_ratings = [float(p.s_rating_mva) for p in scenario.plants]
     meter_buses = [int(ld.bus) for ld in scenario.loads]
+    security = scenario.security
+    auth: dict[str, Any] = {}
+    if security.keystore is not None:
+        auth = {"keystore": str(security.keystore), "require_auth": bool(security.require_auth)}
 
     params: dict[str, dict[str, Any]] = {}
     params[NODE_SCENARIO_CLOCK] = {**common, "duration_s": float(scenario.duration_s),
@@ -1604,7 +1676,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                                    "clock_step_s": float(scenario.clock_step_s)}
     solver = {**common, "network": network, "solve_period_s": float(scenario.solver_period_s),
               "plant_buses": plant_buses, "meter_buses": meter_buses, "plant_s_rating_mva": plant_ratings,
-              "v_substation_pu": float(scenario.v_substation_pu)}
+              "v_substation_pu": float(scenario.v_substation_pu), **auth}
     _add_link_faults(solver, scenario.link_faults_for(NODE_FEEDER_SOLVER))
     params[NODE_FEEDER_SOLVER] = solver
     for plant in scenario.plants:
@@ -1627,7 +1699,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                     "start_in_fallback": bool(fallback.start_in_fallback),
                     "command_deadline_s": float(plant.command_deadline_s) / rtf,
                     "liveliness_lease_s": float(plant.liveliness_lease_s),
-                    "real_time_factor": rtf}
+                    "real_time_factor": rtf, **auth}
         _add_link_faults(inverter, scenario.link_faults_for(plant.node_name))
         params[plant.node_name] = inverter
     for load in scenario.loads:
@@ -1658,7 +1730,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                       "telemetry_deadline_s": float(dispatch.telemetry_deadline_s) / rtf,
                       "liveliness_lease_s": float(scenario.liveliness_lease_s),
                       "real_time_factor": rtf,
-                      "plant_fallbacks": _json([p.fallback.to_dict() for p in scenario.plants])}
+                      "plant_fallbacks": _json([p.fallback.to_dict() for p in scenario.plants]), **auth}
         _add_link_faults(dispatcher, scenario.link_faults_for(NODE_OPF_DISPATCHER))
         params[NODE_OPF_DISPATCHER] = dispatcher
     recorder: dict[str, Any] = {**common}
@@ -1775,6 +1847,12 @@ def scenario_summary_text(scenario: Scenario) -> str:
     if unmetered:
         lines.append(f"unmetered case-file loads at buses {unmetered} (fixed in the feeder solver)")
     lines.extend(_faults_text(scenario))
+    sec = scenario.security
+    if sec.enabled:
+        mode = "untagged commands refused" if sec.require_auth else "transition mode: untagged commands accepted"
+        lines.append(f"security  commands and setpoint signed (HMAC-SHA256), keystore {sec.keystore}; {mode}")
+    else:
+        lines.append("security  commands not authenticated (no keystore)")
     nodes = list(node_parameters(scenario))
     lines.append(f"nodes     {len(nodes)}: {', '.join(nodes)}")
     return "\n".join(lines)

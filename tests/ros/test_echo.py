@@ -18,8 +18,9 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pvq_nodes.ros.echo import (EchoOptions, FieldPathError, format_echo, message_to_csv, message_to_yaml,
-                                parse_field_path, validate_field_path)
+from pvq_nodes.ros.echo import (EchoOptions, FieldPathError, FilterError, check_filter, compile_filter,
+                                format_echo, message_to_csv, message_to_yaml, parse_field_path,
+                                validate_field_path)
 
 pytestmark = pytest.mark.ros
 
@@ -33,6 +34,8 @@ SAMPLES: dict[str, dict] = {
         "bus": 3, "p_mw": 0.45, "q_mvar": -0.125, "q_cmd_mvar": -0.125, "s_rating_mva": 0.5,
         "q_available_mvar": 0.2, "v_pu": 1.0125, "irradiance_w_m2": 1000.0, "temperature_c": 25.0,
         "control_mode": 3, "command_age_s": -1.0, "link_state": 2, "commands_rejected": 7,
+        "commands_clipped": 2, "last_rejection": "stale: issue time 1.5 s", "q_cmd_received_mvar": -0.75,
+        "command_latency_ms": 0.375,
     },
     "LoadMeterTelemetry": {
         "header": {"stamp": {"sec": 1, "nanosec": 20000000}, "frame_id": "meter_bus4"},
@@ -62,9 +65,10 @@ SAMPLES: dict[str, dict] = {
         "dispatch_id": 20, "enabled": True, "solver_status": "Solve_Succeeded", "success": False,
         "iterations": 11, "solve_ms": 12.5, "cycle_ms": 14.0, "objective_losses_kw": 87.25,
         "v_substation_pu": 1.02, "inverter_bus": [3, 5], "inverter_p_mw": [0.45, 0.4],
-        "inverter_input_age_s": [0.02, -1.0], "q_cmd_mvar": [0.2, -0.1], "load_bus": [4],
-        "load_p_mw": [3.0], "load_q_mvar": [1.7], "load_input_age_s": [0.04],
-        "missing_inputs": ["inverter/bus5", "yes"], "alarm": 2, "alarm_text": "stale: meter/bus4",
+        "inverter_input_age_s": [0.02, -1.0], "inverter_link_state": [0, 2], "inverter_available": [True, False],
+        "q_cmd_mvar": [0.2, -0.1], "load_bus": [4], "load_p_mw": [3.0], "load_q_mvar": [1.7],
+        "load_input_age_s": [0.04], "load_link_state": [1], "missing_inputs": ["inverter/bus5", "yes"],
+        "unavailable_inputs": ["meter/bus4"], "alarm": 2, "alarm_text": "stale: meter/bus4",
     },
 }
 
@@ -88,6 +92,10 @@ control_mode: 3
 command_age_s: -1.0
 link_state: 2
 commands_rejected: 7
+commands_clipped: 2
+last_rejection: 'stale: issue time 1.5 s'
+q_cmd_received_mvar: -0.75
+command_latency_ms: 0.375
 ---
 """,
     "LoadMeterTelemetry": """\
@@ -204,6 +212,12 @@ inverter_p_mw:
 inverter_input_age_s:
 - 0.02
 - -1.0
+inverter_link_state:
+- 0
+- 2
+inverter_available:
+- true
+- false
 q_cmd_mvar:
 - 0.2
 - -0.1
@@ -215,9 +229,13 @@ load_q_mvar:
 - 1.7
 load_input_age_s:
 - 0.04
+load_link_state:
+- 1
 missing_inputs:
 - inverter/bus5
 - 'yes'
+unavailable_inputs:
+- meter/bus4
 alarm: 2
 alarm_text: 'stale: meter/bus4'
 ---
@@ -320,6 +338,55 @@ def test_rosbags_decoding_of_the_same_bytes_formats_identically(type_name: str) 
     for options in (EchoOptions(), EchoOptions(csv=True), EchoOptions(no_arr=True, no_str=True),
                     EchoOptions(field=("header",))):
         assert format_echo(decoded, options, typestore=typestore) == format_echo(original, options)
+
+
+# ---- --filter and --include-message-info ---------------------------------------------------------------------
+
+INFO = {"source_timestamp": 1_700_000_000_123_456_789, "received_timestamp": 1_700_000_000_124_000_000,
+        "publication_sequence_number": 42, "reception_sequence_number": None,
+        "publisher_gid": {"implementation_identifier": "rmw_fastrtps_cpp", "data": b"\x01\x0f\xff"}}
+
+
+def test_filter_keeps_the_messages_for_which_the_expression_is_true() -> None:
+    state = sample("FeederState")
+    assert compile_filter("m.converged and max(m.v_pu) > 1.0")(state) is True
+    assert compile_filter("m.losses_kw < 1")(state) is False
+    assert compile_filter("math.isinf(m.q_injection_mvar[2])")(state) is True  # math and builtins available
+    assert compile_filter("m > 1e8")(123456789.0) is True  # after --field: m is the selected value
+    with pytest.raises(FilterError, match=r"invalid --filter expression 'm\.v_pu >': invalid syntax at its end"):
+        compile_filter("m.v_pu >")
+    with pytest.raises(FilterError, match=r"'m\.v_pu > > 1': invalid syntax at column 10"):
+        compile_filter("m.v_pu > > 1")
+    with pytest.raises(FilterError, match="invalid --filter expression ''"):
+        compile_filter("  ")
+    dividing = compile_filter("1 / (m.iterations - 4) > 0")
+    with pytest.raises(FilterError, match=r"'1 / \(m\.iterations - 4\) > 0' failed: ZeroDivisionError"):
+        dividing(state)
+    check_filter(dividing, msg.FeederState())  # value-dependent failures are left for real messages
+    with pytest.raises(FilterError, match=r"failed: AttributeError: .*'nope'"):
+        check_filter(compile_filter("m.nope > 1"), msg.FeederState())
+    with pytest.raises(FilterError, match="failed: NameError: name 'x' is not defined"):
+        check_filter(compile_filter("x > 1"), msg.FeederState())
+
+
+def test_message_info_is_printed_before_the_message_like_ros2() -> None:
+    state = sample("FeederState")
+    with_info = EchoOptions(include_message_info=True)
+    assert format_echo(state, with_info) == EXPECTED_YAML["FeederState"]  # no info given: as without -i
+    text = format_echo(state, with_info, info=INFO)
+    head, body = text.split("---\n", 1)
+    assert body == EXPECTED_YAML["FeederState"]
+    assert head == ("publication_sequence_number: 42\n"
+                    "publisher_gid:\n  data: 010fff\n  implementation_identifier: rmw_fastrtps_cpp\n"
+                    "received_timestamp: 1700000000124000000\n"
+                    "reception_sequence_number: null\n"
+                    "source_timestamp: 1700000000123456789\n")  # yaml.dump: keys sorted, as ros2 prints it
+    assert format_echo(state, EchoOptions(csv=True, include_message_info=True), info=INFO) == \
+        "1700000000123456789,1700000000124000000,42,None," + FEEDER_CSV
+    value = format_echo(state, EchoOptions(field=("losses_kw",), include_message_info=True), info=INFO)
+    assert value.startswith("---Got new message, message info:---\n{'source_timestamp': 1700000000123456789, ")
+    assert value.endswith("'data': '010fff'}}\n---Message data:---\n123456789.0\n---\n")
+    assert INFO["publisher_gid"]["data"] == b"\x01\x0f\xff"  # the caller's dict is not changed
 
 
 # ---- hypothesis: random values survive the YAML round trip -------------------------------------------------
@@ -450,6 +517,61 @@ def test_topic_echo_csv_field_no_arr_and_count(processes, probe) -> None:
     counted = processes.run_pvq("topic", "echo", "/test/grid/state", "-n", "3", "--timeout", "20")
     assert counted.returncode == 0, counted.stderr
     assert counted.stdout == EXPECTED_YAML["FeederState"] * 3
+
+
+def test_topic_echo_filter_and_message_info(processes, probe) -> None:
+    import time
+
+    processes.publisher(_spec("InverterTelemetry", "/test/inverter/bus3/telemetry", "TELEMETRY_QOS",
+                              mode="counter", counter_field="commands_rejected", period_s=0.02), name="inv")
+    processes.publisher(_spec("FeederState", "/test/grid/state", "STATE_QOS"), name="feeder_pub")
+    probe.wait_for_topic("/test/inverter/bus3/telemetry")
+    probe.wait_for_topic("/test/grid/state")
+
+    filtered = processes.run_pvq("topic", "echo", "/test/inverter/bus3/telemetry", "--field", "commands_rejected",
+                                 "--filter", "m % 3 == 0", "-n", "4", "--timeout", "20")
+    assert filtered.returncode == 0, filtered.stderr
+    counters = [int(chunk) for chunk in filtered.stdout.split("\n---\n") if chunk.strip()]
+    assert len(counters) == 4 and all(c % 3 == 0 for c in counters) and counters == sorted(set(counters))
+
+    whole = processes.run_pvq("topic", "echo", "/test/inverter/bus3/telemetry", "--once", "--timeout", "20",
+                              "--filter", "m.bus == 3 and m.commands_rejected > 5")
+    assert whole.returncode == 0, whole.stderr
+    assert _one_message(whole.stdout)["commands_rejected"] > 5
+
+    before_ns = time.time_ns()
+    shown = processes.run_pvq("topic", "echo", "/test/grid/state", "-i", "--once", "--timeout", "20")
+    assert shown.returncode == 0, shown.stderr
+    info_text, message_text = shown.stdout.split("---\n", 1)
+    info = yaml.safe_load(info_text)
+    assert list(info) == sorted(info) and {"source_timestamp", "received_timestamp",
+                                           "publication_sequence_number", "reception_sequence_number"} <= set(info)
+    assert before_ns - 60 * 10**9 < info["source_timestamp"] <= info["received_timestamp"] <= time.time_ns()
+    assert isinstance(info["publication_sequence_number"], int) and info["publication_sequence_number"] >= 1
+    assert message_text == EXPECTED_YAML["FeederState"]
+
+    csv_shown = processes.run_pvq("topic", "echo", "/test/grid/state", "-i", "--csv", "--once", "--timeout", "20")
+    assert csv_shown.returncode == 0, csv_shown.stderr
+    source, received, publication, _reception, rest = csv_shown.stdout.split(",", 4)
+    assert int(source) <= int(received) and int(publication) >= 1 and rest == FEEDER_CSV
+
+
+def test_a_bad_filter_is_a_one_line_cli_error(processes, probe) -> None:
+    syntax = processes.run_pvq("topic", "echo", "/x", "pvq_msgs/msg/FeederState", "--filter", "m.v_pu >")
+    assert syntax.returncode == 2
+    assert syntax.stderr == "pvq: error: invalid --filter expression 'm.v_pu >': invalid syntax at its end\n"
+    unknown = processes.run_pvq("topic", "echo", "/x", "pvq_msgs/msg/FeederState", "--filter", "m.nope > 1",
+                                "--discovery-timeout", "0")
+    assert unknown.returncode == 2 and len(unknown.stderr.splitlines()) == 1
+    assert unknown.stderr.startswith("pvq: error: --filter expression 'm.nope > 1' failed: AttributeError:")
+
+    processes.publisher(_spec("FeederState", "/test/grid/state", "STATE_QOS"), name="feeder_pub")
+    probe.wait_for_topic("/test/grid/state")
+    failing = processes.run_pvq("topic", "echo", "/test/grid/state", "--filter", "1 / (m.iterations - 4) > 0",
+                                "--timeout", "20")
+    assert failing.returncode == 2 and failing.stdout == ""
+    assert failing.stderr == ("pvq: error: --filter expression '1 / (m.iterations - 4) > 0' failed: "
+                              "ZeroDivisionError: division by zero (on a message of /test/grid/state)\n")
 
 
 def test_topic_echo_of_a_best_effort_counter(processes, probe) -> None:

@@ -7,6 +7,7 @@ QoS the publishers were created with.
 
 from __future__ import annotations
 
+import re
 import signal
 import time
 from pathlib import Path
@@ -23,8 +24,10 @@ STATUS_VALUES = {
     "dispatch_id": 20, "enabled": True, "solver_status": "Solve_Succeeded", "success": True,
     "iterations": 11, "solve_ms": 12.5, "cycle_ms": 14.0, "objective_losses_kw": 87.25, "v_substation_pu": 1.02,
     "inverter_bus": [3, 5], "inverter_p_mw": [0.45, 0.4], "inverter_input_age_s": [0.02, -1.0],
+    "inverter_link_state": [0, 1], "inverter_available": [True, True],
     "q_cmd_mvar": [0.2, -0.1], "load_bus": [4], "load_p_mw": [3.0], "load_q_mvar": [1.7],
-    "load_input_age_s": [0.04], "missing_inputs": [], "alarm": 0, "alarm_text": "",
+    "load_input_age_s": [0.04], "load_link_state": [0], "missing_inputs": [], "unavailable_inputs": [],
+    "alarm": 0, "alarm_text": "",
 }
 FEEDER_VALUES = {"converged": True, "bus": [1, 2, 3], "v_pu": [1.03, 1.0, 0.97], "losses_kw": 42.5}
 TELEMETRY_VALUES = {"bus": 3, "p_mw": 0.45, "q_mvar": 0.1, "s_rating_mva": 0.5, "v_pu": 1.01}
@@ -316,19 +319,25 @@ def test_bag_writer_refuses_existing_paths_and_reports_unclosed_bags(tmp_path: P
 
     killed = tmp_path / "killed"
     killed.mkdir()
-    (killed / "killed.mcap").write_bytes(b"\x89MCAP0\r\n")
-    with pytest.raises(BagNotClosedError, match="killed.mcap present"):
+    (killed / "killed.mcap").write_bytes(b"\x89MCAP0\r\n")  # killed before the header record was written
+    with pytest.raises(BagNotClosedError, match="killed.mcap has no complete MCAP header record"):
         read_bag_info(killed)
+    assert not (killed / "metadata.yaml").exists()
 
 
-def test_bag_info_of_an_unclosed_bag_fails_with_one_line(processes, tmp_path: Path) -> None:
+def test_bag_info_of_an_unrecoverable_bag_fails_with_one_line(processes, tmp_path: Path) -> None:
     killed = tmp_path / "killed"
     killed.mkdir()
     (killed / "killed.mcap").write_bytes(b"\x89MCAP0\r\n")
     result = processes.run_pvq("bag", "info", str(killed))
     assert result.returncode == 1
-    assert result.stderr == (f"pvq: error: bag {killed}: no metadata.yaml (killed.mcap present: the writer "
-                             f"was killed before closing the bag)\n")
+    assert result.stderr == (f"pvq: error: bag {killed}: no metadata.yaml, and killed.mcap has no complete MCAP "
+                             f"header record (8 bytes): nothing to recover (its writer was killed right after "
+                             f"creating it)\n")
+    (killed / "killed.mcap").write_bytes(b"not an mcap file")
+    result = processes.run_pvq("bag", "info", str(killed))
+    assert result.returncode == 1 and "not an MCAP file" in result.stderr
+    assert len(result.stderr.splitlines()) == 1
 
 
 def test_each_test_gets_its_own_domain(ros_domain, probe) -> None:
@@ -338,3 +347,199 @@ def test_each_test_gets_its_own_domain(ros_domain, probe) -> None:
     domain = int(os.environ["ROS_DOMAIN_ID"])
     assert 100 <= domain <= 200 and ros_domain["ROS_DOMAIN_ID"] == str(domain)
     assert probe.context.get_domain_id() == domain
+
+
+# ---- recovery of bags whose writer did not close them (issue 6) ---------------------------------------------
+
+T0_NS = 1_700_000_000_000_000_000
+
+
+def _feeder_bytes(k: int) -> bytes:
+    from rclpy.serialization import serialize_message
+
+    from pvq_msgs.msg import FeederState
+    return serialize_message(FeederState(iterations=k, bus=[1, 2], v_pu=[1.0, 0.99], angle_deg=[0.0, -0.1],
+                                         p_injection_mw=[1.0, -1.0], q_injection_mvar=[0.5, -0.5]))
+
+
+def _setpoint_bytes(k: int) -> bytes:
+    from rclpy.serialization import serialize_message
+
+    from pvq_msgs.msg import VoltageSetpoint
+    return serialize_message(VoltageSetpoint(v_pu=1.0 + k / 1000, sequence=k))
+
+
+def _metadata(bag: Path) -> dict:
+    return yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+
+
+def test_a_killed_writers_file_is_recovered_up_to_its_last_flush(tmp_path: Path) -> None:
+    """Oracles: the writer's own counts at each flush, the same bag closed cleanly (its metadata.yaml written by
+    rosbags), the publish times given to the writer, and every truncation of the file (chunks all or nothing)."""
+    from pvq_nodes.ros.bag import (BagNotClosedError, BagWriter, being_written, format_bag_info, make_typestore,
+                                   mcap_is_closed, read_bag_info, read_messages, recover_bag, scan_mcap)
+    from pvq_nodes.ros.qos import COMMAND_QOS
+
+    typestore = make_typestore()
+    bag = tmp_path / "live"
+    mcap = bag / "live.mcap"
+    writer = BagWriter(bag, typestore).open()
+    flushed: list[tuple[int, int]] = []  # (file size after the flush, messages per topic by then)
+    try:
+        writer.add_topic("/substation/v_setpoint", "pvq_msgs/msg/VoltageSetpoint", [COMMAND_QOS])
+        writer.add_topic("/grid/state", "pvq_msgs/msg/FeederState")
+        for k in range(30):
+            stamp_ns = T0_NS + k * 10_000_000
+            writer.write("/substation/v_setpoint", stamp_ns, _setpoint_bytes(k), publish_time_ns=stamp_ns - 1000 - k)
+            writer.write("/grid/state", stamp_ns + 5, _feeder_bytes(k))
+            if k in (9, 19):
+                writer.flush()
+                flushed.append((mcap.stat().st_size, k + 1))
+        # messages 20..29 are still in the writer's memory: the file holds two complete chunks
+        assert being_written(mcap) and not mcap_is_closed(mcap)
+        live = read_bag_info(bag)
+        assert live.message_count == 40 and "still being written" in live.recovery
+        assert not (bag / "metadata.yaml").exists()  # a live writer's bag gets no metadata
+        snapshot = mcap.read_bytes()
+    finally:
+        writer.close()
+    assert not being_written(mcap) and mcap_is_closed(mcap)
+    closed = scan_mcap(mcap, collect=True, topics=["/substation/v_setpoint"])
+    assert closed.closed and closed.message_count == 60
+    assert [(m.log_time_ns - m.publish_time_ns) for m in closed.messages] == [1000 + k for k in range(30)]
+    assert all(m.publish_time_ns == m.log_time_ns for m in scan_mcap(mcap, collect=True, topics=["/grid/state"]).messages)
+
+    # every truncation of the live file: each topic a prefix, complete chunks only, growing with the cut
+    cut_dir = tmp_path / "cuts"
+    cut_dir.mkdir()
+    cut_file = cut_dir / "cut.mcap"
+    previous = 0
+    for cut in range(0, len(snapshot) + 1, 11):
+        cut_file.write_bytes(snapshot[:cut])
+        try:
+            scan = scan_mcap(cut_file, collect=True)
+        except BagNotClosedError:
+            assert cut < 100  # only a file cut inside its header record is unrecoverable
+            continue
+        except Exception as exc:  # noqa: BLE001
+            assert cut < 8, f"cut at {cut}: {exc}"  # inside the magic: 'not an MCAP file'
+            continue
+        sequences = {}
+        for message in scan.messages:
+            channel = scan.channels[message.channel_id]
+            decoded = typestore.deserialize_cdr(message.data, channel.msgtype)
+            sequences.setdefault(channel.topic, []).append(
+                decoded.sequence if channel.topic == "/substation/v_setpoint" else decoded.iterations)
+        counts = {len(v) for v in sequences.values()} or {0}
+        assert len(counts) == 1, (cut, sequences)
+        n = counts.pop()
+        assert n in (0, 10, 20) and all(v == list(range(n)) for v in sequences.values())
+        assert n >= previous and not scan.closed
+        assert n >= max([c for size, c in flushed if size <= cut], default=0)
+        previous = n
+    assert previous == 20
+
+    # the folder a SIGKILL leaves: the MCAP without summary, no metadata.yaml
+    killed = tmp_path / "killed"
+    killed.mkdir()
+    (killed / "killed.mcap").write_bytes(snapshot[:-3])  # the last record cut short, too
+    info = read_bag_info(killed)
+    assert info.recovered and info.message_count == 40
+    assert info.start_ns == T0_NS and info.end_ns == T0_NS + 19 * 10_000_000 + 5
+    assert "metadata rebuilt by pvq" in info.recovery and "last complete message on /grid/state" in info.recovery
+    assert "Recovered:         metadata rebuilt by pvq" in format_bag_info(info)
+    meta = _metadata(killed)
+    reference = _metadata(bag)  # what rosbags wrote on the clean close of the same bag
+    assert meta["custom_data"]["pvq_recovered"] == "true"
+    assert meta["custom_data"]["pvq_recovered_message_count"] == "40"
+    assert meta["custom_data"]["pvq_recovered_until_ns"] == str(info.end_ns)
+    assert meta["message_count"] == 40 and meta["relative_file_paths"] == ["killed.mcap"]
+    assert meta["starting_time"]["nanoseconds_since_epoch"] == T0_NS
+    for ours, theirs in zip(meta["topics_with_message_count"], reference["topics_with_message_count"]):
+        assert ours["topic_metadata"] == theirs["topic_metadata"]  # type, hash, offered QoS, format
+        assert (ours["message_count"], theirs["message_count"]) == (20, 30)
+    assert read_bag_info(killed) == info  # now read back from the metadata.yaml written
+
+    rows = [(m, reader.deserialize(m.rawdata, m.msgtype)) for m, reader in read_messages(killed)]
+    assert len(rows) == 40 and [m.timestamp_ns for m, _ in rows] == sorted(m.timestamp_ns for m, _ in rows)
+    setpoints = [(m, v) for m, v in rows if m.topic == "/substation/v_setpoint"]
+    assert [v.sequence for _, v in setpoints] == list(range(20))
+    assert [m.timestamp_ns - m.publish_time_ns for m, _ in setpoints] == [1000 + k for k in range(20)]
+    assert [v.iterations for m, v in rows if m.topic == "/grid/state"] == list(range(20))
+
+    # a closed MCAP whose metadata.yaml went missing: rebuilt from the complete data, in memory when asked
+    orphan = tmp_path / "orphan"
+    orphan.mkdir()
+    (orphan / "orphan.mcap").write_bytes(mcap.read_bytes())
+    in_memory = recover_bag(orphan, write_metadata=False)
+    assert not in_memory.metadata_written and not (orphan / "metadata.yaml").exists()
+    assert in_memory.info.message_count == 60 and in_memory.info.recovery.startswith("metadata.yaml was missing")
+    assert [(t.name, t.message_count) for t in in_memory.info.topics] == [
+        (t["topic_metadata"]["name"], t["message_count"]) for t in reference["topics_with_message_count"]]
+    assert len(list(read_messages(orphan))) == 60 and (orphan / "metadata.yaml").exists()
+
+
+def test_a_sigkilled_recorder_leaves_a_bag_that_pvq_reads_up_to_the_kill(processes, probe, wait_until,
+                                                                         tmp_path: Path) -> None:
+    from pvq_nodes.ros.bag import BagError, read_messages
+
+    feeder_pub = processes.publisher(
+        {"topic": "/grid/state", "type": "pvq_msgs/msg/FeederState", "qos": "STATE_QOS",
+         "messages": [FEEDER_VALUES], "mode": "counter", "counter_field": "iterations",
+         "wait_for_subscribers": 1, "period_s": 0.02}, name="feeder_pub")
+    processes.publisher(
+        {"topic": "/inverter/bus3/telemetry", "type": "pvq_msgs/msg/InverterTelemetry",
+         "qos": "TELEMETRY_QOS", "messages": [TELEMETRY_VALUES], "period_s": 0.02}, name="telemetry_pub")
+    probe.wait_for_topic("/grid/state")
+    probe.wait_for_topic("/inverter/bus3/telemetry")
+
+    bag = tmp_path / "killed_bag"
+    recorder = _recorder(processes, bag, "-p", "flush_period_s:=0.2")
+    wait_until(lambda: "first message on /grid/state" in recorder.stderr, RECORD_TIMEOUT_S,
+               "the recorder's first message on /grid/state")
+    wait_until(lambda: _published(feeder_pub) >= 30, RECORD_TIMEOUT_S, "30 feeder states")
+    published = _published(feeder_pub)
+
+    def flushed_counters() -> list[int]:
+        try:
+            return [reader.deserialize(m.rawdata, m.msgtype).iterations
+                    for m, reader in read_messages(bag, ["/grid/state"])]
+        except BagError:  # topic not in a flushed chunk yet
+            return []
+
+    # the periodic flush makes what was recorded readable while the recorder runs (and writes no metadata)
+    wait_until(lambda: len(flushed_counters()) >= published, RECORD_TIMEOUT_S,
+               f"the recorder's flushes to hold the first {published} feeder states")
+    assert not (bag / "metadata.yaml").exists()
+
+    recorder.signal(signal.SIGKILL)
+    assert recorder.wait(20) == -signal.SIGKILL
+    assert not (bag / "metadata.yaml").exists() and list(bag.glob("*.mcap"))
+
+    info = processes.run_pvq("bag", "info", str(bag))
+    assert info.returncode == 0, info.stderr
+    assert info.stderr.startswith(f"pvq: note: bag {bag}: metadata rebuilt by pvq from the MCAP data")
+    assert "\nRecovered:         metadata rebuilt by pvq" in info.stdout
+    count = int(re.search(r"Topic: /grid/state \| Type: pvq_msgs/msg/FeederState \| Count: (\d+) \|",
+                          info.stdout).group(1))
+    assert count >= published
+    assert "Topic: /inverter/bus3/telemetry | Type: pvq_msgs/msg/InverterTelemetry |" in info.stdout
+    meta = _metadata(bag)
+    assert meta["custom_data"]["pvq_recovered"] == "true"
+    by_topic = {t["topic_metadata"]["name"]: t for t in meta["topics_with_message_count"]}
+    assert by_topic["/grid/state"]["message_count"] == count
+    assert by_topic["/grid/state"]["topic_metadata"]["type_description_hash"] == str(
+        probe.node.get_publishers_info_by_topic("/grid/state")[0].topic_type_hash)
+
+    counters = flushed_counters()  # the reader: every complete message, a reliable topic complete and in order
+    assert counters == list(range(count))
+
+    echoed = processes.run_pvq("bag", "echo", str(bag), "/grid/state", "--field", "iterations",
+                               "--filter", "m % 10 == 0")
+    assert echoed.returncode == 0, echoed.stderr
+    assert [int(v) for v in echoed.stdout.split("\n---\n") if v.strip()] == list(range(0, count, 10))
+    png = tmp_path / "killed.png"
+    plot = processes.run_pvq("bag", "plot", str(bag), "--topic", "/grid/state", "--field", "iterations",
+                             "--out", str(png))
+    assert plot.returncode == 0, plot.stderr
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

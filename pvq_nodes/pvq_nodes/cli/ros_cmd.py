@@ -1,15 +1,19 @@
 """``pvq topic``, ``pvq node`` and ``pvq bag``: the ``ros2 topic/node/bag`` verbs people use, without ros2cli.
 
 * ``pvq topic list [-t] [-c] [--include-hidden-topics] [--spin-time S]``
-* ``pvq topic echo TOPIC [TYPE] [--once] [-n N] [--csv] [--field a.b] [--no-arr] [--no-str] [--full-length]
-  [--truncate-length N] [--flow-style] [--timeout S] [--qos-profile P] [--qos-reliability R]
-  [--qos-durability D] [--qos-depth N] [--discovery-timeout S]``: prints exactly what ``ros2 topic echo``
-  prints (see :mod:`pvq_nodes.ros.echo`); the QoS starts from ``sensor_data`` and adapts to the publishers
-  unless a ``--qos-*`` option is given.
+* ``pvq topic echo TOPIC [TYPE] [--once] [-n N] [--csv] [--field a.b] [--filter EXPR] [-i] [--no-arr]
+  [--no-str] [--full-length] [--truncate-length N] [--flow-style] [--timeout S] [--qos-profile P]
+  [--qos-reliability R] [--qos-durability D] [--qos-depth N] [--discovery-timeout S]``: prints exactly what
+  ``ros2 topic echo`` prints (see :mod:`pvq_nodes.ros.echo`); the QoS starts from ``sensor_data`` and adapts
+  to the publishers unless a ``--qos-*`` option is given. ``--filter EXPR`` prints only the messages for which
+  the Python expression over ``m`` is true (a bad expression is an error, exit 2, before or when it first
+  fails); ``-i`` prints the message info (DDS source/received timestamps, sequence numbers) before each.
 * ``pvq topic hz TOPIC [--window N] [--use-sim-time] [--timeout S]``: ``average rate: ...`` every second.
 * ``pvq node list [-a] [-c] [--spin-time S]``
-* ``pvq bag info BAG``, ``pvq bag echo BAG TOPIC [echo flags]``,
-  ``pvq bag plot BAG --topic T [--field F ...] [--topic T2 ...] [--out PNG]``.
+* ``pvq bag info BAG``, ``pvq bag echo BAG TOPIC [echo flags, --filter]``,
+  ``pvq bag plot BAG --topic T [--field F ...] [--topic T2 ...] [--out PNG]``. A bag whose recorder was killed
+  (MCAP data, no ``metadata.yaml``) is recovered (:func:`pvq_nodes.ros.bag.recover_bag`): a note on stderr
+  says so, ``bag info`` adds a ``Recovered:`` line, and every complete message up to the kill is read.
 
 Exit codes: 0 success (also Ctrl-C while echoing), 2 bad arguments (unknown type, bad field, missing bag),
 1 runtime failure (topic not found within the discovery timeout, no message before ``--timeout``, unreadable
@@ -108,6 +112,9 @@ def _add_format_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-str", action="store_true", help="don't print string fields of messages")
     parser.add_argument("--flow-style", action="store_true",
                         help="print sequences in flow style (not with --csv)")
+    parser.add_argument("--filter", dest="filter_expr", default=None, metavar="EXPR",
+                        help="Python expression to filter the messages printed; it can use Python builtins, "
+                             "math and m (the message, or the --field selected)")
     parser.add_argument("-n", "--count", type=_positive_int, default=None,
                         help="exit after printing N messages (pvq extension)")
 
@@ -132,6 +139,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="type of the messages, e.g. pvq_msgs/msg/FeederState (default: from the graph)")
     _add_format_arguments(p)
     p.add_argument("--once", action="store_true", help="print the first message received and exit")
+    p.add_argument("-i", "--include-message-info", action="store_true",
+                   help="also print the message info (source/received timestamps, sequence numbers)")
     p.add_argument("--timeout", type=_positive_float, default=None,
                    help="give up after this many seconds of listening")
     p.add_argument("--discovery-timeout", type=_non_negative_float, default=DEFAULT_DISCOVERY_TIMEOUT_S,
@@ -271,7 +280,37 @@ def _echo_options(args: argparse.Namespace) -> Any:
         raise CliError(str(exc)) from None
     return EchoOptions(csv=args.csv, field=path,
                        truncate_length=None if args.full_length else args.truncate_length,
-                       no_arr=args.no_arr, no_str=args.no_str, flow_style=args.flow_style)
+                       no_arr=args.no_arr, no_str=args.no_str, flow_style=args.flow_style,
+                       include_message_info=bool(getattr(args, "include_message_info", False)))
+
+
+def _echo_filter(args: argparse.Namespace) -> Callable[[Any], bool] | None:
+    """The ``--filter`` predicate (None without one); a bad expression is a :class:`CliError`."""
+    from pvq_nodes.ros.echo import FilterError, compile_filter
+    if args.filter_expr is None:
+        return None
+    try:
+        return compile_filter(args.filter_expr)
+    except FilterError as exc:
+        raise CliError(str(exc)) from None
+
+
+def _check_filter_on(predicate: Callable[[Any], bool] | None, msg_class: type, path: tuple[str, ...]) -> None:
+    """Reject a filter naming an unknown name or field, on a default message, before listening."""
+    from pvq_nodes.ros.echo import FilterError, check_filter, select_field
+    if predicate is None:
+        return
+    sample = msg_class()
+    try:
+        check_filter(predicate, select_field(sample, path) if path else sample)
+    except FilterError as exc:
+        raise CliError(str(exc)) from None
+
+
+def _note_recovered(info: Any) -> None:
+    """One line on stderr when the bag was not closed by its writer (see :func:`pvq_nodes.ros.bag.recover_bag`)."""
+    if info.recovery:
+        print(f"pvq: note: bag {info.path}: {info.recovery}", file=sys.stderr)
 
 
 def _write(text: str) -> None:
@@ -332,11 +371,12 @@ def cmd_topic_echo(args: argparse.Namespace) -> int:
     """``pvq topic echo``: subscribe and print every message as ``ros2 topic echo`` does."""
     from rclpy.executors import SingleThreadedExecutor
 
-    from pvq_nodes.ros.echo import FieldPathError, format_echo, validate_field_path
+    from pvq_nodes.ros.echo import FieldPathError, FilterError, format_echo, select_field, validate_field_path
     from pvq_nodes.ros.graph import (GraphError, TopicTypeError, adapt_qos, expand_topic, message_class,
                                      query_node, wait_for_publishers, wait_for_topic_type)
 
     options = _echo_options(args)
+    predicate = _echo_filter(args)
     msg_class = None
     if args.message_type is not None:
         try:
@@ -360,6 +400,7 @@ def cmd_topic_echo(args: argparse.Namespace) -> int:
             validate_field_path(msg_class, options.field)
         except FieldPathError as exc:
             raise CliError(str(exc)) from None
+        _check_filter_on(predicate, msg_class, options.field)
         if fixed_qos is not None:
             qos = fixed_qos
         else:
@@ -369,12 +410,19 @@ def cmd_topic_echo(args: argparse.Namespace) -> int:
                 print(warning, file=sys.stderr)
 
         limit = 1 if args.once else args.count
-        state = {"printed": 0}
+        state: dict[str, Any] = {"printed": 0, "error": None}
 
-        def on_message(msg: Any) -> None:
-            if limit is not None and state["printed"] >= limit:
+        def on_message(msg: Any, info: dict) -> None:
+            if (limit is not None and state["printed"] >= limit) or state["error"] is not None:
                 return
-            _write(format_echo(msg, options))
+            if predicate is not None:
+                try:
+                    if not predicate(select_field(msg, options.field) if options.field else msg):
+                        return
+                except FilterError as exc:
+                    state["error"] = exc
+                    return
+            _write(format_echo(msg, options, info=info))
             state["printed"] += 1
 
         node.create_subscription(msg_class, topic, on_message, qos)
@@ -382,7 +430,7 @@ def cmd_topic_echo(args: argparse.Namespace) -> int:
         executor.add_node(node)
         deadline = None if args.timeout is None else time.monotonic() + args.timeout
         try:
-            while limit is None or state["printed"] < limit:
+            while (limit is None or state["printed"] < limit) and state["error"] is None:
                 if deadline is not None:
                     left = deadline - time.monotonic()
                     if left <= 0:
@@ -392,8 +440,11 @@ def cmd_topic_echo(args: argparse.Namespace) -> int:
                     executor.spin_once(timeout_sec=0.1)
         finally:
             executor.shutdown(timeout_sec=0)
+    if state["error"] is not None:
+        raise CliError(f"{state['error']} (on a message of {topic})")
     if state["printed"] == 0 and deadline is not None:
-        raise RosToolError(f"no message received on {topic} within {args.timeout:g} s")
+        what = "no message matching --filter" if predicate is not None else "no message"
+        raise RosToolError(f"{what} received on {topic} within {args.timeout:g} s")
     return 0
 
 
@@ -509,7 +560,9 @@ def cmd_topic_hz(args: argparse.Namespace) -> int:
 def cmd_bag_info(args: argparse.Namespace) -> int:
     """``pvq bag info``: what ``ros2 bag info`` prints."""
     from pvq_nodes.ros.bag import format_bag_info, read_bag_info
-    _write(format_bag_info(read_bag_info(args.bag)))
+    info = read_bag_info(args.bag)
+    _note_recovered(info)
+    _write(format_bag_info(info))
     return 0
 
 
@@ -532,10 +585,12 @@ def cmd_bag_echo(args: argparse.Namespace) -> int:
     with the definitions embedded in the bag.
     """
     from pvq_nodes.ros.bag import read_bag_info, read_messages
-    from pvq_nodes.ros.echo import FieldPathError, format_echo, validate_field_path
+    from pvq_nodes.ros.echo import FieldPathError, FilterError, format_echo, select_field, validate_field_path
 
     options = _echo_options(args)
+    predicate = _echo_filter(args)
     info = read_bag_info(args.bag)
+    _note_recovered(info)
     try:
         summary = info.topic(args.topic_name)
     except KeyError:
@@ -547,6 +602,7 @@ def cmd_bag_echo(args: argparse.Namespace) -> int:
             validate_field_path(msg_class, options.field)
         except FieldPathError as exc:
             raise CliError(str(exc)) from None
+        _check_filter_on(predicate, msg_class, options.field)
         from rclpy.serialization import deserialize_message
     printed = 0
     for message, reader in read_messages(info.path, [args.topic_name]):
@@ -557,8 +613,10 @@ def cmd_bag_echo(args: argparse.Namespace) -> int:
             msg = reader.deserialize(message.rawdata, message.msgtype)
             typestore = reader.typestore
         try:
+            if predicate is not None and not predicate(select_field(msg, options.field) if options.field else msg):
+                continue
             _write(format_echo(msg, options, typestore=typestore))
-        except FieldPathError as exc:
+        except (FieldPathError, FilterError) as exc:
             raise CliError(str(exc)) from None
         printed += 1
         if args.count is not None and printed >= args.count:
@@ -604,6 +662,7 @@ def cmd_bag_plot(args: argparse.Namespace) -> int:
     if not args.series:
         raise CliError("bag plot: give at least one --topic (with optional --field options after it)")
     info = read_bag_info(args.bag)
+    _note_recovered(info)
     known = {t.name: t for t in info.topics}
     for topic, _ in args.series:
         if topic not in known:

@@ -4,7 +4,9 @@ The rosbag2 recorder rebuilt on ``rosbags``: topics are discovered every ``disco
 topic with at least one publisher gets a raw subscription (the CDR bytes are stored untouched) whose
 reliability and durability mirror its publishers', and a bag connection carrying the publishers' offered QoS
 profiles. Each message is stamped with its wall-clock receive time (``received_timestamp`` of the message
-info, ns since the epoch), as rosbag2 does by default; ``/clock`` is recorded like any other topic.
+info, ns since the epoch: the MCAP ``log_time``, the bag's timestamp) and carries the DDS source timestamp
+(``source_timestamp``, the publisher's wall clock) as its MCAP ``publish_time``, as rosbag2 does;
+``/clock`` is recorded like any other topic.
 
 Parameters:
 
@@ -12,9 +14,11 @@ Parameters:
 * ``topics`` (string[], default empty = every non-hidden topic discovered).
 * ``discovery_period_s`` (double, 0.5): how often the graph is searched for new topics (steady clock, so
   discovery runs before ``/clock`` starts).
-* ``flush_period_s`` (double, 1.0; 0 = never): how often the pending MCAP chunk is pushed to the file,
-  which bounds what a SIGKILL loses (see :mod:`pvq_nodes.ros.bag`: a killed recorder leaves no
-  ``metadata.yaml``, so the bag needs recovery).
+* ``flush_period_s`` (double, 1.0; 0 = never): how often the pending MCAP chunk is written to the file as a
+  complete chunk record, which bounds what a SIGKILL loses: the file is then a readable MCAP prefix, and a
+  killed recorder's bag (no summary, no ``metadata.yaml``) is recovered by every pvq bag reader up to its
+  last flush (:func:`pvq_nodes.ros.bag.recover_bag`). While the recorder runs, its MCAP file is locked, so
+  ``pvq bag info`` on a live bag shows what is flushed so far without writing any metadata.
 
 A topic whose type cannot be imported or described (no .msg definition), has several types, or whose
 publishers' type hash differs from the local definition is logged once and skipped, never fatal.
@@ -153,12 +157,13 @@ class RecorderNode(Node):
             f"recording {topic} [{msgtype}] ({qos.reliability.name.lower()}, {qos.durability.name.lower()})")
 
     def on_message(self, topic: str, data: bytes, info: dict) -> None:
-        """Write one raw message, stamped with its receive time (wall clock, ns)."""
+        """Write one raw message, stamped with its receive time and its source timestamp (wall clock, ns)."""
         if self._bag is None or not self._bag.is_open:
             return
         timestamp_ns = int(info.get("received_timestamp") or 0) or time.time_ns()
+        source_ns = int(info.get("source_timestamp") or 0) or None
         try:
-            self._bag.write(topic, timestamp_ns, data)
+            self._bag.write(topic, timestamp_ns, data, publish_time_ns=source_ns)
             if self._bag.message_count(topic) == 1:
                 self.get_logger().info(f"first message on {topic}")
         except Exception as exc:  # noqa: BLE001 - a failing write is logged, the recording goes on

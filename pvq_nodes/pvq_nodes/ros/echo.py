@@ -15,7 +15,14 @@ The semantics are those of rosidl_runtime_py's ``message_to_ordereddict`` / ``me
   ``allow_unicode=True``, infinite width, block style unless ``flow_style``. Floats therefore print as PyYAML
   writes them (``0.5``, ``1.0e-05``, ``.inf``, ``.nan``); the echo verb then prints ``---``;
 * CSV: every leaf value in field order, ``str()`` of each (``True``, ``1e-05``), joined by commas, no ``---``;
-* ``--field a.b`` selects a sub-message (printed as above) or a value (printed with ``str()`` and ``---``).
+* ``--field a.b`` selects a sub-message (printed as above) or a value (printed with ``str()`` and ``---``);
+* ``--filter EXPR`` (:func:`compile_filter`): a Python expression over ``m``, the message (after ``--field``,
+  as ros2 evaluates it) with the builtins and ``math``; only messages for which it is true are printed;
+* ``-i/--include-message-info`` (:func:`format_message_info`): before each message, the rclpy message info
+  as ``yaml.dump`` writes it (keys sorted) and ``---``; with ``--csv`` the four values ``source_timestamp,
+  received_timestamp, publication_sequence_number, reception_sequence_number`` go before the message's;
+  before a selected plain value, ros2's ``---Got new message, message info:---`` block. One deviation: the
+  ``publisher_gid`` bytes print as a hex string, not as YAML ``!!binary`` base64.
 
 Besides rclpy messages this also formats the dataclass messages ``rosbags`` deserialises (given the
 typestore, for ``no_arr``), so ``pvq bag echo`` prints like ``pvq topic echo``.
@@ -24,10 +31,12 @@ typestore, for ``no_arr``), so ``pvq bag echo`` prints like ``pvq topic echo``.
 from __future__ import annotations
 
 import array
+import builtins
+import math
 import sys
 from collections import OrderedDict
 from dataclasses import dataclass, fields as dataclass_fields, is_dataclass
-from typing import Any, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy
 import yaml
@@ -42,8 +51,17 @@ _MSG_TO_IDL = {
 }
 
 
+#: The message-info fields ``--csv --include-message-info`` prepends, in rclpy's order.
+MESSAGE_INFO_FIELDS = ("source_timestamp", "received_timestamp", "publication_sequence_number",
+                       "reception_sequence_number")
+
+
 class FieldPathError(ValueError):
     """A ``--field`` path names a field the message does not have."""
+
+
+class FilterError(ValueError):
+    """A ``--filter`` expression does not compile, or failed on a message; the text names the expression."""
 
 
 @dataclass(frozen=True)
@@ -72,6 +90,7 @@ class EchoOptions:
     no_arr: bool = False
     no_str: bool = False
     flow_style: bool = False
+    include_message_info: bool = False
 
 
 # ---- message introspection (rclpy messages and rosbags dataclasses) ---------------------------------------
@@ -276,13 +295,79 @@ def validate_field_path(msg_class: type, path: Sequence[str]) -> None:
         select_field(msg_class(), path)
 
 
-def format_echo(msg: Any, options: EchoOptions = EchoOptions(), typestore: Any = None) -> str:
-    """The exact text ``ros2 topic echo`` prints for one message, ending with a newline."""
+def compile_filter(expression: str) -> Callable[[Any], bool]:
+    """``--filter``: a predicate ``f(m)`` that evaluates ``expression`` with ``m`` bound to the message.
+
+    The expression sees the Python builtins, ``math`` and ``m``. Raises :class:`FilterError` when it does not
+    compile; the predicate raises :class:`FilterError` (naming the expression and the exception) when the
+    evaluation fails on a message.
+    """
+    text = expression.strip()
+    if not text:
+        raise FilterError("invalid --filter expression '': give a Python expression over m, e.g. 'm.v_pu > 1.0'")
+    try:
+        code = compile(text, "<--filter>", "eval")
+    except SyntaxError as exc:
+        where = f" at column {exc.offset}" if exc.offset else " at its end"
+        raise FilterError(f"invalid --filter expression {expression!r}: {exc.msg}{where}") from None
+    scope = {"__builtins__": builtins, "math": math}
+
+    def predicate(m: Any) -> bool:
+        try:
+            return bool(eval(code, scope, {"m": m}))  # noqa: S307 - the user's own expression, as ros2 does
+        except Exception as exc:  # noqa: BLE001 - any failure of the user's expression is reported as such
+            raise FilterError(f"--filter expression {expression!r} failed: {type(exc).__name__}: {exc}") from None
+
+    return predicate
+
+
+def check_filter(predicate: Callable[[Any], bool], sample: Any) -> None:
+    """Evaluate ``predicate`` on a default-constructed ``sample``: a name or field that does not exist
+    (NameError, AttributeError) raises :class:`FilterError` before any message arrives; failures that
+    depend on the values (a division by zero, an empty sequence) are left for the real messages."""
+    try:
+        predicate(sample)
+    except FilterError as exc:
+        if ": NameError:" in str(exc) or ": AttributeError:" in str(exc):
+            raise
+
+
+def message_info_dict(info: Mapping[str, Any]) -> dict[str, Any]:
+    """rclpy's message-info dict with the ``publisher_gid`` bytes as a hex string (readable, YAML-safe)."""
+    result = dict(info)
+    gid = result.get("publisher_gid")
+    if isinstance(gid, Mapping):
+        gid = dict(gid)
+        if isinstance(gid.get("data"), (bytes, bytearray)):
+            gid["data"] = bytes(gid["data"]).hex()
+        result["publisher_gid"] = gid
+    return result
+
+
+def format_message_info(info: Mapping[str, Any]) -> str:
+    """The block ``ros2 topic echo -i`` prints before a message: ``yaml.dump`` of the info, then ``---``."""
+    return yaml.dump(message_info_dict(info)) + "---\n"
+
+
+def format_echo(msg: Any, options: EchoOptions = EchoOptions(), typestore: Any = None,
+                info: Mapping[str, Any] | None = None) -> str:
+    """The exact text ``ros2 topic echo`` prints for one message, ending with a newline.
+
+    ``info`` (rclpy's message info) is printed when ``options.include_message_info`` is set.
+    """
     value = select_field(msg, options.field) if options.field else msg
+    show_info = options.include_message_info and info is not None
     if not is_message(value):
+        if show_info:
+            return (f"---Got new message, message info:---\n{message_info_dict(info)}\n---Message data:---\n"
+                    f"{value}\n---\n")
         return f"{value}\n---\n"
     if options.csv:
-        return message_to_csv(value, truncate_length=options.truncate_length, no_arr=options.no_arr,
-                              no_str=options.no_str, typestore=typestore) + "\n"
-    return message_to_yaml(value, truncate_length=options.truncate_length, no_arr=options.no_arr,
+        text = message_to_csv(value, truncate_length=options.truncate_length, no_arr=options.no_arr,
+                              no_str=options.no_str, typestore=typestore)
+        if show_info:
+            text = ",".join(str(info.get(name)) for name in MESSAGE_INFO_FIELDS) + "," + text
+        return text + "\n"
+    text = message_to_yaml(value, truncate_length=options.truncate_length, no_arr=options.no_arr,
                            no_str=options.no_str, flow_style=options.flow_style, typestore=typestore) + "---\n"
+    return (format_message_info(info) + text) if show_info else text

@@ -1,0 +1,574 @@
+#!/usr/bin/env python
+"""Latency benchmark (issue 3): dispatch cycle and inverter command latency of a real multi-process run.
+
+Run from the repository root::
+
+    .venv/bin/python benchmarks/bench_latency.py                      # 30 s variable_load at RTF 1, writes RESULTS.md
+    .venv/bin/python benchmarks/bench_latency.py --duration-s 10 --no-write
+    .venv/bin/python benchmarks/bench_latency.py --analyse OUT_DIR    # the figures of an earlier run, again
+
+What it does:
+
+1. loads a thesis-feeder scenario (``variable_load`` unless ``--scenario``) with ``duration_s`` and
+   ``real_time_factor`` overridden, and runs it through the real launcher
+   (:func:`pvq_nodes.launch.runner.run_scenario`: every node its own process, real DDS, the recorder's MCAP bag);
+2. at the same time, on the same machine but each in a ROS domain of its own, *bare rclpy pings*: one process
+   publishes ``pvq_msgs/ReactivePowerCommand`` (the command's own type) with ``COMMAND_QOS`` from a timer,
+   another receives them with a single-threaded executor and logs, per message, its DDS source timestamp, the
+   DDS reception timestamp and the wall time in the callback. One pair per ``--ping-periods`` entry: by default
+   at the dispatch period (0.25 s: the receiver sleeps between messages, as an inverter would without
+   anything else to do) and at the clock step (0.005 s: the receiver is as busy as an inverter, which gets
+   ``/clock`` every 5 ms);
+3. reads the bag record by record (:func:`pvq_nodes.ros.bag.scan_mcap`: each message's receive time, and the
+   DDS source timestamp the recorder stores as MCAP publish time) and reports p50 / p99 / max of:
+
+   * **dispatch cycle** = ``DispatcherStatus.cycle_ms``: the dispatcher's own wall time (``perf_counter``)
+     from the start of the tick callback to the last command (setpoint) published;
+   * **newest input -> last Qcmd**: for each dispatch, the inputs it used are found in the bag by their stamps
+     (issue time minus the ``*_input_age_s`` the status reports); from the newest one's DDS source timestamp
+     (its publication) and from its reception by the recorder (a stand-in for its reception by the
+     dispatcher, which the dispatcher does not report) to the DDS source timestamp of the dispatch's last
+     ``ReactivePowerCommand``. This includes waiting for the dispatch tick after the input arrived;
+   * **inverter command latency** = ``InverterTelemetry.command_latency_ms``: the inverter's wall time in its
+     command callback minus the command's DDS source timestamp, one sample per accepted command (the value is
+     repeated in every telemetry until the next command). When no inverter fills it, the recorder's receive
+     time minus the source timestamp of each ``q_cmd`` message stands in (and the report says so);
+   * **Qcmd at the recorder**: the recorder's DDS receive time minus the source timestamp of each ``q_cmd``;
+   * **bare rclpy ping**: callback wall time minus source timestamp (what the inverter measures) and DDS
+     reception minus source timestamp, over the samples sent while the run dispatched;
+   * **OPF solve** = ``DispatcherStatus.solve_ms``, the part of the dispatch cycle spent in IPOPT.
+
+The table, machine and versions go to ``benchmarks/RESULTS.md`` between ``<!-- latency:start -->`` and
+``<!-- latency:end -->`` (other sections are left alone). The run's folder is kept (``--out``; default a
+temporary folder, printed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import math
+import os
+import platform
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+from typing import Any, Sequence
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT / "pvq_nodes") not in sys.path:
+    sys.path.insert(0, str(ROOT / "pvq_nodes"))
+
+RESULTS = ROOT / "benchmarks" / "RESULTS.md"
+SECTION_START = "<!-- latency:start -->"
+SECTION_END = "<!-- latency:end -->"
+TARGET_P99_MS = 10.0
+PING_TOPIC = "/bench/ping"
+PING_SAMPLES_FILE = "ping_samples_{index}.jsonl"
+DEFAULT_PING_PERIODS = "0.25,0.005"
+PING_SETTINGS_FILE = "bench_settings.json"
+PING_MATCH_TIMEOUT_S = 30.0
+STOP_TIMEOUT_S = 10.0
+NS_PER_MS = 1e6
+
+
+# ----- the bare rclpy ping (run as child processes of this script) ------------------------------------------
+def ping_main(role: str, period_s: float, max_s: float, out_path: Path | None) -> int:
+    """One side of the ping: ``publisher`` (timer on the steady clock) or ``subscriber`` (logs samples)."""
+    import rclpy
+    from rclpy.clock import Clock, ClockType
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.node import Node
+
+    from pvq_msgs.msg import ReactivePowerCommand
+    from pvq_nodes.ros.qos import COMMAND_QOS
+
+    rclpy.init()
+    node = Node(f"bench_ping_{role}")
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    deadline = time.monotonic() + max_s
+    sink = out_path.open("a", encoding="utf-8") if out_path is not None else None
+    state = {"sequence": 0}
+    if role == "publisher":
+        publisher = node.create_publisher(ReactivePowerCommand, PING_TOPIC, COMMAND_QOS)
+
+        def on_timer() -> None:
+            if publisher.get_subscription_count() < 1:
+                return  # as a real link: only once matched
+            state["sequence"] += 1
+            msg = ReactivePowerCommand(target_bus=1, q_mvar=0.1, sequence=state["sequence"], valid_for_s=1.0)
+            publisher.publish(msg)
+
+        node.create_timer(period_s, on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+    else:
+        def on_message(msg: Any, info: dict) -> None:
+            callback_ns = time.time_ns()
+            sink.write(json.dumps({"sequence": int(msg.sequence), "source_ns": int(info["source_timestamp"]),
+                                   "received_ns": int(info["received_timestamp"]),
+                                   "callback_ns": callback_ns}) + "\n")
+            sink.flush()
+
+        node.create_subscription(ReactivePowerCommand, PING_TOPIC, on_message, COMMAND_QOS)
+    try:
+        while rclpy.ok() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if sink is not None:
+            sink.close()
+        executor.shutdown(timeout_sec=0)
+        node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+class PingPair:
+    """The two ping processes, started in their own ROS domain and always stopped (by their own pid)."""
+
+    def __init__(self, out_dir: Path, index: int, domain_id: int, period_s: float, max_s: float) -> None:
+        from pvq_nodes.launch.supervisor import launch_environment
+
+        self.samples_path = out_dir / PING_SAMPLES_FILE.format(index=index)
+        env = launch_environment(domain_id)  # the DDS settings of the run's nodes
+        self._logs: list[Any] = []
+        self._procs: list[subprocess.Popen] = []
+        for role in ("subscriber", "publisher"):
+            log = (out_dir / f"ping_{index}_{role}.log").open("wb")
+            self._logs.append(log)
+            argv = [sys.executable, str(Path(__file__).resolve()), "--ping-role", role,
+                    "--ping-period-s", repr(period_s), "--ping-max-s", repr(max_s)]
+            if role == "subscriber":
+                argv += ["--ping-out", str(self.samples_path)]
+            self._procs.append(subprocess.Popen(argv, env=env, cwd=str(ROOT), stdout=log, stderr=log,
+                                                stdin=subprocess.DEVNULL))
+
+    def wait_for_samples(self, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.samples_path.exists() and self.samples_path.stat().st_size > 0:
+                return True
+            if any(p.poll() is not None for p in self._procs):
+                return False
+            time.sleep(0.1)
+        return False
+
+    def stop(self) -> None:
+        for proc in reversed(self._procs):
+            for send in (lambda: proc.send_signal(signal.SIGINT), proc.terminate, proc.kill):
+                if proc.poll() is not None:
+                    break
+                send()
+                try:
+                    proc.wait(timeout=STOP_TIMEOUT_S)
+                except subprocess.TimeoutExpired:
+                    continue
+        for log in self._logs:
+            log.close()
+
+
+def read_ping_samples(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue  # a line cut by the stop
+    return rows
+
+
+# ----- statistics -------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Stat:
+    """p50 / p99 / max (ms) of ``n`` samples (linear-interpolated percentiles)."""
+
+    n: int
+    p50_ms: float
+    p99_ms: float
+    max_ms: float
+
+    @staticmethod
+    def of(values_ms: Sequence[float]) -> Stat:
+        import numpy as np
+
+        finite = np.array([v for v in values_ms if math.isfinite(v)], dtype=float)
+        if finite.size == 0:
+            return Stat(0, math.nan, math.nan, math.nan)
+        return Stat(int(finite.size), float(np.percentile(finite, 50)), float(np.percentile(finite, 99)),
+                    float(finite.max()))
+
+
+@dataclass(frozen=True)
+class Row:
+    name: str
+    measured: str
+    stat: Stat
+    target: bool  # the p99 <= 10 ms target applies to this row
+
+
+# ----- the bag ----------------------------------------------------------------------------------------------
+def _stamp_ns(stamp: Any) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def analyse_bag(bag_dir: Path, plant_buses: Sequence[int], load_buses: Sequence[int]) -> dict[str, Any]:
+    """Every latency figure the bag holds (see the module docstring); raw samples in ms."""
+    from pvq_nodes.ros import topics
+    from pvq_nodes.ros.bag import EmbeddedReader, embedded_typestore, read_bag_info, scan_mcap
+
+    info = read_bag_info(bag_dir)
+    files = [bag_dir / name for name in info.files]
+    scans = [scan_mcap(path, collect=True) for path in files]
+    reader = EmbeddedReader(embedded_typestore(c for s in scans for c in s.channels.values()))
+    by_topic: dict[str, list[tuple[int, int, Any]]] = {}
+    for scan in scans:
+        for message in scan.messages:
+            channel = scan.channels[message.channel_id]
+            by_topic.setdefault(channel.topic, []).append(
+                (message.log_time_ns, message.publish_time_ns, (channel.msgtype, message.data)))
+    for rows in by_topic.values():
+        rows.sort(key=lambda row: row[0])
+
+    def decoded(topic: str) -> list[tuple[int, int, Any]]:
+        return [(log, pub, reader.deserialize(data, msgtype)) for log, pub, (msgtype, data) in by_topic.get(topic, [])]
+
+    has_source_stamps = any(pub != log for rows in by_topic.values() for log, pub, _ in rows)
+    statuses = decoded(topics.DISPATCHER_STATUS)
+    commands = {bus: decoded(topics.inverter_command(bus)) for bus in plant_buses}
+    telemetry = {bus: decoded(topics.inverter_telemetry(bus)) for bus in plant_buses}
+    meters = {bus: decoded(topics.meter_telemetry(bus)) for bus in load_buses}
+
+    cycle_ms = [float(m.cycle_ms) for _, _, m in statuses]
+    solve_ms = [float(m.solve_ms) for _, _, m in statuses]
+
+    # inverter command latency: one sample per accepted command (the value repeats until the next one)
+    latency_ms: list[float] = []
+    for bus, rows in telemetry.items():
+        previous = None
+        for _, _, m in rows:
+            value = float(getattr(m, "command_latency_ms", math.nan))
+            if not math.isfinite(value) or value <= 0:
+                previous = None
+                continue
+            if value != previous:
+                latency_ms.append(value)
+            previous = value
+    recorder_cmd_ms = [(log - pub) / NS_PER_MS for rows in commands.values() for log, pub, _ in rows]
+
+    # newest input used by each dispatch -> its last Qcmd published
+    def by_stamp(rows: list[tuple[int, int, Any]]) -> dict[int, tuple[int, int]]:
+        return {round(_stamp_ns(m.header.stamp) / 1000): (log, pub) for log, pub, m in rows}
+
+    inverter_index = {bus: by_stamp(rows) for bus, rows in telemetry.items()}
+    meter_index = {bus: by_stamp(rows) for bus, rows in meters.items()}
+    last_cmd_pub: dict[int, int] = {}
+    issue_ns: dict[int, int] = {}
+    for rows in commands.values():
+        for _, pub, m in rows:
+            dispatch = int(m.dispatch_id)
+            last_cmd_pub[dispatch] = max(pub, last_cmd_pub.get(dispatch, 0))
+            issue_ns[dispatch] = _stamp_ns(m.issue_time)
+    from_published_ms: list[float] = []
+    from_received_ms: list[float] = []
+    unmatched = 0
+    for _, _, status in statuses:
+        dispatch = int(status.dispatch_id)
+        if dispatch not in last_cmd_pub:
+            continue
+        used: list[tuple[int, int]] = []
+        for index, buses, ages in ((inverter_index, status.inverter_bus, status.inverter_input_age_s),
+                                   (meter_index, status.load_bus, status.load_input_age_s)):
+            for bus, age_s in zip(buses, ages):
+                if age_s < 0 or int(bus) not in index:
+                    continue
+                key = round((issue_ns[dispatch] - age_s * 1e9) / 1000)
+                found = index[int(bus)].get(key) or index[int(bus)].get(key - 1) or index[int(bus)].get(key + 1)
+                if found is None:
+                    unmatched += 1
+                else:
+                    used.append(found)
+        if used:
+            from_published_ms.append((last_cmd_pub[dispatch] - max(pub for _, pub in used)) / NS_PER_MS)
+            from_received_ms.append((last_cmd_pub[dispatch] - max(log for log, _ in used)) / NS_PER_MS)
+    return {
+        "bag": str(bag_dir), "recovered": info.recovery, "dispatches": len(statuses),
+        "has_source_stamps": has_source_stamps,
+        "cycle_ms": cycle_ms, "solve_ms": solve_ms, "command_latency_ms": latency_ms, "recorder_cmd_ms": recorder_cmd_ms,
+        "input_published_to_qcmd_ms": from_published_ms, "input_received_to_qcmd_ms": from_received_ms,
+        "inputs_unmatched": unmatched,
+        "commands": sum(len(rows) for rows in commands.values()),
+        "first_cmd_pub_ns": min((pub for rows in commands.values() for _, pub, _ in rows), default=0),
+        "last_cmd_pub_ns": max((pub for rows in commands.values() for _, pub, _ in rows), default=0),
+    }
+
+
+def build_rows(figures: dict[str, Any], pings: Sequence[tuple[float, list[dict]]]) -> tuple[list[Row], dict[str, Any]]:
+    """The table's rows and the notes (ratios, where the command latency came from)."""
+    notes: dict[str, Any] = {"ratios": []}
+    rows = [Row("dispatch cycle", "DispatcherStatus.cycle_ms: tick callback start -> last command published "
+                                  "(dispatcher's perf_counter)", Stat.of(figures["cycle_ms"]), True),
+            Row("of which OPF solve", "DispatcherStatus.solve_ms (IPOPT)", Stat.of(figures["solve_ms"]), False)]
+    if figures["has_source_stamps"]:
+        rows.append(Row("newest input published -> last Qcmd published",
+                        "DDS source timestamps of the newest input the dispatch used and of its last Qcmd",
+                        Stat.of(figures["input_published_to_qcmd_ms"]), False))
+        rows.append(Row("newest input received -> last Qcmd published",
+                        "the recorder's receive time of that input (stand-in for the dispatcher's) -> Qcmd "
+                        "source timestamp", Stat.of(figures["input_received_to_qcmd_ms"]), False))
+    command = Stat.of(figures["command_latency_ms"])
+    if command.n:
+        command_row = Row("inverter command latency", "InverterTelemetry.command_latency_ms: inverter callback "
+                                                      "wall time - command's DDS source timestamp", command, True)
+        notes["command_source"] = "inverter"
+    elif figures["has_source_stamps"]:
+        command_row = Row("inverter command latency (fallback)", "command_latency_ms not filled: the recorder's "
+                          "receive time - DDS source timestamp of each q_cmd", Stat.of(figures["recorder_cmd_ms"]),
+                          True)
+        notes["command_source"] = "recorder fallback"
+    else:
+        command_row = None
+        notes["command_source"] = "none"
+    if command_row is not None:
+        rows.append(command_row)
+    if figures["has_source_stamps"] and notes["command_source"] == "inverter":
+        rows.append(Row("Qcmd at the recorder", "recorder's DDS receive time - source timestamp of each q_cmd",
+                        Stat.of(figures["recorder_cmd_ms"]), False))
+    lo, hi = figures["first_cmd_pub_ns"], figures["last_cmd_pub_ns"]
+    notes["ping_samples_total"] = sum(len(samples) for _, samples in pings)
+    for period_s, samples in pings:
+        window = [p for p in samples if lo <= p["source_ns"] <= hi] if lo and hi else samples
+        ping_cb = Stat.of([(p["callback_ns"] - p["source_ns"]) / NS_PER_MS for p in window])
+        ping_dds = Stat.of([(p["received_ns"] - p["source_ns"]) / NS_PER_MS for p in window])
+        rows.append(Row(f"bare rclpy ping every {period_s:g} s (callback)", "callback wall time - DDS source "
+                        "timestamp, same type and QoS, two processes, single-threaded executor", ping_cb, False))
+        rows.append(Row(f"bare rclpy ping every {period_s:g} s (DDS reception)",
+                        "DDS reception timestamp - source timestamp", ping_dds, False))
+        if command_row is not None and ping_cb.n and ping_cb.p50_ms > 0 and ping_cb.p99_ms > 0:
+            notes["ratios"].append((period_s, command_row.stat.p50_ms / ping_cb.p50_ms,
+                                    command_row.stat.p99_ms / ping_cb.p99_ms))
+    return rows, notes
+
+
+# ----- output -----------------------------------------------------------------------------------------------
+def _fmt(value: float) -> str:
+    return "n/a" if not math.isfinite(value) else f"{value:.2f}"
+
+
+def _verdict(row: Row) -> str:
+    if not row.target:
+        return ""
+    if row.stat.n == 0:
+        return "no data"
+    return "ok" if row.stat.p99_ms <= TARGET_P99_MS else "MISSED"
+
+
+def table(rows: Sequence[Row]) -> str:
+    lines = ["| latency | n | p50 ms | p99 ms | max ms | p99 <= 10 ms |", "|---|---|---|---|---|---|"]
+    for row in rows:
+        lines.append(f"| {row.name} | {row.stat.n} | {_fmt(row.stat.p50_ms)} | {_fmt(row.stat.p99_ms)} | "
+                     f"{_fmt(row.stat.max_ms)} | {_verdict(row)} |")
+    return "\n".join(lines)
+
+
+def _version(dist: str) -> str:
+    try:
+        return importlib_metadata.version(dist)
+    except importlib_metadata.PackageNotFoundError:
+        return "not installed"
+
+
+def machine_info() -> dict[str, str]:
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    uname = platform.uname()
+    return {
+        "uname": f"{uname.system} {uname.node} {uname.release} {uname.version} {uname.machine}",
+        "cpu": cpu, "cores": str(os.cpu_count()), "python": platform.python_version(),
+        "rclpy": _version("ros-rclpy"), "rmw": os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp (default)")
+        + f" {_version('ros-rmw-fastrtps-cpp')}", "rosbags": _version("rosbags"), "casadi": _version("casadi"),
+    }
+
+
+def section(rows: Sequence[Row], notes: dict[str, Any], settings: dict[str, Any], machine: dict[str, str],
+            figures: dict[str, Any]) -> str:
+    targeted = [r for r in rows if r.target]
+    holds = all(r.stat.n and r.stat.p99_ms <= TARGET_P99_MS for r in targeted) and bool(targeted)
+    ratio = ("pvq's inverter command latency / bare rclpy ping latency (both callback wall time - source "
+             "timestamp): " + "; ".join(f"**{p50:.2f}x at p50, {p99:.2f}x at p99** against the ping every "
+                                        f"{period:g} s" for period, p50, p99 in notes["ratios"]) + "."
+             if notes["ratios"] else "No ratio: a figure is missing.")
+    fallback = ""
+    if notes.get("command_source") == "recorder fallback":
+        fallback = ("\n`InverterTelemetry.command_latency_ms` was not filled in this run (no valid value), so the "
+                    "command latency row is the recorder's receive time minus each q_cmd's DDS source timestamp.\n")
+    ping_p99 = [r.stat.p99_ms for r in rows if r.name.startswith("bare rclpy ping") and r.name.endswith("(callback)")
+                and r.stat.n]
+    contention = (f" The bare pings' own p99 (callback: {' / '.join(f'{v:.1f}' for v in ping_p99)} ms) are above "
+                  f"the target too: the tails come from the load of the machine (load average "
+                  f"{settings['load_end']} on {machine['cores']} CPUs at the end), not from pvq's work alone."
+                  if ping_p99 and min(ping_p99) > TARGET_P99_MS else "")
+    command = ("`benchmarks/bench_latency.py`, default settings" if settings["argv"] == "(defaults)"
+               else f"`benchmarks/bench_latency.py {settings['argv']}`")
+    measured: dict[str, list[str]] = {}
+    for row in rows:
+        measured.setdefault(row.measured, []).append(row.name)
+    lines = [
+        SECTION_START,
+        "## Latency: dispatch cycle and inverter commands (issue 3)",
+        "",
+        f"{command}, {settings['date']}. Machine: `{machine['uname']}`; "
+        f"{machine['cpu']}, {machine['cores']} logical CPUs; Python {machine['python']}, rclpy {machine['rclpy']}, "
+        f"{machine['rmw']}, rosbags {machine['rosbags']}, casadi {machine['casadi']}. Load average "
+        f"{settings['load_start']} at the start, {settings['load_end']} at the end (the run's own processes count "
+        f"in it; the machine is also shared with other jobs).",
+        "",
+        f"Run: scenario `{settings['scenario']}` (thesis feeder), {settings['duration_s']:g} s of sim time at RTF "
+        f"{settings['rtf']:g}, dispatch every {settings['period_s']:g} s, every node its own process through "
+        f"`pvq_nodes.launch.runner.run_scenario` (result: {settings['result']}); {figures['dispatches']} "
+        f"dispatches, {figures['commands']} Qcmd messages in the bag. Peers: bare rclpy pings "
+        f"(`ReactivePowerCommand`, `COMMAND_QOS`, one publisher process with a timer every "
+        f"{' s / '.join(f'{p:g}' for p in settings['ping_periods_s'])} s, one subscriber process spinning a "
+        f"single-threaded executor; each pair in a ROS domain of its own) at the same time; "
+        f"{notes.get('ping_samples_total', 0)} pings, of which those sent while the run dispatched count.",
+        "",
+        table(rows),
+        "",
+        ratio,
+        fallback,
+        f"Target p99 <= {TARGET_P99_MS:g} ms (dispatch cycle and inverter command latency): "
+        f"**{'holds' if holds else 'does not hold'}** in this run.{contention}",
+        "",
+        "What the rows measure:",
+        "",
+        *[f"* {', '.join(names)}: {what}." for what, names in measured.items()],
+        "",
+        "All times are wall clock on one machine (DDS timestamps are the system clock, so publisher and receiver "
+        "agree). The dispatcher does not report when it received its inputs, so the 'newest input' rows use the inputs' "
+        "source timestamps and the recorder's reception of the same samples; they include the wait from the "
+        "input's arrival to the next dispatch tick (telemetry every 20 ms of sim time), not only processing. "
+        "The ping every 0.25 s goes to a process that sleeps between messages, so it includes waking an idle "
+        "process on a loaded machine; the inverter gets `/clock` every 5 ms and its telemetry timer, like the "
+        "ping every 0.005 s.",
+        SECTION_END,
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def write_results(text: str) -> None:
+    current = RESULTS.read_text(encoding="utf-8") if RESULTS.exists() else "# Benchmark results\n"
+    if SECTION_START in current and SECTION_END in current:
+        before = current[:current.index(SECTION_START)]
+        after = current[current.index(SECTION_END) + len(SECTION_END):].lstrip("\n")
+        current = before + text + ("\n" + after if after else "")
+    else:
+        current = current.rstrip("\n") + "\n\n" + text
+    RESULTS.write_text(current, encoding="utf-8")
+    print(f"wrote {RESULTS}")
+
+
+def _load_average() -> str:
+    try:
+        return f"{os.getloadavg()[0]:.1f}"
+    except OSError:
+        return "n/a"
+
+
+# ----- main -------------------------------------------------------------------------------------------------
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--scenario", default="variable_load", help="shipped scenario name or path")
+    parser.add_argument("--duration-s", type=float, default=30.0, help="sim seconds to run (default 30)")
+    parser.add_argument("--rtf", type=float, default=1.0, help="real-time factor (default 1)")
+    parser.add_argument("--ping-periods", default=DEFAULT_PING_PERIODS,
+                        help=f"comma-separated periods (s) of the bare pings, one pair each (default "
+                             f"{DEFAULT_PING_PERIODS})")
+    parser.add_argument("--ping-period-s", type=float, default=0.1, help=argparse.SUPPRESS)
+    parser.add_argument("--out", default=None, help="run folder (default: a new temporary folder)")
+    parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID of the run")
+    parser.add_argument("--analyse", default=None, metavar="OUT_DIR", help="only analyse an earlier run's folder")
+    parser.add_argument("--no-write", action="store_true", help="print only, leave RESULTS.md alone")
+    parser.add_argument("--ping-role", choices=("publisher", "subscriber"), help=argparse.SUPPRESS)
+    parser.add_argument("--ping-max-s", type=float, default=600.0, help=argparse.SUPPRESS)
+    parser.add_argument("--ping-out", default=None, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.ping_role:
+        return ping_main(args.ping_role, args.ping_period_s, args.ping_max_s,
+                         Path(args.ping_out) if args.ping_out else None)
+
+    from pvq_nodes.core.scenario import load_scenario
+    from pvq_nodes.launch.runner import run_scenario
+    from pvq_nodes.launch.supervisor import default_domain_id
+
+    if args.analyse:
+        out = Path(args.analyse).resolve()
+        settings = json.loads((out / PING_SETTINGS_FILE).read_text(encoding="utf-8"))
+    else:
+        out = Path(args.out).resolve() if args.out else Path(tempfile.mkdtemp(prefix="pvq-latency-"))
+        out.mkdir(parents=True, exist_ok=True)
+        given = list(argv if argv is not None else sys.argv[1:])
+        if "--out" in given:  # the folder is local to this machine: not part of the settings
+            index = given.index("--out")
+            del given[index:index + 2]
+        settings = {
+            "argv": " ".join(given) or "(defaults)",
+            "date": datetime.date.today().isoformat(), "scenario": args.scenario, "duration_s": args.duration_s,
+            "rtf": args.rtf, "ping_periods_s": [float(p) for p in args.ping_periods.split(",") if p.strip()],
+            "load_start": _load_average(),
+        }
+    scenario = load_scenario(settings["scenario"], overrides={"duration_s": settings["duration_s"],
+                                                              "real_time_factor": settings["rtf"]})
+    settings["period_s"] = scenario.dispatch.period_s
+    if not args.analyse:
+        run_domain = args.domain_id if args.domain_id is not None else default_domain_id()
+        ping_domain = 201 + os.getpid() % 31  # 201..231: outside the launcher's and the tests' 100..200
+        print(f"bench_latency: run folder {out}; run domain {run_domain}, ping domain {ping_domain}", flush=True)
+        pairs: list[PingPair] = []
+        try:
+            for index, period_s in enumerate(settings["ping_periods_s"]):
+                pairs.append(PingPair(out, index, 201 + (ping_domain - 201 + index) % 31, period_s,
+                                      max_s=3 * scenario.wall_time_s + 300))
+            for pair in pairs:
+                if not pair.wait_for_samples(PING_MATCH_TIMEOUT_S):
+                    print("bench_latency: warning: no ping sample yet; going on", file=sys.stderr)
+            result = run_scenario(scenario, out / "run", domain_id=run_domain, plots=False)
+        finally:
+            for pair in pairs:
+                pair.stop()
+        settings["result"] = "ok" if result.ok else f"failed: {result.message}"
+        settings["load_end"] = _load_average()
+        (out / PING_SETTINGS_FILE).write_text(json.dumps(settings, indent=2), encoding="utf-8")
+
+    plants = [p.bus for p in scenario.plants]
+    loads = list(scenario.dispatch.monitored_loads)
+    figures = analyse_bag(out / "run" / "bag", plants, loads)
+    pings = [(period_s, read_ping_samples(out / PING_SAMPLES_FILE.format(index=index)))
+             for index, period_s in enumerate(settings["ping_periods_s"])]
+    rows, notes = build_rows(figures, pings)
+    print(table(rows))
+    for period_s, p50, p99 in notes["ratios"]:
+        print(f"command latency / bare ping every {period_s:g} s: {p50:.2f}x (p50), {p99:.2f}x (p99)")
+    print(f"dispatches {figures['dispatches']}, inputs not found by stamp {figures['inputs_unmatched']}, "
+          f"command latency from {notes['command_source']}")
+    if not args.no_write:
+        write_results(section(rows, notes, settings, machine_info(), figures))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -458,3 +458,36 @@ def test_fallback_for_a_non_plant_bus_is_a_config_error(network):
         Dispatcher(network, PLANTS, MONITORED, enabled=False, fallbacks={4: FallbackSpec()})
     with pytest.raises(DispatchConfigError, match="FallbackSpec"):
         Dispatcher(network, PLANTS, MONITORED, enabled=False, fallbacks={3: {"mode": "hold"}})
+
+
+# ----- the plant's reported rating (issue 6) ---------------------------------------------------------------
+@pytest.mark.parametrize("rating", [-0.5, 0.0, math.nan, math.inf, -math.inf])
+def test_book_refuses_a_bad_reported_rating_and_names_it(rating):
+    book = InputBook([3], [4])
+    assert book.record_inverter(3, 0.2, 1.0, q_mvar=0.1, v_pu=1.0, s_rating_mva=0.5)
+    assert not book.record_inverter(3, 0.3, 1.1, q_mvar=0.1, v_pu=1.0, s_rating_mva=rating)
+    assert book.latest_inverter(3).p_mw == 0.2                    # the good sample stands
+    (line,) = book.take_rejections()
+    assert "inverter/bus3" in line and "s_rating_mva" in line and repr(rating) in line
+
+
+@pytest.mark.parametrize("field", ["p_mw", "q_mvar", "v_pu"])
+def test_book_refuses_non_finite_fields_with_a_good_rating(field):
+    values = {"p_mw": 0.2, "q_mvar": 0.1, "v_pu": 1.0} | {field: math.nan}
+    book = InputBook([3], [4])
+    assert not book.record_inverter(3, values["p_mw"], 1.0, q_mvar=values["q_mvar"], v_pu=values["v_pu"],
+                                    s_rating_mva=0.5)
+    (line,) = book.take_rejections()
+    assert f"inverter/bus3 {field} = nan" in line
+
+
+def test_bad_rating_raises_bad_input_and_the_previous_sample_is_dispatched(dispatcher, network):
+    feed(dispatcher, stamp_s=0.2, p_mw=(0.1, 0.2))
+    assert not dispatcher.book.record_inverter(5, 0.45, 0.22, q_mvar=0.0, v_pu=1.0, s_rating_mva=-1.0)
+    outcome = dispatcher.dispatch(0.25)
+    assert outcome.alarm == DispatchAlarm.BAD_INPUT and outcome.success
+    assert "inverter/bus5 s_rating_mva = -1.0 refused" in outcome.alarm_text
+    assert outcome.inputs.p_inv_mw == {3: 0.1, 5: 0.2}             # not the 0.45 of the refused sample
+    assert outcome.q_cmd_mvar == pytest.approx(oracle_q(network, outcome), abs=1e-6)
+    feed(dispatcher, stamp_s=0.45, p_mw=(0.1, 0.2))
+    assert dispatcher.dispatch(0.5).alarm == DispatchAlarm.NONE

@@ -1,12 +1,14 @@
 """``pvq run``: one scenario run over real DDS, every node in its own process, then the report.
 
-    pvq run SCENARIO [--rtf X] [--out DIR] [--domain-id N] [--no-plots] [--dry-run]
+    pvq run SCENARIO [--rtf X] [--out DIR] [--domain-id N] [--keys FILE] [--no-plots] [--dry-run]
 
 SCENARIO is a shipped scenario name (constant_q, irradiance_ramp, variable_load, objective) or a YAML path. It
 is validated before anything starts (a bad file: one line naming the file and field, exit code 2). The run
 writes ``DIR`` (default ``runs/<scenario>-<YYYYmmdd-HHMMSS>``): ``params.yaml``, ``logs/<node>.log``, ``bag/``,
 ``summary.json``, ``summary.txt`` and PNG figures. ``objective`` runs twice, with and without inverter support,
 into ``DIR/with_support`` and ``DIR/without_support``, and compares the utility's reactive power.
+``--keys FILE`` authenticates the commands with that keystore (``pvq keys create SCENARIO --out FILE``), in
+place of the scenario's ``security.keystore``; it must hold a key for every device of the run.
 
 Exit codes: 0 success; 1 a node died or the run failed (the message names the node and quotes its log);
 2 bad usage or scenario; 130/143 interrupted by SIGINT/SIGTERM (the nodes are stopped, the bag is closed).
@@ -37,6 +39,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      help="output folder (default runs/<scenario>-<YYYYmmdd-HHMMSS>)")
     run.add_argument("--domain-id", type=int, default=None, metavar="N",
                      help="ROS_DOMAIN_ID of the run (default: derived from the pid, within 100..200)")
+    run.add_argument("--keys", default=None, metavar="FILE",
+                     help="keystore of authenticated commands (overrides the scenario's security.keystore; "
+                          "make one with `pvq keys create SCENARIO --out FILE`)")
     run.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
     run.add_argument("--dry-run", action="store_true",
                      help="validate the scenario and show the processes that would run; start nothing")
@@ -53,6 +58,10 @@ def _load(args: argparse.Namespace):
         overrides["real_time_factor"] = float(args.rtf)
     if args.domain_id is not None and not 0 <= args.domain_id <= DOMAIN_ID_MAX:
         raise CliError(f"--domain-id {args.domain_id}: must be within 0..{DOMAIN_ID_MAX}")
+    if args.keys is not None:
+        if not args.keys.strip():
+            raise CliError("--keys: give the keystore file (made by `pvq keys create SCENARIO --out FILE`)")
+        overrides["security.keystore"] = str(Path(args.keys).expanduser().resolve())
     try:
         return load_scenario(args.scenario, overrides=overrides or None)
     except ScenarioError as exc:
@@ -80,6 +89,11 @@ def run_command(args: argparse.Namespace) -> int:
         print(f"domain    ROS_DOMAIN_ID={plan.domain_id}, "
               f"ROS_AUTOMATIC_DISCOVERY_RANGE={plan.env['ROS_AUTOMATIC_DISCOVERY_RANGE']}")
         print(f"clock     waits for {plan.expected_subscribers} /clock subscriptions")
+        if plan.test_hosts is not None:
+            from pvq_nodes.launch.netns import netns_unavailable_reason
+            reason = netns_unavailable_reason()
+            print(f"hosts     {', '.join(plan.hosts)}: a network namespace each (pvq-<tag>-<k>, FASTDDS_BUILTIN_"
+                  f"TRANSPORTS=UDPv4); " + ("available here" if reason is None else f"NOT available: {reason}"))
         print("processes (start order):")
         for line in plan.command_lines():
             print(f"  {line}")

@@ -32,7 +32,10 @@ Pieces:
   HMAC-SHA256 over the canonical bytes, 32 bytes, compared with :func:`hmac.compare_digest`.
 
 * **The receiver's hook** (:class:`CommandVerifier`): ``check(fields)`` answers ``None`` (authentic, or
-  authentication not required) or a refusal reason starting with ``"unauthenticated:"`` or ``"forged:"``.
+  authentication not required) or a refusal reason starting with ``"unauthenticated:"`` or ``"forged:"``;
+  ``check_command(command)`` does the same for the inverter's core ``Command`` and is the ``verifier`` hook
+  of :class:`pvq_nodes.core.fallback.CommandGate`. ``allow_untagged=True`` is the transition mode (a
+  device with a key but ``require_auth: false``): a tag that is present must verify, an absent one passes.
 
 Division of work with :mod:`pvq_nodes.core.fallback`: the verifier answers only "was this made by the holder of
 the device's key, unchanged?". Whether the command is for this bus, finite, expired, a replay or out of order
@@ -82,11 +85,13 @@ __all__ = [
     "UnknownDeviceError",
     "command_bytes",
     "command_fields_of",
+    "core_command_fields",
     "command_tag",
     "create_keystore",
     "device_names",
     "inverter_device",
     "load_keystore",
+    "open_keystore",
     "setpoint_bytes",
     "setpoint_fields_of",
     "setpoint_tag",
@@ -107,6 +112,7 @@ _VSET_DOMAIN = b"pvq-vset-v1"
 _QCMD_STRUCT = struct.Struct("!IdQqIdQ")
 _VSET_STRUCT = struct.Struct("!dQqIdQ")
 _CANONICAL_NAN = struct.unpack("!d", bytes.fromhex("7ff8000000000000"))[0]
+_NS_PER_S = 1_000_000_000
 
 #: Field names of a Qcmd as :func:`command_tag` takes them (``issue_time`` split into seconds and nanoseconds).
 COMMAND_FIELDS = ("target_bus", "q_mvar", "sequence", "issue_sec", "issue_nanosec", "valid_for_s", "dispatch_id")
@@ -409,6 +415,17 @@ def load_keystore(path: str | os.PathLike[str]) -> Keystore:
     return Keystore(path=target, created=created, keys=keys)
 
 
+def open_keystore(path: str | os.PathLike[str] | None) -> Keystore | None:
+    """A node's ``keystore`` parameter: ``None`` or ``""`` (blank) = no keystore (commands unauthenticated),
+    else :func:`load_keystore` of ``path``.
+
+    :raises KeystoreError: as :func:`load_keystore`.
+    """
+    if path is None or not os.fspath(path).strip():
+        return None
+    return load_keystore(path)
+
+
 def _short(value: Any, limit: int = 40) -> str:
     text = repr(value)
     return text if len(text) <= limit else text[:limit - 3] + "..."
@@ -561,6 +578,16 @@ def command_fields_of(msg: Any) -> dict[str, Any]:
             "valid_for_s": msg.valid_for_s, "dispatch_id": msg.dispatch_id, "auth_tag": msg.auth_tag}
 
 
+def core_command_fields(command: Any) -> dict[str, Any]:
+    """The fields of the inverter's core ``pvq_nodes.core.fallback.Command`` (``issue_time_ns`` integer
+    nanoseconds, split back into the message's seconds and nanoseconds) as :class:`CommandVerifier` takes them.
+    """
+    issue_sec, issue_nanosec = divmod(int(command.issue_time_ns), _NS_PER_S)
+    return {"target_bus": command.target_bus, "q_mvar": command.q_mvar, "sequence": command.sequence,
+            "issue_sec": issue_sec, "issue_nanosec": issue_nanosec, "valid_for_s": command.valid_for_s,
+            "dispatch_id": command.dispatch_id, "auth_tag": command.auth_tag}
+
+
 def setpoint_fields_of(msg: Any) -> dict[str, Any]:
     """The fields of a ``pvq_msgs/VoltageSetpoint``: :data:`SETPOINT_FIELDS` plus ``auth_tag``."""
     return {"v_pu": msg.v_pu, "sequence": msg.sequence, "issue_sec": msg.issue_time.sec,
@@ -624,29 +651,38 @@ class CommandVerifier:
         command passes (a tag, if present, is not looked at).
     :param kind: ``"qcmd"`` (inverters; fields :data:`COMMAND_FIELDS`) or ``"setpoint"`` (the feeder solver's
         substation regulator; fields :data:`SETPOINT_FIELDS`).
+    :param allow_untagged: transition mode (``require_auth: false`` with a keystore): a command without a tag
+        passes, one with a tag must verify. Ignored without a key.
 
     Ordering, replay and expiry are not checked here but by the inverter's ``CommandGate``
     (:mod:`pvq_nodes.core.fallback`), on the commands this hook lets through.
     """
 
-    def __init__(self, key: bytes | None, *, kind: str = "qcmd") -> None:
+    def __init__(self, key: bytes | None, *, kind: str = "qcmd", allow_untagged: bool = False) -> None:
         if kind not in ("qcmd", "setpoint"):
             raise ValueError(f"kind must be 'qcmd' or 'setpoint', got {kind!r}")
         self._key = None if key is None else _check_key(key)
         self._kind = kind
         self._fields = COMMAND_FIELDS if kind == "qcmd" else SETPOINT_FIELDS
+        self._allow_untagged = bool(allow_untagged)
 
     @classmethod
-    def for_device(cls, keystore: Keystore | None, device: str, *, kind: str = "qcmd") -> "CommandVerifier":
+    def for_device(cls, keystore: Keystore | None, device: str, *, kind: str = "qcmd",
+                   allow_untagged: bool = False) -> "CommandVerifier":
         """The verifier of ``device`` (``inverter/bus<N>`` or ``substation``); ``keystore=None`` = not required.
 
         :raises UnknownDeviceError: the keystore has no key for ``device``.
         """
-        return cls(None if keystore is None else keystore.key(device), kind=kind)
+        return cls(None if keystore is None else keystore.key(device), kind=kind, allow_untagged=allow_untagged)
 
     @property
     def required(self) -> bool:
-        """True when commands must carry a valid tag."""
+        """True when commands must carry a valid tag (a key, and not the transition mode)."""
+        return self._key is not None and not self._allow_untagged
+
+    @property
+    def verifies(self) -> bool:
+        """True when tags are checked at all (a key is held; in transition mode only tags that are present)."""
         return self._key is not None
 
     @property
@@ -667,7 +703,7 @@ class CommandVerifier:
         values = {name: fields[name] for name in self._fields}
         raw = fields.get("auth_tag")
         if raw is None or (not isinstance(raw, (int, float)) and hasattr(raw, "__len__") and len(raw) == 0):
-            return REASON_NO_TAG
+            return None if self._allow_untagged else REASON_NO_TAG
         tag = _tag_bytes(raw)
         if tag is None:
             return f"forged: auth_tag is not a byte string ({type(raw).__name__})"
@@ -675,3 +711,8 @@ class CommandVerifier:
             return f"forged: auth_tag is {len(tag)} bytes, expected {TAG_BYTES}"
         verify = verify_command if self._kind == "qcmd" else verify_setpoint
         return None if verify(self._key, tag, **values) else REASON_MISMATCH
+
+    def check_command(self, command: Any) -> str | None:
+        """:meth:`check` of the inverter's core ``Command`` (:func:`core_command_fields`): the ``verifier``
+        hook of :class:`pvq_nodes.core.fallback.CommandGate`."""
+        return self.check(core_command_fields(command))

@@ -10,13 +10,14 @@ returns one reactive-power command per inverter) is, in this module::
 
 :class:`InputBook` keeps the newest measurement of every plant (real and reactive power, PCC voltage, control
 mode) and of every monitored load (real and reactive power) with its time stamp, and refuses non-finite
-values. :meth:`Dispatcher.build_inputs` turns the book into the OPF's inputs at ``now_s``: the value used for
-each input, its age (``-1`` when nothing was ever received and the case file's value stands in), the names of
-the absent inputs (``inverter/bus5``, ``meter/bus4``), the link state of each input, which plants the OPF may
-command, and notes (a measured P above the plant rating is clipped to the rating, because the OPF refuses it,
-and the clipping is noted). :meth:`Dispatcher.dispatch` then solves the OPF (or, disabled, issues 0 Mvar to
-every inverter and the case file's substation voltage: the no-support baseline) and, when the OPF fails,
-*holds the last commands* and raises the OPF-failed alarm with IPOPT's status.
+values and a plant's reported rating that is not a finite number > 0. :meth:`Dispatcher.build_inputs` turns
+the book into the OPF's inputs at ``now_s``: the value used for each input, its age (``-1`` when nothing was
+ever received and the case file's value stands in), the names of the absent inputs (``inverter/bus5``,
+``meter/bus4``), the link state of each input, which plants the OPF may command, and notes (a measured P
+above the plant rating is clipped to the rating, because the OPF refuses it, and the clipping is noted).
+:meth:`Dispatcher.dispatch` then solves the OPF (or, disabled, issues 0 Mvar to every inverter and the case
+file's substation voltage: the no-support baseline) and, when the OPF fails, *holds the last commands* and
+raises the OPF-failed alarm with IPOPT's status.
 
 Unavailable devices (docs/architecture.md, "Communication faults, detection and fallbacks"):
 
@@ -155,9 +156,10 @@ class InputBook:
     :param plant_buses: buses of the PV plants whose real power is monitored.
     :param load_buses: buses of the monitored loads.
 
-    A sample with a non-finite value or stamp (or a control mode that is not a non-negative integer) is
-    refused (not stored); the refusal is remembered until :meth:`take_rejections` collects it, so that the next
-    dispatch can raise the bad-input alarm. A sample older than the one stored (stamp going backwards, e.g.
+    A sample with a non-finite value or stamp (or a control mode that is not a non-negative integer, or a
+    reported ``s_rating_mva`` that is not a finite number > 0) is refused (not stored); the refusal is
+    remembered until :meth:`take_rejections` collects it, so that the next dispatch can raise the bad-input
+    alarm. A sample older than the one stored (stamp going backwards, e.g.
     reordered delivery) is ignored. A link marked lost (:meth:`set_link_lost`) is cleared by the next sample
     delivered on it, stored or not: the link carries messages again.
     """
@@ -183,11 +185,16 @@ class InputBook:
                 + tuple(meter_input_name(b) for b in self._meters))
 
     def record_inverter(self, bus: int, p_mw: float, stamp_s: float, *, q_mvar: float | None = None,
-                        v_pu: float | None = None, control_mode: int | None = None) -> bool:
+                        v_pu: float | None = None, control_mode: int | None = None,
+                        s_rating_mva: float | None = None) -> bool:
         """Store a plant's telemetry taken at ``stamp_s``: real power (MW, generator convention) and, when
         given, its reactive power (Mvar), PCC voltage (pu) and control mode (``InverterTelemetry.MODE_*``).
 
-        :returns: True if stored; False if refused (non-finite, bad mode) or older than the stored sample.
+        ``s_rating_mva``, when given, is the rating the plant reports; it is only checked (a rating that is
+        negative, zero, NaN or infinite marks the whole sample as corrupt), the OPF keeps the configured one.
+
+        :returns: True if stored; False if refused (non-finite, bad mode, bad rating) or older than the
+            stored sample.
         :raises DispatchInputError: ``bus`` is not a monitored plant.
         """
         if int(bus) not in self._inverters:
@@ -199,7 +206,13 @@ class InputBook:
             values["q_mvar"] = q_mvar
         if v_pu is not None:
             values["v_pu"] = v_pu
+        if s_rating_mva is not None:
+            values["s_rating_mva"] = s_rating_mva
         if not self._all_finite(name, values):
+            return False
+        if s_rating_mva is not None and not float(s_rating_mva) > 0.0:
+            self._rejections[name] = (f"{name} s_rating_mva = {s_rating_mva!r} refused (a rating must be a "
+                                      f"finite number > 0)")
             return False
         if control_mode is not None and (isinstance(control_mode, bool) or not isinstance(control_mode, int)
                                          or control_mode < 0):

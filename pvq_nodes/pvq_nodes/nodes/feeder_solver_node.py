@@ -11,12 +11,22 @@ Every ``solve_period_s`` of sim time it solves with
   default the case file's slack voltage), received through the fault layer as link ``substation``,
   direction ``downlink`` (impaired as ``link_faults`` says; the telemetry it reads is physics, never impaired),
 
-warm-started from the previous solution, and publishes ``FeederState``. When the power flow does not
+warm-started from the previous solution, and publishes ``FeederState``.
+
+Setpoints: a setpoint is applied when ``v_pu`` is a positive number and its ``(issue_time, sequence)`` is newer
+than the last applied one's (so a replay or a late older one is not applied, while a restarted dispatcher's
+sequence 1, issued later, is). With a ``keystore`` (which must hold the key of ``substation``) its
+``auth_tag`` is checked first (:class:`pvq_nodes.core.auth.CommandVerifier`, kind ``setpoint``):
+``require_auth`` true refuses untagged and forged setpoints, false (transition mode) only forged ones. A
+refused setpoint changes nothing: the regulator keeps the last valid setpoint. Refusals are counted
+(:attr:`FeederSolverNode.setpoints_rejected`) and logged once per kind of reason, with the count so far
+(``FeederState`` has no field for them). When the power flow does not
 converge it publishes ``converged: false`` with the last good voltages, logs the error and keeps running.
 
 Parameters (docs/architecture.md): ``network``, ``solve_period_s``, ``plant_buses``, ``meter_buses``,
 ``plant_s_rating_mva``, ``v_substation_pu``, ``link_faults`` (JSON of a
-:class:`~pvq_nodes.core.faults.LinkFaultTable`; only its ``substation`` downlink is applied; "" = none).
+:class:`~pvq_nodes.core.faults.LinkFaultTable`; only its ``substation`` downlink is applied; "" = none),
+``keystore`` (path, "" = none), ``require_auth``.
 """
 
 from __future__ import annotations
@@ -29,16 +39,18 @@ import time
 from pvq_msgs.msg import FeederState, InverterTelemetry, LoadMeterTelemetry, VoltageSetpoint
 from rclpy.node import Node
 
+from pvq_nodes.core.auth import (SUBSTATION_DEVICE, CommandVerifier, KeystoreError, UnknownDeviceError,
+                                 open_keystore, setpoint_fields_of)
 from pvq_nodes.core.casefile import read_case
 from pvq_nodes.core.faults import FaultSpecError, LinkFaultTable
 from pvq_nodes.core.network import Network, NetworkError
 from pvq_nodes.core.powerflow import PowerFlowNotConverged, PowerFlowSolver
 from pvq_nodes.ros import topics
-from pvq_nodes.ros.convert import failed_feeder_state_msg, feeder_state_msg
+from pvq_nodes.ros.convert import failed_feeder_state_msg, feeder_state_msg, time_msg_to_ns
 from pvq_nodes.ros.impaired import LinkFaultLayer
 from pvq_nodes.ros.node_main import run_node
-from pvq_nodes.ros.params import (config_error, declare_double, declare_double_array, declare_int_array,
-                                  declare_string, require_same_length)
+from pvq_nodes.ros.params import (config_error, declare_bool, declare_double, declare_double_array,
+                                  declare_int_array, declare_string, require_same_length)
 from pvq_nodes.ros.qos import COMMAND_QOS, STATE_QOS, TELEMETRY_QOS
 
 NODE_NAME = "feeder_solver"
@@ -59,6 +71,29 @@ def build_feeder(node: Node, case: Network, plant_buses: list[int], ratings_mva:
         return case.with_inverters(list(zip(plant_buses, ratings_mva)))
     except NetworkError as exc:
         raise config_error(node, "plant_buses", str(exc)) from None
+
+
+def declare_setpoint_verifier(node: Node) -> CommandVerifier | None:
+    """The ``keystore`` and ``require_auth`` parameters as the verifier of the substation's setpoints (None = no
+    keystore: setpoints are not authenticated).
+
+    :raises NodeConfigError: an unusable keystore or one without the ``substation`` key (``keystore``), or
+        ``require_auth`` true without a keystore (``require_auth``).
+    """
+    path = declare_string(node, "keystore", "", "keystore file of authenticated setpoints, absolute path "
+                                                "('' = none: setpoints are not authenticated)")
+    require = declare_bool(node, "require_auth", False, "with a keystore: refuse untagged setpoints (false = "
+                                                        "transition mode: only tags that are present are checked)")
+    try:
+        keystore = open_keystore(path)
+        if keystore is None:
+            if require:
+                raise config_error(node, "require_auth", "is true but no keystore is given (parameter "
+                                                         "'keystore'): nothing to check the tags with")
+            return None
+        return CommandVerifier.for_device(keystore, SUBSTATION_DEVICE, kind="setpoint", allow_untagged=not require)
+    except (KeystoreError, UnknownDeviceError) as exc:
+        raise config_error(node, "keystore", str(exc)) from None
 
 
 class FeederSolverNode(Node):
@@ -91,6 +126,7 @@ class FeederSolverNode(Node):
             raise config_error(self, "link_faults", str(exc)) from None
         if fault_table is not None:
             fault_table = fault_table.for_links(["substation"], ["downlink"])
+        self._verifier = declare_setpoint_verifier(self)
         self._network = build_feeder(self, case, plant_buses, ratings, meter_buses)
         try:
             self._solver = PowerFlowSolver(self._network)
@@ -103,7 +139,9 @@ class FeederSolverNode(Node):
                              self._network.buses[self._network.bus_index(bus)].q_load_mvar)
                        for bus in meter_buses}
         self._v_slack_pu = float(self._network.slack_bus.v_pu) if math.isnan(v_setpoint) else v_setpoint
-        self._setpoint_sequence: int | None = None
+        self._setpoint_key: tuple[int, int] | None = None     # (issue_time_ns, sequence) of the applied one
+        self.setpoints_rejected = 0
+        self.last_setpoint_rejection = ""
         self._v0 = None
         self._last_good: FeederState | None = None
         self._failures = 0
@@ -122,7 +160,10 @@ class FeederSolverNode(Node):
         self._timer = self.create_timer(solve_period_s, self.on_solve_timer)
         self.get_logger().info(
             f"feeder {self._network.name!r}: {self._network.n_bus} buses, plants at {plant_buses}, meters at "
-            f"{meter_buses}; power flow every {solve_period_s:g} s from V = {self._v_slack_pu:g} pu")
+            f"{meter_buses}; power flow every {solve_period_s:g} s from V = {self._v_slack_pu:g} pu; setpoints "
+            + ("not authenticated (no keystore)" if self._verifier is None else
+               "must carry a valid HMAC-SHA256 tag" if self._verifier.required else
+               "checked when tagged (transition mode)"))
 
     # ----- inputs -----------------------------------------------------------------------------------
     def on_inverter_telemetry(self, bus: int, msg: InverterTelemetry) -> None:
@@ -143,14 +184,34 @@ class FeederSolverNode(Node):
         self._loads[bus] = (float(msg.p_mw), float(msg.q_mvar))
 
     def on_setpoint(self, msg: VoltageSetpoint) -> None:
-        """Apply a newer substation voltage setpoint (the regulator follows it at once)."""
-        if not (math.isfinite(msg.v_pu) and msg.v_pu > 0.0):
-            self._warn_once("setpoint", f"substation setpoint {msg.v_pu} pu ignored (must be positive)")
+        """Apply a valid, authentic and newer substation voltage setpoint (the regulator follows it at once)."""
+        reason = self.setpoint_refusal(msg)
+        if reason is not None:
+            self.setpoints_rejected += 1
+            self.last_setpoint_rejection = reason
+            kind = ":".join(reason.split(":", 2)[:2]) if reason.startswith("authentication") else \
+                reason.split(":", 1)[0]
+            self._warn_once(f"setpoint {kind}", f"substation setpoint refused: {reason} ({self.setpoints_rejected} "
+                                                f"refused so far; further refusals of this kind are only counted)")
             return
-        if self._setpoint_sequence is not None and int(msg.sequence) <= self._setpoint_sequence:
-            return
-        self._setpoint_sequence = int(msg.sequence)
+        self._setpoint_key = (time_msg_to_ns(msg.issue_time), int(msg.sequence))
         self._v_slack_pu = float(msg.v_pu)
+
+    def setpoint_refusal(self, msg: VoltageSetpoint) -> str | None:
+        """Why ``msg`` is not applied (None = it is): not a positive number, not authentic, or not newer by
+        ``(issue_time, sequence)`` than the setpoint in force. Changes nothing."""
+        if not (math.isfinite(msg.v_pu) and msg.v_pu > 0.0):
+            return f"invalid: v_pu {msg.v_pu} is not a positive number"
+        if self._verifier is not None:
+            auth_reason = self._verifier.check(setpoint_fields_of(msg))
+            if auth_reason is not None:
+                return f"authentication failed: {auth_reason}"
+        key = (time_msg_to_ns(msg.issue_time), int(msg.sequence))
+        if self._setpoint_key is not None and key <= self._setpoint_key:
+            kind = "replay" if key == self._setpoint_key else "out of order"
+            return (f"{kind}: (issue_time {key[0] / 1e9:.6g} s, sequence {key[1]}) is not newer than the setpoint "
+                    f"in force (issue_time {self._setpoint_key[0] / 1e9:.6g} s, sequence {self._setpoint_key[1]})")
+        return None
 
     # ----- the physics ------------------------------------------------------------------------------
     def on_solve_timer(self) -> None:
@@ -184,6 +245,11 @@ class FeederSolverNode(Node):
     @property
     def network(self) -> Network:
         return self._network
+
+    @property
+    def v_substation_pu(self) -> float:
+        """The substation voltage setpoint in force."""
+        return self._v_slack_pu
 
 
 def main(args: list[str] | None = None) -> int:

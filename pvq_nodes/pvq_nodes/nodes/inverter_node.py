@@ -15,6 +15,16 @@ newer than the last accepted one by ``(issue_time, sequence)``; every other comm
 older than ``reversion_timeout_s`` (or expired) hands over to the fallback (``fallback_mode``), ramp-limited
 by ``ramp_time_s``; the next fresh command brings back ``MODE_DISPATCHED``.
 
+Authentication (docs/architecture.md, "Authenticated commands"): with a ``keystore`` (a file of
+:mod:`pvq_nodes.core.auth`, which must hold the key of ``inverter/bus<N>``), every command's ``auth_tag``
+is checked against that key by the gate's ``verifier`` hook, after the bus and finiteness checks and before
+expiry and ordering, so a forged command never advances the last accepted ``(issue_time, sequence)``.
+``require_auth`` true: an untagged command is refused (``authentication failed: unauthenticated: ...``),
+and so is a tag that does not verify (``authentication failed: forged: ...``); false (transition mode): a
+tag that is present must verify, an untagged command passes. Refused commands change nothing: the plant
+keeps following the last accepted command and reverts to its fallback as usual. Without a keystore nothing
+is authenticated, and ``require_auth`` true is a configuration error.
+
 Link supervision: the command subscription requests a QoS deadline ``command_deadline_s`` and a liveliness
 lease ``liveliness_lease_s`` (both wall time, as DDS counts them; 0 = none). A missed deadline (until the next
 command arrives) or a command writer no longer alive makes ``link_state`` LINK_LOST. The dispatcher's command
@@ -35,7 +45,8 @@ Parameters (docs/architecture.md): ``bus``, ``s_rating_mva``, ``p_rated_mw``, ``
 (profiles: breakpoints, linear between, held outside; one value = a constant); the fallback parameters
 ``fallback_mode``, ``reversion_timeout_s``, ``ramp_time_s``, ``fallback_power_factor``,
 ``fallback_pf_absorbing``, ``volt_var_v_pu`` / ``volt_var_q_pct`` (4 points), ``start_in_fallback``;
-``command_deadline_s``, ``liveliness_lease_s``, ``link_faults`` (JSON of a LinkFaultTable, "" = none).
+``command_deadline_s``, ``liveliness_lease_s``, ``link_faults`` (JSON of a LinkFaultTable, "" = none);
+``keystore`` (path, "" = none), ``require_auth``.
 """
 
 from __future__ import annotations
@@ -50,6 +61,7 @@ from pvq_msgs.msg import FeederState, InverterTelemetry, ReactivePowerCommand
 from rclpy.event_handler import QoSRequestedDeadlineMissedInfo, QoSLivelinessChangedInfo, SubscriptionEventCallbacks
 from rclpy.node import Node
 
+from pvq_nodes.core.auth import CommandVerifier, KeystoreError, UnknownDeviceError, inverter_device, open_keystore
 from pvq_nodes.core.fallback import (FALLBACK_MODES, VOLT_VAR_CATEGORY_B_Q_PCT, VOLT_VAR_CATEGORY_B_V_PU,
                                      VOLT_VAR_POINTS, VOLT_VAR_Q_MAX_PCT, VOLT_VAR_V_MAX_PU, VOLT_VAR_V_MIN_PU,
                                      Command, FallbackSpec, FallbackSpecError, ReactivePowerController)
@@ -140,6 +152,15 @@ def declare_fallback(node: Node) -> FallbackSpec:
         raise config_error(node, SPEC_PARAMETERS.get(field_name, field_name), str(exc)) from None
 
 
+def auth_text(verifier: CommandVerifier | None) -> str:
+    """The authentication mode for the start-up log line."""
+    if verifier is None:
+        return "commands not authenticated (no keystore)"
+    if verifier.required:
+        return "commands must carry a valid HMAC-SHA256 tag"
+    return "transition mode: tags checked when present, untagged commands accepted"
+
+
 def parse_link_faults(node: Node, text: str) -> LinkFaultTable | None:
     """The ``link_faults`` parameter: JSON of a :class:`LinkFaultTable`; "" = no faults (None)."""
     if not text.strip():
@@ -150,6 +171,36 @@ def parse_link_faults(node: Node, text: str) -> LinkFaultTable | None:
         raise config_error(node, "link_faults", f"is not valid JSON: {exc}") from None
     except (FaultSpecError, TypeError, ValueError) as exc:
         raise config_error(node, "link_faults", str(exc)) from None
+
+
+def declare_verifier(node: Node, device: str, kind: str = "qcmd") -> CommandVerifier | None:
+    """The ``keystore`` and ``require_auth`` parameters as the verifier of ``device`` (None = no keystore: nothing
+    is authenticated).
+
+    :raises NodeConfigError: an unusable keystore or one without the device's key (``keystore``), or
+        ``require_auth`` true without a keystore (``require_auth``).
+    """
+    path = declare_string(node, "keystore", "", "keystore file of authenticated commands, absolute path "
+                                                "('' = none: commands are not authenticated)")
+    require = declare_bool(node, "require_auth", False, "with a keystore: refuse untagged commands (false = "
+                                                        "transition mode: only tags that are present are checked)")
+    try:
+        keystore = open_keystore(path)
+        if keystore is None:
+            if require:
+                raise config_error(node, "require_auth", "is true but no keystore is given (parameter "
+                                                         "'keystore'): nothing to check the tags with")
+            return None
+        return CommandVerifier.for_device(keystore, device, kind=kind, allow_untagged=not require)
+    except (KeystoreError, UnknownDeviceError) as exc:
+        raise config_error(node, "keystore", str(exc)) from None
+
+
+def rejection_kind(reason: str) -> str:
+    """What a refusal is logged once for: ``"authentication failed: forged"``, ``"replay"``, ``"expired"``, ..."""
+    if reason.startswith("authentication failed:"):
+        return ":".join(reason.split(":", 2)[:2])
+    return reason.split(" ", 1)[0].rstrip(":")
 
 
 class InverterNode(Node):
@@ -197,9 +248,12 @@ class InverterNode(Node):
                              "sim seconds per wall second of the run: offered QoS deadlines (wall time) are the "
                              "sim-time periods divided by it", min_value=1e-6, max_value=1e6)
 
+        verifier = declare_verifier(self, inverter_device(self._bus))
+
         self._v_pcc_pu = 1.0
         self._p_mw = 0.0
-        self._controller = ReactivePowerController(spec, self._bus)
+        self._controller = ReactivePowerController(spec, self._bus,
+                                                   verifier.check_command if verifier is not None else None)
         self._deadline_missed = False
         self._writer_seen = False
         self._writer_alive = False
@@ -225,7 +279,7 @@ class InverterNode(Node):
             f"{getattr(self._plant, 'array', None)!r}; telemetry every {telemetry_period_s:g} s; fallback "
             f"{spec.mode} after {spec.reversion_timeout_s:g} s (ramp {spec.ramp_time_s:g} s"
             f"{', from the start' if spec.start_in_fallback else ''}); command deadline "
-            f"{deadline_s:g} s, lease {lease_s:g} s")
+            f"{deadline_s:g} s, lease {lease_s:g} s; {auth_text(verifier)}")
 
     def _make_plant(self, model: str, p_rated_mw: float, response_time_s: float) -> Plant:
         params: dict[str, float] = {"s_rating_mva": self._s_rating_mva}
@@ -244,7 +298,7 @@ class InverterNode(Node):
         now_s = self.get_clock().now().nanoseconds / NS_PER_S
         reason = self._controller.offer(command_from_msg(msg), now_s)
         if reason is not None:
-            kind = reason.split(" ", 1)[0].rstrip(":")
+            kind = rejection_kind(reason)
             if kind not in self._logged_reasons:
                 self._logged_reasons.add(kind)
                 self.get_logger().warning(f"command rejected: {reason} (further rejections of this kind "

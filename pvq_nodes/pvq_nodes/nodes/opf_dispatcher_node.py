@@ -41,6 +41,17 @@ Each dispatch (logic in :class:`pvq_nodes.core.dispatch.Dispatcher`) publishes, 
    ``cycle_ms`` (wall time from the tick to the last command published), the optimal losses in kW and the
    alarm.
 
+Authenticated commands (docs/architecture.md, "Authenticated commands"): with a ``keystore`` every Qcmd and
+the setpoint carry an HMAC-SHA256 ``auth_tag`` (:class:`pvq_nodes.core.auth.CommandSigner`) made with the key
+of ``inverter/bus<N>`` / ``substation``, computed last, over the fields as published. The keystore must hold
+the key of every plant and of the substation (a missing one is a configuration error at start-up naming
+it). ``require_auth`` changes nothing in what the dispatcher sends (it signs whenever it has a keystore); true
+without a keystore is a configuration error, as for the devices.
+
+Refused telemetry: a sample whose ``p_mw``, ``q_mvar``, ``v_pu`` or stamp is not finite, or whose
+``s_rating_mva`` is not a finite number > 0, is not used (the previous sample stands) and is reported at the
+next dispatch (alarm BAD_INPUT, the input and field named in ``alarm_text``).
+
 Time stamps: the status' ``header.stamp`` is the dispatch tick, the grid time the dispatch was due; the
 commands' and setpoint's ``header.stamp`` and ``issue_time`` are the sim time at which they were issued
 ("now" in the callback). The two differ by the process's scheduling latency (0 or one clock step on an idle
@@ -51,7 +62,8 @@ Parameters (docs/architecture.md): ``network``, ``enabled``, ``period_s``, ``fir
 ``plant_s_rating_mva``, ``monitored_loads``, ``command_valid_for_s``, ``staleness_limit_s``,
 ``telemetry_deadline_s``, ``liveliness_lease_s``, ``link_faults`` (JSON of a LinkFaultTable, "" = none; only
 the uplinks of this node's inputs apply), ``plant_fallbacks`` (JSON list of ``FallbackSpec.to_dict()`` in
-``plant_buses`` order; "" or "[]" = every plant the default FallbackSpec).
+``plant_buses`` order; "" or "[]" = every plant the default FallbackSpec), ``keystore`` (path, "" = none),
+``require_auth``.
 """
 
 from __future__ import annotations
@@ -68,6 +80,7 @@ from pvq_msgs.msg import (DispatcherStatus, InverterTelemetry, LoadMeterTelemetr
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
+from pvq_nodes.core.auth import CommandSigner, Keystore, KeystoreError, device_names, open_keystore
 from pvq_nodes.core.casefile import read_case
 from pvq_nodes.core.dispatch import (DispatchConfigError, Dispatcher, build_opf, inverter_input_name,
                                      meter_input_name)
@@ -138,6 +151,34 @@ def parse_link_faults(node: Node, text: str) -> LinkFaultTable | None:
         raise config_error(node, "link_faults", str(exc)) from None
 
 
+def declare_signer(node: Node, plant_buses: list[int]) -> CommandSigner | None:
+    """The ``keystore`` and ``require_auth`` parameters as the signer of every command (None = no keystore:
+    commands go out unauthenticated).
+
+    :raises NodeConfigError: an unusable keystore, one without the key of a plant or of the substation
+        (``keystore``), or ``require_auth`` true without a keystore (``require_auth``).
+    """
+    path = declare_string(node, "keystore", "", "keystore file with the key of every commanded device, absolute "
+                                                "path ('' = none: commands are not signed)")
+    require = declare_bool(node, "require_auth", False, "the devices refuse untagged commands (needs a keystore; "
+                                                        "the dispatcher signs whenever it has one)")
+    try:
+        keystore: Keystore | None = open_keystore(path)
+    except KeystoreError as exc:
+        raise config_error(node, "keystore", str(exc)) from None
+    if keystore is None:
+        if require:
+            raise config_error(node, "require_auth", "is true but no keystore is given (parameter 'keystore'): "
+                                                     "the devices would refuse every command")
+        return None
+    devices = device_names(plant_buses)
+    missing = keystore.missing(devices)
+    if missing:
+        raise config_error(node, "keystore", f"{path} has no key for {', '.join(missing)} (needed: "
+                                             f"{', '.join(devices)}; has: {', '.join(keystore.devices)})")
+    return CommandSigner(keystore)
+
+
 class OpfDispatcherNode(Node):
     """Runs the dispatch on the sim-time grid and publishes commands, setpoint and status."""
 
@@ -179,6 +220,7 @@ class OpfDispatcherNode(Node):
         require_same_length(self, "plant_buses",
                             {"plant_buses": len(plant_buses), "plant_s_rating_mva": len(ratings)})
         fallbacks = parse_plant_fallbacks(self, fallbacks_text, plant_buses)
+        self._signer = declare_signer(self, plant_buses)
         if math.isnan(first_at_s):
             first_at_s = period_s
         if math.isnan(staleness_s):
@@ -249,7 +291,9 @@ class OpfDispatcherNode(Node):
             f"{what}; plants {plant_buses}, monitored loads {monitored}; dispatch at {first_at_s:g} s and every "
             f"{period_s:g} s; commands valid {self._valid_for_s:g} s; inputs stale after {staleness_s:g} s; "
             f"telemetry deadline {deadline_s:g} s, lease {lease_s:g} s; fallbacks [{modes}]; impaired uplinks "
-            f"{impaired or 'none'}")
+            f"{impaired or 'none'}; "
+            + ("commands not signed (no keystore)" if self._signer is None else
+               f"commands signed (HMAC-SHA256, keystore {self._signer.keystore.path})"))
 
     # ----- inputs -----------------------------------------------------------------------------------
     def _subscribe_telemetry(self, msg_type: Any, topic: str, name: str, callback: Callable[[Any], None],
@@ -267,10 +311,11 @@ class OpfDispatcherNode(Node):
         self._faults.subscribe(msg_type, topic, callback, qos, link=name, direction=UPLINK, event_callbacks=events)
 
     def on_inverter_telemetry(self, bus: int, msg: InverterTelemetry) -> None:
-        """Book a plant's P, Q, PCC voltage and control mode with its stamp (refused when not finite; reported
-        at the next dispatch)."""
+        """Book a plant's P, Q, PCC voltage and control mode with its stamp (refused when not finite or the
+        reported rating is not a finite number > 0; reported at the next dispatch)."""
         self._dispatcher.book.record_inverter(bus, msg.p_mw, time_msg_to_s(msg.header.stamp), q_mvar=msg.q_mvar,
-                                              v_pu=msg.v_pu, control_mode=int(msg.control_mode))
+                                              v_pu=msg.v_pu, control_mode=int(msg.control_mode),
+                                              s_rating_mva=msg.s_rating_mva)
 
     def on_meter_telemetry(self, bus: int, msg: LoadMeterTelemetry) -> None:
         """Book a monitored load's measured P and Q with its stamp."""
@@ -336,11 +381,18 @@ class OpfDispatcherNode(Node):
         and status. ``t_tick`` is the wall time (``perf_counter``) the tick callback started."""
         outcome = self._dispatcher.dispatch(now_ns / NS_PER_S)
         stamp = ns_to_time_msg(now_ns)
+        signer = self._signer
         for bus, pub in self._command_pubs.items():
-            pub.publish(q_command_msg(stamp=stamp, bus=bus, q_mvar=outcome.q_cmd_mvar[bus],
-                                      dispatch_id=outcome.dispatch_id, valid_for_s=self._valid_for_s))
-        self._setpoint_pub.publish(setpoint_msg(stamp=stamp, v_pu=outcome.v_substation_pu,
-                                                dispatch_id=outcome.dispatch_id, valid_for_s=self._valid_for_s))
+            command = q_command_msg(stamp=stamp, bus=bus, q_mvar=outcome.q_cmd_mvar[bus],
+                                    dispatch_id=outcome.dispatch_id, valid_for_s=self._valid_for_s)
+            if signer is not None:
+                signer.sign_command(command)
+            pub.publish(command)
+        setpoint = setpoint_msg(stamp=stamp, v_pu=outcome.v_substation_pu, dispatch_id=outcome.dispatch_id,
+                                valid_for_s=self._valid_for_s)
+        if signer is not None:
+            signer.sign_setpoint(setpoint)
+        self._setpoint_pub.publish(setpoint)
         cycle_ms = (time.perf_counter() - t_tick) * 1e3
         status = dispatcher_status_msg(outcome, stamp=ns_to_time_msg(tick_ns), cycle_ms=cycle_ms)
         self._status_pub.publish(status)

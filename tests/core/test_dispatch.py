@@ -12,8 +12,8 @@ import math
 import pytest
 
 from pvq_nodes.core.casefile import read_case
-from pvq_nodes.core.dispatch import (DISPATCH_OPF_OPTIONS, NO_INPUT_AGE_S, DispatchAlarm, DispatchConfigError,
-                                     DispatchInputError, Dispatcher, InputBook, InputLinkState, build_opf)
+from pvq_nodes.core.dispatch import (COMMAND_GRACE_S, DISPATCH_OPF_OPTIONS, NO_INPUT_AGE_S, DispatchAlarm,
+                                     DispatchConfigError, DispatchInputError, Dispatcher, InputBook, InputLinkState, build_opf)
 from pvq_nodes.core.fallback import (MODE_DISPATCHED, MODE_HOLD_LAST, MODE_NO_COMMAND, MODE_VOLT_VAR,
                                      FallbackSpec)
 from pvq_nodes.core.opf import OpfProblem
@@ -391,8 +391,11 @@ def test_stale_meter_uses_the_case_file_load(network):
                                              (MODE_HOLD_LAST, False), (MODE_VOLT_VAR, False)])
 def test_plant_reporting_a_fallback_mode_is_fixed_at_its_reported_q(network, mode, available):
     d = stale_dispatcher(network)
+    feed(d, stamp_s=0.0)
+    first = d.dispatch(0.05)                                       # commands both plants as available
+    assert first.inputs.available == {3: True, 5: True}
     feed(d, stamp_s=0.2)
-    d.book.record_inverter(5, 0.1, 0.24, q_mvar=0.123, v_pu=1.01, control_mode=mode)
+    d.book.record_inverter(5, 0.1, 0.24, q_mvar=0.123, v_pu=1.01, control_mode=mode)   # 0.19 s after it
     outcome = d.dispatch(0.25)
     assert outcome.inputs.available[5] is available
     assert outcome.inputs.unavailable == ()                        # fresh: not a stale input
@@ -491,3 +494,22 @@ def test_bad_rating_raises_bad_input_and_the_previous_sample_is_dispatched(dispa
     assert outcome.q_cmd_mvar == pytest.approx(oracle_q(network, outcome), abs=1e-6)
     feed(dispatcher, stamp_s=0.45, p_mw=(0.1, 0.2))
     assert dispatcher.dispatch(0.5).alarm == DispatchAlarm.NONE
+
+
+def test_plant_in_fallback_not_commanded_since_is_commanded_again(network):
+    """A returning link (or a restarted dispatcher): the plant still reports its fallback, but it has not been
+    sent an OPF command since; it is commanded as available, so it recovers at this dispatch."""
+    d = stale_dispatcher(network)
+    feed(d, stamp_s=0.0)
+    d.book.record_inverter(5, 0.1, 0.0, q_mvar=0.1, v_pu=1.0, control_mode=MODE_HOLD_LAST)
+    assert d.dispatch(0.05).inputs.available[5] is True              # nothing commanded yet: optimistic
+    # ... and a sample in the grace window after the command still shows the old mode: not yet "ignored"
+    d.book.record_inverter(5, 0.1, 0.05 + COMMAND_GRACE_S / 2, q_mvar=0.1, v_pu=1.0, control_mode=MODE_HOLD_LAST)
+    assert d.dispatch(0.1).inputs.available[5] is True
+    # stale while the uplink is down: not commanded; back with a fresh sample in hold: commanded again
+    later = d.dispatch(5.0)
+    assert later.inputs.available[5] is False and "inverter/bus5" in later.inputs.unavailable
+    feed(d, stamp_s=5.2)
+    d.book.record_inverter(5, 0.1, 5.2, q_mvar=0.1, v_pu=1.0, control_mode=MODE_HOLD_LAST)
+    back = d.dispatch(5.25)
+    assert back.inputs.available[5] is True and "has not been commanded since" in back.alarm_text

@@ -27,7 +27,11 @@ Unavailable devices (docs/architecture.md, "Communication faults, detection and 
   reported PCC voltage; a monitored load is taken from the case file. Either raises INPUTS_MISSING and is
   listed in ``unavailable``;
 * a plant whose fresh telemetry reports a fallback control mode (anything but MODE_DISPATCHED and
-  MODE_NO_COMMAND) is unavailable too: its Q is fixed at the Q it reports (noted, no alarm).
+  MODE_NO_COMMAND) *after it was sent an OPF command* (a sample stamped more than :data:`COMMAND_GRACE_S` after
+  the last dispatch that commanded it as available) ignored that command: its downlink is down, and it is
+  unavailable too, its Q fixed at the Q it reports (noted, no alarm). A plant in a fallback that has not been
+  commanded since (its uplink was stale, or this dispatcher just started) is commanded as available: the first
+  fresh command brings it back, so a returning link or a restarted dispatcher recovers within one period.
 
 The command issued to an unavailable plant is that fixed Q, so the OPF's assumption holds whether the plant
 hears the command (and follows it) or not (and stays in its fallback). An input never received stays
@@ -68,6 +72,10 @@ __all__ = [
     "inverter_input_name",
     "meter_input_name",
 ]
+
+#: Sim time after a dispatch within which a commanded plant's telemetry may still show its old mode (command
+#: latency plus the telemetry sample in flight); a sample later than that in a fallback mode = command ignored.
+COMMAND_GRACE_S = 0.1
 
 #: Age written for an input that was never received (the case file's value was used).
 NO_INPUT_AGE_S = -1.0
@@ -433,6 +441,7 @@ class Dispatcher:
         self.book = InputBook(plants, loads)
         self._dispatch_id = 0
         self._held_q_mvar = {bus: 0.0 for bus in plants}
+        self._commanded_s: dict[int, float | None] = {bus: None for bus in plants}   # see COMMAND_GRACE_S
         self._held_v_pu = self._case_v_substation_pu
         self._issued_q_mvar: dict[int, float | None] = {bus: None for bus in plants}
 
@@ -521,6 +530,11 @@ class Dispatcher:
                 unavailable.append(name)
                 details.append(f"{name} ({age_s:.3g} s old): Q fixed at {q_fixed[bus]:+.4f} Mvar ({how})")
             elif sample.control_mode is not None and sample.control_mode not in COMMANDABLE_MODES:
+                commanded_s = self._commanded_s.get(bus)
+                if commanded_s is None or sample.stamp_s <= commanded_s + COMMAND_GRACE_S:
+                    notes.append(f"{name} reports control mode {sample.control_mode} (a fallback) and has not been "
+                                 f"commanded since: commanded as available")
+                    continue
                 available[bus] = False
                 if math.isfinite(sample.q_mvar):
                     q_fixed[bus], how = sample.q_mvar, "its reported Q"
@@ -620,6 +634,11 @@ class Dispatcher:
                 solve_ms, losses_kw = result.solve_ms, result.losses_mw * 1e3
                 self._held_q_mvar, self._held_v_pu = dict(q_cmd), v_sub
         self._issued_q_mvar = {bus: float(q) for bus, q in q_cmd.items()}
+        for bus in self._plants:
+            if not self._enabled or inverter_input_name(bus) in inputs.unavailable:
+                self._commanded_s[bus] = None           # stale: whether it hears us is unknown
+            elif inputs.available[bus]:
+                self._commanded_s[bus] = float(now_s)   # an OPF command it should follow
         if inputs.rejected:
             alarm = _worse(alarm, DispatchAlarm.BAD_INPUT)
             problems.extend(inputs.rejected)

@@ -56,7 +56,8 @@ def _scenario_devices(spec: str) -> tuple[str, list[str]]:
     from pvq_nodes.core.auth import device_names
     from pvq_nodes.core.scenario import ScenarioError, load_scenario
     try:
-        scenario = load_scenario(spec)
+        # the scenario's own security.keystore may be the very file being created: do not read it here
+        scenario = load_scenario(spec, read_keystore=False)
     except ScenarioError as exc:
         raise CliError(str(exc)) from None
     return scenario.name, device_names(scenario.plant_buses)

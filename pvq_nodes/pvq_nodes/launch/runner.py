@@ -29,37 +29,57 @@ again (its log appended, with marker lines); :class:`RunResult.process_events` a
 Every :class:`~.supervisor.ProcessSpec` may carry an ``argv_prefix`` and ``extra_env`` (a network namespace:
 ``ip netns exec NAME``): see :meth:`RunPlan.with_node_wrapper`.
 
+Test hosts (``faults.network``, docs/multi-host.md): every node named in ``faults.network.hosts`` runs in a
+network namespace of its own (:class:`~.netns.TestHosts`; its process is ``ip netns exec pvq-<tag>-<k> python
+-m ...``, restarts too), and every process of the run gets :meth:`~.netns.TestHosts.environment` (DDS over
+UDPv4, subnet discovery). :func:`execute` refuses such a run when :func:`~.netns.netns_unavailable_reason`
+says so (:class:`RunError`), removes what crashed runs left (:func:`~.netns.remove_stale`), creates the hosts
+before anything starts, executes ``faults.network.actions`` (link down/up, packet loss) at their sim time,
+records each in :attr:`RunResult.network_actions` and ``summary.json`` (``network_actions``,
+``network_hosts``), and removes the hosts again in every case (end, failure, SIGINT/SIGTERM).
+
 A launcher-side rclpy node (in its own context, with the run's domain id, no signal handlers of its own)
 watches the graph during start-up, ``/scenario/progress`` for the progress line and, when the run has process
-events, ``/clock`` to execute them at their sim time.
+events or network actions, ``/clock`` to execute them at their sim time. In a run with test hosts that node
+runs in a child process started after the hosts exist (:class:`_RemoteGraphWatcher`): Fast DDS takes the
+network interfaces of a process once, at its first participant, so a participant of the launcher process
+itself would not reach the hosts' bridge if the process had made one before (a second run of
+:func:`run_objective`, an experiment's variants).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import re
+import select
 import signal
+import subprocess
 import sys
 import threading
 import time
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
-from typing import Any, Callable, Mapping, TextIO
+from typing import Any, Callable, Mapping, Sequence, TextIO
 
-from pvq_nodes.core.fault_events import ProcessEvent
+from pvq_nodes.core.fault_events import NetworkAction, ProcessEvent
 from pvq_nodes.core.scenario import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK,
                                      DispatchMode, Scenario, write_params_file)
 from pvq_nodes.ros import topics
 
-from .supervisor import (EventSchedule, EventScheduleError, ProcessDied, ProcessFaults, ProcessSpec, StartupTimeout,
-                         StopRequested, Supervisor, default_domain_id, describe_returncode, launch_environment)
+from .netns import NetnsError, TestHosts, netns_unavailable_reason, remove_stale
+from .supervisor import (TIME_SLACK_S, EventSchedule, EventScheduleError, ProcessDied, ProcessFaults, ProcessSpec,
+                         StartupTimeout, StopRequested, Supervisor, SupervisorError, default_domain_id,
+                         describe_returncode, launch_environment)
 
 __all__ = [
+    "NetworkActions",
     "RunError",
     "RunPlan",
     "RunResult",
+    "TestHostError",
     "OBJECTIVE_SCENARIO",
     "default_out_dir",
     "dispatch_mode",
@@ -134,7 +154,14 @@ def process_events(scenario: Scenario) -> tuple[ProcessEvent, ...]:
 
 
 class RunError(Exception):
-    """A run could not be prepared (output folder exists, params file not writable, unknown node name)."""
+    """A run could not be prepared (output folder exists, params file not writable, unknown node name, test
+    hosts needed but network namespaces unavailable)."""
+
+
+class TestHostError(SupervisorError):
+    """The test hosts of a run could not be made, or a network action failed (the run stops)."""
+
+    __test__ = False  # not a pytest test class despite its name
 
 
 def node_module(name: str) -> str:
@@ -172,6 +199,9 @@ class RunPlan:
         launcher's own when it has process events to execute).
     :ivar recorder_topics: topics the recorder must subscribe to before the clock starts.
     :ivar events: the process events (``faults.events``), in time order; checked by :func:`prepare`.
+    :ivar test_hosts: the network namespaces of ``faults.network.hosts`` (not created yet; :func:`execute`
+        opens and closes them), ``None`` for a run without test hosts.
+    :ivar network_actions: ``faults.network.actions``, in time order.
     """
 
     scenario: Scenario
@@ -185,6 +215,8 @@ class RunPlan:
     recorder_topics: tuple[str, ...]
     env: Mapping[str, str] = field(default_factory=dict, repr=False)
     events: tuple[ProcessEvent, ...] = ()
+    test_hosts: TestHosts | None = field(default=None, repr=False, compare=False)
+    network_actions: tuple[NetworkAction, ...] = ()
 
     @property
     def node_names(self) -> list[str]:
@@ -198,8 +230,14 @@ class RunPlan:
 
     @property
     def watches_clock(self) -> bool:
-        """True when the launcher subscribes to /clock (to execute process events at their sim time)."""
-        return bool(self.events)
+        """True when the launcher subscribes to /clock (to execute process events or network actions at their
+        sim time)."""
+        return _watches_clock(self.events, self.network_actions)
+
+    @property
+    def hosts(self) -> tuple[str, ...]:
+        """The nodes that run on a test host (a network namespace) of their own."""
+        return tuple(self.test_hosts.hosts) if self.test_hosts is not None else ()
 
     def command_lines(self) -> list[str]:
         """The command of every process, for ``--dry-run`` and the logs."""
@@ -221,6 +259,10 @@ class RunPlan:
                                           extra_env={**(spec.extra_env or {}), **(extra_env or {})})
                       if spec.name == name else spec for spec in self.specs)
         return dataclasses.replace(self, specs=specs)
+
+
+def _watches_clock(events: Sequence[ProcessEvent], actions: Sequence[NetworkAction]) -> bool:
+    return bool(events or actions)
 
 
 def _start_rank(name: str) -> int:
@@ -275,7 +317,9 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
     sim_time_processes = [p for p, hosted in processes if p != NODE_SCENARIO_CLOCK
                           and all(params[n]["ros__parameters"].get("use_sim_time", False) for n in hosted or (p,))]
     events = process_events(scenario)
-    expected = len(sim_time_processes) + (1 if events else 0)  # + the launcher's own /clock subscription
+    actions = tuple(sorted(scenario.network_faults.actions, key=lambda a: float(a.at_s)))
+    # + the launcher's own /clock subscription
+    expected = len(sim_time_processes) + (1 if _watches_clock(events, actions) else 0)
     specs = []
     for name, hosted in processes:
         if hosted:
@@ -293,9 +337,19 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
         recorded += [topics.inverter_telemetry(plant.bus)] + ([] if local else [topics.inverter_command(plant.bus)])
     for load in scenario.loads:
         recorded.append(topics.meter_telemetry(load.bus))
+    # test hosts (faults.network.hosts): a namespace for each of them that runs (in mode local the dispatcher
+    # does not; its actions are then skipped), and the namespaces' DDS settings for every process
+    own_processes = {name for name, hosted in processes if not hosted}
+    run_hosts = [host for host in scenario.network_faults.hosts if host in own_processes]
+    test_hosts = TestHosts(None, run_hosts) if run_hosts else None
+    if test_hosts is not None:
+        env = test_hosts.environment(env)
+        specs = [dataclasses.replace(spec, argv_prefix=tuple(test_hosts.argv_prefix(spec.name)))
+                 if spec.name in run_hosts else spec for spec in specs]
     return RunPlan(scenario=scenario, out_dir=out, params_path=params_path, bag_dir=bag_dir, logs_dir=logs_dir,
                    domain_id=domain, specs=tuple(specs), expected_subscribers=expected,
-                   recorder_topics=tuple(recorded), env=env, events=events)
+                   recorder_topics=tuple(recorded), env=env, events=events, test_hosts=test_hosts,
+                   network_actions=actions)
 
 
 def event_schedule(plan: RunPlan) -> EventSchedule:
@@ -342,6 +396,8 @@ class RunResult:
         ``status`` (``restarted``, ``down``, ``not reached``, ``restart not reached``, ``skipped: ...``).
     :ivar node_deaths: every unscheduled death seen during the run: ``node``, ``how``, ``exit_code``, ``at_s``,
         ``wall_s``, ``pid``, ``tolerated`` (the run went on).
+    :ivar network_actions: one record per ``faults.network.actions`` entry (see :class:`NetworkActions`).
+    :ivar network_hosts: the test hosts: ``{node: {"namespace", "address"}}`` (empty without test hosts).
     """
 
     out_dir: Path
@@ -355,6 +411,8 @@ class RunResult:
     series: Any = field(default=None, repr=False)  # the decoded RunSeries (pvq_nodes.report.summary)
     process_events: list[dict[str, Any]] = field(default_factory=list)
     node_deaths: list[dict[str, Any]] = field(default_factory=list)
+    network_actions: list[dict[str, Any]] = field(default_factory=list)
+    network_hosts: dict[str, dict[str, str]] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -362,7 +420,40 @@ class RunResult:
 
 
 # ----- the launcher's own ROS node --------------------------------------------------------------------------
-class _GraphWatcher:
+class _WatchedTime:
+    """The sim time and progress a graph watcher has seen (shared by the in-process and the child watcher)."""
+
+    def __init__(self) -> None:
+        self.progress_s: float | None = None
+        self._progress_wall_s = 0.0
+        self.first_progress: tuple[float, float] | None = None  # (sim s, monotonic s)
+        self.clock_s: float | None = None
+
+    def _book_progress(self, t_s: float, wall_s: float) -> None:
+        self.progress_s = t_s
+        self._progress_wall_s = wall_s
+        if self.first_progress is None:
+            self.first_progress = (t_s, wall_s)
+
+    def _book_clock(self, t_s: float) -> None:
+        self.clock_s = t_s if self.clock_s is None else max(self.clock_s, t_s)
+
+    @property
+    def sim_time_s(self) -> float | None:
+        """The latest sim time seen on /clock or /scenario/progress (``None`` before either)."""
+        seen = [t for t in (self.clock_s, self.progress_s) if t is not None]
+        return max(seen) if seen else None
+
+    def measured_rtf(self) -> float | None:
+        """Sim seconds per wall second between the first and the latest progress message (None: too early)."""
+        if self.first_progress is None or self.progress_s is None:
+            return None
+        sim0, wall0 = self.first_progress
+        wall = self._progress_wall_s - wall0
+        return (self.progress_s - sim0) / wall if wall > 0.5 else None
+
+
+class _GraphWatcher(_WatchedTime):
     """A hidden rclpy node in a context of its own: graph checks, ``/scenario/progress`` and, with
     ``watch_clock``, ``/clock`` (sim time to the clock step). Not a sim-time node itself."""
 
@@ -378,6 +469,7 @@ class _GraphWatcher:
         from rclpy.signals import SignalHandlerOptions
         from std_msgs.msg import Float64
 
+        super().__init__()
         self._context = Context()
         rclpy.init(args=[], context=self._context, domain_id=domain_id,
                    signal_handler_options=SignalHandlerOptions.NO)
@@ -385,13 +477,9 @@ class _GraphWatcher:
                          enable_rosout=False)
         self._executor = SingleThreadedExecutor(context=self._context)
         self._executor.add_node(self.node)
-        self.progress_s: float | None = None
-        self._progress_wall_s = 0.0
-        self.first_progress: tuple[float, float] | None = None  # (sim s, monotonic s)
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.BEST_EFFORT,
                          durability=DurabilityPolicy.VOLATILE)  # compatible with any publisher
         self.node.create_subscription(Float64, topics.SCENARIO_PROGRESS, self.on_progress, qos)
-        self.clock_s: float | None = None
         self._messages = 0
         if watch_clock:
             from rosgraph_msgs.msg import Clock
@@ -401,21 +489,11 @@ class _GraphWatcher:
 
     def on_progress(self, msg: Any) -> None:
         self._messages += 1
-        self.progress_s = float(msg.data)
-        self._progress_wall_s = time.monotonic()
-        if self.first_progress is None:
-            self.first_progress = (self.progress_s, self._progress_wall_s)
+        self._book_progress(float(msg.data), time.monotonic())
 
     def on_clock(self, msg: Any) -> None:
         self._messages += 1
-        t_s = float(msg.clock.sec) + float(msg.clock.nanosec) * 1e-9
-        self.clock_s = t_s if self.clock_s is None else max(self.clock_s, t_s)
-
-    @property
-    def sim_time_s(self) -> float | None:
-        """The latest sim time seen on /clock or /scenario/progress (``None`` before either)."""
-        seen = [t for t in (self.clock_s, self.progress_s) if t is not None]
-        return max(seen) if seen else None
+        self._book_clock(float(msg.clock.sec) + float(msg.clock.nanosec) * 1e-9)
 
     def spin(self, timeout_s: float) -> None:
         """Take the callbacks that are ready (waiting up to ``timeout_s`` for the first)."""
@@ -435,20 +513,214 @@ class _GraphWatcher:
         except Exception:  # noqa: BLE001 - the node left the graph between the two calls
             return set()
 
-    def measured_rtf(self) -> float | None:
-        """Sim seconds per wall second between the first and the latest progress message (None: too early)."""
-        if self.first_progress is None or self.progress_s is None:
-            return None
-        sim0, wall0 = self.first_progress
-        wall = self._progress_wall_s - wall0
-        return (self.progress_s - sim0) / wall if wall > 0.5 else None
-
     def close(self) -> None:
         try:
             self._executor.shutdown(timeout_sec=1.0)
             self.node.destroy_node()
         finally:
             self._context.try_shutdown()
+
+
+#: Name of the child process of :class:`_RemoteGraphWatcher` in messages, and its log file ``logs/<name>.log``.
+GRAPH_WATCHER_NAME = "launcher_graph_watcher"
+#: How often the child watcher looks at the ROS graph (node names, the recorder's subscriptions).
+GRAPH_POLL_S = 0.1
+
+
+class _RemoteGraphWatcher(_WatchedTime):
+    """:class:`_GraphWatcher` in a child process (a fresh interpreter: its Fast DDS participant is its first, made
+    after the test hosts exist, so it reaches their bridge), read through a pipe of JSON lines.
+
+    Same interface as :class:`_GraphWatcher` as far as the run uses it; :meth:`subscribed_topics` knows the
+    nodes named in ``subscriptions_of`` only. The child ends when its stdin closes (:meth:`close`, or the
+    launcher's death) and ignores SIGINT (it is in a process group of its own anyway).
+    """
+
+    def __init__(self, domain_id: int, *, watch_clock: bool, env: Mapping[str, str], log_path: Path,
+                 subscriptions_of: Sequence[str] = (NODE_RECORDER,), python: str | None = None) -> None:
+        super().__init__()
+        code = (f"import sys; from pvq_nodes.launch.runner import graph_watcher_main; "
+                f"sys.exit(graph_watcher_main({int(domain_id)}, {bool(watch_clock)}, {list(subscriptions_of)!r}))")
+        self._log_path = Path(log_path)
+        self._log_path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            with open(self._log_path, "ab") as log:
+                self._proc = subprocess.Popen([python or sys.executable, "-c", code], stdin=subprocess.PIPE,
+                                              stdout=subprocess.PIPE, stderr=log, env=dict(env), process_group=0,
+                                              close_fds=True)
+        except OSError as exc:
+            raise TestHostError(f"cannot start the launcher's graph watcher ({self._log_path}): {exc}") from None
+        self._lock = threading.Lock()
+        self._news = threading.Event()
+        self._nodes: set[str] = set()
+        self._subscriptions: dict[str, set[str]] = {}
+        self._closing = False
+        self._reader = threading.Thread(target=self._read, name="pvq-graph-watcher", daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self._proc.stdout is not None
+        for raw in self._proc.stdout:
+            try:
+                update = json.loads(raw)
+            except ValueError:
+                continue
+            with self._lock:
+                if "clock" in update:
+                    self._book_clock(float(update["clock"]))
+                if "progress" in update:
+                    self._book_progress(float(update["progress"]), float(update["progress_wall_s"]))
+                if "nodes" in update:
+                    self._nodes = set(update["nodes"])
+                if "subscriptions" in update:
+                    self._subscriptions = {k: set(v) for k, v in update["subscriptions"].items()}
+            self._news.set()
+        self._news.set()
+
+    def spin(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` for news from the child.
+
+        :raises ProcessDied: the child has ended (its log's last lines are quoted).
+        """
+        self._news.wait(timeout_s)
+        self._news.clear()
+        code = self._proc.poll()
+        if code is not None and not self._closing:
+            try:
+                tail = [ln for ln in self._log_path.read_text(errors="replace").splitlines() if ln.strip()][-8:]
+            except OSError:
+                tail = []
+            raise ProcessDied(GRAPH_WATCHER_NAME, code, tail)
+
+    def node_names(self) -> set[str]:
+        with self._lock:
+            return set(self._nodes)
+
+    def subscribed_topics(self, node_name: str) -> set[str]:
+        with self._lock:
+            return set(self._subscriptions.get(node_name, ()))
+
+    def close(self) -> None:
+        """End the child (stdin closed; SIGKILL after 5 s) and reap it."""
+        self._closing = True
+        try:
+            if self._proc.stdin is not None:
+                self._proc.stdin.close()
+        except OSError:
+            pass
+        try:
+            self._proc.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait(timeout=30.0)
+        self._reader.join(timeout=5.0)
+
+
+def graph_watcher_main(domain_id: int, watch_clock: bool, subscriptions_of: Sequence[str]) -> int:
+    """The child of :class:`_RemoteGraphWatcher`: a :class:`_GraphWatcher`, its news as JSON lines on stdout
+    (``clock``; ``progress`` with ``progress_wall_s``, the monotonic time it arrived, a clock shared by the
+    processes of one machine; ``nodes``; ``subscriptions``), each only when it changed; ends at EOF on stdin."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    watcher = _GraphWatcher(domain_id, watch_clock=watch_clock)
+    sent: dict[str, Any] = {}
+    next_graph_s = 0.0
+    try:
+        while True:
+            watcher.spin(0.01)
+            news: dict[str, Any] = {}
+            if watcher.clock_s is not None and watcher.clock_s != sent.get("clock"):
+                news["clock"] = watcher.clock_s
+            if watcher.progress_s is not None and watcher.progress_s != sent.get("progress"):
+                news["progress"], news["progress_wall_s"] = watcher.progress_s, watcher._progress_wall_s
+            if time.monotonic() >= next_graph_s:
+                next_graph_s = time.monotonic() + GRAPH_POLL_S
+                nodes = sorted(watcher.node_names())
+                if nodes != sent.get("nodes"):
+                    news["nodes"] = nodes
+                subscriptions = {name: sorted(watcher.subscribed_topics(name)) for name in subscriptions_of}
+                if subscriptions != sent.get("subscriptions"):
+                    news["subscriptions"] = subscriptions
+            if news:
+                sent.update(news)
+                sys.stdout.write(json.dumps(news) + "\n")
+                sys.stdout.flush()
+            readable, _, _ = select.select([sys.stdin], [], [], 0.0)
+            if readable and not os.read(sys.stdin.fileno(), 4096):
+                return 0  # EOF: the launcher closed the pipe or ended
+    except BrokenPipeError:
+        return 0
+    finally:
+        watcher.close()
+
+
+# ----- network actions at sim time --------------------------------------------------------------------------
+class NetworkActions:
+    """Executes ``faults.network.actions`` on the run's :class:`~.netns.TestHosts` at their sim time.
+
+    :attr:`records` holds one JSON-ready record per action: ``index`` (in ``faults.network.actions``, sorted by
+    time), ``at_s``, ``host``, ``link``, ``loss_pct`` (as scheduled), ``status`` (``done``, ``not reached``,
+    ``skipped: ...`` for a host that does not run, ``failed: ...``), ``executed_at_s`` (the sim time the
+    launcher had seen when it executed it) and ``wall_s`` (wall seconds since the launcher started).
+
+    :param log: ``log(node, line)`` appends a marker line to a node's log.
+    """
+
+    def __init__(self, hosts: TestHosts, actions: Sequence[NetworkAction], *,
+                 log: Callable[[str, str], None] = lambda _node, _line: None,
+                 t0_monotonic_s: float | None = None) -> None:
+        self._hosts = hosts
+        self._actions = tuple(actions)
+        self._log = log
+        self._t0 = time.monotonic() if t0_monotonic_s is None else t0_monotonic_s
+        self.records: list[dict[str, Any]] = []
+        self._pending: list[int] = []
+        for index, action in enumerate(self._actions):
+            runs = action.host in hosts.hosts
+            self.records.append({
+                "index": index, "at_s": float(action.at_s), "host": action.host, "link": action.link,
+                "loss_pct": None if action.loss_pct is None else float(action.loss_pct),
+                "status": "not reached" if runs else f"skipped: {action.host} does not run in this run",
+                "executed_at_s": None, "wall_s": None})
+            if runs:
+                self._pending.append(index)
+
+    @staticmethod
+    def describe(action: NetworkAction) -> str:
+        """``link down``, ``loss 30 %``, ``link up, loss 0 %``."""
+        parts = [f"link {action.link}"] if action.link is not None else []
+        parts += [f"loss {action.loss_pct:g} %"] if action.loss_pct is not None else []
+        return ", ".join(parts)
+
+    def step(self, now_s: float | None) -> None:
+        """Execute every action due at ``now_s`` (sim seconds; ``None``: time not known yet), in time order.
+
+        :raises TestHostError: an ``ip``/``nft`` command failed (the record says ``failed: ...``).
+        """
+        if now_s is None:
+            return
+        while self._pending and self._actions[self._pending[0]].at_s <= now_s + TIME_SLACK_S:
+            index = self._pending.pop(0)
+            self._execute(index, now_s)
+
+    def _execute(self, index: int, now_s: float) -> None:
+        action, record = self._actions[index], self.records[index]
+        record.update(executed_at_s=round(now_s, 6), wall_s=round(time.monotonic() - self._t0, 3))
+        try:
+            if action.link is not None:
+                self._hosts.set_link(action.host, action.link == "up")
+            if action.loss_pct is not None:
+                self._hosts.set_loss(action.host, action.loss_pct)
+        except (NetnsError, ValueError, KeyError) as exc:
+            record["status"] = f"failed: {exc}"
+            raise TestHostError(f"faults.network.actions[{index}] ({action.host}: {self.describe(action)} at "
+                                f"{action.at_s:g} s) failed: {exc}") from None
+        record["status"] = "done"
+        self._log(action.host, f"---- pvq run: {self.describe(action)} on this test host at t = {now_s:.3f} s sim "
+                               f"(faults.network.actions[{index}]) ----")
+
+    def finish(self) -> list[dict[str, Any]]:
+        """The records at the end of the run."""
+        return [dict(record) for record in self.records]
 
 
 class _Progress:
@@ -504,10 +776,17 @@ def execute(plan: RunPlan, *, plots: bool = True, stream: TextIO | None = sys.st
 
     :param stream: where the progress line and notes go (``None`` = quiet).
     :param on_tick: called about every 50 ms during the run with the supervisor and the last sim time seen
-        (for tests and tools that act on the running processes, e.g. network faults at sim time).
-    :raises RunError: the run folder cannot be prepared, or a process event cannot be executed (nothing was
-        started).
+        (for tests and tools that act on the running processes).
+    :raises RunError: the run folder cannot be prepared, a process event cannot be executed, or the run has
+        test hosts and network namespaces cannot be made here (nothing was started).
     """
+    hosts = plan.test_hosts
+    if hosts is not None:
+        reason = netns_unavailable_reason()
+        if reason is not None:
+            source = plan.scenario.source.name if plan.scenario.source is not None else plan.scenario.name
+            raise RunError(f"{source}: faults.network.hosts ({', '.join(hosts.hosts)}) need network namespaces, "
+                           f"which cannot be made here: {reason}")
     prepare(plan)
     schedule = event_schedule(plan)
     scenario = plan.scenario
@@ -519,13 +798,21 @@ def execute(plan: RunPlan, *, plots: bool = True, stream: TextIO | None = sys.st
     progress = _Progress(stream, scenario.duration_s, scenario.real_time_factor)
     faults = ProcessFaults(supervisor, schedule, tolerate=survivable_death, ignore=(NODE_SCENARIO_CLOCK,),
                            say=lambda text: (progress.finish(), _say(stream, text)), t0_monotonic_s=t_wall0)
+    network = None if hosts is None else NetworkActions(hosts, plan.network_actions, log=supervisor.append_to_log,
+                                                        t0_monotonic_s=t_wall0)
     exit_code, message, failed_node = EXIT_OK, "", None
-    watcher: _GraphWatcher | None = None
+    watcher: _GraphWatcher | _RemoteGraphWatcher | None = None
     _say(stream, f"pvq run: {scenario.name} -> {plan.out_dir}  (ROS_DOMAIN_ID={plan.domain_id}; "
                  f"e.g. ROS_DOMAIN_ID={plan.domain_id} pvq topic echo /grid/state)")
     try:
-        watcher = _GraphWatcher(plan.domain_id, watch_clock=plan.watches_clock)
-        _run_processes(plan, supervisor, watcher, progress, stream, on_tick, faults)
+        if hosts is None:
+            watcher = _GraphWatcher(plan.domain_id, watch_clock=plan.watches_clock)
+        else:
+            _open_test_hosts(plan, hosts, stream)
+            supervisor.raise_if_stop_requested()
+            watcher = _RemoteGraphWatcher(plan.domain_id, watch_clock=plan.watches_clock, env=plan.env,
+                                          log_path=plan.logs_dir / f"{GRAPH_WATCHER_NAME}.log")
+        _run_processes(plan, supervisor, watcher, progress, stream, on_tick, faults, network)
         if faults.tolerated_deaths:
             exit_code, message, failed_node = EXIT_FAILED, _deaths_message(faults.tolerated_deaths), \
                 faults.tolerated_deaths[0]["node"]
@@ -534,22 +821,32 @@ def execute(plan: RunPlan, *, plots: bool = True, stream: TextIO | None = sys.st
     except StopRequested as exc:
         exit_code = EXIT_SIGTERM if exc.signum == signal.SIGTERM else EXIT_SIGINT
         message = f"pvq run: interrupted ({signal.Signals(exc.signum).name}); stopping the nodes"
-    except StartupTimeout as exc:
+    except (StartupTimeout, TestHostError) as exc:
         exit_code, message = EXIT_FAILED, f"pvq run: {exc}"
     finally:
         progress.finish()
         if message:
             _say(stream, message)
         try:
-            codes = supervisor.stop_all(last=(NODE_RECORDER,))
+            try:
+                codes = supervisor.stop_all(last=(NODE_RECORDER,))
+            finally:
+                supervisor.close()
+                if watcher is not None:
+                    watcher.close()
         finally:
-            supervisor.close()
-            if watcher is not None:
-                watcher.close()
+            if hosts is not None:
+                note = _close_test_hosts(hosts)
+                if note:
+                    _say(stream, note)
+                    if exit_code == EXIT_OK:
+                        exit_code, message = EXIT_FAILED, note
     nodes = {name: codes.get(name) for name in plan.node_names if name in codes}
     result = RunResult(out_dir=plan.out_dir, exit_code=exit_code, message=message, failed_node=failed_node,
                        nodes=nodes, wall_time_s=time.monotonic() - t_wall0, process_events=faults.finish(),
-                       node_deaths=[dict(d) for d in faults.deaths])
+                       node_deaths=[dict(d) for d in faults.deaths],
+                       network_actions=network.finish() if network is not None else [],
+                       network_hosts=_host_table(hosts) if hosts is not None else {})
     # nodes whose end was seen during the run are reported already (a death, a scheduled kill)
     seen = {d["node"] for d in faults.deaths} | {r["node"] for r in result.process_events
                                                  if r["ended"] is not None and r["status"] != "restarted"}
@@ -559,6 +856,47 @@ def execute(plan: RunPlan, *, plots: bool = True, stream: TextIO | None = sys.st
                      + ", ".join(f"{n} ({describe_returncode(c)})" for n, c in late.items()))
     _report(plan, result, plots=plots, stream=stream)
     return result
+
+
+def _open_test_hosts(plan: RunPlan, hosts: TestHosts, stream: TextIO | None) -> None:
+    """Remove what crashed runs left, create the run's test hosts and mark each host's log with its address.
+
+    :raises TestHostError: an ``ip`` command failed (whatever was made is removed by ``hosts.close()``).
+    """
+    try:
+        remove_stale()
+    except NetnsError as exc:  # another run's leftovers do not stop this run
+        _say(stream, f"pvq run: warning: {exc}")
+    try:
+        hosts.open()
+    except NetnsError as exc:
+        raise TestHostError(f"cannot make the test hosts: {exc}") from None
+    table = _host_table(hosts)
+    _say(stream, f"pvq run: test hosts on bridge {hosts.bridge} {hosts.address()}/{hosts.subnet.prefixlen}: "
+                 + ", ".join(f"{node} {info['address']} ({info['namespace']})" for node, info in table.items()))
+    for spec in plan.specs:
+        if spec.name in table:
+            info = table[spec.name]
+            with open(spec.log_path, "ab") as log:
+                log.write(f"---- pvq run: test host: network namespace {info['namespace']}, address "
+                          f"{info['address']}/{hosts.subnet.prefixlen}, bridge {hosts.address()} ----\n".encode())
+
+
+def _close_test_hosts(hosts: TestHosts) -> str:
+    """Remove the test hosts; '' when nothing is left, else the one-line failure."""
+    try:
+        hosts.close()
+        left = hosts.remaining()
+    except NetnsError as exc:
+        return f"pvq run: {exc}"
+    return f"pvq run: test hosts not removed: {', '.join(left)}" if left else ""
+
+
+def _host_table(hosts: TestHosts) -> dict[str, dict[str, str]]:
+    """``{node: {"namespace", "address"}}`` of open test hosts ({} before they are open)."""
+    if hosts.subnet is None:
+        return {}
+    return {node: {"namespace": hosts.namespace(node), "address": hosts.address(node)} for node in hosts.hosts}
 
 
 def _deaths_message(deaths: list[dict[str, Any]]) -> str:
@@ -571,9 +909,10 @@ def _deaths_message(deaths: list[dict[str, Any]]) -> str:
     return "pvq run: nodes " + "; ".join(one(d) for d in deaths) + "; the run went on to its end without them"
 
 
-def _run_processes(plan: RunPlan, supervisor: Supervisor, watcher: _GraphWatcher, progress: _Progress,
-                   stream: TextIO | None, on_tick: Callable[[Supervisor, float | None], None] | None,
-                   faults: ProcessFaults) -> None:
+def _run_processes(plan: RunPlan, supervisor: Supervisor, watcher: _GraphWatcher | _RemoteGraphWatcher,
+                   progress: _Progress, stream: TextIO | None,
+                   on_tick: Callable[[Supervisor, float | None], None] | None, faults: ProcessFaults,
+                   network: NetworkActions | None = None) -> None:
     specs = {spec.name: spec for spec in plan.specs}
     recorder = supervisor.start(specs[NODE_RECORDER])
     supervisor.wait_until(lambda: bool(RECORDER_UP_LOG.search(recorder.log_text()))
@@ -604,6 +943,8 @@ def _run_processes(plan: RunPlan, supervisor: Supervisor, watcher: _GraphWatcher
         now_s = watcher.sim_time_s
         progress.update(watcher.progress_s, watcher.measured_rtf())
         faults.step(now_s)  # scheduled kills and restarts; raises ProcessDied for a death the run cannot survive
+        if network is not None:
+            network.step(now_s)  # link down/up and packet loss on the test hosts
         if on_tick is not None:
             on_tick(supervisor, now_s)
         supervisor.raise_if_stop_requested()
@@ -647,7 +988,9 @@ def _report(plan: RunPlan, result: RunResult, *, plots: bool, stream: TextIO | N
         extra={"result": _result_text(result), "exit_code": result.exit_code, "dispatch_enabled":
                scenario.dispatch.enabled, "dispatch_mode": dispatch_mode(scenario), "domain_id": plan.domain_id,
                "wall_time_s": round(result.wall_time_s, 3), "out_dir": str(plan.out_dir),
-               "process_events": result.process_events, "node_deaths": result.node_deaths})
+               "process_events": result.process_events, "node_deaths": result.node_deaths,
+               **({"network_hosts": result.network_hosts, "network_actions": result.network_actions}
+                  if plan.test_hosts is not None else {})})
     write_summary(result.summary, plan.out_dir)
     if plots:
         from pvq_nodes.report.plots import plot_run

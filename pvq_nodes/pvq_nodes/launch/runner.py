@@ -105,6 +105,8 @@ RECORDER_UP_TIMEOUT_S = 30.0
 RECORDER_UP_LOG = re.compile(r"\[recorder\]: recording .* to ")
 NODES_UP_TIMEOUT_S = 90.0
 RECORDER_TOPICS_TIMEOUT_S = 20.0
+#: The recorder's log line once DDS matched its subscription of a topic (recorder_node.py on_matched).
+RECORDER_MATCHED_LOG = re.compile(r"\[recorder\]: matched (\S+): ")
 #: The run must end within this many times its expected wall time, plus the margin below.
 WATCHDOG_FACTOR = 3.0
 WATCHDOG_MARGIN_S = 60.0
@@ -929,11 +931,18 @@ def _run_processes(plan: RunPlan, supervisor: Supervisor, watcher: _GraphWatcher
     supervisor.wait_until(joined, NODES_UP_TIMEOUT_S,
                           "the nodes to join the ROS graph (" + ", ".join(middle_nodes) + ")", between=watcher.spin)
     wanted = set(plan.recorder_topics)
+
+    def matched() -> set[str]:
+        """Topics whose recorder subscription DDS has matched to a publisher (the recorder's log lines): a
+        subscription in the graph is not enough, a volatile message published before the match is lost."""
+        return set(RECORDER_MATCHED_LOG.findall(recorder.log_text()))
+
     try:
-        supervisor.wait_until(lambda: wanted <= watcher.subscribed_topics(NODE_RECORDER), RECORDER_TOPICS_TIMEOUT_S,
-                              "the recorder to subscribe to every topic", between=watcher.spin)
+        supervisor.wait_until(lambda: wanted <= watcher.subscribed_topics(NODE_RECORDER) and wanted <= matched(),
+                              RECORDER_TOPICS_TIMEOUT_S, "the recorder to be matched on every topic",
+                              between=watcher.spin)
     except StartupTimeout:
-        missing = sorted(wanted - watcher.subscribed_topics(NODE_RECORDER))
+        missing = sorted(wanted - (watcher.subscribed_topics(NODE_RECORDER) & matched()))
         _say(stream, f"pvq run: warning: the recorder does not record {', '.join(missing)} yet; starting anyway")
     supervisor.start(specs[NODE_SCENARIO_CLOCK])
     clock = supervisor.process(NODE_SCENARIO_CLOCK)

@@ -34,6 +34,7 @@ import time
 from pathlib import Path
 
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
@@ -150,11 +151,18 @@ class RecorderNode(Node):
         for warning in warnings:
             self.get_logger().warning(f"{topic}: {warning}")
         self._bag.add_topic(topic, msgtype, [p.qos_profile for p in publishers])
+        events = SubscriptionEventCallbacks(matched=functools.partial(self.on_matched, topic))
         self._subscriptions_by_topic[topic] = self.create_subscription(
-            msg_class, topic, functools.partial(self.on_message, topic), qos, raw=True)
+            msg_class, topic, functools.partial(self.on_message, topic), qos, raw=True, event_callbacks=events)
         self._skipped.pop(topic, None)
         self.get_logger().info(
             f"recording {topic} [{msgtype}] ({qos.reliability.name.lower()}, {qos.durability.name.lower()})")
+
+    def on_matched(self, topic: str, info: object) -> None:
+        """Log ``matched <topic>`` when DDS has matched the subscription to a publisher (the launcher waits
+        for these lines before it starts the clock, so that nothing published from t = 0 on is missed)."""
+        if getattr(info, "current_count_change", 0) > 0:
+            self.get_logger().info(f"matched {topic}: {getattr(info, 'current_count', '?')} publisher(s)")
 
     def on_message(self, topic: str, data: bytes, info: dict) -> None:
         """Write one raw message, stamped with its receive time and its source timestamp (wall clock, ns)."""

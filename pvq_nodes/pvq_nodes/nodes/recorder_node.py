@@ -34,7 +34,6 @@ import time
 from pathlib import Path
 
 from rclpy.clock import Clock, ClockType
-from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
@@ -81,6 +80,7 @@ class RecorderNode(Node):
             raise NodeConfigError(f"parameter 'output_dir': {exc}", node_name=self.get_name()) from None
 
         self._subscriptions_by_topic: dict[str, object] = {}
+        self._matched_reported: set[str] = set()
         self._skipped: dict[str, str] = {}
         self._write_errors = 0
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -109,6 +109,7 @@ class RecorderNode(Node):
         """Subscribe to every wanted topic that appeared since the last search and has a publisher."""
         if self._bag is None or not self._bag.is_open:
             return
+        self._report_matches()
         for topic, types in self.get_topic_names_and_types():
             if topic in self._subscriptions_by_topic:
                 continue
@@ -151,18 +152,22 @@ class RecorderNode(Node):
         for warning in warnings:
             self.get_logger().warning(f"{topic}: {warning}")
         self._bag.add_topic(topic, msgtype, [p.qos_profile for p in publishers])
-        events = SubscriptionEventCallbacks(matched=functools.partial(self.on_matched, topic))
         self._subscriptions_by_topic[topic] = self.create_subscription(
-            msg_class, topic, functools.partial(self.on_message, topic), qos, raw=True, event_callbacks=events)
+            msg_class, topic, functools.partial(self.on_message, topic), qos, raw=True)
+        self._report_matches()
         self._skipped.pop(topic, None)
         self.get_logger().info(
             f"recording {topic} [{msgtype}] ({qos.reliability.name.lower()}, {qos.durability.name.lower()})")
 
-    def on_matched(self, topic: str, info: object) -> None:
-        """Log ``matched <topic>`` when DDS has matched the subscription to a publisher (the launcher waits
-        for these lines before it starts the clock, so that nothing published from t = 0 on is missed)."""
-        if getattr(info, "current_count_change", 0) > 0:
-            self.get_logger().info(f"matched {topic}: {getattr(info, 'current_count', '?')} publisher(s)")
+    def _report_matches(self) -> None:
+        """Log ``matched <topic>`` once per topic when DDS has matched its subscription to a publisher (the
+        launcher waits for these lines before it starts the clock, so that nothing published from t = 0 on is
+        missed). Polled from the discovery timer: a subscription's ``matched`` event callback, tried first,
+        kept firing after a matched publisher's process was SIGKILLed and starved every other callback."""
+        for topic, subscription in self._subscriptions_by_topic.items():
+            if topic not in self._matched_reported and subscription.get_publisher_count() > 0:
+                self._matched_reported.add(topic)
+                self.get_logger().info(f"matched {topic}: {subscription.get_publisher_count()} publisher(s)")
 
     def on_message(self, topic: str, data: bytes, info: dict) -> None:
         """Write one raw message, stamped with its receive time and its source timestamp (wall clock, ns)."""

@@ -2,8 +2,12 @@
 
 Sim time starts at t = 0 and advances in steps of ``clock_step_s``, one step per ``clock_step_s /
 real_time_factor`` of wall time. The sim time published is always computed from the wall time elapsed since
-the start (``k = floor(elapsed_wall * real_time_factor / clock_step_s)``), so a late callback never makes the
-clock drift: it only skips steps (every subscriber keeps the newest clock sample only anyway).
+the start (``k = floor(elapsed_wall * real_time_factor / clock_step_s)``), so a late callback does not make the
+clock drift: it skips steps (every subscriber keeps the newest clock sample only anyway) -- but at most
+``max_jump_s`` of sim time at once. When the process was held up longer (an overloaded host), the clock does
+not jump the rest: it moves its wall-time origin instead, so sim time is dilated (the run's measured real-time
+factor drops) and no node sees a hole in time: a comparison of runs stays a comparison of the same timeline.
+The dilations are counted and logged (the first one, and a total at the end). ``max_jump_s`` 0 = no limit.
 
 Before the first sample the node waits until ``/clock`` has ``expected_subscribers`` subscriptions of other
 nodes (at most ``wait_for_subscribers_s`` of wall time, then it starts anyway with a warning), so that no
@@ -11,7 +15,7 @@ node misses t = 0. Every 0.1 s of sim time it publishes the sim seconds elapsed 
 At ``duration_s`` it publishes that exact time as the last clock sample and the process ends with code 0.
 
 Parameters (docs/architecture.md): ``duration_s``, ``real_time_factor``, ``clock_step_s``,
-``expected_subscribers`` [0], ``wait_for_subscribers_s`` [10].
+``expected_subscribers`` [0], ``wait_for_subscribers_s`` [10], ``max_jump_s`` [0.05].
 """
 
 from __future__ import annotations
@@ -56,8 +60,14 @@ class ScenarioClockNode(Node):
         self._wait_s = declare_double(self, "wait_for_subscribers_s", 10.0,
                                       "longest wall-time wait for expected_subscribers, s",
                                       min_value=0.0, max_value=3600.0)
+        max_jump_s = declare_double(self, "max_jump_s", 0.05,
+                                    "largest sim-time step of one publication when the process falls behind, s "
+                                    "(0 = no limit: skip to the wall-paced time)", min_value=0.0, max_value=1e7)
         self._duration_ns = int(round(duration_s * NS_PER_S))
         self._step_ns = int(round(clock_step_s * NS_PER_S))
+        self._max_jump_ns = int(round(max_jump_s * NS_PER_S))
+        self._dilations = 0
+        self._dilated_ns = 0
 
         self._clock_pub = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
         self._progress_pub = self.create_publisher(Float64, topics.SCENARIO_PROGRESS, STATUS_QOS)
@@ -108,15 +118,31 @@ class ScenarioClockNode(Node):
         """Publish the sim time that corresponds to the wall time elapsed since the start."""
         if self._start_ns is None or self._finished:
             return
-        elapsed_ns = self._wall.now().nanoseconds - self._start_ns
+        now_ns = self._wall.now().nanoseconds
+        elapsed_ns = now_ns - self._start_ns
         k = int(elapsed_ns * self._rtf) // self._step_ns
         sim_ns = min(k * self._step_ns, self._duration_ns)
+        limit_ns = max(self._max_jump_ns, self._step_ns)
+        if self._max_jump_ns > 0 and self._last_sim_ns >= 0 and sim_ns - self._last_sim_ns > limit_ns:
+            capped_ns = self._last_sim_ns + limit_ns // self._step_ns * self._step_ns
+            self._dilations += 1
+            self._dilated_ns += sim_ns - capped_ns
+            if self._dilations == 1:
+                self.get_logger().warning(
+                    f"the clock was held up {(sim_ns - self._last_sim_ns) / NS_PER_S / self._rtf:.3f} s (wall) at "
+                    f"t = {self._last_sim_ns / NS_PER_S:g} s: advancing {limit_ns / NS_PER_S:g} s of sim time "
+                    f"and dilating the rest (the host is overloaded; further dilations are counted)")
+            # move the origin so that capped_ns is the sim time of now: the skipped wall time is not sim time
+            self._start_ns = now_ns - int(capped_ns / self._rtf)
+            sim_ns = capped_ns
         if sim_ns > self._last_sim_ns:
             self._publish(sim_ns)
         if sim_ns >= self._duration_ns:
             self._finished = True
             self._pace_timer.cancel()
-            self.get_logger().info(f"reached duration {self._duration_ns / NS_PER_S:g} s; ending")
+            dilated = (f"; the clock was held up {self._dilations} time(s), "
+                       f"{self._dilated_ns / NS_PER_S:.3f} s of sim time dilated" if self._dilations else "")
+            self.get_logger().info(f"reached duration {self._duration_ns / NS_PER_S:g} s; ending{dilated}")
             self._end_timer.reset()
 
     def on_end_timer(self) -> None:

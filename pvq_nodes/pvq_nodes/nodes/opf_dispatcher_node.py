@@ -94,7 +94,7 @@ from pvq_nodes.ros.impaired import LinkFaultLayer
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.params import (config_error, declare_bool, declare_double, declare_double_array,
                                   declare_int_array, declare_string, require_same_length)
-from pvq_nodes.ros.qos import COMMAND_QOS, STATUS_QOS, TELEMETRY_QOS, with_deadline
+from pvq_nodes.ros.qos import COMMAND_WRITER_QOS, STATUS_QOS, TELEMETRY_QOS, with_deadline
 
 NODE_NAME = "opf_dispatcher"
 COMMAND_VALIDITY_PERIODS = 4.0      # command_valid_for_s not given: 4 * period_s
@@ -249,7 +249,7 @@ class OpfDispatcherNode(Node):
             raise config_error(self, "plant_buses", str(exc)) from None
 
         # a zero Duration is the DDS default: no deadline, infinite lease
-        command_qos = with_deadline(COMMAND_QOS, period_s / rtf, lease_s if lease_s > 0.0 else None)
+        command_qos = with_deadline(COMMAND_WRITER_QOS, period_s / rtf, lease_s if lease_s > 0.0 else None)
         self._command_pubs = {bus: self.create_publisher(ReactivePowerCommand, topics.inverter_command(bus),
                                                          command_qos) for bus in plant_buses}
         self._setpoint_pub = self.create_publisher(VoltageSetpoint, topics.SUBSTATION_SETPOINT, command_qos)

@@ -3,9 +3,10 @@
 * Telemetry is a periodic measurement: the newest sample matters, an old one is worth little, so it is
   best-effort with a short queue. (A RELIABLE link hides loss by retransmitting; SCADA telemetry over a lossy
   link should show the loss.) Its deadline is set per link by the subscriber from the telemetry period.
-* Commands and setpoints are sparse and the newest one is what counts: reliable, keep-last 1, and
-  transient-local so that a late-joining (or restarted) inverter gets the last command in force -- and only
-  that one (a deeper history would replay older, expired commands, which it would count as refused).
+* Commands and setpoints are sparse and each one matters: reliable, transient-local so that a late-joining
+  (or restarted) inverter gets the last command in force. Readers keep 5 (a burst -- e.g. a rogue's -- is
+  seen and counted, not overwritten in the queue); the dispatcher's writers keep 1 (``COMMAND_WRITER_QOS``),
+  so a late joiner gets only the command in force, not a replay of older, expired ones.
 * Feeder state is the physics coupling between processes of the emulation, not a SCADA link: reliable.
 * Status is for people and recorders: reliable, transient-local depth 1 so `topic echo` sees the latest.
 * Link state reports (the fault layer's) are events: reliable, keep-last 20 so a burst of changes of several
@@ -28,6 +29,12 @@ TELEMETRY_QOS = QoSProfile(
 )
 
 COMMAND_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=5,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    liveliness=LivelinessPolicy.AUTOMATIC,
+)
+
+COMMAND_WRITER_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
     liveliness=LivelinessPolicy.AUTOMATIC,

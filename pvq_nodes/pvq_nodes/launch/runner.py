@@ -124,6 +124,12 @@ _MODULES = {
 }
 _INVERTER_NAME = re.compile(r"^inverter_bus\d+$")
 _METER_NAME = re.compile(r"^meter_bus\d+$")
+#: Scheduling niceness of the processes whose timing is the product's: the dispatcher (its cycle latency is what
+#: a SCADA controller is judged by) and the clock (its pacing is every node's time). On a 2-core host running a
+#: dozen node processes, a dispatch that needs 1-2 ms of CPU took 10-15 ms of wall time at the default priority.
+#: Applied when the launcher may (root); otherwise everything runs at the default priority.
+PROCESS_NICE = {NODE_OPF_DISPATCHER: -10, NODE_SCENARIO_CLOCK: -5}
+
 #: Process name of the k-th group of field devices (scenario ``processes.mode: grouped``).
 _GROUP_NAME = re.compile(r"^devices\d+$")
 GROUP_MODULE = "pvq_nodes.nodes.group_node"
@@ -332,7 +338,8 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
                     str(params_path)]
         if name == NODE_SCENARIO_CLOCK:
             argv += ["-p", f"{EXPECTED_SUBSCRIBERS_PARAM}:={expected}"]
-        specs.append(ProcessSpec(name, tuple(argv), logs_dir / f"{name}.log", nodes=hosted))
+        specs.append(ProcessSpec(name, tuple(argv), logs_dir / f"{name}.log", nodes=hosted,
+                                 nice=PROCESS_NICE.get(name, 0)))
     # topics whose publishers start before the clock (in mode local nobody publishes the dispatcher's)
     recorded = [topics.GRID_STATE] + ([] if local else [topics.SUBSTATION_SETPOINT, topics.DISPATCHER_STATUS])
     for plant in scenario.plants:

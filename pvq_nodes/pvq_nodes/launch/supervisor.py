@@ -169,6 +169,7 @@ class ProcessSpec:
     argv_prefix: tuple[str, ...] = ()
     extra_env: Mapping[str, str] | None = None
     nodes: tuple[str, ...] = ()          # the ROS nodes the process hosts (empty: one, called ``name``)
+    nice: int = 0                        # scheduling niceness (negative = more CPU share; needs root, else kept 0)
 
     @property
     def ros_nodes(self) -> tuple[str, ...]:
@@ -324,6 +325,11 @@ class Supervisor:
             raise ProcessStartError(f"cannot start {spec.name} ({spec.command[0]}): {exc}") from None
         finally:
             log.close()  # the child holds its own copy of the descriptor
+        if spec.nice:
+            try:
+                os.setpriority(os.PRIO_PROCESS, popen.pid, spec.nice)
+            except OSError:
+                pass  # not root: a negative niceness is refused; the process runs at the default priority
         return ManagedProcess(spec=spec, popen=popen, started_monotonic_s=time.monotonic(), generation=generation)
 
     def restart(self, name: str, *, marker: str | None = None, kill_timeout_s: float = 5.0) -> ManagedProcess:

@@ -97,9 +97,13 @@ def plan_experiment(scenario: str, faults: str | Sequence[str], fallbacks: str |
         if name not in FALLBACK_MODES:
             raise ExperimentError(f"--fallbacks: {name!r} is not a fallback (one of {', '.join(FALLBACK_MODES)})")
     presets = {}
-    for name in fault_names:
+    for spec in fault_names:
+        # a shipped name, or a preset file: its stem names the variants (and their folders)
+        name = Path(spec).stem if spec.endswith((".yaml", ".yml")) or "/" in spec else spec
+        if name in presets:
+            raise ExperimentError(f"--faults: two presets are called {name!r}")
         try:
-            presets[name] = load_fault_preset(name)
+            presets[name] = load_fault_preset(spec)
         except (ScenarioError, ValueError, OSError) as exc:
             raise ExperimentError(f"--faults: {exc}") from None
     common: dict[str, Any] = {"real_time_factor": float(rtf)} if rtf is not None else {}
@@ -113,7 +117,7 @@ def plan_experiment(scenario: str, faults: str | Sequence[str], fallbacks: str |
         key = f"local_{mode}"
         variants.append(Variant(key, "local", None, mode, _load_variant(
             scenario, {**no_faults, "dispatch": {"mode": "local"}, "fallback": {"mode": mode}}, key)))
-    for fault in fault_names:
+    for fault in presets:
         for fallback in fallback_names:
             key = f"{fault}__{fallback}"
             overrides = {**common, "faults": presets[fault], "fallback": {"mode": fallback}}

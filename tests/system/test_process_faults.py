@@ -208,7 +208,8 @@ def test_unscheduled_inverter_death_is_reported_and_the_run_goes_on_to_its_end(t
     assert death["node"] == "inverter_bus5" and death["how"] == "signal 9 (SIGKILL)" and death["tolerated"]
     assert 0.5 <= death["at_s"] < 1.5
     assert summary["nodes"]["inverter_bus5"] == -9
-    assert all(c == 0 for name, c in summary["nodes"].items() if name != "inverter_bus5")
+    others = {name: c for name, c in summary["nodes"].items() if name != "inverter_bus5"}
+    assert all(c == 0 for c in others.values()), f"other nodes did not end cleanly: {others}"
     assert_nothing_left(out)
 
 

@@ -101,8 +101,12 @@ DEFAULT_DEVICES_PER_PROCESS = 35
 DEFAULT_DURATION_S = 20.0
 DEFAULT_POINTS = ("case33bw/8/8/per_node,case33bw/8/8,case33bw/32/32,synthetic:200/100/40,"
                   "synthetic:1000/100/40")
-DEFAULT_SWEEP = "synthetic:1000/100/40/grouped:140,synthetic:1000/100/40/grouped:70,synthetic:1000/100/40/grouped:18"
-DEFAULT_LADDER = "synthetic:1000/200/50,synthetic:1000/300/75,synthetic:1000/400/100,synthetic:1000/600/150"
+FIXES = "@0.05+busindex+nodefault+setwait"      # the proposed fixes: a 0.05 s clock step and the patches
+DEFAULT_SWEEP = ",".join(f"synthetic:1000/60/15/grouped:{n}{FIXES}" for n in (75, 35, 15))
+DEFAULT_LADDER = ",".join(f"synthetic:1000/{p}/{m}" for p, m in ((12, 4), (24, 6), (40, 10), (60, 15), (80, 20),
+                                                                 (200, 50), (300, 75), (400, 100)))
+DEFAULT_VARIANTS = ",".join(f"synthetic:1000/{p}/{m}/grouped{FIXES}" for p, m in ((80, 20), (100, 40), (200, 50),
+                                                                                 (300, 75)))
 QUICK_POINTS = "case33bw/8/8/per_node,synthetic:1000/100/40"
 QUICK_DURATION_S = 10.0
 
@@ -951,7 +955,7 @@ def targets(rows: Sequence[dict[str, Any]], ladder_rows: Sequence[dict[str, Any]
     if candidates:
         holding = [r for r in candidates if r["holds"]]
         largest = max(holding, key=lambda r: r["devices"]) if holding else None
-        failing = [r for r in ladder_rows if not r["holds"]] or [r for r in candidates if not r["holds"]]
+        failing = [r for r in candidates if not r["holds"] and (largest is None or r["devices"] > largest["devices"])]
         if largest:
             text = (f"* Largest device count that holds at 1,000 buses: **{largest['devices']}** ({largest['plants']} "
                     f"plants + {largest['meters']} meters, {_layout(largest)})")
@@ -1025,8 +1029,14 @@ def section(rows: Sequence[dict[str, Any]], ladder_rows: Sequence[dict[str, Any]
     if sweep_rows:
         lines.append("### Devices per process")
         lines.append("")
-        sweep = sorted((r for r in everything if r["layout"] == "grouped" and not r.get("patches")
-                        and any(_same_devices(r, s) for s in sweep_rows)), key=lambda r: -r["devices_per_process"])
+        lines.append(f"{_point_cell(sweep_rows[0])}, {_layout(sweep_rows[0]).split(', ', 1)[-1]}, with "
+                     "different `devices_per_process`:")
+        lines.append("")
+        def variant(r: dict[str, Any]) -> tuple[Any, ...]:
+            return r["case"], r["plants"], r["meters"], tuple(r.get("patches", [])), r.get("clock_step_s")
+
+        sweep = sorted((r for r in list(everything) + list(variant_rows) if r["layout"] == "grouped"
+                        and any(variant(r) == variant(s) for s in sweep_rows)), key=lambda r: -r["devices_per_process"])
         lines.append("| devices per process | processes | device CPU per device, ms/s | device PSS per device, MB | "
                      "telemetry gaps | ticks late | other load, cores | holds |")
         lines.append("|---|---|---|---|---|---|---|---|")
@@ -1052,9 +1062,16 @@ def section(rows: Sequence[dict[str, Any]], ladder_rows: Sequence[dict[str, Any]
         lines.append("")
         lines.append(resource_table(variant_rows))
         lines.append("")
+        fixed = [r for r in list(variant_rows) + list(sweep_rows) if r["buses"] >= 1000]
+        holding = [r for r in fixed if r["holds"]]
+        if holding:
+            best = max(holding, key=lambda r: r["devices"])
+            lines.append(f"With the fixes the largest device count that holds at 1,000 buses is **{best['devices']}** "
+                         f"({best['plants']} + {best['meters']}, {_layout(best)}).")
+            lines.append("")
         for r in variant_rows:
             if not r["holds"]:
-                lines.append(f"{_point_cell(r)} {_layout(r)} does not hold: {'; '.join(r['reasons'])}. Why: "
+                lines.append(f"{_point_cell(r)} ({_layout(r)}) does not hold: {'; '.join(r['reasons'])}. Why: "
                              f"{diagnosis(r, cores)}.")
                 lines.append("")
     notes = settings.get("notes_md", "")
@@ -1135,9 +1152,9 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"devices-per-process points (default {DEFAULT_SWEEP}; '' = none)")
     parser.add_argument("--ladder", default=None,
                         help=f"points run in order until one does not hold (default {DEFAULT_LADDER}; '' = none)")
-    parser.add_argument("--variants", default="",
-                        help="points with experimental patches (CASE/P/M/grouped+busindex+nodefault, see PATCHES), run "
-                             "last, in order until one does not hold (default none)")
+    parser.add_argument("--variants", default=None,
+                        help=f"points with the proposed fixes (@STEP, +PATCH), run last, in order until one does not "
+                             f"hold (default {DEFAULT_VARIANTS}; '' = none)")
     parser.add_argument("--duration-s", type=float, default=None,
                         help=f"sim seconds per point (default {DEFAULT_DURATION_S:g}; --quick {QUICK_DURATION_S:g})")
     parser.add_argument("--devices-per-process", type=int, default=DEFAULT_DEVICES_PER_PROCESS,
@@ -1179,7 +1196,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.duration_s is None:
             args.duration_s = QUICK_DURATION_S if args.quick else DEFAULT_DURATION_S
         points, sweep, ladder = parse_points(points_text), parse_points(sweep_text), parse_points(ladder_text)
-        variants = parse_points(args.variants)
+        variants_text = args.variants if args.variants is not None else ("" if args.quick else DEFAULT_VARIANTS)
+        variants = parse_points(variants_text)
         out = Path(args.out).resolve() if args.out else Path(tempfile.mkdtemp(prefix="pvq-scale-"))
         out.mkdir(parents=True, exist_ok=True)
         given = list(argv if argv is not None else sys.argv[1:])
@@ -1189,7 +1207,7 @@ def main(argv: list[str] | None = None) -> int:
                 del given[index:index + 2]
         given = [g for g in given if g != "--no-write"]
         settings = {"argv": " ".join(given) or "(defaults)", "date": datetime.date.today().isoformat(),
-                    "points": points_text, "sweep": sweep_text, "ladder": ladder_text, "variants": args.variants,
+                    "points": points_text, "sweep": sweep_text, "ladder": ladder_text, "variants": variants_text,
                     "duration_s": args.duration_s,
                     "devices_per_process": args.devices_per_process, "machine": machine_info()}
         (out / "settings.json").write_text(json.dumps(settings, indent=2), encoding="utf-8")

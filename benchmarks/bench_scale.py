@@ -97,7 +97,7 @@ CASE_FILE_S_INVERTER_MVA = 0.1
 LINK_LOST = 2
 NS_PER_S = 1_000_000_000
 
-DEFAULT_DEVICES_PER_PROCESS = 35
+DEFAULT_DEVICES_PER_PROCESS = 15                  # measured best: 10-15 (RESULTS.md "Devices per process")
 DEFAULT_DURATION_S = 20.0
 DEFAULT_POINTS = ("case33bw/8/8/per_node,case33bw/8/8,case33bw/32/32,synthetic:200/100/40,"
                   "synthetic:1000/100/40")
@@ -698,6 +698,7 @@ def analyse_point(measure: dict[str, Any]) -> dict[str, Any]:
     figures["opf_failures"] = sum(1 for _, m in statuses if not m.success)
     cycle = [float(m.cycle_ms) for _, m in statuses]
     solve = [float(m.solve_ms) for _, m in statuses]
+    figures["cycle_p99_warm_ms"] = _percentile(cycle[1:], 99)    # without the first (cold-start) dispatch
     figures.update(cycle_p50_ms=_percentile(cycle, 50), cycle_p99_ms=_percentile(cycle, 99),
                    cycle_max_ms=max(cycle, default=math.nan), solve_p50_ms=_percentile(solve, 50),
                    solve_p99_ms=_percentile(solve, 99))
@@ -943,7 +944,9 @@ def targets(rows: Sequence[dict[str, Any]], ladder_rows: Sequence[dict[str, Any]
     if at_1000:
         ok = [r for r in at_1000 if r["cycle_target_ok"]]
         each = "; ".join(f"{r['plants']} + {r['meters']} ({_layout(r)}): {_f(r['cycle_p99_ms'])} ms"
-                         f"{'' if r['cycle_target_ok'] else ' (missed)'}" for r in at_1000)
+                         f"{'' if r['cycle_target_ok'] else ' (missed)'}, "
+                         f"{_f(r.get('cycle_p99_warm_ms', math.nan))} ms without the first dispatch"
+                         for r in at_1000)
         if len(ok) == len(at_1000):
             verdict = "holds at every point"
         elif ok:
@@ -972,11 +975,60 @@ def targets(rows: Sequence[dict[str, Any]], ladder_rows: Sequence[dict[str, Any]
     return lines
 
 
+def _variant_key(r: dict[str, Any]) -> tuple[Any, ...]:
+    return r["case"], r["plants"], r["meters"], tuple(r.get("patches", [])), r.get("clock_step_s")
+
+
+def fixes_part(sweep_rows: Sequence[dict[str, Any]], variant_rows: Sequence[dict[str, Any]], cores: int) -> list[str]:
+    """The points run with the proposed fixes: their tables, the largest count that holds, the
+    devices-per-process sweep."""
+    fixed = list(sweep_rows) + list(variant_rows)
+    if not fixed:
+        return []
+    lines = ["### With the proposed fixes (a 0.05 s clock step and experimental patches of the node processes)", "",
+             "Each `+name` patches the node processes at start-up (`bench_scale.py --as-node`, the `PATCHES` of the "
+             "script): " + "; ".join(f"`{name}`: {' '.join((func.__doc__ or '').split()).rstrip('.')}"
+                                     for name, func in PATCHES.items()) + ".", "",
+             deadline_table(fixed), "", resource_table(fixed), ""]
+    holding = [r for r in fixed if r["buses"] >= 1000 and r["holds"]]
+    if holding:
+        best = max(holding, key=lambda r: r["devices"])
+        lines += [f"With the fixes the largest device count that holds at 1,000 buses is **{best['devices']}** "
+                  f"({best['plants']} + {best['meters']}, {_layout(best)}).", ""]
+    else:
+        lines += ["With the fixes no point at 1,000 buses held in this run.", ""]
+    for r in variant_rows:
+        if not r["holds"]:
+            lines += [f"{_point_cell(r)} ({_layout(r)}) does not hold: {'; '.join(r['reasons'])}. Why: "
+                      f"{diagnosis(r, cores)}.", ""]
+    if sweep_rows:
+        sweep = sorted((r for r in fixed if r["layout"] == "grouped"
+                        and any(_variant_key(r) == _variant_key(s) for s in sweep_rows)),
+                       key=lambda r: -r["devices_per_process"])
+        lines += ["#### Devices per process", "",
+                  f"{_point_cell(sweep_rows[0])}, {_layout(sweep_rows[0]).split(', ', 1)[-1]}, grouped by different "
+                  "`devices_per_process`:", "",
+                  "| devices per process | processes | device CPU per device, ms/s | device PSS per device, MB | "
+                  "telemetry gaps | ticks late | other load, cores | holds |",
+                  "|---|---|---|---|---|---|---|---|"]
+        seen = set()
+        for r in sweep:
+            if r["devices_per_process"] in seen:
+                continue
+            seen.add(r["devices_per_process"])
+            lines.append(f"| {r['devices_per_process']} | {r['device_processes']} | "
+                         f"{_f(r['device_cpu_ms_per_s'], 2)} | {_f(r['device_pss_mb'], 2)} | "
+                         f"{r.get('telemetry_gaps', 'n/a')} | {r.get('late_ticks', 'n/a')} | "
+                         f"{_f(r['other_cores'], 2)} | {'yes' if r['holds'] else 'no'} |")
+        lines.append("")
+    return lines
+
+
 def section(rows: Sequence[dict[str, Any]], ladder_rows: Sequence[dict[str, Any]], sweep_rows: Sequence[dict[str, Any]],
             variant_rows: Sequence[dict[str, Any]], settings: dict[str, Any]) -> str:
     machine = settings["machine"]
     cores = int(machine["cores"])
-    everything = list(rows) + list(sweep_rows) + list(ladder_rows)
+    everything = list(rows) + list(ladder_rows)           # pvq as it is; the fixes' rows have a part of their own
     command = ("`benchmarks/bench_scale.py`, default settings" if settings["argv"] == "(defaults)"
                else f"`benchmarks/bench_scale.py {settings['argv']}`")
     lines = [
@@ -1026,67 +1078,19 @@ def section(rows: Sequence[dict[str, Any]], ladder_rows: Sequence[dict[str, Any]
                 f"({_f(per_node['device_rss_mb'] / grouped['device_rss_mb'], 1)}x); {per_node['device_processes']} "
                 f"processes vs {grouped['device_processes']}.")
         lines.append("")
-    if sweep_rows:
-        lines.append("### Devices per process")
-        lines.append("")
-        lines.append(f"{_point_cell(sweep_rows[0])}, {_layout(sweep_rows[0]).split(', ', 1)[-1]}, with "
-                     "different `devices_per_process`:")
-        lines.append("")
-        def variant(r: dict[str, Any]) -> tuple[Any, ...]:
-            return r["case"], r["plants"], r["meters"], tuple(r.get("patches", [])), r.get("clock_step_s")
-
-        sweep = sorted((r for r in list(everything) + list(variant_rows) if r["layout"] == "grouped"
-                        and any(variant(r) == variant(s) for s in sweep_rows)), key=lambda r: -r["devices_per_process"])
-        lines.append("| devices per process | processes | device CPU per device, ms/s | device PSS per device, MB | "
-                     "telemetry gaps | ticks late | other load, cores | holds |")
-        lines.append("|---|---|---|---|---|---|---|---|")
-        seen = set()
-        for r in sweep:
-            if r["devices_per_process"] in seen:
-                continue
-            seen.add(r["devices_per_process"])
-            lines.append(f"| {r['devices_per_process']} | {r['device_processes']} | "
-                         f"{_f(r['device_cpu_ms_per_s'], 2)} | {_f(r['device_pss_mb'], 2)} | "
-                         f"{r.get('telemetry_gaps', 'n/a')} | {r.get('late_ticks', 'n/a')} | "
-                         f"{_f(r['other_cores'], 2)} | {'yes' if r['holds'] else 'no'} |")
-        lines.append("")
-    if variant_rows:
-        lines.append("### With the proposed fixes (experimental patches of the node processes)")
-        lines.append("")
-        lines.append("Each `+name` patches the node processes at start-up (`bench_scale.py --as-node`, the "
-                     "`PATCHES` of the script): "
-                     + "; ".join(f"`{name}`: {' '.join((func.__doc__ or '').split()).rstrip('.')}"
-                                 for name, func in PATCHES.items()) + ".")
-        lines.append("")
-        lines.append(deadline_table(variant_rows))
-        lines.append("")
-        lines.append(resource_table(variant_rows))
-        lines.append("")
-        fixed = [r for r in list(variant_rows) + list(sweep_rows) if r["buses"] >= 1000]
-        holding = [r for r in fixed if r["holds"]]
-        if holding:
-            best = max(holding, key=lambda r: r["devices"])
-            lines.append(f"With the fixes the largest device count that holds at 1,000 buses is **{best['devices']}** "
-                         f"({best['plants']} + {best['meters']}, {_layout(best)}).")
-            lines.append("")
-        for r in variant_rows:
-            if not r["holds"]:
-                lines.append(f"{_point_cell(r)} ({_layout(r)}) does not hold: {'; '.join(r['reasons'])}. Why: "
-                             f"{diagnosis(r, cores)}.")
-                lines.append("")
+    lines += fixes_part(sweep_rows, variant_rows, cores)
     notes = settings.get("notes_md", "")
     if notes:
         lines += [notes, ""]
-    lines.append("A point holds when the run exits 0 and there is none of: a tick the dispatcher logged superseded "
-                 "or "
-                 f"more than {DISPATCH_PERIOD_S * 100:g} ms late, a tick missing from the recorded status sequence, a "
-                 "dispatch with fewer Qcmd than plants, LINK_LOST (telemetry deadline) or an unavailable input in a "
-                 f"status, a telemetry gap over {GAP_PERIODS:g} periods, an inverter reporting its command link "
-                 "lost, a "
-                 f"clock RTF under {RTF_TOLERANCE:g}. Clock RTF: `duration_s` over the wall time between the clock's "
-                 "'starting at t = 0' and 'reached duration' log lines. Telemetry lag: the recorder's receive time of "
-                 "each telemetry sample minus the wall time its stamp stands for (clock start + stamp / RTF): how far "
-                 "behind real time the devices' view of sim time plus the transport are.")
+    lines.append(
+        "A point holds when the run exits 0 and there is none of: a tick the dispatcher logged superseded or more "
+        f"than {DISPATCH_PERIOD_S * 100:g} ms late, a tick missing from the recorded status sequence, a dispatch "
+        "with fewer Qcmd than plants, LINK_LOST (telemetry deadline) or an unavailable input in a status, a "
+        f"telemetry gap over {GAP_PERIODS:g} periods, an inverter reporting its command link lost, a clock RTF "
+        f"under {RTF_TOLERANCE:g}. Clock RTF: `duration_s` over the wall time between the clock's 'starting at "
+        "t = 0' and 'reached duration' log lines. Telemetry lag: the recorder's receive time of each telemetry "
+        "sample minus the wall time its stamp stands for (clock start + stamp / RTF): how far behind real time "
+        "the devices' view of sim time plus the transport are.")
     lines.append(SECTION_END)
     return "\n".join(lines) + "\n"
 

@@ -39,8 +39,7 @@ import time
 from pvq_msgs.msg import FeederState, InverterTelemetry, LoadMeterTelemetry, VoltageSetpoint
 from rclpy.node import Node
 
-from pvq_nodes.core.auth import (SUBSTATION_DEVICE, CommandVerifier, KeystoreError, UnknownDeviceError,
-                                 open_keystore, setpoint_fields_of)
+from pvq_nodes.core.auth import SUBSTATION_DEVICE, setpoint_fields_of
 from pvq_nodes.core.casefile import read_case
 from pvq_nodes.core.faults import FaultSpecError, LinkFaultTable
 from pvq_nodes.core.network import Network, NetworkError
@@ -49,7 +48,8 @@ from pvq_nodes.ros import topics
 from pvq_nodes.ros.convert import failed_feeder_state_msg, feeder_state_msg, time_msg_to_ns
 from pvq_nodes.ros.impaired import LinkFaultLayer
 from pvq_nodes.ros.node_main import run_node
-from pvq_nodes.ros.params import (config_error, declare_bool, declare_double, declare_double_array,
+from pvq_nodes.ros.auth_params import declare_verifier
+from pvq_nodes.ros.params import (config_error, declare_double, declare_double_array,
                                   declare_int_array, declare_string, require_same_length)
 from pvq_nodes.ros.qos import COMMAND_QOS, STATE_QOS, TELEMETRY_QOS
 
@@ -71,29 +71,6 @@ def build_feeder(node: Node, case: Network, plant_buses: list[int], ratings_mva:
         return case.with_inverters(list(zip(plant_buses, ratings_mva)))
     except NetworkError as exc:
         raise config_error(node, "plant_buses", str(exc)) from None
-
-
-def declare_setpoint_verifier(node: Node) -> CommandVerifier | None:
-    """The ``keystore`` and ``require_auth`` parameters as the verifier of the substation's setpoints (None = no
-    keystore: setpoints are not authenticated).
-
-    :raises NodeConfigError: an unusable keystore or one without the ``substation`` key (``keystore``), or
-        ``require_auth`` true without a keystore (``require_auth``).
-    """
-    path = declare_string(node, "keystore", "", "keystore file of authenticated setpoints, absolute path "
-                                                "('' = none: setpoints are not authenticated)")
-    require = declare_bool(node, "require_auth", False, "with a keystore: refuse untagged setpoints (false = "
-                                                        "transition mode: only tags that are present are checked)")
-    try:
-        keystore = open_keystore(path)
-        if keystore is None:
-            if require:
-                raise config_error(node, "require_auth", "is true but no keystore is given (parameter "
-                                                         "'keystore'): nothing to check the tags with")
-            return None
-        return CommandVerifier.for_device(keystore, SUBSTATION_DEVICE, kind="setpoint", allow_untagged=not require)
-    except (KeystoreError, UnknownDeviceError) as exc:
-        raise config_error(node, "keystore", str(exc)) from None
 
 
 class FeederSolverNode(Node):
@@ -126,7 +103,7 @@ class FeederSolverNode(Node):
             raise config_error(self, "link_faults", str(exc)) from None
         if fault_table is not None:
             fault_table = fault_table.for_links(["substation"], ["downlink"])
-        self._verifier = declare_setpoint_verifier(self)
+        self._verifier = declare_verifier(self, SUBSTATION_DEVICE, kind="setpoint")
         self._network = build_feeder(self, case, plant_buses, ratings, meter_buses)
         try:
             self._solver = PowerFlowSolver(self._network)

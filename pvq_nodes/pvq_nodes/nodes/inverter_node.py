@@ -61,7 +61,7 @@ from pvq_msgs.msg import FeederState, InverterTelemetry, ReactivePowerCommand
 from rclpy.event_handler import QoSRequestedDeadlineMissedInfo, QoSLivelinessChangedInfo, SubscriptionEventCallbacks
 from rclpy.node import Node
 
-from pvq_nodes.core.auth import CommandVerifier, KeystoreError, UnknownDeviceError, inverter_device, open_keystore
+from pvq_nodes.core.auth import CommandVerifier, inverter_device
 from pvq_nodes.core.fallback import (FALLBACK_MODES, VOLT_VAR_CATEGORY_B_Q_PCT, VOLT_VAR_CATEGORY_B_V_PU,
                                      VOLT_VAR_POINTS, VOLT_VAR_Q_MAX_PCT, VOLT_VAR_V_MAX_PU, VOLT_VAR_V_MIN_PU,
                                      Command, FallbackSpec, FallbackSpecError, ReactivePowerController)
@@ -76,6 +76,7 @@ from pvq_nodes.ros import topics
 from pvq_nodes.ros.convert import NS_PER_S, bus_voltage_pu, inverter_telemetry_msg, time_msg_to_ns
 from pvq_nodes.ros.impaired import LinkFaultLayer
 from pvq_nodes.ros.node_main import run_node
+from pvq_nodes.ros.auth_params import declare_verifier
 from pvq_nodes.ros.params import (config_error, declare_bool, declare_double, declare_double_array, declare_int,
                                   declare_string, require_same_length)
 from pvq_nodes.ros.qos import COMMAND_QOS, STATE_QOS, TELEMETRY_QOS, with_deadline
@@ -171,29 +172,6 @@ def parse_link_faults(node: Node, text: str) -> LinkFaultTable | None:
         raise config_error(node, "link_faults", f"is not valid JSON: {exc}") from None
     except (FaultSpecError, TypeError, ValueError) as exc:
         raise config_error(node, "link_faults", str(exc)) from None
-
-
-def declare_verifier(node: Node, device: str, kind: str = "qcmd") -> CommandVerifier | None:
-    """The ``keystore`` and ``require_auth`` parameters as the verifier of ``device`` (None = no keystore: nothing
-    is authenticated).
-
-    :raises NodeConfigError: an unusable keystore or one without the device's key (``keystore``), or
-        ``require_auth`` true without a keystore (``require_auth``).
-    """
-    path = declare_string(node, "keystore", "", "keystore file of authenticated commands, absolute path "
-                                                "('' = none: commands are not authenticated)")
-    require = declare_bool(node, "require_auth", False, "with a keystore: refuse untagged commands (false = "
-                                                        "transition mode: only tags that are present are checked)")
-    try:
-        keystore = open_keystore(path)
-        if keystore is None:
-            if require:
-                raise config_error(node, "require_auth", "is true but no keystore is given (parameter "
-                                                         "'keystore'): nothing to check the tags with")
-            return None
-        return CommandVerifier.for_device(keystore, device, kind=kind, allow_untagged=not require)
-    except (KeystoreError, UnknownDeviceError) as exc:
-        raise config_error(node, "keystore", str(exc)) from None
 
 
 def rejection_kind(reason: str) -> str:

@@ -80,7 +80,7 @@ from pvq_msgs.msg import (DispatcherStatus, InverterTelemetry, LoadMeterTelemetr
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
-from pvq_nodes.core.auth import CommandSigner, Keystore, KeystoreError, device_names, open_keystore
+from pvq_nodes.core.auth import CommandSigner, device_names
 from pvq_nodes.core.casefile import read_case
 from pvq_nodes.core.dispatch import (DispatchConfigError, Dispatcher, build_opf, inverter_input_name,
                                      meter_input_name)
@@ -92,6 +92,7 @@ from pvq_nodes.ros.convert import (NS_PER_S, dispatcher_status_msg, ns_to_time_m
                                    time_msg_to_s)
 from pvq_nodes.ros.impaired import LinkFaultLayer
 from pvq_nodes.ros.node_main import run_node
+from pvq_nodes.ros.auth_params import declare_keystore
 from pvq_nodes.ros.params import (config_error, declare_bool, declare_double, declare_double_array,
                                   declare_int_array, declare_string, require_same_length)
 from pvq_nodes.ros.qos import COMMAND_WRITER_QOS, STATUS_QOS, TELEMETRY_QOS, with_deadline
@@ -158,18 +159,13 @@ def declare_signer(node: Node, plant_buses: list[int]) -> CommandSigner | None:
     :raises NodeConfigError: an unusable keystore, one without the key of a plant or of the substation
         (``keystore``), or ``require_auth`` true without a keystore (``require_auth``).
     """
-    path = declare_string(node, "keystore", "", "keystore file with the key of every commanded device, absolute "
-                                                "path ('' = none: commands are not signed)")
-    require = declare_bool(node, "require_auth", False, "the devices refuse untagged commands (needs a keystore; "
-                                                        "the dispatcher signs whenever it has one)")
-    try:
-        keystore: Keystore | None = open_keystore(path)
-    except KeystoreError as exc:
-        raise config_error(node, "keystore", str(exc)) from None
+    path, keystore, _require = declare_keystore(
+        node, path_doc="keystore file with the key of every commanded device, absolute path ('' = none: commands "
+                       "are not signed)",
+        require_doc="the devices refuse untagged commands (needs a keystore; the dispatcher signs whenever it "
+                    "has one)",
+        without_keystore="the devices would refuse every command")
     if keystore is None:
-        if require:
-            raise config_error(node, "require_auth", "is true but no keystore is given (parameter 'keystore'): "
-                                                     "the devices would refuse every command")
         return None
     devices = device_names(plant_buses)
     missing = keystore.missing(devices)

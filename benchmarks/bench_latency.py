@@ -50,16 +50,15 @@ import datetime
 import json
 import math
 import os
-import platform
 import signal
 import subprocess
 import sys
 import tempfile
 import time
 from dataclasses import dataclass
-from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any, Sequence
+from benchlib import load_average, machine_info, write_section  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT / "pvq_nodes") not in sys.path:
@@ -380,31 +379,6 @@ def table(rows: Sequence[Row]) -> str:
     return "\n".join(lines)
 
 
-def _version(dist: str) -> str:
-    try:
-        return importlib_metadata.version(dist)
-    except importlib_metadata.PackageNotFoundError:
-        return "not installed"
-
-
-def machine_info() -> dict[str, str]:
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    uname = platform.uname()
-    return {
-        "uname": f"{uname.system} {uname.node} {uname.release} {uname.version} {uname.machine}",
-        "cpu": cpu, "cores": str(os.cpu_count()), "python": platform.python_version(),
-        "rclpy": _version("ros-rclpy"), "rmw": os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp (default)")
-        + f" {_version('ros-rmw-fastrtps-cpp')}", "rosbags": _version("rosbags"), "casadi": _version("casadi"),
-    }
-
-
 def section(rows: Sequence[Row], notes: dict[str, Any], settings: dict[str, Any], machine: dict[str, str],
             figures: dict[str, Any]) -> str:
     targeted = [r for r in rows if r.target]
@@ -470,25 +444,6 @@ def section(rows: Sequence[Row], notes: dict[str, Any], settings: dict[str, Any]
     return "\n".join(lines) + "\n"
 
 
-def write_results(text: str) -> None:
-    current = RESULTS.read_text(encoding="utf-8") if RESULTS.exists() else "# Benchmark results\n"
-    if SECTION_START in current and SECTION_END in current:
-        before = current[:current.index(SECTION_START)]
-        after = current[current.index(SECTION_END) + len(SECTION_END):].lstrip("\n")
-        current = before + text + ("\n" + after if after else "")
-    else:
-        current = current.rstrip("\n") + "\n\n" + text
-    RESULTS.write_text(current, encoding="utf-8")
-    print(f"wrote {RESULTS}")
-
-
-def _load_average() -> str:
-    try:
-        return f"{os.getloadavg()[0]:.1f}"
-    except OSError:
-        return "n/a"
-
-
 # ----- main -------------------------------------------------------------------------------------------------
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -529,7 +484,7 @@ def main(argv: list[str] | None = None) -> int:
             "argv": " ".join(given) or "(defaults)",
             "date": datetime.date.today().isoformat(), "scenario": args.scenario, "duration_s": args.duration_s,
             "rtf": args.rtf, "ping_periods_s": [float(p) for p in args.ping_periods.split(",") if p.strip()],
-            "load_start": _load_average(),
+            "load_start": load_average(all_three=False),
         }
     scenario = load_scenario(settings["scenario"], overrides={"duration_s": settings["duration_s"],
                                                               "real_time_factor": settings["rtf"]})
@@ -551,7 +506,7 @@ def main(argv: list[str] | None = None) -> int:
             for pair in pairs:
                 pair.stop()
         settings["result"] = "ok" if result.ok else f"failed: {result.message}"
-        settings["load_end"] = _load_average()
+        settings["load_end"] = load_average(all_three=False)
         (out / PING_SETTINGS_FILE).write_text(json.dumps(settings, indent=2), encoding="utf-8")
 
     plants = [p.bus for p in scenario.plants]
@@ -566,7 +521,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"dispatches {figures['dispatches']}, inputs not found by stamp {figures['inputs_unmatched']}, "
           f"command latency from {notes['command_source']}")
     if not args.no_write:
-        write_results(section(rows, notes, settings, machine_info(), figures))
+        write_section(section(rows, notes, settings, machine_info(), figures), SECTION_START, SECTION_END)
     return 0
 
 

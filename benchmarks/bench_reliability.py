@@ -33,7 +33,6 @@ import datetime
 import json
 import math
 import os
-import platform
 import re
 import statistics
 import subprocess
@@ -43,6 +42,7 @@ import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Any, Sequence
+from benchlib import load_average, machine_brief, write_section  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "RESULTS.md"
@@ -123,31 +123,12 @@ def rogue_attacks() -> list[str]:
     return []
 
 
-def _load_average() -> str:
-    try:
-        return " / ".join(f"{v:.1f}" for v in os.getloadavg())
-    except OSError:
-        return "n/a"
-
-
-def machine() -> dict[str, str]:
-    cpu = "unknown"
-    try:
-        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                   if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    uname = platform.uname()
-    return {"uname": f"{uname.system} {uname.release} {uname.machine}", "cpu": cpu, "cores": str(os.cpu_count()),
-            "python": platform.python_version()}
-
-
 def collect(args: argparse.Namespace, out: Path) -> dict[str, Any]:
     """Run the pytest sessions (unless skipped) and gather their figures into ``reliability.json``."""
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT / "pvq_nodes") + os.pathsep + env.get("PYTHONPATH", "")
-    figures: dict[str, Any] = {"date": datetime.date.today().isoformat(), "machine": machine(),
-                               "load_start": _load_average(), "seeds": args.seeds, "fuzz_scale": args.fuzz_scale}
+    figures: dict[str, Any] = {"date": datetime.date.today().isoformat(), "machine": machine_brief(),
+                               "load_start": load_average(), "seeds": args.seeds, "fuzz_scale": args.fuzz_scale}
     if not args.skip_crash:
         recovery = out / "recovery.jsonl"
         recovery.unlink(missing_ok=True)
@@ -166,7 +147,7 @@ def collect(args: argparse.Namespace, out: Path) -> dict[str, Any]:
         figures["fuzz_files"] = files
     if not args.skip_auth and (ROOT / ROGUE_TESTS).exists():
         figures["auth_exit"] = run_pytest([ROGUE_TESTS, "-q"], env, out / "auth.log", out / "auth.xml")
-    figures["load_end"] = _load_average()
+    figures["load_end"] = load_average()
     (out / "reliability.json").write_text(json.dumps(figures, indent=2), encoding="utf-8")
     return figures
 
@@ -382,14 +363,7 @@ def write_results(text: str) -> None:
     if NOTES_START in current and NOTES_END in current:  # keep the hand-written notes, at the section's end
         notes = current[current.index(NOTES_START):current.index(NOTES_END) + len(NOTES_END)]
         text = text.replace(SECTION_END, notes + "\n" + SECTION_END)
-    if SECTION_START in current and SECTION_END in current:
-        before = current[:current.index(SECTION_START)]
-        after = current[current.index(SECTION_END) + len(SECTION_END):].lstrip("\n")
-        current = before + text + ("\n" + after if after else "")
-    else:
-        current = current.rstrip("\n") + "\n\n" + text
-    RESULTS.write_text(current, encoding="utf-8")
-    print(f"wrote {RESULTS}")
+    write_section(text, SECTION_START, SECTION_END, RESULTS)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -64,7 +64,6 @@ import datetime
 import json
 import math
 import os
-import platform
 import re
 import shutil
 import struct
@@ -73,9 +72,9 @@ import tempfile
 import threading
 import time
 from dataclasses import asdict, dataclass, field
-from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any, Sequence
+from benchlib import machine_info, write_section  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT / "pvq_nodes") not in sys.path:
@@ -857,41 +856,6 @@ def process_table(row: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _version(dist: str) -> str:
-    try:
-        return importlib_metadata.version(dist)
-    except importlib_metadata.PackageNotFoundError:
-        return "not installed"
-
-
-def machine_info() -> dict[str, str]:
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    uname = platform.uname()
-    return {"uname": f"{uname.system} {uname.node} {uname.release} {uname.version} {uname.machine}", "cpu": cpu,
-            "cores": str(os.cpu_count()), "python": platform.python_version(), "rclpy": _version("ros-rclpy"),
-            "rmw": os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp (default)")
-            + f" {_version('ros-rmw-fastrtps-cpp')}", "casadi": _version("casadi"), "rosbags": _version("rosbags")}
-
-
-def write_results(text: str) -> None:
-    current = RESULTS.read_text(encoding="utf-8") if RESULTS.exists() else "# Benchmark results\n"
-    if SECTION_START in current and SECTION_END in current:
-        before = current[:current.index(SECTION_START)]
-        after = current[current.index(SECTION_END) + len(SECTION_END):].lstrip("\n")
-        current = before + text + ("\n" + after if after else "")
-    else:
-        current = current.rstrip("\n") + "\n\n" + text
-    RESULTS.write_text(current, encoding="utf-8")
-    print(f"wrote {RESULTS}")
-
-
 # ----- the RESULTS.md section ------------------------------------------------------------------------------
 def _same_devices(a: dict[str, Any], b: dict[str, Any]) -> bool:
     return (a["case"], a["plants"], a["meters"]) == (b["case"], b["plants"], b["meters"])
@@ -1095,18 +1059,6 @@ def section(rows: Sequence[dict[str, Any]], ladder_rows: Sequence[dict[str, Any]
     return "\n".join(lines) + "\n"
 
 
-def write_results(text: str) -> None:
-    current = RESULTS.read_text(encoding="utf-8") if RESULTS.exists() else "# Benchmark results\n"
-    if SECTION_START in current and SECTION_END in current:
-        before = current[:current.index(SECTION_START)]
-        after = current[current.index(SECTION_END) + len(SECTION_END):].lstrip("\n")
-        current = before + text + ("\n" + after if after else "")
-    else:
-        current = current.rstrip("\n") + "\n\n" + text
-    RESULTS.write_text(current, encoding="utf-8")
-    print(f"wrote {RESULTS}")
-
-
 # ----- main -------------------------------------------------------------------------------------------------
 def _measure_and_row(point: Point, folder: Path, args: argparse.Namespace) -> dict[str, Any]:
     """Run (or with ``--analyse`` read) one point and summarise it. A point that does not hold while other jobs
@@ -1249,7 +1201,7 @@ def main(argv: list[str] | None = None) -> int:
         if not row["holds"]:
             print(f"why: {diagnosis(row, int(settings['machine']['cores']))}")
     if not args.no_write:
-        write_results(section(rows, ladder_rows, sweep_rows, variant_rows, settings))
+        write_section(section(rows, ladder_rows, sweep_rows, variant_rows, settings), SECTION_START, SECTION_END)
     return 0
 
 

@@ -38,13 +38,13 @@ import datetime
 import json
 import math
 import os
-import platform
 import re
 import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any, Sequence
+from benchlib import load_average, machine_brief  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT / "pvq_nodes") not in sys.path:
@@ -313,25 +313,6 @@ def one_run(scenario: Any, run_dir: Path, domain_id: int, sample_period_s: float
     return result, sampler.rows if sampler is not None else 0
 
 
-def _load_average() -> str:
-    try:
-        return " / ".join(f"{v:.1f}" for v in os.getloadavg())
-    except OSError:
-        return "n/a"
-
-
-def machine() -> dict[str, str]:
-    cpu = "unknown"
-    try:
-        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                   if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    uname = platform.uname()
-    return {"uname": f"{uname.system} {uname.release} {uname.machine}", "cpu": cpu, "cores": str(os.cpu_count()),
-            "python": platform.python_version()}
-
-
 def analyse(out: Path) -> dict[str, Any]:
     """The figures of a finished soak folder (``settings`` from its soak.json, samples, bag) into soak.json."""
     path = out / RESULT_FILE
@@ -461,7 +442,7 @@ def main(argv: list[str] | None = None) -> int:
             probes.append({"rtf": candidate, "holds": ok, "holds_text": why if result.ok else result.message,
                            "achieved_rtf": figures["achieved_rtf"], "dispatches": figures["dispatches"],
                            "expected": expected_dispatches(scenario), "late": figures["late_dispatches"],
-                           "superseded": figures["superseded_ticks"], "load": _load_average(),
+                           "superseded": figures["superseded_ticks"], "load": load_average(),
                            "duration_s": args.probe_duration_s})
             print(f"soak: probe RTF {candidate:g}: {probes[-1]['holds_text']} (achieved "
                   f"{figures['achieved_rtf']:.3f}, {figures['dispatches']}/{probes[-1]['expected']} dispatches, "
@@ -479,7 +460,7 @@ def main(argv: list[str] | None = None) -> int:
     settings = {"date": datetime.date.today().isoformat(), "scenario": SCENARIO, "duration_s": args.duration_s,
                 "rtf": rtf, "telemetry_period_s": args.telemetry_period_s, "clock_step_s": args.clock_step_s,
                 "effective_clock_step_s": scenario.clock_step_s, "sample_period_s": args.sample_period_s,
-                "load_start": _load_average(), "machine": machine()}
+                "load_start": load_average(), "machine": machine_brief()}
     print(f"soak: {args.duration_s:g} s of sim time at RTF {rtf:g} (about {scenario.wall_time_s / 60:.1f} min)",
           flush=True)
     t0 = time.monotonic()
@@ -487,7 +468,7 @@ def main(argv: list[str] | None = None) -> int:
     if result.exit_code in INTERRUPTED:
         return result.exit_code
     settings.update(result="ok" if result.ok else result.message, wall_s=time.monotonic() - t0,
-                    load_end=_load_average(), sample_rows=rows)
+                    load_end=load_average(), sample_rows=rows)
     (out / RESULT_FILE).write_text(json.dumps({"settings": settings, "probes": probes}, indent=2), encoding="utf-8")
     print(report(analyse(out)))
     return 0 if result.ok else 1

@@ -59,6 +59,7 @@ for _path in (ROOT / "pvq_nodes", ROOT / "tests"):
 
 import numpy as np  # noqa: E402
 
+from pvq_nodes.core.dispatch import DISPATCH_OPF_OPTIONS  # noqa: E402
 from pvq_nodes.core.casefile import read_case  # noqa: E402
 from pvq_nodes.core.network import Network, radial_feeder  # noqa: E402
 from pvq_nodes.core.opf import OpfFailed, OpfProblem  # noqa: E402
@@ -397,7 +398,7 @@ ABLATION_VARIANTS: list[tuple[str, dict]] = [
     ("casadi's OpenBLAS with one thread per core", {"blas_threads": os.cpu_count() or 2}),
     ("SPRAL linear solver", {"linear_solver": "spral"}),
     ("objective scale fixed at 1 (no automatic scaling)", {"objective_scale": 1.0}),
-    ("tol 1e-10 (the dispatcher's setting)", {"tol": 1e-10}),
+    (f"the dispatcher's options {DISPATCH_OPF_OPTIONS}", dict(DISPATCH_OPF_OPTIONS)),
     ("shipped defaults again (drift check)", {}),
 ]
 
@@ -499,10 +500,9 @@ NOTES = """Notes:
   from the second solve on. The remaining differences are at both solvers' tolerance level.
 * pandapower runs without numba (not installed); its runopp spends much of each call converting the net
   and in PIPS's Python loops, which is why the ratio grows with size.
-* The dispatcher currently builds its OPF with `tol=1e-10` (`DISPATCH_OPF_OPTIONS` in core/dispatch.py):
-  that costs 1-2 more iterations on the small feeders (case33bw: about 4 ms, over the 3 ms target) and
-  16 instead of 2 at 5,000 buses (about 370 ms, over 300 ms); see the variants. With the automatic
-  objective scale the default tol of 1e-8 already lands within ~1e-9 MW of the optimum.
+* The dispatcher builds its OPF with `tol=3e-9` (`DISPATCH_OPF_OPTIONS` in core/dispatch.py; the default 1e-8
+  leaves a cold solve up to 1.5e-6 Mvar from PYPOWER, above the tests' 1e-6 match); its cost against the
+  shipped defaults is in the variants ("the dispatcher's options").
 """
 
 ABLATION_NOTES = """Reading the variants (same random walk, warm re-solve medians; the shipped defaults are timed first and

@@ -9,8 +9,8 @@ not jump the rest: it moves its wall-time origin instead, so sim time is dilated
 factor drops) and no node sees a hole in time: a comparison of runs stays a comparison of the same timeline.
 The dilations are counted and logged (the first one, and a total at the end). ``max_jump_s`` 0 = no limit.
 
-Before the first sample the node waits until ``/clock`` has ``expected_subscribers`` subscriptions of other
-nodes (at most ``wait_for_subscribers_s`` of wall time, then it starts anyway with a warning), so that no
+Before the first sample the node waits until ``expected_subscribers`` other nodes have matched ``/clock``
+subscriptions (at most ``wait_for_subscribers_s`` of wall time, then it starts anyway with a warning), so that no
 node misses t = 0. Every 0.1 s of sim time it publishes the sim seconds elapsed on ``/scenario/progress``.
 At ``duration_s`` it publishes that exact time as the last clock sample and the process ends with code 0.
 
@@ -88,13 +88,20 @@ class ScenarioClockNode(Node):
 
     # ----- start ------------------------------------------------------------------------------------
     def other_subscribers(self) -> int:
-        """Subscriptions to ``/clock`` matched to this publisher, not counting this node's own (its time
-        source subscribes when ``use_sim_time`` is on)."""
+        """Other nodes whose ``/clock`` subscriptions are matched to this publisher.
+
+        Nodes are counted, not subscriptions: a node may hold more than one (the recorder records ``/clock``
+        and its time source subscribes too), and the launcher's ``expected_subscribers`` counts processes.
+        This node's own time-source subscription (``use_sim_time``) is not counted. The graph says which nodes
+        subscribe; the publisher's matched count says how many of those subscriptions this publisher reaches,
+        so a node is counted only once the publisher has matched as many subscriptions as the graph shows."""
         me = (self.get_name(), self.get_namespace())
         infos = self.get_subscriptions_info_by_topic(topics.CLOCK)
         own = sum(1 for info in infos if (info.node_name, info.node_namespace) == me)
-        others_in_graph = len(infos) - own
-        return min(others_in_graph, self._clock_pub.get_subscription_count() - own)
+        others = len(infos) - own
+        nodes = len({(info.node_name, info.node_namespace) for info in infos} - {me})
+        unmatched = max(others - (self._clock_pub.get_subscription_count() - own), 0)
+        return max(nodes - unmatched, 0)
 
     def on_wait_timer(self) -> None:
         """Before the start: start once enough subscribers are there, or when the wait times out."""

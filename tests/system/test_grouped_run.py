@@ -47,7 +47,10 @@ def test_grouped_devices_give_the_per_node_run(tmp_path: Path):
         assert summary["meters"][bus]["samples"] > 50
     for t_s, (q3, q5) in EXPECTED.items():
         hit = [d for d in summary["dispatches"] if abs(d["t_s"] - t_s) < 0.03]
-        assert len(hit) == 1
+        assert len(hit) == 1, (f"{len(hit)} dispatches at {t_s} s; dispatched at "
+                               f"{[d['t_s'] for d in summary['dispatches']]}; dispatcher log:\n"
+                               + (out / "logs" / "opf_dispatcher.log").read_text()[-3000:]
+                               + "\nclock log:\n" + (out / "logs" / "scenario_clock.log").read_text()[-1500:])
         assert hit[0]["q_cmd_mvar"]["3"] == pytest.approx(q3, abs=2e-3)
         assert hit[0]["q_cmd_mvar"]["5"] == pytest.approx(q5, abs=2e-3)
     log = (out / "logs" / "devices1.log").read_text()

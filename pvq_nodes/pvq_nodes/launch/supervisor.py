@@ -131,12 +131,40 @@ def default_domain_id(pid: int | None = None) -> int:
     return low + (os.getpid() if pid is None else pid) % (high - low + 1)
 
 
+#: Thread-pool sizes of every node process. The OPF's KKT systems and the power flow's matrices are far too
+#: small for parallel BLAS or OpenMP: with the defaults (one thread per core), a warm OPF re-solve of the thesis
+#: feeder (IPOPT + MUMPS, casadi's bundled OpenBLAS and libgomp) burnt 4.2 ms of CPU in 2.1 ms of wall time, a
+#: second thread spin-waiting; with these, 2.0 ms of CPU in 2.0 ms (benchmarks/RESULTS.md, latency). On 2 cores
+#: shared by a dozen node processes, that spinning thread is taken from the other nodes.
+SINGLE_THREAD_ENV: Mapping[str, str] = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+
+
+#: Highest SCHED_FIFO priority (Linux).
+RT_PRIORITY_MAX = 99
+
+
+def set_realtime_priority(pid: int, priority: int) -> bool:
+    """Run process ``pid`` under SCHED_FIFO at ``priority``; ``False`` (nothing changed) where that is refused.
+
+    Called right after the process was started, before it creates its threads (the Python interpreter is still
+    importing): the threads it creates later (the DDS receive threads, the executor) inherit the policy. Linux
+    throttles real-time threads to 95 % of each CPU (``sched_rt_runtime_us``), so a runaway node cannot lock
+    the host up. Needs root or CAP_SYS_NICE.
+    """
+    try:
+        os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except (OSError, AttributeError):
+        return False
+    return True
+
+
 def launch_environment(domain_id: int, base: Mapping[str, str] | None = None) -> dict[str, str]:
     """The environment of every node of a run: ``base`` (default: the caller's) plus the run's settings.
 
     ``ROS_DOMAIN_ID`` is always set to ``domain_id``; ``ROS_AUTOMATIC_DISCOVERY_RANGE`` defaults to
     ``LOCALHOST`` (kept if the caller set it); Python output is unbuffered and ROS console output uncoloured,
-    so that the logs are complete and readable while the run goes on.
+    so that the logs are complete and readable while the run goes on. The thread pools of OpenMP and OpenBLAS
+    default to one thread (:data:`SINGLE_THREAD_ENV`, kept if the caller set them).
 
     :raises ValueError: ``domain_id`` outside 0..232.
     """
@@ -148,6 +176,8 @@ def launch_environment(domain_id: int, base: Mapping[str, str] | None = None) ->
     env["PYTHONUNBUFFERED"] = "1"
     env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
     env.setdefault("RCUTILS_LOGGING_BUFFERED_STREAM", "0")
+    for name, value in SINGLE_THREAD_ENV.items():
+        env.setdefault(name, value)
     return env
 
 
@@ -170,6 +200,7 @@ class ProcessSpec:
     extra_env: Mapping[str, str] | None = None
     nodes: tuple[str, ...] = ()          # the ROS nodes the process hosts (empty: one, called ``name``)
     nice: int = 0                        # scheduling niceness (negative = more CPU share; needs root, else kept 0)
+    rt_priority: int = 0                 # SCHED_FIFO priority 1..99 (0 = the default policy; needs root/CAP_SYS_NICE)
 
     @property
     def ros_nodes(self) -> tuple[str, ...]:
@@ -184,6 +215,9 @@ class ProcessSpec:
         object.__setattr__(self, "argv", tuple(str(a) for a in self.argv))
         object.__setattr__(self, "argv_prefix", tuple(str(a) for a in self.argv_prefix))
         object.__setattr__(self, "log_path", Path(self.log_path))
+        if not 0 <= int(self.rt_priority) <= RT_PRIORITY_MAX:
+            raise ValueError(f"ProcessSpec {self.name!r}: rt_priority must be within 0..{RT_PRIORITY_MAX}, "
+                             f"got {self.rt_priority}")
 
     @property
     def command(self) -> tuple[str, ...]:
@@ -330,6 +364,8 @@ class Supervisor:
                 os.setpriority(os.PRIO_PROCESS, popen.pid, spec.nice)
             except OSError:
                 pass  # not root: a negative niceness is refused; the process runs at the default priority
+        if spec.rt_priority:
+            set_realtime_priority(popen.pid, spec.rt_priority)
         return ManagedProcess(spec=spec, popen=popen, started_monotonic_s=time.monotonic(), generation=generation)
 
     def restart(self, name: str, *, marker: str | None = None, kill_timeout_s: float = 5.0) -> ManagedProcess:

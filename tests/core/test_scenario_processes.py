@@ -21,7 +21,22 @@ def test_grouped_cuts_devices_into_groups_of_the_given_size():
     assert sum(groups, []) == devices
 
 
+@pytest.mark.parametrize("n, size, sizes", [(100, 40, [34, 33, 33]), (5, 3, [3, 2]), (7, 7, [7]), (8, 1, [1] * 8),
+                                             (0, 4, [])])
+def test_groups_are_as_few_as_the_size_allows_and_balanced(n, size, sizes):
+    devices = [f"meter_bus{k}" for k in range(n)]
+    groups = ProcessLayout(mode="grouped", devices_per_process=size).groups(devices)
+    assert [len(g) for g in groups] == sizes
+    assert sum(groups, []) == devices
+
+
+def test_realtime_is_on_by_default_and_may_be_turned_off():
+    assert load_scenario("variable_load").processes.realtime
+    assert not load_scenario("variable_load", overrides={"processes.realtime": False}).processes.realtime
+
+
 @pytest.mark.parametrize("overrides, field, words", [
+    ({"processes.realtime": "yes"}, "processes.realtime", "true or false|boolean"),
     ({"processes.mode": "threads"}, "processes.mode", "per_node, grouped"),
     ({"processes.devices_per_process": 0}, "processes.devices_per_process", "1..10000"),
     ({"processes.devices_per_process": 2.5}, "processes.devices_per_process", "integer"),

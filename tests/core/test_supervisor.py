@@ -86,6 +86,27 @@ def test_launch_environment_sets_domain_and_keeps_callers_discovery_range():
         launch_environment(233)
 
 
+def test_launch_environment_keeps_thread_pools_at_one_unless_the_caller_set_them():
+    env = launch_environment(5, base={"PATH": "/bin"})
+    assert env["OMP_NUM_THREADS"] == "1" and env["OPENBLAS_NUM_THREADS"] == "1"
+    assert launch_environment(5, base={"OMP_NUM_THREADS": "4"})["OMP_NUM_THREADS"] == "4"
+
+
+def test_realtime_priority_reaches_the_child_and_its_later_threads(sup, tmp_path):
+    if os.geteuid() != 0:
+        pytest.skip("SCHED_FIFO needs root (or CAP_SYS_NICE)")
+    script = ("import os, threading; t = threading.Thread(target=lambda: None); t.start(); t.join(); "
+              "print('policy', os.sched_getscheduler(0) == os.SCHED_FIFO, os.sched_getparam(0).sched_priority); "
+              "import sys; sys.stdout.flush(); threading.Event().wait(30)")
+    proc = sup.start(ProcessSpec("fifo", (sys.executable, "-c", script), tmp_path / "fifo.log", rt_priority=7))
+    sup.wait_for_log("fifo", r"^policy", 20)
+    assert (tmp_path / "fifo.log").read_text().split() == ["policy", "True", "7"]
+    threads = os.listdir(f"/proc/{proc.pid}/task")
+    assert all(os.sched_getscheduler(int(tid)) == os.SCHED_FIFO for tid in threads)
+    with pytest.raises(ValueError, match="0..99"):
+        ProcessSpec("bad", ("x",), tmp_path / "bad.log", rt_priority=100)
+
+
 def test_child_gets_environment_own_process_group_and_log(sup, tmp_path):
     script = "import os; print('domain', os.environ['ROS_DOMAIN_ID'], os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'])"
     proc = sup.start(spec(tmp_path, "envcheck", script))
@@ -237,6 +258,15 @@ def test_plan_orders_processes_and_counts_clock_subscribers(tmp_path):
     assert plan.env["ROS_DOMAIN_ID"] == "177" and plan.env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
     assert plan.env["PATH"] == "/bin"
     assert plan.bag_dir == tmp_path / "run" / "bag"
+    by_name = {p.name: p for p in plan.specs}
+    assert by_name["opf_dispatcher"].environment({})["RMW_FASTRTPS_PUBLICATION_MODE"] == "ASYNCHRONOUS"
+    assert "RMW_FASTRTPS_PUBLICATION_MODE" not in by_name["inverter_bus3"].environment({})
+    rt = {p.name: p.rt_priority for p in plan.specs}
+    assert rt["opf_dispatcher"] > rt["inverter_bus3"] == rt["inverter_bus5"] > 0
+    assert all(rt[n] == 0 for n in ("recorder", "meter_bus4", "feeder_solver", "scenario_clock"))
+    plain = plan_run(load_scenario("variable_load", overrides={"processes.realtime": False}), tmp_path / "run2",
+                     domain_id=177)
+    assert all(p.rt_priority == 0 for p in plain.specs)
     assert "/inverter/bus5/q_cmd" in plan.recorder_topics and "/meter/bus6/telemetry" in plan.recorder_topics
     assert "/clock" not in plan.recorder_topics  # its publisher starts last
     assert node_module("meter_bus12") == "pvq_nodes.nodes.load_meter_node"

@@ -326,22 +326,34 @@ class ProcessLayout:
     executor, one ``/clock`` subscription), with the same topics and behaviour; the clock, feeder solver,
     dispatcher and recorder keep their own processes, and so does a device that runs on a test host of its
     own (``faults.network.hosts``).
+
+    ``realtime`` (default true): the launcher runs the dispatcher and each inverter process of its own under
+    SCHED_FIFO (dispatcher above inverters) where it may (root or CAP_SYS_NICE), so that the control path is not
+    queued behind the other processes on a busy host; false keeps every process at the default policy.
     """
 
     mode: str = "per_node"
     devices_per_process: int = DEFAULT_DEVICES_PER_PROCESS
+    realtime: bool = True
 
     @property
     def grouped(self) -> bool:
         return self.mode == "grouped"
 
     def groups(self, device_nodes: Sequence[str]) -> list[list[str]]:
-        """``device_nodes`` cut into consecutive groups of at most ``devices_per_process`` (one per node when
-        not grouped)."""
+        """``device_nodes`` cut into as few consecutive groups of at most ``devices_per_process`` as possible,
+        of balanced sizes (one per node when not grouped): 100 devices at 40 per process are 34 + 33 + 33, not
+        40 + 40 + 20, so that no process carries more of the load than it must."""
         if not self.grouped:
             return [[name] for name in device_nodes]
-        size = self.devices_per_process
-        return [list(device_nodes[k:k + size]) for k in range(0, len(device_nodes), size)]
+        n = len(device_nodes)
+        count = -(-n // self.devices_per_process)
+        groups, start = [], 0
+        for k in range(count):
+            size = n // count + (1 if k < n % count else 0)
+            groups.append(list(device_nodes[start:start + size]))
+            start += size
+        return groups
 
 
 @dataclass(frozen=True)
@@ -877,7 +889,7 @@ def _copy_plain(value: Any, _memo: dict[int, Any] | None = None) -> Any:
 _TOP_KEYS = ("name", "description", "network", "duration_s", "real_time_factor", "clock_step_s",
              "telemetry_period_s", "solver_period_s", "v_substation_pu", "dispatch", "plants", "loads",
              "fallback", "faults", "processes", "security")
-_PROCESSES_KEYS = ("mode", "devices_per_process")
+_PROCESSES_KEYS = ("mode", "devices_per_process", "realtime")
 _SECURITY_KEYS = ("keystore", "require_auth")
 _DISPATCH_KEYS = ("enabled", "mode", "period_s", "first_at_s", "monitored_loads", "command_valid_for_s",
                   "staleness_limit_s", "telemetry_deadline_s")
@@ -1037,7 +1049,8 @@ def _read_processes(value: Any, events: Sequence[ProcessEvent], ctx: _Ctx) -> Pr
     size = ctx.integer(raw.get("devices_per_process", DEFAULT_DEVICES_PER_PROCESS), at + ("devices_per_process",))
     if not 1 <= size <= MAX_DEVICES_PER_PROCESS:
         raise ctx.error(at + ("devices_per_process",), f"must be within 1..{MAX_DEVICES_PER_PROCESS}, got {size}")
-    layout = ProcessLayout(mode=mode, devices_per_process=size)
+    realtime = ctx.boolean(raw.get("realtime", True), at + ("realtime",))
+    layout = ProcessLayout(mode=mode, devices_per_process=size, realtime=realtime)
     if layout.grouped:
         for k, event in enumerate(events):
             if _INVERTER_NODE_RE.fullmatch(event.node) or event.node.startswith("meter_bus"):

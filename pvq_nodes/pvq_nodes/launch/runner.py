@@ -129,6 +129,28 @@ _METER_NAME = re.compile(r"^meter_bus\d+$")
 #: dozen node processes, a dispatch that needs 1-2 ms of CPU took 10-15 ms of wall time at the default priority.
 #: Applied when the launcher may (root); otherwise everything runs at the default priority.
 PROCESS_NICE = {NODE_OPF_DISPATCHER: -10, NODE_SCENARIO_CLOCK: -5}
+#: Real-time (SCHED_FIFO) priorities of the control path, applied where the launcher may (root or
+#: CAP_SYS_NICE; scenario ``processes.realtime``, default on): the dispatcher above the inverters, so that a
+#: dispatch runs and its commands are taken up as soon as they are due instead of waiting for the CPU behind the
+#: solver, the recorder and the meters (benchmarks/RESULTS.md, latency). Each of these wakes briefly per
+#: message; the rest of the run keeps the default policy. Group processes (many devices each) are not raised.
+#: Environment of single processes over the run's: the dispatcher publishes asynchronously (Fast DDS hands each
+#: sample to its own send thread), so that a reader process that holds a shared-memory port while it waits for
+#: the CPU cannot stall the dispatch cycle (synchronous writes, the default, took up to 10 ms on a busy host).
+#: The samples' source timestamps are still taken at the write, so the inverters' command latency includes the
+#: hand-over (benchmarks/RESULTS.md, latency).
+PROCESS_ENV = {NODE_OPF_DISPATCHER: {"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"}}
+RT_PRIORITY_DISPATCHER = 20
+RT_PRIORITY_INVERTER = 10
+
+
+def process_rt_priority(name: str) -> int:
+    """The SCHED_FIFO priority the launcher gives process ``name`` (0: the default policy)."""
+    if name == NODE_OPF_DISPATCHER:
+        return RT_PRIORITY_DISPATCHER
+    if _INVERTER_NAME.match(name):
+        return RT_PRIORITY_INVERTER
+    return 0
 
 #: Process name of the k-th group of field devices (scenario ``processes.mode: grouped``).
 _GROUP_NAME = re.compile(r"^devices\d+$")
@@ -339,7 +361,8 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
         if name == NODE_SCENARIO_CLOCK:
             argv += ["-p", f"{EXPECTED_SUBSCRIBERS_PARAM}:={expected}"]
         specs.append(ProcessSpec(name, tuple(argv), logs_dir / f"{name}.log", nodes=hosted,
-                                 nice=PROCESS_NICE.get(name, 0)))
+                                 nice=PROCESS_NICE.get(name, 0), extra_env=PROCESS_ENV.get(name),
+                                 rt_priority=process_rt_priority(name) if scenario.processes.realtime else 0))
     # topics whose publishers start before the clock (in mode local nobody publishes the dispatcher's)
     recorded = [topics.GRID_STATE] + ([] if local else [topics.SUBSTATION_SETPOINT, topics.DISPATCHER_STATUS])
     for plant in scenario.plants:

@@ -217,6 +217,24 @@ def test_config_errors_name_the_problem(network):
         Dispatcher(network, PLANTS, MONITORED, problem=OpfProblem(network.with_name("other")))
 
 
+def test_warmed_up_opf_starts_its_first_dispatch_warm_and_agrees_with_a_cold_one(network):
+    loads = {4: (3.0, 1.7), 6: (3.0, -1.2)}
+    warmed = build_opf(network, warm_up=True)
+    first = warmed.solve(p_inv_mw={3: 0.0, 5: 0.0}, loads=loads)
+    cold = build_opf(network).solve(p_inv_mw={3: 0.0, 5: 0.0}, loads=loads)
+    assert first.warm_started and not cold.warm_started
+    for bus in PLANTS:
+        assert first.q_inv_mvar[bus] == pytest.approx(cold.q_inv_mvar[bus], abs=1e-6)
+
+
+def test_warm_up_that_fails_leaves_a_cold_first_dispatch(network):
+    # a case whose own loads the feeder cannot serve within the voltage band: the warm-up solve fails
+    heavy = network.with_loads({bus: (60.0, 30.0) for bus in (2, 4, 6)})
+    problem = build_opf(heavy, warm_up=True)
+    result = problem.solve(loads={2: (5.0, 1.7), 4: (3.0, 1.7), 6: (3.0, 1.7)})
+    assert not result.warm_started
+
+
 # ----- staleness, availability and link states (issue 5) ----------------------------------------------
 LIMIT_S = 1.0
 

@@ -96,9 +96,21 @@ NOMINAL_V_PU = 1.0
 DISPATCH_OPF_OPTIONS: dict[str, float] = {"tol": 3e-9}
 
 
-def build_opf(network: Network) -> OpfProblem:
-    """The dispatcher's OPF for ``network``, built once (:data:`DISPATCH_OPF_OPTIONS`)."""
-    return OpfProblem(network, options=DISPATCH_OPF_OPTIONS)
+def build_opf(network: Network, *, warm_up: bool = False) -> OpfProblem:
+    """The dispatcher's OPF for ``network``, built once (:data:`DISPATCH_OPF_OPTIONS`).
+
+    ``warm_up``: solve it once with the case file's loads and inverter P before returning, so that the first
+    dispatch is warm-started from that solution and runs no first-call code paths (the cold first solve took
+    13 ms against 2-3 ms warm on the thesis feeder, inside a live run's dispatch cycle). A warm-up the OPF cannot
+    solve is dropped: the first dispatch then starts cold, as without it.
+    """
+    problem = OpfProblem(network, options=DISPATCH_OPF_OPTIONS)
+    if warm_up:
+        try:
+            problem.solve()
+        except OpfFailed:
+            problem.reset_warm_start()
+    return problem
 
 
 class DispatchAlarm(enum.IntEnum):

@@ -69,6 +69,7 @@ the uplinks of this node's inputs apply), ``plant_fallbacks`` (JSON list of ``Fa
 from __future__ import annotations
 
 import functools
+import gc
 import json
 import math
 import sys
@@ -236,7 +237,7 @@ class OpfDispatcherNode(Node):
         except (NetworkError, KeyError) as exc:
             raise config_error(self, "plant_buses", str(exc)) from None
         t_build = time.perf_counter()
-        problem = build_opf(feeder) if enabled else None
+        problem = build_opf(feeder, warm_up=True) if enabled else None
         build_ms = (time.perf_counter() - t_build) * 1e3
         try:
             self._dispatcher = Dispatcher(feeder, plant_buses, monitored, problem=problem, enabled=enabled,
@@ -279,7 +280,7 @@ class OpfDispatcherNode(Node):
                 f"dispatched at the next call of a {period_s:g} s timer, up to {period_s:g} s late")
         self._last_tick_ns: int | None = None
         self._timer = self.create_timer(step_ns / NS_PER_S, self.on_tick_timer)
-        what = (f"OPF built in {build_ms:.1f} ms ({problem.n_variables} variables, {problem.n_constraints} "
+        what = (f"OPF built and warmed up in {build_ms:.1f} ms ({problem.n_variables} variables, {problem.n_constraints} "
                 f"constraints)" if problem is not None else "dispatch disabled (no-support baseline)")
         impaired = sorted({imp.link for imp in self._faults.table.links}) if self._faults.table else []
         modes = ", ".join(f"bus{b} {spec.mode}" for b, spec in self._dispatcher.fallbacks.items())
@@ -370,7 +371,15 @@ class OpfDispatcherNode(Node):
             self.get_logger().warning(f"dispatch due at {tick_ns / NS_PER_S:g} s runs {late_ns / 1e6:.0f} ms "
                                       f"of sim time late")
         self._last_tick_ns = tick_ns
-        self.dispatch(tick_ns, now_ns, t_tick)
+        # no garbage collection inside the cycle: a collection due now runs after it, in the idle time
+        # before the next tick (the cycle allocates little; the telemetry callbacks between ticks a lot)
+        collecting = gc.isenabled()
+        gc.disable()
+        try:
+            self.dispatch(tick_ns, now_ns, t_tick)
+        finally:
+            if collecting:
+                gc.enable()
 
     def dispatch(self, tick_ns: int, now_ns: int, t_tick: float) -> None:
         """Run one dispatch due at ``tick_ns``, issued at ``now_ns`` (sim time); publish commands, setpoint

@@ -2,12 +2,23 @@
 
 from __future__ import annotations
 
+import gc
 import sys
 from typing import Callable
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+
+
+def freeze_startup_objects() -> None:
+    """Move every object alive after start-up (modules, the OPF, the node) out of the garbage collector's view.
+
+    They live as long as the process, yet every full collection would walk them again: with casadi, numpy,
+    scipy and rclpy loaded that is a pause of milliseconds inside whichever callback allocates at the wrong
+    moment. Called once the node(s) are built, before spinning (``gc.freeze``)."""
+    gc.collect()
+    gc.freeze()
 
 
 class NodeConfigError(ValueError):
@@ -38,6 +49,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     code = 0
     try:
         node = factory()
+        freeze_startup_objects()
         rclpy.spin(node)
     except NodeConfigError as exc:
         name = node.get_name() if node is not None else (exc.node_name or "node")

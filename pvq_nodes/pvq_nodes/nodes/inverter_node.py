@@ -73,13 +73,14 @@ from pvq_nodes.core.profiles import Profile
 from pvq_nodes.core.pv_array import (MAX_CELL_TEMPERATURE_C, MAX_IRRADIANCE_W_M2, MIN_CELL_TEMPERATURE_C,
                                      THESIS_MODULE_NAME, THESIS_MODULES_IN_SERIES, PvArray, load_cec_module)
 from pvq_nodes.ros import topics
-from pvq_nodes.ros.convert import NS_PER_S, bus_voltage_pu, inverter_telemetry_msg, time_msg_to_ns
+from pvq_nodes.ros.convert import NS_PER_S, BusVoltageReader, inverter_telemetry_msg, time_msg_to_ns
 from pvq_nodes.ros.impaired import LinkFaultLayer
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.auth_params import declare_verifier
 from pvq_nodes.ros.params import (config_error, declare_bool, declare_double, declare_double_array, declare_int,
                                   declare_string, require_same_length)
-from pvq_nodes.ros.qos import COMMAND_QOS, STATE_QOS, TELEMETRY_QOS, with_deadline
+from pvq_nodes.ros.qos import (COMMAND_QOS, STATE_QOS, TELEMETRY_QOS, lean_publisher_events,
+                               lean_subscription_events, with_deadline)
 
 NODE_NAME = "inverter"
 DEFAULT_P_RATED_SHARE = 0.9        # p_rated_mw not given: 0.9 * s_rating_mva (as the scenario default)
@@ -187,6 +188,7 @@ class InverterNode(Node):
     def __init__(self, **node_kwargs: object) -> None:
         super().__init__(NODE_NAME, **node_kwargs)
         self._bus = declare_int(self, "bus", 0, "case-file bus number of the PCC", min_value=1)
+        self._read_v_pu = BusVoltageReader(self._bus)
         self._s_rating_mva = declare_double(self, "s_rating_mva", 0.5, "inverter apparent-power rating, MVA",
                                             min_value=0.0, min_exclusive=True, max_value=1000.0)
         p_rated_mw = declare_double(
@@ -241,7 +243,7 @@ class InverterNode(Node):
 
         telemetry_qos = with_deadline(TELEMETRY_QOS, telemetry_period_s / rtf, lease_s if lease_s > 0.0 else None)
         self._telemetry_pub = self.create_publisher(InverterTelemetry, topics.inverter_telemetry(self._bus),
-                                                    telemetry_qos)
+                                                    telemetry_qos, event_callbacks=lean_publisher_events())
         # a zero Duration is the DDS default: no deadline, infinite lease
         command_qos = with_deadline(COMMAND_QOS, deadline_s, lease_s if lease_s > 0.0 else None)
         events = SubscriptionEventCallbacks(deadline=self.on_command_deadline_missed,
@@ -250,7 +252,8 @@ class InverterNode(Node):
         self._faults.subscribe(ReactivePowerCommand, topics.inverter_command(self._bus), self.on_command,
                                command_qos, link=f"inverter/bus{self._bus}", direction="downlink",
                                event_callbacks=events)
-        self.create_subscription(FeederState, topics.GRID_STATE, self.on_grid_state, STATE_QOS)
+        self.create_subscription(FeederState, topics.GRID_STATE, self.on_grid_state, STATE_QOS,
+                                 event_callbacks=lean_subscription_events())
         self._timer = self.create_timer(telemetry_period_s, self.on_telemetry_timer)
         self.get_logger().info(
             f"plant at bus {self._bus}: {model} model, S {self._s_rating_mva:g} MVA, array "
@@ -307,7 +310,7 @@ class InverterNode(Node):
 
     def on_grid_state(self, msg: FeederState) -> None:
         """Take this bus's voltage magnitude as the PCC voltage."""
-        v_pu = bus_voltage_pu(msg, self._bus)
+        v_pu = self._read_v_pu(msg)
         if v_pu is not None and math.isfinite(v_pu):
             self._v_pcc_pu = v_pu
 

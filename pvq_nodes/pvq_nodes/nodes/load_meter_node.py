@@ -33,12 +33,12 @@ from rclpy.node import Node
 from pvq_nodes.core.breakers import BreakerAction, BreakerError, BreakerPanel, LoadBranch, ScheduledOperation
 from pvq_nodes.core.casefile import read_case
 from pvq_nodes.ros import topics
-from pvq_nodes.ros.convert import (NS_PER_S, BreakerActionError, breaker_action_from_msg, bus_voltage_pu,
+from pvq_nodes.ros.convert import (NS_PER_S, BreakerActionError, BusVoltageReader, breaker_action_from_msg,
                                    load_meter_msg)
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.params import (config_error, declare_bool_array, declare_double, declare_double_array,
                                   declare_int, declare_string, declare_string_array, require_same_length)
-from pvq_nodes.ros.qos import STATE_QOS, TELEMETRY_QOS, with_deadline
+from pvq_nodes.ros.qos import STATE_QOS, TELEMETRY_QOS, lean_publisher_events, lean_subscription_events, with_deadline
 
 NODE_NAME = "meter"
 
@@ -49,6 +49,7 @@ class LoadMeterNode(Node):
     def __init__(self, **node_kwargs: object) -> None:
         super().__init__(NODE_NAME, **node_kwargs)
         self._bus = declare_int(self, "bus", 0, "case-file bus number of the load", min_value=1)
+        self._read_v_pu = BusVoltageReader(self._bus)
         telemetry_period_s = declare_double(self, "telemetry_period_s", 0.02, "telemetry period in sim time, s",
                                             min_value=0.0, min_exclusive=True, max_value=3600.0)
         self._panel = self._panel_from_params()
@@ -63,8 +64,9 @@ class LoadMeterNode(Node):
         self._v_pu = math.nan
         telemetry_qos = with_deadline(TELEMETRY_QOS, telemetry_period_s / rtf, lease_s if lease_s > 0.0 else None)
         self._telemetry_pub = self.create_publisher(LoadMeterTelemetry, topics.meter_telemetry(self._bus),
-                                                    telemetry_qos)
-        self.create_subscription(FeederState, topics.GRID_STATE, self.on_grid_state, STATE_QOS)
+                                                    telemetry_qos, event_callbacks=lean_publisher_events())
+        self.create_subscription(FeederState, topics.GRID_STATE, self.on_grid_state, STATE_QOS,
+                                 event_callbacks=lean_subscription_events())
         self._service = self.create_service(OperateBreaker, topics.breaker_service(self._bus),
                                             self.on_operate_breaker)
         self._timer = self.create_timer(telemetry_period_s, self.on_telemetry_timer)
@@ -136,7 +138,7 @@ class LoadMeterNode(Node):
     # ----- callbacks --------------------------------------------------------------------------------
     def on_grid_state(self, msg: FeederState) -> None:
         """Take this bus's voltage magnitude from the feeder state."""
-        v_pu = bus_voltage_pu(msg, self._bus)
+        v_pu = self._read_v_pu(msg)
         if v_pu is not None:
             self._v_pu = v_pu
 

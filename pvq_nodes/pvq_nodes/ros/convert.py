@@ -28,7 +28,7 @@ __all__ = [
     "NS_PER_S",
     "BreakerActionError",
     "breaker_action_from_msg",
-    "bus_voltage_pu",
+    "BusVoltageReader",
     "dispatcher_status_msg",
     "failed_feeder_state_msg",
     "feeder_state_msg",
@@ -83,12 +83,30 @@ def time_to_s(now: Time) -> float:
 
 
 # ----- feeder state -----------------------------------------------------------------------------------
-def bus_voltage_pu(state: FeederState, bus: int) -> float | None:
-    """The voltage magnitude of ``bus`` in a ``/grid/state`` message, or None if the bus is not in it."""
-    for number, v_pu in zip(state.bus, state.v_pu):
-        if int(number) == int(bus):
-            return float(v_pu)
-    return None
+class BusVoltageReader:
+    """The voltage magnitude of one bus in ``/grid/state`` messages (None if the bus is not in one).
+
+    The feeder solver sends its buses in the same order every time, so the position found once is checked and
+    reused: one comparison per message instead of a scan of every bus (a 1,000-bus state reaches every field
+    device 10 times a second; the scans were a large share of a grouped device process's CPU). A message with
+    another bus order is searched again.
+    """
+
+    def __init__(self, bus: int) -> None:
+        self.bus = int(bus)
+        self._index = -1
+
+    def __call__(self, state: FeederState) -> float | None:
+        buses = state.bus
+        k = self._index
+        if not (0 <= k < len(buses) and int(buses[k]) == self.bus):
+            k = next((i for i, number in enumerate(buses) if int(number) == self.bus), -1)
+            self._index = k
+            if k < 0:
+                return None
+        if k >= len(state.v_pu):
+            return None
+        return float(state.v_pu[k])
 
 
 def feeder_state_msg(network: Network, result: PowerFlowResult, *, stamp: TimeMsg,

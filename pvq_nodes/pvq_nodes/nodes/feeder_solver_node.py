@@ -51,7 +51,8 @@ from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.auth_params import declare_verifier
 from pvq_nodes.ros.params import (config_error, declare_double, declare_double_array,
                                   declare_int_array, declare_string, require_same_length)
-from pvq_nodes.ros.qos import COMMAND_QOS, STATE_QOS, TELEMETRY_QOS
+from pvq_nodes.ros.qos import (COMMAND_QOS, STATE_QOS, TELEMETRY_QOS, lean_publisher_events,
+                               lean_subscription_events)
 
 NODE_NAME = "feeder_solver"
 
@@ -124,13 +125,16 @@ class FeederSolverNode(Node):
         self._failures = 0
         self._warned: set[str] = set()
 
-        self._state_pub = self.create_publisher(FeederState, topics.GRID_STATE, STATE_QOS)
+        self._state_pub = self.create_publisher(FeederState, topics.GRID_STATE, STATE_QOS,
+                                                event_callbacks=lean_publisher_events())
         for bus in plant_buses:
             self.create_subscription(InverterTelemetry, topics.inverter_telemetry(bus),
-                                     functools.partial(self.on_inverter_telemetry, bus), TELEMETRY_QOS)
+                                     functools.partial(self.on_inverter_telemetry, bus), TELEMETRY_QOS,
+                                     event_callbacks=lean_subscription_events())
         for bus in meter_buses:
             self.create_subscription(LoadMeterTelemetry, topics.meter_telemetry(bus),
-                                     functools.partial(self.on_meter_telemetry, bus), TELEMETRY_QOS)
+                                     functools.partial(self.on_meter_telemetry, bus), TELEMETRY_QOS,
+                                     event_callbacks=lean_subscription_events())
         self._faults = LinkFaultLayer(self, fault_table)
         self._faults.subscribe(VoltageSetpoint, topics.SUBSTATION_SETPOINT, self.on_setpoint, COMMAND_QOS,
                                link="substation", direction="downlink")

@@ -42,6 +42,7 @@ from pvq_nodes.ros.bag import BagError, BagWriter, make_typestore
 from pvq_nodes.ros.graph import GraphError, adapt_qos, expand_topic, message_class
 from pvq_nodes.ros.node_main import NodeConfigError, run_node
 from pvq_nodes.ros.params import declare_double, declare_string, declare_string_array
+from pvq_nodes.ros.qos import lean_subscription_events
 
 NODE_NAME = "recorder"
 SUBSCRIPTION_DEPTH = 100  # keep-last queue of each recording subscription (bursts must not be dropped)
@@ -153,7 +154,8 @@ class RecorderNode(Node):
             self.get_logger().warning(f"{topic}: {warning}")
         self._bag.add_topic(topic, msgtype, [p.qos_profile for p in publishers])
         self._subscriptions_by_topic[topic] = self.create_subscription(
-            msg_class, topic, functools.partial(self.on_message, topic), qos, raw=True)
+            msg_class, topic, functools.partial(self.on_message, topic), qos, raw=True,
+            event_callbacks=lean_subscription_events())
         self._report_matches()
         self._skipped.pop(topic, None)
         self.get_logger().info(

@@ -14,6 +14,7 @@
 """
 
 from rclpy.duration import Duration
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
                        ReliabilityPolicy)
 
@@ -66,3 +67,20 @@ def with_deadline(profile: QoSProfile, deadline_s: float, lease_s: float | None 
     if lease_s is not None:
         copy.liveliness_lease_duration = Duration(seconds=lease_s)
     return copy
+
+
+def lean_subscription_events(**callbacks: object) -> SubscriptionEventCallbacks:
+    """Event callbacks of a high-rate subscription: only those given, none of rclpy's defaults.
+
+    By default rclpy gives every subscription and publisher two event handlers (warnings on an incompatible QoS
+    and an incompatible type), and its executor rebuilds its wait set over every handler on every wake-up: with
+    a hundred telemetry topics in one process that was most of its CPU (benchmarks/RESULTS.md, scale). pvq's
+    own writers and readers take their QoS from this module, so those warnings cannot fire between them; the
+    command and link-supervision paths keep the defaults."""
+    return SubscriptionEventCallbacks(use_default_callbacks=False, **callbacks)  # type: ignore[arg-type]
+
+
+def lean_publisher_events(**callbacks: object) -> PublisherEventCallbacks:
+    """:func:`lean_subscription_events` for a high-rate publisher."""
+    return PublisherEventCallbacks(use_default_callbacks=False, **callbacks)  # type: ignore[arg-type]
+

@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import math
 import time
-from pathlib import Path
 from typing import Callable
 
 import pytest
@@ -27,7 +26,6 @@ import yaml
 rclpy = pytest.importorskip("rclpy")
 
 from pvq_msgs.msg import DispatcherStatus, InverterTelemetry, LoadMeterTelemetry, ReactivePowerCommand  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from rclpy.time import Time as RosTime  # noqa: E402
@@ -40,6 +38,7 @@ from pvq_nodes.ros import topics  # noqa: E402
 from pvq_nodes.ros.convert import dispatcher_status_msg, s_to_time_msg  # noqa: E402
 from pvq_nodes.ros.node_main import NodeConfigError  # noqa: E402
 from pvq_nodes.ros.qos import CLOCK_QOS, COMMAND_QOS, TELEMETRY_QOS, with_deadline  # noqa: E402
+from tests.ros.bench_node import BenchNode  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
@@ -75,15 +74,11 @@ def stamp_s(stamp) -> float:
     return stamp.sec + stamp.nanosec / NS_PER_S
 
 
-class Rig:
+class Rig(BenchNode):
     """The test's node: clock, telemetry writers, status and command readers; steps sim time at wall pace."""
 
     def __init__(self, domain_id: int) -> None:
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node("links_rig", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        super().__init__("links_rig", domain_id)
         n = self.node
         self.clock_pub = n.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
         # bus 5 offers what inverter_node offers; bus 3 offers nothing (infinite deadline and lease)
@@ -159,15 +154,14 @@ class Rig:
                 next_step = max(next_step + CLOCK_STEP_NS / NS_PER_S, now)
             self.executor.spin_once(timeout_sec=max(0.0, min(next_step - time.monotonic(), 0.005)))
 
-    def close(self) -> None:
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
 
-
-def test_silent_plant_becomes_unavailable_and_returns(processes, ros_domain, tmp_path):
+@pytest.mark.parametrize("at_tick", [False, True], ids=["on_arrival", "at_tick"])
+def test_silent_plant_becomes_unavailable_and_returns(processes, ros_domain, tmp_path, at_tick):
+    """Both ways of reading the telemetry: QoS-event supervision (on arrival) and the dispatcher's own at the
+    ticks (``read_telemetry_at_tick``), where no deadline is requested and bus 3's writer simply connects."""
     params = tmp_path / "params.yaml"
-    params.write_text(yaml.safe_dump({"opf_dispatcher": {"ros__parameters": dispatcher_params()}}))
+    params.write_text(yaml.safe_dump({"opf_dispatcher": {"ros__parameters": {
+        **dispatcher_params(), "read_telemetry_at_tick": at_tick}}}))
     dispatcher = processes.python("-m", "pvq_nodes.nodes.opf_dispatcher_node", "--ros-args", "--params-file",
                                   str(params), name="opf_dispatcher")
     rig = Rig(int(ros_domain["ROS_DOMAIN_ID"]))
@@ -175,8 +169,9 @@ def test_silent_plant_becomes_unavailable_and_returns(processes, ros_domain, tmp
         # bus 3's writer matches only once the dispatcher has given up supervising it (incompatible QoS)
         rig.run_until(rig.matched, STARTUP_TIMEOUT_S, "the dispatcher to match every writer and reader",
                       dispatcher, clock=False)
-        rig.run_until(lambda: "/inverter/bus3/telemetry offers QoS incompatible" in dispatcher.stderr, 10.0,
-                      "the dispatcher's report of bus 3's incompatible writer", dispatcher, clock=False)
+        if not at_tick:
+            rig.run_until(lambda: "/inverter/bus3/telemetry offers QoS incompatible" in dispatcher.stderr, 10.0,
+                          "the dispatcher's report of bus 3's incompatible writer", dispatcher, clock=False)
         assert "bus5/telemetry offers" not in dispatcher.stderr
 
         # 1. every input fresh
@@ -221,6 +216,9 @@ def test_silent_plant_becomes_unavailable_and_returns(processes, ros_domain, tmp
         silent = [s for s in rig.status if stamp_s(s.header.stamp) > last_s + DEADLINE_S + PERIOD_S]
         assert any(s.inverter_link_state[1] == LINK_LOST for s in silent), [list(s.inverter_link_state)
                                                                              for s in silent]
+        if at_tick:
+            assert "telemetry link(s) lost: inverter/bus5" in dispatcher.stderr
+            assert "offers QoS incompatible" not in dispatcher.stderr
 
         # the commands keep coming, to both plants, with the dispatch's values
         rig.run_until(lambda: all(any(c.dispatch_id == first_out.dispatch_id for c in rig.commands[bus])

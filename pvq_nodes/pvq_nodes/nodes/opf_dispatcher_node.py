@@ -5,6 +5,17 @@ builds the OPF once (:func:`pvq_nodes.core.dispatch.build_opf`; the build time i
 latest ``InverterTelemetry`` (P, Q, PCC voltage, control mode) of every plant and ``LoadMeterTelemetry`` P/Q of
 every monitored load (``monitored_loads``) with their stamps; unmonitored loads come from the case file.
 
+Reading the telemetry: as it arrives (default), or, with ``read_telemetry_at_tick``, at the dispatch ticks
+(:class:`pvq_nodes.ros.sampled.SampledInputs`, SCADA polling): the samples wait in their DDS readers (QoS
+depth 5) and each tick takes them, oldest first, before it builds the OPF's inputs, so that the node does not
+wake up for every sample of every device between ticks (140 devices at 10 Hz kept the dispatcher's executor
+busy most of a CPU core). What a dispatch uses is the same either way: the newest sample of each input, with
+its stamp. At the tick the links are then supervised by the node itself instead of by DDS QoS events: an
+input whose reader held no sample at this tick and none for longer than ``telemetry_deadline_s`` (wall
+time) is LINK_LOST; no deadline and no lease are requested, so every writer connects. Telemetry over an
+impaired link (``link_faults``) is read as it arrives in both modes, since the fault layer releases it on its
+own timers.
+
 Telemetry links (docs/architecture.md, "Communication faults, detection and fallbacks"): every telemetry
 subscription is the uplink of ``inverter/bus<N>`` / ``meter/bus<N>`` through the fault layer
 (:class:`pvq_nodes.ros.impaired.LinkFaultLayer`, impairments from ``link_faults``). An input older than
@@ -60,7 +71,7 @@ from the issue time.
 
 Parameters (docs/architecture.md): ``network``, ``enabled``, ``period_s``, ``first_at_s``, ``plant_buses``,
 ``plant_s_rating_mva``, ``monitored_loads``, ``command_valid_for_s``, ``staleness_limit_s``,
-``telemetry_deadline_s``, ``liveliness_lease_s``, ``link_faults`` (JSON of a LinkFaultTable, "" = none; only
+``telemetry_deadline_s``, ``liveliness_lease_s``, ``read_telemetry_at_tick`` (bool, false), ``link_faults`` (JSON of a LinkFaultTable, "" = none; only
 the uplinks of this node's inputs apply), ``plant_fallbacks`` (JSON list of ``FallbackSpec.to_dict()`` in
 ``plant_buses`` order; "" or "[]" = every plant the default FallbackSpec), ``keystore`` (path, "" = none),
 ``require_auth``.
@@ -92,11 +103,13 @@ from pvq_nodes.ros import topics
 from pvq_nodes.ros.convert import (NS_PER_S, dispatcher_status_msg, ns_to_time_msg, q_command_msg, setpoint_msg,
                                    time_msg_to_s)
 from pvq_nodes.ros.impaired import LinkFaultLayer
+from pvq_nodes.ros.sampled import SampledInputs
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.auth_params import declare_keystore
 from pvq_nodes.ros.params import (config_error, declare_bool, declare_double, declare_double_array,
                                   declare_int_array, declare_string, require_same_length)
-from pvq_nodes.ros.qos import COMMAND_WRITER_QOS, STATUS_QOS, TELEMETRY_QOS, with_deadline
+from pvq_nodes.ros.qos import (COMMAND_WRITER_QOS, STATUS_QOS, TELEMETRY_QOS, lean_subscription_events,
+                               with_deadline)
 
 NODE_NAME = "opf_dispatcher"
 COMMAND_VALIDITY_PERIODS = 4.0      # command_valid_for_s not given: 4 * period_s
@@ -207,6 +220,9 @@ class OpfDispatcherNode(Node):
         lease_s = declare_double(self, "liveliness_lease_s", DEFAULT_LIVELINESS_LEASE_S,
                                  "liveliness lease requested of the inverter telemetry writers and offered by "
                                  "the command writers, wall s (0 = none)", min_value=0.0, max_value=MAX_QOS_TIME_S)
+        at_tick = declare_bool(self, "read_telemetry_at_tick", False,
+                               "read the telemetry at the dispatch ticks (links supervised at the tick) instead "
+                               "of as it arrives (links supervised by QoS events)")
         faults = parse_link_faults(self, declare_string(self, "link_faults", "",
                                                         "JSON of the telemetry uplink faults ('' = none)"))
         rtf = declare_double(self, "real_time_factor", 1.0,
@@ -257,6 +273,9 @@ class OpfDispatcherNode(Node):
         self._unsupervised: set[str] = set()
         inputs = self._dispatcher.book.input_names
         self._faults = LinkFaultLayer(self, faults.for_links(inputs, UPLINK) if faults is not None else None)
+        self._sampled = SampledInputs(self) if at_tick else None
+        self._last_sample_wall_s: dict[str, float] = {}       # at_tick: when a tick last found samples
+        self._lost_at_tick: set[str] = set()
         inverter_qos = with_deadline(TELEMETRY_QOS, deadline_s, lease_s if lease_s > 0.0 else None)
         for bus in plant_buses:
             self._subscribe_telemetry(InverterTelemetry, topics.inverter_telemetry(bus), inverter_input_name(bus),
@@ -305,7 +324,40 @@ class OpfDispatcherNode(Node):
             liveliness=functools.partial(self.on_telemetry_liveliness, name),
             incompatible_qos=(functools.partial(self.on_telemetry_incompatible_qos, name, msg_type, topic, callback)
                               if supervised else None))
-        self._faults.subscribe(msg_type, topic, callback, qos, link=name, direction=UPLINK, event_callbacks=events)
+        table = self._faults.table
+        impaired = table is not None and table.impairment(name, UPLINK) is not None
+        if self._sampled is None or impaired:
+            self._faults.subscribe(msg_type, topic, callback, qos, link=name, direction=UPLINK,
+                                   event_callbacks=events)
+            return
+        # read at the tick: no deadline / lease requested, no event handlers (see SampledInputs)
+        self._sampled.adopt(name, self._faults.subscribe(
+            msg_type, topic, callback, TELEMETRY_QOS, link=name, direction=UPLINK,
+            event_callbacks=lean_subscription_events(), callback_group=self._sampled.group))
+        self._last_sample_wall_s[name] = time.monotonic()
+
+    def read_at_tick(self) -> None:
+        """``read_telemetry_at_tick``: take the samples since the last tick and supervise the links: an input
+        with no sample for longer than the deadline (wall time) is LINK_LOST (its next sample clears it)."""
+        if self._sampled is None:
+            return
+        now_s = time.monotonic()
+        newly_lost: list[str] = []
+        for name, count in self._sampled.read().items():
+            if count:
+                self._last_sample_wall_s[name] = now_s
+                self._lost_at_tick.discard(name)
+                continue
+            silent_s = now_s - self._last_sample_wall_s[name]
+            if self._deadline_s > 0.0 and silent_s > self._deadline_s:
+                self._dispatcher.book.set_link_lost(name)
+                if name not in self._lost_at_tick:
+                    self._lost_at_tick.add(name)
+                    newly_lost.append(name)
+        if newly_lost:                  # one line per tick, however many links went silent at once
+            shown = ", ".join(newly_lost[:10]) + (f" and {len(newly_lost) - 10} more" if len(newly_lost) > 10 else "")
+            self.get_logger().warning(f"telemetry link(s) lost: {shown}: no sample for more than the "
+                                      f"{self._deadline_s:g} s deadline")
 
     def on_inverter_telemetry(self, bus: int, msg: InverterTelemetry) -> None:
         """Book a plant's P, Q, PCC voltage and control mode with its stamp (refused when not finite or the
@@ -371,6 +423,7 @@ class OpfDispatcherNode(Node):
             self.get_logger().warning(f"dispatch due at {tick_ns / NS_PER_S:g} s runs {late_ns / 1e6:.0f} ms "
                                       f"of sim time late")
         self._last_tick_ns = tick_ns
+        self.read_at_tick()
         # no garbage collection inside the cycle: a collection due now runs after it, in the idle time
         # before the next tick (the cycle allocates little; the telemetry callbacks between ticks a lot)
         collecting = gc.isenabled()

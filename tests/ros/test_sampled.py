@@ -1,0 +1,76 @@
+"""SampledInputs (pvq_nodes.ros.sampled): subscriptions the executor leaves alone, read on demand.
+
+In one process, two contexts of the test's domain: a writer and a reader node. The reader's executor spins
+while samples arrive and must not call the callback; ``read`` then hands over every held sample, oldest first,
+with its MessageInfo where the callback takes it, and counts them per key.
+"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from std_msgs.msg import Int32  # noqa: E402
+
+from pvq_nodes.ros.qos import lean_subscription_events  # noqa: E402
+from pvq_nodes.ros.sampled import SampledInputs  # noqa: E402
+from tests.ros.bench_node import BenchNode  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE,
+                 durability=DurabilityPolicy.VOLATILE)
+
+
+def test_sampled_subscriptions_are_read_on_demand_only(ros_domain):
+    domain = int(ros_domain["ROS_DOMAIN_ID"])
+    writer = BenchNode("_sampled_writer", domain)
+    reader = BenchNode("_sampled_reader", domain)
+    try:
+        pub_a = writer.node.create_publisher(Int32, "/sampled/a", QOS)
+        pub_b = writer.node.create_publisher(Int32, "/sampled/b", QOS)
+        sampled = SampledInputs(reader.node)
+        got_a: list[int] = []
+        got_b: list[tuple[int, int]] = []
+        sampled.subscribe("a", Int32, "/sampled/a", lambda msg: got_a.append(msg.data), QOS)
+        sampled.subscribe("b", Int32, "/sampled/b", lambda msg, info: got_b.append(
+            (msg.data, info["source_timestamp"])), QOS)
+        assert sampled.keys == ["a", "b"]
+        reader.spin_until(lambda: pub_a.get_subscription_count() and pub_b.get_subscription_count(), 20.0,
+                          "the sampled readers to match")
+        for k in range(7):
+            pub_a.publish(Int32(data=k))
+        pub_b.publish(Int32(data=42))
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:               # the executor runs; the samples must wait in the readers
+            writer.executor.spin_once(timeout_sec=0.01)
+            reader.executor.spin_once(timeout_sec=0.01)
+        assert got_a == [] and got_b == []
+        counts = sampled.read()
+        assert counts == {"a": 5, "b": 1}            # depth 5 keeps the newest five of a's seven
+        assert got_a == [2, 3, 4, 5, 6]
+        assert got_b[0][0] == 42 and got_b[0][1] > 0
+        assert sampled.read() == {"a": 0, "b": 0}
+    finally:
+        reader.close()
+        writer.close()
+
+
+def test_a_subscription_with_event_handlers_or_another_group_is_refused(ros_domain):
+    node = BenchNode("_sampled_refuse", int(ros_domain["ROS_DOMAIN_ID"]))
+    try:
+        sampled = SampledInputs(node.node)
+        plain = node.node.create_subscription(Int32, "/sampled/c", lambda msg: None, QOS,
+                                              event_callbacks=lean_subscription_events())
+        with pytest.raises(ValueError, match="not in this SampledInputs' group"):
+            sampled.adopt("c", plain)
+        noisy = node.node.create_subscription(Int32, "/sampled/d", lambda msg: None, QOS,
+                                              callback_group=sampled.group)
+        with pytest.raises(ValueError, match="event handlers"):
+            sampled.adopt("d", noisy)
+    finally:
+        node.close()

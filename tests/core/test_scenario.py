@@ -9,7 +9,7 @@ import shutil
 import tempfile
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import pytest
 import yaml
@@ -24,22 +24,9 @@ from pvq_nodes.core.profiles import Profile
 from pvq_nodes.core.scenario import (PlantModel, Scenario, ScenarioError, load_scenario,
                                      node_parameters, read_params_file, scenario_summary_text,
                                      shipped_scenarios, write_params_file)
+from tests.core.scenario_helpers import delete_at, mutate, set_at, shipped_dict, write_scenario
 
 THESIS_SCENARIOS = ("constant_q", "irradiance_ramp", "variable_load", "objective")
-
-
-def _shipped_dict(name: str) -> dict[str, Any]:
-    """The parsed YAML of a shipped scenario (plain PyYAML, independent of the loader under test)."""
-    return yaml.safe_load(shipped_scenarios()[name].read_text(encoding="utf-8"))
-
-
-def _write(tmp: Path, data: Any, name: str = "bad.yaml") -> Path:
-    path = tmp / name
-    if isinstance(data, str):
-        path.write_text(data, encoding="utf-8")
-    else:
-        path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
-    return path
 
 
 def _minimal() -> dict[str, Any]:
@@ -170,7 +157,7 @@ def test_variable_load_node_parameters(tmp_path):
                                         "period_s": 0.25, "first_at_s": 0.25, "plant_buses": [3, 5],
                                         "plant_s_rating_mva": [0.5, 0.5], "monitored_loads": [4, 6],
                                         "command_valid_for_s": 1.0, "staleness_limit_s": 1.0,
-                                        "telemetry_deadline_s": 0.2, **link,
+                                        "telemetry_deadline_s": 0.2, "read_telemetry_at_tick": False, **link,
                                         "plant_fallbacks": params["opf_dispatcher"]["plant_fallbacks"]}
     assert json.loads(params["opf_dispatcher"]["plant_fallbacks"]) == [FallbackSpec().to_dict()] * 2
     assert params["recorder"] == {"use_sim_time": True, "output_dir": str((tmp_path / "bag").resolve())}
@@ -251,7 +238,7 @@ def test_params_file_round_trip(name, tmp_path):
 def test_params_file_quotes_number_like_breaker_names(tmp_path):
     text = shipped_scenarios()["variable_load"].read_text(encoding="utf-8")
     text = text.replace("BRK4a", '"1e3"').replace("BRK4b", "'nan'")
-    scenario = load_scenario(_write(tmp_path, text, "names.yaml"))
+    scenario = load_scenario(write_scenario(tmp_path, text, "names.yaml"))
     assert scenario.load(4).panel().names == ("1e3", "nan")
     out = write_params_file(scenario, tmp_path / "p.yaml")
     text = out.read_text(encoding="utf-8")
@@ -265,7 +252,7 @@ def test_params_file_quotes_number_like_breaker_names(tmp_path):
 def test_defaults_follow_the_architecture_document(tmp_path):
     data = _minimal()
     data["loads"] = [{"bus": 2}, {"bus": 4}, {"bus": 6}]
-    s = load_scenario(_write(tmp_path, data, "mini.yaml"))
+    s = load_scenario(write_scenario(tmp_path, data, "mini.yaml"))
     assert s.name == "mini" and s.description == ""
     assert (s.real_time_factor, s.clock_step_s, s.telemetry_period_s, s.solver_period_s) == (1.0, 0.005, 0.02, 0.02)
     d = s.dispatch
@@ -283,12 +270,12 @@ def test_default_monitored_loads_and_derived_defaults(tmp_path):
     data = _minimal()
     data["loads"] = [{"bus": 2}]
     data["dispatch"] = {"period_s": 0.5}
-    s = load_scenario(_write(tmp_path, data, "mini.yaml"))
+    s = load_scenario(write_scenario(tmp_path, data, "mini.yaml"))
     assert s.dispatch.monitored_loads == (2,)                # no Bus4/Bus6 metered: every meter bus
     assert s.dispatch.first_at_s == 0.5 and s.dispatch.command_valid_for_s == 2.0
     assert "monitored_loads" in node_parameters(s)["opf_dispatcher"]["ros__parameters"]
     del data["loads"]
-    s = load_scenario(_write(tmp_path, data, "mini.yaml"))
+    s = load_scenario(write_scenario(tmp_path, data, "mini.yaml"))
     assert s.loads == () and s.dispatch.monitored_loads == ()
     params = node_parameters(s)
     assert "monitored_loads" not in params["opf_dispatcher"]["ros__parameters"]    # empty list left out
@@ -307,7 +294,7 @@ def test_network_model_places_exactly_the_plants(tmp_path):
 
     data = _minimal()
     data["plants"] = [{"bus": 4, "s_rating_mva": 0.3, "irradiance_w_m2": 500}]
-    moved = load_scenario(_write(tmp_path, data, "moved.yaml")).network_model()
+    moved = load_scenario(write_scenario(tmp_path, data, "moved.yaml")).network_model()
     assert moved.inverter_buses == [4] and moved.inverters[0].s_rating_mva == 0.3
 
 
@@ -343,11 +330,11 @@ def test_relative_network_path_is_relative_to_the_scenario_file(tmp_path):
     (tmp_path / "scen").mkdir()
     data = _minimal()
     data["network"] = "../cases/mine.cf"
-    s = load_scenario(_write(tmp_path / "scen", data, "rel.yaml"))
+    s = load_scenario(write_scenario(tmp_path / "scen", data, "rel.yaml"))
     assert s.network_path == (tmp_path / "cases" / "mine.cf").resolve()
     assert node_parameters(s)["feeder_solver"]["ros__parameters"]["network"] == str(s.network_path)
     data["network"] = str(tmp_path / "cases" / "mine.cf")          # absolute works too
-    assert load_scenario(_write(tmp_path / "scen", data, "abs.yaml")).network_path == s.network_path
+    assert load_scenario(write_scenario(tmp_path / "scen", data, "abs.yaml")).network_path == s.network_path
 
 
 def test_broken_case_file_is_reported_on_the_network_field(tmp_path):
@@ -355,7 +342,7 @@ def test_broken_case_file_is_reported_on_the_network_field(tmp_path):
     data = _minimal()
     data["network"] = "broken.cf"
     with pytest.raises(ScenarioError) as info:
-        load_scenario(_write(tmp_path, data))
+        load_scenario(write_scenario(tmp_path, data))
     assert info.value.field == "network"
     assert "broken.cf" in str(info.value)
 
@@ -363,7 +350,7 @@ def test_broken_case_file_is_reported_on_the_network_field(tmp_path):
 def test_exponent_floats_without_dot_are_numbers(tmp_path):
     text = ("network: thesis\nduration_s: 2e0\nclock_step_s: 5e-3\nplants:\n"
             "  - {bus: 3, irradiance_w_m2: 1E3, p_rated_mw: 4.5e-1}\n")
-    s = load_scenario(_write(tmp_path, text, "exp.yaml"))
+    s = load_scenario(write_scenario(tmp_path, text, "exp.yaml"))
     assert (s.duration_s, s.clock_step_s) == (2.0, 0.005)
     assert s.plant(3).irradiance_w_m2.value(0) == 1000.0 and s.plant(3).p_rated_mw == 0.45
 
@@ -371,101 +358,84 @@ def test_exponent_floats_without_dot_are_numbers(tmp_path):
 # ================================================================================================
 # validation errors: each names the file and the field
 # ================================================================================================
-def _set(path: tuple, value: Any) -> Callable[[dict], None]:
-    def mutate(d: dict) -> None:
-        node = d
-        for seg in path[:-1]:
-            node = node[seg]
-        node[path[-1]] = value
-    return mutate
-
-
-def _delete(path: tuple) -> Callable[[dict], None]:
-    def mutate(d: dict) -> None:
-        node = d
-        for seg in path[:-1]:
-            node = node[seg]
-        del node[path[-1]]
-    return mutate
-
-
 # (id, mutation of variable_load.yaml, field, message fragment)
 BAD_VARIANTS = [
-    ("unknown-top-key", _set(("durations",), 2.0), "durations", "allowed keys: name, description, network"),
-    ("missing-duration", _delete(("duration_s",)), "duration_s", "required"),
-    ("zero-duration", _set(("duration_s",), 0), "duration_s", "must be > 0"),
-    ("string-duration", _set(("duration_s",), "2 s"), "duration_s", "must be a number"),
-    ("nan-duration", _set(("duration_s",), math.nan), "duration_s", "finite"),
-    ("negative-rtf", _set(("real_time_factor",), -1.0), "real_time_factor", "must be > 0"),
-    ("zero-clock-step", _set(("clock_step_s",), 0.0), "clock_step_s", "must be > 0"),
-    ("clock-step-over-duration", _set(("clock_step_s",), 3.0), "clock_step_s", "duration_s"),
-    ("zero-telemetry-period", _set(("telemetry_period_s",), 0), "telemetry_period_s", "must be > 0"),
-    ("negative-solver-period", _set(("solver_period_s",), -0.02), "solver_period_s", "must be > 0"),
-    ("dispatch-faster-than-solver", _set(("dispatch", "period_s"), 0.01), "dispatch.period_s", "solver_period_s"),
-    ("dispatch-typo", _set(("dispatch", "perod_s"), 0.25), "dispatch.perod_s", "allowed keys: enabled"),
-    ("enabled-string", _set(("dispatch", "enabled"), "yes"), "dispatch.enabled", "true or false"),
-    ("first-at-negative", _set(("dispatch", "first_at_s"), -0.25), "dispatch.first_at_s", ">= 0"),
-    ("valid-for-zero", _set(("dispatch", "command_valid_for_s"), 0), "dispatch.command_valid_for_s", "> 0"),
-    ("monitored-not-a-meter", _set(("dispatch", "monitored_loads"), [4, 5]), "dispatch.monitored_loads[1]",
+    ("unknown-top-key", set_at(("durations",), 2.0), "durations", "allowed keys: name, description, network"),
+    ("missing-duration", delete_at(("duration_s",)), "duration_s", "required"),
+    ("zero-duration", set_at(("duration_s",), 0), "duration_s", "must be > 0"),
+    ("string-duration", set_at(("duration_s",), "2 s"), "duration_s", "must be a number"),
+    ("nan-duration", set_at(("duration_s",), math.nan), "duration_s", "finite"),
+    ("negative-rtf", set_at(("real_time_factor",), -1.0), "real_time_factor", "must be > 0"),
+    ("zero-clock-step", set_at(("clock_step_s",), 0.0), "clock_step_s", "must be > 0"),
+    ("clock-step-over-duration", set_at(("clock_step_s",), 3.0), "clock_step_s", "duration_s"),
+    ("zero-telemetry-period", set_at(("telemetry_period_s",), 0), "telemetry_period_s", "must be > 0"),
+    ("negative-solver-period", set_at(("solver_period_s",), -0.02), "solver_period_s", "must be > 0"),
+    ("dispatch-faster-than-solver", set_at(("dispatch", "period_s"), 0.01), "dispatch.period_s", "solver_period_s"),
+    ("dispatch-typo", set_at(("dispatch", "perod_s"), 0.25), "dispatch.perod_s", "allowed keys: enabled"),
+    ("enabled-string", set_at(("dispatch", "enabled"), "yes"), "dispatch.enabled", "true or false"),
+    ("first-at-negative", set_at(("dispatch", "first_at_s"), -0.25), "dispatch.first_at_s", ">= 0"),
+    ("valid-for-zero", set_at(("dispatch", "command_valid_for_s"), 0), "dispatch.command_valid_for_s", "> 0"),
+    ("monitored-not-a-meter", set_at(("dispatch", "monitored_loads"), [4, 5]), "dispatch.monitored_loads[1]",
      "no loads entry"),
-    ("monitored-empty", _set(("dispatch", "monitored_loads"), []), "dispatch.monitored_loads", "at least one"),
-    ("monitored-twice", _set(("dispatch", "monitored_loads"), [4, 4]), "dispatch.monitored_loads[1]", "twice"),
-    ("unknown-network", _set(("network",), "no_such_case"), "network", "shipped cases"),
-    ("network-not-string", _set(("network",), 6), "network", "must be a string"),
-    ("plant-at-slack", _set(("plants", 0, "bus"), 1), "plants[0].bus", "slack"),
-    ("plant-unknown-bus", _set(("plants", 0, "bus"), 99), "plants[0].bus", "no bus 99"),
-    ("plant-bus-bool", _set(("plants", 0, "bus"), True), "plants[0].bus", "integer"),
-    ("plant-bus-float", _set(("plants", 0, "bus"), 3.5), "plants[0].bus", "integer"),
-    ("duplicate-plant", _set(("plants", 1, "bus"), 3), "plants[1].bus", "already has a plant"),
+    ("monitored-empty", set_at(("dispatch", "monitored_loads"), []), "dispatch.monitored_loads", "at least one"),
+    ("monitored-twice", set_at(("dispatch", "monitored_loads"), [4, 4]), "dispatch.monitored_loads[1]", "twice"),
+    ("unknown-network", set_at(("network",), "no_such_case"), "network", "shipped cases"),
+    ("network-not-string", set_at(("network",), 6), "network", "must be a string"),
+    ("plant-at-slack", set_at(("plants", 0, "bus"), 1), "plants[0].bus", "slack"),
+    ("plant-unknown-bus", set_at(("plants", 0, "bus"), 99), "plants[0].bus", "no bus 99"),
+    ("plant-bus-bool", set_at(("plants", 0, "bus"), True), "plants[0].bus", "integer"),
+    ("plant-bus-float", set_at(("plants", 0, "bus"), 3.5), "plants[0].bus", "integer"),
+    ("duplicate-plant", set_at(("plants", 1, "bus"), 3), "plants[1].bus", "already has a plant"),
     ("plant-no-inverter-no-rating", lambda d: (d["plants"][0].update(bus=4), d["plants"][0].pop("s_rating_mva")),
      "plants[0].bus", "give s_rating_mva"),
-    ("zero-rating", _set(("plants", 0, "s_rating_mva"), 0.0), "plants[0].s_rating_mva", "> 0"),
-    ("p-rated-over-s", _set(("plants", 0, "p_rated_mw"), 0.6), "plants[0].p_rated_mw", "s_rating_mva = 0.5"),
-    ("negative-irradiance", _set(("plants", 0, "irradiance_w_m2"), -5), "plants[0].irradiance_w_m2", "within [0.0, 2000.0]"),
-    ("negative-irradiance-in-profile", _set(("plants", 1, "irradiance_w_m2"), {"t_s": [0, 1], "value": [10, -1]}),
+    ("zero-rating", set_at(("plants", 0, "s_rating_mva"), 0.0), "plants[0].s_rating_mva", "> 0"),
+    ("p-rated-over-s", set_at(("plants", 0, "p_rated_mw"), 0.6), "plants[0].p_rated_mw", "s_rating_mva = 0.5"),
+    ("negative-irradiance", set_at(("plants", 0, "irradiance_w_m2"), -5), "plants[0].irradiance_w_m2",
+     "within [0.0, 2000.0]"),
+    ("negative-irradiance-in-profile", set_at(("plants", 1, "irradiance_w_m2"), {"t_s": [0, 1], "value": [10, -1]}),
      "plants[1].irradiance_w_m2.value[1]", "within"),
-    ("profile-not-increasing", _set(("plants", 1, "irradiance_w_m2"), {"t_s": [1, 0], "value": [10, 20]}),
+    ("profile-not-increasing", set_at(("plants", 1, "irradiance_w_m2"), {"t_s": [1, 0], "value": [10, 20]}),
      "plants[1].irradiance_w_m2", "strictly increasing"),
-    ("profile-bad-time", _set(("plants", 1, "irradiance_w_m2"), {"t_s": [0, "x"], "value": [10, 20]}),
+    ("profile-bad-time", set_at(("plants", 1, "irradiance_w_m2"), {"t_s": [0, "x"], "value": [10, 20]}),
      "plants[1].irradiance_w_m2.t_s[1]", "must be a number"),
-    ("hot-temperature", _set(("plants", 0, "temperature_c"), 500), "plants[0].temperature_c", "within"),
-    ("unknown-model", _set(("plants", 0, "model"), "fancy"), "plants[0].model", "reduced, detailed"),
-    ("negative-response", _set(("plants", 0, "response_time_s"), -0.1), "plants[0].response_time_s", ">= 0"),
-    ("missing-irradiance", _delete(("plants", 0, "irradiance_w_m2")), "plants[0].irradiance_w_m2", "required"),
-    ("no-plants", _set(("plants",), []), "plants", "at least one plant"),
-    ("plants-not-list", _set(("plants",), {"bus": 3}), "plants", "must be a list"),
-    ("duplicate-load", _set(("loads", 1, "bus"), 2), "loads[1].bus", "already has a load entry"),
-    ("load-bus-unknown", _set(("loads", 0, "bus"), 7), "loads[0].bus", "no bus 7"),
-    ("schedule-negative-time", _set(("loads", 1, "schedule", 0, "at_s"), -1), "loads[1].schedule[0].at_s",
+    ("hot-temperature", set_at(("plants", 0, "temperature_c"), 500), "plants[0].temperature_c", "within"),
+    ("unknown-model", set_at(("plants", 0, "model"), "fancy"), "plants[0].model", "reduced, detailed"),
+    ("negative-response", set_at(("plants", 0, "response_time_s"), -0.1), "plants[0].response_time_s", ">= 0"),
+    ("missing-irradiance", delete_at(("plants", 0, "irradiance_w_m2")), "plants[0].irradiance_w_m2", "required"),
+    ("no-plants", set_at(("plants",), []), "plants", "at least one plant"),
+    ("plants-not-list", set_at(("plants",), {"bus": 3}), "plants", "must be a list"),
+    ("duplicate-load", set_at(("loads", 1, "bus"), 2), "loads[1].bus", "already has a load entry"),
+    ("load-bus-unknown", set_at(("loads", 0, "bus"), 7), "loads[0].bus", "no bus 7"),
+    ("schedule-negative-time", set_at(("loads", 1, "schedule", 0, "at_s"), -1), "loads[1].schedule[0].at_s",
      "must be within [0, duration_s"),
-    ("schedule-after-end", _set(("loads", 2, "schedule", 1, "at_s"), 2.5), "loads[2].schedule[1].at_s",
+    ("schedule-after-end", set_at(("loads", 2, "schedule", 1, "at_s"), 2.5), "loads[2].schedule[1].at_s",
      "duration_s = 2.0"),
-    ("schedule-unknown-breaker", _set(("loads", 1, "schedule", 0, "breaker"), "BRK9"),
+    ("schedule-unknown-breaker", set_at(("loads", 1, "schedule", 0, "breaker"), "BRK9"),
      "loads[1].schedule[0].breaker", "BRK4a, BRK4b"),
-    ("schedule-bad-action", _set(("loads", 1, "schedule", 1, "action"), "toggle"), "loads[1].schedule[1].action",
+    ("schedule-bad-action", set_at(("loads", 1, "schedule", 1, "action"), "toggle"), "loads[1].schedule[1].action",
      "open, close"),
-    ("schedule-missing-action", _delete(("loads", 1, "schedule", 1, "action")), "loads[1].schedule[1].action",
+    ("schedule-missing-action", delete_at(("loads", 1, "schedule", 1, "action")), "loads[1].schedule[1].action",
      "required"),
-    ("duplicate-breaker", _set(("loads", 1, "branches", 1, "breaker"), "BRK4a"), "loads[1].branches[1].breaker",
+    ("duplicate-breaker", set_at(("loads", 1, "branches", 1, "breaker"), "BRK4a"), "loads[1].branches[1].breaker",
      "duplicate"),
-    ("bad-breaker-name", _set(("loads", 1, "branches", 0, "breaker"), "BRK 4a"), "loads[1].branches[0].breaker",
+    ("bad-breaker-name", set_at(("loads", 1, "branches", 0, "breaker"), "BRK 4a"), "loads[1].branches[0].breaker",
      "letters"),
-    ("schedule-without-branches", _set(("loads", 0, "schedule"), [{"at_s": 1.0, "breaker": "X", "action": "open"}]),
+    ("schedule-without-branches", set_at(("loads", 0, "schedule"), [{"at_s": 1.0, "breaker": "X", "action": "open"}]),
      "loads[0].schedule", "no breakers"),
-    ("empty-branches", _set(("loads", 2, "branches"), []), "loads[2].branches", "at least one branch"),
-    ("closed-string", _set(("loads", 1, "branches", 0, "closed"), "true"), "loads[1].branches[0].closed",
+    ("empty-branches", set_at(("loads", 2, "branches"), []), "loads[2].branches", "at least one branch"),
+    ("closed-string", set_at(("loads", 1, "branches", 0, "closed"), "true"), "loads[1].branches[0].closed",
      "true or false"),
-    ("q-infinite", _set(("loads", 2, "branches", 1, "q_mvar"), math.inf), "loads[2].branches[1].q_mvar", "finite"),
-    ("bad-name", _set(("name",), "my scenario/1"), "name", "letters"),
-    ("bad-v-substation", _set(("v_substation_pu",), 1.5), "v_substation_pu", "<= 1.2"),
+    ("q-infinite", set_at(("loads", 2, "branches", 1, "q_mvar"), math.inf), "loads[2].branches[1].q_mvar", "finite"),
+    ("bad-name", set_at(("name",), "my scenario/1"), "name", "letters"),
+    ("bad-v-substation", set_at(("v_substation_pu",), 1.5), "v_substation_pu", "<= 1.2"),
 ]
 
 
 @pytest.mark.parametrize("mutate, field, fragment", [v[1:] for v in BAD_VARIANTS], ids=[v[0] for v in BAD_VARIANTS])
 def test_validation_error_names_file_and_field(tmp_path, mutate, field, fragment):
-    data = copy.deepcopy(_shipped_dict("variable_load"))
+    data = copy.deepcopy(shipped_dict("variable_load"))
     mutate(data)
-    path = _write(tmp_path, data)
+    path = write_scenario(tmp_path, data)
     with pytest.raises(ScenarioError) as info:
         load_scenario(path)
     err = info.value
@@ -477,10 +447,10 @@ def test_validation_error_names_file_and_field(tmp_path, mutate, field, fragment
 
 
 def test_message_matches_the_documented_example():
-    data = _shipped_dict("variable_load")
+    data = shipped_dict("variable_load")
     data["loads"][1]["schedule"][0]["at_s"] = -1
     with tempfile.TemporaryDirectory() as tmp:
-        path = _write(Path(tmp), data, "variable_load.yaml")
+        path = write_scenario(Path(tmp), data, "variable_load.yaml")
         with pytest.raises(ScenarioError) as info:
             load_scenario(path)
     assert str(info.value).startswith(f"{path}: loads[1].schedule[0].at_s: must be within [0, duration_s = 2.0], "
@@ -490,7 +460,7 @@ def test_message_matches_the_documented_example():
 def test_line_numbers_point_at_the_field(tmp_path):
     text = shipped_scenarios()["variable_load"].read_text(encoding="utf-8")
     bad = text.replace("{at_s: 1.1, breaker: BRK4b, action: close}", "{at_s: 1.1, breaker: BRK4c, action: close}")
-    path = _write(tmp_path, bad, "lines.yaml")
+    path = write_scenario(tmp_path, bad, "lines.yaml")
     with pytest.raises(ScenarioError) as info:
         load_scenario(path)
     expected_line = next(i for i, line in enumerate(bad.splitlines(), 1) if "BRK4c" in line)
@@ -507,7 +477,7 @@ def test_line_numbers_point_at_the_field(tmp_path):
     ("? [1, 2]\n: 3\n", "invalid YAML"),
 ])
 def test_file_level_errors(tmp_path, text, fragment):
-    path = _write(tmp_path, text)
+    path = write_scenario(tmp_path, text)
     with pytest.raises(ScenarioError) as info:
         load_scenario(path)
     assert fragment in str(info.value)
@@ -543,7 +513,7 @@ def test_alias_bomb_is_rejected_quickly(tmp_path, where, overrides):
         text = head + "plants: [{bus: 3, irradiance_w_m2: 1}]\ndescription:\n" + _alias_bomb("  ")
     else:
         text = head + "plants:\n  - bus: 3\n    irradiance_w_m2:\n" + _alias_bomb("      ")
-    path = _write(tmp_path, text)
+    path = write_scenario(tmp_path, text)
     start = time.monotonic()
     with pytest.raises(ScenarioError) as info:
         load_scenario(path, overrides=overrides)
@@ -553,7 +523,7 @@ def test_alias_bomb_is_rejected_quickly(tmp_path, where, overrides):
 
 
 def test_recursive_structure_is_rejected(tmp_path):
-    path = _write(tmp_path, "network: thesis\nduration_s: 2.0\nplants: &p [*p]\n")
+    path = write_scenario(tmp_path, "network: thesis\nduration_s: 2.0\nplants: &p [*p]\n")
     with pytest.raises(ScenarioError, match=r"plants\[0\]"):
         load_scenario(path)
 
@@ -582,17 +552,6 @@ _values = st.recursive(_scalars, lambda children: st.one_of(st.lists(children, m
                        max_leaves=12)
 
 
-def _paths(value: Any, prefix: tuple = ()) -> list[tuple]:
-    out = [prefix]
-    if isinstance(value, dict):
-        for k, v in value.items():
-            out += _paths(v, prefix + (k,))
-    elif isinstance(value, list):
-        for i, v in enumerate(value):
-            out += _paths(v, prefix + (i,))
-    return out
-
-
 def _load_fuzzed(directory: Path, text: str, overrides: dict | None = None) -> None:
     path = directory / "fuzz.yaml"
     path.write_text(text, encoding="utf-8")
@@ -614,27 +573,7 @@ _FUZZ_SETTINGS = settings(max_examples=150, deadline=2000,
 @_FUZZ_SETTINGS
 @given(base=st.sampled_from(THESIS_SCENARIOS), data=st.data())
 def test_fuzz_mutations_of_shipped_scenarios(fuzz_dir, base, data):
-    doc = copy.deepcopy(_shipped_dict(base))
-    n_mutations = data.draw(st.integers(1, 3))
-    for _ in range(n_mutations):
-        paths = _paths(doc)
-        target = data.draw(st.sampled_from(paths))
-        op = data.draw(st.sampled_from(["replace", "delete", "add"]))
-        if not target:
-            doc = data.draw(_values) if op == "replace" else doc
-            continue
-        parent = doc
-        for seg in target[:-1]:
-            parent = parent[seg]
-        last = target[-1]
-        if op == "replace":
-            parent[last] = data.draw(_values)
-        elif op == "delete":
-            del parent[last]
-        elif isinstance(parent, dict):
-            parent[data.draw(_keys)] = data.draw(_values)
-        else:
-            parent.insert(last, data.draw(_values))
+    doc = mutate(copy.deepcopy(shipped_dict(base)), data, _values, _keys)
     _load_fuzzed(fuzz_dir, yaml.safe_dump(doc, sort_keys=False))
 
 

@@ -53,6 +53,22 @@ def test_case33bw_with_a_plant_at_every_bus_loads_and_gives_node_parameters(tmp_
     assert params["opf_dispatcher"]["ros__parameters"]["plant_buses"] == list(range(2, 34))
 
 
+@pytest.mark.parametrize("periods, step_s", [((0.1, 0.1, 0.25), 0.05), ((0.02, 0.02, 0.25), 0.01),
+                                             ((0.03, 0.1, 0.25), 0.01), ((0.5, 0.5, 1.0), 0.05)])
+def test_generated_clock_step_is_the_longest_up_to_50_ms_that_every_period_falls_on(tmp_path: Path, periods,
+                                                                                     step_s):
+    telemetry, solver, dispatch = periods
+    path = write_generated(GenerateSpec("case33bw", plants="all", telemetry_period_s=telemetry, solver_period_s=solver,
+                                        dispatch_period_s=dispatch), tmp_path / "gen.yaml")
+    scenario = load_scenario(path)
+    assert scenario.clock_step_s == pytest.approx(step_s)
+    for period in periods:
+        assert period / step_s == pytest.approx(round(period / step_s), abs=1e-9)
+    assert scenario.dispatch.read_telemetry == "at_tick"
+    params = node_parameters(scenario)["opf_dispatcher"]["ros__parameters"]
+    assert params["read_telemetry_at_tick"] is True
+
+
 def test_synthetic_feeder_is_written_beside_the_scenario_and_is_reproducible(tmp_path: Path):
     spec = GenerateSpec(network="synthetic:300:seed=4", plants="count:30", meters="count:5", s_inverter_mva=0.05)
     first = write_generated(spec, tmp_path / "a" / "s.yaml")

@@ -213,6 +213,7 @@ class DispatchSpec:
     mode: DispatchMode = DispatchMode.OPF
     staleness_limit_s: float = 1.0         # an input older than this: its device is unavailable to the OPF
     telemetry_deadline_s: float = 0.1      # QoS deadline of the dispatcher's telemetry subscriptions
+    read_telemetry: str = "on_arrival"     # or "at_tick": the dispatcher reads its inputs at the ticks (scale)
 
     def __post_init__(self) -> None:
         mode = DispatchMode(self.mode)
@@ -892,7 +893,10 @@ _TOP_KEYS = ("name", "description", "network", "duration_s", "real_time_factor",
 _PROCESSES_KEYS = ("mode", "devices_per_process", "realtime")
 _SECURITY_KEYS = ("keystore", "require_auth")
 _DISPATCH_KEYS = ("enabled", "mode", "period_s", "first_at_s", "monitored_loads", "command_valid_for_s",
-                  "staleness_limit_s", "telemetry_deadline_s")
+                  "staleness_limit_s", "telemetry_deadline_s", "read_telemetry")
+#: ``dispatch.read_telemetry``: as it arrives (links supervised by QoS events), or at the dispatch ticks (the
+#: dispatcher polls its readers and supervises the links itself; far less CPU with many devices).
+READ_TELEMETRY_MODES = ("on_arrival", "at_tick")
 _PLANT_KEYS = ("bus", "s_rating_mva", "p_rated_mw", "model", "response_time_s", "irradiance_w_m2",
                "temperature_c", "fallback")
 _FALLBACK_KEYS = ("mode", "reversion_timeout_s", "ramp_time_s", "power_factor", "pf_absorbing", "volt_var",
@@ -1275,9 +1279,13 @@ def _read_dispatch(value: Any, case: Network, loads: Sequence[LoadSpec], duratio
         raise ctx.error(at + ("telemetry_deadline_s",), f"must be > telemetry_period_s = "
                                                         f"{_num(telemetry_period_s)} (else every period misses "
                                                         f"it), got {_num(deadline_s)}")
+    read = ctx.string(raw.get("read_telemetry", READ_TELEMETRY_MODES[0]), at + ("read_telemetry",))
+    if read not in READ_TELEMETRY_MODES:
+        raise ctx.error(at + ("read_telemetry",), f"must be one of {', '.join(READ_TELEMETRY_MODES)}, "
+                                                  f"got {_short(read)}")
     return DispatchSpec(enabled=mode is not DispatchMode.ZERO, period_s=period_s, first_at_s=first_at_s,
                         monitored_loads=tuple(monitored), command_valid_for_s=valid_for, mode=mode,
-                        staleness_limit_s=staleness_s, telemetry_deadline_s=deadline_s)
+                        staleness_limit_s=staleness_s, telemetry_deadline_s=deadline_s, read_telemetry=read)
 
 
 def _read_dispatch_mode(raw: Mapping[str, Any], ctx: _Ctx) -> DispatchMode:
@@ -1741,6 +1749,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                       "command_valid_for_s": float(dispatch.command_valid_for_s),
                       "staleness_limit_s": float(dispatch.staleness_limit_s),
                       "telemetry_deadline_s": float(dispatch.telemetry_deadline_s) / rtf,
+                      "read_telemetry_at_tick": dispatch.read_telemetry == "at_tick",
                       "liveliness_lease_s": float(scenario.liveliness_lease_s),
                       "real_time_factor": rtf,
                       "plant_fallbacks": _json([p.fallback.to_dict() for p in scenario.plants]), **auth}
@@ -1834,7 +1843,8 @@ def scenario_summary_text(scenario: Scenario) -> str:
     if d.mode is DispatchMode.OPF:
         lines.append(f"dispatch  OPF every {d.period_s:g} s from {d.first_at_s:g} s, monitored loads "
                      f"{list(d.monitored_loads) or 'none'}, commands valid {d.command_valid_for_s:g} s; inputs "
-                     f"stale after {d.staleness_limit_s:g} s, telemetry deadline {d.telemetry_deadline_s:g} s")
+                     f"stale after {d.staleness_limit_s:g} s, telemetry deadline {d.telemetry_deadline_s:g} s, "
+                     f"telemetry read {d.read_telemetry.replace('_', ' ')}")
     elif d.mode is DispatchMode.ZERO:
         lines.append("dispatch  disabled (no-support baseline: Qcmd 0 to every inverter)")
     else:

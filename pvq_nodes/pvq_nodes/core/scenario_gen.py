@@ -62,6 +62,24 @@ class GenerateSpec:
 
 DEFAULT_S_INVERTER_MVA = 0.5
 
+#: Longest /clock step of a generated scenario. Every node wakes up for every /clock sample; the shipped
+#: scenarios' 5 ms step made the clock alone 200 wake-ups a second in each of a hundred-odd nodes, while a
+#: generated scenario's periods (0.1 s telemetry and power flow, 0.25 s dispatch) need no finer grid than 50 ms.
+MAX_GENERATED_CLOCK_STEP_S = 0.05
+
+
+def generated_clock_step_s(spec: "GenerateSpec") -> float:
+    """The longest clock step, at most :data:`MAX_GENERATED_CLOCK_STEP_S`, that divides the telemetry, power-flow
+    and dispatch periods (in whole microseconds), so that every timer of the run falls on a clock sample."""
+    periods_us = [int(round(p * 1e6)) for p in (spec.telemetry_period_s, spec.solver_period_s,
+                                                 spec.dispatch_period_s)]
+    common_us = math.gcd(*periods_us)
+    limit_us = int(round(MAX_GENERATED_CLOCK_STEP_S * 1e6))
+    k = 1
+    while common_us // k > limit_us or common_us % k:
+        k += 1
+    return (common_us // k) / 1e6
+
 
 def _candidates(case: Network) -> list[int]:
     slack = case.slack_bus.number
@@ -199,7 +217,8 @@ def generate_scenario(spec: GenerateSpec, out_path: str | os.PathLike[str]) -> t
         "real_time_factor": float(spec.real_time_factor),
         "telemetry_period_s": float(spec.telemetry_period_s),
         "solver_period_s": float(spec.solver_period_s),
-        "dispatch": {"period_s": float(spec.dispatch_period_s)},
+        "clock_step_s": generated_clock_step_s(spec),
+        "dispatch": {"period_s": float(spec.dispatch_period_s), "read_telemetry": "at_tick"},
         "plants": plant_entries,
         "loads": [{"bus": bus} for bus in meters],
     }

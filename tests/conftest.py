@@ -1,8 +1,17 @@
-"""Make the ``pvq_nodes`` package importable from the source tree."""
+"""Make the ``pvq_nodes`` package and the ``tests`` helper modules (``from tests.system.helpers import ...``)
+importable from the source tree, also under a bare ``pytest``; the shared helper modules get pytest's assertion
+messages (as test modules do)."""
 
 import sys
 from pathlib import Path
 
-_PKG_ROOT = Path(__file__).resolve().parents[1] / "pvq_nodes"
+import pytest
+
+pytest.register_assert_rewrite("tests.system.helpers", "tests.core.scenario_helpers")
+
+_REPO = Path(__file__).resolve().parents[1]
+_PKG_ROOT = _REPO / "pvq_nodes"
 if str(_PKG_ROOT) not in sys.path:
     sys.path.insert(0, str(_PKG_ROOT))
+if str(_REPO) not in sys.path:  # (``python -m pytest`` from the repo has it already, as the working directory)
+    sys.path.append(str(_REPO))

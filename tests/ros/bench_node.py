@@ -1,0 +1,53 @@
+"""The in-process rclpy node several tests/ros tests drive their node processes with (``from tests.ros.bench_node
+import BenchNode``): a context of its own in the test's domain, one node, one executor, waits that spin it."""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Callable, Iterable
+
+import pytest
+
+
+class BenchNode:
+    """Node ``name`` in a context of its own (``domain_id``) with a single-threaded executor; :meth:`close` ends
+    all three. Subclasses add their publishers, subscriptions and timers to ``self.node``."""
+
+    #: Whether a watched process that ends with exit code 0 fails :meth:`spin_until` (any other code always does).
+    FAIL_ON_CLEAN_EXIT = True
+
+    def __init__(self, name: str, domain_id: int, **node_options: Any) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node(name, context=self.context, **node_options)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, condition: Callable[[], Any], timeout_s: float, what: str, procs: Iterable[Any] = ()) -> Any:
+        """Spin the executor (10 ms at a time) until ``condition()`` is truthy and return that; fail the test after
+        ``timeout_s`` (naming ``what`` and :meth:`state`) or when one of ``procs`` (tests/ros/conftest.py
+        ``Process``) ends first."""
+        deadline = time.monotonic() + timeout_s
+        while not (value := condition()):
+            for proc in procs:
+                code = proc.popen.poll()
+                if code is not None and (code != 0 or self.FAIL_ON_CLEAN_EXIT):
+                    pytest.fail(f"{proc.name} exited with {proc.popen.returncode}:\n{proc.stderr[-3000:]}")
+            if time.monotonic() > deadline:
+                pytest.fail(f"timed out after {timeout_s:g} s waiting for {what}{self.state()}")
+            self.executor.spin_once(timeout_sec=0.01)
+        return value
+
+    def state(self) -> str:
+        """What a timed-out wait adds to its message, e.g. `` (sim 1.250 s)`` (nothing here)."""
+        return ""
+
+    def close(self) -> None:
+        import rclpy
+
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)

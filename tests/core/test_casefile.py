@@ -6,10 +6,8 @@ PYPOWER's ``case14`` against the IEEE 14-bus Common Data Format file (public tes
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import math
-import signal
 import tempfile
 from dataclasses import replace
 from pathlib import Path
@@ -23,6 +21,7 @@ from pvq_nodes.core import casefile
 from pvq_nodes.core.casefile import (CaseFileError, read_case, read_cdf, read_matpower, shipped_cases, write_cdf,
                                      write_matpower)
 from pvq_nodes.core.network import Branch, Bus, BusKind, Generator, Network, radial_feeder
+from tests.core.fuzz_helpers import time_limit
 
 THESIS_Z_BASE_OHM = 12.47 ** 2 / 1.0           # 155.5009 ohm
 
@@ -675,23 +674,6 @@ def test_error_string_format() -> None:
 # ------------------------------------------------------------------------------------------------
 # fuzz: mutated shipped files give a network or a CaseFileError, quickly
 # ------------------------------------------------------------------------------------------------
-class _Hang(Exception):
-    pass
-
-
-@contextlib.contextmanager
-def _time_limit(seconds: float):
-    def on_alarm(signum, frame):
-        raise _Hang(f"reader took longer than {seconds} s")
-    previous = signal.signal(signal.SIGALRM, on_alarm)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, previous)
-
-
 _SHIPPED_BYTES = {name: path.read_bytes() for name, path in shipped_cases().items()
                   if name in ("thesis", "case33bw")}
 _JUNK = ["abc", "-999", "-9", "nan", "inf", "-inf", "1e999", "", "0", "-1", "3", "4", "99999", "1.5", "[", "]",
@@ -733,7 +715,7 @@ def test_fuzz_mutated_shipped_files(sample: tuple[str, bytes]) -> None:
         path = Path(tmp) / f"mutated{suffix}"
         path.write_bytes(data)
         try:
-            with _time_limit(5.0):
+            with time_limit(5.0):
                 net = read_case(path)
         except CaseFileError as err:
             text = str(err)

@@ -21,11 +21,9 @@ and a deadline, so the file runs in well under 30 s.
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import math
 import os
-import signal
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -41,6 +39,8 @@ from pvq_nodes.core.network import BusKind, Network, radial_feeder
 from pvq_nodes.core.scenario import (ScenarioError, load_fault_preset, load_scenario, node_parameters,
                                      read_params_file, scenario_summary_text, shipped_fault_presets,
                                      shipped_scenarios, write_params_file)
+from tests.core.fuzz_helpers import time_limit
+from tests.core.scenario_helpers import MUTATIONS, mutate
 
 HANG_LIMIT_S = 5.0          # one read; the readers take milliseconds on these inputs
 # PVQ_FUZZ_SCALE=20 multiplies every example count, for a deeper search by hand (the default keeps CI fast).
@@ -52,24 +52,6 @@ _SETTINGS = dict(deadline=3000, suppress_health_check=[HealthCheck.too_slow, Hea
 # ================================================================================================
 # helpers
 # ================================================================================================
-class _Hang(Exception):
-    pass
-
-
-@contextlib.contextmanager
-def _time_limit(seconds: float = HANG_LIMIT_S):
-    """Fail (by raising :class:`_Hang`) when the block runs longer than ``seconds`` of wall time."""
-    def on_alarm(signum, frame):
-        raise _Hang(f"reader took longer than {seconds} s")
-    previous = signal.signal(signal.SIGALRM, on_alarm)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, previous)
-
-
 def _check_case_error(err: CaseFileError, path: Path) -> None:
     text = str(err)
     assert "\n" not in text and text.startswith(f"{path}"), text
@@ -101,7 +83,7 @@ def _read_mutated(data: bytes, suffix: str) -> Network | None:
         path = Path(tmp) / f"fuzz{suffix}"
         path.write_bytes(data)
         try:
-            with _time_limit():
+            with time_limit(HANG_LIMIT_S):
                 net = read_case(path)
         except CaseFileError as err:
             _check_case_error(err, path)
@@ -110,12 +92,12 @@ def _read_mutated(data: bytes, suffix: str) -> Network | None:
         writer, reader = (write_matpower, read_matpower) if suffix == ".m" else (write_cdf, read_cdf)
         again = Path(tmp) / f"again{suffix}"
         try:
-            with _time_limit():
+            with time_limit(HANG_LIMIT_S):
                 writer(net, again)
         except CaseFileError as err:          # e.g. a name or value the format cannot hold: said so, clearly
             _check_case_error(err, again)
             return net
-        with _time_limit():
+        with time_limit(HANG_LIMIT_S):
             assert _content(reader(again)) == _content(net)
         return net
 
@@ -174,6 +156,18 @@ def _data_rows(lines: list[str], suffix: str) -> list[int]:
     return rows
 
 
+def _case_lines(draw: Any, suffix: str) -> list[str]:
+    """The lines of a shipped or a generated case file of the format ``suffix`` (".m" or ".cf")."""
+    candidates = [v for v in _SHIPPED_CASES.values() if v[1] == suffix]
+    data, _ = draw(st.one_of(st.sampled_from(candidates), _generated_case().filter(lambda c: c[1] == suffix)))
+    return data.decode("utf-8").split("\n")
+
+
+def _joined(lines: list[str]) -> bytes:
+    """Mutated lines as the bytes of a case file."""
+    return "\n".join(lines).encode("utf-8", "surrogatepass")
+
+
 @st.composite
 def _field_mutated(draw) -> tuple[bytes, str]:
     """One column of one data row (repeated 1-3 times) replaced by an extreme or malformed number."""
@@ -192,7 +186,7 @@ def _field_mutated(draw) -> tuple[bytes, str]:
                                    st.floats(allow_nan=False).map(repr),
                                    st.integers(-2 ** 70, 2 ** 70).map(str)))
         lines[k] = separator.join(tokens)
-    return "\n".join(lines).encode("utf-8", "surrogatepass"), suffix
+    return _joined(lines), suffix
 
 
 _MATLAB_SNIPPETS = ["% comment", "%{", "%}", "...", " ... % continued", ";", ";;", ",", ", ,", "[", "]", "];",
@@ -205,9 +199,7 @@ _MATLAB_SNIPPETS = ["% comment", "%{", "%}", "...", " ... % continued", ";", ";;
 @st.composite
 def _matpower_syntax_mutated(draw) -> tuple[bytes, str]:
     """MATPOWER text with MATLAB syntax inserted, lines split or joined, separators swapped, CRLF endings."""
-    candidates = [v for v in _SHIPPED_CASES.values() if v[1] == ".m"]
-    data, _ = draw(st.one_of(st.sampled_from(candidates), _generated_case().filter(lambda c: c[1] == ".m")))
-    lines = data.decode("utf-8").split("\n")
+    lines = _case_lines(draw, ".m")
     for _ in range(draw(st.integers(1, 4))):
         op = draw(st.sampled_from(["insert", "append", "join", "split", "separator", "crlf", "swap"]))
         k = draw(st.integers(0, len(lines) - 1))
@@ -229,7 +221,7 @@ def _matpower_syntax_mutated(draw) -> tuple[bytes, str]:
         elif op == "swap":
             j = draw(st.integers(0, len(lines) - 1))
             lines[k], lines[j] = lines[j], lines[k]
-    return "\n".join(lines).encode("utf-8", "surrogatepass"), ".m"
+    return _joined(lines), ".m"
 
 
 _CDF_LINES = ["BUS DATA FOLLOWS", "BRANCH DATA FOLLOWS", "GENERATOR DATA FOLLOWS", "LOSS ZONES FOLLOWS",
@@ -242,9 +234,7 @@ _CDF_LINES = ["BUS DATA FOLLOWS", "BRANCH DATA FOLLOWS", "GENERATOR DATA FOLLOWS
 @st.composite
 def _cdf_structure_mutated(draw) -> tuple[bytes, str]:
     """CDF text with sections reordered or repeated, terminators moved, rows shifted out of their columns."""
-    candidates = [v for v in _SHIPPED_CASES.values() if v[1] == ".cf"]
-    data, _ = draw(st.one_of(st.sampled_from(candidates), _generated_case().filter(lambda c: c[1] == ".cf")))
-    lines = data.decode("utf-8").split("\n")
+    lines = _case_lines(draw, ".cf")
     for _ in range(draw(st.integers(1, 4))):
         op = draw(st.sampled_from(["insert", "move", "indent", "squeeze", "crlf", "pad", "swap_sections"]))
         k = draw(st.integers(0, len(lines) - 1))
@@ -266,7 +256,7 @@ def _cdf_structure_mutated(draw) -> tuple[bytes, str]:
             if len(heads) >= 2:
                 a, b = draw(st.sampled_from(heads)), draw(st.sampled_from(heads))
                 lines[a], lines[b] = lines[b], lines[a]
-    return "\n".join(lines).encode("utf-8", "surrogatepass"), ".cf"
+    return _joined(lines), ".cf"
 
 
 @settings(max_examples=40 * _SCALE, **_SETTINGS)
@@ -309,7 +299,7 @@ _name_text = st.text(st.characters(blacklist_categories=("Cs",)), max_size=120).
 def test_fuzz_case_names(name):
     """Any name or relative path: a shipped case, or a CaseFileError naming what was given."""
     try:
-        with _time_limit():
+        with time_limit(HANG_LIMIT_S):
             net = read_case(name)
     except CaseFileError as err:
         assert err.message and "\n" not in err.message      # the path is shown as given, even with a newline
@@ -407,12 +397,12 @@ def _load_checked(directory: Path, text: str, overrides: dict | None = None) -> 
     path = directory / "fuzz.yaml"
     path.write_text(text, encoding="utf-8")
     try:
-        with _time_limit():
+        with time_limit(HANG_LIMIT_S):
             scenario = load_scenario(path, overrides=overrides)
     except ScenarioError as err:
         _check_scenario_error(err, path)
         return False
-    with _time_limit():
+    with time_limit(HANG_LIMIT_S):
         params = node_parameters(scenario)
         assert params and scenario_summary_text(scenario)
         out = write_params_file(scenario, directory / "params.yaml")
@@ -431,47 +421,15 @@ def test_the_full_featured_base_document_loads(fuzz_dir):
     assert _load_checked(fuzz_dir, yaml.safe_dump(FULL_SCENARIO, sort_keys=False))
 
 
-def _paths(value: Any, prefix: tuple = ()) -> list[tuple]:
-    out = [prefix]
-    if isinstance(value, dict):
-        for k, v in value.items():
-            out += _paths(v, prefix + (k,))
-    elif isinstance(value, list):
-        for i, v in enumerate(value):
-            out += _paths(v, prefix + (i,))
-    return out
-
-
-def _mutate(doc: Any, data: st.DataObject, n_max: int = 3) -> Any:
-    for _ in range(data.draw(st.integers(1, n_max))):
-        target = data.draw(st.sampled_from(_paths(doc)))
-        op = data.draw(st.sampled_from(["replace", "delete", "add", "duplicate"]))
-        if not target:
-            if op == "replace":
-                doc = data.draw(_values)
-            continue
-        parent = doc
-        for seg in target[:-1]:
-            parent = parent[seg]
-        last = target[-1]
-        if op == "replace":
-            parent[last] = data.draw(_values)
-        elif op == "delete":
-            del parent[last]
-        elif op == "duplicate" and isinstance(parent, list):
-            parent.insert(last, copy.deepcopy(parent[last]))
-        elif isinstance(parent, dict):
-            parent[data.draw(_keys)] = data.draw(_values)
-        else:
-            parent.insert(last, data.draw(_values))
-    return doc
+#: The mutations of a document: those of test_scenario.py and copies of list elements (a second plant, link, ...).
+_MUTATIONS = (*MUTATIONS, "duplicate")
 
 
 @settings(max_examples=100 * _SCALE, **_SETTINGS)
 @given(data=st.data())
 def test_fuzz_deep_mutations_of_a_full_scenario(fuzz_dir, data):
     """Mutations anywhere in a document with every section (fallback, faults, per-plant fallback, ...)."""
-    doc = _mutate(copy.deepcopy(FULL_SCENARIO), data)
+    doc = mutate(copy.deepcopy(FULL_SCENARIO), data, _values, _keys, ops=_MUTATIONS)
     _load_checked(fuzz_dir, yaml.safe_dump(doc, sort_keys=False, allow_unicode=True))
 
 
@@ -651,11 +609,11 @@ def test_fuzz_fault_presets(fuzz_dir, base, data):
     """Mutated fault presets: refused with a clear error, or a ``faults`` section that a scenario then accepts
     or refuses (naming the field) when applied as an override."""
     doc = yaml.safe_load(_PRESET_TEXT[base])
-    doc = _mutate(doc, data, n_max=2)
+    doc = mutate(doc, data, _values, _keys, n_max=2, ops=_MUTATIONS)
     path = fuzz_dir / "preset.yaml"
     path.write_text(yaml.safe_dump(doc, sort_keys=False, allow_unicode=True), encoding="utf-8")
     try:
-        with _time_limit():
+        with time_limit(HANG_LIMIT_S):
             faults = load_fault_preset(path)
     except ScenarioError as err:
         _check_scenario_error(err, path)
@@ -664,7 +622,7 @@ def test_fuzz_fault_presets(fuzz_dir, base, data):
     scenario_path = fuzz_dir / "with_preset.yaml"
     scenario_path.write_text(_SHIPPED_SCENARIO_TEXT["variable_load"], encoding="utf-8")
     try:
-        with _time_limit():
+        with time_limit(HANG_LIMIT_S):
             load_scenario(scenario_path, overrides={"faults": faults})
     except ScenarioError as err:
         _check_scenario_error(err, scenario_path)
@@ -675,7 +633,7 @@ def test_fuzz_fault_presets(fuzz_dir, base, data):
 def test_fuzz_scenario_and_preset_names(name):
     for reader in (load_scenario, load_fault_preset):
         try:
-            with _time_limit():
+            with time_limit(HANG_LIMIT_S):
                 reader(name)
         except ScenarioError as err:
             assert err.message and isinstance(str(err), str)

@@ -21,17 +21,14 @@ from pvq_nodes.core.scenario import (DispatchMode, DispatchSpec, ScenarioError, 
                                      load_fault_preset, load_scenario, node_parameters, read_params_file,
                                      run_node_names, scenario_summary_text, shipped_fault_presets,
                                      shipped_scenarios, write_params_file)
+from tests.core.scenario_helpers import paths, set_at, shipped_dict, write_scenario
 
 PRESETS = ("bus5_outage", "loss30", "dispatcher_restart", "meter_outage", "none")
 
 
-def _variable_load() -> dict[str, Any]:
-    return yaml.safe_load(shipped_scenarios()["variable_load"].read_text(encoding="utf-8"))
-
-
 def _full() -> dict[str, Any]:
     """variable_load with every new key set (the example of the contract)."""
-    data = _variable_load()
+    data = shipped_dict("variable_load")
     data["dispatch"].update({"mode": "opf", "staleness_limit_s": 1.0, "telemetry_deadline_s": 0.1})
     data["fallback"] = {"mode": "hold", "reversion_timeout_s": 0.75, "ramp_time_s": 0.1, "power_factor": 0.95,
                         "pf_absorbing": False,
@@ -55,14 +52,8 @@ def _full() -> dict[str, Any]:
     return data
 
 
-def _write(tmp: Path, data: Any, name: str = "faulty.yaml") -> Path:
-    path = tmp / name
-    path.write_text(data if isinstance(data, str) else yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
-    return path
-
-
 def _load(tmp: Path, data: Any, **kw: Any):
-    return load_scenario(_write(tmp, data), **kw)
+    return load_scenario(write_scenario(tmp, data, "faulty.yaml"), **kw)
 
 
 def _params(scenario) -> dict[str, dict[str, Any]]:
@@ -91,7 +82,7 @@ def test_every_new_key_has_its_documented_default():
 
 
 def test_derived_defaults_follow_the_periods(tmp_path):
-    data = _variable_load()
+    data = shipped_dict("variable_load")
     data["dispatch"]["period_s"] = 0.5
     data["dispatch"].pop("first_at_s")
     data["telemetry_period_s"] = 0.05
@@ -129,7 +120,7 @@ def test_the_contract_example_is_accepted_as_written(tmp_path):
 
 
 def test_fallback_overrides_keep_the_unnamed_keys(tmp_path):
-    data = _variable_load()
+    data = shipped_dict("variable_load")
     data["fallback"] = {"mode": "fixed_pf", "power_factor": 0.9, "pf_absorbing": True,
                         "volt_var": {"v_pu": [0.9, 0.97, 1.03, 1.1]}}
     data["plants"][0]["fallback"] = {"mode": "volt_var", "volt_var": {"q_pct": [30, 0, 0, -30]},
@@ -153,7 +144,7 @@ def test_fallback_overrides_keep_the_unnamed_keys(tmp_path):
     ({"enabled": False, "mode": "zero"}, DispatchMode.ZERO), ({"enabled": True, "mode": "local"}, DispatchMode.LOCAL),
 ])
 def test_mode_and_enabled(tmp_path, given, mode):
-    data = _variable_load()
+    data = shipped_dict("variable_load")
     data["dispatch"].pop("enabled")
     data["dispatch"].update(given)
     d = _load(tmp_path, data).dispatch
@@ -163,7 +154,7 @@ def test_mode_and_enabled(tmp_path, given, mode):
 
 @pytest.mark.parametrize("enabled, mode", [(False, "opf"), (False, "local"), (True, "zero")])
 def test_contradicting_mode_and_enabled_is_an_error(tmp_path, enabled, mode):
-    data = _variable_load()
+    data = shipped_dict("variable_load")
     data["dispatch"].update(enabled=enabled, mode=mode)
     with pytest.raises(ScenarioError) as info:
         _load(tmp_path, data)
@@ -194,7 +185,7 @@ def test_dispatch_spec_keeps_enabled_and_mode_in_step():
 # link expansion
 # ================================================================================================
 def _links(tmp_path, *entries: dict[str, Any], **faults: Any) -> list[tuple[str, str]]:
-    data = _variable_load()
+    data = shipped_dict("variable_load")
     data["faults"] = {"links": list(entries), **faults}
     return [(imp.link, imp.direction) for imp in _load(tmp_path, data).link_faults.links]
 
@@ -215,7 +206,7 @@ def test_all_and_both_expand_to_every_link_and_direction_it_has(tmp_path):
 
 
 def test_entries_on_the_same_link_merge(tmp_path):
-    data = _variable_load()
+    data = shipped_dict("variable_load")
     data["faults"] = {"links": [{"link": "all", "loss_pct": 30},
                                 {"link": "inverter/bus5", "outages": [{"from_s": 1.0, "to_s": 1.2}]},
                                 {"link": "inverter/bus5", "direction": "uplink",
@@ -238,80 +229,62 @@ def test_link_names_are_normalised(tmp_path):
 # ================================================================================================
 # bad values: each names its field
 # ================================================================================================
-def _set(path: tuple, value: Any) -> Callable[[dict], None]:
-    def mutate(data: dict) -> None:
-        node = data
-        for seg in path[:-1]:
-            node = node[seg]
-        node[path[-1]] = value
-    return mutate
-
-
-def _delete(path: tuple) -> Callable[[dict], None]:
-    def mutate(data: dict) -> None:
-        node = data
-        for seg in path[:-1]:
-            node = node[seg]
-        del node[path[-1]]
-    return mutate
-
-
 def _link(**entry: Any) -> Callable[[dict], None]:
-    return _set(("faults", "links"), [entry])
+    return set_at(("faults", "links"), [entry])
 
 
 def _event(**entry: Any) -> Callable[[dict], None]:
-    return _set(("faults", "events"), [entry])
+    return set_at(("faults", "events"), [entry])
 
 
 def _action(**action: Any) -> Callable[[dict], None]:
     """``faults.network`` with host meter_bus2 and one action."""
-    return _set(("faults", "network"), {"hosts": ["meter_bus2"], "actions": [action]})
+    return set_at(("faults", "network"), {"hosts": ["meter_bus2"], "actions": [action]})
 
 
 BAD = [
     # dispatch
-    ("mode-unknown", _set(("dispatch", "mode"), "auto"), "dispatch.mode", "opf, zero, local"),
-    ("mode-not-string", _set(("dispatch", "mode"), 1), "dispatch.mode", "must be a string"),
-    ("staleness-zero", _set(("dispatch", "staleness_limit_s"), 0), "dispatch.staleness_limit_s", "> 0"),
-    ("staleness-below-telemetry", _set(("dispatch", "staleness_limit_s"), 0.01), "dispatch.staleness_limit_s",
+    ("mode-unknown", set_at(("dispatch", "mode"), "auto"), "dispatch.mode", "opf, zero, local"),
+    ("mode-not-string", set_at(("dispatch", "mode"), 1), "dispatch.mode", "must be a string"),
+    ("staleness-zero", set_at(("dispatch", "staleness_limit_s"), 0), "dispatch.staleness_limit_s", "> 0"),
+    ("staleness-below-telemetry", set_at(("dispatch", "staleness_limit_s"), 0.01), "dispatch.staleness_limit_s",
      "telemetry_period_s = 0.02"),
-    ("deadline-string", _set(("dispatch", "telemetry_deadline_s"), "soon"), "dispatch.telemetry_deadline_s",
+    ("deadline-string", set_at(("dispatch", "telemetry_deadline_s"), "soon"), "dispatch.telemetry_deadline_s",
      "must be a number"),
-    ("deadline-at-period", _set(("dispatch", "telemetry_deadline_s"), 0.02), "dispatch.telemetry_deadline_s",
+    ("deadline-at-period", set_at(("dispatch", "telemetry_deadline_s"), 0.02), "dispatch.telemetry_deadline_s",
      "telemetry_period_s"),
     # fallback
-    ("fallback-not-mapping", _set(("fallback",), "hold"), "fallback", "must be a mapping"),
-    ("fallback-typo", _set(("fallback", "mdoe"), "hold"), "fallback.mdoe", "allowed keys: mode"),
-    ("fallback-mode", _set(("fallback", "mode"), "freeze"), "fallback.mode", "hold, unity, volt_var, fixed_pf"),
-    ("reversion-below-period", _set(("fallback", "reversion_timeout_s"), 0.2), "fallback.reversion_timeout_s",
+    ("fallback-not-mapping", set_at(("fallback",), "hold"), "fallback", "must be a mapping"),
+    ("fallback-typo", set_at(("fallback", "mdoe"), "hold"), "fallback.mdoe", "allowed keys: mode"),
+    ("fallback-mode", set_at(("fallback", "mode"), "freeze"), "fallback.mode", "hold, unity, volt_var, fixed_pf"),
+    ("reversion-below-period", set_at(("fallback", "reversion_timeout_s"), 0.2), "fallback.reversion_timeout_s",
      "dispatch.period_s = 0.25"),
-    ("reversion-negative", _set(("fallback", "reversion_timeout_s"), -1), "fallback.reversion_timeout_s", "> 0"),
-    ("ramp-negative", _set(("fallback", "ramp_time_s"), -0.1), "fallback.ramp_time_s", ">= 0"),
-    ("pf-zero", _set(("fallback", "power_factor"), 0), "fallback.power_factor", "> 0"),
-    ("pf-above-one", _set(("fallback", "power_factor"), 1.05), "fallback.power_factor", "<= 1"),
-    ("pf-absorbing-string", _set(("fallback", "pf_absorbing"), "yes"), "fallback.pf_absorbing", "true or false"),
-    ("volt-var-three-points", _set(("fallback", "volt_var", "v_pu"), [0.9, 1.0, 1.1]), "fallback.volt_var.v_pu",
+    ("reversion-negative", set_at(("fallback", "reversion_timeout_s"), -1), "fallback.reversion_timeout_s", "> 0"),
+    ("ramp-negative", set_at(("fallback", "ramp_time_s"), -0.1), "fallback.ramp_time_s", ">= 0"),
+    ("pf-zero", set_at(("fallback", "power_factor"), 0), "fallback.power_factor", "> 0"),
+    ("pf-above-one", set_at(("fallback", "power_factor"), 1.05), "fallback.power_factor", "<= 1"),
+    ("pf-absorbing-string", set_at(("fallback", "pf_absorbing"), "yes"), "fallback.pf_absorbing", "true or false"),
+    ("volt-var-three-points", set_at(("fallback", "volt_var", "v_pu"), [0.9, 1.0, 1.1]), "fallback.volt_var.v_pu",
      "4 points"),
-    ("volt-var-decreasing", _set(("fallback", "volt_var", "v_pu"), [0.92, 1.02, 0.98, 1.08]),
+    ("volt-var-decreasing", set_at(("fallback", "volt_var", "v_pu"), [0.92, 1.02, 0.98, 1.08]),
      "fallback.volt_var.v_pu[2]", "increase"),
-    ("volt-var-v-range", _set(("fallback", "volt_var", "v_pu"), [0.2, 0.98, 1.02, 1.08]),
+    ("volt-var-v-range", set_at(("fallback", "volt_var", "v_pu"), [0.2, 0.98, 1.02, 1.08]),
      "fallback.volt_var.v_pu[0]", "> 0.5"),
-    ("volt-var-q-range", _set(("fallback", "volt_var", "q_pct"), [44, 0, 0, -144]), "fallback.volt_var.q_pct[3]",
+    ("volt-var-q-range", set_at(("fallback", "volt_var", "q_pct"), [44, 0, 0, -144]), "fallback.volt_var.q_pct[3]",
      ">= -100"),
-    ("volt-var-typo", _set(("fallback", "volt_var", "q"), [1, 0, 0, -1]), "fallback.volt_var.q", "v_pu, q_pct"),
-    ("command-deadline-below-period", _set(("fallback", "command_deadline_s"), 0.25), "fallback.command_deadline_s",
+    ("volt-var-typo", set_at(("fallback", "volt_var", "q"), [1, 0, 0, -1]), "fallback.volt_var.q", "v_pu, q_pct"),
+    ("command-deadline-below-period", set_at(("fallback", "command_deadline_s"), 0.25), "fallback.command_deadline_s",
      "dispatch.period_s"),
-    ("lease-zero", _set(("fallback", "liveliness_lease_s"), 0), "fallback.liveliness_lease_s", "> 0"),
-    ("plant-fallback-mode", _set(("plants", 1, "fallback"), {"mode": "off"}), "plants[1].fallback.mode", "hold"),
-    ("plant-fallback-lease", _set(("plants", 0, "fallback"), {"liveliness_lease_s": 2.0}),
+    ("lease-zero", set_at(("fallback", "liveliness_lease_s"), 0), "fallback.liveliness_lease_s", "> 0"),
+    ("plant-fallback-mode", set_at(("plants", 1, "fallback"), {"mode": "off"}), "plants[1].fallback.mode", "hold"),
+    ("plant-fallback-lease", set_at(("plants", 0, "fallback"), {"liveliness_lease_s": 2.0}),
      "plants[0].fallback.liveliness_lease_s", "top-level fallback section only"),
-    ("plant-fallback-list", _set(("plants", 0, "fallback"), ["hold"]), "plants[0].fallback", "must be a mapping"),
+    ("plant-fallback-list", set_at(("plants", 0, "fallback"), ["hold"]), "plants[0].fallback", "must be a mapping"),
     # faults
-    ("faults-typo", _set(("faults", "link"), []), "faults.link", "allowed keys: seed"),
-    ("seed-float", _set(("faults", "seed"), 1.5), "faults.seed", "integer"),
-    ("seed-negative", _set(("faults", "seed"), -1), "faults.seed", "within [0"),
-    ("links-mapping", _set(("faults", "links"), {"link": "all"}), "faults.links", "must be a list"),
+    ("faults-typo", set_at(("faults", "link"), []), "faults.link", "allowed keys: seed"),
+    ("seed-float", set_at(("faults", "seed"), 1.5), "faults.seed", "integer"),
+    ("seed-negative", set_at(("faults", "seed"), -1), "faults.seed", "within [0"),
+    ("links-mapping", set_at(("faults", "links"), {"link": "all"}), "faults.links", "must be a list"),
     ("link-missing", _link(loss_pct=5), "faults.links[0].link", "required"),
     ("link-unknown-form", _link(link="inverter5"), "faults.links[0].link", "inverter/bus<N>"),
     ("link-no-plant", _link(link="inverter/bus4", loss_pct=5), "faults.links[0].link", "bus 4 has no plant"),
@@ -336,7 +309,7 @@ BAD = [
      "faults.links[0].outages[0].to_s", "required"),
     ("outage-pair", _link(link="substation", outages=[[0.5, 1.0]]), "faults.links[0].outages[0]",
      "must be a mapping"),
-    ("two-losses-on-one-link", _set(("faults", "links"), [{"link": "all", "loss_pct": 10},
+    ("two-losses-on-one-link", set_at(("faults", "links"), [{"link": "all", "loss_pct": 10},
                                                           {"link": "meter/bus2", "latency_s": 0.1}]),
      "faults.links[1]", "meter/bus2 uplink already has loss/latency/jitter from faults.links[0]"),
     ("event-node-unknown", _event(at_s=1.0, kill="inverter_bus4"), "faults.events[0].kill", "no node 'inverter_bus4'"),
@@ -349,18 +322,18 @@ BAD = [
     ("event-signal", _event(at_s=1.0, kill="opf_dispatcher", signal="HUP"), "faults.events[0].signal",
      "KILL, TERM, INT"),
     ("event-missing-node", _event(at_s=1.0), "faults.events[0].kill", "required"),
-    ("event-while-down", _set(("faults", "events"), [{"at_s": 1.0, "kill": "feeder_solver", "restart_after_s": 0.5},
+    ("event-while-down", set_at(("faults", "events"), [{"at_s": 1.0, "kill": "feeder_solver", "restart_after_s": 0.5},
                                                      {"at_s": 1.2, "kill": "feeder_solver"}]),
      "faults.events[1].at_s", "feeder_solver is down until 1.5 s (faults.events[0])"),
-    ("event-after-kill-for-good", _set(("faults", "events"), [{"at_s": 1.5, "kill": "meter_bus4"},
+    ("event-after-kill-for-good", set_at(("faults", "events"), [{"at_s": 1.5, "kill": "meter_bus4"},
                                                               {"at_s": 0.5, "kill": "meter_bus4"}]),
      "faults.events[0].at_s", "meter_bus4 is down for good (faults.events[1])"),
     ("event-in-local-mode", lambda d: (d["dispatch"].update(mode="local"),
                                        _event(at_s=1.0, kill="opf_dispatcher")(d)),
      "faults.events[0].kill", "not started in dispatch.mode local"),
-    ("network-host-unknown", _set(("faults", "network"), {"hosts": ["recorder"]}), "faults.network.hosts[0]",
+    ("network-host-unknown", set_at(("faults", "network"), {"hosts": ["recorder"]}), "faults.network.hosts[0]",
      "other than scenario_clock and recorder"),
-    ("network-host-twice", _set(("faults", "network"), {"hosts": ["meter_bus2", "meter_bus2"]}),
+    ("network-host-twice", set_at(("faults", "network"), {"hosts": ["meter_bus2", "meter_bus2"]}),
      "faults.network.hosts[1]", "twice"),
     ("network-action-host", _action(at_s=1, host="meter_bus4", link="down"),
      "faults.network.actions[0].host", "not in faults.network.hosts (meter_bus2)"),
@@ -372,7 +345,7 @@ BAD = [
      "faults.network.actions[0].loss_pct", ">= 0"),
     ("network-action-time", _action(at_s=9, host="meter_bus2", link="up"),
      "faults.network.actions[0].at_s", "duration_s"),
-    ("network-typo", _set(("faults", "network"), {"host": ["meter_bus2"]}), "faults.network.host", "hosts, actions"),
+    ("network-typo", set_at(("faults", "network"), {"host": ["meter_bus2"]}), "faults.network.host", "hosts, actions"),
 ]
 
 
@@ -381,7 +354,7 @@ def test_bad_values_name_file_field_and_line(tmp_path, mutate, field, fragment):
     data = _full()
     data["faults"]["events"] = []          # so that a mode or node change does not trip over the example events
     mutate(data)
-    path = _write(tmp_path, data)
+    path = write_scenario(tmp_path, data, "faulty.yaml")
     with pytest.raises(ScenarioError) as info:
         load_scenario(path)
     err = info.value
@@ -397,7 +370,7 @@ def test_line_number_points_at_the_fault_field(tmp_path):
         "  links:\n"
         "    - {link: inverter/bus5, outages: [{from_s: 0.6, to_s: 1.2}]}\n"
         "    - {link: meter/bus9, loss_pct: 5}\n")
-    path = _write(tmp_path, text)
+    path = write_scenario(tmp_path, text, "faulty.yaml")
     with pytest.raises(ScenarioError) as info:
         load_scenario(path)
     assert info.value.field == "faults.links[1].link"
@@ -537,7 +510,7 @@ def test_preset_contents():
 
 
 def test_a_preset_replaces_the_faults_of_the_scenario(tmp_path):
-    path = _write(tmp_path, _full())
+    path = write_scenario(tmp_path, _full(), "faulty.yaml")
     assert load_scenario(path).has_faults
     assert not load_scenario(path, overrides={"faults": load_fault_preset("none")}).has_faults
     s = load_scenario(path, overrides={"faults": load_fault_preset("dispatcher_restart")})
@@ -549,21 +522,22 @@ def test_preset_errors(tmp_path):
     with pytest.raises(ScenarioError) as info:
         load_fault_preset("no_such_preset")
     assert "shipped fault presets: " in str(info.value) and "loss30" in str(info.value)
-    bad = _write(tmp_path, "description: x\nfault: {seed: 1}\n", "bad_preset.yaml")
+    bad = write_scenario(tmp_path, "description: x\nfault: {seed: 1}\n", "bad_preset.yaml")
     with pytest.raises(ScenarioError) as info:
         load_fault_preset(bad)
     assert str(info.value).startswith(f"{bad}: fault: unknown key") and info.value.line == 2
-    bad = _write(tmp_path, "faults:\n  links: {link: all}\n", "bad_preset.yaml")
+    bad = write_scenario(tmp_path, "faults:\n  links: {link: all}\n", "bad_preset.yaml")
     with pytest.raises(ScenarioError) as info:
         load_fault_preset(bad)
     assert info.value.field == "faults.links" and info.value.line == 2
     with pytest.raises(ScenarioError, match="empty file"):
-        load_fault_preset(_write(tmp_path, "", "empty.yaml"))
+        load_fault_preset(write_scenario(tmp_path, "", "empty.yaml"))
     # a preset that does not fit the scenario fails there, naming the field
-    scenario = _variable_load()
+    scenario = shipped_dict("variable_load")
     scenario["plants"] = scenario["plants"][:1]
     with pytest.raises(ScenarioError) as info:
-        load_scenario(_write(tmp_path, scenario), overrides={"faults": load_fault_preset("bus5_outage")})
+        load_scenario(write_scenario(tmp_path, scenario, "faulty.yaml"),
+                      overrides={"faults": load_fault_preset("bus5_outage")})
     assert info.value.field == "faults.links[0].link" and "set by an override" in info.value.message
 
 
@@ -585,17 +559,6 @@ _values = st.recursive(_scalars, lambda c: st.one_of(st.lists(c, max_size=4), st
                        max_leaves=10)
 
 
-def _paths(value: Any, prefix: tuple = ()) -> list[tuple]:
-    out = [prefix]
-    if isinstance(value, dict):
-        for k, v in value.items():
-            out += _paths(v, prefix + (k,))
-    elif isinstance(value, list):
-        for i, v in enumerate(value):
-            out += _paths(v, prefix + (i,))
-    return out
-
-
 @settings(max_examples=100, deadline=2000, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data())
 def test_fuzz_fault_and_fallback_sections(fuzz_dir, data):
@@ -604,7 +567,7 @@ def test_fuzz_fault_and_fallback_sections(fuzz_dir, data):
     for _ in range(data.draw(st.integers(1, 3))):
         if section not in doc:
             break
-        target = data.draw(st.sampled_from(_paths(doc[section], (section,))))
+        target = data.draw(st.sampled_from(paths(doc[section], (section,))))
         parent = doc
         for seg in target[:-1]:
             parent = parent[seg]

@@ -13,18 +13,17 @@ import math
 import signal
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import pytest
-import rclpy
 import yaml
 from builtin_interfaces.msg import Time as TimeMsg
 from pvq_msgs.msg import FeederState, InverterTelemetry, ReactivePowerCommand
-from rclpy.executors import SingleThreadedExecutor
 from rosgraph_msgs.msg import Clock
 
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.qos import CLOCK_QOS, COMMAND_QOS, STATE_QOS, TELEMETRY_QOS, with_deadline
+from tests.ros.bench_node import BenchNode
 
 pytestmark = pytest.mark.ros
 
@@ -56,15 +55,13 @@ def inverter_params(**fallback: Any) -> dict[str, Any]:
             "command_deadline_s": DEADLINE_S, "liveliness_lease_s": LEASE_S, **fallback}
 
 
-class Bench:
+class Bench(BenchNode):
     """This test's node: the sim clock, a command writer, a grid-state writer and a telemetry recorder."""
 
+    FAIL_ON_CLEAN_EXIT = False      # only a failing process (code not 0) ends a wait
+
     def __init__(self, domain_id: int) -> None:
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node("fallback_bench", context=self.context, start_parameter_services=False)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        super().__init__("fallback_bench", domain_id, start_parameter_services=False)
         self.telemetry: list[InverterTelemetry] = []
         self.node.create_subscription(InverterTelemetry, topics.inverter_telemetry(BUS), self.telemetry.append,
                                       TELEMETRY_QOS)
@@ -87,20 +84,9 @@ class Bench:
         self.sim_s = steps * CLOCK_STEP_S
         self.clock_pub.publish(Clock(clock=time_msg(self.sim_s)))
 
-    def spin_until(self, condition: Callable[[], Any], timeout_s: float, what: str, procs=()) -> Any:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            value = condition()
-            if value:
-                return value
-            for proc in procs:
-                if proc.popen.poll() not in (None, 0):
-                    pytest.fail(f"{proc.name} exited with {proc.popen.returncode}:\n{proc.stderr[-3000:]}")
-            if time.monotonic() > deadline:
-                last = self.telemetry[-1] if self.telemetry else None
-                pytest.fail(f"timed out after {timeout_s:g} s waiting for {what} (sim {self.sim_s:.3f} s; last "
-                            f"telemetry: {last})")
-            self.executor.spin_once(timeout_sec=0.01)
+    def state(self) -> str:
+        last = self.telemetry[-1] if self.telemetry else None
+        return f" (sim {self.sim_s:.3f} s; last telemetry: {last})"
 
     def run_until_sim(self, t_s: float) -> None:
         self.spin_until(lambda: self.sim_s >= t_s, t_s - self.sim_s + 20.0, f"sim time {t_s:g} s")
@@ -118,11 +104,6 @@ class Bench:
 
     def since(self, t_s: float) -> list[InverterTelemetry]:
         return [m for m in self.telemetry if stamp_s(m) >= t_s]
-
-    def close(self) -> None:
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
 
 
 @pytest.fixture

@@ -62,17 +62,6 @@ finally:
 '''
 
 
-def wait_for(predicate, timeout_s: float, what: str):
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout_s:g} s waiting for {what}")
-        time.sleep(0.02)
-
-
 def _state_files(tag: str) -> list[Path]:
     return sorted(netns.STATE_DIR.glob(f"pvq-{tag}*"))
 
@@ -225,7 +214,7 @@ def _stop(process: subprocess.Popen) -> None:
 
 
 @pytest.fixture
-def network(ros_domain: dict[str, str], tmp_path: Path):
+def network(ros_domain: dict[str, str], tmp_path: Path, wait_until):
     """A test host 'h' running HOST_SCRIPT and the root end; yields (hosts, root_end, host_process)."""
     with TestHosts(None, ["h"]) as hosts:
         env = hosts.environment(ros_domain)
@@ -234,7 +223,7 @@ def network(ros_domain: dict[str, str], tmp_path: Path):
         root = _start([sys.executable, "-c", ROOT_SCRIPT, str(PERIOD_S)], env, tmp_path / "root.log")
         root_end = RootEnd(tmp_path / "root.log")
         try:
-            wait_for(lambda: root_end.count("up") > 10 and root_end.count("echo") > 10, DISCOVERY_TIMEOUT_S,
+            wait_until(lambda: root_end.count("up") > 10 and root_end.count("echo") > 10, DISCOVERY_TIMEOUT_S,
                      "samples both ways between the namespace and the root namespace")
             yield hosts, root_end, host
         finally:
@@ -244,20 +233,20 @@ def network(ros_domain: dict[str, str], tmp_path: Path):
 
 
 @pytest.mark.ros
-def test_link_down_stops_delivery_and_up_resumes_it(network, record_property) -> None:
+def test_link_down_stops_delivery_and_up_resumes_it(network, wait_until, record_property) -> None:
     hosts, root_end, host = network
     # the process in the namespace is the one started (ip netns exec execs, keeping the pid)
     assert Path(f"/proc/{host.pid}/cmdline").read_bytes().split(b"\0")[0] == sys.executable.encode()
     hosts.set_link("h", False)
     down_s = time.monotonic()
     # watch a window of 100 periods: nothing may arrive in either direction (after in-flight samples)
-    wait_for(lambda: time.monotonic() > down_s + 100 * PERIOD_S + 0.2, 5.0, "the outage window")
+    wait_until(lambda: time.monotonic() > down_s + 100 * PERIOD_S + 0.2, 5.0, "the outage window")
     assert root_end.values_after("up", down_s + 0.2) == []
     assert root_end.values_after("echo", down_s + 0.2) == []
     before_up = root_end.count("up")
     hosts.set_link("h", True)
     up_s = time.monotonic()
-    wait_for(lambda: root_end.count("up") > before_up and root_end.values_after("echo", up_s),
+    wait_until(lambda: root_end.count("up") > before_up and root_end.values_after("echo", up_s),
              DISCOVERY_TIMEOUT_S, "delivery to resume after link up")
     resumed_s = max(root_end.samples("up")[before_up][0], next(t for t, _ in root_end.samples("echo") if t >= up_s))
     resumed_s -= up_s
@@ -267,14 +256,14 @@ def test_link_down_stops_delivery_and_up_resumes_it(network, record_property) ->
 
 
 @pytest.mark.ros
-def test_loss_drops_that_share_of_best_effort_samples(network, record_property) -> None:
+def test_loss_drops_that_share_of_best_effort_samples(network, wait_until, record_property) -> None:
     hosts, root_end, _ = network
 
     def loss_over(samples: int) -> tuple[float, float]:
         """Share of /netns/up counter values missed, and of /netns/echo, over the next ``samples`` periods."""
         start_s = time.monotonic()
-        first = wait_for(lambda: root_end.values_after("up", start_s), 5.0, "a sample")[0]
-        wait_for(lambda: any(v >= first + samples for v in root_end.values_after("up", start_s)),
+        first = wait_until(lambda: root_end.values_after("up", start_s), 5.0, "a sample")[0]
+        wait_until(lambda: any(v >= first + samples for v in root_end.values_after("up", start_s)),
                  10.0 + samples * PERIOD_S * 3, f"{samples} periods of samples")
         got = {v for v in root_end.values_after("up", start_s) if first <= v < first + samples}
         echo = root_end.values_after("echo", start_s + 0.1)

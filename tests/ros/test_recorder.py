@@ -31,6 +31,13 @@ STATUS_VALUES = {
 }
 FEEDER_VALUES = {"converged": True, "bus": [1, 2, 3], "v_pu": [1.03, 1.0, 0.97], "losses_kw": 42.5}
 TELEMETRY_VALUES = {"bus": 3, "p_mw": 0.45, "q_mvar": 0.1, "s_rating_mva": 0.5, "v_pu": 1.01}
+#: Publisher specs (tests/ros/conftest.py PUBLISHER_SCRIPT): feeder states counting up in ``iterations`` from the
+#: first subscription on, so that a reliable topic's record can be checked complete and in order; telemetry.
+FEEDER_PUBLISHER = {"topic": "/grid/state", "type": "pvq_msgs/msg/FeederState", "qos": "STATE_QOS",
+                    "messages": [FEEDER_VALUES], "mode": "counter", "counter_field": "iterations",
+                    "wait_for_subscribers": 1, "period_s": 0.02}
+TELEMETRY_PUBLISHER = {"topic": "/inverter/bus3/telemetry", "type": "pvq_msgs/msg/InverterTelemetry",
+                       "qos": "TELEMETRY_QOS", "messages": [TELEMETRY_VALUES], "period_s": 0.02}
 
 RECORD_TIMEOUT_S = 30.0
 
@@ -38,6 +45,16 @@ RECORD_TIMEOUT_S = 30.0
 def _recorder(processes, bag: Path, *extra_params: str, name: str = "recorder"):
     params = ["-p", f"output_dir:={bag}", "-p", "discovery_period_s:=0.2", *extra_params]
     return processes.python("-m", "pvq_nodes.nodes.recorder_node", "--ros-args", *params, name=name)
+
+
+def _feeder_and_telemetry(processes, probe):
+    """Start the :data:`FEEDER_PUBLISHER` (returned) and the :data:`TELEMETRY_PUBLISHER`; wait until both topics
+    are discovered."""
+    feeder_pub = processes.publisher(FEEDER_PUBLISHER, name="feeder_pub")
+    processes.publisher(TELEMETRY_PUBLISHER, name="telemetry_pub")
+    probe.wait_for_topic("/grid/state")
+    probe.wait_for_topic("/inverter/bus3/telemetry")
+    return feeder_pub
 
 
 def _published(process) -> int:
@@ -64,13 +81,8 @@ def test_recorder_records_every_topic_and_closes_the_bag_on_sigint(processes, pr
     status_pub = processes.publisher(
         {"topic": "/dispatcher/status", "type": "pvq_msgs/msg/DispatcherStatus", "qos": "STATUS_QOS",
          "messages": [STATUS_VALUES], "mode": "once", "period_s": 0.02}, name="status_pub")
-    feeder_pub = processes.publisher(
-        {"topic": "/grid/state", "type": "pvq_msgs/msg/FeederState", "qos": "STATE_QOS",
-         "messages": [FEEDER_VALUES], "mode": "counter", "counter_field": "iterations",
-         "wait_for_subscribers": 1, "period_s": 0.02}, name="feeder_pub")
-    processes.publisher(
-        {"topic": "/inverter/bus3/telemetry", "type": "pvq_msgs/msg/InverterTelemetry",
-         "qos": "TELEMETRY_QOS", "messages": [TELEMETRY_VALUES], "period_s": 0.02}, name="telemetry_pub")
+    feeder_pub = processes.publisher(FEEDER_PUBLISHER, name="feeder_pub")
+    processes.publisher(TELEMETRY_PUBLISHER, name="telemetry_pub")
     processes.publisher(
         {"topic": "/clock", "type": "rosgraph_msgs/msg/Clock", "qos": "CLOCK_QOS",
          "messages": [{"clock": {"sec": 7, "nanosec": 5}}], "period_s": 0.02}, name="clock_pub")
@@ -170,15 +182,7 @@ def test_recorder_records_every_topic_and_closes_the_bag_on_sigint(processes, pr
 
 
 def test_recorder_with_a_topic_list_closes_on_sigterm(processes, probe, wait_until, tmp_path: Path) -> None:
-    processes.publisher(
-        {"topic": "/grid/state", "type": "pvq_msgs/msg/FeederState", "qos": "STATE_QOS",
-         "messages": [FEEDER_VALUES], "mode": "counter", "counter_field": "iterations",
-         "wait_for_subscribers": 1, "period_s": 0.02}, name="feeder_pub")
-    processes.publisher(
-        {"topic": "/inverter/bus3/telemetry", "type": "pvq_msgs/msg/InverterTelemetry",
-         "qos": "TELEMETRY_QOS", "messages": [TELEMETRY_VALUES], "period_s": 0.02}, name="telemetry_pub")
-    probe.wait_for_topic("/grid/state")
-    probe.wait_for_topic("/inverter/bus3/telemetry")
+    _feeder_and_telemetry(processes, probe)
 
     bag = tmp_path / "only_state"
     recorder = _recorder(processes, bag, "-p", "topics:=['grid/state']")
@@ -483,15 +487,7 @@ def test_a_sigkilled_recorder_leaves_a_bag_that_pvq_reads_up_to_the_kill(process
                                                                          tmp_path: Path) -> None:
     from pvq_nodes.ros.bag import BagError, read_messages
 
-    feeder_pub = processes.publisher(
-        {"topic": "/grid/state", "type": "pvq_msgs/msg/FeederState", "qos": "STATE_QOS",
-         "messages": [FEEDER_VALUES], "mode": "counter", "counter_field": "iterations",
-         "wait_for_subscribers": 1, "period_s": 0.02}, name="feeder_pub")
-    processes.publisher(
-        {"topic": "/inverter/bus3/telemetry", "type": "pvq_msgs/msg/InverterTelemetry",
-         "qos": "TELEMETRY_QOS", "messages": [TELEMETRY_VALUES], "period_s": 0.02}, name="telemetry_pub")
-    probe.wait_for_topic("/grid/state")
-    probe.wait_for_topic("/inverter/bus3/telemetry")
+    feeder_pub = _feeder_and_telemetry(processes, probe)
 
     bag = tmp_path / "killed_bag"
     recorder = _recorder(processes, bag, "-p", "flush_period_s:=0.2")

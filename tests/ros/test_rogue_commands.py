@@ -25,7 +25,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import pytest
 import rclpy
@@ -40,6 +40,7 @@ from pvq_nodes.core.auth import (CommandSigner, CommandVerifier, command_fields_
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.node_main import NodeConfigError
 from pvq_nodes.ros.qos import CLOCK_QOS, COMMAND_QOS, STATE_QOS, TELEMETRY_QOS, with_deadline
+from tests.ros.bench_node import BenchNode
 
 pytestmark = pytest.mark.ros
 
@@ -84,15 +85,11 @@ def legit_q_mvar(bus: int, sequence: int) -> float:
     return 0.05 + 0.005 * sequence if bus == BUS else -0.2 - 0.001 * sequence
 
 
-class Bench:
+class Bench(BenchNode):
     """This test's node: the sim clock at wall pace, a signing dispatcher for buses 3 and 5, telemetry log."""
 
     def __init__(self, domain_id: int, keystore_path: Path) -> None:
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node("auth_bench", context=self.context, start_parameter_services=False)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        super().__init__("auth_bench", domain_id, start_parameter_services=False)
         self.signer = CommandSigner(load_keystore(keystore_path))
         self.telemetry: list[InverterTelemetry] = []
         self.node.create_subscription(InverterTelemetry, topics.inverter_telemetry(BUS), self.telemetry.append,
@@ -131,25 +128,9 @@ class Bench:
                 if bus == BUS:
                     self.sent.append(msg)
 
-    def spin_until(self, condition: Callable[[], Any], timeout_s: float, what: str, procs=()) -> Any:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            value = condition()
-            if value:
-                return value
-            for proc in procs:
-                if proc.popen.poll() is not None:
-                    pytest.fail(f"{proc.name} exited with {proc.popen.returncode}:\n{proc.stderr[-3000:]}")
-            if time.monotonic() > deadline:
-                last = self.telemetry[-1] if self.telemetry else None
-                pytest.fail(f"timed out after {timeout_s:g} s waiting for {what} (sim {self.sim_s:.3f} s; last "
-                            f"telemetry: {last})")
-            self.executor.spin_once(timeout_sec=0.01)
-
-    def close(self) -> None:
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
+    def state(self) -> str:
+        last = self.telemetry[-1] if self.telemetry else None
+        return f" (sim {self.sim_s:.3f} s; last telemetry: {last})"
 
 
 ROGUE = r'''
@@ -390,15 +371,11 @@ def test_rogue_commands_are_all_refused_and_the_inverter_falls_back_as_usual(pro
 
 
 # ----- the feeder solver's substation setpoint ----------------------------------------------------------------
-class SetpointBench:
+class SetpointBench(BenchNode):
     """The clock, a setpoint writer and a /grid/state reader."""
 
     def __init__(self, domain_id: int) -> None:
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node("setpoint_bench", context=self.context, start_parameter_services=False)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        super().__init__("setpoint_bench", domain_id, start_parameter_services=False)
         self.states: list[FeederState] = []
         self.node.create_subscription(FeederState, topics.GRID_STATE, self.states.append, STATE_QOS)
         self.clock_pub = self.node.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
@@ -410,22 +387,6 @@ class SetpointBench:
     def _tick(self) -> None:
         self.sim_s = int((time.monotonic() - self._t0_wall) / CLOCK_STEP_S) * CLOCK_STEP_S
         self.clock_pub.publish(Clock(clock=time_msg(self.sim_s)))
-
-    def spin_until(self, condition: Callable[[], Any], timeout_s: float, what: str, procs=()) -> Any:
-        deadline = time.monotonic() + timeout_s
-        while not (value := condition()):
-            for proc in procs:
-                if proc.popen.poll() is not None:
-                    pytest.fail(f"{proc.name} exited with {proc.popen.returncode}:\n{proc.stderr[-3000:]}")
-            if time.monotonic() > deadline:
-                pytest.fail(f"timed out after {timeout_s:g} s waiting for {what}")
-            self.executor.spin_once(timeout_sec=0.01)
-        return value
-
-    def close(self) -> None:
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
 
 
 def setpoint(v_pu: float, sequence: int, issue_s: float, signer: CommandSigner | None) -> VoltageSetpoint:

@@ -29,15 +29,12 @@ one JSON line (``benchmarks/bench_reliability.py`` collects them for RESULTS.md)
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 import os
 import random
 import re
 import signal
-import subprocess
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -45,16 +42,16 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-import yaml
 
 from pvq_nodes.core.scenario import load_scenario
+from pvq_nodes.report.summary import stamp_s
+from pvq_nodes.ros.bag import read_messages
+from tests.system.helpers import (Launched, assert_nothing_left, domain_ids, node_pids, read_log, read_summary,
+                                  run_pvq, scenario_file)
 
 pytestmark = pytest.mark.ros
 
-BIN = Path(sys.executable).parent
-PVQ = BIN / "pvq"
 RUN_TIMEOUT_S = 400
-VARIABLE_LOAD = load_scenario("variable_load").source
 #: Long enough that a restarted node (Python start-up, OPF build, DDS matching: seconds of wall time, i.e. 1-2 s
 #: of sim time at RTF 0.5) has a few dispatch periods to show that it works again.
 DURATION_S = 6.0
@@ -86,17 +83,9 @@ RTF = 0.5
 BASE_SEEDS = {"opf_dispatcher": 6001, "inverter_bus5": 6002, "meter_bus4": 6003, "feeder_solver": 6004,
               "recorder": 6005}
 DEFAULT_CASES = ("opf_dispatcher", "inverter_bus5")
-_domains = itertools.count()
-
-
-def domain_id() -> int:
-    """A ROS_DOMAIN_ID of its own per run, in 11..70: away from pvq run's and the other tests' 100..232 (a run
-    sharing the domain would put its messages into this run's bag)."""
-    return 11 + (os.getpid() * 7 + next(_domains)) % 60
-
-
-def pvq_command(*args: str) -> list[str]:
-    return [str(PVQ), *args] if PVQ.exists() else [sys.executable, "-m", "pvq_nodes", *args]
+#: A ROS_DOMAIN_ID of its own per run, in 11..70: away from pvq run's and the other tests' 100..232 (a run
+#: sharing the domain would put its messages into this run's bag).
+domain_id = domain_ids(11, 60)
 
 
 def kill_plan(seed: int) -> tuple[float, float]:
@@ -124,15 +113,6 @@ def crash_cases() -> list[Any]:
     return cases
 
 
-def scenario_file(tmp_path: Path, name: str, **changes: Any) -> Path:
-    data = yaml.safe_load(VARIABLE_LOAD.read_text())
-    data["name"] = name
-    data.update(changes)
-    path = tmp_path / f"{name}.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
-
-
 def log_figures(record: dict[str, Any]) -> None:
     """Append ``record`` to PVQ_RECOVERY_LOG (one JSON line), when set."""
     path = os.environ.get("PVQ_RECOVERY_LOG")
@@ -142,10 +122,6 @@ def log_figures(record: dict[str, Any]) -> None:
 
 
 # ----- the bag ----------------------------------------------------------------------------------------------
-def _stamp_s(stamp: Any) -> float:
-    return float(stamp.sec) + float(stamp.nanosec) * 1e-9
-
-
 @dataclass
 class Recorded:
     """The decoded messages of a run's bag per topic, as ``(header.stamp in sim s, message)`` in time order."""
@@ -164,13 +140,11 @@ _STAMPED = re.compile(r"^/(grid/state|dispatcher/status|substation/v_setpoint|in
 
 
 def read_recorded(bag: Path) -> Recorded:
-    from pvq_nodes.ros.bag import read_messages
-
     recorded = Recorded()
     for message, reader in read_messages(bag):
         if _STAMPED.match(message.topic):
             msg = reader.deserialize(message.rawdata, message.msgtype)
-            recorded.topics.setdefault(message.topic, []).append((_stamp_s(msg.header.stamp), msg))
+            recorded.topics.setdefault(message.topic, []).append((stamp_s(msg.header.stamp), msg))
     for rows in recorded.topics.values():
         rows.sort(key=lambda row: row[0])
     return recorded
@@ -227,12 +201,12 @@ def crash_run(tmp_path: Path, node: str, seed: int) -> CrashRun:
     path = scenario_file(tmp_path, f"crash_{node}", duration_s=DURATION_S, real_time_factor=RTF, faults={
         "events": [{"at_s": at_s, "kill": node, "signal": "KILL", "restart_after_s": after_s}]})
     out = tmp_path / "run"
-    done = subprocess.run(pvq_command("run", str(path), "--out", str(out), "--domain-id", str(domain_id()),
-                                      "--no-plots"), capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    done = run_pvq("run", str(path), "--out", str(out), "--domain-id", str(domain_id()), "--no-plots",
+                   timeout=RUN_TIMEOUT_S)
     print(f"{node}: seed {seed}, kill at {at_s} s, restart {after_s} s later")
     assert done.returncode == 0, done.stderr
     assert "died" not in done.stderr
-    summary = json.loads((out / "summary.json").read_text())
+    summary = read_summary(out)
     assert summary["exit_code"] == 0 and summary["node_deaths"] == []
     [event] = summary["process_events"]
     assert event["node"] == node and event["signal"] == "KILL" and event["status"] == "restarted", event
@@ -304,7 +278,7 @@ def check_dispatcher(run: CrashRun, figures: dict[str, Any]) -> None:
                                                for t, m in rec.samples(f"/inverter/bus{bus}/telemetry")
                                                if run.killed_s < t < up_s}))
     figures["within_one_period"] = within(resumed_s - up_s, "both inverters DISPATCHED by the new dispatcher")
-    log = (run.out / "logs" / "opf_dispatcher.log").read_text()
+    log = read_log(run.out, "opf_dispatcher")
     assert log.count("OPF built") == 2
 
 
@@ -485,33 +459,6 @@ class ProgressListener:
         self._context.try_shutdown()
 
 
-def node_pids(out: Path, node: str) -> list[int]:
-    """Pids of the processes of this run (their command line names its params file) running node ``node``."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            args = [a.decode(errors="replace") for a in (entry / "cmdline").read_bytes().split(b"\0")]
-        except OSError:
-            continue
-        if str(out / "params.yaml") in args and f"__node:={node}" in args:
-            found.append(int(entry.name))
-    return found
-
-
-def processes_of(out: Path) -> list[str]:
-    marker = str(out / "params.yaml").encode()
-    left = []
-    for entry in Path("/proc").iterdir():
-        try:
-            if entry.name.isdigit() and marker in (entry / "cmdline").read_bytes():
-                left.append(entry.name)
-        except OSError:
-            continue
-    return left
-
-
 @pytest.mark.slow
 def test_a_sigkilled_recorder_is_reported_and_its_bag_is_read_up_to_the_kill(tmp_path):
     seed = BASE_SEEDS["recorder"]
@@ -521,28 +468,22 @@ def test_a_sigkilled_recorder_is_reported_and_its_bag_is_read_up_to_the_kill(tmp
     out = tmp_path / "run"
     domain = domain_id()
     listener = ProgressListener(domain)
-    proc = subprocess.Popen(pvq_command("run", str(path), "--out", str(out), "--domain-id", str(domain),
-                                        "--no-plots"), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    run = Launched("run", str(path), "--out", str(out), "--domain-id", str(domain), "--no-plots")
     try:
-        listener.wait_for(at_s, RUN_TIMEOUT_S, alive=lambda: proc.poll() is None)
+        listener.wait_for(at_s, RUN_TIMEOUT_S, alive=lambda: run.proc.poll() is None)
         [pid] = node_pids(out, "recorder")
         os.kill(pid, signal.SIGKILL)
         kill_s = listener.latest_s
-        _stdout, stderr = proc.communicate(timeout=RUN_TIMEOUT_S)
+        code, stderr = run.finish(RUN_TIMEOUT_S)
     finally:
         listener.close()
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode == 1, stderr
+        run.kill()
+    assert code == 1, stderr
     assert "pvq run: node recorder died (signal 9 (SIGKILL))" in stderr
     assert "t = 4.00 / 4.00 s sim" not in stderr  # the run stopped at once
-    deadline = time.monotonic() + 5
-    while processes_of(out) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not processes_of(out), "processes left running"
+    assert_nothing_left(out)
 
-    info = subprocess.run(pvq_command("bag", "info", str(out / "bag")), capture_output=True, text=True, timeout=60)
+    info = run_pvq("bag", "info", str(out / "bag"), timeout=60)
     assert info.returncode == 0, info.stderr
     assert "\nRecovered:         metadata rebuilt by pvq" in info.stdout
     count = int(re.search(r"Topic: /grid/state \| Type: pvq_msgs/msg/FeederState \| Count: (\d+) \|",
@@ -557,7 +498,7 @@ def test_a_sigkilled_recorder_is_reported_and_its_bag_is_read_up_to_the_kill(tmp
     for topic in node_topics("inverter_bus3") + node_topics("meter_bus4") + ["/dispatcher/status"]:
         assert recorded.stamps(topic) and recorded.stamps(topic)[-1] > grid[-1] - 0.5, topic
 
-    summary = json.loads((out / "summary.json").read_text())  # the launcher read the bag too
+    summary = read_summary(out)  # the launcher read the bag too
     assert summary["exit_code"] == 1 and "recorder died" in summary["result"]
     [death] = summary["node_deaths"]
     assert death["node"] == "recorder" and death["how"] == "signal 9 (SIGKILL)" and not death["tolerated"]

@@ -12,18 +12,15 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import yaml
 
-from pvq_nodes.ros.bag import read_messages
+from tests.system.helpers import messages, run_pvq
 
 pytestmark = pytest.mark.ros
 
-PVQ = Path(sys.executable).parent / "pvq"
 RUN_TIMEOUT_S = 600
 RECORD_KEYS = {"fault", "fallback", "energy_loss_kwh", "voltage_violation_pu_s", "utility_q_mvarh",
                "max_command_age_s", "recovery_s"}
@@ -38,9 +35,8 @@ def test_comm_loss_experiment_writes_its_records_and_the_bags_show_the_faults(tm
             {"link": "inverter/bus5", "direction": "downlink", "outages": [{"from_s": 0.5, "to_s": 1.5}]}]}}))
     out = tmp_path / "exp"
     env = dict(os.environ, ROS_DOMAIN_ID=str(171 + os.getpid() % 25))
-    done = subprocess.run([str(PVQ), "experiment", "comm-loss", "variable_load", "--faults", str(preset),
-                           "--fallbacks", "fixed_pf", "--no-local", "--out", str(out), "--no-plots"],
-                          capture_output=True, text=True, timeout=RUN_TIMEOUT_S, env=env)
+    done = run_pvq("experiment", "comm-loss", "variable_load", "--faults", str(preset), "--fallbacks", "fixed_pf",
+                   "--no-local", "--out", str(out), "--no-plots", timeout=RUN_TIMEOUT_S, env=env)
     assert done.returncode == 0, done.stderr[-3000:]
     doc = json.loads((out / "experiment.json").read_text())
     assert [r["variant"] for r in doc["records"]] == ["lossy__fixed_pf"]
@@ -56,9 +52,7 @@ def test_comm_loss_experiment_writes_its_records_and_the_bags_show_the_faults(tm
     rows = [line.split() for line in (out / "experiment.txt").read_text().splitlines()]
     assert any(row[:2] == ["lossy", "fixed_pf"] for row in rows if len(row) > 2)
 
-    states = []
-    for message, reader in read_messages(out / "lossy__fixed_pf" / "bag", topics=["/faults/link_state"]):
-        states.append(reader.deserialize(message.rawdata, message.msgtype))
+    states = messages(out / "lossy__fixed_pf" / "bag", "/faults/link_state")
     downlink5 = [s for s in states if s.link == "inverter/bus5" and s.direction == "downlink"]
     assert any(s.state == 1 for s in downlink5), "no STATE_DOWN report of the Bus5 downlink outage"
     uplinks = [s for s in states if s.direction == "uplink"]

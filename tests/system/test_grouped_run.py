@@ -7,37 +7,28 @@ per-node run issues (tests/system/test_run.py checks those against the thesis an
 
 from __future__ import annotations
 
-import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
-import yaml
 
-from pvq_nodes.core.scenario import shipped_scenarios
+from tests.system.helpers import dispatch_at, read_log, read_summary, run_pvq, scenario_file
 
 pytestmark = pytest.mark.ros
 
-PVQ = Path(sys.executable).parent / "pvq"
 RUN_TIMEOUT_S = 400
 # thesis 5.3 at the dispatches (tests/system/test_run.py): both at +0.5, then Bus5 less, then Bus5 absorbing
 EXPECTED = {0.5: (0.4999, 0.4999), 1.0: (0.4999, 0.2775), 1.5: (0.1851, -0.4999)}
 
 
 def test_grouped_devices_give_the_per_node_run(tmp_path: Path):
-    data = yaml.safe_load(shipped_scenarios()["variable_load"].read_text())
-    data.update(name="variable_load_grouped", network="thesis",
-                processes={"mode": "grouped", "devices_per_process": 3})
-    scenario = tmp_path / "grouped.yaml"
-    scenario.write_text(yaml.safe_dump(data))
+    scenario = scenario_file(tmp_path, "variable_load_grouped",
+                             processes={"mode": "grouped", "devices_per_process": 3})
     out = tmp_path / "run"
     env = dict(os.environ, ROS_DOMAIN_ID=str(201 + os.getpid() % 30))
-    done = subprocess.run([str(PVQ), "run", str(scenario), "--out", str(out), "--no-plots"], capture_output=True,
-                          text=True, timeout=RUN_TIMEOUT_S, env=env)
+    done = run_pvq("run", str(scenario), "--out", str(out), "--no-plots", timeout=RUN_TIMEOUT_S, env=env)
     assert done.returncode == 0, done.stderr[-3000:]
-    summary = json.loads((out / "summary.json").read_text())
+    summary = read_summary(out)
     assert set(summary["nodes"]) == {"recorder", "devices1", "devices2", "feeder_solver", "opf_dispatcher",
                                      "scenario_clock"}
     assert all(code == 0 for code in summary["nodes"].values())
@@ -46,12 +37,8 @@ def test_grouped_devices_give_the_per_node_run(tmp_path: Path):
     for bus in ("2", "4", "6"):
         assert summary["meters"][bus]["samples"] > 50
     for t_s, (q3, q5) in EXPECTED.items():
-        hit = [d for d in summary["dispatches"] if abs(d["t_s"] - t_s) < 0.03]
-        assert len(hit) == 1, (f"{len(hit)} dispatches at {t_s} s; dispatched at "
-                               f"{[d['t_s'] for d in summary['dispatches']]}; dispatcher log:\n"
-                               + (out / "logs" / "opf_dispatcher.log").read_text()[-3000:]
-                               + "\nclock log:\n" + (out / "logs" / "scenario_clock.log").read_text()[-1500:])
-        assert hit[0]["q_cmd_mvar"]["3"] == pytest.approx(q3, abs=2e-3)
-        assert hit[0]["q_cmd_mvar"]["5"] == pytest.approx(q5, abs=2e-3)
-    log = (out / "logs" / "devices1.log").read_text()
+        d = dispatch_at(summary, t_s, out)
+        assert d["q_cmd_mvar"]["3"] == pytest.approx(q3, abs=2e-3)
+        assert d["q_cmd_mvar"]["5"] == pytest.approx(q5, abs=2e-3)
+    log = read_log(out, "devices1")
     assert "inverter_bus3" in log and "inverter_bus5" in log

@@ -12,34 +12,28 @@ without root, which run everywhere.
 
 from __future__ import annotations
 
-import itertools
-import json
 import os
 import re
 import shutil
 import signal
 import subprocess
-import sys
-import threading
-import time
 from pathlib import Path
 
 import pytest
-import yaml
 
-from pvq_nodes.core.scenario import load_fault_preset, load_scenario, shipped_scenarios
+from pvq_nodes.core.scenario import load_fault_preset, load_scenario
 from pvq_nodes.launch import netns
 from pvq_nodes.launch.runner import plan_run
 from pvq_nodes.report import load_series
 from pvq_nodes.report.summary import stamp_s
-from pvq_nodes.ros.bag import read_messages
+from tests.system.helpers import (Launched, assert_none_left, command_lines, dispatch_at, domain_ids, messages,
+                                  pvq_command, read_log, read_summary, run_pvq, scenario_file)
 
 UNAVAILABLE = netns.netns_unavailable_reason()
 pytestmark = [pytest.mark.netns, pytest.mark.ros]
 #: The runs with test hosts; the plan checks and the refusal without root run everywhere.
 needs_netns = pytest.mark.skipif(UNAVAILABLE is not None, reason=f"netns test hosts unavailable: {UNAVAILABLE}")
 
-PVQ = Path(sys.executable).parent / "pvq"
 RUN_TIMEOUT_S = 300
 # thesis 5.3 at the dispatches (as tests/system/test_grouped_run.py): both at +0.5, then Bus5 less, then absorbing
 EXPECTED = {0.5: (0.4999, 0.4999), 1.0: (0.4999, 0.2775), 1.5: (0.1851, -0.4999)}
@@ -49,42 +43,20 @@ LINK_OK, LINK_LOST = 0, 2
 #: tests/ros/test_netns.py, 0.44 s in a loaded run here. The bound is the 1 s (rtf 0.5: 2 s wall) of sim time
 #: checked below, generous for CPU noise.
 RESUME_BOUND_SIM_S = 1.0
-_domains = itertools.count()
-
-
-def domain_id() -> int:
-    """A ROS_DOMAIN_ID per run in 201..232 (as the other system tests; offset so that they rarely meet)."""
-    return 201 + (os.getpid() * 7 + 24 + next(_domains)) % 32
-
-
-def pvq_command(*args: str) -> list[str]:
-    return [str(PVQ), *args] if PVQ.exists() else [sys.executable, "-m", "pvq_nodes", *args]
-
-
-def variable_load(tmp_path: Path, name: str, **changes) -> Path:
-    """variable_load.yaml under another name with top-level keys replaced (e.g. ``faults``)."""
-    data = yaml.safe_load(shipped_scenarios()["variable_load"].read_text())
-    data.update(name=name, network="thesis", **changes)
-    path = tmp_path / f"{name}.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
+#: A ROS_DOMAIN_ID per run in 201..232 (as the other system tests; offset so that they rarely meet).
+domain_id = domain_ids(201, 32, offset=24)
 
 
 def node_processes(out: Path) -> dict[str, int]:
     """node name -> pid of this run's node processes that run Python already (``ip netns exec`` has exec'd)."""
     params = str(out / "params.yaml").encode()
     found = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            argv = (entry / "cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
+    for pid, raw in command_lines():
+        argv = raw.split(b"\0")
         if params in argv and Path(argv[0].decode(errors="replace")).name.startswith("python"):
             for arg in argv:
                 if arg.startswith(b"__node:="):
-                    found[arg.decode().split("=", 1)[1]] = int(entry.name)
+                    found[arg.decode().split("=", 1)[1]] = pid
     return found
 
 
@@ -96,10 +68,7 @@ def run_tag(summary: dict) -> str:
 
 def assert_nothing_left(out: Path, tag: str | None) -> None:
     """No process of the run, and no namespace, link or state file of its tag."""
-    deadline = time.monotonic() + 5
-    while (left := node_processes(out)) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not left, f"processes left running: {left}"
+    assert_none_left(lambda: node_processes(out))
     if tag is None:
         return
     namespaces = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, check=True).stdout
@@ -107,49 +76,6 @@ def assert_nothing_left(out: Path, tag: str | None) -> None:
     assert f"pvq-{tag}" not in namespaces, namespaces
     assert f"pvq-{tag}" not in links, links
     assert not list(netns.STATE_DIR.glob(f"pvq-{tag}*"))
-
-
-def messages(bag: Path, topic: str) -> list:
-    """Every message of ``topic`` in the bag, decoded, in time order."""
-    return [reader.deserialize(meta.rawdata, meta.msgtype) for meta, reader in read_messages(bag, [topic])]
-
-
-def dispatch_at(summary: dict, t_s: float) -> dict:
-    hits = [d for d in summary["dispatches"] if abs(d["t_s"] - t_s) < 0.03]
-    assert len(hits) == 1, [d["t_s"] for d in summary["dispatches"]]
-    return hits[0]
-
-
-class Launched:
-    """A ``pvq run`` in the background, its stderr collected line by line."""
-
-    def __init__(self, *args: str) -> None:
-        self.proc = subprocess.Popen(pvq_command(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        self.lines: list[str] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        for line in self.proc.stderr:
-            self.lines.append(line)
-
-    def wait_for(self, predicate, timeout_s: float, what: str):
-        deadline = time.monotonic() + timeout_s
-        while not (value := predicate()):
-            if self.proc.poll() is not None or time.monotonic() > deadline:
-                raise AssertionError(f"no {what} (run ended: {self.proc.poll()}); stderr: {''.join(self.lines)}")
-            time.sleep(0.05)
-        return value
-
-    def finish(self, timeout_s: float = RUN_TIMEOUT_S) -> tuple[int, str]:
-        code = self.proc.wait(timeout=timeout_s)
-        self._reader.join(timeout=10)
-        return code, "".join(self.lines)
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
 
 
 # ----- the plan (no root needed) ------------------------------------------------------------------------------
@@ -226,18 +152,18 @@ def test_dispatcher_and_inverters_on_hosts_of_their_own_give_the_thesis_dispatch
         spaces = {name: os.readlink(f"/proc/{pids[name]}/ns/net") for name in (*hosts, "feeder_solver")}
         interfaces = {name: {ln.split(":")[0].strip() for ln in Path(f"/proc/{pids[name]}/net/dev").read_text()
                              .splitlines()[2:]} for name in (*hosts, "feeder_solver")}
-        code, stderr = run.finish()
+        code, stderr = run.finish(RUN_TIMEOUT_S)
     finally:
         run.kill()
     assert code == 0, stderr[-3000:]
     assert spaces["feeder_solver"] == own
     assert len({spaces[h] for h in hosts} | {own}) == 4, spaces  # three namespaces, none the root one
-    summary = json.loads((out / "summary.json").read_text())
+    summary = read_summary(out)
     table = summary["network_hosts"]
     assert list(table) == list(hosts)
     for host in hosts:  # a host sees its loopback and its end of the veth only
         assert interfaces[host] == {"lo", f"{table[host]['namespace']}h"}, interfaces[host]
-        log = (out / "logs" / f"{host}.log").read_text()
+        log = read_log(out, host)
         assert f"network namespace {table[host]['namespace']}, address {table[host]['address']}/24" in log
     assert any(name.endswith("-br") for name in interfaces["feeder_solver"])
     assert len({info["address"] for info in table.values()}) == 3
@@ -259,12 +185,12 @@ def test_dispatcher_and_inverters_on_hosts_of_their_own_give_the_thesis_dispatch
 @needs_netns
 def test_link_cut_of_bus5_is_seen_by_both_ends_and_commands_are_followed_after_it(tmp_path, record_property):
     # 3 s instead of 2: 1.6 s of sim time (3.2 s wall) after link-up to see the recovery on a loaded machine
-    path = variable_load(tmp_path, "bus5_link_cut", duration_s=3.0, faults=load_fault_preset("bus5_link_cut"))
+    path = scenario_file(tmp_path, "bus5_link_cut", duration_s=3.0, faults=load_fault_preset("bus5_link_cut"))
     out = tmp_path / "run"
-    done = subprocess.run(pvq_command("run", str(path), "--out", str(out), "--domain-id", str(domain_id()),
-                                      "--no-plots"), capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    done = run_pvq("run", str(path), "--out", str(out), "--domain-id", str(domain_id()), "--no-plots",
+                   timeout=RUN_TIMEOUT_S)
     assert done.returncode == 0, done.stderr[-3000:]
-    summary = json.loads((out / "summary.json").read_text())
+    summary = read_summary(out)
     down, up = summary["network_actions"]
     assert (down["host"], down["link"], down["status"]) == ("inverter_bus5", "down", "done")
     assert (up["host"], up["link"], up["status"]) == ("inverter_bus5", "up", "done")
@@ -296,10 +222,10 @@ def test_link_cut_of_bus5_is_seen_by_both_ends_and_commands_are_followed_after_i
     assert all(int(s.inverter_link_state[list(s.inverter_bus).index(3)]) == LINK_OK for s in during)
     late = [s for s in statuses if stamp_s(s.header.stamp) > up_s + RESUME_BOUND_SIM_S]
     assert late and all(link5(s) == LINK_OK and all(s.inverter_available) for s in late)
-    assert "telemetry link inverter/bus5 lost" in (out / "logs" / "opf_dispatcher.log").read_text()
+    assert "telemetry link inverter/bus5 lost" in read_log(out, "opf_dispatcher")
 
     # the inverter (in its namespace) lost the command link, and follows the commands again after it
-    log5 = (out / "logs" / "inverter_bus5.log").read_text()
+    log5 = read_log(out, "inverter_bus5")
     assert re.search(r"command deadline missed .*: link lost|the command writer is no longer alive", log5)
     assert log5.index("link down on this test host at t = ") < log5.index("link lost") \
         < log5.index("link up on this test host at t = ")
@@ -322,7 +248,7 @@ def test_packet_loss_on_bus5_drops_telemetry_but_commands_arrive(tmp_path, recor
     faults = load_fault_preset("bus5_packet_loss")
     assert [a["loss_pct"] for a in faults["network"]["actions"]] == [30]
     faults["network"]["actions"][0]["at_s"] = 0.3
-    path = variable_load(tmp_path, "bus5_packet_loss", duration_s=3.0, faults=faults)
+    path = scenario_file(tmp_path, "bus5_packet_loss", duration_s=3.0, faults=faults)
     out = tmp_path / "run"
     run = Launched("run", str(path), "--out", str(out), "--domain-id", str(domain_id()), "--no-plots")
     try:
@@ -332,12 +258,12 @@ def test_packet_loss_on_bus5_drops_telemetry_but_commands_arrive(tmp_path, recor
         rules = run.wait_for(lambda: subprocess.run(
             ["ip", "netns", "exec", namespace, "nft", "list", "table", "inet", netns.LOSS_TABLE],
             capture_output=True, text=True).stdout, RUN_TIMEOUT_S, "the loss table")
-        code, stderr = run.finish()
+        code, stderr = run.finish(RUN_TIMEOUT_S)
     finally:
         run.kill()
     assert code == 0, stderr[-3000:]
     assert "numgen random mod 10000 < 3000 drop" in rules
-    summary = json.loads((out / "summary.json").read_text())
+    summary = read_summary(out)
     [action] = summary["network_actions"]
     assert action["loss_pct"] == 30.0 and action["status"] == "done" and 0.3 <= action["executed_at_s"] < 0.5
     lossy_from_s = action["executed_at_s"]
@@ -384,7 +310,7 @@ def test_sigint_during_start_up_removes_the_test_hosts(tmp_path):
         assert namespace in subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
         run.wait_for(lambda: node_processes(out), RUN_TIMEOUT_S, "a node process")
         run.proc.send_signal(signal.SIGINT)
-        code, stderr = run.finish()
+        code, stderr = run.finish(RUN_TIMEOUT_S)
     finally:
         run.kill()
     assert code == 130, stderr

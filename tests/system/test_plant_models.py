@@ -7,16 +7,18 @@ low-irradiance Bus5 plant produces almost nothing.
 
 from __future__ import annotations
 
-import json
-
 import pytest
 import yaml
 
 from pvq_nodes.core.pv_array import thesis_array
 from pvq_nodes.core.scenario import shipped_scenarios
-from tests.system.test_run import domain_id, run_pvq
+from tests.system.helpers import domain_ids, read_summary, run_pvq
 
 pytestmark = pytest.mark.ros
+
+RUN_TIMEOUT_S = 400
+#: A ROS_DOMAIN_ID of its own per run (201..232 as the other system tests, offset so that they rarely meet).
+domain_id = domain_ids(201, 32, offset=8)
 
 
 def test_constant_q_with_the_detailed_plant_model(tmp_path):
@@ -27,9 +29,10 @@ def test_constant_q_with_the_detailed_plant_model(tmp_path):
     scenario.write_text(yaml.safe_dump(spec))
     out = tmp_path / "run"
 
-    proc = run_pvq("run", str(scenario), "--out", str(out), "--no-plots", "--domain-id", str(domain_id()))
+    proc = run_pvq("run", str(scenario), "--out", str(out), "--no-plots", "--domain-id", str(domain_id()),
+                   timeout=RUN_TIMEOUT_S)
     assert proc.returncode == 0, proc.stderr
-    summary = json.loads((out / "summary.json").read_text())
+    summary = read_summary(out)
     bus3, bus5 = summary["inverters"]["3"], summary["inverters"]["5"]
 
     p_mpp_mw = thesis_array().max_power_point(1000.0, 25.0).p_mp_kw / 1e3

@@ -7,110 +7,35 @@ expectations (section 5.3 "Variable Load", 5.4 "Measurement of Objective Functio
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 import os
 import signal
-import subprocess
-import sys
-import threading
-import time
-from pathlib import Path
 
 import pytest
 
 from pvq_nodes.report import load_series
+from tests.system.helpers import (Launched, assert_nothing_left, dispatch_at, domain_ids, node_pids,
+                                  processes_mentioning, read_summary, run_pvq)
 
 pytestmark = pytest.mark.ros
 
-BIN = Path(sys.executable).parent
-PVQ = BIN / "pvq"
 RUN_TIMEOUT_S = 400
+FINISH_TIMEOUT_S = 120          # after the stop: the launcher ends every node
 NODES = ["recorder", "inverter_bus3", "inverter_bus5", "meter_bus2", "meter_bus4", "meter_bus6", "feeder_solver",
          "opf_dispatcher", "scenario_clock"]
-_domains = itertools.count()
-
-
-def domain_id() -> int:
-    """A ROS_DOMAIN_ID of its own for every run of this session (201..232: away from pvq run's 100..200)."""
-    return 201 + (os.getpid() * 7 + next(_domains)) % 32
-
-
-def pvq_command(*args: str) -> list[str]:
-    return [str(PVQ), *args] if PVQ.exists() else [sys.executable, "-m", "pvq_nodes", *args]
-
-
-def run_pvq(*args: str, timeout: float = RUN_TIMEOUT_S) -> subprocess.CompletedProcess:
-    return subprocess.run(pvq_command(*args), capture_output=True, text=True, timeout=timeout)
-
-
-def processes_mentioning(text: str) -> dict[int, str]:
-    """pid -> command line of every process whose command line contains ``text`` (from /proc)."""
-    found = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-        except OSError:
-            continue
-        if text in cmdline and int(entry.name) != os.getpid():
-            found[int(entry.name)] = cmdline
-    return found
-
-
-def assert_nothing_left(out: Path) -> None:
-    deadline = time.monotonic() + 5
-    while (left := processes_mentioning(str(out / "params.yaml"))) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not left, f"processes left running: {left}"
-
-
-def dispatch_at(summary: dict, t_s: float) -> dict:
-    hits = [d for d in summary["dispatches"] if abs(d["t_s"] - t_s) < 0.03]
-    assert len(hits) == 1, f"expected one dispatch at {t_s} s, got {[d['t_s'] for d in summary['dispatches']]}"
-    return hits[0]
-
-
-class Launched:
-    """A ``pvq run`` started in the background, its stderr collected line by line."""
-
-    def __init__(self, *args: str) -> None:
-        self.proc = subprocess.Popen(pvq_command(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        self.lines: list[str] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        for line in self.proc.stderr:
-            self.lines.append(line)
-
-    def wait_for_line(self, text: str, timeout_s: float) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not any(text in line for line in self.lines):
-            if self.proc.poll() is not None or time.monotonic() > deadline:
-                raise AssertionError(f"no stderr line with {text!r}; got: {''.join(self.lines)}")
-            time.sleep(0.05)
-
-    def finish(self, timeout_s: float = 120) -> tuple[int, str]:
-        code = self.proc.wait(timeout=timeout_s)
-        self._reader.join(timeout=10)
-        return code, "".join(self.lines)
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
+#: A ROS_DOMAIN_ID of its own for every run of this session (201..232: away from pvq run's 100..200).
+domain_id = domain_ids(201, 32)
 
 
 # ----- variable load (thesis 5.3) -----------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def variable_load(tmp_path_factory):
     out = tmp_path_factory.mktemp("variable_load") / "run"
-    done = run_pvq("run", "variable_load", "--rtf", "0.5", "--out", str(out), "--domain-id", str(domain_id()))
+    done = run_pvq("run", "variable_load", "--rtf", "0.5", "--out", str(out), "--domain-id", str(domain_id()),
+                   timeout=RUN_TIMEOUT_S)
     assert done.returncode == 0, f"pvq run failed ({done.returncode}):\n{done.stderr}"
-    summary = json.loads((out / "summary.json").read_text())
+    summary = read_summary(out)
     return out, summary, load_series(out / "bag"), done
 
 
@@ -212,9 +137,9 @@ def test_objective_utility_q_about_1_mvar_lower_with_support(tmp_path):
     done = run_pvq("run", "objective", "--rtf", "0.5", "--out", str(out), "--domain-id", str(domain_id()),
                    "--no-plots", timeout=2 * RUN_TIMEOUT_S)
     assert done.returncode == 0, done.stderr
-    summary = json.loads((out / "summary.json").read_text())
-    with_s = json.loads((out / "with_support" / "summary.json").read_text())
-    without_s = json.loads((out / "without_support" / "summary.json").read_text())
+    summary = read_summary(out)
+    with_s = read_summary(out / "with_support")
+    without_s = read_summary(out / "without_support")
     assert summary["utility_q_mvar_with_support"] == pytest.approx(with_s["utility_q_mvar_second_half_mean"])
     assert summary["utility_q_mvar_without_support"] == pytest.approx(without_s["utility_q_mvar_second_half_mean"])
     difference = summary["utility_q_mvar_without_support"] - summary["utility_q_mvar_with_support"]
@@ -233,18 +158,17 @@ def test_killed_inverter_is_reported_and_the_bag_stays_readable(tmp_path):
     run = Launched("run", "variable_load", "--rtf", "0.5", "--out", str(out), "--domain-id", str(domain_id()))
     try:
         run.wait_for_line("t = 0.50", RUN_TIMEOUT_S)
-        victims = [pid for pid, cmd in processes_mentioning(str(out / "params.yaml")).items()
-                   if "__node:=inverter_bus3 " in cmd + " "]
+        victims = node_pids(out, "inverter_bus3")
         assert len(victims) == 1
         os.kill(victims[0], signal.SIGKILL)
-        code, stderr = run.finish()
+        code, stderr = run.finish(FINISH_TIMEOUT_S)
     finally:
         run.kill()
     assert code == 1, stderr
     assert "pvq run: node inverter_bus3 died (signal 9 (SIGKILL)); last log lines:" in stderr
     series = load_series(out / "bag")  # closed by the recorder: readable
     assert series.grid and series.inverters[3]
-    summary = json.loads((out / "summary.json").read_text())
+    summary = read_summary(out)
     assert summary["nodes"]["inverter_bus3"] == -9
     assert summary["exit_code"] == 1 and "inverter_bus3 died" in summary["result"]
     assert all(code == 0 for name, code in summary["nodes"].items() if name != "inverter_bus3")
@@ -259,7 +183,7 @@ def test_stop_signal_to_the_launcher_stops_every_node_and_closes_the_bag(tmp_pat
     try:
         run.wait_for_line("t = 0.50", RUN_TIMEOUT_S)
         run.proc.send_signal(signum)
-        code, stderr = run.finish()
+        code, stderr = run.finish(FINISH_TIMEOUT_S)
     finally:
         run.kill()
     assert code == expected_code, stderr
@@ -267,7 +191,7 @@ def test_stop_signal_to_the_launcher_stops_every_node_and_closes_the_bag(tmp_pat
     assert (out / "bag" / "metadata.yaml").is_file()
     series = load_series(out / "bag")
     assert series.grid and 0.4 < series.grid[-1].t_s < 2.0
-    summary = json.loads((out / "summary.json").read_text())
+    summary = read_summary(out)
     assert summary["nodes"]["recorder"] == 0 and summary["exit_code"] == expected_code
     assert_nothing_left(out)
 

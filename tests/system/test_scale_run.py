@@ -10,11 +10,6 @@ larger feeders are benchmarks/bench_scale.py's (benchmarks/RESULTS.md).
 
 from __future__ import annotations
 
-import itertools
-import json
-import os
-import subprocess
-import sys
 from collections import Counter
 from pathlib import Path
 
@@ -24,10 +19,10 @@ import yaml
 from pvq_nodes.core.network import radial_feeder
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.bag import read_messages
+from tests.system.helpers import domain_ids, read_summary, run_pvq
 
 pytestmark = [pytest.mark.slow, pytest.mark.ros]
 
-PVQ = Path(sys.executable).parent / "pvq"
 N_BUS = 200
 PLANTS = 50
 METERS = 10
@@ -39,12 +34,8 @@ RUN_TIMEOUT_S = 600
 #: telemetry samples of each device in 5 s at 10 Hz: 50; fewer than this means the device fell far behind
 MIN_SAMPLES = 25
 
-_domains = itertools.count()
-
-
-def domain_id() -> int:
-    """A ROS_DOMAIN_ID of its own per run (201..232 as the other system tests, offset so that they rarely meet)."""
-    return 201 + (os.getpid() * 7 + 17 + next(_domains)) % 32
+#: A ROS_DOMAIN_ID of its own per run (201..232 as the other system tests, offset so that they rarely meet).
+domain_id = domain_ids(201, 32, offset=17)
 
 
 @pytest.fixture(scope="module")
@@ -54,22 +45,20 @@ def scale_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
     scenario = folder / "scale200.yaml"
     # the synthetic feeder's own inverter capacity (20 x 0.125 MVA) shared out among the 50 plants
     s_mva = sum(g.s_rating_mva for g in radial_feeder(N_BUS).inverters) / PLANTS
-    generated = subprocess.run(
-        [str(PVQ), "scenario", "generate", f"synthetic:{N_BUS}", "--plants", f"count:{PLANTS}", "--meters",
-         f"count:{METERS}", "--s-inverter-mva", repr(s_mva), "--telemetry-period", str(TELEMETRY_PERIOD_S),
-         "--solver-period", str(TELEMETRY_PERIOD_S), "--dispatch-period", str(DISPATCH_PERIOD_S), "--duration",
-         str(DURATION_S), "--rtf", "1", "--out", str(scenario)],
-        capture_output=True, text=True, timeout=120)
+    generated = run_pvq(
+        "scenario", "generate", f"synthetic:{N_BUS}", "--plants", f"count:{PLANTS}", "--meters", f"count:{METERS}",
+        "--s-inverter-mva", repr(s_mva), "--telemetry-period", str(TELEMETRY_PERIOD_S), "--solver-period",
+        str(TELEMETRY_PERIOD_S), "--dispatch-period", str(DISPATCH_PERIOD_S), "--duration", str(DURATION_S),
+        "--rtf", "1", "--out", str(scenario), timeout=120)
     assert generated.returncode == 0, generated.stderr[-3000:]
     data = yaml.safe_load(scenario.read_text())
     data["processes"] = {"mode": "grouped", "devices_per_process": DEVICES_PER_PROCESS}
     scenario.write_text(yaml.safe_dump(data, sort_keys=False))
     out = folder / "run"
-    done = subprocess.run([str(PVQ), "run", str(scenario), "--out", str(out), "--no-plots", "--domain-id",
-                           str(domain_id())], capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
-    summary_path = out / "summary.json"
+    done = run_pvq("run", str(scenario), "--out", str(out), "--no-plots", "--domain-id", str(domain_id()),
+                   timeout=RUN_TIMEOUT_S)
     return {"data": data, "out": out, "done": done,
-            "summary": json.loads(summary_path.read_text()) if summary_path.exists() else None}
+            "summary": read_summary(out) if (out / "summary.json").exists() else None}
 
 
 def test_the_run_ends_cleanly_in_two_group_processes(scale_run: dict):

@@ -53,44 +53,23 @@ class RosToolError(Exception):
 
 # ---- argument types ---------------------------------------------------------------------------------------
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (value > 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
-    return value
+def _number_type(convert: Callable[[str], Any], valid: Callable[[Any], bool], what: str) -> Callable[[str], Any]:
+    """An argparse ``type``: ``convert(text)`` if that works and is ``valid``, else the error "must be WHAT"."""
+    def parse(text: str) -> Any:
+        try:
+            value = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}") from None
+        if not valid(value):
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
+        return value
+    return parse
 
 
-def _non_negative_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (value >= 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"must be a non-negative number, got {text!r}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
-    return value
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text!r}")
-    return value
+_positive_float = _number_type(float, lambda v: v > 0 and math.isfinite(v), "a positive number")
+_non_negative_float = _number_type(float, lambda v: v >= 0 and math.isfinite(v), "a non-negative number")
+_positive_int = _number_type(int, lambda v: v > 0, "a positive integer")
+_non_negative_int = _number_type(int, lambda v: v >= 0, "a non-negative integer")
 
 
 # ---- registration -----------------------------------------------------------------------------------------
@@ -119,18 +98,28 @@ def _add_format_arguments(parser: argparse.ArgumentParser) -> None:
                         help="exit after printing N messages (pvq extension)")
 
 
+def _add_command(subparsers: argparse._SubParsersAction, name: str, help_text: str) -> argparse._SubParsersAction:
+    """Command ``name`` (``pvq topic``, ...), which needs a verb; returns the action to add the verbs to."""
+    command = subparsers.add_parser(name, help=help_text)
+    verbs = command.add_subparsers(dest="verb", metavar="VERB", parser_class=type(command))
+    verbs.required = True
+    return verbs
+
+
+def _add_spin_time(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--spin-time", type=_non_negative_float, default=DEFAULT_SPIN_TIME_S,
+                        help=f"seconds to wait for discovery (default {DEFAULT_SPIN_TIME_S})")
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``topic``, ``node`` and ``bag`` commands to the ``pvq`` parser."""
-    topic = subparsers.add_parser("topic", help="list, echo and measure topics (like ros2 topic)")
-    topic_verbs = topic.add_subparsers(dest="verb", metavar="VERB", parser_class=type(topic))
-    topic_verbs.required = True
+    topic_verbs = _add_command(subparsers, "topic", "list, echo and measure topics (like ros2 topic)")
 
     p = topic_verbs.add_parser("list", help="list the topics of the graph")
     p.add_argument("-t", "--show-types", action="store_true", help="add the type of each topic")
     p.add_argument("-c", "--count-topics", action="store_true", help="only print the number of topics")
     p.add_argument("--include-hidden-topics", action="store_true", help="also list hidden topics")
-    p.add_argument("--spin-time", type=_non_negative_float, default=DEFAULT_SPIN_TIME_S,
-                   help=f"seconds to wait for discovery (default {DEFAULT_SPIN_TIME_S})")
+    _add_spin_time(p)
     p.set_defaults(func=cmd_topic_list)
 
     p = topic_verbs.add_parser("echo", help="print the messages of a topic (like ros2 topic echo)")
@@ -166,19 +155,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help=f"seconds to wait for the topic (default {DEFAULT_DISCOVERY_TIMEOUT_S:g})")
     p.set_defaults(func=cmd_topic_hz)
 
-    node = subparsers.add_parser("node", help="list the nodes of the graph (like ros2 node)")
-    node_verbs = node.add_subparsers(dest="verb", metavar="VERB", parser_class=type(node))
-    node_verbs.required = True
+    node_verbs = _add_command(subparsers, "node", "list the nodes of the graph (like ros2 node)")
     p = node_verbs.add_parser("list", help="list the nodes of the graph")
     p.add_argument("-a", "--all", action="store_true", help="also list hidden nodes")
     p.add_argument("-c", "--count-nodes", action="store_true", help="only print the number of nodes")
-    p.add_argument("--spin-time", type=_non_negative_float, default=DEFAULT_SPIN_TIME_S,
-                   help=f"seconds to wait for discovery (default {DEFAULT_SPIN_TIME_S})")
+    _add_spin_time(p)
     p.set_defaults(func=cmd_node_list)
 
-    bag = subparsers.add_parser("bag", help="inspect rosbag2 bags (like ros2 bag)")
-    bag_verbs = bag.add_subparsers(dest="verb", metavar="VERB", parser_class=type(bag))
-    bag_verbs.required = True
+    bag_verbs = _add_command(subparsers, "bag", "inspect rosbag2 bags (like ros2 bag)")
     p = bag_verbs.add_parser("info", help="summary of a bag (like ros2 bag info)")
     p.add_argument("bag", help="bag folder")
     p.set_defaults(func=cmd_bag_info)

@@ -26,6 +26,7 @@ from pvq_nodes.launch import netns
 from pvq_nodes.launch.runner import plan_run
 from pvq_nodes.report import load_series
 from pvq_nodes.report.summary import stamp_s
+from pvq_nodes.ros.bag import read_messages
 from tests.system.helpers import (Launched, assert_none_left, command_lines, dispatch_at, domain_ids, messages,
                                   pvq_command, read_log, read_summary, run_pvq, scenario_file)
 
@@ -199,11 +200,22 @@ def test_link_cut_of_bus5_is_seen_by_both_ends_and_commands_are_followed_after_i
     assert 0 < down["wall_s"] < up["wall_s"]
     down_s, up_s = down["executed_at_s"], up["executed_at_s"]
 
-    # the recorder (root namespace) has a gap in bus5's telemetry during the cut; bus3's goes on
+    # the recorder (root namespace) receives nothing of bus5's telemetry while the link is down; bus3's goes on.
+    # Judged by the recorder's receive times against its /clock: the root side's kernel queues the packets
+    # addressed to the cut host (neighbour resolution) and delivers them when the link returns, so bus5 may get
+    # a late /clock sample from inside the cut and stamp one sample with that time -- after the link is back.
     bag = out / "bag"
     tel5 = messages(bag, "/inverter/bus5/telemetry")
     t5 = [stamp_s(m.header.stamp) for m in tel5]
-    assert [t for t in t5 if t < down_s] and not [t for t in t5 if down_s + 0.05 < t < up_s]
+    received5 = [meta.timestamp_ns for meta, _ in read_messages(bag, ["/inverter/bus5/telemetry"])]
+    clock = [(meta.timestamp_ns, stamp_s(reader.deserialize(meta.rawdata, meta.msgtype).clock))
+             for meta, reader in read_messages(bag, ["/clock"])]
+    wall_down_ns = next(wall for wall, t in clock if t >= down_s + 0.05)
+    wall_up_ns = next(wall for wall, t in clock if t >= up_s)
+    assert [t for t in t5 if t < down_s]
+    assert not [w for w in received5 if wall_down_ns < w < wall_up_ns], "bus5 telemetry received during the cut"
+    late = [t for t, w in zip(t5, received5) if down_s + 0.05 < t < up_s]
+    assert len(late) <= 2 and all(w >= wall_up_ns for t, w in zip(t5, received5) if down_s + 0.05 < t < up_s)
     t3 = [stamp_s(m.header.stamp) for m in messages(bag, "/inverter/bus3/telemetry")]
     assert len([t for t in t3 if down_s + 0.05 < t < up_s]) >= 5
     resumed = [m for m in tel5 if stamp_s(m.header.stamp) >= up_s]

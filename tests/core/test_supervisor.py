@@ -92,19 +92,42 @@ def test_launch_environment_keeps_thread_pools_at_one_unless_the_caller_set_them
     assert launch_environment(5, base={"OMP_NUM_THREADS": "4"})["OMP_NUM_THREADS"] == "4"
 
 
-def test_realtime_priority_reaches_the_child_and_its_later_threads(sup, tmp_path):
-    if os.geteuid() != 0:
-        pytest.skip("SCHED_FIFO needs root (or CAP_SYS_NICE)")
-    script = ("import os, threading; t = threading.Thread(target=lambda: None); t.start(); t.join(); "
-              "print('policy', os.sched_getscheduler(0) == os.SCHED_FIFO, os.sched_getparam(0).sched_priority); "
-              "import sys; sys.stdout.flush(); threading.Event().wait(30)")
-    proc = sup.start(ProcessSpec("fifo", (sys.executable, "-c", script), tmp_path / "fifo.log", rt_priority=7))
-    sup.wait_for_log("fifo", r"^policy", 20)
-    assert (tmp_path / "fifo.log").read_text().split() == ["policy", "True", "7"]
-    threads = os.listdir(f"/proc/{proc.pid}/task")
-    assert all(os.sched_getscheduler(int(tid)) == os.SCHED_FIFO for tid in threads)
+def test_realtime_priority_is_asked_for_in_the_environment_and_taken_by_every_thread(sup, tmp_path):
+    spec_rt = ProcessSpec("fifo", (sys.executable, "-c", "pass"), tmp_path / "fifo.log", rt_priority=7)
+    assert spec_rt.environment({"PATH": "/bin"})["PVQ_RT_PRIORITY"] == "7"
+    assert "PVQ_RT_PRIORITY" not in ProcessSpec("plain", ("x",), tmp_path / "p.log").environment({})
     with pytest.raises(ValueError, match="0..99"):
         ProcessSpec("bad", ("x",), tmp_path / "bad.log", rt_priority=100)
+    if os.geteuid() != 0:
+        pytest.skip("SCHED_FIFO needs root (or CAP_SYS_NICE)")
+    # a thread that exists before the priority is applied (like the DDS threads) and one created after it
+    script = textwrap.dedent("""
+        import os, sys, threading
+        from pvq_nodes.launch.realtime import apply_from_environment
+        early = threading.Event(); stop = threading.Event()
+        threading.Thread(target=lambda: (early.set(), stop.wait(30)), daemon=True).start(); early.wait()
+        print('before', os.sched_getscheduler(0) == os.SCHED_FIFO)
+        print('applied', apply_from_environment('fifo'))
+        threading.Thread(target=lambda: stop.wait(30), daemon=True).start()
+        tids = os.listdir('/proc/self/task')
+        print('threads', len(tids), all(os.sched_getscheduler(int(t)) == os.SCHED_FIFO for t in tids),
+              {os.sched_getparam(int(t)).sched_priority for t in tids})
+        sys.stdout.flush(); stop.set()
+    """)
+    sup.start(ProcessSpec("fifo", (sys.executable, "-c", script), tmp_path / "fifo.log", rt_priority=7))
+    assert sup.wait_for_exit("fifo", 20) == 0, (tmp_path / "fifo.log").read_text()
+    assert (tmp_path / "fifo.log").read_text().split() == ["before", "False", "applied", "7", "threads", "3",
+                                                           "True", "{7}"]
+
+
+def test_a_bad_or_refused_priority_is_named_and_the_node_runs_on(sup, tmp_path):
+    script = "from pvq_nodes.launch.realtime import apply_from_environment; print(apply_from_environment('n'))"
+    bad = ProcessSpec("badrt", (sys.executable, "-c", script), tmp_path / "badrt.log",
+                      extra_env={"PVQ_RT_PRIORITY": "high"})
+    sup.start(bad)
+    assert sup.wait_for_exit("badrt", 20) == 0
+    text = (tmp_path / "badrt.log").read_text()
+    assert "PVQ_RT_PRIORITY must be an integer in 0..99, got 'high'" in text and text.split()[-1] == "0"
 
 
 def test_child_gets_environment_own_process_group_and_log(sup, tmp_path):
@@ -494,7 +517,8 @@ def test_node_wrapper_prefixes_one_command_and_adds_its_environment(tmp_path):
                                      {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"})
     spec5 = wrapped.spec("inverter_bus5")
     assert spec5.command[:5] == ("ip", "netns", "exec", "pvq_h5", "/venv/python")
-    assert spec5.environment({"A": "1"}) == {"A": "1", "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
+    assert spec5.environment({"A": "1"}) == {"A": "1", "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4",
+                                             "PVQ_RT_PRIORITY": str(spec5.rt_priority)}
     assert wrapped.spec("inverter_bus3") == plan.spec("inverter_bus3")
     assert wrapped.command_lines()[2].startswith("ip netns exec pvq_h5 /venv/python -m pvq_nodes.nodes.inverter_node")
     with pytest.raises(KeyError, match="no node 'inverter_bus9'"):

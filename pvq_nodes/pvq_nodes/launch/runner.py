@@ -129,8 +129,9 @@ _METER_NAME = re.compile(r"^meter_bus\d+$")
 #: dozen node processes, a dispatch that needs 1-2 ms of CPU took 10-15 ms of wall time at the default priority.
 #: Applied when the launcher may (root); otherwise everything runs at the default priority.
 PROCESS_NICE = {NODE_OPF_DISPATCHER: -10, NODE_SCENARIO_CLOCK: -5}
-#: Real-time (SCHED_FIFO) priorities of the control path, applied where the launcher may (root or
-#: CAP_SYS_NICE; scenario ``processes.realtime``, default on): the dispatcher above the inverters, so that a
+#: Real-time (SCHED_FIFO) priorities of the control path, which each node takes once it is built (launch/realtime.py)
+#: where permitted (root or CAP_SYS_NICE; scenario ``processes.realtime``, default on): the dispatcher above the
+#: inverters, so that a
 #: dispatch runs and its commands are taken up as soon as they are due instead of waiting for the CPU behind the
 #: solver, the recorder and the meters (benchmarks/RESULTS.md, latency). Each of these wakes briefly per
 #: message; the rest of the run keeps the default policy. Group processes (many devices each) are not raised.

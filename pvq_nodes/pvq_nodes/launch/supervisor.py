@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Callable, Iterable, Mapping, Sequence
 
 from pvq_nodes.core.fault_events import KILL_SIGNALS
+from pvq_nodes.launch.realtime import RT_PRIORITY_ENV, RT_PRIORITY_MAX
 
 __all__ = [
     "DOMAIN_ID_MAX",
@@ -139,25 +140,6 @@ def default_domain_id(pid: int | None = None) -> int:
 SINGLE_THREAD_ENV: Mapping[str, str] = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
 
 
-#: Highest SCHED_FIFO priority (Linux).
-RT_PRIORITY_MAX = 99
-
-
-def set_realtime_priority(pid: int, priority: int) -> bool:
-    """Run process ``pid`` under SCHED_FIFO at ``priority``; ``False`` (nothing changed) where that is refused.
-
-    Called right after the process was started, before it creates its threads (the Python interpreter is still
-    importing): the threads it creates later (the DDS receive threads, the executor) inherit the policy. Linux
-    throttles real-time threads to 95 % of each CPU (``sched_rt_runtime_us``), so a runaway node cannot lock
-    the host up. Needs root or CAP_SYS_NICE.
-    """
-    try:
-        os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(int(priority)))
-    except (OSError, AttributeError):
-        return False
-    return True
-
-
 def launch_environment(domain_id: int, base: Mapping[str, str] | None = None) -> dict[str, str]:
     """The environment of every node of a run: ``base`` (default: the caller's) plus the run's settings.
 
@@ -200,7 +182,7 @@ class ProcessSpec:
     extra_env: Mapping[str, str] | None = None
     nodes: tuple[str, ...] = ()          # the ROS nodes the process hosts (empty: one, called ``name``)
     nice: int = 0                        # scheduling niceness (negative = more CPU share; needs root, else kept 0)
-    rt_priority: int = 0                 # SCHED_FIFO priority 1..99 (0 = the default policy; needs root/CAP_SYS_NICE)
+    rt_priority: int = 0                 # SCHED_FIFO priority 1..99 the node takes once built (launch/realtime.py)
 
     @property
     def ros_nodes(self) -> tuple[str, ...]:
@@ -228,6 +210,8 @@ class ProcessSpec:
         """The process's environment: ``env`` (else ``default``) with ``extra_env`` laid over it."""
         env = dict(default if self.env is None else self.env)
         env.update(self.extra_env or {})
+        if self.rt_priority:
+            env[RT_PRIORITY_ENV] = str(int(self.rt_priority))
         return env
 
 
@@ -364,8 +348,6 @@ class Supervisor:
                 os.setpriority(os.PRIO_PROCESS, popen.pid, spec.nice)
             except OSError:
                 pass  # not root: a negative niceness is refused; the process runs at the default priority
-        if spec.rt_priority:
-            set_realtime_priority(popen.pid, spec.rt_priority)
         return ManagedProcess(spec=spec, popen=popen, started_monotonic_s=time.monotonic(), generation=generation)
 
     def restart(self, name: str, *, marker: str | None = None, kill_timeout_s: float = 5.0) -> ManagedProcess:

@@ -37,7 +37,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from pvq_nodes.core.scenario import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
-from pvq_nodes.ros.node_main import NodeConfigError, freeze_startup_objects
+from pvq_nodes.ros.node_main import NodeConfigError, enter_running_state
 
 EXIT_OK = 0
 EXIT_CONFIG = 2
@@ -149,7 +149,7 @@ def main(args: list[str] | None = None) -> int:
         nodes = build_group(names)
         for node in nodes:
             executor.add_node(node)
-        freeze_startup_objects()
+        enter_running_state("group_node")
         executor.spin()
     except NodeConfigError as exc:
         print(f"{exc.node_name or 'group_node'}: error: {exc}", file=sys.stderr)

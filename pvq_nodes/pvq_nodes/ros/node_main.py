@@ -10,15 +10,20 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
+from pvq_nodes.launch.realtime import apply_from_environment
 
-def freeze_startup_objects() -> None:
-    """Move every object alive after start-up (modules, the OPF, the node) out of the garbage collector's view.
 
-    They live as long as the process, yet every full collection would walk them again: with casadi, numpy,
-    scipy and rclpy loaded that is a pause of milliseconds inside whichever callback allocates at the wrong
-    moment. Called once the node(s) are built, before spinning (``gc.freeze``)."""
+def enter_running_state(name: str) -> None:
+    """What a node process does once its node(s) are built, before spinning.
+
+    Moves every object alive after start-up (modules, the OPF, the node) out of the garbage collector's view:
+    they live as long as the process, yet every full collection would walk them again -- with casadi, numpy,
+    scipy and rclpy loaded, a pause of milliseconds inside whichever callback allocates at the wrong moment
+    (``gc.freeze``). Then takes the real-time priority the launcher asked for, if any
+    (:func:`pvq_nodes.launch.realtime.apply_from_environment`)."""
     gc.collect()
     gc.freeze()
+    apply_from_environment(name)
 
 
 class NodeConfigError(ValueError):
@@ -49,7 +54,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     code = 0
     try:
         node = factory()
-        freeze_startup_objects()
+        enter_running_state(node.get_name())
         rclpy.spin(node)
     except NodeConfigError as exc:
         name = node.get_name() if node is not None else (exc.node_name or "node")

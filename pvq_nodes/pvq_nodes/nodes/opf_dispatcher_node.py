@@ -27,8 +27,8 @@ alive marks the link LINK_LOST until its next sample. DDS connects a writer only
 a lease no longer than those requested: an inverter writer offering a longer one or none (e.g. an inverter
 started with ``liveliness_lease_s`` 0) is reported once (incompatible QoS) and then heard on a second,
 unsupervised subscription, so its data still arrive. The meter telemetry subscriptions are supervised the same
-way (load_meter_node offers its period and the lease). The command and setpoint writers offer a deadline of ``period_s / real_time_factor``
-(the period in wall time) and the lease
+way (load_meter_node offers its period and the lease). The command and setpoint writers offer a deadline of
+``period_s / real_time_factor`` (the period in wall time) and the lease
 ``liveliness_lease_s``, no longer than what the inverters' command subscriptions request in a scenario run
 (``command_deadline_s`` > ``period_s``, the run's one lease).
 
@@ -71,9 +71,10 @@ from the issue time.
 
 Parameters (docs/architecture.md): ``network``, ``enabled``, ``period_s``, ``first_at_s``, ``plant_buses``,
 ``plant_s_rating_mva``, ``monitored_loads``, ``command_valid_for_s``, ``staleness_limit_s``,
-``telemetry_deadline_s``, ``liveliness_lease_s``, ``read_telemetry_at_tick`` (bool, false), ``link_faults`` (JSON of a LinkFaultTable, "" = none; only
-the uplinks of this node's inputs apply), ``plant_fallbacks`` (JSON list of ``FallbackSpec.to_dict()`` in
-``plant_buses`` order; "" or "[]" = every plant the default FallbackSpec), ``keystore`` (path, "" = none),
+``telemetry_deadline_s``, ``liveliness_lease_s``, ``read_telemetry_at_tick`` (bool, false), ``link_faults``
+(JSON of a LinkFaultTable, "" = none; only the uplinks of this node's inputs apply), ``plant_fallbacks`` (JSON
+list of ``FallbackSpec.to_dict()`` in ``plant_buses`` order; "" or "[]" = every plant the default FallbackSpec),
+``keystore`` (path, "" = none),
 ``require_auth``.
 """
 
@@ -299,8 +300,9 @@ class OpfDispatcherNode(Node):
                 f"dispatched at the next call of a {period_s:g} s timer, up to {period_s:g} s late")
         self._last_tick_ns: int | None = None
         self._timer = self.create_timer(step_ns / NS_PER_S, self.on_tick_timer)
-        what = (f"OPF built and warmed up in {build_ms:.1f} ms ({problem.n_variables} variables, {problem.n_constraints} "
-                f"constraints)" if problem is not None else "dispatch disabled (no-support baseline)")
+        what = (f"OPF built and warmed up in {build_ms:.1f} ms ({problem.n_variables} variables, "
+                f"{problem.n_constraints} constraints)" if problem is not None
+                else "dispatch disabled (no-support baseline)")
         impaired = sorted({imp.link for imp in self._faults.table.links}) if self._faults.table else []
         modes = ", ".join(f"bus{b} {spec.mode}" for b, spec in self._dispatcher.fallbacks.items())
         self.get_logger().info(

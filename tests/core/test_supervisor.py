@@ -285,8 +285,11 @@ def test_plan_orders_processes_and_counts_clock_subscribers(tmp_path):
     assert by_name["opf_dispatcher"].environment({})["RMW_FASTRTPS_PUBLICATION_MODE"] == "ASYNCHRONOUS"
     assert "RMW_FASTRTPS_PUBLICATION_MODE" not in by_name["inverter_bus3"].environment({})
     rt = {p.name: p.rt_priority for p in plan.specs}
-    assert rt["opf_dispatcher"] > rt["inverter_bus3"] == rt["inverter_bus5"] > 0
-    assert all(rt[n] == 0 for n in ("recorder", "meter_bus4", "feeder_solver", "scenario_clock"))
+    assert rt["opf_dispatcher"] > 0
+    assert all(rt[n] == 0 for n in ("recorder", "inverter_bus3", "meter_bus4", "feeder_solver", "scenario_clock"))
+    nice = {p.name: p.nice for p in plan.specs}
+    assert nice["opf_dispatcher"] < 0 and nice["inverter_bus3"] == nice["inverter_bus5"] < 0
+    assert nice["meter_bus4"] == nice["recorder"] == 0
     plain = plan_run(load_scenario("variable_load", overrides={"processes.realtime": False}), tmp_path / "run2",
                      domain_id=177)
     assert all(p.rt_priority == 0 for p in plain.specs)
@@ -517,8 +520,7 @@ def test_node_wrapper_prefixes_one_command_and_adds_its_environment(tmp_path):
                                      {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"})
     spec5 = wrapped.spec("inverter_bus5")
     assert spec5.command[:5] == ("ip", "netns", "exec", "pvq_h5", "/venv/python")
-    assert spec5.environment({"A": "1"}) == {"A": "1", "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4",
-                                             "PVQ_RT_PRIORITY": str(spec5.rt_priority)}
+    assert spec5.environment({"A": "1"}) == {"A": "1", "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
     assert wrapped.spec("inverter_bus3") == plan.spec("inverter_bus3")
     assert wrapped.command_lines()[2].startswith("ip netns exec pvq_h5 /venv/python -m pvq_nodes.nodes.inverter_node")
     with pytest.raises(KeyError, match="no node 'inverter_bus9'"):

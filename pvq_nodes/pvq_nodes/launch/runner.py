@@ -129,29 +129,34 @@ _METER_NAME = re.compile(r"^meter_bus\d+$")
 #: dozen node processes, a dispatch that needs 1-2 ms of CPU took 10-15 ms of wall time at the default priority.
 #: Applied when the launcher may (root); otherwise everything runs at the default priority.
 PROCESS_NICE = {NODE_OPF_DISPATCHER: -10, NODE_SCENARIO_CLOCK: -5}
-#: Real-time (SCHED_FIFO) priorities of the control path, which each node takes once it is built (launch/realtime.py)
-#: where permitted (root or CAP_SYS_NICE; scenario ``processes.realtime``, default on): the dispatcher above the
-#: inverters, so that a
-#: dispatch runs and its commands are taken up as soon as they are due instead of waiting for the CPU behind the
-#: solver, the recorder and the meters (benchmarks/RESULTS.md, latency). Each of these wakes briefly per
-#: message; the rest of the run keeps the default policy. Group processes (many devices each) are not raised.
 #: Environment of single processes over the run's: the dispatcher publishes asynchronously (Fast DDS hands each
 #: sample to its own send thread), so that a reader process that holds a shared-memory port while it waits for
 #: the CPU cannot stall the dispatch cycle (synchronous writes, the default, took up to 10 ms on a busy host).
 #: The samples' source timestamps are still taken at the write, so the inverters' command latency includes the
 #: hand-over (benchmarks/RESULTS.md, latency).
 PROCESS_ENV = {NODE_OPF_DISPATCHER: {"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"}}
+#: Real-time (SCHED_FIFO) priority of the dispatcher, which it takes once it is built (launch/realtime.py) where
+#: permitted (root or CAP_SYS_NICE; scenario ``processes.realtime``, default on): a dispatch runs as soon as it is
+#: due instead of waiting for the CPU behind the solver, the recorder and the devices (benchmarks/RESULTS.md,
+#: latency). It wakes briefly per tick; every other process keeps the default policy.
 RT_PRIORITY_DISPATCHER = 20
-RT_PRIORITY_INVERTER = 10
+#: Niceness of each inverter process of its own: its command latency is the other half of the control path. Not
+#: SCHED_FIFO: real-time inverters gave 7-13 ms command latency p99 (against 14.5 ms at nice -10 and 38 ms at the
+#: default, benchmarks/RESULTS.md), but in CI a restarted inverter came back too late for the crash test and one had
+#: to be SIGKILLed at the end of a run; until that is understood they stay at an elevated ordinary priority.
+NICE_INVERTER = -10
+
+
+def process_nice(name: str) -> int:
+    """The niceness the launcher gives process ``name`` (applied where permitted; 0: the default)."""
+    if _INVERTER_NAME.match(name):
+        return NICE_INVERTER
+    return PROCESS_NICE.get(name, 0)
 
 
 def process_rt_priority(name: str) -> int:
     """The SCHED_FIFO priority the launcher gives process ``name`` (0: the default policy)."""
-    if name == NODE_OPF_DISPATCHER:
-        return RT_PRIORITY_DISPATCHER
-    if _INVERTER_NAME.match(name):
-        return RT_PRIORITY_INVERTER
-    return 0
+    return RT_PRIORITY_DISPATCHER if name == NODE_OPF_DISPATCHER else 0
 
 #: Process name of the k-th group of field devices (scenario ``processes.mode: grouped``).
 _GROUP_NAME = re.compile(r"^devices\d+$")
@@ -362,7 +367,7 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
         if name == NODE_SCENARIO_CLOCK:
             argv += ["-p", f"{EXPECTED_SUBSCRIBERS_PARAM}:={expected}"]
         specs.append(ProcessSpec(name, tuple(argv), logs_dir / f"{name}.log", nodes=hosted,
-                                 nice=PROCESS_NICE.get(name, 0), extra_env=PROCESS_ENV.get(name),
+                                 nice=process_nice(name), extra_env=PROCESS_ENV.get(name),
                                  rt_priority=process_rt_priority(name) if scenario.processes.realtime else 0))
     # topics whose publishers start before the clock (in mode local nobody publishes the dispatcher's)
     recorded = [topics.GRID_STATE] + ([] if local else [topics.SUBSTATION_SETPOINT, topics.DISPATCHER_STATUS])

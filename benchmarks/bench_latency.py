@@ -436,15 +436,17 @@ def section(rows: Sequence[Row], notes: dict[str, Any], settings: dict[str, Any]
         f"Target p99 <= {TARGET_P99_MS:g} ms (dispatch cycle and inverter command latency): "
         f"**{'holds' if holds else 'does not hold'}** in this run.{contention}",
         "",
-        "What holds the target (docs/architecture.md, \"Scheduling\"; each step measured with this script on "
-        "2026-12-17, this machine, load average 3-9; p99 of dispatch cycle / inverter command latency): at the "
-        "default priority, 23-34 / 37-47 ms. SCHED_FIFO for the dispatcher (20) and the inverters (10): "
+        "What the scheduling changes bought (docs/architecture.md, \"Scheduling\"; each step measured with this "
+        "script on 2026-12-17, this machine, load average 3-9; p99 of dispatch cycle / inverter command latency): "
+        "at the default priority, 23-34 / 37-47 ms. SCHED_FIFO for the dispatcher (20) and the inverters (10): "
         "12-15 / 5-8 ms; the rest of the cycle's tail was its synchronous DDS writes, blocked up to 10 ms by reader "
         "processes waiting for the CPU. Asynchronous writes in the dispatcher: 5.5 / 6.7 ms. Warm-started first "
-        "dispatch (the cold first solve was the slowest, 13 ms), no garbage collection inside the cycle, and one "
-        "thread for OpenMP/OpenBLAS (casadi's spun a second one through every solve). Over five runs with all of "
-        "it, four runs: command latency p99 7.0, 7.7, 8.8 and 12.8 ms (the last right after a long test run); "
-        "cycle p99 5.5-8 ms. With `processes: {realtime: false}` (or without root) the figures are the default-priority ones.",
+        "dispatch (the cold first solve was the slowest, 13 ms), no garbage collection inside the cycle, one thread "
+        "for OpenMP/OpenBLAS (casadi's spun a second one through every solve): four runs, cycle 5.5-8 ms, command "
+        "latency 7.0, 7.7, 8.8 and 12.8 ms. Real-time inverters are not the default, though: in CI a restarted "
+        "inverter came back too late for the crash test and one had to be killed at the end of a run. The "
+        "default gives the inverters nice -10 instead: cycle 5.3-6.6 ms (the target holds), command latency "
+        "14.5 and 22.8 ms in two runs (it does not).",
         "",
         "What the rows measure:",
         "",

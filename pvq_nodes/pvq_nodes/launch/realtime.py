@@ -52,7 +52,7 @@ def apply_to_process(priority: int) -> bool:
                 os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(int(priority)))
             except ProcessLookupError:
                 continue                              # a thread that ended meanwhile
-    except (PermissionError, OSError, AttributeError):
+    except (OSError, AttributeError):          # PermissionError: not root; AttributeError: no sched_* here
         return False
     return True
 

@@ -158,6 +158,7 @@ def process_rt_priority(name: str) -> int:
     """The SCHED_FIFO priority the launcher gives process ``name`` (0: the default policy)."""
     return RT_PRIORITY_DISPATCHER if name == NODE_OPF_DISPATCHER else 0
 
+
 #: Process name of the k-th group of field devices (scenario ``processes.mode: grouped``).
 _GROUP_NAME = re.compile(r"^devices\d+$")
 GROUP_MODULE = "pvq_nodes.nodes.group_node"

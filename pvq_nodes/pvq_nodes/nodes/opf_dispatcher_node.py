@@ -276,7 +276,6 @@ class OpfDispatcherNode(Node):
         self._faults = LinkFaultLayer(self, faults.for_links(inputs, UPLINK) if faults is not None else None)
         self._sampled = SampledInputs(self) if at_tick else None
         self._last_sample_wall_s: dict[str, float] = {}       # at_tick: when a tick last found samples
-        self._lost_at_tick: set[str] = set()
         inverter_qos = with_deadline(TELEMETRY_QOS, deadline_s, lease_s if lease_s > 0.0 else None)
         for bus in plant_buses:
             self._subscribe_telemetry(InverterTelemetry, topics.inverter_telemetry(bus), inverter_input_name(bus),
@@ -321,14 +320,14 @@ class OpfDispatcherNode(Node):
         ``supervised``: the QoS requests a deadline / lease, so an incompatible writer is possible; it is then
         heard on a second subscription without them (see the module docstring).
         """
-        events = SubscriptionEventCallbacks(
-            deadline=functools.partial(self.on_telemetry_deadline, name),
-            liveliness=functools.partial(self.on_telemetry_liveliness, name),
-            incompatible_qos=(functools.partial(self.on_telemetry_incompatible_qos, name, msg_type, topic, callback)
-                              if supervised else None))
         table = self._faults.table
         impaired = table is not None and table.impairment(name, UPLINK) is not None
         if self._sampled is None or impaired:
+            events = SubscriptionEventCallbacks(
+                deadline=functools.partial(self.on_telemetry_deadline, name),
+                liveliness=functools.partial(self.on_telemetry_liveliness, name),
+                incompatible_qos=(functools.partial(self.on_telemetry_incompatible_qos, name, msg_type, topic,
+                                                    callback) if supervised else None))
             self._faults.subscribe(msg_type, topic, callback, qos, link=name, direction=UPLINK,
                                    event_callbacks=events)
             return
@@ -346,16 +345,12 @@ class OpfDispatcherNode(Node):
         now_s = time.monotonic()
         newly_lost: list[str] = []
         for name, count in self._sampled.read().items():
-            if count:
+            if count:                   # booking the samples cleared the link's LOST mark
                 self._last_sample_wall_s[name] = now_s
-                self._lost_at_tick.discard(name)
                 continue
             silent_s = now_s - self._last_sample_wall_s[name]
-            if self._deadline_s > 0.0 and silent_s > self._deadline_s:
-                self._dispatcher.book.set_link_lost(name)
-                if name not in self._lost_at_tick:
-                    self._lost_at_tick.add(name)
-                    newly_lost.append(name)
+            if self._deadline_s > 0.0 and silent_s > self._deadline_s and self._dispatcher.book.set_link_lost(name):
+                newly_lost.append(name)
         if newly_lost:                  # one line per tick, however many links went silent at once
             shown = ", ".join(newly_lost[:10]) + (f" and {len(newly_lost) - 10} more" if len(newly_lost) > 10 else "")
             self.get_logger().warning(f"telemetry link(s) lost: {shown}: no sample for more than the "

@@ -83,4 +83,3 @@ def lean_subscription_events(**callbacks: object) -> SubscriptionEventCallbacks:
 def lean_publisher_events(**callbacks: object) -> PublisherEventCallbacks:
     """:func:`lean_subscription_events` for a high-rate publisher."""
     return PublisherEventCallbacks(use_default_callbacks=False, **callbacks)  # type: ignore[arg-type]
-

@@ -1,6 +1,7 @@
 """Make the ``pvq_nodes`` package and the ``tests`` helper modules (``from tests.system.helpers import ...``)
 importable from the source tree, also under a bare ``pytest``; the shared helper modules get pytest's assertion
-messages (as test modules do)."""
+messages (as test modules do). The test process and everything it starts use pvq's Fast DDS profile, as pvq's own
+processes do (:mod:`pvq_nodes.ros.dds_profile`): the in-process probes are DDS participants too."""
 
 import sys
 from pathlib import Path
@@ -15,3 +16,7 @@ if str(_PKG_ROOT) not in sys.path:
     sys.path.insert(0, str(_PKG_ROOT))
 if str(_REPO) not in sys.path:  # (``python -m pytest`` from the repo has it already, as the working directory)
     sys.path.append(str(_REPO))
+
+from pvq_nodes.ros.dds_profile import use_pvq_profile  # noqa: E402  (needs the path above)
+
+use_pvq_profile()

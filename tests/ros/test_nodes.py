@@ -39,6 +39,7 @@ from pvq_nodes.core.dispatch import DISPATCH_OPF_OPTIONS  # noqa: E402
 from pvq_nodes.core.opf import OpfProblem  # noqa: E402
 from pvq_nodes.core.powerflow import PowerFlowSolver  # noqa: E402
 from pvq_nodes.ros import topics  # noqa: E402
+from pvq_nodes.ros.dds_profile import PROFILES_FILE_VAR  # noqa: E402
 from pvq_nodes.ros.qos import CLOCK_QOS, COMMAND_QOS, STATE_QOS, STATUS_QOS, TELEMETRY_QOS  # noqa: E402
 
 pytestmark = pytest.mark.ros
@@ -226,6 +227,18 @@ class Run:
     processes: dict[str, NodeProcess]
     clock_rc: int | None
     clock_log: str
+    threads: dict[str, list[str]]       # each node process' thread names, taken once all had matched
+
+
+def thread_names(pid: int) -> list[str]:
+    task = Path(f"/proc/{pid}/task")
+    names = []
+    for tid in task.iterdir():
+        try:
+            names.append((tid / "comm").read_text().strip())
+        except OSError:                 # the thread ended meanwhile
+            pass
+    return sorted(names)
 
 
 @pytest.fixture(scope="module")
@@ -236,6 +249,7 @@ def run(tmp_path_factory):
     # Every node's time source plus the probe subscribe to /clock.
     params_file.write_text(yaml.safe_dump(system_params(expected_subscribers=1 + 2 + 3 + 1 + 1)))
     env = ros_env()
+    env.pop(PROFILES_FILE_VAR, None)    # the nodes must take pvq's DDS profile by themselves
     specs = [("feeder_solver_node", "feeder_solver"), ("opf_dispatcher_node", "opf_dispatcher")]
     specs += [("inverter_node", topics.inverter_node_name(b)) for b in PLANTS]
     specs += [("load_meter_node", topics.meter_node_name(b)) for b in METERS]
@@ -245,6 +259,7 @@ def run(tmp_path_factory):
     try:
         probe.spin_until(probe.all_matched, STARTUP_TIMEOUT_S, "every node's publishers to match the probe",
                          list(processes.values()))
+        threads = {name: thread_names(proc.popen.pid) for name, proc in processes.items()}
         clock = start_node("scenario_clock_node", params_file, "scenario_clock", tmp, env)
         processes["scenario_clock"] = clock
         injected = []
@@ -260,13 +275,24 @@ def run(tmp_path_factory):
         # The last samples may still be on their way: wait for the final progress value.
         probe.spin_until(lambda: bool(probe.data.progress) and probe.data.progress[-1] >= DURATION_S, 5.0,
                          "the final /scenario/progress")
-        yield Run(probe, processes, clock.popen.returncode, clock.output())
+        yield Run(probe, processes, clock.popen.returncode, clock.output(), threads)
     finally:
         stop_all(list(processes.values()))
         probe.close()
 
 
 # ----- the run's results -------------------------------------------------------------------------------
+def test_nodes_run_without_the_type_lookup_service(run):
+    """pvq's DDS profile (type propagation off) is in force in every node although none was named in the
+    environment: no TypeLookup threads (``dds.tls.*``), whose reply handler crashed nodes in libfastdds 3.2.
+    With Fast DDS's default every participant has two. That the nodes matched each other and the probe (the
+    fixture waited for it) shows that they match on type names alone."""
+    for name, threads in run.threads.items():
+        assert threads, f"{name}: no threads read"
+        assert any(t.startswith("dds.") for t in threads), f"{name}: no DDS threads among {threads}"
+        assert not [t for t in threads if t.startswith("dds.tls")], f"{name}: {threads}"
+
+
 def test_clock_ends_with_exit_0_at_duration(run):
     assert run.clock_rc == 0, run.clock_log
     assert run.probe.data.progress[-1] == pytest.approx(DURATION_S, abs=1e-12)

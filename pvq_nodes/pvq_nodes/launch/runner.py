@@ -68,6 +68,7 @@ from pvq_nodes.core.fault_events import NetworkAction, ProcessEvent
 from pvq_nodes.core.scenario import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK,
                                      DispatchMode, Scenario, write_params_file)
 from pvq_nodes.ros import topics
+from pvq_nodes.ros.dds_profile import use_pvq_profile
 
 from .netns import NetnsError, TestHosts, netns_unavailable_reason, remove_stale
 from .supervisor import (TIME_SLACK_S, EventSchedule, EventScheduleError, ProcessDied, ProcessFaults, ProcessSpec,
@@ -509,6 +510,7 @@ class _GraphWatcher(_WatchedTime):
         from std_msgs.msg import Float64
 
         super().__init__()
+        use_pvq_profile()
         self._context = Context()
         rclpy.init(args=[], context=self._context, domain_id=domain_id,
                    signal_handler_options=SignalHandlerOptions.NO)

@@ -43,6 +43,7 @@ from typing import Callable, Iterable, Mapping, Sequence
 
 from pvq_nodes.core.fault_events import KILL_SIGNALS
 from pvq_nodes.launch.realtime import RT_PRIORITY_ENV, RT_PRIORITY_MAX
+from pvq_nodes.ros.dds_profile import use_pvq_profile
 
 __all__ = [
     "DOMAIN_ID_MAX",
@@ -146,7 +147,8 @@ def launch_environment(domain_id: int, base: Mapping[str, str] | None = None) ->
     ``ROS_DOMAIN_ID`` is always set to ``domain_id``; ``ROS_AUTOMATIC_DISCOVERY_RANGE`` defaults to
     ``LOCALHOST`` (kept if the caller set it); Python output is unbuffered and ROS console output uncoloured,
     so that the logs are complete and readable while the run goes on. The thread pools of OpenMP and OpenBLAS
-    default to one thread (:data:`SINGLE_THREAD_ENV`, kept if the caller set them).
+    default to one thread (:data:`SINGLE_THREAD_ENV`, kept if the caller set them). Fast DDS reads pvq's
+    participant profile (:mod:`pvq_nodes.ros.dds_profile`) unless the caller names a profile file of its own.
 
     :raises ValueError: ``domain_id`` outside 0..232.
     """
@@ -160,6 +162,7 @@ def launch_environment(domain_id: int, base: Mapping[str, str] | None = None) ->
     env.setdefault("RCUTILS_LOGGING_BUFFERED_STREAM", "0")
     for name, value in SINGLE_THREAD_ENV.items():
         env.setdefault(name, value)
+    use_pvq_profile(env)
     return env
 
 

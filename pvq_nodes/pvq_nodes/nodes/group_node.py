@@ -37,6 +37,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from pvq_nodes.core.scenario import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
+from pvq_nodes.ros.dds_profile import use_pvq_profile
 from pvq_nodes.ros.node_main import NodeConfigError, enter_running_state
 
 EXIT_OK = 0
@@ -137,6 +138,7 @@ def main(args: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"group_node: error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
+    use_pvq_profile()
     try:
         rclpy.init(args=argv)
     except RuntimeError as exc:                 # rcl cannot parse the params file or the --ros-args

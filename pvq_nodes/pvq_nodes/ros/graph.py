@@ -21,6 +21,8 @@ from rclpy.qos import DurabilityPolicy, QoSPresetProfiles, QoSProfile, Reliabili
 from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 from rclpy.validate_full_topic_name import validate_full_topic_name
 
+from pvq_nodes.ros.dds_profile import use_pvq_profile
+
 QUERY_NODE_PREFIX = "_pvq_cli"
 POLL_PERIOD_S = 0.02
 
@@ -52,6 +54,7 @@ def query_node(*, use_sim_time: bool = False, name: str | None = None) -> Iterat
     the domain they are started in. Ctrl-C raises ``KeyboardInterrupt`` or ``ExternalShutdownException``
     inside spins, which the caller handles.
     """
+    use_pvq_profile()
     context = Context()
     rclpy.init(args=[], context=context)
     node = None

@@ -11,6 +11,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from pvq_nodes.launch.realtime import apply_from_environment
+from pvq_nodes.ros.dds_profile import use_pvq_profile
 
 
 def enter_running_state(name: str) -> None:
@@ -39,12 +40,14 @@ class NodeConfigError(ValueError):
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
-    """Init rclpy, build the node, spin until Ctrl-C / SIGTERM / the node asks to stop, shut down cleanly.
+    """Init rclpy (with pvq's DDS profile, :mod:`pvq_nodes.ros.dds_profile`), build the node, spin until Ctrl-C
+    / SIGTERM / the node asks to stop, shut down cleanly.
 
     Returns the process exit code: 0 on a normal end, 2 on a configuration error (printed as one line),
     including a command line or params file that rcl cannot parse.
     A node ends its own run by calling ``rclpy.shutdown()`` from a callback (e.g. the clock at the end).
     """
+    use_pvq_profile()
     try:
         rclpy.init(args=args)
     except RuntimeError as exc:          # rclpy's RCLError: e.g. "Couldn't parse params file"

@@ -38,7 +38,7 @@ from rclpy.node import Node
 
 from pvq_nodes.core.scenario import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
 from pvq_nodes.ros.dds_profile import use_pvq_profile
-from pvq_nodes.ros.node_main import NodeConfigError, enter_running_state
+from pvq_nodes.ros.node_main import NodeConfigError, ended_by_shutdown, enter_running_state
 
 EXIT_OK = 0
 EXIT_CONFIG = 2
@@ -158,6 +158,9 @@ def main(args: list[str] | None = None) -> int:
         code = EXIT_CONFIG
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        if not ended_by_shutdown():
+            raise
     finally:
         executor.shutdown()
         destroy_group(nodes)

@@ -27,6 +27,16 @@ def enter_running_state(name: str) -> None:
     apply_from_environment(name)
 
 
+def ended_by_shutdown() -> bool:
+    """Whether an ``RCLError`` out of a spin only says that the context was shut down meanwhile.
+
+    rclpy's SIGINT/SIGTERM handler (or a node ending its run) shuts the context down at once; when that falls
+    between the executor's check of the context and its next wait set, the spin raises "failed to initialize
+    wait set: the given context is not valid" instead of ``ExternalShutdownException`` (seen with a recorder
+    stopped by SIGTERM). That is the normal end of the process, not a failure."""
+    return not rclpy.ok()
+
+
 class NodeConfigError(ValueError):
     """A node parameter failed validation at start-up; the message names the parameter and the value.
 
@@ -65,6 +75,9 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        if not ended_by_shutdown():
+            raise
     finally:
         if node is not None:
             close = getattr(node, "close", None)

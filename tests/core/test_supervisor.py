@@ -92,7 +92,7 @@ def test_launch_environment_keeps_thread_pools_at_one_unless_the_caller_set_them
     assert launch_environment(5, base={"OMP_NUM_THREADS": "4"})["OMP_NUM_THREADS"] == "4"
 
 
-def test_realtime_priority_is_asked_for_in_the_environment_and_taken_by_every_thread(sup, tmp_path):
+def test_realtime_priority_is_asked_for_in_the_environment_taken_by_every_thread_and_left(sup, tmp_path):
     spec_rt = ProcessSpec("fifo", (sys.executable, "-c", "pass"), tmp_path / "fifo.log", rt_priority=7)
     assert spec_rt.environment({"PATH": "/bin"})["PVQ_RT_PRIORITY"] == "7"
     assert "PVQ_RT_PRIORITY" not in ProcessSpec("plain", ("x",), tmp_path / "p.log").environment({})
@@ -103,7 +103,7 @@ def test_realtime_priority_is_asked_for_in_the_environment_and_taken_by_every_th
     # a thread that exists before the priority is applied (like the DDS threads) and one created after it
     script = textwrap.dedent("""
         import os, sys, threading
-        from pvq_nodes.launch.realtime import apply_from_environment
+        from pvq_nodes.launch.realtime import apply_from_environment, leave_realtime
         early = threading.Event(); stop = threading.Event()
         threading.Thread(target=lambda: (early.set(), stop.wait(30)), daemon=True).start(); early.wait()
         print('before', os.sched_getscheduler(0) == os.SCHED_FIFO)
@@ -112,12 +112,14 @@ def test_realtime_priority_is_asked_for_in_the_environment_and_taken_by_every_th
         tids = os.listdir('/proc/self/task')
         print('threads', len(tids), all(os.sched_getscheduler(int(t)) == os.SCHED_FIFO for t in tids),
               {os.sched_getparam(int(t)).sched_priority for t in tids})
+        print('left', leave_realtime(), all(os.sched_getscheduler(int(t)) == os.SCHED_OTHER for t in tids),
+              'again', leave_realtime())
         sys.stdout.flush(); stop.set()
     """)
     sup.start(ProcessSpec("fifo", (sys.executable, "-c", script), tmp_path / "fifo.log", rt_priority=7))
     assert sup.wait_for_exit("fifo", 20) == 0, (tmp_path / "fifo.log").read_text()
     assert (tmp_path / "fifo.log").read_text().split() == ["before", "False", "applied", "7", "threads", "3",
-                                                           "True", "{7}"]
+                                                           "True", "{7}", "left", "True", "True", "again", "False"]
 
 
 def test_a_bad_or_refused_priority_is_named_and_the_node_runs_on(sup, tmp_path):
@@ -285,8 +287,8 @@ def test_plan_orders_processes_and_counts_clock_subscribers(tmp_path):
     assert by_name["opf_dispatcher"].environment({})["RMW_FASTRTPS_PUBLICATION_MODE"] == "ASYNCHRONOUS"
     assert "RMW_FASTRTPS_PUBLICATION_MODE" not in by_name["inverter_bus3"].environment({})
     rt = {p.name: p.rt_priority for p in plan.specs}
-    assert rt["opf_dispatcher"] > 0
-    assert all(rt[n] == 0 for n in ("recorder", "inverter_bus3", "meter_bus4", "feeder_solver", "scenario_clock"))
+    assert rt["opf_dispatcher"] > rt["inverter_bus3"] == rt["inverter_bus5"] > 0
+    assert all(rt[n] == 0 for n in ("recorder", "meter_bus4", "feeder_solver", "scenario_clock"))
     nice = {p.name: p.nice for p in plan.specs}
     assert nice["opf_dispatcher"] < 0 and nice["inverter_bus3"] == nice["inverter_bus5"] < 0
     assert nice["meter_bus4"] == nice["recorder"] == 0
@@ -520,7 +522,8 @@ def test_node_wrapper_prefixes_one_command_and_adds_its_environment(tmp_path):
                                      {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"})
     spec5 = wrapped.spec("inverter_bus5")
     assert spec5.command[:5] == ("ip", "netns", "exec", "pvq_h5", "/venv/python")
-    assert spec5.environment({"A": "1"}) == {"A": "1", "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
+    assert spec5.environment({"A": "1"}) == {"A": "1", "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4",
+                                             "PVQ_RT_PRIORITY": str(spec5.rt_priority)}
     assert wrapped.spec("inverter_bus3") == plan.spec("inverter_bus3")
     assert wrapped.command_lines()[2].startswith("ip netns exec pvq_h5 /venv/python -m pvq_nodes.nodes.inverter_node")
     with pytest.raises(KeyError, match="no node 'inverter_bus9'"):

@@ -328,9 +328,9 @@ class ProcessLayout:
     dispatcher and recorder keep their own processes, and so does a device that runs on a test host of its
     own (``faults.network.hosts``).
 
-    ``realtime`` (default true): the launcher runs the dispatcher under SCHED_FIFO where it may (root or
-    CAP_SYS_NICE), so that a dispatch is not queued behind the other processes on a busy host; false keeps every
-    process at the default policy.
+    ``realtime`` (default true): the launcher runs the dispatcher and each inverter process of its own under
+    SCHED_FIFO (dispatcher above inverters) where it may (root or CAP_SYS_NICE), so that the control path is not
+    queued behind the other processes on a busy host; false keeps every process at the default policy.
     """
 
     mode: str = "per_node"

@@ -40,8 +40,7 @@ def requested_priority(env: Mapping[str, str] | None = None) -> int:
     return value
 
 
-def apply_to_process(priority: int) -> bool:
-    """Put every thread of this process under SCHED_FIFO at ``priority``; ``False`` where that was refused."""
+def _set_every_thread(policy: int, priority: int) -> bool:
     try:
         threads = [int(tid) for tid in os.listdir("/proc/self/task")]
     except OSError:
@@ -49,12 +48,32 @@ def apply_to_process(priority: int) -> bool:
     try:
         for tid in threads:
             try:
-                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(int(priority)))
+                os.sched_setscheduler(tid, policy, os.sched_param(int(priority)))
             except ProcessLookupError:
                 continue                              # a thread that ended meanwhile
     except (OSError, AttributeError):          # PermissionError: not root; AttributeError: no sched_* here
         return False
     return True
+
+
+def apply_to_process(priority: int) -> bool:
+    """Put every thread of this process under SCHED_FIFO at ``priority``; ``False`` where that was refused."""
+    return _set_every_thread(os.SCHED_FIFO, priority)
+
+
+def leave_realtime() -> bool:
+    """Put every thread of this process back under the default policy if it runs under SCHED_FIFO; returns
+    whether it did.
+
+    Called by a node process when it stops spinning, before its nodes and its DDS participant are torn down:
+    teardown (and a peer's discovery, which the participant answers while it ends) is no real-time work, and at
+    real-time priority it would keep the launcher and the other nodes off the CPU while they stop as well."""
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_FIFO:
+            return False
+    except (OSError, AttributeError):
+        return False
+    return _set_every_thread(os.SCHED_OTHER, 0)
 
 
 def apply_from_environment(name: str) -> int:

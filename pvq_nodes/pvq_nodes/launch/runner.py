@@ -136,15 +136,16 @@ PROCESS_NICE = {NODE_OPF_DISPATCHER: -10, NODE_SCENARIO_CLOCK: -5}
 #: The samples' source timestamps are still taken at the write, so the inverters' command latency includes the
 #: hand-over (benchmarks/RESULTS.md, latency).
 PROCESS_ENV = {NODE_OPF_DISPATCHER: {"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"}}
-#: Real-time (SCHED_FIFO) priority of the dispatcher, which it takes once it is built (launch/realtime.py) where
-#: permitted (root or CAP_SYS_NICE; scenario ``processes.realtime``, default on): a dispatch runs as soon as it is
-#: due instead of waiting for the CPU behind the solver, the recorder and the devices (benchmarks/RESULTS.md,
-#: latency). It wakes briefly per tick; every other process keeps the default policy.
+#: Real-time (SCHED_FIFO) priorities of the control path, which each node takes once it is built
+#: (launch/realtime.py) and leaves when it stops spinning, before its teardown, where permitted (root or
+#: CAP_SYS_NICE; scenario ``processes.realtime``, default on): the dispatcher above the inverters, so that a
+#: dispatch runs and its commands are taken up as soon as they are due instead of waiting for the CPU behind the
+#: solver, the recorder and the meters (benchmarks/RESULTS.md, latency). Each of them wakes briefly per message;
+#: the rest of the run keeps the default policy, and so do group processes (many devices each).
 RT_PRIORITY_DISPATCHER = 20
-#: Niceness of each inverter process of its own: its command latency is the other half of the control path. Not
-#: SCHED_FIFO: real-time inverters gave 7-13 ms command latency p99 (against 14.5 ms at nice -10 and 38 ms at the
-#: default, benchmarks/RESULTS.md), but in CI a restarted inverter came back too late for the crash test and one had
-#: to be SIGKILLed at the end of a run; until that is understood they stay at an elevated ordinary priority.
+RT_PRIORITY_INVERTER = 10
+#: Niceness of each inverter process of its own, for where SCHED_FIFO is refused (a process with CAP_SYS_NICE
+#: but under an RT bandwidth limit of zero, as in some containers).
 NICE_INVERTER = -10
 
 
@@ -157,7 +158,11 @@ def process_nice(name: str) -> int:
 
 def process_rt_priority(name: str) -> int:
     """The SCHED_FIFO priority the launcher gives process ``name`` (0: the default policy)."""
-    return RT_PRIORITY_DISPATCHER if name == NODE_OPF_DISPATCHER else 0
+    if name == NODE_OPF_DISPATCHER:
+        return RT_PRIORITY_DISPATCHER
+    if _INVERTER_NAME.match(name):
+        return RT_PRIORITY_INVERTER
+    return 0
 
 
 #: Process name of the k-th group of field devices (scenario ``processes.mode: grouped``).

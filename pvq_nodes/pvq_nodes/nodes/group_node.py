@@ -37,6 +37,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from pvq_nodes.core.scenario import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
+from pvq_nodes.launch.realtime import leave_realtime
 from pvq_nodes.ros.dds_profile import use_pvq_profile
 from pvq_nodes.ros.node_main import NodeConfigError, ended_by_shutdown, enter_running_state
 
@@ -162,6 +163,7 @@ def main(args: list[str] | None = None) -> int:
         if not ended_by_shutdown():
             raise
     finally:
+        leave_realtime()
         executor.shutdown()
         destroy_group(nodes)
         if rclpy.ok():

@@ -10,7 +10,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from pvq_nodes.launch.realtime import apply_from_environment
+from pvq_nodes.launch.realtime import apply_from_environment, leave_realtime
 from pvq_nodes.ros.dds_profile import use_pvq_profile
 
 
@@ -51,7 +51,7 @@ class NodeConfigError(ValueError):
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Init rclpy (with pvq's DDS profile, :mod:`pvq_nodes.ros.dds_profile`), build the node, spin until Ctrl-C
-    / SIGTERM / the node asks to stop, shut down cleanly.
+    / SIGTERM / the node asks to stop, leave real-time priority, shut down cleanly.
 
     Returns the process exit code: 0 on a normal end, 2 on a configuration error (printed as one line),
     including a command line or params file that rcl cannot parse.
@@ -79,6 +79,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         if not ended_by_shutdown():
             raise
     finally:
+        leave_realtime()
         if node is not None:
             close = getattr(node, "close", None)
             if callable(close):

@@ -1,9 +1,10 @@
 """group_node: several field devices in one process behave as they do in processes of their own.
 
 A real group_node process hosts two inverters and two meters of the thesis feeder (variable_load's
-parameters); the test publishes /clock itself. Checked: the group has a single /clock subscription, every
-device publishes its telemetry on its own topic with stamps on the sim clock (so every node's clock follows
-the shared subscription), and a bad parameter of one node stops the group with exit 2 naming that node.
+parameters); the test publishes /clock and /grid/state itself. Checked: the group has a single /clock and a
+single /grid/state subscription, every device publishes its telemetry on its own topic with stamps on the sim
+clock (so every node's clock follows the shared subscription) and its own bus's voltage from the shared feeder
+state, and a bad parameter of one node stops the group with exit 2 naming that node.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
-from pvq_msgs.msg import InverterTelemetry, LoadMeterTelemetry  # noqa: E402
+from pvq_msgs.msg import FeederState, InverterTelemetry, LoadMeterTelemetry  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 
@@ -23,13 +24,15 @@ from pvq_nodes.core.scenario import load_scenario, write_params_file  # noqa: E4
 from pvq_nodes.nodes.group_node import node_class, parse_node_list  # noqa: E402
 from pvq_nodes.ros import topics  # noqa: E402
 from pvq_nodes.ros.convert import NS_PER_S  # noqa: E402
-from pvq_nodes.ros.qos import CLOCK_QOS, TELEMETRY_QOS  # noqa: E402
+from pvq_nodes.ros.qos import CLOCK_QOS, STATE_QOS, TELEMETRY_QOS  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
 GROUP = ["inverter_bus3", "inverter_bus5", "meter_bus4", "meter_bus6"]
 STARTUP_TIMEOUT_S = 60.0
 CLOCK_STEP_NS = 5_000_000
+#: A feeder state with a voltage of its own at every bus, so that each device's reading shows which bus it took.
+STATE_V_PU = {1: 1.0, 2: 0.991, 3: 0.982, 4: 0.973, 5: 0.964, 6: 0.955}
 
 
 def test_node_list_is_checked():
@@ -52,11 +55,16 @@ def test_grouped_devices_share_one_clock_and_publish_their_telemetry(processes, 
     executor = SingleThreadedExecutor(context=probe.context)
     executor.add_node(node)
     clock_pub = node.create_publisher(Clock, "/clock", CLOCK_QOS)
+    state_pub = node.create_publisher(FeederState, topics.GRID_STATE, STATE_QOS)
+    state = FeederState(converged=True, bus=list(STATE_V_PU), v_pu=list(STATE_V_PU.values()))
     stamps: dict[str, list[int]] = {}
+    voltages: dict[str, float] = {}
 
     def keep(name: str):
-        return lambda msg: stamps.setdefault(name, []).append(msg.header.stamp.sec * NS_PER_S
-                                                              + msg.header.stamp.nanosec)
+        def on_telemetry(msg) -> None:
+            stamps.setdefault(name, []).append(msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec)
+            voltages[name] = msg.v_pu
+        return on_telemetry
 
     for bus in (3, 5):
         node.create_subscription(InverterTelemetry, topics.inverter_telemetry(bus), keep(f"inverter_bus{bus}"),
@@ -71,16 +79,25 @@ def test_grouped_devices_share_one_clock_and_publish_their_telemetry(processes, 
             assert time.monotonic() < deadline, "telemetry publishers of the group not discovered"
         clock_subscribers = probe.subscriber_nodes("/clock")
         assert len(clock_subscribers) == 1, f"one /clock subscription per group, got {clock_subscribers}"
+        state_subscribers = probe.subscriber_nodes(topics.GRID_STATE)
+        assert len(state_subscribers) == 1, f"one /grid/state subscription per group, got {state_subscribers}"
 
         sim_ns = 0
         deadline = time.monotonic() + 30.0
-        while sim_ns < 400_000_000 or any(len(stamps.get(name, [])) < 5 for name in GROUP):
+        def read_every_bus() -> bool:
+            return all(abs(voltages.get(name, 0.0) - STATE_V_PU[int(name.rsplit("bus", 1)[1])]) < 1e-12
+                       for name in GROUP)
+
+        while sim_ns < 400_000_000 or any(len(stamps.get(name, [])) < 5 for name in GROUP) or not read_every_bus():
             sim_ns += CLOCK_STEP_NS
             msg = Clock()
             msg.clock.sec, msg.clock.nanosec = divmod(sim_ns, NS_PER_S)
             clock_pub.publish(msg)
+            if sim_ns % (20 * CLOCK_STEP_NS) == 0:
+                state_pub.publish(state)
             executor.spin_once(timeout_sec=0.002)
-            assert time.monotonic() < deadline, f"telemetry counts {({k: len(v) for k, v in stamps.items()})}"
+            assert time.monotonic() < deadline, (f"telemetry counts {({k: len(v) for k, v in stamps.items()})}, "
+                                                 f"voltages {voltages}")
         for name in GROUP:
             seen = stamps[name]
             assert all(0 < s <= sim_ns for s in seen), f"{name} stamps off the sim clock: {seen[:5]}"

@@ -1,4 +1,4 @@
-"""group_node: several pvq nodes in one process, one executor, one ``/clock`` subscription.
+"""group_node: several pvq nodes in one process, one executor, one ``/clock`` and one ``/grid/state`` subscription.
 
 A feeder with hundreds of field devices cannot afford a Python process per device on a 2-core machine: each
 process costs ~60 MB and its own ``/clock`` subscription, and a sim-time node receives every clock tick (200 per
@@ -22,6 +22,9 @@ Shared clock: every node's :class:`rclpy.time_source.TimeSource` subscribes to `
 ``/clock`` subscription destroyed) and its clock is attached to the first node's time source, so one callback
 per tick sets the time of every clock of the process (rclpy's documented ``TimeSource.attach_clock``; the node
 attribute ``_time_source`` is private rclpy API, checked by tests/ros/test_group_node.py).
+
+Shared feeder state: likewise one ``/grid/state`` subscription per group feeds every device's callback
+(:func:`share_grid_state`).
 """
 
 from __future__ import annotations
@@ -33,11 +36,13 @@ import sys
 from typing import Callable
 
 import rclpy
+from pvq_msgs.msg import FeederState
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from pvq_nodes.core.scenario import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
 from pvq_nodes.launch.realtime import leave_realtime
+from pvq_nodes.ros import topics
 from pvq_nodes.ros.dds_profile import use_pvq_profile
 from pvq_nodes.ros.node_main import NodeConfigError, ended_by_shutdown, enter_running_state
 
@@ -95,8 +100,32 @@ def share_clock(host: Node, guest: Node) -> None:
     host._time_source.attach_clock(guest.get_clock())
 
 
+def share_grid_state(nodes: list[Node]) -> int:
+    """Feed every node's ``/grid/state`` callback from one subscription; returns how many nodes it feeds.
+
+    The first node's subscription is kept and its callback replaced by one that calls every node's own callback
+    with the same message, in build order; the other nodes' subscriptions are destroyed. Every device still
+    reads its bus voltage from every state (same QoS, same messages), but the process takes and deserialises
+    each state once instead of once per device (at 1,000 buses a 36 kB message, 10 times a second).
+    """
+    feeds = [(node, sub) for node in nodes for sub in node.subscriptions if sub.topic_name == topics.GRID_STATE]
+    if len(feeds) < 2:
+        return len(feeds)
+    callbacks = tuple(sub.callback for _, sub in feeds)
+
+    def fan_out(msg: FeederState) -> None:
+        for callback in callbacks:
+            callback(msg)
+
+    for node, sub in feeds[1:]:
+        node.destroy_subscription(sub)
+    feeds[0][1].callback = fan_out
+    return len(callbacks)
+
+
 def build_group(names: list[str]) -> list[Node]:
-    """Build every node of ``names`` (in the current rclpy context) and share the first one's clock.
+    """Build every node of ``names`` (in the current rclpy context), share the first one's clock and one
+    ``/grid/state`` subscription (:func:`share_grid_state`).
 
     :raises NodeConfigError: a node's parameters are invalid (the nodes built so far are destroyed).
     """
@@ -112,6 +141,7 @@ def build_group(names: list[str]) -> list[Node]:
             if nodes:
                 share_clock(nodes[0], node)
             nodes.append(node)
+        share_grid_state(nodes)
     except BaseException:
         destroy_group(nodes)
         raise

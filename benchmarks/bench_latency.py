@@ -443,10 +443,13 @@ def section(rows: Sequence[Row], notes: dict[str, Any], settings: dict[str, Any]
         "processes waiting for the CPU. Asynchronous writes in the dispatcher: 5.5 / 6.7 ms. Warm-started first "
         "dispatch (the cold first solve was the slowest, 13 ms), no garbage collection inside the cycle, one thread "
         "for OpenMP/OpenBLAS (casadi's spun a second one through every solve): four runs, cycle 5.5-8 ms, command "
-        "latency 7.0, 7.7, 8.8 and 12.8 ms. Real-time inverters are not the default, though: in CI a restarted "
-        "inverter came back too late for the crash test and one had to be killed at the end of a run. The "
-        "default gives the inverters nice -10 instead: cycle 5.3-6.6 ms (the target holds), command latency "
-        "14.5 and 22.8 ms in two runs (it does not).",
+        "latency 7.0, 7.7, 8.8 and 12.8 ms. For a while the inverters ran at nice -10 instead (in CI a restarted "
+        "real-time inverter came back too late for the crash test and one had to be killed at the end of a run): "
+        "cycle 5.3-6.6 ms, command latency 14.5, 22.8 and 23.7 ms. Real-time inverters are the default again since "
+        "every node leaves real-time priority before its teardown and Fast DDS runs without type propagation "
+        "(its TypeLookup reply thread crashed nodes; docs/architecture.md, \"DDS profile\"); the clean-clone suite "
+        "passed with them. Two runs before this one (load average 1.4-2.8): cycle 4.5 and 5.7 ms, command latency "
+        "7.3 and 6.4 ms.",
         "",
         "What the rows measure:",
         "",

@@ -3,8 +3,8 @@
 A real group_node process hosts two inverters and two meters of the thesis feeder (variable_load's
 parameters); the test publishes /clock and /grid/state itself. Checked: the group has a single /clock and a
 single /grid/state subscription, every device publishes its telemetry on its own topic with stamps on the sim
-clock (so every node's clock follows the shared subscription) and its own bus's voltage from the shared feeder
-state, and a bad parameter of one node stops the group with exit 2 naming that node.
+clock (so every node's clock follows the shared subscription), all at the same instants (one shared telemetry
+timer), and its own bus's voltage from the shared feeder state, and a bad parameter of one node stops the group with exit 2 naming that node.
 """
 
 from __future__ import annotations
@@ -81,6 +81,7 @@ def test_grouped_devices_share_one_clock_and_publish_their_telemetry(processes, 
         assert len(clock_subscribers) == 1, f"one /clock subscription per group, got {clock_subscribers}"
         state_subscribers = probe.subscriber_nodes(topics.GRID_STATE)
         assert len(state_subscribers) == 1, f"one /grid/state subscription per group, got {state_subscribers}"
+        assert "one /grid/state subscription for 4 devices, 3 telemetry timers merged" in group.stderr, group.stderr
 
         sim_ns = 0
         deadline = time.monotonic() + 30.0
@@ -102,6 +103,13 @@ def test_grouped_devices_share_one_clock_and_publish_their_telemetry(processes, 
             seen = stamps[name]
             assert all(0 < s <= sim_ns for s in seen), f"{name} stamps off the sim clock: {seen[:5]}"
             assert seen == sorted(seen), f"{name} stamps go backwards"
+        # One timer drives every device's telemetry: within one of its callbacks the shared clock cannot move, so
+        # all devices stamp the same instants (with a timer each, a /clock sample could fall between them).
+        low = max(stamps[name][0] for name in GROUP)
+        high = min(stamps[name][-1] for name in GROUP)
+        windows = {name: [t for t in stamps[name] if low <= t <= high] for name in GROUP}
+        assert len(windows[GROUP[0]]) >= 3, windows
+        assert all(w == windows[GROUP[0]] for w in windows.values()), windows
     finally:
         node.destroy_node()
         executor.shutdown()

@@ -23,8 +23,9 @@ Shared clock: every node's :class:`rclpy.time_source.TimeSource` subscribes to `
 per tick sets the time of every clock of the process (rclpy's documented ``TimeSource.attach_clock``; the node
 attribute ``_time_source`` is private rclpy API, checked by tests/ros/test_group_node.py).
 
-Shared feeder state: likewise one ``/grid/state`` subscription per group feeds every device's callback
-(:func:`share_grid_state`).
+Shared feeder state and telemetry timers: likewise one ``/grid/state`` subscription per group feeds every
+device's callback (:func:`share_grid_state`), and one timer per telemetry period calls every device's telemetry
+callback (:func:`share_telemetry_timers`).
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ import rclpy
 from pvq_msgs.msg import FeederState
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.timer import Timer
 
 from pvq_nodes.core.scenario import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
 from pvq_nodes.launch.realtime import leave_realtime
@@ -123,9 +125,44 @@ def share_grid_state(nodes: list[Node]) -> int:
     return len(callbacks)
 
 
+def share_telemetry_timers(nodes: list[Node]) -> int:
+    """Drive the telemetry of every device with the same period from one timer; returns the timers dropped.
+
+    A device's ``telemetry_timer`` (inverters and meters) runs on sim time from its creation. A group is built
+    before the clock starts (sim time 0), so its devices' timers of one period fire at the same instants anyway;
+    a group restarted mid-run ticks on its first device's phase. The first such timer is kept and calls every
+    device's own callback, in build order; the others are destroyed. Per tick, rclpy's executor then
+    takes, checks (``inspect.signature`` of the callback, every time) and runs one timer instead of one per
+    device.
+    """
+    by_period: dict[int, list[tuple[Node, Timer]]] = {}
+    for node in nodes:
+        timer = getattr(node, "telemetry_timer", None)
+        if isinstance(timer, Timer):
+            by_period.setdefault(timer.timer_period_ns, []).append((node, timer))
+    dropped = 0
+    for timers in by_period.values():
+        if len(timers) < 2:
+            continue
+        callbacks = tuple(timer.callback for _, timer in timers)
+
+        def tick(callbacks: tuple[Callable[[], None], ...] = callbacks) -> None:
+            for callback in callbacks:
+                callback()
+
+        host_timer = timers[0][1]
+        for node, timer in timers[1:]:
+            node.destroy_timer(timer)
+            node.telemetry_timer = host_timer
+            dropped += 1
+        host_timer.callback = tick
+    return dropped
+
+
 def build_group(names: list[str]) -> list[Node]:
-    """Build every node of ``names`` (in the current rclpy context), share the first one's clock and one
-    ``/grid/state`` subscription (:func:`share_grid_state`).
+    """Build every node of ``names`` (in the current rclpy context), share the first one's clock, one
+    ``/grid/state`` subscription (:func:`share_grid_state`) and one telemetry timer per period
+    (:func:`share_telemetry_timers`).
 
     :raises NodeConfigError: a node's parameters are invalid (the nodes built so far are destroyed).
     """
@@ -141,7 +178,11 @@ def build_group(names: list[str]) -> list[Node]:
             if nodes:
                 share_clock(nodes[0], node)
             nodes.append(node)
-        share_grid_state(nodes)
+        fed = share_grid_state(nodes)
+        dropped = share_telemetry_timers(nodes)
+        if nodes:
+            nodes[0].get_logger().info(f"group of {len(nodes)} nodes: one /clock subscription, one /grid/state "
+                                       f"subscription for {fed} devices, {dropped} telemetry timers merged")
     except BaseException:
         destroy_group(nodes)
         raise

@@ -254,7 +254,7 @@ class InverterNode(Node):
                                event_callbacks=events)
         self.create_subscription(FeederState, topics.GRID_STATE, self.on_grid_state, STATE_QOS,
                                  event_callbacks=lean_subscription_events())
-        self._timer = self.create_timer(telemetry_period_s, self.on_telemetry_timer)
+        self.telemetry_timer = self.create_timer(telemetry_period_s, self.on_telemetry_timer)
         self.get_logger().info(
             f"plant at bus {self._bus}: {model} model, S {self._s_rating_mva:g} MVA, array "
             f"{getattr(self._plant, 'array', None)!r}; telemetry every {telemetry_period_s:g} s; fallback "

@@ -69,7 +69,7 @@ class LoadMeterNode(Node):
                                  event_callbacks=lean_subscription_events())
         self._service = self.create_service(OperateBreaker, topics.breaker_service(self._bus),
                                             self.on_operate_breaker)
-        self._timer = self.create_timer(telemetry_period_s, self.on_telemetry_timer)
+        self.telemetry_timer = self.create_timer(telemetry_period_s, self.on_telemetry_timer)
         if self._panel.names:
             self.get_logger().info(f"meter at bus {self._bus}: {self._panel!r}")
         else:

@@ -448,8 +448,18 @@ def section(rows: Sequence[Row], notes: dict[str, Any], settings: dict[str, Any]
         "cycle 5.3-6.6 ms, command latency 14.5, 22.8 and 23.7 ms. Real-time inverters are the default again since "
         "every node leaves real-time priority before its teardown and Fast DDS runs without type propagation "
         "(its TypeLookup reply thread crashed nodes; docs/architecture.md, \"DDS profile\"); the clean-clone suite "
-        "passed with them. Two runs before this one (load average 1.4-2.8): cycle 4.5 and 5.7 ms, command latency "
-        "7.3 and 6.4 ms.",
+        "passed with them. Five runs of this configuration on 2026-12-17 (load average 1.4-6): command latency "
+        "p99 7.3, 6.4, 10.4 (the recorded run), 9.2 and 8.4 ms; cycle p99 4.5-6.1 ms.",
+        "",
+        "Where the command latency's tail comes from (diagnosis runs, same day): the largest values come in pairs, "
+        "both inverters' commands of one dispatch arriving 9-12 ms after their writes, once or twice in a 30 s "
+        "run, while that dispatch's cycle is normal; the recorder often gets its copy as late. Tried, each in two "
+        "or three runs, without removing those pairs: the DDS threads one real-time level above the executor "
+        "thread (p99 10.4, 6.8, 7.5 ms); the dispatcher on UDPv4 instead of shared memory (8.1, 10.5 ms); the "
+        "recorder's and the solver's DDS threads under SCHED_FIFO (9.8, 7.5 ms); synchronous writes (6.6-7.6 ms, "
+        "but the cycle then misses: p99 10.5-17 ms, with shared memory or UDPv4). Ruled out: garbage collection "
+        "(no inverter pause over 1.1 ms) and whole-machine stalls at those moments (FIFO-99 probes pinned to each "
+        "CPU saw none then, though they saw stalls of 3-7.6 ms at other times).",
         "",
         "What the rows measure:",
         "",

@@ -34,10 +34,9 @@ import argparse
 import importlib
 import re
 import sys
-from typing import Callable
+from typing import Callable, Sequence
 
 import rclpy
-from pvq_msgs.msg import FeederState
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.timer import Timer
@@ -102,6 +101,18 @@ def share_clock(host: Node, guest: Node) -> None:
     host._time_source.attach_clock(guest.get_clock())
 
 
+def call_each(callbacks: Sequence[Callable[..., None]]) -> Callable[..., None]:
+    """One callback that calls every one of ``callbacks`` with its arguments, in order (rclpy sees a
+    message-only subscription callback and a timer callback without ``TimerInfo``)."""
+    chain = tuple(callbacks)
+
+    def call(*args: object) -> None:
+        for callback in chain:
+            callback(*args)
+
+    return call
+
+
 def share_grid_state(nodes: list[Node]) -> int:
     """Feed every node's ``/grid/state`` callback from one subscription; returns how many nodes it feeds.
 
@@ -113,16 +124,11 @@ def share_grid_state(nodes: list[Node]) -> int:
     feeds = [(node, sub) for node in nodes for sub in node.subscriptions if sub.topic_name == topics.GRID_STATE]
     if len(feeds) < 2:
         return len(feeds)
-    callbacks = tuple(sub.callback for _, sub in feeds)
-
-    def fan_out(msg: FeederState) -> None:
-        for callback in callbacks:
-            callback(msg)
-
+    shared = call_each([sub.callback for _, sub in feeds])    # the devices' callbacks take the message only
     for node, sub in feeds[1:]:
         node.destroy_subscription(sub)
-    feeds[0][1].callback = fan_out
-    return len(callbacks)
+    feeds[0][1].callback = shared
+    return len(feeds)
 
 
 def share_telemetry_timers(nodes: list[Node]) -> int:
@@ -144,18 +150,13 @@ def share_telemetry_timers(nodes: list[Node]) -> int:
     for timers in by_period.values():
         if len(timers) < 2:
             continue
-        callbacks = tuple(timer.callback for _, timer in timers)
-
-        def tick(callbacks: tuple[Callable[[], None], ...] = callbacks) -> None:
-            for callback in callbacks:
-                callback()
-
+        shared = call_each([timer.callback for _, timer in timers])
         host_timer = timers[0][1]
         for node, timer in timers[1:]:
             node.destroy_timer(timer)
             node.telemetry_timer = host_timer
             dropped += 1
-        host_timer.callback = tick
+        host_timer.callback = shared
     return dropped
 
 

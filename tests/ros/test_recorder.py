@@ -491,21 +491,25 @@ def test_a_sigkilled_recorder_leaves_a_bag_that_pvq_reads_up_to_the_kill(process
 
     bag = tmp_path / "killed_bag"
     recorder = _recorder(processes, bag, "-p", "flush_period_s:=0.2")
-    wait_until(lambda: "first message on /grid/state" in recorder.stderr, RECORD_TIMEOUT_S,
-               "the recorder's first message on /grid/state")
+    # both topics matched and recorded (the telemetry's publisher may match the recorder later than the feeder's)
+    for topic in ("/grid/state", "/inverter/bus3/telemetry"):
+        wait_until(lambda: f"first message on {topic}" in recorder.stderr, RECORD_TIMEOUT_S,
+                   f"the recorder's first message on {topic}")
     wait_until(lambda: _published(feeder_pub) >= 30, RECORD_TIMEOUT_S, "30 feeder states")
     published = _published(feeder_pub)
 
-    def flushed_counters() -> list[int]:
+    def flushed(topic: str) -> list:
         try:
-            return [reader.deserialize(m.rawdata, m.msgtype).iterations
-                    for m, reader in read_messages(bag, ["/grid/state"])]
+            return [reader.deserialize(m.rawdata, m.msgtype) for m, reader in read_messages(bag, [topic])]
         except BagError:  # topic not in a flushed chunk yet
             return []
 
+    def flushed_counters() -> list[int]:
+        return [msg.iterations for msg in flushed("/grid/state")]
+
     # the periodic flush makes what was recorded readable while the recorder runs (and writes no metadata)
-    wait_until(lambda: len(flushed_counters()) >= published, RECORD_TIMEOUT_S,
-               f"the recorder's flushes to hold the first {published} feeder states")
+    wait_until(lambda: len(flushed_counters()) >= published and flushed("/inverter/bus3/telemetry"),
+               RECORD_TIMEOUT_S, f"the recorder's flushes to hold the first {published} feeder states and telemetry")
     assert not (bag / "metadata.yaml").exists()
 
     recorder.signal(signal.SIGKILL)

@@ -67,7 +67,7 @@ def _check_network(net: Network) -> None:
     assert len(set(numbers)) == len(numbers)
     for bus in net.buses:
         assert all(math.isfinite(v) for v in (bus.base_kv, bus.p_load_mw, bus.q_load_mvar, bus.v_min_pu,
-                                               bus.v_max_pu)), bus
+                                               bus.v_max_pu, bus.g_shunt_mw, bus.b_shunt_mvar)), bus
     for branch in net.branches:
         assert branch.from_bus in numbers and branch.to_bus in numbers
 
@@ -305,6 +305,25 @@ def test_fuzz_case_names(name):
         assert err.message and "\n" not in err.message      # the path is shown as given, even with a newline
     else:
         _check_network(net)
+
+
+def test_cdf_shunt_that_overflows_in_mw_is_refused_naming_the_field():
+    """Found by the fuzzer: a shunt G of 1e308 pu is a finite number, but times the 10 MVA base it is not."""
+    case = (b"          pvq write_cdf          10.0        radial2\n"
+            b"BUS DATA FOLLOWS                            2 ITEMS\n"
+            b"   1 Bus1         1 1 3 1 0 0 0 0 0 0.4 1 100 -100 1e308 0 0\n"
+            b"   2 Bus2         1 1 0 1 0 0.0171 0.0056 0 0 0.4 0 0.5 -0.5 0 0 0\n-999\n"
+            b"BRANCH DATA FOLLOWS                         1 ITEMS\n"
+            b"   1    2 1 1 1 0 3.76 3.01 0.0 0 0 0 0 0 0 0\n-999\n"
+            b"GENERATOR DATA FOLLOWS                      2 ITEMS\n"
+            b"(Bus  Pmax_MW  Pmin_MW  Qmax_Mvar  Qmin_Mvar  S_VA  a  b  c)\n"
+            b"   1 100 -100 100 -100 0 0 0 0\n   2 0.5 0 0.5 -0.5 500000 0 0 0\n-999\nEND OF DATA\n")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "overflow.cf"
+        path.write_bytes(case)
+        with pytest.raises(CaseFileError, match=r"overflow\.cf:3: bus shunt G \(pu\): 1e308 pu on the 10 MVA base"):
+            read_case(path)
+    assert _read_mutated(case.replace(b"1e308", b"1e300"), ".cf") is not None
 
 
 def test_case_name_longer_than_the_file_system_allows():

@@ -228,6 +228,13 @@ class _UnwritableValue(ValueError):
     """A value a writer cannot put in a file; the writer turns it into a :class:`CaseFileError`."""
 
 
+def _fmt_finite(value: float, what: str) -> str:
+    """:func:`_fmt` of a value that must be finite (``what`` names it when it is not)."""
+    if not math.isfinite(value):
+        raise _UnwritableValue(f"{what} is {value!r} on this MVA base: not writable")
+    return _fmt(value)
+
+
 def _fmt(value: float) -> str:
     """Shortest text that reads back as exactly ``value`` (``1`` rather than ``1.0``; ``Inf`` for infinity)."""
     value = float(value)
@@ -442,9 +449,14 @@ def _cdf_buses(ctx: _Context, section: _CdfSection, s_base_mva: float) -> list[_
         q_max, q_min = num["max Mvar or V"], num["min Mvar or V"]
         _check_range(ctx, q_max >= q_min, f"max ({f['max Mvar or V']}) is below min ({f['min Mvar or V']})",
                      line, "bus max Mvar or V")
+        shunt = {}
+        for key in ("shunt G (pu)", "shunt B (pu)"):               # held in MW / Mvar at 1.0 pu
+            shunt[key] = num[key] * s_base_mva
+            _check_range(ctx, math.isfinite(shunt[key]), f"{f[key]} pu on the {_fmt(s_base_mva)} MVA base is "
+                         f"beyond any floating-point number of MW / Mvar", line, f"bus {key}")
         bus = Bus(number=number, name=name, kind=_CDF_BUS_KIND[cdf_type], base_kv=num["base kV"], v_pu=v_pu,
                   angle_deg=num["angle (deg)"], p_load_mw=num["load MW"], q_load_mvar=num["load Mvar"],
-                  g_shunt_mw=num["shunt G (pu)"] * s_base_mva, b_shunt_mvar=num["shunt B (pu)"] * s_base_mva,
+                  g_shunt_mw=shunt["shunt G (pu)"], b_shunt_mvar=shunt["shunt B (pu)"],
                   v_min_pu=DEFAULT_V_MIN_PU, v_max_pu=DEFAULT_V_MAX_PU)
         rows.append(_CdfBusRow(line, bus, cdf_type, num["gen MW"], num["gen Mvar"], q_max, q_min))
     if slack_line is None:
@@ -655,7 +667,8 @@ def _write_cdf(network: Network, out: Path) -> Path:
                   _fmt(bus.p_load_mw), _fmt(bus.q_load_mvar), _fmt(sum(g.p_mw for g in gens)),
                   _fmt(sum(g.q_mvar for g in gens)), _fmt(bus.base_kv),
                   _fmt(bus.v_pu if bus.kind != BusKind.PQ else 0.0), _fmt(q_max), _fmt(q_min),
-                  _fmt(bus.g_shunt_mw / base), _fmt(bus.b_shunt_mvar / base), "0"]
+                  _fmt_finite(bus.g_shunt_mw / base, f"bus {bus.number} shunt G (pu)"),
+                  _fmt_finite(bus.b_shunt_mvar / base, f"bus {bus.number} shunt B (pu)"), "0"]
         line = _cdf_bus_line(bus, values)
         if line is None:
             raise CaseFileError(f"bus {bus.number} name {bus.name!r} has spaces and does not fit columns 6-17",

@@ -475,6 +475,7 @@ def test_line_numbers_point_at_the_field(tmp_path):
     ("network: thesis\nnetwork: thesis\n", "duplicate key"),
     ("just a string", "must be a mapping"),
     ("? [1, 2]\n: 3\n", "invalid YAML"),
+    ("!!timestamp name: x\nduration_s: 2\n", "invalid YAML: a tag or value PyYAML cannot construct"),  # fuzzer find
 ])
 def test_file_level_errors(tmp_path, text, fragment):
     path = write_scenario(tmp_path, text)

@@ -157,7 +157,7 @@ def test_killed_inverter_is_reported_and_the_bag_stays_readable(tmp_path):
     out = tmp_path / "killed"
     run = Launched("run", "variable_load", "--rtf", "0.5", "--out", str(out), "--domain-id", str(domain_id()))
     try:
-        run.wait_for_line("t = 0.50", RUN_TIMEOUT_S)
+        run.wait_for_sim_time(0.5, RUN_TIMEOUT_S)
         victims = node_pids(out, "inverter_bus3")
         assert len(victims) == 1
         os.kill(victims[0], signal.SIGKILL)
@@ -181,7 +181,7 @@ def test_stop_signal_to_the_launcher_stops_every_node_and_closes_the_bag(tmp_pat
     run = Launched("run", "variable_load", "--rtf", "0.5", "--out", str(out), "--domain-id", str(domain_id()),
                    "--no-plots")
     try:
-        run.wait_for_line("t = 0.50", RUN_TIMEOUT_S)
+        run.wait_for_sim_time(0.5, RUN_TIMEOUT_S)
         run.proc.send_signal(signum)
         code, stderr = run.finish(FINISH_TIMEOUT_S)
     finally:

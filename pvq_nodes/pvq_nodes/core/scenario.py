@@ -698,6 +698,11 @@ def _parse_yaml(text: str, path: Path, display: str) -> tuple[Any, yaml.Node | N
         raise ScenarioError(path, "", f"invalid YAML: {' '.join(str(exc).split())}", display=display) from None
     except RecursionError:
         raise ScenarioError(path, "", "invalid YAML: nested too deeply", display=display) from None
+    except (AttributeError, TypeError, ValueError) as exc:
+        # PyYAML's constructors fail outside YAMLError on explicit tags they cannot apply: ``!!timestamp`` on a
+        # mapping raises AttributeError inside the timestamp constructor
+        raise ScenarioError(path, "", f"invalid YAML: a tag or value PyYAML cannot construct "
+                            f"({type(exc).__name__}: {' '.join(str(exc).split())})", display=display) from None
     return data, root
 
 

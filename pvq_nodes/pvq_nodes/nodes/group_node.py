@@ -37,15 +37,13 @@ import sys
 from typing import Callable, Sequence
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.timer import Timer
 
 from pvq_nodes.core.scenario import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
-from pvq_nodes.launch.realtime import leave_realtime
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.dds_profile import use_pvq_profile
-from pvq_nodes.ros.node_main import NodeConfigError, ended_by_shutdown, enter_running_state
+from pvq_nodes.ros.node_main import NodeConfigError, destroy_nodes, serve
 
 EXIT_OK = 0
 EXIT_CONFIG = 2
@@ -190,13 +188,8 @@ def build_group(names: list[str]) -> list[Node]:
     return nodes
 
 
-def destroy_group(nodes: list[Node]) -> None:
-    """Close (if the node has ``close()``) and destroy every node, last built first."""
-    for node in reversed(nodes):
-        close = getattr(node, "close", None)
-        if callable(close):
-            close()
-        node.destroy_node()
+#: Close and destroy every node of a group, last built first.
+destroy_group = destroy_nodes
 
 
 def main(args: list[str] | None = None) -> int:
@@ -217,30 +210,7 @@ def main(args: list[str] | None = None) -> int:
     except RuntimeError as exc:                 # rcl cannot parse the params file or the --ros-args
         print(f"group_node: error: {str(exc).splitlines()[0] if str(exc) else exc!r}", file=sys.stderr)
         return EXIT_CONFIG
-    nodes: list[Node] = []
-    code = EXIT_OK
-    executor = SingleThreadedExecutor()
-    try:
-        nodes = build_group(names)
-        for node in nodes:
-            executor.add_node(node)
-        enter_running_state("group_node")
-        executor.spin()
-    except NodeConfigError as exc:
-        print(f"{exc.node_name or 'group_node'}: error: {exc}", file=sys.stderr)
-        code = EXIT_CONFIG
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RuntimeError:
-        if not ended_by_shutdown():
-            raise
-    finally:
-        leave_realtime()
-        executor.shutdown()
-        destroy_group(nodes)
-        if rclpy.ok():
-            rclpy.shutdown()
-    return code
+    return serve(lambda: build_group(names), process_name="group_node", what="group_node")
 
 
 if __name__ == "__main__":

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import gc
 import sys
-from typing import Callable
+from typing import Callable, Sequence
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
@@ -12,6 +12,7 @@ from rclpy.node import Node
 
 from pvq_nodes.launch.realtime import apply_from_environment, leave_realtime
 from pvq_nodes.ros.dds_profile import use_pvq_profile
+from pvq_nodes.ros.lean_executor import make_executor
 
 
 def enter_running_state(name: str) -> None:
@@ -49,9 +50,59 @@ class NodeConfigError(ValueError):
         self.node_name = node_name
 
 
+def destroy_nodes(nodes: Sequence[Node]) -> None:
+    """Close (if the node has ``close()``) and destroy every node, last built first."""
+    for node in reversed(nodes):
+        close = getattr(node, "close", None)
+        if callable(close):
+            close()
+        node.destroy_node()
+
+
+def serve(build: Callable[[], list[Node]], *, process_name: str | None = None, what: str = "node") -> int:
+    """Build the process' nodes (rclpy initialised), spin them in one executor until Ctrl-C / SIGTERM / a node
+    asks to stop, leave real-time priority, let the executor go, destroy the nodes, shut rclpy down.
+
+    The executor is :func:`pvq_nodes.ros.lean_executor.make_executor`'s. ``process_name`` names the process to
+    :func:`enter_running_state` (default: the first node's name); ``what`` names it in an error printed before
+    any node exists. Returns the exit code: 0 on a normal end, 2 on a configuration error (printed as one line
+    ``<node>: error: ...``; the nodes built so far are destroyed).
+    """
+    nodes: list[Node] = []
+    code = 0
+    executor = None
+    try:
+        executor = make_executor()
+        nodes = build()
+        for node in nodes:
+            executor.add_node(node)
+        enter_running_state(process_name or (nodes[0].get_name() if nodes else what))
+        executor.spin()
+    except NodeConfigError as exc:
+        print(f"{exc.node_name or what}: error: {exc}", file=sys.stderr)
+        code = 2
+    except ValueError as exc:           # make_executor: PVQ_EXECUTOR has no such executor
+        if executor is not None:
+            raise
+        print(f"{what}: error: {exc}", file=sys.stderr)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RuntimeError:
+        if not ended_by_shutdown():
+            raise
+    finally:
+        leave_realtime()
+        if executor is not None:
+            executor.shutdown()
+        destroy_nodes(nodes)
+        if rclpy.ok():
+            rclpy.shutdown()
+    return code
+
+
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
-    """Init rclpy (with pvq's DDS profile, :mod:`pvq_nodes.ros.dds_profile`), build the node, spin until Ctrl-C
-    / SIGTERM / the node asks to stop, leave real-time priority, shut down cleanly.
+    """Init rclpy (with pvq's DDS profile, :mod:`pvq_nodes.ros.dds_profile`), build the node and :func:`serve` it.
 
     Returns the process exit code: 0 on a normal end, 2 on a configuration error (printed as one line),
     including a command line or params file that rcl cannot parse.
@@ -63,28 +114,4 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     except RuntimeError as exc:          # rclpy's RCLError: e.g. "Couldn't parse params file"
         print(f"error: {str(exc).splitlines()[0] if str(exc) else exc!r}", file=sys.stderr)
         return 2
-    node = None
-    code = 0
-    try:
-        node = factory()
-        enter_running_state(node.get_name())
-        rclpy.spin(node)
-    except NodeConfigError as exc:
-        name = node.get_name() if node is not None else (exc.node_name or "node")
-        print(f"{name}: error: {exc}", file=sys.stderr)
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RuntimeError:
-        if not ended_by_shutdown():
-            raise
-    finally:
-        leave_realtime()
-        if node is not None:
-            close = getattr(node, "close", None)
-            if callable(close):
-                close()
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return code
+    return serve(lambda: [factory()])

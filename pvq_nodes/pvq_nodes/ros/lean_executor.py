@@ -1,0 +1,310 @@
+"""A single-threaded executor whose cost per wake-up grows with what is ready, not with what exists.
+
+rclpy's :class:`~rclpy.executors.SingleThreadedExecutor` rebuilds its wait set on every wake-up: it filters
+every entity of every node through the callback groups, enters each handle through an ``ExitStack``, builds a
+new ``WaitSet``, then walks every node's entities again to find the ready ones, and runs each ready callback
+inside a :class:`~rclpy.task.Task` (a coroutine). A process with a dozen field devices holds a few hundred
+entities (most of them the nodes' parameter services), and wakes 50-100 times a second: in the scale
+benchmark (benchmarks/RESULTS.md) that machinery took more of the device processes' CPU than the devices' own
+callbacks, and likewise in the dispatcher.
+
+:class:`LeanExecutor` does the same work with a *plan* made once and kept until an entity or node is added or
+removed (rclpy wakes the executor for each, :meth:`wake`): the entities that may run (their callback group says
+so, as rclpy asks), their handles held in use for the plan's lifetime (as rclpy holds them for one wait, so
+that nothing is destroyed while waited on; a destroy is completed when the plan is dropped), one
+``WaitSet`` refilled per wake-up, and maps from each ready handle to its entity. Per wake-up it then costs
+one refill of the wait set (a C call per entity) and Python work per ready entity only. Ready callbacks are
+called directly, as rclpy would call them (a subscription's message, with its ``MessageInfo`` when the
+callback takes it; a timer's ``TimerInfo`` when the callback has a parameter annotated with it; a service's
+request and a fresh response; a QoS event's data).
+
+What it leaves to rclpy: anything with futures. While a node has a client, or the executor has tasks (a
+coroutine callback that waited, :meth:`create_task`), each :meth:`spin_once` is rclpy's own. A coroutine
+callback runs synchronously until it first waits; then the rest of it becomes a task.
+
+``PVQ_EXECUTOR=rclpy`` in the environment makes :func:`make_executor` return rclpy's executor instead (the
+peer of the benchmark; a way to rule this one out).
+"""
+
+from __future__ import annotations
+
+import inspect
+import os
+from typing import Any, Callable, Mapping
+
+from rclpy.context import Context
+from rclpy.exceptions import InvalidHandle, TimerCancelledError
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+from rclpy.subscription import Subscription
+from rclpy.timer import Timer, TimerInfo
+from rclpy.utilities import timeout_sec_to_nsec
+from rclpy.waitable import NumberOfEntities
+
+EXECUTOR_ENV = "PVQ_EXECUTOR"
+EXECUTOR_CHOICES = ("lean", "rclpy")
+
+
+def executor_choice(environ: Mapping[str, str] | None = None) -> str:
+    """``PVQ_EXECUTOR`` (``lean`` when unset or empty).
+
+    :raises ValueError: a value other than ``lean`` or ``rclpy``."""
+    value = (os.environ if environ is None else environ).get(EXECUTOR_ENV, "").strip().lower() or "lean"
+    if value not in EXECUTOR_CHOICES:
+        raise ValueError(f"{EXECUTOR_ENV} must be one of {', '.join(EXECUTOR_CHOICES)}, got {value!r}")
+    return value
+
+
+def make_executor(environ: Mapping[str, str] | None = None) -> Executor:
+    """The executor of a pvq node process: :class:`LeanExecutor`, or rclpy's with ``PVQ_EXECUTOR=rclpy``."""
+    if executor_choice(environ) == "rclpy":
+        return SingleThreadedExecutor()
+    return LeanExecutor()
+
+
+def _timer_info_parameter(callback: Callable[..., Any]) -> str | None:
+    """The first parameter of ``callback`` annotated :class:`TimerInfo` (rclpy passes the info by that name; as
+    rclpy, an annotation only counts as the class itself, not as the string of a postponed annotation)."""
+    try:
+        parameters = inspect.signature(callback).parameters.values()
+    except (TypeError, ValueError):
+        return None
+    for parameter in parameters:
+        if parameter.annotation == TimerInfo:
+            return parameter.name
+    return None
+
+
+class _Plan:
+    """What one wait set holds: the entities, their handles (held in use) and the ready-handle maps."""
+
+    def __init__(self, executor: "LeanExecutor", nodes: list[Node], context: Context) -> None:
+        may_run = executor.can_execute
+        self.subscriptions: dict[int, Subscription] = {}
+        self.timers: dict[int, Timer] = {}
+        self.services: dict[int, Any] = {}
+        self.guards: dict[int, Any] = {}
+        self.waitables: list[Any] = []
+        self.has_clients = False
+        self._held: list[Any] = []
+        counts = NumberOfEntities()
+        try:
+            for node in nodes:
+                if any(True for _ in node.clients):
+                    self.has_clients = True
+                for sub in node.subscriptions:
+                    if may_run(sub) and self._hold(sub.handle):
+                        self.subscriptions[sub.handle.pointer] = sub
+                for tmr in node.timers:
+                    if may_run(tmr) and self._hold(tmr.handle):
+                        self.timers[tmr.handle.pointer] = tmr
+                for srv in node.services:
+                    if may_run(srv) and self._hold(srv.handle):
+                        self.services[srv.handle.pointer] = srv
+                for gc in node.guards:
+                    if may_run(gc) and self._hold(gc.handle):
+                        self.guards[gc.handle.pointer] = gc
+                for waitable in node.waitables:
+                    if may_run(waitable) and self._hold(waitable):
+                        self.waitables.append(waitable)
+                        counts += waitable.get_num_entities()
+            self.own_guards = [gc for gc in (executor._guard, executor._sigint_gc) if gc is not None]
+            for gc in self.own_guards:
+                self._hold(gc.handle)
+            if not self._hold(context.handle):
+                raise ExternalShutdownException()
+            self.wait_set = _rclpy.WaitSet(
+                counts.num_subscriptions + len(self.subscriptions),
+                counts.num_guard_conditions + len(self.guards) + len(self.own_guards),
+                counts.num_timers + len(self.timers), counts.num_clients, counts.num_services + len(self.services),
+                counts.num_events, context.handle)
+        except BaseException:
+            self.release()
+            raise
+        self._timer_parameter: dict[int, tuple[Callable[..., Any], str | None]] = {}
+
+    def _hold(self, handle: Any) -> bool:
+        """Mark ``handle`` in use until :meth:`release` (False: it is destroyed already)."""
+        try:
+            handle.__enter__()
+        except InvalidHandle:
+            return False
+        self._held.append(handle)
+        return True
+
+    def release(self) -> None:
+        """Let every held handle go (a destroy requested meanwhile completes now)."""
+        held, self._held = self._held, []
+        for handle in reversed(held):
+            handle.__exit__(None, None, None)
+
+    def fill(self) -> None:
+        wait_set = self.wait_set
+        wait_set.clear_entities()
+        for sub in self.subscriptions.values():
+            wait_set.add_subscription(sub.handle)
+        for srv in self.services.values():
+            wait_set.add_service(srv.handle)
+        for tmr in self.timers.values():
+            wait_set.add_timer(tmr.handle)
+        for gc in self.guards.values():
+            wait_set.add_guard_condition(gc.handle)
+        for gc in self.own_guards:
+            wait_set.add_guard_condition(gc.handle)
+        for waitable in self.waitables:
+            waitable.add_to_wait_set(wait_set)
+
+    def timer_parameter(self, tmr: Timer, callback: Callable[..., Any]) -> str | None:
+        """:func:`_timer_info_parameter` of the timer's callback, looked up again only when it changes."""
+        key = id(tmr)
+        cached = self._timer_parameter.get(key)
+        if cached is None or cached[0] is not callback:
+            cached = (callback, _timer_info_parameter(callback))
+            self._timer_parameter[key] = cached
+        return cached[1]
+
+
+class LeanExecutor(SingleThreadedExecutor):
+    """rclpy's single-threaded executor with a wait set planned once per change of entities (module docstring)."""
+
+    def __init__(self, *, context: Context | None = None) -> None:
+        super().__init__(context=context)
+        self._plan: _Plan | None = None
+        self._replan = True
+
+    # ----- keeping the plan current ----------------------------------------------------------------
+    def wake(self) -> None:
+        """rclpy calls this when a node creates or destroys an entity: plan again before the next wait."""
+        self._replan = True
+        super().wake()
+
+    def add_node(self, node: Node) -> bool:
+        added = super().add_node(node)
+        self._replan = True
+        return added
+
+    def remove_node(self, node: Node) -> None:
+        super().remove_node(node)
+        self._replan = True
+
+    def _drop_plan(self) -> None:
+        plan, self._plan = self._plan, None
+        if plan is not None:
+            plan.release()
+
+    def shutdown(self, timeout_sec: float | None = None) -> bool:
+        """Stop, and let go of every handle held (call it from the spinning thread, after the spin)."""
+        self._drop_plan()
+        return super().shutdown(timeout_sec)
+
+    def create_task(self, callback: Any, *args: Any, **kwargs: Any) -> Any:
+        task = super().create_task(callback, *args, **kwargs)
+        self._replan = True
+        return task
+
+    # ----- spinning --------------------------------------------------------------------------------
+    def spin_once(self, timeout_sec: float | None = None) -> None:
+        """Wait until something is ready (at most ``timeout_sec``; None = no limit) and run what is ready."""
+        if self._is_shutdown:
+            return
+        if self._replan or self._plan is None:
+            self._drop_plan()
+            self._replan = False
+            self._plan = _Plan(self, self.get_nodes(), self._context)
+        plan = self._plan
+        with self._tasks_lock:
+            has_tasks = bool(self._tasks)
+        if has_tasks or plan.has_clients:
+            self._drop_plan()          # rclpy's own wait holds the handles itself
+            self._replan = True
+            super().spin_once(timeout_sec)
+            return
+        plan.fill()
+        plan.wait_set.wait(timeout_sec_to_nsec(timeout_sec))
+        if self._is_shutdown:
+            return
+        if not self._context.ok():
+            raise ExternalShutdownException()
+        self._run_ready(plan)
+
+    def _run_ready(self, plan: _Plan) -> None:
+        wait_set = plan.wait_set
+        guards_ready = wait_set.get_ready_entities("guard_condition")
+        subs_ready = wait_set.get_ready_entities("subscription")
+        services_ready = wait_set.get_ready_entities("service")
+        # what a callback destroys or creates is planned for the next wait; the rest of this one still runs
+        # against this plan, whose handles stay valid while it holds them
+        for waitable in plan.waitables:
+            if waitable.is_ready(wait_set):
+                self._finish(waitable.execute(waitable.take_data()))
+        for pointer in guards_ready:
+            gc = plan.guards.get(pointer)
+            if gc is not None and gc.callback is not None:
+                self._finish(gc.callback())
+        for pointer in subs_ready:
+            sub = plan.subscriptions.get(pointer)
+            if sub is not None:
+                self._run_subscription(sub)
+        # Every timer is asked whether it is due, not only those the wait found due: a /clock message taken
+        # just now makes the sim-time timers due, and they run in this wake-up instead of the next one.
+        for tmr in plan.timers.values():
+            self._run_timer(plan, tmr)
+        for pointer in services_ready:
+            srv = plan.services.get(pointer)
+            if srv is not None:
+                self._run_service(srv)
+
+    def _run_timer(self, plan: _Plan, tmr: Timer) -> None:
+        handle = tmr.handle
+        if not handle.is_timer_ready():         # rclpy's check for a timer cancelled meanwhile
+            return
+        try:
+            info = handle.call_timer_with_info()
+        except (TimerCancelledError, InvalidHandle):
+            return
+        callback = tmr.callback
+        if callback is None:
+            return
+        name = plan.timer_parameter(tmr, callback)
+        if name is None:
+            self._finish(callback())
+        else:
+            self._finish(callback(**{name: TimerInfo(expected_call_time=info["expected_call_time"],
+                                                     actual_call_time=info["actual_call_time"],
+                                                     clock_type=tmr.clock.clock_type)}))
+
+    def _run_subscription(self, sub: Subscription) -> None:
+        try:
+            taken = sub.handle.take_message(sub.msg_type, sub.raw)
+        except InvalidHandle:
+            return
+        if taken is None:
+            return
+        if sub._callback_type is Subscription.CallbackType.MessageOnly:
+            self._finish(sub.callback(taken[0]))
+        else:
+            self._finish(sub.callback(*taken))
+
+    def _run_service(self, srv: Any) -> None:
+        try:
+            request, header = srv.handle.service_take_request(srv.srv_type.Request)
+        except InvalidHandle:
+            return
+        if header is None:
+            return
+        response = srv.callback(request, srv.srv_type.Response())
+        if inspect.iscoroutine(response):
+            raise TypeError(f"service {srv.srv_name}: a coroutine callback needs rclpy's executor "
+                            f"({EXECUTOR_ENV}=rclpy)")
+        srv.send_response(response, header)
+
+    def _finish(self, result: Any) -> None:
+        """Run a coroutine a callback returned until it first waits; the rest becomes a task (rclpy's)."""
+        if not inspect.iscoroutine(result):
+            return
+        try:
+            result.send(None)
+        except StopIteration:
+            return
+        self.create_task(result)

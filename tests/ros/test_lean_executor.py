@@ -1,0 +1,232 @@
+"""LeanExecutor (pvq_nodes.ros.lean_executor): rclpy's callbacks, called the way rclpy calls them, from a planned
+wait set.
+
+Each test has two contexts of its own domain in this process: a peer (rclpy's own executor) that writes, answers
+or asks, and the node under test, spun by a LeanExecutor. The tests check what a node sees: messages with and
+without their MessageInfo, timers with and without TimerInfo, a service answered, QoS events, entities created
+and destroyed while spinning, sampled subscriptions left alone, coroutine callbacks that wait, and that the
+executor lets go of every handle at shutdown.
+"""
+
+# No ``from __future__ import annotations``: rclpy (and so LeanExecutor) passes TimerInfo only to a parameter
+# annotated with the class itself, not with its name as a string.
+
+import time
+from typing import Any, Callable
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from rclpy.duration import Duration  # noqa: E402
+from rclpy.event_handler import SubscriptionEventCallbacks  # noqa: E402
+from rclpy.exceptions import InvalidHandle  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from rclpy.task import Future  # noqa: E402
+from rclpy.timer import TimerInfo  # noqa: E402
+from std_msgs.msg import Int32  # noqa: E402
+from pvq_msgs.srv import OperateBreaker  # noqa: E402
+
+from pvq_nodes.ros.lean_executor import EXECUTOR_ENV, LeanExecutor, executor_choice, make_executor  # noqa: E402
+from pvq_nodes.ros.sampled import SampledInputs  # noqa: E402
+from tests.ros.bench_node import BenchNode  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                 durability=DurabilityPolicy.VOLATILE)
+TIMEOUT_S = 20.0
+
+
+class LeanNode(BenchNode):
+    """A BenchNode spun by a LeanExecutor."""
+
+    def __init__(self, name: str, domain_id: int) -> None:
+        super().__init__(name, domain_id)
+        self.executor.remove_node(self.node)
+        self.executor.shutdown()
+        self.executor = LeanExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+
+@pytest.fixture
+def pair(ros_domain):
+    domain = int(ros_domain["ROS_DOMAIN_ID"])
+    peer = BenchNode("_lean_peer", domain)
+    lean = LeanNode("_lean_node", domain)
+    yield peer, lean
+    lean.close()
+    peer.close()
+
+
+def spin_both(peer: BenchNode, lean: BenchNode, condition: Callable[[], Any], what: str) -> Any:
+    deadline = time.monotonic() + TIMEOUT_S
+    while not (value := condition()):
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {TIMEOUT_S:g} s waiting for {what}")
+        peer.executor.spin_once(timeout_sec=0.005)
+        lean.executor.spin_once(timeout_sec=0.005)
+    return value
+
+
+def test_subscriptions_get_their_messages_with_or_without_message_info(pair):
+    peer, lean = pair
+    pub = peer.node.create_publisher(Int32, "/lean/a", QOS)
+    plain: list[int] = []
+    with_info: list[tuple[int, int]] = []
+    lean.node.create_subscription(Int32, "/lean/a", lambda msg: plain.append(msg.data), QOS)
+    lean.node.create_subscription(Int32, "/lean/a", lambda msg, info: with_info.append(
+        (msg.data, info["source_timestamp"])), QOS)
+    spin_both(peer, lean, lambda: pub.get_subscription_count() == 2, "both subscriptions to match")
+    for k in range(5):
+        pub.publish(Int32(data=k))
+    spin_both(peer, lean, lambda: len(plain) == 5 and len(with_info) == 5, "five messages on each subscription")
+    assert plain == [0, 1, 2, 3, 4]
+    assert [data for data, _ in with_info] == [0, 1, 2, 3, 4]
+    assert all(stamp > 0 for _, stamp in with_info)
+
+
+def test_timers_run_with_timer_info_where_the_callback_asks_for_it(pair):
+    peer, lean = pair
+    plain: list[float] = []
+    infos: list[TimerInfo] = []
+
+    def with_info(info: TimerInfo) -> None:
+        infos.append(info)
+
+    lean.node.create_timer(0.01, lambda: plain.append(time.monotonic()))
+    lean.node.create_timer(0.01, with_info)
+    spin_both(peer, lean, lambda: len(plain) >= 3 and len(infos) >= 3, "three calls of each timer")
+    assert all(isinstance(info, TimerInfo) for info in infos)
+    assert infos[1].expected_call_time.nanoseconds > infos[0].expected_call_time.nanoseconds
+    assert infos[0].actual_call_time.nanoseconds >= infos[0].expected_call_time.nanoseconds
+
+
+def test_a_service_is_answered(pair):
+    peer, lean = pair
+
+    def serve(request: OperateBreaker.Request, response: OperateBreaker.Response) -> OperateBreaker.Response:
+        response.success = True
+        response.closed = request.action == OperateBreaker.Request.ACTION_CLOSE
+        response.reason = f"lean closed {request.breaker}"
+        return response
+
+    lean.node.create_service(OperateBreaker, "/lean/ask", serve)
+    client = peer.node.create_client(OperateBreaker, "/lean/ask")
+    spin_both(peer, lean, client.service_is_ready, "the service to be discovered")
+    future = client.call_async(OperateBreaker.Request(breaker="BRK6a", action=OperateBreaker.Request.ACTION_CLOSE))
+    spin_both(peer, lean, future.done, "the answer")
+    assert future.result().success is True and future.result().closed is True
+    assert future.result().reason == "lean closed BRK6a"
+
+
+def test_qos_events_reach_their_callbacks(pair):
+    peer, lean = pair
+    deadline_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.VOLATILE, deadline=Duration(seconds=0.05))
+    pub = peer.node.create_publisher(Int32, "/lean/deadline", deadline_qos)
+    missed: list[int] = []
+    got: list[int] = []
+    events = SubscriptionEventCallbacks(deadline=lambda event: missed.append(event.total_count))
+    lean.node.create_subscription(Int32, "/lean/deadline", lambda msg: got.append(msg.data), deadline_qos,
+                                  event_callbacks=events)
+    spin_both(peer, lean, pub.get_subscription_count, "the subscription to match")
+    pub.publish(Int32(data=1))
+    spin_both(peer, lean, lambda: got and missed, "the message, then a missed deadline")
+    assert got == [1] and missed[0] >= 1
+
+
+def test_entities_created_and_destroyed_while_spinning(pair):
+    peer, lean = pair
+    pub = peer.node.create_publisher(Int32, "/lean/late", QOS)
+    late: list[int] = []
+    ticks: list[int] = []
+    holder: dict[str, Any] = {}
+
+    def tick_once() -> None:
+        ticks.append(1)
+        lean.node.destroy_timer(holder["timer"])        # a timer destroying itself from its own callback
+        holder["sub"] = lean.node.create_subscription(Int32, "/lean/late", lambda msg: late.append(msg.data), QOS)
+
+    holder["timer"] = lean.node.create_timer(0.01, tick_once)
+    spin_both(peer, lean, lambda: "sub" in holder and pub.get_subscription_count(),
+              "the subscription made in the timer callback to match")
+    pub.publish(Int32(data=7))
+    spin_both(peer, lean, lambda: late, "a message on the new subscription")
+    end = time.monotonic() + 0.2
+    while time.monotonic() < end:
+        lean.executor.spin_once(timeout_sec=0.01)
+    assert ticks == [1] and late == [7]
+    handle = holder["sub"].handle
+    lean.node.destroy_subscription(holder["sub"])
+    pub.publish(Int32(data=8))
+    end = time.monotonic() + 0.3
+    while time.monotonic() < end:
+        peer.executor.spin_once(timeout_sec=0.005)
+        lean.executor.spin_once(timeout_sec=0.005)
+    assert late == [7]                                  # destroyed: not called again
+    with pytest.raises(InvalidHandle):                  # and really destroyed once the plan let it go
+        with handle:
+            pass
+
+
+def test_sampled_subscriptions_are_left_to_their_reader(pair):
+    peer, lean = pair
+    pub = peer.node.create_publisher(Int32, "/lean/sampled", QOS)
+    got: list[int] = []
+    sampled = SampledInputs(lean.node)
+    sampled.subscribe("s", Int32, "/lean/sampled", lambda msg: got.append(msg.data), QOS)
+    spin_both(peer, lean, pub.get_subscription_count, "the sampled reader to match")
+    pub.publish(Int32(data=3))
+    end = time.monotonic() + 0.3
+    while time.monotonic() < end:
+        peer.executor.spin_once(timeout_sec=0.005)
+        lean.executor.spin_once(timeout_sec=0.005)
+    assert got == []
+    assert spin_both(peer, lean, lambda: sampled.read()["s"] or got, "the sample to be read") and got == [3]
+
+
+def test_a_coroutine_callback_that_waits_becomes_a_task(pair):
+    peer, lean = pair
+    future: Future = Future()
+    done: list[str] = []
+    holder: dict[str, Any] = {}
+
+    async def waits() -> None:
+        lean.node.destroy_timer(holder["timer"])
+        done.append("started")
+        value = await future
+        done.append(value)
+
+    holder["timer"] = lean.node.create_timer(0.01, waits)
+    spin_both(peer, lean, lambda: done == ["started"], "the coroutine to start")
+    lean.node.create_timer(0.05, lambda: future.done() or future.set_result("finished"))
+    spin_both(peer, lean, lambda: len(done) == 2, "the coroutine to finish")
+    assert done == ["started", "finished"]
+
+
+def test_shutdown_lets_every_handle_go(ros_domain):
+    lean = LeanNode("_lean_alone", int(ros_domain["ROS_DOMAIN_ID"]))
+    sub = lean.node.create_subscription(Int32, "/lean/x", lambda msg: None, QOS)
+    timer = lean.node.create_timer(0.01, lambda: None)
+    lean.executor.spin_once(timeout_sec=0.05)
+    handles = [sub.handle, timer.handle]
+    lean.close()                # executor.shutdown(), then destroy_node()
+    for handle in handles:
+        with pytest.raises(InvalidHandle):
+            with handle:
+                pass
+
+
+def test_the_executor_choice_comes_from_the_environment():
+    assert executor_choice({}) == "lean"
+    assert executor_choice({EXECUTOR_ENV: " RCLPY "}) == "rclpy"
+    with pytest.raises(ValueError, match=f"{EXECUTOR_ENV} must be one of lean, rclpy, got 'fast'"):
+        executor_choice({EXECUTOR_ENV: "fast"})
+    rclpy.init()
+    try:
+        assert type(make_executor({})) is LeanExecutor
+        assert type(make_executor({EXECUTOR_ENV: "rclpy"})) is SingleThreadedExecutor
+    finally:
+        rclpy.shutdown()

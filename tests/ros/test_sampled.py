@@ -16,7 +16,7 @@ rclpy = pytest.importorskip("rclpy")
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from std_msgs.msg import Int32  # noqa: E402
 
-from pvq_nodes.ros.qos import lean_subscription_events  # noqa: E402
+from pvq_nodes.ros.qos import POLLED_TELEMETRY_QOS, TELEMETRY_QOS, lean_subscription_events  # noqa: E402
 from pvq_nodes.ros.sampled import SampledInputs  # noqa: E402
 from tests.ros.bench_node import BenchNode  # noqa: E402
 
@@ -74,3 +74,33 @@ def test_a_subscription_with_event_handlers_or_another_group_is_refused(ros_doma
             sampled.adopt("d", noisy)
     finally:
         node.close()
+
+
+def test_a_polled_telemetry_reader_holds_the_newest_sample_only(ros_domain):
+    """The dispatcher's at-tick readers (POLLED_TELEMETRY_QOS): a poll reads the present value, so of the samples
+    written since the last read only the newest is taken and converted."""
+    domain = int(ros_domain["ROS_DOMAIN_ID"])
+    writer = BenchNode("_polled_writer", domain)
+    reader = BenchNode("_polled_reader", domain)
+    try:
+        pub = writer.node.create_publisher(Int32, "/sampled/polled", TELEMETRY_QOS)
+        sampled = SampledInputs(reader.node)
+        got: list[int] = []
+        sampled.subscribe("p", Int32, "/sampled/polled", lambda msg: got.append(msg.data), POLLED_TELEMETRY_QOS)
+        reader.spin_until(pub.get_subscription_count, 20.0, "the polled reader to match")
+
+        def publish_and_read() -> int:          # until both ends have matched (best-effort drops before)
+            pub.publish(Int32(data=0))
+            return sampled.read()["p"]
+
+        reader.spin_until(publish_and_read, 20.0, "a sample in the polled reader")
+        time.sleep(0.2)
+        sampled.read()
+        got.clear()
+        for k in range(10, 15):
+            pub.publish(Int32(data=k))
+        time.sleep(0.2)                                 # best-effort, same host: all five delivered by then
+        assert sampled.read() == {"p": 1} and got == [14]
+    finally:
+        reader.close()
+        writer.close()

@@ -6,15 +6,16 @@ latest ``InverterTelemetry`` (P, Q, PCC voltage, control mode) of every plant an
 every monitored load (``monitored_loads``) with their stamps; unmonitored loads come from the case file.
 
 Reading the telemetry: as it arrives (default), or, with ``read_telemetry_at_tick``, at the dispatch ticks
-(:class:`pvq_nodes.ros.sampled.SampledInputs`, SCADA polling): the samples wait in their DDS readers (QoS
-depth 5) and each tick takes them, oldest first, before it builds the OPF's inputs, so that the node does not
-wake up for every sample of every device between ticks (140 devices at 10 Hz kept the dispatcher's executor
-busy most of a CPU core). What a dispatch uses is the same either way: the newest sample of each input, with
-its stamp. At the tick the links are then supervised by the node itself instead of by DDS QoS events: an
-input whose reader held no sample at this tick and none for longer than ``telemetry_deadline_s`` (wall
-time) is LINK_LOST; no deadline and no lease are requested, so every writer connects. Telemetry over an
-impaired link (``link_faults``) is read as it arrives in both modes, since the fault layer releases it on its
-own timers.
+(:class:`pvq_nodes.ros.sampled.SampledInputs`, SCADA polling): each DDS reader holds the newest sample of its
+device (``POLLED_TELEMETRY_QOS``, depth 1) and each tick takes it before it builds the OPF's inputs, so that
+the node does not wake up for every sample of every device between ticks (140 devices at 10 Hz kept the
+dispatcher's executor busy most of a CPU core), nor convert samples a newer one replaced (with depth 5, 2-3
+samples per device and tick, most of the tick's read time at 140 devices). What a dispatch uses is the same
+either way: the newest sample of each input, with its stamp. At the tick the links are then supervised by the
+node itself instead of by DDS QoS events: an input whose reader held no sample at this tick and none for
+longer than ``telemetry_deadline_s`` (wall time) is LINK_LOST; no deadline and no lease are requested, so every
+writer connects. Telemetry over an impaired link (``link_faults``) is read as it arrives in both modes, since
+the fault layer releases it on its own timers.
 
 Telemetry links (docs/architecture.md, "Communication faults, detection and fallbacks"): every telemetry
 subscription is the uplink of ``inverter/bus<N>`` / ``meter/bus<N>`` through the fault layer
@@ -109,8 +110,8 @@ from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.auth_params import declare_keystore
 from pvq_nodes.ros.params import (config_error, declare_bool, declare_double, declare_double_array,
                                   declare_int_array, declare_string, require_same_length)
-from pvq_nodes.ros.qos import (COMMAND_WRITER_QOS, STATUS_QOS, TELEMETRY_QOS, lean_subscription_events,
-                               with_deadline)
+from pvq_nodes.ros.qos import (COMMAND_WRITER_QOS, POLLED_TELEMETRY_QOS, STATUS_QOS, TELEMETRY_QOS,
+                               lean_subscription_events, with_deadline)
 
 NODE_NAME = "opf_dispatcher"
 COMMAND_VALIDITY_PERIODS = 4.0      # command_valid_for_s not given: 4 * period_s
@@ -333,7 +334,7 @@ class OpfDispatcherNode(Node):
             return
         # read at the tick: no deadline / lease requested, no event handlers (see SampledInputs)
         self._sampled.adopt(name, self._faults.subscribe(
-            msg_type, topic, callback, TELEMETRY_QOS, link=name, direction=UPLINK,
+            msg_type, topic, callback, POLLED_TELEMETRY_QOS, link=name, direction=UPLINK,
             event_callbacks=lean_subscription_events(), callback_group=self._sampled.group))
         self._last_sample_wall_s[name] = time.monotonic()
 

@@ -3,6 +3,8 @@
 * Telemetry is a periodic measurement: the newest sample matters, an old one is worth little, so it is
   best-effort with a short queue. (A RELIABLE link hides loss by retransmitting; SCADA telemetry over a lossy
   link should show the loss.) Its deadline is set per link by the subscriber from the telemetry period.
+  A reader that polls at its own instants (``POLLED_TELEMETRY_QOS``) keeps only the newest sample: a poll
+  reads the present value, as a SCADA master reads an outstation's registers.
 * Commands and setpoints are sparse and each one matters: reliable, transient-local so that a late-joining
   (or restarted) inverter gets the last command in force. Readers keep 5 (a burst -- e.g. a rogue's -- is
   seen and counted, not overwritten in the queue); the dispatcher's writers keep 1 (``COMMAND_WRITER_QOS``),
@@ -25,6 +27,12 @@ CLOCK_QOS = QoSProfile(
 
 TELEMETRY_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=5,
+    reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
+    liveliness=LivelinessPolicy.AUTOMATIC,
+)
+
+POLLED_TELEMETRY_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
     reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
     liveliness=LivelinessPolicy.AUTOMATIC,
 )

@@ -230,3 +230,43 @@ def test_the_executor_choice_comes_from_the_environment():
         assert type(make_executor({EXECUTOR_ENV: "rclpy"})) is SingleThreadedExecutor
     finally:
         rclpy.shutdown()
+
+
+def test_a_service_is_answered_by_a_spin_without_timeout(pair):
+    """Services are waited on only every SLOW_PERIOD_S: a spin with nothing else to do must still wake up for
+    them (its waits are cut short), here in a thread running ``spin()`` with the service as its only entity."""
+    import threading
+
+    peer, lean = pair
+
+    def serve(request: OperateBreaker.Request, response: OperateBreaker.Response) -> OperateBreaker.Response:
+        response.success = True
+        response.reason = request.breaker
+        return response
+
+    lean.node.create_service(OperateBreaker, "/lean/idle", serve)
+    client = peer.node.create_client(OperateBreaker, "/lean/idle")
+    spinner = threading.Thread(target=lean.executor.spin, daemon=True)
+    spinner.start()
+    try:
+        peer.spin_until(client.service_is_ready, TIMEOUT_S, "the service to be discovered")
+        future = client.call_async(OperateBreaker.Request(breaker="BRK4a", action=OperateBreaker.Request.ACTION_OPEN))
+        peer.spin_until(future.done, 5.0, "the answer of a spin without timeout")
+        assert future.result().reason == "BRK4a"
+    finally:
+        lean.executor.shutdown()
+        spinner.join(timeout=5.0)
+    assert not spinner.is_alive()
+
+
+def test_an_incompatible_qos_event_reaches_its_callback(pair):
+    peer, lean = pair
+    best_effort = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
+                             durability=DurabilityPolicy.VOLATILE)
+    seen: list[str] = []
+    peer.node.create_publisher(Int32, "/lean/mismatch", best_effort)
+    events = SubscriptionEventCallbacks(incompatible_qos=lambda event: seen.append(
+        getattr(event.last_policy_kind, "name", str(event.last_policy_kind))))
+    lean.node.create_subscription(Int32, "/lean/mismatch", lambda msg: None, QOS, event_callbacks=events)
+    spin_both(peer, lean, lambda: seen, "the incompatible-QoS event (RELIABLE requested, BEST_EFFORT offered)")
+    assert "RELIABILITY" in seen[0]

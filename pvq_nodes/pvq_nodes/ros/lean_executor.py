@@ -18,6 +18,12 @@ called directly, as rclpy would call them (a subscription's message, with its ``
 callback takes it; a timer's ``TimerInfo`` when the callback has a parameter annotated with it; a service's
 request and a fresh response; a QoS event's data).
 
+Slow entities: services (a node's seven parameter services, a meter's breaker service) and the QoS events of
+discovery (incompatible QoS or type) are put in the wait set at most every :data:`SLOW_PERIOD_S` (0.1 s of
+wall time), and a wait without them ends by then, so a request is still answered within about that time. In a
+group of 14 inverters they are three quarters of the entities, and each one costs in every wait (in the scale
+benchmark, leaving the parameter services and discovery events out altogether saved a sixth of the run's CPU).
+
 What it leaves to rclpy: anything with futures. While a node has a client, or the executor has tasks (a
 coroutine callback that waited, :meth:`create_task`), each :meth:`spin_once` is rclpy's own. A coroutine
 callback runs synchronously until it first waits; then the rest of it becomes a task.
@@ -30,6 +36,8 @@ from __future__ import annotations
 
 import inspect
 import os
+import threading
+import time
 from typing import Any, Callable, Mapping
 
 from rclpy.context import Context
@@ -63,6 +71,21 @@ def make_executor(environ: Mapping[str, str] | None = None) -> Executor:
     return LeanExecutor()
 
 
+#: Services and the QoS events of discovery (incompatible QoS or type, matched) are put in the wait set at most
+#: this often (wall time); a wait without them is cut to end by then, so they are served within this time (plus
+#: the callback running then). Everything else -- messages, timers, deadline and liveliness events -- is in
+#: every wait.
+SLOW_PERIOD_S = 0.1
+_SLOW_EVENT_WORDS = ("INCOMPATIBLE", "MATCHED")
+
+
+def _is_slow(waitable: Any) -> bool:
+    """A QoS event handler of discovery (see :data:`SLOW_PERIOD_S`); anything else is not slow."""
+    event_type = getattr(waitable, "event_type", None)
+    name = getattr(event_type, "name", "")
+    return isinstance(name, str) and any(word in name for word in _SLOW_EVENT_WORDS)
+
+
 def _timer_info_parameter(callback: Callable[..., Any]) -> str | None:
     """The first parameter of ``callback`` annotated :class:`TimerInfo` (rclpy passes the info by that name; as
     rclpy, an annotation only counts as the class itself, not as the string of a postponed annotation)."""
@@ -85,7 +108,8 @@ class _Plan:
         self.timers: dict[int, Timer] = {}
         self.services: dict[int, Any] = {}
         self.guards: dict[int, Any] = {}
-        self.waitables: list[Any] = []
+        self.waitables: list[Any] = []          # waited on in every wait
+        self.slow_waitables: list[Any] = []     # with the services, at most every SLOW_PERIOD_S
         self.has_clients = False
         self._held: list[Any] = []
         counts = NumberOfEntities()
@@ -107,7 +131,7 @@ class _Plan:
                         self.guards[gc.handle.pointer] = gc
                 for waitable in node.waitables:
                     if may_run(waitable) and self._hold(waitable):
-                        self.waitables.append(waitable)
+                        (self.slow_waitables if _is_slow(waitable) else self.waitables).append(waitable)
                         counts += waitable.get_num_entities()
             self.own_guards = [gc for gc in (executor._guard, executor._sigint_gc) if gc is not None]
             for gc in self.own_guards:
@@ -139,13 +163,21 @@ class _Plan:
         for handle in reversed(held):
             handle.__exit__(None, None, None)
 
-    def fill(self) -> None:
+    @property
+    def has_slow(self) -> bool:
+        return bool(self.services or self.slow_waitables)
+
+    def fill(self, slow: bool) -> None:
+        """Put the entities in the wait set: all of them, or (``slow`` False) all but the slow ones."""
         wait_set = self.wait_set
         wait_set.clear_entities()
         for sub in self.subscriptions.values():
             wait_set.add_subscription(sub.handle)
-        for srv in self.services.values():
-            wait_set.add_service(srv.handle)
+        if slow:
+            for srv in self.services.values():
+                wait_set.add_service(srv.handle)
+            for waitable in self.slow_waitables:
+                waitable.add_to_wait_set(wait_set)
         for tmr in self.timers.values():
             wait_set.add_timer(tmr.handle)
         for gc in self.guards.values():
@@ -172,6 +204,8 @@ class LeanExecutor(SingleThreadedExecutor):
         super().__init__(context=context)
         self._plan: _Plan | None = None
         self._replan = True
+        self._next_slow_s = 0.0
+        self._spin_lock = threading.Lock()          # held by the thread in spin_once
 
     # ----- keeping the plan current ----------------------------------------------------------------
     def wake(self) -> None:
@@ -194,9 +228,15 @@ class LeanExecutor(SingleThreadedExecutor):
             plan.release()
 
     def shutdown(self, timeout_sec: float | None = None) -> bool:
-        """Stop, and let go of every handle held (call it from the spinning thread, after the spin)."""
-        self._drop_plan()
-        return super().shutdown(timeout_sec)
+        """Stop; let go of every handle held, now if no thread is in :meth:`spin_once`, else that thread does as
+        it returns (a handle let go while another thread waits on it could be destroyed under that wait)."""
+        stopped = super().shutdown(timeout_sec)      # the guards' destroy waits for the plan to let them go
+        if self._spin_lock.acquire(blocking=False):
+            try:
+                self._drop_plan()
+            finally:
+                self._spin_lock.release()
+        return stopped
 
     def create_task(self, callback: Any, *args: Any, **kwargs: Any) -> Any:
         task = super().create_task(callback, *args, **kwargs)
@@ -206,6 +246,14 @@ class LeanExecutor(SingleThreadedExecutor):
     # ----- spinning --------------------------------------------------------------------------------
     def spin_once(self, timeout_sec: float | None = None) -> None:
         """Wait until something is ready (at most ``timeout_sec``; None = no limit) and run what is ready."""
+        with self._spin_lock:
+            try:
+                self._spin_once_lean(timeout_sec)
+            finally:
+                if self._is_shutdown:
+                    self._drop_plan()
+
+    def _spin_once_lean(self, timeout_sec: float | None) -> None:
         if self._is_shutdown:
             return
         if self._replan or self._plan is None:
@@ -220,22 +268,30 @@ class LeanExecutor(SingleThreadedExecutor):
             self._replan = True
             super().spin_once(timeout_sec)
             return
-        plan.fill()
-        plan.wait_set.wait(timeout_sec_to_nsec(timeout_sec))
+        now_s = time.monotonic()
+        slow = now_s >= self._next_slow_s
+        if slow:
+            self._next_slow_s = now_s + SLOW_PERIOD_S
+        plan.fill(slow)
+        timeout_ns = timeout_sec_to_nsec(timeout_sec)
+        if not slow and plan.has_slow:             # end the wait in time for the next wait with everything
+            until_slow_ns = max(0, int((self._next_slow_s - now_s) * 1e9))
+            timeout_ns = until_slow_ns if timeout_ns < 0 else min(timeout_ns, until_slow_ns)
+        plan.wait_set.wait(timeout_ns)
         if self._is_shutdown:
             return
         if not self._context.ok():
             raise ExternalShutdownException()
-        self._run_ready(plan)
+        self._run_ready(plan, slow)
 
-    def _run_ready(self, plan: _Plan) -> None:
+    def _run_ready(self, plan: _Plan, slow: bool) -> None:
         wait_set = plan.wait_set
         guards_ready = wait_set.get_ready_entities("guard_condition")
         subs_ready = wait_set.get_ready_entities("subscription")
         services_ready = wait_set.get_ready_entities("service")
         # what a callback destroys or creates is planned for the next wait; the rest of this one still runs
         # against this plan, whose handles stay valid while it holds them
-        for waitable in plan.waitables:
+        for waitable in (plan.waitables + plan.slow_waitables) if slow else plan.waitables:
             if waitable.is_ready(wait_set):
                 self._finish(waitable.execute(waitable.take_data()))
         for pointer in guards_ready:

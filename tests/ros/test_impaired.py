@@ -217,8 +217,8 @@ def test_feeder_solver_drops_the_setpoint_in_an_outage(processes, ros_context, t
     executor.add_node(node)
     states: list[FeederState] = []
     reports: list[LinkState] = []
-    node.create_subscription(FeederState, topics.GRID_STATE, states.append, STATE_QOS)
-    node.create_subscription(LinkState, topics.FAULTS_LINK_STATE, reports.append, LINK_STATE_QOS)
+    state_sub = node.create_subscription(FeederState, topics.GRID_STATE, states.append, STATE_QOS)
+    report_sub = node.create_subscription(LinkState, topics.FAULTS_LINK_STATE, reports.append, LINK_STATE_QOS)
     setpoints = node.create_publisher(VoltageSetpoint, topics.SUBSTATION_SETPOINT, COMMAND_QOS)
     clock = SimClock(node, executor, node)
 
@@ -231,9 +231,10 @@ def test_feeder_solver_drops_the_setpoint_in_an_outage(processes, ros_context, t
             clock.republish()
             clock.spin(0.02)
 
+    # matched, not only seen in the graph: the feeder's first link report (volatile) goes out at its first tick
     spin_until(lambda: setpoints.get_subscription_count() >= 1 and clock.publisher.get_subscription_count() >= 2
-               and node.count_publishers(topics.FAULTS_LINK_STATE)
-               and node.count_publishers(topics.GRID_STATE), "the feeder to match")
+               and report_sub.get_publisher_count() >= 1 and state_sub.get_publisher_count() >= 1,
+               "the feeder to match")
     for t_ns in range(STEP_NS, 200 * MS + 1, STEP_NS):
         clock.step_to(t_ns)
     # the feeder's clock follows ours (it may lag, never lead): once it reported, it is inside [0, 0.2] s

@@ -9,7 +9,7 @@ from pvq_nodes.core.scenario import ProcessLayout, ScenarioError, load_scenario
 
 def test_default_is_one_process_per_node():
     layout = load_scenario("variable_load").processes
-    assert layout == ProcessLayout() and not layout.grouped
+    assert layout.mode == ProcessLayout().mode == "per_node" and not layout.grouped
     assert layout.groups(["a", "b"]) == [["a"], ["b"]]
 
 
@@ -35,8 +35,21 @@ def test_realtime_is_on_by_default_and_may_be_turned_off():
     assert not load_scenario("variable_load", overrides={"processes.realtime": False}).processes.realtime
 
 
+def test_cpu_latency_limit_is_off_by_default_and_taken_in_microseconds():
+    assert ProcessLayout().cpu_latency_us is None
+    assert load_scenario("multi_host").processes.cpu_latency_us is None
+    for name in ("constant_q", "irradiance_ramp", "variable_load", "objective"):   # the thesis cases ask for it
+        assert load_scenario(name).processes.cpu_latency_us == 0, name
+    assert load_scenario("variable_load", overrides={"processes.cpu_latency_us": 0}).processes.cpu_latency_us == 0
+    assert load_scenario("variable_load", overrides={"processes.cpu_latency_us": 50}).processes.cpu_latency_us == 50
+
+
 @pytest.mark.parametrize("overrides, field, words", [
     ({"processes.realtime": "yes"}, "processes.realtime", "true or false|boolean"),
+    ({"processes.cpu_latency_us": -1}, "processes.cpu_latency_us", "0..1000000 microseconds"),
+    ({"processes.cpu_latency_us": 2_000_000}, "processes.cpu_latency_us", "got 2000000"),
+    ({"processes.cpu_latency_us": 0.5}, "processes.cpu_latency_us", "integer"),
+    ({"processes.cpu_latency_us": "0"}, "processes.cpu_latency_us", "integer"),
     ({"processes.mode": "threads"}, "processes.mode", "per_node, grouped"),
     ({"processes.devices_per_process": 0}, "processes.devices_per_process", "1..10000"),
     ({"processes.devices_per_process": 2.5}, "processes.devices_per_process", "integer"),

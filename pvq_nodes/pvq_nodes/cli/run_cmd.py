@@ -94,6 +94,9 @@ def run_command(args: argparse.Namespace) -> int:
             reason = netns_unavailable_reason()
             print(f"hosts     {', '.join(plan.hosts)}: a network namespace each (pvq-<tag>-<k>, FASTDDS_BUILTIN_"
                   f"TRANSPORTS=UDPv4); " + ("available here" if reason is None else f"NOT available: {reason}"))
+        if scenario.processes.cpu_latency_us is not None:
+            print(f"cpu       latency limit {scenario.processes.cpu_latency_us} us held for the run "
+                  f"(processes.cpu_latency_us, /dev/cpu_dma_latency)")
         print("processes (start order):")
         for line in plan.command_lines():
             print(f"  {line}")

@@ -316,6 +316,8 @@ class SecuritySpec:
 PROCESS_MODES = ("per_node", "grouped")
 DEFAULT_DEVICES_PER_PROCESS = 25
 MAX_DEVICES_PER_PROCESS = 10000
+#: Largest ``processes.cpu_latency_us`` (1 s; the kernel's own default, no limit, is 2,000 s).
+CPU_LATENCY_MAX_US = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -331,11 +333,17 @@ class ProcessLayout:
     ``realtime`` (default true): the launcher runs the dispatcher and each inverter process of its own under
     SCHED_FIFO (dispatcher above inverters) where it may (root or CAP_SYS_NICE), so that the control path is not
     queued behind the other processes on a busy host; false keeps every process at the default policy.
+
+    ``cpu_latency_us`` (default none): a CPU wake-up latency limit in microseconds the launcher holds for the
+    length of the run (Linux PM QoS, ``/dev/cpu_dma_latency``; :mod:`pvq_nodes.launch.cpu_latency`). 0 makes idle
+    CPUs poll instead of halting, which removes the wake-up delay of a halted (virtual) CPU from the command path
+    at the price of the idle CPUs spinning while the run lasts.
     """
 
     mode: str = "per_node"
     devices_per_process: int = DEFAULT_DEVICES_PER_PROCESS
     realtime: bool = True
+    cpu_latency_us: int | None = None
 
     @property
     def grouped(self) -> bool:
@@ -895,7 +903,7 @@ def _copy_plain(value: Any, _memo: dict[int, Any] | None = None) -> Any:
 _TOP_KEYS = ("name", "description", "network", "duration_s", "real_time_factor", "clock_step_s",
              "telemetry_period_s", "solver_period_s", "v_substation_pu", "dispatch", "plants", "loads",
              "fallback", "faults", "processes", "security")
-_PROCESSES_KEYS = ("mode", "devices_per_process", "realtime")
+_PROCESSES_KEYS = ("mode", "devices_per_process", "realtime", "cpu_latency_us")
 _SECURITY_KEYS = ("keystore", "require_auth")
 _DISPATCH_KEYS = ("enabled", "mode", "period_s", "first_at_s", "monitored_loads", "command_valid_for_s",
                   "staleness_limit_s", "telemetry_deadline_s", "read_telemetry")
@@ -1059,7 +1067,13 @@ def _read_processes(value: Any, events: Sequence[ProcessEvent], ctx: _Ctx) -> Pr
     if not 1 <= size <= MAX_DEVICES_PER_PROCESS:
         raise ctx.error(at + ("devices_per_process",), f"must be within 1..{MAX_DEVICES_PER_PROCESS}, got {size}")
     realtime = ctx.boolean(raw.get("realtime", True), at + ("realtime",))
-    layout = ProcessLayout(mode=mode, devices_per_process=size, realtime=realtime)
+    cpu_latency_us = raw.get("cpu_latency_us")
+    if cpu_latency_us is not None:
+        cpu_latency_us = ctx.integer(cpu_latency_us, at + ("cpu_latency_us",))
+        if not 0 <= cpu_latency_us <= CPU_LATENCY_MAX_US:
+            raise ctx.error(at + ("cpu_latency_us",), f"must be within 0..{CPU_LATENCY_MAX_US} microseconds "
+                                                      f"(or left out: no limit), got {cpu_latency_us}")
+    layout = ProcessLayout(mode=mode, devices_per_process=size, realtime=realtime, cpu_latency_us=cpu_latency_us)
     if layout.grouped:
         for k, event in enumerate(events):
             if _INVERTER_NODE_RE.fullmatch(event.node) or event.node.startswith("meter_bus"):

@@ -70,6 +70,7 @@ from pvq_nodes.core.scenario import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NO
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.dds_profile import use_pvq_profile
 
+from .cpu_latency import CpuLatencyRequest
 from .netns import NetnsError, TestHosts, netns_unavailable_reason, remove_stale
 from .supervisor import (TIME_SLACK_S, EventSchedule, EventScheduleError, ProcessDied, ProcessFaults, ProcessSpec,
                          StartupTimeout, StopRequested, Supervisor, SupervisorError, default_domain_id,
@@ -443,6 +444,8 @@ class RunResult:
         ``wall_s``, ``pid``, ``tolerated`` (the run went on).
     :ivar network_actions: one record per ``faults.network.actions`` entry (see :class:`NetworkActions`).
     :ivar network_hosts: the test hosts: ``{node: {"namespace", "address"}}`` (empty without test hosts).
+    :ivar cpu_latency: the CPU latency limit of ``processes.cpu_latency_us``, as
+        :meth:`~pvq_nodes.launch.cpu_latency.CpuLatencyRequest.record` gives it (None: not asked for).
     """
 
     out_dir: Path
@@ -458,6 +461,7 @@ class RunResult:
     node_deaths: list[dict[str, Any]] = field(default_factory=list)
     network_actions: list[dict[str, Any]] = field(default_factory=list)
     network_hosts: dict[str, dict[str, str]] = field(default_factory=dict)
+    cpu_latency: dict[str, Any] | None = None
 
     @property
     def ok(self) -> bool:
@@ -850,6 +854,10 @@ def execute(plan: RunPlan, *, plots: bool = True, stream: TextIO | None = sys.st
     watcher: _GraphWatcher | _RemoteGraphWatcher | None = None
     _say(stream, f"pvq run: {scenario.name} -> {plan.out_dir}  (ROS_DOMAIN_ID={plan.domain_id}; "
                  f"e.g. ROS_DOMAIN_ID={plan.domain_id} pvq topic echo /grid/state)")
+    cpu_latency = None
+    if scenario.processes.cpu_latency_us is not None:
+        cpu_latency = CpuLatencyRequest(scenario.processes.cpu_latency_us).open()
+        _say(stream, f"pvq run: CPU latency limit (processes.cpu_latency_us) {cpu_latency.note}")
     try:
         if hosts is None:
             watcher = _GraphWatcher(plan.domain_id, watch_clock=plan.watches_clock)
@@ -881,6 +889,8 @@ def execute(plan: RunPlan, *, plots: bool = True, stream: TextIO | None = sys.st
                 if watcher is not None:
                     watcher.close()
         finally:
+            if cpu_latency is not None:
+                cpu_latency.close()
             if hosts is not None:
                 note = _close_test_hosts(hosts)
                 if note:
@@ -892,7 +902,8 @@ def execute(plan: RunPlan, *, plots: bool = True, stream: TextIO | None = sys.st
                        nodes=nodes, wall_time_s=time.monotonic() - t_wall0, process_events=faults.finish(),
                        node_deaths=[dict(d) for d in faults.deaths],
                        network_actions=network.finish() if network is not None else [],
-                       network_hosts=_host_table(hosts) if hosts is not None else {})
+                       network_hosts=_host_table(hosts) if hosts is not None else {},
+                       cpu_latency=cpu_latency.record() if cpu_latency is not None else None)
     # nodes whose end was seen during the run are reported already (a death, a scheduled kill)
     seen = {d["node"] for d in faults.deaths} | {r["node"] for r in result.process_events
                                                  if r["ended"] is not None and r["status"] != "restarted"}
@@ -1042,6 +1053,7 @@ def _report(plan: RunPlan, result: RunResult, *, plots: bool, stream: TextIO | N
                scenario.dispatch.enabled, "dispatch_mode": dispatch_mode(scenario), "domain_id": plan.domain_id,
                "wall_time_s": round(result.wall_time_s, 3), "out_dir": str(plan.out_dir),
                "process_events": result.process_events, "node_deaths": result.node_deaths,
+               "cpu_latency": result.cpu_latency,
                **({"network_hosts": result.network_hosts, "network_actions": result.network_actions}
                   if plan.test_hosts is not None else {})})
     write_summary(result.summary, plan.out_dir)

@@ -38,3 +38,8 @@ loads:
   - bus: 2                     # case-file load 5 MW + j1.7 Mvar, no breakers
   - bus: 4                     # case-file load 3 MW + j1.0 Mvar
   - bus: 6                     # case-file load 3 MW + j1.7 Mvar
+# A CPU wake-up latency limit of 0 held while the run lasts (root; docs/architecture.md, "Scheduling"): idle
+# CPUs poll instead of halting, so a command does not wait for a halted (virtual) CPU to wake up. Measured on
+# these VMs: inverter command latency p99 2.5-3.8 ms with it, 10-21 ms without (benchmarks/RESULTS.md).
+processes:
+  cpu_latency_us: 0

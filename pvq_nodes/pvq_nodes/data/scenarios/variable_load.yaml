@@ -54,3 +54,8 @@ loads:
     schedule:                  # capacitor switched on at 0.6 s
       - {at_s: 0.6, breaker: BRK6a, action: open}
       - {at_s: 0.6, breaker: BRK6b, action: close}
+# A CPU wake-up latency limit of 0 held while the run lasts (root; docs/architecture.md, "Scheduling"): idle
+# CPUs poll instead of halting, so a command does not wait for a halted (virtual) CPU to wake up. Measured on
+# these VMs: inverter command latency p99 2.5-3.8 ms with it, 10-21 ms without (benchmarks/RESULTS.md).
+processes:
+  cpu_latency_us: 0

@@ -3,15 +3,18 @@
 
 Run from the repository root::
 
-    .venv/bin/python benchmarks/bench_latency.py                      # 30 s variable_load at RTF 1, writes RESULTS.md
-    .venv/bin/python benchmarks/bench_latency.py --duration-s 10 --no-write
+    .venv/bin/python benchmarks/bench_latency.py                      # 2 x 3 runs of 30 s variable_load, writes RESULTS.md
+    .venv/bin/python benchmarks/bench_latency.py --duration-s 10 --runs 1 --cpu-latency-us none --no-write
     .venv/bin/python benchmarks/bench_latency.py --analyse OUT_DIR    # the figures of an earlier run, again
 
 What it does:
 
 1. loads a thesis-feeder scenario (``variable_load`` unless ``--scenario``) with ``duration_s`` and
    ``real_time_factor`` overridden, and runs it through the real launcher
-   (:func:`pvq_nodes.launch.runner.run_scenario`: every node its own process, real DDS, the recorder's MCAP bag);
+   (:func:`pvq_nodes.launch.runner.run_scenario`: every node its own process, real DDS, the recorder's MCAP bag),
+   ``--runs`` times in each configuration of ``--cpu-latency-us`` (default: without a limit, then with
+   ``processes.cpu_latency_us: 0``, the CPU wake-up latency limit the launcher can hold and the thesis
+   scenarios ask for);
 2. at the same time, on the same machine but each in a ROS domain of its own, *bare rclpy pings*: one process
    publishes ``pvq_msgs/ReactivePowerCommand`` (the command's own type) with ``COMMAND_QOS`` from a timer,
    another receives them with a single-threaded executor and logs, per message, its DDS source timestamp, the
@@ -38,8 +41,9 @@ What it does:
      reception minus source timestamp, over the samples sent while the run dispatched;
    * **OPF solve** = ``DispatcherStatus.solve_ms``, the part of the dispatch cycle spent in IPOPT.
 
-The table, machine and versions go to ``benchmarks/RESULTS.md`` between ``<!-- latency:start -->`` and
-``<!-- latency:end -->`` (other sections are left alone). The run's folder is kept (``--out``; default a
+A table of every run, the full table of each configuration's worst run, machine and versions go to
+``benchmarks/RESULTS.md`` between ``<!-- latency:start -->`` and ``<!-- latency:end -->`` (other sections are
+left alone). The run's folder is kept (``--out``; default a
 temporary folder, printed).
 """
 
@@ -71,6 +75,9 @@ TARGET_P99_MS = 10.0
 PING_TOPIC = "/bench/ping"
 PING_SAMPLES_FILE = "ping_samples_{index}.jsonl"
 DEFAULT_PING_PERIODS = "0.25,0.005"
+#: Configurations measured by default: without a CPU latency limit, and with 0 held (the thesis scenarios' own).
+DEFAULT_CPU_LATENCY_US = "none,0"
+DEFAULT_RUNS = 3
 PING_SETTINGS_FILE = "bench_settings.json"
 PING_MATCH_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 10.0
@@ -379,96 +386,139 @@ def table(rows: Sequence[Row]) -> str:
     return "\n".join(lines)
 
 
-def section(rows: Sequence[Row], notes: dict[str, Any], settings: dict[str, Any], machine: dict[str, str],
-            figures: dict[str, Any]) -> str:
-    targeted = [r for r in rows if r.target]
-    holds = all(r.stat.n and r.stat.p99_ms <= TARGET_P99_MS for r in targeted) and bool(targeted)
-    ratio = ("pvq's inverter command latency / bare rclpy ping latency (both callback wall time - source "
-             "timestamp): " + "; ".join(f"**{p50:.2f}x at p50, {p99:.2f}x at p99** against the ping every "
-                                        f"{period:g} s" for period, p50, p99 in notes["ratios"]) + "."
-             if notes["ratios"] else "No ratio: a figure is missing.")
-    fallback = ""
-    if notes.get("command_source") == "recorder fallback":
-        fallback = ("\n`InverterTelemetry.command_latency_ms` was not filled in this run (no valid value), so the "
-                    "command latency row is the recorder's receive time minus each q_cmd's DDS source timestamp.\n")
-    ping_p99 = [r.stat.p99_ms for r in rows if r.name.startswith("bare rclpy ping") and r.name.endswith("(callback)")
-                and r.stat.n]
-    loaded = bool(ping_p99) and min(ping_p99) > TARGET_P99_MS
-    pings = f"callback: {' / '.join(f'{v:.1f}' for v in ping_p99)} ms"
-    if loaded and holds:
-        contention = (f" The bare pings' own p99 ({pings}) are far above it on this loaded machine (load average "
-                      f"{settings['load_end']} on {machine['cores']} CPUs at the end): they run at the default "
-                      f"scheduling policy, pvq's control path (dispatcher, inverters) under SCHED_FIFO.")
-    elif loaded:
-        contention = (f" The bare pings' own p99 ({pings}) are above the target too: the tails come from the load "
-                      f"of the machine (load average {settings['load_end']} on {machine['cores']} CPUs at the "
-                      f"end), not from pvq's work alone.")
-    else:
-        contention = ""
+@dataclass
+class RunFigures:
+    """One run of one configuration, analysed."""
+
+    config: str              # the configuration's label
+    index: int               # 1, 2, ... within the configuration
+    result: str
+    load_end: str
+    rows: list[Row]
+    notes: dict[str, Any]
+    figures: dict[str, Any]
+
+    def stat(self, name_start: str) -> Stat | None:
+        return next((r.stat for r in self.rows if r.name.startswith(name_start)), None)
+
+    @property
+    def holds(self) -> bool:
+        targeted = [r for r in self.rows if r.target]
+        return bool(targeted) and all(r.stat.n and r.stat.p99_ms <= TARGET_P99_MS for r in targeted)
+
+
+def config_label(cpu_latency_us: int | None) -> str:
+    return "no CPU latency limit" if cpu_latency_us is None else f"processes.cpu_latency_us: {cpu_latency_us}"
+
+
+def _p(stat: Stat | None, *fields: str) -> str:
+    return "n/a" if stat is None or not stat.n else " / ".join(_fmt(getattr(stat, f)) for f in fields)
+
+
+def runs_table(runs: Sequence[RunFigures], ping_periods_s: Sequence[float]) -> str:
+    head = ("| configuration | run | result | dispatch cycle p50 / p99 ms | inverter command latency p50 / p99 / max ms"
+            + "".join(f" | bare ping every {p:g} s, callback p99 ms" for p in ping_periods_s)
+            + " | load average at the end | p99 <= 10 ms |")
+    lines = [head, "|" + "---|" * (7 + len(ping_periods_s))]
+    for run in runs:
+        pings = "".join(f" | {_p(run.stat(f'bare rclpy ping every {p:g} s (callback)'), 'p99_ms')}"
+                        for p in ping_periods_s)
+        lines.append(f"| {run.config} | {run.index} | {run.result} | {_p(run.stat('dispatch cycle'), 'p50_ms', 'p99_ms')} "
+                     f"| {_p(run.stat('inverter command latency'), 'p50_ms', 'p99_ms', 'max_ms')}{pings} "
+                     f"| {run.load_end} | {'ok' if run.holds else 'MISSED'} |")
+    return "\n".join(lines)
+
+
+def _ratio_text(notes: dict[str, Any]) -> str:
+    if not notes["ratios"]:
+        return "No ratio: a figure is missing."
+    return ("pvq's inverter command latency / bare rclpy ping latency (both callback wall time - source "
+            "timestamp): " + "; ".join(f"**{p50:.2f}x at p50, {p99:.2f}x at p99** against the ping every "
+                                       f"{period:g} s" for period, p50, p99 in notes["ratios"]) + ".")
+
+
+def section(runs: Sequence[RunFigures], settings: dict[str, Any], machine: dict[str, str]) -> str:
     command = ("`benchmarks/bench_latency.py`, default settings" if settings["argv"] == "(defaults)"
                else f"`benchmarks/bench_latency.py {settings['argv']}`")
-    measured: dict[str, list[str]] = {}
-    for row in rows:
-        measured.setdefault(row.measured, []).append(row.name)
+    configs = list(dict.fromkeys(run.config for run in runs))
+    verdicts = []
+    for config in configs:
+        mine = [run for run in runs if run.config == config]
+        verdicts.append(f"{config}: **{'holds' if all(r.holds for r in mine) else 'does not hold'}** "
+                        f"({sum(r.holds for r in mine)} of {len(mine)} runs)")
     lines = [
         SECTION_START,
         "## Latency: dispatch cycle and inverter commands (issue 3)",
         "",
         f"{command}, {settings['date']}. Machine: `{machine['uname']}`; "
-        f"{machine['cpu']}, {machine['cores']} logical CPUs; Python {machine['python']}, rclpy {machine['rclpy']}, "
-        f"{machine['rmw']}, rosbags {machine['rosbags']}, casadi {machine['casadi']}. Load average "
-        f"{settings['load_start']} at the start, {settings['load_end']} at the end (the run's own processes count "
-        f"in it; the machine is also shared with other jobs).",
+        f"{machine['cpu']}, {machine['cores']} logical CPUs, cpuidle driver {settings.get('cpuidle_driver')}; "
+        f"Python {machine['python']}, rclpy {machine['rclpy']}, {machine['rmw']}, rosbags {machine['rosbags']}, "
+        f"casadi {machine['casadi']}. Load average {settings['load_start']} at the start (the run's own processes "
+        f"count in it at the end; the machine is also shared with other jobs).",
         "",
-        f"Run: scenario `{settings['scenario']}` (thesis feeder), {settings['duration_s']:g} s of sim time at RTF "
-        f"{settings['rtf']:g}, dispatch every {settings['period_s']:g} s, every node its own process through "
-        f"`pvq_nodes.launch.runner.run_scenario` (result: {settings['result']}); {figures['dispatches']} "
-        f"dispatches, {figures['commands']} Qcmd messages in the bag. Peers: bare rclpy pings "
-        f"(`ReactivePowerCommand`, `COMMAND_QOS`, one publisher process with a timer every "
+        f"Each run: scenario `{settings['scenario']}` (thesis feeder), {settings['duration_s']:g} s of sim time at "
+        f"RTF {settings['rtf']:g}, dispatch every {settings['period_s']:g} s, every node its own process through "
+        f"`pvq_nodes.launch.runner.run_scenario`, the dispatcher and inverters under SCHED_FIFO (the default). "
+        f"Configurations, {settings['runs']} run{'s' if settings['runs'] != 1 else ''} each, one after the other: "
+        + ", ".join(f"`{c}`" for c in configs) + " (`cpu_latency_us` holds a CPU wake-up latency limit for the "
+        "run, docs/architecture.md \"Scheduling\"; the shipped thesis scenarios ask for 0). Peers: bare rclpy pings (`ReactivePowerCommand`, "
+        f"`COMMAND_QOS`, one publisher process with a timer every "
         f"{' s / '.join(f'{p:g}' for p in settings['ping_periods_s'])} s, one subscriber process spinning a "
-        f"single-threaded executor; each pair in a ROS domain of its own) at the same time; "
-        f"{notes.get('ping_samples_total', 0)} pings, of which those sent while the run dispatched count.",
+        "single-threaded executor; each pair in a ROS domain of its own) at the same time as each run, at the "
+        "default scheduling policy. The limit is machine-wide: the pings of a run that holds it get it too.",
         "",
-        table(rows),
+        runs_table(runs, settings["ping_periods_s"]),
         "",
-        ratio,
-        fallback,
-        f"Target p99 <= {TARGET_P99_MS:g} ms (dispatch cycle and inverter command latency): "
-        f"**{'holds' if holds else 'does not hold'}** in this run.{contention}",
+        f"Target p99 <= {TARGET_P99_MS:g} ms (dispatch cycle and inverter command latency, every run): "
+        + "; ".join(verdicts) + ".",
         "",
-        "What the scheduling changes bought (docs/architecture.md, \"Scheduling\"; each step measured with this "
-        "script on 2026-12-17, this machine, load average 3-9; p99 of dispatch cycle / inverter command latency): "
-        "at the default priority, 23-34 / 37-47 ms. SCHED_FIFO for the dispatcher (20) and the inverters (10): "
-        "12-15 / 5-8 ms; the rest of the cycle's tail was its synchronous DDS writes, blocked up to 10 ms by reader "
-        "processes waiting for the CPU. Asynchronous writes in the dispatcher: 5.5 / 6.7 ms. Warm-started first "
-        "dispatch (the cold first solve was the slowest, 13 ms), no garbage collection inside the cycle, one thread "
-        "for OpenMP/OpenBLAS (casadi's spun a second one through every solve): four runs, cycle 5.5-8 ms, command "
-        "latency 7.0, 7.7, 8.8 and 12.8 ms. For a while the inverters ran at nice -10 instead (in CI a restarted "
-        "real-time inverter came back too late for the crash test and one had to be killed at the end of a run): "
-        "cycle 5.3-6.6 ms, command latency 14.5, 22.8 and 23.7 ms. Real-time inverters are the default again since "
-        "every node leaves real-time priority before its teardown and Fast DDS runs without type propagation "
-        "(its TypeLookup reply thread crashed nodes; docs/architecture.md, \"DDS profile\"); the clean-clone suite "
-        "passed with them. Five runs of this configuration on 2026-12-17 (load average 1.4-6): command latency "
-        "p99 7.3, 6.4, 10.4 (the recorded run), 9.2 and 8.4 ms; cycle p99 4.5-6.1 ms.",
+    ]
+    for config in configs:
+        mine = [run for run in runs if run.config == config]
+        worst = max(mine, key=lambda r: (r.stat("inverter command latency") or Stat(0, 0, 0, 0)).p99_ms)
+        lines += [f"### `{config}`: all figures of run {worst.index} (its largest command-latency p99)", "",
+                  f"{worst.figures['dispatches']} dispatches, {worst.figures['commands']} Qcmd messages in the bag; "
+                  f"{worst.notes.get('ping_samples_total', 0)} pings, of which those sent while the run dispatched "
+                  "count.", "", table(worst.rows), "", _ratio_text(worst.notes), ""]
+        if worst.notes.get("command_source") == "recorder fallback":
+            lines += ["`InverterTelemetry.command_latency_ms` was not filled in this run, so the command latency "
+                      "row is the recorder's receive time minus each q_cmd's DDS source timestamp.", ""]
+    measured: dict[str, list[str]] = {}
+    for row in runs[0].rows if runs else []:
+        measured.setdefault(row.measured, []).append(row.name)
+    lines += [
+        "### How the figures came down",
         "",
-        "Where the command latency's tail comes from (diagnosis runs, same day): the largest values come in pairs, "
-        "both inverters' commands of one dispatch arriving 9-12 ms after their writes, once or twice in a 30 s "
-        "run, while that dispatch's cycle is normal; the recorder often gets its copy as late. Tried, each in two "
-        "or three runs, without removing those pairs: the DDS threads one real-time level above the executor "
-        "thread (p99 10.4, 6.8, 7.5 ms); the dispatcher on UDPv4 instead of shared memory (8.1, 10.5 ms); the "
-        "recorder's and the solver's DDS threads under SCHED_FIFO (9.8, 7.5 ms); synchronous writes (6.6-7.6 ms, "
-        "but the cycle then misses: p99 10.5-17 ms, with shared memory or UDPv4). Ruled out: garbage collection "
-        "(no inverter pause over 1.1 ms) and whole-machine stalls at those moments (FIFO-99 probes pinned to each "
-        "CPU saw none then, though they saw stalls of 3-7.6 ms at other times).",
+        "Scheduling (docs/architecture.md, \"Scheduling\"; each step measured with this script on 2026-12-17, "
+        "load average 3-9; p99 of dispatch cycle / inverter command latency): at the default priority, 23-34 / "
+        "37-47 ms. SCHED_FIFO for the dispatcher (20) and the inverters (10): 12-15 / 5-8 ms; the rest of the "
+        "cycle's tail was its synchronous DDS writes, blocked up to 10 ms by reader processes waiting for the CPU. "
+        "Asynchronous writes in the dispatcher: 5.5 / 6.7 ms. Warm-started first dispatch, no garbage collection "
+        "inside the cycle, one thread for OpenMP/OpenBLAS: cycle 5.5-8 ms, command latency 7.0-12.8 ms. Real-time "
+        "inverters stay the default since every node leaves real-time priority before its teardown and Fast DDS "
+        "runs without type propagation; five runs on 2026-12-17: command latency p99 6.4-10.4 ms, cycle "
+        "4.5-6.1 ms.",
+        "",
+        "The rest of the command latency's tail: its largest values came in pairs, both inverters' commands of one "
+        "dispatch arriving 9-12 ms after their writes while that dispatch's cycle was normal, and the recorder "
+        "often got its copy as late. Tried on 2026-12-17 without removing them: DDS threads above the executor "
+        "thread, the dispatcher on UDPv4, the recorder's and solver's DDS threads under SCHED_FIFO, synchronous "
+        "writes. Found on 2026-12-21: they are wake-ups of idle virtual CPUs. These VMs' cpuidle driver is "
+        "`haltpoll` with host-side polling off (`guest_halt_poll_ns=0`), so an idle vCPU halts and its wake-up "
+        "goes through the host. Two runs each, same machine and hour: default 8.6 and 8.0 ms command-latency p99 "
+        "(cycle 7.9, 9.2 ms); with two SCHED_IDLE busy loops keeping both vCPUs awake 4.7 and 3.9 ms (cycle 5.2, "
+        "6.0 ms); with `/dev/cpu_dma_latency` held at 0 (idle CPUs poll: the launcher's "
+        "`processes.cpu_latency_us: 0`) 4.0, 4.1 and 5.3 ms (cycle 5.3-7.7 ms), and the bare pings' callback p99 "
+        "fell from 15-16 ms to 9 ms too.",
         "",
         "What the rows measure:",
         "",
         *[f"* {', '.join(names)}: {what}." for what, names in measured.items()],
         "",
         "All times are wall clock on one machine (DDS timestamps are the system clock, so publisher and receiver "
-        "agree). The dispatcher does not report when it received its inputs, so the 'newest input' rows use the inputs' "
-        "source timestamps and the recorder's reception of the same samples; they include the wait from the "
-        "input's arrival to the next dispatch tick (telemetry every 20 ms of sim time), not only processing. "
+        "agree). The dispatcher does not report when it received its inputs, so the 'newest input' rows use the "
+        "inputs' source timestamps and the recorder's reception of the same samples; they include the wait from "
+        "the input's arrival to the next dispatch tick (telemetry every 20 ms of sim time), not only processing. "
         "The ping every 0.25 s goes to a process that sleeps between messages, so it includes waking an idle "
         "process on a loaded machine; the inverter gets `/clock` every 5 ms and its telemetry timer, like the "
         "ping every 0.005 s.",
@@ -478,11 +528,55 @@ def section(rows: Sequence[Row], notes: dict[str, Any], settings: dict[str, Any]
 
 
 # ----- main -------------------------------------------------------------------------------------------------
+def _parse_limits(text: str) -> list[int | None]:
+    """``--cpu-latency-us``: comma-separated limits in microseconds, ``none`` for the default (no limit)."""
+    limits: list[int | None] = []
+    for part in (p.strip() for p in text.split(",")):
+        if part.lower() == "none":
+            limits.append(None)
+            continue
+        try:
+            value = int(part)
+        except ValueError:
+            raise SystemExit(f"bench_latency: --cpu-latency-us: {part!r} is neither 'none' nor an integer") from None
+        if value < 0:
+            raise SystemExit(f"bench_latency: --cpu-latency-us: {value} must be >= 0")
+        limits.append(value)
+    if not limits:
+        raise SystemExit("bench_latency: --cpu-latency-us: give at least one configuration")
+    return limits
+
+
+def _run_once(run_dir: Path, scenario: Any, settings: dict[str, Any], run_domain: int, ping_domain: int) -> str:
+    """One run with its pings, into ``run_dir``; returns the launcher's result."""
+    from pvq_nodes.launch.runner import run_scenario
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    pairs: list[PingPair] = []
+    try:
+        for index, period_s in enumerate(settings["ping_periods_s"]):
+            pairs.append(PingPair(run_dir, index, 201 + (ping_domain - 201 + index) % 31, period_s,
+                                  max_s=3 * scenario.wall_time_s + 300))
+        for pair in pairs:
+            if not pair.wait_for_samples(PING_MATCH_TIMEOUT_S):
+                print("bench_latency: warning: no ping sample yet; going on", file=sys.stderr)
+        result = run_scenario(scenario, run_dir / "run", domain_id=run_domain, plots=False)
+    finally:
+        for pair in pairs:
+            pair.stop()
+    return "ok" if result.ok else f"failed: {result.message}"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenario", default="variable_load", help="shipped scenario name or path")
     parser.add_argument("--duration-s", type=float, default=30.0, help="sim seconds to run (default 30)")
     parser.add_argument("--rtf", type=float, default=1.0, help="real-time factor (default 1)")
+    parser.add_argument("--runs", type=int, default=DEFAULT_RUNS,
+                        help=f"runs of each configuration (default {DEFAULT_RUNS})")
+    parser.add_argument("--cpu-latency-us", default=DEFAULT_CPU_LATENCY_US,
+                        help=f"configurations: comma-separated processes.cpu_latency_us values, 'none' = no "
+                             f"limit (default {DEFAULT_CPU_LATENCY_US})")
     parser.add_argument("--ping-periods", default=DEFAULT_PING_PERIODS,
                         help=f"comma-separated periods (s) of the bare pings, one pair each (default "
                              f"{DEFAULT_PING_PERIODS})")
@@ -498,9 +592,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.ping_role:
         return ping_main(args.ping_role, args.ping_period_s, args.ping_max_s,
                          Path(args.ping_out) if args.ping_out else None)
+    if args.runs < 1:
+        parser.error(f"--runs {args.runs}: must be at least 1")
 
     from pvq_nodes.core.scenario import load_scenario
-    from pvq_nodes.launch.runner import run_scenario
+    from pvq_nodes.launch.cpu_latency import cpuidle_driver
     from pvq_nodes.launch.supervisor import default_domain_id
 
     if args.analyse:
@@ -517,44 +613,49 @@ def main(argv: list[str] | None = None) -> int:
             "argv": " ".join(given) or "(defaults)",
             "date": datetime.date.today().isoformat(), "scenario": args.scenario, "duration_s": args.duration_s,
             "rtf": args.rtf, "ping_periods_s": [float(p) for p in args.ping_periods.split(",") if p.strip()],
-            "load_start": load_average(all_three=False),
+            "load_start": load_average(all_three=False), "runs": args.runs,
+            "cpu_latency_us": _parse_limits(args.cpu_latency_us), "cpuidle_driver": cpuidle_driver(),
+            "done": [],
         }
-    scenario = load_scenario(settings["scenario"], overrides={"duration_s": settings["duration_s"],
-                                                              "real_time_factor": settings["rtf"]})
-    settings["period_s"] = scenario.dispatch.period_s
+
+    def scenario_for(limit: int | None) -> Any:
+        return load_scenario(settings["scenario"], overrides={
+            "duration_s": settings["duration_s"], "real_time_factor": settings["rtf"],
+            "processes.cpu_latency_us": limit})
+
+    settings["period_s"] = scenario_for(None).dispatch.period_s
     if not args.analyse:
         run_domain = args.domain_id if args.domain_id is not None else default_domain_id()
         ping_domain = 201 + os.getpid() % 31  # 201..231: outside the launcher's and the tests' 100..200
-        print(f"bench_latency: run folder {out}; run domain {run_domain}, ping domain {ping_domain}", flush=True)
-        pairs: list[PingPair] = []
-        try:
-            for index, period_s in enumerate(settings["ping_periods_s"]):
-                pairs.append(PingPair(out, index, 201 + (ping_domain - 201 + index) % 31, period_s,
-                                      max_s=3 * scenario.wall_time_s + 300))
-            for pair in pairs:
-                if not pair.wait_for_samples(PING_MATCH_TIMEOUT_S):
-                    print("bench_latency: warning: no ping sample yet; going on", file=sys.stderr)
-            result = run_scenario(scenario, out / "run", domain_id=run_domain, plots=False)
-        finally:
-            for pair in pairs:
-                pair.stop()
-        settings["result"] = "ok" if result.ok else f"failed: {result.message}"
-        settings["load_end"] = load_average(all_three=False)
-        (out / PING_SETTINGS_FILE).write_text(json.dumps(settings, indent=2), encoding="utf-8")
+        print(f"bench_latency: runs in {out}; run domain {run_domain}, ping domain {ping_domain}", flush=True)
+        for limit in settings["cpu_latency_us"]:
+            for index in range(1, settings["runs"] + 1):
+                folder = f"{'no_limit' if limit is None else f'cpu_latency_{limit}'}_run{index}"
+                result = _run_once(out / folder, scenario_for(limit), settings, run_domain, ping_domain)
+                settings["done"].append({"cpu_latency_us": limit, "index": index, "folder": folder,
+                                         "result": result, "load_end": load_average(all_three=False)})
+                (out / PING_SETTINGS_FILE).write_text(json.dumps(settings, indent=2), encoding="utf-8")
+                print(f"bench_latency: {config_label(limit)}, run {index}: {result}", flush=True)
 
+    scenario = scenario_for(None)
     plants = [p.bus for p in scenario.plants]
     loads = list(scenario.dispatch.monitored_loads)
-    figures = analyse_bag(out / "run" / "bag", plants, loads)
-    pings = [(period_s, read_ping_samples(out / PING_SAMPLES_FILE.format(index=index)))
-             for index, period_s in enumerate(settings["ping_periods_s"])]
-    rows, notes = build_rows(figures, pings)
-    print(table(rows))
-    for period_s, p50, p99 in notes["ratios"]:
-        print(f"command latency / bare ping every {period_s:g} s: {p50:.2f}x (p50), {p99:.2f}x (p99)")
-    print(f"dispatches {figures['dispatches']}, inputs not found by stamp {figures['inputs_unmatched']}, "
-          f"command latency from {notes['command_source']}")
-    if not args.no_write:
-        write_section(section(rows, notes, settings, machine_info(), figures), SECTION_START, SECTION_END)
+    runs: list[RunFigures] = []
+    for done in settings["done"]:
+        run_dir = out / done["folder"]
+        figures = analyse_bag(run_dir / "run" / "bag", plants, loads)
+        pings = [(period_s, read_ping_samples(run_dir / PING_SAMPLES_FILE.format(index=index)))
+                 for index, period_s in enumerate(settings["ping_periods_s"])]
+        rows, notes = build_rows(figures, pings)
+        runs.append(RunFigures(config_label(done["cpu_latency_us"]), done["index"], done["result"], done["load_end"],
+                               rows, notes, figures))
+        print(f"\n{runs[-1].config}, run {done['index']} ({done['result']}; dispatches {figures['dispatches']}, "
+              f"inputs not found by stamp {figures['inputs_unmatched']}, command latency from "
+              f"{notes['command_source']}):\n{table(rows)}")
+    print()
+    print(runs_table(runs, settings["ping_periods_s"]))
+    if not args.no_write and runs:
+        write_section(section(runs, settings, machine_info()), SECTION_START, SECTION_END)
     return 0
 
 

@@ -8,16 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from pvq_nodes.launch.cpu_latency import CPU_LATENCY_DEVICE, CpuLatencyRequest, cpuidle_driver
-
-
-def _device_value() -> int:
-    """The limit in force now (opening the device adds a request of 'no limit', which does not change it)."""
-    fd = os.open(CPU_LATENCY_DEVICE, os.O_RDONLY)
-    try:
-        return struct.unpack("=i", os.read(fd, 4))[0]
-    finally:
-        os.close(fd)
+from pvq_nodes.launch.cpu_latency import (CPU_LATENCY_DEVICE, CpuLatencyRequest, cpuidle_driver,
+                                          limit_in_force_us)
 
 
 real_device = pytest.mark.skipif(not (CPU_LATENCY_DEVICE.exists() and os.access(CPU_LATENCY_DEVICE, os.W_OK)),
@@ -26,12 +18,12 @@ real_device = pytest.mark.skipif(not (CPU_LATENCY_DEVICE.exists() and os.access(
 
 @real_device
 def test_the_limit_is_in_force_while_held_and_dropped_on_close():
-    before = _device_value()
+    before = limit_in_force_us()
     request = CpuLatencyRequest(0)
     with request:
         assert request.held and request.in_force_us == 0
-        assert _device_value() == 0
-    assert _device_value() == before
+        assert limit_in_force_us() == 0
+    assert limit_in_force_us() == before
     record = request.record()
     assert record["requested_us"] == 0 and record["held"] is True and record["in_force_us"] == 0
     assert record["note"].startswith("held at 0 us")
@@ -60,6 +52,10 @@ def test_without_a_cpuidle_driver_the_note_says_the_limit_cannot_help(tmp_path):
         assert request.held
         assert "no cpuidle driver (none)" in request.note and "cannot shorten" in request.note
     assert device.read_bytes() == struct.pack("=i", 0)   # the 32-bit limit, as the kernel reads it
+
+
+def test_an_unreadable_device_gives_no_limit_value(tmp_path):
+    assert limit_in_force_us(tmp_path / "missing") is None
 
 
 def test_the_driver_is_read_from_sysfs(tmp_path):

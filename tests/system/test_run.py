@@ -11,11 +11,10 @@ import json
 import math
 import os
 import signal
-import struct
 
 import pytest
 
-from pvq_nodes.launch.cpu_latency import CPU_LATENCY_DEVICE
+from pvq_nodes.launch.cpu_latency import CPU_LATENCY_DEVICE, limit_in_force_us
 from pvq_nodes.report import load_series
 from tests.system.helpers import (Launched, assert_nothing_left, dispatch_at, domain_ids, node_pids,
                                   processes_mentioning, read_summary, run_pvq, scenario_file)
@@ -201,14 +200,7 @@ def test_stop_signal_to_the_launcher_stops_every_node_and_closes_the_bag(tmp_pat
 @pytest.mark.skipif(not (CPU_LATENCY_DEVICE.exists() and os.access(CPU_LATENCY_DEVICE, os.W_OK)),
                     reason=f"{CPU_LATENCY_DEVICE} is missing or not writable here (needs root)")
 def test_a_cpu_latency_limit_is_held_while_the_run_lasts_and_reported(tmp_path):
-    def in_force_us() -> int:
-        fd = os.open(CPU_LATENCY_DEVICE, os.O_RDONLY)
-        try:
-            return struct.unpack("=i", os.read(fd, 4))[0]
-        finally:
-            os.close(fd)
-
-    before = in_force_us()
+    before = limit_in_force_us()
     assert before > 0, "another process holds a CPU latency limit of 0: this test cannot tell"
     scenario = scenario_file(tmp_path, "latency_limit", processes={"cpu_latency_us": 0})
     out = tmp_path / "run"
@@ -216,13 +208,13 @@ def test_a_cpu_latency_limit_is_held_while_the_run_lasts_and_reported(tmp_path):
                    "--no-plots")
     try:
         run.wait_for_sim_time(0.5, RUN_TIMEOUT_S)
-        during = in_force_us()
+        during = limit_in_force_us()
         code, stderr = run.finish(FINISH_TIMEOUT_S)
     finally:
         run.kill()
     assert code == 0, stderr
     assert during == 0
-    assert in_force_us() == before
+    assert limit_in_force_us() == before
     assert "CPU latency limit (processes.cpu_latency_us) held at 0 us" in stderr
     record = read_summary(out)["cpu_latency"]
     assert record["requested_us"] == 0 and record["held"] is True and record["in_force_us"] == 0

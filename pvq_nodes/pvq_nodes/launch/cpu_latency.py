@@ -42,6 +42,22 @@ def cpuidle_driver(path: Path = CPUIDLE_DRIVER_PATH) -> str | None:
         return None
 
 
+def limit_in_force_us(device: Path = CPU_LATENCY_DEVICE) -> int | None:
+    """The CPU latency limit in force now, every holder's smallest (2,000,000,000: none); None if unreadable.
+    Opening the device to read it adds a request of 'no limit', which changes nothing."""
+    try:
+        fd = os.open(device, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        raw = os.read(fd, 4)
+    except OSError:
+        return None
+    finally:
+        os.close(fd)
+    return struct.unpack("=i", raw)[0] if len(raw) == 4 else None
+
+
 @dataclass
 class CpuLatencyRequest:
     """Holds ``latency_us`` as the CPU latency limit from :meth:`open` to :meth:`close` (a context manager).

@@ -117,18 +117,11 @@ class _Plan:
             for node in nodes:
                 if any(True for _ in node.clients):
                     self.has_clients = True
-                for sub in node.subscriptions:
-                    if may_run(sub) and self._hold(sub.handle):
-                        self.subscriptions[sub.handle.pointer] = sub
-                for tmr in node.timers:
-                    if may_run(tmr) and self._hold(tmr.handle):
-                        self.timers[tmr.handle.pointer] = tmr
-                for srv in node.services:
-                    if may_run(srv) and self._hold(srv.handle):
-                        self.services[srv.handle.pointer] = srv
-                for gc in node.guards:
-                    if may_run(gc) and self._hold(gc.handle):
-                        self.guards[gc.handle.pointer] = gc
+                for entities, by_pointer in ((node.subscriptions, self.subscriptions), (node.timers, self.timers),
+                                             (node.services, self.services), (node.guards, self.guards)):
+                    for entity in entities:
+                        if may_run(entity) and self._hold(entity.handle):
+                            by_pointer[entity.handle.pointer] = entity
                 for waitable in node.waitables:
                     if may_run(waitable) and self._hold(waitable):
                         (self.slow_waitables if _is_slow(waitable) else self.waitables).append(waitable)

@@ -270,3 +270,51 @@ def test_an_incompatible_qos_event_reaches_its_callback(pair):
     lean.node.create_subscription(Int32, "/lean/mismatch", lambda msg: None, QOS, event_callbacks=events)
     spin_both(peer, lean, lambda: seen, "the incompatible-QoS event (RELIABLE requested, BEST_EFFORT offered)")
     assert "RELIABILITY" in seen[0]
+
+
+def test_shutdown_leaves_the_sigint_guard_condition_registered(ros_domain):
+    """rclpy's deferred signal thread walks its guard-condition list without a lock: the executor's SIGINT guard
+    condition outlives its shutdown (destroying it raced that thread: general protection faults at exit)."""
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+    lean = LeanNode("_lean_sigint", int(ros_domain["ROS_DOMAIN_ID"]))
+    sigint_gc = lean.executor._sigint_gc
+    assert sigint_gc is not None
+    lean.executor.spin_once(timeout_sec=0.01)
+    lean.close()
+    assert lean.executor._sigint_gc is None
+    with sigint_gc.handle:                       # still valid, and still in rclpy's list: registering it again
+        with pytest.raises(ValueError, match="already registered"):
+            _rclpy.register_sigint_guard_condition(sigint_gc.handle)
+
+
+SIGINT_AT_SHUTDOWN = """
+import os, signal, sys
+import rclpy
+from rclpy.node import Node
+from pvq_nodes.ros.lean_executor import LeanExecutor
+rclpy.init()
+executor = LeanExecutor()
+node = Node("sigint_race")
+executor.add_node(node)
+try:
+    os.kill(os.getpid(), signal.SIGINT)       # rclpy's deferred thread triggers while this thread shuts down
+    executor.spin_once(timeout_sec=1.0)
+    executor.spin_once(timeout_sec=1.0)
+except KeyboardInterrupt:
+    pass
+executor.shutdown()
+node.destroy_node()
+rclpy.shutdown()
+"""
+
+
+@pytest.mark.slow
+def test_processes_stopped_by_sigint_at_once_end_cleanly(ros_domain):
+    """The race itself, in 60 processes (before the fix about 2 in 100 ended by SIGSEGV)."""
+    import subprocess
+    import sys
+
+    codes = [subprocess.run([sys.executable, "-c", SIGINT_AT_SHUTDOWN], env=ros_domain, capture_output=True,
+                            timeout=60).returncode for _ in range(60)]
+    assert codes == [0] * 60, [c for c in codes if c]

@@ -78,6 +78,14 @@ def make_executor(environ: Mapping[str, str] | None = None) -> Executor:
 SLOW_PERIOD_S = 0.1
 _SLOW_EVENT_WORDS = ("INCOMPATIBLE", "MATCHED")
 
+#: The SIGINT guard conditions of executors shut down in this process, kept for the life of the process: rclpy's
+#: deferred signal-handling thread walks its list of registered guard conditions without a lock, so one
+#: unregistered and destroyed while that thread is still on its way to it (a SIGINT or SIGTERM arrives, the main
+#: thread stops, shuts the executor down) is a freed list or a freed guard condition under the thread: a general
+#: protection fault in ``rcl_trigger_guard_condition``, seen as recorders ending by SIGSEGV after a clean run.
+#: Left registered, a late trigger only wakes a wait set nobody waits on.
+_KEPT_SIGINT_GUARDS: list[Any] = []
+
 
 def _is_slow(waitable: Any) -> bool:
     """A QoS event handler of discovery (see :data:`SLOW_PERIOD_S`); anything else is not slow."""
@@ -223,6 +231,10 @@ class LeanExecutor(SingleThreadedExecutor):
     def shutdown(self, timeout_sec: float | None = None) -> bool:
         """Stop; let go of every handle held, now if no thread is in :meth:`spin_once`, else that thread does as
         it returns (a handle let go while another thread waits on it could be destroyed under that wait)."""
+        with self._shutdown_lock:                    # rclpy's lock around _sigint_gc
+            if self._sigint_gc is not None:
+                _KEPT_SIGINT_GUARDS.append(self._sigint_gc)
+                self._sigint_gc = None               # so rclpy's shutdown does not destroy it (see above)
         stopped = super().shutdown(timeout_sec)      # the guards' destroy waits for the plan to let them go
         if self._spin_lock.acquire(blocking=False):
             try:

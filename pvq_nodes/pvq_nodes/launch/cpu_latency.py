@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import os
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -73,7 +73,7 @@ class CpuLatencyRequest:
     held: bool = False
     in_force_us: int | None = None
     note: str = ""
-    _fd: int | None = None
+    _fd: int | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if isinstance(self.latency_us, bool) or not isinstance(self.latency_us, int) \

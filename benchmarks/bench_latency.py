@@ -602,6 +602,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.analyse:
         out = Path(args.analyse).resolve()
         settings = json.loads((out / PING_SETTINGS_FILE).read_text(encoding="utf-8"))
+        if "done" not in settings:
+            raise SystemExit(f"bench_latency: {out / PING_SETTINGS_FILE} has no list of runs ('done'): it was "
+                             f"written by the single-run version of this script; run the benchmark again")
     else:
         out = Path(args.out).resolve() if args.out else Path(tempfile.mkdtemp(prefix="pvq-latency-"))
         out.mkdir(parents=True, exist_ok=True)

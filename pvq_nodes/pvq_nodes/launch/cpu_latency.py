@@ -103,11 +103,7 @@ class CpuLatencyRequest:
             self.note = f"not held: {self.device} refused {self.latency_us} us: {exc.strerror or exc}"
             return self
         self._fd, self.held = fd, True
-        try:
-            raw = os.pread(fd, 4, 0)
-            self.in_force_us = struct.unpack("=i", raw)[0] if len(raw) == 4 else None
-        except OSError:
-            self.in_force_us = None
+        self.in_force_us = limit_in_force_us(self.device)
         driver = cpuidle_driver(self.driver_path)
         if driver in (None, "none"):
             self.note = (f"held at {self.latency_us} us, but this machine's CPUs have no cpuidle driver "

@@ -177,6 +177,17 @@ def read_log(out: Path, node: str) -> str:
     return (out / "logs" / f"{node}.log").read_text()
 
 
+def assert_nodes_ended_cleanly(summary: dict[str, Any], out: Path, *, expected: dict[str, int] | None = None) -> None:
+    """Every node process of the run ended with exit code 0 (or the one in ``expected``); a failure names the
+    nodes, their exit codes and the tails of their logs (a signal shows as a negative code, e.g. -11 SIGSEGV)."""
+    wanted = expected or {}
+    wrong = {name: code for name, code in summary["nodes"].items() if code != wanted.get(name, 0)}
+    if wrong:
+        tails = "".join(f"\n---- {name} (exit code {code}) log tail:\n{read_log(out, name)[-1500:]}"
+                        for name, code in wrong.items() if (out / "logs" / f"{name}.log").exists())
+        raise AssertionError(f"nodes that did not end as expected: {wrong}{tails}")
+
+
 def dispatch_at(summary: dict[str, Any], t_s: float, out: Path | None = None) -> dict[str, Any]:
     """The one dispatch of the summary at ``t_s`` (30 ms either side); with ``out``, a failure shows the tails of
     the dispatcher's and the clock's logs."""

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.system.helpers import dispatch_at, read_log, read_summary, run_pvq, scenario_file
+from tests.system.helpers import assert_nodes_ended_cleanly, dispatch_at, read_log, read_summary, run_pvq, scenario_file
 
 pytestmark = pytest.mark.ros
 
@@ -31,7 +31,7 @@ def test_grouped_devices_give_the_per_node_run(tmp_path: Path):
     summary = read_summary(out)
     assert set(summary["nodes"]) == {"recorder", "devices1", "devices2", "feeder_solver", "opf_dispatcher",
                                      "scenario_clock"}
-    assert all(code == 0 for code in summary["nodes"].values())
+    assert_nodes_ended_cleanly(summary, out)
     for bus in ("3", "5"):
         assert summary["inverters"][bus]["samples"] > 50
     for bus in ("2", "4", "6"):

@@ -27,8 +27,8 @@ from pvq_nodes.launch.runner import plan_run
 from pvq_nodes.report import load_series
 from pvq_nodes.report.summary import stamp_s
 from pvq_nodes.ros.bag import read_messages
-from tests.system.helpers import (Launched, assert_none_left, command_lines, dispatch_at, domain_ids, messages,
-                                  pvq_command, read_log, read_summary, run_pvq, scenario_file)
+from tests.system.helpers import (Launched, assert_none_left, assert_nodes_ended_cleanly, command_lines, dispatch_at,
+                                  domain_ids, messages, pvq_command, read_log, read_summary, run_pvq, scenario_file)
 
 UNAVAILABLE = netns.netns_unavailable_reason()
 pytestmark = [pytest.mark.netns, pytest.mark.ros]
@@ -169,7 +169,8 @@ def test_dispatcher_and_inverters_on_hosts_of_their_own_give_the_thesis_dispatch
     assert any(name.endswith("-br") for name in interfaces["feeder_solver"])
     assert len({info["address"] for info in table.values()}) == 3
     assert summary["network_actions"] == []
-    assert summary["nodes"] == {n: 0 for n in summary["nodes"]} and len(summary["nodes"]) == 9
+    assert len(summary["nodes"]) == 9
+    assert_nodes_ended_cleanly(summary, out)
     for t_s, (q3, q5) in EXPECTED.items():
         d = dispatch_at(summary, t_s)
         assert d["q_cmd_mvar"]["3"] == pytest.approx(q3, abs=2e-3)
@@ -247,7 +248,7 @@ def test_link_cut_of_bus5_is_seen_by_both_ends_and_commands_are_followed_after_i
     assert after and all(m.control_mode == MODE_DISPATCHED and m.link_state == LINK_OK for m in after)
     assert after[-1].q_cmd_mvar == pytest.approx(q5_last, abs=2e-3)
     assert after[-1].q_cmd_mvar == pytest.approx(-0.4999, abs=2e-3)  # thesis 5.3: Bus5 absorbing at the end
-    assert all(c == 0 for c in summary["nodes"].values())
+    assert_nodes_ended_cleanly(summary, out)
     assert_nothing_left(out, run_tag(summary))
 
 
@@ -307,7 +308,7 @@ def test_packet_loss_on_bus5_drops_telemetry_but_commands_arrive(tmp_path, recor
     record_property("commands_in_force_of_issued", f"{len(set(issued))}/{len(commands)}")
     print(f"bus5: {len(set(issued))} of {len(commands)} commands seen in force; at the end the one in force was "
           f"issued {lag_s:.3f} s sim before the last one; {tel5[-1].commands_rejected} refused as late")
-    assert all(c == 0 for c in summary["nodes"].values())
+    assert_nodes_ended_cleanly(summary, out)
     assert_nothing_left(out, run_tag(summary))
 
 

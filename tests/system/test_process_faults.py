@@ -14,8 +14,8 @@ import signal
 import pytest
 
 from pvq_nodes.report import load_series
-from tests.system.helpers import (Launched, assert_nothing_left, domain_ids, node_pids, read_log, read_summary,
-                                  run_pvq, scenario_file)
+from tests.system.helpers import (Launched, assert_nodes_ended_cleanly, assert_nothing_left, domain_ids, node_pids,
+                                  read_log, read_summary, run_pvq, scenario_file)
 
 pytestmark = pytest.mark.ros
 
@@ -99,9 +99,7 @@ def test_unscheduled_inverter_death_is_reported_and_the_run_goes_on_to_its_end(t
     [death] = summary["node_deaths"]
     assert death["node"] == "inverter_bus5" and death["how"] == "signal 9 (SIGKILL)" and death["tolerated"]
     assert 0.5 <= death["at_s"] < 1.5
-    assert summary["nodes"]["inverter_bus5"] == -9
-    others = {name: c for name, c in summary["nodes"].items() if name != "inverter_bus5"}
-    assert all(c == 0 for c in others.values()), f"other nodes did not end cleanly: {others}"
+    assert_nodes_ended_cleanly(summary, out, expected={"inverter_bus5": -9})
     assert_nothing_left(out)
 
 
@@ -113,7 +111,8 @@ def test_local_mode_runs_without_dispatcher(tmp_path):
     assert done.returncode == 0, done.stderr
     assert "does not record" not in done.stderr  # no wait for the dispatcher's topics
     summary = read_summary(out)
-    assert "opf_dispatcher" not in summary["nodes"] and all(c == 0 for c in summary["nodes"].values())
+    assert "opf_dispatcher" not in summary["nodes"]
+    assert_nodes_ended_cleanly(summary, out)
     assert not (out / "logs" / "opf_dispatcher.log").exists()
     assert summary["dispatch_mode"] == "local" and summary["dispatches"] == []
     assert summary["energy_losses_kwh"] > 0 and summary["utility_q_mvar"]["mean"] is not None

@@ -16,8 +16,8 @@ import pytest
 
 from pvq_nodes.launch.cpu_latency import CPU_LATENCY_DEVICE, limit_in_force_us
 from pvq_nodes.report import load_series
-from tests.system.helpers import (Launched, assert_nothing_left, dispatch_at, domain_ids, node_pids,
-                                  processes_mentioning, read_summary, run_pvq, scenario_file)
+from tests.system.helpers import (Launched, assert_nodes_ended_cleanly, assert_nothing_left, dispatch_at, domain_ids,
+                                  node_pids, processes_mentioning, read_summary, run_pvq, scenario_file)
 
 pytestmark = pytest.mark.ros
 
@@ -172,7 +172,7 @@ def test_killed_inverter_is_reported_and_the_bag_stays_readable(tmp_path):
     summary = read_summary(out)
     assert summary["nodes"]["inverter_bus3"] == -9
     assert summary["exit_code"] == 1 and "inverter_bus3 died" in summary["result"]
-    assert all(code == 0 for name, code in summary["nodes"].items() if name != "inverter_bus3")
+    assert_nodes_ended_cleanly(summary, out, expected={"inverter_bus3": -9})
     assert_nothing_left(out)
 
 

@@ -19,7 +19,7 @@ import yaml
 from pvq_nodes.core.network import radial_feeder
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.bag import read_messages
-from tests.system.helpers import domain_ids, read_summary, run_pvq
+from tests.system.helpers import assert_nodes_ended_cleanly, domain_ids, read_summary, run_pvq
 
 pytestmark = [pytest.mark.slow, pytest.mark.ros]
 
@@ -68,7 +68,7 @@ def test_the_run_ends_cleanly_in_two_group_processes(scale_run: dict):
     assert summary["exit_code"] == 0
     assert set(summary["nodes"]) == {"recorder", "devices1", "devices2", "feeder_solver", "opf_dispatcher",
                                      "scenario_clock"}
-    assert all(code == 0 for code in summary["nodes"].values()), summary["nodes"]
+    assert_nodes_ended_cleanly(summary, scale_run["out"])
 
 
 def test_every_device_telemetry_is_in_the_bag(scale_run: dict):

@@ -399,6 +399,9 @@ ABLATION_VARIANTS: list[tuple[str, dict]] = [
     ("SPRAL linear solver", {"linear_solver": "spral"}),
     ("objective scale fixed at 1 (no automatic scaling)", {"objective_scale": 1.0}),
     (f"the dispatcher's options {DISPATCH_OPF_OPTIONS}", dict(DISPATCH_OPF_OPTIONS)),
+    ("warm start with mu_init and bound pushes 1e-6 (the defaults before 2026-12-21)",
+     {"mu_init": 1e-6, "warm_start_bound_push": 1e-6, "warm_start_slack_bound_push": 1e-6,
+      "warm_start_mult_bound_push": 1e-6}),
     ("shipped defaults again (drift check)", {}),
 ]
 

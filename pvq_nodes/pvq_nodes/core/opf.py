@@ -112,13 +112,17 @@ DEFAULT_IPOPT_OPTIONS: dict[str, Any] = {
 
 #: IPOPT options added for a warm start with the last solution's multipliers: IPOPT's
 #: ``warm_start_init_point`` and a small initial barrier parameter keep it near the previous (complementary)
-#: point instead of pushing it back towards the centre of the feasible region.
+#: point instead of pushing it back towards the centre of the feasible region. The barrier starts at
+#: ``mu_min``'s default (1e-9) and the pushes off the bounds are as small: the previous solution ends with
+#: complementarity of that order, and with pushes of 1e-6 every re-solve of an unchanged 1,000-bus dispatch took
+#: 3 iterations (12 plants; 2.3 with 100), with 1e-9 1.3 (1.4), about half the CPU time per dispatch
+#: (benchmarks/RESULTS.md, Core variants).
 WARM_START_IPOPT_OPTIONS: dict[str, Any] = {
     "warm_start_init_point": "yes",
-    "mu_init": 1e-6,
-    "warm_start_bound_push": 1e-6,
-    "warm_start_slack_bound_push": 1e-6,
-    "warm_start_mult_bound_push": 1e-6,
+    "mu_init": 1e-9,
+    "warm_start_bound_push": 1e-9,
+    "warm_start_slack_bound_push": 1e-9,
+    "warm_start_mult_bound_push": 1e-9,
 }
 
 #: ``options`` keys interpreted by pvq itself; every other key is passed to IPOPT.
@@ -412,6 +416,9 @@ class OpfProblem:
             ipopt_cold["mu_min"] = min(float(DEFAULT_IPOPT_OPTIONS["mu_min"]), 0.1 * float(ipopt_cold["tol"]))
         ipopt_warm = {**ipopt_cold, **WARM_START_IPOPT_OPTIONS,
                       **{k: v for k, v in opts.items() if k in WARM_START_IPOPT_OPTIONS}}
+        if "mu_init" not in opts and isinstance(ipopt_cold.get("mu_min"), (int, float)):
+            # a barrier starting below the floor asked for would be lifted to it at the first update anyway
+            ipopt_warm["mu_init"] = max(float(ipopt_warm["mu_init"]), float(ipopt_cold["mu_min"]))
         self.ipopt_options = ipopt_cold
         self._solver_cold = self._make_solver("opf_cold", ipopt_cold, expand)
         self._solver_warm = (self._make_solver("opf_warm", ipopt_warm, expand, share_with=self._solver_cold)

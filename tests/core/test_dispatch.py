@@ -235,6 +235,40 @@ def test_warm_up_that_fails_leaves_a_cold_first_dispatch(network):
     assert not result.warm_started
 
 
+def test_prepare_warms_the_next_dispatch_and_changes_nothing_it_reports(network):
+    """A preparing solve with the first telemetry: the first dispatch then needs fewer iterations than without
+    it, issues the same commands (the oracle's), keeps dispatch id 1 and still reports the refusal booked
+    before the preparation."""
+    loads = {4: (3.0, 1.7), 6: (3.0, -1.2)}                     # far from the case file's loads
+    plain = Dispatcher(network, PLANTS, MONITORED, problem=build_opf(network, warm_up=True))
+    prepared = Dispatcher(network, PLANTS, MONITORED, problem=build_opf(network, warm_up=True))
+    for d in (plain, prepared):
+        feed(d, stamp_s=0.2, p_mw=(0.3, 0.2), loads=loads)
+        d.book.record_inverter(5, math.nan, 0.21)
+    done = prepared.prepare(0.2)
+    assert done.success and done.iterations > 0 and done.missing == ()
+    without, first = plain.dispatch(0.25), prepared.dispatch(0.25)
+    assert first.dispatch_id == 1 and first.success
+    assert first.iterations < without.iterations, (first.iterations, without.iterations)
+    assert first.alarm == DispatchAlarm.BAD_INPUT and "inverter/bus5" in first.alarm_text
+    for bus, q in oracle_q(network, first).items():
+        assert first.q_cmd_mvar[bus] == pytest.approx(q, abs=1e-6)
+        assert without.q_cmd_mvar[bus] == pytest.approx(q, abs=1e-6)
+
+
+def test_prepare_that_fails_or_has_no_opf_changes_nothing(network):
+    assert Dispatcher(network, PLANTS, MONITORED, enabled=False).prepare(0.2) is None
+    d = Dispatcher(network, PLANTS, MONITORED, problem=build_opf(network, warm_up=True))
+    feed(d, stamp_s=0.2, loads={4: (60.0, 30.0), 6: (60.0, 30.0)})   # not servable within the voltage band
+    done = d.prepare(0.2)
+    assert not done.success and done.missing == ()
+    feed(d, stamp_s=0.3)
+    outcome = d.dispatch(0.35)
+    assert outcome.dispatch_id == 1 and outcome.success
+    for bus, q in oracle_q(network, outcome).items():
+        assert outcome.q_cmd_mvar[bus] == pytest.approx(q, abs=1e-6)
+
+
 # ----- staleness, availability and link states (issue 5) ----------------------------------------------
 LIMIT_S = 1.0
 

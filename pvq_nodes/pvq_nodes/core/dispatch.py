@@ -68,6 +68,7 @@ __all__ = [
     "InputLinkState",
     "Measurement",
     "OpfInputs",
+    "PrepareOutcome",
     "build_opf",
     "inverter_input_name",
     "meter_input_name",
@@ -499,12 +500,13 @@ class Dispatcher:
         return self._case_v_substation_pu
 
     # ----- one dispatch ----------------------------------------------------------------------------
-    def build_inputs(self, now_s: float) -> OpfInputs:
+    def build_inputs(self, now_s: float, *, take_rejections: bool = True) -> OpfInputs:
         """The OPF inputs at ``now_s`` from the newest measurements (see :class:`OpfInputs` and the module
         docstring for availability and link states).
 
         A plant's measured P whose magnitude exceeds its rating is clipped to the rating, with a note. Refused
-        samples collected by the book since the last call are reported in ``rejected``.
+        samples collected by the book since the last call are reported in ``rejected`` (and forgotten; with
+        ``take_rejections=False`` they are left for the next call).
         """
         limit_s = self._staleness_limit_s
         missing: list[str] = []
@@ -578,7 +580,8 @@ class Dispatcher:
                 loads[bus] = (sample.p_mw, sample.q_mvar)
         return OpfInputs(now_s=float(now_s), plant_buses=self._plants, p_inv_mw=p_inv, inverter_age_s=p_age,
                          load_buses=self._loads, loads=loads, load_age_s=l_age, missing=tuple(missing),
-                         rejected=self.book.take_rejections(), notes=tuple(notes), available=available,
+                         rejected=self.book.take_rejections() if take_rejections else (), notes=tuple(notes),
+                         available=available,
                          q_fixed_mvar=q_fixed, unavailable=tuple(unavailable), unavailable_details=tuple(details),
                          inverter_link_state=inv_link, load_link_state=load_link)
 
@@ -600,6 +603,31 @@ class Dispatcher:
         q_mvar = implied_q_mvar(spec, last_command_mvar=self._issued_q_mvar[bus], p_mw=p_mw,
                                 s_rating_mva=self._rating_mva[bus], v_pu=v_pu)
         return q_mvar, how
+
+    def prepare(self, now_s: float) -> PrepareOutcome | None:
+        """Solve the OPF once with the inputs at ``now_s``, outside any dispatch, only to warm-start the next one.
+
+        Nothing a dispatch reports or holds changes: no dispatch id is used, no command is issued or held, the
+        book's refusals stay for the next dispatch; a failed solve leaves the OPF's warm start where it was.
+        The dispatcher's OPF is built warm-started from the case file's loads and inverter P
+        (:func:`build_opf`), and the first dispatch of a run then starts far from its measured inputs (1,000
+        buses, 100 plants at 800 W/m2: 15 IPOPT iterations, 99 ms, against 1 iteration and 8 ms for every
+        dispatch from the fifth on); one preparing solve with the first telemetry before the first tick
+        moves that cost out of the dispatch cycle. Returns None when disabled (no OPF).
+        """
+        if not self._enabled or self._problem is None:
+            return None
+        inputs = self.build_inputs(now_s, take_rejections=False)
+        t_start = time.perf_counter()
+        try:
+            result = self._problem.solve(p_inv_mw=inputs.p_inv_mw, loads=inputs.loads, available=inputs.available,
+                                         q_fixed_mvar=inputs.q_fixed_mvar)
+        except (OpfFailed, OpfInputError) as exc:
+            return PrepareOutcome(success=False, status=getattr(exc, "status", "OpfInputError"),
+                                  iterations=getattr(exc, "iterations", 0),
+                                  solve_ms=(time.perf_counter() - t_start) * 1e3, missing=inputs.missing)
+        return PrepareOutcome(success=True, status=result.status, iterations=result.iterations,
+                              solve_ms=result.solve_ms, missing=inputs.missing)
 
     def dispatch(self, now_s: float) -> DispatchOutcome:
         """Run one dispatch at ``now_s``: build the inputs, solve (or apply the baseline), decide the alarm.
@@ -668,6 +696,18 @@ class Dispatcher:
             iterations=int(iterations), solve_ms=float(solve_ms), objective_losses_kw=float(losses_kw),
             alarm=alarm, alarm_text="; ".join(problems),
         )
+
+
+@dataclass(frozen=True)
+class PrepareOutcome:
+    """What :meth:`Dispatcher.prepare` did: the solve's success, IPOPT status, iterations and wall time (ms),
+    and the inputs that were not received yet (their case-file values were used)."""
+
+    success: bool
+    status: str
+    iterations: int
+    solve_ms: float
+    missing: tuple[str, ...]
 
 
 _SEVERITY = (DispatchAlarm.NONE, DispatchAlarm.INPUTS_MISSING, DispatchAlarm.BAD_INPUT, DispatchAlarm.OPF_FAILED)

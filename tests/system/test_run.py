@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 
 import pytest
@@ -64,6 +65,15 @@ def test_run_writes_bag_params_logs_summary_and_figures(variable_load):
     assert series.grid[0].t_s < 0.1 and series.grid[-1].t_s > 1.9
     assert sorted(series.inverters) == [3, 5] and sorted(series.meters) == [2, 4, 6]
     assert_nothing_left(out)
+
+
+def test_the_opf_is_prepared_with_the_first_telemetry_before_the_first_dispatch(variable_load):
+    out = variable_load[0]
+    log = (out / "logs" / "opf_dispatcher.log").read_text()
+    prepared = re.search(r"OPF prepared for the first dispatch at t = ([0-9.]+) s: (\w+), (\d+) iterations", log)
+    assert prepared, log[-3000:]
+    assert prepared.group(2) == "Solve_Succeeded" and 0.0 < float(prepared.group(1)) < 0.25
+    assert prepared.start() < log.index("dispatch 1 at 0.25 s")
 
 
 def test_both_inverters_at_maximum_before_the_bus6_change(variable_load):

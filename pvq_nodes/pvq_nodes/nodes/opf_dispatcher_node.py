@@ -300,6 +300,9 @@ class OpfDispatcherNode(Node):
                 f"dispatched at the next call of a {period_s:g} s timer, up to {period_s:g} s late")
         self._last_tick_ns: int | None = None
         self._timer = self.create_timer(step_ns / NS_PER_S, self.on_tick_timer)
+        # once, half a period after start-up: warm the OPF with the first telemetry (on_prepare_timer)
+        self._prepare_timer = (self.create_timer(self._period_ns / 2 / NS_PER_S, self.on_prepare_timer)
+                               if problem is not None else None)
         what = (f"OPF built and warmed up in {build_ms:.1f} ms ({problem.n_variables} variables, "
                 f"{problem.n_constraints} constraints)" if problem is not None
                 else "dispatch disabled (no-support baseline)")
@@ -399,6 +402,25 @@ class OpfDispatcherNode(Node):
         self._subscribe_telemetry(msg_type, topic, name, callback, TELEMETRY_QOS, supervised=False)
 
     # ----- dispatch ---------------------------------------------------------------------------------
+    def on_prepare_timer(self) -> None:
+        """Once, half a dispatch period after start-up and only before this instance's first dispatch: read the
+        telemetry so far and solve the OPF with it outside the cycle (:meth:`Dispatcher.prepare`), so that the
+        first dispatch starts from the measured state instead of the case file's (at 1,000 buses 15 IPOPT
+        iterations, 99 ms, in the first dispatch's cycle otherwise)."""
+        timer, self._prepare_timer = self._prepare_timer, None
+        if timer is None:
+            return
+        timer.cancel()
+        if self._last_tick_ns is not None:
+            return
+        now_s = self.get_clock().now().nanoseconds / NS_PER_S
+        self.read_at_tick()
+        done = self._dispatcher.prepare(now_s)
+        if done is not None:
+            missing = f"; not heard from yet: {len(done.missing)} inputs (case-file values)" if done.missing else ""
+            self.get_logger().info(f"OPF prepared for the first dispatch at t = {now_s:g} s: {done.status}, "
+                                   f"{done.iterations} iterations in {done.solve_ms:.1f} ms{missing}")
+
     def latest_due_tick_ns(self, now_ns: int) -> int | None:
         """The latest dispatch tick ``first_at_s + k * period_s`` at or before ``now_ns`` (None before the first)."""
         if now_ns < self._first_ns:

@@ -245,6 +245,48 @@ def test_silent_plant_becomes_unavailable_and_returns(processes, ros_domain, tmp
         rig.close()
 
 
+OUTAGE_S = (0.9, 1.8)        # application-layer outage of bus 5's and meter 6's uplinks (fault layer)
+
+
+def test_application_layer_outage_shows_link_lost_and_clears(processes, ros_domain, tmp_path):
+    """The fault layer drops samples DDS has delivered, so no QoS deadline is missed: the dispatcher must
+    supervise what the layer hands over. The rig keeps publishing bus 5's and meter 6's telemetry all through
+    the outage. The dispatch at 1.25 s sees bus 5 silent for >= 0.35 s (wall, the rig's clock runs at wall pace
+    or slower), more than the 0.25 s deadline but less than the 0.5 s staleness limit: only the delivered-sample
+    supervision can mark it LINK_LOST there. Every dispatch of the outage shows LINK_LOST, the first after it
+    LINK_OK (the next delivered sample clears the mark)."""
+    faults = {"seed": 1, "links": [{"link": link, "direction": "uplink", "outages": [list(OUTAGE_S)]}
+                                   for link in ("inverter/bus5", "meter/bus6")]}
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump({"opf_dispatcher": {"ros__parameters": {
+        **dispatcher_params(), "link_faults": json.dumps(faults)}}}))
+    dispatcher = processes.python("-m", "pvq_nodes.nodes.opf_dispatcher_node", "--ros-args", "--params-file",
+                                  str(params), name="opf_dispatcher")
+    rig = Rig(int(ros_domain["ROS_DOMAIN_ID"]))
+    try:
+        rig.run_until(rig.matched, STARTUP_TIMEOUT_S, "the dispatcher to match every writer and reader",
+                      dispatcher, clock=False)
+        end_s = OUTAGE_S[1] + 2 * PERIOD_S
+        rig.run_until(lambda: any(stamp_s(s.header.stamp) >= end_s - 1e-9 for s in rig.status), RUN_TIMEOUT_S,
+                      f"the dispatch at {end_s:g} s", dispatcher)
+        by_tick = {round(stamp_s(s.header.stamp), 3): s for s in rig.status}
+        during = [by_tick[t] for t in (1.25, 1.5, 1.75)]
+        for s in during:
+            assert s.inverter_link_state[1] == LINK_LOST, (stamp_s(s.header.stamp), list(s.inverter_link_state))
+            assert s.load_link_state[1] == LINK_LOST, (stamp_s(s.header.stamp), list(s.load_link_state))
+        assert during[0].inverter_input_age_s[1] < STALENESS_S          # LOST before it is stale
+        assert "impaired telemetry link(s) lost: inverter/bus5" in dispatcher.stderr
+        after = by_tick[2.0]                                              # samples since 1.8 s
+        assert after.inverter_link_state[1] == LINK_OK and after.load_link_state[1] == LINK_OK, \
+            (list(after.inverter_link_state), list(after.load_link_state))
+        assert 0.0 <= after.inverter_input_age_s[1] < PERIOD_S and list(after.unavailable_inputs) == []
+        # before the outage the impaired links were supervised too, and nothing was lost
+        before = [by_tick[t] for t in (0.5, 0.75)]
+        assert all(s.load_link_state[1] == LINK_OK for s in before), [list(s.load_link_state) for s in before]
+    finally:
+        rig.close()
+
+
 # ----- the status message and the parameters, in-process ---------------------------------------------------
 def test_status_message_carries_availability_and_link_states():
     network = read_case("thesis").with_inverters({3: 0.5, 5: 0.5})

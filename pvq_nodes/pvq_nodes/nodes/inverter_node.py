@@ -29,8 +29,12 @@ Link supervision: the command subscription requests a QoS deadline ``command_dea
 lease ``liveliness_lease_s`` (both wall time, as DDS counts them; 0 = none). A missed deadline (until the next
 command arrives) or a command writer no longer alive makes ``link_state`` LINK_LOST. The dispatcher's command
 writer must offer a deadline and a lease no longer than these, else DDS refuses to connect the two
-(incompatible QoS). The telemetry writer offers a deadline of ``telemetry_period_s / real_time_factor`` (the
-period in wall time) and the lease ``liveliness_lease_s``, so readers requesting longer ones can connect.
+(incompatible QoS). An impaired downlink (``link_faults``) is also supervised on what the fault layer delivers,
+whose drops come after DDS delivered the commands and so miss no QoS deadline: at each telemetry step, no
+command handed over for longer than ``command_deadline_s`` (wall time) is LINK_LOST until the next one
+(:meth:`pvq_nodes.ros.impaired.LinkFaultLayer.silent_s`). The telemetry writer offers a deadline of
+``telemetry_period_s / real_time_factor`` (the period in wall time) and the lease ``liveliness_lease_s``, so
+readers requesting longer ones can connect.
 
 ``command_latency_ms``: wall time (system clock) at which the accepted command reached the node's callback
 (after any emulated link delay) minus its DDS source timestamp; -1 until a command was accepted.
@@ -249,9 +253,10 @@ class InverterNode(Node):
         events = SubscriptionEventCallbacks(deadline=self.on_command_deadline_missed,
                                             liveliness=self.on_command_liveliness)
         self._faults = LinkFaultLayer(self, faults)
+        self._command_deadline_s = deadline_s
+        self._link = f"inverter/bus{self._bus}"
         self._faults.subscribe(ReactivePowerCommand, topics.inverter_command(self._bus), self.on_command,
-                               command_qos, link=f"inverter/bus{self._bus}", direction="downlink",
-                               event_callbacks=events)
+                               command_qos, link=self._link, direction="downlink", event_callbacks=events)
         self.create_subscription(FeederState, topics.GRID_STATE, self.on_grid_state, STATE_QOS,
                                  event_callbacks=lean_subscription_events())
         self.telemetry_timer = self.create_timer(telemetry_period_s, self.on_telemetry_timer)
@@ -294,6 +299,17 @@ class InverterNode(Node):
             self.get_logger().warning(f"command deadline missed ({event.total_count} in all): link lost")
         self._deadline_missed = True
 
+    def supervise_impaired_downlink(self) -> None:
+        """The command deadline on what the fault layer delivers (an impaired downlink only): nothing handed
+        over for longer than ``command_deadline_s`` (wall time) is a missed deadline, until a command arrives."""
+        if self._command_deadline_s <= 0.0 or self._deadline_missed:
+            return
+        silent_s = self._faults.silent_s(self._link, "downlink")
+        if silent_s is not None and silent_s > self._command_deadline_s:
+            self.get_logger().warning(f"no command delivered over the impaired downlink for {silent_s:.2f} s, "
+                                      f"more than the {self._command_deadline_s:g} s deadline: link lost")
+            self._deadline_missed = True
+
     def on_command_liveliness(self, event: QoSLivelinessChangedInfo) -> None:
         """Track whether a command writer is alive (after one has been seen)."""
         alive = event.alive_count > 0
@@ -328,6 +344,7 @@ class InverterNode(Node):
         if v_pcc != self._v_pcc_pu:
             self._log_once("v_range", f"PCC voltage {self._v_pcc_pu:.4g} pu is outside the model's range; "
                                       f"using {v_pcc:g} pu")
+        self.supervise_impaired_downlink()
         # the controller decides Q on the plant's present P (the model's previous output)
         decision = self._controller.step(now_s, dt_s, self._p_mw, self._s_rating_mva, v_pcc, self.link_lost)
         try:

@@ -24,8 +24,12 @@ subscription is the uplink of ``inverter/bus<N>`` / ``meter/bus<N>`` through the
 ``plant_fallbacks`` implies, a load from the case file; :class:`pvq_nodes.core.dispatch.Dispatcher`). The
 inverter telemetry subscriptions request a QoS deadline ``telemetry_deadline_s`` and a liveliness lease
 ``liveliness_lease_s`` (wall time, as DDS counts them; 0 = none); a missed deadline or a writer no longer
-alive marks the link LINK_LOST until its next sample. DDS connects a writer only if it offers a deadline and
-a lease no longer than those requested: an inverter writer offering a longer one or none (e.g. an inverter
+alive marks the link LINK_LOST until its next sample. An impaired uplink is also supervised on what the fault
+layer delivers, since its drops come after DDS delivered the samples and so miss no QoS deadline: at each tick,
+an impaired input with no sample handed over for longer than ``telemetry_deadline_s`` (wall time, as DDS
+counts it; :meth:`LinkFaultLayer.silent_s`) is LINK_LOST until its next delivered sample. DDS connects a
+writer only if it offers a deadline and a lease no longer than those requested: an inverter writer offering a
+longer one or none (e.g. an inverter
 started with ``liveliness_lease_s`` 0) is reported once (incompatible QoS) and then heard on a second,
 unsupervised subscription, so its data still arrive. The meter telemetry subscriptions are supervised the same
 way (load_meter_node offers its period and the lease). The command and setpoint writers offer a deadline of
@@ -360,6 +364,24 @@ class OpfDispatcherNode(Node):
             self.get_logger().warning(f"telemetry link(s) lost: {shown}: no sample for more than the "
                                       f"{self._deadline_s:g} s deadline")
 
+    def supervise_impaired_links(self) -> None:
+        """The deadline on what the fault layer delivers: an input over an impaired uplink with nothing handed
+        over for longer than ``telemetry_deadline_s`` (wall time) is LINK_LOST (its next sample clears it).
+        An outage of the fault layer drops samples DDS delivered, so the QoS deadline does not see it."""
+        table = self._faults.table
+        if table is None or self._deadline_s <= 0.0:
+            return
+        now_s = time.monotonic()
+        newly_lost: list[str] = []
+        for impairment in table.links:
+            silent_s = self._faults.silent_s(impairment.link, UPLINK, now_s)
+            if silent_s is not None and silent_s > self._deadline_s \
+                    and self._dispatcher.book.set_link_lost(impairment.link):
+                newly_lost.append(f"{impairment.link} ({silent_s:.2f} s)")
+        if newly_lost:
+            self.get_logger().warning(f"impaired telemetry link(s) lost: {', '.join(newly_lost)} without a "
+                                      f"delivered sample, more than the {self._deadline_s:g} s deadline")
+
     def on_inverter_telemetry(self, bus: int, msg: InverterTelemetry) -> None:
         """Book a plant's P, Q, PCC voltage and control mode with its stamp (refused when not finite or the
         reported rating is not a finite number > 0; reported at the next dispatch)."""
@@ -444,6 +466,7 @@ class OpfDispatcherNode(Node):
                                       f"of sim time late")
         self._last_tick_ns = tick_ns
         self.read_at_tick()
+        self.supervise_impaired_links()
         # no garbage collection inside the cycle: a collection due now runs after it, in the idle time
         # before the next tick (the cycle allocates little; the telemetry callbacks between ticks a lot)
         collecting = gc.isenabled()

@@ -26,6 +26,12 @@ Coroutine callbacks are not supported on impaired subscriptions.
 
 The stamp that keys random loss and jitter is ``msg.header.stamp``; a message type without a header uses the
 count of messages received on that subscription instead.
+
+Link supervision: a QoS deadline counts what DDS delivered, and the layer drops messages *after* DDS delivered
+them, so an outage here never misses a deadline. :meth:`LinkFaultLayer.silent_s` gives instead the wall time
+since the layer last handed a message of an impaired link to its callback (after any delay), from the first
+one on, as a DDS reader's deadline runs per instance from its first sample; the receiving node compares it
+with its deadline at its own instants (the dispatcher at each tick, the inverter at each telemetry step).
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ import heapq
 import inspect
 import itertools
 import threading
+import time
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -64,6 +71,7 @@ class _LinkRecord:
     impairment: LinkImpairment
     delivered: int = 0
     dropped: int = 0
+    last_delivery_mono_s: float | None = None   # time.monotonic() of the last message handed over
     reported: tuple[int, float, float, float] | None = None   # (state, loss, latency, jitter) last published
 
 
@@ -155,6 +163,15 @@ class LinkFaultLayer:
         record = self._records.get((link, direction))
         return (record.delivered, record.dropped) if record is not None else (0, 0)
 
+    def silent_s(self, link: str, direction: str, now_mono_s: float | None = None) -> float | None:
+        """Wall seconds (``time.monotonic``) since the layer last handed a message of ``(link, direction)`` to
+        its callback; ``None`` before the first one and for a pair that is not impaired (a plain subscription,
+        which DDS's own deadline supervises)."""
+        record = self._records.get((link, direction))
+        if record is None or record.last_delivery_mono_s is None:
+            return None
+        return (time.monotonic() if now_mono_s is None else now_mono_s) - record.last_delivery_mono_s
+
     @property
     def pending(self) -> int:
         """Messages held for later delivery."""
@@ -176,6 +193,7 @@ class LinkFaultLayer:
             return
         if decision.delay_s <= 0.0:
             record.delivered += 1
+            record.last_delivery_mono_s = time.monotonic()
             if wants_info:
                 callback(msg, info)
             else:
@@ -220,6 +238,7 @@ class LinkFaultLayer:
                         break
                     _, _, deliver, record = heapq.heappop(self._queue)
                 record.delivered += 1
+                record.last_delivery_mono_s = time.monotonic()
                 deliver()
             self._report(now_ns)
         finally:

@@ -335,6 +335,105 @@ def test_volt_var_from_the_start(bench, processes, tmp_path):
                      "the curve at 1.05 pu", [proc])
 
 
+# ----- reversion fallbacks on a real node: volt_var after a downlink outage, fixed_pf at P > 0 ------------
+def assert_ramp_limited(samples: list[InverterTelemetry], ramp_time_s: float, start_mvar: float,
+                        end_mvar: float) -> None:
+    """Q setpoint moves by at most S per ``ramp_time_s`` of sim time between samples, and passes through the
+    middle of the transition (it is a ramp, not a step)."""
+    for a, b in zip(samples, samples[1:]):
+        assert abs(b.q_cmd_mvar - a.q_cmd_mvar) <= S_MVA / ramp_time_s * (stamp_s(b) - stamp_s(a)) + 1e-9, (a, b)
+    low, high = sorted((start_mvar, end_mvar))
+    margin = 0.25 * (high - low)
+    assert any(low + margin < m.q_cmd_mvar < high - margin for m in samples), [m.q_cmd_mvar for m in samples]
+
+
+def command_every_period(bench: Bench, q_mvar: float, until_s: float, sequence: int) -> int:
+    """Play the dispatcher: one fresh command at each ``k * PERIOD_S`` of sim time up to ``until_s``."""
+    t_next = (math.floor(bench.sim_s / PERIOD_S) + 1) * PERIOD_S
+    while t_next <= until_s + 1e-9:
+        bench.run_until_sim(t_next)
+        sequence += 1
+        bench.command(q_mvar, sequence)
+        t_next += PERIOD_S
+    return sequence
+
+
+def test_volt_var_reversion_after_a_downlink_outage_and_link_lost(bench, processes, tmp_path):
+    """The fault layer drops every command of the outage after DDS delivered it (no QoS deadline is missed):
+    the inverter must still report LINK_LOST once no command was *handed over* for longer than its deadline,
+    revert to Volt-VAR on its PCC voltage (1.05 pu: -22 % of S on the Category B curve), ramp-limited, and
+    come back to LINK_OK and the dispatched command after the outage."""
+    outage, timeout_s, ramp_s, deadline_s = (1.0, 2.5), 0.5, 0.5, 0.6
+    faults = {"seed": 1, "links": [{"link": f"inverter/bus{BUS}", "direction": "downlink",
+                                    "outages": [list(outage)]}]}
+    proc = start_inverter(processes, tmp_path, fallback_mode="volt_var", reversion_timeout_s=timeout_s,
+                          ramp_time_s=ramp_s, command_deadline_s=deadline_s, link_faults=json.dumps(faults))
+    wait_for_inverter(bench, proc)
+    bench.spin_until(lambda: bench.grid_pub.get_subscription_count() >= 1, STARTUP_TIMEOUT_S, "grid subscription")
+    bench.start_clock()
+    bench.grid_pub.publish(FeederState(bus=[1, BUS], v_pu=[1.05, 1.05], converged=True))
+    dispatched_mvar, curve_mvar = 0.25, -0.22 * S_MVA
+    sequence = command_every_period(bench, dispatched_mvar, outage[0] - PERIOD_S, 0)    # last heard at 0.75 s
+    last_heard_s = bench.sim_s
+    sequence = command_every_period(bench, dispatched_mvar, outage[1] - 0.1, sequence)  # all dropped
+    during = [m for m in bench.since(last_heard_s) if stamp_s(m) < outage[1]]
+    assert all(m.control_mode == T.MODE_DISPATCHED for m in during if stamp_s(m) < last_heard_s + timeout_s - 1e-6)
+    volt_var = [m for m in during if m.control_mode == T.MODE_VOLT_VAR]
+    assert volt_var and stamp_s(volt_var[0]) >= last_heard_s + timeout_s - 1e-6
+    assert stamp_s(volt_var[0]) <= last_heard_s + timeout_s + 0.1
+    # LINK_LOST within the deadline (0.6 s wall ~ sim here, longer than a stall of this process plus the
+    # 0.25 s period) plus a margin for a loaded host, held to the end of the outage
+    lost = [m for m in during if m.link_state == T.LINK_LOST]
+    assert lost, [m.link_state for m in during]
+    assert stamp_s(lost[0]) <= last_heard_s + deadline_s + 0.4
+    assert all(m.link_state == T.LINK_LOST for m in during if stamp_s(m) >= stamp_s(lost[0]))
+    assert "no command delivered over the impaired downlink" in proc.stderr
+    settled = during[-1]
+    assert settled.q_cmd_mvar == pytest.approx(curve_mvar, abs=1e-9)
+    assert settled.q_mvar == pytest.approx(curve_mvar, abs=2e-3)
+    assert_ramp_limited(volt_var, ramp_s, dispatched_mvar, curve_mvar)
+    # the link returns: the first command after it brings back the dispatched value, ramped, and LINK_OK
+    command_every_period(bench, dispatched_mvar, outage[1] + 3 * PERIOD_S, sequence)
+    after = bench.since(outage[1])
+    back = next((m for m in after if m.control_mode == T.MODE_DISPATCHED), None)
+    assert back is not None and stamp_s(back) < outage[1] + PERIOD_S + 0.1
+    assert back.link_state == T.LINK_OK and after[-1].link_state == T.LINK_OK
+    assert after[-1].q_cmd_mvar == pytest.approx(dispatched_mvar, abs=1e-9)
+    assert_ramp_limited(after, ramp_s, curve_mvar, dispatched_mvar)
+
+
+def test_fixed_pf_reversion_at_real_power(bench, processes, tmp_path):
+    """fixed_pf at P > 0 (800 W/m2, P ~0.36 MW): the stale command hands over to Q = -P tan(acos 0.9)
+    (absorbing), clearly not unity, reached by a ramp; a fresh command brings the dispatched value back."""
+    timeout_s, ramp_s, pf = 0.5, 0.4, 0.9
+    proc = start_inverter(processes, tmp_path, fallback_mode="fixed_pf", reversion_timeout_s=timeout_s,
+                          ramp_time_s=ramp_s, fallback_power_factor=pf, fallback_pf_absorbing=True,
+                          irradiance_w_m2=[800.0])
+    wait_for_inverter(bench, proc)
+    bench.start_clock()
+    dispatched_mvar = 0.2
+    sequence = command_every_period(bench, dispatched_mvar, 1.0, 0)
+    last_issue_s = bench.sim_s
+    bench.run_until_sim(last_issue_s + timeout_s + 0.8)
+    stale = bench.since(last_issue_s)
+    fixed = [m for m in stale if m.control_mode == T.MODE_FIXED_PF]
+    assert fixed and stamp_s(fixed[0]) >= last_issue_s + timeout_s - 1e-6
+    settled = fixed[-1]
+    assert settled.p_mw > 0.3
+    expected_mvar = -settled.p_mw * math.tan(math.acos(pf))
+    assert expected_mvar < -0.14                                           # far from unity's 0
+    assert settled.q_cmd_mvar == pytest.approx(expected_mvar, abs=2e-3)    # P moves a little between samples
+    assert settled.q_mvar == pytest.approx(expected_mvar, abs=3e-3)
+    assert_ramp_limited(fixed, ramp_s, dispatched_mvar, expected_mvar)
+    back_from_s = bench.sim_s
+    # the ramp back covers |0.2 - Q| <= 0.4 Mvar at S / 0.4 s = 1.25 Mvar/s: 0.32 s; four periods of commands
+    command_every_period(bench, dispatched_mvar, back_from_s + 4 * PERIOD_S, sequence)
+    back = bench.since(back_from_s)
+    assert back[-1].control_mode == T.MODE_DISPATCHED
+    assert back[-1].q_cmd_mvar == pytest.approx(dispatched_mvar, abs=1e-9)
+    assert_ramp_limited(back, ramp_s, expected_mvar, dispatched_mvar)
+
+
 # ----- bad fallback parameters --------------------------------------------------------------------------
 BAD = [
     ({"volt_var_v_pu": [0.92, 1.02, 0.98, 1.08]}, "volt_var_v_pu"),

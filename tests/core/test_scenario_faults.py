@@ -518,6 +518,26 @@ def test_a_preset_replaces_the_faults_of_the_scenario(tmp_path):
     assert not s.link_faults.links and not s.network_faults.enabled
 
 
+def test_a_preset_can_ask_for_a_longer_run_and_the_experiment_lengthens_every_variant(tmp_path):
+    """dispatcher_restart needs 3 s (the restarted dispatcher must start, be matched and dispatch); the
+    experiment then runs every variant, baselines and local strategies included, 3 s, and only then."""
+    from pvq_nodes.core.scenario import fault_preset_min_duration_s
+    from pvq_nodes.launch.experiment import plan_experiment
+
+    assert fault_preset_min_duration_s("dispatcher_restart") == 3.0
+    assert fault_preset_min_duration_s("bus5_outage") is None
+    variants = plan_experiment("variable_load", "bus5_outage,dispatcher_restart", "hold")
+    assert {v.scenario.duration_s for v in variants} == {3.0} and len(variants) == 6
+    assert {v.scenario.duration_s for v in plan_experiment("variable_load", "bus5_outage", "hold")} == {2.0}
+    short = write_scenario(tmp_path, "min_duration_s: 1.0\nfaults: {}\n", "short.yaml")
+    assert fault_preset_min_duration_s(short) == 1.0
+    assert {v.scenario.duration_s for v in plan_experiment("variable_load", str(short), "hold")} == {2.0}
+    bad = write_scenario(tmp_path, "min_duration_s: -1\nfaults: {}\n", "bad_duration.yaml")
+    with pytest.raises(ScenarioError) as info:
+        fault_preset_min_duration_s(bad)
+    assert "min_duration_s" in str(info.value)
+
+
 def test_preset_errors(tmp_path):
     with pytest.raises(ScenarioError) as info:
         load_fault_preset("no_such_preset")

@@ -56,6 +56,7 @@ __all__ = [
     "ScenarioError",
     "SecuritySpec",
     "fault_preset_description",
+    "fault_preset_min_duration_s",
     "load_fault_preset",
     "load_scenario",
     "node_parameters",
@@ -717,7 +718,7 @@ def _parse_yaml(text: str, path: Path, display: str) -> tuple[Any, yaml.Node | N
 # ================================================================================================
 # fault presets (``pvq experiment comm-loss --faults NAME,...``)
 # ================================================================================================
-_PRESET_KEYS = ("description", "faults")
+_PRESET_KEYS = ("description", "faults", "min_duration_s")
 
 
 def shipped_fault_presets() -> dict[str, Path]:
@@ -730,8 +731,9 @@ def shipped_fault_presets() -> dict[str, Path]:
     return found
 
 
-def _read_fault_preset(name_or_path: str | os.PathLike[str]) -> tuple[str, dict[str, Any]]:
-    """``(description, faults)`` of a preset file, the ``faults`` section with every key filled in."""
+def _read_fault_preset(name_or_path: str | os.PathLike[str]) -> tuple[str, dict[str, Any], float | None]:
+    """``(description, faults, min_duration_s)`` of a preset file, the ``faults`` section with every key filled
+    in (``min_duration_s`` ``None`` when the preset does not ask for one)."""
     if isinstance(name_or_path, str) and _is_bare_name(name_or_path):
         shipped = shipped_fault_presets()
         if name_or_path in shipped:
@@ -755,6 +757,9 @@ def _read_fault_preset(name_or_path: str | os.PathLike[str]) -> tuple[str, dict[
                             display=display)
     top = ctx.mapping(data, (), _PRESET_KEYS, required=("faults",))
     description = ctx.string(top["description"], ("description",)) if top.get("description") is not None else ""
+    min_duration_s = None
+    if top.get("min_duration_s") is not None:
+        min_duration_s = ctx.number(top["min_duration_s"], ("min_duration_s",), gt=0.0)
     faults = ctx.mapping(top["faults"] if top["faults"] is not None else {}, ("faults",), _FAULTS_KEYS)
     seed = faults.get("seed")
     if seed is not None:
@@ -763,7 +768,7 @@ def _read_fault_preset(name_or_path: str | os.PathLike[str]) -> tuple[str, dict[
                "links": ctx.sequence(faults.get("links") or [], ("faults", "links"), "link impairments"),
                "events": ctx.sequence(faults.get("events") or [], ("faults", "events"), "events"),
                "network": ctx.mapping(faults.get("network") or {}, ("faults", "network"), _NETWORK_FAULT_KEYS)}
-    return description, _copy_plain(section)
+    return description, _copy_plain(section), min_duration_s
 
 
 def load_fault_preset(name_or_path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -776,6 +781,14 @@ def load_fault_preset(name_or_path: str | os.PathLike[str]) -> dict[str, Any]:
     :raises ScenarioError: unknown name, unreadable file, or a preset that is not ``{description, faults}``.
     """
     return _read_fault_preset(name_or_path)[1]
+
+
+def fault_preset_min_duration_s(name_or_path: str | os.PathLike[str]) -> float | None:
+    """The ``min_duration_s`` of a fault preset: the shortest run in which its faults and the recovery from them
+    fit (e.g. a restarted process has to start, be discovered and act before the run ends); ``None`` = any.
+    ``pvq experiment comm-loss`` runs every variant at least that long, baselines included, so that the
+    records integrate over the same time."""
+    return _read_fault_preset(name_or_path)[2]
 
 
 def fault_preset_description(name_or_path: str | os.PathLike[str]) -> str:

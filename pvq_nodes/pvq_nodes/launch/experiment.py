@@ -89,7 +89,7 @@ def plan_experiment(scenario: str, faults: str | Sequence[str], fallbacks: str |
     :raises ExperimentError: unknown preset or fallback, or a variant whose scenario does not load.
     """
     from pvq_nodes.core.fallback import FALLBACK_MODES
-    from pvq_nodes.core.scenario import load_fault_preset
+    from pvq_nodes.core.scenario import fault_preset_min_duration_s, load_fault_preset
 
     fault_names = _split(faults, "faults")
     fallback_names = _split(fallbacks, "fallbacks")
@@ -97,6 +97,7 @@ def plan_experiment(scenario: str, faults: str | Sequence[str], fallbacks: str |
         if name not in FALLBACK_MODES:
             raise ExperimentError(f"--fallbacks: {name!r} is not a fallback (one of {', '.join(FALLBACK_MODES)})")
     presets = {}
+    min_duration_s = 0.0
     for spec in fault_names:
         # a shipped name, or a preset file: its stem names the variants (and their folders)
         name = Path(spec).stem if spec.endswith((".yaml", ".yml")) or "/" in spec else spec
@@ -104,9 +105,14 @@ def plan_experiment(scenario: str, faults: str | Sequence[str], fallbacks: str |
             raise ExperimentError(f"--faults: two presets are called {name!r}")
         try:
             presets[name] = load_fault_preset(spec)
+            min_duration_s = max(min_duration_s, fault_preset_min_duration_s(spec) or 0.0)
         except (ScenarioError, ValueError, OSError) as exc:
             raise ExperimentError(f"--faults: {exc}") from None
     common: dict[str, Any] = {"real_time_factor": float(rtf)} if rtf is not None else {}
+    # a preset that needs a longer run (min_duration_s) lengthens every variant, baselines included, so that
+    # every record integrates over the same time
+    if min_duration_s > _load_variant(scenario, {}, scenario).duration_s:
+        common["duration_s"] = min_duration_s
     no_faults = {**common, "faults": None}
     variants = [
         Variant(OPF_BASELINE, "baseline", None, None, _load_variant(scenario, no_faults, OPF_BASELINE)),

@@ -86,3 +86,27 @@ def test_window_holds_the_first_and_last_samples_out_to_its_edges():
     late = run_metrics([grid(0.5, 50.0, 0.0, (1.0,)), grid(1.0, 100.0, 0.0, (1.0,)), grid(3.0, 100.0, 0.0, (1.0,))],
                        start_s=1.0, end_s=2.0)
     assert late.energy_loss_kwh == pytest.approx(100.0 / 3600.0)       # samples outside the window only hold
+
+
+def test_experiment_figure_has_utility_q_and_recovery_panels(tmp_path):
+    """One panel per metric (losses, voltage violation, utility Q, command age, recovery time), a run that never
+    recovered included; the figure's height says how many panels were drawn."""
+    pytest.importorskip("matplotlib")
+    import matplotlib.image
+
+    from pvq_nodes.report.plots import _DPI, EXPERIMENT_METRICS, plot_experiment
+
+    assert [key for key, _ in EXPERIMENT_METRICS] == ["energy_loss_kwh", "voltage_violation_pu_s",
+                                                      "utility_q_mvarh", "max_command_age_s", "recovery_s"]
+    base = {"energy_loss_kwh": 0.066, "voltage_violation_pu_s": 0.0, "utility_q_mvarh": 0.0012,
+            "max_command_age_s": 0.29, "recovery_s": None, "recovered": True}
+    rows = [dict(base, variant="full_communication_opf", kind="baseline", fault=None, fallback=None),
+            dict(base, variant="local_volt_var", kind="local", fault=None, fallback="volt_var", max_command_age_s=None),
+            dict(base, variant="bus5_outage__hold", kind="fault", fault="bus5_outage", fallback="hold",
+                 recovery_s=0.12),
+            dict(base, variant="dispatcher_restart__hold", kind="fault", fault="dispatcher_restart", fallback="hold",
+                 recovered=False)]
+    written = plot_experiment(rows, {}, tmp_path)
+    assert tmp_path / "experiment_metrics.png" in written
+    height_px = matplotlib.image.imread(tmp_path / "experiment_metrics.png").shape[0]
+    assert height_px == round(2.6 * len(EXPERIMENT_METRICS) * _DPI)

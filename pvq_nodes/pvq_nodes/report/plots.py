@@ -139,19 +139,30 @@ def plot_objective(with_support: RunSeries, without_support: RunSeries, out_dir:
     return _save(fig, out / "utility_q_comparison.png")
 
 
+#: The panels of the comm-loss metrics figure: record key and axis label.
+EXPERIMENT_METRICS = (("energy_loss_kwh", "energy losses (kWh)"),
+                      ("voltage_violation_pu_s", "voltage violation (pu·s)"),
+                      ("utility_q_mvarh", "utility Q (Mvar·h)"),
+                      ("max_command_age_s", "max command age (s)"),
+                      ("recovery_s", "recovery time (s)"))
+
+
 def plot_experiment(rows: Sequence[dict], series: dict[str, RunSeries | None], out_dir: str | Path) -> list[Path]:
     """Figures of a comm-loss experiment (see :mod:`pvq_nodes.launch.experiment`).
 
-    :param rows: one metrics record per variant (``variant``, ``fault``, ``fallback``, ``energy_loss_kwh``,
-        ``voltage_violation_pu_s``, ``max_command_age_s``); baselines first.
+    :param rows: one metrics record per variant (``variant``, ``fault``, ``fallback``, the keys of
+        :data:`EXPERIMENT_METRICS`, ``recovered``); baselines first.
     :param series: the decoded run of each variant by its key (None when its bag could not be read).
+
+    The metrics figure has one panel per entry of :data:`EXPERIMENT_METRICS`; a faulted run that never
+    recovered (``recovered`` false, ``recovery_s`` null) is marked "none" in the recovery panel, so that it is
+    not mistaken for a fault without recovery time to show.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     labels = [str(r.get("variant")) for r in rows]
-    metrics = (("energy_loss_kwh", "energy losses (kWh)"), ("voltage_violation_pu_s", "voltage violation (pu·s)"),
-               ("max_command_age_s", "max command age (s)"))
+    metrics = EXPERIMENT_METRICS
     fig, axes = plt.subplots(len(metrics), 1, figsize=(9.0, 2.6 * len(metrics)), sharex=True)
     for ax, (key, ylabel) in zip(axes, metrics):
         values = [r.get(key) if isinstance(r.get(key), (int, float)) else math.nan for r in rows]
@@ -160,6 +171,10 @@ def plot_experiment(rows: Sequence[dict], series: dict[str, RunSeries | None], o
         ax.bar(range(len(rows)), values, color=colors)
         ax.set_ylabel(ylabel, fontsize="small")
         ax.grid(True, axis="y", alpha=0.3)
+        if key == "recovery_s":
+            for k, r in enumerate(rows):
+                if r.get("kind") == "fault" and r.get("recovered") is False:
+                    ax.text(k, 0.0, "none", ha="center", va="bottom", fontsize="x-small", color="tab:red")
     axes[-1].set_xticks(range(len(rows)))
     axes[-1].set_xticklabels(labels, rotation=40, ha="right", fontsize="small")
     axes[0].set_title("comm-loss experiment: green baselines, purple local strategies, blue faulted runs")

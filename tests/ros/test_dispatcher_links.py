@@ -99,6 +99,8 @@ class Rig(BenchNode):
         self.last_sent_s: dict[int, float] = {}
         self.resuming: set[int] = set()
         self.first_resumed_s: dict[int, float] = {}
+        self.inverter_fields: dict[int, dict[str, float]] = {bus: {} for bus in PLANTS}   # overrides per plant
+        self.loads: dict[int, tuple[float, float]] = dict(HEAVY)
 
     def matched(self) -> bool:
         writers = [self.clock_pub, *self.inverter_pubs.values(), *self.meter_pubs.values()]
@@ -120,12 +122,12 @@ class Rig(BenchNode):
                 self.resuming.discard(bus)
                 self.first_resumed_s[bus] = self.sim_ns / NS_PER_S
             self.last_sent_s[bus] = self.sim_ns / NS_PER_S
-            msg = InverterTelemetry(bus=bus, p_mw=0.0, q_mvar=0.0, s_rating_mva=0.5, v_pu=1.0,
-                                    control_mode=InverterTelemetry.MODE_DISPATCHED)
+            fields = {"p_mw": 0.0, "q_mvar": 0.0, "s_rating_mva": 0.5, "v_pu": 1.0, **self.inverter_fields[bus]}
+            msg = InverterTelemetry(bus=bus, control_mode=InverterTelemetry.MODE_DISPATCHED, **fields)
             msg.header.stamp = stamp
             pub.publish(msg)
         for bus, pub in self.meter_pubs.items():
-            msg = LoadMeterTelemetry(bus=bus, p_mw=HEAVY[bus][0], q_mvar=HEAVY[bus][1], v_pu=1.0)
+            msg = LoadMeterTelemetry(bus=bus, p_mw=self.loads[bus][0], q_mvar=self.loads[bus][1], v_pu=1.0)
             msg.header.stamp = stamp
             pub.publish(msg)
 
@@ -283,6 +285,54 @@ def test_application_layer_outage_shows_link_lost_and_clears(processes, ros_doma
         # before the outage the impaired links were supervised too, and nothing was lost
         before = [by_tick[t] for t in (0.5, 0.75)]
         assert all(s.load_link_state[1] == LINK_OK for s in before), [list(s.load_link_state) for s in before]
+    finally:
+        rig.close()
+
+
+BAD_FROM_S = 0.6             # bus 5 reports a NaN P from here ...
+RATING_FROM_S = 1.1          # ... then a negative rating ...
+INFEASIBLE_FROM_S = 1.6      # ... and from here the loads are more than the feeder can serve in the voltage band
+END_S = 2.4
+
+
+def test_bad_telemetry_and_an_infeasible_opf_through_the_node(processes, ros_domain, tmp_path):
+    """The dispatcher node on real DDS refuses telemetry that is not finite or reports a negative rating (status
+    alarm BAD_INPUT naming the input; the last good sample is used), and when the loads cannot be served it
+    holds the last feasible commands with the OPF-failed alarm; it keeps dispatching every period throughout."""
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump({"opf_dispatcher": {"ros__parameters": {
+        **dispatcher_params(), "staleness_limit_s": 10.0}}}))
+    dispatcher = processes.python("-m", "pvq_nodes.nodes.opf_dispatcher_node", "--ros-args", "--params-file",
+                                  str(params), name="opf_dispatcher")
+    rig = Rig(int(ros_domain["ROS_DOMAIN_ID"]))
+    try:
+        rig.run_until(rig.matched, STARTUP_TIMEOUT_S, "the dispatcher to match every writer and reader",
+                      dispatcher, clock=False)
+        for until_s, change in ((BAD_FROM_S, lambda: rig.inverter_fields[5].update(p_mw=math.nan)),
+                                (RATING_FROM_S, lambda: rig.inverter_fields[5].update(p_mw=0.0, s_rating_mva=-0.5)),
+                                (INFEASIBLE_FROM_S, lambda: (rig.inverter_fields[5].clear(),
+                                                             rig.loads.update({4: (60.0, 30.0), 6: (60.0, 30.0)}))),
+                                (END_S, lambda: None)):
+            rig.run_until(lambda: rig.sim_ns / NS_PER_S >= until_s, RUN_TIMEOUT_S, f"sim time {until_s:g} s",
+                          dispatcher)
+            change()
+        rig.run_until(lambda: any(stamp_s(s.header.stamp) >= END_S - 1e-9 for s in rig.status), RUN_TIMEOUT_S,
+                      f"the dispatch at {END_S:g} s", dispatcher)
+        by_tick = {round(stamp_s(s.header.stamp), 3): s for s in rig.status}
+        assert sorted(by_tick)[:9] == [0.25 * k for k in range(1, 10)]    # one dispatch every period throughout
+        good = by_tick[0.5]
+        assert good.alarm == DispatcherStatus.ALARM_NONE and good.success, good.alarm_text
+        for t_s in (0.75, 1.0, 1.25, 1.5):                                 # NaN P, then a negative rating
+            s = by_tick[t_s]
+            assert s.alarm == DispatcherStatus.ALARM_BAD_INPUT and "inverter/bus5" in s.alarm_text, (t_s, s.alarm_text)
+            assert s.success and s.inverter_p_mw[1] == 0.0                 # the last good sample, dispatched
+        assert "rating" in by_tick[1.25].alarm_text
+        failed = [by_tick[t] for t in (1.75, 2.0, 2.25)]
+        for s in failed:
+            assert s.alarm == DispatcherStatus.ALARM_OPF_FAILED and not s.success, (s.alarm, s.alarm_text)
+            assert list(s.q_cmd_mvar) == list(by_tick[1.5].q_cmd_mvar)     # the last feasible commands, held
+            assert "OPF failed" in s.alarm_text
+        assert dispatcher.popen.poll() is None
     finally:
         rig.close()
 

@@ -458,3 +458,48 @@ def test_sign_and_check_real_messages(tmp_path):
     vset.auth_tag = []
     assert CommandVerifier.for_device(store, "substation", kind="setpoint").check(
         setpoint_fields_of(vset)) == "unauthenticated: no auth_tag"
+
+
+# ================================================================================================
+# session keys
+# ================================================================================================
+SESSION = "0f" * 16
+
+
+def test_session_key_is_hmac_of_the_domain_and_the_session_bytes():
+    expected = hmac.new(KEY, b"pvq-session-v1" + bytes.fromhex(SESSION), hashlib.sha256).digest()
+    assert auth.session_key(KEY, SESSION) == expected
+    assert auth.session_key(KEY, SESSION.upper()) == expected
+    assert auth.session_key(KEY, "") == KEY                          # no session: the long-term key
+    assert auth.session_key(KEY, "1" * 32) != expected
+
+
+@pytest.mark.parametrize("session, fragment", [
+    ("abc", "32 hex digits"), ("g" * 32, "32 hex digits"), ("0" * 34, "32 hex digits"), (5, "must be a string"),
+])
+def test_malformed_session_ids_are_refused(session, fragment):
+    with pytest.raises(ValueError, match=fragment):
+        auth.parse_session_id(session)
+
+
+def test_new_session_ids_are_fresh_and_well_formed():
+    ids = {auth.new_session_id() for _ in range(20)}
+    assert len(ids) == 20 and all(len(auth.parse_session_id(i)) == 16 for i in ids)
+
+
+def test_a_session_keystore_signs_tags_that_verify_only_in_that_session(tmp_path):
+    store = create_keystore(tmp_path / "k.json", device_names([3]))
+    run_a, run_b = store.for_session(SESSION), store.for_session("1" * 32)
+    assert store.for_session("") is store and run_a.session == SESSION and run_a.devices == store.devices
+    assert run_a.key("inverter/bus3") == auth.session_key(store.key("inverter/bus3"), SESSION)
+    with pytest.raises(ValueError, match="already bound to session"):
+        run_a.for_session("1" * 32)
+    tag = CommandSigner(run_a).command_tag(**QCMD)
+    fields = dict(QCMD, auth_tag=tag)
+    assert CommandVerifier.for_device(run_a, "inverter/bus3").check(fields) is None
+    other = CommandVerifier.for_device(run_b, "inverter/bus3")
+    assert other.session == "1" * 32
+    assert other.check(fields) == auth.REASON_MISMATCH_SESSION
+    assert auth.REASON_MISMATCH_SESSION.startswith(auth.REASON_MISMATCH)
+    assert CommandVerifier.for_device(store, "inverter/bus3").check(fields) == auth.REASON_MISMATCH
+    assert run_a.key("inverter/bus3").hex() not in repr(run_a) and store.key("inverter/bus3").hex() not in repr(run_a)

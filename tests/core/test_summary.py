@@ -246,10 +246,28 @@ def test_load_series_reads_a_bag_written_with_the_bag_helpers(tmp_path):
                               v_pu=np.array([1.0, 0.98]), angle_deg=np.array([0.0, -0.1]),
                               p_injection_mw=np.array([1.0, -1.0]), q_injection_mvar=np.array([0.5, -0.5]),
                               v_substation_pu=1.0, p_substation_mw=1.0, q_substation_mvar=q, losses_kw=360.0,
-                              losses_kvar=1.0)
+                              losses_kvar=1.0, setpoints_rejected=k, last_rejection="expired: ..." if k else "")
             writer.write("/grid/state", k * 1_000_000_000, typestore.serialize_cdr(msg, "pvq_msgs/msg/FeederState"))
     series = load_series(tmp_path / "bag")
+    assert [s.setpoints_rejected for s in series.grid] == [0, 1, 2]
+    assert [s.last_rejection for s in series.grid] == ["", "expired: ...", "expired: ..."]
+    summary = summarize(series, scenario="s", network="thesis", duration_s=2.0, rtf=1.0)
+    assert summary["setpoints_rejected"] == 2 and summary["setpoint_last_rejection"] == "expired: ..."
+    assert "substation setpoints       2 refused (last: expired: ...)" in format_summary(summary)
     assert [s.q_substation_mvar for s in series.grid] == [1.0, 2.0, 3.0]
     assert [s.t_s for s in series.grid] == [0.0, 1.0, 2.0]
     assert series.grid[0].bus == (1, 2) and series.grid[0].v_pu == (1.0, 0.98)
     assert energy_losses_kwh(series.grid) == pytest.approx(360 * 2 / 3600)
+
+
+def test_summary_text_says_which_authentication_mode_the_run_was_in():
+    from pvq_nodes.report.summary import security_text
+
+    per_run = {"mode": "per_run", "keystore": "/r/run.keys.json", "require_auth": True, "session": "ab" * 16}
+    assert security_text(per_run) == f"HMAC-SHA256, per-run keystore /r/run.keys.json, session {'ab' * 16}; " \
+                                     "untagged refused"
+    assert "transition mode" in security_text({"mode": "keystore", "keystore": "/k", "require_auth": False})
+    assert security_text({"mode": "off"}).startswith("off (security.authenticate: false)")
+    text = format_summary({"scenario": "s", "security": per_run})
+    assert f"authentication             HMAC-SHA256, per-run keystore /r/run.keys.json" in text
+    assert "authentication" not in format_summary({"scenario": "s"})

@@ -15,3 +15,5 @@ float64 p_substation_mw
 float64 q_substation_mvar
 float64 losses_kw              # active losses of the feeder
 float64 losses_kvar
+uint32 setpoints_rejected      # substation setpoints refused so far (forged, expired, from the future, replayed, ...)
+string last_rejection          # the reason of the latest refusal ("" = none yet)

@@ -31,17 +31,32 @@ Pieces:
 * **Tags** (:func:`command_tag`, :func:`setpoint_tag`, :func:`verify_command`, :func:`verify_setpoint`):
   HMAC-SHA256 over the canonical bytes, 32 bytes, compared with :func:`hmac.compare_digest`.
 
+* **Session keys** (:func:`session_key`, :meth:`Keystore.for_session`): sim time restarts at 0 every run and the
+  keystore's keys are long-lived, so a tag made with a device key in one run would verify in the next one (a
+  command recorded at t = 100 s, replayed at t = 0.3 s, would be authentic and newer than anything yet
+  accepted). As DNP3-SA does, tags are therefore made with a key of the run, not the long-term key::
+
+      session_key = HMAC-SHA256(device_key, b"pvq-session-v1" | bytes.fromhex(session_id))
+
+  ``session_id`` is :data:`SESSION_ID_HEX_DIGITS` hex digits, drawn afresh for each run by the launcher
+  (:func:`new_session_id`) and given to every node of that run (parameter ``auth_session``), so a tag of another
+  run fails verification as forged. An empty session id means the long-term key itself (nodes started by
+  hand); such tags are valid in every run with the same keystore, and only the gate's ordering and its
+  "from the future" check (:mod:`pvq_nodes.core.fallback`) stand between them and a replay.
+
 * **The receiver's hook** (:class:`CommandVerifier`): ``check(fields)`` answers ``None`` (authentic, or
   authentication not required) or a refusal reason starting with ``"unauthenticated:"`` or ``"forged:"``;
   ``check_command(command)`` does the same for the inverter's core ``Command`` and is the ``verifier`` hook
-  of :class:`pvq_nodes.core.fallback.CommandGate`. ``allow_untagged=True`` is the transition mode (a
-  device with a key but ``require_auth: false``): a tag that is present must verify, an absent one passes.
+  of :class:`pvq_nodes.core.fallback.CommandGate` (``check_setpoint``: of the ``SetpointGate``).
+  ``allow_untagged=True`` is the transition mode (a device with a key but ``require_auth: false``): a tag that
+  is present must verify, an absent one passes.
 
 Division of work with :mod:`pvq_nodes.core.fallback`: the verifier answers only "was this made by the holder of
-the device's key, unchanged?". Whether the command is for this bus, finite, expired, a replay or out of order
-(by ``(issue_time, sequence)``) is decided by the inverter's ``CommandGate``, on authentic commands only, so a
-forged command can never advance the gate's last-accepted ``(issue_time, sequence)``. Because the sequence and
-issue time are covered by the tag, a replayed or reordered command is authentic yet refused by the gate.
+the device's key, unchanged?". Whether the command is for this bus, finite, expired, from the future, a replay or
+out of order (by ``(issue_time, sequence)``) is decided by the inverter's ``CommandGate`` (the feeder solver's
+``SetpointGate`` for setpoints), on authentic commands only, so a forged command can never advance the gate's
+last-accepted ``(issue_time, sequence)``. Because the sequence and issue time are covered by the tag, a replayed
+or reordered command is authentic yet refused by the gate.
 
 This module imports no ROS code.
 """
@@ -76,6 +91,9 @@ __all__ = [
     "REASON_MISMATCH",
     "REASON_NO_TAG",
     "SETPOINT_FIELDS",
+    "REASON_MISMATCH_SESSION",
+    "SESSION_DOMAIN",
+    "SESSION_ID_HEX_DIGITS",
     "SUBSTATION_DEVICE",
     "TAG_BYTES",
     "CommandSigner",
@@ -87,11 +105,15 @@ __all__ = [
     "command_fields_of",
     "core_command_fields",
     "command_tag",
+    "core_setpoint_fields",
     "create_keystore",
     "device_names",
     "inverter_device",
     "load_keystore",
+    "new_session_id",
     "open_keystore",
+    "parse_session_id",
+    "session_key",
     "setpoint_bytes",
     "setpoint_fields_of",
     "setpoint_tag",
@@ -106,6 +128,11 @@ KEY_BYTES = 32                    # length of the keys create_keystore makes (25
 MIN_KEY_BYTES = 32                # shorter keys in a keystore file are refused
 TAG_BYTES = 32                    # HMAC-SHA256 output
 SUBSTATION_DEVICE = "substation"
+
+#: prefix of the session-key derivation (:func:`session_key`); names the derivation's version
+SESSION_DOMAIN = b"pvq-session-v1"
+#: length of a session id: 128 random bits in hex (:func:`new_session_id`, ``secrets.token_hex(16)``)
+SESSION_ID_HEX_DIGITS = 32
 
 _QCMD_DOMAIN = b"pvq-qcmd-v1"
 _VSET_DOMAIN = b"pvq-vset-v1"
@@ -172,11 +199,16 @@ class UnknownDeviceError(KeyError):
 
 @dataclass(frozen=True)
 class Keystore:
-    """The keys of a keystore file, by device name. ``repr`` never shows the keys."""
+    """The keys of a keystore file, by device name. ``repr`` never shows the keys.
+
+    :ivar session: ``""``: the file's long-term keys (as :func:`load_keystore` gives them); else the session id
+        whose keys these are (:meth:`for_session`).
+    """
 
     path: Path
     created: str
     keys: Mapping[str, bytes] = field(repr=False)
+    session: str = ""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "keys", MappingProxyType(dict(self.keys)))
@@ -205,6 +237,58 @@ class Keystore:
     def missing(self, devices: Iterable[str]) -> list[str]:
         """The devices of ``devices`` this keystore has no key for, in the given order."""
         return [device for device in devices if device not in self.keys]
+
+    def for_session(self, session_id: str) -> "Keystore":
+        """The keys of run ``session_id`` (:func:`session_key` of every device key); ``""`` = this keystore.
+
+        :raises ValueError: a malformed session id (:func:`parse_session_id`), or a keystore that is already
+            bound to a session (deriving twice would give keys no other node uses).
+        """
+        session_bytes = parse_session_id(session_id)
+        if not session_bytes:
+            return self
+        if self.session:
+            raise ValueError(f"keystore {os.fspath(self.path)} is already bound to session {self.session!r}")
+        return Keystore(path=self.path, created=self.created, session=session_id.lower(),
+                        keys={device: _session_key(key, session_bytes) for device, key in self.keys.items()})
+
+
+def new_session_id() -> str:
+    """A fresh random session id (:data:`SESSION_ID_HEX_DIGITS` hex digits): one per run, from the launcher."""
+    return secrets.token_hex(SESSION_ID_HEX_DIGITS // 2)
+
+
+def parse_session_id(session_id: str) -> bytes:
+    """The bytes of a session id: ``""`` (no session: the long-term keys) or exactly
+    :data:`SESSION_ID_HEX_DIGITS` hex digits.
+
+    :raises ValueError: anything else, saying what is wrong (never a silent truncation: two nodes that read one
+        id differently would refuse each other's every command as forged).
+    """
+    if not isinstance(session_id, str):
+        raise ValueError(f"session id must be a string of hex digits, got {type(session_id).__name__}")
+    if session_id == "":
+        return b""
+    if len(session_id) != SESSION_ID_HEX_DIGITS or any(ch not in "0123456789abcdefABCDEF" for ch in session_id):
+        raise ValueError(f"session id must be {SESSION_ID_HEX_DIGITS} hex digits (\"\" = none), got "
+                         f"{_short(session_id)}")
+    return bytes.fromhex(session_id)
+
+
+def session_key(device_key: bytes, session_id: str) -> bytes:
+    """``HMAC-SHA256(device_key, SESSION_DOMAIN + bytes.fromhex(session_id))``: the key a device's tags are made
+    with in run ``session_id``; ``""`` = ``device_key`` itself (no session).
+
+    :raises ValueError: a malformed session id or a key shorter than :data:`MIN_KEY_BYTES`.
+    :raises TypeError: a key that is not bytes.
+    """
+    session_bytes = parse_session_id(session_id)
+    key = _check_key(device_key)
+    return _session_key(key, session_bytes) if session_bytes else key
+
+
+def _session_key(device_key: bytes, session_bytes: bytes) -> bytes:
+    return hmac.new(device_key, SESSION_DOMAIN + session_bytes, hashlib.sha256).digest()
 
 
 def _now_iso() -> str:
@@ -588,6 +672,15 @@ def core_command_fields(command: Any) -> dict[str, Any]:
             "dispatch_id": command.dispatch_id, "auth_tag": command.auth_tag}
 
 
+def core_setpoint_fields(setpoint: Any) -> dict[str, Any]:
+    """The fields of the feeder solver's core ``pvq_nodes.core.fallback.Setpoint`` (``issue_time_ns`` split
+    back into seconds and nanoseconds) as :class:`CommandVerifier` takes them."""
+    issue_sec, issue_nanosec = divmod(int(setpoint.issue_time_ns), _NS_PER_S)
+    return {"v_pu": setpoint.v_pu, "sequence": setpoint.sequence, "issue_sec": issue_sec,
+            "issue_nanosec": issue_nanosec, "valid_for_s": setpoint.valid_for_s,
+            "dispatch_id": setpoint.dispatch_id, "auth_tag": setpoint.auth_tag}
+
+
 def setpoint_fields_of(msg: Any) -> dict[str, Any]:
     """The fields of a ``pvq_msgs/VoltageSetpoint``: :data:`SETPOINT_FIELDS` plus ``auth_tag``."""
     return {"v_pu": msg.v_pu, "sequence": msg.sequence, "issue_sec": msg.issue_time.sec,
@@ -603,7 +696,8 @@ class CommandSigner:
 
     ``command_tag(target_bus=3, ...)`` uses the key of ``inverter/bus3``, ``setpoint_tag(...)`` the key of
     ``substation``; a device without a key is an :class:`UnknownDeviceError`. ``sign_command(msg)`` /
-    ``sign_setpoint(msg)`` fill in ``auth_tag`` of a message built with every other field set.
+    ``sign_setpoint(msg)`` fill in ``auth_tag`` of a message built with every other field set. Give it the
+    keystore of the run's session (:meth:`Keystore.for_session`) to make tags that verify only in that run.
     """
 
     def __init__(self, keystore: Keystore) -> None:
@@ -642,6 +736,8 @@ class CommandSigner:
 #: Refusal reasons of :meth:`CommandVerifier.check`; each starts with its category and a colon.
 REASON_NO_TAG = "unauthenticated: no auth_tag"
 REASON_MISMATCH = "forged: HMAC mismatch"
+#: :data:`REASON_MISMATCH` of a verifier with a session key: a genuine tag of another run fails the same way
+REASON_MISMATCH_SESSION = REASON_MISMATCH + " (or signed for another run/session)"
 
 
 class CommandVerifier:
@@ -653,14 +749,20 @@ class CommandVerifier:
         substation regulator; fields :data:`SETPOINT_FIELDS`).
     :param allow_untagged: transition mode (``require_auth: false`` with a keystore): a command without a tag
         passes, one with a tag must verify. Ignored without a key.
+    :param session: the session id ``key`` belongs to (``""`` = a long-term key); the key is used as given, the
+        id only makes a mismatch say it may be a tag of another run (:data:`REASON_MISMATCH_SESSION`).
 
-    Ordering, replay and expiry are not checked here but by the inverter's ``CommandGate``
-    (:mod:`pvq_nodes.core.fallback`), on the commands this hook lets through.
+    Ordering, replay, expiry and issue times ahead of the receiver's clock are not checked here but by the
+    inverter's ``CommandGate`` and the feeder solver's ``SetpointGate`` (:mod:`pvq_nodes.core.fallback`), on
+    what this hook lets through.
     """
 
-    def __init__(self, key: bytes | None, *, kind: str = "qcmd", allow_untagged: bool = False) -> None:
+    def __init__(self, key: bytes | None, *, kind: str = "qcmd", allow_untagged: bool = False,
+                 session: str = "") -> None:
         if kind not in ("qcmd", "setpoint"):
             raise ValueError(f"kind must be 'qcmd' or 'setpoint', got {kind!r}")
+        parse_session_id(session)
+        self._session = session
         self._key = None if key is None else _check_key(key)
         self._kind = kind
         self._fields = COMMAND_FIELDS if kind == "qcmd" else SETPOINT_FIELDS
@@ -670,10 +772,13 @@ class CommandVerifier:
     def for_device(cls, keystore: Keystore | None, device: str, *, kind: str = "qcmd",
                    allow_untagged: bool = False) -> "CommandVerifier":
         """The verifier of ``device`` (``inverter/bus<N>`` or ``substation``); ``keystore=None`` = not required.
+        A keystore bound to a session (:meth:`Keystore.for_session`) verifies that session's tags only.
 
         :raises UnknownDeviceError: the keystore has no key for ``device``.
         """
-        return cls(None if keystore is None else keystore.key(device), kind=kind, allow_untagged=allow_untagged)
+        if keystore is None:
+            return cls(None, kind=kind, allow_untagged=allow_untagged)
+        return cls(keystore.key(device), kind=kind, allow_untagged=allow_untagged, session=keystore.session)
 
     @property
     def required(self) -> bool:
@@ -688,6 +793,11 @@ class CommandVerifier:
     @property
     def kind(self) -> str:
         return self._kind
+
+    @property
+    def session(self) -> str:
+        """The session id of the key (``""`` = the long-term key)."""
+        return self._session
 
     def check(self, fields: Mapping[str, Any]) -> str | None:
         """``None`` when the command may go on to the gate, else the refusal reason
@@ -710,9 +820,16 @@ class CommandVerifier:
         if len(tag) != TAG_BYTES:
             return f"forged: auth_tag is {len(tag)} bytes, expected {TAG_BYTES}"
         verify = verify_command if self._kind == "qcmd" else verify_setpoint
-        return None if verify(self._key, tag, **values) else REASON_MISMATCH
+        if verify(self._key, tag, **values):
+            return None
+        return REASON_MISMATCH_SESSION if self._session else REASON_MISMATCH
 
     def check_command(self, command: Any) -> str | None:
         """:meth:`check` of the inverter's core ``Command`` (:func:`core_command_fields`): the ``verifier``
         hook of :class:`pvq_nodes.core.fallback.CommandGate`."""
         return self.check(core_command_fields(command))
+
+    def check_setpoint(self, setpoint: Any) -> str | None:
+        """:meth:`check` of the feeder solver's core ``Setpoint`` (:func:`core_setpoint_fields`): the
+        ``verifier`` hook of :class:`pvq_nodes.core.fallback.SetpointGate`."""
+        return self.check(core_setpoint_fields(setpoint))

@@ -27,14 +27,18 @@ __all__ = [
     "Command",
     "CommandGate",
     "ControlDecision",
+    "FUTURE_TOLERANCE_S",
     "FallbackSpec",
     "FallbackSpecError",
     "ReactivePowerController",
+    "Setpoint",
+    "SetpointGate",
     "Verifier",
     "VOLT_VAR_CATEGORY_B_Q_PCT",
     "VOLT_VAR_CATEGORY_B_V_PU",
     "clip_q_mvar",
     "fixed_pf_q_mvar",
+    "future_tolerance_s",
     "implied_q_mvar",
     "q_capability_mvar",
     "volt_var_q_mvar",
@@ -260,6 +264,35 @@ def implied_q_mvar(spec: FallbackSpec, *, last_command_mvar: float | None, p_mw:
 # ----- command acceptance ----------------------------------------------------------------------------------
 NS_PER_S = 1_000_000_000
 
+#: How far ahead of the receiver's clock an authentic command or setpoint without expiry (``valid_for_s`` 0)
+#: may be issued, s. Sim time restarts at 0 in every run, so an issue time far ahead is a command of another
+#: run (or of a sender whose clock ran away); accepted, it would also block every genuine command as "out of
+#: order" until the receiver's clock caught up with it. 1 s is the default validity (4 dispatch periods of
+#: 0.25 s) and far above the skew of the emulation's clocks (one /clock step, 5 ms, plus delivery).
+FUTURE_TOLERANCE_S = 1.0
+
+
+def future_tolerance_s(valid_for_s: float) -> float:
+    """How far ahead of the receiver's clock a command valid for ``valid_for_s`` may be issued, s: its own
+    validity (a skew beyond it would expire the same commands if the clocks were the other way round, and an
+    accepted one can then hold back genuine commands no longer than the sender let it be in force), or
+    :data:`FUTURE_TOLERANCE_S` for a command without expiry."""
+    return valid_for_s if valid_for_s > 0.0 else FUTURE_TOLERANCE_S
+
+
+def _timing_refusal(issue_time_ns: int, valid_for_s: float, now_s: float) -> str | None:
+    """``expired`` or ``from the future`` (issued ahead of ``now_s`` by more than :func:`future_tolerance_s`),
+    else None."""
+    issue_s = issue_time_ns / NS_PER_S
+    if valid_for_s > 0.0 and now_s > issue_s + valid_for_s:
+        return f"expired: issued at {issue_s:.6g} s, valid for {valid_for_s:g} s, now {now_s:.6g} s"
+    ahead_s = issue_s - now_s
+    tolerance_s = future_tolerance_s(valid_for_s)
+    if ahead_s > tolerance_s:
+        return (f"from the future: issued {ahead_s:.6g} s after this device's time (issue_time {issue_s:.6g} s, "
+                f"now {now_s:.6g} s, tolerance {tolerance_s:g} s): from another run or a clock gone wrong")
+    return None
+
 
 @dataclass(frozen=True)
 class Command:
@@ -303,10 +336,12 @@ class CommandGate:
     """Decides whether an inverter accepts a command; remembers the newest accepted one.
 
     A command is accepted when it is for ``bus``, ``q_mvar`` is finite, ``valid_for_s`` is finite and >= 0,
-    the ``verifier`` (if any) has no objection, it has not expired at ``now_s``, and ``(issue_time,
-    sequence)`` is greater than the last accepted command's. Ordering by issue time first means a restarted
-    dispatcher (sequence back at 1, later issue time) is accepted while a replay or an older command that
-    arrives late is not.
+    the ``verifier`` (if any) has no objection, it has not expired at ``now_s``, it was not issued ahead of
+    ``now_s`` by more than :func:`future_tolerance_s` (``from the future``), and ``(issue_time, sequence)`` is
+    greater than the last accepted command's. Ordering by issue time first means a restarted dispatcher
+    (sequence back at 1, later issue time) is accepted while a replay or an older command that arrives late is
+    not; the future check keeps an authentic command of another run (sim time restarts at 0) from being taken as
+    the newest and holding back every genuine one.
     """
 
     def __init__(self, bus: int, verifier: Verifier | None = None) -> None:
@@ -331,9 +366,9 @@ class CommandGate:
             reason = self.verifier(command)
             if reason is not None:
                 return f"authentication failed: {reason}"
-        if command.expired(now_s):
-            return (f"expired: issued at {command.issue_time_s:.6g} s, valid for {command.valid_for_s:g} s, "
-                    f"now {now_s:.6g} s")
+        timing = _timing_refusal(int(command.issue_time_ns), command.valid_for_s, now_s)
+        if timing is not None:
+            return timing
         key = (int(command.issue_time_ns), int(command.sequence))
         if self._last_key is not None and key <= self._last_key:
             kind = "replay" if key == self._last_key else "out of order"
@@ -347,6 +382,86 @@ class CommandGate:
         reason = self.refusal(command, now_s)
         if reason is None:
             self._last_key = (int(command.issue_time_ns), int(command.sequence))
+        return reason
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """The fields of one ``VoltageSetpoint`` as plain values (what the :class:`SetpointGate` looks at).
+
+    :ivar v_pu: the substation voltage setpoint.
+    :ivar sequence: / :ivar issue_time_ns: / :ivar valid_for_s: / :ivar dispatch_id: / :ivar auth_tag: as in
+        :class:`Command`.
+    """
+
+    v_pu: float
+    sequence: int
+    issue_time_ns: int
+    valid_for_s: float = 0.0
+    dispatch_id: int = 0
+    auth_tag: bytes = b""
+
+    @property
+    def issue_time_s(self) -> float:
+        return self.issue_time_ns / NS_PER_S
+
+    def expired(self, now_s: float) -> bool:
+        """True when ``valid_for_s > 0`` and ``now_s`` is past ``issue_time + valid_for_s``."""
+        return self.valid_for_s > 0.0 and now_s > self.issue_time_s + self.valid_for_s
+
+
+class SetpointGate:
+    """Decides whether the substation regulator takes a voltage setpoint: the :class:`CommandGate` of setpoints.
+
+    Accepted when ``v_pu`` is a positive number, ``valid_for_s`` is finite and >= 0, the ``verifier`` (if any:
+    :meth:`pvq_nodes.core.auth.CommandVerifier.check_setpoint`) has no objection, it has neither expired nor
+    come from the future at ``now_s`` (as for commands), and ``(issue_time, sequence)`` is greater than the
+    setpoint in force's. Refusals are counted (:attr:`rejected`, :attr:`last_rejection`), so the feeder solver
+    can publish them.
+    """
+
+    def __init__(self, verifier: Callable[[Setpoint], "str | None"] | None = None) -> None:
+        self.verifier = verifier
+        self._last_key: tuple[int, int] | None = None
+        self.accepted = 0
+        self.rejected = 0
+        self.last_rejection = ""
+
+    @property
+    def last_key(self) -> tuple[int, int] | None:
+        """``(issue_time_ns, sequence)`` of the setpoint in force, None before the first."""
+        return self._last_key
+
+    def refusal(self, setpoint: Setpoint, now_s: float) -> str | None:
+        """Why ``setpoint`` would be refused at ``now_s`` (None = it would be applied); changes nothing."""
+        if not (math.isfinite(setpoint.v_pu) and setpoint.v_pu > 0.0):
+            return f"invalid: v_pu {setpoint.v_pu} is not a positive number"
+        if not (math.isfinite(setpoint.valid_for_s) and setpoint.valid_for_s >= 0.0):
+            return f"invalid: valid_for_s {setpoint.valid_for_s} is not a finite number >= 0"
+        if self.verifier is not None:
+            reason = self.verifier(setpoint)
+            if reason is not None:
+                return f"authentication failed: {reason}"
+        timing = _timing_refusal(int(setpoint.issue_time_ns), setpoint.valid_for_s, now_s)
+        if timing is not None:
+            return timing
+        key = (int(setpoint.issue_time_ns), int(setpoint.sequence))
+        if self._last_key is not None and key <= self._last_key:
+            kind = "replay" if key == self._last_key else "out of order"
+            return (f"{kind}: (issue_time {key[0] / NS_PER_S:.6g} s, sequence {key[1]}) is not newer than the "
+                    f"setpoint in force (issue_time {self._last_key[0] / NS_PER_S:.6g} s, sequence "
+                    f"{self._last_key[1]})")
+        return None
+
+    def offer(self, setpoint: Setpoint, now_s: float) -> str | None:
+        """Accept ``setpoint`` (it is then the one in force) or count and return why it is refused."""
+        reason = self.refusal(setpoint, now_s)
+        if reason is None:
+            self._last_key = (int(setpoint.issue_time_ns), int(setpoint.sequence))
+            self.accepted += 1
+        else:
+            self.rejected += 1
+            self.last_rejection = reason
         return reason
 
 

@@ -13,20 +13,24 @@ Every ``solve_period_s`` of sim time it solves with
 
 warm-started from the previous solution, and publishes ``FeederState``.
 
-Setpoints: a setpoint is applied when ``v_pu`` is a positive number and its ``(issue_time, sequence)`` is newer
-than the last applied one's (so a replay or a late older one is not applied, while a restarted dispatcher's
-sequence 1, issued later, is). With a ``keystore`` (which must hold the key of ``substation``) its
-``auth_tag`` is checked first (:class:`pvq_nodes.core.auth.CommandVerifier`, kind ``setpoint``):
+Setpoints go through the core's :class:`pvq_nodes.core.fallback.SetpointGate` at the node's (sim) time of
+arrival: applied when ``v_pu`` is a positive number, it has not expired (``valid_for_s``), was not issued ahead
+of this node's clock by more than :func:`~pvq_nodes.core.fallback.future_tolerance_s` (``from the future``: a
+setpoint of another run), and its ``(issue_time, sequence)`` is newer than the one in force (so a replay or a
+late older one is not applied, while a restarted dispatcher's sequence 1, issued later, is). With a
+``keystore`` (which must hold the key of ``substation``) its ``auth_tag`` is checked first
+(:class:`pvq_nodes.core.auth.CommandVerifier`, kind ``setpoint``, with the run's ``auth_session`` key):
 ``require_auth`` true refuses untagged and forged setpoints, false (transition mode) only forged ones. A
-refused setpoint changes nothing: the regulator keeps the last valid setpoint. Refusals are counted
-(:attr:`FeederSolverNode.setpoints_rejected`) and logged once per kind of reason, with the count so far
-(``FeederState`` has no field for them). When the power flow does not
+refused setpoint changes nothing: the regulator keeps the setpoint in force (a regulator holds its last
+setpoint; one that expires in force is not dropped, since the substation has no fallback setpoint other than
+the one it holds). Refusals are counted in ``FeederState.setpoints_rejected`` with the latest reason in
+``last_rejection`` (so a bag shows them) and logged once per kind of reason. When the power flow does not
 converge it publishes ``converged: false`` with the last good voltages, logs the error and keeps running.
 
 Parameters (docs/architecture.md): ``network``, ``solve_period_s``, ``plant_buses``, ``meter_buses``,
 ``plant_s_rating_mva``, ``v_substation_pu``, ``link_faults`` (JSON of a
 :class:`~pvq_nodes.core.faults.LinkFaultTable`; only its ``substation`` downlink is applied; "" = none),
-``keystore`` (path, "" = none), ``require_auth``.
+``keystore`` (path, "" = none), ``require_auth``, ``auth_session`` (the run's session id, "" = the long-term key).
 """
 
 from __future__ import annotations
@@ -39,13 +43,14 @@ import time
 from pvq_msgs.msg import FeederState, InverterTelemetry, LoadMeterTelemetry, VoltageSetpoint
 from rclpy.node import Node
 
-from pvq_nodes.core.auth import SUBSTATION_DEVICE, setpoint_fields_of
+from pvq_nodes.core.auth import SUBSTATION_DEVICE
 from pvq_nodes.core.casefile import read_case
+from pvq_nodes.core.fallback import Setpoint, SetpointGate
 from pvq_nodes.core.faults import FaultSpecError, LinkFaultTable
 from pvq_nodes.core.network import Network, NetworkError
 from pvq_nodes.core.powerflow import PowerFlowNotConverged, PowerFlowSolver
 from pvq_nodes.ros import topics
-from pvq_nodes.ros.convert import failed_feeder_state_msg, feeder_state_msg, time_msg_to_ns
+from pvq_nodes.ros.convert import NS_PER_S, failed_feeder_state_msg, feeder_state_msg, time_msg_to_ns
 from pvq_nodes.ros.impaired import LinkFaultLayer
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.auth_params import declare_verifier
@@ -55,6 +60,13 @@ from pvq_nodes.ros.qos import (COMMAND_QOS, STATE_QOS, TELEMETRY_QOS, lean_publi
                                lean_subscription_events)
 
 NODE_NAME = "feeder_solver"
+
+
+def setpoint_from_msg(msg: VoltageSetpoint) -> Setpoint:
+    """The core's view of a ``VoltageSetpoint`` (integer-nanosecond issue time)."""
+    return Setpoint(v_pu=float(msg.v_pu), sequence=int(msg.sequence), issue_time_ns=time_msg_to_ns(msg.issue_time),
+                    valid_for_s=float(msg.valid_for_s), dispatch_id=int(msg.dispatch_id),
+                    auth_tag=bytes(msg.auth_tag))
 
 
 def build_feeder(node: Node, case: Network, plant_buses: list[int], ratings_mva: list[float],
@@ -117,9 +129,7 @@ class FeederSolverNode(Node):
                              self._network.buses[self._network.bus_index(bus)].q_load_mvar)
                        for bus in meter_buses}
         self._v_slack_pu = float(self._network.slack_bus.v_pu) if math.isnan(v_setpoint) else v_setpoint
-        self._setpoint_key: tuple[int, int] | None = None     # (issue_time_ns, sequence) of the applied one
-        self.setpoints_rejected = 0
-        self.last_setpoint_rejection = ""
+        self._gate = SetpointGate(self._verifier.check_setpoint if self._verifier is not None else None)
         self._v0 = None
         self._last_good: FeederState | None = None
         self._failures = 0
@@ -144,7 +154,10 @@ class FeederSolverNode(Node):
             f"{meter_buses}; power flow every {solve_period_s:g} s from V = {self._v_slack_pu:g} pu; setpoints "
             + ("not authenticated (no keystore)" if self._verifier is None else
                "must carry a valid HMAC-SHA256 tag" if self._verifier.required else
-               "checked when tagged (transition mode)"))
+               "checked when tagged (transition mode)")
+            + ("" if self._verifier is None else
+               f", keys of session {self._verifier.session}" if self._verifier.session else
+               ", long-term keys (no auth_session: tags of other runs verify too)"))
 
     # ----- inputs -----------------------------------------------------------------------------------
     def on_inverter_telemetry(self, bus: int, msg: InverterTelemetry) -> None:
@@ -165,34 +178,29 @@ class FeederSolverNode(Node):
         self._loads[bus] = (float(msg.p_mw), float(msg.q_mvar))
 
     def on_setpoint(self, msg: VoltageSetpoint) -> None:
-        """Apply a valid, authentic and newer substation voltage setpoint (the regulator follows it at once)."""
-        reason = self.setpoint_refusal(msg)
+        """Apply a valid, authentic, unexpired and newer substation voltage setpoint (the regulator follows it at
+        once); count and log (once per kind of reason) the refused ones."""
+        setpoint = setpoint_from_msg(msg)
+        reason = self._gate.offer(setpoint, self.get_clock().now().nanoseconds / NS_PER_S)
         if reason is not None:
-            self.setpoints_rejected += 1
-            self.last_setpoint_rejection = reason
             kind = ":".join(reason.split(":", 2)[:2]) if reason.startswith("authentication") else \
                 reason.split(":", 1)[0]
-            self._warn_once(f"setpoint {kind}", f"substation setpoint refused: {reason} ({self.setpoints_rejected} "
+            self._warn_once(f"setpoint {kind}", f"substation setpoint refused: {reason} ({self._gate.rejected} "
                                                 f"refused so far; further refusals of this kind are only counted)")
             return
-        self._setpoint_key = (time_msg_to_ns(msg.issue_time), int(msg.sequence))
-        self._v_slack_pu = float(msg.v_pu)
+        self._v_slack_pu = float(setpoint.v_pu)
 
     def setpoint_refusal(self, msg: VoltageSetpoint) -> str | None:
-        """Why ``msg`` is not applied (None = it is): not a positive number, not authentic, or not newer by
-        ``(issue_time, sequence)`` than the setpoint in force. Changes nothing."""
-        if not (math.isfinite(msg.v_pu) and msg.v_pu > 0.0):
-            return f"invalid: v_pu {msg.v_pu} is not a positive number"
-        if self._verifier is not None:
-            auth_reason = self._verifier.check(setpoint_fields_of(msg))
-            if auth_reason is not None:
-                return f"authentication failed: {auth_reason}"
-        key = (time_msg_to_ns(msg.issue_time), int(msg.sequence))
-        if self._setpoint_key is not None and key <= self._setpoint_key:
-            kind = "replay" if key == self._setpoint_key else "out of order"
-            return (f"{kind}: (issue_time {key[0] / 1e9:.6g} s, sequence {key[1]}) is not newer than the setpoint "
-                    f"in force (issue_time {self._setpoint_key[0] / 1e9:.6g} s, sequence {self._setpoint_key[1]})")
-        return None
+        """Why ``msg`` would not be applied now (None = it would): see :class:`SetpointGate`. Changes nothing."""
+        return self._gate.refusal(setpoint_from_msg(msg), self.get_clock().now().nanoseconds / NS_PER_S)
+
+    @property
+    def setpoints_rejected(self) -> int:
+        return self._gate.rejected
+
+    @property
+    def last_setpoint_rejection(self) -> str:
+        return self._gate.last_rejection
 
     # ----- the physics ------------------------------------------------------------------------------
     def on_solve_timer(self) -> None:
@@ -209,12 +217,15 @@ class FeederSolverNode(Node):
                                     throttle_duration_sec=1.0)
             msg = failed_feeder_state_msg(self._last_good, self._network, stamp=stamp, iterations=iterations,
                                           solve_ms=(time.perf_counter() - t_start) * 1e3,
-                                          v_substation_pu=self._v_slack_pu)
+                                          v_substation_pu=self._v_slack_pu,
+                                          setpoints_rejected=self._gate.rejected,
+                                          last_rejection=self._gate.last_rejection)
             self._state_pub.publish(msg)
             return
         self._v0 = result.v
         msg = feeder_state_msg(self._network, result, stamp=stamp, p_inv_mw=self._p_inv_mw,
-                               q_inv_mvar=self._q_inv_mvar, loads=self._loads, v_substation_pu=self._v_slack_pu)
+                               q_inv_mvar=self._q_inv_mvar, loads=self._loads, v_substation_pu=self._v_slack_pu,
+                               setpoints_rejected=self._gate.rejected, last_rejection=self._gate.last_rejection)
         self._last_good = msg
         self._state_pub.publish(msg)
 

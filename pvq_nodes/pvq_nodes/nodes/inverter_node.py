@@ -23,7 +23,10 @@ expiry and ordering, so a forged command never advances the last accepted ``(iss
 and so is a tag that does not verify (``authentication failed: forged: ...``); false (transition mode): a
 tag that is present must verify, an untagged command passes. Refused commands change nothing: the plant
 keeps following the last accepted command and reverts to its fallback as usual. Without a keystore nothing
-is authenticated, and ``require_auth`` true is a configuration error.
+is authenticated, and ``require_auth`` true is a configuration error. ``auth_session`` (set by ``pvq run``, one
+per run) makes the keys those of the run's session, so a command signed in another run fails as forged; an
+authentic command issued further ahead of this node's clock than its validity is refused as ``from the future``
+(:func:`pvq_nodes.core.fallback.future_tolerance_s`).
 
 Link supervision: the command subscription requests a QoS deadline ``command_deadline_s`` and a liveliness
 lease ``liveliness_lease_s`` (both wall time, as DDS counts them; 0 = none). A missed deadline (until the next
@@ -50,7 +53,7 @@ Parameters (docs/architecture.md): ``bus``, ``s_rating_mva``, ``p_rated_mw``, ``
 ``fallback_mode``, ``reversion_timeout_s``, ``ramp_time_s``, ``fallback_power_factor``,
 ``fallback_pf_absorbing``, ``volt_var_v_pu`` / ``volt_var_q_pct`` (4 points), ``start_in_fallback``;
 ``command_deadline_s``, ``liveliness_lease_s``, ``link_faults`` (JSON of a LinkFaultTable, "" = none);
-``keystore`` (path, "" = none), ``require_auth``.
+``keystore`` (path, "" = none), ``require_auth``, ``auth_session`` (the run's session id, "" = the long-term key).
 """
 
 from __future__ import annotations
@@ -162,9 +165,11 @@ def auth_text(verifier: CommandVerifier | None) -> str:
     """The authentication mode for the start-up log line."""
     if verifier is None:
         return "commands not authenticated (no keystore)"
+    keys = (f"keys of session {verifier.session}" if verifier.session else
+            "long-term keys (no auth_session: tags of other runs verify too)")
     if verifier.required:
-        return "commands must carry a valid HMAC-SHA256 tag"
-    return "transition mode: tags checked when present, untagged commands accepted"
+        return f"commands must carry a valid HMAC-SHA256 tag, {keys}"
+    return f"transition mode: tags checked when present, untagged commands accepted, {keys}"
 
 
 def parse_link_faults(node: Node, text: str) -> LinkFaultTable | None:

@@ -64,6 +64,8 @@ class GridSample:
     p_substation_mw: float
     q_substation_mvar: float
     losses_kw: float
+    setpoints_rejected: int = 0      # substation setpoints the feeder solver refused so far
+    last_rejection: str = ""         # the latest refusal's reason
 
 
 @dataclass(frozen=True)
@@ -186,7 +188,10 @@ def series_from_messages(messages: Iterable[tuple[str, Any]]) -> RunSeries:
                 v_substation_pu=float(_get(msg, "v_substation_pu", topic)),
                 p_substation_mw=float(_get(msg, "p_substation_mw", topic)),
                 q_substation_mvar=float(_get(msg, "q_substation_mvar", topic)),
-                losses_kw=float(_get(msg, "losses_kw", topic))))
+                losses_kw=float(_get(msg, "losses_kw", topic)),
+                # bags recorded before FeederState had the refusal fields: none counted
+                setpoints_rejected=int(getattr(msg, "setpoints_rejected", 0)),
+                last_rejection=str(getattr(msg, "last_rejection", ""))))
         elif topic == DISPATCHER_STATUS:
             series.dispatches.append(DispatchSample(
                 t_s=_t(msg, topic), dispatch_id=int(_get(msg, "dispatch_id", topic)),
@@ -355,6 +360,8 @@ def summarize(series: RunSeries, *, scenario: str, network: str, duration_s: flo
         "v_max_pu": v_max,
         "grid_states": len(series.grid),
         "grid_states_not_converged": sum(1 for s in series.grid if not s.converged),
+        "setpoints_rejected": max((s.setpoints_rejected for s in series.grid), default=0),
+        "setpoint_last_rejection": series.grid[-1].last_rejection if series.grid else "",
         "dispatches": [dispatch_record(d) for d in series.dispatches],
         "inverters": inverters,
         "meters": meters,
@@ -384,6 +391,17 @@ def objective_comparison(with_support: Mapping[str, Any], without_support: Mappi
 
 
 # ----- text -------------------------------------------------------------------------------------------------
+def security_text(security: Mapping[str, Any]) -> str:
+    """One line for the ``security`` record of a run (:func:`pvq_nodes.launch.runner.security_record`)."""
+    mode = security.get("mode")
+    if mode == "off":
+        return "off (security.authenticate: false): commands and setpoint not authenticated"
+    where = ("per-run keystore " if mode == "per_run" else "keystore ") + str(security.get("keystore"))
+    require = "untagged refused" if security.get("require_auth") else "transition mode: untagged accepted"
+    session = security.get("session") or ""
+    return f"HMAC-SHA256, {where}, session {session or '- (long-term keys)'}; {require}"
+
+
 def _num(value: Any, fmt: str = ".4f") -> str:
     return "-" if value is None else format(value, fmt)
 
@@ -413,6 +431,12 @@ def format_summary(summary: Mapping[str, Any]) -> str:
         f"grid states                {summary.get('grid_states', 0)} "
         f"({summary.get('grid_states_not_converged', 0)} not converged)",
     ]
+    security = summary.get("security")
+    if isinstance(security, Mapping):
+        lines.append(f"authentication             {security_text(security)}")
+    if summary.get("setpoints_rejected"):
+        lines.append(f"substation setpoints       {summary['setpoints_rejected']} refused "
+                     f"(last: {summary.get('setpoint_last_rejection') or '-'})")
     inverters = summary.get("inverters") or {}
     if inverters:
         lines += ["", "inverters (generator convention)        P mean     Q min     Q max   |Q| over capability"]

@@ -1,15 +1,24 @@
-"""The ``keystore`` and ``require_auth`` parameters, declared one way by every node that authenticates.
+"""The ``keystore``, ``require_auth`` and ``auth_session`` parameters, declared one way by every node that
+authenticates.
 
 The dispatcher signs with the keystore, the inverters and the feeder solver verify with it
-(:mod:`pvq_nodes.core.auth`); what they share is reading the two parameters and refusing an unusable keystore or
-``require_auth`` without one, each as a :class:`~pvq_nodes.ros.node_main.NodeConfigError` naming the parameter.
+(:mod:`pvq_nodes.core.auth`); what they share is reading the parameters and refusing an unusable keystore,
+``require_auth`` without one or a malformed session id, each as a
+:class:`~pvq_nodes.ros.node_main.NodeConfigError` naming the parameter.
+
+``auth_session``: the run's session id (``pvq run`` draws one per run and gives it to every node in the params
+file, so a restarted node keeps it); the keystore then holds the session keys
+(:meth:`~pvq_nodes.core.auth.Keystore.for_session`) and tags of other runs fail as forged. ``""`` (the default,
+for nodes started by hand) = the long-term keys: tags recorded in another run with the same keystore verify,
+and only the gates' ordering and "from the future" checks stand against their replay.
 """
 
 from __future__ import annotations
 
 from rclpy.node import Node
 
-from pvq_nodes.core.auth import CommandVerifier, Keystore, KeystoreError, UnknownDeviceError, open_keystore
+from pvq_nodes.core.auth import (SESSION_ID_HEX_DIGITS, CommandVerifier, Keystore, KeystoreError,
+                                 UnknownDeviceError, open_keystore)
 
 from .params import config_error, declare_bool, declare_string
 
@@ -18,14 +27,19 @@ __all__ = ["declare_keystore", "declare_verifier"]
 
 def declare_keystore(node: Node, *, path_doc: str, require_doc: str, without_keystore: str
                      ) -> tuple[str, Keystore | None, bool]:
-    """Declare ``keystore`` and ``require_auth``; return ``(path, keystore or None, require_auth)``.
+    """Declare ``keystore``, ``require_auth`` and ``auth_session``; return ``(path, keystore or None,
+    require_auth)``, the keystore holding the keys of the session (the long-term keys without one).
 
     :param path_doc: / :param require_doc: the parameters' descriptions.
     :param without_keystore: why ``require_auth`` without a keystore is refused (the end of its message).
-    :raises NodeConfigError: an unusable keystore (``keystore``), or ``require_auth`` true without a keystore.
+    :raises NodeConfigError: an unusable keystore (``keystore``), ``require_auth`` true without a keystore, or
+        a session id that is malformed or given without a keystore (``auth_session``).
     """
     path = declare_string(node, "keystore", "", path_doc)
     require = declare_bool(node, "require_auth", False, require_doc)
+    session = declare_string(node, "auth_session", "",
+                             f"session id of the run ({SESSION_ID_HEX_DIGITS} hex digits; tags are made with keys "
+                             "derived from it, so tags of other runs fail; '' = the long-term keys)")
     try:
         keystore = open_keystore(path)
     except KeystoreError as exc:
@@ -33,6 +47,14 @@ def declare_keystore(node: Node, *, path_doc: str, require_doc: str, without_key
     if keystore is None and require:
         raise config_error(node, "require_auth", f"is true but no keystore is given (parameter 'keystore'): "
                                                  f"{without_keystore}")
+    if session:
+        if keystore is None:
+            raise config_error(node, "auth_session", "is set but no keystore is given (parameter 'keystore'): "
+                                                     "a session id needs the keys to derive the session keys from")
+        try:
+            keystore = keystore.for_session(session)
+        except ValueError as exc:
+            raise config_error(node, "auth_session", str(exc)) from None
     return path, keystore, require
 
 

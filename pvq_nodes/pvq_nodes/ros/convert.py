@@ -111,7 +111,8 @@ class BusVoltageReader:
 
 def feeder_state_msg(network: Network, result: PowerFlowResult, *, stamp: TimeMsg,
                      p_inv_mw: Mapping[int, float], q_inv_mvar: Mapping[int, float],
-                     loads: Mapping[int, tuple[float, float]], v_substation_pu: float) -> FeederState:
+                     loads: Mapping[int, tuple[float, float]], v_substation_pu: float,
+                     setpoints_rejected: int = 0, last_rejection: str = "") -> FeederState:
     """``/grid/state`` for a converged power flow.
 
     Net injections per bus are generation minus load (generator convention): the inverter output at its bus
@@ -121,6 +122,8 @@ def feeder_state_msg(network: Network, result: PowerFlowResult, *, stamp: TimeMs
     :param p_inv_mw: the inverter P used in the solve, by bus.
     :param q_inv_mvar: the inverter Q used, by bus.
     :param loads: the loads that replaced the case file's in the solve, ``{bus: (p_mw, q_mvar)}``.
+    :param setpoints_rejected: / :param last_rejection: the substation setpoints refused so far and the latest
+        reason (:class:`pvq_nodes.core.fallback.SetpointGate`).
     """
     msg = FeederState()
     msg.header.stamp = stamp
@@ -138,6 +141,8 @@ def feeder_state_msg(network: Network, result: PowerFlowResult, *, stamp: TimeMs
     msg.q_substation_mvar = float(result.q_substation_mvar)
     msg.losses_kw = float(result.losses_mw) * 1e3
     msg.losses_kvar = float(result.losses_mvar) * 1e3
+    msg.setpoints_rejected = int(setpoints_rejected)
+    msg.last_rejection = str(last_rejection)
     return msg
 
 
@@ -161,11 +166,12 @@ def net_injections(network: Network, result: PowerFlowResult, *, p_inv_mw: Mappi
 
 
 def failed_feeder_state_msg(last: FeederState | None, network: Network, *, stamp: TimeMsg,
-                            iterations: int, solve_ms: float, v_substation_pu: float) -> FeederState:
+                            iterations: int, solve_ms: float, v_substation_pu: float,
+                            setpoints_rejected: int = 0, last_rejection: str = "") -> FeederState:
     """``/grid/state`` after a failed power flow: ``converged`` false, the last good voltages repeated.
 
     Before any good solution the voltages are the flat start (every bus at ``v_substation_pu``, angle 0)
-    and the powers NaN.
+    and the powers NaN. The setpoint refusals are the present ones, as in :func:`feeder_state_msg`.
     """
     msg = FeederState()
     msg.header.stamp = stamp
@@ -173,6 +179,8 @@ def failed_feeder_state_msg(last: FeederState | None, network: Network, *, stamp
     msg.iterations = int(iterations)
     msg.solve_ms = float(solve_ms)
     msg.v_substation_pu = float(v_substation_pu)
+    msg.setpoints_rejected = int(setpoints_rejected)
+    msg.last_rejection = str(last_rejection)
     if last is not None:
         msg.bus = list(last.bus)
         msg.v_pu = list(last.v_pu)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import os
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -19,8 +20,9 @@ from pvq_nodes.cli import CliError
 from pvq_nodes.cli.run_cmd import _load as load_for_run
 from pvq_nodes.core.auth import (CommandSigner, CommandVerifier, Keystore, core_command_fields, create_keystore,
                                  device_names, open_keystore)
-from pvq_nodes.core.fallback import (MODE_DISPATCHED, MODE_UNITY_PF, Command, CommandGate, FallbackSpec,
-                                     ReactivePowerController)
+from pvq_nodes.core.fallback import (FUTURE_TOLERANCE_S, MODE_DISPATCHED, MODE_UNITY_PF, Command, CommandGate,
+                                     FallbackSpec, ReactivePowerController, Setpoint, SetpointGate,
+                                     future_tolerance_s)
 from pvq_nodes.core.scenario import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, ScenarioError, load_scenario,
                                      node_parameters, scenario_summary_text)
 
@@ -146,13 +148,47 @@ def keys(tmp_path) -> Path:
     return path
 
 
-def test_no_security_section_means_no_authentication_and_no_parameters(tmp_path):
+def test_no_security_section_means_a_per_run_keystore_with_required_tags(tmp_path):
     scenario = load_scenario(write_scenario(tmp_path))
-    assert not scenario.security.enabled and scenario.security.keystore is None
-    assert not scenario.security.require_auth
+    security = scenario.security
+    assert security.enabled and security.per_run and security.mode == "per_run"
+    assert security.keystore is None and security.require_auth and security.session == ""
+    # outside a run (no keystore made yet) the nodes get no authentication parameters
     for values in node_parameters(scenario).values():
         assert "keystore" not in values["ros__parameters"] and "require_auth" not in values["ros__parameters"]
-    assert "not authenticated" in scenario_summary_text(scenario)
+    assert "a keystore made for each run in its output folder" in scenario_summary_text(scenario)
+
+
+def test_authenticate_false_turns_authentication_off(tmp_path):
+    scenario = load_scenario(write_scenario(tmp_path, {"authenticate": False}))
+    security = scenario.security
+    assert not security.enabled and security.mode == "off" and not security.require_auth
+    assert not security.per_run and security.keystore is None
+    # a run leaves it off: no keystore, no session, no parameters
+    assert security.for_run(tmp_path / "run.keys.json", "ab" * 16) == security
+    for values in node_parameters(replace(scenario, security=security.for_run(tmp_path / "k", "ab" * 16))).values():
+        assert not {"keystore", "require_auth", "auth_session"} & set(values["ros__parameters"])
+    assert "security  OFF (security.authenticate: false)" in scenario_summary_text(scenario)
+
+
+def test_for_run_gives_every_commanded_node_the_keystore_and_the_same_session(tmp_path, keys):
+    session = "0123456789abcdef" * 2
+    commanded = ["inverter_bus3", "inverter_bus5", NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER]
+    per_run = load_scenario(write_scenario(tmp_path))
+    own = load_scenario(write_scenario(tmp_path, {"keystore": str(keys)}, name="own.yaml"))
+    for scenario, keystore in ((per_run, tmp_path / "run" / "run.keys.json"), (own, keys)):
+        run = replace(scenario, security=scenario.security.for_run(tmp_path / "run" / "run.keys.json", session))
+        assert run.security.keystore == keystore and run.security.session == session
+        params = node_parameters(run)
+        for node in commanded:
+            values = params[node]["ros__parameters"]
+            assert values["keystore"] == str(keystore) and values["require_auth"] is True
+            assert values["auth_session"] == session
+        for node in set(params) - set(commanded):
+            assert "auth_session" not in params[node]["ros__parameters"], node
+        assert f"session {session}" in scenario_summary_text(run)
+    assert replace(per_run, security=per_run.security.for_run(tmp_path / "k", session)).security.record() == {
+        "mode": "per_run", "keystore": str(tmp_path / "k"), "require_auth": True, "session": session}
 
 
 def test_keystore_relative_to_the_scenario_file_and_parameters_of_every_commanded_node(tmp_path, keys):
@@ -188,7 +224,11 @@ def test_a_keystore_without_a_device_names_it(tmp_path):
     ({"keystore": "missing.json"}, "security.keystore", "no such file"),
     ({"keystore": ""}, "security.keystore", "must name a keystore file"),
     ({"keystore": 5}, "security.keystore", "must be a string"),
-    ({"require_auth": True}, "security.require_auth", "needs security.keystore"),
+    ({"require_auth": False}, "security.require_auth", "needs security.keystore"),
+    ({"authenticate": False, "require_auth": True}, "security.require_auth", "authenticate is false"),
+    ({"authenticate": False, "keystore": "k.json"}, "security.authenticate", "remove one of the two"),
+    ({"authenticate": "no"}, "security.authenticate", "true or false"),
+    ({"keystore": "none"}, "security.keystore", "security.authenticate: false"),
     ({"keystore": "k.json", "require_auth": "yes"}, "security.require_auth", "true or false"),
     ({"keys": "k.json"}, "security.keys", "unknown key"),
 ])
@@ -211,8 +251,9 @@ def test_read_keystore_false_only_resolves_the_path(tmp_path):
     assert scenario.security.keystore == (tmp_path / "not_yet.json").resolve()
 
 
-def test_require_auth_false_without_keystore_is_fine(tmp_path):
-    assert not load_scenario(write_scenario(tmp_path, {"require_auth": False})).security.enabled
+def test_require_auth_true_without_keystore_is_the_per_run_keystore(tmp_path):
+    security = load_scenario(write_scenario(tmp_path, {"require_auth": True})).security
+    assert security.enabled and security.per_run and security.require_auth
 
 
 # ----- pvq run --keys ----------------------------------------------------------------------------------------
@@ -227,6 +268,12 @@ def test_run_keys_overrides_the_scenario_keystore(tmp_path, keys, monkeypatch):
     assert scenario.security.keystore == keys.resolve() and scenario.security.require_auth
     shipped = load_for_run(run_args("variable_load", str(keys)))
     assert shipped.security.keystore == keys and shipped.security.require_auth
+    assert shipped.security.mode == "keystore"
+    # --keys also turns on a scenario's authenticate: false
+    off = write_scenario(tmp_path, {"authenticate": False}, name="off.yaml")
+    assert load_for_run(run_args(str(off), None)).security.mode == "off"
+    on = load_for_run(run_args(str(off), str(keys))).security
+    assert on.mode == "keystore" and on.keystore == keys and on.require_auth
 
 
 def test_run_keys_with_a_bad_file_is_a_cli_error(tmp_path):
@@ -238,3 +285,150 @@ def test_run_keys_with_a_bad_file_is_a_cli_error(tmp_path):
         load_for_run(run_args("variable_load", str(tmp_path / "none.json")))
     with pytest.raises(CliError, match="--keys"):
         load_for_run(run_args("variable_load", " "))
+
+
+# ----- cross-run replay: session keys and the "from the future" check ------------------------------------------
+SESSION_A = "a1" * 16
+SESSION_B = "b2" * 16
+
+
+def session_command(session: str, q_mvar: float = 0.2, sequence: int = 1, issue_s: float = 1.0,
+                    valid_for_s: float = 1.0) -> Command:
+    """A command signed with bus 3's key of ``session`` ("" = the long-term key)."""
+    store = Keystore(path=Path("mem"), created="", keys={f"inverter/bus{BUS}": KEY}).for_session(session)
+    return signed(q_mvar=q_mvar, sequence=sequence, issue_s=issue_s, valid_for_s=valid_for_s,
+                  key=store.key(f"inverter/bus{BUS}"))
+
+
+def session_gate(session: str) -> ReactivePowerController:
+    store = Keystore(path=Path("mem"), created="", keys={f"inverter/bus{BUS}": KEY}).for_session(session)
+    return ReactivePowerController(FallbackSpec(), BUS, CommandVerifier.for_device(store, f"inverter/bus{BUS}")
+                                   .check_command)
+
+
+def test_a_command_of_another_session_is_refused_as_forged_and_genuine_ones_go_on_being_followed():
+    """The audit's replay: a command signed in an earlier run (issued at 100 s) offered at 0.3 s of a new run."""
+    controller = session_gate(SESSION_B)
+    captured = session_command(SESSION_A, q_mvar=-0.4, sequence=400, issue_s=100.0)
+    reason = controller.offer(captured, 0.3)
+    assert reason == "authentication failed: forged: HMAC mismatch (or signed for another run/session)"
+    assert controller.gate.last_key is None
+    # the same command shifted to now (an attacker cannot: the tag covers issue_time) would still be forged
+    assert controller.offer(session_command(SESSION_A, sequence=1, issue_s=0.3), 0.3).startswith(
+        "authentication failed: forged")
+    for k in range(1, 5):
+        assert controller.offer(session_command(SESSION_B, q_mvar=0.1, sequence=k, issue_s=0.25 * k + 0.25),
+                                0.25 * k + 0.25) is None
+    decision = controller.step(1.5, 0.02, 0.2, 0.5, 1.0, False)
+    assert decision.control_mode == MODE_DISPATCHED and decision.q_target_mvar == pytest.approx(0.1)
+    assert controller.commands_rejected == 2 and controller.commands_accepted == 4
+    # without a session (nodes started by hand) a mismatch has the plain reason
+    assert CommandVerifier(KEY).check_command(signed(key=WRONG_KEY)) == "forged: HMAC mismatch"
+
+
+def test_an_authentic_command_from_the_future_is_refused_and_does_not_block_genuine_ones():
+    """Long-term keys (no session): the replay of the audit is authentic; the gate refuses it by its issue time."""
+    controller = session_gate("")
+    captured = session_command("", q_mvar=-0.4, sequence=400, issue_s=100.0)
+    reason = controller.offer(captured, 0.3)
+    assert reason.startswith("from the future: issued 99.7 s after this device's time"), reason
+    assert "tolerance 1 s" in reason and controller.gate.last_key is None
+    for k in range(1, 5):
+        t_s = 0.25 * k + 0.25
+        assert controller.offer(session_command("", q_mvar=0.1, sequence=k, issue_s=t_s), t_s) is None
+    assert controller.commands_rejected == 1 and controller.last_rejection == reason
+    decision = controller.step(1.5, 0.02, 0.2, 0.5, 1.0, False)
+    assert decision.control_mode == MODE_DISPATCHED and decision.q_target_mvar == pytest.approx(0.1)
+
+
+@pytest.mark.parametrize("valid_for_s, ahead_s, refused", [
+    (1.0, 0.999, False), (1.0, 1.001, True),        # within / beyond the command's own validity
+    (0.2, 0.19, False), (0.2, 0.21, True),
+    (0.0, FUTURE_TOLERANCE_S - 0.001, False),       # no expiry: the fixed tolerance
+    (0.0, FUTURE_TOLERANCE_S + 0.001, True),
+])
+def test_future_tolerance_is_the_validity_or_the_fixed_constant(valid_for_s, ahead_s, refused):
+    assert future_tolerance_s(valid_for_s) == (valid_for_s or FUTURE_TOLERANCE_S)
+    now_s = 5.0
+    reason = strict_gate().refusal(signed(issue_s=now_s + ahead_s, valid_for_s=valid_for_s), now_s)
+    assert (reason is not None and reason.startswith("from the future")) == refused, reason
+
+
+def test_a_forged_command_from_the_future_is_refused_as_forged():
+    """Authentication comes first: the future check is for authentic commands only."""
+    reason = strict_gate().refusal(signed(issue_s=100.0, key=WRONG_KEY), 0.3)
+    assert reason == "authentication failed: forged: HMAC mismatch"
+
+
+# ----- the feeder solver's SetpointGate ------------------------------------------------------------------------
+def signed_setpoint(v_pu: float = 1.02, sequence: int = 1, issue_s: float = 1.0, valid_for_s: float = 1.0,
+                    key: bytes = KEY) -> Setpoint:
+    issue_ns = int(round(issue_s * NS))
+    tag = CommandSigner(Keystore(path=Path("mem"), created="", keys={"substation": key})).setpoint_tag(
+        v_pu=v_pu, sequence=sequence, issue_sec=issue_ns // NS, issue_nanosec=issue_ns % NS,
+        valid_for_s=valid_for_s, dispatch_id=sequence)
+    return Setpoint(v_pu=v_pu, sequence=sequence, issue_time_ns=issue_ns, valid_for_s=valid_for_s,
+                    dispatch_id=sequence, auth_tag=tag)
+
+
+def test_setpoint_gate_refuses_expired_future_forged_and_older_setpoints_and_counts_them():
+    gate = SetpointGate(CommandVerifier(KEY, kind="setpoint").check_setpoint)
+    assert gate.offer(signed_setpoint(1.02, 1, issue_s=1.0), 1.1) is None
+    expired = gate.offer(signed_setpoint(1.03, 2, issue_s=1.2, valid_for_s=1.0), 2.5)
+    assert expired == "expired: issued at 1.2 s, valid for 1 s, now 2.5 s"
+    future = gate.offer(signed_setpoint(1.04, 3, issue_s=100.0), 2.5)
+    assert future.startswith("from the future: issued 97.5 s after this device's time")
+    assert gate.offer(signed_setpoint(1.05, 4, issue_s=2.4, key=WRONG_KEY), 2.5) == \
+        "authentication failed: forged: HMAC mismatch"
+    assert gate.offer(signed_setpoint(1.02, 1, issue_s=1.0), 1.5).startswith("replay")
+    assert gate.offer(signed_setpoint(1.06, 9, issue_s=0.9), 1.5).startswith("out of order")
+    assert gate.offer(signed_setpoint(float("nan"), 5, issue_s=2.4), 2.5).startswith("invalid: v_pu")
+    assert gate.offer(signed_setpoint(1.01, 6, issue_s=2.4, valid_for_s=-1.0), 2.5).startswith(
+        "invalid: valid_for_s")
+    # none of them moved the setpoint in force; a newer genuine one is applied (valid_for_s 0 = no expiry)
+    assert gate.last_key == (1 * NS, 1) and gate.rejected == 7 and gate.accepted == 1
+    assert gate.offer(signed_setpoint(0.99, 1, issue_s=2.45, valid_for_s=0.0), 30.0) is None
+    assert gate.last_key == (int(2.45 * NS), 1) and gate.last_rejection.startswith("invalid: valid_for_s")
+
+
+# ----- pvq run: the per-run keystore and session (plan_run + prepare, nothing started) ----------------------------
+def test_a_run_makes_its_own_keystore_and_gives_every_node_one_fresh_session(tmp_path, keys):
+    import stat
+
+    from pvq_nodes.core.auth import load_keystore
+    from pvq_nodes.core.scenario import read_params_file
+    from pvq_nodes.launch.runner import RUN_KEYSTORE_NAME, plan_run, prepare
+
+    commanded = ["inverter_bus3", "inverter_bus5", NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER]
+    scenario = load_scenario(write_scenario(tmp_path))
+    plan = plan_run(scenario, tmp_path / "run", domain_id=150)
+    run_keys = tmp_path / "run" / RUN_KEYSTORE_NAME
+    assert plan.scenario.security.keystore == run_keys and not run_keys.exists()   # planning writes nothing
+    prepare(plan)
+    assert stat.S_IMODE(run_keys.stat().st_mode) == 0o600
+    assert load_keystore(run_keys).devices == ("inverter/bus3", "inverter/bus5", "substation")
+    params = read_params_file(plan.params_path)
+    sessions = {params[node]["ros__parameters"]["auth_session"] for node in commanded}
+    assert sessions == {plan.scenario.security.session} and len(plan.scenario.security.session) == 32
+    for node in commanded:
+        values = params[node]["ros__parameters"]
+        assert values["keystore"] == str(run_keys) and values["require_auth"] is True
+    # another run of the same scenario: another session and other keys
+    again = plan_run(scenario, tmp_path / "run2", domain_id=150)
+    prepare(again)
+    assert again.scenario.security.session != plan.scenario.security.session
+    assert load_keystore(again.scenario.security.keystore).keys != load_keystore(run_keys).keys
+    # the scenario's own keystore: a session, no per-run keystore
+    own = plan_run(load_scenario(write_scenario(tmp_path, {"keystore": str(keys)}, name="own.yaml")),
+                   tmp_path / "own", domain_id=150)
+    prepare(own)
+    assert not (tmp_path / "own" / RUN_KEYSTORE_NAME).exists()
+    values = read_params_file(own.params_path)["inverter_bus3"]["ros__parameters"]
+    assert values["keystore"] == str(keys) and len(values["auth_session"]) == 32
+    # off: nothing
+    off = plan_run(load_scenario(write_scenario(tmp_path, {"authenticate": False}, name="off.yaml")),
+                   tmp_path / "off", domain_id=150)
+    prepare(off)
+    assert not (tmp_path / "off" / RUN_KEYSTORE_NAME).exists()
+    for values in read_params_file(off.params_path).values():
+        assert not {"keystore", "require_auth", "auth_session"} & set(values["ros__parameters"])

@@ -4,15 +4,20 @@
   plays the clock and the dispatcher (it signs every command with the keystore); a separate **rogue** process
   listens on the real ``/inverter/bus<N>/q_cmd`` topics (so it holds genuine commands, captured from the wire)
   and publishes on bus 3's: an untagged command, one tagged with a key of its own, a captured one with its
-  Q changed, a captured one re-sent at once (replay), an older captured one (out of order), the oldest one
-  after its validity (expired) and a genuine command of bus 5 (another bus). It sends one at a time and waits
+  Q changed, one signed with the device's key for another run's session (a command recorded in an earlier
+  run), one signed for this session but issued 100 s ahead of the inverter's clock (from the future), a
+  captured one re-sent at once (replay), an older captured one (out of order), the oldest one after its
+  validity (expired) and a genuine command of bus 5 (another bus). The inverter and the bench's dispatcher
+  share this run's ``auth_session``. It sends one at a time and waits
   for the inverter's telemetry to count the refusal before the next. Every one must be refused with its
   reason, the plant must keep following the legitimate commands only, and when those stop it must revert to
   its fallback as usual.
-* A ``feeder_solver_node`` process with a keystore: forged and untagged setpoints are refused, signed ones
-  applied, ordering by ``(issue_time, sequence)``.
+* A ``feeder_solver_node`` process with a keystore and a session: forged, untagged, other-session, expired and
+  future setpoints are refused and counted in ``FeederState``, signed ones applied, ordering by
+  ``(issue_time, sequence)``.
 * In-process: the dispatcher signs what it publishes; nodes refuse keystores without their key.
-* A whole ``pvq run variable_load --keys FILE`` (slow): every command in the bag verifies, none refused.
+* A whole ``pvq run variable_load --keys FILE`` (slow): every command in the bag verifies with the run's session
+  keys (and not with the long-term keys), none refused.
 
 Every wait has a timeout; nothing is synchronised by a fixed sleep; each test has its own ROS_DOMAIN_ID.
 """
@@ -57,12 +62,17 @@ STARTUP_TIMEOUT_S = 45.0
 ROGUE_Q_MVAR = -0.4
 NS = 1_000_000_000
 T = InverterTelemetry
+SESSION = "5e" * 16               # this run's session id (pvq run draws one per run)
+EARLIER_SESSION = "ea" * 16       # an earlier run's
+FUTURE_AHEAD_S = 100.0
 
 #: the rogue's attacks, in order, and what the inverter's last_rejection must start with
 ATTACKS = [
     ("untagged", "authentication failed: unauthenticated"),
     ("wrong_key", "authentication failed: forged"),
     ("tampered", "authentication failed: forged"),
+    ("other_session", "authentication failed: forged: HMAC mismatch (or signed for another run/session)"),
+    ("future", "from the future: issued 100"),
     ("replay", "replay"),
     ("out_of_order", "out of order"),
     ("expired", "expired"),
@@ -90,7 +100,7 @@ class Bench(BenchNode):
 
     def __init__(self, domain_id: int, keystore_path: Path) -> None:
         super().__init__("auth_bench", domain_id, start_parameter_services=False)
-        self.signer = CommandSigner(load_keystore(keystore_path))
+        self.signer = CommandSigner(load_keystore(keystore_path).for_session(SESSION))
         self.telemetry: list[InverterTelemetry] = []
         self.node.create_subscription(InverterTelemetry, topics.inverter_telemetry(BUS), self.telemetry.append,
                                       TELEMETRY_QOS)
@@ -137,7 +147,7 @@ ROGUE = r'''
 """A rogue node: captures commands from the real topics and publishes attacks on bus BUS's, one at a time.
 
 argv[1] is JSON: bus, other_bus, q_mvar (of its own commands), deadline_s, lease_s, attack_timeout_s, attacks
-(names, in order). After each attack it waits until the inverter's telemetry counts one more refusal and
+(names, in order), keystore, session (this run's), earlier_session, future_ahead_s. After each attack it waits until the inverter's telemetry counts one more refusal and
 prints REFUSED <json> (or NOT_REFUSED <json> after attack_timeout_s), then DONE."""
 import json, secrets, sys, time
 import rclpy
@@ -145,7 +155,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from pvq_msgs.msg import InverterTelemetry, ReactivePowerCommand
-from pvq_nodes.core.auth import command_tag
+from pvq_nodes.core.auth import command_tag, inverter_device, load_keystore
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.qos import COMMAND_QOS, TELEMETRY_QOS, with_deadline
 
@@ -193,12 +203,17 @@ def spin_until(condition, timeout_s):
         executor.spin_once(timeout_sec=0.005)
     return True
 
-def fresh(tag_key):
-    """A well-formed command of our own: newest sequence, issued now, valid; tagged with tag_key or not."""
+def session_key(session):
+    return load_keystore(spec["keystore"]).for_session(session).key(inverter_device(BUS))
+
+def fresh(tag_key, ahead_s=0.0):
+    """A well-formed command of our own: newest sequence, issued now (+ ahead_s), valid; tagged with tag_key or
+    not."""
     latest = captured[BUS][-1]
+    issue_ns = node.get_clock().now().nanoseconds + int(ahead_s * NS)
     msg = ReactivePowerCommand(target_bus=BUS, q_mvar=spec["q_mvar"], sequence=latest.sequence + 1000,
-                               issue_time=node.get_clock().now().to_msg(), valid_for_s=latest.valid_for_s,
-                               dispatch_id=latest.dispatch_id + 1000)
+                               valid_for_s=latest.valid_for_s, dispatch_id=latest.dispatch_id + 1000)
+    msg.issue_time.sec, msg.issue_time.nanosec = divmod(issue_ns, NS)
     msg.header.stamp = msg.issue_time
     msg.header.frame_id = "rogue"
     if tag_key is not None:
@@ -226,6 +241,10 @@ def attack(name):
         msg.header.stamp = genuine.header.stamp
         msg.header.frame_id = "rogue"
         return msg
+    if name == "other_session":     # recorded in an earlier run: the device's key, that run's session
+        return fresh(session_key(spec["earlier_session"]))
+    if name == "future":            # authentic in this session, issued far ahead of the inverter's clock
+        return fresh(session_key(spec["session"]), ahead_s=spec["future_ahead_s"])
     if name == "replay":
         next_capture()
         return captured[BUS][-1]
@@ -266,9 +285,10 @@ except (KeyboardInterrupt, ExternalShutdownException):
 '''
 
 
-def start_rogue(processes):
+def start_rogue(processes, keystore: Path):
     spec = {"bus": BUS, "other_bus": OTHER_BUS, "q_mvar": ROGUE_Q_MVAR, "deadline_s": PERIOD_S, "lease_s": LEASE_S,
-            "attack_timeout_s": 5.0, "attacks": [name for name, _ in ATTACKS]}
+            "attack_timeout_s": 5.0, "attacks": [name for name, _ in ATTACKS], "keystore": str(keystore),
+            "session": SESSION, "earlier_session": EARLIER_SESSION, "future_ahead_s": FUTURE_AHEAD_S}
     return processes.python("-c", ROGUE, json.dumps(spec), name="rogue")
 
 
@@ -277,7 +297,7 @@ def start_inverter(processes, tmp_path: Path, keystore: Path):
               "response_time_s": 0.02, "telemetry_period_s": 0.02, "irradiance_w_m2": [200.0],
               "command_deadline_s": 1.0, "liveliness_lease_s": LEASE_S, "fallback_mode": "unity",
               "reversion_timeout_s": REVERSION_S, "ramp_time_s": 0.1, "keystore": str(keystore),
-              "require_auth": True}
+              "require_auth": True, "auth_session": SESSION}
     params_file = tmp_path / "inverter.yaml"
     params_file.write_text(yaml.safe_dump({NODE: {"ros__parameters": params}}))
     return processes.python("-m", "pvq_nodes.nodes.inverter_node", "--ros-args", "--params-file", str(params_file),
@@ -298,7 +318,7 @@ def test_rogue_commands_are_all_refused_and_the_inverter_falls_back_as_usual(pro
     made = processes.run_pvq("keys", "create", "variable_load", "--out", str(keystore))
     assert made.returncode == 0, made.stderr
     inverter = start_inverter(processes, tmp_path, keystore)
-    rogue = start_rogue(processes)
+    rogue = start_rogue(processes, keystore)
     bench = Bench(int(ros_domain["ROS_DOMAIN_ID"]), keystore)
     try:
         def matched() -> bool:
@@ -327,6 +347,10 @@ def test_rogue_commands_are_all_refused_and_the_inverter_falls_back_as_usual(pro
         assert by_name["out_of_order"]["sent_at_s"] < by_name["out_of_order"]["issue_s"] + VALID_FOR_S
         assert by_name["expired"]["sent_at_s"] > by_name["expired"]["issue_s"] + VALID_FOR_S
         assert by_name["untagged"]["sequence"] > 1000 and by_name["untagged"]["q_mvar"] == ROGUE_Q_MVAR
+        # the other run's command was issued now (so only its session refused it), the future one 100 s ahead
+        assert abs(by_name["other_session"]["issue_s"] - by_name["other_session"]["sent_at_s"]) < 0.5
+        assert by_name["future"]["issue_s"] - by_name["future"]["sent_at_s"] == pytest.approx(FUTURE_AHEAD_S,
+                                                                                               abs=0.5)
 
         # the legitimate stream goes on being followed after the attacks
         done_at_s = bench.sim_s
@@ -367,7 +391,8 @@ def test_rogue_commands_are_all_refused_and_the_inverter_falls_back_as_usual(pro
     log = inverter.stderr
     assert log.count("command rejected: authentication failed: forged") == 1, log
     assert log.count("command rejected: authentication failed: unauthenticated") == 1, log
-    assert "commands must carry a valid HMAC-SHA256 tag" in log
+    assert "commands must carry a valid HMAC-SHA256 tag" in log and f"keys of session {SESSION}" in log
+    assert log.count("command rejected: from the future") == 1, log
 
 
 # ----- the feeder solver's substation setpoint ----------------------------------------------------------------
@@ -402,23 +427,31 @@ def test_feeder_solver_applies_signed_setpoints_only(processes, tmp_path, ros_do
     keystore = tmp_path / "keys.json"
     create_keystore(keystore, device_names([3, 5]))
     params = {"use_sim_time": True, "network": "thesis", "solve_period_s": 0.02, "plant_buses": [3, 5],
-              "plant_s_rating_mva": [0.5, 0.5], "keystore": str(keystore), "require_auth": True}
+              "plant_s_rating_mva": [0.5, 0.5], "keystore": str(keystore), "require_auth": True,
+              "auth_session": SESSION}
     params_file = tmp_path / "feeder.yaml"
     params_file.write_text(yaml.safe_dump({"feeder_solver": {"ros__parameters": params}}))
     solver = processes.python("-m", "pvq_nodes.nodes.feeder_solver_node", "--ros-args", "--params-file",
                               str(params_file), "-r", "__node:=feeder_solver", name="feeder_solver")
     bench = SetpointBench(int(ros_domain["ROS_DOMAIN_ID"]))
-    signer = CommandSigner(load_keystore(keystore))
+    signer = CommandSigner(load_keystore(keystore).for_session(SESSION))
+    earlier_run = CommandSigner(load_keystore(keystore).for_session(EARLIER_SESSION))
     rogue_signer = CommandSigner(load_keystore(_other_keystore(tmp_path)))
     try:
         bench.spin_until(lambda: bench.setpoint_pub.get_subscription_count() >= 1 and bench.states, STARTUP_TIMEOUT_S,
                          "the feeder solver's setpoint subscription and first state", [solver])
         initial = bench.states[-1].v_substation_pu
+        assert bench.states[-1].setpoints_rejected == 0 and bench.states[-1].last_rejection == ""
 
         def applied(v_pu: float) -> FeederState:
             return bench.spin_until(lambda: next((s for s in reversed(bench.states[-3:])
                                                   if s.v_substation_pu == v_pu), None),
                                     10.0, f"v_substation {v_pu} pu", [solver])
+
+        def refused(count: int) -> FeederState:
+            return bench.spin_until(lambda: next((s for s in reversed(bench.states[-3:])
+                                                  if s.setpoints_rejected >= count), None),
+                                    10.0, f"{count} setpoints refused in FeederState", [solver])
 
         t = bench.sim_s
         bench.setpoint_pub.publish(setpoint(1.05, 1, t, rogue_signer))               # forged: another key
@@ -435,13 +468,32 @@ def test_feeder_solver_applies_signed_setpoints_only(processes, tmp_path, ros_do
         bench.setpoint_pub.publish(setpoint(1.035, 6, t + 0.05, signer))            # older issue time
         restarted = setpoint(0.99, 1, t + 0.2, signer)                              # a restarted dispatcher
         bench.setpoint_pub.publish(restarted)
-        applied(0.99)
+        state = applied(0.99)
+        assert state.setpoints_rejected == 5 and state.last_rejection.startswith("out of order"), state
+
+        # newer than the one in force but past its validity (1 s): expired
+        bench.spin_until(lambda: bench.sim_s > t + 0.4 + VALID_FOR_S + 0.3, 10.0, "sim time to pass", [solver])
+        bench.setpoint_pub.publish(setpoint(1.045, 2, t + 0.4, signer))
+        assert refused(6).last_rejection.startswith("expired: issued at"), bench.states[-1]
+        # signed for this session but issued 100 s ahead of the feeder's clock: from the future
+        now = bench.sim_s
+        bench.setpoint_pub.publish(setpoint(1.047, 3, now + FUTURE_AHEAD_S, signer))
+        assert refused(7).last_rejection.startswith("from the future: issued 100"), bench.states[-1]
+        # a genuine setpoint of an earlier run (the substation's key, that run's session), issued now: forged
+        bench.setpoint_pub.publish(setpoint(1.048, 4, bench.sim_s, earlier_run))
+        assert refused(8).last_rejection == ("authentication failed: forged: HMAC mismatch (or signed for another "
+                                             "run/session)"), bench.states[-1]
+        # and this run's setpoints go on being applied
+        bench.setpoint_pub.publish(setpoint(1.015, 5, bench.sim_s, signer))
+        final = applied(1.015)
+        assert final.setpoints_rejected == 8
+
         seen = [s.v_substation_pu for s in bench.states]
         assert initial == 1.0 and seen[0] == 1.0
-        assert not {1.05, 1.04, 1.06, 1.03, 1.035} & set(seen), sorted(set(seen))
+        assert not {1.05, 1.04, 1.06, 1.03, 1.035, 1.045, 1.047, 1.048} & set(seen), sorted(set(seen))
         # in order: initial, then the genuine ones
         changes = [v for k, v in enumerate(seen) if k == 0 or v != seen[k - 1]]
-        assert changes == [1.0, 1.02, 1.01, 0.99]
+        assert changes == [1.0, 1.02, 1.01, 0.99, 1.015]
     finally:
         bench.close()
     solver.stop()
@@ -449,6 +501,8 @@ def test_feeder_solver_applies_signed_setpoints_only(processes, tmp_path, ros_do
     assert log.count("substation setpoint refused: authentication failed: forged") == 1, log
     assert log.count("substation setpoint refused: authentication failed: unauthenticated") == 1, log
     assert "substation setpoint refused: replay" in log and "substation setpoint refused: out of order" in log
+    assert "substation setpoint refused: expired" in log and "substation setpoint refused: from the future" in log
+    assert f"keys of session {SESSION}" in log
 
 
 def _other_keystore(tmp_path: Path) -> Path:
@@ -523,6 +577,7 @@ def test_nodes_refuse_a_keystore_without_their_key_or_require_auth_without_one(c
 
     partial = tmp_path / "partial.json"
     create_keystore(partial, ["inverter/bus5"])
+    create_keystore(tmp_path / "all.json", device_names([3, 5]))
     cases = [
         (InverterNode, [Parameter("bus", value=3), Parameter("keystore", value=str(partial))],
          "keystore", "no key for device 'inverter/bus3'"),
@@ -534,6 +589,10 @@ def test_nodes_refuse_a_keystore_without_their_key_or_require_auth_without_one(c
          "no keystore"),
         (InverterNode, [Parameter("bus", value=3), Parameter("keystore", value=str(tmp_path / "none.json"))],
          "keystore", "no such file"),
+        (InverterNode, [Parameter("bus", value=3), Parameter("keystore", value=str(partial.with_name("all.json"))),
+                        Parameter("auth_session", value="abc")], "auth_session", "32 hex digits"),
+        (FeederSolverNode, [Parameter("network", value="thesis"), Parameter("auth_session", value=SESSION)],
+         "auth_session", "no keystore"),
     ]
     for cls, overrides, parameter, fragment in cases:
         with pytest.raises(NodeConfigError) as info:
@@ -564,14 +623,20 @@ def test_an_authenticated_run_has_every_command_accepted(tmp_path, ros_domain):
     assert done.returncode == 0, done.stderr
 
     params = read_params_file(out / "params.yaml")
+    session = params["opf_dispatcher"]["ros__parameters"]["auth_session"]
+    assert len(session) == 32
     for node in ("inverter_bus3", "inverter_bus5", "feeder_solver", "opf_dispatcher"):
         values = params[node]["ros__parameters"]
         assert values["keystore"] == str(keystore.resolve()) and values["require_auth"] is True
+        assert values["auth_session"] == session                      # one session for the run
     for node in ("inverter_bus3", "inverter_bus5"):
         assert "commands must carry a valid HMAC-SHA256 tag" in (out / "logs" / f"{node}.log").read_text()
     assert "commands signed" in (out / "logs" / "opf_dispatcher.log").read_text()
+    assert not (out / "run.keys.json").exists()                         # --keys: no keystore of the run's own
 
-    store = load_keystore(keystore)
+    # the tags are the run's: they verify with its session's keys, not with the long-term keys
+    long_term = CommandVerifier.for_device(load_keystore(keystore), "substation", kind="setpoint")
+    store = load_keystore(keystore).for_session(session)
     verifiers = {bus: CommandVerifier.for_device(store, f"inverter/bus{bus}") for bus in (3, 5)}
     substation = CommandVerifier.for_device(store, "substation", kind="setpoint")
     counts = {"q_cmd": 0, "setpoint": 0, "telemetry": 0, "dispatched": 0}
@@ -582,6 +647,7 @@ def test_an_authenticated_run_has_every_command_accepted(tmp_path, ros_domain):
         msg = reader.deserialize(message.rawdata, message.msgtype)
         if topic == topics.SUBSTATION_SETPOINT:
             assert substation.check(setpoint_fields_of(msg)) is None
+            assert long_term.check(setpoint_fields_of(msg)) == "forged: HMAC mismatch"
             counts["setpoint"] += 1
         elif topic.endswith("/q_cmd"):
             assert verifiers[int(msg.target_bus)].check(command_fields_of(msg)) is None
@@ -594,6 +660,9 @@ def test_an_authenticated_run_has_every_command_accepted(tmp_path, ros_domain):
     assert counts["dispatched"] > counts["telemetry"] / 2
 
     summary = json.loads((out / "summary.json").read_text())
+    assert summary["security"] == {"mode": "keystore", "keystore": str(keystore.resolve()), "require_auth": True,
+                                   "session": session}
+    assert summary["setpoints_rejected"] == 0
     first = [d for d in summary["dispatches"] if abs(d["t_s"] - 0.5) < 0.03]
     assert len(first) == 1 and first[0]["success"]
     assert first[0]["q_cmd_mvar"]["3"] == pytest.approx(0.5, abs=0.02)      # thesis 5.3: both at full support

@@ -7,8 +7,11 @@ is validated before anything starts (a bad file: one line naming the file and fi
 writes ``DIR`` (default ``runs/<scenario>-<YYYYmmdd-HHMMSS>``): ``params.yaml``, ``logs/<node>.log``, ``bag/``,
 ``summary.json``, ``summary.txt`` and PNG figures. ``objective`` runs twice, with and without inverter support,
 into ``DIR/with_support`` and ``DIR/without_support``, and compares the utility's reactive power.
-``--keys FILE`` authenticates the commands with that keystore (``pvq keys create SCENARIO --out FILE``), in
-place of the scenario's ``security.keystore``; it must hold a key for every device of the run.
+Commands and the setpoint are authenticated by default: with the scenario's ``security.keystore``, or
+``--keys FILE`` in its place (``pvq keys create SCENARIO --out FILE``; it must hold a key for every device of
+the run), else with a keystore made for the run in ``DIR/run.keys.json``; every run signs with keys of its own
+random session id. ``security: {authenticate: false}`` in the scenario turns authentication off (``--keys``
+turns it on again).
 
 Exit codes: 0 success; 1 a node died or the run failed (the message names the node and quotes its log);
 2 bad usage or scenario; 130/143 interrupted by SIGINT/SIGTERM (the nodes are stopped, the bag is closed).
@@ -41,7 +44,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      help="ROS_DOMAIN_ID of the run (default: derived from the pid, within 100..200)")
     run.add_argument("--keys", default=None, metavar="FILE",
                      help="keystore of authenticated commands (overrides the scenario's security.keystore; "
-                          "make one with `pvq keys create SCENARIO --out FILE`)")
+                          "make one with `pvq keys create SCENARIO --out FILE`; default: the scenario's, else one "
+                          "made for the run in its output folder)")
     run.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
     run.add_argument("--dry-run", action="store_true",
                      help="validate the scenario and show the processes that would run; start nothing")
@@ -62,6 +66,7 @@ def _load(args: argparse.Namespace):
         if not args.keys.strip():
             raise CliError("--keys: give the keystore file (made by `pvq keys create SCENARIO --out FILE`)")
         overrides["security.keystore"] = str(Path(args.keys).expanduser().resolve())
+        overrides["security.authenticate"] = True
     try:
         return load_scenario(args.scenario, overrides=overrides or None)
     except ScenarioError as exc:
@@ -86,6 +91,9 @@ def run_command(args: argparse.Namespace) -> int:
         for sub in runs:
             plan = plan_run(scenario, Path(out_dir) / sub, domain_id=domain_id)
             print(f"output    {plan.out_dir}" + (f"  ({sub.replace('_', ' ')})" if sub else ""))
+            security = plan.scenario.security
+            if security.enabled and security.per_run:
+                print(f"keys      {security.keystore} (made for this run at its start, mode 600)")
         print(f"domain    ROS_DOMAIN_ID={plan.domain_id}, "
               f"ROS_AUTOMATIC_DISCOVERY_RANGE={plan.env['ROS_AUTOMATIC_DISCOVERY_RANGE']}")
         print(f"clock     waits for {plan.expected_subscribers} /clock subscriptions")

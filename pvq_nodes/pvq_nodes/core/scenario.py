@@ -54,6 +54,7 @@ __all__ = [
     "ProcessLayout",
     "Scenario",
     "ScenarioError",
+    "SECURITY_MODES",
     "SecuritySpec",
     "fault_preset_description",
     "fault_preset_min_duration_s",
@@ -294,24 +295,66 @@ class LoadSpec:
         return float(sum(b.q_mvar for b in self.branches if b.closed))
 
 
+#: ``SecuritySpec.mode``: a keystore made by the launcher for each run, the scenario's (or ``--keys``) keystore,
+#: or no authentication (``security.authenticate: false``)
+SECURITY_MODES = ("per_run", "keystore", "off")
+
+
 @dataclass(frozen=True)
 class SecuritySpec:
     """The ``security`` section: authenticated commands (docs/architecture.md, "Authenticated commands").
 
-    :ivar keystore: the keystore file (absolute), read and checked at load time to hold a key for every
-        device of the run (each plant's ``inverter/bus<N>`` and ``substation``); None = nothing is
-        authenticated (the default).
-    :ivar require_auth: with a keystore, the devices refuse untagged commands (false = transition mode: a tag
-        that is present must verify, untagged commands are accepted). False without a keystore.
+    Authentication is on unless a scenario turns it off: a scenario that names no keystore runs with one that
+    the launcher makes for exactly the run's devices in the run's folder (:attr:`per_run`).
+
+    :ivar authenticate: False (``security.authenticate: false``) = nothing is authenticated; True (the default)
+        = the dispatcher signs and the devices verify.
+    :ivar keystore: the keystore file (absolute): the scenario's, read and checked at load time to hold a key
+        for every device of the run (each plant's ``inverter/bus<N>`` and ``substation``); or, after
+        :meth:`for_run`, the per-run keystore's path. None: off, or a per-run keystore not made yet.
+    :ivar require_auth: the devices refuse untagged commands (false = transition mode: a tag that is present must
+        verify, untagged commands are accepted; only with a keystore of the scenario's). False when off.
+    :ivar per_run: the keystore is (to be) made by the launcher for this run.
+    :ivar session: the run's session id (:func:`pvq_nodes.core.auth.new_session_id`), set by :meth:`for_run`;
+        ``""`` = none yet (the nodes would use the long-term keys).
     """
 
     keystore: Path | None = None
-    require_auth: bool = False
+    require_auth: bool = True
+    authenticate: bool = True
+    per_run: bool = False
+    session: str = ""
+
+    def __post_init__(self) -> None:
+        if self.authenticate and self.keystore is None:
+            object.__setattr__(self, "per_run", True)
+        if not self.authenticate:
+            object.__setattr__(self, "require_auth", False)
 
     @property
     def enabled(self) -> bool:
-        """True when the dispatcher signs and the devices verify."""
-        return self.keystore is not None
+        """True when the dispatcher signs and the devices verify (a keystore of the scenario's or a per-run one)."""
+        return self.authenticate
+
+    @property
+    def mode(self) -> str:
+        """One of :data:`SECURITY_MODES`."""
+        if not self.authenticate:
+            return "off"
+        return "per_run" if self.per_run else "keystore"
+
+    def for_run(self, run_keystore: Path, session: str) -> "SecuritySpec":
+        """This section as one run uses it: the per-run keystore at ``run_keystore`` (when the scenario names
+        none) and the run's ``session`` id. Unchanged when authentication is off."""
+        if not self.authenticate:
+            return self
+        keystore = Path(run_keystore) if self.per_run else self.keystore
+        return replace(self, keystore=keystore, session=str(session))
+
+    def record(self) -> dict[str, Any]:
+        """The run's authentication for ``summary.json``: ``mode``, ``keystore``, ``require_auth``, ``session``."""
+        return {"mode": self.mode, "keystore": None if self.keystore is None else str(self.keystore),
+                "require_auth": bool(self.require_auth), "session": self.session}
 
 
 PROCESS_MODES = ("per_node", "grouped")
@@ -917,7 +960,7 @@ _TOP_KEYS = ("name", "description", "network", "duration_s", "real_time_factor",
              "telemetry_period_s", "solver_period_s", "v_substation_pu", "dispatch", "plants", "loads",
              "fallback", "faults", "processes", "security")
 _PROCESSES_KEYS = ("mode", "devices_per_process", "realtime", "cpu_latency_us")
-_SECURITY_KEYS = ("keystore", "require_auth")
+_SECURITY_KEYS = ("keystore", "require_auth", "authenticate")
 _DISPATCH_KEYS = ("enabled", "mode", "period_s", "first_at_s", "monitored_loads", "command_valid_for_s",
                   "staleness_limit_s", "telemetry_deadline_s", "read_telemetry")
 #: ``dispatch.read_telemetry``: as it arrives (links supervised by QoS events), or at the dispatch ticks (the
@@ -1037,23 +1080,38 @@ def _build_scenario(data: Any, path: Path, ctx: _Ctx, *, read_keystore: bool = T
 def _read_security(value: Any, path: Path, name: str, plants: Sequence[PlantSpec], ctx: _Ctx,
                    read_keystore: bool) -> SecuritySpec:
     """The ``security`` section (see :class:`SecuritySpec`): the keystore path is relative to the scenario
-    file unless absolute; the file must hold a key for every device of the run."""
+    file unless absolute; the file must hold a key for every device of the run. Without a keystore the run
+    authenticates with a per-run one unless ``authenticate: false``."""
     at = ("security",)
     raw = ctx.mapping(value if value is not None else {}, at, _SECURITY_KEYS)
+    authenticate = True
+    if "authenticate" in raw:
+        authenticate = ctx.boolean(raw["authenticate"], at + ("authenticate",))
     keystore: Path | None = None
     if raw.get("keystore") is not None:
         spec = ctx.string(raw["keystore"], at + ("keystore",))
         if not spec.strip():
-            raise ctx.error(at + ("keystore",), "must name a keystore file (omit it, or null, for no authentication)")
+            raise ctx.error(at + ("keystore",), "must name a keystore file (omit it for a keystore made for each "
+                                                "run; security.authenticate: false for no authentication)")
+        if spec.strip().lower() in ("none", "off", "false", "no"):
+            raise ctx.error(at + ("keystore",), f"{spec!r} is taken as a file name; for no authentication write "
+                                                "security.authenticate: false")
+        if not authenticate:
+            raise ctx.error(at + ("authenticate",), "false, but security.keystore names a keystore: remove one of "
+                                                    "the two")
         candidate = Path(os.path.expanduser(spec))
         keystore = (candidate if candidate.is_absolute() else path.resolve().parent / candidate).resolve()
     if "require_auth" in raw:
         require_auth = ctx.boolean(raw["require_auth"], at + ("require_auth",))
-        if require_auth and keystore is None:
-            raise ctx.error(at + ("require_auth",), "true needs security.keystore (or pvq run --keys FILE): the "
-                                                    "devices would have no key to check the tags with")
+        if require_auth and not authenticate:
+            raise ctx.error(at + ("require_auth",), "true, but security.authenticate is false: nothing would sign "
+                                                    "the commands")
+        if not require_auth and authenticate and keystore is None:
+            raise ctx.error(at + ("require_auth",), "false (transition mode) needs security.keystore (or pvq run "
+                                                    "--keys FILE): the keystore made for each run always requires "
+                                                    "tags; for no authentication write security.authenticate: false")
     else:
-        require_auth = keystore is not None
+        require_auth = authenticate
     if keystore is not None and read_keystore:
         try:
             store = load_keystore(keystore)
@@ -1065,7 +1123,7 @@ def _read_security(value: Any, path: Path, name: str, plants: Sequence[PlantSpec
             raise ctx.error(at + ("keystore",), f"{keystore} has no key for {', '.join(missing)} (the run needs "
                                                 f"{', '.join(devices)}); create one with `pvq keys create {name} "
                                                 f"--out {keystore}`")
-    return SecuritySpec(keystore=keystore, require_auth=require_auth)
+    return SecuritySpec(keystore=keystore, require_auth=require_auth, authenticate=authenticate)
 
 
 def _read_processes(value: Any, events: Sequence[ProcessEvent], ctx: _Ctx) -> ProcessLayout:
@@ -1693,9 +1751,12 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
     A metered bus without ``branches`` gets no ``breaker_*`` / ``schedule_*`` keys but ``p_mw`` and
     ``q_mvar`` (its case-file load): the meter node's constant-load mode.
 
-    Authentication: with ``security.keystore``, every inverter, the feeder solver and the dispatcher get
-    ``keystore`` (the absolute path) and ``require_auth`` (``security.require_auth``); without one both are
-    *left out* (the nodes' defaults ``""`` and false: nothing authenticated), like ``link_faults``.
+    Authentication: with a keystore (the scenario's, or the per-run one once the launcher set it with
+    :meth:`SecuritySpec.for_run`), every inverter, the feeder solver and the dispatcher get ``keystore`` (the
+    absolute path), ``require_auth`` (``security.require_auth``) and, when the run has one, ``auth_session``
+    (the run's session id, the same for every node and for restarts). Without a keystore (off, or a per-run
+    keystore not made yet: outside ``pvq run``) they are *left out* (the nodes' defaults ``""`` and false:
+    nothing authenticated), like ``link_faults``.
 
     Communication faults ("Communication faults, detection and fallbacks"): every inverter gets its fallback
     parameters; ``link_faults`` (compact JSON of :meth:`LinkFaultTable.to_dict`) is emitted only for a node
@@ -1720,8 +1781,10 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
     meter_buses = [int(ld.bus) for ld in scenario.loads]
     security = scenario.security
     auth: dict[str, Any] = {}
-    if security.keystore is not None:
+    if security.authenticate and security.keystore is not None:
         auth = {"keystore": str(security.keystore), "require_auth": bool(security.require_auth)}
+        if security.session:
+            auth["auth_session"] = str(security.session)
 
     params: dict[str, dict[str, Any]] = {}
     params[NODE_SCENARIO_CLOCK] = {**common, "duration_s": float(scenario.duration_s),
@@ -1905,9 +1968,13 @@ def scenario_summary_text(scenario: Scenario) -> str:
     sec = scenario.security
     if sec.enabled:
         mode = "untagged commands refused" if sec.require_auth else "transition mode: untagged commands accepted"
-        lines.append(f"security  commands and setpoint signed (HMAC-SHA256), keystore {sec.keystore}; {mode}")
+        keys = (f"per-run keystore {sec.keystore}" if sec.per_run and sec.keystore is not None else
+                "a keystore made for each run in its output folder (no security.keystore)" if sec.per_run else
+                f"keystore {sec.keystore}")
+        session = f"session {sec.session}" if sec.session else "keys of a fresh session id per run"
+        lines.append(f"security  commands and setpoint signed (HMAC-SHA256), {keys}, {session}; {mode}")
     else:
-        lines.append("security  commands not authenticated (no keystore)")
+        lines.append("security  OFF (security.authenticate: false): commands and setpoint not authenticated")
     nodes = list(node_parameters(scenario))
     lines.append(f"nodes     {len(nodes)}: {', '.join(nodes)}")
     return "\n".join(lines)

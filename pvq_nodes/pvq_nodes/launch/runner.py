@@ -3,10 +3,18 @@
 What :func:`execute` does with a :class:`RunPlan` (see docs/architecture.md for the processes and topics)::
 
     <out>/params.yaml      node parameters of every node (pvq_nodes.core.scenario.write_params_file)
+    <out>/run.keys.json    the run's own keystore (mode 0600), when the scenario names none and does not turn
+                           authentication off (security.authenticate: false)
     <out>/logs/<node>.log  stdout + stderr of each node process
     <out>/bag/             the recorder's MCAP rosbag2 bag
     <out>/summary.json     the numbers (pvq_nodes.report.summary), <out>/summary.txt the same for people
     <out>/*.png            figures like thesis 5.1-5.12 (pvq_nodes.report.plots)
+
+Authentication (docs/architecture.md, "Authenticated commands"): every run gets a fresh random session id
+(:func:`~pvq_nodes.core.auth.new_session_id`), given to the dispatcher, every inverter and the feeder solver as
+``auth_session`` in the params file (so a restarted node has the same one), and tags are made with the session's
+keys: a command recorded in another run fails as forged. A scenario without ``security.keystore`` (and without
+``--keys``) runs with a keystore made for exactly its devices in the run folder, ``require_auth`` true.
 
 Start order: the recorder (until it has joined the ROS graph), then the inverters and meters, the feeder
 solver and the dispatcher (until they have joined the graph and the recorder subscribes to their topics),
@@ -83,6 +91,7 @@ __all__ = [
     "RunResult",
     "TestHostError",
     "OBJECTIVE_SCENARIO",
+    "RUN_KEYSTORE_NAME",
     "default_out_dir",
     "dispatch_mode",
     "event_schedule",
@@ -98,6 +107,9 @@ __all__ = [
 
 #: The scenario whose run is a comparison with and without inverter support (thesis 5.4).
 OBJECTIVE_SCENARIO = "objective"
+
+#: The per-run keystore, in the run folder (when the scenario names no keystore).
+RUN_KEYSTORE_NAME = "run.keys.json"
 
 #: Parameter of scenario_clock: how many /clock subscriptions to wait for before time starts.
 EXPECTED_SUBSCRIBERS_PARAM = "expected_subscribers"
@@ -327,12 +339,19 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
              python: str | None = None, base_env: Mapping[str, str] | None = None) -> RunPlan:
     """The processes, files and environment of a run of ``scenario`` into ``out_dir`` (nothing is written).
 
+    The plan's scenario is ``scenario`` with the run's authentication (:meth:`SecuritySpec.for_run`): a fresh
+    session id and, when the scenario names no keystore, the per-run keystore's path (:data:`RUN_KEYSTORE_NAME`,
+    made by :func:`prepare`).
+
     :raises RunError: a node name without an executable.
     :raises ValueError: a domain id outside 0..232.
     """
+    from pvq_nodes.core.auth import new_session_id
     from pvq_nodes.core.scenario import node_parameters
 
     out = Path(out_dir).expanduser().resolve()
+    scenario = dataclasses.replace(scenario, security=scenario.security.for_run(out / RUN_KEYSTORE_NAME,
+                                                                                new_session_id()))
     domain = default_domain_id() if domain_id is None else int(domain_id)
     env = launch_environment(domain, base_env)
     env.setdefault("ROS_LOG_DIR", str(out / "logs" / "ros"))
@@ -411,7 +430,7 @@ def event_schedule(plan: RunPlan) -> EventSchedule:
 
 
 def prepare(plan: RunPlan) -> None:
-    """Create the output folder, the logs folder and the params file.
+    """Create the output folder, the logs folder, the per-run keystore (when the run has one) and the params file.
 
     :raises RunError: the bag folder exists already (the recorder never overwrites), a file cannot be written,
         or a process event cannot be executed.
@@ -421,9 +440,29 @@ def prepare(plan: RunPlan) -> None:
         raise RunError(f"output folder {plan.out_dir} already holds a bag; choose another --out")
     try:
         plan.logs_dir.mkdir(parents=True, exist_ok=True)
+        make_run_keystore(plan)
         write_params_file(plan.scenario, plan.params_path, output_dir=plan.bag_dir)
     except OSError as exc:
         raise RunError(f"cannot write the run folder {plan.out_dir}: {exc}") from None
+
+
+def make_run_keystore(plan: RunPlan) -> Path | None:
+    """Write the per-run keystore of ``plan`` (a fresh key for exactly the run's devices, mode 0600; replacing
+    the file a failed start of the same folder may have left: its keys were never used by a finished run);
+    None when the run uses the scenario's keystore or none.
+
+    :raises RunError: the keystore cannot be written (the message names the file).
+    """
+    from pvq_nodes.core.auth import KeystoreError, create_keystore, device_names
+
+    security = plan.scenario.security
+    if not (security.enabled and security.per_run) or security.keystore is None:
+        return None
+    try:
+        create_keystore(security.keystore, device_names(p.bus for p in plan.scenario.plants), overwrite=True)
+    except KeystoreError as exc:
+        raise RunError(f"cannot write the run's keystore: {exc}") from None
+    return security.keystore
 
 
 # ----- the result -------------------------------------------------------------------------------------------
@@ -854,6 +893,8 @@ def execute(plan: RunPlan, *, plots: bool = True, stream: TextIO | None = sys.st
     watcher: _GraphWatcher | _RemoteGraphWatcher | None = None
     _say(stream, f"pvq run: {scenario.name} -> {plan.out_dir}  (ROS_DOMAIN_ID={plan.domain_id}; "
                  f"e.g. ROS_DOMAIN_ID={plan.domain_id} pvq topic echo /grid/state)")
+    from pvq_nodes.report.summary import security_text
+    _say(stream, f"pvq run: authentication {security_text(scenario.security.record())}")
     cpu_latency = None
     if scenario.processes.cpu_latency_us is not None:
         cpu_latency = CpuLatencyRequest(scenario.processes.cpu_latency_us).open()
@@ -1053,7 +1094,7 @@ def _report(plan: RunPlan, result: RunResult, *, plots: bool, stream: TextIO | N
                scenario.dispatch.enabled, "dispatch_mode": dispatch_mode(scenario), "domain_id": plan.domain_id,
                "wall_time_s": round(result.wall_time_s, 3), "out_dir": str(plan.out_dir),
                "process_events": result.process_events, "node_deaths": result.node_deaths,
-               "cpu_latency": result.cpu_latency,
+               "cpu_latency": result.cpu_latency, "security": scenario.security.record(),
                **({"network_hosts": result.network_hosts, "network_actions": result.network_actions}
                   if plan.test_hosts is not None else {})})
     write_summary(result.summary, plan.out_dir)

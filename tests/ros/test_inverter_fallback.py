@@ -280,10 +280,15 @@ def test_outage_kill_and_restarted_dispatcher_unity(bench, processes, tmp_path):
     unity = [m for m in bench.since(outage[0]) if m.control_mode == T.MODE_UNITY_PF]
     assert stamp_s(unity[0]) > outage[0] - PERIOD_S + 0.5 - 1e-6                 # not before the timeout
 
-    # after the outage the next command brings it back
+    # after the outage the next command brings it back, within one dispatch period (the stand-in's commands
+    # are at k * 0.25 s, the link may return just after one) plus one telemetry period (0.02 s) until the
+    # node reports it, plus 0.05 s for the stand-in's timer running late on a loaded host (measured: the first
+    # DISPATCHED sample 0.00-0.02 s after the outage's end, which falls on a command)
     bench.spin_until(lambda: (bench.telemetry[-1].control_mode, bench.telemetry[-1].link_state)
                      == (T.MODE_DISPATCHED, T.LINK_OK), 10.0, "dispatched after the outage", [proc, first])
     assert stamp_s(bench.telemetry[-1]) >= outage[1]
+    back = next(m for m in bench.since(outage[1]) if m.control_mode == T.MODE_DISPATCHED)
+    assert stamp_s(back) - outage[1] <= PERIOD_S + 0.02 + 0.05, stamp_s(back) - outage[1]
 
     # the dispatcher is killed: the link is lost (deadline or liveliness), and the command goes stale
     first.signal(signal.SIGKILL)

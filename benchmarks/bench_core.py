@@ -512,7 +512,8 @@ ABLATION_NOTES = """Reading the variants (same random walk, warm re-solve median
 last, their spread shows the machine's noise): the multiplier warm start with `warm_start_init_point`
 matters most (a primal-only warm start or a flat start needs 6-15 iterations instead of 2-3); the automatic
 objective scale costs no iterations (its accuracy gain is in the notes above); the adaptive
-barrier needs 2-3 iterations where the monotone one needs 3-14; `mu_min` 1e-9 avoids the adaptive oracle's
+barrier needed 2-3 iterations where the monotone one needed 3-14 while the warm start began at mu 1e-6
+(since it begins at 1e-9 both need 2-3 along this walk); `mu_min` 1e-9 avoids the adaptive oracle's
 overshoot (worst cases 13 -> 6 iterations); the MUMPS ordering and scaling matter on the large feeders
 (symbolic analysis per call), not on the small ones; SPRAL is 1.5-3x slower than MUMPS; HSL MA27/MA57 are
 not installed here. JIT-compiling the derivatives with gcc was tried outside this script: 20 s of compile
@@ -520,7 +521,12 @@ time at 1,000 buses and no measurable gain per solve; casadi's common-subexpress
 operation count by 35-45 % but took 30 s to build at 5,000 buses for about 6 ms per solve. Writing the four
 branch flows through the shared terms c + j s = V_f V_t* halved the SX Hessian's operation count (5,000
 buses: 680k -> 381k) and is in the shipped formulation; JIT and CSE were tried with SX, before MX was adopted
-for the large feeders."""
+for the large feeders.
+The warm start's barrier and bound pushes (1e-9 since 2026-12-21, 1e-6 before) make no difference along this
+walk, where every input moves by 2-5 % and both need 2 iterations; their gain is on re-solves of nearly
+unchanged inputs, as in a steady run: an unchanged 1,000-bus dispatch (12 or 100 plants) took 3 or 2.3
+iterations with 1e-6 and 1.3 or 1.4 with 1e-9, and in the 1,000-bus scale runs the solve p50 fell from about
+20 to 7 ms (Scale section)."""
 
 
 def main(argv: list[str] | None = None) -> int:

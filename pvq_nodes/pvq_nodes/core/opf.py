@@ -82,8 +82,9 @@ ANGLE_LIMIT_DEG = 50.0
 
 #: IPOPT options used unless ``OpfProblem(options=...)`` overrides them. Measured choices (benchmarks/RESULTS.md):
 #:
-#: * ``mu_strategy="adaptive"``: far fewer iterations than the monotone barrier from a warm start (20
-#:   consecutive dispatches of the 1,000-bus feeder: 42 iterations in all against 223), with
+#: * ``mu_strategy="adaptive"``: far fewer iterations than the monotone barrier from a warm start at mu 1e-6
+#:   (20 consecutive dispatches of the 1,000-bus feeder: 42 iterations in all against 223; from the warm start
+#:   at 1e-9 used now both need 2-3 per dispatch along that walk; the flat start was not compared again), with
 #:   ``mu_min=1e-9`` instead of 1e-11: from a warm start the adaptive oracle otherwise jumps straight to
 #:   1e-11, overshoots, and spends 5-10 short steps recovering (worst case 13 -> 6 iterations). ``mu_min``
 #:   is lowered automatically below a tighter ``tol``;

@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import xml.etree.ElementTree as ET
+
+import pytest
 
 from pvq_nodes.launch.supervisor import launch_environment
 from pvq_nodes.ros.dds_profile import PROFILE_PATH, PROFILES_FILE_VAR, use_pvq_profile
@@ -18,6 +23,40 @@ def test_profile_is_the_default_participant_profile_with_type_propagation_disabl
     properties = {p.findtext("f:name", namespaces=NS): p.findtext("f:value", namespaces=NS)
                   for p in defaults[0].findall("f:rtps/f:propertiesPolicy/f:properties/f:property", NS)}
     assert properties == {"fastdds.type_propagation": "disabled"}
+
+
+def test_profile_announces_participants_often_enough_for_a_stalled_peer():
+    """Periodic announcements every 0.5 s (Fast DDS: 3 s), 10 initial ones 50 ms apart, dropped after 10 s."""
+    root = ET.parse(PROFILE_PATH).getroot()
+    [default] = [p for p in root.findall("f:profiles/f:participant", NS) if p.get("is_default_profile") == "true"]
+    config = default.find("f:rtps/f:builtin/f:discovery_config", NS)
+
+    def seconds(path: str) -> float:
+        node = config.find(path, NS)
+        return int(node.findtext("f:sec", "0", NS)) + int(node.findtext("f:nanosec", "0", NS)) / 1e9
+
+    assert seconds("f:leaseAnnouncement") == 0.5
+    assert seconds("f:initialAnnouncements/f:period") == 0.05
+    assert int(config.findtext("f:initialAnnouncements/f:count", namespaces=NS)) == 10
+    assert seconds("f:leaseDuration") == 10.0
+
+
+SPAWN_A_NODE = """
+import rclpy
+from rclpy.node import Node
+rclpy.init()
+Node("profile_check").destroy_node()
+rclpy.shutdown()
+"""
+
+
+@pytest.mark.ros
+def test_fast_dds_reads_the_profile_without_an_error():
+    """Fast DDS only logs a profile it cannot parse (XMLPARSER Error) and goes on with its defaults."""
+    env = dict(os.environ, ROS_DOMAIN_ID="57", **{PROFILES_FILE_VAR: str(PROFILE_PATH)})
+    done = subprocess.run([sys.executable, "-c", SPAWN_A_NODE], env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "XMLPARSER" not in done.stderr and "Error" not in done.stderr, done.stderr
 
 
 def test_profile_is_named_unless_the_environment_names_one():

@@ -9,6 +9,12 @@
   with a general protection fault in libfastdds 3.2 twice in a day of runs here, taking its process with it:
   a meter in CI, a node of a 20-process benchmark (docs/architecture.md, "DDS profile").
 
+  Discovery: a participant announces itself 10 times 50 ms apart when it starts and then every 0.5 s
+  (Fast DDS's defaults: 5 times 100 ms, then every 3 s), and peers drop it after 10 s of silence (default 20 s).
+  A process that misses a new peer's first announcements (stalled on a busy host) otherwise matches it only
+  at the next periodic one: in a comm-loss experiment a restarted dispatcher never heard one inverter's
+  telemetry in the 1.75 s of sim time (3.5 s wall) left after the restart, while the recorder did.
+
   A profile of your own (FASTDDS_DEFAULT_PROFILES_FILE set before pvq starts) replaces this one: give it the
   same property.
 -->
@@ -16,6 +22,16 @@
   <profiles>
     <participant profile_name="pvq_participant" is_default_profile="true">
       <rtps>
+        <builtin>
+          <discovery_config>
+            <leaseDuration><sec>10</sec></leaseDuration>
+            <leaseAnnouncement><sec>0</sec><nanosec>500000000</nanosec></leaseAnnouncement>
+            <initialAnnouncements>
+              <count>10</count>
+              <period><sec>0</sec><nanosec>50000000</nanosec></period>
+            </initialAnnouncements>
+          </discovery_config>
+        </builtin>
         <propertiesPolicy>
           <properties>
             <property>

@@ -58,7 +58,8 @@ SAMPLES: dict[str, dict] = {
         "converged": True, "iterations": 4, "solve_ms": 1e-05, "bus": [1, 2, 3],
         "v_pu": [1.03, 1.0, 0.97], "angle_deg": [0.0, -0.5, -1.25], "p_injection_mw": [4.0, -3.0, 0.45],
         "q_injection_mvar": [2.5e-06, -1.7, float("inf")], "v_substation_pu": 1.03, "p_substation_mw": 4.0,
-        "q_substation_mvar": 1e16, "losses_kw": 123456789.0, "losses_kvar": -0.0,
+        "q_substation_mvar": 1e16, "losses_kw": 123456789.0, "losses_kvar": -0.0, "setpoints_rejected": 2,
+        "last_rejection": "replay",
     },
     "DispatcherStatus": {
         "header": {"stamp": {"sec": 5, "nanosec": 0}, "frame_id": ""},
@@ -186,6 +187,8 @@ p_substation_mw: 4.0
 q_substation_mvar: 1.0e+16
 losses_kw: 123456789.0
 losses_kvar: -0.0
+setpoints_rejected: 2
+last_rejection: replay
 ---
 """,
     "DispatcherStatus": """\
@@ -243,7 +246,7 @@ alarm_text: 'stale: meter/bus4'
 }
 
 FEEDER_CSV = ("4,5,feeder,True,4,1e-05,1,2,3,1.03,1.0,0.97,0.0,-0.5,-1.25,4.0,-3.0,0.45,2.5e-06,-1.7,inf,"
-              "1.03,4.0,1e+16,123456789.0,-0.0\n")
+              "1.03,4.0,1e+16,123456789.0,-0.0,2,replay\n")
 
 
 def fill(message, values: dict):

@@ -30,6 +30,7 @@ from pvq_msgs.msg import (DispatcherStatus, FeederState, InverterTelemetry, Load
                           ReactivePowerCommand)
 from pvq_msgs.srv import OperateBreaker  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.qos import HistoryPolicy, QoSProfile  # noqa: E402
 from rclpy.time import Time as RosTime  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import Float64, Header  # noqa: E402
@@ -148,6 +149,11 @@ class Recorded:
     clock_ns: list[int] = field(default_factory=list)
 
 
+#: The probe's status reader: STATUS_QOS with a history deep enough for every dispatch of the run.
+STATUS_LOG_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=STATUS_QOS.reliability,
+                            durability=STATUS_QOS.durability)
+
+
 class Probe:
     """An rclpy node in its own context on the test's domain that records every topic of the run."""
 
@@ -160,7 +166,10 @@ class Probe:
         self.data = Recorded()
         n = self.node
         self.subscriptions = [
-            n.create_subscription(DispatcherStatus, topics.DISPATCHER_STATUS, self.data.status.append, STATUS_QOS),
+            # every status, not only the newest: a reader of depth 1 (STATUS_QOS) loses one whenever the next
+            # arrives before this process takes it (seen once in a clean-clone CI run: dispatch 5 of 6 missing)
+            n.create_subscription(DispatcherStatus, topics.DISPATCHER_STATUS, self.data.status.append,
+                                  STATUS_LOG_QOS),
             n.create_subscription(FeederState, topics.GRID_STATE, self.data.grid.append, STATE_QOS),
             n.create_subscription(Float64, topics.SCENARIO_PROGRESS, lambda m: self.data.progress.append(m.data),
                                   STATUS_QOS),

@@ -294,6 +294,27 @@ def _timing_refusal(issue_time_ns: int, valid_for_s: float, now_s: float) -> str
     return None
 
 
+def _gate_refusal(verifier: Callable[[Any], "str | None"] | None, message: Any, last_key: tuple[int, int] | None,
+                  now_s: float, *, last: str) -> str | None:
+    """The checks a :class:`CommandGate` and a :class:`SetpointGate` share, in order: the ``verifier`` (an
+    unauthentic message is refused before anything it claims is believed), :func:`_timing_refusal`, then the
+    ordering: ``(issue_time, sequence)`` must be newer than ``last_key`` (the ``last`` one, named so in the
+    reason)."""
+    if verifier is not None:
+        reason = verifier(message)
+        if reason is not None:
+            return f"authentication failed: {reason}"
+    timing = _timing_refusal(int(message.issue_time_ns), message.valid_for_s, now_s)
+    if timing is not None:
+        return timing
+    key = (int(message.issue_time_ns), int(message.sequence))
+    if last_key is not None and key <= last_key:
+        kind = "replay" if key == last_key else "out of order"
+        return (f"{kind}: (issue_time {key[0] / NS_PER_S:.6g} s, sequence {key[1]}) is not newer than the "
+                f"{last} (issue_time {last_key[0] / NS_PER_S:.6g} s, sequence {last_key[1]})")
+    return None
+
+
 @dataclass(frozen=True)
 class Command:
     """The fields of one ``ReactivePowerCommand`` as plain values (what the gate and a verifier look at).
@@ -362,20 +383,7 @@ class CommandGate:
             return f"q_mvar {command.q_mvar} is not finite"
         if not (math.isfinite(command.valid_for_s) and command.valid_for_s >= 0.0):
             return f"valid_for_s {command.valid_for_s} is not a finite number >= 0"
-        if self.verifier is not None:
-            reason = self.verifier(command)
-            if reason is not None:
-                return f"authentication failed: {reason}"
-        timing = _timing_refusal(int(command.issue_time_ns), command.valid_for_s, now_s)
-        if timing is not None:
-            return timing
-        key = (int(command.issue_time_ns), int(command.sequence))
-        if self._last_key is not None and key <= self._last_key:
-            kind = "replay" if key == self._last_key else "out of order"
-            return (f"{kind}: (issue_time {key[0] / NS_PER_S:.6g} s, sequence {key[1]}) is not newer than the "
-                    f"last accepted (issue_time {self._last_key[0] / NS_PER_S:.6g} s, sequence "
-                    f"{self._last_key[1]})")
-        return None
+        return _gate_refusal(self.verifier, command, self._last_key, now_s, last="last accepted")
 
     def offer(self, command: Command, now_s: float) -> str | None:
         """Accept ``command`` (remembering it as the newest) or return why it is refused."""
@@ -438,20 +446,7 @@ class SetpointGate:
             return f"invalid: v_pu {setpoint.v_pu} is not a positive number"
         if not (math.isfinite(setpoint.valid_for_s) and setpoint.valid_for_s >= 0.0):
             return f"invalid: valid_for_s {setpoint.valid_for_s} is not a finite number >= 0"
-        if self.verifier is not None:
-            reason = self.verifier(setpoint)
-            if reason is not None:
-                return f"authentication failed: {reason}"
-        timing = _timing_refusal(int(setpoint.issue_time_ns), setpoint.valid_for_s, now_s)
-        if timing is not None:
-            return timing
-        key = (int(setpoint.issue_time_ns), int(setpoint.sequence))
-        if self._last_key is not None and key <= self._last_key:
-            kind = "replay" if key == self._last_key else "out of order"
-            return (f"{kind}: (issue_time {key[0] / NS_PER_S:.6g} s, sequence {key[1]}) is not newer than the "
-                    f"setpoint in force (issue_time {self._last_key[0] / NS_PER_S:.6g} s, sequence "
-                    f"{self._last_key[1]})")
-        return None
+        return _gate_refusal(self.verifier, setpoint, self._last_key, now_s, last="setpoint in force")
 
     def offer(self, setpoint: Setpoint, now_s: float) -> str | None:
         """Accept ``setpoint`` (it is then the one in force) or count and return why it is refused."""

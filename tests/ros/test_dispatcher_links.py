@@ -15,10 +15,11 @@ Every wait has a timeout; nothing is synchronised by a fixed sleep; the test use
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import time
-from typing import Callable
+from typing import Any, Callable, Iterator
 
 import pytest
 import yaml
@@ -157,20 +158,29 @@ class Rig(BenchNode):
             self.executor.spin_once(timeout_sec=max(0.0, min(next_step - time.monotonic(), 0.005)))
 
 
-@pytest.mark.parametrize("at_tick", [False, True], ids=["on_arrival", "at_tick"])
-def test_silent_plant_becomes_unavailable_and_returns(processes, ros_domain, tmp_path, at_tick):
-    """Both ways of reading the telemetry: QoS-event supervision (on arrival) and the dispatcher's own at the
-    ticks (``read_telemetry_at_tick``), where no deadline is requested and bus 3's writer simply connects."""
+@contextlib.contextmanager
+def dispatcher_and_rig(processes, ros_domain, tmp_path, **overrides) -> Iterator[tuple[Any, Rig]]:
+    """A real opf_dispatcher_node process with :func:`dispatcher_params` (and ``overrides``) and the test's rig,
+    once the dispatcher has matched every writer and reader of the rig; the rig is closed afterwards."""
     params = tmp_path / "params.yaml"
-    params.write_text(yaml.safe_dump({"opf_dispatcher": {"ros__parameters": {
-        **dispatcher_params(), "read_telemetry_at_tick": at_tick}}}))
+    params.write_text(yaml.safe_dump({"opf_dispatcher": {"ros__parameters": {**dispatcher_params(), **overrides}}}))
     dispatcher = processes.python("-m", "pvq_nodes.nodes.opf_dispatcher_node", "--ros-args", "--params-file",
                                   str(params), name="opf_dispatcher")
     rig = Rig(int(ros_domain["ROS_DOMAIN_ID"]))
     try:
-        # bus 3's writer matches only once the dispatcher has given up supervising it (incompatible QoS)
         rig.run_until(rig.matched, STARTUP_TIMEOUT_S, "the dispatcher to match every writer and reader",
                       dispatcher, clock=False)
+        yield dispatcher, rig
+    finally:
+        rig.close()
+
+
+@pytest.mark.parametrize("at_tick", [False, True], ids=["on_arrival", "at_tick"])
+def test_silent_plant_becomes_unavailable_and_returns(processes, ros_domain, tmp_path, at_tick):
+    """Both ways of reading the telemetry: QoS-event supervision (on arrival) and the dispatcher's own at the
+    ticks (``read_telemetry_at_tick``), where no deadline is requested and bus 3's writer simply connects."""
+    # bus 3's writer matches only once the dispatcher has given up supervising it (incompatible QoS)
+    with dispatcher_and_rig(processes, ros_domain, tmp_path, read_telemetry_at_tick=at_tick) as (dispatcher, rig):
         if not at_tick:
             rig.run_until(lambda: "/inverter/bus3/telemetry offers QoS incompatible" in dispatcher.stderr, 10.0,
                           "the dispatcher's report of bus 3's incompatible writer", dispatcher, clock=False)
@@ -243,8 +253,6 @@ def test_silent_plant_becomes_unavailable_and_returns(processes, ros_domain, tmp
         assert back.alarm == DispatcherStatus.ALARM_NONE, back.alarm_text
         assert 0.0 <= back.inverter_input_age_s[1] < PERIOD_S
         assert back.q_cmd_mvar[1] == pytest.approx(0.5, abs=1e-4)
-    finally:
-        rig.close()
 
 
 OUTAGE_S = (0.9, 1.8)        # application-layer outage of bus 5's and meter 6's uplinks (fault layer)
@@ -259,15 +267,7 @@ def test_application_layer_outage_shows_link_lost_and_clears(processes, ros_doma
     LINK_OK (the next delivered sample clears the mark)."""
     faults = {"seed": 1, "links": [{"link": link, "direction": "uplink", "outages": [list(OUTAGE_S)]}
                                    for link in ("inverter/bus5", "meter/bus6")]}
-    params = tmp_path / "params.yaml"
-    params.write_text(yaml.safe_dump({"opf_dispatcher": {"ros__parameters": {
-        **dispatcher_params(), "link_faults": json.dumps(faults)}}}))
-    dispatcher = processes.python("-m", "pvq_nodes.nodes.opf_dispatcher_node", "--ros-args", "--params-file",
-                                  str(params), name="opf_dispatcher")
-    rig = Rig(int(ros_domain["ROS_DOMAIN_ID"]))
-    try:
-        rig.run_until(rig.matched, STARTUP_TIMEOUT_S, "the dispatcher to match every writer and reader",
-                      dispatcher, clock=False)
+    with dispatcher_and_rig(processes, ros_domain, tmp_path, link_faults=json.dumps(faults)) as (dispatcher, rig):
         end_s = OUTAGE_S[1] + 2 * PERIOD_S
         rig.run_until(lambda: any(stamp_s(s.header.stamp) >= end_s - 1e-9 for s in rig.status), RUN_TIMEOUT_S,
                       f"the dispatch at {end_s:g} s", dispatcher)
@@ -285,8 +285,6 @@ def test_application_layer_outage_shows_link_lost_and_clears(processes, ros_doma
         # before the outage the impaired links were supervised too, and nothing was lost
         before = [by_tick[t] for t in (0.5, 0.75)]
         assert all(s.load_link_state[1] == LINK_OK for s in before), [list(s.load_link_state) for s in before]
-    finally:
-        rig.close()
 
 
 BAD_FROM_S = 0.6             # bus 5 reports a NaN P from here ...
@@ -299,15 +297,7 @@ def test_bad_telemetry_and_an_infeasible_opf_through_the_node(processes, ros_dom
     """The dispatcher node on real DDS refuses telemetry that is not finite or reports a negative rating (status
     alarm BAD_INPUT naming the input; the last good sample is used), and when the loads cannot be served it
     holds the last feasible commands with the OPF-failed alarm; it keeps dispatching every period throughout."""
-    params = tmp_path / "params.yaml"
-    params.write_text(yaml.safe_dump({"opf_dispatcher": {"ros__parameters": {
-        **dispatcher_params(), "staleness_limit_s": 10.0}}}))
-    dispatcher = processes.python("-m", "pvq_nodes.nodes.opf_dispatcher_node", "--ros-args", "--params-file",
-                                  str(params), name="opf_dispatcher")
-    rig = Rig(int(ros_domain["ROS_DOMAIN_ID"]))
-    try:
-        rig.run_until(rig.matched, STARTUP_TIMEOUT_S, "the dispatcher to match every writer and reader",
-                      dispatcher, clock=False)
+    with dispatcher_and_rig(processes, ros_domain, tmp_path, staleness_limit_s=10.0) as (dispatcher, rig):
         for until_s, change in ((BAD_FROM_S, lambda: rig.inverter_fields[5].update(p_mw=math.nan)),
                                 (RATING_FROM_S, lambda: rig.inverter_fields[5].update(p_mw=0.0, s_rating_mva=-0.5)),
                                 (INFEASIBLE_FROM_S, lambda: (rig.inverter_fields[5].clear(),
@@ -333,8 +323,6 @@ def test_bad_telemetry_and_an_infeasible_opf_through_the_node(processes, ros_dom
             assert list(s.q_cmd_mvar) == list(by_tick[1.5].q_cmd_mvar)     # the last feasible commands, held
             assert "OPF failed" in s.alarm_text
         assert dispatcher.popen.poll() is None
-    finally:
-        rig.close()
 
 
 # ----- the status message and the parameters, in-process ---------------------------------------------------

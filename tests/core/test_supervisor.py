@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from pvq_nodes.launch.supervisor import (DEFAULT_DOMAIN_RANGE, ProcessDied, ProcessSpec, ProcessStartError,
-                                         StartupTimeout, StopRequested, Supervisor, default_domain_id,
-                                         describe_returncode, launch_environment)
+from pvq_nodes.launch.supervisor import (DEFAULT_DOMAIN_RANGE, STACK_DUMP_SIGNAL, ProcessDied, ProcessSpec,
+                                         ProcessStartError, StartupTimeout, StopRequested, Supervisor,
+                                         default_domain_id, describe_returncode, launch_environment)
 
 # A child that logs "ready", then on SIGINT logs the wall time it got it and exits 0 (like a ROS node).
 POLITE = """
@@ -198,6 +198,40 @@ def test_stop_escalates_sigint_sigterm_sigkill(sup, tmp_path):
     assert sup.process("no_int").signals_sent == ["SIGINT", "SIGTERM"]
     assert sup.process("no_term").signals_sent == ["SIGINT", "SIGTERM", "SIGKILL"]
     assert 1.9 < elapsed < 10
+
+
+# A child that, like a pvq node (node_main.serve), writes its stacks on STACK_DUMP_SIGNAL, and then hangs in its
+# teardown after SIGINT.
+HANGS_IN_TEARDOWN = """
+import faulthandler, signal, sys, time
+from pvq_nodes.launch.supervisor import STACK_DUMP_SIGNAL
+faulthandler.register(STACK_DUMP_SIGNAL, file=sys.stderr, all_threads=True)
+def stuck_in_teardown():
+    while True:
+        time.sleep(0.01)
+try:
+    print("ready", flush=True)
+    while True:
+        time.sleep(0.01)
+except KeyboardInterrupt:
+    stuck_in_teardown()
+"""
+
+
+def test_a_node_still_running_after_sigint_writes_its_stacks_before_sigterm(sup, tmp_path):
+    node = ProcessSpec("hangs", (sys.executable, "-c", HANGS_IN_TEARDOWN), tmp_path / "logs" / "hangs.log",
+                       dumps_stacks=True)
+    sup.start(node)
+    sup.start(spec(tmp_path, "other", STUBBORN))              # not a node: never sent the stack-dump signal
+    for name in ("hangs", "other"):
+        sup.wait_for_log(name, "ready", 20)
+    codes = sup.stop(["hangs", "other"], interrupt_timeout_s=1.0, terminate_timeout_s=2.0)
+    assert codes == {"hangs": -signal.SIGTERM, "other": -signal.SIGTERM}
+    assert sup.process("hangs").signals_sent == ["SIGINT", STACK_DUMP_SIGNAL.name, "SIGTERM"]
+    assert sup.process("other").signals_sent == ["SIGINT", "SIGTERM"]
+    log = (tmp_path / "logs" / "hangs.log").read_text()
+    marker = log.index("---- pvq run: still running 1 s after SIGINT; the stacks of its threads follow")
+    assert "stuck_in_teardown" in log[marker:], log[-2000:]
 
 
 def test_stop_all_stops_the_recorder_last(sup, tmp_path):

@@ -395,7 +395,8 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
             argv += ["-p", f"{EXPECTED_SUBSCRIBERS_PARAM}:={expected}"]
         specs.append(ProcessSpec(name, tuple(argv), logs_dir / f"{name}.log", nodes=hosted,
                                  nice=process_nice(name), extra_env=PROCESS_ENV.get(name),
-                                 rt_priority=process_rt_priority(name) if scenario.processes.realtime else 0))
+                                 rt_priority=process_rt_priority(name) if scenario.processes.realtime else 0,
+                                 dumps_stacks=True))
     # topics whose publishers start before the clock (in mode local nobody publishes the dispatcher's)
     recorded = [topics.GRID_STATE] + ([] if local else [topics.SUBSTATION_SETPOINT, topics.DISPATCHER_STATUS])
     for plant in scenario.plants:

@@ -186,6 +186,7 @@ class ProcessSpec:
     nodes: tuple[str, ...] = ()          # the ROS nodes the process hosts (empty: one, called ``name``)
     nice: int = 0                        # scheduling niceness (negative = more CPU share; needs root, else kept 0)
     rt_priority: int = 0                 # SCHED_FIFO priority 1..99 the node takes once built (launch/realtime.py)
+    dumps_stacks: bool = False           # answers STACK_DUMP_SIGNAL with its threads' stacks (pvq node processes)
 
     @property
     def ros_nodes(self) -> tuple[str, ...]:
@@ -529,11 +530,24 @@ class Supervisor:
                 break
             if self._force and signum != signal.SIGKILL:
                 continue
+            if signum == signal.SIGTERM:
+                self._ask_for_stacks([p for p in alive if p.spec.dumps_stacks], t_int)
             for proc in alive:
                 proc.exit_expected = True
                 proc.send_signal(signum)
             self._wait_all(alive, timeout_s, interruptible=signum != signal.SIGKILL)
         return {proc.name: proc.popen.wait() for proc in procs}
+
+    def _ask_for_stacks(self, procs: Sequence[ManagedProcess], after_s: float) -> None:
+        """Have ``procs`` (still running ``after_s`` after SIGINT) write their threads' stacks to their logs."""
+        asked = []
+        for proc in procs:
+            self.append_to_log(proc.name, f"---- pvq run: still running {after_s:g} s after SIGINT; the stacks of "
+                                          f"its threads follow (SIG{STACK_DUMP_SIGNAL.name[3:]}), then SIGTERM ----")
+            if proc.send_signal(STACK_DUMP_SIGNAL):
+                asked.append(proc)
+        if asked:
+            self._wait_all(asked, STACK_DUMP_WAIT_S, interruptible=True)
 
     def _wait_all(self, procs: Sequence[ManagedProcess], timeout_s: float, *, interruptible: bool) -> None:
         deadline = time.monotonic() + timeout_s
@@ -621,6 +635,14 @@ class Supervisor:
 
 
 # ----- scheduled process events ------------------------------------------------------------------------------
+#: The signal a pvq node process answers by writing the stack of each of its threads to its log (faulthandler,
+#: registered by :func:`pvq_nodes.ros.node_main.serve`; C-level, so it answers even while its main thread is
+#: blocked in a call into rcl or DDS). :meth:`Supervisor.stop` sends it to such a process (``dumps_stacks``) that
+#: is still running when the SIGINT wait is over, before SIGTERM: a node that does not stop then says where it is.
+STACK_DUMP_SIGNAL = signal.SIGUSR1
+#: How long :meth:`Supervisor.stop` gives those processes to write their stacks before SIGTERM, s.
+STACK_DUMP_WAIT_S = 0.5
+
 #: Signals a scheduled process event may send (``faults.events[].signal``), by name without ``SIG``.
 EVENT_SIGNALS = KILL_SIGNALS
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import faulthandler
 import gc
 import sys
 from typing import Callable, Sequence
@@ -11,6 +12,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from pvq_nodes.launch.realtime import apply_from_environment, leave_realtime
+from pvq_nodes.launch.supervisor import STACK_DUMP_SIGNAL
 from pvq_nodes.ros.dds_profile import use_pvq_profile
 from pvq_nodes.ros.lean_executor import make_executor
 
@@ -50,12 +52,31 @@ class NodeConfigError(ValueError):
         self.node_name = node_name
 
 
-def destroy_nodes(nodes: Sequence[Node]) -> None:
-    """Close (if the node has ``close()``) and destroy every node, last built first."""
+#: How long a node process's teardown of its ROS entities (rcl and DDS: the nodes' entities, the participant) may
+#: take once its nodes are closed, s. In runs with test hosts (network namespaces) a node was seen blocked for
+#: good in rclpy's ``Node.destroy_node`` (the rcl/rmw node teardown; Fast DDS has known teardown deadlocks): in
+#: 2 of 20 local repeats of the two link-fault runs and in 2 clean-clone CI runs, until the launcher's SIGKILL
+#: 15 s later. After this long, faulthandler writes every thread's
+#: stack to the log (``Timeout (0:00:05)!``) and the process exits with code 1 (:data:`TEARDOWN_HUNG_EXIT_CODE`).
+#: Its work is done by then: the nodes' ``close()`` (the recorder's bag) ran before.
+TEARDOWN_LIMIT_S = 5.0
+#: The exit code of a process whose teardown overran :data:`TEARDOWN_LIMIT_S` (faulthandler's ``_exit(1)``).
+TEARDOWN_HUNG_EXIT_CODE = 1
+
+
+def close_nodes(nodes: Sequence[Node]) -> None:
+    """Call ``close()`` of every node that has one, last built first (the work a node must finish: a bag)."""
     for node in reversed(nodes):
         close = getattr(node, "close", None)
         if callable(close):
             close()
+
+
+def destroy_nodes(nodes: Sequence[Node], *, closed: bool = False) -> None:
+    """Close (unless ``closed``: :func:`close_nodes` ran already) and destroy every node, last built first."""
+    if not closed:
+        close_nodes(nodes)
+    for node in reversed(nodes):
         node.destroy_node()
 
 
@@ -71,6 +92,8 @@ def serve(build: Callable[[], list[Node]], *, process_name: str | None = None, w
     nodes: list[Node] = []
     code = 0
     executor = None
+    # a launcher whose SIGINT this process does not answer in time asks where it is (STACK_DUMP_SIGNAL)
+    faulthandler.register(STACK_DUMP_SIGNAL, file=sys.stderr, all_threads=True)
     try:
         executor = make_executor()
         nodes = build()
@@ -95,9 +118,14 @@ def serve(build: Callable[[], list[Node]], *, process_name: str | None = None, w
         leave_realtime()
         if executor is not None:
             executor.shutdown()
-        destroy_nodes(nodes)
-        if rclpy.ok():
-            rclpy.shutdown()
+        close_nodes(nodes)
+        faulthandler.dump_traceback_later(TEARDOWN_LIMIT_S, exit=True, file=sys.stderr)  # see TEARDOWN_LIMIT_S
+        try:
+            destroy_nodes(nodes, closed=True)
+            if rclpy.ok():
+                rclpy.shutdown()
+        finally:
+            faulthandler.cancel_dump_traceback_later()
     return code
 
 

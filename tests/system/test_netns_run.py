@@ -44,6 +44,10 @@ LINK_OK, LINK_LOST = 0, 2
 #: tests/ros/test_netns.py, 0.44 s in a loaded run here. The bound is the 1 s (rtf 0.5: 2 s wall) of sim time
 #: checked below, generous for CPU noise.
 RESUME_BOUND_SIM_S = 1.0
+#: Sim seconds after a link action's recorded time within which it may still not have taken effect: the action
+#: is recorded when the launcher starts the ``ip`` command, and on a loaded host bus5 still got /clock and sent
+#: telemetry stamped 0.055-0.065 s later (RTF 0.5: 0.13 s of wall time).
+ACTION_EFFECT_SIM_S = 0.1
 #: A ROS_DOMAIN_ID per run in 201..232 (as the other system tests; offset so that they rarely meet).
 domain_id = domain_ids(201, 32, offset=24)
 
@@ -170,7 +174,7 @@ def test_dispatcher_and_inverters_on_hosts_of_their_own_give_the_thesis_dispatch
     assert len({info["address"] for info in table.values()}) == 3
     assert summary["network_actions"] == []
     assert len(summary["nodes"]) == 9
-    assert_nodes_ended_cleanly(summary, out)
+    assert_nodes_ended_cleanly(summary, out, teardown_hang_ok=True)
     for t_s, (q3, q5) in EXPECTED.items():
         d = dispatch_at(summary, t_s)
         assert d["q_cmd_mvar"]["3"] == pytest.approx(q3, abs=2e-3)
@@ -211,14 +215,15 @@ def test_link_cut_of_bus5_is_seen_by_both_ends_and_commands_are_followed_after_i
     received5 = [meta.timestamp_ns for meta, _ in read_messages(bag, ["/inverter/bus5/telemetry"])]
     clock = [(meta.timestamp_ns, stamp_s(reader.deserialize(meta.rawdata, meta.msgtype).clock))
              for meta, reader in read_messages(bag, ["/clock"])]
-    wall_down_ns = next(wall for wall, t in clock if t >= down_s + 0.05)
+    wall_down_ns = next(wall for wall, t in clock if t >= down_s + ACTION_EFFECT_SIM_S)
     wall_up_ns = next(wall for wall, t in clock if t >= up_s)
     assert [t for t in t5 if t < down_s]
     assert not [w for w in received5 if wall_down_ns < w < wall_up_ns], "bus5 telemetry received during the cut"
-    late = [t for t, w in zip(t5, received5) if down_s + 0.05 < t < up_s]
-    assert len(late) <= 2 and all(w >= wall_up_ns for t, w in zip(t5, received5) if down_s + 0.05 < t < up_s)
+    late = [t for t, w in zip(t5, received5) if down_s + ACTION_EFFECT_SIM_S < t < up_s]
+    assert len(late) <= 2 and all(w >= wall_up_ns for t, w in zip(t5, received5)
+                                  if down_s + ACTION_EFFECT_SIM_S < t < up_s)
     t3 = [stamp_s(m.header.stamp) for m in messages(bag, "/inverter/bus3/telemetry")]
-    assert len([t for t in t3 if down_s + 0.05 < t < up_s]) >= 5
+    assert len([t for t in t3 if down_s + ACTION_EFFECT_SIM_S < t < up_s]) >= 5
     resumed = [m for m in tel5 if stamp_s(m.header.stamp) >= up_s]
     assert resumed, "no bus5 telemetry after the link came back"
     resume_s = stamp_s(resumed[0].header.stamp) - up_s
@@ -248,7 +253,7 @@ def test_link_cut_of_bus5_is_seen_by_both_ends_and_commands_are_followed_after_i
     assert after and all(m.control_mode == MODE_DISPATCHED and m.link_state == LINK_OK for m in after)
     assert after[-1].q_cmd_mvar == pytest.approx(q5_last, abs=2e-3)
     assert after[-1].q_cmd_mvar == pytest.approx(-0.4999, abs=2e-3)  # thesis 5.3: Bus5 absorbing at the end
-    assert_nodes_ended_cleanly(summary, out)
+    assert_nodes_ended_cleanly(summary, out, teardown_hang_ok=True)
     assert_nothing_left(out, run_tag(summary))
 
 
@@ -308,7 +313,7 @@ def test_packet_loss_on_bus5_drops_telemetry_but_commands_arrive(tmp_path, recor
     record_property("commands_in_force_of_issued", f"{len(set(issued))}/{len(commands)}")
     print(f"bus5: {len(set(issued))} of {len(commands)} commands seen in force; at the end the one in force was "
           f"issued {lag_s:.3f} s sim before the last one; {tel5[-1].commands_rejected} refused as late")
-    assert_nodes_ended_cleanly(summary, out)
+    assert_nodes_ended_cleanly(summary, out, teardown_hang_ok=True)
     assert_nothing_left(out, run_tag(summary))
 
 

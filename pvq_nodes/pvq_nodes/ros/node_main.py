@@ -55,8 +55,8 @@ class NodeConfigError(ValueError):
 #: How long a node process's teardown of its ROS entities (rcl and DDS: the nodes' entities, the participant) may
 #: take once its nodes are closed, s. In runs with test hosts (network namespaces) a node was seen blocked for
 #: good in rclpy's ``Node.destroy_node`` (the rcl/rmw node teardown; Fast DDS has known teardown deadlocks): in
-#: 2 of 20 local repeats of the two link-fault runs and in 2 clean-clone CI runs, until the launcher's SIGKILL
-#: 15 s later. After this long, faulthandler writes every thread's
+#: 2 of 20 local repeats of the two link-fault runs and in a clean-clone CI run (where it was the feeder
+#: solver), until the launcher's SIGKILL 15 s later. After this long, faulthandler writes every thread's
 #: stack to the log (``Timeout (0:00:05)!``) and the process exits with code 1 (:data:`TEARDOWN_HUNG_EXIT_CODE`).
 #: Its work is done by then: the nodes' ``close()`` (the recorder's bag) ran before.
 TEARDOWN_LIMIT_S = 5.0

@@ -55,7 +55,7 @@ from typing import Iterable, Mapping, Sequence
 
 from .fallback import MODE_DISPATCHED, MODE_NO_COMMAND, FallbackSpec, implied_q_mvar
 from .network import Network
-from .opf import OpfFailed, OpfInputError, OpfProblem
+from .opf import OpfFailed, OpfInputError, OpfProblem, OpfResult
 
 __all__ = [
     "DISPATCH_OPF_OPTIONS",
@@ -620,14 +620,21 @@ class Dispatcher:
         inputs = self.build_inputs(now_s, take_rejections=False)
         t_start = time.perf_counter()
         try:
-            result = self._problem.solve(p_inv_mw=inputs.p_inv_mw, loads=inputs.loads, available=inputs.available,
-                                         q_fixed_mvar=inputs.q_fixed_mvar)
-        except (OpfFailed, OpfInputError) as exc:
-            return PrepareOutcome(success=False, status=getattr(exc, "status", "OpfInputError"),
-                                  iterations=getattr(exc, "iterations", 0),
+            result = self._solve(self._problem, inputs)
+        except OpfFailed as exc:
+            return PrepareOutcome(success=False, status=exc.status, iterations=exc.iterations,
+                                  solve_ms=(time.perf_counter() - t_start) * 1e3, missing=inputs.missing)
+        except OpfInputError:
+            return PrepareOutcome(success=False, status="OpfInputError", iterations=0,
                                   solve_ms=(time.perf_counter() - t_start) * 1e3, missing=inputs.missing)
         return PrepareOutcome(success=True, status=result.status, iterations=result.iterations,
                               solve_ms=result.solve_ms, missing=inputs.missing)
+
+    @staticmethod
+    def _solve(problem: OpfProblem, inputs: OpfInputs) -> OpfResult:
+        """The OPF on ``inputs``: measured P and loads, unavailable plants held at their fixed Q."""
+        return problem.solve(p_inv_mw=inputs.p_inv_mw, loads=inputs.loads, available=inputs.available,
+                             q_fixed_mvar=inputs.q_fixed_mvar)
 
     def dispatch(self, now_s: float) -> DispatchOutcome:
         """Run one dispatch at ``now_s``: build the inputs, solve (or apply the baseline), decide the alarm.
@@ -652,8 +659,7 @@ class Dispatcher:
                 raise DispatchConfigError("an enabled dispatcher needs an OpfProblem")
             t_start = time.perf_counter()
             try:
-                result = problem.solve(p_inv_mw=inputs.p_inv_mw, loads=inputs.loads, available=inputs.available,
-                                       q_fixed_mvar=inputs.q_fixed_mvar)
+                result = self._solve(problem, inputs)
             except OpfFailed as exc:
                 q_cmd, v_sub = dict(self._held_q_mvar), self._held_v_pu
                 success, status, iterations, losses_kw = False, exc.status, exc.iterations, math.nan

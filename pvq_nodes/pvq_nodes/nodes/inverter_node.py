@@ -259,7 +259,7 @@ class InverterNode(Node):
                                             liveliness=self.on_command_liveliness)
         self._faults = LinkFaultLayer(self, faults)
         self._command_deadline_s = deadline_s
-        self._link = f"inverter/bus{self._bus}"
+        self._link = inverter_device(self._bus)     # the downlink fault layer names it so too
         self._faults.subscribe(ReactivePowerCommand, topics.inverter_command(self._bus), self.on_command,
                                command_qos, link=self._link, direction="downlink", event_callbacks=events)
         self.create_subscription(FeederState, topics.GRID_STATE, self.on_grid_state, STATE_QOS,

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import sys
 import time
@@ -66,13 +67,21 @@ SESSION = "5e" * 16               # this run's session id (pvq run draws one per
 EARLIER_SESSION = "ea" * 16       # an earlier run's
 FUTURE_AHEAD_S = 100.0
 
+
+def future_ahead_s(reason: str) -> float:
+    """How far ahead of the receiver's clock a 'from the future' refusal says the message was issued: the
+    sender's time plus FUTURE_AHEAD_S, against the receiver's, which may be a clock step apart (99.995 s seen)."""
+    match = re.match(r"from the future: issued (\S+) s after", reason)
+    assert match, reason
+    return float(match.group(1))
+
 #: the rogue's attacks, in order, and what the inverter's last_rejection must start with
 ATTACKS = [
     ("untagged", "authentication failed: unauthenticated"),
     ("wrong_key", "authentication failed: forged"),
     ("tampered", "authentication failed: forged"),
     ("other_session", "authentication failed: forged: HMAC mismatch (or signed for another run/session)"),
-    ("future", "from the future: issued 100"),
+    ("future", "from the future: issued "),      # how far ahead: future_ahead_s(), checked separately
     ("replay", "replay"),
     ("out_of_order", "out of order"),
     ("expired", "expired"),
@@ -339,6 +348,8 @@ def test_rogue_commands_are_all_refused_and_the_inverter_falls_back_as_usual(pro
         for k, ((name, expected), (_, record)) in enumerate(zip(ATTACKS, records), start=1):
             assert record["rejected"] == k, (name, record)
             assert record["last_rejection"].startswith(expected), (name, record)
+            if name == "future":
+                assert future_ahead_s(record["last_rejection"]) == pytest.approx(FUTURE_AHEAD_S, abs=0.5), record
         # what the rogue sent: its reordered command was older than its replay but still valid, its expired one
         # was past its validity, its own commands were the newest of all
         by_name = {r["attack"]: r for _, r in records}
@@ -478,7 +489,7 @@ def test_feeder_solver_applies_signed_setpoints_only(processes, tmp_path, ros_do
         # signed for this session but issued 100 s ahead of the feeder's clock: from the future
         now = bench.sim_s
         bench.setpoint_pub.publish(setpoint(1.047, 3, now + FUTURE_AHEAD_S, signer))
-        assert refused(7).last_rejection.startswith("from the future: issued 100"), bench.states[-1]
+        assert future_ahead_s(refused(7).last_rejection) == pytest.approx(FUTURE_AHEAD_S, abs=0.5), bench.states[-1]
         # a genuine setpoint of an earlier run (the substation's key, that run's session), issued now: forged
         bench.setpoint_pub.publish(setpoint(1.048, 4, bench.sim_s, earlier_run))
         assert refused(8).last_rejection == ("authentication failed: forged: HMAC mismatch (or signed for another "

@@ -46,18 +46,20 @@ before anything starts, executes ``faults.network.actions`` (link down/up, packe
 records each in :attr:`RunResult.network_actions` and ``summary.json`` (``network_actions``,
 ``network_hosts``), and removes the hosts again in every case (end, failure, SIGINT/SIGTERM).
 
-A launcher-side rclpy node (in its own context, with the run's domain id, no signal handlers of its own)
-watches the graph during start-up, ``/scenario/progress`` for the progress line and, when the run has process
-events or network actions, ``/clock`` to execute them at their sim time. In a run with test hosts that node
-runs in a child process started after the hosts exist (:class:`_RemoteGraphWatcher`): Fast DDS takes the
-network interfaces of a process once, at its first participant, so a participant of the launcher process
-itself would not reach the hosts' bridge if the process had made one before (a second run of
-:func:`run_objective`, an experiment's variants).
+A launcher-side rclpy node watches the graph during start-up, ``/scenario/progress`` for the progress line and,
+when the run has process events or network actions, ``/clock`` to execute them at their sim time. It runs in a
+child process of the launcher (:class:`_RemoteGraphWatcher`, log ``logs/launcher_graph_watcher.log``), for two
+reasons. The launcher then holds no DDS participant, whose teardown can block for good inside Fast DDS: the
+child is killed 5 s after it was asked to end, and the report is written either way. And Fast DDS takes the
+network interfaces of a process once, at its first participant: the child, started after the test hosts exist,
+reaches their bridge, where a participant of a launcher process that had run before (a second run of
+:func:`run_objective`, an experiment's variants) would not.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import faulthandler
 import json
 import os
 import re
@@ -80,9 +82,9 @@ from pvq_nodes.ros.dds_profile import use_pvq_profile
 
 from .cpu_latency import CpuLatencyRequest
 from .netns import NetnsError, TestHosts, netns_unavailable_reason, remove_stale
-from .supervisor import (TIME_SLACK_S, EventSchedule, EventScheduleError, ProcessDied, ProcessFaults, ProcessSpec,
-                         StartupTimeout, StopRequested, Supervisor, SupervisorError, default_domain_id,
-                         describe_returncode, launch_environment)
+from .supervisor import (STACK_DUMP_SIGNAL, STACK_DUMP_WAIT_S, TIME_SLACK_S, EventSchedule, EventScheduleError,
+                         ProcessDied, ProcessFaults, ProcessSpec, StartupTimeout, StopRequested, Supervisor,
+                         SupervisorError, default_domain_id, describe_returncode, launch_environment)
 
 __all__ = [
     "NetworkActions",
@@ -615,11 +617,16 @@ class _GraphWatcher(_WatchedTime):
 GRAPH_WATCHER_NAME = "launcher_graph_watcher"
 #: How often the child watcher looks at the ROS graph (node names, the recorder's subscriptions).
 GRAPH_POLL_S = 0.1
+#: How long the child watcher has to end after its pipe closed before its stacks are asked and it is killed.
+GRAPH_WATCHER_CLOSE_S = 5.0
 
 
 class _RemoteGraphWatcher(_WatchedTime):
-    """:class:`_GraphWatcher` in a child process (a fresh interpreter: its Fast DDS participant is its first, made
-    after the test hosts exist, so it reaches their bridge), read through a pipe of JSON lines.
+    """:class:`_GraphWatcher` in a child process, read through a pipe of JSON lines. Every run watches through
+    one, so that the launcher itself holds no DDS participant: a participant's teardown can block for good
+    inside Fast DDS (seen in node processes, see ``node_main.TEARDOWN_LIMIT_S``), and the child's is bounded
+    by :meth:`close`'s SIGKILL. It is also a fresh interpreter whose participant is its first, made after the
+    test hosts exist, so it reaches their bridge.
 
     Same interface as :class:`_GraphWatcher` as far as the run uses it; :meth:`subscribed_topics` knows the
     nodes named in ``subscriptions_of`` only. The child ends when its stdin closes (:meth:`close`, or the
@@ -699,8 +706,16 @@ class _RemoteGraphWatcher(_WatchedTime):
         except OSError:
             pass
         try:
-            self._proc.wait(timeout=5.0)
-        except subprocess.TimeoutExpired:
+            self._proc.wait(timeout=GRAPH_WATCHER_CLOSE_S)
+        except subprocess.TimeoutExpired:  # its DDS teardown hangs: its stacks to its log, then SIGKILL
+            try:
+                with open(self._log_path, "ab") as log:
+                    log.write(f"---- pvq run: the graph watcher did not end {GRAPH_WATCHER_CLOSE_S:g} s after "
+                              f"its pipe closed; its threads follow, then SIGKILL ----\n".encode())
+                self._proc.send_signal(STACK_DUMP_SIGNAL)
+                self._proc.wait(timeout=STACK_DUMP_WAIT_S)
+            except (OSError, subprocess.TimeoutExpired):
+                pass
             self._proc.kill()
             self._proc.wait(timeout=30.0)
         self._reader.join(timeout=5.0)
@@ -711,6 +726,7 @@ def graph_watcher_main(domain_id: int, watch_clock: bool, subscriptions_of: Sequ
     (``clock``; ``progress`` with ``progress_wall_s``, the monotonic time it arrived, a clock shared by the
     processes of one machine; ``nodes``; ``subscriptions``), each only when it changed; ends at EOF on stdin."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    faulthandler.register(STACK_DUMP_SIGNAL, file=sys.stderr, all_threads=True)  # asked by close() if it hangs
     watcher = _GraphWatcher(domain_id, watch_clock=watch_clock)
     sent: dict[str, Any] = {}
     next_graph_s = 0.0
@@ -891,7 +907,7 @@ def execute(plan: RunPlan, *, plots: bool = True, stream: TextIO | None = sys.st
     network = None if hosts is None else NetworkActions(hosts, plan.network_actions, log=supervisor.append_to_log,
                                                         t0_monotonic_s=t_wall0)
     exit_code, message, failed_node = EXIT_OK, "", None
-    watcher: _GraphWatcher | _RemoteGraphWatcher | None = None
+    watcher: _RemoteGraphWatcher | None = None
     _say(stream, f"pvq run: {scenario.name} -> {plan.out_dir}  (ROS_DOMAIN_ID={plan.domain_id}; "
                  f"e.g. ROS_DOMAIN_ID={plan.domain_id} pvq topic echo /grid/state)")
     from pvq_nodes.report.summary import security_text
@@ -901,13 +917,11 @@ def execute(plan: RunPlan, *, plots: bool = True, stream: TextIO | None = sys.st
         cpu_latency = CpuLatencyRequest(scenario.processes.cpu_latency_us).open()
         _say(stream, f"pvq run: CPU latency limit (processes.cpu_latency_us) {cpu_latency.note}")
     try:
-        if hosts is None:
-            watcher = _GraphWatcher(plan.domain_id, watch_clock=plan.watches_clock)
-        else:
+        if hosts is not None:
             _open_test_hosts(plan, hosts, stream)
             supervisor.raise_if_stop_requested()
-            watcher = _RemoteGraphWatcher(plan.domain_id, watch_clock=plan.watches_clock, env=plan.env,
-                                          log_path=plan.logs_dir / f"{GRAPH_WATCHER_NAME}.log")
+        watcher = _RemoteGraphWatcher(plan.domain_id, watch_clock=plan.watches_clock, env=plan.env,
+                                      log_path=plan.logs_dir / f"{GRAPH_WATCHER_NAME}.log")
         _run_processes(plan, supervisor, watcher, progress, stream, on_tick, faults, network)
         if faults.tolerated_deaths:
             exit_code, message, failed_node = EXIT_FAILED, _deaths_message(faults.tolerated_deaths), \
@@ -1008,7 +1022,7 @@ def _deaths_message(deaths: list[dict[str, Any]]) -> str:
     return "pvq run: nodes " + "; ".join(one(d) for d in deaths) + "; the run went on to its end without them"
 
 
-def _run_processes(plan: RunPlan, supervisor: Supervisor, watcher: _GraphWatcher | _RemoteGraphWatcher,
+def _run_processes(plan: RunPlan, supervisor: Supervisor, watcher: _RemoteGraphWatcher,
                    progress: _Progress, stream: TextIO | None,
                    on_tick: Callable[[Supervisor, float | None], None] | None, faults: ProcessFaults,
                    network: NetworkActions | None = None) -> None:

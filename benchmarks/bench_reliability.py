@@ -198,7 +198,7 @@ def crash_section(out: Path, figures: dict[str, Any]) -> list[str]:
         if kind == "recorder":
             lost = [r["lost_s"] for r in mine]
             lines.append(f"| SIGKILL of the recorder (unscheduled) | {len(rows)} | {passed} | - | - | - | the launcher "
-                         f"stops the run naming it (exit 1); `pvq bag info` reads the bag, losing "
+                         f"reports it (exit 1), the others run on to the end; `pvq bag info` reads the bag, losing "
                          f"{_stat(lost)} s sim before the kill (median / max) |")
             continue
         key, meaning = WORKING_AGAIN[kind]

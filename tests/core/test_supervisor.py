@@ -482,10 +482,11 @@ def test_restart_kills_an_instance_that_ignored_its_signal(sup, tmp_path):
     assert sup.history[0].signals_sent == ["SIGTERM", "SIGKILL"] and faults.deaths == []
 
 
-def test_unscheduled_death_of_a_device_is_announced_and_tolerated_but_not_of_the_solver(sup, tmp_path):
-    for name in ("inverter_bus5", "feeder_solver", "scenario_clock"):
+def test_unscheduled_deaths_of_any_node_but_the_clock_are_announced_and_tolerated(sup, tmp_path):
+    names = ("inverter_bus5", "feeder_solver", "recorder", "scenario_clock", "not_a_pvq_node")
+    for name in names:
         sup.start(spec(tmp_path, name, POLITE))
-    for name in ("inverter_bus5", "feeder_solver", "scenario_clock"):
+    for name in names:
         sup.wait_for_log(name, "ready", 20)
     said: list[str] = []
     faults = faults_for(sup, [event(1.5, "inverter_bus5", restart_after_s=0.2)], said)
@@ -503,11 +504,17 @@ def test_unscheduled_death_of_a_device_is_announced_and_tolerated_but_not_of_the
     assert faults.records[0]["restarted_at_s"] is None and sup.history == []
     os.kill(sup.pid("scenario_clock"), signal.SIGKILL)  # the caller's business
     os.kill(sup.pid("feeder_solver"), signal.SIGKILL)
-    wait_for(lambda: not sup.process("feeder_solver").running and not sup.process("scenario_clock").running)
-    with pytest.raises(ProcessDied, match=r"node feeder_solver died \(signal 9 \(SIGKILL\)\)"):
-        faults.step(1.9)
-    assert [d["node"] for d in faults.deaths] == ["inverter_bus5", "feeder_solver"]
-    assert not faults.deaths[1]["tolerated"] and len(said) == 1
+    os.kill(sup.pid("recorder"), signal.SIGKILL)
+    wait_for(lambda: not any(sup.process(n).running for n in ("feeder_solver", "recorder", "scenario_clock")))
+    faults.step(1.9)  # the grid's solver and the recorder: the run goes on without them
+    assert [d["node"] for d in faults.deaths] == ["inverter_bus5", "feeder_solver", "recorder"]
+    assert all(d["tolerated"] for d in faults.deaths) and len(said) == 3
+    assert said[1].startswith("pvq run: node feeder_solver died (signal 9 (SIGKILL))")
+    os.kill(sup.pid("not_a_pvq_node"), signal.SIGKILL)  # a process the run does not know how to do without
+    wait_for(lambda: not sup.process("not_a_pvq_node").running)
+    with pytest.raises(ProcessDied, match=r"node not_a_pvq_node died \(signal 9 \(SIGKILL\)\)"):
+        faults.step(2.0)
+    assert not faults.deaths[-1]["tolerated"] and len(said) == 3
 
 
 # ----- the run plan with faults and without dispatcher -------------------------------------------------------

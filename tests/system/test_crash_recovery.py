@@ -15,12 +15,13 @@ bag:
 * and it works again within one dispatch period of being up: the dispatcher's commands are accepted by both
   inverters (MODE_DISPATCHED with a command issued by the new instance), the restarted inverter follows a
   command, the dispatcher uses the restarted meter's telemetry (fresh input, the breaker state the schedule
-  implies); the restarted feeder solver applies the dispatcher's substation setpoint again (when: a figure,
-  since that waits for DDS to match its setpoint subscription with the dispatcher's writer).
+  implies; strictly within one period of the dispatcher hearing it again, its log line); the restarted feeder
+  solver applies the dispatcher's substation setpoint again (when: a figure, since that waits for DDS to match
+  its setpoint subscription with the dispatcher's writer).
 
 Plus the recorder, which a scheduled event may not kill: SIGKILLed from the test (its pid found by the run's
-params path in /proc), the launcher reports it (exit code 1 naming it) and ``pvq bag info`` reads the bag up to
-its last flush before the kill.
+params path in /proc), the launcher reports it (exit code 1 naming it), the other nodes run on to the end, and
+``pvq bag info`` reads the bag up to its last flush before the kill.
 
 The dispatcher and the inverter cases run by default; the rest is ``slow``. ``PVQ_CRASH_SEEDS=1,2,...`` adds
 cases with those seeds for every node kind (slow). ``PVQ_RECOVERY_LOG=path`` appends each case's figures as
@@ -46,8 +47,8 @@ import pytest
 from pvq_nodes.core.scenario import load_scenario
 from pvq_nodes.report.summary import stamp_s
 from pvq_nodes.ros.bag import read_messages
-from tests.system.helpers import (Launched, assert_nothing_left, domain_ids, node_pids, read_log, read_summary,
-                                  run_pvq, scenario_file)
+from tests.system.helpers import (Launched, assert_nodes_ended_cleanly, assert_nothing_left, domain_ids, node_pids,
+                                  read_log, read_summary, run_pvq, scenario_file)
 
 pytestmark = pytest.mark.ros
 
@@ -480,7 +481,8 @@ def test_a_sigkilled_recorder_is_reported_and_its_bag_is_read_up_to_the_kill(tmp
         run.kill()
     assert code == 1, stderr
     assert "pvq run: node recorder died (signal 9 (SIGKILL))" in stderr
-    assert "t = 4.00 / 4.00 s sim" not in stderr  # the run stopped at once
+    assert "the run goes on without it" in stderr and "t = 4.00 / 4.00 s sim" in stderr  # the others ran on
+    assert "pvq run: node recorder died during the run (signal 9 (SIGKILL) at t = " in stderr
     assert_nothing_left(out)
 
     info = run_pvq("bag", "info", str(out / "bag"), timeout=60)
@@ -501,7 +503,8 @@ def test_a_sigkilled_recorder_is_reported_and_its_bag_is_read_up_to_the_kill(tmp
     summary = read_summary(out)  # the launcher read the bag too
     assert summary["exit_code"] == 1 and "recorder died" in summary["result"]
     [death] = summary["node_deaths"]
-    assert death["node"] == "recorder" and death["how"] == "signal 9 (SIGKILL)" and not death["tolerated"]
+    assert death["node"] == "recorder" and death["how"] == "signal 9 (SIGKILL)" and death["tolerated"]
+    assert_nodes_ended_cleanly(summary, out, expected={"recorder": -9})  # the others to the end, stopped cleanly
     figures = {"killed_at_s": kill_s, "last_grid_state_s": grid[-1], "lost_s": lost_s, "grid_states": count,
                "bag_messages": int(re.search(r"Messages:\s+(\d+)", info.stdout).group(1))}
     print(json.dumps(figures))

@@ -1,6 +1,6 @@
-"""Process faults over real DDS: ``pvq run`` with a scheduled dispatcher kill and restart, an unscheduled death of
-an inverter, and a run without dispatcher (``dispatch.mode: local``). Checked from exit code, stderr, bag and
-summary.json.
+"""Process faults over real DDS: ``pvq run`` with a scheduled dispatcher kill and restart, unscheduled deaths of
+an inverter and of the feeder solver, and a run without dispatcher (``dispatch.mode: local``). Checked from exit
+code, stderr, bag and summary.json.
 
 Each run has its own tmp folder and ROS_DOMAIN_ID. The scenarios are variable_load (thesis 5.3) at its own
 real-time factor (0.5), with the fault keys added in a copy written to tmp.
@@ -100,6 +100,36 @@ def test_unscheduled_inverter_death_is_reported_and_the_run_goes_on_to_its_end(t
     assert death["node"] == "inverter_bus5" and death["how"] == "signal 9 (SIGKILL)" and death["tolerated"]
     assert 0.5 <= death["at_s"] < 1.5
     assert_nodes_ended_cleanly(summary, out, expected={"inverter_bus5": -9})
+    assert_nothing_left(out)
+
+
+def test_unscheduled_feeder_solver_death_is_reported_and_the_others_run_on_to_the_end(tmp_path):
+    out = tmp_path / "killed"
+    run = Launched("run", "variable_load", "--out", str(out), "--domain-id", str(domain_id()), "--no-plots")
+    try:
+        killed_after_s = run.wait_for_sim_time(0.5, RUN_TIMEOUT_S)
+        assert killed_after_s < 1.4, "the run went too far before the kill to test anything"
+        [victim] = node_pids(out, "feeder_solver")
+        os.kill(victim, signal.SIGKILL)
+        run.wait_for_line("pvq run: node feeder_solver died (signal 9 (SIGKILL)); last log lines:", 60)
+        assert run.proc.poll() is None  # announced at once, and the run goes on
+        code, stderr = run.finish(RUN_TIMEOUT_S)
+    finally:
+        run.kill()
+    assert code == 1, stderr
+    assert "the run goes on without it" in stderr and "t = 2.00 / 2.00 s sim" in stderr
+    assert "pvq run: node feeder_solver died during the run (signal 9 (SIGKILL) at t = " in stderr
+
+    series = load_series(out / "bag")
+    assert 0.5 <= series.grid[-1].t_s < 1.5  # the grid's state ends at the kill
+    assert all(series.inverters[bus][-1].t_s > 1.9 for bus in (3, 5))  # the field devices and the dispatcher
+    assert all(series.meters[bus][-1].t_s > 1.9 for bus in (2, 4, 6))  # ran on without it
+    assert [d for d in series.dispatches if d.t_s > 1.5]
+    summary = read_summary(out)
+    assert summary["exit_code"] == 1 and "feeder_solver died during the run" in summary["result"]
+    [death] = summary["node_deaths"]
+    assert death["node"] == "feeder_solver" and death["tolerated"] and 0.5 <= death["at_s"] < 1.5
+    assert_nodes_ended_cleanly(summary, out, expected={"feeder_solver": -9})
     assert_nothing_left(out)
 
 

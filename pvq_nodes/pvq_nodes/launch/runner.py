@@ -29,9 +29,11 @@ launcher sends its signal to the node's process group and, ``restart_after_s`` l
 again (its log appended, with marker lines); :class:`RunResult.process_events` and ``summary.json``
 (``process_events``) record what was done when. A node that ends otherwise during the run:
 
-* a field device (``inverter_bus<N>``, ``meter_bus<N>``) or ``opf_dispatcher``: announced at once on stderr;
-  the others keep running to the end, then the run fails (exit code 1, the message names it);
-* ``scenario_clock``, ``feeder_solver``, ``recorder`` (the run cannot go on): the run is stopped at once and
+* any node but the clock (a field device, ``opf_dispatcher``, ``feeder_solver``, ``recorder``): announced at
+  once on stderr; the others keep running to the end, then the run fails (exit code 1, the message names it).
+  Without the feeder solver the grid's state stops (devices keep their last measured voltage); without the
+  recorder the bag ends at its last flush before the death, and the report is made from what it holds;
+* ``scenario_clock`` (sim time stops for every node, so the run cannot go on): the run is stopped at once and
   fails naming it.
 
 Every :class:`~.supervisor.ProcessSpec` may carry an ``argv_prefix`` and ``extra_env`` (a network namespace:
@@ -196,9 +198,10 @@ UNKILLABLE_NODES = {
 }
 
 def survivable_death(name: str) -> bool:
-    """True for the nodes whose unscheduled death the run survives: field devices and the dispatcher."""
+    """True for the nodes whose unscheduled death the run survives: every node but the scenario clock (the run's
+    time: without it sim time stops for every node)."""
     return bool(_INVERTER_NAME.match(name) or _METER_NAME.match(name) or _GROUP_NAME.match(name)
-                or name == NODE_OPF_DISPATCHER)
+                or name in (NODE_OPF_DISPATCHER, NODE_FEEDER_SOLVER, NODE_RECORDER))
 
 
 def dispatch_mode(scenario: Scenario) -> str:

@@ -230,6 +230,15 @@ def crash_section(out: Path, figures: dict[str, Any]) -> list[str]:
               "to match a running subscriber (load average ~30), so the tests assert one period plus 1 s of sim "
               "time for discovery; the 'within one period' column counts the cases that met the strict bound.",
               ]
+    heard = [r for r in records if r.get("node") == "meter_bus4" and r.get("used_after_heard_s") is not None]
+    if heard:
+        used = [r["used_after_heard_s"] for r in heard]
+        late = [r["heard_by_dispatcher_after_up_s"] for r in heard]
+        strict = sum(1 for v in used if v <= ONE_PERIOD_S + 1e-9)
+        lines += ["", f"The restarted meter measured from the dispatcher's side (its log line \"telemetry link "
+                      f"meter/bus4 back at t = ...\"): the dispatcher heard it {_stat(late)} s sim after *up* "
+                      f"(median / max; DDS matching the new writer with the dispatcher's reader) and used its "
+                      f"telemetry {_stat(used)} s later, within one period in {strict} of {len(used)} cases."]
     setpoint = [r.get("setpoint_after_up_s") for r in records if r.get("node") == "feeder_solver"]
     if any(v is not None and v > 0.3 for v in setpoint):
         lines += ["", "The restarted feeder solver publishes `/grid/state` (the case file's substation voltage) as "

@@ -358,6 +358,23 @@ def check_meter(run: CrashRun, figures: dict[str, Any], bus: int) -> None:
     assert fresh is not None, f"no dispatch used meter_bus{bus}'s telemetry after its restart"
     figures.update(used_by_dispatcher_after_up_s=fresh - run.up_s)
     figures["within_one_period"] = within(fresh - run.up_s, f"the dispatcher uses the restarted meter_bus{bus}")
+    # strictly within one period of the dispatcher hearing it again (its log line), whenever DDS matched them
+    heard_s = heard_again_s(run, f"meter/bus{bus}")
+    figures.update(heard_by_dispatcher_after_up_s=heard_s - run.up_s, used_after_heard_s=fresh - heard_s)
+    assert fresh - heard_s <= WITHIN_ONE_PERIOD_S + 1e-9, (
+        f"the dispatcher heard the restarted meter_bus{bus} at {heard_s} s, first used it at {fresh} s")
+
+
+#: The dispatcher's line for a lost telemetry link whose sample arrived (opf_dispatcher_node._say_link_back).
+LINK_BACK_LINE = re.compile(r"telemetry link (\S+) back at t = ([0-9.]+) s")
+
+
+def heard_again_s(run: CrashRun, link: str) -> float:
+    """Sim time at which the dispatcher heard ``link`` again after its restart (its log says so)."""
+    times = [float(m.group(2)) for m in LINK_BACK_LINE.finditer(read_log(run.out, "opf_dispatcher"))
+             if m.group(1) == link and float(m.group(2)) > run.restarted_s]
+    assert times, f"the dispatcher never logged {link} back after the restart at {run.restarted_s} s"
+    return times[0]
 
 
 def _buses(names: Any) -> set[int]:

@@ -385,13 +385,27 @@ class OpfDispatcherNode(Node):
     def on_inverter_telemetry(self, bus: int, msg: InverterTelemetry) -> None:
         """Book a plant's P, Q, PCC voltage and control mode with its stamp (refused when not finite or the
         reported rating is not a finite number > 0; reported at the next dispatch)."""
-        self._dispatcher.book.record_inverter(bus, msg.p_mw, time_msg_to_s(msg.header.stamp), q_mvar=msg.q_mvar,
-                                              v_pu=msg.v_pu, control_mode=int(msg.control_mode),
-                                              s_rating_mva=msg.s_rating_mva)
+        book = self._dispatcher.book
+        was_lost = book.link_lost(name := inverter_input_name(bus))
+        book.record_inverter(bus, msg.p_mw, time_msg_to_s(msg.header.stamp), q_mvar=msg.q_mvar, v_pu=msg.v_pu,
+                             control_mode=int(msg.control_mode), s_rating_mva=msg.s_rating_mva)
+        if was_lost:
+            self._say_link_back(name, msg.header.stamp)
 
     def on_meter_telemetry(self, bus: int, msg: LoadMeterTelemetry) -> None:
         """Book a monitored load's measured P and Q with its stamp."""
-        self._dispatcher.book.record_meter(bus, msg.p_mw, msg.q_mvar, time_msg_to_s(msg.header.stamp))
+        book = self._dispatcher.book
+        was_lost = book.link_lost(name := meter_input_name(bus))
+        book.record_meter(bus, msg.p_mw, msg.q_mvar, time_msg_to_s(msg.header.stamp))
+        if was_lost:
+            self._say_link_back(name, msg.header.stamp)
+
+    def _say_link_back(self, name: str, stamp: Any) -> None:
+        """Log that a lost link's sample has arrived (a returning link, a restarted device: the time the
+        dispatcher hears it again, which the next tick uses)."""
+        now_s = self.get_clock().now().nanoseconds / NS_PER_S
+        self.get_logger().info(f"telemetry link {name} back at t = {now_s:.3f} s: a sample stamped "
+                               f"{time_msg_to_s(stamp):.3f} s")
 
     def on_telemetry_deadline(self, name: str, info: Any) -> None:
         """QoS deadline missed on the telemetry of ``name``: its link is lost until the next sample."""

@@ -18,8 +18,8 @@ feeder written beside the scenario; ``PLANTS`` and ``METERS`` counts, evenly spr
 share the feeder's own inverter capacity (synthetic feeders) or are 0.1 MVA each (case files), so the OPF
 stays feasible at any count. ``+PATCH`` runs the node processes through this script (``--as-node``), which
 first applies a patch of rclpy / pvq_nodes (:data:`PATCHES`: fixes the benchmark's findings propose, measured
-in the real system before anyone changes pvq_nodes, and ``rclpyexec``, rclpy's own executor: the peer of
-pvq's LeanExecutor).
+in the real system before anyone changes pvq_nodes; ``rclpyexec``, rclpy's own executor: the peer of
+pvq's LeanExecutor; ``nopreread``, the dispatcher without its read before each tick).
 
 The default set: fixed ``--points`` (the peer: 16 devices per node and grouped; case33bw full; 200 and 1,000
 buses with 100 plants + 40 meters), a ``--sweep`` of devices per process at the 1,000-bus point, then the
@@ -105,10 +105,12 @@ DEFAULT_POINTS = ("case33bw/8/8/per_node,case33bw/8/8,case33bw/32/32,synthetic:2
 DEFAULT_SWEEP = ",".join(f"synthetic:1000/60/15/grouped:{n}" for n in (75, 35, 15))
 DEFAULT_LADDER = ",".join(f"synthetic:1000/{p}/{m}" for p, m in ((12, 4), (24, 6), (40, 10), (60, 15), (80, 20),
                                                                  (120, 30), (160, 40), (200, 50), (300, 75)))
-#: The variants, each run: experimental patches at the 1,000-bus point, and the executor peer (rclpy's own
-#: executor in every node process, ``+rclpyexec``).
+#: The variants, each run: experimental patches at the 1,000-bus point, the executor peer (rclpy's own
+#: executor in every node process, ``+rclpyexec``) and the dispatcher reading its telemetry at the ticks only
+#: (``+nopreread``).
 DEFAULT_VARIANTS = ("synthetic:1000/100/40/grouped+nodefault+noparamsvc,"
-                    "synthetic:1000/100/40/grouped+rclpyexec")
+                    "synthetic:1000/100/40/grouped+rclpyexec,"
+                    "synthetic:1000/100/40/grouped+nopreread")
 QUICK_POINTS = "case33bw/8/8/per_node,synthetic:1000/100/40"
 QUICK_DURATION_S = 10.0
 
@@ -160,7 +162,21 @@ def _patch_rclpyexec() -> None:
     os.environ[EXECUTOR_ENV] = "rclpy"
 
 
-PATCHES = {"nodefault": _patch_nodefault, "noparamsvc": _patch_noparamsvc, "rclpyexec": _patch_rclpyexec}
+def _patch_nopreread() -> None:
+    """The dispatcher reads its telemetry at the ticks only (``pre_read_lead_s`` 0 instead of 0.05 s): the peer
+    of the read before each tick."""
+    import pvq_nodes.ros.params as params
+
+    declare_double = params.declare_double
+
+    def patched(node: Any, name: str, default: float, *args: Any, **kwargs: Any) -> float:
+        return declare_double(node, name, 0.0 if name == "pre_read_lead_s" else default, *args, **kwargs)
+
+    params.declare_double = patched   # before the node module's own import of it (runpy runs it afresh)
+
+
+PATCHES = {"nodefault": _patch_nodefault, "noparamsvc": _patch_noparamsvc, "rclpyexec": _patch_rclpyexec,
+           "nopreread": _patch_nopreread}
 
 
 def as_node(patches: str, argv: list[str]) -> int:

@@ -199,6 +199,10 @@ def test_silent_plant_becomes_unavailable_and_returns(processes, ros_domain, tmp
             assert s.alarm == DispatcherStatus.ALARM_NONE, s.alarm_text
             assert list(s.q_cmd_mvar) == pytest.approx([0.5, 0.5], abs=1e-4)    # heavy load: full support
         assert any(s.inverter_link_state[1] == LINK_OK for s in healthy)
+        if at_tick:  # read 0.05 s before each tick too, and at the tick what arrived since: the newest sample
+            assert "telemetry read at the ticks and 0.05 s before each" in dispatcher.stderr
+            for ages in ([s.inverter_input_age_s[0] for s in healthy], [s.load_input_age_s[1] for s in healthy]):
+                assert sorted(ages)[len(ages) // 2] <= TELEMETRY_EVERY_STEPS * CLOCK_STEP_NS / NS_PER_S + 1e-9, ages
 
         # 2. bus 5 falls silent: unavailable once its last sample is older than the staleness limit
         rig.silence(5)

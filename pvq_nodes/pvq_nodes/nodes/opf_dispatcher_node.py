@@ -43,7 +43,10 @@ created at start-up, fires on a grid that contains every tick: its period is the
 Each call dispatches the latest tick due (``first_at_s + k * period_s <= now``) unless it was dispatched
 already. So a call that comes late -- the process was busy, or the clock had already run when the node
 started (rcl then skips the missed timer periods) -- still dispatches the tick it missed, late, instead of
-dropping it; ticks older than the latest due one are superseded by it.
+dropping it; ticks older than the latest due one are superseded by it. With ``read_telemetry_at_tick`` the
+grid also holds the instants ``pre_read_lead_s`` before each tick, where the telemetry is read once (so that
+the tick itself takes only the samples that arrived since: the readers keep their newest sample only, so the
+inputs are the same).
 
 Each dispatch (logic in :class:`pvq_nodes.core.dispatch.Dispatcher`) publishes, in this order:
 
@@ -76,7 +79,8 @@ from the issue time.
 
 Parameters (docs/architecture.md): ``network``, ``enabled``, ``period_s``, ``first_at_s``, ``plant_buses``,
 ``plant_s_rating_mva``, ``monitored_loads``, ``command_valid_for_s``, ``staleness_limit_s``,
-``telemetry_deadline_s``, ``liveliness_lease_s``, ``read_telemetry_at_tick`` (bool, false), ``link_faults``
+``telemetry_deadline_s``, ``liveliness_lease_s``, ``read_telemetry_at_tick`` (bool, false), ``pre_read_lead_s``
+(0.05; with ``read_telemetry_at_tick`` the telemetry is also read that long before each tick), ``link_faults``
 (JSON of a LinkFaultTable, "" = none; only the uplinks of this node's inputs apply), ``plant_fallbacks`` (JSON
 list of ``FallbackSpec.to_dict()`` in ``plant_buses`` order; "" or "[]" = every plant the default FallbackSpec),
 ``keystore`` (path, "" = none),
@@ -124,6 +128,8 @@ DEFAULT_TELEMETRY_DEADLINE_S = 5 * 0.02   # 5 telemetry periods of the default 0
 DEFAULT_LIVELINESS_LEASE_S = 1.0
 MAX_QOS_TIME_S = 3600.0
 MIN_TICK_NS = 1_000_000             # the tick timer never runs on a grid finer than 1 ms of sim time
+#: ``read_telemetry_at_tick``: the telemetry is also read this long (sim s) before each tick (``pre_read_lead_s``)
+DEFAULT_PRE_READ_LEAD_S = 0.05
 UPLINK = "uplink"
 
 
@@ -229,6 +235,10 @@ class OpfDispatcherNode(Node):
         at_tick = declare_bool(self, "read_telemetry_at_tick", False,
                                "read the telemetry at the dispatch ticks (links supervised at the tick) instead "
                                "of as it arrives (links supervised by QoS events)")
+        pre_read_lead_s = declare_double(self, "pre_read_lead_s", DEFAULT_PRE_READ_LEAD_S,
+                                         "with read_telemetry_at_tick: also read the telemetry this long before "
+                                         "each tick, so that the tick takes only what arrived since, sim s "
+                                         "(0 = off)", min_value=0.0, max_value=1e7)
         faults = parse_link_faults(self, declare_string(self, "link_faults", "",
                                                         "JSON of the telemetry uplink faults ('' = none)"))
         rtf = declare_double(self, "real_time_factor", 1.0,
@@ -302,6 +312,17 @@ class OpfDispatcherNode(Node):
                 f"first_at_s {first_at_s:g} s and period_s {period_s:g} s have no common grid of at least "
                 f"{MIN_TICK_NS / 1e6:g} ms from the start time {start_ns / NS_PER_S:g} s: each tick is "
                 f"dispatched at the next call of a {period_s:g} s timer, up to {period_s:g} s late")
+        # the pre-read instants (tick - lead) go on the timer's grid too; not when that grid would be too fine
+        self._pre_read_lead_ns = 0
+        lead_ns = int(round(pre_read_lead_s * NS_PER_S))
+        if at_tick and exact and 0 < lead_ns < self._period_ns:
+            pre_step_ns = math.gcd(step_ns, tick_grid_ns(self._first_ns - lead_ns, self._period_ns, start_ns))
+            if pre_step_ns >= MIN_TICK_NS:
+                step_ns, self._pre_read_lead_ns = pre_step_ns, lead_ns
+            else:
+                self.get_logger().warning(f"pre_read_lead_s {pre_read_lead_s:g} s puts the reads before the ticks "
+                                          f"on no grid of at least {MIN_TICK_NS / 1e6:g} ms: read at the ticks only")
+        self._pre_read_tick_ns: int | None = None   # the tick whose pre-read was done
         self._last_tick_ns: int | None = None
         self._timer = self.create_timer(step_ns / NS_PER_S, self.on_tick_timer)
         # once, half a period after start-up: warm the OPF with the first telemetry (on_prepare_timer)
@@ -312,9 +333,12 @@ class OpfDispatcherNode(Node):
                 else "dispatch disabled (no-support baseline)")
         impaired = sorted({imp.link for imp in self._faults.table.links}) if self._faults.table else []
         modes = ", ".join(f"bus{b} {spec.mode}" for b, spec in self._dispatcher.fallbacks.items())
+        reading = "as it arrives" if not at_tick else "at the ticks" + (
+            f" and {self._pre_read_lead_ns / NS_PER_S:g} s before each" if self._pre_read_lead_ns else "")
         self.get_logger().info(
             f"{what}; plants {plant_buses}, monitored loads {monitored}; dispatch at {first_at_s:g} s and every "
             f"{period_s:g} s; commands valid {self._valid_for_s:g} s; inputs stale after {staleness_s:g} s; "
+            f"telemetry read {reading}; "
             f"telemetry deadline {deadline_s:g} s, lease {lease_s:g} s; fallbacks [{modes}]; impaired uplinks "
             f"{impaired or 'none'}; "
             + ("commands not signed (no keystore)" if self._signer is None else
@@ -464,11 +488,13 @@ class OpfDispatcherNode(Node):
         return self._first_ns + (now_ns - self._first_ns) // self._period_ns * self._period_ns
 
     def on_tick_timer(self) -> None:
-        """Timer call: dispatch the latest tick due, once."""
+        """Timer call: dispatch the latest tick due, once; or, ``pre_read_lead_s`` before a tick, read the
+        telemetry (:meth:`pre_read`)."""
         t_tick = time.perf_counter()
         now_ns = self.get_clock().now().nanoseconds
         tick_ns = self.latest_due_tick_ns(now_ns)
         if tick_ns is None or (self._last_tick_ns is not None and tick_ns <= self._last_tick_ns):
+            self.pre_read(now_ns, self._first_ns if tick_ns is None else tick_ns + self._period_ns)
             return
         if self._last_tick_ns is not None and tick_ns > self._last_tick_ns + self._period_ns:
             missed = (tick_ns - self._last_tick_ns) // self._period_ns - 1
@@ -490,6 +516,15 @@ class OpfDispatcherNode(Node):
         finally:
             if collecting:
                 gc.enable()
+
+    def pre_read(self, now_ns: int, next_tick_ns: int) -> None:
+        """Read the sampled telemetry once within ``pre_read_lead_s`` before ``next_tick_ns``. The readers keep
+        only their newest sample, so the tick then takes just the samples that arrived since and the dispatch
+        uses the same inputs as a read of everything at the tick, with less of the reading inside its cycle."""
+        if self._pre_read_lead_ns and now_ns >= next_tick_ns - self._pre_read_lead_ns \
+                and self._pre_read_tick_ns != next_tick_ns:
+            self._pre_read_tick_ns = next_tick_ns
+            self.read_at_tick()
 
     def dispatch(self, tick_ns: int, now_ns: int, t_tick: float) -> None:
         """Run one dispatch due at ``tick_ns``, issued at ``now_ns`` (sim time); publish commands, setpoint

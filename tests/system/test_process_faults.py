@@ -68,20 +68,25 @@ def test_dispatcher_killed_and_restarted_on_schedule_is_no_failure(tmp_path):
     assert_nothing_left(out)
 
 
-def test_unscheduled_inverter_death_is_reported_and_the_run_goes_on_to_its_end(tmp_path):
-    out = tmp_path / "killed"
+def sigkill_mid_run(out, node: str) -> tuple[int, str]:
+    """``pvq run variable_load`` with ``node`` SIGKILLed from outside at t >= 0.5 s sim; its exit code and stderr
+    once it has ended (the death must be announced at once, with the run still going)."""
     run = Launched("run", "variable_load", "--out", str(out), "--domain-id", str(domain_id()), "--no-plots")
     try:
         killed_after_s = run.wait_for_sim_time(0.5, RUN_TIMEOUT_S)
         assert killed_after_s < 1.4, "the run went too far before the kill to test anything"
-        victims = node_pids(out, "inverter_bus5")
-        assert len(victims) == 1
-        os.kill(victims[0], signal.SIGKILL)
-        run.wait_for_line("pvq run: node inverter_bus5 died (signal 9 (SIGKILL)); last log lines:", 60)
+        [victim] = node_pids(out, node)
+        os.kill(victim, signal.SIGKILL)
+        run.wait_for_line(f"pvq run: node {node} died (signal 9 (SIGKILL)); last log lines:", 60)
         assert run.proc.poll() is None  # announced at once, and the run goes on
-        code, stderr = run.finish(RUN_TIMEOUT_S)
+        return run.finish(RUN_TIMEOUT_S)
     finally:
         run.kill()
+
+
+def test_unscheduled_inverter_death_is_reported_and_the_run_goes_on_to_its_end(tmp_path):
+    out = tmp_path / "killed"
+    code, stderr = sigkill_mid_run(out, "inverter_bus5")
     assert code == 1, stderr
     assert "the run goes on without it" in stderr
     assert "t = 2.00 / 2.00 s sim" in stderr  # to its end
@@ -105,17 +110,7 @@ def test_unscheduled_inverter_death_is_reported_and_the_run_goes_on_to_its_end(t
 
 def test_unscheduled_feeder_solver_death_is_reported_and_the_others_run_on_to_the_end(tmp_path):
     out = tmp_path / "killed"
-    run = Launched("run", "variable_load", "--out", str(out), "--domain-id", str(domain_id()), "--no-plots")
-    try:
-        killed_after_s = run.wait_for_sim_time(0.5, RUN_TIMEOUT_S)
-        assert killed_after_s < 1.4, "the run went too far before the kill to test anything"
-        [victim] = node_pids(out, "feeder_solver")
-        os.kill(victim, signal.SIGKILL)
-        run.wait_for_line("pvq run: node feeder_solver died (signal 9 (SIGKILL)); last log lines:", 60)
-        assert run.proc.poll() is None  # announced at once, and the run goes on
-        code, stderr = run.finish(RUN_TIMEOUT_S)
-    finally:
-        run.kill()
+    code, stderr = sigkill_mid_run(out, "feeder_solver")
     assert code == 1, stderr
     assert "the run goes on without it" in stderr and "t = 2.00 / 2.00 s sim" in stderr
     assert "pvq run: node feeder_solver died during the run (signal 9 (SIGKILL) at t = " in stderr

@@ -104,3 +104,41 @@ def test_a_polled_telemetry_reader_holds_the_newest_sample_only(ros_domain):
     finally:
         reader.close()
         writer.close()
+
+
+def test_records_hand_over_decoded_samples_and_count_what_does_not_decode(ros_domain):
+    """``records=True``: the sample is taken raw and decoded by pvq_nodes.ros.cdr; the callback gets a record
+    with the message's values (and the MessageInfo); bytes that are no such message are counted, not handed on."""
+    from pvq_msgs.msg import InverterTelemetry
+
+    from pvq_nodes.ros.cdr import Record
+
+    domain = int(ros_domain["ROS_DOMAIN_ID"])
+    writer = BenchNode("_records_writer", domain)
+    reader = BenchNode("_records_reader", domain)
+    try:
+        pub = writer.node.create_publisher(InverterTelemetry, "/sampled/records", QOS)
+        sampled = SampledInputs(reader.node)
+        got: list[tuple[object, object]] = []
+        sampled.subscribe("r", InverterTelemetry, "/sampled/records", lambda msg, info: got.append((msg, info)),
+                          QOS, records=True)
+        reader.spin_until(pub.get_subscription_count, 20.0, "the records reader to match")
+        sent = InverterTelemetry(bus=12, p_mw=0.25, q_mvar=-0.01, v_pu=1.02, control_mode=3,
+                                 last_rejection="forged: HMAC mismatch")
+        sent.header.stamp.sec, sent.header.stamp.nanosec = 4, 250_000_000
+        pub.publish(sent)
+        pub.publish(b"\x00\x01\x00\x00\x01")             # raw bytes that are no InverterTelemetry
+        reader.spin_until(lambda: sampled.read()["r"], 20.0, "the samples in the reader")
+        assert len(got) == 1 and isinstance(got[0][0], Record)
+        record, info = got[0]
+        assert (record.bus, record.p_mw, record.q_mvar, record.v_pu, record.control_mode) == (12, 0.25, -0.01,
+                                                                                               1.02, 3)
+        assert (record.header.stamp.sec, record.header.stamp.nanosec) == (4, 250_000_000)
+        assert record.last_rejection == "forged: HMAC mismatch" and info["source_timestamp"] > 0
+        reader.spin_until(lambda: sampled.read() is not None and sampled.undecodable, 20.0,
+                          "the undecodable sample to be counted")
+        assert sampled.undecodable == 1 and "/sampled/records" in sampled.last_decode_error
+        assert len(got) == 1
+    finally:
+        reader.close()
+        writer.close()

@@ -46,7 +46,10 @@ started (rcl then skips the missed timer periods) -- still dispatches the tick i
 dropping it; ticks older than the latest due one are superseded by it. With ``read_telemetry_at_tick`` the
 grid also holds the instants ``pre_read_lead_s`` before each tick, where the telemetry is read once (so that
 the tick itself takes only the samples that arrived since: the readers keep their newest sample only, so the
-inputs are the same).
+inputs are the same). The samples read at a tick are taken raw and decoded by :mod:`pvq_nodes.ros.cdr`, and
+the commands are encoded by it and published raw: the same fields on the wire, without rclpy's conversion
+through the message classes (1,000 buses, 100 plants + 40 meters: the tick's read and the commands 3.0 ms
+against 4.3 ms at the median; benchmarks/RESULTS.md, scale).
 
 Each dispatch (logic in :class:`pvq_nodes.core.dispatch.Dispatcher`) publishes, in this order:
 
@@ -110,6 +113,7 @@ from pvq_nodes.core.fallback import FallbackSpec, FallbackSpecError
 from pvq_nodes.core.faults import FaultSpecError, LinkFaultTable
 from pvq_nodes.core.network import NetworkError
 from pvq_nodes.ros import topics
+from pvq_nodes.ros.cdr import codec_for
 from pvq_nodes.ros.convert import (NS_PER_S, dispatcher_status_msg, ns_to_time_msg, q_command_msg, setpoint_msg,
                                    time_msg_to_s)
 from pvq_nodes.ros.impaired import LinkFaultLayer
@@ -281,6 +285,12 @@ class OpfDispatcherNode(Node):
         command_qos = with_deadline(COMMAND_WRITER_QOS, period_s / rtf, lease_s if lease_s > 0.0 else None)
         self._command_pubs = {bus: self.create_publisher(ReactivePowerCommand, topics.inverter_command(bus),
                                                          command_qos) for bus in plant_buses}
+        # one command record per plant, refilled and encoded at each dispatch (None: rclpy's messages)
+        self._command_codec = codec_for(ReactivePowerCommand)
+        self._command_records = {bus: self._command_codec.new() for bus in plant_buses} \
+            if self._command_codec is not None else None
+        for bus, record in (self._command_records or {}).items():
+            record.target_bus = int(bus)
         self._setpoint_pub = self.create_publisher(VoltageSetpoint, topics.SUBSTATION_SETPOINT, command_qos)
         self._status_pub = self.create_publisher(DispatcherStatus, topics.DISPATCHER_STATUS, STATUS_QOS)
 
@@ -290,6 +300,7 @@ class OpfDispatcherNode(Node):
         inputs = self._dispatcher.book.input_names
         self._faults = LinkFaultLayer(self, faults.for_links(inputs, UPLINK) if faults is not None else None)
         self._sampled = SampledInputs(self) if at_tick else None
+        self._undecodable_said = 0
         self._last_sample_wall_s: dict[str, float] = {}       # at_tick: when a tick last found samples
         inverter_qos = with_deadline(TELEMETRY_QOS, deadline_s, lease_s if lease_s > 0.0 else None)
         for bus in plant_buses:
@@ -366,7 +377,7 @@ class OpfDispatcherNode(Node):
         # read at the tick: no deadline / lease requested, no event handlers (see SampledInputs)
         self._sampled.adopt(name, self._faults.subscribe(
             msg_type, topic, callback, POLLED_TELEMETRY_QOS, link=name, direction=UPLINK,
-            event_callbacks=lean_subscription_events(), callback_group=self._sampled.group))
+            event_callbacks=lean_subscription_events(), callback_group=self._sampled.group), records=True)
         self._last_sample_wall_s[name] = time.monotonic()
 
     def read_at_tick(self) -> None:
@@ -383,6 +394,10 @@ class OpfDispatcherNode(Node):
             silent_s = now_s - self._last_sample_wall_s[name]
             if self._deadline_s > 0.0 and silent_s > self._deadline_s and self._dispatcher.book.set_link_lost(name):
                 newly_lost.append(name)
+        if self._sampled.undecodable > self._undecodable_said:
+            self.get_logger().warning(f"{self._sampled.undecodable - self._undecodable_said} telemetry sample(s) "
+                                      f"did not decode and were dropped (last: {self._sampled.last_decode_error})")
+            self._undecodable_said = self._sampled.undecodable
         if newly_lost:                  # one line per tick, however many links went silent at once
             shown = ", ".join(newly_lost[:10]) + (f" and {len(newly_lost) - 10} more" if len(newly_lost) > 10 else "")
             self.get_logger().warning(f"telemetry link(s) lost: {shown}: no sample for more than the "
@@ -532,12 +547,20 @@ class OpfDispatcherNode(Node):
         outcome = self._dispatcher.dispatch(now_ns / NS_PER_S)
         stamp = ns_to_time_msg(now_ns)
         signer = self._signer
+        codec, records = self._command_codec, self._command_records
         for bus, pub in self._command_pubs.items():
-            command = q_command_msg(stamp=stamp, bus=bus, q_mvar=outcome.q_cmd_mvar[bus],
-                                    dispatch_id=outcome.dispatch_id, valid_for_s=self._valid_for_s)
+            if records is None:
+                command = q_command_msg(stamp=stamp, bus=bus, q_mvar=outcome.q_cmd_mvar[bus],
+                                        dispatch_id=outcome.dispatch_id, valid_for_s=self._valid_for_s)
+            else:   # the fields q_command_msg sets, on this plant's record
+                command = records[bus]
+                command.header.stamp = command.issue_time = stamp
+                command.q_mvar = float(outcome.q_cmd_mvar[bus])
+                command.sequence = command.dispatch_id = int(outcome.dispatch_id)
+                command.valid_for_s = float(self._valid_for_s)
             if signer is not None:
                 signer.sign_command(command)
-            pub.publish(command)
+            pub.publish(command if records is None else codec.encode(command))
         setpoint = setpoint_msg(stamp=stamp, v_pu=outcome.v_substation_pu, dispatch_id=outcome.dispatch_id,
                                 valid_for_s=self._valid_for_s)
         if signer is not None:

@@ -18,7 +18,10 @@ The group lends itself to nothing else: the executor asks the callback group whe
 (:meth:`rclpy.callback_groups.CallbackGroup.can_execute`), and for these subscriptions the answer is no, so
 they are never added to a wait set. Taking a message is the call rclpy's own executor makes for a ready
 subscription (``Subscription.handle.take_message``); the callback then receives the message (and its
-``MessageInfo`` if it takes two arguments) exactly as from the executor.
+``MessageInfo`` if it takes two arguments) exactly as from the executor -- or, for a subscription adopted with
+``records=True``, the sample taken raw and decoded by :mod:`pvq_nodes.ros.cdr` into a record with the
+message's attributes, 4-5x cheaper than rclpy's conversion through the message class (the dispatcher of a
+1,000-bus feeder reads up to 140 telemetry samples at a tick).
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.subscription import Subscription
 
+from pvq_nodes.ros.cdr import CdrError, MessageCodec, codec_for
 from pvq_nodes.ros.qos import lean_subscription_events
 
 
@@ -58,11 +62,18 @@ class SampledInputs:
     def __init__(self, node: Node) -> None:
         self._node = node
         self.group: CallbackGroup = _ReadOnDemand()
-        self._subscriptions: list[tuple[str, Subscription, bool]] = []
+        self._subscriptions: list[tuple[str, Subscription, bool, MessageCodec | None]] = []
+        #: samples :meth:`read` took but could not decode (``records=True``), with the last one's error
+        self.undecodable = 0
+        self.last_decode_error = ""
 
-    def adopt(self, key: str, subscription: Subscription) -> Subscription:
+    def adopt(self, key: str, subscription: Subscription, *, records: bool = False) -> Subscription:
         """Read ``subscription`` (created in :attr:`group`, without event handlers) in every :meth:`read`, its
         count reported under ``key``; returns it.
+
+        ``records``: take its samples raw and hand the callback a :class:`pvq_nodes.ros.cdr.Record` (the
+        message's attributes, not its class) instead of rclpy's message; a type the codec does not compile
+        keeps rclpy's message. A sample that does not decode is counted in :attr:`undecodable`, not handed on.
 
         :raises ValueError: the subscription is in another group, or has QoS event handlers."""
         if subscription.callback_group is not self.group:
@@ -70,41 +81,53 @@ class SampledInputs:
         if getattr(subscription, "event_handlers", None):
             raise ValueError(f"subscription on {subscription.topic_name} has QoS event handlers; a sampled "
                              f"subscription must be created with lean_subscription_events()")
-        self._subscriptions.append((key, subscription, _wants_info(subscription.callback)))
+        codec = codec_for(subscription.msg_type) if records and not subscription.raw else None
+        self._subscriptions.append((key, subscription, _wants_info(subscription.callback), codec))
         return subscription
 
-    def subscribe(self, key: str, msg_type: Any, topic: str, callback: Callable[..., Any], qos: Any,
-                  **kwargs: Any) -> Subscription:
-        """``node.create_subscription(...)`` in :attr:`group`, without event handlers, adopted under ``key``."""
+    def subscribe(self, key: str, msg_type: Any, topic: str, callback: Callable[..., Any], qos: Any, *,
+                  records: bool = False, **kwargs: Any) -> Subscription:
+        """``node.create_subscription(...)`` in :attr:`group`, without event handlers, adopted under ``key``
+        (``records`` as in :meth:`adopt`)."""
         kwargs.setdefault("event_callbacks", lean_subscription_events())
         return self.adopt(key, self._node.create_subscription(msg_type, topic, callback, qos,
-                                                              callback_group=self.group, **kwargs))
+                                                              callback_group=self.group, **kwargs),
+                          records=records)
 
     @property
     def keys(self) -> list[str]:
-        return [key for key, _, _ in self._subscriptions]
+        return [entry[0] for entry in self._subscriptions]
 
     def read(self) -> dict[str, int]:
         """Take every message the readers hold, oldest first per reader, and run the callbacks on them.
 
         Returns the number of messages taken under each key. A destroyed subscription is skipped."""
         counts: dict[str, int] = {}
-        for key, subscription, wants_info in self._subscriptions:
+        for key, subscription, wants_info, codec in self._subscriptions:
             taken = 0
             handle = subscription.handle
+            raw = subscription.raw or codec is not None
             while True:
                 try:
                     with handle:
-                        pair = handle.take_message(subscription.msg_type, subscription.raw)
+                        pair = handle.take_message(subscription.msg_type, raw)
                 except InvalidHandle:      # destroyed meanwhile
                     break
                 if pair is None:
                     break
                 taken += 1
+                msg = pair[0]
+                if codec is not None:
+                    try:
+                        msg = codec.decode(msg)
+                    except CdrError as exc:
+                        self.undecodable += 1
+                        self.last_decode_error = f"{subscription.topic_name}: {exc}"
+                        continue
                 if wants_info:
-                    subscription.callback(pair[0], pair[1])
+                    subscription.callback(msg, pair[1])
                 else:
-                    subscription.callback(pair[0])
+                    subscription.callback(msg)
             counts[key] = counts.get(key, 0) + taken
         return counts
 

@@ -19,7 +19,9 @@ share the feeder's own inverter capacity (synthetic feeders) or are 0.1 MVA each
 stays feasible at any count. ``+PATCH`` runs the node processes through this script (``--as-node``), which
 first applies a patch of rclpy / pvq_nodes (:data:`PATCHES`: fixes the benchmark's findings propose, measured
 in the real system before anyone changes pvq_nodes; ``rclpyexec``, rclpy's own executor: the peer of
-pvq's LeanExecutor; ``nopreread``, the dispatcher without its read before each tick).
+pvq's LeanExecutor; ``nopreread``, the dispatcher without its read before each tick; ``rclpyconv``, the
+dispatcher converting through rclpy's message classes instead of pvq's CDR codec; ``phases``, which changes
+nothing but times the dispatch cycle by phase, shown in a table of its own).
 
 The default set: fixed ``--points`` (the peer: 16 devices per node and grouped; case33bw full; 200 and 1,000
 buses with 100 plants + 40 meters), a ``--sweep`` of devices per process at the 1,000-bus point, then the
@@ -106,14 +108,20 @@ DEFAULT_SWEEP = ",".join(f"synthetic:1000/60/15/grouped:{n}" for n in (75, 35, 1
 DEFAULT_LADDER = ",".join(f"synthetic:1000/{p}/{m}" for p, m in ((12, 4), (24, 6), (40, 10), (60, 15), (80, 20),
                                                                  (120, 30), (160, 40), (200, 50), (300, 75)))
 #: The variants, each run: experimental patches at the 1,000-bus point, the executor peer (rclpy's own
-#: executor in every node process, ``+rclpyexec``) and the dispatcher reading its telemetry at the ticks only
-#: (``+nopreread``).
+#: executor in every node process, ``+rclpyexec``), the dispatcher reading its telemetry at the ticks only
+#: (``+nopreread``), and the dispatch cycle by phase (``+phases``) with pvq's CDR codec and with rclpy's
+#: conversion (``+rclpyconv``, its peer), back to back.
 DEFAULT_VARIANTS = ("synthetic:1000/100/40/grouped+nodefault+noparamsvc,"
                     "synthetic:1000/100/40/grouped+rclpyexec,"
-                    "synthetic:1000/100/40/grouped+nopreread")
+                    "synthetic:1000/100/40/grouped+nopreread,"
+                    "synthetic:1000/100/40/grouped+phases,"
+                    "synthetic:1000/100/40/grouped+phases+rclpyconv")
 QUICK_POINTS = "case33bw/8/8/per_node,synthetic:1000/100/40"
 QUICK_DURATION_S = 10.0
 
+_PHASES = re.compile(r"bench-phases (\{.*\})")
+#: The ``bench-phases`` figures of a dispatch (``+phases``) as they are shown, in cycle order.
+PHASE_NAMES = ("read", "inputs", "solve", "commands", "publish", "cycle")
 _SUPERSEDED = re.compile(r"(\d+) dispatch tick\(s\) before \S+ s superseded")
 _LATE = re.compile(r"dispatch due at \S+ s runs (\d+) ms of sim time late")
 
@@ -175,8 +183,89 @@ def _patch_nopreread() -> None:
     params.declare_double = patched   # before the node module's own import of it (runpy runs it afresh)
 
 
+def _patch_rclpyconv() -> None:
+    """The dispatcher converts its telemetry and commands through rclpy's message classes instead of
+    :mod:`pvq_nodes.ros.cdr` (the raw take / raw publish of the at-tick reads and the commands): the peer of
+    the codec."""
+    import pvq_nodes.ros.cdr as cdr
+    import pvq_nodes.ros.sampled as sampled
+
+    def no_codec(msg_type: Any) -> None:
+        return None
+
+    cdr.codec_for = no_codec          # before the node module's own import of it (runpy runs it afresh)
+    sampled.codec_for = no_codec
+
+
+def _patch_phases() -> None:
+    """Times the dispatcher's cycle by phase and prints one ``bench-phases`` line per dispatch to its log:
+    the telemetry read at the tick, building the OPF inputs, the OPF solve, publishing the commands and
+    setpoint (wall ms). Measures only; changes nothing the dispatcher does."""
+    import rclpy.publisher
+    import pvq_nodes.core.dispatch as dispatch
+    import pvq_nodes.core.opf as opf
+    import pvq_nodes.ros.sampled as sampled
+
+    state: dict[str, Any] = {"read_end": 0.0, "read_ms": 0.0, "t_end": 0.0, "publish_ms": None, "row": None}
+    read, build, solve, run = (sampled.SampledInputs.read, dispatch.Dispatcher.build_inputs,
+                               opf.OpfProblem.solve, dispatch.Dispatcher.dispatch)
+    publish = rclpy.publisher.Publisher.publish
+
+    def timed_read(self: Any) -> Any:
+        t = time.perf_counter()
+        try:
+            return read(self)
+        finally:
+            state["read_end"] = time.perf_counter()
+            state["read_ms"] = (state["read_end"] - t) * 1e3
+
+    def timed(name: str, function: Any) -> Any:
+        def wrapper(self: Any, *args: Any, **kwargs: Any) -> Any:
+            t = time.perf_counter()
+            try:
+                return function(self, *args, **kwargs)
+            finally:
+                if state["row"] is not None:
+                    state["row"][name] = (time.perf_counter() - t) * 1e3
+        return wrapper
+
+    def timed_dispatch(self: Any, *args: Any, **kwargs: Any) -> Any:
+        t = time.perf_counter()
+        tick_read = state["read_ms"] if t - state["read_end"] < 0.002 else 0.0
+        state["row"] = {"read": tick_read}
+        try:
+            return run(self, *args, **kwargs)
+        finally:
+            state["t_end"] = time.perf_counter()
+            state["row"]["dispatch"] = (state["t_end"] - t) * 1e3
+            state["publish_ms"] = 0.0
+
+    def timed_publish(self: Any, msg: Any) -> Any:
+        t = time.perf_counter()
+        try:
+            return publish(self, msg)
+        finally:
+            if state["publish_ms"] is not None:
+                if type(msg).__name__ == "DispatcherStatus":
+                    row = state["row"]
+                    row["publish"] = state["publish_ms"]           # in Publisher.publish
+                    row["commands"] = (t - state["t_end"]) * 1e3    # building, signing and publishing
+                    row["cycle"] = float(getattr(msg, "cycle_ms", math.nan))
+                    print("bench-phases " + json.dumps({k: round(v, 3) for k, v in row.items()}),
+                          file=sys.stderr, flush=True)
+                    state["publish_ms"] = None
+                else:
+                    state["publish_ms"] += (time.perf_counter() - t) * 1e3
+
+    sampled.SampledInputs.read = timed_read
+    dispatch.Dispatcher.build_inputs = timed("inputs", build)
+    opf.OpfProblem.solve = timed("solve", solve)
+    dispatch.Dispatcher.dispatch = timed_dispatch
+    rclpy.publisher.Publisher.publish = timed_publish
+
+
 PATCHES = {"nodefault": _patch_nodefault, "noparamsvc": _patch_noparamsvc, "rclpyexec": _patch_rclpyexec,
-           "nopreread": _patch_nopreread}
+           "nopreread": _patch_nopreread, "rclpyconv": _patch_rclpyconv, "phases": _patch_phases}
 
 
 def as_node(patches: str, argv: list[str]) -> int:
@@ -598,6 +687,10 @@ def analyse_point(measure: dict[str, Any]) -> dict[str, Any]:
     late = [int(m.group(1)) for m in _LATE.finditer(log)]
     figures["late_ticks"] = len(late)
     figures["late_max_ms"] = max(late, default=0)
+    phases = [json.loads(m.group(1)) for m in _PHASES.finditer(log)][1:]   # +phases; without the first dispatch
+    if phases:
+        figures["phases"] = {name: [_percentile([row[name] for row in phases if name in row], q) for q in (50, 99)]
+                             for name in PHASE_NAMES}
     # --- the bag: its MCAP files record by record (metadata.yaml is not needed, and slow to parse when it lists
     # hundreds of topics)
     files = sorted(bag_dir.glob("*.mcap")) if bag_dir.is_dir() else []
@@ -969,6 +1062,25 @@ def fixes_part(sweep_rows: Sequence[dict[str, Any]], variant_rows: Sequence[dict
     return lines
 
 
+def phases_part(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """Where the dispatch cycle goes, for the points run with ``+phases``."""
+    timed = [r for r in rows if r.get("phases")]
+    if not timed:
+        return []
+    lines = ["### Where the dispatch cycle goes (`+phases`)", "",
+             "Wall ms inside the dispatcher, p50 / p99 over the dispatches but the first: the telemetry read at the "
+             "tick, building the OPF inputs, the OPF solve (`OpfProblem.solve`), the commands and setpoint (built, "
+             "signed and published; of that, in `Publisher.publish`), and the cycle (`DispatcherStatus.cycle_ms`).",
+             "", "| feeder (buses), plants + meters | device processes | "
+             + " | ".join(("read", "inputs", "solve", "commands", "of which publish", "cycle")) + " |",
+             "|---|---|" + "---|" * len(PHASE_NAMES)]
+    for r in timed:
+        lines.append(f"| {_point_cell(r)} | {_layout(r)} | "
+                     + " | ".join(f"{_f(r['phases'][n][0], 2)} / {_f(r['phases'][n][1], 2)}" for n in PHASE_NAMES)
+                     + " |")
+    return lines + [""]
+
+
 def executor_part(rows: Sequence[dict[str, Any]], variant_rows: Sequence[dict[str, Any]]) -> list[str]:
     """pvq's LeanExecutor against rclpy's executor (``+rclpyexec``) at the same point, measured in this run."""
     lines: list[str] = []
@@ -1054,6 +1166,7 @@ def section(rows: Sequence[dict[str, Any]], ladder_rows: Sequence[dict[str, Any]
         lines.append("")
     lines += executor_part(everything, variant_rows)
     lines += fixes_part(sweep_rows, variant_rows, cores)
+    lines += phases_part(list(everything) + list(variant_rows))
     notes = settings.get("notes_md", "")
     if notes:
         lines += [notes, ""]

@@ -16,6 +16,7 @@ from pvq_nodes.core.dispatch import (COMMAND_GRACE_S, DISPATCH_OPF_OPTIONS, NO_I
                                      DispatchConfigError, DispatchInputError, Dispatcher, InputBook, InputLinkState, build_opf)
 from pvq_nodes.core.fallback import (MODE_DISPATCHED, MODE_HOLD_LAST, MODE_NO_COMMAND, MODE_VOLT_VAR,
                                      FallbackSpec)
+from pvq_nodes.core.network import radial_feeder
 from pvq_nodes.core.opf import OpfProblem
 
 PLANTS = (3, 5)
@@ -254,6 +255,28 @@ def test_prepare_warms_the_next_dispatch_and_changes_nothing_it_reports(network)
     for bus, q in oracle_q(network, first).items():
         assert first.q_cmd_mvar[bus] == pytest.approx(q, abs=1e-6)
         assert without.q_cmd_mvar[bus] == pytest.approx(q, abs=1e-6)
+
+
+def test_prepare_solves_again_until_a_solve_takes_one_iteration():
+    """The first preparing solve from the case file's state also changes the OPF's objective scale (1,000 buses:
+    the same inputs then take 2-3 iterations more): prepare solves again, at most max_solves times in all."""
+    feeder = radial_feeder(1000)
+    plants = tuple(g.bus for g in feeder.inverters)
+    rating = {g.bus: g.s_rating_mva for g in feeder.inverters}
+    loads = {b.number: (1.3 * b.p_load_mw, 1.3 * b.q_load_mvar) for b in feeder.buses if b.p_load_mw}
+    meters = tuple(loads)[::25]
+    outcomes = []
+    for max_solves in (1, 3):
+        d = Dispatcher(feeder, plants, meters, problem=build_opf(feeder, warm_up=True))
+        for bus in plants:
+            d.book.record_inverter(bus, 0.8 * rating[bus], 0.2)
+        for bus in meters:
+            d.book.record_meter(bus, *loads[bus], 0.2)
+        outcomes.append((d.prepare(0.2, max_solves=max_solves), d))
+    (once, _), (settled, d) = outcomes
+    assert once.success and once.solves == 1 and once.iterations > 10
+    assert settled.success and 2 <= settled.solves <= 3 and settled.iterations > once.iterations
+    assert d.dispatch(0.25).dispatch_id == 1                    # preparing used no dispatch id
 
 
 def test_prepare_that_fails_or_has_no_opf_changes_nothing(network):

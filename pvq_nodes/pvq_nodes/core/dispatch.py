@@ -87,6 +87,10 @@ COMMANDABLE_MODES = (MODE_DISPATCHED, MODE_NO_COMMAND)
 #: PCC voltage assumed for a Volt-VAR fallback when the plant never reported one.
 NOMINAL_V_PU = 1.0
 
+#: Most solves :meth:`Dispatcher.prepare` runs on the same inputs until one takes a single iteration (1,000
+#: buses, the same inputs from the case file's state: 14, 2, then 1 iteration).
+PREPARE_MAX_SOLVES = 3
+
 #: IPOPT options of the dispatcher's OPF (over :data:`pvq_nodes.core.opf.DEFAULT_IPOPT_OPTIONS`), measured on the
 #: thesis feeder against PYPOWER and a tol-1e-12 solve: with the OPF's automatic objective scale, IPOPT's
 #: default ``tol`` of 1e-8 leaves a cold solve up to 1.5e-6 Mvar from the optimum and a warm-started one up to
@@ -604,31 +608,44 @@ class Dispatcher:
                                 s_rating_mva=self._rating_mva[bus], v_pu=v_pu)
         return q_mvar, how
 
-    def prepare(self, now_s: float) -> PrepareOutcome | None:
-        """Solve the OPF once with the inputs at ``now_s``, outside any dispatch, only to warm-start the next one.
+    def prepare(self, now_s: float, *, max_solves: int = PREPARE_MAX_SOLVES) -> PrepareOutcome | None:
+        """Solve the OPF with the inputs at ``now_s``, outside any dispatch, only to warm-start the next one.
 
         Nothing a dispatch reports or holds changes: no dispatch id is used, no command is issued or held, the
         book's refusals stay for the next dispatch; a failed solve leaves the OPF's warm start where it was.
         The dispatcher's OPF is built warm-started from the case file's loads and inverter P
         (:func:`build_opf`), and the first dispatch of a run then starts far from its measured inputs (1,000
         buses, 100 plants at 800 W/m2: 15 IPOPT iterations, 99 ms, against 1 iteration and 8 ms for every
-        dispatch from the fifth on); one preparing solve with the first telemetry before the first tick
-        moves that cost out of the dispatch cycle. Returns None when disabled (no OPF).
+        dispatch from the fifth on); preparing with the first telemetry before the first tick moves that cost
+        out of the dispatch cycle. A solve that moved far also changes the OPF's objective scale (see
+        :mod:`pvq_nodes.core.opf`), after which the same inputs still take 2 iterations: the inputs are solved
+        again, up to ``max_solves`` times in all, until a solve takes one iteration. Returns None when disabled
+        (no OPF).
         """
         if not self._enabled or self._problem is None:
             return None
         inputs = self.build_inputs(now_s, take_rejections=False)
-        t_start = time.perf_counter()
-        try:
-            result = self._solve(self._problem, inputs)
-        except OpfFailed as exc:
-            return PrepareOutcome(success=False, status=exc.status, iterations=exc.iterations,
-                                  solve_ms=(time.perf_counter() - t_start) * 1e3, missing=inputs.missing)
-        except OpfInputError:
-            return PrepareOutcome(success=False, status="OpfInputError", iterations=0,
-                                  solve_ms=(time.perf_counter() - t_start) * 1e3, missing=inputs.missing)
-        return PrepareOutcome(success=True, status=result.status, iterations=result.iterations,
-                              solve_ms=result.solve_ms, missing=inputs.missing)
+        iterations, solve_ms, solves, status = 0, 0.0, 0, ""
+        while solves < max(1, max_solves):
+            t_start = time.perf_counter()
+            solves += 1
+            try:
+                result = self._solve(self._problem, inputs)
+            except OpfFailed as exc:
+                return PrepareOutcome(success=False, status=exc.status, iterations=iterations + exc.iterations,
+                                      solve_ms=solve_ms + (time.perf_counter() - t_start) * 1e3,
+                                      missing=inputs.missing, solves=solves)
+            except OpfInputError:
+                return PrepareOutcome(success=False, status="OpfInputError", iterations=iterations,
+                                      solve_ms=solve_ms + (time.perf_counter() - t_start) * 1e3,
+                                      missing=inputs.missing, solves=solves)
+            iterations += result.iterations
+            solve_ms += result.solve_ms
+            status = result.status
+            if result.iterations <= 1:
+                break
+        return PrepareOutcome(success=True, status=status, iterations=iterations, solve_ms=solve_ms,
+                              missing=inputs.missing, solves=solves)
 
     @staticmethod
     def _solve(problem: OpfProblem, inputs: OpfInputs) -> OpfResult:
@@ -706,14 +723,16 @@ class Dispatcher:
 
 @dataclass(frozen=True)
 class PrepareOutcome:
-    """What :meth:`Dispatcher.prepare` did: the solve's success, IPOPT status, iterations and wall time (ms),
-    and the inputs that were not received yet (their case-file values were used)."""
+    """What :meth:`Dispatcher.prepare` did: the last solve's success and IPOPT status, the iterations and wall
+    time (ms) of its solves together, the inputs that were not received yet (their case-file values were
+    used) and how many solves it ran."""
 
     success: bool
     status: str
     iterations: int
     solve_ms: float
     missing: tuple[str, ...]
+    solves: int = 1
 
 
 _SEVERITY = (DispatchAlarm.NONE, DispatchAlarm.INPUTS_MISSING, DispatchAlarm.BAD_INPUT, DispatchAlarm.OPF_FAILED)

@@ -46,7 +46,9 @@ started (rcl then skips the missed timer periods) -- still dispatches the tick i
 dropping it; ticks older than the latest due one are superseded by it. With ``read_telemetry_at_tick`` the
 grid also holds the instants ``pre_read_lead_s`` before each tick, where the telemetry is read once (so that
 the tick itself takes only the samples that arrived since: the readers keep their newest sample only, so the
-inputs are the same). The samples read at a tick are taken raw and decoded by :mod:`pvq_nodes.ros.cdr`, and
+inputs are the same); before the node's first tick the OPF is also prepared there with what it read
+(:meth:`Dispatcher.prepare`, as half a period after start-up), so that the first dispatch starts from inputs at
+most the lead old. The samples read at a tick are taken raw and decoded by :mod:`pvq_nodes.ros.cdr`, and
 the commands are encoded by it and published raw: the same fields on the wire, without rclpy's conversion
 through the message classes (1,000 buses, 100 plants + 40 meters: the tick's read and the commands 3.0 ms
 against 4.3 ms at the median; benchmarks/RESULTS.md, scale).
@@ -488,13 +490,17 @@ class OpfDispatcherNode(Node):
         timer.cancel()
         if self._last_tick_ns is not None:
             return
-        now_s = self.get_clock().now().nanoseconds / NS_PER_S
         self.read_at_tick()
+        self._prepare(self.get_clock().now().nanoseconds / NS_PER_S)
+
+    def _prepare(self, now_s: float, when: str = "") -> None:
+        """:meth:`Dispatcher.prepare` at ``now_s``, logged."""
         done = self._dispatcher.prepare(now_s)
         if done is not None:
             missing = f"; not heard from yet: {len(done.missing)} inputs (case-file values)" if done.missing else ""
-            self.get_logger().info(f"OPF prepared for the first dispatch at t = {now_s:g} s: {done.status}, "
-                                   f"{done.iterations} iterations in {done.solve_ms:.1f} ms{missing}")
+            solves = f" ({done.solves} solves)" if done.solves > 1 else ""
+            self.get_logger().info(f"OPF prepared for the first dispatch{when} at t = {now_s:g} s: {done.status}, "
+                                   f"{done.iterations} iterations in {done.solve_ms:.1f} ms{solves}{missing}")
 
     def latest_due_tick_ns(self, now_ns: int) -> int | None:
         """The latest dispatch tick ``first_at_s + k * period_s`` at or before ``now_ns`` (None before the first)."""
@@ -540,6 +546,14 @@ class OpfDispatcherNode(Node):
                 and self._pre_read_tick_ns != next_tick_ns:
             self._pre_read_tick_ns = next_tick_ns
             self.read_at_tick()
+            if self._last_tick_ns is None and self._dispatcher.enabled:
+                # before this instance's first tick, with the newest telemetry: the first dispatch then starts
+                # where the OPF settled on inputs at most the lead old (at 1,000 buses 1 IPOPT iteration
+                # instead of 2-4 after the start-up preparation alone)
+                if self._prepare_timer is not None:
+                    self._prepare_timer.cancel()
+                    self._prepare_timer = None
+                self._prepare(now_ns / NS_PER_S, " again, before its tick")
 
     def dispatch(self, tick_ns: int, now_ns: int, t_tick: float) -> None:
         """Run one dispatch due at ``tick_ns``, issued at ``now_ns`` (sim time); publish commands, setpoint

@@ -62,7 +62,7 @@ import numpy as np  # noqa: E402
 from pvq_nodes.core.dispatch import DISPATCH_OPF_OPTIONS  # noqa: E402
 from pvq_nodes.core.casefile import read_case  # noqa: E402
 from pvq_nodes.core.network import Network, radial_feeder  # noqa: E402
-from pvq_nodes.core.opf import OpfFailed, OpfProblem  # noqa: E402
+from pvq_nodes.core.opf import MX_FROM_N_BUS, OpfFailed, OpfProblem  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "RESULTS.md"
 SECTION_START = "<!-- core:start -->"
@@ -383,7 +383,7 @@ def table(rows: list[Row]) -> str:
 
 # ----- ablation -----------------------------------------------------------------------------------------
 ABLATION_VARIANTS: list[tuple[str, dict]] = [
-    ("shipped defaults (SX < 200 buses <= MX, adaptive mu, mu_min 1e-9, MUMPS QAMD w/o scaling, "
+    (f"shipped defaults (SX < {MX_FROM_N_BUS:,} buses <= MX, adaptive mu, mu_min 1e-9, MUMPS QAMD w/o scaling, "
      "multiplier warm start)", {}),
     ("SX graph everywhere", {"symbolic": "SX"}),
     ("MX graph everywhere", {"symbolic": "MX"}),
@@ -493,9 +493,12 @@ NOTES = """Notes:
   QAMD ordering (58 ms, i.e. 40 %, with the default METIS ordering at 5,000 buses).
 * Building: most of the time is casadi generating the exact Hessian; the warm-start IPOPT instance reuses
   the cold one's derivative functions. The formulation is vectorised over branches and buses, so on the
-  large feeders the MX graph evaluates as fast as the scalar SX graph (interleaved CPU-time runs: MX 0-8 %
+  large feeders the MX graph evaluates as fast as the scalar SX graph here (interleaved CPU-time runs: MX 0-8 %
   faster) and builds 12-18x faster; on the small ones MX's per-operation overhead costs about 0.2 ms per
-  solve. `symbolic="auto"` (the default) therefore uses SX below 200 buses and MX from there.
+  solve. In a full run, where the dispatcher shares the caches with a hundred device processes, a 1,000-bus
+  SX solve took 0.86-0.88 of the MX one (paired solves interleaved in one process). `symbolic="auto"` (the
+  default) therefore uses SX below 1,500 buses (1,000 buses: build 0.45-0.65 s) and MX from there, where
+  SX's build grows to seconds.
 * Objective: losses are very flat in the inverters' Q (oracles.md pitfall 7). Without the automatic
   objective scale (`OpfProblem` docstring), IPOPT at tol 1e-8 stopped 2e-7 MW (1,000 buses) and 3.6e-6 MW
   (5,000 buses, 3.6 % of that state's 0.1 kW of losses) above the optimum, and runopp (whose 1e6 per MW

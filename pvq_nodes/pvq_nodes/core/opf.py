@@ -130,10 +130,13 @@ WARM_START_IPOPT_OPTIONS: dict[str, Any] = {
 #:
 #: * ``"symbolic"``: ``"auto"`` (default: SX below :data:`MX_FROM_N_BUS` buses, MX from there), ``"SX"`` or
 #:   ``"MX"``. The formulation is written as vector operations over all branches and buses: casadi's MX
-#:   virtual machine evaluates it as fast as the scalar SX graph on large feeders (1,000 and 5,000 buses:
-#:   equal to 8 % faster) and builds the exact Hessian 12-18x faster (5,000 buses: 0.15 s against 2.6 s);
-#:   on small feeders its per-operation overhead shows (case33bw: 0.3 ms of function evaluations per solve
-#:   against 0.12 ms with SX, 2.15 against 1.88 ms in all).
+#:   virtual machine builds the exact Hessian 12-18x faster than the scalar SX graph (1,000 buses: 0.03-0.05 s
+#:   against 0.45-0.65 s; 2,000: 0.12 against 2.3 s; 5,000: 0.15 against 2.6-3.2 s) and evaluates it as fast
+#:   in a hot loop (bench_core: equal to 8 % faster at 1,000 and 5,000 buses), but in a dispatcher sharing
+#:   the machine's caches with a hundred device processes its larger working set costs: at 1,000 buses, one
+#:   warm solve with SX took 0.86-0.88 of the MX one (paired solves interleaved in one process, which evict
+#:   each other's caches); on small feeders MX's per-operation overhead shows as well (case33bw: 0.3 ms of
+#:   function evaluations per solve against 0.12 ms with SX, 2.15 against 1.88 ms in all).
 #: * ``"expand"``: with ``"MX"``, expand the graph to SX inside nlpsol (default ``False``).
 #: * ``"warm_start"``: ``"multipliers"`` (default: x, lam_x and lam_g of the last success with IPOPT's
 #:   ``warm_start_init_point``), ``"primal"`` (x only) or ``"none"`` (always the flat start).
@@ -145,8 +148,9 @@ PVQ_OPTION_KEYS = ("symbolic", "expand", "warm_start", "blas_threads", "objectiv
 _WARM_START_MODES = ("multipliers", "primal", "none")
 
 #: With ``symbolic="auto"``, feeders of this many buses or more are built as casadi MX graphs, smaller ones as
-#: SX graphs (see :data:`PVQ_OPTION_KEYS`).
-MX_FROM_N_BUS = 200
+#: SX graphs (see :data:`PVQ_OPTION_KEYS`): SX for the faster solve wherever its build stays under about a
+#: second (1,000 buses), MX where SX's build grows to seconds (2,000 buses and more).
+MX_FROM_N_BUS = 1500
 
 #: Automatic objective scale (see the module docstring): ``clip(target / losses, 1, max)``, losses in pu.
 _OBJECTIVE_SCALE_TARGET_PU = 0.01

@@ -558,6 +558,39 @@ def wait_for_quiet(busy_below: float, max_wait_s: float) -> float:
     return share
 
 
+# ----- the host's speed -------------------------------------------------------------------------------------
+_REFERENCE: dict[str, Any] = {}
+REFERENCE_SOLVES = 15
+
+
+def reference_solve_ms() -> float:
+    """The host's speed at this moment: the median of :data:`REFERENCE_SOLVES` warm OPF solves of the 1,000-bus
+    synthetic feeder with the dispatcher's options and 100 inverters, every input moved by 0.1 % between solves
+    (one IPOPT iteration each, as in a steady dispatch), in this process. The same work every time: on these
+    shared VMs the same solves took 2-3.5 times longer at some hours of a day than at others, and a run's
+    cycle times move with it."""
+    import numpy as np
+
+    from pvq_nodes.core.dispatch import DISPATCH_OPF_OPTIONS
+    from pvq_nodes.core.network import radial_feeder
+    from pvq_nodes.core.opf import OpfProblem
+
+    if not _REFERENCE:
+        network = radial_feeder(1000)
+        rng = np.random.default_rng(7)
+        loads = {b.number: (b.p_load_mw, b.q_load_mvar) for b in network.buses if b.p_load_mw}
+        p_inv = {g.bus: 0.8 * g.s_rating_mva for g in network.inverters}
+        states = [({b: (p * (1 + 1e-3 * rng.normal()), q) for b, (p, q) in loads.items()},
+                   {b: p * (1 + 1e-3 * rng.normal()) for b, p in p_inv.items()}) for _ in range(REFERENCE_SOLVES)]
+        problem = OpfProblem(network, options=DISPATCH_OPF_OPTIONS)
+        for _ in range(3):
+            problem.solve(loads=states[0][0], p_inv_mw=states[0][1])
+        _REFERENCE.update(problem=problem, states=states)
+    problem = _REFERENCE["problem"]
+    times = [problem.solve(loads=loads, p_inv_mw=p_inv).solve_ms for loads, p_inv in _REFERENCE["states"]]
+    return float(sorted(times)[len(times) // 2])
+
+
 # ----- one point: run ---------------------------------------------------------------------------------------
 def node_python_wrapper(folder: Path, python: str) -> str:
     """An executable that runs ``python ARGS`` (for ``--python``: e.g. an interpreter with a shim)."""
@@ -589,6 +622,7 @@ def run_point(point: Point, folder: Path, *, duration_s: float, devices_per_proc
         devices = sum(1 for n in hosted if n.startswith(("inverter_bus", "meter_bus")))
         names[tuple(spec.command[1:])] = (spec.name, len(hosted), devices)
     sampler = ProcSampler(str(plan.params_path), names)
+    reference_before_ms = reference_solve_ms()
     load_start = os.getloadavg()[0]
     print(f"bench_scale: {point.label}: {len(plan.specs)} processes, {point.devices} devices -> {folder}",
           flush=True)
@@ -599,6 +633,7 @@ def run_point(point: Point, folder: Path, *, duration_s: float, devices_per_proc
     finally:
         sampler.stop()
     wall_s = time.monotonic() - t0
+    reference_after_ms = reference_solve_ms()
     clock_wall = clock_window_wall_s(plan.logs_dir / f"{NODE_SCENARIO_CLOCK}.log")
     clock = [t for t in sampler.tracks.values() if t.name == NODE_SCENARIO_CLOCK]
     if clock_wall is not None:
@@ -628,6 +663,7 @@ def run_point(point: Point, folder: Path, *, duration_s: float, devices_per_proc
         "load_end": os.getloadavg()[0], "processes": processes, "n_processes": len(plan.specs),
         "plant_buses": [p.bus for p in scenario.plants], "meter_buses": [m.bus for m in scenario.loads],
         "n_buses": len(scenario.case.buses), "python": python or "", "patches": list(point.patches),
+        "reference_solve_ms": [reference_before_ms, reference_after_ms],
     }
     (folder / "measure.json").write_text(json.dumps(measure, indent=2), encoding="utf-8")
     return measure
@@ -813,6 +849,7 @@ def summarise(measure: dict[str, Any], figures: dict[str, Any]) -> dict[str, Any
         "cpu_cores_run": run_cores, "machine_busy_share": measure["machine_busy_share"],
         "other_cores": measure["machine_busy_share"] * measure["cores"] - run_cores,
         "busy_before": measure.get("machine_busy_before", math.nan),
+        "reference_solve_ms": measure.get("reference_solve_ms", [math.nan, math.nan]),
         "device_cores": cores(device_procs),
         "device_cpu_ms_per_s": 1e3 * cores(device_procs) / n,
         "device_rss_mb": sum(p["peak_rss_mb"] for p in device_procs) / n,
@@ -898,15 +935,17 @@ def deadline_table(rows: Sequence[dict[str, Any]]) -> str:
 def resource_table(rows: Sequence[dict[str, Any]]) -> str:
     lines = ["| feeder (buses), plants + meters | device processes | run's CPU, cores | other load, cores | "
              "device CPU per device, ms/s | device PSS per device, MB | device RSS per device, MB | "
-             "clock / solver / dispatcher / recorder, cores | all processes PSS, MB | bag MB | wall s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "clock / solver / dispatcher / recorder, cores | all processes PSS, MB | bag MB | wall s | "
+             "host: reference solve ms, before / after |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         central = " / ".join(_f(r["by_process"].get(n, {}).get("cores", math.nan), 2)
                              for n in ("scenario_clock", "feeder_solver", "opf_dispatcher", "recorder"))
         lines.append(
             f"| {_point_cell(r)} | {_layout(r)} | {_f(r['cpu_cores_run'], 2)} | {_f(r['other_cores'], 2)} | "
             f"{_f(r['device_cpu_ms_per_s'], 2)} | {_f(r['device_pss_mb'], 2)} | {_f(r['device_rss_mb'], 1)} | "
-            f"{central} | {_f(r['total_pss_mb'], 0)} | {_f(r.get('bag_mb', math.nan))} | {_f(r['wall_s'], 0)} |")
+            f"{central} | {_f(r['total_pss_mb'], 0)} | {_f(r.get('bag_mb', math.nan))} | {_f(r['wall_s'], 0)} | "
+            f"{' / '.join(_f(v, 1) for v in r.get('reference_solve_ms', [math.nan, math.nan]))} |")
     return "\n".join(lines)
 
 
@@ -1137,7 +1176,11 @@ def section(rows: Sequence[dict[str, Any]], ladder_rows: Sequence[dict[str, Any]
         f"in their command line), sampled every {SAMPLE_PERIOD_S:g} s; CPU over the clock's t = 0 .. duration "
         f"window. PSS splits shared pages (libraries) between the processes that map them, so it adds up; RSS "
         f"counts them in every process. 'Other load' = the machine's busy CPU (`/proc/stat`) minus the run's: "
-        f"other jobs on this shared machine.",
+        f"other jobs on this shared machine. 'Host: reference solve' = the median of {REFERENCE_SOLVES} warm OPF "
+        f"solves of the 1,000-bus feeder (one IPOPT iteration each) in the benchmark's own process just before "
+        f"and after the point: the same work each time, so it shows how fast the shared host was then (the "
+        f"VM's CPUs report almost no steal time, yet the same solves took 2-3.5 times longer at some hours of a "
+        f"day than at others).",
         "",
         "### Deadlines",
         "",

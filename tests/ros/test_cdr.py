@@ -148,14 +148,10 @@ def test_a_value_that_does_not_fit_its_field_raises_cdr_error_naming_it():
         codec.encode(object())
 
 
-def test_types_outside_the_compiled_kinds_are_refused_when_built():
-    class Wide:
-        __module__ = "demo.msg"
-
-        @classmethod
-        def get_fields_and_field_types(cls):
-            return {"text": "wstring"}
-
-    with pytest.raises(CdrUnsupported, match="wstring"):
-        MessageCodec(Wide)
-    assert codec_for(Wide) is None
+@pytest.mark.parametrize("kind", ["wstring", "string<8>", "sequence<uint8, 32>", "uint8[4]", "sequence<wstring>"])
+def test_types_outside_the_compiled_kinds_are_refused_when_built(kind):
+    odd = type("Odd", (), {"__module__": "demo.msg",
+                           "get_fields_and_field_types": classmethod(lambda cls: {"x": "uint8", "field": kind})})
+    with pytest.raises(CdrUnsupported, match="field"):
+        MessageCodec(odd)
+    assert codec_for(odd) is None

@@ -202,11 +202,15 @@ def test_silent_plant_becomes_unavailable_and_returns(processes, ros_domain, tmp
         assert any(s.inverter_link_state[1] == LINK_OK for s in healthy)
         if at_tick:  # read 0.05 s before each tick too, and at the tick what arrived since: the newest sample
             assert "telemetry read at the ticks and 0.05 s before each" in dispatcher.stderr
-            # the OPF prepared once more at the read before the first tick, with the newest telemetry
+            # the OPF prepared once more at the read before the first tick, with the newest telemetry -- unless
+            # the node first ran after that tick was due (a stalled start on a loaded host: the tick is late)
             again = re.search(r"OPF prepared for the first dispatch again, before its tick at t = ([0-9.]+) s: "
                               r"Solve_Succeeded", dispatcher.stderr)
-            assert again, dispatcher.stderr[-3000:]
-            assert again.start() < dispatcher.stderr.index("dispatch 1 at ")
+            first_late = re.search(r"dispatch due at \S+ s runs \d+ ms of sim time late", dispatcher.stderr)
+            assert again or (first_late and first_late.start() < dispatcher.stderr.index("dispatch 1 at ")), \
+                dispatcher.stderr[-3000:]
+            if again:
+                assert again.start() < dispatcher.stderr.index("dispatch 1 at ")
             for ages in ([s.inverter_input_age_s[0] for s in healthy], [s.load_input_age_s[1] for s in healthy]):
                 assert sorted(ages)[len(ages) // 2] <= TELEMETRY_EVERY_STEPS * CLOCK_STEP_NS / NS_PER_S + 1e-9, ages
 

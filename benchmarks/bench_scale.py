@@ -1046,7 +1046,15 @@ def targets(rows: Sequence[dict[str, Any]], ladder_rows: Sequence[dict[str, Any]
             text += (f"; {'the next point, ' if largest else ''}{f['devices']} ({f['plants']} + {f['meters']}), does "
                      f"not: {'; '.join(f['reasons'])}. Why: {diagnosis(f, cores)}.")
         else:
-            text += "; every ladder point held (the ladder ended there)."
+            smaller = [r for r in candidates if not r["holds"] and largest is not None
+                       and r["devices"] <= largest["devices"]]
+            if smaller:   # the ladder stops at its first miss: a smaller point missed, no larger one was run
+                f = min(smaller, key=lambda r: r["devices"])
+                text += (f"; no larger point was run: the ladder stopped at {f['devices']} ({f['plants']} + "
+                         f"{f['meters']}), which did not hold ({'; '.join(f['reasons'])}; why: "
+                         f"{diagnosis(f, cores)}), so the count is not monotone in this run.")
+            else:
+                text += "; every ladder point held (the ladder ended there)."
         lines.append(text)
     lines.append("")
     return lines

@@ -128,17 +128,19 @@ def test_records_hand_over_decoded_samples_and_count_what_does_not_decode(ros_do
         sent.header.stamp.sec, sent.header.stamp.nanosec = 4, 250_000_000
         pub.publish(sent)
         pub.publish(b"\x00\x01\x00\x00\x01")             # raw bytes that are no InverterTelemetry
-        reader.spin_until(lambda: sampled.read()["r"], 20.0, "the samples in the reader")
+        counts: list[int] = []
+        reader.spin_until(lambda: counts.append(sampled.read()["r"]) or sum(counts), 20.0,
+                          "the samples in the reader")
         assert len(got) == 1 and isinstance(got[0][0], Record)
         record, info = got[0]
         assert (record.bus, record.p_mw, record.q_mvar, record.v_pu, record.control_mode) == (12, 0.25, -0.01,
                                                                                                1.02, 3)
         assert (record.header.stamp.sec, record.header.stamp.nanosec) == (4, 250_000_000)
         assert record.last_rejection == "forged: HMAC mismatch" and info["source_timestamp"] > 0
-        reader.spin_until(lambda: sampled.read() is not None and sampled.undecodable, 20.0,
+        reader.spin_until(lambda: counts.append(sampled.read()["r"]) or sampled.undecodable, 20.0,
                           "the undecodable sample to be counted")
         assert sampled.undecodable == 1 and "/sampled/records" in sampled.last_decode_error
-        assert len(got) == 1
+        assert len(got) == 1 and sum(counts) == 1        # the undecodable sample is not counted as taken
     finally:
         reader.close()
         writer.close()

@@ -73,7 +73,8 @@ class SampledInputs:
 
         ``records``: take its samples raw and hand the callback a :class:`pvq_nodes.ros.cdr.Record` (the
         message's attributes, not its class) instead of rclpy's message; a type the codec does not compile
-        keeps rclpy's message. A sample that does not decode is counted in :attr:`undecodable`, not handed on.
+        keeps rclpy's message. A sample that does not decode is counted in :attr:`undecodable`, not handed on and
+        not in :meth:`read`'s count.
 
         :raises ValueError: the subscription is in another group, or has QoS event handlers."""
         if subscription.callback_group is not self.group:
@@ -115,15 +116,15 @@ class SampledInputs:
                     break
                 if pair is None:
                     break
-                taken += 1
                 msg = pair[0]
                 if codec is not None:
                     try:
                         msg = codec.decode(msg)
-                    except CdrError as exc:
+                    except CdrError as exc:   # not counted as taken: a link of garbage only is a silent one
                         self.undecodable += 1
                         self.last_decode_error = f"{subscription.topic_name}: {exc}"
                         continue
+                taken += 1
                 if wants_info:
                     subscription.callback(msg, pair[1])
                 else:

@@ -688,27 +688,13 @@ def _cdr_stamp_ns(data: bytes) -> int:
     return sec * NS_PER_S + nanosec
 
 
-def _cdr_inverter_link_state(data: bytes) -> int:
-    """``link_state`` of a CDR ``pvq_msgs/InverterTelemetry``, read by offset (checked against the full decoder
-    on the first message of every topic by :func:`analyse_point`)."""
-    little = data[1] == 1
-    body = memoryview(data)[4:]
-    (length,) = struct.unpack_from("<I" if little else ">I", body, 8)   # header.frame_id, after the stamp
-    offset = 12 + length                       # the string's bytes (with its NUL)
-    offset = (offset + 3) & ~3                 # bus (uint32)
-    offset += 4
-    offset = (offset + 7) & ~7                 # 8 x float64: p_mw .. temperature_c
-    offset += 8 * 8
-    offset += 1                                # control_mode (uint8)
-    offset = (offset + 7) & ~7                 # command_age_s (float64)
-    offset += 8
-    return body[offset]                        # link_state (uint8)
-
-
 def analyse_point(measure: dict[str, Any]) -> dict[str, Any]:
     """Deadline misses, cycle times, CPU, memory and bag size of a point that ran (``measure.json``)."""
+    from pvq_msgs.msg import InverterTelemetry
+
     from pvq_nodes.ros import topics
     from pvq_nodes.ros.bag import EmbeddedReader, embedded_typestore, scan_mcap
+    from pvq_nodes.ros.cdr import CdrError, MessageCodec
 
     out = Path(measure["out_dir"])
     bag_dir = out / "bag"
@@ -743,6 +729,16 @@ def analyse_point(measure: dict[str, Any]) -> dict[str, Any]:
         figures["bag_error"] = f"{type(exc).__name__}: {exc}"
         return figures
     reader = EmbeddedReader(embedded_typestore(c for s in scans for c in s.channels.values()))
+    telemetry_codec = MessageCodec(InverterTelemetry)
+
+    def link_state_of(data: bytes, msgtype: str) -> int:
+        """``link_state`` of an ``InverterTelemetry``: pvq's CDR codec, or the bag's own decoder for what the
+        codec does not read (big-endian CDR)."""
+        try:
+            return int(telemetry_codec.decode(data).link_state)
+        except CdrError:
+            return int(reader.deserialize(data, msgtype).link_state)
+
     stamps: dict[str, list[int]] = {t: [] for t in telemetry_topics}
     checked: set[str] = set()                  # topics whose raw reading was checked against the decoder
     telemetry_log: list[tuple[int, int]] = []  # (receive time, stamp) of every telemetry sample
@@ -757,16 +753,16 @@ def analyse_point(measure: dict[str, Any]) -> dict[str, Any]:
             if topic == topics.GRID_STATE:
                 grid_log_ns.append(message.log_time_ns)
                 continue
-            if topic in stamps:                # the bulk: read by offset, not decoded
+            if topic in stamps:                # the bulk: the stamp by offset, the link state by pvq's codec
                 inverter = telemetry_topics[topic][0] == "inverter"
                 stamp_ns = _cdr_stamp_ns(message.data)
-                link_state = _cdr_inverter_link_state(message.data) if inverter else 0
+                link_state = link_state_of(message.data, channel.msgtype) if inverter else 0
                 if topic not in checked:
                     checked.add(topic)
                     msg = reader.deserialize(message.data, channel.msgtype)
                     if _stamp_ns(msg.header.stamp) != stamp_ns or (inverter and int(msg.link_state) != link_state):
                         raise RuntimeError(f"{topic}: the raw CDR reading disagrees with the decoder; "
-                                           f"{channel.msgtype} changed? Update _cdr_inverter_link_state")
+                                           f"{channel.msgtype} differs from the installed pvq_msgs?")
                 stamps[topic].append(stamp_ns)
                 telemetry_log.append((message.log_time_ns, stamp_ns))
                 inverter_link_lost += link_state == LINK_LOST

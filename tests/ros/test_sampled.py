@@ -7,7 +7,9 @@ with its MessageInfo where the callback takes it, and counts them per key.
 
 from __future__ import annotations
 
+import contextlib
 import time
+from typing import Iterator
 
 import pytest
 
@@ -22,15 +24,26 @@ from tests.ros.bench_node import BenchNode  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
+
+@contextlib.contextmanager
+def writer_and_reader(ros_domain: dict[str, str], prefix: str) -> Iterator[tuple[BenchNode, BenchNode]]:
+    """A writer and a reader node (contexts of their own) in the test's domain, both closed at the end."""
+    domain = int(ros_domain["ROS_DOMAIN_ID"])
+    writer = BenchNode(f"{prefix}_writer", domain)
+    reader = BenchNode(f"{prefix}_reader", domain)
+    try:
+        yield writer, reader
+    finally:
+        reader.close()
+        writer.close()
+
+
 QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE,
                  durability=DurabilityPolicy.VOLATILE)
 
 
 def test_sampled_subscriptions_are_read_on_demand_only(ros_domain):
-    domain = int(ros_domain["ROS_DOMAIN_ID"])
-    writer = BenchNode("_sampled_writer", domain)
-    reader = BenchNode("_sampled_reader", domain)
-    try:
+    with writer_and_reader(ros_domain, "_sampled") as (writer, reader):
         pub_a = writer.node.create_publisher(Int32, "/sampled/a", QOS)
         pub_b = writer.node.create_publisher(Int32, "/sampled/b", QOS)
         sampled = SampledInputs(reader.node)
@@ -55,9 +68,6 @@ def test_sampled_subscriptions_are_read_on_demand_only(ros_domain):
         assert got_a == [2, 3, 4, 5, 6]
         assert got_b[0][0] == 42 and got_b[0][1] > 0
         assert sampled.read() == {"a": 0, "b": 0}
-    finally:
-        reader.close()
-        writer.close()
 
 
 def test_a_subscription_with_event_handlers_or_another_group_is_refused(ros_domain):
@@ -79,10 +89,7 @@ def test_a_subscription_with_event_handlers_or_another_group_is_refused(ros_doma
 def test_a_polled_telemetry_reader_holds_the_newest_sample_only(ros_domain):
     """The dispatcher's at-tick readers (POLLED_TELEMETRY_QOS): a poll reads the present value, so of the samples
     written since the last read only the newest is taken and converted."""
-    domain = int(ros_domain["ROS_DOMAIN_ID"])
-    writer = BenchNode("_polled_writer", domain)
-    reader = BenchNode("_polled_reader", domain)
-    try:
+    with writer_and_reader(ros_domain, "_polled") as (writer, reader):
         pub = writer.node.create_publisher(Int32, "/sampled/polled", TELEMETRY_QOS)
         sampled = SampledInputs(reader.node)
         got: list[int] = []
@@ -101,9 +108,6 @@ def test_a_polled_telemetry_reader_holds_the_newest_sample_only(ros_domain):
             pub.publish(Int32(data=k))
         time.sleep(0.2)                                 # best-effort, same host: all five delivered by then
         assert sampled.read() == {"p": 1} and got == [14]
-    finally:
-        reader.close()
-        writer.close()
 
 
 def test_records_hand_over_decoded_samples_and_count_what_does_not_decode(ros_domain):
@@ -113,10 +117,7 @@ def test_records_hand_over_decoded_samples_and_count_what_does_not_decode(ros_do
 
     from pvq_nodes.ros.cdr import Record
 
-    domain = int(ros_domain["ROS_DOMAIN_ID"])
-    writer = BenchNode("_records_writer", domain)
-    reader = BenchNode("_records_reader", domain)
-    try:
+    with writer_and_reader(ros_domain, "_records") as (writer, reader):
         pub = writer.node.create_publisher(InverterTelemetry, "/sampled/records", QOS)
         sampled = SampledInputs(reader.node)
         got: list[tuple[object, object]] = []
@@ -141,6 +142,3 @@ def test_records_hand_over_decoded_samples_and_count_what_does_not_decode(ros_do
                           "the undecodable sample to be counted")
         assert sampled.undecodable == 1 and "/sampled/records" in sampled.last_decode_error
         assert len(got) == 1 and sum(counts) == 1        # the undecodable sample is not counted as taken
-    finally:
-        reader.close()
-        writer.close()

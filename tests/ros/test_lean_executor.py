@@ -222,12 +222,14 @@ def test_shutdown_lets_every_handle_go(ros_domain):
 def test_the_executor_choice_comes_from_the_environment():
     assert executor_choice({}) == "lean"
     assert executor_choice({EXECUTOR_ENV: " RCLPY "}) == "rclpy"
-    with pytest.raises(ValueError, match=f"{EXECUTOR_ENV} must be one of lean, rclpy, got 'fast'"):
+    assert executor_choice({EXECUTOR_ENV: "events"}) == "events"
+    with pytest.raises(ValueError, match=f"{EXECUTOR_ENV} must be one of lean, rclpy, events, got 'fast'"):
         executor_choice({EXECUTOR_ENV: "fast"})
     rclpy.init()
     try:
         assert type(make_executor({})) is LeanExecutor
         assert type(make_executor({EXECUTOR_ENV: "rclpy"})) is SingleThreadedExecutor
+        assert type(make_executor({EXECUTOR_ENV: "events"})).__name__ == "EventsExecutor"
     finally:
         rclpy.shutdown()
 
@@ -277,12 +279,15 @@ def test_shutdown_leaves_the_sigint_guard_condition_registered(ros_domain):
     condition outlives its shutdown (destroying it raced that thread: general protection faults at exit)."""
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
+    from pvq_nodes.ros import rclpy_private
+
     lean = LeanNode("_lean_sigint", int(ros_domain["ROS_DOMAIN_ID"]))
-    sigint_gc = lean.executor._sigint_gc
-    assert sigint_gc is not None
+    own = rclpy_private.executor_guard_conditions(lean.executor)
+    assert len(own) == 2                         # the wake-up guard and the SIGINT guard
+    sigint_gc = own[1]
     lean.executor.spin_once(timeout_sec=0.01)
     lean.close()
-    assert lean.executor._sigint_gc is None
+    assert rclpy_private.take_sigint_guard_condition(lean.executor) is None
     with sigint_gc.handle:                       # still valid, and still in rclpy's list: registering it again
         with pytest.raises(ValueError, match="already registered"):
             _rclpy.register_sigint_guard_condition(sigint_gc.handle)

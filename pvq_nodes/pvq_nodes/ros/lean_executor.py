@@ -1,35 +1,10 @@
-"""A single-threaded executor whose cost per wake-up grows with what is ready, not with what exists.
+"""The executor of pvq's node processes: :class:`LeanExecutor`, rclpy's single-threaded executor with its wait set
+planned once per change of entities instead of rebuilt on every wake-up, and :func:`make_executor`.
 
-rclpy's :class:`~rclpy.executors.SingleThreadedExecutor` rebuilds its wait set on every wake-up: it filters
-every entity of every node through the callback groups, enters each handle through an ``ExitStack``, builds a
-new ``WaitSet``, then walks every node's entities again to find the ready ones, and runs each ready callback
-inside a :class:`~rclpy.task.Task` (a coroutine). A process with a dozen field devices holds a few hundred
-entities (most of them the nodes' parameter services), and wakes 50-100 times a second: in the scale
-benchmark (benchmarks/RESULTS.md) that machinery took more of the device processes' CPU than the devices' own
-callbacks, and likewise in the dispatcher.
-
-:class:`LeanExecutor` does the same work with a *plan* made once and kept until an entity or node is added or
-removed (rclpy wakes the executor for each, :meth:`wake`): the entities that may run (their callback group says
-so, as rclpy asks), their handles held in use for the plan's lifetime (as rclpy holds them for one wait, so
-that nothing is destroyed while waited on; a destroy is completed when the plan is dropped), one
-``WaitSet`` refilled per wake-up, and maps from each ready handle to its entity. Per wake-up it then costs
-one refill of the wait set (a C call per entity) and Python work per ready entity only. Ready callbacks are
-called directly, as rclpy would call them (a subscription's message, with its ``MessageInfo`` when the
-callback takes it; a timer's ``TimerInfo`` when the callback has a parameter annotated with it; a service's
-request and a fresh response; a QoS event's data).
-
-Slow entities: services (a node's seven parameter services, a meter's breaker service) and the QoS events of
-discovery (incompatible QoS or type) are put in the wait set at most every :data:`SLOW_PERIOD_S` (0.1 s of
-wall time), and a wait without them ends by then, so a request is still answered within about that time. In a
-group of 14 inverters they are three quarters of the entities, and each one costs in every wait (in the scale
-benchmark, leaving the parameter services and discovery events out altogether saved a sixth of the run's CPU).
-
-What it leaves to rclpy: anything with futures. While a node has a client, or the executor has tasks (a
-coroutine callback that waited, :meth:`create_task`), each :meth:`spin_once` is rclpy's own. A coroutine
-callback runs synchronously until it first waits; then the rest of it becomes a task.
-
-``PVQ_EXECUTOR=rclpy`` in the environment makes :func:`make_executor` return rclpy's executor instead (the
-peer of the benchmark; a way to rule this one out).
+Ready callbacks are called the way rclpy calls them; whatever involves futures (a node with a client, tasks)
+runs through rclpy's own ``spin_once``. Services and discovery QoS events are waited on at most every
+:data:`SLOW_PERIOD_S`. ``PVQ_EXECUTOR`` (:data:`EXECUTOR_CHOICES`) selects rclpy's executors instead. Its
+private rclpy access is all in :mod:`pvq_nodes.ros.rclpy_private`; the design is in docs/rclpy.md.
 """
 
 from __future__ import annotations
@@ -41,23 +16,25 @@ import time
 from typing import Any, Callable, Mapping
 
 from rclpy.context import Context
-from rclpy.exceptions import InvalidHandle, TimerCancelledError
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.subscription import Subscription
 from rclpy.timer import Timer, TimerInfo
 from rclpy.utilities import timeout_sec_to_nsec
 from rclpy.waitable import NumberOfEntities
 
+from pvq_nodes.ros import rclpy_private as private
+
 EXECUTOR_ENV = "PVQ_EXECUTOR"
-EXECUTOR_CHOICES = ("lean", "rclpy")
+#: ``lean``: :class:`LeanExecutor`; ``rclpy``: rclpy's SingleThreadedExecutor; ``events``: rclpy's experimental
+#: EventsExecutor (C++), the peers the scale benchmark measures it against.
+EXECUTOR_CHOICES = ("lean", "rclpy", "events")
 
 
 def executor_choice(environ: Mapping[str, str] | None = None) -> str:
     """``PVQ_EXECUTOR`` (``lean`` when unset or empty).
 
-    :raises ValueError: a value other than ``lean`` or ``rclpy``."""
+    :raises ValueError: a value not in :data:`EXECUTOR_CHOICES`."""
     value = (os.environ if environ is None else environ).get(EXECUTOR_ENV, "").strip().lower() or "lean"
     if value not in EXECUTOR_CHOICES:
         raise ValueError(f"{EXECUTOR_ENV} must be one of {', '.join(EXECUTOR_CHOICES)}, got {value!r}")
@@ -65,9 +42,14 @@ def executor_choice(environ: Mapping[str, str] | None = None) -> str:
 
 
 def make_executor(environ: Mapping[str, str] | None = None) -> Executor:
-    """The executor of a pvq node process: :class:`LeanExecutor`, or rclpy's with ``PVQ_EXECUTOR=rclpy``."""
-    if executor_choice(environ) == "rclpy":
+    """The executor of a pvq node process: :class:`LeanExecutor`, or the one ``PVQ_EXECUTOR`` names."""
+    choice = executor_choice(environ)
+    if choice == "rclpy":
         return SingleThreadedExecutor()
+    if choice == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
     return LeanExecutor()
 
 
@@ -129,21 +111,21 @@ class _Plan:
                                              (node.services, self.services), (node.guards, self.guards)):
                     for entity in entities:
                         if may_run(entity) and self._hold(entity.handle):
-                            by_pointer[entity.handle.pointer] = entity
+                            by_pointer[private.pointer(entity)] = entity
                 for waitable in node.waitables:
                     if may_run(waitable) and self._hold(waitable):
                         (self.slow_waitables if _is_slow(waitable) else self.waitables).append(waitable)
                         counts += waitable.get_num_entities()
-            self.own_guards = [gc for gc in (executor._guard, executor._sigint_gc) if gc is not None]
+            self.own_guards = private.executor_guard_conditions(executor)
             for gc in self.own_guards:
                 self._hold(gc.handle)
             if not self._hold(context.handle):
                 raise ExternalShutdownException()
-            self.wait_set = _rclpy.WaitSet(
-                counts.num_subscriptions + len(self.subscriptions),
-                counts.num_guard_conditions + len(self.guards) + len(self.own_guards),
-                counts.num_timers + len(self.timers), counts.num_clients, counts.num_services + len(self.services),
-                counts.num_events, context.handle)
+            self.wait_set = private.new_wait_set(
+                subscriptions=counts.num_subscriptions + len(self.subscriptions),
+                guard_conditions=counts.num_guard_conditions + len(self.guards) + len(self.own_guards),
+                timers=counts.num_timers + len(self.timers), clients=counts.num_clients,
+                services=counts.num_services + len(self.services), events=counts.num_events, context=context)
         except BaseException:
             self.release()
             raise
@@ -151,9 +133,7 @@ class _Plan:
 
     def _hold(self, handle: Any) -> bool:
         """Mark ``handle`` in use until :meth:`release` (False: it is destroyed already)."""
-        try:
-            handle.__enter__()
-        except InvalidHandle:
+        if not private.hold(handle):
             return False
         self._held.append(handle)
         return True
@@ -162,7 +142,7 @@ class _Plan:
         """Let every held handle go (a destroy requested meanwhile completes now)."""
         held, self._held = self._held, []
         for handle in reversed(held):
-            handle.__exit__(None, None, None)
+            private.let_go(handle)
 
     @property
     def has_slow(self) -> bool:
@@ -171,20 +151,12 @@ class _Plan:
     def fill(self, slow: bool) -> None:
         """Put the entities in the wait set: all of them, or (``slow`` False) all but the slow ones."""
         wait_set = self.wait_set
-        wait_set.clear_entities()
-        for sub in self.subscriptions.values():
-            wait_set.add_subscription(sub.handle)
+        private.fill_wait_set(wait_set, subscriptions=self.subscriptions.values(),
+                              services=self.services.values() if slow else (), timers=self.timers.values(),
+                              guard_conditions=(*self.guards.values(), *self.own_guards))
         if slow:
-            for srv in self.services.values():
-                wait_set.add_service(srv.handle)
             for waitable in self.slow_waitables:
                 waitable.add_to_wait_set(wait_set)
-        for tmr in self.timers.values():
-            wait_set.add_timer(tmr.handle)
-        for gc in self.guards.values():
-            wait_set.add_guard_condition(gc.handle)
-        for gc in self.own_guards:
-            wait_set.add_guard_condition(gc.handle)
         for waitable in self.waitables:
             waitable.add_to_wait_set(wait_set)
 
@@ -199,7 +171,7 @@ class _Plan:
 
 
 class LeanExecutor(SingleThreadedExecutor):
-    """rclpy's single-threaded executor with a wait set planned once per change of entities (module docstring)."""
+    """rclpy's single-threaded executor with a wait set planned once per change of entities (docs/rclpy.md)."""
 
     def __init__(self, *, context: Context | None = None) -> None:
         super().__init__(context=context)
@@ -231,10 +203,9 @@ class LeanExecutor(SingleThreadedExecutor):
     def shutdown(self, timeout_sec: float | None = None) -> bool:
         """Stop; let go of every handle held, now if no thread is in :meth:`spin_once`, else that thread does as
         it returns (a handle let go while another thread waits on it could be destroyed under that wait)."""
-        with self._shutdown_lock:                    # rclpy's lock around _sigint_gc
-            if self._sigint_gc is not None:
-                _KEPT_SIGINT_GUARDS.append(self._sigint_gc)
-                self._sigint_gc = None               # so rclpy's shutdown does not destroy it (see above)
+        sigint_gc = private.take_sigint_guard_condition(self)   # so rclpy's shutdown does not destroy it
+        if sigint_gc is not None:
+            _KEPT_SIGINT_GUARDS.append(sigint_gc)
         stopped = super().shutdown(timeout_sec)      # the guards' destroy waits for the plan to let them go
         if self._spin_lock.acquire(blocking=False):
             try:
@@ -255,20 +226,18 @@ class LeanExecutor(SingleThreadedExecutor):
             try:
                 self._spin_once_lean(timeout_sec)
             finally:
-                if self._is_shutdown:
+                if private.executor_is_shutdown(self):
                     self._drop_plan()
 
     def _spin_once_lean(self, timeout_sec: float | None) -> None:
-        if self._is_shutdown:
+        if private.executor_is_shutdown(self):
             return
         if self._replan or self._plan is None:
             self._drop_plan()
             self._replan = False
-            self._plan = _Plan(self, self.get_nodes(), self._context)
+            self._plan = _Plan(self, self.get_nodes(), self.context)
         plan = self._plan
-        with self._tasks_lock:
-            has_tasks = bool(self._tasks)
-        if has_tasks or plan.has_clients:
+        if private.executor_has_tasks(self) or plan.has_clients:
             self._drop_plan()          # rclpy's own wait holds the handles itself
             self._replan = True
             super().spin_once(timeout_sec)
@@ -282,18 +251,18 @@ class LeanExecutor(SingleThreadedExecutor):
         if not slow and plan.has_slow:             # end the wait in time for the next wait with everything
             until_slow_ns = max(0, int((self._next_slow_s - now_s) * 1e9))
             timeout_ns = until_slow_ns if timeout_ns < 0 else min(timeout_ns, until_slow_ns)
-        plan.wait_set.wait(timeout_ns)
-        if self._is_shutdown:
+        private.wait(plan.wait_set, timeout_ns)
+        if private.executor_is_shutdown(self):
             return
-        if not self._context.ok():
+        if not self.context.ok():
             raise ExternalShutdownException()
         self._run_ready(plan, slow)
 
     def _run_ready(self, plan: _Plan, slow: bool) -> None:
         wait_set = plan.wait_set
-        guards_ready = wait_set.get_ready_entities("guard_condition")
-        subs_ready = wait_set.get_ready_entities("subscription")
-        services_ready = wait_set.get_ready_entities("service")
+        guards_ready = private.ready_pointers(wait_set, private.GUARD_CONDITION)
+        subs_ready = private.ready_pointers(wait_set, private.SUBSCRIPTION)
+        services_ready = private.ready_pointers(wait_set, private.SERVICE)
         # what a callback destroys or creates is planned for the next wait; the rest of this one still runs
         # against this plan, whose handles stay valid while it holds them
         for waitable in (plan.waitables + plan.slow_waitables) if slow else plan.waitables:
@@ -317,12 +286,8 @@ class LeanExecutor(SingleThreadedExecutor):
                 self._run_service(srv)
 
     def _run_timer(self, plan: _Plan, tmr: Timer) -> None:
-        handle = tmr.handle
-        if not handle.is_timer_ready():         # rclpy's check for a timer cancelled meanwhile
-            return
-        try:
-            info = handle.call_timer_with_info()
-        except (TimerCancelledError, InvalidHandle):
+        info = private.call_timer(tmr)
+        if info is None:
             return
         callback = tmr.callback
         if callback is None:
@@ -336,22 +301,16 @@ class LeanExecutor(SingleThreadedExecutor):
                                                      clock_type=tmr.clock.clock_type)}))
 
     def _run_subscription(self, sub: Subscription) -> None:
-        try:
-            taken = sub.handle.take_message(sub.msg_type, sub.raw)
-        except InvalidHandle:
-            return
+        taken = private.take_message(sub)
         if taken is None:
             return
-        if sub._callback_type is Subscription.CallbackType.MessageOnly:
-            self._finish(sub.callback(taken[0]))
-        else:
+        if private.takes_message_info(sub):
             self._finish(sub.callback(*taken))
+        else:
+            self._finish(sub.callback(taken[0]))
 
     def _run_service(self, srv: Any) -> None:
-        try:
-            request, header = srv.handle.service_take_request(srv.srv_type.Request)
-        except InvalidHandle:
-            return
+        request, header = private.take_request(srv)
         if header is None:
             return
         response = srv.callback(request, srv.srv_type.Response())

@@ -1,31 +1,13 @@
 """group_node: several pvq nodes in one process, one executor, one ``/clock`` and one ``/grid/state`` subscription.
 
-A feeder with hundreds of field devices cannot afford a Python process per device on a 2-core machine: each
-process costs ~60 MB and its own ``/clock`` subscription, and a sim-time node receives every clock tick (200 per
-sim second at the default 5 ms step). This executable builds the nodes named on its command line in one rclpy
-context (one DDS participant), spins them in one executor, and drives all their clocks from a single ``/clock``
-subscription. Topics, parameters and behaviour of every node are unchanged: each node is the same class with
-the same name and reads its parameters from the same params file.
-
 Usage (the launcher builds this command for the scenario option ``processes``)::
 
     python -m pvq_nodes.nodes.group_node --nodes inverter_bus3,inverter_bus5,meter_bus4 \\
         --ros-args --params-file params.yaml
 
-Exit codes as :func:`pvq_nodes.ros.node_main.run_node`: 0 at a normal end, 2 on a configuration error of any
-node (printed as ``<node>: error: ...``; no node of the group is left running). A node of the group that raises
-in a callback ends the whole process, as it would end its own: a group shares its fate, which is why the
-dispatcher, the feeder solver, the clock and the recorder are never grouped with field devices by the launcher.
-
-Shared clock: every node's :class:`rclpy.time_source.TimeSource` subscribes to ``/clock`` when
-``use_sim_time`` is true. After building each node but the first, its time source is detached from it (its
-``/clock`` subscription destroyed) and its clock is attached to the first node's time source, so one callback
-per tick sets the time of every clock of the process (rclpy's documented ``TimeSource.attach_clock``; the node
-attribute ``_time_source`` is private rclpy API, checked by tests/ros/test_group_node.py).
-
-Shared feeder state and telemetry timers: likewise one ``/grid/state`` subscription per group feeds every
-device's callback (:func:`share_grid_state`), and one timer per telemetry period calls every device's telemetry
-callback (:func:`share_telemetry_timers`).
+Every node keeps its class, name, topics and parameters. Exit codes as :func:`pvq_nodes.ros.node_main.run_node`
+(2 on a configuration error of any node, printed as ``<node>: error: ...``); a node that raises in a callback
+ends the whole group. Why and how the subscriptions and timers are shared: docs/rclpy.md.
 """
 
 from __future__ import annotations
@@ -38,6 +20,8 @@ from typing import Callable, Sequence
 
 import rclpy
 from rclpy.node import Node
+from rclpy.subscription import Subscription
+from rclpy.time_source import TimeSource
 from rclpy.timer import Timer
 
 from pvq_nodes.core.scenario import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
@@ -92,11 +76,24 @@ def parse_node_list(text: str) -> list[str]:
     return names
 
 
-def share_clock(host: Node, guest: Node) -> None:
-    """Drive ``guest``'s clock from ``host``'s ``/clock`` subscription and drop ``guest``'s own."""
-    guest_source = guest._time_source          # private rclpy API; see the module docstring
-    guest_source.detach_node()
-    host._time_source.attach_clock(guest.get_clock())
+def _is_time_source_feed(sub: Subscription) -> bool:
+    """Whether ``sub`` is a :class:`TimeSource`'s ``/clock`` subscription (not, say, a recorder's)."""
+    return getattr(sub.callback, "__func__", None) is TimeSource.clock_callback
+
+
+def share_clock(nodes: list[Node]) -> TimeSource:
+    """Drive every node's clock from one :class:`TimeSource` on the first node; returns it.
+
+    rclpy's public time-source API only: the shared source subscribes to ``/clock`` when the first node uses sim
+    time and sets every attached clock per message; the nodes' own time sources' ``/clock`` subscriptions are
+    destroyed (a node's other ``/clock`` subscriptions, such as a recorder's, stay).
+    """
+    shared = TimeSource(node=nodes[0])
+    for node in nodes:
+        shared.attach_clock(node.get_clock())
+        for sub in [s for s in node.subscriptions if _is_time_source_feed(s) and s.callback.__self__ is not shared]:
+            node.destroy_subscription(sub)
+    return shared
 
 
 def call_each(callbacks: Sequence[Callable[..., None]]) -> Callable[..., None]:
@@ -159,7 +156,7 @@ def share_telemetry_timers(nodes: list[Node]) -> int:
 
 
 def build_group(names: list[str]) -> list[Node]:
-    """Build every node of ``names`` (in the current rclpy context), share the first one's clock, one
+    """Build every node of ``names`` (in the current rclpy context), share one clock (:func:`share_clock`), one
     ``/grid/state`` subscription (:func:`share_grid_state`) and one telemetry timer per period
     (:func:`share_telemetry_timers`).
 
@@ -174,9 +171,9 @@ def build_group(names: list[str]) -> list[Node]:
                 if exc.node_name is None:
                     exc.node_name = name
                 raise
-            if nodes:
-                share_clock(nodes[0], node)
             nodes.append(node)
+        if len(nodes) > 1:
+            share_clock(nodes)
         fed = share_grid_state(nodes)
         dropped = share_telemetry_timers(nodes)
         if nodes:

@@ -49,15 +49,18 @@ DEFAULT_POINTS = ("case33bw/8/8/per_node,case33bw/8/8,case33bw/32/32,synthetic:2
 DEFAULT_SWEEP = ",".join(f"synthetic:1000/60/15/grouped:{n}" for n in (75, 35, 15))
 DEFAULT_LADDER = ",".join(f"synthetic:1000/{p}/{m}" for p, m in ((12, 4), (24, 6), (40, 10), (60, 15), (80, 20),
                                                                  (120, 30), (160, 40), (200, 50), (300, 75)))
-#: The variants, each run: experimental patches at the 1,000-bus point, the executor peer (rclpy's own
-#: executor in every node process, ``+rclpyexec``), the dispatcher reading its telemetry at the ticks only
-#: (``+nopreread``), and the dispatch cycle by phase (``+phases``) with pvq's CDR codec and with rclpy's
-#: conversion (``+rclpyconv``, its peer), back to back.
+#: The variants, each run: experimental patches at the 1,000-bus point, the executor's peers (rclpy's
+#: SingleThreadedExecutor, ``+rclpyexec``, and its EventsExecutor, ``+eventsexec``, in every node process), the
+#: dispatcher reading its telemetry at the ticks only (``+nopreread``), and the dispatch cycle by phase
+#: (``+phases``) with pvq's CDR codec and with its peers, rclpy's conversion (``+rclpyconv``) and rosbags'
+#: serialiser (``+rosbagsconv``), back to back.
 DEFAULT_VARIANTS = ("synthetic:1000/100/40/grouped+nodefault+noparamsvc,"
                     "synthetic:1000/100/40/grouped+rclpyexec,"
+                    "synthetic:1000/100/40/grouped+eventsexec,"
                     "synthetic:1000/100/40/grouped+nopreread,"
                     "synthetic:1000/100/40/grouped+phases,"
-                    "synthetic:1000/100/40/grouped+phases+rclpyconv")
+                    "synthetic:1000/100/40/grouped+phases+rclpyconv,"
+                    "synthetic:1000/100/40/grouped+phases+rosbagsconv")
 QUICK_POINTS = "case33bw/8/8/per_node,synthetic:1000/100/40"
 QUICK_DURATION_S = 10.0
 

@@ -61,6 +61,14 @@ def _patch_rclpyexec() -> None:
     os.environ[EXECUTOR_ENV] = "rclpy"
 
 
+def _patch_eventsexec() -> None:
+    """rclpy's experimental EventsExecutor (C++) instead of pvq's LeanExecutor (``PVQ_EXECUTOR=events``): the
+    other peer of the executor"""
+    from pvq_nodes.ros.lean_executor import EXECUTOR_ENV
+
+    os.environ[EXECUTOR_ENV] = "events"
+
+
 def _patch_nopreread() -> None:
     """The dispatcher reads its telemetry at the ticks only (``pre_read_lead_s`` 0 instead of 0.05 s): the peer
     of the read before each tick."""
@@ -86,6 +94,20 @@ def _patch_rclpyconv() -> None:
 
     cdr.codec_for = no_codec          # before the node module's own import of it (runpy runs it afresh)
     sampled.codec_for = no_codec
+
+
+def _patch_rosbagsconv() -> None:
+    """The dispatcher decodes its telemetry and encodes its commands with rosbags' CDR serialiser (a typestore's
+    ``deserialize_cdr`` / ``serialize_cdr``) instead of :mod:`pvq_nodes.ros.cdr`: the other peer of the codec.
+    Replaces ``codec_for`` in ``pvq_nodes.ros.cdr`` and ``pvq_nodes.ros.sampled`` by one returning a
+    ``MessageCodec`` look-alike (``decode``, ``new``, ``encode``)."""
+    import pvq_nodes.ros.cdr as cdr
+    import pvq_nodes.ros.sampled as sampled
+
+    from .rosbags_codec import rosbags_codec_for
+
+    cdr.codec_for = rosbags_codec_for      # before the node module's own import of it (runpy runs it afresh)
+    sampled.codec_for = rosbags_codec_for
 
 
 def _patch_phases() -> None:
@@ -156,7 +178,8 @@ def _patch_phases() -> None:
 
 
 PATCHES = {"nodefault": _patch_nodefault, "noparamsvc": _patch_noparamsvc, "rclpyexec": _patch_rclpyexec,
-           "nopreread": _patch_nopreread, "rclpyconv": _patch_rclpyconv, "phases": _patch_phases}
+           "eventsexec": _patch_eventsexec, "nopreread": _patch_nopreread, "rclpyconv": _patch_rclpyconv,
+           "rosbagsconv": _patch_rosbagsconv, "phases": _patch_phases}
 
 
 def as_node(patches: str, argv: list[str]) -> int:

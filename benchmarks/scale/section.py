@@ -179,23 +179,37 @@ def phases_part(rows: Sequence[dict[str, Any]]) -> list[str]:
     return lines + [""]
 
 
+#: The executor peers (a variant with only this patch): the heading's name and the text's.
+EXECUTOR_PEERS = {"rclpyexec": ("rclpy's executor", "rclpy's own SingleThreadedExecutor (`PVQ_EXECUTOR=rclpy`)"),
+                  "eventsexec": ("rclpy's EventsExecutor",
+                                 "rclpy's experimental EventsExecutor (`PVQ_EXECUTOR=events`)")}
+
+
 def executor_part(rows: Sequence[dict[str, Any]], variant_rows: Sequence[dict[str, Any]]) -> list[str]:
-    """pvq's LeanExecutor against rclpy's executor (``+rclpyexec``) at the same point, measured in this run."""
+    """pvq's LeanExecutor against each of rclpy's executors (:data:`EXECUTOR_PEERS`) at the same point, measured
+    in this run."""
     lines: list[str] = []
     for peer in variant_rows:
-        if list(peer.get("patches", [])) != ["rclpyexec"]:
+        patches = list(peer.get("patches", []))
+        if len(patches) != 1 or patches[0] not in EXECUTOR_PEERS:
             continue
+        heading, what = EXECUTOR_PEERS[patches[0]]
         ours = [r for r in rows if not r.get("patches") and (r["case"], r["plants"], r["meters"], r["layout"],
                 r["devices_per_process"]) == (peer["case"], peer["plants"], peer["meters"], peer["layout"],
                                               peer["devices_per_process"])]
         if not ours:
             continue
         lean = ours[-1]
+        if peer["exit_code"] != 0:
+            lines += [f"### pvq's LeanExecutor vs {heading} (the peer)", "",
+                      f"{point_cell(lean)} ({layout_cell(lean)}), every node process on {what}: **did not run** "
+                      f"({'; '.join(peer['reasons'])}).", ""]
+            continue
         by = {name: (lean["by_process"].get(name, {}).get("cores"), peer["by_process"].get(name, {}).get("cores"))
               for name in ("opf_dispatcher", "feeder_solver", "recorder")}
-        lines += ["### pvq's LeanExecutor vs rclpy's executor (the peer)", "",
-                  f"{point_cell(lean)} ({layout_cell(lean)}), every node process on rclpy's own "
-                  f"SingleThreadedExecutor (`PVQ_EXECUTOR=rclpy`) against pvq's LeanExecutor: device CPU per device "
+        lines += [f"### pvq's LeanExecutor vs {heading} (the peer)", "",
+                  f"{point_cell(lean)} ({layout_cell(lean)}), every node process on {what} against pvq's "
+                  f"LeanExecutor: device CPU per device "
                   f"{fmt(peer['device_cpu_ms_per_s'], 2)} vs {fmt(lean['device_cpu_ms_per_s'], 2)} ms/s "
                   f"(**{fmt(peer['device_cpu_ms_per_s'] / lean['device_cpu_ms_per_s'], 2)}x**), the run's CPU "
                   f"{fmt(peer['cpu_cores_run'], 2)} vs {fmt(lean['cpu_cores_run'], 2)} cores; "

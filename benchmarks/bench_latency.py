@@ -7,44 +7,10 @@ Run from the repository root::
     .venv/bin/python benchmarks/bench_latency.py --duration-s 10 --runs 1 --cpu-latency-us none --no-write
     .venv/bin/python benchmarks/bench_latency.py --analyse OUT_DIR    # the figures of an earlier run, again
 
-What it does:
-
-1. loads a thesis-feeder scenario (``variable_load`` unless ``--scenario``) with ``duration_s`` and
-   ``real_time_factor`` overridden, and runs it through the real launcher
-   (:func:`pvq_nodes.launch.runner.run_scenario`: every node its own process, real DDS, the recorder's MCAP bag),
-   ``--runs`` times in each configuration of ``--cpu-latency-us`` (default: without a limit, then with
-   ``processes.cpu_latency_us: 0``, the CPU wake-up latency limit the launcher can hold and the thesis
-   scenarios ask for);
-2. at the same time, on the same machine but each in a ROS domain of its own, *bare rclpy pings*: one process
-   publishes ``pvq_msgs/ReactivePowerCommand`` (the command's own type) with ``COMMAND_QOS`` from a timer,
-   another receives them with a single-threaded executor and logs, per message, its DDS source timestamp, the
-   DDS reception timestamp and the wall time in the callback. One pair per ``--ping-periods`` entry: by default
-   at the dispatch period (0.25 s: the receiver sleeps between messages, as an inverter would without
-   anything else to do) and at the clock step (0.005 s: the receiver is as busy as an inverter, which gets
-   ``/clock`` every 5 ms);
-3. reads the bag record by record (:func:`pvq_nodes.ros.bag.scan_mcap`: each message's receive time, and the
-   DDS source timestamp the recorder stores as MCAP publish time) and reports p50 / p99 / max of:
-
-   * **dispatch cycle** = ``DispatcherStatus.cycle_ms``: the dispatcher's own wall time (``perf_counter``)
-     from the start of the tick callback to the last command (setpoint) published;
-   * **newest input -> last Qcmd**: for each dispatch, the inputs it used are found in the bag by their stamps
-     (issue time minus the ``*_input_age_s`` the status reports); from the newest one's DDS source timestamp
-     (its publication) and from its reception by the recorder (a stand-in for its reception by the
-     dispatcher, which the dispatcher does not report) to the DDS source timestamp of the dispatch's last
-     ``ReactivePowerCommand``. This includes waiting for the dispatch tick after the input arrived;
-   * **inverter command latency** = ``InverterTelemetry.command_latency_ms``: the inverter's wall time in its
-     command callback minus the command's DDS source timestamp, one sample per accepted command (the value is
-     repeated in every telemetry until the next command). When no inverter fills it, the recorder's receive
-     time minus the source timestamp of each ``q_cmd`` message stands in (and the report says so);
-   * **Qcmd at the recorder**: the recorder's DDS receive time minus the source timestamp of each ``q_cmd``;
-   * **bare rclpy ping**: callback wall time minus source timestamp (what the inverter measures) and DDS
-     reception minus source timestamp, over the samples sent while the run dispatched;
-   * **OPF solve** = ``DispatcherStatus.solve_ms``, the part of the dispatch cycle spent in IPOPT.
-
-A table of every run, the full table of each configuration's worst run, machine and versions go to
-``benchmarks/RESULTS.md`` between ``<!-- latency:start -->`` and ``<!-- latency:end -->`` (other sections are
-left alone). The run's folder is kept (``--out``; default a
-temporary folder, printed).
+It runs a thesis-feeder scenario through the real launcher, beside bare rclpy ping pairs, and reports p50 / p99 /
+max of the dispatch cycle, newest input -> last Qcmd, the inverter command latency, Qcmd at the recorder, the
+pings and the OPF solve, into ``benchmarks/RESULTS.md`` between ``<!-- latency:start -->`` and
+``<!-- latency:end -->``. What each figure means and how it is measured: docs/benchmarks.md.
 """
 
 from __future__ import annotations

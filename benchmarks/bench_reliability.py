@@ -7,22 +7,10 @@ Run from the repository root::
     .venv/bin/python benchmarks/bench_reliability.py --seeds 1,2 --fuzz-scale 5  # more crash cases, deeper fuzzing
     .venv/bin/python benchmarks/bench_reliability.py --from OUT_DIR --soak SOAK_DIR   # rewrite from earlier output
 
-What it runs (each a pytest session, its output kept in ``--out``):
-
-1. **crashes**: ``tests/system/test_crash_recovery.py``, every case (slow included), with ``PVQ_CRASH_SEEDS``
-   = ``--seeds`` (each seed one more SIGKILL + restart case per node kind, at a random sim time) and
-   ``PVQ_RECOVERY_LOG`` collecting each case's figures (``recovery.jsonl``); the outcomes from its JUnit XML;
-2. **fuzzing**: the hypothesis tests of the case-file and scenario readers (``--fuzz-files``, by default
-   ``tests/core/test_fuzz_readers.py``, ``tests/core/test_casefile.py``, ``tests/core/test_scenario.py``) with
-   ``--hypothesis-show-statistics`` and ``PVQ_FUZZ_SCALE`` = ``--fuzz-scale``; the passing / failing / invalid
-   example counts per test are parsed from the statistics;
-3. **authentication**: ``tests/ros/test_rogue_commands.py`` when it exists (its outcomes; the attacks it sends are
-   the module's ``ATTACKS``);
-4. **soak**: the ``soak.json`` of a ``benchmarks/soak.py`` folder (``--soak``), not run here (it takes long).
-
-The section goes to ``benchmarks/RESULTS.md`` between ``<!-- reliability:start -->`` and
-``<!-- reliability:end -->`` (other sections are left alone; hand-written notes between
-``<!-- reliability:notes:start -->`` and ``<!-- reliability:notes:end -->`` inside it are kept).
+It runs the crash-recovery, fuzzing and authentication tests as pytest sessions (output kept in ``--out``) and
+reads a soak's ``soak.json``; the section goes to ``benchmarks/RESULTS.md`` between ``<!-- reliability:start -->``
+and ``<!-- reliability:end -->`` (hand-written notes between ``<!-- reliability:notes:start -->`` and
+``<!-- reliability:notes:end -->`` inside it are kept). What each part runs: docs/benchmarks.md.
 """
 
 from __future__ import annotations

@@ -8,27 +8,10 @@ Run from the repository root::
     .venv/bin/python benchmarks/soak.py --rtf 2 --duration-s 120                  # a quick check
     .venv/bin/python benchmarks/soak.py --analyse OUT_DIR                          # the figures again
 
-What it does:
-
-1. with ``--find-rtf``, short runs (``--probe-duration-s`` of sim time) at each real-time factor given, lowest
-   first; an RTF *holds* when the clock keeps it (sim seconds per wall second from ``/scenario/progress`` in
-   the bag, within 3 % of the request), every dispatch tick due was dispatched (``DispatcherStatus`` count)
-   and the dispatcher logged no superseded tick. The soak runs at the highest RTF that held;
-2. the soak: ``variable_load`` (thesis 5.3) for ``--duration-s`` (default 1800 s = 30 minutes of sim time)
-   with telemetry and the feeder solver every ``--telemetry-period-s`` (default 0.1 s, to keep the bag
-   moderate), every node its own process through the real launcher
-   (:func:`pvq_nodes.launch.runner.run_scenario`);
-3. during the run, every ``--sample-period-s`` of wall time (default 5 s), the RSS (``VmRSS``) and CPU time
-   (``utime + stime``) of every node process and of this launcher process, from ``/proc`` (``samples.jsonl``);
-4. afterwards, per process: RSS and CPU share over the first and the last tenth of the run and the
-   least-squares slope of RSS in MB per hour (over the whole run, without the first tenth -- the warm-up --
-   and over the second half, which a one-off step early in the run does not move);
-   and the same for the dispatch cycle (``DispatcherStatus.cycle_ms``), the OPF solve (``solve_ms``) and the
-   inverters' command latency (``InverterTelemetry.command_latency_ms``, one sample per accepted command)
-   over sim time.
-
-Everything goes to ``<out>/soak.json`` (read by ``benchmarks/bench_reliability.py`` for RESULTS.md) and a
-table on stdout. The run's folder is kept (``--out``; default a new temporary folder, printed).
+It finds the highest real-time factor that holds (``--find-rtf``), runs ``variable_load`` for ``--duration-s``
+through the real launcher while sampling every node process from /proc, and reports the growth of memory, CPU
+and latency per process to ``<out>/soak.json`` (read by ``benchmarks/bench_reliability.py``) and stdout. The
+method: docs/benchmarks.md.
 """
 
 from __future__ import annotations

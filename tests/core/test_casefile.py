@@ -17,10 +17,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pvq_nodes.core import casefile
 from pvq_nodes.core.casefile import (CaseFileError, read_case, read_cdf, read_matpower, shipped_cases, write_cdf,
                                      write_matpower)
-from pvq_nodes.core.network import Branch, Bus, BusKind, Generator, Network, radial_feeder
+from pvq_nodes.core.casefile.errors import _Context
+from pvq_nodes.core.casefile.text import _build_network
+from pvq_nodes.core.network import Branch, Bus, BusKind, Generator, Network, NetworkError, radial_feeder
 from tests.core.fuzz_helpers import time_limit
 
 THESIS_Z_BASE_OHM = 12.47 ** 2 / 1.0           # 155.5009 ohm
@@ -652,12 +653,12 @@ def test_matpower_rejections(tmp_path: Path, case_id: str, line: int, new: str |
 
 def test_network_errors_become_case_file_errors(tmp_path: Path) -> None:
     """Anything the Network constructor rejects reaches the caller as a CaseFileError naming the file."""
-    ctx = casefile._Context(tmp_path / "x.cf")
+    ctx = _Context(tmp_path / "x.cf")
     bus = Bus(1, "a", BusKind.SLACK, 1.0)
     with pytest.raises(CaseFileError) as info:
-        casefile._build_network(ctx, "x", 1.0, [bus, bus], [], [])
+        _build_network(ctx, "x", 1.0, [bus, bus], [], [])
     assert str(info.value) == f"{tmp_path / 'x.cf'}: duplicate bus 1"
-    assert isinstance(info.value.__cause__, casefile.NetworkError)
+    assert isinstance(info.value.__cause__, NetworkError)
 
 
 def test_error_string_format() -> None:

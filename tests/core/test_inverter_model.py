@@ -14,8 +14,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pvq_nodes.core.inverter_model import (DetailedPlant, DetailedPlantParams, PlantInputError, PlantOutput,
-                                           PlantParameterError, make_plant, simulate_q_step)
+from pvq_nodes.core.inverter_model import DetailedPlant, DetailedPlantParams
+from pvq_nodes.core.plant import PlantInputError, PlantOutput, PlantParameterError
+from pvq_nodes.core.plant_factory import make_plant
+from pvq_nodes.core.q_step import simulate_q_step
 from pvq_nodes.core.inverter_reduced import ReducedPlant, ReducedPlantBank, ReducedPlantParams
 from pvq_nodes.core.pv_array import thesis_array
 

@@ -101,8 +101,9 @@ def run_curve(args: argparse.Namespace) -> int:
 
 
 def run_step(args: argparse.Namespace) -> int:
-    from pvq_nodes.core.inverter_model import (MAX_V_PCC_PU, MIN_V_PCC_PU, DetailedPlant, PlantInputError,
-                                               simulate_q_step)
+    from pvq_nodes.core.inverter_model import DetailedPlant
+    from pvq_nodes.core.plant import MAX_V_PCC_PU, MIN_V_PCC_PU, PlantInputError
+    from pvq_nodes.core.q_step import simulate_q_step
 
     _check_conditions(args)
     q_from, q_to = _finite(args.q_from, "--q-from"), _finite(args.q_to, "--q-to")

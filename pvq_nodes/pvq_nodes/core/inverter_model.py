@@ -78,106 +78,17 @@ from __future__ import annotations
 
 import cmath
 import math
-from dataclasses import dataclass, fields
-from typing import Any, Protocol
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
 
-from pvq_nodes.core.pv_array import (IvLookup, PerturbObserveMppt, PvArray, PvArrayError,
-                                     check_irradiance_temperature, thesis_array)
+from pvq_nodes.core.plant import (PlantInitializationError, PlantOutput, PlantParameterError, check_params,
+                                  check_step_inputs, power_limit_mva)
+from pvq_nodes.core.pv_array import IvLookup, PerturbObserveMppt, PvArray, thesis_array
 
 SQRT_2_3 = math.sqrt(2.0 / 3.0)
 LN_50 = math.log(50.0)          # 2 % settling of a first-order response, in time constants
-
-MIN_V_PCC_PU = 0.1
-MAX_V_PCC_PU = 1.5
-MAX_DT_S = 3600.0
-
-
-class PlantParameterError(ValueError):
-    """A plant parameter that is unknown, out of range or inconsistent with the others."""
-
-
-class PlantInputError(ValueError):
-    """A bad input to ``step``: dt, irradiance, temperature, PCC voltage or Q command out of range."""
-
-
-class PlantInitializationError(RuntimeError):
-    """The steady-state operating point used to start the detailed model could not be found."""
-
-
-# ----- the shared interface --------------------------------------------------------------------------------
-@dataclass(frozen=True, slots=True)
-class PlantOutput:
-    """Plant state after a step, at the PCC (12.47 kV side) in generator convention.
-
-    ``q_available_mvar`` is the reactive power the limits allow at the present real power,
-    ``sqrt(S_lim^2 - p^2)``; ``q_cmd_limited_mvar`` the command after the real-power-first limiter;
-    ``p_mpp_mw`` the array's maximum power at the present irradiance and temperature.
-    """
-
-    time_s: float
-    p_mw: float
-    q_mvar: float
-    s_mva: float
-    s_rating_mva: float
-    q_available_mvar: float
-    q_cmd_limited_mvar: float
-    v_dc_v: float
-    p_dc_mw: float
-    p_mpp_mw: float
-    v_pcc_pu: float
-    limited: bool                 # the power limiter clipped P or Q during the step
-
-
-class Plant(Protocol):
-    """What both plant models offer: one PV array + inverter + transformer behind a PCC."""
-
-    @property
-    def s_rating_mva(self) -> float: ...
-
-    @property
-    def time_s(self) -> float: ...
-
-    def step(self, dt_s: float, *, irradiance_w_m2: float, temperature_c: float, v_pcc_pu: float,
-             q_cmd_mvar: float) -> PlantOutput: ...
-
-
-def check_step_inputs(dt_s: float, irradiance_w_m2: float, temperature_c: float, v_pcc_pu: float,
-                      q_cmd_mvar: float) -> None:
-    """Raise :class:`PlantInputError` naming the first input out of range."""
-    if not (0.0 < dt_s <= MAX_DT_S):
-        raise PlantInputError(f"dt_s={dt_s!r} must be in (0, {MAX_DT_S:g}]")
-    try:
-        check_irradiance_temperature(irradiance_w_m2, temperature_c)
-    except PvArrayError as exc:
-        raise PlantInputError(str(exc)) from None
-    if not (MIN_V_PCC_PU <= v_pcc_pu <= MAX_V_PCC_PU):
-        raise PlantInputError(f"v_pcc_pu={v_pcc_pu!r} is outside [{MIN_V_PCC_PU:g}, {MAX_V_PCC_PU:g}]")
-    if not math.isfinite(q_cmd_mvar):
-        raise PlantInputError(f"q_cmd_mvar={q_cmd_mvar!r} is not finite")
-
-
-def power_limit_mva(s_rating_mva: float, i_max_pu: float, v_pcc_pu: float) -> float:
-    """Apparent-power limit: the rating, or less when the current limit binds at low voltage."""
-    return s_rating_mva * min(1.0, v_pcc_pu * i_max_pu)
-
-
-def check_params(params: Any) -> None:
-    """Every numeric field finite and > 0 (>= 0 if named in ``_NON_NEGATIVE``; None allowed if in ``_OPTIONAL``)."""
-    for f in fields(params):
-        value = getattr(params, f.name)
-        if f.name in getattr(params, "_OPTIONAL", ()) and value is None:
-            continue
-        if isinstance(value, bool):
-            continue
-        if not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise PlantParameterError(f"{type(params).__name__}.{f.name}={value!r} must be a finite number")
-        if value <= 0.0 and f.name not in getattr(params, "_NON_NEGATIVE", ()):
-            raise PlantParameterError(f"{type(params).__name__}.{f.name}={value!r} must be > 0")
-        if value < 0.0:
-            raise PlantParameterError(f"{type(params).__name__}.{f.name}={value!r} must be >= 0")
 
 
 # ----- parameters of the detailed model --------------------------------------------------------------------
@@ -468,7 +379,7 @@ class DetailedPlant:
         h = dt_s / n
         (a00, a01, a02, b0, g0, a10, a11, a12, b1, g1, a20, a21, a22, b2, g2) = self._zoh(h)
         lookup = self._array_lookup(irradiance_w_m2, temperature_c)
-        table, inv_dv, dv, last = lookup._current, lookup._inv_dv, lookup._dv, lookup._last
+        table, inv_dv, dv, last = lookup.current_a, lookup.inv_step_per_v, lookup.step_v, lookup.last_segment
         mppt = self._mppt
         mppt_elapsed, mppt_next = 0.0, mppt.time_to_next_s
         v_mppt, v_ref = mppt.v_ref_v, self._v_ref
@@ -619,99 +530,3 @@ class DetailedPlant:
                 "ki_current_ohm_per_s": self._ki_i, "kp_dc_w_per_v": self._kp_dc,
                 "ki_dc_w_per_v_s": self._ki_dc, "current_loop_settling_s": self.current_loop_settling_s,
                 "control_step_s": p.control_step_s}
-
-
-# ----- factory ---------------------------------------------------------------------------------------------
-MODELS = ("detailed", "reduced")
-
-
-def make_plant(model: str = "detailed", *, array: PvArray | None = None, **params: Any) -> Plant:
-    """A plant of the named model with the given parameters (fields of :class:`DetailedPlantParams` or
-    :class:`~pvq_nodes.core.inverter_reduced.ReducedPlantParams`).
-
-    :raises PlantParameterError: unknown model or parameter, or a parameter out of range.
-    """
-    from pvq_nodes.core.inverter_reduced import ReducedPlant, ReducedPlantParams
-    classes = {"detailed": (DetailedPlant, DetailedPlantParams), "reduced": (ReducedPlant, ReducedPlantParams)}
-    if model not in classes:
-        raise PlantParameterError(f"model={model!r} is not one of {', '.join(MODELS)}")
-    plant_cls, params_cls = classes[model]
-    known = {f.name for f in fields(params_cls)}
-    unknown = sorted(set(params) - known)
-    if unknown:
-        raise PlantParameterError(f"unknown parameter(s) {', '.join(unknown)} for model {model!r}; "
-                                  f"known: {', '.join(sorted(known))}")
-    return plant_cls(params_cls(**params), array=array)
-
-
-# ----- Q step experiment -----------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class QStepResponse:
-    """A Q-command step on one plant: the PCC trace and its figures of merit.
-
-    ``settling_s``: time after the step until Q stays within 2 % of the step size around its final value
-    (the value at the end of the run); ``overshoot_pct``: largest excursion beyond the final value in the
-    step's direction, in % of the step size; ``peak_s_over_rating``: max S / s_rating over the whole run.
-    """
-
-    time_s: tuple[float, ...]            # from the step
-    q_mvar: tuple[float, ...]
-    p_mw: tuple[float, ...]
-    s_mva: tuple[float, ...]
-    q_from_mvar: float
-    q_to_mvar: float
-    q_final_mvar: float
-    q_before_mvar: float
-    settling_s: float
-    overshoot_pct: float
-    peak_s_over_rating: float
-    q_limited: bool
-
-
-def simulate_q_step(plant: DetailedPlant, *, q_from_mvar: float, q_to_mvar: float, irradiance_w_m2: float = 1000.0,
-                    temperature_c: float = 25.0, v_pcc_pu: float = 1.0, before_s: float = 0.02,
-                    after_s: float = 0.1, dt_s: float | None = None) -> QStepResponse:
-    """Run ``plant`` at ``q_from_mvar`` for ``before_s``, step the command to ``q_to_mvar``, run ``after_s``.
-
-    :raises PlantInputError: equal commands (no step to measure) or a bad input.
-    """
-    if not (math.isfinite(q_from_mvar) and math.isfinite(q_to_mvar)) or q_from_mvar == q_to_mvar:
-        raise PlantInputError(f"q_from_mvar={q_from_mvar!r} and q_to_mvar={q_to_mvar!r} must be finite and differ")
-    if not (before_s >= 0.0 and after_s > 0.0):
-        raise PlantInputError(f"before_s={before_s!r} must be >= 0 and after_s={after_s!r} > 0")
-    h = dt_s if dt_s is not None else plant.params.control_step_s
-    inputs = dict(irradiance_w_m2=irradiance_w_m2, temperature_c=temperature_c, v_pcc_pu=v_pcc_pu)
-    peak_s = 0.0
-    out = None
-    for _ in range(int(round(before_s / h))):
-        out = plant.step(h, q_cmd_mvar=q_from_mvar, **inputs)
-        peak_s = max(peak_s, out.s_mva)
-    if out is None:
-        plant.initialize(q_cmd_mvar=q_from_mvar, **inputs)
-        q_before = float("nan")
-    else:
-        q_before = out.q_mvar
-    t0 = plant.time_s
-    times, qs, ps, ss = [], [], [], []
-    limited = False
-    for _ in range(max(1, int(round(after_s / h)))):
-        out = plant.step(h, q_cmd_mvar=q_to_mvar, **inputs)
-        times.append(plant.time_s - t0)
-        qs.append(out.q_mvar)
-        ps.append(out.p_mw)
-        ss.append(out.s_mva)
-        limited = limited or abs(out.q_cmd_limited_mvar - q_to_mvar) > 1e-9
-    q_final = qs[-1]
-    step = q_to_mvar - q_from_mvar
-    band = 0.02 * abs(step)
-    settling = 0.0
-    for k in range(len(qs) - 1, -1, -1):
-        if abs(qs[k] - q_final) > band:
-            settling = times[k + 1] if k + 1 < len(times) else math.inf
-            break
-    overshoot = max(0.0, max((q - q_final) * math.copysign(1.0, step) for q in qs)) / abs(step) * 100.0
-    peak_s = max(peak_s, max(ss))
-    return QStepResponse(time_s=tuple(times), q_mvar=tuple(qs), p_mw=tuple(ps), s_mva=tuple(ss),
-                         q_from_mvar=q_from_mvar, q_to_mvar=q_to_mvar, q_final_mvar=q_final,
-                         q_before_mvar=q_before, settling_s=settling, overshoot_pct=overshoot,
-                         peak_s_over_rating=peak_s / plant.s_rating_mva, q_limited=limited)

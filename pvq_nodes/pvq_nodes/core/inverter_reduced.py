@@ -29,9 +29,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pvq_nodes.core.inverter_model import (MAX_DT_S, MAX_V_PCC_PU, MIN_V_PCC_PU, DetailedPlantParams,
-                                           PlantInputError, PlantOutput, PlantParameterError, check_params,
-                                           check_step_inputs, power_limit_mva)
+from pvq_nodes.core.inverter_model import DetailedPlantParams
+from pvq_nodes.core.plant import (MAX_DT_S, MAX_V_PCC_PU, MIN_V_PCC_PU, PlantInputError, PlantOutput,
+                                  PlantParameterError, check_params, check_step_inputs, power_limit_mva)
 from pvq_nodes.core.pv_array import (MAX_CELL_TEMPERATURE_C, MAX_IRRADIANCE_W_M2, MIN_CELL_TEMPERATURE_C,
                                      PvArray, thesis_array)
 

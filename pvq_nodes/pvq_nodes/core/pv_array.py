@@ -279,28 +279,30 @@ class IvLookup:
     """The array current on equally spaced voltages in ``[0, v_max_v]``, interpolated linearly.
 
     Outside the range the end segments are extrapolated. ``current_and_conductance(v)`` returns
-    ``(i_a, di/dv in A/V)``; plain Python floats, about a microsecond per call.
+    ``(i_a, di/dv in A/V)``; plain Python floats, about a microsecond per call. The table is public and read-only
+    by contract, so that a model's inner loop can inline the same interpolation: ``current_a[k]`` is the current
+    at ``k * step_v``, ``inv_step_per_v = 1 / step_v``, and segment ``k`` is clamped to ``[0, last_segment]``.
     """
 
-    __slots__ = ("v_max_v", "_current", "_dv", "_inv_dv", "_last")
+    __slots__ = ("v_max_v", "current_a", "step_v", "inv_step_per_v", "last_segment")
 
     def __init__(self, v_max_v: float, current_a: list[float]) -> None:
         self.v_max_v = v_max_v
-        self._current = current_a
-        self._dv = v_max_v / (len(current_a) - 1)
-        self._inv_dv = 1.0 / self._dv
-        self._last = len(current_a) - 2
+        self.current_a = current_a
+        self.step_v = v_max_v / (len(current_a) - 1)
+        self.inv_step_per_v = 1.0 / self.step_v
+        self.last_segment = len(current_a) - 2
 
     def current_and_conductance(self, voltage_v: float) -> tuple[float, float]:
-        x = voltage_v * self._inv_dv
+        x = voltage_v * self.inv_step_per_v
         k = int(x)
         if k < 0:
             k = 0
-        elif k > self._last:
-            k = self._last
-        i0 = self._current[k]
-        slope = (self._current[k + 1] - i0) * self._inv_dv
-        return i0 + slope * (voltage_v - k * self._dv), slope
+        elif k > self.last_segment:
+            k = self.last_segment
+        i0 = self.current_a[k]
+        slope = (self.current_a[k + 1] - i0) * self.inv_step_per_v
+        return i0 + slope * (voltage_v - k * self.step_v), slope
 
 
 class MppTable:

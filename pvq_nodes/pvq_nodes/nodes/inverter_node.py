@@ -74,8 +74,8 @@ from pvq_nodes.core.fallback import (FALLBACK_MODES, VOLT_VAR_CATEGORY_B_Q_PCT, 
                                      Command, FallbackSpec, FallbackSpecError, ReactivePowerController)
 from pvq_nodes.core.faults import FaultSpecError, LinkFaultTable
 
-from pvq_nodes.core.inverter_model import (MAX_DT_S, MAX_V_PCC_PU, MIN_V_PCC_PU, MODELS, Plant,
-                                           PlantInputError, PlantParameterError, make_plant)
+from pvq_nodes.core.plant import MAX_DT_S, MAX_V_PCC_PU, MIN_V_PCC_PU, Plant, PlantInputError, PlantParameterError
+from pvq_nodes.core.plant_factory import MODELS, make_plant
 from pvq_nodes.core.profiles import Profile
 from pvq_nodes.core.pv_array import (MAX_CELL_TEMPERATURE_C, MAX_IRRADIANCE_W_M2, MIN_CELL_TEMPERATURE_C,
                                      THESIS_MODULE_NAME, THESIS_MODULES_IN_SERIES, PvArray, load_cec_module)

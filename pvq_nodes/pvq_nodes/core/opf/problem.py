@@ -1,372 +1,35 @@
-"""Loss-minimising AC optimal power flow that dispatches PV inverter reactive power.
+"""The OPF solver object: the NLP built once per feeder (thesis 3.3), re-solved with new measurements.
 
-This is the formulation of thesis section 3.3 and appendix A (``Qctl`` / ``ObjFun`` / ``NonLinCon``), solved
-with casadi and IPOPT using exact first and second derivatives (casadi algorithmic differentiation).
-
-Formulation, per unit on ``Network.s_base_mva``, polar voltages ``V_i = vm_i * exp(j * va_i)``::
-
-    variables   va_i   angle of every bus but the slack (slack angle = 0), -50 deg <= va_i <= 50 deg
-                vm_i   magnitude of every bus (slack included),     Bus.v_min_pu <= vm_i <= Bus.v_max_pu
-                p_sub, q_sub   substation injection, within the slack generator's limits (free if none)
-                q_k    reactive injection of every inverter k,  Generator.q_min_mvar <= q_k <= q_max_mvar
-    parameters  p_k    measured real power of every inverter (monitored, not controlled)
-                pl_i, ql_i   measured load of every bus (load convention)
-    minimise    losses = p_sub + sum_k p_k - sum_i pl_i
-    subject to  P_i(gen) - pl_i - g_sh,i vm_i^2          = sum of branch P flows leaving bus i   (every bus)
-                Q_i(gen) - ql_i + b_sh,i vm_i^2          = sum of branch Q flows leaving bus i   (every bus)
-                P_from^2 + Q_from^2 <= rate^2,  P_to^2 + Q_to^2 <= rate^2   (branches with rate_mva > 0)
-                p_k^2 + q_k^2 <= s_k^2                                       (inverter capability)
-
-The capability circle (thesis equation 1.1, appendix A.5) involves only ``q_k`` once ``p_k`` is a measured
-parameter, so it is the bound ``|q_k| <= sqrt(s_k^2 - p_k^2)``. It is imposed that way, intersected with the
-generator's Q limits and recomputed at every solve from the measured P: IPOPT returns variables exactly within
-their bounds, so the capability is never exceeded, also at ``p_k = s_k`` where the equivalent nonlinear row
-``p_k^2 + q_k^2 <= s_k^2`` is degenerate (zero gradient at ``q_k = 0``; IPOPT's bound relaxation then let
-``|q_k|`` reach 1e-4 pu). An unavailable inverter has ``lbx = ubx = q_fixed`` instead, with no capability
-limit (it holds whatever it holds).
-
-``losses`` therefore counts branch losses plus the power drawn by shunt conductances (zero in the shipped
-cases); it is the objective IPOPT minimises, and for fixed parameters it differs from ``p_sub`` by a constant.
-
-Branch flows are written per branch (pi model, taps and phase shift as in MATPOWER), and the bus balances
-collect them through sparse incidence matrices, so the NLP stays sparse (no dense Ybus): a 5,000-bus
-feeder builds in about 0.2 s and re-solves in about 60 ms (benchmarks/RESULTS.md).
-
-The NLP is built once in :class:`OpfProblem`; every :meth:`OpfProblem.solve` only changes the parameter
-vector ``p = [p_inv per inverter, p_load per bus, q_load per bus, objective scale]`` and the bounds
-(availability, capability), and warm-starts from the last successful solution.
-
-Objective scale: IPOPT minimises ``sigma * losses``. Losses are very flat in the inverters' Q, and an
-interior-point method stops with every inactive bound pushing its variable away by about
-``mu / (slack * curvature)``; on a large feeder with small inverters that cost 4e-4 (1,000 buses) to 4e-2
-(5,000 buses) of the losses at ``tol=1e-8``. ``sigma`` multiplies the curvature: it is set before each warm
-solve from the last losses, ``sigma = clip(0.01 pu / losses, 1, 1000)`` (1 on the small feeders, 20-100 on
-the large ones), which brings the objective within ~1e-9 MW of a tol-1e-12 solution at no extra
-iterations there. The multipliers of the warm start are rescaled with it. Sign conventions are those of :mod:`pvq_nodes.core.network`
-(generator convention for injections, load convention for demand).
-
-This module imports no ROS code.
+:class:`OpfProblem` builds the casadi/IPOPT NLP in its constructor; each :meth:`OpfProblem.solve` sets the
+parameters (measured inverter P, loads, objective scale) and bounds (availability, capability), warm-starts
+from the last success, and returns an :class:`OpfResult` or raises :class:`OpfFailed` / :class:`OpfInputError`.
 """
 
 from __future__ import annotations
 
-import ctypes
 import math
 import time
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Mapping
 
 import casadi as ca
 import numpy as np
-import scipy.sparse as sp
 
-from .network import Network
-
-__all__ = [
-    "ANGLE_LIMIT_DEG",
-    "DEFAULT_IPOPT_OPTIONS",
-    "MX_FROM_N_BUS",
-    "OpfError",
-    "OpfFailed",
-    "OpfInputError",
-    "OpfProblem",
-    "OpfResult",
-    "PVQ_OPTION_KEYS",
-    "WARM_START_IPOPT_OPTIONS",
-    "limit_casadi_blas_threads",
-]
+from ..network import Network
+from .feeder_data import FeederData
+from .nlp_builder import NlpBuilder, sparse_dm
+from .options import (DEFAULT_IPOPT_OPTIONS, MX_FROM_N_BUS, WARM_START_IPOPT_OPTIONS, WARM_START_MODES,
+                      limit_casadi_blas_threads)
+from .result import OpfFailed, OpfInputError, OpfResult
 
 #: Bound on every non-slack bus voltage angle (thesis 3.3.2, constraint 2).
 ANGLE_LIMIT_DEG = 50.0
 
-#: IPOPT options used unless ``OpfProblem(options=...)`` overrides them. Measured choices (benchmarks/RESULTS.md):
-#:
-#: * ``mu_strategy="adaptive"``: far fewer iterations than the monotone barrier from a warm start at mu 1e-6
-#:   (20 consecutive dispatches of the 1,000-bus feeder: 42 iterations in all against 223; from the warm start
-#:   at 1e-9 used now both need 2-3 per dispatch along that walk; the flat start was not compared again), with
-#:   ``mu_min=1e-9`` instead of 1e-11: from a warm start the adaptive oracle otherwise jumps straight to
-#:   1e-11, overshoots, and spends 5-10 short steps recovering (worst case 13 -> 6 iterations). ``mu_min``
-#:   is lowered automatically below a tighter ``tol``;
-#: * MUMPS, the only linear solver shipped with casadi's IPOPT here (HSL's MA27 is not installed; SPRAL is,
-#:   but was 1.5-3x slower), without its MC64 permuting scaling and row/column scaling (the KKT matrix of a
-#:   per-unit OPF is well scaled) and with the QAMD ordering: IPOPT redoes MUMPS's symbolic analysis on
-#:   every call, and on a 5,000-bus feeder that took 58 ms with the default (METIS) ordering, 3-5 ms with
-#:   QAMD or AMD, for the same factorisation work;
-#: * ``max_iter``: an infeasible dispatch fails within a bounded time instead of wandering;
-#: * ``honor_original_bounds``: IPOPT relaxes bounds by ``bound_relax_factor`` (1e-8) while iterating; this
-#:   projects the result back into the true bounds (voltage band, inverter Q and capability). IPOPT 3.14's
-#:   default is "no".
-DEFAULT_IPOPT_OPTIONS: dict[str, Any] = {
-    "print_level": 0,
-    "sb": "yes",
-    "tol": 1e-8,
-    "max_iter": 150,
-    "mu_strategy": "adaptive",
-    "mu_min": 1e-9,
-    "linear_solver": "mumps",
-    "mumps_permuting_scaling": 0,
-    "mumps_scaling": 0,
-    "mumps_pivot_order": 6,
-    "honor_original_bounds": "yes",
-}
-
-#: IPOPT options added for a warm start with the last solution's multipliers: IPOPT's
-#: ``warm_start_init_point`` and a small initial barrier parameter keep it near the previous (complementary)
-#: point instead of pushing it back towards the centre of the feasible region. The barrier starts at
-#: ``mu_min``'s default (1e-9) and the pushes off the bounds are as small: the previous solution ends with
-#: complementarity of that order, and with pushes of 1e-6 every re-solve of an unchanged 1,000-bus dispatch took
-#: 3 iterations (12 plants; 2.3 with 100), with 1e-9 1.3 (1.4), about half the CPU time per dispatch
-#: (benchmarks/RESULTS.md, Core variants).
-WARM_START_IPOPT_OPTIONS: dict[str, Any] = {
-    "warm_start_init_point": "yes",
-    "mu_init": 1e-9,
-    "warm_start_bound_push": 1e-9,
-    "warm_start_slack_bound_push": 1e-9,
-    "warm_start_mult_bound_push": 1e-9,
-}
-
-#: ``options`` keys interpreted by pvq itself; every other key is passed to IPOPT.
-#:
-#: * ``"symbolic"``: ``"auto"`` (default: SX below :data:`MX_FROM_N_BUS` buses, MX from there), ``"SX"`` or
-#:   ``"MX"``. The formulation is written as vector operations over all branches and buses: casadi's MX
-#:   virtual machine builds the exact Hessian 12-18x faster than the scalar SX graph (1,000 buses: 0.03-0.05 s
-#:   against 0.45-0.65 s; 2,000: 0.12 against 2.3 s; 5,000: 0.15 against 2.6-3.2 s) and evaluates it as fast
-#:   in a hot loop (bench_core: equal to 8 % faster at 1,000 and 5,000 buses), but in a dispatcher sharing
-#:   the machine's caches with a hundred device processes its larger working set costs: at 1,000 buses, one
-#:   warm solve with SX took 0.86-0.88 of the MX one (paired solves interleaved in one process, which evict
-#:   each other's caches); on small feeders MX's per-operation overhead shows as well (case33bw: 0.3 ms of
-#:   function evaluations per solve against 0.12 ms with SX, 2.15 against 1.88 ms in all).
-#: * ``"expand"``: with ``"MX"``, expand the graph to SX inside nlpsol (default ``False``).
-#: * ``"warm_start"``: ``"multipliers"`` (default: x, lam_x and lam_g of the last success with IPOPT's
-#:   ``warm_start_init_point``), ``"primal"`` (x only) or ``"none"`` (always the flat start).
-#: * ``"blas_threads"``: threads of casadi's bundled OpenBLAS (default 1, see
-#:   :func:`limit_casadi_blas_threads`; ``0`` leaves it alone). Process-wide for casadi's BLAS.
-#: * ``"objective_scale"``: ``"auto"`` (default, see the module docstring) or a fixed positive factor.
-PVQ_OPTION_KEYS = ("symbolic", "expand", "warm_start", "blas_threads", "objective_scale")
-
-_WARM_START_MODES = ("multipliers", "primal", "none")
-
-#: With ``symbolic="auto"``, feeders of this many buses or more are built as casadi MX graphs, smaller ones as
-#: SX graphs (see :data:`PVQ_OPTION_KEYS`): SX for the faster solve wherever its build stays under about a
-#: second (1,000 buses), MX where SX's build grows to seconds (2,000 buses and more).
-MX_FROM_N_BUS = 1500
-
-#: Automatic objective scale (see the module docstring): ``clip(target / losses, 1, max)``, losses in pu.
+#: Automatic objective scale (see the package docstring): ``clip(target / losses, 1, max)``, losses in pu.
 _OBJECTIVE_SCALE_TARGET_PU = 0.01
 _OBJECTIVE_SCALE_MAX = 1000.0
 
 #: Largest relative excess of a measured inverter P over its rating that is still accepted (rounding).
 _P_RATING_TOLERANCE = 1e-9
-
-
-def limit_casadi_blas_threads(threads: int) -> bool:
-    """Set the thread count of the OpenBLAS copy bundled with casadi (used by MUMPS inside IPOPT).
-
-    The KKT systems of a feeder OPF factorise into tiny dense fronts, so BLAS threads only spin-wait: with
-    the default (one per core) a 5,000-bus solve burnt about 1.6 CPU-seconds per wall second and took
-    1.3-1.8x longer on a shared machine. Only casadi's private library is touched, not numpy's BLAS.
-    Returns ``False`` if the library or its ``openblas_set_num_threads`` is not found.
-    """
-    path = Path(ca.__file__).with_name("libcasadi-tp-openblas.so.0")
-    try:
-        library = ctypes.CDLL(str(path))
-        library.openblas_set_num_threads(ctypes.c_int(int(threads)))
-    except (OSError, AttributeError):
-        return False
-    return True
-
-
-class OpfError(Exception):
-    """Base class of the OPF's own errors."""
-
-
-class OpfInputError(OpfError, ValueError):
-    """A solve request the OPF cannot accept (unknown bus, non-finite value, P above an inverter rating)."""
-
-
-class OpfFailed(OpfError, RuntimeError):
-    """IPOPT did not report success. No result is returned, and the warm start keeps the last good solution.
-
-    :ivar status: IPOPT's ``return_status`` string, e.g. ``"Infeasible_Problem_Detected"``.
-    :ivar iterations: IPOPT iterations of the failed attempt.
-    """
-
-    def __init__(self, message: str, *, status: str, iterations: int) -> None:
-        super().__init__(message)
-        self.status = status
-        self.iterations = iterations
-
-
-@dataclass(frozen=True)
-class OpfResult:
-    """One successful OPF solution. Powers in MW / Mvar (generator convention), voltages in per unit.
-
-    :ivar status: IPOPT ``return_status`` (``"Solve_Succeeded"`` or ``"Solved_To_Acceptable_Level"``).
-    :ivar success: always ``True`` (failures raise :class:`OpfFailed`); kept for logging.
-    :ivar iterations: IPOPT iterations of the successful attempt.
-    :ivar losses_mw: the objective, ``p_substation_mw + sum(p_inv_mw) - sum(p_load_mw)``.
-    :ivar v: complex bus voltages (per unit) in :attr:`Network.buses` order.
-    :ivar v_pu: voltage magnitude by bus number.
-    :ivar angle_deg: voltage angle by bus number (slack = 0).
-    :ivar q_inv_mvar: reactive power of every inverter by bus number (the fixed value if unavailable).
-    :ivar p_inv_mw: the measured real power used for every inverter, by bus number.
-    :ivar v_substation_pu: slack bus voltage magnitude, the set point for the substation regulator.
-    :ivar p_substation_mw: real power delivered by the substation.
-    :ivar q_substation_mvar: reactive power delivered by the substation.
-    :ivar solve_ms: wall time of the :meth:`OpfProblem.solve` call.
-    :ivar warm_started: whether the solution started from a previous one.
-    """
-
-    status: str
-    success: bool
-    iterations: int
-    losses_mw: float
-    v: np.ndarray
-    v_pu: Mapping[int, float]
-    angle_deg: Mapping[int, float]
-    q_inv_mvar: Mapping[int, float]
-    p_inv_mw: Mapping[int, float]
-    v_substation_pu: float
-    p_substation_mw: float
-    q_substation_mvar: float
-    solve_ms: float
-    warm_started: bool
-
-
-@dataclass(frozen=True)
-class _FeederData:
-    """The numbers the formulation needs, looked up once from the :class:`Network` (per unit)."""
-
-    n_bus: int
-    slack: int                        # position of the slack bus
-    bus_numbers: tuple[int, ...]
-    f: np.ndarray                     # from-bus positions of the branches
-    t: np.ndarray                     # to-bus positions
-    y_ff: np.ndarray
-    y_ft: np.ndarray
-    y_tf: np.ndarray
-    y_tt: np.ndarray
-    rated: np.ndarray                 # positions of branches with a rating
-    rate_pu: np.ndarray               # their ratings
-    g_shunt_pu: np.ndarray
-    b_shunt_pu: np.ndarray
-    v_min_pu: np.ndarray
-    v_max_pu: np.ndarray
-    v_init_pu: np.ndarray
-    p_load_pu: np.ndarray             # defaults when a solve does not give a bus's load
-    q_load_pu: np.ndarray
-    inv_buses: tuple[int, ...]        # bus numbers of the inverters, in network order
-    inv_pos: np.ndarray               # their bus positions
-    inv_s_pu: np.ndarray              # apparent-power ratings (0 = no capability limit)
-    inv_p_limit_pu: np.ndarray        # largest accepted measured |P| (rating, or p_max if no rating)
-    inv_q_min_pu: np.ndarray
-    inv_q_max_pu: np.ndarray
-    inv_p_default_pu: np.ndarray      # Generator.p_mw, used when a solve gives no measurement
-    sub_p_min_pu: float
-    sub_p_max_pu: float
-    sub_q_min_pu: float
-    sub_q_max_pu: float
-
-    @classmethod
-    def from_network(cls, net: Network) -> "_FeederData":
-        base = net.s_base_mva
-        f, t = net.branch_ends()
-        y_ff, y_ft, y_tf, y_tt = net.branch_admittances()
-        rate = np.array([br.rate_mva for br in net.branches], dtype=float) / base
-        rated = np.flatnonzero(rate > 0)
-        invs = net.inverters
-        s_inv = np.array([g.s_rating_mva for g in invs], dtype=float) / base
-        p_max = np.array([max(abs(g.p_max_mw), abs(g.p_min_mw)) for g in invs], dtype=float) / base
-        slack_gens = [g for g in net.generators if g.bus == net.slack_bus.number]
-        if slack_gens:
-            sub = [sum(getattr(g, k) for g in slack_gens) / base
-                   for k in ("p_min_mw", "p_max_mw", "q_min_mvar", "q_max_mvar")]
-        else:
-            sub = [-math.inf, math.inf, -math.inf, math.inf]
-        v_min = np.array([b.v_min_pu for b in net.buses], dtype=float)
-        v_max = np.array([b.v_max_pu for b in net.buses], dtype=float)
-        return cls(
-            n_bus=net.n_bus,
-            slack=net.slack_index,
-            bus_numbers=tuple(net.bus_numbers),
-            f=f, t=t, y_ff=y_ff, y_ft=y_ft, y_tf=y_tf, y_tt=y_tt,
-            rated=rated, rate_pu=rate[rated],
-            g_shunt_pu=np.array([b.g_shunt_mw for b in net.buses], dtype=float) / base,
-            b_shunt_pu=np.array([b.b_shunt_mvar for b in net.buses], dtype=float) / base,
-            v_min_pu=v_min, v_max_pu=v_max,
-            v_init_pu=np.clip(np.ones(net.n_bus), v_min, v_max),
-            p_load_pu=net.p_load_mw() / base,
-            q_load_pu=net.q_load_mvar() / base,
-            inv_buses=tuple(g.bus for g in invs),
-            inv_pos=np.array([net.bus_index(g.bus) for g in invs], dtype=int),
-            inv_s_pu=s_inv,
-            inv_p_limit_pu=np.where(s_inv > 0, s_inv, p_max),
-            inv_q_min_pu=np.array([g.q_min_mvar for g in invs], dtype=float) / base,
-            inv_q_max_pu=np.array([g.q_max_mvar for g in invs], dtype=float) / base,
-            inv_p_default_pu=np.array([g.p_mw for g in invs], dtype=float) / base,
-            sub_p_min_pu=sub[0], sub_p_max_pu=sub[1], sub_q_min_pu=sub[2], sub_q_max_pu=sub[3],
-        )
-
-    @property
-    def n_inv(self) -> int:
-        return len(self.inv_buses)
-
-
-def _sparse_dm(rows: np.ndarray, cols: np.ndarray, n_rows: int, n_cols: int) -> ca.DM:
-    """A 0/1 casadi sparse matrix with ones at ``(rows[k], cols[k])`` (duplicates add up)."""
-    mat = sp.csc_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_rows, n_cols))
-    mat.sum_duplicates()
-    sparsity = ca.Sparsity(n_rows, n_cols, mat.indptr.tolist(), mat.indices.tolist())
-    return ca.DM(sparsity, mat.data.tolist())
-
-
-class _NlpBuilder:
-    """Accumulates variables, parameters and constraint rows of the NLP in a fixed order."""
-
-    def __init__(self, sym: type) -> None:
-        self.sym = sym
-        self._x: list[Any] = []
-        self._p: list[Any] = []
-        self._g: list[Any] = []
-        self._n_x = 0
-        self._n_p = 0
-        self._n_g = 0
-        self.lbx: list[np.ndarray] = []
-        self.ubx: list[np.ndarray] = []
-        self.x0: list[np.ndarray] = []
-        self.lbg: list[np.ndarray] = []
-        self.ubg: list[np.ndarray] = []
-
-    def variable(self, name: str, lower: np.ndarray, upper: np.ndarray, init: np.ndarray) -> tuple[Any, slice]:
-        size = len(lower)
-        x = self.sym.sym(name, size)
-        self._x.append(x)
-        self.lbx.append(np.asarray(lower, dtype=float))
-        self.ubx.append(np.asarray(upper, dtype=float))
-        self.x0.append(np.asarray(init, dtype=float))
-        where = slice(self._n_x, self._n_x + size)
-        self._n_x += size
-        return x, where
-
-    def parameter(self, name: str, size: int) -> tuple[Any, slice]:
-        p = self.sym.sym(name, size)
-        self._p.append(p)
-        where = slice(self._n_p, self._n_p + size)
-        self._n_p += size
-        return p, where
-
-    def constraint(self, expr: Any, lower: np.ndarray, upper: np.ndarray) -> slice:
-        size = expr.shape[0]
-        self._g.append(expr)
-        self.lbg.append(np.broadcast_to(np.asarray(lower, dtype=float), (size,)).copy())
-        self.ubg.append(np.broadcast_to(np.asarray(upper, dtype=float), (size,)).copy())
-        where = slice(self._n_g, self._n_g + size)
-        self._n_g += size
-        return where
-
-    def nlp(self, objective: Any) -> dict[str, Any]:
-        return {"x": ca.vertcat(*self._x), "p": ca.vertcat(*self._p), "f": objective, "g": ca.vertcat(*self._g)}
 
 
 def _cat(parts: list[np.ndarray]) -> np.ndarray:
@@ -408,10 +71,10 @@ class OpfProblem:
             limit_casadi_blas_threads(blas_threads)
         if symbolic not in ("SX", "MX"):
             raise OpfInputError(f"OPF option 'symbolic' must be 'auto', 'SX' or 'MX', got {symbolic!r}")
-        if self.warm_start_mode not in _WARM_START_MODES:
-            raise OpfInputError(f"OPF option 'warm_start' must be one of {_WARM_START_MODES}, "
+        if self.warm_start_mode not in WARM_START_MODES:
+            raise OpfInputError(f"OPF option 'warm_start' must be one of {WARM_START_MODES}, "
                                 f"got {self.warm_start_mode!r}")
-        self._data = _FeederData.from_network(network)
+        self._data = FeederData.from_network(network)
         self._inv_pos_by_bus = {bus: k for k, bus in enumerate(self._data.inv_buses)}
         self._bus_pos_by_number = {number: i for i, number in enumerate(self._data.bus_numbers)}
         self._build(ca.SX if symbolic == "SX" else ca.MX)
@@ -436,7 +99,7 @@ class OpfProblem:
     # ----- construction: variables, constraints, objective (thesis 3.3) ---------------------------
     def _build(self, sym: type) -> None:
         d = self._data
-        nlp = _NlpBuilder(sym)
+        nlp = NlpBuilder(sym)
         va, vm, p_sub, q_sub, q_inv = self._add_variables(nlp)
         p_inv, p_load, q_load, objective_scale = self._add_parameters(nlp)
         p_from, q_from, p_to, q_to = self._branch_flows(va, vm)
@@ -456,7 +119,7 @@ class OpfProblem:
         self._ubg_dm = ca.DM(self._ubg)
         self._free_buses = np.flatnonzero(np.arange(d.n_bus) != d.slack)
 
-    def _add_variables(self, nlp: _NlpBuilder) -> tuple[Any, Any, Any, Any, Any]:
+    def _add_variables(self, nlp: NlpBuilder) -> tuple[Any, Any, Any, Any, Any]:
         d = self._data
         n_free = d.n_bus - 1
         ang = math.radians(ANGLE_LIMIT_DEG)
@@ -473,7 +136,7 @@ class OpfProblem:
         va = ca.vertcat(va_free[:s], nlp.sym.zeros(1, 1), va_free[s:]) if n_free else nlp.sym.zeros(1, 1)
         return va, vm, p_sub, q_sub, q_inv
 
-    def _add_parameters(self, nlp: _NlpBuilder) -> tuple[Any, Any, Any, Any]:
+    def _add_parameters(self, nlp: NlpBuilder) -> tuple[Any, Any, Any, Any]:
         d = self._data
         p_inv, self._ip_inv = nlp.parameter("p_inv", d.n_inv)
         p_load, self._ip_pl = nlp.parameter("p_load", d.n_bus)
@@ -504,18 +167,18 @@ class OpfProblem:
         d = self._data
         return tuple(ca.DM(part) for y in (d.y_ff, d.y_ft, d.y_tf, d.y_tt) for part in (y.real, y.imag))
 
-    def _add_power_balance_constraints(self, nlp: _NlpBuilder, vm: Any, p_sub: Any, q_sub: Any, q_inv: Any,
+    def _add_power_balance_constraints(self, nlp: NlpBuilder, vm: Any, p_sub: Any, q_sub: Any, q_inv: Any,
                                        p_inv: Any, p_load: Any, q_load: Any,
                                        p_from: Any, q_from: Any, p_to: Any, q_to: Any) -> None:
         """Injection = load + shunt + flows leaving the bus, for P and Q at every bus."""
         d = self._data
         n, n_br = d.n_bus, len(d.f)
         branch = np.arange(n_br)
-        at_from = _sparse_dm(d.f, branch, n, n_br)
-        at_to = _sparse_dm(d.t, branch, n, n_br)
-        at_slack = _sparse_dm(np.array([d.slack]), np.array([0]), n, 1)
+        at_from = sparse_dm(d.f, branch, n, n_br)
+        at_to = sparse_dm(d.t, branch, n, n_br)
+        at_slack = sparse_dm(np.array([d.slack]), np.array([0]), n, 1)
         inv = np.arange(d.n_inv)
-        at_inv = _sparse_dm(d.inv_pos, inv, n, d.n_inv)
+        at_inv = sparse_dm(d.inv_pos, inv, n, d.n_inv)
         p_gen = ca.mtimes(at_slack, p_sub)
         q_gen = ca.mtimes(at_slack, q_sub)
         if d.n_inv:
@@ -529,7 +192,7 @@ class OpfProblem:
         self._ig_p = nlp.constraint(g_p, 0.0, 0.0)
         self._ig_q = nlp.constraint(g_q, 0.0, 0.0)
 
-    def _add_branch_rating_constraints(self, nlp: _NlpBuilder, p_from: Any, q_from: Any,
+    def _add_branch_rating_constraints(self, nlp: NlpBuilder, p_from: Any, q_from: Any,
                                        p_to: Any, q_to: Any) -> None:
         """|S| <= rate at both ends of every rated branch, squared to stay smooth."""
         d = self._data

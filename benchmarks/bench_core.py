@@ -7,26 +7,9 @@ Run from the repository root::
     .venv/bin/python benchmarks/bench_core.py --quick    # no 5,000-bus feeder, fewer peer solves
     .venv/bin/python benchmarks/bench_core.py --ablation # also compare formulation / IPOPT variants
 
-Feeders: the thesis case, case33bw with eight 0.5 MVA inverters, and ``radial_feeder(1000)`` /
-``radial_feeder(5000)`` (10 % of the buses with inverters). For each feeder:
-
-* **OPF build**: wall time of ``OpfProblem(network)`` (casadi NLP, derivatives, two IPOPT instances);
-* **cold solve**: the first solve, from the flat start;
-* **warm re-solve**: median over >= 20 consecutive dispatches along a random walk of the measurements (every
-  step: each load x (1 + N(0, 2 %)), clipped to 70-130 % of nominal; each inverter's P + N(0, 5 % of its
-  rating), clipped to 0..rating), each warm-started from the previous solution -- what the dispatcher does
-  every second. Also the median over independent random states (loads 80-120 %, P uniform 0..rating),
-  a harsher test of the warm start;
-* **peer OPF**: pandapower ``runopp`` (PIPS) on the same network and state, built with
-  ``tests/oracles/pandapower_net.py`` (controllable sgens with P pinned at the measurement and Q capped by
-  the capability circle, controllable ext_grid voltage, 1e6 per MW on the substation, PIPS tolerances 1e-8
-  like IPOPT's ``tol``); its losses are ``res_ext_grid.p_mw + res_sgen.p_mw - res_load.p_mw``
-  (oracles.md pitfalls 2-5);
-* **power flow**: ``pvq_nodes.core.powerflow.PowerFlowSolver`` against ``pandapower.runpp`` (Newton, flat
-  start, 1e-8 MVA) with the OPF's Q and substation voltage.
-
-Times are wall-clock medians; the CPU-time median of the warm re-solve is reported too, because this
-machine is shared (the load average is recorded) and the wall clock then includes time spent waiting.
+Per feeder (thesis, case33bw, ``radial_feeder(1000)`` and ``(5000)``): OPF build, cold solve, warm re-solve
+along a random walk of the measurements, pandapower's OPF on the same states, and the power flow against
+``runpp``. The method is written into RESULTS.md above the tables.
 """
 
 from __future__ import annotations
@@ -101,7 +84,7 @@ def _load_buses(network: Network) -> list[tuple[int, float, float]]:
 
 
 def walk_states(network: Network, count: int, seed: int = 2) -> list[dict[str, Any]]:
-    """Consecutive dispatch inputs: a random walk of every load and inverter P (see the module docstring)."""
+    """Consecutive dispatch inputs: each load x (1 + N(0, 2 %)) within 70-130 %, each P + N(0, 5 % of rating)."""
     rng = np.random.default_rng(seed)
     loads = _load_buses(network)
     ratings = np.array([g.s_rating_mva for g in network.inverters])
@@ -500,7 +483,7 @@ NOTES = """Notes:
   default) therefore uses SX below 1,500 buses (1,000 buses: build 0.45-0.65 s) and MX from there, where
   SX's build grows to seconds.
 * Objective: losses are very flat in the inverters' Q (oracles.md pitfall 7). Without the automatic
-  objective scale (`OpfProblem` docstring), IPOPT at tol 1e-8 stopped 2e-7 MW (1,000 buses) and 3.6e-6 MW
+  objective scale (docs/models.md, OPF), IPOPT at tol 1e-8 stopped 2e-7 MW (1,000 buses) and 3.6e-6 MW
   (5,000 buses, 3.6 % of that state's 0.1 kW of losses) above the optimum, and runopp (whose 1e6 per MW
   cost acts as such a scale) was closer; with it, pvq is within about 1e-9 MW of a tol-1e-12 solution
   from the second solve on. The remaining differences are at both solvers' tolerance level.

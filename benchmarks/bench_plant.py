@@ -2,16 +2,9 @@
 
     cd /work/main && .venv/bin/python benchmarks/bench_plant.py [--seconds S] [--json] [--write-results]
 
-Cases:
-
-* one detailed inverter (average model, 100 us internal step), stepped with ``dt_s`` = 0.01 s and 0.1 s as a
-  node would, with constant inputs and with the irradiance changing at every call (the array's I-V table is
-  rebuilt each time); target >= 5;
-* 100 reduced-model inverters in one process, as 100 :class:`ReducedPlant` objects and as one
-  :class:`ReducedPlantBank`, at ``dt_s`` = 0.1 s and 0.01 s with irradiance changing every call; target >= 10.
-
-``--write-results`` replaces the section between ``<!-- plant:start -->`` and ``<!-- plant:end -->`` in
-``benchmarks/RESULTS.md`` (appending it if absent) and leaves the rest of the file alone.
+Cases: one detailed inverter at ``dt_s`` 0.01 and 0.1 s (constant and changing irradiance), and 100 reduced
+inverters as :class:`ReducedPlant` objects and as one :class:`ReducedPlantBank`. ``--write-results`` replaces
+the section between ``<!-- plant:start -->`` and ``<!-- plant:end -->`` of ``benchmarks/RESULTS.md``.
 """
 
 from __future__ import annotations

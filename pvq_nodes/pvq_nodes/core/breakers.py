@@ -1,19 +1,9 @@
 """Switched load branches behind breakers, and the timed breaker logic of thesis section 4.3.
 
-A load bus carries one or more :class:`LoadBranch` es, each behind a named breaker. The bus load is the sum
-over the *closed* branches. Powers follow the **load convention**: positive ``p_mw`` / ``q_mvar`` are drawn
-from the grid, positive ``q_mvar`` is inductive and negative ``q_mvar`` capacitive (a switched capacitor).
-
-A :class:`BreakerPanel` holds the branches of one bus, a time-ordered schedule of operations that
-:meth:`BreakerPanel.advance` applies once each as time passes, and manual operations
-(:meth:`BreakerPanel.operate`, what the ``operate_breaker`` service calls).
-
-The thesis' variable-load case (section 5.3) at Bus4 is::
-
-    branches: BRK4a 3 MW + 1.7 Mvar (closed), BRK4b 1 MW + 0 Mvar (open)
-    schedule: at 1.1 s open BRK4a, close BRK4b        -> 3 + j1.7 before, 1 + j0 after
-
-This module imports no ROS code; time is always an argument (``now_s``), never read from a clock.
+A :class:`BreakerPanel` holds the :class:`LoadBranch` es of one bus (the bus load is the sum over the closed
+ones, load convention), a time-ordered schedule that :meth:`BreakerPanel.advance` applies once each, and
+manual operations (:meth:`BreakerPanel.operate`, behind the ``operate_breaker`` service). Time is always an
+argument (``now_s``), never read from a clock. Imports no ROS code.
 """
 
 from __future__ import annotations

@@ -1,77 +1,9 @@
-"""Grid-connected PV plant: the switching-free average model of thesis figures 2.2-2.4 in the dq frame.
+"""Detailed PV plant: the dq average (switching-free) model of thesis chapter 2 (figures 2.2-2.4).
 
-Sign convention: **generator convention** at the PCC -- ``p_mw`` and ``q_mvar`` are power injected into the
-grid; positive ``q_mvar`` supplies vars (capacitive / over-excited), as in :mod:`pvq_nodes.core.network`.
-
-Power stage (figure 2.3), per-phase quantities as space vectors ``x = x_d + j x_q`` (amplitude-invariant Park
-transform, so ``|x|`` is the phase peak value and ``S = 3/2 v i*``), written in a frame rotating at the grid
-frequency ``w`` and aligned with the grid source::
-
-    C     dv_pv/dt = i_pv - 3/2 m . i                                                        (2.3)
-    L     di/dt    = m v_pv - (R + R_f) i + R_f i_g - v_f - j w L i                          (2.4)
-    C_f   dv_f/dt  = i - i_g - j w C_f v_f                                                   (2.5)
-    L_g   di_g/dt  = v_f + R_f i - (R_g + R_f) i_g - v_g - j w L_g i_g                       (2.6)
-
-``m v_pv = u`` is the converter's (average) AC voltage, ``i`` the converter current, ``v_f`` the voltage of
-the filter capacitor ``C_f`` in series with its damping resistor ``R_f``, ``i_g`` the current into the
-transformer, whose series impedance is ``R_g + j w L_g``, and ``v_g`` the PCC voltage referred to the 270 V
-side. The filter output (the PLL's measuring point, the transformer's LV terminal) is
-``v = v_f + R_f (i - i_g)``. Note: the thesis prints the R_f coupling terms of (2.4) and (2.6) as
-``- R_f i_g`` and ``- (R_g + R_f) i + R_f i_g``; substituting ``v`` into Kirchhoff's voltage law for the two
-inductors gives the signs above (the printed (2.6) would make ``R_f`` act on ``i_g`` as a negative
-resistance). The energy-balance test in ``tests/core/test_inverter_model.py`` checks the signs used here.
-The grid behind the PCC is an ideal (Thevenin) source ``v_g = v_pcc_pu * V_m`` at nominal frequency: the
-feeder's impedance is in the power flow that supplies ``v_pcc_pu``. Transformer magnetising current and
-no-load loss, switching ripple and switching losses are not modelled.
-
-Control (figure 2.4), a digital controller sampled every ``control_step_s``:
-
-* **PLL** on the filter output voltage: ``v_q`` in the PLL frame drives a PI whose output is the frequency
-  deviation; its integral is the frame angle, so in steady state ``v_q = 0`` and ``v_d = |v|``.
-* **MPPT** (perturb and observe, :class:`~pvq_nodes.core.pv_array.PerturbObserveMppt`) sets ``V_pv,ref``.
-* **DC-voltage loop**: ``P_ref = PI(v_pv - V_pv,ref)`` (more power out when the link is above its reference),
-  which sets the d-axis current reference.
-* **Q reference**: ``Q_ref = Q_cmd + 3/2 w (L_g |i_g|^2 - C_f |v_f|^2)``: the command at the PCC plus the vars
-  consumed between the filter output and the PCC (transformer reactance minus filter capacitor), so
-  ``Q_cmd = 0`` is unity power factor at the PCC; it sets the q-axis current reference.
-* **Power-to-current**: ``i_ref = (P_ref - j Q_ref) / (3/2 conj(v))`` in the PLL frame, which is
-  ``i_d,ref = 2/3 P_ref / v_d`` and ``i_q,ref = -2/3 Q_ref / v_d`` once the PLL has locked (``v_q = 0``) and
-  stays exact while it settles.
-* **Limits**, real power first: ``P_ref <= S_lim`` and ``|Q_cmd| <= sqrt(S_lim^2 - P_est^2)`` with
-  ``S_lim = s_rating * min(1, v_pcc_pu * i_max_pu)`` and ``P_est = P_ref - 3/2 (R_g |i_g|^2 + R_f |i - i_g|^2)``
-  the PCC power the DC loop is asking for (using the reference rather than the measurement lets Q give way
-  before P arrives, so S stays within the limit during P transients); then the I-limiter ``|i_ref| <= i_max``
-  (d axis first) and the V-limiter ``|u| <= v_pv / sqrt(3)`` (linear range of space-vector PWM).
-* **MPPT reference** slews at ``mppt_ramp_v_per_s`` so a perturbation is not a power step.
-* **Current control**: PI with decoupling and voltage feed-forward,
-  ``u = v + j w L i + K_p (i_ref - i) + K_i int(i_ref - i)``, with ``K_p = L / tau_i`` and ``K_i = R / tau_i``
-  so the closed loop is ``i = i_ref / (1 + s tau_i)``; its 2 % settling time, ``tau_i ln 50``, is the design
-  time reported by :attr:`DetailedPlant.current_loop_settling_s`.
-
-Integration: a fixed internal step ``h <= control_step_s`` (each ``step(dt_s)`` is split into equal
-substeps). The controller output is held over a substep (zero-order hold); the linear AC network (2.4)-(2.6)
-is then advanced *exactly* with the matrix exponential of its complex 3 x 3 state matrix (precomputed per
-``h``), which is stable at any ``h`` including the LC resonance; the DC link (2.3) uses a semi-implicit Euler
-step with the array's incremental conductance ``di_pv/dv_pv`` and the converter power averaged over the
-substep. State and arithmetic are plain Python floats and complex numbers (numpy scalars would be slower).
-
-Default component values, derived for the 500 kVA, 270 V inverter of figure 2.2 (``V_m = 270 sqrt(2/3) =
-220.5 V``, rated peak current ``I_m = 2/3 S / V_m = 1512 A``, base impedance ``270^2 / 500 kVA = 0.1458 ohm``):
-
-* Converter inductor ``L = 80 uH`` (0.21 pu): with 5 kHz switching and 700 V DC the common worst-case
-  estimate of a two-level VSI's peak-to-peak ripple, ``V_dc / (6 L f_sw)``, is 20 % of ``I_m`` (77 uH). ``R = 2 mohm`` lumps winding and
-  semiconductor conduction loss (1.4 % at rated current).
-* Filter capacitor ``C_f = 900 uF`` per phase (star equivalent; a 300 uF delta bank): about 5 % of rated vars,
-  ``3/2 w C_f V_m^2 = 24.7 kvar`` (the usual upper bound, Liserre et al. 2005).
-* Transformer 600 kVA, 6 %, X/R = 5 on 270 V: ``|Z| = 0.06 * 270^2 / 600 kVA = 7.29 mohm``,
-  ``R_g = 1.43 mohm`` (1.2 % load loss), ``L_g = 19.0 uH``.
-* Resonance ``w_res = sqrt((L + L_g) / (L L_g C_f)) = 8514 rad/s = 1355 Hz``, between 10 x 60 Hz and half the
-  switching frequency; damping resistor ``R_f = 1 / (3 w_res C_f) = 0.0435 ohm`` -> 0.045 ohm (0.4 kW loss).
-* DC link ``C = 10 mF``: 2.45 kJ at 700 V, 4.9 ms of rated power.
-* Loops: current ``tau_i = 1 ms`` (160 Hz, ten controller samples at 10 kHz); DC voltage 15 Hz, damping 0.8
-  (gains from ``C v_dc s^2 + K_p s + K_i``); PLL 20 Hz, damping 0.707.
-
-This module imports no ROS code.
+One PV array + 500 kVA inverter + LC filter + transformer with PLL, MPPT, DC-voltage and current control,
+stepped with a fixed internal step of at most ``control_step_s``; :class:`DetailedPlant` implements
+:class:`~pvq_nodes.core.plant.Plant` (generator convention at the PCC). The equations, the control and the
+derivation of the default component values are in docs/models.md. Imports no ROS code.
 """
 
 from __future__ import annotations
@@ -94,7 +26,7 @@ LN_50 = math.log(50.0)          # 2 % settling of a first-order response, in tim
 # ----- parameters of the detailed model --------------------------------------------------------------------
 @dataclass(frozen=True)
 class DetailedPlantParams:
-    """Physical and control parameters of :class:`DetailedPlant` (derivations in the module docstring)."""
+    """Physical and control parameters of :class:`DetailedPlant` (derivations in docs/models.md)."""
 
     # ratings
     s_rating_mva: float = 0.5               # inverter apparent-power limit

@@ -1,25 +1,8 @@
-"""Reduced PV plant model: first-order P and Q responses with the detailed model's limits, for large runs.
+"""Reduced PV plant: first-order P and Q responses within the detailed model's limits, for large runs.
 
-Sign convention: generator convention at the PCC (positive ``q_mvar`` supplies vars), as in
-:mod:`pvq_nodes.core.inverter_model`.
-
-With ``S_lim = s_rating * min(1, v_pcc_pu * i_max_pu)`` (the same limit as the detailed model) and the array's
-maximum power ``P_mpp(G, T)`` (an ideal MPPT; :class:`~pvq_nodes.core.pv_array.MppTable`)::
-
-    P_target = min(P_mpp - P_loss, S_lim)        P_loss = r_loss_pu * S_rating * (S / S_rating)^2 / v_pcc_pu^2
-    Q_target = clip(Q_cmd, -Q_av, +Q_av)         Q_av = sqrt(S_lim^2 - P^2)            (real power first)
-    tau_p dP/dt = P_target - P                   tau_q dQ/dt = Q_target - Q
-    then P <= S_lim and |Q| <= Q_av at once (a PCC voltage dip lowers S_lim within the step)
-
-``r_loss_pu`` defaults to the detailed model's series resistance (converter inductor + transformer) per unit,
-so both models agree in steady state; the losses use the previous step's ``S``. The first-order equations are
-stepped exactly (``x += (x_target - x)(1 - exp(-dt / tau))``), so any ``dt_s`` is stable. The DC-link voltage
-reported is the array's MPP voltage. The first step starts in the steady state for its inputs.
-
-:class:`ReducedPlant` is one plant in plain Python floats; :class:`ReducedPlantBank` steps many plants at once
-over numpy arrays (same equations; the tests check that both agree).
-
-This module imports no ROS code.
+:class:`ReducedPlant` is one plant in plain floats, :class:`ReducedPlantBank` steps many at once over numpy
+arrays (same equations). Stepped exactly, so any ``dt_s`` is stable; with the default parameters both models
+agree in steady state. Generator convention at the PCC. Equations: docs/models.md. Imports no ROS code.
 """
 
 from __future__ import annotations
@@ -86,7 +69,7 @@ class ReducedPlant:
 
     def step(self, dt_s: float, *, irradiance_w_m2: float, temperature_c: float, v_pcc_pu: float,
              q_cmd_mvar: float) -> PlantOutput:
-        """Advance by ``dt_s`` with inputs held (see the module docstring for the equations).
+        """Advance by ``dt_s`` with inputs held (equations in docs/models.md).
 
         :raises PlantInputError: an input out of range.
         """

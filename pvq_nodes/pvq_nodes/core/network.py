@@ -1,16 +1,13 @@
-"""The feeder model: buses, branches and generators in per unit on one MVA base.
+"""The feeder model: buses, branches and generators, powers in MW / Mvar, impedances in per unit.
 
 Sign conventions, stated once for the whole package:
 
-* **Load convention** for demand: ``p_load_mw`` and ``q_load_mvar`` are power drawn *from* the grid.
-  Positive ``q_load_mvar`` is inductive (consumes vars); negative is capacitive.
+* **Load convention** for demand: ``p_load_mw`` and ``q_load_mvar`` are drawn *from* the grid; positive
+  ``q_load_mvar`` is inductive (consumes vars).
 * **Generator convention** for injections: ``p_mw`` and ``q_mvar`` of a generator, an inverter or the
-  substation are power injected *into* the grid. Positive ``q_mvar`` is capacitive support (supplies vars).
+  substation are injected *into* the grid; positive ``q_mvar`` is capacitive support (supplies vars).
 
-Powers are kept in MW / Mvar in the data classes (as in case files); the solvers convert to per unit with
-``Network.s_base_mva``. Impedances are per unit on ``s_base_mva`` and the bus base voltage.
-
-This module imports no ROS code.
+Impedances are per unit on ``Network.s_base_mva`` and the bus base voltage. Imports no ROS code.
 """
 
 from __future__ import annotations

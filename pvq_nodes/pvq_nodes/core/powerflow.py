@@ -1,27 +1,9 @@
 """AC power flow of a feeder: sparse Newton-Raphson in polar coordinates.
 
-The solver answers one question many times: *given the measured inverter outputs and loads, what are the
-bus voltages, branch flows, losses and substation exchange?* It is built once per :class:`Network`
-(admittance matrix, index arrays, Jacobian sparsity pattern) and then re-solved cheaply with new
-injections, optionally warm-started from the previous voltages.
-
-Bus model
-    The slack bus is the only voltage-controlled bus (magnitude ``v_slack_pu``, angle ``Bus.angle_deg``).
-    Every other bus is **PQ**: its injection is the inverter output at that bus (if any) minus its load.
-    Buses marked :attr:`BusKind.PV` in a case file are treated as PQ too, because an inverter here is
-    commanded in P and Q (the OPF dispatches Q), not in voltage. ``Generator.p_mw`` / ``q_mvar`` are *not*
-    used: the measured outputs are passed to :meth:`PowerFlowSolver.solve` and default to zero.
-
-Sign conventions follow :mod:`pvq_nodes.core.network`: inverter and substation powers in the generator
-convention (positive = into the grid), loads in the load convention (positive Q = inductive).
-Branch flows ``s_from_mva`` / ``s_to_mva`` are the complex power entering the branch at its from / to end,
-so ``s_from_mva + s_to_mva`` is the branch's loss (series loss minus the vars its charging supplies).
-
-Per-iteration work is vectorised over the sparse admittance pattern (no Python loop over buses); the
-Jacobian's sparsity pattern, the map from admittance entries to Jacobian entries and a leaves-first bus
-ordering (no LU fill-in on radial feeders) are built once. Mismatches are in per unit of ``s_base_mva``;
-on very stiff feeders the tolerance is never set below what double precision can resolve
-(:attr:`PowerFlowSolver.mismatch_floor_pu`). This module imports no ROS code.
+:class:`PowerFlowSolver` is built once per :class:`~pvq_nodes.core.network.Network` and re-solved with the
+measured inverter outputs and loads (optionally warm-started). The slack is the only voltage-controlled bus,
+every other bus is PQ. Sign conventions of :mod:`pvq_nodes.core.network`; a branch flow is the power entering
+the branch at that end. Bus model and numerics: docs/models.md. Imports no ROS code.
 """
 
 from __future__ import annotations

@@ -1,34 +1,9 @@
-"""PV array model: the single-diode cell of thesis eqs. (2.1)-(2.2) generalised to an array (figure 2.1b).
+"""PV array: the single-diode cell of thesis eqs. (2.1)-(2.2) generalised to an array (figure 2.1b), via pvlib.
 
-One cell (figure 2.1a)::
-
-    i_pv = I_irr - I_dio - I_p                                                          (2.1)
-    i_pv = I_irr - I_0 [exp(q (v_pv + i_pv R_S) / (n k T)) - 1] - (v_pv + i_pv R_S) / R_P     (2.2)
-
-A module of ``N_cells`` cells in series has the same form with the thermal voltage multiplied by ``N_cells``
-(``a = n N_cells k T / q``, pvlib's ``nNsVth``). An array of ``N_S`` modules in series per string and ``N_P``
-strings in parallel (figure 2.1b) is again one single-diode circuit with the primed parameters::
-
-    I'_irr = N_P I_irr      I'_0 = N_P I_0      R'_S = (N_S / N_P) R_S      R'_P = (N_S / N_P) R_P      a' = N_S a
-
-(substitute ``v = v_array / N_S`` and ``i = i_array / N_P`` into the module equation). Mismatch, bypass diodes
-and wiring losses are not modelled.
-
-The module parameters come from the CEC module database shipped with pvlib (De Soto five-parameter model with
-the CEC ``Adjust`` correction); their dependence on irradiance and cell temperature is pvlib's
-``calcparams_cec``, and the implicit equation (2.2) is solved with pvlib's Lambert-W single-diode functions.
-
-The thesis array (figure 2.2: 450 kW at 700 V DC) is :func:`thesis_array`: 22 x 70 LG Electronics
-LG290N1C-G3 modules (60-cell mono c-Si, 292 W at STC): 22 x 31.8 V = 699.6 V and 1540 x 292.24 W = 450.05 kW.
-That module was chosen because the Sandia (SAPM) database also holds independent outdoor test data for it
-(CFV Solar Test Lab, 2013), which the tests use as the oracle at low irradiance.
-
-The detailed inverter model needs the array current thousands of times per simulated second; it uses an
-:class:`IvLookup` (the I-V curve for one irradiance and temperature tabulated with pvlib once, then linear
-interpolation in plain Python floats). The reduced model uses an :class:`MppTable` (maximum power point on an
-irradiance x temperature grid, bilinear interpolation).
-
-This module imports no ROS code.
+Module parameters come from pvlib's CEC database; :func:`thesis_array` is the thesis' 450 kW, 700 V array.
+:class:`IvLookup` tabulates one I-V curve for the detailed inverter model's inner loop, :class:`MppTable` the
+maximum power point for the reduced model, :class:`PerturbObserveMppt` is the MPPT. Equations and the choice
+of module: docs/models.md. Imports no ROS code.
 """
 
 from __future__ import annotations

@@ -24,7 +24,7 @@ from .result import OpfFailed, OpfInputError, OpfResult
 #: Bound on every non-slack bus voltage angle (thesis 3.3.2, constraint 2).
 ANGLE_LIMIT_DEG = 50.0
 
-#: Automatic objective scale (see the package docstring): ``clip(target / losses, 1, max)``, losses in pu.
+#: Automatic objective scale (docs/models.md): ``clip(target / losses, 1, max)``, losses in pu.
 _OBJECTIVE_SCALE_TARGET_PU = 0.01
 _OBJECTIVE_SCALE_MAX = 1000.0
 

@@ -105,7 +105,7 @@ class ReducedPlant:
 
 @dataclass(frozen=True)
 class PlantBankOutput:
-    """:class:`~pvq_nodes.core.inverter_model.PlantOutput` for a bank: one numpy array per field."""
+    """:class:`~pvq_nodes.core.plant.PlantOutput` for a bank: one numpy array per field."""
 
     time_s: float
     p_mw: np.ndarray

@@ -1,7 +1,7 @@
 """inverter_node: one PV plant (array + inverter) at bus N, the SCADA outstation of that plant.
 
 Every ``telemetry_period_s`` of sim time it steps the plant model
-(:func:`pvq_nodes.core.inverter_model.make_plant`, ``model`` reduced by default) by the sim time elapsed
+(:func:`pvq_nodes.core.plant_factory.make_plant`, ``model`` reduced by default) by the sim time elapsed
 since the previous step, with the irradiance and temperature profiles at the present time, the PCC voltage
 of its bus from the latest ``/grid/state`` (1.0 pu until the first arrives) and the reactive-power command in
 force; the model's real-power-first limiter clips the command to ``sqrt(S^2 - P^2)``. It then publishes

@@ -86,7 +86,8 @@ def run_point(point: Point, folder: Path, *, duration_s: float, devices_per_proc
               clock_step_s: float | None = None, python: str | None = None, busy_before: float = math.nan
               ) -> dict[str, Any]:
     """Generate, run and sample one point; write ``<folder>/measure.json``; return it."""
-    from pvq_nodes.core.scenario import NODE_SCENARIO_CLOCK, load_scenario
+    from pvq_nodes.core.names import NODE_SCENARIO_CLOCK
+    from pvq_nodes.core.scenario import load_scenario
     from pvq_nodes.launch.runner import execute, plan_run
 
     folder.mkdir(parents=True, exist_ok=True)

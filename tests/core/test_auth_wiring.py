@@ -23,8 +23,9 @@ from pvq_nodes.core.auth import (CommandSigner, CommandVerifier, Keystore, core_
 from pvq_nodes.core.fallback import (FUTURE_TOLERANCE_S, MODE_DISPATCHED, MODE_UNITY_PF, Command, CommandGate,
                                      FallbackSpec, ReactivePowerController, Setpoint, SetpointGate,
                                      future_tolerance_s)
-from pvq_nodes.core.scenario import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, ScenarioError, load_scenario,
-                                     node_parameters, scenario_summary_text)
+from pvq_nodes.core.names import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER
+from pvq_nodes.core.scenario import ScenarioError, load_scenario, scenario_summary_text
+from pvq_nodes.launch.node_params import node_parameters
 
 NS = 1_000_000_000
 KEY = bytes(range(32))
@@ -396,7 +397,7 @@ def test_a_run_makes_its_own_keystore_and_gives_every_node_one_fresh_session(tmp
     import stat
 
     from pvq_nodes.core.auth import load_keystore
-    from pvq_nodes.core.scenario import read_params_file
+    from pvq_nodes.launch.node_params import read_params_file
     from pvq_nodes.launch.runner import RUN_KEYSTORE_NAME, plan_run, prepare
 
     commanded = ["inverter_bus3", "inverter_bus5", NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER]

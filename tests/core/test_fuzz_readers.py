@@ -36,9 +36,9 @@ from hypothesis import strategies as st
 from pvq_nodes.core.casefile import (CaseFileError, read_case, read_cdf, read_matpower, shipped_cases, write_cdf,
                                      write_matpower)
 from pvq_nodes.core.network import BusKind, Network, radial_feeder
-from pvq_nodes.core.scenario import (ScenarioError, load_fault_preset, load_scenario, node_parameters,
-                                     read_params_file, scenario_summary_text, shipped_fault_presets,
-                                     shipped_scenarios, write_params_file)
+from pvq_nodes.core.scenario import (ScenarioError, load_fault_preset, load_scenario, scenario_summary_text,
+                                     shipped_fault_presets, shipped_scenarios)
+from pvq_nodes.launch.node_params import node_parameters, read_params_file, write_params_file
 from tests.core.fuzz_helpers import time_limit
 from tests.core.scenario_helpers import MUTATIONS, mutate
 

@@ -21,9 +21,9 @@ from pvq_nodes.core.casefile import read_case, shipped_cases
 from pvq_nodes.core.fallback import FallbackSpec
 from pvq_nodes.core.network import BusKind
 from pvq_nodes.core.profiles import Profile
-from pvq_nodes.core.scenario import (PlantModel, Scenario, ScenarioError, load_scenario,
-                                     node_parameters, read_params_file, scenario_summary_text,
-                                     shipped_scenarios, write_params_file)
+from pvq_nodes.core.scenario import (PlantModel, Scenario, ScenarioError, load_scenario, scenario_summary_text,
+                                     shipped_scenarios)
+from pvq_nodes.launch.node_params import node_parameters, read_params_file, write_params_file
 from tests.core.scenario_helpers import delete_at, mutate, set_at, shipped_dict, write_scenario
 
 THESIS_SCENARIOS = ("constant_q", "irradiance_ramp", "variable_load", "objective")

@@ -18,9 +18,9 @@ from pvq_nodes.core.fallback import VOLT_VAR_CATEGORY_B_Q_PCT, VOLT_VAR_CATEGORY
 from pvq_nodes.core.fault_events import NetworkAction, NetworkFaults, ProcessEvent
 from pvq_nodes.core.faults import LinkFaultTable, LinkImpairment, Outage
 from pvq_nodes.core.scenario import (DispatchMode, DispatchSpec, ScenarioError, fault_preset_description,
-                                     load_fault_preset, load_scenario, node_parameters, read_params_file,
-                                     run_node_names, scenario_summary_text, shipped_fault_presets,
-                                     shipped_scenarios, write_params_file)
+                                     load_fault_preset, load_scenario, run_node_names, scenario_summary_text,
+                                     shipped_fault_presets, shipped_scenarios)
+from pvq_nodes.launch.node_params import node_parameters, read_params_file, write_params_file
 from tests.core.scenario_helpers import paths, set_at, shipped_dict, write_scenario
 
 PRESETS = ("bus5_outage", "loss30", "dispatcher_restart", "meter_outage", "none")

@@ -9,8 +9,9 @@ from pathlib import Path
 import pytest
 
 from pvq_nodes.core.casefile import read_case
-from pvq_nodes.core.scenario import load_scenario, node_parameters
-from pvq_nodes.core.scenario_gen import GenerateError, GenerateSpec, place_buses, write_generated
+from pvq_nodes.core.scenario import load_scenario
+from pvq_nodes.core.scenario.generate import GenerateError, GenerateSpec, place_buses, write_generated
+from pvq_nodes.launch.node_params import node_parameters
 
 CASE33 = read_case("case33bw")
 

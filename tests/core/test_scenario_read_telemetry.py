@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from pvq_nodes.core.scenario import ScenarioError, load_scenario, node_parameters
+from pvq_nodes.core.scenario import ScenarioError, load_scenario
+from pvq_nodes.launch.node_params import node_parameters
 
 
 def test_default_reads_on_arrival_and_at_tick_reaches_the_dispatcher():

@@ -336,7 +336,8 @@ def test_plan_orders_processes_and_counts_clock_subscribers(tmp_path):
 
 
 def test_prepare_writes_params_and_refuses_an_existing_bag(tmp_path):
-    from pvq_nodes.core.scenario import load_scenario, read_params_file
+    from pvq_nodes.core.scenario import load_scenario
+    from pvq_nodes.launch.node_params import read_params_file
     from pvq_nodes.launch.runner import RunError, node_module, plan_run, prepare
 
     plan = plan_run(load_scenario("constant_q"), tmp_path / "run", domain_id=150)

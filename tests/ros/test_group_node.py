@@ -20,7 +20,8 @@ from pvq_msgs.msg import FeederState, InverterTelemetry, LoadMeterTelemetry  # n
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 
-from pvq_nodes.core.scenario import load_scenario, write_params_file  # noqa: E402
+from pvq_nodes.core.scenario import load_scenario  # noqa: E402
+from pvq_nodes.launch.node_params import write_params_file  # noqa: E402
 from pvq_nodes.nodes.group_node import node_class, parse_node_list  # noqa: E402
 from pvq_nodes.ros import topics  # noqa: E402
 from pvq_nodes.ros.convert import NS_PER_S  # noqa: E402

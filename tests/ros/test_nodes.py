@@ -490,6 +490,7 @@ def test_tick_grid_puts_first_tick_and_period_on_one_grid():
 def test_scenario_node_parameters_are_accepted_by_the_nodes(ros_domain):
     """Every shipped scenario's node_parameters() builds every node, and every key is a declared parameter."""
     scenario_mod = pytest.importorskip("pvq_nodes.core.scenario")
+    node_params = pytest.importorskip("pvq_nodes.launch.node_params")
     from rclpy.parameter import Parameter
 
     from pvq_nodes.nodes.feeder_solver_node import FeederSolverNode
@@ -514,7 +515,7 @@ def test_scenario_node_parameters_are_accepted_by_the_nodes(ros_domain):
         assert names
         checked = 0
         for scenario_name in names:
-            params = scenario_mod.node_parameters(scenario_mod.load_scenario(scenario_name))
+            params = node_params.node_parameters(scenario_mod.load_scenario(scenario_name))
             for node_name, entry in params.items():
                 cls = node_class(node_name)
                 if cls is None:

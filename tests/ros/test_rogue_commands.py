@@ -618,7 +618,7 @@ def test_an_authenticated_run_has_every_command_accepted(tmp_path, ros_domain):
     inverter ever refused a command, and the dispatch is the thesis' (authentication changes no behaviour).
     15 s on an idle 2-core host, 21 s on a loaded one (a 2 s scenario at real-time factor 0.5 plus start-up):
     slow."""
-    from pvq_nodes.core.scenario import read_params_file
+    from pvq_nodes.launch.node_params import read_params_file
     from pvq_nodes.ros.bag import read_messages
 
     env = dict(ros_domain)

@@ -7,7 +7,7 @@
 
 CASE is a shipped case (``thesis``, ``case33bw``), a case file, or ``synthetic:N[:seed=S]`` (an N-bus radial
 feeder, written as a MATPOWER file beside the scenario). Placement rules: see
-:mod:`pvq_nodes.core.scenario_gen` (``all``, ``none``, ``loads``, ``inverters``, ``every:K``, ``share:F``,
+:mod:`pvq_nodes.core.scenario.generate` (``all``, ``none``, ``loads``, ``inverters``, ``every:K``, ``share:F``,
 ``count:N``, ``list:B1,B2``).
 """
 
@@ -53,7 +53,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run_generate(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from pvq_nodes.core.scenario_gen import GenerateError, GenerateSpec, write_generated
+    from pvq_nodes.core.scenario.generate import GenerateError, GenerateSpec, write_generated
 
     out = Path(args.out)
     if out.exists() and not args.force:

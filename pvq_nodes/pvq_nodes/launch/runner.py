@@ -2,7 +2,7 @@
 
 What :func:`execute` does with a :class:`RunPlan` (see docs/architecture.md for the processes and topics)::
 
-    <out>/params.yaml      node parameters of every node (pvq_nodes.core.scenario.write_params_file)
+    <out>/params.yaml      node parameters of every node (pvq_nodes.launch.node_params.write_params_file)
     <out>/run.keys.json    the run's own keystore (mode 0600), when the scenario names none and does not turn
                            authentication off (security.authenticate: false)
     <out>/logs/<node>.log  stdout + stderr of each node process
@@ -77,13 +77,14 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence, TextIO
 
 from pvq_nodes.core.fault_events import NetworkAction, ProcessEvent
-from pvq_nodes.core.scenario import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK,
-                                     DispatchMode, Scenario, write_params_file)
+from pvq_nodes.core.names import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
+from pvq_nodes.core.scenario import DispatchMode, Scenario
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.dds_profile import use_pvq_profile
 
 from .cpu_latency import CpuLatencyRequest
 from .netns import NetnsError, TestHosts, netns_unavailable_reason, remove_stale
+from .node_params import node_parameters, write_params_file
 from .supervisor import (STACK_DUMP_SIGNAL, STACK_DUMP_WAIT_S, TIME_SLACK_S, EventSchedule, EventScheduleError,
                          ProcessDied, ProcessFaults, ProcessSpec, StartupTimeout, StopRequested, Supervisor,
                          SupervisorError, default_domain_id, describe_returncode, launch_environment)
@@ -352,7 +353,6 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
     :raises ValueError: a domain id outside 0..232.
     """
     from pvq_nodes.core.auth import new_session_id
-    from pvq_nodes.core.scenario import node_parameters
 
     out = Path(out_dir).expanduser().resolve()
     scenario = dataclasses.replace(scenario, security=scenario.security.for_run(out / RUN_KEYSTORE_NAME,

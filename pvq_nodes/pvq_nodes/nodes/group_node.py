@@ -24,7 +24,7 @@ from rclpy.subscription import Subscription
 from rclpy.time_source import TimeSource
 from rclpy.timer import Timer
 
-from pvq_nodes.core.scenario import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
+from pvq_nodes.core.names import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.dds_profile import use_pvq_profile
 from pvq_nodes.ros.node_main import NodeConfigError, destroy_nodes, serve

@@ -1,9 +1,9 @@
 """Topic and service names of the pvq graph, in one place (see docs/architecture.md).
 
-Node names come from the core's scenario module (which cannot import this ROS-side module).
+Node and link names are in :mod:`pvq_nodes.core.names`; the two node-name helpers are re-exported here.
 """
 
-from pvq_nodes.core.scenario import inverter_node_name, meter_node_name  # noqa: F401  (re-exported)
+from pvq_nodes.core.names import inverter_node_name, meter_node_name  # noqa: F401  (re-exported)
 
 CLOCK = "/clock"
 SCENARIO_PROGRESS = "/scenario/progress"

@@ -1,21 +1,10 @@
-"""Scenarios generated from any case: plants and meters placed by rule or by list (issue 7).
+"""Scenarios generated from any case: plants and meters placed by rule, written as an ordinary scenario file.
 
-A shipped or user case (``case33bw``, a path) or a synthetic radial feeder (``synthetic:1000``, written as a
-MATPOWER file next to the scenario) becomes a scenario file that :func:`pvq_nodes.core.scenario.load_scenario`
-reads like any hand-written one::
-
-    spec = GenerateSpec(network="case33bw", plants="share:0.5", meters="loads", s_inverter_mva=0.1)
-    path = write_generated(spec, "runs/gen/case33bw_100.yaml")
-
-Placement rules (``plants`` and ``meters``), over the non-slack buses in case-file order:
-
-* ``all``: every bus; ``loads``: every bus with a load in the case; ``inverters``: the case's inverter buses;
-* ``every:K``: every K-th bus (the K-th, 2K-th, ...); ``share:F``: a share F of them, evenly spread;
-* ``count:N``: N buses, evenly spread; ``list:3,5,7``: exactly these; ``none``: no bus (meters only).
-
-Every plant gets ``s_inverter_mva`` (or its case-file rating when that is None and the case has an inverter
-there), the constant irradiance given, and the default reduced model; every meter meters its bus's case-file
-load (no breakers). The dispatcher monitors every meter. This module imports no ROS code.
+The case is a shipped or user case or ``synthetic:N`` (a radial feeder, written as a MATPOWER file beside the
+scenario). Placement rules over the non-slack buses in case-file order: ``all``, ``loads`` (buses with a load),
+``inverters`` (the case's), ``every:K``, ``share:F`` and ``count:N`` (evenly spread), ``list:3,5,7``, ``none``.
+Every plant gets ``s_inverter_mva`` (or its case rating) and the reduced model; every meter meters its bus's
+case-file load; the dispatcher monitors every meter.
 """
 
 from __future__ import annotations
@@ -29,8 +18,10 @@ from typing import Any
 
 import yaml
 
-from .casefile import CaseFileError, read_case, write_matpower
-from .network import Network, NetworkError, radial_feeder
+from ..casefile import CaseFileError, read_case, write_matpower
+from ..network import Network, NetworkError, radial_feeder
+from .errors import ScenarioError
+from .reader import load_scenario
 
 __all__ = ["GenerateError", "GenerateSpec", "generate_scenario", "place_buses", "write_generated"]
 
@@ -234,8 +225,6 @@ def write_generated(spec: GenerateSpec, out_path: str | os.PathLike[str]) -> Pat
     :returns: the scenario file.
     :raises GenerateError: a bad option; or the written scenario does not load (its ScenarioError text).
     """
-    from .scenario import ScenarioError, load_scenario
-
     out = Path(os.fspath(out_path)).expanduser().resolve()
     if out.suffix not in (".yaml", ".yml"):
         raise GenerateError(f"out: the scenario file must end in .yaml or .yml, got {out.name!r}")

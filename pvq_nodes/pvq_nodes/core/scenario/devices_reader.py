@@ -1,0 +1,184 @@
+"""Readers of the ``plants`` and ``loads`` sections: the PV plants with their irradiance and temperature
+profiles, and the metered load buses with their breaker branches and switching schedules.
+
+Buses must exist in the scenario's case; a plant needs a rating (its own or the case's inverter's) and may not
+sit on the slack bus; a load without ``branches`` meters its case-file load.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Any, Mapping
+
+from ..breakers import BreakerAction, LoadBranch, ScheduledOperation
+from ..network import Network
+from ..profiles import Profile, ProfileError, short_repr
+from .errors import format_number
+from .fields import FieldReader, Segment, format_field
+from .model import LoadSpec, PlantModel, PlantSpec
+from .overrides import split_override_key
+
+__all__ = ["read_loads", "read_plants"]
+
+# Ranges that are physical plausibility limits rather than hard model limits.
+IRRADIANCE_MAX_W_M2 = 2000.0
+TEMPERATURE_RANGE_C = (-60.0, 100.0)
+_BREAKER_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}")
+_PLANT_KEYS = ("bus", "s_rating_mva", "p_rated_mw", "model", "response_time_s", "irradiance_w_m2",
+               "temperature_c", "fallback")
+_LOAD_KEYS = ("bus", "branches", "schedule")
+_BRANCH_KEYS = ("breaker", "p_mw", "q_mvar", "closed")
+_OPERATION_KEYS = ("at_s", "breaker", "action")
+DEFAULT_RESPONSE_TIME_S = 0.02
+DEFAULT_TEMPERATURE_C = 25.0
+P_RATED_SHARE = 0.9                     # default p_rated_mw = 0.9 * s_rating_mva
+
+
+def _read_profile(value: Any, segments: tuple[Segment, ...], ctx: FieldReader, lo: float, hi: float,
+                  unit: str) -> Profile:
+    try:
+        profile = Profile.from_spec(value, format_field(segments))
+    except ProfileError as exc:
+        sub = split_override_key(exc.field) if exc.field else None
+        raise ctx.error(sub if sub is not None else segments, exc.reason) from None
+    for i, v in enumerate(profile.values):
+        if not lo <= v <= hi:
+            where = segments if len(profile.values) == 1 and not isinstance(value, Mapping) \
+                else segments + ("value", i)
+            raise ctx.error(where, f"must be within [{format_number(lo)}, {format_number(hi)}] {unit}, "
+                                   f"got {format_number(v)}")
+    return profile
+
+
+def read_plants(value: Any, case: Network, ctx: FieldReader) -> tuple[PlantSpec, ...]:
+    entries = ctx.sequence(value, ("plants",), "plant mappings")
+    if not entries:
+        raise ctx.error(("plants",), "needs at least one plant (the dispatcher has nothing to command)")
+    slack = case.slack_bus.number
+    case_inverters = {g.bus: g for g in case.inverters}
+    plants: list[PlantSpec] = []
+    seen: dict[int, int] = {}
+    for i, entry in enumerate(entries):
+        at = ("plants", i)
+        raw = ctx.mapping(entry, at, _PLANT_KEYS, required=("bus", "irradiance_w_m2"))
+        bus = _bus(raw["bus"], at + ("bus",), case, ctx)
+        if bus == slack:
+            raise ctx.error(at + ("bus",), f"bus {bus} is the slack (substation) bus; a plant must be elsewhere")
+        if bus in seen:
+            raise ctx.error(at + ("bus",), f"bus {bus} already has a plant (plants[{seen[bus]}])")
+        seen[bus] = i
+        if "s_rating_mva" in raw:
+            s_rating = ctx.number(raw["s_rating_mva"], at + ("s_rating_mva",), gt=0.0)
+        elif bus in case_inverters:
+            s_rating = float(case_inverters[bus].s_rating_mva)
+            if not s_rating > 0:
+                raise ctx.error(at + ("s_rating_mva",), f"the case's generator at bus {bus} has no apparent-power "
+                                                         f"rating; give s_rating_mva")
+        else:
+            raise ctx.error(at + ("bus",), f"bus {bus} has no inverter in the case (inverter buses: "
+                                           f"{sorted(case_inverters) or 'none'}); give s_rating_mva to place one")
+        if "p_rated_mw" in raw:
+            p_rated = ctx.number(raw["p_rated_mw"], at + ("p_rated_mw",), gt=0.0)
+            if p_rated > s_rating:
+                raise ctx.error(at + ("p_rated_mw",), f"must be <= s_rating_mva = {format_number(s_rating)}, "
+                                                      f"got {format_number(p_rated)}")
+        else:
+            p_rated = P_RATED_SHARE * s_rating
+        model = PlantModel.REDUCED
+        if "model" in raw:
+            text = ctx.string(raw["model"], at + ("model",))
+            try:
+                model = PlantModel(text)
+            except ValueError:
+                raise ctx.error(at + ("model",), f"must be one of {', '.join(m.value for m in PlantModel)}, "
+                                                 f"got {short_repr(text)}") from None
+        response = ctx.number(raw.get("response_time_s", DEFAULT_RESPONSE_TIME_S), at + ("response_time_s",),
+                              ge=0.0)
+        irradiance = _read_profile(raw["irradiance_w_m2"], at + ("irradiance_w_m2",), ctx, 0.0,
+                                   IRRADIANCE_MAX_W_M2, "W/m2")
+        temperature = _read_profile(raw.get("temperature_c", DEFAULT_TEMPERATURE_C), at + ("temperature_c",),
+                                    ctx, *TEMPERATURE_RANGE_C, "C")
+        plants.append(PlantSpec(bus=bus, s_rating_mva=s_rating, p_rated_mw=p_rated, irradiance_w_m2=irradiance,
+                                temperature_c=temperature, model=model, response_time_s=response))
+    return tuple(plants)
+
+
+def _bus(value: Any, segments: tuple[Segment, ...], case: Network, ctx: FieldReader) -> int:
+    bus = ctx.integer(value, segments)
+    if not case.has_bus(bus):
+        numbers = case.bus_numbers
+        shown = ", ".join(map(str, numbers[:20])) + (", ..." if len(numbers) > 20 else "")
+        raise ctx.error(segments, f"no bus {bus} in network {case.name!r} (buses: {shown})")
+    return bus
+
+
+def read_loads(value: Any, case: Network, duration_s: float, ctx: FieldReader) -> tuple[LoadSpec, ...]:
+    if value is None:
+        return ()
+    entries = ctx.sequence(value, ("loads",), "load mappings")
+    loads: list[LoadSpec] = []
+    seen: dict[int, int] = {}
+    for i, entry in enumerate(entries):
+        at = ("loads", i)
+        raw = ctx.mapping(entry, at, _LOAD_KEYS, required=("bus",))
+        bus = _bus(raw["bus"], at + ("bus",), case, ctx)
+        if bus in seen:
+            raise ctx.error(at + ("bus",), f"bus {bus} already has a load entry (loads[{seen[bus]}])")
+        seen[bus] = i
+        constant = (0.0, 0.0)
+        if "branches" in raw:
+            branches = _read_branches(raw["branches"], at + ("branches",), ctx)
+        else:
+            case_bus = case.buses[case.bus_index(bus)]
+            branches = ()
+            constant = (float(case_bus.p_load_mw), float(case_bus.q_load_mvar))
+        names = [b.breaker for b in branches]
+        schedule: list[ScheduledOperation] = []
+        raw_schedule = raw.get("schedule")
+        ops = ctx.sequence(raw_schedule if raw_schedule is not None else [], at + ("schedule",),
+                           "operations {at_s, breaker, action}")
+        if ops and not branches:
+            raise ctx.error(at + ("schedule",), f"bus {bus} has no breakers (no branches list: it meters its "
+                                                f"case-file load); a schedule needs branches")
+        for k, op in enumerate(ops):
+            where = at + ("schedule", k)
+            raw_op = ctx.mapping(op, where, _OPERATION_KEYS, required=_OPERATION_KEYS)
+            at_s = ctx.number(raw_op["at_s"], where + ("at_s",))
+            if not 0.0 <= at_s <= duration_s:
+                raise ctx.error(where + ("at_s",), f"must be within [0, duration_s = {format_number(duration_s)}], "
+                                                   f"got {format_number(at_s)}")
+            breaker = ctx.string(raw_op["breaker"], where + ("breaker",))
+            if breaker not in names:
+                raise ctx.error(where + ("breaker",), f"unknown breaker {short_repr(breaker)}; breakers at bus {bus}: "
+                                                      f"{', '.join(names)}")
+            action_text = raw_op["action"]
+            try:
+                action = BreakerAction.parse(action_text)
+            except ValueError as exc:
+                raise ctx.error(where + ("action",), str(exc)) from None
+            schedule.append(ScheduledOperation(at_s, breaker, action))
+        loads.append(LoadSpec(bus=bus, branches=branches, schedule=tuple(schedule), constant_p_mw=constant[0],
+                              constant_q_mvar=constant[1]))
+    return tuple(loads)
+
+
+def _read_branches(value: Any, segments: tuple[Segment, ...], ctx: FieldReader) -> tuple[LoadBranch, ...]:
+    entries = ctx.sequence(value, segments, "branch mappings {breaker, p_mw, q_mvar, closed}")
+    if not entries:
+        raise ctx.error(segments, "needs at least one branch; leave the key out to meter the case-file load")
+    branches: list[LoadBranch] = []
+    seen: dict[str, int] = {}
+    for j, entry in enumerate(entries):
+        at = segments + (j,)
+        raw = ctx.mapping(entry, at, _BRANCH_KEYS, required=("breaker", "p_mw", "q_mvar"))
+        name = ctx.string(raw["breaker"], at + ("breaker",))
+        if not _BREAKER_RE.fullmatch(name):
+            raise ctx.error(at + ("breaker",), f"must be 1-64 letters, digits, '_', '.' or '-', got {short_repr(name)}")
+        if name in seen:
+            raise ctx.error(at + ("breaker",), f"duplicate breaker name {name!r} (also branches[{seen[name]}])")
+        seen[name] = j
+        p_mw = ctx.number(raw["p_mw"], at + ("p_mw",))
+        q_mvar = ctx.number(raw["q_mvar"], at + ("q_mvar",))
+        closed = ctx.boolean(raw.get("closed", True), at + ("closed",))
+        branches.append(LoadBranch(name, p_mw, q_mvar, closed))
+    return tuple(branches)

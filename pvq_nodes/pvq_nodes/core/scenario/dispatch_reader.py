@@ -1,0 +1,118 @@
+"""Reader of the ``dispatch`` section: the dispatch mode (``opf``, ``zero``, ``local``), its period, the
+monitored loads, and the staleness and deadline limits of the dispatcher's inputs.
+
+Defaults follow from the periods (e.g. ``command_valid_for_s`` = 4 dispatch periods); on the thesis case the
+dispatcher monitors Bus4 and Bus6 by default, elsewhere every meter.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping, Sequence
+
+from ..network import Network
+from ..profiles import short_repr
+from .errors import format_number
+from .fields import FieldReader
+from .model import READ_TELEMETRY_MODES, DispatchMode, DispatchSpec, LoadSpec
+
+__all__ = ["read_dispatch"]
+
+_DISPATCH_KEYS = ("enabled", "mode", "period_s", "first_at_s", "monitored_loads", "command_valid_for_s",
+                  "staleness_limit_s", "telemetry_deadline_s", "read_telemetry")
+DEFAULT_DISPATCH_PERIOD_S = 0.25
+VALID_FOR_PERIODS = 4.0                 # default command_valid_for_s = 4 * period_s
+THESIS_MONITORED_LOADS = (4, 6)
+STALENESS_PERIODS = 4.0                 # default dispatch.staleness_limit_s = 4 * period_s
+TELEMETRY_DEADLINE_PERIODS = 5.0        # default dispatch.telemetry_deadline_s = 5 * telemetry_period_s
+
+
+def read_dispatch(value: Any, case: Network, loads: Sequence[LoadSpec], duration_s: float,
+                  solver_period_s: float, telemetry_period_s: float, ctx: FieldReader) -> DispatchSpec:
+    at = ("dispatch",)
+    raw = ctx.mapping(value if value is not None else {}, at, _DISPATCH_KEYS)
+    mode = _read_dispatch_mode(raw, ctx)
+    period_s = ctx.number(raw.get("period_s", DEFAULT_DISPATCH_PERIOD_S), at + ("period_s",), gt=0.0)
+    if period_s < solver_period_s:
+        raise ctx.error(at + ("period_s",), f"must be >= solver_period_s = {format_number(solver_period_s)}, "
+                                            f"got {format_number(period_s)}")
+    first_at_s = ctx.number(raw.get("first_at_s", period_s), at + ("first_at_s",), ge=0.0)
+    if first_at_s > duration_s:
+        raise ctx.error(at + ("first_at_s",), f"must be <= duration_s = {format_number(duration_s)}, "
+                                              f"got {format_number(first_at_s)}")
+    valid_for = ctx.number(raw.get("command_valid_for_s", VALID_FOR_PERIODS * period_s),
+                           at + ("command_valid_for_s",), gt=0.0)
+    meter_buses = [ld.bus for ld in loads]
+    if "monitored_loads" in raw and raw["monitored_loads"] is not None:
+        entries = ctx.sequence(raw["monitored_loads"], at + ("monitored_loads",), "meter bus numbers")
+        if not entries and meter_buses:
+            raise ctx.error(at + ("monitored_loads",), f"must name at least one meter bus ({meter_buses}); "
+                                                       f"leave the key out for the default")
+        monitored: list[int] = []
+        for k, entry in enumerate(entries):
+            bus = ctx.integer(entry, at + ("monitored_loads", k))
+            if bus not in meter_buses:
+                raise ctx.error(at + ("monitored_loads", k), f"bus {bus} has no loads entry (meter buses: "
+                                                              f"{meter_buses or 'none'})")
+            if bus in monitored:
+                raise ctx.error(at + ("monitored_loads", k), f"bus {bus} listed twice")
+            monitored.append(bus)
+    else:
+        monitored = _default_monitored(case, meter_buses)
+    staleness_s = ctx.number(raw.get("staleness_limit_s", STALENESS_PERIODS * period_s),
+                             at + ("staleness_limit_s",), gt=0.0)
+    if not staleness_s > telemetry_period_s:
+        raise ctx.error(at + ("staleness_limit_s",), f"must be > telemetry_period_s = "
+                                                     f"{format_number(telemetry_period_s)} (else inputs go stale "
+                                                     f"between two telemetry messages), "
+                                                     f"got {format_number(staleness_s)}")
+    deadline_s = ctx.number(raw.get("telemetry_deadline_s", TELEMETRY_DEADLINE_PERIODS * telemetry_period_s),
+                            at + ("telemetry_deadline_s",), gt=0.0)
+    if not deadline_s > telemetry_period_s:
+        raise ctx.error(at + ("telemetry_deadline_s",), f"must be > telemetry_period_s = "
+                                                        f"{format_number(telemetry_period_s)} (else every period "
+                                                        f"misses it), got {format_number(deadline_s)}")
+    read = ctx.string(raw.get("read_telemetry", READ_TELEMETRY_MODES[0]), at + ("read_telemetry",))
+    if read not in READ_TELEMETRY_MODES:
+        raise ctx.error(at + ("read_telemetry",), f"must be one of {', '.join(READ_TELEMETRY_MODES)}, "
+                                                  f"got {short_repr(read)}")
+    return DispatchSpec(enabled=mode is not DispatchMode.ZERO, period_s=period_s, first_at_s=first_at_s,
+                        monitored_loads=tuple(monitored), command_valid_for_s=valid_for, mode=mode,
+                        staleness_limit_s=staleness_s, telemetry_deadline_s=deadline_s, read_telemetry=read)
+
+
+def _read_dispatch_mode(raw: Mapping[str, Any], ctx: FieldReader) -> DispatchMode:
+    """``dispatch.mode`` and the older ``dispatch.enabled`` (false = mode zero), which must agree.
+
+    When they contradict and exactly one of them was set by an override, the override wins (so that
+    ``overrides={"dispatch.mode": "local"}`` works on a file that says ``enabled: true``).
+    """
+    at = ("dispatch",)
+    enabled = ctx.boolean(raw["enabled"], at + ("enabled",)) if "enabled" in raw else None
+    mode = None
+    if "mode" in raw:
+        text = ctx.string(raw["mode"], at + ("mode",))
+        try:
+            mode = DispatchMode(text)
+        except ValueError:
+            raise ctx.error(at + ("mode",), f"must be one of {', '.join(m.value for m in DispatchMode)}, "
+                                            f"got {short_repr(text)}") from None
+    if mode is None:
+        return DispatchMode.ZERO if enabled is False else DispatchMode.OPF
+    if enabled is None or enabled == (mode is not DispatchMode.ZERO):
+        return mode
+    mode_over, enabled_over = ctx.is_overridden(at + ("mode",)), ctx.is_overridden(at + ("enabled",))
+    if mode_over and not enabled_over:
+        return mode
+    if enabled_over and not mode_over:
+        return DispatchMode.ZERO if not enabled else DispatchMode.OPF
+    raise ctx.error(at + ("enabled",), f"{str(enabled).lower()} contradicts dispatch.mode {mode.value!r} "
+                                       f"(enabled: false is mode zero); give only mode")
+
+
+def _default_monitored(case: Network, meter_buses: Sequence[int]) -> list[int]:
+    """The thesis' Bus4 and Bus6 (those of them that are metered) on the thesis case; else every meter bus."""
+    if case.name == "thesis":
+        thesis = [b for b in THESIS_MONITORED_LOADS if b in meter_buses]
+        if thesis:
+            return thesis
+    return list(meter_buses)

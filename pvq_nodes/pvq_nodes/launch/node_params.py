@@ -1,0 +1,194 @@
+"""The parameter contract between the launcher and the node processes: the parameters of every node of a
+scenario's run, and the ROS 2 params file they are written to and read back from.
+
+The file is one ``{node: {ros__parameters: ...}}`` YAML document in the scenario dialect; string values are
+written double-quoted (so that rcl never reads ``"1e3"`` as a number), floats keep a decimal point, and the
+JSON parameters (:data:`JSON_PARAMETERS`) are written single-quoted. ROS-free, like the core it reads.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+from pvq_nodes.core.faults import LinkFaultTable
+from pvq_nodes.core.names import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
+from pvq_nodes.core.profiles import profile_points
+from pvq_nodes.core.scenario import Scenario
+from pvq_nodes.core.scenario.yaml_dialect import EXP_FLOAT_RE, ScenarioLoader
+
+__all__ = ["JSON_PARAMETERS", "node_parameters", "read_params_file", "write_params_file"]
+
+
+class _Quoted(str):
+    """A string value written double-quoted, so that rcl never reads ``"1e3"`` or ``"nan"`` as a number."""
+
+
+class _JsonText(str):
+    """A JSON string parameter, written single-quoted (its double quotes need no escaping)."""
+
+
+class _Dumper(yaml.SafeDumper):
+    """SafeDumper that quotes :class:`_Quoted` values and knows the same floats as :class:`ScenarioLoader`."""
+
+
+_Dumper.add_implicit_resolver("tag:yaml.org,2002:float", EXP_FLOAT_RE, list("-+0123456789"))
+_Dumper.add_representer(_Quoted, lambda d, s: d.represent_scalar("tag:yaml.org,2002:str", str(s), style='"'))
+_Dumper.add_representer(_JsonText, lambda d, s: d.represent_scalar("tag:yaml.org,2002:str", str(s), style="'"))
+_Dumper.add_representer(tuple, lambda d, t: d.represent_list(list(t)))
+
+
+def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | None = None
+                    ) -> dict[str, dict[str, dict[str, Any]]]:
+    """The parameters of every node of a run: ``{node_name: {"ros__parameters": {...}}}``, in the order of
+    :attr:`Scenario.node_names` (docs/architecture.md "Node parameters"; the rules are in docs/scenario.md).
+
+    Doubles are floats, integers ints, lists have one element type; an empty list is left out (rcl cannot type
+    ``[]``), and so are ``link_faults`` of a node without impairments and the authentication parameters of a
+    run without a keystore. QoS deadlines are given in wall time (the scenario's sim time / real-time factor).
+
+    :param output_dir: the bag folder the recorder creates (made absolute); left out when None.
+    """
+    common = {"use_sim_time": True}
+    rtf = float(scenario.real_time_factor)
+    network = str(scenario.network_path)
+    plant_buses = [int(p.bus) for p in scenario.plants]
+    plant_ratings = [float(p.s_rating_mva) for p in scenario.plants]
+    meter_buses = [int(ld.bus) for ld in scenario.loads]
+    security = scenario.security
+    auth: dict[str, Any] = {}
+    if security.authenticate and security.keystore is not None:
+        auth = {"keystore": str(security.keystore), "require_auth": bool(security.require_auth)}
+        if security.session:
+            auth["auth_session"] = str(security.session)
+
+    params: dict[str, dict[str, Any]] = {}
+    params[NODE_SCENARIO_CLOCK] = {**common, "duration_s": float(scenario.duration_s),
+                                   "real_time_factor": float(scenario.real_time_factor),
+                                   "clock_step_s": float(scenario.clock_step_s)}
+    solver = {**common, "network": network, "solve_period_s": float(scenario.solver_period_s),
+              "plant_buses": plant_buses, "meter_buses": meter_buses, "plant_s_rating_mva": plant_ratings,
+              "v_substation_pu": float(scenario.v_substation_pu), **auth}
+    _add_link_faults(solver, scenario.link_faults_for(NODE_FEEDER_SOLVER))
+    params[NODE_FEEDER_SOLVER] = solver
+    for plant in scenario.plants:
+        irr_t, irr_v = profile_points(plant.irradiance_w_m2)
+        tmp_t, tmp_v = profile_points(plant.temperature_c)
+        fallback = plant.fallback
+        inverter = {**common, "bus": int(plant.bus), "s_rating_mva": float(plant.s_rating_mva),
+                    "p_rated_mw": float(plant.p_rated_mw), "model": plant.model.value,
+                    "response_time_s": float(plant.response_time_s),
+                    "telemetry_period_s": float(scenario.telemetry_period_s),
+                    "irradiance_t_s": irr_t, "irradiance_w_m2": irr_v,
+                    "temperature_t_s": tmp_t, "temperature_c": tmp_v,
+                    "fallback_mode": str(fallback.mode),
+                    "reversion_timeout_s": float(fallback.reversion_timeout_s),
+                    "ramp_time_s": float(fallback.ramp_time_s),
+                    "fallback_power_factor": float(fallback.power_factor),
+                    "fallback_pf_absorbing": bool(fallback.pf_absorbing),
+                    "volt_var_v_pu": [float(v) for v in fallback.volt_var_v_pu],
+                    "volt_var_q_pct": [float(q) for q in fallback.volt_var_q_pct],
+                    "start_in_fallback": bool(fallback.start_in_fallback),
+                    "command_deadline_s": float(plant.command_deadline_s) / rtf,
+                    "liveliness_lease_s": float(plant.liveliness_lease_s),
+                    "real_time_factor": rtf, **auth}
+        _add_link_faults(inverter, scenario.link_faults_for(plant.node_name))
+        params[plant.node_name] = inverter
+    for load in scenario.loads:
+        meter: dict[str, Any] = {**common, "bus": int(load.bus),
+                                 "telemetry_period_s": float(scenario.telemetry_period_s),
+                                 "liveliness_lease_s": float(scenario.liveliness_lease_s),
+                                 "real_time_factor": rtf}
+        if load.from_case:
+            # no breakers: the meter's constant-load mode, given the case-file load directly
+            meter.update({"p_mw": float(load.constant_p_mw), "q_mvar": float(load.constant_q_mvar)})
+        else:
+            meter.update({"breaker_names": [b.breaker for b in load.branches],
+                          "breaker_p_mw": [float(b.p_mw) for b in load.branches],
+                          "breaker_q_mvar": [float(b.q_mvar) for b in load.branches],
+                          "breaker_closed": [bool(b.closed) for b in load.branches],
+                          "schedule_at_s": [float(op.at_s) for op in load.schedule],
+                          "schedule_breaker": [op.breaker for op in load.schedule],
+                          "schedule_action": [op.action.value for op in load.schedule]})
+        params[load.node_name] = meter
+    dispatch = scenario.dispatch
+    if dispatch.runs_dispatcher:
+        dispatcher = {**common, "network": network, "enabled": bool(dispatch.enabled),
+                      "period_s": float(dispatch.period_s), "first_at_s": float(dispatch.first_at_s),
+                      "plant_buses": list(plant_buses), "plant_s_rating_mva": list(plant_ratings),
+                      "monitored_loads": [int(b) for b in dispatch.monitored_loads],
+                      "command_valid_for_s": float(dispatch.command_valid_for_s),
+                      "staleness_limit_s": float(dispatch.staleness_limit_s),
+                      "telemetry_deadline_s": float(dispatch.telemetry_deadline_s) / rtf,
+                      "read_telemetry_at_tick": dispatch.read_telemetry == "at_tick",
+                      "liveliness_lease_s": float(scenario.liveliness_lease_s),
+                      "real_time_factor": rtf,
+                      "plant_fallbacks": _json([p.fallback.to_dict() for p in scenario.plants]), **auth}
+        _add_link_faults(dispatcher, scenario.link_faults_for(NODE_OPF_DISPATCHER))
+        params[NODE_OPF_DISPATCHER] = dispatcher
+    recorder: dict[str, Any] = {**common}
+    if output_dir is not None:
+        recorder["output_dir"] = str(Path(os.fspath(output_dir)).expanduser().resolve())
+    params[NODE_RECORDER] = recorder
+
+    for node in params.values():
+        for key in [k for k, v in node.items() if isinstance(v, list) and not v]:
+            del node[key]
+    return {name: {"ros__parameters": values} for name, values in params.items()}
+
+
+#: String parameters that hold JSON (written single-quoted: no escapes, and never folded, as they hold no spaces).
+JSON_PARAMETERS = ("link_faults", "plant_fallbacks")
+
+
+def _json(value: Any) -> str:
+    """Compact JSON (no spaces), the form of the JSON string parameters."""
+    return json.dumps(value, separators=(",", ":"), allow_nan=False)
+
+
+def _add_link_faults(params: dict[str, Any], table: LinkFaultTable) -> None:
+    """Set ``link_faults`` when ``table`` has an impairment; leave it out otherwise."""
+    if table.links:
+        params["link_faults"] = _json(table.to_dict())
+
+
+def write_params_file(scenario: Scenario, path: str | os.PathLike[str], **kw: Any) -> Path:
+    """Write :func:`node_parameters` (``kw`` passed on) as a ROS 2 params YAML file; returns the path.
+
+    String values are written double-quoted, so that rcl never mistakes a name such as ``"1e3"`` for a
+    number; floats keep a decimal point (``2.0``) so that rcl reads them as doubles.
+    """
+    params = node_parameters(scenario, **kw)
+    out = Path(os.fspath(path))
+    header = (f"# ROS 2 parameters of scenario {scenario.name!r}, generated by pvq_nodes.launch.node_params\n"
+              f"# from {scenario.source or '(no file)'}; edit the scenario, not this file.\n")
+    text = yaml.dump(_quote_strings(params), Dumper=_Dumper, default_flow_style=None, sort_keys=False,
+                     width=110, allow_unicode=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(header + text, encoding="utf-8")
+    return out
+
+
+def _quote_strings(value: Any) -> Any:
+    """Mark every string *value* (not mapping keys) for double-quoting; JSON parameters for single-quoting."""
+    if isinstance(value, Mapping):
+        return {k: _JsonText(v) if k in JSON_PARAMETERS and isinstance(v, str) else _quote_strings(v)
+                for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_quote_strings(v) for v in value]
+    if isinstance(value, str):
+        return _Quoted(value)
+    return value
+
+
+def read_params_file(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read a params file written by :func:`write_params_file` back (with the same YAML dialect)."""
+    with open(os.fspath(path), encoding="utf-8") as stream:
+        return yaml.load(stream, Loader=ScenarioLoader)  # noqa: S506 - ScenarioLoader is a SafeLoader
+
+
+# ================================================================================================

@@ -1,21 +1,12 @@
 """Time profiles of scenario inputs (irradiance, temperature): piecewise linear, held outside their span.
 
-A profile is written in a scenario file either as one number (a constant) or as breakpoints::
+A profile is one number (a constant) or breakpoints, e.g. ``irradiance_w_m2: {t_s: [0, 2], value: [50, 1000]}``::
 
-    irradiance_w_m2: 1000
-    irradiance_w_m2: {t_s: [0, 2], value: [50, 1000]}
+    value ^        o------  held
+          |  o---o/          (breakpoints o)
+          +---------------> t_s
 
-The value at time ``t`` interpolates linearly between neighbouring breakpoints and is held at the first
-(last) value before the first (after the last) breakpoint::
-
-    value
-      ^            o-----------  held
-      |          /
-      |        /
-      |  o---o                   (breakpoints o)
-      +---------------------> t_s
-
-This module imports no ROS code; time is always an argument, never read from a clock.
+Time is always an argument, never read from a clock. This module imports no ROS code.
 """
 
 from __future__ import annotations

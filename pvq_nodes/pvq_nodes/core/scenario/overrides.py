@@ -1,4 +1,4 @@
-"""Overrides set on a scenario document before it is validated (``pvq run --set``, experiments, presets).
+"""Overrides set on a scenario document before it is validated (``pvq run --rtf``, experiments, presets).
 
 Overrides are nested mappings (``{"dispatch": {"enabled": False}}``) or field paths (``{"plants[0].bus": 5}``):
 mappings merge, every other value (a profile ``{t_s, value}`` included) replaces. :func:`apply_overrides`

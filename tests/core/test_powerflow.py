@@ -417,15 +417,11 @@ def test_radial_feeder_1000_matches_pandapower():
     assert_matches_pandapower(network, result, net)
 
 
-def test_radial_feeder_5000_is_fast():
-    """A loose guard (the machine may be busy): a few ms per Newton iteration on 5,000 buses."""
-    solver = PowerFlowSolver(radial_feeder(5000))
-    times = []
-    for _ in range(3):
-        result = solver.solve()
-        times.append(result.solve_ms / max(result.iterations, 1))
+def test_radial_feeder_5000_converges_in_a_few_iterations():
+    """Newton on 5,000 buses converges quadratically from the flat start (speed is bench_core's job)."""
+    result = PowerFlowSolver(radial_feeder(5000)).solve()
     assert 2 <= result.iterations <= 6
-    assert min(times) < 50.0, times
+    assert result.max_mismatch_pu <= 1e-8
 
 
 def test_mismatch_floor_keeps_stiff_feeders_solvable():

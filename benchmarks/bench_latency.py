@@ -107,7 +107,7 @@ class PingPair:
     """The two ping processes, started in their own ROS domain and always stopped (by their own pid)."""
 
     def __init__(self, out_dir: Path, index: int, domain_id: int, period_s: float, max_s: float) -> None:
-        from pvq_nodes.launch.supervisor import launch_environment
+        from pvq_nodes.process.contract import launch_environment
 
         self.samples_path = out_dir / PING_SAMPLES_FILE.format(index=index)
         env = launch_environment(domain_id)  # the DDS settings of the run's nodes
@@ -424,7 +424,7 @@ def section(runs: Sequence[RunFigures], settings: dict[str, Any], machine: dict[
         "",
         f"Each run: scenario `{settings['scenario']}` (thesis feeder), {settings['duration_s']:g} s of sim time at "
         f"RTF {settings['rtf']:g}, dispatch every {settings['period_s']:g} s, every node its own process through "
-        f"`pvq_nodes.launch.runner.run_scenario`, the dispatcher and inverters under SCHED_FIFO (the default). "
+        f"`pvq_nodes.launch.execution.run_scenario`, the dispatcher and inverters under SCHED_FIFO (the default). "
         f"Configurations, {settings['runs']} run{'s' if settings['runs'] != 1 else ''} each, one after the other: "
         + ", ".join(f"`{c}`" for c in configs) + " (`cpu_latency_us` holds a CPU wake-up latency limit for the "
         "run, docs/architecture.md \"Scheduling\"; the shipped thesis scenarios ask for 0). Peers: bare rclpy pings (`ReactivePowerCommand`, "
@@ -515,7 +515,7 @@ def _parse_limits(text: str) -> list[int | None]:
 
 def _run_once(run_dir: Path, scenario: Any, settings: dict[str, Any], run_domain: int, ping_domain: int) -> str:
     """One run with its pings, into ``run_dir``; returns the launcher's result."""
-    from pvq_nodes.launch.runner import run_scenario
+    from pvq_nodes.launch.execution import run_scenario
 
     run_dir.mkdir(parents=True, exist_ok=True)
     pairs: list[PingPair] = []

@@ -285,7 +285,7 @@ def soak_scenario(duration_s: float, rtf: float, telemetry_period_s: float, cloc
 
 def one_run(scenario: Any, run_dir: Path, domain_id: int, sample_period_s: float | None) -> tuple[Any, int]:
     """Run ``scenario`` into ``run_dir``; with ``sample_period_s``, sample /proc into ``samples.jsonl``."""
-    from pvq_nodes.launch.runner import run_scenario
+    from pvq_nodes.launch.execution import run_scenario
 
     sampler = Sampler(run_dir.parent / SAMPLES_FILE, sample_period_s) if sample_period_s else None
     try:

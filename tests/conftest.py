@@ -1,7 +1,7 @@
 """Make the ``pvq_nodes`` package and the ``tests`` helper modules (``from tests.system.helpers import ...``)
 importable from the source tree, also under a bare ``pytest``; the shared helper modules get pytest's assertion
 messages (as test modules do). The test process and everything it starts use pvq's Fast DDS profile, as pvq's own
-processes do (:mod:`pvq_nodes.ros.dds_profile`): the in-process probes are DDS participants too."""
+processes do (:func:`pvq_nodes.process.contract.use_pvq_profile`): the in-process probes are DDS participants too."""
 
 import sys
 from pathlib import Path
@@ -17,6 +17,6 @@ if str(_PKG_ROOT) not in sys.path:
 if str(_REPO) not in sys.path:  # (``python -m pytest`` from the repo has it already, as the working directory)
     sys.path.append(str(_REPO))
 
-from pvq_nodes.ros.dds_profile import use_pvq_profile  # noqa: E402  (needs the path above)
+from pvq_nodes.process.contract import use_pvq_profile  # noqa: E402  (needs the path above)
 
 use_pvq_profile()

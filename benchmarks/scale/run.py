@@ -88,7 +88,8 @@ def run_point(point: Point, folder: Path, *, duration_s: float, devices_per_proc
     """Generate, run and sample one point; write ``<folder>/measure.json``; return it."""
     from pvq_nodes.core.names import NODE_SCENARIO_CLOCK
     from pvq_nodes.core.scenario import load_scenario
-    from pvq_nodes.launch.runner import execute, plan_run
+    from pvq_nodes.launch.execution import execute
+    from pvq_nodes.launch.plan import plan_run
 
     folder.mkdir(parents=True, exist_ok=True)
     per_process = point.devices_per_process or devices_per_process

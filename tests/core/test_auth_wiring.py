@@ -398,7 +398,8 @@ def test_a_run_makes_its_own_keystore_and_gives_every_node_one_fresh_session(tmp
 
     from pvq_nodes.core.auth import load_keystore
     from pvq_nodes.launch.node_params import read_params_file
-    from pvq_nodes.launch.runner import RUN_KEYSTORE_NAME, plan_run, prepare
+    from pvq_nodes.launch.plan import RUN_KEYSTORE_NAME, plan_run
+    from pvq_nodes.launch.session import prepare
 
     commanded = ["inverter_bus3", "inverter_bus5", NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER]
     scenario = load_scenario(write_scenario(tmp_path))

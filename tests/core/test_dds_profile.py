@@ -9,8 +9,7 @@ import xml.etree.ElementTree as ET
 
 import pytest
 
-from pvq_nodes.launch.supervisor import launch_environment
-from pvq_nodes.ros.dds_profile import PROFILE_PATH, PROFILES_FILE_VAR, use_pvq_profile
+from pvq_nodes.process.contract import PROFILE_PATH, PROFILES_FILE_VAR, launch_environment, use_pvq_profile
 
 NS = {"f": "http://www.eprosima.com"}
 

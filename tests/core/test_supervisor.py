@@ -11,9 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from pvq_nodes.launch.supervisor import (DEFAULT_DOMAIN_RANGE, STACK_DUMP_SIGNAL, ProcessDied, ProcessSpec,
-                                         ProcessStartError, StartupTimeout, StopRequested, Supervisor,
-                                         default_domain_id, describe_returncode, launch_environment)
+from pvq_nodes.launch.supervisor import (DEFAULT_DOMAIN_RANGE, ProcessDied, ProcessSpec, ProcessStartError,
+                                         StartupTimeout, StopRequested, Supervisor, default_domain_id,
+                                         describe_returncode)
+from pvq_nodes.process.contract import STACK_DUMP_SIGNAL, launch_environment
 
 # A child that logs "ready", then on SIGINT logs the wall time it got it and exits 0 (like a ROS node).
 POLITE = """
@@ -103,7 +104,7 @@ def test_realtime_priority_is_asked_for_in_the_environment_taken_by_every_thread
     # a thread that exists before the priority is applied (like the DDS threads) and one created after it
     script = textwrap.dedent("""
         import os, sys, threading
-        from pvq_nodes.launch.realtime import apply_from_environment, leave_realtime
+        from pvq_nodes.process.realtime import apply_from_environment, leave_realtime
         early = threading.Event(); stop = threading.Event()
         threading.Thread(target=lambda: (early.set(), stop.wait(30)), daemon=True).start(); early.wait()
         print('before', os.sched_getscheduler(0) == os.SCHED_FIFO)
@@ -123,7 +124,7 @@ def test_realtime_priority_is_asked_for_in_the_environment_taken_by_every_thread
 
 
 def test_a_bad_or_refused_priority_is_named_and_the_node_runs_on(sup, tmp_path):
-    script = "from pvq_nodes.launch.realtime import apply_from_environment; print(apply_from_environment('n'))"
+    script = "from pvq_nodes.process.realtime import apply_from_environment; print(apply_from_environment('n'))"
     bad = ProcessSpec("badrt", (sys.executable, "-c", script), tmp_path / "badrt.log",
                       extra_env={"PVQ_RT_PRIORITY": "high"})
     sup.start(bad)
@@ -204,7 +205,7 @@ def test_stop_escalates_sigint_sigterm_sigkill(sup, tmp_path):
 # teardown after SIGINT.
 HANGS_IN_TEARDOWN = """
 import faulthandler, signal, sys, time
-from pvq_nodes.launch.supervisor import STACK_DUMP_SIGNAL
+from pvq_nodes.process.contract import STACK_DUMP_SIGNAL
 faulthandler.register(STACK_DUMP_SIGNAL, file=sys.stderr, all_threads=True)
 def stuck_in_teardown():
     while True:
@@ -298,10 +299,10 @@ def test_launcher_signal_becomes_a_stop_request(sup, tmp_path):
     assert sup.stop(["polite"]) == {"polite": 0}
 
 
-# ----- the run plan (ROS-free part of pvq_nodes.launch.runner) ------------------------------------------------
+# ----- the run plan (pvq_nodes.launch.plan, ROS-free) ---------------------------------------------------------
 def test_plan_orders_processes_and_counts_clock_subscribers(tmp_path):
     from pvq_nodes.core.scenario import load_scenario
-    from pvq_nodes.launch.runner import node_module, plan_run
+    from pvq_nodes.launch.plan import node_module, plan_run
 
     plan = plan_run(load_scenario("variable_load"), tmp_path / "run", domain_id=177, python="/venv/python",
                     base_env={"PATH": "/bin"})
@@ -338,7 +339,8 @@ def test_plan_orders_processes_and_counts_clock_subscribers(tmp_path):
 def test_prepare_writes_params_and_refuses_an_existing_bag(tmp_path):
     from pvq_nodes.core.scenario import load_scenario
     from pvq_nodes.launch.node_params import read_params_file
-    from pvq_nodes.launch.runner import RunError, node_module, plan_run, prepare
+    from pvq_nodes.launch.plan import RunError, node_module, plan_run
+    from pvq_nodes.launch.session import prepare
 
     plan = plan_run(load_scenario("constant_q"), tmp_path / "run", domain_id=150)
     prepare(plan)
@@ -356,7 +358,7 @@ def test_prepare_writes_params_and_refuses_an_existing_bag(tmp_path):
 def test_default_out_dir_is_timestamped_and_unique(tmp_path):
     from datetime import datetime
 
-    from pvq_nodes.launch.runner import default_out_dir
+    from pvq_nodes.launch.plan import default_out_dir
 
     now = datetime(2026, 3, 1, 14, 5, 9)
     first = default_out_dir("variable_load", root=tmp_path, now=now)
@@ -382,7 +384,7 @@ def event(at_s, node, sig="KILL", restart_after_s=None):
 
 
 def test_event_schedule_hands_out_kills_and_restarts_once_in_time_order():
-    from pvq_nodes.launch.supervisor import EventSchedule
+    from pvq_nodes.launch.process_faults import EventSchedule
 
     schedule = EventSchedule([event(0.9, "opf_dispatcher", restart_after_s=0.3), event(0.5, "inverter_bus3", "TERM"),
                               event(1.2, "meter_bus4", "INT", 0.1)])
@@ -402,7 +404,7 @@ def test_event_schedule_hands_out_kills_and_restarts_once_in_time_order():
 
 
 def test_event_schedule_late_clock_catches_up_with_everything_due():
-    from pvq_nodes.launch.supervisor import EventSchedule
+    from pvq_nodes.launch.process_faults import EventSchedule
 
     schedule = EventSchedule([event(0.2, "a", restart_after_s=0.1), event(0.5, "a")])
     assert [(a.kind, a.at_s) for a in schedule.due(10.0)] == [("kill", 0.2), ("restart", 0.3), ("kill", 0.5)]
@@ -420,7 +422,7 @@ def test_event_schedule_late_clock_catches_up_with_everything_due():
      r"faults.events\[1\].at_s: feeder_solver is down from 1 s to 1.5 s"),
 ])
 def test_event_schedule_refuses_events_it_cannot_execute(events, message):
-    from pvq_nodes.launch.supervisor import EventSchedule, EventScheduleError
+    from pvq_nodes.launch.process_faults import EventSchedule, EventScheduleError
 
     with pytest.raises(EventScheduleError, match=message):
         EventSchedule(events, nodes=["feeder_solver", "scenario_clock"],
@@ -435,8 +437,8 @@ def wait_for(condition, timeout_s=20.0):
 
 
 def faults_for(sup, events, said):
-    from pvq_nodes.launch.runner import survivable_death
-    from pvq_nodes.launch.supervisor import EventSchedule, ProcessFaults
+    from pvq_nodes.launch.plan import survivable_death
+    from pvq_nodes.launch.process_faults import EventSchedule, ProcessFaults
 
     return ProcessFaults(sup, EventSchedule(events, nodes=list(sup.processes)), tolerate=survivable_death,
                          say=said.append, ignore=("scenario_clock",))
@@ -523,7 +525,7 @@ def test_plan_in_local_mode_has_no_dispatcher_and_waits_for_no_dispatcher_topic(
     import dataclasses
 
     from pvq_nodes.core.scenario import load_scenario
-    from pvq_nodes.launch.runner import dispatch_mode, plan_run
+    from pvq_nodes.launch.plan import dispatch_mode, plan_run
 
     base = load_scenario("variable_load")
     local = dataclasses.replace(base, dispatch=dataclasses.replace(base.dispatch, mode="local"))
@@ -539,7 +541,8 @@ def test_plan_with_events_watches_the_clock_and_refuses_impossible_events(tmp_pa
     import dataclasses
 
     from pvq_nodes.core.scenario import load_scenario
-    from pvq_nodes.launch.runner import RunError, event_schedule, plan_run, prepare
+    from pvq_nodes.launch.plan import RunError, event_schedule, plan_run
+    from pvq_nodes.launch.session import prepare
 
     base = load_scenario("variable_load")
     faulty = dataclasses.replace(base, events=(event(0.9, "opf_dispatcher", restart_after_s=0.3),))
@@ -557,7 +560,7 @@ def test_plan_with_events_watches_the_clock_and_refuses_impossible_events(tmp_pa
 
 def test_node_wrapper_prefixes_one_command_and_adds_its_environment(tmp_path):
     from pvq_nodes.core.scenario import load_scenario
-    from pvq_nodes.launch.runner import plan_run
+    from pvq_nodes.launch.plan import plan_run
 
     plan = plan_run(load_scenario("variable_load"), tmp_path / "run", domain_id=150, python="/venv/python")
     wrapped = plan.with_node_wrapper("inverter_bus5", ("ip", "netns", "exec", "pvq_h5"),

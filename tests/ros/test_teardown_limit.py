@@ -1,7 +1,7 @@
 """A node process whose teardown hangs leaves after TEARDOWN_LIMIT_S with every thread's stack in its log.
 
 A real rclpy node process, stopped by SIGINT like the launcher stops it; its ``destroy_node`` blocks for good
-(as rclpy's did in runs with test hosts, pvq_nodes.ros.node_main.TEARDOWN_LIMIT_S). Its ``close()`` must still
+(as rclpy's did in runs with test hosts, pvq_nodes.process.contract.TEARDOWN_LIMIT_S). Its ``close()`` must still
 have run, and the process must end by itself with TEARDOWN_HUNG_EXIT_CODE, well before the launcher's SIGKILL.
 The launcher's own graph watcher (a child process) whose teardown hangs is killed after GRAPH_WATCHER_CLOSE_S,
 its stacks in its log.
@@ -16,7 +16,7 @@ import time
 
 import pytest
 
-from pvq_nodes.ros.node_main import TEARDOWN_HUNG_EXIT_CODE, TEARDOWN_LIMIT_S
+from pvq_nodes.process.contract import TEARDOWN_HUNG_EXIT_CODE, TEARDOWN_LIMIT_S
 
 pytestmark = pytest.mark.ros
 
@@ -65,22 +65,22 @@ def test_a_hanging_teardown_ends_the_process_with_its_stacks(ros_domain):
     assert TEARDOWN_LIMIT_S - 0.5 < took_s < TEARDOWN_LIMIT_S + 20
 
 
-#: Runs the launcher's real graph watcher child (``sys.argv[2]``: the code :class:`_RemoteGraphWatcher` passes
+#: Runs the launcher's real graph watcher child (``sys.argv[2]``: the code :class:`RemoteGraphWatcher` passes
 #: after ``-c``), with a watcher whose teardown blocks for good.
 WATCHER_WHOSE_TEARDOWN_HANGS = """
 import sys, time
-import pvq_nodes.launch.runner as runner
+import pvq_nodes.launch.graph_watcher as graph_watcher
 def close(self):
     print("watcher close", file=sys.stderr, flush=True)
     while True:                # stands for a participant's teardown blocked inside Fast DDS
         time.sleep(0.05)
-runner._GraphWatcher.close = close
+graph_watcher.GraphWatcher.close = close
 exec(sys.argv[2])
 """
 
 
 def test_the_launchers_graph_watcher_is_killed_with_its_stacks_when_its_teardown_hangs(ros_domain, tmp_path):
-    from pvq_nodes.launch.runner import GRAPH_WATCHER_CLOSE_S, _RemoteGraphWatcher
+    from pvq_nodes.launch.graph_watcher import GRAPH_WATCHER_CLOSE_S, RemoteGraphWatcher
 
     patch = tmp_path / "hanging_watcher.py"
     patch.write_text(WATCHER_WHOSE_TEARDOWN_HANGS)
@@ -88,7 +88,7 @@ def test_the_launchers_graph_watcher_is_killed_with_its_stacks_when_its_teardown
     python.write_text(f"#!/bin/sh\nexec {sys.executable} {patch} \"$@\"\n")
     python.chmod(0o755)
     log = tmp_path / "launcher_graph_watcher.log"
-    watcher = _RemoteGraphWatcher(int(ros_domain["ROS_DOMAIN_ID"]), watch_clock=False, env=ros_domain,
+    watcher = RemoteGraphWatcher(int(ros_domain["ROS_DOMAIN_ID"]), watch_clock=False, env=ros_domain,
                                   log_path=log, python=str(python))
     deadline = time.monotonic() + 30
     while "_pvq_launcher_" not in " ".join(watcher.node_names()):   # its node is in the graph: it runs

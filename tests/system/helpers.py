@@ -178,9 +178,9 @@ def read_log(out: Path, node: str) -> str:
 
 
 def teardown_hung(out: Path, node: str, code: int | None) -> bool:
-    """Whether process ``node`` ended because its rcl/DDS teardown overran node_main.TEARDOWN_LIMIT_S (exit code
+    """Whether process ``node`` ended because its rcl/DDS teardown overran contract.TEARDOWN_LIMIT_S (exit code
     TEARDOWN_HUNG_EXIT_CODE, faulthandler's timeout stacks in its log, blocked in rclpy's teardown)."""
-    from pvq_nodes.ros.node_main import TEARDOWN_HUNG_EXIT_CODE, TEARDOWN_LIMIT_S
+    from pvq_nodes.process.contract import TEARDOWN_HUNG_EXIT_CODE, TEARDOWN_LIMIT_S
     if code != TEARDOWN_HUNG_EXIT_CODE or not (out / "logs" / f"{node}.log").exists():
         return False
     log = read_log(out, node)
@@ -195,7 +195,7 @@ def assert_nodes_ended_cleanly(summary: dict[str, Any], out: Path, *, expected: 
 
     ``teardown_hang_ok``: a process whose rcl/DDS teardown hung after its work was done (:func:`teardown_hung`)
     passes, with a line on stdout. Only for the runs with test hosts, where rclpy's ``destroy_node`` was seen
-    blocked for good (node_main.TEARDOWN_LIMIT_S)."""
+    blocked for good (contract.TEARDOWN_LIMIT_S)."""
     wanted = expected or {}
     wrong = {name: code for name, code in summary["nodes"].items() if code != wanted.get(name, 0)}
     if teardown_hang_ok:

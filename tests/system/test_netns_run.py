@@ -23,7 +23,7 @@ import pytest
 
 from pvq_nodes.core.scenario import load_fault_preset, load_scenario
 from pvq_nodes.launch import netns
-from pvq_nodes.launch.runner import plan_run
+from pvq_nodes.launch.plan import plan_run
 from pvq_nodes.report import load_series
 from pvq_nodes.report.summary import stamp_s
 from pvq_nodes.ros.bag import read_messages

@@ -65,7 +65,7 @@ def run_comm_loss(args: argparse.Namespace) -> int:
     import math
 
     from pvq_nodes.launch.experiment import ExperimentError, plan_experiment, run_experiment
-    from pvq_nodes.launch.runner import default_out_dir
+    from pvq_nodes.launch.plan import default_out_dir
 
     if args.rtf is not None and (not math.isfinite(args.rtf) or args.rtf <= 0):
         raise CliError(f"--rtf {args.rtf:g}: must be a positive number")

@@ -25,8 +25,7 @@ import sys
 from pathlib import Path
 
 from pvq_nodes.cli import CliError
-
-DOMAIN_ID_MAX = 232
+from pvq_nodes.process.contract import DOMAIN_ID_MAX
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -74,8 +73,8 @@ def _load(args: argparse.Namespace):
 
 
 def run_command(args: argparse.Namespace) -> int:
-    from pvq_nodes.launch.runner import (OBJECTIVE_SCENARIO, RunError, default_out_dir, plan_run, run_objective,
-                                         run_scenario)
+    from pvq_nodes.launch.execution import OBJECTIVE_SCENARIO, run_objective, run_scenario
+    from pvq_nodes.launch.plan import RunError, default_out_dir, plan_run
     from pvq_nodes.launch.supervisor import default_domain_id
 
     scenario = _load(args)

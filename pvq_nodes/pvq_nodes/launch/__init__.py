@@ -1,10 +1,5 @@
-"""Launching a pvq run without ``ros2 launch``: process supervision (:mod:`.supervisor`, ROS-free) and one
-scenario run (:mod:`.runner`: params file, the process set in order, waiting for the end, the summary).
+"""Launching a pvq run without ``ros2 launch``: the run plan, process supervision and faults, the run itself.
 
-Nothing ROS is imported here; :mod:`.runner` imports rclpy only when a run starts.
+Each module is imported by its own name; nothing is re-exported here, and nothing ROS is imported at import
+time (the graph watcher imports rclpy in its child process).
 """
-
-from . import supervisor as _supervisor
-from .supervisor import *  # noqa: F401,F403  (the names in supervisor.__all__)
-
-__all__ = list(_supervisor.__all__)

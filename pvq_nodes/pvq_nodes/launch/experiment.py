@@ -1,6 +1,6 @@
 """``pvq experiment comm-loss``: one scenario under each (fault, fallback) combination, against the baselines.
 
-Every variant is a full run (:func:`pvq_nodes.launch.runner.run_scenario`: every node its own process, real
+Every variant is a full run (:func:`pvq_nodes.launch.execution.run_scenario`: every node its own process, real
 DDS, a bag) of the same scenario with overrides:
 
 * ``<fault>__<fallback>``: the fault preset's ``faults`` section and ``fallback.mode`` = the fallback;
@@ -179,7 +179,7 @@ def run_experiment(variants: Sequence[Variant], out_dir: str | Path, *, scenario
     A variant whose run fails is recorded with its exit code and message (``"failed": true``) and the
     experiment goes on; the result's exit code is then 1.
     """
-    from pvq_nodes.launch.runner import run_scenario
+    from pvq_nodes.launch.execution import run_scenario
     from pvq_nodes.report.experiment import compare, format_table
 
     out = Path(out_dir).expanduser().resolve()

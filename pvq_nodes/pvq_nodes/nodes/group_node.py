@@ -26,7 +26,7 @@ from rclpy.timer import Timer
 
 from pvq_nodes.core.names import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
 from pvq_nodes.ros import topics
-from pvq_nodes.ros.dds_profile import use_pvq_profile
+from pvq_nodes.process.contract import use_pvq_profile
 from pvq_nodes.ros.node_main import NodeConfigError, destroy_nodes, serve
 
 EXIT_OK = 0

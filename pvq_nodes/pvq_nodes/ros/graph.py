@@ -21,7 +21,7 @@ from rclpy.qos import DurabilityPolicy, QoSPresetProfiles, QoSProfile, Reliabili
 from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 from rclpy.validate_full_topic_name import validate_full_topic_name
 
-from pvq_nodes.ros.dds_profile import use_pvq_profile
+from pvq_nodes.process.contract import use_pvq_profile
 
 QUERY_NODE_PREFIX = "_pvq_cli"
 POLL_PERIOD_S = 0.02

@@ -11,9 +11,8 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from pvq_nodes.launch.realtime import apply_from_environment, leave_realtime
-from pvq_nodes.launch.supervisor import STACK_DUMP_SIGNAL
-from pvq_nodes.ros.dds_profile import use_pvq_profile
+from pvq_nodes.process.contract import STACK_DUMP_SIGNAL, TEARDOWN_LIMIT_S, use_pvq_profile
+from pvq_nodes.process.realtime import apply_from_environment, leave_realtime
 from pvq_nodes.ros.lean_executor import make_executor
 
 
@@ -24,7 +23,7 @@ def enter_running_state(name: str) -> None:
     they live as long as the process, yet every full collection would walk them again -- with casadi, numpy,
     scipy and rclpy loaded, a pause of milliseconds inside whichever callback allocates at the wrong moment
     (``gc.freeze``). Then takes the real-time priority the launcher asked for, if any
-    (:func:`pvq_nodes.launch.realtime.apply_from_environment`)."""
+    (:func:`pvq_nodes.process.realtime.apply_from_environment`)."""
     gc.collect()
     gc.freeze()
     apply_from_environment(name)
@@ -50,18 +49,6 @@ class NodeConfigError(ValueError):
     def __init__(self, message: str, *, node_name: str | None = None) -> None:
         super().__init__(message)
         self.node_name = node_name
-
-
-#: How long a node process's teardown of its ROS entities (rcl and DDS: the nodes' entities, the participant) may
-#: take once its nodes are closed, s. In runs with test hosts (network namespaces) a node was seen blocked for
-#: good in rclpy's ``Node.destroy_node`` (the rcl/rmw node teardown; Fast DDS has known teardown deadlocks): in
-#: 2 of 20 local repeats of the two link-fault runs and in a clean-clone CI run (where it was the feeder
-#: solver), until the launcher's SIGKILL 15 s later. After this long, faulthandler writes every thread's
-#: stack to the log (``Timeout (0:00:05)!``) and the process exits with code 1 (:data:`TEARDOWN_HUNG_EXIT_CODE`).
-#: Its work is done by then: the nodes' ``close()`` (the recorder's bag) ran before.
-TEARDOWN_LIMIT_S = 5.0
-#: The exit code of a process whose teardown overran :data:`TEARDOWN_LIMIT_S` (faulthandler's ``_exit(1)``).
-TEARDOWN_HUNG_EXIT_CODE = 1
 
 
 def close_nodes(nodes: Sequence[Node]) -> None:
@@ -119,7 +106,7 @@ def serve(build: Callable[[], list[Node]], *, process_name: str | None = None, w
         if executor is not None:
             executor.shutdown()
         close_nodes(nodes)
-        faulthandler.dump_traceback_later(TEARDOWN_LIMIT_S, exit=True, file=sys.stderr)  # see TEARDOWN_LIMIT_S
+        faulthandler.dump_traceback_later(TEARDOWN_LIMIT_S, exit=True, file=sys.stderr)  # a hung DDS teardown
         try:
             destroy_nodes(nodes, closed=True)
             if rclpy.ok():
@@ -130,7 +117,8 @@ def serve(build: Callable[[], list[Node]], *, process_name: str | None = None, w
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
-    """Init rclpy (with pvq's DDS profile, :mod:`pvq_nodes.ros.dds_profile`), build the node and :func:`serve` it.
+    """Init rclpy (with pvq's DDS profile, :func:`~pvq_nodes.process.contract.use_pvq_profile`), build the node
+    and :func:`serve` it.
 
     Returns the process exit code: 0 on a normal end, 2 on a configuration error (printed as one line),
     including a command line or params file that rcl cannot parse.

@@ -1,6 +1,6 @@
 <?xml version="1.0" encoding="UTF-8" ?>
 <!--
-  The Fast DDS participant profile of every pvq process (pvq_nodes.ros.dds_profile).
+  The Fast DDS participant profile of every pvq process (pvq_nodes.process.contract).
 
   fastdds.type_propagation = disabled: no type objects in discovery and no TypeLookup service. Every pvq
   process has the type support of every pvq message built in, so endpoints match on topic and type name, as

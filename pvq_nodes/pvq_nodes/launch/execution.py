@@ -1,0 +1,401 @@
+"""One scenario run, executed: the processes started in order, watched to the end, stopped, and the report.
+
+:func:`execute` runs a :class:`~.plan.RunPlan` and never leaves a process running; :func:`run_scenario` plans
+and executes; :func:`run_objective` runs a scenario with and without inverter support (docs/launcher.md,
+"A run").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, TextIO
+
+from pvq_nodes.core.names import NODE_RECORDER, NODE_SCENARIO_CLOCK
+from pvq_nodes.core.scenario import DispatchMode, Scenario
+
+from .cpu_latency import CpuLatencyRequest
+from .graph_watcher import GRAPH_WATCHER_NAME, RemoteGraphWatcher
+from .netns import netns_unavailable_reason
+from .network_actions import NetworkActions, TestHostError, close_test_hosts, host_table, open_test_hosts
+from .plan import RunError, RunPlan, dispatch_mode, event_schedule, plan_run, survivable_death
+from .process_faults import ProcessFaults
+from .session import prepare
+from .supervisor import (ProcessDied, StartupTimeout, StopRequested, Supervisor, default_domain_id,
+                         describe_returncode)
+
+__all__ = [
+    "OBJECTIVE_SCENARIO",
+    "RunResult",
+    "execute",
+    "run_objective",
+    "run_scenario",
+]
+
+#: The scenario whose run is a comparison with and without inverter support (thesis 5.4).
+OBJECTIVE_SCENARIO = "objective"
+
+RECORDER_UP_TIMEOUT_S = 30.0
+#: The recorder's log line once its bag is open and it searches for topics (recorder_node.py).
+RECORDER_UP_LOG = re.compile(r"\[recorder\]: recording .* to ")
+NODES_UP_TIMEOUT_S = 90.0
+RECORDER_TOPICS_TIMEOUT_S = 20.0
+#: The recorder's log line once DDS matched its subscription of a topic (recorder_node.py on_matched).
+RECORDER_MATCHED_LOG = re.compile(r"\[recorder\]: matched (\S+): ")
+#: The run must end within this many times its expected wall time, plus the margin below.
+WATCHDOG_FACTOR = 3.0
+WATCHDOG_MARGIN_S = 60.0
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_SIGINT = 130
+EXIT_SIGTERM = 143
+
+
+@dataclass
+class RunResult:
+    """How a run ended.
+
+    :ivar exit_code: 0 success, 1 a node died / the run failed, 130/143 stopped by SIGINT/SIGTERM.
+    :ivar message: one line saying why the run failed ('' on success).
+    :ivar failed_node: the node that died, if that is why.
+    :ivar nodes: exit code of every node (negative = ended by that signal; of its last instance if restarted).
+    :ivar summary: the content of summary.json (None if the bag could not be read).
+    :ivar process_events: one record per scheduled process event: ``node``, ``signal``, ``at_s`` (scheduled),
+        ``executed_at_s`` / ``wall_s`` (sim and wall time, since the launcher started, when the signal was
+        sent), ``pid``, ``ended`` (how it ended), ``restarted_at_s`` / ``restart_wall_s``, ``new_pid``,
+        ``status`` (``restarted``, ``down``, ``not reached``, ``restart not reached``, ``skipped: ...``).
+    :ivar node_deaths: every unscheduled death seen during the run: ``node``, ``how``, ``exit_code``, ``at_s``,
+        ``wall_s``, ``pid``, ``tolerated`` (the run went on).
+    :ivar network_actions: one record per ``faults.network.actions`` entry (see :class:`NetworkActions`).
+    :ivar network_hosts: the test hosts: ``{node: {"namespace", "address"}}`` (empty without test hosts).
+    :ivar cpu_latency: the CPU latency limit of ``processes.cpu_latency_us``, as
+        :meth:`~pvq_nodes.launch.cpu_latency.CpuLatencyRequest.record` gives it (None: not asked for).
+    """
+
+    out_dir: Path
+    exit_code: int
+    message: str = ""
+    failed_node: str | None = None
+    nodes: dict[str, int | None] = field(default_factory=dict)
+    summary: dict[str, Any] | None = None
+    figures: list[Path] = field(default_factory=list)
+    wall_time_s: float = 0.0
+    series: Any = field(default=None, repr=False)  # the decoded RunSeries (pvq_nodes.report.summary)
+    process_events: list[dict[str, Any]] = field(default_factory=list)
+    node_deaths: list[dict[str, Any]] = field(default_factory=list)
+    network_actions: list[dict[str, Any]] = field(default_factory=list)
+    network_hosts: dict[str, dict[str, str]] = field(default_factory=dict)
+    cpu_latency: dict[str, Any] | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.exit_code == EXIT_OK
+
+
+class _Progress:
+    """The progress line on stderr: rewritten in place on a terminal, one line per quarter otherwise."""
+
+    def __init__(self, stream: TextIO | None, duration_s: float, rtf: float) -> None:
+        self._stream = stream
+        self._duration_s = duration_s
+        self._rtf = rtf
+        self._tty = bool(stream is not None and hasattr(stream, "isatty") and stream.isatty())
+        self._last_print = 0.0
+        self._quarter = 0
+        self._shown = False
+
+    def line(self, t_s: float, rtf: float | None) -> str:
+        return f"  t = {t_s:.2f} / {self._duration_s:.2f} s sim  (rtf {self._rtf if rtf is None else rtf:.2f})"
+
+    def update(self, t_s: float | None, rtf: float | None, *, force: bool = False) -> None:
+        if self._stream is None or t_s is None:
+            return
+        if self._tty:
+            now = time.monotonic()
+            if force or now - self._last_print >= 0.1:
+                self._stream.write("\r" + self.line(t_s, rtf))
+                self._stream.flush()
+                self._last_print = now
+                self._shown = True
+        else:
+            quarter = int(4 * t_s / self._duration_s + 1e-9) if self._duration_s > 0 else 0
+            if quarter > self._quarter:
+                self._quarter = quarter
+                self._stream.write(self.line(t_s, rtf) + "\n")
+                self._stream.flush()
+
+    def finish(self) -> None:
+        if self._stream is not None and self._tty and self._shown:
+            self._stream.write("\n")
+            self._stream.flush()
+            self._shown = False
+
+
+def _say(stream: TextIO | None, text: str) -> None:
+    if stream is not None:
+        stream.write(text + "\n")
+        stream.flush()
+
+
+def execute(plan: RunPlan, *, plots: bool = True, stream: TextIO | None = sys.stderr,
+            interrupt_timeout_s: float = 10.0, terminate_timeout_s: float = 5.0,
+            on_tick: Callable[[Supervisor, float | None], None] | None = None) -> RunResult:
+    """Run ``plan`` to its end and write the report. Never leaves a process running.
+
+    :param stream: where the progress line and notes go (``None`` = quiet).
+    :param on_tick: called about every 50 ms during the run with the supervisor and the last sim time seen
+        (for tests and tools that act on the running processes).
+    :raises RunError: the run folder cannot be prepared, a process event cannot be executed, or the run has
+        test hosts and network namespaces cannot be made here (nothing was started).
+    """
+    hosts = plan.test_hosts
+    if hosts is not None:
+        reason = netns_unavailable_reason()
+        if reason is not None:
+            source = plan.scenario.source.name if plan.scenario.source is not None else plan.scenario.name
+            raise RunError(f"{source}: faults.network.hosts ({', '.join(hosts.hosts)}) need network namespaces, "
+                           f"which cannot be made here: {reason}")
+    prepare(plan)
+    schedule = event_schedule(plan)
+    scenario = plan.scenario
+    t_wall0 = time.monotonic()
+    supervisor = Supervisor(env=plan.env, interrupt_timeout_s=interrupt_timeout_s,
+                            terminate_timeout_s=terminate_timeout_s)
+    if threading.current_thread() is threading.main_thread():
+        supervisor.install_signal_handlers()
+    progress = _Progress(stream, scenario.duration_s, scenario.real_time_factor)
+    faults = ProcessFaults(supervisor, schedule, tolerate=survivable_death, ignore=(NODE_SCENARIO_CLOCK,),
+                           say=lambda text: (progress.finish(), _say(stream, text)), t0_monotonic_s=t_wall0)
+    network = None if hosts is None else NetworkActions(hosts, plan.network_actions, log=supervisor.append_to_log,
+                                                        t0_monotonic_s=t_wall0)
+    exit_code, message, failed_node = EXIT_OK, "", None
+    watcher: RemoteGraphWatcher | None = None
+    _say(stream, f"pvq run: {scenario.name} -> {plan.out_dir}  (ROS_DOMAIN_ID={plan.domain_id}; "
+                 f"e.g. ROS_DOMAIN_ID={plan.domain_id} pvq topic echo /grid/state)")
+    from pvq_nodes.report.summary import security_text
+    _say(stream, f"pvq run: authentication {security_text(scenario.security.record())}")
+    cpu_latency = None
+    if scenario.processes.cpu_latency_us is not None:
+        cpu_latency = CpuLatencyRequest(scenario.processes.cpu_latency_us).open()
+        _say(stream, f"pvq run: CPU latency limit (processes.cpu_latency_us) {cpu_latency.note}")
+    try:
+        if hosts is not None:
+            open_test_hosts(plan, hosts, lambda text: _say(stream, text))
+            supervisor.raise_if_stop_requested()
+        watcher = RemoteGraphWatcher(plan.domain_id, watch_clock=plan.watches_clock, env=plan.env,
+                                      log_path=plan.logs_dir / f"{GRAPH_WATCHER_NAME}.log")
+        _run_processes(plan, supervisor, watcher, progress, stream, on_tick, faults, network)
+        if faults.tolerated_deaths:
+            exit_code, message, failed_node = EXIT_FAILED, _deaths_message(faults.tolerated_deaths), \
+                faults.tolerated_deaths[0]["node"]
+    except ProcessDied as exc:
+        exit_code, message, failed_node = EXIT_FAILED, f"pvq run: {exc}", exc.name
+    except StopRequested as exc:
+        exit_code = EXIT_SIGTERM if exc.signum == signal.SIGTERM else EXIT_SIGINT
+        message = f"pvq run: interrupted ({signal.Signals(exc.signum).name}); stopping the nodes"
+    except (StartupTimeout, TestHostError) as exc:
+        exit_code, message = EXIT_FAILED, f"pvq run: {exc}"
+    finally:
+        progress.finish()
+        if message:
+            _say(stream, message)
+        try:
+            try:
+                codes = supervisor.stop_all(last=(NODE_RECORDER,))
+            finally:
+                supervisor.close()
+                if watcher is not None:
+                    watcher.close()
+        finally:
+            if cpu_latency is not None:
+                cpu_latency.close()
+            if hosts is not None:
+                note = close_test_hosts(hosts)
+                if note:
+                    _say(stream, note)
+                    if exit_code == EXIT_OK:
+                        exit_code, message = EXIT_FAILED, note
+    nodes = {name: codes.get(name) for name in plan.node_names if name in codes}
+    result = RunResult(out_dir=plan.out_dir, exit_code=exit_code, message=message, failed_node=failed_node,
+                       nodes=nodes, wall_time_s=time.monotonic() - t_wall0, process_events=faults.finish(),
+                       node_deaths=[dict(d) for d in faults.deaths],
+                       network_actions=network.finish() if network is not None else [],
+                       network_hosts=host_table(hosts) if hosts is not None else {},
+                       cpu_latency=cpu_latency.record() if cpu_latency is not None else None)
+    # nodes whose end was seen during the run are reported already (a death, a scheduled kill)
+    seen = {d["node"] for d in faults.deaths} | {r["node"] for r in result.process_events
+                                                 if r["ended"] is not None and r["status"] != "restarted"}
+    late = {n: c for n, c in nodes.items() if c not in (0, None) and n != failed_node and n not in seen}
+    if late and exit_code == EXIT_OK:
+        _say(stream, "pvq run: warning: nodes ended with an error while stopping: "
+                     + ", ".join(f"{n} ({describe_returncode(c)})" for n, c in late.items()))
+    _report(plan, result, plots=plots, stream=stream)
+    return result
+
+
+def _deaths_message(deaths: list[dict[str, Any]]) -> str:
+    """The failure line of a run that went on after field devices or the dispatcher died."""
+    def one(death: dict[str, Any]) -> str:
+        when = "" if death["at_s"] is None else f" at t = {death['at_s']:.2f} s sim"
+        return f"{death['node']} died during the run ({death['how']}{when})"
+    if len(deaths) == 1:
+        return f"pvq run: node {one(deaths[0])}; the run went on to its end without it"
+    return "pvq run: nodes " + "; ".join(one(d) for d in deaths) + "; the run went on to its end without them"
+
+
+def _run_processes(plan: RunPlan, supervisor: Supervisor, watcher: RemoteGraphWatcher,
+                   progress: _Progress, stream: TextIO | None,
+                   on_tick: Callable[[Supervisor, float | None], None] | None, faults: ProcessFaults,
+                   network: NetworkActions | None = None) -> None:
+    specs = {spec.name: spec for spec in plan.specs}
+    recorder = supervisor.start(specs[NODE_RECORDER])
+    supervisor.wait_until(lambda: bool(RECORDER_UP_LOG.search(recorder.log_text()))
+                          or NODE_RECORDER in watcher.node_names(), RECORDER_UP_TIMEOUT_S,
+                          "the recorder to start (its log line or its node in the ROS graph)", between=watcher.spin)
+    middle = [name for name in plan.node_names if name not in (NODE_RECORDER, NODE_SCENARIO_CLOCK)]
+    for name in middle:
+        supervisor.start(specs[name])
+    middle_nodes = [node for name in middle for node in specs[name].ros_nodes]
+
+    def joined() -> bool:
+        return set(middle_nodes) <= watcher.node_names()
+
+    supervisor.wait_until(joined, NODES_UP_TIMEOUT_S,
+                          "the nodes to join the ROS graph (" + ", ".join(middle_nodes) + ")", between=watcher.spin)
+    wanted = set(plan.recorder_topics)
+
+    def matched() -> set[str]:
+        """Topics whose recorder subscription DDS has matched to a publisher (the recorder's log lines): a
+        subscription in the graph is not enough, a volatile message published before the match is lost."""
+        return set(RECORDER_MATCHED_LOG.findall(recorder.log_text()))
+
+    try:
+        supervisor.wait_until(lambda: wanted <= watcher.subscribed_topics(NODE_RECORDER) and wanted <= matched(),
+                              RECORDER_TOPICS_TIMEOUT_S, "the recorder to be matched on every topic",
+                              between=watcher.spin)
+    except StartupTimeout:
+        missing = sorted(wanted - (watcher.subscribed_topics(NODE_RECORDER) & matched()))
+        _say(stream, f"pvq run: warning: the recorder does not record {', '.join(missing)} yet; starting anyway")
+    supervisor.start(specs[NODE_SCENARIO_CLOCK])
+    clock = supervisor.process(NODE_SCENARIO_CLOCK)
+    deadline = time.monotonic() + WATCHDOG_FACTOR * plan.scenario.wall_time_s + WATCHDOG_MARGIN_S
+    while True:
+        watcher.spin(0.05)
+        now_s = watcher.sim_time_s
+        progress.update(watcher.progress_s, watcher.measured_rtf())
+        faults.step(now_s)  # scheduled kills and restarts; raises ProcessDied for a death the run cannot survive
+        if network is not None:
+            network.step(now_s)  # link down/up and packet loss on the test hosts
+        if on_tick is not None:
+            on_tick(supervisor, now_s)
+        supervisor.raise_if_stop_requested()
+        code = clock.returncode
+        if code is not None:
+            if code != 0:
+                raise ProcessDied(NODE_SCENARIO_CLOCK, code, clock.log_tail())
+            faults.check_deaths(watcher.sim_time_s)
+            progress.update(plan.scenario.duration_s, watcher.measured_rtf(), force=True)
+            return
+        if time.monotonic() > deadline:
+            raise StartupTimeout(f"the run did not end: the scenario clock still runs "
+                                 f"{WATCHDOG_FACTOR:g} x {plan.scenario.wall_time_s:.1f} s + {WATCHDOG_MARGIN_S:g} s "
+                                 f"after it started (last sim time {watcher.progress_s})")
+
+
+def _result_text(result: RunResult) -> str:
+    if result.exit_code == EXIT_OK:
+        return "ok"
+    return result.message.removeprefix("pvq run: ") or f"failed (exit code {result.exit_code})"
+
+
+def _report(plan: RunPlan, result: RunResult, *, plots: bool, stream: TextIO | None) -> None:
+    """Read the bag, write summary.json / summary.txt and the figures; a bag problem fails the run."""
+    from pvq_nodes.report import load_series, summarize, write_summary
+    from pvq_nodes.ros.bag import BagError
+
+    scenario = plan.scenario
+    try:
+        series = load_series(plan.bag_dir)
+    except (BagError, ValueError) as exc:
+        note = f"pvq run: cannot read the bag {plan.bag_dir}: {exc}"
+        _say(stream, note)
+        if result.exit_code == EXIT_OK:
+            result.exit_code, result.message = EXIT_FAILED, note
+        return
+    substation = scenario.case.slack_bus.number
+    result.summary = summarize(
+        series, scenario=scenario.name, network=scenario.network, duration_s=scenario.duration_s,
+        rtf=scenario.real_time_factor, nodes=result.nodes, substation_bus=substation,
+        extra={"result": _result_text(result), "exit_code": result.exit_code, "dispatch_enabled":
+               scenario.dispatch.enabled, "dispatch_mode": dispatch_mode(scenario), "domain_id": plan.domain_id,
+               "wall_time_s": round(result.wall_time_s, 3), "out_dir": str(plan.out_dir),
+               "process_events": result.process_events, "node_deaths": result.node_deaths,
+               "cpu_latency": result.cpu_latency, "security": scenario.security.record(),
+               **({"network_hosts": result.network_hosts, "network_actions": result.network_actions}
+                  if plan.test_hosts is not None else {})})
+    write_summary(result.summary, plan.out_dir)
+    if plots:
+        from pvq_nodes.report.plots import plot_run
+        result.figures = plot_run(series, plan.out_dir, title=scenario.name, duration_s=scenario.duration_s,
+                                  substation_bus=substation)
+    result.series = series
+
+
+def run_scenario(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None = None, plots: bool = True,
+                 stream: TextIO | None = sys.stderr, **kw: Any) -> RunResult:
+    """Plan and :func:`execute` one run of ``scenario`` into ``out_dir``."""
+    return execute(plan_run(scenario, out_dir, domain_id=domain_id), plots=plots, stream=stream, **kw)
+
+
+def _with_dispatch(scenario: Scenario, *, enabled: bool) -> Scenario:
+    """``scenario`` with the OPF dispatcher on (mode ``opf``) or sending Qcmd 0 (mode ``zero``)."""
+    mode = DispatchMode.OPF if enabled else DispatchMode.ZERO
+    return dataclasses.replace(scenario, dispatch=dataclasses.replace(scenario.dispatch, enabled=enabled, mode=mode))
+
+
+def run_objective(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None = None, plots: bool = True,
+                  stream: TextIO | None = sys.stderr, **kw: Any) -> RunResult:
+    """Thesis 5.4: run ``scenario`` with dispatch enabled and disabled (``<out>/with_support``,
+    ``<out>/without_support``) and write the comparison to ``<out>/summary.json``.
+
+    The top-level summary is the with-support run's, plus ``utility_q_mvar_with_support``,
+    ``utility_q_mvar_without_support`` (mean substation Q over the second half of each run) and
+    ``utility_q_mvar_difference`` (without - with). The first failing run ends it (its result is returned).
+    """
+    from pvq_nodes.report import objective_comparison, write_summary
+
+    out = Path(out_dir).expanduser().resolve()
+    with_support = _with_dispatch(scenario, enabled=True)
+    without_support = _with_dispatch(scenario, enabled=False)
+    domain = default_domain_id() if domain_id is None else domain_id
+    results = {}
+    for key, variant in (("without_support", without_support), ("with_support", with_support)):
+        _say(stream, f"pvq run: {scenario.name}, {key.replace('_', ' ')}")
+        result = run_scenario(variant, out / key, domain_id=domain, plots=plots, stream=stream, **kw)
+        results[key] = result
+        if not result.ok:
+            return result
+    with_r, without_r = results["with_support"], results["without_support"]
+    if with_r.summary is None or without_r.summary is None:  # pragma: no cover - a bag problem fails the run
+        return with_r if with_r.summary is None else without_r
+    summary = dict(with_r.summary)
+    summary.update(objective_comparison(with_r.summary, without_r.summary))
+    summary["runs"] = {"with_support": str(out / "with_support"), "without_support": str(out / "without_support")}
+    summary["nodes_without_support"] = dict(without_r.nodes)
+    summary["out_dir"] = str(out)
+    summary["wall_time_s"] = round(with_r.wall_time_s + without_r.wall_time_s, 3)
+    write_summary(summary, out)
+    figures: list[Path] = []
+    if plots:
+        from pvq_nodes.report.plots import plot_objective
+        figures.append(plot_objective(with_r.series, without_r.series, out, duration_s=scenario.duration_s,
+                                      substation_bus=summary.get("substation_bus")))
+    return RunResult(out_dir=out, exit_code=EXIT_OK, nodes=with_r.nodes, summary=summary, figures=figures,
+                     wall_time_s=summary["wall_time_s"])

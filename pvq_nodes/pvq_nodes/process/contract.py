@@ -1,0 +1,109 @@
+"""The contract between the launcher and a node process: environment, signals, priorities and time limits.
+
+The launcher (:mod:`pvq_nodes.launch`) sets these up, the node process (:mod:`pvq_nodes.ros.node_main`) honours
+them. Stdlib only: the launcher imports no ROS code, and no node code imports the launcher.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+from pathlib import Path
+from typing import Mapping, MutableMapping
+
+# ----- real-time priority ------------------------------------------------------------------------------------
+#: Environment variable carrying the SCHED_FIFO priority (1..99) a node process should take once built.
+RT_PRIORITY_ENV = "PVQ_RT_PRIORITY"
+
+#: Highest SCHED_FIFO priority (Linux).
+RT_PRIORITY_MAX = 99
+
+
+def requested_priority(env: Mapping[str, str] | None = None) -> int:
+    """The priority :data:`RT_PRIORITY_ENV` asks for (0: none).
+
+    :raises ValueError: not an integer in 0..99 (the message names the variable and the value)."""
+    text = (os.environ if env is None else env).get(RT_PRIORITY_ENV, "").strip()
+    if not text:
+        return 0
+    try:
+        value = int(text)
+    except ValueError:
+        raise ValueError(f"{RT_PRIORITY_ENV} must be an integer in 0..{RT_PRIORITY_MAX}, got {text!r}") from None
+    if not 0 <= value <= RT_PRIORITY_MAX:
+        raise ValueError(f"{RT_PRIORITY_ENV} must be within 0..{RT_PRIORITY_MAX}, got {value}")
+    return value
+
+
+# ----- stack dumps and teardown ------------------------------------------------------------------------------
+#: The signal a pvq node process answers by writing the stack of each of its threads to its log (faulthandler,
+#: registered by :func:`pvq_nodes.ros.node_main.serve`; C-level, so it answers even while its main thread is
+#: blocked in a call into rcl or DDS). :meth:`~pvq_nodes.launch.supervisor.Supervisor.stop` sends it to such a
+#: process (``dumps_stacks``) that is still running when the SIGINT wait is over, before SIGTERM.
+STACK_DUMP_SIGNAL = signal.SIGUSR1
+#: How long the launcher gives a process to write its stacks after :data:`STACK_DUMP_SIGNAL`, s.
+STACK_DUMP_WAIT_S = 0.5
+
+#: How long a node process's teardown of its ROS entities (rcl and DDS) may take once its nodes are closed, s.
+#: After this long, faulthandler writes every thread's stack to the log (``Timeout (0:00:05)!``) and the process
+#: exits with :data:`TEARDOWN_HUNG_EXIT_CODE` (docs/launcher.md, "Teardown limit").
+TEARDOWN_LIMIT_S = 5.0
+#: The exit code of a process whose teardown overran :data:`TEARDOWN_LIMIT_S` (faulthandler's ``_exit(1)``).
+TEARDOWN_HUNG_EXIT_CODE = 1
+
+
+# ----- DDS profile -------------------------------------------------------------------------------------------
+#: The variable Fast DDS reads once, when the process creates its first participant.
+PROFILES_FILE_VAR = "FASTDDS_DEFAULT_PROFILES_FILE"
+#: The Fast DDS participant profile every pvq process starts with.
+PROFILE_PATH = Path(__file__).resolve().parent.parent / "data" / "dds" / "pvq_participant.xml"
+
+
+def use_pvq_profile(environ: MutableMapping[str, str] | None = None) -> str:
+    """Name pvq's profile in ``environ`` (default: this process' environment) unless one is named already.
+
+    Returns the profile file in force. ``os.environ`` is what Fast DDS reads (``getenv``) when this process
+    creates its first participant, so call this before the first ``rclpy.init``; a mapping that is passed is
+    the environment of processes still to start. A profile the user named is kept.
+    """
+    env = os.environ if environ is None else environ
+    current = env.get(PROFILES_FILE_VAR)
+    if current:
+        return current
+    env[PROFILES_FILE_VAR] = str(PROFILE_PATH)
+    return str(PROFILE_PATH)
+
+
+# ----- the process environment -------------------------------------------------------------------------------
+#: Largest ROS_DOMAIN_ID whose DDS ports stay valid on Linux (ROS 2 documentation: 0..101 safe, 0..232 valid).
+DOMAIN_ID_MAX = 232
+
+#: Thread-pool sizes of every node process: the OPF's and the power flow's matrices are far too small for
+#: parallel BLAS or OpenMP, whose idle threads spin on the CPU the other nodes need (benchmarks/RESULTS.md,
+#: latency).
+SINGLE_THREAD_ENV: Mapping[str, str] = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+
+
+def launch_environment(domain_id: int, base: Mapping[str, str] | None = None) -> dict[str, str]:
+    """The environment of every node of a run: ``base`` (default: the caller's) plus the run's settings.
+
+    ``ROS_DOMAIN_ID`` is always set to ``domain_id``; ``ROS_AUTOMATIC_DISCOVERY_RANGE`` defaults to
+    ``LOCALHOST`` (kept if the caller set it); Python output is unbuffered and ROS console output uncoloured,
+    so that the logs are complete and readable while the run goes on. The thread pools of OpenMP and OpenBLAS
+    default to one thread (:data:`SINGLE_THREAD_ENV`, kept if the caller set them). Fast DDS reads pvq's
+    participant profile (:func:`use_pvq_profile`) unless the caller names a profile file of its own.
+
+    :raises ValueError: ``domain_id`` outside 0..232.
+    """
+    if not 0 <= int(domain_id) <= DOMAIN_ID_MAX:
+        raise ValueError(f"ROS domain id must be within 0..{DOMAIN_ID_MAX}, got {domain_id}")
+    env = dict(os.environ if base is None else base)
+    env["ROS_DOMAIN_ID"] = str(int(domain_id))
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env["PYTHONUNBUFFERED"] = "1"
+    env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+    env.setdefault("RCUTILS_LOGGING_BUFFERED_STREAM", "0")
+    for name, value in SINGLE_THREAD_ENV.items():
+        env.setdefault(name, value)
+    use_pvq_profile(env)
+    return env

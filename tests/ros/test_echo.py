@@ -442,7 +442,7 @@ def test_random_field_values_round_trip_through_the_yaml(type_name: str, data) -
 # ---- the hz statistics -----------------------------------------------------------------------------------
 
 def test_rate_monitor_reports_like_ros2_topic_hz() -> None:
-    from pvq_nodes.cli.ros_cmd import RateMonitor
+    from pvq_nodes.cli.topic_cmd import RateMonitor
 
     monitor = RateMonitor(window_size=4)
     t_ns = 1_000_000_000

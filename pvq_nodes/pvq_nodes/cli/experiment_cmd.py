@@ -1,16 +1,12 @@
-"""``pvq experiment comm-loss``: what the grid pays when the SCADA links fail.
+"""``pvq experiment comm-loss`` and ``pvq experiment faults``: what the grid pays when the SCADA links fail.
 
     pvq experiment comm-loss SCENARIO [--faults F1,F2] [--fallbacks M1,M2] [--local M1,M2 | --no-local]
                              [--out DIR] [--rtf X] [--domain-id N] [--no-plots] [--dry-run]
     pvq experiment faults      # the shipped fault presets
 
-Runs SCENARIO once per (fault preset, fallback) pair, plus the full-communication OPF and the no-support
-baselines and the purely local strategies, each a full run over real DDS, and writes DIR/experiment.json,
-DIR/experiment.txt and figures (see :mod:`pvq_nodes.launch.experiment`). Fault presets are shipped names
-(``pvq experiment faults``) or YAML files with a ``faults:`` section.
-
-Exit codes: 0 all runs succeeded; 1 some run failed (it is still recorded); 2 bad usage, unknown preset or a
-variant that does not load (nothing is started then).
+Each variant is a full run (:mod:`pvq_nodes.launch.experiment`, docs/comm-loss.md). Exit codes: 0 all runs
+succeeded; 1 some run failed (it is still recorded); 2 bad usage, unknown preset or a variant that does not load
+(nothing is started then).
 """
 
 from __future__ import annotations

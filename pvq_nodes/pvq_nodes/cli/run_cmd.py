@@ -2,19 +2,10 @@
 
     pvq run SCENARIO [--rtf X] [--out DIR] [--domain-id N] [--keys FILE] [--no-plots] [--dry-run]
 
-SCENARIO is a shipped scenario name (constant_q, irradiance_ramp, variable_load, objective) or a YAML path. It
-is validated before anything starts (a bad file: one line naming the file and field, exit code 2). The run
-writes ``DIR`` (default ``runs/<scenario>-<YYYYmmdd-HHMMSS>``): ``params.yaml``, ``logs/<node>.log``, ``bag/``,
-``summary.json``, ``summary.txt`` and PNG figures. ``objective`` runs twice, with and without inverter support,
-into ``DIR/with_support`` and ``DIR/without_support``, and compares the utility's reactive power.
-Commands and the setpoint are authenticated by default: with the scenario's ``security.keystore``, or
-``--keys FILE`` in its place (``pvq keys create SCENARIO --out FILE``; it must hold a key for every device of
-the run), else with a keystore made for the run in ``DIR/run.keys.json``; every run signs with keys of its own
-random session id. ``security: {authenticate: false}`` in the scenario turns authentication off (``--keys``
-turns it on again).
-
-Exit codes: 0 success; 1 a node died or the run failed (the message names the node and quotes its log);
-2 bad usage or scenario; 130/143 interrupted by SIGINT/SIGTERM (the nodes are stopped, the bag is closed).
+SCENARIO is a shipped scenario name or a YAML path, validated before anything starts. Exit codes: 0 success;
+1 a node died or the run failed (the message names the node and quotes its log); 2 bad usage or scenario;
+130/143 interrupted by SIGINT/SIGTERM (the nodes are stopped, the bag is closed). The run folder and the
+authentication of a run: README.md and docs/launcher.md.
 """
 
 from __future__ import annotations

@@ -1,21 +1,9 @@
 """A CPU wake-up latency limit held for the length of a run (scenario ``processes.cpu_latency_us``).
 
-Linux's PM QoS interface: a process that opens ``/dev/cpu_dma_latency`` and writes a 32-bit limit in
-microseconds keeps the cpuidle governor from choosing an idle state whose exit latency is above it, for as long as
-the file stays open; the kernel drops the request when the file is closed, also when the process dies. With a
-limit of 0 an idle CPU polls instead of halting. This is the knob real-time set-ups use (cyclictest holds it;
-tuned's ``force_latency``).
-
-Why pvq offers it: on these machines (Firecracker VMs, cpuidle driver ``haltpoll`` with host-side polling off)
-an idle vCPU halts, and waking it again is a trip through the host that measured several milliseconds. The
-latency benchmark's inverter-command tails (both inverters' commands of one dispatch arriving 9-12 ms after their
-writes) were such wake-ups: with the limit at 0 the command latency p99 fell from 10-21 ms to 2.5-3.8 ms
-(benchmarks/RESULTS.md, latency). The price: while the run lasts, the machine's idle CPUs spin (on a VM the host
-sees them busy), so it is off unless the scenario asks for it (the shipped thesis scenarios do).
-
-Needs write access to the device (root). Not granted, or on a kernel without the device, the run goes on without
-the limit and the launcher says why; on a machine whose CPUs have no cpuidle driver (idle is the hypervisor's
-halt), the request is held but cannot shorten anything, and the launcher says that too.
+Linux PM QoS: while this process holds ``/dev/cpu_dma_latency`` open with a limit written to it, the cpuidle
+governor chooses no idle state whose exit latency is above it; the kernel drops the request when the file is
+closed, also when the process dies (docs/architecture.md, "Scheduling"). Needs root; refused, or without the
+device, the run goes on without the limit and :class:`CpuLatencyRequest` says why.
 """
 
 from __future__ import annotations

@@ -1,22 +1,8 @@
 """``pvq experiment comm-loss``: one scenario under each (fault, fallback) combination, against the baselines.
 
-Every variant is a full run (:func:`pvq_nodes.launch.execution.run_scenario`: every node its own process, real
-DDS, a bag) of the same scenario with overrides:
-
-* ``<fault>__<fallback>``: the fault preset's ``faults`` section and ``fallback.mode`` = the fallback;
-* ``full_communication_opf``: no faults (the benchmark the thesis proposes its OPF as);
-* ``no_support``: no faults, ``dispatch.mode: zero`` (every Qcmd 0);
-* ``local_<mode>``: no faults, no dispatcher (``dispatch.mode: local``), every inverter on its fallback
-  ``<mode>`` from the start: the purely local strategies (unity power factor, IEEE 1547 Volt-VAR).
-
-Every variant's scenario is loaded and validated before the first run starts. Output in ``DIR``::
-
-    DIR/<variant>/...           each run's own folder (bag, summary.json, figures)
-    DIR/experiment.json         one record per (fault, fallback) + the baselines + the local strategies
-    DIR/experiment.txt          the same as a table
-    DIR/experiment_*.png        the comparison figures
-
-The metrics are those of :mod:`pvq_nodes.report.experiment`.
+Every variant is a full run (:func:`pvq_nodes.launch.execution.run_scenario`) of the same scenario with
+overrides; every variant is loaded and validated before the first run starts. The variants, the output folder
+and the metrics (:mod:`pvq_nodes.report.experiment`) are described in docs/comm-loss.md.
 """
 
 from __future__ import annotations

@@ -1,30 +1,10 @@
-"""Test hosts in Linux network namespaces, so that transport faults between pvq nodes are real (issue 5, 7).
+"""Test hosts in Linux network namespaces, so that transport faults between pvq nodes are real.
 
-Each host of a :class:`TestHosts` is a network namespace with one veth link to a Linux bridge in the root
-namespace; the processes of the other nodes stay in the root namespace and reach the hosts through the bridge's
-address. DDS (Fast DDS over UDPv4, shared memory off) then really crosses a network stack, and the kernel makes
-the faults::
-
-      root namespace                                      namespace pvq-<tag>-<k>  ("host" k)
-      ----------------------------------                  -----------------------------------
-      nodes not on a host                                 the host's node (argv_prefix(host))
-      bridge pvq-<tag>-br  10.A.B.1/24 --- pvq-<tag>-<k>b === pvq-<tag>-<k>h  10.A.B.(k+2)/24
-                                           (set_link: down/up)  (set_loss: nftables random drop)
-
-* ``set_link(host, False)`` takes the bridge-side end of the host's veth down: the host keeps its address and
-  routes but nothing passes (a cable pulled at the switch); ``True`` brings it back.
-* ``set_loss(host, pct)`` installs an nftables table ``inet pvq_loss`` in the host's namespace that drops
-  ``pct`` % of the packets received and sent on its veth (``numgen random``); 0 removes it. ``tc netem`` is not
-  available on these kernels, so no fixed delay is made here (the application-layer fault layer does delays).
-
-Every process of a run (in a namespace or not) must get :meth:`TestHosts.environment`: UDPv4 only (shared memory
-would bypass the namespaces) and subnet-wide discovery (multicast on the bridge). Names stay within IFNAMSIZ (15
-characters); the subnet is chosen per run from the tag, avoiding every IPv4 network already configured and those
-of other live runs. A state file ``/run/pvq-netns/pvq-<tag>.json`` (written before anything is created) names the
-owning process, so :func:`remove_stale` can remove what a crashed run left behind.
-
-This module imports no ROS code; it runs ``ip`` and ``nft`` and raises :class:`NetnsError` (naming the command
-and its stderr) when one fails. It needs root; :func:`netns_unavailable_reason` says why it cannot work.
+Each host of a :class:`TestHosts` is a namespace joined to a bridge in the root namespace by a veth pair;
+:meth:`TestHosts.set_link` and :meth:`TestHosts.set_loss` make the faults, :meth:`TestHosts.environment` is
+what every process of such a run must get, and :func:`remove_stale` removes what a crashed run left
+(docs/multi-host.md, "Test hosts"). Runs ``ip`` and ``nft`` (root), imports no ROS code, and raises
+:class:`NetnsError` naming the failed command; :func:`netns_unavailable_reason` says why it cannot work here.
 """
 
 from __future__ import annotations

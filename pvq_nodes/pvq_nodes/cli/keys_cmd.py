@@ -4,11 +4,9 @@
     pvq keys show PATH [--json]                       device names and key fingerprints (never the keys)
     pvq keys check PATH SCENARIO                      every device of the scenario has a key
 
-The devices of a scenario are ``inverter/bus<N>`` for each plant and ``substation`` (the voltage setpoint's
-receiver). ``create`` writes ``<scenario name>.keys.json`` in the current folder unless ``--out`` says otherwise,
-with mode 0600, and refuses to replace an existing file without ``--force`` (its keys may be in use).
-
-Exit codes: 0 success; 1 ``check`` found devices without a key; 2 bad usage, scenario or keystore.
+The devices are ``inverter/bus<N>`` for each plant and ``substation``; ``create`` writes mode 0600 and replaces
+no file without ``--force``. Exit codes: 0 success; 1 ``check`` found devices without a key; 2 bad usage,
+scenario or keystore.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The run plan: every process, file and environment of one run, decided before anything starts.
 
 :func:`plan_run` writes nothing (``pvq run --dry-run`` prints its :class:`RunPlan`); the start order, the
-processes' priorities and which deaths a run survives are decided here (docs/launcher.md, "The run plan").
+processes' priorities and which deaths a run survives are decided here (docs/launcher.md, "A run").
 """
 
 from __future__ import annotations

@@ -223,14 +223,14 @@ def test_recorder_skips_a_type_without_definition_and_records_the_rest(
 
     from pvq_msgs.msg import FeederState, InverterTelemetry
     from pvq_nodes.nodes.recorder_node import RecorderNode
-    from pvq_nodes.ros import bag as bag_module
+    from pvq_nodes.ros.bag import typestore as typestore_module
     from pvq_nodes.ros.qos import STATE_QOS, TELEMETRY_QOS
 
     definitions = tmp_path / "msgs"
     definitions.mkdir()
-    (definitions / "FeederState.msg").write_text((bag_module.pvq_msg_dir() / "FeederState.msg").read_text())
+    (definitions / "FeederState.msg").write_text((typestore_module.pvq_msg_dir() / "FeederState.msg").read_text())
     monkeypatch.setenv("AMENT_PREFIX_PATH", str(tmp_path / "empty_prefix"))
-    monkeypatch.setattr(bag_module, "SOURCE_MSGS_DIR", definitions)
+    monkeypatch.setattr(typestore_module, "SOURCE_MSGS_DIR", definitions)
 
     context = Context()
     rclpy.init(args=[], context=context)

@@ -1,29 +1,9 @@
 """recorder_node: every topic of the pvq graph (or a chosen few) into an MCAP rosbag2 bag.
 
-The rosbag2 recorder rebuilt on ``rosbags``: topics are discovered every ``discovery_period_s``; each new
-topic with at least one publisher gets a raw subscription (the CDR bytes are stored untouched) whose
-reliability and durability mirror its publishers', and a bag connection carrying the publishers' offered QoS
-profiles. Each message is stamped with its wall-clock receive time (``received_timestamp`` of the message
-info, ns since the epoch: the MCAP ``log_time``, the bag's timestamp) and carries the DDS source timestamp
-(``source_timestamp``, the publisher's wall clock) as its MCAP ``publish_time``, as rosbag2 does;
-``/clock`` is recorded like any other topic.
-
-Parameters:
-
-* ``output_dir`` (string, required): the bag folder to create; an existing path is refused.
-* ``topics`` (string[], default empty = every non-hidden topic discovered).
-* ``discovery_period_s`` (double, 0.5): how often the graph is searched for new topics (steady clock, so
-  discovery runs before ``/clock`` starts).
-* ``flush_period_s`` (double, 1.0; 0 = never): how often the pending MCAP chunk is written to the file as a
-  complete chunk record, which bounds what a SIGKILL loses: the file is then a readable MCAP prefix, and a
-  killed recorder's bag (no summary, no ``metadata.yaml``) is recovered by every pvq bag reader up to its
-  last flush (:func:`pvq_nodes.ros.bag.recover_bag`). While the recorder runs, its MCAP file is locked, so
-  ``pvq bag info`` on a live bag shows what is flushed so far without writing any metadata.
-
-A topic whose type cannot be imported or described (no .msg definition), has several types, or whose
-publishers' type hash differs from the local definition is logged once and skipped, never fatal.
-The bag is closed by :meth:`RecorderNode.close`, which ``run_node`` calls in its ``finally`` on Ctrl-C,
-SIGTERM or a normal shutdown.
+Topics are discovered every ``discovery_period_s`` and recorded raw (CDR untouched) with their receive time
+and DDS source timestamp; ``flush_period_s`` bounds what a SIGKILL loses (the bag is then recovered by
+:func:`pvq_nodes.ros.bag.recover_bag`). A topic that cannot be described is logged once and skipped.
+Parameters are listed in docs/architecture.md; the design is in docs/bag.md.
 """
 
 from __future__ import annotations

@@ -1,27 +1,9 @@
-"""What the grid pays for a communication fault: the metrics of one run and the comparison table (issue 5).
+"""What the grid pays for a communication fault: the metrics of one run and the comparison table.
 
 Pure: no ROS, no files. :func:`run_metrics` reduces the decoded messages of one run to the numbers of one
 ``experiment.json`` record; :func:`compare` adds the comparisons with the full-communication OPF and the
-no-support baselines; :func:`format_table` prints the records as a table.
-
-Definitions (times in sim seconds, from each message's ``header.stamp``). Integrals run over the window
-``[t_from_s, t_to_s]`` (an experiment uses ``[0, duration_s]`` for every variant), the first and last samples held
-out to the window's edges, so that runs whose recorders caught their first or last sample a little earlier or
-later are compared over the same time:
-
-* ``energy_loss_kwh``: integral of the feeder's active losses (``/grid/state`` ``losses_kw``, trapezoid).
-* ``voltage_violation_pu_s``: integral over time of the sum over buses of the distance outside
-  ``[V_LOW_PU, V_HIGH_PU]`` = 0.95-1.05 pu, each grid sample held until the next (pu x s).
-* ``utility_q_mvarh``: integral of the substation's reactive power (generator convention), Mvar h.
-* ``max_command_age_s``: the largest ``command_age_s`` any inverter reported (the age of the command it
-  had in force); ``None`` when no inverter ever had one (purely local control).
-* ``fallback_s``: inverter-seconds spent in a fallback mode (HOLD_LAST, UNITY_PF, VOLT_VAR, FIXED_PF).
-* ``recovery_s``: for each moment a fault clears (``clear_times_s``: the end of an outage window, the
-  restart of a killed node, a link brought up), the time until every inverter is back in MODE_DISPATCHED
-  (the first telemetry sample at or after the clear time from which on, up to the next clear time or the end
-  of the run, every inverter's latest sample is DISPATCHED); the largest over the clear times. ``0`` when no
-  inverter had left DISPATCHED at that moment; ``None`` when there is no clear time or an inverter never
-  recovered before the run ended (``recovered`` is then false).
+no-support baselines; :func:`format_table` prints the records as a table. The metrics are defined in
+docs/bag.md (Reports) and summarised in docs/comm-loss.md.
 """
 
 from __future__ import annotations

@@ -1,16 +1,8 @@
 """Figures of a run in the manner of thesis figures 5.1-5.12 (matplotlib, Agg backend, PNG files).
 
-* ``inverter_bus<N>.png``: P and Q of the inverter with the dispatcher's Qcmd (figures 5.1-5.6, 5.9, 5.10),
-  and the capability bounds +-sqrt(S^2 - P^2) dotted;
-* ``load_bus<N>.png``: real and reactive load of each meter (figures 5.7, 5.8);
-* ``utility_q.png``: reactive power supplied by the utility at the substation bus (figures 5.11, 5.12);
-* ``bus_voltages.png``: every bus voltage magnitude;
-* ``utility_q_comparison.png`` (objective runs): with and without inverter support on one axis;
-* ``experiment_metrics.png``, ``experiment_losses_<fault>.png`` (comm-loss experiments): the metrics of every
-  variant as bars, and the feeder losses over time of each fault's runs against the baselines.
-
-Axis ranges follow the thesis (+-1 MW/Mvar for inverters, -2..10 for loads, -6..6 Mvar for the utility),
-widened when the data do not fit. Generator convention for inverters and the utility, load convention for loads.
+One figure per inverter, per meter, the utility Q, the bus voltages and, for experiments, the metrics; the
+list and the axis ranges are in docs/bag.md (Reports). Generator convention for inverters and the utility,
+load convention for loads.
 """
 
 from __future__ import annotations

@@ -3,12 +3,8 @@
 Pure: no ROS, no files. :func:`series_from_messages` turns decoded messages (anything with the fields of the
 pvq_msgs types: rosbags-decoded objects, rclpy messages, ``SimpleNamespace``) into a :class:`RunSeries` of
 plain samples; :func:`summarize` turns a series into the JSON-ready summary; :func:`format_summary` into text.
-
-Times are simulation seconds, taken from each message's ``header.stamp`` (the ROS time of its publisher,
-which follows ``/clock``). A run may have no ``/dispatcher/status`` at all (``dispatch.mode: local``) or gaps
-in it (a dispatcher killed and restarted: its ``dispatch_id`` starts again at 1); every record is kept, in time
-order. Sign conventions are those of :mod:`pvq_nodes.core.network`: generator convention for
-inverter and substation powers (positive Q = supplying vars), load convention for meters (positive Q = inductive).
+Times are simulation seconds from each ``header.stamp``; sign conventions are those of
+:mod:`pvq_nodes.core.network`.
 """
 
 from __future__ import annotations

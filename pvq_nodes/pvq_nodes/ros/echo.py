@@ -1,31 +1,9 @@
 """Messages as the text ``ros2 topic echo`` prints: block YAML or comma-separated values.
 
-The semantics are those of rosidl_runtime_py's ``message_to_ordereddict`` / ``message_to_yaml`` /
-``message_to_csv`` and of ros2topic's echo verb, which are not installable here:
-
-* a message becomes an ``OrderedDict`` in ``.msg`` field order, nested messages become nested dicts, primitive
-  sequences (``array.array``, ``numpy.ndarray``, lists) become lists, numpy scalars Python scalars, ``bytes``
-  a string of ``chr`` of each byte;
-* strings and sequences longer than ``truncate_length`` (128 unless ``--full-length``) are cut to that length
-  and get ``'...'`` appended (a string) or as a last item (a sequence);
-* ``no_str`` replaces strings by ``'<string length: <N>>'``, ``no_arr`` sequences by
-  ``'<sequence type: double, length: N>'`` (``<array type: T[N]>`` for fixed arrays,
-  ``<sequence type: T[MAX], length: N>`` for bounded ones), with IDL type names (double, boolean, ...);
-* the dict is dumped with PyYAML's default ``Dumper`` (an ``OrderedDict`` represented as a plain mapping),
-  ``allow_unicode=True``, infinite width, block style unless ``flow_style``. Floats therefore print as PyYAML
-  writes them (``0.5``, ``1.0e-05``, ``.inf``, ``.nan``); the echo verb then prints ``---``;
-* CSV: every leaf value in field order, ``str()`` of each (``True``, ``1e-05``), joined by commas, no ``---``;
-* ``--field a.b`` selects a sub-message (printed as above) or a value (printed with ``str()`` and ``---``);
-* ``--filter EXPR`` (:func:`compile_filter`): a Python expression over ``m``, the message (after ``--field``,
-  as ros2 evaluates it) with the builtins and ``math``; only messages for which it is true are printed;
-* ``-i/--include-message-info`` (:func:`format_message_info`): before each message, the rclpy message info
-  as ``yaml.dump`` writes it (keys sorted) and ``---``; with ``--csv`` the four values ``source_timestamp,
-  received_timestamp, publication_sequence_number, reception_sequence_number`` go before the message's;
-  before a selected plain value, ros2's ``---Got new message, message info:---`` block. One deviation: the
-  ``publisher_gid`` bytes print as a hex string, not as YAML ``!!binary`` base64.
-
-Besides rclpy messages this also formats the dataclass messages ``rosbags`` deserialises (given the
-typestore, for ``no_arr``), so ``pvq bag echo`` prints like ``pvq topic echo``.
+The semantics of rosidl_runtime_py's ``message_to_yaml``/``message_to_csv`` and ros2topic's echo verb
+(truncation, ``no_str``/``no_arr``, ``--field``, ``--filter``, ``-i``), for rclpy messages and for the
+dataclass messages rosbags deserialises, so that ``pvq bag echo`` prints like ``pvq topic echo``.
+The rules, and the one deviation from ros2, are in docs/bag.md.
 """
 
 from __future__ import annotations

@@ -45,7 +45,7 @@ class _Samples:
 
 @dataclass(frozen=True)
 class RunMetrics:
-    """The numbers of one run (see the module docstring)."""
+    """The numbers of one run (defined in docs/bag.md, Reports)."""
 
     energy_loss_kwh: float | None
     voltage_violation_pu_s: float | None
@@ -160,7 +160,7 @@ def run_metrics(messages: Iterable[tuple[str, Any]], *, clear_times_s: Sequence[
                 end_s: float | None = None, start_s: float | None = None) -> RunMetrics:
     """The metrics of one run from its decoded ``(topic, message)`` pairs (any order).
 
-    :param clear_times_s: sim times at which a fault cleared (see the module docstring).
+    :param clear_times_s: sim times at which a fault cleared (see ``recovery_s`` in docs/bag.md).
     :param start_s: start of the integration window (default: the first grid sample).
     :param end_s: end of the run and of the window (default: the last grid sample).
     """

@@ -193,7 +193,7 @@ class BagWriter:
         """Push the pending MCAP chunk and Python's file buffer to the OS (best effort).
 
         Limits what a SIGKILL loses to the data since the last flush; the file still lacks its summary and
-        ``metadata.yaml`` (see the module docstring). Uses rosbags' MCAP storage internals when present.
+        ``metadata.yaml`` (see docs/bag.md). Uses rosbags' MCAP storage internals when present.
         """
         storage = getattr(self._writer, "storage", None)
         chunk = getattr(storage, "chunk", None)

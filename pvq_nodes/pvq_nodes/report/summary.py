@@ -388,7 +388,7 @@ def objective_comparison(with_support: Mapping[str, Any], without_support: Mappi
 
 # ----- text -------------------------------------------------------------------------------------------------
 def security_text(security: Mapping[str, Any]) -> str:
-    """One line for the ``security`` record of a run (:func:`pvq_nodes.launch.runner.security_record`)."""
+    """One line for the ``security`` record of a run (``SecuritySpec.record()``, kept by launch.execution)."""
     mode = security.get("mode")
     if mode == "off":
         return "off (security.authenticate: false): commands and setpoint not authenticated"

@@ -12,15 +12,15 @@ import pickle
 import stat
 import struct
 from pathlib import Path
-from types import SimpleNamespace
 
 import pytest
 
 from pvq_nodes.core import auth
 from pvq_nodes.core.auth import (CommandSigner, CommandVerifier, Keystore, KeystoreError, UnknownDeviceError,
-                                 command_bytes, command_fields_of, command_tag, create_keystore, device_names,
-                                 load_keystore, setpoint_bytes, setpoint_fields_of, setpoint_tag,
+                                 command_bytes, command_fields, command_tag, create_keystore, device_names,
+                                 load_keystore, setpoint_bytes, setpoint_fields, setpoint_tag,
                                  verify_command, verify_setpoint)
+from pvq_nodes.core.command_gate import Command, Setpoint
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
@@ -176,26 +176,37 @@ def test_keys_shorter_than_32_bytes_or_not_bytes_are_refused():
 # ================================================================================================
 # the receiver's hook
 # ================================================================================================
-def _qcmd_msg(tag=b"", **changes):
-    """An object shaped like pvq_msgs/ReactivePowerCommand (the verifier reads attributes only)."""
+def _command(tag=b"", **changes):
+    """The core Command of QCMD (with ``changes``) carrying ``tag``."""
     f = QCMD | changes
-    return SimpleNamespace(target_bus=f["target_bus"], q_mvar=f["q_mvar"], sequence=f["sequence"],
-                           issue_time=SimpleNamespace(sec=f["issue_sec"], nanosec=f["issue_nanosec"]),
-                           valid_for_s=f["valid_for_s"], dispatch_id=f["dispatch_id"],
-                           auth_tag=array.array("B", tag))
+    return Command(target_bus=f["target_bus"], q_mvar=f["q_mvar"], sequence=f["sequence"],
+                   issue_time_ns=f["issue_sec"] * 1_000_000_000 + f["issue_nanosec"], valid_for_s=f["valid_for_s"],
+                   dispatch_id=f["dispatch_id"], auth_tag=tag)
+
+
+def _setpoint(tag=b"", **changes):
+    f = VSET | changes
+    return Setpoint(v_pu=f["v_pu"], sequence=f["sequence"],
+                    issue_time_ns=f["issue_sec"] * 1_000_000_000 + f["issue_nanosec"], valid_for_s=f["valid_for_s"],
+                    dispatch_id=f["dispatch_id"], auth_tag=tag)
+
+
+def test_core_objects_give_the_canonical_fields():
+    assert command_fields(_command()) == QCMD
+    assert setpoint_fields(_setpoint()) == VSET
 
 
 def test_verifier_accepts_authentic_and_names_each_refusal():
     verifier = CommandVerifier(KEY)
     assert verifier.required and verifier.kind == "qcmd"
     tag = command_tag(KEY, **QCMD)
-    assert verifier.check(command_fields_of(_qcmd_msg(tag))) is None
-    assert verifier.check(command_fields_of(_qcmd_msg())) == "unauthenticated: no auth_tag"
-    assert verifier.check(QCMD) == "unauthenticated: no auth_tag"                 # no auth_tag key at all
-    assert verifier.check(command_fields_of(_qcmd_msg(tag, q_mvar=0.4))) == "forged: HMAC mismatch"
-    assert verifier.check(command_fields_of(_qcmd_msg(command_tag(OTHER_KEY, **QCMD)))) == "forged: HMAC mismatch"
-    assert verifier.check(command_fields_of(_qcmd_msg(tag[:16]))) == "forged: auth_tag is 16 bytes, expected 32"
-    assert verifier.check(QCMD | {"auth_tag": "x" * 32}).startswith("forged: auth_tag is not a byte string")
+    assert verifier.check_command(_command(tag)) is None
+    assert verifier.check_command(_command(array.array("B", tag))) is None       # a uint8[] as rclpy gives it
+    assert verifier.check_command(_command()) == "unauthenticated: no auth_tag"
+    assert verifier.check_command(_command(tag, q_mvar=0.4)) == "forged: HMAC mismatch"
+    assert verifier.check_command(_command(command_tag(OTHER_KEY, **QCMD))) == "forged: HMAC mismatch"
+    assert verifier.check_command(_command(tag[:16])) == "forged: auth_tag is 16 bytes, expected 32"
+    assert verifier.check_command(_command("x" * 32)).startswith("forged: auth_tag is not a byte string")
     for reason in (auth.REASON_NO_TAG, auth.REASON_MISMATCH):
         assert reason.split(":")[0] in ("unauthenticated", "forged")
 
@@ -203,35 +214,31 @@ def test_verifier_accepts_authentic_and_names_each_refusal():
 def test_verifier_without_key_requires_nothing():
     verifier = CommandVerifier(None)
     assert not verifier.required
-    assert verifier.check(command_fields_of(_qcmd_msg())) is None
-    assert verifier.check(command_fields_of(_qcmd_msg(b"\x00" * 5))) is None
+    assert verifier.check_command(_command()) is None
+    assert verifier.check_command(_command(b"\x00" * 5)) is None
 
 
 def test_verifier_passes_replays_through_to_the_gate():
     """Authenticity only: a replayed authentic command passes here (the CommandGate refuses it)."""
     verifier = CommandVerifier(KEY)
-    fields = command_fields_of(_qcmd_msg(command_tag(KEY, **QCMD)))
-    assert verifier.check(fields) is None and verifier.check(fields) is None
+    command = _command(command_tag(KEY, **QCMD))
+    assert verifier.check_command(command) is None and verifier.check_command(command) is None
 
 
 def test_verifier_of_setpoints():
     verifier = CommandVerifier(KEY, kind="setpoint")
-    msg = SimpleNamespace(v_pu=VSET["v_pu"], sequence=VSET["sequence"],
-                          issue_time=SimpleNamespace(sec=VSET["issue_sec"], nanosec=VSET["issue_nanosec"]),
-                          valid_for_s=VSET["valid_for_s"], dispatch_id=VSET["dispatch_id"],
-                          auth_tag=array.array("B", setpoint_tag(KEY, **VSET)))
-    assert verifier.check(setpoint_fields_of(msg)) is None
-    msg.v_pu = 1.05
-    assert verifier.check(setpoint_fields_of(msg)) == "forged: HMAC mismatch"
+    tag = setpoint_tag(KEY, **VSET)
+    assert verifier.check_setpoint(_setpoint(tag)) is None
+    assert verifier.check_setpoint(_setpoint(tag, v_pu=1.05)) == "forged: HMAC mismatch"
     with pytest.raises(ValueError, match="kind"):
         CommandVerifier(KEY, kind="breaker")
 
 
-def test_verifier_missing_field_is_a_programming_error():
-    fields = command_fields_of(_qcmd_msg(command_tag(KEY, **QCMD)))
-    del fields["dispatch_id"]
-    with pytest.raises(KeyError, match="dispatch_id"):
-        CommandVerifier(KEY).check(fields)
+def test_a_verifier_checks_only_its_kind():
+    with pytest.raises(TypeError, match="setpoints"):
+        CommandVerifier(KEY, kind="setpoint").check_command(_command())
+    with pytest.raises(TypeError, match="commands"):
+        CommandVerifier(KEY).check_setpoint(_setpoint())
 
 
 # ================================================================================================
@@ -426,38 +433,17 @@ def test_signer_and_per_device_verifiers(tmp_path):
     bus3 = CommandVerifier.for_device(store, "inverter/bus3")
     bus5 = CommandVerifier.for_device(store, "inverter/bus5")
     substation = CommandVerifier.for_device(store, "substation", kind="setpoint")
-    fields = QCMD | {"auth_tag": signer.command_tag(**QCMD)}
-    assert bus3.check(fields) is None
-    assert bus5.check(fields) == "forged: HMAC mismatch"     # a Qcmd for bus 3 is not valid at bus 5
-    assert substation.check(VSET | {"auth_tag": signer.setpoint_tag(**VSET)}) is None
+    command = signer.sign_command(_command())
+    assert command.auth_tag == signer.command_tag(_command()) and command == _command(command.auth_tag)
+    assert bus3.check_command(command) is None
+    assert bus5.check_command(command) == "forged: HMAC mismatch"     # a Qcmd for bus 3 is not valid at bus 5
+    assert substation.check_setpoint(signer.sign_setpoint(_setpoint())) is None
     with pytest.raises(UnknownDeviceError):
-        signer.command_tag(**(QCMD | {"target_bus": 9}))
+        signer.sign_command(_command(target_bus=9))
     with pytest.raises(UnknownDeviceError):
         CommandVerifier.for_device(store, "inverter/bus9")
     assert not CommandVerifier.for_device(None, "inverter/bus9").required
     assert isinstance(signer.keystore, Keystore)
-
-
-def test_sign_and_check_real_messages(tmp_path):
-    """With the generated pvq_msgs types (no DDS): the tag survives rclpy's uint8[] field conversion."""
-    msgs = pytest.importorskip("pvq_msgs.msg")
-    store = create_keystore(tmp_path / "k.json", DEVICES)
-    signer = CommandSigner(store)
-    cmd = msgs.ReactivePowerCommand(target_bus=5, q_mvar=0.3, sequence=9, valid_for_s=1.0, dispatch_id=9)
-    cmd.issue_time.sec, cmd.issue_time.nanosec = 4, 250_000_000
-    signer.sign_command(cmd)
-    assert len(cmd.auth_tag) == 32
-    verifier = CommandVerifier.for_device(store, "inverter/bus5")
-    assert verifier.check(command_fields_of(cmd)) is None
-    cmd.issue_time.nanosec += 1                    # replayed with a new time: no longer authentic
-    assert verifier.check(command_fields_of(cmd)) == "forged: HMAC mismatch"
-
-    vset = msgs.VoltageSetpoint(v_pu=1.01, sequence=3, valid_for_s=1.0, dispatch_id=3)
-    signer.sign_setpoint(vset)
-    assert CommandVerifier.for_device(store, "substation", kind="setpoint").check(setpoint_fields_of(vset)) is None
-    vset.auth_tag = []
-    assert CommandVerifier.for_device(store, "substation", kind="setpoint").check(
-        setpoint_fields_of(vset)) == "unauthenticated: no auth_tag"
 
 
 # ================================================================================================
@@ -494,12 +480,11 @@ def test_a_session_keystore_signs_tags_that_verify_only_in_that_session(tmp_path
     assert run_a.key("inverter/bus3") == auth.session_key(store.key("inverter/bus3"), SESSION)
     with pytest.raises(ValueError, match="already bound to session"):
         run_a.for_session("1" * 32)
-    tag = CommandSigner(run_a).command_tag(**QCMD)
-    fields = dict(QCMD, auth_tag=tag)
-    assert CommandVerifier.for_device(run_a, "inverter/bus3").check(fields) is None
+    command = CommandSigner(run_a).sign_command(_command())
+    assert CommandVerifier.for_device(run_a, "inverter/bus3").check_command(command) is None
     other = CommandVerifier.for_device(run_b, "inverter/bus3")
     assert other.session == "1" * 32
-    assert other.check(fields) == auth.REASON_MISMATCH_SESSION
+    assert other.check_command(command) == auth.REASON_MISMATCH_SESSION
     assert auth.REASON_MISMATCH_SESSION.startswith(auth.REASON_MISMATCH)
-    assert CommandVerifier.for_device(store, "inverter/bus3").check(fields) == auth.REASON_MISMATCH
+    assert CommandVerifier.for_device(store, "inverter/bus3").check_command(command) == auth.REASON_MISMATCH
     assert run_a.key("inverter/bus3").hex() not in repr(run_a) and store.key("inverter/bus3").hex() not in repr(run_a)

@@ -18,12 +18,13 @@ import yaml
 
 from pvq_nodes.cli import CliError
 from pvq_nodes.cli.run_cmd import _load as load_for_run
-from pvq_nodes.core.auth import (CommandSigner, CommandVerifier, Keystore, core_command_fields, create_keystore,
+from pvq_nodes.core.auth import (CommandSigner, CommandVerifier, Keystore, command_fields, create_keystore,
                                  device_names, open_keystore)
-from pvq_nodes.core.fallback import (FUTURE_TOLERANCE_S, MODE_DISPATCHED, MODE_UNITY_PF, Command, CommandGate,
-                                     FallbackSpec, ReactivePowerController, Setpoint, SetpointGate,
-                                     future_tolerance_s)
+from pvq_nodes.core.command_gate import (FUTURE_TOLERANCE_S, Command, CommandGate, Setpoint, SetpointGate,
+                                         future_tolerance_s)
+from pvq_nodes.core.local_control import MODE_DISPATCHED, MODE_UNITY_PF, FallbackSpec
 from pvq_nodes.core.names import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER
+from pvq_nodes.core.reactive_power_controller import ReactivePowerController
 from pvq_nodes.core.scenario import ScenarioError, load_scenario, scenario_summary_text
 from pvq_nodes.launch.node_params import node_parameters
 
@@ -37,12 +38,11 @@ def signed(bus: int = BUS, q_mvar: float = 0.2, sequence: int = 1, issue_s: floa
            key: bytes = KEY, tag: bytes | None = None) -> Command:
     """A core Command whose tag is made over its fields with ``key`` (or given as ``tag``)."""
     issue_ns = int(round(issue_s * NS))
-    if tag is None:
-        signer = CommandSigner(Keystore(path=Path("mem"), created="", keys={f"inverter/bus{bus}": key}))
-        tag = signer.command_tag(target_bus=bus, q_mvar=q_mvar, sequence=sequence, issue_sec=issue_ns // NS,
-                                 issue_nanosec=issue_ns % NS, valid_for_s=valid_for_s, dispatch_id=sequence)
-    return Command(target_bus=bus, q_mvar=q_mvar, sequence=sequence, issue_time_ns=issue_ns,
-                   valid_for_s=valid_for_s, dispatch_id=sequence, auth_tag=tag)
+    command = Command(target_bus=bus, q_mvar=q_mvar, sequence=sequence, issue_time_ns=issue_ns,
+                      valid_for_s=valid_for_s, dispatch_id=sequence)
+    if tag is not None:
+        return replace(command, auth_tag=tag)
+    return CommandSigner(Keystore(path=Path("mem"), created="", keys={f"inverter/bus{bus}": key})).sign_command(command)
 
 
 def strict_gate() -> CommandGate:
@@ -50,11 +50,11 @@ def strict_gate() -> CommandGate:
 
 
 # ----- the gate with a verifier -----------------------------------------------------------------------------
-def test_core_command_fields_split_the_issue_time_exactly():
+def test_command_fields_split_the_issue_time_exactly():
     command = signed(issue_s=12.000000007)
-    fields = core_command_fields(command)
+    fields = command_fields(command)
     assert (fields["issue_sec"], fields["issue_nanosec"]) == (12, 7)
-    assert CommandVerifier(KEY).check(fields) is None
+    assert CommandVerifier(KEY).check_command(command) is None
 
 
 def test_authentic_commands_pass_and_each_attack_is_refused_with_its_reason():
@@ -365,11 +365,9 @@ def test_a_forged_command_from_the_future_is_refused_as_forged():
 def signed_setpoint(v_pu: float = 1.02, sequence: int = 1, issue_s: float = 1.0, valid_for_s: float = 1.0,
                     key: bytes = KEY) -> Setpoint:
     issue_ns = int(round(issue_s * NS))
-    tag = CommandSigner(Keystore(path=Path("mem"), created="", keys={"substation": key})).setpoint_tag(
-        v_pu=v_pu, sequence=sequence, issue_sec=issue_ns // NS, issue_nanosec=issue_ns % NS,
-        valid_for_s=valid_for_s, dispatch_id=sequence)
-    return Setpoint(v_pu=v_pu, sequence=sequence, issue_time_ns=issue_ns, valid_for_s=valid_for_s,
-                    dispatch_id=sequence, auth_tag=tag)
+    setpoint = Setpoint(v_pu=v_pu, sequence=sequence, issue_time_ns=issue_ns, valid_for_s=valid_for_s,
+                        dispatch_id=sequence)
+    return CommandSigner(Keystore(path=Path("mem"), created="", keys={"substation": key})).sign_setpoint(setpoint)
 
 
 def test_setpoint_gate_refuses_expired_future_forged_and_older_setpoints_and_counts_them():

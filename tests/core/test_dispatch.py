@@ -13,9 +13,10 @@ import pytest
 
 from pvq_nodes.core.casefile import read_case
 from pvq_nodes.core.dispatch import (COMMAND_GRACE_S, DISPATCH_OPF_OPTIONS, NO_INPUT_AGE_S, DispatchAlarm,
-                                     DispatchConfigError, DispatchInputError, Dispatcher, InputBook, InputLinkState, build_opf)
-from pvq_nodes.core.fallback import (MODE_DISPATCHED, MODE_HOLD_LAST, MODE_NO_COMMAND, MODE_VOLT_VAR,
-                                     FallbackSpec)
+                                     DispatchConfigError, Dispatcher, build_opf)
+from pvq_nodes.core.dispatch_inputs import DispatchInputError, InputBook, InputLinkState
+from pvq_nodes.core.local_control import (MODE_DISPATCHED, MODE_HOLD_LAST, MODE_NO_COMMAND, MODE_VOLT_VAR,
+                                          FallbackSpec)
 from pvq_nodes.core.network import radial_feeder
 from pvq_nodes.core.opf import OpfProblem
 

@@ -1,4 +1,4 @@
-"""Inverter fallbacks (pvq_nodes.core.fallback): the spec, the fallback Q, the command gate, the controller.
+"""Inverter command path and fallbacks (core.local_control, core.command_gate, core.reactive_power_controller).
 
 Expected values are computed here from the definitions (IEEE 1547-2018 Category B points, P*tan(acos(pf)),
 sqrt(S^2 - P^2)), not taken from the module.
@@ -11,10 +11,12 @@ import math
 
 import pytest
 
-from pvq_nodes.core.fallback import (FALLBACK_MODES, LINK_LOST, LINK_OK, LINK_STALE, MODE_DISPATCHED,
-                                     MODE_FIXED_PF, MODE_HOLD_LAST, MODE_NO_COMMAND, MODE_UNITY_PF,
-                                     MODE_VOLT_VAR, Command, CommandGate, FallbackSpec, FallbackSpecError,
-                                     ReactivePowerController, implied_q_mvar, volt_var_q_mvar)
+from pvq_nodes.core.command_gate import Command, CommandGate
+from pvq_nodes.core.local_control import (FALLBACK_MODES, LINK_LOST, LINK_OK, LINK_STALE, MODE_DISPATCHED,
+                                          MODE_FIXED_PF, MODE_HOLD_LAST, MODE_NO_COMMAND, MODE_UNITY_PF,
+                                          MODE_VOLT_VAR, FallbackSpec, FallbackSpecError, implied_q_mvar,
+                                          volt_var_q_mvar)
+from pvq_nodes.core.reactive_power_controller import ReactivePowerController
 
 S_MVA = 0.5
 NS = 1_000_000_000

@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 
 from pvq_nodes.core.breakers import BreakerAction
 from pvq_nodes.core.casefile import read_case, shipped_cases
-from pvq_nodes.core.fallback import FallbackSpec
+from pvq_nodes.core.local_control import FallbackSpec
 from pvq_nodes.core.network import BusKind
 from pvq_nodes.core.profiles import Profile
 from pvq_nodes.core.scenario import (PlantModel, Scenario, ScenarioError, load_scenario, scenario_summary_text,

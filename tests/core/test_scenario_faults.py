@@ -14,7 +14,7 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pvq_nodes.core.fallback import VOLT_VAR_CATEGORY_B_Q_PCT, VOLT_VAR_CATEGORY_B_V_PU, FallbackSpec
+from pvq_nodes.core.local_control import VOLT_VAR_CATEGORY_B_Q_PCT, VOLT_VAR_CATEGORY_B_V_PU, FallbackSpec
 from pvq_nodes.core.fault_events import NetworkAction, NetworkFaults, ProcessEvent
 from pvq_nodes.core.faults import LinkFaultTable, LinkImpairment, Outage
 from pvq_nodes.core.scenario import (DispatchMode, DispatchSpec, ScenarioError, fault_preset_description,

@@ -35,7 +35,7 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 
 from pvq_nodes.core.casefile import read_case  # noqa: E402
 from pvq_nodes.core.dispatch import Dispatcher, build_opf  # noqa: E402
-from pvq_nodes.core.fallback import FallbackSpec  # noqa: E402
+from pvq_nodes.core.local_control import FallbackSpec  # noqa: E402
 from pvq_nodes.ros import topics  # noqa: E402
 from pvq_nodes.ros.convert import dispatcher_status_msg, s_to_time_msg  # noqa: E402
 from pvq_nodes.ros.node_main import NodeConfigError  # noqa: E402

@@ -41,9 +41,10 @@ from pvq_msgs.msg import FeederState, InverterTelemetry, ReactivePowerCommand, V
 from rclpy.executors import SingleThreadedExecutor
 from rosgraph_msgs.msg import Clock
 
-from pvq_nodes.core.auth import (CommandSigner, CommandVerifier, command_fields_of, create_keystore,
-                                 device_names, load_keystore, setpoint_fields_of)
+from pvq_nodes.core.auth import CommandSigner, CommandVerifier, create_keystore, device_names, load_keystore
+from pvq_nodes.core.command_gate import Command, Setpoint
 from pvq_nodes.ros import topics
+from pvq_nodes.ros.command_wire import command_from_msg, command_msg, setpoint_from_msg, setpoint_msg
 from pvq_nodes.ros.node_main import NodeConfigError
 from pvq_nodes.ros.qos import CLOCK_QOS, COMMAND_QOS, STATE_QOS, TELEMETRY_QOS, with_deadline
 from tests.ros.bench_node import BenchNode
@@ -137,12 +138,11 @@ class Bench(BenchNode):
             self._next_dispatch_s += PERIOD_S
             self.sequence += 1
             for bus, pub in self.command_pubs.items():
-                msg = ReactivePowerCommand(target_bus=bus, q_mvar=legit_q_mvar(bus, self.sequence),
-                                           sequence=self.sequence, issue_time=time_msg(self.sim_s),
-                                           valid_for_s=VALID_FOR_S, dispatch_id=self.sequence)
-                msg.header.stamp = time_msg(self.sim_s)
-                msg.header.frame_id = "auth_bench"
-                self.signer.sign_command(msg)
+                now_ns = int(round(self.sim_s * NS))
+                msg = command_msg(self.signer.sign_command(Command(
+                    target_bus=bus, q_mvar=legit_q_mvar(bus, self.sequence), sequence=self.sequence,
+                    issue_time_ns=now_ns, valid_for_s=VALID_FOR_S, dispatch_id=self.sequence, stamp_ns=now_ns,
+                    frame_id="auth_bench")))
                 pub.publish(msg)
                 if bus == BUS:
                     self.sent.append(msg)
@@ -426,12 +426,10 @@ class SetpointBench(BenchNode):
 
 
 def setpoint(v_pu: float, sequence: int, issue_s: float, signer: CommandSigner | None) -> VoltageSetpoint:
-    msg = VoltageSetpoint(v_pu=v_pu, sequence=sequence, issue_time=time_msg(issue_s), valid_for_s=VALID_FOR_S,
-                          dispatch_id=sequence)
-    msg.header.stamp = time_msg(issue_s)
-    if signer is not None:
-        signer.sign_setpoint(msg)
-    return msg
+    issue_ns = int(round(issue_s * NS))
+    point = Setpoint(v_pu=v_pu, sequence=sequence, issue_time_ns=issue_ns, valid_for_s=VALID_FOR_S,
+                     dispatch_id=sequence)
+    return setpoint_msg(point if signer is None else signer.sign_setpoint(point))
 
 
 def test_feeder_solver_applies_signed_setpoints_only(processes, tmp_path, ros_domain):
@@ -567,12 +565,12 @@ def test_dispatcher_signs_every_command_and_the_setpoint(context, tmp_path):
         for bus, received in commands.items():
             verifier = CommandVerifier.for_device(store, f"inverter/bus{bus}")
             for msg in received:
-                assert len(msg.auth_tag) == 32 and verifier.check(command_fields_of(msg)) is None
+                assert len(msg.auth_tag) == 32 and verifier.check_command(command_from_msg(msg)) is None
             # and with another device's key they do not verify
             other = CommandVerifier.for_device(store, f"inverter/bus{8 - bus}")
-            assert other.check(command_fields_of(received[0])) == "forged: HMAC mismatch"
+            assert other.check_command(command_from_msg(received[0])) == "forged: HMAC mismatch"
         substation = CommandVerifier.for_device(store, "substation", kind="setpoint")
-        assert all(substation.check(setpoint_fields_of(msg)) is None for msg in setpoints)
+        assert all(substation.check_setpoint(setpoint_from_msg(msg)) is None for msg in setpoints)
     finally:
         executor.shutdown(timeout_sec=1.0)
         listener.destroy_node()
@@ -657,11 +655,11 @@ def test_an_authenticated_run_has_every_command_accepted(tmp_path, ros_domain):
             continue
         msg = reader.deserialize(message.rawdata, message.msgtype)
         if topic == topics.SUBSTATION_SETPOINT:
-            assert substation.check(setpoint_fields_of(msg)) is None
-            assert long_term.check(setpoint_fields_of(msg)) == "forged: HMAC mismatch"
+            assert substation.check_setpoint(setpoint_from_msg(msg)) is None
+            assert long_term.check_setpoint(setpoint_from_msg(msg)) == "forged: HMAC mismatch"
             counts["setpoint"] += 1
         elif topic.endswith("/q_cmd"):
-            assert verifiers[int(msg.target_bus)].check(command_fields_of(msg)) is None
+            assert verifiers[int(msg.target_bus)].check_command(command_from_msg(msg)) is None
             counts["q_cmd"] += 1
         elif topic.endswith("/telemetry"):
             assert msg.commands_rejected == 0 and msg.last_rejection == "", (topic, msg.last_rejection)

@@ -1,48 +1,11 @@
-"""The dispatcher's logic without ROS: the latest SCADA inputs, the OPF call, and what to do when it fails.
+"""The dispatcher's logic without ROS: one dispatch from the latest inputs, and what to do when it fails.
 
-One dispatch (thesis section 4.2: every 0.25 s the interface hands the monitored values to the controller and
-returns one reactive-power command per inverter) is, in this module::
-
-    book.record_inverter(bus, p_mw, stamp_s, q_mvar=..., v_pu=..., control_mode=...)   # as telemetry arrives
-    book.record_meter(bus, p_mw, q_mvar, stamp_s)
-    book.set_link_lost("inverter/bus5")               # the node saw a missed deadline / lost liveliness
-    outcome = dispatcher.dispatch(now_s)              # at each dispatch tick
-
-:class:`InputBook` keeps the newest measurement of every plant (real and reactive power, PCC voltage, control
-mode) and of every monitored load (real and reactive power) with its time stamp, and refuses non-finite
-values and a plant's reported rating that is not a finite number > 0. :meth:`Dispatcher.build_inputs` turns
-the book into the OPF's inputs at ``now_s``: the value used for each input, its age (``-1`` when nothing was
-ever received and the case file's value stands in), the names of the absent inputs (``inverter/bus5``,
-``meter/bus4``), the link state of each input, which plants the OPF may command, and notes (a measured P
-above the plant rating is clipped to the rating, because the OPF refuses it, and the clipping is noted).
-:meth:`Dispatcher.dispatch` then solves the OPF (or, disabled, issues 0 Mvar to every inverter and the case
-file's substation voltage: the no-support baseline) and, when the OPF fails, *holds the last commands* and
-raises the OPF-failed alarm with IPOPT's status.
-
-Unavailable devices (docs/architecture.md, "Communication faults, detection and fallbacks"):
-
-* an input older than ``staleness_limit_s`` makes its device unavailable. A plant's Q is then fixed in the
-  OPF at what its fallback (:class:`~pvq_nodes.core.fallback.FallbackSpec`) settles to,
-  :func:`~pvq_nodes.core.fallback.implied_q_mvar` with the last command issued to it, its last P and its last
-  reported PCC voltage; a monitored load is taken from the case file. Either raises INPUTS_MISSING and is
-  listed in ``unavailable``;
-* a plant whose fresh telemetry reports a fallback control mode (anything but MODE_DISPATCHED and
-  MODE_NO_COMMAND) *after it was sent an OPF command* (a sample stamped more than :data:`COMMAND_GRACE_S` after
-  the last dispatch that commanded it as available) ignored that command: its downlink is down, and it is
-  unavailable too, its Q fixed at the Q it reports (noted, no alarm). A plant in a fallback that has not been
-  commanded since (its uplink was stale, or this dispatcher just started) is commanded as available: the first
-  fresh command brings it back, so a returning link or a restarted dispatcher recovers within one period.
-
-The command issued to an unavailable plant is that fixed Q, so the OPF's assumption holds whether the plant
-hears the command (and follows it) or not (and stays in its fallback). An input never received stays
-available with its case-file value, as before (``missing``, INPUTS_MISSING). Link states per input: LOST when
-the node reported a missed deadline or a lost writer (until the next sample), else STALE when there is no
-sample younger than the limit, else OK.
-
-Sign conventions are those of :mod:`pvq_nodes.core.network`: inverter P and Q in the generator convention
-(positive into the grid, positive Q capacitive), loads in the load convention (positive Q inductive).
-
-This module imports no ROS code; time is always an argument.
+:meth:`Dispatcher.dispatch` builds the OPF's inputs from its :class:`~pvq_nodes.core.dispatch_inputs.InputBook`
+(:meth:`Dispatcher.build_inputs`: stale and fallback plants unavailable, their Q fixed at what their fallback
+implies), solves the OPF (or, disabled, the no-support baseline) and returns a :class:`DispatchOutcome`; a
+failed OPF holds the last commands with the OPF-failed alarm. Design: docs/architecture.md ("Communication
+faults, detection and fallbacks"), docs/msgpath.md. Sign conventions are those of :mod:`pvq_nodes.core.network`.
+No ROS; time is always an argument.
 """
 
 from __future__ import annotations
@@ -51,9 +14,11 @@ import enum
 import math
 import time
 from dataclasses import dataclass
-from typing import Iterable, Mapping, Sequence
+from typing import Mapping, Sequence
 
-from .fallback import MODE_DISPATCHED, MODE_NO_COMMAND, FallbackSpec, implied_q_mvar
+from .dispatch_inputs import (InputBook, InputLinkState, Measurement, OpfInputs, inverter_input_name,
+                              meter_input_name)
+from .local_control import MODE_DISPATCHED, MODE_NO_COMMAND, FallbackSpec, implied_q_mvar
 from .network import Network
 from .opf import OpfFailed, OpfInputError, OpfProblem, OpfResult
 
@@ -61,17 +26,10 @@ __all__ = [
     "DISPATCH_OPF_OPTIONS",
     "DispatchAlarm",
     "DispatchConfigError",
-    "DispatchInputError",
     "DispatchOutcome",
     "Dispatcher",
-    "InputBook",
-    "InputLinkState",
-    "Measurement",
-    "OpfInputs",
     "PrepareOutcome",
     "build_opf",
-    "inverter_input_name",
-    "meter_input_name",
 ]
 
 #: Sim time after a dispatch within which a commanded plant's telemetry may still show its old mode (command
@@ -91,13 +49,9 @@ NOMINAL_V_PU = 1.0
 #: buses, the same inputs from the case file's state: 14, 2, then 1 iteration).
 PREPARE_MAX_SOLVES = 3
 
-#: IPOPT options of the dispatcher's OPF (over :data:`pvq_nodes.core.opf.DEFAULT_IPOPT_OPTIONS`), measured on the
-#: thesis feeder against PYPOWER and a tol-1e-12 solve: with the OPF's automatic objective scale, IPOPT's
-#: default ``tol`` of 1e-8 leaves a cold solve up to 1.5e-6 Mvar from the optimum and a warm-started one up to
-#: 9e-7 Mvar from a cold one; ``tol`` 3e-9 brings both within ~5e-7 and 3e-8 Mvar, so every command is
-#: reproducible from the inputs the status reports (``pvq opf``) to well within 1e-6 Mvar. It costs ~0.3
-#: iterations per warm re-solve on case33bw with eight inverters (1.58 against 1.55 ms median) and none at
-#: 5,000 buses, where the former ``tol`` 1e-10 took 16 iterations instead of 2 (~370 ms).
+#: IPOPT options of the dispatcher's OPF (over :data:`pvq_nodes.core.opf.DEFAULT_IPOPT_OPTIONS`): ``tol`` 3e-9
+#: makes every command reproducible from the inputs the status reports (``pvq opf``) to well within 1e-6 Mvar
+#: (the measurements behind the choice: docs/msgpath.md).
 DISPATCH_OPF_OPTIONS: dict[str, float] = {"tol": 3e-9}
 
 
@@ -105,8 +59,7 @@ def build_opf(network: Network, *, warm_up: bool = False) -> OpfProblem:
     """The dispatcher's OPF for ``network``, built once (:data:`DISPATCH_OPF_OPTIONS`).
 
     ``warm_up``: solve it once with the case file's loads and inverter P before returning, so that the first
-    dispatch is warm-started from that solution and runs no first-call code paths (the cold first solve took
-    13 ms against 2-3 ms warm on the thesis feeder, inside a live run's dispatch cycle). A warm-up the OPF cannot
+    dispatch is warm-started from that solution and runs no first-call code paths. A warm-up the OPF cannot
     solve is dropped: the first dispatch then starts cold, as without it.
     """
     problem = OpfProblem(network, options=DISPATCH_OPF_OPTIONS)
@@ -131,229 +84,8 @@ class DispatchAlarm(enum.IntEnum):
     BAD_INPUT = 3
 
 
-class InputLinkState(enum.IntEnum):
-    """The telemetry link of one input as the dispatcher sees it; values equal ``DispatcherStatus.LINK_*``."""
-
-    OK = 0        # a sample younger than the staleness limit
-    STALE = 1     # no sample younger than the staleness limit (or none at all)
-    LOST = 2      # the node reported a missed QoS deadline or a writer no longer alive (until the next sample)
-
-
 class DispatchConfigError(ValueError):
     """The dispatcher cannot be set up: a plant or monitored load names an unusable bus, or a bad limit."""
-
-
-class DispatchInputError(ValueError):
-    """A measurement for a bus the dispatcher does not monitor (a wiring error in the caller)."""
-
-
-def inverter_input_name(bus: int) -> str:
-    """Name of a plant's input in ``missing_inputs`` and notes: ``inverter/bus<N>``."""
-    return f"inverter/bus{int(bus)}"
-
-
-def meter_input_name(bus: int) -> str:
-    """Name of a monitored load's input: ``meter/bus<N>``."""
-    return f"meter/bus{int(bus)}"
-
-
-@dataclass(frozen=True)
-class Measurement:
-    """One telemetry sample with the time it was measured.
-
-    :ivar p_mw: real power (plant: generator convention; load: load convention).
-    :ivar q_mvar: reactive power; NaN when a plant's telemetry did not give it.
-    :ivar stamp_s: measurement time.
-    :ivar v_pu: a plant's PCC voltage; NaN when not given (and for loads).
-    :ivar control_mode: a plant's reported ``InverterTelemetry.MODE_*``; None when not given (and for loads).
-    """
-
-    p_mw: float
-    q_mvar: float
-    stamp_s: float
-    v_pu: float = math.nan
-    control_mode: int | None = None
-
-
-class InputBook:
-    """The newest measurement of each plant and monitored load, as SCADA telemetry delivers them.
-
-    :param plant_buses: buses of the PV plants whose real power is monitored.
-    :param load_buses: buses of the monitored loads.
-
-    A sample with a non-finite value or stamp (or a control mode that is not a non-negative integer, or a
-    reported ``s_rating_mva`` that is not a finite number > 0) is refused (not stored); the refusal is
-    remembered until :meth:`take_rejections` collects it, so that the next dispatch can raise the bad-input
-    alarm. A sample older than the one stored (stamp going backwards, e.g.
-    reordered delivery) is ignored. A link marked lost (:meth:`set_link_lost`) is cleared by the next sample
-    delivered on it, stored or not: the link carries messages again.
-    """
-
-    def __init__(self, plant_buses: Iterable[int], load_buses: Iterable[int]) -> None:
-        self._inverters: dict[int, Measurement | None] = {int(b): None for b in plant_buses}
-        self._meters: dict[int, Measurement | None] = {int(b): None for b in load_buses}
-        self._rejections: dict[str, str] = {}
-        self._lost: set[str] = set()
-
-    @property
-    def plant_buses(self) -> tuple[int, ...]:
-        return tuple(self._inverters)
-
-    @property
-    def load_buses(self) -> tuple[int, ...]:
-        return tuple(self._meters)
-
-    @property
-    def input_names(self) -> tuple[str, ...]:
-        """Every input's name: the plants' ``inverter/bus<N>``, then the loads' ``meter/bus<N>``."""
-        return (tuple(inverter_input_name(b) for b in self._inverters)
-                + tuple(meter_input_name(b) for b in self._meters))
-
-    def record_inverter(self, bus: int, p_mw: float, stamp_s: float, *, q_mvar: float | None = None,
-                        v_pu: float | None = None, control_mode: int | None = None,
-                        s_rating_mva: float | None = None) -> bool:
-        """Store a plant's telemetry taken at ``stamp_s``: real power (MW, generator convention) and, when
-        given, its reactive power (Mvar), PCC voltage (pu) and control mode (``InverterTelemetry.MODE_*``).
-
-        ``s_rating_mva``, when given, is the rating the plant reports; it is only checked (a rating that is
-        negative, zero, NaN or infinite marks the whole sample as corrupt), the OPF keeps the configured one.
-
-        :returns: True if stored; False if refused (non-finite, bad mode, bad rating) or older than the
-            stored sample.
-        :raises DispatchInputError: ``bus`` is not a monitored plant.
-        """
-        if int(bus) not in self._inverters:
-            raise DispatchInputError(f"no monitored plant at bus {bus} (plants: {list(self._inverters)})")
-        name = inverter_input_name(bus)
-        self._lost.discard(name)
-        values = {"p_mw": p_mw, "stamp_s": stamp_s}
-        if q_mvar is not None:
-            values["q_mvar"] = q_mvar
-        if v_pu is not None:
-            values["v_pu"] = v_pu
-        if s_rating_mva is not None:
-            values["s_rating_mva"] = s_rating_mva
-        if not self._all_finite(name, values):
-            return False
-        if s_rating_mva is not None and not float(s_rating_mva) > 0.0:
-            self._rejections[name] = (f"{name} s_rating_mva = {s_rating_mva!r} refused (a rating must be a "
-                                      f"finite number > 0)")
-            return False
-        if control_mode is not None and (isinstance(control_mode, bool) or not isinstance(control_mode, int)
-                                         or control_mode < 0):
-            self._rejections[name] = f"{name} control_mode = {control_mode!r} refused (not a mode number)"
-            return False
-        sample = Measurement(float(p_mw), math.nan if q_mvar is None else float(q_mvar), float(stamp_s),
-                             math.nan if v_pu is None else float(v_pu), control_mode)
-        return self._store(self._inverters, int(bus), sample)
-
-    def record_meter(self, bus: int, p_mw: float, q_mvar: float, stamp_s: float) -> bool:
-        """Store a monitored load's measured P and Q (MW, Mvar, load convention) taken at ``stamp_s``.
-
-        :returns: True if stored; False if refused (non-finite) or older than the stored sample.
-        :raises DispatchInputError: ``bus`` is not a monitored load.
-        """
-        if int(bus) not in self._meters:
-            raise DispatchInputError(f"no monitored load at bus {bus} (monitored: {list(self._meters)})")
-        name = meter_input_name(bus)
-        self._lost.discard(name)
-        if not self._all_finite(name, {"p_mw": p_mw, "q_mvar": q_mvar, "stamp_s": stamp_s}):
-            return False
-        return self._store(self._meters, int(bus), Measurement(float(p_mw), float(q_mvar), float(stamp_s)))
-
-    def set_link_lost(self, name: str, lost: bool = True) -> bool:
-        """Mark the telemetry link of input ``name`` (``inverter/bus<N>``, ``meter/bus<N>``) lost, or not.
-
-        :returns: True if this changed the mark.
-        :raises DispatchInputError: ``name`` is not an input of this book.
-        """
-        if name not in self.input_names:
-            raise DispatchInputError(f"no input named {name!r} (inputs: {', '.join(self.input_names)})")
-        changed = (name in self._lost) != bool(lost)
-        if lost:
-            self._lost.add(name)
-        else:
-            self._lost.discard(name)
-        return changed
-
-    def link_lost(self, name: str) -> bool:
-        """Whether the link of input ``name`` is marked lost."""
-        return name in self._lost
-
-    def _all_finite(self, name: str, values: Mapping[str, object]) -> bool:
-        for field, value in values.items():
-            try:
-                finite = math.isfinite(float(value))  # type: ignore[arg-type]
-            except (TypeError, ValueError):
-                finite = False
-            if not finite:
-                self._rejections[name] = f"{name} {field} = {value!r} refused (not a finite number)"
-                return False
-        return True
-
-    @staticmethod
-    def _store(table: dict[int, Measurement | None], bus: int, sample: Measurement) -> bool:
-        previous = table[bus]
-        if previous is not None and sample.stamp_s < previous.stamp_s:
-            return False
-        table[bus] = sample
-        return True
-
-    def latest_inverter(self, bus: int) -> Measurement | None:
-        """The stored sample of the plant at ``bus`` (None if nothing was received)."""
-        return self._inverters[int(bus)]
-
-    def latest_meter(self, bus: int) -> Measurement | None:
-        """The stored sample of the monitored load at ``bus`` (None if nothing was received)."""
-        return self._meters[int(bus)]
-
-    def take_rejections(self) -> tuple[str, ...]:
-        """The refusals since the last call (one line per input, the latest reason), and forget them."""
-        lines = tuple(self._rejections.values())
-        self._rejections.clear()
-        return lines
-
-
-@dataclass(frozen=True)
-class OpfInputs:
-    """What one dispatch feeds the OPF, and how old each piece is.
-
-    :ivar now_s: time of the dispatch.
-    :ivar plant_buses: plants in dispatch order.
-    :ivar p_inv_mw: real power used for every plant (measured, clipped to the rating, or the case file's).
-    :ivar inverter_age_s: age of each plant input at ``now_s`` (``-1``: none received).
-    :ivar load_buses: monitored loads in dispatch order.
-    :ivar loads: ``(p_mw, q_mvar)`` used for every monitored load (measured, or the case file's when
-        missing or stale).
-    :ivar load_age_s: age of each monitored load input (``-1``: none received).
-    :ivar missing: names of the inputs never received, e.g. ``("inverter/bus5", "meter/bus4")``.
-    :ivar rejected: refused samples since the previous dispatch, one line each.
-    :ivar notes: adjustments made to the inputs (clipping, a plant reporting a fallback mode), one line each.
-    :ivar available: every plant: False = the OPF keeps its Q at ``q_fixed_mvar`` (stale input, or it
-        reports a fallback mode).
-    :ivar q_fixed_mvar: the Q an unavailable plant is assumed to hold, by bus (unavailable plants only).
-    :ivar unavailable: names of the inputs older than the staleness limit, in input order.
-    :ivar unavailable_details: one line per stale input: its age and what the OPF assumed instead.
-    :ivar inverter_link_state: link state of every plant's telemetry.
-    :ivar load_link_state: link state of every monitored load's telemetry.
-    """
-
-    now_s: float
-    plant_buses: tuple[int, ...]
-    p_inv_mw: Mapping[int, float]
-    inverter_age_s: Mapping[int, float]
-    load_buses: tuple[int, ...]
-    loads: Mapping[int, tuple[float, float]]
-    load_age_s: Mapping[int, float]
-    missing: tuple[str, ...]
-    rejected: tuple[str, ...]
-    notes: tuple[str, ...]
-    available: Mapping[int, bool]
-    q_fixed_mvar: Mapping[int, float]
-    unavailable: tuple[str, ...]
-    unavailable_details: tuple[str, ...]
-    inverter_link_state: Mapping[int, InputLinkState]
-    load_link_state: Mapping[int, InputLinkState]
 
 
 @dataclass(frozen=True)
@@ -403,7 +135,7 @@ class Dispatcher:
         voltage, no OPF solve.
     :param staleness_limit_s: an input older than this makes its device unavailable (``inf``: never).
     :param fallbacks: each plant's fallback, by bus (what Q it holds when unavailable); a plant not given has
-        the default :class:`~pvq_nodes.core.fallback.FallbackSpec` (hold the last command).
+        the default :class:`~pvq_nodes.core.local_control.FallbackSpec` (hold the last command).
     :raises DispatchConfigError: a plant that is not an inverter of ``network``, a repeated bus, an unknown
         monitored-load bus, ``enabled`` without a problem built for ``network``, a staleness limit that is not
         > 0, or a fallback for a bus that is not a plant.

@@ -74,7 +74,7 @@ def plan_experiment(scenario: str, faults: str | Sequence[str], fallbacks: str |
 
     :raises ExperimentError: unknown preset or fallback, or a variant whose scenario does not load.
     """
-    from pvq_nodes.core.fallback import FALLBACK_MODES
+    from pvq_nodes.core.local_control import FALLBACK_MODES
     from pvq_nodes.core.scenario import fault_preset_min_duration_s, load_fault_preset
 
     fault_names = _split(faults, "faults")

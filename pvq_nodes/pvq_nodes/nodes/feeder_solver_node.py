@@ -1,36 +1,11 @@
 """feeder_solver_node: the physical feeder -- an AC power flow of the actual injections, on ``/grid/state``.
 
-At start-up it reads the case file ``network``, puts an inverter of ``plant_s_rating_mva`` at every plant bus
-(:meth:`Network.with_inverters`) and builds the :class:`~pvq_nodes.core.powerflow.PowerFlowSolver` once.
-Every ``solve_period_s`` of sim time it solves with
-
-* the latest P and Q of every plant's telemetry (0 before the first),
-* the latest P and Q of every meter's telemetry (the case file's load before the first); every other bus
-  keeps its case-file load,
-* the latest substation setpoint from ``/substation/v_setpoint`` (initially ``v_substation_pu``, by
-  default the case file's slack voltage), received through the fault layer as link ``substation``,
-  direction ``downlink`` (impaired as ``link_faults`` says; the telemetry it reads is physics, never impaired),
-
-warm-started from the previous solution, and publishes ``FeederState``.
-
-Setpoints go through the core's :class:`pvq_nodes.core.fallback.SetpointGate` at the node's (sim) time of
-arrival: applied when ``v_pu`` is a positive number, it has not expired (``valid_for_s``), was not issued ahead
-of this node's clock by more than :func:`~pvq_nodes.core.fallback.future_tolerance_s` (``from the future``: a
-setpoint of another run), and its ``(issue_time, sequence)`` is newer than the one in force (so a replay or a
-late older one is not applied, while a restarted dispatcher's sequence 1, issued later, is). With a
-``keystore`` (which must hold the key of ``substation``) its ``auth_tag`` is checked first
-(:class:`pvq_nodes.core.auth.CommandVerifier`, kind ``setpoint``, with the run's ``auth_session`` key):
-``require_auth`` true refuses untagged and forged setpoints, false (transition mode) only forged ones. A
-refused setpoint changes nothing: the regulator keeps the setpoint in force (a regulator holds its last
-setpoint; one that expires in force is not dropped, since the substation has no fallback setpoint other than
-the one it holds). Refusals are counted in ``FeederState.setpoints_rejected`` with the latest reason in
-``last_rejection`` (so a bag shows them) and logged once per kind of reason. When the power flow does not
-converge it publishes ``converged: false`` with the last good voltages, logs the error and keeps running.
-
-Parameters (docs/architecture.md): ``network``, ``solve_period_s``, ``plant_buses``, ``meter_buses``,
-``plant_s_rating_mva``, ``v_substation_pu``, ``link_faults`` (JSON of a
-:class:`~pvq_nodes.core.faults.LinkFaultTable`; only its ``substation`` downlink is applied; "" = none),
-``keystore`` (path, "" = none), ``require_auth``, ``auth_session`` (the run's session id, "" = the long-term key).
+Every ``solve_period_s`` of sim time it solves the case ``network`` with the latest P and Q of every plant and
+meter and the substation setpoint in force, warm-started, and publishes ``FeederState`` (``converged: false``
+with the last good voltages when it fails). Setpoints arrive through the fault layer (downlink ``substation``),
+are converted by :mod:`pvq_nodes.ros.command_wire` and go through the core's
+:class:`~pvq_nodes.core.command_gate.SetpointGate` (authenticated with the ``keystore``); refusals are counted in
+``FeederState``. Parameters: docs/architecture.md; details: docs/msgpath.md ("The feeder solver node").
 """
 
 from __future__ import annotations
@@ -45,13 +20,13 @@ from rclpy.node import Node
 
 from pvq_nodes.core.auth import SUBSTATION_DEVICE
 from pvq_nodes.core.casefile import read_case
-from pvq_nodes.core.fallback import Setpoint, SetpointGate
-from pvq_nodes.core.faults import FaultSpecError, LinkFaultTable
+from pvq_nodes.core.command_gate import SetpointGate
 from pvq_nodes.core.network import Network, NetworkError
 from pvq_nodes.core.powerflow import PowerFlowNotConverged, PowerFlowSolver
 from pvq_nodes.ros import topics
-from pvq_nodes.ros.convert import NS_PER_S, failed_feeder_state_msg, feeder_state_msg, time_msg_to_ns
-from pvq_nodes.ros.impaired import LinkFaultLayer
+from pvq_nodes.ros.command_wire import setpoint_from_msg
+from pvq_nodes.ros.convert import NS_PER_S, failed_feeder_state_msg, feeder_state_msg
+from pvq_nodes.ros.impaired import LinkFaultLayer, declare_link_faults
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.auth_params import declare_verifier
 from pvq_nodes.ros.params import (config_error, declare_double, declare_double_array,
@@ -60,13 +35,6 @@ from pvq_nodes.ros.qos import (COMMAND_QOS, STATE_QOS, TELEMETRY_QOS, lean_publi
                                lean_subscription_events)
 
 NODE_NAME = "feeder_solver"
-
-
-def setpoint_from_msg(msg: VoltageSetpoint) -> Setpoint:
-    """The core's view of a ``VoltageSetpoint`` (integer-nanosecond issue time)."""
-    return Setpoint(v_pu=float(msg.v_pu), sequence=int(msg.sequence), issue_time_ns=time_msg_to_ns(msg.issue_time),
-                    valid_for_s=float(msg.valid_for_s), dispatch_id=int(msg.dispatch_id),
-                    auth_tag=bytes(msg.auth_tag))
 
 
 def build_feeder(node: Node, case: Network, plant_buses: list[int], ratings_mva: list[float],
@@ -102,18 +70,14 @@ class FeederSolverNode(Node):
         v_setpoint = declare_double(self, "v_substation_pu", math.nan,
                                     "initial substation voltage, pu (NaN: the case file's)",
                                     min_value=0.5, max_value=1.5, allow_nan=True)
-        link_faults = declare_string(self, "link_faults", "",
-                                     "JSON LinkFaultTable; its substation downlink impairs the setpoint (''=none)")
+        fault_table = declare_link_faults(
+            self, "JSON LinkFaultTable; its substation downlink impairs the setpoint (''=none)")
         require_same_length(self, "plant_buses",
                             {"plant_buses": len(plant_buses), "plant_s_rating_mva": len(ratings)})
         try:
             case = read_case(network)
         except (ValueError, OSError) as exc:
             raise config_error(self, "network", str(exc)) from None
-        try:
-            fault_table = LinkFaultTable.from_json(link_faults)
-        except FaultSpecError as exc:
-            raise config_error(self, "link_faults", str(exc)) from None
         if fault_table is not None:
             fault_table = fault_table.for_links(["substation"], ["downlink"])
         self._verifier = declare_verifier(self, SUBSTATION_DEVICE, kind="setpoint")

@@ -1,64 +1,16 @@
 """inverter_node: one PV plant (array + inverter) at bus N, the SCADA outstation of that plant.
 
-Every ``telemetry_period_s`` of sim time it steps the plant model
-(:func:`pvq_nodes.core.plant_factory.make_plant`, ``model`` reduced by default) by the sim time elapsed
-since the previous step, with the irradiance and temperature profiles at the present time, the PCC voltage
-of its bus from the latest ``/grid/state`` (1.0 pu until the first arrives) and the reactive-power command in
-force; the model's real-power-first limiter clips the command to ``sqrt(S^2 - P^2)``. It then publishes
-``InverterTelemetry`` on ``/inverter/bus<N>/telemetry`` (stamp = now, ``frame_id`` = node name).
-
-Commands (``/inverter/bus<N>/q_cmd``, received through the fault layer
-:class:`pvq_nodes.ros.impaired.LinkFaultLayer` as the downlink of ``inverter/bus<N>``) go through the core's
-:class:`pvq_nodes.core.fallback.ReactivePowerController`: accepted when for this bus, finite, not expired and
-newer than the last accepted one by ``(issue_time, sequence)``; every other command is counted in
-``commands_rejected`` with its reason in ``last_rejection`` (each kind of reason is logged once). A command
-older than ``reversion_timeout_s`` (or expired) hands over to the fallback (``fallback_mode``), ramp-limited
-by ``ramp_time_s``; the next fresh command brings back ``MODE_DISPATCHED``.
-
-Authentication (docs/architecture.md, "Authenticated commands"): with a ``keystore`` (a file of
-:mod:`pvq_nodes.core.auth`, which must hold the key of ``inverter/bus<N>``), every command's ``auth_tag``
-is checked against that key by the gate's ``verifier`` hook, after the bus and finiteness checks and before
-expiry and ordering, so a forged command never advances the last accepted ``(issue_time, sequence)``.
-``require_auth`` true: an untagged command is refused (``authentication failed: unauthenticated: ...``),
-and so is a tag that does not verify (``authentication failed: forged: ...``); false (transition mode): a
-tag that is present must verify, an untagged command passes. Refused commands change nothing: the plant
-keeps following the last accepted command and reverts to its fallback as usual. Without a keystore nothing
-is authenticated, and ``require_auth`` true is a configuration error. ``auth_session`` (set by ``pvq run``, one
-per run) makes the keys those of the run's session, so a command signed in another run fails as forged; an
-authentic command issued further ahead of this node's clock than its validity is refused as ``from the future``
-(:func:`pvq_nodes.core.fallback.future_tolerance_s`).
-
-Link supervision: the command subscription requests a QoS deadline ``command_deadline_s`` and a liveliness
-lease ``liveliness_lease_s`` (both wall time, as DDS counts them; 0 = none). A missed deadline (until the next
-command arrives) or a command writer no longer alive makes ``link_state`` LINK_LOST. The dispatcher's command
-writer must offer a deadline and a lease no longer than these, else DDS refuses to connect the two
-(incompatible QoS). An impaired downlink (``link_faults``) is also supervised on what the fault layer delivers,
-whose drops come after DDS delivered the commands and so miss no QoS deadline: at each telemetry step, no
-command handed over for longer than ``command_deadline_s`` (wall time) is LINK_LOST until the next one
-(:meth:`pvq_nodes.ros.impaired.LinkFaultLayer.silent_s`). The telemetry writer offers a deadline of
-``telemetry_period_s / real_time_factor`` (the period in wall time) and the lease ``liveliness_lease_s``, so
-readers requesting longer ones can connect.
-
-``command_latency_ms``: wall time (system clock) at which the accepted command reached the node's callback
-(after any emulated link delay) minus its DDS source timestamp; -1 until a command was accepted.
-
-Array size: the plant's PV array is the thesis module (22 modules per string, :mod:`pvq_nodes.core.pv_array`)
-with as many strings as bring its nameplate closest to ``p_rated_mw`` (at least one), so the rating is
-met to within one string (6.4 kW). ``response_time_s`` is the reduced model's time constant of both P and Q;
-the detailed model has its own control dynamics and ignores it.
-
-Parameters (docs/architecture.md): ``bus``, ``s_rating_mva``, ``p_rated_mw``, ``model``, ``response_time_s``,
-``telemetry_period_s``, ``irradiance_t_s`` / ``irradiance_w_m2``, ``temperature_t_s`` / ``temperature_c``
-(profiles: breakpoints, linear between, held outside; one value = a constant); the fallback parameters
-``fallback_mode``, ``reversion_timeout_s``, ``ramp_time_s``, ``fallback_power_factor``,
-``fallback_pf_absorbing``, ``volt_var_v_pu`` / ``volt_var_q_pct`` (4 points), ``start_in_fallback``;
-``command_deadline_s``, ``liveliness_lease_s``, ``link_faults`` (JSON of a LinkFaultTable, "" = none);
-``keystore`` (path, "" = none), ``require_auth``, ``auth_session`` (the run's session id, "" = the long-term key).
+Every ``telemetry_period_s`` of sim time it steps the plant model (``model``) with the irradiance and
+temperature profiles, the PCC voltage from ``/grid/state`` and the reactive power the core's
+:class:`~pvq_nodes.core.reactive_power_controller.ReactivePowerController` decides, and publishes
+``InverterTelemetry``. Commands arrive through the fault layer (downlink of ``inverter/bus<N>``), are converted
+by :mod:`pvq_nodes.ros.command_wire` and then verified (``keystore``) and gated as core ``Command`` objects;
+refusals are counted in the telemetry. Parameters: docs/architecture.md; behaviour in detail: docs/msgpath.md
+("The inverter node").
 """
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
@@ -69,21 +21,21 @@ from rclpy.event_handler import QoSRequestedDeadlineMissedInfo, QoSLivelinessCha
 from rclpy.node import Node
 
 from pvq_nodes.core.auth import CommandVerifier, inverter_device
-from pvq_nodes.core.fallback import (FALLBACK_MODES, VOLT_VAR_CATEGORY_B_Q_PCT, VOLT_VAR_CATEGORY_B_V_PU,
-                                     VOLT_VAR_POINTS, VOLT_VAR_Q_MAX_PCT, VOLT_VAR_V_MAX_PU, VOLT_VAR_V_MIN_PU,
-                                     Command, FallbackSpec, FallbackSpecError, ReactivePowerController)
-from pvq_nodes.core.faults import FaultSpecError, LinkFaultTable
-
+from pvq_nodes.core.local_control import (FALLBACK_MODES, VOLT_VAR_CATEGORY_B_Q_PCT, VOLT_VAR_CATEGORY_B_V_PU,
+                                          VOLT_VAR_POINTS, VOLT_VAR_Q_MAX_PCT, VOLT_VAR_V_MAX_PU, VOLT_VAR_V_MIN_PU,
+                                          FallbackSpec, FallbackSpecError)
 from pvq_nodes.core.plant import MAX_DT_S, MAX_V_PCC_PU, MIN_V_PCC_PU, Plant, PlantInputError, PlantParameterError
 from pvq_nodes.core.plant_factory import MODELS, make_plant
 from pvq_nodes.core.profiles import Profile
 from pvq_nodes.core.pv_array import (MAX_CELL_TEMPERATURE_C, MAX_IRRADIANCE_W_M2, MIN_CELL_TEMPERATURE_C,
                                      THESIS_MODULE_NAME, THESIS_MODULES_IN_SERIES, PvArray, load_cec_module)
+from pvq_nodes.core.reactive_power_controller import ReactivePowerController
 from pvq_nodes.ros import topics
-from pvq_nodes.ros.convert import NS_PER_S, BusVoltageReader, inverter_telemetry_msg, time_msg_to_ns
-from pvq_nodes.ros.impaired import LinkFaultLayer
-from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.auth_params import declare_verifier
+from pvq_nodes.ros.command_wire import command_from_msg
+from pvq_nodes.ros.convert import NS_PER_S, BusVoltageReader, inverter_telemetry_msg
+from pvq_nodes.ros.impaired import LinkFaultLayer, declare_link_faults
+from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.params import (config_error, declare_bool, declare_double, declare_double_array, declare_int,
                                   declare_string, require_same_length)
 from pvq_nodes.ros.qos import (COMMAND_QOS, STATE_QOS, TELEMETRY_QOS, lean_publisher_events,
@@ -116,14 +68,6 @@ def profile_from_params(node: Node, name_t: str, t_s: list[float], name_v: str, 
         return Profile(tuple(t_s), tuple(values))
     except ValueError as exc:
         raise config_error(node, name_t, str(exc)) from None
-
-
-def command_from_msg(msg: ReactivePowerCommand) -> Command:
-    """The core's view of a ``ReactivePowerCommand`` (integer-nanosecond times)."""
-    return Command(target_bus=int(msg.target_bus), q_mvar=float(msg.q_mvar), sequence=int(msg.sequence),
-                   issue_time_ns=time_msg_to_ns(msg.issue_time), valid_for_s=float(msg.valid_for_s),
-                   dispatch_id=int(msg.dispatch_id), stamp_ns=time_msg_to_ns(msg.header.stamp),
-                   frame_id=str(msg.header.frame_id), auth_tag=bytes(msg.auth_tag))
 
 
 def declare_fallback(node: Node) -> FallbackSpec:
@@ -170,18 +114,6 @@ def auth_text(verifier: CommandVerifier | None) -> str:
     if verifier.required:
         return f"commands must carry a valid HMAC-SHA256 tag, {keys}"
     return f"transition mode: tags checked when present, untagged commands accepted, {keys}"
-
-
-def parse_link_faults(node: Node, text: str) -> LinkFaultTable | None:
-    """The ``link_faults`` parameter: JSON of a :class:`LinkFaultTable`; "" = no faults (None)."""
-    if not text.strip():
-        return None
-    try:
-        return LinkFaultTable.from_dict(json.loads(text))
-    except json.JSONDecodeError as exc:
-        raise config_error(node, "link_faults", f"is not valid JSON: {exc}") from None
-    except (FaultSpecError, TypeError, ValueError) as exc:
-        raise config_error(node, "link_faults", str(exc)) from None
 
 
 def rejection_kind(reason: str) -> str:
@@ -231,8 +163,7 @@ class InverterNode(Node):
         lease_s = declare_double(self, "liveliness_lease_s", 0.0,
                                  "liveliness lease of the command reader and telemetry writer, wall s (0 = none)",
                                  min_value=0.0, max_value=MAX_TIME_S)
-        faults = parse_link_faults(self, declare_string(self, "link_faults", "",
-                                                        "JSON of this node's downlink faults ('' = none)"))
+        faults = declare_link_faults(self, "JSON of this node's downlink faults ('' = none)")
         rtf = declare_double(self, "real_time_factor", 1.0,
                              "sim seconds per wall second of the run: offered QoS deadlines (wall time) are the "
                              "sim-time periods divided by it", min_value=1e-6, max_value=1e6)

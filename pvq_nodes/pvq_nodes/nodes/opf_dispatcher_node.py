@@ -1,95 +1,12 @@
 """opf_dispatcher_node: the central controller -- every ``period_s`` of sim time, an OPF and one Qcmd per inverter.
 
-At start-up it reads the case file ``network``, puts the plants in as inverters (``plant_s_rating_mva``) and
-builds the OPF once (:func:`pvq_nodes.core.dispatch.build_opf`; the build time is logged). It keeps the
-latest ``InverterTelemetry`` (P, Q, PCC voltage, control mode) of every plant and ``LoadMeterTelemetry`` P/Q of
-every monitored load (``monitored_loads``) with their stamps; unmonitored loads come from the case file.
-
-Reading the telemetry: as it arrives (default), or, with ``read_telemetry_at_tick``, at the dispatch ticks
-(:class:`pvq_nodes.ros.sampled.SampledInputs`, SCADA polling): each DDS reader holds the newest sample of its
-device (``POLLED_TELEMETRY_QOS``, depth 1) and each tick takes it before it builds the OPF's inputs, so that
-the node does not wake up for every sample of every device between ticks (140 devices at 10 Hz kept the
-dispatcher's executor busy most of a CPU core), nor convert samples a newer one replaced (with depth 5, 2-3
-samples per device and tick, most of the tick's read time at 140 devices). What a dispatch uses is the same
-either way: the newest sample of each input, with its stamp. At the tick the links are then supervised by the
-node itself instead of by DDS QoS events: an input whose reader held no sample at this tick and none for
-longer than ``telemetry_deadline_s`` (wall time) is LINK_LOST; no deadline and no lease are requested, so every
-writer connects. Telemetry over an impaired link (``link_faults``) is read as it arrives in both modes, since
-the fault layer releases it on its own timers.
-
-Telemetry links (docs/architecture.md, "Communication faults, detection and fallbacks"): every telemetry
-subscription is the uplink of ``inverter/bus<N>`` / ``meter/bus<N>`` through the fault layer
-(:class:`pvq_nodes.ros.impaired.LinkFaultLayer`, impairments from ``link_faults``). An input older than
-``staleness_limit_s`` makes its device unavailable to the OPF (a plant's Q fixed at what its fallback in
-``plant_fallbacks`` implies, a load from the case file; :class:`pvq_nodes.core.dispatch.Dispatcher`). The
-inverter telemetry subscriptions request a QoS deadline ``telemetry_deadline_s`` and a liveliness lease
-``liveliness_lease_s`` (wall time, as DDS counts them; 0 = none); a missed deadline or a writer no longer
-alive marks the link LINK_LOST until its next sample. An impaired uplink is also supervised on what the fault
-layer delivers, since its drops come after DDS delivered the samples and so miss no QoS deadline: at each tick,
-an impaired input with no sample handed over for longer than ``telemetry_deadline_s`` (wall time, as DDS
-counts it; :meth:`LinkFaultLayer.silent_s`) is LINK_LOST until its next delivered sample. DDS connects a
-writer only if it offers a deadline and a lease no longer than those requested: an inverter writer offering a
-longer one or none (e.g. an inverter
-started with ``liveliness_lease_s`` 0) is reported once (incompatible QoS) and then heard on a second,
-unsupervised subscription, so its data still arrive. The meter telemetry subscriptions are supervised the same
-way (load_meter_node offers its period and the lease). The command and setpoint writers offer a deadline of
-``period_s / real_time_factor`` (the period in wall time) and the lease
-``liveliness_lease_s``, no longer than what the inverters' command subscriptions request in a scenario run
-(``command_deadline_s`` > ``period_s``, the run's one lease).
-
-Dispatch ticks are at ``first_at_s + k * period_s`` of sim time exactly. One ROS timer on the sim clock,
-created at start-up, fires on a grid that contains every tick: its period is the largest step that puts both
-``first_at_s`` and ``period_s`` on its grid (``period_s`` itself when ``first_at_s`` is a multiple of it).
-Each call dispatches the latest tick due (``first_at_s + k * period_s <= now``) unless it was dispatched
-already. So a call that comes late -- the process was busy, or the clock had already run when the node
-started (rcl then skips the missed timer periods) -- still dispatches the tick it missed, late, instead of
-dropping it; ticks older than the latest due one are superseded by it. With ``read_telemetry_at_tick`` the
-grid also holds the instants ``pre_read_lead_s`` before each tick, where the telemetry is read once (so that
-the tick itself takes only the samples that arrived since: the readers keep their newest sample only, so the
-inputs are the same); before the node's first tick the OPF is also prepared there with what it read
-(:meth:`Dispatcher.prepare`, as half a period after start-up), so that the first dispatch starts from inputs at
-most the lead old. The samples read at a tick are taken raw and decoded by :mod:`pvq_nodes.ros.cdr`, and
-the commands are encoded by it and published raw: the same fields on the wire, without rclpy's conversion
-through the message classes (1,000 buses, 100 plants + 40 meters: the tick's read and the commands 3.0 ms
-against 4.3 ms at the median; benchmarks/RESULTS.md, scale).
-
-Each dispatch (logic in :class:`pvq_nodes.core.dispatch.Dispatcher`) publishes, in this order:
-
-1. one ``ReactivePowerCommand`` per inverter on ``/inverter/bus<N>/q_cmd`` (``sequence`` = dispatch id,
-   ``issue_time`` = now, ``valid_for_s`` = ``command_valid_for_s``): the OPF's Q, or 0 when ``enabled`` is
-   false (no-support baseline), or the last successful commands when the OPF fails;
-2. the ``VoltageSetpoint`` on ``/substation/v_setpoint`` (the OPF's substation voltage; disabled: the case
-   file's);
-3. ``DispatcherStatus`` on ``/dispatcher/status`` with the inputs used, their ages and link states, each
-   plant's availability, the missing and unavailable inputs, the solver's status, iterations and time,
-   ``cycle_ms`` (wall time from the tick to the last command published), the optimal losses in kW and the
-   alarm.
-
-Authenticated commands (docs/architecture.md, "Authenticated commands"): with a ``keystore`` every Qcmd and
-the setpoint carry an HMAC-SHA256 ``auth_tag`` (:class:`pvq_nodes.core.auth.CommandSigner`) made with the key
-of ``inverter/bus<N>`` / ``substation``, computed last, over the fields as published. The keystore must hold
-the key of every plant and of the substation (a missing one is a configuration error at start-up naming
-it). ``require_auth`` changes nothing in what the dispatcher sends (it signs whenever it has a keystore); true
-without a keystore is a configuration error, as for the devices.
-
-Refused telemetry: a sample whose ``p_mw``, ``q_mvar``, ``v_pu`` or stamp is not finite, or whose
-``s_rating_mva`` is not a finite number > 0, is not used (the previous sample stands) and is reported at the
-next dispatch (alarm BAD_INPUT, the input and field named in ``alarm_text``).
-
-Time stamps: the status' ``header.stamp`` is the dispatch tick, the grid time the dispatch was due; the
-commands' and setpoint's ``header.stamp`` and ``issue_time`` are the sim time at which they were issued
-("now" in the callback). The two differ by the process's scheduling latency (0 or one clock step on an idle
-host; more on a loaded one, which is logged when it exceeds a tenth of the period). Input ages are measured
-from the issue time.
-
-Parameters (docs/architecture.md): ``network``, ``enabled``, ``period_s``, ``first_at_s``, ``plant_buses``,
-``plant_s_rating_mva``, ``monitored_loads``, ``command_valid_for_s``, ``staleness_limit_s``,
-``telemetry_deadline_s``, ``liveliness_lease_s``, ``read_telemetry_at_tick`` (bool, false), ``pre_read_lead_s``
-(0.05; with ``read_telemetry_at_tick`` the telemetry is also read that long before each tick), ``link_faults``
-(JSON of a LinkFaultTable, "" = none; only the uplinks of this node's inputs apply), ``plant_fallbacks`` (JSON
-list of ``FallbackSpec.to_dict()`` in ``plant_buses`` order; "" or "[]" = every plant the default FallbackSpec),
-``keystore`` (path, "" = none),
-``require_auth``.
+It books the latest telemetry of every plant and monitored load (as it arrives, or at the ticks with
+``read_telemetry_at_tick``), supervises the telemetry links (QoS deadline and liveliness, or at the tick, and
+on what the fault layer ``link_faults`` delivers) and at each tick ``first_at_s + k * period_s`` runs
+:meth:`pvq_nodes.core.dispatch.Dispatcher.dispatch`, then publishes one signed ``ReactivePowerCommand`` per
+plant, the ``VoltageSetpoint`` and ``DispatcherStatus``, in that order. Commands and setpoint are built as core
+objects, signed with the ``keystore`` and put on the wire by :mod:`pvq_nodes.ros.command_wire`. Parameters:
+docs/architecture.md; behaviour in detail: docs/msgpath.md ("The dispatcher node").
 """
 
 from __future__ import annotations
@@ -109,16 +26,15 @@ from rclpy.node import Node
 
 from pvq_nodes.core.auth import CommandSigner, device_names
 from pvq_nodes.core.casefile import read_case
-from pvq_nodes.core.dispatch import (DispatchConfigError, Dispatcher, build_opf, inverter_input_name,
-                                     meter_input_name)
-from pvq_nodes.core.fallback import FallbackSpec, FallbackSpecError
-from pvq_nodes.core.faults import FaultSpecError, LinkFaultTable
+from pvq_nodes.core.command_gate import Command, Setpoint
+from pvq_nodes.core.dispatch import DispatchConfigError, Dispatcher, build_opf
+from pvq_nodes.core.dispatch_inputs import inverter_input_name, meter_input_name
+from pvq_nodes.core.local_control import FallbackSpec, FallbackSpecError
 from pvq_nodes.core.network import NetworkError
 from pvq_nodes.ros import topics
-from pvq_nodes.ros.cdr import codec_for
-from pvq_nodes.ros.convert import (NS_PER_S, dispatcher_status_msg, ns_to_time_msg, q_command_msg, setpoint_msg,
-                                   time_msg_to_s)
-from pvq_nodes.ros.impaired import LinkFaultLayer
+from pvq_nodes.ros.command_wire import CommandEncoder, setpoint_msg
+from pvq_nodes.ros.convert import NS_PER_S, dispatcher_status_msg, ns_to_time_msg, time_msg_to_s
+from pvq_nodes.ros.impaired import LinkFaultLayer, declare_link_faults
 from pvq_nodes.ros.sampled import SampledInputs
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.auth_params import declare_keystore
@@ -174,14 +90,6 @@ def parse_plant_fallbacks(node: Node, text: str, plant_buses: list[int]) -> dict
         except (FallbackSpecError, TypeError) as exc:
             raise config_error(node, name, f"element [{k}] (bus {bus}): {exc}") from None
     return specs
-
-
-def parse_link_faults(node: Node, text: str) -> LinkFaultTable | None:
-    """The ``link_faults`` parameter: JSON of a :class:`LinkFaultTable`; ``""`` = no faults (None)."""
-    try:
-        return LinkFaultTable.from_json(text)
-    except (FaultSpecError, TypeError, ValueError) as exc:
-        raise config_error(node, "link_faults", str(exc)) from None
 
 
 def declare_signer(node: Node, plant_buses: list[int]) -> CommandSigner | None:
@@ -245,8 +153,7 @@ class OpfDispatcherNode(Node):
                                          "with read_telemetry_at_tick: also read the telemetry this long before "
                                          "each tick, so that the tick takes only what arrived since, sim s "
                                          "(0 = off)", min_value=0.0, max_value=1e7)
-        faults = parse_link_faults(self, declare_string(self, "link_faults", "",
-                                                        "JSON of the telemetry uplink faults ('' = none)"))
+        faults = declare_link_faults(self, "JSON of the telemetry uplink faults ('' = none)")
         rtf = declare_double(self, "real_time_factor", 1.0,
                              "sim seconds per wall second of the run: offered QoS deadlines (wall time) are the "
                              "sim-time periods divided by it", min_value=1e-6, max_value=1e6)
@@ -287,12 +194,7 @@ class OpfDispatcherNode(Node):
         command_qos = with_deadline(COMMAND_WRITER_QOS, period_s / rtf, lease_s if lease_s > 0.0 else None)
         self._command_pubs = {bus: self.create_publisher(ReactivePowerCommand, topics.inverter_command(bus),
                                                          command_qos) for bus in plant_buses}
-        # one command record per plant, refilled and encoded at each dispatch (None: rclpy's messages)
-        self._command_codec = codec_for(ReactivePowerCommand)
-        self._command_records = {bus: self._command_codec.new() for bus in plant_buses} \
-            if self._command_codec is not None else None
-        for bus, record in (self._command_records or {}).items():
-            record.target_bus = int(bus)
+        self._command_encoder = CommandEncoder()
         self._setpoint_pub = self.create_publisher(VoltageSetpoint, topics.SUBSTATION_SETPOINT, command_qos)
         self._status_pub = self.create_publisher(DispatcherStatus, topics.DISPATCHER_STATUS, STATUS_QOS)
 
@@ -559,27 +461,21 @@ class OpfDispatcherNode(Node):
         """Run one dispatch due at ``tick_ns``, issued at ``now_ns`` (sim time); publish commands, setpoint
         and status. ``t_tick`` is the wall time (``perf_counter``) the tick callback started."""
         outcome = self._dispatcher.dispatch(now_ns / NS_PER_S)
-        stamp = ns_to_time_msg(now_ns)
         signer = self._signer
-        codec, records = self._command_codec, self._command_records
+        encode = self._command_encoder.encode
+        dispatch_id = int(outcome.dispatch_id)
         for bus, pub in self._command_pubs.items():
-            if records is None:
-                command = q_command_msg(stamp=stamp, bus=bus, q_mvar=outcome.q_cmd_mvar[bus],
-                                        dispatch_id=outcome.dispatch_id, valid_for_s=self._valid_for_s)
-            else:   # the fields q_command_msg sets, on this plant's record
-                command = records[bus]
-                command.header.stamp = command.issue_time = stamp
-                command.q_mvar = float(outcome.q_cmd_mvar[bus])
-                command.sequence = command.dispatch_id = int(outcome.dispatch_id)
-                command.valid_for_s = float(self._valid_for_s)
+            command = Command(target_bus=bus, q_mvar=float(outcome.q_cmd_mvar[bus]), sequence=dispatch_id,
+                              issue_time_ns=now_ns, valid_for_s=self._valid_for_s, dispatch_id=dispatch_id,
+                              stamp_ns=now_ns)
             if signer is not None:
-                signer.sign_command(command)
-            pub.publish(command if records is None else codec.encode(command))
-        setpoint = setpoint_msg(stamp=stamp, v_pu=outcome.v_substation_pu, dispatch_id=outcome.dispatch_id,
-                                valid_for_s=self._valid_for_s)
+                command = signer.sign_command(command)
+            pub.publish(encode(command))
+        setpoint = Setpoint(v_pu=float(outcome.v_substation_pu), sequence=dispatch_id, issue_time_ns=now_ns,
+                            valid_for_s=self._valid_for_s, dispatch_id=dispatch_id)
         if signer is not None:
-            signer.sign_setpoint(setpoint)
-        self._setpoint_pub.publish(setpoint)
+            setpoint = signer.sign_setpoint(setpoint)
+        self._setpoint_pub.publish(setpoint_msg(setpoint))
         cycle_ms = (time.perf_counter() - t_tick) * 1e3
         status = dispatcher_status_msg(outcome, stamp=ns_to_time_msg(tick_ns), cycle_ms=cycle_ms)
         self._status_pub.publish(status)

@@ -1,26 +1,10 @@
 """A CDR codec for pvq's flat ROS messages, compiled once per type from its field list.
 
-rclpy converts every message between Python and C field by field, through the generated message class's
-property setters: deserialising one ``InverterTelemetry`` took 19 us here against 4.4 us with this codec,
-and the dispatcher reads up to 140 of them at a dispatch tick of a 1,000-bus feeder, then builds and converts
-100 ``ReactivePowerCommand`` messages (benchmarks/RESULTS.md, scale). A :class:`MessageCodec` reads and writes the
-same bytes with a few ``struct`` calls: a subscription is taken raw (``take_message(..., raw=True)``) and
-decoded here, a command is encoded here and published raw (``Publisher.publish(bytes)``), so that DDS and
-every other reader see exactly what rclpy would have sent.
-
-The wire format is the one rmw_fastrtps uses for ROS 2 types, plain CDR (XCDR1), little endian: a 4-byte
-encapsulation header ``00 01 00 00``, then the fields in order, each primitive aligned to its size (8 at most)
-from the start of the payload after that header; a string is a uint32 length counting its terminating NUL,
-the bytes and the NUL; a sequence a uint32 count and its elements; a nested message its fields in place.
-Padding bytes carry no meaning (Fast DDS leaves them uninitialised), so only the fields are compared.
-
-Decoded messages are :class:`Record` objects: slotted, with the message's field names (nested messages as
-nested records), the values rclpy would give (numeric sequences as ``array.array``, strings as ``str``).
-Code that reads a message's attributes reads a record the same way; encoding takes a record or a real
-message. Types outside what is compiled (wide strings, fixed-size arrays, bounded strings and sequences) raise
-:class:`CdrUnsupported` when the codec is built, so that the caller keeps rclpy's conversion for them.
-
-This module imports no rclpy: it needs only the message class's ``get_fields_and_field_types()``.
+A :class:`MessageCodec` reads and writes plain little-endian CDR (XCDR1, what rmw_fastrtps sends) with a few
+``struct`` calls, for subscriptions taken raw and messages published raw: the bytes are those rclpy would send.
+Decoded messages are :class:`Record` objects with the message's attributes. A type with a field kind it does
+not compile (wide strings, fixed-size arrays, bounded types) raises :class:`CdrUnsupported` when the codec is
+built, so the caller keeps rclpy's conversion. Imports no rclpy. Wire format: docs/msgpath.md ("CDR codec").
 """
 
 from __future__ import annotations

@@ -1,10 +1,8 @@
-"""Conversions between pvq messages and the numerical core: time stamps, breaker actions, message builders.
+"""Conversions between pvq's state and telemetry messages and the numerical core; time stamps.
 
-The nodes stay thin: a callback turns a message into core values with the functions here, calls the core,
-and publishes what the builders here make of the result. Nothing in this module keeps state.
-
-Time: ROS stamps (``builtin_interfaces/Time``) are converted to seconds of ROS time (sim time when
-``use_sim_time`` is on) as floats; integer nanoseconds are used where exactness matters (tick grids).
+A callback turns a message into core values here, calls the core, and publishes what the builders here make of
+the result; commands and setpoints have their own module, :mod:`pvq_nodes.ros.command_wire`. Stamps become
+float seconds, or integer nanoseconds where exactness matters. Nothing here keeps state.
 """
 
 from __future__ import annotations
@@ -14,8 +12,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Time as TimeMsg
-from pvq_msgs.msg import (DispatcherStatus, FeederState, InverterTelemetry, LoadMeterTelemetry,
-                          ReactivePowerCommand, VoltageSetpoint)
+from pvq_msgs.msg import DispatcherStatus, FeederState, InverterTelemetry, LoadMeterTelemetry
 from pvq_msgs.srv import OperateBreaker
 from rclpy.time import Time
 
@@ -36,9 +33,7 @@ __all__ = [
     "load_meter_msg",
     "net_injections",
     "ns_to_time_msg",
-    "q_command_msg",
     "s_to_time_msg",
-    "setpoint_msg",
     "time_msg_to_ns",
     "time_msg_to_s",
     "time_to_s",
@@ -123,7 +118,7 @@ def feeder_state_msg(network: Network, result: PowerFlowResult, *, stamp: TimeMs
     :param q_inv_mvar: the inverter Q used, by bus.
     :param loads: the loads that replaced the case file's in the solve, ``{bus: (p_mw, q_mvar)}``.
     :param setpoints_rejected: / :param last_rejection: the substation setpoints refused so far and the latest
-        reason (:class:`pvq_nodes.core.fallback.SetpointGate`).
+        reason (:class:`pvq_nodes.core.command_gate.SetpointGate`).
     """
     msg = FeederState()
     msg.header.stamp = stamp
@@ -234,32 +229,6 @@ def load_meter_msg(*, stamp: TimeMsg, bus: int, p_mw: float, q_mvar: float, v_pu
 
 
 # ----- dispatcher -------------------------------------------------------------------------------------
-def q_command_msg(*, stamp: TimeMsg, bus: int, q_mvar: float, dispatch_id: int,
-                  valid_for_s: float) -> ReactivePowerCommand:
-    """One ``/inverter/bus<N>/q_cmd``: ``sequence`` = ``dispatch_id``, issued at ``stamp``, unauthenticated."""
-    msg = ReactivePowerCommand()
-    msg.header.stamp = stamp
-    msg.target_bus = int(bus)
-    msg.q_mvar = float(q_mvar)
-    msg.sequence = int(dispatch_id)
-    msg.issue_time = stamp
-    msg.valid_for_s = float(valid_for_s)
-    msg.dispatch_id = int(dispatch_id)
-    return msg
-
-
-def setpoint_msg(*, stamp: TimeMsg, v_pu: float, dispatch_id: int, valid_for_s: float) -> VoltageSetpoint:
-    """``/substation/v_setpoint``: ``sequence`` = ``dispatch_id``, issued at ``stamp``."""
-    msg = VoltageSetpoint()
-    msg.header.stamp = stamp
-    msg.v_pu = float(v_pu)
-    msg.sequence = int(dispatch_id)
-    msg.issue_time = stamp
-    msg.valid_for_s = float(valid_for_s)
-    msg.dispatch_id = int(dispatch_id)
-    return msg
-
-
 def dispatcher_status_msg(outcome: DispatchOutcome, *, stamp: TimeMsg, cycle_ms: float) -> DispatcherStatus:
     """``/dispatcher/status`` with every field of one dispatch (link states and availability included)."""
     inputs = outcome.inputs

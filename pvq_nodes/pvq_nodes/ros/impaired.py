@@ -1,37 +1,10 @@
 """The application-layer fault layer: a node's receiving subscriptions, impaired as the scenario says.
 
-A node creates its subscriptions over SCADA links through :meth:`LinkFaultLayer.subscribe` and names the link
-and direction. For each message DDS delivers, :func:`pvq_nodes.core.faults.decide` says drop it (outage on
-the node's sim time, or random loss from the seed and the message's header stamp) or hand it over after a
-delay on the node's (sim) clock. Delayed messages wait in one queue per layer, released in order of release
-time (ties in order of arrival) by one timer on the node's clock that is re-armed for the next thing due (the
-next release, the next window boundary, the next whole second of sim time): no polling while nothing is
-queued, one timer however many subscriptions. Release is as exact as the clock: with sim time, a message is
-handed over at the first ``/clock`` step at or after its release time.
-
-The layer reports ``pvq_msgs/LinkState`` on ``/faults/link_state`` (``LINK_STATE_QOS``) for every impaired
-link it receives over: once when it starts (the first clock tick), at each change of the state or of the
-impairment in force, and at every whole second of sim time. A node without faults (``table`` ``None``, empty,
-or without an entry for a subscription) gets plain ``create_subscription`` subscriptions, no publisher and no
-timer.
-
-Callbacks are called as rclpy would call them. rclpy (Kilted, ``Subscription.callback`` setter) inspects the
-callback: if ``inspect.signature(cb).bind(msg)`` succeeds it is called ``cb(msg)``; otherwise, if it binds two
-arguments, ``cb(msg, info)`` with ``info`` the :class:`rclpy.subscription.MessageInfo` dict
-(``source_timestamp``, ``received_timestamp`` in ns of the system clock, ``publication_sequence_number``,
-``reception_sequence_number``, ``publisher_gid``). The layer applies the same rule; ``raw_info=True`` forces
-the two-argument form for a callback that accepts both (e.g. ``def cb(msg, info=None)``). A delayed message
-carries its original ``info`` (``received_timestamp`` is when DDS delivered it, not when the layer released it).
-Coroutine callbacks are not supported on impaired subscriptions.
-
-The stamp that keys random loss and jitter is ``msg.header.stamp``; a message type without a header uses the
-count of messages received on that subscription instead.
-
-Link supervision: a QoS deadline counts what DDS delivered, and the layer drops messages *after* DDS delivered
-them, so an outage here never misses a deadline. :meth:`LinkFaultLayer.silent_s` gives instead the wall time
-since the layer last handed a message of an impaired link to its callback (after any delay), from the first
-one on, as a DDS reader's deadline runs per instance from its first sample; the receiving node compares it
-with its deadline at its own instants (the dispatcher at each tick, the inverter at each telemetry step).
+A node subscribes over a SCADA link through :meth:`LinkFaultLayer.subscribe`, naming the link and direction;
+each delivered message is dropped or handed over (after a delay on the node's clock) as
+:func:`pvq_nodes.core.faults.decide` says, and the state of every impaired link is published on
+``/faults/link_state``. Callbacks are called as rclpy would call them. :func:`declare_link_faults` reads the
+``link_faults`` parameter, the same way for every node. Design: docs/msgpath.md ("The fault layer").
 """
 
 from __future__ import annotations
@@ -52,12 +25,13 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.subscription import Subscription
 
-from pvq_nodes.core.faults import DIRECTIONS, LinkFaultTable, LinkImpairment, decide
+from pvq_nodes.core.faults import DIRECTIONS, FaultSpecError, LinkFaultTable, LinkImpairment, decide
 
 from . import topics
+from .params import config_error, declare_string
 from .qos import LINK_STATE_QOS
 
-__all__ = ["LinkFaultLayer"]
+__all__ = ["LinkFaultLayer", "declare_link_faults"]
 
 _NS_PER_S = 1_000_000_000
 _MIN_WAIT_NS = 100_000            # shortest timer period used for re-arming (0.1 ms)
@@ -90,6 +64,19 @@ def _takes_two(callback: Callable[..., Any]) -> bool:
         return True
     except TypeError:
         return False
+
+
+def declare_link_faults(node: Node, description: str) -> LinkFaultTable | None:
+    """Declare the ``link_faults`` parameter (JSON of a :class:`~pvq_nodes.core.faults.LinkFaultTable`) and
+    parse it; ``""`` = no faults (None).
+
+    :raises NodeConfigError: not JSON or not a valid table, naming ``link_faults``.
+    """
+    text = declare_string(node, "link_faults", "", description)
+    try:
+        return LinkFaultTable.from_json(text)
+    except (FaultSpecError, TypeError, ValueError) as exc:
+        raise config_error(node, "link_faults", str(exc)) from None
 
 
 class LinkFaultLayer:

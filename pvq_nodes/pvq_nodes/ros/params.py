@@ -1,20 +1,10 @@
 """Declare node parameters with a description and a range, read them back, and reject bad values.
 
-Every pvq node declares its parameters through these helpers (docs/architecture.md, "Node parameters"), so
-each one ends up with a :class:`~rcl_interfaces.msg.ParameterDescriptor` carrying its type, a description
-and, for numbers, a range; and so a bad value stops the node at start-up with a
+Every pvq node declares its parameters here, so each has a ``ParameterDescriptor`` (type, description, range
+for numbers) and a bad value stops the node at start-up with a
 :class:`~pvq_nodes.ros.node_main.NodeConfigError` naming the node, the parameter, the rule and the value
-(``run_node`` prints it as one line and exits with code 2)::
-
-    inverter_bus3: error: parameter 's_rating_mva': must be > 0 and <= 1000, got -1.0
-
-How: a parameter is first declared loosely (``dynamic_typing``), so that the value from the params file is
-read whatever its type; it is then checked here (an integer is accepted for a double, ``[1, 2]`` for a
-double[]), and finally the strict descriptor (type + range) is applied with the checked value. rclpy's own
-refusals would give less readable messages and refuse ``1`` for a double.
-
-Array parameters: an empty list in a params file (``breaker_names: []``) leaves a parameter unset (rcl cannot
-type an empty YAML sequence), so an unset array reads as its default (empty unless given).
+(``inverter_bus3: error: parameter 's_rating_mva': must be > 0 and <= 1000, got -1.0``). An unset array reads as
+its default. How: docs/msgpath.md ("Node parameters").
 """
 
 from __future__ import annotations

@@ -1,18 +1,8 @@
 """QoS profiles of the pvq graph, every policy spelled out.
 
-* Telemetry is a periodic measurement: the newest sample matters, an old one is worth little, so it is
-  best-effort with a short queue. (A RELIABLE link hides loss by retransmitting; SCADA telemetry over a lossy
-  link should show the loss.) Its deadline is set per link by the subscriber from the telemetry period.
-  A reader that polls at its own instants (``POLLED_TELEMETRY_QOS``) keeps only the newest sample: a poll
-  reads the present value, as a SCADA master reads an outstation's registers.
-* Commands and setpoints are sparse and each one matters: reliable, transient-local so that a late-joining
-  (or restarted) inverter gets the last command in force. Readers keep 5 (a burst -- e.g. a rogue's -- is
-  seen and counted, not overwritten in the queue); the dispatcher's writers keep 1 (``COMMAND_WRITER_QOS``),
-  so a late joiner gets only the command in force, not a replay of older, expired ones.
-* Feeder state is the physics coupling between processes of the emulation, not a SCADA link: reliable.
-* Status is for people and recorders: reliable, transient-local depth 1 so `topic echo` sees the latest.
-* Link state reports (the fault layer's) are events: reliable, keep-last 20 so a burst of changes of several
-  links is not collapsed, volatile (a late joiner gets the next periodic report, within 1 s of sim time).
+Telemetry: best-effort, short queue (polled readers keep the newest sample only); commands and setpoints:
+reliable, transient-local (readers keep 5, the dispatcher's writers 1); feeder state and status: reliable;
+link-state reports: reliable, keep-last 20, volatile. The reasons: docs/msgpath.md ("QoS profiles").
 """
 
 from rclpy.duration import Duration

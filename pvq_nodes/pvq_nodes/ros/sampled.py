@@ -1,27 +1,10 @@
 """Sampled subscriptions: messages that wait in their DDS reader until the node reads them, SCADA-poll style.
 
-A node that only needs the newest inputs at its own instants (the dispatcher at each dispatch tick) does not
-have to wake up for every message. rclpy's executor rebuilds its wait set over every entity of the process on
-every wake-up, so a dispatcher with a hundred telemetry subscriptions at 10 Hz spent most of a CPU core in the
-executor, not in its own code (benchmarks/RESULTS.md, scale). The subscriptions made here are left out of the
-executor's wait set; :meth:`SampledInputs.read` takes what each reader holds (up to its QoS depth, oldest
-first) and calls the subscription's callback with it, inside the node's own callback, and says how many
-samples each reader held, so that the node can supervise its links itself (a reader that held nothing for
-longer than a deadline).
-
-They must have no QoS event handlers (create them with
-:func:`pvq_nodes.ros.qos.lean_subscription_events`): rclpy puts a subscription's event handlers in its
-callback group, and a reader whose data wait untaken keeps waking a wait set that holds its events (Fast DDS
-signals them through the reader's one status condition) -- measured: the process spun at 100 % of a core.
-
-The group lends itself to nothing else: the executor asks the callback group whether an entity may run
-(:meth:`rclpy.callback_groups.CallbackGroup.can_execute`), and for these subscriptions the answer is no, so
-they are never added to a wait set. Taking a message is the call rclpy's own executor makes for a ready
-subscription (``Subscription.handle.take_message``); the callback then receives the message (and its
-``MessageInfo`` if it takes two arguments) exactly as from the executor -- or, for a subscription adopted with
-``records=True``, the sample taken raw and decoded by :mod:`pvq_nodes.ros.cdr` into a record with the
-message's attributes, 4-5x cheaper than rclpy's conversion through the message class (the dispatcher of a
-1,000-bus feeder reads up to 140 telemetry samples at a tick).
+Subscriptions created in :attr:`SampledInputs.group` are never in the executor's wait set;
+:meth:`SampledInputs.read` takes what each reader holds, oldest first, runs the callbacks (with records decoded
+by :mod:`pvq_nodes.ros.cdr` for ``records=True``) and says how many samples each held, so the node supervises
+its links itself. They must have no QoS event handlers (:func:`pvq_nodes.ros.qos.lean_subscription_events`).
+Why and how: docs/msgpath.md ("Sampled subscriptions").
 """
 
 from __future__ import annotations

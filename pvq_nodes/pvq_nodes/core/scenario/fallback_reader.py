@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Any, Mapping
 
-from ..fallback import (FALLBACK_MODES, VOLT_VAR_CATEGORY_B_Q_PCT, VOLT_VAR_CATEGORY_B_V_PU, VOLT_VAR_Q_MAX_PCT,
+from ..local_control import (FALLBACK_MODES, VOLT_VAR_CATEGORY_B_Q_PCT, VOLT_VAR_CATEGORY_B_V_PU, VOLT_VAR_Q_MAX_PCT,
                         VOLT_VAR_V_MAX_PU, VOLT_VAR_V_MIN_PU, FallbackSpec, FallbackSpecError)
 from ..profiles import short_repr
 from .errors import format_number

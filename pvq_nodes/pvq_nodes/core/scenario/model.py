@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from ..breakers import BreakerPanel, LoadBranch, ScheduledOperation
-from ..fallback import FallbackSpec
+from ..local_control import FallbackSpec
 from ..fault_events import NetworkFaults, ProcessEvent
 from ..faults import DIRECTIONS, LinkFaultTable
 from ..names import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK, SUBSTATION_LINK,

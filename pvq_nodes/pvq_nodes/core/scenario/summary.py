@@ -4,7 +4,7 @@ network, timing, dispatch, fallback, plants, loads, faults, security and the nod
 
 from __future__ import annotations
 
-from ..fallback import FallbackSpec
+from ..local_control import FallbackSpec
 from ..profiles import Profile
 from .model import DispatchMode, Scenario
 

@@ -51,7 +51,7 @@ PREPARE_MAX_SOLVES = 3
 
 #: IPOPT options of the dispatcher's OPF (over :data:`pvq_nodes.core.opf.DEFAULT_IPOPT_OPTIONS`): ``tol`` 3e-9
 #: makes every command reproducible from the inputs the status reports (``pvq opf``) to well within 1e-6 Mvar
-#: (the measurements behind the choice: docs/msgpath.md).
+#: (benchmarks/RESULTS.md, "the dispatcher's options").
 DISPATCH_OPF_OPTIONS: dict[str, float] = {"tol": 3e-9}
 
 

@@ -1,24 +1,10 @@
 """load_meter_node: one load bus -- switched load branches behind breakers, their timed logic, a meter.
 
-Every ``telemetry_period_s`` of sim time the node applies the scheduled breaker operations that are due
-(:class:`pvq_nodes.core.breakers.BreakerPanel`, thesis section 4.3) and publishes ``LoadMeterTelemetry`` on
-``/meter/bus<N>/telemetry``: P and Q drawn by the closed branches (load convention, positive Q inductive),
-the bus voltage from the latest ``/grid/state`` (NaN until the first arrives) and every breaker's state.
-
-The service ``/meter/bus<N>/operate_breaker`` (``pvq_msgs/srv/OperateBreaker``) opens or closes one breaker
-now; when the state changes, telemetry is published immediately.
-
-Without breaker parameters the node meters a constant load, ``p_mw`` / ``q_mvar``; left unset (NaN) they are
-the load of the bus in the case file ``network``.
-
-Parameters (docs/architecture.md): ``bus``, ``telemetry_period_s``, ``breaker_names``, ``breaker_p_mw``,
-``breaker_q_mvar``, ``breaker_closed``, ``schedule_at_s``, ``schedule_breaker``, ``schedule_action``;
-``network``, ``p_mw``, ``q_mvar`` (constant load only); ``liveliness_lease_s`` and ``real_time_factor``.
-
-Link supervision: the telemetry writer offers a QoS deadline of ``telemetry_period_s / real_time_factor`` (the
-period in wall time, as DDS counts it) and the liveliness lease ``liveliness_lease_s`` (0 = none), so that the
-dispatcher's supervised telemetry subscription (which requests longer ones) connects and notices a silent or
-dead meter.
+Every ``telemetry_period_s`` of sim time it applies the scheduled breaker operations that are due
+(:class:`pvq_nodes.core.breakers.BreakerPanel`) and publishes ``LoadMeterTelemetry`` (load convention) on
+``/meter/bus<N>/telemetry``; ``/meter/bus<N>/operate_breaker`` opens or closes one breaker now. Without
+breakers it meters a constant load. Its telemetry writer offers the period (wall time) as deadline and
+``liveliness_lease_s``. Parameters: docs/architecture.md; details: docs/msgpath.md ("The load meter node").
 """
 
 from __future__ import annotations

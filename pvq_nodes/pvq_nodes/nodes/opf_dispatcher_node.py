@@ -384,8 +384,7 @@ class OpfDispatcherNode(Node):
     def on_prepare_timer(self) -> None:
         """Once, half a dispatch period after start-up and only before this instance's first dispatch: read the
         telemetry so far and solve the OPF with it outside the cycle (:meth:`Dispatcher.prepare`), so that the
-        first dispatch starts from the measured state instead of the case file's (at 1,000 buses 15 IPOPT
-        iterations, 99 ms, in the first dispatch's cycle otherwise)."""
+        first dispatch starts from the measured state instead of the case file's."""
         timer, self._prepare_timer = self._prepare_timer, None
         if timer is None:
             return
@@ -450,8 +449,7 @@ class OpfDispatcherNode(Node):
             self.read_at_tick()
             if self._last_tick_ns is None and self._dispatcher.enabled:
                 # before this instance's first tick, with the newest telemetry: the first dispatch then starts
-                # where the OPF settled on inputs at most the lead old (1,000 buses, 100 + 40 devices: the
-                # first dispatch took 2 IPOPT iterations and 14-15 ms, against 4 and 20.5 ms before)
+                # where the OPF settled on inputs at most the lead old
                 if self._prepare_timer is not None:
                     self._prepare_timer.cancel()
                     self._prepare_timer = None

@@ -1,21 +1,10 @@
 """scenario_clock_node: the simulated time of a run, published on ``/clock``.
 
-Sim time starts at t = 0 and advances in steps of ``clock_step_s``, one step per ``clock_step_s /
-real_time_factor`` of wall time. The sim time published is always computed from the wall time elapsed since
-the start (``k = floor(elapsed_wall * real_time_factor / clock_step_s)``), so a late callback does not make the
-clock drift: it skips steps (every subscriber keeps the newest clock sample only anyway) -- but at most
-``max_jump_s`` of sim time at once. When the process was held up longer (an overloaded host), the clock does
-not jump the rest: it moves its wall-time origin instead, so sim time is dilated (the run's measured real-time
-factor drops) and no node sees a hole in time: a comparison of runs stays a comparison of the same timeline.
-The dilations are counted and logged (the first one, and a total at the end). ``max_jump_s`` 0 = no limit.
-
-Before the first sample the node waits until ``expected_subscribers`` other nodes have matched ``/clock``
-subscriptions (at most ``wait_for_subscribers_s`` of wall time, then it starts anyway with a warning), so that no
-node misses t = 0. Every 0.1 s of sim time it publishes the sim seconds elapsed on ``/scenario/progress``.
-At ``duration_s`` it publishes that exact time as the last clock sample and the process ends with code 0.
-
-Parameters (docs/architecture.md): ``duration_s``, ``real_time_factor``, ``clock_step_s``,
-``expected_subscribers`` [0], ``wait_for_subscribers_s`` [10], ``max_jump_s`` [0.05].
+Sim time advances from 0 in steps of ``clock_step_s`` at ``real_time_factor``, computed from the wall time
+elapsed, so it does not drift; a hold-up longer than ``max_jump_s`` dilates sim time instead of jumping it
+(counted and logged). It waits for ``expected_subscribers`` before t = 0, publishes ``/scenario/progress``
+and ends with code 0 at ``duration_s``. Parameters: docs/architecture.md; details: docs/msgpath.md ("The
+scenario clock node").
 """
 
 from __future__ import annotations

@@ -2,15 +2,9 @@
 authenticates.
 
 The dispatcher signs with the keystore, the inverters and the feeder solver verify with it
-(:mod:`pvq_nodes.core.auth`); what they share is reading the parameters and refusing an unusable keystore,
-``require_auth`` without one or a malformed session id, each as a
-:class:`~pvq_nodes.ros.node_main.NodeConfigError` naming the parameter.
-
-``auth_session``: the run's session id (``pvq run`` draws one per run and gives it to every node in the params
-file, so a restarted node keeps it); the keystore then holds the session keys
-(:meth:`~pvq_nodes.core.auth.Keystore.for_session`) and tags of other runs fail as forged. ``""`` (the default,
-for nodes started by hand) = the long-term keys: tags recorded in another run with the same keystore verify,
-and only the gates' ordering and "from the future" checks stand against their replay.
+(:mod:`pvq_nodes.core.auth`); an unusable keystore, ``require_auth`` without one or a malformed session id is a
+:class:`~pvq_nodes.ros.node_main.NodeConfigError` naming the parameter. ``auth_session`` (one per run, from
+``pvq run``) binds the keystore to the run's session keys; ``""`` = the long-term keys.
 """
 
 from __future__ import annotations

@@ -57,6 +57,14 @@ def test_command_fields_split_the_issue_time_exactly():
     assert CommandVerifier(KEY).check_command(command) is None
 
 
+def test_with_auth_tag_changes_the_tag_only():
+    command = Command(target_bus=3, q_mvar=0.2, sequence=4, issue_time_ns=5, valid_for_s=6.0, dispatch_id=7,
+                      stamp_ns=8, frame_id="f", auth_tag=b"old")
+    assert command.with_auth_tag(b"new") == replace(command, auth_tag=b"new")
+    setpoint = Setpoint(v_pu=1.01, sequence=2, issue_time_ns=3, valid_for_s=4.0, dispatch_id=5, auth_tag=b"old")
+    assert setpoint.with_auth_tag(b"new") == replace(setpoint, auth_tag=b"new")
+
+
 def test_authentic_commands_pass_and_each_attack_is_refused_with_its_reason():
     gate = strict_gate()
     assert gate.offer(signed(sequence=1, issue_s=1.0), now_s=1.0) is None

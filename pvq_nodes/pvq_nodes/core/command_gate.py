@@ -77,15 +77,6 @@ def _gate_refusal(verifier: Callable[[Any], "str | None"] | None, message: Any, 
     return None
 
 
-def _with_auth_tag(message: Any, auth_tag: bytes) -> Any:
-    """A copy of a frozen :class:`Command` or :class:`Setpoint` with another ``auth_tag`` (every other field, and
-    so what ``__post_init__`` would check, unchanged)."""
-    copy = object.__new__(type(message))
-    copy.__dict__.update(message.__dict__)
-    object.__setattr__(copy, "auth_tag", auth_tag)
-    return copy
-
-
 @dataclass(frozen=True)
 class Command:
     """The fields of one ``ReactivePowerCommand`` as plain values (what the gate and a verifier look at).
@@ -120,8 +111,9 @@ class Command:
         return self.valid_for_s > 0.0 and now_s > self.issue_time_s + self.valid_for_s
 
     def with_auth_tag(self, auth_tag: bytes) -> "Command":
-        """A copy of this command carrying ``auth_tag`` (``dataclasses.replace`` at a tenth of its cost)."""
-        return _with_auth_tag(self, auth_tag)
+        """This command carrying ``auth_tag`` (as ``dataclasses.replace``, which costs 5x more per command)."""
+        return Command(self.target_bus, self.q_mvar, self.sequence, self.issue_time_ns, self.valid_for_s,
+                       self.dispatch_id, self.stamp_ns, self.frame_id, auth_tag)
 
 
 #: an authentication hook: the command -> a refusal reason, or None when it verifies
@@ -193,8 +185,8 @@ class Setpoint:
         return self.valid_for_s > 0.0 and now_s > self.issue_time_s + self.valid_for_s
 
     def with_auth_tag(self, auth_tag: bytes) -> "Setpoint":
-        """A copy of this setpoint carrying ``auth_tag``."""
-        return _with_auth_tag(self, auth_tag)
+        """This setpoint carrying ``auth_tag``."""
+        return Setpoint(self.v_pu, self.sequence, self.issue_time_ns, self.valid_for_s, self.dispatch_id, auth_tag)
 
 
 class SetpointGate:

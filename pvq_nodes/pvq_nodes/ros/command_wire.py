@@ -15,6 +15,7 @@ from pvq_msgs.msg import ReactivePowerCommand, VoltageSetpoint
 
 from pvq_nodes.core.command_gate import NS_PER_S, Command, Setpoint
 from pvq_nodes.ros import cdr
+from pvq_nodes.ros.convert import time_msg_to_ns
 
 __all__ = ["CommandEncoder", "command_from_msg", "command_msg", "fill_command_msg", "setpoint_from_msg",
            "setpoint_msg"]
@@ -25,10 +26,6 @@ def _set_time(time_msg: Any, t_ns: int) -> None:
     if t_ns < 0:
         raise ValueError(f"a ROS time stamp cannot be negative, got {t_ns} ns")
     time_msg.sec, time_msg.nanosec = divmod(int(t_ns), NS_PER_S)
-
-
-def _time_ns(time_msg: Any) -> int:
-    return int(time_msg.sec) * NS_PER_S + int(time_msg.nanosec)
 
 
 def fill_command_msg(msg: Any, command: Command) -> Any:
@@ -55,8 +52,8 @@ def command_msg(command: Command) -> ReactivePowerCommand:
 def command_from_msg(msg: Any) -> Command:
     """The core's view of a received ``ReactivePowerCommand`` (message or record)."""
     return Command(target_bus=int(msg.target_bus), q_mvar=float(msg.q_mvar), sequence=int(msg.sequence),
-                   issue_time_ns=_time_ns(msg.issue_time), valid_for_s=float(msg.valid_for_s),
-                   dispatch_id=int(msg.dispatch_id), stamp_ns=_time_ns(msg.header.stamp),
+                   issue_time_ns=time_msg_to_ns(msg.issue_time), valid_for_s=float(msg.valid_for_s),
+                   dispatch_id=int(msg.dispatch_id), stamp_ns=time_msg_to_ns(msg.header.stamp),
                    frame_id=str(msg.header.frame_id), auth_tag=bytes(msg.auth_tag))
 
 
@@ -75,7 +72,7 @@ def setpoint_msg(setpoint: Setpoint, *, stamp_ns: int | None = None) -> VoltageS
 
 def setpoint_from_msg(msg: Any) -> Setpoint:
     """The core's view of a received ``VoltageSetpoint`` (integer-nanosecond issue time)."""
-    return Setpoint(v_pu=float(msg.v_pu), sequence=int(msg.sequence), issue_time_ns=_time_ns(msg.issue_time),
+    return Setpoint(v_pu=float(msg.v_pu), sequence=int(msg.sequence), issue_time_ns=time_msg_to_ns(msg.issue_time),
                     valid_for_s=float(msg.valid_for_s), dispatch_id=int(msg.dispatch_id),
                     auth_tag=bytes(msg.auth_tag))
 

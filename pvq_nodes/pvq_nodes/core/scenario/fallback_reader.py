@@ -11,7 +11,7 @@ from dataclasses import dataclass, replace
 from typing import Any, Mapping
 
 from ..local_control import (FALLBACK_MODES, VOLT_VAR_CATEGORY_B_Q_PCT, VOLT_VAR_CATEGORY_B_V_PU, VOLT_VAR_Q_MAX_PCT,
-                        VOLT_VAR_V_MAX_PU, VOLT_VAR_V_MIN_PU, FallbackSpec, FallbackSpecError)
+                            VOLT_VAR_V_MAX_PU, VOLT_VAR_V_MIN_PU, FallbackSpec, FallbackSpecError)
 from ..profiles import short_repr
 from .errors import format_number
 from .fields import FieldReader, Segment

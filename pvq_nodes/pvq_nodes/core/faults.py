@@ -1,20 +1,10 @@
 """Communication faults of the emulated SCADA links, without ROS: what to impair, and the per-message decision.
 
-A *link* joins one field device and the dispatcher (``inverter/bus<N>``, ``meter/bus<N>``, ``substation``);
-it has two *directions*: ``uplink`` (telemetry, device -> dispatcher) and ``downlink`` (commands and
-setpoints, dispatcher -> device). The node that *receives* over a link applies its impairment to what DDS
-delivered (kernel netem is not available on these machines), so the physics coupling (the feeder solver
-reads the same telemetry topics) is never impaired.
-
-INTERFACE (fixed by the lead; see docs/architecture.md "Communication faults"). The data types below are the
-contract between the scenario loader, the fault layer (:mod:`pvq_nodes.ros.impaired`) and the nodes.
-
-The decision for one message (:func:`decide`) is a pure function: outages and the loss/latency window are
-judged on the receiver's sim time ``now_s``; whether a message is lost at random and how much jitter it gets
-are a function of ``(seed, link, direction, the message's header stamp)`` through a stable hash (blake2b), so
-the same run drops the same messages, whatever the process or Python hash seed.
-
-This module imports no ROS code; time is always an argument.
+A link (``inverter/bus<N>``, ``meter/bus<N>``, ``substation``) has an ``uplink`` (telemetry) and a ``downlink``
+(commands, setpoints); its receiver applies the impairment to what DDS delivered. :func:`decide` is pure:
+outages and windows are judged on the receiver's sim time ``now_s``, random loss and jitter are drawn from
+``(seed, link, direction, header stamp)`` through a stable hash. The design is in docs/architecture.md,
+"Communication faults".
 """
 
 from __future__ import annotations

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import fcntl
 import os
-import struct
 from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
@@ -17,6 +16,7 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.typesys import TypesysError
 
+from . import rosbags_mcap
 from .errors import BagError, BagExistsError, UnknownMessageTypeError
 from .typestore import ensure_msgtype
 
@@ -79,7 +79,7 @@ class BagWriter:
             raise BagExistsError(f"cannot create bag {self.path}: {exc}") from exc
         self._open = True
         self._sets_publish_time = self._can_set_publish_time()
-        mcap_path = getattr(self._writer.storage, "path", None)
+        mcap_path = rosbags_mcap.mcap_file_path(self._writer)
         if mcap_path is not None:
             try:
                 self._lock_fd = os.open(mcap_path, os.O_RDONLY)
@@ -160,50 +160,19 @@ class BagWriter:
 
     def _can_set_publish_time(self) -> bool:
         """rosbags' MCAP writer writes ``publish_time = log_time``; its internals needed to do otherwise exist."""
-        from rosbags.rosbag2.enums import CompressionMode
-        from rosbags.rosbag2.storage_mcap import McapWriter
-
-        storage = self._writer.storage
-        return (isinstance(storage, McapWriter) and self._writer.compression_mode == CompressionMode.NONE
-                and all(hasattr(storage, name) for name in ("chunk", "channel_stats", "close_chunk"))
-                and all(hasattr(self._writer, name) for name in ("counts", "min_timestamp", "max_timestamp")))
+        return not rosbags_mcap.missing_internals(self._writer)
 
     def _write_mcap_message(self, connection: Connection, log_time_ns: int, publish_time_ns: int,
                             data: bytes | memoryview) -> None:
-        """What ``McapWriter.write`` and ``Writer.write`` do (rosbags 0.11), with a publish time of its own."""
-        storage, writer = self._writer.storage, self._writer
-        storage.message_start_time = min(log_time_ns, storage.message_start_time)
-        storage.message_end_time = max(log_time_ns, storage.message_end_time)
-        storage.channel_stats[connection.id] += 1
-        chunk = storage.chunk
-        chunk.message_start_time = min(log_time_ns, chunk.message_start_time)
-        chunk.message_end_time = max(log_time_ns, chunk.message_end_time)
-        chunk.msgs[connection.id].append((log_time_ns, chunk.bio.tell()))
-        payload = bytes(data)
-        chunk.bio.write(struct.pack("<BQHIQQ", 0x05, 22 + len(payload), connection.id, 0, log_time_ns,
-                                    publish_time_ns))
-        chunk.bio.write(payload)
-        if chunk.bio.tell() > 2**20:
-            storage.close_chunk()
-        writer.counts[connection.id] += 1
-        writer.min_timestamp = min(log_time_ns, writer.min_timestamp)
-        writer.max_timestamp = max(log_time_ns, writer.max_timestamp)
+        rosbags_mcap.write_with_publish_time(self._writer, connection, log_time_ns, publish_time_ns, data)
 
     def flush(self) -> None:
         """Push the pending MCAP chunk and Python's file buffer to the OS (best effort).
 
         Limits what a SIGKILL loses to the data since the last flush; the file still lacks its summary and
-        ``metadata.yaml`` (see docs/bag.md). Uses rosbags' MCAP storage internals when present.
+        ``metadata.yaml`` (see docs/bag.md).
         """
-        storage = getattr(self._writer, "storage", None)
-        chunk = getattr(storage, "chunk", None)
-        if storage is None or chunk is None:
-            return
-        if hasattr(storage, "close_chunk") and chunk.bio.tell():
-            storage.close_chunk()
-        bio = getattr(storage, "bio", None)
-        if bio is not None:
-            bio.flush()
+        rosbags_mcap.flush(self._writer)
 
     def close(self) -> None:
         """Write the MCAP summary and ``metadata.yaml``; safe to call twice or on a bag never opened."""

@@ -77,8 +77,23 @@ def _gate_refusal(verifier: Callable[[Any], "str | None"] | None, message: Any, 
     return None
 
 
+class _Validity:
+    """Issue time and validity, shared by commands and setpoints (``issue_time_ns``, ``valid_for_s``)."""
+
+    issue_time_ns: int
+    valid_for_s: float
+
+    @property
+    def issue_time_s(self) -> float:
+        return self.issue_time_ns / NS_PER_S
+
+    def expired(self, now_s: float) -> bool:
+        """True when ``valid_for_s > 0`` and ``now_s`` is past ``issue_time + valid_for_s``."""
+        return self.valid_for_s > 0.0 and now_s > self.issue_time_s + self.valid_for_s
+
+
 @dataclass(frozen=True)
-class Command:
+class Command(_Validity):
     """The fields of one ``ReactivePowerCommand`` as plain values (what the gate and a verifier look at).
 
     :ivar target_bus: the bus the command is for.
@@ -101,14 +116,6 @@ class Command:
     stamp_ns: int = 0
     frame_id: str = ""
     auth_tag: bytes = b""
-
-    @property
-    def issue_time_s(self) -> float:
-        return self.issue_time_ns / NS_PER_S
-
-    def expired(self, now_s: float) -> bool:
-        """True when ``valid_for_s > 0`` and ``now_s`` is past ``issue_time + valid_for_s``."""
-        return self.valid_for_s > 0.0 and now_s > self.issue_time_s + self.valid_for_s
 
     def with_auth_tag(self, auth_tag: bytes) -> "Command":
         """This command carrying ``auth_tag`` (as ``dataclasses.replace``, which costs 5x more per command)."""
@@ -161,7 +168,7 @@ class CommandGate:
 
 
 @dataclass(frozen=True)
-class Setpoint:
+class Setpoint(_Validity):
     """The fields of one ``VoltageSetpoint`` as plain values (what the :class:`SetpointGate` looks at).
 
     :ivar v_pu: the substation voltage setpoint.
@@ -175,14 +182,6 @@ class Setpoint:
     valid_for_s: float = 0.0
     dispatch_id: int = 0
     auth_tag: bytes = b""
-
-    @property
-    def issue_time_s(self) -> float:
-        return self.issue_time_ns / NS_PER_S
-
-    def expired(self, now_s: float) -> bool:
-        """True when ``valid_for_s > 0`` and ``now_s`` is past ``issue_time + valid_for_s``."""
-        return self.valid_for_s > 0.0 and now_s > self.issue_time_s + self.valid_for_s
 
     def with_auth_tag(self, auth_tag: bytes) -> "Setpoint":
         """This setpoint carrying ``auth_tag``."""

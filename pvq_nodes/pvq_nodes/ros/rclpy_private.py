@@ -1,4 +1,5 @@
-"""The one place pvq reaches into rclpy's private API (written against rclpy 9, Kilted), for the LeanExecutor.
+"""The one place pvq reaches into rclpy's private API (written against rclpy 9, Kilted): for the LeanExecutor
+and the dispatcher's sampled readers (:mod:`pvq_nodes.ros.sampled`).
 
 Everything here is rclpy's implementation, not its API: the C extension's wait set and entity handles, the
 private fields of :class:`rclpy.executors.Executor` and of :class:`rclpy.subscription.Subscription`. Nothing
@@ -77,6 +78,17 @@ def take_message(sub: Subscription) -> tuple[Any, Any] | None:
     """``(message, message_info)`` of a subscription, None when there was none (or the handle is gone)."""
     try:
         return sub.handle.take_message(sub.msg_type, sub.raw)
+    except InvalidHandle:
+        return None
+
+
+def take_message_now(sub: Subscription, raw: bool) -> tuple[Any, Any] | None:
+    """``(message, message_info)`` taken from ``sub`` outside any executor wait (its handle held for the take),
+    raw CDR bytes when ``raw``; None when there was none (or the handle is gone)."""
+    handle = sub.handle
+    try:
+        with handle:
+            return handle.take_message(sub.msg_type, raw)
     except InvalidHandle:
         return None
 

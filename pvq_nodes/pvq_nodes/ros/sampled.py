@@ -13,12 +13,12 @@ import inspect
 from typing import Any, Callable
 
 from rclpy.callback_groups import CallbackGroup
-from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.subscription import Subscription
 
 from pvq_nodes.ros.cdr import CdrError, MessageCodec, codec_for
 from pvq_nodes.ros.qos import lean_subscription_events
+from pvq_nodes.ros.rclpy_private import take_message_now
 
 
 class _ReadOnDemand(CallbackGroup):
@@ -89,15 +89,10 @@ class SampledInputs:
         counts: dict[str, int] = {}
         for key, subscription, wants_info, codec in self._subscriptions:
             taken = 0
-            handle = subscription.handle
             raw = subscription.raw or codec is not None
             while True:
-                try:
-                    with handle:
-                        pair = handle.take_message(subscription.msg_type, raw)
-                except InvalidHandle:      # destroyed meanwhile
-                    break
-                if pair is None:
+                pair = take_message_now(subscription, raw)
+                if pair is None:           # none left (or destroyed meanwhile)
                     break
                 msg = pair[0]
                 if codec is not None:

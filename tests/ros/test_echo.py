@@ -30,7 +30,7 @@ msg = pytest.importorskip("pvq_msgs.msg")
 
 SAMPLES: dict[str, dict] = {
     "InverterTelemetry": {
-        "header": {"stamp": {"sec": 12, "nanosec": 500000000}, "frame_id": "bus3"},
+        "header": {"stamp": {"sec": 12, "nanosec": 500000000}, "frame_id": "bus3"}, "sequence": 4294967295,
         "bus": 3, "p_mw": 0.45, "q_mvar": -0.125, "q_cmd_mvar": -0.125, "s_rating_mva": 0.5,
         "q_available_mvar": 0.2, "v_pu": 1.0125, "irradiance_w_m2": 1000.0, "temperature_c": 25.0,
         "control_mode": 3, "command_age_s": -1.0, "link_state": 2, "commands_rejected": 7,
@@ -38,7 +38,7 @@ SAMPLES: dict[str, dict] = {
         "command_latency_ms": 0.375,
     },
     "LoadMeterTelemetry": {
-        "header": {"stamp": {"sec": 1, "nanosec": 20000000}, "frame_id": "meter_bus4"},
+        "header": {"stamp": {"sec": 1, "nanosec": 20000000}, "frame_id": "meter_bus4"}, "sequence": 51,
         "bus": 4, "p_mw": 3.0, "q_mvar": 1.7, "v_pu": 0.9875,
         "breaker_names": ["BRK4a", "BRK4b"], "breaker_closed": [True, False],
     },
@@ -80,6 +80,7 @@ header:
     sec: 12
     nanosec: 500000000
   frame_id: bus3
+sequence: 4294967295
 bus: 3
 p_mw: 0.45
 q_mvar: -0.125
@@ -105,6 +106,7 @@ header:
     sec: 1
     nanosec: 20000000
   frame_id: meter_bus4
+sequence: 51
 bus: 4
 p_mw: 3.0
 q_mvar: 1.7
@@ -280,7 +282,7 @@ def test_yaml_parses_back_to_the_published_values(type_name: str) -> None:
 def test_csv_is_the_flattened_values_in_field_order() -> None:
     assert format_echo(sample("FeederState"), EchoOptions(csv=True)) == FEEDER_CSV
     assert format_echo(sample("LoadMeterTelemetry"), EchoOptions(csv=True)) == \
-        "1,20000000,meter_bus4,4,3.0,1.7,0.9875,BRK4a,BRK4b,True,False\n"
+        "1,20000000,meter_bus4,51,4,3.0,1.7,0.9875,BRK4a,BRK4b,True,False\n"
 
 
 def test_no_arr_and_no_str_abbreviate_like_rosidl_runtime_py() -> None:

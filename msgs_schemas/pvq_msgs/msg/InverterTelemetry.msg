@@ -16,6 +16,8 @@ uint8 LINK_STALE = 1           # commands older than the reversion timeout
 uint8 LINK_LOST = 2            # the dispatcher's writer is not alive / deadline missed
 
 std_msgs/Header header
+uint32 sequence                # this inverter's sample count: 0 for its first sample, +1 for each one after
+                               # (wraps at 2^32); the fault layer's loss and jitter draws key on it
 uint32 bus                     # case-file bus number of the PCC
 float64 p_mw                   # real power at the PCC
 float64 q_mvar                 # reactive power at the PCC

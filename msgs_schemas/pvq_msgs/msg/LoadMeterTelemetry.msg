@@ -2,6 +2,8 @@
 # Load convention: p_mw and q_mvar are drawn from the grid; positive q_mvar = inductive, negative = capacitive.
 
 std_msgs/Header header
+uint32 sequence                # this meter's sample count: 0 for its first sample, +1 for each one after
+                               # (periodic or on a breaker change; wraps at 2^32); fault draws key on it
 uint32 bus                     # case-file bus number
 float64 p_mw                   # real power drawn by the closed load branches
 float64 q_mvar                 # reactive power drawn by the closed load branches

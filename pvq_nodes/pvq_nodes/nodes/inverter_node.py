@@ -180,6 +180,7 @@ class InverterNode(Node):
         self._latency_ms = -1.0
         self._logged_reasons: set[str] = set()
         self._last_step_s: float | None = None
+        self._samples_published = 0                 # the next telemetry's sequence number
 
         telemetry_qos = with_deadline(TELEMETRY_QOS, telemetry_period_s / rtf, lease_s if lease_s > 0.0 else None)
         self._telemetry_pub = self.create_publisher(InverterTelemetry, topics.inverter_telemetry(self._bus),
@@ -294,8 +295,8 @@ class InverterNode(Node):
         controller = self._controller
         command = controller.command
         self._telemetry_pub.publish(inverter_telemetry_msg(
-            stamp=now.to_msg(), frame_id=self.get_name(), bus=self._bus, p_mw=out.p_mw, q_mvar=out.q_mvar,
-            q_cmd_mvar=out.q_cmd_limited_mvar, s_rating_mva=out.s_rating_mva,
+            stamp=now.to_msg(), frame_id=self.get_name(), sequence=self._samples_published, bus=self._bus,
+            p_mw=out.p_mw, q_mvar=out.q_mvar, q_cmd_mvar=out.q_cmd_limited_mvar, s_rating_mva=out.s_rating_mva,
             q_available_mvar=out.q_available_mvar, v_pu=self._v_pcc_pu, irradiance_w_m2=irradiance,
             temperature_c=temperature, control_mode=decision.control_mode,
             command_age_s=decision.command_age_s, link_state=decision.link_state,
@@ -303,6 +304,7 @@ class InverterNode(Node):
             last_rejection=controller.last_rejection,
             q_cmd_received_mvar=command.q_mvar if command is not None else math.nan,
             command_latency_ms=self._latency_ms))
+        self._samples_published += 1
 
     def _log_once(self, key: str, text: str) -> None:
         if key not in self._logged_reasons:

@@ -48,6 +48,7 @@ class LoadMeterNode(Node):
                              "deadline is telemetry_period_s divided by it)", min_value=1e-6, max_value=1e6)
 
         self._v_pu = math.nan
+        self._samples_published = 0                 # the next telemetry's sequence number
         telemetry_qos = with_deadline(TELEMETRY_QOS, telemetry_period_s / rtf, lease_s if lease_s > 0.0 else None)
         self._telemetry_pub = self.create_publisher(LoadMeterTelemetry, topics.meter_telemetry(self._bus),
                                                     telemetry_qos, event_callbacks=lean_publisher_events())
@@ -167,8 +168,9 @@ class LoadMeterNode(Node):
         else:
             p_mw, q_mvar = self._constant
         self._telemetry_pub.publish(load_meter_msg(
-            stamp=self.get_clock().now().to_msg(), bus=self._bus, p_mw=p_mw, q_mvar=q_mvar, v_pu=self._v_pu,
-            breaker_names=self._panel.names, breaker_closed=self._panel.closed))
+            stamp=self.get_clock().now().to_msg(), sequence=self._samples_published, bus=self._bus, p_mw=p_mw,
+            q_mvar=q_mvar, v_pu=self._v_pu, breaker_names=self._panel.names, breaker_closed=self._panel.closed))
+        self._samples_published += 1
 
 
 def main(args: list[str] | None = None) -> int:

@@ -40,6 +40,7 @@ __all__ = [
 ]
 
 NS_PER_S = 1_000_000_000
+_UINT32_MOD = 2 ** 32          # telemetry sequence numbers are uint32 and wrap
 
 
 class BreakerActionError(ValueError):
@@ -214,11 +215,15 @@ def breaker_action_from_msg(action: int) -> BreakerAction:
                              f"ACTION_CLOSE ({OperateBreaker.Request.ACTION_CLOSE}), got {action}")
 
 
-def load_meter_msg(*, stamp: TimeMsg, bus: int, p_mw: float, q_mvar: float, v_pu: float,
+def load_meter_msg(*, stamp: TimeMsg, sequence: int, bus: int, p_mw: float, q_mvar: float, v_pu: float,
                    breaker_names: Sequence[str], breaker_closed: Sequence[bool]) -> LoadMeterTelemetry:
-    """``/meter/bus<N>/telemetry`` (load convention)."""
+    """``/meter/bus<N>/telemetry`` (load convention).
+
+    :param sequence: the meter's sample count (0 for its first sample), stored modulo 2**32.
+    """
     msg = LoadMeterTelemetry()
     msg.header.stamp = stamp
+    msg.sequence = int(sequence) % _UINT32_MOD
     msg.bus = int(bus)
     msg.p_mw = float(p_mw)
     msg.q_mvar = float(q_mvar)
@@ -261,7 +266,7 @@ def dispatcher_status_msg(outcome: DispatchOutcome, *, stamp: TimeMsg, cycle_ms:
     return msg
 
 
-def inverter_telemetry_msg(*, stamp: TimeMsg, frame_id: str, bus: int, p_mw: float, q_mvar: float,
+def inverter_telemetry_msg(*, stamp: TimeMsg, frame_id: str, sequence: int, bus: int, p_mw: float, q_mvar: float,
                            q_cmd_mvar: float, s_rating_mva: float, q_available_mvar: float, v_pu: float,
                            irradiance_w_m2: float, temperature_c: float, control_mode: int,
                            command_age_s: float, link_state: int, commands_rejected: int,
@@ -270,12 +275,14 @@ def inverter_telemetry_msg(*, stamp: TimeMsg, frame_id: str, bus: int, p_mw: flo
                            command_latency_ms: float = -1.0) -> InverterTelemetry:
     """``/inverter/bus<N>/telemetry`` (generator convention).
 
+    :param sequence: the inverter's sample count (0 for its first sample), stored modulo 2**32.
     :param q_cmd_received_mvar: the last accepted command before clipping (NaN = none accepted).
     :param command_latency_ms: wall time from its publication to its reception (-1 = unknown).
     """
     msg = InverterTelemetry()
     msg.header.stamp = stamp
     msg.header.frame_id = frame_id
+    msg.sequence = int(sequence) % _UINT32_MOD
     msg.bus = int(bus)
     msg.p_mw = float(p_mw)
     msg.q_mvar = float(q_mvar)

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 
 import pytest
 
 from pvq_nodes.core.faults import (DIRECTIONS, STATE_DEGRADED, STATE_DOWN, STATE_UP, FaultSpecError,
-                                   LinkFaultTable, LinkImpairment, Outage, decide, is_link_name)
+                                   LinkFaultTable, LinkImpairment, Outage, decide, is_link_name, unit_draw)
 
 NS = 1_000_000_000
-STAMPS_NS = [k * 20_000_000 for k in range(10_000)]       # 50 Hz telemetry stamps over 200 s
+SEQUENCES = list(range(10_000))                            # a device's first 10,000 samples (200 s at 50 Hz)
+CLOCK_STEP_S = 0.005                                       # one scenario clock step
 
 
 def table(**link: object) -> LinkFaultTable:
@@ -114,24 +116,63 @@ def test_for_links_and_impairment_lookup() -> None:
 
 
 # ----- the decision -------------------------------------------------------------------------------------
-def drops(faults: LinkFaultTable, now_s: float = 1.0, stamps: list[int] = STAMPS_NS) -> list[bool]:
+def drops(faults: LinkFaultTable, now_s: float = 1.0, sequences: list[int] = SEQUENCES) -> list[bool]:
     impairment = faults.links[0]
-    return [decide(impairment, faults.seed, stamp, now_s).drop for stamp in stamps]
+    return [decide(impairment, faults.seed, sequence, now_s).drop for sequence in sequences]
 
 
-def test_random_loss_is_a_function_of_seed_link_direction_and_stamp() -> None:
+def test_random_loss_is_a_function_of_seed_link_direction_and_sequence() -> None:
     faults = table(loss_pct=30)
     first = drops(faults)
-    assert drops(faults) == first                                   # same seed and stamps: same drops
+    assert drops(faults) == first                                   # same seed and sequences: same drops
     assert drops(faults, now_s=5.0) == first                        # receive time does not matter
     reseeded = LinkFaultTable(seed=2, links=faults.links)
     assert drops(reseeded) != first
     other_link = LinkFaultTable.from_dict({"seed": 1, "links": [
         {"link": "inverter/bus6", "direction": "downlink", "loss_pct": 30}]})
     assert drops(other_link) != first
+    other_direction = table(loss_pct=30, direction="uplink")
+    assert drops(other_direction) != first
+    assert drops(faults, sequences=[k + 1 for k in SEQUENCES]) != first   # it is the sequence that is drawn on
     share = sum(first) / len(first)
     assert 0.27 <= share <= 0.33, share
-    assert sum(drops(reseeded)) / len(first) == pytest.approx(0.30, abs=0.03)
+    for other in (reseeded, other_link, other_direction):           # the patterns are not merely shifted ...
+        assert sum(drops(other)) / len(first) == pytest.approx(0.30, abs=0.03)
+        both = sum(a and b for a, b in zip(first, drops(other))) / len(first)
+        assert both == pytest.approx(0.09, abs=0.02), both          # ... they are independent (0.3 * 0.3)
+
+
+def test_the_same_sequence_stamped_a_clock_step_apart_has_the_same_fate() -> None:
+    """The measured case of issue 15: between two runs, 5 of 100 meter samples were stamped (and so handled by
+    the receiver) one clock step later. Their sequence numbers are the same, so are the drops and delays."""
+    impairment = table(loss_pct=30, latency_s=0.05, jitter_s=0.02, from_s=0.0).links[0]
+    period_s = 0.02
+    late = {7, 23, 48, 61, 90}
+    first = [decide(impairment, 1, k, k * period_s + 0.001) for k in range(100)]
+    again = [decide(impairment, 1, k, k * period_s + 0.001 + (CLOCK_STEP_S if k in late else 0.0))
+             for k in range(100)]
+    assert again == first
+    assert 15 <= sum(d.drop for d in first) <= 45                    # the test has drops to lose
+    assert len({d.delay_s for d in first if not d.drop}) > 50        # and delays that differ per message
+
+
+def test_the_draw_follows_its_documented_recipe() -> None:
+    """unit_draw's contract, recomputed here: blake2b-64 of "seed|link|direction|sequence|purpose" / 2**64."""
+    for seed, link, direction, sequence, purpose in [(1, "meter/bus4", "uplink", 0, "loss"),
+                                                     (7, "inverter/bus5", "downlink", 2 ** 32 - 1, "jitter"),
+                                                     (0, "substation", "downlink", 123456789012, "loss")]:
+        text = f"{seed}|{link}|{direction}|{sequence}|{purpose}".encode()
+        expected = int.from_bytes(hashlib.blake2b(text, digest_size=8).digest(), "big") / 2.0 ** 64
+        assert unit_draw(seed, link, direction, sequence, purpose) == expected
+    assert unit_draw(1, "meter/bus4", "uplink", 5, "loss") != unit_draw(1, "meter/bus4", "uplink", 5, "jitter")
+
+
+@pytest.mark.parametrize("sequence", [-1, 1.0, "3", True, None])
+def test_a_sequence_that_is_not_a_count_is_refused(sequence: object) -> None:
+    with pytest.raises(ValueError, match=r"^sequence: must be an integer >= 0, got "):
+        unit_draw(1, "meter/bus4", "uplink", sequence, "loss")
+    with pytest.raises(ValueError, match=r"^sequence: "):
+        decide(table(loss_pct=30).links[0], 1, sequence, 1.0)
 
 
 def test_decide_with_a_table_picks_the_link() -> None:
@@ -179,9 +220,9 @@ def test_outage_wins_over_the_window() -> None:
 
 def test_jitter_stays_within_bounds_and_is_deterministic() -> None:
     impairment = table(latency_s=0.05, jitter_s=0.02).links[0]
-    delays = [decide(impairment, 1, stamp, 1.0).delay_s for stamp in STAMPS_NS[:2000]]
+    delays = [decide(impairment, 1, sequence, 1.0).delay_s for sequence in SEQUENCES[:2000]]
     assert all(0.05 <= d <= 0.07 for d in delays)
     assert min(delays) < 0.052 and max(delays) > 0.068                # spread over the whole range
-    assert delays == [decide(impairment, 1, stamp, 3.0).delay_s for stamp in STAMPS_NS[:2000]]
-    kept = [decide(table(loss_pct=30, jitter_s=0.02).links[0], 1, s, 1.0) for s in STAMPS_NS[:2000]]
+    assert delays == [decide(impairment, 1, sequence, 3.0).delay_s for sequence in SEQUENCES[:2000]]
+    kept = [decide(table(loss_pct=30, jitter_s=0.02).links[0], 1, s, 1.0) for s in SEQUENCES[:2000]]
     assert all(d.drop or 0.0 <= d.delay_s <= 0.02 for d in kept)

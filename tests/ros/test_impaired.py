@@ -3,7 +3,8 @@ an in-test node receiving through LinkFaultLayer (or the real feeder_solver_node
 
 The test owns sim time: it publishes one /clock step, waits until the receiving node's clock shows it, and
 only then publishes the next; so outage edges, delays and report times are exact in sim time whatever the
-machine's load, while messages arrive at the publisher's wall-clock rate.
+machine's load, while messages arrive at the publisher's wall-clock rate. Random loss is keyed on the message's
+``sequence``: the same sequences sent twice with other stamps lose the same messages.
 """
 
 from __future__ import annotations
@@ -26,9 +27,10 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
+from std_msgs.msg import Header  # noqa: E402
 
 from pvq_nodes.core.faults import (STATE_DEGRADED, STATE_DOWN, STATE_UP, LinkFaultTable,  # noqa: E402
-                                   LinkImpairment, Outage)
+                                   LinkImpairment, Outage, decide)
 from pvq_nodes.ros import topics  # noqa: E402
 from pvq_nodes.ros.impaired import LinkFaultLayer  # noqa: E402
 from pvq_nodes.ros.qos import CLOCK_QOS, COMMAND_QOS, LINK_STATE_QOS, STATE_QOS  # noqa: E402
@@ -284,3 +286,60 @@ def test_feeder_solver_refuses_bad_link_faults(processes, tmp_path):
         assert len(lines) == 1, proc.stderr
         assert lines[0].startswith("feeder_solver: error: parameter 'link_faults': "), lines[0]
         assert detail in lines[0] and "Traceback" not in proc.stderr, proc.stderr
+
+
+def test_a_message_type_without_a_sequence_is_refused(ros_context):
+    """The draws key on ``msg.sequence``: a type without one cannot be subscribed through the layer, impaired or
+    not, and no subscription is left behind."""
+    context, _ = ros_context
+    node = Node("impaired_refusal", context=context, enable_rosout=False, start_parameter_services=False)
+    impaired = LinkFaultLayer(node, LinkFaultTable(seed=1, links=(LinkImpairment("substation", "downlink",
+                                                                                 loss_pct=30.0),)))
+    for layer in (impaired, LinkFaultLayer(node, None)):
+        with pytest.raises(TypeError, match=r"^FeederState on /grid/state: .*'sequence'.*it has no 'sequence'"):
+            layer.subscribe(FeederState, topics.GRID_STATE, lambda msg: None, STATE_QOS, link="substation",
+                            direction="downlink")
+    assert list(node.subscriptions) == []
+    node.destroy_node()
+
+
+def test_random_loss_keys_on_the_sequence_not_the_stamp(ros_context, wait_until):
+    """Over real DDS: the same sequence numbers sent twice, the second time stamped a clock step later, lose the
+    same messages, exactly those whose draw falls under loss_pct."""
+    context, executor = ros_context
+    impairment = LinkImpairment("substation", "downlink", loss_pct=30.0)
+    receiver = Node("sequence_receiver", context=context, enable_rosout=False, start_parameter_services=False)
+    sender = Node("sequence_sender", context=context, enable_rosout=False, start_parameter_services=False)
+    for node in (receiver, sender):
+        executor.add_node(node)
+    delivered: dict[int, list[int]] = {0: [], 1: []}          # round -> sequences handed over
+    arrived: list[tuple[int, int]] = []                        # (round, sequence) as DDS delivered them
+    layer = LinkFaultLayer(receiver, LinkFaultTable(seed=3, links=(impairment,)))
+    layer.subscribe(VoltageSetpoint, topics.SUBSTATION_SETPOINT,
+                    lambda msg: delivered[msg.dispatch_id].append(msg.sequence), COMMAND_QOS,
+                    link="substation", direction="downlink")
+    receiver.create_subscription(VoltageSetpoint, topics.SUBSTATION_SETPOINT,
+                                 lambda msg: arrived.append((msg.dispatch_id, msg.sequence)), COMMAND_QOS)
+    publisher = sender.create_publisher(VoltageSetpoint, topics.SUBSTATION_SETPOINT, COMMAND_QOS)
+
+    def spin_until(predicate, what: str) -> None:
+        deadline = time.monotonic() + DISCOVERY_TIMEOUT_S
+        while not predicate():
+            if time.monotonic() > deadline:
+                pytest.fail(f"timed out waiting for {what}")
+            executor.spin_once(timeout_sec=0.005)
+
+    spin_until(lambda: publisher.get_subscription_count() >= 2, "the two subscriptions to match")
+    count = 120
+    for round_ in (0, 1):
+        for sequence in range(count):
+            t_ns = sequence * 20 * MS + round_ * 5 * MS
+            publisher.publish(VoltageSetpoint(v_pu=1.0, sequence=sequence, dispatch_id=round_,
+                                              header=Header(stamp=TimeMsg(sec=t_ns // 1_000_000_000,
+                                                                          nanosec=t_ns % 1_000_000_000))))
+            spin_until(lambda: len(arrived) == round_ * count + sequence + 1, f"round {round_} sequence {sequence}")
+    assert arrived == [(r, k) for r in (0, 1) for k in range(count)]
+    kept = [k for k in range(count) if not decide(impairment, 3, k, 0.0).drop]
+    assert delivered[0] == kept and delivered[1] == kept
+    assert 20 <= count - len(kept) <= 55                      # ~30 % lost
+    assert layer.counts("substation", "downlink") == (2 * len(kept), 2 * (count - len(kept)))

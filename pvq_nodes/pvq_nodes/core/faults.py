@@ -2,9 +2,9 @@
 
 A link (``inverter/bus<N>``, ``meter/bus<N>``, ``substation``) has an ``uplink`` (telemetry) and a ``downlink``
 (commands, setpoints); its receiver applies the impairment to what DDS delivered. :func:`decide` is pure:
-outages and windows are judged on the receiver's sim time ``now_s``, random loss and jitter are drawn from
-``(seed, link, direction, header stamp)`` through a stable hash. The design is in docs/architecture.md,
-"Communication faults".
+outages and windows are judged on the receiver's sim time ``now_s``, random loss and jitter are drawn by
+:func:`unit_draw` from ``(seed, link, direction, the message's sequence number)``, never from a time stamp. The
+design is in docs/architecture.md, "Communication faults".
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import numbers
 import re
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping
@@ -263,21 +264,35 @@ class Decision:
 DELIVER = Decision(drop=False)
 
 
-def unit_draw(seed: int, link: str, direction: str, stamp_ns: int, purpose: str) -> float:
-    """A number uniform in ``[0, 1)``, a stable function of its arguments (blake2b; not Python's ``hash()``)."""
-    key = f"{int(seed)}|{link}|{direction}|{int(stamp_ns)}|{purpose}".encode()
+def unit_draw(seed: int, link: str, direction: str, sequence: int, purpose: str) -> float:
+    """A number uniform in ``[0, 1)``, a stable function of its arguments.
+
+    The contract: the first 8 bytes of the blake2b digest of the UTF-8 text
+    ``"<seed>|<link>|<direction>|<sequence>|<purpose>"`` (integers in decimal), read as a big-endian integer and
+    divided by 2**64. So the value is the same in every process, run and host (not Python's salted ``hash()``),
+    draws for different purposes (``"loss"``, ``"jitter"``) of one message are independent, and nothing about
+    when the message was stamped, sent or received enters it.
+
+    :param sequence: the message's sequence number (telemetry: the device's sample count; commands and setpoints:
+        the dispatch id), an integer >= 0.
+    :raises ValueError: ``sequence`` negative or not an integer.
+    """
+    if isinstance(sequence, bool) or not isinstance(sequence, numbers.Integral) or sequence < 0:
+        raise ValueError(f"sequence: must be an integer >= 0, got {sequence!r}")
+    key = f"{int(seed)}|{link}|{direction}|{int(sequence)}|{purpose}".encode()
     digest = hashlib.blake2b(key, digest_size=8).digest()
     return int.from_bytes(digest, "big") / 2.0 ** 64
 
 
-def decide(table_or_impairment: LinkFaultTable | LinkImpairment | None, seed: int, stamp_ns: int, now_s: float,
+def decide(table_or_impairment: LinkFaultTable | LinkImpairment | None, seed: int, sequence: int, now_s: float,
            *, link: str | None = None, direction: str | None = None) -> Decision:
-    """Decide the fate of one message received at sim time ``now_s`` whose header stamp is ``stamp_ns``.
+    """Decide the fate of one message with sequence number ``sequence``, received at sim time ``now_s``.
 
     With a table, ``link`` and ``direction`` pick the impairment (none = deliver at once). Outages drop
-    everything; in the window, the message is lost when a draw for ``(seed, link, direction, stamp_ns)`` falls
-    under ``loss_pct``, otherwise it is held for ``latency_s`` plus ``jitter_s`` times a second, independent
-    draw.
+    everything; in the window, the message is lost when ``unit_draw(seed, link, direction, sequence, "loss")``
+    falls under ``loss_pct``, otherwise it is held for ``latency_s`` plus ``jitter_s`` times the ``"jitter"``
+    draw. Whether a message is in an outage or the window depends on ``now_s``; whether it is lost and how long
+    it is held only on the seed, the link, the direction and the sequence number.
     """
     if isinstance(table_or_impairment, LinkFaultTable):
         if link is None or direction is None:
@@ -292,12 +307,12 @@ def decide(table_or_impairment: LinkFaultTable | LinkImpairment | None, seed: in
     if not impairment.in_window(now_s):
         return DELIVER
     if impairment.loss_pct > 0.0:
-        draw = unit_draw(seed, impairment.link, impairment.direction, stamp_ns, "loss")
+        draw = unit_draw(seed, impairment.link, impairment.direction, sequence, "loss")
         if draw * 100.0 < impairment.loss_pct:
             return Decision(drop=True, cause="loss")
     delay_s = impairment.latency_s
     if impairment.jitter_s > 0.0:
-        delay_s += impairment.jitter_s * unit_draw(seed, impairment.link, impairment.direction, stamp_ns, "jitter")
+        delay_s += impairment.jitter_s * unit_draw(seed, impairment.link, impairment.direction, sequence, "jitter")
     if delay_s > 0.0:
         return Decision(drop=False, delay_s=delay_s, cause="latency")
     return DELIVER

@@ -2,7 +2,8 @@
 
 A node subscribes over a SCADA link through :meth:`LinkFaultLayer.subscribe`, naming the link and direction;
 each delivered message is dropped or handed over (after a delay on the node's clock) as
-:func:`pvq_nodes.core.faults.decide` says, and the state of every impaired link is published on
+:func:`pvq_nodes.core.faults.decide` says from the message's ``sequence`` field (a type without one is refused),
+and the state of every impaired link is published on
 ``/faults/link_state``. Callbacks are called as rclpy would call them. :func:`declare_link_faults` reads the
 ``link_faults`` parameter, the same way for every node. Design: docs/msgpath.md ("The fault layer").
 """
@@ -36,6 +37,7 @@ __all__ = ["LinkFaultLayer", "declare_link_faults"]
 _NS_PER_S = 1_000_000_000
 _MIN_WAIT_NS = 100_000            # shortest timer period used for re-arming (0.1 ms)
 _REPORT_PERIOD_NS = _NS_PER_S     # periodic reports at whole seconds of sim time
+_SEQUENCE_TYPES = ("uint8", "uint16", "uint32", "uint64")   # what get_fields_and_field_types() calls them
 
 
 @dataclass
@@ -56,6 +58,17 @@ def _takes_message_only(callback: Callable[..., Any]) -> bool:
         return True
     except TypeError:
         return False
+
+
+def _require_sequence(msg_type: Any, topic: str) -> None:
+    """Refuse a message type without an integer ``sequence`` field: the draws key on it (see the module)."""
+    fields = getattr(msg_type, "get_fields_and_field_types", None)
+    kind = fields().get("sequence") if callable(fields) else None
+    if kind not in _SEQUENCE_TYPES:
+        name = getattr(msg_type, "__name__", repr(msg_type))
+        found = f"its 'sequence' is {kind}" if kind is not None else "it has no 'sequence' field"
+        raise TypeError(f"{name} on {topic}: the fault layer needs an unsigned integer 'sequence' field to key its "
+                        f"loss and jitter draws on, and {found}")
 
 
 def _takes_two(callback: Callable[..., Any]) -> bool:
@@ -113,11 +126,13 @@ class LinkFaultLayer:
 
         :param raw_info: call ``callback(msg, info)`` even if it also accepts one argument.
         :raises ValueError: ``direction`` not uplink/downlink.
-        :raises TypeError: ``raw_info`` with a callback that cannot take two arguments; a coroutine callback
-            on an impaired link.
+        :raises TypeError: ``msg_type`` has no unsigned integer ``sequence`` field (whether or not the link is
+            impaired); ``raw_info`` with a callback that cannot take two arguments; a coroutine callback on an
+            impaired link.
         """
         if direction not in DIRECTIONS:
             raise ValueError(f"direction must be one of {', '.join(DIRECTIONS)}, got {direction!r}")
+        _require_sequence(msg_type, topic)
         if raw_info and not _takes_two(callback):
             raise TypeError(f"raw_info=True but the callback for {topic} cannot take (msg, info)")
         impairment = self._table.impairment(link, direction) if self._table is not None else None
@@ -137,7 +152,7 @@ class LinkFaultLayer:
             record = self._records[key] = _LinkRecord(impairment)
             self._add_boundaries(impairment)
         wants_info = raw_info or not _takes_message_only(callback)
-        handler = functools.partial(self._on_message, record, callback, wants_info, itertools.count())
+        handler = functools.partial(self._on_message, record, callback, wants_info)
         subscription = self._node.create_subscription(msg_type, topic, handler, qos,
                                                       event_callbacks=event_callbacks,
                                                       callback_group=callback_group)
@@ -165,16 +180,11 @@ class LinkFaultLayer:
         return len(self._queue)
 
     # ----- receiving ------------------------------------------------------------------------------------
-    def _on_message(self, record: _LinkRecord, callback: Callable[..., Any], wants_info: bool,
-                    arrivals: itertools.count, msg: Any, info: Any) -> None:
+    def _on_message(self, record: _LinkRecord, callback: Callable[..., Any], wants_info: bool, msg: Any,
+                    info: Any) -> None:
         """Decide on one message from DDS: drop, hand over now, or queue it for later."""
         now_ns = self._node.get_clock().now().nanoseconds
-        header = getattr(msg, "header", None)
-        if header is not None:
-            stamp_ns = int(header.stamp.sec) * _NS_PER_S + int(header.stamp.nanosec)
-        else:
-            stamp_ns = next(arrivals)
-        decision = decide(record.impairment, self._seed, stamp_ns, now_ns / _NS_PER_S)
+        decision = decide(record.impairment, self._seed, int(msg.sequence), now_ns / _NS_PER_S)
         if decision.drop:
             record.dropped += 1
             return

@@ -1,19 +1,24 @@
 """Random link loss is reproducible from the seed on real runs: ``pvq run`` twice with the same seed drops the
-same number of messages on every impaired link, and a run with another seed does not.
+same messages on every impaired link, and a run with another seed drops others.
 
-The drop decision is a function of (seed, link, direction, the message's header stamp), so a run is
-reproducible as far as the stamps are: telemetry is stamped with the sim time of the publishing node's timer,
-on the 0.02 s grid. The loss window [0.11, 0.71) s has its edges between telemetry samples (20 ms of wall time at
-rtf 0.5 from the nearest one), so a sample that reaches the dispatcher a little late is still judged in or out
-of the window as in the other run; after the window nothing is dropped, so the last link-state report of each
-link holds the run's final drop count, whatever the race between a report and the samples around it. Only the
-uplinks are impaired: a command's stamp is its issue time, which varies with the dispatcher's scheduling.
+The drop decision is a function of (seed, link, direction, the message's sequence number): telemetry carries
+the device's sample count, so a sample that a late timer stamps a clock step off the 0.02 s grid (seen on loaded
+hosts: 0.165 instead of 0.16 s) has the same fate in every run. What is still judged on the receiver's sim time
+is whether a sample falls in the loss window [0.11, 0.71) s; its edges lie between telemetry samples (20 ms of
+wall time at rtf 0.5 from the nearest one), so a sample that reaches the dispatcher a little late is judged in
+or out of the window as in the other run. After the window nothing is dropped, so the last link-state report of
+each link holds the run's final drop count. The bag's telemetry (the recorder is not impaired) gives every
+sample's sequence number, from which :func:`pvq_nodes.core.faults.decide` says which ones the dispatcher had to
+drop: their number must be the count it reported.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import pytest
 
+from pvq_nodes.core.faults import LinkImpairment, decide
 from pvq_nodes.ros import topics
 from tests.system.helpers import domain_ids, messages, run_pvq, scenario_file
 
@@ -22,54 +27,70 @@ pytestmark = [pytest.mark.ros]
 RUN_TIMEOUT_S = 300
 domain_id = domain_ids(201, 32, offset=24)
 WINDOW_S = (0.11, 0.71)
+LOSS_PCT = 30.0
+LINKS = ["inverter/bus3", "inverter/bus5", "meter/bus4", "meter/bus6"]   # the dispatcher's four uplinks
 
 
-def window_stamps(out, link: str) -> tuple[float, ...]:
-    """The header stamps (sim s, rounded to 0.1 ms) of the telemetry of ``link`` published inside the window, as
-    the recorder (not impaired) saw them."""
+@dataclass
+class LossRun:
+    """What one run dropped, by link: the reported count and the samples the draws pick from the bag."""
+
+    seed: int
+    dropped: dict[str, int]                      # link -> the count of its last /faults/link_state report
+    window: dict[str, tuple[tuple[int, float], ...]]   # link -> (sequence, stamp s) of the samples in the window
+    drawn: dict[str, tuple[int, ...]]            # link -> the sequences of those the seed's draws drop
+
+
+def telemetry_topic(link: str) -> str:
     kind, bus = link.split("/bus")
-    topic = topics.inverter_telemetry(int(bus)) if kind == "inverter" else topics.meter_telemetry(int(bus))
-    stamps = (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in messages(out / "bag", topic))
-    return tuple(round(t, 4) for t in stamps if WINDOW_S[0] - 0.03 <= t < WINDOW_S[1] + 0.03)
+    return topics.inverter_telemetry(int(bus)) if kind == "inverter" else topics.meter_telemetry(int(bus))
 
 
-def dropped_per_link(tmp_path, name: str, seed: int) -> tuple[dict[tuple[str, str, str], int],
-                                                                dict[str, tuple[float, ...]]]:
-    """The drop count of every impaired link of one run, from its last /faults/link_state report, and the stamps
-    of the telemetry each link carried around the window."""
+def run_with_loss(tmp_path, name: str, seed: int) -> LossRun:
+    """One run of variable_load with 30 % loss on every uplink inside the window."""
     path = scenario_file(tmp_path, name, duration_s=1.2, faults={"seed": seed, "links": [
-        {"link": "all", "direction": "uplink", "loss_pct": 30, "from_s": WINDOW_S[0], "to_s": WINDOW_S[1]}]})
+        {"link": "all", "direction": "uplink", "loss_pct": LOSS_PCT, "from_s": WINDOW_S[0], "to_s": WINDOW_S[1]}]})
     out = tmp_path / name
     done = run_pvq("run", str(path), "--out", str(out), "--domain-id", str(domain_id()), "--no-plots",
                    timeout=RUN_TIMEOUT_S)
     assert done.returncode == 0, done.stderr[-3000:]
-    last: dict[tuple[str, str, str], int] = {}
-    stamps: dict[tuple[str, str, str], float] = {}
+    last: dict[str, int] = {}
+    last_t_s: dict[str, float] = {}
     for report in messages(out / "bag", "/faults/link_state"):
-        key = (report.header.frame_id, report.link, report.direction)
+        assert report.header.frame_id == "opf_dispatcher" and report.direction == "uplink", report
         t_s = report.header.stamp.sec + report.header.stamp.nanosec * 1e-9
-        if t_s >= stamps.get(key, -1.0):
-            stamps[key], last[key] = t_s, report.dropped
-    assert all(t_s > WINDOW_S[1] for t_s in stamps.values()), stamps     # a report after the window, per link
-    return last, {link: window_stamps(out, link) for _node, link, _d in last}
+        if t_s >= last_t_s.get(report.link, -1.0):
+            last_t_s[report.link], last[report.link] = t_s, report.dropped
+    assert sorted(last) == LINKS, last
+    assert all(t_s > WINDOW_S[1] for t_s in last_t_s.values()), last_t_s     # a report after the window, per link
+    window: dict[str, tuple[tuple[int, float], ...]] = {}
+    drawn: dict[str, tuple[int, ...]] = {}
+    for link in LINKS:
+        samples = [(m.sequence, m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)
+                   for m in messages(out / "bag", telemetry_topic(link))]
+        impairment = LinkImpairment(link, "uplink", loss_pct=LOSS_PCT, from_s=WINDOW_S[0], to_s=WINDOW_S[1])
+        window[link] = tuple((sequence, round(t_s, 4)) for sequence, t_s in samples
+                             if WINDOW_S[0] <= t_s < WINDOW_S[1])
+        sequences = [sequence for sequence, _ in window[link]]
+        assert len(sequences) >= 25 and sequences == list(range(sequences[0], sequences[0] + len(sequences))), \
+            f"{link}: the bag lacks samples of the window: {window[link]}"
+        drawn[link] = tuple(sequence for sequence, t_s in window[link] if decide(impairment, seed, sequence, t_s).drop)
+    return LossRun(seed=seed, dropped=last, window=window, drawn=drawn)
 
 
-@pytest.mark.slow          # three runs: 53 s here on a loaded 2-core host
+@pytest.mark.slow          # three runs: about a minute on a 2-core host
 def test_same_seed_same_drops_other_seed_other_drops(tmp_path):
-    first, first_stamps = dropped_per_link(tmp_path, "seed1_a", seed=1)
-    # the dispatcher's four uplinks (two plants, two meters), ~30 samples each in the window
-    assert sorted(link for _node, link, _d in first) == ["inverter/bus3", "inverter/bus5", "meter/bus4",
-                                                         "meter/bus6"]
-    assert all(3 <= n <= 20 for n in first.values()), first
-    other, _ = dropped_per_link(tmp_path, "seed2", seed=2)
-    assert set(other) == set(first) and other != first
-    again, again_stamps = dropped_per_link(tmp_path, "seed1_b", seed=1)
-    if again_stamps != first_stamps:
-        # Known gap (measured 2026-12-21 with another run loading the host): a telemetry timer that runs a clock
-        # step late stamps its sample off the 0.02 s grid (0.165 instead of 0.16 s), and the draw keyed on the
-        # stamp changes: same seed, different drops (13/10/5/11 against 11/7/8/8). Reproducible only as far as
-        # the stamps are; said here instead of a false pass or a flaky failure.
-        differing = [link for link in first_stamps if first_stamps[link] != again_stamps.get(link)]
-        pytest.xfail(f"same seed, but the telemetry stamps of {differing} differ between the runs (a node ran "
-                     f"late on a loaded host); drops {first} vs {again}")
-    assert again == first
+    first = run_with_loss(tmp_path, "seed1_a", seed=1)
+    assert all(3 <= n <= 20 for n in first.dropped.values()), first.dropped      # ~30 samples each in the window
+    # the dispatcher dropped exactly the samples whose draws fall under 30 %
+    assert first.dropped == {link: len(drawn) for link, drawn in first.drawn.items()}, (first.dropped, first.drawn)
+    other = run_with_loss(tmp_path, "seed2", seed=2)
+    assert other.dropped == {link: len(drawn) for link, drawn in other.drawn.items()}, (other.dropped, other.drawn)
+    assert other.dropped != first.dropped
+    assert all(other.drawn[link] != first.drawn[link] for link in LINKS), (first.drawn, other.drawn)
+    again = run_with_loss(tmp_path, "seed1_b", seed=1)
+    restamped = [link for link in LINKS if again.window[link] != first.window[link]]
+    if restamped:       # what made the stamp-keyed draws differ; the sequence-keyed ones must not
+        print(f"telemetry stamps differed between the two seed-1 runs on {restamped}")
+    assert again.dropped == first.dropped, (first.dropped, again.dropped, restamped)
+    assert again.drawn == first.drawn

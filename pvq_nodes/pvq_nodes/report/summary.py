@@ -14,6 +14,8 @@ import re
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping, Sequence
 
+from .realtime_health import realtime_health_lines
+
 __all__ = [
     "CommandSample",
     "DispatchSample",
@@ -408,6 +410,7 @@ def format_summary(summary: Mapping[str, Any]) -> str:
              f"{_num(summary.get('duration_s'), '.2f')} s simulated at real-time factor {_num(summary.get('rtf'), 'g')}"]
     if summary.get("result"):
         lines.append(f"result: {summary['result']}")
+        lines += [f"  degraded: {reason}" for reason in summary.get("degraded_reasons") or []]
     if "utility_q_mvar_with_support" in summary:  # the objective comparison (thesis 5.4)
         lines += ["",
                   "utility reactive power at the substation, mean over the second half of each run:",
@@ -427,6 +430,9 @@ def format_summary(summary: Mapping[str, Any]) -> str:
         f"grid states                {summary.get('grid_states', 0)} "
         f"({summary.get('grid_states_not_converged', 0)} not converged)",
     ]
+    health = summary.get("realtime_health")
+    if isinstance(health, Mapping):
+        lines += [""] + realtime_health_lines(health, summary.get("pace"))
     security = summary.get("security")
     if isinstance(security, Mapping):
         lines.append(f"authentication             {security_text(security)}")

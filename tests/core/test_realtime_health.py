@@ -156,3 +156,31 @@ def test_summary_text_says_degraded_with_its_reasons():
     assert "real-time health (pace realtime): degraded, 88 samples lost" in text
     assert "/grid/state                  12 of 100 samples" in text
     assert "clock lag                    max 0.0020 s of sim time (limit 0.0250 s), 0 dilation(s)" in text
+
+
+# ----- a run's record, from its plan, bag counts and logs ----------------------------------------------------
+def test_a_runs_health_reads_its_logs_and_excuses_the_nodes_its_faults_cut(tmp_path):
+    import dataclasses
+
+    from pvq_nodes.core.fault_events import ProcessEvent
+    from pvq_nodes.core.scenario import load_scenario
+    from pvq_nodes.launch.execution import RunResult, _realtime_health
+    from pvq_nodes.launch.plan import plan_run
+
+    scenario = load_scenario("variable_load")
+    scenario = dataclasses.replace(scenario, events=(ProcessEvent(at_s=1.0, node="inverter_bus3"),))
+    plan = plan_run(scenario, tmp_path / "run", domain_id=150)
+    plan.logs_dir.mkdir(parents=True)
+    (plan.logs_dir / "opf_dispatcher.log").write_text(
+        "[WARN] [1.0] [opf_dispatcher]: 1 dispatch tick(s) before 1.5 s superseded: the node did not run in time\n")
+    (plan.logs_dir / "scenario_clock.log").write_text(
+        "[INFO] [2.0] [scenario_clock]: reached duration 2 s; ending; max clock lag 0.001000 s of sim time "
+        "(before t = 0.5 s)\n")
+    counts = {"/grid/state": 100, "/inverter/bus3/telemetry": 50, "/inverter/bus5/telemetry": 100,
+              "/meter/bus2/telemetry": 100, "/meter/bus4/telemetry": 100, "/meter/bus6/telemetry": 60}
+    record, reasons = _realtime_health(plan, RunResult(out_dir=plan.out_dir, exit_code=0), counts)
+    assert reasons == ["/meter/bus6/telemetry: 60 of 100 samples recorded",
+                       "dispatcher: 1 dispatch tick(s) superseded"]
+    assert record["topics"]["/inverter/bus3/telemetry"]["exempt"] == "faults.events: SIGKILL at 1 s"
+    assert record["clock"]["max_lag_s"] == pytest.approx(0.001)
+    assert sorted(record["topics"]) == sorted(counts)

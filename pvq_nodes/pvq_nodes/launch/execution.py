@@ -17,8 +17,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, TextIO
 
-from pvq_nodes.core.names import NODE_RECORDER, NODE_SCENARIO_CLOCK
+from pvq_nodes.core.names import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK,
+                                  inverter_node_name, meter_node_name)
 from pvq_nodes.core.scenario import DispatchMode, Scenario
+from pvq_nodes.report.realtime_health import RESULT_DEGRADED, RESULT_OK
+from pvq_nodes.ros.topics import GRID_STATE, inverter_telemetry, meter_telemetry
 
 from .cpu_latency import CpuLatencyRequest
 from .graph_watcher import GRAPH_WATCHER_NAME, RemoteGraphWatcher
@@ -52,6 +55,9 @@ RECORDER_MATCHED_LOG = re.compile(r"\[recorder\]: matched (\S+): ")
 WATCHDOG_FACTOR = 3.0
 WATCHDOG_MARGIN_S = 60.0
 
+#: The only pace so far: the clock follows the wall clock at the real-time factor.
+PACE_REALTIME = "realtime"
+
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_SIGINT = 130
@@ -77,6 +83,8 @@ class RunResult:
     :ivar network_hosts: the test hosts: ``{node: {"namespace", "address"}}`` (empty without test hosts).
     :ivar cpu_latency: the CPU latency limit of ``processes.cpu_latency_us``, as
         :meth:`~pvq_nodes.launch.cpu_latency.CpuLatencyRequest.record` gives it (None: not asked for).
+    :ivar degraded_reasons: why a run that ended well did not keep up with real time (empty: it did; the
+        summary's ``result`` is then ``degraded``; docs/realtime-health.md). The exit code stays 0.
     """
 
     out_dir: Path
@@ -93,10 +101,16 @@ class RunResult:
     network_actions: list[dict[str, Any]] = field(default_factory=list)
     network_hosts: dict[str, dict[str, str]] = field(default_factory=dict)
     cpu_latency: dict[str, Any] | None = None
+    degraded_reasons: list[str] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
         return self.exit_code == EXIT_OK
+
+    @property
+    def degraded(self) -> bool:
+        """True for a run that ended well but fell behind real time (see ``degraded_reasons``)."""
+        return self.ok and bool(self.degraded_reasons)
 
 
 class _Progress:
@@ -311,7 +325,7 @@ def _run_processes(plan: RunPlan, supervisor: Supervisor, watcher: RemoteGraphWa
 
 def _result_text(result: RunResult) -> str:
     if result.exit_code == EXIT_OK:
-        return "ok"
+        return RESULT_DEGRADED if result.degraded_reasons else RESULT_OK
     return result.message.removeprefix("pvq run: ") or f"failed (exit code {result.exit_code})"
 
 
@@ -330,10 +344,16 @@ def _report(plan: RunPlan, result: RunResult, *, plots: bool, stream: TextIO | N
             result.exit_code, result.message = EXIT_FAILED, note
         return
     substation = scenario.case.slack_bus.number
+    health, result.degraded_reasons = _realtime_health(plan, result, series.message_counts)
+    if result.degraded:
+        _say(stream, "pvq run: result degraded (the run fell behind real time): "
+                     + "; ".join(result.degraded_reasons))
     result.summary = summarize(
         series, scenario=scenario.name, network=scenario.network, duration_s=scenario.duration_s,
         rtf=scenario.real_time_factor, nodes=result.nodes, substation_bus=substation,
-        extra={"result": _result_text(result), "exit_code": result.exit_code, "dispatch_enabled":
+        extra={"result": _result_text(result), "degraded_reasons": list(result.degraded_reasons),
+               "pace": PACE_REALTIME, "realtime_health": health,
+               "exit_code": result.exit_code, "dispatch_enabled":
                scenario.dispatch.enabled, "dispatch_mode": dispatch_mode(scenario), "domain_id": plan.domain_id,
                "wall_time_s": round(result.wall_time_s, 3), "out_dir": str(plan.out_dir),
                "process_events": result.process_events, "node_deaths": result.node_deaths,
@@ -346,6 +366,54 @@ def _report(plan: RunPlan, result: RunResult, *, plots: bool, stream: TextIO | N
         result.figures = plot_run(series, plan.out_dir, title=scenario.name, duration_s=scenario.duration_s,
                                   substation_bus=substation)
     result.series = series
+
+
+def _health_exemptions(plan: RunPlan, result: RunResult) -> dict[str, str]:
+    """The ROS nodes whose samples the run's own faults cut (scheduled events, network actions, deaths), with
+    why: their missing samples are the experiment, not the host falling behind."""
+    why: dict[str, str] = {}
+    hosted = {spec.name: spec.ros_nodes for spec in plan.specs}
+    for event in plan.events:
+        why.setdefault(event.node, f"faults.events: SIG{event.signal} at {event.at_s:g} s")
+    for action in plan.network_actions:
+        why.setdefault(action.host, f"faults.network.actions on its host from {float(action.at_s):g} s")
+    for death in result.node_deaths:
+        why.setdefault(death["node"], f"died during the run ({death['how']})")
+    return {node: reason for name, reason in why.items() for node in (hosted.get(name) or (name,))}
+
+
+def _realtime_health(plan: RunPlan, result: RunResult,
+                     counts: dict[str, int]) -> tuple[dict[str, Any], list[str]]:
+    """The ``realtime_health`` record of the run and its degraded reasons (docs/realtime-health.md)."""
+    from pvq_nodes.report.realtime_health import (TopicExpectation, clock_lag_from_log, dispatcher_ticks_from_log,
+                                                  realtime_health)
+
+    scenario = plan.scenario
+    exempt = _health_exemptions(plan, result)
+    everything = exempt.get(NODE_RECORDER, "")
+    if everything:
+        everything = f"the recorder: {everything}"
+    topics = [TopicExpectation(GRID_STATE, scenario.solver_period_s,
+                               everything or exempt.get(NODE_FEEDER_SOLVER, ""))]
+    topics += [TopicExpectation(inverter_telemetry(bus), scenario.telemetry_period_s,
+                                everything or exempt.get(inverter_node_name(bus), "")) for bus in scenario.plant_buses]
+    topics += [TopicExpectation(meter_telemetry(bus), scenario.telemetry_period_s,
+                                everything or exempt.get(meter_node_name(bus), "")) for bus in scenario.meter_buses]
+    dispatcher = None
+    if scenario.dispatch.runs_dispatcher:
+        dispatcher = dispatcher_ticks_from_log(_log_text(plan.logs_dir / f"{NODE_OPF_DISPATCHER}.log"))
+    clock = clock_lag_from_log(_log_text(plan.logs_dir / f"{NODE_SCENARIO_CLOCK}.log"))
+    return realtime_health(counts, topics, duration_s=scenario.duration_s, clock_step_s=scenario.clock_step_s,
+                           dispatch_period_s=scenario.dispatch.period_s, dispatcher=dispatcher, clock=clock,
+                           dispatcher_exempt=exempt.get(NODE_OPF_DISPATCHER, ""))
+
+
+def _log_text(path: Path) -> str:
+    """A node's log ('' when it has none)."""
+    try:
+        return path.read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return ""
 
 
 def run_scenario(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None = None, plots: bool = True,
@@ -391,6 +459,10 @@ def run_objective(scenario: Scenario, out_dir: str | Path, *, domain_id: int | N
     summary["nodes_without_support"] = dict(without_r.nodes)
     summary["out_dir"] = str(out)
     summary["wall_time_s"] = round(with_r.wall_time_s + without_r.wall_time_s, 3)
+    # either run falling behind real time degrades the comparison (each run's own health is in its summary)
+    reasons = [f"{key.replace('_', ' ')}: {reason}" for key, r in results.items() for reason in r.degraded_reasons]
+    summary["degraded_reasons"] = reasons
+    summary["result"] = RESULT_DEGRADED if reasons else RESULT_OK
     write_summary(summary, out)
     figures: list[Path] = []
     if plots:
@@ -398,4 +470,4 @@ def run_objective(scenario: Scenario, out_dir: str | Path, *, domain_id: int | N
         figures.append(plot_objective(with_r.series, without_r.series, out, duration_s=scenario.duration_s,
                                       substation_bus=summary.get("substation_bus")))
     return RunResult(out_dir=out, exit_code=EXIT_OK, nodes=with_r.nodes, summary=summary, figures=figures,
-                     wall_time_s=summary["wall_time_s"])
+                     wall_time_s=summary["wall_time_s"], degraded_reasons=reasons)

@@ -3,7 +3,8 @@
 Sim time advances from 0 in steps of ``clock_step_s`` at ``real_time_factor``, computed from the wall time
 elapsed, so it does not drift; a hold-up longer than ``max_jump_s`` dilates sim time instead of jumping it
 (counted and logged). It waits for ``expected_subscribers`` before t = 0, publishes ``/scenario/progress``
-and ends with code 0 at ``duration_s``. Parameters: docs/architecture.md; details: docs/msgpath.md ("The
+and ends with code 0 at ``duration_s``, logging its largest lag behind ``real_time_factor``
+(docs/realtime-health.md). Parameters: docs/architecture.md; details: docs/msgpath.md ("The
 scenario clock node").
 """
 
@@ -57,12 +58,15 @@ class ScenarioClockNode(Node):
         self._max_jump_ns = int(round(max_jump_s * NS_PER_S))
         self._dilations = 0
         self._dilated_ns = 0
+        self._max_lag_ns = 0
+        self._max_lag_at_ns = 0
 
         self._clock_pub = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
         self._progress_pub = self.create_publisher(Float64, topics.SCENARIO_PROGRESS, STATUS_QOS)
         self._wall = RosClock(clock_type=ClockType.STEADY_TIME)
         self._created_ns = self._wall.now().nanoseconds
-        self._start_ns: int | None = None      # wall time of sim t = 0
+        self._start_ns: int | None = None      # wall time of sim t = 0 (moved by each dilation)
+        self._origin_ns: int | None = None     # wall time of the start (never moved): the lag's reference
         self._last_sim_ns = -1
         self._last_progress_k = -1
         self._finished = False
@@ -105,7 +109,7 @@ class ScenarioClockNode(Node):
                 f"starting anyway")
         else:
             self.get_logger().info(f"{count} /clock subscriber(s) after {waited_s:.2f} s; starting at t = 0")
-        self._start_ns = self._wall.now().nanoseconds
+        self._start_ns = self._origin_ns = self._wall.now().nanoseconds
         self._publish(0)
         self._pace_timer.reset()
 
@@ -115,6 +119,7 @@ class ScenarioClockNode(Node):
         if self._start_ns is None or self._finished:
             return
         now_ns = self._wall.now().nanoseconds
+        self._note_lag(now_ns)
         elapsed_ns = now_ns - self._start_ns
         k = int(elapsed_ns * self._rtf) // self._step_ns
         sim_ns = min(k * self._step_ns, self._duration_ns)
@@ -138,8 +143,26 @@ class ScenarioClockNode(Node):
             self._pace_timer.cancel()
             dilated = (f"; the clock was held up {self._dilations} time(s), "
                        f"{self._dilated_ns / NS_PER_S:.3f} s of sim time dilated" if self._dilations else "")
-            self.get_logger().info(f"reached duration {self._duration_ns / NS_PER_S:g} s; ending{dilated}")
+            self.get_logger().info(f"reached duration {self._duration_ns / NS_PER_S:g} s; ending{dilated}; "
+                                   f"max clock lag {self._max_lag_ns / NS_PER_S:.6f} s of sim time "
+                                   f"(before t = {self._max_lag_at_ns / NS_PER_S:g} s)")
             self._end_timer.reset()
+
+    def _note_lag(self, now_ns: int) -> None:
+        """Keep the largest lag: how far the sim time on /clock trails ``real_time_factor`` x the wall time
+        since the start, less the one clock step the pacing allows (a dilation's lag is never made up)."""
+        if self._origin_ns is None or self._last_sim_ns < 0:
+            return
+        due_ns = min(int((now_ns - self._origin_ns) * self._rtf), self._duration_ns)
+        lag_ns = due_ns - self._last_sim_ns - self._step_ns
+        if lag_ns > self._max_lag_ns:
+            self._max_lag_ns = lag_ns
+            self._max_lag_at_ns = self._last_sim_ns + self._step_ns
+
+    @property
+    def max_lag_s(self) -> float:
+        """The largest lag behind ``real_time_factor`` so far, sim s (see :meth:`_note_lag`)."""
+        return self._max_lag_ns / NS_PER_S
 
     def on_end_timer(self) -> None:
         """After a short linger (so the last samples are delivered), repeat the last clock and stop."""

@@ -4,8 +4,10 @@
 
 SCENARIO is a shipped scenario name or a YAML path, validated before anything starts. Exit codes: 0 success;
 1 a node died or the run failed (the message names the node and quotes its log); 2 bad usage or scenario;
-130/143 interrupted by SIGINT/SIGTERM (the nodes are stopped, the bag is closed). The run folder and the
-authentication of a run: README.md and docs/launcher.md.
+130/143 interrupted by SIGINT/SIGTERM (the nodes are stopped, the bag is closed). A run that ended well
+prints ``result: ok`` or ``result: degraded`` (it fell behind real time; the reasons follow, one a line) on
+stdout and exits 0 either way (docs/realtime-health.md). The run folder and the authentication of a run:
+README.md and docs/launcher.md.
 """
 
 from __future__ import annotations
@@ -98,9 +100,16 @@ def run_command(args: argparse.Namespace) -> int:
         print("processes (start order):")
         for line in plan.command_lines():
             print(f"  {line}")
+        load, warnings = _capacity(plan)
+        print(f"load      {load}")
+        for warning in warnings:
+            print(f"warning   the run may fall behind real time: {warning}")
         return 0
 
     try:
+        _, warnings = _capacity(plan_run(scenario, Path(out_dir), domain_id=domain_id))
+        for warning in warnings:
+            print(f"pvq run: warning: the run may fall behind real time: {warning}", file=sys.stderr)
         if comparison:
             result = run_objective(scenario, out_dir, domain_id=domain_id, plots=not args.no_plots)
         else:
@@ -121,7 +130,23 @@ def run_command(args: argparse.Namespace) -> int:
                          f"{_fmt(summary.get('v_max_pu'))} pu, {len(summary.get('dispatches') or [])} dispatches")
         lines.append(f"  {result.out_dir / 'summary.txt'}")
         print("\n".join(lines), file=sys.stderr)
+        # the verdict on stdout, for scripts: the first line is "result: ok" or "result: degraded"
+        print(f"result: {summary.get('result') or 'ok'}")
+        for reason in result.degraded_reasons:
+            print(f"  degraded: {reason}")
     return result.exit_code
+
+
+def _capacity(plan) -> tuple[str, list[str]]:
+    """The plan's load line and its warnings against the measured capacity (launch/capacity.py)."""
+    from pvq_nodes.launch.capacity import CapacityError, capacity_warnings, load_capacity, plan_load
+
+    load = plan_load(plan)
+    try:
+        capacity = load_capacity()
+    except CapacityError as exc:
+        return load.text(), [f"cannot check: {exc}"]
+    return load.text(), capacity_warnings(load, capacity)
 
 
 def _fmt(value, spec: str = ".4f") -> str:

@@ -17,6 +17,7 @@ rclpy = pytest.importorskip("rclpy")
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 
+from pvq_nodes.report.realtime_health import clock_lag_from_log  # noqa: E402
 from pvq_nodes.ros.convert import NS_PER_S  # noqa: E402
 from pvq_nodes.ros.qos import CLOCK_QOS  # noqa: E402
 
@@ -59,3 +60,6 @@ def test_held_up_clock_dilates_instead_of_jumping(processes, probe):
     assert steps and max(steps) <= 0.2 * NS_PER_S, f"largest step after the stop: {max(steps) / NS_PER_S} s"
     assert seen[-1] == 3 * NS_PER_S
     assert "held up" in clock.stderr + clock.stdout
+    # its largest lag behind real time is the stop (less one step), in sim seconds: what realtime_health reads
+    lag = clock_lag_from_log(clock.stderr + clock.stdout)
+    assert lag["dilations"] >= 1 and 0.5 <= lag["max_lag_s"] <= 5.0, lag

@@ -142,6 +142,47 @@ def test_every_dispatch_matches_the_opf_command_line(variable_load):
             assert q == pytest.approx(oracle["q_mvar"][bus], abs=1e-5), (d["t_s"], bus)
 
 
+# ----- real-time health ----------------------------------------------------------------------------------------
+#: An rtf this machine cannot hold for variable_load (its 5 ms clock to 8 processes; --dry-run warns from rtf 4).
+UNHOLDABLE_RTF = "20"
+
+
+def test_a_calm_run_is_ok_with_its_realtime_health_recorded(variable_load):
+    out, summary, _, done = variable_load
+    assert summary["pace"] == "realtime"
+    assert summary["result"] == "ok" and summary["degraded_reasons"] == [], summary["realtime_health"]
+    assert done.stdout.splitlines() == ["result: ok"]
+    health = summary["realtime_health"]
+    assert health["result"] == "ok" and health["reasons"] == []
+    assert sorted(health["topics"]) == ["/grid/state", "/inverter/bus3/telemetry", "/inverter/bus5/telemetry",
+                                        "/meter/bus2/telemetry", "/meter/bus4/telemetry", "/meter/bus6/telemetry"]
+    for topic, record in health["topics"].items():
+        assert record["expected"] == 100 and record["recorded"] == summary["messages"][topic], topic
+        assert record["recorded"] >= 95, (topic, record)
+    assert health["dispatch_ticks"]["superseded"] == 0 and health["dispatch_ticks"]["late"] == 0
+    clock = health["clock"]
+    assert clock["max_lag_s"] is not None and 0.0 <= clock["max_lag_s"] <= clock["lag_limit_s"]
+    assert "real-time health (pace realtime): ok" in (out / "summary.txt").read_text()
+
+
+def test_a_run_at_an_rtf_the_machine_cannot_hold_ends_degraded_naming_why(tmp_path):
+    out = tmp_path / "too_fast"
+    done = run_pvq("run", "variable_load", "--rtf", UNHOLDABLE_RTF, "--out", str(out), "--domain-id",
+                   str(domain_id()), "--no-plots", timeout=RUN_TIMEOUT_S)
+    assert done.returncode == 0, done.stderr                 # degraded is not a failure
+    assert "pvq run: warning: the run may fall behind real time: clock_deliveries_per_s" in done.stderr
+    summary = read_summary(out)
+    reasons = summary["degraded_reasons"]
+    assert summary["result"] == "degraded" and summary["exit_code"] == 0 and reasons, summary["realtime_health"]
+    assert summary["realtime_health"]["result"] == "degraded" and summary["realtime_health"]["reasons"] == reasons
+    assert done.stdout.splitlines() == ["result: degraded"] + [f"  degraded: {reason}" for reason in reasons]
+    assert "pvq run: result degraded (the run fell behind real time): " + "; ".join(reasons) in done.stderr
+    assert all(re.match(r"(/\S+: \d+ of \d+ samples recorded|dispatcher: \d+ dispatch tick|clock: lagged)", r)
+               for r in reasons), reasons
+    text = (out / "summary.txt").read_text()
+    assert "result: degraded\n" in text and f"  degraded: {reasons[0]}\n" in text
+
+
 # ----- the objective (thesis 5.4) ---------------------------------------------------------------------------
 def test_objective_utility_q_about_1_mvar_lower_with_support(tmp_path):
     out = tmp_path / "objective"

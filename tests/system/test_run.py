@@ -143,8 +143,9 @@ def test_every_dispatch_matches_the_opf_command_line(variable_load):
 
 
 # ----- real-time health ----------------------------------------------------------------------------------------
-#: An rtf this machine cannot hold for variable_load (its 5 ms clock to 8 processes; --dry-run warns from rtf 4).
-UNHOLDABLE_RTF = "20"
+#: An rtf this machine cannot hold for variable_load (its 5 ms clock to 8 processes; --dry-run warns from rtf 4;
+#: at rtf 20 the run does not even end within its watchdog).
+UNHOLDABLE_RTF = "8"
 
 
 def test_a_calm_run_is_ok_with_its_realtime_health_recorded(variable_load):

@@ -100,6 +100,15 @@ def test_the_sample_threshold_sits_at_95_percent_of_expected_less_the_edge():
                                                                                 "recorded"]
 
 
+def test_more_samples_than_the_periods_allow_degrade_the_run():
+    # a second run on the same ROS_DOMAIN_ID: its grid states are recorded too (seen: 157 of 100)
+    full = {t.topic: 100 for t in TOPICS}
+    assert DEFAULT_THRESHOLDS.samples_allowed(100) == pytest.approx(106.0)
+    assert health(dict(full, **{"/grid/state": 106}))[1] == []
+    assert health(dict(full, **{"/grid/state": 157}))[1] == [
+        "/grid/state: 157 samples recorded, 100 expected (another publisher on the run's ROS_DOMAIN_ID?)"]
+
+
 def test_an_exempt_topic_is_counted_but_not_judged():
     topics = TOPICS[:2] + [TopicExpectation("/meter/bus4/telemetry", 0.02, exempt="faults.events: SIGKILL at 1 s")]
     record, reasons = health({"/grid/state": 100, "/inverter/bus3/telemetry": 100}, topics=topics)

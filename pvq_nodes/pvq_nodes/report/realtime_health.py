@@ -41,7 +41,9 @@ class HealthThresholds:
     """When a real-time run is ``degraded`` (docs/realtime-health.md, "Thresholds").
 
     :ivar min_sample_fraction: a topic is short when it recorded fewer than this fraction of its expected
-        samples, less ``edge_samples``.
+        samples, less ``edge_samples``; and over-full when it recorded more than its expected samples plus
+        ``edge_samples`` plus the same fraction's complement (another publisher of the topic: a second run
+        on the same ROS_DOMAIN_ID).
     :ivar edge_samples: samples of the first and last period that may fall outside the run without counting
         as lost (the clock's last step and the bag's close race the last sample).
     :ivar max_superseded_ticks: dispatch ticks the dispatcher may skip (it did not run within the period).
@@ -66,6 +68,10 @@ class HealthThresholds:
     def samples_needed(self, expected: int) -> float:
         """The fewest samples a topic with ``expected`` samples may record and be ``ok``."""
         return self.min_sample_fraction * max(expected - self.edge_samples, 0)
+
+    def samples_allowed(self, expected: int) -> float:
+        """The most samples a topic with ``expected`` samples may record and be ``ok``."""
+        return expected + self.edge_samples + (1.0 - self.min_sample_fraction) * expected
 
 
 DEFAULT_THRESHOLDS = HealthThresholds()
@@ -141,6 +147,9 @@ def realtime_health(counts: Mapping[str, int], topics: Iterable[TopicExpectation
             record["exempt"] = spec.exempt
         elif recorded < thresholds.samples_needed(expected):
             reasons.append(f"{spec.topic}: {recorded} of {expected} samples recorded")
+        elif recorded > thresholds.samples_allowed(expected):
+            reasons.append(f"{spec.topic}: {recorded} samples recorded, {expected} expected (another publisher "
+                           f"on the run's ROS_DOMAIN_ID?)")
         per_topic[spec.topic] = record
     ticks: dict[str, Any] | None = None
     if dispatcher is not None:

@@ -589,3 +589,46 @@ def test_plant_in_fallback_not_commanded_since_is_commanded_again(network):
     d.book.record_inverter(5, 0.1, 5.2, q_mvar=0.1, v_pu=1.0, control_mode=MODE_HOLD_LAST)
     back = d.dispatch(5.25)
     assert back.inputs.available[5] is True and "has not been commanded since" in back.alarm_text
+
+
+# ----- no Q support at the OPF's substation voltage (dispatch.mode zero_q_opf_voltage) ---------------------------
+REVERSE = {4: (-6.0, 0.0), 6: (-6.0, 0.0)}   # generation downstream: the far end runs above the substation
+
+
+def scan_best_v_substation(network, outcome, step_pu: float = 1e-4) -> tuple[float, float]:
+    """Independent oracle: the power flow with every plant at Q = 0 over a scan of the substation voltage;
+    the feasible setpoint (every bus within its limits) of least losses, and those losses (MW)."""
+    from pvq_nodes.core.powerflow import PowerFlowSolver
+
+    solver = PowerFlowSolver(network)
+    slack = network.slack_bus
+    v_min = [b.v_min_pu for b in network.buses]
+    v_max = [b.v_max_pu for b in network.buses]
+    best = (math.nan, math.inf)
+    n = int(round((slack.v_max_pu - slack.v_min_pu) / step_pu))
+    for k in range(n + 1):
+        v_slack = slack.v_min_pu + k * step_pu
+        flow = solver.solve(p_inv_mw=dict(outcome.inputs.p_inv_mw), q_inv_mvar={b: 0.0 for b in PLANTS},
+                            loads=dict(outcome.inputs.loads), v_slack_pu=v_slack)
+        vm = flow.v_mag_pu
+        if all(lo - 1e-9 <= v <= hi + 1e-9 for v, lo, hi in zip(vm, v_min, v_max)) and flow.losses_mw < best[1]:
+            best = (v_slack, float(flow.losses_mw))
+    return best
+
+
+@pytest.mark.parametrize("loads", [HEAVY, REVERSE], ids=["heavy", "reverse_flow"])
+def test_no_q_support_at_opf_voltage_commands_zero_and_the_best_zero_q_voltage(network, loads):
+    d = Dispatcher(network, PLANTS, MONITORED, problem=build_opf(network), q_support=False)
+    assert d.enabled and not d.q_support
+    feed(d, stamp_s=0.2, p_mw=(0.3, 0.4), loads=loads)
+    outcome = d.dispatch(0.25)
+    assert outcome.success and outcome.alarm == DispatchAlarm.NONE
+    assert outcome.q_cmd_mvar == {3: 0.0, 5: 0.0}
+    v_best, losses_best_mw = scan_best_v_substation(network, outcome)
+    assert outcome.v_substation_pu == pytest.approx(v_best, abs=2e-4)
+    assert outcome.objective_losses_kw == pytest.approx(losses_best_mw * 1e3, rel=1e-3)
+    # the full OPF on the same inputs does better with the inverters' Q, so the two baselines differ
+    full = Dispatcher(network, PLANTS, MONITORED, problem=build_opf(network))
+    feed(full, stamp_s=0.2, p_mw=(0.3, 0.4), loads=loads)
+    assert full.dispatch(0.25).objective_losses_kw < outcome.objective_losses_kw
+

@@ -154,6 +154,7 @@ def test_variable_load_node_parameters(tmp_path):
     assert params["meter_bus2"] == {"use_sim_time": True, "bus": 2, "telemetry_period_s": 0.02, **link,
                                     "p_mw": 5.0, "q_mvar": 1.7}
     assert params["opf_dispatcher"] == {"use_sim_time": True, "network": thesis_cf, "enabled": True,
+                                        "q_support": True,
                                         "period_s": 0.25, "first_at_s": 0.25, "plant_buses": [3, 5],
                                         "plant_s_rating_mva": [0.5, 0.5], "monitored_loads": [4, 6],
                                         "command_valid_for_s": 1.0, "staleness_limit_s": 1.0,

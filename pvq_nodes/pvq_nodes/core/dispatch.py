@@ -2,8 +2,9 @@
 
 :meth:`Dispatcher.dispatch` builds the OPF's inputs from its :class:`~pvq_nodes.core.dispatch_inputs.InputBook`
 (:meth:`Dispatcher.build_inputs`: stale and fallback plants unavailable, their Q fixed at what their fallback
-implies), solves the OPF (or, disabled, the no-support baseline) and returns a :class:`DispatchOutcome`; a
-failed OPF holds the last commands with the OPF-failed alarm. Design: docs/architecture.md ("Communication
+implies), solves the OPF (or, disabled, the no-support baseline; without Q support, the OPF with every Q fixed
+at 0, for its substation voltage) and returns a :class:`DispatchOutcome`; a failed OPF holds the last commands
+with the OPF-failed alarm. Design: docs/architecture.md ("Communication
 faults, detection and fallbacks"), docs/msgpath.md. Sign conventions are those of :mod:`pvq_nodes.core.network`.
 No ROS; time is always an argument.
 """
@@ -136,6 +137,9 @@ class Dispatcher:
     :param staleness_limit_s: an input older than this makes its device unavailable (``inf``: never).
     :param fallbacks: each plant's fallback, by bus (what Q it holds when unavailable); a plant not given has
         the default :class:`~pvq_nodes.core.local_control.FallbackSpec` (hold the last command).
+    :param q_support: False (with ``enabled``) gives the no-support baseline at the OPF's substation voltage:
+        the OPF runs with every plant's Q fixed at 0, every command is 0 Mvar and the substation setpoint is the
+        one that OPF chooses (``dispatch.mode: zero_q_opf_voltage``). Ignored when not ``enabled``.
     :raises DispatchConfigError: a plant that is not an inverter of ``network``, a repeated bus, an unknown
         monitored-load bus, ``enabled`` without a problem built for ``network``, a staleness limit that is not
         > 0, or a fallback for a bus that is not a plant.
@@ -143,7 +147,7 @@ class Dispatcher:
 
     def __init__(self, network: Network, plant_buses: Sequence[int], load_buses: Sequence[int], *,
                  problem: OpfProblem | None = None, enabled: bool = True, staleness_limit_s: float = math.inf,
-                 fallbacks: Mapping[int, FallbackSpec] | None = None) -> None:
+                 fallbacks: Mapping[int, FallbackSpec] | None = None, q_support: bool = True) -> None:
         plants = [int(b) for b in plant_buses]
         loads = [int(b) for b in load_buses]
         inverters = {g.bus: g for g in network.inverters}
@@ -178,6 +182,7 @@ class Dispatcher:
         self._network = network
         self._problem = problem
         self._enabled = bool(enabled)
+        self._q_support = bool(q_support)
         self._plants = tuple(plants)
         self._loads = tuple(loads)
         self._staleness_limit_s = float(staleness_limit_s)
@@ -198,6 +203,11 @@ class Dispatcher:
     @property
     def enabled(self) -> bool:
         return self._enabled
+
+    @property
+    def q_support(self) -> bool:
+        """False: every plant's Q is fixed at 0 in the OPF and commanded 0 (the OPF only sets the voltage)."""
+        return self._q_support
 
     @property
     def plant_buses(self) -> tuple[int, ...]:
@@ -362,7 +372,7 @@ class Dispatcher:
             t_start = time.perf_counter()
             solves += 1
             try:
-                result = self._solve(self._problem, inputs)
+                result = self._solve(self._problem, inputs, q_support=self._q_support)
             except OpfFailed as exc:
                 return PrepareOutcome(success=False, status=exc.status, iterations=iterations + exc.iterations,
                                       solve_ms=solve_ms + (time.perf_counter() - t_start) * 1e3,
@@ -380,8 +390,13 @@ class Dispatcher:
                               missing=inputs.missing, solves=solves)
 
     @staticmethod
-    def _solve(problem: OpfProblem, inputs: OpfInputs) -> OpfResult:
-        """The OPF on ``inputs``: measured P and loads, unavailable plants held at their fixed Q."""
+    def _solve(problem: OpfProblem, inputs: OpfInputs, *, q_support: bool = True) -> OpfResult:
+        """The OPF on ``inputs``: measured P and loads, unavailable plants held at their fixed Q (without
+        ``q_support``: every plant held at 0 Mvar)."""
+        if not q_support:
+            return problem.solve(p_inv_mw=inputs.p_inv_mw, loads=inputs.loads,
+                                 available={bus: False for bus in inputs.plant_buses},
+                                 q_fixed_mvar={bus: 0.0 for bus in inputs.plant_buses})
         return problem.solve(p_inv_mw=inputs.p_inv_mw, loads=inputs.loads, available=inputs.available,
                              q_fixed_mvar=inputs.q_fixed_mvar)
 
@@ -391,7 +406,8 @@ class Dispatcher:
         Unavailable plants enter the OPF with their Q fixed (:attr:`OpfInputs.q_fixed_mvar`). On
         :class:`~pvq_nodes.core.opf.OpfFailed` (or an input the OPF refuses) the commands and setpoint of the
         last successful dispatch are held (0 Mvar and the case-file voltage before any) and ``success`` is
-        False.
+        False. Without ``q_support`` every command is exactly 0 Mvar and only the substation setpoint comes
+        from the OPF.
         """
         self._dispatch_id += 1
         inputs = self.build_inputs(now_s)
@@ -408,7 +424,7 @@ class Dispatcher:
                 raise DispatchConfigError("an enabled dispatcher needs an OpfProblem")
             t_start = time.perf_counter()
             try:
-                result = self._solve(problem, inputs)
+                result = self._solve(problem, inputs, q_support=self._q_support)
             except OpfFailed as exc:
                 q_cmd, v_sub = dict(self._held_q_mvar), self._held_v_pu
                 success, status, iterations, losses_kw = False, exc.status, exc.iterations, math.nan
@@ -423,7 +439,7 @@ class Dispatcher:
                 alarm = DispatchAlarm.BAD_INPUT
                 problems.append(f"OPF refused its inputs ({exc}); holding the last commands")
             else:
-                q_cmd = {bus: float(result.q_inv_mvar[bus]) for bus in self._plants}
+                q_cmd = {bus: float(result.q_inv_mvar[bus]) if self._q_support else 0.0 for bus in self._plants}
                 v_sub = float(result.v_substation_pu)
                 success, status, iterations = True, result.status, result.iterations
                 solve_ms, losses_kw = result.solve_ms, result.losses_mw * 1e3

@@ -118,6 +118,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
     dispatch = scenario.dispatch
     if dispatch.runs_dispatcher:
         dispatcher = {**common, "network": network, "enabled": bool(dispatch.enabled),
+                      "q_support": bool(dispatch.q_support),
                       "period_s": float(dispatch.period_s), "first_at_s": float(dispatch.first_at_s),
                       "plant_buses": list(plant_buses), "plant_s_rating_mva": list(plant_ratings),
                       "monitored_loads": [int(b) for b in dispatch.monitored_loads],

@@ -123,6 +123,8 @@ class OpfDispatcherNode(Node):
         network = declare_string(self, "network", "", "case file: absolute path or shipped case name",
                                  allow_empty=False)
         enabled = declare_bool(self, "enabled", True, "false = no-support baseline: Qcmd 0 to every inverter")
+        q_support = declare_bool(self, "q_support", True, "false (with enabled) = the OPF with every inverter's "
+                                 "Q fixed at 0: Qcmd 0 and the OPF's substation voltage")
         period_s = declare_double(self, "period_s", 0.25, "dispatch period in sim time, s",
                                   min_value=0.001, max_value=3600.0)
         first_at_s = declare_double(self, "first_at_s", math.nan, "sim time of the first dispatch, s "
@@ -186,7 +188,8 @@ class OpfDispatcherNode(Node):
         build_ms = (time.perf_counter() - t_build) * 1e3
         try:
             self._dispatcher = Dispatcher(feeder, plant_buses, monitored, problem=problem, enabled=enabled,
-                                          staleness_limit_s=staleness_s, fallbacks=fallbacks)
+                                          staleness_limit_s=staleness_s, fallbacks=fallbacks,
+                                          q_support=q_support)
         except DispatchConfigError as exc:
             raise config_error(self, "plant_buses", str(exc)) from None
 
@@ -246,6 +249,8 @@ class OpfDispatcherNode(Node):
         what = (f"OPF built and warmed up in {build_ms:.1f} ms ({problem.n_variables} variables, "
                 f"{problem.n_constraints} constraints)" if problem is not None
                 else "dispatch disabled (no-support baseline)")
+        if problem is not None and not q_support:
+            what += "; no Q support: every Qcmd 0, the OPF sets only the substation voltage"
         impaired = sorted({imp.link for imp in self._faults.table.links}) if self._faults.table else []
         modes = ", ".join(f"bus{b} {spec.mode}" for b, spec in self._dispatcher.fallbacks.items())
         reading = "as it arrives" if not at_tick else "at the ticks" + (

@@ -1,4 +1,5 @@
-"""Reader of the ``dispatch`` section: the dispatch mode (``opf``, ``zero``, ``local``), its period, the
+"""Reader of the ``dispatch`` section: the dispatch mode (``opf``, ``zero``, ``zero_q_opf_voltage``, ``local``),
+its period, the
 monitored loads, and the staleness and deadline limits of the dispatcher's inputs.
 
 Defaults follow from the periods (e.g. ``command_valid_for_s`` = 4 dispatch periods); on the thesis case the

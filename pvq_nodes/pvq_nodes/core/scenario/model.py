@@ -39,8 +39,11 @@ class DispatchMode(str, enum.Enum):
     """What commands the inverters (``dispatch.mode``; compares equal to its string value)."""
 
     OPF = "opf"        # the OPF dispatcher, every period_s
-    ZERO = "zero"      # the dispatcher sends Qcmd 0 to every inverter: the no-support baseline (enabled: false)
+    ZERO = "zero"      # the dispatcher sends Qcmd 0 to every inverter and the case file's substation voltage:
+                       # the no-support baseline at the case-file voltage (enabled: false)
     LOCAL = "local"    # no dispatcher process: every inverter runs its fallback from t = 0 (purely local control)
+    ZERO_Q_OPF_VOLTAGE = "zero_q_opf_voltage"   # the OPF with every inverter's Q fixed at 0: Qcmd 0 and the
+                                                # substation voltage that OPF chooses (no support, OPF voltage)
 
 
 #: ``dispatch.read_telemetry``: as it arrives (links supervised by QoS events), or at the dispatch ticks (the
@@ -75,6 +78,11 @@ class DispatchSpec:
             raise ValueError(f"dispatch enabled=False contradicts mode {mode.value!r} (enabled false = mode zero)")
         object.__setattr__(self, "mode", mode)
         object.__setattr__(self, "enabled", mode is not DispatchMode.ZERO)
+
+    @property
+    def q_support(self) -> bool:
+        """False when the dispatcher commands every inverter 0 Mvar (modes ``zero`` and ``zero_q_opf_voltage``)."""
+        return self.mode not in (DispatchMode.ZERO, DispatchMode.ZERO_Q_OPF_VOLTAGE)
 
     @property
     def runs_dispatcher(self) -> bool:

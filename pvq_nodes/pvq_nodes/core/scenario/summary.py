@@ -39,6 +39,9 @@ def scenario_summary_text(scenario: Scenario) -> str:
                      f"telemetry read {d.read_telemetry.replace('_', ' ')}")
     elif d.mode is DispatchMode.ZERO:
         lines.append("dispatch  disabled (no-support baseline: Qcmd 0 to every inverter)")
+    elif d.mode is DispatchMode.ZERO_Q_OPF_VOLTAGE:
+        lines.append(f"dispatch  no Q support at the OPF's voltage (the OPF with every Q fixed at 0 every "
+                     f"{d.period_s:g} s from {d.first_at_s:g} s sets the substation voltage; Qcmd 0)")
     else:
         lines.append("dispatch  local (no dispatcher: every inverter runs its fallback from t = 0)")
     lines.append(f"fallback  {_fallback_text(scenario.fallback)}; liveliness lease {scenario.liveliness_lease_s:g} s")

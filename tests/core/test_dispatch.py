@@ -632,3 +632,30 @@ def test_no_q_support_at_opf_voltage_commands_zero_and_the_best_zero_q_voltage(n
     feed(full, stamp_s=0.2, p_mw=(0.3, 0.4), loads=loads)
     assert full.dispatch(0.25).objective_losses_kw < outcome.objective_losses_kw
 
+
+# ----- recovery when a link returns (issue 15) ---------------------------------------------------------------
+def test_returning_link_is_re_optimised_at_its_first_fresh_sample(network):
+    """Bus5's link is lost (both directions, shorter than the staleness limit), so it reverts to its fallback
+    unheard; its first sample after the link returns reports that fallback. The dispatch with that sample
+    re-optimises it with the others (heavy load: full support), rather than fixing it at its fallback Q."""
+    d = stale_dispatcher(network)
+    feed(d, stamp_s=0.2)
+    assert d.dispatch(0.25).q_cmd_mvar[5] == pytest.approx(0.5, abs=1e-5)
+    d.book.set_link_lost("inverter/bus5")
+    for t_s in (0.5, 0.75, 1.0):                                    # bus 3 and the meters keep reporting
+        d.book.record_inverter(3, 0.0, t_s - 0.01)
+        for bus, (p, q) in HEAVY.items():
+            d.book.record_meter(bus, p, q, t_s - 0.01)
+        during = d.dispatch(t_s)
+        assert during.inputs.inverter_link_state[5] is InputLinkState.LOST and during.inputs.available[5]
+    feed(d, stamp_s=1.2)
+    d.book.record_inverter(5, 0.0, 1.2, q_mvar=0.123, v_pu=1.0, control_mode=MODE_HOLD_LAST)
+    back = d.dispatch(1.25)
+    assert back.inputs.inverter_link_state[5] is InputLinkState.OK
+    assert back.inputs.available == {3: True, 5: True} and back.inputs.q_fixed_mvar == {}
+    assert back.q_cmd_mvar[5] == pytest.approx(0.5, abs=1e-5)      # optimised, not held at 0.123 Mvar
+    assert back.q_cmd_mvar == pytest.approx(oracle_q(network, back), abs=1e-6)
+    # a plant whose link stayed OK and that reports a fallback after being commanded ignores commands: fixed
+    d.book.record_inverter(3, 0.0, 1.5, q_mvar=0.2, v_pu=1.0, control_mode=MODE_HOLD_LAST)
+    d.book.record_inverter(5, 0.0, 1.5, q_mvar=0.5, v_pu=1.0, control_mode=MODE_DISPATCHED)
+    assert d.dispatch(1.5).inputs.q_fixed_mvar == {3: 0.2}

@@ -446,8 +446,11 @@ class Dispatcher:
                 self._held_q_mvar, self._held_v_pu = dict(q_cmd), v_sub
         self._issued_q_mvar = {bus: float(q) for bus, q in q_cmd.items()}
         for bus in self._plants:
-            if not self._enabled or inverter_input_name(bus) in inputs.unavailable:
-                self._commanded_s[bus] = None           # stale: whether it hears us is unknown
+            if (not self._enabled or inverter_input_name(bus) in inputs.unavailable
+                    or inputs.inverter_link_state[bus] is not InputLinkState.OK):
+                # stale or its link lost: whether it hears us is unknown, so a fallback it reports when its link
+                # returns is not "ignoring a command", and the first fresh sample re-optimises it with the rest
+                self._commanded_s[bus] = None
             elif inputs.available[bus]:
                 self._commanded_s[bus] = float(now_s)   # an OPF command it should follow
         if inputs.rejected:

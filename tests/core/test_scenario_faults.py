@@ -527,7 +527,7 @@ def test_a_preset_can_ask_for_a_longer_run_and_the_experiment_lengthens_every_va
     assert fault_preset_min_duration_s("dispatcher_restart") == 3.0
     assert fault_preset_min_duration_s("bus5_outage") is None
     variants = plan_experiment("variable_load", "bus5_outage,dispatcher_restart", "hold")
-    assert {v.scenario.duration_s for v in variants} == {3.0} and len(variants) == 6
+    assert {v.scenario.duration_s for v in variants} == {3.0} and len(variants) == 7   # 3 baselines, 2 local
     assert {v.scenario.duration_s for v in plan_experiment("variable_load", "bus5_outage", "hold")} == {2.0}
     short = write_scenario(tmp_path, "min_duration_s: 1.0\nfaults: {}\n", "short.yaml")
     assert fault_preset_min_duration_s(short) == 1.0

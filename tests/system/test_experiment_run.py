@@ -6,7 +6,10 @@ downlink, under the ``fixed_pf`` fallback, against the full-communication OPF an
 local strategy (Volt-VAR). Checked: exit 0, every key the issue names in each record, the local strategy's
 record with its named fields, the baselines ordered as physics says (support lowers losses), the faulted run's
 bag holds the fault layer's link-state reports with drops, and the Bus5 inverter ran its fixed-power-factor
-fallback during the outage and came back to dispatched commands within one dispatch period after it.
+fallback during the outage and came back to dispatched commands within one dispatch period after it, and to
+the optimum (every plant on a full dispatch's command, ``recovery_s``) within two: a downlink-only outage
+leaves the uplink fresh, so the first dispatch after it still fixes Bus5 at the Q it reports and the next
+optimises it.
 """
 
 from __future__ import annotations
@@ -32,6 +35,8 @@ TELEMETRY_PERIOD_S = 0.02
 #: loaded 2-core host (70 ms of sim time seen, docs/comm-loss.md).
 #: The returning link has no random loss: a lost first command would cost a second period.
 RECOVERY_BOUND_S = DISPATCH_PERIOD_S + 0.03 + TELEMETRY_PERIOD_S
+#: Back to the optimum: one more dispatch period (see the module docstring).
+OPTIMUM_RECOVERY_BOUND_S = RECOVERY_BOUND_S + DISPATCH_PERIOD_S
 RECORD_KEYS = {"fault", "fallback", "energy_loss_kwh", "voltage_violation_pu_s", "utility_q_mvarh",
                "max_command_age_s", "recovery_s"}
 
@@ -56,11 +61,18 @@ def test_comm_loss_experiment_writes_its_records_and_the_bags_show_the_faults(tm
     record = doc["records"][0]
     assert RECORD_KEYS <= set(record) and record["fault"] == "lossy" and record["fallback"] == "fixed_pf"
     base = doc["baselines"]
-    assert set(base) == {"full_communication_opf", "no_support"}
-    assert base["no_support"]["energy_loss_kwh"] > base["full_communication_opf"]["energy_loss_kwh"] * 1.05
+    assert set(base) == {"full_communication_opf", "no_support_opf_voltage", "no_support_case_voltage"}
+    assert base["no_support_case_voltage"]["energy_loss_kwh"] > base["full_communication_opf"]["energy_loss_kwh"] * 1.05
+    # the OPF's own voltage with no Q support lies between: part of the saving is the substation setpoint
+    assert (base["full_communication_opf"]["energy_loss_kwh"] < base["no_support_opf_voltage"]["energy_loss_kwh"]
+            < base["no_support_case_voltage"]["energy_loss_kwh"])
+    assert doc["saving_split"]["voltage_setpoint_share_pct"] is not None
+    assert record["saving_kept_opf_voltage_pct"] is not None and record["saving_kept_case_voltage_pct"] is not None
     assert "fixed_pf" in record["modes_seen"] and record["fallback_s"] > 0.1
+    assert record["recovery_mode_s"] is not None
+    assert 0.0 < record["recovery_mode_s"] <= RECOVERY_BOUND_S, record["recovery_mode_s"]
     assert record["recovered"] and record["recovery_s"] is not None
-    assert 0.0 < record["recovery_s"] <= RECOVERY_BOUND_S, record["recovery_s"]
+    assert 0.0 < record["recovery_s"] <= OPTIMUM_RECOVERY_BOUND_S, record["recovery_s"]
     assert record["max_command_age_s"] > 0.75            # the downlink outage outlived the reversion timer
     assert record["link_state_messages"] > 0 and record["dropped_messages"] > 0
     rows = [line.split() for line in (out / "experiment.txt").read_text().splitlines()]

@@ -1,7 +1,7 @@
 """``pvq experiment comm-loss`` and ``pvq experiment faults``: what the grid pays when the SCADA links fail.
 
     pvq experiment comm-loss SCENARIO [--faults F1,F2] [--fallbacks M1,M2] [--local M1,M2 | --no-local]
-                             [--out DIR] [--rtf X] [--domain-id N] [--no-plots] [--dry-run]
+                             [--out DIR] [--rtf X] [--repeats N] [--domain-id N] [--no-plots] [--dry-run]
     pvq experiment faults      # the shipped fault presets
 
 Each variant is a full run (:mod:`pvq_nodes.launch.experiment`, docs/comm-loss.md). Exit codes: 0 all runs
@@ -40,6 +40,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     comm.add_argument("--out", type=Path, default=None, metavar="DIR",
                       help="output folder (default runs/comm-loss-<scenario>-<YYYYmmdd-HHMMSS>)")
     comm.add_argument("--rtf", type=float, default=None, metavar="X", help="real-time factor of every run")
+    comm.add_argument("--repeats", type=int, default=1, metavar="N",
+                      help="run every variant N times (fault seeds seed, seed+1, ...): means and 95%% "
+                           "confidence intervals (default 1)")
     comm.add_argument("--domain-id", type=int, default=None, metavar="N", help="ROS_DOMAIN_ID of the runs")
     comm.add_argument("--no-plots", action="store_true", help="no PNG figures")
     comm.add_argument("--dry-run", action="store_true", help="validate every variant and list them; run nothing")
@@ -67,15 +70,19 @@ def run_comm_loss(args: argparse.Namespace) -> int:
         raise CliError(f"--rtf {args.rtf:g}: must be a positive number")
     if args.domain_id is not None and not 0 <= args.domain_id <= 232:
         raise CliError(f"--domain-id {args.domain_id}: must be within 0..232")
+    if args.repeats < 1:
+        raise CliError(f"--repeats {args.repeats}: must be at least 1")
     local = () if args.no_local else [p.strip() for p in args.local.split(",") if p.strip()]
     try:
-        variants = plan_experiment(args.scenario, args.faults, args.fallbacks, local=local, rtf=args.rtf)
+        variants = plan_experiment(args.scenario, args.faults, args.fallbacks, local=local, rtf=args.rtf,
+                                   repeats=args.repeats)
     except ExperimentError as exc:
         raise CliError(str(exc)) from None
     name = variants[0].scenario.name
     if args.dry_run:
         for v in variants:
-            print(f"{v.key:40s} {v.kind:9s} {v.scenario.duration_s:g} s at rtf {v.scenario.real_time_factor:g}")
+            seed = "" if v.seed is None else f", seed {v.seed}"
+            print(f"{v.key:40s} {v.kind:9s} {v.scenario.duration_s:g} s at rtf {v.scenario.real_time_factor:g}{seed}")
         return 0
     out = args.out or default_out_dir(f"comm-loss-{name}")
     try:

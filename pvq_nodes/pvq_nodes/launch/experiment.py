@@ -22,7 +22,10 @@ __all__ = ["ExperimentError", "ExperimentResult", "Variant", "fault_clear_times"
 #: The purely local strategies compared with the OPF (fallback modes run from the start).
 LOCAL_STRATEGIES = ("unity", "volt_var")
 OPF_BASELINE = "full_communication_opf"
-NO_SUPPORT_BASELINE = "no_support"
+#: The no-support baselines (every Qcmd 0), by the label their comparisons carry: at the substation voltage
+#: the OPF chooses with every Q fixed at 0, and at the case file's voltage.
+NO_SUPPORT_BASELINES = {"opf_voltage": "no_support_opf_voltage", "case_voltage": "no_support_case_voltage"}
+_NO_SUPPORT_MODES = {"opf_voltage": "zero_q_opf_voltage", "case_voltage": "zero"}
 
 
 class ExperimentError(ValueError):
@@ -34,11 +37,17 @@ class ExperimentError(ValueError):
 class Variant:
     """One run of the experiment."""
 
-    key: str                      # folder name and record id
+    key: str                      # folder name and run id (``<group>__r<k>`` for repeat k of several)
     kind: str                     # fault | baseline | local
     fault: str | None
     fallback: str | None
     scenario: Scenario
+    group: str = ""               # the record id its repeats share ("" = key)
+    seed: int | None = None       # the fault layer's seed of this run (None without link faults)
+
+    @property
+    def record_id(self) -> str:
+        return self.group or self.key
 
 
 @dataclass
@@ -69,11 +78,18 @@ def _load_variant(scenario: str, overrides: Mapping[str, Any], key: str) -> Scen
 
 
 def plan_experiment(scenario: str, faults: str | Sequence[str], fallbacks: str | Sequence[str], *,
-                    local: Sequence[str] = LOCAL_STRATEGIES, rtf: float | None = None) -> list[Variant]:
+                    local: Sequence[str] = LOCAL_STRATEGIES, rtf: float | None = None,
+                    repeats: int = 1) -> list[Variant]:
     """Every run of the experiment, each scenario loaded and validated (nothing starts).
 
-    :raises ExperimentError: unknown preset or fallback, or a variant whose scenario does not load.
+    ``repeats`` > 1 runs every variant that many times (``<key>__r1``, ``<key>__r2``, ...); the fault variants'
+    seeds are the preset's seed, seed + 1, ...
+
+    :raises ExperimentError: unknown preset or fallback, a bad ``repeats``, or a variant whose scenario does
+        not load.
     """
+    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+        raise ExperimentError(f"--repeats: must be an integer >= 1, got {repeats!r}")
     from pvq_nodes.core.local_control import FALLBACK_MODES
     from pvq_nodes.core.scenario import fault_preset_min_duration_s, load_fault_preset
 
@@ -100,20 +116,30 @@ def plan_experiment(scenario: str, faults: str | Sequence[str], fallbacks: str |
     if min_duration_s > _load_variant(scenario, {}, scenario).duration_s:
         common["duration_s"] = min_duration_s
     no_faults = {**common, "faults": None}
-    variants = [
-        Variant(OPF_BASELINE, "baseline", None, None, _load_variant(scenario, no_faults, OPF_BASELINE)),
-        Variant(NO_SUPPORT_BASELINE, "baseline", None, None,
-                _load_variant(scenario, {**no_faults, "dispatch": {"mode": "zero"}}, NO_SUPPORT_BASELINE)),
-    ]
+    # (key, kind, fault, fallback, overrides)
+    planned: list[tuple[str, str, str | None, str | None, dict[str, Any]]] = [
+        (OPF_BASELINE, "baseline", None, None, no_faults)]
+    for label, key in NO_SUPPORT_BASELINES.items():
+        planned.append((key, "baseline", None, None, {**no_faults, "dispatch": {"mode": _NO_SUPPORT_MODES[label]}}))
     for mode in local:
-        key = f"local_{mode}"
-        variants.append(Variant(key, "local", None, mode, _load_variant(
-            scenario, {**no_faults, "dispatch": {"mode": "local"}, "fallback": {"mode": mode}}, key)))
+        planned.append((f"local_{mode}", "local", None, mode,
+                        {**no_faults, "dispatch": {"mode": "local"}, "fallback": {"mode": mode}}))
     for fault in presets:
         for fallback in fallback_names:
-            key = f"{fault}__{fallback}"
-            overrides = {**common, "faults": presets[fault], "fallback": {"mode": fallback}}
-            variants.append(Variant(key, "fault", fault, fallback, _load_variant(scenario, overrides, key)))
+            planned.append((f"{fault}__{fallback}", "fault", fault, fallback,
+                            {**common, "faults": presets[fault], "fallback": {"mode": fallback}}))
+    variants = []
+    for key, kind, fault, fallback, overrides in planned:
+        for k in range(repeats):
+            run_key = key if repeats == 1 else f"{key}__r{k + 1}"
+            run_overrides = dict(overrides)
+            if fault is not None:
+                run_overrides["faults"] = {**overrides["faults"],
+                                           "seed": int(overrides["faults"].get("seed") or 0) + k}
+            loaded = _load_variant(scenario, run_overrides, run_key)
+            seed = loaded.link_faults.seed if fault is not None else None
+            variants.append(Variant(run_key, kind, fault, fallback, loaded, group=key if repeats > 1 else "",
+                                    seed=seed))
     return variants
 
 
@@ -139,12 +165,12 @@ def fault_clear_times(scenario: Scenario) -> list[float]:
 
 
 def _metrics(bag_dir: Path, scenario: Scenario) -> dict[str, Any]:
-    from pvq_nodes.report.experiment import run_metrics
+    from pvq_nodes.report.experiment import METRIC_TOPICS, run_metrics
     from pvq_nodes.ros.bag import read_messages
 
     def decoded():
         for message, reader in read_messages(bag_dir):
-            if message.topic == "/grid/state" or message.topic == "/faults/link_state" \
+            if message.topic in METRIC_TOPICS \
                     or message.topic.endswith("/telemetry") and message.topic.startswith("/inverter/"):
                 yield message.topic, reader.deserialize(message.rawdata, message.msgtype)
 
@@ -166,7 +192,8 @@ def run_experiment(variants: Sequence[Variant], out_dir: str | Path, *, scenario
     experiment goes on; the result's exit code is then 1.
     """
     from pvq_nodes.launch.execution import run_scenario
-    from pvq_nodes.report.experiment import compare, format_table
+    from pvq_nodes.report.experiment import METRIC_KEYS, compare, comparison_keys, format_table, saving_split
+    from pvq_nodes.report.repeats import aggregate_repeats
 
     out = Path(out_dir).expanduser().resolve()
     if out.exists() and any(out.iterdir()):
@@ -179,8 +206,9 @@ def run_experiment(variants: Sequence[Variant], out_dir: str | Path, *, scenario
         _say(stream, f"pvq experiment: [{k}/{len(variants)}] {variant.key}")
         run = run_scenario(variant.scenario, out / variant.key, domain_id=domain_id, plots=plots, stream=stream)
         record: dict[str, Any] = {"variant": variant.key, "kind": variant.kind, "fault": variant.fault,
-                                  "fallback": variant.fallback, "run_dir": str(out / variant.key),
-                                  "exit_code": run.exit_code, "failed": not run.ok}
+                                  "fallback": variant.fallback, "seed": variant.seed,
+                                  "run_dir": str(out / variant.key), "exit_code": run.exit_code,
+                                  "failed": not run.ok}
         if not run.ok:
             record["message"] = run.message
             result.failed.append(variant.key)
@@ -189,14 +217,26 @@ def run_experiment(variants: Sequence[Variant], out_dir: str | Path, *, scenario
         except Exception as exc:  # noqa: BLE001 - a run whose bag cannot be read is recorded, not fatal
             record["metrics_error"] = f"{type(exc).__name__}: {exc}"
         raw[variant.key] = record
-        series[variant.key] = run.series
-    opf = raw.get(OPF_BASELINE)
-    base = raw.get(NO_SUPPORT_BASELINE)
+        series.setdefault(variant.record_id, run.series)
+    groups: dict[str, list[Variant]] = {}
     for variant in variants:
-        record = compare(raw[variant.key], opf=opf, no_support=base)
-        if variant.kind == "baseline":
-            result.baselines[variant.key] = record
-        elif variant.kind == "local":
+        groups.setdefault(variant.record_id, []).append(variant)
+    repeated = any(len(members) > 1 for members in groups.values())
+
+    def merged(members: list[Variant], records: list[dict[str, Any]], keys: Sequence[str]) -> dict[str, Any]:
+        return (aggregate_repeats(records, keys, variant=members[0].record_id) if repeated else records[0])
+
+    # the baselines' means first: every run is compared with them
+    means = {gid: merged(members, [raw[v.key] for v in members], METRIC_KEYS) for gid, members in groups.items()}
+    opf = means.get(OPF_BASELINE)
+    bases = {label: means.get(key) for label, key in NO_SUPPORT_BASELINES.items()}
+    for gid, members in groups.items():
+        runs = [compare(raw[v.key], opf=opf, no_support=bases) for v in members]
+        record = merged(members, runs, METRIC_KEYS + comparison_keys(bases))
+        kind = members[0].kind
+        if kind == "baseline":
+            result.baselines[gid] = record
+        elif kind == "local":
             result.local.append(record)
         else:
             result.records.append(record)
@@ -204,9 +244,11 @@ def run_experiment(variants: Sequence[Variant], out_dir: str | Path, *, scenario
         "experiment": "comm-loss",
         "scenario": scenario_name,
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "repeats": max(len(members) for members in groups.values()) if groups else 0,
         "records": result.records,
         "baselines": result.baselines,
         "local_strategies": result.local,
+        "saving_split": saving_split(opf, bases["opf_voltage"], bases["case_voltage"]),
         "failed": result.failed,
     }
     (out / "experiment.json").write_text(json.dumps(_json_safe(doc), indent=2, allow_nan=False) + "\n")

@@ -14,6 +14,7 @@ import re
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping, Sequence
 
+from .integrals import energy_kwh
 from .realtime_health import realtime_health_lines
 
 __all__ = [
@@ -249,9 +250,12 @@ def time_mean(t_s: Sequence[float], values: Sequence[float], *, t_from_s: float 
     return _trapezoid(times, vals) / span
 
 
-def energy_losses_kwh(grid: Sequence[GridSample]) -> float:
-    """Integral of the feeder's active losses over the run (trapezoid over ``losses_kw``), in kWh."""
-    return _trapezoid([s.t_s for s in grid], [s.losses_kw for s in grid]) / 3600.0
+def energy_losses_kwh(grid: Sequence[GridSample], *, start_s: float | None = None,
+                      end_s: float | None = None) -> float:
+    """Integral of the feeder's active losses (``losses_kw``) over ``[start_s, end_s]`` in kWh, the first and
+    last samples held to the edges (:func:`pvq_nodes.report.integrals.energy_kwh`, as ``experiment.json``);
+    ``None``: from the first or to the last sample."""
+    return energy_kwh([s.t_s for s in grid], [s.losses_kw for s in grid], start_s, end_s)
 
 
 def utility_q_stats(grid: Sequence[GridSample], *, t_from_s: float | None = None) -> dict[str, float | None]:
@@ -326,7 +330,8 @@ def summarize(series: RunSeries, *, scenario: str, network: str, duration_s: flo
               extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The summary of one run (the content of ``summary.json``).
 
-    Keys: ``scenario``, ``network``, ``duration_s``, ``rtf``, ``energy_losses_kwh``, ``utility_q_mvar``
+    Keys: ``scenario``, ``network``, ``duration_s``, ``rtf``, ``energy_losses_kwh`` (over ``energy_interval_s``,
+    ``[0, duration_s]``, as the experiments integrate), ``utility_q_mvar``
     ``{mean, min, max}``, ``utility_q_mvar_second_half_mean`` (from ``duration_s / 2`` on), ``v_min_pu``,
     ``v_max_pu``, ``dispatches`` (one :func:`dispatch_record` each, in time order, those of a restarted
     dispatcher too; empty without a dispatcher), ``inverters`` and ``meters`` (per bus: P/Q statistics),
@@ -351,7 +356,9 @@ def summarize(series: RunSeries, *, scenario: str, network: str, duration_s: flo
         "duration_s": float(duration_s),
         "rtf": float(rtf),
         "substation_bus": substation_bus,
-        "energy_losses_kwh": energy_losses_kwh(series.grid) if series.grid else None,
+        "energy_losses_kwh": energy_losses_kwh(series.grid, start_s=0.0, end_s=float(duration_s))
+        if series.grid else None,
+        "energy_interval_s": [0.0, float(duration_s)],
         "utility_q_mvar": utility_q_stats(series.grid),
         "utility_q_mvar_second_half_mean": utility_q_stats(series.grid, t_from_s=duration_s / 2)["mean"],
         "v_min_pu": v_min,

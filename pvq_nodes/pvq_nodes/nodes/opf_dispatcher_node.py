@@ -17,7 +17,7 @@ import json
 import math
 import sys
 import time
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 from pvq_msgs.msg import (DispatcherStatus, InverterTelemetry, LoadMeterTelemetry, ReactivePowerCommand,
                           VoltageSetpoint)
@@ -210,6 +210,8 @@ class OpfDispatcherNode(Node):
         self._undecodable_said = 0
         self._last_sample_wall_s: dict[str, float] = {}       # at_tick: when a tick last found samples
         inverter_qos = with_deadline(TELEMETRY_QOS, deadline_s, lease_s if lease_s > 0.0 else None)
+        self._input_topics = {**{inverter_input_name(b): topics.inverter_telemetry(b) for b in plant_buses},
+                              **{meter_input_name(b): topics.meter_telemetry(b) for b in monitored}}
         for bus in plant_buses:
             self._subscribe_telemetry(InverterTelemetry, topics.inverter_telemetry(bus), inverter_input_name(bus),
                                       functools.partial(self.on_inverter_telemetry, bus), inverter_qos,
@@ -484,12 +486,23 @@ class OpfDispatcherNode(Node):
         self._status_pub.publish(status)
         if outcome.alarm:
             self.get_logger().warning(f"dispatch {outcome.dispatch_id} at {tick_ns / NS_PER_S:g} s: "
-                                      f"{outcome.alarm.name}: {outcome.alarm_text}")
+                                      f"{outcome.alarm.name}: {outcome.alarm_text}"
+                                      + self._graph_note(outcome.inputs.missing))
         else:
             q_text = ", ".join(f"bus{b} {q:+.4f}" for b, q in outcome.q_cmd_mvar.items())
             self.get_logger().info(f"dispatch {outcome.dispatch_id} at {tick_ns / NS_PER_S:g} s: Qcmd [{q_text}] "
                                    f"Mvar, V {outcome.v_substation_pu:.4f} pu, {outcome.solver_status} in "
                                    f"{outcome.solve_ms:.1f} ms")
+
+
+    def _graph_note(self, missing: Sequence[str]) -> str:
+        """For inputs never received: how many writers of each topic DDS discovery shows this node (0 = the
+        device's participant not discovered yet; more = discovered, yet nothing delivered)."""
+        if not missing:
+            return ""
+        counts = ", ".join(f"{self._input_topics[name]} {self.count_publishers(self._input_topics[name])}"
+                           for name in missing if name in self._input_topics)
+        return f" (publishers in the DDS graph: {counts})"
 
 
 def main(args: list[str] | None = None) -> int:

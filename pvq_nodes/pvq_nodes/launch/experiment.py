@@ -208,7 +208,9 @@ def run_experiment(variants: Sequence[Variant], out_dir: str | Path, *, scenario
         record: dict[str, Any] = {"variant": variant.key, "kind": variant.kind, "fault": variant.fault,
                                   "fallback": variant.fallback, "seed": variant.seed,
                                   "run_dir": str(out / variant.key), "exit_code": run.exit_code,
-                                  "failed": not run.ok}
+                                  "failed": not run.ok, "degraded": list(run.degraded_reasons)}
+        if run.degraded:
+            _say(stream, f"pvq experiment: {variant.key} fell behind real time; its figures carry that noise")
         if not run.ok:
             record["message"] = run.message
             result.failed.append(variant.key)

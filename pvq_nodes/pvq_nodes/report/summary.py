@@ -14,7 +14,7 @@ import re
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping, Sequence
 
-from .integrals import energy_kwh
+from .integrals import energy_kwh, trapezoid
 from .realtime_health import realtime_health_lines
 
 __all__ = [
@@ -226,10 +226,6 @@ def series_from_messages(messages: Iterable[tuple[str, Any]]) -> RunSeries:
 
 
 # ----- computations -----------------------------------------------------------------------------------------
-def _trapezoid(t: Sequence[float], y: Sequence[float]) -> float:
-    return sum(0.5 * (y[i] + y[i + 1]) * (t[i + 1] - t[i]) for i in range(len(t) - 1))
-
-
 def time_mean(t_s: Sequence[float], values: Sequence[float], *, t_from_s: float | None = None,
               t_to_s: float | None = None) -> float | None:
     """Time-weighted mean of samples (trapezoid rule) over the samples with ``t_from_s <= t <= t_to_s``.
@@ -247,7 +243,7 @@ def time_mean(t_s: Sequence[float], values: Sequence[float], *, t_from_s: float 
     span = times[-1] - times[0]
     if span <= 0:
         return sum(vals) / len(vals)
-    return _trapezoid(times, vals) / span
+    return trapezoid(times, vals) / span
 
 
 def energy_losses_kwh(grid: Sequence[GridSample], *, start_s: float | None = None,

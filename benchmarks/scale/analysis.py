@@ -24,8 +24,6 @@ LINK_LOST = 2
 NS_PER_S = 1_000_000_000
 
 _PHASES = re.compile(r"bench-phases (\{.*\})")
-_SUPERSEDED = re.compile(r"(\d+) dispatch tick\(s\) before \S+ s superseded")
-_LATE = re.compile(r"dispatch due at \S+ s runs (\d+) ms of sim time late")
 
 
 def _stamp_ns(stamp: Any) -> int:
@@ -63,10 +61,12 @@ def analyse_point(measure: dict[str, Any]) -> dict[str, Any]:
     # --- the dispatcher's log
     log_path = out / "logs" / "opf_dispatcher.log"
     log = log_path.read_text(encoding="utf-8", errors="replace") if log_path.exists() else ""
-    figures["superseded_ticks"] = sum(int(m.group(1)) for m in _SUPERSEDED.finditer(log))
-    late = [int(m.group(1)) for m in _LATE.finditer(log)]
-    figures["late_ticks"] = len(late)
-    figures["late_max_ms"] = max(late, default=0)
+    from pvq_nodes.report.realtime_health import dispatcher_ticks_from_log   # the run's own reading of it
+
+    ticks = dispatcher_ticks_from_log(log)
+    figures["superseded_ticks"] = ticks["superseded"]
+    figures["late_ticks"] = ticks["late"]
+    figures["late_max_ms"] = ticks["max_late_ms"] or 0
     phases = [json.loads(m.group(1)) for m in _PHASES.finditer(log)][1:]   # +phases; without the first dispatch
     if phases:
         figures["phases"] = {name: [_percentile([row[name] for row in phases if name in row], q) for q in (50, 99)]

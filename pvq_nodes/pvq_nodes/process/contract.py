@@ -78,6 +78,22 @@ def use_pvq_profile(environ: MutableMapping[str, str] | None = None) -> str:
 #: Largest ROS_DOMAIN_ID whose DDS ports stay valid on Linux (ROS 2 documentation: 0..101 safe, 0..232 valid).
 DOMAIN_ID_MAX = 232
 
+# ----- the physics plane -------------------------------------------------------------------------------------
+#: The physics plane (``/clock``, lock-step grants, the devices' physical coupling and ``/grid/state``) runs on a
+#: DDS domain of its own, so that the SCADA plane's faults (the fault layer, a cut test-host link) never touch it
+#: (docs/planes.md). Its id is the SCADA domain's plus this offset, modulo :data:`DOMAIN_ID_MAX`: for the
+#: launcher's default SCADA ids 100..200 that is 217..231 and 0..85, never one of the range itself.
+PHYSICS_DOMAIN_OFFSET = 117
+
+
+def physics_domain_id(scada_domain_id: int) -> int:
+    """The physics plane's ROS domain id of a run whose SCADA plane is on ``scada_domain_id``.
+
+    :raises ValueError: ``scada_domain_id`` outside 0..232."""
+    if not 0 <= int(scada_domain_id) <= DOMAIN_ID_MAX:
+        raise ValueError(f"ROS domain id must be within 0..{DOMAIN_ID_MAX}, got {scada_domain_id}")
+    return (int(scada_domain_id) + PHYSICS_DOMAIN_OFFSET) % DOMAIN_ID_MAX
+
 #: Thread-pool sizes of every node process: the OPF's and the power flow's matrices are far too small for
 #: parallel BLAS or OpenMP, whose idle threads spin on the CPU the other nodes need (benchmarks/RESULTS.md,
 #: latency).

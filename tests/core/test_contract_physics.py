@@ -1,0 +1,22 @@
+"""The physics plane's domain id (pvq_nodes.process.contract.physics_domain_id)."""
+
+import pytest
+
+from pvq_nodes.process.contract import DOMAIN_ID_MAX, physics_domain_id
+
+
+def test_physics_domain_never_collides_with_the_launchers_default_range() -> None:
+    ids = {physics_domain_id(d) for d in range(100, 201)}
+    assert not ids & set(range(100, 201))
+    assert len(ids) == 101
+    assert all(0 <= d <= DOMAIN_ID_MAX for d in ids)
+
+
+def test_physics_domain_differs_from_its_scada_domain_for_every_id() -> None:
+    assert all(physics_domain_id(d) != d for d in range(DOMAIN_ID_MAX + 1))
+
+
+@pytest.mark.parametrize("bad", [-1, DOMAIN_ID_MAX + 1])
+def test_physics_domain_of_an_invalid_id_is_refused(bad: int) -> None:
+    with pytest.raises(ValueError, match="within 0..232"):
+        physics_domain_id(bad)

@@ -14,6 +14,9 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/FeederState.msg"
   "msg/DispatcherStatus.msg"
   "msg/LinkState.msg"
+  "msg/PowerInjection.msg"
+  "msg/StepGrant.msg"
+  "msg/StepAck.msg"
   "srv/OperateBreaker.srv"
   DEPENDENCIES std_msgs builtin_interfaces
 )

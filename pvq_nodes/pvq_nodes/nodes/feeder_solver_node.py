@@ -1,7 +1,8 @@
 """feeder_solver_node: the physical feeder -- an AC power flow of the actual injections, on ``/grid/state``.
 
 Every ``solve_period_s`` of sim time it solves the case ``network`` with the latest P and Q of every plant and
-meter and the substation setpoint in force, warm-started, and publishes ``FeederState`` (``converged: false``
+load, as they inject them on the physics plane (``/physics/inverter/bus<N>``, ``/physics/load/bus<N>``; never
+their SCADA telemetry), and the substation setpoint in force, warm-started, and publishes ``FeederState`` (``converged: false``
 with the last good voltages when it fails). Setpoints arrive through the fault layer (downlink ``substation``),
 are converted by :mod:`pvq_nodes.ros.command_wire` and go through the core's
 :class:`~pvq_nodes.core.command_gate.SetpointGate` (authenticated with the ``keystore``); refusals are counted in
@@ -15,24 +16,25 @@ import math
 import sys
 import time
 
-from pvq_msgs.msg import FeederState, InverterTelemetry, LoadMeterTelemetry, VoltageSetpoint
+from pvq_msgs.msg import FeederState, PowerInjection, VoltageSetpoint
 from rclpy.node import Node
 
 from pvq_nodes.core.auth import SUBSTATION_DEVICE
 from pvq_nodes.core.casefile import read_case
 from pvq_nodes.core.command_gate import SetpointGate
+from pvq_nodes.core.lockstep import PHASE_DEVICES, PHASE_GRID
 from pvq_nodes.core.network import Network, NetworkError
 from pvq_nodes.core.powerflow import PowerFlowNotConverged, PowerFlowSolver
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.command_wire import setpoint_from_msg
 from pvq_nodes.ros.convert import NS_PER_S, failed_feeder_state_msg, feeder_state_msg
 from pvq_nodes.ros.impaired import LinkFaultLayer, declare_link_faults
+from pvq_nodes.ros.lockstep import PacedNode
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.auth_params import declare_verifier
 from pvq_nodes.ros.params import (config_error, declare_double, declare_double_array,
                                   declare_int_array, declare_string, require_same_length)
-from pvq_nodes.ros.qos import (COMMAND_QOS, STATE_QOS, TELEMETRY_QOS, lean_publisher_events,
-                               lean_subscription_events)
+from pvq_nodes.ros.qos import COMMAND_QOS, PHYSICS_QOS, STATE_QOS, lean_publisher_events, lean_subscription_events
 
 NODE_NAME = "feeder_solver"
 
@@ -54,11 +56,14 @@ def build_feeder(node: Node, case: Network, plant_buses: list[int], ratings_mva:
         raise config_error(node, "plant_buses", str(exc)) from None
 
 
-class FeederSolverNode(Node):
-    """Solves the feeder's power flow from the devices' telemetry and publishes the state."""
+class FeederSolverNode(PacedNode):
+    """Solves the feeder's power flow from the devices' physical injections and publishes the state.
+
+    Lock-step: the setpoint is taken at the start of each step's device phase, the injections at the start of
+    its grid phase, in which the solve timer fires."""
 
     def __init__(self, **node_kwargs: object) -> None:
-        super().__init__(NODE_NAME, **node_kwargs)
+        super().__init__(NODE_NAME, phases=(PHASE_DEVICES, PHASE_GRID), **node_kwargs)
         network = declare_string(self, "network", "", "case file: absolute path or shipped case name",
                                  allow_empty=False)
         solve_period_s = declare_double(self, "solve_period_s", 0.02, "power-flow period in sim time, s",
@@ -99,20 +104,29 @@ class FeederSolverNode(Node):
         self._failures = 0
         self._warned: set[str] = set()
 
-        self._state_pub = self.create_publisher(FeederState, topics.GRID_STATE, STATE_QOS,
-                                                event_callbacks=lean_publisher_events())
+        self._state_pub = self.physics.publisher(FeederState, topics.GRID_STATE, STATE_QOS,
+                                                 event_callbacks=lean_publisher_events())
+        # the SCADA domain's copy, for ROS tools (no pvq node reads it there)
+        self._mirror_pub = (self.create_publisher(FeederState, topics.GRID_STATE, STATE_QOS,
+                                                  event_callbacks=lean_publisher_events())
+                            if self.physics.separate else None)
         for bus in plant_buses:
-            self.create_subscription(InverterTelemetry, topics.inverter_telemetry(bus),
-                                     functools.partial(self.on_inverter_telemetry, bus), TELEMETRY_QOS,
-                                     event_callbacks=lean_subscription_events())
+            self.physics.subscribe(PowerInjection, topics.physics_inverter(bus),
+                                   functools.partial(self.on_inverter_injection, bus), PHYSICS_QOS, phase=PHASE_GRID)
         for bus in meter_buses:
-            self.create_subscription(LoadMeterTelemetry, topics.meter_telemetry(bus),
-                                     functools.partial(self.on_meter_telemetry, bus), TELEMETRY_QOS,
-                                     event_callbacks=lean_subscription_events())
+            self.physics.subscribe(PowerInjection, topics.physics_load(bus),
+                                   functools.partial(self.on_load_injection, bus), PHYSICS_QOS, phase=PHASE_GRID)
         self._faults = LinkFaultLayer(self, fault_table)
-        self._faults.subscribe(VoltageSetpoint, topics.SUBSTATION_SETPOINT, self.on_setpoint, COMMAND_QOS,
-                               link="substation", direction="downlink")
-        self._timer = self.create_timer(solve_period_s, self.on_solve_timer)
+        inputs = self.phase_inputs(PHASE_DEVICES)
+        if inputs is None:
+            self._faults.subscribe(VoltageSetpoint, topics.SUBSTATION_SETPOINT, self.on_setpoint, COMMAND_QOS,
+                                   link="substation", direction="downlink")
+        else:
+            inputs.adopt("substation", self._faults.subscribe(
+                VoltageSetpoint, topics.SUBSTATION_SETPOINT, self.on_setpoint, COMMAND_QOS, link="substation",
+                direction="downlink", event_callbacks=lean_subscription_events(), callback_group=inputs.group))
+        with self.in_phase(PHASE_GRID):
+            self._timer = self.create_timer(solve_period_s, self.on_solve_timer)
         self.get_logger().info(
             f"feeder {self._network.name!r}: {self._network.n_bus} buses, plants at {plant_buses}, meters at "
             f"{meter_buses}; power flow every {solve_period_s:g} s from V = {self._v_slack_pu:g} pu; setpoints "
@@ -124,19 +138,19 @@ class FeederSolverNode(Node):
                ", long-term keys (no auth_session: tags of other runs verify too)"))
 
     # ----- inputs -----------------------------------------------------------------------------------
-    def on_inverter_telemetry(self, bus: int, msg: InverterTelemetry) -> None:
+    def on_inverter_injection(self, bus: int, msg: PowerInjection) -> None:
         """Take a plant's actual P and Q (generator convention) as its injection."""
         if not (math.isfinite(msg.p_mw) and math.isfinite(msg.q_mvar)):
-            self._warn_once(f"inverter{bus}", f"non-finite telemetry from the plant at bus {bus} ignored "
+            self._warn_once(f"inverter{bus}", f"non-finite injection from the plant at bus {bus} ignored "
                                               f"(p_mw={msg.p_mw}, q_mvar={msg.q_mvar})")
             return
         self._p_inv_mw[bus] = float(msg.p_mw)
         self._q_inv_mvar[bus] = float(msg.q_mvar)
 
-    def on_meter_telemetry(self, bus: int, msg: LoadMeterTelemetry) -> None:
-        """Take a meter's P and Q (load convention) as its bus load."""
+    def on_load_injection(self, bus: int, msg: PowerInjection) -> None:
+        """Take a load's P and Q (load convention) as its bus load."""
         if not (math.isfinite(msg.p_mw) and math.isfinite(msg.q_mvar)):
-            self._warn_once(f"meter{bus}", f"non-finite telemetry from the meter at bus {bus} ignored "
+            self._warn_once(f"meter{bus}", f"non-finite load from the meter at bus {bus} ignored "
                                            f"(p_mw={msg.p_mw}, q_mvar={msg.q_mvar})")
             return
         self._loads[bus] = (float(msg.p_mw), float(msg.q_mvar))
@@ -184,14 +198,19 @@ class FeederSolverNode(Node):
                                           v_substation_pu=self._v_slack_pu,
                                           setpoints_rejected=self._gate.rejected,
                                           last_rejection=self._gate.last_rejection)
-            self._state_pub.publish(msg)
+            self._publish_state(msg)
             return
         self._v0 = result.v
         msg = feeder_state_msg(self._network, result, stamp=stamp, p_inv_mw=self._p_inv_mw,
                                q_inv_mvar=self._q_inv_mvar, loads=self._loads, v_substation_pu=self._v_slack_pu,
                                setpoints_rejected=self._gate.rejected, last_rejection=self._gate.last_rejection)
         self._last_good = msg
+        self._publish_state(msg)
+
+    def _publish_state(self, msg: FeederState) -> None:
         self._state_pub.publish(msg)
+        if self._mirror_pub is not None:
+            self._mirror_pub.publish(msg)
 
     def _warn_once(self, key: str, text: str) -> None:
         if key not in self._warned:

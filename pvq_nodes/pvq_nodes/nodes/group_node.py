@@ -172,8 +172,8 @@ def build_group(names: list[str]) -> list[Node]:
                     exc.node_name = name
                 raise
             nodes.append(node)
-        if len(nodes) > 1:
-            share_clock(nodes)
+        if len(nodes) > 1 and any(node.get_parameter("use_sim_time").value for node in nodes):
+            share_clock(nodes)      # (pvq's device nodes take their time from the physics plane instead)
         fed = share_grid_state(nodes)
         dropped = share_telemetry_timers(nodes)
         if nodes:

@@ -16,11 +16,12 @@ import sys
 import time
 from typing import Any
 
-from pvq_msgs.msg import FeederState, InverterTelemetry, ReactivePowerCommand
+from pvq_msgs.msg import FeederState, InverterTelemetry, PowerInjection, ReactivePowerCommand
 from rclpy.event_handler import QoSRequestedDeadlineMissedInfo, QoSLivelinessChangedInfo, SubscriptionEventCallbacks
 from rclpy.node import Node
 
 from pvq_nodes.core.auth import CommandVerifier, inverter_device
+from pvq_nodes.core.lockstep import PHASE_DEVICES
 from pvq_nodes.core.local_control import (FALLBACK_MODES, VOLT_VAR_CATEGORY_B_Q_PCT, VOLT_VAR_CATEGORY_B_V_PU,
                                           VOLT_VAR_POINTS, VOLT_VAR_Q_MAX_PCT, VOLT_VAR_V_MAX_PU, VOLT_VAR_V_MIN_PU,
                                           FallbackSpec, FallbackSpecError)
@@ -33,13 +34,14 @@ from pvq_nodes.core.reactive_power_controller import ReactivePowerController
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.auth_params import declare_verifier
 from pvq_nodes.ros.command_wire import command_from_msg
-from pvq_nodes.ros.convert import NS_PER_S, BusVoltageReader, inverter_telemetry_msg
+from pvq_nodes.ros.convert import NS_PER_S, BusVoltageReader, inverter_telemetry_msg, power_injection_msg
 from pvq_nodes.ros.impaired import LinkFaultLayer, declare_link_faults
+from pvq_nodes.ros.lockstep import PacedNode
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.params import (config_error, declare_bool, declare_double, declare_double_array, declare_int,
                                   declare_string, require_same_length)
-from pvq_nodes.ros.qos import (COMMAND_QOS, STATE_QOS, TELEMETRY_QOS, lean_publisher_events,
-                               lean_subscription_events, with_deadline)
+from pvq_nodes.ros.qos import (COMMAND_QOS, PHYSICS_QOS, STATE_QOS, TELEMETRY_QOS, lean_publisher_events,
+                               lean_subscription_events, reliable, with_deadline)
 
 NODE_NAME = "inverter"
 DEFAULT_P_RATED_SHARE = 0.9        # p_rated_mw not given: 0.9 * s_rating_mva (as the scenario default)
@@ -123,11 +125,11 @@ def rejection_kind(reason: str) -> str:
     return reason.split(" ", 1)[0].rstrip(":")
 
 
-class InverterNode(Node):
+class InverterNode(PacedNode):
     """One PV plant: steps the plant model on a sim-time timer, follows Qcmd, publishes telemetry."""
 
     def __init__(self, **node_kwargs: object) -> None:
-        super().__init__(NODE_NAME, **node_kwargs)
+        super().__init__(NODE_NAME, phases=(PHASE_DEVICES,), **node_kwargs)
         self._bus = declare_int(self, "bus", 0, "case-file bus number of the PCC", min_value=1)
         self._read_v_pu = BusVoltageReader(self._bus)
         self._s_rating_mva = declare_double(self, "s_rating_mva", 0.5, "inverter apparent-power rating, MVA",
@@ -169,6 +171,10 @@ class InverterNode(Node):
                              "sim-time periods divided by it", min_value=1e-6, max_value=1e6)
 
         verifier = declare_verifier(self, inverter_device(self._bus))
+        if self.lockstep and (deadline_s > 0.0 or lease_s > 0.0):
+            self.get_logger().info("lock-step: no wall-time command deadline or liveliness lease (the reversion "
+                                   "timeout, in sim time, supervises the link)")
+            deadline_s = lease_s = 0.0
 
         self._v_pcc_pu = 1.0
         self._p_mw = 0.0
@@ -182,20 +188,29 @@ class InverterNode(Node):
         self._last_step_s: float | None = None
         self._samples_published = 0                 # the next telemetry's sequence number
 
-        telemetry_qos = with_deadline(TELEMETRY_QOS, telemetry_period_s / rtf, lease_s if lease_s > 0.0 else None)
+        telemetry_qos = (reliable(TELEMETRY_QOS) if self.lockstep else
+                         with_deadline(TELEMETRY_QOS, telemetry_period_s / rtf, lease_s if lease_s > 0.0 else None))
         self._telemetry_pub = self.create_publisher(InverterTelemetry, topics.inverter_telemetry(self._bus),
                                                     telemetry_qos, event_callbacks=lean_publisher_events())
+        self._injection_pub = self.physics.publisher(PowerInjection, topics.physics_inverter(self._bus),
+                                                     PHYSICS_QOS, event_callbacks=lean_publisher_events())
         # a zero Duration is the DDS default: no deadline, infinite lease
         command_qos = with_deadline(COMMAND_QOS, deadline_s, lease_s if lease_s > 0.0 else None)
-        events = SubscriptionEventCallbacks(deadline=self.on_command_deadline_missed,
-                                            liveliness=self.on_command_liveliness)
         self._faults = LinkFaultLayer(self, faults)
         self._command_deadline_s = deadline_s
         self._link = inverter_device(self._bus)     # the downlink fault layer names it so too
-        self._faults.subscribe(ReactivePowerCommand, topics.inverter_command(self._bus), self.on_command,
-                               command_qos, link=self._link, direction="downlink", event_callbacks=events)
-        self.create_subscription(FeederState, topics.GRID_STATE, self.on_grid_state, STATE_QOS,
-                                 event_callbacks=lean_subscription_events())
+        inputs = self.phase_inputs(PHASE_DEVICES)   # lock-step: commands are taken at the start of the step
+        if inputs is None:
+            events = SubscriptionEventCallbacks(deadline=self.on_command_deadline_missed,
+                                                liveliness=self.on_command_liveliness)
+            self._faults.subscribe(ReactivePowerCommand, topics.inverter_command(self._bus), self.on_command,
+                                   command_qos, link=self._link, direction="downlink", event_callbacks=events)
+        else:
+            inputs.adopt(self._link, self._faults.subscribe(
+                ReactivePowerCommand, topics.inverter_command(self._bus), self.on_command, command_qos,
+                link=self._link, direction="downlink", event_callbacks=lean_subscription_events(),
+                callback_group=inputs.group))
+        self.physics.subscribe(FeederState, topics.GRID_STATE, self.on_grid_state, STATE_QOS, phase=PHASE_DEVICES)
         self.telemetry_timer = self.create_timer(telemetry_period_s, self.on_telemetry_timer)
         self.get_logger().info(
             f"plant at bus {self._bus}: {model} model, S {self._s_rating_mva:g} MVA, array "
@@ -304,6 +319,9 @@ class InverterNode(Node):
             last_rejection=controller.last_rejection,
             q_cmd_received_mvar=command.q_mvar if command is not None else math.nan,
             command_latency_ms=self._latency_ms))
+        self._injection_pub.publish(power_injection_msg(
+            stamp=now.to_msg(), frame_id=self.get_name(), sequence=self._samples_published, bus=self._bus,
+            p_mw=out.p_mw, q_mvar=out.q_mvar))
         self._samples_published += 1
 
     def _log_once(self, key: str, text: str) -> None:

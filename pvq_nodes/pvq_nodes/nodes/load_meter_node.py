@@ -2,7 +2,8 @@
 
 Every ``telemetry_period_s`` of sim time it applies the scheduled breaker operations that are due
 (:class:`pvq_nodes.core.breakers.BreakerPanel`) and publishes ``LoadMeterTelemetry`` (load convention) on
-``/meter/bus<N>/telemetry``; ``/meter/bus<N>/operate_breaker`` opens or closes one breaker now. Without
+``/meter/bus<N>/telemetry`` and the load it draws on ``/physics/load/bus<N>`` (physics plane);
+``/meter/bus<N>/operate_breaker`` opens or closes one breaker now. Without
 breakers it meters a constant load. Its telemetry writer offers the period (wall time) as deadline and
 ``liveliness_lease_s``. Parameters: docs/architecture.md; details: docs/msgpath.md ("The load meter node").
 """
@@ -12,28 +13,30 @@ from __future__ import annotations
 import math
 import sys
 
-from pvq_msgs.msg import FeederState, LoadMeterTelemetry
+from pvq_msgs.msg import FeederState, LoadMeterTelemetry, PowerInjection
 from pvq_msgs.srv import OperateBreaker
-from rclpy.node import Node
 
 from pvq_nodes.core.breakers import BreakerAction, BreakerError, BreakerPanel, LoadBranch, ScheduledOperation
 from pvq_nodes.core.casefile import read_case
+from pvq_nodes.core.lockstep import PHASE_DEVICES
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.convert import (NS_PER_S, BreakerActionError, BusVoltageReader, breaker_action_from_msg,
-                                   load_meter_msg)
+                                   load_meter_msg, power_injection_msg)
+from pvq_nodes.ros.lockstep import PacedNode
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.params import (config_error, declare_bool_array, declare_double, declare_double_array,
                                   declare_int, declare_string, declare_string_array, require_same_length)
-from pvq_nodes.ros.qos import STATE_QOS, TELEMETRY_QOS, lean_publisher_events, lean_subscription_events, with_deadline
+from pvq_nodes.ros.qos import (PHYSICS_QOS, STATE_QOS, TELEMETRY_QOS, lean_publisher_events, reliable,
+                               with_deadline)
 
 NODE_NAME = "meter"
 
 
-class LoadMeterNode(Node):
+class LoadMeterNode(PacedNode):
     """The breakers and meter of one load bus."""
 
     def __init__(self, **node_kwargs: object) -> None:
-        super().__init__(NODE_NAME, **node_kwargs)
+        super().__init__(NODE_NAME, phases=(PHASE_DEVICES,), **node_kwargs)
         self._bus = declare_int(self, "bus", 0, "case-file bus number of the load", min_value=1)
         self._read_v_pu = BusVoltageReader(self._bus)
         telemetry_period_s = declare_double(self, "telemetry_period_s", 0.02, "telemetry period in sim time, s",
@@ -49,11 +52,13 @@ class LoadMeterNode(Node):
 
         self._v_pu = math.nan
         self._samples_published = 0                 # the next telemetry's sequence number
-        telemetry_qos = with_deadline(TELEMETRY_QOS, telemetry_period_s / rtf, lease_s if lease_s > 0.0 else None)
+        telemetry_qos = (reliable(TELEMETRY_QOS) if self.lockstep else
+                         with_deadline(TELEMETRY_QOS, telemetry_period_s / rtf, lease_s if lease_s > 0.0 else None))
         self._telemetry_pub = self.create_publisher(LoadMeterTelemetry, topics.meter_telemetry(self._bus),
                                                     telemetry_qos, event_callbacks=lean_publisher_events())
-        self.create_subscription(FeederState, topics.GRID_STATE, self.on_grid_state, STATE_QOS,
-                                 event_callbacks=lean_subscription_events())
+        self._injection_pub = self.physics.publisher(PowerInjection, topics.physics_load(self._bus), PHYSICS_QOS,
+                                                     event_callbacks=lean_publisher_events())
+        self.physics.subscribe(FeederState, topics.GRID_STATE, self.on_grid_state, STATE_QOS, phase=PHASE_DEVICES)
         self._service = self.create_service(OperateBreaker, topics.breaker_service(self._bus),
                                             self.on_operate_breaker)
         self.telemetry_timer = self.create_timer(telemetry_period_s, self.on_telemetry_timer)
@@ -170,6 +175,9 @@ class LoadMeterNode(Node):
         self._telemetry_pub.publish(load_meter_msg(
             stamp=self.get_clock().now().to_msg(), sequence=self._samples_published, bus=self._bus, p_mw=p_mw,
             q_mvar=q_mvar, v_pu=self._v_pu, breaker_names=self._panel.names, breaker_closed=self._panel.closed))
+        self._injection_pub.publish(power_injection_msg(
+            stamp=self.get_clock().now().to_msg(), frame_id=self.get_name(), sequence=self._samples_published,
+            bus=self._bus, p_mw=p_mw, q_mvar=q_mvar))
         self._samples_published += 1
 
 

@@ -30,18 +30,20 @@ from pvq_nodes.core.command_gate import Command, Setpoint
 from pvq_nodes.core.dispatch import DispatchConfigError, Dispatcher, build_opf
 from pvq_nodes.core.dispatch_inputs import inverter_input_name, meter_input_name
 from pvq_nodes.core.local_control import FallbackSpec, FallbackSpecError
+from pvq_nodes.core.lockstep import PHASE_GRID
 from pvq_nodes.core.network import NetworkError
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.command_wire import CommandEncoder, setpoint_msg
 from pvq_nodes.ros.convert import NS_PER_S, dispatcher_status_msg, ns_to_time_msg, time_msg_to_s
 from pvq_nodes.ros.impaired import LinkFaultLayer, declare_link_faults
+from pvq_nodes.ros.lockstep import PacedNode
 from pvq_nodes.ros.sampled import SampledInputs
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.auth_params import declare_keystore
 from pvq_nodes.ros.params import (config_error, declare_bool, declare_double, declare_double_array,
                                   declare_int_array, declare_string, require_same_length)
 from pvq_nodes.ros.qos import (COMMAND_WRITER_QOS, POLLED_TELEMETRY_QOS, STATUS_QOS, TELEMETRY_QOS,
-                               lean_subscription_events, with_deadline)
+                               lean_subscription_events, reliable, with_deadline)
 
 NODE_NAME = "opf_dispatcher"
 COMMAND_VALIDITY_PERIODS = 4.0      # command_valid_for_s not given: 4 * period_s
@@ -115,11 +117,11 @@ def declare_signer(node: Node, plant_buses: list[int]) -> CommandSigner | None:
     return CommandSigner(keystore)
 
 
-class OpfDispatcherNode(Node):
+class OpfDispatcherNode(PacedNode):
     """Runs the dispatch on the sim-time grid and publishes commands, setpoint and status."""
 
     def __init__(self, **node_kwargs: object) -> None:
-        super().__init__(NODE_NAME, **node_kwargs)
+        super().__init__(NODE_NAME, phases=(PHASE_GRID,), **node_kwargs)
         network = declare_string(self, "network", "", "case file: absolute path or shipped case name",
                                  allow_empty=False)
         enabled = declare_bool(self, "enabled", True, "false = no-support baseline: Qcmd 0 to every inverter")
@@ -164,6 +166,11 @@ class OpfDispatcherNode(Node):
         require_same_length(self, "plant_buses",
                             {"plant_buses": len(plant_buses), "plant_s_rating_mva": len(ratings)})
         fallbacks = parse_plant_fallbacks(self, fallbacks_text, plant_buses)
+        if self.lockstep:      # every sample of a step is read at the tick; links are judged in sim time
+            if deadline_s > 0.0 or lease_s > 0.0 or not at_tick:
+                self.get_logger().info("lock-step: telemetry read at the ticks, no wall-time deadline or "
+                                       "liveliness lease (the staleness limit, in sim time, supervises the links)")
+            at_tick, deadline_s, lease_s = True, 0.0, 0.0
         self._signer = declare_signer(self, plant_buses)
         if math.isnan(first_at_s):
             first_at_s = period_s
@@ -194,7 +201,8 @@ class OpfDispatcherNode(Node):
             raise config_error(self, "plant_buses", str(exc)) from None
 
         # a zero Duration is the DDS default: no deadline, infinite lease
-        command_qos = with_deadline(COMMAND_WRITER_QOS, period_s / rtf, lease_s if lease_s > 0.0 else None)
+        command_qos = (COMMAND_WRITER_QOS if self.lockstep else
+                       with_deadline(COMMAND_WRITER_QOS, period_s / rtf, lease_s if lease_s > 0.0 else None))
         self._command_pubs = {bus: self.create_publisher(ReactivePowerCommand, topics.inverter_command(bus),
                                                          command_qos) for bus in plant_buses}
         self._command_encoder = CommandEncoder()
@@ -276,7 +284,7 @@ class OpfDispatcherNode(Node):
         """
         table = self._faults.table
         impaired = table is not None and table.impairment(name, UPLINK) is not None
-        if self._sampled is None or impaired:
+        if self._sampled is None or (impaired and not self.lockstep):
             events = SubscriptionEventCallbacks(
                 deadline=functools.partial(self.on_telemetry_deadline, name),
                 liveliness=functools.partial(self.on_telemetry_liveliness, name),
@@ -287,7 +295,8 @@ class OpfDispatcherNode(Node):
             return
         # read at the tick: no deadline / lease requested, no event handlers (see SampledInputs)
         self._sampled.adopt(name, self._faults.subscribe(
-            msg_type, topic, callback, POLLED_TELEMETRY_QOS, link=name, direction=UPLINK,
+            msg_type, topic, callback, reliable(POLLED_TELEMETRY_QOS) if self.lockstep else POLLED_TELEMETRY_QOS,
+            link=name, direction=UPLINK,
             event_callbacks=lean_subscription_events(), callback_group=self._sampled.group), records=True)
         self._last_sample_wall_s[name] = time.monotonic()
 

@@ -1,6 +1,8 @@
 """recorder_node: every topic of the pvq graph (or a chosen few) into an MCAP rosbag2 bag.
 
-Topics are discovered every ``discovery_period_s`` and recorded raw (CDR untouched) with their receive time
+Topics are discovered every ``discovery_period_s`` on both planes (the physics plane's ``/clock``,
+``/grid/state`` and ``/physics/...`` from the physics domain, everything else from the SCADA domain; the
+lock-step grants are not recorded) and recorded raw (CDR untouched) with their receive time
 and DDS source timestamp; ``flush_period_s`` bounds what a SIGKILL loses (the bag is then recovered by
 :func:`pvq_nodes.ros.bag.recover_bag`). A topic that cannot be described is logged once and skipped.
 Parameters are listed in docs/architecture.md; the design is in docs/bag.md.
@@ -18,10 +20,12 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 
+from pvq_nodes.ros import topics as pvq_topics
 from pvq_nodes.ros.bag import BagError, BagWriter, make_typestore
 from pvq_nodes.ros.graph import GraphError, adapt_qos, expand_topic, message_class
 from pvq_nodes.ros.node_main import NodeConfigError, run_node
 from pvq_nodes.ros.params import declare_double, declare_string, declare_string_array
+from pvq_nodes.ros.physics_plane import declare_plane_parameters, physics_plane
 from pvq_nodes.ros.qos import lean_subscription_events
 
 NODE_NAME = "recorder"
@@ -29,6 +33,10 @@ SUBSCRIPTION_DEPTH = 100  # keep-last queue of each recording subscription (burs
 
 RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=SUBSCRIPTION_DEPTH,
                         reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+#: lock-step: keep every sample until it is written (a reliable writer then waits for the recorder)
+LOCKSTEP_RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.BEST_EFFORT,
+                                 durability=DurabilityPolicy.VOLATILE)
+NOT_RECORDED = {pvq_topics.PHYSICS_STEP, pvq_topics.PHYSICS_STEP_ACK}
 
 
 class RecorderNode(Node):
@@ -47,6 +55,7 @@ class RecorderNode(Node):
             self, "flush_period_s", 1.0, "period of pushing buffered data to the file; 0 = only on close",
             min_value=0.0, max_value=3600.0)
 
+        pace, domain = declare_plane_parameters(self)
         path = Path(output_dir).expanduser()
         if path.exists():
             raise NodeConfigError(f"parameter 'output_dir': {path} exists already; refusing to overwrite it",
@@ -60,6 +69,11 @@ class RecorderNode(Node):
         except BagError as exc:
             raise NodeConfigError(f"parameter 'output_dir': {exc}", node_name=self.get_name()) from None
 
+        self.physics = physics_plane(self, pace, domain)
+        if self.physics.stepper is not None:       # lock-step: an observer, ready once it records its topics
+            self.physics.stepper.add_node(self, ())
+            self.physics.stepper.add_readiness(self.readiness)
+        self._base_qos = LOCKSTEP_RECORD_QOS if self.physics.lockstep else RECORD_QOS
         self._subscriptions_by_topic: dict[str, object] = {}
         self._matched_reported: set[str] = set()
         self._skipped: dict[str, str] = {}
@@ -91,25 +105,44 @@ class RecorderNode(Node):
         if self._bag is None or not self._bag.is_open:
             return
         self._report_matches()
-        for topic, types in self.get_topic_names_and_types():
+        for node, topic, types in self._discovered():
             if topic in self._subscriptions_by_topic:
                 continue
             if self._wanted is None:
-                if topic_or_service_is_hidden(topic):
+                if topic_or_service_is_hidden(topic) or topic in NOT_RECORDED:
                     continue
             elif topic not in self._wanted:
                 continue
             try:
-                self._start_recording(topic, list(types))
+                self._start_recording(node, topic, list(types))
             except Exception as exc:  # noqa: BLE001 - one bad topic must never stop the recording
                 self._skip(topic, f"{type(exc).__name__}: {exc}")
 
-    def _start_recording(self, topic: str, types: list[str]) -> None:
+    def _discovered(self) -> list[tuple[Node, str, list[str]]]:
+        """``(node to subscribe with, topic, types)`` of every topic in the graph: physics-plane topics from
+        the plane's node (their SCADA-domain copies are not recorded), the others from this node."""
+        if not self.physics.separate:
+            return [(self, topic, types) for topic, types in self.get_topic_names_and_types()]
+        found = [(self.physics.node, topic, types) for topic, types in self.physics.node.get_topic_names_and_types()
+                 if pvq_topics.on_physics_plane(topic)]
+        found += [(self, topic, types) for topic, types in self.get_topic_names_and_types()
+                  if not pvq_topics.on_physics_plane(topic)]
+        return found
+
+    def readiness(self) -> tuple[bool, str]:
+        """Lock-step: ready once every wanted topic is recorded from a matched publisher."""
+        if self._wanted is None:
+            return True, ""
+        missing = sorted(t for t in self._wanted if t not in self._matched_reported)
+        return (not missing), (f"recorder: {len(missing)} topic(s) not yet matched, e.g. {missing[0]}"
+                               if missing else "")
+
+    def _start_recording(self, node: Node, topic: str, types: list[str]) -> None:
         if len(types) != 1:
             self._skip(topic, f"it has {len(types)} types ({', '.join(types)})")
             return
         msgtype = types[0]
-        publishers = list(self.get_publishers_info_by_topic(topic))
+        publishers = list(node.get_publishers_info_by_topic(topic))
         if not publishers:
             return  # only subscribers so far: its publishers' QoS are unknown; look again next time
         try:
@@ -129,11 +162,11 @@ class RecorderNode(Node):
             self._skip(topic, f"its publishers' type hash {foreign[0]} differs from the local definition of "
                               f"{msgtype} ({local_hash})")
             return
-        qos, warnings = adapt_qos(RECORD_QOS, publishers)
+        qos, warnings = adapt_qos(self._base_qos, publishers)
         for warning in warnings:
             self.get_logger().warning(f"{topic}: {warning}")
         self._bag.add_topic(topic, msgtype, [p.qos_profile for p in publishers])
-        self._subscriptions_by_topic[topic] = self.create_subscription(
+        self._subscriptions_by_topic[topic] = node.create_subscription(
             msg_class, topic, functools.partial(self.on_message, topic), qos, raw=True,
             event_callbacks=lean_subscription_events())
         self._report_matches()

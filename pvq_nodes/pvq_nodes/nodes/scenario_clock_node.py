@@ -1,10 +1,12 @@
-"""scenario_clock_node: the simulated time of a run, published on ``/clock``.
+"""scenario_clock_node: the simulated time of a run, published on ``/clock`` (physics plane, and a copy on the
+SCADA domain for ROS tools).
 
-Sim time advances from 0 in steps of ``clock_step_s`` at ``real_time_factor``, computed from the wall time
-elapsed, so it does not drift; a hold-up longer than ``max_jump_s`` dilates sim time instead of jumping it
-(counted and logged). It waits for ``expected_subscribers`` before t = 0, publishes ``/scenario/progress``
-and ends with code 0 at ``duration_s``, logging its largest lag behind ``real_time_factor``
-(docs/realtime-health.md). Parameters: docs/architecture.md; details: docs/msgpath.md ("The
+``pace: realtime``: sim time advances from 0 in steps of ``clock_step_s`` at ``real_time_factor``, computed
+from the wall time elapsed, so it does not drift; a hold-up longer than ``max_jump_s`` dilates sim time instead
+of jumping it (counted and logged). It waits for ``expected_subscribers`` before t = 0 and logs its largest lag
+behind ``real_time_factor`` (docs/realtime-health.md). ``pace: lockstep``: it grants each step's phases on
+``/physics/step`` and moves on when every member has answered (:class:`pvq_nodes.ros.step_coordinator.StepCoordinator`,
+docs/lockstep.md). Either way it publishes ``/scenario/progress`` and ends with code 0 at ``duration_s``. Parameters: docs/architecture.md; details: docs/msgpath.md ("The
 scenario clock node").
 """
 
@@ -23,7 +25,9 @@ from pvq_nodes.ros import topics
 from pvq_nodes.ros.convert import NS_PER_S, ns_to_time_msg
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.params import declare_double, declare_int
+from pvq_nodes.ros.physics_plane import declare_plane_parameters, physics_plane
 from pvq_nodes.ros.qos import CLOCK_QOS, STATUS_QOS
+from pvq_nodes.ros.step_coordinator import StepCoordinator
 
 NODE_NAME = "scenario_clock"
 PROGRESS_PERIOD_NS = 100_000_000       # /scenario/progress every 0.1 s of sim time
@@ -53,6 +57,15 @@ class ScenarioClockNode(Node):
         max_jump_s = declare_double(self, "max_jump_s", 0.05,
                                     "largest sim-time step of one publication when the process falls behind, s "
                                     "(0 = no limit: skip to the wall-paced time)", min_value=0.0, max_value=1e7)
+        pace, domain = declare_plane_parameters(self)
+        members = declare_int(self, "lockstep_members", 0, "lock-step: stepped ROS nodes to wait for before t = 0",
+                              min_value=0, max_value=100000)
+        observers = declare_int(self, "lockstep_observers", 0,
+                                "lock-step: observers (the recorder) to wait for before t = 0", min_value=0,
+                                max_value=1000)
+        max_rtf = declare_double(self, "max_real_time_factor", 0.0,
+                                 "lock-step: never run faster than this many sim seconds per wall second "
+                                 "(0 = as fast as the nodes allow)", min_value=0.0, max_value=1e6)
         self._duration_ns = int(round(duration_s * NS_PER_S))
         self._step_ns = int(round(clock_step_s * NS_PER_S))
         self._max_jump_ns = int(round(max_jump_s * NS_PER_S))
@@ -61,15 +74,23 @@ class ScenarioClockNode(Node):
         self._max_lag_ns = 0
         self._max_lag_at_ns = 0
 
-        self._clock_pub = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
+        self.physics = physics_plane(self, pace, domain, stepped=False)
+        self._clock_pub = self.physics.publisher(Clock, topics.CLOCK, CLOCK_QOS)
+        self._mirror_pub = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS) if self.physics.separate else None
         self._progress_pub = self.create_publisher(Float64, topics.SCENARIO_PROGRESS, STATUS_QOS)
         self._wall = RosClock(clock_type=ClockType.STEADY_TIME)
-        self._created_ns = self._wall.now().nanoseconds
-        self._start_ns: int | None = None      # wall time of sim t = 0 (moved by each dilation)
-        self._origin_ns: int | None = None     # wall time of the start (never moved): the lag's reference
         self._last_sim_ns = -1
         self._last_progress_k = -1
         self._finished = False
+        self.lockstep: StepCoordinator | None = None
+        if self.physics.lockstep:
+            self.lockstep = StepCoordinator(self, duration_ns=self._duration_ns, step_ns=self._step_ns,
+                                          members=members, observers=observers, max_rtf=max_rtf,
+                                          wait_s=self._wait_s, publish_time=self._publish)
+            return
+        self._created_ns = self._wall.now().nanoseconds
+        self._start_ns: int | None = None      # wall time of sim t = 0 (moved by each dilation)
+        self._origin_ns: int | None = None     # wall time of the start (never moved): the lag's reference
         wall_period_s = max(clock_step_s / self._rtf, MIN_WALL_PERIOD_S)
         self._wait_timer = self.create_timer(WAIT_POLL_S, self.on_wait_timer, clock=self._wall)
         self._pace_timer = self.create_timer(wall_period_s, self.on_pace_timer, clock=self._wall,
@@ -81,20 +102,27 @@ class ScenarioClockNode(Node):
 
     # ----- start ------------------------------------------------------------------------------------
     def other_subscribers(self) -> int:
-        """Other nodes whose ``/clock`` subscriptions are matched to this publisher.
+        """Other nodes whose ``/clock`` subscriptions are matched to a publisher of this node: on the physics
+        plane and (a separate domain) the SCADA copy.
 
         Nodes are counted, not subscriptions: a node may hold more than one (the recorder records ``/clock``
         and its time source subscribes too), and the launcher's ``expected_subscribers`` counts processes.
         This node's own time-source subscription (``use_sim_time``) is not counted. The graph says which nodes
         subscribe; the publisher's matched count says how many of those subscriptions this publisher reaches,
         so a node is counted only once the publisher has matched as many subscriptions as the graph shows."""
-        me = (self.get_name(), self.get_namespace())
-        infos = self.get_subscriptions_info_by_topic(topics.CLOCK)
-        own = sum(1 for info in infos if (info.node_name, info.node_namespace) == me)
-        others = len(infos) - own
-        nodes = len({(info.node_name, info.node_namespace) for info in infos} - {me})
-        unmatched = max(others - (self._clock_pub.get_subscription_count() - own), 0)
-        return max(nodes - unmatched, 0)
+        count = 0
+        planes = [(self.physics.node, self._clock_pub)]
+        if self._mirror_pub is not None:
+            planes.append((self, self._mirror_pub))
+        for node, pub in planes:
+            me = (node.get_name(), node.get_namespace())
+            infos = node.get_subscriptions_info_by_topic(topics.CLOCK)
+            own = sum(1 for info in infos if (info.node_name, info.node_namespace) == me)
+            others = len(infos) - own
+            nodes = len({(info.node_name, info.node_namespace) for info in infos} - {me})
+            unmatched = max(others - (pub.get_subscription_count() - own), 0)
+            count += max(nodes - unmatched, 0)
+        return count
 
     def on_wait_timer(self) -> None:
         """Before the start: start once enough subscribers are there, or when the wait times out."""
@@ -167,11 +195,14 @@ class ScenarioClockNode(Node):
     def on_end_timer(self) -> None:
         """After a short linger (so the last samples are delivered), repeat the last clock and stop."""
         self._end_timer.cancel()
-        self._clock_pub.publish(Clock(clock=ns_to_time_msg(self._duration_ns)))
+        self._publish(self._duration_ns)
         rclpy.try_shutdown(context=self.context)
 
     def _publish(self, sim_ns: int) -> None:
-        self._clock_pub.publish(Clock(clock=ns_to_time_msg(sim_ns)))
+        msg = Clock(clock=ns_to_time_msg(sim_ns))
+        self._clock_pub.publish(msg)
+        if self._mirror_pub is not None:
+            self._mirror_pub.publish(msg)
         self._last_sim_ns = sim_ns
         progress_k = sim_ns // PROGRESS_PERIOD_NS
         if progress_k > self._last_progress_k or sim_ns >= self._duration_ns:
@@ -181,7 +212,7 @@ class ScenarioClockNode(Node):
     @property
     def finished(self) -> bool:
         """True once ``duration_s`` was published."""
-        return self._finished
+        return self._finished if self.lockstep is None else self.lockstep.finished
 
 
 def main(args: list[str] | None = None) -> int:

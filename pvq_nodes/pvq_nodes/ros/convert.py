@@ -12,7 +12,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Time as TimeMsg
-from pvq_msgs.msg import DispatcherStatus, FeederState, InverterTelemetry, LoadMeterTelemetry
+from pvq_msgs.msg import DispatcherStatus, FeederState, InverterTelemetry, LoadMeterTelemetry, PowerInjection
 from pvq_msgs.srv import OperateBreaker
 from rclpy.time import Time
 
@@ -213,6 +213,23 @@ def breaker_action_from_msg(action: int) -> BreakerAction:
         return BreakerAction.CLOSE
     raise BreakerActionError(f"action must be ACTION_OPEN ({OperateBreaker.Request.ACTION_OPEN}) or "
                              f"ACTION_CLOSE ({OperateBreaker.Request.ACTION_CLOSE}), got {action}")
+
+
+def power_injection_msg(*, stamp: TimeMsg, frame_id: str, sequence: int, bus: int, p_mw: float,
+                        q_mvar: float) -> PowerInjection:
+    """A device's physical injection (physics plane): generator convention on ``/physics/inverter/bus<N>``,
+    load convention on ``/physics/load/bus<N>``.
+
+    :param sequence: the device's step count (0 for its first), stored modulo 2**32.
+    """
+    msg = PowerInjection()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.sequence = int(sequence) % _UINT32_MOD
+    msg.bus = int(bus)
+    msg.p_mw = float(p_mw)
+    msg.q_mvar = float(q_mvar)
+    return msg
 
 
 def load_meter_msg(*, stamp: TimeMsg, sequence: int, bus: int, p_mw: float, q_mvar: float, v_pu: float,

@@ -71,11 +71,14 @@ def serve(build: Callable[[], list[Node]], *, process_name: str | None = None, w
     """Build the process' nodes (rclpy initialised), spin them in one executor until Ctrl-C / SIGTERM / a node
     asks to stop, leave real-time priority, let the executor go, destroy the nodes, shut rclpy down.
 
-    The executor is :func:`pvq_nodes.ros.lean_executor.make_executor`'s. ``process_name`` names the process to
+    The executor is :func:`pvq_nodes.ros.lean_executor.make_executor`'s; it spins the nodes of the process'
+    physics planes (:mod:`pvq_nodes.ros.physics_plane`) too, which are closed after the nodes. ``process_name`` names the process to
     :func:`enter_running_state` (default: the first node's name); ``what`` names it in an error printed before
     any node exists. Returns the exit code: 0 on a normal end, 2 on a configuration error (printed as one line
     ``<node>: error: ...``; the nodes built so far are destroyed).
     """
+    from pvq_nodes.ros.physics_plane import close_planes, open_planes   # (it imports params, which imports this)
+
     nodes: list[Node] = []
     code = 0
     executor = None
@@ -84,7 +87,7 @@ def serve(build: Callable[[], list[Node]], *, process_name: str | None = None, w
     try:
         executor = make_executor()
         nodes = build()
-        for node in nodes:
+        for node in nodes + [plane.node for plane in open_planes()]:
             executor.add_node(node)
         enter_running_state(process_name or (nodes[0].get_name() if nodes else what))
         executor.spin()
@@ -109,6 +112,7 @@ def serve(build: Callable[[], list[Node]], *, process_name: str | None = None, w
         faulthandler.dump_traceback_later(TEARDOWN_LIMIT_S, exit=True, file=sys.stderr)  # a hung DDS teardown
         try:
             destroy_nodes(nodes, closed=True)
+            close_planes()
             if rclpy.ok():
                 rclpy.shutdown()
         finally:

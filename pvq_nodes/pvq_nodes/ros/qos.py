@@ -2,7 +2,8 @@
 
 Telemetry: best-effort, short queue (polled readers keep the newest sample only); commands and setpoints:
 reliable, transient-local (readers keep 5, the dispatcher's writers 1); feeder state and status: reliable;
-link-state reports: reliable, keep-last 20, volatile. The reasons: docs/msgpath.md ("QoS profiles").
+link-state reports: reliable, keep-last 20, volatile; the physics plane and the lock-step grants: reliable,
+volatile (in lock-step every pvq writer and reader is reliable). The reasons: docs/msgpath.md ("QoS profiles").
 """
 
 from rclpy.duration import Duration
@@ -53,6 +54,31 @@ LINK_STATE_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=20,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
 )
+
+#: The physics plane: each device's injection per step, and the lock-step grants and acknowledgements.
+PHYSICS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=5,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
+
+STEP_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
+
+STEP_ACK_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
+
+
+def reliable(profile: QoSProfile) -> QoSProfile:
+    """A reliable copy of ``profile`` (lock-step: every writer waits for its readers' acknowledgements)."""
+    copy = QoSProfile(history=profile.history, depth=profile.depth, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=profile.durability, liveliness=profile.liveliness)
+    copy.deadline = profile.deadline
+    copy.liveliness_lease_duration = profile.liveliness_lease_duration
+    return copy
 
 
 def with_deadline(profile: QoSProfile, deadline_s: float, lease_s: float | None = None) -> QoSProfile:

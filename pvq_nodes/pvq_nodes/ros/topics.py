@@ -11,6 +11,25 @@ GRID_STATE = "/grid/state"
 SUBSTATION_SETPOINT = "/substation/v_setpoint"
 DISPATCHER_STATUS = "/dispatcher/status"
 FAULTS_LINK_STATE = "/faults/link_state"
+# the physics plane (docs/planes.md); /clock and /grid/state are there too, mirrored on the SCADA domain
+PHYSICS_STEP = "/physics/step"
+PHYSICS_STEP_ACK = "/physics/step_ack"
+#: topics that exist on the physics plane (a recorder takes them from there)
+PHYSICS_TOPICS = (CLOCK, GRID_STATE)
+PHYSICS_PREFIX = "/physics/"
+
+
+def physics_inverter(bus: int) -> str:
+    return f"/physics/inverter/bus{int(bus)}"
+
+
+def physics_load(bus: int) -> str:
+    return f"/physics/load/bus{int(bus)}"
+
+
+def on_physics_plane(topic: str) -> bool:
+    """Whether ``topic`` travels on the physics plane."""
+    return topic in PHYSICS_TOPICS or topic.startswith(PHYSICS_PREFIX)
 
 
 def inverter_telemetry(bus: int) -> str:

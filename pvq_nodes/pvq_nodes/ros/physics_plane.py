@@ -1,0 +1,161 @@
+"""The physics plane of a node process: the simulated world, on a DDS domain of its own.
+
+``/clock``, the lock-step grants, each device's physical injection and ``/grid/state`` travel here, never over
+the SCADA plane (the run's ``ROS_DOMAIN_ID``) that the fault layer and a cut test-host link act on
+(docs/planes.md). One :class:`PhysicsPlane` per process and domain, made by the first node that asks
+(:func:`physics_plane`): a second rclpy context (``physics_domain_id`` >= 0; -1 = the SCADA domain's own
+context, for nodes started by hand) with one node, whose entities the process' executor spins
+(:func:`open_planes`, :func:`close_planes`). The plane drives the clocks of the nodes attached to it.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import rclpy
+from rclpy.context import Context
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.subscription import Subscription
+from rclpy.time_source import TimeSource
+from rosgraph_msgs.msg import Clock
+
+from . import topics
+from .convert import ns_to_time_msg
+from .params import declare_int, declare_string
+from .qos import CLOCK_QOS, lean_subscription_events
+
+PACES = ("realtime", "lockstep")
+SAME_DOMAIN = -1
+
+_PLANES: dict[int, "PhysicsPlane"] = {}
+
+
+class PhysicsPlane:
+    """The physics-plane participant of one process: a node, the time it gives the nodes, shared readers.
+
+    :ivar separate: True when the plane has a DDS domain of its own (then pvq mirrors ``/clock`` and
+        ``/grid/state`` onto the SCADA domain for ROS tools).
+    """
+
+    def __init__(self, domain_id: int, name: str, pace: str) -> None:
+        self.domain_id = domain_id
+        self.pace = pace
+        self.separate = domain_id != SAME_DOMAIN
+        if self.separate:
+            self.context = Context()
+            rclpy.init(args=[], context=self.context, domain_id=domain_id)
+        else:
+            self.context = rclpy.get_default_context()
+        self.node = Node(f"{name}_physics", context=self.context, start_parameter_services=False,
+                         enable_rosout=False)
+        self._time = TimeSource()
+        self._time.ros_time_is_active = True
+        self._time.clock_callback(Clock(clock=ns_to_time_msg(0)))
+        self._clock_sub: Subscription | None = None
+        self._shared: dict[str, tuple[Subscription, list[Callable[[Any], None]]]] = {}
+        self.stepper: Any = None            # the process' StepDriver in lock-step (pvq_nodes.ros.lockstep)
+        self.now_ns = 0
+
+    @property
+    def lockstep(self) -> bool:
+        return self.pace == "lockstep"
+
+    # ----- time ---------------------------------------------------------------------------------------
+    def drive_clock(self, node: Node) -> None:
+        """Give ``node`` its sim time from this plane: the node's own ``/clock`` subscription (``use_sim_time``,
+        on the SCADA domain) is turned off and its clock follows the plane's ``/clock`` (real time) or the
+        lock-step grants."""
+        if node.get_parameter("use_sim_time").value:
+            node.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, False)])
+        self._time.attach_clock(node.get_clock())
+        if not self.lockstep and self._clock_sub is None:
+            self._clock_sub = self.node.create_subscription(Clock, topics.CLOCK, self._on_clock, CLOCK_QOS,
+                                                            event_callbacks=lean_subscription_events())
+
+    def _on_clock(self, msg: Clock) -> None:
+        self.now_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+        self._time.clock_callback(msg)
+
+    def set_time_ns(self, t_ns: int) -> None:
+        """Set every attached clock to sim time ``t_ns`` (lock-step grants)."""
+        self.now_ns = int(t_ns)
+        self._time.clock_callback(Clock(clock=ns_to_time_msg(int(t_ns))))
+
+    # ----- entities -----------------------------------------------------------------------------------
+    def publisher(self, msg_type: Any, topic: str, qos: Any, **kwargs: Any) -> Any:
+        return self.node.create_publisher(msg_type, topic, qos, **kwargs)
+
+    def subscribe(self, msg_type: Any, topic: str, callback: Callable[[Any], None], qos: Any, *,
+                  phase: int) -> None:
+        """Call ``callback(msg)`` for every message on ``topic``, one DDS reader per process and topic (every
+        node of a grouped process shares it, in subscription order). Real time: as messages arrive. Lock-step:
+        at the start of ``phase`` of each step (:meth:`pvq_nodes.ros.lockstep.StepDriver.shared_inputs`)."""
+        entry = self._shared.get(topic)
+        if entry is not None:
+            entry[1].append(callback)
+            return
+        callbacks: list[Callable[[Any], None]] = [callback]
+
+        def fan_out(msg: Any) -> None:
+            for each in callbacks:
+                each(msg)
+
+        if self.lockstep:
+            inputs = self.stepper.shared_inputs(phase)
+            sub = inputs.subscribe(topic, msg_type, topic, fan_out, qos)
+        else:
+            sub = self.node.create_subscription(msg_type, topic, fan_out, qos,
+                                                event_callbacks=lean_subscription_events())
+        self._shared[topic] = (sub, callbacks)
+
+    def close(self) -> None:
+        """Destroy the plane's node and, when it has one of its own, shut its context down."""
+        try:
+            self.node.destroy_node()
+        finally:
+            if self.separate and self.context.ok():
+                rclpy.try_shutdown(context=self.context)
+
+
+def declare_plane_parameters(node: Node) -> tuple[str, int]:
+    """``pace`` and ``physics_domain_id`` of ``node`` (declared once per node)."""
+    pace = declare_string(node, "pace", "realtime", "realtime: the clock follows the wall clock; lockstep: it "
+                          "waits for every node at every step (docs/lockstep.md)", choices=PACES)
+    domain = declare_int(node, "physics_domain_id", SAME_DOMAIN,
+                         "DDS domain of the physics plane (-1 = the SCADA domain)", min_value=SAME_DOMAIN,
+                         max_value=232)
+    return pace, domain
+
+
+def physics_plane(node: Node, pace: str, domain_id: int, *, stepped: bool = True) -> PhysicsPlane:
+    """The process' plane on ``domain_id`` (made now, named after ``node``, if it is the first); in lock-step
+    with the process' :class:`~pvq_nodes.ros.lockstep.StepDriver` unless not ``stepped`` (the clock itself).
+
+    :raises ValueError: a plane of this domain exists with another pace (one process, one pace)."""
+    plane = _PLANES.get(domain_id)
+    if plane is None:
+        plane = _PLANES[domain_id] = PhysicsPlane(domain_id, node.get_name(), pace)
+        if plane.lockstep and stepped:
+            from .lockstep import StepDriver          # lockstep imports this module
+            plane.stepper = StepDriver(plane)
+    elif plane.pace != pace:
+        raise ValueError(f"pace {pace!r} differs from the {plane.pace!r} of this process' other nodes")
+    return plane
+
+
+def open_planes() -> list[PhysicsPlane]:
+    """Every plane of this process (their nodes go into the process' executor)."""
+    return list(_PLANES.values())
+
+
+def close_planes() -> None:
+    """Close every plane of this process (after its nodes are destroyed)."""
+    while _PLANES:
+        _, plane = _PLANES.popitem()
+        plane.close()
+
+
+def ns_of(stamp: Any) -> int:
+    """A ``builtin_interfaces/Time`` in ns."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)

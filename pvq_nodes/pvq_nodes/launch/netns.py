@@ -1,10 +1,11 @@
 """Test hosts in Linux network namespaces, so that transport faults between pvq nodes are real.
 
 Each host of a :class:`TestHosts` is a namespace joined to a bridge in the root namespace by a veth pair;
-:meth:`TestHosts.set_link` and :meth:`TestHosts.set_loss` make the faults, :meth:`TestHosts.environment` is
-what every process of such a run must get, and :func:`remove_stale` removes what a crashed run left
-(docs/multi-host.md, "Test hosts"). Runs ``ip`` and ``nft`` (root), imports no ROS code, and raises
-:class:`NetnsError` naming the failed command; :func:`netns_unavailable_reason` says why it cannot work here.
+:meth:`TestHosts.set_link` and :meth:`TestHosts.set_loss` make the faults (on the SCADA domain's DDS ports
+only: the physics plane is not the communication link), :meth:`TestHosts.environment` is what every process
+of such a run must get, and :func:`remove_stale` removes what a crashed run left (docs/multi-host.md, "Test
+hosts"). Runs ``ip`` and ``nft`` (root), imports no ROS code, and raises :class:`NetnsError` naming the failed
+command; :func:`netns_unavailable_reason` says why it cannot work here.
 """
 
 from __future__ import annotations
@@ -22,11 +23,14 @@ import subprocess
 from pathlib import Path
 from typing import Callable, Iterator, Mapping, Sequence
 
+from pvq_nodes.process.contract import DOMAIN_ID_MAX
+
 __all__ = [
     "NAME_PREFIX",
     "NetnsError",
     "STATE_DIR",
     "TestHosts",
+    "dds_port_range",
     "default_tag",
     "netns_unavailable_reason",
     "remove_stale",
@@ -46,6 +50,11 @@ SUBNET_OCTET_A = range(100, 250)
 COMMAND_TIMEOUT_S = 20.0
 #: The nftables table set_loss installs in a host's namespace.
 LOSS_TABLE = "pvq_loss"
+#: The nftables table set_link(host, False) installs in a host's namespace (removed by set_link(host, True)).
+CUT_TABLE = "pvq_cut"
+#: RTPS well-known ports (DDSI-RTPS 2.x, 9.6.1.1): port base PB, domain gain DG; a domain's block is DG ports.
+RTPS_PORT_BASE = 7400
+RTPS_DOMAIN_GAIN = 250
 #: Where ip/nft live on Debian; added to PATH when looking for them (non-root PATHs often lack sbin).
 _SBIN = ("/usr/sbin", "/sbin")
 _NAME_RE = re.compile(r"pvq-([a-z0-9]{1,7})(?:-|$)")
@@ -191,6 +200,17 @@ def default_tag(pid: int | None = None) -> str:
 
 # ---- public functions -------------------------------------------------------------------------------------
 
+def dds_port_range(domain_id: int) -> tuple[int, int]:
+    """First and last UDP port of DDS domain ``domain_id``'s well-known port block (``7400 + 250 d`` + 0..249).
+
+    :raises ValueError: ``domain_id`` not an integer in 0..232.
+    """
+    if isinstance(domain_id, bool) or not isinstance(domain_id, int) or not 0 <= domain_id <= DOMAIN_ID_MAX:
+        raise ValueError(f"DDS domain id must be an integer in 0..{DOMAIN_ID_MAX}, got {domain_id!r}")
+    first = RTPS_PORT_BASE + RTPS_DOMAIN_GAIN * domain_id
+    return first, first + RTPS_DOMAIN_GAIN - 1
+
+
 def netns_unavailable_reason() -> str | None:
     """Why test hosts cannot be made here (not root, no ``ip``, no ``nft``, namespaces refused), or None.
 
@@ -319,18 +339,22 @@ class _Probe(_Undoable):
 class TestHosts(_Undoable):
     """Hosts in network namespaces on one bridge, for a run whose nodes should talk over a real network.
 
-    ``TestHosts(run_tag, hosts)``: ``run_tag`` (1..7 of [a-z0-9], None = :func:`default_tag`) names everything
-    made (``pvq-<tag>-br``, ``pvq-<tag>-<k>``, ...); ``hosts`` are labels (e.g. node names), host ``k`` being
-    ``hosts[k]``. Use it as a context manager (``__enter__`` creates, ``__exit__`` = :meth:`close` removes
-    everything, also after a failure in ``__enter__``), or call :meth:`open` and :meth:`close`.
+    ``TestHosts(run_tag, hosts, scada_domain_id=d)``: ``run_tag`` (1..7 of [a-z0-9], None = :func:`default_tag`)
+    names everything made (``pvq-<tag>-br``, ``pvq-<tag>-<k>``, ...); ``hosts`` are labels (e.g. node names),
+    host ``k`` being ``hosts[k]``; ``scada_domain_id`` is the run's ROS_DOMAIN_ID, the DDS domain whose traffic
+    :meth:`set_link` and :meth:`set_loss` act on (None: hosts without faults). Use it as a context manager
+    (``__enter__`` creates, ``__exit__`` = :meth:`close` removes everything, also after a failure in
+    ``__enter__``), or call :meth:`open` and :meth:`close`.
 
-    :raises ValueError: bad tag or hosts (empty, duplicate, more than 100).
+    :raises ValueError: bad tag, hosts (empty, duplicate, more than 100) or domain id.
     """
 
     __test__ = False  # not a pytest test class despite its name
 
-    def __init__(self, run_tag: str | None, hosts: Sequence[str]) -> None:
+    def __init__(self, run_tag: str | None, hosts: Sequence[str], *, scada_domain_id: int | None = None) -> None:
         super().__init__(default_tag() if run_tag is None else run_tag)
+        self.scada_ports = None if scada_domain_id is None else dds_port_range(scada_domain_id)
+        self.scada_domain_id = scada_domain_id
         hosts = list(hosts)
         if not hosts:
             raise ValueError("TestHosts needs at least one host")
@@ -363,7 +387,7 @@ class TestHosts(_Undoable):
         return f"{NAME_PREFIX}{self.tag}-{self._index(host)}h"
 
     def bridge_link(self, host: str) -> str:
-        """The veth end on the bridge (root namespace) that :meth:`set_link` takes down and up."""
+        """The veth end on the bridge (root namespace)."""
         return f"{NAME_PREFIX}{self.tag}-{self._index(host)}b"
 
     def address(self, host: str | None = None) -> str:
@@ -399,14 +423,22 @@ class TestHosts(_Undoable):
         env.update(settings)
         return env
 
-    # -- faults
+    # -- faults (the SCADA domain's DDS traffic only: docs/multi-host.md, "Test hosts")
     def set_link(self, host: str, up: bool) -> None:
-        """Take ``host``'s link at the bridge down (``up=False``: nothing passes) or up again."""
+        """Cut ``host``'s SCADA link (``up=False``: no datagram of the SCADA domain passes) or restore it.
+
+        The cut is the nftables table :data:`CUT_TABLE` in the host's namespace: every UDP datagram received or
+        sent on its veth whose destination port is in the SCADA domain's block is dropped; the physics
+        domain, other domains, ARP and everything else pass. ``up=True`` removes the table.
+        """
         self._require_open()
-        _run(["ip", "link", "set", self.bridge_link(host), "up" if up else "down"])
+        self._install(host, CUT_TABLE, "" if up else "drop")
 
     def set_loss(self, host: str, pct: float) -> None:
-        """Drop ``pct`` % (0..100, steps of 0.01) of the packets into and out of ``host``; 0 removes the rule."""
+        """Drop ``pct`` % (0..100, steps of 0.01) of the SCADA domain's datagrams into and out of ``host``.
+
+        The nftables table :data:`LOSS_TABLE`, with :meth:`set_link`'s match; 0 removes it.
+        """
         self._require_open()
         try:
             value = float(pct)
@@ -414,16 +446,28 @@ class TestHosts(_Undoable):
             raise ValueError(f"loss_pct of host {host!r} must be a number in 0..100, got {pct!r}") from None
         if not 0.0 <= value <= 100.0:
             raise ValueError(f"loss_pct of host {host!r} must be within 0..100, got {pct!r}")
-        link = self.host_link(host)
         per_10k = round(value * 100)
-        script = f"add table inet {LOSS_TABLE}\ndelete table inet {LOSS_TABLE}\n"
-        if per_10k > 0:
+        if per_10k >= 10000:  # nft refuses `numgen random mod 10000 < 10000` (out of the range 0..9999)
+            verdict = "drop"
+        else:
+            verdict = f"numgen random mod 10000 < {per_10k} drop" if per_10k > 0 else ""
+        self._install(host, LOSS_TABLE, verdict)
+
+    def _install(self, host: str, table: str, verdict: str) -> None:
+        """Replace ``table`` in ``host``'s namespace by input and output rules ``<match> verdict`` (''): none)."""
+        link = self.host_link(host)  # KeyError for a host that is not one of these
+        if self.scada_ports is None:
+            raise NetnsError(f"netns {self.tag}: link faults need the SCADA domain id "
+                             f"(TestHosts(..., scada_domain_id=ROS_DOMAIN_ID)), none was given")
+        first, last = self.scada_ports
+        script = f"add table inet {table}\ndelete table inet {table}\n"
+        if verdict:
             script += (
-                f"table inet {LOSS_TABLE} {{\n"
+                f"table inet {table} {{\n"
                 f"  chain input {{ type filter hook input priority 0; policy accept;\n"
-                f"    iifname \"{link}\" numgen random mod 10000 < {per_10k} drop\n  }}\n"
+                f"    iifname \"{link}\" udp dport {first}-{last} {verdict}\n  }}\n"
                 f"  chain output {{ type filter hook output priority 0; policy accept;\n"
-                f"    oifname \"{link}\" numgen random mod 10000 < {per_10k} drop\n  }}\n"
+                f"    oifname \"{link}\" udp dport {first}-{last} {verdict}\n  }}\n"
                 f"}}\n")
         _run(["ip", "netns", "exec", self.namespace(host), _tool("nft") or "nft", "-f", "-"], stdin=script)
 

@@ -310,7 +310,7 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
     # does not; its actions are then skipped), and the namespaces' DDS settings for every process
     own_processes = {name for name, hosted in processes if not hosted}
     run_hosts = [host for host in scenario.network_faults.hosts if host in own_processes]
-    test_hosts = TestHosts(None, run_hosts) if run_hosts else None
+    test_hosts = TestHosts(None, run_hosts, scada_domain_id=domain) if run_hosts else None
     if test_hosts is not None:
         env = test_hosts.environment(env)
         specs = [dataclasses.replace(spec, argv_prefix=tuple(test_hosts.argv_prefix(spec.name)))

@@ -206,9 +206,10 @@ def test_link_cut_of_bus5_is_seen_by_both_ends_and_commands_are_followed_after_i
     down_s, up_s = down["executed_at_s"], up["executed_at_s"]
 
     # the recorder (root namespace) receives nothing of bus5's telemetry while the link is down; bus3's goes on.
-    # Judged by the recorder's receive times against its /clock: the root side's kernel queues the packets
-    # addressed to the cut host (neighbour resolution) and delivers them when the link returns, so bus5 may get
-    # a late /clock sample from inside the cut and stamp one sample with that time -- after the link is back.
+    # Judged by the recorder's receive times against its /clock: with the veth taken down (before issue 15) the
+    # root side's kernel queued the packets addressed to the cut host (neighbour resolution) and delivered them
+    # when the link returned, so bus5 could get a late /clock sample from inside the cut and stamp one sample
+    # with that time -- after the link was back. The nftables cut of the SCADA domain drops them instead.
     bag = out / "bag"
     tel5 = messages(bag, "/inverter/bus5/telemetry")
     t5 = [stamp_s(m.header.stamp) for m in tel5]

@@ -1,7 +1,8 @@
 """The test hosts of a run (network namespaces) from the launcher's side: opened, changed at sim time, closed.
 
-:class:`NetworkActions` executes ``faults.network.actions`` (link down/up, packet loss) on the run's
-:class:`~.netns.TestHosts` at their sim time and records each (docs/multi-host.md).
+:class:`NetworkActions` executes ``faults.network.actions`` (link down/up, packet loss: on the SCADA domain's DDS
+traffic only, :meth:`~.netns.TestHosts.set_link`) on the run's :class:`~.netns.TestHosts` at their sim time and
+records each (docs/multi-host.md).
 """
 
 from __future__ import annotations

@@ -193,7 +193,8 @@ def test_link_cut_of_bus5_is_seen_by_both_ends_and_commands_are_followed_after_i
     # 3 s instead of 2: 1.6 s of sim time (3.2 s wall) after link-up to see the recovery on a loaded machine
     path = scenario_file(tmp_path, "bus5_link_cut", duration_s=3.0, faults=load_fault_preset("bus5_link_cut"))
     out = tmp_path / "run"
-    done = run_pvq("run", str(path), "--out", str(out), "--domain-id", str(domain_id()), "--no-plots",
+    domain = domain_id()
+    done = run_pvq("run", str(path), "--out", str(out), "--domain-id", str(domain), "--no-plots",
                    timeout=RUN_TIMEOUT_S)
     assert done.returncode == 0, done.stderr[-3000:]
     summary = read_summary(out)
@@ -248,6 +249,8 @@ def test_link_cut_of_bus5_is_seen_by_both_ends_and_commands_are_followed_after_i
     assert re.search(r"command deadline missed .*: link lost|the command writer is no longer alive", log5)
     assert log5.index("link down on this test host at t = ") < log5.index("link lost") \
         < log5.index("link up on this test host at t = ")
+    first, last = netns.dds_port_range(domain)  # the cut is of the SCADA domain's ports, and says so
+    assert f"(faults.network.actions[0]; SCADA domain {domain}: UDP {first}-{last} only) ----" in log5
     last = statuses[-1]
     q5_last = float(last.q_cmd_mvar[list(last.inverter_bus).index(5)])
     after = [m for m in resumed if stamp_s(m.header.stamp) > up_s + RESUME_BOUND_SIM_S]

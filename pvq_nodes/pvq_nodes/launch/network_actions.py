@@ -87,8 +87,10 @@ class NetworkActions:
             raise TestHostError(f"faults.network.actions[{index}] ({action.host}: {self.describe(action)} at "
                                 f"{action.at_s:g} s) failed: {exc}") from None
         record["status"] = "done"
+        first, last = self._hosts.scada_ports
         self._log(action.host, f"---- pvq run: {self.describe(action)} on this test host at t = {now_s:.3f} s sim "
-                               f"(faults.network.actions[{index}]) ----")
+                               f"(faults.network.actions[{index}]; SCADA domain {self._hosts.scada_domain_id}: "
+                               f"UDP {first}-{last} only) ----")
 
     def finish(self) -> list[dict[str, Any]]:
         """The records at the end of the run."""

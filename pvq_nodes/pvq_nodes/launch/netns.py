@@ -454,7 +454,7 @@ class TestHosts(_Undoable):
         self._install(host, LOSS_TABLE, verdict)
 
     def _install(self, host: str, table: str, verdict: str) -> None:
-        """Replace ``table`` in ``host``'s namespace by input and output rules ``<match> verdict`` (''): none)."""
+        """Replace ``table`` in ``host``'s namespace by input and output rules ``<match> <verdict>`` ('': none)."""
         link = self.host_link(host)  # KeyError for a host that is not one of these
         if self.scada_ports is None:
             raise NetnsError(f"netns {self.tag}: link faults need the SCADA domain id "

@@ -1,8 +1,8 @@
 """``pvq scenario``: generate scenarios from any case, and check a scenario file before running it.
 
     pvq scenario generate CASE --out FILE.yaml [--plants RULE] [--meters RULE] [--s-inverter-mva S]
-                          [--irradiance W_M2] [--duration S] [--rtf X] [--telemetry-period S]
-                          [--solver-period S] [--dispatch-period S]
+                          [--irradiance W_M2] [--duration S] [--rtf X] [--pace lockstep|realtime]
+                          [--telemetry-period S] [--solver-period S] [--dispatch-period S]
     pvq scenario check SCENARIO
 
 CASE is a shipped case (``thesis``, ``case33bw``), a case file, or ``synthetic:N[:seed=S]`` (an N-bus radial
@@ -36,7 +36,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      help="rating of every plant, MVA (default: the case's, else 0.5)")
     gen.add_argument("--irradiance", type=float, default=800.0, metavar="W_M2", help="constant irradiance")
     gen.add_argument("--duration", type=float, default=10.0, metavar="S", help="sim seconds (default 10)")
-    gen.add_argument("--rtf", type=float, default=1.0, metavar="X", help="real-time factor (default 1)")
+    gen.add_argument("--rtf", type=float, default=None, metavar="X",
+                     help="real-time factor: written only when given (realtime: default 1; lockstep: a speed cap, "
+                          "default none)")
+    gen.add_argument("--pace", default="lockstep", metavar="PACE",
+                     help="pace written into the scenario: lockstep (the default) or realtime")
     gen.add_argument("--telemetry-period", type=float, default=0.1, metavar="S",
                      help="telemetry period of every device (default 0.1 s: 10 Hz)")
     gen.add_argument("--solver-period", type=float, default=0.1, metavar="S", help="feeder power-flow period")
@@ -62,7 +66,7 @@ def run_generate(args: argparse.Namespace) -> int:
                         s_inverter_mva=args.s_inverter_mva, irradiance_w_m2=args.irradiance,
                         duration_s=args.duration, real_time_factor=args.rtf,
                         telemetry_period_s=args.telemetry_period, solver_period_s=args.solver_period,
-                        dispatch_period_s=args.dispatch_period)
+                        dispatch_period_s=args.dispatch_period, pace=args.pace)
     try:
         path = write_generated(spec, out)
     except GenerateError as exc:

@@ -9,8 +9,8 @@ docs/scenario.md. Generation from a case is :mod:`.generate`; the node parameter
 
 from .errors import ScenarioError
 from .files import shipped_fault_presets, shipped_scenarios
-from .model import (CPU_LATENCY_MAX_US, SECURITY_MODES, DispatchMode, DispatchSpec, LoadSpec, PlantModel, PlantSpec,
-                    ProcessLayout, Scenario, SecuritySpec, run_node_names)
+from .model import (CPU_LATENCY_MAX_US, PACES, SECURITY_MODES, DispatchMode, DispatchSpec, LoadSpec, Pace, PlantModel,
+                    PlantSpec, ProcessLayout, Scenario, SecuritySpec, run_node_names)
 from .presets import fault_preset_description, fault_preset_min_duration_s, load_fault_preset
 from .reader import load_scenario
 from .summary import scenario_summary_text
@@ -20,6 +20,8 @@ __all__ = [
     "DispatchMode",
     "DispatchSpec",
     "LoadSpec",
+    "PACES",
+    "Pace",
     "PlantModel",
     "PlantSpec",
     "ProcessLayout",

@@ -4,7 +4,8 @@ The case is a shipped or user case or ``synthetic:N`` (a radial feeder, written 
 scenario). Placement rules over the non-slack buses in case-file order: ``all``, ``loads`` (buses with a load),
 ``inverters`` (the case's), ``every:K``, ``share:F`` and ``count:N`` (evenly spread), ``list:3,5,7``, ``none``.
 Every plant gets ``s_inverter_mva`` (or its case rating) and the reduced model; every meter meters its bus's
-case-file load; the dispatcher monitors every meter.
+case-file load; the dispatcher monitors every meter. A generated scenario runs in lock-step (``pace: lockstep``,
+as fast as the CPUs allow) unless asked otherwise; ``real_time_factor`` is written only when one is given.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import yaml
 from ..casefile import CaseFileError, read_case, write_matpower
 from ..network import Network, NetworkError, radial_feeder
 from .errors import ScenarioError
+from .model import PACES
 from .reader import load_scenario
 
 __all__ = ["GenerateError", "GenerateSpec", "generate_scenario", "place_buses", "write_generated"]
@@ -43,12 +45,13 @@ class GenerateSpec:
     s_inverter_mva: float | None = None  # rating of each plant (None: the case's, else 0.5 MVA)
     irradiance_w_m2: float = 800.0
     duration_s: float = 10.0
-    real_time_factor: float = 1.0
+    real_time_factor: float | None = None   # None: not written (realtime: 1; lockstep: no speed cap)
     telemetry_period_s: float = 0.1
     solver_period_s: float = 0.1
     dispatch_period_s: float = 0.25
     name: str | None = None
     description: str = ""
+    pace: str = "lockstep"
 
 
 DEFAULT_S_INVERTER_MVA = 0.5
@@ -172,10 +175,14 @@ def _check_positive(spec: GenerateSpec) -> None:
     for field_name in ("irradiance_w_m2", "duration_s", "real_time_factor", "telemetry_period_s",
                        "solver_period_s", "dispatch_period_s"):
         value = getattr(spec, field_name)
+        if value is None and field_name == "real_time_factor":
+            continue
         low_ok = value >= 0.0 if field_name == "irradiance_w_m2" else value > 0.0
         if not (math.isfinite(value) and low_ok):
             raise GenerateError(f"{field_name}: must be a finite number {'>= 0' if field_name == 'irradiance_w_m2' else '> 0'}, "
                                 f"got {value!r}")
+    if spec.pace not in PACES:
+        raise GenerateError(f"pace: must be one of {', '.join(PACES)}, got {spec.pace!r}")
     if spec.s_inverter_mva is not None and not (math.isfinite(spec.s_inverter_mva) and spec.s_inverter_mva > 0):
         raise GenerateError(f"s_inverter_mva: must be a finite number > 0, got {spec.s_inverter_mva!r}")
 
@@ -205,7 +212,8 @@ def generate_scenario(spec: GenerateSpec, out_path: str | os.PathLike[str]) -> t
                                             f"{len(meters)} meters ({spec.meters})"),
         "network": entry,
         "duration_s": float(spec.duration_s),
-        "real_time_factor": float(spec.real_time_factor),
+        "pace": spec.pace,
+        **({} if spec.real_time_factor is None else {"real_time_factor": float(spec.real_time_factor)}),
         "telemetry_period_s": float(spec.telemetry_period_s),
         "solver_period_s": float(spec.solver_period_s),
         "clock_step_s": generated_clock_step_s(spec),

@@ -21,9 +21,9 @@ from ..names import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NOD
 from ..network import Network
 from ..profiles import Profile
 
-__all__ = ["CPU_LATENCY_MAX_US", "DEFAULT_DEVICES_PER_PROCESS", "MAX_DEVICES_PER_PROCESS", "PROCESS_MODES",
-           "READ_TELEMETRY_MODES", "SECURITY_MODES", "DispatchMode", "DispatchSpec", "LoadSpec", "PlantModel",
-           "PlantSpec", "ProcessLayout", "Scenario", "SecuritySpec", "run_node_names"]
+__all__ = ["CPU_LATENCY_MAX_US", "DEFAULT_DEVICES_PER_PROCESS", "MAX_DEVICES_PER_PROCESS", "PACES", "PROCESS_MODES",
+           "READ_TELEMETRY_MODES", "SECURITY_MODES", "DispatchMode", "DispatchSpec", "LoadSpec", "Pace",
+           "PlantModel", "PlantSpec", "ProcessLayout", "Scenario", "SecuritySpec", "run_node_names"]
 
 UPLINK, DOWNLINK = DIRECTIONS
 
@@ -44,6 +44,17 @@ class DispatchMode(str, enum.Enum):
     LOCAL = "local"    # no dispatcher process: every inverter runs its fallback from t = 0 (purely local control)
     ZERO_Q_OPF_VOLTAGE = "zero_q_opf_voltage"   # the OPF with every inverter's Q fixed at 0: Qcmd 0 and the
                                                 # substation voltage that OPF chooses (no support, OPF voltage)
+
+
+class Pace(str, enum.Enum):
+    """How the scenario clock advances (``pace``; compares equal to its string value)."""
+
+    REALTIME = "realtime"   # /clock follows the wall clock at real_time_factor
+    LOCKSTEP = "lockstep"   # the next step is granted once every node has finished the current one
+
+
+#: The values of ``pace``, in the order messages list them.
+PACES = tuple(p.value for p in Pace)
 
 
 #: ``dispatch.read_telemetry``: as it arrives (links supervised by QoS events), or at the dispatch ticks (the
@@ -297,6 +308,11 @@ class Scenario:
     network_faults: NetworkFaults = dc_field(default_factory=NetworkFaults)  # ``faults.network``
     processes: ProcessLayout = dc_field(default_factory=ProcessLayout)       # ``processes``
     security: SecuritySpec = dc_field(default_factory=SecuritySpec)          # ``security``
+    pace: Pace = Pace.REALTIME             # ``pace`` (its default depends on duration_s: the reader's rule)
+    real_time_factor_given: bool = False   # ``real_time_factor`` was in the file or set by an override
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "pace", Pace(self.pace))
 
     # ----- lookups ---------------------------------------------------------------------------------
     @property
@@ -360,8 +376,21 @@ class Scenario:
 
     @property
     def wall_time_s(self) -> float:
-        """Expected wall-clock length of the run at :attr:`real_time_factor`."""
+        """Expected wall-clock length of the run at :attr:`real_time_factor` (in lockstep the longest it
+        takes when it is capped at that factor; uncapped it takes as long as the CPUs need)."""
         return self.duration_s / self.real_time_factor
+
+    @property
+    def lockstep(self) -> bool:
+        """True when the clock steps only once every node has finished the step (``pace: lockstep``)."""
+        return self.pace is Pace.LOCKSTEP
+
+    @property
+    def max_real_time_factor(self) -> float:
+        """The lock-step clock's speed cap in sim seconds per wall second: :attr:`real_time_factor` when the
+        scenario or an override set it, else 0 (as fast as the CPUs allow). In lockstep the factor changes only
+        the wall time of a run, never its results."""
+        return float(self.real_time_factor) if self.real_time_factor_given else 0.0
 
 
 def run_node_names(plant_buses: Sequence[int], meter_buses: Sequence[int],

@@ -22,7 +22,7 @@ from .fallback_reader import default_fallback, plant_with_fallback, read_fallbac
 from .faults_reader import read_faults
 from .fields import FieldReader
 from .files import is_bare_name, locate_scenario, read_text
-from .model import Scenario
+from .model import PACES, Pace, Scenario
 from .overrides import apply_overrides
 from .processes_reader import read_processes
 from .security_reader import read_security
@@ -34,12 +34,15 @@ V_SUBSTATION_RANGE_PU = (0.8, 1.2)            # a plausibility limit rather than
 _NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")
 _TOP_KEYS = ("name", "description", "network", "duration_s", "real_time_factor", "clock_step_s",
              "telemetry_period_s", "solver_period_s", "v_substation_pu", "dispatch", "plants", "loads",
-             "fallback", "faults", "processes", "security")
+             "fallback", "faults", "processes", "security", "pace")
 
 DEFAULT_CLOCK_STEP_S = 0.005
 DEFAULT_TELEMETRY_PERIOD_S = 0.02
 DEFAULT_SOLVER_PERIOD_S = 0.02
 DEFAULT_REAL_TIME_FACTOR = 1.0
+#: Without a ``pace`` key, a scenario of at most this much sim time runs in real time (the thesis scenarios and
+#: the latency benchmark), a longer one in lock-step.
+REALTIME_DEFAULT_MAX_DURATION_S = 60.0
 
 
 def load_scenario(path_or_name: str | os.PathLike[str], *, overrides: Mapping[str, Any] | None = None,
@@ -83,6 +86,7 @@ def _build_scenario(data: Any, path: Path, ctx: FieldReader, *, read_keystore: b
 
     duration_s = ctx.number(top["duration_s"], ("duration_s",), gt=0.0)
     rtf = ctx.number(top.get("real_time_factor", DEFAULT_REAL_TIME_FACTOR), ("real_time_factor",), gt=0.0)
+    pace = _read_pace(top.get("pace"), duration_s, ctx)
     clock_step_s = ctx.number(top.get("clock_step_s", DEFAULT_CLOCK_STEP_S), ("clock_step_s",), gt=0.0)
     if clock_step_s > duration_s:
         raise ctx.error(("clock_step_s",), f"must be <= duration_s = {format_number(duration_s)}, "
@@ -116,7 +120,18 @@ def _build_scenario(data: Any, path: Path, ctx: FieldReader, *, read_keystore: b
                     source=path.resolve(), fallback=fallback.spec, liveliness_lease_s=fallback.liveliness_lease_s,
                     link_faults=link_faults, events=events, network_faults=network_faults,
                     processes=read_processes(top.get("processes"), events, ctx),
-                    security=read_security(top.get("security"), path, name, plants, ctx, read_keystore))
+                    security=read_security(top.get("security"), path, name, plants, ctx, read_keystore),
+                    pace=pace, real_time_factor_given="real_time_factor" in top)
+
+
+def _read_pace(value: Any, duration_s: float, ctx: FieldReader) -> Pace:
+    """``pace``: ``realtime`` or ``lockstep``; absent (or null), realtime up to
+    :data:`REALTIME_DEFAULT_MAX_DURATION_S` of sim time and lockstep beyond."""
+    if value is None:
+        return Pace.REALTIME if duration_s <= REALTIME_DEFAULT_MAX_DURATION_S else Pace.LOCKSTEP
+    if not isinstance(value, str) or value not in PACES:
+        raise ctx.error(("pace",), f"must be one of {', '.join(PACES)}, got {short_repr(value)}")
+    return Pace(value)
 
 
 def _read_network(value: Any, path: Path, ctx: FieldReader) -> tuple[str, Path, Network]:

@@ -28,9 +28,9 @@ def scenario_summary_text(scenario: Scenario) -> str:
     lines.append(f"network   {scenario.network} -> {scenario.network_path}: {case.n_bus} buses, "
                  f"{len(case.branches)} branches, slack bus {case.slack_bus.number}, "
                  f"V setpoint {scenario.v_substation_pu:.4f} pu")
-    lines.append(f"timing    {scenario.duration_s:g} s sim at real-time factor {scenario.real_time_factor:g} "
-                 f"(about {scenario.wall_time_s:.1f} s wall); clock step {scenario.clock_step_s:g} s, "
-                 f"telemetry {scenario.telemetry_period_s:g} s, power flow {scenario.solver_period_s:g} s")
+    lines.append(f"timing    {scenario.duration_s:g} s sim, {_pace_text(scenario)}; clock step "
+                 f"{scenario.clock_step_s:g} s, telemetry {scenario.telemetry_period_s:g} s, power flow "
+                 f"{scenario.solver_period_s:g} s")
     d = scenario.dispatch
     if d.mode is DispatchMode.OPF:
         lines.append(f"dispatch  OPF every {d.period_s:g} s from {d.first_at_s:g} s, monitored loads "
@@ -78,6 +78,16 @@ def scenario_summary_text(scenario: Scenario) -> str:
     nodes = scenario.node_names
     lines.append(f"nodes     {len(nodes)}: {', '.join(nodes)}")
     return "\n".join(lines)
+
+
+def _pace_text(scenario: Scenario) -> str:
+    """``pace realtime at real-time factor 0.5 (about 4.0 s wall)`` or the lock-step equivalent."""
+    if not scenario.lockstep:
+        return (f"pace realtime at real-time factor {scenario.real_time_factor:g} "
+                f"(about {scenario.wall_time_s:.1f} s wall)")
+    cap = scenario.max_real_time_factor
+    speed = "as fast as the CPUs allow" if cap <= 0 else f"at most real-time factor {cap:g}"
+    return f"pace lockstep ({speed}: results do not depend on it)"
 
 
 def _fallback_text(spec: FallbackSpec) -> str:

@@ -118,16 +118,21 @@ def _params(name: str = "variable_load", **kw: Any) -> dict[str, dict[str, Any]]
     return {node: entry["ros__parameters"] for node, entry in node_parameters(load_scenario(name), **kw).items()}
 
 
+COMMON = {"use_sim_time": True, "pace": "realtime", "physics_domain_id": -1}
+
+
 def test_variable_load_node_parameters(tmp_path):
     params = _params(output_dir=tmp_path / "bag")
     assert set(params) == {"scenario_clock", "feeder_solver", "inverter_bus3", "inverter_bus5", "meter_bus2",
                            "meter_bus4", "meter_bus6", "opf_dispatcher", "recorder"}
     assert all(p["use_sim_time"] is True for p in params.values())
     thesis_cf = str(shipped_cases()["thesis"].resolve())
+    # every node: the pace (a 2 s scenario without the key runs in real time) and the physics plane's domain
+    # (-1, the SCADA domain itself, without a run's domain id)
 
-    assert params["scenario_clock"] == {"use_sim_time": True, "duration_s": 2.0, "real_time_factor": 0.5,
+    assert params["scenario_clock"] == {**COMMON, "duration_s": 2.0, "real_time_factor": 0.5,
                                         "clock_step_s": 0.005}
-    assert params["feeder_solver"] == {"use_sim_time": True, "network": thesis_cf, "solve_period_s": 0.02,
+    assert params["feeder_solver"] == {**COMMON, "network": thesis_cf, "solve_period_s": 0.02,
                                        "plant_buses": [3, 5], "meter_buses": [2, 4, 6],
                                        "plant_s_rating_mva": [0.5, 0.5], "v_substation_pu": 1.0}
     # the fallback parameters (docs/architecture.md "Node parameters added"), at their defaults; no faults: no
@@ -137,13 +142,13 @@ def test_variable_load_node_parameters(tmp_path):
                 "volt_var_v_pu": [0.92, 0.98, 1.02, 1.08], "volt_var_q_pct": [44.0, 0.0, 0.0, -44.0],
                 "start_in_fallback": False, "command_deadline_s": 0.75, "liveliness_lease_s": 1.0,
                 "real_time_factor": 0.5}
-    assert params["inverter_bus3"] == {"use_sim_time": True, "bus": 3, "s_rating_mva": 0.5,
+    assert params["inverter_bus3"] == {**COMMON, "bus": 3, "s_rating_mva": 0.5,
                                        "p_rated_mw": pytest.approx(0.45), "model": "reduced",
                                        "response_time_s": 0.02, "telemetry_period_s": 0.02,
                                        "irradiance_t_s": [0.0], "irradiance_w_m2": [1.0],
                                        "temperature_t_s": [0.0], "temperature_c": [25.0], **fallback}
     link = {"liveliness_lease_s": 1.0, "real_time_factor": 0.5}
-    assert params["meter_bus4"] == {"use_sim_time": True, "bus": 4, "telemetry_period_s": 0.02, **link,
+    assert params["meter_bus4"] == {**COMMON, "bus": 4, "telemetry_period_s": 0.02, **link,
                                     "breaker_names": ["BRK4a", "BRK4b"], "breaker_p_mw": [3.0, 1.0],
                                     "breaker_q_mvar": [1.7, 0.0], "breaker_closed": [True, False],
                                     "schedule_at_s": [1.1, 1.1], "schedule_breaker": ["BRK4a", "BRK4b"],
@@ -151,9 +156,9 @@ def test_variable_load_node_parameters(tmp_path):
     assert params["meter_bus6"]["breaker_q_mvar"] == [1.7, -1.2]
     assert params["meter_bus6"]["schedule_at_s"] == [0.6, 0.6]
     # a meter without breakers: the constant case-file load, no breaker or schedule lists at all
-    assert params["meter_bus2"] == {"use_sim_time": True, "bus": 2, "telemetry_period_s": 0.02, **link,
+    assert params["meter_bus2"] == {**COMMON, "bus": 2, "telemetry_period_s": 0.02, **link,
                                     "p_mw": 5.0, "q_mvar": 1.7}
-    assert params["opf_dispatcher"] == {"use_sim_time": True, "network": thesis_cf, "enabled": True,
+    assert params["opf_dispatcher"] == {**COMMON, "network": thesis_cf, "enabled": True,
                                         "q_support": True,
                                         "period_s": 0.25, "first_at_s": 0.25, "plant_buses": [3, 5],
                                         "plant_s_rating_mva": [0.5, 0.5], "monitored_loads": [4, 6],
@@ -161,7 +166,7 @@ def test_variable_load_node_parameters(tmp_path):
                                         "telemetry_deadline_s": 0.2, "read_telemetry_at_tick": False, **link,
                                         "plant_fallbacks": params["opf_dispatcher"]["plant_fallbacks"]}
     assert json.loads(params["opf_dispatcher"]["plant_fallbacks"]) == [FallbackSpec().to_dict()] * 2
-    assert params["recorder"] == {"use_sim_time": True, "output_dir": str((tmp_path / "bag").resolve())}
+    assert params["recorder"] == {**COMMON, "output_dir": str((tmp_path / "bag").resolve())}
 
 
 def _walk_values(value: Any):
@@ -204,7 +209,7 @@ def test_parameter_types_are_what_rclpy_infers(name):
 
 
 def test_recorder_output_dir_left_out_without_one():
-    assert _params("objective")["recorder"] == {"use_sim_time": True}
+    assert _params("objective")["recorder"] == COMMON
 
 
 def test_constant_q_parameters_say_disabled_and_profiles_are_single_points():

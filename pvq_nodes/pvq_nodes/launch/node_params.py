@@ -3,7 +3,9 @@ scenario's run, and the ROS 2 params file they are written to and read back from
 
 The file is one ``{node: {ros__parameters: ...}}`` YAML document in the scenario dialect; string values are
 written double-quoted (so that rcl never reads ``"1e3"`` as a number), floats keep a decimal point, and the
-JSON parameters (:data:`JSON_PARAMETERS`) are written single-quoted. ROS-free, like the core it reads.
+JSON parameters (:data:`JSON_PARAMETERS`) are written single-quoted. Every node gets the run's ``pace`` and
+``physics_domain_id``; in lockstep no wall-time supervision (docs/scenario.md, "The params file"). ROS-free, like
+the core it reads.
 """
 
 from __future__ import annotations
@@ -20,8 +22,20 @@ from pvq_nodes.core.names import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_R
 from pvq_nodes.core.profiles import profile_points
 from pvq_nodes.core.scenario import Scenario
 from pvq_nodes.core.scenario.yaml_dialect import EXP_FLOAT_RE, ScenarioLoader
+from pvq_nodes.process.contract import physics_domain_id
 
-__all__ = ["JSON_PARAMETERS", "node_parameters", "read_params_file", "write_params_file"]
+__all__ = ["JSON_PARAMETERS", "LOCKSTEP_OBSERVERS", "SAME_DOMAIN", "WALL_TIME_PARAMETERS", "lockstep_members",
+           "node_parameters", "read_params_file", "write_params_file"]
+
+#: ``physics_domain_id`` of a node not started by the launcher: the physics plane on the SCADA domain itself.
+SAME_DOMAIN = -1
+#: The lock-step observers: the recorder, which the clock waits for without granting it steps.
+LOCKSTEP_OBSERVERS = 1
+#: Wall-time supervision parameters (QoS deadlines and liveliness leases), by node kind: 0 (= none) in
+#: lockstep, where wall time says nothing about a link.
+WALL_TIME_PARAMETERS = {"inverter": ("command_deadline_s", "liveliness_lease_s"),
+                        "meter": ("liveliness_lease_s",),
+                        "dispatcher": ("telemetry_deadline_s", "liveliness_lease_s")}
 
 
 class _Quoted(str):
@@ -42,18 +56,31 @@ _Dumper.add_representer(_JsonText, lambda d, s: d.represent_scalar("tag:yaml.org
 _Dumper.add_representer(tuple, lambda d, t: d.represent_list(list(t)))
 
 
-def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | None = None
-                    ) -> dict[str, dict[str, dict[str, Any]]]:
+def lockstep_members(scenario: Scenario) -> int:
+    """The stepped ROS nodes of a lock-step run, whose acknowledgement the clock waits for at every step: every
+    inverter and meter (one per ROS node, grouped in processes or not), the feeder solver, and the dispatcher
+    when the dispatch mode runs one."""
+    return len(scenario.plants) + len(scenario.loads) + 1 + (1 if scenario.dispatch.runs_dispatcher else 0)
+
+
+def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | None = None,
+                    domain_id: int | None = None) -> dict[str, dict[str, dict[str, Any]]]:
     """The parameters of every node of a run: ``{node_name: {"ros__parameters": {...}}}``, in the order of
     :attr:`Scenario.node_names` (docs/architecture.md "Node parameters"; the rules are in docs/scenario.md).
 
     Doubles are floats, integers ints, lists have one element type; an empty list is left out (rcl cannot type
     ``[]``), and so are ``link_faults`` of a node without impairments and the authentication parameters of a
-    run without a keystore. QoS deadlines are given in wall time (the scenario's sim time / real-time factor).
+    run without a keystore. QoS deadlines are given in wall time (the scenario's sim time / real-time factor);
+    in lockstep every wall-time supervision parameter (:data:`WALL_TIME_PARAMETERS`) is 0 and the clock gets
+    ``lockstep_members``, ``lockstep_observers`` and ``max_real_time_factor``.
 
     :param output_dir: the bag folder the recorder creates (made absolute); left out when None.
+    :param domain_id: the run's (SCADA) ROS_DOMAIN_ID: every node's ``physics_domain_id`` is its physics plane's
+        (:func:`~pvq_nodes.process.contract.physics_domain_id`); None = :data:`SAME_DOMAIN`.
     """
-    common = {"use_sim_time": True}
+    lockstep = scenario.lockstep
+    common = {"use_sim_time": True, "pace": scenario.pace.value,
+              "physics_domain_id": SAME_DOMAIN if domain_id is None else physics_domain_id(domain_id)}
     rtf = float(scenario.real_time_factor)
     network = str(scenario.network_path)
     plant_buses = [int(p.bus) for p in scenario.plants]
@@ -70,6 +97,10 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
     params[NODE_SCENARIO_CLOCK] = {**common, "duration_s": float(scenario.duration_s),
                                    "real_time_factor": float(scenario.real_time_factor),
                                    "clock_step_s": float(scenario.clock_step_s)}
+    if lockstep:
+        params[NODE_SCENARIO_CLOCK].update({"lockstep_members": lockstep_members(scenario),
+                                            "lockstep_observers": LOCKSTEP_OBSERVERS,
+                                            "max_real_time_factor": scenario.max_real_time_factor})
     solver = {**common, "network": network, "solve_period_s": float(scenario.solver_period_s),
               "plant_buses": plant_buses, "meter_buses": meter_buses, "plant_s_rating_mva": plant_ratings,
               "v_substation_pu": float(scenario.v_substation_pu), **auth}
@@ -97,6 +128,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                     "liveliness_lease_s": float(plant.liveliness_lease_s),
                     "real_time_factor": rtf, **auth}
         _add_link_faults(inverter, scenario.link_faults_for(plant.node_name))
+        _zero_wall_time(inverter, "inverter", lockstep)
         params[plant.node_name] = inverter
     for load in scenario.loads:
         meter: dict[str, Any] = {**common, "bus": int(load.bus),
@@ -114,6 +146,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                           "schedule_at_s": [float(op.at_s) for op in load.schedule],
                           "schedule_breaker": [op.breaker for op in load.schedule],
                           "schedule_action": [op.action.value for op in load.schedule]})
+        _zero_wall_time(meter, "meter", lockstep)
         params[load.node_name] = meter
     dispatch = scenario.dispatch
     if dispatch.runs_dispatcher:
@@ -130,6 +163,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                       "real_time_factor": rtf,
                       "plant_fallbacks": _json([p.fallback.to_dict() for p in scenario.plants]), **auth}
         _add_link_faults(dispatcher, scenario.link_faults_for(NODE_OPF_DISPATCHER))
+        _zero_wall_time(dispatcher, "dispatcher", lockstep)
         params[NODE_OPF_DISPATCHER] = dispatcher
     recorder: dict[str, Any] = {**common}
     if output_dir is not None:
@@ -149,6 +183,12 @@ JSON_PARAMETERS = ("link_faults", "plant_fallbacks")
 def _json(value: Any) -> str:
     """Compact JSON (no spaces), the form of the JSON string parameters."""
     return json.dumps(value, separators=(",", ":"), allow_nan=False)
+
+
+def _zero_wall_time(params: dict[str, Any], kind: str, lockstep: bool) -> None:
+    """In lockstep, set the wall-time supervision parameters of a node of ``kind`` to 0 (none)."""
+    if lockstep:
+        params.update({key: 0.0 for key in WALL_TIME_PARAMETERS[kind]})
 
 
 def _add_link_faults(params: dict[str, Any], table: LinkFaultTable) -> None:

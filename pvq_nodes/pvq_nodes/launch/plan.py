@@ -28,6 +28,7 @@ __all__ = [
     "RUN_KEYSTORE_NAME",
     "RunError",
     "RunPlan",
+    "check_pace",
     "default_out_dir",
     "dispatch_mode",
     "event_schedule",
@@ -122,6 +123,22 @@ def process_events(scenario: Scenario) -> tuple[ProcessEvent, ...]:
 class RunError(Exception):
     """A run could not be prepared (output folder exists, params file not writable, unknown node name, test
     hosts needed but network namespaces unavailable)."""
+
+
+def check_pace(scenario: Scenario) -> None:
+    """Refuse a lock-step scenario with launcher actions at sim times (``faults.events``, ``faults.network``):
+    the launcher executes them by the wall clock, which a lock-step clock does not wait for.
+
+    :raises RunError: naming the scenario file and the sections.
+    """
+    if not scenario.lockstep:
+        return
+    sections = [name for name, present in (("faults.events", bool(scenario.events)),
+                                           ("faults.network", scenario.network_faults.enabled)) if present]
+    if sections:
+        source = scenario.source if scenario.source is not None else scenario.name
+        raise RunError(f"{source}: {' and '.join(sections)} needs pace: realtime; lock-step pacing does not "
+                       f"yet pause the clock for launcher actions")
 
 
 def node_module(name: str) -> str:
@@ -246,12 +263,14 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
     session id and, when the scenario names no keystore, the per-run keystore's path (:data:`RUN_KEYSTORE_NAME`,
     made by :func:`prepare`).
 
-    :raises RunError: a node name without an executable.
+    :raises RunError: a node name without an executable; a lock-step run with launcher actions
+        (:func:`check_pace`).
     :raises ValueError: a domain id outside 0..232.
     """
     from pvq_nodes.core.auth import new_session_id
     from .node_params import node_parameters
 
+    check_pace(scenario)
     out = Path(out_dir).expanduser().resolve()
     scenario = dataclasses.replace(scenario, security=scenario.security.for_run(out / RUN_KEYSTORE_NAME,
                                                                                 new_session_id()))
@@ -261,7 +280,7 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
     params_path = out / "params.yaml"
     bag_dir = out / "bag"
     logs_dir = out / "logs"
-    params = node_parameters(scenario, output_dir=bag_dir)
+    params = node_parameters(scenario, output_dir=bag_dir, domain_id=domain)
     local = not scenario.dispatch.runs_dispatcher
     names = sorted((n for n in params if not (local and n == NODE_OPF_DISPATCHER)),  # (node_parameters omits it)
                    key=lambda n: (_start_rank(n), n))

@@ -25,7 +25,7 @@ def prepare(plan: RunPlan) -> None:
     try:
         plan.logs_dir.mkdir(parents=True, exist_ok=True)
         make_run_keystore(plan)
-        write_params_file(plan.scenario, plan.params_path, output_dir=plan.bag_dir)
+        write_params_file(plan.scenario, plan.params_path, output_dir=plan.bag_dir, domain_id=plan.domain_id)
     except OSError as exc:
         raise RunError(f"cannot write the run folder {plan.out_dir}: {exc}") from None
 

@@ -1,7 +1,8 @@
 """``pvq experiment comm-loss`` and ``pvq experiment faults``: what the grid pays when the SCADA links fail.
 
     pvq experiment comm-loss SCENARIO [--faults F1,F2] [--fallbacks M1,M2] [--local M1,M2 | --no-local]
-                             [--out DIR] [--rtf X] [--repeats N] [--domain-id N] [--no-plots] [--dry-run]
+                             [--out DIR] [--pace lockstep|realtime] [--rtf X] [--repeats N] [--domain-id N]
+                             [--no-plots] [--dry-run]
     pvq experiment faults      # the shipped fault presets
 
 Each variant is a full run (:mod:`pvq_nodes.launch.experiment`, docs/comm-loss.md). Exit codes: 0 all runs
@@ -16,6 +17,7 @@ import sys
 from pathlib import Path
 
 from pvq_nodes.cli import CliError
+from pvq_nodes.cli.run_cmd import pace_override
 
 DEFAULT_FAULTS = "bus5_outage,loss30,dispatcher_restart,meter_outage"
 DEFAULT_FALLBACKS = "hold,unity,volt_var"
@@ -39,7 +41,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     comm.add_argument("--no-local", action="store_true", help="skip the local strategies")
     comm.add_argument("--out", type=Path, default=None, metavar="DIR",
                       help="output folder (default runs/comm-loss-<scenario>-<YYYYmmdd-HHMMSS>)")
-    comm.add_argument("--rtf", type=float, default=None, metavar="X", help="real-time factor of every run")
+    comm.add_argument("--pace", default=None, metavar="PACE",
+                      help="pace of every run: lockstep or realtime (default: the scenario's)")
+    comm.add_argument("--rtf", type=float, default=None, metavar="X",
+                      help="real-time factor of every run (in lockstep a speed cap only)")
     comm.add_argument("--repeats", type=int, default=1, metavar="N",
                       help="run every variant N times (fault seeds seed, seed+1, ...): means and 95%% "
                            "confidence intervals (default 1)")
@@ -72,17 +77,21 @@ def run_comm_loss(args: argparse.Namespace) -> int:
         raise CliError(f"--domain-id {args.domain_id}: must be within 0..232")
     if args.repeats < 1:
         raise CliError(f"--repeats {args.repeats}: must be at least 1")
+    pace = pace_override(args.pace).get("pace")
     local = () if args.no_local else [p.strip() for p in args.local.split(",") if p.strip()]
     try:
         variants = plan_experiment(args.scenario, args.faults, args.fallbacks, local=local, rtf=args.rtf,
-                                   repeats=args.repeats)
+                                   repeats=args.repeats, pace=pace)
     except ExperimentError as exc:
         raise CliError(str(exc)) from None
     name = variants[0].scenario.name
     if args.dry_run:
         for v in variants:
             seed = "" if v.seed is None else f", seed {v.seed}"
-            print(f"{v.key:40s} {v.kind:9s} {v.scenario.duration_s:g} s at rtf {v.scenario.real_time_factor:g}{seed}")
+            speed = (f"at rtf {v.scenario.real_time_factor:g}" if not v.scenario.lockstep else
+                     f"lockstep, at most rtf {v.scenario.max_real_time_factor:g}" if v.scenario.max_real_time_factor
+                     else "lockstep")
+            print(f"{v.key:40s} {v.kind:9s} {v.scenario.duration_s:g} s {speed}{seed}")
         return 0
     out = args.out or default_out_dir(f"comm-loss-{name}")
     try:

@@ -1,8 +1,11 @@
 """``pvq run``: one scenario run over real DDS, every node in its own process, then the report.
 
-    pvq run SCENARIO [--rtf X] [--out DIR] [--domain-id N] [--keys FILE] [--no-plots] [--dry-run]
+    pvq run SCENARIO [--pace lockstep|realtime] [--faults PRESET] [--set KEY=VALUE]... [--rtf X] [--out DIR]
+                     [--domain-id N] [--keys FILE] [--no-plots] [--dry-run]
 
-SCENARIO is a shipped scenario name or a YAML path, validated before anything starts. Exit codes: 0 success;
+SCENARIO is a shipped scenario name or a YAML path, validated before anything starts; ``--faults`` replaces its
+``faults`` with a shipped preset's, ``--set`` sets any dotted scenario key (applied last). In lockstep ``--rtf``
+only caps the speed (docs/scenario.md, "Pace"). Exit codes: 0 success;
 1 a node died or the run failed (the message names the node and quotes its log); 2 bad usage or scenario;
 130/143 interrupted by SIGINT/SIGTERM (the nodes are stopped, the bag is closed). A run that ended well
 prints ``result: ok`` or ``result: degraded`` (it fell behind real time; the reasons follow, one a line) on
@@ -28,8 +31,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "MCAP bag and write summary.json, summary.txt and figures like thesis 5.1-5.12.")
     run.add_argument("scenario", metavar="SCENARIO",
                      help="shipped scenario name (constant_q, irradiance_ramp, variable_load, objective) or a path")
+    run.add_argument("--pace", default=None, metavar="PACE",
+                     help="lockstep (the clock steps when every node has finished the step, as fast as the CPUs "
+                          "allow: results independent of host load and rtf) or realtime (paced by the wall clock); "
+                          "default: the scenario's")
+    run.add_argument("--faults", default=None, metavar="PRESET",
+                     help="replace the scenario's faults with a fault preset (`pvq experiment faults` lists them)")
+    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="set_values",
+                     help="set a dotted scenario key, e.g. dispatch.mode=zero or plants[0].model=detailed "
+                          "(VALUE is YAML; repeatable; applied last)")
     run.add_argument("--rtf", type=float, default=None, metavar="X",
-                     help="real-time factor: sim seconds per wall second (default: the scenario's)")
+                     help="real-time factor: sim seconds per wall second (default: the scenario's); in lockstep "
+                          "a speed cap only")
     run.add_argument("--out", type=Path, default=None, metavar="DIR",
                      help="output folder (default runs/<scenario>-<YYYYmmdd-HHMMSS>)")
     run.add_argument("--domain-id", type=int, default=None, metavar="N",
@@ -44,10 +57,60 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     run.set_defaults(func=run_command)
 
 
-def _load(args: argparse.Namespace):
-    from pvq_nodes.core.scenario import ScenarioError, load_scenario
+def pace_override(value: str | None, option: str = "--pace") -> dict[str, str]:
+    """``{"pace": value}`` for a ``--pace`` option (``{}`` when not given).
 
-    overrides = {}
+    :raises CliError: a value that is not a pace, listing the two."""
+    from pvq_nodes.core.scenario import PACES
+
+    if value is None:
+        return {}
+    if value not in PACES:
+        raise CliError(f"{option} {value!r}: must be one of {', '.join(PACES)}")
+    return {"pace": value}
+
+
+def set_overrides(items: list[str]) -> dict[str, object]:
+    """``--set KEY=VALUE`` options as overrides, VALUE read as YAML in the scenario dialect (``1e-3`` a number).
+
+    :raises CliError: an item without ``=`` or with an empty key, or a VALUE that is not YAML."""
+    import yaml
+
+    from pvq_nodes.core.scenario.yaml_dialect import ScenarioLoader
+
+    overrides: dict[str, object] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise CliError(f"--set {item!r}: must be KEY=VALUE, e.g. --set dispatch.mode=zero")
+        try:
+            value = yaml.load(text, Loader=ScenarioLoader)  # noqa: S506 - ScenarioLoader is a SafeLoader
+        except yaml.YAMLError as exc:
+            raise CliError(f"--set {item!r}: VALUE is not YAML: {' '.join(str(exc).split())}") from None
+        overrides[key.strip()] = value
+    return overrides
+
+
+def _load(args: argparse.Namespace):
+    from pvq_nodes.core.scenario import (ScenarioError, fault_preset_min_duration_s, load_fault_preset,
+                                         load_scenario)
+
+    # (getattr: callers such as the tests build the namespace with only the options they use)
+    faults, pace, set_values = (getattr(args, "faults", None), getattr(args, "pace", None),
+                                getattr(args, "set_values", None) or [])
+    overrides: dict[str, object] = {}
+    if faults is not None:
+        try:
+            overrides["faults"] = load_fault_preset(faults)
+            min_duration_s = fault_preset_min_duration_s(faults)
+        except ScenarioError as exc:
+            raise CliError(f"--faults {faults}: {exc}") from None
+        try:
+            if min_duration_s is not None and min_duration_s > load_scenario(args.scenario).duration_s:
+                overrides["duration_s"] = min_duration_s   # as the experiments do: the faults' recovery fits
+        except ScenarioError as exc:
+            raise CliError(str(exc)) from None
+    overrides.update(pace_override(pace))
     if args.rtf is not None:
         if not math.isfinite(args.rtf) or args.rtf <= 0:
             raise CliError(f"--rtf {args.rtf:g}: must be a positive number of sim seconds per wall second")
@@ -59,6 +122,7 @@ def _load(args: argparse.Namespace):
             raise CliError("--keys: give the keystore file (made by `pvq keys create SCENARIO --out FILE`)")
         overrides["security.keystore"] = str(Path(args.keys).expanduser().resolve())
         overrides["security.authenticate"] = True
+    overrides.update(set_overrides(set_values))
     try:
         return load_scenario(args.scenario, overrides=overrides or None)
     except ScenarioError as exc:
@@ -66,11 +130,16 @@ def _load(args: argparse.Namespace):
 
 
 def run_command(args: argparse.Namespace) -> int:
+    from pvq_nodes.launch.capacity import plan_capacity
     from pvq_nodes.launch.execution import OBJECTIVE_SCENARIO, run_objective, run_scenario
-    from pvq_nodes.launch.plan import RunError, default_out_dir, plan_run
+    from pvq_nodes.launch.plan import RunError, check_pace, default_out_dir, plan_run
     from pvq_nodes.launch.supervisor import default_domain_id
 
     scenario = _load(args)
+    try:
+        check_pace(scenario)            # before the dry run's text: a refused run shows no plan
+    except RunError as exc:
+        raise CliError(str(exc)) from None
     out_dir = args.out if args.out is not None else default_out_dir(scenario.name)
     domain_id = default_domain_id() if args.domain_id is None else args.domain_id
     comparison = scenario.name == OBJECTIVE_SCENARIO
@@ -81,7 +150,10 @@ def run_command(args: argparse.Namespace) -> int:
         print()
         runs = ("with_support", "without_support") if comparison else ("",)
         for sub in runs:
-            plan = plan_run(scenario, Path(out_dir) / sub, domain_id=domain_id)
+            try:
+                plan = plan_run(scenario, Path(out_dir) / sub, domain_id=domain_id)
+            except RunError as exc:
+                raise CliError(str(exc)) from None
             print(f"output    {plan.out_dir}" + (f"  ({sub.replace('_', ' ')})" if sub else ""))
             security = plan.scenario.security
             if security.enabled and security.per_run:
@@ -89,6 +161,7 @@ def run_command(args: argparse.Namespace) -> int:
         print(f"domain    ROS_DOMAIN_ID={plan.domain_id}, "
               f"ROS_AUTOMATIC_DISCOVERY_RANGE={plan.env['ROS_AUTOMATIC_DISCOVERY_RANGE']}")
         print(f"clock     waits for {plan.expected_subscribers} /clock subscriptions")
+        print(f"pace      {_pace_line(plan)}")
         if plan.test_hosts is not None:
             from pvq_nodes.launch.netns import netns_unavailable_reason
             reason = netns_unavailable_reason()
@@ -100,14 +173,14 @@ def run_command(args: argparse.Namespace) -> int:
         print("processes (start order):")
         for line in plan.command_lines():
             print(f"  {line}")
-        load, warnings = _capacity(plan)
+        load, warnings = plan_capacity(plan)
         print(f"load      {load}")
         for warning in warnings:
             print(f"warning   the run may fall behind real time: {warning}")
         return 0
 
     try:
-        _, warnings = _capacity(plan_run(scenario, Path(out_dir), domain_id=domain_id))
+        _, warnings = plan_capacity(plan_run(scenario, Path(out_dir), domain_id=domain_id))
         for warning in warnings:
             print(f"pvq run: warning: the run may fall behind real time: {warning}", file=sys.stderr)
         if comparison:
@@ -137,16 +210,17 @@ def run_command(args: argparse.Namespace) -> int:
     return result.exit_code
 
 
-def _capacity(plan) -> tuple[str, list[str]]:
-    """The plan's load line and its warnings against the measured capacity (launch/capacity.py)."""
-    from pvq_nodes.launch.capacity import CapacityError, capacity_warnings, load_capacity, plan_load
+def _pace_line(plan) -> str:
+    """The dry run's ``pace`` line: the pace, and in lockstep what the clock waits for and its speed cap."""
+    from pvq_nodes.launch.node_params import LOCKSTEP_OBSERVERS, lockstep_members
 
-    load = plan_load(plan)
-    try:
-        capacity = load_capacity()
-    except CapacityError as exc:
-        return load.text(), [f"cannot check: {exc}"]
-    return load.text(), capacity_warnings(load, capacity)
+    scenario = plan.scenario
+    if not scenario.lockstep:
+        return f"realtime: /clock paced by the wall clock at rtf {scenario.real_time_factor:g}"
+    cap = scenario.max_real_time_factor
+    return (f"lockstep: each step waits for {lockstep_members(scenario)} stepped nodes and "
+            f"{LOCKSTEP_OBSERVERS} observer (the recorder); "
+            + ("as fast as the CPUs allow" if cap <= 0 else f"at most rtf {cap:g}"))
 
 
 def _fmt(value, spec: str = ".4f") -> str:

@@ -2,7 +2,9 @@
 
 :func:`plan_load` computes the figures of a :class:`~.plan.RunPlan` (devices x rates x rtf);
 :func:`load_capacity` reads the measured limits (``data/capacity/measured.yaml``); :func:`capacity_warnings`
-says, with the numbers, which figures exceed them. Why these figures: docs/realtime-health.md ("Capacity").
+says, with the numbers, which figures exceed them; :func:`plan_capacity` is both for a plan, and checks only a
+real-time run (a lock-step run has no wall-time target to fall behind). Why these figures:
+docs/realtime-health.md ("Capacity").
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ __all__ = [
     "PlanLoad",
     "capacity_warnings",
     "load_capacity",
+    "plan_capacity",
     "plan_load",
 ]
 
@@ -80,10 +83,10 @@ class PlanLoad:
                 f"{self.opf_bus_solves_per_s:,.0f} bus-solves/s (per wall second)")
 
 
-def plan_load(plan: RunPlan) -> PlanLoad:
-    """The load figures of ``plan`` at its scenario's real-time factor."""
+def plan_load(plan: RunPlan, *, rtf: float | None = None) -> PlanLoad:
+    """The load figures of ``plan`` at ``rtf`` (default: its scenario's real-time factor)."""
     scenario = plan.scenario
-    rtf = scenario.real_time_factor
+    rtf = scenario.real_time_factor if rtf is None else float(rtf)
     devices = len(scenario.plants) + len(scenario.loads)
     buses = scenario.case.n_bus
     dispatch_hz = 1.0 / scenario.dispatch.period_s if scenario.dispatch.runs_dispatcher else 0.0
@@ -138,3 +141,18 @@ def capacity_warnings(load: PlanLoad, capacity: MachineCapacity) -> list[str]:
             warnings.append(f"{name} {value:,.0f} is {value / limit.per_wall_s:.1f} x the {limit.per_wall_s:,.0f} "
                             f"this machine held ({limit.held}; {capacity.source}, {capacity.measured})")
     return warnings
+
+
+def plan_capacity(plan: RunPlan, path: str | Path = CAPACITY_PATH) -> tuple[str, list[str]]:
+    """The load line of ``plan`` and its warnings against the capacity in ``path`` (a capacity file that cannot
+    be read is one warning). A lock-step plan gets its load per sim second and no warnings: it cannot fall
+    behind real time, only take longer."""
+    if plan.scenario.lockstep:
+        return (f"lockstep: no real-time target, no capacity check (at rtf 1: "
+                f"{plan_load(plan, rtf=1.0).text()})"), []
+    load = plan_load(plan)
+    try:
+        capacity = load_capacity(path)
+    except CapacityError as exc:
+        return load.text(), [f"cannot check: {exc}"]
+    return load.text(), capacity_warnings(load, capacity)

@@ -55,8 +55,9 @@ RECORDER_MATCHED_LOG = re.compile(r"\[recorder\]: matched (\S+): ")
 WATCHDOG_FACTOR = 3.0
 WATCHDOG_MARGIN_S = 60.0
 
-#: The only pace so far: the clock follows the wall clock at the real-time factor.
-PACE_REALTIME = "realtime"
+#: A lock-step run takes as long as the CPUs need, so its watchdog judges progress instead: it fails a run whose
+#: /scenario/progress has not advanced for this long (wall s).
+LOCKSTEP_STALL_LIMIT_S = 60.0
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -83,8 +84,9 @@ class RunResult:
     :ivar network_hosts: the test hosts: ``{node: {"namespace", "address"}}`` (empty without test hosts).
     :ivar cpu_latency: the CPU latency limit of ``processes.cpu_latency_us``, as
         :meth:`~pvq_nodes.launch.cpu_latency.CpuLatencyRequest.record` gives it (None: not asked for).
-    :ivar degraded_reasons: why a run that ended well did not keep up with real time (empty: it did; the
-        summary's ``result`` is then ``degraded``; docs/realtime-health.md). The exit code stays 0.
+    :ivar degraded_reasons: why a run that ended well did not keep up with real time, or (lockstep) lost
+        samples (empty: it did not; else the summary's ``result`` is ``degraded``; docs/realtime-health.md).
+        The exit code stays 0.
     """
 
     out_dir: Path
@@ -299,10 +301,16 @@ def _run_processes(plan: RunPlan, supervisor: Supervisor, watcher: RemoteGraphWa
         _say(stream, f"pvq run: warning: the recorder does not record {', '.join(missing)} yet; starting anyway")
     supervisor.start(specs[NODE_SCENARIO_CLOCK])
     clock = supervisor.process(NODE_SCENARIO_CLOCK)
-    deadline = time.monotonic() + WATCHDOG_FACTOR * plan.scenario.wall_time_s + WATCHDOG_MARGIN_S
+    lockstep = plan.scenario.lockstep
+    deadline = time.monotonic() + (LOCKSTEP_STALL_LIMIT_S if lockstep else
+                                   WATCHDOG_FACTOR * plan.scenario.wall_time_s + WATCHDOG_MARGIN_S)
+    last_progress_s = None
     while True:
         watcher.spin(0.05)
         now_s = watcher.sim_time_s
+        if lockstep and watcher.progress_s != last_progress_s:
+            last_progress_s = watcher.progress_s
+            deadline = time.monotonic() + LOCKSTEP_STALL_LIMIT_S
         progress.update(watcher.progress_s, watcher.measured_rtf())
         faults.step(now_s)  # scheduled kills and restarts; raises ProcessDied for a death the run cannot survive
         if network is not None:
@@ -317,6 +325,9 @@ def _run_processes(plan: RunPlan, supervisor: Supervisor, watcher: RemoteGraphWa
             faults.check_deaths(watcher.sim_time_s)
             progress.update(plan.scenario.duration_s, watcher.measured_rtf(), force=True)
             return
+        if time.monotonic() > deadline and lockstep:
+            raise StartupTimeout(f"the lock-step run stalled: sim time has not advanced for "
+                                 f"{LOCKSTEP_STALL_LIMIT_S:g} s (last sim time {watcher.progress_s})")
         if time.monotonic() > deadline:
             raise StartupTimeout(f"the run did not end: the scenario clock still runs "
                                  f"{WATCHDOG_FACTOR:g} x {plan.scenario.wall_time_s:.1f} s + {WATCHDOG_MARGIN_S:g} s "
@@ -346,13 +357,13 @@ def _report(plan: RunPlan, result: RunResult, *, plots: bool, stream: TextIO | N
     substation = scenario.case.slack_bus.number
     health, result.degraded_reasons = _realtime_health(plan, result, series.message_counts)
     if result.degraded:
-        _say(stream, "pvq run: result degraded (the run fell behind real time): "
-                     + "; ".join(result.degraded_reasons))
+        why = "" if scenario.lockstep else " (the run fell behind real time)"
+        _say(stream, f"pvq run: result degraded{why}: " + "; ".join(result.degraded_reasons))
     result.summary = summarize(
         series, scenario=scenario.name, network=scenario.network, duration_s=scenario.duration_s,
         rtf=scenario.real_time_factor, nodes=result.nodes, substation_bus=substation,
         extra={"result": _result_text(result), "degraded_reasons": list(result.degraded_reasons),
-               "pace": PACE_REALTIME, "realtime_health": health,
+               "pace": scenario.pace.value, **_pace_record(scenario), "realtime_health": health,
                "exit_code": result.exit_code, "dispatch_enabled":
                scenario.dispatch.enabled, "dispatch_mode": dispatch_mode(scenario), "domain_id": plan.domain_id,
                "wall_time_s": round(result.wall_time_s, 3), "out_dir": str(plan.out_dir),
@@ -366,6 +377,11 @@ def _report(plan: RunPlan, result: RunResult, *, plots: bool, stream: TextIO | N
         result.figures = plot_run(series, plan.out_dir, title=scenario.name, duration_s=scenario.duration_s,
                                   substation_bus=substation)
     result.series = series
+
+
+def _pace_record(scenario: Scenario) -> dict[str, Any]:
+    """``summary.json``'s lock-step speed cap, ``max_real_time_factor`` (0 = none; only in lockstep)."""
+    return {"max_real_time_factor": scenario.max_real_time_factor} if scenario.lockstep else {}
 
 
 def _health_exemptions(plan: RunPlan, result: RunResult) -> dict[str, str]:
@@ -405,7 +421,7 @@ def _realtime_health(plan: RunPlan, result: RunResult,
     clock = clock_lag_from_log(_log_text(plan.logs_dir / f"{NODE_SCENARIO_CLOCK}.log"))
     return realtime_health(counts, topics, duration_s=scenario.duration_s, clock_step_s=scenario.clock_step_s,
                            dispatch_period_s=scenario.dispatch.period_s, dispatcher=dispatcher, clock=clock,
-                           dispatcher_exempt=exempt.get(NODE_OPF_DISPATCHER, ""))
+                           dispatcher_exempt=exempt.get(NODE_OPF_DISPATCHER, ""), lockstep=scenario.lockstep)
 
 
 def _log_text(path: Path) -> str:

@@ -16,6 +16,8 @@ from typing import Any, Mapping, Sequence, TextIO
 
 from pvq_nodes.core.scenario import Scenario, ScenarioError, load_scenario
 
+from .plan import RunError, check_pace
+
 __all__ = ["ExperimentError", "ExperimentResult", "Variant", "fault_clear_times", "plan_experiment",
            "run_experiment", "LOCAL_STRATEGIES"]
 
@@ -79,8 +81,11 @@ def _load_variant(scenario: str, overrides: Mapping[str, Any], key: str) -> Scen
 
 def plan_experiment(scenario: str, faults: str | Sequence[str], fallbacks: str | Sequence[str], *,
                     local: Sequence[str] = LOCAL_STRATEGIES, rtf: float | None = None,
-                    repeats: int = 1) -> list[Variant]:
+                    repeats: int = 1, pace: str | None = None) -> list[Variant]:
     """Every run of the experiment, each scenario loaded and validated (nothing starts).
+
+    ``pace`` (``realtime`` or ``lockstep``) sets every variant's pace (None: the scenario's); a lock-step
+    variant with launcher actions (a preset's ``events`` or ``network``) is refused here, before any run.
 
     ``repeats`` > 1 runs every variant that many times (``<key>__r1``, ``<key>__r2``, ...); the fault variants'
     seeds are the preset's seed, seed + 1, ...
@@ -111,6 +116,8 @@ def plan_experiment(scenario: str, faults: str | Sequence[str], fallbacks: str |
         except (ScenarioError, ValueError, OSError) as exc:
             raise ExperimentError(f"--faults: {exc}") from None
     common: dict[str, Any] = {"real_time_factor": float(rtf)} if rtf is not None else {}
+    if pace is not None:
+        common["pace"] = str(pace)
     # a preset that needs a longer run (min_duration_s) lengthens every variant, baselines included, so that
     # every record integrates over the same time
     if min_duration_s > _load_variant(scenario, {}, scenario).duration_s:
@@ -137,6 +144,10 @@ def plan_experiment(scenario: str, faults: str | Sequence[str], fallbacks: str |
                 run_overrides["faults"] = {**overrides["faults"],
                                            "seed": int(overrides["faults"].get("seed") or 0) + k}
             loaded = _load_variant(scenario, run_overrides, run_key)
+            try:
+                check_pace(loaded)
+            except RunError as exc:
+                raise ExperimentError(f"variant {run_key}: {exc}") from None
             seed = loaded.link_faults.seed if fault is not None else None
             variants.append(Variant(run_key, kind, fault, fallback, loaded, group=key if repeats > 1 else "",
                                     seed=seed))
@@ -207,6 +218,7 @@ def run_experiment(variants: Sequence[Variant], out_dir: str | Path, *, scenario
         run = run_scenario(variant.scenario, out / variant.key, domain_id=domain_id, plots=plots, stream=stream)
         record: dict[str, Any] = {"variant": variant.key, "kind": variant.kind, "fault": variant.fault,
                                   "fallback": variant.fallback, "seed": variant.seed,
+                                  "pace": variant.scenario.pace.value,
                                   "run_dir": str(out / variant.key), "exit_code": run.exit_code,
                                   "failed": not run.ok, "degraded": list(run.degraded_reasons)}
         if run.degraded:
@@ -242,11 +254,13 @@ def run_experiment(variants: Sequence[Variant], out_dir: str | Path, *, scenario
             result.local.append(record)
         else:
             result.records.append(record)
+    paces = sorted({v.scenario.pace.value for v in variants})
     doc = {
         "experiment": "comm-loss",
         "scenario": scenario_name,
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "repeats": max(len(members) for members in groups.values()) if groups else 0,
+        "pace": paces[0] if len(paces) == 1 else paces,
         "records": result.records,
         "baselines": result.baselines,
         "local_strategies": result.local,
@@ -256,7 +270,7 @@ def run_experiment(variants: Sequence[Variant], out_dir: str | Path, *, scenario
     (out / "experiment.json").write_text(json.dumps(_json_safe(doc), indent=2, allow_nan=False) + "\n")
     table_rows = ([dict(r, fault=r["variant"], fallback="-") for r in result.baselines.values()]
                   + [dict(r, fault="local", fallback=r["fallback"]) for r in result.local] + result.records)
-    text = f"comm-loss experiment on {scenario_name}\n\n" + format_table(table_rows)
+    text = f"comm-loss experiment on {scenario_name} (pace {', '.join(paces)})\n\n" + format_table(table_rows)
     (out / "experiment.txt").write_text(text)
     _say(stream, text)
     if plots:

@@ -1,5 +1,6 @@
 """Whether a real-time run kept up: samples per topic against the count its periods imply, dispatch ticks
-late or superseded, the clock's lag behind its real-time factor; and the verdict ``ok`` or ``degraded``.
+late or superseded, the clock's lag behind its real-time factor; and the verdict ``ok`` or ``degraded``. A
+lock-step run has no real-time target: its clock lag is not judged, and it may lose no sample at all.
 
 Pure: counts and log text in, a JSON-ready record out. The thresholds are :class:`HealthThresholds` (one
 place); what "expected" means and why: docs/realtime-health.md.
@@ -14,6 +15,7 @@ from typing import Any, Iterable, Mapping
 
 __all__ = [
     "DEFAULT_THRESHOLDS",
+    "LOCKSTEP_LOST_REASON",
     "HealthThresholds",
     "RESULT_DEGRADED",
     "RESULT_OK",
@@ -27,6 +29,8 @@ __all__ = [
 
 RESULT_OK = "ok"
 RESULT_DEGRADED = "degraded"
+#: The start of the degraded reason of a lock-step run that lost samples (its topics follow).
+LOCKSTEP_LOST_REASON = "lock-step run lost samples"
 
 #: The dispatcher's warnings (nodes/opf_dispatcher_node.py ``on_tick_timer``).
 SUPERSEDED_LOG = re.compile(r"(\d+) dispatch tick\(s\) before (\S+) s superseded")
@@ -52,6 +56,8 @@ class HealthThresholds:
     :ivar clock_lag_period_fraction: the clock may trail its real-time factor by at most this fraction of
         the dispatch period, and at least by ``clock_lag_min_steps`` clock steps.
     :ivar clock_lag_min_steps: see ``clock_lag_period_fraction``.
+    :ivar lockstep_lost_samples: samples a topic of a lock-step run may lose (every node acknowledges every
+        step, so none is lost unless something is broken); the sample fraction and clock lag are not judged.
     """
 
     min_sample_fraction: float = 0.95
@@ -60,6 +66,7 @@ class HealthThresholds:
     max_late_ticks: int = 0
     clock_lag_period_fraction: float = 0.1
     clock_lag_min_steps: float = 2.0
+    lockstep_lost_samples: int = 0
 
     def clock_lag_limit_s(self, clock_step_s: float, dispatch_period_s: float) -> float:
         """The largest clock lag (sim s) that is still ``ok``."""
@@ -128,7 +135,7 @@ def clock_lag_from_log(text: str) -> dict[str, Any]:
 
 def realtime_health(counts: Mapping[str, int], topics: Iterable[TopicExpectation], *, duration_s: float,
                     clock_step_s: float, dispatch_period_s: float, dispatcher: Mapping[str, Any] | None,
-                    clock: Mapping[str, Any], dispatcher_exempt: str = "",
+                    clock: Mapping[str, Any], dispatcher_exempt: str = "", lockstep: bool = False,
                     thresholds: HealthThresholds = DEFAULT_THRESHOLDS) -> tuple[dict[str, Any], list[str]]:
     """The ``realtime_health`` record of a run and the reasons it is degraded (empty: ``ok``).
 
@@ -136,8 +143,11 @@ def realtime_health(counts: Mapping[str, int], topics: Iterable[TopicExpectation
     :param dispatcher: :func:`dispatcher_ticks_from_log`'s record, ``None`` for a run without a dispatcher.
     :param clock: :func:`clock_lag_from_log`'s record.
     :param dispatcher_exempt: why the dispatcher's ticks do not count ('' = they do).
+    :param lockstep: a lock-step run: a judged topic that lost more than ``lockstep_lost_samples`` degrades it
+        (one reason, :data:`LOCKSTEP_LOST_REASON`, naming the topics); the clock lag is recorded, not judged.
     """
     reasons: list[str] = []
+    lockstep_losses: list[str] = []
     per_topic: dict[str, Any] = {}
     for spec in topics:
         expected = expected_samples(spec.period_s, duration_s)
@@ -145,12 +155,16 @@ def realtime_health(counts: Mapping[str, int], topics: Iterable[TopicExpectation
         record: dict[str, Any] = {"expected": expected, "recorded": recorded, "lost": max(expected - recorded, 0)}
         if spec.exempt:
             record["exempt"] = spec.exempt
-        elif recorded < thresholds.samples_needed(expected):
+        elif lockstep and record["lost"] > thresholds.lockstep_lost_samples:
+            lockstep_losses.append(f"{spec.topic} {recorded} of {expected}")
+        elif not lockstep and recorded < thresholds.samples_needed(expected):
             reasons.append(f"{spec.topic}: {recorded} of {expected} samples recorded")
         elif recorded > thresholds.samples_allowed(expected):
             reasons.append(f"{spec.topic}: {recorded} samples recorded, {expected} expected (another publisher "
                            f"on the run's ROS_DOMAIN_ID?)")
         per_topic[spec.topic] = record
+    if lockstep_losses:
+        reasons.append(f"{LOCKSTEP_LOST_REASON}: {', '.join(lockstep_losses)}")
     ticks: dict[str, Any] | None = None
     if dispatcher is not None:
         ticks = {"superseded": int(dispatcher.get("superseded", 0)), "late": int(dispatcher.get("late", 0)),
@@ -163,9 +177,10 @@ def realtime_health(counts: Mapping[str, int], topics: Iterable[TopicExpectation
             if ticks["late"] > thresholds.max_late_ticks:
                 reasons.append(f"dispatcher: {ticks['late']} dispatch tick(s) late (up to "
                                f"{ticks['max_late_ms']} ms of sim time)")
-    lag_limit_s = thresholds.clock_lag_limit_s(clock_step_s, dispatch_period_s)
+    # a lock-step clock has no real-time target to lag behind: no limit
+    lag_limit_s = None if lockstep else thresholds.clock_lag_limit_s(clock_step_s, dispatch_period_s)
     lag_s = clock.get("max_lag_s")
-    if lag_s is not None and lag_s > lag_limit_s:
+    if lag_s is not None and lag_limit_s is not None and lag_s > lag_limit_s:
         reasons.append(f"clock: lagged its real-time factor by up to {lag_s:.3f} s of sim time "
                        f"(limit {lag_limit_s:.3f} s)")
     record = {
@@ -198,6 +213,7 @@ def realtime_health_lines(health: Mapping[str, Any], pace: str | None = None) ->
     lag = clock.get("max_lag_s")
     lag_text = "-" if lag is None else f"{lag:.4f}"
     limit = clock.get("lag_limit_s")
-    lines.append(f"  clock lag                    max {lag_text} s of sim time (limit "
-                 f"{'-' if limit is None else format(limit, '.4f')} s), {clock.get('dilations', 0)} dilation(s)")
+    limit_text = "not judged: no real-time target" if limit is None else f"limit {limit:.4f} s"
+    lines.append(f"  clock lag                    max {lag_text} s of sim time ({limit_text}), "
+                 f"{clock.get('dilations', 0)} dilation(s)")
     return lines

@@ -407,10 +407,20 @@ def _num(value: Any, fmt: str = ".4f") -> str:
     return "-" if value is None else format(value, fmt)
 
 
+def _pace_text(summary: Mapping[str, Any]) -> str:
+    """How the run was paced: ``at real-time factor 0.5`` (realtime; a summary without ``pace`` is one), or
+    ``in lock-step, as fast as the CPUs allow`` / ``in lock-step, at most real-time factor 2``."""
+    if summary.get("pace") != "lockstep":
+        return f"at real-time factor {_num(summary.get('rtf'), 'g')}"
+    cap = summary.get("max_real_time_factor")
+    return ("in lock-step, as fast as the CPUs allow" if not cap else
+            f"in lock-step, at most real-time factor {_num(cap, 'g')}")
+
+
 def format_summary(summary: Mapping[str, Any]) -> str:
     """``summary.txt``: the summary for people, one topic per block."""
     lines = [f"pvq run of scenario {summary.get('scenario')} on network {summary.get('network')}: "
-             f"{_num(summary.get('duration_s'), '.2f')} s simulated at real-time factor {_num(summary.get('rtf'), 'g')}"]
+             f"{_num(summary.get('duration_s'), '.2f')} s simulated {_pace_text(summary)}"]
     if summary.get("result"):
         lines.append(f"result: {summary['result']}")
         lines += [f"  degraded: {reason}" for reason in summary.get("degraded_reasons") or []]

@@ -276,7 +276,7 @@ def holds(figures: dict[str, Any], scenario: Any, rtf: float) -> tuple[bool, str
 def soak_scenario(duration_s: float, rtf: float, telemetry_period_s: float, clock_step_s: float | None) -> Any:
     from pvq_nodes.core.scenario import load_scenario
 
-    overrides: dict[str, Any] = {"duration_s": duration_s, "real_time_factor": rtf,
+    overrides: dict[str, Any] = {"duration_s": duration_s, "real_time_factor": rtf, "pace": "realtime",
                                  "telemetry_period_s": telemetry_period_s, "solver_period_s": telemetry_period_s}
     if clock_step_s is not None:
         overrides["clock_step_s"] = clock_step_s

@@ -103,7 +103,7 @@ def write_point_scenario(point: Point, folder: Path, *, duration_s: float, devic
     spec = GenerateSpec(network=point.case, plants=f"count:{point.plants}",
                         meters=f"count:{point.meters}" if point.meters else "none",
                         s_inverter_mva=plant_rating_mva(point.case, point.plants), duration_s=duration_s,
-                        real_time_factor=RTF, telemetry_period_s=TELEMETRY_PERIOD_S,
+                        real_time_factor=RTF, pace="realtime", telemetry_period_s=TELEMETRY_PERIOD_S,
                         solver_period_s=SOLVER_PERIOD_S, dispatch_period_s=DISPATCH_PERIOD_S,
                         name=f"scale_{point.slug}"[:64], description=f"bench_scale point {point.label}")
     path = write_generated(spec, folder / f"scale_{point.slug}.yaml")

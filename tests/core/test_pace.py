@@ -78,8 +78,9 @@ def test_a_bad_pace_is_refused_naming_file_key_value_and_the_choices(tmp_path, v
 
 
 def test_the_rtf_is_a_lockstep_cap_only_when_set(tmp_path):
-    given = load_scenario(variable_load_file(tmp_path, pace="lockstep"))          # the file has rtf 0.5
-    assert given.real_time_factor_given and given.max_real_time_factor == 0.5
+    # the file's rtf 0.5 is its real-time pace, not a lock-step cap
+    given = load_scenario(variable_load_file(tmp_path, pace="lockstep"))
+    assert not given.real_time_factor_given and given.max_real_time_factor == 0.0
     unset = load_scenario(variable_load_file(tmp_path, "unset.yaml", pace="lockstep", real_time_factor=None))
     assert not unset.real_time_factor_given and unset.max_real_time_factor == 0.0
     assert unset.real_time_factor == 1.0                                          # the realtime default kept
@@ -116,8 +117,10 @@ def dry_run(capsys, *args: str) -> tuple[int, str, str]:
 def test_run_pace_flag_and_its_error(tmp_path, capsys):
     code, out, _ = dry_run(capsys, "variable_load", "--pace", "lockstep", "--out", str(tmp_path / "r"))
     assert code == 0
-    assert ("pace      lockstep: each step waits for 7 stepped nodes and 1 observer (the recorder); at most rtf 0.5"
-            in out)
+    assert ("pace      lockstep: each step waits for 7 stepped nodes and 1 observer (the recorder); as fast as the "
+            "CPUs allow" in out)
+    code, out, _ = dry_run(capsys, "variable_load", "--pace", "lockstep", "--rtf", "2", "--out", str(tmp_path / "r"))
+    assert code == 0 and "1 observer (the recorder); at most rtf 2" in out
     assert "load      lockstep: no real-time target, no capacity check" in out and "warning" not in out
     code, out, _ = dry_run(capsys, "variable_load", "--out", str(tmp_path / "r"))
     assert code == 0 and "pace      realtime: /clock paced by the wall clock at rtf 0.5" in out
@@ -153,7 +156,7 @@ def test_experiment_pace_flag(capsys):
     code = pvq_main(["experiment", "comm-loss", "variable_load", "--pace", "lockstep", "--faults", "loss30",
                      "--fallbacks", "hold", "--no-local", "--dry-run"])
     out, _ = capsys.readouterr()
-    assert code == 0 and "loss30__hold" in out and all("lockstep, at most rtf 0.5" in line
+    assert code == 0 and "loss30__hold" in out and all("lockstep" in line and "at most" not in line
                                                        for line in out.strip().splitlines())
     assert pvq_main(["experiment", "comm-loss", "variable_load", "--pace", "slow", "--dry-run"]) == 2
     assert "--pace 'slow': must be one of realtime, lockstep" in capsys.readouterr().err
@@ -185,7 +188,7 @@ def test_lockstep_parameters_zero_the_wall_time_supervision(tmp_path):
     clock = params["scenario_clock"]
     assert clock["lockstep_members"] == 7                           # 2 inverters + 3 meters + solver + dispatcher
     assert clock["lockstep_observers"] == 1
-    assert clock["max_real_time_factor"] == 0.5 and isinstance(clock["max_real_time_factor"], float)
+    assert clock["max_real_time_factor"] == 0.0 and isinstance(clock["max_real_time_factor"], float)
     local = ros_params(load_scenario("variable_load", overrides={"pace": "lockstep", "dispatch.mode": "local"}))
     assert local["scenario_clock"]["lockstep_members"] == 6 and "opf_dispatcher" not in local
 

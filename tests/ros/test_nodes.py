@@ -27,7 +27,7 @@ import yaml
 rclpy = pytest.importorskip("rclpy")
 
 from pvq_msgs.msg import (DispatcherStatus, FeederState, InverterTelemetry, LoadMeterTelemetry,  # noqa: E402
-                          ReactivePowerCommand)
+                          PowerInjection, ReactivePowerCommand)
 from pvq_msgs.srv import OperateBreaker  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import HistoryPolicy, QoSProfile  # noqa: E402
@@ -582,13 +582,13 @@ def test_feeder_solver_reports_non_convergence_and_keeps_last_voltages(ros_domai
         spin_for(1)
         good = received[-1]
         assert good.converged
-        feeder.on_meter_telemetry(6, LoadMeterTelemetry(bus=6, p_mw=500.0, q_mvar=300.0))
+        feeder.on_load_injection(6, PowerInjection(bus=6, p_mw=500.0, q_mvar=300.0))
         feeder.on_solve_timer()
         spin_for(2)
         bad = received[-1]
         assert not bad.converged
         assert list(bad.v_pu) == list(good.v_pu) and bad.losses_kw == good.losses_kw
-        feeder.on_meter_telemetry(6, LoadMeterTelemetry(bus=6, p_mw=3.0, q_mvar=1.7))
+        feeder.on_load_injection(6, PowerInjection(bus=6, p_mw=3.0, q_mvar=1.7))
         feeder.on_solve_timer()
         spin_for(3)
         assert received[-1].converged

@@ -244,8 +244,20 @@ def test_link_cut_of_bus5_is_seen_by_both_ends_and_commands_are_followed_after_i
     assert late and all(link5(s) == LINK_OK and all(s.inverter_available) for s in late)
     assert "telemetry link inverter/bus5 lost" in read_log(out, "opf_dispatcher")
 
-    # the inverter (in its namespace) lost the command link, and follows the commands again after it
+    # the physics plane is not the SCADA link (issue 15): bus5 kept its clock and its coupling into the feeder
+    # throughout the cut -- every one of its steps is in the bag, recorded from the physics domain -- and the
+    # feeder solved with them
+    phys5 = [stamp_s(m.header.stamp) for m in messages(bag, "/physics/inverter/bus5")]
+    in_cut = [t for t in phys5 if down_s + ACTION_EFFECT_SIM_S < t < up_s]
+    expected_steps = (up_s - down_s - ACTION_EFFECT_SIM_S) / 0.02
+    assert len(in_cut) >= 0.9 * expected_steps, (len(in_cut), expected_steps)
+    # ... so its reversion timer ran on: the last command before the cut went stale 0.75 s after its issue and
+    # the inverter reverted to its fallback inside the cut
     log5 = read_log(out, "inverter_bus5")
+    reverted = [float(t) for t in re.findall(r"t = ([\d.]+) s: control mode dispatched -> (?!dispatched)", log5)]
+    assert any(down_s < t < up_s for t in reverted), log5[-3000:]
+
+    # the inverter (in its namespace) lost the command link, and follows the commands again after it
     assert re.search(r"command deadline missed .*: link lost|the command writer is no longer alive", log5)
     assert log5.index("link down on this test host at t = ") < log5.index("link lost") \
         < log5.index("link up on this test host at t = ")

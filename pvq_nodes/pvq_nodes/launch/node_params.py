@@ -23,6 +23,7 @@ from pvq_nodes.core.profiles import profile_points
 from pvq_nodes.core.scenario import Scenario
 from pvq_nodes.core.scenario.yaml_dialect import EXP_FLOAT_RE, ScenarioLoader
 from pvq_nodes.process.contract import physics_domain_id
+from pvq_nodes.ros import topics
 
 __all__ = ["JSON_PARAMETERS", "LOCKSTEP_OBSERVERS", "SAME_DOMAIN", "WALL_TIME_PARAMETERS", "lockstep_members",
            "node_parameters", "read_params_file", "write_params_file"]
@@ -165,7 +166,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
         _add_link_faults(dispatcher, scenario.link_faults_for(NODE_OPF_DISPATCHER))
         _zero_wall_time(dispatcher, "dispatcher", lockstep)
         params[NODE_OPF_DISPATCHER] = dispatcher
-    recorder: dict[str, Any] = {**common}
+    recorder: dict[str, Any] = {**common, "expect_topics": recorded_topics(scenario)}
     if output_dir is not None:
         recorder["output_dir"] = str(Path(os.fspath(output_dir)).expanduser().resolve())
     params[NODE_RECORDER] = recorder
@@ -178,6 +179,20 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
 
 #: String parameters that hold JSON (written single-quoted: no escapes, and never folded, as they hold no spaces).
 JSON_PARAMETERS = ("link_faults", "plant_fallbacks")
+
+
+def recorded_topics(scenario: Scenario) -> list[str]:
+    """The topics whose publishers start before the clock, which the recorder must record from t = 0: the grid
+    state, each device's physical injection and telemetry, the commands, setpoint and status (in mode local
+    nobody publishes the dispatcher's)."""
+    local = not scenario.dispatch.runs_dispatcher
+    recorded = [topics.GRID_STATE] + ([] if local else [topics.SUBSTATION_SETPOINT, topics.DISPATCHER_STATUS])
+    for plant in scenario.plants:
+        recorded += [topics.inverter_telemetry(plant.bus), topics.physics_inverter(plant.bus)]
+        recorded += [] if local else [topics.inverter_command(plant.bus)]
+    for load in scenario.loads:
+        recorded += [topics.meter_telemetry(load.bus), topics.physics_load(load.bus)]
+    return recorded
 
 
 def _json(value: Any) -> str:

@@ -18,7 +18,6 @@ from pvq_nodes.core.fault_events import NetworkAction, ProcessEvent
 from pvq_nodes.core.names import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
 from pvq_nodes.core.scenario import DispatchMode, Scenario
 from pvq_nodes.process.contract import launch_environment
-from pvq_nodes.ros import topics
 
 from .netns import TestHosts
 from .process_faults import EventSchedule, EventScheduleError
@@ -268,7 +267,7 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
     :raises ValueError: a domain id outside 0..232.
     """
     from pvq_nodes.core.auth import new_session_id
-    from .node_params import node_parameters
+    from .node_params import node_parameters, recorded_topics
 
     check_pace(scenario)
     out = Path(out_dir).expanduser().resolve()
@@ -319,12 +318,7 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
                                  nice=process_nice(name), extra_env=PROCESS_ENV.get(name),
                                  rt_priority=process_rt_priority(name) if scenario.processes.realtime else 0,
                                  dumps_stacks=True))
-    # topics whose publishers start before the clock (in mode local nobody publishes the dispatcher's)
-    recorded = [topics.GRID_STATE] + ([] if local else [topics.SUBSTATION_SETPOINT, topics.DISPATCHER_STATUS])
-    for plant in scenario.plants:
-        recorded += [topics.inverter_telemetry(plant.bus)] + ([] if local else [topics.inverter_command(plant.bus)])
-    for load in scenario.loads:
-        recorded.append(topics.meter_telemetry(load.bus))
+    recorded = recorded_topics(scenario)
     # test hosts (faults.network.hosts): a namespace for each of them that runs (in mode local the dispatcher
     # does not; its actions are then skipped), and the namespaces' DDS settings for every process
     own_processes = {name for name, hosted in processes if not hosted}

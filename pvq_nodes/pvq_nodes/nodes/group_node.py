@@ -175,6 +175,9 @@ def build_group(names: list[str]) -> list[Node]:
         if len(nodes) > 1 and any(node.get_parameter("use_sim_time").value for node in nodes):
             share_clock(nodes)      # (pvq's device nodes take their time from the physics plane instead)
         fed = share_grid_state(nodes)
+        plane = getattr(nodes[0], "physics", None) if nodes else None
+        if plane is not None:                      # pvq's devices share the physics plane's reader instead
+            fed = max(fed, plane.shared_readers(topics.GRID_STATE))
         dropped = share_telemetry_timers(nodes)
         if nodes:
             nodes[0].get_logger().info(f"group of {len(nodes)} nodes: one /clock subscription, one /grid/state "

@@ -22,7 +22,9 @@ from rclpy.node import Node
 
 from pvq_nodes.core.auth import CommandVerifier, inverter_device
 from pvq_nodes.core.lockstep import PHASE_DEVICES
-from pvq_nodes.core.local_control import (FALLBACK_MODES, VOLT_VAR_CATEGORY_B_Q_PCT, VOLT_VAR_CATEGORY_B_V_PU,
+from pvq_nodes.core.local_control import (FALLBACK_MODES, LINK_LOST, LINK_OK, LINK_STALE, MODE_DISPATCHED,
+                                          MODE_FIXED_PF, MODE_HOLD_LAST, MODE_NO_COMMAND, MODE_UNITY_PF,
+                                          MODE_VOLT_VAR, VOLT_VAR_CATEGORY_B_Q_PCT, VOLT_VAR_CATEGORY_B_V_PU,
                                           VOLT_VAR_POINTS, VOLT_VAR_Q_MAX_PCT, VOLT_VAR_V_MAX_PU, VOLT_VAR_V_MIN_PU,
                                           FallbackSpec, FallbackSpecError)
 from pvq_nodes.core.plant import MAX_DT_S, MAX_V_PCC_PU, MIN_V_PCC_PU, Plant, PlantInputError, PlantParameterError
@@ -46,6 +48,10 @@ from pvq_nodes.ros.qos import (COMMAND_QOS, PHYSICS_QOS, STATE_QOS, TELEMETRY_QO
 NODE_NAME = "inverter"
 DEFAULT_P_RATED_SHARE = 0.9        # p_rated_mw not given: 0.9 * s_rating_mva (as the scenario default)
 MAX_TIME_S = 3600.0                # upper bound of the time parameters
+#: control modes and link states as the log names them
+MODE_TEXT = {MODE_DISPATCHED: "dispatched", MODE_HOLD_LAST: "hold", MODE_UNITY_PF: "unity",
+             MODE_VOLT_VAR: "volt_var", MODE_FIXED_PF: "fixed_pf", MODE_NO_COMMAND: "no_command"}
+LINK_TEXT = {LINK_OK: "ok", LINK_STALE: "stale", LINK_LOST: "lost"}
 #: FallbackSpec field -> the node parameter that sets it
 SPEC_PARAMETERS = {"mode": "fallback_mode", "power_factor": "fallback_power_factor",
                    "pf_absorbing": "fallback_pf_absorbing"}
@@ -186,6 +192,7 @@ class InverterNode(PacedNode):
         self._latency_ms = -1.0
         self._logged_reasons: set[str] = set()
         self._last_step_s: float | None = None
+        self._last_mode: int | None = None
         self._samples_published = 0                 # the next telemetry's sequence number
 
         telemetry_qos = (reliable(TELEMETRY_QOS) if self.lockstep else
@@ -299,6 +306,13 @@ class InverterNode(PacedNode):
         self.supervise_impaired_downlink()
         # the controller decides Q on the plant's present P (the model's previous output)
         decision = self._controller.step(now_s, dt_s, self._p_mw, self._s_rating_mva, v_pcc, self.link_lost)
+        if decision.control_mode != self._last_mode:
+            if self._last_mode is not None:
+                self.get_logger().info(
+                    f"t = {now_s:.3f} s: control mode {MODE_TEXT.get(self._last_mode, self._last_mode)} -> "
+                    f"{MODE_TEXT.get(decision.control_mode, decision.control_mode)} (link state "
+                    f"{LINK_TEXT.get(decision.link_state, decision.link_state)})")
+            self._last_mode = decision.control_mode
         try:
             out = self._plant.step(dt_s, irradiance_w_m2=irradiance, temperature_c=temperature,
                                    v_pcc_pu=v_pcc, q_cmd_mvar=decision.q_setpoint_mvar)

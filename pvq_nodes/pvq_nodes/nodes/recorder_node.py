@@ -25,7 +25,7 @@ from pvq_nodes.ros.bag import BagError, BagWriter, make_typestore
 from pvq_nodes.ros.graph import GraphError, adapt_qos, expand_topic, message_class
 from pvq_nodes.ros.node_main import NodeConfigError, run_node
 from pvq_nodes.ros.params import declare_double, declare_string, declare_string_array
-from pvq_nodes.ros.physics_plane import declare_plane_parameters, physics_plane
+from pvq_nodes.ros.physics_plane import declare_plane_parameters, forget_plane, physics_plane
 from pvq_nodes.ros.qos import lean_subscription_events
 
 NODE_NAME = "recorder"
@@ -48,6 +48,8 @@ class RecorderNode(Node):
         output_dir = declare_string(self, "output_dir", "", "bag folder to create (must not exist)",
                                     allow_empty=False)
         topics = declare_string_array(self, "topics", "topics to record; empty = every topic discovered")
+        expect = declare_string_array(self, "expect_topics", "lock-step: topics the recorder must record before "
+                                      "it reports ready for t = 0 (empty = none)")
         discovery_period_s = declare_double(
             self, "discovery_period_s", 0.5, "period of the search for new topics (steady clock)",
             min_value=0.01, max_value=60.0)
@@ -62,6 +64,7 @@ class RecorderNode(Node):
                                   node_name=self.get_name())
         try:
             self._wanted = {expand_topic(self, t) for t in topics} or None
+            self._expected = {expand_topic(self, t) for t in expect}
         except GraphError as exc:
             raise NodeConfigError(f"parameter 'topics': {exc}", node_name=self.get_name()) from None
         try:
@@ -130,10 +133,8 @@ class RecorderNode(Node):
         return found
 
     def readiness(self) -> tuple[bool, str]:
-        """Lock-step: ready once every wanted topic is recorded from a matched publisher."""
-        if self._wanted is None:
-            return True, ""
-        missing = sorted(t for t in self._wanted if t not in self._matched_reported)
+        """Lock-step: ready once every wanted and expected topic is recorded from a matched publisher."""
+        missing = sorted(t for t in (self._wanted or set()) | self._expected if t not in self._matched_reported)
         return (not missing), (f"recorder: {len(missing)} topic(s) not yet matched, e.g. {missing[0]}"
                                if missing else "")
 
@@ -223,6 +224,7 @@ class RecorderNode(Node):
 
     def destroy_node(self) -> None:
         self.close()
+        forget_plane(self)
         super().destroy_node()
 
 

@@ -25,7 +25,7 @@ from pvq_nodes.ros import topics
 from pvq_nodes.ros.convert import NS_PER_S, ns_to_time_msg
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.params import declare_double, declare_int
-from pvq_nodes.ros.physics_plane import declare_plane_parameters, physics_plane
+from pvq_nodes.ros.physics_plane import declare_plane_parameters, forget_plane, physics_plane
 from pvq_nodes.ros.qos import CLOCK_QOS, STATUS_QOS
 from pvq_nodes.ros.step_coordinator import StepCoordinator
 
@@ -208,6 +208,10 @@ class ScenarioClockNode(Node):
         if progress_k > self._last_progress_k or sim_ns >= self._duration_ns:
             self._last_progress_k = progress_k
             self._progress_pub.publish(Float64(data=sim_ns / NS_PER_S))
+
+    def destroy_node(self) -> None:
+        forget_plane(self)
+        super().destroy_node()
 
     @property
     def finished(self) -> bool:

@@ -22,7 +22,7 @@ from rclpy.qos import ReliabilityPolicy
 from pvq_nodes.core.lockstep import NO_DUE, PHASE_SETTLE, PHASES, SettleReport
 
 from . import topics
-from .physics_plane import PhysicsPlane, declare_plane_parameters, ns_of, physics_plane
+from .physics_plane import PhysicsPlane, declare_plane_parameters, forget_plane, ns_of, physics_plane
 from .qos import STEP_ACK_QOS, STEP_QOS
 from .sampled import SampledInputs
 
@@ -207,7 +207,8 @@ class StepDriver:
         readers: dict[str, tuple[int, int]] = {}
         nodes = dict.fromkeys([self._plane.node] + [s.node for s in self._nodes])
         for node in nodes:
-            plane = "physics:" if node is self._plane.node else "scada:"     # the same name on both domains
+            # the same name may be on both domains (/grid/state and its copy)
+            plane = "" if not self._plane.separate else "physics:" if node is self._plane.node else "scada:"
             for pub in node.publishers:
                 if pub.topic_name in _UNCOUNTED_TOPICS or pub.qos_profile.reliability != ReliabilityPolicy.RELIABLE:
                     continue
@@ -260,6 +261,10 @@ class PacedNode(Node):
                                         autostart=autostart)
         return self.physics.stepper.create_timer(self.stepped, round(timer_period_sec * 1e9), callback,
                                                  self.timer_phase, autostart)
+
+    def destroy_node(self) -> None:
+        forget_plane(self)
+        super().destroy_node()
 
     def destroy_timer(self, timer: Any) -> bool:
         if isinstance(timer, SteppedTimer):

@@ -3,9 +3,10 @@
 ``/clock``, the lock-step grants, each device's physical injection and ``/grid/state`` travel here, never over
 the SCADA plane (the run's ``ROS_DOMAIN_ID``) that the fault layer and a cut test-host link act on
 (docs/planes.md). One :class:`PhysicsPlane` per process and domain, made by the first node that asks
-(:func:`physics_plane`): a second rclpy context (``physics_domain_id`` >= 0; -1 = the SCADA domain's own
-context, for nodes started by hand) with one node, whose entities the process' executor spins
-(:func:`open_planes`, :func:`close_planes`). The plane drives the clocks of the nodes attached to it.
+(:func:`physics_plane`): a second rclpy context (``physics_domain_id`` >= 0) with one node, whose entities the
+process' executor spins (:func:`open_planes`, :func:`close_planes`), and which drives the clocks of the nodes
+attached to it. With -1 (nodes started by hand, in-process tests) the plane is the first node itself, on the
+SCADA domain, and a real-time node keeps its own ``use_sim_time`` clock.
 """
 
 from __future__ import annotations
@@ -38,17 +39,18 @@ class PhysicsPlane:
         ``/grid/state`` onto the SCADA domain for ROS tools).
     """
 
-    def __init__(self, domain_id: int, name: str, pace: str) -> None:
+    def __init__(self, domain_id: int, owner: Node, pace: str) -> None:
         self.domain_id = domain_id
         self.pace = pace
         self.separate = domain_id != SAME_DOMAIN
         if self.separate:
             self.context = Context()
             rclpy.init(args=[], context=self.context, domain_id=domain_id)
+            self.node = Node(f"{owner.get_name()}_physics", context=self.context, start_parameter_services=False,
+                             enable_rosout=False)
         else:
-            self.context = rclpy.get_default_context()
-        self.node = Node(f"{name}_physics", context=self.context, start_parameter_services=False,
-                         enable_rosout=False)
+            self.context = owner.context
+            self.node = owner
         self._time = TimeSource()
         self._time.ros_time_is_active = True
         self._time.clock_callback(Clock(clock=ns_to_time_msg(0)))
@@ -65,7 +67,9 @@ class PhysicsPlane:
     def drive_clock(self, node: Node) -> None:
         """Give ``node`` its sim time from this plane: the node's own ``/clock`` subscription (``use_sim_time``,
         on the SCADA domain) is turned off and its clock follows the plane's ``/clock`` (real time) or the
-        lock-step grants."""
+        lock-step grants. A real-time plane on the SCADA domain leaves the node's clock as it is."""
+        if not self.separate and not self.lockstep:
+            return
         if node.get_parameter("use_sim_time").value:
             node.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, False)])
         self._time.attach_clock(node.get_clock())
@@ -109,12 +113,19 @@ class PhysicsPlane:
                                                 event_callbacks=lean_subscription_events())
         self._shared[topic] = (sub, callbacks)
 
+    def shared_readers(self, topic: str) -> int:
+        """How many callbacks the plane's one reader of ``topic`` feeds (0: none)."""
+        entry = self._shared.get(topic)
+        return len(entry[1]) if entry is not None else 0
+
     def close(self) -> None:
-        """Destroy the plane's node and, when it has one of its own, shut its context down."""
+        """Destroy the plane's node and shut its context down (a plane of its own; else the owner does)."""
+        if not self.separate:
+            return
         try:
             self.node.destroy_node()
         finally:
-            if self.separate and self.context.ok():
+            if self.context.ok():
                 rclpy.try_shutdown(context=self.context)
 
 
@@ -134,8 +145,11 @@ def physics_plane(node: Node, pace: str, domain_id: int, *, stepped: bool = True
 
     :raises ValueError: a plane of this domain exists with another pace (one process, one pace)."""
     plane = _PLANES.get(domain_id)
+    if plane is not None and not plane.context.ok():      # an earlier rclpy session of this process
+        _PLANES.pop(domain_id)
+        plane = None
     if plane is None:
-        plane = _PLANES[domain_id] = PhysicsPlane(domain_id, node.get_name(), pace)
+        plane = _PLANES[domain_id] = PhysicsPlane(domain_id, node, pace)
         if plane.lockstep and stepped:
             from .lockstep import StepDriver          # lockstep imports this module
             plane.stepper = StepDriver(plane)
@@ -145,8 +159,15 @@ def physics_plane(node: Node, pace: str, domain_id: int, *, stepped: bool = True
 
 
 def open_planes() -> list[PhysicsPlane]:
-    """Every plane of this process (their nodes go into the process' executor)."""
-    return list(_PLANES.values())
+    """Every plane of this process with a node of its own (those nodes go into the process' executor)."""
+    return [plane for plane in _PLANES.values() if plane.separate]
+
+
+def forget_plane(owner: Node) -> None:
+    """``owner`` is being destroyed: a plane that is ``owner`` itself is no longer the process' plane."""
+    for domain_id, plane in list(_PLANES.items()):
+        if plane.node is owner:
+            _PLANES.pop(domain_id)
 
 
 def close_planes() -> None:

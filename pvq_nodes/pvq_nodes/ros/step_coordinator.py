@@ -55,6 +55,7 @@ class StepCoordinator:
         self.t_ns = 0
         self.finished = False
         self._pending_t_ns: int | None = None
+        self.phase_wall_s = {PHASE_DEVICES: [0.0, 0.0, 0], PHASE_GRID: [0.0, 0.0, 0]}   # sum, max, count
         self._problems_said = ""
         self._settle_timer = node.create_timer(SETTLE_PERIOD_S, self.on_settle_timer, clock=self._wall)
         self._watch_timer = node.create_timer(WATCH_PERIOD_S, self.on_watch_timer, clock=self._wall)
@@ -148,6 +149,11 @@ class StepCoordinator:
             self._phase_done()
 
     def _phase_done(self) -> None:
+        took = time.monotonic() - self._granted_at
+        book = self.phase_wall_s[self.barrier.phase]
+        book[0] += took
+        book[1] = max(book[1], took)
+        book[2] += 1
         if self.barrier.phase == PHASE_DEVICES:
             self._grant(self.step, self.t_ns, PHASE_GRID)
         else:
@@ -184,7 +190,10 @@ class StepCoordinator:
         self._node.get_logger().info(
             f"reached duration {self._duration_ns / NS_PER_S:g} s; ending; lock-step: {steps} steps in "
             f"{wall_s:.3f} s wall ({self._duration_ns / NS_PER_S / max(wall_s, 1e-9):.3g} sim s per wall s, "
-            f"{steps / max(wall_s, 1e-9):.1f} steps per wall s)")
+            f"{steps / max(wall_s, 1e-9):.1f} steps per wall s); phase wall time: "
+            + ", ".join(f"{name} mean {b[0] / max(b[2], 1) * 1e3:.2f} ms max {b[1] * 1e3:.1f} ms"
+                        for name, b in (("devices", self.phase_wall_s[PHASE_DEVICES]),
+                                        ("grid", self.phase_wall_s[PHASE_GRID]))))
         self._end_timer.reset()
 
     def on_end_timer(self) -> None:

@@ -309,7 +309,7 @@ class Scenario:
     processes: ProcessLayout = dc_field(default_factory=ProcessLayout)       # ``processes``
     security: SecuritySpec = dc_field(default_factory=SecuritySpec)          # ``security``
     pace: Pace = Pace.REALTIME             # ``pace`` (its default depends on duration_s: the reader's rule)
-    real_time_factor_given: bool = False   # ``real_time_factor`` was in the file or set by an override
+    real_time_factor_given: bool = False   # ``real_time_factor`` was set by an override (``--rtf``, ``--set``)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "pace", Pace(self.pace))
@@ -387,8 +387,9 @@ class Scenario:
 
     @property
     def max_real_time_factor(self) -> float:
-        """The lock-step clock's speed cap in sim seconds per wall second: :attr:`real_time_factor` when the
-        scenario or an override set it, else 0 (as fast as the CPUs allow). In lockstep the factor changes only
+        """The lock-step clock's speed cap in sim seconds per wall second: :attr:`real_time_factor` when an
+        override (``pvq run --rtf``) set it, else 0 (as fast as the CPUs allow; a scenario file's factor is its
+        real-time pace). In lockstep the factor changes only
         the wall time of a run, never its results."""
         return float(self.real_time_factor) if self.real_time_factor_given else 0.0
 

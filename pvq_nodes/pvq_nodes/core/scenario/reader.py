@@ -121,7 +121,7 @@ def _build_scenario(data: Any, path: Path, ctx: FieldReader, *, read_keystore: b
                     link_faults=link_faults, events=events, network_faults=network_faults,
                     processes=read_processes(top.get("processes"), events, ctx),
                     security=read_security(top.get("security"), path, name, plants, ctx, read_keystore),
-                    pace=pace, real_time_factor_given="real_time_factor" in top)
+                    pace=pace, real_time_factor_given=ctx.is_overridden(["real_time_factor"]))
 
 
 def _read_pace(value: Any, duration_s: float, ctx: FieldReader) -> Pace:

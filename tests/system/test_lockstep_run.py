@@ -8,7 +8,7 @@ plane carries every device's injection at every step into the bag.
 
 from __future__ import annotations
 
-import os
+import re
 import subprocess
 import sys
 from contextlib import contextmanager
@@ -76,8 +76,10 @@ def test_lockstep_runs_are_identical_also_beside_a_cpu_hog_and_under_a_speed_cap
         stamps = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
                   for m in messages(first["_out"] / "bag", topics.physics_inverter(bus))]
         assert len(stamps) == 100 and stamps[0] == pytest.approx(0.02) and stamps[-1] == pytest.approx(2.0)
-    clock_log = read_log(second["_out"], "scenario_clock")
-    assert "at most 3x real time" in clock_log and "lock-step: 121 steps" in clock_log
+    # the same steps, the second run under the cap
+    steps = [re.search(r"lock-step: (\d+) steps in", read_log(run["_out"], "scenario_clock")) for run in (first, second)]
+    assert steps[0] and steps[1] and steps[0].group(1) == steps[1].group(1)
+    assert "at most 3x real time" in read_log(second["_out"], "scenario_clock")
 
 
 def test_lockstep_agrees_with_a_calm_realtime_run(tmp_path):

@@ -21,7 +21,7 @@ from pvq_nodes.core.names import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_
                                   inverter_node_name, meter_node_name)
 from pvq_nodes.core.scenario import DispatchMode, Scenario
 from pvq_nodes.report.realtime_health import RESULT_DEGRADED, RESULT_OK
-from pvq_nodes.ros.topics import GRID_STATE, inverter_telemetry, meter_telemetry
+from pvq_nodes.ros.topics import GRID_STATE, inverter_telemetry, meter_telemetry, on_physics_plane
 
 from .cpu_latency import CpuLatencyRequest
 from .graph_watcher import GRAPH_WATCHER_NAME, RemoteGraphWatcher
@@ -286,6 +286,8 @@ def _run_processes(plan: RunPlan, supervisor: Supervisor, watcher: RemoteGraphWa
     supervisor.wait_until(joined, NODES_UP_TIMEOUT_S,
                           "the nodes to join the ROS graph (" + ", ".join(middle_nodes) + ")", between=watcher.spin)
     wanted = set(plan.recorder_topics)
+    # the watcher sees the SCADA domain's graph; the recorder's physics-plane readers are another domain's
+    in_graph = {topic for topic in wanted if not on_physics_plane(topic)}
 
     def matched() -> set[str]:
         """Topics whose recorder subscription DDS has matched to a publisher (the recorder's log lines): a
@@ -293,11 +295,11 @@ def _run_processes(plan: RunPlan, supervisor: Supervisor, watcher: RemoteGraphWa
         return set(RECORDER_MATCHED_LOG.findall(recorder.log_text()))
 
     try:
-        supervisor.wait_until(lambda: wanted <= watcher.subscribed_topics(NODE_RECORDER) and wanted <= matched(),
+        supervisor.wait_until(lambda: in_graph <= watcher.subscribed_topics(NODE_RECORDER) and wanted <= matched(),
                               RECORDER_TOPICS_TIMEOUT_S, "the recorder to be matched on every topic",
                               between=watcher.spin)
     except StartupTimeout:
-        missing = sorted(wanted - (watcher.subscribed_topics(NODE_RECORDER) & matched()))
+        missing = sorted((in_graph - watcher.subscribed_topics(NODE_RECORDER)) | (wanted - matched()))
         _say(stream, f"pvq run: warning: the recorder does not record {', '.join(missing)} yet; starting anyway")
     supervisor.start(specs[NODE_SCENARIO_CLOCK])
     clock = supervisor.process(NODE_SCENARIO_CLOCK)

@@ -2,11 +2,12 @@
 
 Every ``solve_period_s`` of sim time it solves the case ``network`` with the latest P and Q of every plant and
 load, as they inject them on the physics plane (``/physics/inverter/bus<N>``, ``/physics/load/bus<N>``; never
-their SCADA telemetry), and the substation setpoint in force, warm-started, and publishes ``FeederState`` (``converged: false``
-with the last good voltages when it fails). Setpoints arrive through the fault layer (downlink ``substation``),
-are converted by :mod:`pvq_nodes.ros.command_wire` and go through the core's
-:class:`~pvq_nodes.core.command_gate.SetpointGate` (authenticated with the ``keystore``); refusals are counted in
-``FeederState``. Parameters: docs/architecture.md; details: docs/msgpath.md ("The feeder solver node").
+their SCADA telemetry), and the substation setpoint in force, warm-started, and publishes ``FeederState``
+(``converged: false`` with the last good voltages when it fails) on the physics plane and its SCADA copy.
+Setpoints arrive through the fault layer (downlink ``substation``), are converted by
+:mod:`pvq_nodes.ros.command_wire` and go through the core's :class:`~pvq_nodes.core.command_gate.SetpointGate`
+(authenticated with the ``keystore``); refusals are counted in ``FeederState``. Parameters:
+docs/architecture.md; details: docs/msgpath.md ("The feeder solver node").
 """
 
 from __future__ import annotations

@@ -1,10 +1,12 @@
 """inverter_node: one PV plant (array + inverter) at bus N, the SCADA outstation of that plant.
 
 Every ``telemetry_period_s`` of sim time it steps the plant model (``model``) with the irradiance and
-temperature profiles, the PCC voltage from ``/grid/state`` and the reactive power the core's
+temperature profiles, the PCC voltage from ``/grid/state`` (physics plane) and the reactive power the core's
 :class:`~pvq_nodes.core.reactive_power_controller.ReactivePowerController` decides, and publishes
-``InverterTelemetry``. Commands arrive through the fault layer (downlink of ``inverter/bus<N>``), are converted
-by :mod:`pvq_nodes.ros.command_wire` and then verified (``keystore``) and gated as core ``Command`` objects;
+``InverterTelemetry`` and, on the physics plane, the plant's injection (``/physics/inverter/bus<N>``); it logs
+each change of control mode. In lock-step (``pace``) the commands are taken at the start of each step. Commands
+arrive through the fault layer (downlink of ``inverter/bus<N>``), are converted by
+:mod:`pvq_nodes.ros.command_wire` and then verified (``keystore``) and gated as core ``Command`` objects;
 refusals are counted in the telemetry. Parameters: docs/architecture.md; behaviour in detail: docs/msgpath.md
 ("The inverter node").
 """

@@ -5,9 +5,10 @@ SCADA domain for ROS tools).
 from the wall time elapsed, so it does not drift; a hold-up longer than ``max_jump_s`` dilates sim time instead
 of jumping it (counted and logged). It waits for ``expected_subscribers`` before t = 0 and logs its largest lag
 behind ``real_time_factor`` (docs/realtime-health.md). ``pace: lockstep``: it grants each step's phases on
-``/physics/step`` and moves on when every member has answered (:class:`pvq_nodes.ros.step_coordinator.StepCoordinator`,
-docs/lockstep.md). Either way it publishes ``/scenario/progress`` and ends with code 0 at ``duration_s``. Parameters: docs/architecture.md; details: docs/msgpath.md ("The
-scenario clock node").
+``/physics/step`` and moves on when every member has answered
+(:class:`pvq_nodes.ros.step_coordinator.StepCoordinator`, docs/lockstep.md). Either way it publishes
+``/scenario/progress`` and ends with code 0 at ``duration_s``. Parameters: docs/architecture.md; details:
+docs/msgpath.md ("The scenario clock node").
 """
 
 from __future__ import annotations

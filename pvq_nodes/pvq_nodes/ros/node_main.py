@@ -72,10 +72,10 @@ def serve(build: Callable[[], list[Node]], *, process_name: str | None = None, w
     asks to stop, leave real-time priority, let the executor go, destroy the nodes, shut rclpy down.
 
     The executor is :func:`pvq_nodes.ros.lean_executor.make_executor`'s; it spins the nodes of the process'
-    physics planes (:mod:`pvq_nodes.ros.physics_plane`) too, which are closed after the nodes. ``process_name`` names the process to
-    :func:`enter_running_state` (default: the first node's name); ``what`` names it in an error printed before
-    any node exists. Returns the exit code: 0 on a normal end, 2 on a configuration error (printed as one line
-    ``<node>: error: ...``; the nodes built so far are destroyed).
+    physics planes (:mod:`pvq_nodes.ros.physics_plane`) too, which are closed after the nodes. ``process_name``
+    names the process to :func:`enter_running_state` (default: the first node's name); ``what`` names it in an
+    error printed before any node exists. Returns the exit code: 0 on a normal end, 2 on a configuration error
+    (printed as one line ``<node>: error: ...``; the nodes built so far are destroyed).
     """
     from pvq_nodes.ros.physics_plane import close_planes, open_planes   # (it imports params, which imports this)
 

@@ -29,7 +29,8 @@ from .qos import CLOCK_QOS, lean_subscription_events
 PACES = ("realtime", "lockstep")
 SAME_DOMAIN = -1
 
-_PLANES: dict[int, "PhysicsPlane"] = {}
+#: the process' planes: a separate one per domain (key ``(domain, None)``), a same-domain one per rclpy context
+_PLANES: dict[tuple[int, int | None], "PhysicsPlane"] = {}
 
 
 class PhysicsPlane:
@@ -144,12 +145,13 @@ def physics_plane(node: Node, pace: str, domain_id: int, *, stepped: bool = True
     with the process' :class:`~pvq_nodes.ros.lockstep.StepDriver` unless not ``stepped`` (the clock itself).
 
     :raises ValueError: a plane of this domain exists with another pace (one process, one pace)."""
-    plane = _PLANES.get(domain_id)
+    key = (domain_id, None if domain_id != SAME_DOMAIN else id(node.context))
+    plane = _PLANES.get(key)
     if plane is not None and not plane.context.ok():      # an earlier rclpy session of this process
-        _PLANES.pop(domain_id)
+        _PLANES.pop(key)
         plane = None
     if plane is None:
-        plane = _PLANES[domain_id] = PhysicsPlane(domain_id, node, pace)
+        plane = _PLANES[key] = PhysicsPlane(domain_id, node, pace)
         if plane.lockstep and stepped:
             from .lockstep import StepDriver          # lockstep imports this module
             plane.stepper = StepDriver(plane)
@@ -165,9 +167,9 @@ def open_planes() -> list[PhysicsPlane]:
 
 def forget_plane(owner: Node) -> None:
     """``owner`` is being destroyed: a plane that is ``owner`` itself is no longer the process' plane."""
-    for domain_id, plane in list(_PLANES.items()):
+    for key, plane in list(_PLANES.items()):
         if plane.node is owner:
-            _PLANES.pop(domain_id)
+            _PLANES.pop(key)
 
 
 def close_planes() -> None:

@@ -126,10 +126,12 @@ POINTS = {"thesis": ("thesis feeder, 6 buses, 2 plants + 3 meters, 9 processes",
 def one_run(scenario: str, out: Path, domain: int) -> dict[str, float]:
     done = subprocess.run([str(PVQ), "run", scenario, "--pace", "lockstep", "--out", str(out), "--no-plots",
                            "--domain-id", str(domain)], capture_output=True, text=True, timeout=1800)
-    log = (out / "logs" / "scenario_clock.log").read_text() if (out / "logs").exists() else ""
+    log_path = out / "logs" / "scenario_clock.log"
+    log = log_path.read_text() if log_path.exists() else ""
     match = CLOSING.search(log)
     if done.returncode or match is None:
-        raise SystemExit(f"run {out} failed ({done.returncode}): {done.stderr[-2000:]}\n{log[-2000:]}")
+        raise SystemExit(f"run {out} failed ({done.returncode}): {done.stdout[-1500:]}\n{done.stderr[-2000:]}\n"
+                         f"{log[-2000:]}")
     steps, wall = int(match.group(1)), float(match.group(2))
     return {"steps": steps, "wall_s": wall, "steps_per_s": steps / wall, "sim_per_wall": 2.0 / wall,
             "devices_ms": float(match.group(3)), "devices_max_ms": float(match.group(4)),
@@ -157,7 +159,9 @@ def main(argv: list[str] | None = None) -> int:
     rtt_p99 = rtt[int(0.99 * (len(rtt) - 1))]
     print(f"bare DDS round trip: p50 {rtt_p50:.3f} ms, p99 {rtt_p99:.3f} ms ({len(rtt)} samples)")
     rows = []
-    with tempfile.TemporaryDirectory(prefix="bench_lockstep_") as tmp:
+    tmp = tempfile.mkdtemp(prefix="bench_lockstep_")          # kept: a failed run's folder is evidence
+    print(f"runs in {tmp}")
+    if True:
         for point in points:
             label, make = POINTS[point]
             scenario = make(Path(tmp))

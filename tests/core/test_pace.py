@@ -4,6 +4,7 @@ and lock-step health verdict. ROS-free; nothing runs."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -291,3 +292,16 @@ def test_the_capacity_check_applies_to_realtime_only(tmp_path):
     line, warnings = plan_capacity(plan_run(lockstep, tmp_path / "ls", domain_id=150))
     assert warnings == [] and line.startswith("lockstep: no real-time target, no capacity check (at rtf 1: "
                                               "telemetry 250 msg/s")
+
+
+def test_lockstep_runs_use_udp_unless_the_environment_names_a_transport(tmp_path):
+    from pvq_nodes.launch.plan import LOCKSTEP_TRANSPORTS
+
+    base = {k: v for k, v in os.environ.items() if k != "FASTDDS_BUILTIN_TRANSPORTS"}
+    lock = load_scenario("variable_load", overrides={"pace": "lockstep"})
+    assert plan_run(lock, tmp_path / "a", domain_id=120, base_env=base).env["FASTDDS_BUILTIN_TRANSPORTS"] \
+        == LOCKSTEP_TRANSPORTS == "UDPv4"
+    real = load_scenario("variable_load")
+    assert "FASTDDS_BUILTIN_TRANSPORTS" not in plan_run(real, tmp_path / "b", domain_id=120, base_env=base).env
+    mine = plan_run(lock, tmp_path / "c", domain_id=120, base_env={**base, "FASTDDS_BUILTIN_TRANSPORTS": "SHM"})
+    assert mine.env["FASTDDS_BUILTIN_TRANSPORTS"] == "SHM"

@@ -236,6 +236,10 @@ class RunPlan:
         return dataclasses.replace(self, specs=specs)
 
 
+#: Fast DDS transports of a lock-step run's processes (unless the caller's environment names its own)
+LOCKSTEP_TRANSPORTS = "UDPv4"
+
+
 def _watches_clock(events: Sequence[ProcessEvent], actions: Sequence[NetworkAction]) -> bool:
     return bool(events or actions)
 
@@ -275,6 +279,10 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
                                                                                 new_session_id()))
     domain = default_domain_id() if domain_id is None else int(domain_id)
     env = launch_environment(domain, base_env)
+    if scenario.lockstep:
+        # no shared memory in lock-step (docs/lockstep.md, "Transport"): a writer's wait for its readers'
+        # acknowledgements stalled for seconds in one run over it, never over UDP on the loopback
+        env.setdefault("FASTDDS_BUILTIN_TRANSPORTS", LOCKSTEP_TRANSPORTS)
     env.setdefault("ROS_LOG_DIR", str(out / "logs" / "ros"))
     params_path = out / "params.yaml"
     bag_dir = out / "bag"

@@ -5,11 +5,11 @@ import pytest
 from pvq_nodes.process.contract import DOMAIN_ID_MAX, physics_domain_id
 
 
-def test_physics_domain_never_collides_with_the_launchers_default_range() -> None:
-    ids = {physics_domain_id(d) for d in range(100, 201)}
-    assert not ids & set(range(100, 201))
-    assert len(ids) == 101
-    assert all(0 <= d <= DOMAIN_ID_MAX for d in ids)
+def test_physics_domain_is_below_the_ephemeral_ports_and_one_to_one_over_the_default_range() -> None:
+    ids = [physics_domain_id(d) for d in range(100, 200)]
+    assert len(set(ids)) == 100 and physics_domain_id(200) == physics_domain_id(100)
+    assert not {physics_domain_id(d) for d in range(DOMAIN_ID_MAX + 1)} & set(range(100, 201))
+    assert 7649 + 250 * max(ids) < 32768        # the block of 250 ports of each id below Linux' ephemeral range
 
 
 def test_physics_domain_differs_from_its_scada_domain_for_every_id() -> None:

@@ -169,7 +169,7 @@ def test_realtime_parameters_gain_only_pace_and_physics_domain(tmp_path):
     plain = ros_params(scenario)
     run = ros_params(scenario, domain_id=150)
     for node, values in run.items():
-        assert values["pace"] == "realtime" and values["physics_domain_id"] == physics_domain_id(150) == 35
+        assert values["pace"] == "realtime" and values["physics_domain_id"] == physics_domain_id(150) == 0
         assert plain[node]["physics_domain_id"] == -1
         assert {k: v for k, v in values.items() if k != "physics_domain_id"} == \
                {k: v for k, v in plain[node].items() if k != "physics_domain_id"}
@@ -181,7 +181,7 @@ def test_realtime_parameters_gain_only_pace_and_physics_domain(tmp_path):
 def test_lockstep_parameters_zero_the_wall_time_supervision(tmp_path):
     scenario = load_scenario("variable_load", overrides={"pace": "lockstep"})
     params = ros_params(scenario, domain_id=200)
-    assert all(v["pace"] == "lockstep" and v["physics_domain_id"] == (200 + 117) % 232 for v in params.values())
+    assert all(v["pace"] == "lockstep" and v["physics_domain_id"] == (200 + 50) % 100 for v in params.values())
     for node, values in params.items():
         for key in WALL_TIME.get(kind(node) or "", ()):
             assert values[key] == 0.0, (node, key)

@@ -33,9 +33,10 @@ SUBSCRIPTION_DEPTH = 100  # keep-last queue of each recording subscription (burs
 
 RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=SUBSCRIPTION_DEPTH,
                         reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
-#: lock-step: keep every sample until it is written (a reliable writer then waits for the recorder)
-LOCKSTEP_RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.BEST_EFFORT,
-                                 durability=DurabilityPolicy.VOLATILE)
+#: lock-step: a deep queue (reliable, as the writers are: each then waits for the recorder's acknowledgement)
+LOCKSTEP_DEPTH = 1000
+LOCKSTEP_RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=LOCKSTEP_DEPTH,
+                                 reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
 NOT_RECORDED = {pvq_topics.PHYSICS_STEP, pvq_topics.PHYSICS_STEP_ACK}
 
 

@@ -81,9 +81,13 @@ DOMAIN_ID_MAX = 232
 # ----- the physics plane -------------------------------------------------------------------------------------
 #: The physics plane (``/clock``, lock-step grants, the devices' physical coupling and ``/grid/state``) runs on a
 #: DDS domain of its own, so that the SCADA plane's faults (the fault layer, a cut test-host link) never touch it
-#: (docs/planes.md). Its id is the SCADA domain's plus this offset, modulo :data:`DOMAIN_ID_MAX`: for the
-#: launcher's default SCADA ids 100..200 that is 217..231 and 0..85, never one of the range itself.
-PHYSICS_DOMAIN_OFFSET = 117
+#: (docs/planes.md). Its id is the SCADA domain's plus this offset, modulo :data:`PHYSICS_DOMAIN_COUNT`: always
+#: one of 0..99, whose DDS ports lie below Linux' ephemeral port range (docs/multi-host.md: above 101 another
+#: socket can take a participant's well-known port; one lock-step run in about twelve then lost a member's
+#: physics participant), never the SCADA id itself and never one of the launcher's default SCADA ids 100..200;
+#: one-to-one over 100..199 (-> 50..99, 0..49; 200 shares 100's), so default runs rarely share a physics plane.
+PHYSICS_DOMAIN_OFFSET = 50
+PHYSICS_DOMAIN_COUNT = 100
 
 
 def physics_domain_id(scada_domain_id: int) -> int:
@@ -92,7 +96,7 @@ def physics_domain_id(scada_domain_id: int) -> int:
     :raises ValueError: ``scada_domain_id`` outside 0..232."""
     if not 0 <= int(scada_domain_id) <= DOMAIN_ID_MAX:
         raise ValueError(f"ROS domain id must be within 0..{DOMAIN_ID_MAX}, got {scada_domain_id}")
-    return (int(scada_domain_id) + PHYSICS_DOMAIN_OFFSET) % DOMAIN_ID_MAX
+    return (int(scada_domain_id) + PHYSICS_DOMAIN_OFFSET) % PHYSICS_DOMAIN_COUNT
 
 #: Thread-pool sizes of every node process: the OPF's and the power flow's matrices are far too small for
 #: parallel BLAS or OpenMP, whose idle threads spin on the CPU the other nodes need (benchmarks/RESULTS.md,

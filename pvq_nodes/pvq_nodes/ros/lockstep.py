@@ -182,8 +182,8 @@ class StepDriver:
                     logger.error(f"lock-step: a reader of {pub.topic_name} has not acknowledged for "
                                  f"{waited:.0f} s; going on without it")
                     break
-                logger.warning(f"lock-step: waiting for the readers of {pub.topic_name} ({waited:.0f} s)",
-                               throttle_duration_sec=5.0)
+                logger.warning(f"lock-step: waiting for the readers of {pub.topic_name} ({waited:.0f} s; "
+                               f"{pub.get_subscription_count()} matched)", throttle_duration_sec=5.0)
 
     def _publishers(self) -> list[Any]:
         nodes = [self._plane.node] + [s.node for s in self._nodes]

@@ -166,7 +166,13 @@ def test_variable_load_node_parameters(tmp_path):
                                         "telemetry_deadline_s": 0.2, "read_telemetry_at_tick": False, **link,
                                         "plant_fallbacks": params["opf_dispatcher"]["plant_fallbacks"]}
     assert json.loads(params["opf_dispatcher"]["plant_fallbacks"]) == [FallbackSpec().to_dict()] * 2
-    assert params["recorder"] == {**COMMON, "output_dir": str((tmp_path / "bag").resolve())}
+    # the recorder must record each device's telemetry and physical injection, the commands, setpoint and status
+    expect = ["/grid/state", "/substation/v_setpoint", "/dispatcher/status"]
+    for bus in (3, 5):
+        expect += [f"/inverter/bus{bus}/telemetry", f"/physics/inverter/bus{bus}", f"/inverter/bus{bus}/q_cmd"]
+    for bus in (2, 4, 6):
+        expect += [f"/meter/bus{bus}/telemetry", f"/physics/load/bus{bus}"]
+    assert params["recorder"] == {**COMMON, "output_dir": str((tmp_path / "bag").resolve()), "expect_topics": expect}
 
 
 def _walk_values(value: Any):
@@ -209,7 +215,7 @@ def test_parameter_types_are_what_rclpy_infers(name):
 
 
 def test_recorder_output_dir_left_out_without_one():
-    assert _params("objective")["recorder"] == COMMON
+    assert {k: v for k, v in _params("objective")["recorder"].items() if k != "expect_topics"} == COMMON
 
 
 def test_constant_q_parameters_say_disabled_and_profiles_are_single_points():

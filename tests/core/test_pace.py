@@ -305,3 +305,17 @@ def test_lockstep_runs_use_udp_unless_the_environment_names_a_transport(tmp_path
     assert "FASTDDS_BUILTIN_TRANSPORTS" not in plan_run(real, tmp_path / "b", domain_id=120, base_env=base).env
     mine = plan_run(lock, tmp_path / "c", domain_id=120, base_env={**base, "FASTDDS_BUILTIN_TRANSPORTS": "SHM"})
     assert mine.env["FASTDDS_BUILTIN_TRANSPORTS"] == "SHM"
+
+
+def test_lockstep_runs_get_the_fast_acknowledgement_profile_realtime_ones_pvqs_own(tmp_path):
+    from pvq_nodes.process.contract import LOCKSTEP_PROFILE_PATH, PROFILE_PATH, PROFILES_FILE_VAR
+
+    base = {k: v for k, v in os.environ.items() if k != PROFILES_FILE_VAR}
+    lock = load_scenario("variable_load", overrides={"pace": "lockstep"})
+    assert plan_run(lock, tmp_path / "a", domain_id=120, base_env=base).env[PROFILES_FILE_VAR] == \
+        str(LOCKSTEP_PROFILE_PATH)
+    real = plan_run(load_scenario("variable_load"), tmp_path / "b", domain_id=120, base_env=base)
+    assert real.env[PROFILES_FILE_VAR] == str(PROFILE_PATH)
+    assert "heartbeat_period" in LOCKSTEP_PROFILE_PATH.read_text() and "heartbeat" not in PROFILE_PATH.read_text()
+    mine = plan_run(lock, tmp_path / "c", domain_id=120, base_env={**base, PROFILES_FILE_VAR: "/my/profile.xml"})
+    assert mine.env[PROFILES_FILE_VAR] == "/my/profile.xml"

@@ -17,7 +17,7 @@ from typing import Mapping, Sequence
 from pvq_nodes.core.fault_events import NetworkAction, ProcessEvent
 from pvq_nodes.core.names import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
 from pvq_nodes.core.scenario import DispatchMode, Scenario
-from pvq_nodes.process.contract import launch_environment
+from pvq_nodes.process.contract import LOCKSTEP_PROFILE_PATH, PROFILE_PATH, PROFILES_FILE_VAR, launch_environment
 
 from .netns import TestHosts
 from .process_faults import EventSchedule, EventScheduleError
@@ -280,9 +280,11 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
     domain = default_domain_id() if domain_id is None else int(domain_id)
     env = launch_environment(domain, base_env)
     if scenario.lockstep:
-        # no shared memory in lock-step (docs/lockstep.md, "Transport"): a writer's wait for its readers'
-        # acknowledgements stalled for seconds in one run over it, never over UDP on the loopback
+        # UDP and the fast acknowledgement timing in lock-step (docs/lockstep.md, "Transport"), unless the
+        # caller's environment names its own transport or profile
         env.setdefault("FASTDDS_BUILTIN_TRANSPORTS", LOCKSTEP_TRANSPORTS)
+        if env.get(PROFILES_FILE_VAR) == str(PROFILE_PATH):
+            env[PROFILES_FILE_VAR] = str(LOCKSTEP_PROFILE_PATH)
     env.setdefault("ROS_LOG_DIR", str(out / "logs" / "ros"))
     params_path = out / "params.yaml"
     bag_dir = out / "bag"

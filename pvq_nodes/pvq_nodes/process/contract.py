@@ -57,6 +57,11 @@ TEARDOWN_HUNG_EXIT_CODE = 1
 PROFILES_FILE_VAR = "FASTDDS_DEFAULT_PROFILES_FILE"
 #: The Fast DDS participant profile every pvq process starts with.
 PROFILE_PATH = Path(__file__).resolve().parent.parent / "data" / "dds" / "pvq_participant.xml"
+#: The profile of a lock-step run's processes: the same participant, and reliable writers that heartbeat every
+#: 0.25 ms while samples are unacknowledged (readers answer at once), so that waiting for acknowledgements is
+#: short. Real-time runs keep Fast DDS's timing: a reader that stops answering would make every writer to it
+#: heartbeat at 4 kHz for as long as it does (docs/lockstep.md, "Transport").
+LOCKSTEP_PROFILE_PATH = PROFILE_PATH.with_name("pvq_lockstep.xml")
 
 
 def use_pvq_profile(environ: MutableMapping[str, str] | None = None) -> str:

@@ -15,11 +15,6 @@
   at the next periodic one: in a comm-loss experiment a restarted dispatcher never heard one inverter's
   telemetry in the 1.75 s of sim time (3.5 s wall) left after the restart, while the recorder did.
 
-  Writers and readers (lock-step pacing, docs/lockstep.md): a reliable writer with unacknowledged samples sends
-  a heartbeat every 0.25 ms (default 3 s) and a reader answers one at once (default 5 ms), so that a writer's
-  wait for the acknowledgement of what it published (rclpy's wait_for_all_acked) takes a quarter millisecond
-  instead of seconds. A writer whose samples are all acknowledged sends no periodic heartbeats.
-
   A profile of your own (FASTDDS_DEFAULT_PROFILES_FILE set before pvq starts) replaces this one: give it the
   same property.
 -->
@@ -47,11 +42,5 @@
         </propertiesPolicy>
       </rtps>
     </participant>
-    <data_writer profile_name="pvq_writer" is_default_profile="true">
-      <times><heartbeat_period><sec>0</sec><nanosec>250000</nanosec></heartbeat_period></times>
-    </data_writer>
-    <data_reader profile_name="pvq_reader" is_default_profile="true">
-      <times><heartbeat_response_delay><sec>0</sec><nanosec>0</nanosec></heartbeat_response_delay></times>
-    </data_reader>
   </profiles>
 </dds>

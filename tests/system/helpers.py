@@ -195,7 +195,7 @@ def assert_nodes_ended_cleanly(summary: dict[str, Any], out: Path, *, expected: 
 
     ``teardown_hang_ok``: a process whose rcl/DDS teardown hung after its work was done (:func:`teardown_hung`)
     passes, with a line on stdout. Only for the runs with test hosts, where rclpy's ``destroy_node`` was seen
-    blocked for good (contract.TEARDOWN_LIMIT_S)."""
+    blocked for good (contract.TEARDOWN_LIMIT_S), and for a run whose peer was SIGKILLed (issue 15's note)."""
     wanted = expected or {}
     wrong = {name: code for name, code in summary["nodes"].items() if code != wanted.get(name, 0)}
     if teardown_hang_ok:

@@ -8,7 +8,7 @@ float seconds, or integer nanoseconds where exactness matters. Nothing here keep
 from __future__ import annotations
 
 import math
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Time as TimeMsg
@@ -222,7 +222,12 @@ def power_injection_msg(*, stamp: TimeMsg, frame_id: str, sequence: int, bus: in
 
     :param sequence: the device's step count (0 for its first), stored modulo 2**32.
     """
-    msg = PowerInjection()
+    return _device_sample(PowerInjection(), stamp, frame_id, sequence, bus, p_mw, q_mvar)
+
+
+def _device_sample(msg: Any, stamp: TimeMsg, frame_id: str, sequence: int, bus: int, p_mw: float,
+                   q_mvar: float) -> Any:
+    """``msg`` with the fields every device sample has: stamp, source, sequence (mod 2**32), bus, P and Q."""
     msg.header.stamp = stamp
     msg.header.frame_id = frame_id
     msg.sequence = int(sequence) % _UINT32_MOD
@@ -296,13 +301,7 @@ def inverter_telemetry_msg(*, stamp: TimeMsg, frame_id: str, sequence: int, bus:
     :param q_cmd_received_mvar: the last accepted command before clipping (NaN = none accepted).
     :param command_latency_ms: wall time from its publication to its reception (-1 = unknown).
     """
-    msg = InverterTelemetry()
-    msg.header.stamp = stamp
-    msg.header.frame_id = frame_id
-    msg.sequence = int(sequence) % _UINT32_MOD
-    msg.bus = int(bus)
-    msg.p_mw = float(p_mw)
-    msg.q_mvar = float(q_mvar)
+    msg = _device_sample(InverterTelemetry(), stamp, frame_id, sequence, bus, p_mw, q_mvar)
     msg.q_cmd_mvar = float(q_cmd_mvar)
     msg.s_rating_mva = float(s_rating_mva)
     msg.q_available_mvar = float(q_available_mvar)

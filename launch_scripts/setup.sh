@@ -157,9 +157,8 @@ import _pvq_workspace_env
 EOF
 write_if_changed "$VENV/bin/pvq" <<EOF
 #!$VENV/bin/python
-import sys
-from pvq_nodes.cli import main
-sys.exit(main())
+from pvq_nodes.cli import run
+run()
 EOF
 chmod +x "$VENV/bin/pvq"
 

@@ -177,32 +177,11 @@ def read_log(out: Path, node: str) -> str:
     return (out / "logs" / f"{node}.log").read_text()
 
 
-def teardown_hung(out: Path, node: str, code: int | None) -> bool:
-    """Whether process ``node`` ended because its rcl/DDS teardown overran contract.TEARDOWN_LIMIT_S (exit code
-    TEARDOWN_HUNG_EXIT_CODE, faulthandler's timeout stacks in its log, blocked in rclpy's teardown)."""
-    from pvq_nodes.process.contract import TEARDOWN_HUNG_EXIT_CODE, TEARDOWN_LIMIT_S
-    if code != TEARDOWN_HUNG_EXIT_CODE or not (out / "logs" / f"{node}.log").exists():
-        return False
-    log = read_log(out, node)
-    at = log.rfind(f"Timeout (0:00:0{int(TEARDOWN_LIMIT_S)})!")
-    return at >= 0 and bool(re.search(r"in (destroy_node|shutdown|try_shutdown)\n", log[at:]))
-
-
-def assert_nodes_ended_cleanly(summary: dict[str, Any], out: Path, *, expected: dict[str, int] | None = None,
-                               teardown_hang_ok: bool = False) -> None:
+def assert_nodes_ended_cleanly(summary: dict[str, Any], out: Path, *, expected: dict[str, int] | None = None) -> None:
     """Every node process of the run ended with exit code 0 (or the one in ``expected``); a failure names the
-    nodes, their exit codes and the tails of their logs (a signal shows as a negative code, e.g. -11 SIGSEGV).
-
-    ``teardown_hang_ok``: a process whose rcl/DDS teardown hung after its work was done (:func:`teardown_hung`)
-    passes, with a line on stdout. Only for the runs with test hosts, where rclpy's ``destroy_node`` was seen
-    blocked for good (contract.TEARDOWN_LIMIT_S), and for a run whose peer was SIGKILLed (issue 15's note)."""
+    nodes, their exit codes and the tails of their logs (a signal shows as a negative code, e.g. -11 SIGSEGV)."""
     wanted = expected or {}
     wrong = {name: code for name, code in summary["nodes"].items() if code != wanted.get(name, 0)}
-    if teardown_hang_ok:
-        hung = [name for name, code in wrong.items() if teardown_hung(out, name, code)]
-        for name in hung:
-            print(f"{name}: its rcl/DDS teardown hung and was cut short after its work was done (stacks in its log)")
-            del wrong[name]
     if wrong:
         tails = "".join(f"\n---- {name} (exit code {code}) log tail:\n{read_log(out, name)[-1500:]}"
                         for name, code in wrong.items() if (out / "logs" / f"{name}.log").exists())

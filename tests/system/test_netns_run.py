@@ -174,7 +174,7 @@ def test_dispatcher_and_inverters_on_hosts_of_their_own_give_the_thesis_dispatch
     assert len({info["address"] for info in table.values()}) == 3
     assert summary["network_actions"] == []
     assert len(summary["nodes"]) == 9
-    assert_nodes_ended_cleanly(summary, out, teardown_hang_ok=True)
+    assert_nodes_ended_cleanly(summary, out)
     for t_s, (q3, q5) in EXPECTED.items():
         d = dispatch_at(summary, t_s)
         assert d["q_cmd_mvar"]["3"] == pytest.approx(q3, abs=2e-3)
@@ -269,7 +269,7 @@ def test_link_cut_of_bus5_is_seen_by_both_ends_and_commands_are_followed_after_i
     assert after and all(m.control_mode == MODE_DISPATCHED and m.link_state == LINK_OK for m in after)
     assert after[-1].q_cmd_mvar == pytest.approx(q5_last, abs=2e-3)
     assert after[-1].q_cmd_mvar == pytest.approx(-0.4999, abs=2e-3)  # thesis 5.3: Bus5 absorbing at the end
-    assert_nodes_ended_cleanly(summary, out, teardown_hang_ok=True)
+    assert_nodes_ended_cleanly(summary, out)
     assert_nothing_left(out, run_tag(summary))
 
 
@@ -329,7 +329,7 @@ def test_packet_loss_on_bus5_drops_telemetry_but_commands_arrive(tmp_path, recor
     record_property("commands_in_force_of_issued", f"{len(set(issued))}/{len(commands)}")
     print(f"bus5: {len(set(issued))} of {len(commands)} commands seen in force; at the end the one in force was "
           f"issued {lag_s:.3f} s sim before the last one; {tel5[-1].commands_rejected} refused as late")
-    assert_nodes_ended_cleanly(summary, out, teardown_hang_ok=True)
+    assert_nodes_ended_cleanly(summary, out)
     assert_nothing_left(out, run_tag(summary))
 
 

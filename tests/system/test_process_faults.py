@@ -124,9 +124,7 @@ def test_unscheduled_feeder_solver_death_is_reported_and_the_others_run_on_to_th
     assert summary["exit_code"] == 1 and "feeder_solver died during the run" in summary["result"]
     [death] = summary["node_deaths"]
     assert death["node"] == "feeder_solver" and death["tolerated"] and 0.5 <= death["at_s"] < 1.5
-    # a device's DDS teardown can hang after its work is done while a SIGKILLed peer's endpoints linger
-    # (seen once in CI: meter_bus2 in destroy_service, cut short by the teardown limit; its bag data is complete)
-    assert_nodes_ended_cleanly(summary, out, expected={"feeder_solver": -9}, teardown_hang_ok=True)
+    assert_nodes_ended_cleanly(summary, out, expected={"feeder_solver": -9})
     assert_nothing_left(out)
 
 

@@ -6,6 +6,8 @@ import argparse
 import importlib
 import sys
 
+from pvq_nodes.process.leave import keep_participants_to_the_end, leave_process, participants_kept
+
 # Sub-command modules, in the order ``pvq --help`` lists them. A module that fails to import (for
 # example one that needs rclpy when ROS is not set up) only disables its own sub-commands.
 COMMAND_MODULES = (
@@ -61,5 +63,15 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
 
+def run() -> None:
+    """The ``pvq`` command: :func:`main`, then the exit. A command that made a DDS participant (the topic and node
+    tools) leaves without its teardown (:mod:`pvq_nodes.process.leave`)."""
+    keep_participants_to_the_end()
+    code = main()
+    if participants_kept():
+        leave_process(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

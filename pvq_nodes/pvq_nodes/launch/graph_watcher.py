@@ -17,10 +17,11 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping, NoReturn, Sequence
 
 from pvq_nodes.core.names import NODE_RECORDER
 from pvq_nodes.process.contract import STACK_DUMP_SIGNAL, STACK_DUMP_WAIT_S, use_pvq_profile
+from pvq_nodes.process.leave import leave_process
 from pvq_nodes.ros import topics
 
 from .network_actions import TestHostError
@@ -148,9 +149,9 @@ GRAPH_WATCHER_CLOSE_S = 5.0
 
 class RemoteGraphWatcher(WatchedTime):
     """:class:`GraphWatcher` in a child process, read through a pipe of JSON lines. Every run watches through
-    one, so that the launcher itself holds no DDS participant: a participant's teardown can block for good
-    inside Fast DDS (seen in node processes, see ``node_main.TEARDOWN_LIMIT_S``), and the child's is bounded
-    by :meth:`close`'s SIGKILL. It is also a fresh interpreter whose participant is its first, made after the
+    one, so that the launcher itself holds no DDS participant: the child leaves without a DDS teardown (one
+    can block for good inside Fast DDS, see :mod:`pvq_nodes.process.leave`), and anything else that keeps it
+    alive is ended by :meth:`close`'s SIGKILL. It is also a fresh interpreter whose participant is its first, made after the
     test hosts exist, so it reaches their bridge.
 
     Same interface as :class:`GraphWatcher` as far as the run uses it; :meth:`subscribed_topics` knows the
@@ -246,7 +247,7 @@ class RemoteGraphWatcher(WatchedTime):
         self._reader.join(timeout=5.0)
 
 
-def graph_watcher_main(domain_id: int, watch_clock: bool, subscriptions_of: Sequence[str]) -> int:
+def graph_watcher_main(domain_id: int, watch_clock: bool, subscriptions_of: Sequence[str]) -> NoReturn:
     """The child of :class:`RemoteGraphWatcher`: a :class:`GraphWatcher`, its news as JSON lines on stdout
     (``clock``; ``progress`` with ``progress_wall_s``, the monotonic time it arrived, a clock shared by the
     processes of one machine; ``nodes``; ``subscriptions``), each only when it changed; ends at EOF on stdin."""
@@ -277,8 +278,7 @@ def graph_watcher_main(domain_id: int, watch_clock: bool, subscriptions_of: Sequ
                 sys.stdout.flush()
             readable, _, _ = select.select([sys.stdin], [], [], 0.0)
             if readable and not os.read(sys.stdin.fileno(), 4096):
-                return 0  # EOF: the launcher closed the pipe or ended
+                break     # EOF: the launcher closed the pipe or ended
     except BrokenPipeError:
-        return 0
-    finally:
-        watcher.close()
+        pass
+    leave_process(0)      # no DDS teardown: its removals could deadlock a node (docs/launcher.md)

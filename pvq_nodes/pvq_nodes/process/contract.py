@@ -44,13 +44,6 @@ STACK_DUMP_SIGNAL = signal.SIGUSR1
 #: How long the launcher gives a process to write its stacks after :data:`STACK_DUMP_SIGNAL`, s.
 STACK_DUMP_WAIT_S = 0.5
 
-#: How long a node process's teardown of its ROS entities (rcl and DDS) may take once its nodes are closed, s.
-#: After this long, faulthandler writes every thread's stack to the log (``Timeout (0:00:05)!``) and the process
-#: exits with :data:`TEARDOWN_HUNG_EXIT_CODE` (docs/launcher.md, "Teardown limit").
-TEARDOWN_LIMIT_S = 5.0
-#: The exit code of a process whose teardown overran :data:`TEARDOWN_LIMIT_S` (faulthandler's ``_exit(1)``).
-TEARDOWN_HUNG_EXIT_CODE = 1
-
 
 # ----- DDS profile -------------------------------------------------------------------------------------------
 #: The variable Fast DDS reads once, when the process creates its first participant.

@@ -22,6 +22,7 @@ from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 from rclpy.validate_full_topic_name import validate_full_topic_name
 
 from pvq_nodes.process.contract import use_pvq_profile
+from pvq_nodes.process.leave import keeping_participants, note_participant_kept
 
 QUERY_NODE_PREFIX = "_pvq_cli"
 POLL_PERIOD_S = 0.02
@@ -48,7 +49,9 @@ def query_node_name() -> str:
 
 @contextmanager
 def query_node(*, use_sim_time: bool = False, name: str | None = None) -> Iterator[Node]:
-    """A node in a context of its own, for one CLI invocation; destroyed and shut down on exit.
+    """A node in a context of its own, for one CLI invocation; destroyed and shut down on exit, or, in a process
+    that will leave without DDS teardown (:func:`pvq_nodes.process.leave.keep_participants_to_the_end`: the
+    ``pvq`` command), left alive for that.
 
     The context reads ``ROS_DOMAIN_ID`` from the environment (rcl's default), so the tools see the graph of
     the domain they are started in. Ctrl-C raises ``KeyboardInterrupt`` or ``ExternalShutdownException``
@@ -64,9 +67,12 @@ def query_node(*, use_sim_time: bool = False, name: str | None = None) -> Iterat
                     enable_rosout=False, parameter_overrides=overrides)
         yield node
     finally:
-        if node is not None:
-            node.destroy_node()
-        context.try_shutdown()
+        if keeping_participants():
+            note_participant_kept()
+        else:
+            if node is not None:
+                node.destroy_node()
+            context.try_shutdown()
 
 
 def poll_until(predicate: Callable[[], T | None], timeout_s: float) -> T | None:

@@ -1,17 +1,25 @@
-"""The one way every pvq node process starts and stops."""
+"""The one way every pvq node process starts and stops.
+
+A node process ends without tearing its DDS entities down (:func:`~pvq_nodes.process.leave.leave_process`): its
+nodes' ``close()`` (the recorder's bag) runs, then the process exits. Why: docs/launcher.md, "Leaving without DDS
+teardown".
+"""
 
 from __future__ import annotations
 
 import faulthandler
 import gc
+import signal
 import sys
-from typing import Callable, Sequence
+import traceback
+from typing import Callable, NoReturn, Sequence
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from pvq_nodes.process.contract import STACK_DUMP_SIGNAL, TEARDOWN_LIMIT_S, use_pvq_profile
+from pvq_nodes.process.contract import STACK_DUMP_SIGNAL, use_pvq_profile
+from pvq_nodes.process.leave import leave_process
 from pvq_nodes.process.realtime import apply_from_environment, leave_realtime
 from pvq_nodes.ros.lean_executor import make_executor
 
@@ -67,17 +75,17 @@ def destroy_nodes(nodes: Sequence[Node], *, closed: bool = False) -> None:
         node.destroy_node()
 
 
-def serve(build: Callable[[], list[Node]], *, process_name: str | None = None, what: str = "node") -> int:
+def serve(build: Callable[[], list[Node]], *, process_name: str | None = None, what: str = "node") -> NoReturn:
     """Build the process' nodes (rclpy initialised), spin them in one executor until Ctrl-C / SIGTERM / a node
-    asks to stop, leave real-time priority, let the executor go, destroy the nodes, shut rclpy down.
+    asks to stop, leave real-time priority, let the executor go, close the nodes and :func:`leave_process`.
 
     The executor is :func:`pvq_nodes.ros.lean_executor.make_executor`'s; it spins the nodes of the process'
-    physics planes (:mod:`pvq_nodes.ros.physics_plane`) too, which are closed after the nodes. ``process_name``
-    names the process to :func:`enter_running_state` (default: the first node's name); ``what`` names it in an
-    error printed before any node exists. Returns the exit code: 0 on a normal end, 2 on a configuration error
-    (printed as one line ``<node>: error: ...``; the nodes built so far are destroyed).
+    physics planes (:mod:`pvq_nodes.ros.physics_plane`) too. ``process_name`` names the process to
+    :func:`enter_running_state` (default: the first node's name); ``what`` names it in an error printed before
+    any node exists. Exit code: 0 on a normal end, 2 on a configuration error (printed as one line
+    ``<node>: error: ...``), 1 on any other exception (its traceback on stderr).
     """
-    from pvq_nodes.ros.physics_plane import close_planes, open_planes   # (it imports params, which imports this)
+    from pvq_nodes.ros.physics_plane import open_planes   # (it imports params, which imports this)
 
     nodes: list[Node] = []
     code = 0
@@ -85,47 +93,47 @@ def serve(build: Callable[[], list[Node]], *, process_name: str | None = None, w
     # a launcher whose SIGINT this process does not answer in time asks where it is (STACK_DUMP_SIGNAL)
     faulthandler.register(STACK_DUMP_SIGNAL, file=sys.stderr, all_threads=True)
     try:
-        executor = make_executor()
-        nodes = build()
-        for node in nodes + [plane.node for plane in open_planes()]:
-            executor.add_node(node)
-        enter_running_state(process_name or (nodes[0].get_name() if nodes else what))
-        executor.spin()
-    except NodeConfigError as exc:
-        print(f"{exc.node_name or what}: error: {exc}", file=sys.stderr)
-        code = 2
-    except ValueError as exc:           # make_executor: PVQ_EXECUTOR has no such executor
-        if executor is not None:
-            raise
-        print(f"{what}: error: {exc}", file=sys.stderr)
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RuntimeError:
-        if not ended_by_shutdown():
-            raise
-    finally:
-        leave_realtime()
-        if executor is not None:
-            executor.shutdown()
-        close_nodes(nodes)
-        faulthandler.dump_traceback_later(TEARDOWN_LIMIT_S, exit=True, file=sys.stderr)  # a hung DDS teardown
         try:
-            destroy_nodes(nodes, closed=True)
-            close_planes()
-            if rclpy.ok():
-                rclpy.shutdown()
+            executor = make_executor()
+            nodes = build()
+            for node in nodes + [plane.node for plane in open_planes()]:
+                executor.add_node(node)
+            enter_running_state(process_name or (nodes[0].get_name() if nodes else what))
+            executor.spin()
+        except NodeConfigError as exc:
+            print(f"{exc.node_name or what}: error: {exc}", file=sys.stderr)
+            code = 2
+        except ValueError as exc:           # make_executor: PVQ_EXECUTOR has no such executor
+            if executor is not None:
+                raise
+            print(f"{what}: error: {exc}", file=sys.stderr)
+            code = 2
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        except RuntimeError:
+            if not ended_by_shutdown():
+                raise
         finally:
-            faulthandler.cancel_dump_traceback_later()
-    return code
+            signal.signal(signal.SIGINT, signal.SIG_IGN)   # a second Ctrl-C must not cut close() short
+            leave_realtime()
+            if executor is not None:
+                executor.shutdown()
+            close_nodes(nodes)
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    except BaseException:                   # noqa: BLE001 - a bug: its traceback, then exit code 1
+        traceback.print_exc()
+        code = 1
+    leave_process(code)
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Init rclpy (with pvq's DDS profile, :func:`~pvq_nodes.process.contract.use_pvq_profile`), build the node
     and :func:`serve` it.
 
-    Returns the process exit code: 0 on a normal end, 2 on a configuration error (printed as one line),
-    including a command line or params file that rcl cannot parse.
+    Returns only when rclpy cannot start (exit code 2: a command line or params file that rcl cannot parse,
+    printed as one line); otherwise the process ends in :func:`serve` (0 on a normal end, 2 on a configuration
+    error).
     A node ends its own run by calling ``rclpy.shutdown()`` from a callback (e.g. the clock at the end).
     """
     use_pvq_profile()

@@ -18,6 +18,9 @@ PHASE_GRID = 1
 PHASES = (PHASE_DEVICES, PHASE_GRID)
 PHASE_SETTLE = 255          # before t = 0: members report their DDS matches
 NO_DUE = -1                 # a member with no work ahead
+#: Longest wall time the clock waits before t = 0 for every member to be up and matched; after it the run fails
+#: without a step (the clock's ``lockstep_settle_s``; docs/lockstep.md, "Before t = 0: settling"), s.
+SETTLE_LIMIT_S = 120.0
 
 
 class LockstepError(ValueError):

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, TextIO
 
+from pvq_nodes.core.lockstep import SETTLE_LIMIT_S
 from pvq_nodes.core.names import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK,
                                   inverter_node_name, meter_node_name)
 from pvq_nodes.core.scenario import DispatchMode, Scenario
@@ -56,7 +57,8 @@ WATCHDOG_FACTOR = 3.0
 WATCHDOG_MARGIN_S = 60.0
 
 #: A lock-step run takes as long as the CPUs need, so its watchdog judges progress instead: it fails a run whose
-#: /scenario/progress has not advanced for this long (wall s).
+#: /scenario/progress has not advanced for this long (wall s); before t = 0 it gives the clock's settling
+#: (core.lockstep.SETTLE_LIMIT_S, after which the clock fails the run itself) this long on top.
 LOCKSTEP_STALL_LIMIT_S = 60.0
 
 EXIT_OK = 0
@@ -304,7 +306,7 @@ def _run_processes(plan: RunPlan, supervisor: Supervisor, watcher: RemoteGraphWa
     supervisor.start(specs[NODE_SCENARIO_CLOCK])
     clock = supervisor.process(NODE_SCENARIO_CLOCK)
     lockstep = plan.scenario.lockstep
-    deadline = time.monotonic() + (LOCKSTEP_STALL_LIMIT_S if lockstep else
+    deadline = time.monotonic() + (SETTLE_LIMIT_S + LOCKSTEP_STALL_LIMIT_S if lockstep else
                                    WATCHDOG_FACTOR * plan.scenario.wall_time_s + WATCHDOG_MARGIN_S)
     last_progress_s = None
     while True:

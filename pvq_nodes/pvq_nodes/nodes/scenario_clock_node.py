@@ -22,6 +22,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64
 
+from pvq_nodes.core.lockstep import SETTLE_LIMIT_S
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.convert import NS_PER_S, ns_to_time_msg
 from pvq_nodes.ros.node_main import run_node
@@ -64,6 +65,9 @@ class ScenarioClockNode(Node):
         observers = declare_int(self, "lockstep_observers", 0,
                                 "lock-step: observers (the recorder) to wait for before t = 0", min_value=0,
                                 max_value=1000)
+        settle_s = declare_double(self, "lockstep_settle_s", SETTLE_LIMIT_S,
+                                  "lock-step: longest wall-time wait for every member before t = 0; the run fails "
+                                  "after it, s", min_value=0.0, min_exclusive=True, max_value=3600.0)
         max_rtf = declare_double(self, "max_real_time_factor", 0.0,
                                  "lock-step: never run faster than this many sim seconds per wall second "
                                  "(0 = as fast as the nodes allow)", min_value=0.0, max_value=1e6)
@@ -87,7 +91,7 @@ class ScenarioClockNode(Node):
         if self.physics.lockstep:
             self.lockstep = StepCoordinator(self, duration_ns=self._duration_ns, step_ns=self._step_ns,
                                           members=members, observers=observers, max_rtf=max_rtf,
-                                          wait_s=self._wait_s, publish_time=self._publish)
+                                          wait_s=settle_s, publish_time=self._publish)
             return
         self._created_ns = self._wall.now().nanoseconds
         self._start_ns: int | None = None      # wall time of sim t = 0 (moved by each dilation)

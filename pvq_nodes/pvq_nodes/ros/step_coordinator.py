@@ -1,8 +1,9 @@
 """The scenario clock's lock-step side: settle the graph, then grant each step's phases and wait for the answers.
 
 Before t = 0 it asks every member for its DDS matches (settle grants) until
-:meth:`pvq_nodes.core.lockstep.StepBarrier.start_problems` is empty, or ``wait_s`` has passed (then it starts
-anyway and says what was missing). Then, step after step: the time goes out on ``/clock``, the device phase is
+:meth:`pvq_nodes.core.lockstep.StepBarrier.start_problems` is empty; if that takes longer than ``wait_s``, it
+says what is missing and the process ends with :data:`UNSETTLED_EXIT_CODE` without a step (a run that started
+without some member would not be reproducible). Then, step after step: the time goes out on ``/clock``, the device phase is
 granted, then the grid phase; the next step is the earliest time any member has work
 (:func:`pvq_nodes.core.lockstep.next_step_ns`), never faster than ``max_rtf`` when one is set. A member that
 leaves the graph is no longer waited for (logged). Protocol: docs/lockstep.md.
@@ -29,6 +30,8 @@ SETTLE_PERIOD_S = 0.05        # settle grants while the graph is not complete
 WATCH_PERIOD_S = 1.0          # how often a phase that waits is checked for members that left
 WARN_AFTER_S = 5.0            # a phase that waited this long is logged with the members it waits for
 END_LINGER_S = 0.2            # wall time between the last step and the exit
+#: Exit code of a clock whose graph did not settle within ``wait_s`` (the run fails; nothing was stepped).
+UNSETTLED_EXIT_CODE = 3
 
 
 class StepCoordinator:
@@ -70,13 +73,15 @@ class StepCoordinator:
     def on_settle_timer(self) -> None:
         problems = self.barrier.start_problems()
         waited = time.monotonic() - self._created
-        if not problems or waited >= self._wait_s:
-            if problems:
-                self._node.get_logger().warning(
-                    f"lock-step: starting after {waited:.1f} s although the graph is not complete: "
-                    + "; ".join(problems[:5]) + (f" (+{len(problems) - 5} more)" if len(problems) > 5 else ""))
+        if not problems:
             self._start()
             return
+        if waited >= self._wait_s:
+            self._node.get_logger().error(
+                f"lock-step: the graph did not settle in {waited:.1f} s, so the run does not start (without every "
+                f"member it would not be reproducible): "
+                + "; ".join(problems[:5]) + (f" (+{len(problems) - 5} more)" if len(problems) > 5 else ""))
+            raise SystemExit(UNSETTLED_EXIT_CODE)
         text = "; ".join(problems[:3])
         if text != self._problems_said and waited > 2.0:
             self._problems_said = text

@@ -9,7 +9,8 @@ bag holds the fault layer's link-state reports with drops, and the Bus5 inverter
 fallback during the outage and came back to dispatched commands within one dispatch period after it, and to
 the optimum (every plant on a full dispatch's command, ``recovery_s``) within two: a downlink-only outage
 leaves the uplink fresh, so the first dispatch after it still fixes Bus5 at the Q it reports and the next
-optimises it.
+optimises it. The runs are in lock-step, so that a late tick on a loaded host cannot move the dispatches
+around the outage (in real time one such run ended with no full dispatch left after it, issue 15).
 """
 
 from __future__ import annotations
@@ -54,7 +55,8 @@ def test_comm_loss_experiment_writes_its_records_and_the_bags_show_the_faults(tm
     out = tmp_path / "exp"
     env = dict(os.environ, ROS_DOMAIN_ID=str(171 + os.getpid() % 25))
     done = run_pvq("experiment", "comm-loss", "variable_load", "--faults", str(preset), "--fallbacks", "fixed_pf",
-                   "--local", "volt_var", "--out", str(out), "--no-plots", timeout=RUN_TIMEOUT_S, env=env)
+                   "--local", "volt_var", "--pace", "lockstep", "--out", str(out), "--no-plots", timeout=RUN_TIMEOUT_S,
+                   env=env)
     assert done.returncode == 0, done.stderr[-3000:]
     doc = json.loads((out / "experiment.json").read_text())
     assert [r["variant"] for r in doc["records"]] == ["lossy__fixed_pf"]

@@ -67,30 +67,6 @@ def test_a_node_process_closes_its_nodes_and_leaves_without_destroying_them(ros_
     assert took_s < LEAVE_BOUND_S, took_s
 
 
-def test_a_pvq_node_process_uses_no_shared_memory(ros_domain):
-    """pvq's transports (contract.PVQ_TRANSPORTS): a process that leaves without teardown must make no
-    shared-memory segment, which would stay in /dev/shm for good."""
-    env = {k: v for k, v in ros_domain.items() if k != "FASTDDS_BUILTIN_TRANSPORTS"}
-    proc = subprocess.Popen([sys.executable, "-m", "pvq_nodes.nodes.scenario_clock_node", "--ros-args",
-                             "-p", "expected_subscribers:=1", "-p", "wait_for_subscribers_s:=60.0"],
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        deadline = time.monotonic() + 60
-        line = ""
-        while "waiting for 1 /clock subscriber" not in line:       # built, its participants made: it waits
-            line = proc.stdout.readline()
-            assert line and time.monotonic() < deadline, "the clock did not start"
-        maps = open(f"/proc/{proc.pid}/maps").read()
-        proc.send_signal(signal.SIGINT)
-        proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    assert "/dev/shm/fastdds" not in maps, [line for line in maps.splitlines() if "/dev/shm/" in line][:5]
-    assert proc.returncode == 0
-
-
 #: A node whose constructor fails with a configuration error: exit code 2 and one line, still without teardown.
 FAILS_TO_BUILD = """
 import rclpy

@@ -55,25 +55,16 @@ PROFILE_PATH = Path(__file__).resolve().parent.parent / "data" / "dds" / "pvq_pa
 #: short. Real-time runs keep Fast DDS's timing: a reader that stops answering would make every writer to it
 #: heartbeat at 4 kHz for as long as it does (docs/lockstep.md, "Transport").
 LOCKSTEP_PROFILE_PATH = PROFILE_PATH.with_name("pvq_lockstep.xml")
-#: The variable naming the transports Fast DDS builds into a participant.
-TRANSPORTS_VAR = "FASTDDS_BUILTIN_TRANSPORTS"
-#: Every pvq participant's transports: UDPv4 only, no shared memory. A process leaves without DDS teardown
-#: (:mod:`pvq_nodes.process.leave`), so every shared-memory segment it made would stay in ``/dev/shm``; and a
-#: SIGKILLed process' shared-memory port can leave its restarted successor deaf (eProsima/Fast-DDS#5053).
-#: Measured over the loopback: lock-step runs as fast or faster (docs/lockstep.md, "Transport").
-PVQ_TRANSPORTS = "UDPv4"
 
 
 def use_pvq_profile(environ: MutableMapping[str, str] | None = None) -> str:
-    """Name pvq's profile and transports (:data:`PVQ_TRANSPORTS`) in ``environ`` (default: this process'
-    environment) unless they are named already.
+    """Name pvq's profile in ``environ`` (default: this process' environment) unless one is named already.
 
     Returns the profile file in force. ``os.environ`` is what Fast DDS reads (``getenv``) when this process
     creates its first participant, so call this before the first ``rclpy.init``; a mapping that is passed is
-    the environment of processes still to start. A profile or transport the user named is kept.
+    the environment of processes still to start. A profile the user named is kept.
     """
     env = os.environ if environ is None else environ
-    env.setdefault(TRANSPORTS_VAR, PVQ_TRANSPORTS)
     current = env.get(PROFILES_FILE_VAR)
     if current:
         return current

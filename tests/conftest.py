@@ -20,3 +20,11 @@ if str(_REPO) not in sys.path:  # (``python -m pytest`` from the repo has it alr
 from pvq_nodes.process.contract import use_pvq_profile  # noqa: E402  (needs the path above)
 
 use_pvq_profile()
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """The node processes the tests start leave without DDS teardown: remove their dead processes'
+    shared-memory files (pvq_nodes.process.shm), as the launcher does after each run."""
+    from pvq_nodes.process.shm import remove_dead_segments
+
+    remove_dead_segments()

@@ -21,6 +21,7 @@ from pvq_nodes.core.lockstep import SETTLE_LIMIT_S
 from pvq_nodes.core.names import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK,
                                   inverter_node_name, meter_node_name)
 from pvq_nodes.core.scenario import DispatchMode, Scenario
+from pvq_nodes.process.shm import remove_dead_segments
 from pvq_nodes.report.realtime_health import RESULT_DEGRADED, RESULT_OK
 from pvq_nodes.ros.topics import GRID_STATE, inverter_telemetry, meter_telemetry, on_physics_plane
 
@@ -181,6 +182,7 @@ def execute(plan: RunPlan, *, plots: bool = True, stream: TextIO | None = sys.st
             raise RunError(f"{source}: faults.network.hosts ({', '.join(hosts.hosts)}) need network namespaces, "
                            f"which cannot be made here: {reason}")
     prepare(plan)
+    remove_dead_segments()     # shared-memory files of earlier processes, which leave without DDS teardown
     schedule = event_schedule(plan)
     scenario = plan.scenario
     t_wall0 = time.monotonic()
@@ -231,6 +233,7 @@ def execute(plan: RunPlan, *, plots: bool = True, stream: TextIO | None = sys.st
                 supervisor.close()
                 if watcher is not None:
                     watcher.close()
+                remove_dead_segments()
         finally:
             if cpu_latency is not None:
                 cpu_latency.close()

@@ -294,19 +294,6 @@ def test_the_capacity_check_applies_to_realtime_only(tmp_path):
                                               "telemetry 250 msg/s")
 
 
-def test_lockstep_runs_use_udp_unless_the_environment_names_a_transport(tmp_path):
-    from pvq_nodes.launch.plan import LOCKSTEP_TRANSPORTS
-
-    base = {k: v for k, v in os.environ.items() if k != "FASTDDS_BUILTIN_TRANSPORTS"}
-    lock = load_scenario("variable_load", overrides={"pace": "lockstep"})
-    assert plan_run(lock, tmp_path / "a", domain_id=120, base_env=base).env["FASTDDS_BUILTIN_TRANSPORTS"] \
-        == LOCKSTEP_TRANSPORTS == "UDPv4"
-    real = load_scenario("variable_load")
-    assert "FASTDDS_BUILTIN_TRANSPORTS" not in plan_run(real, tmp_path / "b", domain_id=120, base_env=base).env
-    mine = plan_run(lock, tmp_path / "c", domain_id=120, base_env={**base, "FASTDDS_BUILTIN_TRANSPORTS": "SHM"})
-    assert mine.env["FASTDDS_BUILTIN_TRANSPORTS"] == "SHM"
-
-
 def test_lockstep_runs_get_the_fast_acknowledgement_profile_realtime_ones_pvqs_own(tmp_path):
     from pvq_nodes.process.contract import LOCKSTEP_PROFILE_PATH, PROFILE_PATH, PROFILES_FILE_VAR
 

@@ -236,10 +236,6 @@ class RunPlan:
         return dataclasses.replace(self, specs=specs)
 
 
-#: Fast DDS transports of a lock-step run's processes (unless the caller's environment names its own)
-LOCKSTEP_TRANSPORTS = "UDPv4"
-
-
 def _watches_clock(events: Sequence[ProcessEvent], actions: Sequence[NetworkAction]) -> bool:
     return bool(events or actions)
 
@@ -280,9 +276,8 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
     domain = default_domain_id() if domain_id is None else int(domain_id)
     env = launch_environment(domain, base_env)
     if scenario.lockstep:
-        # UDP and the fast acknowledgement timing in lock-step (docs/lockstep.md, "Transport"), unless the
-        # caller's environment names its own transport or profile
-        env.setdefault("FASTDDS_BUILTIN_TRANSPORTS", LOCKSTEP_TRANSPORTS)
+        # the fast acknowledgement timing in lock-step (docs/lockstep.md, "Transport"), unless the caller's
+        # environment names its own profile
         if env.get(PROFILES_FILE_VAR) == str(PROFILE_PATH):
             env[PROFILES_FILE_VAR] = str(LOCKSTEP_PROFILE_PATH)
     env.setdefault("ROS_LOG_DIR", str(out / "logs" / "ros"))

@@ -153,7 +153,7 @@ def write_scenario(folder: Path, security: object = None, name: str = "sec.yaml"
 def keys(tmp_path) -> Path:
     path = tmp_path / "keys" / "run.keys.json"
     path.parent.mkdir()
-    create_keystore(path, device_names([3, 5]))
+    create_keystore(path, device_names([3, 5], [2, 4, 6]))      # this file's scenario and variable_load
     return path
 
 
@@ -182,18 +182,18 @@ def test_authenticate_false_turns_authentication_off(tmp_path):
 
 def test_for_run_gives_every_commanded_node_the_keystore_and_the_same_session(tmp_path, keys):
     session = "0123456789abcdef" * 2
-    commanded = ["inverter_bus3", "inverter_bus5", NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER]
+    keyed = ["inverter_bus3", "inverter_bus5", "meter_bus4", NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER]
     per_run = load_scenario(write_scenario(tmp_path))
     own = load_scenario(write_scenario(tmp_path, {"keystore": str(keys)}, name="own.yaml"))
     for scenario, keystore in ((per_run, tmp_path / "run" / "run.keys.json"), (own, keys)):
         run = replace(scenario, security=scenario.security.for_run(tmp_path / "run" / "run.keys.json", session))
         assert run.security.keystore == keystore and run.security.session == session
         params = node_parameters(run)
-        for node in commanded:
+        for node in keyed:
             values = params[node]["ros__parameters"]
             assert values["keystore"] == str(keystore) and values["require_auth"] is True
             assert values["auth_session"] == session
-        for node in set(params) - set(commanded):
+        for node in set(params) - set(keyed):
             assert "auth_session" not in params[node]["ros__parameters"], node
         assert f"session {session}" in scenario_summary_text(run)
     assert replace(per_run, security=per_run.security.for_run(tmp_path / "k", session)).security.record() == {
@@ -204,12 +204,12 @@ def test_keystore_relative_to_the_scenario_file_and_parameters_of_every_commande
     scenario = load_scenario(write_scenario(tmp_path, {"keystore": "keys/run.keys.json"}))
     assert scenario.security.keystore == keys.resolve() and scenario.security.require_auth   # default true
     params = node_parameters(scenario)
-    commanded = ["inverter_bus3", "inverter_bus5", NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER]
-    for node in commanded:
+    keyed = ["inverter_bus3", "inverter_bus5", "meter_bus4", NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER]
+    for node in keyed:
         values = params[node]["ros__parameters"]
         assert values["keystore"] == str(keys.resolve()) and values["require_auth"] is True
         assert os.path.isabs(values["keystore"])
-    for node in set(params) - set(commanded):
+    for node in set(params) - set(keyed):
         assert "keystore" not in params[node]["ros__parameters"], node
     assert "signed" in scenario_summary_text(scenario)
 
@@ -242,7 +242,7 @@ def test_a_keystore_without_a_device_names_it(tmp_path):
     ({"keys": "k.json"}, "security.keys", "unknown key"),
 ])
 def test_bad_security_sections_name_the_field(tmp_path, security, field, fragment):
-    create_keystore(tmp_path / "k.json", device_names([3, 5]))
+    create_keystore(tmp_path / "k.json", device_names([3, 5], [4]))
     with pytest.raises(ScenarioError) as info:
         load_scenario(write_scenario(tmp_path, security))
     assert info.value.field == field and fragment in info.value.message, str(info.value)
@@ -288,7 +288,7 @@ def test_run_keys_overrides_the_scenario_keystore(tmp_path, keys, monkeypatch):
 def test_run_keys_with_a_bad_file_is_a_cli_error(tmp_path):
     other = tmp_path / "other.json"
     create_keystore(other, ["inverter/bus3"])
-    with pytest.raises(CliError, match="no key for inverter/bus5, substation"):
+    with pytest.raises(CliError, match="no key for inverter/bus5, meter/bus2, meter/bus4, meter/bus6, substation"):
         load_for_run(run_args("variable_load", str(other)))
     with pytest.raises(CliError, match="no such file"):
         load_for_run(run_args("variable_load", str(tmp_path / "none.json")))
@@ -407,18 +407,18 @@ def test_a_run_makes_its_own_keystore_and_gives_every_node_one_fresh_session(tmp
     from pvq_nodes.launch.plan import RUN_KEYSTORE_NAME, plan_run
     from pvq_nodes.launch.session import prepare
 
-    commanded = ["inverter_bus3", "inverter_bus5", NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER]
+    keyed = ["inverter_bus3", "inverter_bus5", "meter_bus4", NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER]
     scenario = load_scenario(write_scenario(tmp_path))
     plan = plan_run(scenario, tmp_path / "run", domain_id=150)
     run_keys = tmp_path / "run" / RUN_KEYSTORE_NAME
     assert plan.scenario.security.keystore == run_keys and not run_keys.exists()   # planning writes nothing
     prepare(plan)
     assert stat.S_IMODE(run_keys.stat().st_mode) == 0o600
-    assert load_keystore(run_keys).devices == ("inverter/bus3", "inverter/bus5", "substation")
+    assert load_keystore(run_keys).devices == ("inverter/bus3", "inverter/bus5", "meter/bus4", "substation")
     params = read_params_file(plan.params_path)
-    sessions = {params[node]["ros__parameters"]["auth_session"] for node in commanded}
+    sessions = {params[node]["ros__parameters"]["auth_session"] for node in keyed}
     assert sessions == {plan.scenario.security.session} and len(plan.scenario.security.session) == 32
-    for node in commanded:
+    for node in keyed:
         values = params[node]["ros__parameters"]
         assert values["keystore"] == str(run_keys) and values["require_auth"] is True
     # another run of the same scenario: another session and other keys

@@ -35,12 +35,12 @@ SAMPLES: dict[str, dict] = {
         "q_available_mvar": 0.2, "v_pu": 1.0125, "irradiance_w_m2": 1000.0, "temperature_c": 25.0,
         "control_mode": 3, "command_age_s": -1.0, "link_state": 2, "commands_rejected": 7,
         "commands_clipped": 2, "last_rejection": "stale: issue time 1.5 s", "q_cmd_received_mvar": -0.75,
-        "command_latency_ms": 0.375,
+        "command_latency_ms": 0.375, "auth_tag": [1, 2],
     },
     "LoadMeterTelemetry": {
         "header": {"stamp": {"sec": 1, "nanosec": 20000000}, "frame_id": "meter_bus4"}, "sequence": 51,
         "bus": 4, "p_mw": 3.0, "q_mvar": 1.7, "v_pu": 0.9875,
-        "breaker_names": ["BRK4a", "BRK4b"], "breaker_closed": [True, False],
+        "breaker_names": ["BRK4a", "BRK4b"], "breaker_closed": [True, False], "auth_tag": [],
     },
     "ReactivePowerCommand": {
         "header": {"stamp": {"sec": 2, "nanosec": 250000000}, "frame_id": ""},
@@ -70,6 +70,7 @@ SAMPLES: dict[str, dict] = {
         "q_cmd_mvar": [0.2, -0.1], "load_bus": [4], "load_p_mw": [3.0], "load_q_mvar": [1.7],
         "load_input_age_s": [0.04], "load_link_state": [1], "missing_inputs": ["inverter/bus5", "yes"],
         "unavailable_inputs": ["meter/bus4"], "alarm": 2, "alarm_text": "stale: meter/bus4",
+        "refusal_input": ["meter/bus4"], "refusal_kind": ["forged"], "refusal_count": [3],
     },
 }
 
@@ -98,6 +99,9 @@ commands_clipped: 2
 last_rejection: 'stale: issue time 1.5 s'
 q_cmd_received_mvar: -0.75
 command_latency_ms: 0.375
+auth_tag:
+- 1
+- 2
 ---
 """,
     "LoadMeterTelemetry": """\
@@ -117,6 +121,7 @@ breaker_names:
 breaker_closed:
 - true
 - false
+auth_tag: []
 ---
 """,
     "ReactivePowerCommand": """\
@@ -243,6 +248,12 @@ unavailable_inputs:
 - meter/bus4
 alarm: 2
 alarm_text: 'stale: meter/bus4'
+refusal_input:
+- meter/bus4
+refusal_kind:
+- forged
+refusal_count:
+- 3
 ---
 """,
 }
@@ -282,7 +293,7 @@ def test_yaml_parses_back_to_the_published_values(type_name: str) -> None:
 def test_csv_is_the_flattened_values_in_field_order() -> None:
     assert format_echo(sample("FeederState"), EchoOptions(csv=True)) == FEEDER_CSV
     assert format_echo(sample("LoadMeterTelemetry"), EchoOptions(csv=True)) == \
-        "1,20000000,meter_bus4,51,4,3.0,1.7,0.9875,BRK4a,BRK4b,True,False\n"
+        "1,20000000,meter_bus4,51,4,3.0,1.7,0.9875,BRK4a,BRK4b,True,False,\n"       # its empty auth_tag last
 
 
 def test_no_arr_and_no_str_abbreviate_like_rosidl_runtime_py() -> None:
@@ -308,7 +319,7 @@ def test_long_strings_and_sequences_are_truncated_unless_full_length() -> None:
     full = yaml.safe_load(format_echo(status, EchoOptions(truncate_length=None)).removesuffix("---\n"))
     assert full["alarm_text"] == "x" * 200 and len(full["load_p_mw"]) == 130
     csv_text = format_echo(status, EchoOptions(csv=True, truncate_length=3))
-    assert ",0.0,1.0,2.0,...," in csv_text and ",xxx...\n" in csv_text
+    assert ",0.0,1.0,2.0,...," in csv_text and ",xxx...,met...," in csv_text
 
 
 def test_field_selection_prints_a_sub_message_or_a_value() -> None:

@@ -27,7 +27,8 @@ STATUS_VALUES = {
     "inverter_link_state": [0, 1], "inverter_available": [True, True],
     "q_cmd_mvar": [0.2, -0.1], "load_bus": [4], "load_p_mw": [3.0], "load_q_mvar": [1.7],
     "load_input_age_s": [0.04], "load_link_state": [0], "missing_inputs": [], "unavailable_inputs": [],
-    "alarm": 0, "alarm_text": "",
+    "alarm": 0, "alarm_text": "", "refusal_input": ["inverter/bus5"], "refusal_kind": ["future"],
+    "refusal_count": [2],
 }
 FEEDER_VALUES = {"converged": True, "bus": [1, 2, 3], "v_pu": [1.03, 1.0, 0.97], "losses_kw": 42.5}
 TELEMETRY_VALUES = {"bus": 3, "p_mw": 0.45, "q_mvar": 0.1, "s_rating_mva": 0.5, "v_pu": 1.01}

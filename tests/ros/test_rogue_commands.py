@@ -434,7 +434,7 @@ def setpoint(v_pu: float, sequence: int, issue_s: float, signer: CommandSigner |
 
 def test_feeder_solver_applies_signed_setpoints_only(processes, tmp_path, ros_domain):
     keystore = tmp_path / "keys.json"
-    create_keystore(keystore, device_names([3, 5]))
+    create_keystore(keystore, device_names([3, 5], [4, 6]))
     params = {"use_sim_time": True, "network": "thesis", "solve_period_s": 0.02, "plant_buses": [3, 5],
               "plant_s_rating_mva": [0.5, 0.5], "keystore": str(keystore), "require_auth": True,
               "auth_session": SESSION}
@@ -516,7 +516,7 @@ def test_feeder_solver_applies_signed_setpoints_only(processes, tmp_path, ros_do
 
 def _other_keystore(tmp_path: Path) -> Path:
     path = tmp_path / "rogue.keys.json"
-    create_keystore(path, device_names([3, 5]))
+    create_keystore(path, device_names([3, 5], [4, 6]))
     return path
 
 
@@ -542,7 +542,7 @@ def test_dispatcher_signs_every_command_and_the_setpoint(context, tmp_path):
     from pvq_nodes.nodes.opf_dispatcher_node import OpfDispatcherNode
 
     keystore = tmp_path / "keys.json"
-    store = create_keystore(keystore, device_names([3, 5]))
+    store = create_keystore(keystore, device_names([3, 5], [4, 6]))
     # use_sim_time without a /clock: the tick timer never fires, the test dispatches
     dispatcher = OpfDispatcherNode(context=context, parameter_overrides=dispatcher_overrides(keystore))
     listener = rclpy.create_node("command_listener", context=context)
@@ -586,13 +586,13 @@ def test_nodes_refuse_a_keystore_without_their_key_or_require_auth_without_one(c
 
     partial = tmp_path / "partial.json"
     create_keystore(partial, ["inverter/bus5"])
-    create_keystore(tmp_path / "all.json", device_names([3, 5]))
+    create_keystore(tmp_path / "all.json", device_names([3, 5], [4, 6]))
     cases = [
         (InverterNode, [Parameter("bus", value=3), Parameter("keystore", value=str(partial))],
          "keystore", "no key for device 'inverter/bus3'"),
         (FeederSolverNode, [Parameter("network", value="thesis"), Parameter("keystore", value=str(partial))],
          "keystore", "no key for device 'substation'"),
-        (OpfDispatcherNode, dispatcher_overrides(partial), "keystore", "no key for inverter/bus3, substation"),
+        (OpfDispatcherNode, dispatcher_overrides(partial), "keystore", "no key for inverter/bus3, meter/bus4, meter/bus6, substation"),
         (OpfDispatcherNode, dispatcher_overrides(""), "require_auth", "no keystore"),
         (InverterNode, [Parameter("bus", value=3), Parameter("require_auth", value=True)], "require_auth",
          "no keystore"),

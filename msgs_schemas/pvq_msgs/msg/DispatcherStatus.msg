@@ -35,3 +35,9 @@ string[] missing_inputs        # never received, e.g. inverter/bus5, meter/bus4 
 string[] unavailable_inputs    # older than the staleness limit (device treated as unavailable)
 uint8 alarm
 string alarm_text
+# telemetry samples refused since start, one entry per input and kind (parallel arrays): kind is one of
+# unauthenticated, forged (tag missing or not verifying), future (stamped ahead of the dispatcher's time),
+# out_of_order (older than the stored sample: reordered or replayed), invalid (non-finite, bad mode or rating)
+string[] refusal_input
+string[] refusal_kind
+uint32[] refusal_count

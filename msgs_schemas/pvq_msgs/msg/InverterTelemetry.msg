@@ -35,3 +35,6 @@ uint32 commands_clipped        # accepted commands outside the capability, clipp
 string last_rejection          # reason the last refused command was refused ('' = none refused)
 float64 q_cmd_received_mvar    # the last accepted command as received, before clipping (NaN = none)
 float64 command_latency_ms     # wall time from the last accepted command's publication to its reception
+uint8[] auth_tag               # HMAC-SHA256 with the inverter's monitoring key over bus, sequence, header.stamp,
+                               # p_mw, q_mvar, v_pu, s_rating_mva, control_mode; empty when unauthenticated
+                               # (layout: docs/security.md)

@@ -10,3 +10,5 @@ float64 q_mvar                 # reactive power drawn by the closed load branche
 float64 v_pu                   # bus voltage magnitude
 string[] breaker_names         # e.g. BRK6a, BRK6b
 bool[] breaker_closed          # state of each breaker, same order as breaker_names
+uint8[] auth_tag               # HMAC-SHA256 with the meter's monitoring key over bus, sequence, header.stamp,
+                               # p_mw, q_mvar; empty when unauthenticated (layout: docs/security.md)

@@ -58,7 +58,7 @@ def _scenario_devices(spec: str) -> tuple[str, list[str]]:
         scenario = load_scenario(spec, read_keystore=False)
     except ScenarioError as exc:
         raise CliError(str(exc)) from None
-    return scenario.name, device_names(scenario.plant_buses)
+    return scenario.name, device_names(scenario.plant_buses, scenario.meter_buses)
 
 
 def _load(path: Path):

@@ -13,6 +13,14 @@ import math
 from dataclasses import dataclass
 from typing import Iterable, Mapping
 
+#: How far ahead of the dispatcher's own time a sample's stamp may be (another process saw the next clock step
+#: first); a later stamp is refused as from the future, so that it can neither pass as fresh nor make the
+#: genuine samples after it look out of order (sim s).
+FUTURE_TOLERANCE_S = 0.1
+#: Kinds of refusal the book counts per input (:meth:`InputBook.refusals`); a verifier's reason is counted
+#: under the word before its colon (``unauthenticated``, ``forged``).
+REFUSAL_KINDS = ("unauthenticated", "forged", "future", "out_of_order", "invalid")
+
 __all__ = [
     "DispatchInputError",
     "InputBook",
@@ -73,9 +81,12 @@ class InputBook:
     A sample with a non-finite value or stamp (or a control mode that is not a non-negative integer, or a
     reported ``s_rating_mva`` that is not a finite number > 0) is refused (not stored); the refusal is
     remembered until :meth:`take_rejections` collects it, so that the next dispatch can raise the bad-input
-    alarm. A sample older than the one stored (stamp going backwards, e.g.
-    reordered delivery) is ignored. A link marked lost (:meth:`set_link_lost`) is cleared by the next sample
-    delivered on it, stored or not: the link carries messages again.
+    alarm. A sample older than the one stored (stamp going backwards: reordered delivery or a replay) is refused,
+    and so is one stamped more than :data:`FUTURE_TOLERANCE_S` after the ``now_s`` given with it. Every refusal
+    is counted per input and kind (:meth:`refusals`), also those of a tag verifier (:meth:`refuse`). A link marked
+    lost (:meth:`set_link_lost`) is cleared by the next sample on it that is neither older than the stored one
+    nor from the future, stored or not (a sample with a bad value still proves the link); a sample refused by the
+    verifier never reaches the book.
     """
 
     def __init__(self, plant_buses: Iterable[int], load_buses: Iterable[int]) -> None:
@@ -83,6 +94,7 @@ class InputBook:
         self._meters: dict[int, Measurement | None] = {int(b): None for b in load_buses}
         self._rejections: dict[str, str] = {}
         self._lost: set[str] = set()
+        self._refusals: dict[str, dict[str, int]] = {}
 
     @property
     def plant_buses(self) -> tuple[int, ...]:
@@ -100,20 +112,22 @@ class InputBook:
 
     def record_inverter(self, bus: int, p_mw: float, stamp_s: float, *, q_mvar: float | None = None,
                         v_pu: float | None = None, control_mode: int | None = None,
-                        s_rating_mva: float | None = None) -> bool:
+                        s_rating_mva: float | None = None, now_s: float | None = None) -> bool:
         """Store a plant's telemetry taken at ``stamp_s``: real power (MW, generator convention) and, when
         given, its reactive power (Mvar), PCC voltage (pu) and control mode (``InverterTelemetry.MODE_*``).
 
         ``s_rating_mva``, when given, is the rating the plant reports; it is only checked (a rating that is
         negative, zero, NaN or infinite marks the whole sample as corrupt), the OPF keeps the configured one.
 
-        :returns: True if stored; False if refused (non-finite, bad mode, bad rating) or older than the
-            stored sample.
+        :returns: True if stored; False if refused (non-finite, bad mode, bad rating, from the future after
+            ``now_s``) or older than the stored sample.
         :raises DispatchInputError: ``bus`` is not a monitored plant.
         """
         if int(bus) not in self._inverters:
             raise DispatchInputError(f"no monitored plant at bus {bus} (plants: {list(self._inverters)})")
         name = inverter_input_name(bus)
+        if not self._fresh(name, self._inverters[int(bus)], stamp_s, now_s):
+            return False
         self._lost.discard(name)
         values = {"p_mw": p_mw, "stamp_s": stamp_s}
         if q_mvar is not None:
@@ -125,30 +139,61 @@ class InputBook:
         if not self._all_finite(name, values):
             return False
         if s_rating_mva is not None and not float(s_rating_mva) > 0.0:
-            self._rejections[name] = (f"{name} s_rating_mva = {s_rating_mva!r} refused (a rating must be a "
-                                      f"finite number > 0)")
+            self._invalid(name, f"{name} s_rating_mva = {s_rating_mva!r} refused (a rating must be a finite "
+                                f"number > 0)")
             return False
         if control_mode is not None and (isinstance(control_mode, bool) or not isinstance(control_mode, int)
                                          or control_mode < 0):
-            self._rejections[name] = f"{name} control_mode = {control_mode!r} refused (not a mode number)"
+            self._invalid(name, f"{name} control_mode = {control_mode!r} refused (not a mode number)")
             return False
         sample = Measurement(float(p_mw), math.nan if q_mvar is None else float(q_mvar), float(stamp_s),
                              math.nan if v_pu is None else float(v_pu), control_mode)
-        return self._store(self._inverters, int(bus), sample)
+        self._inverters[int(bus)] = sample
+        return True
 
-    def record_meter(self, bus: int, p_mw: float, q_mvar: float, stamp_s: float) -> bool:
+    def record_meter(self, bus: int, p_mw: float, q_mvar: float, stamp_s: float, *,
+                     now_s: float | None = None) -> bool:
         """Store a monitored load's measured P and Q (MW, Mvar, load convention) taken at ``stamp_s``.
 
-        :returns: True if stored; False if refused (non-finite) or older than the stored sample.
+        :returns: True if stored; False if refused (non-finite, from the future after ``now_s``) or older
+            than the stored sample.
         :raises DispatchInputError: ``bus`` is not a monitored load.
         """
         if int(bus) not in self._meters:
             raise DispatchInputError(f"no monitored load at bus {bus} (monitored: {list(self._meters)})")
         name = meter_input_name(bus)
+        if not self._fresh(name, self._meters[int(bus)], stamp_s, now_s):
+            return False
         self._lost.discard(name)
         if not self._all_finite(name, {"p_mw": p_mw, "q_mvar": q_mvar, "stamp_s": stamp_s}):
             return False
-        return self._store(self._meters, int(bus), Measurement(float(p_mw), float(q_mvar), float(stamp_s)))
+        self._meters[int(bus)] = Measurement(float(p_mw), float(q_mvar), float(stamp_s))
+        return True
+
+    def refuse(self, name: str, reason: str) -> bool:
+        """Count a sample of input ``name`` that was refused before it reached the book (a tag that does not
+        verify: ``reason`` is the verifier's, its kind the word before the colon). Never clears a lost link.
+
+        :returns: True the first time this input has a refusal of this kind.
+        :raises DispatchInputError: ``name`` is not an input of this book.
+        """
+        if name not in self.input_names:
+            raise DispatchInputError(f"no input named {name!r} (inputs: {', '.join(self.input_names)})")
+        self._rejections[name] = f"{name} sample refused: {reason}"
+        return self._count(name, reason.split(":", 1)[0].strip() or "invalid")
+
+    def refusals(self) -> dict[str, dict[str, int]]:
+        """Refused samples so far, by input and kind (:data:`REFUSAL_KINDS`); inputs without any are left out."""
+        return {name: dict(kinds) for name, kinds in self._refusals.items()}
+
+    def _count(self, name: str, kind: str) -> bool:
+        kinds = self._refusals.setdefault(name, {})
+        kinds[kind] = kinds.get(kind, 0) + 1
+        return kinds[kind] == 1
+
+    def _invalid(self, name: str, text: str) -> None:
+        self._rejections[name] = text
+        self._count(name, "invalid")
 
     def set_link_lost(self, name: str, lost: bool = True) -> bool:
         """Mark the telemetry link of input ``name`` (``inverter/bus<N>``, ``meter/bus<N>``) lost, or not.
@@ -176,16 +221,26 @@ class InputBook:
             except (TypeError, ValueError):
                 finite = False
             if not finite:
-                self._rejections[name] = f"{name} {field} = {value!r} refused (not a finite number)"
+                self._invalid(name, f"{name} {field} = {value!r} refused (not a finite number)")
                 return False
         return True
 
-    @staticmethod
-    def _store(table: dict[int, Measurement | None], bus: int, sample: Measurement) -> bool:
-        previous = table[bus]
-        if previous is not None and sample.stamp_s < previous.stamp_s:
+    def _fresh(self, name: str, previous: Measurement | None, stamp_s: float, now_s: float | None) -> bool:
+        """False (counted) for a stamp from the future or older than the stored sample's: such a sample proves
+        nothing about the link (it may be a replay) and is not stored. A stamp that is no number passes here
+        (the finite check refuses it)."""
+        try:
+            stamp = float(stamp_s)
+        except (TypeError, ValueError):
+            return True
+        if now_s is not None and stamp > float(now_s) + FUTURE_TOLERANCE_S:
+            self._rejections[name] = (f"{name} sample stamped {stamp:.6g} s refused: from the future "
+                                      f"(now {float(now_s):.6g} s)")
+            self._count(name, "future")
             return False
-        table[bus] = sample
+        if previous is not None and stamp < previous.stamp_s:
+            self._count(name, "out_of_order")
+            return False
         return True
 
     def latest_inverter(self, bus: int) -> Measurement | None:

@@ -135,7 +135,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
         meter: dict[str, Any] = {**common, "bus": int(load.bus),
                                  "telemetry_period_s": float(scenario.telemetry_period_s),
                                  "liveliness_lease_s": float(scenario.liveliness_lease_s),
-                                 "real_time_factor": rtf}
+                                 "real_time_factor": rtf, **auth}
         if load.from_case:
             # no breakers: the meter's constant-load mode, given the case-file load directly
             meter.update({"p_mw": float(load.constant_p_mw), "q_mvar": float(load.constant_q_mvar)})

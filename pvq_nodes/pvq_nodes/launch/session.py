@@ -43,7 +43,8 @@ def make_run_keystore(plan: RunPlan) -> Path | None:
     if not (security.enabled and security.per_run) or security.keystore is None:
         return None
     try:
-        create_keystore(security.keystore, device_names(p.bus for p in plan.scenario.plants), overwrite=True)
+        create_keystore(security.keystore, device_names(plan.scenario.plant_buses, plan.scenario.meter_buses),
+                        overwrite=True)
     except KeystoreError as exc:
         raise RunError(f"cannot write the run's keystore: {exc}") from None
     return security.keystore

@@ -36,9 +36,10 @@ from pvq_nodes.core.pv_array import (MAX_CELL_TEMPERATURE_C, MAX_IRRADIANCE_W_M2
                                      THESIS_MODULE_NAME, THESIS_MODULES_IN_SERIES, PvArray, load_cec_module)
 from pvq_nodes.core.reactive_power_controller import ReactivePowerController
 from pvq_nodes.ros import topics
-from pvq_nodes.ros.auth_params import declare_verifier
+from pvq_nodes.ros.auth_params import declare_device_auth
 from pvq_nodes.ros.command_wire import command_from_msg
 from pvq_nodes.ros.convert import NS_PER_S, BusVoltageReader, inverter_telemetry_msg, power_injection_msg
+from pvq_nodes.ros.telemetry_wire import sign_inverter_msg
 from pvq_nodes.ros.impaired import LinkFaultLayer, declare_link_faults
 from pvq_nodes.ros.lockstep import PacedNode
 from pvq_nodes.ros.node_main import run_node
@@ -178,7 +179,7 @@ class InverterNode(PacedNode):
                              "sim seconds per wall second of the run: offered QoS deadlines (wall time) are the "
                              "sim-time periods divided by it", min_value=1e-6, max_value=1e6)
 
-        verifier = declare_verifier(self, inverter_device(self._bus))
+        verifier, self._signer = declare_device_auth(self, inverter_device(self._bus), commands=True)
         if self.lockstep and (deadline_s > 0.0 or lease_s > 0.0):
             self.get_logger().info("lock-step: no wall-time command deadline or liveliness lease (the reversion "
                                    "timeout, in sim time, supervises the link)")
@@ -325,7 +326,7 @@ class InverterNode(PacedNode):
         self._p_mw = out.p_mw
         controller = self._controller
         command = controller.command
-        self._telemetry_pub.publish(inverter_telemetry_msg(
+        msg = inverter_telemetry_msg(
             stamp=now.to_msg(), frame_id=self.get_name(), sequence=self._samples_published, bus=self._bus,
             p_mw=out.p_mw, q_mvar=out.q_mvar, q_cmd_mvar=out.q_cmd_limited_mvar, s_rating_mva=out.s_rating_mva,
             q_available_mvar=out.q_available_mvar, v_pu=self._v_pcc_pu, irradiance_w_m2=irradiance,
@@ -334,7 +335,10 @@ class InverterNode(PacedNode):
             commands_rejected=controller.commands_rejected, commands_clipped=controller.commands_clipped,
             last_rejection=controller.last_rejection,
             q_cmd_received_mvar=command.q_mvar if command is not None else math.nan,
-            command_latency_ms=self._latency_ms))
+            command_latency_ms=self._latency_ms)
+        if self._signer is not None:
+            sign_inverter_msg(self._signer, msg)
+        self._telemetry_pub.publish(msg)
         self._injection_pub.publish(power_injection_msg(
             stamp=now.to_msg(), frame_id=self.get_name(), sequence=self._samples_published, bus=self._bus,
             p_mw=out.p_mw, q_mvar=out.q_mvar))

@@ -16,10 +16,12 @@ import sys
 from pvq_msgs.msg import FeederState, LoadMeterTelemetry, PowerInjection
 from pvq_msgs.srv import OperateBreaker
 
+from pvq_nodes.core.auth import meter_device
 from pvq_nodes.core.breakers import BreakerAction, BreakerError, BreakerPanel, LoadBranch, ScheduledOperation
 from pvq_nodes.core.casefile import read_case
 from pvq_nodes.core.lockstep import PHASE_DEVICES
 from pvq_nodes.ros import topics
+from pvq_nodes.ros.auth_params import declare_device_auth
 from pvq_nodes.ros.convert import (NS_PER_S, BreakerActionError, BusVoltageReader, breaker_action_from_msg,
                                    load_meter_msg, power_injection_msg)
 from pvq_nodes.ros.lockstep import PacedNode
@@ -28,6 +30,7 @@ from pvq_nodes.ros.params import (config_error, declare_bool_array, declare_doub
                                   declare_int, declare_string, declare_string_array, require_same_length)
 from pvq_nodes.ros.qos import (PHYSICS_QOS, STATE_QOS, TELEMETRY_QOS, lean_publisher_events, reliable,
                                with_deadline)
+from pvq_nodes.ros.telemetry_wire import sign_meter_msg
 
 NODE_NAME = "meter"
 
@@ -50,6 +53,7 @@ class LoadMeterNode(PacedNode):
         rtf = declare_double(self, "real_time_factor", 1.0, "sim seconds per wall second of the run (the offered "
                              "deadline is telemetry_period_s divided by it)", min_value=1e-6, max_value=1e6)
 
+        _verifier, self._signer = declare_device_auth(self, meter_device(self._bus), commands=False)
         self._v_pu = math.nan
         self._samples_published = 0                 # the next telemetry's sequence number
         telemetry_qos = (reliable(TELEMETRY_QOS) if self.lockstep else
@@ -172,9 +176,12 @@ class LoadMeterNode(PacedNode):
             p_mw, q_mvar = self._panel.p_mw, self._panel.q_mvar
         else:
             p_mw, q_mvar = self._constant
-        self._telemetry_pub.publish(load_meter_msg(
+        msg = load_meter_msg(
             stamp=self.get_clock().now().to_msg(), sequence=self._samples_published, bus=self._bus, p_mw=p_mw,
-            q_mvar=q_mvar, v_pu=self._v_pu, breaker_names=self._panel.names, breaker_closed=self._panel.closed))
+            q_mvar=q_mvar, v_pu=self._v_pu, breaker_names=self._panel.names, breaker_closed=self._panel.closed)
+        if self._signer is not None:
+            sign_meter_msg(self._signer, msg)
+        self._telemetry_pub.publish(msg)
         self._injection_pub.publish(power_injection_msg(
             stamp=self.get_clock().now().to_msg(), frame_id=self.get_name(), sequence=self._samples_published,
             bus=self._bus, p_mw=p_mw, q_mvar=q_mvar))

@@ -24,7 +24,7 @@ from pvq_msgs.msg import (DispatcherStatus, InverterTelemetry, LoadMeterTelemetr
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
-from pvq_nodes.core.auth import CommandSigner, device_names
+from pvq_nodes.core.auth import CommandSigner, TelemetryVerifier, device_names
 from pvq_nodes.core.casefile import read_case
 from pvq_nodes.core.command_gate import Command, Setpoint
 from pvq_nodes.core.dispatch import DispatchConfigError, Dispatcher, build_opf
@@ -44,6 +44,7 @@ from pvq_nodes.ros.params import (config_error, declare_bool, declare_double, de
                                   declare_int_array, declare_string, require_same_length)
 from pvq_nodes.ros.qos import (COMMAND_WRITER_QOS, POLLED_TELEMETRY_QOS, STATUS_QOS, TELEMETRY_QOS,
                                lean_subscription_events, reliable, with_deadline)
+from pvq_nodes.ros.telemetry_wire import check_inverter_msg, check_meter_msg
 
 NODE_NAME = "opf_dispatcher"
 COMMAND_VALIDITY_PERIODS = 4.0      # command_valid_for_s not given: 4 * period_s
@@ -94,27 +95,31 @@ def parse_plant_fallbacks(node: Node, text: str, plant_buses: list[int]) -> dict
     return specs
 
 
-def declare_signer(node: Node, plant_buses: list[int]) -> CommandSigner | None:
-    """The ``keystore`` and ``require_auth`` parameters as the signer of every command (None = no keystore:
-    commands go out unauthenticated).
+def declare_signer(node: Node, plant_buses: list[int], load_buses: list[int]
+                   ) -> tuple[CommandSigner | None, TelemetryVerifier | None]:
+    """The ``keystore`` and ``require_auth`` parameters as the signer of every command and the verifier of
+    every plant's and monitored load's telemetry (both None = no keystore: commands go out unauthenticated,
+    telemetry is taken as it comes). ``require_auth`` false = transition mode: untagged telemetry passes.
 
-    :raises NodeConfigError: an unusable keystore, one without the key of a plant or of the substation
-        (``keystore``), or ``require_auth`` true without a keystore (``require_auth``).
+    :raises NodeConfigError: an unusable keystore, one without the key of a plant, a monitored meter or the
+        substation (``keystore``), or ``require_auth`` true without a keystore (``require_auth``).
     """
-    path, keystore, _require = declare_keystore(
-        node, path_doc="keystore file with the key of every commanded device, absolute path ('' = none: commands "
-                       "are not signed)",
-        require_doc="the devices refuse untagged commands (needs a keystore; the dispatcher signs whenever it "
-                    "has one)",
+    path, keystore, require = declare_keystore(
+        node, path_doc="keystore file with the key of every commanded device and telemetry source, absolute path "
+                       "('' = none: commands are not signed, telemetry is not verified)",
+        require_doc="the devices refuse untagged commands and the dispatcher untagged telemetry (needs a "
+                    "keystore; the dispatcher signs whenever it has one)",
         without_keystore="the devices would refuse every command")
     if keystore is None:
-        return None
-    devices = device_names(plant_buses)
+        return None, None
+    devices = device_names(plant_buses, load_buses)
     missing = keystore.missing(devices)
     if missing:
         raise config_error(node, "keystore", f"{path} has no key for {', '.join(missing)} (needed: "
-                                             f"{', '.join(devices)}; has: {', '.join(keystore.devices)})")
-    return CommandSigner(keystore)
+                                             f"{', '.join(devices)}; has: {', '.join(keystore.devices)}; "
+                                             f"make a new one with `pvq keys create`)")
+    return CommandSigner(keystore), TelemetryVerifier.for_sources(keystore, plant_buses, load_buses,
+                                                                  allow_untagged=not require)
 
 
 class OpfDispatcherNode(PacedNode):
@@ -171,7 +176,7 @@ class OpfDispatcherNode(PacedNode):
                 self.get_logger().info("lock-step: telemetry read at the ticks, no wall-time deadline or "
                                        "liveliness lease (the staleness limit, in sim time, supervises the links)")
             at_tick, deadline_s, lease_s = True, 0.0, 0.0
-        self._signer = declare_signer(self, plant_buses)
+        self._signer, self._telemetry_verifier = declare_signer(self, plant_buses, list(monitored))
         if math.isnan(first_at_s):
             first_at_s = period_s
         if math.isnan(staleness_s):
@@ -271,8 +276,9 @@ class OpfDispatcherNode(PacedNode):
             f"telemetry read {reading}; "
             f"telemetry deadline {deadline_s:g} s, lease {lease_s:g} s; fallbacks [{modes}]; impaired uplinks "
             f"{impaired or 'none'}; "
-            + ("commands not signed (no keystore)" if self._signer is None else
-               f"commands signed (HMAC-SHA256, keystore {self._signer.keystore.path})"))
+            + ("commands not signed, telemetry not verified (no keystore)" if self._signer is None else
+               f"commands signed and telemetry verified (HMAC-SHA256, keystore {self._signer.keystore.path}"
+               + ("" if self._telemetry_verifier.required else "; untagged telemetry accepted") + ")"))
 
     # ----- inputs -----------------------------------------------------------------------------------
     def _subscribe_telemetry(self, msg_type: Any, topic: str, name: str, callback: Callable[[Any], None],
@@ -342,22 +348,46 @@ class OpfDispatcherNode(PacedNode):
                                       f"delivered sample, more than the {self._deadline_s:g} s deadline")
 
     def on_inverter_telemetry(self, bus: int, msg: InverterTelemetry) -> None:
-        """Book a plant's P, Q, PCC voltage and control mode with its stamp (refused when not finite or the
-        reported rating is not a finite number > 0; reported at the next dispatch)."""
+        """Book a plant's P, Q, PCC voltage and control mode with its stamp (refused when its tag does not
+        verify, when not newer than the stored sample or from the future, when not finite or the reported
+        rating is not a finite number > 0; reported at the next dispatch)."""
         book = self._dispatcher.book
-        was_lost = book.link_lost(name := inverter_input_name(bus))
+        name = inverter_input_name(bus)
+        if self._telemetry_verifier is not None:
+            reason = check_inverter_msg(self._telemetry_verifier, name, msg)
+            if reason is not None:
+                self._refuse_telemetry(name, reason)
+                return
+        was_lost = book.link_lost(name)
         book.record_inverter(bus, msg.p_mw, time_msg_to_s(msg.header.stamp), q_mvar=msg.q_mvar, v_pu=msg.v_pu,
-                             control_mode=int(msg.control_mode), s_rating_mva=msg.s_rating_mva)
+                             control_mode=int(msg.control_mode), s_rating_mva=msg.s_rating_mva,
+                             now_s=self._now_s())
         if was_lost:
             self._say_link_back(name, msg.header.stamp)
 
     def on_meter_telemetry(self, bus: int, msg: LoadMeterTelemetry) -> None:
-        """Book a monitored load's measured P and Q with its stamp."""
+        """Book a monitored load's measured P and Q with its stamp (refused as a plant's sample is)."""
         book = self._dispatcher.book
-        was_lost = book.link_lost(name := meter_input_name(bus))
-        book.record_meter(bus, msg.p_mw, msg.q_mvar, time_msg_to_s(msg.header.stamp))
+        name = meter_input_name(bus)
+        if self._telemetry_verifier is not None:
+            reason = check_meter_msg(self._telemetry_verifier, name, msg)
+            if reason is not None:
+                self._refuse_telemetry(name, reason)
+                return
+        was_lost = book.link_lost(name)
+        book.record_meter(bus, msg.p_mw, msg.q_mvar, time_msg_to_s(msg.header.stamp), now_s=self._now_s())
         if was_lost:
             self._say_link_back(name, msg.header.stamp)
+
+    def _now_s(self) -> float:
+        return self.get_clock().now().nanoseconds / NS_PER_S
+
+    def _refuse_telemetry(self, name: str, reason: str) -> None:
+        """A sample whose tag does not verify: counted by the book, never booked (it cannot clear a lost link);
+        logged the first time per link and reason kind."""
+        if self._dispatcher.book.refuse(name, reason):
+            self.get_logger().warning(f"telemetry from {name} refused: {reason} (further refusals of this kind "
+                                      f"are counted, not logged)")
 
     def _say_link_back(self, name: str, stamp: Any) -> None:
         """Log that a lost link's sample has arrived (a returning link, a restarted device: the time the
@@ -491,7 +521,8 @@ class OpfDispatcherNode(PacedNode):
             setpoint = signer.sign_setpoint(setpoint)
         self._setpoint_pub.publish(setpoint_msg(setpoint))
         cycle_ms = (time.perf_counter() - t_tick) * 1e3
-        status = dispatcher_status_msg(outcome, stamp=ns_to_time_msg(tick_ns), cycle_ms=cycle_ms)
+        status = dispatcher_status_msg(outcome, stamp=ns_to_time_msg(tick_ns), cycle_ms=cycle_ms,
+                                       refusals=self._dispatcher.book.refusals())
         self._status_pub.publish(status)
         if outcome.alarm:
             self.get_logger().warning(f"dispatch {outcome.dispatch_id} at {tick_ns / NS_PER_S:g} s: "

@@ -123,6 +123,8 @@ class DispatchSample:
     load_q_mvar: tuple[float, ...]
     alarm: int = 0
     alarm_text: str = ""
+    #: telemetry refused by the dispatcher so far, by input and kind (DispatcherStatus.refusal_*)
+    refusals: dict[str, dict[str, int]] = field(default_factory=dict)
 
 
 @dataclass
@@ -168,6 +170,15 @@ def _ints(msg: Any, name: str, topic: str) -> tuple[int, ...]:
     return tuple(int(v) for v in _get(msg, name, topic))
 
 
+def _refusals(msg: Any) -> dict[str, dict[str, int]]:
+    """DispatcherStatus' refusal arrays as ``{input: {kind: count}}`` (bags recorded before them: none)."""
+    refused: dict[str, dict[str, int]] = {}
+    for name, kind, count in zip(getattr(msg, "refusal_input", ()), getattr(msg, "refusal_kind", ()),
+                                 getattr(msg, "refusal_count", ())):
+        refused.setdefault(str(name), {})[str(kind)] = int(count)
+    return refused
+
+
 def _t(msg: Any, topic: str) -> float:
     return stamp_s(_get(_get(msg, "header", topic), "stamp", topic))
 
@@ -200,7 +211,8 @@ def series_from_messages(messages: Iterable[tuple[str, Any]]) -> RunSeries:
                 inverter_bus=_ints(msg, "inverter_bus", topic), inverter_p_mw=_floats(msg, "inverter_p_mw", topic),
                 q_cmd_mvar=_floats(msg, "q_cmd_mvar", topic), load_bus=_ints(msg, "load_bus", topic),
                 load_p_mw=_floats(msg, "load_p_mw", topic), load_q_mvar=_floats(msg, "load_q_mvar", topic),
-                alarm=int(_get(msg, "alarm", topic)), alarm_text=str(_get(msg, "alarm_text", topic))))
+                alarm=int(_get(msg, "alarm", topic)), alarm_text=str(_get(msg, "alarm_text", topic)),
+                refusals=_refusals(msg)))
         elif topic == SCENARIO_PROGRESS:
             series.progress_s.append(float(_get(msg, "data", topic)))
         elif match := _INVERTER_TELEMETRY.match(topic):
@@ -362,6 +374,7 @@ def summarize(series: RunSeries, *, scenario: str, network: str, duration_s: flo
         "grid_states": len(series.grid),
         "grid_states_not_converged": sum(1 for s in series.grid if not s.converged),
         "setpoints_rejected": max((s.setpoints_rejected for s in series.grid), default=0),
+        "telemetry_refused": series.dispatches[-1].refusals if series.dispatches else {},
         "setpoint_last_rejection": series.grid[-1].last_rejection if series.grid else "",
         "dispatches": [dispatch_record(d) for d in series.dispatches],
         "inverters": inverters,
@@ -396,7 +409,7 @@ def security_text(security: Mapping[str, Any]) -> str:
     """One line for the ``security`` record of a run (``SecuritySpec.record()``, kept by launch.execution)."""
     mode = security.get("mode")
     if mode == "off":
-        return "off (security.authenticate: false): commands and setpoint not authenticated"
+        return "off (security.authenticate: false): commands, setpoint and telemetry not authenticated"
     where = ("per-run keystore " if mode == "per_run" else "keystore ") + str(security.get("keystore"))
     require = "untagged refused" if security.get("require_auth") else "transition mode: untagged accepted"
     session = security.get("session") or ""
@@ -449,6 +462,11 @@ def format_summary(summary: Mapping[str, Any]) -> str:
     security = summary.get("security")
     if isinstance(security, Mapping):
         lines.append(f"authentication             {security_text(security)}")
+    refused = summary.get("telemetry_refused") or {}
+    if refused:
+        lines.append("telemetry refused          " + "; ".join(
+            f"{name}: " + ", ".join(f"{count} {kind}" for kind, count in kinds.items())
+            for name, kinds in refused.items()))
     if summary.get("setpoints_rejected"):
         lines.append(f"substation setpoints       {summary['setpoints_rejected']} refused "
                      f"(last: {summary.get('setpoint_last_rejection') or '-'})")

@@ -1,8 +1,8 @@
 """The ``keystore``, ``require_auth`` and ``auth_session`` parameters, declared one way by every node that
 authenticates.
 
-The dispatcher signs with the keystore, the inverters and the feeder solver verify with it
-(:mod:`pvq_nodes.core.auth`); an unusable keystore, ``require_auth`` without one or a malformed session id is a
+The dispatcher signs commands and verifies telemetry with the keystore, the inverters and the feeder solver
+verify commands with it, the inverters and meters sign their telemetry (:mod:`pvq_nodes.core.auth`); an unusable keystore, ``require_auth`` without one or a malformed session id is a
 :class:`~pvq_nodes.ros.node_main.NodeConfigError` naming the parameter. ``auth_session`` (one per run, from
 ``pvq run``) binds the keystore to the run's session keys; ``""`` = the long-term keys.
 """
@@ -12,11 +12,11 @@ from __future__ import annotations
 from rclpy.node import Node
 
 from pvq_nodes.core.auth import (SESSION_ID_HEX_DIGITS, CommandVerifier, Keystore, KeystoreError,
-                                 UnknownDeviceError, open_keystore)
+                                 TelemetrySigner, UnknownDeviceError, open_keystore)
 
 from .params import config_error, declare_bool, declare_string
 
-__all__ = ["declare_keystore", "declare_verifier"]
+__all__ = ["declare_device_auth", "declare_keystore", "declare_verifier"]
 
 
 def declare_keystore(node: Node, *, path_doc: str, require_doc: str, without_keystore: str
@@ -50,6 +50,31 @@ def declare_keystore(node: Node, *, path_doc: str, require_doc: str, without_key
         except ValueError as exc:
             raise config_error(node, "auth_session", str(exc)) from None
     return path, keystore, require
+
+
+def declare_device_auth(node: Node, device: str, *, commands: bool) -> tuple[CommandVerifier | None,
+                                                                           TelemetrySigner | None]:
+    """A field device's authentication: the verifier of the commands it receives (``commands``: an inverter;
+    None for a meter) and the signer of its telemetry; both None without a keystore.
+
+    :raises NodeConfigError: as :func:`declare_verifier`.
+    """
+    what = "commands and telemetry" if commands else "telemetry"
+    _path, keystore, require = declare_keystore(
+        node, path_doc=f"keystore file of authenticated {what}, absolute path ('' = none: nothing is "
+                       f"authenticated)",
+        require_doc="with a keystore: refuse untagged commands (false = transition mode: only tags that are "
+                    "present are checked); the telemetry is signed whenever a keystore is given",
+        without_keystore="nothing to check the tags with")
+    if keystore is None:
+        return None, None
+    try:
+        verifier = (CommandVerifier.for_device(keystore, device, kind="qcmd", allow_untagged=not require)
+                    if commands else None)
+        return verifier, TelemetrySigner(keystore.key(device))
+    except UnknownDeviceError as exc:
+        raise config_error(node, "keystore", f"{exc} (a keystore made before telemetry was signed lacks the "
+                                             f"meters: make a new one with `pvq keys create`)") from None
 
 
 def declare_verifier(node: Node, device: str, kind: str = "qcmd") -> CommandVerifier | None:

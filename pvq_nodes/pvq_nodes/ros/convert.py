@@ -256,8 +256,10 @@ def load_meter_msg(*, stamp: TimeMsg, sequence: int, bus: int, p_mw: float, q_mv
 
 
 # ----- dispatcher -------------------------------------------------------------------------------------
-def dispatcher_status_msg(outcome: DispatchOutcome, *, stamp: TimeMsg, cycle_ms: float) -> DispatcherStatus:
-    """``/dispatcher/status`` with every field of one dispatch (link states and availability included)."""
+def dispatcher_status_msg(outcome: DispatchOutcome, *, stamp: TimeMsg, cycle_ms: float,
+                          refusals: Mapping[str, Mapping[str, int]] | None = None) -> DispatcherStatus:
+    """``/dispatcher/status`` with every field of one dispatch (link states and availability included) and the
+    telemetry refused so far (``refusals``: by input and kind, :meth:`InputBook.refusals`)."""
     inputs = outcome.inputs
     msg = DispatcherStatus()
     msg.header.stamp = stamp
@@ -285,6 +287,11 @@ def dispatcher_status_msg(outcome: DispatchOutcome, *, stamp: TimeMsg, cycle_ms:
     msg.unavailable_inputs = list(inputs.unavailable)
     msg.alarm = int(outcome.alarm)
     msg.alarm_text = str(outcome.alarm_text)
+    entries = [(name, kind, count) for name, kinds in sorted((refusals or {}).items())
+               for kind, count in sorted(kinds.items())]
+    msg.refusal_input = [name for name, _kind, _count in entries]
+    msg.refusal_kind = [kind for _name, kind, _count in entries]
+    msg.refusal_count = [int(count) for _name, _kind, count in entries]
     return msg
 
 

@@ -70,9 +70,16 @@ def inverter_device(bus: int) -> str:
     return f"inverter/bus{int(bus)}"
 
 
-def device_names(plant_buses: Iterable[int]) -> list[str]:
-    """Every device that receives authenticated commands: one inverter per plant bus, then the substation."""
-    return [inverter_device(bus) for bus in plant_buses] + [SUBSTATION_DEVICE]
+def meter_device(bus: int) -> str:
+    """``meter/bus<N>``: the keystore device (and fault-layer link) name of the load meter at bus ``N``."""
+    return f"meter/bus{int(bus)}"
+
+
+def device_names(plant_buses: Iterable[int], meter_buses: Iterable[int] = ()) -> list[str]:
+    """Every device with a key: one inverter per plant bus (commands in, telemetry out), one meter per metered
+    load bus (telemetry out), then the substation (setpoints in)."""
+    return ([inverter_device(bus) for bus in plant_buses] + [meter_device(bus) for bus in meter_buses]
+            + [SUBSTATION_DEVICE])
 
 
 # ================================================================================================

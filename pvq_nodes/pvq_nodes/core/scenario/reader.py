@@ -120,7 +120,8 @@ def _build_scenario(data: Any, path: Path, ctx: FieldReader, *, read_keystore: b
                     source=path.resolve(), fallback=fallback.spec, liveliness_lease_s=fallback.liveliness_lease_s,
                     link_faults=link_faults, events=events, network_faults=network_faults,
                     processes=read_processes(top.get("processes"), events, ctx),
-                    security=read_security(top.get("security"), path, name, plants, ctx, read_keystore),
+                    security=read_security(top.get("security"), path, name, plants, ctx, read_keystore,
+                                           meter_buses=[ld.bus for ld in loads]),
                     pace=pace, real_time_factor_given=ctx.is_overridden(["real_time_factor"]))
 
 

@@ -21,7 +21,7 @@ _SECURITY_KEYS = ("keystore", "require_auth", "authenticate")
 
 
 def read_security(value: Any, path: Path, name: str, plants: Sequence[PlantSpec], ctx: FieldReader,
-                  read_keystore: bool) -> SecuritySpec:
+                  read_keystore: bool, meter_buses: Sequence[int] = ()) -> SecuritySpec:
     """The ``security`` section (see :class:`SecuritySpec`): the keystore path is relative to the scenario
     file unless absolute; the file must hold a key for every device of the run. Without a keystore the run
     authenticates with a per-run one unless ``authenticate: false``."""
@@ -60,7 +60,7 @@ def read_security(value: Any, path: Path, name: str, plants: Sequence[PlantSpec]
             store = load_keystore(keystore)
         except KeystoreError as exc:
             raise ctx.error(at + ("keystore",), one_line(exc)) from None
-        devices = device_names(p.bus for p in plants)
+        devices = device_names((p.bus for p in plants), meter_buses)
         missing = store.missing(devices)
         if missing:
             raise ctx.error(at + ("keystore",), f"{keystore} has no key for {', '.join(missing)} (the run needs "

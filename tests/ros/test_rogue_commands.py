@@ -258,8 +258,10 @@ def attack(name):
         next_capture()
         return captured[BUS][-1]
     if name == "out_of_order":
+        # two behind the newest the rogue heard: the inverter may not have taken that newest one yet (seen in
+        # CI: the one behind it was then the inverter's latest, refused as a replay, not as out of order)
         next_capture()
-        return captured[BUS][-2]
+        return captured[BUS][-3]
     if name == "expired":
         oldest = captured[BUS][0]
         assert now_s() > issue_s(oldest) + oldest.valid_for_s, "not expired yet"
@@ -270,7 +272,7 @@ def attack(name):
 
 try:
     # enough genuine commands: the oldest expired, one of the other bus; the inverter dispatched
-    ready = spin_until(lambda: len(captured[BUS]) >= 2 and captured[OTHER] and telemetry["rejected"] is not None
+    ready = spin_until(lambda: len(captured[BUS]) >= 3 and captured[OTHER] and telemetry["rejected"] is not None
                        and telemetry["mode"] == InverterTelemetry.MODE_DISPATCHED
                        and now_s() > issue_s(captured[BUS][0]) + captured[BUS][0].valid_for_s + 0.1, 60.0)
     print(f"READY {ready} captured {len(captured[BUS])}", flush=True)

@@ -78,7 +78,11 @@ def test_grouped_devices_share_one_clock_and_publish_their_telemetry(processes, 
         while any(node.count_publishers(t) == 0 for t in (topics.inverter_telemetry(3), topics.meter_telemetry(6))):
             executor.spin_once(timeout_sec=0.05)
             assert time.monotonic() < deadline, "telemetry publishers of the group not discovered"
-        clock_subscribers = probe.subscriber_nodes("/clock")
+        # each device node subscribes /clock as it is built (use_sim_time) until the group gives them its one clock,
+        # and the graph shows a removed subscription a moment longer (seen in CI: 4 subscriber nodes listed)
+        graph_deadline = time.monotonic() + 10.0
+        while len(clock_subscribers := probe.subscriber_nodes("/clock")) != 1 and time.monotonic() < graph_deadline:
+            executor.spin_once(timeout_sec=0.05)
         assert len(clock_subscribers) == 1, f"one /clock subscription per group, got {clock_subscribers}"
         state_subscribers = probe.subscriber_nodes(topics.GRID_STATE)
         assert len(state_subscribers) == 1, f"one /grid/state subscription per group, got {state_subscribers}"

@@ -91,7 +91,12 @@ def add_spin_time(parser: argparse.ArgumentParser) -> None:
 
 # ---- running a verb ---------------------------------------------------------------------------------------
 
+#: Signals :func:`_interrupt` was called for in this process (a verb ends with 0 after one).
+_INTERRUPTS: list[int] = []
+
+
 def _interrupt(signum: int, frame: object) -> None:
+    _INTERRUPTS.append(signum)
     raise KeyboardInterrupt
 
 
@@ -129,6 +134,12 @@ def verb(func: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namesp
             return 1
         except (KeyboardInterrupt, ExternalShutdownException):
             return 0
+        except RuntimeError:
+            # the KeyboardInterrupt of a signal raised inside a pybind11 call of rclpy comes out as "Unable to
+            # convert call argument ..." (seen in CI, in take_message, with SIGTERM): an interrupt too
+            if _INTERRUPTS:
+                return 0
+            raise
         except BrokenPipeError:
             # the reader went away (``| head``): point stdout at /dev/null so the exit flush cannot fail
             devnull = os.open(os.devnull, os.O_WRONLY)

@@ -13,10 +13,11 @@ import math
 from dataclasses import dataclass
 from typing import Iterable, Mapping
 
-#: How far ahead of the dispatcher's own time a sample's stamp may be (another process saw the next clock step
-#: first); a later stamp is refused as from the future, so that it can neither pass as fresh nor make the
-#: genuine samples after it look out of order (sim s).
-FUTURE_TOLERANCE_S = 0.1
+#: How far ahead of the dispatcher's own time a sample's stamp may be (the devices' clocks run ahead of a busy
+#: dispatcher's: 0.16 s seen in a real-time run on a loaded host, where 0.1 s refused genuine samples); a later
+#: stamp is refused as from the future, so that it can neither pass as fresh nor make the genuine samples after
+#: it look out of order for longer than this (sim s).
+FUTURE_TOLERANCE_S = 0.5
 #: Kinds of refusal the book counts per input (:meth:`InputBook.refusals`); a verifier's reason is counted
 #: under the word before its colon (``unauthenticated``, ``forged``).
 REFUSAL_KINDS = ("unauthenticated", "forged", "future", "out_of_order", "invalid")

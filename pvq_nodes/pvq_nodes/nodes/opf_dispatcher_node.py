@@ -379,8 +379,12 @@ class OpfDispatcherNode(PacedNode):
         if was_lost:
             self._say_link_back(name, msg.header.stamp)
 
-    def _now_s(self) -> float:
-        return self.get_clock().now().nanoseconds / NS_PER_S
+    def _now_s(self) -> float | None:
+        """The node's time for the book's future check; None while it has none yet (sim time before the first
+        /clock is 0: a dispatcher restarted mid-run would otherwise refuse every genuine sample as from the
+        future until its clock arrives, seen in dispatcher_restart runs)."""
+        now_ns = self.get_clock().now().nanoseconds
+        return now_ns / NS_PER_S if now_ns > 0 else None
 
     def _refuse_telemetry(self, name: str, reason: str) -> None:
         """A sample whose tag does not verify: counted by the book, never booked (it cannot clear a lost link);

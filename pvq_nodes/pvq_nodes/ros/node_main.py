@@ -114,13 +114,16 @@ def serve(build: Callable[[], list[Node]], *, process_name: str | None = None, w
             if not ended_by_shutdown():
                 raise
         finally:
-            signal.signal(signal.SIGINT, signal.SIG_IGN)   # a second Ctrl-C must not cut close() short
+            try:
+                signal.signal(signal.SIGINT, signal.SIG_IGN)   # a second Ctrl-C must not cut close() short
+            except ValueError:                                 # not the main thread: nothing to ignore here
+                pass
             leave_realtime()
             if executor is not None:
                 executor.shutdown()
             close_nodes(nodes)
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
+    except SystemExit as exc:               # sys.exit() from a callback: its code (None = 0, a message = 1)
+        code = 0 if exc.code is None else exc.code if isinstance(exc.code, int) else 1
     except BaseException:                   # noqa: BLE001 - a bug: its traceback, then exit code 1
         traceback.print_exc()
         code = 1

@@ -85,7 +85,8 @@ def cmd_bag_echo(args: argparse.Namespace) -> int:
     """``pvq bag echo``: the messages of one topic of a bag, formatted like ``pvq topic echo``.
 
     Messages are decoded into the rclpy class when it imports (identical output to a live echo), otherwise
-    with the definitions embedded in the bag.
+    with the definitions embedded in the bag; so is a bag recorded with another version of the message (one
+    from before a field was added), whose bytes the current class cannot read.
     """
     from pvq_nodes.ros.bag import read_bag_info, read_messages
     from pvq_nodes.ros.echo import FieldPathError, FilterError, format_echo, select_field, validate_field_path
@@ -110,9 +111,12 @@ def cmd_bag_echo(args: argparse.Namespace) -> int:
     printed = 0
     for message, reader in read_messages(info.path, [args.topic_name]):
         if msg_class is not None:
-            msg = deserialize_message(message.rawdata, msg_class)
-            typestore = None
-        else:
+            try:
+                msg = deserialize_message(message.rawdata, msg_class)
+                typestore = None
+            except RuntimeError:           # rclpy's RMWError: not this version of the message
+                msg_class = None
+        if msg_class is None:
             msg = reader.deserialize(message.rawdata, message.msgtype)
             typestore = reader.typestore
         try:

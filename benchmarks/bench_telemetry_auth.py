@@ -104,7 +104,7 @@ def report(figures: dict[str, float], n: int, rounds: int) -> str:
         "",
         "| step | where | us per sample |",
         "| --- | --- | --- |",
-        f"| sign an InverterTelemetry (HMAC-SHA256 of 75 bytes, key derived once) | inverter, per sample | "
+        f"| sign an InverterTelemetry (HMAC-SHA256 of 71 bytes, key derived once) | inverter, per sample | "
         f"{figures['sign_inverter_us']:.1f} |",
         f"| verify an inverter sample (record fields, HMAC, compare_digest) | dispatcher, per sample | "
         f"{figures['verify_inverter_us']:.1f} |",

@@ -94,3 +94,7 @@ def test_older_samples_are_counted_and_refused_samples_never_clear_a_lost_link()
     assert not book.link_lost("meter/bus4")
     with pytest.raises(Exception, match="no input named"):
         book.refuse("meter/bus9", "forged: x")
+
+
+def test_the_canonical_lengths_are_the_documented_ones():
+    assert len(inverter_sample_bytes(**INVERTER)) == 71 and len(meter_sample_bytes(**METER)) == 54

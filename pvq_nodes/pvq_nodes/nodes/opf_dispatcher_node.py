@@ -353,11 +353,8 @@ class OpfDispatcherNode(PacedNode):
         rating is not a finite number > 0; reported at the next dispatch)."""
         book = self._dispatcher.book
         name = inverter_input_name(bus)
-        if self._telemetry_verifier is not None:
-            reason = check_inverter_msg(self._telemetry_verifier, name, msg)
-            if reason is not None:
-                self._refuse_telemetry(name, reason)
-                return
+        if not self._authentic(check_inverter_msg, name, msg):
+            return
         was_lost = book.link_lost(name)
         book.record_inverter(bus, msg.p_mw, time_msg_to_s(msg.header.stamp), q_mvar=msg.q_mvar, v_pu=msg.v_pu,
                              control_mode=int(msg.control_mode), s_rating_mva=msg.s_rating_mva,
@@ -369,11 +366,8 @@ class OpfDispatcherNode(PacedNode):
         """Book a monitored load's measured P and Q with its stamp (refused as a plant's sample is)."""
         book = self._dispatcher.book
         name = meter_input_name(bus)
-        if self._telemetry_verifier is not None:
-            reason = check_meter_msg(self._telemetry_verifier, name, msg)
-            if reason is not None:
-                self._refuse_telemetry(name, reason)
-                return
+        if not self._authentic(check_meter_msg, name, msg):
+            return
         was_lost = book.link_lost(name)
         book.record_meter(bus, msg.p_mw, msg.q_mvar, time_msg_to_s(msg.header.stamp), now_s=self._now_s())
         if was_lost:
@@ -386,12 +380,19 @@ class OpfDispatcherNode(PacedNode):
         now_ns = self.get_clock().now().nanoseconds
         return now_ns / NS_PER_S if now_ns > 0 else None
 
-    def _refuse_telemetry(self, name: str, reason: str) -> None:
-        """A sample whose tag does not verify: counted by the book, never booked (it cannot clear a lost link);
-        logged the first time per link and reason kind."""
+    def _authentic(self, check: Callable[[Any, str, Any], str | None], name: str, msg: Any) -> bool:
+        """Whether the sample of input ``name`` may be booked (no keystore: always). One whose tag does not verify
+        (``check``: :func:`check_inverter_msg` or :func:`check_meter_msg`) is counted by the book, never booked
+        (it cannot clear a lost link), and logged the first time per link and reason kind."""
+        if self._telemetry_verifier is None:
+            return True
+        reason = check(self._telemetry_verifier, name, msg)
+        if reason is None:
+            return True
         if self._dispatcher.book.refuse(name, reason):
             self.get_logger().warning(f"telemetry from {name} refused: {reason} (further refusals of this kind "
                                       f"are counted, not logged)")
+        return False
 
     def _say_link_back(self, name: str, stamp: Any) -> None:
         """Log that a lost link's sample has arrived (a returning link, a restarted device: the time the

@@ -4,8 +4,8 @@
 the SCADA plane (the run's ``ROS_DOMAIN_ID``) that the fault layer and a cut test-host link act on
 (docs/planes.md). One :class:`PhysicsPlane` per process and domain, made by the first node that asks
 (:func:`physics_plane`): a second rclpy context (``physics_domain_id`` >= 0) with one node, whose entities the
-process' executor spins (:func:`open_planes`, :func:`close_planes`), and which drives the clocks of the nodes
-attached to it. With -1 (nodes started by hand, in-process tests) the plane is the first node itself, on the
+process' executor spins (:func:`open_planes`; never torn down, docs/launcher.md), and which drives the clocks of
+the nodes attached to it. With -1 (nodes started by hand, in-process tests) the plane is the first node itself, on the
 SCADA domain, and a real-time node keeps its own ``use_sim_time`` clock.
 """
 
@@ -119,16 +119,6 @@ class PhysicsPlane:
         entry = self._shared.get(topic)
         return len(entry[1]) if entry is not None else 0
 
-    def close(self) -> None:
-        """Destroy the plane's node and shut its context down (a plane of its own; else the owner does)."""
-        if not self.separate:
-            return
-        try:
-            self.node.destroy_node()
-        finally:
-            if self.context.ok():
-                rclpy.try_shutdown(context=self.context)
-
 
 def declare_plane_parameters(node: Node) -> tuple[str, int]:
     """``pace`` and ``physics_domain_id`` of ``node`` (declared once per node)."""
@@ -170,13 +160,6 @@ def forget_plane(owner: Node) -> None:
     for key, plane in list(_PLANES.items()):
         if plane.node is owner:
             _PLANES.pop(key)
-
-
-def close_planes() -> None:
-    """Close every plane of this process (after its nodes are destroyed)."""
-    while _PLANES:
-        _, plane = _PLANES.popitem()
-        plane.close()
 
 
 def ns_of(stamp: Any) -> int:

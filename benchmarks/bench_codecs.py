@@ -14,17 +14,15 @@ from __future__ import annotations
 
 import argparse
 import math
-import statistics
 import sys
-import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT / "pvq_nodes") not in sys.path:
     sys.path.insert(0, str(ROOT / "pvq_nodes"))
 
-from benchlib import machine_info  # noqa: E402
+from benchlib import machine_info, per_call_us  # noqa: E402
 
 
 def sample_messages() -> list[Any]:
@@ -47,18 +45,6 @@ def sample_messages() -> list[Any]:
     return [telemetry, command]
 
 
-def per_message_us(function: Callable[[], Any], n: int, rounds: int) -> float:
-    """Median over ``rounds`` of the wall time of ``n`` calls of ``function``, per call, in microseconds."""
-    function()
-    times = []
-    for _ in range(rounds):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            function()
-        times.append((time.perf_counter() - t0) / n * 1e6)
-    return statistics.median(times)
-
-
 def measure(msg: Any, n: int, rounds: int) -> dict[str, tuple[float, float]]:
     """``{implementation: (decode us, encode us)}`` for one message."""
     from rclpy.serialization import deserialize_message, serialize_message
@@ -74,12 +60,12 @@ def measure(msg: Any, n: int, rounds: int) -> dict[str, tuple[float, float]]:
         if deserialize_message(encoded, msg_type) != msg:
             raise RuntimeError(f"{name} does not round-trip {msg_type.__name__}")
     return {
-        "rclpy": (per_message_us(lambda: deserialize_message(data, msg_type), n, rounds),
-                  per_message_us(lambda: serialize_message(msg), n, rounds)),
-        "rosbags": (per_message_us(lambda: rosbags.decode(data), n, rounds),
-                    per_message_us(lambda: rosbags.encode(rosbags_msg), n, rounds)),
-        "pvq codec": (per_message_us(lambda: codec.decode(data), n, rounds),
-                      per_message_us(lambda: codec.encode(record), n, rounds)),
+        "rclpy": (per_call_us(lambda: deserialize_message(data, msg_type), n, rounds),
+                  per_call_us(lambda: serialize_message(msg), n, rounds)),
+        "rosbags": (per_call_us(lambda: rosbags.decode(data), n, rounds),
+                    per_call_us(lambda: rosbags.encode(rosbags_msg), n, rounds)),
+        "pvq codec": (per_call_us(lambda: codec.decode(data), n, rounds),
+                      per_call_us(lambda: codec.encode(record), n, rounds)),
     }
 
 

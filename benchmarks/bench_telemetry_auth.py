@@ -18,34 +18,19 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import sys
-import time
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Callable
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT / "pvq_nodes") not in sys.path:
     sys.path.insert(0, str(ROOT / "pvq_nodes"))
 
-from benchlib import load_average, machine_brief, write_section  # noqa: E402
+from benchlib import load_average, machine_brief, per_call_us, write_section  # noqa: E402
 
 SECTION_START = "<!-- telemetry-auth:start -->"
 SECTION_END = "<!-- telemetry-auth:end -->"
 INVERTERS, METERS = 100, 40
-
-
-def per_call_us(function: Callable[[], Any], n: int, rounds: int) -> float:
-    """Median over ``rounds`` of the wall time of ``n`` calls of ``function``, per call, in microseconds."""
-    function()
-    times = []
-    for _ in range(rounds):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            function()
-        times.append((time.perf_counter() - t0) / n * 1e6)
-    return statistics.median(times)
 
 
 def measure(n: int, rounds: int) -> dict[str, float]:

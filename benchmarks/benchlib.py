@@ -1,4 +1,5 @@
-"""What the benchmark scripts share: the machine they ran on, the load, and their section of RESULTS.md.
+"""What the benchmark scripts share: the machine they ran on, the load, per-call timing, and their section of
+RESULTS.md.
 
 Each script owns one section of ``benchmarks/RESULTS.md`` between ``<!-- name:start -->`` and
 ``<!-- name:end -->``; :func:`write_section` replaces it (or appends it) and leaves the others alone.
@@ -9,8 +10,11 @@ from __future__ import annotations
 
 import os
 import platform
+import statistics
+import time
 from importlib import metadata as importlib_metadata
 from pathlib import Path
+from typing import Any, Callable
 
 RESULTS = Path(__file__).resolve().parent / "RESULTS.md"
 
@@ -73,3 +77,16 @@ def write_section(text: str, start: str, end: str, results: Path = RESULTS) -> N
         current = current.rstrip("\n") + "\n\n" + text
     results.write_text(current, encoding="utf-8")
     print(f"wrote {results}")
+
+
+def per_call_us(function: Callable[[], Any], n: int, rounds: int) -> float:
+    """Median over ``rounds`` of the wall time of ``n`` calls of ``function`` (after one warm-up call), per call,
+    in microseconds."""
+    function()
+    times = []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            function()
+        times.append((time.perf_counter() - t0) / n * 1e6)
+    return statistics.median(times)

@@ -41,6 +41,9 @@ def test_plan_orders_processes_and_counts_clock_subscribers(tmp_path):
     plain = plan_run(load_scenario("variable_load", overrides={"processes.realtime": False}), tmp_path / "run2",
                      domain_id=177)
     assert all(p.rt_priority == 0 for p in plain.specs)
+    stepped = plan_run(load_scenario("variable_load", overrides={"pace": "lockstep"}), tmp_path / "run3",
+                       domain_id=177)
+    assert all(p.rt_priority == 0 and p.nice == 0 for p in stepped.specs)   # no member may starve the others
     assert "/inverter/bus5/q_cmd" in plan.recorder_topics and "/meter/bus6/telemetry" in plan.recorder_topics
     assert "/clock" not in plan.recorder_topics  # its publisher starts last
     assert node_module("meter_bus12") == "pvq_nodes.nodes.load_meter_node"

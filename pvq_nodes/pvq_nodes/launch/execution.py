@@ -333,8 +333,10 @@ def _run_processes(plan: RunPlan, supervisor: Supervisor, watcher: RemoteGraphWa
             progress.update(plan.scenario.duration_s, watcher.measured_rtf(), force=True)
             return
         if time.monotonic() > deadline and lockstep:
+            said = " | ".join(line.strip() for line in clock.log_tail(3) if line.strip()) or "(log empty)"
             raise StartupTimeout(f"the lock-step run stalled: sim time has not advanced for "
-                                 f"{LOCKSTEP_STALL_LIMIT_S:g} s (last sim time {watcher.progress_s})")
+                                 f"{LOCKSTEP_STALL_LIMIT_S:g} s (last sim time {watcher.progress_s}); the clock's "
+                                 f"last lines: {said}")
         if time.monotonic() > deadline:
             raise StartupTimeout(f"the run did not end: the scenario clock still runs "
                                  f"{WATCHDOG_FACTOR:g} x {plan.scenario.wall_time_s:.1f} s + {WATCHDOG_MARGIN_S:g} s "

@@ -309,6 +309,9 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
     actions = tuple(sorted(scenario.network_faults.actions, key=lambda a: float(a.at_s)))
     # + the launcher's own /clock subscription
     expected = len(sim_time_processes) + (1 if _watches_clock(events, actions) else 0)
+    # in lock-step no wall-clock deadline is the product's: every process keeps the default policy, so that no
+    # member (a SCHED_FIFO one least of all) can starve the others it waits for (docs/launcher.md)
+    timed = not scenario.lockstep
     specs = []
     for name, hosted in processes:
         if hosted:
@@ -320,8 +323,9 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
         if name == NODE_SCENARIO_CLOCK:
             argv += ["-p", f"{EXPECTED_SUBSCRIBERS_PARAM}:={expected}"]
         specs.append(ProcessSpec(name, tuple(argv), logs_dir / f"{name}.log", nodes=hosted,
-                                 nice=process_nice(name), extra_env=PROCESS_ENV.get(name),
-                                 rt_priority=process_rt_priority(name) if scenario.processes.realtime else 0,
+                                 nice=process_nice(name) if timed else 0, extra_env=PROCESS_ENV.get(name),
+                                 rt_priority=process_rt_priority(name) if timed and scenario.processes.realtime
+                                 else 0,
                                  dumps_stacks=True))
     recorded = recorded_topics(scenario)
     # test hosts (faults.network.hosts): a namespace for each of them that runs (in mode local the dispatcher

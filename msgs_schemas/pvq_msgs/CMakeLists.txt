@@ -17,6 +17,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PowerInjection.msg"
   "msg/StepGrant.msg"
   "msg/StepAck.msg"
+  "msg/SecurityEvent.msg"
   "srv/OperateBreaker.srv"
   DEPENDENCIES std_msgs builtin_interfaces
 )

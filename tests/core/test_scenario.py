@@ -166,8 +166,9 @@ def test_variable_load_node_parameters(tmp_path):
                                         "telemetry_deadline_s": 0.2, "read_telemetry_at_tick": False, **link,
                                         "plant_fallbacks": params["opf_dispatcher"]["plant_fallbacks"]}
     assert json.loads(params["opf_dispatcher"]["plant_fallbacks"]) == [FallbackSpec().to_dict()] * 2
-    # the recorder must record each device's telemetry and physical injection, the commands, setpoint and status
-    expect = ["/grid/state", "/substation/v_setpoint", "/dispatcher/status"]
+    # the recorder must record each device's telemetry and physical injection, the security events, the
+    # commands, setpoint and status
+    expect = ["/grid/state", "/security/events", "/substation/v_setpoint", "/dispatcher/status"]
     for bus in (3, 5):
         expect += [f"/inverter/bus{bus}/telemetry", f"/physics/inverter/bus{bus}", f"/inverter/bus{bus}/q_cmd"]
     for bus in (2, 4, 6):

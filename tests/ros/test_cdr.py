@@ -24,7 +24,8 @@ from pvq_nodes.ros.cdr import CdrError, CdrUnsupported, MessageCodec, Record, co
 pytestmark = pytest.mark.ros
 
 MESSAGE_TYPES = [pvq_msgs.InverterTelemetry, pvq_msgs.LoadMeterTelemetry, pvq_msgs.ReactivePowerCommand,
-                 pvq_msgs.VoltageSetpoint, pvq_msgs.FeederState, pvq_msgs.DispatcherStatus, pvq_msgs.LinkState]
+                 pvq_msgs.VoltageSetpoint, pvq_msgs.FeederState, pvq_msgs.DispatcherStatus, pvq_msgs.LinkState,
+                 pvq_msgs.SecurityEvent]
 
 _INT_RANGES = {"uint8": (0, 255), "int8": (-128, 127), "uint16": (0, 65535), "int16": (-32768, 32767),
                "uint32": (0, 2 ** 32 - 1), "int32": (-2 ** 31, 2 ** 31 - 1), "uint64": (0, 2 ** 64 - 1),

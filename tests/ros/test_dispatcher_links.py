@@ -3,10 +3,11 @@
 
 The test is the rest of the SCADA system: it publishes ``/clock`` (sim time at real-time pace, so the QoS
 deadline, counted in wall time, means what it says), the telemetry of two plants (bus 3, bus 5) and two
-monitored loads (bus 4, bus 6, the thesis' heavy loading) and records the status and the commands. Bus 5's
-telemetry writer offers what an inverter node offers (deadline 0.02 s, lease 1 s); bus 3's offers no deadline
-and no lease, which DDS cannot connect to the dispatcher's supervised subscription: the dispatcher must say so
-and still hear it. Bus 5 falls silent, then resumes: the status must report it unavailable (its Q fixed at 0
+monitored loads (bus 4, bus 6, the thesis' heavy loading) and records the status, the commands and the
+security events. The plants' telemetry writers offer what an inverter node offers (deadline 0.02 s, lease 1 s);
+a silent intruder's writer on bus 5's topic offers no deadline and no lease, which DDS cannot connect to the
+dispatcher's supervised subscription: the dispatcher must report it as a security event and keep supervising
+bus 5 (once it made the dispatcher ignore bus 5's deadline and liveliness events). Bus 5 falls silent, then resumes: the status must report it unavailable (its Q fixed at 0
 by its ``unity`` fallback) while the commands keep coming, and available again at the next dispatch after it
 resumed.
 
@@ -27,7 +28,8 @@ import yaml
 
 rclpy = pytest.importorskip("rclpy")
 
-from pvq_msgs.msg import DispatcherStatus, InverterTelemetry, LoadMeterTelemetry, ReactivePowerCommand  # noqa: E402
+from pvq_msgs.msg import (DispatcherStatus, InverterTelemetry, LoadMeterTelemetry, ReactivePowerCommand,  # noqa: E402
+                          SecurityEvent)
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from rclpy.time import Time as RosTime  # noqa: E402
@@ -39,7 +41,8 @@ from pvq_nodes.core.local_control import FallbackSpec  # noqa: E402
 from pvq_nodes.ros import topics  # noqa: E402
 from pvq_nodes.ros.convert import dispatcher_status_msg, s_to_time_msg  # noqa: E402
 from pvq_nodes.ros.node_main import NodeConfigError  # noqa: E402
-from pvq_nodes.ros.qos import CLOCK_QOS, COMMAND_QOS, TELEMETRY_QOS, with_deadline  # noqa: E402
+from pvq_nodes.ros.qos import (CLOCK_QOS, COMMAND_QOS, SECURITY_EVENTS_QOS, TELEMETRY_QOS,  # noqa: E402
+                               with_deadline)
 from tests.ros.bench_node import BenchNode  # noqa: E402
 
 pytestmark = pytest.mark.ros
@@ -79,22 +82,26 @@ def stamp_s(stamp) -> float:
 class Rig(BenchNode):
     """The test's node: clock, telemetry writers, status and command readers; steps sim time at wall pace."""
 
-    def __init__(self, domain_id: int) -> None:
+    def __init__(self, domain_id: int, *, intruder: bool = False) -> None:
         super().__init__("links_rig", domain_id)
         n = self.node
         self.clock_pub = n.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
-        # bus 5 offers what inverter_node offers; bus 3 offers nothing (infinite deadline and lease)
-        offered = {3: TELEMETRY_QOS, 5: with_deadline(TELEMETRY_QOS, 0.02, 1.0)}
+        # what inverter_node offers; the intruder offers nothing (infinite deadline and lease)
         self.inverter_pubs = {bus: n.create_publisher(InverterTelemetry, topics.inverter_telemetry(bus),
-                                                      offered[bus]) for bus in PLANTS}
-        self.meter_pubs = {bus: n.create_publisher(LoadMeterTelemetry, topics.meter_telemetry(bus), TELEMETRY_QOS)
-                           for bus in MONITORED}
+                                                      with_deadline(TELEMETRY_QOS, 0.02, 1.0)) for bus in PLANTS}
+        self.intruder = (n.create_publisher(InverterTelemetry, topics.inverter_telemetry(5), TELEMETRY_QOS)
+                         if intruder else None)
+        self.security_events: list[SecurityEvent] = []
+        self.meter_pubs = {bus: n.create_publisher(LoadMeterTelemetry, topics.meter_telemetry(bus),
+                                                   with_deadline(TELEMETRY_QOS, 0.02, 1.0)) for bus in MONITORED}
         self.status: list[DispatcherStatus] = []
         self.commands: dict[int, list[ReactivePowerCommand]] = {bus: [] for bus in PLANTS}
         self.readers = [n.create_subscription(DispatcherStatus, topics.DISPATCHER_STATUS, self.status.append,
                                               STATUS_LOG_QOS)]
         self.readers += [n.create_subscription(ReactivePowerCommand, topics.inverter_command(bus),
                                                self.commands[bus].append, COMMAND_QOS) for bus in PLANTS]
+        self.readers.append(n.create_subscription(SecurityEvent, topics.SECURITY_EVENTS, self.security_events.append,
+                                                  SECURITY_EVENTS_QOS))
         self.sim_ns = 0
         self.steps = 0
         self.silent: set[int] = set()
@@ -160,14 +167,16 @@ class Rig(BenchNode):
 
 
 @contextlib.contextmanager
-def dispatcher_and_rig(processes, ros_domain, tmp_path, **overrides) -> Iterator[tuple[Any, Rig]]:
-    """A real opf_dispatcher_node process with :func:`dispatcher_params` (and ``overrides``) and the test's rig,
-    once the dispatcher has matched every writer and reader of the rig; the rig is closed afterwards."""
+def dispatcher_and_rig(processes, ros_domain, tmp_path, *, intruder: bool = False,
+                       **overrides) -> Iterator[tuple[Any, Rig]]:
+    """A real opf_dispatcher_node process with :func:`dispatcher_params` (and ``overrides``) and the test's rig
+    (with ``intruder``: a silent writer on bus 5's topic), once the dispatcher has matched every writer and reader of
+    the rig; the rig is closed afterwards."""
     params = tmp_path / "params.yaml"
     params.write_text(yaml.safe_dump({"opf_dispatcher": {"ros__parameters": {**dispatcher_params(), **overrides}}}))
     dispatcher = processes.python("-m", "pvq_nodes.nodes.opf_dispatcher_node", "--ros-args", "--params-file",
                                   str(params), name="opf_dispatcher")
-    rig = Rig(int(ros_domain["ROS_DOMAIN_ID"]))
+    rig = Rig(int(ros_domain["ROS_DOMAIN_ID"]), intruder=intruder)
     try:
         rig.run_until(rig.matched, STARTUP_TIMEOUT_S, "the dispatcher to match every writer and reader",
                       dispatcher, clock=False)
@@ -178,14 +187,23 @@ def dispatcher_and_rig(processes, ros_domain, tmp_path, **overrides) -> Iterator
 
 @pytest.mark.parametrize("at_tick", [False, True], ids=["on_arrival", "at_tick"])
 def test_silent_plant_becomes_unavailable_and_returns(processes, ros_domain, tmp_path, at_tick):
-    """Both ways of reading the telemetry: QoS-event supervision (on arrival) and the dispatcher's own at the
-    ticks (``read_telemetry_at_tick``), where no deadline is requested and bus 3's writer simply connects."""
-    # bus 3's writer matches only once the dispatcher has given up supervising it (incompatible QoS)
-    with dispatcher_and_rig(processes, ros_domain, tmp_path, read_telemetry_at_tick=at_tick) as (dispatcher, rig):
+    """Both ways of reading the telemetry: QoS-event supervision (on arrival), beside an intruder whose silent
+    writer on bus 5's topic offers QoS the supervised reader cannot take, and the dispatcher's own at the ticks
+    (``read_telemetry_at_tick``), where no deadline is requested (and no intruder runs: it would connect)."""
+    with dispatcher_and_rig(processes, ros_domain, tmp_path, read_telemetry_at_tick=at_tick,
+                            intruder=not at_tick) as (dispatcher, rig):
         if not at_tick:
-            rig.run_until(lambda: "/inverter/bus3/telemetry offers QoS incompatible" in dispatcher.stderr, 10.0,
-                          "the dispatcher's report of bus 3's incompatible writer", dispatcher, clock=False)
-        assert "bus5/telemetry offers" not in dispatcher.stderr
+            def incompatible() -> list[SecurityEvent]:
+                return [e for e in rig.security_events if e.kind == "incompatible_writer"]
+
+            said = "security event incompatible_writer (/inverter/bus5/telemetry)"
+            rig.run_until(lambda: incompatible() and said in dispatcher.stderr, 10.0,
+                          "the dispatcher's security event for the intruder (message and log line)", dispatcher,
+                          clock=False)
+            event = incompatible()[0]
+            assert (event.reporter, event.source) == ("opf_dispatcher", "/inverter/bus5/telemetry"), event
+            assert "stays supervised" in event.detail and event.count >= 1
+        assert "bus3/telemetry offers" not in dispatcher.stderr     # the genuine writers are compatible
 
         # 1. every input fresh
         rig.run_until(lambda: any(stamp_s(s.header.stamp) >= SILENT_FROM_S - 1e-9 for s in rig.status),
@@ -194,11 +212,12 @@ def test_silent_plant_becomes_unavailable_and_returns(processes, ros_domain, tmp
         assert healthy
         for s in healthy:
             assert list(s.inverter_available) == [True, True] and list(s.unavailable_inputs) == []
-            # bus 3 is unsupervised (never LOST); bus 5 could show a transient LOST if this process stalls
-            assert s.inverter_link_state[0] == LINK_OK and s.inverter_link_state[1] in (LINK_OK, LINK_LOST)
+            # either plant could show a transient LOST if this process stalls
+            assert s.inverter_link_state[0] in (LINK_OK, LINK_LOST) and s.inverter_link_state[1] in (LINK_OK,
+                                                                                                     LINK_LOST)
             assert list(s.load_link_state) == [LINK_OK, LINK_OK]
             assert s.alarm == DispatcherStatus.ALARM_NONE, s.alarm_text
-            assert list(s.q_cmd_mvar) == pytest.approx([0.5, 0.5], abs=1e-4)    # heavy load: full support
+            assert list(s.q_cmd_mvar) == pytest.approx([0.5, 0.5], abs=1e-4)
         assert any(s.inverter_link_state[1] == LINK_OK for s in healthy)
         if at_tick:  # read 0.05 s before each tick too, and at the tick what arrived since: the newest sample
             assert "telemetry read at the ticks and 0.05 s before each" in dispatcher.stderr
@@ -230,7 +249,7 @@ def test_silent_plant_becomes_unavailable_and_returns(processes, ros_domain, tmp
         previous = [s for s in rig.status if s.dispatch_id < first_out.dispatch_id]
         assert previous and all(s.inverter_available[1] for s in previous)
         assert list(first_out.inverter_available) == [True, False]
-        assert first_out.inverter_link_state[0] == LINK_OK
+        assert first_out.inverter_link_state[0] in (LINK_OK, LINK_LOST)      # supervised too: a stall shows
         assert first_out.inverter_link_state[1] in (LINK_STALE, LINK_LOST)
         assert first_out.inverter_input_age_s[1] > STALENESS_S
         assert first_out.inverter_input_age_s[1] < tick_out_s - last_s + PERIOD_S
@@ -238,13 +257,14 @@ def test_silent_plant_becomes_unavailable_and_returns(processes, ros_domain, tmp
         assert "inverter/bus5" in first_out.alarm_text and "unity" in first_out.alarm_text
         assert first_out.q_cmd_mvar[1] == pytest.approx(0.0, abs=1e-9)    # unity fallback: Q held at 0
         assert first_out.q_cmd_mvar[0] == pytest.approx(0.5, abs=1e-4)
-        # a silent writer misses its 0.1 s deadline long before the 0.5 s limit: the link shows LOST
+        # a silent writer misses its 0.1 s deadline long before the 0.5 s limit: the link shows LOST (beside
+        # the intruder's writer too: it cannot switch the supervision off)
         silent = [s for s in rig.status if stamp_s(s.header.stamp) > last_s + DEADLINE_S + PERIOD_S]
         assert any(s.inverter_link_state[1] == LINK_LOST for s in silent), [list(s.inverter_link_state)
                                                                              for s in silent]
         if at_tick:
             assert "telemetry link(s) lost: inverter/bus5" in dispatcher.stderr
-            assert "offers QoS incompatible" not in dispatcher.stderr
+            assert "incompatible_writer" not in dispatcher.stderr
 
         # the commands keep coming, to both plants, with the dispatch's values
         rig.run_until(lambda: all(any(c.dispatch_id == first_out.dispatch_id for c in rig.commands[bus])
@@ -262,7 +282,7 @@ def test_silent_plant_becomes_unavailable_and_returns(processes, ros_domain, tmp
             "the first dispatch after bus 5 resumed", dispatcher)
         back = next(s for s in rig.status if stamp_s(s.header.stamp) > rig.first_resumed_s[5])
         assert list(back.inverter_available) == [True, True], back.alarm_text
-        assert list(back.unavailable_inputs) == [] and back.inverter_link_state[0] == LINK_OK
+        assert list(back.unavailable_inputs) == [] and back.inverter_link_state[0] in (LINK_OK, LINK_LOST)
         assert back.inverter_link_state[1] in (LINK_OK, LINK_LOST)          # no longer STALE
         assert back.alarm == DispatcherStatus.ALARM_NONE, back.alarm_text
         assert 0.0 <= back.inverter_input_age_s[1] < PERIOD_S

@@ -8,6 +8,8 @@ telemetry on the run's SCADA domain (tests/system/rogue_telemetry.py) while ``pv
   authentication's doing, not an attack that missed).
 - Authentication off, fakes stamped t = 1e6 s: refused as from the future, and the dispatches are the thesis'
   again (a future stamp can neither pass as fresh nor make the genuine samples look old).
+
+Each run's ``/security/events`` name the rogue's writers and the refusals, counted without flooding.
 """
 
 from __future__ import annotations
@@ -52,6 +54,15 @@ def attacked_run(tmp_path: Path, name: str, mode: str, *extra: str) -> tuple[dic
     return read_summary(out), out, said
 
 
+def event_rows(summary: dict) -> dict[tuple[str, str], int]:
+    """The run's security events as ``{(kind, source): count}`` (summed over reporters)."""
+    rows: dict[tuple[str, str], int] = {}
+    for row in summary["security_events"]["events"]:
+        key = (row["kind"], row["source"])
+        rows[key] = rows.get(key, 0) + row["count"]
+    return rows
+
+
 def follows_the_thesis(summary: dict, out: Path) -> list[tuple[float, str, float, float]]:
     """The dispatches whose commands differ from the thesis' by more than 2 kvar: (t, bus, issued, thesis)."""
     wrong = []
@@ -75,6 +86,14 @@ def test_authenticated_telemetry_refuses_fakes_and_replays(tmp_path: Path):
     assert "telemetry from meter/bus4 refused: unauthenticated: no auth_tag" in log, log[-3000:]
     assert "telemetry from inverter/bus3 refused: forged: HMAC mismatch" in log, log[-3000:]
     assert "telemetry refused" in (out / "summary.txt").read_text()
+    rows = event_rows(summary)
+    assert {("telemetry_refused", "meter/bus4"), ("telemetry_refused", "inverter/bus3"),
+            ("extra_writer", "/meter/bus4/telemetry"), ("extra_writer", "/inverter/bus3/telemetry"),
+            ("extra_writer", "/meter/bus6/telemetry")} <= set(rows), rows
+    # a flood is counted, not sent sample by sample: about one message a second per kind and source
+    assert rows[("telemetry_refused", "meter/bus4")] >= 100, rows
+    assert summary["messages"]["/security/events"] < 60, summary["messages"]
+    assert summary["result"] == "degraded"
 
 
 def test_without_authentication_the_same_fakes_steer_the_dispatch(tmp_path: Path):
@@ -82,6 +101,8 @@ def test_without_authentication_the_same_fakes_steer_the_dispatch(tmp_path: Path
     assert summary["security"]["mode"] == "off"
     assert follows_the_thesis(summary, out), "the fakes did not change any dispatch: the attack missed"
     assert "unauthenticated" not in summary["telemetry_refused"].get("meter/bus4", {})
+    rows = event_rows(summary)
+    assert ("extra_writer", "/meter/bus4/telemetry") in rows and ("telemetry_refused", "meter/bus4") not in rows
 
 
 def test_future_stamped_fakes_are_refused_without_authentication(tmp_path: Path):
@@ -90,3 +111,4 @@ def test_future_stamped_fakes_are_refused_without_authentication(tmp_path: Path)
     refused = summary["telemetry_refused"]
     assert refused.get("meter/bus4", {}).get("future", 0) > 0, refused
     assert refused.get("inverter/bus3", {}).get("future", 0) > 0, refused
+    assert event_rows(summary).get(("telemetry_refused", "meter/bus4"), 0) > 0

@@ -365,8 +365,12 @@ def _report(plan: RunPlan, result: RunResult, *, plots: bool, stream: TextIO | N
         return
     substation = scenario.case.slack_bus.number
     health, result.degraded_reasons = _realtime_health(plan, result, series.message_counts)
+    if series.security_events:          # an attacked run says so (docs/security.md, "Security events")
+        from pvq_nodes.core.security_events import tally
+        from pvq_nodes.report.summary import security_events_text
+        result.degraded_reasons.append("security events " + security_events_text(tally(series.security_events)))
     if result.degraded:
-        why = "" if scenario.lockstep else " (the run fell behind real time)"
+        why = "" if scenario.lockstep or series.security_events else " (the run fell behind real time)"
         _say(stream, f"pvq run: result degraded{why}: " + "; ".join(result.degraded_reasons))
     result.summary = summarize(
         series, scenario=scenario.name, network=scenario.network, duration_s=scenario.duration_s,

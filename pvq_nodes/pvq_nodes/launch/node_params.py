@@ -183,10 +183,11 @@ JSON_PARAMETERS = ("link_faults", "plant_fallbacks")
 
 def recorded_topics(scenario: Scenario) -> list[str]:
     """The topics whose publishers start before the clock, which the recorder must record from t = 0: the grid
-    state, each device's physical injection and telemetry, the commands, setpoint and status (in mode local
-    nobody publishes the dispatcher's)."""
+    state, the security events, each device's physical injection and telemetry, the commands, setpoint and
+    status (in mode local nobody publishes the dispatcher's)."""
     local = not scenario.dispatch.runs_dispatcher
-    recorded = [topics.GRID_STATE] + ([] if local else [topics.SUBSTATION_SETPOINT, topics.DISPATCHER_STATUS])
+    recorded = [topics.GRID_STATE, topics.SECURITY_EVENTS] + ([] if local else [topics.SUBSTATION_SETPOINT,
+                                                                                 topics.DISPATCHER_STATUS])
     for plant in scenario.plants:
         recorded += [topics.inverter_telemetry(plant.bus), topics.physics_inverter(plant.bus)]
         recorded += [] if local else [topics.inverter_command(plant.bus)]

@@ -24,8 +24,10 @@ from pvq_nodes.core.auth import SUBSTATION_DEVICE
 from pvq_nodes.core.casefile import read_case
 from pvq_nodes.core.command_gate import SetpointGate
 from pvq_nodes.core.lockstep import PHASE_DEVICES, PHASE_GRID
+from pvq_nodes.core.names import NODE_OPF_DISPATCHER
 from pvq_nodes.core.network import Network, NetworkError
 from pvq_nodes.core.powerflow import PowerFlowNotConverged, PowerFlowSolver
+from pvq_nodes.core.security_events import KIND_SETPOINT_REFUSED, command_refusal_is_security
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.command_wire import setpoint_from_msg
 from pvq_nodes.ros.convert import NS_PER_S, failed_feeder_state_msg, feeder_state_msg
@@ -35,6 +37,7 @@ from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.auth_params import declare_verifier
 from pvq_nodes.ros.params import (config_error, declare_double, declare_double_array,
                                   declare_int_array, declare_string, require_same_length)
+from pvq_nodes.ros.security_events import security_reporter
 from pvq_nodes.ros.qos import COMMAND_QOS, PHYSICS_QOS, STATE_QOS, lean_publisher_events, lean_subscription_events
 
 NODE_NAME = "feeder_solver"
@@ -128,6 +131,10 @@ class FeederSolverNode(PacedNode):
                 direction="downlink", event_callbacks=lean_subscription_events(), callback_group=inputs.group))
         with self.in_phase(PHASE_GRID):
             self._timer = self.create_timer(solve_period_s, self.on_solve_timer)
+        self._security = security_reporter(self)
+        self._security.guard(topics.SUBSTATION_SETPOINT, [NODE_OPF_DISPATCHER])
+        if self.physics.separate:       # the SCADA copy: nobody else writes /grid/state there
+            self._security.guard(topics.GRID_STATE, [])
         self.get_logger().info(
             f"feeder {self._network.name!r}: {self._network.n_bus} buses, plants at {plant_buses}, meters at "
             f"{meter_buses}; power flow every {solve_period_s:g} s from V = {self._v_slack_pu:g} pu; setpoints "
@@ -162,6 +169,8 @@ class FeederSolverNode(PacedNode):
         setpoint = setpoint_from_msg(msg)
         reason = self._gate.offer(setpoint, self.get_clock().now().nanoseconds / NS_PER_S)
         if reason is not None:
+            if command_refusal_is_security(reason):
+                self._security.report(KIND_SETPOINT_REFUSED, topics.SUBSTATION_SETPOINT, reason, log=False)
             kind = ":".join(reason.split(":", 2)[:2]) if reason.startswith("authentication") else \
                 reason.split(":", 1)[0]
             self._warn_once(f"setpoint {kind}", f"substation setpoint refused: {reason} ({self._gate.rejected} "

@@ -24,6 +24,7 @@ from rclpy.node import Node
 
 from pvq_nodes.core.auth import CommandVerifier, inverter_device
 from pvq_nodes.core.lockstep import PHASE_DEVICES
+from pvq_nodes.core.names import NODE_OPF_DISPATCHER
 from pvq_nodes.core.local_control import (FALLBACK_MODES, LINK_LOST, LINK_OK, LINK_STALE, MODE_DISPATCHED,
                                           MODE_FIXED_PF, MODE_HOLD_LAST, MODE_NO_COMMAND, MODE_UNITY_PF,
                                           MODE_VOLT_VAR, VOLT_VAR_CATEGORY_B_Q_PCT, VOLT_VAR_CATEGORY_B_V_PU,
@@ -35,6 +36,7 @@ from pvq_nodes.core.profiles import Profile
 from pvq_nodes.core.pv_array import (MAX_CELL_TEMPERATURE_C, MAX_IRRADIANCE_W_M2, MIN_CELL_TEMPERATURE_C,
                                      THESIS_MODULE_NAME, THESIS_MODULES_IN_SERIES, PvArray, load_cec_module)
 from pvq_nodes.core.reactive_power_controller import ReactivePowerController
+from pvq_nodes.core.security_events import KIND_COMMAND_REFUSED, command_refusal_is_security
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.auth_params import declare_device_auth
 from pvq_nodes.ros.command_wire import command_from_msg
@@ -45,6 +47,7 @@ from pvq_nodes.ros.lockstep import PacedNode
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.params import (config_error, declare_bool, declare_double, declare_double_array, declare_int,
                                   declare_string, require_same_length)
+from pvq_nodes.ros.security_events import security_reporter
 from pvq_nodes.ros.qos import (COMMAND_QOS, PHYSICS_QOS, STATE_QOS, TELEMETRY_QOS, lean_publisher_events,
                                lean_subscription_events, reliable, with_deadline)
 
@@ -221,6 +224,8 @@ class InverterNode(PacedNode):
                 link=self._link, direction="downlink", event_callbacks=lean_subscription_events(),
                 callback_group=inputs.group))
         self.physics.subscribe(FeederState, topics.GRID_STATE, self.on_grid_state, STATE_QOS, phase=PHASE_DEVICES)
+        self._security = security_reporter(self)
+        self._security.guard(topics.inverter_command(self._bus), [NODE_OPF_DISPATCHER])
         self.telemetry_timer = self.create_timer(telemetry_period_s, self.on_telemetry_timer)
         self.get_logger().info(
             f"plant at bus {self._bus}: {model} model, S {self._s_rating_mva:g} MVA, array "
@@ -246,6 +251,8 @@ class InverterNode(PacedNode):
         now_s = self.get_clock().now().nanoseconds / NS_PER_S
         reason = self._controller.offer(command_from_msg(msg), now_s)
         if reason is not None:
+            if command_refusal_is_security(reason):
+                self._security.report(KIND_COMMAND_REFUSED, topics.inverter_command(self._bus), reason, log=False)
             kind = rejection_kind(reason)
             if kind not in self._logged_reasons:
                 self._logged_reasons.add(kind)

@@ -5,8 +5,9 @@ It books the latest telemetry of every plant and monitored load (as it arrives, 
 on what the fault layer ``link_faults`` delivers) and at each tick ``first_at_s + k * period_s`` runs
 :meth:`pvq_nodes.core.dispatch.Dispatcher.dispatch`, then publishes one signed ``ReactivePowerCommand`` per
 plant, the ``VoltageSetpoint`` and ``DispatcherStatus``, in that order. Commands and setpoint are built as core
-objects, signed with the ``keystore`` and put on the wire by :mod:`pvq_nodes.ros.command_wire`. Parameters:
-docs/architecture.md; behaviour in detail: docs/msgpath.md ("The dispatcher node").
+objects, signed with the ``keystore`` and put on the wire by :mod:`pvq_nodes.ros.command_wire`. Refused
+telemetry of the security kinds, other nodes' writers on the telemetry topics and incompatible ones are
+security events (:mod:`pvq_nodes.ros.security_events`). Parameters: docs/architecture.md; behaviour in detail: docs/msgpath.md ("The dispatcher node").
 """
 
 from __future__ import annotations
@@ -31,13 +32,17 @@ from pvq_nodes.core.dispatch import DispatchConfigError, Dispatcher, build_opf
 from pvq_nodes.core.dispatch_inputs import inverter_input_name, meter_input_name
 from pvq_nodes.core.local_control import FallbackSpec, FallbackSpecError
 from pvq_nodes.core.lockstep import PHASE_GRID
+from pvq_nodes.core.names import inverter_node_name, meter_node_name
 from pvq_nodes.core.network import NetworkError
+from pvq_nodes.core.security_events import (KIND_INCOMPATIBLE_WRITER, KIND_TELEMETRY_REFUSED,
+                                            telemetry_refusal_is_security)
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.command_wire import CommandEncoder, setpoint_msg
 from pvq_nodes.ros.convert import NS_PER_S, dispatcher_status_msg, ns_to_time_msg, time_msg_to_s
 from pvq_nodes.ros.impaired import LinkFaultLayer, declare_link_faults
 from pvq_nodes.ros.lockstep import PacedNode
 from pvq_nodes.ros.sampled import SampledInputs
+from pvq_nodes.ros.security_events import security_reporter
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.auth_params import declare_keystore
 from pvq_nodes.ros.params import (config_error, declare_bool, declare_double, declare_double_array,
@@ -216,7 +221,9 @@ class OpfDispatcherNode(PacedNode):
 
         self._deadline_s = deadline_s
         self._lease_s = lease_s
-        self._unsupervised: set[str] = set()
+        self._security = security_reporter(self)
+        self._refusals_reported: dict[tuple[str, str], int] = {}
+        self._also_unsupervised: set[str] = set()
         inputs = self._dispatcher.book.input_names
         self._faults = LinkFaultLayer(self, faults.for_links(inputs, UPLINK) if faults is not None else None)
         self._sampled = SampledInputs(self) if at_tick else None
@@ -233,6 +240,10 @@ class OpfDispatcherNode(PacedNode):
             self._subscribe_telemetry(LoadMeterTelemetry, topics.meter_telemetry(bus), meter_input_name(bus),
                                       functools.partial(self.on_meter_telemetry, bus), inverter_qos,
                                       supervised=deadline_s > 0.0 or lease_s > 0.0)
+        for bus in plant_buses:
+            self._security.guard(topics.inverter_telemetry(bus), [inverter_node_name(bus)])
+        for bus in monitored:
+            self._security.guard(topics.meter_telemetry(bus), [meter_node_name(bus)])
 
         self._period_ns = int(round(period_s * NS_PER_S))
         self._first_ns = int(round(first_at_s * NS_PER_S))
@@ -285,8 +296,9 @@ class OpfDispatcherNode(PacedNode):
                              qos: Any, *, supervised: bool) -> None:
         """One telemetry subscription over the uplink of ``name``, with its link events.
 
-        ``supervised``: the QoS requests a deadline / lease, so an incompatible writer is possible; it is then
-        heard on a second subscription without them (see the module docstring).
+        ``supervised``: the QoS requests a deadline / lease, so an incompatible writer is possible: a security
+        event, then also heard on a second subscription without them, while this one keeps supervising
+        (docs/security.md, "Security events").
         """
         table = self._faults.table
         impaired = table is not None and table.impairment(name, UPLINK) is not None
@@ -392,7 +404,19 @@ class OpfDispatcherNode(PacedNode):
         if self._dispatcher.book.refuse(name, reason):
             self.get_logger().warning(f"telemetry from {name} refused: {reason} (further refusals of this kind "
                                       f"are counted, not logged)")
+        self._report_refusals()
         return False
+
+    def _report_refusals(self) -> None:
+        """Send the telemetry refusals of the security kinds counted since the last call as security events
+        (the input is the source; a flood is counted, not sent sample by sample)."""
+        for name, kinds in self._dispatcher.book.refusals().items():
+            for kind, count in kinds.items():
+                before = self._refusals_reported.get((name, kind), 0)
+                if count > before and telemetry_refusal_is_security(kind):
+                    self._refusals_reported[(name, kind)] = count
+                    self._security.report(KIND_TELEMETRY_REFUSED, name, f"{kind} sample(s) refused",
+                                          count=count - before, log=False)
 
     def _say_link_back(self, name: str, stamp: Any) -> None:
         """Log that a lost link's sample has arrived (a returning link, a restarted device: the time the
@@ -403,33 +427,31 @@ class OpfDispatcherNode(PacedNode):
 
     def on_telemetry_deadline(self, name: str, info: Any) -> None:
         """QoS deadline missed on the telemetry of ``name``: its link is lost until the next sample."""
-        if name in self._unsupervised:
-            return
         if self._dispatcher.book.set_link_lost(name):
             self.get_logger().warning(f"telemetry link {name} lost: no sample within the {self._deadline_s:g} s "
                                       f"deadline (missed {info.total_count} times so far)")
 
     def on_telemetry_liveliness(self, name: str, info: Any) -> None:
         """Liveliness changed on the telemetry of ``name``: no writer alive any more = link lost."""
-        if name in self._unsupervised:
-            return
         if info.alive_count == 0 and (info.alive_count_change < 0 or info.not_alive_count_change > 0):
             if self._dispatcher.book.set_link_lost(name):
                 self.get_logger().warning(f"telemetry link {name} lost: its writer is no longer alive")
 
     def on_telemetry_incompatible_qos(self, name: str, msg_type: Any, topic: str, callback: Callable[[Any], None],
                                       info: Any) -> None:
-        """A telemetry writer of ``name`` offers a longer deadline / lease than requested, so DDS will not
-        connect it: say so once and hear it on a subscription without deadline and lease."""
-        if name in self._unsupervised:
-            return
-        self._unsupervised.add(name)
+        """A writer on the telemetry topic of ``name`` offers a longer deadline / lease than requested (or none),
+        so DDS does not connect it to the supervised subscription: a security event (an intruder's, or a device
+        started by hand with other settings). Its samples are heard on a second subscription without deadline
+        and lease (their tags decide), and the supervised one goes on supervising the writers it has: no
+        writer can switch the supervision off."""
         policy = getattr(info.last_policy_kind, "name", str(info.last_policy_kind))
-        self.get_logger().warning(
-            f"the telemetry writer on {topic} offers QoS incompatible with the requested deadline "
-            f"{self._deadline_s:g} s / lease {self._lease_s:g} s ({policy}); {name} is now heard without "
-            f"deadline and liveliness supervision (staleness only)")
-        self._subscribe_telemetry(msg_type, topic, name, callback, TELEMETRY_QOS, supervised=False)
+        self._security.report(
+            KIND_INCOMPATIBLE_WRITER, topic,
+            f"a writer on {topic} offers QoS incompatible with the requested deadline {self._deadline_s:g} s / "
+            f"lease {self._lease_s:g} s ({policy}); heard without them, tags checked, {name} stays supervised")
+        if name not in self._also_unsupervised:
+            self._also_unsupervised.add(name)
+            self._subscribe_telemetry(msg_type, topic, name, callback, TELEMETRY_QOS, supervised=False)
 
     # ----- dispatch ---------------------------------------------------------------------------------
     def on_prepare_timer(self) -> None:
@@ -529,6 +551,7 @@ class OpfDispatcherNode(PacedNode):
         status = dispatcher_status_msg(outcome, stamp=ns_to_time_msg(tick_ns), cycle_ms=cycle_ms,
                                        refusals=self._dispatcher.book.refusals())
         self._status_pub.publish(status)
+        self._report_refusals()
         if outcome.alarm:
             self.get_logger().warning(f"dispatch {outcome.dispatch_id} at {tick_ns / NS_PER_S:g} s: "
                                       f"{outcome.alarm.name}: {outcome.alarm_text}"

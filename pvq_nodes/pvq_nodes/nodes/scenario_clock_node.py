@@ -24,6 +24,7 @@ from std_msgs.msg import Float64
 
 from pvq_nodes.core.lockstep import SETTLE_LIMIT_S
 from pvq_nodes.ros import topics
+from pvq_nodes.ros.security_events import forget_reporter, security_reporter
 from pvq_nodes.ros.convert import NS_PER_S, ns_to_time_msg
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.params import declare_double, declare_int
@@ -83,6 +84,8 @@ class ScenarioClockNode(Node):
         self._clock_pub = self.physics.publisher(Clock, topics.CLOCK, CLOCK_QOS)
         self._mirror_pub = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS) if self.physics.separate else None
         self._progress_pub = self.create_publisher(Float64, topics.SCENARIO_PROGRESS, STATUS_QOS)
+        if self.physics.separate:       # the SCADA copy of /clock: nobody else writes it there
+            security_reporter(self).guard(topics.CLOCK, [])
         self._wall = RosClock(clock_type=ClockType.STEADY_TIME)
         self._last_sim_ns = -1
         self._last_progress_k = -1
@@ -216,6 +219,7 @@ class ScenarioClockNode(Node):
 
     def destroy_node(self) -> None:
         forget_plane(self)
+        forget_reporter(self)
         super().destroy_node()
 
     @property

@@ -14,6 +14,8 @@ import re
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping, Sequence
 
+from pvq_nodes.core.security_events import tally
+
 from .integrals import energy_kwh, trapezoid
 from .realtime_health import realtime_health_lines
 
@@ -43,6 +45,7 @@ _INVERTER_COMMAND = re.compile(r"^/inverter/bus(\d+)/q_cmd$")
 _METER_TELEMETRY = re.compile(r"^/meter/bus(\d+)/telemetry$")
 GRID_STATE = "/grid/state"
 DISPATCHER_STATUS = "/dispatcher/status"
+SECURITY_EVENTS = "/security/events"
 SCENARIO_PROGRESS = "/scenario/progress"
 
 
@@ -137,6 +140,8 @@ class RunSeries:
     commands: dict[int, list[CommandSample]] = field(default_factory=dict)
     dispatches: list[DispatchSample] = field(default_factory=list)
     progress_s: list[float] = field(default_factory=list)
+    #: the ``/security/events`` messages in receive order, each as a dict of its fields
+    security_events: list[dict[str, Any]] = field(default_factory=list)
     message_counts: dict[str, int] = field(default_factory=dict)
 
     def sort(self) -> "RunSeries":
@@ -215,6 +220,9 @@ def series_from_messages(messages: Iterable[tuple[str, Any]]) -> RunSeries:
                 refusals=_refusals(msg)))
         elif topic == SCENARIO_PROGRESS:
             series.progress_s.append(float(_get(msg, "data", topic)))
+        elif topic == SECURITY_EVENTS:
+            series.security_events.append({name: _get(msg, name, topic) for name in
+                                           ("reporter", "kind", "source", "detail", "count", "first_s")})
         elif match := _INVERTER_TELEMETRY.match(topic):
             bus = int(match.group(1))
             series.inverters.setdefault(bus, []).append(InverterSample(
@@ -375,6 +383,7 @@ def summarize(series: RunSeries, *, scenario: str, network: str, duration_s: flo
         "grid_states_not_converged": sum(1 for s in series.grid if not s.converged),
         "setpoints_rejected": max((s.setpoints_rejected for s in series.grid), default=0),
         "telemetry_refused": series.dispatches[-1].refusals if series.dispatches else {},
+        "security_events": tally(series.security_events),
         "setpoint_last_rejection": series.grid[-1].last_rejection if series.grid else "",
         "dispatches": [dispatch_record(d) for d in series.dispatches],
         "inverters": inverters,
@@ -414,6 +423,21 @@ def security_text(security: Mapping[str, Any]) -> str:
     require = "untagged refused" if security.get("require_auth") else "transition mode: untagged accepted"
     session = security.get("session") or ""
     return f"HMAC-SHA256, {where}, session {session or '- (long-term keys)'}; {require}"
+
+
+def security_events_text(events: Mapping[str, Any]) -> str:
+    """``12: extra_writer 2 (/clock, /grid/state), telemetry_refused 10 (meter/bus4)`` for a run's tally."""
+    sources: dict[str, list[str]] = {}
+    for row in events.get("events") or []:
+        names = sources.setdefault(str(row["kind"]), [])
+        if row["source"] not in names:
+            names.append(str(row["source"]))
+    parts = []
+    for kind, count in (events.get("by_kind") or {}).items():
+        names = sources.get(kind, [])
+        shown = ", ".join(names[:4]) + (f" +{len(names) - 4}" if len(names) > 4 else "")
+        parts.append(f"{kind} {count}" + (f" ({shown})" if shown else ""))
+    return f"{events.get('total', 0)}: " + ", ".join(parts)
 
 
 def _num(value: Any, fmt: str = ".4f") -> str:
@@ -467,6 +491,9 @@ def format_summary(summary: Mapping[str, Any]) -> str:
         lines.append("telemetry refused          " + "; ".join(
             f"{name}: " + ", ".join(f"{count} {kind}" for kind, count in kinds.items())
             for name, kinds in refused.items()))
+    events = summary.get("security_events") or {}
+    if events.get("total"):
+        lines.append(f"security events            {security_events_text(events)}")
     if summary.get("setpoints_rejected"):
         lines.append(f"substation setpoints       {summary['setpoints_rejected']} refused "
                      f"(last: {summary.get('setpoint_last_rejection') or '-'})")

@@ -25,6 +25,7 @@ from . import topics
 from .physics_plane import PhysicsPlane, declare_plane_parameters, forget_plane, ns_of, physics_plane
 from .qos import STEP_ACK_QOS, STEP_QOS
 from .sampled import SampledInputs
+from .security_events import forget_reporter
 
 ACK_WAIT_S = 1.0                  # one wait_for_all_acked call
 ACK_GIVE_UP_S = 30.0              # a reader that has not acknowledged after this long is given up on (logged)
@@ -264,6 +265,7 @@ class PacedNode(Node):
 
     def destroy_node(self) -> None:
         forget_plane(self)
+        forget_reporter(self)
         super().destroy_node()
 
     def destroy_timer(self, timer: Any) -> bool:

@@ -2,8 +2,9 @@
 
 Telemetry: best-effort, short queue (polled readers keep the newest sample only); commands and setpoints:
 reliable, transient-local (readers keep 5, the dispatcher's writers 1); feeder state and status: reliable;
-link-state reports: reliable, keep-last 20, volatile; the physics plane and the lock-step grants: reliable,
-volatile (in lock-step every pvq writer and reader is reliable). The reasons: docs/msgpath.md ("QoS profiles").
+link-state reports: reliable, keep-last 20, volatile; security events: reliable, transient-local, keep-last
+100; the physics plane and the lock-step grants: reliable, volatile (in lock-step every pvq writer and reader
+is reliable). The reasons: docs/msgpath.md ("QoS profiles").
 """
 
 from rclpy.duration import Duration
@@ -43,6 +44,12 @@ COMMAND_WRITER_QOS = QoSProfile(
 STATE_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=5,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
+
+#: security events: reliable, and kept for late joiners (a `pvq topic echo` started after the first ones)
+SECURITY_EVENTS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=100,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 
 STATUS_QOS = QoSProfile(

@@ -11,6 +11,7 @@ GRID_STATE = "/grid/state"
 SUBSTATION_SETPOINT = "/substation/v_setpoint"
 DISPATCHER_STATUS = "/dispatcher/status"
 FAULTS_LINK_STATE = "/faults/link_state"
+SECURITY_EVENTS = "/security/events"
 # the physics plane (docs/planes.md); /clock and /grid/state are there too, mirrored on the SCADA domain
 PHYSICS_STEP = "/physics/step"
 PHYSICS_STEP_ACK = "/physics/step_ack"

@@ -1,0 +1,71 @@
+"""A rogue participant on a run's SCADA domain that writes where only pvq's owners write (issue 16's rogue clock,
+spoofed grid state and supervision switch-off), for tests/system/test_rogue_writers.py. A plain rclpy process:
+
+- ``/clock`` at t = 1000 s, four packets (as in issue 16), then one every 0.2 s of wall time;
+- ``/grid/state``: every bus at 1.10 pu, losses 0, every 5 ms of wall time;
+- ``/meter/bus4/telemetry`` with the default QoS (no deadline, no lease), claiming Q = -2.5 Mvar: DDS cannot
+  connect it to the dispatcher's supervised reader.
+
+Runs until SIGINT; prints ``sent <count>`` at the end.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+
+import rclpy
+from pvq_msgs.msg import FeederState, LoadMeterTelemetry
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+
+ROGUE_TIME_S = 1000
+ROGUE_V_PU = 1.10
+
+
+class Rogue(Node):
+    def __init__(self) -> None:
+        super().__init__("rogue_writers")
+        self.sent = 0
+        self.clock = self.create_publisher(Clock, "/clock", QoSProfile(depth=1,
+                                           reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.state = self.create_publisher(FeederState, "/grid/state", QoSProfile(depth=5,
+                                           reliability=ReliabilityPolicy.RELIABLE))
+        self.meter4 = self.create_publisher(LoadMeterTelemetry, "/meter/bus4/telemetry", QoSProfile(depth=10))
+        for _ in range(4):
+            self.send_clock()
+        self.create_timer(0.2, self.send_clock)
+        self.create_timer(0.005, self.send_fakes)
+
+    def send_clock(self) -> None:
+        msg = Clock()
+        msg.clock.sec = ROGUE_TIME_S
+        self.clock.publish(msg)
+        self.sent += 1
+
+    def send_fakes(self) -> None:
+        state = FeederState(bus=[1, 2, 3, 4, 5, 6], v_pu=[ROGUE_V_PU] * 6, converged=True, losses_kw=0.0,
+                            v_substation_pu=ROGUE_V_PU)
+        state.header.stamp = self.get_clock().now().to_msg()
+        self.state.publish(state)
+        meter = LoadMeterTelemetry(bus=4, p_mw=3.0, q_mvar=-2.5, v_pu=1.0)
+        self.meter4.publish(meter)
+        self.sent += 2
+
+
+def main() -> int:
+    rclpy.init()
+    node = Rogue()
+    signal.signal(signal.SIGINT, lambda *_: (_ for _ in ()).throw(SystemExit(0)))
+    try:
+        rclpy.spin(node)
+    except SystemExit:
+        pass
+    print(f"sent {node.sent}", flush=True)
+    import os
+    os._exit(0)          # no DDS teardown (docs/launcher.md, "Leaving without DDS teardown")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

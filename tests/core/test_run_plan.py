@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from pvq_nodes.core.fault_events import ProcessEvent
@@ -128,7 +130,8 @@ def test_node_wrapper_prefixes_one_command_and_adds_its_environment(tmp_path):
     spec5 = wrapped.spec("inverter_bus5")
     assert spec5.command[:5] == ("ip", "netns", "exec", "pvq_h5", "/venv/python")
     assert spec5.environment({"A": "1"}) == {"A": "1", "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4",
-                                             "PVQ_RT_PRIORITY": str(spec5.rt_priority)}
+                                             "PVQ_RT_PRIORITY": str(spec5.rt_priority),
+                                             "PVQ_LAUNCHER_PID": str(os.getpid())}
     assert wrapped.spec("inverter_bus3") == plan.spec("inverter_bus3")
     assert wrapped.command_lines()[2].startswith("ip netns exec pvq_h5 /venv/python -m pvq_nodes.nodes.inverter_node")
     with pytest.raises(KeyError, match="no node 'inverter_bus9'"):

@@ -17,7 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Mapping, Sequence
 
-from pvq_nodes.process.contract import RT_PRIORITY_ENV, RT_PRIORITY_MAX, STACK_DUMP_SIGNAL, STACK_DUMP_WAIT_S
+from pvq_nodes.process.contract import (LAUNCHER_PID_ENV, RT_PRIORITY_ENV, RT_PRIORITY_MAX, STACK_DUMP_SIGNAL,
+                                        STACK_DUMP_WAIT_S)
 
 __all__ = [
     "ManagedProcess",
@@ -147,6 +148,8 @@ class ProcessSpec:
         env.update(self.extra_env or {})
         if self.rt_priority:
             env[RT_PRIORITY_ENV] = str(int(self.rt_priority))
+        if self.dumps_stacks:        # a pvq node process: it ends with this launcher (process/contract.py)
+            env[LAUNCHER_PID_ENV] = str(os.getpid())
         return env
 
 

@@ -11,6 +11,37 @@ import signal
 from pathlib import Path
 from typing import Mapping, MutableMapping
 
+# ----- the launcher's end ------------------------------------------------------------------------------------
+#: Environment variable carrying the launcher's pid: a node process ends with it (:func:`end_with_launcher`).
+LAUNCHER_PID_ENV = "PVQ_LAUNCHER_PID"
+_PR_SET_PDEATHSIG = 1
+
+
+def end_with_launcher(env: Mapping[str, str] | None = None) -> bool:
+    """Have the kernel send this process SIGTERM when the launcher that started it ends, however it ends (a
+    SIGKILLed ``pvq run`` leaves no node running, so none goes on writing into a later run's domain); SIGTERM
+    at once if it has ended already. Only for a process started by the launcher named in
+    :data:`LAUNCHER_PID_ENV` (its parent, or a wrapper such as ``ip netns exec`` that lives as long as it);
+    True when armed. Linux ``prctl(PR_SET_PDEATHSIG)``."""
+    text = (os.environ if env is None else env).get(LAUNCHER_PID_ENV, "").strip()
+    if not text.isdigit():
+        return False
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) != 0:
+            return False
+    except (OSError, AttributeError):
+        return False
+    try:
+        os.kill(int(text), 0)
+    except ProcessLookupError:             # the launcher ended before the prctl
+        os.kill(os.getpid(), signal.SIGTERM)
+    except OSError:
+        pass
+    return True
+
+
 # ----- real-time priority ------------------------------------------------------------------------------------
 #: Environment variable carrying the SCHED_FIFO priority (1..99) a node process should take once built.
 RT_PRIORITY_ENV = "PVQ_RT_PRIORITY"

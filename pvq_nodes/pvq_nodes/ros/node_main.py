@@ -18,7 +18,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from pvq_nodes.process.contract import STACK_DUMP_SIGNAL, use_pvq_profile
+from pvq_nodes.process.contract import STACK_DUMP_SIGNAL, end_with_launcher, use_pvq_profile
 from pvq_nodes.process.leave import leave_process
 from pvq_nodes.process.realtime import apply_from_environment, leave_realtime
 from pvq_nodes.ros.lean_executor import make_executor
@@ -92,6 +92,7 @@ def serve(build: Callable[[], list[Node]], *, process_name: str | None = None, w
     executor = None
     # a launcher whose SIGINT this process does not answer in time asks where it is (STACK_DUMP_SIGNAL)
     faulthandler.register(STACK_DUMP_SIGNAL, file=sys.stderr, all_threads=True)
+    end_with_launcher()
     try:
         try:
             executor = make_executor()

@@ -414,7 +414,8 @@ def test_a_run_makes_its_own_keystore_and_gives_every_node_one_fresh_session(tmp
     assert plan.scenario.security.keystore == run_keys and not run_keys.exists()   # planning writes nothing
     prepare(plan)
     assert stat.S_IMODE(run_keys.stat().st_mode) == 0o600
-    assert load_keystore(run_keys).devices == ("inverter/bus3", "inverter/bus5", "meter/bus4", "substation")
+    assert load_keystore(run_keys).devices == ("inverter/bus3", "inverter/bus5", "meter/bus4", "operator/operator",
+                                               "substation")
     params = read_params_file(plan.params_path)
     sessions = {params[node]["ros__parameters"]["auth_session"] for node in keyed}
     assert sessions == {plan.scenario.security.session} and len(plan.scenario.security.session) == 32

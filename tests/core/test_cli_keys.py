@@ -16,7 +16,8 @@ from pvq_nodes.core.scenario import shipped_scenarios
 
 _SCRIPT = Path(sys.executable).with_name("pvq")
 PVQ = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-m", "pvq_nodes"]
-VARIABLE_LOAD_DEVICES = ["inverter/bus3", "inverter/bus5", "meter/bus2", "meter/bus4", "meter/bus6", "substation"]
+VARIABLE_LOAD_DEVICES = ["inverter/bus3", "inverter/bus5", "meter/bus2", "meter/bus4", "meter/bus6",
+                         "operator/operator", "substation"]
 
 
 def pvq(*args: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -81,7 +82,7 @@ def test_check_names_the_devices_without_a_key(tmp_path):
     assert made.returncode == 0, made.stderr
     path = tmp_path / "one_plant.keys.json"
     assert list(load_keystore(path).devices) == ["inverter/bus3", "meter/bus2", "meter/bus4", "meter/bus6",
-                                                 "substation"]
+                                                 "operator/operator", "substation"]
 
     proc = pvq("keys", "check", str(path), "variable_load", cwd=tmp_path)
     assert proc.returncode == 1, (proc.stdout, proc.stderr)
@@ -92,7 +93,7 @@ def test_check_names_the_devices_without_a_key(tmp_path):
     assert proc.returncode == 2                                  # no such keystore yet
     assert pvq("keys", "create", "variable_load", cwd=tmp_path).returncode == 0
     proc = pvq("keys", "check", str(tmp_path / "variable_load.keys.json"), str(scenario), cwd=tmp_path)
-    assert proc.returncode == 0 and "1 further: inverter/bus5" in proc.stdout
+    assert proc.returncode == 0 and "(1 further: inverter/bus5); operators: operator" in proc.stdout, proc.stdout
 
 
 @pytest.mark.parametrize("argv, fragments", [

@@ -152,7 +152,7 @@ def test_variable_load_node_parameters(tmp_path):
                                     "breaker_names": ["BRK4a", "BRK4b"], "breaker_p_mw": [3.0, 1.0],
                                     "breaker_q_mvar": [1.7, 0.0], "breaker_closed": [True, False],
                                     "schedule_at_s": [1.1, 1.1], "schedule_breaker": ["BRK4a", "BRK4b"],
-                                    "schedule_action": ["open", "close"]}
+                                    "schedule_action": ["open", "close"], "breaker_interlocks": ["BRK4a,BRK4b"]}
     assert params["meter_bus6"]["breaker_q_mvar"] == [1.7, -1.2]
     assert params["meter_bus6"]["schedule_at_s"] == [0.6, 0.6]
     # a meter without breakers: the constant case-file load, no breaker or schedule lists at all
@@ -314,7 +314,8 @@ def test_network_model_places_exactly_the_plants(tmp_path):
 def test_overrides_nested_and_dotted():
     s = load_scenario("variable_load", overrides={"real_time_factor": 2.0, "dispatch.enabled": False,
                                                    "plants[1].irradiance_w_m2": 500,
-                                                   "loads[1].schedule[0].at_s": 1.5})
+                                                   "loads[1].schedule[0].at_s": 1.5,
+                                                   "loads[1].interlocks": []})   # (1.5 s would break it)
     assert s.real_time_factor == 2.0 and s.dispatch.enabled is False
     assert s.plant(5).irradiance_w_m2 == Profile.constant(500.0)
     assert s.load(4).schedule[0].at_s == 1.5 and s.load(4).schedule[1].at_s == 1.1

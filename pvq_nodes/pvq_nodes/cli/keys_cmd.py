@@ -28,11 +28,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     create = sub.add_parser("create", help="a new key for every device of a scenario",
                             description="Write a new keystore with a random 256-bit key for every device of "
-                                        "SCENARIO (inverter/bus<N> for each plant, substation), mode 0600.")
+                                        "SCENARIO (inverter/bus<N> for each plant, meter/bus<N> for each metered "
+                                        "load, substation) and each operator, mode 0600.")
     create.add_argument("scenario", metavar="SCENARIO", help="shipped scenario name or a scenario YAML path")
     create.add_argument("--out", type=Path, default=None, metavar="PATH",
                         help="keystore file (default: <scenario name>.keys.json in the current folder)")
     create.add_argument("--force", action="store_true", help="replace an existing keystore file")
+    create.add_argument("--operator", action="append", default=None, metavar="NAME",
+                        help="an operator who may sign breaker requests (keystore entry operator/NAME; repeat "
+                             "for more; default: one named 'operator')")
     create.set_defaults(func=run_create)
 
     show = sub.add_parser("show", help="device names and key fingerprints (never the keys)",
@@ -72,7 +76,13 @@ def _load(path: Path):
 def run_create(args: argparse.Namespace) -> int:
     from pvq_nodes.core.auth import KeystoreError, create_keystore
 
+    from pvq_nodes.core.auth.operators import DEFAULT_OPERATOR, operator_device
+
     name, devices = _scenario_devices(args.scenario)
+    try:
+        devices += [operator_device(op) for op in dict.fromkeys(args.operator or [DEFAULT_OPERATOR])]
+    except ValueError as exc:
+        raise CliError(f"--operator: {exc}") from None
     out = args.out if args.out is not None else Path(f"{name}.keys.json")
     if out.exists() and not args.force:
         raise CliError(f"{out}: already exists; refusing to overwrite it (its keys may be in use): remove it "
@@ -109,7 +119,11 @@ def run_check(args: argparse.Namespace) -> int:
               f"{', '.join(devices)}); create a keystore for it with `pvq keys create {args.scenario} --force`",
               file=sys.stderr)
         return 1
-    extra = sorted(set(keystore.devices) - set(devices))
+    from pvq_nodes.core.auth.operators import OPERATOR_PREFIX, operators_of
+
+    extra = sorted(d for d in set(keystore.devices) - set(devices) if not d.startswith(OPERATOR_PREFIX))
     note = f" ({len(extra)} further: {', '.join(extra)})" if extra else ""
-    print(f"{args.path}: a key for every device of scenario {name!r}: {', '.join(devices)}{note}")
+    operators = operators_of(keystore)
+    print(f"{args.path}: a key for every device of scenario {name!r}: {', '.join(devices)}{note}; operators: "
+          f"{', '.join(operators) or 'none (nobody can sign a breaker request)'}")
     return 0

@@ -102,13 +102,18 @@ class BreakerPanel:
     :param branches: the load branches; breaker names must be unique.
     :param schedule: operations in any order; each must name a breaker of ``branches``. Operations with the
         same ``at_s`` are applied in the order given.
-    :raises BreakerError: duplicate names or a schedule naming an unknown breaker.
+    :param interlocks: groups of breakers of which at most one may be closed at any time (as the thesis' BRK4a
+        and BRK4b, which switch one load between two branches): the initial state and the schedule must keep
+        them, and :meth:`operate` refuses to close a breaker while another of its group is closed.
+    :raises BreakerError: duplicate names, a schedule or interlock naming an unknown breaker, or an initial
+        state or schedule that breaks an interlock.
 
     The inputs are copied, never mutated; the panel's own state changes through :meth:`advance` and
     :meth:`operate` only.
     """
 
-    def __init__(self, branches: Sequence[LoadBranch], schedule: Sequence[ScheduledOperation] = ()) -> None:
+    def __init__(self, branches: Sequence[LoadBranch], schedule: Sequence[ScheduledOperation] = (),
+                 interlocks: Sequence[Sequence[str]] = ()) -> None:
         self._branches: tuple[LoadBranch, ...] = tuple(branches)
         names = [b.breaker for b in self._branches]
         seen: set[str] = set()
@@ -125,6 +130,35 @@ class BreakerPanel:
         # stable sort: equal times keep the given order
         self._schedule: tuple[ScheduledOperation, ...] = tuple(sorted(schedule, key=lambda op: op.at_s))
         self._next = 0
+        self._interlocks: tuple[tuple[str, ...], ...] = tuple(tuple(group) for group in interlocks)
+        for k, group in enumerate(self._interlocks):
+            unknown = [name for name in group if name not in self._position]
+            if unknown or len(group) < 2 or len(set(group)) != len(group):
+                raise BreakerError(f"interlocks[{k}] = {list(group)}: a group of two or more distinct breakers of "
+                                   f"this bus ({self._known()})" + (f"; unknown: {unknown}" if unknown else ""))
+        broken = self._broken(self._closed)
+        if broken:
+            raise BreakerError(f"the initial state breaks an interlock: {broken}")
+        closed = list(self._closed)
+        for op in self._schedule:
+            closed[self._position[op.breaker]] = op.action.closes
+            broken = self._broken(closed)
+            if broken:
+                raise BreakerError(f"the schedule breaks an interlock at {op.at_s:g} s ({op.action.value} "
+                                   f"{op.breaker}): {broken}; open the other breaker first")
+
+    def _broken(self, closed: Sequence[bool]) -> str:
+        """The first interlock group with more than one closed breaker in ``closed``, in words ("" = none)."""
+        for group in self._interlocks:
+            on = [name for name in group if closed[self._position[name]]]
+            if len(on) > 1:
+                return f"{' and '.join(on)} closed together (interlock {', '.join(group)})"
+        return ""
+
+    @property
+    def interlocks(self) -> tuple[tuple[str, ...], ...]:
+        """The interlock groups (at most one closed breaker in each)."""
+        return self._interlocks
 
     # ----- time-driven logic -----------------------------------------------------------------------
     def advance(self, now_s: float) -> list[ScheduledOperation]:
@@ -168,6 +202,13 @@ class BreakerPanel:
         state = "closed" if parsed.closes else "open"
         if self._closed[position] == parsed.closes:
             return OperationResult(True, f"{breaker} already {state}", self._closed[position])
+        if parsed.closes:
+            trial = list(self._closed)
+            trial[position] = True
+            broken = self._broken(trial)
+            if broken:
+                return OperationResult(False, f"interlock: closing {breaker} would leave {broken}; open the other "
+                                              f"breaker first", False)
         self._closed[position] = parsed.closes
         return OperationResult(True, f"{breaker} {state}", self._closed[position])
 

@@ -146,7 +146,8 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                           "breaker_closed": [bool(b.closed) for b in load.branches],
                           "schedule_at_s": [float(op.at_s) for op in load.schedule],
                           "schedule_breaker": [op.breaker for op in load.schedule],
-                          "schedule_action": [op.action.value for op in load.schedule]})
+                          "schedule_action": [op.action.value for op in load.schedule],
+                          "breaker_interlocks": [",".join(group) for group in load.interlocks]})
         _zero_wall_time(meter, "meter", lockstep)
         params[load.node_name] = meter
     dispatch = scenario.dispatch

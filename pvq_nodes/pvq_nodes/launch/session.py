@@ -38,13 +38,15 @@ def make_run_keystore(plan: RunPlan) -> Path | None:
     :raises RunError: the keystore cannot be written (the message names the file).
     """
     from pvq_nodes.core.auth import KeystoreError, create_keystore, device_names
+    from pvq_nodes.core.auth.operators import DEFAULT_OPERATOR, operator_device
 
     security = plan.scenario.security
     if not (security.enabled and security.per_run) or security.keystore is None:
         return None
     try:
-        create_keystore(security.keystore, device_names(plan.scenario.plant_buses, plan.scenario.meter_buses),
-                        overwrite=True)
+        # the run's devices and one operator, whose key `pvq breaker --run` signs with
+        create_keystore(security.keystore, device_names(plan.scenario.plant_buses, plan.scenario.meter_buses)
+                        + [operator_device(DEFAULT_OPERATOR)], overwrite=True)
     except KeystoreError as exc:
         raise RunError(f"cannot write the run's keystore: {exc}") from None
     return security.keystore

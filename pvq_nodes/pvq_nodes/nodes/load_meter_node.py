@@ -17,11 +17,13 @@ from pvq_msgs.msg import FeederState, LoadMeterTelemetry, PowerInjection
 from pvq_msgs.srv import OperateBreaker
 
 from pvq_nodes.core.auth import meter_device
+from pvq_nodes.core.auth.operators import BreakerRequest
 from pvq_nodes.core.breakers import BreakerAction, BreakerError, BreakerPanel, LoadBranch, ScheduledOperation
 from pvq_nodes.core.casefile import read_case
 from pvq_nodes.core.lockstep import PHASE_DEVICES
+from pvq_nodes.core.security_events import KIND_BREAKER_REFUSED
 from pvq_nodes.ros import topics
-from pvq_nodes.ros.auth_params import declare_device_auth
+from pvq_nodes.ros.auth_params import declare_meter_auth
 from pvq_nodes.ros.convert import (NS_PER_S, BreakerActionError, BusVoltageReader, breaker_action_from_msg,
                                    load_meter_msg, power_injection_msg)
 from pvq_nodes.ros.lockstep import PacedNode
@@ -30,6 +32,7 @@ from pvq_nodes.ros.params import (config_error, declare_bool_array, declare_doub
                                   declare_int, declare_string, declare_string_array, require_same_length)
 from pvq_nodes.ros.qos import (PHYSICS_QOS, STATE_QOS, TELEMETRY_QOS, lean_publisher_events, reliable,
                                with_deadline)
+from pvq_nodes.ros.security_events import security_reporter
 from pvq_nodes.ros.telemetry_wire import sign_meter_msg
 
 NODE_NAME = "meter"
@@ -53,7 +56,8 @@ class LoadMeterNode(PacedNode):
         rtf = declare_double(self, "real_time_factor", 1.0, "sim seconds per wall second of the run (the offered "
                              "deadline is telemetry_period_s divided by it)", min_value=1e-6, max_value=1e6)
 
-        _verifier, self._signer = declare_device_auth(self, meter_device(self._bus), commands=False)
+        self._signer, self._authority, self._require_auth = declare_meter_auth(self, meter_device(self._bus))
+        self._security = security_reporter(self)
         self._v_pu = math.nan
         self._samples_published = 0                 # the next telemetry's sequence number
         telemetry_qos = (reliable(TELEMETRY_QOS) if self.lockstep else
@@ -83,6 +87,9 @@ class LoadMeterNode(PacedNode):
                                     min_value=0.0)
         sched_breaker = declare_string_array(self, "schedule_breaker", "breaker of each scheduled operation")
         sched_action = declare_string_array(self, "schedule_action", "open or close, per scheduled operation")
+        interlocks = declare_string_array(self, "breaker_interlocks",
+                                          "groups of breakers of which at most one may be closed, each as "
+                                          "comma-separated names, e.g. BRK4a,BRK4b")
         require_same_length(self, "breaker_names", {"breaker_names": len(names), "breaker_p_mw": len(p_mw),
                                               "breaker_q_mvar": len(q_mvar), "breaker_closed": len(closed)})
         require_same_length(self, "schedule_at_s", {"schedule_at_s": len(at_s),
@@ -98,10 +105,12 @@ class LoadMeterNode(PacedNode):
                 schedule.append(ScheduledOperation(t, name, BreakerAction.parse(action)))
             except ValueError as exc:
                 raise config_error(self, "schedule_action", f"element [{k}]: {exc}") from None
+        groups = [tuple(name.strip() for name in group.split(",")) for group in interlocks]
         try:
-            return BreakerPanel(branches, schedule)
+            return BreakerPanel(branches, schedule, groups)
         except BreakerError as exc:
-            which = "schedule_breaker" if "schedule" in str(exc) else "breaker_names"
+            which = ("breaker_interlocks" if "interlock" in str(exc) else
+                     "schedule_breaker" if "schedule" in str(exc) else "breaker_names")
             raise config_error(self, which, str(exc)) from None
 
     def _constant_load_from_params(self, needed: bool) -> tuple[float, float]:
@@ -148,9 +157,20 @@ class LoadMeterNode(PacedNode):
 
     def on_operate_breaker(self, request: OperateBreaker.Request,
                            response: OperateBreaker.Response) -> OperateBreaker.Response:
-        """Open or close one breaker now; publish telemetry at once if its state changed."""
+        """Open or close one breaker now, when the request is an operator's (with a keystore) and no interlock
+        forbids it; log who asked; publish telemetry at once if the state changed."""
         now_s = self.get_clock().now().nanoseconds / NS_PER_S
         self._panel.advance(now_s)
+        refusal = self._refusal(request, now_s)
+        who = f"operator {request.operator_name}" if request.operator_name else "an unnamed caller"
+        if refusal is not None:
+            response.success, response.reason = False, f"refused: {refusal}"
+            response.closed = request.breaker in self._panel.names and self._panel.is_closed(request.breaker)
+            self.get_logger().warning(f"t = {now_s:.3f} s: operate_breaker {request.breaker} from {who} refused: "
+                                      f"{refusal}")
+            self._security.report(KIND_BREAKER_REFUSED, topics.breaker_service(self._bus),
+                                  f"{who}: {refusal}", log=False)
+            return response
         try:
             action = breaker_action_from_msg(request.action)
         except BreakerActionError as exc:
@@ -164,11 +184,22 @@ class LoadMeterNode(PacedNode):
         response.success = result.success
         response.reason = result.reason
         response.closed = result.closed
-        self.get_logger().info(f"t = {now_s:.3f} s: operate_breaker {request.breaker} {action.value}: "
-                               f"{'ok' if result.success else 'refused'} ({result.reason})")
+        signed = "signed" if len(request.auth_tag) else "untagged"
+        self.get_logger().info(f"t = {now_s:.3f} s: operate_breaker {request.breaker} {action.value} by {who} "
+                               f"({signed}): {'ok' if result.success else 'refused'} ({result.reason})")
         if self._panel.closed != before:
             self.publish_telemetry()
         return response
+
+    def _refusal(self, request: OperateBreaker.Request, now_s: float) -> str | None:
+        """Why the meter does not take ``request`` at ``now_s`` (its tag, operator, time, sequence), or None."""
+        authority = self._authority
+        if not authority.checks or (not len(request.auth_tag) and not self._require_auth):
+            return None                 # no keystore, or the transition mode's untagged request
+        issue_ns = int(request.issue_time.sec) * NS_PER_S + int(request.issue_time.nanosec)
+        return authority.refusal(BreakerRequest(
+            bus=self._bus, breaker=request.breaker, action=int(request.action), operator=request.operator_name,
+            sequence=int(request.sequence), issue_time_ns=issue_ns, auth_tag=bytes(request.auth_tag)), now_s)
 
     def publish_telemetry(self) -> None:
         """Publish P, Q of the closed branches (or the constant load), the bus voltage and the breakers."""

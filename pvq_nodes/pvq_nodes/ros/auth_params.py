@@ -13,10 +13,11 @@ from rclpy.node import Node
 
 from pvq_nodes.core.auth import (SESSION_ID_HEX_DIGITS, CommandVerifier, Keystore, KeystoreError,
                                  TelemetrySigner, UnknownDeviceError, open_keystore)
+from pvq_nodes.core.auth.operators import BreakerAuthority
 
 from .params import config_error, declare_bool, declare_string
 
-__all__ = ["declare_device_auth", "declare_keystore", "declare_verifier"]
+__all__ = ["declare_device_auth", "declare_keystore", "declare_meter_auth", "declare_verifier"]
 
 
 def declare_keystore(node: Node, *, path_doc: str, require_doc: str, without_keystore: str
@@ -72,6 +73,29 @@ def declare_device_auth(node: Node, device: str, *, commands: bool) -> tuple[Com
         verifier = (CommandVerifier.for_device(keystore, device, kind="qcmd", allow_untagged=not require)
                     if commands else None)
         return verifier, TelemetrySigner(keystore.key(device))
+    except UnknownDeviceError as exc:
+        raise config_error(node, "keystore", f"{exc} (a keystore made before telemetry was signed lacks the "
+                                             f"meters: make a new one with `pvq keys create`)") from None
+
+
+def declare_meter_auth(node: Node, device: str) -> tuple[TelemetrySigner | None, BreakerAuthority, bool]:
+    """A load meter's authentication: the signer of its telemetry (None without a keystore), the check of the
+    breaker requests it serves (with the keystore's operators; checks nothing without one) and whether
+    untagged requests are refused (``require_auth``).
+
+    :raises NodeConfigError: as :func:`declare_verifier`.
+    """
+    _path, keystore, require = declare_keystore(
+        node, path_doc="keystore file of authenticated telemetry and breaker requests, absolute path ('' = "
+                       "none: nothing is authenticated)",
+        require_doc="with a keystore: refuse breaker requests not signed by an operator of the keystore (false "
+                    "= transition mode: only tags that are present are checked); the telemetry is signed "
+                    "whenever a keystore is given",
+        without_keystore="nothing to check the tags with")
+    if keystore is None:
+        return None, BreakerAuthority(None), False
+    try:
+        return TelemetrySigner(keystore.key(device)), BreakerAuthority.for_keystore(keystore), require
     except UnknownDeviceError as exc:
         raise config_error(node, "keystore", f"{exc} (a keystore made before telemetry was signed lacks the "
                                              f"meters: make a new one with `pvq keys create`)") from None

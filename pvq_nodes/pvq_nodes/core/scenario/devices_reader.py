@@ -10,7 +10,7 @@ from __future__ import annotations
 import re
 from typing import Any, Mapping
 
-from ..breakers import BreakerAction, LoadBranch, ScheduledOperation
+from ..breakers import BreakerAction, BreakerError, LoadBranch, ScheduledOperation
 from ..network import Network
 from ..profiles import Profile, ProfileError, short_repr
 from .errors import format_number
@@ -26,7 +26,7 @@ TEMPERATURE_RANGE_C = (-60.0, 100.0)
 _BREAKER_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}")
 _PLANT_KEYS = ("bus", "s_rating_mva", "p_rated_mw", "model", "response_time_s", "irradiance_w_m2",
                "temperature_c", "fallback")
-_LOAD_KEYS = ("bus", "branches", "schedule")
+_LOAD_KEYS = ("bus", "branches", "schedule", "interlocks")
 _BRANCH_KEYS = ("breaker", "p_mw", "q_mvar", "closed")
 _OPERATION_KEYS = ("at_s", "breaker", "action")
 DEFAULT_RESPONSE_TIME_S = 0.02
@@ -157,9 +157,37 @@ def read_loads(value: Any, case: Network, duration_s: float, ctx: FieldReader) -
             except ValueError as exc:
                 raise ctx.error(where + ("action",), str(exc)) from None
             schedule.append(ScheduledOperation(at_s, breaker, action))
-        loads.append(LoadSpec(bus=bus, branches=branches, schedule=tuple(schedule), constant_p_mw=constant[0],
-                              constant_q_mvar=constant[1]))
+        interlocks = _read_interlocks(raw.get("interlocks"), at + ("interlocks",), names, ctx)
+        spec = LoadSpec(bus=bus, branches=branches, schedule=tuple(schedule), constant_p_mw=constant[0],
+                        constant_q_mvar=constant[1], interlocks=interlocks)
+        if interlocks:
+            try:
+                spec.panel()
+            except BreakerError as exc:
+                raise ctx.error(at + ("interlocks",), str(exc)) from None
+        loads.append(spec)
     return tuple(loads)
+
+
+def _read_interlocks(value: Any, segments: tuple[Segment, ...], names: list[str],
+                     ctx: FieldReader) -> tuple[tuple[str, ...], ...]:
+    """``interlocks``: groups of breakers of this bus of which at most one may be closed, e.g.
+    ``[[BRK4a, BRK4b]]``."""
+    if value is None:
+        return ()
+    groups = ctx.sequence(value, segments, "groups of breaker names, e.g. [[BRK4a, BRK4b]]")
+    out = []
+    for k, group in enumerate(groups):
+        where = segments + (k,)
+        members = ctx.sequence(group, where, "breaker names")
+        names_k = tuple(ctx.string(name, where + (j,)) for j, name in enumerate(members))
+        unknown = [name for name in names_k if name not in names]
+        if unknown:
+            raise ctx.error(where, f"unknown breaker(s) {', '.join(unknown)}; breakers: {', '.join(names) or 'none'}")
+        if len(names_k) < 2 or len(set(names_k)) != len(names_k):
+            raise ctx.error(where, f"needs two or more distinct breakers, got {list(names_k)}")
+        out.append(names_k)
+    return tuple(out)
 
 
 def _read_branches(value: Any, segments: tuple[Segment, ...], ctx: FieldReader) -> tuple[LoadBranch, ...]:

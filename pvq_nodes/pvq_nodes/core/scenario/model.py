@@ -135,6 +135,8 @@ class LoadSpec:
     schedule: tuple[ScheduledOperation, ...] = ()
     constant_p_mw: float = 0.0
     constant_q_mvar: float = 0.0
+    #: groups of breakers of which at most one may be closed (the meter refuses a close that breaks one)
+    interlocks: tuple[tuple[str, ...], ...] = ()
 
     @property
     def node_name(self) -> str:
@@ -148,7 +150,7 @@ class LoadSpec:
     def panel(self) -> BreakerPanel:
         """A fresh :class:`BreakerPanel` in the initial state with this bus's schedule (empty for a constant
         load: use :attr:`initial_p_mw` / :attr:`initial_q_mvar` then)."""
-        return BreakerPanel(self.branches, self.schedule)
+        return BreakerPanel(self.branches, self.schedule, self.interlocks)
 
     @property
     def initial_p_mw(self) -> float:

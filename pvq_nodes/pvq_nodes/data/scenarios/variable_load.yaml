@@ -47,6 +47,7 @@ loads:
     schedule:                  # fuse operation at 1.1 s
       - {at_s: 1.1, breaker: BRK4a, action: open}
       - {at_s: 1.1, breaker: BRK4b, action: close}
+    interlocks: [[BRK4a, BRK4b]]   # the fuse moves the load: never both branches (the meter refuses it)
   - bus: 6
     branches:
       - {breaker: BRK6a, p_mw: 3.0, q_mvar: 1.7, closed: true}
@@ -54,6 +55,7 @@ loads:
     schedule:                  # capacitor switched on at 0.6 s
       - {at_s: 0.6, breaker: BRK6a, action: open}
       - {at_s: 0.6, breaker: BRK6b, action: close}
+    interlocks: [[BRK6a, BRK6b]]
 # A CPU wake-up latency limit of 0 held while the run lasts (root; docs/architecture.md, "Scheduling"): idle
 # CPUs poll instead of halting, so a command does not wait for a halted (virtual) CPU to wake up. Measured on
 # these VMs: inverter command latency p99 2.5-3.8 ms with it, 10-21 ms without (benchmarks/RESULTS.md).

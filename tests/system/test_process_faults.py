@@ -68,10 +68,11 @@ def test_dispatcher_killed_and_restarted_on_schedule_is_no_failure(tmp_path):
     assert_nothing_left(out)
 
 
-def sigkill_mid_run(out, node: str) -> tuple[int, str]:
-    """``pvq run variable_load`` with ``node`` SIGKILLed from outside at t >= 0.5 s sim; its exit code and stderr
-    once it has ended (the death must be announced at once, with the run still going)."""
-    run = Launched("run", "variable_load", "--out", str(out), "--domain-id", str(domain_id()), "--no-plots")
+def sigkill_mid_run(out, node: str, *extra: str) -> tuple[int, str]:
+    """``pvq run variable_load`` (with ``extra`` arguments) with ``node`` SIGKILLed from outside at t >= 0.5 s
+    sim; its exit code and stderr once it has ended (the death must be announced at once, with the run still
+    going)."""
+    run = Launched("run", "variable_load", "--out", str(out), "--domain-id", str(domain_id()), "--no-plots", *extra)
     try:
         killed_after_s = run.wait_for_sim_time(0.5, RUN_TIMEOUT_S)
         assert killed_after_s < 1.4, "the run went too far before the kill to test anything"
@@ -85,19 +86,30 @@ def sigkill_mid_run(out, node: str) -> tuple[int, str]:
 
 
 def test_unscheduled_inverter_death_is_reported_and_the_run_goes_on_to_its_end(tmp_path):
+    """... and the dead inverter ceases to energise: from its last injection plus the feeder's
+    ``injection_timeout_s`` (1 s) on, the grid has nothing of it (before, its last Q stayed to the end)."""
     out = tmp_path / "killed"
-    code, stderr = sigkill_mid_run(out, "inverter_bus5")
+    code, stderr = sigkill_mid_run(out, "inverter_bus5", "--set", "duration_s=4")
     assert code == 1, stderr
     assert "the run goes on without it" in stderr
-    assert "t = 2.00 / 2.00 s sim" in stderr  # to its end
+    assert "t = 4.00 / 4.00 s sim" in stderr  # to its end
     assert "pvq run: node inverter_bus5 died during the run (signal 9 (SIGKILL) at t = " in stderr
 
     series = load_series(out / "bag")  # closed by the recorder: readable
-    assert series.grid[-1].t_s > 1.9
-    assert series.inverters[3][-1].t_s > 1.9
-    assert all(series.meters[bus][-1].t_s > 1.9 for bus in (2, 4, 6))
-    assert 0.5 <= series.inverters[5][-1].t_s < 1.5  # bus 5 telemetry ends at the kill
+    assert series.grid[-1].t_s > 3.9
+    assert series.inverters[3][-1].t_s > 3.9
+    assert all(series.meters[bus][-1].t_s > 3.9 for bus in (2, 4, 6))
+    last_s = series.inverters[5][-1].t_s
+    assert 0.5 <= last_s < 1.5  # bus 5 telemetry ends at the kill
     assert [d for d in series.dispatches if d.t_s > 1.5]  # the dispatcher went on too
+    from pvq_nodes.ros.bag import read_messages
+    states = [reader.deserialize(m.rawdata, m.msgtype) for m, reader in read_messages(out / "bag", ["/grid/state"])]
+    bus5 = [(s.header.stamp.sec + s.header.stamp.nanosec * 1e-9, list(s.bus).index(5), s) for s in states]
+    before = [s.q_injection_mvar[k] for t, k, s in bus5 if t < last_s]
+    after = [(t, s.q_injection_mvar[k], s.p_injection_mw[k]) for t, k, s in bus5 if t > last_s + 1.1]
+    assert before and max(before) > 0.4, before          # it supplied Q while alive
+    assert after and all(q == 0.0 and p == 0.0 for _, q, p in after), after[:5]
+    assert "the plant at bus 5 has injected nothing for" in read_log(out, "feeder_solver")
 
     summary = read_summary(out)
     assert summary["exit_code"] == 1 and "inverter_bus5 died during the run" in summary["result"]

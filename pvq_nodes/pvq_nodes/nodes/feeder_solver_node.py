@@ -60,6 +60,11 @@ def build_feeder(node: Node, case: Network, plant_buses: list[int], ratings_mva:
         raise config_error(node, "plant_buses", str(exc)) from None
 
 
+#: Default ``injection_timeout_s``: a plant's injections come every 0.02 s of sim time; 1 s (the scenario's
+#: default liveliness lease) leaves room for a real-time run on a loaded host.
+DEFAULT_INJECTION_TIMEOUT_S = 1.0
+
+
 class FeederSolverNode(PacedNode):
     """Solves the feeder's power flow from the devices' physical injections and publishes the state.
 
@@ -79,6 +84,10 @@ class FeederSolverNode(PacedNode):
         v_setpoint = declare_double(self, "v_substation_pu", math.nan,
                                     "initial substation voltage, pu (NaN: the case file's)",
                                     min_value=0.5, max_value=1.5, allow_nan=True)
+        self._injection_timeout_s = declare_double(
+            self, "injection_timeout_s", DEFAULT_INJECTION_TIMEOUT_S,
+            "a plant without a physical injection for this long (sim s) has ceased to energise: its P and Q count "
+            "as 0 until it injects again (0 = never)", min_value=0.0, max_value=3600.0)
         fault_table = declare_link_faults(
             self, "JSON LinkFaultTable; its substation downlink impairs the setpoint (''=none)")
         require_same_length(self, "plant_buses",
@@ -98,6 +107,8 @@ class FeederSolverNode(PacedNode):
 
         self._p_inv_mw = {bus: 0.0 for bus in plant_buses}
         self._q_inv_mvar = {bus: 0.0 for bus in plant_buses}
+        self._last_injection_s: dict[int, float] = {}      # sim time each plant last injected
+        self._tripped: set[int] = set()                     # plants that ceased to energise
         self._loads = {bus: (self._network.buses[self._network.bus_index(bus)].p_load_mw,
                              self._network.buses[self._network.bus_index(bus)].q_load_mvar)
                        for bus in meter_buses}
@@ -154,6 +165,11 @@ class FeederSolverNode(PacedNode):
             return
         self._p_inv_mw[bus] = float(msg.p_mw)
         self._q_inv_mvar[bus] = float(msg.q_mvar)
+        now_s = self.get_clock().now().nanoseconds / NS_PER_S
+        self._last_injection_s[bus] = now_s
+        if bus in self._tripped:
+            self._tripped.discard(bus)
+            self.get_logger().info(f"t = {now_s:.3f} s: the plant at bus {bus} injects again")
 
     def on_load_injection(self, bus: int, msg: PowerInjection) -> None:
         """Take a load's P and Q (load convention) as its bus load."""
@@ -191,8 +207,29 @@ class FeederSolverNode(PacedNode):
         return self._gate.last_rejection
 
     # ----- the physics ------------------------------------------------------------------------------
+    def trip_silent_plants(self, now_s: float) -> None:
+        """A plant whose last injection is older than ``injection_timeout_s`` has ceased to energise (IEEE 1547:
+        an inverter whose controller is gone stops its output): its P and Q are 0 from now until it injects
+        again. The feeder knows only that it hears nothing; a dead process and a stalled one look alike."""
+        if self._injection_timeout_s <= 0.0:
+            return
+        for bus, last_s in self._last_injection_s.items():
+            if bus not in self._tripped and now_s - last_s > self._injection_timeout_s:
+                self._tripped.add(bus)
+                self.get_logger().warning(
+                    f"t = {now_s:.3f} s: the plant at bus {bus} has injected nothing for {now_s - last_s:.3f} s "
+                    f"(> injection_timeout_s {self._injection_timeout_s:g} s): it ceased to energise; its last "
+                    f"P {self._p_inv_mw[bus]:+.4f} MW, Q {self._q_inv_mvar[bus]:+.4f} Mvar count as 0")
+                self._p_inv_mw[bus] = self._q_inv_mvar[bus] = 0.0
+
+    @property
+    def tripped(self) -> frozenset[int]:
+        """The plants that ceased to energise (see :meth:`trip_silent_plants`)."""
+        return frozenset(self._tripped)
+
     def on_solve_timer(self) -> None:
         """Solve the power flow with the latest injections and publish ``/grid/state``."""
+        self.trip_silent_plants(self.get_clock().now().nanoseconds / NS_PER_S)
         stamp = self.get_clock().now().to_msg()
         t_start = time.perf_counter()
         try:

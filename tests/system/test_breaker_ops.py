@@ -6,6 +6,8 @@ open and BRK4b closed, and the scenario interlocks them).
   both are security events of the meter, and neither changes a breaker.
 - The operator of the run's keystore (``--run``) cannot close BRK4a while BRK4b is closed (the interlock), can
   open BRK4b and then close BRK4a; the meter logs who did it; the meter's telemetry shows the load moved back.
+- Role rights (``security.operators``: ``operator`` may operate bus 4, ``alice`` bus 6 only): alice's signed
+  request at bus 4 is refused as not permitted.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ def test_breaker_requests_must_be_an_operators_and_keep_the_interlock(tmp_path: 
     out = tmp_path / "run"
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
     run = Launched("run", "variable_load", "--domain-id", str(domain), "--out", str(out), "--no-plots",
-                   "--rtf", "1", "--set", "duration_s=30")
+                   "--rtf", "1", "--set", "duration_s=30", "--set", "security.operators={operator: [4], alice: [6]}")
     try:
         run.wait_for_sim_time(5.0, RUN_TIMEOUT_S)          # the thesis' switching at 1.1 s is done
 
@@ -49,6 +51,9 @@ def test_breaker_requests_must_be_an_operators_and_keep_the_interlock(tmp_path: 
         assert closed.returncode == 0 and "(now closed)" in closed.stdout, closed.stdout + closed.stderr
         other_run = breaker("BRK4a", "open", "--keystore", str(out / "run.keys.json"), "--session", "ab" * 16)
         assert other_run.returncode == 1 and "refused: forged" in other_run.stdout, other_run.stdout
+        alice = breaker("BRK4a", "open", "--run", str(out), "--operator", "alice")
+        assert alice.returncode == 1, alice.stdout + alice.stderr
+        assert "refused: not permitted: operator alice may not operate the breakers of bus 4" in alice.stdout
         code, stderr = run.finish(RUN_TIMEOUT_S)
     finally:
         run.kill()
@@ -56,7 +61,7 @@ def test_breaker_requests_must_be_an_operators_and_keep_the_interlock(tmp_path: 
     summary = read_summary(out)
     rows = {(r["reporter"], r["kind"], r["source"]): r for r in summary["security_events"]["events"]}
     refused = rows[("meter_bus4", "breaker_refused", "/meter/bus4/operate_breaker")]
-    assert refused["count"] == 2 and "an unnamed caller: unauthenticated" in refused["detail"], refused
+    assert refused["count"] == 3 and "an unnamed caller: unauthenticated" in refused["detail"], refused
     log = read_log(out, "meter_bus4")
     assert "operate_breaker BRK4b open by operator operator (signed): ok" in log, log[-3000:]
     assert "operate_breaker BRK4a close by operator operator (signed): ok" in log, log[-3000:]

@@ -148,6 +148,9 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                           "schedule_breaker": [op.breaker for op in load.schedule],
                           "schedule_action": [op.action.value for op in load.schedule],
                           "breaker_interlocks": [",".join(group) for group in load.interlocks]})
+        allowed = security.operators_of(load.bus) if auth else None
+        if allowed is not None:         # security.operators: only these may operate this meter's breakers
+            meter.update({"restrict_operators": True, "breaker_operators": allowed})
         _zero_wall_time(meter, "meter", lockstep)
         params[load.node_name] = meter
     dispatch = scenario.dispatch

@@ -44,9 +44,11 @@ def make_run_keystore(plan: RunPlan) -> Path | None:
     if not (security.enabled and security.per_run) or security.keystore is None:
         return None
     try:
-        # the run's devices and one operator, whose key `pvq breaker --run` signs with
+        # the run's devices and its operators (security.operators, else one whose key `pvq breaker --run`
+        # signs with)
+        operators = [name for name, _ in security.operators] if security.operators else [DEFAULT_OPERATOR]
         create_keystore(security.keystore, device_names(plan.scenario.plant_buses, plan.scenario.meter_buses)
-                        + [operator_device(DEFAULT_OPERATOR)], overwrite=True)
+                        + [operator_device(name) for name in operators], overwrite=True)
     except KeystoreError as exc:
         raise RunError(f"cannot write the run's keystore: {exc}") from None
     return security.keystore

@@ -28,8 +28,9 @@ from pvq_nodes.ros.convert import (NS_PER_S, BreakerActionError, BusVoltageReade
                                    load_meter_msg, power_injection_msg)
 from pvq_nodes.ros.lockstep import PacedNode
 from pvq_nodes.ros.node_main import run_node
-from pvq_nodes.ros.params import (config_error, declare_bool_array, declare_double, declare_double_array,
-                                  declare_int, declare_string, declare_string_array, require_same_length)
+from pvq_nodes.ros.params import (config_error, declare_bool, declare_bool_array, declare_double,
+                                  declare_double_array, declare_int, declare_string, declare_string_array,
+                                  require_same_length)
 from pvq_nodes.ros.qos import (PHYSICS_QOS, STATE_QOS, TELEMETRY_QOS, lean_publisher_events, reliable,
                                with_deadline)
 from pvq_nodes.ros.security_events import security_reporter
@@ -57,6 +58,12 @@ class LoadMeterNode(PacedNode):
                              "deadline is telemetry_period_s divided by it)", min_value=1e-6, max_value=1e6)
 
         self._signer, self._authority, self._require_auth = declare_meter_auth(self, meter_device(self._bus))
+        restrict = declare_bool(self, "restrict_operators", False,
+                                "only the operators of breaker_operators may operate these breakers (false: "
+                                "every operator of the keystore)")
+        allowed = declare_string_array(self, "breaker_operators", "the operators who may operate these breakers, "
+                                                                  "with restrict_operators")
+        self._operators = frozenset(allowed) if restrict else None
         self._security = security_reporter(self)
         self._v_pu = math.nan
         self._samples_published = 0                 # the next telemetry's sequence number
@@ -197,9 +204,14 @@ class LoadMeterNode(PacedNode):
         if not authority.checks or (not len(request.auth_tag) and not self._require_auth):
             return None                 # no keystore, or the transition mode's untagged request
         issue_ns = int(request.issue_time.sec) * NS_PER_S + int(request.issue_time.nanosec)
-        return authority.refusal(BreakerRequest(
+        refusal = authority.refusal(BreakerRequest(
             bus=self._bus, breaker=request.breaker, action=int(request.action), operator=request.operator_name,
             sequence=int(request.sequence), issue_time_ns=issue_ns, auth_tag=bytes(request.auth_tag)), now_s)
+        if refusal is None and self._operators is not None and request.operator_name not in self._operators:
+            allowed = ", ".join(sorted(self._operators)) or "nobody"
+            refusal = (f"not permitted: operator {request.operator_name} may not operate the breakers of bus "
+                       f"{self._bus} (security.operators: {allowed})")
+        return refusal
 
     def publish_telemetry(self) -> None:
         """Publish P, Q of the closed branches (or the constant load), the bus voltage and the breakers."""

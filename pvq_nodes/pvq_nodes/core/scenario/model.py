@@ -188,6 +188,8 @@ class SecuritySpec:
     :ivar per_run: the keystore is (to be) made by the launcher for this run.
     :ivar session: the run's session id (:func:`pvq_nodes.core.auth.new_session_id`), set by :meth:`for_run`;
         ``""`` = none yet (the nodes would use the long-term keys).
+    :ivar operators: ``security.operators``: ``(name, meter buses)`` of each operator, who may operate only those
+        meters' breakers; None = every operator of the keystore may operate every breaker.
     """
 
     keystore: Path | None = None
@@ -195,6 +197,7 @@ class SecuritySpec:
     authenticate: bool = True
     per_run: bool = False
     session: str = ""
+    operators: tuple[tuple[str, tuple[int, ...]], ...] | None = None
 
     def __post_init__(self) -> None:
         if self.authenticate and self.keystore is None:
@@ -221,6 +224,12 @@ class SecuritySpec:
             return self
         keystore = Path(run_keystore) if self.per_run else self.keystore
         return replace(self, keystore=keystore, session=str(session))
+
+    def operators_of(self, bus: int) -> list[str] | None:
+        """The operators who may operate the breakers of the meter at ``bus`` (None: every operator)."""
+        if self.operators is None:
+            return None
+        return [name for name, buses in self.operators if int(bus) in buses]
 
     def record(self) -> dict[str, Any]:
         """The run's authentication for ``summary.json``: ``mode``, ``keystore``, ``require_auth``, ``session``."""

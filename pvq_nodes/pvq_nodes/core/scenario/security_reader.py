@@ -1,7 +1,8 @@
 """Reader of the ``security`` section: authenticated commands with the scenario's keystore, with a keystore
 made for each run (no ``security.keystore``), or none (``authenticate: false``).
 
-A keystore path is relative to the scenario file; when read, it must hold a key for every device of the run.
+A keystore path is relative to the scenario file; when read, it must hold a key for every device of the run
+and for every operator of ``security.operators`` (who may operate the breakers of which meters).
 """
 
 from __future__ import annotations
@@ -11,13 +12,14 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from ..auth import KeystoreError, device_names, load_keystore
+from ..auth.operators import operator_device
 from .errors import one_line
 from .fields import FieldReader
 from .model import PlantSpec, SecuritySpec
 
 __all__ = ["read_security"]
 
-_SECURITY_KEYS = ("keystore", "require_auth", "authenticate")
+_SECURITY_KEYS = ("keystore", "require_auth", "authenticate", "operators")
 
 
 def read_security(value: Any, path: Path, name: str, plants: Sequence[PlantSpec], ctx: FieldReader,
@@ -55,15 +57,49 @@ def read_security(value: Any, path: Path, name: str, plants: Sequence[PlantSpec]
                                                     "tags; for no authentication write security.authenticate: false")
     else:
         require_auth = authenticate
+    operators = _read_operators(raw.get("operators"), at + ("operators",), meter_buses, ctx)
+    if operators is not None and not authenticate:
+        raise ctx.error(at + ("operators",), "given, but security.authenticate is false: no request is signed, so "
+                                             "no operator can be told apart")
     if keystore is not None and read_keystore:
         try:
             store = load_keystore(keystore)
         except KeystoreError as exc:
             raise ctx.error(at + ("keystore",), one_line(exc)) from None
         devices = device_names((p.bus for p in plants), meter_buses)
+        devices += [operator_device(op) for op, _ in operators or ()]
         missing = store.missing(devices)
         if missing:
             raise ctx.error(at + ("keystore",), f"{keystore} has no key for {', '.join(missing)} (the run needs "
                                                 f"{', '.join(devices)}); create one with `pvq keys create {name} "
                                                 f"--out {keystore}`")
-    return SecuritySpec(keystore=keystore, require_auth=require_auth, authenticate=authenticate)
+    return SecuritySpec(keystore=keystore, require_auth=require_auth, authenticate=authenticate,
+                        operators=operators)
+
+
+def _read_operators(value: Any, at: tuple, meter_buses: Sequence[int],
+                    ctx: FieldReader) -> tuple[tuple[str, tuple[int, ...]], ...] | None:
+    """``operators: {alice: [4, 6], bob: [6]}``: who may operate the breakers of which meters (by bus); None
+    when absent (every operator of the keystore may operate every breaker)."""
+    if value is None:
+        return None
+    if not isinstance(value, dict) or not value:
+        raise ctx.error(at, "must map operator names to the buses of the meters they may operate, e.g. "
+                            "{alice: [4, 6]}")
+    out = []
+    for name, buses in value.items():
+        where = at + (str(name),)
+        try:
+            operator_device(str(name))
+        except ValueError as exc:
+            raise ctx.error(where, str(exc)) from None
+        entries = ctx.sequence(buses, where, "meter buses")
+        numbers = []
+        for k, bus in enumerate(entries):
+            number = ctx.integer(bus, where + (k,))
+            if number not in meter_buses:
+                raise ctx.error(where + (k,), f"bus {number} has no load meter (meters at: "
+                                              f"{', '.join(map(str, meter_buses)) or 'none'})")
+            numbers.append(number)
+        out.append((str(name), tuple(numbers)))
+    return tuple(out)

@@ -96,5 +96,21 @@ def test_older_samples_are_counted_and_refused_samples_never_clear_a_lost_link()
         book.refuse("meter/bus9", "forged: x")
 
 
+def test_a_copy_of_a_booked_sample_is_a_replay_and_a_reordered_one_is_not():
+    book = InputBook([3], [4])
+    for k, stamp in enumerate((1.00, 1.02, 1.04)):
+        assert book.record_meter(4, 3.0, 1.7, stamp, sequence=k)
+    assert not book.record_meter(4, 3.0, 1.7, 1.02, sequence=1)               # the captured sample, again
+    assert not book.record_meter(4, 3.0, 1.7, 1.04, sequence=2)               # even the newest one
+    assert not book.record_meter(4, 3.0, 1.7, 1.03, sequence=7)               # older, never booked: reordered
+    assert book.refusals() == {"meter/bus4": {"replayed": 2, "out_of_order": 1}}
+    assert any("replayed" in line for line in book.take_rejections())
+    assert book.record_meter(4, 3.0, 1.7, 1.04)                               # without a sequence: not checked
+    for k in range(300):                                                      # the window forgets the oldest
+        book.record_inverter(3, 0.1, 2.0 + k * 0.02, sequence=k)
+    assert book.record_inverter(3, 0.1, 8.0, sequence=0)                      # (2.0, 0) fell out of the window
+    assert not book.record_inverter(3, 0.1, 8.0, sequence=0)
+
+
 def test_the_canonical_lengths_are_the_documented_ones():
     assert len(inverter_sample_bytes(**INVERTER)) == 71 and len(meter_sample_bytes(**METER)) == 54

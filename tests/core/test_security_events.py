@@ -57,6 +57,7 @@ def test_a_runs_events_fold_into_totals_by_kind_and_source():
 
 
 @pytest.mark.parametrize("kind, security", [("unauthenticated", True), ("forged", True), ("future", True),
+                                            ("replayed", True),
                                             ("out_of_order", False), ("invalid", False)])
 def test_telemetry_refusals_of_an_intruder_are_security_events(kind, security):
     assert telemetry_refusal_is_security(kind) is security

@@ -80,7 +80,7 @@ def test_authenticated_telemetry_refuses_fakes_and_replays(tmp_path: Path):
     refused = summary["telemetry_refused"]
     assert refused.get("meter/bus4", {}).get("unauthenticated", 0) > 0, refused
     assert refused.get("inverter/bus3", {}).get("forged", 0) > 0, refused
-    assert refused.get("meter/bus6", {}).get("out_of_order", 0) > 0, (refused, said)
+    assert refused.get("meter/bus6", {}).get("replayed", 0) > 0, (refused, said)
     assert "unauthenticated" not in refused.get("inverter/bus5", {}) and "forged" not in refused.get("meter/bus6", {})
     log = read_log(out, "opf_dispatcher")
     assert "telemetry from meter/bus4 refused: unauthenticated: no auth_tag" in log, log[-3000:]
@@ -88,6 +88,7 @@ def test_authenticated_telemetry_refuses_fakes_and_replays(tmp_path: Path):
     assert "telemetry refused" in (out / "summary.txt").read_text()
     rows = event_rows(summary)
     assert {("telemetry_refused", "meter/bus4"), ("telemetry_refused", "inverter/bus3"),
+            ("telemetry_refused", "meter/bus6"),
             ("extra_writer", "/meter/bus4/telemetry"), ("extra_writer", "/inverter/bus3/telemetry"),
             ("extra_writer", "/meter/bus6/telemetry")} <= set(rows), rows
     # a flood is counted, not sent sample by sample: about one message a second per kind and source

@@ -8,6 +8,7 @@ Inputs are named ``inverter/bus<N>`` and ``meter/bus<N>``. No ROS; time is alway
 
 from __future__ import annotations
 
+import collections
 import enum
 import math
 from dataclasses import dataclass
@@ -20,7 +21,9 @@ from typing import Iterable, Mapping
 FUTURE_TOLERANCE_S = 0.5
 #: Kinds of refusal the book counts per input (:meth:`InputBook.refusals`); a verifier's reason is counted
 #: under the word before its colon (``unauthenticated``, ``forged``).
-REFUSAL_KINDS = ("unauthenticated", "forged", "future", "out_of_order", "invalid")
+REFUSAL_KINDS = ("unauthenticated", "forged", "future", "replayed", "out_of_order", "invalid")
+#: How many booked samples per input the book remembers by (stamp, sequence) to know a replay of one.
+REPLAY_WINDOW = 256
 
 __all__ = [
     "DispatchInputError",
@@ -84,7 +87,9 @@ class InputBook:
     remembered until :meth:`take_rejections` collects it, so that the next dispatch can raise the bad-input
     alarm. A sample older than the one stored (stamp going backwards: reordered delivery or a replay) is refused,
     and so is one stamped more than :data:`FUTURE_TOLERANCE_S` after the ``now_s`` given with it. Every refusal
-    is counted per input and kind (:meth:`refusals`), also those of a tag verifier (:meth:`refuse`). A link marked
+    is counted per input and kind (:meth:`refusals`), also those of a tag verifier (:meth:`refuse`). A sample given
+    with its ``sequence`` that has the stamp and sequence of one of the last :data:`REPLAY_WINDOW` booked is a
+    copy of it (``replayed``), which a reordered delivery never is. A link marked
     lost (:meth:`set_link_lost`) is cleared by the next sample on it that is neither older than the stored one
     nor from the future, stored or not (a sample with a bad value still proves the link); a sample refused by the
     verifier never reaches the book.
@@ -96,6 +101,8 @@ class InputBook:
         self._rejections: dict[str, str] = {}
         self._lost: set[str] = set()
         self._refusals: dict[str, dict[str, int]] = {}
+        self._booked: dict[str, collections.deque[tuple[float, int]]] = {}
+        self._booked_keys: dict[str, set[tuple[float, int]]] = {}
 
     @property
     def plant_buses(self) -> tuple[int, ...]:
@@ -113,7 +120,8 @@ class InputBook:
 
     def record_inverter(self, bus: int, p_mw: float, stamp_s: float, *, q_mvar: float | None = None,
                         v_pu: float | None = None, control_mode: int | None = None,
-                        s_rating_mva: float | None = None, now_s: float | None = None) -> bool:
+                        s_rating_mva: float | None = None, now_s: float | None = None,
+                        sequence: int | None = None) -> bool:
         """Store a plant's telemetry taken at ``stamp_s``: real power (MW, generator convention) and, when
         given, its reactive power (Mvar), PCC voltage (pu) and control mode (``InverterTelemetry.MODE_*``).
 
@@ -121,12 +129,14 @@ class InputBook:
         negative, zero, NaN or infinite marks the whole sample as corrupt), the OPF keeps the configured one.
 
         :returns: True if stored; False if refused (non-finite, bad mode, bad rating, from the future after
-            ``now_s``) or older than the stored sample.
+            ``now_s``, a copy of a booked sample by ``sequence``) or older than the stored sample.
         :raises DispatchInputError: ``bus`` is not a monitored plant.
         """
         if int(bus) not in self._inverters:
             raise DispatchInputError(f"no monitored plant at bus {bus} (plants: {list(self._inverters)})")
         name = inverter_input_name(bus)
+        if self._replayed(name, stamp_s, sequence):
+            return False
         if not self._fresh(name, self._inverters[int(bus)], stamp_s, now_s):
             return False
         self._lost.discard(name)
@@ -150,10 +160,11 @@ class InputBook:
         sample = Measurement(float(p_mw), math.nan if q_mvar is None else float(q_mvar), float(stamp_s),
                              math.nan if v_pu is None else float(v_pu), control_mode)
         self._inverters[int(bus)] = sample
+        self._remember(name, stamp_s, sequence)
         return True
 
     def record_meter(self, bus: int, p_mw: float, q_mvar: float, stamp_s: float, *,
-                     now_s: float | None = None) -> bool:
+                     now_s: float | None = None, sequence: int | None = None) -> bool:
         """Store a monitored load's measured P and Q (MW, Mvar, load convention) taken at ``stamp_s``.
 
         :returns: True if stored; False if refused (non-finite, from the future after ``now_s``) or older
@@ -163,13 +174,36 @@ class InputBook:
         if int(bus) not in self._meters:
             raise DispatchInputError(f"no monitored load at bus {bus} (monitored: {list(self._meters)})")
         name = meter_input_name(bus)
+        if self._replayed(name, stamp_s, sequence):
+            return False
         if not self._fresh(name, self._meters[int(bus)], stamp_s, now_s):
             return False
         self._lost.discard(name)
         if not self._all_finite(name, {"p_mw": p_mw, "q_mvar": q_mvar, "stamp_s": stamp_s}):
             return False
         self._meters[int(bus)] = Measurement(float(p_mw), float(q_mvar), float(stamp_s))
+        self._remember(name, stamp_s, sequence)
         return True
+
+    def _replayed(self, name: str, stamp_s: float, sequence: int | None) -> bool:
+        """True (counted) when ``(stamp_s, sequence)`` is that of a sample booked before."""
+        if sequence is None or (float(stamp_s), int(sequence)) not in self._booked_keys.get(name, ()):
+            return False
+        self._rejections[name] = (f"{name} sample stamped {float(stamp_s):.6g} s, sequence {int(sequence)} refused: "
+                                  f"replayed (a copy of a sample booked before)")
+        self._count(name, "replayed")
+        return True
+
+    def _remember(self, name: str, stamp_s: float, sequence: int | None) -> None:
+        if sequence is None:
+            return
+        keys = self._booked_keys.setdefault(name, set())
+        window = self._booked.setdefault(name, collections.deque())
+        key = (float(stamp_s), int(sequence))
+        keys.add(key)
+        window.append(key)
+        if len(window) > REPLAY_WINDOW:
+            keys.discard(window.popleft())
 
     def refuse(self, name: str, reason: str) -> bool:
         """Count a sample of input ``name`` that was refused before it reached the book (a tag that does not

@@ -44,7 +44,7 @@ REPEAT_PERIOD_S = 1.0
 #: Telemetry refusal kinds (:class:`pvq_nodes.core.dispatch_inputs.InputBook`) that only an intruder causes;
 #: ``out_of_order`` (a jittered link reorders) and ``invalid`` (a device's own bad value) are the link's and the
 #: device's, and stay in ``telemetry_refused`` only.
-_TELEMETRY_SECURITY = ("unauthenticated", "forged", "future")
+_TELEMETRY_SECURITY = ("unauthenticated", "forged", "future", "replayed")
 #: Beginnings of the command and setpoint refusals (:mod:`pvq_nodes.core.command_gate`) that only an intruder
 #: causes; ``expired`` and ``out of order`` are what a slow or jittered link does.
 _COMMAND_SECURITY = ("authentication failed", "replay", "from the future")

@@ -370,7 +370,7 @@ class OpfDispatcherNode(PacedNode):
         was_lost = book.link_lost(name)
         book.record_inverter(bus, msg.p_mw, time_msg_to_s(msg.header.stamp), q_mvar=msg.q_mvar, v_pu=msg.v_pu,
                              control_mode=int(msg.control_mode), s_rating_mva=msg.s_rating_mva,
-                             now_s=self._now_s())
+                             now_s=self._now_s(), sequence=self._replay_key(name, msg))
         if was_lost:
             self._say_link_back(name, msg.header.stamp)
 
@@ -381,9 +381,15 @@ class OpfDispatcherNode(PacedNode):
         if not self._authentic(check_meter_msg, name, msg):
             return
         was_lost = book.link_lost(name)
-        book.record_meter(bus, msg.p_mw, msg.q_mvar, time_msg_to_s(msg.header.stamp), now_s=self._now_s())
+        book.record_meter(bus, msg.p_mw, msg.q_mvar, time_msg_to_s(msg.header.stamp), now_s=self._now_s(),
+                          sequence=self._replay_key(name, msg))
         if was_lost:
             self._say_link_back(name, msg.header.stamp)
+
+    def _replay_key(self, name: str, msg: Any) -> int | None:
+        """The sample's sequence, by which the book knows a replay; None for an input also heard on a second,
+        unsupervised reader (an incompatible writer's), where a genuine sample arrives twice."""
+        return None if name in self._also_unsupervised else int(msg.sequence)
 
     def _now_s(self) -> float | None:
         """The node's time for the book's future check; None while it has none yet (sim time before the first

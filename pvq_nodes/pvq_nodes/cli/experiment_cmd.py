@@ -24,8 +24,8 @@ DEFAULT_FALLBACKS = "hold,unity,volt_var"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    exp = subparsers.add_parser("experiment", help="communication-loss experiments",
-                                description="Communication-loss experiments over real DDS.")
+    exp = subparsers.add_parser("experiment", help="communication-loss and attack experiments",
+                                description="Communication-loss and attack experiments over real DDS.")
     verbs = exp.add_subparsers(dest="verb", metavar="VERB", parser_class=type(exp))
     verbs.required = True
     comm = verbs.add_parser("comm-loss", help="a scenario under each fault and fallback, against the baselines",
@@ -55,6 +55,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     faults = verbs.add_parser("faults", help="list the shipped fault presets")
     faults.set_defaults(func=run_list_faults)
+
+    from pvq_nodes.core.attacks import ATTACK_KINDS
+    attacks = verbs.add_parser("attacks", help="a scenario under each attack, authenticated and not",
+                               description="Run SCENARIO unattacked, then under each attack (one attacker "
+                                           "process with no keys) with authentication on and off; report "
+                                           "detection and effect. Attacks: " + ", ".join(ATTACK_KINDS) + ".")
+    attacks.add_argument("scenario", metavar="SCENARIO", help="shipped scenario name or a YAML path")
+    attacks.add_argument("--attacks", default=None, metavar="A1,A2", help="attacks to run (default: all)")
+    attacks.add_argument("--from", dest="from_s", type=float, default=0.2, metavar="S",
+                         help="run time at which each attack starts, s (default 0.2)")
+    attacks.add_argument("--out", type=Path, default=None, metavar="DIR",
+                         help="output folder (default runs/attacks-<scenario>-<YYYYmmdd-HHMMSS>)")
+    attacks.add_argument("--rtf", type=float, default=None, metavar="X", help="real-time factor of every run")
+    attacks.add_argument("--domain-id", type=int, default=None, metavar="N", help="ROS_DOMAIN_ID of the runs")
+    attacks.add_argument("--no-plots", action="store_true", help="no PNG figure")
+    attacks.add_argument("--dry-run", action="store_true", help="validate every variant and list them")
+    attacks.set_defaults(func=run_attacks)
 
 
 def run_list_faults(_args: argparse.Namespace) -> int:
@@ -103,3 +120,35 @@ def run_comm_loss(args: argparse.Namespace) -> int:
     if result.failed:
         print(f"pvq experiment: failed runs: {', '.join(result.failed)}", file=sys.stderr)
     return result.exit_code
+
+
+def run_attacks(args: argparse.Namespace) -> int:
+    import math
+
+    from pvq_nodes.launch.attack_experiment import plan_attacks, run_attack_experiment
+    from pvq_nodes.launch.experiment import ExperimentError
+    from pvq_nodes.launch.plan import default_out_dir
+
+    if args.rtf is not None and (not math.isfinite(args.rtf) or args.rtf <= 0):
+        raise CliError(f"--rtf {args.rtf:g}: must be a positive number")
+    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
+        raise CliError(f"--domain-id {args.domain_id}: must be within 0..232")
+    try:
+        variants = plan_attacks(args.scenario, args.attacks, from_s=args.from_s, rtf=args.rtf)
+    except ExperimentError as exc:
+        raise CliError(str(exc)) from None
+    name = variants[0].scenario.name
+    if args.dry_run:
+        for v in variants:
+            what = "no attack" if v.attack is None else f"{v.attack['kind']} on {v.attack['target'] or '-'} from " \
+                                                        f"{v.attack['from_s']:g} s"
+            print(f"{v.key:32s} authentication {'on ' if v.authenticated else 'off'}  {what}")
+        return 0
+    out = args.out or default_out_dir(f"attacks-{name}")
+    try:
+        code, _doc = run_attack_experiment(variants, out, scenario_name=name, domain_id=args.domain_id,
+                                           plots=not args.no_plots, stream=sys.stderr)
+    except ExperimentError as exc:
+        raise CliError(str(exc)) from None
+    print(f"pvq experiment: wrote {Path(out).resolve() / 'experiment.json'}", file=sys.stderr)
+    return code

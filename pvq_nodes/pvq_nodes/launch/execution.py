@@ -308,6 +308,8 @@ def _run_processes(plan: RunPlan, supervisor: Supervisor, watcher: RemoteGraphWa
         _say(stream, f"pvq run: warning: the recorder does not record {', '.join(missing)} yet; starting anyway")
     supervisor.start(specs[NODE_SCENARIO_CLOCK])
     clock = supervisor.process(NODE_SCENARIO_CLOCK)
+    for spec in plan.attackers:        # the scenario's attacks (docs/security.md, "Attacks")
+        supervisor.start(spec)
     lockstep = plan.scenario.lockstep
     deadline = time.monotonic() + (SETTLE_LIMIT_S + LOCKSTEP_STALL_LIMIT_S if lockstep else
                                    WATCHDOG_FACTOR * plan.scenario.wall_time_s + WATCHDOG_MARGIN_S)
@@ -382,6 +384,7 @@ def _report(plan: RunPlan, result: RunResult, *, plots: bool, stream: TextIO | N
                "wall_time_s": round(result.wall_time_s, 3), "out_dir": str(plan.out_dir),
                "process_events": result.process_events, "node_deaths": result.node_deaths,
                "cpu_latency": result.cpu_latency, "security": scenario.security.record(),
+               "attacks": [attack.record() for attack in scenario.attacks],
                **({"network_hosts": result.network_hosts, "network_actions": result.network_actions}
                   if plan.test_hosts is not None else {})})
     write_summary(result.summary, plan.out_dir)

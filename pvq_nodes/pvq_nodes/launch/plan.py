@@ -177,6 +177,7 @@ class RunPlan:
     :ivar test_hosts: the network namespaces of ``faults.network.hosts`` (not created yet; :func:`execute`
         opens and closes them), ``None`` for a run without test hosts.
     :ivar network_actions: ``faults.network.actions``, in time order.
+    :ivar attackers: one process per ``attacks:`` entry (``attacker_<k>``), started once the clock runs.
     """
 
     scenario: Scenario
@@ -192,6 +193,7 @@ class RunPlan:
     events: tuple[ProcessEvent, ...] = ()
     test_hosts: TestHosts | None = field(default=None, repr=False, compare=False)
     network_actions: tuple[NetworkAction, ...] = ()
+    attackers: tuple[ProcessSpec, ...] = ()
 
     @property
     def node_names(self) -> list[str]:
@@ -216,7 +218,7 @@ class RunPlan:
 
     def command_lines(self) -> list[str]:
         """The command of every process, for ``--dry-run`` and the logs."""
-        return [" ".join(spec.command) for spec in self.specs]
+        return [" ".join(spec.command) for spec in self.specs + self.attackers]
 
     def spec(self, name: str) -> ProcessSpec:
         """The process of node ``name``; :class:`KeyError` naming the nodes otherwise."""
@@ -340,7 +342,7 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
     return RunPlan(scenario=scenario, out_dir=out, params_path=params_path, bag_dir=bag_dir, logs_dir=logs_dir,
                    domain_id=domain, specs=tuple(specs), expected_subscribers=expected,
                    recorder_topics=tuple(recorded), env=env, events=events, test_hosts=test_hosts,
-                   network_actions=actions)
+                   network_actions=actions, attackers=_attacker_specs(scenario, exe, logs_dir))
 
 
 def event_schedule(plan: RunPlan) -> EventSchedule:
@@ -353,3 +355,21 @@ def event_schedule(plan: RunPlan) -> EventSchedule:
     except EventScheduleError as exc:
         source = plan.scenario.source.name if plan.scenario.source is not None else plan.scenario.name
         raise RunError(f"{source}: {exc}") from None
+
+
+ATTACKER_MODULE = "pvq_nodes.nodes.attacker_node"
+
+
+def _attacker_specs(scenario: Scenario, exe: str, logs_dir: Path) -> tuple[ProcessSpec, ...]:
+    """The processes of ``attacks:``: ``attacker_<k>``, each a plain node of the SCADA domain with its attack's
+    parameters on the command line (docs/security.md, "Attacks")."""
+    specs = []
+    for k, attack in enumerate(scenario.attacks, 1):
+        name = f"attacker_{k}"
+        argv = [exe, "-m", ATTACKER_MODULE, "--ros-args", "-r", f"__node:={name}", "-p", f"attack:={attack.kind}",
+                "-p", f"from_s:={float(attack.from_s)!r}", "-p", f"to_s:={float(attack.to_s)!r}",
+                "-p", f"bus:={int(attack.bus)}"]
+        if attack.breaker:
+            argv += ["-p", f"breaker:={attack.breaker}"]
+        specs.append(ProcessSpec(name, tuple(argv), logs_dir / f"{name}.log", dumps_stacks=True))
+    return tuple(specs)

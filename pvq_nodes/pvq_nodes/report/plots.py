@@ -185,3 +185,33 @@ def plot_experiment(rows: Sequence[dict], series: dict[str, RunSeries | None], o
         ax.legend(loc="best", fontsize="small")
         written.append(_save(fig, out / f"experiment_losses_{fault}.png"))
     return written
+
+
+def plot_attacks(records: Sequence[dict], path: str | Path, *, title: str = "") -> Path:
+    """``pvq experiment attacks``: per attack, with authentication on and off, the largest change of a Qcmd
+    against the unattacked run and the losses against it; a detected attack's bar is hatched."""
+    kinds = list(dict.fromkeys(r["attack"] for r in records))
+    fig, axes = plt.subplots(2, 1, figsize=(max(6.0, 1.1 * len(kinds) + 2.0), 6.5), sharex=True)
+    width = 0.38
+    for panel, (key, label) in zip(axes, (("max_qcmd_change_mvar", "largest Qcmd change (Mvar)"),
+                                          ("losses_vs_baseline_pct", "losses vs unattacked (%)"))):
+        for offset, authenticated, colour in ((-width / 2, True, "tab:green"), (width / 2, False, "tab:red")):
+            labelled = False
+            for k, kind in enumerate(kinds):
+                row = next((r for r in records if r["attack"] == kind and r["authenticated"] is authenticated),
+                           None)
+                value = None if row is None else row.get(key)
+                if value is None:
+                    continue
+                panel.bar(k + offset, value, width, color=colour, hatch="//" if row["detected"] else None,
+                          edgecolor="black", label=None if labelled else
+                          "authentication " + ("on" if authenticated else "off"))
+                labelled = True
+        panel.set_ylabel(label)
+        panel.axhline(0.0, color="black", linewidth=0.6)
+        panel.grid(True, axis="y", alpha=0.3)
+    axes[0].legend(loc="best", fontsize="small", title="hatched: detected", title_fontsize="small")
+    axes[-1].set_xticks(range(len(kinds)), kinds, rotation=30, ha="right")
+    if title:
+        axes[0].set_title(title)
+    return _save(fig, Path(path))

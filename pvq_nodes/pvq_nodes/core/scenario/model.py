@@ -12,6 +12,7 @@ from dataclasses import dataclass, field as dc_field, replace
 from pathlib import Path
 from typing import Any, Sequence
 
+from ..attacks import Attack
 from ..breakers import BreakerPanel, LoadBranch, ScheduledOperation
 from ..local_control import FallbackSpec
 from ..fault_events import NetworkFaults, ProcessEvent
@@ -321,6 +322,7 @@ class Scenario:
     security: SecuritySpec = dc_field(default_factory=SecuritySpec)          # ``security``
     pace: Pace = Pace.REALTIME             # ``pace`` (its default depends on duration_s: the reader's rule)
     real_time_factor_given: bool = False   # ``real_time_factor`` was set by an override (``--rtf``, ``--set``)
+    attacks: tuple[Attack, ...] = ()       # ``attacks``: attacker processes of the run (docs/security.md)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "pace", Pace(self.pace))

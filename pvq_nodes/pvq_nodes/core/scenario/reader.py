@@ -15,6 +15,7 @@ from typing import Any, Mapping
 from ..casefile import CaseFileError, read_case, shipped_cases
 from ..network import Network, NetworkError
 from ..profiles import short_repr
+from .attacks_reader import read_attacks
 from .devices_reader import read_loads, read_plants
 from .dispatch_reader import read_dispatch
 from .errors import ScenarioError, format_number, one_line
@@ -34,7 +35,7 @@ V_SUBSTATION_RANGE_PU = (0.8, 1.2)            # a plausibility limit rather than
 _NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")
 _TOP_KEYS = ("name", "description", "network", "duration_s", "real_time_factor", "clock_step_s",
              "telemetry_period_s", "solver_period_s", "v_substation_pu", "dispatch", "plants", "loads",
-             "fallback", "faults", "processes", "security", "pace")
+             "fallback", "faults", "processes", "security", "pace", "attacks")
 
 DEFAULT_CLOCK_STEP_S = 0.005
 DEFAULT_TELEMETRY_PERIOD_S = 0.02
@@ -122,7 +123,8 @@ def _build_scenario(data: Any, path: Path, ctx: FieldReader, *, read_keystore: b
                     processes=read_processes(top.get("processes"), events, ctx),
                     security=read_security(top.get("security"), path, name, plants, ctx, read_keystore,
                                            meter_buses=[ld.bus for ld in loads]),
-                    pace=pace, real_time_factor_given=ctx.is_overridden(["real_time_factor"]))
+                    pace=pace, real_time_factor_given=ctx.is_overridden(["real_time_factor"]),
+                    attacks=read_attacks(top.get("attacks"), plants, loads, duration_s, ctx))
 
 
 def _read_pace(value: Any, duration_s: float, ctx: FieldReader) -> Pace:

@@ -1,0 +1,56 @@
+"""Attacks a scenario can run against itself (``attacks:``): what each does, on which target, when.
+
+An :class:`Attack` is one attacker process of the run (:mod:`pvq_nodes.nodes.attacker_node`): a plain ROS
+participant on the run's SCADA domain with no keys, as anyone who can join the domain is (docs/security.md,
+"Threat model"). Its kind says what it sends from ``from_s`` to ``to_s`` of the run's time (the SCADA copy of
+``/clock``). No ROS.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["ATTACK_KINDS", "Attack", "FAKE_METER_Q_MVAR", "FAKE_INVERTER_P_MW", "FUTURE_STAMP_S",
+           "ROGUE_CLOCK_S", "SPOOFED_V_PU"]
+
+#: kind -> (what it is, the target it takes: "meter", "inverter", "breaker" or "" for none)
+ATTACK_KINDS: dict[str, tuple[str, str]] = {
+    "fdi_meter": ("false data injection: a load meter's telemetry, live-stamped, untagged, Q = -2.5 Mvar",
+                  "meter"),
+    "fdi_inverter": ("false data injection: an inverter's telemetry, live-stamped, with a random tag, P = 0.45 MW",
+                     "inverter"),
+    "fdi_future": ("false data injection stamped t = 1e6 s (a meter's telemetry)", "meter"),
+    "replay": ("a genuine sample of a meter, captured and sent again every 5 ms", "meter"),
+    "flood": ("a flood of untagged Qcmds, one every 1 ms, on an inverter's command topic", "inverter"),
+    "rogue_clock": ("/clock at t = 1000 s on the SCADA domain, every 0.2 s", ""),
+    "rogue_breaker": ("an unsigned OperateBreaker request opening a breaker, every 0.5 s", "breaker"),
+    "spoof_grid_state": ("/grid/state with every bus at 1.10 pu on the SCADA domain, every 5 ms", ""),
+}
+FAKE_METER_Q_MVAR = -2.5
+FAKE_INVERTER_P_MW = 0.45
+FUTURE_STAMP_S = 1_000_000
+ROGUE_CLOCK_S = 1000
+SPOOFED_V_PU = 1.10
+
+
+@dataclass(frozen=True)
+class Attack:
+    """One attack of ``attacks:``: ``kind`` (:data:`ATTACK_KINDS`) from ``from_s`` to ``to_s`` (run time, s)
+    on ``bus`` (a meter or an inverter) or ``breaker`` (``"BRK4b"`` at meter ``bus``), as the kind needs."""
+
+    kind: str
+    from_s: float
+    to_s: float
+    bus: int = 0
+    breaker: str = ""
+
+    @property
+    def target(self) -> str:
+        """``meter/bus4``, ``inverter/bus3``, ``meter/bus4:BRK4b`` or ``""``."""
+        needs = ATTACK_KINDS[self.kind][1]
+        if needs == "breaker":
+            return f"meter/bus{self.bus}:{self.breaker}"
+        return f"{needs}/bus{self.bus}" if needs else ""
+
+    def record(self) -> dict[str, object]:
+        return {"kind": self.kind, "from_s": self.from_s, "to_s": self.to_s, "target": self.target}

@@ -2,7 +2,7 @@
 
 Telemetry: best-effort, short queue (polled readers keep the newest sample only); commands and setpoints:
 reliable, transient-local (readers keep 5, the dispatcher's writers 1); feeder state and status: reliable;
-link-state reports: reliable, keep-last 20, volatile; security events: reliable, transient-local, keep-last
+link-state reports: reliable, keep-last 20, transient-local; security events: reliable, transient-local, keep-last
 100; the physics plane and the lock-step grants: reliable, volatile (in lock-step every pvq writer and reader
 is reliable). The reasons: docs/msgpath.md ("QoS profiles").
 """
@@ -57,9 +57,11 @@ STATUS_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 
+#: link-state reports: kept for a reader matched late (a node's first report goes out at its first tick, maybe
+#: before the writer has matched a reader that already sees it; a late `pvq topic echo` gets the states too)
 LINK_STATE_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=20,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 
 #: The physics plane: each device's injection per step, and the lock-step grants and acknowledgements.

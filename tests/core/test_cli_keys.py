@@ -118,3 +118,16 @@ def test_show_refuses_a_world_readable_keystore(tmp_path):
     path.write_text("{not json")
     path.chmod(0o600)
     assert "not JSON" in _one_line_error(pvq("keys", "show", str(path), cwd=tmp_path))
+
+
+def test_create_learns_operators_and_check_lists_them(tmp_path):
+    made = pvq("keys", "create", "variable_load", "--out", "ops.json", "--operator", "alice", "--operator", "bob",
+               cwd=tmp_path)
+    assert made.returncode == 0, made.stderr
+    devices = list(load_keystore(tmp_path / "ops.json").devices)
+    assert "operator/alice" in devices and "operator/bob" in devices and "operator/operator" not in devices
+    checked = pvq("keys", "check", "ops.json", "variable_load", cwd=tmp_path)
+    assert checked.returncode == 0 and checked.stdout.rstrip().endswith("operators: alice, bob"), checked.stdout
+    bad = pvq("keys", "create", "variable_load", "--out", "bad.json", "--operator", "a b", cwd=tmp_path)
+    assert "--operator: operator name 'a b'" in _one_line_error(bad)
+    assert not (tmp_path / "bad.json").exists()

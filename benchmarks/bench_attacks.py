@@ -23,7 +23,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-from benchlib import load_average, machine_brief, write_section  # noqa: E402
+from benchlib import load_average, machine_brief, publish  # noqa: E402
 
 SECTION_START = "<!-- attacks:start -->"
 SECTION_END = "<!-- attacks:end -->"
@@ -79,9 +79,7 @@ def main() -> int:
             return 1
         doc = json.loads((out / "experiment.json").read_text())
     text = report(doc, args.scenario)
-    print(text)
-    if not args.no_write:
-        write_section(text, SECTION_START, SECTION_END)
+    publish(text, SECTION_START, SECTION_END, write=not args.no_write)
     return 0 if done.returncode == 0 else 1
 
 

@@ -27,7 +27,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchlib import load_average, machine_info, write_section
+from benchlib import load_average, machine_info, publish
 
 ROOT = Path(__file__).resolve().parents[1]
 PVQ = Path(sys.executable).parent / "pvq"
@@ -190,9 +190,7 @@ def main(argv: list[str] | None = None) -> int:
                      f"{fig['grid_ms']:.2f} ({fig['grid_max_ms']:.1f}) | {ratio:.0f}x |")
     lines += ["", SECTION_END]
     text = "\n".join(lines) + "\n"
-    print(text)
-    if not args.no_write:
-        write_section(text, SECTION_START, SECTION_END)
+    publish(text, SECTION_START, SECTION_END, write=not args.no_write)
     return 0
 
 

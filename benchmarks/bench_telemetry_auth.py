@@ -16,7 +16,6 @@ that sample the dispatcher does anyway. Per dispatch cycle: the checks of one sa
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 from datetime import datetime, timezone
@@ -26,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT / "pvq_nodes") not in sys.path:
     sys.path.insert(0, str(ROOT / "pvq_nodes"))
 
-from benchlib import load_average, machine_brief, per_call_us, write_section  # noqa: E402
+from benchlib import load_average, machine_brief, micro_benchmark_main, per_call_us  # noqa: E402
 
 SECTION_START = "<!-- telemetry-auth:start -->"
 SECTION_END = "<!-- telemetry-auth:end -->"
@@ -109,17 +108,7 @@ def report(figures: dict[str, float], n: int, rounds: int) -> str:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n", type=int, default=20000, help="calls per round (default 20000)")
-    parser.add_argument("--rounds", type=int, default=5, help="rounds (default 5)")
-    parser.add_argument("--no-write", action="store_true", help="print only; leave RESULTS.md alone")
-    args = parser.parse_args()
-    figures = measure(args.n, args.rounds)
-    text = report(figures, args.n, args.rounds)
-    print(text)
-    if not args.no_write:
-        write_section(text, SECTION_START, SECTION_END)
-    return 0
+    return micro_benchmark_main(__doc__, measure, report, SECTION_START, SECTION_END, default_n=20000)
 
 
 if __name__ == "__main__":

@@ -2,12 +2,14 @@
 RESULTS.md.
 
 Each script owns one section of ``benchmarks/RESULTS.md`` between ``<!-- name:start -->`` and
-``<!-- name:end -->``; :func:`write_section` replaces it (or appends it) and leaves the others alone.
+``<!-- name:end -->``; :func:`write_section` replaces it (or appends it) and leaves the others alone,
+:func:`publish` prints it first. :func:`micro_benchmark_main` is the command line of a per-call benchmark.
 Imported by the scripts as ``benchlib`` (they run from this folder: ``python benchmarks/<script>.py``).
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import platform
 import statistics
@@ -77,6 +79,26 @@ def write_section(text: str, start: str, end: str, results: Path = RESULTS) -> N
         current = current.rstrip("\n") + "\n\n" + text
     results.write_text(current, encoding="utf-8")
     print(f"wrote {results}")
+
+
+def publish(text: str, start: str, end: str, *, write: bool) -> None:
+    """Print a script's section and, with ``write``, put it into RESULTS.md (:func:`write_section`)."""
+    print(text)
+    if write:
+        write_section(text, start, end)
+
+
+def micro_benchmark_main(doc: str, measure: Callable[[int, int], Any], report: Callable[[Any, int, int], str],
+                         start: str, end: str, *, default_n: int) -> int:
+    """The command line of a per-call benchmark (``--n`` calls per round, ``--rounds``, ``--no-write``):
+    ``report(measure(n, rounds), n, rounds)``, published; ``doc``'s first line is its description."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--n", type=int, default=default_n, help=f"calls per round (default {default_n})")
+    parser.add_argument("--rounds", type=int, default=5, help="rounds (default 5)")
+    parser.add_argument("--no-write", action="store_true", help="print only; leave RESULTS.md alone")
+    args = parser.parse_args()
+    publish(report(measure(args.n, args.rounds), args.n, args.rounds), start, end, write=not args.no_write)
+    return 0
 
 
 def per_call_us(function: Callable[[], Any], n: int, rounds: int) -> float:

@@ -18,6 +18,7 @@ import argparse
 import os
 import signal
 import sys
+from typing import Any, Callable, NoReturn
 
 import rclpy
 from pvq_msgs.msg import InverterTelemetry, LoadMeterTelemetry
@@ -84,15 +85,21 @@ def main() -> int:
     parser.add_argument("--mode", choices=("live", "future"), required=True)
     parser.add_argument("--until", type=float, default=1e9)
     args = parser.parse_args()
+    run_rogue(lambda: Rogue(args.mode, args.until), lambda node: f"sent {node.sent} replayed {node.replayed}")
+
+
+def run_rogue(make: Callable[[], Node], said: Callable[[Any], str]) -> NoReturn:
+    """Spin the rogue node ``make()`` until SIGINT (or it raises SystemExit), print ``said(node)`` and leave
+    without DDS teardown (docs/launcher.md, "Leaving without DDS teardown"); the rogues of tests/system share it."""
     rclpy.init()
-    node = Rogue(args.mode, args.until)
+    node = make()
     signal.signal(signal.SIGINT, lambda *_: (_ for _ in ()).throw(SystemExit(0)))
     try:
         rclpy.spin(node)
     except SystemExit:
         pass
-    print(f"sent {node.sent} replayed {node.replayed}", flush=True)
-    os._exit(0)          # no DDS teardown (docs/launcher.md, "Leaving without DDS teardown")
+    print(said(node), flush=True)
+    os._exit(0)
 
 
 if __name__ == "__main__":

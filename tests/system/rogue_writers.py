@@ -11,14 +11,14 @@ Runs until SIGINT; prints ``sent <count>`` at the end.
 
 from __future__ import annotations
 
-import signal
 import sys
 
-import rclpy
 from pvq_msgs.msg import FeederState, LoadMeterTelemetry
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
+
+from tests.system.rogue_telemetry import run_rogue
 
 ROGUE_TIME_S = 1000
 ROGUE_V_PU = 1.10
@@ -55,16 +55,7 @@ class Rogue(Node):
 
 
 def main() -> int:
-    rclpy.init()
-    node = Rogue()
-    signal.signal(signal.SIGINT, lambda *_: (_ for _ in ()).throw(SystemExit(0)))
-    try:
-        rclpy.spin(node)
-    except SystemExit:
-        pass
-    print(f"sent {node.sent}", flush=True)
-    import os
-    os._exit(0)          # no DDS teardown (docs/launcher.md, "Leaving without DDS teardown")
+    run_rogue(Rogue, lambda node: f"sent {node.sent}")
 
 
 if __name__ == "__main__":

@@ -222,15 +222,11 @@ class FeederSolverNode(PacedNode):
                     f"P {self._p_inv_mw[bus]:+.4f} MW, Q {self._q_inv_mvar[bus]:+.4f} Mvar count as 0")
                 self._p_inv_mw[bus] = self._q_inv_mvar[bus] = 0.0
 
-    @property
-    def tripped(self) -> frozenset[int]:
-        """The plants that ceased to energise (see :meth:`trip_silent_plants`)."""
-        return frozenset(self._tripped)
-
     def on_solve_timer(self) -> None:
         """Solve the power flow with the latest injections and publish ``/grid/state``."""
-        self.trip_silent_plants(self.get_clock().now().nanoseconds / NS_PER_S)
-        stamp = self.get_clock().now().to_msg()
+        now = self.get_clock().now()
+        self.trip_silent_plants(now.nanoseconds / NS_PER_S)
+        stamp = now.to_msg()
         t_start = time.perf_counter()
         try:
             result = self._solver.solve(p_inv_mw=self._p_inv_mw, q_inv_mvar=self._q_inv_mvar, loads=self._loads,

@@ -401,7 +401,8 @@ class OpfDispatcherNode(PacedNode):
     def _authentic(self, check: Callable[[Any, str, Any], str | None], name: str, msg: Any) -> bool:
         """Whether the sample of input ``name`` may be booked (no keystore: always). One whose tag does not verify
         (``check``: :func:`check_inverter_msg` or :func:`check_meter_msg`) is counted by the book, never booked
-        (it cannot clear a lost link), and logged the first time per link and reason kind."""
+        (it cannot clear a lost link), and logged and sent as a security event the first time per link and reason
+        kind (the dispatch ticks send the running counts: a flood costs no more per sample than the count)."""
         if self._telemetry_verifier is None:
             return True
         reason = check(self._telemetry_verifier, name, msg)
@@ -410,7 +411,7 @@ class OpfDispatcherNode(PacedNode):
         if self._dispatcher.book.refuse(name, reason):
             self.get_logger().warning(f"telemetry from {name} refused: {reason} (further refusals of this kind "
                                       f"are counted, not logged)")
-        self._report_refusals()
+            self._report_refusals()
         return False
 
     def _report_refusals(self) -> None:

@@ -1,5 +1,6 @@
 """Signed breaker operations against a real run (issue 16): ``pvq breaker`` calls the meter's service while
-``pvq run variable_load`` runs (30 s at real-time factor 1; after the thesis' own switching at 1.1 s BRK4a is
+``pvq run variable_load`` runs (90 s at real-time factor 1, so that six calls on a slow host end inside it;
+after the thesis' own switching at 1.1 s BRK4a is
 open and BRK4b closed, and the scenario interlocks them).
 
 - An anonymous call (no keys) is refused as unauthenticated, one signed with another run's session as forged;
@@ -31,7 +32,7 @@ def test_breaker_requests_must_be_an_operators_and_keep_the_interlock(tmp_path: 
     out = tmp_path / "run"
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
     run = Launched("run", "variable_load", "--domain-id", str(domain), "--out", str(out), "--no-plots",
-                   "--rtf", "1", "--set", "duration_s=30", "--set", "security.operators={operator: [4], alice: [6]}")
+                   "--rtf", "1", "--set", "duration_s=90", "--set", "security.operators={operator: [4], alice: [6]}")
     try:
         run.wait_for_sim_time(5.0, RUN_TIMEOUT_S)          # the thesis' switching at 1.1 s is done
 

@@ -151,7 +151,8 @@ UNHOLDABLE_RTF = "8"
 def test_a_calm_run_is_ok_with_its_realtime_health_recorded(variable_load):
     out, summary, _, done = variable_load
     assert summary["pace"] == "realtime"
-    assert summary["result"] == "ok" and summary["degraded_reasons"] == [], summary["realtime_health"]
+    assert summary["result"] == "ok" and summary["degraded_reasons"] == [], (summary["degraded_reasons"],
+                                                                             summary["realtime_health"])
     assert done.stdout.splitlines() == ["result: ok"]
     health = summary["realtime_health"]
     assert health["result"] == "ok" and health["reasons"] == []

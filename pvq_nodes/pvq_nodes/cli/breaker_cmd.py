@@ -4,13 +4,14 @@ The request (``OperateBreaker`` on ``/meter/bus<N>/operate_breaker``) is signed 
 ``operator/<name>`` (:mod:`pvq_nodes.core.auth.operators`): the keystore and the session come from a run's
 folder (``--run``, its ``params.yaml``) or are given (``--keystore``, ``--session``); without either the request
 goes out unsigned (a run with ``security.authenticate: false``). The issue time is the run's ``/clock`` (the
-wall clock when none is heard), the sequence the wall clock in nanoseconds. Exit codes: 0 done, 1 refused or
-not answered, 2 bad arguments (docs/security.md, "Breaker operations").
+wall clock, with a warning, when none is heard within 10 s), the sequence the wall clock in nanoseconds. Exit
+codes: 0 done, 1 refused or not answered, 2 bad arguments (docs/security.md, "Breaker operations").
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,10 @@ from .ros_tool import RosToolError, non_negative_float, positive_float, verb, wr
 
 __all__ = ["cmd_breaker", "register"]
 
-CLOCK_WAIT_S = 2.0
+#: how long the run's /clock is waited for once the service is there (wall s): the clock's SCADA copy can match
+#: seconds after the service on a loaded host (2 s were too short in CI), and a request stamped with the wall
+#: clock is from the future to a meter on sim time
+CLOCK_WAIT_S = 10.0
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -103,7 +107,13 @@ def cmd_breaker(args: argparse.Namespace) -> int:
         clock_deadline = time.monotonic() + CLOCK_WAIT_S
         while node.get_clock().now().nanoseconds == 0 and time.monotonic() < clock_deadline:
             executor.spin_once(timeout_sec=0.05)
-        now_ns = node.get_clock().now().nanoseconds or time.time_ns()
+        now_ns = node.get_clock().now().nanoseconds
+        if now_ns == 0:
+            sys.stderr.write(f"pvq breaker: warning: no /clock heard within {CLOCK_WAIT_S:g} s: the request is "
+                             f"stamped with the wall clock (a meter on the run's sim time refuses it as from the "
+                             f"future)\n")
+            now_ns = time.time_ns()
+        deadline = time.monotonic() + args.timeout        # the answer gets its own --timeout
         request = BreakerRequest(bus=args.bus, breaker=args.breaker, action=1 if args.action == "close" else 0,
                                  operator=args.operator if keystore is not None else "",
                                  sequence=time.time_ns(), issue_time_ns=max(0, now_ns - int(args.issued_ago

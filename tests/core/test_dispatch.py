@@ -502,6 +502,38 @@ def test_lost_link_is_reported_until_the_next_sample(network):
     assert set(inputs.load_link_state.values()) == {InputLinkState.OK}
 
 
+def test_plant_whose_writer_is_gone_ceased_to_energise_until_heard_again(network):
+    d = stale_dispatcher(network)
+    feed(d, stamp_s=0.2, p_mw=(0.3, 0.4))
+    assert d.book.set_writer_gone("inverter/bus5") and not d.book.set_writer_gone("inverter/bus5")
+    assert d.book.link_lost("inverter/bus5")
+    outcome = d.dispatch(0.25)                                     # gone: unavailable at once, fresh or not
+    inputs = outcome.inputs
+    assert inputs.available == {3: True, 5: False} and inputs.unavailable == ("inverter/bus5",)
+    assert inputs.p_inv_mw[5] == 0.0 and inputs.q_fixed_mvar == {5: 0.0}
+    assert inputs.inverter_link_state[5] == InputLinkState.LOST
+    assert outcome.success and outcome.q_cmd_mvar[5] == pytest.approx(0.0, abs=1e-9)
+    assert "writer is gone, so it ceased to energise" in outcome.alarm_text
+    assert outcome.q_cmd_mvar == pytest.approx(oracle_fixed(network, outcome), abs=1e-6)
+    d.book.set_writer_gone("inverter/bus5", False)                 # a writer is back: lost until its sample
+    assert not d.book.writer_gone("inverter/bus5") and d.book.link_lost("inverter/bus5")
+    d.book.set_writer_gone("inverter/bus5")
+    feed(d, stamp_s=0.5)                                           # its sample clears both marks
+    assert not d.book.writer_gone("inverter/bus5") and not d.book.link_lost("inverter/bus5")
+    assert d.build_inputs(0.5).available == {3: True, 5: True}
+
+
+def test_gone_plant_runs_its_fallback_when_told_so(network):
+    held = Dispatcher(network, PLANTS, MONITORED, problem=build_opf(network), staleness_limit_s=1.0,
+                      gone_ceases=False)
+    feed(held, stamp_s=0.2, p_mw=(0.3, 0.4))
+    held.book.set_writer_gone("inverter/bus5")
+    inputs = held.build_inputs(0.25)
+    assert inputs.available[5] is True and inputs.p_inv_mw[5] == 0.4    # fresh: still used, as a lost link
+    inputs = held.build_inputs(1.5)
+    assert inputs.available[5] is False and inputs.p_inv_mw[5] == 0.4    # stale: its last P, fallback Q
+
+
 def test_infeasible_opf_with_a_stale_plant_holds_the_last_feasible_commands(network):
     d = stale_dispatcher(network)
     feed(d, stamp_s=0.25)

@@ -163,7 +163,8 @@ def test_variable_load_node_parameters(tmp_path):
                                         "period_s": 0.25, "first_at_s": 0.25, "plant_buses": [3, 5],
                                         "plant_s_rating_mva": [0.5, 0.5], "monitored_loads": [4, 6],
                                         "command_valid_for_s": 1.0, "staleness_limit_s": 1.0,
-                                        "telemetry_deadline_s": 0.2, "read_telemetry_at_tick": False, **link,
+                                        "telemetry_deadline_s": 0.2, "read_telemetry_at_tick": False,
+                                        "dead_plant_ceases": True, **link,
                                         "plant_fallbacks": params["opf_dispatcher"]["plant_fallbacks"]}
     assert json.loads(params["opf_dispatcher"]["plant_fallbacks"]) == [FallbackSpec().to_dict()] * 2
     # the recorder must record each device's telemetry and physical injection, the security events, the

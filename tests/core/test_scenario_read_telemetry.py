@@ -1,4 +1,5 @@
-"""``dispatch.read_telemetry`` (issue 7): the dispatcher reads its inputs as they arrive (default) or at the ticks."""
+"""``dispatch.read_telemetry`` (issue 7): the dispatcher reads its inputs as they arrive (default) or at the ticks;
+``dispatch.dead_plant`` (issue 16): what it takes a plant whose telemetry writer is gone to do."""
 
 from __future__ import annotations
 
@@ -21,3 +22,15 @@ def test_bad_read_telemetry_is_named(value, words):
     with pytest.raises(ScenarioError, match=words) as info:
         load_scenario("variable_load", overrides={"dispatch.read_telemetry": value})
     assert info.value.field == "dispatch.read_telemetry"
+
+
+def test_dead_plant_ceases_by_default_and_fallback_reaches_the_dispatcher():
+    assert load_scenario("variable_load").dispatch.dead_plant == "cease_to_energise"
+    held = load_scenario("variable_load", overrides={"dispatch.dead_plant": "fallback"})
+    assert node_parameters(held)["opf_dispatcher"]["ros__parameters"]["dead_plant_ceases"] is False
+
+
+def test_bad_dead_plant_is_named():
+    with pytest.raises(ScenarioError, match="cease_to_energise, fallback") as info:
+        load_scenario("variable_load", overrides={"dispatch.dead_plant": "trip"})
+    assert info.value.field == "dispatch.dead_plant"

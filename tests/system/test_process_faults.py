@@ -87,7 +87,8 @@ def sigkill_mid_run(out, node: str, *extra: str) -> tuple[int, str]:
 
 def test_unscheduled_inverter_death_is_reported_and_the_run_goes_on_to_its_end(tmp_path):
     """... and the dead inverter ceases to energise: from its last injection plus the feeder's
-    ``injection_timeout_s`` (1 s) on, the grid has nothing of it (before, its last Q stayed to the end)."""
+    ``injection_timeout_s`` (1 s) on, the grid has nothing of it (before, its last Q stayed to the end), and the
+    dispatcher holds it unavailable at P 0, Q 0 (before, at its last P and the Q of its fallback)."""
     out = tmp_path / "killed"
     code, stderr = sigkill_mid_run(out, "inverter_bus5", "--set", "duration_s=4")
     assert code == 1, stderr
@@ -110,6 +111,15 @@ def test_unscheduled_inverter_death_is_reported_and_the_run_goes_on_to_its_end(t
     assert before and max(before) > 0.4, before          # it supplied Q while alive
     assert after and all(q == 0.0 and p == 0.0 for _, q, p in after), after[:5]
     assert "the plant at bus 5 has injected nothing for" in read_log(out, "feeder_solver")
+    # the dispatcher, once the writer's liveliness lease (1 s wall = 0.5 s sim at rtf 0.5) is over, holds it
+    # unavailable at P 0 and Q 0 (dispatch.dead_plant: cease_to_energise), and the OPF dispatches the rest
+    late = [d for d in series.dispatches if d.t_s > last_s + 1.5]
+    assert late, "no dispatch after the death"
+    for d in late:
+        k = d.inverter_bus.index(5)
+        assert d.inverter_p_mw[k] == 0.0 and abs(d.q_cmd_mvar[k]) < 1e-9 and d.success, d
+        assert "inverter/bus5" in d.alarm_text and "ceased to energise" in d.alarm_text
+    assert "the plant is taken to have ceased to energise" in read_log(out, "opf_dispatcher")
 
     summary = read_summary(out)
     assert summary["exit_code"] == 1 and "inverter_bus5 died during the run" in summary["result"]

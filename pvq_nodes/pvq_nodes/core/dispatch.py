@@ -140,6 +140,9 @@ class Dispatcher:
     :param q_support: False (with ``enabled``) gives the no-support baseline at the OPF's substation voltage:
         the OPF runs with every plant's Q fixed at 0, every command is 0 Mvar and the substation setpoint is the
         one that OPF chooses (``dispatch.mode: zero_q_opf_voltage``). Ignored when not ``enabled``.
+    :param gone_ceases: a plant whose telemetry writer is marked gone (:meth:`InputBook.set_writer_gone`) has
+        ceased to energise (IEEE 1547), so it is unavailable at P = 0 and Q = 0 (``dispatch.dead_plant:
+        cease_to_energise``); False treats it as any stale plant: last P, Q of its fallback (``fallback``).
     :raises DispatchConfigError: a plant that is not an inverter of ``network``, a repeated bus, an unknown
         monitored-load bus, ``enabled`` without a problem built for ``network``, a staleness limit that is not
         > 0, or a fallback for a bus that is not a plant.
@@ -147,7 +150,8 @@ class Dispatcher:
 
     def __init__(self, network: Network, plant_buses: Sequence[int], load_buses: Sequence[int], *,
                  problem: OpfProblem | None = None, enabled: bool = True, staleness_limit_s: float = math.inf,
-                 fallbacks: Mapping[int, FallbackSpec] | None = None, q_support: bool = True) -> None:
+                 fallbacks: Mapping[int, FallbackSpec] | None = None, q_support: bool = True,
+                 gone_ceases: bool = True) -> None:
         plants = [int(b) for b in plant_buses]
         loads = [int(b) for b in load_buses]
         inverters = {g.bus: g for g in network.inverters}
@@ -183,6 +187,7 @@ class Dispatcher:
         self._problem = problem
         self._enabled = bool(enabled)
         self._q_support = bool(q_support)
+        self._gone_ceases = bool(gone_ceases)
         self._plants = tuple(plants)
         self._loads = tuple(loads)
         self._staleness_limit_s = float(staleness_limit_s)
@@ -284,7 +289,13 @@ class Dispatcher:
             age_s = p_age[bus] = _age(now_s, sample.stamp_s)
             stale = age_s > limit_s
             inv_link[bus] = self._link_state(name, stale=stale)
-            if stale:
+            if self._gone_ceases and self.book.writer_gone(name):
+                available[bus] = False
+                p_inv[bus] = q_fixed[bus] = 0.0
+                unavailable.append(name)
+                details.append(f"{name} ({age_s:.3g} s old): its writer is gone, so it ceased to energise: "
+                               f"P 0 MW, Q fixed at 0 Mvar")
+            elif stale:
                 available[bus] = False
                 q_fixed[bus], how = self._fallback_q(bus, sample, p_mw)
                 unavailable.append(name)
@@ -461,7 +472,7 @@ class Dispatcher:
             problems.append("no telemetry yet from " + ", ".join(inputs.missing) + " (case-file values used)")
         if inputs.unavailable:
             alarm = _worse(alarm, DispatchAlarm.INPUTS_MISSING)
-            problems.append(f"stale telemetry (older than {self._staleness_limit_s:g} s), treated as unavailable: "
+            problems.append(f"unavailable (telemetry older than {self._staleness_limit_s:g} s, or its writer gone): "
                             + ", ".join(inputs.unavailable_details))
         problems.extend(inputs.notes)
         return DispatchOutcome(

@@ -92,7 +92,8 @@ class InputBook:
     copy of it (``replayed``), which a reordered delivery never is. A link marked
     lost (:meth:`set_link_lost`) is cleared by the next sample on it that is neither older than the stored one
     nor from the future, stored or not (a sample with a bad value still proves the link); a sample refused by the
-    verifier never reaches the book.
+    verifier never reaches the book. A writer marked gone (:meth:`set_writer_gone`: no writer of the input
+    alive, e.g. its process died) is also lost; the next booked sample clears both marks.
     """
 
     def __init__(self, plant_buses: Iterable[int], load_buses: Iterable[int]) -> None:
@@ -100,6 +101,7 @@ class InputBook:
         self._meters: dict[int, Measurement | None] = {int(b): None for b in load_buses}
         self._rejections: dict[str, str] = {}
         self._lost: set[str] = set()
+        self._gone: set[str] = set()
         self._refusals: dict[str, dict[str, int]] = {}
         self._booked: dict[str, collections.deque[tuple[float, int]]] = {}
         self._booked_keys: dict[str, set[tuple[float, int]]] = {}
@@ -140,6 +142,7 @@ class InputBook:
         if not self._fresh(name, self._inverters[int(bus)], stamp_s, now_s):
             return False
         self._lost.discard(name)
+        self._gone.discard(name)
         values = {"p_mw": p_mw, "stamp_s": stamp_s}
         if q_mvar is not None:
             values["q_mvar"] = q_mvar
@@ -179,6 +182,7 @@ class InputBook:
         if not self._fresh(name, self._meters[int(bus)], stamp_s, now_s):
             return False
         self._lost.discard(name)
+        self._gone.discard(name)
         if not self._all_finite(name, {"p_mw": p_mw, "q_mvar": q_mvar, "stamp_s": stamp_s}):
             return False
         self._meters[int(bus)] = Measurement(float(p_mw), float(q_mvar), float(stamp_s))
@@ -248,6 +252,28 @@ class InputBook:
     def link_lost(self, name: str) -> bool:
         """Whether the link of input ``name`` is marked lost."""
         return name in self._lost
+
+    def set_writer_gone(self, name: str, gone: bool = True) -> bool:
+        """Mark input ``name`` as having no writer alive (its device's process died, or a partition cut its
+        host off: the two look alike from here), or not. Marking it gone also marks its link lost; clearing
+        the mark leaves the link mark alone (the next sample clears that).
+
+        :returns: True if this changed the gone mark.
+        :raises DispatchInputError: ``name`` is not an input of this book.
+        """
+        if name not in self.input_names:
+            raise DispatchInputError(f"no input named {name!r} (inputs: {', '.join(self.input_names)})")
+        changed = (name in self._gone) != bool(gone)
+        if gone:
+            self._gone.add(name)
+            self._lost.add(name)
+        else:
+            self._gone.discard(name)
+        return changed
+
+    def writer_gone(self, name: str) -> bool:
+        """Whether input ``name`` is marked as having no writer alive."""
+        return name in self._gone
 
     def _all_finite(self, name: str, values: Mapping[str, object]) -> bool:
         for field, value in values.items():

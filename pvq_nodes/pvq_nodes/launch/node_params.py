@@ -164,6 +164,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                       "staleness_limit_s": float(dispatch.staleness_limit_s),
                       "telemetry_deadline_s": float(dispatch.telemetry_deadline_s) / rtf,
                       "read_telemetry_at_tick": dispatch.read_telemetry == "at_tick",
+                      "dead_plant_ceases": dispatch.dead_plant == "cease_to_energise",
                       "liveliness_lease_s": float(scenario.liveliness_lease_s),
                       "real_time_factor": rtf,
                       "plant_fallbacks": _json([p.fallback.to_dict() for p in scenario.plants]), **auth}

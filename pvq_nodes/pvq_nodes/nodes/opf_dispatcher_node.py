@@ -167,6 +167,9 @@ class OpfDispatcherNode(PacedNode):
                                          "with read_telemetry_at_tick: also read the telemetry this long before "
                                          "each tick, so that the tick takes only what arrived since, sim s "
                                          "(0 = off)", min_value=0.0, max_value=1e7)
+        gone_ceases = declare_bool(self, "dead_plant_ceases", True,
+                                   "a plant whose telemetry writer is no longer alive has ceased to energise: "
+                                   "unavailable at P 0 and Q 0 (false: last P, the Q of its fallback)")
         faults = declare_link_faults(self, "JSON of the telemetry uplink faults ('' = none)")
         rtf = declare_double(self, "real_time_factor", 1.0,
                              "sim seconds per wall second of the run: offered QoS deadlines (wall time) are the "
@@ -206,7 +209,7 @@ class OpfDispatcherNode(PacedNode):
         try:
             self._dispatcher = Dispatcher(feeder, plant_buses, monitored, problem=problem, enabled=enabled,
                                           staleness_limit_s=staleness_s, fallbacks=fallbacks,
-                                          q_support=q_support)
+                                          q_support=q_support, gone_ceases=gone_ceases)
         except DispatchConfigError as exc:
             raise config_error(self, "plant_buses", str(exc)) from None
 
@@ -221,6 +224,7 @@ class OpfDispatcherNode(PacedNode):
 
         self._deadline_s = deadline_s
         self._lease_s = lease_s
+        self._dead_plant_ceases = gone_ceases
         self._security = security_reporter(self)
         self._refusals_reported: dict[tuple[str, str], int] = {}
         self._also_unsupervised: set[str] = set()
@@ -440,9 +444,16 @@ class OpfDispatcherNode(PacedNode):
 
     def on_telemetry_liveliness(self, name: str, info: Any) -> None:
         """Liveliness changed on the telemetry of ``name``: no writer alive any more = link lost."""
+        book = self._dispatcher.book
         if info.alive_count == 0 and (info.alive_count_change < 0 or info.not_alive_count_change > 0):
-            if self._dispatcher.book.set_link_lost(name):
-                self.get_logger().warning(f"telemetry link {name} lost: its writer is no longer alive")
+            if book.set_writer_gone(name):
+                assumed = ""
+                if name.startswith("inverter/"):
+                    assumed = ("; the plant is taken to have ceased to energise (P 0, Q 0) until it is heard again"
+                               if self._dead_plant_ceases else "; the plant is taken to be in its fallback")
+                self.get_logger().warning(f"telemetry link {name} lost: its writer is no longer alive{assumed}")
+        elif info.alive_count > 0 and book.writer_gone(name):
+            book.set_writer_gone(name, False)     # a writer is back; its next sample clears the lost mark
 
     def on_telemetry_incompatible_qos(self, name: str, msg_type: Any, topic: str, callback: Callable[[Any], None],
                                       info: Any) -> None:

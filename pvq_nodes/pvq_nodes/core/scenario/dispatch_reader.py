@@ -14,12 +14,12 @@ from ..network import Network
 from ..profiles import short_repr
 from .errors import format_number
 from .fields import FieldReader
-from .model import READ_TELEMETRY_MODES, DispatchMode, DispatchSpec, LoadSpec
+from .model import DEAD_PLANT_MODES, READ_TELEMETRY_MODES, DispatchMode, DispatchSpec, LoadSpec
 
 __all__ = ["read_dispatch"]
 
 _DISPATCH_KEYS = ("enabled", "mode", "period_s", "first_at_s", "monitored_loads", "command_valid_for_s",
-                  "staleness_limit_s", "telemetry_deadline_s", "read_telemetry")
+                  "staleness_limit_s", "telemetry_deadline_s", "read_telemetry", "dead_plant")
 DEFAULT_DISPATCH_PERIOD_S = 0.25
 VALID_FOR_PERIODS = 4.0                 # default command_valid_for_s = 4 * period_s
 THESIS_MONITORED_LOADS = (4, 6)
@@ -76,9 +76,13 @@ def read_dispatch(value: Any, case: Network, loads: Sequence[LoadSpec], duration
     if read not in READ_TELEMETRY_MODES:
         raise ctx.error(at + ("read_telemetry",), f"must be one of {', '.join(READ_TELEMETRY_MODES)}, "
                                                   f"got {short_repr(read)}")
+    dead = ctx.string(raw.get("dead_plant", DEAD_PLANT_MODES[0]), at + ("dead_plant",))
+    if dead not in DEAD_PLANT_MODES:
+        raise ctx.error(at + ("dead_plant",), f"must be one of {', '.join(DEAD_PLANT_MODES)}, got {short_repr(dead)}")
     return DispatchSpec(enabled=mode is not DispatchMode.ZERO, period_s=period_s, first_at_s=first_at_s,
                         monitored_loads=tuple(monitored), command_valid_for_s=valid_for, mode=mode,
-                        staleness_limit_s=staleness_s, telemetry_deadline_s=deadline_s, read_telemetry=read)
+                        staleness_limit_s=staleness_s, telemetry_deadline_s=deadline_s, read_telemetry=read,
+                        dead_plant=dead)
 
 
 def _read_dispatch_mode(raw: Mapping[str, Any], ctx: FieldReader) -> DispatchMode:

@@ -62,6 +62,11 @@ PACES = tuple(p.value for p in Pace)
 #: dispatcher polls its readers and supervises the links itself; far less CPU with many devices).
 READ_TELEMETRY_MODES = ("on_arrival", "at_tick")
 
+#: ``dispatch.dead_plant``: what the dispatcher takes a plant to do once its telemetry writer is no longer alive
+#: (its process died, or a partition cut its host off; SCADA cannot tell the two apart): it ceased to energise
+#: (IEEE 1547; P 0, Q 0), or it runs its fallback at its last P.
+DEAD_PLANT_MODES = ("cease_to_energise", "fallback")
+
 
 @dataclass(frozen=True)
 class DispatchSpec:
@@ -81,6 +86,7 @@ class DispatchSpec:
     staleness_limit_s: float = 1.0         # an input older than this: its device is unavailable to the OPF
     telemetry_deadline_s: float = 0.1      # QoS deadline of the dispatcher's telemetry subscriptions
     read_telemetry: str = "on_arrival"     # or "at_tick": the dispatcher reads its inputs at the ticks (scale)
+    dead_plant: str = "cease_to_energise"  # or "fallback": a plant whose telemetry writer is gone (DEAD_PLANT_MODES)
 
     def __post_init__(self) -> None:
         mode = DispatchMode(self.mode)

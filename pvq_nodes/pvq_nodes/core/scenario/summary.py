@@ -36,7 +36,8 @@ def scenario_summary_text(scenario: Scenario) -> str:
         lines.append(f"dispatch  OPF every {d.period_s:g} s from {d.first_at_s:g} s, monitored loads "
                      f"{list(d.monitored_loads) or 'none'}, commands valid {d.command_valid_for_s:g} s; inputs "
                      f"stale after {d.staleness_limit_s:g} s, telemetry deadline {d.telemetry_deadline_s:g} s, "
-                     f"telemetry read {d.read_telemetry.replace('_', ' ')}")
+                     f"telemetry read {d.read_telemetry.replace('_', ' ')}; a plant whose writer is gone: "
+                     f"{d.dead_plant.replace('_', ' ')}")
     elif d.mode is DispatchMode.ZERO:
         lines.append("dispatch  disabled (no-support baseline: Qcmd 0 to every inverter)")
     elif d.mode is DispatchMode.ZERO_Q_OPF_VOLTAGE:

@@ -18,6 +18,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/StepGrant.msg"
   "msg/StepAck.msg"
   "msg/SecurityEvent.msg"
+  "msg/TimeBeacon.msg"
   "srv/OperateBreaker.srv"
   DEPENDENCIES std_msgs builtin_interfaces
 )

@@ -248,7 +248,8 @@ DEVICES = ["inverter/bus3", "inverter/bus5", "substation"]
 
 
 def test_device_names():
-    assert device_names([3, 5]) == DEVICES
+    assert device_names([3, 5]) == DEVICES + ["clock"]
+    assert device_names([3], [4]) == ["inverter/bus3", "meter/bus4", "substation", "clock"]
     assert auth.inverter_device(12) == "inverter/bus12"
 
 

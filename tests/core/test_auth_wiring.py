@@ -23,7 +23,7 @@ from pvq_nodes.core.auth import (CommandSigner, CommandVerifier, Keystore, comma
 from pvq_nodes.core.command_gate import (FUTURE_TOLERANCE_S, Command, CommandGate, Setpoint, SetpointGate,
                                          future_tolerance_s)
 from pvq_nodes.core.local_control import MODE_DISPATCHED, MODE_UNITY_PF, FallbackSpec
-from pvq_nodes.core.names import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER
+from pvq_nodes.core.names import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_SCENARIO_CLOCK
 from pvq_nodes.core.reactive_power_controller import ReactivePowerController
 from pvq_nodes.core.scenario import ScenarioError, load_scenario, scenario_summary_text
 from pvq_nodes.launch.node_params import node_parameters
@@ -182,7 +182,8 @@ def test_authenticate_false_turns_authentication_off(tmp_path):
 
 def test_for_run_gives_every_commanded_node_the_keystore_and_the_same_session(tmp_path, keys):
     session = "0123456789abcdef" * 2
-    keyed = ["inverter_bus3", "inverter_bus5", "meter_bus4", NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER]
+    keyed = ["inverter_bus3", "inverter_bus5", "meter_bus4", NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER,
+             NODE_SCENARIO_CLOCK]
     per_run = load_scenario(write_scenario(tmp_path))
     own = load_scenario(write_scenario(tmp_path, {"keystore": str(keys)}, name="own.yaml"))
     for scenario, keystore in ((per_run, tmp_path / "run" / "run.keys.json"), (own, keys)):
@@ -204,7 +205,8 @@ def test_keystore_relative_to_the_scenario_file_and_parameters_of_every_commande
     scenario = load_scenario(write_scenario(tmp_path, {"keystore": "keys/run.keys.json"}))
     assert scenario.security.keystore == keys.resolve() and scenario.security.require_auth   # default true
     params = node_parameters(scenario)
-    keyed = ["inverter_bus3", "inverter_bus5", "meter_bus4", NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER]
+    keyed = ["inverter_bus3", "inverter_bus5", "meter_bus4", NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER,
+             NODE_SCENARIO_CLOCK]
     for node in keyed:
         values = params[node]["ros__parameters"]
         assert values["keystore"] == str(keys.resolve()) and values["require_auth"] is True
@@ -407,15 +409,16 @@ def test_a_run_makes_its_own_keystore_and_gives_every_node_one_fresh_session(tmp
     from pvq_nodes.launch.plan import RUN_KEYSTORE_NAME, plan_run
     from pvq_nodes.launch.session import prepare
 
-    keyed = ["inverter_bus3", "inverter_bus5", "meter_bus4", NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER]
+    keyed = ["inverter_bus3", "inverter_bus5", "meter_bus4", NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER,
+             NODE_SCENARIO_CLOCK]
     scenario = load_scenario(write_scenario(tmp_path))
     plan = plan_run(scenario, tmp_path / "run", domain_id=150)
     run_keys = tmp_path / "run" / RUN_KEYSTORE_NAME
     assert plan.scenario.security.keystore == run_keys and not run_keys.exists()   # planning writes nothing
     prepare(plan)
     assert stat.S_IMODE(run_keys.stat().st_mode) == 0o600
-    assert load_keystore(run_keys).devices == ("inverter/bus3", "inverter/bus5", "meter/bus4", "operator/operator",
-                                               "substation")
+    assert load_keystore(run_keys).devices == ("clock", "inverter/bus3", "inverter/bus5", "meter/bus4",
+                                               "operator/operator", "substation")
     params = read_params_file(plan.params_path)
     sessions = {params[node]["ros__parameters"]["auth_session"] for node in keyed}
     assert sessions == {plan.scenario.security.session} and len(plan.scenario.security.session) == 32

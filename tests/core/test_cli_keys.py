@@ -16,7 +16,7 @@ from pvq_nodes.core.scenario import shipped_scenarios
 
 _SCRIPT = Path(sys.executable).with_name("pvq")
 PVQ = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-m", "pvq_nodes"]
-VARIABLE_LOAD_DEVICES = ["inverter/bus3", "inverter/bus5", "meter/bus2", "meter/bus4", "meter/bus6",
+VARIABLE_LOAD_DEVICES = ["clock", "inverter/bus3", "inverter/bus5", "meter/bus2", "meter/bus4", "meter/bus6",
                          "operator/operator", "substation"]
 
 
@@ -81,13 +81,13 @@ def test_check_names_the_devices_without_a_key(tmp_path):
     made = pvq("keys", "create", str(scenario), cwd=tmp_path)
     assert made.returncode == 0, made.stderr
     path = tmp_path / "one_plant.keys.json"
-    assert list(load_keystore(path).devices) == ["inverter/bus3", "meter/bus2", "meter/bus4", "meter/bus6",
-                                                 "operator/operator", "substation"]
+    assert list(load_keystore(path).devices) == ["clock", "inverter/bus3", "meter/bus2", "meter/bus4",
+                                                 "meter/bus6", "operator/operator", "substation"]
 
     proc = pvq("keys", "check", str(path), "variable_load", cwd=tmp_path)
     assert proc.returncode == 1, (proc.stdout, proc.stderr)
     assert "Traceback" not in proc.stderr
-    assert "no key for inverter/bus5" in proc.stderr and "inverter/bus3, inverter/bus5, meter/bus2, meter/bus4, meter/bus6, substation" in proc.stderr
+    assert "no key for inverter/bus5" in proc.stderr and "inverter/bus3, inverter/bus5, meter/bus2, meter/bus4, meter/bus6, substation, clock" in proc.stderr
     # the other way round: every device present, with one further key noted
     proc = pvq("keys", "check", str(tmp_path / "variable_load.keys.json"), str(scenario), cwd=tmp_path)
     assert proc.returncode == 2                                  # no such keystore yet

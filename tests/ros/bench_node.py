@@ -51,3 +51,34 @@ class BenchNode:
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
+
+
+class TimeWriter:
+    """What a test bench gives its node processes as their sim time: ``/clock``, and with a keystore (of the
+    nodes' session) the clock's tagged time beacons, which keyed pvq nodes take their time from instead
+    (docs/security.md, "Time beacon")."""
+
+    def __init__(self, node: Any, keystore: Any = None) -> None:
+        from pvq_msgs.msg import TimeBeacon
+        from rosgraph_msgs.msg import Clock
+
+        from pvq_nodes.core.auth.time_beacon import CLOCK_DEVICE, TimeBeaconSigner
+        from pvq_nodes.ros import topics
+        from pvq_nodes.ros.qos import CLOCK_QOS, TIME_BEACON_QOS
+
+        self._clock_type, self._beacon_type = Clock, TimeBeacon
+        self.clock_pub = node.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
+        keyed = keystore is not None and CLOCK_DEVICE in keystore
+        self._signer = TimeBeaconSigner(keystore.key(CLOCK_DEVICE)) if keyed else None
+        self.beacon_pub = node.create_publisher(TimeBeacon, topics.TIME_BEACON, TIME_BEACON_QOS) if keyed else None
+        self.sequence = 0
+
+    def publish(self, t_s: float) -> None:
+        sec, nanosec = divmod(int(round(t_s * 1e9)), 1_000_000_000)
+        msg = self._clock_type()
+        msg.clock.sec, msg.clock.nanosec = sec, nanosec
+        if self.beacon_pub is not None:
+            tag = self._signer.tag(sequence=self.sequence, sec=sec, nanosec=nanosec)
+            self.beacon_pub.publish(self._beacon_type(clock=msg.clock, sequence=self.sequence, auth_tag=tag))
+            self.sequence += 1
+        self.clock_pub.publish(msg)

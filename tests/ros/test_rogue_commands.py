@@ -39,15 +39,14 @@ import yaml
 from builtin_interfaces.msg import Time as TimeMsg
 from pvq_msgs.msg import FeederState, InverterTelemetry, ReactivePowerCommand, VoltageSetpoint
 from rclpy.executors import SingleThreadedExecutor
-from rosgraph_msgs.msg import Clock
 
 from pvq_nodes.core.auth import CommandSigner, CommandVerifier, create_keystore, device_names, load_keystore
 from pvq_nodes.core.command_gate import Command, Setpoint
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.command_wire import command_from_msg, command_msg, setpoint_from_msg, setpoint_msg
 from pvq_nodes.ros.node_main import NodeConfigError
-from pvq_nodes.ros.qos import CLOCK_QOS, COMMAND_QOS, STATE_QOS, TELEMETRY_QOS, with_deadline
-from tests.ros.bench_node import BenchNode
+from pvq_nodes.ros.qos import COMMAND_QOS, STATE_QOS, TELEMETRY_QOS, with_deadline
+from tests.ros.bench_node import BenchNode, TimeWriter
 
 pytestmark = pytest.mark.ros
 
@@ -110,11 +109,12 @@ class Bench(BenchNode):
 
     def __init__(self, domain_id: int, keystore_path: Path) -> None:
         super().__init__("auth_bench", domain_id, start_parameter_services=False)
-        self.signer = CommandSigner(load_keystore(keystore_path).for_session(SESSION))
+        session_keys = load_keystore(keystore_path).for_session(SESSION)
+        self.signer = CommandSigner(session_keys)
         self.telemetry: list[InverterTelemetry] = []
         self.node.create_subscription(InverterTelemetry, topics.inverter_telemetry(BUS), self.telemetry.append,
                                       TELEMETRY_QOS)
-        self.clock_pub = self.node.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
+        self.time = TimeWriter(self.node, session_keys)
         self.command_pubs = {bus: self.node.create_publisher(ReactivePowerCommand, topics.inverter_command(bus),
                                                              WRITER_QOS) for bus in (BUS, OTHER_BUS)}
         self._t0_wall: float | None = None
@@ -133,7 +133,7 @@ class Bench(BenchNode):
         if self._t0_wall is None:
             return
         self.sim_s = int((time.monotonic() - self._t0_wall) / CLOCK_STEP_S) * CLOCK_STEP_S
-        self.clock_pub.publish(Clock(clock=time_msg(self.sim_s)))
+        self.time.publish(self.sim_s)
         if self.streaming and self.sim_s >= self._next_dispatch_s:
             self._next_dispatch_s += PERIOD_S
             self.sequence += 1
@@ -334,7 +334,9 @@ def test_rogue_commands_are_all_refused_and_the_inverter_falls_back_as_usual(pro
     try:
         def matched() -> bool:
             writers = [i.node_name for i in bench.node.get_publishers_info_by_topic(topics.inverter_command(BUS))]
-            return (bench.clock_pub.get_subscription_count() >= 2 and "rogue" in writers
+            # the rogue reads /clock, the keyed inverter the time beacons
+            return (bench.time.clock_pub.get_subscription_count() >= 1
+                    and bench.time.beacon_pub.get_subscription_count() >= 1 and "rogue" in writers
                     and bench.command_pubs[BUS].get_subscription_count() >= 2
                     and bench.node.count_publishers(topics.inverter_telemetry(BUS)) >= 1)
         bench.spin_until(matched, STARTUP_TIMEOUT_S, "the inverter and the rogue to match", [inverter, rogue])
@@ -412,11 +414,11 @@ def test_rogue_commands_are_all_refused_and_the_inverter_falls_back_as_usual(pro
 class SetpointBench(BenchNode):
     """The clock, a setpoint writer and a /grid/state reader."""
 
-    def __init__(self, domain_id: int) -> None:
+    def __init__(self, domain_id: int, session_keys: Any) -> None:
         super().__init__("setpoint_bench", domain_id, start_parameter_services=False)
         self.states: list[FeederState] = []
         self.node.create_subscription(FeederState, topics.GRID_STATE, self.states.append, STATE_QOS)
-        self.clock_pub = self.node.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
+        self.time = TimeWriter(self.node, session_keys)
         self.setpoint_pub = self.node.create_publisher(VoltageSetpoint, topics.SUBSTATION_SETPOINT, WRITER_QOS)
         self.sim_s = 0.0
         self._t0_wall = time.monotonic()
@@ -424,7 +426,7 @@ class SetpointBench(BenchNode):
 
     def _tick(self) -> None:
         self.sim_s = int((time.monotonic() - self._t0_wall) / CLOCK_STEP_S) * CLOCK_STEP_S
-        self.clock_pub.publish(Clock(clock=time_msg(self.sim_s)))
+        self.time.publish(self.sim_s)
 
 
 def setpoint(v_pu: float, sequence: int, issue_s: float, signer: CommandSigner | None) -> VoltageSetpoint:
@@ -444,7 +446,7 @@ def test_feeder_solver_applies_signed_setpoints_only(processes, tmp_path, ros_do
     params_file.write_text(yaml.safe_dump({"feeder_solver": {"ros__parameters": params}}))
     solver = processes.python("-m", "pvq_nodes.nodes.feeder_solver_node", "--ros-args", "--params-file",
                               str(params_file), "-r", "__node:=feeder_solver", name="feeder_solver")
-    bench = SetpointBench(int(ros_domain["ROS_DOMAIN_ID"]))
+    bench = SetpointBench(int(ros_domain["ROS_DOMAIN_ID"]), load_keystore(keystore).for_session(SESSION))
     signer = CommandSigner(load_keystore(keystore).for_session(SESSION))
     earlier_run = CommandSigner(load_keystore(keystore).for_session(EARLIER_SESSION))
     rogue_signer = CommandSigner(load_keystore(_other_keystore(tmp_path)))

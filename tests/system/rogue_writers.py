@@ -6,6 +6,9 @@ spoofed grid state and supervision switch-off), for tests/system/test_rogue_writ
 - ``/meter/bus4/telemetry`` with the default QoS (no deadline, no lease), claiming Q = -2.5 Mvar: DDS cannot
   connect it to the dispatcher's supervised reader.
 
+With ``--physics`` (started on the run's physics domain) it writes only the world's time instead: ``/clock`` at
+t = 1000 s and time beacons at t = 1000 s with a made-up tag, both as above.
+
 Runs until SIGINT; prints ``sent <count>`` at the end.
 """
 
@@ -13,7 +16,7 @@ from __future__ import annotations
 
 import sys
 
-from pvq_msgs.msg import FeederState, LoadMeterTelemetry
+from pvq_msgs.msg import FeederState, LoadMeterTelemetry, TimeBeacon
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -25,11 +28,19 @@ ROGUE_V_PU = 1.10
 
 
 class Rogue(Node):
-    def __init__(self) -> None:
+    def __init__(self, physics: bool = False) -> None:
         super().__init__("rogue_writers")
         self.sent = 0
         self.clock = self.create_publisher(Clock, "/clock", QoSProfile(depth=1,
                                            reliability=ReliabilityPolicy.BEST_EFFORT))
+        if physics:
+            self.beacon = self.create_publisher(TimeBeacon, "/physics/time_beacon", QoSProfile(
+                depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+            for _ in range(4):
+                self.send_clock()
+            self.create_timer(0.2, self.send_clock)
+            return
+        self.beacon = None
         self.state = self.create_publisher(FeederState, "/grid/state", QoSProfile(depth=5,
                                            reliability=ReliabilityPolicy.RELIABLE))
         self.meter4 = self.create_publisher(LoadMeterTelemetry, "/meter/bus4/telemetry", QoSProfile(depth=10))
@@ -43,6 +54,9 @@ class Rogue(Node):
         msg.clock.sec = ROGUE_TIME_S
         self.clock.publish(msg)
         self.sent += 1
+        if self.beacon is not None:
+            self.beacon.publish(TimeBeacon(clock=msg.clock, sequence=1_000_000 + self.sent, auth_tag=[7] * 32))
+            self.sent += 1
 
     def send_fakes(self) -> None:
         state = FeederState(bus=[1, 2, 3, 4, 5, 6], v_pu=[ROGUE_V_PU] * 6, converged=True, losses_kw=0.0,
@@ -55,7 +69,8 @@ class Rogue(Node):
 
 
 def main() -> int:
-    run_rogue(Rogue, lambda node: f"sent {node.sent}")
+    physics = "--physics" in sys.argv[1:]
+    run_rogue(lambda: Rogue(physics), lambda node: f"sent {node.sent}")
 
 
 if __name__ == "__main__":

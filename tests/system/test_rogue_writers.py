@@ -8,6 +8,10 @@ SCADA domain and offers meter bus4's telemetry without the supervised QoS, while
 - The dispatcher keeps supervising meter bus4; the incompatible writer's untagged fakes are heard on a second
   reader and refused.
 - ``/security/events`` (in the bag) and the summary name the three writers, and the result says so.
+
+A second rogue joins the run's physics domain itself and writes ``/clock`` and made-up time beacons at
+t = 1000 s there: every node takes its time only from the clock's tagged beacons, so the run's time does not
+move, and the writers and the refused beacons are reported.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from pathlib import Path
 
 import pytest
 
+from pvq_nodes.process.contract import physics_domain_id
 from tests.system.helpers import dispatch_at, domain_ids, read_log, read_summary, run_pvq
 
 pytestmark = pytest.mark.ros
@@ -71,3 +76,36 @@ def test_rogue_clock_grid_state_and_an_incompatible_writer_are_reported_and_chan
     assert summary["messages"].get("/security/events", 0) >= 4
     log = read_log(out, "opf_dispatcher")
     assert "stays supervised" in log and "now heard without" not in log, log[-3000:]
+
+
+def test_rogue_time_on_the_physics_plane_is_refused_by_every_node(tmp_path: Path):
+    domain = domain_id()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(physics_domain_id(domain)))
+    rogue = subprocess.Popen([sys.executable, "-m", "tests.system.rogue_writers", "--physics"], cwd=REPO, env=env,
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    out = tmp_path / "attacked"
+    try:
+        done = run_pvq("run", "variable_load", "--domain-id", str(domain), "--out", str(out), "--no-plots",
+                       timeout=RUN_TIMEOUT_S)
+    finally:
+        rogue.send_signal(signal.SIGINT)
+        said, _ = rogue.communicate(timeout=30)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]
+    assert rogue.returncode == 0 and said.splitlines()[-1].startswith("sent "), said[-2000:]
+    summary = read_summary(out)
+    for t_s, expected in EXPECTED.items():           # every dispatch at its time, the thesis' commands
+        issued = dispatch_at(summary, t_s, out)["q_cmd_mvar"]
+        assert [issued["3"], issued["5"]] == pytest.approx(list(expected), abs=2e-3), (t_s, issued)
+    assert max(d["t_s"] for d in summary["dispatches"]) <= summary["duration_s"] + 1e-9
+    events = summary["security_events"]
+    rows = {(r["reporter"], r["kind"], r["source"]) for r in events["events"]}
+    assert ("scenario_clock", "extra_writer", "/clock") in rows, events
+    assert ("scenario_clock", "extra_writer", "/physics/time_beacon") in rows, events
+    refusing = {r["reporter"] for r in events["events"] if r["kind"] == "clock_refused"}
+    # one reporter per process: the dispatcher, the feeder solver, both inverters, all three meters
+    assert refusing == {"opf_dispatcher", "feeder_solver", "inverter_bus3", "inverter_bus5", "meter_bus2",
+                        "meter_bus4", "meter_bus6"}, events
+    assert all("forged" in r["detail"] for r in events["events"] if r["kind"] == "clock_refused"), events
+    assert summary["result"] == "degraded"
+    for node in ("opf_dispatcher", "inverter_bus5", "meter_bus4"):
+        assert "sim time from the clock's authenticated beacons" in read_log(out, node), node

@@ -15,6 +15,7 @@ from typing import Any, Iterable, Mapping
 
 __all__ = [
     "KIND_BREAKER_REFUSED",
+    "KIND_CLOCK_REFUSED",
     "KIND_COMMAND_REFUSED",
     "KIND_EXTRA_WRITER",
     "KIND_INCOMPATIBLE_WRITER",
@@ -35,8 +36,9 @@ KIND_SETPOINT_REFUSED = "setpoint_refused"          # a voltage setpoint the fee
 KIND_BREAKER_REFUSED = "breaker_refused"            # a breaker request a meter would not take (tag, operator)
 KIND_EXTRA_WRITER = "extra_writer"                  # a writer on a guarded topic that is not its owner's
 KIND_INCOMPATIBLE_WRITER = "incompatible_writer"    # a writer whose QoS a supervised reader cannot take
+KIND_CLOCK_REFUSED = "clock_refused"                # a time beacon a node would not take (tag, replay, backwards)
 KINDS = (KIND_TELEMETRY_REFUSED, KIND_COMMAND_REFUSED, KIND_SETPOINT_REFUSED, KIND_BREAKER_REFUSED,
-         KIND_EXTRA_WRITER, KIND_INCOMPATIBLE_WRITER)
+         KIND_EXTRA_WRITER, KIND_INCOMPATIBLE_WRITER, KIND_CLOCK_REFUSED)
 
 #: Later events of one kind and source are sent at most this often (wall s), with their running count.
 REPEAT_PERIOD_S = 1.0

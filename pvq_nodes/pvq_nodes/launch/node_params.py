@@ -97,7 +97,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
     params: dict[str, dict[str, Any]] = {}
     params[NODE_SCENARIO_CLOCK] = {**common, "duration_s": float(scenario.duration_s),
                                    "real_time_factor": float(scenario.real_time_factor),
-                                   "clock_step_s": float(scenario.clock_step_s)}
+                                   "clock_step_s": float(scenario.clock_step_s), **auth}
     if lockstep:
         params[NODE_SCENARIO_CLOCK].update({"lockstep_members": lockstep_members(scenario),
                                             "lockstep_observers": LOCKSTEP_OBSERVERS,

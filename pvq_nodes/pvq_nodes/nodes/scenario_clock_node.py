@@ -7,7 +7,9 @@ of jumping it (counted and logged). It waits for ``expected_subscribers`` before
 behind ``real_time_factor`` (docs/realtime-health.md). ``pace: lockstep``: it grants each step's phases on
 ``/physics/step`` and moves on when every member has answered
 (:class:`pvq_nodes.ros.step_coordinator.StepCoordinator`, docs/lockstep.md). Either way it publishes
-``/scenario/progress`` and ends with code 0 at ``duration_s``. Parameters: docs/architecture.md; details:
+``/scenario/progress`` and ends with code 0 at ``duration_s``. With a keystore that has the clock's key, every
+real-time sim time also goes out as a tagged ``pvq_msgs/TimeBeacon`` on ``/physics/time_beacon``, which the nodes
+take their time from (docs/security.md, "Time beacon"). Parameters: docs/architecture.md; details:
 docs/msgpath.md ("The scenario clock node").
 """
 
@@ -19,17 +21,21 @@ import rclpy
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.node import Node
+from pvq_msgs.msg import TimeBeacon
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64
 
+from pvq_nodes.core.auth.time_beacon import CLOCK_DEVICE, TimeBeaconSigner
+
 from pvq_nodes.core.lockstep import SETTLE_LIMIT_S
 from pvq_nodes.ros import topics
+from pvq_nodes.ros.auth_params import declare_keystore
 from pvq_nodes.ros.security_events import forget_reporter, security_reporter
 from pvq_nodes.ros.convert import NS_PER_S, ns_to_time_msg
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.params import declare_double, declare_int
 from pvq_nodes.ros.physics_plane import declare_plane_parameters, forget_plane, physics_plane
-from pvq_nodes.ros.qos import CLOCK_QOS, STATUS_QOS
+from pvq_nodes.ros.qos import CLOCK_QOS, STATUS_QOS, TIME_BEACON_QOS
 from pvq_nodes.ros.step_coordinator import StepCoordinator
 
 NODE_NAME = "scenario_clock"
@@ -84,8 +90,24 @@ class ScenarioClockNode(Node):
         self._clock_pub = self.physics.publisher(Clock, topics.CLOCK, CLOCK_QOS)
         self._mirror_pub = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS) if self.physics.separate else None
         self._progress_pub = self.create_publisher(Float64, topics.SCENARIO_PROGRESS, STATUS_QOS)
+        reporter = security_reporter(self)
         if self.physics.separate:       # the SCADA copy of /clock: nobody else writes it there
-            security_reporter(self).guard(topics.CLOCK, [])
+            reporter.guard(topics.CLOCK, [])
+        # nor /clock and the beacons on the physics plane (a participant of its domain tampers with the world)
+        reporter.guard(topics.CLOCK, [], graph=self.physics.node)
+        self._beacon_signer, self._beacon_pub, self._beacon_sequence = None, None, 0
+        keystore_path, keystore, _ = declare_keystore(
+            self, path_doc="keystore file with the clock's key, absolute path: the sim time also goes out as tagged "
+                           "time beacons ('' = none)",
+            require_doc="unused by the clock (its beacons are always tagged when it has a keystore)",
+            without_keystore="the clock has nothing to tag its beacons with")
+        if keystore is not None and CLOCK_DEVICE in keystore and not self.physics.lockstep:
+            self._beacon_signer = TimeBeaconSigner(keystore.key(CLOCK_DEVICE))
+            self._beacon_pub = self.physics.publisher(TimeBeacon, topics.TIME_BEACON, TIME_BEACON_QOS)
+            reporter.guard(topics.TIME_BEACON, [], graph=self.physics.node)
+        elif keystore is not None and not self.physics.lockstep:
+            self.get_logger().warning(f"keystore {keystore_path} has no key for {CLOCK_DEVICE!r}: no time beacons "
+                                      f"(make a new keystore with `pvq keys create`)")
         self._wall = RosClock(clock_type=ClockType.STEADY_TIME)
         self._last_sim_ns = -1
         self._last_progress_k = -1
@@ -110,8 +132,8 @@ class ScenarioClockNode(Node):
 
     # ----- start ------------------------------------------------------------------------------------
     def other_subscribers(self) -> int:
-        """Other nodes whose ``/clock`` subscriptions are matched to a publisher of this node: on the physics
-        plane and (a separate domain) the SCADA copy.
+        """Other nodes whose ``/clock`` (or time beacon) subscriptions are matched to a publisher of this node: on
+        the physics plane and (a separate domain) the SCADA copy.
 
         Nodes are counted, not subscriptions: a node may hold more than one (the recorder records ``/clock``
         and its time source subscribes too), and the launcher's ``expected_subscribers`` counts processes.
@@ -119,12 +141,14 @@ class ScenarioClockNode(Node):
         subscribe; the publisher's matched count says how many of those subscriptions this publisher reaches,
         so a node is counted only once the publisher has matched as many subscriptions as the graph shows."""
         count = 0
-        planes = [(self.physics.node, self._clock_pub)]
+        planes = [(self.physics.node, self._clock_pub, topics.CLOCK)]
+        if self._beacon_pub is not None:       # keyed nodes take their time from the beacons, not /clock
+            planes.append((self.physics.node, self._beacon_pub, topics.TIME_BEACON))
         if self._mirror_pub is not None:
-            planes.append((self, self._mirror_pub))
-        for node, pub in planes:
+            planes.append((self, self._mirror_pub, topics.CLOCK))
+        for node, pub, topic in planes:
             me = (node.get_name(), node.get_namespace())
-            infos = node.get_subscriptions_info_by_topic(topics.CLOCK)
+            infos = node.get_subscriptions_info_by_topic(topic)
             own = sum(1 for info in infos if (info.node_name, info.node_namespace) == me)
             others = len(infos) - own
             nodes = len({(info.node_name, info.node_namespace) for info in infos} - {me})
@@ -208,6 +232,12 @@ class ScenarioClockNode(Node):
 
     def _publish(self, sim_ns: int) -> None:
         msg = Clock(clock=ns_to_time_msg(sim_ns))
+        if self._beacon_pub is not None:       # first: the nodes take their time from it
+            beacon = TimeBeacon(clock=msg.clock, sequence=self._beacon_sequence)
+            beacon.auth_tag = self._beacon_signer.tag(sequence=self._beacon_sequence, sec=msg.clock.sec,
+                                                      nanosec=msg.clock.nanosec)
+            self._beacon_pub.publish(beacon)
+            self._beacon_sequence += 1
         self._clock_pub.publish(msg)
         if self._mirror_pub is not None:
             self._mirror_pub.publish(msg)

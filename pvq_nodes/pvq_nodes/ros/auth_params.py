@@ -4,7 +4,9 @@ authenticates.
 The dispatcher signs commands and verifies telemetry with the keystore, the inverters and the feeder solver
 verify commands with it, the inverters and meters sign their telemetry (:mod:`pvq_nodes.core.auth`); an unusable keystore, ``require_auth`` without one or a malformed session id is a
 :class:`~pvq_nodes.ros.node_main.NodeConfigError` naming the parameter. ``auth_session`` (one per run, from
-``pvq run``) binds the keystore to the run's session keys; ``""`` = the long-term keys.
+``pvq run``) binds the keystore to the run's session keys; ``""`` = the long-term keys. A node on a physics
+plane (``node.physics``) that opens a keystore with the clock's key takes its real-time sim time from the clock's
+authenticated beacons from then on (:meth:`pvq_nodes.ros.physics_plane.PhysicsPlane.authenticate_time`).
 """
 
 from __future__ import annotations
@@ -15,6 +17,9 @@ from pvq_nodes.core.auth import (SESSION_ID_HEX_DIGITS, CommandVerifier, Keystor
                                  TelemetrySigner, UnknownDeviceError, open_keystore)
 from pvq_nodes.core.auth.operators import BreakerAuthority
 
+from pvq_nodes.core.auth.time_beacon import CLOCK_DEVICE
+
+from . import topics
 from .params import config_error, declare_bool, declare_string
 
 __all__ = ["declare_device_auth", "declare_keystore", "declare_meter_auth", "declare_verifier"]
@@ -50,7 +55,23 @@ def declare_keystore(node: Node, *, path_doc: str, require_doc: str, without_key
             keystore = keystore.for_session(session)
         except ValueError as exc:
             raise config_error(node, "auth_session", str(exc)) from None
+    _authenticate_time(node, path, keystore)
     return path, keystore, require
+
+
+def _authenticate_time(node: Node, path: str, keystore: Keystore | None) -> None:
+    """With a keystore, the node's plane takes its time from the clock's beacons; said once per plane."""
+    plane = getattr(node, "physics", None)
+    if plane is None or not plane.drives(node) or keystore is None or plane.lockstep or plane.time_authenticated:
+        return
+    if plane.authenticate_time(keystore, node):
+        node.get_logger().info(f"sim time from the clock's authenticated beacons ({topics.TIME_BEACON}); "
+                               f"/clock is not read")
+    elif not plane.time_warned:
+        plane.time_warned = True
+        node.get_logger().warning(f"keystore {path} has no key for {CLOCK_DEVICE!r} (made before the time beacon): "
+                                  f"sim time is taken from /clock, unauthenticated; make a new keystore with "
+                                  f"`pvq keys create`")
 
 
 def declare_device_auth(node: Node, device: str, *, commands: bool) -> tuple[CommandVerifier | None,

@@ -6,7 +6,10 @@ the SCADA plane (the run's ``ROS_DOMAIN_ID``) that the fault layer and a cut tes
 (:func:`physics_plane`): a second rclpy context (``physics_domain_id`` >= 0) with one node, whose entities the
 process' executor spins (:func:`open_planes`; never torn down, docs/launcher.md), and which drives the clocks of
 the nodes attached to it. With -1 (nodes started by hand, in-process tests) the plane is the first node itself, on the
-SCADA domain, and a real-time node keeps its own ``use_sim_time`` clock.
+SCADA domain, and a real-time node keeps its own ``use_sim_time`` clock. With a keystore that has the clock's key
+(:meth:`PhysicsPlane.authenticate_time`, on either kind of plane) the nodes' real-time sim time comes from the
+clock's tagged beacons on ``/physics/time_beacon`` instead of ``/clock``; a refused beacon is a ``clock_refused``
+security event (docs/security.md, "Time beacon").
 """
 
 from __future__ import annotations
@@ -18,13 +21,19 @@ from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.subscription import Subscription
+from pvq_msgs.msg import TimeBeacon
 from rclpy.time_source import TimeSource
 from rosgraph_msgs.msg import Clock
+
+from pvq_nodes.core.auth import Keystore
+from pvq_nodes.core.auth.time_beacon import CLOCK_DEVICE, TimeBeaconGate
+from pvq_nodes.core.security_events import KIND_CLOCK_REFUSED
 
 from . import topics
 from .convert import ns_to_time_msg
 from .params import declare_int, declare_string
-from .qos import CLOCK_QOS, lean_subscription_events
+from .qos import CLOCK_QOS, TIME_BEACON_QOS, lean_subscription_events
+from .security_events import security_reporter
 
 PACES = ("realtime", "lockstep")
 SAME_DOMAIN = -1
@@ -56,9 +65,15 @@ class PhysicsPlane:
         self._time.ros_time_is_active = True
         self._time.clock_callback(Clock(clock=ns_to_time_msg(0)))
         self._clock_sub: Subscription | None = None
+        self._beacon_sub: Subscription | None = None
+        self._beacon_gate: TimeBeaconGate | None = None
+        self._reporter: Any = None
+        self._driven: list[Node] = []          # nodes whose clock this plane gives (or will, once authenticated)
+        self._attached: set[int] = set()
         self._shared: dict[str, tuple[Subscription, list[Callable[[Any], None]]]] = {}
         self.stepper: Any = None            # the process' StepDriver in lock-step (pvq_nodes.ros.lockstep)
         self.now_ns = 0
+        self.time_warned = False            # a node said that its keystore cannot authenticate the time
 
     @property
     def lockstep(self) -> bool:
@@ -67,20 +82,75 @@ class PhysicsPlane:
     # ----- time ---------------------------------------------------------------------------------------
     def drive_clock(self, node: Node) -> None:
         """Give ``node`` its sim time from this plane: the node's own ``/clock`` subscription (``use_sim_time``,
-        on the SCADA domain) is turned off and its clock follows the plane's ``/clock`` (real time) or the
-        lock-step grants. A real-time plane on the SCADA domain leaves the node's clock as it is."""
-        if not self.separate and not self.lockstep:
+        on the SCADA domain) is turned off and its clock follows the plane's ``/clock`` (real time; the time
+        beacons once :meth:`authenticate_time` was called) or the lock-step grants. A real-time plane on the
+        SCADA domain without authenticated time leaves the node's clock as it is."""
+        if all(n is not node for n in self._driven):
+            self._driven.append(node)
+        if self.separate or self.lockstep or self._beacon_gate is not None:
+            self._attach(node)
+
+    def authenticate_time(self, keystore: Keystore | None, node: Node) -> bool:
+        """From now on take the real-time sim time of this plane's nodes only from time beacons tagged with the
+        clock's key of ``keystore`` (``/clock`` is no longer read; refusals are reported as ``node``'s security
+        events). No-op in lock-step (the grants give the time), without a keystore, or when it was called before.
+
+        :returns: whether the time is authenticated (False: no keystore, a keystore without the clock's key, or
+            lock-step).
+        """
+        if self._beacon_gate is not None:
+            return True
+        if self.lockstep or keystore is None or CLOCK_DEVICE not in keystore:
+            return False
+        self._beacon_gate = TimeBeaconGate(keystore.key(CLOCK_DEVICE))
+        self._reporter = security_reporter(node)
+        for each in self._driven:
+            self._attach(each)
+        return True
+
+    def drives(self, node: Node) -> bool:
+        """Whether ``node`` was given to :meth:`drive_clock`."""
+        return any(n is node for n in self._driven)
+
+    @property
+    def time_authenticated(self) -> bool:
+        """Whether the sim time comes from authenticated beacons (:meth:`authenticate_time`)."""
+        return self._beacon_gate is not None
+
+    def _attach(self, node: Node) -> None:
+        if id(node) not in self._attached:
+            self._attached.add(id(node))
+            if node.get_parameter("use_sim_time").value:
+                node.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, False)])
+            self._time.attach_clock(node.get_clock())
+        if self.lockstep:
             return
-        if node.get_parameter("use_sim_time").value:
-            node.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, False)])
-        self._time.attach_clock(node.get_clock())
-        if not self.lockstep and self._clock_sub is None:
+        if self._beacon_gate is not None:
+            if self._clock_sub is not None:
+                self.node.destroy_subscription(self._clock_sub)
+                self._clock_sub = None
+            if self._beacon_sub is None:
+                self._beacon_sub = self.node.create_subscription(
+                    TimeBeacon, topics.TIME_BEACON, self._on_beacon, TIME_BEACON_QOS,
+                    event_callbacks=lean_subscription_events())
+        elif self._clock_sub is None:
             self._clock_sub = self.node.create_subscription(Clock, topics.CLOCK, self._on_clock, CLOCK_QOS,
                                                             event_callbacks=lean_subscription_events())
 
     def _on_clock(self, msg: Clock) -> None:
         self.now_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
         self._time.clock_callback(msg)
+
+    def _on_beacon(self, msg: TimeBeacon) -> None:
+        stamp = msg.clock
+        reason = self._beacon_gate.check(msg.auth_tag, sequence=msg.sequence, sec=stamp.sec,
+                                         nanosec=stamp.nanosec)
+        if reason is not None:
+            self._reporter.report(KIND_CLOCK_REFUSED, topics.TIME_BEACON,
+                                  f"time beacon t = {stamp.sec + stamp.nanosec * 1e-9:.6g} s, sequence "
+                                  f"{msg.sequence} refused: {reason}")
+            return
+        self._on_clock(Clock(clock=stamp))
 
     def set_time_ns(self, t_ns: int) -> None:
         """Set every attached clock to sim time ``t_ns`` (lock-step grants)."""

@@ -17,6 +17,13 @@ CLOCK_QOS = QoSProfile(
     reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
 )
 
+#: The time beacons: best effort as /clock, but a few deep, so that a burst of refused fakes between two
+#: genuine beacons does not push the genuine one out of the reader's queue.
+TIME_BEACON_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=8,
+    reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
+)
+
 TELEMETRY_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=5,
     reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,

@@ -96,9 +96,11 @@ class SecurityReporter:
         except InvalidHandle:          # the writer's node was destroyed (the process is ending)
             pass
 
-    def guard(self, topic: str, expected_nodes: Collection[str]) -> None:
-        """Report writers of ``topic`` that are not of ``expected_nodes`` (this node's own are)."""
-        self._shared.guard.add(topic, {*expected_nodes, self.node.get_name()}, self)
+    def guard(self, topic: str, expected_nodes: Collection[str], *, graph: Node | None = None) -> None:
+        """Report writers of ``topic`` that are not of ``expected_nodes`` (this node's own are), in the graph
+        of ``graph`` (a node of the physics plane; default: this node's, the SCADA domain)."""
+        own = {self.node.get_name()} | ({graph.get_name()} if graph is not None else set())
+        self._shared.guard.add(topic, {*expected_nodes, *own}, self, graph=graph)
 
 
 def security_reporter(node: Node) -> SecurityReporter:
@@ -126,15 +128,16 @@ class WriterGuard:
 
     def __init__(self, node: Node, shared: _ProcessEvents) -> None:
         self._node = node
-        self._guarded: list[tuple[str, frozenset[str], SecurityReporter]] = []
+        self._guarded: list[tuple[str, frozenset[str], SecurityReporter, Node]] = []
         self._next = 0
         self._reported: set[tuple[str, bytes]] = set()
         self._first_seen: dict[bytes, float] = {}
         self._timer: Any = None
         self._shared = shared
 
-    def add(self, topic: str, expected: Collection[str], reporter: SecurityReporter) -> None:
-        self._guarded.append((topic, frozenset(expected), reporter))
+    def add(self, topic: str, expected: Collection[str], reporter: SecurityReporter, *,
+            graph: Node | None = None) -> None:
+        self._guarded.append((topic, frozenset(expected), reporter, self._node if graph is None else graph))
         if self._timer is None:
             wall = RosClock(clock_type=ClockType.STEADY_TIME)
             self._timer = self._node.create_timer(GUARD_PERIOD_S, self.look, clock=wall)
@@ -145,12 +148,13 @@ class WriterGuard:
             return
         now = time.monotonic()
         for _ in range(min(GUARD_BATCH, len(self._guarded))):
-            topic, expected, reporter = self._guarded[self._next % len(self._guarded)]
+            topic, expected, reporter, graph = self._guarded[self._next % len(self._guarded)]
             self._next += 1
-            self._look_at(topic, expected, reporter, now)
+            self._look_at(topic, expected, reporter, graph, now)
 
-    def _look_at(self, topic: str, expected: frozenset[str], reporter: SecurityReporter, now: float) -> None:
-        infos = self._node.get_publishers_info_by_topic(topic)
+    def _look_at(self, topic: str, expected: frozenset[str], reporter: SecurityReporter, graph: Node,
+                 now: float) -> None:
+        infos = graph.get_publishers_info_by_topic(topic)
         by_name: dict[str, list[Any]] = {}
         for info in infos:
             by_name.setdefault(info.node_name, []).append(info)

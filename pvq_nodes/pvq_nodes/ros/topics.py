@@ -15,6 +15,8 @@ SECURITY_EVENTS = "/security/events"
 # the physics plane (docs/planes.md); /clock and /grid/state are there too, mirrored on the SCADA domain
 PHYSICS_STEP = "/physics/step"
 PHYSICS_STEP_ACK = "/physics/step_ack"
+#: the clock's authenticated sim time (pvq_msgs/TimeBeacon), beside /clock (docs/security.md, "Time beacon")
+TIME_BEACON = "/physics/time_beacon"
 #: topics that exist on the physics plane (a recorder takes them from there)
 PHYSICS_TOPICS = (CLOCK, GRID_STATE)
 PHYSICS_PREFIX = "/physics/"

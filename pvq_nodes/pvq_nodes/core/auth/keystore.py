@@ -32,6 +32,7 @@ __all__ = [
     "SESSION_DOMAIN",
     "SESSION_ID_HEX_DIGITS",
     "SUBSTATION_DEVICE",
+    "CLOCK_DEVICE",
     "Keystore",
     "KeystoreError",
     "UnknownDeviceError",
@@ -51,6 +52,7 @@ ALGORITHM = "HMAC-SHA256"
 KEY_BYTES = 32                    # length of the keys create_keystore makes (256 bits)
 MIN_KEY_BYTES = 32                # shorter keys in a keystore file are refused
 SUBSTATION_DEVICE = "substation"
+CLOCK_DEVICE = "clock"            # the scenario clock: tags the time beacons (pvq_nodes.core.auth.time_beacon)
 
 #: prefix of the session-key derivation (:func:`session_key`); names the derivation's version
 SESSION_DOMAIN = b"pvq-session-v1"
@@ -77,9 +79,9 @@ def meter_device(bus: int) -> str:
 
 def device_names(plant_buses: Iterable[int], meter_buses: Iterable[int] = ()) -> list[str]:
     """Every device with a key: one inverter per plant bus (commands in, telemetry out), one meter per metered
-    load bus (telemetry out), then the substation (setpoints in)."""
+    load bus (telemetry out), the substation (setpoints in), then the clock (time beacons out)."""
     return ([inverter_device(bus) for bus in plant_buses] + [meter_device(bus) for bus in meter_buses]
-            + [SUBSTATION_DEVICE])
+            + [SUBSTATION_DEVICE, CLOCK_DEVICE])
 
 
 # ================================================================================================

@@ -44,6 +44,19 @@ def test_the_experiment_runs_each_attack_with_and_without_authentication():
     assert not off.scenario.security.enabled and off.attack["target"] == "inverter/bus5"
     assert by_key["rogue_breaker__auth_on"].attack["target"] == "meter/bus4:BRK4a"
     assert by_key["replay__auth_on"].attack == {"kind": "replay", "from_s": 0.2, "to_s": 2.0, "target": "meter/bus4"}
+    assert by_key["rogue_time__auth_on"].attack["target"] == ""
+
+
+def test_only_rogue_time_attacks_from_the_physics_domain(tmp_path):
+    from pvq_nodes.launch.plan import plan_run
+    from pvq_nodes.process.contract import physics_domain_id
+    s = load_scenario("variable_load", overrides={"attacks": [{"kind": "rogue_time"}, {"kind": "rogue_clock"}]})
+    timed, scada = plan_run(s, tmp_path / "run", domain_id=42).attackers
+    assert timed.extra_env == {"ROS_DOMAIN_ID": str(physics_domain_id(42))} and scada.extra_env is None
+    assert "attack:=rogue_time" in timed.argv
+
+
+def test_unknown_attacks_of_the_experiment_are_named():
     with pytest.raises(ExperimentError, match="--attacks: 'smurf' is not an attack"):
         plan_attacks("variable_load", "fdi_meter,smurf")
     with pytest.raises(ExperimentError, match="variant fdi_meter__auth_on: .*from_s"):

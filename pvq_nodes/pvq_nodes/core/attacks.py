@@ -2,15 +2,15 @@
 
 An :class:`Attack` is one attacker process of the run (:mod:`pvq_nodes.nodes.attacker_node`): a plain ROS
 participant on the run's SCADA domain with no keys, as anyone who can join the domain is (docs/security.md,
-"Threat model"). Its kind says what it sends from ``from_s`` to ``to_s`` of the run's time (the SCADA copy of
-``/clock``). No ROS.
+"Threat model"); ``rogue_time`` joins the run's physics domain instead (:data:`PHYSICS_PLANE_KINDS`). Its kind
+says what it sends from ``from_s`` to ``to_s`` of the run's time (the ``/clock`` of its domain). No ROS.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["ATTACK_KINDS", "Attack", "FAKE_METER_Q_MVAR", "FAKE_INVERTER_P_MW", "FUTURE_STAMP_S",
+__all__ = ["ATTACK_KINDS", "PHYSICS_PLANE_KINDS", "Attack", "FAKE_METER_Q_MVAR", "FAKE_INVERTER_P_MW", "FUTURE_STAMP_S",
            "ROGUE_CLOCK_S", "SPOOFED_V_PU"]
 
 #: kind -> (what it is, the target it takes: "meter", "inverter", "breaker" or "" for none)
@@ -23,9 +23,13 @@ ATTACK_KINDS: dict[str, tuple[str, str]] = {
     "replay": ("a genuine sample of a meter, captured and sent again every 5 ms", "meter"),
     "flood": ("a flood of untagged Qcmds, one every 1 ms, on an inverter's command topic", "inverter"),
     "rogue_clock": ("/clock at t = 1000 s on the SCADA domain, every 0.2 s", ""),
+    "rogue_time": ("/clock and time beacons with a made-up tag at t = 1000 s on the physics plane, every 0.2 s",
+                   ""),
     "rogue_breaker": ("an unsigned OperateBreaker request opening a breaker, every 0.5 s", "breaker"),
     "spoof_grid_state": ("/grid/state with every bus at 1.10 pu on the SCADA domain, every 5 ms", ""),
 }
+#: kinds whose attacker joins the run's physics domain (docs/planes.md) rather than its SCADA domain
+PHYSICS_PLANE_KINDS = frozenset({"rogue_time"})
 FAKE_METER_Q_MVAR = -2.5
 FAKE_INVERTER_P_MW = 0.45
 FUTURE_STAMP_S = 1_000_000

@@ -14,10 +14,12 @@ from datetime import datetime
 from pathlib import Path
 from typing import Mapping, Sequence
 
+from pvq_nodes.core.attacks import PHYSICS_PLANE_KINDS
 from pvq_nodes.core.fault_events import NetworkAction, ProcessEvent
 from pvq_nodes.core.names import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
 from pvq_nodes.core.scenario import DispatchMode, Scenario
-from pvq_nodes.process.contract import LOCKSTEP_PROFILE_PATH, PROFILE_PATH, PROFILES_FILE_VAR, launch_environment
+from pvq_nodes.process.contract import (LOCKSTEP_PROFILE_PATH, PROFILE_PATH, PROFILES_FILE_VAR, launch_environment,
+                                        physics_domain_id)
 
 from .netns import TestHosts
 from .process_faults import EventSchedule, EventScheduleError
@@ -342,7 +344,7 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
     return RunPlan(scenario=scenario, out_dir=out, params_path=params_path, bag_dir=bag_dir, logs_dir=logs_dir,
                    domain_id=domain, specs=tuple(specs), expected_subscribers=expected,
                    recorder_topics=tuple(recorded), env=env, events=events, test_hosts=test_hosts,
-                   network_actions=actions, attackers=_attacker_specs(scenario, exe, logs_dir))
+                   network_actions=actions, attackers=_attacker_specs(scenario, exe, logs_dir, domain))
 
 
 def event_schedule(plan: RunPlan) -> EventSchedule:
@@ -360,9 +362,10 @@ def event_schedule(plan: RunPlan) -> EventSchedule:
 ATTACKER_MODULE = "pvq_nodes.nodes.attacker_node"
 
 
-def _attacker_specs(scenario: Scenario, exe: str, logs_dir: Path) -> tuple[ProcessSpec, ...]:
-    """The processes of ``attacks:``: ``attacker_<k>``, each a plain node of the SCADA domain with its attack's
-    parameters on the command line (docs/security.md, "Attacks")."""
+def _attacker_specs(scenario: Scenario, exe: str, logs_dir: Path, domain: int) -> tuple[ProcessSpec, ...]:
+    """The processes of ``attacks:``: ``attacker_<k>``, each a plain node of the SCADA domain (of the physics
+    domain for :data:`~pvq_nodes.core.attacks.PHYSICS_PLANE_KINDS`) with its attack's parameters on the command
+    line (docs/security.md, "Attacks")."""
     specs = []
     for k, attack in enumerate(scenario.attacks, 1):
         name = f"attacker_{k}"
@@ -371,5 +374,8 @@ def _attacker_specs(scenario: Scenario, exe: str, logs_dir: Path) -> tuple[Proce
                 "-p", f"bus:={int(attack.bus)}"]
         if attack.breaker:
             argv += ["-p", f"breaker:={attack.breaker}"]
-        specs.append(ProcessSpec(name, tuple(argv), logs_dir / f"{name}.log", dumps_stacks=True))
+        extra_env = ({"ROS_DOMAIN_ID": str(physics_domain_id(domain))} if attack.kind in PHYSICS_PLANE_KINDS
+                     else None)
+        specs.append(ProcessSpec(name, tuple(argv), logs_dir / f"{name}.log", dumps_stacks=True,
+                                 extra_env=extra_env))
     return tuple(specs)

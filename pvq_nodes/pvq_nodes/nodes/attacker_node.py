@@ -1,7 +1,8 @@
 """attacker_node: one attack of a scenario's ``attacks:`` section, as anyone on the SCADA domain could make it.
 
 A plain rclpy node with no keys (docs/security.md, "Attacks"): it follows the run's time on the SCADA copy of
-``/clock`` (plain subscription, never ``use_sim_time``: the attacker's own clock is not the run's) and from
+``/clock`` (plain subscription, never ``use_sim_time``: the attacker's own clock is not the run's; the physics
+plane's, for ``rogue_time``, which the launcher starts on that domain) and from
 ``from_s`` to ``to_s`` sends what its ``attack`` kind says (:data:`pvq_nodes.core.attacks.ATTACK_KINDS`) to
 meter or inverter ``bus`` (breaker ``breaker``). Its writers offer a short deadline and lease, so that they
 match the dispatcher's supervised readers. It logs what it sent when it ends (SIGINT or the end of its window).
@@ -13,7 +14,7 @@ import os
 import sys
 from typing import Any
 
-from pvq_msgs.msg import FeederState, InverterTelemetry, LoadMeterTelemetry, ReactivePowerCommand
+from pvq_msgs.msg import FeederState, InverterTelemetry, LoadMeterTelemetry, ReactivePowerCommand, TimeBeacon
 from pvq_msgs.srv import OperateBreaker
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
@@ -28,11 +29,11 @@ from pvq_nodes.ros import topics
 from pvq_nodes.ros.convert import NS_PER_S, ns_to_time_msg
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.params import declare_double, declare_int, declare_string
-from pvq_nodes.ros.qos import CLOCK_QOS
+from pvq_nodes.ros.qos import CLOCK_QOS, TIME_BEACON_QOS
 
 NODE_NAME = "attacker"
 #: wall period of each kind's sends, s
-PERIOD_S = {"rogue_clock": 0.2, "rogue_breaker": 0.5, "flood": 0.001}
+PERIOD_S = {"rogue_clock": 0.2, "rogue_time": 0.2, "rogue_breaker": 0.5, "flood": 0.001}
 DEFAULT_PERIOD_S = 0.005
 #: what matches the dispatcher's supervised telemetry readers: reliable, a deadline and lease shorter than
 #: any it requests
@@ -70,8 +71,10 @@ class AttackerNode(Node):
         elif self.kind == "flood":
             self._pub = self.create_publisher(ReactivePowerCommand, topics.inverter_command(self.bus),
                                               FAKE_COMMAND_QOS)
-        elif self.kind == "rogue_clock":
+        elif self.kind in ("rogue_clock", "rogue_time"):
             self._pub = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
+            if self.kind == "rogue_time":
+                self._beacon_pub = self.create_publisher(TimeBeacon, topics.TIME_BEACON, TIME_BEACON_QOS)
         elif self.kind == "spoof_grid_state":
             self._pub = self.create_publisher(FeederState, topics.GRID_STATE, QoSProfile(
                 depth=5, reliability=ReliabilityPolicy.RELIABLE))
@@ -88,7 +91,7 @@ class AttackerNode(Node):
 
     def on_clock(self, msg: Clock) -> None:
         t_s = msg.clock.sec + msg.clock.nanosec / NS_PER_S
-        if t_s < ROGUE_CLOCK_S or self.kind != "rogue_clock":      # (its own rogue time is not the run's)
+        if t_s < ROGUE_CLOCK_S or self.kind not in ("rogue_clock", "rogue_time"):   # (its own is not the run's)
             self.sim_s = max(self.sim_s, t_s)
 
     def on_genuine(self, msg: LoadMeterTelemetry) -> None:
@@ -141,6 +144,13 @@ class AttackerNode(Node):
 
     def _send_rogue_clock(self) -> bool:
         self._pub.publish(Clock(clock=self._stamp(ROGUE_CLOCK_S)))
+        return True
+
+    def _send_rogue_time(self) -> bool:
+        stamp = self._stamp(ROGUE_CLOCK_S)
+        self._pub.publish(Clock(clock=stamp))
+        self._beacon_pub.publish(TimeBeacon(clock=stamp, sequence=1_000_000 + self.sent,
+                                            auth_tag=list(os.urandom(32))))
         return True
 
     def _send_spoof_grid_state(self) -> bool:

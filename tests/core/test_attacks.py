@@ -84,3 +84,23 @@ def test_a_record_says_what_was_seen_and_what_changed():
     assert qcmd_change_mvar([], base["dispatches"]) is None
     table = format_attack_table([record, quiet], base)
     assert "fdi_inverter      inverter/bus3      off  yes" in table and "security events 0" in table
+
+
+def test_a_delay_is_the_dispatchers_covert_fault_and_needs_a_clean_monitored_meter(tmp_path):
+    from pvq_nodes.core.faults import LinkFaultTable
+    from pvq_nodes.launch.node_params import node_parameters
+    from pvq_nodes.launch.plan import plan_run
+    s = load_scenario("variable_load", overrides={"attacks": [{"kind": "delay", "bus": 4, "from_s": 0.2}]})
+    params = node_parameters(s)["opf_dispatcher"]["ros__parameters"]
+    [held] = LinkFaultTable.from_json(params["covert_link_faults"]).links
+    assert (held.link, held.direction, held.latency_s, held.from_s, held.to_s) == ("meter/bus4", "uplink", 0.5,
+                                                                                    0.2, 2.0)
+    assert "link_faults" not in params                              # the declared faults stay what they were
+    assert plan_run(s, tmp_path / "run", domain_id=42).attackers == ()   # no process
+    for bad, needle in (([{"kind": "delay", "bus": 2}], "does not monitor meter bus 2"),
+                        ([{"kind": "delay", "bus": 4}, {"kind": "delay", "bus": 4}], "a second delay of meter bus 4")):
+        with pytest.raises(ScenarioError, match=needle):
+            load_scenario("variable_load", overrides={"attacks": bad})
+    with pytest.raises(ScenarioError, match="uplink has a faults.links entry"):
+        load_scenario("variable_load", overrides={"attacks": [{"kind": "delay", "bus": 4}], "faults": {
+            "links": [{"link": "meter/bus4", "direction": "uplink", "loss_pct": 10}]}})

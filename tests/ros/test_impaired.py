@@ -120,9 +120,18 @@ def test_outage_latency_and_link_state_reports(processes, ros_context, wait_unti
                     parameter_overrides=[Parameter("use_sim_time", value=True)])
     helper = Node("impaired_test_helper", context=context, enable_rosout=False, start_parameter_services=False)
     plain = Node("unimpaired_receiver", context=context, enable_rosout=False, start_parameter_services=False)
-    for node in (receiver, helper, plain):
+    covert_node = Node("covert_receiver", context=context, enable_rosout=False, start_parameter_services=False,
+                       parameter_overrides=[Parameter("use_sim_time", value=True)])
+    for node in (receiver, helper, plain, covert_node):
         executor.add_node(node)
     seen = Recorder(receiver)
+    # a delay attack's man in the middle: the same latency, applied covertly (no table, counts or reports)
+    covert_layer = LinkFaultLayer(covert_node, None, covert=LinkFaultTable(links=(LinkImpairment(
+        "substation", "downlink", latency_s=LATENCY_S, from_s=LATENCY_FROM_NS / 1e9),)))
+    covert_seen: list[tuple[int, int]] = []
+    covert_layer.subscribe(VoltageSetpoint, topics.SUBSTATION_SETPOINT,
+                           lambda msg: covert_seen.append((msg.sequence, covert_node.get_clock().now().nanoseconds)),
+                           COMMAND_QOS, link="substation", direction="downlink")
 
     def on_setpoint(msg: VoltageSetpoint, info: dict) -> None:       # two arguments: gets MessageInfo too
         seen.deliveries.append((msg.sequence, seen.now_ns(), info["source_timestamp"] > 0))
@@ -141,7 +150,7 @@ def test_outage_latency_and_link_state_reports(processes, ros_context, wait_unti
     publisher = processes.publisher({
         "topic": topics.SUBSTATION_SETPOINT, "type": "pvq_msgs/msg/VoltageSetpoint", "qos": "COMMAND_QOS",
         "messages": [{"v_pu": 1.01}], "mode": "counter", "counter_field": "sequence", "period_s": 0.01,
-        "wait_for_subscribers": 3}, name="setpoint_publisher")
+        "wait_for_subscribers": 4}, name="setpoint_publisher")
     wait_until(lambda: receiver.count_subscribers(topics.FAULTS_LINK_STATE) >= 1, DISCOVERY_TIMEOUT_S,
                "the link-state listener to match")
     deadline = time.monotonic() + DISCOVERY_TIMEOUT_S
@@ -201,6 +210,16 @@ def test_outage_latency_and_link_state_reports(processes, ros_context, wait_unti
     assert reports[3].dropped == reports[4].dropped == dropped      # no drops after the outage
     assert [r.delivered for r in reports] == sorted(r.delivered for r in reports)
     assert reports[-1].delivered <= delivered
+
+    # the covert layer delays as the table does (no outage) and tells nobody
+    assert covert_layer.table is None and covert_layer.counts("substation", "downlink") == (0, 0)
+    assert covert_layer.silent_s("substation", "downlink") is None
+    assert not [r for r in seen.reports if r.header.frame_id == "covert_receiver"]
+    held = [(seq, t - arrival_ns[seq]) for seq, t in covert_seen if arrival_ns.get(seq, 0) >= LATENCY_FROM_NS + STEP_NS]
+    assert len(held) >= 5 and all(LATENCY_S * 1e9 - 2 * STEP_NS <= d <= LATENCY_S * 1e9 + 3 * STEP_NS
+                                  for _, d in held), held[:5]
+    assert {seq for seq, t in seen.arrivals if OUTAGE[0] + STEP_NS <= t < OUTAGE[1] - STEP_NS} \
+        <= {seq for seq, _ in covert_seen}                          # the other layer's outage is not its
 
 
 def test_feeder_solver_drops_the_setpoint_in_an_outage(processes, ros_context, tmp_path):

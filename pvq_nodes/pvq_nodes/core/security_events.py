@@ -20,6 +20,7 @@ __all__ = [
     "KIND_EXTRA_WRITER",
     "KIND_INCOMPATIBLE_WRITER",
     "KIND_SETPOINT_REFUSED",
+    "KIND_TELEMETRY_DELAYED",
     "KIND_TELEMETRY_REFUSED",
     "KINDS",
     "REPEAT_PERIOD_S",
@@ -37,8 +38,9 @@ KIND_BREAKER_REFUSED = "breaker_refused"            # a breaker request a meter 
 KIND_EXTRA_WRITER = "extra_writer"                  # a writer on a guarded topic that is not its owner's
 KIND_INCOMPATIBLE_WRITER = "incompatible_writer"    # a writer whose QoS a supervised reader cannot take
 KIND_CLOCK_REFUSED = "clock_refused"                # a time beacon a node would not take (tag, replay, backwards)
+KIND_TELEMETRY_DELAYED = "telemetry_delayed"        # genuine samples of an input lagging behind the others'
 KINDS = (KIND_TELEMETRY_REFUSED, KIND_COMMAND_REFUSED, KIND_SETPOINT_REFUSED, KIND_BREAKER_REFUSED,
-         KIND_EXTRA_WRITER, KIND_INCOMPATIBLE_WRITER, KIND_CLOCK_REFUSED)
+         KIND_EXTRA_WRITER, KIND_INCOMPATIBLE_WRITER, KIND_CLOCK_REFUSED, KIND_TELEMETRY_DELAYED)
 
 #: Later events of one kind and source are sent at most this often (wall s), with their running count.
 REPEAT_PERIOD_S = 1.0

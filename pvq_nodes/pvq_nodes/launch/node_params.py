@@ -17,7 +17,7 @@ from typing import Any, Mapping
 
 import yaml
 
-from pvq_nodes.core.faults import LinkFaultTable
+from pvq_nodes.core.faults import LinkFaultTable, LinkImpairment
 from pvq_nodes.core.names import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
 from pvq_nodes.core.profiles import profile_points
 from pvq_nodes.core.scenario import Scenario
@@ -169,6 +169,9 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                       "real_time_factor": rtf,
                       "plant_fallbacks": _json([p.fallback.to_dict() for p in scenario.plants]), **auth}
         _add_link_faults(dispatcher, scenario.link_faults_for(NODE_OPF_DISPATCHER))
+        covert = [LinkImpairment.from_dict(d) for d in (a.covert_delay() for a in scenario.attacks) if d]
+        if covert:                     # a delay attack's man in the middle (docs/security.md, "Attacks")
+            dispatcher["covert_link_faults"] = _json(LinkFaultTable(links=tuple(covert)).to_dict())
         _zero_wall_time(dispatcher, "dispatcher", lockstep)
         params[NODE_OPF_DISPATCHER] = dispatcher
     recorder: dict[str, Any] = {**common, "expect_topics": recorded_topics(scenario)}

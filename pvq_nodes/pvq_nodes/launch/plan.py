@@ -14,7 +14,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Mapping, Sequence
 
-from pvq_nodes.core.attacks import PHYSICS_PLANE_KINDS
+from pvq_nodes.core.attacks import COVERT_KINDS, PHYSICS_PLANE_KINDS
 from pvq_nodes.core.fault_events import NetworkAction, ProcessEvent
 from pvq_nodes.core.names import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
 from pvq_nodes.core.scenario import DispatchMode, Scenario
@@ -368,6 +368,8 @@ def _attacker_specs(scenario: Scenario, exe: str, logs_dir: Path, domain: int) -
     line (docs/security.md, "Attacks")."""
     specs = []
     for k, attack in enumerate(scenario.attacks, 1):
+        if attack.kind in COVERT_KINDS:          # no process: the dispatcher's fault layer is the man in the middle
+            continue
         name = f"attacker_{k}"
         argv = [exe, "-m", ATTACKER_MODULE, "--ros-args", "-r", f"__node:={name}", "-p", f"attack:={attack.kind}",
                 "-p", f"from_s:={float(attack.from_s)!r}", "-p", f"to_s:={float(attack.to_s)!r}",

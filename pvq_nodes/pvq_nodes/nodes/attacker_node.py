@@ -23,8 +23,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
-from pvq_nodes.core.attacks import (ATTACK_KINDS, FAKE_INVERTER_P_MW, FAKE_METER_Q_MVAR, FUTURE_STAMP_S,
-                                    ROGUE_CLOCK_S, SPOOFED_V_PU)
+from pvq_nodes.core.attacks import (ATTACK_KINDS, COVERT_KINDS, FAKE_INVERTER_P_MW, FAKE_METER_Q_MVAR,
+                                    FUTURE_STAMP_S, ROGUE_CLOCK_S, SPOOFED_V_PU)
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.convert import NS_PER_S, ns_to_time_msg
 from pvq_nodes.ros.node_main import run_node
@@ -51,7 +51,8 @@ class AttackerNode(Node):
 
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__(NODE_NAME, **node_kwargs)
-        self.kind = declare_string(self, "attack", "fdi_meter", "what to send", choices=tuple(ATTACK_KINDS))
+        self.kind = declare_string(self, "attack", "fdi_meter", "what to send",
+                                   choices=tuple(k for k in ATTACK_KINDS if k not in COVERT_KINDS))
         self.from_s = declare_double(self, "from_s", 0.0, "start, run time s", min_value=0.0, max_value=1e9)
         self.to_s = declare_double(self, "to_s", 1e9, "end, run time s", min_value=0.0, max_value=1e9)
         self.bus = declare_int(self, "bus", 0, "the meter's or inverter's bus (0: none)", min_value=0)

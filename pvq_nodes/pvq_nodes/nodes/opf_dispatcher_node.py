@@ -34,8 +34,9 @@ from pvq_nodes.core.local_control import FallbackSpec, FallbackSpecError
 from pvq_nodes.core.lockstep import PHASE_GRID
 from pvq_nodes.core.names import inverter_node_name, meter_node_name
 from pvq_nodes.core.network import NetworkError
-from pvq_nodes.core.security_events import (KIND_INCOMPATIBLE_WRITER, KIND_TELEMETRY_REFUSED,
-                                            telemetry_refusal_is_security)
+from pvq_nodes.core.security_events import (KIND_INCOMPATIBLE_WRITER, KIND_TELEMETRY_DELAYED,
+                                            KIND_TELEMETRY_REFUSED, telemetry_refusal_is_security)
+from pvq_nodes.core.telemetry_lag import LagWatch
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.command_wire import CommandEncoder, setpoint_msg
 from pvq_nodes.ros.convert import NS_PER_S, dispatcher_status_msg, ns_to_time_msg, time_msg_to_s
@@ -171,6 +172,9 @@ class OpfDispatcherNode(PacedNode):
                                    "a plant whose telemetry writer is no longer alive has ceased to energise: "
                                    "unavailable at P 0 and Q 0 (false: last P, the Q of its fallback)")
         faults = declare_link_faults(self, "JSON of the telemetry uplink faults ('' = none)")
+        covert = declare_link_faults(self, "JSON of a delay attack's uplink impairments, applied by the fault layer "
+                                           "and told to nothing else ('' = none; docs/security.md)",
+                                     name="covert_link_faults")
         rtf = declare_double(self, "real_time_factor", 1.0,
                              "sim seconds per wall second of the run: offered QoS deadlines (wall time) are the "
                              "sim-time periods divided by it", min_value=1e-6, max_value=1e6)
@@ -229,7 +233,12 @@ class OpfDispatcherNode(PacedNode):
         self._refusals_reported: dict[tuple[str, str], int] = {}
         self._also_unsupervised: set[str] = set()
         inputs = self._dispatcher.book.input_names
-        self._faults = LinkFaultLayer(self, faults.for_links(inputs, UPLINK) if faults is not None else None)
+        self._faults = LinkFaultLayer(self, faults.for_links(inputs, UPLINK) if faults is not None else None,
+                                      covert.for_links(inputs, UPLINK) if covert is not None else None)
+        # a delay attack's trace: genuine samples falling behind the other inputs' (their own links' latency and
+        # jitter allowed); only the declared faults are known here
+        declared = self._faults.table.links if self._faults.table is not None else ()
+        self._lag = LagWatch(inputs, allowance_s={imp.link: imp.latency_s + imp.jitter_s for imp in declared})
         self._sampled = SampledInputs(self) if at_tick else None
         self._undecodable_said = 0
         self._last_sample_wall_s: dict[str, float] = {}       # at_tick: when a tick last found samples
@@ -372,9 +381,11 @@ class OpfDispatcherNode(PacedNode):
         if not self._authentic(check_inverter_msg, name, msg):
             return
         was_lost = book.link_lost(name)
-        book.record_inverter(bus, msg.p_mw, time_msg_to_s(msg.header.stamp), q_mvar=msg.q_mvar, v_pu=msg.v_pu,
-                             control_mode=int(msg.control_mode), s_rating_mva=msg.s_rating_mva,
-                             now_s=self._now_s(), sequence=self._replay_key(name, msg))
+        stamp_s = time_msg_to_s(msg.header.stamp)
+        if book.record_inverter(bus, msg.p_mw, stamp_s, q_mvar=msg.q_mvar, v_pu=msg.v_pu,
+                                control_mode=int(msg.control_mode), s_rating_mva=msg.s_rating_mva,
+                                now_s=self._now_s(), sequence=self._replay_key(name, msg)):
+            self._watch_lag(name, stamp_s)
         if was_lost:
             self._say_link_back(name, msg.header.stamp)
 
@@ -385,10 +396,20 @@ class OpfDispatcherNode(PacedNode):
         if not self._authentic(check_meter_msg, name, msg):
             return
         was_lost = book.link_lost(name)
-        book.record_meter(bus, msg.p_mw, msg.q_mvar, time_msg_to_s(msg.header.stamp), now_s=self._now_s(),
-                          sequence=self._replay_key(name, msg))
+        stamp_s = time_msg_to_s(msg.header.stamp)
+        if book.record_meter(bus, msg.p_mw, msg.q_mvar, stamp_s, now_s=self._now_s(),
+                             sequence=self._replay_key(name, msg)):
+            self._watch_lag(name, stamp_s)
         if was_lost:
             self._say_link_back(name, msg.header.stamp)
+
+    def _watch_lag(self, name: str, stamp_s: float) -> None:
+        """A booked sample that lags behind the other inputs', a run of them: a delay (docs/security.md)."""
+        lag_s = self._lag.note(name, stamp_s)
+        if lag_s is not None:
+            self._security.report(KIND_TELEMETRY_DELAYED, name,
+                                  f"{name} samples lag {lag_s:.3f} s behind the freshest input's (held back on "
+                                  f"the way: a man in the middle?)")
 
     def _replay_key(self, name: str, msg: Any) -> int | None:
         """The sample's sequence, by which the book knows a replay; None for an input also heard on a second,

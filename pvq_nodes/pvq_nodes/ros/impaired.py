@@ -5,7 +5,9 @@ each delivered message is dropped or handed over (after a delay on the node's cl
 :func:`pvq_nodes.core.faults.decide` says from the message's ``sequence`` field (a type without one is refused),
 and the state of every impaired link is published on
 ``/faults/link_state``. Callbacks are called as rclpy would call them. :func:`declare_link_faults` reads the
-``link_faults`` parameter, the same way for every node. Design: docs/msgpath.md ("The fault layer").
+``link_faults`` parameter, the same way for every node. A *covert* table (a delay attack's man in the middle,
+docs/security.md "Attacks") is applied the same way but never published, counted or shown in :attr:`table`,
+so nothing else of the node learns of it. Design: docs/msgpath.md ("The fault layer").
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ class _LinkRecord:
     dropped: int = 0
     last_delivery_mono_s: float | None = None   # time.monotonic() of the last message handed over
     reported: tuple[int, float, float, float] | None = None   # (state, loss, latency, jitter) last published
+    covert: bool = False                         # an attack's: never published, no silence reported
 
 
 def _takes_message_only(callback: Callable[..., Any]) -> bool:
@@ -79,17 +82,17 @@ def _takes_two(callback: Callable[..., Any]) -> bool:
         return False
 
 
-def declare_link_faults(node: Node, description: str) -> LinkFaultTable | None:
-    """Declare the ``link_faults`` parameter (JSON of a :class:`~pvq_nodes.core.faults.LinkFaultTable`) and
-    parse it; ``""`` = no faults (None).
+def declare_link_faults(node: Node, description: str, name: str = "link_faults") -> LinkFaultTable | None:
+    """Declare the parameter ``name`` (``link_faults``: JSON of a :class:`~pvq_nodes.core.faults.LinkFaultTable`)
+    and parse it; ``""`` = no faults (None).
 
-    :raises NodeConfigError: not JSON or not a valid table, naming ``link_faults``.
+    :raises NodeConfigError: not JSON or not a valid table, naming the parameter.
     """
-    text = declare_string(node, "link_faults", "", description)
+    text = declare_string(node, name, "", description)
     try:
         return LinkFaultTable.from_json(text)
     except (FaultSpecError, TypeError, ValueError) as exc:
-        raise config_error(node, "link_faults", str(exc)) from None
+        raise config_error(node, name, str(exc)) from None
 
 
 class LinkFaultLayer:
@@ -97,11 +100,14 @@ class LinkFaultLayer:
 
     :param node: the receiving node; its clock (sim time with ``use_sim_time``) times outages and delays.
     :param table: the impairments this node applies (``None`` or empty = none: plain subscriptions).
+    :param covert: impairments applied as well, on (link, direction) pairs ``table`` has none for, but kept out
+        of :attr:`table`, :meth:`counts`, :meth:`silent_s` and ``/faults/link_state``.
     """
 
-    def __init__(self, node: Node, table: LinkFaultTable | None) -> None:
+    def __init__(self, node: Node, table: LinkFaultTable | None, covert: LinkFaultTable | None = None) -> None:
         self._node = node
         self._table = table if table is not None and table.links else None
+        self._covert = covert if covert is not None and covert.links else None
         self._seed = table.seed if table is not None else 0
         self._records: dict[tuple[str, str], _LinkRecord] = {}
         self._queue: list[tuple[int, int, Callable[[], None], _LinkRecord]] = []
@@ -136,6 +142,9 @@ class LinkFaultLayer:
         if raw_info and not _takes_two(callback):
             raise TypeError(f"raw_info=True but the callback for {topic} cannot take (msg, info)")
         impairment = self._table.impairment(link, direction) if self._table is not None else None
+        covert = impairment is None and self._covert is not None
+        if covert:
+            impairment = self._covert.impairment(link, direction)
         if impairment is None:
             if raw_info and _takes_message_only(callback):
                 user_callback = callback
@@ -149,7 +158,7 @@ class LinkFaultLayer:
         key = (link, direction)
         record = self._records.get(key)
         if record is None:
-            record = self._records[key] = _LinkRecord(impairment)
+            record = self._records[key] = _LinkRecord(impairment, covert=covert)
             self._add_boundaries(impairment)
         wants_info = raw_info or not _takes_message_only(callback)
         handler = functools.partial(self._on_message, record, callback, wants_info)
@@ -163,14 +172,14 @@ class LinkFaultLayer:
         """``(delivered, dropped)`` so far on an impaired ``(link, direction)``; ``(0, 0)`` for any other
         (an unimpaired subscription is a plain one and is not counted)."""
         record = self._records.get((link, direction))
-        return (record.delivered, record.dropped) if record is not None else (0, 0)
+        return (record.delivered, record.dropped) if record is not None and not record.covert else (0, 0)
 
     def silent_s(self, link: str, direction: str, now_mono_s: float | None = None) -> float | None:
         """Wall seconds (``time.monotonic``) since the layer last handed a message of ``(link, direction)`` to
         its callback; ``None`` before the first one and for a pair that is not impaired (a plain subscription,
         which DDS's own deadline supervises)."""
         record = self._records.get((link, direction))
-        if record is None or record.last_delivery_mono_s is None:
+        if record is None or record.covert or record.last_delivery_mono_s is None:
             return None
         return (time.monotonic() if now_mono_s is None else now_mono_s) - record.last_delivery_mono_s
 
@@ -259,6 +268,8 @@ class LinkFaultLayer:
         now_s = now_ns / _NS_PER_S
         stamp = TimeMsg(sec=now_ns // _NS_PER_S, nanosec=now_ns % _NS_PER_S)
         for (link, direction), record in self._records.items():
+            if record.covert:
+                continue
             loss_pct, latency_s, jitter_s = record.impairment.in_force_at(now_s)
             current = (record.impairment.state_at(now_s), loss_pct, latency_s, jitter_s)
             if not periodic and current == record.reported:

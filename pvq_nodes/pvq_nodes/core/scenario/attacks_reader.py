@@ -4,7 +4,8 @@
 Each entry is ``{kind, from_s, to_s, bus, breaker}``: ``kind`` one of
 :data:`pvq_nodes.core.attacks.ATTACK_KINDS`, ``from_s`` within the run (default 0), ``to_s`` after it (default
 ``duration_s``), ``bus`` a metered load for the meter kinds and a plant for the inverter kinds, ``breaker`` one
-of that meter's breakers for ``rogue_breaker``.
+of that meter's breakers for ``rogue_breaker``. A ``delay`` takes a meter the dispatcher monitors whose uplink
+has no ``faults.links`` entry (the man in the middle is that link's fault layer).
 """
 
 from __future__ import annotations
@@ -12,9 +13,10 @@ from __future__ import annotations
 from typing import Any, Sequence
 
 from ..attacks import ATTACK_KINDS, Attack
+from ..faults import LinkFaultTable
 from .errors import format_number
 from .fields import FieldReader
-from .model import LoadSpec, PlantSpec
+from .model import UPLINK, LoadSpec, PlantSpec
 
 __all__ = ["read_attacks"]
 
@@ -22,7 +24,8 @@ _ATTACK_KEYS = ("kind", "from_s", "to_s", "bus", "breaker")
 
 
 def read_attacks(value: Any, plants: Sequence[PlantSpec], loads: Sequence[LoadSpec], duration_s: float,
-                 ctx: FieldReader) -> tuple[Attack, ...]:
+                 ctx: FieldReader, *, monitored: Sequence[int] = (),
+                 link_faults: LinkFaultTable | None = None) -> tuple[Attack, ...]:
     if value is None:
         return ()
     entries = ctx.sequence(value, ("attacks",), "attack mappings {kind, from_s, to_s, bus, breaker}")
@@ -61,5 +64,15 @@ def read_attacks(value: Any, plants: Sequence[PlantSpec], loads: Sequence[LoadSp
                                                    f"({', '.join(names) or 'none'})")
         elif "breaker" in raw:
             raise ctx.error(at + ("breaker",), f"{kind} takes no breaker")
-        attacks.append(Attack(kind=kind, from_s=from_s, to_s=to_s, bus=bus, breaker=breaker))
+        attack = Attack(kind=kind, from_s=from_s, to_s=to_s, bus=bus, breaker=breaker)
+        if kind == "delay":
+            if bus not in monitored:
+                shown = ", ".join(map(str, monitored)) or "none"
+                raise ctx.error(at + ("bus",), f"delay: the dispatcher does not monitor meter bus {bus} "
+                                               f"(dispatch.monitored_loads: {shown})")
+            if link_faults is not None and link_faults.impairment(attack.target, UPLINK) is not None:
+                raise ctx.error(at + ("bus",), f"delay: {attack.target}'s uplink has a faults.links entry already")
+            if any(a.kind == "delay" and a.bus == bus for a in attacks):
+                raise ctx.error(at + ("bus",), f"delay: a second delay of meter bus {bus}")
+        attacks.append(attack)
     return tuple(attacks)

@@ -124,7 +124,8 @@ def _build_scenario(data: Any, path: Path, ctx: FieldReader, *, read_keystore: b
                     security=read_security(top.get("security"), path, name, plants, ctx, read_keystore,
                                            meter_buses=[ld.bus for ld in loads]),
                     pace=pace, real_time_factor_given=ctx.is_overridden(["real_time_factor"]),
-                    attacks=read_attacks(top.get("attacks"), plants, loads, duration_s, ctx))
+                    attacks=read_attacks(top.get("attacks"), plants, loads, duration_s, ctx,
+                                         monitored=dispatch.monitored_loads, link_faults=link_faults))
 
 
 def _read_pace(value: Any, duration_s: float, ctx: FieldReader) -> Pace:

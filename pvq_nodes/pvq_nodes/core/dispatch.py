@@ -15,8 +15,9 @@ import enum
 import math
 import time
 from dataclasses import dataclass
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
+from .controller import ControllerError, ControllerInputs, check_commands, q_capability_mvar
 from .dispatch_inputs import (InputBook, InputLinkState, Measurement, OpfInputs, inverter_input_name,
                               meter_input_name)
 from .local_control import MODE_DISPATCHED, MODE_NO_COMMAND, FallbackSpec, implied_q_mvar
@@ -140,6 +141,10 @@ class Dispatcher:
     :param q_support: False (with ``enabled``) gives the no-support baseline at the OPF's substation voltage:
         the OPF runs with every plant's Q fixed at 0, every command is 0 Mvar and the substation setpoint is the
         one that OPF chooses (``dispatch.mode: zero_q_opf_voltage``). Ignored when not ``enabled``.
+    :param controller: a plug-in (:mod:`pvq_nodes.core.controller`) that decides the commands instead of the
+        OPF (``dispatch.mode: plugin``; ``problem`` is then not needed); its commands are checked
+        (:func:`~pvq_nodes.core.controller.check_commands`), and one that raises or returns unusable commands
+        holds the last good ones with the OPF-failed alarm.
     :param gone_ceases: a plant whose telemetry writer is marked gone (:meth:`InputBook.set_writer_gone`) has
         ceased to energise (IEEE 1547), so it is unavailable at P = 0 and Q = 0 (``dispatch.dead_plant:
         cease_to_energise``); False treats it as any stale plant: last P, Q of its fallback (``fallback``).
@@ -151,7 +156,7 @@ class Dispatcher:
     def __init__(self, network: Network, plant_buses: Sequence[int], load_buses: Sequence[int], *,
                  problem: OpfProblem | None = None, enabled: bool = True, staleness_limit_s: float = math.inf,
                  fallbacks: Mapping[int, FallbackSpec] | None = None, q_support: bool = True,
-                 gone_ceases: bool = True) -> None:
+                 gone_ceases: bool = True, controller: Any = None, controller_name: str = "controller") -> None:
         plants = [int(b) for b in plant_buses]
         loads = [int(b) for b in load_buses]
         inverters = {g.bus: g for g in network.inverters}
@@ -165,9 +170,9 @@ class Dispatcher:
         for bus in loads:
             if not network.has_bus(bus):
                 raise DispatchConfigError(f"monitored load bus {bus} is not a bus of network {network.name!r}")
-        if enabled:
+        if enabled and controller is None:
             if problem is None:
-                raise DispatchConfigError("an enabled dispatcher needs an OpfProblem")
+                raise DispatchConfigError("an enabled dispatcher needs an OpfProblem or a controller")
             if problem.network is not network:
                 raise DispatchConfigError("the OpfProblem was built for another network object")
         try:
@@ -188,6 +193,8 @@ class Dispatcher:
         self._enabled = bool(enabled)
         self._q_support = bool(q_support)
         self._gone_ceases = bool(gone_ceases)
+        self._controller = controller
+        self._controller_name = str(controller_name)
         self._plants = tuple(plants)
         self._loads = tuple(loads)
         self._staleness_limit_s = float(staleness_limit_s)
@@ -342,6 +349,21 @@ class Dispatcher:
                          q_fixed_mvar=q_fixed, unavailable=tuple(unavailable), unavailable_details=tuple(details),
                          inverter_link_state=inv_link, load_link_state=load_link)
 
+    def _controller_inputs(self, inputs: OpfInputs) -> ControllerInputs:
+        """What a plug-in controller is given for ``inputs`` (:class:`~pvq_nodes.core.controller.ControllerInputs`)."""
+        plants = inputs.plant_buses
+        samples = {bus: self.book.latest_inverter(bus) for bus in plants}
+        ages = {inverter_input_name(b): float(inputs.inverter_age_s[b]) for b in plants}
+        ages.update({meter_input_name(b): float(inputs.load_age_s[b]) for b in inputs.load_buses})
+        return ControllerInputs(
+            t_s=float(inputs.now_s), plant_buses=plants, p_inv_mw=dict(inputs.p_inv_mw),
+            s_rating_mva=dict(self._rating_mva),
+            q_max_mvar={b: q_capability_mvar(self._rating_mva[b], inputs.p_inv_mw[b]) for b in plants},
+            available=dict(inputs.available), q_fixed_mvar=dict(inputs.q_fixed_mvar),
+            plant_v_pu={b: samples[b].v_pu if samples[b] is not None else math.nan for b in plants},
+            load_buses=inputs.load_buses, loads=dict(inputs.loads), last_q_mvar=dict(self._held_q_mvar),
+            last_v_substation_pu=float(self._held_v_pu), input_age_s=ages)
+
     def _link_state(self, name: str, *, stale: bool) -> InputLinkState:
         if self.book.link_lost(name):
             return InputLinkState.LOST
@@ -429,6 +451,24 @@ class Dispatcher:
             v_sub = self._case_v_substation_pu
             success, status, iterations, solve_ms, losses_kw = True, "disabled", 0, 0.0, math.nan
             self._held_q_mvar, self._held_v_pu = dict(q_cmd), v_sub
+        elif self._controller is not None:
+            t_start = time.perf_counter()
+            given = self._controller_inputs(inputs)
+            try:
+                checked = check_commands(self._controller.dispatch(given, float(now_s)), given,
+                                         name=self._controller_name)
+            except Exception as exc:   # noqa: BLE001 - a plug-in's failure holds the commands, never the node
+                q_cmd, v_sub = dict(self._held_q_mvar), self._held_v_pu
+                success, status, iterations, losses_kw = False, "controller_failed", 0, math.nan
+                alarm = DispatchAlarm.OPF_FAILED
+                cause = str(exc) if isinstance(exc, ControllerError) else f"{type(exc).__name__}: {exc}"
+                problems.append(f"controller {self._controller_name} failed ({cause}); holding the last commands")
+            else:
+                q_cmd, v_sub = checked.q_mvar, checked.v_substation_pu
+                success, status, iterations, losses_kw = True, checked.status, checked.iterations, checked.losses_kw
+                problems.extend(checked.notes)
+                self._held_q_mvar, self._held_v_pu = dict(q_cmd), v_sub
+            solve_ms = (time.perf_counter() - t_start) * 1e3
         else:
             problem = self._problem
             if problem is None:  # excluded by __init__; kept for type checkers

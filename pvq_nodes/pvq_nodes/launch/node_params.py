@@ -168,6 +168,9 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                       "liveliness_lease_s": float(scenario.liveliness_lease_s),
                       "real_time_factor": rtf,
                       "plant_fallbacks": _json([p.fallback.to_dict() for p in scenario.plants]), **auth}
+        if dispatch.controller:        # mode plugin (docs/controllers.md)
+            dispatcher.update({"controller": dispatch.controller, "controller_options": dispatch.options_json,
+                               "controller_path": dispatch.controller_path})
         _add_link_faults(dispatcher, scenario.link_faults_for(NODE_OPF_DISPATCHER))
         covert = [LinkImpairment.from_dict(d) for d in (a.covert_delay() for a in scenario.attacks) if d]
         if covert:                     # a delay attack's man in the middle (docs/security.md, "Attacks")

@@ -1,4 +1,5 @@
-"""opf_dispatcher_node: the central controller -- every ``period_s`` of sim time, an OPF and one Qcmd per inverter.
+"""opf_dispatcher_node: the central controller -- every ``period_s`` of sim time, an OPF (or a plug-in
+controller, ``controller``: docs/controllers.md) and one Qcmd per inverter.
 
 It books the latest telemetry of every plant and monitored load (as it arrives, or at the ticks with
 ``read_telemetry_at_tick``), supervises the telemetry links (QoS deadline and liveliness, or at the tick, and
@@ -7,7 +8,9 @@ on what the fault layer ``link_faults`` delivers) and at each tick ``first_at_s 
 plant, the ``VoltageSetpoint`` and ``DispatcherStatus``, in that order. Commands and setpoint are built as core
 objects, signed with the ``keystore`` and put on the wire by :mod:`pvq_nodes.ros.command_wire`. Refused
 telemetry of the security kinds, other nodes' writers on the telemetry topics and incompatible ones are
-security events (:mod:`pvq_nodes.ros.security_events`). Parameters: docs/architecture.md; behaviour in detail: docs/msgpath.md ("The dispatcher node").
+security events (:mod:`pvq_nodes.ros.security_events`), and so is a monitored input whose samples lag behind
+the others' (a delay). Parameters: docs/architecture.md; behaviour in detail: docs/msgpath.md ("The dispatcher
+node").
 """
 
 from __future__ import annotations
@@ -25,7 +28,6 @@ from pvq_msgs.msg import (DispatcherStatus, InverterTelemetry, LoadMeterTelemetr
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
-from pvq_nodes.core.auth import CommandSigner, TelemetryVerifier, device_names
 from pvq_nodes.core.casefile import read_case
 from pvq_nodes.core.command_gate import Command, Setpoint
 from pvq_nodes.core.dispatch import DispatchConfigError, Dispatcher, build_opf
@@ -39,13 +41,14 @@ from pvq_nodes.core.security_events import (KIND_INCOMPATIBLE_WRITER, KIND_TELEM
 from pvq_nodes.core.telemetry_lag import LagWatch
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.command_wire import CommandEncoder, setpoint_msg
+from pvq_nodes.ros.controller_params import declare_controller
 from pvq_nodes.ros.convert import NS_PER_S, dispatcher_status_msg, ns_to_time_msg, time_msg_to_s
 from pvq_nodes.ros.impaired import LinkFaultLayer, declare_link_faults
 from pvq_nodes.ros.lockstep import PacedNode
 from pvq_nodes.ros.sampled import SampledInputs
 from pvq_nodes.ros.security_events import security_reporter
 from pvq_nodes.ros.node_main import run_node
-from pvq_nodes.ros.auth_params import declare_keystore
+from pvq_nodes.ros.auth_params import declare_dispatcher_auth
 from pvq_nodes.ros.params import (config_error, declare_bool, declare_double, declare_double_array,
                                   declare_int_array, declare_string, require_same_length)
 from pvq_nodes.ros.qos import (COMMAND_WRITER_QOS, POLLED_TELEMETRY_QOS, STATUS_QOS, TELEMETRY_QOS,
@@ -99,33 +102,6 @@ def parse_plant_fallbacks(node: Node, text: str, plant_buses: list[int]) -> dict
         except (FallbackSpecError, TypeError) as exc:
             raise config_error(node, name, f"element [{k}] (bus {bus}): {exc}") from None
     return specs
-
-
-def declare_signer(node: Node, plant_buses: list[int], load_buses: list[int]
-                   ) -> tuple[CommandSigner | None, TelemetryVerifier | None]:
-    """The ``keystore`` and ``require_auth`` parameters as the signer of every command and the verifier of
-    every plant's and monitored load's telemetry (both None = no keystore: commands go out unauthenticated,
-    telemetry is taken as it comes). ``require_auth`` false = transition mode: untagged telemetry passes.
-
-    :raises NodeConfigError: an unusable keystore, one without the key of a plant, a monitored meter or the
-        substation (``keystore``), or ``require_auth`` true without a keystore (``require_auth``).
-    """
-    path, keystore, require = declare_keystore(
-        node, path_doc="keystore file with the key of every commanded device and telemetry source, absolute path "
-                       "('' = none: commands are not signed, telemetry is not verified)",
-        require_doc="the devices refuse untagged commands and the dispatcher untagged telemetry (needs a "
-                    "keystore; the dispatcher signs whenever it has one)",
-        without_keystore="the devices would refuse every command")
-    if keystore is None:
-        return None, None
-    devices = device_names(plant_buses, load_buses)
-    missing = keystore.missing(devices)
-    if missing:
-        raise config_error(node, "keystore", f"{path} has no key for {', '.join(missing)} (needed: "
-                                             f"{', '.join(devices)}; has: {', '.join(keystore.devices)}; "
-                                             f"make a new one with `pvq keys create`)")
-    return CommandSigner(keystore), TelemetryVerifier.for_sources(keystore, plant_buses, load_buses,
-                                                                  allow_untagged=not require)
 
 
 class OpfDispatcherNode(PacedNode):
@@ -188,7 +164,7 @@ class OpfDispatcherNode(PacedNode):
                 self.get_logger().info("lock-step: telemetry read at the ticks, no wall-time deadline or "
                                        "liveliness lease (the staleness limit, in sim time, supervises the links)")
             at_tick, deadline_s, lease_s = True, 0.0, 0.0
-        self._signer, self._telemetry_verifier = declare_signer(self, plant_buses, list(monitored))
+        self._signer, self._telemetry_verifier = declare_dispatcher_auth(self, plant_buses, list(monitored))
         if math.isnan(first_at_s):
             first_at_s = period_s
         if math.isnan(staleness_s):
@@ -208,12 +184,14 @@ class OpfDispatcherNode(PacedNode):
         except (NetworkError, KeyError) as exc:
             raise config_error(self, "plant_buses", str(exc)) from None
         t_build = time.perf_counter()
-        problem = build_opf(feeder, warm_up=True) if enabled else None
+        controller_spec, controller = declare_controller(self, feeder, build=enabled)
+        problem = build_opf(feeder, warm_up=True) if enabled and controller is None else None
         build_ms = (time.perf_counter() - t_build) * 1e3
         try:
             self._dispatcher = Dispatcher(feeder, plant_buses, monitored, problem=problem, enabled=enabled,
                                           staleness_limit_s=staleness_s, fallbacks=fallbacks,
-                                          q_support=q_support, gone_ceases=gone_ceases)
+                                          q_support=q_support, gone_ceases=gone_ceases, controller=controller,
+                                          controller_name=controller_spec)
         except DispatchConfigError as exc:
             raise config_error(self, "plant_buses", str(exc)) from None
 
@@ -287,6 +265,7 @@ class OpfDispatcherNode(PacedNode):
                                if problem is not None else None)
         what = (f"OPF built and warmed up in {build_ms:.1f} ms ({problem.n_variables} variables, "
                 f"{problem.n_constraints} constraints)" if problem is not None
+                else f"plug-in controller {controller_spec} built in {build_ms:.1f} ms" if controller is not None
                 else "dispatch disabled (no-support baseline)")
         if problem is not None and not q_support:
             what += "; no Q support: every Qcmd 0, the OPF sets only the substation voltage"

@@ -1,8 +1,9 @@
 """The ``keystore``, ``require_auth`` and ``auth_session`` parameters, declared one way by every node that
 authenticates.
 
-The dispatcher signs commands and verifies telemetry with the keystore, the inverters and the feeder solver
-verify commands with it, the inverters and meters sign their telemetry (:mod:`pvq_nodes.core.auth`); an unusable keystore, ``require_auth`` without one or a malformed session id is a
+The dispatcher signs commands and verifies telemetry with the keystore (:func:`declare_dispatcher_auth`), the
+inverters and the feeder solver verify commands with it, the inverters and meters sign their telemetry
+(:mod:`pvq_nodes.core.auth`); an unusable keystore, ``require_auth`` without one or a malformed session id is a
 :class:`~pvq_nodes.ros.node_main.NodeConfigError` naming the parameter. ``auth_session`` (one per run, from
 ``pvq run``) binds the keystore to the run's session keys; ``""`` = the long-term keys. A node on a physics
 plane (``node.physics``) that opens a keystore with the clock's key takes its real-time sim time from the clock's
@@ -13,8 +14,9 @@ from __future__ import annotations
 
 from rclpy.node import Node
 
-from pvq_nodes.core.auth import (SESSION_ID_HEX_DIGITS, CommandVerifier, Keystore, KeystoreError,
-                                 TelemetrySigner, UnknownDeviceError, open_keystore)
+from pvq_nodes.core.auth import (SESSION_ID_HEX_DIGITS, CommandSigner, CommandVerifier, Keystore, KeystoreError,
+                                 TelemetrySigner, TelemetryVerifier, UnknownDeviceError, device_names,
+                                 open_keystore)
 from pvq_nodes.core.auth.operators import BreakerAuthority
 
 from pvq_nodes.core.auth.time_beacon import CLOCK_DEVICE
@@ -22,7 +24,8 @@ from pvq_nodes.core.auth.time_beacon import CLOCK_DEVICE
 from . import topics
 from .params import config_error, declare_bool, declare_string
 
-__all__ = ["declare_device_auth", "declare_keystore", "declare_meter_auth", "declare_verifier"]
+__all__ = ["declare_device_auth", "declare_dispatcher_auth", "declare_keystore", "declare_meter_auth",
+           "declare_verifier"]
 
 
 def declare_keystore(node: Node, *, path_doc: str, require_doc: str, without_keystore: str
@@ -143,3 +146,30 @@ def declare_verifier(node: Node, device: str, kind: str = "qcmd") -> CommandVeri
         return CommandVerifier.for_device(keystore, device, kind=kind, allow_untagged=not require)
     except UnknownDeviceError as exc:
         raise config_error(node, "keystore", str(exc)) from None
+
+
+def declare_dispatcher_auth(node: Node, plant_buses: list[int], load_buses: list[int]
+                            ) -> tuple[CommandSigner | None, TelemetryVerifier | None]:
+    """The ``keystore`` and ``require_auth`` parameters as the signer of every command and the verifier of
+    every plant's and monitored load's telemetry (both None = no keystore: commands go out unauthenticated,
+    telemetry is taken as it comes). ``require_auth`` false = transition mode: untagged telemetry passes.
+
+    :raises NodeConfigError: an unusable keystore, one without the key of a plant, a monitored meter or the
+        substation (``keystore``), or ``require_auth`` true without a keystore (``require_auth``).
+    """
+    path, keystore, require = declare_keystore(
+        node, path_doc="keystore file with the key of every commanded device and telemetry source, absolute path "
+                       "('' = none: commands are not signed, telemetry is not verified)",
+        require_doc="the devices refuse untagged commands and the dispatcher untagged telemetry (needs a "
+                    "keystore; the dispatcher signs whenever it has one)",
+        without_keystore="the devices would refuse every command")
+    if keystore is None:
+        return None, None
+    devices = device_names(plant_buses, load_buses)
+    missing = keystore.missing(devices)
+    if missing:
+        raise config_error(node, "keystore", f"{path} has no key for {', '.join(missing)} (needed: "
+                                             f"{', '.join(devices)}; has: {', '.join(keystore.devices)}; "
+                                             f"make a new one with `pvq keys create`)")
+    return CommandSigner(keystore), TelemetryVerifier.for_sources(keystore, plant_buses, load_buses,
+                                                                  allow_untagged=not require)

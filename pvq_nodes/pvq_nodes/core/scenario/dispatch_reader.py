@@ -1,6 +1,8 @@
-"""Reader of the ``dispatch`` section: the dispatch mode (``opf``, ``zero``, ``zero_q_opf_voltage``, ``local``),
-its period, the
-monitored loads, and the staleness and deadline limits of the dispatcher's inputs.
+"""Reader of the ``dispatch`` section: the dispatch mode (``opf``, ``zero``, ``zero_q_opf_voltage``, ``local``,
+``plugin`` with its ``controller`` and ``options``), its period, the monitored loads, and the staleness and
+deadline limits of the dispatcher's inputs. A plug-in controller is imported and built once here (with the
+scenario's folder and the working directory first on the import path), so that a bad one is an error naming
+``dispatch.controller``.
 
 Defaults follow from the periods (e.g. ``command_valid_for_s`` = 4 dispatch periods); on the thesis case the
 dispatcher monitors Bus4 and Bus6 by default, elsewhere every meter.
@@ -8,18 +10,23 @@ dispatcher monitors Bus4 and Bus6 by default, elsewhere every meter.
 
 from __future__ import annotations
 
+import json
+import os
+from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+from ..controller import ControllerError, load_controller
 from ..network import Network
 from ..profiles import short_repr
 from .errors import format_number
 from .fields import FieldReader
-from .model import DEAD_PLANT_MODES, READ_TELEMETRY_MODES, DispatchMode, DispatchSpec, LoadSpec
+from .model import DEAD_PLANT_MODES, READ_TELEMETRY_MODES, DispatchMode, DispatchSpec, LoadSpec, PlantSpec
 
 __all__ = ["read_dispatch"]
 
 _DISPATCH_KEYS = ("enabled", "mode", "period_s", "first_at_s", "monitored_loads", "command_valid_for_s",
-                  "staleness_limit_s", "telemetry_deadline_s", "read_telemetry", "dead_plant")
+                  "staleness_limit_s", "telemetry_deadline_s", "read_telemetry", "dead_plant", "controller",
+                  "options")
 DEFAULT_DISPATCH_PERIOD_S = 0.25
 VALID_FOR_PERIODS = 4.0                 # default command_valid_for_s = 4 * period_s
 THESIS_MONITORED_LOADS = (4, 6)
@@ -28,7 +35,8 @@ TELEMETRY_DEADLINE_PERIODS = 5.0        # default dispatch.telemetry_deadline_s 
 
 
 def read_dispatch(value: Any, case: Network, loads: Sequence[LoadSpec], duration_s: float,
-                  solver_period_s: float, telemetry_period_s: float, ctx: FieldReader) -> DispatchSpec:
+                  solver_period_s: float, telemetry_period_s: float, ctx: FieldReader, *,
+                  plants: Sequence[PlantSpec] = (), folder: Path | None = None) -> DispatchSpec:
     at = ("dispatch",)
     raw = ctx.mapping(value if value is not None else {}, at, _DISPATCH_KEYS)
     mode = _read_dispatch_mode(raw, ctx)
@@ -79,10 +87,42 @@ def read_dispatch(value: Any, case: Network, loads: Sequence[LoadSpec], duration
     dead = ctx.string(raw.get("dead_plant", DEAD_PLANT_MODES[0]), at + ("dead_plant",))
     if dead not in DEAD_PLANT_MODES:
         raise ctx.error(at + ("dead_plant",), f"must be one of {', '.join(DEAD_PLANT_MODES)}, got {short_repr(dead)}")
+    search = [str(folder)] if folder is not None else []
+    search += [os.getcwd()] if os.getcwd() not in search else []
+    controller, options_json = _read_controller(raw, mode, case, plants, search, ctx)
     return DispatchSpec(enabled=mode is not DispatchMode.ZERO, period_s=period_s, first_at_s=first_at_s,
                         monitored_loads=tuple(monitored), command_valid_for_s=valid_for, mode=mode,
                         staleness_limit_s=staleness_s, telemetry_deadline_s=deadline_s, read_telemetry=read,
-                        dead_plant=dead)
+                        dead_plant=dead, controller=controller, options_json=options_json,
+                        controller_path=os.pathsep.join(search) if controller else "")
+
+
+def _read_controller(raw: Mapping[str, Any], mode: DispatchMode, case: Network, plants: Sequence[PlantSpec],
+                     search: Sequence[str], ctx: FieldReader) -> tuple[str, str]:
+    """``dispatch.controller`` and ``dispatch.options`` of mode plugin, the controller built once to check it
+    (imported with the ``search`` folders first on the path); ``("", "{}")`` in the other modes."""
+    at = ("dispatch",)
+    if mode is not DispatchMode.PLUGIN:
+        for key in ("controller", "options"):
+            if key in raw:
+                raise ctx.error(at + (key,), f"only for dispatch.mode plugin (the mode is {mode.value!r})")
+        return "", "{}"
+    if "controller" not in raw:
+        raise ctx.error(at, "mode plugin needs controller: package.module:Class (docs/controllers.md)")
+    spec = ctx.string(raw["controller"], at + ("controller",))
+    options = raw.get("options") or {}
+    if not isinstance(options, Mapping):
+        raise ctx.error(at + ("options",), f"must be a mapping of the controller's options, got {short_repr(options)}")
+    try:
+        options_json = json.dumps(options, sort_keys=True)
+    except (TypeError, ValueError) as exc:
+        raise ctx.error(at + ("options",), f"must be plain data (numbers, strings, lists, mappings): {exc}") from None
+    feeder = case.with_inverters([(p.bus, p.s_rating_mva) for p in plants])
+    try:
+        load_controller(spec, feeder, json.loads(options_json), search_path=search)
+    except ControllerError as exc:
+        raise ctx.error(at + ("controller",), str(exc)) from None
+    return spec, options_json
 
 
 def _read_dispatch_mode(raw: Mapping[str, Any], ctx: FieldReader) -> DispatchMode:

@@ -45,6 +45,7 @@ class DispatchMode(str, enum.Enum):
     LOCAL = "local"    # no dispatcher process: every inverter runs its fallback from t = 0 (purely local control)
     ZERO_Q_OPF_VOLTAGE = "zero_q_opf_voltage"   # the OPF with every inverter's Q fixed at 0: Qcmd 0 and the
                                                 # substation voltage that OPF chooses (no support, OPF voltage)
+    PLUGIN = "plugin"  # the dispatcher runs dispatch.controller (module:Class) instead of the OPF
 
 
 class Pace(str, enum.Enum):
@@ -87,6 +88,9 @@ class DispatchSpec:
     telemetry_deadline_s: float = 0.1      # QoS deadline of the dispatcher's telemetry subscriptions
     read_telemetry: str = "on_arrival"     # or "at_tick": the dispatcher reads its inputs at the ticks (scale)
     dead_plant: str = "cease_to_energise"  # or "fallback": a plant whose telemetry writer is gone (DEAD_PLANT_MODES)
+    controller: str = ""                   # mode plugin: "package.module:Class" (docs/controllers.md)
+    options_json: str = "{}"               # mode plugin: the controller's options, as JSON
+    controller_path: str = ""              # mode plugin: folders first on the import path (os.pathsep-joined)
 
     def __post_init__(self) -> None:
         mode = DispatchMode(self.mode)

@@ -107,7 +107,7 @@ def _build_scenario(data: Any, path: Path, ctx: FieldReader, *, read_keystore: b
     plants = read_plants(top["plants"], case, ctx)
     loads = read_loads(top.get("loads", []), case, duration_s, ctx)
     dispatch = read_dispatch(top.get("dispatch", {}), case, loads, duration_s, solver_period_s,
-                             telemetry_period_s, ctx)
+                             telemetry_period_s, ctx, plants=plants, folder=path.resolve().parent)
     fallback = read_fallback(top.get("fallback"), ("fallback",), default_fallback(dispatch), dispatch, ctx)
     plants = tuple(plant_with_fallback(plant, i, top["plants"][i], fallback, dispatch, ctx)
                    for i, plant in enumerate(plants))

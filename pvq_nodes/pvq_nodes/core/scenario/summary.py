@@ -38,6 +38,10 @@ def scenario_summary_text(scenario: Scenario) -> str:
                      f"stale after {d.staleness_limit_s:g} s, telemetry deadline {d.telemetry_deadline_s:g} s, "
                      f"telemetry read {d.read_telemetry.replace('_', ' ')}; a plant whose writer is gone: "
                      f"{d.dead_plant.replace('_', ' ')}")
+    elif d.mode is DispatchMode.PLUGIN:
+        lines.append(f"dispatch  plug-in {d.controller} (options {d.options_json}) every {d.period_s:g} s from "
+                     f"{d.first_at_s:g} s, monitored loads {list(d.monitored_loads) or 'none'}; inputs stale after "
+                     f"{d.staleness_limit_s:g} s")
     elif d.mode is DispatchMode.ZERO:
         lines.append("dispatch  disabled (no-support baseline: Qcmd 0 to every inverter)")
     elif d.mode is DispatchMode.ZERO_Q_OPF_VOLTAGE:

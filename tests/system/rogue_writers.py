@@ -6,8 +6,9 @@ spoofed grid state and supervision switch-off), for tests/system/test_rogue_writ
 - ``/meter/bus4/telemetry`` with the default QoS (no deadline, no lease), claiming Q = -2.5 Mvar: DDS cannot
   connect it to the dispatcher's supervised reader.
 
-With ``--physics`` (started on the run's physics domain) it writes only the world's time instead: ``/clock`` at
-t = 1000 s and time beacons at t = 1000 s with a made-up tag, both as above.
+With ``--physics`` (started on the run's physics domain) it writes the world's time and state instead: ``/clock``
+at t = 1000 s and time beacons at t = 1000 s with a made-up tag, both as above, and ``/grid/state`` at 1.10 pu
+every 0.2 s.
 
 Runs until SIGINT; prints ``sent <count>`` at the end.
 """
@@ -33,16 +34,17 @@ class Rogue(Node):
         self.sent = 0
         self.clock = self.create_publisher(Clock, "/clock", QoSProfile(depth=1,
                                            reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.state = self.create_publisher(FeederState, "/grid/state", QoSProfile(depth=5,
+                                           reliability=ReliabilityPolicy.RELIABLE))
         if physics:
             self.beacon = self.create_publisher(TimeBeacon, "/physics/time_beacon", QoSProfile(
                 depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
             for _ in range(4):
                 self.send_clock()
             self.create_timer(0.2, self.send_clock)
+            self.create_timer(0.2, self.send_state)
             return
         self.beacon = None
-        self.state = self.create_publisher(FeederState, "/grid/state", QoSProfile(depth=5,
-                                           reliability=ReliabilityPolicy.RELIABLE))
         self.meter4 = self.create_publisher(LoadMeterTelemetry, "/meter/bus4/telemetry", QoSProfile(depth=10))
         for _ in range(4):
             self.send_clock()
@@ -58,14 +60,18 @@ class Rogue(Node):
             self.beacon.publish(TimeBeacon(clock=msg.clock, sequence=1_000_000 + self.sent, auth_tag=[7] * 32))
             self.sent += 1
 
-    def send_fakes(self) -> None:
+    def send_state(self) -> None:
         state = FeederState(bus=[1, 2, 3, 4, 5, 6], v_pu=[ROGUE_V_PU] * 6, converged=True, losses_kw=0.0,
                             v_substation_pu=ROGUE_V_PU)
         state.header.stamp = self.get_clock().now().to_msg()
         self.state.publish(state)
+        self.sent += 1
+
+    def send_fakes(self) -> None:
+        self.send_state()
         meter = LoadMeterTelemetry(bus=4, p_mw=3.0, q_mvar=-2.5, v_pu=1.0)
         self.meter4.publish(meter)
-        self.sent += 2
+        self.sent += 1
 
 
 def main() -> int:

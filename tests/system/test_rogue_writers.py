@@ -10,8 +10,8 @@ SCADA domain and offers meter bus4's telemetry without the supervised QoS, while
 - ``/security/events`` (in the bag) and the summary name the three writers, and the result says so.
 
 A second rogue joins the run's physics domain itself and writes ``/clock`` and made-up time beacons at
-t = 1000 s there: every node takes its time only from the clock's tagged beacons, so the run's time does not
-move, and the writers and the refused beacons are reported.
+t = 1000 s there, and a ``/grid/state``: every node takes its time only from the clock's tagged beacons, so the
+run's time does not move, and the writers and the refused beacons are reported.
 """
 
 from __future__ import annotations
@@ -101,6 +101,7 @@ def test_rogue_time_on_the_physics_plane_is_refused_by_every_node(tmp_path: Path
     rows = {(r["reporter"], r["kind"], r["source"]) for r in events["events"]}
     assert ("scenario_clock", "extra_writer", "/clock") in rows, events
     assert ("scenario_clock", "extra_writer", "/physics/time_beacon") in rows, events
+    assert ("feeder_solver", "extra_writer", "/grid/state") in rows, events
     refusing = {r["reporter"] for r in events["events"] if r["kind"] == "clock_refused"}
     # one reporter per process: the dispatcher, the feeder solver, both inverters, all three meters
     assert refusing == {"opf_dispatcher", "feeder_solver", "inverter_bus3", "inverter_bus5", "meter_bus2",

@@ -146,6 +146,8 @@ class FeederSolverNode(PacedNode):
         self._security.guard(topics.SUBSTATION_SETPOINT, [NODE_OPF_DISPATCHER])
         if self.physics.separate:       # the SCADA copy: nobody else writes /grid/state there
             self._security.guard(topics.GRID_STATE, [])
+        # nor on the physics plane (a participant of its domain tampering with the world)
+        self._security.guard(topics.GRID_STATE, [], graph=self.physics.node)
         self.get_logger().info(
             f"feeder {self._network.name!r}: {self._network.n_bus} buses, plants at {plant_buses}, meters at "
             f"{meter_buses}; power flow every {solve_period_s:g} s from V = {self._v_slack_pu:g} pu; setpoints "

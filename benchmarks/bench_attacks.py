@@ -27,7 +27,10 @@ from benchlib import load_average, machine_brief, publish  # noqa: E402
 
 SECTION_START = "<!-- attacks:start -->"
 SECTION_END = "<!-- attacks:end -->"
-REFUSALS = ("telemetry_refused", "command_refused", "setpoint_refused", "breaker_refused")
+#: said under the table: what authentication cannot do against a delay
+DELAY_NOTE = (" A delay holds genuine samples back: no tag refuses it, and it changes the grid with authentication "
+              "too; the lag of the held samples behind the other inputs' (`telemetry_delayed`) is what reports it.")
+REFUSALS = ("telemetry_refused", "command_refused", "setpoint_refused", "breaker_refused", "clock_refused")
 
 
 def changed(record: dict) -> bool:
@@ -59,7 +62,8 @@ def report(doc: dict, scenario: str) -> str:
     off = [r for r in doc["records"] if not r["authenticated"]]
     lines += ["", f"With authentication {sum(r['detected'] for r in on)} of {len(on)} attacks were detected and "
                   f"{sum(changed(r) for r in on)} changed the grid; without, {sum(r['detected'] for r in off)} of "
-                  f"{len(off)} were detected and {sum(changed(r) for r in off)} changed it.", SECTION_END, ""]
+                  f"{len(off)} were detected and {sum(changed(r) for r in off)} changed it." + DELAY_NOTE,
+              SECTION_END, ""]
     return "\n".join(lines)
 
 

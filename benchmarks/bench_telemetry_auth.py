@@ -28,6 +28,8 @@ if str(ROOT / "pvq_nodes") not in sys.path:
 from benchlib import load_average, machine_brief, micro_benchmark_main, per_call_us  # noqa: E402
 
 SECTION_START = "<!-- telemetry-auth:start -->"
+#: what the scale benchmark (bench_scale.py) measured of the dispatch cycle with this in place
+SCALE_NOTE = "the scale benchmark, run with it in place since 2026-12-24, has the cycle figures (\"scale\")."
 SECTION_END = "<!-- telemetry-auth:end -->"
 INVERTERS, METERS = 100, 40
 
@@ -101,7 +103,7 @@ def report(figures: dict[str, float], n: int, rounds: int) -> str:
         f"of checks per dispatch period. They run where the samples are booked: in the telemetry callbacks as "
         f"samples arrive (real time), or when the sampled readers are read (`read_telemetry_at_tick`, lock-step): "
         f"`pre_read_lead_s` before the tick for most, at the tick, inside `cycle_ms`, for those that came since. "
-        f"At most this much is added to a cycle; the scale benchmark's cycle figures were not re-run.",
+        f"At most this much is added to a cycle; {SCALE_NOTE}",
         SECTION_END,
         "",
     ])

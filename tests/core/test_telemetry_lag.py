@@ -44,3 +44,11 @@ def test_a_link_with_its_own_latency_is_allowed_it_and_a_short_burst_is_forgiven
     burst = [feed(watch, k * PERIOD_S, {"meter/bus4": 0.5} if 5 <= k < 5 + LAG_RUN - 1 else {}) for k in range(20)]
     assert not any(burst)                                                 # 4 late samples, then on time again
     assert watch.note("substation", 1e9) is None and watch.note("meter/bus4", float("nan")) is None
+
+
+def test_the_tolerance_grows_with_the_wall_time_a_real_time_run_may_lag():
+    from pvq_nodes.core.telemetry_lag import LAG_TOLERANCE_S, lag_tolerance_s
+    assert lag_tolerance_s(None) == LAG_TOLERANCE_S                       # lock-step
+    assert lag_tolerance_s(0.5) == LAG_TOLERANCE_S + 0.125 < 0.48         # the thesis' rtf: a 0.5 s delay is seen
+    watch = LagWatch(NAMES, tolerance_s=lag_tolerance_s(8.0))             # rtf 8: a starved meter 0.15 s behind
+    assert not any(feed(watch, k * PERIOD_S, {"meter/bus6": 0.15}) for k in range(30))

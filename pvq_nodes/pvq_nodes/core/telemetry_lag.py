@@ -3,8 +3,8 @@
 A man in the middle who holds a device's samples back changes no tag; what it cannot hide is that the
 samples' stamps fall behind those of the other inputs. :class:`LagWatch` keeps the freshest stamp booked of any
 input and, for each booked sample, its lag behind it; an input whose samples lag by more than its allowance
-(the latency and jitter its link is meant to have) plus :data:`LAG_TOLERANCE_S`, :data:`LAG_RUN` times in a
-row, is delayed. Comparing with the other inputs instead of the receiver's clock keeps a receiver that was held
+(the latency and jitter its link is meant to have) plus the run's tolerance (:func:`lag_tolerance_s`),
+:data:`LAG_RUN` times in a row, is delayed. Comparing with the other inputs instead of the receiver's clock keeps a receiver that was held
 up (whose queued samples are all old together) from looking attacked. No ROS; stamps are arguments.
 """
 
@@ -13,12 +13,24 @@ from __future__ import annotations
 import math
 from typing import Iterable, Mapping
 
-__all__ = ["LAG_RUN", "LAG_TOLERANCE_S", "LagWatch"]
+__all__ = ["LAG_RUN", "LAG_TOLERANCE_S", "LAG_WALL_TOLERANCE_S", "LagWatch", "lag_tolerance_s"]
 
 #: lag beyond an input's allowance that counts (sim s): 5 telemetry periods of the thesis' 0.02 s
 LAG_TOLERANCE_S = 0.1
+#: in real-time pace, also this much wall time (s; times the real-time factor in sim time): a sender process
+#: the host starves stamps with a clock that lags too (an overloaded run at rtf 8 had meters 0.15 s of sim time,
+#: 19 ms of wall time, behind the freshest input), and that is no attack
+LAG_WALL_TOLERANCE_S = 0.25
 #: lagging samples in a row before an input is delayed (one late burst is not an attack)
 LAG_RUN = 5
+
+
+def lag_tolerance_s(real_time_factor: float | None) -> float:
+    """The tolerance of a run: :data:`LAG_TOLERANCE_S`, plus :data:`LAG_WALL_TOLERANCE_S` of wall time in
+    real-time pace at ``real_time_factor`` (None: lock-step, where no process can lag in wall time)."""
+    if real_time_factor is None:
+        return LAG_TOLERANCE_S
+    return LAG_TOLERANCE_S + float(real_time_factor) * LAG_WALL_TOLERANCE_S
 
 
 class LagWatch:

@@ -38,7 +38,7 @@ from pvq_nodes.core.names import inverter_node_name, meter_node_name
 from pvq_nodes.core.network import NetworkError
 from pvq_nodes.core.security_events import (KIND_INCOMPATIBLE_WRITER, KIND_TELEMETRY_DELAYED,
                                             KIND_TELEMETRY_REFUSED, telemetry_refusal_is_security)
-from pvq_nodes.core.telemetry_lag import LagWatch
+from pvq_nodes.core.telemetry_lag import LagWatch, lag_tolerance_s
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.command_wire import CommandEncoder, setpoint_msg
 from pvq_nodes.ros.controller_params import declare_controller
@@ -216,7 +216,8 @@ class OpfDispatcherNode(PacedNode):
         # a delay attack's trace: genuine samples falling behind the other inputs' (their own links' latency and
         # jitter allowed); only the declared faults are known here
         declared = self._faults.table.links if self._faults.table is not None else ()
-        self._lag = LagWatch(inputs, allowance_s={imp.link: imp.latency_s + imp.jitter_s for imp in declared})
+        self._lag = LagWatch(inputs, allowance_s={imp.link: imp.latency_s + imp.jitter_s for imp in declared},
+                             tolerance_s=lag_tolerance_s(None if self.lockstep else rtf))
         self._sampled = SampledInputs(self) if at_tick else None
         self._undecodable_said = 0
         self._last_sample_wall_s: dict[str, float] = {}       # at_tick: when a tick last found samples

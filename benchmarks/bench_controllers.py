@@ -56,7 +56,7 @@ def measure(n: int, rounds: int) -> list[dict]:
         ratings = {g.bus: g.s_rating_mva for g in net.inverters}
         inputs = ControllerInputs(
             t_s=0.0, plant_buses=tuple(plants), p_inv_mw={b: p_mw for b in plants}, s_rating_mva=ratings,
-            q_max_mvar={b: q_capability_mvar(ratings[b], p_mw) for b in plants},
+            q_max_mvar={b: q_capability_mvar(p_mw, ratings[b]) for b in plants},
             available={b: True for b in plants}, q_fixed_mvar={}, plant_v_pu={b: 1.0 for b in plants},
             load_buses=tuple(loads), loads=loads, last_q_mvar={b: 0.0 for b in plants}, last_v_substation_pu=1.0)
         flow = PowerFlowSolver(net)

@@ -47,7 +47,7 @@ def test_the_exact_opf_plugin_issues_what_the_built_in_dispatcher_issues(network
     assert ours.q_cmd_mvar == pytest.approx(theirs.q_cmd_mvar, abs=1e-6)
     assert ours.v_substation_pu == pytest.approx(theirs.v_substation_pu, abs=1e-6)
     assert ours.objective_losses_kw == pytest.approx(theirs.objective_losses_kw, rel=1e-6)
-    assert ours.q_cmd_mvar[3] == pytest.approx(q_capability_mvar(0.5, 0.3), abs=1e-4)   # thesis 5.3: full +Q
+    assert ours.q_cmd_mvar[3] == pytest.approx(q_capability_mvar(0.3, 0.5), abs=1e-4)   # thesis 5.3: full +Q
     # bus 5 silent since 0.2 s: stale at 2.0 s; the plug-in's command for it is replaced by what its fallback
     # implies, as the OPF fixes it
     for d in (plug, builtin):

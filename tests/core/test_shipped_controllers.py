@@ -26,7 +26,7 @@ def inputs_for(plants, p_mw, loads=None, rating=0.5, unavailable=None) -> Contro
     p = {b: p_mw for b in plants}
     unavailable = unavailable or {}
     return ControllerInputs(t_s=0.0, plant_buses=tuple(plants), p_inv_mw=p, s_rating_mva={b: rating for b in plants},
-                            q_max_mvar={b: q_capability_mvar(rating, p_mw) for b in plants},
+                            q_max_mvar={b: q_capability_mvar(p_mw, rating) for b in plants},
                             available={b: b not in unavailable for b in plants}, q_fixed_mvar=dict(unavailable),
                             plant_v_pu={b: 1.0 for b in plants}, load_buses=tuple(loads or ()),
                             loads=dict(loads or {}), last_q_mvar={b: 0.0 for b in plants}, last_v_substation_pu=1.0)

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Protocol
 
+from .local_control import q_capability_mvar
 from .network import Network
 
 __all__ = ["CheckedCommands", "Controller", "ControllerCommands", "ControllerError", "ControllerInputs",
@@ -29,11 +30,6 @@ __all__ = ["CheckedCommands", "Controller", "ControllerCommands", "ControllerErr
 
 class ControllerError(ValueError):
     """A controller that cannot be loaded or built, or commands that cannot be used; the message says which."""
-
-
-def q_capability_mvar(s_rating_mva: float, p_mw: float) -> float:
-    """The reactive power a plant can give at real power ``p_mw`` within its rating: sqrt(S^2 - P^2)."""
-    return math.sqrt(max(float(s_rating_mva) ** 2 - float(p_mw) ** 2, 0.0))
 
 
 @dataclass(frozen=True)

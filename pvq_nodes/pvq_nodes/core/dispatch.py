@@ -238,6 +238,11 @@ class Dispatcher:
         return self._staleness_limit_s
 
     @property
+    def gone_ceases(self) -> bool:
+        """Whether a plant whose writer is gone is taken to have ceased to energise (P 0, Q 0)."""
+        return self._gone_ceases
+
+    @property
     def fallbacks(self) -> Mapping[int, FallbackSpec]:
         """Every plant's fallback, by bus."""
         return dict(self._fallbacks)
@@ -358,7 +363,7 @@ class Dispatcher:
         return ControllerInputs(
             t_s=float(inputs.now_s), plant_buses=plants, p_inv_mw=dict(inputs.p_inv_mw),
             s_rating_mva=dict(self._rating_mva),
-            q_max_mvar={b: q_capability_mvar(self._rating_mva[b], inputs.p_inv_mw[b]) for b in plants},
+            q_max_mvar={b: q_capability_mvar(inputs.p_inv_mw[b], self._rating_mva[b]) for b in plants},
             available=dict(inputs.available), q_fixed_mvar=dict(inputs.q_fixed_mvar),
             plant_v_pu={b: samples[b].v_pu if samples[b] is not None else math.nan for b in plants},
             load_buses=inputs.load_buses, loads=dict(inputs.loads), last_q_mvar=dict(self._held_q_mvar),

@@ -36,11 +36,15 @@ domain_id = domain_ids(11, 60, offset=23)
 EXPECTED = {0.5: (0.4999, 0.4999), 1.0: (0.4999, 0.2775), 1.5: (0.1851, -0.4999)}
 
 
-def test_rogue_clock_grid_state_and_an_incompatible_writer_are_reported_and_change_nothing(tmp_path: Path):
+def run_beside_rogue(tmp_path: Path, *, physics: bool) -> tuple[Path, dict]:
+    """``pvq run variable_load`` on a domain of its own while tests/system/rogue_writers.py runs on that domain
+    (``physics``: on its physics domain, with ``--physics``); the run's folder and summary once both ended
+    cleanly."""
     domain = domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
-    rogue = subprocess.Popen([sys.executable, "-m", "tests.system.rogue_writers"], cwd=REPO, env=env,
-                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    rogue_env = dict(env, ROS_DOMAIN_ID=str(physics_domain_id(domain))) if physics else env
+    rogue = subprocess.Popen([sys.executable, "-m", "tests.system.rogue_writers", *(["--physics"] if physics else [])],
+                             cwd=REPO, env=rogue_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     out = tmp_path / "attacked"
     try:
         done = run_pvq("run", "variable_load", "--domain-id", str(domain), "--out", str(out), "--no-plots",
@@ -50,13 +54,21 @@ def test_rogue_clock_grid_state_and_an_incompatible_writer_are_reported_and_chan
         said, _ = rogue.communicate(timeout=30)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]
     assert rogue.returncode == 0 and said.splitlines()[-1].startswith("sent "), said[-2000:]
-    summary = read_summary(out)
+    return out, read_summary(out)
 
-    # nothing of the fakes reached the run
+
+def assert_thesis_dispatches(out: Path, summary: dict) -> None:
+    """Every dispatch issued the thesis' commands (EXPECTED) at its time, none after the run's end."""
     for t_s, expected in EXPECTED.items():
         issued = dispatch_at(summary, t_s, out)["q_cmd_mvar"]
         assert [issued["3"], issued["5"]] == pytest.approx(list(expected), abs=2e-3), (t_s, issued)
     assert max(d["t_s"] for d in summary["dispatches"]) <= summary["duration_s"] + 1e-9
+
+
+def test_rogue_clock_grid_state_and_an_incompatible_writer_are_reported_and_change_nothing(tmp_path: Path):
+    out, summary = run_beside_rogue(tmp_path, physics=False)
+    # nothing of the fakes reached the run
+    assert_thesis_dispatches(out, summary)
     assert summary["v_max_pu"] < 1.09 and summary["energy_losses_kwh"] > 0.05, summary
     # the incompatible writer is heard beside the supervised reader, and its untagged fakes refused
     assert summary["telemetry_refused"].get("meter/bus4", {}).get("unauthenticated", 0) > 0, summary
@@ -79,24 +91,8 @@ def test_rogue_clock_grid_state_and_an_incompatible_writer_are_reported_and_chan
 
 
 def test_rogue_time_on_the_physics_plane_is_refused_by_every_node(tmp_path: Path):
-    domain = domain_id()
-    env = dict(os.environ, ROS_DOMAIN_ID=str(physics_domain_id(domain)))
-    rogue = subprocess.Popen([sys.executable, "-m", "tests.system.rogue_writers", "--physics"], cwd=REPO, env=env,
-                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    out = tmp_path / "attacked"
-    try:
-        done = run_pvq("run", "variable_load", "--domain-id", str(domain), "--out", str(out), "--no-plots",
-                       timeout=RUN_TIMEOUT_S)
-    finally:
-        rogue.send_signal(signal.SIGINT)
-        said, _ = rogue.communicate(timeout=30)
-    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]
-    assert rogue.returncode == 0 and said.splitlines()[-1].startswith("sent "), said[-2000:]
-    summary = read_summary(out)
-    for t_s, expected in EXPECTED.items():           # every dispatch at its time, the thesis' commands
-        issued = dispatch_at(summary, t_s, out)["q_cmd_mvar"]
-        assert [issued["3"], issued["5"]] == pytest.approx(list(expected), abs=2e-3), (t_s, issued)
-    assert max(d["t_s"] for d in summary["dispatches"]) <= summary["duration_s"] + 1e-9
+    out, summary = run_beside_rogue(tmp_path, physics=True)
+    assert_thesis_dispatches(out, summary)           # every dispatch at its time, the thesis' commands
     events = summary["security_events"]
     rows = {(r["reporter"], r["kind"], r["source"]) for r in events["events"]}
     assert ("scenario_clock", "extra_writer", "/clock") in rows, events

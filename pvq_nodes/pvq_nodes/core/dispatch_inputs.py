@@ -240,14 +240,7 @@ class InputBook:
         :returns: True if this changed the mark.
         :raises DispatchInputError: ``name`` is not an input of this book.
         """
-        if name not in self.input_names:
-            raise DispatchInputError(f"no input named {name!r} (inputs: {', '.join(self.input_names)})")
-        changed = (name in self._lost) != bool(lost)
-        if lost:
-            self._lost.add(name)
-        else:
-            self._lost.discard(name)
-        return changed
+        return self._set_mark(self._lost, name, lost)
 
     def link_lost(self, name: str) -> bool:
         """Whether the link of input ``name`` is marked lost."""
@@ -261,19 +254,25 @@ class InputBook:
         :returns: True if this changed the gone mark.
         :raises DispatchInputError: ``name`` is not an input of this book.
         """
-        if name not in self.input_names:
-            raise DispatchInputError(f"no input named {name!r} (inputs: {', '.join(self.input_names)})")
-        changed = (name in self._gone) != bool(gone)
+        changed = self._set_mark(self._gone, name, gone)
         if gone:
-            self._gone.add(name)
             self._lost.add(name)
-        else:
-            self._gone.discard(name)
         return changed
 
     def writer_gone(self, name: str) -> bool:
         """Whether input ``name`` is marked as having no writer alive."""
         return name in self._gone
+
+    def _set_mark(self, marks: set[str], name: str, on: bool) -> bool:
+        """Put input ``name`` into ``marks`` (or take it out); whether that changed them."""
+        if name not in self.input_names:
+            raise DispatchInputError(f"no input named {name!r} (inputs: {', '.join(self.input_names)})")
+        changed = (name in marks) != bool(on)
+        if on:
+            marks.add(name)
+        else:
+            marks.discard(name)
+        return changed
 
     def _all_finite(self, name: str, values: Mapping[str, object]) -> bool:
         for field, value in values.items():

@@ -206,7 +206,6 @@ class OpfDispatcherNode(PacedNode):
 
         self._deadline_s = deadline_s
         self._lease_s = lease_s
-        self._dead_plant_ceases = gone_ceases
         self._security = security_reporter(self)
         self._refusals_reported: dict[tuple[str, str], int] = {}
         self._also_unsupervised: set[str] = set()
@@ -451,7 +450,7 @@ class OpfDispatcherNode(PacedNode):
                 assumed = ""
                 if name.startswith("inverter/"):
                     assumed = ("; the plant is taken to have ceased to energise (P 0, Q 0) until it is heard again"
-                               if self._dead_plant_ceases else "; the plant is taken to be in its fallback")
+                               if self._dispatcher.gone_ceases else "; the plant is taken to be in its fallback")
                 self.get_logger().warning(f"telemetry link {name} lost: its writer is no longer alive{assumed}")
         elif info.alive_count > 0 and book.writer_gone(name):
             book.set_writer_gone(name, False)     # a writer is back; its next sample clears the lost mark

@@ -85,7 +85,7 @@ class PhysicsPlane:
         on the SCADA domain) is turned off and its clock follows the plane's ``/clock`` (real time; the time
         beacons once :meth:`authenticate_time` was called) or the lock-step grants. A real-time plane on the
         SCADA domain without authenticated time leaves the node's clock as it is."""
-        if all(n is not node for n in self._driven):
+        if not self.drives(node):
             self._driven.append(node)
         if self.separate or self.lockstep or self._beacon_gate is not None:
             self._attach(node)

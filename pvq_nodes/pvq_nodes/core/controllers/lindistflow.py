@@ -84,7 +84,7 @@ class LinDistFlow:
         branch_of = {bus: j for j, bus in enumerate(into)}
         path = np.zeros((n, nb))
         for bus in into:
-            j, up = branch_of[bus], bus
+            up = bus
             while up != root:
                 path[bus, branch_of[up]] = 1.0
                 up = parent[up][0]

@@ -32,7 +32,8 @@ def test_breaker_requests_must_be_an_operators_and_keep_the_interlock(tmp_path: 
     out = tmp_path / "run"
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
     run = Launched("run", "variable_load", "--domain-id", str(domain), "--out", str(out), "--no-plots",
-                   "--rtf", "1", "--set", "duration_s=90", "--set", "security.operators={operator: [4], alice: [6]}")
+                   "--pace", "realtime", "--rtf", "1", "--set", "duration_s=90",
+                   "--set", "security.operators={operator: [4], alice: [6]}")
     try:
         run.wait_for_sim_time(5.0, RUN_TIMEOUT_S)          # the thesis' switching at 1.1 s is done
 

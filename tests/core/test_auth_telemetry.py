@@ -12,6 +12,7 @@ import pytest
 
 from pvq_nodes.core.auth import TelemetrySigner, TelemetryVerifier, create_keystore, device_names, meter_device
 from pvq_nodes.core.auth.telemetry import MONITOR_DOMAIN, inverter_sample_bytes, meter_sample_bytes, monitor_key
+from pvq_nodes.core.command_gate import clock_skew_s
 from pvq_nodes.core.dispatch_inputs import FUTURE_TOLERANCE_S, InputBook
 
 KEY = bytes(range(32))
@@ -78,6 +79,16 @@ def test_a_future_stamp_is_refused_and_does_not_make_genuine_samples_look_old():
     assert not book.record_inverter(3, 0.45, 1.0 + FUTURE_TOLERANCE_S + 0.01, now_s=1.0)
     assert book.refusals() == {"meter/bus4": {"future": 1}, "inverter/bus3": {"future": 1}}
     assert any("from the future" in line for line in book.take_rejections())  # raises the bad-input alarm
+
+
+def test_the_run_s_clock_skew_widens_the_future_check():
+    """Real time at rtf 8: a starved dispatcher may trail a device by 2 s of sim time; the fake of t = 1e6 s is
+    still refused."""
+    book = InputBook([3], [4], skew_s=clock_skew_s(8.0))
+    assert book.record_inverter(3, 0.45, 1.0 + FUTURE_TOLERANCE_S + 1.9, now_s=1.0)
+    assert not book.record_inverter(3, 0.45, 1.0 + FUTURE_TOLERANCE_S + 2.1, now_s=1.0)
+    assert not book.record_meter(4, 3.0, -2.5, 1e6, now_s=1.0)
+    assert book.refusals() == {"inverter/bus3": {"future": 1}, "meter/bus4": {"future": 1}}
 
 
 def test_older_samples_are_counted_and_refused_samples_never_clear_a_lost_link():

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import math
 
-from pvq_nodes.core.command_gate import Command, CommandGate
+from pvq_nodes.core.command_gate import (CLOCK_WALL_SKEW_S, Command, CommandGate, Setpoint, SetpointGate,
+                                         clock_skew_s)
 
 NS = 1_000_000_000
 
@@ -59,3 +60,28 @@ def test_gate_verifier_hook():
     accepted = Command(target_bus=3, q_mvar=0.1, sequence=1, issue_time_ns=NS, auth_tag=b"ok")
     assert gate.offer(accepted, now_s=1.0) is None
     assert seen == [refused, accepted]
+
+
+# ----- clock skew in real-time pace ---------------------------------------------------------------------------
+def test_clock_skew_is_none_in_lockstep_and_wall_time_scaled_in_realtime():
+    assert clock_skew_s(None) == 0.0
+    assert clock_skew_s(8.0) == 8.0 * CLOCK_WALL_SKEW_S and clock_skew_s(1.0) == CLOCK_WALL_SKEW_S
+
+
+def test_skew_widens_only_the_future_check():
+    """A starved receiver at rtf 8 trails the dispatcher by more than the validity: accepted with the run's skew,
+    while a command of another run (far ahead) and an expired one are still refused."""
+    now_s = 10.0
+    ahead = _cmd(issue_s=now_s + 2.5, valid_for_s=1.0)
+    assert CommandGate(bus=3).refusal(ahead, now_s).startswith("from the future")
+    skewed = CommandGate(bus=3, skew_s=clock_skew_s(8.0))
+    assert skewed.refusal(ahead, now_s) is None
+    reason = skewed.refusal(_cmd(issue_s=now_s + 3.5, valid_for_s=1.0), now_s)
+    assert reason.startswith("from the future") and "tolerance 3 s" in reason, reason
+    assert skewed.refusal(_cmd(issue_s=now_s - 1.5, valid_for_s=1.0), now_s).startswith("expired")
+
+
+def test_setpoint_gate_takes_the_same_skew():
+    setpoint = Setpoint(v_pu=1.02, sequence=1, issue_time_ns=int(12.5 * NS), valid_for_s=1.0)
+    assert SetpointGate().refusal(setpoint, 10.0).startswith("from the future")
+    assert SetpointGate(skew_s=clock_skew_s(8.0)).refusal(setpoint, 10.0) is None

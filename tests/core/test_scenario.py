@@ -134,7 +134,7 @@ def test_variable_load_node_parameters(tmp_path):
                                         "clock_step_s": 0.005}
     assert params["feeder_solver"] == {**COMMON, "network": thesis_cf, "solve_period_s": 0.02,
                                        "plant_buses": [3, 5], "meter_buses": [2, 4, 6],
-                                       "plant_s_rating_mva": [0.5, 0.5], "v_substation_pu": 1.0}
+                                       "plant_s_rating_mva": [0.5, 0.5], "v_substation_pu": 1.0, "real_time_factor": 0.5}
     # the fallback parameters (docs/architecture.md "Node parameters added"), at their defaults; no faults: no
     # link_faults key at all. QoS deadlines are wall time: the sim-time 0.375 s / 0.1 s at rtf 0.5 are 0.75 / 0.2.
     fallback = {"fallback_mode": "hold", "reversion_timeout_s": 0.75, "ramp_time_s": 0.1,

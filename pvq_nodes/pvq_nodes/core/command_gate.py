@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 __all__ = [
+    "CLOCK_WALL_SKEW_S",
     "FUTURE_TOLERANCE_S",
     "NS_PER_S",
     "Command",
@@ -21,6 +22,7 @@ __all__ = [
     "Setpoint",
     "SetpointGate",
     "Verifier",
+    "clock_skew_s",
     "future_tolerance_s",
 ]
 
@@ -32,6 +34,16 @@ NS_PER_S = 1_000_000_000
 #: order" until the receiver's clock caught up with it. 1 s is the default validity (4 dispatch periods of
 #: 0.25 s) and far above the skew of the emulation's clocks (one /clock step, 5 ms, plus delivery).
 FUTURE_TOLERANCE_S = 1.0
+#: in real-time pace, how far in wall time a receiver's clock may trail the sender's (s; times the real-time
+#: factor in sim time) on top of the tolerance: a process the host starves reads its time beacons late (an
+#: overloaded run at rtf 8 had an inverter over 1 s of sim time, 125 ms of wall time, behind the dispatcher)
+CLOCK_WALL_SKEW_S = 0.25
+
+
+def clock_skew_s(real_time_factor: float | None) -> float:
+    """The clock skew a gate allows beyond :func:`future_tolerance_s` in a run, sim s: none in lock-step
+    (``real_time_factor`` None: every clock holds at each step), else :data:`CLOCK_WALL_SKEW_S` of wall time."""
+    return 0.0 if real_time_factor is None else float(real_time_factor) * CLOCK_WALL_SKEW_S
 
 
 def future_tolerance_s(valid_for_s: float) -> float:
@@ -42,14 +54,14 @@ def future_tolerance_s(valid_for_s: float) -> float:
     return valid_for_s if valid_for_s > 0.0 else FUTURE_TOLERANCE_S
 
 
-def _timing_refusal(issue_time_ns: int, valid_for_s: float, now_s: float) -> str | None:
-    """``expired`` or ``from the future`` (issued ahead of ``now_s`` by more than :func:`future_tolerance_s`),
-    else None."""
+def _timing_refusal(issue_time_ns: int, valid_for_s: float, now_s: float, skew_s: float) -> str | None:
+    """``expired`` or ``from the future`` (issued ahead of ``now_s`` by more than :func:`future_tolerance_s`
+    plus ``skew_s``), else None."""
     issue_s = issue_time_ns / NS_PER_S
     if valid_for_s > 0.0 and now_s > issue_s + valid_for_s:
         return f"expired: issued at {issue_s:.6g} s, valid for {valid_for_s:g} s, now {now_s:.6g} s"
     ahead_s = issue_s - now_s
-    tolerance_s = future_tolerance_s(valid_for_s)
+    tolerance_s = future_tolerance_s(valid_for_s) + skew_s
     if ahead_s > tolerance_s:
         return (f"from the future: issued {ahead_s:.6g} s after this device's time (issue_time {issue_s:.6g} s, "
                 f"now {now_s:.6g} s, tolerance {tolerance_s:g} s): from another run or a clock gone wrong")
@@ -57,7 +69,7 @@ def _timing_refusal(issue_time_ns: int, valid_for_s: float, now_s: float) -> str
 
 
 def _gate_refusal(verifier: Callable[[Any], "str | None"] | None, message: Any, last_key: tuple[int, int] | None,
-                  now_s: float, *, last: str) -> str | None:
+                  now_s: float, *, last: str, skew_s: float) -> str | None:
     """The checks a :class:`CommandGate` and a :class:`SetpointGate` share, in order: the ``verifier`` (an
     unauthentic message is refused before anything it claims is believed), :func:`_timing_refusal`, then the
     ordering: ``(issue_time, sequence)`` must be newer than ``last_key`` (the ``last`` one, named so in the
@@ -66,7 +78,7 @@ def _gate_refusal(verifier: Callable[[Any], "str | None"] | None, message: Any, 
         reason = verifier(message)
         if reason is not None:
             return f"authentication failed: {reason}"
-    timing = _timing_refusal(int(message.issue_time_ns), message.valid_for_s, now_s)
+    timing = _timing_refusal(int(message.issue_time_ns), message.valid_for_s, now_s, skew_s)
     if timing is not None:
         return timing
     key = (int(message.issue_time_ns), int(message.sequence))
@@ -136,12 +148,14 @@ class CommandGate:
     greater than the last accepted command's. Ordering by issue time first means a restarted dispatcher
     (sequence back at 1, later issue time) is accepted while a replay or an older command that arrives late is
     not; the future check keeps an authentic command of another run (sim time restarts at 0) from being taken as
-    the newest and holding back every genuine one.
+    the newest and holding back every genuine one. ``skew_s`` widens the future check by the clock skew the
+    run allows (:func:`clock_skew_s`).
     """
 
-    def __init__(self, bus: int, verifier: Verifier | None = None) -> None:
+    def __init__(self, bus: int, verifier: Verifier | None = None, skew_s: float = 0.0) -> None:
         self._bus = int(bus)
         self.verifier = verifier
+        self.skew_s = float(skew_s)
         self._last_key: tuple[int, int] | None = None
 
     @property
@@ -157,7 +171,8 @@ class CommandGate:
             return f"q_mvar {command.q_mvar} is not finite"
         if not (math.isfinite(command.valid_for_s) and command.valid_for_s >= 0.0):
             return f"valid_for_s {command.valid_for_s} is not a finite number >= 0"
-        return _gate_refusal(self.verifier, command, self._last_key, now_s, last="last accepted")
+        return _gate_refusal(self.verifier, command, self._last_key, now_s, last="last accepted",
+                             skew_s=self.skew_s)
 
     def offer(self, command: Command, now_s: float) -> str | None:
         """Accept ``command`` (remembering it as the newest) or return why it is refused."""
@@ -195,11 +210,12 @@ class SetpointGate:
     :meth:`pvq_nodes.core.auth.CommandVerifier.check_setpoint`) has no objection, it has neither expired nor
     come from the future at ``now_s`` (as for commands), and ``(issue_time, sequence)`` is greater than the
     setpoint in force's. Refusals are counted (:attr:`rejected`, :attr:`last_rejection`), so the feeder solver
-    can publish them.
+    can publish them. ``skew_s``: as for :class:`CommandGate`.
     """
 
-    def __init__(self, verifier: Callable[[Setpoint], "str | None"] | None = None) -> None:
+    def __init__(self, verifier: Callable[[Setpoint], "str | None"] | None = None, skew_s: float = 0.0) -> None:
         self.verifier = verifier
+        self.skew_s = float(skew_s)
         self._last_key: tuple[int, int] | None = None
         self.accepted = 0
         self.rejected = 0
@@ -216,7 +232,8 @@ class SetpointGate:
             return f"invalid: v_pu {setpoint.v_pu} is not a positive number"
         if not (math.isfinite(setpoint.valid_for_s) and setpoint.valid_for_s >= 0.0):
             return f"invalid: valid_for_s {setpoint.valid_for_s} is not a finite number >= 0"
-        return _gate_refusal(self.verifier, setpoint, self._last_key, now_s, last="setpoint in force")
+        return _gate_refusal(self.verifier, setpoint, self._last_key, now_s, last="setpoint in force",
+                             skew_s=self.skew_s)
 
     def offer(self, setpoint: Setpoint, now_s: float) -> str | None:
         """Accept ``setpoint`` (it is then the one in force) or count and return why it is refused."""

@@ -148,6 +148,8 @@ class Dispatcher:
     :param gone_ceases: a plant whose telemetry writer is marked gone (:meth:`InputBook.set_writer_gone`) has
         ceased to energise (IEEE 1547), so it is unavailable at P = 0 and Q = 0 (``dispatch.dead_plant:
         cease_to_energise``); False treats it as any stale plant: last P, Q of its fallback (``fallback``).
+    :param clock_skew_s: how much further than the book's future tolerance a sample's stamp may be ahead in
+        this run (:class:`InputBook`'s ``skew_s``).
     :raises DispatchConfigError: a plant that is not an inverter of ``network``, a repeated bus, an unknown
         monitored-load bus, ``enabled`` without a problem built for ``network``, a staleness limit that is not
         > 0, or a fallback for a bus that is not a plant.
@@ -156,7 +158,8 @@ class Dispatcher:
     def __init__(self, network: Network, plant_buses: Sequence[int], load_buses: Sequence[int], *,
                  problem: OpfProblem | None = None, enabled: bool = True, staleness_limit_s: float = math.inf,
                  fallbacks: Mapping[int, FallbackSpec] | None = None, q_support: bool = True,
-                 gone_ceases: bool = True, controller: Any = None, controller_name: str = "controller") -> None:
+                 gone_ceases: bool = True, controller: Any = None, controller_name: str = "controller",
+                 clock_skew_s: float = 0.0) -> None:
         plants = [int(b) for b in plant_buses]
         loads = [int(b) for b in load_buses]
         inverters = {g.bus: g for g in network.inverters}
@@ -204,7 +207,7 @@ class Dispatcher:
         self._case_loads = {bus: (network.buses[network.bus_index(bus)].p_load_mw,
                                   network.buses[network.bus_index(bus)].q_load_mvar) for bus in loads}
         self._case_v_substation_pu = float(network.slack_bus.v_pu)
-        self.book = InputBook(plants, loads)
+        self.book = InputBook(plants, loads, clock_skew_s)
         self._dispatch_id = 0
         self._held_q_mvar = {bus: 0.0 for bus in plants}
         self._commanded_s: dict[int, float | None] = {bus: None for bus in plants}   # see COMMAND_GRACE_S

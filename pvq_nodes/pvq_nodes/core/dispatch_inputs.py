@@ -93,10 +93,12 @@ class InputBook:
     lost (:meth:`set_link_lost`) is cleared by the next sample on it that is neither older than the stored one
     nor from the future, stored or not (a sample with a bad value still proves the link); a sample refused by the
     verifier never reaches the book. A writer marked gone (:meth:`set_writer_gone`: no writer of the input
-    alive, e.g. its process died) is also lost; the next booked sample clears both marks.
+    alive, e.g. its process died) is also lost; the next booked sample clears both marks. ``skew_s`` widens the
+    future check by the clock skew the run allows (:func:`pvq_nodes.core.command_gate.clock_skew_s`).
     """
 
-    def __init__(self, plant_buses: Iterable[int], load_buses: Iterable[int]) -> None:
+    def __init__(self, plant_buses: Iterable[int], load_buses: Iterable[int], skew_s: float = 0.0) -> None:
+        self.skew_s = float(skew_s)
         self._inverters: dict[int, Measurement | None] = {int(b): None for b in plant_buses}
         self._meters: dict[int, Measurement | None] = {int(b): None for b in load_buses}
         self._rejections: dict[str, str] = {}
@@ -293,7 +295,7 @@ class InputBook:
             stamp = float(stamp_s)
         except (TypeError, ValueError):
             return True
-        if now_s is not None and stamp > float(now_s) + FUTURE_TOLERANCE_S:
+        if now_s is not None and stamp > float(now_s) + FUTURE_TOLERANCE_S + self.skew_s:
             self._rejections[name] = (f"{name} sample stamped {stamp:.6g} s refused: from the future "
                                       f"(now {float(now_s):.6g} s)")
             self._count(name, "future")

@@ -38,7 +38,8 @@ class ControlDecision:
 class ReactivePowerController:
     """An inverter's reactive-power supervisor: dispatched commands while they are fresh, else its fallback.
 
-    * Commands go through a :class:`CommandGate` (:meth:`offer`); refusals are counted.
+    * Commands go through a :class:`CommandGate` (:meth:`offer`, allowing ``skew_s`` of clock skew); refusals
+      are counted.
     * At each :meth:`step`: the last accepted command is *fresh* while its age (since ``issue_time``) is at
       most ``reversion_timeout_s`` and it has not expired; a fresh command is followed (``MODE_DISPATCHED``),
       a stale one hands over to the fallback (``FallbackSpec.mode``). Before any command the inverter runs
@@ -51,9 +52,10 @@ class ReactivePowerController:
     * An accepted command beyond ``sqrt(S^2 - P^2)`` at the step where it takes effect counts as clipped.
     """
 
-    def __init__(self, spec: FallbackSpec, bus: int, verifier: Verifier | None = None) -> None:
+    def __init__(self, spec: FallbackSpec, bus: int, verifier: Verifier | None = None,
+                 skew_s: float = 0.0) -> None:
         self.spec = spec
-        self.gate = CommandGate(bus, verifier)
+        self.gate = CommandGate(bus, verifier, skew_s)
         self._command: Command | None = None
         self._clip_pending = False
         self._q_setpoint_mvar = 0.0

@@ -4,8 +4,8 @@ A man in the middle who holds a device's samples back changes no tag; what it ca
 samples' stamps fall behind those of the other inputs. :class:`LagWatch` keeps the freshest stamp booked of any
 input and, for each booked sample, its lag behind it; an input whose samples lag by more than its allowance
 (the latency and jitter its link is meant to have) plus the run's tolerance (:func:`lag_tolerance_s`),
-:data:`LAG_RUN` times in a row, is delayed. Comparing with the other inputs instead of the receiver's clock keeps a receiver that was held
-up (whose queued samples are all old together) from looking attacked. No ROS; stamps are arguments.
+:data:`LAG_RUN` times in a row, is delayed. Comparing with the other inputs instead of the receiver's clock
+keeps a receiver that was held up (whose queued samples are all old together) from looking attacked. No ROS; stamps are arguments.
 """
 
 from __future__ import annotations

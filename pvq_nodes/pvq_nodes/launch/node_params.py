@@ -104,7 +104,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                                             "max_real_time_factor": scenario.max_real_time_factor})
     solver = {**common, "network": network, "solve_period_s": float(scenario.solver_period_s),
               "plant_buses": plant_buses, "meter_buses": meter_buses, "plant_s_rating_mva": plant_ratings,
-              "v_substation_pu": float(scenario.v_substation_pu), **auth}
+              "v_substation_pu": float(scenario.v_substation_pu), "real_time_factor": rtf, **auth}
     _add_link_faults(solver, scenario.link_faults_for(NODE_FEEDER_SOLVER))
     params[NODE_FEEDER_SOLVER] = solver
     for plant in scenario.plants:

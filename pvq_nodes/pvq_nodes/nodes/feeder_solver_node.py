@@ -22,7 +22,7 @@ from rclpy.node import Node
 
 from pvq_nodes.core.auth import SUBSTATION_DEVICE
 from pvq_nodes.core.casefile import read_case
-from pvq_nodes.core.command_gate import SetpointGate
+from pvq_nodes.core.command_gate import SetpointGate, clock_skew_s
 from pvq_nodes.core.lockstep import PHASE_DEVICES, PHASE_GRID
 from pvq_nodes.core.names import NODE_OPF_DISPATCHER
 from pvq_nodes.core.network import Network, NetworkError
@@ -84,6 +84,9 @@ class FeederSolverNode(PacedNode):
         v_setpoint = declare_double(self, "v_substation_pu", math.nan,
                                     "initial substation voltage, pu (NaN: the case file's)",
                                     min_value=0.5, max_value=1.5, allow_nan=True)
+        rtf = declare_double(self, "real_time_factor", 1.0, "sim seconds per wall second of the run (the clock "
+                             "skew a setpoint's issue time may have in real-time pace)", min_value=1e-6,
+                             max_value=1e6)
         self._injection_timeout_s = declare_double(
             self, "injection_timeout_s", DEFAULT_INJECTION_TIMEOUT_S,
             "a plant without a physical injection for this long (sim s) has ceased to energise: its P and Q count "
@@ -113,7 +116,8 @@ class FeederSolverNode(PacedNode):
                              self._network.buses[self._network.bus_index(bus)].q_load_mvar)
                        for bus in meter_buses}
         self._v_slack_pu = float(self._network.slack_bus.v_pu) if math.isnan(v_setpoint) else v_setpoint
-        self._gate = SetpointGate(self._verifier.check_setpoint if self._verifier is not None else None)
+        self._gate = SetpointGate(self._verifier.check_setpoint if self._verifier is not None else None,
+                                  clock_skew_s(None if self.lockstep else rtf))
         self._v0 = None
         self._last_good: FeederState | None = None
         self._failures = 0

@@ -23,6 +23,7 @@ from rclpy.event_handler import QoSRequestedDeadlineMissedInfo, QoSLivelinessCha
 from rclpy.node import Node
 
 from pvq_nodes.core.auth import CommandVerifier, inverter_device
+from pvq_nodes.core.command_gate import clock_skew_s
 from pvq_nodes.core.lockstep import PHASE_DEVICES
 from pvq_nodes.core.names import NODE_OPF_DISPATCHER
 from pvq_nodes.core.local_control import (FALLBACK_MODES, LINK_LOST, LINK_OK, LINK_STALE, MODE_DISPATCHED,
@@ -191,7 +192,8 @@ class InverterNode(PacedNode):
         self._v_pcc_pu = 1.0
         self._p_mw = 0.0
         self._controller = ReactivePowerController(spec, self._bus,
-                                                   verifier.check_command if verifier is not None else None)
+                                                   verifier.check_command if verifier is not None else None,
+                                                   clock_skew_s(None if self.lockstep else rtf))
         self._deadline_missed = False
         self._writer_seen = False
         self._writer_alive = False

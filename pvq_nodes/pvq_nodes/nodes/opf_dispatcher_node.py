@@ -29,7 +29,7 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
 from pvq_nodes.core.casefile import read_case
-from pvq_nodes.core.command_gate import Command, Setpoint
+from pvq_nodes.core.command_gate import Command, Setpoint, clock_skew_s
 from pvq_nodes.core.dispatch import DispatchConfigError, Dispatcher, build_opf
 from pvq_nodes.core.dispatch_inputs import inverter_input_name, meter_input_name
 from pvq_nodes.core.local_control import FallbackSpec, FallbackSpecError
@@ -191,7 +191,8 @@ class OpfDispatcherNode(PacedNode):
             self._dispatcher = Dispatcher(feeder, plant_buses, monitored, problem=problem, enabled=enabled,
                                           staleness_limit_s=staleness_s, fallbacks=fallbacks,
                                           q_support=q_support, gone_ceases=gone_ceases, controller=controller,
-                                          controller_name=controller_spec)
+                                          controller_name=controller_spec,
+                                          clock_skew_s=clock_skew_s(None if self.lockstep else rtf))
         except DispatchConfigError as exc:
             raise config_error(self, "plant_buses", str(exc)) from None
 

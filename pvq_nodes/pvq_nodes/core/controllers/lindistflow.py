@@ -22,9 +22,13 @@ bus) of lines (tap ratio 1). No ROS.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import math
+import os
+import sys
 from collections import deque
-from typing import Any, Mapping
+from typing import Any, Iterator, Mapping
 
 import casadi as ca
 import numpy as np
@@ -104,8 +108,9 @@ class LinDistFlow:
         self._a = ca.DM(np.hstack([k_q, np.ones((len(rows), 1))]))
         self._h = ca.DM(np.block([[2.0 * self._m.T @ (r[:, None] * self._m), np.zeros((len(self._plants), 1))],
                                   [np.zeros((1, len(self._plants) + 1))]]))
-        self._solver = ca.conic("lindistflow", "qpoases", {"h": self._h.sparsity(), "a": self._a.sparsity()},
-                                SOLVER_OPTIONS)
+        with _banner_silenced():
+            self._solver = ca.conic("lindistflow", "qpoases", {"h": self._h.sparsity(), "a": self._a.sparsity()},
+                                    SOLVER_OPTIONS)
         self._s_base = float(network.s_base_mva)
         self._root = root
         self._v_min = np.array([b.v_min_pu for b in network.buses])
@@ -151,3 +156,21 @@ class LinDistFlow:
         w0 = max(float(z[m]), 1e-6)
         return ControllerCommands(q_mvar=q, v_substation_pu=math.sqrt(w0), status="lindistflow_optimal",
                                   losses_kw=losses_pu / w0 * base * 1e3, iterations=2)     # QP solves
+
+
+@contextlib.contextmanager
+def _banner_silenced() -> Iterator[None]:
+    """qpOASES prints its licence banner on the C stdout when a solver is built, whatever its print level: keep
+    it out of pvq's output (``pvq run --dry-run``, the CLI's tables) by pointing file descriptor 1 at /dev/null
+    meanwhile, flushing the C buffer before it is pointed back."""
+    libc = ctypes.CDLL(None)
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 1)
+        yield
+    finally:
+        libc.fflush(None)
+        os.dup2(saved, 1)
+        os.close(saved)

@@ -1,6 +1,7 @@
 """``pvq keys``: the keystore of authenticated commands (one HMAC-SHA256 key per commanded device).
 
-    pvq keys create SCENARIO [--out PATH] [--force]   a new key for every device of the scenario
+    pvq keys create SCENARIO [--out PATH] [--force] [--operator NAME] [--controller NAME]
+                                                      a new key for every device of the scenario
     pvq keys show PATH [--json]                       device names and key fingerprints (never the keys)
     pvq keys check PATH SCENARIO                      every device of the scenario has a key
 
@@ -37,6 +38,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     create.add_argument("--operator", action="append", default=None, metavar="NAME",
                         help="an operator who may sign breaker requests (keystore entry operator/NAME; repeat "
                              "for more; default: one named 'operator')")
+    create.add_argument("--controller", action="append", default=None, metavar="NAME",
+                        help="an external controller that signs Qcmds and setpoints (keystore entry "
+                             "controller/NAME, NAME its ROS node name; dispatch.mode external; repeat for more)")
     create.set_defaults(func=run_create)
 
     show = sub.add_parser("show", help="device names and key fingerprints (never the keys)",
@@ -55,14 +59,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _scenario_devices(spec: str) -> tuple[str, list[str]]:
     """The scenario's name and its devices; a bad scenario is a :class:`CliError`."""
-    from pvq_nodes.core.auth import device_names
+    from pvq_nodes.core.auth import controller_device, device_names
     from pvq_nodes.core.scenario import ScenarioError, load_scenario
     try:
         # the scenario's own security.keystore may be the very file being created: do not read it here
         scenario = load_scenario(spec, read_keystore=False)
     except ScenarioError as exc:
         raise CliError(str(exc)) from None
-    return scenario.name, device_names(scenario.plant_buses, scenario.meter_buses)
+    external = scenario.dispatch.external            # dispatch.mode external: its controller signs
+    return scenario.name, (device_names(scenario.plant_buses, scenario.meter_buses)
+                           + ([controller_device(external)] if external else []))
 
 
 def _load(path: Path):
@@ -74,7 +80,7 @@ def _load(path: Path):
 
 
 def run_create(args: argparse.Namespace) -> int:
-    from pvq_nodes.core.auth import KeystoreError, create_keystore
+    from pvq_nodes.core.auth import KeystoreError, controller_device, create_keystore
 
     from pvq_nodes.core.auth.operators import DEFAULT_OPERATOR, operator_device
 
@@ -83,6 +89,10 @@ def run_create(args: argparse.Namespace) -> int:
         devices += [operator_device(op) for op in dict.fromkeys(args.operator or [DEFAULT_OPERATOR])]
     except ValueError as exc:
         raise CliError(f"--operator: {exc}") from None
+    try:
+        devices += [d for d in dict.fromkeys(controller_device(n) for n in args.controller or []) if d not in devices]
+    except ValueError as exc:
+        raise CliError(f"--controller: {exc}") from None
     out = args.out if args.out is not None else Path(f"{name}.keys.json")
     if out.exists() and not args.force:
         raise CliError(f"{out}: already exists; refusing to overwrite it (its keys may be in use): remove it "

@@ -26,6 +26,7 @@ from pvq_nodes.report.realtime_health import RESULT_DEGRADED, RESULT_OK
 from pvq_nodes.ros.topics import GRID_STATE, inverter_telemetry, meter_telemetry, on_physics_plane
 
 from .cpu_latency import CpuLatencyRequest
+from .external_controller import wait_for_controller, write_contract
 from .graph_watcher import GRAPH_WATCHER_NAME, RemoteGraphWatcher
 from .netns import netns_unavailable_reason
 from .network_actions import NetworkActions, TestHostError, close_test_hosts, host_table, open_test_hosts
@@ -209,8 +210,14 @@ def execute(plan: RunPlan, *, plots: bool = True, stream: TextIO | None = sys.st
         if hosts is not None:
             open_test_hosts(plan, hosts, lambda text: _say(stream, text))
             supervisor.raise_if_stop_requested()
+        external = scenario.dispatch.external
+        if external:
+            path = write_contract(scenario, plan.domain_id, plan.out_dir)
+            _say(stream, f"pvq run: dispatch external: waiting up to {scenario.dispatch.wait_for_controller_s:g} s "
+                         f"for controller {external!r}; its contract: {path}")
         watcher = RemoteGraphWatcher(plan.domain_id, watch_clock=plan.watches_clock, env=plan.env,
-                                      log_path=plan.logs_dir / f"{GRAPH_WATCHER_NAME}.log")
+                                      log_path=plan.logs_dir / f"{GRAPH_WATCHER_NAME}.log",
+                                      publications_of=(external,) if external else ())
         _run_processes(plan, supervisor, watcher, progress, stream, on_tick, faults, network)
         if faults.tolerated_deaths:
             exit_code, message, failed_node = EXIT_FAILED, _deaths_message(faults.tolerated_deaths), \
@@ -290,6 +297,8 @@ def _run_processes(plan: RunPlan, supervisor: Supervisor, watcher: RemoteGraphWa
 
     supervisor.wait_until(joined, NODES_UP_TIMEOUT_S,
                           "the nodes to join the ROS graph (" + ", ".join(middle_nodes) + ")", between=watcher.spin)
+    if plan.scenario.dispatch.external:
+        wait_for_controller(plan.scenario, watcher, say=lambda text: _say(stream, text))
     wanted = set(plan.recorder_topics)
     # the watcher sees the SCADA domain's graph; the recorder's physics-plane readers are another domain's
     in_graph = {topic for topic in wanted if not on_physics_plane(topic)}
@@ -371,8 +380,15 @@ def _report(plan: RunPlan, result: RunResult, *, plots: bool, stream: TextIO | N
         from pvq_nodes.core.security_events import tally
         from pvq_nodes.report.summary import security_events_text
         result.degraded_reasons.append("security events " + security_events_text(tally(series.security_events)))
+    external: dict[str, Any] = {}
+    unheard: list[str] = []
+    if scenario.dispatch.external:      # a controller nobody hears is never a silent run (docs/controllers.md)
+        from pvq_nodes.report.external import external_record
+        record, unheard = external_record(series, scenario.plant_buses, scenario.dispatch.external)
+        external = {"external_controller": record}
+        result.degraded_reasons.extend(unheard)
     if result.degraded:
-        why = "" if scenario.lockstep or series.security_events else " (the run fell behind real time)"
+        why = "" if scenario.lockstep or series.security_events or unheard else " (the run fell behind real time)"
         _say(stream, f"pvq run: result degraded{why}: " + "; ".join(result.degraded_reasons))
     result.summary = summarize(
         series, scenario=scenario.name, network=scenario.network, duration_s=scenario.duration_s,
@@ -384,7 +400,7 @@ def _report(plan: RunPlan, result: RunResult, *, plots: bool, stream: TextIO | N
                "wall_time_s": round(result.wall_time_s, 3), "out_dir": str(plan.out_dir),
                "process_events": result.process_events, "node_deaths": result.node_deaths,
                "cpu_latency": result.cpu_latency, "security": scenario.security.record(),
-               "attacks": [attack.record() for attack in scenario.attacks],
+               "attacks": [attack.record() for attack in scenario.attacks], **external,
                **({"network_hosts": result.network_hosts, "network_actions": result.network_actions}
                   if plan.test_hosts is not None else {})})
     write_summary(result.summary, plan.out_dir)

@@ -131,6 +131,12 @@ class GraphWatcher(WatchedTime):
         except Exception:  # noqa: BLE001 - the node left the graph between the two calls
             return set()
 
+    def published_topics(self, node_name: str) -> set[str]:
+        try:
+            return {t for t, _types in self.node.get_publisher_names_and_types_by_node(node_name, "/")}
+        except Exception:  # noqa: BLE001 - the node left the graph, or has not joined it yet
+            return set()
+
     def close(self) -> None:
         try:
             self._executor.shutdown(timeout_sec=1.0)
@@ -155,15 +161,17 @@ class RemoteGraphWatcher(WatchedTime):
     test hosts exist, so it reaches their bridge.
 
     Same interface as :class:`GraphWatcher` as far as the run uses it; :meth:`subscribed_topics` knows the
-    nodes named in ``subscriptions_of`` only. The child ends when its stdin closes (:meth:`close`, or the
+    nodes named in ``subscriptions_of`` only, :meth:`published_topics` those in ``publications_of``. The child ends when its stdin closes (:meth:`close`, or the
     launcher's death) and ignores SIGINT (it is in a process group of its own anyway).
     """
 
     def __init__(self, domain_id: int, *, watch_clock: bool, env: Mapping[str, str], log_path: Path,
-                 subscriptions_of: Sequence[str] = (NODE_RECORDER,), python: str | None = None) -> None:
+                 subscriptions_of: Sequence[str] = (NODE_RECORDER,), publications_of: Sequence[str] = (),
+                 python: str | None = None) -> None:
         super().__init__()
         code = (f"import sys; from pvq_nodes.launch.graph_watcher import graph_watcher_main; "
-                f"sys.exit(graph_watcher_main({int(domain_id)}, {bool(watch_clock)}, {list(subscriptions_of)!r}))")
+                f"sys.exit(graph_watcher_main({int(domain_id)}, {bool(watch_clock)}, {list(subscriptions_of)!r}, "
+                f"{list(publications_of)!r}))")
         self._log_path = Path(log_path)
         self._log_path.parent.mkdir(parents=True, exist_ok=True)
         try:
@@ -177,6 +185,7 @@ class RemoteGraphWatcher(WatchedTime):
         self._news = threading.Event()
         self._nodes: set[str] = set()
         self._subscriptions: dict[str, set[str]] = {}
+        self._publications: dict[str, set[str]] = {}
         self._closing = False
         self._reader = threading.Thread(target=self._read, name="pvq-graph-watcher", daemon=True)
         self._reader.start()
@@ -197,6 +206,8 @@ class RemoteGraphWatcher(WatchedTime):
                     self._nodes = set(update["nodes"])
                 if "subscriptions" in update:
                     self._subscriptions = {k: set(v) for k, v in update["subscriptions"].items()}
+                if "publications" in update:
+                    self._publications = {k: set(v) for k, v in update["publications"].items()}
             self._news.set()
         self._news.set()
 
@@ -223,6 +234,10 @@ class RemoteGraphWatcher(WatchedTime):
         with self._lock:
             return set(self._subscriptions.get(node_name, ()))
 
+    def published_topics(self, node_name: str) -> set[str]:
+        with self._lock:
+            return set(self._publications.get(node_name, ()))
+
     def close(self) -> None:
         """End the child (stdin closed; SIGKILL after 5 s) and reap it."""
         self._closing = True
@@ -247,10 +262,12 @@ class RemoteGraphWatcher(WatchedTime):
         self._reader.join(timeout=5.0)
 
 
-def graph_watcher_main(domain_id: int, watch_clock: bool, subscriptions_of: Sequence[str]) -> NoReturn:
+def graph_watcher_main(domain_id: int, watch_clock: bool, subscriptions_of: Sequence[str],
+                       publications_of: Sequence[str] = ()) -> NoReturn:
     """The child of :class:`RemoteGraphWatcher`: a :class:`GraphWatcher`, its news as JSON lines on stdout
     (``clock``; ``progress`` with ``progress_wall_s``, the monotonic time it arrived, a clock shared by the
-    processes of one machine; ``nodes``; ``subscriptions``), each only when it changed; ends at EOF on stdin."""
+    processes of one machine; ``nodes``; ``subscriptions``; ``publications``), each only when it changed; ends
+    at EOF on stdin."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     faulthandler.register(STACK_DUMP_SIGNAL, file=sys.stderr, all_threads=True)  # asked by close() if it hangs
     watcher = GraphWatcher(domain_id, watch_clock=watch_clock)
@@ -272,6 +289,9 @@ def graph_watcher_main(domain_id: int, watch_clock: bool, subscriptions_of: Sequ
                 subscriptions = {name: sorted(watcher.subscribed_topics(name)) for name in subscriptions_of}
                 if subscriptions != sent.get("subscriptions"):
                     news["subscriptions"] = subscriptions
+                publications = {name: sorted(watcher.published_topics(name)) for name in publications_of}
+                if publications != sent.get("publications", {}):
+                    news["publications"] = publications
             if news:
                 sent.update(news)
                 sys.stdout.write(json.dumps(news) + "\n")

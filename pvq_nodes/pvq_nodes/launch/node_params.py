@@ -17,6 +17,7 @@ from typing import Any, Mapping
 
 import yaml
 
+from pvq_nodes.core.auth import controller_device
 from pvq_nodes.core.faults import LinkFaultTable, LinkImpairment
 from pvq_nodes.core.names import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
 from pvq_nodes.core.profiles import profile_points
@@ -94,6 +95,11 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
         if security.session:
             auth["auth_session"] = str(security.session)
 
+    # dispatch.mode external: the devices take commands from the user's node, signed with its key
+    external = scenario.dispatch.external
+    commander: dict[str, Any] = {"command_writer": external} if external else {}
+    if external and auth:
+        commander["command_key"] = controller_device(external)
     params: dict[str, dict[str, Any]] = {}
     params[NODE_SCENARIO_CLOCK] = {**common, "duration_s": float(scenario.duration_s),
                                    "real_time_factor": float(scenario.real_time_factor),
@@ -104,7 +110,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                                             "max_real_time_factor": scenario.max_real_time_factor})
     solver = {**common, "network": network, "solve_period_s": float(scenario.solver_period_s),
               "plant_buses": plant_buses, "meter_buses": meter_buses, "plant_s_rating_mva": plant_ratings,
-              "v_substation_pu": float(scenario.v_substation_pu), "real_time_factor": rtf, **auth}
+              "v_substation_pu": float(scenario.v_substation_pu), "real_time_factor": rtf, **auth, **commander}
     _add_link_faults(solver, scenario.link_faults_for(NODE_FEEDER_SOLVER))
     params[NODE_FEEDER_SOLVER] = solver
     for plant in scenario.plants:
@@ -127,7 +133,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                     "start_in_fallback": bool(fallback.start_in_fallback),
                     "command_deadline_s": float(plant.command_deadline_s) / rtf,
                     "liveliness_lease_s": float(plant.liveliness_lease_s),
-                    "real_time_factor": rtf, **auth}
+                    "real_time_factor": rtf, **auth, **commander}
         _add_link_faults(inverter, scenario.link_faults_for(plant.node_name))
         _zero_wall_time(inverter, "inverter", lockstep)
         params[plant.node_name] = inverter
@@ -195,10 +201,11 @@ JSON_PARAMETERS = ("link_faults", "plant_fallbacks")
 def recorded_topics(scenario: Scenario) -> list[str]:
     """The topics whose publishers start before the clock, which the recorder must record from t = 0: the grid
     state, the security events, each device's physical injection and telemetry, the commands, setpoint and
-    status (in mode local nobody publishes the dispatcher's)."""
-    local = not scenario.dispatch.runs_dispatcher
-    recorded = [topics.GRID_STATE, topics.SECURITY_EVENTS] + ([] if local else [topics.SUBSTATION_SETPOINT,
-                                                                                 topics.DISPATCHER_STATUS])
+    status (in mode local nobody publishes the dispatcher's; in mode external the controller publishes the
+    commands and setpoint, and no status)."""
+    local = not scenario.dispatch.commanded
+    recorded = [topics.GRID_STATE, topics.SECURITY_EVENTS] + ([] if local else [topics.SUBSTATION_SETPOINT])
+    recorded += [topics.DISPATCHER_STATUS] if scenario.dispatch.runs_dispatcher else []
     for plant in scenario.plants:
         recorded += [topics.inverter_telemetry(plant.bus), topics.physics_inverter(plant.bus)]
         recorded += [] if local else [topics.inverter_command(plant.bus)]

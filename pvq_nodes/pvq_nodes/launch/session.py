@@ -37,7 +37,7 @@ def make_run_keystore(plan: RunPlan) -> Path | None:
 
     :raises RunError: the keystore cannot be written (the message names the file).
     """
-    from pvq_nodes.core.auth import KeystoreError, create_keystore, device_names
+    from pvq_nodes.core.auth import KeystoreError, controller_device, create_keystore, device_names
     from pvq_nodes.core.auth.operators import DEFAULT_OPERATOR, operator_device
 
     security = plan.scenario.security
@@ -47,8 +47,10 @@ def make_run_keystore(plan: RunPlan) -> Path | None:
         # the run's devices and its operators (security.operators, else one whose key `pvq breaker --run`
         # signs with)
         operators = [name for name, _ in security.operators] if security.operators else [DEFAULT_OPERATOR]
+        external = plan.scenario.dispatch.external     # an external controller's key (docs/controllers.md)
         create_keystore(security.keystore, device_names(plan.scenario.plant_buses, plan.scenario.meter_buses)
-                        + [operator_device(name) for name in operators], overwrite=True)
+                        + [operator_device(name) for name in operators]
+                        + ([controller_device(external)] if external else []), overwrite=True)
     except KeystoreError as exc:
         raise RunError(f"cannot write the run's keystore: {exc}") from None
     return security.keystore

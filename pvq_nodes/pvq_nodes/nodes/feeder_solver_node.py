@@ -18,13 +18,13 @@ import sys
 import time
 
 from pvq_msgs.msg import FeederState, PowerInjection, VoltageSetpoint
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
 from pvq_nodes.core.auth import SUBSTATION_DEVICE
 from pvq_nodes.core.casefile import read_case
 from pvq_nodes.core.command_gate import SetpointGate, clock_skew_s
 from pvq_nodes.core.lockstep import PHASE_DEVICES, PHASE_GRID
-from pvq_nodes.core.names import NODE_OPF_DISPATCHER
 from pvq_nodes.core.network import Network, NetworkError
 from pvq_nodes.core.powerflow import PowerFlowNotConverged, PowerFlowSolver
 from pvq_nodes.core.security_events import KIND_SETPOINT_REFUSED, command_refusal_is_security
@@ -34,7 +34,7 @@ from pvq_nodes.ros.convert import NS_PER_S, failed_feeder_state_msg, feeder_stat
 from pvq_nodes.ros.impaired import LinkFaultLayer, declare_link_faults
 from pvq_nodes.ros.lockstep import PacedNode
 from pvq_nodes.ros.node_main import run_node
-from pvq_nodes.ros.auth_params import declare_verifier
+from pvq_nodes.ros.auth_params import declare_commander, declare_verifier
 from pvq_nodes.ros.params import (config_error, declare_double, declare_double_array,
                                   declare_int_array, declare_string, require_same_length)
 from pvq_nodes.ros.security_events import security_reporter
@@ -101,7 +101,8 @@ class FeederSolverNode(PacedNode):
             raise config_error(self, "network", str(exc)) from None
         if fault_table is not None:
             fault_table = fault_table.for_links(["substation"], ["downlink"])
-        self._verifier = declare_verifier(self, SUBSTATION_DEVICE, kind="setpoint")
+        command_writer, command_key = declare_commander(self)
+        self._verifier = declare_verifier(self, SUBSTATION_DEVICE, kind="setpoint", command_key=command_key)
         self._network = build_feeder(self, case, plant_buses, ratings, meter_buses)
         try:
             self._solver = PowerFlowSolver(self._network)
@@ -138,8 +139,10 @@ class FeederSolverNode(PacedNode):
         self._faults = LinkFaultLayer(self, fault_table)
         inputs = self.phase_inputs(PHASE_DEVICES)
         if inputs is None:
+            events = SubscriptionEventCallbacks(
+                incompatible_qos=lambda event: self._security.unheard_writer(topics.SUBSTATION_SETPOINT, event))
             self._faults.subscribe(VoltageSetpoint, topics.SUBSTATION_SETPOINT, self.on_setpoint, COMMAND_QOS,
-                                   link="substation", direction="downlink")
+                                   link="substation", direction="downlink", event_callbacks=events)
         else:
             inputs.adopt("substation", self._faults.subscribe(
                 VoltageSetpoint, topics.SUBSTATION_SETPOINT, self.on_setpoint, COMMAND_QOS, link="substation",
@@ -147,7 +150,7 @@ class FeederSolverNode(PacedNode):
         with self.in_phase(PHASE_GRID):
             self._timer = self.create_timer(solve_period_s, self.on_solve_timer)
         self._security = security_reporter(self)
-        self._security.guard(topics.SUBSTATION_SETPOINT, [NODE_OPF_DISPATCHER])
+        self._security.guard(topics.SUBSTATION_SETPOINT, [command_writer])
         if self.physics.separate:       # the SCADA copy: nobody else writes /grid/state there
             self._security.guard(topics.GRID_STATE, [])
         # nor on the physics plane (a participant of its domain tampering with the world)

@@ -25,7 +25,6 @@ from rclpy.node import Node
 from pvq_nodes.core.auth import CommandVerifier, inverter_device
 from pvq_nodes.core.command_gate import clock_skew_s
 from pvq_nodes.core.lockstep import PHASE_DEVICES
-from pvq_nodes.core.names import NODE_OPF_DISPATCHER
 from pvq_nodes.core.local_control import (FALLBACK_MODES, LINK_LOST, LINK_OK, LINK_STALE, MODE_DISPATCHED,
                                           MODE_FIXED_PF, MODE_HOLD_LAST, MODE_NO_COMMAND, MODE_UNITY_PF,
                                           MODE_VOLT_VAR, VOLT_VAR_CATEGORY_B_Q_PCT, VOLT_VAR_CATEGORY_B_V_PU,
@@ -39,7 +38,7 @@ from pvq_nodes.core.pv_array import (MAX_CELL_TEMPERATURE_C, MAX_IRRADIANCE_W_M2
 from pvq_nodes.core.reactive_power_controller import ReactivePowerController
 from pvq_nodes.core.security_events import KIND_COMMAND_REFUSED, command_refusal_is_security
 from pvq_nodes.ros import topics
-from pvq_nodes.ros.auth_params import declare_device_auth
+from pvq_nodes.ros.auth_params import declare_commander, declare_device_auth
 from pvq_nodes.ros.command_wire import command_from_msg
 from pvq_nodes.ros.convert import NS_PER_S, BusVoltageReader, inverter_telemetry_msg, power_injection_msg
 from pvq_nodes.ros.telemetry_wire import sign_inverter_msg
@@ -183,7 +182,9 @@ class InverterNode(PacedNode):
                              "sim seconds per wall second of the run: offered QoS deadlines (wall time) are the "
                              "sim-time periods divided by it", min_value=1e-6, max_value=1e6)
 
-        verifier, self._signer = declare_device_auth(self, inverter_device(self._bus), commands=True)
+        command_writer, command_key = declare_commander(self)
+        verifier, self._signer = declare_device_auth(self, inverter_device(self._bus), commands=True,
+                                                     command_key=command_key)
         if self.lockstep and (deadline_s > 0.0 or lease_s > 0.0):
             self.get_logger().info("lock-step: no wall-time command deadline or liveliness lease (the reversion "
                                    "timeout, in sim time, supervises the link)")
@@ -217,7 +218,8 @@ class InverterNode(PacedNode):
         inputs = self.phase_inputs(PHASE_DEVICES)   # lock-step: commands are taken at the start of the step
         if inputs is None:
             events = SubscriptionEventCallbacks(deadline=self.on_command_deadline_missed,
-                                                liveliness=self.on_command_liveliness)
+                                                liveliness=self.on_command_liveliness,
+                                                incompatible_qos=self.on_command_incompatible_qos)
             self._faults.subscribe(ReactivePowerCommand, topics.inverter_command(self._bus), self.on_command,
                                    command_qos, link=self._link, direction="downlink", event_callbacks=events)
         else:
@@ -227,7 +229,7 @@ class InverterNode(PacedNode):
                 callback_group=inputs.group))
         self.physics.subscribe(FeederState, topics.GRID_STATE, self.on_grid_state, STATE_QOS, phase=PHASE_DEVICES)
         self._security = security_reporter(self)
-        self._security.guard(topics.inverter_command(self._bus), [NODE_OPF_DISPATCHER])
+        self._security.guard(topics.inverter_command(self._bus), [command_writer])
         self.telemetry_timer = self.create_timer(telemetry_period_s, self.on_telemetry_timer)
         self.get_logger().info(
             f"plant at bus {self._bus}: {model} model, S {self._s_rating_mva:g} MVA, array "
@@ -263,6 +265,11 @@ class InverterNode(PacedNode):
             return
         source_ns = int(info.get("source_timestamp", 0) or 0) if info else 0
         self._latency_ms = (received_ns - source_ns) / 1e6 if source_ns > 0 else -1.0
+
+    def on_command_incompatible_qos(self, event: Any) -> None:
+        """A command writer whose QoS this reader cannot take: DDS never delivers its commands, so say so loudly
+        (a security event, and an error in the log) instead of leaving the inverter silently on its fallback."""
+        self._security.unheard_writer(topics.inverter_command(self._bus), event)
 
     def on_command_deadline_missed(self, event: QoSRequestedDeadlineMissedInfo) -> None:
         """No command within ``command_deadline_s`` (wall time): the link counts as lost until one arrives."""

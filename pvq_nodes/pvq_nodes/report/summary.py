@@ -514,6 +514,8 @@ def format_summary(summary: Mapping[str, Any]) -> str:
     note = ""
     if summary.get("dispatch_mode") == "local":
         note = " (dispatch mode local: no dispatcher, every inverter on its local fallback)"
+    elif summary.get("dispatch_mode") == "external":
+        note = " (dispatch mode external: no pvq dispatcher; the controller's Qcmds are in the bag)"
     elif any(e.get("node") == "opf_dispatcher" and e.get("restarted_at_s") is not None
              for e in summary.get("process_events") or []):
         note = " (the dispatcher was restarted: its dispatch ids start again at 1)"

@@ -14,18 +14,39 @@ from __future__ import annotations
 
 from rclpy.node import Node
 
-from pvq_nodes.core.auth import (SESSION_ID_HEX_DIGITS, CommandSigner, CommandVerifier, Keystore, KeystoreError,
-                                 TelemetrySigner, TelemetryVerifier, UnknownDeviceError, device_names,
-                                 open_keystore)
+from pvq_nodes.core.auth import (CONTROLLER_PREFIX, SESSION_ID_HEX_DIGITS, CommandSigner, CommandVerifier, Keystore, KeystoreError,
+                                 TelemetrySigner, TelemetryVerifier, UnknownDeviceError, controller_device,
+                                 device_names, open_keystore)
 from pvq_nodes.core.auth.operators import BreakerAuthority
 
 from pvq_nodes.core.auth.time_beacon import CLOCK_DEVICE
+from pvq_nodes.core.names import NODE_OPF_DISPATCHER
 
 from . import topics
 from .params import config_error, declare_bool, declare_string
 
-__all__ = ["declare_device_auth", "declare_dispatcher_auth", "declare_keystore", "declare_meter_auth",
-           "declare_verifier"]
+__all__ = ["declare_commander", "declare_device_auth", "declare_dispatcher_auth", "declare_keystore",
+           "declare_meter_auth", "declare_verifier"]
+
+
+def declare_commander(node: Node) -> tuple[str, str]:
+    """Declare ``command_writer`` and ``command_key``: who commands this device. Returns ``(the node name its
+    commands come from, the keystore entry that verifies them or "" for the device's own key)``; in dispatch
+    mode external ``(NAME, "controller/NAME")`` (docs/controllers.md, "External controllers").
+
+    :raises NodeConfigError: a ``command_key`` that is not ``controller/<node name>``.
+    """
+    writer = declare_string(node, "command_writer", NODE_OPF_DISPATCHER,
+                            "node name of the only expected command writer (others are security events)")
+    key = declare_string(node, "command_key", "", "keystore entry whose key verifies the commands ('' = this "
+                                                  "device's own; controller/NAME in dispatch mode external)")
+    if key:
+        try:
+            if controller_device(key.removeprefix(CONTROLLER_PREFIX)) != key:
+                raise ValueError(f"must be {CONTROLLER_PREFIX}<node name>, got {key!r}")
+        except ValueError as exc:
+            raise config_error(node, "command_key", str(exc)) from None
+    return writer, key
 
 
 def declare_keystore(node: Node, *, path_doc: str, require_doc: str, without_keystore: str
@@ -77,10 +98,11 @@ def _authenticate_time(node: Node, path: str, keystore: Keystore | None) -> None
                                   f"`pvq keys create`")
 
 
-def declare_device_auth(node: Node, device: str, *, commands: bool) -> tuple[CommandVerifier | None,
-                                                                           TelemetrySigner | None]:
+def declare_device_auth(node: Node, device: str, *, commands: bool, command_key: str = ""
+                        ) -> tuple[CommandVerifier | None, TelemetrySigner | None]:
     """A field device's authentication: the verifier of the commands it receives (``commands``: an inverter;
-    None for a meter) and the signer of its telemetry; both None without a keystore.
+    None for a meter; with the key of ``command_key`` when given, else the device's own) and the signer of its
+    telemetry; both None without a keystore.
 
     :raises NodeConfigError: as :func:`declare_verifier`.
     """
@@ -94,8 +116,8 @@ def declare_device_auth(node: Node, device: str, *, commands: bool) -> tuple[Com
     if keystore is None:
         return None, None
     try:
-        verifier = (CommandVerifier.for_device(keystore, device, kind="qcmd", allow_untagged=not require)
-                    if commands else None)
+        verifier = (CommandVerifier.for_device(keystore, command_key or device, kind="qcmd",
+                                               allow_untagged=not require) if commands else None)
         return verifier, TelemetrySigner(keystore.key(device))
     except UnknownDeviceError as exc:
         raise config_error(node, "keystore", f"{exc} (a keystore made before telemetry was signed lacks the "
@@ -125,9 +147,9 @@ def declare_meter_auth(node: Node, device: str) -> tuple[TelemetrySigner | None,
                                              f"meters: make a new one with `pvq keys create`)") from None
 
 
-def declare_verifier(node: Node, device: str, kind: str = "qcmd") -> CommandVerifier | None:
-    """The verifier of what ``device`` receives (``kind`` ``qcmd`` or ``setpoint``); None = no keystore, nothing
-    is authenticated. With ``require_auth`` false a keystore checks only the tags that are present (transition
+def declare_verifier(node: Node, device: str, kind: str = "qcmd", command_key: str = "") -> CommandVerifier | None:
+    """The verifier of what ``device`` receives (``kind`` ``qcmd`` or ``setpoint``; with the key of
+    ``command_key`` when given, else the device's own); None = no keystore, nothing is authenticated. With ``require_auth`` false a keystore checks only the tags that are present (transition
     mode).
 
     :raises NodeConfigError: an unusable keystore or one without the device's key (``keystore``), or
@@ -143,7 +165,7 @@ def declare_verifier(node: Node, device: str, kind: str = "qcmd") -> CommandVeri
     if keystore is None:
         return None
     try:
-        return CommandVerifier.for_device(keystore, device, kind=kind, allow_untagged=not require)
+        return CommandVerifier.for_device(keystore, command_key or device, kind=kind, allow_untagged=not require)
     except UnknownDeviceError as exc:
         raise config_error(node, "keystore", str(exc)) from None
 

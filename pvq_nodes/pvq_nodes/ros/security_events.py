@@ -22,7 +22,8 @@ from rclpy.clock import ClockType
 from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 
-from pvq_nodes.core.security_events import KIND_EXTRA_WRITER, REPEAT_PERIOD_S, EventBook, SecurityEvent
+from pvq_nodes.core.security_events import (KIND_EXTRA_WRITER, KIND_INCOMPATIBLE_WRITER, REPEAT_PERIOD_S, EventBook,
+                                            SecurityEvent)
 
 from . import topics
 from .convert import NS_PER_S, ns_to_time_msg
@@ -86,6 +87,18 @@ class SecurityReporter:
             self._said.add((kind, source))
             self.node.get_logger().warning(f"security event {kind} ({source}): {detail} (further ones are "
                                            f"counted on {topics.SECURITY_EVENTS})")
+
+    def unheard_writer(self, topic: str, event: Any) -> None:
+        """A writer on the command or setpoint ``topic`` whose QoS the device's reader cannot take (rclpy's
+        requested-incompatible-QoS ``event``): DDS never delivers what it writes, so it is an
+        ``incompatible_writer`` event and an error in the log, not a silent fallback (docs/controllers.md)."""
+        policy = getattr(event.last_policy_kind, "name", str(event.last_policy_kind))
+        detail = (f"a writer on {topic} offers QoS this device cannot take ({policy}): nothing it writes is "
+                  f"delivered; offer what the devices request (the qos of a run's controller.json, docs/controllers.md)")
+        if (KIND_INCOMPATIBLE_WRITER, topic) not in self._said:
+            self.node.get_logger().error(detail)
+        self._said.add((KIND_INCOMPATIBLE_WRITER, topic))
+        self.report(KIND_INCOMPATIBLE_WRITER, topic, detail, log=False)
 
     def send(self, event: SecurityEvent) -> None:
         msg = SecurityEventMsg(reporter=self.node.get_name(), kind=event.kind, source=event.source,

@@ -33,9 +33,11 @@ __all__ = [
     "SESSION_ID_HEX_DIGITS",
     "SUBSTATION_DEVICE",
     "CLOCK_DEVICE",
+    "CONTROLLER_PREFIX",
     "Keystore",
     "KeystoreError",
     "UnknownDeviceError",
+    "controller_device",
     "create_keystore",
     "device_names",
     "inverter_device",
@@ -53,6 +55,8 @@ KEY_BYTES = 32                    # length of the keys create_keystore makes (25
 MIN_KEY_BYTES = 32                # shorter keys in a keystore file are refused
 SUBSTATION_DEVICE = "substation"
 CLOCK_DEVICE = "clock"            # the scenario clock: tags the time beacons (pvq_nodes.core.auth.time_beacon)
+#: prefix of an external controller's key (``dispatch.mode: external``): it signs every Qcmd and setpoint
+CONTROLLER_PREFIX = "controller/"
 
 #: prefix of the session-key derivation (:func:`session_key`); names the derivation's version
 SESSION_DOMAIN = b"pvq-session-v1"
@@ -60,6 +64,7 @@ SESSION_DOMAIN = b"pvq-session-v1"
 SESSION_ID_HEX_DIGITS = 32
 
 _DEVICE_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_./\-]{0,63}")
+_CONTROLLER_RE = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,52}")     # a ROS node name, and within _DEVICE_RE
 _TOP_KEYS = ("format", "version", "algorithm", "created", "devices")
 _MAX_KEYSTORE_BYTES = 1024 * 1024
 
@@ -75,6 +80,17 @@ def inverter_device(bus: int) -> str:
 def meter_device(bus: int) -> str:
     """``meter/bus<N>``: the keystore device (and fault-layer link) name of the load meter at bus ``N``."""
     return f"meter/bus{int(bus)}"
+
+
+def controller_device(name: str) -> str:
+    """``controller/<name>``: the keystore entry of external controller ``name`` (also its ROS node's name).
+
+    :raises ValueError: a name that is not a ROS node name (a letter, then letters, digits or ``_``; at most 53).
+    """
+    if not isinstance(name, str) or not _CONTROLLER_RE.fullmatch(name):
+        raise ValueError(f"controller name {name!r}: a ROS node name (a letter, then letters, digits or '_', at "
+                         f"most 53 characters)")
+    return CONTROLLER_PREFIX + name
 
 
 def device_names(plant_buses: Iterable[int], meter_buses: Iterable[int] = ()) -> list[str]:

@@ -12,7 +12,7 @@ from __future__ import annotations
 from typing import Any
 
 from ..command_gate import Command, Setpoint
-from .keystore import SUBSTATION_DEVICE, Keystore, _check_key, inverter_device, parse_session_id
+from .keystore import SUBSTATION_DEVICE, Keystore, _check_key, controller_device, inverter_device, parse_session_id
 from .tags import (TAG_BYTES, _tag_bytes, command_fields, command_tag, setpoint_fields, setpoint_tag,
                    verify_command, verify_setpoint)
 
@@ -31,11 +31,15 @@ class CommandSigner:
     A command for bus ``N`` is tagged with the key of ``inverter/bus<N>``, a setpoint with the key of
     ``substation``; a device without a key is an :class:`~pvq_nodes.core.auth.keystore.UnknownDeviceError`.
     Give it the keystore of the run's session (:meth:`Keystore.for_session`) to make tags that verify only in
-    that run.
+    that run. ``controller``: the signer of external controller ``controller/<name>``
+    (:func:`~pvq_nodes.core.auth.keystore.controller_device`), which tags everything with that one key.
     """
 
-    def __init__(self, keystore: Keystore) -> None:
+    def __init__(self, keystore: Keystore, controller: str = "") -> None:
         self._keystore = keystore
+        self._controller = controller_device(controller) if controller else ""
+        if self._controller:
+            keystore.key(self._controller)          # UnknownDeviceError now rather than at the first command
 
     @property
     def keystore(self) -> Keystore:
@@ -43,11 +47,12 @@ class CommandSigner:
 
     def command_tag(self, command: Command) -> bytes:
         """The tag of ``command`` (its ``auth_tag`` is not looked at)."""
-        return command_tag(self._keystore.key(inverter_device(command.target_bus)), **command_fields(command))
+        device = self._controller or inverter_device(command.target_bus)
+        return command_tag(self._keystore.key(device), **command_fields(command))
 
     def setpoint_tag(self, setpoint: Setpoint) -> bytes:
         """The tag of ``setpoint`` (its ``auth_tag`` is not looked at)."""
-        return setpoint_tag(self._keystore.key(SUBSTATION_DEVICE), **setpoint_fields(setpoint))
+        return setpoint_tag(self._keystore.key(self._controller or SUBSTATION_DEVICE), **setpoint_fields(setpoint))
 
     def sign_command(self, command: Command) -> Command:
         """``command`` with its ``auth_tag`` set."""

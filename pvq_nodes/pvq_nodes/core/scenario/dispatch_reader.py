@@ -1,5 +1,5 @@
 """Reader of the ``dispatch`` section: the dispatch mode (``opf``, ``zero``, ``zero_q_opf_voltage``, ``local``,
-``plugin`` with its ``controller`` and ``options``), its period, the monitored loads, and the staleness and
+``plugin`` with its ``controller`` and ``options``, ``external`` with its controller's node name), its period, the monitored loads, and the staleness and
 deadline limits of the dispatcher's inputs. A plug-in controller is imported and built once here (with the
 scenario's folder and the working directory first on the import path), so that a bad one is an error naming
 ``dispatch.controller``.
@@ -15,6 +15,7 @@ import os
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+from ..auth.keystore import controller_device
 from ..controller import ControllerError, load_controller
 from ..network import Network
 from ..profiles import short_repr
@@ -26,7 +27,7 @@ __all__ = ["read_dispatch"]
 
 _DISPATCH_KEYS = ("enabled", "mode", "period_s", "first_at_s", "monitored_loads", "command_valid_for_s",
                   "staleness_limit_s", "telemetry_deadline_s", "read_telemetry", "dead_plant", "controller",
-                  "options")
+                  "options", "wait_for_controller_s")
 DEFAULT_DISPATCH_PERIOD_S = 0.25
 VALID_FOR_PERIODS = 4.0                 # default command_valid_for_s = 4 * period_s
 THESIS_MONITORED_LOADS = (4, 6)
@@ -89,12 +90,40 @@ def read_dispatch(value: Any, case: Network, loads: Sequence[LoadSpec], duration
         raise ctx.error(at + ("dead_plant",), f"must be one of {', '.join(DEAD_PLANT_MODES)}, got {short_repr(dead)}")
     search = [str(folder)] if folder is not None else []
     search += [os.getcwd()] if os.getcwd() not in search else []
-    controller, options_json = _read_controller(raw, mode, case, plants, search, ctx)
+    if mode is DispatchMode.EXTERNAL:
+        controller, options_json = _read_external(raw, ctx), "{}"
+    else:
+        controller, options_json = _read_controller(raw, mode, case, plants, search, ctx)
+    wait_s = DispatchSpec.wait_for_controller_s
+    if "wait_for_controller_s" in raw:
+        if mode is not DispatchMode.EXTERNAL:
+            raise ctx.error(at + ("wait_for_controller_s",), f"only for dispatch.mode external (the mode is "
+                                                             f"{mode.value!r})")
+        wait_s = ctx.number(raw["wait_for_controller_s"], at + ("wait_for_controller_s",), gt=0.0)
     return DispatchSpec(enabled=mode is not DispatchMode.ZERO, period_s=period_s, first_at_s=first_at_s,
                         monitored_loads=tuple(monitored), command_valid_for_s=valid_for, mode=mode,
                         staleness_limit_s=staleness_s, telemetry_deadline_s=deadline_s, read_telemetry=read,
                         dead_plant=dead, controller=controller, options_json=options_json,
-                        controller_path=os.pathsep.join(search) if controller else "")
+                        controller_path=os.pathsep.join(search) if mode is DispatchMode.PLUGIN else "",
+                        wait_for_controller_s=wait_s)
+
+
+def _read_external(raw: Mapping[str, Any], ctx: FieldReader) -> str:
+    """``dispatch.controller`` of mode external: the node name of the user's controller (and of its key,
+    ``controller/<name>``); ``options`` belong to plug-ins."""
+    at = ("dispatch",)
+    if "options" in raw:
+        raise ctx.error(at + ("options",), "only for dispatch.mode plugin: an external controller takes its options "
+                                           "itself")
+    if "controller" not in raw:
+        raise ctx.error(at, "mode external needs controller: the ROS node name of your controller "
+                            "(docs/controllers.md, \"External controllers\")")
+    name = ctx.string(raw["controller"], at + ("controller",))
+    try:
+        controller_device(name)
+    except ValueError as exc:
+        raise ctx.error(at + ("controller",), str(exc)) from None
+    return name
 
 
 def _read_controller(raw: Mapping[str, Any], mode: DispatchMode, case: Network, plants: Sequence[PlantSpec],

@@ -46,6 +46,8 @@ class DispatchMode(str, enum.Enum):
     ZERO_Q_OPF_VOLTAGE = "zero_q_opf_voltage"   # the OPF with every inverter's Q fixed at 0: Qcmd 0 and the
                                                 # substation voltage that OPF chooses (no support, OPF voltage)
     PLUGIN = "plugin"  # the dispatcher runs dispatch.controller (module:Class) instead of the OPF
+    EXTERNAL = "external"   # no pvq dispatcher: a controller node of the user's, dispatch.controller (its node
+                            # name), commands the inverters over the ROS contract of docs/controllers.md
 
 
 class Pace(str, enum.Enum):
@@ -88,9 +90,10 @@ class DispatchSpec:
     telemetry_deadline_s: float = 0.1      # QoS deadline of the dispatcher's telemetry subscriptions
     read_telemetry: str = "on_arrival"     # or "at_tick": the dispatcher reads its inputs at the ticks (scale)
     dead_plant: str = "cease_to_energise"  # or "fallback": a plant whose telemetry writer is gone (DEAD_PLANT_MODES)
-    controller: str = ""                   # mode plugin: "package.module:Class" (docs/controllers.md)
+    controller: str = ""                   # mode plugin: "package.module:Class"; external: the node's name
     options_json: str = "{}"               # mode plugin: the controller's options, as JSON
     controller_path: str = ""              # mode plugin: folders first on the import path (os.pathsep-joined)
+    wait_for_controller_s: float = 60.0    # mode external: longest wall-time wait for the controller to join
 
     def __post_init__(self) -> None:
         mode = DispatchMode(self.mode)
@@ -108,7 +111,17 @@ class DispatchSpec:
 
     @property
     def runs_dispatcher(self) -> bool:
-        """True when the run starts the ``opf_dispatcher`` node (modes ``opf`` and ``zero``)."""
+        """True when the run starts the ``opf_dispatcher`` node (every mode but ``local`` and ``external``)."""
+        return self.mode not in (DispatchMode.LOCAL, DispatchMode.EXTERNAL)
+
+    @property
+    def external(self) -> str:
+        """The external controller's node name in mode ``external``, else ``""``."""
+        return self.controller if self.mode is DispatchMode.EXTERNAL else ""
+
+    @property
+    def commanded(self) -> bool:
+        """True when something commands the inverters (every mode but ``local``)."""
         return self.mode is not DispatchMode.LOCAL
 
 
@@ -421,11 +434,11 @@ def run_node_names(plant_buses: Sequence[int], meter_buses: Sequence[int],
                    mode: DispatchMode | str = "opf") -> list[str]:
     """The nodes a run starts, in the order of
     :func:`~pvq_nodes.launch.node_params.node_parameters`: clock, solver, inverters, meters, dispatcher
-    (not in mode ``local``), recorder."""
+    (not in modes ``local`` and ``external``), recorder."""
     names = [NODE_SCENARIO_CLOCK, NODE_FEEDER_SOLVER]
     names += [inverter_node_name(b) for b in plant_buses]
     names += [meter_node_name(b) for b in meter_buses]
-    if DispatchMode(mode) is not DispatchMode.LOCAL:
+    if DispatchMode(mode) not in (DispatchMode.LOCAL, DispatchMode.EXTERNAL):
         names.append(NODE_OPF_DISPATCHER)
     names.append(NODE_RECORDER)
     return names

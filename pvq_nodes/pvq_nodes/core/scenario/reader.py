@@ -108,6 +108,11 @@ def _build_scenario(data: Any, path: Path, ctx: FieldReader, *, read_keystore: b
     loads = read_loads(top.get("loads", []), case, duration_s, ctx)
     dispatch = read_dispatch(top.get("dispatch", {}), case, loads, duration_s, solver_period_s,
                              telemetry_period_s, ctx, plants=plants, folder=path.resolve().parent)
+    if dispatch.external and pace is Pace.LOCKSTEP:
+        if top.get("pace") is not None:
+            raise ctx.error(("pace",), "lockstep, but dispatch.mode is external: the clock cannot grant steps to a "
+                                       "controller it does not run; use pace: realtime")
+        pace = Pace.REALTIME           # a long external run is paced by the wall clock too
     fallback = read_fallback(top.get("fallback"), ("fallback",), default_fallback(dispatch), dispatch, ctx)
     plants = tuple(plant_with_fallback(plant, i, top["plants"][i], fallback, dispatch, ctx)
                    for i, plant in enumerate(plants))
@@ -122,7 +127,7 @@ def _build_scenario(data: Any, path: Path, ctx: FieldReader, *, read_keystore: b
                     link_faults=link_faults, events=events, network_faults=network_faults,
                     processes=read_processes(top.get("processes"), events, ctx),
                     security=read_security(top.get("security"), path, name, plants, ctx, read_keystore,
-                                           meter_buses=[ld.bus for ld in loads]),
+                                           meter_buses=[ld.bus for ld in loads], controller=dispatch.external),
                     pace=pace, real_time_factor_given=ctx.is_overridden(["real_time_factor"]),
                     attacks=read_attacks(top.get("attacks"), plants, loads, duration_s, ctx,
                                          monitored=dispatch.monitored_loads, link_faults=link_faults))

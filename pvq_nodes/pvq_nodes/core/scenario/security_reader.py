@@ -11,7 +11,7 @@ import os
 from pathlib import Path
 from typing import Any, Sequence
 
-from ..auth import KeystoreError, device_names, load_keystore
+from ..auth import KeystoreError, controller_device, device_names, load_keystore
 from ..auth.operators import operator_device
 from .errors import one_line
 from .fields import FieldReader
@@ -23,9 +23,10 @@ _SECURITY_KEYS = ("keystore", "require_auth", "authenticate", "operators")
 
 
 def read_security(value: Any, path: Path, name: str, plants: Sequence[PlantSpec], ctx: FieldReader,
-                  read_keystore: bool, meter_buses: Sequence[int] = ()) -> SecuritySpec:
+                  read_keystore: bool, meter_buses: Sequence[int] = (), controller: str = "") -> SecuritySpec:
     """The ``security`` section (see :class:`SecuritySpec`): the keystore path is relative to the scenario
-    file unless absolute; the file must hold a key for every device of the run. Without a keystore the run
+    file unless absolute; the file must hold a key for every device of the run (and for the external
+    ``controller``, ``controller/<name>``, in dispatch mode external). Without a keystore the run
     authenticates with a per-run one unless ``authenticate: false``."""
     at = ("security",)
     raw = ctx.mapping(value if value is not None else {}, at, _SECURITY_KEYS)
@@ -68,11 +69,13 @@ def read_security(value: Any, path: Path, name: str, plants: Sequence[PlantSpec]
             raise ctx.error(at + ("keystore",), one_line(exc)) from None
         devices = device_names((p.bus for p in plants), meter_buses)
         devices += [operator_device(op) for op, _ in operators or ()]
+        devices += [controller_device(controller)] if controller else []
         missing = store.missing(devices)
         if missing:
+            option = f" --controller {controller}" if controller else ""
             raise ctx.error(at + ("keystore",), f"{keystore} has no key for {', '.join(missing)} (the run needs "
                                                 f"{', '.join(devices)}); create one with `pvq keys create {name} "
-                                                f"--out {keystore}`")
+                                                f"--out {keystore}{option}`")
     return SecuritySpec(keystore=keystore, require_auth=require_auth, authenticate=authenticate,
                         operators=operators)
 

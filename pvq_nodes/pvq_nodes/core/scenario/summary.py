@@ -42,6 +42,9 @@ def scenario_summary_text(scenario: Scenario) -> str:
         lines.append(f"dispatch  plug-in {d.controller} (options {d.options_json}) every {d.period_s:g} s from "
                      f"{d.first_at_s:g} s, monitored loads {list(d.monitored_loads) or 'none'}; inputs stale after "
                      f"{d.staleness_limit_s:g} s")
+    elif d.mode is DispatchMode.EXTERNAL:
+        lines.append(f"dispatch  external controller {d.controller!r} (no pvq dispatcher; the run waits up to "
+                     f"{d.wait_for_controller_s:g} s for it to publish every Qcmd topic; docs/controllers.md)")
     elif d.mode is DispatchMode.ZERO:
         lines.append("dispatch  disabled (no-support baseline: Qcmd 0 to every inverter)")
     elif d.mode is DispatchMode.ZERO_Q_OPF_VOLTAGE:
@@ -77,7 +80,9 @@ def scenario_summary_text(scenario: Scenario) -> str:
                 "a keystore made for each run in its output folder (no security.keystore)" if sec.per_run else
                 f"keystore {sec.keystore}")
         session = f"session {sec.session}" if sec.session else "keys of a fresh session id per run"
-        lines.append(f"security  commands and setpoint signed (HMAC-SHA256), {keys}, {session}; {mode}")
+        by = (f" by the external controller with key controller/{scenario.dispatch.external}"
+              if scenario.dispatch.external else "")
+        lines.append(f"security  commands and setpoint signed (HMAC-SHA256){by}, {keys}, {session}; {mode}")
     else:
         lines.append("security  OFF (security.authenticate: false): commands and setpoint not authenticated")
     nodes = scenario.node_names

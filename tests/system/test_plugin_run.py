@@ -5,6 +5,7 @@
   of its own that is the run's working directory: every dispatch gives each plant 0.8 of the Q it has left at
   its measured P, with the plug-in's status word, and the run is ok.
 - The shipped exact-OPF plug-in issues the thesis' commands (section 5.3), as the built-in dispatcher does.
+- The skeleton ``pvq controller new`` writes runs as it is.
 - A controller that does not import is refused before anything starts, naming dispatch.controller.
 """
 
@@ -52,6 +53,22 @@ def test_the_documented_controller_drives_the_thesis_scenario(tmp_path: Path):
             p_mw = d["inputs"]["pv_p_mw"][bus]
             assert d["q_cmd_mvar"][bus] == pytest.approx(0.8 * math.sqrt(0.5 ** 2 - p_mw ** 2), abs=1e-9), d
     assert "plug-in controller my_controller:HalfHeadroom built" in read_log(out, "opf_dispatcher")
+
+
+def test_the_skeleton_of_pvq_controller_new_runs_as_it_is(tmp_path: Path):
+    """``pvq controller new my_algo`` then ``pvq run my_algo/my_algo.yaml``, from the folder that holds it."""
+    made = pvq_in(tmp_path, "controller", "new", "my_algo")
+    assert made.returncode == 0, made.stderr
+    out = tmp_path / "run"
+    done = pvq_in(tmp_path, "run", "my_algo/my_algo.yaml", "--out", str(out), "--domain-id", str(domain_id()),
+                  "--no-plots")
+    assert done.returncode == 0, done.stderr[-4000:]
+    summary = read_summary(out)
+    assert summary["result"] == "ok", summary.get("degraded_reasons")
+    assert summary["dispatches"] and all(d["status"] == "my_algo" for d in summary["dispatches"])
+    last = summary["dispatches"][-1]
+    p_mw = last["inputs"]["pv_p_mw"]["5"]
+    assert last["q_cmd_mvar"]["5"] == pytest.approx(0.5 * math.sqrt(0.5 ** 2 - p_mw ** 2), abs=1e-9)
 
 
 def test_the_exact_opf_plugin_issues_the_thesis_commands(tmp_path: Path):

@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "pvq_nodes.cli.node_cmd",      # node list
     "pvq_nodes.cli.bag_cmd",       # bag info, bag echo, bag plot
     "pvq_nodes.cli.experiment_cmd",
+    "pvq_nodes.cli.controller_cmd",  # controller new
 )
 
 

@@ -1,8 +1,11 @@
-"""``pvq experiment comm-loss`` and ``pvq experiment faults``: what the grid pays when the SCADA links fail.
+"""``pvq experiment comm-loss|controllers|attacks|faults``: what the grid pays when the SCADA links fail, and
+how controllers compare.
 
     pvq experiment comm-loss SCENARIO [--faults F1,F2] [--fallbacks M1,M2] [--local M1,M2 | --no-local]
                              [--out DIR] [--pace lockstep|realtime] [--rtf X] [--repeats N] [--domain-id N]
                              [--no-plots] [--dry-run]
+    pvq experiment controllers SCENARIO [--controllers C1,C2] [--faults F1,F2] [--pace lockstep|realtime]
+                               [--rtf X] [--out DIR] [--domain-id N] [--no-plots] [--dry-run]
     pvq experiment faults      # the shipped fault presets
 
 Each variant is a full run (:mod:`pvq_nodes.launch.experiment`, docs/comm-loss.md). Exit codes: 0 all runs
@@ -52,6 +55,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     comm.add_argument("--no-plots", action="store_true", help="no PNG figures")
     comm.add_argument("--dry-run", action="store_true", help="validate every variant and list them; run nothing")
     comm.set_defaults(func=run_comm_loss)
+
+    ctl = verbs.add_parser("controllers", help="a scenario dispatched by each controller, with and without faults",
+                           description="Run SCENARIO once per controller (and per fault preset), in lock-step by "
+                                       "default, and compare losses, voltage violation, utility Q, compute time "
+                                       "per dispatch and commands sent (docs/controllers.md).")
+    ctl.add_argument("scenario", metavar="SCENARIO", help="shipped scenario name or a YAML path")
+    ctl.add_argument("--controllers", default="opf,lindistflow,unity,zero", metavar="C1,C2",
+                     help="opf, lindistflow, unity, zero, volt_var (local), or package.module:Class plug-ins "
+                          "(default opf,lindistflow,unity,zero)")
+    ctl.add_argument("--faults", default="", metavar="F1,F2", help="fault presets, each run besides no fault")
+    ctl.add_argument("--pace", default="lockstep", metavar="PACE", help="lockstep (default) or realtime")
+    ctl.add_argument("--rtf", type=float, default=None, metavar="X", help="real-time factor (lockstep: a cap)")
+    ctl.add_argument("--out", type=Path, default=None, metavar="DIR",
+                     help="output folder (default runs/controllers-<scenario>-<YYYYmmdd-HHMMSS>)")
+    ctl.add_argument("--domain-id", type=int, default=None, metavar="N", help="ROS_DOMAIN_ID of the runs")
+    ctl.add_argument("--no-plots", action="store_true", help="no PNG figures")
+    ctl.add_argument("--dry-run", action="store_true", help="validate every variant and list them; run nothing")
+    ctl.set_defaults(func=run_controllers)
 
     faults = verbs.add_parser("faults", help="list the shipped fault presets")
     faults.set_defaults(func=run_list_faults)
@@ -120,6 +141,38 @@ def run_comm_loss(args: argparse.Namespace) -> int:
     if result.failed:
         print(f"pvq experiment: failed runs: {', '.join(result.failed)}", file=sys.stderr)
     return result.exit_code
+
+
+def run_controllers(args: argparse.Namespace) -> int:
+    import math
+
+    from pvq_nodes.launch.controller_experiment import plan_controllers, run_controllers as run_all
+    from pvq_nodes.launch.experiment import ExperimentError
+    from pvq_nodes.launch.plan import default_out_dir
+
+    if args.rtf is not None and (not math.isfinite(args.rtf) or args.rtf <= 0):
+        raise CliError(f"--rtf {args.rtf:g}: must be a positive number")
+    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
+        raise CliError(f"--domain-id {args.domain_id}: must be within 0..232")
+    pace = pace_override(args.pace).get("pace")
+    try:
+        variants = plan_controllers(args.scenario, args.controllers, args.faults, pace=pace, rtf=args.rtf)
+    except ExperimentError as exc:
+        raise CliError(str(exc)) from None
+    name = variants[0].scenario.name
+    if args.dry_run:
+        for v in variants:
+            print(f"{v.key:48s} {v.scenario.dispatch.mode.value:9s} {v.scenario.duration_s:g} s "
+                  f"{v.scenario.pace.value}")
+        return 0
+    out = args.out or default_out_dir(f"controllers-{name}")
+    try:
+        code, folder, _records = run_all(variants, out, scenario_name=name, domain_id=args.domain_id,
+                                         plots=not args.no_plots, stream=sys.stderr)
+    except ExperimentError as exc:
+        raise CliError(str(exc)) from None
+    print(f"pvq experiment: wrote {folder / 'experiment.json'}", file=sys.stderr)
+    return code
 
 
 def run_attacks(args: argparse.Namespace) -> int:

@@ -215,3 +215,31 @@ def plot_attacks(records: Sequence[dict], path: str | Path, *, title: str = "") 
     if title:
         axes[0].set_title(title)
     return _save(fig, Path(path))
+
+
+#: the panels of ``pvq experiment controllers``
+CONTROLLER_METRICS = (("energy_loss_kwh", "energy losses (kWh)"),
+                      ("voltage_violation_pu_s", "voltage violation (pu·s)"), ("utility_q_mvarh", "utility Q (Mvar·h)"), ("solve_ms_mean", "compute per dispatch (ms)"))
+
+
+def plot_controllers(records: Sequence[dict], out_dir: str | Path) -> Path:
+    """``pvq experiment controllers``: per metric, one bar group per controller, one bar per fault."""
+    controllers = list(dict.fromkeys(str(r["controller"]) for r in records))
+    faults = list(dict.fromkeys(str(r["fault"]) for r in records))
+    fig, axes = plt.subplots(len(CONTROLLER_METRICS), 1, figsize=(max(6.0, 1.3 * len(controllers) + 2.0), 9.0),
+                             sharex=True)
+    width = 0.8 / max(1, len(faults))
+    for ax, (key, label) in zip(axes, CONTROLLER_METRICS):
+        for j, fault in enumerate(faults):
+            values = []
+            for c in controllers:
+                value = next((r.get(key) for r in records if r["controller"] == c and r["fault"] == fault), None)
+                values.append(value if isinstance(value, (int, float)) else math.nan)
+            ax.bar([k - 0.4 + width * (j + 0.5) for k in range(len(controllers))], values, width, label=fault)
+        ax.set_ylabel(label, fontsize="small")
+        ax.grid(True, axis="y", alpha=0.3)
+    axes[0].legend(title="fault", fontsize="small")
+    axes[-1].set_xticks(range(len(controllers)))
+    axes[-1].set_xticklabels([c.rsplit(":", 1)[-1] for c in controllers], rotation=30, ha="right", fontsize="small")
+    axes[0].set_title("controllers compared on one scenario")
+    return _save(fig, Path(out_dir) / "experiment_controllers.png")

@@ -1,0 +1,176 @@
+"""``pvq experiment controllers``: one scenario dispatched by each controller, with and without faults.
+
+Every (controller, fault) pair is a full run (:func:`pvq_nodes.launch.execution.run_scenario`) of the same
+scenario, in lock-step by default so that the comparison is exact; every variant is loaded and validated before
+the first run starts. A record per run: the grid's energy losses, voltage violation and utility Q
+(:func:`pvq_nodes.report.experiment.run_metrics`), the time each dispatch took the controller
+(``DispatcherStatus.solve_ms``) and the commands sent. Output and metrics: docs/controllers.md ("Comparing
+controllers").
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import sys
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Mapping, Sequence, TextIO
+
+from pvq_nodes.core.scenario import Scenario, ScenarioError, load_scenario
+
+from .experiment import ExperimentError, _json_safe, _metrics, _split
+from .plan import RunError, check_pace
+
+__all__ = ["CONTROLLERS", "ControllerVariant", "plan_controllers", "run_controllers"]
+
+_PLUGINS = "pvq_nodes.core.controllers"
+#: The named controllers and the scenario overrides that make them dispatch; any ``package.module:Class`` is a
+#: plug-in besides.
+CONTROLLERS: dict[str, dict[str, Any]] = {
+    "opf": {"dispatch": {"mode": "opf"}},
+    "lindistflow": {"dispatch": {"mode": "plugin", "controller": f"{_PLUGINS}.lindistflow:LinDistFlow"}},
+    "unity": {"dispatch": {"mode": "plugin", "controller": f"{_PLUGINS}.unity:UnityPowerFactor"}},
+    "zero": {"dispatch": {"mode": "zero"}},
+    "volt_var": {"dispatch": {"mode": "local"}, "fallback": {"mode": "volt_var"}},
+}
+#: Controllers of the issue that pvq does not ship yet, and what to use meanwhile.
+NOT_YET = {"volt_var_opt": "optimised Volt-VAR curves are not shipped yet; volt_var is the fixed IEEE 1547 curve",
+           "distributed": "the distributed controller is not shipped yet"}
+NO_FAULT = "none"
+#: commands and setpoints a run sends (its messages on the SCADA link towards the devices)
+_COMMAND_TOPIC_SUFFIX = "/q_cmd"
+_SETPOINT_TOPIC = "/substation/v_setpoint"
+
+
+@dataclass(frozen=True)
+class ControllerVariant:
+    """One run of the comparison."""
+
+    key: str                 # folder name: <controller>__<fault>
+    controller: str
+    fault: str               # a preset name, or "none"
+    scenario: Scenario
+
+
+def _overrides(controller: str) -> dict[str, Any]:
+    if controller in CONTROLLERS:
+        return CONTROLLERS[controller]
+    if ":" in controller:
+        return {"dispatch": {"mode": "plugin", "controller": controller}}
+    if controller in NOT_YET:
+        raise ExperimentError(f"--controllers: {controller!r}: {NOT_YET[controller]}")
+    raise ExperimentError(f"--controllers: {controller!r} is not a controller (one of {', '.join(CONTROLLERS)}, "
+                          f"or a plug-in as package.module:Class)")
+
+
+def plan_controllers(scenario: str, controllers: str | Sequence[str], faults: str | Sequence[str] = (), *,
+                     pace: str | None = "lockstep", rtf: float | None = None) -> list[ControllerVariant]:
+    """Every run of the comparison, each scenario loaded and validated (nothing starts): every controller
+    without faults, then under each fault preset.
+
+    :raises ExperimentError: an unknown controller or preset, or a variant that does not load or cannot run at
+        its pace.
+    """
+    from pvq_nodes.core.scenario import load_fault_preset
+
+    names = _split(controllers, "controllers")
+    presets: dict[str, Any] = {NO_FAULT: None}
+    for spec in (_split(faults, "faults") if faults else []):
+        name = Path(spec).stem if spec.endswith((".yaml", ".yml")) or "/" in spec else spec
+        try:
+            presets[name] = load_fault_preset(spec)
+        except (ScenarioError, ValueError, OSError) as exc:
+            raise ExperimentError(f"--faults: {exc}") from None
+    common: dict[str, Any] = {"pace": pace} if pace is not None else {}
+    if rtf is not None:
+        common["real_time_factor"] = float(rtf)
+    variants = []
+    for fault, preset in presets.items():
+        for controller in names:
+            key = f"{controller.replace(':', '.')}__{fault}"
+            overrides = {**common, **_overrides(controller), "faults": preset}
+            try:
+                loaded = load_scenario(scenario, overrides=overrides)
+                check_pace(loaded)
+            except ScenarioError as exc:
+                raise ExperimentError(f"variant {key}: {exc}") from None
+            except RunError as exc:
+                raise ExperimentError(f"variant {key}: {exc}") from None
+            variants.append(ControllerVariant(key, controller, fault, loaded))
+    return variants
+
+
+def _compute(series: Any) -> dict[str, Any]:
+    """Dispatch compute time (ms: mean, max) and the commands the run sent, from its series."""
+    solve = [d.solve_ms for d in (series.dispatches if series is not None else []) if d.solve_ms >= 0.0]
+    counts: Mapping[str, int] = series.message_counts if series is not None else {}
+    sent = sum(n for topic, n in counts.items() if topic.endswith(_COMMAND_TOPIC_SUFFIX) or topic == _SETPOINT_TOPIC)
+    return {"dispatches": len(solve), "solve_ms_mean": statistics.fmean(solve) if solve else None,
+            "solve_ms_max": max(solve) if solve else None, "messages_sent": sent}
+
+
+def _say(stream: TextIO | None, text: str) -> None:
+    if stream is not None:
+        print(text, file=stream, flush=True)
+
+
+def format_controllers(records: Sequence[Mapping[str, Any]]) -> str:
+    """The records as a table, one line each."""
+    def cell(value: Any, fmt: str) -> str:
+        return format(value, fmt) if isinstance(value, (int, float)) and not isinstance(value, bool) else "-"
+
+    lines = [f"{'controller':<36} {'fault':<14} {'losses kWh':>11} {'V viol pu.s':>11} {'util Q Mvarh':>12} "
+             f"{'solve ms':>9} {'msgs':>6}  result"]
+    for r in records:
+        lines.append(f"{r['controller']:<36} {r['fault']:<14} {cell(r.get('energy_loss_kwh'), '11.6f')} "
+                     f"{cell(r.get('voltage_violation_pu_s'), '11.5f')} {cell(r.get('utility_q_mvarh'), '12.6f')} "
+                     f"{cell(r.get('solve_ms_mean'), '9.2f')} {cell(r.get('messages_sent'), '6d')}  "
+                     f"{'failed' if r.get('failed') else 'degraded' if r.get('degraded') else 'ok'}")
+    return "\n".join(lines) + "\n"
+
+
+def run_controllers(variants: Sequence[ControllerVariant], out_dir: str | Path, *, scenario_name: str,
+                    domain_id: int | None = None, plots: bool = True,
+                    stream: TextIO | None = sys.stderr) -> tuple[int, Path, list[dict[str, Any]]]:
+    """Run every variant into ``out_dir/<key>``; write experiment.json, experiment.txt (and a figure).
+
+    A run that fails is recorded (``"failed": true``) and the comparison goes on; the exit code is then 1.
+    :returns: ``(exit code, output folder, records)``.
+    """
+    from pvq_nodes.launch.execution import run_scenario
+
+    out = Path(out_dir).expanduser().resolve()
+    if out.exists() and any(out.iterdir()):
+        raise ExperimentError(f"output folder {out} exists and is not empty")
+    out.mkdir(parents=True, exist_ok=True)
+    records: list[dict[str, Any]] = []
+    for k, v in enumerate(variants, 1):
+        _say(stream, f"pvq experiment: [{k}/{len(variants)}] {v.key}")
+        run = run_scenario(v.scenario, out / v.key, domain_id=domain_id, plots=plots, stream=stream)
+        record: dict[str, Any] = {"controller": v.controller, "fault": v.fault, "variant": v.key,
+                                  "dispatch_mode": v.scenario.dispatch.mode.value, "pace": v.scenario.pace.value,
+                                  "run_dir": str(out / v.key), "exit_code": run.exit_code, "failed": not run.ok,
+                                  "degraded": list(run.degraded_reasons)}
+        if not run.ok:
+            record["message"] = run.message
+        try:
+            record.update(_metrics(out / v.key / "bag", v.scenario))
+        except Exception as exc:  # noqa: BLE001 - a run whose bag cannot be read is recorded, not fatal
+            record["metrics_error"] = f"{type(exc).__name__}: {exc}"
+        record.update(_compute(run.series))
+        records.append(record)
+    doc = {"experiment": "controllers", "scenario": scenario_name,
+           "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+           "controllers": list(dict.fromkeys(v.controller for v in variants)),
+           "faults": list(dict.fromkeys(v.fault for v in variants)), "records": records,
+           "failed": [r["variant"] for r in records if r["failed"]]}
+    (out / "experiment.json").write_text(json.dumps(_json_safe(doc), indent=2, allow_nan=False) + "\n")
+    text = f"controllers on {scenario_name}\n\n" + format_controllers(records)
+    (out / "experiment.txt").write_text(text)
+    _say(stream, text)
+    if plots:
+        from pvq_nodes.report.plots import plot_controllers
+        plot_controllers(records, out)
+    return (1 if doc["failed"] else 0), out, records

@@ -1,0 +1,261 @@
+"""Weighted-least-squares state estimation over the AC network model, with bad-data detection.
+
+:class:`StateEstimator` is built once per network; :meth:`StateEstimator.estimate` takes a list of
+:class:`Measurement` (bus voltage magnitudes, bus P/Q injections, branch P/Q flows at the from end; generator
+convention, MW / Mvar / pu) and returns the state that minimises ``sum(((z - h(x)) / sigma)^2)`` by Gauss-Newton
+from a flat start: voltage magnitude and angle of every bus (the slack's angle fixed at the case file's), the
+injections and the loads they imply. Pseudo-measurements (an unmetered load's profile value, large sigma) and
+virtual zero injections (tiny sigma) are measurements like the others.
+
+Bad data (:meth:`StateEstimator.estimate` with ``drop_bad``): while the objective exceeds the chi-square bound of
+its degrees of freedom, the measurement with the largest normalised residual above :data:`BAD_DATA_LNR` is
+dropped and the state re-estimated. No ROS; a network and measurements in, an :class:`Estimate` out.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from scipy.stats import chi2
+
+from .network import Network
+
+__all__ = ["BAD_DATA_LNR", "CHI2_CONFIDENCE", "KINDS", "Estimate", "EstimationError", "Measurement",
+           "StateEstimator"]
+
+#: measurement kinds: bus voltage magnitude, bus injections, branch flows at the from end
+KINDS = ("v", "p", "q", "p_flow", "q_flow")
+#: a measurement whose normalised residual exceeds this is bad data (the usual 3-sigma threshold)
+BAD_DATA_LNR = 3.0
+#: confidence of the chi-square test that triggers the search for bad data
+CHI2_CONFIDENCE = 0.99
+MAX_ITERATIONS = 30
+TOLERANCE = 1e-10          # largest state update (pu, rad) at convergence
+
+
+class EstimationError(ValueError):
+    """Measurements the estimator cannot use (unknown bus or branch, a bad sigma, too few to observe the
+    state) or an estimate that did not converge; the message names the measurement."""
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One scalar measurement.
+
+    :ivar kind: one of :data:`KINDS`.
+    :ivar where: the bus number (``v``, ``p``, ``q``) or the branch's position in ``network.branches``
+        (``p_flow``, ``q_flow``, at its from end, leaving the bus).
+    :ivar value: pu for ``v``; MW / Mvar for the others, generator convention (a load's P is negative).
+    :ivar sigma: its standard deviation, in the unit of ``value``, > 0.
+    :ivar name: how messages and results name it (default ``"<kind>@<where>"``).
+    """
+
+    kind: str
+    where: int
+    value: float
+    sigma: float
+    name: str = ""
+
+    @property
+    def label(self) -> str:
+        return self.name or f"{self.kind}@{self.where}"
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """An estimated state.
+
+    :ivar v_pu: / :ivar angle_deg: each bus's voltage magnitude and angle, by bus number.
+    :ivar p_inj_mw: / :ivar q_inj_mvar: each bus's net injection (generator convention) at that state.
+    :ivar objective: the weighted sum of squared residuals of the measurements kept.
+    :ivar iterations: Gauss-Newton iterations of the last estimate.
+    :ivar dropped: labels of the measurements dropped as bad data, in the order they were found.
+    :ivar residuals: each kept measurement's normalised residual (its label -> value; NaN where the
+        residual's variance is nil, a critical measurement).
+    :ivar v_sigma_pu: each bus's voltage-magnitude standard deviation from the gain matrix.
+    """
+
+    v_pu: dict[int, float]
+    angle_deg: dict[int, float]
+    p_inj_mw: dict[int, float]
+    q_inj_mvar: dict[int, float]
+    objective: float
+    iterations: int
+    dropped: tuple[str, ...] = ()
+    residuals: dict[str, float] = field(default_factory=dict)
+    v_sigma_pu: dict[int, float] = field(default_factory=dict)
+
+
+class StateEstimator:
+    """WLS state estimation for one network (see the module docstring)."""
+
+    def __init__(self, network: Network) -> None:
+        self.network = network
+        self._n = network.n_bus
+        self._base = float(network.s_base_mva)
+        self._ybus = network.ybus().tocsr()
+        self._f, self._t = network.branch_ends()
+        y_ff, y_ft, _y_tf, _y_tt = network.branch_admittances()
+        self._y_ff, self._y_ft = np.asarray(y_ff), np.asarray(y_ft)
+        self._slack = network.slack_index
+        self._slack_angle = math.radians(network.slack_bus.angle_deg)
+        self._angle_cols = np.array([k for k in range(self._n) if k != self._slack], dtype=int)
+
+    # ----- measurement model ---------------------------------------------------------------------
+    def _rows(self, measurements: Sequence[Measurement]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(kind code, position, z in pu, sigma in pu) of every measurement, checked."""
+        kinds, where, z, sigma = [], [], [], []
+        n_branch = len(self.network.branches)
+        for m in measurements:
+            if m.kind not in KINDS:
+                raise EstimationError(f"measurement {m.label}: kind must be one of {', '.join(KINDS)}")
+            if not (math.isfinite(m.value) and math.isfinite(m.sigma) and m.sigma > 0.0):
+                raise EstimationError(f"measurement {m.label}: value and sigma must be finite, sigma > 0 "
+                                      f"(got {m.value!r}, {m.sigma!r})")
+            if m.kind in ("p_flow", "q_flow"):
+                if not 0 <= int(m.where) < n_branch:
+                    raise EstimationError(f"measurement {m.label}: branch {m.where} is not one of the "
+                                          f"{n_branch} branches")
+                pos = int(m.where)
+            else:
+                try:
+                    pos = self.network.bus_index(int(m.where))
+                except Exception:  # noqa: BLE001 - the network's own error names the bus; ours names the measurement
+                    raise EstimationError(f"measurement {m.label}: bus {m.where} is not in the network") from None
+            scale = 1.0 if m.kind == "v" else self._base
+            kinds.append(KINDS.index(m.kind))
+            where.append(pos)
+            z.append(m.value / scale)
+            sigma.append(m.sigma / scale)
+        return np.array(kinds, dtype=int), np.array(where, dtype=int), np.array(z), np.array(sigma)
+
+    def _h_and_jacobian(self, v: np.ndarray, kinds: np.ndarray, where: np.ndarray
+                        ) -> tuple[np.ndarray, sp.csr_matrix]:
+        """h(x) and dh/dx (columns: the non-slack angles, then every magnitude) at complex voltages ``v``."""
+        n, y = self._n, self._ybus
+        vm = np.abs(v)
+        v_norm = v / vm
+        current = y @ v
+        diag_v, diag_i, diag_vn = sp.diags(v), sp.diags(current), sp.diags(v_norm)
+        ds_dva = 1j * diag_v @ (diag_i - y @ diag_v).conj()
+        ds_dvm = diag_v @ (y @ diag_vn).conj() + diag_i.conj() @ diag_vn
+        s_bus = v * current.conj()
+        f, t = self._f, self._t
+        n_br = f.size
+        i_f = self._y_ff * v[f] + self._y_ft * v[t]
+        s_flow = v[f] * i_f.conj()
+        k = np.arange(n_br)
+        cf = sp.csr_matrix((np.ones(n_br), (k, f)), shape=(n_br, n))
+        ct = sp.csr_matrix((np.ones(n_br), (k, t)), shape=(n_br, n))
+        yf = sp.diags(self._y_ff) @ cf + sp.diags(self._y_ft) @ ct
+        d_if_va = yf @ (1j * sp.diags(v))
+        d_if_vm = yf @ diag_vn
+        vf = sp.diags(v[f])
+        dsf_dva = sp.diags(i_f.conj()) @ cf @ (1j * sp.diags(v)) + vf @ d_if_va.conj()
+        dsf_dvm = sp.diags(i_f.conj()) @ cf @ diag_vn + vf @ d_if_vm.conj()
+
+        h = np.empty(kinds.size)
+        blocks_a, blocks_m = [], []
+        for code, (values, da, dm) in enumerate(((vm, None, None), (s_bus.real, ds_dva.real, ds_dvm.real),
+                                                  (s_bus.imag, ds_dva.imag, ds_dvm.imag),
+                                                  (s_flow.real, dsf_dva.real, dsf_dvm.real),
+                                                  (s_flow.imag, dsf_dva.imag, dsf_dvm.imag))):
+            rows = np.flatnonzero(kinds == code)
+            if rows.size == 0:
+                continue
+            h[rows] = values[where[rows]]
+            if code == 0:
+                ra = sp.csr_matrix((rows.size, n))
+                rm = sp.csr_matrix((np.ones(rows.size), (np.arange(rows.size), where[rows])), shape=(rows.size, n))
+            else:
+                ra, rm = sp.csr_matrix(da)[where[rows]], sp.csr_matrix(dm)[where[rows]]
+            blocks_a.append((rows, ra, rm))
+        order = np.concatenate([rows for rows, _a, _m in blocks_a])
+        jac_a = sp.vstack([a for _r, a, _m in blocks_a]).tocsc()[:, self._angle_cols]
+        jac_m = sp.vstack([m for _r, _a, m in blocks_a]).tocsc()
+        stacked = sp.hstack([jac_a, jac_m]).tocsr()
+        inverse = np.empty_like(order)
+        inverse[order] = np.arange(order.size)
+        return h, stacked[inverse]
+
+    # ----- estimation ----------------------------------------------------------------------------
+    def _solve(self, kinds: np.ndarray, where: np.ndarray, z: np.ndarray, sigma: np.ndarray,
+               labels: Sequence[str]) -> tuple[np.ndarray, int, sp.csr_matrix, np.ndarray]:
+        n_state = 2 * self._n - 1
+        if z.size < n_state:
+            raise EstimationError(f"{z.size} measurements cannot observe {n_state} state variables "
+                                  f"({self._n} buses): add measurements or pseudo-measurements")
+        weights = sp.diags(1.0 / sigma ** 2)
+        va = np.full(self._n, self._slack_angle)
+        vm = np.ones(self._n)
+        for iteration in range(1, MAX_ITERATIONS + 1):
+            v = vm * np.exp(1j * va)
+            h, jac = self._h_and_jacobian(v, kinds, where)
+            gain = (jac.T @ weights @ jac).tocsc()
+            rhs = jac.T @ (weights @ (z - h))
+            try:
+                dx = spla.spsolve(gain, rhs)
+            except RuntimeError as exc:
+                raise EstimationError(f"the gain matrix is singular: the measurements do not observe the "
+                                      f"whole network ({exc})") from None
+            if not np.all(np.isfinite(dx)):
+                raise EstimationError("the gain matrix is singular: the measurements do not observe the whole "
+                                      "network (add measurements or pseudo-measurements)")
+            va[self._angle_cols] += dx[: self._n - 1]
+            vm += dx[self._n - 1:]
+            if np.max(np.abs(dx)) < TOLERANCE:
+                v = vm * np.exp(1j * va)
+                h, jac = self._h_and_jacobian(v, kinds, where)
+                return v, iteration, jac, h
+        raise EstimationError(f"the estimate did not converge in {MAX_ITERATIONS} iterations (measurements: "
+                              f"{len(labels)}; gross errors or an unobservable network)")
+
+    def estimate(self, measurements: Sequence[Measurement], *, drop_bad: bool = True,
+                 max_drops: int = 5) -> Estimate:
+        """The WLS state for ``measurements``; with ``drop_bad`` up to ``max_drops`` bad data dropped in turn.
+
+        :raises EstimationError: see the class; also when dropping would leave the state unobservable.
+        """
+        kept = list(measurements)
+        dropped: list[str] = []
+        while True:
+            kinds, where, z, sigma = self._rows(kept)
+            labels = [m.label for m in kept]
+            v, iterations, jac, h = self._solve(kinds, where, z, sigma, labels)
+            r = z - h
+            objective = float(np.sum((r / sigma) ** 2))
+            normalised, v_sigma = self._normalised(jac, sigma, r)
+            dof = z.size - (2 * self._n - 1)
+            bad = drop_bad and dof > 0 and objective > chi2.ppf(CHI2_CONFIDENCE, dof)
+            worst = int(np.nanargmax(np.abs(normalised))) if bad and np.any(np.isfinite(normalised)) else -1
+            if worst < 0 or abs(normalised[worst]) <= BAD_DATA_LNR or len(dropped) >= max_drops:
+                break
+            dropped.append(labels[worst])
+            kept.pop(worst)
+        s_bus = v * (self._ybus @ v).conj() * self._base
+        numbers = self.network.bus_numbers
+        return Estimate(v_pu={b: float(abs(v[k])) for k, b in enumerate(numbers)},
+                        angle_deg={b: math.degrees(float(np.angle(v[k]))) for k, b in enumerate(numbers)},
+                        p_inj_mw={b: float(s_bus[k].real) for k, b in enumerate(numbers)},
+                        q_inj_mvar={b: float(s_bus[k].imag) for k, b in enumerate(numbers)},
+                        objective=objective, iterations=iterations, dropped=tuple(dropped),
+                        residuals={label: float(x) for label, x in zip(labels, normalised)},
+                        v_sigma_pu={b: float(v_sigma[k]) for k, b in enumerate(numbers)})
+
+    def _normalised(self, jac: sp.csr_matrix, sigma: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Normalised residuals ``r_i / sqrt(Omega_ii)``, ``Omega = R - H G^-1 H^T``, and each bus's voltage
+        magnitude sigma ``sqrt(G^-1)`` (dense inverse of the gain: fine up to a few thousand states)."""
+        weights = sp.diags(1.0 / sigma ** 2)
+        gain = (jac.T @ weights @ jac).toarray()
+        g_inv = np.linalg.inv(gain)
+        dense = jac.toarray()
+        omega = sigma ** 2 - np.einsum("ij,jk,ik->i", dense, g_inv, dense)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            normalised = np.where(omega > 1e-12 * sigma ** 2, r / np.sqrt(np.abs(omega)), np.nan)
+        v_sigma = np.sqrt(np.clip(np.diag(g_inv)[self._n - 1:], 0.0, None))
+        return normalised, v_sigma

@@ -81,6 +81,12 @@ def test_pandapower_s_wls_estimator_agrees_on_the_same_noisy_set():
     raw = np.array([m.value for m in meas if m.kind == "v"])
     estimated = np.array([ours.v_pu[b] for b in network.bus_numbers])
     assert np.sqrt(np.mean((estimated - truth) ** 2)) < 0.5 * np.sqrt(np.mean((raw - truth) ** 2))
+    # uncertainty: every voltage known better than its own meter; the normalised residuals of clean data ~ N(0, 1)
+    assert all(0.0 < ours.v_sigma_pu[b] < 0.004 for b in network.bus_numbers)
+    finite = [x for x in ours.residuals.values() if np.isfinite(x)]
+    assert len(finite) > 0.9 * len(meas) and 0.5 < float(np.std(finite)) < 1.5 and max(map(abs, finite)) < 4.5
+    lean = StateEstimator(network).estimate(meas, drop_bad=False, uncertainty=False)
+    assert lean.v_pu == ours.v_pu and lean.residuals == {} and lean.v_sigma_pu == {}
 
 
 def test_a_gross_error_is_found_and_dropped():

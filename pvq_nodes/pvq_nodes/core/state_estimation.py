@@ -215,9 +215,11 @@ class StateEstimator:
         raise EstimationError(f"the estimate did not converge in {MAX_ITERATIONS} iterations (measurements: "
                               f"{len(labels)}; gross errors or an unobservable network)")
 
-    def estimate(self, measurements: Sequence[Measurement], *, drop_bad: bool = True,
-                 max_drops: int = 5) -> Estimate:
+    def estimate(self, measurements: Sequence[Measurement], *, drop_bad: bool = True, max_drops: int = 5,
+                 uncertainty: bool = True) -> Estimate:
         """The WLS state for ``measurements``; with ``drop_bad`` up to ``max_drops`` bad data dropped in turn.
+        ``uncertainty`` False leaves ``residuals`` and ``v_sigma_pu`` empty (they cost a solve with the gain per
+        measurement; the bad-data search computes the residuals anyway when the chi-square test fails).
 
         :raises EstimationError: see the class; also when dropping would leave the state unobservable.
         """
@@ -229,14 +231,17 @@ class StateEstimator:
             v, iterations, jac, h = self._solve(kinds, where, z, sigma, labels)
             r = z - h
             objective = float(np.sum((r / sigma) ** 2))
-            normalised, v_sigma = self._normalised(jac, sigma, r)
             dof = z.size - (2 * self._n - 1)
             bad = drop_bad and dof > 0 and objective > chi2.ppf(CHI2_CONFIDENCE, dof)
+            normalised, v_sigma = (self._normalised(jac, sigma, r) if bad or uncertainty
+                                   else (np.full(z.size, np.nan), None))
             worst = int(np.nanargmax(np.abs(normalised))) if bad and np.any(np.isfinite(normalised)) else -1
             if worst < 0 or abs(normalised[worst]) <= BAD_DATA_LNR or len(dropped) >= max_drops:
                 break
             dropped.append(labels[worst])
             kept.pop(worst)
+        if not uncertainty:
+            normalised, v_sigma = np.full(0, np.nan), None
         s_bus = v * (self._ybus @ v).conj() * self._base
         numbers = self.network.bus_numbers
         return Estimate(v_pu={b: float(abs(v[k])) for k, b in enumerate(numbers)},
@@ -245,17 +250,21 @@ class StateEstimator:
                         q_inj_mvar={b: float(s_bus[k].imag) for k, b in enumerate(numbers)},
                         objective=objective, iterations=iterations, dropped=tuple(dropped),
                         residuals={label: float(x) for label, x in zip(labels, normalised)},
-                        v_sigma_pu={b: float(v_sigma[k]) for k, b in enumerate(numbers)})
+                        v_sigma_pu={} if v_sigma is None else {b: float(v_sigma[k]) for k, b in enumerate(numbers)})
 
     def _normalised(self, jac: sp.csr_matrix, sigma: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Normalised residuals ``r_i / sqrt(Omega_ii)``, ``Omega = R - H G^-1 H^T``, and each bus's voltage
-        magnitude sigma ``sqrt(G^-1)`` (dense inverse of the gain: fine up to a few thousand states)."""
+        magnitude sigma ``sqrt((G^-1)_kk)``, from one sparse LU of the gain ``G`` solved for ``H^T``."""
         weights = sp.diags(1.0 / sigma ** 2)
-        gain = (jac.T @ weights @ jac).toarray()
-        g_inv = np.linalg.inv(gain)
-        dense = jac.toarray()
-        omega = sigma ** 2 - np.einsum("ij,jk,ik->i", dense, g_inv, dense)
+        lu = spla.splu((jac.T @ weights @ jac).tocsc())
+        solved = lu.solve(jac.T.toarray())                       # G^-1 H^T, states x measurements
+        h_g_h = np.asarray(jac.multiply(solved.T).sum(axis=1)).ravel()
+        omega = sigma ** 2 - h_g_h
         with np.errstate(invalid="ignore", divide="ignore"):
             normalised = np.where(omega > 1e-12 * sigma ** 2, r / np.sqrt(np.abs(omega)), np.nan)
-        v_sigma = np.sqrt(np.clip(np.diag(g_inv)[self._n - 1:], 0.0, None))
+        n_state = 2 * self._n - 1
+        unit = np.zeros((n_state, self._n))
+        unit[np.arange(self._n - 1, n_state), np.arange(self._n)] = 1.0
+        g_inv_vm = lu.solve(unit)[self._n - 1:, :]
+        v_sigma = np.sqrt(np.clip(np.diag(g_inv_vm), 0.0, None))
         return normalised, v_sigma

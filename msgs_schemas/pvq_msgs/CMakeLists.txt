@@ -19,6 +19,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/StepAck.msg"
   "msg/SecurityEvent.msg"
   "msg/TimeBeacon.msg"
+  "msg/VoltVarCurve.msg"
   "srv/OperateBreaker.srv"
   DEPENDENCIES std_msgs builtin_interfaces
 )

@@ -41,3 +41,9 @@ def test_the_table_marks_failed_and_missing_values():
     lines = text.splitlines()
     assert lines[1].startswith("opf") and lines[1].endswith("ok") and "0.065000" in lines[1]
     assert lines[2].endswith("failed") and " - " in lines[2]
+
+
+def test_volt_var_opt_runs_with_the_volt_var_fallback():
+    [variant] = plan_controllers("variable_load", "volt_var_opt")
+    assert variant.scenario.dispatch.controller.endswith("volt_var_opt:OptimisedVoltVar")
+    assert all(p.fallback.mode == "volt_var" for p in variant.scenario.plants)

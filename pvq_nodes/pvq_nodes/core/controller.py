@@ -18,9 +18,9 @@ import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Protocol
+from typing import Any, Iterable, Mapping, Protocol, Sequence
 
-from .local_control import q_capability_mvar
+from .local_control import FallbackSpec, q_capability_mvar
 from .network import Network
 
 __all__ = ["CheckedCommands", "Controller", "ControllerCommands", "ControllerError", "ControllerInputs",
@@ -77,6 +77,9 @@ class ControllerCommands:
     status: str = "ok"
     losses_kw: float = math.nan
     iterations: int = 0
+    #: optional Volt-VAR curves to send, ``{bus: (V1..V4 pu, Q1..Q4 percent of S)}``: what an inverter whose
+    #: fallback is ``volt_var`` applies once commands go stale (:mod:`pvq_nodes.core.volt_var_curve`)
+    volt_var: Mapping[int, tuple[Sequence[float], Sequence[float]]] | None = None
 
 
 class Controller(Protocol):
@@ -132,6 +135,7 @@ class CheckedCommands:
     losses_kw: float
     iterations: int
     notes: tuple[str, ...]
+    volt_var: dict[int, tuple[tuple[float, ...], tuple[float, ...]]] = field(default_factory=dict)
 
 
 def check_commands(raw: Any, inputs: ControllerInputs, *, name: str = "controller") -> CheckedCommands:
@@ -190,5 +194,18 @@ def check_commands(raw: Any, inputs: ControllerInputs, *, name: str = "controlle
         losses = float(commands.losses_kw)
     except (TypeError, ValueError):
         losses = math.nan
+    curves: dict[int, tuple[tuple[float, ...], tuple[float, ...]]] = {}
+    for key, value in dict(commands.volt_var or {}).items():
+        try:
+            bus = int(key)
+            v_pts, q_pts = value
+            spec = FallbackSpec(mode="volt_var", volt_var_v_pu=tuple(v_pts), volt_var_q_pct=tuple(q_pts))
+        except (TypeError, ValueError) as exc:      # FallbackSpecError is a ValueError
+            raise ControllerError(f"{name}: the Volt-VAR curve for bus {key!r} is not (V1..V4, Q1..Q4): {exc}") \
+                from None
+        if bus not in inputs.plant_buses:
+            raise ControllerError(f"{name}: a Volt-VAR curve for bus {bus}, which is not a plant")
+        curves[bus] = (spec.volt_var_v_pu, spec.volt_var_q_pct)
     return CheckedCommands(q_mvar=q_out, v_substation_pu=v_out, status=str(commands.status)[:64] or "ok",
-                           losses_kw=losses, iterations=max(0, int(commands.iterations or 0)), notes=tuple(notes))
+                           losses_kw=losses, iterations=max(0, int(commands.iterations or 0)), notes=tuple(notes),
+                           volt_var=curves)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import enum
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from typing import Any, Mapping, Sequence
 
 from .controller import ControllerError, ControllerInputs, check_commands, q_capability_mvar
@@ -107,6 +107,7 @@ class DispatchOutcome:
     :ivar objective_losses_kw: optimal active losses in kW; NaN when there is no OPF solution.
     :ivar alarm: the most severe alarm.
     :ivar alarm_text: every alarm and note of this dispatch, ``"; "``-separated (empty when all is well).
+    :ivar volt_var: Volt-VAR curves a plug-in set this dispatch, ``{bus: (V1..V4, Q1..Q4 %)}`` (to be sent).
     """
 
     dispatch_id: int
@@ -122,6 +123,7 @@ class DispatchOutcome:
     objective_losses_kw: float
     alarm: DispatchAlarm
     alarm_text: str
+    volt_var: Mapping[int, tuple[tuple[float, ...], tuple[float, ...]]] = field(default_factory=dict)
 
 
 class Dispatcher:
@@ -454,6 +456,7 @@ class Dispatcher:
         inputs = self.build_inputs(now_s)
         problems: list[str] = []
         alarm = DispatchAlarm.NONE
+        curves: dict[int, tuple[tuple[float, ...], tuple[float, ...]]] = {}
         if not self._enabled:
             q_cmd = {bus: 0.0 for bus in self._plants}
             v_sub = self._case_v_substation_pu
@@ -476,6 +479,9 @@ class Dispatcher:
                 success, status, iterations, losses_kw = True, checked.status, checked.iterations, checked.losses_kw
                 problems.extend(checked.notes)
                 self._held_q_mvar, self._held_v_pu = dict(q_cmd), v_sub
+                curves = checked.volt_var
+                for bus, (v_pts, q_pts) in curves.items():     # what the plant falls back to from now on
+                    self._fallbacks[bus] = replace(self._fallbacks[bus], volt_var_v_pu=v_pts, volt_var_q_pct=q_pts)
             solve_ms = (time.perf_counter() - t_start) * 1e3
         else:
             problem = self._problem
@@ -527,7 +533,7 @@ class Dispatcher:
             dispatch_id=self._dispatch_id, now_s=float(now_s), enabled=self._enabled, inputs=inputs,
             q_cmd_mvar=q_cmd, v_substation_pu=v_sub, success=success, solver_status=status,
             iterations=int(iterations), solve_ms=float(solve_ms), objective_losses_kw=float(losses_kw),
-            alarm=alarm, alarm_text="; ".join(problems),
+            alarm=alarm, alarm_text="; ".join(problems), volt_var=curves,
         )
 
 

@@ -8,7 +8,7 @@ No ROS; time is always an argument.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from .command_gate import Command, CommandGate, Verifier
 from .local_control import (FALLBACK_CONTROL_MODES, LINK_LOST, LINK_OK, LINK_STALE, MODE_DISPATCHED,
@@ -64,6 +64,7 @@ class ReactivePowerController:
         self.commands_accepted = 0
         self.commands_rejected = 0
         self.commands_clipped = 0
+        self.curves_accepted = 0
         self.last_rejection = ""
 
     @property
@@ -82,6 +83,12 @@ class ReactivePowerController:
             self.commands_rejected += 1
             self.last_rejection = reason
         return reason
+
+    def set_volt_var_curve(self, v_pu: tuple[float, ...], q_pct: tuple[float, ...]) -> None:
+        """A Volt-VAR curve set centrally (checked by a :class:`~pvq_nodes.core.volt_var_curve.CurveGate`): the
+        ``volt_var`` fallback follows it from now on, also while it runs."""
+        self.spec = replace(self.spec, volt_var_v_pu=tuple(v_pu), volt_var_q_pct=tuple(q_pct))
+        self.curves_accepted += 1
 
     def command_fresh(self, now_s: float) -> bool:
         """True when a command was accepted and is neither older than the reversion timeout nor expired."""

@@ -4,7 +4,7 @@ Every (controller, fault) pair is a full run (:func:`pvq_nodes.launch.execution.
 scenario, in lock-step by default so that the comparison is exact; every variant is loaded and validated before
 the first run starts. A record per run: the grid's energy losses, voltage violation and utility Q
 (:func:`pvq_nodes.report.experiment.run_metrics`), the time each dispatch took the controller
-(``DispatcherStatus.solve_ms``) and the commands sent. Output and metrics: docs/controllers.md ("Comparing
+(``DispatcherStatus.solve_ms``) and the commands, curves and setpoints sent. Output and metrics: docs/controllers.md ("Comparing
 controllers").
 """
 
@@ -34,13 +34,14 @@ CONTROLLERS: dict[str, dict[str, Any]] = {
     "unity": {"dispatch": {"mode": "plugin", "controller": f"{_PLUGINS}.unity:UnityPowerFactor"}},
     "zero": {"dispatch": {"mode": "zero"}},
     "volt_var": {"dispatch": {"mode": "local"}, "fallback": {"mode": "volt_var"}},
+    "volt_var_opt": {"dispatch": {"mode": "plugin", "controller": f"{_PLUGINS}.volt_var_opt:OptimisedVoltVar"},
+                     "fallback": {"mode": "volt_var"}},
 }
-#: Controllers of the issue that pvq does not ship yet, and what to use meanwhile.
-NOT_YET = {"volt_var_opt": "optimised Volt-VAR curves are not shipped yet; volt_var is the fixed IEEE 1547 curve",
-           "distributed": "the distributed controller is not shipped yet"}
+#: Controllers of the issue that pvq does not ship yet.
+NOT_YET = {"distributed": "the distributed controller is not shipped yet"}
 NO_FAULT = "none"
-#: commands and setpoints a run sends (its messages on the SCADA link towards the devices)
-_COMMAND_TOPIC_SUFFIX = "/q_cmd"
+#: commands, curves and setpoints a run sends (its messages on the SCADA link towards the devices)
+_SENT_SUFFIXES = ("/q_cmd", "/volt_var_curve")
 _SETPOINT_TOPIC = "/substation/v_setpoint"
 
 
@@ -106,7 +107,7 @@ def _compute(series: Any) -> dict[str, Any]:
     """Dispatch compute time (ms: mean, max) and the commands the run sent, from its series."""
     solve = [d.solve_ms for d in (series.dispatches if series is not None else []) if d.solve_ms >= 0.0]
     counts: Mapping[str, int] = series.message_counts if series is not None else {}
-    sent = sum(n for topic, n in counts.items() if topic.endswith(_COMMAND_TOPIC_SUFFIX) or topic == _SETPOINT_TOPIC)
+    sent = sum(n for topic, n in counts.items() if topic.endswith(_SENT_SUFFIXES) or topic == _SETPOINT_TOPIC)
     return {"dispatches": len(solve), "solve_ms_mean": statistics.fmean(solve) if solve else None,
             "solve_ms_max": max(solve) if solve else None, "messages_sent": sent}
 

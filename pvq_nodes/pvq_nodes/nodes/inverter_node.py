@@ -18,7 +18,7 @@ import sys
 import time
 from typing import Any
 
-from pvq_msgs.msg import FeederState, InverterTelemetry, PowerInjection, ReactivePowerCommand
+from pvq_msgs.msg import FeederState, InverterTelemetry, PowerInjection, ReactivePowerCommand, VoltVarCurve
 from rclpy.event_handler import QoSRequestedDeadlineMissedInfo, QoSLivelinessChangedInfo, SubscriptionEventCallbacks
 from rclpy.node import Node
 
@@ -36,10 +36,11 @@ from pvq_nodes.core.profiles import Profile
 from pvq_nodes.core.pv_array import (MAX_CELL_TEMPERATURE_C, MAX_IRRADIANCE_W_M2, MIN_CELL_TEMPERATURE_C,
                                      THESIS_MODULE_NAME, THESIS_MODULES_IN_SERIES, PvArray, load_cec_module)
 from pvq_nodes.core.reactive_power_controller import ReactivePowerController
+from pvq_nodes.core.volt_var_curve import CurveGate
 from pvq_nodes.core.security_events import KIND_COMMAND_REFUSED, command_refusal_is_security
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.auth_params import declare_commander, declare_device_auth
-from pvq_nodes.ros.command_wire import command_from_msg
+from pvq_nodes.ros.command_wire import command_from_msg, curve_from_msg
 from pvq_nodes.ros.convert import NS_PER_S, BusVoltageReader, inverter_telemetry_msg, power_injection_msg
 from pvq_nodes.ros.telemetry_wire import sign_inverter_msg
 from pvq_nodes.ros.impaired import LinkFaultLayer, declare_link_faults
@@ -227,6 +228,17 @@ class InverterNode(PacedNode):
                 ReactivePowerCommand, topics.inverter_command(self._bus), self.on_command, command_qos,
                 link=self._link, direction="downlink", event_callbacks=lean_subscription_events(),
                 callback_group=inputs.group))
+        # Volt-VAR curves set centrally (plug-ins such as volt_var_opt): over the same downlink, same key
+        self._curve_gate = CurveGate(self._bus, verifier.check_curve if verifier is not None else None,
+                                     clock_skew_s(None if self.lockstep else rtf))
+        curve_topic = topics.inverter_volt_var_curve(self._bus)
+        if inputs is None:
+            self._faults.subscribe(VoltVarCurve, curve_topic, self.on_curve, COMMAND_QOS, link=self._link,
+                                   direction="downlink")
+        else:
+            inputs.adopt(f"{self._link}/volt_var_curve", self._faults.subscribe(
+                VoltVarCurve, curve_topic, self.on_curve, COMMAND_QOS, link=self._link, direction="downlink",
+                event_callbacks=lean_subscription_events(), callback_group=inputs.group))
         self.physics.subscribe(FeederState, topics.GRID_STATE, self.on_grid_state, STATE_QOS, phase=PHASE_DEVICES)
         self._security = security_reporter(self)
         self._security.guard(topics.inverter_command(self._bus), [command_writer])
@@ -265,6 +277,24 @@ class InverterNode(PacedNode):
             return
         source_ns = int(info.get("source_timestamp", 0) or 0) if info else 0
         self._latency_ms = (received_ns - source_ns) / 1e6 if source_ns > 0 else -1.0
+
+    def on_curve(self, msg: VoltVarCurve, _info: dict[str, Any] | None = None) -> None:
+        """A Volt-VAR curve for this inverter's ``volt_var`` fallback: applied once it passes the gate; a refused
+        one is a security event when its tag or order says so, as for commands."""
+        curve = curve_from_msg(msg)
+        reason = self._curve_gate.offer(curve, self.get_clock().now().nanoseconds / NS_PER_S)
+        if reason is not None:
+            if command_refusal_is_security(reason):
+                self._security.report(KIND_COMMAND_REFUSED, topics.inverter_volt_var_curve(self._bus), reason,
+                                      log=False)
+            self.get_logger().warning(f"Volt-VAR curve {curve.sequence} refused: {reason}")
+            return
+        self._controller.set_volt_var_curve(curve.v_pu, curve.q_pct)
+        if self._controller.curves_accepted == 1:
+            mode = self._controller.spec.mode
+            use = "applied once commands go stale" if mode == "volt_var" else f"unused: the fallback is {mode}"
+            self.get_logger().info(f"Volt-VAR curve from the dispatcher ({use}): V {list(curve.v_pu)} pu, Q "
+                                   f"{[round(q, 2) for q in curve.q_pct]} % (later curves are taken silently)")
 
     def on_command_incompatible_qos(self, event: Any) -> None:
         """A command writer whose QoS this reader cannot take: DDS never delivers its commands, so say so loudly

@@ -5,8 +5,9 @@ It books the latest telemetry of every plant and monitored load (as it arrives, 
 ``read_telemetry_at_tick``), supervises the telemetry links (QoS deadline and liveliness, or at the tick, and
 on what the fault layer ``link_faults`` delivers) and at each tick ``first_at_s + k * period_s`` runs
 :meth:`pvq_nodes.core.dispatch.Dispatcher.dispatch`, then publishes one signed ``ReactivePowerCommand`` per
-plant, the ``VoltageSetpoint`` and ``DispatcherStatus``, in that order. Commands and setpoint are built as core
-objects, signed with the ``keystore`` and put on the wire by :mod:`pvq_nodes.ros.command_wire`. Refused
+plant, the ``VoltageSetpoint``, any Volt-VAR curves a plug-in set (:mod:`pvq_nodes.ros.curve_sender`) and
+``DispatcherStatus``, in that order. Commands and setpoint are built as core objects, signed with the
+``keystore`` and put on the wire by :mod:`pvq_nodes.ros.command_wire`. Refused
 telemetry of the security kinds, other nodes' writers on the telemetry topics and incompatible ones are
 security events (:mod:`pvq_nodes.ros.security_events`), and so is a monitored input whose samples lag behind
 the others' (a delay). Parameters: docs/architecture.md; behaviour in detail: docs/msgpath.md ("The dispatcher
@@ -41,6 +42,7 @@ from pvq_nodes.core.security_events import (KIND_INCOMPATIBLE_WRITER, KIND_TELEM
 from pvq_nodes.core.telemetry_lag import LagWatch, lag_tolerance_s
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.command_wire import CommandEncoder, setpoint_msg
+from pvq_nodes.ros.curve_sender import CurveSender
 from pvq_nodes.ros.controller_params import declare_controller
 from pvq_nodes.ros.convert import NS_PER_S, dispatcher_status_msg, ns_to_time_msg, time_msg_to_s
 from pvq_nodes.ros.impaired import LinkFaultLayer, declare_link_faults
@@ -202,6 +204,7 @@ class OpfDispatcherNode(PacedNode):
         self._command_pubs = {bus: self.create_publisher(ReactivePowerCommand, topics.inverter_command(bus),
                                                          command_qos) for bus in plant_buses}
         self._command_encoder = CommandEncoder()
+        self._curves = CurveSender(self, self._signer)
         self._setpoint_pub = self.create_publisher(VoltageSetpoint, topics.SUBSTATION_SETPOINT, command_qos)
         self._status_pub = self.create_publisher(DispatcherStatus, topics.DISPATCHER_STATUS, STATUS_QOS)
 
@@ -566,6 +569,7 @@ class OpfDispatcherNode(PacedNode):
         if signer is not None:
             setpoint = signer.sign_setpoint(setpoint)
         self._setpoint_pub.publish(setpoint_msg(setpoint))
+        self._curves.send(outcome.volt_var, dispatch_id=dispatch_id, now_ns=now_ns)
         cycle_ms = (time.perf_counter() - t_tick) * 1e3
         status = dispatcher_status_msg(outcome, stamp=ns_to_time_msg(tick_ns), cycle_ms=cycle_ms,
                                        refusals=self._dispatcher.book.refusals())

@@ -1,7 +1,8 @@
 """Commands and setpoints on the wire: the one conversion between the core's objects and their messages.
 
-A core :class:`~pvq_nodes.core.command_gate.Command` is sent as ``pvq_msgs/ReactivePowerCommand`` and a
-:class:`~pvq_nodes.core.command_gate.Setpoint` as ``pvq_msgs/VoltageSetpoint``. The sender builds and signs the
+A core :class:`~pvq_nodes.core.command_gate.Command` is sent as ``pvq_msgs/ReactivePowerCommand``, a
+:class:`~pvq_nodes.core.command_gate.Setpoint` as ``pvq_msgs/VoltageSetpoint`` and a
+:class:`~pvq_nodes.core.volt_var_curve.CurveUpdate` as ``pvq_msgs/VoltVarCurve``. The sender builds and signs the
 core object (:class:`~pvq_nodes.core.auth.CommandSigner`) and converts it here last; the receiver converts here
 first and verifies and gates the core object. :class:`CommandEncoder` writes commands as CDR bytes through
 :mod:`pvq_nodes.ros.cdr` (the bytes rclpy would send for the same message).
@@ -11,14 +12,15 @@ from __future__ import annotations
 
 from typing import Any
 
-from pvq_msgs.msg import ReactivePowerCommand, VoltageSetpoint
+from pvq_msgs.msg import ReactivePowerCommand, VoltageSetpoint, VoltVarCurve
 
 from pvq_nodes.core.command_gate import NS_PER_S, Command, Setpoint
+from pvq_nodes.core.volt_var_curve import CurveUpdate
 from pvq_nodes.ros import cdr
 from pvq_nodes.ros.convert import time_msg_to_ns
 
-__all__ = ["CommandEncoder", "command_from_msg", "command_msg", "fill_command_msg", "setpoint_from_msg",
-           "setpoint_msg"]
+__all__ = ["CommandEncoder", "command_from_msg", "command_msg", "curve_from_msg", "curve_msg", "fill_command_msg",
+           "setpoint_from_msg", "setpoint_msg"]
 
 
 def _set_time(time_msg: Any, t_ns: int) -> None:
@@ -75,6 +77,28 @@ def setpoint_from_msg(msg: Any) -> Setpoint:
     return Setpoint(v_pu=float(msg.v_pu), sequence=int(msg.sequence), issue_time_ns=time_msg_to_ns(msg.issue_time),
                     valid_for_s=float(msg.valid_for_s), dispatch_id=int(msg.dispatch_id),
                     auth_tag=bytes(msg.auth_tag))
+
+
+def curve_msg(curve: CurveUpdate) -> VoltVarCurve:
+    """``curve`` as a ``VoltVarCurve`` (header stamp: the issue time)."""
+    msg = VoltVarCurve()
+    _set_time(msg.header.stamp, curve.issue_time_ns)
+    msg.target_bus = int(curve.target_bus)
+    msg.sequence = int(curve.sequence)
+    _set_time(msg.issue_time, curve.issue_time_ns)
+    msg.dispatch_id = int(curve.dispatch_id)
+    msg.v_pu = [float(v) for v in curve.v_pu]
+    msg.q_pct = [float(q) for q in curve.q_pct]
+    msg.auth_tag = bytes(curve.auth_tag)
+    return msg
+
+
+def curve_from_msg(msg: Any) -> CurveUpdate:
+    """The core's view of a received ``VoltVarCurve``."""
+    return CurveUpdate(target_bus=int(msg.target_bus), sequence=int(msg.sequence),
+                       issue_time_ns=time_msg_to_ns(msg.issue_time), dispatch_id=int(msg.dispatch_id),
+                       v_pu=tuple(float(v) for v in msg.v_pu), q_pct=tuple(float(q) for q in msg.q_pct),
+                       auth_tag=bytes(msg.auth_tag))
 
 
 class CommandEncoder:

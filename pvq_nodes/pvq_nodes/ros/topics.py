@@ -43,6 +43,10 @@ def inverter_command(bus: int) -> str:
     return f"/inverter/bus{int(bus)}/q_cmd"
 
 
+def inverter_volt_var_curve(bus: int) -> str:
+    return f"/inverter/bus{int(bus)}/volt_var_curve"
+
+
 def meter_telemetry(bus: int) -> str:
     return f"/meter/bus{int(bus)}/telemetry"
 

@@ -13,8 +13,8 @@ from typing import Any
 
 from ..command_gate import Command, Setpoint
 from .keystore import SUBSTATION_DEVICE, Keystore, _check_key, controller_device, inverter_device, parse_session_id
-from .tags import (TAG_BYTES, _tag_bytes, command_fields, command_tag, setpoint_fields, setpoint_tag,
-                   verify_command, verify_setpoint)
+from .tags import (TAG_BYTES, _tag_bytes, command_fields, command_tag, curve_fields, curve_tag, setpoint_fields,
+                   setpoint_tag, verify_command, verify_curve, verify_setpoint)
 
 __all__ = ["REASON_MISMATCH", "REASON_MISMATCH_SESSION", "REASON_NO_TAG", "CommandSigner", "CommandVerifier"]
 
@@ -57,6 +57,12 @@ class CommandSigner:
     def sign_command(self, command: Command) -> Command:
         """``command`` with its ``auth_tag`` set."""
         return command.with_auth_tag(self.command_tag(command))
+
+    def sign_curve(self, curve: Any) -> Any:
+        """A :class:`~pvq_nodes.core.volt_var_curve.CurveUpdate` with its ``auth_tag`` set (the target inverter's
+        key, as its commands)."""
+        device = self._controller or inverter_device(curve.target_bus)
+        return curve.with_auth_tag(curve_tag(self._keystore.key(device), **curve_fields(curve)))
 
     def sign_setpoint(self, setpoint: Setpoint) -> Setpoint:
         """``setpoint`` with its ``auth_tag`` set."""
@@ -127,6 +133,16 @@ class CommandVerifier:
         if self._kind != "qcmd":
             raise TypeError("this verifier checks setpoints (kind 'setpoint'), not commands")
         return self._check(command.auth_tag, verify_command, command_fields(command))
+
+    def check_curve(self, curve: Any) -> str | None:
+        """:meth:`check_command` of a Volt-VAR curve (an inverter's verifier checks both, with the same key): the
+        ``verifier`` hook of :class:`~pvq_nodes.core.volt_var_curve.CurveGate`.
+
+        :raises TypeError: a verifier of setpoints.
+        """
+        if self._kind != "qcmd":
+            raise TypeError("this verifier checks setpoints (kind 'setpoint'), not curves")
+        return self._check(curve.auth_tag, verify_curve, curve_fields(curve))
 
     def check_setpoint(self, setpoint: Setpoint) -> str | None:
         """:meth:`check_command` of a ``Setpoint``: the ``verifier`` hook of

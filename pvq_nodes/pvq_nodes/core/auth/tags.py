@@ -21,15 +21,20 @@ from .keystore import _check_key, _short
 
 __all__ = [
     "COMMAND_FIELDS",
+    "CURVE_FIELDS",
     "SETPOINT_FIELDS",
     "TAG_BYTES",
     "command_bytes",
     "command_fields",
     "command_tag",
+    "curve_bytes",
+    "curve_fields",
+    "curve_tag",
     "setpoint_bytes",
     "setpoint_fields",
     "setpoint_tag",
     "verify_command",
+    "verify_curve",
     "verify_setpoint",
 ]
 
@@ -37,12 +42,16 @@ TAG_BYTES = 32                    # HMAC-SHA256 output
 
 _QCMD_DOMAIN = b"pvq-qcmd-v1"
 _VSET_DOMAIN = b"pvq-vset-v1"
+_CURVE_DOMAIN = b"pvq-vvc-v1"
+_CURVE_STRUCT = struct.Struct("!IQqIQI")
 _QCMD_STRUCT = struct.Struct("!IdQqIdQ")
 _VSET_STRUCT = struct.Struct("!dQqIdQ")
 _CANONICAL_NAN = struct.unpack("!d", bytes.fromhex("7ff8000000000000"))[0]
 
 #: Field names of a Qcmd as :func:`command_tag` takes them (``issue_time`` split into seconds and nanoseconds).
 COMMAND_FIELDS = ("target_bus", "q_mvar", "sequence", "issue_sec", "issue_nanosec", "valid_for_s", "dispatch_id")
+#: Field names of a Volt-VAR curve (``pvq_msgs/VoltVarCurve``).
+CURVE_FIELDS = ("target_bus", "sequence", "issue_sec", "issue_nanosec", "dispatch_id", "v_pu", "q_pct")
 #: Field names of a substation voltage setpoint.
 SETPOINT_FIELDS = ("v_pu", "sequence", "issue_sec", "issue_nanosec", "valid_for_s", "dispatch_id")
 
@@ -53,6 +62,14 @@ def command_fields(command: Command) -> dict[str, Any]:
     return {"target_bus": command.target_bus, "q_mvar": command.q_mvar, "sequence": command.sequence,
             "issue_sec": issue_sec, "issue_nanosec": issue_nanosec, "valid_for_s": command.valid_for_s,
             "dispatch_id": command.dispatch_id}
+
+
+def curve_fields(curve: Any) -> dict[str, Any]:
+    """The :data:`CURVE_FIELDS` of a :class:`~pvq_nodes.core.volt_var_curve.CurveUpdate`."""
+    issue_sec, issue_nanosec = divmod(int(curve.issue_time_ns), NS_PER_S)
+    return {"target_bus": curve.target_bus, "sequence": curve.sequence, "issue_sec": issue_sec,
+            "issue_nanosec": issue_nanosec, "dispatch_id": curve.dispatch_id, "v_pu": tuple(curve.v_pu),
+            "q_pct": tuple(curve.q_pct)}
 
 
 def setpoint_fields(setpoint: Setpoint) -> dict[str, Any]:
@@ -117,6 +134,33 @@ def setpoint_bytes(*, v_pu: float, sequence: int, issue_sec: int, issue_nanosec:
         _double("v_pu", v_pu), _unsigned("sequence", sequence, 64), _signed("issue_sec", issue_sec, 64),
         _unsigned("issue_nanosec", issue_nanosec, 32), _double("valid_for_s", valid_for_s),
         _unsigned("dispatch_id", dispatch_id, 64))
+
+
+def curve_bytes(*, target_bus: int, sequence: int, issue_sec: int, issue_nanosec: int, dispatch_id: int,
+                v_pu: Any, q_pct: Any) -> bytes:
+    """The canonical bytes of a Volt-VAR curve: the domain, the fixed fields, the point count, then every V and
+    every Q (layout: docs/msgpath.md).
+
+    :raises ValueError: a field that does not fit, or V and Q of different lengths.
+    """
+    volts, vars_ = list(v_pu), list(q_pct)
+    if len(volts) != len(vars_):
+        raise ValueError(f"v_pu has {len(volts)} points, q_pct {len(vars_)}")
+    head = _CURVE_STRUCT.pack(_unsigned("target_bus", target_bus, 32), _unsigned("sequence", sequence, 64),
+                              _signed("issue_sec", issue_sec, 64), _unsigned("issue_nanosec", issue_nanosec, 32),
+                              _unsigned("dispatch_id", dispatch_id, 64), len(volts))
+    points = [_double("v_pu", v) for v in volts] + [_double("q_pct", q) for q in vars_]
+    return _CURVE_DOMAIN + head + struct.pack(f"!{len(points)}d", *points)
+
+
+def curve_tag(key: bytes, **fields: Any) -> bytes:
+    """HMAC-SHA256 (32 bytes) of a curve's canonical bytes (:func:`curve_bytes` fields) with the inverter's key."""
+    return _hmac(key, curve_bytes(**fields))
+
+
+def verify_curve(key: bytes, tag: Any, **fields: Any) -> bool:
+    """True when ``tag`` is the HMAC of these curve fields with ``key`` (constant-time comparison)."""
+    return _verify(key, tag, lambda: curve_bytes(**fields))
 
 
 def _hmac(key: Any, message: bytes) -> bytes:

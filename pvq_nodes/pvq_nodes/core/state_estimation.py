@@ -105,6 +105,11 @@ class StateEstimator:
         self._slack = network.slack_index
         self._slack_angle = math.radians(network.slack_bus.angle_deg)
         self._angle_cols = np.array([k for k in range(self._n) if k != self._slack], dtype=int)
+        n_br = self._f.size
+        k = np.arange(n_br)
+        self._cf = sp.csr_matrix((np.ones(n_br), (k, self._f)), shape=(n_br, self._n))
+        ct = sp.csr_matrix((np.ones(n_br), (k, self._t)), shape=(n_br, self._n))
+        self._yf = (sp.diags(self._y_ff) @ self._cf + sp.diags(self._y_ft) @ ct).tocsr()   # I_from = Yf V
 
     # ----- measurement model ---------------------------------------------------------------------
     def _rows(self, measurements: Sequence[Measurement]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -136,49 +141,51 @@ class StateEstimator:
 
     def _h_and_jacobian(self, v: np.ndarray, kinds: np.ndarray, where: np.ndarray
                         ) -> tuple[np.ndarray, sp.csr_matrix]:
-        """h(x) and dh/dx (columns: the non-slack angles, then every magnitude) at complex voltages ``v``."""
-        n, y = self._n, self._ybus
+        """h(x) and dh/dx (columns: the non-slack angles, then every magnitude) at complex voltages ``v``; the
+        injection and flow derivatives are formed only when such measurements are given."""
+        n = self._n
         vm = np.abs(v)
         v_norm = v / vm
-        current = y @ v
-        diag_v, diag_i, diag_vn = sp.diags(v), sp.diags(current), sp.diags(v_norm)
-        ds_dva = 1j * diag_v @ (diag_i - y @ diag_v).conj()
-        ds_dvm = diag_v @ (y @ diag_vn).conj() + diag_i.conj() @ diag_vn
-        s_bus = v * current.conj()
-        f, t = self._f, self._t
-        n_br = f.size
-        i_f = self._y_ff * v[f] + self._y_ft * v[t]
-        s_flow = v[f] * i_f.conj()
-        k = np.arange(n_br)
-        cf = sp.csr_matrix((np.ones(n_br), (k, f)), shape=(n_br, n))
-        ct = sp.csr_matrix((np.ones(n_br), (k, t)), shape=(n_br, n))
-        yf = sp.diags(self._y_ff) @ cf + sp.diags(self._y_ft) @ ct
-        d_if_va = yf @ (1j * sp.diags(v))
-        d_if_vm = yf @ diag_vn
-        vf = sp.diags(v[f])
-        dsf_dva = sp.diags(i_f.conj()) @ cf @ (1j * sp.diags(v)) + vf @ d_if_va.conj()
-        dsf_dvm = sp.diags(i_f.conj()) @ cf @ diag_vn + vf @ d_if_vm.conj()
-
+        has = {code: np.flatnonzero(kinds == code) for code in range(len(KINDS))}
         h = np.empty(kinds.size)
-        blocks_a, blocks_m = [], []
-        for code, (values, da, dm) in enumerate(((vm, None, None), (s_bus.real, ds_dva.real, ds_dvm.real),
-                                                  (s_bus.imag, ds_dva.imag, ds_dvm.imag),
-                                                  (s_flow.real, dsf_dva.real, dsf_dvm.real),
-                                                  (s_flow.imag, dsf_dva.imag, dsf_dvm.imag))):
-            rows = np.flatnonzero(kinds == code)
-            if rows.size == 0:
-                continue
-            h[rows] = values[where[rows]]
-            if code == 0:
-                ra = sp.csr_matrix((rows.size, n))
-                rm = sp.csr_matrix((np.ones(rows.size), (np.arange(rows.size), where[rows])), shape=(rows.size, n))
-            else:
-                ra, rm = sp.csr_matrix(da)[where[rows]], sp.csr_matrix(dm)[where[rows]]
-            blocks_a.append((rows, ra, rm))
-        order = np.concatenate([rows for rows, _a, _m in blocks_a])
-        jac_a = sp.vstack([a for _r, a, _m in blocks_a]).tocsc()[:, self._angle_cols]
-        jac_m = sp.vstack([m for _r, _a, m in blocks_a]).tocsc()
-        stacked = sp.hstack([jac_a, jac_m]).tocsr()
+        parts: list[tuple[np.ndarray, sp.csr_matrix, sp.csr_matrix]] = []
+        if has[0].size:
+            rows = has[0]
+            h[rows] = vm[where[rows]]
+            picks = sp.csr_matrix((np.ones(rows.size), (np.arange(rows.size), where[rows])), shape=(rows.size, n))
+            parts.append((rows, sp.csr_matrix((rows.size, n)), picks))
+        if has[1].size or has[2].size:
+            y = self._ybus
+            current = y @ v
+            diag_v = sp.diags(v, format="csr")
+            ds_dva = (1j * diag_v @ (sp.diags(current, format="csr") - y @ diag_v).conj()).tocsr()
+            ds_dvm = (diag_v @ (y @ sp.diags(v_norm, format="csr")).conj()
+                      + sp.diags(current.conj() * v_norm, format="csr")).tocsr()
+            s_bus = v * current.conj()
+            for code, part in ((1, "real"), (2, "imag")):
+                rows = has[code]
+                if rows.size:
+                    h[rows] = getattr(s_bus, part)[where[rows]]
+                    parts.append((rows, getattr(ds_dva[where[rows]], part), getattr(ds_dvm[where[rows]], part)))
+        if has[3].size or has[4].size:
+            f, t = self._f, self._t
+            i_f = self._y_ff * v[f] + self._y_ft * v[t]
+            s_flow = v[f] * i_f.conj()
+            cf, yf = self._cf, self._yf
+            d_if_va = yf @ sp.diags(1j * v, format="csr")
+            d_if_vm = yf @ sp.diags(v_norm, format="csr")
+            vf, i_f_c = sp.diags(v[f], format="csr"), sp.diags(i_f.conj(), format="csr")
+            dsf_dva = (i_f_c @ cf @ sp.diags(1j * v, format="csr") + vf @ d_if_va.conj()).tocsr()
+            dsf_dvm = (i_f_c @ cf @ sp.diags(v_norm, format="csr") + vf @ d_if_vm.conj()).tocsr()
+            for code, part in ((3, "real"), (4, "imag")):
+                rows = has[code]
+                if rows.size:
+                    h[rows] = getattr(s_flow, part)[where[rows]]
+                    parts.append((rows, getattr(dsf_dva[where[rows]], part), getattr(dsf_dvm[where[rows]], part)))
+        order = np.concatenate([rows for rows, _a, _m in parts])
+        jac_a = sp.vstack([a for _r, a, _m in parts], format="csc")[:, self._angle_cols]
+        jac_m = sp.vstack([m for _r, _a, m in parts], format="csc")
+        stacked = sp.hstack([jac_a, jac_m], format="csr")
         inverse = np.empty_like(order)
         inverse[order] = np.arange(order.size)
         return h, stacked[inverse]

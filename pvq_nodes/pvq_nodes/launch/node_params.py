@@ -142,7 +142,13 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                                  "telemetry_period_s": float(scenario.telemetry_period_s),
                                  "liveliness_lease_s": float(scenario.liveliness_lease_s),
                                  "real_time_factor": rtf, **auth}
-        if load.from_case:
+        if load.p_profile is not None and load.q_profile is not None:
+            # no breakers, a profile (docs/architecture.md "loads"): the meter follows it
+            p_t, p_v = profile_points(load.p_profile)
+            q_t, q_v = profile_points(load.q_profile)
+            meter.update({"p_mw": p_v[0], "q_mvar": q_v[0], "profile_p_t_s": p_t, "profile_p_mw": p_v,
+                          "profile_q_t_s": q_t, "profile_q_mvar": q_v})
+        elif load.from_case:
             # no breakers: the meter's constant-load mode, given the case-file load directly
             meter.update({"p_mw": float(load.constant_p_mw), "q_mvar": float(load.constant_q_mvar)})
         else:

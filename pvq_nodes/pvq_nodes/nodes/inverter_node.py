@@ -47,7 +47,7 @@ from pvq_nodes.ros.impaired import LinkFaultLayer, declare_link_faults
 from pvq_nodes.ros.lockstep import PacedNode
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.params import (config_error, declare_bool, declare_double, declare_double_array, declare_int,
-                                  declare_string, require_same_length)
+                                  declare_string, profile_from_params, require_same_length)
 from pvq_nodes.ros.security_events import security_reporter
 from pvq_nodes.ros.qos import (COMMAND_QOS, PHYSICS_QOS, STATE_QOS, TELEMETRY_QOS, lean_publisher_events,
                                lean_subscription_events, reliable, with_deadline)
@@ -70,19 +70,6 @@ def array_for_rating(p_rated_mw: float) -> PvArray:
     string_w = module.p_mp_ref_w * THESIS_MODULES_IN_SERIES
     strings = max(1, int(round(p_rated_mw * 1e6 / string_w)))
     return PvArray(module, THESIS_MODULES_IN_SERIES, strings)
-
-
-def profile_from_params(node: Node, name_t: str, t_s: list[float], name_v: str, values: list[float]) -> Profile:
-    """A profile from a ``*_t_s`` / value parameter pair; one value and at most one time = a constant."""
-    if len(values) == 1 and len(t_s) <= 1:
-        return Profile.constant(values[0])
-    if not values:
-        raise config_error(node, name_v, "needs at least one value")
-    require_same_length(node, name_v, {name_v: len(values), name_t: len(t_s)})
-    try:
-        return Profile(tuple(t_s), tuple(values))
-    except ValueError as exc:
-        raise config_error(node, name_t, str(exc)) from None
 
 
 def declare_fallback(node: Node) -> FallbackSpec:

@@ -21,6 +21,7 @@ from pvq_nodes.core.auth.operators import BreakerRequest
 from pvq_nodes.core.breakers import BreakerAction, BreakerError, BreakerPanel, LoadBranch, ScheduledOperation
 from pvq_nodes.core.casefile import read_case
 from pvq_nodes.core.lockstep import PHASE_DEVICES
+from pvq_nodes.core.profiles import Profile
 from pvq_nodes.core.security_events import KIND_BREAKER_REFUSED
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.auth_params import declare_meter_auth
@@ -30,7 +31,7 @@ from pvq_nodes.ros.lockstep import PacedNode
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.params import (config_error, declare_bool, declare_bool_array, declare_double,
                                   declare_double_array, declare_int, declare_string, declare_string_array,
-                                  require_same_length)
+                                  profile_from_params, require_same_length)
 from pvq_nodes.ros.qos import (PHYSICS_QOS, STATE_QOS, TELEMETRY_QOS, lean_publisher_events, reliable,
                                with_deadline)
 from pvq_nodes.ros.security_events import security_reporter
@@ -50,6 +51,7 @@ class LoadMeterNode(PacedNode):
                                             min_value=0.0, min_exclusive=True, max_value=3600.0)
         self._panel = self._panel_from_params()
         self._constant = self._constant_load_from_params(needed=not self._panel.names)
+        self._profile = self._profile_from_params()
 
         lease_s = declare_double(self, "liveliness_lease_s", 0.0,
                                  "liveliness lease offered by the telemetry writer, wall s (0 = none)",
@@ -80,7 +82,9 @@ class LoadMeterNode(PacedNode):
         if self._panel.names:
             self.get_logger().info(f"meter at bus {self._bus}: {self._panel!r}")
         else:
-            self.get_logger().info(f"meter at bus {self._bus}: constant load {self._constant[0]:g} MW "
+            what = (f"a profile of {len(self._profile[0].t_s)} breakpoints from " if self._profile is not None
+                    else "constant load ")
+            self.get_logger().info(f"meter at bus {self._bus}: {what}{self._constant[0]:g} MW "
                                    f"{self._constant[1]:+g} Mvar")
 
     # ----- set-up -----------------------------------------------------------------------------------
@@ -119,6 +123,19 @@ class LoadMeterNode(PacedNode):
             which = ("breaker_interlocks" if "interlock" in str(exc) else
                      "schedule_breaker" if "schedule" in str(exc) else "breaker_names")
             raise config_error(self, which, str(exc)) from None
+
+    def _profile_from_params(self) -> tuple[Profile, Profile] | None:
+        """The P and Q profiles a bus without breakers follows instead of its constant load (None: none given)."""
+        p_t = declare_double_array(self, "profile_p_t_s", "breakpoint times of the load's P profile, s")
+        p_v = declare_double_array(self, "profile_p_mw", "load P at the breakpoints, MW (load convention)")
+        q_t = declare_double_array(self, "profile_q_t_s", "breakpoint times of the load's Q profile, s")
+        q_v = declare_double_array(self, "profile_q_mvar", "load Q at the breakpoints, Mvar (load convention)")
+        if not (p_v or q_v):
+            return None
+        if self._panel.names:
+            raise config_error(self, "profile_p_mw", "a bus with breakers follows its branches, not a profile")
+        return (profile_from_params(self, "profile_p_t_s", p_t, "profile_p_mw", p_v),
+                profile_from_params(self, "profile_q_t_s", q_t, "profile_q_mvar", q_v))
 
     def _constant_load_from_params(self, needed: bool) -> tuple[float, float]:
         """``(p_mw, q_mvar)`` of the constant load; the case file is read only when it is ``needed``."""
@@ -214,9 +231,13 @@ class LoadMeterNode(PacedNode):
         return refusal
 
     def publish_telemetry(self) -> None:
-        """Publish P, Q of the closed branches (or the constant load), the bus voltage and the breakers."""
+        """Publish P, Q of the closed branches (or the profile, or the constant load), the bus voltage and the
+        breakers."""
         if self._panel.names:
             p_mw, q_mvar = self._panel.p_mw, self._panel.q_mvar
+        elif self._profile is not None:
+            now_s = self.get_clock().now().nanoseconds / NS_PER_S
+            p_mw, q_mvar = self._profile[0].value(now_s), self._profile[1].value(now_s)
         else:
             p_mw, q_mvar = self._constant
         msg = load_meter_msg(

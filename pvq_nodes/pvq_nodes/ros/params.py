@@ -18,9 +18,12 @@ from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterVal
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from pvq_nodes.core.profiles import Profile
+
 from .node_main import NodeConfigError
 
 __all__ = [
+    "profile_from_params",
     "config_error",
     "declare_bool",
     "declare_bool_array",
@@ -327,3 +330,16 @@ def require_same_length(node: Node, reference: str, lengths: dict[str, int]) -> 
         if length != expected:
             raise config_error(node, name, f"has {length} element(s) but {reference!r} has {expected}; "
                                            f"they must have the same length")
+
+
+def profile_from_params(node: Node, name_t: str, t_s: list[float], name_v: str, values: list[float]) -> Profile:
+    """A profile from a ``*_t_s`` / value parameter pair; one value and at most one time = a constant."""
+    if len(values) == 1 and len(t_s) <= 1:
+        return Profile.constant(values[0])
+    if not values:
+        raise config_error(node, name_v, "needs at least one value")
+    require_same_length(node, name_v, {name_v: len(values), name_t: len(t_s)})
+    try:
+        return Profile(tuple(t_s), tuple(values))
+    except ValueError as exc:
+        raise config_error(node, name_t, str(exc)) from None

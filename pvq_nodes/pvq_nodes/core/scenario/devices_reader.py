@@ -12,6 +12,7 @@ from typing import Any, Mapping
 
 from ..breakers import BreakerAction, BreakerError, LoadBranch, ScheduledOperation
 from ..network import Network
+from ..profile_table import TableError, spec_from_mapping, table_profile
 from ..profiles import Profile, ProfileError, short_repr
 from .errors import format_number
 from .fields import FieldReader, Segment, format_field
@@ -26,7 +27,9 @@ TEMPERATURE_RANGE_C = (-60.0, 100.0)
 _BREAKER_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}")
 _PLANT_KEYS = ("bus", "s_rating_mva", "p_rated_mw", "model", "response_time_s", "irradiance_w_m2",
                "temperature_c", "fallback")
-_LOAD_KEYS = ("bus", "branches", "schedule", "interlocks")
+_LOAD_KEYS = ("bus", "branches", "schedule", "interlocks", "profile")
+#: the inline form of a load profile (the other form names a table file: profile_table)
+_LOAD_PROFILE_KEYS = ("t_s", "p_mw", "q_mvar")
 _BRANCH_KEYS = ("breaker", "p_mw", "q_mvar", "closed")
 _OPERATION_KEYS = ("at_s", "breaker", "action")
 DEFAULT_RESPONSE_TIME_S = 0.02
@@ -34,10 +37,27 @@ DEFAULT_TEMPERATURE_C = 25.0
 P_RATED_SHARE = 0.9                     # default p_rated_mw = 0.9 * s_rating_mva
 
 
+def _from_table(value: Mapping[str, Any], segments: tuple[Segment, ...], ctx: FieldReader,
+                columns: tuple[str, ...]) -> list[Profile]:
+    """The profiles of ``columns`` (keys of ``value`` naming table columns) of the table ``value`` names
+    (``file`` relative to the scenario's folder; :mod:`pvq_nodes.core.profile_table`)."""
+    try:
+        spec = spec_from_mapping(value, ctx.path.resolve().parent, columns)
+        missing = [key for key in columns if key not in value]
+        if missing:
+            raise TableError(f"missing key {missing[0]!r} (the table column to read)")
+        return [table_profile(spec, str(value[key])) for key in columns]
+    except (TableError, ValueError) as exc:
+        raise ctx.error(segments, str(exc)) from None
+
+
 def _read_profile(value: Any, segments: tuple[Segment, ...], ctx: FieldReader, lo: float, hi: float,
                   unit: str) -> Profile:
     try:
-        profile = Profile.from_spec(value, format_field(segments))
+        if isinstance(value, Mapping) and "file" in value:
+            [profile] = _from_table(value, segments, ctx, ("column",))
+        else:
+            profile = Profile.from_spec(value, format_field(segments))
     except ProfileError as exc:
         sub = split_override_key(exc.field) if exc.field else None
         raise ctx.error(sub if sub is not None else segments, exc.reason) from None
@@ -158,8 +178,15 @@ def read_loads(value: Any, case: Network, duration_s: float, ctx: FieldReader) -
                 raise ctx.error(where + ("action",), str(exc)) from None
             schedule.append(ScheduledOperation(at_s, breaker, action))
         interlocks = _read_interlocks(raw.get("interlocks"), at + ("interlocks",), names, ctx)
+        p_profile = q_profile = None
+        if raw.get("profile") is not None:
+            if branches:
+                raise ctx.error(at + ("profile",), f"bus {bus} has breakers (branches): a profile is the load of a "
+                                                   f"bus without them")
+            p_profile, q_profile = _read_load_profile(raw["profile"], at + ("profile",), ctx)
         spec = LoadSpec(bus=bus, branches=branches, schedule=tuple(schedule), constant_p_mw=constant[0],
-                        constant_q_mvar=constant[1], interlocks=interlocks)
+                        constant_q_mvar=constant[1], interlocks=interlocks, p_profile=p_profile,
+                        q_profile=q_profile)
         if interlocks:
             try:
                 spec.panel()
@@ -167,6 +194,25 @@ def read_loads(value: Any, case: Network, duration_s: float, ctx: FieldReader) -
                 raise ctx.error(at + ("interlocks",), str(exc)) from None
         loads.append(spec)
     return tuple(loads)
+
+
+def _read_load_profile(value: Any, at: tuple[Segment, ...], ctx: FieldReader) -> tuple[Profile, Profile]:
+    """``profile``: the bus's P and Q over time, load convention: ``{t_s: [...], p_mw: [...], q_mvar: [...]}``
+    or a table ``{file: F.csv, p_column: ..., q_column: ..., [time_column, start, hold, scale]}``."""
+    if not isinstance(value, Mapping):
+        raise ctx.error(at, f"must be a mapping {{t_s, p_mw, q_mvar}} or {{file, p_column, q_column}}, got "
+                            f"{short_repr(value)}")
+    if "file" in value:
+        p_profile, q_profile = _from_table(value, at, ctx, ("p_column", "q_column"))
+        return p_profile, q_profile
+    raw = ctx.mapping(value, at, _LOAD_PROFILE_KEYS, required=_LOAD_PROFILE_KEYS)
+    profiles = []
+    for key in ("p_mw", "q_mvar"):
+        try:
+            profiles.append(Profile.from_spec({"t_s": raw["t_s"], "value": raw[key]}, format_field(at + (key,))))
+        except ProfileError as exc:
+            raise ctx.error(at + (key,), exc.reason) from None
+    return profiles[0], profiles[1]
 
 
 def _read_interlocks(value: Any, segments: tuple[Segment, ...], names: list[str],

@@ -161,6 +161,9 @@ class LoadSpec:
     constant_q_mvar: float = 0.0
     #: groups of breakers of which at most one may be closed (the meter refuses a close that breaks one)
     interlocks: tuple[tuple[str, ...], ...] = ()
+    #: a bus without breakers may follow these instead of its constant load (``profile``: inline or a table)
+    p_profile: Profile | None = None
+    q_profile: Profile | None = None
 
     @property
     def node_name(self) -> str:
@@ -179,12 +182,16 @@ class LoadSpec:
     @property
     def initial_p_mw(self) -> float:
         """The load at t = 0: closed branches, or the constant load."""
+        if self.p_profile is not None:
+            return float(self.p_profile.value(0.0))
         if self.from_case:
             return float(self.constant_p_mw)
         return float(sum(b.p_mw for b in self.branches if b.closed))
 
     @property
     def initial_q_mvar(self) -> float:
+        if self.q_profile is not None:
+            return float(self.q_profile.value(0.0))
         if self.from_case:
             return float(self.constant_q_mvar)
         return float(sum(b.q_mvar for b in self.branches if b.closed))

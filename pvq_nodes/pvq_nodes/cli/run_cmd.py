@@ -37,6 +37,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                           "default: the scenario's")
     run.add_argument("--faults", default=None, metavar="PRESET",
                      help="replace the scenario's faults with a fault preset (`pvq experiment faults` lists them)")
+    run.add_argument("--weather", default=None, metavar="tmy:FILE[:MM-DD[:HOUR]]",
+                     help="every plant's irradiance and temperature from a day of a TMY3 file (pvlib ships "
+                          "723170TYA.CSV, Greensboro NC), from HOUR local time (default 06-21, hour 0)")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="set_values",
                      help="set a dotted scenario key, e.g. dispatch.mode=zero or plants[0].model=detailed "
                           "(VALUE is YAML; repeatable; applied last)")
@@ -55,6 +58,27 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     run.add_argument("--dry-run", action="store_true",
                      help="validate the scenario and show the processes that would run; start nothing")
     run.set_defaults(func=run_command)
+
+
+def weather_override(value: str) -> dict[str, object]:
+    """The ``weather`` section of ``--weather tmy:FILE[:MM-DD[:HOUR]]``.
+
+    :raises CliError: another source than ``tmy:``, or a bad hour."""
+    kind, _, rest = value.partition(":")
+    if kind != "tmy" or not rest:
+        raise CliError(f"--weather {value!r}: must be tmy:FILE[:MM-DD[:HOUR]], e.g. tmy:723170TYA.CSV:06-21:10")
+    parts = rest.split(":")
+    section: dict[str, object] = {"tmy": parts[0]}
+    if len(parts) > 1 and parts[1]:
+        section["day"] = parts[1]
+    if len(parts) > 2:
+        try:
+            section["from_hour"] = float(parts[2])
+        except ValueError:
+            raise CliError(f"--weather {value!r}: HOUR {parts[2]!r} is not a number") from None
+    if len(parts) > 3:
+        raise CliError(f"--weather {value!r}: must be tmy:FILE[:MM-DD[:HOUR]]")
+    return section
 
 
 def pace_override(value: str | None, option: str = "--pace") -> dict[str, str]:
@@ -111,6 +135,9 @@ def _load(args: argparse.Namespace):
         except ScenarioError as exc:
             raise CliError(str(exc)) from None
     overrides.update(pace_override(pace))
+    weather = getattr(args, "weather", None)
+    if weather is not None:
+        overrides["weather"] = weather_override(weather)
     if args.rtf is not None:
         if not math.isfinite(args.rtf) or args.rtf <= 0:
             raise CliError(f"--rtf {args.rtf:g}: must be a positive number of sim seconds per wall second")

@@ -8,18 +8,20 @@ sit on the slack bus; a load without ``branches`` meters its case-file load.
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 from typing import Any, Mapping
 
 from ..breakers import BreakerAction, BreakerError, LoadBranch, ScheduledOperation
 from ..network import Network
 from ..profile_table import TableError, spec_from_mapping, table_profile
 from ..profiles import Profile, ProfileError, short_repr
+from ..weather import WeatherError, resolve_tmy, tmy_day
 from .errors import format_number
 from .fields import FieldReader, Segment, format_field
 from .model import LoadSpec, PlantModel, PlantSpec
 from .overrides import split_override_key
 
-__all__ = ["read_loads", "read_plants"]
+__all__ = ["read_loads", "read_plants", "read_weather"]
 
 # Ranges that are physical plausibility limits rather than hard model limits.
 IRRADIANCE_MAX_W_M2 = 2000.0
@@ -28,6 +30,7 @@ _BREAKER_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}")
 _PLANT_KEYS = ("bus", "s_rating_mva", "p_rated_mw", "model", "response_time_s", "irradiance_w_m2",
                "temperature_c", "fallback")
 _LOAD_KEYS = ("bus", "branches", "schedule", "interlocks", "profile")
+_WEATHER_KEYS = ("tmy", "day", "from_hour", "tilt_deg", "azimuth_deg")
 #: the inline form of a load profile (the other form names a table file: profile_table)
 _LOAD_PROFILE_KEYS = ("t_s", "p_mw", "q_mvar")
 _BRANCH_KEYS = ("breaker", "p_mw", "q_mvar", "closed")
@@ -70,7 +73,31 @@ def _read_profile(value: Any, segments: tuple[Segment, ...], ctx: FieldReader, l
     return profile
 
 
-def read_plants(value: Any, case: Network, ctx: FieldReader) -> tuple[PlantSpec, ...]:
+def read_weather(value: Any, plants: tuple[PlantSpec, ...], ctx: FieldReader) -> tuple[tuple[PlantSpec, ...], str]:
+    """``weather: {tmy: FILE, day: MM-DD, from_hour: H, tilt_deg: T, azimuth_deg: A}``: every plant's irradiance
+    and temperature from a day of a TMY3 file (:mod:`pvq_nodes.core.weather`; a bare name is looked up in
+    pvlib's data too). Returns the plants and a one-line description ("" without weather)."""
+    if value is None:
+        return plants, ""
+    at = ("weather",)
+    raw = ctx.mapping(value, at, _WEATHER_KEYS, required=("tmy",))
+    try:
+        path = resolve_tmy(ctx.string(raw["tmy"], at + ("tmy",)), ctx.path.resolve().parent)
+        day = tmy_day(path, str(raw.get("day", "06-21")),
+                      tilt_deg=None if raw.get("tilt_deg") is None else ctx.number(raw["tilt_deg"], at + ("tilt_deg",)),
+                      azimuth_deg=ctx.number(raw.get("azimuth_deg", 180.0), at + ("azimuth_deg",)),
+                      from_hour=ctx.number(raw.get("from_hour", 0.0), at + ("from_hour",)))
+    except WeatherError as exc:
+        raise ctx.error(at, str(exc)) from None
+    for k, v in enumerate(day.temperature_c.values):
+        if not TEMPERATURE_RANGE_C[0] <= v <= TEMPERATURE_RANGE_C[1]:
+            raise ctx.error(at, f"hour {k}: cell temperature {v:.1f} C is outside the plant models' range")
+    plants = tuple(replace(p, irradiance_w_m2=day.irradiance_w_m2, temperature_c=day.temperature_c)
+                   for p in plants)
+    return plants, f"{path.name}: {day.site}"
+
+
+def read_plants(value: Any, case: Network, ctx: FieldReader, *, weather: bool = False) -> tuple[PlantSpec, ...]:
     entries = ctx.sequence(value, ("plants",), "plant mappings")
     if not entries:
         raise ctx.error(("plants",), "needs at least one plant (the dispatcher has nothing to command)")
@@ -80,7 +107,7 @@ def read_plants(value: Any, case: Network, ctx: FieldReader) -> tuple[PlantSpec,
     seen: dict[int, int] = {}
     for i, entry in enumerate(entries):
         at = ("plants", i)
-        raw = ctx.mapping(entry, at, _PLANT_KEYS, required=("bus", "irradiance_w_m2"))
+        raw = ctx.mapping(entry, at, _PLANT_KEYS, required=("bus",) if weather else ("bus", "irradiance_w_m2"))
         bus = _bus(raw["bus"], at + ("bus",), case, ctx)
         if bus == slack:
             raise ctx.error(at + ("bus",), f"bus {bus} is the slack (substation) bus; a plant must be elsewhere")
@@ -114,7 +141,7 @@ def read_plants(value: Any, case: Network, ctx: FieldReader) -> tuple[PlantSpec,
                                                  f"got {short_repr(text)}") from None
         response = ctx.number(raw.get("response_time_s", DEFAULT_RESPONSE_TIME_S), at + ("response_time_s",),
                               ge=0.0)
-        irradiance = _read_profile(raw["irradiance_w_m2"], at + ("irradiance_w_m2",), ctx, 0.0,
+        irradiance = _read_profile(raw.get("irradiance_w_m2", 0.0), at + ("irradiance_w_m2",), ctx, 0.0,
                                    IRRADIANCE_MAX_W_M2, "W/m2")
         temperature = _read_profile(raw.get("temperature_c", DEFAULT_TEMPERATURE_C), at + ("temperature_c",),
                                     ctx, *TEMPERATURE_RANGE_C, "C")

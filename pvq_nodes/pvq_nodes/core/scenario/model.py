@@ -353,6 +353,7 @@ class Scenario:
     pace: Pace = Pace.REALTIME             # ``pace`` (its default depends on duration_s: the reader's rule)
     real_time_factor_given: bool = False   # ``real_time_factor`` was set by an override (``--rtf``, ``--set``)
     attacks: tuple[Attack, ...] = ()       # ``attacks``: attacker processes of the run (docs/security.md)
+    weather: str = ""                      # ``weather``: the TMY file and day the plants take ("" = none)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "pace", Pace(self.pace))

@@ -16,7 +16,7 @@ from ..casefile import CaseFileError, read_case, shipped_cases
 from ..network import Network, NetworkError
 from ..profiles import short_repr
 from .attacks_reader import read_attacks
-from .devices_reader import read_loads, read_plants
+from .devices_reader import read_loads, read_plants, read_weather
 from .dispatch_reader import read_dispatch
 from .errors import ScenarioError, format_number, one_line
 from .fallback_reader import default_fallback, plant_with_fallback, read_fallback
@@ -35,7 +35,7 @@ V_SUBSTATION_RANGE_PU = (0.8, 1.2)            # a plausibility limit rather than
 _NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")
 _TOP_KEYS = ("name", "description", "network", "duration_s", "real_time_factor", "clock_step_s",
              "telemetry_period_s", "solver_period_s", "v_substation_pu", "dispatch", "plants", "loads",
-             "fallback", "faults", "processes", "security", "pace", "attacks")
+             "fallback", "faults", "processes", "security", "pace", "attacks", "weather")
 
 DEFAULT_CLOCK_STEP_S = 0.005
 DEFAULT_TELEMETRY_PERIOD_S = 0.02
@@ -104,7 +104,8 @@ def _build_scenario(data: Any, path: Path, ctx: FieldReader, *, read_keystore: b
     else:
         v_substation_pu = float(slack.v_pu)
 
-    plants = read_plants(top["plants"], case, ctx)
+    plants = read_plants(top["plants"], case, ctx, weather=top.get("weather") is not None)
+    plants, weather = read_weather(top.get("weather"), plants, ctx)
     loads = read_loads(top.get("loads", []), case, duration_s, ctx)
     dispatch = read_dispatch(top.get("dispatch", {}), case, loads, duration_s, solver_period_s,
                              telemetry_period_s, ctx, plants=plants, folder=path.resolve().parent)
@@ -128,7 +129,7 @@ def _build_scenario(data: Any, path: Path, ctx: FieldReader, *, read_keystore: b
                     processes=read_processes(top.get("processes"), events, ctx),
                     security=read_security(top.get("security"), path, name, plants, ctx, read_keystore,
                                            meter_buses=[ld.bus for ld in loads], controller=dispatch.external),
-                    pace=pace, real_time_factor_given=ctx.is_overridden(["real_time_factor"]),
+                    pace=pace, real_time_factor_given=ctx.is_overridden(["real_time_factor"]), weather=weather,
                     attacks=read_attacks(top.get("attacks"), plants, loads, duration_s, ctx,
                                          monitored=dispatch.monitored_loads, link_faults=link_faults))
 

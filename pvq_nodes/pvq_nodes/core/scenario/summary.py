@@ -14,8 +14,15 @@ __all__ = ["scenario_summary_text"]
 def _profile_text(profile: Profile, unit: str) -> str:
     if len(profile.t_s) == 1:
         return f"{profile.values[0]:g} {unit}"
+    if len(profile.t_s) > _LISTED_POINTS:    # a table's or a day's: its span and range, not every point
+        return (f"{len(profile.t_s)} breakpoints over {profile.t_s[0]:g}..{profile.t_s[-1]:g} s, "
+                f"{profile.minimum:g}..{profile.maximum:g} {unit} (linear, held outside)")
     points = ", ".join(f"{v:g}@{t:g}s" for t, v in zip(profile.t_s, profile.values))
     return f"{points} {unit} (linear, held outside)"
+
+
+#: profiles with more breakpoints are summarised
+_LISTED_POINTS = 6
 
 
 def scenario_summary_text(scenario: Scenario) -> str:
@@ -53,7 +60,9 @@ def scenario_summary_text(scenario: Scenario) -> str:
     else:
         lines.append("dispatch  local (no dispatcher: every inverter runs its fallback from t = 0)")
     lines.append(f"fallback  {_fallback_text(scenario.fallback)}; liveliness lease {scenario.liveliness_lease_s:g} s")
-    lines.append(f"plants    {len(scenario.plants)}")
+    lines.append(f"plants    {len(scenario.plants)}"
+                 + (f"; weather {scenario.weather} (plane-of-array irradiance, cell temperature)"
+                    if scenario.weather else ""))
     for p in scenario.plants:
         lines.append(f"  bus {p.bus}: S {p.s_rating_mva:g} MVA, P rated {p.p_rated_mw:g} MW, {p.model.value} model "
                      f"(tau {p.response_time_s:g} s); irradiance {_profile_text(p.irradiance_w_m2, 'W/m2')}; "

@@ -219,9 +219,9 @@ class InverterNode(PacedNode):
         self._curve_gate = CurveGate(self._bus, verifier.check_curve if verifier is not None else None,
                                      clock_skew_s(None if self.lockstep else rtf))
         curve_topic = topics.inverter_volt_var_curve(self._bus)
-        if inputs is None:
+        if inputs is None:      # no event handlers: every plant has this reader, most runs never use it
             self._faults.subscribe(VoltVarCurve, curve_topic, self.on_curve, COMMAND_QOS, link=self._link,
-                                   direction="downlink")
+                                   direction="downlink", event_callbacks=lean_subscription_events())
         else:
             inputs.adopt(f"{self._link}/volt_var_curve", self._faults.subscribe(
                 VoltVarCurve, curve_topic, self.on_curve, COMMAND_QOS, link=self._link, direction="downlink",

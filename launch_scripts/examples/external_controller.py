@@ -8,7 +8,8 @@
 Every dispatch period (sim time) it gives each inverter a share of the reactive power it has left at its real
 power, as its telemetry reports it (``q_available_mvar``), and holds the substation voltage. It waits for the
 run's contract file (``pvq run`` writes it before any node starts), joins the run's domain under the
-contract's node name, and ends when the run's sim time reaches its duration or the clock stops.
+contract's node name, and ends when the run's sim time reaches its duration or the clock stops (with an error
+when the clock never starts: a contract of a run that has ended).
 docs/controllers.md ("External controllers") is the contract it implements.
 """
 
@@ -26,7 +27,8 @@ def _arguments() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--contract", required=True, type=Path, help="the run's controller.json")
     parser.add_argument("--share", type=float, default=0.5, help="share of each plant's Q headroom, 0..1")
-    parser.add_argument("--wait", type=float, default=60.0, help="longest wait for the contract file, s")
+    parser.add_argument("--wait", type=float, default=60.0,
+                        help="longest wait for the contract file, and then for the run's clock to start, s")
     args = parser.parse_args()
     if not 0.0 <= args.share <= 1.0:
         parser.error(f"--share must be within 0..1, got {args.share}")
@@ -81,6 +83,7 @@ def main() -> int:
 
     node.create_timer(period_s, dispatch)          # on sim time: the run's /clock
     last_t, last_change = -1.0, time.monotonic()
+    code = 0
     try:
         while rclpy.ok():
             rclpy.spin_once(node, timeout_sec=0.1)
@@ -89,11 +92,16 @@ def main() -> int:
                 last_t, last_change = t_s, time.monotonic()
             if t_s >= duration_s or (t_s > 0.0 and time.monotonic() - last_change > 5.0):
                 break                              # the run is over (or its clock stopped)
+            if t_s == 0.0 and time.monotonic() - last_change > args.wait:
+                print(f"external_controller: no sim time on /clock of ROS_DOMAIN_ID {contract['domain_id']} "
+                      f"after {args.wait:g} s: is the run of {args.contract} still going?", file=sys.stderr)
+                code = 1
+                break
     except KeyboardInterrupt:
         pass
     node.destroy_node()
     rclpy.try_shutdown()
-    return 0
+    return code
 
 
 if __name__ == "__main__":

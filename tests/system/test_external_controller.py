@@ -156,3 +156,18 @@ def test_a_run_whose_controller_never_comes_fails_naming_it(tmp_path: Path):
     assert done.returncode == 1, done.stderr
     assert f"the external controller '{NAME}' (dispatch.controller) did not join the ROS graph within 3 s" \
         in done.stderr
+
+
+def test_the_example_says_so_when_its_run_is_gone(tmp_path: Path):
+    """A contract left by a run that has ended: the example node finds no clock and ends with an error."""
+    contract = {"format": "pvq-controller-contract", "version": 1, "controller": NAME, "domain_id": domain_id(),
+                "duration_s": 2.0, "authentication": {"enabled": False}, "setpoint": "/substation/v_setpoint",
+                "timing": {"period_s": 0.25, "first_at_s": 0.25, "command_valid_for_s": 1.0, "clock": "/clock"},
+                "qos": {"deadline_s": 0.5, "liveliness_lease_s": 1.0},
+                "plants": [{"bus": 3, "s_rating_mva": 0.5, "command": "/inverter/bus3/q_cmd",
+                            "telemetry": "/inverter/bus3/telemetry"}]}
+    path = tmp_path / "controller.json"
+    path.write_text(json.dumps(contract))
+    done = subprocess.run([sys.executable, str(EXAMPLE), "--contract", str(path), "--wait", "3"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1 and "no sim time on /clock" in done.stderr and str(path) in done.stderr, done.stderr

@@ -111,8 +111,8 @@ def test_devices_take_commands_from_the_controller(tmp_path: Path):
         p = params[node]["ros__parameters"]
         assert p["command_writer"] == "my_ctrl" and p["command_key"] == "controller/my_ctrl", node
     recorded = recorded_topics(scenario)
-    assert "/inverter/bus3/q_cmd" in recorded and "/substation/v_setpoint" in recorded
-    assert "/dispatcher/status" not in recorded
+    assert "/inverter/bus3/q_cmd" in recorded               # waited for; a setpoint is the controller's choice
+    assert "/substation/v_setpoint" not in recorded and "/dispatcher/status" not in recorded
     store = create_keystore(tmp_path / "run.keys.json", ["controller/my_ctrl", "substation"])
     path = write_contract(scenario, 42, tmp_path)
     assert stat.S_IMODE(path.stat().st_mode) == 0o600

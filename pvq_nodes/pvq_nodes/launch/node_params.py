@@ -208,10 +208,10 @@ def recorded_topics(scenario: Scenario) -> list[str]:
     """The topics whose publishers start before the clock, which the recorder must record from t = 0: the grid
     state, the security events, each device's physical injection and telemetry, the commands, setpoint and
     status (in mode local nobody publishes the dispatcher's; in mode external the controller publishes the
-    commands and setpoint, and no status)."""
+    commands, and a setpoint only if it sends one: the recorder takes that when it appears)."""
     local = not scenario.dispatch.commanded
-    recorded = [topics.GRID_STATE, topics.SECURITY_EVENTS] + ([] if local else [topics.SUBSTATION_SETPOINT])
-    recorded += [topics.DISPATCHER_STATUS] if scenario.dispatch.runs_dispatcher else []
+    recorded = [topics.GRID_STATE, topics.SECURITY_EVENTS]
+    recorded += [topics.SUBSTATION_SETPOINT, topics.DISPATCHER_STATUS] if scenario.dispatch.runs_dispatcher else []
     for plant in scenario.plants:
         recorded += [topics.inverter_telemetry(plant.bus), topics.physics_inverter(plant.bus)]
         recorded += [] if local else [topics.inverter_command(plant.bus)]

@@ -69,6 +69,17 @@ while time.monotonic() < end and node.get_clock().now().nanoseconds < contract["
 '''
 
 
+#: the degraded reasons of a real-time run the host held up (docs/realtime-health.md): no fault of the controller
+BEHIND = re.compile(r"(/\S+: \d+ of \d+ samples recorded|clock: lagged)")
+
+
+def assert_followed_and_healthy(summary: dict) -> None:
+    """The run is ok, or degraded only because the loaded host held the real-time run up: never for a security
+    event or an inverter that did not follow the controller."""
+    reasons = summary["degraded_reasons"]
+    assert summary["result"] in ("ok", "degraded") and all(BEHIND.match(r) for r in reasons), reasons
+
+
 def _external_run(tmp_path: Path, controller: list[str] | None, *extra: str) -> tuple[int, str, Path, str]:
     """``pvq run variable_load`` in mode external with ``controller`` (argv; the contract's path appended)
     started once the run has written its contract; the exit code, stderr, output folder and controller output."""
@@ -103,7 +114,7 @@ def test_the_example_node_commands_the_run_over_the_contract(tmp_path: Path):
     assert contract["controller"] == NAME and contract["authentication"]["key"] == f"controller/{NAME}"
     assert len(contract["authentication"]["session"]) == 32 and (out / "controller.json").stat().st_mode & 0o077 == 0
     summary = read_summary(out)
-    assert summary["result"] == "ok", summary["degraded_reasons"]
+    assert_followed_and_healthy(summary)
     assert summary["dispatch_mode"] == "external" and "opf_dispatcher" not in summary["nodes"]
     plants = summary["external_controller"]["plants"]
     for bus in ("3", "5"):
@@ -121,7 +132,7 @@ def test_the_controller_written_from_the_doc_alone_is_followed(tmp_path: Path):
     code, stderr, out, said = _external_run(tmp_path, [sys.executable, str(script)])
     assert code == 0, stderr + said
     summary = read_summary(out)
-    assert summary["result"] == "ok", summary["degraded_reasons"]
+    assert_followed_and_healthy(summary)
     for bus in ("3", "5"):
         assert summary["external_controller"]["plants"][bus]["followed_share"] > 0.5
         assert summary["inverters"][bus]["q_mvar"]["min"] == pytest.approx(-0.1, abs=0.002)

@@ -125,3 +125,13 @@ def test_a_copy_of_a_booked_sample_is_a_replay_and_a_reordered_one_is_not():
 
 def test_the_canonical_lengths_are_the_documented_ones():
     assert len(inverter_sample_bytes(**INVERTER)) == 71 and len(meter_sample_bytes(**METER)) == 54
+
+
+def test_a_fake_booked_before_the_clock_does_not_hold_genuine_samples_back():
+    """Before its first /clock the dispatcher has no time to check stamps against (now_s None); a fake stamped
+    1e6 s booked then must not make every genuine sample after the clock look out of order."""
+    book = InputBook([3], [4])
+    assert book.record_meter(4, 3.0, -2.5, 1e6, now_s=None)                 # no clock yet: booked
+    assert book.record_meter(4, 3.0, 1.7, 0.26, now_s=0.26)                 # the clock runs: genuine replaces it
+    assert book.latest_meter(4).q_mvar == 1.7
+    assert not book.record_meter(4, 3.0, 1.7, 0.20, now_s=0.27)             # and ordering holds again

@@ -300,10 +300,12 @@ class InputBook:
                                       f"(now {float(now_s):.6g} s)")
             self._count(name, "future")
             return False
-        if previous is not None and stamp < previous.stamp_s:
+        limit_s = None if now_s is None else float(now_s) + FUTURE_TOLERANCE_S + self.skew_s
+        ahead_of_clock = limit_s is not None and previous is not None and previous.stamp_s > limit_s
+        if previous is not None and stamp < previous.stamp_s and not ahead_of_clock:
             self._count(name, "out_of_order")
             return False
-        return True
+        return True       # (a stored sample from the future, booked before the clock, holds nothing back)
 
     def latest_inverter(self, bus: int) -> Measurement | None:
         """The stored sample of the plant at ``bus`` (None if nothing was received)."""

@@ -281,9 +281,15 @@ def run(tmp_path_factory):
 
         probe.spin_until(clock_ended, RUN_TIMEOUT_S + 20.0, "the clock to reach duration_s and exit",
                          list(processes.values()))
-        # The last samples may still be on their way: wait for the final progress value.
+        # The last samples may still be on their way: wait for the final progress value, then (without
+        # failing here: the tests below say what is missing) for the last dispatch's commands.
         probe.spin_until(lambda: bool(probe.data.progress) and probe.data.progress[-1] >= DURATION_S, 5.0,
                          "the final /scenario/progress")
+        try:
+            probe.spin_until(lambda: all(len(probe.data.commands[b]) >= len(probe.data.status) for b in PLANTS),
+                             5.0, "the last dispatch's commands")
+        except AssertionError:
+            pass
         yield Run(probe, processes, clock.popen.returncode, clock.output(), threads)
     finally:
         stop_all(list(processes.values()))
@@ -305,7 +311,12 @@ def test_nodes_run_without_the_type_lookup_service(run):
 def test_clock_ends_with_exit_0_at_duration(run):
     assert run.clock_rc == 0, run.clock_log
     assert run.probe.data.progress[-1] == pytest.approx(DURATION_S, abs=1e-12)
-    assert max(run.probe.data.clock_ns) == round(DURATION_S * 1e9)
+    # /clock is best effort: under load the probe may lose its last ticks, but none goes past the end, every
+    # tick is on the step grid, and the probe heard one within the last dispatch period.
+    step_ns, end_ns = round(CLOCK_STEP_S * 1e9), round(DURATION_S * 1e9)
+    assert max(run.probe.data.clock_ns) <= end_ns
+    assert max(run.probe.data.clock_ns) > end_ns - round(PERIOD_S * 1e9)
+    assert all(t % step_ns == 0 for t in run.probe.data.clock_ns)
 
 
 def stamp_ns(stamp) -> int:

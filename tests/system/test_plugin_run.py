@@ -42,9 +42,11 @@ def test_the_documented_controller_drives_the_thesis_scenario(tmp_path: Path):
     out = tmp_path / "run"
     done = pvq_in(tmp_path, "run", "variable_load", "--set", "dispatch.mode=plugin", "--set",
                   "dispatch.controller=my_controller:HalfHeadroom", "--set", "dispatch.options={share: 0.8}",
-                  "--out", str(out), "--domain-id", str(domain_id()), "--no-plots")
+                  "--pace", "lockstep", "--out", str(out), "--domain-id", str(domain_id()), "--no-plots")
     assert done.returncode == 0, done.stderr[-4000:]
     summary = read_summary(out)
+    # lock-step: a real-time run on a loaded host may record fewer samples than sent and be "degraded" (seen
+    # in CI: 90 of 100 inverter samples), which says nothing about the controller
     assert summary["result"] == "ok", summary.get("degraded_reasons")
     assert len(summary["dispatches"]) == 8
     for d in summary["dispatches"]:
@@ -60,8 +62,8 @@ def test_the_skeleton_of_pvq_controller_new_runs_as_it_is(tmp_path: Path):
     made = pvq_in(tmp_path, "controller", "new", "my_algo")
     assert made.returncode == 0, made.stderr
     out = tmp_path / "run"
-    done = pvq_in(tmp_path, "run", "my_algo/my_algo.yaml", "--out", str(out), "--domain-id", str(domain_id()),
-                  "--no-plots")
+    done = pvq_in(tmp_path, "run", "my_algo/my_algo.yaml", "--pace", "lockstep", "--out", str(out),
+                  "--domain-id", str(domain_id()), "--no-plots")
     assert done.returncode == 0, done.stderr[-4000:]
     summary = read_summary(out)
     assert summary["result"] == "ok", summary.get("degraded_reasons")

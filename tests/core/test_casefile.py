@@ -487,10 +487,11 @@ mpc.branch = [
   1 4 0.01 0.02 0 0 0 0 1.02 0 1 -360 360;
 ];
 mpc.gencost = [ 2 0 0 3 0 1 0; 2 0 0 3 0 1 0; 2 0 0 3 0 1 0; 2 0 0 3 0 1 0 ];
-mpc.bus_name = { 'one'; 'two; three'; 'four' };
+mpc.bus_name = { 'one'; 'two; three'; 'isolated'; 'Bus ''4''' };
 """
     net = read_matpower(_write(tmp_path, "drops.m", text))
     assert net.bus_numbers == [1, 2, 4]
+    assert [b.name for b in net.buses] == ["one", "two; three", "Bus '4'"]    # MATPOWER's mpc.bus_name
     assert [(br.from_bus, br.to_bus) for br in net.branches] == [(1, 2), (1, 4)]
     assert net.branches[1].tap_ratio == 1.02
     assert [g.bus for g in net.generators] == [1, 4]

@@ -59,6 +59,7 @@ class Branch:
     r_pu: float
     x_pu: float
     b_pu: float = 0.0                 # total line charging susceptance
+    g_pu: float = 0.0                 # total shunt conductance (a transformer's magnetising losses), half per end
     rate_mva: float = 0.0             # 0 = no rating
     tap_ratio: float = 1.0            # 1.0 for lines
     shift_deg: float = 0.0
@@ -112,6 +113,9 @@ class Network:
                     raise NetworkError(f"{self._where()}branch {k + 1} ({br.from_bus}-{br.to_bus}) names unknown bus {end}")
             if br.r_pu == 0 and br.x_pu == 0:
                 raise NetworkError(f"{self._where()}branch {k + 1} ({br.from_bus}-{br.to_bus}) has zero impedance")
+            if not br.g_pu >= 0.0:
+                raise NetworkError(f"{self._where()}branch {k + 1} ({br.from_bus}-{br.to_bus}) has shunt "
+                                   f"conductance g_pu={br.g_pu!r}; it must be >= 0")
         seen_inv: set[int] = set()
         for gen in self.generators:
             if gen.bus not in index:
@@ -179,15 +183,16 @@ class Network:
 
     # ----- admittance ------------------------------------------------------------------------------
     def branch_admittances(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Per-branch pi-model terms ``(y_ff, y_ft, y_tf, y_tt)`` (per unit), MATPOWER's convention."""
+        """Per-branch pi-model terms ``(y_ff, y_ft, y_tf, y_tt)`` (per unit), MATPOWER's convention; the shunt
+        ``g_pu + j b_pu`` is split half to each end, the from end's on the tap side (as pandapower's)."""
         r = np.array([br.r_pu for br in self.branches], dtype=float)
         x = np.array([br.x_pu for br in self.branches], dtype=float)
-        b = np.array([br.b_pu for br in self.branches], dtype=float)
+        y_sh = np.array([br.g_pu + 1j * br.b_pu for br in self.branches], dtype=complex)
         tap = np.array([br.tap_ratio if br.tap_ratio else 1.0 for br in self.branches], dtype=float)
         shift = np.deg2rad([br.shift_deg for br in self.branches])
         ys = 1.0 / (r + 1j * x)
         t = tap * np.exp(1j * np.asarray(shift, dtype=float))
-        y_tt = ys + 1j * b / 2
+        y_tt = ys + y_sh / 2
         y_ff = y_tt / (t * np.conj(t))
         y_ft = -ys / np.conj(t)
         y_tf = -ys / t

@@ -55,7 +55,8 @@ class PowerFlowResult:
     :ivar bus_numbers: bus number of each entry of ``v``.
     :ivar s_from_mva: complex power entering each branch at its from end, MVA.
     :ivar s_to_mva: complex power entering each branch at its to end, MVA.
-    :ivar losses_mw: total branch real-power loss, MW (bus shunt conductances are not included).
+    :ivar losses_mw: total branch real-power loss, MW: series I^2 R and the branches' shunt conductance (a
+        transformer's magnetising losses); bus shunt conductances are not included.
     :ivar losses_mvar: total branch reactive loss, Mvar (series I^2 X minus line-charging vars).
     :ivar p_substation_mw: real power the substation injects at the slack bus, generator convention.
     :ivar q_substation_mvar: reactive power the substation injects at the slack bus, generator convention.
@@ -262,7 +263,7 @@ class PowerFlowSolver:
         self._br_f, self._br_t = network.branch_ends()
         r = np.array([br.r_pu for br in network.branches], dtype=float)
         x = np.array([br.x_pu for br in network.branches], dtype=float)
-        b = np.array([br.b_pu for br in network.branches], dtype=float)
+        y_sh = np.array([br.g_pu + 1j * br.b_pu for br in network.branches], dtype=complex)
         tap = np.array([br.tap_ratio if br.tap_ratio else 1.0 for br in network.branches], dtype=float)
         shift = np.deg2rad(np.array([br.shift_deg for br in network.branches], dtype=float))
         y_s = 1.0 / (r + 1j * x)
@@ -270,9 +271,9 @@ class PowerFlowSolver:
         self._has_taps = bool(np.any(t != 1.0))
         self._br_inv_t = 1.0 / t
         self._br_a_from = y_s / np.conj(t)
-        self._br_c_from = 0.5j * b / (t * np.conj(t))
+        self._br_c_from = 0.5 * y_sh / (t * np.conj(t))
         self._br_y_s = y_s
-        self._br_c_to = 0.5j * b
+        self._br_c_to = 0.5 * y_sh
         self._y_shunt = np.array([bus.g_shunt_mw + 1j * bus.b_shunt_mvar for bus in network.buses]) \
             / self._s_base_mva
         k = np.arange(n_br)

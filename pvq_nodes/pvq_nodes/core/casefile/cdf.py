@@ -419,7 +419,11 @@ def _write_cdf(network: Network, out: Path) -> Path:
                                 out, None, "bus name")
         lines.append(line)
     lines += ["-999", f"BRANCH DATA FOLLOWS                         {len(network.branches)} ITEMS"]
-    for br in network.branches:
+    for k, br in enumerate(network.branches):
+        if br.g_pu:
+            raise CaseFileError(f"branch {k + 1} ({br.from_bus}-{br.to_bus}) has shunt conductance "
+                                f"g_pu={br.g_pu:g}, which the CDF format cannot hold; write a MATPOWER file",
+                                out, None, "branch G")
         is_line = br.tap_ratio == 1.0 and br.shift_deg == 0.0
         lines.append(" ".join([f"{br.from_bus:>4d}", f"{br.to_bus:>4d}", "1", "1", "1", "0" if is_line else "1",
                                _fmt_exp(br.r_pu), _fmt_exp(br.x_pu), _fmt_exp(br.b_pu), _fmt(br.rate_mva), "0",

@@ -137,6 +137,10 @@ def _mp_statements(ctx: _Context, lines: Sequence[str]) -> tuple[dict[str, tuple
                     tokens = row_text.replace(",", " ").split()
                     if tokens:
                         current.rows.append((line, tokens))
+            else:                          # a cell array: its quoted strings, one row per string
+                for match in _STRING_RE.finditer(body.replace("''", "\0")):
+                    text = match.group(1) if match.group(1) is not None else match.group(2)
+                    current.rows.append((line, [text.replace("\0", "'")]))
             if end >= 0:
                 rest = code[end + 1:].lstrip()
                 if rest.startswith(";"):
@@ -184,6 +188,38 @@ def _mp_statements(ctx: _Context, lines: Sequence[str]) -> tuple[dict[str, tuple
     return scalars, matrices
 
 
+def _mp_bus_names(ctx: _Context, matrices: dict[str, _Matrix], bus_line: dict[int, int]) -> dict[int, str]:
+    """MATPOWER's optional ``mpc.bus_name`` cell array (one quoted name per ``mpc.bus`` row), by bus number."""
+    if "bus_name" not in matrices:
+        return {}
+    matrix = matrices["bus_name"]
+    if len(matrix.rows) != len(bus_line):
+        raise ctx.error(f"{len(matrix.rows)} names but mpc.bus has {len(bus_line)} rows; give one name per bus",
+                        matrix.start_line, "mpc.bus_name")
+    return {number: tokens[0] for number, (_, tokens) in zip(bus_line, matrix.rows)}
+
+
+def _mp_branch_g(ctx: _Context, matrices: dict[str, _Matrix], n_branch_rows: int) -> list[float]:
+    """pvq's ``mpc.branch_g`` column (one value per ``mpc.branch`` row: the branch's total shunt conductance,
+    per unit, as pandapower's BR_G), or zeros when the file has none. MATPOWER itself ignores the field."""
+    if "branch_g" not in matrices:
+        return [0.0] * n_branch_rows
+    matrix = matrices["branch_g"]
+    if len(matrix.rows) != n_branch_rows:
+        raise ctx.error(f"{len(matrix.rows)} rows but mpc.branch has {n_branch_rows}; give one value per branch",
+                        matrix.start_line, "mpc.branch_g")
+    values = []
+    for line, tokens in matrix.rows:
+        if len(tokens) != 1:
+            raise ctx.error(f"row has {len(tokens)} columns; expected 1 (the branch's shunt conductance)", line,
+                            "mpc.branch_g")
+        value = _number(ctx, tokens[0], line, "mpc.branch_g")
+        _check_range(ctx, value >= 0, f"shunt conductance must not be negative, got {tokens[0]}", line,
+                     "mpc.branch_g")
+        values.append(value)
+    return values
+
+
 def _mp_matrix(ctx: _Context, matrices: dict[str, _Matrix], name: str, n_lines: int) -> list[tuple[int, list[str]]]:
     columns = _MATRIX_COLUMNS[name]
     if name not in matrices:
@@ -212,7 +248,8 @@ def read_matpower(path: str | os.PathLike[str]) -> Network:
     branches and generators (``STATUS`` 0) are dropped. A ratio of 0 means 1 (a line). Voltage limits come from
     ``VMIN``/``VMAX``; the voltage of a PV or reference bus with a generator is the generator's ``VG``.
 
-    Buses are named ``Bus<number>``. A generator at the reference bus is the substation (no rating); any other
+    Buses are named from ``mpc.bus_name`` when the file has it, else ``Bus<number>``; ``mpc.branch_g`` (pvq's,
+    one value per branch row) gives branch shunt conductances. A generator at the reference bus is the substation (no rating); any other
     generator is an inverter whose ``s_rating_mva`` is its ``PMAX``: a PV inverter's real-power limit equals
     its apparent-power rating (no rating when ``PMAX`` is not positive and finite).
 
@@ -308,7 +345,9 @@ def read_matpower(path: str | os.PathLike[str]) -> Network:
 
     # ---- branches
     branches: list[Branch] = []
-    for line, tokens in _mp_matrix(ctx, matrices, "branch", n_lines):
+    branch_rows = _mp_matrix(ctx, matrices, "branch", n_lines)
+    shunt_g = _mp_branch_g(ctx, matrices, len(branch_rows))
+    for row, (line, tokens) in enumerate(branch_rows):
         where = "mpc.branch {}"
         ends = []
         for c in (F_BUS, T_BUS):
@@ -329,13 +368,14 @@ def read_matpower(path: str | os.PathLike[str]) -> Network:
         _check_range(ctx, values[TAP] >= 0, f"ratio must not be negative, got {tokens[TAP]}", line,
                      where.format("TAP"))
         branches.append(Branch(ends[0], ends[1], r_pu=values[BR_R], x_pu=values[BR_X], b_pu=values[BR_B],
-                               rate_mva=values[RATE_A], tap_ratio=values[TAP] if values[TAP] != 0 else 1.0,
+                               g_pu=shunt_g[row], rate_mva=values[RATE_A], tap_ratio=values[TAP] if values[TAP] != 0 else 1.0,
                                shift_deg=values[SHIFT]))
 
+    names = _mp_bus_names(ctx, matrices, bus_line)
     buses = []
     for _, number, bus_type, values in bus_values:
         v_pu = gen_vg.get(number, values[VM]) if bus_type in (_MP_PV, _MP_REF) else values[VM]
-        buses.append(Bus(number, f"Bus{number}", _MP_BUS_KIND[bus_type], base_kv=values[BASE_KV], v_pu=v_pu,
+        buses.append(Bus(number, names.get(number, f"Bus{number}"), _MP_BUS_KIND[bus_type], base_kv=values[BASE_KV], v_pu=v_pu,
                          angle_deg=values[VA], p_load_mw=values[PD], q_load_mvar=values[QD],
                          g_shunt_mw=values[GS], b_shunt_mvar=values[BS], v_min_pu=values[VMIN],
                          v_max_pu=values[VMAX]))
@@ -345,9 +385,9 @@ def read_matpower(path: str | os.PathLike[str]) -> Network:
 def write_matpower(network: Network, path: str | os.PathLike[str]) -> Path:
     """Write ``network`` as a MATPOWER version 2 case file (all numbers final, per unit / MW; no code).
 
-    Reading it back with :func:`read_matpower` gives the same network, except what the format cannot hold:
-    bus names (read back as ``Bus<number>``) and an inverter rating different from its ``p_max_mw`` (read back
-    as ``p_max_mw``). The function name is the file name, made a valid MATLAB identifier.
+    Reading it back with :func:`read_matpower` gives the same network, except what the format cannot hold: an
+    inverter rating different from its ``p_max_mw`` (read back as ``p_max_mw``). Bus names other than
+    ``Bus<number>`` go into MATPOWER's ``mpc.bus_name``; branch shunt conductances into ``mpc.branch_g``. The function name is the file name, made a valid MATLAB identifier.
 
     :returns: the path written.
     :raises CaseFileError: the file cannot be written.
@@ -395,7 +435,17 @@ def _write_matpower(network: Network, out: Path) -> Path:
         row = [str(br.from_bus), str(br.to_bus), _fmt(br.r_pu), _fmt(br.x_pu), _fmt(br.b_pu), _fmt(br.rate_mva),
                "0", "0", _fmt(0.0 if is_line else br.tap_ratio), _fmt(br.shift_deg), "1", "-360", "360"]
         lines.append("\t" + "\t".join(row) + ";")
-    lines += ["];", "", "%%-----  OPF Data  -----%%", "%% generator cost data (unused by pvq)",
+    lines += ["];"]
+    if any(bus.name != f"Bus{bus.number}" for bus in network.buses):
+        lines += ["", "%% bus names", "mpc.bus_name = {"]
+        lines += ["\t'" + bus.name.replace("'", "''") + "';" for bus in network.buses]
+        lines += ["};"]
+    if any(br.g_pu for br in network.branches):
+        lines += ["", "%% branch shunt conductance, p.u. (pvq extension, as pandapower's BR_G: a transformer's",
+                  "%% magnetising losses, half at each end; MATPOWER ignores this field)", "mpc.branch_g = ["]
+        lines += [f"\t{_fmt(br.g_pu)};" for br in network.branches]
+        lines += ["];"]
+    lines += ["", "%%-----  OPF Data  -----%%", "%% generator cost data (unused by pvq)",
               "%\t2\tstartup\tshutdown\tn\tc(n-1)\t...\tc0", "mpc.gencost = ["]
     lines += ["\t2\t0\t0\t3\t0\t0\t0;" for _ in network.generators]
     lines += ["];"]

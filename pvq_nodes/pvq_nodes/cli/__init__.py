@@ -15,6 +15,7 @@ COMMAND_MODULES = (
     "pvq_nodes.cli.plant_cmd",     # plant curve, plant step
     "pvq_nodes.cli.run_cmd",       # run
     "pvq_nodes.cli.scenario_cmd",  # scenario generate, scenario check
+    "pvq_nodes.cli.case_cmd",      # case import
     "pvq_nodes.cli.keys_cmd",      # keys create, keys show, keys check
     "pvq_nodes.cli.breaker_cmd",   # breaker (signed breaker operations)
     "pvq_nodes.cli.topic_cmd",     # topic list, topic echo, topic hz

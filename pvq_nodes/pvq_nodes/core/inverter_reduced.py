@@ -39,6 +39,11 @@ class ReducedPlantParams:
             raise PlantParameterError(f"i_max_pu={self.i_max_pu!r} must be >= 1 (the rating must be reachable)")
 
 
+def _no_loss(p_w: float, q_var: float, v_pcc_pu: float) -> float:
+    """A plant given its AC output has no further losses to subtract."""
+    return 0.0
+
+
 class ReducedPlant:
     """One reduced plant (same interface as :class:`~pvq_nodes.core.inverter_model.DetailedPlant`).
 
@@ -68,25 +73,37 @@ class ReducedPlant:
         return self.params.r_loss_pu * (p_w * p_w + q_var * q_var) / (self._s_base_w * v_pcc_pu * v_pcc_pu)
 
     def step(self, dt_s: float, *, irradiance_w_m2: float, temperature_c: float, v_pcc_pu: float,
-             q_cmd_mvar: float) -> PlantOutput:
+             q_cmd_mvar: float, p_available_mw: float | None = None) -> PlantOutput:
         """Advance by ``dt_s`` with inputs held (equations in docs/models.md).
+
+        With ``p_available_mw`` (a measured AC output, e.g. a SimBench profile) the array is not used: the plant
+        delivers that real power at the PCC, within its limits, and ``irradiance_w_m2``/``temperature_c`` are
+        ignored (``v_dc_v`` is NaN).
 
         :raises PlantInputError: an input out of range.
         """
-        check_step_inputs(dt_s, irradiance_w_m2, temperature_c, v_pcc_pu, q_cmd_mvar)
         prm = self.params
-        p_mpp, v_mpp = self._table.point(irradiance_w_m2, temperature_c)
+        if p_available_mw is None:
+            check_step_inputs(dt_s, irradiance_w_m2, temperature_c, v_pcc_pu, q_cmd_mvar)
+            p_mpp, v_mpp = self._table.point(irradiance_w_m2, temperature_c)
+            loss = self._loss_w
+        else:
+            check_step_inputs(dt_s, 0.0, 25.0, v_pcc_pu, q_cmd_mvar)
+            if not (math.isfinite(p_available_mw) and p_available_mw >= 0.0):
+                raise PlantInputError(f"p_available_mw={p_available_mw!r} must be a finite number >= 0")
+            p_mpp, v_mpp = p_available_mw * 1e6, math.nan
+            loss = _no_loss
         s_lim = power_limit_mva(prm.s_rating_mva, prm.i_max_pu, v_pcc_pu) * 1e6
         q_cmd = q_cmd_mvar * 1e6
         p, q = self._p_w, self._q_var
         if not self._initialized:           # steady state for the first inputs
             p, q = p_mpp, 0.0
             for _ in range(20):
-                p = min(p_mpp - self._loss_w(p, q, v_pcc_pu), s_lim)
+                p = min(p_mpp - loss(p, q, v_pcc_pu), s_lim)
                 q_av = math.sqrt(max(s_lim * s_lim - p * p, 0.0))
                 q = min(max(q_cmd, -q_av), q_av)
             self._initialized = True
-        p_target = min(p_mpp - self._loss_w(p, q, v_pcc_pu), s_lim)
+        p_target = min(p_mpp - loss(p, q, v_pcc_pu), s_lim)
         p += (p_target - p) * -math.expm1(-dt_s / prm.p_time_constant_s)
         p = min(p, s_lim)                   # the limit acts at once (a PCC voltage dip)
         q_av = math.sqrt(max(s_lim * s_lim - p * p, 0.0))

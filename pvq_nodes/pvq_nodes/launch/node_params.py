@@ -123,6 +123,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                     "telemetry_period_s": float(scenario.telemetry_period_s),
                     "irradiance_t_s": irr_t, "irradiance_w_m2": irr_v,
                     "temperature_t_s": tmp_t, "temperature_c": tmp_v,
+                    **_p_available(plant),
                     "fallback_mode": str(fallback.mode),
                     "reversion_timeout_s": float(fallback.reversion_timeout_s),
                     "ramp_time_s": float(fallback.ramp_time_s),
@@ -223,6 +224,14 @@ def recorded_topics(scenario: Scenario) -> list[str]:
 def _json(value: Any) -> str:
     """Compact JSON (no spaces), the form of the JSON string parameters."""
     return json.dumps(value, separators=(",", ":"), allow_nan=False)
+
+
+def _p_available(plant: Any) -> dict[str, Any]:
+    """The inverter's ``p_available_*`` parameters: its AC output profile when the scenario gives ``p_mw``."""
+    if plant.p_mw is None:
+        return {}
+    t_s, p_mw = profile_points(plant.p_mw)
+    return {"p_available_t_s": t_s, "p_available_mw": p_mw}
 
 
 def _zero_wall_time(params: dict[str, Any], kind: str, lockstep: bool) -> None:

@@ -154,6 +154,14 @@ class InverterNode(PacedNode):
         tmp_v = declare_double_array(self, "temperature_c", "cell temperature at the breakpoints, C",
                                      default=(25.0,), min_value=MIN_CELL_TEMPERATURE_C,
                                      max_value=MAX_CELL_TEMPERATURE_C)
+        p_av_t = declare_double_array(self, "p_available_t_s", "breakpoint times of the AC output profile, s")
+        p_av_v = declare_double_array(self, "p_available_mw", "the plant's available AC real power, MW, in place "
+                                      "of the PV array (empty: the array model)", default=(), min_value=0.0,
+                                      max_value=1000.0)
+        self._p_available = (profile_from_params(self, "p_available_t_s", p_av_t, "p_available_mw", p_av_v)
+                             if p_av_v else None)
+        if self._p_available is not None and model != "reduced":
+            raise config_error(self, "p_available_mw", f"needs model 'reduced' (the {model} model drives a PV array)")
         self._irradiance = profile_from_params(self, "irradiance_t_s", irr_t, "irradiance_w_m2", irr_v)
         self._temperature = profile_from_params(self, "temperature_t_s", tmp_t, "temperature_c", tmp_v)
         self._plant = self._make_plant(model, p_rated_mw, response_time_s)
@@ -333,8 +341,9 @@ class InverterNode(PacedNode):
         if dt_s <= 0.0:
             return
         dt_s = min(dt_s, MAX_DT_S)
-        irradiance = self._irradiance.value(now_s)
-        temperature = self._temperature.value(now_s)
+        p_available = None if self._p_available is None else self._p_available.value(now_s)
+        irradiance = self._irradiance.value(now_s) if p_available is None else math.nan
+        temperature = self._temperature.value(now_s) if p_available is None else math.nan
         v_pcc = min(max(self._v_pcc_pu, MIN_V_PCC_PU), MAX_V_PCC_PU)
         if v_pcc != self._v_pcc_pu:
             self._log_once("v_range", f"PCC voltage {self._v_pcc_pu:.4g} pu is outside the model's range; "
@@ -350,8 +359,12 @@ class InverterNode(PacedNode):
                     f"{LINK_TEXT.get(decision.link_state, decision.link_state)})")
             self._last_mode = decision.control_mode
         try:
-            out = self._plant.step(dt_s, irradiance_w_m2=irradiance, temperature_c=temperature,
-                                   v_pcc_pu=v_pcc, q_cmd_mvar=decision.q_setpoint_mvar)
+            if p_available is None:
+                out = self._plant.step(dt_s, irradiance_w_m2=irradiance, temperature_c=temperature,
+                                       v_pcc_pu=v_pcc, q_cmd_mvar=decision.q_setpoint_mvar)
+            else:
+                out = self._plant.step(dt_s, irradiance_w_m2=0.0, temperature_c=25.0, v_pcc_pu=v_pcc,
+                                       q_cmd_mvar=decision.q_setpoint_mvar, p_available_mw=p_available)
         except PlantInputError as exc:
             self._log_once("step", f"plant step refused its inputs: {exc}")
             return

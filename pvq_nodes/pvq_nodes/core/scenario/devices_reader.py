@@ -7,6 +7,7 @@ sit on the slack bus; a load without ``branches`` meters its case-file load.
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import replace
 from typing import Any, Mapping
@@ -28,7 +29,9 @@ IRRADIANCE_MAX_W_M2 = 2000.0
 TEMPERATURE_RANGE_C = (-60.0, 100.0)
 _BREAKER_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}")
 _PLANT_KEYS = ("bus", "s_rating_mva", "p_rated_mw", "model", "response_time_s", "irradiance_w_m2",
-               "temperature_c", "fallback")
+               "temperature_c", "p_mw", "fallback")
+#: what ``p_mw`` (the plant's AC output given directly) replaces
+_ARRAY_KEYS = ("irradiance_w_m2", "temperature_c", "p_rated_mw")
 _LOAD_KEYS = ("bus", "branches", "schedule", "interlocks", "profile")
 _WEATHER_KEYS = ("tmy", "day", "from_hour", "tilt_deg", "azimuth_deg")
 #: the inline form of a load profile (the other form names a table file: profile_table)
@@ -92,8 +95,8 @@ def read_weather(value: Any, plants: tuple[PlantSpec, ...], ctx: FieldReader) ->
     for k, v in enumerate(day.temperature_c.values):
         if not TEMPERATURE_RANGE_C[0] <= v <= TEMPERATURE_RANGE_C[1]:
             raise ctx.error(at, f"hour {k}: cell temperature {v:.1f} C is outside the plant models' range")
-    plants = tuple(replace(p, irradiance_w_m2=day.irradiance_w_m2, temperature_c=day.temperature_c)
-                   for p in plants)
+    plants = tuple(p if p.p_mw is not None else replace(p, irradiance_w_m2=day.irradiance_w_m2,
+                                                         temperature_c=day.temperature_c) for p in plants)
     return plants, f"{path.name}: {day.site}"
 
 
@@ -107,7 +110,14 @@ def read_plants(value: Any, case: Network, ctx: FieldReader, *, weather: bool = 
     seen: dict[int, int] = {}
     for i, entry in enumerate(entries):
         at = ("plants", i)
-        raw = ctx.mapping(entry, at, _PLANT_KEYS, required=("bus",) if weather else ("bus", "irradiance_w_m2"))
+        direct = isinstance(entry, Mapping) and "p_mw" in entry
+        raw = ctx.mapping(entry, at, _PLANT_KEYS,
+                          required=("bus",) if weather or direct else ("bus", "irradiance_w_m2"))
+        if direct:
+            clash = [key for key in _ARRAY_KEYS if key in raw]
+            if clash:
+                raise ctx.error(at + (clash[0],), "p_mw gives the plant's AC output directly, in place of the PV "
+                                                  "array; give either p_mw or irradiance_w_m2/temperature_c/p_rated_mw")
         bus = _bus(raw["bus"], at + ("bus",), case, ctx)
         if bus == slack:
             raise ctx.error(at + ("bus",), f"bus {bus} is the slack (substation) bus; a plant must be elsewhere")
@@ -145,8 +155,17 @@ def read_plants(value: Any, case: Network, ctx: FieldReader, *, weather: bool = 
                                    IRRADIANCE_MAX_W_M2, "W/m2")
         temperature = _read_profile(raw.get("temperature_c", DEFAULT_TEMPERATURE_C), at + ("temperature_c",),
                                     ctx, *TEMPERATURE_RANGE_C, "C")
+        p_mw = None
+        if direct:
+            if model is not PlantModel.REDUCED:
+                raise ctx.error(at + ("model",), f"p_mw needs the reduced model (the {model.value} model has a "
+                                                 f"PV array and DC side to drive), got {model.value!r}")
+            p_mw = _read_profile(raw["p_mw"], at + ("p_mw",), ctx, 0.0, math.inf, "MW")
+            if p_mw.maximum > s_rating * (1.0 + 1e-9):
+                raise ctx.error(at + ("p_mw",), f"must be <= s_rating_mva = {format_number(s_rating)} MW, got "
+                                                f"{format_number(p_mw.maximum)}")
         plants.append(PlantSpec(bus=bus, s_rating_mva=s_rating, p_rated_mw=p_rated, irradiance_w_m2=irradiance,
-                                temperature_c=temperature, model=model, response_time_s=response))
+                                temperature_c=temperature, model=model, response_time_s=response, p_mw=p_mw))
     return tuple(plants)
 
 

@@ -139,6 +139,9 @@ class PlantSpec:
     fallback: FallbackSpec = dc_field(default_factory=FallbackSpec)   # the top-level fallback + its overrides
     command_deadline_s: float = 0.375      # QoS deadline of the inverter's command subscription
     liveliness_lease_s: float = 1.0        # liveliness lease of its telemetry writer (the run's one value)
+    #: the plant's available AC real power, MW (``p_mw``: a measured output such as SimBench's), in place of the
+    #: PV array driven by irradiance and temperature
+    p_mw: Profile | None = None
 
     @property
     def node_name(self) -> str:

@@ -64,16 +64,23 @@ def scenario_summary_text(scenario: Scenario) -> str:
                  + (f"; weather {scenario.weather} (plane-of-array irradiance, cell temperature)"
                     if scenario.weather else ""))
     for p in scenario.plants:
-        lines.append(f"  bus {p.bus}: S {p.s_rating_mva:g} MVA, P rated {p.p_rated_mw:g} MW, {p.model.value} model "
-                     f"(tau {p.response_time_s:g} s); irradiance {_profile_text(p.irradiance_w_m2, 'W/m2')}; "
-                     f"temperature {_profile_text(p.temperature_c, 'C')}")
+        if p.p_mw is not None:
+            lines.append(f"  bus {p.bus}: S {p.s_rating_mva:g} MVA, {p.model.value} model (tau {p.response_time_s:g} "
+                         f"s); AC output P {_profile_text(p.p_mw, 'MW')}")
+        else:
+            lines.append(f"  bus {p.bus}: S {p.s_rating_mva:g} MVA, P rated {p.p_rated_mw:g} MW, {p.model.value} "
+                         f"model (tau {p.response_time_s:g} s); irradiance "
+                         f"{_profile_text(p.irradiance_w_m2, 'W/m2')}; temperature {_profile_text(p.temperature_c, 'C')}")
         if p.fallback != scenario.fallback or p.command_deadline_s != scenario.plants[0].command_deadline_s:
             lines.append(f"    fallback {_fallback_text(p.fallback)}; command deadline {p.command_deadline_s:g} s")
     lines.append(f"loads     {len(scenario.loads)} metered")
     for ld in scenario.loads:
         power = f"{ld.initial_p_mw:g} MW {ld.initial_q_mvar:+g} Mvar"
-        lines.append(f"  bus {ld.bus}: {power} constant (case-file load, no breakers)" if ld.from_case
-                     else f"  bus {ld.bus}: initially {power}")
+        if ld.p_profile is not None and ld.q_profile is not None:
+            lines.append(f"  bus {ld.bus}: P {_profile_text(ld.p_profile, 'MW')}; Q {_profile_text(ld.q_profile, 'Mvar')}")
+        else:
+            lines.append(f"  bus {ld.bus}: {power} constant (case-file load, no breakers)" if ld.from_case
+                         else f"  bus {ld.bus}: initially {power}")
         for b in ld.branches:
             lines.append(f"    {b.breaker}: {b.p_mw:g} MW {b.q_mvar:+g} Mvar, {'closed' if b.closed else 'open'}")
         for op in sorted(ld.schedule, key=lambda o: o.at_s):

@@ -55,7 +55,7 @@ class ScenarioClockNode(Node):
         self._rtf = declare_double(self, "real_time_factor", 1.0, "sim seconds per wall second",
                                    min_value=0.0, min_exclusive=True, max_value=1000.0)
         clock_step_s = declare_double(self, "clock_step_s", 0.005, "sim time between /clock samples, s",
-                                      min_value=1e-6, max_value=10.0)
+                                      min_value=1e-6, max_value=3600.0)
         self._expected_subscribers = declare_int(
             self, "expected_subscribers", 0,
             "subscriptions of other nodes /clock must have before the clock starts", min_value=0,

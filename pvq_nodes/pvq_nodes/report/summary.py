@@ -126,6 +126,7 @@ class DispatchSample:
     load_q_mvar: tuple[float, ...]
     alarm: int = 0
     alarm_text: str = ""
+    objective_losses_kw: float = math.nan  # the losses the dispatch's OPF found (NaN: none reported)
     #: telemetry refused by the dispatcher so far, by input and kind (DispatcherStatus.refusal_*)
     refusals: dict[str, dict[str, int]] = field(default_factory=dict)
 
@@ -217,6 +218,7 @@ def series_from_messages(messages: Iterable[tuple[str, Any]]) -> RunSeries:
                 q_cmd_mvar=_floats(msg, "q_cmd_mvar", topic), load_bus=_ints(msg, "load_bus", topic),
                 load_p_mw=_floats(msg, "load_p_mw", topic), load_q_mvar=_floats(msg, "load_q_mvar", topic),
                 alarm=int(_get(msg, "alarm", topic)), alarm_text=str(_get(msg, "alarm_text", topic)),
+                objective_losses_kw=float(getattr(msg, "objective_losses_kw", math.nan)),
                 refusals=_refusals(msg)))
         elif topic == SCENARIO_PROGRESS:
             series.progress_s.append(float(_get(msg, "data", topic)))
@@ -319,6 +321,7 @@ def dispatch_record(d: DispatchSample) -> dict[str, Any]:
         "success": d.success,
         "enabled": d.enabled,
         "solve_ms": d.solve_ms,
+        "objective_losses_kw": d.objective_losses_kw if math.isfinite(d.objective_losses_kw) else None,
         "alarm": d.alarm,
         "alarm_text": d.alarm_text,
     }

@@ -88,7 +88,7 @@ def _build_scenario(data: Any, path: Path, ctx: FieldReader, *, read_keystore: b
     duration_s = ctx.number(top["duration_s"], ("duration_s",), gt=0.0)
     rtf = ctx.number(top.get("real_time_factor", DEFAULT_REAL_TIME_FACTOR), ("real_time_factor",), gt=0.0)
     pace = _read_pace(top.get("pace"), duration_s, ctx)
-    clock_step_s = ctx.number(top.get("clock_step_s", DEFAULT_CLOCK_STEP_S), ("clock_step_s",), gt=0.0)
+    clock_step_s = ctx.number(top.get("clock_step_s", DEFAULT_CLOCK_STEP_S), ("clock_step_s",), gt=0.0, le=3600.0)
     if clock_step_s > duration_s:
         raise ctx.error(("clock_step_s",), f"must be <= duration_s = {format_number(duration_s)}, "
                                            f"got {format_number(clock_step_s)}")

@@ -73,3 +73,13 @@ def test_launch_environment_names_the_profile_and_keeps_the_callers():
     assert launch_environment(5, base={"PATH": "/bin"})[PROFILES_FILE_VAR] == str(PROFILE_PATH)
     kept = launch_environment(5, base={PROFILES_FILE_VAR: "/etc/site/dds.xml"})
     assert kept[PROFILES_FILE_VAR] == "/etc/site/dds.xml"
+
+
+@pytest.mark.parametrize("n_devices, period_ns", [(0, 1_000_000), (5, 1_000_000), (100, 5_000_000),
+                                                   (184, 9_200_000), (1000, 20_000_000)])
+def test_the_lockstep_heartbeat_grows_with_the_devices_within_its_bounds(n_devices, period_ns):
+    from pvq_nodes.process.contract import lockstep_heartbeat_ns, lockstep_profile_text
+
+    assert lockstep_heartbeat_ns(n_devices) == period_ns
+    text = lockstep_profile_text(period_ns)
+    assert text.count(f"<nanosec>{period_ns}</nanosec></heartbeat_period>") == 1

@@ -295,12 +295,19 @@ def test_the_capacity_check_applies_to_realtime_only(tmp_path):
 
 
 def test_lockstep_runs_get_the_fast_acknowledgement_profile_realtime_ones_pvqs_own(tmp_path):
-    from pvq_nodes.process.contract import LOCKSTEP_PROFILE_PATH, PROFILE_PATH, PROFILES_FILE_VAR
+    from pvq_nodes.launch.session import prepare
+    from pvq_nodes.process.contract import (LOCKSTEP_PROFILE_NAME, LOCKSTEP_PROFILE_PATH, PROFILE_PATH,
+                                            PROFILES_FILE_VAR)
 
     base = {k: v for k, v in os.environ.items() if k != PROFILES_FILE_VAR}
     lock = load_scenario("variable_load", overrides={"pace": "lockstep"})
-    assert plan_run(lock, tmp_path / "a", domain_id=120, base_env=base).env[PROFILES_FILE_VAR] == \
-        str(LOCKSTEP_PROFILE_PATH)
+    plan = plan_run(lock, tmp_path / "a", domain_id=120, base_env=base)
+    assert plan.env[PROFILES_FILE_VAR] == str(tmp_path / "a" / LOCKSTEP_PROFILE_NAME)
+    prepare(plan)
+    # 5 devices: the shortest period, 1 ms; the shipped profile otherwise unchanged
+    written = (tmp_path / "a" / LOCKSTEP_PROFILE_NAME).read_text()
+    assert "<heartbeat_period><sec>0</sec><nanosec>1000000</nanosec></heartbeat_period>" in written
+    assert written == LOCKSTEP_PROFILE_PATH.read_text()
     real = plan_run(load_scenario("variable_load"), tmp_path / "b", domain_id=120, base_env=base)
     assert real.env[PROFILES_FILE_VAR] == str(PROFILE_PATH)
     assert "heartbeat_period" in LOCKSTEP_PROFILE_PATH.read_text() and "heartbeat" not in PROFILE_PATH.read_text()

@@ -18,8 +18,8 @@ from pvq_nodes.core.attacks import COVERT_KINDS, PHYSICS_PLANE_KINDS
 from pvq_nodes.core.fault_events import NetworkAction, ProcessEvent
 from pvq_nodes.core.names import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
 from pvq_nodes.core.scenario import DispatchMode, Scenario
-from pvq_nodes.process.contract import (LOCKSTEP_PROFILE_PATH, PROFILE_PATH, PROFILES_FILE_VAR, launch_environment,
-                                        physics_domain_id)
+from pvq_nodes.process.contract import (LOCKSTEP_PROFILE_NAME, PROFILE_PATH, PROFILES_FILE_VAR, launch_environment,
+                                        lockstep_heartbeat_ns, lockstep_profile_text, physics_domain_id)
 
 from .netns import TestHosts
 from .process_faults import EventSchedule, EventScheduleError
@@ -180,6 +180,8 @@ class RunPlan:
         opens and closes them), ``None`` for a run without test hosts.
     :ivar network_actions: ``faults.network.actions``, in time order.
     :ivar attackers: one process per ``attacks:`` entry (``attacker_<k>``), started once the clock runs.
+    :ivar dds_profile: a lock-step run's DDS profile (heartbeat period for its size), written by
+        :func:`~pvq_nodes.launch.session.prepare` to the file ``env`` names; "" = none to write.
     """
 
     scenario: Scenario
@@ -196,6 +198,7 @@ class RunPlan:
     test_hosts: TestHosts | None = field(default=None, repr=False, compare=False)
     network_actions: tuple[NetworkAction, ...] = ()
     attackers: tuple[ProcessSpec, ...] = ()
+    dds_profile: str = field(default="", repr=False)   # the lock-step profile to write where env names it
 
     @property
     def node_names(self) -> list[str]:
@@ -275,6 +278,7 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
 
     check_pace(scenario)
     out = Path(out_dir).expanduser().resolve()
+    dds_profile = ""
     scenario = dataclasses.replace(scenario, security=scenario.security.for_run(out / RUN_KEYSTORE_NAME,
                                                                                 new_session_id()))
     domain = default_domain_id() if domain_id is None else int(domain_id)
@@ -283,7 +287,8 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
         # the fast acknowledgement timing in lock-step (docs/lockstep.md, "Transport"), unless the caller's
         # environment names its own profile
         if env.get(PROFILES_FILE_VAR) == str(PROFILE_PATH):
-            env[PROFILES_FILE_VAR] = str(LOCKSTEP_PROFILE_PATH)
+            env[PROFILES_FILE_VAR] = str(out / LOCKSTEP_PROFILE_NAME)
+            dds_profile = lockstep_profile_text(lockstep_heartbeat_ns(len(scenario.plants) + len(scenario.loads)))
     env.setdefault("ROS_LOG_DIR", str(out / "logs" / "ros"))
     params_path = out / "params.yaml"
     bag_dir = out / "bag"
@@ -344,7 +349,8 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
     return RunPlan(scenario=scenario, out_dir=out, params_path=params_path, bag_dir=bag_dir, logs_dir=logs_dir,
                    domain_id=domain, specs=tuple(specs), expected_subscribers=expected,
                    recorder_topics=tuple(recorded), env=env, events=events, test_hosts=test_hosts,
-                   network_actions=actions, attackers=_attacker_specs(scenario, exe, logs_dir, domain))
+                   network_actions=actions, attackers=_attacker_specs(scenario, exe, logs_dir, domain),
+                   dds_profile=dds_profile)
 
 
 def event_schedule(plan: RunPlan) -> EventSchedule:

@@ -1,4 +1,5 @@
-"""The run folder, made before anything starts: the logs folder, the per-run keystore and the params file.
+"""The run folder, made before anything starts: the logs folder, the per-run keystore, a lock-step run's DDS profile
+and the params file.
 
 The run's session id is drawn by :func:`~.plan.plan_run`; :func:`prepare` writes what the nodes read at start.
 """
@@ -7,6 +8,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from pvq_nodes.process.contract import PROFILES_FILE_VAR
+
 from .node_params import write_params_file
 from .plan import RunError, RunPlan, event_schedule
 
@@ -14,7 +17,8 @@ __all__ = ["make_run_keystore", "prepare"]
 
 
 def prepare(plan: RunPlan) -> None:
-    """Create the output folder, the logs folder, the per-run keystore (when the run has one) and the params file.
+    """Create the output folder, the logs folder, the per-run keystore (when the run has one), a lock-step run's
+    DDS profile and the params file.
 
     :raises RunError: the bag folder exists already (the recorder never overwrites), a file cannot be written,
         or a process event cannot be executed.
@@ -25,6 +29,8 @@ def prepare(plan: RunPlan) -> None:
     try:
         plan.logs_dir.mkdir(parents=True, exist_ok=True)
         make_run_keystore(plan)
+        if plan.dds_profile:
+            Path(plan.env[PROFILES_FILE_VAR]).write_text(plan.dds_profile, encoding="utf-8")
         write_params_file(plan.scenario, plan.params_path, output_dir=plan.bag_dir, domain_id=plan.domain_id)
     except OSError as exc:
         raise RunError(f"cannot write the run folder {plan.out_dir}: {exc}") from None

@@ -7,6 +7,7 @@ them. Stdlib only: the launcher imports no ROS code, and no node code imports th
 from __future__ import annotations
 
 import os
+import re
 import signal
 from pathlib import Path
 from typing import Mapping, MutableMapping
@@ -82,10 +83,36 @@ PROFILES_FILE_VAR = "FASTDDS_DEFAULT_PROFILES_FILE"
 #: The Fast DDS participant profile every pvq process starts with.
 PROFILE_PATH = Path(__file__).resolve().parent.parent / "data" / "dds" / "pvq_participant.xml"
 #: The profile of a lock-step run's processes: the same participant, and reliable writers that heartbeat every
-#: 0.25 ms while samples are unacknowledged (readers answer at once), so that waiting for acknowledgements is
+#: 1 ms while samples are unacknowledged (readers answer at once), so that waiting for acknowledgements is
 #: short. Real-time runs keep Fast DDS's timing: a reader that stops answering would make every writer to it
-#: heartbeat at 4 kHz for as long as it does (docs/lockstep.md, "Transport").
+#: heartbeat at 1 kHz for as long as it does (docs/lockstep.md, "Transport"). The launcher writes each lock-step
+#: run a copy with the period :func:`lockstep_heartbeat_ns` gives for its size (:func:`lockstep_profile_text`).
 LOCKSTEP_PROFILE_PATH = PROFILE_PATH.with_name("pvq_lockstep.xml")
+#: The run folder's copy of the lock-step profile, with the run's heartbeat period.
+LOCKSTEP_PROFILE_NAME = "dds_lockstep.xml"
+#: Heartbeat period per field device and its bounds (docs/lockstep.md, "Costs"): every writer with unacknowledged
+#: samples heartbeats to every reader, so a short period that makes the thesis feeder's acknowledgements quick
+#: floods a grid of hundreds of devices (1-MV-rural, 184 devices, 30 one-minute steps: device phase 2,053 ms at
+#: 0.25 ms, 352 ms at 2 ms, 178-285 ms at 5 ms, 114-149 ms at 10 ms; the thesis feeder's 7.1-10.6 ms at 0.25-2 ms,
+#: 23 ms at 20 ms, where acknowledgements wait for the periodic heartbeat).
+HEARTBEAT_NS_PER_DEVICE = 50_000
+HEARTBEAT_NS_RANGE = (1_000_000, 20_000_000)
+_HEARTBEAT_RE = re.compile(r"(<heartbeat_period><sec>0</sec><nanosec>)\d+(</nanosec></heartbeat_period>)")
+
+
+def lockstep_heartbeat_ns(n_devices: int) -> int:
+    """The lock-step heartbeat period for a run of ``n_devices`` field devices, ns."""
+    low, high = HEARTBEAT_NS_RANGE
+    return int(min(max(n_devices * HEARTBEAT_NS_PER_DEVICE, low), high))
+
+
+def lockstep_profile_text(heartbeat_ns: int) -> str:
+    """The lock-step profile (:data:`LOCKSTEP_PROFILE_PATH`) with writers heartbeating every ``heartbeat_ns``."""
+    text = LOCKSTEP_PROFILE_PATH.read_text(encoding="utf-8")
+    out, n = _HEARTBEAT_RE.subn(lambda m: f"{m.group(1)}{int(heartbeat_ns)}{m.group(2)}", text)
+    if n != 1:
+        raise RuntimeError(f"{LOCKSTEP_PROFILE_PATH}: expected one heartbeat_period, found {n}")
+    return out
 
 
 def use_pvq_profile(environ: MutableMapping[str, str] | None = None) -> str:

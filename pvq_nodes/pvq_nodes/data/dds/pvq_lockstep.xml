@@ -17,9 +17,10 @@
   telemetry in the 1.75 s of sim time (3.5 s wall) left after the restart, while the recorder did.
 
   Writers and readers (lock-step pacing, docs/lockstep.md): a reliable writer with unacknowledged samples sends
-  a heartbeat every 0.25 ms (default 3 s) and a reader answers one at once (default 5 ms), so that a writer's
-  wait for the acknowledgement of what it published (rclpy's wait_for_all_acked) takes a quarter millisecond
-  instead of seconds. A writer whose samples are all acknowledged sends no periodic heartbeats.
+  a heartbeat every 1 ms (default 3 s) and a reader answers one at once (default 5 ms), so that a writer's
+  wait for the acknowledgement of what it published (rclpy's wait_for_all_acked) takes about a millisecond
+  instead of seconds. A writer whose samples are all acknowledged sends no periodic heartbeats. The launcher
+  gives each lock-step run a copy with a period for its size, 1 to 20 ms (process/contract.py).
 
   A profile of your own (FASTDDS_DEFAULT_PROFILES_FILE set before pvq starts) replaces this one: give it the
   same property.
@@ -49,7 +50,7 @@
       </rtps>
     </participant>
     <data_writer profile_name="pvq_writer" is_default_profile="true">
-      <times><heartbeat_period><sec>0</sec><nanosec>250000</nanosec></heartbeat_period></times>
+      <times><heartbeat_period><sec>0</sec><nanosec>1000000</nanosec></heartbeat_period></times>
     </data_writer>
     <data_reader profile_name="pvq_reader" is_default_profile="true">
       <times><heartbeat_response_delay><sec>0</sec><nanosec>0</nanosec></heartbeat_response_delay></times>

@@ -189,6 +189,12 @@ def _t(msg: Any, topic: str) -> float:
     return stamp_s(_get(_get(msg, "header", topic), "stamp", topic))
 
 
+def is_series_topic(topic: str) -> bool:
+    """True for a topic whose messages :func:`series_from_messages` reads (the others it only counts)."""
+    return (topic in (GRID_STATE, DISPATCHER_STATUS, SCENARIO_PROGRESS, SECURITY_EVENTS)
+            or any(r.match(topic) for r in (_INVERTER_TELEMETRY, _INVERTER_COMMAND, _METER_TELEMETRY)))
+
+
 def series_from_messages(messages: Iterable[tuple[str, Any]]) -> RunSeries:
     """Sort decoded ``(topic, message)`` pairs of a run into a :class:`RunSeries` (unknown topics are counted only).
 

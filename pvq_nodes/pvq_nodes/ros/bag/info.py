@@ -10,6 +10,9 @@ import yaml
 
 from .errors import BagFormatError, BagNotFoundError
 
+#: PyYAML's safe loader, in C when libyaml is there (a SimBench run's metadata of ~470 topics: 10x faster)
+_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
 METADATA_FILE = "metadata.yaml"
 #: ``custom_data`` keys of a ``metadata.yaml`` rebuilt by :func:`pvq_nodes.ros.bag.recover.recover_bag`.
 RECOVERED_KEY = "pvq_recovered"
@@ -81,7 +84,7 @@ def read_metadata(folder: Path) -> BagInfo:
     """
     metafile = folder / METADATA_FILE
     try:
-        document = yaml.safe_load(metafile.read_text(encoding="utf-8"))
+        document = yaml.load(metafile.read_text(encoding="utf-8"), Loader=_SAFE_LOADER)
         meta = document["rosbag2_bagfile_information"]
         topics = [
             TopicSummary(
@@ -121,7 +124,7 @@ def parse_offered_qos(value: object) -> list[dict]:
     if not value:
         return []
     if isinstance(value, str):  # metadata version <= 8 stores a YAML string
-        value = yaml.safe_load(value) or []
+        value = yaml.load(value, Loader=_SAFE_LOADER) or []
     return list(value)
 
 

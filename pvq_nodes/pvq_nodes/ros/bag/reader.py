@@ -64,8 +64,13 @@ class EmbeddedReader:
             raise BagFormatError(f"cannot decode a {msgtype} message: {type(exc).__name__}: {exc}") from exc
 
 
-def read_messages(path: str | Path, topics: Sequence[str] | None = None) -> Iterator[tuple[BagMessage, object]]:
+def read_messages(path: str | Path, topics: Sequence[str] | None = None, *,
+                  scan: bool = False) -> Iterator[tuple[BagMessage, object]]:
     """Yield ``(message, reader)`` for every message of the bag (of ``topics`` when given), in time order.
+
+    ``scan``: read an MCAP bag record by record (:func:`scan_mcap`) even when it is closed, as an unclosed one
+    is; rosbags' reader parses every topic's QoS text when it opens a bag, which for the few hundred topics
+    of a SimBench run took 3x the whole scan (benchmarks/RESULTS.md, "Real days").
 
     ``reader.deserialize(raw, msgtype)`` decodes with the definitions embedded in the bag (``reader`` is the
     open ``rosbags.highlevel.AnyReader``, or an :class:`EmbeddedReader` for a bag whose MCAP file was not
@@ -84,7 +89,7 @@ def read_messages(path: str | Path, topics: Sequence[str] | None = None) -> Iter
                            f"(topics: {', '.join(sorted(known)) or 'none'})")
     mcaps = [folder / name for name in info.files] if info.files else sorted(folder.glob("*.mcap"))
     unclosed = any(not mcap_is_closed(p) for p in mcaps if p.suffix == ".mcap")
-    if info.storage_id == "mcap" and (unclosed or not (folder / METADATA_FILE).is_file()):
+    if info.storage_id == "mcap" and (scan or unclosed or not (folder / METADATA_FILE).is_file()):
         yield from _read_unclosed(folder, mcaps, topics)  # rosbags needs both a footer and metadata.yaml
         return
     try:

@@ -143,7 +143,12 @@ def embedded_typestore(channels: Iterable[McapChannel]) -> Typestore:
     """
     types: dict = {}
     missing: list[str] = []
+    seen: set[tuple[str, str, str]] = set()
     for channel in channels:
+        schema = (channel.schema_encoding, channel.msgtype, channel.schema_data)
+        if schema in seen:          # hundreds of topics share a dozen types: parse each definition once
+            continue
+        seen.add(schema)
         try:
             found = _types_of_channel(channel)
         except (TypesysError, ValueError, IndexError) as exc:

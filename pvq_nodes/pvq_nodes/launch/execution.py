@@ -405,9 +405,14 @@ def _report(plan: RunPlan, result: RunResult, *, plots: bool, stream: TextIO | N
                   if plan.test_hosts is not None else {})})
     write_summary(result.summary, plan.out_dir)
     if plots:
+        from pvq_nodes.report.day_plots import is_study, plot_study
         from pvq_nodes.report.plots import plot_run
-        result.figures = plot_run(series, plan.out_dir, title=scenario.name, duration_s=scenario.duration_s,
-                                  substation_bus=substation)
+        if is_study(series):        # hundreds of devices: the grid as a whole, not a figure per device
+            result.figures = plot_study(series, scenario.case, plan.out_dir, title=scenario.name,
+                                        duration_s=scenario.duration_s)
+        else:
+            result.figures = plot_run(series, plan.out_dir, title=scenario.name, duration_s=scenario.duration_s,
+                                      substation_bus=substation)
     result.series = series
 
 

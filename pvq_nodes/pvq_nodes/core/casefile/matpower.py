@@ -249,8 +249,8 @@ def read_matpower(path: str | os.PathLike[str]) -> Network:
     ``VMIN``/``VMAX``; the voltage of a PV or reference bus with a generator is the generator's ``VG``.
 
     Buses are named from ``mpc.bus_name`` when the file has it, else ``Bus<number>``; ``mpc.branch_g`` (pvq's,
-    one value per branch row) gives branch shunt conductances. A generator at the reference bus is the substation (no rating); any other
-    generator is an inverter whose ``s_rating_mva`` is its ``PMAX``: a PV inverter's real-power limit equals
+    one value per branch row) gives branch shunt conductances. A generator at the reference bus is the
+    substation (no rating); any other generator is an inverter whose ``s_rating_mva`` is its ``PMAX``: a PV inverter's real-power limit equals
     its apparent-power rating (no rating when ``PMAX`` is not positive and finite).
 
     :raises CaseFileError: any problem in the file, naming the line and field.
@@ -368,15 +368,15 @@ def read_matpower(path: str | os.PathLike[str]) -> Network:
         _check_range(ctx, values[TAP] >= 0, f"ratio must not be negative, got {tokens[TAP]}", line,
                      where.format("TAP"))
         branches.append(Branch(ends[0], ends[1], r_pu=values[BR_R], x_pu=values[BR_X], b_pu=values[BR_B],
-                               g_pu=shunt_g[row], rate_mva=values[RATE_A], tap_ratio=values[TAP] if values[TAP] != 0 else 1.0,
-                               shift_deg=values[SHIFT]))
+                               g_pu=shunt_g[row], rate_mva=values[RATE_A],
+                               tap_ratio=values[TAP] if values[TAP] != 0 else 1.0, shift_deg=values[SHIFT]))
 
     names = _mp_bus_names(ctx, matrices, bus_line)
     buses = []
     for _, number, bus_type, values in bus_values:
         v_pu = gen_vg.get(number, values[VM]) if bus_type in (_MP_PV, _MP_REF) else values[VM]
-        buses.append(Bus(number, names.get(number, f"Bus{number}"), _MP_BUS_KIND[bus_type], base_kv=values[BASE_KV], v_pu=v_pu,
-                         angle_deg=values[VA], p_load_mw=values[PD], q_load_mvar=values[QD],
+        buses.append(Bus(number, names.get(number, f"Bus{number}"), _MP_BUS_KIND[bus_type],
+                         base_kv=values[BASE_KV], v_pu=v_pu, angle_deg=values[VA], p_load_mw=values[PD], q_load_mvar=values[QD],
                          g_shunt_mw=values[GS], b_shunt_mvar=values[BS], v_min_pu=values[VMIN],
                          v_max_pu=values[VMAX]))
     return _build_network(ctx, ctx.path.stem, s_base_mva, buses, branches, gens)
@@ -387,7 +387,8 @@ def write_matpower(network: Network, path: str | os.PathLike[str]) -> Path:
 
     Reading it back with :func:`read_matpower` gives the same network, except what the format cannot hold: an
     inverter rating different from its ``p_max_mw`` (read back as ``p_max_mw``). Bus names other than
-    ``Bus<number>`` go into MATPOWER's ``mpc.bus_name``; branch shunt conductances into ``mpc.branch_g``. The function name is the file name, made a valid MATLAB identifier.
+    ``Bus<number>`` go into MATPOWER's ``mpc.bus_name``; branch shunt conductances into ``mpc.branch_g``. The
+    function name is the file name, made a valid MATLAB identifier.
 
     :returns: the path written.
     :raises CaseFileError: the file cannot be written.

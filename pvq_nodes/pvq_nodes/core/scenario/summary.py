@@ -70,14 +70,16 @@ def scenario_summary_text(scenario: Scenario) -> str:
         else:
             lines.append(f"  bus {p.bus}: S {p.s_rating_mva:g} MVA, P rated {p.p_rated_mw:g} MW, {p.model.value} "
                          f"model (tau {p.response_time_s:g} s); irradiance "
-                         f"{_profile_text(p.irradiance_w_m2, 'W/m2')}; temperature {_profile_text(p.temperature_c, 'C')}")
+                         f"{_profile_text(p.irradiance_w_m2, 'W/m2')}; "
+                         f"temperature {_profile_text(p.temperature_c, 'C')}")
         if p.fallback != scenario.fallback or p.command_deadline_s != scenario.plants[0].command_deadline_s:
             lines.append(f"    fallback {_fallback_text(p.fallback)}; command deadline {p.command_deadline_s:g} s")
     lines.append(f"loads     {len(scenario.loads)} metered")
     for ld in scenario.loads:
         power = f"{ld.initial_p_mw:g} MW {ld.initial_q_mvar:+g} Mvar"
         if ld.p_profile is not None and ld.q_profile is not None:
-            lines.append(f"  bus {ld.bus}: P {_profile_text(ld.p_profile, 'MW')}; Q {_profile_text(ld.q_profile, 'Mvar')}")
+            lines.append(f"  bus {ld.bus}: P {_profile_text(ld.p_profile, 'MW')}; "
+                         f"Q {_profile_text(ld.q_profile, 'Mvar')}")
         else:
             lines.append(f"  bus {ld.bus}: {power} constant (case-file load, no breakers)" if ld.from_case
                          else f"  bus {ld.bus}: initially {power}")

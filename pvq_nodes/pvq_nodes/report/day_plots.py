@@ -22,13 +22,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402 - the backend must be chosen first
 
 from ..core.network import Network  # noqa: E402
+from .plots import _save  # noqa: E402 - one way to write a figure for every report
 from .summary import RunSeries  # noqa: E402
 
 __all__ = ["MAX_DEVICE_FIGURES", "feeder_depth", "is_study", "plot_study"]
 
 #: More field devices than this: a run gets the study figures (one figure per device would be hundreds).
 MAX_DEVICE_FIGURES = 12
-_DPI = 110
 _SIZE_IN = (9.0, 4.0)
 _HOURS_FROM_S = 7200.0
 
@@ -68,13 +68,6 @@ def _figure(title: str, ylabel: str, xlabel: str):
     ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3)
     return fig, ax
-
-
-def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=_DPI)
-    plt.close(fig)
-    return path
 
 
 def plot_study(series: RunSeries, network: Network, out_dir: str | Path, *, title: str = "",

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 pp = pytest.importorskip("pandapower")
+pn = pytest.importorskip("pandapower.networks")
 sb = pytest.importorskip("simbench")
 
 from pvq_nodes.core.casefile import CaseFileError, read_matpower, write_matpower  # noqa: E402
@@ -55,6 +56,15 @@ def test_simbench_grid_gives_pandapowers_power_flow(nets, code):
     g_total = sum(br.g_pu for br in case.network.branches) * case.network.s_base_mva * 1e3
     assert g_total == pytest.approx(float(net.trafo.pfe_kw.sum()), rel=1e-3)
     assert case.network.slack_bus.v_pu == pytest.approx(float(net.ext_grid.vm_pu.iloc[0]))
+
+
+def test_a_pandapower_network_gives_pandapowers_power_flow():
+    """CIGRE's MV benchmark with PV and wind (pandapower.networks): one substation, two 25 MVA transformers
+    (Dyn1, 30 degrees), open loop switches, eight PV plants and a wind turbine."""
+    net = pn.create_cigre_network_mv(with_der="pv_wind")
+    case = import_pandapower(net)
+    assert len(case.network.inverters) == 8 and sum(len(r) for r in case.fixed.values()) == 1
+    assert_same_power_flow(net, case)
 
 
 def test_mv_rural_keeps_its_structure(nets):

@@ -123,11 +123,10 @@ def _scaled(table: Any, rows: tuple[int, ...], column: str) -> float:
 def _rating(sgens: Any, row: int) -> float:
     """An sgen's apparent-power rating: ``sn_mva``, or ``|p_mw|`` when that is missing."""
     sn = float(sgens.at[row, "sn_mva"]) if "sn_mva" in sgens else math.nan
-    return sn if math.isfinite(sn) and sn > 0 else abs(float(sgens.at[row, "p_mw"]) * float(sgens.at[row, "scaling"]
-                                                                                     if "scaling" in sgens else 1.0))
+    return sn if math.isfinite(sn) and sn > 0 else abs(_scaled(sgens, (row,), "p_mw"))
 
 
-def _without_phase_shifts(branches: list[Branch], slack: int, n_bus: int, notes: list[str],
+def _without_phase_shifts(branches: list[Branch], slack: int, notes: list[str],
                           source: Path | None) -> tuple[list[Branch], dict[int, float]]:
     """The branches with every phase shift set to 0, and each bus's angle offset (degrees, pandapower's angle
     minus pvq's), when no loop of the network closes through a net shift (a radial grid, or parallel
@@ -247,11 +246,10 @@ def import_pandapower(net_or_path: Any, *, name: str | None = None) -> Pandapowe
                        _DEFAULT_BUS.v_min_pu, max)
         v_max = _limit([float(net.bus.at[b, "max_vm_pu"]) for b in pd_buses if "max_vm_pu" in net.bus],
                        _DEFAULT_BUS.v_max_pu, min)
-        p_mw = (_scaled(net.load, loads.get(number, ()), "p_mw") - _scaled(sgens, fixed.get(number, ()), "p_mw")
-                + (_scaled(net.storage, storage.get(number, ()), "p_mw") if storage else 0.0))
-        q_mvar = (_scaled(net.load, loads.get(number, ()), "q_mvar")
-                  - _scaled(sgens, fixed.get(number, ()), "q_mvar")
-                  + (_scaled(net.storage, storage.get(number, ()), "q_mvar") if storage else 0.0))
+        p_mw, q_mvar = (_scaled(net.load, loads.get(number, ()), column)
+                        - _scaled(sgens, fixed.get(number, ()), column)
+                        + (_scaled(net.storage, storage.get(number, ()), column) if storage else 0.0)
+                        for column in ("p_mw", "q_mvar"))
         row = bus_rows[k]
         buses.append(Bus(number, names[0] if names else f"Bus{number}",
                          BusKind.SLACK if number == slack else BusKind.PQ, base_kv=float(row[9]),
@@ -265,7 +263,7 @@ def import_pandapower(net_or_path: Any, *, name: str | None = None) -> Pandapowe
         branches.append(Branch(int(row[0]) + 1, int(row[1]) + 1, r_pu=float(row[2]), x_pu=float(row[3]),
                                b_pu=float(row[4]), g_pu=float(g), rate_mva=float(row[5]), tap_ratio=tap,
                                shift_deg=float(row[9])))
-    branches, angle_offset_deg = _without_phase_shifts(branches, slack, n_bus, notes, source)
+    branches, angle_offset_deg = _without_phase_shifts(branches, slack, notes, source)
     generators = [Generator(slack, p_max_mw=math.inf, p_min_mw=-math.inf, q_max_mvar=math.inf,
                             q_min_mvar=-math.inf)]
     for number, s_mva in ratings.items():

@@ -147,7 +147,7 @@ def test_mode_plugin_in_a_scenario_reaches_the_dispatcher_and_bad_ones_are_named
     import os
 
     from pvq_nodes.core.scenario import ScenarioError, load_scenario
-    from pvq_nodes.launch.node_params import node_parameters
+    from pvq_nodes.launch.node_params import node_parameters, recorded_topics
 
     monkeypatch.chdir(tmp_path)
     (tmp_path / "here_controller.py").write_text("class Mine:\n    def __init__(self, network, options): pass\n"
@@ -160,6 +160,13 @@ def test_mode_plugin_in_a_scenario_reaches_the_dispatcher_and_bad_ones_are_named
     assert json.loads(params["controller_options"]) == {"curve": [1, 2], "gain": 2}
     assert str(tmp_path) in params["controller_path"].split(os.pathsep)          # the working directory
     assert "controller" not in node_parameters(load_scenario("variable_load"))["opf_dispatcher"]["ros__parameters"]
+    # the curves of plants whose fallback is volt_var are recorded from t = 0; no curve topic otherwise
+    curves = {"/inverter/bus3/volt_var_curve", "/inverter/bus5/volt_var_curve"}
+    assert not curves & set(recorded_topics(s))
+    vv = load_scenario("variable_load", overrides={"dispatch.mode": "plugin", "dispatch.controller": OPF,
+                                                   "fallback.mode": "volt_var"})
+    assert curves <= set(recorded_topics(vv))
+    assert not curves & set(recorded_topics(load_scenario("variable_load", overrides={"fallback.mode": "volt_var"})))
     for overrides, field, words in (
             ({"dispatch.mode": "plugin"}, "dispatch", "mode plugin needs controller"),
             ({"dispatch.controller": OPF}, "dispatch.controller", "only for dispatch.mode plugin"),

@@ -46,9 +46,11 @@ def test_a_cut_inverter_regulates_on_the_last_curve_the_opf_set(tmp_path: Path):
     assert summary["result"] == "ok", summary["degraded_reasons"]
     bag = out / "bag"
     curves = messages(bag, "/inverter/bus5/volt_var_curve")
-    # a dispatch every 0.25 s; the recorder finds the topic once the first curve is out, so it may miss a few
-    assert len(curves) >= 4, len(curves)
+    # a curve at every dispatch until Bus5 counts as unavailable, all recorded: the writers exist (and are
+    # recorded) from t = 0
     by_dispatch = {d["dispatch_id"]: d for d in summary["dispatches"]}
+    ids = [c.dispatch_id for c in curves]
+    assert ids == list(range(1, len(ids) + 1)) and _t(curves[-1].issue_time) > CUT_FROM_S, ids
     for c in curves:                               # each through its dispatch's Qcmd for Bus5 at V2
         q_cmd = by_dispatch[c.dispatch_id]["q_cmd_mvar"]["5"]
         assert c.q_pct[1] == pytest.approx(100.0 * q_cmd / 0.5, abs=1e-6), (c.dispatch_id, list(c.q_pct))

@@ -11,18 +11,25 @@ and newer by ``(issue_time, sequence)`` than the last. No ROS; time is an argume
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Iterable
 
 from .command_gate import NS_PER_S, _gate_refusal
 from .local_control import VOLT_VAR_Q_MAX_PCT, FallbackSpec, FallbackSpecError
 
-__all__ = ["DEFAULT_SLOPE_PCT_PER_PU", "MIN_SPAN_PU", "SPAN_PU", "CurveGate", "CurveUpdate", "curve_through"]
+__all__ = ["DEFAULT_SLOPE_PCT_PER_PU", "MIN_SPAN_PU", "SPAN_PU", "CurveGate", "CurveUpdate", "curve_receivers",
+           "curve_through"]
 
 #: the droop of IEEE 1547-2018 category B's default curve: 44 % of S over 0.06 pu (V1 0.92 -> V2 0.98)
 DEFAULT_SLOPE_PCT_PER_PU = 44.0 / 0.06
 #: how far the curve's end points sit from the operating voltage at most (pu), and at least (a Q at its limit)
 SPAN_PU = 0.06
 MIN_SPAN_PU = 0.001
+
+
+def curve_receivers(fallbacks: Iterable[tuple[int, FallbackSpec]]) -> list[int]:
+    """The plants a plug-in controller may send curves to: those whose fallback is ``volt_var`` (``(bus, spec)``
+    pairs in, buses out, in order). Their curve writers exist from the start, so a recorder has them from t = 0."""
+    return [int(bus) for bus, spec in fallbacks if spec.mode == "volt_var"]
 
 
 def curve_through(v_pu: float, q_pct: float, slope_pct_per_pu: float = DEFAULT_SLOPE_PCT_PER_PU

@@ -21,8 +21,9 @@ from pvq_nodes.core.auth import controller_device
 from pvq_nodes.core.faults import LinkFaultTable, LinkImpairment
 from pvq_nodes.core.names import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
 from pvq_nodes.core.profiles import profile_points
-from pvq_nodes.core.scenario import Scenario
+from pvq_nodes.core.scenario import DispatchMode, Scenario
 from pvq_nodes.core.scenario.yaml_dialect import EXP_FLOAT_RE, ScenarioLoader
+from pvq_nodes.core.volt_var_curve import curve_receivers
 from pvq_nodes.process.contract import physics_domain_id
 from pvq_nodes.ros import topics
 
@@ -209,7 +210,8 @@ def recorded_topics(scenario: Scenario) -> list[str]:
     """The topics whose publishers start before the clock, which the recorder must record from t = 0: the grid
     state, the security events, each device's physical injection and telemetry, the commands, setpoint and
     status (in mode local nobody publishes the dispatcher's; in mode external the controller publishes the
-    commands, and a setpoint only if it sends one: the recorder takes that when it appears)."""
+    commands, and a setpoint only if it sends one: the recorder takes that when it appears), and in mode plugin
+    the Volt-VAR curves of the plants whose fallback is ``volt_var``."""
     local = not scenario.dispatch.commanded
     recorded = [topics.GRID_STATE, topics.SECURITY_EVENTS]
     recorded += [topics.SUBSTATION_SETPOINT, topics.DISPATCHER_STATUS] if scenario.dispatch.runs_dispatcher else []
@@ -218,6 +220,9 @@ def recorded_topics(scenario: Scenario) -> list[str]:
         recorded += [] if local else [topics.inverter_command(plant.bus)]
     for load in scenario.loads:
         recorded += [topics.meter_telemetry(load.bus), topics.physics_load(load.bus)]
+    if scenario.dispatch.mode is DispatchMode.PLUGIN and scenario.dispatch.enabled:
+        recorded += [topics.inverter_volt_var_curve(bus)
+                     for bus in curve_receivers((p.bus, p.fallback) for p in scenario.plants)]
     return recorded
 
 

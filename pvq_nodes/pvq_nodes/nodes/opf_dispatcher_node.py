@@ -40,6 +40,7 @@ from pvq_nodes.core.network import NetworkError
 from pvq_nodes.core.security_events import (KIND_INCOMPATIBLE_WRITER, KIND_TELEMETRY_DELAYED,
                                             KIND_TELEMETRY_REFUSED, telemetry_refusal_is_security)
 from pvq_nodes.core.telemetry_lag import LagWatch, lag_tolerance_s
+from pvq_nodes.core.volt_var_curve import curve_receivers
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.command_wire import CommandEncoder, setpoint_msg
 from pvq_nodes.ros.curve_sender import CurveSender
@@ -204,7 +205,8 @@ class OpfDispatcherNode(PacedNode):
         self._command_pubs = {bus: self.create_publisher(ReactivePowerCommand, topics.inverter_command(bus),
                                                          command_qos) for bus in plant_buses}
         self._command_encoder = CommandEncoder()
-        self._curves = CurveSender(self, self._signer)
+        self._curves = CurveSender(self, self._signer,
+                                   curve_receivers(fallbacks.items()) if controller is not None else ())
         self._setpoint_pub = self.create_publisher(VoltageSetpoint, topics.SUBSTATION_SETPOINT, command_qos)
         self._status_pub = self.create_publisher(DispatcherStatus, topics.DISPATCHER_STATUS, STATUS_QOS)
 

@@ -125,6 +125,8 @@ def test_heavy_load_gives_full_support_as_in_the_thesis(dispatcher, network):
     oracle = OpfProblem(network).solve(p_inv_mw={3: 0.0, 5: 0.0}, loads=HEAVY)
     assert outcome.objective_losses_kw == pytest.approx(oracle.losses_mw * 1e3, abs=1e-4)
     assert outcome.v_substation_pu == pytest.approx(oracle.v_substation_pu, abs=1e-6)
+    assert sorted(outcome.opf_v_pu) == [b.number for b in network.buses]
+    assert outcome.opf_v_pu == pytest.approx(dict(oracle.v_pu), abs=1e-6)
     assert outcome.iterations > 0 and outcome.solve_ms > 0
     assert outcome.inputs.inverter_age_s == {3: pytest.approx(0.01), 5: pytest.approx(0.01)}
 
@@ -175,7 +177,7 @@ def test_opf_failure_before_any_success_holds_zero_and_case_voltage(network):
     d = Dispatcher(network, PLANTS, MONITORED, problem=build_opf(network))
     d.book.record_meter(6, 100.0, 10.0, 0.1)
     outcome = d.dispatch(0.25)
-    assert outcome.q_cmd_mvar == {3: 0.0, 5: 0.0}
+    assert outcome.q_cmd_mvar == {3: 0.0, 5: 0.0} and outcome.opf_v_pu == {}
     assert outcome.v_substation_pu == network.slack_bus.v_pu
     # The most severe alarm wins; the text still names the missing inputs.
     assert outcome.alarm == DispatchAlarm.OPF_FAILED

@@ -6,7 +6,8 @@ profile row in force at each recorded /grid/state stamp (simbench's ``get_absolu
 
 * Qcmd 0 (``dispatch.mode=zero``), the substation at its setpoint: the hour's energy losses equal the oracle's
   over the same samples within 0.1 %, and every sample's voltages within 1e-6 pu.
-* OPF: each dispatch replayed in runpp (its inputs, its Q commands) gives the losses the OPF reported.
+* OPF: each dispatch replayed in runpp (its inputs, its Q commands) gives the losses the OPF reported and, at
+  every bus, the voltage it found (``/dispatcher/status`` ``opf_v_pu``), within 1e-6 pu.
 """
 
 from __future__ import annotations
@@ -92,6 +93,7 @@ def test_every_opf_dispatch_replays_in_pandapower(window, tmp_path):
     summary = run(path, tmp_path / "opf")
     dispatches = summary["dispatches"]
     assert len(dispatches) == int(DURATION_S / 60.0)
+    status = {m.dispatch_id: m for m in messages(tmp_path / "opf" / "bag", "/dispatcher/status")}
     by_name = {str(net.bus.at[b, "name"]): b for b in net.bus.index}
     buses = {b.number: by_name[b.name] for b in load_scenario(path).case.buses}
     for d in dispatches:
@@ -108,3 +110,7 @@ def test_every_opf_dispatch_replays_in_pandapower(window, tmp_path):
         pp.runpp(net, calculate_voltage_angles=True, tolerance_mva=1e-10)
         losses_kw = 1e3 * float(net.res_line.pl_mw.sum() + net.res_trafo.pl_mw.sum())
         assert d["objective_losses_kw"] == pytest.approx(losses_kw, abs=1e-6), d["dispatch_id"]
+        opf_v = dict(zip(status[d["dispatch_id"]].opf_bus, status[d["dispatch_id"]].opf_v_pu))
+        assert sorted(opf_v) == sorted(buses)
+        for bus, v in opf_v.items():
+            assert v == pytest.approx(float(net.res_bus.vm_pu.at[buses[int(bus)]]), abs=1e-6), (d["dispatch_id"], bus)

@@ -20,6 +20,8 @@ float64 solve_ms               # wall time of the OPF solve
 float64 cycle_ms               # wall time from the dispatch tick to the last command published
 float64 objective_losses_kw    # optimal active losses
 float64 v_substation_pu        # substation voltage setpoint issued
+uint32[] opf_bus               # every bus of the feeder, with the voltage the OPF found there (parallel arrays;
+float64[] opf_v_pu             #   empty when this dispatch has no OPF solution: disabled, failed, plug-in)
 uint32[] inverter_bus
 float64[] inverter_p_mw        # the PV real power used as input
 float64[] inverter_input_age_s # age of each PV input (-1 = none, the case file value was used)

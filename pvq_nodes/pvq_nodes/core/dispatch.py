@@ -108,6 +108,7 @@ class DispatchOutcome:
     :ivar alarm: the most severe alarm.
     :ivar alarm_text: every alarm and note of this dispatch, ``"; "``-separated (empty when all is well).
     :ivar volt_var: Volt-VAR curves a plug-in set this dispatch, ``{bus: (V1..V4, Q1..Q4 %)}`` (to be sent).
+    :ivar opf_v_pu: the voltage magnitude at every bus of this dispatch's OPF solution (empty: none).
     """
 
     dispatch_id: int
@@ -124,6 +125,7 @@ class DispatchOutcome:
     alarm: DispatchAlarm
     alarm_text: str
     volt_var: Mapping[int, tuple[tuple[float, ...], tuple[float, ...]]] = field(default_factory=dict)
+    opf_v_pu: Mapping[int, float] = field(default_factory=dict)
 
 
 class Dispatcher:
@@ -457,6 +459,7 @@ class Dispatcher:
         problems: list[str] = []
         alarm = DispatchAlarm.NONE
         curves: dict[int, tuple[tuple[float, ...], tuple[float, ...]]] = {}
+        opf_v_pu: dict[int, float] = {}
         if not self._enabled:
             q_cmd = {bus: 0.0 for bus in self._plants}
             v_sub = self._case_v_substation_pu
@@ -508,6 +511,7 @@ class Dispatcher:
                 v_sub = float(result.v_substation_pu)
                 success, status, iterations = True, result.status, result.iterations
                 solve_ms, losses_kw = result.solve_ms, result.losses_mw * 1e3
+                opf_v_pu = {int(bus): float(v) for bus, v in result.v_pu.items()}
                 self._held_q_mvar, self._held_v_pu = dict(q_cmd), v_sub
         self._issued_q_mvar = {bus: float(q) for bus, q in q_cmd.items()}
         for bus in self._plants:
@@ -533,7 +537,7 @@ class Dispatcher:
             dispatch_id=self._dispatch_id, now_s=float(now_s), enabled=self._enabled, inputs=inputs,
             q_cmd_mvar=q_cmd, v_substation_pu=v_sub, success=success, solver_status=status,
             iterations=int(iterations), solve_ms=float(solve_ms), objective_losses_kw=float(losses_kw),
-            alarm=alarm, alarm_text="; ".join(problems), volt_var=curves,
+            alarm=alarm, alarm_text="; ".join(problems), volt_var=curves, opf_v_pu=opf_v_pu,
         )
 
 

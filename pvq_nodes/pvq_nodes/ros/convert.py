@@ -272,6 +272,8 @@ def dispatcher_status_msg(outcome: DispatchOutcome, *, stamp: TimeMsg, cycle_ms:
     msg.cycle_ms = float(cycle_ms)
     msg.objective_losses_kw = float(outcome.objective_losses_kw)
     msg.v_substation_pu = float(outcome.v_substation_pu)
+    msg.opf_bus = [int(b) for b in outcome.opf_v_pu]
+    msg.opf_v_pu = [float(v) for v in outcome.opf_v_pu.values()]
     msg.inverter_bus = [int(b) for b in inputs.plant_buses]
     msg.inverter_p_mw = [float(inputs.p_inv_mw[b]) for b in inputs.plant_buses]
     msg.inverter_input_age_s = [float(inputs.inverter_age_s[b]) for b in inputs.plant_buses]

@@ -7,7 +7,7 @@ import math
 import pytest
 
 from pvq_nodes.core.network import radial_feeder
-from pvq_nodes.report.day_plots import MAX_DEVICE_FIGURES, feeder_depth, is_study, plot_study
+from pvq_nodes.report.day_plots import MAX_DEVICE_FIGURES, feeder_depth, is_study, plot_study, profile_states
 from pvq_nodes.report.summary import GridSample, InverterSample, MeterSample, RunSeries
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -61,3 +61,27 @@ def test_a_plant_without_headroom_shows_zero_not_a_division_by_zero(tmp_path, q_
     series.inverters[2] = [InverterSample(s.t_s, 2, 0.5, 0.0, 0.0, 0.5, q_available, 1.0, math.nan, 1)
                            for s in series.inverters[2]]
     assert (tmp_path / "plant_q_heatmap.png") in plot_study(series, radial_feeder(20, seed=1), tmp_path)
+
+
+def test_the_voltage_profile_shows_the_times_asked_for():
+    grid = study_series(2, 2).grid                        # samples every 600 s over 3 h
+    picks = profile_states(grid, (0.0, 4000.0, 99999.0), 3600.0)
+    assert [s.t_s for s in picks.values()] == [0.0, 3600.0, 10800.0]      # the state in force at each
+    assert list(picks) == ["at 0 h", "at 1.111 h", "at 27.78 h"]
+    default = profile_states(grid)
+    assert default["lowest voltage"] is min(grid, key=lambda s: min(s.v_pu))
+    assert default["middle of the run"] is grid[len(grid) // 2]
+
+
+def test_a_scenario_chooses_the_profile_times(tmp_path):
+    from pvq_nodes.core.scenario import ScenarioError, load_scenario
+
+    assert load_scenario("variable_load").profile_at_s == ()
+    s = load_scenario("variable_load", overrides={"report.profile_at_s": [0.5, 1.5]})
+    assert s.profile_at_s == (0.5, 1.5)
+    for value, field, words in (([3.0], "report.profile_at_s[0]", "must be <= 2"),
+                                ("noon", "report.profile_at_s", "must be a list of sim times"),
+                                (["x"], "report.profile_at_s[0]", "must be a number")):
+        with pytest.raises(ScenarioError, match=words) as info:
+            load_scenario("variable_load", overrides={"report.profile_at_s": value})
+        assert info.value.field == field

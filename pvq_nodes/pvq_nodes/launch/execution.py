@@ -409,7 +409,7 @@ def _report(plan: RunPlan, result: RunResult, *, plots: bool, stream: TextIO | N
         from pvq_nodes.report.plots import plot_run
         if is_study(series):        # hundreds of devices: the grid as a whole, not a figure per device
             result.figures = plot_study(series, scenario.case, plan.out_dir, title=scenario.name,
-                                        duration_s=scenario.duration_s)
+                                        duration_s=scenario.duration_s, profile_at_s=scenario.profile_at_s)
         else:
             result.figures = plot_run(series, plan.out_dir, title=scenario.name, duration_s=scenario.duration_s,
                                       substation_bus=substation)

@@ -4,7 +4,7 @@
 and highest bus voltage at each sample against the tightest bus limits), ``utility_pq.png`` (the substation's P
 and Q), ``plant_q_heatmap.png`` (each plant's Q as a share of what its capability left it, -1..1, against
 time) and ``voltage_profile.png`` (bus voltages against their distance in branches from the substation, at the
-samples of the day's lowest and highest voltage and the middle of the run). :func:`is_study` says when a run
+sim times asked for, else at the samples of the day's lowest and highest voltage and the middle of the run). :func:`is_study` says when a run
 gets these instead of :func:`~pvq_nodes.report.plots.plot_run`'s per-device figures. Time axes are in hours
 from two hours of sim time on. Generator convention for plants and the utility.
 """
@@ -23,9 +23,9 @@ import matplotlib.pyplot as plt  # noqa: E402 - the backend must be chosen first
 
 from ..core.network import Network  # noqa: E402
 from .plots import _save  # noqa: E402 - one way to write a figure for every report
-from .summary import RunSeries  # noqa: E402
+from .summary import GridSample, RunSeries  # noqa: E402
 
-__all__ = ["MAX_DEVICE_FIGURES", "feeder_depth", "is_study", "plot_study"]
+__all__ = ["MAX_DEVICE_FIGURES", "feeder_depth", "is_study", "plot_study", "profile_states"]
 
 #: More field devices than this: a run gets the study figures (one figure per device would be hundreds).
 MAX_DEVICE_FIGURES = 12
@@ -71,8 +71,10 @@ def _figure(title: str, ylabel: str, xlabel: str):
 
 
 def plot_study(series: RunSeries, network: Network, out_dir: str | Path, *, title: str = "",
-               duration_s: float | None = None) -> list[Path]:
-    """Write the study figures of one run into ``out_dir``; returns their paths (none without grid states)."""
+               duration_s: float | None = None, profile_at_s: Sequence[float] = ()) -> list[Path]:
+    """Write the study figures of one run into ``out_dir``; returns their paths (none without grid states).
+    ``profile_at_s``: the sim times of the voltage profiles (the grid state in force at each: the last sample
+    at or before it)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     grid = [s for s in series.grid if s.v_pu]
@@ -107,8 +109,7 @@ def plot_study(series: RunSeries, network: Network, out_dir: str | Path, *, titl
         written.append(_heatmap(series, plants, unit, xlabel, prefix, out / "plant_q_heatmap.png"))
 
     depth = feeder_depth(network)
-    picks = {"lowest voltage": min(grid, key=lambda s: min(s.v_pu)), "highest voltage":
-             max(grid, key=lambda s: max(s.v_pu)), "middle of the run": grid[len(grid) // 2]}
+    picks = profile_states(grid, profile_at_s, unit)
     fig, ax = _figure(f"{prefix}voltage along the feeder", "voltage magnitude (pu)",
                       "distance from the substation (branches)")
     for label, sample in picks.items():
@@ -120,6 +121,21 @@ def plot_study(series: RunSeries, network: Network, out_dir: str | Path, *, titl
     ax.legend(loc="best", fontsize="small")
     written.append(_save(fig, out / "voltage_profile.png"))
     return written
+
+
+def profile_states(grid: Sequence[GridSample], profile_at_s: Sequence[float] = (), unit_s: float = 1.0
+                   ) -> dict[str, GridSample]:
+    """The grid samples the voltage profile shows, by legend label: at each of ``profile_at_s`` the one in
+    force (the last at or before it; the first when none is), else the lowest and highest voltage and the
+    middle of the run. ``unit_s``: the labels' time unit (3600 = hours)."""
+    if not profile_at_s:
+        return {"lowest voltage": min(grid, key=lambda s: min(s.v_pu)), "highest voltage":
+                max(grid, key=lambda s: max(s.v_pu)), "middle of the run": grid[len(grid) // 2]}
+    picks = {}
+    for t_s in profile_at_s:
+        before = [s for s in grid if s.t_s <= t_s + 1e-9]
+        picks[f"at {t_s / unit_s:.4g} {'h' if unit_s > 1 else 's'}"] = before[-1] if before else grid[0]
+    return picks
 
 
 def _heatmap(series: RunSeries, plants: list[int], unit: float, xlabel: str, prefix: str, path: Path) -> Path:

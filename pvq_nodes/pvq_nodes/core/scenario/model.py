@@ -357,6 +357,8 @@ class Scenario:
     real_time_factor_given: bool = False   # ``real_time_factor`` was set by an override (``--rtf``, ``--set``)
     attacks: tuple[Attack, ...] = ()       # ``attacks``: attacker processes of the run (docs/security.md)
     weather: str = ""                      # ``weather``: the TMY file and day the plants take ("" = none)
+    #: ``report.profile_at_s``: sim times of the study figures' voltage profiles (() = the run's extremes)
+    profile_at_s: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "pace", Pace(self.pace))

@@ -35,7 +35,8 @@ V_SUBSTATION_RANGE_PU = (0.8, 1.2)            # a plausibility limit rather than
 _NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")
 _TOP_KEYS = ("name", "description", "network", "duration_s", "real_time_factor", "clock_step_s",
              "telemetry_period_s", "solver_period_s", "v_substation_pu", "dispatch", "plants", "loads",
-             "fallback", "faults", "processes", "security", "pace", "attacks", "weather")
+             "fallback", "faults", "processes", "security", "pace", "attacks", "weather",
+             "report")
 
 DEFAULT_CLOCK_STEP_S = 0.005
 DEFAULT_TELEMETRY_PERIOD_S = 0.02
@@ -129,9 +130,24 @@ def _build_scenario(data: Any, path: Path, ctx: FieldReader, *, read_keystore: b
                     processes=read_processes(top.get("processes"), events, ctx),
                     security=read_security(top.get("security"), path, name, plants, ctx, read_keystore,
                                            meter_buses=[ld.bus for ld in loads], controller=dispatch.external),
+                    profile_at_s=_read_report(top.get("report"), duration_s, ctx),
                     pace=pace, real_time_factor_given=ctx.is_overridden(["real_time_factor"]), weather=weather,
                     attacks=read_attacks(top.get("attacks"), plants, loads, duration_s, ctx,
                                          monitored=dispatch.monitored_loads, link_faults=link_faults))
+
+
+def _read_report(value: Any, duration_s: float, ctx: FieldReader) -> tuple[float, ...]:
+    """``report``: ``profile_at_s``, the sim times (0..duration_s, s) at which a study run's
+    ``voltage_profile.png`` shows the feeder; absent, the samples of its lowest and highest voltage and its
+    middle."""
+    if value is None:
+        return ()
+    report = ctx.mapping(value, ("report",), ("profile_at_s",))
+    if report.get("profile_at_s") is None:
+        return ()
+    at = ("report", "profile_at_s")
+    times = ctx.sequence(report["profile_at_s"], at, "sim times (s)")
+    return tuple(ctx.number(t, at + (k,), ge=0.0, le=duration_s) for k, t in enumerate(times))
 
 
 def _read_pace(value: Any, duration_s: float, ctx: FieldReader) -> Pace:

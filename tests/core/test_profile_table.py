@@ -49,10 +49,36 @@ def test_bad_tables_name_the_file_row_and_column(tmp_path: Path, text, column, m
     with pytest.raises(TableError) as info:
         table_profile(TableSpec(path), column)
     assert str(path) in str(info.value) and message in str(info.value), str(info.value)
-    with pytest.raises(TableError, match="only CSV tables"):
-        table_profile(TableSpec(_csv(tmp_path, text, "loads.parquet")), column)
+    with pytest.raises(TableError, match="cannot read the Parquet table"):
+        table_profile(TableSpec(_csv(tmp_path, text, "loads.parquet")), column)       # CSV text, Parquet name
+    with pytest.raises(TableError, match=r"CSV files \(.csv, with a header row\) or Parquet files"):
+        table_profile(TableSpec(_csv(tmp_path, text, "loads.xlsx")), column)
     with pytest.raises(TableError, match="cannot read the table"):
         table_profile(TableSpec(tmp_path / "missing.csv"), column)
+
+
+def test_a_parquet_table_gives_what_the_same_csv_gives(tmp_path: Path):
+    import datetime as dt
+
+    pa = pytest.importorskip("pyarrow")
+    import pyarrow.parquet as pq
+
+    csv_path = _csv(tmp_path)
+    seconds = tmp_path / "loads.parquet"
+    pq.write_table(pa.table({"t_s": [0, 900, 1800], "p4_mw": [3.0, 2.0, 2.5], "q4_mvar": [1.7, 1.0, 0.5]}), seconds)
+    for hold in ("linear", "step"):
+        assert table_profile(TableSpec(seconds, hold=hold), "p4_mw") == table_profile(TableSpec(csv_path, hold=hold),
+                                                                                      "p4_mw")
+    start = dt.datetime(2016, 6, 1, 12, 0, tzinfo=dt.timezone.utc)
+    stamped = tmp_path / "stamped.parquet"
+    pq.write_table(pa.table({"time": [start + dt.timedelta(minutes=15 * k) for k in range(3)],
+                             "p": [1.0, None, 3.0]}), stamped)
+    with pytest.raises(TableError, match=r"row 3, column 'p': '' is not a number"):
+        table_profile(TableSpec(stamped, time_column="time"), "p")
+    pq.write_table(pa.table({"time": [start.replace(tzinfo=None) + dt.timedelta(minutes=15 * k) for k in range(3)],
+                             "p": [1.0, 2.0, 3.0]}), stamped)
+    profile = table_profile(TableSpec(stamped, time_column="time", start="2016-06-01T12:15:00Z"), "p")
+    assert profile.t_s == (-900.0, 0.0, 900.0) and profile.value(0.0) == 2.0        # naive stamps are UTC
 
 
 def _scenario(tmp_path: Path, **changes) -> Path:

@@ -1,4 +1,4 @@
-"""Profiles from table files: a column of a CSV file as a :class:`~pvq_nodes.core.profiles.Profile`.
+"""Profiles from table files: a column of a CSV or Parquet file as a :class:`~pvq_nodes.core.profiles.Profile`.
 
 A scenario may take a device's input from a table instead of inline breakpoints::
 
@@ -9,7 +9,8 @@ A scenario may take a device's input from a table instead of inline breakpoints:
 The time column (``time_column``, default ``t_s``) holds seconds, or ISO 8601 timestamps counted from ``start``
 (default: the first row). ``hold: linear`` interpolates between rows; ``hold: step`` holds each row's value
 until the next row (as SimBench's 15-minute values are meant), written as breakpoints a microsecond before
-each change. ``scale`` multiplies every value. Errors name the file, the column and the row. No ROS.
+each change. ``scale`` multiplies every value. A ``.parquet`` file (read with pyarrow) may hold the times as
+numbers or as timestamps (naive ones are UTC). Errors name the file, the column and the row. No ROS.
 """
 
 from __future__ import annotations
@@ -65,7 +66,7 @@ _CACHE: dict[tuple[Path, float], tuple[list[str], list[list[str]]]] = {}
 
 
 def read_columns(path: Path) -> tuple[list[str], list[list[str]]]:
-    """The header and the rows of a CSV file (cached by path and modification time).
+    """The header and the rows of a CSV or Parquet file, as text (cached by path and modification time).
 
     :raises TableError: a file that cannot be read, is empty, has no header or is too long.
     """
@@ -76,13 +77,17 @@ def read_columns(path: Path) -> tuple[list[str], list[list[str]]]:
     cached = _CACHE.get((path, stamp))
     if cached is not None:
         return cached
-    if path.suffix.lower() not in (".csv", ".txt"):
-        raise TableError(f"{path}: only CSV tables are read (a .csv file with a header row)")
-    try:
-        with open(path, newline="", encoding="utf-8") as f:
-            rows = list(csv.reader(f))
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise TableError(f"{path}: cannot read the table: {exc}") from None
+    suffix = path.suffix.lower()
+    if suffix in (".parquet", ".pq"):
+        rows = _parquet_rows(path)
+    elif suffix in (".csv", ".txt"):
+        try:
+            with open(path, newline="", encoding="utf-8") as f:
+                rows = list(csv.reader(f))
+        except (OSError, UnicodeDecodeError, csv.Error) as exc:
+            raise TableError(f"{path}: cannot read the table: {exc}") from None
+    else:
+        raise TableError(f"{path}: tables are CSV files (.csv, with a header row) or Parquet files (.parquet)")
     rows = [r for r in rows if r and any(cell.strip() for cell in r)]
     if len(rows) < 2:
         raise TableError(f"{path}: needs a header row and at least one row of values")
@@ -91,6 +96,33 @@ def read_columns(path: Path) -> tuple[list[str], list[list[str]]]:
     header = [cell.strip() for cell in rows[0]]
     _CACHE[(path, stamp)] = (header, rows[1:])
     return header, rows[1:]
+
+
+def _parquet_rows(path: Path) -> list[list[str]]:
+    """A Parquet file as CSV would give it: the column names, then each row's cells as text (timestamps in
+    ISO 8601, missing values empty)."""
+    try:
+        import pyarrow.parquet as pq
+    except ImportError:
+        raise TableError(f"{path}: reading Parquet needs pyarrow (launch_scripts/setup.sh installs it)") from None
+    try:
+        table = pq.read_table(path)
+    except Exception as exc:   # noqa: BLE001 - pyarrow raises its own errors for damaged or foreign files
+        raise TableError(f"{path}: cannot read the Parquet table: {exc}") from None
+    if table.num_rows > MAX_ROWS:
+        raise TableError(f"{path}: {table.num_rows} rows, more than the {MAX_ROWS} a profile may have")
+    columns = [[_cell(v) for v in table.column(k).to_pylist()] for k in range(table.num_columns)]
+    return [list(table.column_names)] + [list(row) for row in zip(*columns)]
+
+
+def _cell(value: object) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, (_dt.datetime, _dt.date)):
+        return value.isoformat()
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
 
 
 def table_profile(spec: TableSpec, column: str) -> Profile:

@@ -74,6 +74,34 @@ def test_the_table_holds_simbenchs_values_for_the_window(lv):
         assert plant.s_rating_mva == pytest.approx(float(net.sgen.loc[rows, "sn_mva"].sum()))
 
 
+def test_a_placement_rule_chooses_the_plants_and_the_rest_stays_fixed(lv, tmp_path):
+    path, net, absolute = lv
+    every = load_scenario(path)
+    pv_buses = [p.bus for p in every.plants]
+    fewer = write_simbench_scenario(SimbenchSpec(LV, "2016-06-21T10:00", duration_s=3600.0, plants="count:2"),
+                                    tmp_path / "two.yaml")
+    two = load_scenario(fewer)
+    chosen = [p.bus for p in two.plants]
+    assert len(chosen) == 2 and set(chosen) < set(pv_buses)
+    assert sorted(two.case.inverter_buses) == chosen
+    full, table = read_table(path.parent / "lv_profiles.csv"), read_table(tmp_path / "two_profiles.csv")
+    for bus in set(pv_buses) - set(chosen):       # its PV now lowers its meter's net load, row by row
+        load_p = full.get(f"load_bus{bus}_p_mw", [0.0] * 4)
+        expected = [lp - pv for lp, pv in zip(load_p, full[f"plant_bus{bus}_p_mw"])]
+        assert table[f"load_bus{bus}_p_mw"] == pytest.approx(expected, abs=1e-12)
+        assert f"plant_bus{bus}_p_mw" not in table
+        assert any(ld.bus == bus for ld in two.loads)
+    listed = write_simbench_scenario(SimbenchSpec(LV, "2016-06-21T10:00", duration_s=900.0,
+                                                  plants=f"list:{pv_buses[0]}"), tmp_path / "one.yaml")
+    assert [p.bus for p in load_scenario(listed).plants] == [pv_buses[0]]
+    slack = every.case.slack_bus.number
+    for rule, words in ((f"list:{slack}", f"bus {slack} is not a PV bus"), ("count:999", "PV buses"),
+                        ("bogus", "is not a placement rule")):
+        with pytest.raises(SimbenchError, match=words):
+            write_simbench_scenario(SimbenchSpec(LV, "2016-06-21T10:00", duration_s=900.0, plants=rule),
+                                    tmp_path / "bad.yaml")
+
+
 def test_an_unknown_code_lists_the_codes(tmp_path):
     with pytest.raises(SimbenchError) as err:
         write_simbench_scenario(SimbenchSpec("1-LV-nowhere--0-sw", "2016-06-21T00:00"), tmp_path / "x.yaml")

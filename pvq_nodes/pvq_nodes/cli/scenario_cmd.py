@@ -36,7 +36,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      help="simbench: devices grouped into each process (default 25)")
     gen.add_argument("--out", required=True, metavar="FILE.yaml", help="scenario file to write")
     gen.add_argument("--plants", default="inverters", metavar="RULE",
-                     help="where the PV plants go (default: the case's inverter buses)")
+                     help="where the PV plants go (default: the case's inverter buses; simbench: which PV buses "
+                          "get an inverter plant, the others' PV is a fixed injection)")
     gen.add_argument("--meters", default="loads", metavar="RULE",
                      help="which buses get a load meter (default: every bus with a load)")
     gen.add_argument("--s-inverter-mva", type=float, default=None, metavar="S",
@@ -99,16 +100,18 @@ def _run_generate_simbench(args: argparse.Namespace, out) -> int:
     if args.start is None:
         raise CliError("--start: simbench:CODE needs the window's start in the profile year, e.g. "
                        "--start 2016-06-21T00:00")
-    for option, value, default in (("--plants", args.plants, "inverters"), ("--meters", args.meters, "loads"),
-                                   ("--s-inverter-mva", args.s_inverter_mva, None), ("--rtf", args.rtf, None),
+    if args.meters != "loads":
+        raise CliError("--meters: not for simbench:CODE (every bus with loads or generators gets a meter: only a "
+                       "metered load follows its profile)")
+    for option, value, default in (("--s-inverter-mva", args.s_inverter_mva, None), ("--rtf", args.rtf, None),
                                    ("--irradiance", args.irradiance, 800.0), ("--pace", args.pace, "lockstep")):
         if value != default:
-            raise CliError(f"{option}: not for simbench:CODE (its plants, meters and profiles come from SimBench; "
-                           f"pace is lock-step)")
+            raise CliError(f"{option}: not for simbench:CODE (its ratings and profiles come from SimBench; pace is "
+                           f"lock-step)")
     spec = SimbenchSpec(code=args.case[len("simbench:"):], start=args.start,
                         duration_s=_given(args.duration, 86400.0), dispatch_period_s=_given(args.dispatch_period, 60.0),
                         telemetry_period_s=args.telemetry_period, solver_period_s=args.solver_period,
-                        devices_per_process=args.devices_per_process)
+                        devices_per_process=args.devices_per_process, plants=args.plants)
     try:
         path = write_simbench_scenario(spec, out)
     except SimbenchError as exc:

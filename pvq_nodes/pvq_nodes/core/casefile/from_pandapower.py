@@ -16,7 +16,7 @@ import math
 import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Collection, Mapping
 
 from ..network import Branch, Bus, BusKind, Generator, Network, NetworkError
 from .errors import CaseFileError
@@ -167,10 +167,12 @@ def _limit(values: list[float], default: float, pick: Any) -> float:
     return float(pick(finite)) if finite else default
 
 
-def import_pandapower(net_or_path: Any, *, name: str | None = None) -> PandapowerCase:
+def import_pandapower(net_or_path: Any, *, name: str | None = None,
+                      plant_buses: Collection[int] | None = None) -> PandapowerCase:
     """Convert a pandapower net (or a ``to_json`` file) into a pvq case (see the module docstring).
 
-    The net is not changed (pandapower's converter works on a copy).
+    The net is not changed (pandapower's converter works on a copy). ``plant_buses`` (pvq bus numbers; None =
+    every bus with PV): the PV generators of the buses not in it stay fixed injections, their bus no inverter.
 
     :raises CaseFileError: an element pvq cannot model, not exactly one external grid, a conversion that
         pandapower refuses, or a result that is not a valid network; the message names the table or element.
@@ -234,6 +236,8 @@ def import_pandapower(net_or_path: Any, *, name: str | None = None) -> Pandapowe
             notes.append(f"sgen {', '.join(map(str, rows))} at bus {number}: "
                          f"{'the slack bus' if number == slack else 'no rating'}; kept as a fixed injection")
             fixed[number] = fixed.get(number, ()) + rows
+        elif plant_buses is not None and number not in plant_buses:
+            fixed[number] = fixed.get(number, ()) + rows           # not chosen as a plant
         else:
             ratings[number] = s_mva
     pv = {number: rows for number, rows in pv.items() if number in ratings}

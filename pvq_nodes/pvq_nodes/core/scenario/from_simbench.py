@@ -6,7 +6,9 @@
 scenario's start, a P and Q column per metered bus and a P column per plant) and ``NAME.yaml``. Every bus with
 loads gets a meter following their summed P and Q less its non-PV generators (wind, biomass, hydro: fixed
 injections following their own profiles); every bus with PV generators an inverter plant rated at their summed
-``sn_mva`` whose AC output follows their summed profile (``p_mw``). The run is lock-step, devices grouped per
+``sn_mva`` whose AC output follows their summed profile (``p_mw``). ``plants`` (a placement rule of
+:mod:`~pvq_nodes.core.scenario.generate` over the PV buses) chooses fewer: the PV of the others is a fixed
+injection like wind. The run is lock-step, devices grouped per
 process, with dispatch, power-flow and telemetry periods of ``dispatch_period_s`` (one minute by default).
 Needs ``simbench`` and ``pandapower``.
 """
@@ -25,6 +27,7 @@ import yaml
 
 from ..casefile import CaseFileError, write_matpower
 from .errors import ScenarioError
+from .generate import GenerateError, place_buses
 from .reader import load_scenario
 
 __all__ = ["PROFILE_STEP_S", "SIMBENCH_PREFIX", "SimbenchSpec", "simbench_codes", "write_simbench_scenario"]
@@ -51,6 +54,7 @@ class SimbenchSpec:
     solver_period_s: float | None = None        # None: the dispatch period
     devices_per_process: int = 25
     name: str | None = None
+    plants: str = "inverters"           # placement rule over the PV buses: which become inverter plants
 
 
 def simbench_codes() -> list[str]:
@@ -141,8 +145,13 @@ def write_simbench_scenario(spec: SimbenchSpec, out_path: str | os.PathLike[str]
     row0, row1, offset_s, t0 = _window(times, spec.start, spec.duration_s)
     try:
         case = import_pandapower(net, name=spec.code)
+        chosen = place_buses(spec.plants, case.network, option="plants", among=sorted(case.pv), among_what="PV bus")
+        if chosen != sorted(case.pv):
+            case = import_pandapower(net, name=spec.code, plant_buses=chosen)
     except CaseFileError as exc:
         raise SimbenchError(f"network: {exc}") from None
+    except GenerateError as exc:
+        raise SimbenchError(str(exc)) from None
     absolute = simbench.get_absolute_values(net, profiles_instead_of_study_cases=True)
     load_p, load_q = absolute[("load", "p_mw")], absolute[("load", "q_mvar")]
     sgen_p = absolute[("sgen", "p_mw")]

@@ -15,7 +15,7 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import yaml
 
@@ -92,13 +92,16 @@ def _spread(buses: list[int], count: int) -> list[int]:
     return sorted({buses[int(round(k * step))] for k in range(count)})
 
 
-def place_buses(rule: str, case: Network, *, option: str) -> list[int]:
+def place_buses(rule: str, case: Network, *, option: str, among: Sequence[int] | None = None,
+                among_what: str = "non-slack bus") -> list[int]:
     """The buses a placement rule selects in ``case`` (see the module docstring).
 
     :param option: the option name for error messages (``plants``/``meters``).
-    :raises GenerateError: an unknown rule, a bad number, or a listed bus that is not a non-slack bus.
+    :param among: the buses the rule chooses from, in order (None: every non-slack bus), which
+        ``among_what`` names in errors.
+    :raises GenerateError: an unknown rule, a bad number, or a listed bus that is not one of them.
     """
-    buses = _candidates(case)
+    buses = _candidates(case) if among is None else [int(b) for b in among]
     text = rule.strip()
     kind, _, arg = text.partition(":")
     try:
@@ -127,7 +130,7 @@ def place_buses(rule: str, case: Network, *, option: str) -> list[int]:
                 raise ValueError
             if count > len(buses):
                 raise GenerateError(f"{option}: count:{count} but {case.name!r} has only {len(buses)} "
-                                    f"non-slack buses")
+                                    f"{among_what}es")
             return _spread(buses, count)
         if kind == "list":
             listed = [int(part) for part in arg.split(",") if part.strip()]
@@ -135,7 +138,7 @@ def place_buses(rule: str, case: Network, *, option: str) -> list[int]:
                 raise ValueError
             for bus in listed:
                 if bus not in buses:
-                    raise GenerateError(f"{option}: bus {bus} is not a non-slack bus of {case.name!r}")
+                    raise GenerateError(f"{option}: bus {bus} is not a {among_what} of {case.name!r}")
             if len(set(listed)) != len(listed):
                 raise GenerateError(f"{option}: list:{arg} names a bus twice")
             return listed

@@ -1,0 +1,290 @@
+"""What the state estimator estimates from, and what the dispatcher takes from its estimate.
+
+:class:`EstimationSpec` is the scenario's ``estimation`` section: the mode (``none``: the dispatcher uses the
+telemetry as it is; ``wls``: an estimator node estimates the state and every load, and the dispatcher takes its
+loads from that estimate), each measurement kind's standard deviation, the seed of the measurement noise, the
+pseudo-measurements' standard deviation and what a lost meter becomes.
+
+:func:`measurement_set` turns one dispatch's SCADA picture into :class:`~pvq_nodes.core.state_estimation.Measurement`
+objects: the substation's P, Q and voltage; each plant's P, Q and PCC voltage; each metered load's P and Q;
+a pseudo-measurement (its expected value, a large sigma) for every load without a fresh meter sample; a virtual
+zero injection at every bus with neither load nor plant. A bus's plant and load sum into one injection
+measurement, their variances added. Noise, when a sigma is given, is drawn per measurement from one seeded
+generator per estimate, in a fixed order, so a lock-step run's estimates repeat exactly.
+
+:func:`load_estimates` gives each load bus's estimated load (load convention): the estimated injection less the
+plant's measured injection at that bus. No ROS.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Collection, Mapping
+
+import numpy as np
+
+from .network import Network
+from .state_estimation import Estimate, Measurement
+
+__all__ = ["ESTIMATION_MODES", "LOST_METER_MODES", "EstimateOutcome", "EstimationSpec", "FeederEstimator", "SubstationSample",
+           "load_estimates", "measurement_set"]
+
+ESTIMATION_MODES = ("none", "wls")
+#: a meter whose telemetry went stale: its pseudo-measurement, or its last sample held as if fresh
+LOST_METER_MODES = ("pseudo", "hold")
+#: sigma of a virtual zero injection (MW / Mvar): tiny, a bus with nothing on it injects nothing
+ZERO_INJECTION_SIGMA = 1e-6
+#: the smallest sigma of a pseudo-measurement (MW / Mvar), so that a load expected at 0 is not taken as known
+PSEUDO_SIGMA_FLOOR = 1e-3
+
+
+@dataclass(frozen=True)
+class EstimationSpec:
+    """The scenario's ``estimation`` section (defaults in brackets in docs/estimation.md).
+
+    :ivar v_sigma_pu: voltage magnitude measurements (substation and plant PCCs).
+    :ivar power_sigma_pct: real and reactive power measurements, percent of the value (meters, plants, the
+        substation), with ``power_sigma_floor_mw`` as the least.
+    :ivar pseudo_sigma_pct: pseudo-measurements, percent of their value (at least :data:`PSEUDO_SIGMA_FLOOR`).
+    :ivar noise: add each measurement's error (drawn with its sigma) to its value; False = exact values with
+        the same weights.
+    :ivar seed: the noise's seed.
+    :ivar lost_meter: ``pseudo`` (a stale meter's load is a pseudo-measurement) or ``hold`` (its last sample).
+    :ivar bad_data: drop gross errors by the largest normalised residual.
+    """
+
+    mode: str = "none"
+    v_sigma_pu: float = 0.005
+    power_sigma_pct: float = 2.0
+    power_sigma_floor_mw: float = 1e-4
+    pseudo_sigma_pct: float = 50.0
+    noise: bool = True
+    seed: int = 1
+    lost_meter: str = "pseudo"
+    bad_data: bool = True
+
+    @property
+    def enabled(self) -> bool:
+        return self.mode != "none"
+
+    def power_sigma(self, value: float) -> float:
+        return max(abs(value) * self.power_sigma_pct / 100.0, self.power_sigma_floor_mw)
+
+    def pseudo_sigma(self, value: float) -> float:
+        return max(abs(value) * self.pseudo_sigma_pct / 100.0, PSEUDO_SIGMA_FLOOR)
+
+    def to_dict(self) -> dict:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+    @classmethod
+    def from_dict(cls, data: Mapping) -> "EstimationSpec":
+        return cls(**{k: data[k] for k in cls.__dataclass_fields__ if k in data})
+
+
+@dataclass(frozen=True)
+class SubstationSample:
+    """The substation RTU's measurement: P and Q into the feeder from the slack bus (generator convention) and
+    the slack bus's voltage."""
+
+    p_mw: float
+    q_mvar: float
+    v_pu: float
+
+
+def measurement_set(network: Network, spec: EstimationSpec, *, estimate_id: int,
+                    substation: SubstationSample | None,
+                    plants: Mapping[int, tuple[float, float, float]],
+                    meters: Mapping[int, tuple[float, float]],
+                    expected_loads: Mapping[int, tuple[float, float]],
+                    assumed_plants: Collection[int] = ()) -> tuple[list[Measurement], list[int]]:
+    """The measurements of one estimate (see the module docstring) and the load buses that got a
+    pseudo-measurement.
+
+    :param plants: each plant's ``(p_mw, q_mvar, v_pu)`` as it reported them (generator convention).
+    :param assumed_plants: plants of ``plants`` not heard from, whose values are assumed: pseudo-measurements
+        (their sigma), no voltage.
+    :param meters: each load bus with a meter sample to use, ``(p_mw, q_mvar)`` in load convention.
+    :param expected_loads: load buses' pseudo values ``(p_mw, q_mvar)`` (load convention); a bus with a
+        case-file load not in it has that load as its pseudo value.
+    """
+    rng = np.random.default_rng([int(spec.seed), int(estimate_id)]) if spec.noise else None
+
+    def noisy(value: float, sigma: float) -> float:
+        return value + float(rng.normal(0.0, sigma)) if rng is not None else value
+
+    out: list[Measurement] = []
+    slack = network.slack_bus.number
+    if substation is not None:
+        out.append(Measurement("v", slack, noisy(substation.v_pu, spec.v_sigma_pu), spec.v_sigma_pu,
+                               "v@substation"))
+    for bus in sorted(plants):
+        v_pu = plants[bus][2]
+        if math.isfinite(v_pu) and bus not in assumed_plants:
+            out.append(Measurement("v", bus, noisy(v_pu, spec.v_sigma_pu), spec.v_sigma_pu, f"v@inverter/bus{bus}"))
+    pseudo: list[int] = []
+    expected = {b.number: (b.p_load_mw, b.q_load_mvar) for b in network.buses if b.p_load_mw or b.q_load_mvar}
+    expected.update(expected_loads)
+    expected_loads = expected
+    load_buses = sorted(set(expected_loads) | set(meters))
+    for bus in sorted(set(load_buses) | set(plants) | {b.number for b in network.buses}):
+        if bus == slack:
+            continue
+        p_inj, q_inj, var_p, var_q, parts = 0.0, 0.0, 0.0, 0.0, []
+        if bus in assumed_plants:
+            p_inj, q_inj, _v = plants[bus]
+            var_p, var_q = spec.pseudo_sigma(p_inj) ** 2, spec.pseudo_sigma(q_inj) ** 2
+            parts.append(f"assumed/inverter/bus{bus}")
+        elif bus in plants:
+            p_mw, q_mvar, _v = plants[bus]
+            sp_, sq_ = spec.power_sigma(p_mw), spec.power_sigma(q_mvar)
+            p_inj, q_inj = noisy(p_mw, sp_), noisy(q_mvar, sq_)
+            var_p, var_q = sp_ ** 2, sq_ ** 2
+            parts.append(f"inverter/bus{bus}")
+        if bus in meters:
+            p_mw, q_mvar = meters[bus]
+            sp_, sq_ = spec.power_sigma(p_mw), spec.power_sigma(q_mvar)
+            p_inj -= noisy(p_mw, sp_)
+            q_inj -= noisy(q_mvar, sq_)
+            var_p, var_q = var_p + sp_ ** 2, var_q + sq_ ** 2
+            parts.append(f"meter/bus{bus}")
+        elif bus in expected_loads:
+            p_mw, q_mvar = expected_loads[bus]
+            p_inj -= p_mw
+            q_inj -= q_mvar
+            var_p, var_q = var_p + spec.pseudo_sigma(p_mw) ** 2, var_q + spec.pseudo_sigma(q_mvar) ** 2
+            parts.append(f"pseudo/bus{bus}")
+            pseudo.append(bus)
+        if not parts:
+            parts.append("zero")
+            var_p = var_q = ZERO_INJECTION_SIGMA ** 2
+        name = "+".join(parts)
+        out.append(Measurement("p", bus, p_inj, math.sqrt(var_p), f"p@{name}"))
+        out.append(Measurement("q", bus, q_inj, math.sqrt(var_q), f"q@{name}"))
+    if substation is not None:        # what the substation delivers, less the slack bus's own (case-file) load
+        sb = network.slack_bus
+        sp_, sq_ = spec.power_sigma(substation.p_mw), spec.power_sigma(substation.q_mvar)
+        out.append(Measurement("p", slack, noisy(substation.p_mw, sp_) - sb.p_load_mw, sp_, "p@substation"))
+        out.append(Measurement("q", slack, noisy(substation.q_mvar, sq_) - sb.q_load_mvar, sq_, "q@substation"))
+    return out, pseudo
+
+
+def load_estimates(estimate: Estimate, load_buses: list[int] | tuple[int, ...],
+                   plants: Mapping[int, tuple[float, float, float]]) -> dict[int, tuple[float, float]]:
+    """Each load bus's estimated load ``(p_mw, q_mvar)``, load convention: the estimated net injection less the
+    plant's measured P and Q where the bus has one."""
+    loads = {}
+    for bus in load_buses:
+        p_gen, q_gen = (plants[bus][0], plants[bus][1]) if bus in plants else (0.0, 0.0)
+        loads[int(bus)] = (p_gen - estimate.p_inj_mw[bus], q_gen - estimate.q_inj_mvar[bus])
+    return loads
+
+
+@dataclass(frozen=True)
+class EstimateOutcome:
+    """One estimate as the estimator node publishes it.
+
+    :ivar success: False when no state could be estimated (``status`` says why; ``estimate`` None, no loads).
+    :ivar loads: every load bus's estimated load (load convention).
+    :ivar pseudo: the load buses whose pseudo-measurement stood in for a meter (none fresh, or unmetered).
+    :ivar held: the meters whose stale sample was used as if fresh (``lost_meter: hold``).
+    :ivar measurements: how many measurements the estimate used (pseudo and virtual ones included).
+    """
+
+    estimate_id: int
+    now_s: float
+    success: bool
+    status: str
+    estimate: Estimate | None
+    loads: Mapping[int, tuple[float, float]]
+    pseudo: tuple[int, ...]
+    held: tuple[int, ...]
+    measurements: int
+    solve_ms: float
+
+
+class FeederEstimator:
+    """The state estimator's bookkeeping: the newest telemetry (an :class:`~pvq_nodes.core.dispatch_inputs.InputBook`,
+    so samples are refused as the dispatcher refuses them), the substation's newest sample, and one estimate per
+    call of :meth:`estimate`.
+
+    :param network: the feeder with an inverter at every plant bus.
+    :param metered: the load buses whose meters reach SCADA; every other load bus is estimated from its
+        pseudo-measurement.
+    :param staleness_limit_s: a sample older than this (sim s) is not fresh.
+    """
+
+    def __init__(self, network: Network, plant_buses: list[int] | tuple[int, ...], metered: list[int] | tuple[int, ...],
+                 spec: EstimationSpec, *, staleness_limit_s: float, skew_s: float = 0.0) -> None:
+        from .dispatch_inputs import InputBook
+        from .state_estimation import StateEstimator
+
+        self.network = network
+        self.spec = spec
+        self.book = InputBook(plant_buses, metered, skew_s)
+        self._estimator = StateEstimator(network)
+        self._staleness_limit_s = float(staleness_limit_s)
+        self._substation: tuple[SubstationSample, float] | None = None
+        self._case_p_mw = {g.bus: float(g.p_mw) for g in network.inverters}
+        self._load_buses = tuple(sorted({b.number for b in network.buses if b.p_load_mw or b.q_load_mvar}
+                                        | set(int(b) for b in metered)))
+        self._estimate_id = 0
+
+    @property
+    def load_buses(self) -> tuple[int, ...]:
+        """Every bus whose load is estimated: the case file's load buses and the metered ones."""
+        return self._load_buses
+
+    def record_substation(self, sample: SubstationSample, stamp_s: float) -> None:
+        """The substation's P, Q and voltage at ``stamp_s`` (non-finite values are ignored)."""
+        if all(math.isfinite(x) for x in (sample.p_mw, sample.q_mvar, sample.v_pu, stamp_s)):
+            self._substation = (sample, float(stamp_s))
+
+    def estimate(self, now_s: float) -> EstimateOutcome:
+        """Estimate the state at ``now_s`` from the newest fresh samples (never raises: a failure is an
+        outcome with ``success`` False and the reason in ``status``)."""
+        import time
+
+        from .state_estimation import EstimationError
+
+        self._estimate_id += 1
+        limit_s = self._staleness_limit_s
+        spec = self.spec
+        plants: dict[int, tuple[float, float, float]] = {}
+        for bus in self.book.plant_buses:
+            sample = self.book.latest_inverter(bus)
+            if sample is not None and now_s - sample.stamp_s <= limit_s:
+                q = sample.q_mvar if math.isfinite(sample.q_mvar) else 0.0
+                plants[bus] = (sample.p_mw, q, sample.v_pu)
+        meters: dict[int, tuple[float, float]] = {}
+        held: list[int] = []
+        for bus in self.book.load_buses:
+            sample = self.book.latest_meter(bus)
+            if sample is None:
+                continue
+            if now_s - sample.stamp_s <= limit_s:
+                meters[bus] = (sample.p_mw, sample.q_mvar)
+            elif spec.lost_meter == "hold":
+                meters[bus] = (sample.p_mw, sample.q_mvar)
+                held.append(bus)
+        substation = None
+        if self._substation is not None and now_s - self._substation[1] <= limit_s:
+            substation = self._substation[0]
+        # a plant not heard from lately: its case-file P, Q 0, as pseudo-measurements
+        silent = [b for b in self.book.plant_buses if b not in plants]
+        for bus in silent:
+            plants[bus] = (self._case_p_mw.get(bus, 0.0), 0.0, math.nan)
+        measurements, pseudo = measurement_set(self.network, spec, estimate_id=self._estimate_id,
+                                               substation=substation, plants=plants, meters=meters,
+                                               expected_loads={}, assumed_plants=silent)
+        t_start = time.perf_counter()
+        try:
+            estimate = self._estimator.estimate(measurements, drop_bad=spec.bad_data, uncertainty=True)
+        except EstimationError as exc:
+            return EstimateOutcome(self._estimate_id, float(now_s), False, f"failed: {exc}", None, {}, (),
+                                   tuple(held), len(measurements), (time.perf_counter() - t_start) * 1e3)
+        solve_ms = (time.perf_counter() - t_start) * 1e3
+        loads = load_estimates(estimate, self._load_buses, plants)
+        pseudo_loads = tuple(b for b in pseudo if b in self._load_buses)
+        return EstimateOutcome(self._estimate_id, float(now_s), True, "ok", estimate, loads, pseudo_loads,
+                               tuple(held), len(measurements), solve_ms)

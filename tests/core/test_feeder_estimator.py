@@ -1,0 +1,113 @@
+"""The estimator's inputs and outputs (pvq_nodes.core.estimation, issue 20): SCADA samples become WLS
+measurements, the estimate gives every load; oracle: pvq's power flow on the thesis feeder."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import pytest
+
+from pvq_nodes.core.casefile import read_case
+from pvq_nodes.core.estimation import EstimationSpec, FeederEstimator, SubstationSample, measurement_set
+from pvq_nodes.core.powerflow import solve_power_flow
+
+P_INV = {3: 0.3, 5: 0.4}
+Q_INV = {3: 0.2, 5: -0.1}
+LOADS = {2: (4.0, 1.5), 4: (2.5, 1.2), 6: (1.0, 0.4)}
+
+
+@pytest.fixture(scope="module")
+def feeder():
+    network = read_case("thesis")
+    result = solve_power_flow(network, p_inv_mw=P_INV, q_inv_mvar=Q_INV, loads=LOADS)
+    v = {b: abs(result.v[k]) for k, b in enumerate(network.bus_numbers)}
+    return network, result, v
+
+
+def booked(network, result, v, spec, metered=(2, 4, 6), stamp_s=1.0):
+    est = FeederEstimator(network, [3, 5], list(metered), spec, staleness_limit_s=0.75)
+    for bus in (3, 5):
+        est.book.record_inverter(bus, P_INV[bus], stamp_s, q_mvar=Q_INV[bus], v_pu=v[bus], control_mode=0,
+                                 s_rating_mva=0.5)
+    for bus in metered:
+        est.book.record_meter(bus, *LOADS[bus], stamp_s)
+    est.record_substation(SubstationSample(result.p_substation_mw, result.q_substation_mvar, v[1]), stamp_s)
+    return est
+
+
+def test_every_load_metered_and_no_noise_gives_the_power_flow(feeder):
+    network, result, v = feeder
+    out = booked(network, result, v, EstimationSpec(mode="wls", noise=False)).estimate(1.0)
+    assert out.success and out.status == "ok" and out.pseudo == () and out.estimate.dropped == ()
+    for k, bus in enumerate(network.bus_numbers):
+        assert out.estimate.v_pu[bus] == pytest.approx(abs(result.v[k]), abs=1e-8)
+    for bus, (p, q) in LOADS.items():
+        assert out.loads[bus] == pytest.approx((p, q), abs=1e-6)
+
+
+def test_an_unmetered_load_is_found_from_the_substation(feeder):
+    """Bus 6 unmetered: its pseudo-measurement is the case file's 3 MW (50 % sigma), the truth 1 MW; with exact
+    substation and plant measurements the estimate puts the missing load where it is."""
+    network, result, v = feeder
+    out = booked(network, result, v, EstimationSpec(mode="wls", noise=False), metered=(2, 4)).estimate(1.0)
+    assert out.success and out.pseudo == (6,)
+    assert out.loads[6][0] == pytest.approx(1.0, abs=0.05)        # from 3 MW expected
+    assert out.loads[4][0] == pytest.approx(2.5, abs=0.05)
+
+
+def test_stale_meters_become_pseudo_or_are_held(feeder):
+    network, result, v = feeder
+    def meters_stale(spec):
+        est = booked(network, result, v, spec)
+        assert not est.book.record_meter(4, 2.5, 1.2, 0.1)          # older than the stored one: refused
+        for bus in (3, 5):                                           # plants and substation fresh at 2 s
+            est.book.record_inverter(bus, P_INV[bus], 2.0, q_mvar=Q_INV[bus], v_pu=v[bus])
+        est.record_substation(SubstationSample(result.p_substation_mw, result.q_substation_mvar, v[1]), 2.0)
+        return est.estimate(2.0)                                     # meters 1 s old, staleness 0.75 s
+
+    later = meters_stale(EstimationSpec(mode="wls", noise=False))
+    assert later.success and set(later.pseudo) == {2, 4, 6} and later.held == ()
+    assert sum(p for p, _q in later.loads.values()) == pytest.approx(7.5, abs=0.01)    # the substation's total
+    hold = meters_stale(EstimationSpec(mode="wls", noise=False, lost_meter="hold"))
+    assert hold.held == (2, 4, 6) and hold.pseudo == ()
+    assert hold.loads[6] == pytest.approx(LOADS[6], abs=1e-6)
+
+
+def test_noise_is_seeded_and_the_weights_follow_the_spec(feeder):
+    network, result, v = feeder
+    spec = EstimationSpec(mode="wls", seed=7)
+    args = dict(substation=SubstationSample(result.p_substation_mw, result.q_substation_mvar, v[1]),
+                plants={b: (P_INV[b], Q_INV[b], v[b]) for b in (3, 5)}, meters={2: LOADS[2], 4: LOADS[4]},
+                expected_loads={})
+    first, pseudo = measurement_set(network, spec, estimate_id=1, **args)
+    again, _ = measurement_set(network, spec, estimate_id=1, **args)
+    other, _ = measurement_set(network, spec, estimate_id=2, **args)
+    assert [m.value for m in first] == [m.value for m in again] != [m.value for m in other]
+    by_label = {m.label: m for m in first}
+    assert pseudo == [6] and by_label["p@pseudo/bus6"].value == -3.0            # the case file's load, exact
+    assert by_label["p@pseudo/bus6"].sigma == pytest.approx(1.5)
+    empty = replace(network, buses=tuple(replace(b, p_load_mw=0.0, q_load_mvar=0.0) if b.number == 2 else b
+                                         for b in network.buses))
+    zero = {m.label: m for m in measurement_set(empty, spec, estimate_id=1, **{**args, "meters": {4: LOADS[4]}})[0]}
+    assert zero["p@zero"].sigma < 1e-5 and zero["p@zero"].value == 0.0 and zero["p@zero"].where == 2
+    assert by_label["v@substation"].sigma == spec.v_sigma_pu
+    assert by_label["p@inverter/bus3"].sigma == pytest.approx(spec.power_sigma(0.3))
+    assert not math.isclose(by_label["p@inverter/bus3"].value, 0.3, abs_tol=1e-12)        # noise added
+
+
+def test_a_spoofed_meter_is_dropped_as_bad_data(feeder):
+    """The bus-4 meter reports 0.5 MW instead of 2.5: with the substation, plants and bus-6 meter it is the
+    measurement with the largest normalised residual and is dropped."""
+    network, result, v = feeder
+    est = booked(network, result, v, EstimationSpec(mode="wls", noise=False, power_sigma_pct=1.0))
+    est.book.record_meter(4, 0.5, 1.2, 1.1)
+    out = est.estimate(1.1)
+    assert out.success and out.estimate.dropped and "meter/bus4" in out.estimate.dropped[0]
+
+
+def test_an_unobservable_set_is_an_outcome_not_an_exception(feeder):
+    network, _result, _v = feeder
+    est = FeederEstimator(network, [3, 5], [4, 6], EstimationSpec(mode="wls"), staleness_limit_s=0.75)
+    out = est.estimate(1.0)                      # nothing received: no voltage at all
+    assert not out.success and out.status.startswith("failed:") and out.loads == {}

@@ -20,6 +20,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/SecurityEvent.msg"
   "msg/TimeBeacon.msg"
   "msg/VoltVarCurve.msg"
+  "msg/StateEstimate.msg"
   "srv/OperateBreaker.srv"
   DEPENDENCIES std_msgs builtin_interfaces
 )

@@ -2,8 +2,8 @@
 
 import pytest
 
-from pvq_nodes.core.lockstep import (NO_DUE, PHASE_DEVICES, PHASE_GRID, LockstepError, SettleReport, StepBarrier,
-                                     next_step_ns, settle_problems)
+from pvq_nodes.core.lockstep import (NO_DUE, PHASE_DEVICES, PHASE_ESTIMATE, PHASE_GRID, PHASES, LockstepError,
+                                     SettleReport, StepBarrier, next_step_ns, settle_problems)
 
 MS = 1_000_000
 
@@ -58,6 +58,11 @@ def test_the_barrier_waits_for_the_members_of_the_granted_phase_only():
     assert barrier.grant(0, PHASE_GRID) == {"feeder"}
     assert barrier.answer("feeder", 0, PHASE_GRID, 60 * MS)
     assert sorted(barrier.dues_ns()) == [40 * MS, 60 * MS]
+    # nobody estimates: the estimate phase is skipped; with an estimator it comes between devices and grid
+    assert barrier.next_phase(PHASE_DEVICES) == PHASE_GRID and barrier.next_phase(PHASE_GRID) is None
+    barrier.register("estimator", ["state_estimator"], [PHASE_ESTIMATE], report(), 20 * MS)
+    assert barrier.next_phase(PHASE_DEVICES) == PHASE_ESTIMATE and barrier.next_phase(PHASE_ESTIMATE) == PHASE_GRID
+    assert PHASES == (PHASE_DEVICES, PHASE_ESTIMATE, PHASE_GRID)
 
 
 def test_a_member_that_leaves_is_not_waited_for_and_bad_phases_are_refused():

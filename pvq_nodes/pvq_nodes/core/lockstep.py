@@ -12,10 +12,12 @@ import json
 from dataclasses import dataclass, field
 from typing import Iterable, Mapping
 
-#: The phases of a step, in order: plants and meters; then the feeder solver and the dispatcher.
+#: The phases of a step, in order: plants and meters; the state estimator (when a run has one: a phase nobody
+#: works in is not granted); then the feeder solver and the dispatcher.
 PHASE_DEVICES = 0
 PHASE_GRID = 1
-PHASES = (PHASE_DEVICES, PHASE_GRID)
+PHASE_ESTIMATE = 2
+PHASES = (PHASE_DEVICES, PHASE_ESTIMATE, PHASE_GRID)
 PHASE_SETTLE = 255          # before t = 0: members report their DDS matches
 NO_DUE = -1                 # a member with no work ahead
 #: Longest wall time the clock waits before t = 0 for every member to be up and matched; after it the run fails
@@ -173,6 +175,13 @@ class StepBarrier:
         self.step, self.phase = step, phase
         self.pending = {m.name for m in self.members.values() if phase in m.phases}
         return set(self.pending)
+
+    def next_phase(self, after: int) -> int | None:
+        """The phase of this step after ``after`` that some member works in (None: the step is done)."""
+        for phase in PHASES[PHASES.index(after) + 1:]:
+            if any(phase in m.phases for m in self.members.values()):
+                return phase
+        return None
 
     def answer(self, name: str, step: int, phase: int, next_due_ns: int) -> bool:
         """Book an acknowledgement; True when it was the last one the granted phase waited for.

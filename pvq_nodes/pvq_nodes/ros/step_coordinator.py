@@ -19,8 +19,8 @@ from pvq_msgs.msg import StepAck, StepGrant
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 
-from pvq_nodes.core.lockstep import (PHASE_DEVICES, PHASE_GRID, PHASE_SETTLE, LockstepError, SettleReport,
-                                     StepBarrier, next_step_ns)
+from pvq_nodes.core.lockstep import (PHASE_DEVICES, PHASE_ESTIMATE, PHASE_GRID, PHASE_SETTLE, PHASES,
+                                     LockstepError, SettleReport, StepBarrier, next_step_ns)
 
 from . import topics
 from .convert import NS_PER_S, ns_to_time_msg
@@ -58,7 +58,7 @@ class StepCoordinator:
         self.t_ns = 0
         self.finished = False
         self._pending_t_ns: int | None = None
-        self.phase_wall_s = {PHASE_DEVICES: [0.0, 0.0, 0], PHASE_GRID: [0.0, 0.0, 0]}   # sum, max, count
+        self.phase_wall_s = {phase: [0.0, 0.0, 0] for phase in PHASES}   # sum, max, count
         self._problems_said = ""
         self._settle_timer = node.create_timer(SETTLE_PERIOD_S, self.on_settle_timer, clock=self._wall)
         self._watch_timer = node.create_timer(WATCH_PERIOD_S, self.on_watch_timer, clock=self._wall)
@@ -159,8 +159,9 @@ class StepCoordinator:
         book[0] += took
         book[1] = max(book[1], took)
         book[2] += 1
-        if self.barrier.phase == PHASE_DEVICES:
-            self._grant(self.step, self.t_ns, PHASE_GRID)
+        following = self.barrier.next_phase(self.barrier.phase)
+        if following is not None:
+            self._grant(self.step, self.t_ns, following)
         else:
             self._advance_from(self.t_ns)
 
@@ -198,7 +199,8 @@ class StepCoordinator:
             f"{steps / max(wall_s, 1e-9):.1f} steps per wall s); phase wall time: "
             + ", ".join(f"{name} mean {b[0] / max(b[2], 1) * 1e3:.2f} ms max {b[1] * 1e3:.1f} ms"
                         for name, b in (("devices", self.phase_wall_s[PHASE_DEVICES]),
-                                        ("grid", self.phase_wall_s[PHASE_GRID]))))
+                                        ("estimate", self.phase_wall_s[PHASE_ESTIMATE]),
+                                        ("grid", self.phase_wall_s[PHASE_GRID])) if b[2]))
         self._end_timer.reset()
 
     def on_end_timer(self) -> None:

@@ -693,3 +693,23 @@ def test_returning_link_is_re_optimised_at_its_first_fresh_sample(network):
     d.book.record_inverter(3, 0.0, 1.5, q_mvar=0.2, v_pu=1.0, control_mode=MODE_HOLD_LAST)
     d.book.record_inverter(5, 0.0, 1.5, q_mvar=0.5, v_pu=1.0, control_mode=MODE_DISPATCHED)
     assert d.dispatch(1.5).inputs.q_fixed_mvar == {3: 0.2}
+
+
+# ----- loads from the state estimate (issue 20) ----------------------------------------------------------
+def test_with_estimates_every_load_comes_from_the_fresh_estimate(network):
+    d = Dispatcher(network, PLANTS, MONITORED, problem=build_opf(network), staleness_limit_s=1.0,
+                   use_estimates=True)
+    feed(d, stamp_s=0.2)
+    first = d.dispatch(0.25)
+    assert first.inputs.estimate_id == 0 and "no fresh state estimate" in first.alarm_text
+    assert first.inputs.loads == HEAVY                           # the meters, as without estimates
+    estimated = {2: (4.2, 1.5), 4: (2.9, 1.6), 6: (3.1, 1.8)}
+    assert d.record_estimate(7, 0.45, estimated)
+    assert not d.record_estimate(6, 0.40, {2: (0.0, 0.0)})       # older: ignored
+    assert not d.record_estimate(8, 0.46, {2: (math.nan, 0.0)})  # not finite: ignored
+    outcome = d.dispatch(0.5)
+    assert outcome.inputs.estimate_id == 7 and outcome.inputs.loads == estimated      # bus 2 too
+    assert outcome.q_cmd_mvar == pytest.approx(oracle_q(network, outcome), abs=1e-6)
+    late = d.dispatch(1.5)                                       # the estimate is 1.05 s old, the limit 1 s
+    assert late.inputs.estimate_id == 0 and "the last is 1.05 s old" in late.alarm_text
+    assert "meter/bus4 (1.3 s old): case-file load 3 MW" in late.alarm_text

@@ -163,7 +163,7 @@ class Dispatcher:
                  problem: OpfProblem | None = None, enabled: bool = True, staleness_limit_s: float = math.inf,
                  fallbacks: Mapping[int, FallbackSpec] | None = None, q_support: bool = True,
                  gone_ceases: bool = True, controller: Any = None, controller_name: str = "controller",
-                 clock_skew_s: float = 0.0) -> None:
+                 clock_skew_s: float = 0.0, use_estimates: bool = False) -> None:
         plants = [int(b) for b in plant_buses]
         loads = [int(b) for b in load_buses]
         inverters = {g.bus: g for g in network.inverters}
@@ -217,6 +217,8 @@ class Dispatcher:
         self._commanded_s: dict[int, float | None] = {bus: None for bus in plants}   # see COMMAND_GRACE_S
         self._held_v_pu = self._case_v_substation_pu
         self._issued_q_mvar: dict[int, float | None] = {bus: None for bus in plants}
+        self._use_estimates = bool(use_estimates)
+        self._estimate: tuple[int, float, dict[int, tuple[float, float]]] | None = None
 
     # ----- properties ------------------------------------------------------------------------------
     @property
@@ -270,6 +272,18 @@ class Dispatcher:
         return self._case_v_substation_pu
 
     # ----- one dispatch ----------------------------------------------------------------------------
+    def record_estimate(self, estimate_id: int, stamp_s: float, loads: Mapping[int, tuple[float, float]]) -> bool:
+        """A state estimate's loads (every load bus, load convention) for the dispatches to come (with
+        ``use_estimates``); an older estimate than the stored one, or one with a non-finite load, is ignored.
+        True if stored."""
+        if self._estimate is not None and float(stamp_s) < self._estimate[1]:
+            return False
+        checked = {int(b): (float(p), float(q)) for b, (p, q) in loads.items()}
+        if not checked or not all(math.isfinite(p) and math.isfinite(q) for p, q in checked.values()):
+            return False
+        self._estimate = (int(estimate_id), float(stamp_s), checked)
+        return True
+
     def build_inputs(self, now_s: float, *, take_rejections: bool = True) -> OpfInputs:
         """The OPF inputs at ``now_s`` from the newest measurements (see :class:`OpfInputs` and the module
         docstring for availability and link states).
@@ -335,6 +349,15 @@ class Dispatcher:
         loads: dict[int, tuple[float, float]] = {}
         l_age: dict[int, float] = {}
         load_link: dict[int, InputLinkState] = {}
+        estimate_id, estimated = 0, None
+        if self._use_estimates:
+            estimate = self._estimate
+            if estimate is not None and now_s - estimate[1] <= limit_s:
+                estimate_id, estimated = estimate[0], estimate[2]
+            else:
+                notes.append("no fresh state estimate" + (f" (the last is {now_s - estimate[1]:.3g} s old)"
+                                                          if estimate is not None else "")
+                             + ": the meters' telemetry and the case-file loads used")
         for bus in self._loads:
             name = meter_input_name(bus)
             sample = self.book.latest_meter(bus)
@@ -350,16 +373,19 @@ class Dispatcher:
             if stale:
                 loads[bus] = self._case_loads[bus]
                 unavailable.append(name)
-                p_case, q_case = loads[bus]
-                details.append(f"{name} ({age_s:.3g} s old): case-file load {p_case:.6g} MW, {q_case:.6g} Mvar used")
+                p_used, q_used = loads[bus] if estimated is None else estimated.get(bus, loads[bus])
+                what = "case-file" if estimated is None else "estimated"
+                details.append(f"{name} ({age_s:.3g} s old): {what} load {p_used:.6g} MW, {q_used:.6g} Mvar used")
             else:
                 loads[bus] = (sample.p_mw, sample.q_mvar)
+        if estimated is not None:
+            loads.update(estimated)              # every load bus, metered or not, as estimated
         return OpfInputs(now_s=float(now_s), plant_buses=self._plants, p_inv_mw=p_inv, inverter_age_s=p_age,
                          load_buses=self._loads, loads=loads, load_age_s=l_age, missing=tuple(missing),
                          rejected=self.book.take_rejections() if take_rejections else (), notes=tuple(notes),
                          available=available,
                          q_fixed_mvar=q_fixed, unavailable=tuple(unavailable), unavailable_details=tuple(details),
-                         inverter_link_state=inv_link, load_link_state=load_link)
+                         inverter_link_state=inv_link, load_link_state=load_link, estimate_id=estimate_id)
 
     def _controller_inputs(self, inputs: OpfInputs) -> ControllerInputs:
         """What a plug-in controller is given for ``inputs`` (:class:`~pvq_nodes.core.controller.ControllerInputs`)."""

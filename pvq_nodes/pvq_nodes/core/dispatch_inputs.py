@@ -344,6 +344,7 @@ class OpfInputs:
     :ivar unavailable_details: one line per stale input: its age and what the OPF assumed instead.
     :ivar inverter_link_state: link state of every plant's telemetry.
     :ivar load_link_state: link state of every monitored load's telemetry.
+    :ivar estimate_id: the state estimate whose loads were used (every load bus then in ``loads``); 0 = none.
     """
 
     now_s: float
@@ -362,3 +363,4 @@ class OpfInputs:
     unavailable_details: tuple[str, ...]
     inverter_link_state: Mapping[int, InputLinkState]
     load_link_state: Mapping[int, InputLinkState]
+    estimate_id: int = 0

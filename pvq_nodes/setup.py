@@ -11,6 +11,7 @@ NODES = (
     "scenario_clock_node",
     "recorder_node",
     "group_node",
+    "state_estimator_node",
 )
 
 setup(

@@ -3,6 +3,7 @@ measurements, the estimate gives every load; oracle: pvq's power flow on the the
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import replace
 
@@ -111,3 +112,30 @@ def test_an_unobservable_set_is_an_outcome_not_an_exception(feeder):
     est = FeederEstimator(network, [3, 5], [4, 6], EstimationSpec(mode="wls"), staleness_limit_s=0.75)
     out = est.estimate(1.0)                      # nothing received: no voltage at all
     assert not out.success and out.status.startswith("failed:") and out.loads == {}
+
+
+def test_the_scenario_section_reaches_the_estimator_and_bad_values_are_named():
+    from pvq_nodes.core.scenario import ScenarioError, load_scenario
+    from pvq_nodes.launch.node_params import lockstep_members, node_parameters, recorded_topics
+
+    plain = load_scenario("variable_load")
+    assert not plain.estimation.enabled and "state_estimator" not in node_parameters(plain)
+    s = load_scenario("variable_load", overrides={"estimation": {"mode": "wls", "seed": 4, "lost_meter": "hold",
+                                                                 "power_sigma_pct": 1.5}})
+    assert s.estimation == EstimationSpec(mode="wls", seed=4, lost_meter="hold", power_sigma_pct=1.5)
+    assert s.node_names.index("state_estimator") < s.node_names.index("opf_dispatcher")
+    params = node_parameters(s)
+    est = params["state_estimator"]["ros__parameters"]
+    assert est["metered_loads"] == [4, 6] and est["plant_buses"] == [3, 5] and est["period_s"] == 0.25
+    assert EstimationSpec.from_dict(json.loads(est["estimation"])) == s.estimation
+    assert params["opf_dispatcher"]["ros__parameters"]["use_estimate"] is True
+    assert "/estimator/state" in recorded_topics(s) and lockstep_members(s) == lockstep_members(plain) + 1
+    for overrides, field, words in (
+            ({"estimation.mode": "kalman"}, "estimation.mode", "must be one of none, wls"),
+            ({"estimation": {"mode": "wls", "v_sigma_pu": 0}}, "estimation.v_sigma_pu", "must be > 0"),
+            ({"estimation": {"mode": "wls", "lost_meter": "drop"}}, "estimation.lost_meter", "pseudo, hold"),
+            ({"estimation": {"mode": "wls", "seed": -1}}, "estimation.seed", "must be >= 0"),
+            ({"estimation": {"mode": "wls", "sigma": 1}}, "estimation.sigma", "sigma")):
+        with pytest.raises(ScenarioError, match=words) as info:
+            load_scenario("variable_load", overrides=overrides)
+        assert info.value.field == field, (overrides, info.value.field)

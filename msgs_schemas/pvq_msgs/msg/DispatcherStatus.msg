@@ -35,6 +35,7 @@ float64[] load_input_age_s
 uint8[] load_link_state       # LINK_* of each monitored load's telemetry link
 string[] missing_inputs        # never received, e.g. inverter/bus5, meter/bus4 (case-file values used)
 string[] unavailable_inputs    # older than the staleness limit (device treated as unavailable)
+uint64 estimate_id             # the state estimate whose loads were used, every load bus (0: none; telemetry)
 uint8 alarm
 string alarm_text
 # telemetry samples refused since start, one entry per input and kind (parallel arrays): kind is one of

@@ -13,6 +13,7 @@ __all__ = [
     "NODE_FEEDER_SOLVER",
     "NODE_OPF_DISPATCHER",
     "NODE_RECORDER",
+    "NODE_STATE_ESTIMATOR",
     "NODE_SCENARIO_CLOCK",
     "SUBSTATION_LINK",
     "inverter_link_name",
@@ -26,6 +27,7 @@ NODE_SCENARIO_CLOCK = "scenario_clock"
 NODE_FEEDER_SOLVER = "feeder_solver"
 NODE_OPF_DISPATCHER = "opf_dispatcher"
 NODE_RECORDER = "recorder"
+NODE_STATE_ESTIMATOR = "state_estimator"
 
 #: The link of the feeder solver's voltage setpoint (downlink only).
 SUBSTATION_LINK = "substation"

@@ -19,7 +19,8 @@ import yaml
 
 from pvq_nodes.core.auth import controller_device
 from pvq_nodes.core.faults import LinkFaultTable, LinkImpairment
-from pvq_nodes.core.names import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
+from pvq_nodes.core.names import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK,
+                                  NODE_STATE_ESTIMATOR)
 from pvq_nodes.core.profiles import profile_points
 from pvq_nodes.core.scenario import DispatchMode, Scenario
 from pvq_nodes.core.scenario.yaml_dialect import EXP_FLOAT_RE, ScenarioLoader
@@ -61,9 +62,10 @@ _Dumper.add_representer(tuple, lambda d, t: d.represent_list(list(t)))
 
 def lockstep_members(scenario: Scenario) -> int:
     """The stepped ROS nodes of a lock-step run, whose acknowledgement the clock waits for at every step: every
-    inverter and meter (one per ROS node, grouped in processes or not), the feeder solver, and the dispatcher
-    when the dispatch mode runs one."""
-    return len(scenario.plants) + len(scenario.loads) + 1 + (1 if scenario.dispatch.runs_dispatcher else 0)
+    inverter and meter (one per ROS node, grouped in processes or not), the feeder solver, the state estimator
+    when there is one, and the dispatcher when the dispatch mode runs one."""
+    return (len(scenario.plants) + len(scenario.loads) + 1 + (1 if scenario.dispatch.runs_dispatcher else 0)
+            + (1 if scenario.estimation.enabled else 0))
 
 
 def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | None = None,
@@ -168,6 +170,16 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
         _zero_wall_time(meter, "meter", lockstep)
         params[load.node_name] = meter
     dispatch = scenario.dispatch
+    estimation = scenario.estimation
+    if estimation.enabled:            # docs/estimation.md: the meters reaching SCADA are the monitored loads
+        estimator = {**common, "network": network, "plant_buses": list(plant_buses),
+                     "plant_s_rating_mva": list(plant_ratings),
+                     "metered_loads": [int(b) for b in dispatch.monitored_loads],
+                     "period_s": float(dispatch.period_s), "first_at_s": float(dispatch.first_at_s),
+                     "staleness_limit_s": float(dispatch.staleness_limit_s), "estimation": _json(estimation.to_dict()),
+                     **auth}
+        _add_link_faults(estimator, scenario.link_faults_for(NODE_STATE_ESTIMATOR))
+        params[NODE_STATE_ESTIMATOR] = estimator
     if dispatch.runs_dispatcher:
         dispatcher = {**common, "network": network, "enabled": bool(dispatch.enabled),
                       "q_support": bool(dispatch.q_support),
@@ -181,7 +193,8 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                       "dead_plant_ceases": dispatch.dead_plant == "cease_to_energise",
                       "liveliness_lease_s": float(scenario.liveliness_lease_s),
                       "real_time_factor": rtf,
-                      "plant_fallbacks": _json([p.fallback.to_dict() for p in scenario.plants]), **auth}
+                      "plant_fallbacks": _json([p.fallback.to_dict() for p in scenario.plants]),
+                      **({"use_estimate": True} if estimation.enabled else {}), **auth}
         if dispatch.controller:        # mode plugin (docs/controllers.md)
             dispatcher.update({"controller": dispatch.controller, "controller_options": dispatch.options_json,
                                "controller_path": dispatch.controller_path})
@@ -220,6 +233,8 @@ def recorded_topics(scenario: Scenario) -> list[str]:
         recorded += [] if local else [topics.inverter_command(plant.bus)]
     for load in scenario.loads:
         recorded += [topics.meter_telemetry(load.bus), topics.physics_load(load.bus)]
+    if scenario.estimation.enabled:
+        recorded.append(topics.ESTIMATOR_STATE)
     if scenario.dispatch.mode is DispatchMode.PLUGIN and scenario.dispatch.enabled:
         recorded += [topics.inverter_volt_var_curve(bus)
                      for bus in curve_receivers((p.bus, p.fallback) for p in scenario.plants)]

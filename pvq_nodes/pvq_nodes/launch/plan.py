@@ -16,7 +16,8 @@ from typing import Mapping, Sequence
 
 from pvq_nodes.core.attacks import COVERT_KINDS, PHYSICS_PLANE_KINDS
 from pvq_nodes.core.fault_events import NetworkAction, ProcessEvent
-from pvq_nodes.core.names import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
+from pvq_nodes.core.names import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK,
+                                  NODE_STATE_ESTIMATOR)
 from pvq_nodes.core.scenario import DispatchMode, Scenario
 from pvq_nodes.process.contract import (LOCKSTEP_PROFILE_NAME, PROFILE_PATH, PROFILES_FILE_VAR, launch_environment,
                                         lockstep_heartbeat_ns, lockstep_profile_text, physics_domain_id)
@@ -53,6 +54,7 @@ _MODULES = {
     NODE_SCENARIO_CLOCK: "scenario_clock_node",
     NODE_FEEDER_SOLVER: "feeder_solver_node",
     NODE_OPF_DISPATCHER: "opf_dispatcher_node",
+    NODE_STATE_ESTIMATOR: "state_estimator_node",
 }
 _INVERTER_NAME = re.compile(r"^inverter_bus\d+$")
 _METER_NAME = re.compile(r"^meter_bus\d+$")
@@ -108,7 +110,7 @@ def survivable_death(name: str) -> bool:
     """True for the nodes whose unscheduled death the run survives: every node but the scenario clock (the run's
     time: without it sim time stops for every node)."""
     return bool(_INVERTER_NAME.match(name) or _METER_NAME.match(name) or _GROUP_NAME.match(name)
-                or name in (NODE_OPF_DISPATCHER, NODE_FEEDER_SOLVER, NODE_RECORDER))
+                or name in (NODE_OPF_DISPATCHER, NODE_FEEDER_SOLVER, NODE_RECORDER, NODE_STATE_ESTIMATOR))
 
 
 def dispatch_mode(scenario: Scenario) -> str:

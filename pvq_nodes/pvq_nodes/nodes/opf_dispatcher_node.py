@@ -25,7 +25,7 @@ import time
 from typing import Any, Callable, Sequence
 
 from pvq_msgs.msg import (DispatcherStatus, InverterTelemetry, LoadMeterTelemetry, ReactivePowerCommand,
-                          VoltageSetpoint)
+                          StateEstimate, VoltageSetpoint)
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
@@ -35,7 +35,7 @@ from pvq_nodes.core.dispatch import DispatchConfigError, Dispatcher, build_opf
 from pvq_nodes.core.dispatch_inputs import inverter_input_name, meter_input_name
 from pvq_nodes.core.local_control import FallbackSpec, FallbackSpecError
 from pvq_nodes.core.lockstep import PHASE_GRID
-from pvq_nodes.core.names import inverter_node_name, meter_node_name
+from pvq_nodes.core.names import NODE_STATE_ESTIMATOR, inverter_node_name, meter_node_name
 from pvq_nodes.core.network import NetworkError
 from pvq_nodes.core.security_events import (KIND_INCOMPATIBLE_WRITER, KIND_TELEMETRY_DELAYED,
                                             KIND_TELEMETRY_REFUSED, telemetry_refusal_is_security)
@@ -162,6 +162,8 @@ class OpfDispatcherNode(PacedNode):
         require_same_length(self, "plant_buses",
                             {"plant_buses": len(plant_buses), "plant_s_rating_mva": len(ratings)})
         fallbacks = parse_plant_fallbacks(self, fallbacks_text, plant_buses)
+        use_estimate = declare_bool(self, "use_estimate", False,
+                                    "take every load from /estimator/state when fresh (estimation.mode wls)")
         if self.lockstep:      # every sample of a step is read at the tick; links are judged in sim time
             if deadline_s > 0.0 or lease_s > 0.0 or not at_tick:
                 self.get_logger().info("lock-step: telemetry read at the ticks, no wall-time deadline or "
@@ -194,7 +196,7 @@ class OpfDispatcherNode(PacedNode):
             self._dispatcher = Dispatcher(feeder, plant_buses, monitored, problem=problem, enabled=enabled,
                                           staleness_limit_s=staleness_s, fallbacks=fallbacks,
                                           q_support=q_support, gone_ceases=gone_ceases, controller=controller,
-                                          controller_name=controller_spec,
+                                          controller_name=controller_spec, use_estimates=use_estimate,
                                           clock_skew_s=clock_skew_s(None if self.lockstep else rtf))
         except DispatchConfigError as exc:
             raise config_error(self, "plant_buses", str(exc)) from None
@@ -237,6 +239,16 @@ class OpfDispatcherNode(PacedNode):
             self._subscribe_telemetry(LoadMeterTelemetry, topics.meter_telemetry(bus), meter_input_name(bus),
                                       functools.partial(self.on_meter_telemetry, bus), inverter_qos,
                                       supervised=deadline_s > 0.0 or lease_s > 0.0)
+        self._estimate_input = None
+        if use_estimate:         # read at the tick (lock-step: the estimate phase's, published before this one)
+            if at_tick:
+                self._estimate_input = SampledInputs(self)
+                self._estimate_input.subscribe("estimator", StateEstimate, topics.ESTIMATOR_STATE,
+                                               self.on_estimate, STATUS_QOS)
+            else:
+                self.create_subscription(StateEstimate, topics.ESTIMATOR_STATE, self.on_estimate, STATUS_QOS,
+                                         event_callbacks=lean_subscription_events())
+            self._security.guard(topics.ESTIMATOR_STATE, [NODE_STATE_ESTIMATOR])
         for bus in plant_buses:
             self._security.guard(topics.inverter_telemetry(bus), [inverter_node_name(bus)])
         for bus in monitored:
@@ -338,6 +350,12 @@ class OpfDispatcherNode(PacedNode):
             shown = ", ".join(newly_lost[:10]) + (f" and {len(newly_lost) - 10} more" if len(newly_lost) > 10 else "")
             self.get_logger().warning(f"telemetry link(s) lost: {shown}: no sample for more than the "
                                       f"{self._deadline_s:g} s deadline")
+
+    def on_estimate(self, msg: StateEstimate) -> None:
+        """A state estimate: its loads for the next dispatches (a failed estimate changes nothing)."""
+        if msg.success:
+            self._dispatcher.record_estimate(int(msg.estimate_id), time_msg_to_s(msg.header.stamp),
+                                             dict(zip(msg.load_bus, zip(msg.load_p_mw, msg.load_q_mvar))))
 
     def supervise_impaired_links(self) -> None:
         """The deadline on what the fault layer delivers: an input over an impaired uplink with nothing handed
@@ -525,6 +543,8 @@ class OpfDispatcherNode(PacedNode):
                                       f"of sim time late")
         self._last_tick_ns = tick_ns
         self.read_at_tick()
+        if self._estimate_input is not None:
+            self._estimate_input.read()
         self.supervise_impaired_links()
         # no garbage collection inside the cycle: a collection due now runs after it, in the idle time
         # before the next tick (the cycle allocates little; the telemetry callbacks between ticks a lot)

@@ -129,6 +129,7 @@ class DispatchSample:
     objective_losses_kw: float = math.nan  # the losses the dispatch's OPF found (NaN: none reported)
     #: telemetry refused by the dispatcher so far, by input and kind (DispatcherStatus.refusal_*)
     refusals: dict[str, dict[str, int]] = field(default_factory=dict)
+    estimate_id: int = 0                   # the state estimate whose loads the dispatch used (0: none)
 
 
 @dataclass
@@ -225,7 +226,7 @@ def series_from_messages(messages: Iterable[tuple[str, Any]]) -> RunSeries:
                 load_p_mw=_floats(msg, "load_p_mw", topic), load_q_mvar=_floats(msg, "load_q_mvar", topic),
                 alarm=int(_get(msg, "alarm", topic)), alarm_text=str(_get(msg, "alarm_text", topic)),
                 objective_losses_kw=float(getattr(msg, "objective_losses_kw", math.nan)),
-                refusals=_refusals(msg)))
+                refusals=_refusals(msg), estimate_id=int(getattr(msg, "estimate_id", 0))))
         elif topic == SCENARIO_PROGRESS:
             series.progress_s.append(float(_get(msg, "data", topic)))
         elif topic == SECURITY_EVENTS:
@@ -330,6 +331,7 @@ def dispatch_record(d: DispatchSample) -> dict[str, Any]:
         "objective_losses_kw": d.objective_losses_kw if math.isfinite(d.objective_losses_kw) else None,
         "alarm": d.alarm,
         "alarm_text": d.alarm_text,
+        "estimate_id": d.estimate_id,
     }
 
 

@@ -16,7 +16,7 @@ from rclpy.node import Node
 
 from pvq_nodes.core.auth import (CONTROLLER_PREFIX, SESSION_ID_HEX_DIGITS, CommandSigner, CommandVerifier, Keystore, KeystoreError,
                                  TelemetrySigner, TelemetryVerifier, UnknownDeviceError, controller_device,
-                                 device_names, open_keystore)
+                                 device_names, inverter_device, meter_device, open_keystore)
 from pvq_nodes.core.auth.operators import BreakerAuthority
 
 from pvq_nodes.core.auth.time_beacon import CLOCK_DEVICE
@@ -25,8 +25,8 @@ from pvq_nodes.core.names import NODE_OPF_DISPATCHER
 from . import topics
 from .params import config_error, declare_bool, declare_string
 
-__all__ = ["declare_commander", "declare_device_auth", "declare_dispatcher_auth", "declare_keystore",
-           "declare_meter_auth", "declare_verifier"]
+__all__ = ["declare_commander", "declare_device_auth", "declare_dispatcher_auth", "declare_estimator_auth",
+           "declare_keystore", "declare_meter_auth", "declare_verifier"]
 
 
 def declare_commander(node: Node) -> tuple[str, str]:
@@ -122,6 +122,26 @@ def declare_device_auth(node: Node, device: str, *, commands: bool, command_key:
     except UnknownDeviceError as exc:
         raise config_error(node, "keystore", f"{exc} (a keystore made before telemetry was signed lacks the "
                                              f"meters: make a new one with `pvq keys create`)") from None
+
+
+def declare_estimator_auth(node: Node, plant_buses: list[int], load_buses: list[int]) -> TelemetryVerifier | None:
+    """The state estimator's check of the telemetry it estimates from, as the dispatcher's (None = no keystore:
+    taken as it comes; ``require_auth`` false = untagged telemetry passes).
+
+    :raises NodeConfigError: as :func:`declare_dispatcher_auth`.
+    """
+    path, keystore, require = declare_keystore(
+        node, path_doc="keystore file with the key of every telemetry source, absolute path ('' = none: telemetry "
+                       "is not verified)",
+        require_doc="refuse untagged telemetry (needs a keystore)", without_keystore="nothing to verify tags with")
+    if keystore is None:
+        return None
+    devices = [inverter_device(b) for b in plant_buses] + [meter_device(b) for b in load_buses]
+    missing = keystore.missing(devices)
+    if missing:
+        raise config_error(node, "keystore", f"{path} has no key for {', '.join(missing)} (make a new one with "
+                                             f"`pvq keys create`)")
+    return TelemetryVerifier.for_sources(keystore, plant_buses, load_buses, allow_untagged=not require)
 
 
 def declare_meter_auth(node: Node, device: str) -> tuple[TelemetrySigner | None, BreakerAuthority, bool]:

@@ -287,6 +287,7 @@ def dispatcher_status_msg(outcome: DispatchOutcome, *, stamp: TimeMsg, cycle_ms:
     msg.load_link_state = [int(inputs.load_link_state[b]) for b in inputs.load_buses]
     msg.missing_inputs = list(inputs.missing)
     msg.unavailable_inputs = list(inputs.unavailable)
+    msg.estimate_id = int(inputs.estimate_id)
     msg.alarm = int(outcome.alarm)
     msg.alarm_text = str(outcome.alarm_text)
     entries = [(name, kind, count) for name, kinds in sorted((refusals or {}).items())

@@ -10,6 +10,7 @@ SCENARIO_PROGRESS = "/scenario/progress"
 GRID_STATE = "/grid/state"
 SUBSTATION_SETPOINT = "/substation/v_setpoint"
 DISPATCHER_STATUS = "/dispatcher/status"
+ESTIMATOR_STATE = "/estimator/state"
 FAULTS_LINK_STATE = "/faults/link_state"
 SECURITY_EVENTS = "/security/events"
 # the physics plane (docs/planes.md); /clock and /grid/state are there too, mirrored on the SCADA domain

@@ -14,11 +14,12 @@ from typing import Any, Sequence
 
 from ..attacks import Attack
 from ..breakers import BreakerPanel, LoadBranch, ScheduledOperation
+from ..estimation import EstimationSpec
 from ..local_control import FallbackSpec
 from ..fault_events import NetworkFaults, ProcessEvent
 from ..faults import DIRECTIONS, LinkFaultTable
-from ..names import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK, SUBSTATION_LINK,
-                     inverter_link_name, inverter_node_bus, inverter_node_name, meter_node_name)
+from ..names import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK,
+                     NODE_STATE_ESTIMATOR, SUBSTATION_LINK, inverter_link_name, inverter_node_bus, inverter_node_name, meter_node_name)
 from ..network import Network
 from ..profiles import Profile
 
@@ -359,6 +360,8 @@ class Scenario:
     weather: str = ""                      # ``weather``: the TMY file and day the plants take ("" = none)
     #: ``report.profile_at_s``: sim times of the study figures' voltage profiles (() = the run's extremes)
     profile_at_s: tuple[float, ...] = ()
+    #: ``estimation``: a state estimator and the metering's accuracy (mode none: no estimator)
+    estimation: EstimationSpec = dc_field(default_factory=EstimationSpec)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "pace", Pace(self.pace))
@@ -368,7 +371,8 @@ class Scenario:
     def node_names(self) -> list[str]:
         """The nodes this run starts, in the order of :func:`~pvq_nodes.launch.node_params.node_parameters`
         (no ``opf_dispatcher`` in mode local)."""
-        return run_node_names(self.plant_buses, self.meter_buses, self.dispatch.mode)
+        return run_node_names(self.plant_buses, self.meter_buses, self.dispatch.mode,
+                              estimator=self.estimation.enabled)
 
     @property
     def has_faults(self) -> bool:
@@ -379,7 +383,7 @@ class Scenario:
         """The part of :attr:`link_faults` that node ``node`` applies (docs/architecture.md): an inverter its
         own downlink, ``opf_dispatcher`` every uplink, ``feeder_solver`` the substation downlink; nothing for
         any other node. The seed is kept."""
-        if node == NODE_OPF_DISPATCHER:
+        if node in (NODE_OPF_DISPATCHER, NODE_STATE_ESTIMATOR):      # the control centre's SCADA front end
             keep = [imp for imp in self.link_faults.links if imp.direction == UPLINK]
         elif node == NODE_FEEDER_SOLVER:
             keep = [imp for imp in self.link_faults.links if imp.link == SUBSTATION_LINK and imp.direction == DOWNLINK]
@@ -444,13 +448,15 @@ class Scenario:
 
 
 def run_node_names(plant_buses: Sequence[int], meter_buses: Sequence[int],
-                   mode: DispatchMode | str = "opf") -> list[str]:
+                   mode: DispatchMode | str = "opf", *, estimator: bool = False) -> list[str]:
     """The nodes a run starts, in the order of
-    :func:`~pvq_nodes.launch.node_params.node_parameters`: clock, solver, inverters, meters, dispatcher
-    (not in modes ``local`` and ``external``), recorder."""
+    :func:`~pvq_nodes.launch.node_params.node_parameters`: clock, solver, inverters, meters, the state
+    estimator (``estimator``), dispatcher (not in modes ``local`` and ``external``), recorder."""
     names = [NODE_SCENARIO_CLOCK, NODE_FEEDER_SOLVER]
     names += [inverter_node_name(b) for b in plant_buses]
     names += [meter_node_name(b) for b in meter_buses]
+    if estimator:
+        names.append(NODE_STATE_ESTIMATOR)
     if DispatchMode(mode) not in (DispatchMode.LOCAL, DispatchMode.EXTERNAL):
         names.append(NODE_OPF_DISPATCHER)
     names.append(NODE_RECORDER)

@@ -25,6 +25,7 @@ from .fields import FieldReader
 from .files import is_bare_name, locate_scenario, read_text
 from .model import PACES, Pace, Scenario
 from .overrides import apply_overrides
+from .estimation_reader import read_estimation
 from .processes_reader import read_processes
 from .security_reader import read_security
 from .yaml_dialect import parse_yaml
@@ -36,7 +37,7 @@ _NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")
 _TOP_KEYS = ("name", "description", "network", "duration_s", "real_time_factor", "clock_step_s",
              "telemetry_period_s", "solver_period_s", "v_substation_pu", "dispatch", "plants", "loads",
              "fallback", "faults", "processes", "security", "pace", "attacks", "weather",
-             "report")
+             "report", "estimation")
 
 DEFAULT_CLOCK_STEP_S = 0.005
 DEFAULT_TELEMETRY_PERIOD_S = 0.02
@@ -131,6 +132,7 @@ def _build_scenario(data: Any, path: Path, ctx: FieldReader, *, read_keystore: b
                     security=read_security(top.get("security"), path, name, plants, ctx, read_keystore,
                                            meter_buses=[ld.bus for ld in loads], controller=dispatch.external),
                     profile_at_s=_read_report(top.get("report"), duration_s, ctx),
+                    estimation=read_estimation(top.get("estimation"), ctx),
                     pace=pace, real_time_factor_given=ctx.is_overridden(["real_time_factor"]), weather=weather,
                     attacks=read_attacks(top.get("attacks"), plants, loads, duration_s, ctx,
                                          monitored=dispatch.monitored_loads, link_faults=link_faults))

@@ -1,0 +1,46 @@
+"""Reader of the ``estimation`` section: whether a state estimator runs and the dispatcher takes its loads from
+it, and the metering's accuracy (:class:`~pvq_nodes.core.estimation.EstimationSpec`; docs/estimation.md).
+The meters that reach SCADA are ``dispatch.monitored_loads``; every other load is a pseudo-measurement.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ..estimation import ESTIMATION_MODES, LOST_METER_MODES, EstimationSpec
+from ..profiles import short_repr
+from .fields import FieldReader
+
+__all__ = ["read_estimation"]
+
+_ESTIMATION_KEYS = ("mode", "v_sigma_pu", "power_sigma_pct", "power_sigma_floor_mw", "pseudo_sigma_pct", "noise",
+                    "seed", "lost_meter", "bad_data")
+
+
+def read_estimation(value: Any, ctx: FieldReader) -> EstimationSpec:
+    """The ``estimation`` section (absent: mode none)."""
+    if value is None:
+        return EstimationSpec()
+    at = ("estimation",)
+    raw = ctx.mapping(value, at, _ESTIMATION_KEYS)
+    base = EstimationSpec()
+    changes: dict[str, Any] = {}
+    for key, allowed in (("mode", ESTIMATION_MODES), ("lost_meter", LOST_METER_MODES)):
+        if key in raw:
+            text = ctx.string(raw[key], at + (key,))
+            if text not in allowed:
+                raise ctx.error(at + (key,), f"must be one of {', '.join(allowed)}, got {short_repr(text)}")
+            changes[key] = text
+    for key, limit in (("v_sigma_pu", 0.1), ("power_sigma_pct", 100.0), ("power_sigma_floor_mw", 10.0),
+                       ("pseudo_sigma_pct", 1000.0)):
+        if key in raw:
+            changes[key] = ctx.number(raw[key], at + (key,), gt=0.0, le=limit)
+    for key in ("noise", "bad_data"):
+        if key in raw:
+            changes[key] = ctx.boolean(raw[key], at + (key,))
+    if "seed" in raw:
+        seed = ctx.integer(raw["seed"], at + ("seed",))
+        if seed < 0:
+            raise ctx.error(at + ("seed",), f"must be >= 0, got {seed}")
+        changes["seed"] = seed
+    return EstimationSpec(**{**base.to_dict(), **changes})

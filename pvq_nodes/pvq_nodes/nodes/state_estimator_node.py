@@ -1,0 +1,206 @@
+"""state_estimator_node: weighted-least-squares state estimation of the feeder from what SCADA sees.
+
+It reads every plant's telemetry, the metered loads' telemetry (over the same uplinks as the dispatcher, with
+the same link faults and tag checks) and the substation's P, Q and voltage (from ``/grid/state``: the substation
+RTU), and at each dispatch tick (in real time ``estimate_lead_s`` before it) estimates the state and every
+load (:class:`pvq_nodes.core.estimation.FeederEstimator`); it publishes ``pvq_msgs/StateEstimate`` on
+``/estimator/state``, which the dispatcher takes its loads from (``estimation.mode: wls``). In lock-step it
+works in the estimate phase, between the devices and the grid. Parameters: docs/estimation.md.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import sys
+from typing import Any
+
+from pvq_msgs.msg import FeederState, InverterTelemetry, LoadMeterTelemetry, StateEstimate
+
+from pvq_nodes.core.casefile import read_case
+from pvq_nodes.core.dispatch_inputs import inverter_input_name, meter_input_name
+from pvq_nodes.core.estimation import EstimateOutcome, EstimationSpec, FeederEstimator, SubstationSample
+from pvq_nodes.core.lockstep import PHASE_ESTIMATE
+from pvq_nodes.core.network import NetworkError
+from pvq_nodes.nodes.opf_dispatcher_node import UPLINK, tick_grid_ns
+from pvq_nodes.ros import topics
+from pvq_nodes.ros.auth_params import declare_estimator_auth
+from pvq_nodes.ros.convert import NS_PER_S, ns_to_time_msg, time_msg_to_s
+from pvq_nodes.ros.impaired import LinkFaultLayer, declare_link_faults
+from pvq_nodes.ros.lockstep import PacedNode
+from pvq_nodes.ros.node_main import run_node
+from pvq_nodes.ros.params import (config_error, declare_double, declare_double_array, declare_int_array,
+                                  declare_string, require_same_length)
+from pvq_nodes.ros.qos import (POLLED_TELEMETRY_QOS, STATE_QOS, STATUS_QOS, lean_subscription_events,
+                               reliable)
+from pvq_nodes.ros.telemetry_wire import check_inverter_msg, check_meter_msg
+
+NODE_NAME = "state_estimator"
+#: real time: the estimate is made this long (sim s) before each dispatch tick, so it is there at the tick
+DEFAULT_ESTIMATE_LEAD_S = 0.02
+
+
+class StateEstimatorNode(PacedNode):
+    """Books the telemetry, estimates at the ticks, publishes the estimate."""
+
+    def __init__(self, **node_kwargs: object) -> None:
+        super().__init__(NODE_NAME, phases=(PHASE_ESTIMATE,), **node_kwargs)
+        network_spec = declare_string(self, "network", "", "case file: absolute path or shipped case name",
+                                      allow_empty=False)
+        plant_buses = declare_int_array(self, "plant_buses", "bus of each PV plant", min_value=1, unique=True)
+        ratings = declare_double_array(self, "plant_s_rating_mva", "rating of each plant (plant_buses order), MVA",
+                                       min_value=0.0, min_exclusive=True)
+        metered = declare_int_array(self, "metered_loads", "load buses whose meters reach SCADA", min_value=1,
+                                    unique=True)
+        period_s = declare_double(self, "period_s", 0.25, "estimate (dispatch) period in sim time, s",
+                                  min_value=0.0, min_exclusive=True, max_value=3600.0)
+        first_at_s = declare_double(self, "first_at_s", math.nan, "sim time of the first dispatch tick, s "
+                                    "(NaN = period_s)", min_value=0.0)
+        staleness_s = declare_double(self, "staleness_limit_s", math.nan, "a sample older than this is not fresh, "
+                                     "sim s (NaN = 4 * period_s)", min_value=0.0, min_exclusive=True)
+        lead_s = declare_double(self, "estimate_lead_s", DEFAULT_ESTIMATE_LEAD_S,
+                                "real time: estimate this long before each tick, sim s", min_value=0.0)
+        spec_text = declare_string(self, "estimation", "", "JSON of the EstimationSpec ('' = defaults)")
+        faults = declare_link_faults(self, "JSON of the telemetry uplink faults ('' = none)")
+        require_same_length(self, "plant_buses",
+                            {"plant_buses": len(plant_buses), "plant_s_rating_mva": len(ratings)})
+        try:
+            spec = EstimationSpec.from_dict(json.loads(spec_text)) if spec_text.strip() else EstimationSpec()
+        except (ValueError, TypeError) as exc:
+            raise config_error(self, "estimation", f"is not a valid estimation spec: {exc}") from None
+        try:
+            feeder = read_case(network_spec).with_inverters(list(zip(plant_buses, ratings)))
+        except (NetworkError, KeyError, OSError, ValueError) as exc:
+            raise config_error(self, "network", str(exc)) from None
+        first_at_s = period_s if math.isnan(first_at_s) else first_at_s
+        staleness_s = 4.0 * period_s if math.isnan(staleness_s) else staleness_s
+        self._estimator = FeederEstimator(feeder, plant_buses, metered, spec, staleness_limit_s=staleness_s)
+        self._verifier = declare_estimator_auth(self, plant_buses, metered)
+
+        inputs = self.phase_inputs(PHASE_ESTIMATE)      # lock-step: read at the start of the estimate phase
+        names = self._estimator.book.input_names
+        self._faults = LinkFaultLayer(self, faults.for_links(names, UPLINK) if faults is not None else None)
+        qos = reliable(POLLED_TELEMETRY_QOS) if self.lockstep else POLLED_TELEMETRY_QOS
+        for bus in plant_buses:
+            self._subscribe(inputs, InverterTelemetry, topics.inverter_telemetry(bus), inverter_input_name(bus),
+                            functools.partial(self.on_inverter_telemetry, bus), qos)
+        for bus in metered:
+            self._subscribe(inputs, LoadMeterTelemetry, topics.meter_telemetry(bus), meter_input_name(bus),
+                            functools.partial(self.on_meter_telemetry, bus), qos)
+        self.physics.subscribe(FeederState, topics.GRID_STATE, self.on_grid_state, STATE_QOS, phase=PHASE_ESTIMATE)
+        self._pub = self.create_publisher(StateEstimate, topics.ESTIMATOR_STATE, STATUS_QOS)
+
+        self._period_ns = int(round(period_s * NS_PER_S))
+        lead_ns = 0 if self.lockstep else min(int(round(lead_s * NS_PER_S)), self._period_ns // 2)
+        self._first_ns = int(round(first_at_s * NS_PER_S)) - lead_ns
+        start_ns = self.get_clock().now().nanoseconds
+        step_ns = tick_grid_ns(self._first_ns, self._period_ns, start_ns) or self._period_ns
+        self._last_ns: int | None = None
+        self._timer = self.create_timer(step_ns / NS_PER_S, self.on_timer)
+        self.get_logger().info(
+            f"estimating {len(feeder.buses)} buses from plants {plant_buses}, meters {metered} and the substation "
+            f"at {first_at_s:g} s and every {period_s:g} s" + (f" ({lead_s:g} s before each tick)" if lead_ns else "")
+            + f"; samples stale after {staleness_s:g} s; lost meters: {spec.lost_meter}; noise "
+            + (f"seeded {spec.seed}" if spec.noise else "off")
+            + ("; telemetry verified (HMAC-SHA256)" if self._verifier is not None else "; telemetry not verified"))
+
+    def _subscribe(self, inputs: Any, msg_type: Any, topic: str, name: str, callback: Any, qos: Any) -> None:
+        if inputs is None:
+            self._faults.subscribe(msg_type, topic, callback, qos, link=name, direction=UPLINK,
+                                   event_callbacks=lean_subscription_events())
+        else:
+            inputs.adopt(name, self._faults.subscribe(msg_type, topic, callback, qos, link=name, direction=UPLINK,
+                                                      event_callbacks=lean_subscription_events(),
+                                                      callback_group=inputs.group))
+
+    # ----- inputs -----------------------------------------------------------------------------------
+    def _now_s(self) -> float | None:
+        now_ns = self.get_clock().now().nanoseconds
+        return now_ns / NS_PER_S if now_ns > 0 else None
+
+    def _authentic(self, check: Any, name: str, msg: Any) -> bool:
+        if self._verifier is None:
+            return True
+        reason = check(self._verifier, name, msg)
+        if reason is None:
+            return True
+        if self._estimator.book.refuse(name, reason):
+            self.get_logger().warning(f"telemetry from {name} refused: {reason} (further refusals of this kind "
+                                      f"are counted, not logged)")
+        return False
+
+    def on_inverter_telemetry(self, bus: int, msg: InverterTelemetry) -> None:
+        name = inverter_input_name(bus)
+        if self._authentic(check_inverter_msg, name, msg):
+            self._estimator.book.record_inverter(bus, msg.p_mw, time_msg_to_s(msg.header.stamp), q_mvar=msg.q_mvar,
+                                                 v_pu=msg.v_pu, now_s=self._now_s(), sequence=int(msg.sequence))
+
+    def on_meter_telemetry(self, bus: int, msg: LoadMeterTelemetry) -> None:
+        name = meter_input_name(bus)
+        if self._authentic(check_meter_msg, name, msg):
+            self._estimator.book.record_meter(bus, msg.p_mw, msg.q_mvar, time_msg_to_s(msg.header.stamp),
+                                              now_s=self._now_s(), sequence=int(msg.sequence))
+
+    def on_grid_state(self, msg: FeederState) -> None:
+        """The substation RTU: what the utility delivers into the feeder and the substation's voltage."""
+        self._estimator.record_substation(SubstationSample(float(msg.p_substation_mw), float(msg.q_substation_mvar),
+                                                           float(msg.v_substation_pu)),
+                                          time_msg_to_s(msg.header.stamp))
+
+    # ----- the estimate -------------------------------------------------------------------------------
+    def on_timer(self) -> None:
+        now_ns = self.get_clock().now().nanoseconds
+        if now_ns < self._first_ns:
+            return
+        due_ns = self._first_ns + (now_ns - self._first_ns) // self._period_ns * self._period_ns
+        if self._last_ns is not None and due_ns <= self._last_ns:
+            return
+        self._last_ns = due_ns
+        outcome = self._estimator.estimate(now_ns / NS_PER_S)
+        self._pub.publish(estimate_msg(outcome, self._estimator.network.bus_numbers, now_ns))
+        if not outcome.success:
+            self.get_logger().warning(f"estimate {outcome.estimate_id} at {now_ns / NS_PER_S:g} s: {outcome.status}",
+                                      throttle_duration_sec=5.0)
+        elif outcome.estimate is not None and outcome.estimate.dropped:
+            self.get_logger().warning(f"estimate {outcome.estimate_id} at {now_ns / NS_PER_S:g} s dropped bad data: "
+                                      f"{', '.join(outcome.estimate.dropped)}")
+
+
+def estimate_msg(outcome: EstimateOutcome, buses: tuple[int, ...] | list[int], stamp_ns: int) -> StateEstimate:
+    """``/estimator/state`` for one outcome (arrays empty when it failed)."""
+    msg = StateEstimate()
+    msg.header.stamp = ns_to_time_msg(stamp_ns)
+    msg.estimate_id = int(outcome.estimate_id)
+    msg.success = bool(outcome.success)
+    msg.status = str(outcome.status)
+    msg.solve_ms = float(outcome.solve_ms)
+    msg.measurements = int(outcome.measurements)
+    est = outcome.estimate
+    msg.max_normalised_residual = math.nan
+    if est is None:
+        return msg
+    msg.iterations = int(est.iterations)
+    msg.objective = float(est.objective)
+    msg.bus = [int(b) for b in buses]
+    msg.v_pu = [float(est.v_pu[b]) for b in buses]
+    msg.v_sigma_pu = [float(est.v_sigma_pu.get(b, math.nan)) for b in buses]
+    msg.angle_deg = [float(est.angle_deg[b]) for b in buses]
+    load_buses = sorted(outcome.loads)
+    msg.load_bus = load_buses
+    msg.load_p_mw = [float(outcome.loads[b][0]) for b in load_buses]
+    msg.load_q_mvar = [float(outcome.loads[b][1]) for b in load_buses]
+    pseudo = set(outcome.pseudo)
+    msg.load_pseudo = [b in pseudo for b in load_buses]
+    msg.dropped = list(est.dropped)
+    finite = [abs(r) for r in est.residuals.values() if math.isfinite(r)]
+    msg.max_normalised_residual = max(finite) if finite else math.nan
+    return msg
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(StateEstimatorNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,79 @@
+"""State estimation over real DDS (issue 20): the estimator node between the devices and the dispatcher.
+
+variable_load, lock-step, ``estimation.mode: wls``: the dispatcher meters buses 4 and 6; bus 2 (5 MW, never
+metered) is a pseudo-measurement. Checked from the bag: an estimate at every dispatch tick, each used by that
+dispatch; its voltages near the feeder's (``/grid/state``, the oracle) and its loads near the meters' and the
+case file's; seeded noise, so a second run estimates exactly the same. Then a lost meter: its load becomes a
+pseudo-measurement in the estimator, and the dispatcher still has every load.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from tests.system.helpers import domain_ids, messages, read_summary, run_pvq
+
+pytestmark = pytest.mark.ros
+
+RUN_TIMEOUT_S = 300
+domain_id = domain_ids(201, 32, offset=5)
+
+
+def _t(stamp) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def run(out: Path, *extra: str) -> dict:
+    done = run_pvq("run", "variable_load", "--pace", "lockstep", "--set", "estimation.mode=wls", "--out", str(out),
+                   "--domain-id", str(domain_id()), "--no-plots", *extra, timeout=RUN_TIMEOUT_S)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]
+    summary = read_summary(out)
+    assert summary["result"] == "ok", summary["degraded_reasons"]
+    return summary
+
+
+def test_every_dispatch_takes_its_loads_from_that_ticks_estimate(tmp_path: Path):
+    summary = run(tmp_path / "a")
+    estimates = messages(tmp_path / "a" / "bag", "/estimator/state")
+    grid = messages(tmp_path / "a" / "bag", "/grid/state")
+    dispatches = summary["dispatches"]
+    assert len(dispatches) == 8 and len(estimates) == 8
+    by_time = {round(_t(e.header.stamp), 6): e for e in estimates}
+    for d in dispatches:
+        estimate = by_time[round(d["t_s"], 6)]                  # made in the same step, before the dispatch
+        assert estimate.success and estimate.status == "ok", estimate.status
+        assert d["estimate_id"] == estimate.estimate_id
+        loads = dict(zip(estimate.load_bus, zip(estimate.load_p_mw, estimate.load_q_mvar)))
+        assert sorted(loads) == [2, 4, 6]
+        assert {b: bool(p) for b, p in zip(estimate.load_bus, estimate.load_pseudo)} == {2: True, 4: False, 6: False}
+        assert loads[2][0] == pytest.approx(5.0, abs=0.5)        # the substation's 2 % sees it, not a meter
+        for bus, (p, _q) in d["inputs"]["loads"].items():        # the monitored loads the status shows
+            assert loads[int(bus)][0] == pytest.approx(p, abs=1e-9)
+        # the voltages the estimate stands for: the grid state its measurements came from (the last before it)
+        state = [g for g in grid if _t(g.header.stamp) < d["t_s"] - 1e-9][-1]
+        truth = dict(zip(state.bus, state.v_pu))
+        for bus, v, sigma in zip(estimate.bus, estimate.v_pu, estimate.v_sigma_pu):
+            assert abs(v - truth[bus]) < 4 * sigma + 0.002, (d["t_s"], bus, v, truth[bus], sigma)
+
+    again = run(tmp_path / "b")                                 # lock-step and seeded: the same estimates
+    second = messages(tmp_path / "b" / "bag", "/estimator/state")
+    assert [list(e.v_pu) for e in second] == [list(e.v_pu) for e in estimates]
+    assert [d["q_cmd_mvar"] for d in again["dispatches"]] == [d["q_cmd_mvar"] for d in dispatches]
+
+
+def test_a_lost_meter_becomes_a_pseudo_measurement(tmp_path: Path):
+    preset = tmp_path / "meter6_cut.yaml"
+    preset.write_text(yaml.safe_dump({"description": "meter/bus6 telemetry cut from 0.6 s", "faults": {
+        "links": [{"link": "meter/bus6", "direction": "uplink", "outages": [{"from_s": 0.6, "to_s": 2.0}]}]}}))
+    summary = run(tmp_path / "cut", "--faults", str(preset))
+    estimates = messages(tmp_path / "cut" / "bag", "/estimator/state")
+    # the outage ends at 2 s (the sample of 2 s gets through); the staleness limit is 1 s
+    late = [e for e in estimates if 0.6 + 1.0 < _t(e.header.stamp) < 2.0 - 1e-9]
+    assert late and all(e.success for e in estimates)
+    for e in late:
+        assert bool(dict(zip(e.load_bus, e.load_pseudo))[6])
+    for d in summary["dispatches"]:
+        assert d["estimate_id"] > 0                             # the dispatcher never went without an estimate

@@ -65,11 +65,12 @@ SAMPLES: dict[str, dict] = {
         "header": {"stamp": {"sec": 5, "nanosec": 0}, "frame_id": ""},
         "dispatch_id": 20, "enabled": True, "solver_status": "Solve_Succeeded", "success": False,
         "iterations": 11, "solve_ms": 12.5, "cycle_ms": 14.0, "objective_losses_kw": 87.25,
-        "v_substation_pu": 1.02, "inverter_bus": [3, 5], "inverter_p_mw": [0.45, 0.4],
+        "v_substation_pu": 1.02, "opf_bus": [1, 2], "opf_v_pu": [1.02, 0.99], "inverter_bus": [3, 5],
+        "inverter_p_mw": [0.45, 0.4],
         "inverter_input_age_s": [0.02, -1.0], "inverter_link_state": [0, 2], "inverter_available": [True, False],
         "q_cmd_mvar": [0.2, -0.1], "load_bus": [4], "load_p_mw": [3.0], "load_q_mvar": [1.7],
         "load_input_age_s": [0.04], "load_link_state": [1], "missing_inputs": ["inverter/bus5", "yes"],
-        "unavailable_inputs": ["meter/bus4"], "alarm": 2, "alarm_text": "stale: meter/bus4",
+        "unavailable_inputs": ["meter/bus4"], "estimate_id": 7, "alarm": 2, "alarm_text": "stale: meter/bus4",
         "refusal_input": ["meter/bus4"], "refusal_kind": ["forged"], "refusal_count": [3],
     },
 }
@@ -213,6 +214,12 @@ solve_ms: 12.5
 cycle_ms: 14.0
 objective_losses_kw: 87.25
 v_substation_pu: 1.02
+opf_bus:
+- 1
+- 2
+opf_v_pu:
+- 1.02
+- 0.99
 inverter_bus:
 - 3
 - 5
@@ -246,6 +253,7 @@ missing_inputs:
 - 'yes'
 unavailable_inputs:
 - meter/bus4
+estimate_id: 7
 alarm: 2
 alarm_text: 'stale: meter/bus4'
 refusal_input:

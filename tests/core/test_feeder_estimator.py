@@ -139,3 +139,35 @@ def test_the_scenario_section_reaches_the_estimator_and_bad_values_are_named():
         with pytest.raises(ScenarioError, match=words) as info:
             load_scenario("variable_load", overrides=overrides)
         assert info.value.field == field, (overrides, info.value.field)
+
+
+def test_a_loads_pseudo_profile_is_what_the_estimator_expects(feeder, tmp_path):
+    from pvq_nodes.core.profiles import Profile
+    from pvq_nodes.core.scenario import ScenarioError, load_scenario
+    from pvq_nodes.launch.node_params import node_parameters
+
+    network, result, v = feeder
+    pseudo = {6: (Profile((0.0, 10.0), (1.2, 3.2)), Profile((0.0,), (0.3,)))}
+    est = FeederEstimator(network, [3, 5], [2, 4], EstimationSpec(mode="wls", noise=False), staleness_limit_s=0.75,
+                          pseudo=pseudo)
+    for bus in (3, 5):
+        est.book.record_inverter(bus, P_INV[bus], 1.0, q_mvar=Q_INV[bus], v_pu=v[bus])
+    for bus in (2, 4):
+        est.book.record_meter(bus, *LOADS[bus], 1.0)
+    est.record_substation(SubstationSample(result.p_substation_mw, result.q_substation_mvar, v[1]), 1.0)
+    out = est.estimate(1.0)
+    assert out.pseudo == (6,) and out.loads[6][0] == pytest.approx(1.0, abs=0.05)
+    # its measurement: the profile at 1 s (1.4 MW, 0.3 Mvar), not the case file's 3 MW
+    measured, _ = measurement_set(network, est.spec, estimate_id=1, substation=None, plants={}, meters={},
+                                  expected_loads={6: (1.4, 0.3)})
+    assert {m.label: m.value for m in measured}["p@pseudo/bus6"] == -1.4
+
+    s = load_scenario("variable_load", overrides={
+        "estimation.mode": "wls", "loads": [{"bus": 2, "pseudo": {"t_s": [0, 1], "p_mw": [4.0, 4.5],
+                                                                  "q_mvar": [1.5, 1.5]}}, {"bus": 4}, {"bus": 6}],
+        "dispatch.monitored_loads": [4, 6]})
+    assert s.loads[0].pseudo[0].value(0.5) == pytest.approx(4.25)
+    entries = json.loads(node_parameters(s)["state_estimator"]["ros__parameters"]["pseudo_profiles"])
+    assert entries == [{"bus": 2, "p_t_s": [0.0, 1.0], "p_mw": [4.0, 4.5], "q_t_s": [0.0, 1.0], "q_mvar": [1.5, 1.5]}]
+    with pytest.raises(ScenarioError, match="loads.0..pseudo"):
+        load_scenario("variable_load", overrides={"loads": [{"bus": 2, "pseudo": 5}]})

@@ -155,3 +155,21 @@ def test_a_plant_p_mw_that_cannot_be_is_refused_naming_the_field(tmp_path, plant
 def test_a_plant_p_mw_profile_reads(tmp_path):
     scenario = load_scenario(_scenario_with_plant(tmp_path, "{bus: 3, p_mw: {t_s: [0, 1], value: [0.1, 0.3]}}"))
     assert scenario.plants[0].p_mw.value(0.5) == pytest.approx(0.2)
+
+
+def test_each_load_expects_its_typical_day(lv):
+    """The pseudo-measurement column: the mean of the bus's load at the same quarter-hour over June 7..July 5."""
+    path, net, absolute = lv
+    table = read_table(path.parent / "lv_profiles.csv")
+    scenario = load_scenario(path)
+    labels = list(net.profiles["load"]["time"])
+    row0 = labels.index("21.06.2016 10:00")
+    by_name = {b.name: b.number for b in scenario.case.buses}
+    bus_index, rows = next(iter(net.load.groupby("bus").groups.items()))
+    number = by_name[net.bus.at[bus_index, "name"]]
+    days = [row0 + 96 * d for d in range(-14, 15)]
+    expected = sum(absolute[("load", "p_mw")].loc[days, list(rows)].to_numpy().sum(axis=1)) / len(days)
+    assert table[f"pseudo_bus{number}_p_mw"][0] == pytest.approx(expected, rel=1e-12)
+    load = next(ld for ld in scenario.loads if ld.bus == number)
+    assert load.pseudo[0].value(0.0) == pytest.approx(expected, rel=1e-12)
+    assert table[f"pseudo_bus{number}_p_mw"] != table[f"load_bus{number}_p_mw"]

@@ -25,6 +25,7 @@ from typing import Collection, Mapping
 import numpy as np
 
 from .network import Network
+from .profiles import Profile
 from .state_estimation import Estimate, Measurement
 
 __all__ = ["ESTIMATION_MODES", "LOST_METER_MODES", "EstimateOutcome", "EstimationSpec", "FeederEstimator", "SubstationSample",
@@ -212,10 +213,13 @@ class FeederEstimator:
     :param metered: the load buses whose meters reach SCADA; every other load bus is estimated from its
         pseudo-measurement.
     :param staleness_limit_s: a sample older than this (sim s) is not fresh.
+    :param pseudo: a load bus's expected P and Q over time (load convention), its pseudo-measurement's value
+        (a bus not in it: its case-file load).
     """
 
     def __init__(self, network: Network, plant_buses: list[int] | tuple[int, ...], metered: list[int] | tuple[int, ...],
-                 spec: EstimationSpec, *, staleness_limit_s: float, skew_s: float = 0.0) -> None:
+                 spec: EstimationSpec, *, staleness_limit_s: float, skew_s: float = 0.0,
+                 pseudo: Mapping[int, tuple[Profile, Profile]] | None = None) -> None:
         from .dispatch_inputs import InputBook
         from .state_estimation import StateEstimator
 
@@ -224,10 +228,11 @@ class FeederEstimator:
         self.book = InputBook(plant_buses, metered, skew_s)
         self._estimator = StateEstimator(network)
         self._staleness_limit_s = float(staleness_limit_s)
+        self._pseudo = {int(b): pq for b, pq in (pseudo or {}).items()}
         self._substation: tuple[SubstationSample, float] | None = None
         self._case_p_mw = {g.bus: float(g.p_mw) for g in network.inverters}
         self._load_buses = tuple(sorted({b.number for b in network.buses if b.p_load_mw or b.q_load_mvar}
-                                        | set(int(b) for b in metered)))
+                                        | set(int(b) for b in metered) | set(self._pseudo)))
         self._estimate_id = 0
 
     @property
@@ -276,7 +281,9 @@ class FeederEstimator:
             plants[bus] = (self._case_p_mw.get(bus, 0.0), 0.0, math.nan)
         measurements, pseudo = measurement_set(self.network, spec, estimate_id=self._estimate_id,
                                                substation=substation, plants=plants, meters=meters,
-                                               expected_loads={}, assumed_plants=silent)
+                                               expected_loads={b: (float(p.value(now_s)), float(q.value(now_s)))
+                                                               for b, (p, q) in self._pseudo.items()},
+                                               assumed_plants=silent)
         t_start = time.perf_counter()
         try:
             estimate = self._estimator.estimate(measurements, drop_bad=spec.bad_data, uncertainty=True)

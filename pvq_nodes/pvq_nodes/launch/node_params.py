@@ -178,6 +178,9 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                      "period_s": float(dispatch.period_s), "first_at_s": float(dispatch.first_at_s),
                      "staleness_limit_s": float(dispatch.staleness_limit_s), "estimation": _json(estimation.to_dict()),
                      **auth}
+        pseudo = [_pseudo_entry(ld) for ld in scenario.loads if ld.pseudo is not None]
+        if pseudo:
+            estimator["pseudo_profiles"] = _json(pseudo)
         _add_link_faults(estimator, scenario.link_faults_for(NODE_STATE_ESTIMATOR))
         params[NODE_STATE_ESTIMATOR] = estimator
     if dispatch.runs_dispatcher:
@@ -244,6 +247,13 @@ def recorded_topics(scenario: Scenario) -> list[str]:
 def _json(value: Any) -> str:
     """Compact JSON (no spaces), the form of the JSON string parameters."""
     return json.dumps(value, separators=(",", ":"), allow_nan=False)
+
+
+def _pseudo_entry(load: Any) -> dict[str, Any]:
+    """One element of the estimator's ``pseudo_profiles``: a load's expected P and Q breakpoints."""
+    p_t, p_v = profile_points(load.pseudo[0])
+    q_t, q_v = profile_points(load.pseudo[1])
+    return {"bus": int(load.bus), "p_t_s": p_t, "p_mw": p_v, "q_t_s": q_t, "q_mvar": q_v}
 
 
 def _p_available(plant: Any) -> dict[str, Any]:

@@ -23,6 +23,7 @@ from pvq_nodes.core.dispatch_inputs import inverter_input_name, meter_input_name
 from pvq_nodes.core.estimation import EstimateOutcome, EstimationSpec, FeederEstimator, SubstationSample
 from pvq_nodes.core.lockstep import PHASE_ESTIMATE
 from pvq_nodes.core.network import NetworkError
+from pvq_nodes.core.profiles import Profile, ProfileError
 from pvq_nodes.nodes.opf_dispatcher_node import UPLINK, tick_grid_ns
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.auth_params import declare_estimator_auth
@@ -62,6 +63,8 @@ class StateEstimatorNode(PacedNode):
         lead_s = declare_double(self, "estimate_lead_s", DEFAULT_ESTIMATE_LEAD_S,
                                 "real time: estimate this long before each tick, sim s", min_value=0.0)
         spec_text = declare_string(self, "estimation", "", "JSON of the EstimationSpec ('' = defaults)")
+        pseudo_text = declare_string(self, "pseudo_profiles", "", "JSON list of {bus, p_t_s, p_mw, q_t_s, q_mvar}: "
+                                     "the loads' expected values ('' = their case-file loads)")
         faults = declare_link_faults(self, "JSON of the telemetry uplink faults ('' = none)")
         require_same_length(self, "plant_buses",
                             {"plant_buses": len(plant_buses), "plant_s_rating_mva": len(ratings)})
@@ -75,7 +78,9 @@ class StateEstimatorNode(PacedNode):
             raise config_error(self, "network", str(exc)) from None
         first_at_s = period_s if math.isnan(first_at_s) else first_at_s
         staleness_s = 4.0 * period_s if math.isnan(staleness_s) else staleness_s
-        self._estimator = FeederEstimator(feeder, plant_buses, metered, spec, staleness_limit_s=staleness_s)
+        pseudo = self._pseudo_profiles(pseudo_text)
+        self._estimator = FeederEstimator(feeder, plant_buses, metered, spec, staleness_limit_s=staleness_s,
+                                          pseudo=pseudo)
         self._verifier = declare_estimator_auth(self, plant_buses, metered)
 
         inputs = self.phase_inputs(PHASE_ESTIMATE)      # lock-step: read at the start of the estimate phase
@@ -100,10 +105,20 @@ class StateEstimatorNode(PacedNode):
         self._timer = self.create_timer(step_ns / NS_PER_S, self.on_timer)
         self.get_logger().info(
             f"estimating {len(feeder.buses)} buses from plants {plant_buses}, meters {metered} and the substation "
+            f"({len(pseudo)} loads with pseudo profiles, the others their case-file loads) "
             f"at {first_at_s:g} s and every {period_s:g} s" + (f" ({lead_s:g} s before each tick)" if lead_ns else "")
             + f"; samples stale after {staleness_s:g} s; lost meters: {spec.lost_meter}; noise "
             + (f"seeded {spec.seed}" if spec.noise else "off")
             + ("; telemetry verified (HMAC-SHA256)" if self._verifier is not None else "; telemetry not verified"))
+
+    def _pseudo_profiles(self, text: str) -> dict[int, tuple[Profile, Profile]]:
+        if not text.strip():
+            return {}
+        try:
+            return {int(e["bus"]): (Profile(tuple(e["p_t_s"]), tuple(e["p_mw"])),
+                                    Profile(tuple(e["q_t_s"]), tuple(e["q_mvar"]))) for e in json.loads(text)}
+        except (ValueError, TypeError, KeyError, ProfileError) as exc:
+            raise config_error(self, "pseudo_profiles", f"is not a list of pseudo profiles: {exc}") from None
 
     def _subscribe(self, inputs: Any, msg_type: Any, topic: str, name: str, callback: Any, qos: Any) -> None:
         if inputs is None:

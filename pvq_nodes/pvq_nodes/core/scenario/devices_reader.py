@@ -32,7 +32,7 @@ _PLANT_KEYS = ("bus", "s_rating_mva", "p_rated_mw", "model", "response_time_s", 
                "temperature_c", "p_mw", "fallback")
 #: what ``p_mw`` (the plant's AC output given directly) replaces
 _ARRAY_KEYS = ("irradiance_w_m2", "temperature_c", "p_rated_mw")
-_LOAD_KEYS = ("bus", "branches", "schedule", "interlocks", "profile")
+_LOAD_KEYS = ("bus", "branches", "schedule", "interlocks", "profile", "pseudo")
 _WEATHER_KEYS = ("tmy", "day", "from_hour", "tilt_deg", "azimuth_deg")
 #: the inline form of a load profile (the other form names a table file: profile_table)
 _LOAD_PROFILE_KEYS = ("t_s", "p_mw", "q_mvar")
@@ -230,9 +230,12 @@ def read_loads(value: Any, case: Network, duration_s: float, ctx: FieldReader) -
                 raise ctx.error(at + ("profile",), f"bus {bus} has breakers (branches): a profile is the load of a "
                                                    f"bus without them")
             p_profile, q_profile = _read_load_profile(raw["profile"], at + ("profile",), ctx)
+        pseudo = None          # what a state estimator expects the load to be (docs/estimation.md)
+        if raw.get("pseudo") is not None:
+            pseudo = _read_load_profile(raw["pseudo"], at + ("pseudo",), ctx)
         spec = LoadSpec(bus=bus, branches=branches, schedule=tuple(schedule), constant_p_mw=constant[0],
                         constant_q_mvar=constant[1], interlocks=interlocks, p_profile=p_profile,
-                        q_profile=q_profile)
+                        q_profile=q_profile, pseudo=pseudo)
         if interlocks:
             try:
                 spec.panel()

@@ -3,7 +3,8 @@
 :func:`write_simbench_scenario` reads SimBench grid ``code`` with the ``simbench`` package, converts it
 (:func:`~pvq_nodes.core.casefile.from_pandapower.import_pandapower`) and writes three files side by side:
 ``NAME.m`` (the case), ``NAME_profiles.csv`` (the window's 15-minute values, step-held: ``t_s`` from the
-scenario's start, a P and Q column per metered bus and a P column per plant) and ``NAME.yaml``. Every bus with
+scenario's start, a P and Q column per metered bus and a P column per plant, and each metered bus's typical day,
+its pseudo-measurement for a state estimator: :func:`typical_day`) and ``NAME.yaml``. Every bus with
 loads gets a meter following their summed P and Q less its non-PV generators (wind, biomass, hydro: fixed
 injections following their own profiles); every bus with PV generators an inverter plant rated at their summed
 ``sn_mva`` whose AC output follows their summed profile (``p_mw``). ``plants`` (a placement rule of
@@ -23,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from ..casefile import CaseFileError, write_matpower
@@ -125,6 +127,23 @@ def _net(code: str) -> Any:
     return simbench.get_simbench_net(code)
 
 
+#: a load's pseudo-measurement: the mean of its value at the same quarter-hour over this many days either side
+TYPICAL_DAY_HALF_WIDTH_DAYS = 14
+_ROWS_PER_DAY = int(86400 / PROFILE_STEP_S)
+
+
+def typical_day(series: np.ndarray, rows: range) -> list[float]:
+    """At each of ``rows``: the mean of ``series`` at the same quarter-hour over the
+    :data:`TYPICAL_DAY_HALF_WIDTH_DAYS` days before and after (those within the year), the day itself included:
+    what a distribution operator knows of a load without its meter, its typical day for the season."""
+    out = []
+    for r in rows:
+        k = np.arange(-TYPICAL_DAY_HALF_WIDTH_DAYS, TYPICAL_DAY_HALF_WIDTH_DAYS + 1) * _ROWS_PER_DAY + r
+        k = k[(k >= 0) & (k < series.size)]
+        out.append(float(series[k].mean()))
+    return out
+
+
 def write_simbench_scenario(spec: SimbenchSpec, out_path: str | os.PathLike[str]) -> Path:
     """Write the case, the profile table and the scenario for ``spec`` (see the module docstring).
 
@@ -163,21 +182,27 @@ def write_simbench_scenario(spec: SimbenchSpec, out_path: str | os.PathLike[str]
     rows = range(row0, row1 + 1)
     t_s = [max(0.0, (r - row0) * PROFILE_STEP_S - offset_s) for r in rows]
     columns: dict[str, list[float]] = {}
+    pseudo: dict[str, list[float]] = {}
     metered = sorted(set(case.loads) | set(case.fixed) | set(case.storage))
+
+    def year(table: Any, elements: tuple[int, ...]) -> np.ndarray:
+        if table is None or not elements or not len(table.columns):
+            return np.zeros(len(times))
+        return table[list(elements)].to_numpy(dtype=float).sum(axis=1)
+
     for bus in metered:
-        p = [0.0] * len(t_s)
-        q = [0.0] * len(t_s)
-        for k, r in enumerate(rows):
-            p[k] += sum(float(load_p.at[r, i]) for i in case.loads.get(bus, ()))
-            q[k] += sum(float(load_q.at[r, i]) for i in case.loads.get(bus, ()))
-            p[k] -= sum(float(sgen_p.at[r, i]) for i in case.fixed.get(bus, ()))
-            if storage_p is not None and len(storage_p.columns):
-                p[k] += sum(float(storage_p.at[r, i]) for i in case.storage.get(bus, ()))
-        columns[f"load_bus{bus}_p_mw"], columns[f"load_bus{bus}_q_mvar"] = p, q
+        p = (year(load_p, case.loads.get(bus, ())) - year(sgen_p, case.fixed.get(bus, ()))
+             + year(storage_p, case.storage.get(bus, ())))
+        q = year(load_q, case.loads.get(bus, ()))
+        columns[f"load_bus{bus}_p_mw"] = [float(p[r]) for r in rows]
+        columns[f"load_bus{bus}_q_mvar"] = [float(q[r]) for r in rows]
+        pseudo[f"pseudo_bus{bus}_p_mw"] = typical_day(p, rows)
+        pseudo[f"pseudo_bus{bus}_q_mvar"] = typical_day(q, rows)
     ratings = {g.bus: g.s_rating_mva for g in case.network.inverters}
     for bus in sorted(case.pv):
-        columns[f"plant_bus{bus}_p_mw"] = [min(max(sum(float(sgen_p.at[r, i]) for i in case.pv[bus]), 0.0),
-                                               ratings[bus]) for r in rows]
+        pv = year(sgen_p, case.pv[bus])
+        columns[f"plant_bus{bus}_p_mw"] = [min(max(float(pv[r]), 0.0), ratings[bus]) for r in rows]
+    columns.update(pseudo)
     out.parent.mkdir(parents=True, exist_ok=True)
     write_matpower(case.network, case_file)
     with open(table_file, "w", newline="", encoding="utf-8") as handle:
@@ -203,7 +228,9 @@ def write_simbench_scenario(spec: SimbenchSpec, out_path: str | os.PathLike[str]
         "plants": [{"bus": bus, "s_rating_mva": float(ratings[bus]),
                     "p_mw": {**table, "column": f"plant_bus{bus}_p_mw"}} for bus in sorted(case.pv)],
         "loads": [{"bus": bus, "profile": {**table, "p_column": f"load_bus{bus}_p_mw",
-                                           "q_column": f"load_bus{bus}_q_mvar"}} for bus in metered],
+                                           "q_column": f"load_bus{bus}_q_mvar"},
+                   "pseudo": {**table, "p_column": f"pseudo_bus{bus}_p_mw", "q_column": f"pseudo_bus{bus}_q_mvar"}}
+                  for bus in metered],
     }
     notes = "".join(f"# note: {note}\n" for note in case.notes)
     header = (f"# Generated by `pvq scenario generate {SIMBENCH_PREFIX}{spec.code}`; edit freely, it is an ordinary "

@@ -168,6 +168,9 @@ class LoadSpec:
     #: a bus without breakers may follow these instead of its constant load (``profile``: inline or a table)
     p_profile: Profile | None = None
     q_profile: Profile | None = None
+    #: what a state estimator expects this load to be when no meter sample stands in (P and Q profiles, e.g. its
+    #: class's typical day); None: its case-file load
+    pseudo: tuple[Profile, Profile] | None = None
 
     @property
     def node_name(self) -> str:

@@ -23,11 +23,11 @@ STATUS_VALUES = {
     "header": {"stamp": {"sec": 5, "nanosec": 250}, "frame_id": "opf"},
     "dispatch_id": 20, "enabled": True, "solver_status": "Solve_Succeeded", "success": True,
     "iterations": 11, "solve_ms": 12.5, "cycle_ms": 14.0, "objective_losses_kw": 87.25, "v_substation_pu": 1.02,
-    "inverter_bus": [3, 5], "inverter_p_mw": [0.45, 0.4], "inverter_input_age_s": [0.02, -1.0],
+    "opf_bus": [1, 2], "opf_v_pu": [1.02, 1.01], "inverter_bus": [3, 5], "inverter_p_mw": [0.45, 0.4], "inverter_input_age_s": [0.02, -1.0],
     "inverter_link_state": [0, 1], "inverter_available": [True, True],
     "q_cmd_mvar": [0.2, -0.1], "load_bus": [4], "load_p_mw": [3.0], "load_q_mvar": [1.7],
     "load_input_age_s": [0.04], "load_link_state": [0], "missing_inputs": [], "unavailable_inputs": [],
-    "alarm": 0, "alarm_text": "", "refusal_input": ["inverter/bus5"], "refusal_kind": ["future"],
+    "estimate_id": 3, "alarm": 0, "alarm_text": "", "refusal_input": ["inverter/bus5"], "refusal_kind": ["future"],
     "refusal_count": [2],
 }
 FEEDER_VALUES = {"converged": True, "bus": [1, 2, 3], "v_pu": [1.03, 1.0, 0.97], "losses_kw": 42.5}

@@ -9,6 +9,7 @@ pseudo-measurement in the estimator, and the dispatcher still has every load.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -77,3 +78,24 @@ def test_a_lost_meter_becomes_a_pseudo_measurement(tmp_path: Path):
         assert bool(dict(zip(e.load_bus, e.load_pseudo))[6])
     for d in summary["dispatches"]:
         assert d["estimate_id"] > 0                             # the dispatcher never went without an estimate
+
+
+def test_the_observability_experiment_compares_what_the_dispatcher_knows(tmp_path: Path):
+    out = tmp_path / "obs"
+    done = run_pvq("experiment", "observability", "variable_load", "--metering", "0", "--out", str(out),
+                   "--domain-id", str(domain_id()), timeout=3 * RUN_TIMEOUT_S)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]
+    doc = json.loads((out / "experiment.json").read_text())
+    records = {r["knowledge"]: r for r in doc["records"]}
+    assert list(records) == ["perfect", "telemetry_0", "se_0"] and not doc["failed"]
+    assert records["perfect"]["loss_vs_perfect_pct"] == 0.0 and records["perfect"]["meters"] == 3
+    assert records["se_0"]["meters"] == 0 and records["se_0"]["estimates"] == 8
+    assert records["se_0"]["estimates_failed"] == 0
+    assert records["se_0"]["v_error_max_pu"] < 0.02
+    # from the substation alone: the three loads' sum is known, their split only as the pseudo-measurements say
+    assert 0.0 < records["se_0"]["load_error_mean_mw"] < 2.0
+    assert "v_error_mean_pu" not in records["telemetry_0"]
+    for r in records.values():
+        assert r["energy_loss_kwh"] > 0 and isinstance(r["loss_vs_perfect_pct"], float)
+    assert (out / "experiment_observability.png").stat().st_size > 5000
+    assert "se_0" in (out / "experiment.txt").read_text()

@@ -1,11 +1,13 @@
-"""``pvq experiment comm-loss|controllers|attacks|faults``: what the grid pays when the SCADA links fail, and
-how controllers compare.
+"""``pvq experiment comm-loss|controllers|observability|attacks|faults``: what the grid pays when the SCADA links
+fail, how controllers compare, and what less than perfect knowledge of the loads costs.
 
     pvq experiment comm-loss SCENARIO [--faults F1,F2] [--fallbacks M1,M2] [--local M1,M2 | --no-local]
                              [--out DIR] [--pace lockstep|realtime] [--rtf X] [--repeats N] [--domain-id N]
                              [--no-plots] [--dry-run]
     pvq experiment controllers SCENARIO [--controllers C1,C2] [--faults F1,F2] [--pace lockstep|realtime]
                                [--rtf X] [--out DIR] [--domain-id N] [--no-plots] [--dry-run]
+    pvq experiment observability SCENARIO [--metering L1,L2] [--faults F1,F2] [--pace lockstep|realtime]
+                                 [--rtf X] [--out DIR] [--domain-id N] [--no-plots] [--dry-run]
     pvq experiment faults      # the shipped fault presets
 
 Each variant is a full run (:mod:`pvq_nodes.launch.experiment`, docs/comm-loss.md). Exit codes: 0 all runs
@@ -73,6 +75,27 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ctl.add_argument("--no-plots", action="store_true", help="no PNG figures")
     ctl.add_argument("--dry-run", action="store_true", help="validate every variant and list them; run nothing")
     ctl.set_defaults(func=run_controllers)
+
+    obs = verbs.add_parser("observability", help="the dispatch with perfect knowledge, with the state estimator "
+                                                 "at several metering levels, and with raw telemetry",
+                           description="Run SCENARIO with every meter reaching SCADA (perfect), then at each "
+                                       "metering level with the raw telemetry and with the state estimator (and "
+                                       "under each fault preset also the estimator holding lost meters); compare "
+                                       "losses against perfect, voltage violation and estimation error "
+                                       "(docs/estimation.md).")
+    obs.add_argument("scenario", metavar="SCENARIO", help="shipped scenario name or a YAML path")
+    obs.add_argument("--metering", default="0,50", metavar="L1,L2",
+                     help="shares of the meters that reach SCADA, percent, evenly spread; 0 or substation = the "
+                          "substation's measurements only (default 0,50)")
+    obs.add_argument("--faults", default="", metavar="F1,F2", help="fault presets, each run besides no fault")
+    obs.add_argument("--pace", default="lockstep", metavar="PACE", help="lockstep (default) or realtime")
+    obs.add_argument("--rtf", type=float, default=None, metavar="X", help="real-time factor (lockstep: a cap)")
+    obs.add_argument("--out", type=Path, default=None, metavar="DIR",
+                     help="output folder (default runs/observability-<scenario>-<YYYYmmdd-HHMMSS>)")
+    obs.add_argument("--domain-id", type=int, default=None, metavar="N", help="ROS_DOMAIN_ID of the runs")
+    obs.add_argument("--no-plots", action="store_true", help="no PNG figures")
+    obs.add_argument("--dry-run", action="store_true", help="validate every variant and list them; run nothing")
+    obs.set_defaults(func=run_observability)
 
     faults = verbs.add_parser("faults", help="list the shipped fault presets")
     faults.set_defaults(func=run_list_faults)
@@ -166,6 +189,39 @@ def run_controllers(args: argparse.Namespace) -> int:
                   f"{v.scenario.pace.value}")
         return 0
     out = args.out or default_out_dir(f"controllers-{name}")
+    try:
+        code, folder, _records = run_all(variants, out, scenario_name=name, domain_id=args.domain_id,
+                                         plots=not args.no_plots, stream=sys.stderr)
+    except ExperimentError as exc:
+        raise CliError(str(exc)) from None
+    print(f"pvq experiment: wrote {folder / 'experiment.json'}", file=sys.stderr)
+    return code
+
+
+def run_observability(args: argparse.Namespace) -> int:
+    import math
+
+    from pvq_nodes.launch.experiment import ExperimentError
+    from pvq_nodes.launch.observability_experiment import plan_observability, run_observability as run_all
+    from pvq_nodes.launch.plan import default_out_dir
+
+    if args.rtf is not None and (not math.isfinite(args.rtf) or args.rtf <= 0):
+        raise CliError(f"--rtf {args.rtf:g}: must be a positive number")
+    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
+        raise CliError(f"--domain-id {args.domain_id}: must be within 0..232")
+    pace = pace_override(args.pace).get("pace")
+    try:
+        variants = plan_observability(args.scenario, args.metering, args.faults, pace=pace, rtf=args.rtf)
+    except ExperimentError as exc:
+        raise CliError(str(exc)) from None
+    name = variants[0].scenario.name
+    if args.dry_run:
+        for v in variants:
+            est = v.scenario.estimation
+            print(f"{v.key:32s} meters {len(v.scenario.dispatch.monitored_loads):4d}  estimation {est.mode:4s} "
+                  f"{est.lost_meter if est.enabled else ''}")
+        return 0
+    out = args.out or default_out_dir(f"observability-{name}")
     try:
         code, folder, _records = run_all(variants, out, scenario_name=name, domain_id=args.domain_id,
                                          plots=not args.no_plots, stream=sys.stderr)

@@ -18,7 +18,7 @@ import matplotlib.pyplot as plt  # noqa: E402 - the backend must be chosen first
 
 from .summary import RunSeries  # noqa: E402
 
-__all__ = ["plot_experiment", "plot_objective", "plot_run"]
+__all__ = ["plot_bars", "plot_controllers", "plot_experiment", "plot_objective", "plot_observability", "plot_run"]
 
 _DPI = 110
 _SIZE_IN = (8.0, 4.0)
@@ -219,27 +219,44 @@ def plot_attacks(records: Sequence[dict], path: str | Path, *, title: str = "") 
 
 #: the panels of ``pvq experiment controllers``
 CONTROLLER_METRICS = (("energy_loss_kwh", "energy losses (kWh)"),
-                      ("voltage_violation_pu_s", "voltage violation (pu·s)"), ("utility_q_mvarh", "utility Q (Mvar·h)"), ("solve_ms_mean", "compute per dispatch (ms)"))
+                      ("voltage_violation_pu_s", "voltage violation (pu·s)"), ("utility_q_mvarh", "utility Q (Mvar·h)"),
+                      ("solve_ms_mean", "compute per dispatch (ms)"))
+OBSERVABILITY_METRICS = (("loss_vs_perfect_pct", "losses vs perfect (%)"),
+                         ("voltage_violation_pu_s", "voltage violation (pu·s)"),
+                         ("v_error_mean_pu", "mean |V error| (pu)"), ("load_error_mean_mw", "mean |P load error| (MW)"))
+
+
+def plot_bars(records: Sequence[dict], out_dir: str | Path, *, by: str, metrics: Sequence[tuple[str, str]],
+              title: str, name: str) -> Path:
+    """Per metric, one bar group per value of ``by`` (in first-seen order), one bar per fault; a missing or
+    non-numeric value leaves its bar out. Written to ``out_dir/name``."""
+    groups = list(dict.fromkeys(str(r[by]) for r in records))
+    faults = list(dict.fromkeys(str(r["fault"]) for r in records))
+    fig, axes = plt.subplots(len(metrics), 1, figsize=(max(6.0, 1.3 * len(groups) + 2.0), 9.0), sharex=True)
+    width = 0.8 / max(1, len(faults))
+    for ax, (key, label) in zip(axes, metrics):
+        for j, fault in enumerate(faults):
+            values = []
+            for g in groups:
+                value = next((r.get(key) for r in records if str(r[by]) == g and r["fault"] == fault), None)
+                values.append(value if isinstance(value, (int, float)) else math.nan)
+            ax.bar([k - 0.4 + width * (j + 0.5) for k in range(len(groups))], values, width, label=fault)
+        ax.set_ylabel(label, fontsize="small")
+        ax.grid(True, axis="y", alpha=0.3)
+    axes[0].legend(title="fault", fontsize="small")
+    axes[-1].set_xticks(range(len(groups)))
+    axes[-1].set_xticklabels([g.rsplit(":", 1)[-1] for g in groups], rotation=30, ha="right", fontsize="small")
+    axes[0].set_title(title)
+    return _save(fig, Path(out_dir) / name)
 
 
 def plot_controllers(records: Sequence[dict], out_dir: str | Path) -> Path:
     """``pvq experiment controllers``: per metric, one bar group per controller, one bar per fault."""
-    controllers = list(dict.fromkeys(str(r["controller"]) for r in records))
-    faults = list(dict.fromkeys(str(r["fault"]) for r in records))
-    fig, axes = plt.subplots(len(CONTROLLER_METRICS), 1, figsize=(max(6.0, 1.3 * len(controllers) + 2.0), 9.0),
-                             sharex=True)
-    width = 0.8 / max(1, len(faults))
-    for ax, (key, label) in zip(axes, CONTROLLER_METRICS):
-        for j, fault in enumerate(faults):
-            values = []
-            for c in controllers:
-                value = next((r.get(key) for r in records if r["controller"] == c and r["fault"] == fault), None)
-                values.append(value if isinstance(value, (int, float)) else math.nan)
-            ax.bar([k - 0.4 + width * (j + 0.5) for k in range(len(controllers))], values, width, label=fault)
-        ax.set_ylabel(label, fontsize="small")
-        ax.grid(True, axis="y", alpha=0.3)
-    axes[0].legend(title="fault", fontsize="small")
-    axes[-1].set_xticks(range(len(controllers)))
-    axes[-1].set_xticklabels([c.rsplit(":", 1)[-1] for c in controllers], rotation=30, ha="right", fontsize="small")
-    axes[0].set_title("controllers compared on one scenario")
-    return _save(fig, Path(out_dir) / "experiment_controllers.png")
+    return plot_bars(records, out_dir, by="controller", metrics=CONTROLLER_METRICS,
+                     title="controllers compared on one scenario", name="experiment_controllers.png")
+
+
+def plot_observability(records: Sequence[dict], out_dir: str | Path) -> Path:
+    """``pvq experiment observability``: per metric, one bar group per kind of knowledge, one bar per fault."""
+    return plot_bars(records, out_dir, by="knowledge", metrics=OBSERVABILITY_METRICS,
+                     title="what the dispatcher knows of the loads", name="experiment_observability.png")

@@ -53,10 +53,8 @@ def read_dispatch(value: Any, case: Network, loads: Sequence[LoadSpec], duration
                            at + ("command_valid_for_s",), gt=0.0)
     meter_buses = [ld.bus for ld in loads]
     if "monitored_loads" in raw and raw["monitored_loads"] is not None:
+        # [] is no meter at all: the substation's measurements only (with a state estimator, docs/estimation.md)
         entries = ctx.sequence(raw["monitored_loads"], at + ("monitored_loads",), "meter bus numbers")
-        if not entries and meter_buses:
-            raise ctx.error(at + ("monitored_loads",), f"must name at least one meter bus ({meter_buses}); "
-                                                       f"leave the key out for the default")
         monitored: list[int] = []
         for k, entry in enumerate(entries):
             bus = ctx.integer(entry, at + ("monitored_loads", k))

@@ -25,7 +25,7 @@ from .errors import ScenarioError
 from .model import PACES
 from .reader import load_scenario
 
-__all__ = ["GenerateError", "GenerateSpec", "generate_scenario", "place_buses", "write_generated"]
+__all__ = ["GenerateError", "GenerateSpec", "generate_scenario", "place_buses", "spread", "write_generated"]
 
 _SYNTHETIC = re.compile(r"synthetic:(\d+)(?::seed=(\d+))?")
 MAX_SYNTHETIC_BUSES = 20000
@@ -80,7 +80,7 @@ def _candidates(case: Network) -> list[int]:
     return [b.number for b in case.buses if b.number != slack]
 
 
-def _spread(buses: list[int], count: int) -> list[int]:
+def spread(buses: Sequence[int], count: int) -> list[int]:
     """``count`` of ``buses`` evenly spread over the list (first and last included when count >= 2)."""
     if count <= 0:
         return []
@@ -123,7 +123,7 @@ def place_buses(rule: str, case: Network, *, option: str, among: Sequence[int] |
             share = float(arg)
             if not 0.0 < share <= 1.0:
                 raise ValueError
-            return _spread(buses, max(1, int(round(share * len(buses)))))
+            return spread(buses, max(1, int(round(share * len(buses)))))
         if kind == "count":
             count = int(arg)
             if count < 1:
@@ -131,7 +131,7 @@ def place_buses(rule: str, case: Network, *, option: str, among: Sequence[int] |
             if count > len(buses):
                 raise GenerateError(f"{option}: count:{count} but {case.name!r} has only {len(buses)} "
                                     f"{among_what}es")
-            return _spread(buses, count)
+            return spread(buses, count)
         if kind == "list":
             listed = [int(part) for part in arg.split(",") if part.strip()]
             if not listed:

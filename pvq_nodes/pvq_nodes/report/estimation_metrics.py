@@ -1,0 +1,79 @@
+"""How good a run's state estimates were: each ``/estimator/state`` against the physical grid at its time.
+
+:func:`estimation_metrics` takes a run's decoded ``(topic, message)`` pairs: the estimates, ``/grid/state`` (the
+true voltages: the state solved at the estimate's sim time, else the last before it) and the loads' physical
+draw ``/physics/load/bus<N>`` (the true loads; a bus no device draws from keeps ``case_loads``' value). It
+returns the voltage error (pu) and the load error (MW, over every load bus the estimate gives), the number of
+estimates, the failed ones and the measurements dropped as bad data. No ROS.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+import re
+from typing import Any, Iterable, Mapping
+
+__all__ = ["ESTIMATION_TOPICS", "estimation_metrics"]
+
+ESTIMATOR_STATE = "/estimator/state"
+GRID_STATE = "/grid/state"
+_PHYSICS_LOAD = re.compile(r"^/physics/load/bus(\d+)$")
+ESTIMATION_TOPICS = (ESTIMATOR_STATE, GRID_STATE)
+
+
+def _t(msg: Any) -> float:
+    return float(msg.header.stamp.sec) + float(msg.header.stamp.nanosec) * 1e-9
+
+
+def _at(times: list[float], values: list[Any], t_s: float) -> Any:
+    """The value in force at ``t_s``: the last stamped at or before it (None before the first)."""
+    k = bisect.bisect_right(times, t_s + 1e-9) - 1
+    return values[k] if k >= 0 else None
+
+
+def estimation_metrics(messages: Iterable[tuple[str, Any]],
+                       case_loads: Mapping[int, tuple[float, float]] | None = None) -> dict[str, Any]:
+    """The estimates' errors against the physics (see the module docstring); every error None without a
+    successful estimate."""
+    estimates: list[Any] = []
+    grid: list[tuple[float, dict[int, float]]] = []
+    loads: dict[int, list[tuple[float, float]]] = {}
+    for topic, msg in messages:
+        if topic == ESTIMATOR_STATE:
+            estimates.append(msg)
+        elif topic == GRID_STATE:
+            grid.append((_t(msg), dict(zip((int(b) for b in msg.bus), (float(v) for v in msg.v_pu)))))
+        elif match := _PHYSICS_LOAD.match(topic):
+            loads.setdefault(int(match.group(1)), []).append((_t(msg), float(msg.p_mw)))
+    grid.sort(key=lambda g: g[0])
+    grid_t = [g[0] for g in grid]
+    load_t = {b: [s[0] for s in sorted(samples)] for b, samples in loads.items()}
+    load_p = {b: [s[1] for s in sorted(samples)] for b, samples in loads.items()}
+    v_err: list[float] = []
+    p_err: list[float] = []
+    failed = dropped = 0
+    for est in estimates:
+        if not est.success:
+            failed += 1
+            continue
+        dropped += len(est.dropped)
+        t_s = _t(est)
+        truth = _at(grid_t, [g[1] for g in grid], t_s)
+        if truth is not None:
+            v_err += [abs(float(v) - truth[int(b)]) for b, v in zip(est.bus, est.v_pu) if int(b) in truth]
+        for bus, p in zip(est.load_bus, est.load_p_mw):
+            bus = int(bus)
+            if bus in load_t:
+                true_p = _at(load_t[bus], load_p[bus], t_s)
+            else:
+                true_p = (case_loads or {}).get(bus, (None, None))[0]
+            if true_p is not None and math.isfinite(float(p)):
+                p_err.append(abs(float(p) - float(true_p)))
+
+    def mean(values: list[float]) -> float | None:
+        return sum(values) / len(values) if values else None
+
+    return {"estimates": len(estimates), "estimates_failed": failed, "bad_data_dropped": dropped,
+            "v_error_mean_pu": mean(v_err), "v_error_max_pu": max(v_err) if v_err else None,
+            "load_error_mean_mw": mean(p_err), "load_error_max_mw": max(p_err) if p_err else None}

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any, Callable
 
 from pvq_nodes.cli import CliError
 from pvq_nodes.cli.run_cmd import pace_override
@@ -127,15 +128,10 @@ def run_list_faults(_args: argparse.Namespace) -> int:
 
 
 def run_comm_loss(args: argparse.Namespace) -> int:
-    import math
-
     from pvq_nodes.launch.experiment import ExperimentError, plan_experiment, run_experiment
     from pvq_nodes.launch.plan import default_out_dir
 
-    if args.rtf is not None and (not math.isfinite(args.rtf) or args.rtf <= 0):
-        raise CliError(f"--rtf {args.rtf:g}: must be a positive number")
-    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
-        raise CliError(f"--domain-id {args.domain_id}: must be within 0..232")
+    _check_run_options(args)
     if args.repeats < 1:
         raise CliError(f"--repeats {args.repeats}: must be at least 1")
     pace = pace_override(args.pace).get("pace")
@@ -166,29 +162,34 @@ def run_comm_loss(args: argparse.Namespace) -> int:
     return result.exit_code
 
 
-def run_controllers(args: argparse.Namespace) -> int:
+def _check_run_options(args: argparse.Namespace) -> None:
+    """``--rtf`` and ``--domain-id``, as every experiment takes them."""
     import math
-
-    from pvq_nodes.launch.controller_experiment import plan_controllers, run_controllers as run_all
-    from pvq_nodes.launch.experiment import ExperimentError
-    from pvq_nodes.launch.plan import default_out_dir
 
     if args.rtf is not None and (not math.isfinite(args.rtf) or args.rtf <= 0):
         raise CliError(f"--rtf {args.rtf:g}: must be a positive number")
     if args.domain_id is not None and not 0 <= args.domain_id <= 232:
         raise CliError(f"--domain-id {args.domain_id}: must be within 0..232")
-    pace = pace_override(args.pace).get("pace")
+
+
+def _plan_and_run(args: argparse.Namespace, plan: Callable[[], list], run_all: Callable[..., tuple],
+                  line: Callable[[Any], str], prefix: str) -> int:
+    """Plan the variants (``plan()``), list them (``--dry-run``: ``line(variant)`` each) or run them all
+    (``run_all`` returns ``(exit code, folder, records)``) into ``--out`` or ``runs/<prefix>-<scenario>-...``."""
+    from pvq_nodes.launch.experiment import ExperimentError
+    from pvq_nodes.launch.plan import default_out_dir
+
+    _check_run_options(args)
     try:
-        variants = plan_controllers(args.scenario, args.controllers, args.faults, pace=pace, rtf=args.rtf)
+        variants = plan()
     except ExperimentError as exc:
         raise CliError(str(exc)) from None
     name = variants[0].scenario.name
     if args.dry_run:
         for v in variants:
-            print(f"{v.key:48s} {v.scenario.dispatch.mode.value:9s} {v.scenario.duration_s:g} s "
-                  f"{v.scenario.pace.value}")
+            print(line(v))
         return 0
-    out = args.out or default_out_dir(f"controllers-{name}")
+    out = args.out or default_out_dir(f"{prefix}-{name}")
     try:
         code, folder, _records = run_all(variants, out, scenario_name=name, domain_id=args.domain_id,
                                          plots=not args.no_plots, stream=sys.stderr)
@@ -196,52 +197,38 @@ def run_controllers(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     print(f"pvq experiment: wrote {folder / 'experiment.json'}", file=sys.stderr)
     return code
+
+
+def run_controllers(args: argparse.Namespace) -> int:
+    from pvq_nodes.launch.controller_experiment import plan_controllers, run_controllers as run_all
+
+    pace = pace_override(args.pace).get("pace")
+    return _plan_and_run(
+        args, lambda: plan_controllers(args.scenario, args.controllers, args.faults, pace=pace, rtf=args.rtf),
+        run_all, lambda v: f"{v.key:48s} {v.scenario.dispatch.mode.value:9s} {v.scenario.duration_s:g} s "
+                           f"{v.scenario.pace.value}", "controllers")
 
 
 def run_observability(args: argparse.Namespace) -> int:
-    import math
-
-    from pvq_nodes.launch.experiment import ExperimentError
     from pvq_nodes.launch.observability_experiment import plan_observability, run_observability as run_all
-    from pvq_nodes.launch.plan import default_out_dir
 
-    if args.rtf is not None and (not math.isfinite(args.rtf) or args.rtf <= 0):
-        raise CliError(f"--rtf {args.rtf:g}: must be a positive number")
-    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
-        raise CliError(f"--domain-id {args.domain_id}: must be within 0..232")
+    def line(v: Any) -> str:
+        est = v.scenario.estimation
+        return (f"{v.key:32s} meters {len(v.scenario.dispatch.monitored_loads):4d}  estimation {est.mode:4s} "
+                f"{est.lost_meter if est.enabled else ''}")
+
     pace = pace_override(args.pace).get("pace")
-    try:
-        variants = plan_observability(args.scenario, args.metering, args.faults, pace=pace, rtf=args.rtf)
-    except ExperimentError as exc:
-        raise CliError(str(exc)) from None
-    name = variants[0].scenario.name
-    if args.dry_run:
-        for v in variants:
-            est = v.scenario.estimation
-            print(f"{v.key:32s} meters {len(v.scenario.dispatch.monitored_loads):4d}  estimation {est.mode:4s} "
-                  f"{est.lost_meter if est.enabled else ''}")
-        return 0
-    out = args.out or default_out_dir(f"observability-{name}")
-    try:
-        code, folder, _records = run_all(variants, out, scenario_name=name, domain_id=args.domain_id,
-                                         plots=not args.no_plots, stream=sys.stderr)
-    except ExperimentError as exc:
-        raise CliError(str(exc)) from None
-    print(f"pvq experiment: wrote {folder / 'experiment.json'}", file=sys.stderr)
-    return code
+    return _plan_and_run(
+        args, lambda: plan_observability(args.scenario, args.metering, args.faults, pace=pace, rtf=args.rtf),
+        run_all, line, "observability")
 
 
 def run_attacks(args: argparse.Namespace) -> int:
-    import math
-
     from pvq_nodes.launch.attack_experiment import plan_attacks, run_attack_experiment
     from pvq_nodes.launch.experiment import ExperimentError
     from pvq_nodes.launch.plan import default_out_dir
 
-    if args.rtf is not None and (not math.isfinite(args.rtf) or args.rtf <= 0):
-        raise CliError(f"--rtf {args.rtf:g}: must be a positive number")
-    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
-        raise CliError(f"--domain-id {args.domain_id}: must be within 0..232")
+    _check_run_options(args)
     try:
         variants = plan_attacks(args.scenario, args.attacks, from_s=args.from_s, rtf=args.rtf)
     except ExperimentError as exc:

@@ -10,7 +10,6 @@ controllers").
 
 from __future__ import annotations
 
-import json
 import statistics
 import sys
 from dataclasses import dataclass
@@ -20,7 +19,7 @@ from typing import Any, Mapping, Sequence, TextIO
 
 from pvq_nodes.core.scenario import Scenario, ScenarioError, load_scenario
 
-from .experiment import ExperimentError, _json_safe, _metrics, _split
+from .experiment import ExperimentError, _split, fault_presets, fresh_folder, run_variant, write_outputs
 from .plan import RunError, check_pace
 
 __all__ = ["CONTROLLERS", "ControllerVariant", "plan_controllers", "run_controllers"]
@@ -74,16 +73,8 @@ def plan_controllers(scenario: str, controllers: str | Sequence[str], faults: st
     :raises ExperimentError: an unknown controller or preset, or a variant that does not load or cannot run at
         its pace.
     """
-    from pvq_nodes.core.scenario import load_fault_preset
-
     names = _split(controllers, "controllers")
-    presets: dict[str, Any] = {NO_FAULT: None}
-    for spec in (_split(faults, "faults") if faults else []):
-        name = Path(spec).stem if spec.endswith((".yaml", ".yml")) or "/" in spec else spec
-        try:
-            presets[name] = load_fault_preset(spec)
-        except (ScenarioError, ValueError, OSError) as exc:
-            raise ExperimentError(f"--faults: {exc}") from None
+    presets = fault_presets(faults, NO_FAULT)
     common: dict[str, Any] = {"pace": pace} if pace is not None else {}
     if rtf is not None:
         common["real_time_factor"] = float(rtf)
@@ -140,26 +131,13 @@ def run_controllers(variants: Sequence[ControllerVariant], out_dir: str | Path, 
     A run that fails is recorded (``"failed": true``) and the comparison goes on; the exit code is then 1.
     :returns: ``(exit code, output folder, records)``.
     """
-    from pvq_nodes.launch.execution import run_scenario
-
-    out = Path(out_dir).expanduser().resolve()
-    if out.exists() and any(out.iterdir()):
-        raise ExperimentError(f"output folder {out} exists and is not empty")
-    out.mkdir(parents=True, exist_ok=True)
+    out = fresh_folder(out_dir)
     records: list[dict[str, Any]] = []
     for k, v in enumerate(variants, 1):
         _say(stream, f"pvq experiment: [{k}/{len(variants)}] {v.key}")
-        run = run_scenario(v.scenario, out / v.key, domain_id=domain_id, plots=plots, stream=stream)
-        record: dict[str, Any] = {"controller": v.controller, "fault": v.fault, "variant": v.key,
-                                  "dispatch_mode": v.scenario.dispatch.mode.value, "pace": v.scenario.pace.value,
-                                  "run_dir": str(out / v.key), "exit_code": run.exit_code, "failed": not run.ok,
-                                  "degraded": list(run.degraded_reasons)}
-        if not run.ok:
-            record["message"] = run.message
-        try:
-            record.update(_metrics(out / v.key / "bag", v.scenario))
-        except Exception as exc:  # noqa: BLE001 - a run whose bag cannot be read is recorded, not fatal
-            record["metrics_error"] = f"{type(exc).__name__}: {exc}"
+        run, common = run_variant(v.scenario, v.key, out, domain_id=domain_id, plots=plots, stream=stream)
+        record: dict[str, Any] = {"controller": v.controller, "fault": v.fault,
+                                  "dispatch_mode": v.scenario.dispatch.mode.value, **common}
         record.update(_compute(run.series))
         records.append(record)
     doc = {"experiment": "controllers", "scenario": scenario_name,
@@ -167,10 +145,7 @@ def run_controllers(variants: Sequence[ControllerVariant], out_dir: str | Path, 
            "controllers": list(dict.fromkeys(v.controller for v in variants)),
            "faults": list(dict.fromkeys(v.fault for v in variants)), "records": records,
            "failed": [r["variant"] for r in records if r["failed"]]}
-    (out / "experiment.json").write_text(json.dumps(_json_safe(doc), indent=2, allow_nan=False) + "\n")
-    text = f"controllers on {scenario_name}\n\n" + format_controllers(records)
-    (out / "experiment.txt").write_text(text)
-    _say(stream, text)
+    write_outputs(out, doc, f"controllers on {scenario_name}\n\n" + format_controllers(records), stream)
     if plots:
         from pvq_nodes.report.plots import plot_controllers
         plot_controllers(records, out)

@@ -194,6 +194,60 @@ def _say(stream: TextIO | None, text: str) -> None:
         print(text, file=stream, flush=True)
 
 
+def fault_presets(faults: str | Sequence[str], no_fault: str) -> dict[str, Any]:
+    """``{name: preset}`` of ``--faults`` (shipped names or YAML paths, named by their stem), after
+    ``{no_fault: None}``.
+
+    :raises ExperimentError: an unknown preset or one that does not load."""
+    from pvq_nodes.core.scenario import load_fault_preset
+
+    presets: dict[str, Any] = {no_fault: None}
+    for spec in (_split(faults, "faults") if faults else []):
+        name = Path(spec).stem if spec.endswith((".yaml", ".yml")) or "/" in spec else spec
+        try:
+            presets[name] = load_fault_preset(spec)
+        except (ScenarioError, ValueError, OSError) as exc:
+            raise ExperimentError(f"--faults: {exc}") from None
+    return presets
+
+
+def fresh_folder(out_dir: str | Path) -> Path:
+    """``out_dir`` resolved and made, refused when it exists with something in it.
+
+    :raises ExperimentError: it is not empty."""
+    out = Path(out_dir).expanduser().resolve()
+    if out.exists() and any(out.iterdir()):
+        raise ExperimentError(f"output folder {out} exists and is not empty")
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def run_variant(scenario: Scenario, key: str, out: Path, *, domain_id: int | None, plots: bool,
+                stream: TextIO | None) -> tuple[Any, dict[str, Any]]:
+    """Run one variant into ``out/key``: the run, and its record's common part (``variant``, ``pace``,
+    ``run_dir``, ``exit_code``, ``failed``, ``degraded``, ``message`` when it failed, and the metrics of
+    :func:`pvq_nodes.report.experiment.run_metrics`, or ``metrics_error`` when its bag cannot be read)."""
+    from pvq_nodes.launch.execution import run_scenario
+
+    run = run_scenario(scenario, out / key, domain_id=domain_id, plots=plots, stream=stream)
+    record: dict[str, Any] = {"variant": key, "pace": scenario.pace.value, "run_dir": str(out / key),
+                              "exit_code": run.exit_code, "failed": not run.ok, "degraded": list(run.degraded_reasons)}
+    if not run.ok:
+        record["message"] = run.message
+    try:
+        record.update(_metrics(out / key / "bag", scenario))
+    except Exception as exc:  # noqa: BLE001 - a run whose bag cannot be read is recorded, not fatal
+        record["metrics_error"] = f"{type(exc).__name__}: {exc}"
+    return run, record
+
+
+def write_outputs(out: Path, doc: Mapping[str, Any], text: str, stream: TextIO | None) -> None:
+    """``experiment.json`` (strict JSON) and ``experiment.txt``; the text also to ``stream``."""
+    (out / "experiment.json").write_text(json.dumps(_json_safe(dict(doc)), indent=2, allow_nan=False) + "\n")
+    (out / "experiment.txt").write_text(text)
+    _say(stream, text)
+
+
 def run_experiment(variants: Sequence[Variant], out_dir: str | Path, *, scenario_name: str,
                    domain_id: int | None = None, plots: bool = True,
                    stream: TextIO | None = sys.stderr) -> ExperimentResult:
@@ -202,34 +256,23 @@ def run_experiment(variants: Sequence[Variant], out_dir: str | Path, *, scenario
     A variant whose run fails is recorded with its exit code and message (``"failed": true``) and the
     experiment goes on; the result's exit code is then 1.
     """
-    from pvq_nodes.launch.execution import run_scenario
     from pvq_nodes.report.experiment import METRIC_KEYS, compare, comparison_keys, format_table, saving_split
     from pvq_nodes.report.repeats import aggregate_repeats
 
-    out = Path(out_dir).expanduser().resolve()
-    if out.exists() and any(out.iterdir()):
-        raise ExperimentError(f"output folder {out} exists and is not empty")
-    out.mkdir(parents=True, exist_ok=True)
+    out = fresh_folder(out_dir)
     result = ExperimentResult(out_dir=out, exit_code=0)
     raw: dict[str, dict[str, Any]] = {}
     series: dict[str, Any] = {}
     for k, variant in enumerate(variants, 1):
         _say(stream, f"pvq experiment: [{k}/{len(variants)}] {variant.key}")
-        run = run_scenario(variant.scenario, out / variant.key, domain_id=domain_id, plots=plots, stream=stream)
-        record: dict[str, Any] = {"variant": variant.key, "kind": variant.kind, "fault": variant.fault,
-                                  "fallback": variant.fallback, "seed": variant.seed,
-                                  "pace": variant.scenario.pace.value,
-                                  "run_dir": str(out / variant.key), "exit_code": run.exit_code,
-                                  "failed": not run.ok, "degraded": list(run.degraded_reasons)}
+        run, record = run_variant(variant.scenario, variant.key, out, domain_id=domain_id, plots=plots,
+                                  stream=stream)
+        record = {"variant": variant.key, "kind": variant.kind, "fault": variant.fault, "fallback": variant.fallback,
+                  "seed": variant.seed, **record}
         if run.degraded:
             _say(stream, f"pvq experiment: {variant.key} fell behind real time; its figures carry that noise")
         if not run.ok:
-            record["message"] = run.message
             result.failed.append(variant.key)
-        try:
-            record.update(_metrics(out / variant.key / "bag", variant.scenario))
-        except Exception as exc:  # noqa: BLE001 - a run whose bag cannot be read is recorded, not fatal
-            record["metrics_error"] = f"{type(exc).__name__}: {exc}"
         raw[variant.key] = record
         series.setdefault(variant.record_id, run.series)
     groups: dict[str, list[Variant]] = {}
@@ -267,12 +310,10 @@ def run_experiment(variants: Sequence[Variant], out_dir: str | Path, *, scenario
         "saving_split": saving_split(opf, bases["opf_voltage"], bases["case_voltage"]),
         "failed": result.failed,
     }
-    (out / "experiment.json").write_text(json.dumps(_json_safe(doc), indent=2, allow_nan=False) + "\n")
     table_rows = ([dict(r, fault=r["variant"], fallback="-") for r in result.baselines.values()]
                   + [dict(r, fault="local", fallback=r["fallback"]) for r in result.local] + result.records)
     text = f"comm-loss experiment on {scenario_name} (pace {', '.join(paces)})\n\n" + format_table(table_rows)
-    (out / "experiment.txt").write_text(text)
-    _say(stream, text)
+    write_outputs(out, doc, text, stream)
     if plots:
         from pvq_nodes.report.plots import plot_experiment
         result.figures = plot_experiment(table_rows, series, out)

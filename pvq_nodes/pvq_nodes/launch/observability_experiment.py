@@ -16,7 +16,6 @@ OPF's suboptimality) and, for the estimator's runs, the estimation error
 
 from __future__ import annotations
 
-import json
 import sys
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -26,7 +25,7 @@ from typing import Any, Mapping, Sequence, TextIO
 from pvq_nodes.core.scenario import Scenario, ScenarioError, load_scenario
 from pvq_nodes.core.scenario.generate import spread
 
-from .experiment import ExperimentError, _json_safe, _metrics, _split
+from .experiment import ExperimentError, _split, fault_presets, fresh_folder, run_variant, write_outputs
 from .plan import RunError, check_pace
 
 __all__ = ["ObservabilityVariant", "format_observability", "metered_buses", "plan_observability",
@@ -79,16 +78,8 @@ def plan_observability(scenario: str, metering: str | Sequence[str] = DEFAULT_LE
 
     :raises ExperimentError: a bad level, an unknown preset, or a variant that does not load or cannot run.
     """
-    from pvq_nodes.core.scenario import load_fault_preset
-
     levels = _levels(metering)
-    presets: dict[str, Any] = {NO_FAULT: None}
-    for spec in (_split(faults, "faults") if faults else []):
-        name = Path(spec).stem if spec.endswith((".yaml", ".yml")) or "/" in spec else spec
-        try:
-            presets[name] = load_fault_preset(spec)
-        except (ScenarioError, ValueError, OSError) as exc:
-            raise ExperimentError(f"--faults: {exc}") from None
+    presets = fault_presets(faults, NO_FAULT)
     try:
         base = load_scenario(scenario)
     except ScenarioError as exc:
@@ -162,30 +153,20 @@ def run_observability(variants: Sequence[ObservabilityVariant], out_dir: str | P
 
     A run that fails is recorded (``"failed": true``) and the experiment goes on; the exit code is then 1.
     """
-    from pvq_nodes.launch.execution import run_scenario
-
-    out = Path(out_dir).expanduser().resolve()
-    if out.exists() and any(out.iterdir()):
-        raise ExperimentError(f"output folder {out} exists and is not empty")
-    out.mkdir(parents=True, exist_ok=True)
+    out = fresh_folder(out_dir)
     records: list[dict[str, Any]] = []
     for k, v in enumerate(variants, 1):
         if stream is not None:
             print(f"pvq experiment: [{k}/{len(variants)}] {v.key}", file=stream, flush=True)
-        run = run_scenario(v.scenario, out / v.key, domain_id=domain_id, plots=plots, stream=stream)
-        record: dict[str, Any] = {"knowledge": v.knowledge, "fault": v.fault, "variant": v.key,
-                                  "metering_pct": v.level_pct, "meters": len(v.scenario.dispatch.monitored_loads),
-                                  "estimation": v.scenario.estimation.mode, "pace": v.scenario.pace.value,
-                                  "run_dir": str(out / v.key), "exit_code": run.exit_code, "failed": not run.ok,
-                                  "degraded": list(run.degraded_reasons)}
-        if not run.ok:
-            record["message"] = run.message
-        try:
-            record.update(_metrics(out / v.key / "bag", v.scenario))
-            if v.scenario.estimation.enabled:
+        _run, common = run_variant(v.scenario, v.key, out, domain_id=domain_id, plots=plots, stream=stream)
+        record: dict[str, Any] = {"knowledge": v.knowledge, "fault": v.fault, "metering_pct": v.level_pct,
+                                  "meters": len(v.scenario.dispatch.monitored_loads),
+                                  "estimation": v.scenario.estimation.mode, **common}
+        if v.scenario.estimation.enabled and "metrics_error" not in record:
+            try:
                 record.update(_estimation(out / v.key / "bag", v.scenario))
-        except Exception as exc:  # noqa: BLE001 - a run whose bag cannot be read is recorded, not fatal
-            record["metrics_error"] = f"{type(exc).__name__}: {exc}"
+            except Exception as exc:  # noqa: BLE001 - a run whose bag cannot be read is recorded, not fatal
+                record["metrics_error"] = f"{type(exc).__name__}: {exc}"
         records.append(record)
     perfect = {r["fault"]: r.get("energy_loss_kwh") for r in records if r["knowledge"] == "perfect"}
     for r in records:
@@ -197,11 +178,7 @@ def run_observability(variants: Sequence[ObservabilityVariant], out_dir: str | P
            "metering_pct": sorted({v.level_pct for v in variants if v.knowledge != "perfect"}),
            "faults": list(dict.fromkeys(v.fault for v in variants)), "records": records,
            "failed": [r["variant"] for r in records if r["failed"]]}
-    (out / "experiment.json").write_text(json.dumps(_json_safe(doc), indent=2, allow_nan=False) + "\n")
-    text = f"observability on {scenario_name}\n\n" + format_observability(records)
-    (out / "experiment.txt").write_text(text)
-    if stream is not None:
-        print(text, file=stream, flush=True)
+    write_outputs(out, doc, f"observability on {scenario_name}\n\n" + format_observability(records), stream)
     if plots:
         from pvq_nodes.report.plots import plot_observability
         plot_observability(records, out)

@@ -171,3 +171,11 @@ def test_a_loads_pseudo_profile_is_what_the_estimator_expects(feeder, tmp_path):
     assert entries == [{"bus": 2, "p_t_s": [0.0, 1.0], "p_mw": [4.0, 4.5], "q_t_s": [0.0, 1.0], "q_mvar": [1.5, 1.5]}]
     with pytest.raises(ScenarioError, match="loads.0..pseudo"):
         load_scenario("variable_load", overrides={"loads": [{"bus": 2, "pseudo": 5}]})
+
+
+def test_without_uncertainty_the_state_is_the_same_and_the_sigmas_are_left_out(feeder):
+    network, result, v = feeder
+    full = booked(network, result, v, EstimationSpec(mode="wls", seed=3)).estimate(1.0)
+    lean = booked(network, result, v, EstimationSpec(mode="wls", seed=3, uncertainty=False)).estimate(1.0)
+    assert lean.estimate.v_pu == pytest.approx(full.estimate.v_pu, abs=1e-12)
+    assert full.estimate.v_sigma_pu and not lean.estimate.v_sigma_pu and not lean.estimate.residuals

@@ -53,6 +53,9 @@ class EstimationSpec:
     :ivar seed: the noise's seed.
     :ivar lost_meter: ``pseudo`` (a stale meter's load is a pseudo-measurement) or ``hold`` (its last sample).
     :ivar bad_data: drop gross errors by the largest normalised residual.
+    :ivar uncertainty: each bus's voltage sigma and every normalised residual at every estimate; False: only
+        when the chi-square test suspects bad data (they cost a gain solve per measurement: 0.47 s instead of
+        0.06 s an estimate at 1,000 buses, benchmarks/RESULTS.md).
     """
 
     mode: str = "none"
@@ -64,6 +67,7 @@ class EstimationSpec:
     seed: int = 1
     lost_meter: str = "pseudo"
     bad_data: bool = True
+    uncertainty: bool = True
 
     @property
     def enabled(self) -> bool:
@@ -286,7 +290,7 @@ class FeederEstimator:
                                                assumed_plants=silent)
         t_start = time.perf_counter()
         try:
-            estimate = self._estimator.estimate(measurements, drop_bad=spec.bad_data, uncertainty=True)
+            estimate = self._estimator.estimate(measurements, drop_bad=spec.bad_data, uncertainty=spec.uncertainty)
         except EstimationError as exc:
             return EstimateOutcome(self._estimate_id, float(now_s), False, f"failed: {exc}", None, {}, (),
                                    tuple(held), len(measurements), (time.perf_counter() - t_start) * 1e3)

@@ -14,7 +14,7 @@ from .fields import FieldReader
 __all__ = ["read_estimation"]
 
 _ESTIMATION_KEYS = ("mode", "v_sigma_pu", "power_sigma_pct", "power_sigma_floor_mw", "pseudo_sigma_pct", "noise",
-                    "seed", "lost_meter", "bad_data")
+                    "seed", "lost_meter", "bad_data", "uncertainty")
 
 
 def read_estimation(value: Any, ctx: FieldReader) -> EstimationSpec:
@@ -35,7 +35,7 @@ def read_estimation(value: Any, ctx: FieldReader) -> EstimationSpec:
                        ("pseudo_sigma_pct", 1000.0)):
         if key in raw:
             changes[key] = ctx.number(raw[key], at + (key,), gt=0.0, le=limit)
-    for key in ("noise", "bad_data"):
+    for key in ("noise", "bad_data", "uncertainty"):
         if key in raw:
             changes[key] = ctx.boolean(raw[key], at + (key,))
     if "seed" in raw:

@@ -392,7 +392,6 @@ BAD_VARIANTS = [
     ("valid-for-zero", set_at(("dispatch", "command_valid_for_s"), 0), "dispatch.command_valid_for_s", "> 0"),
     ("monitored-not-a-meter", set_at(("dispatch", "monitored_loads"), [4, 5]), "dispatch.monitored_loads[1]",
      "no loads entry"),
-    ("monitored-empty", set_at(("dispatch", "monitored_loads"), []), "dispatch.monitored_loads", "at least one"),
     ("monitored-twice", set_at(("dispatch", "monitored_loads"), [4, 4]), "dispatch.monitored_loads[1]", "twice"),
     ("unknown-network", set_at(("network",), "no_such_case"), "network", "shipped cases"),
     ("network-not-string", set_at(("network",), 6), "network", "must be a string"),
@@ -631,3 +630,11 @@ def test_thesis_case_is_what_the_scenarios_assume():
     loads = {b.number: (b.p_load_mw, b.q_load_mvar) for b in case.buses if b.number in case.load_buses}
     assert loads == {2: (5.0, 1.7), 4: (3.0, 1.0), 6: (3.0, 1.7)}
     assert BreakerAction.parse("open") is BreakerAction.OPEN
+
+
+def test_no_monitored_meter_at_all_is_allowed():
+    """``monitored_loads: []``: the dispatcher has no meter, only the substation (what a state estimator starts
+    from, docs/estimation.md); the meters still exist and draw their loads."""
+    scenario = load_scenario("variable_load", overrides={"dispatch.monitored_loads": []})
+    assert scenario.dispatch.monitored_loads == () and [ld.bus for ld in scenario.loads] == [2, 4, 6]
+    assert "monitored_loads" not in node_parameters(scenario)["opf_dispatcher"]["ros__parameters"]

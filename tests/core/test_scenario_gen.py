@@ -105,3 +105,20 @@ def test_cli_generate_writes_a_scenario_and_refuses_to_overwrite(tmp_path: Path)
     check = subprocess.run([sys.executable, "-m", "pvq_nodes", "scenario", "check", str(tmp_path / "nope.yaml")],
                            capture_output=True, text=True, timeout=60)
     assert check.returncode == 2 and "nope.yaml" in check.stderr
+
+
+def test_many_generated_devices_are_grouped_and_the_summary_stays_short(tmp_path):
+    from pvq_nodes.core.scenario import scenario_summary_text
+    from pvq_nodes.core.scenario.generate import GenerateError, GenerateSpec, write_generated
+
+    big = load_scenario(write_generated(GenerateSpec("synthetic:200", plants="count:20"), tmp_path / "big.yaml"))
+    assert big.processes.grouped and big.processes.devices_per_process == 25
+    text = scenario_summary_text(big)
+    assert "... and 10 more plants" in text and "... and 189 more loads" in text
+    nodes = text.splitlines()[-1]                        # 20 plants, 200 meters, clock, solver, dispatcher, recorder
+    assert len(text.splitlines()) < 60 and nodes.startswith("nodes     223: ") and nodes.endswith("... and 213 more")
+    small = load_scenario(write_generated(GenerateSpec("case33bw", plants="count:4", meters="count:4"),
+                                          tmp_path / "small.yaml"))
+    assert not small.processes.grouped
+    with pytest.raises(GenerateError, match="devices_per_process: must be within 1.."):
+        write_generated(GenerateSpec("case33bw", devices_per_process=0), tmp_path / "bad.yaml")

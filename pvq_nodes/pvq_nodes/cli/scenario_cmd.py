@@ -33,7 +33,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     gen.add_argument("--start", default=None, metavar="ISO-TIME",
                      help="simbench: start of the window in the profile year (e.g. 2016-06-21T00:00)")
     gen.add_argument("--devices-per-process", type=int, default=25, metavar="N",
-                     help="simbench: devices grouped into each process (default 25)")
+                     help="field devices grouped into each process when there are more (default 25)")
     gen.add_argument("--out", required=True, metavar="FILE.yaml", help="scenario file to write")
     gen.add_argument("--plants", default="inverters", metavar="RULE",
                      help="where the PV plants go (default: the case's inverter buses; simbench: which PV buses "
@@ -82,7 +82,8 @@ def run_generate(args: argparse.Namespace) -> int:
                         duration_s=_given(args.duration, 10.0), real_time_factor=args.rtf,
                         telemetry_period_s=_given(args.telemetry_period, 0.1),
                         solver_period_s=_given(args.solver_period, 0.1),
-                        dispatch_period_s=_given(args.dispatch_period, 0.25), pace=args.pace)
+                        dispatch_period_s=_given(args.dispatch_period, 0.25), pace=args.pace,
+                        devices_per_process=args.devices_per_process)
     try:
         path = write_generated(spec, out)
     except GenerateError as exc:

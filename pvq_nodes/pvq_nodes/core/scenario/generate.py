@@ -5,7 +5,8 @@ scenario). Placement rules over the non-slack buses in case-file order: ``all``,
 ``inverters`` (the case's), ``every:K``, ``share:F`` and ``count:N`` (evenly spread), ``list:3,5,7``, ``none``.
 Every plant gets ``s_inverter_mva`` (or its case rating) and the reduced model; every meter meters its bus's
 case-file load; the dispatcher monitors every meter. A generated scenario runs in lock-step (``pace: lockstep``,
-as fast as the CPUs allow) unless asked otherwise; ``real_time_factor`` is written only when one is given.
+as fast as the CPUs allow) unless asked otherwise; ``real_time_factor`` is written only when one is given. More
+field devices than ``devices_per_process`` are grouped, that many to a process.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import yaml
 from ..casefile import CaseFileError, read_case, write_matpower
 from ..network import Network, NetworkError, radial_feeder
 from .errors import ScenarioError
-from .model import PACES
+from .model import MAX_DEVICES_PER_PROCESS, PACES
 from .reader import load_scenario
 
 __all__ = ["GenerateError", "GenerateSpec", "generate_scenario", "place_buses", "spread", "write_generated"]
@@ -52,6 +53,7 @@ class GenerateSpec:
     name: str | None = None
     description: str = ""
     pace: str = "lockstep"
+    devices_per_process: int = 25       # more field devices than this: grouped, this many to a process
 
 
 DEFAULT_S_INVERTER_MVA = 0.5
@@ -188,6 +190,9 @@ def _check_positive(spec: GenerateSpec) -> None:
         raise GenerateError(f"pace: must be one of {', '.join(PACES)}, got {spec.pace!r}")
     if spec.s_inverter_mva is not None and not (math.isfinite(spec.s_inverter_mva) and spec.s_inverter_mva > 0):
         raise GenerateError(f"s_inverter_mva: must be a finite number > 0, got {spec.s_inverter_mva!r}")
+    if not 1 <= spec.devices_per_process <= MAX_DEVICES_PER_PROCESS:
+        raise GenerateError(f"devices_per_process: must be within 1..{MAX_DEVICES_PER_PROCESS}, got "
+                            f"{spec.devices_per_process!r}")
 
 
 def generate_scenario(spec: GenerateSpec, out_path: str | os.PathLike[str]) -> tuple[dict[str, Any], Network | None]:
@@ -224,6 +229,8 @@ def generate_scenario(spec: GenerateSpec, out_path: str | os.PathLike[str]) -> t
         "plants": plant_entries,
         "loads": [{"bus": bus} for bus in meters],
     }
+    if len(plants) + len(meters) > spec.devices_per_process:    # a process per node would swamp the host
+        data["processes"] = {"mode": "grouped", "devices_per_process": int(spec.devices_per_process)}
     if spec.solver_period_s > spec.dispatch_period_s:
         raise GenerateError(f"solver_period_s: must be <= dispatch_period_s = {spec.dispatch_period_s:g}, "
                             f"got {spec.solver_period_s:g}")

@@ -1,5 +1,6 @@
 """The human-readable description of a validated scenario (``pvq run --dry-run``, ``pvq scenario check``):
-network, timing, dispatch, fallback, plants, loads, faults, security and the nodes the run starts.
+network, timing, dispatch, fallback, plants, loads, estimation, faults, security and the nodes the run starts;
+at most :data:`MAX_LISTED` plants, loads and nodes one by one, then how many more.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ def _profile_text(profile: Profile, unit: str) -> str:
 
 #: profiles with more breakpoints are summarised
 _LISTED_POINTS = 6
+#: plants, loads and nodes listed one by one at most (a generated 1,000-bus scenario would print them all)
+MAX_LISTED = 10
 
 
 def scenario_summary_text(scenario: Scenario) -> str:
@@ -63,7 +66,7 @@ def scenario_summary_text(scenario: Scenario) -> str:
     lines.append(f"plants    {len(scenario.plants)}"
                  + (f"; weather {scenario.weather} (plane-of-array irradiance, cell temperature)"
                     if scenario.weather else ""))
-    for p in scenario.plants:
+    for p in scenario.plants[:MAX_LISTED]:
         if p.p_mw is not None:
             lines.append(f"  bus {p.bus}: S {p.s_rating_mva:g} MVA, {p.model.value} model (tau {p.response_time_s:g} "
                          f"s); AC output P {_profile_text(p.p_mw, 'MW')}")
@@ -74,8 +77,9 @@ def scenario_summary_text(scenario: Scenario) -> str:
                          f"temperature {_profile_text(p.temperature_c, 'C')}")
         if p.fallback != scenario.fallback or p.command_deadline_s != scenario.plants[0].command_deadline_s:
             lines.append(f"    fallback {_fallback_text(p.fallback)}; command deadline {p.command_deadline_s:g} s")
+    lines.extend(_more(len(scenario.plants), "plants"))
     lines.append(f"loads     {len(scenario.loads)} metered")
-    for ld in scenario.loads:
+    for ld in scenario.loads[:MAX_LISTED]:
         power = f"{ld.initial_p_mw:g} MW {ld.initial_q_mvar:+g} Mvar"
         if ld.p_profile is not None and ld.q_profile is not None:
             lines.append(f"  bus {ld.bus}: P {_profile_text(ld.p_profile, 'MW')}; "
@@ -87,9 +91,17 @@ def scenario_summary_text(scenario: Scenario) -> str:
             lines.append(f"    {b.breaker}: {b.p_mw:g} MW {b.q_mvar:+g} Mvar, {'closed' if b.closed else 'open'}")
         for op in sorted(ld.schedule, key=lambda o: o.at_s):
             lines.append(f"    at {op.at_s:g} s: {op.action.value} {op.breaker}")
-    unmetered = [b for b in case.load_buses if b not in scenario.meter_buses]
+    lines.extend(_more(len(scenario.loads), "loads"))
+    meters = set(scenario.meter_buses)
+    unmetered = [b for b in case.load_buses if b not in meters]
     if unmetered:
-        lines.append(f"unmetered case-file loads at buses {unmetered} (fixed in the feeder solver)")
+        lines.append(f"unmetered case-file loads at {_buses_text(unmetered)} (fixed in the feeder solver)")
+    est = scenario.estimation
+    if est.enabled:
+        lines.append(f"estimation WLS at every dispatch from the substation, the plants and "
+                     f"{len(d.monitored_loads)} meters; V sigma {est.v_sigma_pu:g} pu, P/Q {est.power_sigma_pct:g} %, "
+                     f"pseudo {est.pseudo_sigma_pct:g} %; noise " + (f"seeded {est.seed}" if est.noise else "off")
+                     + f"; lost meters: {est.lost_meter}")
     lines.extend(_faults_text(scenario))
     sec = scenario.security
     if sec.enabled:
@@ -104,8 +116,22 @@ def scenario_summary_text(scenario: Scenario) -> str:
     else:
         lines.append("security  OFF (security.authenticate: false): commands and setpoint not authenticated")
     nodes = scenario.node_names
-    lines.append(f"nodes     {len(nodes)}: {', '.join(nodes)}")
+    shown = ", ".join(nodes[:MAX_LISTED]) + (f", ... and {len(nodes) - MAX_LISTED} more" if len(nodes) > MAX_LISTED
+                                               else "")
+    lines.append(f"nodes     {len(nodes)}: {shown}")
     return "\n".join(lines)
+
+
+def _more(count: int, what: str) -> list[str]:
+    """The line after a list cut at :data:`MAX_LISTED` entries (none when it was not cut)."""
+    return [f"  ... and {count - MAX_LISTED} more {what} (the scenario file lists them)"] if count > MAX_LISTED else []
+
+
+def _buses_text(buses: list[int]) -> str:
+    """``buses [2, 5, 7]``, or its first :data:`MAX_LISTED` and how many more."""
+    if len(buses) <= MAX_LISTED:
+        return f"buses {buses}"
+    return f"{len(buses)} buses ({', '.join(map(str, buses[:MAX_LISTED]))}, ...)"
 
 
 def _pace_text(scenario: Scenario) -> str:

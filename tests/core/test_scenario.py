@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import copy
+import subprocess
+import sys
 import json
 import math
 import shutil
@@ -638,3 +640,25 @@ def test_no_monitored_meter_at_all_is_allowed():
     scenario = load_scenario("variable_load", overrides={"dispatch.monitored_loads": []})
     assert scenario.dispatch.monitored_loads == () and [ld.bus for ld in scenario.loads] == [2, 4, 6]
     assert "monitored_loads" not in node_parameters(scenario)["opf_dispatcher"]["ros__parameters"]
+
+
+def test_an_islanded_case_and_an_endless_run_are_refused_before_the_start(tmp_path):
+    from pvq_nodes.core.casefile import write_matpower
+    from pvq_nodes.core.network import Branch, Bus, BusKind, Generator, Network
+
+    buses = (Bus(1, "a", BusKind.SLACK, 12.47), Bus(2, "b", BusKind.PQ, 12.47, p_load_mw=1.0),
+             Bus(3, "c", BusKind.PQ, 12.47), Bus(4, "d", BusKind.PQ, 12.47, p_load_mw=0.5))
+    island = Network("island", 1.0, buses, (Branch(1, 2, 0.01, 0.01), Branch(3, 4, 0.01, 0.01)),
+                     (Generator(1, 20.0, -20.0, 20.0, -20.0), Generator(2, 0.5, 0.0, 0.5, -0.5, s_rating_mva=0.5)))
+    assert island.islanded_buses() == [3, 4] and "not connected to the slack bus: 3, 4" in island.island_error()
+    write_matpower(island, tmp_path / "island.m")
+    (tmp_path / "s.yaml").write_text("network: island.m\nduration_s: 1\nplants: [{bus: 2}]\n")
+    with pytest.raises(ScenarioError, match=r"cannot run on case 'island.m': .*2 bus\(es\) not connected") as info:
+        load_scenario(tmp_path / "s.yaml")
+    assert info.value.field == "network"
+    with pytest.raises(ScenarioError, match="must be <= 31622400") as info:
+        load_scenario("variable_load", overrides={"duration_s": 1e12})
+    assert info.value.field == "duration_s"
+    done = subprocess.run([sys.executable, "-m", "pvq_nodes", "opf", str(tmp_path / "island.m")], capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 2 and "not connected to the slack bus: 3, 4" in done.stderr, done.stderr

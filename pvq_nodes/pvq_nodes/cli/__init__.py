@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from pvq_nodes.process.leave import keep_participants_to_the_end, leave_process, participants_kept
@@ -24,6 +25,10 @@ COMMAND_MODULES = (
     "pvq_nodes.cli.experiment_cmd",
     "pvq_nodes.cli.controller_cmd",  # controller new
 )
+
+
+#: Commands that join the ROS graph of the domain they are started in (``ROS_DOMAIN_ID``, checked first).
+GRAPH_COMMANDS = ("topic", "node", "breaker")
 
 
 class CliError(Exception):
@@ -54,6 +59,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
+        if args.command in GRAPH_COMMANDS:      # rcl would raise a traceback or Fast DDS its raw error
+            from pvq_nodes.process.contract import domain_id_env_problem
+
+            problem = domain_id_env_problem(os.environ)
+            if problem:
+                raise CliError(problem)
         return int(args.func(args) or 0)
     except CliError as exc:
         print(f"pvq: error: {exc}", file=sys.stderr)

@@ -158,6 +158,8 @@ def run_opf(args: argparse.Namespace) -> int:
     network = load_network(args.case)
     p_inv = {bus: 0.0 for bus in network.inverter_buses} | parse_injections(args.pv, "--pv", network)
     loads = parse_loads(args.load, network)
+    if network.island_error():       # no OPF can be feasible there; say why instead of IPOPT's "Infeasible"
+        raise CliError(network.island_error())
     problem = build_opf(network)  # the dispatcher's OPF, with its options: pvq opf == one dispatch
     try:
         result = problem.solve(p_inv_mw=p_inv, loads=loads)

@@ -204,6 +204,24 @@ class Network:
         t = np.array([self.bus_index(br.to_bus) for br in self.branches], dtype=int)
         return f, t
 
+    def islanded_buses(self) -> list[int]:
+        """The buses no branch path joins to the slack bus (their numbers, case-file order; empty: connected)."""
+        from scipy.sparse import csgraph
+
+        f, t = self.branch_ends()
+        n = self.n_bus
+        graph = sp.csr_matrix((np.ones(f.size), (f, t)), shape=(n, n))
+        _count, labels = csgraph.connected_components(graph, directed=False)
+        return [self.buses[k].number for k in np.flatnonzero(labels != labels[self.slack_index])]
+
+    def island_error(self) -> str:
+        """``""`` for a connected network, else the sentence that names its islanded buses."""
+        islanded = self.islanded_buses()
+        if not islanded:
+            return ""
+        shown = ", ".join(str(b) for b in islanded[:10]) + (" ..." if len(islanded) > 10 else "")
+        return f"{self._where()}network {self.name!r}: {len(islanded)} bus(es) not connected to the slack bus: {shown}"
+
     def ybus(self) -> sp.csr_matrix:
         """Bus admittance matrix (per unit), shunts included."""
         n = self.n_bus

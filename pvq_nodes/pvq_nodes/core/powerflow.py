@@ -452,14 +452,9 @@ class PowerFlowSolver:
         return number
 
     def _check_connected(self) -> None:
-        n = self._n_bus
-        graph = sp.csr_matrix((np.ones(self._y_row.size), (self._y_row, self._y_col)), shape=(n, n))
-        n_comp, labels = csgraph.connected_components(graph, directed=False)
-        if n_comp > 1:
-            islanded = [self._bus_numbers[k] for k in np.flatnonzero(labels != labels[self._slack])]
-            shown = ", ".join(str(b) for b in islanded[:10]) + (" ..." if len(islanded) > 10 else "")
-            raise NetworkError(f"{self._network._where()}network {self._network.name!r}: "
-                               f"{len(islanded)} bus(es) not connected to the slack bus: {shown}")
+        problem = self._network.island_error()
+        if problem:
+            raise NetworkError(problem)
 
     # ----- output --------------------------------------------------------------------------------------
     def _result(self, v: np.ndarray, iterations: int, max_mis: float, p_load_slack_mw: float,

@@ -134,6 +134,17 @@ def use_pvq_profile(environ: MutableMapping[str, str] | None = None) -> str:
 #: Largest ROS_DOMAIN_ID whose DDS ports stay valid on Linux (ROS 2 documentation: 0..101 safe, 0..232 valid).
 DOMAIN_ID_MAX = 232
 
+
+def domain_id_env_problem(env: Mapping[str, str]) -> str:
+    """Why ``env``'s ``ROS_DOMAIN_ID`` cannot be used, in one sentence (``""``: unset, empty or valid)."""
+    text = env.get("ROS_DOMAIN_ID", "").strip()
+    if not text:
+        return ""
+    if not text.isdigit() or not 0 <= int(text) <= DOMAIN_ID_MAX:
+        return (f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']!r} is not a ROS domain id: it must be an integer within "
+                f"0..{DOMAIN_ID_MAX} (0..101 is safe on every host), or unset for 0")
+    return ""
+
 # ----- the physics plane -------------------------------------------------------------------------------------
 #: The physics plane (``/clock``, lock-step grants, the devices' physical coupling and ``/grid/state``) runs on a
 #: DDS domain of its own, so that the SCADA plane's faults (the fault layer, a cut test-host link) never touch it

@@ -33,6 +33,8 @@ from .yaml_dialect import parse_yaml
 __all__ = ["load_scenario"]
 
 V_SUBSTATION_RANGE_PU = (0.8, 1.2)            # a plausibility limit rather than a hard model limit
+#: longest run: a leap year of sim time (SimBench's profiles are one year; sim time counts in int64 ns)
+MAX_DURATION_S = 366 * 86400.0
 _NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")
 _TOP_KEYS = ("name", "description", "network", "duration_s", "real_time_factor", "clock_step_s",
              "telemetry_period_s", "solver_period_s", "v_substation_pu", "dispatch", "plants", "loads",
@@ -87,7 +89,7 @@ def _build_scenario(data: Any, path: Path, ctx: FieldReader, *, read_keystore: b
 
     network_spec, network_path, case = _read_network(top["network"], path, ctx)
 
-    duration_s = ctx.number(top["duration_s"], ("duration_s",), gt=0.0)
+    duration_s = ctx.number(top["duration_s"], ("duration_s",), gt=0.0, le=MAX_DURATION_S)
     rtf = ctx.number(top.get("real_time_factor", DEFAULT_REAL_TIME_FACTOR), ("real_time_factor",), gt=0.0)
     pace = _read_pace(top.get("pace"), duration_s, ctx)
     clock_step_s = ctx.number(top.get("clock_step_s", DEFAULT_CLOCK_STEP_S), ("clock_step_s",), gt=0.0, le=3600.0)
@@ -179,6 +181,8 @@ def _read_network(value: Any, path: Path, ctx: FieldReader) -> tuple[str, Path, 
         raise ctx.error(("network",), f"cannot read case {spec!r}: {one_line(exc)}") from None
     except (NetworkError, OSError, ValueError) as exc:
         raise ctx.error(("network",), f"cannot read case {spec!r}: {one_line(exc)}") from None
+    if case.island_error():           # the power flow would refuse it at start: say so now
+        raise ctx.error(("network",), f"cannot run on case {spec!r}: {case.island_error()}")
     case_path = Path(case.source) if case.source else None
     if case_path is None or not case_path.is_file():
         case_path = shipped[spec] if isinstance(target, str) else Path(target)

@@ -15,6 +15,11 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <!-- pip-only rosdep keys (ros/rosdistro rosdep/python.yaml) -->
+  <exec_depend>casadi-pip</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- pvlib, pandapower, simbench and pyarrow have no rosdep key: requirements.txt pins them (setup.sh) -->
 
   <test_depend>python3-pytest</test_depend>
 

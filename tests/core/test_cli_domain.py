@@ -33,3 +33,20 @@ def test_a_command_without_a_graph_runs_whatever_the_domain_id():
     done = subprocess.run([sys.executable, "-m", "pvq_nodes", "pf", "thesis"], capture_output=True, text=True,
                           timeout=60, env=dict(os.environ, ROS_DOMAIN_ID="abc"))
     assert done.returncode == 0, done.stderr
+
+
+def test_a_missing_topic_points_at_topic_list_and_the_last_runs_domain(tmp_path, monkeypatch):
+    import json
+    import time
+
+    from pvq_nodes.cli.topic_cmd import missing_topic_hint
+
+    monkeypatch.setenv("ROS_DOMAIN_ID", "7")
+    assert missing_topic_hint(tmp_path) == "`pvq topic list` shows the topics on this domain"
+    for name, domain in (("old", 120), ("new", 150)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "summary.json").write_text(json.dumps({"domain_id": domain}))
+        time.sleep(0.01)
+    assert missing_topic_hint(tmp_path).endswith(f"the last run here, {tmp_path / 'new'}, was on ROS_DOMAIN_ID=150")
+    monkeypatch.setenv("ROS_DOMAIN_ID", "150")                   # already there: nothing to add
+    assert missing_topic_hint(tmp_path) == "`pvq topic list` shows the topics on this domain"

@@ -12,6 +12,7 @@ import math
 import sys
 import threading
 import time
+from pathlib import Path
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -108,14 +109,33 @@ def _requested_qos(args: argparse.Namespace) -> Any:
     return base, base
 
 
+def missing_topic_hint(root: str | Path = "runs") -> str:
+    """What to try when a topic is not there: ``pvq topic list``, and the domain of the newest run under
+    ``root`` (its summary.json) when that is another domain."""
+    import json
+    import os
+
+    hint = "`pvq topic list` shows the topics on this domain"
+    summaries = sorted(Path(root).glob("*/summary.json"), key=lambda p: p.stat().st_mtime)
+    for path in reversed(summaries):
+        try:
+            domain = int(json.loads(path.read_text()).get("domain_id"))
+        except (OSError, ValueError, TypeError):
+            continue
+        if str(domain) != os.environ.get("ROS_DOMAIN_ID", "0"):
+            hint += f"; the last run here, {path.parent}, was on ROS_DOMAIN_ID={domain}"
+        break
+    return hint
+
+
 @verb
 def cmd_topic_echo(args: argparse.Namespace) -> int:
     """``pvq topic echo``: subscribe and print every message as ``ros2 topic echo`` does."""
     from rclpy.executors import SingleThreadedExecutor
 
     from pvq_nodes.ros.echo import FieldPathError, FilterError, format_echo, select_field, validate_field_path
-    from pvq_nodes.ros.graph import (GraphError, TopicTypeError, adapt_qos, expand_topic, message_class,
-                                     query_node, wait_for_publishers, wait_for_topic_type)
+    from pvq_nodes.ros.graph import (GraphError, TopicNotFoundError, TopicTypeError, adapt_qos, expand_topic,
+                                     message_class, query_node, wait_for_publishers, wait_for_topic_type)
 
     options = echo_options(args)
     predicate = echo_filter(args)
@@ -136,6 +156,8 @@ def cmd_topic_echo(args: argparse.Namespace) -> int:
         if msg_class is None:
             try:
                 msg_class = message_class(wait_for_topic_type(node, topic, args.discovery_timeout))
+            except TopicNotFoundError as exc:
+                raise RosToolError(f"{exc}; {missing_topic_hint()}") from None
             except GraphError as exc:
                 raise RosToolError(str(exc)) from None
         try:

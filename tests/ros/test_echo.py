@@ -673,8 +673,9 @@ def test_topic_hz_measures_the_publication_rate(processes, probe) -> None:
 def test_errors_are_one_line_with_the_right_exit_code(processes, probe) -> None:
     missing = processes.run_pvq("topic", "echo", "/no/such/topic", "--discovery-timeout", "1")
     assert missing.returncode == 1
-    assert missing.stderr.strip().splitlines() == [
-        f"pvq: error: topic /no/such/topic not found within 1 s (ROS_DOMAIN_ID={processes.env['ROS_DOMAIN_ID']})"]
+    [line] = missing.stderr.strip().splitlines()
+    assert line.startswith(f"pvq: error: topic /no/such/topic not found within 1 s (ROS_DOMAIN_ID="
+                           f"{processes.env['ROS_DOMAIN_ID']}); `pvq topic list` shows the topics on this domain"), line
 
     bad_type = processes.run_pvq("topic", "echo", "/x", "pvq_msgs/msg/NoSuchType")
     assert bad_type.returncode == 2

@@ -130,9 +130,20 @@ class _Progress:
         self._last_print = 0.0
         self._quarter = 0
         self._shown = False
+        self._started: float | None = None      # wall time of the first sim time seen
 
-    def line(self, t_s: float, rtf: float | None) -> str:
-        return f"  t = {t_s:.2f} / {self._duration_s:.2f} s sim  (rtf {self._rtf if rtf is None else rtf:.2f})"
+    def line(self, t_s: float, rtf: float | None, wall_s: float | None = None) -> str:
+        """``t = 0.50 / 2.00 s sim  (rtf 0.85, 3.1 s wall, about 9 s to go)``: the sim time reached, the pace, the
+        wall time since the clock started and the time left at the pace so far."""
+        text = f"  t = {t_s:.2f} / {self._duration_s:.2f} s sim  (rtf {self._rtf if rtf is None else rtf:.2f}"
+        if wall_s is None:
+            if self._started is None:
+                self._started = time.monotonic()
+            wall_s = time.monotonic() - self._started
+        text += f", {_duration_text(wall_s)} wall"
+        if 0.05 * self._duration_s <= t_s < self._duration_s and wall_s >= 1.0:     # a pace worth projecting
+            text += f", about {_duration_text(wall_s * (self._duration_s - t_s) / t_s)} to go"
+        return text + ")"
 
     def update(self, t_s: float | None, rtf: float | None, *, force: bool = False) -> None:
         if self._stream is None or t_s is None:
@@ -156,6 +167,15 @@ class _Progress:
             self._stream.write("\n")
             self._stream.flush()
             self._shown = False
+
+
+def _duration_text(seconds: float) -> str:
+    """``4.2 s``, ``12 min``, ``1.5 h``."""
+    if seconds < 60.0:
+        return f"{seconds:.1f} s" if seconds < 10.0 else f"{seconds:.0f} s"
+    if seconds < 5400.0:
+        return f"{seconds / 60.0:.0f} min"
+    return f"{seconds / 3600.0:.1f} h"
 
 
 def _say(stream: TextIO | None, text: str) -> None:

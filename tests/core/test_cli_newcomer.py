@@ -1,5 +1,6 @@
-"""A bad ``ROS_DOMAIN_ID`` is one clear line and exit 2 from the graph commands, never a traceback or Fast DDS's
-raw error (issue 19); commands that do not join a graph do not care."""
+"""What a newcomer sees (issue 19): a bad ``ROS_DOMAIN_ID`` is one clear line and exit 2 from the graph commands,
+never a traceback or Fast DDS's raw error (commands that join no graph do not care); a missing topic points at
+``pvq topic list`` and the last run's domain; progress lines give the wall time and the time left."""
 
 from __future__ import annotations
 
@@ -50,3 +51,13 @@ def test_a_missing_topic_points_at_topic_list_and_the_last_runs_domain(tmp_path,
     assert missing_topic_hint(tmp_path).endswith(f"the last run here, {tmp_path / 'new'}, was on ROS_DOMAIN_ID=150")
     monkeypatch.setenv("ROS_DOMAIN_ID", "150")                   # already there: nothing to add
     assert missing_topic_hint(tmp_path) == "`pvq topic list` shows the topics on this domain"
+
+
+def test_progress_lines_say_the_wall_time_and_the_time_left():
+    from pvq_nodes.launch.execution import _Progress
+
+    line = _Progress(None, 86400.0, 1.0).line
+    assert line(3600.0, 40.0, 90.0) == "  t = 3600.00 / 86400.00 s sim  (rtf 40.00, 2 min wall)"   # < 5 %: no guess
+    assert line(43200.0, 40.0, 1000.0).endswith("(rtf 40.00, 17 min wall, about 17 min to go)")
+    assert line(86400.0, 40.0, 2000.0).endswith("33 min wall)")                       # done: nothing left
+    assert line(10.0, 1.0, 0.5).endswith("0.5 s wall)")                                # too early to project

@@ -140,7 +140,8 @@ class ScenarioClockNode(Node):
         This node's own time-source subscription (``use_sim_time``) is not counted. The graph says which nodes
         subscribe; the publisher's matched count says how many of those subscriptions this publisher reaches,
         so a node is counted only once the publisher has matched as many subscriptions as the graph shows."""
-        count = 0
+        subscribers: set[tuple[str, str, str]] = set()
+        unmatched = 0
         planes = [(self.physics.node, self._clock_pub, topics.CLOCK)]
         if self._beacon_pub is not None:       # keyed nodes take their time from the beacons, not /clock
             planes.append((self.physics.node, self._beacon_pub, topics.TIME_BEACON))
@@ -151,10 +152,13 @@ class ScenarioClockNode(Node):
             infos = node.get_subscriptions_info_by_topic(topic)
             own = sum(1 for info in infos if (info.node_name, info.node_namespace) == me)
             others = len(infos) - own
-            nodes = len({(info.node_name, info.node_namespace) for info in infos} - {me})
-            unmatched = max(others - (pub.get_subscription_count() - own), 0)
-            count += max(nodes - unmatched, 0)
-        return count
+            # a node on both /clock and the beacons (the recorder records /clock and takes its time from the
+            # beacons) is one subscriber, counted once: by name on its domain
+            domain = "scada" if node is self else "physics"
+            subscribers |= {(domain, info.node_name, info.node_namespace) for info in infos
+                            if (info.node_name, info.node_namespace) != me}
+            unmatched += max(others - (pub.get_subscription_count() - own), 0)
+        return max(len(subscribers) - unmatched, 0)
 
     def on_wait_timer(self) -> None:
         """Before the start: start once enough subscribers are there, or when the wait times out."""

@@ -104,7 +104,9 @@ def test_a_spoofed_meter_is_dropped_as_bad_data(feeder):
     est = booked(network, result, v, EstimationSpec(mode="wls", noise=False, power_sigma_pct=1.0))
     est.book.record_meter(4, 0.5, 1.2, 1.1)
     out = est.estimate(1.1)
-    assert out.success and out.estimate.dropped and "meter/bus4" in out.estimate.dropped[0]
+    assert out.success and out.estimate.dropped[0] == "p@meter/bus4"
+    assert "q@meter/bus4" in out.estimate.dropped          # the sample's other value goes with it
+    assert out.loads[4] == pytest.approx(LOADS[4], abs=0.05)      # from the substation and the other meters
 
 
 def test_an_unobservable_set_is_an_outcome_not_an_exception(feeder):

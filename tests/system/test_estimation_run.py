@@ -27,12 +27,12 @@ def _t(stamp) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
 
 
-def run(out: Path, *extra: str) -> dict:
+def run(out: Path, *extra: str, result: str = "ok") -> dict:
     done = run_pvq("run", "variable_load", "--pace", "lockstep", "--set", "estimation.mode=wls", "--out", str(out),
                    "--domain-id", str(domain_id()), "--no-plots", *extra, timeout=RUN_TIMEOUT_S)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]
     summary = read_summary(out)
-    assert summary["result"] == "ok", summary["degraded_reasons"]
+    assert summary["result"] == result, summary["degraded_reasons"]
     return summary
 
 
@@ -99,3 +99,22 @@ def test_the_observability_experiment_compares_what_the_dispatcher_knows(tmp_pat
         assert r["energy_loss_kwh"] > 0 and isinstance(r["loss_vs_perfect_pct"], float)
     assert (out / "experiment_observability.png").stat().st_size > 5000
     assert "se_0" in (out / "experiment.txt").read_text()
+
+
+def test_a_spoofed_meter_that_authentication_did_not_stop_is_dropped_as_bad_data(tmp_path: Path):
+    """Authentication off: an attacker's meter samples (bus 4: P 3 MW, Q -2.5 Mvar, live-stamped) reach the
+    estimator among the genuine ones (3 MW, 1.7 Mvar until the 1.1 s fuse). With voltages measured to 1e-4 pu
+    (micro-PMU grade), every estimate from the attack's start to the fuse drops the bus-4 sample as bad data
+    and estimates the load from the rest. (With 0.005 pu voltages a Q error on this short feeder is detected,
+    not located: docs/estimation.md.)"""
+    summary = run(tmp_path / "fdi", "--set", "security.authenticate=false", "--set", "estimation.v_sigma_pu=0.0001",
+                  "--set", "attacks=[{kind: fdi_meter, bus: 4, from_s: 0.3}]", "--pace", "realtime",
+                  result="degraded")
+    estimates = messages(tmp_path / "fdi" / "bag", "/estimator/state")
+    attacked = [e for e in estimates if 0.3 + 0.1 < _t(e.header.stamp) < 1.1]
+    assert len(attacked) >= 2 and all(e.success for e in attacked)
+    for e in attacked:
+        assert "q@meter/bus4" in list(e.dropped), (_t(e.header.stamp), list(e.dropped))
+        q4 = dict(zip(e.load_bus, e.load_q_mvar))[4]
+        assert q4 == pytest.approx(1.7, abs=0.5), (_t(e.header.stamp), q4)      # not the fake's -2.5 Mvar
+    assert summary["attacks"] and summary["estimation"]["mode"] == "wls" and summary["security"]["mode"] == "off"

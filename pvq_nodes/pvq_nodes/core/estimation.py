@@ -19,7 +19,7 @@ plant's measured injection at that bus. No ROS.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Collection, Mapping
 
 import numpy as np
@@ -174,6 +174,10 @@ def measurement_set(network: Network, spec: EstimationSpec, *, estimate_id: int,
     return out, pseudo
 
 
+def _source(label: str) -> str:
+    return label.split("@", 1)[1]
+
+
 def load_estimates(estimate: Estimate, load_buses: list[int] | tuple[int, ...],
                    plants: Mapping[int, tuple[float, float, float]]) -> dict[int, tuple[float, float]]:
     """Each load bus's estimated load ``(p_mw, q_mvar)``, load convention: the estimated net injection less the
@@ -249,6 +253,25 @@ class FeederEstimator:
         if all(math.isfinite(x) for x in (sample.p_mw, sample.q_mvar, sample.v_pu, stamp_s)):
             self._substation = (sample, float(stamp_s))
 
+    def _drop_companions(self, measurements: list[Measurement], estimate: Estimate) -> Estimate:
+        """A device's P or Q dropped as bad data discredits the sample it came with: its other power value
+        (same source label: one telemetry message) is dropped too and the state estimated again; kept as it was
+        when that cannot be estimated. The substation's values stay (its voltage is the reference)."""
+        from .state_estimation import EstimationError
+
+        bad = set(estimate.dropped)
+        sources = {_source(label) for label in bad if _source(label) != "substation"}
+        companions = [m for m in measurements if m.kind in ("p", "q") and m.label not in bad
+                      and _source(m.label) in sources]
+        if not companions:
+            return estimate
+        kept = [m for m in measurements if m.label not in bad and m not in companions]
+        try:
+            again = self._estimator.estimate(kept, drop_bad=self.spec.bad_data, uncertainty=self.spec.uncertainty)
+        except EstimationError:
+            return estimate
+        return replace(again, dropped=estimate.dropped + tuple(m.label for m in companions) + again.dropped)
+
     def estimate(self, now_s: float) -> EstimateOutcome:
         """Estimate the state at ``now_s`` from the newest fresh samples (never raises: a failure is an
         outcome with ``success`` False and the reason in ``status``)."""
@@ -291,6 +314,7 @@ class FeederEstimator:
         t_start = time.perf_counter()
         try:
             estimate = self._estimator.estimate(measurements, drop_bad=spec.bad_data, uncertainty=spec.uncertainty)
+            estimate = self._drop_companions(measurements, estimate)
         except EstimationError as exc:
             return EstimateOutcome(self._estimate_id, float(now_s), False, f"failed: {exc}", None, {}, (),
                                    tuple(held), len(measurements), (time.perf_counter() - t_start) * 1e3)

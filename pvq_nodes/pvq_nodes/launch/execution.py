@@ -420,6 +420,7 @@ def _report(plan: RunPlan, result: RunResult, *, plots: bool, stream: TextIO | N
                "wall_time_s": round(result.wall_time_s, 3), "out_dir": str(plan.out_dir),
                "process_events": result.process_events, "node_deaths": result.node_deaths,
                "cpu_latency": result.cpu_latency, "security": scenario.security.record(),
+               "estimation": scenario.estimation.to_dict(),
                "attacks": [attack.record() for attack in scenario.attacks], **external,
                **({"network_hosts": result.network_hosts, "network_actions": result.network_actions}
                   if plan.test_hosts is not None else {})})

@@ -130,9 +130,7 @@ def measurement_set(network: Network, spec: EstimationSpec, *, estimate_id: int,
     pseudo: list[int] = []
     expected = {b.number: (b.p_load_mw, b.q_load_mvar) for b in network.buses if b.p_load_mw or b.q_load_mvar}
     expected.update(expected_loads)
-    expected_loads = expected
-    load_buses = sorted(set(expected_loads) | set(meters))
-    for bus in sorted(set(load_buses) | set(plants) | {b.number for b in network.buses}):
+    for bus in sorted(set(expected) | set(meters) | set(plants) | {b.number for b in network.buses}):
         if bus == slack:
             continue
         p_inj, q_inj, var_p, var_q, parts = 0.0, 0.0, 0.0, 0.0, []
@@ -153,8 +151,8 @@ def measurement_set(network: Network, spec: EstimationSpec, *, estimate_id: int,
             q_inj -= noisy(q_mvar, sq_)
             var_p, var_q = var_p + sp_ ** 2, var_q + sq_ ** 2
             parts.append(f"meter/bus{bus}")
-        elif bus in expected_loads:
-            p_mw, q_mvar = expected_loads[bus]
+        elif bus in expected:
+            p_mw, q_mvar = expected[bus]
             p_inj -= p_mw
             q_inj -= q_mvar
             var_p, var_q = var_p + spec.pseudo_sigma(p_mw) ** 2, var_q + spec.pseudo_sigma(q_mvar) ** 2

@@ -28,8 +28,8 @@ from .network import Network
 from .profiles import Profile
 from .state_estimation import Estimate, Measurement
 
-__all__ = ["ESTIMATION_MODES", "LOST_METER_MODES", "EstimateOutcome", "EstimationSpec", "FeederEstimator", "SubstationSample",
-           "load_estimates", "measurement_set"]
+__all__ = ["ESTIMATION_MODES", "LOST_METER_MODES", "EstimateOutcome", "EstimationSpec", "FeederEstimator",
+           "SubstationSample", "load_estimates", "measurement_set"]
 
 ESTIMATION_MODES = ("none", "wls")
 #: a meter whose telemetry went stale: its pseudo-measurement, or its last sample held as if fresh

@@ -4,9 +4,9 @@
 and highest bus voltage at each sample against the tightest bus limits), ``utility_pq.png`` (the substation's P
 and Q), ``plant_q_heatmap.png`` (each plant's Q as a share of what its capability left it, -1..1, against
 time) and ``voltage_profile.png`` (bus voltages against their distance in branches from the substation, at the
-sim times asked for, else at the samples of the day's lowest and highest voltage and the middle of the run). :func:`is_study` says when a run
-gets these instead of :func:`~pvq_nodes.report.plots.plot_run`'s per-device figures. Time axes are in hours
-from two hours of sim time on. Generator convention for plants and the utility.
+sim times asked for, else at the samples of the day's lowest and highest voltage and the middle of the run).
+:func:`is_study` says when a run gets these instead of :func:`~pvq_nodes.report.plots.plot_run`'s per-device
+figures. Time axes are in hours from two hours of sim time on. Generator convention for plants and the utility.
 """
 
 from __future__ import annotations

@@ -219,7 +219,8 @@ def plot_attacks(records: Sequence[dict], path: str | Path, *, title: str = "") 
 
 #: the panels of ``pvq experiment controllers``
 CONTROLLER_METRICS = (("energy_loss_kwh", "energy losses (kWh)"),
-                      ("voltage_violation_pu_s", "voltage violation (pu·s)"), ("utility_q_mvarh", "utility Q (Mvar·h)"),
+                      ("voltage_violation_pu_s", "voltage violation (pu·s)"),
+                      ("utility_q_mvarh", "utility Q (Mvar·h)"),
                       ("solve_ms_mean", "compute per dispatch (ms)"))
 OBSERVABILITY_METRICS = (("loss_vs_perfect_pct", "losses vs perfect (%)"),
                          ("voltage_violation_pu_s", "voltage violation (pu·s)"),

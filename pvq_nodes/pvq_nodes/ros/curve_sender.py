@@ -1,10 +1,10 @@
 """The dispatcher's writers of Volt-VAR curves (``pvq_msgs/VoltVarCurve``), one per plant.
 
 A plug-in that sets curves (:attr:`pvq_nodes.core.controller.ControllerCommands.volt_var`) has them sent after
-each dispatch's commands, signed with the target inverter's key like its Qcmds; a run whose controller sets
-none has no curve writer at all. The writers of ``buses`` (the plants whose fallback is ``volt_var``) are
-made at once, so that a recorder matches them before t = 0; any other plant's at its first curve. Reliable, transient local, keep last 1: a late-joining inverter gets the curve
-in force.
+each dispatch's commands, signed with the target inverter's key like its Qcmds. The writers of ``buses`` (the
+plants whose fallback is ``volt_var``) are made at once, so that a recorder matches them before t = 0; any other
+plant's at its first curve (a run with neither has no curve writer at all). Reliable, transient local, keep last
+1: a late-joining inverter gets the curve in force.
 """
 
 from __future__ import annotations

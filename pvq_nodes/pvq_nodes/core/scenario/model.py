@@ -19,7 +19,8 @@ from ..local_control import FallbackSpec
 from ..fault_events import NetworkFaults, ProcessEvent
 from ..faults import DIRECTIONS, LinkFaultTable
 from ..names import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK,
-                     NODE_STATE_ESTIMATOR, SUBSTATION_LINK, inverter_link_name, inverter_node_bus, inverter_node_name, meter_node_name)
+                     NODE_STATE_ESTIMATOR, SUBSTATION_LINK, inverter_link_name, inverter_node_bus,
+                     inverter_node_name, meter_node_name)
 from ..network import Network
 from ..profiles import Profile
 

@@ -19,14 +19,16 @@ plant's measured injection at that bus. No ROS.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, replace
 from typing import Collection, Mapping
 
 import numpy as np
 
+from .dispatch_inputs import InputBook
 from .network import Network
 from .profiles import Profile
-from .state_estimation import Estimate, Measurement
+from .state_estimation import Estimate, EstimationError, Measurement, StateEstimator
 
 __all__ = ["ESTIMATION_MODES", "LOST_METER_MODES", "EstimateOutcome", "EstimationSpec", "FeederEstimator",
            "SubstationSample", "load_estimates", "measurement_set"]
@@ -226,9 +228,6 @@ class FeederEstimator:
     def __init__(self, network: Network, plant_buses: list[int] | tuple[int, ...], metered: list[int] | tuple[int, ...],
                  spec: EstimationSpec, *, staleness_limit_s: float, skew_s: float = 0.0,
                  pseudo: Mapping[int, tuple[Profile, Profile]] | None = None) -> None:
-        from .dispatch_inputs import InputBook
-        from .state_estimation import StateEstimator
-
         self.network = network
         self.spec = spec
         self.book = InputBook(plant_buses, metered, skew_s)
@@ -255,8 +254,6 @@ class FeederEstimator:
         """A device's P or Q dropped as bad data discredits the sample it came with: its other power value
         (same source label: one telemetry message) is dropped too and the state estimated again; kept as it was
         when that cannot be estimated. The substation's values stay (its voltage is the reference)."""
-        from .state_estimation import EstimationError
-
         bad = set(estimate.dropped)
         sources = {_source(label) for label in bad if _source(label) != "substation"}
         companions = [m for m in measurements if m.kind in ("p", "q") and m.label not in bad
@@ -273,10 +270,6 @@ class FeederEstimator:
     def estimate(self, now_s: float) -> EstimateOutcome:
         """Estimate the state at ``now_s`` from the newest fresh samples (never raises: a failure is an
         outcome with ``success`` False and the reason in ``status``)."""
-        import time
-
-        from .state_estimation import EstimationError
-
         self._estimate_id += 1
         limit_s = self._staleness_limit_s
         spec = self.spec
@@ -318,6 +311,5 @@ class FeederEstimator:
                                    tuple(held), len(measurements), (time.perf_counter() - t_start) * 1e3)
         solve_ms = (time.perf_counter() - t_start) * 1e3
         loads = load_estimates(estimate, self._load_buses, plants)
-        pseudo_loads = tuple(b for b in pseudo if b in self._load_buses)
-        return EstimateOutcome(self._estimate_id, float(now_s), True, "ok", estimate, loads, pseudo_loads,
+        return EstimateOutcome(self._estimate_id, float(now_s), True, "ok", estimate, loads, tuple(pseudo),
                                tuple(held), len(measurements), solve_ms)

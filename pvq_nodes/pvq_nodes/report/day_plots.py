@@ -22,6 +22,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402 - the backend must be chosen first
 
 from ..core.network import Network  # noqa: E402
+from .integrals import sample_at  # noqa: E402
 from .plots import _save  # noqa: E402 - one way to write a figure for every report
 from .summary import GridSample, RunSeries  # noqa: E402
 
@@ -131,11 +132,9 @@ def profile_states(grid: Sequence[GridSample], profile_at_s: Sequence[float] = (
     if not profile_at_s:
         return {"lowest voltage": min(grid, key=lambda s: min(s.v_pu)), "highest voltage":
                 max(grid, key=lambda s: max(s.v_pu)), "middle of the run": grid[len(grid) // 2]}
-    picks = {}
-    for t_s in profile_at_s:
-        before = [s for s in grid if s.t_s <= t_s + 1e-9]
-        picks[f"at {t_s / unit_s:.4g} {'h' if unit_s > 1 else 's'}"] = before[-1] if before else grid[0]
-    return picks
+    times = [s.t_s for s in grid]
+    return {f"at {t_s / unit_s:.4g} {'h' if unit_s > 1 else 's'}": sample_at(times, grid, t_s) or grid[0]
+            for t_s in profile_at_s}
 
 
 def _heatmap(series: RunSeries, plants: list[int], unit: float, xlabel: str, prefix: str, path: Path) -> Path:

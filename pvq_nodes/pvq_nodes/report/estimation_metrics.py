@@ -9,10 +9,11 @@ estimates, the failed ones and the measurements dropped as bad data. No ROS.
 
 from __future__ import annotations
 
-import bisect
 import math
 import re
 from typing import Any, Iterable, Mapping
+
+from .integrals import sample_at
 
 __all__ = ["ESTIMATION_TOPICS", "estimation_metrics"]
 
@@ -24,12 +25,6 @@ ESTIMATION_TOPICS = (ESTIMATOR_STATE, GRID_STATE)
 
 def _t(msg: Any) -> float:
     return float(msg.header.stamp.sec) + float(msg.header.stamp.nanosec) * 1e-9
-
-
-def _at(times: list[float], values: list[Any], t_s: float) -> Any:
-    """The value in force at ``t_s``: the last stamped at or before it (None before the first)."""
-    k = bisect.bisect_right(times, t_s + 1e-9) - 1
-    return values[k] if k >= 0 else None
 
 
 def estimation_metrics(messages: Iterable[tuple[str, Any]],
@@ -48,6 +43,7 @@ def estimation_metrics(messages: Iterable[tuple[str, Any]],
             loads.setdefault(int(match.group(1)), []).append((_t(msg), float(msg.p_mw)))
     grid.sort(key=lambda g: g[0])
     grid_t = [g[0] for g in grid]
+    grid_v = [g[1] for g in grid]
     load_t = {b: [s[0] for s in sorted(samples)] for b, samples in loads.items()}
     load_p = {b: [s[1] for s in sorted(samples)] for b, samples in loads.items()}
     v_err: list[float] = []
@@ -59,13 +55,13 @@ def estimation_metrics(messages: Iterable[tuple[str, Any]],
             continue
         dropped += len(est.dropped)
         t_s = _t(est)
-        truth = _at(grid_t, [g[1] for g in grid], t_s)
+        truth = sample_at(grid_t, grid_v, t_s)
         if truth is not None:
             v_err += [abs(float(v) - truth[int(b)]) for b, v in zip(est.bus, est.v_pu) if int(b) in truth]
         for bus, p in zip(est.load_bus, est.load_p_mw):
             bus = int(bus)
             if bus in load_t:
-                true_p = _at(load_t[bus], load_p[bus], t_s)
+                true_p = sample_at(load_t[bus], load_p[bus], t_s)
             else:
                 true_p = (case_loads or {}).get(bus, (None, None))[0]
             if true_p is not None and math.isfinite(float(p)):

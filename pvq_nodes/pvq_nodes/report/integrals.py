@@ -7,9 +7,10 @@ that every report of a run (``summary.txt``, ``experiment.json``) integrates ove
 
 from __future__ import annotations
 
+import bisect
 from typing import Any, Sequence
 
-__all__ = ["SECONDS_PER_HOUR", "energy_kwh", "held_window", "integral_over", "trapezoid"]
+__all__ = ["SECONDS_PER_HOUR", "energy_kwh", "held_window", "integral_over", "sample_at", "trapezoid"]
 
 SECONDS_PER_HOUR = 3600.0
 
@@ -17,6 +18,13 @@ SECONDS_PER_HOUR = 3600.0
 def trapezoid(t: Sequence[float], y: Sequence[float]) -> float:
     """Trapezoid rule over samples already in time order (0 for fewer than two)."""
     return sum(0.5 * (y[k] + y[k + 1]) * (t[k + 1] - t[k]) for k in range(len(t) - 1))
+
+
+def sample_at(t: Sequence[float], y: Sequence[Any], t_s: float) -> Any:
+    """The sample in force at ``t_s``: the last one stamped at or before it (1 ns slack), None before the first.
+    ``t`` must be sorted."""
+    k = bisect.bisect_right(t, t_s + 1e-9) - 1
+    return y[k] if k >= 0 else None
 
 
 def held_window(t: Sequence[float], y: Sequence[Any], t_from: float | None, t_to: float | None

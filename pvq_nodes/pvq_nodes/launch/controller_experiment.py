@@ -17,10 +17,10 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Mapping, Sequence, TextIO
 
-from pvq_nodes.core.scenario import Scenario, ScenarioError, load_scenario
+from pvq_nodes.core.scenario import Scenario
 
-from .experiment import ExperimentError, _split, fault_presets, fresh_folder, run_variant, write_outputs
-from .plan import RunError, check_pace
+from .experiment import (ExperimentError, _split, checked_variant, fault_presets, fresh_folder, run_overrides,
+                         run_variant, table_cell as cell, write_outputs)
 
 __all__ = ["CONTROLLERS", "ControllerVariant", "plan_controllers", "run_controllers"]
 
@@ -75,21 +75,12 @@ def plan_controllers(scenario: str, controllers: str | Sequence[str], faults: st
     """
     names = _split(controllers, "controllers")
     presets = fault_presets(faults, NO_FAULT)
-    common: dict[str, Any] = {"pace": pace} if pace is not None else {}
-    if rtf is not None:
-        common["real_time_factor"] = float(rtf)
+    common = run_overrides(pace, rtf)
     variants = []
     for fault, preset in presets.items():
         for controller in names:
             key = f"{controller.replace(':', '.')}__{fault}"
-            overrides = {**common, **_overrides(controller), "faults": preset}
-            try:
-                loaded = load_scenario(scenario, overrides=overrides)
-                check_pace(loaded)
-            except ScenarioError as exc:
-                raise ExperimentError(f"variant {key}: {exc}") from None
-            except RunError as exc:
-                raise ExperimentError(f"variant {key}: {exc}") from None
+            loaded = checked_variant(scenario, {**common, **_overrides(controller), "faults": preset}, key)
             variants.append(ControllerVariant(key, controller, fault, loaded))
     return variants
 
@@ -110,9 +101,6 @@ def _say(stream: TextIO | None, text: str) -> None:
 
 def format_controllers(records: Sequence[Mapping[str, Any]]) -> str:
     """The records as a table, one line each."""
-    def cell(value: Any, fmt: str) -> str:
-        return format(value, fmt) if isinstance(value, (int, float)) and not isinstance(value, bool) else "-"
-
     lines = [f"{'controller':<36} {'fault':<14} {'losses kWh':>11} {'V viol pu.s':>11} {'util Q Mvarh':>12} "
              f"{'solve ms':>9} {'msgs':>6}  result"]
     for r in records:

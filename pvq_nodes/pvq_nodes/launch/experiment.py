@@ -79,6 +79,33 @@ def _load_variant(scenario: str, overrides: Mapping[str, Any], key: str) -> Scen
         raise ExperimentError(f"variant {key}: {exc}") from None
 
 
+def checked_variant(scenario: str, overrides: Mapping[str, Any], key: str) -> Scenario:
+    """Variant ``key``: ``scenario`` with ``overrides``, loaded and able to run at its pace.
+
+    :raises ExperimentError: it does not load, or its pace cannot run it (the message names ``key``)."""
+    loaded = _load_variant(scenario, overrides, key)
+    try:
+        check_pace(loaded)
+    except RunError as exc:
+        raise ExperimentError(f"variant {key}: {exc}") from None
+    return loaded
+
+
+def run_overrides(pace: str | None, rtf: float | None) -> dict[str, Any]:
+    """The overrides every variant of an experiment shares: its ``pace`` and ``real_time_factor`` when given."""
+    common: dict[str, Any] = {"real_time_factor": float(rtf)} if rtf is not None else {}
+    if pace is not None:
+        common["pace"] = str(pace)
+    return common
+
+
+def table_cell(value: Any, fmt: str) -> str:
+    """A number in ``fmt`` (e.g. ``11.6f``); anything else ``-``, right-aligned to that width."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return format(value, fmt)
+    return format("-", ">" + fmt.lstrip("+").split(".")[0].rstrip("d"))
+
+
 def plan_experiment(scenario: str, faults: str | Sequence[str], fallbacks: str | Sequence[str], *,
                     local: Sequence[str] = LOCAL_STRATEGIES, rtf: float | None = None,
                     repeats: int = 1, pace: str | None = None) -> list[Variant]:
@@ -115,9 +142,7 @@ def plan_experiment(scenario: str, faults: str | Sequence[str], fallbacks: str |
             min_duration_s = max(min_duration_s, fault_preset_min_duration_s(spec) or 0.0)
         except (ScenarioError, ValueError, OSError) as exc:
             raise ExperimentError(f"--faults: {exc}") from None
-    common: dict[str, Any] = {"real_time_factor": float(rtf)} if rtf is not None else {}
-    if pace is not None:
-        common["pace"] = str(pace)
+    common = run_overrides(pace, rtf)
     # a preset that needs a longer run (min_duration_s) lengthens every variant, baselines included, so that
     # every record integrates over the same time
     if min_duration_s > _load_variant(scenario, {}, scenario).duration_s:
@@ -139,15 +164,11 @@ def plan_experiment(scenario: str, faults: str | Sequence[str], fallbacks: str |
     for key, kind, fault, fallback, overrides in planned:
         for k in range(repeats):
             run_key = key if repeats == 1 else f"{key}__r{k + 1}"
-            run_overrides = dict(overrides)
+            variant_overrides = dict(overrides)
             if fault is not None:
-                run_overrides["faults"] = {**overrides["faults"],
-                                           "seed": int(overrides["faults"].get("seed") or 0) + k}
-            loaded = _load_variant(scenario, run_overrides, run_key)
-            try:
-                check_pace(loaded)
-            except RunError as exc:
-                raise ExperimentError(f"variant {run_key}: {exc}") from None
+                variant_overrides["faults"] = {**overrides["faults"],
+                                               "seed": int(overrides["faults"].get("seed") or 0) + k}
+            loaded = checked_variant(scenario, variant_overrides, run_key)
             seed = loaded.link_faults.seed if fault is not None else None
             variants.append(Variant(run_key, kind, fault, fallback, loaded, group=key if repeats > 1 else "",
                                     seed=seed))

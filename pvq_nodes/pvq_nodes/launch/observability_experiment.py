@@ -25,8 +25,8 @@ from typing import Any, Mapping, Sequence, TextIO
 from pvq_nodes.core.scenario import Scenario, ScenarioError, load_scenario
 from pvq_nodes.core.scenario.generate import spread
 
-from .experiment import ExperimentError, _split, fault_presets, fresh_folder, run_variant, write_outputs
-from .plan import RunError, check_pace
+from .experiment import (ExperimentError, _split, checked_variant, fault_presets, fresh_folder, run_overrides,
+                         run_variant, table_cell as cell, write_outputs)
 
 __all__ = ["ObservabilityVariant", "format_observability", "metered_buses", "plan_observability",
            "run_observability"]
@@ -87,30 +87,23 @@ def plan_observability(scenario: str, metering: str | Sequence[str] = DEFAULT_LE
     meters = [ld.bus for ld in base.loads]
     if not meters:
         raise ExperimentError(f"{base.name}: no loads entries: there is nothing to meter or estimate")
-    common: dict[str, Any] = {"pace": pace} if pace is not None else {}
-    if rtf is not None:
-        common["real_time_factor"] = float(rtf)
+    common = run_overrides(pace, rtf)
     variants = []
+    raw = {"estimation.mode": "none"}
+    wls = {"estimation.mode": "wls", "estimation.lost_meter": "pseudo"}
+    hold = {"estimation.mode": "wls", "estimation.lost_meter": "hold"}
     for fault, preset in presets.items():
-        runs: list[tuple[str, float, dict[str, Any]]] = [("perfect", 100.0, {"estimation": {"mode": "none"},
-                                                                              "monitored": meters})]
+        # (knowledge, metering level, meters reaching SCADA, estimation overrides)
+        runs: list[tuple[str, float, list[int], dict[str, str]]] = [("perfect", 100.0, meters, raw)]
         for level in levels:
             metered = metered_buses(meters, level)
-            runs.append((f"telemetry_{_label(level)}", level, {"estimation": {"mode": "none"}, "monitored": metered}))
-            runs.append((f"se_{_label(level)}", level, {"estimation": {"mode": "wls", "lost_meter": "pseudo"},
-                                                        "monitored": metered}))
+            runs += [(f"telemetry_{_label(level)}", level, metered, raw), (f"se_{_label(level)}", level, metered, wls)]
             if preset is not None and metered:        # holding needs a meter to lose
-                runs.append((f"se_hold_{_label(level)}", level, {"estimation": {"mode": "wls", "lost_meter": "hold"},
-                                                                 "monitored": metered}))
-        for knowledge, level, change in runs:
+                runs.append((f"se_hold_{_label(level)}", level, metered, hold))
+        for knowledge, level, metered, estimation in runs:
             key = f"{knowledge}__{fault}"
-            overrides = {**common, "faults": preset, "dispatch.monitored_loads": change["monitored"],
-                         **{f"estimation.{k}": v for k, v in change["estimation"].items()}}
-            try:
-                loaded = load_scenario(scenario, overrides=overrides)
-                check_pace(loaded)
-            except (ScenarioError, RunError) as exc:
-                raise ExperimentError(f"variant {key}: {exc}") from None
+            overrides = {**common, "faults": preset, "dispatch.monitored_loads": metered, **estimation}
+            loaded = checked_variant(scenario, overrides, key)
             variants.append(ObservabilityVariant(key, knowledge, level, fault, loaded))
     return variants
 
@@ -130,11 +123,6 @@ def _estimation(bag_dir: Path, scenario: Scenario) -> dict[str, Any]:
 
 def format_observability(records: Sequence[Mapping[str, Any]]) -> str:
     """The records as a table, one line each."""
-    def cell(value: Any, fmt: str) -> str:
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return format(value, fmt)
-        return format("-", ">" + fmt.lstrip("+").split(".")[0].rstrip("d"))
-
     lines = [f"{'knowledge':<16} {'fault':<14} {'meters':>6} {'losses kWh':>11} {'vs perfect':>10} "
              f"{'V viol pu.s':>11} {'V err pu':>9} {'P err MW':>9}  result"]
     for r in records:

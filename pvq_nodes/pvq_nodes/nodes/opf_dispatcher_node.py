@@ -56,7 +56,7 @@ from pvq_nodes.ros.params import (config_error, declare_bool, declare_double, de
                                   declare_int_array, declare_string, require_same_length)
 from pvq_nodes.ros.qos import (COMMAND_WRITER_QOS, POLLED_TELEMETRY_QOS, STATUS_QOS, TELEMETRY_QOS,
                                lean_subscription_events, reliable, with_deadline)
-from pvq_nodes.ros.telemetry_wire import check_inverter_msg, check_meter_msg
+from pvq_nodes.ros.telemetry_wire import check_inverter_msg, check_meter_msg, verified_sample
 
 NODE_NAME = "opf_dispatcher"
 COMMAND_VALIDITY_PERIODS = 4.0      # command_valid_for_s not given: 4 * period_s
@@ -68,6 +68,13 @@ MIN_TICK_NS = 1_000_000             # the tick timer never runs on a grid finer 
 #: ``read_telemetry_at_tick``: the telemetry is also read this long (sim s) before each tick (``pre_read_lead_s``)
 DEFAULT_PRE_READ_LEAD_S = 0.05
 UPLINK = "uplink"
+
+
+def latest_tick_ns(first_ns: int, period_ns: int, now_ns: int) -> int | None:
+    """The latest tick ``first_ns + k * period_ns`` (k >= 0) at or before ``now_ns``; None before the first."""
+    if now_ns < first_ns:
+        return None
+    return first_ns + (now_ns - first_ns) // period_ns * period_ns
 
 
 def tick_grid_ns(first_ns: int, period_ns: int, start_ns: int) -> int:
@@ -387,7 +394,7 @@ class OpfDispatcherNode(PacedNode):
         stamp_s = time_msg_to_s(msg.header.stamp)
         if book.record_inverter(bus, msg.p_mw, stamp_s, q_mvar=msg.q_mvar, v_pu=msg.v_pu,
                                 control_mode=int(msg.control_mode), s_rating_mva=msg.s_rating_mva,
-                                now_s=self._now_s(), sequence=self._replay_key(name, msg)):
+                                now_s=self.known_time_s(), sequence=self._replay_key(name, msg)):
             self._watch_lag(name, stamp_s)
         if was_lost:
             self._say_link_back(name, msg.header.stamp)
@@ -400,7 +407,7 @@ class OpfDispatcherNode(PacedNode):
             return
         was_lost = book.link_lost(name)
         stamp_s = time_msg_to_s(msg.header.stamp)
-        if book.record_meter(bus, msg.p_mw, msg.q_mvar, stamp_s, now_s=self._now_s(),
+        if book.record_meter(bus, msg.p_mw, msg.q_mvar, stamp_s, now_s=self.known_time_s(),
                              sequence=self._replay_key(name, msg)):
             self._watch_lag(name, stamp_s)
         if was_lost:
@@ -419,28 +426,13 @@ class OpfDispatcherNode(PacedNode):
         unsupervised reader (an incompatible writer's), where a genuine sample arrives twice."""
         return None if name in self._also_unsupervised else int(msg.sequence)
 
-    def _now_s(self) -> float | None:
-        """The node's time for the book's future check; None while it has none yet (sim time before the first
-        /clock is 0: a dispatcher restarted mid-run would otherwise refuse every genuine sample as from the
-        future until its clock arrives, seen in dispatcher_restart runs)."""
-        now_ns = self.get_clock().now().nanoseconds
-        return now_ns / NS_PER_S if now_ns > 0 else None
-
     def _authentic(self, check: Callable[[Any, str, Any], str | None], name: str, msg: Any) -> bool:
         """Whether the sample of input ``name`` may be booked (no keystore: always). One whose tag does not verify
         (``check``: :func:`check_inverter_msg` or :func:`check_meter_msg`) is counted by the book, never booked
         (it cannot clear a lost link), and logged and sent as a security event the first time per link and reason
         kind (the dispatch ticks send the running counts: a flood costs no more per sample than the count)."""
-        if self._telemetry_verifier is None:
-            return True
-        reason = check(self._telemetry_verifier, name, msg)
-        if reason is None:
-            return True
-        if self._dispatcher.book.refuse(name, reason):
-            self.get_logger().warning(f"telemetry from {name} refused: {reason} (further refusals of this kind "
-                                      f"are counted, not logged)")
-            self._report_refusals()
-        return False
+        return verified_sample(self._telemetry_verifier, check, self._dispatcher.book, name, msg, self.get_logger(),
+                               self._report_refusals)
 
     def _report_refusals(self) -> None:
         """Send the telemetry refusals of the security kinds counted since the last call as security events
@@ -520,9 +512,7 @@ class OpfDispatcherNode(PacedNode):
 
     def latest_due_tick_ns(self, now_ns: int) -> int | None:
         """The latest dispatch tick ``first_at_s + k * period_s`` at or before ``now_ns`` (None before the first)."""
-        if now_ns < self._first_ns:
-            return None
-        return self._first_ns + (now_ns - self._first_ns) // self._period_ns * self._period_ns
+        return latest_tick_ns(self._first_ns, self._period_ns, now_ns)
 
     def on_tick_timer(self) -> None:
         """Timer call: dispatch the latest tick due, once; or, ``pre_read_lead_s`` before a tick, read the

@@ -24,7 +24,7 @@ from pvq_nodes.core.estimation import EstimateOutcome, EstimationSpec, FeederEst
 from pvq_nodes.core.lockstep import PHASE_ESTIMATE
 from pvq_nodes.core.network import NetworkError
 from pvq_nodes.core.profiles import Profile, ProfileError
-from pvq_nodes.nodes.opf_dispatcher_node import UPLINK, tick_grid_ns
+from pvq_nodes.nodes.opf_dispatcher_node import UPLINK, latest_tick_ns, tick_grid_ns
 from pvq_nodes.ros import topics
 from pvq_nodes.ros.auth_params import declare_estimator_auth
 from pvq_nodes.ros.convert import NS_PER_S, ns_to_time_msg, time_msg_to_s
@@ -35,7 +35,7 @@ from pvq_nodes.ros.params import (config_error, declare_double, declare_double_a
                                   declare_string, require_same_length)
 from pvq_nodes.ros.qos import (POLLED_TELEMETRY_QOS, STATE_QOS, STATUS_QOS, lean_subscription_events,
                                reliable)
-from pvq_nodes.ros.telemetry_wire import check_inverter_msg, check_meter_msg
+from pvq_nodes.ros.telemetry_wire import check_inverter_msg, check_meter_msg, verified_sample
 
 NODE_NAME = "state_estimator"
 #: real time: the estimate is made this long (sim s) before each dispatch tick, so it is there at the tick
@@ -130,32 +130,20 @@ class StateEstimatorNode(PacedNode):
                                                       callback_group=inputs.group))
 
     # ----- inputs -----------------------------------------------------------------------------------
-    def _now_s(self) -> float | None:
-        now_ns = self.get_clock().now().nanoseconds
-        return now_ns / NS_PER_S if now_ns > 0 else None
-
     def _authentic(self, check: Any, name: str, msg: Any) -> bool:
-        if self._verifier is None:
-            return True
-        reason = check(self._verifier, name, msg)
-        if reason is None:
-            return True
-        if self._estimator.book.refuse(name, reason):
-            self.get_logger().warning(f"telemetry from {name} refused: {reason} (further refusals of this kind "
-                                      f"are counted, not logged)")
-        return False
+        return verified_sample(self._verifier, check, self._estimator.book, name, msg, self.get_logger())
 
     def on_inverter_telemetry(self, bus: int, msg: InverterTelemetry) -> None:
         name = inverter_input_name(bus)
         if self._authentic(check_inverter_msg, name, msg):
             self._estimator.book.record_inverter(bus, msg.p_mw, time_msg_to_s(msg.header.stamp), q_mvar=msg.q_mvar,
-                                                 v_pu=msg.v_pu, now_s=self._now_s(), sequence=int(msg.sequence))
+                                                 v_pu=msg.v_pu, now_s=self.known_time_s(), sequence=int(msg.sequence))
 
     def on_meter_telemetry(self, bus: int, msg: LoadMeterTelemetry) -> None:
         name = meter_input_name(bus)
         if self._authentic(check_meter_msg, name, msg):
             self._estimator.book.record_meter(bus, msg.p_mw, msg.q_mvar, time_msg_to_s(msg.header.stamp),
-                                              now_s=self._now_s(), sequence=int(msg.sequence))
+                                              now_s=self.known_time_s(), sequence=int(msg.sequence))
 
     def on_grid_state(self, msg: FeederState) -> None:
         """The substation RTU: what the utility delivers into the feeder and the substation's voltage."""
@@ -166,10 +154,8 @@ class StateEstimatorNode(PacedNode):
     # ----- the estimate -------------------------------------------------------------------------------
     def on_timer(self) -> None:
         now_ns = self.get_clock().now().nanoseconds
-        if now_ns < self._first_ns:
-            return
-        due_ns = self._first_ns + (now_ns - self._first_ns) // self._period_ns * self._period_ns
-        if self._last_ns is not None and due_ns <= self._last_ns:
+        due_ns = latest_tick_ns(self._first_ns, self._period_ns, now_ns)
+        if due_ns is None or (self._last_ns is not None and due_ns <= self._last_ns):
             return
         self._last_ns = due_ns
         outcome = self._estimator.estimate(now_ns / NS_PER_S)

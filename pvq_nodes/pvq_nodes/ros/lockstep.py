@@ -276,6 +276,13 @@ class PacedNode(Node):
             return True
         return super().destroy_timer(timer)
 
+    def known_time_s(self) -> float | None:
+        """The node's sim time, s; None while it has none yet (sim time before the first /clock is 0: a node
+        restarted mid-run would otherwise take every genuine sample as from the future until its clock arrives,
+        seen in dispatcher_restart runs)."""
+        now_ns = self.get_clock().now().nanoseconds
+        return now_ns / 1e9 if now_ns > 0 else None
+
     def phase_inputs(self, phase: int) -> SampledInputs | None:
         """Lock-step: the node's subscriptions read at the start of ``phase`` (None in real time)."""
         return None if self.stepped is None else self.physics.stepper.inputs(self.stepped, phase)

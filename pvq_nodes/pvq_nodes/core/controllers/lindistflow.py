@@ -27,7 +27,6 @@ import ctypes
 import math
 import os
 import sys
-from collections import deque
 from typing import Any, Iterator, Mapping
 
 import casadi as ca
@@ -35,6 +34,7 @@ import numpy as np
 
 from ..controller import ControllerCommands, ControllerError, ControllerInputs
 from ..network import Network
+from .radial import RadialTree
 
 __all__ = ["LinDistFlow"]
 
@@ -56,45 +56,9 @@ class LinDistFlow:
             raise ControllerError(f"LinDistFlow takes no options, got {', '.join(map(str, options))}")
         self.network = network
         n = network.n_bus
-        root = network.slack_index
-        neighbours: dict[int, list[tuple[int, int]]] = {i: [] for i in range(n)}
-        for k, br in enumerate(network.branches):
-            if br.tap_ratio not in (0.0, 1.0) or br.shift_deg:
-                raise ControllerError(f"LinDistFlow: branch {br.from_bus}-{br.to_bus} is a transformer (tap "
-                                      f"{br.tap_ratio:g}, shift {br.shift_deg:g}); only lines are modelled")
-            f, t = network.bus_index(br.from_bus), network.bus_index(br.to_bus)
-            neighbours[f].append((t, k))
-            neighbours[t].append((f, k))
-        if len(network.branches) != n - 1:
-            raise ControllerError(f"LinDistFlow needs a radial network: {n} buses need {n - 1} branches, "
-                                  f"{network.name} has {len(network.branches)}")
-        parent: dict[int, tuple[int, int]] = {root: (-1, -1)}
-        order = [root]
-        queue = deque([root])
-        while queue:
-            i = queue.popleft()
-            for j, k in neighbours[i]:
-                if j not in parent:
-                    parent[j] = (i, k)
-                    order.append(j)
-                    queue.append(j)
-        if len(parent) != n:
-            raise ControllerError(f"LinDistFlow needs a connected radial network: {n - len(parent)} bus(es) of "
-                                  f"{network.name} are not reached from the slack bus")
-        # branch j of the tree = the branch into bus order[j + 1]; path[k, j] = 1 if it leads to bus k,
-        # feeds[j, k] = 1 if it feeds bus k (the transpose)
-        into = [b for b in order if b != root]
-        nb = len(into)
-        branch_of = {bus: j for j, bus in enumerate(into)}
-        path = np.zeros((n, nb))
-        for bus in into:
-            up = bus
-            while up != root:
-                path[bus, branch_of[up]] = 1.0
-                up = parent[up][0]
+        tree = RadialTree.of(network, "LinDistFlow")
+        root, path, r, x = tree.root, tree.path, tree.r_pu, tree.x_pu
         feeds = path.T
-        r = np.array([network.branches[parent[b][1]].r_pu for b in into])
-        x = np.array([network.branches[parent[b][1]].x_pu for b in into])
         self._plants = [g.bus for g in network.inverters]
         plant_idx = [network.bus_index(b) for b in self._plants]
         select = np.zeros((n, len(self._plants)))

@@ -21,6 +21,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/TimeBeacon.msg"
   "msg/VoltVarCurve.msg"
   "msg/StateEstimate.msg"
+  "msg/AgentExchange.msg"
   "srv/OperateBreaker.srv"
   DEPENDENCIES std_msgs builtin_interfaces
 )

@@ -35,12 +35,11 @@ CONTROLLERS: dict[str, dict[str, Any]] = {
     "volt_var": {"dispatch": {"mode": "local"}, "fallback": {"mode": "volt_var"}},
     "volt_var_opt": {"dispatch": {"mode": "plugin", "controller": f"{_PLUGINS}.volt_var_opt:OptimisedVoltVar"},
                      "fallback": {"mode": "volt_var"}},
+    "distributed": {"dispatch": {"mode": "distributed"}},
 }
-#: Controllers of the issue that pvq does not ship yet.
-NOT_YET = {"distributed": "the distributed controller is not shipped yet"}
 NO_FAULT = "none"
-#: commands, curves and setpoints a run sends (its messages on the SCADA link towards the devices)
-_SENT_SUFFIXES = ("/q_cmd", "/volt_var_curve")
+#: commands, curves, setpoints and agent messages a run sends (its messages on the SCADA links)
+_SENT_SUFFIXES = ("/q_cmd", "/volt_var_curve", "/exchange")
 _SETPOINT_TOPIC = "/substation/v_setpoint"
 
 
@@ -59,8 +58,6 @@ def _overrides(controller: str) -> dict[str, Any]:
         return CONTROLLERS[controller]
     if ":" in controller:
         return {"dispatch": {"mode": "plugin", "controller": controller}}
-    if controller in NOT_YET:
-        raise ExperimentError(f"--controllers: {controller!r}: {NOT_YET[controller]}")
     raise ExperimentError(f"--controllers: {controller!r} is not a controller (one of {', '.join(CONTROLLERS)}, "
                           f"or a plug-in as package.module:Class)")
 
@@ -86,8 +83,11 @@ def plan_controllers(scenario: str, controllers: str | Sequence[str], faults: st
 
 
 def _compute(series: Any) -> dict[str, Any]:
-    """Dispatch compute time (ms: mean, max) and the commands the run sent, from its series."""
+    """Dispatch compute time (ms: mean, max) and the commands the run sent, from its series. The agents of
+    mode distributed compute side by side: a dispatch's time is its slowest agent's."""
     solve = [d.solve_ms for d in (series.dispatches if series is not None else []) if d.solve_ms >= 0.0]
+    if series is not None and series.agent_compute_ms:
+        solve = [max(per_agent.values()) for _, per_agent in sorted(series.agent_compute_ms.items())]
     counts: Mapping[str, int] = series.message_counts if series is not None else {}
     sent = sum(n for topic, n in counts.items() if topic.endswith(_SENT_SUFFIXES) or topic == _SETPOINT_TOPIC)
     return {"dispatches": len(solve), "solve_ms_mean": statistics.fmean(solve) if solve else None,

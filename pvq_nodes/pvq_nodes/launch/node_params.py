@@ -20,7 +20,7 @@ import yaml
 from pvq_nodes.core.auth import controller_device
 from pvq_nodes.core.faults import LinkFaultTable, LinkImpairment
 from pvq_nodes.core.names import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK,
-                                  NODE_STATE_ESTIMATOR)
+                                  NODE_STATE_ESTIMATOR, NODE_AGENT_SUBSTATION, agent_node_name)
 from pvq_nodes.core.profiles import profile_points
 from pvq_nodes.core.scenario import DispatchMode, Scenario
 from pvq_nodes.core.scenario.yaml_dialect import EXP_FLOAT_RE, ScenarioLoader
@@ -63,9 +63,11 @@ _Dumper.add_representer(tuple, lambda d, t: d.represent_list(list(t)))
 def lockstep_members(scenario: Scenario) -> int:
     """The stepped ROS nodes of a lock-step run, whose acknowledgement the clock waits for at every step: every
     inverter and meter (one per ROS node, grouped in processes or not), the feeder solver, the state estimator
-    when there is one, and the dispatcher when the dispatch mode runs one."""
+    when there is one, the dispatcher when the dispatch mode runs one, and in mode distributed every agent (the
+    plants' and the substation's)."""
     return (len(scenario.plants) + len(scenario.loads) + 1 + (1 if scenario.dispatch.runs_dispatcher else 0)
-            + (1 if scenario.estimation.enabled else 0))
+            + (1 if scenario.estimation.enabled else 0)
+            + (len(scenario.plants) + 1 if scenario.dispatch.distributed else 0))
 
 
 def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | None = None,
@@ -111,11 +113,14 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
         params[NODE_SCENARIO_CLOCK].update({"lockstep_members": lockstep_members(scenario),
                                             "lockstep_observers": LOCKSTEP_OBSERVERS,
                                             "max_real_time_factor": scenario.max_real_time_factor})
+    if scenario.dispatch.distributed:  # the substation's agent sends the setpoint, with the substation's key
+        commander = {"command_writer": NODE_AGENT_SUBSTATION}
     solver = {**common, "network": network, "solve_period_s": float(scenario.solver_period_s),
               "plant_buses": plant_buses, "meter_buses": meter_buses, "plant_s_rating_mva": plant_ratings,
               "v_substation_pu": float(scenario.v_substation_pu), "real_time_factor": rtf, **auth, **commander}
     _add_link_faults(solver, scenario.link_faults_for(NODE_FEEDER_SOLVER))
     params[NODE_FEEDER_SOLVER] = solver
+    dispatch = scenario.dispatch
     for plant in scenario.plants:
         irr_t, irr_v = profile_points(plant.irradiance_w_m2)
         tmp_t, tmp_v = profile_points(plant.temperature_c)
@@ -138,6 +143,8 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                     "command_deadline_s": float(plant.command_deadline_s) / rtf,
                     "liveliness_lease_s": float(plant.liveliness_lease_s),
                     "real_time_factor": rtf, **auth, **commander}
+        if dispatch.distributed:       # commanded by its agent, with its own key
+            inverter["command_writer"] = agent_node_name(plant.bus)
         _add_link_faults(inverter, scenario.link_faults_for(plant.node_name))
         _zero_wall_time(inverter, "inverter", lockstep)
         params[plant.node_name] = inverter
@@ -169,7 +176,6 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
             meter.update({"restrict_operators": True, "breaker_operators": allowed})
         _zero_wall_time(meter, "meter", lockstep)
         params[load.node_name] = meter
-    dispatch = scenario.dispatch
     estimation = scenario.estimation
     if estimation.enabled:            # docs/estimation.md: the meters reaching SCADA are the monitored loads
         estimator = {**common, "network": network, "plant_buses": list(plant_buses),
@@ -207,6 +213,21 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
             dispatcher["covert_link_faults"] = _json(LinkFaultTable(links=tuple(covert)).to_dict())
         _zero_wall_time(dispatcher, "dispatcher", lockstep)
         params[NODE_OPF_DISPATCHER] = dispatcher
+    if dispatch.distributed:           # docs/controllers.md, "The distributed controller"
+        for plant in scenario.plants:
+            agent = {**common, "network": network, "bus": int(plant.bus), "plant_buses": list(plant_buses),
+                     "plant_s_rating_mva": list(plant_ratings),
+                     "monitored_loads": [int(b) for b in dispatch.monitored_loads],
+                     "period_s": float(dispatch.period_s), "first_at_s": float(dispatch.first_at_s),
+                     "command_valid_for_s": float(dispatch.command_valid_for_s),
+                     "staleness_limit_s": float(dispatch.staleness_limit_s), "options": dispatch.options_json,
+                     **auth}
+            _add_link_faults(agent, scenario.link_faults_for(agent_node_name(plant.bus)))
+            params[agent_node_name(plant.bus)] = agent
+        substation = {key: value for key, value in agent.items()
+                      if key not in ("bus", "monitored_loads", "staleness_limit_s", "link_faults")}
+        _add_link_faults(substation, scenario.link_faults_for(NODE_AGENT_SUBSTATION))
+        params[NODE_AGENT_SUBSTATION] = substation
     recorder: dict[str, Any] = {**common, "expect_topics": recorded_topics(scenario)}
     if output_dir is not None:
         recorder["output_dir"] = str(Path(os.fspath(output_dir)).expanduser().resolve())
@@ -231,6 +252,7 @@ def recorded_topics(scenario: Scenario) -> list[str]:
     local = not scenario.dispatch.commanded
     recorded = [topics.GRID_STATE, topics.SECURITY_EVENTS]
     recorded += [topics.SUBSTATION_SETPOINT, topics.DISPATCHER_STATUS] if scenario.dispatch.runs_dispatcher else []
+    recorded += [topics.SUBSTATION_SETPOINT] if scenario.dispatch.distributed else []
     for plant in scenario.plants:
         recorded += [topics.inverter_telemetry(plant.bus), topics.physics_inverter(plant.bus)]
         recorded += [] if local else [topics.inverter_command(plant.bus)]
@@ -238,6 +260,8 @@ def recorded_topics(scenario: Scenario) -> list[str]:
         recorded += [topics.meter_telemetry(load.bus), topics.physics_load(load.bus)]
     if scenario.estimation.enabled:
         recorded.append(topics.ESTIMATOR_STATE)
+    if scenario.dispatch.distributed:
+        recorded += [topics.agent_exchange(p.bus) for p in scenario.plants]
     if scenario.dispatch.mode is DispatchMode.PLUGIN and scenario.dispatch.enabled:
         recorded += [topics.inverter_volt_var_curve(bus)
                      for bus in curve_receivers((p.bus, p.fallback) for p in scenario.plants)]

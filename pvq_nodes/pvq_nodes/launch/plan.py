@@ -17,7 +17,7 @@ from typing import Mapping, Sequence
 from pvq_nodes.core.attacks import COVERT_KINDS, PHYSICS_PLANE_KINDS
 from pvq_nodes.core.fault_events import NetworkAction, ProcessEvent
 from pvq_nodes.core.names import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK,
-                                  NODE_STATE_ESTIMATOR)
+                                  NODE_STATE_ESTIMATOR, NODE_AGENT_SUBSTATION)
 from pvq_nodes.core.scenario import DispatchMode, Scenario
 from pvq_nodes.process.contract import (LOCKSTEP_PROFILE_NAME, PROFILE_PATH, PROFILES_FILE_VAR, launch_environment,
                                         lockstep_heartbeat_ns, lockstep_profile_text, physics_domain_id)
@@ -55,8 +55,10 @@ _MODULES = {
     NODE_FEEDER_SOLVER: "feeder_solver_node",
     NODE_OPF_DISPATCHER: "opf_dispatcher_node",
     NODE_STATE_ESTIMATOR: "state_estimator_node",
+    NODE_AGENT_SUBSTATION: "substation_agent_node",
 }
 _INVERTER_NAME = re.compile(r"^inverter_bus\d+$")
+_AGENT_NAME = re.compile(r"^agent_bus\d+$")
 _METER_NAME = re.compile(r"^meter_bus\d+$")
 #: Scheduling niceness of the processes whose timing is the product's, the dispatcher and the clock; applied
 #: where the launcher may (root). Why: docs/launcher.md, "Scheduling of the run's processes".
@@ -110,6 +112,7 @@ def survivable_death(name: str) -> bool:
     """True for the nodes whose unscheduled death the run survives: every node but the scenario clock (the run's
     time: without it sim time stops for every node)."""
     return bool(_INVERTER_NAME.match(name) or _METER_NAME.match(name) or _GROUP_NAME.match(name)
+                or _AGENT_NAME.match(name) or name == NODE_AGENT_SUBSTATION
                 or name in (NODE_OPF_DISPATCHER, NODE_FEEDER_SOLVER, NODE_RECORDER, NODE_STATE_ESTIMATOR))
 
 
@@ -155,6 +158,8 @@ def node_module(name: str) -> str:
         return "pvq_nodes.nodes.inverter_node"
     if _METER_NAME.match(name):
         return "pvq_nodes.nodes.load_meter_node"
+    if _AGENT_NAME.match(name):
+        return "pvq_nodes.nodes.distributed_agent_node"
     raise RunError(f"no node executable for node name {name!r}")
 
 
@@ -256,7 +261,7 @@ def _start_rank(name: str) -> int:
         return 1
     if name == NODE_FEEDER_SOLVER:
         return 2
-    if name == NODE_OPF_DISPATCHER:
+    if name in (NODE_OPF_DISPATCHER, NODE_AGENT_SUBSTATION) or _AGENT_NAME.match(name):
         return 3
     if name == NODE_SCENARIO_CLOCK:
         return 5

@@ -43,6 +43,7 @@ __all__ = [
 _INVERTER_TELEMETRY = re.compile(r"^/inverter/bus(\d+)/telemetry$")
 _INVERTER_COMMAND = re.compile(r"^/inverter/bus(\d+)/q_cmd$")
 _METER_TELEMETRY = re.compile(r"^/meter/bus(\d+)/telemetry$")
+_AGENT_EXCHANGE = re.compile(r"^/agent/bus(\d+)/exchange$")
 GRID_STATE = "/grid/state"
 DISPATCHER_STATUS = "/dispatcher/status"
 SECURITY_EVENTS = "/security/events"
@@ -145,6 +146,8 @@ class RunSeries:
     #: the ``/security/events`` messages in receive order, each as a dict of its fields
     security_events: list[dict[str, Any]] = field(default_factory=list)
     message_counts: dict[str, int] = field(default_factory=dict)
+    #: mode distributed: each dispatch's compute of each agent, ms (``{dispatch_id: {bus: ms}}``)
+    agent_compute_ms: dict[int, dict[int, float]] = field(default_factory=dict)
 
     def sort(self) -> "RunSeries":
         """Put every list in time order (stable); returns ``self``."""
@@ -193,7 +196,8 @@ def _t(msg: Any, topic: str) -> float:
 def is_series_topic(topic: str) -> bool:
     """True for a topic whose messages :func:`series_from_messages` reads (the others it only counts)."""
     return (topic in (GRID_STATE, DISPATCHER_STATUS, SCENARIO_PROGRESS, SECURITY_EVENTS)
-            or any(r.match(topic) for r in (_INVERTER_TELEMETRY, _INVERTER_COMMAND, _METER_TELEMETRY)))
+            or any(r.match(topic) for r in (_INVERTER_TELEMETRY, _INVERTER_COMMAND, _METER_TELEMETRY,
+                                            _AGENT_EXCHANGE)))
 
 
 def series_from_messages(messages: Iterable[tuple[str, Any]]) -> RunSeries:
@@ -229,6 +233,10 @@ def series_from_messages(messages: Iterable[tuple[str, Any]]) -> RunSeries:
                 refusals=_refusals(msg), estimate_id=int(getattr(msg, "estimate_id", 0))))
         elif topic == SCENARIO_PROGRESS:
             series.progress_s.append(float(_get(msg, "data", topic)))
+        elif match := _AGENT_EXCHANGE.match(topic):
+            per_agent = series.agent_compute_ms.setdefault(int(_get(msg, "dispatch_id", topic)), {})
+            bus = int(match.group(1))
+            per_agent[bus] = max(per_agent.get(bus, 0.0), float(_get(msg, "compute_ms", topic)))
         elif topic == SECURITY_EVENTS:
             series.security_events.append({name: _get(msg, name, topic) for name in
                                            ("reporter", "kind", "source", "detail", "count", "first_s")})

@@ -12,21 +12,41 @@ authenticated beacons from then on (:meth:`pvq_nodes.ros.physics_plane.PhysicsPl
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 from rclpy.node import Node
 
 from pvq_nodes.core.auth import (CONTROLLER_PREFIX, SESSION_ID_HEX_DIGITS, CommandSigner, CommandVerifier, Keystore, KeystoreError,
                                  TelemetrySigner, TelemetryVerifier, UnknownDeviceError, controller_device,
                                  device_names, inverter_device, meter_device, open_keystore)
+from pvq_nodes.core.auth.exchange import ExchangeSigner, ExchangeVerifier
 from pvq_nodes.core.auth.operators import BreakerAuthority
 
+from pvq_nodes.core.auth.keystore import SUBSTATION_DEVICE
 from pvq_nodes.core.auth.time_beacon import CLOCK_DEVICE
 from pvq_nodes.core.names import NODE_OPF_DISPATCHER
 
 from . import topics
 from .params import config_error, declare_bool, declare_string
 
-__all__ = ["declare_commander", "declare_device_auth", "declare_dispatcher_auth", "declare_estimator_auth",
+__all__ = ["AgentAuth", "SubstationAgentAuth", "declare_agent_auth", "declare_substation_agent_auth", "declare_commander", "declare_device_auth", "declare_dispatcher_auth", "declare_estimator_auth",
            "declare_keystore", "declare_meter_auth", "declare_verifier"]
+
+
+class AgentAuth(NamedTuple):
+    """A distributed controller agent's signers and verifiers (:func:`declare_agent_auth`)."""
+
+    commands: CommandSigner
+    messages: ExchangeSigner
+    peers: ExchangeVerifier
+    telemetry: TelemetryVerifier
+
+
+class SubstationAgentAuth(NamedTuple):
+    """The substation agent's signer of setpoints and verifier of the plants' messages."""
+
+    commands: CommandSigner
+    peers: ExchangeVerifier
 
 
 def declare_commander(node: Node) -> tuple[str, str]:
@@ -215,3 +235,50 @@ def declare_dispatcher_auth(node: Node, plant_buses: list[int], load_buses: list
                                              f"make a new one with `pvq keys create`)")
     return CommandSigner(keystore), TelemetryVerifier.for_sources(keystore, plant_buses, load_buses,
                                                                   allow_untagged=not require)
+
+
+def declare_agent_auth(node: Node, bus: int, plant_buses: list[int], area_meters: list[int]) -> "AgentAuth | None":
+    """A distributed controller agent's keys (None = no keystore: nothing signed or verified): it signs its
+    plant's commands and its own messages with its plant's key, verifies its peers' messages with theirs and its
+    area meters' telemetry with the meters'. ``require_auth`` false = untagged messages and telemetry pass.
+
+    :raises NodeConfigError: as :func:`declare_dispatcher_auth`.
+    """
+    path, keystore, require = declare_keystore(
+        node, path_doc="keystore file with the keys of every plant and of the area's meters, absolute path ('' = "
+                       "none: nothing is signed or verified)",
+        require_doc="refuse untagged agent messages and telemetry (needs a keystore)",
+        without_keystore="the inverter would refuse every command")
+    if keystore is None:
+        return None
+    devices = [inverter_device(b) for b in plant_buses] + [meter_device(b) for b in area_meters]
+    missing = keystore.missing(devices)
+    if missing:
+        raise config_error(node, "keystore", f"{path} has no key for {', '.join(missing)} (make a new one with "
+                                             f"`pvq keys create`)")
+    peers = {b: keystore.key(inverter_device(b)) for b in plant_buses if b != bus}
+    return AgentAuth(CommandSigner(keystore), ExchangeSigner(keystore.key(inverter_device(bus))),
+                     ExchangeVerifier(peers, allow_untagged=not require),
+                     TelemetryVerifier.for_sources(keystore, [bus], area_meters, allow_untagged=not require))
+
+
+def declare_substation_agent_auth(node: Node, plant_buses: list[int]) -> SubstationAgentAuth | None:
+    """The substation agent's keys (None = no keystore): it signs the setpoint with the substation's key and
+    verifies the plants' messages with theirs.
+
+    :raises NodeConfigError: as :func:`declare_dispatcher_auth`.
+    """
+    path, keystore, require = declare_keystore(
+        node, path_doc="keystore file with the keys of every plant and of the substation, absolute path ('' = "
+                       "none: nothing is signed or verified)",
+        require_doc="refuse untagged agent messages (needs a keystore)",
+        without_keystore="the feeder would refuse every setpoint")
+    if keystore is None:
+        return None
+    devices = [inverter_device(b) for b in plant_buses] + [SUBSTATION_DEVICE]
+    missing = keystore.missing(devices)
+    if missing:
+        raise config_error(node, "keystore", f"{path} has no key for {', '.join(missing)} (make a new one with "
+                                             f"`pvq keys create`)")
+    return SubstationAgentAuth(CommandSigner(keystore), ExchangeVerifier(
+        {b: keystore.key(inverter_device(b)) for b in plant_buses}, allow_untagged=not require))

@@ -42,6 +42,13 @@ COMMAND_QOS = QoSProfile(
     liveliness=LivelinessPolicy.AUTOMATIC,
 )
 
+#: the distributed controller's agent messages: every round's message to every peer, kept until read
+AGENT_EXCHANGE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=64,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+    liveliness=LivelinessPolicy.AUTOMATIC,
+)
+
 COMMAND_WRITER_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,

@@ -48,6 +48,11 @@ def inverter_volt_var_curve(bus: int) -> str:
     return f"/inverter/bus{int(bus)}/volt_var_curve"
 
 
+def agent_exchange(bus: int) -> str:
+    """The distributed controller's agent messages of the plant at ``bus`` (``pvq_msgs/AgentExchange``)."""
+    return f"/agent/bus{int(bus)}/exchange"
+
+
 def meter_telemetry(bus: int) -> str:
     return f"/meter/bus{int(bus)}/telemetry"
 

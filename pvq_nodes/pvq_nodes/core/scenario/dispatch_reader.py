@@ -17,6 +17,7 @@ from typing import Any, Mapping, Sequence
 
 from ..auth.keystore import controller_device
 from ..controller import ControllerError, load_controller
+from ..controllers.distributed import AgentOptions, DistributedModel
 from ..network import Network
 from ..profiles import short_repr
 from .errors import format_number
@@ -90,6 +91,8 @@ def read_dispatch(value: Any, case: Network, loads: Sequence[LoadSpec], duration
     search += [os.getcwd()] if os.getcwd() not in search else []
     if mode is DispatchMode.EXTERNAL:
         controller, options_json = _read_external(raw, ctx), "{}"
+    elif mode is DispatchMode.DISTRIBUTED:
+        controller, options_json = "", _read_agent_options(raw, case, plants, ctx)
     else:
         controller, options_json = _read_controller(raw, mode, case, plants, search, ctx)
     wait_s = DispatchSpec.wait_for_controller_s
@@ -122,6 +125,24 @@ def _read_external(raw: Mapping[str, Any], ctx: FieldReader) -> str:
     except ValueError as exc:
         raise ctx.error(at + ("controller",), str(exc)) from None
     return name
+
+
+def _read_agent_options(raw: Mapping[str, Any], case: Network, plants: Sequence[PlantSpec],
+                        ctx: FieldReader) -> str:
+    """``dispatch.options`` of mode distributed (rounds, round_timeout_s), as JSON; the feeder's model is built
+    once, so that a network the agents cannot model is named here."""
+    at = ("dispatch",)
+    if "controller" in raw:
+        raise ctx.error(at + ("controller",), "not for dispatch.mode distributed: its agents are pvq's")
+    options = raw.get("options") or {}
+    if not isinstance(options, Mapping):
+        raise ctx.error(at + ("options",), f"must be a mapping (rounds, round_timeout_s), got {short_repr(options)}")
+    try:
+        parsed = AgentOptions.from_mapping(options, "dispatch.options")
+        DistributedModel.of(case.with_inverters([(p.bus, p.s_rating_mva) for p in plants]))
+    except ControllerError as exc:
+        raise ctx.error(at + ("options",) if "options" in str(exc) else at + ("mode",), str(exc)) from None
+    return json.dumps(parsed.to_dict(), sort_keys=True)
 
 
 def _read_controller(raw: Mapping[str, Any], mode: DispatchMode, case: Network, plants: Sequence[PlantSpec],

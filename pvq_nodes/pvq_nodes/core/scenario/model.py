@@ -18,9 +18,9 @@ from ..estimation import EstimationSpec
 from ..local_control import FallbackSpec
 from ..fault_events import NetworkFaults, ProcessEvent
 from ..faults import DIRECTIONS, LinkFaultTable
-from ..names import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK,
-                     NODE_STATE_ESTIMATOR, SUBSTATION_LINK, inverter_link_name, inverter_node_bus,
-                     inverter_node_name, meter_node_name)
+from ..names import (NODE_AGENT_SUBSTATION, NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK,
+                     NODE_STATE_ESTIMATOR, SUBSTATION_LINK, agent_node_bus, agent_node_name, inverter_link_name,
+                     inverter_node_bus, inverter_node_name, meter_node_name)
 from ..network import Network
 from ..profiles import Profile
 
@@ -50,6 +50,8 @@ class DispatchMode(str, enum.Enum):
     PLUGIN = "plugin"  # the dispatcher runs dispatch.controller (module:Class) instead of the OPF
     EXTERNAL = "external"   # no pvq dispatcher: a controller node of the user's, dispatch.controller (its node
                             # name), commands the inverters over the ROS contract of docs/controllers.md
+    DISTRIBUTED = "distributed"   # no dispatcher: an agent beside each plant; the agents exchange messages and
+                                  # each commands its own plant (docs/controllers.md, "The distributed controller")
 
 
 class Pace(str, enum.Enum):
@@ -113,8 +115,14 @@ class DispatchSpec:
 
     @property
     def runs_dispatcher(self) -> bool:
-        """True when the run starts the ``opf_dispatcher`` node (every mode but ``local`` and ``external``)."""
-        return self.mode not in (DispatchMode.LOCAL, DispatchMode.EXTERNAL)
+        """True when the run starts the ``opf_dispatcher`` node (every mode but ``local``, ``external`` and
+        ``distributed``)."""
+        return self.mode not in (DispatchMode.LOCAL, DispatchMode.EXTERNAL, DispatchMode.DISTRIBUTED)
+
+    @property
+    def distributed(self) -> bool:
+        """True in mode ``distributed``: an ``agent_bus<N>`` node beside each plant commands it."""
+        return self.mode is DispatchMode.DISTRIBUTED
 
     @property
     def external(self) -> str:
@@ -386,9 +394,18 @@ class Scenario:
     def link_faults_for(self, node: str) -> LinkFaultTable:
         """The part of :attr:`link_faults` that node ``node`` applies (docs/architecture.md): an inverter its
         own downlink, ``opf_dispatcher`` every uplink, ``feeder_solver`` the substation downlink; nothing for
-        any other node. The seed is kept."""
+        any other node. In mode distributed an agent applies every uplink (the senders') and its own link's
+        downlink, and the inverters and the feeder solver none (their agents are beside them). The seed is
+        kept."""
+        agent_bus = agent_node_bus(node)
         if node in (NODE_OPF_DISPATCHER, NODE_STATE_ESTIMATOR):      # the control centre's SCADA front end
             keep = [imp for imp in self.link_faults.links if imp.direction == UPLINK]
+        elif agent_bus is not None or node == NODE_AGENT_SUBSTATION:
+            own = inverter_link_name(agent_bus) if agent_bus is not None else SUBSTATION_LINK
+            keep = [imp for imp in self.link_faults.links
+                    if imp.direction == UPLINK or (imp.link == own and imp.direction == DOWNLINK)]
+        elif self.dispatch.distributed and (node == NODE_FEEDER_SOLVER or inverter_node_bus(node) is not None):
+            keep = []
         elif node == NODE_FEEDER_SOLVER:
             keep = [imp for imp in self.link_faults.links if imp.link == SUBSTATION_LINK and imp.direction == DOWNLINK]
         else:
@@ -455,13 +472,16 @@ def run_node_names(plant_buses: Sequence[int], meter_buses: Sequence[int],
                    mode: DispatchMode | str = "opf", *, estimator: bool = False) -> list[str]:
     """The nodes a run starts, in the order of
     :func:`~pvq_nodes.launch.node_params.node_parameters`: clock, solver, inverters, meters, the state
-    estimator (``estimator``), dispatcher (not in modes ``local`` and ``external``), recorder."""
+    estimator (``estimator``), dispatcher (not in modes ``local``, ``external`` and ``distributed``), the agents
+    (mode ``distributed``), recorder."""
     names = [NODE_SCENARIO_CLOCK, NODE_FEEDER_SOLVER]
     names += [inverter_node_name(b) for b in plant_buses]
     names += [meter_node_name(b) for b in meter_buses]
     if estimator:
         names.append(NODE_STATE_ESTIMATOR)
-    if DispatchMode(mode) not in (DispatchMode.LOCAL, DispatchMode.EXTERNAL):
+    if DispatchMode(mode) is DispatchMode.DISTRIBUTED:
+        names += [agent_node_name(b) for b in plant_buses] + [NODE_AGENT_SUBSTATION]
+    elif DispatchMode(mode) not in (DispatchMode.LOCAL, DispatchMode.EXTERNAL):
         names.append(NODE_OPF_DISPATCHER)
     names.append(NODE_RECORDER)
     return names

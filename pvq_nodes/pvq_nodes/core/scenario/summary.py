@@ -55,6 +55,10 @@ def scenario_summary_text(scenario: Scenario) -> str:
     elif d.mode is DispatchMode.EXTERNAL:
         lines.append(f"dispatch  external controller {d.controller!r} (no pvq dispatcher; the run waits up to "
                      f"{d.wait_for_controller_s:g} s for it to publish every Qcmd topic; docs/controllers.md)")
+    elif d.mode is DispatchMode.DISTRIBUTED:
+        lines.append(f"dispatch  distributed: an agent beside each plant (no dispatcher), options {d.options_json}, "
+                     f"every {d.period_s:g} s from {d.first_at_s:g} s; each reads the monitored loads of its area "
+                     f"{list(d.monitored_loads) or 'none'} (docs/controllers.md)")
     elif d.mode is DispatchMode.ZERO:
         lines.append("dispatch  disabled (no-support baseline: Qcmd 0 to every inverter)")
     elif d.mode is DispatchMode.ZERO_Q_OPF_VOLTAGE:

@@ -9,7 +9,10 @@ Run from the repository root::
 For each feeder (the thesis' 6 buses with its 2 plants, the 33-bus case with 5, a 1,000-bus synthetic radial
 feeder with 100) and controller (``ExactOpf``, ``LinDistFlow``, ``UnityPowerFactor``): the median over
 ``--rounds`` rounds of ``--n`` ``dispatch`` calls on the same inputs (after one warm-up call), and the excess of
-the controller's true losses (its commands put through the exact power flow) over the exact OPF's. The peer in
+the controller's true losses (its commands put through the exact power flow) over the exact OPF's. The
+distributed controller's agents (30 rounds, every message delivered, all agents in this process): the slowest
+agent's compute per dispatch (they run side by side, each in its own process) and the messages one dispatch
+sends; its DDS round trips are not in the figure (docs/controllers.md gives a run's wall time). The peer in
 the same run is the exact OPF: the ratio says how much faster the approximation is on this machine now.
 Results between ``<!-- controllers:start -->`` and ``<!-- controllers:end -->`` of benchmarks/RESULTS.md.
 """
@@ -28,7 +31,8 @@ from benchlib import load_average, machine_brief, micro_benchmark_main, per_call
 
 SECTION_START = "<!-- controllers:start -->"
 SECTION_END = "<!-- controllers:end -->"
-CONTROLLERS = ("ExactOpf", "LinDistFlow", "UnityPowerFactor")
+CONTROLLERS = ("ExactOpf", "LinDistFlow", "UnityPowerFactor", "Distributed")
+AGENT_ROUNDS = 30
 
 
 def feeders():
@@ -46,6 +50,8 @@ def feeders():
 def measure(n: int, rounds: int) -> list[dict]:
     from pvq_nodes.core.controller import ControllerInputs, q_capability_mvar
     from pvq_nodes.core.controllers.lindistflow import LinDistFlow
+    from pvq_nodes.core.controllers.distributed import (DistributedAgent, DistributedModel, SubstationAgent,
+                                                        run_rounds)
     from pvq_nodes.core.controllers.opf import ExactOpf
     from pvq_nodes.core.controllers.unity import UnityPowerFactor
     from pvq_nodes.core.powerflow import PowerFlowSolver
@@ -70,10 +76,22 @@ def measure(n: int, rounds: int) -> list[dict]:
                                 v_slack_pu=v_sub)
             losses[cls.__name__] = result.losses_mw * 1e3
             rows.append({"feeder": name, "plants": len(plants), "controller": cls.__name__, "ms": ms,
-                         "losses_kw": losses[cls.__name__]})
-        for row in rows[-3:]:
-            row["excess_pct"] = (row["losses_kw"] / losses["ExactOpf"] - 1.0) * 100
-            row["speedup"] = rows[-3]["ms"] / row["ms"]
+                         "losses_kw": losses[cls.__name__], "messages": len(plants) + 1})
+        model = DistributedModel.of(net)
+        agent_ms = []
+        for _ in range(rounds):
+            agents = [DistributedAgent(model, b) for b in plants]
+            result = run_rounds(agents, inputs.q_max_mvar, loads, AGENT_ROUNDS, p_mw=inputs.p_inv_mw,
+                                substation=SubstationAgent(model))
+            agent_ms.append(max(result.compute_s.values()) * 1e3)
+        result = flow.solve(p_inv_mw=inputs.p_inv_mw, q_inv_mvar=result.q_mvar, loads=loads or None,
+                            v_slack_pu=result.v_substation_pu)
+        rows.append({"feeder": name, "plants": len(plants), "controller": "Distributed",
+                     "ms": sorted(agent_ms)[len(agent_ms) // 2], "losses_kw": result.losses_mw * 1e3,
+                     "messages": len(plants) * (AGENT_ROUNDS + 1) + len(plants) + 1})
+        for row in rows[-4:]:
+            row["excess_pct"] = (row["losses_kw"] / rows[-4]["losses_kw"] - 1.0) * 100
+            row["speedup"] = rows[-4]["ms"] / row["ms"]
     return rows
 
 
@@ -85,12 +103,16 @@ def report(rows: list[dict], n: int, rounds: int) -> str:
              f"`benchmarks/bench_controllers.py`, median of {rounds} rounds of {n} `dispatch` calls on one set of "
              f"inputs (warm); losses: the controller's commands through the exact power flow.", "",
              "| feeder | plants | controller | ms per dispatch | x the exact OPF's speed | true losses kW | "
-             "vs the OPF's optimum % |", "| --- | --- | --- | --- | --- | --- | --- |"]
+             "vs the OPF's optimum % | messages |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         lines.append(f"| {r['feeder']} | {r['plants']} | {r['controller']} | {r['ms']:.3f} | {r['speedup']:.1f} | "
-                     f"{r['losses_kw']:.2f} | {r['excess_pct']:+.4f} |")
+                     f"{r['losses_kw']:.2f} | {r['excess_pct']:+.4f} | {r['messages']:,} |")
     lines += ["", "UnityPowerFactor does no optimisation (every Q 0): its row is the cost of the plug-in call "
-                  "itself and the losses without reactive support.", SECTION_END, ""]
+                  "itself and the losses without reactive support. Distributed: the slowest agent's compute in "
+                  f"{AGENT_ROUNDS} rounds (the agents compute side by side), the substation agent's setpoint, and "
+                  "the messages one dispatch publishes (each plant agent one a round and its last, each heard by "
+                  "every other agent, then its Qcmd; the setpoint; as `pvq experiment controllers` counts them); "
+                  "the central controllers send one Qcmd per plant and a setpoint.", SECTION_END, ""]
     return "\n".join(lines)
 
 

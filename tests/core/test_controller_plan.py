@@ -21,11 +21,12 @@ def test_every_controller_without_and_with_each_fault_in_lockstep():
     assert all(v.scenario.link_faults.links for v in faulted)
     assert not any(v.scenario.link_faults.links for v in variants if v.fault == "none")
     assert plan_controllers("variable_load", "opf", pace="realtime")[0].scenario.lockstep is False
+    distributed = plan_controllers("variable_load", "distributed")[0].scenario
+    assert distributed.dispatch.mode.value == "distributed" and distributed.lockstep
 
 
 @pytest.mark.parametrize("controllers, faults, text", [
     ("opf,nope", "", "'nope' is not a controller"),
-    ("distributed", "", "not shipped yet"),
     ("opf,opf", "", "names one twice"),
     ("opf", "no_such_preset", "--faults"),
     ("no_module_here:Thing", "", "variant no_module_here.Thing__none"),

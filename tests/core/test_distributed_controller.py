@@ -57,7 +57,7 @@ def test_agents_converge_to_the_lindistflow_optimum_and_near_the_exact_opf(case,
     given = controller_inputs(plants, p_mw, loads)
     model = DistributedModel.of(net)
     agents = [DistributedAgent(model, b) for b in plants]
-    result = run_rounds(agents, given.q_max_mvar, {b: q for b, (_, q) in loads.items()}, rounds=60)
+    result = run_rounds(agents, given.q_max_mvar, loads, rounds=60, p_mw=given.p_inv_mw)
     qp = LinDistFlow(net, {}).dispatch(given, 0.0)
     for bus in plants:
         assert result.q_mvar[bus] == pytest.approx(qp.q_mvar[bus], abs=1e-6), (bus, result.q_mvar, qp.q_mvar)
@@ -81,27 +81,15 @@ def test_with_the_substations_agent_they_decide_what_the_qp_and_near_what_the_ex
     given = controller_inputs(plants, p_mw, loads)
     model = DistributedModel.of(net)
     agents = [DistributedAgent(model, b) for b in plants]
-    for agent in agents:
-        area = set(model.area[agent.bus])
-        agent.begin(given.q_max_mvar[agent.bus], {b: v for b, v in loads.items() if b in area}, p_mw)
-    for _ in range(60):
-        sent = {a.bus: a.message() for a in agents}
-        for agent in agents:
-            for sender, msg in sent.items():
-                if sender != agent.bus:
-                    agent.hear(sender, msg)
-        for agent in agents:
-            agent.step()
     substation = SubstationAgent(model)
-    for agent in agents:
-        substation.hear(agent.bus, agent.finish(), agent.net_p_mw())
-    v_pu = substation.v_setpoint_pu()
+    result = run_rounds(agents, given.q_max_mvar, loads, rounds=60, p_mw=given.p_inv_mw, substation=substation)
+    v_pu = result.v_substation_pu
     qp = LinDistFlow(net, {}).dispatch(given, 0.0)
     assert v_pu == pytest.approx(qp.v_substation_pu, abs=1e-9)
     exact = ExactOpf(net, {}).dispatch(given, 0.0)
     flow = PowerFlowSolver(net)
-    agents_kw = flow.solve(p_inv_mw=given.p_inv_mw, q_inv_mvar={a.bus: a.q_mvar for a in agents},
-                           loads=loads or None, v_slack_pu=v_pu).losses_mw * 1e3
+    agents_kw = flow.solve(p_inv_mw=given.p_inv_mw, q_inv_mvar=result.q_mvar, loads=loads or None,
+                           v_slack_pu=v_pu).losses_mw * 1e3
     assert exact.losses_kw * (1 - 1e-5) <= agents_kw <= exact.losses_kw * (1 + EXCESS_PCT / 100)
     with pytest.raises(ControllerError, match="outside its area"):
         substation.hear(plants[0], {model.area[plants[1]][0]: 0.0}, {})

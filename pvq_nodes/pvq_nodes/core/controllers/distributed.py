@@ -321,20 +321,23 @@ class RoundsResult:
     """The agents' commands after a dispatch of :func:`run_rounds`, the change per round and the compute."""
 
     q_mvar: dict[int, float]
+    v_substation_pu: float | None
     max_change_mvar: tuple[float, ...]
     compute_s: dict[int, float]
     messages: int
 
 
 def run_rounds(agents: Sequence[DistributedAgent], q_max_mvar: Mapping[int, float],
-               loads_q_mvar: Mapping[int, float], rounds: int,
-               heard: Any = None) -> RoundsResult:
-    """One dispatch of every agent in this process, each message delivered at once (or as ``heard(round,
-    sender, receiver)`` says: False = lost); for tests and benchmarks of the algorithm without DDS."""
+               loads: Mapping[int, tuple[float, float]], rounds: int, *, p_mw: Mapping[int, float] | None = None,
+               substation: SubstationAgent | None = None, heard: Any = None) -> RoundsResult:
+    """One dispatch of every agent in this process (loads: bus -> P, Q; ``p_mw``: each plant's real power),
+    each message delivered at once, or as ``heard(round, sender, receiver)`` says (False = lost), and the
+    substation's setpoint from the last messages when ``substation`` is given; for tests and benchmarks of the
+    algorithm without DDS."""
     for agent in agents:
         area = set(agent.model.area[agent.bus])
-        agent.begin(q_max_mvar[agent.bus], {b: (agent._case_p[agent._index[b]], q) for b, q in loads_q_mvar.items()
-                                            if b in area})
+        agent.begin(q_max_mvar[agent.bus], {b: v for b, v in loads.items() if b in area},
+                    (p_mw or {}).get(agent.bus, 0.0))
     changes, messages = [], 0
     for r in range(rounds):
         sent = {a.bus: a.message() for a in agents}
@@ -347,5 +350,13 @@ def run_rounds(agents: Sequence[DistributedAgent], q_max_mvar: Mapping[int, floa
         for agent in agents:
             agent.step()
         changes.append(max(abs(a.q_mvar - before[a.bus]) for a in agents))
-    return RoundsResult({a.bus: a.q_mvar for a in agents}, tuple(changes), {a.bus: a.compute_s for a in agents},
-                        messages)
+    v_pu = None
+    for agent in agents:
+        last = agent.finish()
+        if substation is not None:
+            substation.hear(agent.bus, last, agent.net_p_mw())
+            messages += 1
+    if substation is not None:
+        v_pu = substation.v_setpoint_pu()
+    return RoundsResult({a.bus: a.q_mvar for a in agents}, v_pu, tuple(changes),
+                        {a.bus: a.compute_s for a in agents}, messages)

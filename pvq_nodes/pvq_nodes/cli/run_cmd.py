@@ -227,7 +227,9 @@ def run_command(args: argparse.Namespace) -> int:
             q = summary.get("utility_q_mvar") or {}
             lines.append(f"  losses {_fmt(summary.get('energy_losses_kwh'), '.6f')} kWh, utility Q mean "
                          f"{_fmt(q.get('mean'))} Mvar, V {_fmt(summary.get('v_min_pu'))}.."
-                         f"{_fmt(summary.get('v_max_pu'))} pu, {len(summary.get('dispatches') or [])} dispatches")
+                         f"{_fmt(summary.get('v_max_pu'))} pu, "
+                         + (f"{summary['agents']['dispatches']} dispatches by the agents" if summary.get("agents")
+                            else f"{len(summary.get('dispatches') or [])} dispatches"))
         lines.append(f"  {result.out_dir / 'summary.txt'}")
         print("\n".join(lines), file=sys.stderr)
         # the verdict on stdout, for scripts: the first line is "result: ok" or "result: degraded"

@@ -221,7 +221,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                      "period_s": float(dispatch.period_s), "first_at_s": float(dispatch.first_at_s),
                      "command_valid_for_s": float(dispatch.command_valid_for_s),
                      "staleness_limit_s": float(dispatch.staleness_limit_s), "options": dispatch.options_json,
-                     **auth}
+                     "liveliness_lease_s": float(scenario.liveliness_lease_s), "real_time_factor": rtf, **auth}
             _add_link_faults(agent, scenario.link_faults_for(agent_node_name(plant.bus)))
             params[agent_node_name(plant.bus)] = agent
         substation = {key: value for key, value in agent.items()

@@ -46,7 +46,7 @@ from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.params import (config_error, declare_double, declare_double_array, declare_int,
                                   declare_int_array, declare_string, require_same_length)
 from pvq_nodes.ros.qos import (AGENT_EXCHANGE_QOS, COMMAND_WRITER_QOS, POLLED_TELEMETRY_QOS,
-                               lean_subscription_events, reliable)
+                               lean_subscription_events, reliable, with_deadline)
 from pvq_nodes.ros.sampled import SampledInputs
 from pvq_nodes.ros.security_events import security_reporter
 from pvq_nodes.ros.telemetry_wire import check_inverter_msg, check_meter_msg
@@ -142,6 +142,10 @@ class _AgentBase(PacedNode):
         self._valid_for_s = declare_double(self, "command_valid_for_s", 1.0, "validity of each command, sim s",
                                            min_value=0.0, min_exclusive=True)
         options_text = declare_string(self, "options", "", "JSON of the agents' options (rounds, round_timeout_s)")
+        lease_s = declare_double(self, "liveliness_lease_s", 0.0, "liveliness lease offered by the command writer, "
+                                 "wall s (0 = none)", min_value=0.0, max_value=1e6)
+        rtf = declare_double(self, "real_time_factor", 1.0, "sim seconds per wall second: the command writer's "
+                             "offered deadline is the dispatch period divided by it", min_value=1e-6, max_value=1e6)
         self._faults = declare_link_faults(self, "JSON of the uplink faults of the plants and the area's meters")
         require_same_length(self, "plant_buses",
                             {"plant_buses": len(plant_buses), "plant_s_rating_mva": len(ratings)})
@@ -161,6 +165,10 @@ class _AgentBase(PacedNode):
         first_at_s = period_s if math.isnan(first_at_s) else first_at_s
         self._first_ns = int(round(first_at_s * NS_PER_S))
         self._last_ns: int | None = None
+        # the QoS the commanded device requests (as the dispatcher's writers offer it): in real time a deadline
+        # of one dispatch period and the lease; in lock-step none
+        self._command_qos = (COMMAND_WRITER_QOS if self.lockstep else
+                             with_deadline(COMMAND_WRITER_QOS, period_s / rtf, lease_s if lease_s > 0.0 else None))
         return model, list(plant_buses), list(ratings), period_s, first_at_s
 
     def _start_ticks(self) -> None:
@@ -229,7 +237,7 @@ class DistributedAgentNode(_AgentBase):
                                 self._auth.peers if self._auth else None, self._hear, self._refuse)
         self._exchange_pub = self.create_publisher(AgentExchange, topics.agent_exchange(bus), AGENT_EXCHANGE_QOS)
         self._command_pub = self.create_publisher(ReactivePowerCommand, topics.inverter_command(bus),
-                                                  COMMAND_WRITER_QOS)
+                                                  self._command_qos)
         self._sequence = 0
         self._start_ticks()
         self.get_logger().info(
@@ -326,7 +334,7 @@ class SubstationAgentNode(_AgentBase):
         self._final: dict[int, tuple[dict[int, float], dict[int, float]]] = {}
         self._links = PeerLinks(self, plant_buses, SUBSTATION_LINK, self._faults,
                                 self._auth.peers if self._auth else None, self._hear, self._refuse)
-        self._setpoint_pub = self.create_publisher(VoltageSetpoint, topics.SUBSTATION_SETPOINT, COMMAND_WRITER_QOS)
+        self._setpoint_pub = self.create_publisher(VoltageSetpoint, topics.SUBSTATION_SETPOINT, self._command_qos)
         self._start_ticks()
         self.get_logger().info(f"substation agent: hears plants {plant_buses}, sets the substation voltage at "
                                f"{first_at_s:g} s and every {period_s:g} s"

@@ -321,6 +321,14 @@ def capability_excess_mvar(samples: Sequence[InverterSample]) -> float | None:
     return worst
 
 
+def agents_record(series: RunSeries) -> dict[str, Any]:
+    """Mode distributed: the agents' dispatches and the slowest agent's compute per dispatch (ms), from their
+    messages in the bag."""
+    slowest = [max(per_agent.values()) for per_agent in series.agent_compute_ms.values()]
+    return {"dispatches": len(slowest), "compute_ms_mean": sum(slowest) / len(slowest),
+            "compute_ms_max": max(slowest)}
+
+
 def dispatch_record(d: DispatchSample) -> dict[str, Any]:
     """The JSON record of one dispatch: its inputs, commands, setpoint and status (bus keys as strings)."""
     return {
@@ -405,6 +413,7 @@ def summarize(series: RunSeries, *, scenario: str, network: str, duration_s: flo
         "security_events": tally(series.security_events),
         "setpoint_last_rejection": series.grid[-1].last_rejection if series.grid else "",
         "dispatches": [dispatch_record(d) for d in series.dispatches],
+        **({"agents": agents_record(series)} if series.agent_compute_ms else {}),
         "inverters": inverters,
         "meters": meters,
         "nodes": dict(nodes or {}),
@@ -535,6 +544,11 @@ def format_summary(summary: Mapping[str, Any]) -> str:
         note = " (dispatch mode local: no dispatcher, every inverter on its local fallback)"
     elif summary.get("dispatch_mode") == "external":
         note = " (dispatch mode external: no pvq dispatcher; the controller's Qcmds are in the bag)"
+    elif summary.get("agents"):
+        agents = summary["agents"]
+        note = (f" (dispatch mode distributed: no dispatcher; {agents['dispatches']} agent dispatches, the slowest "
+                f"agent's compute {_num(agents['compute_ms_mean'], '.2f')} ms mean, "
+                f"{_num(agents['compute_ms_max'], '.2f')} max; their messages and Qcmds are in the bag)")
     elif any(e.get("node") == "opf_dispatcher" and e.get("restarted_at_s") is not None
              for e in summary.get("process_events") or []):
         note = " (the dispatcher was restarted: its dispatch ids start again at 1)"

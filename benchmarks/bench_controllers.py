@@ -7,7 +7,8 @@ Run from the repository root::
     .venv/bin/python benchmarks/bench_controllers.py --no-write  # prints only
 
 For each feeder (the thesis' 6 buses with its 2 plants, the 33-bus case with 5, a 1,000-bus synthetic radial
-feeder with 100) and controller (``ExactOpf``, ``LinDistFlow``, ``UnityPowerFactor``): the median over
+feeder with 100) and controller (``ExactOpf``, ``LinDistFlow``, ``OptimisedVoltVar``, ``UnityPowerFactor``):
+the median over
 ``--rounds`` rounds of ``--n`` ``dispatch`` calls on the same inputs (after one warm-up call), and the excess of
 the controller's true losses (its commands put through the exact power flow) over the exact OPF's. The
 distributed controller's agents (30 rounds, every message delivered, all agents in this process): the slowest
@@ -31,7 +32,7 @@ from benchlib import load_average, machine_brief, micro_benchmark_main, per_call
 
 SECTION_START = "<!-- controllers:start -->"
 SECTION_END = "<!-- controllers:end -->"
-CONTROLLERS = ("ExactOpf", "LinDistFlow", "UnityPowerFactor", "Distributed")
+CONTROLLERS = ("ExactOpf", "LinDistFlow", "OptimisedVoltVar", "UnityPowerFactor", "Distributed")
 AGENT_ROUNDS = 30
 
 
@@ -54,6 +55,7 @@ def measure(n: int, rounds: int) -> list[dict]:
                                                         run_rounds)
     from pvq_nodes.core.controllers.opf import ExactOpf
     from pvq_nodes.core.controllers.unity import UnityPowerFactor
+    from pvq_nodes.core.controllers.volt_var_opt import OptimisedVoltVar
     from pvq_nodes.core.powerflow import PowerFlowSolver
 
     rows = []
@@ -67,7 +69,7 @@ def measure(n: int, rounds: int) -> list[dict]:
             load_buses=tuple(loads), loads=loads, last_q_mvar={b: 0.0 for b in plants}, last_v_substation_pu=1.0)
         flow = PowerFlowSolver(net)
         losses = {}
-        for cls in (ExactOpf, LinDistFlow, UnityPowerFactor):
+        for cls in (ExactOpf, LinDistFlow, OptimisedVoltVar, UnityPowerFactor):
             controller = cls(net, {})
             ms = per_call_us(lambda: controller.dispatch(inputs, 0.0), n, rounds) / 1e3
             commands = controller.dispatch(inputs, 0.0)
@@ -75,8 +77,9 @@ def measure(n: int, rounds: int) -> list[dict]:
             result = flow.solve(p_inv_mw=inputs.p_inv_mw, q_inv_mvar=dict(commands.q_mvar), loads=loads or None,
                                 v_slack_pu=v_sub)
             losses[cls.__name__] = result.losses_mw * 1e3
+            curves = len(commands.volt_var or {}) if hasattr(commands, "volt_var") else 0
             rows.append({"feeder": name, "plants": len(plants), "controller": cls.__name__, "ms": ms,
-                         "losses_kw": losses[cls.__name__], "messages": len(plants) + 1})
+                         "losses_kw": losses[cls.__name__], "messages": len(plants) + 1 + curves})
         model = DistributedModel.of(net)
         agent_ms = []
         for _ in range(rounds):
@@ -89,9 +92,10 @@ def measure(n: int, rounds: int) -> list[dict]:
         rows.append({"feeder": name, "plants": len(plants), "controller": "Distributed",
                      "ms": sorted(agent_ms)[len(agent_ms) // 2], "losses_kw": result.losses_mw * 1e3,
                      "messages": len(plants) * (AGENT_ROUNDS + 1) + len(plants) + 1})
-        for row in rows[-4:]:
-            row["excess_pct"] = (row["losses_kw"] / rows[-4]["losses_kw"] - 1.0) * 100
-            row["speedup"] = rows[-4]["ms"] / row["ms"]
+        group = rows[-len(CONTROLLERS):]
+        for row in group:
+            row["excess_pct"] = (row["losses_kw"] / group[0]["losses_kw"] - 1.0) * 100
+            row["speedup"] = group[0]["ms"] / row["ms"]
     return rows
 
 
@@ -107,8 +111,9 @@ def report(rows: list[dict], n: int, rounds: int) -> str:
     for r in rows:
         lines.append(f"| {r['feeder']} | {r['plants']} | {r['controller']} | {r['ms']:.3f} | {r['speedup']:.1f} | "
                      f"{r['losses_kw']:.2f} | {r['excess_pct']:+.4f} | {r['messages']:,} |")
-    lines += ["", "UnityPowerFactor does no optimisation (every Q 0): its row is the cost of the plug-in call "
-                  "itself and the losses without reactive support. Distributed: the slowest agent's compute in "
+    lines += ["", "OptimisedVoltVar: the exact OPF and each plant's Volt-VAR curve through its optimum (one more "
+                  "message a plant). UnityPowerFactor does no optimisation (every Q 0): its row is the cost of the "
+                  "plug-in call itself and the losses without reactive support. Distributed: the slowest agent's compute in "
                   f"{AGENT_ROUNDS} rounds (the agents compute side by side), the substation agent's setpoint, and "
                   "the messages one dispatch publishes (each plant agent one a round and its last, each heard by "
                   "every other agent, then its Qcmd; the setpoint; as `pvq experiment controllers` counts them); "

@@ -95,6 +95,32 @@ def test_with_the_substations_agent_they_decide_what_the_qp_and_near_what_the_ex
         substation.hear(plants[0], {model.area[plants[1]][0]: 0.0}, {})
 
 
+@pytest.mark.parametrize("load_scale", [0.05, 1.0])
+def test_shunt_conductance_pulls_the_substation_voltage_down_as_the_exact_opf_does(load_scale):
+    """A transformer's magnetising losses rise with the voltage: with light loads the OPF lowers the voltage (a
+    SimBench LV night), with heavy ones it raises it; the agents' and the QP's setpoint follow it."""
+    base = read_case("thesis").with_inverters({3: 0.5, 5: 0.5})
+    branches = list(base.branches)
+    branches[0] = dataclasses.replace(branches[0], g_pu=0.05)        # the first branch off the substation
+    net = dataclasses.replace(base, branches=tuple(branches))
+    loads = {bus: (p * load_scale, q * load_scale) for bus, (p, q) in {4: (3.0, 1.7), 6: (3.0, 1.7)}.items()}
+    given = controller_inputs((3, 5), 0.3, loads)
+    model = DistributedModel.of(net)
+    result = run_rounds([DistributedAgent(model, b) for b in (3, 5)], given.q_max_mvar, loads, rounds=60,
+                        p_mw=given.p_inv_mw, substation=SubstationAgent(model))
+    qp, exact = LinDistFlow(net, {}).dispatch(given, 0.0), ExactOpf(net, {}).dispatch(given, 0.0)
+    assert result.v_substation_pu == pytest.approx(qp.v_substation_pu, abs=1e-6)
+    assert result.v_substation_pu == pytest.approx(exact.v_substation_pu, abs=0.01)
+    assert (exact.v_substation_pu < 1.0) == (load_scale < 0.5)
+    flow = PowerFlowSolver(net)
+    agents_kw = flow.solve(p_inv_mw=given.p_inv_mw, q_inv_mvar=result.q_mvar, loads=loads,
+                           v_slack_pu=result.v_substation_pu).losses_mw * 1e3
+    exact_kw = flow.solve(p_inv_mw=given.p_inv_mw, q_inv_mvar=dict(exact.q_mvar), loads=loads,
+                          v_slack_pu=exact.v_substation_pu).losses_mw * 1e3
+    # IPOPT's optimum is within its tolerance: the agents came out 2e-5 below it once
+    assert exact_kw * (1 - 1e-4) <= agents_kw <= exact_kw * (1 + EXCESS_PCT / 100), (agents_kw, exact_kw)
+
+
 def test_thirty_rounds_are_enough_on_the_33_bus_case():
     net = read_case("case33bw").with_inverters({b: 0.5 for b in (7, 13, 19, 25, 31)})
     agents = [DistributedAgent(DistributedModel.of(net), b) for b in (7, 13, 19, 25, 31)]

@@ -30,7 +30,7 @@ import numpy as np
 
 from ..controller import ControllerError
 from ..network import Network
-from .radial import RadialTree
+from .radial import RadialTree, loss_minimising_w0, shunt_conductance_pu
 
 __all__ = ["AgentOptions", "DistributedAgent", "DistributedModel", "RoundsResult", "SubstationAgent", "run_rounds"]
 
@@ -270,9 +270,11 @@ class DistributedAgent:
 
 class SubstationAgent:
     """The substation's agent: from the plants' last messages of a dispatch (their areas' net P and Q, each
-    plant at its command) it sets the substation voltage as high as the band allows, where the losses are
-    least: ``w0 = min(v_max_root^2, min_k v_max_k^2 - (w_k - w0))`` with LinDistFlow's voltage drops
-    (``w_k - w0 = -2 sum over k's path of r P + x Q``), not below ``v_min_root^2``. It sends no messages."""
+    plant at its command) it sets the substation voltage where the losses are least,
+    :func:`~pvq_nodes.core.controllers.radial.loss_minimising_w0` of the series losses (falling with the voltage)
+    and the shunt conductance's (a transformer's magnetising losses, rising with it), within the band every bus
+    keeps by LinDistFlow's voltage drops (``w_k - w0 = -2 sum over k's path of r P + x Q``): the band's top
+    without shunt conductance. It sends no messages."""
 
     def __init__(self, model: DistributedModel) -> None:
         net, tree = model.network, model.tree
@@ -283,6 +285,8 @@ class SubstationAgent:
         self._net_p = net.p_load_mw().astype(float).copy()
         self._feeds, self._path, self._r, self._x = tree.path.T, tree.path, tree.r_pu, tree.x_pu
         self._v_max = np.array([b.v_max_pu for b in net.buses])
+        self._v_min = np.array([b.v_min_pu for b in net.buses])
+        self._shunt_g_pu = shunt_conductance_pu(net)
         self._root = tree.root
         self._v_min_root = float(net.buses[tree.root].v_min_pu)
         self.heard: set[int] = set()
@@ -308,7 +312,10 @@ class SubstationAgent:
         q_flow = self._feeds @ (self._net_q / self._base)
         drop = -2.0 * self._path @ (self._r * p_flow + self._x * q_flow)        # w_k - w0
         rows = np.arange(len(drop)) != self._root
-        w0 = min(float(self._v_max[self._root]) ** 2, float(np.min(self._v_max[rows] ** 2 - drop[rows])))
+        high = min(float(self._v_max[self._root]) ** 2, float(np.min(self._v_max[rows] ** 2 - drop[rows])))
+        low = max(self._v_min_root ** 2, float(np.max(self._v_min[rows] ** 2 - drop[rows])))
+        series_pu = float(np.sum(self._r * (p_flow ** 2 + q_flow ** 2)))
+        w0 = loss_minimising_w0(series_pu, self._shunt_g_pu, low, high)
         return math.sqrt(max(w0, self._v_min_root ** 2))
 
 

@@ -34,7 +34,7 @@ import numpy as np
 
 from ..controller import ControllerCommands, ControllerError, ControllerInputs
 from ..network import Network
-from .radial import RadialTree
+from .radial import RadialTree, loss_minimising_w0, shunt_conductance_pu
 
 __all__ = ["LinDistFlow"]
 
@@ -81,6 +81,7 @@ class LinDistFlow:
         self._v_max = np.array([b.v_max_pu for b in network.buses])
         self._base_p_load, self._base_q_load = network.p_load_mw(), network.q_load_mvar()
         self._b_shunt = np.array([b.b_shunt_mvar for b in network.buses])
+        self._shunt_g_pu = shunt_conductance_pu(network)
 
     def dispatch(self, inputs: ControllerInputs, t_s: float) -> ControllerCommands:
         net, base, m = self.network, self._s_base, len(self._plants)
@@ -116,10 +117,26 @@ class LinDistFlow:
             q_flow = q_flow0 - self._m @ z[:m]
             losses_pu = float(np.sum(self._r * (p_flow ** 2 + q_flow ** 2)))
             g[m] = -losses_pu
+        solves = 2
+        if self._shunt_g_pu > 0.0:
+            # shunt losses G w0 rise with the voltage: the voltage that minimises L / w0 + G w0 within what the
+            # rows allow at these Q, then the Q once more at that voltage
+            rows_w0 = np.asarray(lba).ravel() - (np.asarray(self._a)[:, :m] @ z[:m])
+            low = max(float(lbx[m]), float(np.max(rows_w0)) if rows_w0.size else float(lbx[m]))
+            w_best = loss_minimising_w0(losses_pu, self._shunt_g_pu, low, float(z[m]))
+            lbx[m] = ubx[m] = w_best
+            sol = self._solver(h=self._h, g=g, a=self._a, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+            if not self._solver.stats().get("success", False):
+                raise ControllerError(f"LinDistFlow QP: {self._solver.stats().get('return_status', 'failed')}")
+            z = np.asarray(sol["x"]).ravel()
+            q_flow = q_flow0 - self._m @ z[:m]
+            losses_pu = float(np.sum(self._r * (p_flow ** 2 + q_flow ** 2)))
+            solves += 1
         q = {bus: float(z[k] * base) for k, bus in enumerate(self._plants)}
         w0 = max(float(z[m]), 1e-6)
+        losses_kw = (losses_pu / w0 + self._shunt_g_pu * w0) * base * 1e3
         return ControllerCommands(q_mvar=q, v_substation_pu=math.sqrt(w0), status="lindistflow_optimal",
-                                  losses_kw=losses_pu / w0 * base * 1e3, iterations=2)     # QP solves
+                                  losses_kw=losses_kw, iterations=solves)     # QP solves
 
 
 @contextlib.contextmanager

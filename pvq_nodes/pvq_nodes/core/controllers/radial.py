@@ -14,7 +14,7 @@ import numpy as np
 from ..controller import ControllerError
 from ..network import Network
 
-__all__ = ["RadialTree"]
+__all__ = ["RadialTree", "loss_minimising_w0", "shunt_conductance_pu"]
 
 
 @dataclass(frozen=True)
@@ -77,3 +77,21 @@ class RadialTree:
         r = np.array([network.branches[parent[b][1]].r_pu for b in into])
         x = np.array([network.branches[parent[b][1]].x_pu for b in into])
         return cls(root, parent, tuple(order), tuple(into), path, r, x)
+
+
+def shunt_conductance_pu(network: Network) -> float:
+    """The feeder's shunt conductance, per unit: every branch's ``g_pu`` (a transformer's magnetising losses) and
+    every bus's ``g_shunt_mw``. Its losses, ``G w`` at squared voltage ``w``, grow with the voltage, where the
+    series losses fall with it."""
+    return (sum(float(br.g_pu) for br in network.branches)
+            + sum(float(b.g_shunt_mw) for b in network.buses) / float(network.s_base_mva))
+
+
+def loss_minimising_w0(series_losses_pu: float, shunt_g_pu: float, low: float, high: float) -> float:
+    """The squared substation voltage in ``[low, high]`` that minimises ``L / w0 + G w0`` (series losses ``L``
+    at 1 pu falling with the voltage, shunt losses rising with it): ``sqrt(L / G)`` clipped, ``high`` without
+    shunt conductance; ``high`` wins where the band is empty."""
+    if shunt_g_pu <= 0.0:
+        return high
+    best = (max(series_losses_pu, 0.0) / shunt_g_pu) ** 0.5
+    return min(high, max(low, best))

@@ -8,9 +8,8 @@ Run from the repository root::
 
 For each feeder (the thesis' 6 buses with its 2 plants, the 33-bus case with 5, a 1,000-bus synthetic radial
 feeder with 100) and controller (``ExactOpf``, ``LinDistFlow``, ``OptimisedVoltVar``, ``UnityPowerFactor``):
-the median over
-``--rounds`` rounds of ``--n`` ``dispatch`` calls on the same inputs (after one warm-up call), and the excess of
-the controller's true losses (its commands put through the exact power flow) over the exact OPF's. The
+the median over ``--rounds`` rounds of ``--n`` ``dispatch`` calls on the same inputs (after one warm-up call),
+and the excess of the controller's true losses (its commands put through the exact power flow) over the exact OPF's. The
 distributed controller's agents (30 rounds, every message delivered, all agents in this process): the slowest
 agent's compute per dispatch (they run side by side, each in its own process) and the messages one dispatch
 sends; its DDS round trips are not in the figure (docs/controllers.md gives a run's wall time). The peer in
@@ -113,9 +112,9 @@ def report(rows: list[dict], n: int, rounds: int) -> str:
                      f"{r['losses_kw']:.2f} | {r['excess_pct']:+.4f} | {r['messages']:,} |")
     lines += ["", "OptimisedVoltVar: the exact OPF and each plant's Volt-VAR curve through its optimum (one more "
                   "message a plant). UnityPowerFactor does no optimisation (every Q 0): its row is the cost of the "
-                  "plug-in call itself and the losses without reactive support. Distributed: the slowest agent's compute in "
-                  f"{AGENT_ROUNDS} rounds (the agents compute side by side), the substation agent's setpoint, and "
-                  "the messages one dispatch publishes (each plant agent one a round and its last, each heard by "
+                  "plug-in call itself and the losses without reactive support. Distributed: the slowest agent's "
+                  f"compute in {AGENT_ROUNDS} rounds (the agents compute side by side), the substation agent's "
+                  "setpoint, and the messages one dispatch publishes (each plant agent one a round and its last, each heard by "
                   "every other agent, then its Qcmd; the setpoint; as `pvq experiment controllers` counts them); "
                   "the central controllers send one Qcmd per plant and a setpoint.", SECTION_END, ""]
     return "\n".join(lines)

@@ -189,7 +189,8 @@ def test_scenario_mode_distributed_starts_an_agent_beside_each_plant():
     scenario = load_scenario("variable_load", overrides={"dispatch.mode": "distributed", "pace": "lockstep",
                                                          "dispatch.options": {"rounds": 12}})
     assert "opf_dispatcher" not in scenario.node_names
-    assert [n for n in scenario.node_names if n.startswith("agent_")] == ["agent_bus3", "agent_bus5", "agent_substation"]
+    agents = [n for n in scenario.node_names if n.startswith("agent_")]
+    assert agents == ["agent_bus3", "agent_bus5", "agent_substation"]
     assert lockstep_members(scenario) == 9           # 2 plants, 3 meters, the solver, 3 agents
     params = node_parameters(scenario)
     agent = params["agent_bus5"]["ros__parameters"]

@@ -42,6 +42,18 @@ def run_pvq(*args: str, timeout: float, env: dict[str, str] | None = None) -> su
     return subprocess.run(pvq_command(*args), capture_output=True, text=True, timeout=timeout, env=env)
 
 
+def controller_experiment(out: Path, controllers: str, faults: str, *, domain_id: int,
+                          timeout: float) -> tuple[dict[str, Any], dict[tuple[str, str], dict[str, Any]]]:
+    """``pvq experiment controllers variable_load`` into ``out``: its experiment.json and its records by
+    (controller, fault); the experiment must exit 0."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
+    done = run_pvq("experiment", "controllers", "variable_load", "--controllers", controllers, "--faults", faults,
+                   "--out", str(out), timeout=timeout, env=env)
+    assert done.returncode == 0, done.stderr[-3000:]
+    doc = json.loads((out / "experiment.json").read_text())
+    return doc, {(r["controller"], r["fault"]): r for r in doc["records"]}
+
+
 def domain_ids(first: int, count: int, offset: int = 0) -> Callable[[], int]:
     """A picker of ROS_DOMAIN_IDs in ``first .. first + count - 1``: a new one at every call (per pid, and
     ``offset`` apart between test files that share the range, so that parallel runs rarely meet)."""

@@ -10,13 +10,12 @@ Volt-VAR strategy sent none; the figure is written.
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
 import pytest
 
-from tests.system.helpers import run_pvq
+from tests.system.helpers import controller_experiment
 
 pytestmark = pytest.mark.ros
 
@@ -25,13 +24,9 @@ RUN_TIMEOUT_S = 900
 
 def test_controllers_compared_on_the_thesis_scenario(tmp_path: Path):
     out = tmp_path / "ctl"
-    env = dict(os.environ, ROS_DOMAIN_ID=str(196 + os.getpid() % 4))
-    done = run_pvq("experiment", "controllers", "variable_load", "--controllers", "opf,lindistflow,zero,volt_var",
-                   "--faults", "loss30", "--out", str(out), timeout=RUN_TIMEOUT_S, env=env)
-    assert done.returncode == 0, done.stderr[-3000:]
-    doc = json.loads((out / "experiment.json").read_text())
+    doc, records = controller_experiment(out, "opf,lindistflow,zero,volt_var", "loss30",
+                                         domain_id=196 + os.getpid() % 4, timeout=RUN_TIMEOUT_S)
     assert doc["experiment"] == "controllers" and doc["faults"] == ["none", "loss30"]
-    records = {(r["controller"], r["fault"]): r for r in doc["records"]}
     assert set(records) == {(c, f) for c in ("opf", "lindistflow", "zero", "volt_var") for f in ("none", "loss30")}
     assert all(r["pace"] == "lockstep" and not r["failed"] for r in records.values()), doc["failed"]
     loss = {c: records[(c, "none")]["energy_loss_kwh"] for c in ("opf", "lindistflow", "zero", "volt_var")}

@@ -10,13 +10,12 @@ the commands differ from the calm run while the run stays ok.
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
 import pytest
 
-from tests.system.helpers import messages, run_pvq
+from tests.system.helpers import controller_experiment, messages
 
 pytestmark = pytest.mark.ros
 
@@ -38,12 +37,8 @@ def setpoints(bag: Path) -> dict[int, float]:
 
 def test_agents_dispatch_what_the_linearised_opf_does_and_a_cut_link_changes_it(tmp_path: Path):
     out = tmp_path / "dist"
-    env = dict(os.environ, ROS_DOMAIN_ID=str(188 + os.getpid() % 4))
-    done = run_pvq("experiment", "controllers", "variable_load", "--controllers", "lindistflow,distributed",
-                   "--faults", "bus5_outage", "--out", str(out), timeout=RUN_TIMEOUT_S, env=env)
-    assert done.returncode == 0, done.stderr[-3000:]
-    doc = json.loads((out / "experiment.json").read_text())
-    records = {(r["controller"], r["fault"]): r for r in doc["records"]}
+    doc, records = controller_experiment(out, "lindistflow,distributed", "bus5_outage",
+                                         domain_id=188 + os.getpid() % 4, timeout=RUN_TIMEOUT_S)
     assert all(not r["failed"] and not r["degraded"] for r in records.values()), doc["records"]
     qp, agents = out / "lindistflow__none" / "bag", out / "distributed__none" / "bag"
     expected, got = commands(qp), commands(agents)
@@ -58,8 +53,7 @@ def test_agents_dispatch_what_the_linearised_opf_does_and_a_cut_link_changes_it(
     calm = records[("distributed", "none")]
     assert calm["energy_loss_kwh"] == pytest.approx(records[("lindistflow", "none")]["energy_loss_kwh"], rel=1e-4)
     exchanged = messages(agents, "/agent/bus3/exchange")
-    rounds = json.loads(json.dumps(calm)).get("dispatches")
-    assert rounds == len(got) and calm["solve_ms_mean"] > 0.0
+    assert calm["dispatches"] == len(got) and calm["solve_ms_mean"] > 0.0
     assert len(exchanged) == 31 * len(got) and all(len(m.auth_tag) == 32 for m in exchanged)
     assert calm["messages_sent"] == 2 * 31 * len(got) + 2 * len(got) + len(agents_v)
     # the cut: Bus3's agent decides without Bus5's news; the commands move off the calm run's

@@ -29,8 +29,9 @@ from pvq_nodes.core.names import NODE_OPF_DISPATCHER
 from . import topics
 from .params import config_error, declare_bool, declare_string
 
-__all__ = ["AgentAuth", "SubstationAgentAuth", "declare_agent_auth", "declare_substation_agent_auth", "declare_commander", "declare_device_auth", "declare_dispatcher_auth", "declare_estimator_auth",
-           "declare_keystore", "declare_meter_auth", "declare_verifier"]
+__all__ = ["AgentAuth", "SubstationAgentAuth", "declare_agent_auth", "declare_commander", "declare_device_auth",
+           "declare_dispatcher_auth", "declare_estimator_auth", "declare_keystore", "declare_meter_auth",
+           "declare_substation_agent_auth", "declare_verifier"]
 
 
 class AgentAuth(NamedTuple):
@@ -150,18 +151,33 @@ def declare_estimator_auth(node: Node, plant_buses: list[int], load_buses: list[
 
     :raises NodeConfigError: as :func:`declare_dispatcher_auth`.
     """
-    path, keystore, require = declare_keystore(
-        node, path_doc="keystore file with the key of every telemetry source, absolute path ('' = none: telemetry "
-                       "is not verified)",
+    held = _keystore_holding(
+        node, [inverter_device(b) for b in plant_buses] + [meter_device(b) for b in load_buses],
+        path_doc="keystore file with the key of every telemetry source, absolute path ('' = none: telemetry "
+                 "is not verified)",
         require_doc="refuse untagged telemetry (needs a keystore)", without_keystore="nothing to verify tags with")
+    if held is None:
+        return None
+    keystore, require = held
+    return TelemetryVerifier.for_sources(keystore, plant_buses, load_buses, allow_untagged=not require)
+
+
+def _keystore_holding(node: Node, devices: list[str], *, path_doc: str, require_doc: str,
+                      without_keystore: str) -> tuple[Keystore, bool] | None:
+    """:func:`declare_keystore`, and the check that it holds a key for each of ``devices``: ``(keystore,
+    require_auth)``, or None without a keystore.
+
+    :raises NodeConfigError: as :func:`declare_keystore`, or a device without a key (``keystore``).
+    """
+    path, keystore, require = declare_keystore(node, path_doc=path_doc, require_doc=require_doc,
+                                               without_keystore=without_keystore)
     if keystore is None:
         return None
-    devices = [inverter_device(b) for b in plant_buses] + [meter_device(b) for b in load_buses]
     missing = keystore.missing(devices)
     if missing:
         raise config_error(node, "keystore", f"{path} has no key for {', '.join(missing)} (make a new one with "
                                              f"`pvq keys create`)")
-    return TelemetryVerifier.for_sources(keystore, plant_buses, load_buses, allow_untagged=not require)
+    return keystore, require
 
 
 def declare_meter_auth(node: Node, device: str) -> tuple[TelemetrySigner | None, BreakerAuthority, bool]:
@@ -244,18 +260,15 @@ def declare_agent_auth(node: Node, bus: int, plant_buses: list[int], area_meters
 
     :raises NodeConfigError: as :func:`declare_dispatcher_auth`.
     """
-    path, keystore, require = declare_keystore(
-        node, path_doc="keystore file with the keys of every plant and of the area's meters, absolute path ('' = "
-                       "none: nothing is signed or verified)",
+    held = _keystore_holding(
+        node, [inverter_device(b) for b in plant_buses] + [meter_device(b) for b in area_meters],
+        path_doc="keystore file with the keys of every plant and of the area's meters, absolute path ('' = none: "
+                 "nothing is signed or verified)",
         require_doc="refuse untagged agent messages and telemetry (needs a keystore)",
         without_keystore="the inverter would refuse every command")
-    if keystore is None:
+    if held is None:
         return None
-    devices = [inverter_device(b) for b in plant_buses] + [meter_device(b) for b in area_meters]
-    missing = keystore.missing(devices)
-    if missing:
-        raise config_error(node, "keystore", f"{path} has no key for {', '.join(missing)} (make a new one with "
-                                             f"`pvq keys create`)")
+    keystore, require = held
     peers = {b: keystore.key(inverter_device(b)) for b in plant_buses if b != bus}
     return AgentAuth(CommandSigner(keystore), ExchangeSigner(keystore.key(inverter_device(bus))),
                      ExchangeVerifier(peers, allow_untagged=not require),
@@ -268,17 +281,14 @@ def declare_substation_agent_auth(node: Node, plant_buses: list[int]) -> Substat
 
     :raises NodeConfigError: as :func:`declare_dispatcher_auth`.
     """
-    path, keystore, require = declare_keystore(
-        node, path_doc="keystore file with the keys of every plant and of the substation, absolute path ('' = "
-                       "none: nothing is signed or verified)",
+    held = _keystore_holding(
+        node, [inverter_device(b) for b in plant_buses] + [SUBSTATION_DEVICE],
+        path_doc="keystore file with the keys of every plant and of the substation, absolute path ('' = none: "
+                 "nothing is signed or verified)",
         require_doc="refuse untagged agent messages (needs a keystore)",
         without_keystore="the feeder would refuse every setpoint")
-    if keystore is None:
+    if held is None:
         return None
-    devices = [inverter_device(b) for b in plant_buses] + [SUBSTATION_DEVICE]
-    missing = keystore.missing(devices)
-    if missing:
-        raise config_error(node, "keystore", f"{path} has no key for {', '.join(missing)} (make a new one with "
-                                             f"`pvq keys create`)")
+    keystore, require = held
     return SubstationAgentAuth(CommandSigner(keystore), ExchangeVerifier(
         {b: keystore.key(inverter_device(b)) for b in plant_buses}, allow_untagged=not require))

@@ -10,7 +10,9 @@ On a radial feeder, with ``P_j``, ``Q_j`` the flows into bus ``j``'s subtree ove
     v_min^2 <= w <= v_max^2 at every bus (the substation's bounds too),  -q_max <= q_inv <= q_max
 
 minimising sum r (P_j^2 + Q_j^2) / w_0, the losses, with 1 / w_0 linearised about the first solution's losses
-(so that the substation voltage is raised as the exact OPF raises it). The flows and voltages are eliminated
+(so that the substation voltage is raised as the exact OPF raises it). With shunt conductance G (a transformer's
+magnetising losses, G w_0) the voltage is then set to minimise both (``radial.loss_minimising_w0``) and the Q
+solved once more at it. The flows and voltages are eliminated
 (affine in the injections on a tree), so the QP is over the plants' Q and ``w_0`` only; its matrices are built
 once for the network, each dispatch changes the linear term, the bounds and the voltage rows' limits (an
 unavailable plant is held at its fixed Q), and qpOASES (through casadi's ``conic``) solves it twice. Dropping the losses from the

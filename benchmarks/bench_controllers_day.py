@@ -81,9 +81,23 @@ def report(records: list[dict], hours: float, wall_s: float, before: str) -> str
                      f"{cell(r.get('solve_ms_mean'), '.2f')} | {cell(r.get('messages_sent'), ',d')} | "
                      f"{cell(r.get('wall_s'), '.0f')} | {result} |")
     lines += ["", "compute: the dispatcher's `solve_ms` per dispatch (the distributed controller's: its slowest "
-                  "agent's per dispatch); messages: the Qcmds, curves, setpoints and agent messages in the bag.",
-              SECTION_END, ""]
+                  "agent's per dispatch); messages: the Qcmds, curves, setpoints and agent messages in the bag.", ""]
+    lines += findings(records, base) + [SECTION_END, ""]
     return "\n".join(lines)
+
+
+def findings(records: list[dict], base: dict[str, float]) -> list[str]:
+    """A line per fault: how far each controller's losses are from the OPF's, and who violated the band."""
+    out = []
+    for fault, ref in base.items():
+        rows = [r for r in records if r["fault"] == fault and r["controller"] != "opf"
+                and r.get("energy_loss_kwh") is not None]
+        parts = [f"{r['controller']} {(r['energy_loss_kwh'] / ref - 1.0) * 100:+.2f} %" for r in rows]
+        violating = [f"{r['controller']} ({r['voltage_violation_pu_s']:.2f} pu.s)" for r in rows
+                     if (r.get("voltage_violation_pu_s") or 0.0) > 0.0]
+        out.append(f"- {fault}: against the OPF's {ref:.4f} kWh, " + ", ".join(parts) + "; outside 0.95-1.05 pu: "
+                   + (", ".join(violating) if violating else "none") + ".")
+    return out
 
 
 def main() -> int:

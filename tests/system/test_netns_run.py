@@ -126,13 +126,22 @@ def test_a_dispatcher_host_in_local_mode_is_no_host(tmp_path):
     assert plan.hosts == ("inverter_bus3", "inverter_bus5") and "opf_dispatcher" not in plan.node_names
 
 
+def _without_root() -> list[str]:
+    """A prefix that runs a command as a user other than root, whatever the folder the clone sits in: a new
+    user namespace (``unshare --user``: uid 65534 inside, no capabilities, files still opened as their owner),
+    so a clone in a 0700 home folder stays readable; [] when not root. Skips when neither works."""
+    if os.geteuid() != 0:
+        return []
+    if shutil.which("unshare") is not None:
+        probe = subprocess.run(["unshare", "--user", "id", "-u"], capture_output=True, text=True, timeout=30)
+        if probe.returncode == 0 and probe.stdout.strip() != "0":
+            return ["unshare", "--user"]
+    pytest.skip("root, and no user namespace (unshare --user) to drop root for this check")
+
+
 def test_refused_with_one_line_and_exit_2_without_root(tmp_path):
     out = tmp_path / "never"
-    argv = pvq_command("run", "multi_host", "--out", str(out), "--domain-id", str(domain_id()))
-    if os.geteuid() == 0:
-        if shutil.which("setpriv") is None:
-            pytest.skip("root, and no setpriv to drop root for this check")
-        argv = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", *argv]
+    argv = [*_without_root(), *pvq_command("run", "multi_host", "--out", str(out), "--domain-id", str(domain_id()))]
     done = subprocess.run(argv, capture_output=True, text=True, timeout=120, cwd="/")
     assert done.returncode == 2, done.stderr
     lines = done.stderr.strip().splitlines()

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import matplotlib
 
@@ -227,21 +227,67 @@ OBSERVABILITY_METRICS = (("loss_vs_perfect_pct", "losses vs perfect (%)"),
                          ("v_error_mean_pu", "mean |V error| (pu)"), ("load_error_mean_mw", "mean |P load error| (MW)"))
 
 
+def bar_axis_range(values: Sequence[float]) -> tuple[float, float] | None:
+    """The y range of a bar panel whose values would all look alike from zero: when every finite value has
+    one sign and their spread is under a quarter of the smallest magnitude, the range around them (a tenth of
+    the spread, at least 0.5 % of the values, either side); None = from zero, as bars usually are."""
+    finite = [v for v in values if math.isfinite(v)]
+    if len(finite) < 2 or not (all(v > 0 for v in finite) or all(v < 0 for v in finite)):
+        return None
+    low, high = min(finite), max(finite)
+    smallest = min(abs(low), abs(high))
+    if high - low >= 0.25 * smallest:
+        return None
+    margin = max(0.1 * (high - low), 0.005 * smallest)
+    return low - margin, high + margin
+
+
+def _bar_label(value: Any, failed: bool) -> str:
+    """What a bar says above it: its value, ``failed`` (the run failed: no value), ``n/a`` (not applicable
+    to it, e.g. no dispatcher's compute time) or ``no value``."""
+    if failed:
+        return "failed"
+    if value is None:
+        return "n/a"
+    if not isinstance(value, (int, float)) or not math.isfinite(value):
+        return "no value"
+    return f"{value:.4g}"
+
+
 def plot_bars(records: Sequence[dict], out_dir: str | Path, *, by: str, metrics: Sequence[tuple[str, str]],
               title: str, name: str) -> Path:
-    """Per metric, one bar group per value of ``by`` (in first-seen order), one bar per fault; a missing or
-    non-numeric value leaves its bar out. Written to ``out_dir/name``."""
+    """Per metric, one bar group per value of ``by`` (in first-seen order), one bar per fault, each labelled
+    with its value (or ``failed`` / ``n/a`` / ``no value``, where no bar is drawn: a zero bar says 0). A panel
+    whose values would look alike from zero is drawn around them (:func:`bar_axis_range`) and says so in its
+    label. Written to ``out_dir/name``."""
     groups = list(dict.fromkeys(str(r[by]) for r in records))
     faults = list(dict.fromkeys(str(r["fault"]) for r in records))
     fig, axes = plt.subplots(len(metrics), 1, figsize=(max(6.0, 1.3 * len(groups) + 2.0), 9.0), sharex=True)
     width = 0.8 / max(1, len(faults))
     for ax, (key, label) in zip(axes, metrics):
+        drawn: list[tuple[float, Any, bool]] = []
         for j, fault in enumerate(faults):
             values = []
-            for g in groups:
-                value = next((r.get(key) for r in records if str(r[by]) == g and r["fault"] == fault), None)
-                values.append(value if isinstance(value, (int, float)) else math.nan)
+            for k, g in enumerate(groups):
+                record = next((r for r in records if str(r[by]) == g and r["fault"] == fault), None)
+                value = record.get(key) if record is not None else math.nan
+                number = value if isinstance(value, (int, float)) and math.isfinite(value) else math.nan
+                values.append(number)
+                drawn.append((k - 0.4 + width * (j + 0.5), value, bool(record and record.get("failed"))))
             ax.bar([k - 0.4 + width * (j + 0.5) for k in range(len(groups))], values, width, label=fault)
+        span = bar_axis_range([v for _, v, _ in drawn if isinstance(v, (int, float))])
+        if span is not None:
+            ax.set_ylim(*span)
+            label += " (axis not from 0)"
+        low, high = ax.get_ylim()
+        ax.set_ylim(low, high + 0.18 * (high - low))                   # room for the labels above the bars
+        bottom = low if span is not None else 0.0
+        for x, value, failed in drawn:
+            number = value if isinstance(value, (int, float)) and math.isfinite(value) else None
+            text = _bar_label(value, failed)
+            ax.text(x, number if number is not None else bottom, text, ha="center", va="bottom", rotation=90,
+                    fontsize="xx-small", color="black" if number is not None else "tab:red",
+                    style="normal" if number is not None else "italic")
         ax.set_ylabel(label, fontsize="small")
         ax.grid(True, axis="y", alpha=0.3)
     axes[0].legend(title="fault", fontsize="small")

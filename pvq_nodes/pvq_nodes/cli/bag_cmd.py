@@ -40,6 +40,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="numeric field of the last --topic, '.'-separated (repeatable; default: every "
                         "numeric field outside the header)")
     p.add_argument("--out", default=None, help="PNG file to write (default: <bag>.png next to the bag)")
+    p.add_argument("--time", choices=("stamp", "receive"), default="stamp",
+                   help="x axis: the messages' header stamps, sim time (default; receive time for a topic without "
+                        "stamps), or the receive time since the start of the bag")
     p.set_defaults(func=cmd_bag_plot)
 
 
@@ -151,18 +154,10 @@ def _numeric_leaves(value: Any, prefix: str) -> list[str]:
     return paths
 
 
-def _field_value(msg: Any, path: str) -> Any:
-    value = msg
-    for name in path.split("."):
-        value = getattr(value, name)
-    return value
-
-
 @verb
 def cmd_bag_plot(args: argparse.Namespace) -> int:
-    """``pvq bag plot``: one panel per (topic, field), x = receive time since the start of the bag."""
-    import numpy
-
+    """``pvq bag plot``: one panel per (topic, field), x = sim time (the header stamps) or receive time."""
+    from pvq_nodes.report.bag_plot import PanelError, draw_panels, field_panel
     from pvq_nodes.ros.bag import read_bag_info, read_messages
     from pvq_nodes.ros.echo import FieldPathError, select_field
 
@@ -179,7 +174,7 @@ def cmd_bag_plot(args: argparse.Namespace) -> int:
     for message, reader in read_messages(info.path, topics):
         samples[message.topic].append((message.timestamp_ns, reader.deserialize(message.rawdata, message.msgtype)))
 
-    panels: list[tuple[str, str, numpy.ndarray, numpy.ndarray, list[str]]] = []
+    panels = []
     for topic, fields in args.series:
         rows = samples[topic]
         if not rows:
@@ -190,46 +185,14 @@ def cmd_bag_plot(args: argparse.Namespace) -> int:
         for path in wanted:
             try:
                 select_field(rows[0][1], [p for p in path.split(".") if p])
-            except FieldPathError as exc:
-                raise CliError(f"topic {topic}: {exc}") from None
-            values = [_field_value(msg, path) for _, msg in rows]
-            times_s = numpy.array([(t - info.start_ns) * 1e-9 for t, _ in rows])
-            first = values[0]
-            if isinstance(first, numpy.ndarray):
-                if first.dtype.kind not in "biuf":
-                    raise CliError(f"topic {topic}: field {path} is not numeric ({first.dtype})")
-                width = max(len(v) for v in values)
-                data = numpy.full((len(values), width), numpy.nan)
-                for k, v in enumerate(values):
-                    data[k, :len(v)] = v
-                labels = [f"{path}[{i}]" for i in range(width)]
-            elif isinstance(first, (bool, int, float, numpy.number, numpy.bool_)):
-                data = numpy.array(values, dtype=float).reshape(-1, 1)
-                labels = [path]
-            else:
-                raise CliError(f"topic {topic}: field {path} is not numeric ({type(first).__name__})")
-            panels.append((topic, path, times_s, data, labels))
-
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+                panels.append(field_panel(topic, path, rows, info.start_ns, time=args.time))
+            except (FieldPathError, PanelError) as exc:
+                raise CliError(f"topic {topic}: {exc}" if isinstance(exc, FieldPathError) else str(exc)) from None
 
     out = Path(args.out) if args.out else info.path.parent / f"{info.path.name}.png"
-    fig, axes = plt.subplots(len(panels), 1, sharex=True, squeeze=False, figsize=(9, 2.2 * len(panels) + 0.8))
-    for ax, (topic, path, times_s, data, labels) in zip(axes[:, 0], panels):
-        for column, label in enumerate(labels):
-            ax.plot(times_s, data[:, column], label=label, linewidth=1.0)
-        ax.set_title(f"{topic}  {path}", fontsize=9)
-        ax.grid(True, alpha=0.3)
-        if 1 < len(labels) <= 12:
-            ax.legend(fontsize=7, loc="best")
-    axes[-1, 0].set_xlabel("receive time since the start of the bag (s)")
-    fig.tight_layout()
     try:
-        fig.savefig(out, dpi=110)
+        draw_panels(panels, out)
     except OSError as exc:
         raise RosToolError(f"cannot write {out}: {exc}") from None
-    finally:
-        plt.close(fig)
     write(f"wrote {out}\n")
     return 0

@@ -433,8 +433,35 @@ def _report(plan: RunPlan, result: RunResult, *, plots: bool, stream: TextIO | N
                                         duration_s=scenario.duration_s, profile_at_s=scenario.profile_at_s)
         else:
             result.figures = plot_run(series, plan.out_dir, title=scenario.name, duration_s=scenario.duration_s,
-                                      substation_bus=substation)
+                                      substation_bus=substation, marks=run_marks(scenario, series))
     result.series = series
+
+
+def run_marks(scenario: Scenario, series: Any) -> Any:
+    """What a run's figures mark (:class:`pvq_nodes.report.plots.RunMarks`): the scenario's breaker operations,
+    the dispatches in the bag, the link faults' windows (links sharing a window are named together) and the
+    case's voltage band."""
+    from pvq_nodes.report.plots import RunMarks
+
+    at: dict[float, list[str]] = {}
+    for op in sorted((op for ld in scenario.loads for op in ld.schedule), key=lambda op: float(op.at_s)):
+        at.setdefault(float(op.at_s), []).append(f"{op.breaker} {op.action.value}")
+    breakers = [(t, ", ".join(labels)) for t, labels in at.items()]
+    dispatch_s = sorted({c.t_s for samples in series.commands.values() for c in samples})
+    windows: dict[tuple[float, float, str], list[str]] = {}
+    for imp in scenario.link_faults.links:
+        for outage in imp.outages:
+            windows.setdefault((float(outage.from_s), float(outage.to_s), "cut"), []).append(imp.link)
+        if imp.loss_pct > 0.0 or imp.latency_s > 0.0:
+            what = f"{imp.loss_pct:g} % lost" if imp.loss_pct > 0.0 else f"+{imp.latency_s:g} s"
+            end = float(imp.to_s) if imp.to_s is not None else float(scenario.duration_s)
+            windows.setdefault((float(imp.from_s), end, what), []).append(imp.link)
+    faults = tuple((t0, t1, f"{', '.join(dict.fromkeys(links)) if len(set(links)) <= 2 else f'{len(set(links))} links'}"
+                    f" {what}") for (t0, t1, what), links in sorted(windows.items()))
+    buses = [b for b in scenario.case.buses if b.number != scenario.case.slack_bus.number] or list(scenario.case.buses)
+    band = (min(b.v_min_pu for b in buses), max(b.v_max_pu for b in buses))
+    return RunMarks(breaker_events=tuple(breakers), dispatch_s=tuple(dispatch_s), fault_windows=faults,
+                    v_band_pu=band)
 
 
 def _pace_record(scenario: Scenario) -> dict[str, Any]:

@@ -8,6 +8,7 @@ load convention for loads.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -18,7 +19,8 @@ import matplotlib.pyplot as plt  # noqa: E402 - the backend must be chosen first
 
 from .summary import RunSeries  # noqa: E402
 
-__all__ = ["plot_bars", "plot_controllers", "plot_experiment", "plot_objective", "plot_observability", "plot_run"]
+__all__ = ["RunMarks", "plot_bars", "plot_controllers", "plot_experiment", "plot_objective", "plot_observability",
+           "plot_run"]
 
 _DPI = 110
 _SIZE_IN = (8.0, 4.0)
@@ -52,9 +54,43 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
+@dataclass(frozen=True)
+class RunMarks:
+    """What a run's figures mark besides the data: breaker operations (a dash-dot line and its label), dispatch
+    ticks (ticks along the bottom; left out beyond :data:`MAX_TICKS`), fault windows (shaded, labelled) and, on
+    the voltage figure, the band (dashed)."""
+
+    breaker_events: tuple[tuple[float, str], ...] = ()
+    dispatch_s: tuple[float, ...] = ()
+    fault_windows: tuple[tuple[float, float, str], ...] = ()
+    v_band_pu: tuple[float, float] | None = None
+
+
+#: more dispatch ticks than this are not drawn (they would fill the axis)
+MAX_TICKS = 200
+
+
+def _mark(ax: Any, marks: RunMarks | None) -> None:
+    if marks is None:
+        return
+    for k, (t0, t1, label) in enumerate(marks.fault_windows):
+        ax.axvspan(t0, t1, color="tab:orange", alpha=0.15, linewidth=0, label="fault" if k == 0 else None)
+        ax.text(t0, 0.01, f" {label}", transform=ax.get_xaxis_transform(), va="bottom", fontsize="xx-small",
+                color="tab:orange")
+    for k, (t, label) in enumerate(marks.breaker_events):
+        ax.axvline(t, color="tab:red", linestyle="-.", linewidth=0.8, label="breaker" if k == 0 else None)
+        ax.text(t, 0.98, f"{label} ", transform=ax.get_xaxis_transform(), rotation=90, va="top", ha="right",
+                fontsize="xx-small", color="tab:red")
+    if 0 < len(marks.dispatch_s) <= MAX_TICKS:
+        ax.plot(marks.dispatch_s, [0.0] * len(marks.dispatch_s), "|", color="grey", markersize=6,
+                transform=ax.get_xaxis_transform(), label="dispatch")
+
+
 def plot_run(series: RunSeries, out_dir: str | Path, *, title: str = "", duration_s: float | None = None,
-             substation_bus: int | None = None) -> list[Path]:
-    """Write the figures of one run into ``out_dir``; returns their paths (a figure without data is skipped)."""
+             substation_bus: int | None = None, marks: RunMarks | None = None) -> list[Path]:
+    """Write the figures of one run into ``out_dir``; returns their paths (a figure without data is skipped).
+    Samples are drawn as steps (a sample holds until the next); ``marks`` adds breaker operations, dispatch
+    ticks, fault windows and the voltage band."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     prefix = f"{title}: " if title else ""
@@ -68,8 +104,8 @@ def plot_run(series: RunSeries, out_dir: str | Path, *, title: str = "", duratio
         cap = [math.sqrt(max(0.0, s.s_rating_mva ** 2 - s.p_mw ** 2)) for s in samples]
         ax.plot(t, cap, ":", color="grey", linewidth=1, label="±sqrt(S²-P²)")
         ax.plot(t, [-c for c in cap], ":", color="grey", linewidth=1)
-        ax.plot(t, [s.p_mw for s in samples], label=f"P{bus}")
-        ax.plot(t, [s.q_mvar for s in samples], label=f"Q{bus}")
+        ax.plot(t, [s.p_mw for s in samples], label=f"P{bus}", drawstyle="steps-post")
+        ax.plot(t, [s.q_mvar for s in samples], label=f"Q{bus}", drawstyle="steps-post")
         commands = series.commands.get(bus, [])
         values = [s.p_mw for s in samples] + [s.q_mvar for s in samples]
         if commands:
@@ -80,6 +116,7 @@ def plot_run(series: RunSeries, out_dir: str | Path, *, title: str = "", duratio
         else:
             ax.plot(t, [s.q_cmd_mvar for s in samples], "--", label=f"Qcmd{bus} (in force)")
         ax.set_ylim(*_limits(values, -1.0, 1.0))
+        _mark(ax, marks)
         ax.legend(loc="lower right", fontsize="small", ncol=4)
         written.append(_save(fig, out / f"inverter_bus{bus}.png"))
 
@@ -88,9 +125,10 @@ def plot_run(series: RunSeries, out_dir: str | Path, *, title: str = "", duratio
             continue
         t = [s.t_s for s in samples]
         fig, ax = _axes(f"{prefix}load at Bus{bus}", f"Bus{bus} load (MW & Mvar)", duration_s)
-        ax.plot(t, [s.p_mw for s in samples], label=f"P{bus}")
-        ax.plot(t, [s.q_mvar for s in samples], label=f"Q{bus}")
+        ax.plot(t, [s.p_mw for s in samples], label=f"P{bus}", drawstyle="steps-post")
+        ax.plot(t, [s.q_mvar for s in samples], label=f"Q{bus}", drawstyle="steps-post")
         ax.set_ylim(*_limits([s.p_mw for s in samples] + [s.q_mvar for s in samples], -2.0, 10.0))
+        _mark(ax, marks)
         ax.legend(loc="upper right", fontsize="small")
         written.append(_save(fig, out / f"load_bus{bus}.png"))
 
@@ -100,15 +138,22 @@ def plot_run(series: RunSeries, out_dir: str | Path, *, title: str = "", duratio
         where = f"Bus{substation_bus}" if substation_bus is not None else "the substation"
         fig, ax = _axes(f"{prefix}reactive power supplied by the utility at {where}", "reactive power (Mvar)",
                         duration_s)
-        ax.plot(t, q, label=f"Q{substation_bus if substation_bus is not None else ''}")
+        ax.plot(t, q, label=f"Q{substation_bus if substation_bus is not None else ''}", drawstyle="steps-post")
         ax.set_ylim(*_limits(q, -6.0, 6.0))
+        _mark(ax, marks)
         ax.legend(loc="upper right", fontsize="small")
         written.append(_save(fig, out / "utility_q.png"))
 
         fig, ax = _axes(f"{prefix}bus voltages", "voltage magnitude (pu)", duration_s)
         buses = series.grid[-1].bus
         for k, bus in enumerate(buses):
-            ax.plot(t, [s.v_pu[k] if k < len(s.v_pu) else math.nan for s in series.grid], label=f"Bus{bus}")
+            ax.plot(t, [s.v_pu[k] if k < len(s.v_pu) else math.nan for s in series.grid], label=f"Bus{bus}",
+                    drawstyle="steps-post")
+        if marks is not None and marks.v_band_pu is not None:
+            for k, limit in enumerate(marks.v_band_pu):
+                ax.axhline(limit, color="black", linestyle="--", linewidth=0.8,
+                           label=f"band {marks.v_band_pu[0]:g}-{marks.v_band_pu[1]:g} pu" if k == 0 else None)
+        _mark(ax, marks)
         ax.legend(loc="best", fontsize="small", ncol=min(len(buses), 3))
         written.append(_save(fig, out / "bus_voltages.png"))
     return written

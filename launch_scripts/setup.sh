@@ -29,6 +29,27 @@ for arg in "$@"; do
 done
 
 say() { [ "$QUIET" = 1 ] || echo "pvq setup: $*" >&2; }
+# a slow step is said even with --quiet, so that a first run is not minutes of silence
+DID_WORK=0
+step() { DID_WORK=1; echo "pvq setup: $*" >&2; }
+# pip's "Location ... is ignored" lines are this machine's index configuration (folders it names that do not
+# exist), not errors: they are counted, not shown
+quiet_pip() {  # quiet_pip ARGS...: pip, its noise filtered; returns pip's status
+  local hidden status
+  hidden="$(mktemp)"
+  set +e
+  "$VENV/bin/python" -m pip "$@" 2>&1 | awk -v out="$hidden" '
+    /^WARNING: Location .* is ignored: it is neither a file nor a directory\.$/ { n++; next }
+    { print > "/dev/stderr" }
+    END { print n + 0 > out }'
+  status="${PIPESTATUS[0]}"
+  set -e
+  [ "$(cat "$hidden" 2>/dev/null || echo 0)" = 0 ] ||
+    say "($(cat "$hidden") lines of pip's 'Location ... is ignored' notes hidden: this machine's index configuration)"
+  rm -f "$hidden"
+  return "$status"
+}
+STARTED=$SECONDS
 die() { echo "pvq setup: error: $*" >&2; exit 1; }
 hash_of() { cat "$@" 2>/dev/null | sha256sum | cut -d' ' -f1; }
 
@@ -53,7 +74,7 @@ if [ "${#missing[@]}" -gt 0 ]; then
   if [ "$(id -u)" != 0 ]; then
     die "missing system packages: ${missing[*]}; install them (apt-get install ${missing[*]}) or run as root"
   fi
-  say "installing system packages: ${missing[*]}"
+  step "installing system packages: ${missing[*]}"
   export DEBIAN_FRONTEND=noninteractive
   apt-get update -qq >/dev/null
   apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
@@ -78,7 +99,7 @@ fi
 
 # ---- 2. virtual environment with pinned requirements ----------------------------------------------
 if [ ! -x "$VENV/bin/python" ]; then
-  say "creating $VENV with $PY"
+  step "creating $VENV with $PY"
   "$PY" -m venv "$VENV"
 fi
 mkdir -p "$STAMPS"
@@ -88,9 +109,8 @@ for req in "${req_files[@]}"; do
   name="$(basename "$req")"
   want="$(hash_of "$req")"
   if [ "$(cat "$STAMPS/$name" 2>/dev/null)" != "$want" ]; then
-    say "installing $(basename "$req") into .venv (a few minutes on a fresh machine)"
-    "$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-input -r "$req" \
-      || die "pip could not install $req"
+    step "installing $(basename "$req") into .venv (a few minutes on a fresh machine)"
+    quiet_pip install -q --disable-pip-version-check --no-input -r "$req" || die "pip could not install $req"
     echo "$want" > "$STAMPS/$name"
   fi
 done
@@ -115,7 +135,7 @@ ws_inputs=("$ROOT"/msgs_schemas/pvq_msgs/CMakeLists.txt "$ROOT"/msgs_schemas/pvq
            "$ROOT"/pvq_nodes/setup.py "$ROOT"/pvq_nodes/setup.cfg "$ROOT"/pvq_nodes/package.xml)
 want="$(hash_of "${ws_inputs[@]}")"
 if [ "$(cat "$STAMPS/colcon" 2>/dev/null)" != "$want" ] || [ ! -d "$WS/install/pvq_msgs" ]; then
-  say "building the colcon workspace ros2_ws"
+  step "building the colcon workspace ros2_ws (about a minute)"
   (
     cd "$WS"
     export PATH="$VENV/bin:$PATH"
@@ -168,4 +188,4 @@ if [ "$(cat "$STAMPS/check" 2>/dev/null)" != "$want$(hash_of "${req_files[@]}")"
     || die "the environment does not import (rclpy, casadi, pvq_msgs, pvq_nodes)"
   echo "$want$(hash_of "${req_files[@]}")" > "$STAMPS/check"
 fi
-say "ready: $VENV/bin/pvq"
+if [ "$DID_WORK" = 1 ]; then step "ready in $((SECONDS - STARTED)) s: $VENV/bin/pvq"; else say "ready: $VENV/bin/pvq"; fi

@@ -42,6 +42,11 @@ NODE_NAME = "scenario_clock"
 PROGRESS_PERIOD_NS = 100_000_000       # /scenario/progress every 0.1 s of sim time
 MIN_WALL_PERIOD_S = 0.001              # the pacing timer never runs faster than 1 kHz (Python callbacks)
 WAIT_POLL_S = 0.02                     # how often the subscriber count is checked before the start
+#: Real time: once every expected subscriber is matched, the clock holds t = 0 this long (wall s) before it
+#: starts, re-sending t = 0. The count is the writers' side of each match; a reader can take some hundred ms
+#: more to match the writer, and meanwhile drops the best-effort samples (a plant that started its telemetry
+#: at 0.17 s, 93 of 100 samples recorded). Not in lock-step, whose settle reports are both sides'.
+START_GRACE_S = 0.5
 END_LINGER_S = 0.2                     # wall time between the last clock sample and the exit
 
 
@@ -119,6 +124,7 @@ class ScenarioClockNode(Node):
                                           wait_s=settle_s, publish_time=self._publish)
             return
         self._created_ns = self._wall.now().nanoseconds
+        self._complete_ns: int | None = None          # when every expected subscriber was first matched
         self._start_ns: int | None = None      # wall time of sim t = 0 (moved by each dilation)
         self._origin_ns: int | None = None     # wall time of the start (never moved): the lag's reference
         wall_period_s = max(clock_step_s / self._rtf, MIN_WALL_PERIOD_S)
@@ -161,18 +167,28 @@ class ScenarioClockNode(Node):
         return max(len(subscribers) - unmatched, 0)
 
     def on_wait_timer(self) -> None:
-        """Before the start: start once enough subscribers are there, or when the wait times out."""
+        """Before the start: start once enough subscribers have been there for :data:`START_GRACE_S`, or when
+        the wait times out."""
         count = self.other_subscribers()
-        waited_s = (self._wall.now().nanoseconds - self._created_ns) / NS_PER_S
+        now_ns = self._wall.now().nanoseconds
+        waited_s = (now_ns - self._created_ns) / NS_PER_S
         if count < self._expected_subscribers and waited_s < self._wait_s:
+            self._complete_ns = None
             return
+        if count >= self._expected_subscribers and waited_s < self._wait_s:
+            if self._complete_ns is None:
+                self._complete_ns = now_ns
+            if (now_ns - self._complete_ns) / NS_PER_S < START_GRACE_S:
+                self._publish(0)                # t = 0 again, for the readers still matching
+                return
         self._wait_timer.cancel()
         if count < self._expected_subscribers:
             self.get_logger().warning(
                 f"only {count} of {self._expected_subscribers} /clock subscriber(s) after {waited_s:.1f} s; "
                 f"starting anyway")
         else:
-            self.get_logger().info(f"{count} /clock subscriber(s) after {waited_s:.2f} s; starting at t = 0")
+            self.get_logger().info(f"{count} /clock subscriber(s) after {waited_s:.2f} s (t = 0 held {START_GRACE_S:g} s "
+                                   f"once all were matched); starting at t = 0")
         self._start_ns = self._origin_ns = self._wall.now().nanoseconds
         self._publish(0)
         self._pace_timer.reset()

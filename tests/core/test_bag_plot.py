@@ -23,6 +23,13 @@ class Header:
 
 
 @dataclass
+class Telemetry:
+    header: Header
+    bus: int
+    auth_tag: np.ndarray
+
+
+@dataclass
 class State:
     header: Header
     bus: np.ndarray
@@ -57,6 +64,12 @@ def test_sim_time_from_stamps_and_buses_name_the_lines():
     assert panel.data.shape == (3, 3) and panel.data[2, 2] == pytest.approx(0.96)
     loads = field_panel("/estimator/state", "load_p_mw", rows(), start_ns=5_000_000_000)
     assert loads.labels == ("bus 4", "bus 6") and loads.ylabel == "load_p_mw (MW)"
+
+
+def test_a_scalar_bus_field_names_no_array():
+    sample = Telemetry(Header(Stamp(0, 20_000_000)), 5, np.array([1, 2, 3], dtype=np.uint8))
+    panel = field_panel("/inverter/bus5/telemetry", "auth_tag", [(0, sample)], start_ns=0)
+    assert panel.labels == ("auth_tag[0]", "auth_tag[1]", "auth_tag[2]")
 
 
 def test_receive_time_when_asked_or_when_there_are_no_stamps():

@@ -68,7 +68,8 @@ def _bus_labels(msg: Any, path: str, width: int) -> list[str] | None:
     parent = _value(msg, path.rsplit(".", 1)[0]) if "." in path else msg
     for candidate in (("load_bus",) if name.startswith("load_") else ()) + ("bus", "area_bus"):
         buses = getattr(parent, candidate, None)
-        if buses is not None and candidate != name and len(buses) == width:
+        if (candidate != name and hasattr(buses, "__len__") and not isinstance(buses, (str, bytes))
+                and len(buses) == width):
             return [f"bus {int(b)}" for b in buses]
     return None
 

@@ -19,8 +19,10 @@ COMMAND_MODULES = (
     "pvq_nodes.cli.case_cmd",      # case import
     "pvq_nodes.cli.keys_cmd",      # keys create, keys show, keys check
     "pvq_nodes.cli.breaker_cmd",   # breaker (signed breaker operations)
-    "pvq_nodes.cli.topic_cmd",     # topic list, topic echo, topic hz
+    "pvq_nodes.cli.topic_cmd",     # topic list, topic info, topic echo, topic pub, topic hz
     "pvq_nodes.cli.node_cmd",      # node list
+    "pvq_nodes.cli.param_cmd",     # param list, param get
+    "pvq_nodes.cli.service_cmd",   # service list, service call
     "pvq_nodes.cli.bag_cmd",       # bag info, bag echo, bag plot
     "pvq_nodes.cli.experiment_cmd",
     "pvq_nodes.cli.controller_cmd",  # controller new
@@ -28,7 +30,7 @@ COMMAND_MODULES = (
 
 
 #: Commands that join the ROS graph of the domain they are started in (``ROS_DOMAIN_ID``, checked first).
-GRAPH_COMMANDS = ("topic", "node", "breaker")
+GRAPH_COMMANDS = ("topic", "node", "param", "service", "breaker")
 
 
 class CliError(Exception):

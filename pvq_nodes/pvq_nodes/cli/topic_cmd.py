@@ -1,4 +1,4 @@
-"""``pvq topic list``, ``pvq topic echo`` and ``pvq topic hz``: the ``ros2 topic`` verbs, without ros2cli.
+"""``pvq topic list``, ``info``, ``echo``, ``pub`` and ``hz``: the ``ros2 topic`` verbs, without ros2cli.
 
 ``echo`` prints exactly what ``ros2 topic echo`` prints (:mod:`pvq_nodes.ros.echo`); its QoS starts from
 ``sensor_data`` and adapts to the publishers unless a ``--qos-*`` option is given. Deviation from ros2: a
@@ -20,9 +20,10 @@ from pvq_nodes.cli import CliError
 
 from .ros_tool import (DEFAULT_DISCOVERY_TIMEOUT_S, RosToolError, add_command, add_format_arguments,
                        add_spin_time, check_filter_on, echo_filter, echo_options, non_negative_float,
-                       positive_float, positive_int, verb, write)
+                       non_negative_int, positive_float, positive_int, verb, write)
 
-__all__ = ["RateMonitor", "cmd_topic_echo", "cmd_topic_hz", "cmd_topic_list", "register"]
+__all__ = ["RateMonitor", "cmd_topic_echo", "cmd_topic_hz", "cmd_topic_info", "cmd_topic_list", "cmd_topic_pub",
+           "register"]
 
 DEFAULT_HZ_WINDOW = 10000
 QOS_PROFILES = ("sensor_data", "system_default", "default", "services_default", "parameters",
@@ -63,6 +64,37 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--qos-depth", type=positive_int, default=None, help="override the queue depth")
     p.set_defaults(func=cmd_topic_echo)
 
+    p = topic_verbs.add_parser("info", help="a topic's type and its publishers and subscriptions (like ros2 "
+                                            "topic info)")
+    p.add_argument("topic_name", help="topic to describe, e.g. /grid/state")
+    p.add_argument("-v", "--verbose", action="store_true",
+                   help="each endpoint's node, GID and QoS profile (what a subscriber must match)")
+    p.add_argument("--discovery-timeout", type=non_negative_float, default=DEFAULT_DISCOVERY_TIMEOUT_S,
+                   help=f"seconds to wait for the topic (default {DEFAULT_DISCOVERY_TIMEOUT_S:g})")
+    p.set_defaults(func=cmd_topic_info)
+
+    p = topic_verbs.add_parser("pub", help="publish messages to a topic (like ros2 topic pub)")
+    p.add_argument("topic_name", help="topic to publish to, e.g. /test/setpoint")
+    p.add_argument("message_type", help="type of the messages, e.g. pvq_msgs/msg/VoltageSetpoint")
+    p.add_argument("values", nargs="?", default="{}", help="the message's fields in YAML, e.g. '{v_pu: 1.02}' "
+                                                            "(default: every field at its default)")
+    p.add_argument("-r", "--rate", type=positive_float, default=1.0, help="publishing rate, Hz (default 1)")
+    p.add_argument("-1", "--once", action="store_true", help="publish one message and exit")
+    p.add_argument("-t", "--times", type=positive_int, default=None, help="publish this many messages and exit")
+    p.add_argument("-w", "--wait-matching-subscriptions", type=non_negative_int, default=None,
+                   help="wait for this many matching subscriptions before the first message (default 1 with "
+                        "--once or --times, else 0)")
+    p.add_argument("-p", "--print", dest="print_nth", type=non_negative_int, default=1,
+                   help="print every N-th message published (0: none; default 1)")
+    p.add_argument("--discovery-timeout", type=non_negative_float, default=DEFAULT_DISCOVERY_TIMEOUT_S,
+                   help=f"seconds to wait for the subscriptions (default {DEFAULT_DISCOVERY_TIMEOUT_S:g})")
+    p.add_argument("--qos-profile", choices=QOS_PROFILES, default="default",
+                   help="QoS preset (default: default, reliable and volatile, as ros2 topic pub)")
+    p.add_argument("--qos-reliability", choices=RELIABILITY_CHOICES, default=None, help="override the reliability")
+    p.add_argument("--qos-durability", choices=DURABILITY_CHOICES, default=None, help="override the durability")
+    p.add_argument("--qos-depth", type=positive_int, default=None, help="override the queue depth")
+    p.set_defaults(func=cmd_topic_pub)
+
     p = topic_verbs.add_parser("hz", help="print the receive rate of a topic (like ros2 topic hz)")
     p.add_argument("topic_name", help="topic to measure")
     p.add_argument("--window", "-w", dest="window_size", type=positive_int, default=DEFAULT_HZ_WINDOW,
@@ -87,6 +119,83 @@ def cmd_topic_list(args: argparse.Namespace) -> int:
         return 0
     lines = [f"{name} [{', '.join(types)}]" if args.show_types else name for name, types in topics]
     write("".join(f"{line}\n" for line in lines))
+    return 0
+
+
+@verb
+def cmd_topic_info(args: argparse.Namespace) -> int:
+    """``pvq topic info``: the type and the endpoint counts, as ``ros2 topic info`` prints them; ``-v`` adds
+    every endpoint (node, GID, QoS)."""
+    from pvq_nodes.ros.graph import (TopicNotFoundError, expand_topic, query_node, settled, topic_types,
+                                     wait_for_topic_type)
+    with query_node() as node:
+        topic = expand_topic(node, args.topic_name)
+        try:
+            wait_for_topic_type(node, topic, args.discovery_timeout)
+        except TopicNotFoundError as exc:
+            raise RosToolError(f"{exc}; {missing_topic_hint()}") from None
+        publishers, subscriptions = settled(
+            lambda: (list(node.get_publishers_info_by_topic(topic)),
+                     [s for s in node.get_subscriptions_info_by_topic(topic)
+                      if s.node_name != node.get_name()]), 0.0)
+        types = topic_types(node, topic)
+    lines = [f"Type: {', '.join(types)}"]
+    if args.verbose:
+        lines += ["", f"Publisher count: {len(publishers)}", ""]
+        lines += [f"{info}\n" for info in publishers]
+        lines += [f"Subscription count: {len(subscriptions)}", ""]
+        lines += [f"{info}\n" for info in subscriptions]
+    else:
+        lines += [f"Publisher count: {len(publishers)}", f"Subscription count: {len(subscriptions)}"]
+    write("\n".join(lines).rstrip("\n") + "\n")
+    return 0
+
+
+@verb
+def cmd_topic_pub(args: argparse.Namespace) -> int:
+    """``pvq topic pub``: build the message from the YAML values and publish it at ``--rate``, printing each
+    as ``ros2 topic pub`` does; ``--once`` / ``--times`` wait for a subscription first and for the reliable
+    ones' acknowledgements at the end."""
+    from rclpy.duration import Duration
+
+    from pvq_nodes.ros.graph import TopicTypeError, expand_topic, message_class, poll_until, query_node
+    from pvq_nodes.ros.msg_fields import MessageFieldError, message_from_yaml
+
+    try:
+        msg = message_from_yaml(message_class(args.message_type), args.values)
+    except (TopicTypeError, MessageFieldError) as exc:
+        raise CliError(str(exc)) from None
+    times = 1 if args.once else args.times
+    wait_for = args.wait_matching_subscriptions
+    if wait_for is None:
+        wait_for = 1 if times is not None else 0
+    qos, _ = _requested_qos(args)
+    if qos is None:
+        from rclpy.qos import QoSPresetProfiles
+
+        from pvq_nodes.ros.graph import copy_qos
+        qos = copy_qos(QoSPresetProfiles.get_from_short_key(args.qos_profile))
+    with query_node() as node:
+        topic = expand_topic(node, args.topic_name)
+        publisher = node.create_publisher(type(msg), topic, qos)
+        if wait_for and not poll_until(lambda: publisher.get_subscription_count() >= wait_for,
+                                       args.discovery_timeout):
+            raise RosToolError(f"{topic}: {publisher.get_subscription_count()} of {wait_for} matching "
+                               f"subscription(s) within {args.discovery_timeout:g} s; {missing_topic_hint()}")
+        write("publisher: beginning loop\n")
+        count = 0
+        period_s = 1.0 / args.rate
+        next_s = time.monotonic()
+        while times is None or count < times:
+            count += 1
+            publisher.publish(msg)
+            if args.print_nth and count % args.print_nth == 0:
+                write(f"publishing #{count}: {msg}\n\n")
+            if times is not None and count >= times:
+                break
+            next_s += period_s
+            time.sleep(max(0.0, next_s - time.monotonic()))
+        publisher.wait_for_all_acked(Duration(seconds=max(1.0, args.discovery_timeout)))
     return 0
 
 

@@ -10,7 +10,7 @@ import importlib
 import os
 import time
 from contextlib import contextmanager
-from typing import Callable, Iterator, Sequence, TypeVar
+from typing import Any, Callable, Iterator, Sequence, TypeVar
 
 import rclpy
 from rclpy.context import Context
@@ -104,11 +104,33 @@ def topic_names_and_types(node: Node, *, include_hidden: bool = False) -> list[t
                   if include_hidden or not topic_or_service_is_hidden(name))
 
 
+#: A graph query reads the discovery cache until it has not changed for this long (wall s) ...
+GRAPH_SETTLE_S = 1.0
+#: ... but for no longer than this after the spin time.
+GRAPH_SETTLE_LIMIT_S = 10.0
+
+
+def settled(read: Callable[[], T], spin_time_s: float, *, settle_s: float = GRAPH_SETTLE_S,
+            limit_s: float = GRAPH_SETTLE_LIMIT_S) -> T:
+    """``read()`` of the discovery cache once it has settled: after ``spin_time_s``, until it returned the same
+    for ``settle_s`` (or ``limit_s`` passed). Without a daemon a new participant learns the graph for a second
+    or so: a single look after 0.5 s saw 0 to 5 of a run's 9 nodes."""
+    time.sleep(max(0.0, spin_time_s))
+    last = read()
+    since = deadline = time.monotonic()
+    deadline += limit_s
+    while time.monotonic() < deadline and time.monotonic() - since < settle_s:
+        time.sleep(0.05)
+        now = read()
+        if now != last:
+            last, since = now, time.monotonic()
+    return last
+
+
 def collect_topics(node: Node, spin_time_s: float, *, include_hidden: bool = False
                    ) -> list[tuple[str, list[str]]]:
-    """Topics discovered after waiting ``spin_time_s`` for discovery (like ros2cli's direct node)."""
-    time.sleep(max(0.0, spin_time_s))
-    return topic_names_and_types(node, include_hidden=include_hidden)
+    """Topics discovered once discovery has settled (:func:`settled`)."""
+    return settled(lambda: topic_names_and_types(node, include_hidden=include_hidden), spin_time_s)
 
 
 def node_names(node: Node, *, include_hidden: bool = False) -> list[str]:
@@ -126,8 +148,8 @@ def node_names(node: Node, *, include_hidden: bool = False) -> list[str]:
 
 
 def collect_nodes(node: Node, spin_time_s: float, *, include_hidden: bool = False) -> list[str]:
-    time.sleep(max(0.0, spin_time_s))
-    return node_names(node, include_hidden=include_hidden)
+    """Nodes discovered once discovery has settled (:func:`settled`)."""
+    return settled(lambda: node_names(node, include_hidden=include_hidden), spin_time_s)
 
 
 def topic_types(node: Node, topic: str) -> list[str]:
@@ -217,3 +239,32 @@ def adapt_qos(base: QoSProfile, publishers: Sequence) -> tuple[QoSProfile, list[
 def sensor_data_qos() -> QoSProfile:
     """The ``sensor_data`` preset (best effort, keep last 5, volatile): ros2 echo's starting point."""
     return copy_qos(QoSPresetProfiles.SENSOR_DATA.value)
+
+
+class ServiceError(GraphError):
+    """A service that is not there or did not answer in time (the message names it)."""
+
+
+def call_service(node: Node, srv_type: Any, service: str, request: Any, timeout_s: float,
+                 executor: Any = None) -> Any:
+    """Call ``service`` once and return its response: wait up to ``timeout_s`` for the server, then as long
+    again for the answer, spinning ``executor`` (a single-threaded one over ``node`` when None).
+
+    :raises ServiceError: no server, or no answer, in time."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    if executor is None:
+        executor = SingleThreadedExecutor(context=node.context)
+        executor.add_node(node)
+    client = node.create_client(srv_type, service)
+    try:
+        ready = poll_until(lambda: (executor.spin_once(timeout_sec=0.02), client.service_is_ready())[1], timeout_s)
+        if not ready:
+            raise ServiceError(f"no {service} service within {timeout_s:g} s (ROS_DOMAIN_ID="
+                               f"{os.environ.get('ROS_DOMAIN_ID', '0')}; is the run on this domain?)")
+        future = client.call_async(request)
+        if not poll_until(lambda: (executor.spin_once(timeout_sec=0.02), future.done())[1], timeout_s):
+            raise ServiceError(f"{service} did not answer within {timeout_s:g} s")
+        return future.result()
+    finally:
+        node.destroy_client(client)

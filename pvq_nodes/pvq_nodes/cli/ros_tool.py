@@ -84,6 +84,19 @@ def add_command(subparsers: argparse._SubParsersAction, name: str, help_text: st
     return verbs
 
 
+def add_list_verb(verbs: argparse._SubParsersAction, things: str, func: Callable[[argparse.Namespace], int], *,
+                  hidden_help: str) -> argparse.ArgumentParser:
+    """The ``list`` verb of ``pvq topic`` / ``pvq service``, with ros2's options: ``-t/--show-types``,
+    ``-c/--count-<things>``, ``--include-hidden-<things>`` and ``--spin-time``."""
+    p = verbs.add_parser("list", help=f"list the {things} of the graph")
+    p.add_argument("-t", "--show-types", action="store_true", help=f"add the type of each {things[:-1]}")
+    p.add_argument("-c", f"--count-{things}", action="store_true", help=f"only print the number of {things}")
+    p.add_argument(f"--include-hidden-{things}", action="store_true", help=hidden_help)
+    add_spin_time(p)
+    p.set_defaults(func=func)
+    return p
+
+
 def add_spin_time(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--spin-time", type=non_negative_float, default=DEFAULT_SPIN_TIME_S,
                         help=f"seconds to wait for discovery (default {DEFAULT_SPIN_TIME_S})")

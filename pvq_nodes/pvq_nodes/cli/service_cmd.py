@@ -12,7 +12,7 @@ import importlib
 
 from pvq_nodes.cli import CliError
 
-from .ros_tool import (DEFAULT_DISCOVERY_TIMEOUT_S, RosToolError, add_command, add_spin_time, non_negative_float,
+from .ros_tool import (DEFAULT_DISCOVERY_TIMEOUT_S, RosToolError, add_command, add_list_verb, non_negative_float,
                        verb, write)
 
 __all__ = ["cmd_service_call", "cmd_service_list", "register", "service_class"]
@@ -21,11 +21,7 @@ __all__ = ["cmd_service_call", "cmd_service_list", "register", "service_class"]
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``service`` command to the ``pvq`` parser."""
     verbs = add_command(subparsers, "service", "list and call services (like ros2 service)")
-    p = verbs.add_parser("list", help="the services of the graph")
-    p.add_argument("-t", "--show-types", action="store_true", help="add the type of each service")
-    p.add_argument("--include-hidden-services", action="store_true", help="also the nodes' parameter services")
-    add_spin_time(p)
-    p.set_defaults(func=cmd_service_list)
+    add_list_verb(verbs, "services", cmd_service_list, hidden_help="also the nodes' parameter services")
     p = verbs.add_parser("call", help="call a service once and print its response")
     p.add_argument("service_name", help="service, e.g. /meter/bus4/operate_breaker")
     p.add_argument("service_type", help="its type, e.g. pvq_msgs/srv/OperateBreaker")
@@ -68,6 +64,9 @@ def cmd_service_list(args: argparse.Namespace) -> int:
         found = settled(lambda: sorted((n, list(t)) for n, t in node.get_service_names_and_types()), args.spin_time)
     shown = [(n, t) for n, t in found
              if args.include_hidden_services or not n.endswith(_PARAMETER_SERVICES)]
+    if args.count_services:
+        write(f"{len(shown)}\n")
+        return 0
     write("".join(f"{n} [{', '.join(t)}]\n" if args.show_types else f"{n}\n" for n, t in shown))
     return 0
 

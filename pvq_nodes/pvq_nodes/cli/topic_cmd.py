@@ -18,8 +18,8 @@ from typing import Any
 
 from pvq_nodes.cli import CliError
 
-from .ros_tool import (DEFAULT_DISCOVERY_TIMEOUT_S, RosToolError, add_command, add_format_arguments,
-                       add_spin_time, check_filter_on, echo_filter, echo_options, non_negative_float,
+from .ros_tool import (DEFAULT_DISCOVERY_TIMEOUT_S, RosToolError, add_command, add_format_arguments, add_list_verb,
+                       check_filter_on, echo_filter, echo_options, non_negative_float,
                        non_negative_int, positive_float, positive_int, verb, write)
 
 __all__ = ["RateMonitor", "cmd_topic_echo", "cmd_topic_hz", "cmd_topic_info", "cmd_topic_list", "cmd_topic_pub",
@@ -36,12 +36,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``topic`` command to the ``pvq`` parser."""
     topic_verbs = add_command(subparsers, "topic", "list, echo and measure topics (like ros2 topic)")
 
-    p = topic_verbs.add_parser("list", help="list the topics of the graph")
-    p.add_argument("-t", "--show-types", action="store_true", help="add the type of each topic")
-    p.add_argument("-c", "--count-topics", action="store_true", help="only print the number of topics")
-    p.add_argument("--include-hidden-topics", action="store_true", help="also list hidden topics")
-    add_spin_time(p)
-    p.set_defaults(func=cmd_topic_list)
+    add_list_verb(topic_verbs, "topics", cmd_topic_list, hidden_help="also list hidden topics")
 
     p = topic_verbs.add_parser("echo", help="print the messages of a topic (like ros2 topic echo)")
     p.add_argument("topic_name", help="topic to listen to, e.g. /grid/state")

@@ -1,6 +1,7 @@
 """The results API and its example notebook on a real run (issue 19): a lock-step thesis run over DDS, then
 every code cell of docs/examples/results.ipynb, as a user would run them; the notebook's energy equals the run's
-summary, and its tables equal the bag's."""
+summary, and its tables equal the bag's. The run writes its bag in sim time (``report.bag_log_time: sim``): each
+grid state's log time is the sim time it was taken at, within a step of its stamp."""
 
 from __future__ import annotations
 
@@ -10,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from pvq_nodes.report.summary import stamp_s
+from pvq_nodes.ros.bag import read_messages
 from tests.system.helpers import messages, run_pvq
 
 pytestmark = pytest.mark.ros
@@ -20,8 +23,8 @@ NOTEBOOK = Path(__file__).resolve().parents[2] / "docs" / "examples" / "results.
 def test_the_example_notebook_runs_on_a_real_run(tmp_path, monkeypatch):
     out = tmp_path / "run"
     env = dict(os.environ, ROS_DOMAIN_ID=str(184 + os.getpid() % 4))
-    done = run_pvq("run", "variable_load", "--pace", "lockstep", "--out", str(out), "--no-plots", timeout=300,
-                   env=env)
+    done = run_pvq("run", "variable_load", "--pace", "lockstep", "--out", str(out), "--no-plots",
+                   "--set", "report.bag_log_time=sim", timeout=300, env=env)
     assert done.returncode == 0, done.stderr[-3000:]
     monkeypatch.setenv("PVQ_RUN", str(out))
     monkeypatch.setenv("PVQ_FIGURE", str(tmp_path / "voltages.png"))
@@ -37,3 +40,6 @@ def test_the_example_notebook_runs_on_a_real_run(tmp_path, monkeypatch):
     grid = messages(out / "bag", "/grid/state")
     assert len(run.voltages_pu) == len(grid) and run.voltages_pu["bus 6"].iloc[-1] == pytest.approx(
         float(grid[-1].v_pu[list(grid[-1].bus).index(6)]))
+    logged = [(meta.timestamp_ns * 1e-9, stamp_s(reader.deserialize(meta.rawdata, meta.msgtype).header.stamp))
+              for meta, reader in read_messages(out / "bag", ["/grid/state"])]
+    assert logged and all(0.0 <= log_s - t_s <= 0.0200001 for log_s, t_s in logged), logged[:5]

@@ -54,6 +54,9 @@ class RecorderNode(Node):
         discovery_period_s = declare_double(
             self, "discovery_period_s", 0.5, "period of the search for new topics (steady clock)",
             min_value=0.01, max_value=60.0)
+        self._sim_log_time = declare_string(
+            self, "log_time", "receive", "the bag's log time: receive (each message's receive time, wall clock) or "
+            "sim (this node's sim time when it took the message)") == "sim"
         flush_period_s = declare_double(
             self, "flush_period_s", 1.0, "period of pushing buffered data to the file; 0 = only on close",
             min_value=0.0, max_value=3600.0)
@@ -187,11 +190,15 @@ class RecorderNode(Node):
                 self.get_logger().info(f"matched {topic}: {subscription.get_publisher_count()} publisher(s)")
 
     def on_message(self, topic: str, data: bytes, info: dict) -> None:
-        """Write one raw message, stamped with its receive time and its source timestamp (wall clock, ns)."""
+        """Write one raw message, stamped with its receive time (or, with ``log_time`` sim, this node's sim time)
+        and its source timestamp (wall clock, ns)."""
         if self._bag is None or not self._bag.is_open:
             return
         timestamp_ns = int(info.get("received_timestamp") or 0) or time.time_ns()
         source_ns = int(info.get("source_timestamp") or 0) or None
+        if self._sim_log_time:             # report.bag_log_time: sim (the DDS source time stays publish_time)
+            source_ns = source_ns or timestamp_ns
+            timestamp_ns = self.get_clock().now().nanoseconds
         try:
             self._bag.write(topic, timestamp_ns, data, publish_time_ns=source_ns)
             if self._bag.message_count(topic) == 1:

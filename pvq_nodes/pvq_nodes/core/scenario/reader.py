@@ -134,6 +134,7 @@ def _build_scenario(data: Any, path: Path, ctx: FieldReader, *, read_keystore: b
                     security=read_security(top.get("security"), path, name, plants, ctx, read_keystore,
                                            meter_buses=[ld.bus for ld in loads], controller=dispatch.external),
                     profile_at_s=_read_report(top.get("report"), duration_s, ctx),
+                    bag_log_time=_read_bag_log_time(top.get("report"), ctx),
                     estimation=read_estimation(top.get("estimation"), ctx),
                     pace=pace, real_time_factor_given=ctx.is_overridden(["real_time_factor"]), weather=weather,
                     attacks=read_attacks(top.get("attacks"), plants, loads, duration_s, ctx,
@@ -146,12 +147,29 @@ def _read_report(value: Any, duration_s: float, ctx: FieldReader) -> tuple[float
     middle."""
     if value is None:
         return ()
-    report = ctx.mapping(value, ("report",), ("profile_at_s",))
+    report = ctx.mapping(value, ("report",), ("profile_at_s", "bag_log_time"))
     if report.get("profile_at_s") is None:
         return ()
     at = ("report", "profile_at_s")
     times = ctx.sequence(report["profile_at_s"], at, "sim times (s)")
     return tuple(ctx.number(t, at + (k,), ge=0.0, le=duration_s) for k, t in enumerate(times))
+
+
+#: ``report.bag_log_time``: the bag's MCAP log time is each message's receive time (wall) or the recorder's sim
+#: time when it took it (a replay in Foxglove or PlotJuggler then lines up with the run's time)
+BAG_LOG_TIMES = ("receive", "sim")
+
+
+def _read_bag_log_time(value: Any, ctx: FieldReader) -> str:
+    """``report.bag_log_time``: ``receive`` (the default) or ``sim``."""
+    if value is None:
+        return BAG_LOG_TIMES[0]
+    report = ctx.mapping(value, ("report",), ("profile_at_s", "bag_log_time"))
+    chosen = report.get("bag_log_time", BAG_LOG_TIMES[0])
+    if chosen not in BAG_LOG_TIMES:
+        raise ctx.error(("report", "bag_log_time"), f"must be one of {', '.join(BAG_LOG_TIMES)}, "
+                                                    f"got {short_repr(chosen)}")
+    return str(chosen)
 
 
 def _read_pace(value: Any, duration_s: float, ctx: FieldReader) -> Pace:

@@ -9,7 +9,7 @@ from pvq_nodes.launch.node_params import node_parameters
 
 
 def test_the_recorder_gets_the_log_time_the_report_section_names():
-    assert node_parameters(load_scenario("variable_load"))["recorder"]["ros__parameters"]["log_time"] == "receive"
+    assert "log_time" not in node_parameters(load_scenario("variable_load"))["recorder"]["ros__parameters"]
     sim = load_scenario("variable_load", overrides={"report": {"bag_log_time": "sim"}})
     assert sim.bag_log_time == "sim"
     assert node_parameters(sim)["recorder"]["ros__parameters"]["log_time"] == "sim"

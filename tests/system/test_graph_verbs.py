@@ -69,7 +69,9 @@ def test_node_list_topic_info_and_parameters_of_a_running_run(tmp_path: Path, mo
                                         "pvq_msgs.srv.OperateBreaker_Request(breaker='BRK4a'")
         assert "success=False" in called.stdout and "unauthenticated" in called.stdout, called.stdout
 
-        echo = Launched("topic", "echo", "/test/pub", "std_msgs/msg/Float64", "--once", "--timeout", "60")
+        # reliable: the writer resends until the reader has matched it too (no race with discovery)
+        echo = Launched("topic", "echo", "/test/pub", "std_msgs/msg/Float64", "--once", "--timeout", "50",
+                        "--qos-reliability", "reliable")
         try:
             published = run_pvq("topic", "pub", "--once", "/test/pub", "std_msgs/msg/Float64", "{data: 2.5}",
                                 "--discovery-timeout", "30", timeout=CALL_TIMEOUT_S, env=env)

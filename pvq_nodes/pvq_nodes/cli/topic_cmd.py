@@ -26,6 +26,8 @@ __all__ = ["RateMonitor", "cmd_topic_echo", "cmd_topic_hz", "cmd_topic_info", "c
            "register"]
 
 DEFAULT_HZ_WINDOW = 10000
+#: ``topic pub``: wall time between the subscriptions' match and the first message (see :func:`cmd_topic_pub`)
+MATCH_GRACE_S = 0.5
 QOS_PROFILES = ("sensor_data", "system_default", "default", "services_default", "parameters",
                 "parameter_events", "action_status_default", "best_available", "rosout_default")
 RELIABILITY_CHOICES = ("system_default", "reliable", "best_effort", "best_available")
@@ -177,6 +179,10 @@ def cmd_topic_pub(args: argparse.Namespace) -> int:
                                        args.discovery_timeout):
             raise RosToolError(f"{topic}: {publisher.get_subscription_count()} of {wait_for} matching "
                                f"subscription(s) within {args.discovery_timeout:g} s; {missing_topic_hint()}")
+        if wait_for:
+            # the count is this writer's side of each match; a best-effort reader drops what comes before its
+            # own side matches (a few hundred ms at most here), so the first message waits that long
+            time.sleep(MATCH_GRACE_S)
         write("publisher: beginning loop\n")
         count = 0
         period_s = 1.0 / args.rate

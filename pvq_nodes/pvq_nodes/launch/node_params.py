@@ -228,8 +228,9 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                       if key not in ("bus", "monitored_loads", "staleness_limit_s", "link_faults")}
         _add_link_faults(substation, scenario.link_faults_for(NODE_AGENT_SUBSTATION))
         params[NODE_AGENT_SUBSTATION] = substation
-    recorder: dict[str, Any] = {**common, "expect_topics": recorded_topics(scenario),
-                                "log_time": scenario.bag_log_time}
+    recorder: dict[str, Any] = {**common, "expect_topics": recorded_topics(scenario)}
+    if scenario.bag_log_time != "receive":          # report.bag_log_time (the recorder's default: receive)
+        recorder["log_time"] = scenario.bag_log_time
     if output_dir is not None:
         recorder["output_dir"] = str(Path(os.fspath(output_dir)).expanduser().resolve())
     params[NODE_RECORDER] = recorder

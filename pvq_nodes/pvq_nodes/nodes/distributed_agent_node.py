@@ -304,7 +304,9 @@ class DistributedAgentNode(_AgentBase):
         wall_ms = (time.perf_counter() - started) * 1e3
         self.get_logger().info(f"dispatch {dispatch_id} at {now_s:g} s: Qcmd {q:+.4f} Mvar after {rounds} rounds "
                                f"({wall_ms:.1f} ms wall, {self._agent.compute_s * 1e3:.2f} ms compute)"
-                               + (f"; peers not heard in time: {sorted(missed)}" if missed else ""))
+                               + (f"; peers not heard in time: {sorted(missed)}" if missed else "")
+                               + (f"; {self._links.dropped} peer message(s) lost to link faults so far"
+                                  if self._links.dropped else ""))
 
     def _send(self, dispatch_id: int, round_index: int, now_ns: int, net_q: dict[int, float]) -> None:
         self._sequence += 1

@@ -208,7 +208,7 @@ def dds_port_range(domain_id: int) -> tuple[int, int]:
     if isinstance(domain_id, bool) or not isinstance(domain_id, int) or not 0 <= domain_id <= DOMAIN_ID_MAX:
         raise ValueError(f"DDS domain id must be an integer in 0..{DOMAIN_ID_MAX}, got {domain_id!r}")
     first = RTPS_PORT_BASE + RTPS_DOMAIN_GAIN * domain_id
-    return first, first + RTPS_DOMAIN_GAIN - 1
+    return first, min(first + RTPS_DOMAIN_GAIN - 1, 65535)    # domain 232's block ends past the last port
 
 
 def netns_unavailable_reason() -> str | None:

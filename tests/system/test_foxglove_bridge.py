@@ -36,7 +36,8 @@ def test_foxglove_clients_see_the_runs_topics_and_decode_them(tmp_path: Path, mo
         with websockets_sync.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
                                      open_timeout=30) as ws:
             channels: dict[str, dict] = {}
-            while "/grid/state" not in channels:
+            wanted = {"/grid/state", "/inverter/bus5/telemetry"}   # advertised over one or more frames
+            while not wanted <= channels.keys():
                 frame = ws.recv(timeout=30)
                 if isinstance(frame, str) and json.loads(frame).get("op") == "advertise":
                     channels.update({c["topic"]: c for c in json.loads(frame)["channels"]})

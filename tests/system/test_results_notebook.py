@@ -1,7 +1,7 @@
 """The results API and its example notebook on a real run (issue 19): a lock-step thesis run over DDS, then
 every code cell of docs/examples/results.ipynb, as a user would run them; the notebook's energy equals the run's
 summary, and its tables equal the bag's. The run writes its bag in sim time (``report.bag_log_time: sim``): each
-grid state's log time is the sim time it was taken at, within a step of its stamp."""
+grid state's log time is its stamp, and the clock's its sim time."""
 
 from __future__ import annotations
 
@@ -42,4 +42,7 @@ def test_the_example_notebook_runs_on_a_real_run(tmp_path, monkeypatch):
         float(grid[-1].v_pu[list(grid[-1].bus).index(6)]))
     logged = [(meta.timestamp_ns * 1e-9, stamp_s(reader.deserialize(meta.rawdata, meta.msgtype).header.stamp))
               for meta, reader in read_messages(out / "bag", ["/grid/state"])]
-    assert logged and all(0.0 <= log_s - t_s <= 0.0200001 for log_s, t_s in logged), logged[:5]
+    assert logged and all(abs(log_s - t_s) < 1e-9 for log_s, t_s in logged), logged[:5]
+    ticks = [(meta.timestamp_ns * 1e-9, stamp_s(reader.deserialize(meta.rawdata, meta.msgtype).clock))
+             for meta, reader in read_messages(out / "bag", ["/clock"])]
+    assert ticks and all(abs(log_s - t_s) < 1e-9 for log_s, t_s in ticks), ticks[:5]

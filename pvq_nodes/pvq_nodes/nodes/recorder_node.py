@@ -21,7 +21,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 
 from pvq_nodes.ros import topics as pvq_topics
-from pvq_nodes.ros.bag import BagError, BagWriter, make_typestore
+from pvq_nodes.ros.bag import BagError, BagWriter, cdr_leading_stamp_ns, leads_with_stamp, make_typestore
 from pvq_nodes.ros.graph import GraphError, adapt_qos, expand_topic, message_class
 from pvq_nodes.ros.node_main import NodeConfigError, run_node
 from pvq_nodes.ros.params import declare_double, declare_string, declare_string_array
@@ -56,7 +56,8 @@ class RecorderNode(Node):
             min_value=0.01, max_value=60.0)
         self._sim_log_time = declare_string(
             self, "log_time", "receive", "the bag's log time: receive (each message's receive time, wall clock) or "
-            "sim (this node's sim time when it took the message)") == "sim"
+            "sim (the message's header stamp, or for a message without one this node's sim time when it took it)"
+        ) == "sim"
         flush_period_s = declare_double(
             self, "flush_period_s", 1.0, "period of pushing buffered data to the file; 0 = only on close",
             min_value=0.0, max_value=3600.0)
@@ -72,7 +73,8 @@ class RecorderNode(Node):
         except GraphError as exc:
             raise NodeConfigError(f"parameter 'topics': {exc}", node_name=self.get_name()) from None
         try:
-            self._bag = BagWriter(path, make_typestore()).open()
+            self._typestore = make_typestore()
+            self._bag = BagWriter(path, self._typestore).open()
         except BagError as exc:
             raise NodeConfigError(f"parameter 'output_dir': {exc}", node_name=self.get_name()) from None
 
@@ -82,6 +84,7 @@ class RecorderNode(Node):
             self.physics.stepper.add_readiness(self.readiness)
         self._base_qos = LOCKSTEP_RECORD_QOS if self.physics.lockstep else RECORD_QOS
         self._subscriptions_by_topic: dict[str, object] = {}
+        self._stamped: set[str] = set()   # topics whose messages lead with a header stamp (or are a Time)
         self._matched_reported: set[str] = set()
         self._skipped: dict[str, str] = {}
         self._write_errors = 0
@@ -171,6 +174,8 @@ class RecorderNode(Node):
         for warning in warnings:
             self.get_logger().warning(f"{topic}: {warning}")
         self._bag.add_topic(topic, msgtype, [p.qos_profile for p in publishers])
+        if leads_with_stamp(self._typestore, msgtype):
+            self._stamped.add(topic)
         self._subscriptions_by_topic[topic] = node.create_subscription(
             msg_class, topic, functools.partial(self.on_message, topic), qos, raw=True,
             event_callbacks=lean_subscription_events())
@@ -190,15 +195,19 @@ class RecorderNode(Node):
                 self.get_logger().info(f"matched {topic}: {subscription.get_publisher_count()} publisher(s)")
 
     def on_message(self, topic: str, data: bytes, info: dict) -> None:
-        """Write one raw message, stamped with its receive time (or, with ``log_time`` sim, this node's sim time)
-        and its source timestamp (wall clock, ns)."""
+        """Write one raw message, stamped with its receive time and its source timestamp (wall clock, ns).
+
+        With ``log_time`` sim the log time is the message's own stamp where it leads with one (a lock-step
+        recorder is an observer: its clock may have moved on by the time it takes a message), else this node's
+        sim time."""
         if self._bag is None or not self._bag.is_open:
             return
         timestamp_ns = int(info.get("received_timestamp") or 0) or time.time_ns()
         source_ns = int(info.get("source_timestamp") or 0) or None
         if self._sim_log_time:             # report.bag_log_time: sim (the DDS source time stays publish_time)
             source_ns = source_ns or timestamp_ns
-            timestamp_ns = self.get_clock().now().nanoseconds
+            stamp_ns = cdr_leading_stamp_ns(data) if topic in self._stamped else None
+            timestamp_ns = stamp_ns if stamp_ns is not None and stamp_ns >= 0 else self.get_clock().now().nanoseconds
         try:
             self._bag.write(topic, timestamp_ns, data, publish_time_ns=source_ns)
             if self._bag.message_count(topic) == 1:

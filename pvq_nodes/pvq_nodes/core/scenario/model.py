@@ -372,7 +372,7 @@ class Scenario:
     weather: str = ""                      # ``weather``: the TMY file and day the plants take ("" = none)
     #: ``report.profile_at_s``: sim times of the study figures' voltage profiles (() = the run's extremes)
     profile_at_s: tuple[float, ...] = ()
-    #: ``report.bag_log_time``: the bag's log time, ``receive`` (wall) or ``sim`` (the recorder's sim time)
+    #: ``report.bag_log_time``: the bag's log time, ``receive`` (wall) or ``sim`` (each message's header stamp)
     bag_log_time: str = "receive"
     #: ``estimation``: a state estimator and the metering's accuracy (mode none: no estimator)
     estimation: EstimationSpec = dc_field(default_factory=EstimationSpec)

@@ -155,8 +155,8 @@ def _read_report(value: Any, duration_s: float, ctx: FieldReader) -> tuple[float
     return tuple(ctx.number(t, at + (k,), ge=0.0, le=duration_s) for k, t in enumerate(times))
 
 
-#: ``report.bag_log_time``: the bag's MCAP log time is each message's receive time (wall) or the recorder's sim
-#: time when it took it (a replay in Foxglove or PlotJuggler then lines up with the run's time)
+#: ``report.bag_log_time``: the bag's MCAP log time is each message's receive time (wall) or its sim time (its
+#: header stamp; the recorder's sim time for a message without one), so a replay in Foxglove lines up with the run
 BAG_LOG_TIMES = ("receive", "sim")
 
 

@@ -8,6 +8,7 @@ Definitions come from the ``.msg`` files installed under ``<ament prefix>/share/
 from __future__ import annotations
 
 import os
+import struct
 from pathlib import Path
 from typing import TYPE_CHECKING, Iterable, Iterator, Sequence
 
@@ -165,3 +166,22 @@ def embedded_typestore(channels: Iterable[McapChannel]) -> Typestore:
     typestore = get_typestore(Stores.EMPTY)
     typestore.register(types)
     return typestore
+
+
+#: first fields whose CDR starts with a stamp (``int32 sec, uint32 nanosec``, right after the encapsulation header)
+_LEADING_STAMP_TYPES = ("std_msgs/msg/Header", "builtin_interfaces/msg/Time")
+
+
+def leads_with_stamp(typestore: Typestore, msgtype: str) -> bool:
+    """Whether a ``msgtype`` message starts with a ``std_msgs/Header`` or a ``builtin_interfaces/Time``, so that
+    :func:`cdr_leading_stamp_ns` reads its stamp without deserialising it."""
+    fields = typestore.fielddefs[msgtype][1]
+    return bool(fields) and fields[0][1][0] == Nodetype.NAME and fields[0][1][1] in _LEADING_STAMP_TYPES
+
+
+def cdr_leading_stamp_ns(data: bytes | memoryview) -> int | None:
+    """The stamp that leads a CDR message (see :func:`leads_with_stamp`), ns; None if ``data`` is too short."""
+    if len(data) < 12:
+        return None
+    sec, nanosec = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, 4)
+    return sec * 1_000_000_000 + nanosec

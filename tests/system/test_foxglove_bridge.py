@@ -1,6 +1,7 @@
 """``pvq foxglove`` on a running run (issue 19): a WebSocket client speaking the Foxglove protocol (subprotocol
-``foxglove.sdk.v1``, what foxglove-sdk 0.30's server speaks and the Foxglove app connects with) sees the run's topics advertised with their ROS 2 message definitions, subscribes
-to /grid/state and gets CDR that decodes to the feeder's six buses, logged in sim time."""
+``foxglove.sdk.v1``, what foxglove-sdk 0.30's server speaks and the Foxglove app connects with) sees the run's
+topics advertised with their ROS 2 message definitions, subscribes to /grid/state and gets CDR that decodes to
+the feeder's six buses, logged at its header stamp (sim time), from the first message on."""
 
 from __future__ import annotations
 
@@ -53,8 +54,8 @@ def test_foxglove_clients_see_the_runs_topics_and_decode_them(tmp_path: Path, mo
         subscription, log_time_ns = struct.unpack_from("<IQ", frame, 1)
         state = make_typestore().deserialize_cdr(frame[13:], "pvq_msgs/msg/FeederState")
         assert subscription == 7 and len(state.v_pu) == 6 and list(state.bus) == [1, 2, 3, 4, 5, 6]
-        stamp_s = state.header.stamp.sec + state.header.stamp.nanosec * 1e-9
-        assert 1.0 <= log_time_ns * 1e-9 <= 40.0 and abs(log_time_ns * 1e-9 - stamp_s) < 1.0   # sim time
+        assert log_time_ns == state.header.stamp.sec * 1_000_000_000 + state.header.stamp.nanosec   # sim time
+        assert 1.0 <= log_time_ns * 1e-9 <= 40.0
     finally:
         if bridge is not None:
             bridge.kill()

@@ -3,8 +3,9 @@
 :class:`FoxgloveBridge` discovers the domain's topics as the recorder does, subscribes to each raw (best
 effort: a viewer never holds a reliable writer back, in lock-step least of all) and logs every message,
 CDR untouched, on a Foxglove channel of encoding ``cdr`` whose schema is the type's ``ros2msg`` definition, so
-Foxglove decodes pvq's own messages. The log time is the node's sim time (``/clock``; the
-receive time with ``sim_time=False``), so plots line up with the run. Used by ``pvq foxglove``.
+Foxglove decodes pvq's own messages. The log time is sim time: the message's header stamp (read from its CDR),
+or for a message without one the node's sim time (``/clock``); the receive time with ``sim_time=False``. So plots
+line up with the run, from its first message on (before this node has heard ``/clock``, its clock reads 0). Used by ``pvq foxglove``.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
 from . import topics as pvq_topics
-from .bag.typestore import make_typestore
+from .bag.typestore import cdr_leading_stamp_ns, leads_with_stamp, make_typestore
 from .graph import GraphError, adapt_qos, message_class, sensor_data_qos
 from .qos import lean_subscription_events
 
@@ -90,14 +91,19 @@ class FoxgloveBridge:
         qos, _ = adapt_qos(sensor_data_qos(), publishers)
         qos.reliability = ReliabilityPolicy.BEST_EFFORT      # matches every writer, holds none back
         qos.durability = DurabilityPolicy.VOLATILE
+        stamped = leads_with_stamp(self._typestore, msgtype)
         self._subscriptions[topic] = self._node.create_subscription(
-            msg_class, topic, functools.partial(self.on_message, channel), qos, raw=True,
+            msg_class, topic, functools.partial(self.on_message, channel, stamped), qos, raw=True,
             event_callbacks=lean_subscription_events())
         self._channels[topic] = channel
 
-    def on_message(self, channel: Any, data: bytes) -> None:
-        now_ns = self._node.get_clock().now().nanoseconds if self._sim_time else time.time_ns()
-        channel.log(bytes(data), log_time=int(now_ns))
+    def on_message(self, channel: Any, stamped: bool, data: bytes) -> None:
+        if not self._sim_time:
+            log_ns = time.time_ns()
+        else:
+            stamp_ns = cdr_leading_stamp_ns(data) if stamped else None
+            log_ns = stamp_ns if stamp_ns is not None and stamp_ns >= 0 else self._node.get_clock().now().nanoseconds
+        channel.log(bytes(data), log_time=int(log_ns))
         self.messages += 1
 
     def stop(self) -> None:

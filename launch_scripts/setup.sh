@@ -97,6 +97,19 @@ if [ "${#net_missing[@]}" -gt 0 ]; then
   fi
 fi
 
+# Tests only: Debian's chromium and its chromedriver, for the web HMI's browser tests (tests marked browser).
+# Installed only as root; never fatal (the browser tests are skipped, saying why).
+if [ "$WITH_TEST" = 1 ] && ! { command -v chromium >/dev/null 2>&1 && command -v chromedriver >/dev/null 2>&1; }; then
+  if [ "$(id -u)" = 0 ]; then
+    say "installing chromium and chromium-driver (the HMI's browser tests)"
+    export DEBIAN_FRONTEND=noninteractive
+    { apt-get update -qq >/dev/null && apt-get install -y -qq --no-install-recommends chromium chromium-driver \
+        >/dev/null; } || say "warning: could not install chromium; the HMI's browser tests will be skipped"
+  else
+    say "note: chromium / chromedriver missing (needs root to install); the HMI's browser tests will be skipped"
+  fi
+fi
+
 # ---- 2. virtual environment with pinned requirements ----------------------------------------------
 if [ ! -x "$VENV/bin/python" ]; then
   step "creating $VENV with $PY"

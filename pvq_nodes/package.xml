@@ -19,7 +19,8 @@
   <!-- pip-only rosdep keys (ros/rosdistro rosdep/python.yaml) -->
   <exec_depend>casadi-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
-  <!-- pvlib, pandapower, simbench and pyarrow have no rosdep key: requirements.txt pins them (setup.sh) -->
+  <!-- pvlib, pandapower, simbench and pyarrow have no rosdep key: requirements.txt pins them (setup.sh), as it
+       does foxglove-sdk, aiohttp and plotly (the live views), for which no rosdep key was verified -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -19,7 +19,7 @@ setup(
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
     package_data={PACKAGE: ["data/cases/*", "data/scenarios/*", "data/faults/*", "data/dds/*",
-                          "data/capacity/*"]},
+                          "data/capacity/*", "ros/hmi/static/*"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "pvq_nodes.cli.param_cmd",     # param list, param get
     "pvq_nodes.cli.service_cmd",   # service list, service call
     "pvq_nodes.cli.foxglove_cmd",  # foxglove (live WebSocket bridge)
+    "pvq_nodes.cli.hmi_cmd",       # hmi (web HMI, live or from a bag)
     "pvq_nodes.cli.bag_cmd",       # bag info, bag echo, bag plot
     "pvq_nodes.cli.experiment_cmd",
     "pvq_nodes.cli.controller_cmd",  # controller new
@@ -31,7 +32,7 @@ COMMAND_MODULES = (
 
 
 #: Commands that join the ROS graph of the domain they are started in (``ROS_DOMAIN_ID``, checked first).
-GRAPH_COMMANDS = ("topic", "node", "param", "service", "breaker", "foxglove")
+GRAPH_COMMANDS = ("topic", "node", "param", "service", "breaker", "foxglove", "hmi")
 
 
 class CliError(Exception):

@@ -35,9 +35,11 @@ def cmd_foxglove(args: argparse.Namespace) -> int:
     """``pvq foxglove``: bridge until Ctrl-C (or ``--timeout``), saying what it serves."""
     from rclpy.executors import SingleThreadedExecutor
 
+    from pvq_nodes.process.contract import end_with_launcher
     from pvq_nodes.ros.foxglove_bridge import FoxgloveBridge
     from pvq_nodes.ros.graph import query_node
 
+    end_with_launcher()                # started by ``pvq run --foxglove``: end with it
     with query_node(use_sim_time=args.time == "sim", name=f"pvq_foxglove_{args.port}") as node:
         try:
             bridge = FoxgloveBridge(node, host=args.host, port=args.port, sim_time=args.time == "sim")

@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 from pvq_nodes.cli import CliError
+from pvq_nodes.cli.hmi_cmd import listen_address
 from pvq_nodes.process.contract import DOMAIN_ID_MAX
 
 
@@ -55,6 +56,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                           "make one with `pvq keys create SCENARIO --out FILE`; default: the scenario's, else one "
                           "made for the run in its output folder)")
     run.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
+    run.add_argument("--hmi", type=listen_address, default=None, metavar="[HOST:]PORT",
+                     help="serve the web HMI of this run there while it runs (e.g. 8080: http://127.0.0.1:8080/)")
+    run.add_argument("--foxglove", type=listen_address, default=None, metavar="[HOST:]PORT",
+                     help="serve the run's topics to Foxglove there while it runs (e.g. 8765)")
     run.add_argument("--dry-run", action="store_true",
                      help="validate the scenario and show the processes that would run; start nothing")
     run.set_defaults(func=run_command)
@@ -161,6 +166,7 @@ def run_command(args: argparse.Namespace) -> int:
     from pvq_nodes.launch.execution import OBJECTIVE_SCENARIO, run_objective, run_scenario
     from pvq_nodes.launch.plan import RunError, check_pace, default_out_dir, plan_run
     from pvq_nodes.launch.supervisor import default_domain_id
+    from pvq_nodes.launch.viewers import viewer_commands, viewers
 
     scenario = _load(args)
     try:
@@ -210,10 +216,12 @@ def run_command(args: argparse.Namespace) -> int:
         _, warnings = plan_capacity(plan_run(scenario, Path(out_dir), domain_id=domain_id))
         for warning in warnings:
             print(f"pvq run: warning: the run may fall behind real time: {warning}", file=sys.stderr)
-        if comparison:
-            result = run_objective(scenario, out_dir, domain_id=domain_id, plots=not args.no_plots)
-        else:
-            result = run_scenario(scenario, out_dir, domain_id=domain_id, plots=not args.no_plots)
+        shown = viewer_commands(scenario, hmi=getattr(args, "hmi", None), foxglove=getattr(args, "foxglove", None))
+        with viewers(shown, domain_id):
+            if comparison:
+                result = run_objective(scenario, out_dir, domain_id=domain_id, plots=not args.no_plots)
+            else:
+                result = run_scenario(scenario, out_dir, domain_id=domain_id, plots=not args.no_plots)
     except RunError as exc:
         raise CliError(str(exc)) from None
     if result.ok:
@@ -231,6 +239,8 @@ def run_command(args: argparse.Namespace) -> int:
                          + (f"{summary['agents']['dispatches']} dispatches by the agents" if summary.get("agents")
                             else f"{len(summary.get('dispatches') or [])} dispatches"))
         lines.append(f"  {result.out_dir / 'summary.txt'}")
+        if getattr(args, "hmi", None) is not None and not comparison:
+            lines.append(f"  replay it in the HMI: pvq hmi --bag {result.out_dir}")
         print("\n".join(lines), file=sys.stderr)
         # the verdict on stdout, for scripts: the first line is "result: ok" or "result: degraded"
         print(f"result: {summary.get('result') or 'ok'}")

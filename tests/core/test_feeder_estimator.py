@@ -75,6 +75,30 @@ def test_stale_meters_become_pseudo_or_are_held(feeder):
     assert hold.loads[6] == pytest.approx(LOADS[6], abs=1e-6)
 
 
+def test_a_meter_lost_before_it_is_stale_is_replaced_at_once_or_held(feeder):
+    """meter_outage's case: bus 6's meter silent 0.25 s, past the 0.1 s telemetry deadline (lost) but within
+    the 0.75 s staleness limit; the others report on."""
+    network, result, v = feeder
+
+    def bus6_silent(spec, lost_after_s):
+        est = FeederEstimator(network, [3, 5], [2, 4, 6], spec, staleness_limit_s=0.75, meter_lost_after_s=lost_after_s)
+        est.book.record_meter(6, *LOADS[6], 1.0)
+        for bus in (3, 5):
+            est.book.record_inverter(bus, P_INV[bus], 1.25, q_mvar=Q_INV[bus], v_pu=v[bus], control_mode=0,
+                                     s_rating_mva=0.5)
+        for bus in (2, 4):
+            est.book.record_meter(bus, *LOADS[bus], 1.25)
+        est.record_substation(SubstationSample(result.p_substation_mw, result.q_substation_mvar, v[1]), 1.25)
+        return est.estimate(1.25)
+
+    lost = bus6_silent(EstimationSpec(mode="wls", noise=False), 0.1)
+    assert lost.pseudo == (6,) and lost.held == ()
+    held = bus6_silent(EstimationSpec(mode="wls", noise=False, lost_meter="hold"), 0.1)
+    assert held.held == (6,) and held.pseudo == () and held.loads[6] == pytest.approx(LOADS[6], abs=1e-6)
+    fresh = bus6_silent(EstimationSpec(mode="wls", noise=False), None)   # default: lost only once stale
+    assert fresh.pseudo == () and fresh.held == ()
+
+
 def test_noise_is_seeded_and_the_weights_follow_the_spec(feeder):
     network, result, v = feeder
     spec = EstimationSpec(mode="wls", seed=7)

@@ -34,7 +34,7 @@ __all__ = ["ESTIMATION_MODES", "LOST_METER_MODES", "EstimateOutcome", "Estimatio
            "SubstationSample", "load_estimates", "measurement_set"]
 
 ESTIMATION_MODES = ("none", "wls")
-#: a meter whose telemetry went stale: its pseudo-measurement, or its last sample held as if fresh
+#: a lost meter (not heard from within the telemetry deadline): its pseudo-measurement, or its last sample held
 LOST_METER_MODES = ("pseudo", "hold")
 #: sigma of a virtual zero injection (MW / Mvar): tiny, a bus with nothing on it injects nothing
 ZERO_INJECTION_SIGMA = 1e-6
@@ -196,7 +196,7 @@ class EstimateOutcome:
     :ivar success: False when no state could be estimated (``status`` says why; ``estimate`` None, no loads).
     :ivar loads: every load bus's estimated load (load convention).
     :ivar pseudo: the load buses whose pseudo-measurement stood in for a meter (none fresh, or unmetered).
-    :ivar held: the meters whose stale sample was used as if fresh (``lost_meter: hold``).
+    :ivar held: the lost meters whose last sample was used as if fresh (``lost_meter: hold``).
     :ivar measurements: how many measurements the estimate used (pseudo and virtual ones included).
     """
 
@@ -221,18 +221,24 @@ class FeederEstimator:
     :param metered: the load buses whose meters reach SCADA; every other load bus is estimated from its
         pseudo-measurement.
     :param staleness_limit_s: a sample older than this (sim s) is not fresh.
+    :param meter_lost_after_s: a meter not heard from for longer than this (sim s; default the staleness limit)
+        is lost: its pseudo-measurement stands in (``lost_meter: pseudo``) or its last sample is held (``hold``).
+        The estimator node gives it the dispatcher's telemetry deadline, what makes the dispatcher call a link
+        LINK_LOST, so that a lost meter is replaced as soon as it is lost, not once its sample is stale.
     :param pseudo: a load bus's expected P and Q over time (load convention), its pseudo-measurement's value
         (a bus not in it: its case-file load).
     """
 
     def __init__(self, network: Network, plant_buses: list[int] | tuple[int, ...], metered: list[int] | tuple[int, ...],
-                 spec: EstimationSpec, *, staleness_limit_s: float, skew_s: float = 0.0,
-                 pseudo: Mapping[int, tuple[Profile, Profile]] | None = None) -> None:
+                 spec: EstimationSpec, *, staleness_limit_s: float, meter_lost_after_s: float | None = None,
+                 skew_s: float = 0.0, pseudo: Mapping[int, tuple[Profile, Profile]] | None = None) -> None:
         self.network = network
         self.spec = spec
         self.book = InputBook(plant_buses, metered, skew_s)
         self._estimator = StateEstimator(network)
         self._staleness_limit_s = float(staleness_limit_s)
+        self._meter_lost_after_s = min(float(staleness_limit_s), float(
+            staleness_limit_s if meter_lost_after_s is None else meter_lost_after_s))
         self._pseudo = {int(b): pq for b, pq in (pseudo or {}).items()}
         self._substation: tuple[SubstationSample, float] | None = None
         self._case_p_mw = {g.bus: float(g.p_mw) for g in network.inverters}
@@ -285,7 +291,7 @@ class FeederEstimator:
             sample = self.book.latest_meter(bus)
             if sample is None:
                 continue
-            if now_s - sample.stamp_s <= limit_s:
+            if now_s - sample.stamp_s <= self._meter_lost_after_s:
                 meters[bus] = (sample.p_mw, sample.q_mvar)
             elif spec.lost_meter == "hold":
                 meters[bus] = (sample.p_mw, sample.q_mvar)

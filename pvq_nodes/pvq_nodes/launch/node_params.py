@@ -183,6 +183,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                      "metered_loads": [int(b) for b in dispatch.monitored_loads],
                      "period_s": float(dispatch.period_s), "first_at_s": float(dispatch.first_at_s),
                      "staleness_limit_s": float(dispatch.staleness_limit_s), "estimation": _json(estimation.to_dict()),
+                     "meter_lost_after_s": float(dispatch.telemetry_deadline_s),   # sim s: LINK_LOST's criterion
                      **auth}
         pseudo = [_pseudo_entry(ld) for ld in scenario.loads if ld.pseudo is not None]
         if pseudo:

@@ -60,6 +60,10 @@ class StateEstimatorNode(PacedNode):
                                     "(NaN = period_s)", min_value=0.0)
         staleness_s = declare_double(self, "staleness_limit_s", math.nan, "a sample older than this is not fresh, "
                                      "sim s (NaN = 4 * period_s)", min_value=0.0, min_exclusive=True)
+        lost_after_s = declare_double(self, "meter_lost_after_s", math.nan, "a meter not heard from for longer "
+                                      "than this is lost (its pseudo-measurement or its last sample, as "
+                                      "estimation.lost_meter says), sim s (NaN = the staleness limit)",
+                                      min_value=0.0, min_exclusive=True)
         lead_s = declare_double(self, "estimate_lead_s", DEFAULT_ESTIMATE_LEAD_S,
                                 "real time: estimate this long before each tick, sim s", min_value=0.0)
         spec_text = declare_string(self, "estimation", "", "JSON of the EstimationSpec ('' = defaults)")
@@ -79,8 +83,9 @@ class StateEstimatorNode(PacedNode):
         first_at_s = period_s if math.isnan(first_at_s) else first_at_s
         staleness_s = 4.0 * period_s if math.isnan(staleness_s) else staleness_s
         pseudo = self._pseudo_profiles(pseudo_text)
+        lost_after_s = staleness_s if math.isnan(lost_after_s) else min(lost_after_s, staleness_s)
         self._estimator = FeederEstimator(feeder, plant_buses, metered, spec, staleness_limit_s=staleness_s,
-                                          pseudo=pseudo)
+                                          meter_lost_after_s=lost_after_s, pseudo=pseudo)
         self._verifier = declare_estimator_auth(self, plant_buses, metered)
 
         inputs = self.phase_inputs(PHASE_ESTIMATE)      # lock-step: read at the start of the estimate phase
@@ -107,7 +112,8 @@ class StateEstimatorNode(PacedNode):
             f"estimating {len(feeder.buses)} buses from plants {plant_buses}, meters {metered} and the substation "
             f"({len(pseudo)} loads with pseudo profiles, the others their case-file loads) "
             f"at {first_at_s:g} s and every {period_s:g} s" + (f" ({lead_s:g} s before each tick)" if lead_ns else "")
-            + f"; samples stale after {staleness_s:g} s; lost meters: {spec.lost_meter}; noise "
+            + f"; samples stale after {staleness_s:g} s; a meter silent for {lost_after_s:g} s is lost: "
+            + f"{spec.lost_meter}; noise "
             + (f"seeded {spec.seed}" if spec.noise else "off")
             + ("; telemetry verified (HMAC-SHA256)" if self._verifier is not None else "; telemetry not verified"))
 

@@ -61,6 +61,10 @@ def test_run_writes_bag_params_logs_summary_and_figures(variable_load):
     assert 0.8 < summary["v_min_pu"] <= summary["v_max_pu"] < 1.2
     assert [round(d["t_s"], 2) for d in summary["dispatches"]][:7] == [0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75]
     assert "ROS_DOMAIN_ID=" in done.stderr
+    phases = ["starting 9 processes, the recorder first", "8 nodes in the graph after", "starting the clock",
+              "stopping the processes", "reading the bag", "drawing the figures"]     # start-up, teardown, report
+    at = [done.stderr.find(f"pvq run: {phase}") for phase in phases]
+    assert -1 not in at and at == sorted(at), done.stderr
     # the recorded series covers the run: grid states through to the end, telemetry of every device
     assert series.grid[0].t_s < 0.1 and series.grid[-1].t_s > 1.9
     assert sorted(series.inverters) == [3, 5] and sorted(series.meters) == [2, 4, 6]

@@ -255,6 +255,7 @@ def execute(plan: RunPlan, *, plots: bool = True, stream: TextIO | None = sys.st
             _say(stream, message)
         try:
             try:
+                _say(stream, "pvq run: stopping the processes (the recorder last, closing the bag)")
                 codes = supervisor.stop_all(last=(NODE_RECORDER,))
             finally:
                 supervisor.close()
@@ -303,6 +304,8 @@ def _run_processes(plan: RunPlan, supervisor: Supervisor, watcher: RemoteGraphWa
                    on_tick: Callable[[Supervisor, float | None], None] | None, faults: ProcessFaults,
                    network: NetworkActions | None = None) -> None:
     specs = {spec.name: spec for spec in plan.specs}
+    t_start = time.monotonic()
+    _say(stream, f"pvq run: starting {len(plan.specs)} processes, the recorder first")
     recorder = supervisor.start(specs[NODE_RECORDER])
     supervisor.wait_until(lambda: bool(RECORDER_UP_LOG.search(recorder.log_text()))
                           or NODE_RECORDER in watcher.node_names(), RECORDER_UP_TIMEOUT_S,
@@ -317,6 +320,8 @@ def _run_processes(plan: RunPlan, supervisor: Supervisor, watcher: RemoteGraphWa
 
     supervisor.wait_until(joined, NODES_UP_TIMEOUT_S,
                           "the nodes to join the ROS graph (" + ", ".join(middle_nodes) + ")", between=watcher.spin)
+    _say(stream, f"pvq run: {len(middle_nodes) + 1} nodes in the graph after {time.monotonic() - t_start:.1f} s; "
+                 f"waiting for the recorder to match {len(plan.recorder_topics)} topics")
     if plan.scenario.dispatch.external:
         wait_for_controller(plan.scenario, watcher, say=lambda text: _say(stream, text))
     wanted = set(plan.recorder_topics)
@@ -335,6 +340,7 @@ def _run_processes(plan: RunPlan, supervisor: Supervisor, watcher: RemoteGraphWa
     except StartupTimeout:
         missing = sorted((in_graph - watcher.subscribed_topics(NODE_RECORDER)) | (wanted - matched()))
         _say(stream, f"pvq run: warning: the recorder does not record {', '.join(missing)} yet; starting anyway")
+    _say(stream, f"pvq run: starting the clock ({time.monotonic() - t_start:.1f} s after the first process)")
     supervisor.start(specs[NODE_SCENARIO_CLOCK])
     clock = supervisor.process(NODE_SCENARIO_CLOCK)
     for spec in plan.attackers:        # the scenario's attacks (docs/security.md, "Attacks")
@@ -386,6 +392,8 @@ def _report(plan: RunPlan, result: RunResult, *, plots: bool, stream: TextIO | N
     from pvq_nodes.ros.bag import BagError
 
     scenario = plan.scenario
+    t_report = time.monotonic()
+    _say(stream, f"pvq run: reading the bag {plan.bag_dir}")
     try:
         series = load_series(plan.bag_dir)
     except (BagError, ValueError) as exc:
@@ -426,6 +434,7 @@ def _report(plan: RunPlan, result: RunResult, *, plots: bool, stream: TextIO | N
                   if plan.test_hosts is not None else {})})
     write_summary(result.summary, plan.out_dir)
     if plots:
+        _say(stream, f"pvq run: drawing the figures ({time.monotonic() - t_report:.1f} s into the report)")
         from pvq_nodes.report.day_plots import is_study, plot_study
         from pvq_nodes.report.plots import plot_run
         if is_study(series):        # hundreds of devices: the grid as a whole, not a figure per device

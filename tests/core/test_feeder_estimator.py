@@ -7,6 +7,7 @@ import json
 import math
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from pvq_nodes.core.casefile import read_case
@@ -119,6 +120,36 @@ def test_noise_is_seeded_and_the_weights_follow_the_spec(feeder):
     assert by_label["v@substation"].sigma == spec.v_sigma_pu
     assert by_label["p@inverter/bus3"].sigma == pytest.approx(spec.power_sigma(0.3))
     assert not math.isclose(by_label["p@inverter/bus3"].value, 0.3, abs_tol=1e-12)        # noise added
+
+
+def test_devices_draw_their_own_error_reproducibly_and_the_estimator_then_adds_none(feeder):
+    from pvq_nodes.core.estimation import device_measurement
+    from pvq_nodes.core.scenario import ScenarioError, load_scenario
+    from pvq_nodes.launch.node_params import node_parameters
+
+    spec = EstimationSpec(mode="wls", noise_at="devices", seed=3)
+    first = device_measurement(spec, "meter_bus4", 17, 2.5, 1.2, 0.98)
+    assert first == device_measurement(spec, "meter_bus4", 17, 2.5, 1.2, 0.98)       # a repeat run repeats it
+    assert first != device_measurement(spec, "meter_bus4", 18, 2.5, 1.2, 0.98)
+    assert first != device_measurement(spec, "meter_bus6", 17, 2.5, 1.2, 0.98)
+    draws = np.array([device_measurement(spec, "meter_bus4", k, 2.5, 1.2, 0.98) for k in range(4000)])
+    assert draws.mean(axis=0) == pytest.approx([2.5, 1.2, 0.98], abs=3 * 0.05 / math.sqrt(4000) * 2)
+    assert draws.std(axis=0) == pytest.approx([spec.power_sigma(2.5), spec.power_sigma(1.2), spec.v_sigma_pu],
+                                              rel=0.05)
+    network, result, v = feeder                 # the estimator adds nothing to device values, only the RTU's
+    measured, _ = measurement_set(network, spec, estimate_id=1, substation=SubstationSample(7.0, 2.0, 1.0),
+                                  plants={3: (0.3, 0.1, 1.01)}, meters={4: (2.5, 1.2)}, expected_loads={})
+    by_label = {m.label: m for m in measured}
+    assert by_label["v@inverter/bus3"].value == 1.01 and by_label["v@substation"].value != 1.0
+    scenario = load_scenario("variable_load", overrides={"estimation": {"mode": "wls", "noise_at": "devices"}})
+    params = node_parameters(scenario)
+    for node in ("inverter_bus3", "meter_bus4"):
+        assert EstimationSpec.from_dict(json.loads(params[node]["ros__parameters"]["measurement_noise"])) == \
+            scenario.estimation
+    assert "measurement_noise" not in node_parameters(load_scenario(
+        "variable_load", overrides={"estimation.mode": "wls"}))["meter_bus4"]["ros__parameters"]
+    with pytest.raises(ScenarioError, match="must be one of estimator, devices"):
+        load_scenario("variable_load", overrides={"estimation": {"mode": "wls", "noise_at": "meters"}})
 
 
 def test_a_spoofed_meter_is_dropped_as_bad_data(feeder):

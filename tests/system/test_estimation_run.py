@@ -71,13 +71,27 @@ def test_a_lost_meter_becomes_a_pseudo_measurement(tmp_path: Path):
         "links": [{"link": "meter/bus6", "direction": "uplink", "outages": [{"from_s": 0.6, "to_s": 2.0}]}]}}))
     summary = run(tmp_path / "cut", "--faults", str(preset))
     estimates = messages(tmp_path / "cut" / "bag", "/estimator/state")
-    # the outage ends at 2 s (the sample of 2 s gets through); the staleness limit is 1 s
-    late = [e for e in estimates if 0.6 + 1.0 < _t(e.header.stamp) < 2.0 - 1e-9]
+    # the outage ends at 2 s (the sample of 2 s gets through); the meter is lost once silent for the telemetry
+    # deadline (0.1 s), long before its last sample is stale (1 s): every estimate from 0.75 s on replaces it
+    late = [e for e in estimates if 0.6 + 0.1 < _t(e.header.stamp) < 2.0 - 1e-9]
     assert late and all(e.success for e in estimates)
     for e in late:
         assert bool(dict(zip(e.load_bus, e.load_pseudo))[6])
     for d in summary["dispatches"]:
         assert d["estimate_id"] > 0                             # the dispatcher never went without an estimate
+
+
+def test_meters_and_plants_can_draw_their_own_measurement_error(tmp_path: Path):
+    run(tmp_path / "noisy", "--set", "estimation.noise_at=devices")
+    bag = tmp_path / "noisy" / "bag"
+    for device, physics in (("/meter/bus4/telemetry", "/physics/load/bus4"),
+                            ("/inverter/bus5/telemetry", "/physics/inverter/bus5")):
+        exact = {m.sequence: m.p_mw for m in messages(bag, physics)}       # what the grid draws
+        reported = {m.sequence: m.p_mw for m in messages(bag, device)}
+        errors = [reported[k] - exact[k] for k in reported if k in exact]
+        sigmas = [max(0.02 * abs(exact[k]), 1e-4) for k in reported if k in exact]
+        assert len(errors) > 50 and all(e != 0.0 for e in errors)
+        assert all(abs(e) < 6 * s for e, s in zip(errors, sigmas)), device       # the 2 % sigma
 
 
 def test_the_observability_experiment_compares_what_the_dispatcher_knows(tmp_path: Path):

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import time
+import zlib
 from dataclasses import dataclass, replace
 from typing import Collection, Mapping
 
@@ -30,12 +31,16 @@ from .network import Network
 from .profiles import Profile
 from .state_estimation import Estimate, EstimationError, Measurement, StateEstimator
 
-__all__ = ["ESTIMATION_MODES", "LOST_METER_MODES", "EstimateOutcome", "EstimationSpec", "FeederEstimator",
-           "SubstationSample", "load_estimates", "measurement_set"]
+__all__ = ["ESTIMATION_MODES", "LOST_METER_MODES", "NOISE_SOURCES", "EstimateOutcome", "EstimationSpec",
+           "FeederEstimator", "SubstationSample", "device_measurement", "load_estimates", "measurement_set"]
 
 ESTIMATION_MODES = ("none", "wls")
 #: a lost meter (not heard from within the telemetry deadline): its pseudo-measurement, or its last sample held
 LOST_METER_MODES = ("pseudo", "hold")
+#: where a measurement's error is drawn: by the estimator on what it receives, or by each meter and plant on
+#: what it reports (then the dispatcher and ``pvq topic echo`` see it too; the substation's, whose RTU is the
+#: feeder solver's exact grid state, is still drawn by the estimator)
+NOISE_SOURCES = ("estimator", "devices")
 #: sigma of a virtual zero injection (MW / Mvar): tiny, a bus with nothing on it injects nothing
 ZERO_INJECTION_SIGMA = 1e-6
 #: the smallest sigma of a pseudo-measurement (MW / Mvar), so that a load expected at 0 is not taken as known
@@ -53,6 +58,7 @@ class EstimationSpec:
     :ivar noise: add each measurement's error (drawn with its sigma) to its value; False = exact values with
         the same weights.
     :ivar seed: the noise's seed.
+    :ivar noise_at: where the noise is drawn (:data:`NOISE_SOURCES`).
     :ivar lost_meter: ``pseudo`` (a stale meter's load is a pseudo-measurement) or ``hold`` (its last sample).
     :ivar bad_data: drop gross errors by the largest normalised residual.
     :ivar uncertainty: each bus's voltage sigma and every normalised residual at every estimate; False: only
@@ -67,6 +73,7 @@ class EstimationSpec:
     pseudo_sigma_pct: float = 50.0
     noise: bool = True
     seed: int = 1
+    noise_at: str = "estimator"
     lost_meter: str = "pseudo"
     bad_data: bool = True
     uncertainty: bool = True
@@ -74,6 +81,11 @@ class EstimationSpec:
     @property
     def enabled(self) -> bool:
         return self.mode != "none"
+
+    @property
+    def devices_add_noise(self) -> bool:
+        """The meters and plants add their measurement error themselves."""
+        return self.enabled and self.noise and self.noise_at == "devices"
 
     def power_sigma(self, value: float) -> float:
         return max(abs(value) * self.power_sigma_pct / 100.0, self.power_sigma_floor_mw)
@@ -116,15 +128,16 @@ def measurement_set(network: Network, spec: EstimationSpec, *, estimate_id: int,
         case-file load not in it has that load as its pseudo value.
     """
     rng = np.random.default_rng([int(spec.seed), int(estimate_id)]) if spec.noise else None
+    at_devices = spec.noise_at == "devices"      # the devices' values carry their error already
 
-    def noisy(value: float, sigma: float) -> float:
-        return value + float(rng.normal(0.0, sigma)) if rng is not None else value
+    def noisy(value: float, sigma: float, device: bool = True) -> float:
+        return value + float(rng.normal(0.0, sigma)) if rng is not None and not (device and at_devices) else value
 
     out: list[Measurement] = []
     slack = network.slack_bus.number
     if substation is not None:
-        out.append(Measurement("v", slack, noisy(substation.v_pu, spec.v_sigma_pu), spec.v_sigma_pu,
-                               "v@substation"))
+        out.append(Measurement("v", slack, noisy(substation.v_pu, spec.v_sigma_pu, device=False),
+                               spec.v_sigma_pu, "v@substation"))
     for bus in sorted(plants):
         v_pu = plants[bus][2]
         if math.isfinite(v_pu) and bus not in assumed_plants:
@@ -169,8 +182,10 @@ def measurement_set(network: Network, spec: EstimationSpec, *, estimate_id: int,
     if substation is not None:        # what the substation delivers, less the slack bus's own (case-file) load
         sb = network.slack_bus
         sp_, sq_ = spec.power_sigma(substation.p_mw), spec.power_sigma(substation.q_mvar)
-        out.append(Measurement("p", slack, noisy(substation.p_mw, sp_) - sb.p_load_mw, sp_, "p@substation"))
-        out.append(Measurement("q", slack, noisy(substation.q_mvar, sq_) - sb.q_load_mvar, sq_, "q@substation"))
+        out.append(Measurement("p", slack, noisy(substation.p_mw, sp_, device=False) - sb.p_load_mw, sp_,
+                               "p@substation"))
+        out.append(Measurement("q", slack, noisy(substation.q_mvar, sq_, device=False) - sb.q_load_mvar, sq_,
+                               "q@substation"))
     return out, pseudo
 
 
@@ -319,3 +334,14 @@ class FeederEstimator:
         loads = load_estimates(estimate, self._load_buses, plants)
         return EstimateOutcome(self._estimate_id, float(now_s), True, "ok", estimate, loads, tuple(pseudo),
                                tuple(held), len(measurements), solve_ms)
+
+
+def device_measurement(spec: EstimationSpec, device: str, sequence: int, p_mw: float, q_mvar: float,
+                       v_pu: float) -> tuple[float, float, float]:
+    """What a meter or plant reports when it draws its own error (``noise_at: devices``): ``p_mw``, ``q_mvar``
+    and ``v_pu`` each with a normal error of the spec's sigma, drawn from a generator keyed by the seed, the
+    device's name and the sample's sequence number, so that a lock-step run repeats it exactly."""
+    rng = np.random.default_rng([int(spec.seed), zlib.crc32(device.encode()), int(sequence)])
+    errors = rng.normal(0.0, 1.0, 3)
+    return (p_mw + float(errors[0]) * spec.power_sigma(p_mw), q_mvar + float(errors[1]) * spec.power_sigma(q_mvar),
+            v_pu + float(errors[2]) * spec.v_sigma_pu if math.isfinite(v_pu) else v_pu)

@@ -121,6 +121,9 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
     _add_link_faults(solver, scenario.link_faults_for(NODE_FEEDER_SOLVER))
     params[NODE_FEEDER_SOLVER] = solver
     dispatch = scenario.dispatch
+    # estimation.noise_at: devices: each plant and meter draws its own measurement error (docs/estimation.md)
+    noise = ({"measurement_noise": _json(scenario.estimation.to_dict())}
+             if scenario.estimation.devices_add_noise else {})
     for plant in scenario.plants:
         irr_t, irr_v = profile_points(plant.irradiance_w_m2)
         tmp_t, tmp_v = profile_points(plant.temperature_c)
@@ -142,7 +145,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                     "start_in_fallback": bool(fallback.start_in_fallback),
                     "command_deadline_s": float(plant.command_deadline_s) / rtf,
                     "liveliness_lease_s": float(plant.liveliness_lease_s),
-                    "real_time_factor": rtf, **auth, **commander}
+                    "real_time_factor": rtf, **auth, **commander, **noise}
         if dispatch.distributed:       # commanded by its agent, with its own key
             inverter["command_writer"] = agent_node_name(plant.bus)
         _add_link_faults(inverter, scenario.link_faults_for(plant.node_name))
@@ -152,7 +155,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
         meter: dict[str, Any] = {**common, "bus": int(load.bus),
                                  "telemetry_period_s": float(scenario.telemetry_period_s),
                                  "liveliness_lease_s": float(scenario.liveliness_lease_s),
-                                 "real_time_factor": rtf, **auth}
+                                 "real_time_factor": rtf, **auth, **noise}
         if load.p_profile is not None and load.q_profile is not None:
             # no breakers, a profile (docs/architecture.md "loads"): the meter follows it
             p_t, p_v = profile_points(load.p_profile)

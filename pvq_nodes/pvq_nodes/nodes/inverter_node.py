@@ -24,6 +24,7 @@ from rclpy.node import Node
 
 from pvq_nodes.core.auth import CommandVerifier, inverter_device
 from pvq_nodes.core.command_gate import clock_skew_s
+from pvq_nodes.core.estimation import device_measurement
 from pvq_nodes.core.lockstep import PHASE_DEVICES
 from pvq_nodes.core.local_control import (FALLBACK_MODES, LINK_LOST, LINK_OK, LINK_STALE, MODE_DISPATCHED,
                                           MODE_FIXED_PF, MODE_HOLD_LAST, MODE_NO_COMMAND, MODE_UNITY_PF,
@@ -47,7 +48,8 @@ from pvq_nodes.ros.impaired import LinkFaultLayer, declare_link_faults
 from pvq_nodes.ros.lockstep import PacedNode
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.params import (config_error, declare_bool, declare_double, declare_double_array, declare_int,
-                                  declare_string, profile_from_params, require_same_length)
+                                  declare_measurement_noise, declare_string, profile_from_params,
+                                  require_same_length)
 from pvq_nodes.ros.security_events import security_reporter
 from pvq_nodes.ros.qos import (COMMAND_QOS, PHYSICS_QOS, STATE_QOS, TELEMETRY_QOS, lean_publisher_events,
                                lean_subscription_events, reliable, with_deadline)
@@ -199,6 +201,7 @@ class InverterNode(PacedNode):
         self._last_step_s: float | None = None
         self._last_mode: int | None = None
         self._samples_published = 0                 # the next telemetry's sequence number
+        self._noise = declare_measurement_noise(self)   # estimation.noise_at: devices (None: exact telemetry)
 
         telemetry_qos = (reliable(TELEMETRY_QOS) if self.lockstep else
                          with_deadline(TELEMETRY_QOS, telemetry_period_s / rtf, lease_s if lease_s > 0.0 else None))
@@ -372,10 +375,14 @@ class InverterNode(PacedNode):
         self._p_mw = out.p_mw
         controller = self._controller
         command = controller.command
+        p_meas, q_meas, v_meas = out.p_mw, out.q_mvar, self._v_pcc_pu
+        if self._noise is not None:      # the plant's own measurement error; the grid gets the exact injection
+            p_meas, q_meas, v_meas = device_measurement(self._noise, self.get_name(), self._samples_published,
+                                                        out.p_mw, out.q_mvar, self._v_pcc_pu)
         msg = inverter_telemetry_msg(
             stamp=now.to_msg(), frame_id=self.get_name(), sequence=self._samples_published, bus=self._bus,
-            p_mw=out.p_mw, q_mvar=out.q_mvar, q_cmd_mvar=out.q_cmd_limited_mvar, s_rating_mva=out.s_rating_mva,
-            q_available_mvar=out.q_available_mvar, v_pu=self._v_pcc_pu, irradiance_w_m2=irradiance,
+            p_mw=p_meas, q_mvar=q_meas, q_cmd_mvar=out.q_cmd_limited_mvar, s_rating_mva=out.s_rating_mva,
+            q_available_mvar=out.q_available_mvar, v_pu=v_meas, irradiance_w_m2=irradiance,
             temperature_c=temperature, control_mode=decision.control_mode,
             command_age_s=decision.command_age_s, link_state=decision.link_state,
             commands_rejected=controller.commands_rejected, commands_clipped=controller.commands_clipped,

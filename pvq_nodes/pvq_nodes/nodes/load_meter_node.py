@@ -20,6 +20,7 @@ from pvq_nodes.core.auth import meter_device
 from pvq_nodes.core.auth.operators import BreakerRequest
 from pvq_nodes.core.breakers import BreakerAction, BreakerError, BreakerPanel, LoadBranch, ScheduledOperation
 from pvq_nodes.core.casefile import read_case
+from pvq_nodes.core.estimation import device_measurement
 from pvq_nodes.core.lockstep import PHASE_DEVICES
 from pvq_nodes.core.profiles import Profile
 from pvq_nodes.core.security_events import KIND_BREAKER_REFUSED
@@ -30,8 +31,8 @@ from pvq_nodes.ros.convert import (NS_PER_S, BreakerActionError, BusVoltageReade
 from pvq_nodes.ros.lockstep import PacedNode
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.params import (config_error, declare_bool, declare_bool_array, declare_double,
-                                  declare_double_array, declare_int, declare_string, declare_string_array,
-                                  profile_from_params, require_same_length)
+                                  declare_double_array, declare_int, declare_measurement_noise, declare_string,
+                                  declare_string_array, profile_from_params, require_same_length)
 from pvq_nodes.ros.qos import (PHYSICS_QOS, STATE_QOS, TELEMETRY_QOS, lean_publisher_events, reliable,
                                with_deadline)
 from pvq_nodes.ros.security_events import security_reporter
@@ -69,6 +70,7 @@ class LoadMeterNode(PacedNode):
         self._security = security_reporter(self)
         self._v_pu = math.nan
         self._samples_published = 0                 # the next telemetry's sequence number
+        self._noise = declare_measurement_noise(self)   # estimation.noise_at: devices (None: exact telemetry)
         telemetry_qos = (reliable(TELEMETRY_QOS) if self.lockstep else
                          with_deadline(TELEMETRY_QOS, telemetry_period_s / rtf, lease_s if lease_s > 0.0 else None))
         self._telemetry_pub = self.create_publisher(LoadMeterTelemetry, topics.meter_telemetry(self._bus),
@@ -240,9 +242,13 @@ class LoadMeterNode(PacedNode):
             p_mw, q_mvar = self._profile[0].value(now_s), self._profile[1].value(now_s)
         else:
             p_mw, q_mvar = self._constant
+        p_meas, q_meas, v_meas = p_mw, q_mvar, self._v_pu
+        if self._noise is not None:      # the meter's own measurement error; the grid draws the exact load
+            p_meas, q_meas, v_meas = device_measurement(self._noise, self.get_name(), self._samples_published,
+                                                        p_mw, q_mvar, self._v_pu)
         msg = load_meter_msg(
-            stamp=self.get_clock().now().to_msg(), sequence=self._samples_published, bus=self._bus, p_mw=p_mw,
-            q_mvar=q_mvar, v_pu=self._v_pu, breaker_names=self._panel.names, breaker_closed=self._panel.closed)
+            stamp=self.get_clock().now().to_msg(), sequence=self._samples_published, bus=self._bus, p_mw=p_meas,
+            q_mvar=q_meas, v_pu=v_meas, breaker_names=self._panel.names, breaker_closed=self._panel.closed)
         if self._signer is not None:
             sign_meter_msg(self._signer, msg)
         self._telemetry_pub.publish(msg)

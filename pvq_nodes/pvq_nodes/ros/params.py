@@ -9,6 +9,7 @@ its default. How: docs/msgpath.md ("Node parameters").
 
 from __future__ import annotations
 
+import json
 import math
 from typing import Any, Callable, Sequence
 
@@ -18,6 +19,7 @@ from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterVal
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from pvq_nodes.core.estimation import EstimationSpec
 from pvq_nodes.core.profiles import Profile
 
 from .node_main import NodeConfigError
@@ -343,3 +345,19 @@ def profile_from_params(node: Node, name_t: str, t_s: list[float], name_v: str, 
         return Profile(tuple(t_s), tuple(values))
     except ValueError as exc:
         raise config_error(node, name_t, str(exc)) from None
+
+
+def declare_measurement_noise(node: Node) -> EstimationSpec | None:
+    """The ``measurement_noise`` parameter of a meter or plant: the JSON of the scenario's
+    :class:`~pvq_nodes.core.estimation.EstimationSpec` when it draws its own measurement error
+    (``estimation.noise_at: devices``), else '' (exact telemetry). Returns the spec or None.
+
+    :raises NodeConfigError: not a valid spec."""
+    text = declare_string(node, "measurement_noise", "", "JSON of the estimation spec whose sigmas this device's "
+                          "telemetry errors are drawn with ('' = exact telemetry)")
+    if not text.strip():
+        return None
+    try:
+        return EstimationSpec.from_dict(json.loads(text))
+    except (ValueError, TypeError) as exc:
+        raise config_error(node, "measurement_noise", f"is not a valid estimation spec: {exc}") from None

@@ -7,14 +7,14 @@ from __future__ import annotations
 
 from typing import Any
 
-from ..estimation import ESTIMATION_MODES, LOST_METER_MODES, EstimationSpec
+from ..estimation import ESTIMATION_MODES, LOST_METER_MODES, NOISE_SOURCES, EstimationSpec
 from ..profiles import short_repr
 from .fields import FieldReader
 
 __all__ = ["read_estimation"]
 
 _ESTIMATION_KEYS = ("mode", "v_sigma_pu", "power_sigma_pct", "power_sigma_floor_mw", "pseudo_sigma_pct", "noise",
-                    "seed", "lost_meter", "bad_data", "uncertainty")
+                    "seed", "noise_at", "lost_meter", "bad_data", "uncertainty")
 
 
 def read_estimation(value: Any, ctx: FieldReader) -> EstimationSpec:
@@ -25,7 +25,7 @@ def read_estimation(value: Any, ctx: FieldReader) -> EstimationSpec:
     raw = ctx.mapping(value, at, _ESTIMATION_KEYS)
     base = EstimationSpec()
     changes: dict[str, Any] = {}
-    for key, allowed in (("mode", ESTIMATION_MODES), ("lost_meter", LOST_METER_MODES)):
+    for key, allowed in (("mode", ESTIMATION_MODES), ("lost_meter", LOST_METER_MODES), ("noise_at", NOISE_SOURCES)):
         if key in raw:
             text = ctx.string(raw[key], at + (key,))
             if text not in allowed:

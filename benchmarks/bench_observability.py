@@ -91,8 +91,8 @@ def main() -> int:
         f"before {before}, after {load_average()}. `pvq experiment observability`, lock-step (results do not "
         f"depend on the host's speed): `perfect` = every meter, `telemetry_L` = L % of the meters and the "
         f"case file's loads for the others, `se_L` = the same meters with the WLS estimator (`se_hold_L`: a lost "
-        f"meter's last sample held). V error: each estimate against /grid/state at its time; P error: each load "
-        f"bus's estimate against its physical draw.",
+        f"meter's last sample held). V error: each estimate against the last /grid/state solved before it (the one "
+        f"its substation measurement came from); P error: each load bus's estimate against its physical draw.",
         "",
         "| point | knowledge | fault | meters | losses kWh | vs perfect % | V viol pu.s | V err mean pu | "
         "V err max pu | P err mean MW | result |",

@@ -46,7 +46,9 @@ def _stamp(t):
     return NS(sec=int(t), nanosec=int(round((t - int(t)) * 1e9)))
 
 
-def test_the_error_is_taken_against_the_grid_and_loads_in_force():
+def test_the_error_is_taken_against_the_state_solved_before_and_the_loads_in_force():
+    """The estimate of 0.5 s had the substation measurement of the state solved at 0 s (in lock-step the state of
+    0.5 s is solved after it): its voltages are compared with that one; its loads with the loads of 0.5 s."""
     grid = [("/grid/state", NS(header=NS(stamp=_stamp(t)), bus=[1, 2], v_pu=[1.0, v])) for t, v in
             ((0.0, 0.99), (0.5, 0.98))]
     loads = [("/physics/load/bus2", NS(header=NS(stamp=_stamp(t)), p_mw=p)) for t, p in ((0.0, 1.0), (0.5, 2.0))]
@@ -56,7 +58,7 @@ def test_the_error_is_taken_against_the_grid_and_loads_in_force():
                                    load_bus=[], load_p_mw=[]))]
     m = estimation_metrics(grid + loads + est, case_loads={3: (0.5, 0.1)})
     assert m["estimates"] == 2 and m["estimates_failed"] == 1 and m["bad_data_dropped"] == 1
-    assert m["v_error_max_pu"] == pytest.approx(0.01) and m["v_error_mean_pu"] == pytest.approx(0.005)
+    assert m["v_error_max_pu"] == pytest.approx(0.02) and m["v_error_mean_pu"] == pytest.approx(0.01)
     assert m["load_error_max_mw"] == pytest.approx(0.5) and m["load_error_mean_mw"] == pytest.approx(0.3)
     assert estimation_metrics([])["v_error_mean_pu"] is None
 

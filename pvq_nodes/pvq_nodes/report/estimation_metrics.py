@@ -1,7 +1,10 @@
 """How good a run's state estimates were: each ``/estimator/state`` against the physical grid at its time.
 
 :func:`estimation_metrics` takes a run's decoded ``(topic, message)`` pairs: the estimates, ``/grid/state`` (the
-true voltages: the state solved at the estimate's sim time, else the last before it) and the loads' physical
+true voltages: the last state solved before the estimate's sim time, the one its substation measurement came
+from; in lock-step the estimate precedes its step's power flow, and on a one-minute SimBench run the state
+solved at the estimate's own time differs from it by whatever the previous dispatch changed, 0.06 pu once the
+substation setpoint moved) and the loads' physical
 draw ``/physics/load/bus<N>`` (the true loads; a bus no device draws from keeps ``case_loads``' value). It
 returns the voltage error (pu) and the load error (MW, over every load bus the estimate gives), the number of
 estimates, the failed ones and the measurements dropped as bad data. No ROS.
@@ -21,6 +24,8 @@ ESTIMATOR_STATE = "/estimator/state"
 GRID_STATE = "/grid/state"
 _PHYSICS_LOAD = re.compile(r"^/physics/load/bus(\d+)$")
 ESTIMATION_TOPICS = (ESTIMATOR_STATE, GRID_STATE)
+#: a grid state stamped within this of an estimate's time is solved after it (the estimate's truth is the one before)
+SOLVED_BEFORE_S = 1e-6
 
 
 def _t(msg: Any) -> float:
@@ -55,7 +60,7 @@ def estimation_metrics(messages: Iterable[tuple[str, Any]],
             continue
         dropped += len(est.dropped)
         t_s = _t(est)
-        truth = sample_at(grid_t, grid_v, t_s)
+        truth = sample_at(grid_t, grid_v, t_s - SOLVED_BEFORE_S)
         if truth is not None:
             v_err += [abs(float(v) - truth[int(b)]) for b, v in zip(est.bus, est.v_pu) if int(b) in truth]
         for bus, p in zip(est.load_bus, est.load_p_mw):

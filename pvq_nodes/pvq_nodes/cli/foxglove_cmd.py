@@ -10,9 +10,8 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 
-from .ros_tool import RosToolError, add_command, positive_float, positive_int, verb
+from .ros_tool import RosToolError, add_command, positive_float, positive_int, spin_viewer, verb
 
 __all__ = ["cmd_foxglove", "register"]
 
@@ -33,8 +32,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 @verb
 def cmd_foxglove(args: argparse.Namespace) -> int:
     """``pvq foxglove``: bridge until Ctrl-C (or ``--timeout``), saying what it serves."""
-    from rclpy.executors import SingleThreadedExecutor
-
     from pvq_nodes.process.contract import end_with_launcher
     from pvq_nodes.ros.foxglove_bridge import FoxgloveBridge
     from pvq_nodes.ros.graph import query_node
@@ -47,18 +44,9 @@ def cmd_foxglove(args: argparse.Namespace) -> int:
             raise RosToolError(f"cannot serve on {args.host}:{args.port}: {exc}") from None
         sys.stderr.write(f"pvq foxglove: serving {bridge.url} (in Foxglove: Open connection, "
                          f"Foxglove WebSocket); Ctrl-C to stop\n")
-        executor = SingleThreadedExecutor(context=node.context)
-        executor.add_node(node)
-        deadline = time.monotonic() + args.timeout if args.timeout else None
-        said = 0
         try:
-            while deadline is None or time.monotonic() < deadline:
-                executor.spin_once(timeout_sec=0.1)
-                if len(bridge.topics) != said:
-                    said = len(bridge.topics)
-                    sys.stderr.write(f"pvq foxglove: {said} topic(s): {', '.join(bridge.topics)}\n")
+            spin_viewer(node, bridge, args.timeout, prog="pvq foxglove",
+                        topics_text=lambda t: f"{len(t)} topic(s): {', '.join(t)}", not_shown="not served")
         finally:
-            for topic, reason in sorted(bridge.skipped.items()):
-                sys.stderr.write(f"pvq foxglove: not served: {topic}: {reason}\n")
             bridge.stop()
     return 0

@@ -15,7 +15,7 @@ import threading
 import time
 from pathlib import Path
 
-from .ros_tool import RosToolError, non_negative_float, positive_float, verb
+from .ros_tool import RosToolError, non_negative_float, positive_float, spin_viewer, verb
 
 __all__ = ["cmd_hmi", "listen_address", "register"]
 
@@ -160,8 +160,6 @@ def _live_network(node: object, args: argparse.Namespace) -> object:
 
 
 def _live(args: argparse.Namespace) -> int:
-    from rclpy.executors import SingleThreadedExecutor
-
     from pvq_nodes.ros.graph import query_node
     from pvq_nodes.ros.hmi.bridge import HmiBridge
     from pvq_nodes.ros.hmi.view import HmiView
@@ -173,18 +171,9 @@ def _live(args: argparse.Namespace) -> int:
         lock = threading.Lock()
         bridge = HmiBridge(node, view, lock)
         server = _serve(view, lock, args)
-        executor = SingleThreadedExecutor(context=node.context)
-        executor.add_node(node)
-        deadline = time.monotonic() + args.timeout if args.timeout else None
-        said = 0
         try:
-            while deadline is None or time.monotonic() < deadline:
-                executor.spin_once(timeout_sec=0.1)
-                if len(bridge.topics) != said:
-                    said = len(bridge.topics)
-                    sys.stderr.write(f"pvq hmi: {said} topic(s) shown\n")
+            spin_viewer(node, bridge, args.timeout, prog="pvq hmi", topics_text=lambda t: f"{len(t)} topic(s) shown",
+                        not_shown="not shown")
         finally:
-            for topic, reason in sorted(bridge.skipped.items()):
-                sys.stderr.write(f"pvq hmi: not shown: {topic}: {reason}\n")
             server.stop()
     return 0

@@ -12,6 +12,7 @@ import math
 import os
 import signal
 import sys
+import time
 from typing import Any, Callable
 
 from pvq_nodes.cli import CliError
@@ -213,3 +214,25 @@ def note_recovered(info: Any) -> None:
 def write(text: str) -> None:
     sys.stdout.write(text)
     sys.stdout.flush()
+
+
+def spin_viewer(node: Any, bridge: Any, timeout_s: float | None, *, prog: str,
+                topics_text: Callable[[list[str]], str], not_shown: str) -> None:
+    """Spin ``node`` until ``timeout_s`` (None: until Ctrl-C), with a line ``prog: <topics_text>`` each time the
+    number of ``bridge.topics`` changes and, at the end, ``prog: <not_shown>: topic: reason`` for each of
+    ``bridge.skipped`` (``pvq foxglove`` and ``pvq hmi``)."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    deadline = time.monotonic() + timeout_s if timeout_s else None
+    said = 0
+    try:
+        while deadline is None or time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+            if len(bridge.topics) != said:
+                said = len(bridge.topics)
+                sys.stderr.write(f"{prog}: {topics_text(bridge.topics)}\n")
+    finally:
+        for topic, reason in sorted(bridge.skipped.items()):
+            sys.stderr.write(f"{prog}: {not_shown}: {topic}: {reason}\n")

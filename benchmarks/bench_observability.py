@@ -4,7 +4,7 @@ on a SimBench window, lock-step, every device on DDS.
 
 Run from the repository root::
 
-    .venv/bin/python benchmarks/bench_observability.py                   # thesis + SimBench LV rural1, 4 h
+    .venv/bin/python benchmarks/bench_observability.py --hours 24        # thesis + SimBench LV rural1, a day
     .venv/bin/python benchmarks/bench_observability.py --hours 1 --no-write
 
 The thesis point is variable_load at metering 0 % (the substation only) and 50 %, and under ``meter_outage``.
@@ -63,7 +63,7 @@ def rows(point: str, records: list[dict]) -> list[str]:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--hours", type=float, default=4.0, help="SimBench window length (default 4 h)")
+    parser.add_argument("--hours", type=float, default=24.0, help="SimBench window length (default 24 h: a day)")
     parser.add_argument("--no-write", action="store_true", help="print only; leave RESULTS.md alone")
     args = parser.parse_args()
     machine = machine_info()
@@ -85,6 +85,7 @@ def main() -> int:
         walls.append((LV, wall, len(records)))
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     text = "\n".join([
+        SECTION_START,
         "## Observability: what the dispatcher knows of the loads (issue 20)",
         "",
         f"`benchmarks/bench_observability.py`, {stamp}, {machine['cpu']}, {machine['cores']} cores; load average "
@@ -100,6 +101,7 @@ def main() -> int:
         *lines,
         "",
         "Wall time: " + "; ".join(f"{name} {wall:.0f} s for {n} runs" for name, wall, n in walls) + ".",
+        SECTION_END,
     ])
     publish(text, SECTION_START, SECTION_END, write=not args.no_write)
     return 0

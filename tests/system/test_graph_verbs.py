@@ -21,6 +21,13 @@ NODES = {"/scenario_clock", "/feeder_solver", "/inverter_bus3", "/inverter_bus5"
          "/meter_bus6", "/opf_dispatcher", "/recorder"}
 
 
+def pvq_lines(stderr: str) -> list[str]:
+    """``stderr`` without Fast DDS's own log lines: with many participants of one domain starting at once its
+    shared-memory transport may log a port it could not lock ("RTPS_TRANSPORT_SHM Error ... open_and_lock_file
+    failed", seen once in CI) and go on over another; that line is the middleware's, not pvq's."""
+    return [line for line in stderr.strip().splitlines() if "RTPS_" not in line]
+
+
 def test_node_list_topic_info_and_parameters_of_a_running_run(tmp_path: Path, monkeypatch):
     domain = domain_id()
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))        # the background echo below joins the run's domain
@@ -48,7 +55,7 @@ def test_node_list_topic_info_and_parameters_of_a_running_run(tmp_path: Path, mo
         assert "Endpoint type: PUBLISHER" in text and "Reliability: RELIABLE" in text
         assert "Durability: TRANSIENT_LOCAL" in text
         missing = pvq("topic", "info", "/no/such", "--discovery-timeout", "1")
-        assert missing.returncode == 1 and len(missing.stderr.strip().splitlines()) == 1, missing.stderr
+        assert missing.returncode == 1 and len(pvq_lines(missing.stderr)) == 1, missing.stderr
 
         params = pvq("param", "list", "/opf_dispatcher")
         assert params.returncode == 0 and params.stdout.startswith("/opf_dispatcher:\n"), params.stderr
@@ -83,7 +90,7 @@ def test_node_list_topic_info_and_parameters_of_a_running_run(tmp_path: Path, mo
         assert code == 0 and echoed == "data: 2.5\n---\n", echoed
 
         nobody = pvq("param", "get", "/nobody", "x", "--timeout", "1")
-        assert nobody.returncode == 1 and nobody.stderr.strip().splitlines() == [
+        assert nobody.returncode == 1 and pvq_lines(nobody.stderr) == [
             f"pvq: error: no /nobody/get_parameters service within 1 s (ROS_DOMAIN_ID={domain}; is the run on "
             f"this domain?)"], nobody.stderr
     finally:

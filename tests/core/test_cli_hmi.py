@@ -55,3 +55,16 @@ def test_a_run_starts_its_viewers_on_the_scenarios_case():
     assert float(hmi[hmi.index("--duration") + 1]) == scenario.duration_s
     assert foxglove[3:] == ["foxglove", "--host", "127.0.0.1", "--port", "8765"]
     assert viewer_commands(scenario) == []
+
+
+def test_a_bag_with_nothing_the_hmi_shows_is_an_error_before_the_page_starts(tmp_path):
+    from pvq_nodes.ros.bag import BagWriter, make_typestore
+
+    store = make_typestore()
+    with BagWriter(tmp_path / "run" / "bag", store) as bag:
+        bag.add_topic("/test/x", "std_msgs/msg/Float64")
+        data = store.serialize_cdr(store.types["std_msgs/msg/Float64"](data=1.0), "std_msgs/msg/Float64")
+        bag.write("/test/x", 1_000_000_000, data)
+    done = pvq("hmi", "--bag", str(tmp_path / "run"), "--network", "thesis", "--timeout", "5")
+    assert done.returncode == 1 and "none of the topics the HMI shows (topics: /test/x)" in done.stderr
+    assert "serving" not in done.stderr and "Traceback" not in done.stderr, done.stderr

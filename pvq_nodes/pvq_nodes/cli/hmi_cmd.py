@@ -87,7 +87,7 @@ def cmd_hmi(args: argparse.Namespace) -> int:
 
 def _replay(args: argparse.Namespace) -> int:
     from pvq_nodes.ros.bag import BagError, bag_folder, read_bag_info
-    from pvq_nodes.ros.hmi.replay import run_network
+    from pvq_nodes.ros.hmi.replay import run_network, shown_messages
     from pvq_nodes.ros.hmi.view import HmiView
 
     run_dir = args.bag if (args.bag / "bag").is_dir() else args.bag.parent
@@ -99,12 +99,13 @@ def _replay(args: argparse.Namespace) -> int:
             _, duration_s, _ = run_network(run_dir)
     else:
         network, duration_s, name = run_network(run_dir)
+    rows = shown_messages(bag, args.until)   # decoded first: a bag with nothing to show is an error, exit 1
     view, lock, stop = HmiView(network, title=f"{name} (replay)", duration_s=duration_s), threading.Lock(), \
         threading.Event()
     server = _serve(view, lock, args)
     deadline = time.monotonic() + args.timeout if args.timeout else None
     try:
-        worker = threading.Thread(target=lambda: _replay_and_say(bag, view, lock, args.speed, args.until, stop),
+        worker = threading.Thread(target=lambda: _replay_and_say(rows, bag, view, lock, args.speed, stop),
                                   daemon=True)
         worker.start()
         while deadline is None or time.monotonic() < deadline:
@@ -115,15 +116,10 @@ def _replay(args: argparse.Namespace) -> int:
     return 0
 
 
-def _replay_and_say(bag: Path, view: object, lock: threading.Lock, speed: float, until_s: float | None,
+def _replay_and_say(rows: list, bag: Path, view: object, lock: threading.Lock, speed: float,
                     stop: threading.Event) -> None:
-    from pvq_nodes.ros.bag import BagError
-    from pvq_nodes.ros.hmi.replay import replay_bag
-    try:
-        count = replay_bag(bag, view, lock, speed=speed, until_s=until_s, stop=stop)
-    except BagError as exc:
-        sys.stderr.write(f"pvq hmi: error: {exc}\n")
-        return
+    from pvq_nodes.ros.hmi.replay import replay_rows
+    count = replay_rows(rows, view, lock, speed=speed, stop=stop)
     if not stop.is_set():
         sys.stderr.write(f"pvq hmi: replayed {count} messages of {bag}; the last state stays on the page\n")
 

@@ -23,7 +23,7 @@ from .. import topics
 from ..bag import BagError, read_bag_info, read_messages
 from .view import HmiView, shown
 
-__all__ = ["message_time_s", "replay_bag", "run_network"]
+__all__ = ["message_time_s", "replay_bag", "replay_rows", "run_network", "shown_messages"]
 
 
 def message_time_s(topic: str, msg: Any) -> float:
@@ -71,17 +71,23 @@ def _shown_messages(bag: Path) -> list[tuple[float, str, Any]]:
     return rows
 
 
-def replay_bag(bag: Path, view: HmiView, lock: threading.Lock, *, speed: float = 1.0, until_s: float | None = None,
-               stop: threading.Event | None = None) -> int:
-    """Hand the bag's shown messages to ``view`` at ``speed`` times sim time (those up to ``until_s`` when
-    given); returns how many.
+def shown_messages(bag: Path, until_s: float | None = None) -> list[tuple[float, str, Any]]:
+    """``(sim time, topic, message)`` of every message of ``bag`` the HMI shows (up to ``until_s`` when given),
+    decoded, in sim-time order.
 
     :raises BagError: the bag cannot be read (named), or has nothing to show."""
     rows = [row for row in _shown_messages(bag) if until_s is None or row[0] <= until_s]
     if not rows:
         raise BagError(f"bag {bag} has nothing to show up to {until_s:g} s")
+    return rows
+
+
+def replay_rows(rows: list[tuple[float, str, Any]], view: HmiView, lock: threading.Lock, *, speed: float = 1.0,
+                stop: threading.Event | None = None) -> int:
+    """Hand ``rows`` (from :func:`shown_messages`) to ``view`` at ``speed`` times sim time (0: all at once);
+    returns how many before ``stop`` was set."""
     stop = stop or threading.Event()
-    t_first = rows[0][0]
+    t_first = rows[0][0] if rows else 0.0
     wall_start = time.monotonic()
     for count, (t_s, topic, msg) in enumerate(rows, start=1):
         if speed > 0:
@@ -93,3 +99,11 @@ def replay_bag(bag: Path, view: HmiView, lock: threading.Lock, *, speed: float =
         with lock:
             view.take(topic, msg)
     return len(rows)
+
+
+def replay_bag(bag: Path, view: HmiView, lock: threading.Lock, *, speed: float = 1.0, until_s: float | None = None,
+               stop: threading.Event | None = None) -> int:
+    """:func:`shown_messages` then :func:`replay_rows`; returns how many messages were handed over.
+
+    :raises BagError: the bag cannot be read (named), or has nothing to show."""
+    return replay_rows(shown_messages(bag, until_s), view, lock, speed=speed, stop=stop)

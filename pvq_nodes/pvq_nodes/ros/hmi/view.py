@@ -70,7 +70,8 @@ class HmiView:
         self._positions = tree_layout(network)
         self.t_s = 0.0
         self.grid: dict[str, Any] | None = None
-        self.flows: dict[str, list[float | None]] | None = None
+        self._flows: dict[str, list[float | None]] | None = None     # of the grid state in _flows_of
+        self._flows_of: dict[str, Any] | None = None
         self.inverters: dict[int, dict[str, Any]] = {}
         self.meters: dict[int, dict[str, Any]] = {}
         self.links: dict[str, dict[str, Any]] = {}
@@ -152,11 +153,6 @@ class HmiView:
                      "v_substation_pu": float(msg.v_substation_pu), "p_substation_mw": float(msg.p_substation_mw),
                      "q_substation_mvar": float(msg.q_substation_mvar), "losses_kw": float(msg.losses_kw),
                      "losses_kvar": float(msg.losses_kvar), "setpoints_rejected": int(msg.setpoints_rejected)}
-        if buses == self.network.bus_numbers:
-            flows = branch_flows(self.network, np.array(v), np.array(angle))
-            self.flows = {"p_from_mw": [_num(x) for x in flows.p_from_mw],
-                          "q_from_mvar": [_num(x) for x in flows.q_from_mvar],
-                          "loading_pct": [_num(x) for x in flows.loading_pct]}
         self._record(t_s, min(v) if v else math.nan, max(v) if v else math.nan)
 
     def _record(self, t_s: float, v_min: float, v_max: float) -> None:
@@ -241,11 +237,23 @@ class HmiView:
         progress = (min(1.0, self.t_s / self.duration_s) if self.duration_s else None)
         return {
             "t_s": self.t_s, "progress": progress, "messages": self.messages, "grid": self.grid,
-            "flows": self.flows, "inverters": [self._plant_json(p) for _, p in sorted(self.inverters.items())],
+            "flows": self.flows(), "inverters": [self._plant_json(p) for _, p in sorted(self.inverters.items())],
             "meters": [m for _, m in sorted(self.meters.items())],
             "links": [v for _, v in sorted(self.links.items())], "dispatcher": self.dispatcher,
             "security": list(self.security.values()), "events": list(self.events), "refused": self.refused,
         }
+
+    def flows(self) -> dict[str, list[float | None]] | None:
+        """The branch flows of the latest grid state that has every bus of the case (computed when a snapshot
+        asks, not at every grid state: the page is pushed far less often than the grid is solved)."""
+        grid = self.grid
+        if grid is not None and grid is not self._flows_of and grid["bus"] == self.network.bus_numbers:
+            flows = branch_flows(self.network, np.array(grid["v_pu"]), np.array(grid["angle_deg"]))
+            self._flows_of = grid
+            self._flows = {"p_from_mw": [_num(x) for x in flows.p_from_mw],
+                           "q_from_mvar": [_num(x) for x in flows.q_from_mvar],
+                           "loading_pct": [_num(x) for x in flows.loading_pct]}
+        return self._flows
 
     def history_json(self) -> dict[str, list[float | None]]:
         """The time series so far (``t_s`` and one list per series, equally long)."""

@@ -236,3 +236,57 @@ def test_without_uncertainty_the_state_is_the_same_and_the_sigmas_are_left_out(f
     lean = booked(network, result, v, EstimationSpec(mode="wls", seed=3, uncertainty=False)).estimate(1.0)
     assert lean.estimate.v_pu == pytest.approx(full.estimate.v_pu, abs=1e-12)
     assert full.estimate.v_sigma_pu and not lean.estimate.v_sigma_pu and not lean.estimate.residuals
+
+
+def test_branch_flow_meters_find_the_unmetered_loads(feeder):
+    """No load meter at all: the substation alone puts the 7.5 MW of loads where their pseudo-measurements
+    (the case file's 5, 2.5 and 3 MW against a true 4, 2.5 and 1) say; with the from-end flows of branches 2-3
+    and 4-5 (pvq's power flow, exact, weighted with their 2 %) each load is where it is, but for the pull of its
+    50 % pseudo-measurement."""
+    from pvq_nodes.core.estimation import branch_meter_positions
+    from pvq_nodes.core.one_line import branch_flows
+
+    network, result, v = feeder
+    pairs = ((2, 3), (4, 5))
+    positions = branch_meter_positions(network, pairs)
+    flows = branch_flows(network, np.abs(result.v), np.rad2deg(np.angle(result.v)))
+    metered = {pos: (float(flows.p_from_mw[pos]), float(flows.q_from_mvar[pos])) for pos in positions}
+
+    def loads_estimated(branch_meters):
+        spec = EstimationSpec(mode="wls", noise=False, branch_meters=pairs if branch_meters else ())
+        est = FeederEstimator(network, [3, 5], [], spec, staleness_limit_s=0.75)
+        for bus in (3, 5):
+            est.book.record_inverter(bus, P_INV[bus], 1.0, q_mvar=Q_INV[bus], v_pu=v[bus])
+        est.record_substation(SubstationSample(result.p_substation_mw, result.q_substation_mvar, v[1],
+                                               metered if branch_meters else {}), 1.0)
+        out = est.estimate(1.0)
+        assert out.success and out.pseudo == (2, 4, 6)
+        labels = {m for m in out.estimate.residuals}
+        assert ("p_flow@branch2-3" in labels) == branch_meters
+        return out
+
+    without, with_flows = loads_estimated(False), loads_estimated(True)
+    error = {name: max(abs(out.loads[b][0] - LOADS[b][0]) for b in LOADS)
+             for name, out in (("without", without), ("with", with_flows))}
+    assert error["without"] > 1.0 and error["with"] < 0.02, error
+    for k, bus in enumerate(network.bus_numbers):
+        assert with_flows.estimate.v_pu[bus] == pytest.approx(abs(result.v[k]), abs=1e-4)
+
+
+def test_branch_meters_are_named_against_the_case():
+    from pvq_nodes.core.scenario import ScenarioError, load_scenario
+    from pvq_nodes.launch.node_params import node_parameters
+
+    s = load_scenario("variable_load", overrides={"estimation": {"mode": "wls", "branch_meters": [[1, 2], [3, 4]]}})
+    assert s.estimation.branch_meters == ((1, 2), (3, 4))
+    est = node_parameters(s)["state_estimator"]["ros__parameters"]
+    assert EstimationSpec.from_dict(json.loads(est["estimation"])).branch_meters == ((1, 2), (3, 4))
+    for meters, field, words in (([[2, 1]], "estimation.branch_meters[0]", r"runs from bus 1 to bus 2.*write \[1, 2\]"),
+                                 ([[1, 2], [2, 6]], "estimation.branch_meters[1]", r"\[2, 6\] is not a branch of"),
+                                 ([[1, 2], [1, 2]], "estimation.branch_meters[1]", "metered twice"),
+                                 ([[1]], "estimation.branch_meters[0]", "must be a \\[from_bus, to_bus\\] pair"),
+                                 ("1-2", "estimation.branch_meters", "must be a list of"),
+                                 ([[1, "2"]], "estimation.branch_meters[0][1]", "must be an integer")):
+        with pytest.raises(ScenarioError, match=words) as info:
+            load_scenario("variable_load", overrides={"estimation": {"mode": "wls", "branch_meters": meters}})
+        assert info.value.field == field, (meters, info.value.field)

@@ -133,3 +133,30 @@ def test_a_spoofed_meter_that_authentication_did_not_stop_is_dropped_as_bad_data
         assert q4 == pytest.approx(1.7, abs=0.5), (_t(e.header.stamp), q4, list(e.dropped))   # not the fake's -2.5
     assert any("q@meter/bus4" in list(e.dropped) for e in attacked), [list(e.dropped) for e in attacked]
     assert summary["attacks"] and summary["estimation"]["mode"] == "wls" and summary["security"]["mode"] == "off"
+
+
+def test_branch_flow_meters_locate_the_loads_no_meter_reports(tmp_path: Path):
+    """No load meter reaches SCADA: from the substation alone the estimator knows the loads' sum and splits it as
+    their pseudo-measurements say. With flow meters on branches 2-3 and 4-5 (read from /grid/state, 2 % noise)
+    every estimate carries their four measurements, and the loads it gives are several times closer to what the
+    meters draw (/physics/load, the oracle)."""
+    def mean_load_error_mw(out: Path, *extra: str) -> float:
+        run(out, "--set", "dispatch.monitored_loads=[]", *extra)
+        bag = out / "bag"
+        draws = {bus: [(_t(m.header.stamp), m.p_mw) for m in messages(bag, f"/physics/load/bus{bus}")]
+                 for bus in (2, 4, 6)}
+        errors = []
+        estimates = messages(bag, "/estimator/state")
+        assert len(estimates) == 8 and all(e.success for e in estimates)
+        for e in estimates:
+            t_s = _t(e.header.stamp)
+            for bus, p_mw, pseudo in zip(e.load_bus, e.load_p_mw, e.load_pseudo):
+                assert pseudo
+                truth = [p for stamp, p in draws[bus] if stamp <= t_s + 1e-9][-1]
+                errors.append(abs(p_mw - truth))
+        return sum(errors) / len(errors), estimates
+
+    without, plain = mean_load_error_mw(tmp_path / "plain")
+    with_flows, metered = mean_load_error_mw(tmp_path / "flows", "--set", "estimation.branch_meters=[[2, 3], [4, 5]]")
+    assert [e.measurements for e in metered] == [e.measurements + 4 for e in plain]
+    assert without > 0.3 and with_flows < without / 3, (without, with_flows)

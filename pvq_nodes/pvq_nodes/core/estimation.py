@@ -8,9 +8,10 @@ pseudo-measurements' standard deviation and what a lost meter becomes.
 :func:`measurement_set` turns one dispatch's SCADA picture into :class:`~pvq_nodes.core.state_estimation.Measurement`
 objects: the substation's P, Q and voltage; each plant's P, Q and PCC voltage; each metered load's P and Q;
 a pseudo-measurement (its expected value, a large sigma) for every load without a fresh meter sample; a virtual
-zero injection at every bus with neither load nor plant. A bus's plant and load sum into one injection
-measurement, their variances added. Noise, when a sigma is given, is drawn per measurement from one seeded
-generator per estimate, in a fixed order, so a lock-step run's estimates repeat exactly.
+zero injection at every bus with neither load nor plant; the P and Q at the from end of each metered branch. A
+bus's plant and load sum into one injection measurement, their variances added. Noise, when a sigma is given,
+is drawn per measurement from one seeded generator per estimate, in a fixed order, so a lock-step run's
+estimates repeat exactly.
 
 :func:`load_estimates` gives each load bus's estimated load (load convention): the estimated injection less the
 plant's measured injection at that bus. No ROS.
@@ -21,8 +22,8 @@ from __future__ import annotations
 import math
 import time
 import zlib
-from dataclasses import dataclass, replace
-from typing import Collection, Mapping
+from dataclasses import dataclass, field, replace
+from typing import Collection, Mapping, Sequence
 
 import numpy as np
 
@@ -31,8 +32,9 @@ from .network import Network
 from .profiles import Profile
 from .state_estimation import Estimate, EstimationError, Measurement, StateEstimator
 
-__all__ = ["ESTIMATION_MODES", "LOST_METER_MODES", "NOISE_SOURCES", "EstimateOutcome", "EstimationSpec",
-           "FeederEstimator", "SubstationSample", "device_measurement", "load_estimates", "measurement_set"]
+__all__ = ["ESTIMATION_MODES", "LOST_METER_MODES", "NOISE_SOURCES", "BranchMeterError", "EstimateOutcome",
+           "EstimationSpec", "FeederEstimator", "SubstationSample", "branch_meter_positions", "device_measurement",
+           "load_estimates", "measurement_set"]
 
 ESTIMATION_MODES = ("none", "wls")
 #: a lost meter (not heard from within the telemetry deadline): its pseudo-measurement, or its last sample held
@@ -64,6 +66,9 @@ class EstimationSpec:
     :ivar uncertainty: each bus's voltage sigma and every normalised residual at every estimate; False: only
         when the chi-square test suspects bad data (they cost a gain solve per measurement: 0.47 s instead of
         0.06 s an estimate at 1,000 buses, benchmarks/RESULTS.md).
+    :ivar branch_meters: the metered branches, each ``(from_bus, to_bus)`` as the case file orients it: P and
+        Q leaving ``from_bus`` (the substation RTU's kind of measurement: read from the physical grid state,
+        their error drawn by the estimator, ``power_sigma_pct``).
     """
 
     mode: str = "none"
@@ -77,6 +82,10 @@ class EstimationSpec:
     lost_meter: str = "pseudo"
     bad_data: bool = True
     uncertainty: bool = True
+    branch_meters: tuple[tuple[int, int], ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "branch_meters", tuple((int(f), int(t)) for f, t in self.branch_meters))
 
     @property
     def enabled(self) -> bool:
@@ -94,7 +103,9 @@ class EstimationSpec:
         return max(abs(value) * self.pseudo_sigma_pct / 100.0, PSEUDO_SIGMA_FLOOR)
 
     def to_dict(self) -> dict:
-        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+        out = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        out["branch_meters"] = [list(pair) for pair in self.branch_meters]
+        return out
 
     @classmethod
     def from_dict(cls, data: Mapping) -> "EstimationSpec":
@@ -104,11 +115,46 @@ class EstimationSpec:
 @dataclass(frozen=True)
 class SubstationSample:
     """The substation RTU's measurement: P and Q into the feeder from the slack bus (generator convention) and
-    the slack bus's voltage."""
+    the slack bus's voltage; with branch-flow meters, each metered branch's P and Q at its from end, by its
+    position in ``network.branches`` (read from the same grid state)."""
 
     p_mw: float
     q_mvar: float
     v_pu: float
+    branch_flows: Mapping[int, tuple[float, float]] = field(default_factory=dict)
+
+
+def branch_meter_positions(network: Network, pairs: Sequence[tuple[int, int]]) -> tuple[int, ...]:
+    """Each metered branch's position in ``network.branches``: the first branch from ``pairs[k][0]`` to
+    ``pairs[k][1]`` as the case file orients it.
+
+    :raises BranchMeterError: a pair that is no branch (or one written against its orientation), or a branch
+        metered twice; its ``index`` is the pair's."""
+    ends = [(br.from_bus, br.to_bus) for br in network.branches]
+    out: list[int] = []
+    for k, (f, t) in enumerate(pairs):
+        pair = (int(f), int(t))
+        if pair in ends:
+            if ends.index(pair) in out:
+                raise BranchMeterError(k, f"[{f}, {t}] is metered twice")
+            out.append(ends.index(pair))
+        elif pair[::-1] in ends:
+            raise BranchMeterError(k, f"[{f}, {t}]: the branch of {network.name} runs from bus {t} to bus {f}, and "
+                                      f"a branch meter measures at the from end: write [{t}, {f}]")
+        else:
+            raise BranchMeterError(k, f"[{f}, {t}] is not a branch of {network.name} (its first: "
+                                      + ", ".join(f"[{a}, {b}]" for a, b in ends[:6])
+                                      + (", ..." if len(ends) > 6 else "") + ")")
+    return tuple(out)
+
+
+class BranchMeterError(ValueError):
+    """A branch meter that names no branch; ``index`` is its position in the list."""
+
+    def __init__(self, index: int, message: str) -> None:
+        super().__init__(f"branch_meters[{index}]: {message}")
+        self.index = index
+        self.detail = message
 
 
 def measurement_set(network: Network, spec: EstimationSpec, *, estimate_id: int,
@@ -186,6 +232,13 @@ def measurement_set(network: Network, spec: EstimationSpec, *, estimate_id: int,
                                "p@substation"))
         out.append(Measurement("q", slack, noisy(substation.q_mvar, sq_, device=False) - sb.q_load_mvar, sq_,
                                "q@substation"))
+        for pos in sorted(substation.branch_flows):
+            p_mw, q_mvar = substation.branch_flows[pos]
+            br = network.branches[pos]
+            name = f"branch{br.from_bus}-{br.to_bus}"
+            sp_, sq_ = spec.power_sigma(p_mw), spec.power_sigma(q_mvar)
+            out.append(Measurement("p_flow", pos, noisy(p_mw, sp_, device=False), sp_, f"p_flow@{name}"))
+            out.append(Measurement("q_flow", pos, noisy(q_mvar, sq_, device=False), sq_, f"q_flow@{name}"))
     return out, pseudo
 
 
@@ -267,8 +320,10 @@ class FeederEstimator:
         return self._load_buses
 
     def record_substation(self, sample: SubstationSample, stamp_s: float) -> None:
-        """The substation's P, Q and voltage at ``stamp_s`` (non-finite values are ignored)."""
-        if all(math.isfinite(x) for x in (sample.p_mw, sample.q_mvar, sample.v_pu, stamp_s)):
+        """The substation's P, Q and voltage (and branch flows) at ``stamp_s`` (a sample with a non-finite value
+        is ignored)."""
+        flows = [x for pq in sample.branch_flows.values() for x in pq]
+        if all(math.isfinite(x) for x in (sample.p_mw, sample.q_mvar, sample.v_pu, stamp_s, *flows)):
             self._substation = (sample, float(stamp_s))
 
     def _drop_companions(self, measurements: list[Measurement], estimate: Estimate) -> Estimate:
@@ -277,7 +332,7 @@ class FeederEstimator:
         when that cannot be estimated. The substation's values stay (its voltage is the reference)."""
         bad = set(estimate.dropped)
         sources = {_source(label) for label in bad if _source(label) != "substation"}
-        companions = [m for m in measurements if m.kind in ("p", "q") and m.label not in bad
+        companions = [m for m in measurements if m.kind in ("p", "q", "p_flow", "q_flow") and m.label not in bad
                       and _source(m.label) in sources]
         if not companions:
             return estimate

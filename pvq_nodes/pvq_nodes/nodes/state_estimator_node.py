@@ -2,8 +2,9 @@
 
 It reads every plant's telemetry, the metered loads' telemetry (over the same uplinks as the dispatcher, with
 the same link faults and tag checks) and the substation's P, Q and voltage (from ``/grid/state``: the substation
-RTU), and at each dispatch tick (in real time ``estimate_lead_s`` before it) estimates the state and every
-load (:class:`pvq_nodes.core.estimation.FeederEstimator`); it publishes ``pvq_msgs/StateEstimate`` on
+RTU; the branch-flow meters' P and Q are read from the same state), and at each dispatch tick (in real time
+``estimate_lead_s`` before it) estimates the state and every load
+(:class:`pvq_nodes.core.estimation.FeederEstimator`); it publishes ``pvq_msgs/StateEstimate`` on
 ``/estimator/state``, which the dispatcher takes its loads from (``estimation.mode: wls``). In lock-step it
 works in the estimate phase, between the devices and the grid. Parameters: docs/estimation.md.
 """
@@ -16,13 +17,16 @@ import math
 import sys
 from typing import Any
 
+import numpy as np
 from pvq_msgs.msg import FeederState, InverterTelemetry, LoadMeterTelemetry, StateEstimate
 
 from pvq_nodes.core.casefile import read_case
 from pvq_nodes.core.dispatch_inputs import inverter_input_name, meter_input_name
-from pvq_nodes.core.estimation import EstimateOutcome, EstimationSpec, FeederEstimator, SubstationSample
+from pvq_nodes.core.estimation import (BranchMeterError, EstimateOutcome, EstimationSpec, FeederEstimator,
+                                       SubstationSample, branch_meter_positions)
 from pvq_nodes.core.lockstep import PHASE_ESTIMATE
 from pvq_nodes.core.network import NetworkError
+from pvq_nodes.core.one_line import branch_flows
 from pvq_nodes.core.profiles import Profile, ProfileError
 from pvq_nodes.nodes.opf_dispatcher_node import UPLINK, latest_tick_ns, tick_grid_ns
 from pvq_nodes.ros import topics
@@ -80,6 +84,10 @@ class StateEstimatorNode(PacedNode):
             feeder = read_case(network_spec).with_inverters(list(zip(plant_buses, ratings)))
         except (NetworkError, KeyError, OSError, ValueError) as exc:
             raise config_error(self, "network", str(exc)) from None
+        try:
+            self._branch_positions = branch_meter_positions(feeder, spec.branch_meters)
+        except BranchMeterError as exc:
+            raise config_error(self, "estimation", str(exc)) from None
         first_at_s = period_s if math.isnan(first_at_s) else first_at_s
         staleness_s = 4.0 * period_s if math.isnan(staleness_s) else staleness_s
         pseudo = self._pseudo_profiles(pseudo_text)
@@ -110,7 +118,8 @@ class StateEstimatorNode(PacedNode):
         self._timer = self.create_timer(step_ns / NS_PER_S, self.on_timer)
         self.get_logger().info(
             f"estimating {len(feeder.buses)} buses from plants {plant_buses}, meters {metered} and the substation "
-            f"({len(pseudo)} loads with pseudo profiles, the others their case-file loads) "
+            f"({len(pseudo)} loads with pseudo profiles, the others their case-file loads"
+            + (f"; {len(self._branch_positions)} branch-flow meters" if self._branch_positions else "") + ") "
             f"at {first_at_s:g} s and every {period_s:g} s" + (f" ({lead_s:g} s before each tick)" if lead_ns else "")
             + f"; samples stale after {staleness_s:g} s; a meter silent for {lost_after_s:g} s is lost: "
             + f"{spec.lost_meter}; noise "
@@ -152,9 +161,21 @@ class StateEstimatorNode(PacedNode):
                                               now_s=self.known_time_s(), sequence=int(msg.sequence))
 
     def on_grid_state(self, msg: FeederState) -> None:
-        """The substation RTU: what the utility delivers into the feeder and the substation's voltage."""
+        """The substation RTU: what the utility delivers into the feeder and the substation's voltage; the
+        branch-flow meters: P and Q leaving each metered branch's from bus."""
+        flows: dict[int, tuple[float, float]] = {}
+        if self._branch_positions:
+            network = self._estimator.network
+            try:
+                every = branch_flows(network, np.asarray(msg.v_pu, dtype=float), np.asarray(msg.angle_deg,
+                                                                                             dtype=float))
+            except ValueError as exc:          # a state of another feeder: no branch flows from it
+                self.get_logger().warning(f"/grid/state gives no branch flows: {exc}", throttle_duration_sec=5.0)
+                return
+            flows = {pos: (float(every.p_from_mw[pos]), float(every.q_from_mvar[pos]))
+                     for pos in self._branch_positions}
         self._estimator.record_substation(SubstationSample(float(msg.p_substation_mw), float(msg.q_substation_mvar),
-                                                           float(msg.v_substation_pu)),
+                                                           float(msg.v_substation_pu), flows),
                                           time_msg_to_s(msg.header.stamp))
 
     # ----- the estimate -------------------------------------------------------------------------------

@@ -135,7 +135,7 @@ def _build_scenario(data: Any, path: Path, ctx: FieldReader, *, read_keystore: b
                                            meter_buses=[ld.bus for ld in loads], controller=dispatch.external),
                     profile_at_s=_read_report(top.get("report"), duration_s, ctx),
                     bag_log_time=_read_bag_log_time(top.get("report"), ctx),
-                    estimation=read_estimation(top.get("estimation"), ctx),
+                    estimation=read_estimation(top.get("estimation"), ctx, case),
                     pace=pace, real_time_factor_given=ctx.is_overridden(["real_time_factor"]), weather=weather,
                     attacks=read_attacks(top.get("attacks"), plants, loads, duration_s, ctx,
                                          monitored=dispatch.monitored_loads, link_faults=link_faults))

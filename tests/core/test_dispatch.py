@@ -365,6 +365,26 @@ def test_never_received_input_is_stale_link_but_still_dispatched(network):
     assert "inverter/bus5" in inputs.missing
 
 
+def test_a_slow_meter_stays_fresh_for_its_own_period(network):
+    """Meter 6 reports every 2 s where the others report every 0.02 s: given that allowance (2 - 0.02 s) its
+    1.5-s-old sample is still used; without it the sample is stale and the case-file load stands in."""
+    def loads_at_1_5(allowance):
+        d = Dispatcher(network, PLANTS, MONITORED, enabled=False, staleness_limit_s=LIMIT_S,
+                       meter_allowance_s=allowance)
+        d.book.record_meter(6, 2.0, -0.5, 0.0)
+        d.book.record_meter(4, 1.0, 0.2, 1.5)
+        return d.build_inputs(1.5)
+
+    slow = loads_at_1_5({6: 1.98})
+    assert slow.loads[6] == (2.0, -0.5) and slow.unavailable == ()
+    assert slow.load_link_state[6] == InputLinkState.OK
+    plain = loads_at_1_5(None)
+    assert plain.loads[6] == (3.0, 1.7) and plain.unavailable == ("meter/bus6",)
+    assert plain.load_link_state[6] == InputLinkState.STALE
+    with pytest.raises(DispatchConfigError, match="bus 3"):
+        Dispatcher(network, PLANTS, MONITORED, enabled=False, meter_allowance_s={3: 1.0})
+
+
 def test_stale_plant_holds_its_last_command_clipped_to_its_capability(network):
     d = stale_dispatcher(network)
     feed(d, stamp_s=0.25, p_mw=(0.0, 0.0))

@@ -290,3 +290,48 @@ def test_branch_meters_are_named_against_the_case():
         with pytest.raises(ScenarioError, match=words) as info:
             load_scenario("variable_load", overrides={"estimation": {"mode": "wls", "branch_meters": meters}})
         assert info.value.field == field, (meters, info.value.field)
+
+
+def test_a_slow_meter_is_lost_only_once_its_own_report_is_overdue(feeder):
+    """Bus 6's meter reports every second: 0.5 s after its last sample it is not lost with that allowance, and
+    is without it (the base 0.1 s); past its own period plus the deadline it is lost either way."""
+    network, result, v = feeder
+
+    def pseudo_at(now_s, allowance):
+        est = FeederEstimator(network, [3, 5], [2, 4, 6], EstimationSpec(mode="wls", noise=False),
+                              staleness_limit_s=2.0, meter_lost_after_s=0.1, meter_allowance_s=allowance)
+        est.book.record_meter(6, *LOADS[6], 1.0)
+        for bus in (3, 5):
+            est.book.record_inverter(bus, P_INV[bus], now_s, q_mvar=Q_INV[bus], v_pu=v[bus])
+        for bus in (2, 4):
+            est.book.record_meter(bus, *LOADS[bus], now_s)
+        est.record_substation(SubstationSample(result.p_substation_mw, result.q_substation_mvar, v[1]), now_s)
+        return est.estimate(now_s).pseudo
+
+    assert pseudo_at(1.5, {6: 0.98}) == () and pseudo_at(1.5, None) == (6,)
+    assert pseudo_at(2.2, {6: 0.98}) == (6,)
+
+
+def test_a_meter_may_report_at_its_own_period():
+    from pvq_nodes.core.scenario import ScenarioError, load_scenario
+    from pvq_nodes.launch.node_params import node_parameters
+
+    def with_bus6(period, **extra):
+        return load_scenario("variable_load", overrides={"loads": [
+            {"bus": 2}, {"bus": 4}, {"bus": 6, "telemetry_period_s": period}], **extra})
+
+    s = with_bus6(0.5, **{"estimation": {"mode": "wls"}})
+    assert s.meter_period_s(6) == 0.5 and s.meter_period_s(4) == s.telemetry_period_s == 0.02
+    assert s.meter_allowance_s([4, 6]) == {6: pytest.approx(0.48)}
+    params = {name: p["ros__parameters"] for name, p in node_parameters(s).items()}
+    assert params["meter_bus6"]["report_period_s"] == 0.5 and "report_period_s" not in params["meter_bus4"]
+    for node in ("opf_dispatcher", "state_estimator"):
+        assert params[node]["meter_allowance_bus"] == [6]
+        assert params[node]["meter_allowance_s"] == [pytest.approx(0.48)]
+    assert "meter_allowance_bus" not in node_parameters(load_scenario("variable_load"))["opf_dispatcher"][
+        "ros__parameters"]
+    for period, words in ((0.03, "whole multiple of the scenario's telemetry_period_s = 0.02"),
+                          (0.01, "whole multiple"), (0, "must be > 0"), (1e6, "must be <= 86400")):
+        with pytest.raises(ScenarioError, match=words) as info:
+            with_bus6(period)
+        assert info.value.field == "loads[2].telemetry_period_s"

@@ -160,3 +160,36 @@ def test_branch_flow_meters_locate_the_loads_no_meter_reports(tmp_path: Path):
     with_flows, metered = mean_load_error_mw(tmp_path / "flows", "--set", "estimation.branch_meters=[[2, 3], [4, 5]]")
     assert [e.measurements for e in metered] == [e.measurements + 4 for e in plain]
     assert without > 0.3 and with_flows < without / 3, (without, with_flows)
+
+
+def test_a_meter_reporting_slower_than_the_others_is_not_taken_for_lost(tmp_path: Path):
+    """Bus 6's meter reports every 1.5 s (the others every 0.02 s): the bag has its two reports (at its first
+    period and at 1.5 s) beside every period's physical draw; the capacitor switched in at 0.6 s reaches SCADA at
+    1.5 s. The dispatcher uses the 0.02-s sample until then without calling it stale (1.23 s old at 1.25 s,
+    against a 1 s staleness limit), and the estimator never replaces it by its pseudo-measurement."""
+    base = yaml.safe_load((Path(__file__).resolve().parents[2] / "pvq_nodes" / "pvq_nodes" / "data" / "scenarios"
+                           / "variable_load.yaml").read_text())
+    for load in base["loads"]:
+        if load["bus"] == 6:
+            load["telemetry_period_s"] = 1.5
+    scenario = tmp_path / "slow_meter6.yaml"
+    scenario.write_text(yaml.safe_dump(base))
+    plain = run_pvq("run", str(scenario), "--pace", "lockstep", "--out", str(tmp_path / "plain"), "--domain-id",
+                    str(domain_id()), "--no-plots", timeout=RUN_TIMEOUT_S)
+    assert plain.returncode == 0, plain.stdout[-2000:] + plain.stderr[-3000:]
+    summary = read_summary(tmp_path / "plain")
+    assert summary["result"] == "ok", summary["degraded_reasons"]
+    bag = tmp_path / "plain" / "bag"
+    assert [round(_t(m.header.stamp), 6) for m in messages(bag, "/meter/bus6/telemetry")] == [0.02, 1.5]
+    assert len(messages(bag, "/physics/load/bus6")) == 100
+    for d in summary["dispatches"]:
+        assert "meter/bus6" not in d["status"] + d["alarm_text"], (d["t_s"], d["alarm_text"])
+        assert d["inputs"]["loads"]["6"] == ([3.0, 1.7] if d["t_s"] < 1.5 else [3.0, -1.2]), d["t_s"]
+
+    done = run_pvq("run", str(scenario), "--pace", "lockstep", "--set", "estimation.mode=wls", "--out",
+                   str(tmp_path / "se"), "--domain-id", str(domain_id()), "--no-plots", timeout=RUN_TIMEOUT_S)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]
+    estimates = messages(tmp_path / "se" / "bag", "/estimator/state")
+    assert len(estimates) == 8
+    for e in estimates:
+        assert not dict(zip(e.load_bus, e.load_pseudo))[6], _t(e.header.stamp)

@@ -140,6 +140,9 @@ class Dispatcher:
     :param enabled: False gives the no-support baseline: every command 0 Mvar, the case file's substation
         voltage, no OPF solve.
     :param staleness_limit_s: an input older than this makes its device unavailable (``inf``: never).
+    :param meter_allowance_s: a monitored meter that reports less often than the others may be this much older
+        (sim s, by bus; its report period less the base telemetry period): its own staleness limit is
+        ``staleness_limit_s`` plus it.
     :param fallbacks: each plant's fallback, by bus (what Q it holds when unavailable); a plant not given has
         the default :class:`~pvq_nodes.core.local_control.FallbackSpec` (hold the last command).
     :param q_support: False (with ``enabled``) gives the no-support baseline at the OPF's substation voltage:
@@ -163,7 +166,8 @@ class Dispatcher:
                  problem: OpfProblem | None = None, enabled: bool = True, staleness_limit_s: float = math.inf,
                  fallbacks: Mapping[int, FallbackSpec] | None = None, q_support: bool = True,
                  gone_ceases: bool = True, controller: Any = None, controller_name: str = "controller",
-                 clock_skew_s: float = 0.0, use_estimates: bool = False) -> None:
+                 clock_skew_s: float = 0.0, use_estimates: bool = False,
+                 meter_allowance_s: Mapping[int, float] | None = None) -> None:
         plants = [int(b) for b in plant_buses]
         loads = [int(b) for b in load_buses]
         inverters = {g.bus: g for g in network.inverters}
@@ -205,6 +209,11 @@ class Dispatcher:
         self._plants = tuple(plants)
         self._loads = tuple(loads)
         self._staleness_limit_s = float(staleness_limit_s)
+        self._meter_allowance_s = {int(b): float(a) for b, a in (meter_allowance_s or {}).items()}
+        for bus, allowance_s in self._meter_allowance_s.items():
+            if bus not in loads or not allowance_s >= 0.0:
+                raise DispatchConfigError(f"meter allowance {allowance_s!r} s given for bus {bus}: it must be >= 0 "
+                                          f"and for a monitored load (monitored: {loads})")
         self._fallbacks = specs
         self._rating_mva = {bus: float(inverters[bus].s_rating_mva or inverters[bus].p_max_mw) for bus in plants}
         self._case_p_mw = {bus: float(inverters[bus].p_mw) for bus in plants}
@@ -368,7 +377,7 @@ class Dispatcher:
                 load_link[bus] = self._link_state(name, stale=True)
                 continue
             age_s = l_age[bus] = _age(now_s, sample.stamp_s)
-            stale = age_s > limit_s
+            stale = age_s > limit_s + self._meter_allowance_s.get(bus, 0.0)
             load_link[bus] = self._link_state(name, stale=stale)
             if stale:
                 loads[bus] = self._case_loads[bus]

@@ -295,11 +295,14 @@ class FeederEstimator:
         LINK_LOST, so that a lost meter is replaced as soon as it is lost, not once its sample is stale.
     :param pseudo: a load bus's expected P and Q over time (load convention), its pseudo-measurement's value
         (a bus not in it: its case-file load).
+    :param meter_allowance_s: a meter that reports less often than the others is lost only this much later
+        (sim s, by bus: its report period less the base telemetry period).
     """
 
     def __init__(self, network: Network, plant_buses: list[int] | tuple[int, ...], metered: list[int] | tuple[int, ...],
                  spec: EstimationSpec, *, staleness_limit_s: float, meter_lost_after_s: float | None = None,
-                 skew_s: float = 0.0, pseudo: Mapping[int, tuple[Profile, Profile]] | None = None) -> None:
+                 skew_s: float = 0.0, pseudo: Mapping[int, tuple[Profile, Profile]] | None = None,
+                 meter_allowance_s: Mapping[int, float] | None = None) -> None:
         self.network = network
         self.spec = spec
         self.book = InputBook(plant_buses, metered, skew_s)
@@ -308,6 +311,7 @@ class FeederEstimator:
         self._meter_lost_after_s = min(float(staleness_limit_s), float(
             staleness_limit_s if meter_lost_after_s is None else meter_lost_after_s))
         self._pseudo = {int(b): pq for b, pq in (pseudo or {}).items()}
+        self._meter_allowance_s = {int(b): max(float(a), 0.0) for b, a in (meter_allowance_s or {}).items()}
         self._substation: tuple[SubstationSample, float] | None = None
         self._case_p_mw = {g.bus: float(g.p_mw) for g in network.inverters}
         self._load_buses = tuple(sorted({b.number for b in network.buses if b.p_load_mw or b.q_load_mvar}
@@ -361,7 +365,7 @@ class FeederEstimator:
             sample = self.book.latest_meter(bus)
             if sample is None:
                 continue
-            if now_s - sample.stamp_s <= self._meter_lost_after_s:
+            if now_s - sample.stamp_s <= self._meter_lost_after_s + self._meter_allowance_s.get(bus, 0.0):
                 meters[bus] = (sample.p_mw, sample.q_mvar)
             elif spec.lost_meter == "hold":
                 meters[bus] = (sample.p_mw, sample.q_mvar)

@@ -156,6 +156,8 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                                  "telemetry_period_s": float(scenario.telemetry_period_s),
                                  "liveliness_lease_s": float(scenario.liveliness_lease_s),
                                  "real_time_factor": rtf, **auth, **noise}
+        if load.telemetry_period_s is not None:     # it reports to SCADA less often than the base period
+            meter["report_period_s"] = float(load.telemetry_period_s)
         if load.p_profile is not None and load.q_profile is not None:
             # no breakers, a profile (docs/architecture.md "loads"): the meter follows it
             p_t, p_v = profile_points(load.p_profile)
@@ -187,7 +189,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                      "period_s": float(dispatch.period_s), "first_at_s": float(dispatch.first_at_s),
                      "staleness_limit_s": float(dispatch.staleness_limit_s), "estimation": _json(estimation.to_dict()),
                      "meter_lost_after_s": float(dispatch.telemetry_deadline_s),   # sim s: LINK_LOST's criterion
-                     **auth}
+                     **_meter_allowance(scenario, dispatch.monitored_loads), **auth}
         pseudo = [_pseudo_entry(ld) for ld in scenario.loads if ld.pseudo is not None]
         if pseudo:
             estimator["pseudo_profiles"] = _json(pseudo)
@@ -207,6 +209,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                       "liveliness_lease_s": float(scenario.liveliness_lease_s),
                       "real_time_factor": rtf,
                       "plant_fallbacks": _json([p.fallback.to_dict() for p in scenario.plants]),
+                      **_meter_allowance(scenario, dispatch.monitored_loads),
                       **({"use_estimate": True} if estimation.enabled else {}), **auth}
         if dispatch.controller:        # mode plugin (docs/controllers.md)
             dispatcher.update({"controller": dispatch.controller, "controller_options": dispatch.options_json,
@@ -292,6 +295,14 @@ def _p_available(plant: Any) -> dict[str, Any]:
         return {}
     t_s, p_mw = profile_points(plant.p_mw)
     return {"p_available_t_s": t_s, "p_available_mw": p_mw}
+
+
+def _meter_allowance(scenario: Scenario, buses: Any) -> dict[str, Any]:
+    """The SCADA side's parameters for meters reporting slower than the base period (none: no parameters)."""
+    allowance = scenario.meter_allowance_s(list(buses))
+    if not allowance:
+        return {}
+    return {"meter_allowance_bus": sorted(allowance), "meter_allowance_s": [allowance[b] for b in sorted(allowance)]}
 
 
 def _zero_wall_time(params: dict[str, Any], kind: str, lockstep: bool) -> None:

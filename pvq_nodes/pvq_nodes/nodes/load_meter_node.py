@@ -1,8 +1,9 @@
 """load_meter_node: one load bus -- switched load branches behind breakers, their timed logic, a meter.
 
 Every ``telemetry_period_s`` of sim time it applies the scheduled breaker operations that are due
-(:class:`pvq_nodes.core.breakers.BreakerPanel`) and publishes ``LoadMeterTelemetry`` (load convention) on
-``/meter/bus<N>/telemetry`` and the load it draws on ``/physics/load/bus<N>`` (physics plane);
+(:class:`pvq_nodes.core.breakers.BreakerPanel`) and publishes the load it draws on ``/physics/load/bus<N>``
+(physics plane) and ``LoadMeterTelemetry`` (load convention) on ``/meter/bus<N>/telemetry``; a meter with a
+longer ``report_period_s`` reports only at its first period and then at each multiple of it;
 ``/meter/bus<N>/operate_breaker`` opens or closes one breaker now. Without
 breakers it meters a constant load. Its telemetry writer offers the period (wall time) as deadline and
 ``liveliness_lease_s``. Parameters: docs/architecture.md; details: docs/msgpath.md ("The load meter node").
@@ -50,6 +51,16 @@ class LoadMeterNode(PacedNode):
         self._read_v_pu = BusVoltageReader(self._bus)
         telemetry_period_s = declare_double(self, "telemetry_period_s", 0.02, "telemetry period in sim time, s",
                                             min_value=0.0, min_exclusive=True, max_value=3600.0)
+        report_period_s = declare_double(self, "report_period_s", math.nan, "how often the meter reports to SCADA, "
+                                         "sim s: a whole multiple of telemetry_period_s (NaN: telemetry_period_s)",
+                                         min_value=0.0, min_exclusive=True, max_value=86400.0, allow_nan=True)
+        report_period_s = telemetry_period_s if math.isnan(report_period_s) else report_period_s
+        self._report_every = int(round(report_period_s / telemetry_period_s))
+        if self._report_every < 1 or abs(self._report_every * telemetry_period_s - report_period_s) > \
+                1e-6 * report_period_s:
+            raise config_error(self, "report_period_s", f"{report_period_s:g} s is not a whole multiple of "
+                                                        f"telemetry_period_s = {telemetry_period_s:g} s")
+        self._ticks = 0                              # telemetry periods so far
         self._panel = self._panel_from_params()
         self._constant = self._constant_load_from_params(needed=not self._panel.names)
         self._profile = self._profile_from_params()
@@ -72,7 +83,7 @@ class LoadMeterNode(PacedNode):
         self._samples_published = 0                 # the next telemetry's sequence number
         self._noise = declare_measurement_noise(self)   # estimation.noise_at: devices (None: exact telemetry)
         telemetry_qos = (reliable(TELEMETRY_QOS) if self.lockstep else
-                         with_deadline(TELEMETRY_QOS, telemetry_period_s / rtf, lease_s if lease_s > 0.0 else None))
+                         with_deadline(TELEMETRY_QOS, report_period_s / rtf, lease_s if lease_s > 0.0 else None))
         self._telemetry_pub = self.create_publisher(LoadMeterTelemetry, topics.meter_telemetry(self._bus),
                                                     telemetry_qos, event_callbacks=lean_publisher_events())
         self._injection_pub = self.physics.publisher(PowerInjection, topics.physics_load(self._bus), PHYSICS_QOS,
@@ -88,6 +99,9 @@ class LoadMeterNode(PacedNode):
                     else "constant load ")
             self.get_logger().info(f"meter at bus {self._bus}: {what}{self._constant[0]:g} MW "
                                    f"{self._constant[1]:+g} Mvar")
+        if self._report_every > 1:
+            self.get_logger().info(f"meter at bus {self._bus} reports to SCADA every {report_period_s:g} s (every "
+                                   f"{self._report_every} telemetry periods)")
 
     # ----- set-up -----------------------------------------------------------------------------------
     def _panel_from_params(self) -> BreakerPanel:
@@ -174,12 +188,13 @@ class LoadMeterNode(PacedNode):
             self._v_pu = v_pu
 
     def on_telemetry_timer(self) -> None:
-        """Apply the scheduled operations due and publish the telemetry."""
+        """Apply the scheduled operations due, publish the load drawn and, when a report is due, the telemetry."""
         now_s = self.get_clock().now().nanoseconds / NS_PER_S
         for op in self._panel.advance(now_s):
             self.get_logger().info(f"t = {now_s:.3f} s: scheduled {op.action.value} of {op.breaker} "
                                    f"(due at {op.at_s:g} s)")
-        self.publish_telemetry()
+        self._ticks += 1
+        self.publish_telemetry(report=self._ticks == 1 or self._ticks % self._report_every == 0)
 
     def on_operate_breaker(self, request: OperateBreaker.Request,
                            response: OperateBreaker.Response) -> OperateBreaker.Response:
@@ -214,7 +229,7 @@ class LoadMeterNode(PacedNode):
         self.get_logger().info(f"t = {now_s:.3f} s: operate_breaker {request.breaker} {action.value} by {who} "
                                f"({signed}): {'ok' if result.success else 'refused'} ({result.reason})")
         if self._panel.closed != before:
-            self.publish_telemetry()
+            self.publish_telemetry()      # a breaker operation is reported at once, whatever the report period
         return response
 
     def _refusal(self, request: OperateBreaker.Request, now_s: float) -> str | None:
@@ -232,9 +247,9 @@ class LoadMeterNode(PacedNode):
                        f"{self._bus} (security.operators: {allowed})")
         return refusal
 
-    def publish_telemetry(self) -> None:
-        """Publish P, Q of the closed branches (or the profile, or the constant load), the bus voltage and the
-        breakers."""
+    def publish_telemetry(self, report: bool = True) -> None:
+        """Publish P, Q of the closed branches (or the profile, or the constant load) drawn on the physics plane
+        and, with ``report``, as telemetry with the bus voltage and the breakers (the same sequence number)."""
         if self._panel.names:
             p_mw, q_mvar = self._panel.p_mw, self._panel.q_mvar
         elif self._profile is not None:
@@ -242,16 +257,17 @@ class LoadMeterNode(PacedNode):
             p_mw, q_mvar = self._profile[0].value(now_s), self._profile[1].value(now_s)
         else:
             p_mw, q_mvar = self._constant
-        p_meas, q_meas, v_meas = p_mw, q_mvar, self._v_pu
-        if self._noise is not None:      # the meter's own measurement error; the grid draws the exact load
-            p_meas, q_meas, v_meas = device_measurement(self._noise, self.get_name(), self._samples_published,
-                                                        p_mw, q_mvar, self._v_pu)
-        msg = load_meter_msg(
-            stamp=self.get_clock().now().to_msg(), sequence=self._samples_published, bus=self._bus, p_mw=p_meas,
-            q_mvar=q_meas, v_pu=v_meas, breaker_names=self._panel.names, breaker_closed=self._panel.closed)
-        if self._signer is not None:
-            sign_meter_msg(self._signer, msg)
-        self._telemetry_pub.publish(msg)
+        if report:
+            p_meas, q_meas, v_meas = p_mw, q_mvar, self._v_pu
+            if self._noise is not None:      # the meter's own measurement error; the grid draws the exact load
+                p_meas, q_meas, v_meas = device_measurement(self._noise, self.get_name(), self._samples_published,
+                                                            p_mw, q_mvar, self._v_pu)
+            msg = load_meter_msg(
+                stamp=self.get_clock().now().to_msg(), sequence=self._samples_published, bus=self._bus, p_mw=p_meas,
+                q_mvar=q_meas, v_pu=v_meas, breaker_names=self._panel.names, breaker_closed=self._panel.closed)
+            if self._signer is not None:
+                sign_meter_msg(self._signer, msg)
+            self._telemetry_pub.publish(msg)
         self._injection_pub.publish(power_injection_msg(
             stamp=self.get_clock().now().to_msg(), frame_id=self.get_name(), sequence=self._samples_published,
             bus=self._bus, p_mw=p_mw, q_mvar=q_mvar))

@@ -53,7 +53,7 @@ from pvq_nodes.ros.security_events import security_reporter
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.auth_params import declare_dispatcher_auth
 from pvq_nodes.ros.params import (config_error, declare_bool, declare_double, declare_double_array,
-                                  declare_int_array, declare_string, require_same_length)
+                                  declare_int_array, declare_meter_allowance, declare_string, require_same_length)
 from pvq_nodes.ros.qos import (COMMAND_WRITER_QOS, POLLED_TELEMETRY_QOS, STATUS_QOS, TELEMETRY_QOS,
                                lean_subscription_events, reliable, with_deadline)
 from pvq_nodes.ros.telemetry_wire import check_inverter_msg, check_meter_msg, verified_sample
@@ -169,6 +169,7 @@ class OpfDispatcherNode(PacedNode):
         require_same_length(self, "plant_buses",
                             {"plant_buses": len(plant_buses), "plant_s_rating_mva": len(ratings)})
         fallbacks = parse_plant_fallbacks(self, fallbacks_text, plant_buses)
+        allowance = declare_meter_allowance(self, monitored)      # meters reporting slower than the base period
         use_estimate = declare_bool(self, "use_estimate", False,
                                     "take every load from /estimator/state when fresh (estimation.mode wls)")
         if self.lockstep:      # every sample of a step is read at the tick; links are judged in sim time
@@ -204,6 +205,7 @@ class OpfDispatcherNode(PacedNode):
                                           staleness_limit_s=staleness_s, fallbacks=fallbacks,
                                           q_support=q_support, gone_ceases=gone_ceases, controller=controller,
                                           controller_name=controller_spec, use_estimates=use_estimate,
+                                          meter_allowance_s=allowance,
                                           clock_skew_s=clock_skew_s(None if self.lockstep else rtf))
         except DispatchConfigError as exc:
             raise config_error(self, "plant_buses", str(exc)) from None
@@ -220,6 +222,9 @@ class OpfDispatcherNode(PacedNode):
         self._status_pub = self.create_publisher(DispatcherStatus, topics.DISPATCHER_STATUS, STATUS_QOS)
 
         self._deadline_s = deadline_s
+        # a slow meter's deadline: the base one plus its report period less the base period (wall s)
+        self._input_deadline_s = {meter_input_name(b): deadline_s + extra_s / rtf for b, extra_s in allowance.items()
+                                  if deadline_s > 0.0}
         self._lease_s = lease_s
         self._security = security_reporter(self)
         self._refusals_reported: dict[tuple[str, str], int] = {}
@@ -243,8 +248,11 @@ class OpfDispatcherNode(PacedNode):
                                       functools.partial(self.on_inverter_telemetry, bus), inverter_qos,
                                       supervised=deadline_s > 0.0 or lease_s > 0.0)
         for bus in monitored:
-            self._subscribe_telemetry(LoadMeterTelemetry, topics.meter_telemetry(bus), meter_input_name(bus),
-                                      functools.partial(self.on_meter_telemetry, bus), inverter_qos,
+            name = meter_input_name(bus)
+            meter_qos = (with_deadline(TELEMETRY_QOS, self._input_deadline_s[name], lease_s if lease_s > 0.0 else None)
+                         if name in self._input_deadline_s else inverter_qos)
+            self._subscribe_telemetry(LoadMeterTelemetry, topics.meter_telemetry(bus), name,
+                                      functools.partial(self.on_meter_telemetry, bus), meter_qos,
                                       supervised=deadline_s > 0.0 or lease_s > 0.0)
         self._estimate_input = None
         if use_estimate:         # read at the tick (lock-step: the estimate phase's, published before this one)
@@ -347,7 +355,8 @@ class OpfDispatcherNode(PacedNode):
                 self._last_sample_wall_s[name] = now_s
                 continue
             silent_s = now_s - self._last_sample_wall_s[name]
-            if self._deadline_s > 0.0 and silent_s > self._deadline_s and self._dispatcher.book.set_link_lost(name):
+            if self._deadline_s > 0.0 and silent_s > self.deadline_of(name) \
+                    and self._dispatcher.book.set_link_lost(name):
                 newly_lost.append(name)
         if self._sampled.undecodable > self._undecodable_said:
             self.get_logger().warning(f"{self._sampled.undecodable - self._undecodable_said} telemetry sample(s) "
@@ -356,7 +365,12 @@ class OpfDispatcherNode(PacedNode):
         if newly_lost:                  # one line per tick, however many links went silent at once
             shown = ", ".join(newly_lost[:10]) + (f" and {len(newly_lost) - 10} more" if len(newly_lost) > 10 else "")
             self.get_logger().warning(f"telemetry link(s) lost: {shown}: no sample for more than the "
-                                      f"{self._deadline_s:g} s deadline")
+                                      f"{self._deadline_s:g} s deadline"
+                                      + (" (longer for the slower meters)" if self._input_deadline_s else ""))
+
+    def deadline_of(self, name: str) -> float:
+        """The telemetry deadline of input ``name`` (wall s): the base one, longer for a slow meter."""
+        return self._input_deadline_s.get(name, self._deadline_s)
 
     def on_estimate(self, msg: StateEstimate) -> None:
         """A state estimate: its loads for the next dispatches (a failed estimate changes nothing)."""
@@ -375,7 +389,7 @@ class OpfDispatcherNode(PacedNode):
         newly_lost: list[str] = []
         for impairment in table.links:
             silent_s = self._faults.silent_s(impairment.link, UPLINK, now_s)
-            if silent_s is not None and silent_s > self._deadline_s \
+            if silent_s is not None and silent_s > self.deadline_of(impairment.link) \
                     and self._dispatcher.book.set_link_lost(impairment.link):
                 newly_lost.append(f"{impairment.link} ({silent_s:.2f} s)")
         if newly_lost:
@@ -455,8 +469,8 @@ class OpfDispatcherNode(PacedNode):
     def on_telemetry_deadline(self, name: str, info: Any) -> None:
         """QoS deadline missed on the telemetry of ``name``: its link is lost until the next sample."""
         if self._dispatcher.book.set_link_lost(name):
-            self.get_logger().warning(f"telemetry link {name} lost: no sample within the {self._deadline_s:g} s "
-                                      f"deadline (missed {info.total_count} times so far)")
+            self.get_logger().warning(f"telemetry link {name} lost: no sample within the {self.deadline_of(name):g} "
+                                      f"s deadline (missed {info.total_count} times so far)")
 
     def on_telemetry_liveliness(self, name: str, info: Any) -> None:
         """Liveliness changed on the telemetry of ``name``: no writer alive any more = link lost."""

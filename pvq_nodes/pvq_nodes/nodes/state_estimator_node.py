@@ -36,7 +36,7 @@ from pvq_nodes.ros.impaired import LinkFaultLayer, declare_link_faults
 from pvq_nodes.ros.lockstep import PacedNode
 from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.params import (config_error, declare_double, declare_double_array, declare_int_array,
-                                  declare_string, require_same_length)
+                                  declare_meter_allowance, declare_string, require_same_length)
 from pvq_nodes.ros.qos import (POLLED_TELEMETRY_QOS, STATE_QOS, STATUS_QOS, lean_subscription_events,
                                reliable)
 from pvq_nodes.ros.telemetry_wire import check_inverter_msg, check_meter_msg, verified_sample
@@ -74,6 +74,7 @@ class StateEstimatorNode(PacedNode):
         pseudo_text = declare_string(self, "pseudo_profiles", "", "JSON list of {bus, p_t_s, p_mw, q_t_s, q_mvar}: "
                                      "the loads' expected values ('' = their case-file loads)")
         faults = declare_link_faults(self, "JSON of the telemetry uplink faults ('' = none)")
+        allowance = declare_meter_allowance(self, metered)
         require_same_length(self, "plant_buses",
                             {"plant_buses": len(plant_buses), "plant_s_rating_mva": len(ratings)})
         try:
@@ -93,7 +94,8 @@ class StateEstimatorNode(PacedNode):
         pseudo = self._pseudo_profiles(pseudo_text)
         lost_after_s = staleness_s if math.isnan(lost_after_s) else min(lost_after_s, staleness_s)
         self._estimator = FeederEstimator(feeder, plant_buses, metered, spec, staleness_limit_s=staleness_s,
-                                          meter_lost_after_s=lost_after_s, pseudo=pseudo)
+                                          meter_lost_after_s=lost_after_s, pseudo=pseudo,
+                                          meter_allowance_s=allowance)
         self._verifier = declare_estimator_auth(self, plant_buses, metered)
 
         inputs = self.phase_inputs(PHASE_ESTIMATE)      # lock-step: read at the start of the estimate phase

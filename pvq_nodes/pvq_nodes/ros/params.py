@@ -361,3 +361,22 @@ def declare_measurement_noise(node: Node) -> EstimationSpec | None:
         return EstimationSpec.from_dict(json.loads(text))
     except (ValueError, TypeError) as exc:
         raise config_error(node, "measurement_noise", f"is not a valid estimation spec: {exc}") from None
+
+
+def declare_meter_allowance(node: Node, metered: Sequence[int]) -> dict[int, float]:
+    """``meter_allowance_bus`` / ``meter_allowance_s`` of the dispatcher or the estimator: the meters that report
+    less often than the base telemetry period, each with how much longer (sim s) its sample stays fresh and its
+    silence is not a loss (its period less the base one). Returns ``{bus: s}``.
+
+    :raises NodeConfigError: arrays of different lengths, or a bus that is not one of ``metered``."""
+    buses = declare_int_array(node, "meter_allowance_bus", "meters reporting slower than the base period",
+                              min_value=1, unique=True)
+    extra_s = declare_double_array(node, "meter_allowance_s", "per meter_allowance_bus: its report period less "
+                                   "the base telemetry period, sim s", min_value=0.0, max_value=86400.0)
+    require_same_length(node, "meter_allowance_bus",
+                        {"meter_allowance_bus": len(buses), "meter_allowance_s": len(extra_s)})
+    for k, bus in enumerate(buses):
+        if bus not in metered:
+            raise config_error(node, "meter_allowance_bus", f"element [{k}] = {bus} is not a metered load "
+                                                            f"({list(metered)})")
+    return dict(zip(buses, extra_s))

@@ -32,7 +32,9 @@ _PLANT_KEYS = ("bus", "s_rating_mva", "p_rated_mw", "model", "response_time_s", 
                "temperature_c", "p_mw", "fallback")
 #: what ``p_mw`` (the plant's AC output given directly) replaces
 _ARRAY_KEYS = ("irradiance_w_m2", "temperature_c", "p_rated_mw")
-_LOAD_KEYS = ("bus", "branches", "schedule", "interlocks", "profile", "pseudo")
+_LOAD_KEYS = ("bus", "branches", "schedule", "interlocks", "profile", "pseudo", "telemetry_period_s")
+#: the longest period a meter may report at (a day: an AMI meter read once a day)
+MAX_METER_PERIOD_S = 86400.0
 _WEATHER_KEYS = ("tmy", "day", "from_hour", "tilt_deg", "azimuth_deg")
 #: the inline form of a load profile (the other form names a table file: profile_table)
 _LOAD_PROFILE_KEYS = ("t_s", "p_mw", "q_mvar")
@@ -178,7 +180,20 @@ def _bus(value: Any, segments: tuple[Segment, ...], case: Network, ctx: FieldRea
     return bus
 
 
-def read_loads(value: Any, case: Network, duration_s: float, ctx: FieldReader) -> tuple[LoadSpec, ...]:
+def _meter_period(value: Any, at: tuple, base_s: float, ctx: FieldReader) -> float:
+    period_s = ctx.number(value, at, gt=0.0, le=MAX_METER_PERIOD_S)
+    ratio = period_s / base_s
+    if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-6 * ratio:
+        raise ctx.error(at, f"must be a whole multiple of the scenario's telemetry_period_s = "
+                            f"{format_number(base_s)} (the meter reports every k-th period), got "
+                            f"{format_number(period_s)}")
+    return period_s
+
+
+def read_loads(value: Any, case: Network, duration_s: float, ctx: FieldReader, *,
+               telemetry_period_s: float) -> tuple[LoadSpec, ...]:
+    """The ``loads`` section; a load's own ``telemetry_period_s`` (how often its meter reports to SCADA) must be
+    a whole multiple of the scenario's ``telemetry_period_s``."""
     if value is None:
         return ()
     entries = ctx.sequence(value, ("loads",), "load mappings")
@@ -233,9 +248,12 @@ def read_loads(value: Any, case: Network, duration_s: float, ctx: FieldReader) -
         pseudo = None          # what a state estimator expects the load to be (docs/estimation.md)
         if raw.get("pseudo") is not None:
             pseudo = _read_load_profile(raw["pseudo"], at + ("pseudo",), ctx)
+        period_s = None
+        if raw.get("telemetry_period_s") is not None:
+            period_s = _meter_period(raw["telemetry_period_s"], at + ("telemetry_period_s",), telemetry_period_s, ctx)
         spec = LoadSpec(bus=bus, branches=branches, schedule=tuple(schedule), constant_p_mw=constant[0],
                         constant_q_mvar=constant[1], interlocks=interlocks, p_profile=p_profile,
-                        q_profile=q_profile, pseudo=pseudo)
+                        q_profile=q_profile, pseudo=pseudo, telemetry_period_s=period_s)
         if interlocks:
             try:
                 spec.panel()

@@ -180,6 +180,9 @@ class LoadSpec:
     #: what a state estimator expects this load to be when no meter sample stands in (P and Q profiles, e.g. its
     #: class's typical day); None: its case-file load
     pseudo: tuple[Profile, Profile] | None = None
+    #: how often its meter reports to SCADA (sim s, a whole multiple of the scenario's telemetry_period_s; the
+    #: load it draws still follows every base period); None: the scenario's telemetry_period_s
+    telemetry_period_s: float | None = None
 
     @property
     def node_name(self) -> str:
@@ -423,6 +426,24 @@ class Scenario:
     @property
     def meter_buses(self) -> list[int]:
         return [ld.bus for ld in self.loads]
+
+    def meter_period_s(self, bus: int) -> float:
+        """How often the meter at ``bus`` reports to SCADA (its own ``telemetry_period_s``, else the scenario's;
+        the scenario's for a bus without a load entry)."""
+        for load in self.loads:
+            if load.bus == bus and load.telemetry_period_s is not None:
+                return load.telemetry_period_s
+        return self.telemetry_period_s
+
+    def meter_allowance_s(self, buses: list[int] | tuple[int, ...]) -> dict[int, float]:
+        """The meters of ``buses`` that report less often than the base period, each with how much longer
+        (sim s) their samples stay fresh and their silence is not a loss: its period less the base one."""
+        out = {}
+        for bus in buses:
+            extra_s = self.meter_period_s(bus) - self.telemetry_period_s
+            if extra_s > 0.0:
+                out[int(bus)] = extra_s
+        return out
 
     def plant(self, bus: int) -> PlantSpec:
         """The plant at ``bus``; :class:`KeyError` naming the plant buses otherwise."""

@@ -110,7 +110,7 @@ def _build_scenario(data: Any, path: Path, ctx: FieldReader, *, read_keystore: b
 
     plants = read_plants(top["plants"], case, ctx, weather=top.get("weather") is not None)
     plants, weather = read_weather(top.get("weather"), plants, ctx)
-    loads = read_loads(top.get("loads", []), case, duration_s, ctx)
+    loads = read_loads(top.get("loads", []), case, duration_s, ctx, telemetry_period_s=telemetry_period_s)
     dispatch = read_dispatch(top.get("dispatch", {}), case, loads, duration_s, solver_period_s,
                              telemetry_period_s, ctx, plants=plants, folder=path.resolve().parent)
     if dispatch.external and pace is Pace.LOCKSTEP:

@@ -335,3 +335,18 @@ def test_a_meter_may_report_at_its_own_period():
         with pytest.raises(ScenarioError, match=words) as info:
             with_bus6(period)
         assert info.value.field == "loads[2].telemetry_period_s"
+
+
+def test_the_estimate_lead_is_a_scenario_choice_of_at_least_a_clock_step():
+    from pvq_nodes.core.scenario import ScenarioError, load_scenario
+    from pvq_nodes.launch.node_params import node_parameters
+
+    def lead(**section):
+        s = load_scenario("variable_load", overrides={"estimation": {"mode": "wls", **section}})
+        return node_parameters(s)["state_estimator"]["ros__parameters"]["estimate_lead_s"]
+
+    assert lead() == 0.02 and lead(lead_s=0.1) == 0.1
+    assert lead(lead_s=0.0) == 0.005              # variable_load's clock step: the timer fires on its samples
+    with pytest.raises(ScenarioError, match="must be < dispatch.period_s = 0.25") as info:
+        lead(lead_s=0.25)
+    assert info.value.field == "estimation.lead_s"

@@ -32,7 +32,7 @@ from .network import Network
 from .profiles import Profile
 from .state_estimation import Estimate, EstimationError, Measurement, StateEstimator
 
-__all__ = ["ESTIMATION_MODES", "LOST_METER_MODES", "NOISE_SOURCES", "BranchMeterError", "EstimateOutcome",
+__all__ = ["ESTIMATE_LEAD_S", "ESTIMATION_MODES", "LOST_METER_MODES", "NOISE_SOURCES", "BranchMeterError", "EstimateOutcome",
            "EstimationSpec", "FeederEstimator", "SubstationSample", "branch_meter_positions", "device_measurement",
            "load_estimates", "measurement_set"]
 
@@ -43,6 +43,9 @@ LOST_METER_MODES = ("pseudo", "hold")
 #: what it reports (then the dispatcher and ``pvq topic echo`` see it too; the substation's, whose RTU is the
 #: feeder solver's exact grid state, is still drawn by the estimator)
 NOISE_SOURCES = ("estimator", "devices")
+#: real time: an estimate is made this long (sim s) before each dispatch tick, at least one clock step (a
+#: timer fires on the clock's samples), so that it is there at the tick
+ESTIMATE_LEAD_S = 0.02
 #: sigma of a virtual zero injection (MW / Mvar): tiny, a bus with nothing on it injects nothing
 ZERO_INJECTION_SIGMA = 1e-6
 #: the smallest sigma of a pseudo-measurement (MW / Mvar), so that a load expected at 0 is not taken as known
@@ -66,6 +69,8 @@ class EstimationSpec:
     :ivar uncertainty: each bus's voltage sigma and every normalised residual at every estimate; False: only
         when the chi-square test suspects bad data (they cost a gain solve per measurement: 0.47 s instead of
         0.06 s an estimate at 1,000 buses, benchmarks/RESULTS.md).
+    :ivar lead_s: real time: how long (sim s) before each dispatch tick the estimate is made, at least a clock
+        step (lock-step: the estimate phase comes before the dispatcher's anyway).
     :ivar branch_meters: the metered branches, each ``(from_bus, to_bus)`` as the case file orients it: P and
         Q leaving ``from_bus`` (the substation RTU's kind of measurement: read from the physical grid state,
         their error drawn by the estimator, ``power_sigma_pct``).
@@ -83,6 +88,7 @@ class EstimationSpec:
     bad_data: bool = True
     uncertainty: bool = True
     branch_meters: tuple[tuple[int, int], ...] = ()
+    lead_s: float = ESTIMATE_LEAD_S
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "branch_meters", tuple((int(f), int(t)) for f, t in self.branch_meters))

@@ -189,6 +189,8 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                      "period_s": float(dispatch.period_s), "first_at_s": float(dispatch.first_at_s),
                      "staleness_limit_s": float(dispatch.staleness_limit_s), "estimation": _json(estimation.to_dict()),
                      "meter_lost_after_s": float(dispatch.telemetry_deadline_s),   # sim s: LINK_LOST's criterion
+                     # real time: ahead of the tick by a clock step at least (its timer fires on clock samples)
+                     "estimate_lead_s": max(float(estimation.lead_s), float(scenario.clock_step_s)),
                      **_meter_allowance(scenario, dispatch.monitored_loads), **auth}
         pseudo = [_pseudo_entry(ld) for ld in scenario.loads if ld.pseudo is not None]
         if pseudo:

@@ -22,8 +22,8 @@ from pvq_msgs.msg import FeederState, InverterTelemetry, LoadMeterTelemetry, Sta
 
 from pvq_nodes.core.casefile import read_case
 from pvq_nodes.core.dispatch_inputs import inverter_input_name, meter_input_name
-from pvq_nodes.core.estimation import (BranchMeterError, EstimateOutcome, EstimationSpec, FeederEstimator,
-                                       SubstationSample, branch_meter_positions)
+from pvq_nodes.core.estimation import (ESTIMATE_LEAD_S, BranchMeterError, EstimateOutcome, EstimationSpec,
+                                       FeederEstimator, SubstationSample, branch_meter_positions)
 from pvq_nodes.core.lockstep import PHASE_ESTIMATE
 from pvq_nodes.core.network import NetworkError
 from pvq_nodes.core.one_line import branch_flows
@@ -39,11 +39,10 @@ from pvq_nodes.ros.params import (config_error, declare_double, declare_double_a
                                   declare_meter_allowance, declare_string, require_same_length)
 from pvq_nodes.ros.qos import (POLLED_TELEMETRY_QOS, STATE_QOS, STATUS_QOS, lean_subscription_events,
                                reliable)
+from pvq_nodes.ros.sampled import SampledInputs
 from pvq_nodes.ros.telemetry_wire import check_inverter_msg, check_meter_msg, verified_sample
 
 NODE_NAME = "state_estimator"
-#: real time: the estimate is made this long (sim s) before each dispatch tick, so it is there at the tick
-DEFAULT_ESTIMATE_LEAD_S = 0.02
 
 
 class StateEstimatorNode(PacedNode):
@@ -68,8 +67,9 @@ class StateEstimatorNode(PacedNode):
                                       "than this is lost (its pseudo-measurement or its last sample, as "
                                       "estimation.lost_meter says), sim s (NaN = the staleness limit)",
                                       min_value=0.0, min_exclusive=True)
-        lead_s = declare_double(self, "estimate_lead_s", DEFAULT_ESTIMATE_LEAD_S,
-                                "real time: estimate this long before each tick, sim s", min_value=0.0)
+        lead_s = declare_double(self, "estimate_lead_s", ESTIMATE_LEAD_S,
+                                "real time: estimate this long before each tick, sim s (at most the period and the "
+                                "first tick's time)", min_value=0.0)
         spec_text = declare_string(self, "estimation", "", "JSON of the EstimationSpec ('' = defaults)")
         pseudo_text = declare_string(self, "pseudo_profiles", "", "JSON list of {bus, p_t_s, p_mw, q_t_s, q_mvar}: "
                                      "the loads' expected values ('' = their case-file loads)")
@@ -99,6 +99,10 @@ class StateEstimatorNode(PacedNode):
         self._verifier = declare_estimator_auth(self, plant_buses, metered)
 
         inputs = self.phase_inputs(PHASE_ESTIMATE)      # lock-step: read at the start of the estimate phase
+        # real time: read at each estimate, not sample by sample (at 1,000 buses 140 inputs at 10 Hz kept the
+        # executor so busy that the timer ran once in 5 s)
+        self._sampled = SampledInputs(self) if inputs is None else None
+        inputs = inputs if inputs is not None else self._sampled
         names = self._estimator.book.input_names
         self._faults = LinkFaultLayer(self, faults.for_links(names, UPLINK) if faults is not None else None)
         qos = reliable(POLLED_TELEMETRY_QOS) if self.lockstep else POLLED_TELEMETRY_QOS
@@ -112,8 +116,9 @@ class StateEstimatorNode(PacedNode):
         self._pub = self.create_publisher(StateEstimate, topics.ESTIMATOR_STATE, STATUS_QOS)
 
         self._period_ns = int(round(period_s * NS_PER_S))
-        lead_ns = 0 if self.lockstep else min(int(round(lead_s * NS_PER_S)), self._period_ns // 2)
-        self._first_ns = int(round(first_at_s * NS_PER_S)) - lead_ns
+        first_ns = int(round(first_at_s * NS_PER_S))
+        lead_ns = 0 if self.lockstep else max(min(int(round(lead_s * NS_PER_S)), self._period_ns - 1, first_ns), 0)
+        self._first_ns = first_ns - lead_ns
         start_ns = self.get_clock().now().nanoseconds
         step_ns = tick_grid_ns(self._first_ns, self._period_ns, start_ns) or self._period_ns
         self._last_ns: int | None = None
@@ -122,7 +127,7 @@ class StateEstimatorNode(PacedNode):
             f"estimating {len(feeder.buses)} buses from plants {plant_buses}, meters {metered} and the substation "
             f"({len(pseudo)} loads with pseudo profiles, the others their case-file loads"
             + (f"; {len(self._branch_positions)} branch-flow meters" if self._branch_positions else "") + ") "
-            f"at {first_at_s:g} s and every {period_s:g} s" + (f" ({lead_s:g} s before each tick)" if lead_ns else "")
+            f"at {first_at_s:g} s and every {period_s:g} s" + (f" ({lead_ns / NS_PER_S:g} s before each tick)" if lead_ns else "")
             + f"; samples stale after {staleness_s:g} s; a meter silent for {lost_after_s:g} s is lost: "
             + f"{spec.lost_meter}; noise "
             + (f"seeded {spec.seed}" if spec.noise else "off")
@@ -138,13 +143,15 @@ class StateEstimatorNode(PacedNode):
             raise config_error(self, "pseudo_profiles", f"is not a list of pseudo profiles: {exc}") from None
 
     def _subscribe(self, inputs: Any, msg_type: Any, topic: str, name: str, callback: Any, qos: Any) -> None:
-        if inputs is None:
+        table = self._faults.table
+        if not self.lockstep and table is not None and table.impairment(name, UPLINK) is not None:
+            # an impaired uplink delivers on the fault layer's own schedule, as the dispatcher's does
             self._faults.subscribe(msg_type, topic, callback, qos, link=name, direction=UPLINK,
                                    event_callbacks=lean_subscription_events())
-        else:
-            inputs.adopt(name, self._faults.subscribe(msg_type, topic, callback, qos, link=name, direction=UPLINK,
-                                                      event_callbacks=lean_subscription_events(),
-                                                      callback_group=inputs.group))
+            return
+        inputs.adopt(name, self._faults.subscribe(msg_type, topic, callback, qos, link=name, direction=UPLINK,
+                                                  event_callbacks=lean_subscription_events(),
+                                                  callback_group=inputs.group))
 
     # ----- inputs -----------------------------------------------------------------------------------
     def _authentic(self, check: Any, name: str, msg: Any) -> bool:
@@ -187,6 +194,8 @@ class StateEstimatorNode(PacedNode):
         if due_ns is None or (self._last_ns is not None and due_ns <= self._last_ns):
             return
         self._last_ns = due_ns
+        if self._sampled is not None:
+            self._sampled.read()
         outcome = self._estimator.estimate(now_ns / NS_PER_S)
         self._pub.publish(estimate_msg(outcome, self._estimator.network.bus_numbers, now_ns))
         if not outcome.success:

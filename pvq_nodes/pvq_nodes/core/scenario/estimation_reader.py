@@ -17,7 +17,7 @@ from .fields import FieldReader
 __all__ = ["read_estimation"]
 
 _ESTIMATION_KEYS = ("mode", "v_sigma_pu", "power_sigma_pct", "power_sigma_floor_mw", "pseudo_sigma_pct", "noise",
-                    "seed", "noise_at", "lost_meter", "bad_data", "uncertainty", "branch_meters")
+                    "seed", "noise_at", "lost_meter", "bad_data", "uncertainty", "branch_meters", "lead_s")
 
 
 def read_estimation(value: Any, ctx: FieldReader, case: Network) -> EstimationSpec:
@@ -46,6 +46,8 @@ def read_estimation(value: Any, ctx: FieldReader, case: Network) -> EstimationSp
         if seed < 0:
             raise ctx.error(at + ("seed",), f"must be >= 0, got {seed}")
         changes["seed"] = seed
+    if "lead_s" in raw:
+        changes["lead_s"] = ctx.number(raw["lead_s"], at + ("lead_s",), ge=0.0)
     if "branch_meters" in raw:
         changes["branch_meters"] = _branch_meters(raw["branch_meters"], ctx, case)
     return EstimationSpec(**{**base.to_dict(), **changes})

@@ -118,6 +118,10 @@ def _build_scenario(data: Any, path: Path, ctx: FieldReader, *, read_keystore: b
             raise ctx.error(("pace",), "lockstep, but dispatch.mode is external: the clock cannot grant steps to a "
                                        "controller it does not run; use pace: realtime")
         pace = Pace.REALTIME           # a long external run is paced by the wall clock too
+    estimation = read_estimation(top.get("estimation"), ctx, case)
+    if estimation.enabled and not estimation.lead_s < dispatch.period_s:
+        raise ctx.error(("estimation", "lead_s"), f"must be < dispatch.period_s = {format_number(dispatch.period_s)} "
+                                                  f"(an estimate per dispatch), got {format_number(estimation.lead_s)}")
     fallback = read_fallback(top.get("fallback"), ("fallback",), default_fallback(dispatch), dispatch, ctx)
     plants = tuple(plant_with_fallback(plant, i, top["plants"][i], fallback, dispatch, ctx)
                    for i, plant in enumerate(plants))
@@ -135,7 +139,7 @@ def _build_scenario(data: Any, path: Path, ctx: FieldReader, *, read_keystore: b
                                            meter_buses=[ld.bus for ld in loads], controller=dispatch.external),
                     profile_at_s=_read_report(top.get("report"), duration_s, ctx),
                     bag_log_time=_read_bag_log_time(top.get("report"), ctx),
-                    estimation=read_estimation(top.get("estimation"), ctx, case),
+                    estimation=estimation,
                     pace=pace, real_time_factor_given=ctx.is_overridden(["real_time_factor"]), weather=weather,
                     attacks=read_attacks(top.get("attacks"), plants, loads, duration_s, ctx,
                                          monitored=dispatch.monitored_loads, link_faults=link_faults))

@@ -350,3 +350,21 @@ def test_the_estimate_lead_is_a_scenario_choice_of_at_least_a_clock_step():
     with pytest.raises(ScenarioError, match="must be < dispatch.period_s = 0.25") as info:
         lead(lead_s=0.25)
     assert info.value.field == "estimation.lead_s"
+
+
+def test_each_load_estimate_carries_a_sigma_its_errors_bear_out(feeder):
+    """Bus 6 unmetered: over 300 seeded noise draws the estimated loads' errors spread as their sigmas say
+    (within 20 %), and the pseudo-measured load is the least certain; without uncertainty the sigmas are NaN."""
+    network, result, v = feeder
+    errors, sigmas = {2: [], 4: [], 6: []}, {}
+    for seed in range(300):
+        out = booked(network, result, v, EstimationSpec(mode="wls", seed=seed, bad_data=False),
+                     metered=(2, 4)).estimate(1.0)
+        for bus in errors:
+            errors[bus].append(out.loads[bus][0] - LOADS[bus][0])
+        sigmas = {bus: out.load_sigmas[bus][0] for bus in errors}     # the same weights every draw
+    for bus in errors:
+        assert np.std(errors[bus]) == pytest.approx(sigmas[bus], rel=0.2), bus
+    assert sigmas[6] > 2 * max(sigmas[2], sigmas[4])
+    lean = booked(network, result, v, EstimationSpec(mode="wls", uncertainty=False)).estimate(1.0)
+    assert all(math.isnan(p) and math.isnan(q) for p, q in lean.load_sigmas.values())

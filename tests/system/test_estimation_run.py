@@ -51,6 +51,8 @@ def test_every_dispatch_takes_its_loads_from_that_ticks_estimate(tmp_path: Path)
         assert sorted(loads) == [2, 4, 6]
         assert {b: bool(p) for b, p in zip(estimate.load_bus, estimate.load_pseudo)} == {2: True, 4: False, 6: False}
         assert loads[2][0] == pytest.approx(5.0, abs=0.5)        # the substation's 2 % sees it, not a meter
+        sigma = dict(zip(estimate.load_bus, estimate.load_p_sigma_mw))
+        assert len(estimate.load_q_sigma_mvar) == 3 and sigma[2] > sigma[4] > 0 and sigma[2] > sigma[6] > 0
         for bus, (p, _q) in d["inputs"]["loads"].items():        # the monitored loads the status shows
             assert loads[int(bus)][0] == pytest.approx(p, abs=1e-9)
         # the voltages the estimate stands for: the grid state its measurements came from (the last before it)

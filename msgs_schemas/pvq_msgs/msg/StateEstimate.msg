@@ -16,6 +16,8 @@ float64[] angle_deg
 uint32[] load_bus              # every bus with a load (metered or not)
 float64[] load_p_mw            # estimated load
 float64[] load_q_mvar
+float64[] load_p_sigma_mw      # standard deviation of each estimated load (NaN: estimation.uncertainty false)
+float64[] load_q_sigma_mvar
 bool[] load_pseudo             # true: no fresh meter sample, its pseudo-measurement stood in
 string[] dropped               # measurements dropped as bad data (largest normalised residual), e.g. p@meter/bus4
 float64 max_normalised_residual   # of the measurements kept (NaN: not computed)

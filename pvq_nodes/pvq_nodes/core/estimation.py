@@ -272,6 +272,8 @@ class EstimateOutcome:
     :ivar pseudo: the load buses whose pseudo-measurement stood in for a meter (none fresh, or unmetered).
     :ivar held: the lost meters whose last sample was used as if fresh (``lost_meter: hold``).
     :ivar measurements: how many measurements the estimate used (pseudo and virtual ones included).
+    :ivar load_sigmas: each estimated load's standard deviation ``(p_mw, q_mvar)``: its bus's estimated
+        injection's (the plant's measured output taken as given); NaN without ``uncertainty``.
     """
 
     estimate_id: int
@@ -284,6 +286,7 @@ class EstimateOutcome:
     held: tuple[int, ...]
     measurements: int
     solve_ms: float
+    load_sigmas: Mapping[int, tuple[float, float]] = field(default_factory=dict)
 
 
 class FeederEstimator:
@@ -397,8 +400,10 @@ class FeederEstimator:
                                    tuple(held), len(measurements), (time.perf_counter() - t_start) * 1e3)
         solve_ms = (time.perf_counter() - t_start) * 1e3
         loads = load_estimates(estimate, self._load_buses, plants)
+        sigmas = {b: (estimate.p_inj_sigma_mw.get(b, math.nan), estimate.q_inj_sigma_mvar.get(b, math.nan))
+                  for b in loads}
         return EstimateOutcome(self._estimate_id, float(now_s), True, "ok", estimate, loads, tuple(pseudo),
-                               tuple(held), len(measurements), solve_ms)
+                               tuple(held), len(measurements), solve_ms, sigmas)
 
 
 def device_measurement(spec: EstimationSpec, device: str, sequence: int, p_mw: float, q_mvar: float,

@@ -78,6 +78,8 @@ class Estimate:
     :ivar residuals: each kept measurement's normalised residual (its label -> value; NaN where the
         residual's variance is nil, a critical measurement).
     :ivar v_sigma_pu: each bus's voltage-magnitude standard deviation from the gain matrix.
+    :ivar p_inj_sigma_mw: / :ivar q_inj_sigma_mvar: the standard deviation of each estimated injection that has
+        a measurement (``sqrt(H G^-1 H^T)`` of its row, MW / Mvar); empty without ``uncertainty``.
     """
 
     v_pu: dict[int, float]
@@ -89,6 +91,8 @@ class Estimate:
     dropped: tuple[str, ...] = ()
     residuals: dict[str, float] = field(default_factory=dict)
     v_sigma_pu: dict[int, float] = field(default_factory=dict)
+    p_inj_sigma_mw: dict[int, float] = field(default_factory=dict)
+    q_inj_sigma_mvar: dict[int, float] = field(default_factory=dict)
 
 
 class StateEstimator:
@@ -240,28 +244,35 @@ class StateEstimator:
             objective = float(np.sum((r / sigma) ** 2))
             dof = z.size - (2 * self._n - 1)
             bad = drop_bad and dof > 0 and objective > chi2.ppf(CHI2_CONFIDENCE, dof)
-            normalised, v_sigma = (self._normalised(jac, sigma, r) if bad or uncertainty
-                                   else (np.full(z.size, np.nan), None))
+            normalised, v_sigma, h_var = (self._normalised(jac, sigma, r) if bad or uncertainty
+                                          else (np.full(z.size, np.nan), None, None))
             worst = int(np.nanargmax(np.abs(normalised))) if bad and np.any(np.isfinite(normalised)) else -1
             if worst < 0 or abs(normalised[worst]) <= BAD_DATA_LNR or len(dropped) >= max_drops:
                 break
             dropped.append(labels[worst])
             kept.pop(worst)
         if not uncertainty:
-            normalised, v_sigma = np.full(0, np.nan), None
+            normalised, v_sigma, h_var = np.full(0, np.nan), None, None
         s_bus = v * (self._ybus @ v).conj() * self._base
         numbers = self.network.bus_numbers
+        inj_sigma: dict[int, dict[int, float]] = {1: {}, 2: {}}         # the p and q rows' estimated sigma
+        if h_var is not None:
+            for i in np.flatnonzero((kinds == 1) | (kinds == 2)):
+                inj_sigma[int(kinds[i])][numbers[int(where[i])]] = float(np.sqrt(max(h_var[i], 0.0))) * self._base
         return Estimate(v_pu={b: float(abs(v[k])) for k, b in enumerate(numbers)},
                         angle_deg={b: math.degrees(float(np.angle(v[k]))) for k, b in enumerate(numbers)},
                         p_inj_mw={b: float(s_bus[k].real) for k, b in enumerate(numbers)},
                         q_inj_mvar={b: float(s_bus[k].imag) for k, b in enumerate(numbers)},
                         objective=objective, iterations=iterations, dropped=tuple(dropped),
                         residuals={label: float(x) for label, x in zip(labels, normalised)},
-                        v_sigma_pu={} if v_sigma is None else {b: float(v_sigma[k]) for k, b in enumerate(numbers)})
+                        v_sigma_pu={} if v_sigma is None else {b: float(v_sigma[k]) for k, b in enumerate(numbers)},
+                        p_inj_sigma_mw=inj_sigma[1], q_inj_sigma_mvar=inj_sigma[2])
 
-    def _normalised(self, jac: sp.csr_matrix, sigma: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Normalised residuals ``r_i / sqrt(Omega_ii)``, ``Omega = R - H G^-1 H^T``, and each bus's voltage
-        magnitude sigma ``sqrt((G^-1)_kk)``, from one sparse LU of the gain ``G`` solved for ``H^T``."""
+    def _normalised(self, jac: sp.csr_matrix, sigma: np.ndarray, r: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Normalised residuals ``r_i / sqrt(Omega_ii)``, ``Omega = R - H G^-1 H^T``, each bus's voltage
+        magnitude sigma ``sqrt((G^-1)_kk)`` and each estimated measurement's variance ``(H G^-1 H^T)_ii`` (pu),
+        from one sparse LU of the gain ``G`` solved for ``H^T``."""
         weights = sp.diags(1.0 / sigma ** 2)
         lu = spla.splu((jac.T @ weights @ jac).tocsc())
         solved = lu.solve(jac.T.toarray())                       # G^-1 H^T, states x measurements
@@ -274,4 +285,4 @@ class StateEstimator:
         unit[np.arange(self._n - 1, n_state), np.arange(self._n)] = 1.0
         g_inv_vm = lu.solve(unit)[self._n - 1:, :]
         v_sigma = np.sqrt(np.clip(np.diag(g_inv_vm), 0.0, None))
-        return normalised, v_sigma
+        return normalised, v_sigma, h_g_h

@@ -229,6 +229,9 @@ def estimate_msg(outcome: EstimateOutcome, buses: tuple[int, ...] | list[int], s
     msg.load_bus = load_buses
     msg.load_p_mw = [float(outcome.loads[b][0]) for b in load_buses]
     msg.load_q_mvar = [float(outcome.loads[b][1]) for b in load_buses]
+    nan_pair = (math.nan, math.nan)
+    msg.load_p_sigma_mw = [float(outcome.load_sigmas.get(b, nan_pair)[0]) for b in load_buses]
+    msg.load_q_sigma_mvar = [float(outcome.load_sigmas.get(b, nan_pair)[1]) for b in load_buses]
     pseudo = set(outcome.pseudo)
     msg.load_pseudo = [b in pseudo for b in load_buses]
     msg.dropped = list(est.dropped)

@@ -32,8 +32,8 @@ from .network import Network
 from .profiles import Profile
 from .state_estimation import Estimate, EstimationError, Measurement, StateEstimator
 
-__all__ = ["ESTIMATE_LEAD_S", "ESTIMATION_MODES", "LOST_METER_MODES", "NOISE_SOURCES", "BranchMeterError", "EstimateOutcome",
-           "EstimationSpec", "FeederEstimator", "SubstationSample", "branch_meter_positions", "device_measurement",
+__all__ = ["ESTIMATE_LEAD_S", "ESTIMATION_MODES", "LOST_METER_MODES", "NOISE_SOURCES", "BranchMeterError",
+           "EstimateOutcome", "EstimationSpec", "FeederEstimator", "SubstationSample", "branch_meter_positions", "device_measurement",
            "load_estimates", "measurement_set"]
 
 ESTIMATION_MODES = ("none", "wls")

@@ -127,7 +127,8 @@ class StateEstimatorNode(PacedNode):
             f"estimating {len(feeder.buses)} buses from plants {plant_buses}, meters {metered} and the substation "
             f"({len(pseudo)} loads with pseudo profiles, the others their case-file loads"
             + (f"; {len(self._branch_positions)} branch-flow meters" if self._branch_positions else "") + ") "
-            f"at {first_at_s:g} s and every {period_s:g} s" + (f" ({lead_ns / NS_PER_S:g} s before each tick)" if lead_ns else "")
+            f"at {first_at_s:g} s and every {period_s:g} s"
+            + (f" ({lead_ns / NS_PER_S:g} s before each tick)" if lead_ns else "")
             + f"; samples stale after {staleness_s:g} s; a meter silent for {lost_after_s:g} s is lost: "
             + f"{spec.lost_meter}; noise "
             + (f"seeded {spec.seed}" if spec.noise else "off")

@@ -27,8 +27,8 @@ def feeder():
     return network, result, v
 
 
-def booked(network, result, v, spec, metered=(2, 4, 6), stamp_s=1.0):
-    est = FeederEstimator(network, [3, 5], list(metered), spec, staleness_limit_s=0.75)
+def booked(network, result, v, spec, metered=(2, 4, 6), stamp_s=1.0, **kwargs):
+    est = FeederEstimator(network, [3, 5], list(metered), spec, staleness_limit_s=0.75, **kwargs)
     for bus in (3, 5):
         est.book.record_inverter(bus, P_INV[bus], stamp_s, q_mvar=Q_INV[bus], v_pu=v[bus], control_mode=0,
                                  s_rating_mva=0.5)
@@ -368,3 +368,18 @@ def test_each_load_estimate_carries_a_sigma_its_errors_bear_out(feeder):
     assert sigmas[6] > 2 * max(sigmas[2], sigmas[4])
     lean = booked(network, result, v, EstimationSpec(mode="wls", uncertainty=False)).estimate(1.0)
     assert all(math.isnan(p) and math.isnan(q) for p, q in lean.load_sigmas.values())
+
+
+def test_a_real_time_budget_bounds_the_search_for_bad_data(feeder):
+    """The spoofed bus-4 meter again: with no wall time to spare the estimate is returned undropped, flagged
+    and said so in its status; the lock-step default (no budget) drops it as before."""
+    network, result, v = feeder
+    spec = EstimationSpec(mode="wls", noise=False, power_sigma_pct=1.0)
+    for budget_s in (None, 0.0):
+        est = booked(network, result, v, spec, budget_s=budget_s)
+        est.book.record_meter(4, 0.5, 1.2, 1.1)
+        out = est.estimate(1.1)
+        if budget_s is None:
+            assert out.estimate.dropped[0] == "p@meter/bus4" and not out.estimate.search_cut
+    assert out.success and out.estimate.search_cut and out.estimate.dropped == ()
+    assert "bad-data search cut short" in out.status

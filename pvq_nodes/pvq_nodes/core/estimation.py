@@ -33,8 +33,8 @@ from .profiles import Profile
 from .state_estimation import Estimate, EstimationError, Measurement, StateEstimator
 
 __all__ = ["ESTIMATE_LEAD_S", "ESTIMATION_MODES", "LOST_METER_MODES", "NOISE_SOURCES", "BranchMeterError",
-           "EstimateOutcome", "EstimationSpec", "FeederEstimator", "SubstationSample", "branch_meter_positions", "device_measurement",
-           "load_estimates", "measurement_set"]
+           "EstimateOutcome", "EstimationSpec", "FeederEstimator", "SubstationSample", "branch_meter_positions",
+           "device_measurement", "load_estimates", "measurement_set"]
 
 ESTIMATION_MODES = ("none", "wls")
 #: a lost meter (not heard from within the telemetry deadline): its pseudo-measurement, or its last sample held
@@ -306,12 +306,14 @@ class FeederEstimator:
         (a bus not in it: its case-file load).
     :param meter_allowance_s: a meter that reports less often than the others is lost only this much later
         (sim s, by bus: its report period less the base telemetry period).
+    :param budget_s: wall time after which an estimate searches no further for bad data (real time: its
+        latency bound; None, lock-step: no bound, so that a run repeats on any host).
     """
 
     def __init__(self, network: Network, plant_buses: list[int] | tuple[int, ...], metered: list[int] | tuple[int, ...],
                  spec: EstimationSpec, *, staleness_limit_s: float, meter_lost_after_s: float | None = None,
                  skew_s: float = 0.0, pseudo: Mapping[int, tuple[Profile, Profile]] | None = None,
-                 meter_allowance_s: Mapping[int, float] | None = None) -> None:
+                 meter_allowance_s: Mapping[int, float] | None = None, budget_s: float | None = None) -> None:
         self.network = network
         self.spec = spec
         self.book = InputBook(plant_buses, metered, skew_s)
@@ -321,6 +323,7 @@ class FeederEstimator:
             staleness_limit_s if meter_lost_after_s is None else meter_lost_after_s))
         self._pseudo = {int(b): pq for b, pq in (pseudo or {}).items()}
         self._meter_allowance_s = {int(b): max(float(a), 0.0) for b, a in (meter_allowance_s or {}).items()}
+        self._budget_s = budget_s
         self._substation: tuple[SubstationSample, float] | None = None
         self._case_p_mw = {g.bus: float(g.p_mw) for g in network.inverters}
         self._load_buses = tuple(sorted({b.number for b in network.buses if b.p_load_mw or b.q_load_mvar}
@@ -351,7 +354,8 @@ class FeederEstimator:
             return estimate
         kept = [m for m in measurements if m.label not in bad and m not in companions]
         try:
-            again = self._estimator.estimate(kept, drop_bad=self.spec.bad_data, uncertainty=self.spec.uncertainty)
+            again = self._estimator.estimate(kept, drop_bad=self.spec.bad_data, uncertainty=self.spec.uncertainty,
+                                             budget_s=self._budget_s)
         except EstimationError:
             return estimate
         return replace(again, dropped=estimate.dropped + tuple(m.label for m in companions) + again.dropped)
@@ -393,7 +397,8 @@ class FeederEstimator:
                                                assumed_plants=silent)
         t_start = time.perf_counter()
         try:
-            estimate = self._estimator.estimate(measurements, drop_bad=spec.bad_data, uncertainty=spec.uncertainty)
+            estimate = self._estimator.estimate(measurements, drop_bad=spec.bad_data, uncertainty=spec.uncertainty,
+                                                budget_s=self._budget_s)
             estimate = self._drop_companions(measurements, estimate)
         except EstimationError as exc:
             return EstimateOutcome(self._estimate_id, float(now_s), False, f"failed: {exc}", None, {}, (),
@@ -402,7 +407,9 @@ class FeederEstimator:
         loads = load_estimates(estimate, self._load_buses, plants)
         sigmas = {b: (estimate.p_inj_sigma_mw.get(b, math.nan), estimate.q_inj_sigma_mvar.get(b, math.nan))
                   for b in loads}
-        return EstimateOutcome(self._estimate_id, float(now_s), True, "ok", estimate, loads, tuple(pseudo),
+        status = "ok" if not estimate.search_cut else (f"ok; bad-data search cut short after {self._budget_s:g} s "
+                                                       f"of wall time (chi-square test still failing)")
+        return EstimateOutcome(self._estimate_id, float(now_s), True, status, estimate, loads, tuple(pseudo),
                                tuple(held), len(measurements), solve_ms, sigmas)
 
 

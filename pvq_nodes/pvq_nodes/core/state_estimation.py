@@ -15,6 +15,7 @@ dropped and the state re-estimated. No ROS; a network and measurements in, an :c
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -93,6 +94,8 @@ class Estimate:
     v_sigma_pu: dict[int, float] = field(default_factory=dict)
     p_inj_sigma_mw: dict[int, float] = field(default_factory=dict)
     q_inj_sigma_mvar: dict[int, float] = field(default_factory=dict)
+    #: the search for bad data was cut short by ``budget_s`` with the chi-square test still failing
+    search_cut: bool = False
 
 
 class StateEstimator:
@@ -227,15 +230,20 @@ class StateEstimator:
                               f"{len(labels)}; gross errors or an unobservable network)")
 
     def estimate(self, measurements: Sequence[Measurement], *, drop_bad: bool = True, max_drops: int = 5,
-                 uncertainty: bool = True) -> Estimate:
+                 uncertainty: bool = True, budget_s: float | None = None) -> Estimate:
         """The WLS state for ``measurements``; with ``drop_bad`` up to ``max_drops`` bad data dropped in turn.
         ``uncertainty`` False leaves ``residuals`` and ``v_sigma_pu`` empty (they cost a solve with the gain per
         measurement; the bad-data search computes the residuals anyway when the chi-square test fails).
+        ``budget_s``: no further bad-data search once this much wall time has passed (a real-time estimator's
+        bound on its latency; the estimate so far is returned with ``search_cut``). None: no bound, the same
+        result on any host.
 
         :raises EstimationError: see the class; also when dropping would leave the state unobservable.
         """
         kept = list(measurements)
         dropped: list[str] = []
+        started_s = time.perf_counter()
+        cut = False
         while True:
             kinds, where, z, sigma = self._rows(kept)
             labels = [m.label for m in kept]
@@ -244,6 +252,8 @@ class StateEstimator:
             objective = float(np.sum((r / sigma) ** 2))
             dof = z.size - (2 * self._n - 1)
             bad = drop_bad and dof > 0 and objective > chi2.ppf(CHI2_CONFIDENCE, dof)
+            if bad and budget_s is not None and time.perf_counter() - started_s > budget_s:
+                bad, cut = False, True
             normalised, v_sigma, h_var = (self._normalised(jac, sigma, r) if bad or uncertainty
                                           else (np.full(z.size, np.nan), None, None))
             worst = int(np.nanargmax(np.abs(normalised))) if bad and np.any(np.isfinite(normalised)) else -1
@@ -266,7 +276,7 @@ class StateEstimator:
                         objective=objective, iterations=iterations, dropped=tuple(dropped),
                         residuals={label: float(x) for label, x in zip(labels, normalised)},
                         v_sigma_pu={} if v_sigma is None else {b: float(v_sigma[k]) for k, b in enumerate(numbers)},
-                        p_inj_sigma_mw=inj_sigma[1], q_inj_sigma_mvar=inj_sigma[2])
+                        p_inj_sigma_mw=inj_sigma[1], q_inj_sigma_mvar=inj_sigma[2], search_cut=cut)
 
     def _normalised(self, jac: sp.csr_matrix, sigma: np.ndarray, r: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -191,6 +191,8 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                      "meter_lost_after_s": float(dispatch.telemetry_deadline_s),   # sim s: LINK_LOST's criterion
                      # real time: ahead of the tick by a clock step at least (its timer fires on clock samples)
                      "estimate_lead_s": max(float(estimation.lead_s), float(scenario.clock_step_s)),
+                     # real time: an estimate's search for bad data stops after a dispatch period (wall s)
+                     "bad_data_budget_s": 0.0 if lockstep else float(dispatch.period_s) / rtf,
                      **_meter_allowance(scenario, dispatch.monitored_loads), **auth}
         pseudo = [_pseudo_entry(ld) for ld in scenario.loads if ld.pseudo is not None]
         if pseudo:

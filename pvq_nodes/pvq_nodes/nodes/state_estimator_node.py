@@ -70,6 +70,8 @@ class StateEstimatorNode(PacedNode):
         lead_s = declare_double(self, "estimate_lead_s", ESTIMATE_LEAD_S,
                                 "real time: estimate this long before each tick, sim s (at most the period and the "
                                 "first tick's time)", min_value=0.0)
+        budget_s = declare_double(self, "bad_data_budget_s", 0.0, "real time: no further search for bad data once "
+                                  "an estimate has taken this long, wall s (0 = no bound)", min_value=0.0)
         spec_text = declare_string(self, "estimation", "", "JSON of the EstimationSpec ('' = defaults)")
         pseudo_text = declare_string(self, "pseudo_profiles", "", "JSON list of {bus, p_t_s, p_mw, q_t_s, q_mvar}: "
                                      "the loads' expected values ('' = their case-file loads)")
@@ -95,7 +97,8 @@ class StateEstimatorNode(PacedNode):
         lost_after_s = staleness_s if math.isnan(lost_after_s) else min(lost_after_s, staleness_s)
         self._estimator = FeederEstimator(feeder, plant_buses, metered, spec, staleness_limit_s=staleness_s,
                                           meter_lost_after_s=lost_after_s, pseudo=pseudo,
-                                          meter_allowance_s=allowance)
+                                          meter_allowance_s=allowance,
+                                          budget_s=budget_s if budget_s > 0.0 and not self.lockstep else None)
         self._verifier = declare_estimator_auth(self, plant_buses, metered)
 
         inputs = self.phase_inputs(PHASE_ESTIMATE)      # lock-step: read at the start of the estimate phase

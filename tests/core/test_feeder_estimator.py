@@ -279,6 +279,8 @@ def test_branch_meters_are_named_against_the_case():
 
     s = load_scenario("variable_load", overrides={"estimation": {"mode": "wls", "branch_meters": [[1, 2], [3, 4]]}})
     assert s.estimation.branch_meters == ((1, 2), (3, 4))
+    from pvq_nodes.core.scenario.summary import scenario_summary_text
+    assert "branch-flow meters 1-2, 3-4" in scenario_summary_text(s)
     est = node_parameters(s)["state_estimator"]["ros__parameters"]
     assert EstimationSpec.from_dict(json.loads(est["estimation"])).branch_meters == ((1, 2), (3, 4))
     for meters, field, words in (([[2, 1]], "estimation.branch_meters[0]", r"runs from bus 1 to bus 2.*write \[1, 2\]"),
@@ -330,6 +332,8 @@ def test_a_meter_may_report_at_its_own_period():
         assert params[node]["meter_allowance_s"] == [pytest.approx(0.48)]
     assert "meter_allowance_bus" not in node_parameters(load_scenario("variable_load"))["opf_dispatcher"][
         "ros__parameters"]
+    from pvq_nodes.core.scenario.summary import scenario_summary_text
+    assert "reports to SCADA every 0.5 s" in scenario_summary_text(s)
     for period, words in ((0.03, "whole multiple of the scenario's telemetry_period_s = 0.02"),
                           (0.01, "whole multiple"), (0, "must be > 0"), (1e6, "must be <= 86400")):
         with pytest.raises(ScenarioError, match=words) as info:

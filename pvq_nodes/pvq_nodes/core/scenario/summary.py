@@ -91,6 +91,8 @@ def scenario_summary_text(scenario: Scenario) -> str:
         else:
             lines.append(f"  bus {ld.bus}: {power} constant (case-file load, no breakers)" if ld.from_case
                          else f"  bus {ld.bus}: initially {power}")
+        if ld.telemetry_period_s is not None:
+            lines.append(f"    reports to SCADA every {ld.telemetry_period_s:g} s")
         for b in ld.branches:
             lines.append(f"    {b.breaker}: {b.p_mw:g} MW {b.q_mvar:+g} Mvar, {'closed' if b.closed else 'open'}")
         for op in sorted(ld.schedule, key=lambda o: o.at_s):
@@ -105,7 +107,9 @@ def scenario_summary_text(scenario: Scenario) -> str:
         lines.append(f"estimation WLS at every dispatch from the substation, the plants and "
                      f"{len(d.monitored_loads)} meters; V sigma {est.v_sigma_pu:g} pu, P/Q {est.power_sigma_pct:g} %, "
                      f"pseudo {est.pseudo_sigma_pct:g} %; noise " + (f"seeded {est.seed}" if est.noise else "off")
-                     + f"; lost meters: {est.lost_meter}")
+                     + f"; lost meters: {est.lost_meter}"
+                     + (f"; branch-flow meters {', '.join(f'{f}-{t}' for f, t in est.branch_meters)}"
+                        if est.branch_meters else ""))
     lines.extend(_faults_text(scenario))
     sec = scenario.security
     if sec.enabled:

@@ -342,7 +342,8 @@ class FeederEstimator:
         if all(math.isfinite(x) for x in (sample.p_mw, sample.q_mvar, sample.v_pu, stamp_s, *flows)):
             self._substation = (sample, float(stamp_s))
 
-    def _drop_companions(self, measurements: list[Measurement], estimate: Estimate) -> Estimate:
+    def _drop_companions(self, measurements: list[Measurement], estimate: Estimate,
+                         budget_s: float | None) -> Estimate:
         """A device's P or Q dropped as bad data discredits the sample it came with: its other power value
         (same source label: one telemetry message) is dropped too and the state estimated again; kept as it was
         when that cannot be estimated. The substation's values stay (its voltage is the reference)."""
@@ -355,7 +356,7 @@ class FeederEstimator:
         kept = [m for m in measurements if m.label not in bad and m not in companions]
         try:
             again = self._estimator.estimate(kept, drop_bad=self.spec.bad_data, uncertainty=self.spec.uncertainty,
-                                             budget_s=self._budget_s)
+                                             budget_s=budget_s)
         except EstimationError:
             return estimate
         return replace(again, dropped=estimate.dropped + tuple(m.label for m in companions) + again.dropped)
@@ -399,7 +400,10 @@ class FeederEstimator:
         try:
             estimate = self._estimator.estimate(measurements, drop_bad=spec.bad_data, uncertainty=spec.uncertainty,
                                                 budget_s=self._budget_s)
-            estimate = self._drop_companions(measurements, estimate)
+            # the estimate again without the companions gets what is left of the budget, not a budget of its own
+            left_s = (None if self._budget_s is None
+                      else max(self._budget_s - (time.perf_counter() - t_start), 0.0))
+            estimate = self._drop_companions(measurements, estimate, left_s)
         except EstimationError as exc:
             return EstimateOutcome(self._estimate_id, float(now_s), False, f"failed: {exc}", None, {}, (),
                                    tuple(held), len(measurements), (time.perf_counter() - t_start) * 1e3)

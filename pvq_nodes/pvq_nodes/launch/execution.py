@@ -507,7 +507,8 @@ def _realtime_health(plan: RunPlan, result: RunResult,
                                everything or exempt.get(NODE_FEEDER_SOLVER, ""))]
     topics += [TopicExpectation(inverter_telemetry(bus), scenario.telemetry_period_s,
                                 everything or exempt.get(inverter_node_name(bus), "")) for bus in scenario.plant_buses]
-    topics += [TopicExpectation(meter_telemetry(bus), scenario.meter_period_s(bus),
+    periods = scenario.meter_periods_s()
+    topics += [TopicExpectation(meter_telemetry(bus), periods[bus],
                                 everything or exempt.get(meter_node_name(bus), "")) for bus in scenario.meter_buses]
     dispatcher = None
     if scenario.dispatch.runs_dispatcher:

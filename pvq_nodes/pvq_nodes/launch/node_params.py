@@ -182,6 +182,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
         _zero_wall_time(meter, "meter", lockstep)
         params[load.node_name] = meter
     estimation = scenario.estimation
+    slow_meters = _meter_allowance(scenario, dispatch.monitored_loads)    # the dispatcher's and the estimator's
     if estimation.enabled:            # docs/estimation.md: the meters reaching SCADA are the monitored loads
         estimator = {**common, "network": network, "plant_buses": list(plant_buses),
                      "plant_s_rating_mva": list(plant_ratings),
@@ -193,7 +194,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                      "estimate_lead_s": max(float(estimation.lead_s), float(scenario.clock_step_s)),
                      # real time: an estimate's search for bad data stops after a dispatch period (wall s)
                      "bad_data_budget_s": 0.0 if lockstep else float(dispatch.period_s) / rtf,
-                     **_meter_allowance(scenario, dispatch.monitored_loads), **auth}
+                     **slow_meters, **auth}
         pseudo = [_pseudo_entry(ld) for ld in scenario.loads if ld.pseudo is not None]
         if pseudo:
             estimator["pseudo_profiles"] = _json(pseudo)
@@ -213,7 +214,7 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                       "liveliness_lease_s": float(scenario.liveliness_lease_s),
                       "real_time_factor": rtf,
                       "plant_fallbacks": _json([p.fallback.to_dict() for p in scenario.plants]),
-                      **_meter_allowance(scenario, dispatch.monitored_loads),
+                      **slow_meters,
                       **({"use_estimate": True} if estimation.enabled else {}), **auth}
         if dispatch.controller:        # mode plugin (docs/controllers.md)
             dispatcher.update({"controller": dispatch.controller, "controller_options": dispatch.options_json,

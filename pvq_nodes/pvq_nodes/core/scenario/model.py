@@ -427,23 +427,22 @@ class Scenario:
     def meter_buses(self) -> list[int]:
         return [ld.bus for ld in self.loads]
 
+    def meter_periods_s(self) -> dict[int, float]:
+        """How often each meter reports to SCADA, by bus: its own ``telemetry_period_s``, else the scenario's."""
+        return {ld.bus: self.telemetry_period_s if ld.telemetry_period_s is None else ld.telemetry_period_s
+                for ld in self.loads}
+
     def meter_period_s(self, bus: int) -> float:
-        """How often the meter at ``bus`` reports to SCADA (its own ``telemetry_period_s``, else the scenario's;
-        the scenario's for a bus without a load entry)."""
-        for load in self.loads:
-            if load.bus == bus and load.telemetry_period_s is not None:
-                return load.telemetry_period_s
-        return self.telemetry_period_s
+        """How often the meter at ``bus`` reports to SCADA (:meth:`meter_periods_s`; the scenario's period for a
+        bus without a load entry)."""
+        return self.meter_periods_s().get(bus, self.telemetry_period_s)
 
     def meter_allowance_s(self, buses: list[int] | tuple[int, ...]) -> dict[int, float]:
         """The meters of ``buses`` that report less often than the base period, each with how much longer
         (sim s) their samples stay fresh and their silence is not a loss: its period less the base one."""
-        out = {}
-        for bus in buses:
-            extra_s = self.meter_period_s(bus) - self.telemetry_period_s
-            if extra_s > 0.0:
-                out[int(bus)] = extra_s
-        return out
+        periods = self.meter_periods_s()
+        return {int(b): periods[b] - self.telemetry_period_s for b in buses
+                if periods.get(b, self.telemetry_period_s) > self.telemetry_period_s}
 
     def plant(self, bus: int) -> PlantSpec:
         """The plant at ``bus``; :class:`KeyError` naming the plant buses otherwise."""

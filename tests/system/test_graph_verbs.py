@@ -70,24 +70,26 @@ def test_node_list_topic_info_and_parameters_of_a_running_run(tmp_path: Path, mo
         assert "/meter/bus4/operate_breaker [pvq_msgs/srv/OperateBreaker]" in services.stdout.splitlines()
         assert not [n for n in services.stdout.splitlines() if "/get_parameters" in n]
         called = pvq("service", "call", "/meter/bus4/operate_breaker", "pvq_msgs/srv/OperateBreaker",
-                     "{breaker: BRK4a, action: 1}")
+                     "{breaker: BRK4a, action: 1}", "--timeout", "30")   # a fresh participant: discovery
         assert called.returncode == 0, called.stderr
         assert called.stdout.startswith("requester: making request: "
                                         "pvq_msgs.srv.OperateBreaker_Request(breaker='BRK4a'")
         assert "success=False" in called.stdout and "unauthenticated" in called.stdout, called.stdout
 
-        # reliable: the writer resends until the reader has matched it too (no race with discovery)
-        echo = Launched("topic", "echo", "/test/pub", "std_msgs/msg/Float64", "--once", "--timeout", "50",
-                        "--qos-reliability", "reliable")
+        # reliable and transient-local at both ends: the writer's match of the reader can come before the reader's
+        # match of the writer, and a volatile reader then takes the writer's first heartbeat as its start and acks
+        # the one message unseen (failed once in CI under load); a transient-local reader asks for it instead
+        latched = ("--qos-reliability", "reliable", "--qos-durability", "transient_local")
+        echo = Launched("topic", "echo", "/test/pub", "std_msgs/msg/Float64", "--once", "--timeout", "50", *latched)
         try:
             published = run_pvq("topic", "pub", "--once", "/test/pub", "std_msgs/msg/Float64", "{data: 2.5}",
-                                "--discovery-timeout", "30", timeout=CALL_TIMEOUT_S, env=env)
+                                "--discovery-timeout", "30", *latched, timeout=CALL_TIMEOUT_S, env=env)
             assert published.returncode == 0, published.stderr
             assert published.stdout == "publisher: beginning loop\npublishing #1: std_msgs.msg.Float64(data=2.5)\n\n"
         finally:
             code = echo.proc.wait(timeout=CALL_TIMEOUT_S)
             echoed = echo.proc.stdout.read()
-        assert code == 0 and echoed == "data: 2.5\n---\n", echoed
+        assert code == 0 and echoed == "data: 2.5\n---\n", echoed + "".join(echo.lines)
 
         nobody = pvq("param", "get", "/nobody", "x", "--timeout", "1")
         assert nobody.returncode == 1 and pvq_lines(nobody.stderr) == [

@@ -87,6 +87,38 @@ def test_subscriptions_get_their_messages_with_or_without_message_info(pair):
     assert all(stamp > 0 for _, stamp in with_info)
 
 
+def test_a_node_s_wake_gap_spaces_the_waits_and_loses_no_message(pair, monkeypatch):
+    from pvq_nodes.ros import rclpy_private
+
+    peer, lean = pair
+    gap_s = 0.05
+    lean.executor.remove_node(lean.node)
+    lean.node.wake_gap_s = gap_s                 # as a lock-step recorder asks
+    lean.executor.add_node(lean.node)
+    assert lean.executor.wake_gap_s == gap_s
+    waits: list[float] = []
+    real_wait = rclpy_private.wait
+    monkeypatch.setattr(rclpy_private, "wait", lambda ws, ns: (waits.append(time.monotonic()), real_wait(ws, ns)))
+    deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+    pub = peer.node.create_publisher(Int32, "/lean/gap", deep)
+    got: list[int] = []
+    lean.node.create_subscription(Int32, "/lean/gap", lambda msg: got.append(msg.data), deep)
+    spin_both(peer, lean, lambda: pub.get_subscription_count() == 1, "the subscription to match")
+    for k in range(20):                          # all queued at the reader before its next wake-up
+        pub.publish(Int32(data=k))
+        peer.executor.spin_once(timeout_sec=0.002)
+    pub.wait_for_all_acked(Duration(seconds=TIMEOUT_S))
+    waits_before = len(waits)
+    spin_both(peer, lean, lambda: len(got) == 20, "twenty messages")
+    assert got == list(range(20))
+    assert len(waits) - waits_before < 20        # a wake-up took every queued message, not one
+    for _ in range(3):                           # each at once ready to wait again: the gap holds it back
+        lean.executor.spin_once(timeout_sec=0)
+    spacing = [b - a for a, b in zip(waits, waits[1:])]
+    assert len(spacing) >= 3 and min(spacing) >= gap_s - 0.002, spacing
+
+
 def test_timers_run_with_timer_info_where_the_callback_asks_for_it(pair):
     peer, lean = pair
     plain: list[float] = []

@@ -38,6 +38,8 @@ LOCKSTEP_DEPTH = 1000
 LOCKSTEP_RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=LOCKSTEP_DEPTH,
                                  reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
 NOT_RECORDED = {pvq_topics.PHYSICS_STEP, pvq_topics.PHYSICS_STEP_ACK}
+#: wall time between two wake-ups of a lock-step recorder's executor (s)
+LOCKSTEP_WAKE_GAP_S = 0.02
 
 
 class RecorderNode(Node):
@@ -83,6 +85,9 @@ class RecorderNode(Node):
             self.physics.stepper.add_node(self, ())
             self.physics.stepper.add_readiness(self.readiness)
         self._base_qos = LOCKSTEP_RECORD_QOS if self.physics.lockstep else RECORD_QOS
+        # lock-step: the writers' acknowledgements come from the readers' DDS queues (1,000 samples deep), not
+        # from this node's takes, so its executor may let messages gather (pvq_nodes.ros.lean_executor)
+        self.wake_gap_s = LOCKSTEP_WAKE_GAP_S if self.physics.lockstep else 0.0
         self._subscriptions_by_topic: dict[str, object] = {}
         self._stamped: set[str] = set()   # topics whose messages lead with a header stamp (or are a Time)
         self._matched_reported: set[str] = set()
@@ -150,9 +155,14 @@ class RecorderNode(Node):
             self._skip(topic, f"it has {len(types)} types ({', '.join(types)})")
             return
         msgtype = types[0]
+        # only subscribers so far (a plant's curve topic without Volt-VAR, say): its publishers' QoS are unknown;
+        # look again next time. The count first: on a 190-node graph the endpoint infos of each such topic at
+        # every search took a fifth of the recorder's CPU time (benchmarks/RESULTS.md, "day")
+        if node.count_publishers(topic) == 0:
+            return
         publishers = list(node.get_publishers_info_by_topic(topic))
         if not publishers:
-            return  # only subscribers so far: its publishers' QoS are unknown; look again next time
+            return
         try:
             msg_class = message_class(msgtype)
         except GraphError as exc:

@@ -58,6 +58,8 @@ def make_executor(environ: Mapping[str, str] | None = None) -> Executor:
 #: the callback running then). Everything else -- messages, timers, deadline and liveliness events -- is in
 #: every wait.
 SLOW_PERIOD_S = 0.1
+#: the most messages one subscription's callback is given per wake-up of an executor with a wake gap
+WAKE_GAP_TAKES = 1000
 _SLOW_EVENT_WORDS = ("INCOMPATIBLE", "MATCHED")
 
 #: The SIGINT guard conditions of executors shut down in this process, kept for the life of the process: rclpy's
@@ -179,6 +181,11 @@ class LeanExecutor(SingleThreadedExecutor):
         self._replan = True
         self._next_slow_s = 0.0
         self._spin_lock = threading.Lock()          # held by the thread in spin_once
+        #: wall time at least between two wake-ups (s; 0: none), the largest ``wake_gap_s`` of its nodes: a
+        #: node with hundreds of readers whose lag does not matter lets messages gather, instead of filling and
+        #: waiting on a wait set of every entity for each message
+        self.wake_gap_s = 0.0
+        self._woke_s = 0.0
 
     # ----- keeping the plan current ----------------------------------------------------------------
     def wake(self) -> None:
@@ -189,6 +196,7 @@ class LeanExecutor(SingleThreadedExecutor):
     def add_node(self, node: Node) -> bool:
         added = super().add_node(node)
         self._replan = True
+        self.wake_gap_s = max(self.wake_gap_s, float(getattr(node, "wake_gap_s", 0.0)))
         return added
 
     def remove_node(self, node: Node) -> None:
@@ -243,6 +251,9 @@ class LeanExecutor(SingleThreadedExecutor):
             super().spin_once(timeout_sec)
             return
         now_s = time.monotonic()
+        if self.wake_gap_s > 0.0 and now_s < self._woke_s + self.wake_gap_s:
+            time.sleep(self._woke_s + self.wake_gap_s - now_s)
+            now_s = time.monotonic()
         slow = now_s >= self._next_slow_s
         if slow:
             self._next_slow_s = now_s + SLOW_PERIOD_S
@@ -252,6 +263,7 @@ class LeanExecutor(SingleThreadedExecutor):
             until_slow_ns = max(0, int((self._next_slow_s - now_s) * 1e9))
             timeout_ns = until_slow_ns if timeout_ns < 0 else min(timeout_ns, until_slow_ns)
         private.wait(plan.wait_set, timeout_ns)
+        self._woke_s = time.monotonic()
         if private.executor_is_shutdown(self):
             return
         if not self.context.ok():
@@ -275,7 +287,11 @@ class LeanExecutor(SingleThreadedExecutor):
         for pointer in subs_ready:
             sub = plan.subscriptions.get(pointer)
             if sub is not None:
-                self._run_subscription(sub)
+                # with a wake gap, more than one message may have come since the last wake-up: take them all
+                # (at most a reader queue's worth), or a topic faster than the gap would fill its queue
+                for _ in range(WAKE_GAP_TAKES if self.wake_gap_s > 0.0 else 1):
+                    if not self._run_subscription(sub):
+                        break
         # Every timer is asked whether it is due, not only those the wait found due: a /clock message taken
         # just now makes the sim-time timers due, and they run in this wake-up instead of the next one.
         for tmr in plan.timers.values():
@@ -300,14 +316,16 @@ class LeanExecutor(SingleThreadedExecutor):
                                                      actual_call_time=info["actual_call_time"],
                                                      clock_type=tmr.clock.clock_type)}))
 
-    def _run_subscription(self, sub: Subscription) -> None:
+    def _run_subscription(self, sub: Subscription) -> bool:
+        """Take one message of ``sub`` and call its callback; False when there was none."""
         taken = private.take_message(sub)
         if taken is None:
-            return
+            return False
         if private.takes_message_info(sub):
             self._finish(sub.callback(*taken))
         else:
             self._finish(sub.callback(taken[0]))
+        return True
 
     def _run_service(self, srv: Any) -> None:
         request, header = private.take_request(srv)

@@ -3,7 +3,8 @@ planned once per change of entities instead of rebuilt on every wake-up, and :fu
 
 Ready callbacks are called the way rclpy calls them; whatever involves futures (a node with a client, tasks)
 runs through rclpy's own ``spin_once``. Services and discovery QoS events are waited on at most every
-:data:`SLOW_PERIOD_S`. ``PVQ_EXECUTOR`` (:data:`EXECUTOR_CHOICES`) selects rclpy's executors instead. Its
+:data:`SLOW_PERIOD_S`. A node's ``wake_gap_s`` spaces the wake-ups, each of which then takes every queued message.
+``PVQ_EXECUTOR`` (:data:`EXECUTOR_CHOICES`) selects rclpy's executors instead. Its
 private rclpy access is all in :mod:`pvq_nodes.ros.rclpy_private`; the design is in docs/rclpy.md.
 """
 

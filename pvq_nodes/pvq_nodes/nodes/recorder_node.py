@@ -157,7 +157,7 @@ class RecorderNode(Node):
         msgtype = types[0]
         # only subscribers so far (a plant's curve topic without Volt-VAR, say): its publishers' QoS are unknown;
         # look again next time. The count first: on a 190-node graph the endpoint infos of each such topic at
-        # every search took a fifth of the recorder's CPU time (benchmarks/RESULTS.md, "day")
+        # every search were a seventh of a lock-step recorder's busy samples (py-spy; the count costs a third)
         if node.count_publishers(topic) == 0:
             return
         publishers = list(node.get_publishers_info_by_topic(topic))

@@ -77,8 +77,8 @@ def test_node_list_topic_info_and_parameters_of_a_running_run(tmp_path: Path, mo
         assert "success=False" in called.stdout and "unauthenticated" in called.stdout, called.stdout
 
         # reliable and transient-local at both ends: the writer's match of the reader can come before the reader's
-        # match of the writer, and a volatile reader then takes the writer's first heartbeat as its start and acks
-        # the one message unseen (failed once in CI under load); a transient-local reader asks for it instead
+        # match of the writer, and a volatile reader that matches after the write need not be given it (the likely
+        # cause of one CI failure under load, not reproduced here); a transient-local reader asks for it instead
         latched = ("--qos-reliability", "reliable", "--qos-durability", "transient_local")
         echo = Launched("topic", "echo", "/test/pub", "std_msgs/msg/Float64", "--once", "--timeout", "50", *latched)
         try:

@@ -15,6 +15,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/DispatcherStatus.msg"
   "msg/LinkState.msg"
   "msg/PowerInjection.msg"
+  "msg/PowerInjections.msg"
   "msg/StepGrant.msg"
   "msg/StepAck.msg"
   "msg/SecurityEvent.msg"

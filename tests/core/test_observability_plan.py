@@ -51,7 +51,9 @@ def test_the_error_is_taken_against_the_state_solved_before_and_the_loads_in_for
     0.5 s is solved after it): its voltages are compared with that one; its loads with the loads of 0.5 s."""
     grid = [("/grid/state", NS(header=NS(stamp=_stamp(t)), bus=[1, 2], v_pu=[1.0, v])) for t, v in
             ((0.0, 0.99), (0.5, 0.98))]
-    loads = [("/physics/load/bus2", NS(header=NS(stamp=_stamp(t)), p_mw=p)) for t, p in ((0.0, 1.0), (0.5, 2.0))]
+    loads = [("/physics/injections", NS(inverters=[NS(bus=2, p_mw=9.0, header=NS(stamp=_stamp(t)))],
+                                         loads=[NS(bus=2, header=NS(stamp=_stamp(t)), p_mw=p)]))
+             for t, p in ((0.0, 1.0), (0.5, 2.0))]
     est = [("/estimator/state", NS(header=NS(stamp=_stamp(0.5)), success=True, dropped=["p@meter/bus2"], bus=[1, 2],
                                    v_pu=[1.0, 0.97], load_bus=[2, 3], load_p_mw=[2.5, 0.4])),
            ("/estimator/state", NS(header=NS(stamp=_stamp(0.75)), success=False, dropped=[], bus=[], v_pu=[],

@@ -169,13 +169,14 @@ def test_variable_load_node_parameters(tmp_path):
                                         "dead_plant_ceases": True, **link,
                                         "plant_fallbacks": params["opf_dispatcher"]["plant_fallbacks"]}
     assert json.loads(params["opf_dispatcher"]["plant_fallbacks"]) == [FallbackSpec().to_dict()] * 2
-    # the recorder must record each device's telemetry and physical injection, the security events, the
+    # the recorder must record the physical injections, each device's telemetry, the security events, the
     # commands, setpoint and status
-    expect = ["/grid/state", "/security/events", "/substation/v_setpoint", "/dispatcher/status"]
+    expect = ["/grid/state", "/security/events", "/substation/v_setpoint", "/dispatcher/status",
+              "/physics/injections"]
     for bus in (3, 5):
-        expect += [f"/inverter/bus{bus}/telemetry", f"/physics/inverter/bus{bus}", f"/inverter/bus{bus}/q_cmd"]
+        expect += [f"/inverter/bus{bus}/telemetry", f"/inverter/bus{bus}/q_cmd"]
     for bus in (2, 4, 6):
-        expect += [f"/meter/bus{bus}/telemetry", f"/physics/load/bus{bus}"]
+        expect += [f"/meter/bus{bus}/telemetry"]
     assert params["recorder"] == {**COMMON, "output_dir": str((tmp_path / "bag").resolve()), "expect_topics": expect}
 
 

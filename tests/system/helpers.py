@@ -215,3 +215,10 @@ def dispatch_at(summary: dict[str, Any], t_s: float, out: Path | None = None) ->
 def messages(bag: Path, topic: str) -> list[Any]:
     """Every message of ``topic`` in the bag, decoded, in time order."""
     return [reader.deserialize(meta.rawdata, meta.msgtype) for meta, reader in read_messages(bag, [topic])]
+
+
+def injections(bag: Path, bus: int, *, load: bool) -> list[Any]:
+    """Every physical injection of the device at ``bus`` in the bag (a meter's draws with ``load``, else a
+    plant's), entries of ``/physics/injections``, in time order."""
+    return [entry for msg in messages(bag, "/physics/injections") for entry in (msg.loads if load else msg.inverters)
+            if entry.bus == bus]

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from tests.system.helpers import domain_ids, messages, read_summary, run_pvq
+from tests.system.helpers import domain_ids, injections, messages, read_summary, run_pvq
 
 pytestmark = pytest.mark.ros
 
@@ -86,9 +86,8 @@ def test_a_lost_meter_becomes_a_pseudo_measurement(tmp_path: Path):
 def test_meters_and_plants_can_draw_their_own_measurement_error(tmp_path: Path):
     run(tmp_path / "noisy", "--set", "estimation.noise_at=devices")
     bag = tmp_path / "noisy" / "bag"
-    for device, physics in (("/meter/bus4/telemetry", "/physics/load/bus4"),
-                            ("/inverter/bus5/telemetry", "/physics/inverter/bus5")):
-        exact = {m.sequence: m.p_mw for m in messages(bag, physics)}       # what the grid draws
+    for device, bus, load in (("/meter/bus4/telemetry", 4, True), ("/inverter/bus5/telemetry", 5, False)):
+        exact = {m.sequence: m.p_mw for m in injections(bag, bus, load=load)}       # what the grid draws
         reported = {m.sequence: m.p_mw for m in messages(bag, device)}
         errors = [reported[k] - exact[k] for k in reported if k in exact]
         sigmas = [max(0.02 * abs(exact[k]), 1e-4) for k in reported if k in exact]
@@ -141,12 +140,11 @@ def test_branch_flow_meters_locate_the_loads_no_meter_reports(tmp_path: Path):
     """No load meter reaches SCADA: from the substation alone the estimator knows the loads' sum and splits it as
     their pseudo-measurements say. With flow meters on branches 2-3 and 4-5 (read from /grid/state, 2 % noise)
     every estimate carries their four measurements, and the loads it gives are several times closer to what the
-    meters draw (/physics/load, the oracle)."""
+    meters draw (/physics/injections, the oracle)."""
     def mean_load_error_mw(out: Path, *extra: str) -> float:
         run(out, "--set", "dispatch.monitored_loads=[]", *extra)
         bag = out / "bag"
-        draws = {bus: [(_t(m.header.stamp), m.p_mw) for m in messages(bag, f"/physics/load/bus{bus}")]
-                 for bus in (2, 4, 6)}
+        draws = {bus: [(_t(m.header.stamp), m.p_mw) for m in injections(bag, bus, load=True)] for bus in (2, 4, 6)}
         errors = []
         estimates = messages(bag, "/estimator/state")
         assert len(estimates) == 8 and all(e.success for e in estimates)
@@ -183,7 +181,7 @@ def test_a_meter_reporting_slower_than_the_others_is_not_taken_for_lost(tmp_path
     assert summary["result"] == "ok", summary["degraded_reasons"]
     bag = tmp_path / "plain" / "bag"
     assert [round(_t(m.header.stamp), 6) for m in messages(bag, "/meter/bus6/telemetry")] == [0.02, 1.5]
-    assert len(messages(bag, "/physics/load/bus6")) == 100
+    assert len(injections(bag, 6, load=True)) == 100
     for d in summary["dispatches"]:
         assert "meter/bus6" not in d["status"] + d["alarm_text"], (d["t_s"], d["alarm_text"])
         assert d["inputs"]["loads"]["6"] == ([3.0, 1.7] if d["t_s"] < 1.5 else [3.0, -1.2]), d["t_s"]

@@ -18,7 +18,7 @@ from typing import Any, Iterator
 import pytest
 
 from pvq_nodes.ros import topics
-from tests.system.helpers import domain_ids, messages, read_log, read_summary, run_pvq
+from tests.system.helpers import domain_ids, injections, messages, read_log, read_summary, run_pvq
 
 pytestmark = [pytest.mark.ros]
 
@@ -74,7 +74,7 @@ def test_lockstep_runs_are_identical_also_beside_a_cpu_hog_and_under_a_speed_cap
     # every device's injection at every step reached the bag over the physics plane
     for bus in (3, 5):
         stamps = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
-                  for m in messages(first["_out"] / "bag", topics.physics_inverter(bus))]
+                  for m in injections(first["_out"] / "bag", bus, load=False)]
         assert len(stamps) == 100 and stamps[0] == pytest.approx(0.02) and stamps[-1] == pytest.approx(2.0)
     # the same steps, the second run under the cap
     steps = [re.search(r"lock-step: (\d+) steps in", read_log(run["_out"], "scenario_clock")) for run in (first, second)]

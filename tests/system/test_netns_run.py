@@ -28,7 +28,8 @@ from pvq_nodes.report import load_series
 from pvq_nodes.report.summary import stamp_s
 from pvq_nodes.ros.bag import read_messages
 from tests.system.helpers import (Launched, assert_none_left, assert_nodes_ended_cleanly, command_lines, dispatch_at,
-                                  domain_ids, messages, pvq_command, read_log, read_summary, run_pvq, scenario_file)
+                                  domain_ids, injections, messages, pvq_command, read_log, read_summary, run_pvq,
+                                  scenario_file)
 
 UNAVAILABLE = netns.netns_unavailable_reason()
 pytestmark = [pytest.mark.netns, pytest.mark.ros]
@@ -256,7 +257,7 @@ def test_link_cut_of_bus5_is_seen_by_both_ends_and_commands_are_followed_after_i
     # the physics plane is not the SCADA link (issue 15): bus5 kept its clock and its coupling into the feeder
     # throughout the cut -- every one of its steps is in the bag, recorded from the physics domain -- and the
     # feeder solved with them
-    phys5 = [stamp_s(m.header.stamp) for m in messages(bag, "/physics/inverter/bus5")]
+    phys5 = [stamp_s(m.header.stamp) for m in injections(bag, 5, load=False)]
     in_cut = [t for t in phys5 if down_s + ACTION_EFFECT_SIM_S < t < up_s]
     expected_steps = (up_s - down_s - ACTION_EFFECT_SIM_S) / 0.02
     assert len(in_cut) >= 0.9 * expected_steps, (len(in_cut), expected_steps)

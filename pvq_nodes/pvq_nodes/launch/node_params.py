@@ -259,19 +259,20 @@ JSON_PARAMETERS = ("link_faults", "plant_fallbacks")
 
 def recorded_topics(scenario: Scenario) -> list[str]:
     """The topics whose publishers start before the clock, which the recorder must record from t = 0: the grid
-    state, the security events, each device's physical injection and telemetry, the commands, setpoint and
-    status (in mode local nobody publishes the dispatcher's; in mode external the controller publishes the
-    commands, and a setpoint only if it sends one: the recorder takes that when it appears), and in mode plugin
-    the Volt-VAR curves of the plants whose fallback is ``volt_var``."""
+    state, the security events, the devices' physical injections, each device's telemetry, the commands,
+    setpoint and status (in mode local nobody publishes the dispatcher's; in mode external the controller
+    publishes the commands, and a setpoint only if it sends one: the recorder takes that when it appears), and
+    in mode plugin the Volt-VAR curves of the plants whose fallback is ``volt_var``."""
     local = not scenario.dispatch.commanded
     recorded = [topics.GRID_STATE, topics.SECURITY_EVENTS]
     recorded += [topics.SUBSTATION_SETPOINT, topics.DISPATCHER_STATUS] if scenario.dispatch.runs_dispatcher else []
     recorded += [topics.SUBSTATION_SETPOINT] if scenario.dispatch.distributed else []
+    recorded += [topics.PHYSICS_INJECTIONS] if scenario.plants or scenario.loads else []
     for plant in scenario.plants:
-        recorded += [topics.inverter_telemetry(plant.bus), topics.physics_inverter(plant.bus)]
+        recorded += [topics.inverter_telemetry(plant.bus)]
         recorded += [] if local else [topics.inverter_command(plant.bus)]
     for load in scenario.loads:
-        recorded += [topics.meter_telemetry(load.bus), topics.physics_load(load.bus)]
+        recorded += [topics.meter_telemetry(load.bus)]
     if scenario.estimation.enabled:
         recorded.append(topics.ESTIMATOR_STATE)
     if scenario.dispatch.distributed:

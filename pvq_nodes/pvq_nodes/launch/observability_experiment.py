@@ -109,12 +109,12 @@ def plan_observability(scenario: str, metering: str | Sequence[str] = DEFAULT_LE
 
 
 def _estimation(bag_dir: Path, scenario: Scenario) -> dict[str, Any]:
-    from pvq_nodes.report.estimation_metrics import estimation_metrics
+    from pvq_nodes.report.estimation_metrics import ESTIMATION_TOPICS, estimation_metrics
     from pvq_nodes.ros.bag import read_messages
 
     def decoded():
         for message, reader in read_messages(bag_dir):
-            if message.topic in ("/estimator/state", "/grid/state") or message.topic.startswith("/physics/load/"):
+            if message.topic in ESTIMATION_TOPICS:
                 yield message.topic, reader.deserialize(message.rawdata, message.msgtype)
 
     case = {b.number: (b.p_load_mw, b.q_load_mvar) for b in scenario.case.buses}

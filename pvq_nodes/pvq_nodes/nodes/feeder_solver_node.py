@@ -1,9 +1,9 @@
 """feeder_solver_node: the physical feeder -- an AC power flow of the actual injections, on ``/grid/state``.
 
 Every ``solve_period_s`` of sim time it solves the case ``network`` with the latest P and Q of every plant and
-load, as they inject them on the physics plane (``/physics/inverter/bus<N>``, ``/physics/load/bus<N>``; never
-their SCADA telemetry), and the substation setpoint in force, warm-started, and publishes ``FeederState``
-(``converged: false`` with the last good voltages when it fails) on the physics plane and its SCADA copy.
+load, as they inject them on the physics plane (``/physics/injections``; never their SCADA telemetry), and the
+substation setpoint in force, warm-started, and publishes ``FeederState`` (``converged: false`` with the last
+good voltages when it fails) on the physics plane and its SCADA copy.
 Setpoints arrive through the fault layer (downlink ``substation``), are converted by
 :mod:`pvq_nodes.ros.command_wire` and go through the core's :class:`~pvq_nodes.core.command_gate.SetpointGate`
 (authenticated with the ``keystore``); refusals are counted in ``FeederState``. Parameters:
@@ -12,12 +12,11 @@ docs/architecture.md; details: docs/msgpath.md ("The feeder solver node").
 
 from __future__ import annotations
 
-import functools
 import math
 import sys
 import time
 
-from pvq_msgs.msg import FeederState, PowerInjection, VoltageSetpoint
+from pvq_msgs.msg import FeederState, PowerInjection, PowerInjections, VoltageSetpoint
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
@@ -130,12 +129,8 @@ class FeederSolverNode(PacedNode):
         self._mirror_pub = (self.create_publisher(FeederState, topics.GRID_STATE, STATE_QOS,
                                                   event_callbacks=lean_publisher_events())
                             if self.physics.separate else None)
-        for bus in plant_buses:
-            self.physics.subscribe(PowerInjection, topics.physics_inverter(bus),
-                                   functools.partial(self.on_inverter_injection, bus), PHYSICS_QOS, phase=PHASE_GRID)
-        for bus in meter_buses:
-            self.physics.subscribe(PowerInjection, topics.physics_load(bus),
-                                   functools.partial(self.on_load_injection, bus), PHYSICS_QOS, phase=PHASE_GRID)
+        self.physics.subscribe(PowerInjections, topics.PHYSICS_INJECTIONS, self.on_injections, PHYSICS_QOS,
+                               phase=PHASE_GRID)
         self._faults = LinkFaultLayer(self, fault_table)
         inputs = self.phase_inputs(PHASE_DEVICES)
         if inputs is None:
@@ -166,15 +161,35 @@ class FeederSolverNode(PacedNode):
                ", long-term keys (no auth_session: tags of other runs verify too)"))
 
     # ----- inputs -----------------------------------------------------------------------------------
-    def on_inverter_injection(self, bus: int, msg: PowerInjection) -> None:
-        """Take a plant's actual P and Q (generator convention) as its injection."""
+    def on_injections(self, msg: PowerInjections) -> None:
+        """Take every entry of a device process' injections, in order; an entry for a bus where the case has no
+        such device is ignored (logged once per bus)."""
+        now_s = self.get_clock().now().nanoseconds / NS_PER_S
+        for entry in msg.inverters:
+            if entry.bus in self._p_inv_mw:
+                self.on_inverter_injection(entry.bus, entry, now_s)
+            else:
+                self._warn_once(f"stray inverter{entry.bus}", f"injection of {entry.header.frame_id!r} for bus "
+                                f"{entry.bus} ignored: the feeder has no plant there (plants at "
+                                f"{sorted(self._p_inv_mw)})")
+        for entry in msg.loads:
+            if entry.bus in self._loads:
+                self.on_load_injection(entry.bus, entry)
+            else:
+                self._warn_once(f"stray meter{entry.bus}", f"load of {entry.header.frame_id!r} for bus {entry.bus} "
+                                f"ignored: the feeder has no meter there (meters at {sorted(self._loads)})")
+
+    def on_inverter_injection(self, bus: int, msg: PowerInjection, now_s: float | None = None) -> None:
+        """Take a plant's actual P and Q (generator convention) as its injection (at sim time ``now_s``; None:
+        the node's clock)."""
         if not (math.isfinite(msg.p_mw) and math.isfinite(msg.q_mvar)):
             self._warn_once(f"inverter{bus}", f"non-finite injection from the plant at bus {bus} ignored "
                                               f"(p_mw={msg.p_mw}, q_mvar={msg.q_mvar})")
             return
         self._p_inv_mw[bus] = float(msg.p_mw)
         self._q_inv_mvar[bus] = float(msg.q_mvar)
-        now_s = self.get_clock().now().nanoseconds / NS_PER_S
+        if now_s is None:
+            now_s = self.get_clock().now().nanoseconds / NS_PER_S
         self._last_injection_s[bus] = now_s
         if bus in self._tripped:
             self._tripped.discard(bus)

@@ -3,7 +3,7 @@
 Every ``telemetry_period_s`` of sim time it steps the plant model (``model``) with the irradiance and
 temperature profiles, the PCC voltage from ``/grid/state`` (physics plane) and the reactive power the core's
 :class:`~pvq_nodes.core.reactive_power_controller.ReactivePowerController` decides, and publishes
-``InverterTelemetry`` and, on the physics plane, the plant's injection (``/physics/inverter/bus<N>``); it logs
+``InverterTelemetry`` and, on the physics plane, the plant's injection (``/physics/injections``); it logs
 each change of control mode. In lock-step (``pace``) the commands are taken at the start of each step. Commands
 arrive through the fault layer (downlink of ``inverter/bus<N>``), are converted by
 :mod:`pvq_nodes.ros.command_wire` and then verified (``keystore``) and gated as core ``Command`` objects;
@@ -18,7 +18,7 @@ import sys
 import time
 from typing import Any
 
-from pvq_msgs.msg import FeederState, InverterTelemetry, PowerInjection, ReactivePowerCommand, VoltVarCurve
+from pvq_msgs.msg import FeederState, InverterTelemetry, ReactivePowerCommand, VoltVarCurve
 from rclpy.event_handler import QoSRequestedDeadlineMissedInfo, QoSLivelinessChangedInfo, SubscriptionEventCallbacks
 from rclpy.node import Node
 
@@ -51,7 +51,7 @@ from pvq_nodes.ros.params import (config_error, declare_bool, declare_double, de
                                   declare_measurement_noise, declare_string, profile_from_params,
                                   require_same_length)
 from pvq_nodes.ros.security_events import security_reporter
-from pvq_nodes.ros.qos import (COMMAND_QOS, PHYSICS_QOS, STATE_QOS, TELEMETRY_QOS, lean_publisher_events,
+from pvq_nodes.ros.qos import (COMMAND_QOS, STATE_QOS, TELEMETRY_QOS, lean_publisher_events,
                                lean_subscription_events, reliable, with_deadline)
 
 NODE_NAME = "inverter"
@@ -207,8 +207,7 @@ class InverterNode(PacedNode):
                          with_deadline(TELEMETRY_QOS, telemetry_period_s / rtf, lease_s if lease_s > 0.0 else None))
         self._telemetry_pub = self.create_publisher(InverterTelemetry, topics.inverter_telemetry(self._bus),
                                                     telemetry_qos, event_callbacks=lean_publisher_events())
-        self._injection_pub = self.physics.publisher(PowerInjection, topics.physics_inverter(self._bus),
-                                                     PHYSICS_QOS, event_callbacks=lean_publisher_events())
+        self._injections = self.physics.injections()
         # a zero Duration is the DDS default: no deadline, infinite lease
         command_qos = with_deadline(COMMAND_QOS, deadline_s, lease_s if lease_s > 0.0 else None)
         self._faults = LinkFaultLayer(self, faults)
@@ -392,9 +391,9 @@ class InverterNode(PacedNode):
         if self._signer is not None:
             sign_inverter_msg(self._signer, msg)
         self._telemetry_pub.publish(msg)
-        self._injection_pub.publish(power_injection_msg(
+        self._injections.put(power_injection_msg(
             stamp=now.to_msg(), frame_id=self.get_name(), sequence=self._samples_published, bus=self._bus,
-            p_mw=out.p_mw, q_mvar=out.q_mvar))
+            p_mw=out.p_mw, q_mvar=out.q_mvar), load=False)
         self._samples_published += 1
 
     def _log_once(self, key: str, text: str) -> None:

@@ -1,7 +1,7 @@
 """load_meter_node: one load bus -- switched load branches behind breakers, their timed logic, a meter.
 
 Every ``telemetry_period_s`` of sim time it applies the scheduled breaker operations that are due
-(:class:`pvq_nodes.core.breakers.BreakerPanel`) and publishes the load it draws on ``/physics/load/bus<N>``
+(:class:`pvq_nodes.core.breakers.BreakerPanel`) and publishes the load it draws on ``/physics/injections``
 (physics plane) and ``LoadMeterTelemetry`` (load convention) on ``/meter/bus<N>/telemetry``; a meter with a
 longer ``report_period_s`` reports only at its first period and then at each multiple of it;
 ``/meter/bus<N>/operate_breaker`` opens or closes one breaker now. Without
@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import sys
 
-from pvq_msgs.msg import FeederState, LoadMeterTelemetry, PowerInjection
+from pvq_msgs.msg import FeederState, LoadMeterTelemetry
 from pvq_msgs.srv import OperateBreaker
 
 from pvq_nodes.core.auth import meter_device
@@ -34,8 +34,7 @@ from pvq_nodes.ros.node_main import run_node
 from pvq_nodes.ros.params import (config_error, declare_bool, declare_bool_array, declare_double,
                                   declare_double_array, declare_int, declare_measurement_noise, declare_string,
                                   declare_string_array, profile_from_params, require_same_length)
-from pvq_nodes.ros.qos import (PHYSICS_QOS, STATE_QOS, TELEMETRY_QOS, lean_publisher_events, reliable,
-                               with_deadline)
+from pvq_nodes.ros.qos import STATE_QOS, TELEMETRY_QOS, lean_publisher_events, reliable, with_deadline
 from pvq_nodes.ros.security_events import security_reporter
 from pvq_nodes.ros.telemetry_wire import sign_meter_msg
 
@@ -86,8 +85,7 @@ class LoadMeterNode(PacedNode):
                          with_deadline(TELEMETRY_QOS, report_period_s / rtf, lease_s if lease_s > 0.0 else None))
         self._telemetry_pub = self.create_publisher(LoadMeterTelemetry, topics.meter_telemetry(self._bus),
                                                     telemetry_qos, event_callbacks=lean_publisher_events())
-        self._injection_pub = self.physics.publisher(PowerInjection, topics.physics_load(self._bus), PHYSICS_QOS,
-                                                     event_callbacks=lean_publisher_events())
+        self._injections = self.physics.injections()
         self.physics.subscribe(FeederState, topics.GRID_STATE, self.on_grid_state, STATE_QOS, phase=PHASE_DEVICES)
         self._service = self.create_service(OperateBreaker, topics.breaker_service(self._bus),
                                             self.on_operate_breaker)
@@ -268,9 +266,9 @@ class LoadMeterNode(PacedNode):
             if self._signer is not None:
                 sign_meter_msg(self._signer, msg)
             self._telemetry_pub.publish(msg)
-        self._injection_pub.publish(power_injection_msg(
+        self._injections.put(power_injection_msg(
             stamp=self.get_clock().now().to_msg(), frame_id=self.get_name(), sequence=self._samples_published,
-            bus=self._bus, p_mw=p_mw, q_mvar=q_mvar))
+            bus=self._bus, p_mw=p_mw, q_mvar=q_mvar), load=True)
         self._samples_published += 1
 
 

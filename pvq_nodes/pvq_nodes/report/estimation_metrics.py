@@ -5,7 +5,8 @@ true voltages: the last state solved before the estimate's sim time, the one its
 from; in lock-step the estimate precedes its step's power flow, and on a one-minute SimBench run the state
 solved at the estimate's own time differs from it by whatever the previous dispatch changed, 0.06 pu once the
 substation setpoint moved) and the loads' physical
-draw ``/physics/load/bus<N>`` (the true loads; a bus no device draws from keeps ``case_loads``' value). It
+draw, the ``loads`` of ``/physics/injections`` (the true loads; a bus no device draws from keeps
+``case_loads``' value). It
 returns the voltage error (pu) and the load error (MW, over every load bus the estimate gives), the number of
 estimates, the failed ones and the measurements dropped as bad data. No ROS.
 """
@@ -13,7 +14,6 @@ estimates, the failed ones and the measurements dropped as bad data. No ROS.
 from __future__ import annotations
 
 import math
-import re
 from typing import Any, Iterable, Mapping
 
 from .integrals import sample_at
@@ -22,8 +22,8 @@ __all__ = ["ESTIMATION_TOPICS", "estimation_metrics"]
 
 ESTIMATOR_STATE = "/estimator/state"
 GRID_STATE = "/grid/state"
-_PHYSICS_LOAD = re.compile(r"^/physics/load/bus(\d+)$")
-ESTIMATION_TOPICS = (ESTIMATOR_STATE, GRID_STATE)
+PHYSICS_INJECTIONS = "/physics/injections"
+ESTIMATION_TOPICS = (ESTIMATOR_STATE, GRID_STATE, PHYSICS_INJECTIONS)
 #: a grid state stamped within this of an estimate's time is solved after it (the estimate's truth is the one before)
 SOLVED_BEFORE_S = 1e-6
 
@@ -44,8 +44,9 @@ def estimation_metrics(messages: Iterable[tuple[str, Any]],
             estimates.append(msg)
         elif topic == GRID_STATE:
             grid.append((_t(msg), dict(zip((int(b) for b in msg.bus), (float(v) for v in msg.v_pu)))))
-        elif match := _PHYSICS_LOAD.match(topic):
-            loads.setdefault(int(match.group(1)), []).append((_t(msg), float(msg.p_mw)))
+        elif topic == PHYSICS_INJECTIONS:
+            for entry in msg.loads:
+                loads.setdefault(int(entry.bus), []).append((_t(entry), float(entry.p_mw)))
     grid.sort(key=lambda g: g[0])
     grid_t = [g[0] for g in grid]
     grid_v = [g[1] for g in grid]

@@ -217,8 +217,8 @@ def breaker_action_from_msg(action: int) -> BreakerAction:
 
 def power_injection_msg(*, stamp: TimeMsg, frame_id: str, sequence: int, bus: int, p_mw: float,
                         q_mvar: float) -> PowerInjection:
-    """A device's physical injection (physics plane): generator convention on ``/physics/inverter/bus<N>``,
-    load convention on ``/physics/load/bus<N>``.
+    """A device's physical injection (physics plane, an entry of ``/physics/injections``): generator convention
+    for a plant, load convention for a meter.
 
     :param sequence: the device's step count (0 for its first), stored modulo 2**32.
     """

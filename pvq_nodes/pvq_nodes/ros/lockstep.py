@@ -3,9 +3,10 @@
 :class:`PacedNode` is the base of every stepped pvq node: in real time it is a plain rclpy node whose sim-time
 timers follow the physics plane's ``/clock``; in lock-step (``pace: lockstep``) its sim-time timers are
 :class:`SteppedTimer` objects that the process' :class:`StepDriver` fires when the scenario clock grants their
-phase, after the inputs of that phase were read. The driver then waits until every reader has acknowledged what
-the process published (``wait_for_all_acked``) and answers the grant with its next due time. Protocol and
-in-step order: docs/lockstep.md.
+phase, after the inputs of that phase were read. The driver then publishes the phase's physical injections (one
+message per process), waits until every reader has acknowledged what the process published
+(``wait_for_all_acked``) and answers the grant with its next due time. Protocol and in-step order:
+docs/lockstep.md.
 """
 
 from __future__ import annotations
@@ -164,6 +165,7 @@ class StepDriver:
                 for timer in list(stepped.timers):
                     if timer.phase == msg.phase and timer.fire_if_due(t_ns):
                         fired = True
+        self._plane.flush_injections()
         self.wait_for_readers()
         self._answer(msg)
 

@@ -1,6 +1,6 @@
 """The physics plane of a node process: the simulated world, on a DDS domain of its own.
 
-``/clock``, the lock-step grants, each device's physical injection and ``/grid/state`` travel here, never over
+``/clock``, the lock-step grants, the devices' physical injections and ``/grid/state`` travel here, never over
 the SCADA plane (the run's ``ROS_DOMAIN_ID``) that the fault layer and a cut test-host link act on
 (docs/planes.md). One :class:`PhysicsPlane` per process and domain, made by the first node that asks
 (:func:`physics_plane`): a second rclpy context (``physics_domain_id`` >= 0) with one node, whose entities the
@@ -9,7 +9,8 @@ the nodes attached to it. With -1 (nodes started by hand, in-process tests) the 
 SCADA domain, and a real-time node keeps its own ``use_sim_time`` clock. With a keystore that has the clock's key
 (:meth:`PhysicsPlane.authenticate_time`, on either kind of plane) the nodes' real-time sim time comes from the
 clock's tagged beacons on ``/physics/time_beacon`` instead of ``/clock``; a refused beacon is a ``clock_refused``
-security event (docs/security.md, "Time beacon").
+security event (docs/security.md, "Time beacon"). The process' devices put their injections in the plane's
+:class:`InjectionOutbox`, one ``/physics/injections`` writer per process.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.subscription import Subscription
-from pvq_msgs.msg import TimeBeacon
+from pvq_msgs.msg import PowerInjection, PowerInjections, TimeBeacon
 from rclpy.time_source import TimeSource
 from rosgraph_msgs.msg import Clock
 
@@ -32,7 +33,7 @@ from pvq_nodes.core.security_events import KIND_CLOCK_REFUSED
 from . import topics
 from .convert import ns_to_time_msg
 from .params import declare_int, declare_string
-from .qos import CLOCK_QOS, TIME_BEACON_QOS, lean_subscription_events
+from .qos import CLOCK_QOS, PHYSICS_QOS, TIME_BEACON_QOS, lean_publisher_events, lean_subscription_events
 from .security_events import security_reporter
 
 PACES = ("realtime", "lockstep")
@@ -72,6 +73,7 @@ class PhysicsPlane:
         self._attached: set[int] = set()
         self._shared: dict[str, tuple[Subscription, list[Callable[[Any], None]]]] = {}
         self.stepper: Any = None            # the process' StepDriver in lock-step (pvq_nodes.ros.lockstep)
+        self._outbox: InjectionOutbox | None = None
         self.now_ns = 0
         self.time_warned = False            # a node said that its keystore cannot authenticate the time
 
@@ -184,10 +186,58 @@ class PhysicsPlane:
                                                 event_callbacks=lean_subscription_events())
         self._shared[topic] = (sub, callbacks)
 
+    def injections(self) -> "InjectionOutbox":
+        """The process' :class:`InjectionOutbox` (made, with its writer, by the first device that asks)."""
+        if self._outbox is None:
+            self._outbox = InjectionOutbox(self)
+        return self._outbox
+
+    def flush_injections(self) -> int:
+        """Publish the injections the outbox holds (the lock-step driver, before it waits for the
+        acknowledgements); returns how many entries went out."""
+        return self._outbox.flush() if self._outbox is not None else 0
+
     def shared_readers(self, topic: str) -> int:
         """How many callbacks the plane's one reader of ``topic`` feeds (0: none)."""
         entry = self._shared.get(topic)
         return len(entry[1]) if entry is not None else 0
+
+
+class InjectionOutbox:
+    """The process' writer of ``/physics/injections`` (``pvq_msgs/PowerInjections``).
+
+    :meth:`put` takes a device's injection of its model step. Real time: published at once, one entry per
+    message. Lock-step: held until :meth:`flush`, which the process' step driver calls after its phase's timers
+    ran, so a step costs one message per process instead of one per device; entries keep their put order, so a
+    reader that applies them in order ends with every device's latest.
+    """
+
+    def __init__(self, plane: PhysicsPlane) -> None:
+        self._plane = plane
+        self._pub = plane.node.create_publisher(PowerInjections, topics.PHYSICS_INJECTIONS, PHYSICS_QOS,
+                                                event_callbacks=lean_publisher_events())
+        self._inverters: list[PowerInjection] = []
+        self._loads: list[PowerInjection] = []
+
+    def put(self, entry: PowerInjection, *, load: bool) -> None:
+        """Send ``entry``: a meter's draw (``load``) or a plant's injection."""
+        (self._loads if load else self._inverters).append(entry)
+        if not self._plane.lockstep:
+            self.flush()
+
+    def flush(self) -> int:
+        """Publish what :meth:`put` holds in one message, stamped with the time of its entries' step (in
+        lock-step all have one); returns the number of entries sent."""
+        count = len(self._inverters) + len(self._loads)
+        if not count:
+            return 0
+        msg = PowerInjections()
+        msg.header.stamp = (self._loads or self._inverters)[-1].header.stamp
+        msg.header.frame_id = self._plane.node.get_name()
+        msg.inverters, msg.loads = self._inverters, self._loads
+        self._inverters, self._loads = [], []
+        self._pub.publish(msg)
+        return count
 
 
 def declare_plane_parameters(node: Node) -> tuple[str, int]:

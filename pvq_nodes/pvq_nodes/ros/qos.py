@@ -78,9 +78,11 @@ LINK_STATE_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 
-#: The physics plane: each device's injection per step, and the lock-step grants and acknowledgements.
+#: The physics plane's ``/physics/injections``: every device process writes it, in real time once per device and
+#: model step, so the queue holds many devices' steps (a keyless topic's depth counts every writer's samples).
+PHYSICS_INJECTIONS_DEPTH = 1000
 PHYSICS_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=5,
+    history=HistoryPolicy.KEEP_LAST, depth=PHYSICS_INJECTIONS_DEPTH,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
 )
 

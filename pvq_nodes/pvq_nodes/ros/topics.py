@@ -23,12 +23,8 @@ PHYSICS_TOPICS = (CLOCK, GRID_STATE)
 PHYSICS_PREFIX = "/physics/"
 
 
-def physics_inverter(bus: int) -> str:
-    return f"/physics/inverter/bus{int(bus)}"
-
-
-def physics_load(bus: int) -> str:
-    return f"/physics/load/bus{int(bus)}"
+#: every device's physical injection (``pvq_msgs/PowerInjections``, one writer per device process)
+PHYSICS_INJECTIONS = "/physics/injections"
 
 
 def on_physics_plane(topic: str) -> bool:

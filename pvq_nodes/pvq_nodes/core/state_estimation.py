@@ -22,7 +22,6 @@ from typing import Sequence
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from scipy.stats import chi2
 
 from .network import Network
 
@@ -37,6 +36,14 @@ BAD_DATA_LNR = 3.0
 CHI2_CONFIDENCE = 0.99
 MAX_ITERATIONS = 30
 TOLERANCE = 1e-10          # largest state update (pu, rad) at convergence
+
+
+def _chi2_quantile(dof: int) -> float:
+    """The chi-square test's threshold for ``dof`` degrees of freedom (scipy.stats imported on first use: it
+    takes half a second, and every device process imports this module for its measurement noise)."""
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(CHI2_CONFIDENCE, dof))
 
 
 class EstimationError(ValueError):
@@ -251,7 +258,7 @@ class StateEstimator:
             r = z - h
             objective = float(np.sum((r / sigma) ** 2))
             dof = z.size - (2 * self._n - 1)
-            bad = drop_bad and dof > 0 and objective > chi2.ppf(CHI2_CONFIDENCE, dof)
+            bad = drop_bad and dof > 0 and objective > _chi2_quantile(dof)
             if bad and budget_s is not None and time.perf_counter() - started_s > budget_s:
                 bad, cut = False, True
             normalised, v_sigma, h_var = (self._normalised(jac, sigma, r) if bad or uncertainty

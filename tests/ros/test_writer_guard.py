@@ -21,7 +21,7 @@ from std_msgs.msg import Int32  # noqa: E402
 from pvq_nodes.core.security_events import KIND_EXTRA_WRITER, KIND_TELEMETRY_REFUSED  # noqa: E402
 from pvq_nodes.ros import topics  # noqa: E402
 from pvq_nodes.ros.qos import SECURITY_EVENTS_QOS, STATE_QOS  # noqa: E402
-from pvq_nodes.ros.security_events import GUARD_PERIOD_S, security_reporter  # noqa: E402
+from pvq_nodes.ros.security_events import FULL_LOOK_EVERY, GUARD_PERIOD_S, security_reporter  # noqa: E402
 from tests.ros.bench_node import BenchNode  # noqa: E402
 
 pytestmark = pytest.mark.ros
@@ -90,6 +90,53 @@ def test_the_guard_reports_a_rogue_writer_once_and_a_flood_is_counted(ros_domain
         assert {(e.kind, e.count) for e in late} == {(KIND_EXTRA_WRITER, 1), (KIND_TELEMETRY_REFUSED, 1),
                                                       (KIND_TELEMETRY_REFUSED, 100)}
         assert GUARD_PERIOD_S < 1.0
+    finally:
+        for bench in benches:
+            bench.close()
+
+
+def test_a_topic_the_process_reads_is_looked_at_in_full_only_when_its_writers_change(ros_domain):
+    """The guarded node reads the topic: once the owner's writer is known, a turn of the guard asks the graph for
+    the topic's writers only every FULL_LOOK_EVERY-th time, yet a rogue writer, which the reader matches, is
+    reported at once."""
+    domain = int(ros_domain["ROS_DOMAIN_ID"])
+    guarded, owner, rogue = BenchNode("guarded", domain), BenchNode("owner", domain), BenchNode("rogue_node", domain)
+    benches = [guarded, owner, rogue]
+    try:
+        seen: list[SecurityEvent] = []
+        owner.node.create_subscription(SecurityEvent, topics.SECURITY_EVENTS, seen.append, SECURITY_EVENTS_QOS)
+        owner.node.create_publisher(Int32, TOPIC, STATE_QOS)
+        reader = guarded.node.create_subscription(Int32, TOPIC, lambda _msg: None, STATE_QOS)
+        reporter = security_reporter(guarded.node)
+        spin_all(benches, lambda: reader.get_publisher_count() == 1, "the reader to match the owner")
+        spin_all(benches, lambda: [i.node_name for i in guarded.node.get_publishers_info_by_topic(TOPIC)] == ["owner"],
+                 "the owner's node name in the graph")
+        queries = [0]
+        ask = guarded.node.get_publishers_info_by_topic
+
+        def counted(topic: str) -> Any:
+            queries[0] += 1
+            return ask(topic)
+        guarded.node.get_publishers_info_by_topic = counted      # the guard's graph is the guarded node
+        reporter.guard(TOPIC, ["owner"])
+        guard = reporter._shared.guard
+        turns = [0]
+        look = guard.look
+
+        def counted_look() -> None:
+            turns[0] += 1
+            look()
+        guard._timer.callback = counted_look
+        spin_all(benches, lambda: turns[0] >= 2 * FULL_LOOK_EVERY + 1, "two rounds of the guard's turns")
+        assert queries[0] == 3 and seen == []       # the first turn, then every FULL_LOOK_EVERY-th
+
+        rogue.node.create_publisher(Int32, TOPIC, STATE_QOS)
+        spin_all(benches, lambda: reader.get_publisher_count() == 2, "the reader to match the rogue")
+        before = turns[0]
+        [event] = spin_all(benches, lambda: [e for e in seen if e.kind == KIND_EXTRA_WRITER],
+                           "the guard's extra_writer event")
+        assert event.detail.startswith(f"node /rogue_node writes {TOPIC}"), event.detail
+        assert turns[0] - before < FULL_LOOK_EVERY      # found before the periodic full look was due
     finally:
         for bench in benches:
             bench.close()

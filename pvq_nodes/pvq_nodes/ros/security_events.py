@@ -3,7 +3,8 @@
 :func:`security_reporter` gives a node its :class:`SecurityReporter` (the node's
 :class:`~pvq_nodes.core.security_events.EventBook`; the process' one writer, made by the first node that asks).
 :meth:`SecurityReporter.guard` puts a topic under the process' :class:`WriterGuard`, which looks at the
-topic's writers in the SCADA graph (a few topics per :data:`GUARD_PERIOD_S` of wall time) and reports each
+topic's writers in the SCADA graph (a few topics per :data:`GUARD_PERIOD_S` of wall time; a topic this process
+reads only when its reader's matched writers change, or every :data:`FULL_LOOK_EVERY`-th turn) and reports each
 writer not of the expected nodes as ``extra_writer``; a second writer under an expected node's name only once
 it has outlived :data:`GHOST_GRACE_S` (a restarted node's old writer stays in the graph until its lease ends),
 one whose node is not known yet only after :data:`UNKNOWN_GRACE_S`.
@@ -29,8 +30,8 @@ from . import topics
 from .convert import NS_PER_S, ns_to_time_msg
 from .qos import SECURITY_EVENTS_QOS
 
-__all__ = ["GHOST_GRACE_S", "GUARD_PERIOD_S", "SecurityReporter", "WriterGuard", "forget_reporter",
-           "security_reporter"]
+__all__ = ["FULL_LOOK_EVERY", "GHOST_GRACE_S", "GUARD_PERIOD_S", "SecurityReporter", "WriterGuard",
+           "forget_reporter", "security_reporter"]
 
 GUARD_PERIOD_S = 0.125        # wall time between two looks of the guard
 #: topics looked at per look: a process of 140 devices has looked at all in 4.4 s, and a look (about 0.2 ms a
@@ -43,6 +44,11 @@ UNKNOWN_GRACE_S = 5.0
 #: A second writer under an expected name is an intruder only once it is older than this (wall s): more than
 #: twice the 10 s participant lease of pvq's DDS profiles (data/dds/), after which a dead process' writer is gone.
 GHOST_GRACE_S = 25.0
+#: A topic that a node of this process reads is looked at in full (the graph's writers of the topic: a walk over
+#: every writer of the domain in rmw, about 1.5 ms on a SimBench MV run's graph) only when its reader's count of
+#: matched writers changed, while a writer waits out a grace, and at every this-many-th turn otherwise (a
+#: writer the reader cannot match is found then); a topic nobody here reads, at every turn.
+FULL_LOOK_EVERY = 8
 
 #: the process' writer and guard, per rclpy context (a group process has one context for all its nodes)
 _SHARED: dict[int, "_ProcessEvents"] = {}
@@ -136,12 +142,32 @@ def forget_reporter(node: Node) -> None:
             _SHARED.pop(key)
 
 
+class _Guarded:
+    """One guarded topic and what the guard knows of it since its last full look."""
+
+    def __init__(self, topic: str, expected: frozenset[str], reporter: SecurityReporter, graph: Node) -> None:
+        self.topic, self.expected, self.reporter, self.graph = topic, expected, reporter, graph
+        self.reader: Any = None           # a subscription of this process to the topic, once found
+        self.matched = -1                 # its matched-writer count at the last full look (-1: no full look yet)
+        self.turns = 0                    # turns since the last full look
+        self.pending = False              # a writer seen at the last full look waits out a grace
+
+    def local_reader(self) -> Any:
+        """A subscription of the reporter's or the graph's node to the topic (None: none)."""
+        if self.reader is None:
+            for node in (self.reporter.node, self.graph):
+                self.reader = next((s for s in node.subscriptions if s.topic_name == self.topic), None)
+                if self.reader is not None:
+                    break
+        return self.reader
+
+
 class WriterGuard:
     """Looks at the writers of guarded topics, round robin, and reports the unexpected ones once each."""
 
     def __init__(self, node: Node, shared: _ProcessEvents) -> None:
         self._node = node
-        self._guarded: list[tuple[str, frozenset[str], SecurityReporter, Node]] = []
+        self._guarded: list[_Guarded] = []
         self._next = 0
         self._reported: set[tuple[str, bytes]] = set()
         self._first_seen: dict[bytes, float] = {}
@@ -150,7 +176,7 @@ class WriterGuard:
 
     def add(self, topic: str, expected: Collection[str], reporter: SecurityReporter, *,
             graph: Node | None = None) -> None:
-        self._guarded.append((topic, frozenset(expected), reporter, self._node if graph is None else graph))
+        self._guarded.append(_Guarded(topic, frozenset(expected), reporter, self._node if graph is None else graph))
         if self._timer is None:
             wall = RosClock(clock_type=ClockType.STEADY_TIME)
             self._timer = self._node.create_timer(GUARD_PERIOD_S, self.look, clock=wall)
@@ -161,12 +187,32 @@ class WriterGuard:
             return
         now = time.monotonic()
         for _ in range(min(GUARD_BATCH, len(self._guarded))):
-            topic, expected, reporter, graph = self._guarded[self._next % len(self._guarded)]
+            entry = self._guarded[self._next % len(self._guarded)]
             self._next += 1
-            self._look_at(topic, expected, reporter, graph, now)
+            matched = self._matched(entry)
+            entry.turns += 1
+            if (matched is not None and matched == entry.matched and not entry.pending
+                    and entry.turns < FULL_LOOK_EVERY):
+                continue
+            entry.matched, entry.turns = -1 if matched is None else matched, 0
+            entry.pending = self._look_at(entry.topic, entry.expected, entry.reporter, entry.graph, now)
+
+    @staticmethod
+    def _matched(entry: _Guarded) -> int | None:
+        """The matched-writer count of the topic's local reader (None: no reader, or it was destroyed)."""
+        reader = entry.local_reader()
+        if reader is None:
+            return None
+        try:
+            return reader.get_publisher_count()
+        except InvalidHandle:
+            entry.reader = None
+            return None
 
     def _look_at(self, topic: str, expected: frozenset[str], reporter: SecurityReporter, graph: Node,
-                 now: float) -> None:
+                 now: float) -> bool:
+        """Report the unexpected writers of ``topic``; True if one of them still waits out a grace."""
+        pending = False
         infos = graph.get_publishers_info_by_topic(topic)
         by_name: dict[str, list[Any]] = {}
         for info in infos:
@@ -185,8 +231,10 @@ class WriterGuard:
                     continue
                 first = self._first_seen.setdefault(gid, now)
                 if name in expected and now - first < GHOST_GRACE_S:
+                    pending = True
                     continue           # maybe a restarted node's old writer, gone with its lease
                 if name == UNKNOWN_NODE and now - first < UNKNOWN_GRACE_S:
+                    pending = True
                     continue           # its node's announcement may still be on the way
                 self._reported.add((topic, gid))
                 who = (f"node {info.node_namespace.rstrip('/')}/{name}" if name and name != UNKNOWN_NODE else
@@ -195,3 +243,4 @@ class WriterGuard:
                     who = f"a second writer of node {name}"
                 reporter.report(KIND_EXTRA_WRITER, topic, f"{who} writes {topic} (writers expected: "
                                                           f"{', '.join(sorted(expected))}; gid {gid[:16].hex()})")
+        return pending

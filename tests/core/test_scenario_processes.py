@@ -44,7 +44,22 @@ def test_cpu_latency_limit_is_off_by_default_and_taken_in_microseconds():
     assert load_scenario("variable_load", overrides={"processes.cpu_latency_us": 50}).processes.cpu_latency_us == 50
 
 
+def test_grouped_devices_are_lean_unless_their_services_are_asked_for(tmp_path):
+    from pvq_nodes.launch.plan import plan_run
+
+    grouped = {"processes.mode": "grouped", "processes.devices_per_process": 3}
+    for services, lean in ((None, True), (False, True), (True, False)):
+        extra = {} if services is None else {"processes.device_services": services}
+        scenario = load_scenario("variable_load", overrides={**grouped, **extra})
+        assert scenario.processes.device_services is not lean
+        plan = plan_run(scenario, tmp_path / f"run_{services}", domain_id=150, python="/venv/python")
+        groups = [spec for spec in plan.specs if "--nodes" in spec.argv]
+        assert len(groups) == 2 and all(("--lean" in spec.argv) is lean for spec in groups)
+        assert all("--lean" not in spec.argv for spec in plan.specs if "--nodes" not in spec.argv)
+
+
 @pytest.mark.parametrize("overrides, field, words", [
+    ({"processes.device_services": "no"}, "processes.device_services", "true or false|boolean"),
     ({"processes.realtime": "yes"}, "processes.realtime", "true or false|boolean"),
     ({"processes.cpu_latency_us": -1}, "processes.cpu_latency_us", "0..1000000 microseconds"),
     ({"processes.cpu_latency_us": 2_000_000}, "processes.cpu_latency_us", "got 2000000"),

@@ -130,3 +130,45 @@ def test_bad_parameter_of_one_node_stops_the_group_naming_it(processes, tmp_path
     assert group.wait(STARTUP_TIMEOUT_S) == 2
     assert "telemetry_period_s" in group.stderr
     assert group.stderr.split(":", 1)[0].strip() in GROUP
+
+
+@pytest.mark.parametrize("lean", [False, True])
+def test_a_lean_group_s_devices_have_their_topics_and_no_services(processes, probe, tmp_path: Path, wait_until,
+                                                                    lean):
+    """``--lean`` (the launcher's default for grouped devices): the device nodes are in the graph with their own
+    topics, but without parameter or type-description services and without a /rosout writer; without it they
+    have what every ROS node has."""
+    params = write_params_file(load_scenario("variable_load"), tmp_path / "params.yaml")
+    group = processes.python("-m", "pvq_nodes.nodes.group_node", "--nodes", ",".join(GROUP),
+                             *(["--lean"] if lean else []), "--ros-args", "--params-file", str(params),
+                             name="group_lean" if lean else "group_full")
+    node = probe.node
+
+    def graph_of(name: str) -> tuple[set[str], set[str]]:
+        return ({t for t, _ in node.get_publisher_names_and_types_by_node(name, "/")},
+                {s for s, _ in node.get_service_names_and_types_by_node(name, "/")})
+
+    def settled() -> bool:
+        assert group.popen.poll() is None, group.stderr
+        if not all(name in node.get_node_names() for name in GROUP):
+            return False
+        published, services = graph_of("meter_bus6")
+        return topics.meter_telemetry(6) in published and (lean or len(services) >= 7)
+
+    wait_until(settled, STARTUP_TIMEOUT_S, "the group's device nodes and their endpoints in the graph")
+    for name in GROUP:
+        published, services = graph_of(name)
+        bus = int(name.rsplit("bus", 1)[1])
+        meter = name.startswith("meter")
+        assert (topics.meter_telemetry(bus) if meter else topics.inverter_telemetry(bus)) in published, name
+        if lean:
+            assert "/rosout" not in published, (name, published)
+            assert services <= ({topics.breaker_service(bus)} if meter else set()), (name, services)
+        else:
+            assert "/rosout" in published, (name, published)
+            assert {f"/{name}/get_parameters", f"/{name}/get_type_description"} <= services, (name, services)
+    if lean:       # pvq param says why a device node it can see does not answer
+        ask = processes.python("-m", "pvq_nodes", "param", "get", "/meter_bus6", "bus", "--timeout", "2",
+                               name="param_get_lean")
+        assert ask.wait(60.0) != 0
+        assert "node /meter_bus6 runs without parameter services" in ask.stderr, ask.stderr

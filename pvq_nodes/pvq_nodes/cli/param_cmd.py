@@ -69,6 +69,16 @@ def _list_of(node: object, name: str, prefixes: list[str], timeout_s: float) -> 
     return sorted(response.result.names)
 
 
+def _why_no_service(node: object, name: str, exc: Exception) -> str:
+    """``exc``'s text, and when the node ``name`` is in the graph all the same, that it has no parameter services
+    (a grouped device node, built lean by the launcher)."""
+    present = {f"{ns.rstrip('/')}/{n}" for n, ns in node.get_node_names_and_namespaces()}
+    if name not in present:
+        return str(exc)
+    return (f"{exc}: node {name} runs without parameter services (a grouped device node; its parameters are in "
+            f"the run folder's params.yaml, or give the scenario processes.device_services: true)")
+
+
 @verb
 def cmd_param_list(args: argparse.Namespace) -> int:
     """``pvq param list [NODE]``: each node's name, then its parameter names, indented."""
@@ -81,7 +91,7 @@ def cmd_param_list(args: argparse.Namespace) -> int:
                 params = _list_of(node, name, args.param_prefixes, args.timeout)
             except ServiceError as exc:
                 if args.node_name:
-                    raise RosToolError(str(exc)) from None
+                    raise RosToolError(_why_no_service(node, name, exc)) from None
                 continue                      # a node without parameter services (the tools' own)
             out.append(f"{name}:\n" + "".join(f"  {p}\n" for p in params))
     write("".join(out))
@@ -100,7 +110,7 @@ def cmd_param_get(args: argparse.Namespace) -> int:
             response = call_service(node, GetParameters, f"{name}/get_parameters",
                                     GetParameters.Request(names=[args.parameter_name]), args.timeout)
         except ServiceError as exc:
-            raise RosToolError(str(exc)) from None
+            raise RosToolError(_why_no_service(node, name, exc)) from None
     value = response.values[0] if response.values else None
     text = format_parameter_value(value, args.hide_type) if value is not None else "Parameter not set."
     write(text + "\n")

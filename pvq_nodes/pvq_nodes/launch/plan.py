@@ -331,7 +331,8 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
     specs = []
     for name, hosted in processes:
         if hosted:
-            argv = [exe, "-m", GROUP_MODULE, "--nodes", ",".join(hosted), "--ros-args", "--params-file",
+            argv = [exe, "-m", GROUP_MODULE, "--nodes", ",".join(hosted),
+                    *(() if scenario.processes.device_services else ("--lean",)), "--ros-args", "--params-file",
                     str(params_path)]
         else:
             argv = [exe, "-m", node_module(name), "--ros-args", "-r", f"__node:={name}", "--params-file",

@@ -2,12 +2,13 @@
 
 Usage (the launcher builds this command for the scenario option ``processes``)::
 
-    python -m pvq_nodes.nodes.group_node --nodes inverter_bus3,inverter_bus5,meter_bus4 \\
+    python -m pvq_nodes.nodes.group_node --nodes inverter_bus3,inverter_bus5,meter_bus4 [--lean] \\
         --ros-args --params-file params.yaml
 
-Every node keeps its class, name, topics and parameters. Exit codes as :func:`pvq_nodes.ros.node_main.run_node`
-(2 on a configuration error of any node, printed as ``<node>: error: ...``); a node that raises in a callback
-ends the whole group. Why and how the subscriptions and timers are shared: docs/rclpy.md.
+Every node keeps its class, name, topics and parameters; with ``--lean`` (``processes.device_services: false``,
+the default) the device nodes have no parameter or type-description services and no ``/rosout`` writer. Exit
+codes as :func:`pvq_nodes.ros.node_main.run_node` (2 on a configuration error of any node, printed as
+``<node>: error: ...``); a node that raises in a callback ends the whole group. Why and how the subscriptions and timers are shared: docs/rclpy.md.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from typing import Callable, Sequence
 
 import rclpy
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.subscription import Subscription
 from rclpy.time_source import TimeSource
 from rclpy.timer import Timer
@@ -40,6 +42,13 @@ _SINGLE_NODES = {
     NODE_RECORDER: ("recorder_node", "RecorderNode"),
     NODE_SCENARIO_CLOCK: ("scenario_clock_node", "ScenarioClockNode"),
 }
+
+
+#: rclpy's options of a device node in a lean group: its own topics, and no services or /rosout writer (each
+#: node's six parameter services and type-description service are 14 endpoints that every participant of the
+#: domain discovers; 184 device nodes made them some 2,600)
+LEAN_DEVICE_OPTIONS: dict[str, object] = {"start_parameter_services": False, "enable_rosout": False}
+LEAN_DEVICE_OVERRIDES = (("start_type_description_service", False),)
 
 
 def node_class(name: str) -> Callable[..., Node]:
@@ -155,10 +164,10 @@ def share_telemetry_timers(nodes: list[Node]) -> int:
     return dropped
 
 
-def build_group(names: list[str]) -> list[Node]:
-    """Build every node of ``names`` (in the current rclpy context), share one clock (:func:`share_clock`), one
-    ``/grid/state`` subscription (:func:`share_grid_state`) and one telemetry timer per period
-    (:func:`share_telemetry_timers`).
+def build_group(names: list[str], *, lean: bool = False) -> list[Node]:
+    """Build every node of ``names`` (in the current rclpy context; with ``lean`` the devices with
+    :data:`LEAN_DEVICE_OPTIONS`), share one clock (:func:`share_clock`), one ``/grid/state`` subscription
+    (:func:`share_grid_state`) and one telemetry timer per period (:func:`share_telemetry_timers`).
 
     :raises NodeConfigError: a node's parameters are invalid (the nodes built so far are destroyed).
     """
@@ -166,7 +175,11 @@ def build_group(names: list[str]) -> list[Node]:
     try:
         for name in names:
             try:
-                node = node_class(name)(cli_args=["--ros-args", "-r", f"__node:={name}"])
+                options: dict[str, object] = {}
+                if lean and (_INVERTER.fullmatch(name) or _METER.fullmatch(name)):
+                    options = {**LEAN_DEVICE_OPTIONS,
+                               "parameter_overrides": [Parameter(k, value=v) for k, v in LEAN_DEVICE_OVERRIDES]}
+                node = node_class(name)(cli_args=["--ros-args", "-r", f"__node:={name}"], **options)
             except NodeConfigError as exc:
                 if exc.node_name is None:
                     exc.node_name = name
@@ -197,6 +210,8 @@ def main(args: list[str] | None = None) -> int:
     argv = list(sys.argv if args is None else args)
     parser = argparse.ArgumentParser(prog="group_node", description="several pvq nodes in one process")
     parser.add_argument("--nodes", required=True, help="comma-separated node names, e.g. inverter_bus3,meter_bus4")
+    parser.add_argument("--lean", action="store_true",
+                        help="device nodes without parameter and type-description services or a /rosout writer")
     ros_args = rclpy.utilities.remove_ros_args(argv)
     options = parser.parse_args(ros_args[1:])
     try:
@@ -210,7 +225,7 @@ def main(args: list[str] | None = None) -> int:
     except RuntimeError as exc:                 # rcl cannot parse the params file or the --ros-args
         print(f"group_node: error: {str(exc).splitlines()[0] if str(exc) else exc!r}", file=sys.stderr)
         return EXIT_CONFIG
-    return serve(lambda: build_group(names), process_name="group_node", what="group_node")
+    return serve(lambda: build_group(names, lean=options.lean), process_name="group_node", what="group_node")
 
 
 if __name__ == "__main__":

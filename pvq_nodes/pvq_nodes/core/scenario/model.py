@@ -312,12 +312,18 @@ class ProcessLayout:
     length of the run (Linux PM QoS, ``/dev/cpu_dma_latency``; :mod:`pvq_nodes.launch.cpu_latency`). 0 makes idle
     CPUs poll instead of halting, which removes the wake-up delay of a halted (virtual) CPU from the command path
     at the price of the idle CPUs spinning while the run lasts.
+
+    ``device_services`` (default false): whether each grouped device node has the services and the ``/rosout``
+    writer of an ordinary ROS node (parameters, type description). Without them a device node adds its own
+    topics' endpoints to discovery and nothing more, some 15 fewer each; its parameters are in the run's
+    ``params.yaml``, its log lines in its process' log. Per-node processes always have them.
     """
 
     mode: str = "per_node"
     devices_per_process: int = DEFAULT_DEVICES_PER_PROCESS
     realtime: bool = True
     cpu_latency_us: int | None = None
+    device_services: bool = False
 
     @property
     def grouped(self) -> bool:

@@ -16,7 +16,7 @@ from .model import (CPU_LATENCY_MAX_US, DEFAULT_DEVICES_PER_PROCESS, MAX_DEVICES
 
 __all__ = ["read_processes"]
 
-_PROCESSES_KEYS = ("mode", "devices_per_process", "realtime", "cpu_latency_us")
+_PROCESSES_KEYS = ("mode", "devices_per_process", "realtime", "cpu_latency_us", "device_services")
 
 
 def read_processes(value: Any, events: Sequence[ProcessEvent], ctx: FieldReader) -> ProcessLayout:
@@ -37,7 +37,9 @@ def read_processes(value: Any, events: Sequence[ProcessEvent], ctx: FieldReader)
         if not 0 <= cpu_latency_us <= CPU_LATENCY_MAX_US:
             raise ctx.error(at + ("cpu_latency_us",), f"must be within 0..{CPU_LATENCY_MAX_US} microseconds "
                                                       f"(or left out: no limit), got {cpu_latency_us}")
-    layout = ProcessLayout(mode=mode, devices_per_process=size, realtime=realtime, cpu_latency_us=cpu_latency_us)
+    device_services = ctx.boolean(raw.get("device_services", False), at + ("device_services",))
+    layout = ProcessLayout(mode=mode, devices_per_process=size, realtime=realtime, cpu_latency_us=cpu_latency_us,
+                           device_services=device_services)
     if layout.grouped:
         for k, event in enumerate(events):
             if inverter_node_bus(event.node) is not None or event.node.startswith("meter_bus"):

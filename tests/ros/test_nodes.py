@@ -549,6 +549,16 @@ def test_scenario_node_parameters_are_accepted_by_the_nodes(ros_domain):
         rclpy.try_shutdown(context=context)
 
 
+def test_a_dispatch_log_line_lists_a_few_commands_and_sums_many():
+    from pvq_nodes.nodes.opf_dispatcher_node import LOGGED_QCMDS, qcmd_text
+
+    assert qcmd_text({3: 0.5, 5: -0.49991}) == "Qcmd [bus3 +0.5000, bus5 -0.4999]"
+    many = {bus: 0.01 * bus for bus in range(2, 3 + LOGGED_QCMDS)}
+    many[7] = -0.2
+    assert qcmd_text(many) == f"Qcmd of {LOGGED_QCMDS + 1} plants: sum {sum(many.values()):+.4f}, bus7 -0.2000 to " \
+                              f"bus{2 + LOGGED_QCMDS} +{0.01 * (2 + LOGGED_QCMDS):.4f}"
+
+
 def test_core_alarm_codes_are_the_message_constants():
     from pvq_nodes.core.dispatch import DispatchAlarm
 

@@ -62,6 +62,9 @@ NODE_NAME = "opf_dispatcher"
 COMMAND_VALIDITY_PERIODS = 4.0      # command_valid_for_s not given: 4 * period_s
 STALENESS_PERIODS = 4.0             # staleness_limit_s not given: 4 * period_s
 DEFAULT_TELEMETRY_DEADLINE_S = 5 * 0.02   # 5 telemetry periods of the default 0.02 s
+#: a dispatch's log line lists every plant's Qcmd up to this many plants, else their sum and range (the status
+#: and the bag have each one; on a SimBench MV grid the list made a 1.5 kB line a minute)
+LOGGED_QCMDS = 8
 DEFAULT_LIVELINESS_LEASE_S = 1.0
 MAX_QOS_TIME_S = 3600.0
 MIN_TICK_NS = 1_000_000             # the tick timer never runs on a grid finer than 1 ms of sim time
@@ -112,6 +115,17 @@ def parse_plant_fallbacks(node: Node, text: str, plant_buses: list[int]) -> dict
         except (FallbackSpecError, TypeError) as exc:
             raise config_error(node, name, f"element [{k}] (bus {bus}): {exc}") from None
     return specs
+
+
+def qcmd_text(q_cmd_mvar: dict[int, float]) -> str:
+    """A dispatch's commands for its log line: ``Qcmd [bus3 +0.5000, ...]``, or for more than
+    :data:`LOGGED_QCMDS` plants ``Qcmd of N plants: sum ..., bus.. ... to bus.. ...``."""
+    if len(q_cmd_mvar) <= LOGGED_QCMDS:
+        return "Qcmd [" + ", ".join(f"bus{b} {q:+.4f}" for b, q in q_cmd_mvar.items()) + "]"
+    low = min(q_cmd_mvar, key=q_cmd_mvar.__getitem__)
+    high = max(q_cmd_mvar, key=q_cmd_mvar.__getitem__)
+    return (f"Qcmd of {len(q_cmd_mvar)} plants: sum {sum(q_cmd_mvar.values()):+.4f}, bus{low} "
+            f"{q_cmd_mvar[low]:+.4f} to bus{high} {q_cmd_mvar[high]:+.4f}")
 
 
 class OpfDispatcherNode(PacedNode):
@@ -606,10 +620,9 @@ class OpfDispatcherNode(PacedNode):
                                       f"{outcome.alarm.name}: {outcome.alarm_text}"
                                       + self._graph_note(outcome.inputs.missing))
         else:
-            q_text = ", ".join(f"bus{b} {q:+.4f}" for b, q in outcome.q_cmd_mvar.items())
-            self.get_logger().info(f"dispatch {outcome.dispatch_id} at {tick_ns / NS_PER_S:g} s: Qcmd [{q_text}] "
-                                   f"Mvar, V {outcome.v_substation_pu:.4f} pu, {outcome.solver_status} in "
-                                   f"{outcome.solve_ms:.1f} ms")
+            self.get_logger().info(f"dispatch {outcome.dispatch_id} at {tick_ns / NS_PER_S:g} s: "
+                                   f"{qcmd_text(outcome.q_cmd_mvar)} Mvar, V {outcome.v_substation_pu:.4f} pu, "
+                                   f"{outcome.solver_status} in {outcome.solve_ms:.1f} ms")
 
 
     def _graph_note(self, missing: Sequence[str]) -> str:

@@ -696,3 +696,17 @@ def test_errors_are_one_line_with_the_right_exit_code(processes, probe) -> None:
     no_bag = processes.run_pvq("bag", "info", "/no/such/bag")
     assert no_bag.returncode == 2
     assert no_bag.stderr.strip() == "pvq: error: bag /no/such/bag does not exist"
+
+
+@pytest.mark.parametrize("extra, durability", [
+    (["--once"], "TRANSIENT_LOCAL"), (["--times", "3"], "TRANSIENT_LOCAL"), ([], "VOLATILE"),
+    (["--once", "--qos-durability", "volatile"], "VOLATILE"),
+    (["--once", "--qos-profile", "sensor_data"], "VOLATILE"),          # best effort: no history to ask for
+    (["--once", "--qos-depth", "3"], "TRANSIENT_LOCAL")])
+def test_a_counted_pub_offers_its_history_to_a_reader_that_matches_late(extra, durability):
+    from pvq_nodes.cli import build_parser
+    from pvq_nodes.cli.topic_cmd import pub_qos
+
+    args = build_parser().parse_args(["topic", "pub", *extra, "/test/note", "std_msgs/msg/Float64", "{data: 1}"])
+    qos = pub_qos(args, counted=args.once or args.times is not None)
+    assert qos.durability.name == durability

@@ -86,7 +86,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--discovery-timeout", type=non_negative_float, default=DEFAULT_DISCOVERY_TIMEOUT_S,
                    help=f"seconds to wait for the subscriptions (default {DEFAULT_DISCOVERY_TIMEOUT_S:g})")
     p.add_argument("--qos-profile", choices=QOS_PROFILES, default="default",
-                   help="QoS preset (default: default, reliable and volatile, as ros2 topic pub)")
+                   help="QoS preset (default: default, reliable and volatile, as ros2 topic pub; with --once or "
+                        "--times transient-local unless --qos-durability says otherwise)")
     p.add_argument("--qos-reliability", choices=RELIABILITY_CHOICES, default=None, help="override the reliability")
     p.add_argument("--qos-durability", choices=DURABILITY_CHOICES, default=None, help="override the durability")
     p.add_argument("--qos-depth", type=positive_int, default=None, help="override the queue depth")
@@ -166,12 +167,7 @@ def cmd_topic_pub(args: argparse.Namespace) -> int:
     wait_for = args.wait_matching_subscriptions
     if wait_for is None:
         wait_for = 1 if times is not None else 0
-    qos, _ = _requested_qos(args)
-    if qos is None:
-        from rclpy.qos import QoSPresetProfiles
-
-        from pvq_nodes.ros.graph import copy_qos
-        qos = copy_qos(QoSPresetProfiles.get_from_short_key(args.qos_profile))
+    qos = pub_qos(args, counted=times is not None)
     with query_node() as node:
         topic = expand_topic(node, args.topic_name)
         publisher = node.create_publisher(type(msg), topic, qos)
@@ -201,6 +197,20 @@ def cmd_topic_pub(args: argparse.Namespace) -> int:
 
 
 # ---- topic echo -------------------------------------------------------------------------------------------
+
+def pub_qos(args: argparse.Namespace, *, counted: bool) -> Any:
+    """``topic pub``'s writer profile: the preset with the ``--qos-*`` overrides. A ``counted`` run (``--once``,
+    ``--times``) of a reliable writer offers transient-local durability unless ``--qos-durability`` says
+    otherwise: the writer counts its side of a match first, so a reader whose own side comes after the message
+    would miss it, while a transient-local reader (``topic echo`` takes the publishers' durability on) asks
+    the writer's history for it, and the writer waits for its acknowledgement before it exits."""
+    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+
+    qos = _requested_qos(args)[1]
+    if counted and args.qos_durability is None and qos.reliability == ReliabilityPolicy.RELIABLE:
+        qos.durability = DurabilityPolicy.TRANSIENT_LOCAL
+    return qos
+
 
 def _requested_qos(args: argparse.Namespace) -> Any:
     """``(fixed profile or None, base profile)``: fixed when a ``--qos-*`` override is given (no adaptation)."""

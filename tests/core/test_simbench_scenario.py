@@ -136,6 +136,23 @@ def test_a_plant_given_its_ac_output_delivers_it_within_its_rating():
                    p_available_mw=-0.1)
 
 
+def test_a_plant_without_an_array_model_steps_like_one_given_its_ac_output():
+    from pvq_nodes.core.plant import PlantParameterError
+    from pvq_nodes.core.plant_factory import make_plant
+
+    params = {"s_rating_mva": 0.1, "p_time_constant_s": 0.2, "q_time_constant_s": 0.2}
+    lean, full = make_plant("reduced", ac_only=True, **params), make_plant("reduced", **params)
+    assert lean.array is None and full.array is not None
+    for dt_s, p_mw, q_mw in ((1.0, 0.06, 0.05), (0.1, 0.09, -0.03), (5.0, 0.2, 0.05)):
+        kwargs = {"irradiance_w_m2": math.nan, "temperature_c": math.nan, "v_pcc_pu": 0.98, "q_cmd_mvar": q_mw,
+                  "p_available_mw": p_mw}
+        assert lean.step(dt_s, **kwargs) == full.step(dt_s, **kwargs)
+    with pytest.raises(PlantInputError, match="no array model"):
+        lean.step(1.0, irradiance_w_m2=800.0, temperature_c=25.0, v_pcc_pu=1.0, q_cmd_mvar=0.0)
+    with pytest.raises(PlantParameterError, match="needs model 'reduced'"):
+        make_plant("detailed", ac_only=True)
+
+
 def _scenario_with_plant(tmp_path, plant: str) -> str:
     path = tmp_path / "s.yaml"
     path.write_text(f"name: s\nnetwork: thesis\nduration_s: 2\nplants:\n  - {plant}\n")

@@ -49,12 +49,17 @@ class ReducedPlant:
 
     :param params: model parameters (defaults: the thesis plant).
     :param array: the PV array (default :func:`~pvq_nodes.core.pv_array.thesis_array`).
+    :param ac_only: no array at all (``array`` is then None): every :meth:`step` gives ``p_available_mw``, and
+        building the plant needs neither pvlib nor the array's MPP table (a second per plant).
     """
 
-    def __init__(self, params: ReducedPlantParams | None = None, array: PvArray | None = None) -> None:
+    def __init__(self, params: ReducedPlantParams | None = None, array: PvArray | None = None, *,
+                 ac_only: bool = False) -> None:
         self.params = params if params is not None else ReducedPlantParams()
-        self.array = array if array is not None else thesis_array()
-        self._table = self.array.mpp_table()
+        if ac_only and array is not None:
+            raise PlantParameterError("ac_only: a plant without an array model takes no array")
+        self.array = None if ac_only else array if array is not None else thesis_array()
+        self._table = None if self.array is None else self.array.mpp_table()
         self._s_base_w = self.params.s_rating_mva * 1e6
         self._p_w = 0.0
         self._q_var = 0.0
@@ -84,6 +89,8 @@ class ReducedPlant:
         """
         prm = self.params
         if p_available_mw is None:
+            if self._table is None:
+                raise PlantInputError("this plant has no array model (ac_only): give p_available_mw")
             check_step_inputs(dt_s, irradiance_w_m2, temperature_c, v_pcc_pu, q_cmd_mvar)
             p_mpp, v_mpp = self._table.point(irradiance_w_m2, temperature_c)
             loss = self._loss_w

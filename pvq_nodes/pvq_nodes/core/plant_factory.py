@@ -13,9 +13,11 @@ from pvq_nodes.core.pv_array import PvArray
 MODELS = ("detailed", "reduced")
 
 
-def make_plant(model: str = "detailed", *, array: PvArray | None = None, **params: Any) -> Plant:
+def make_plant(model: str = "detailed", *, array: PvArray | None = None, ac_only: bool = False,
+               **params: Any) -> Plant:
     """A plant of the named model with the given parameters (fields of :class:`DetailedPlantParams` or
-    :class:`~pvq_nodes.core.inverter_reduced.ReducedPlantParams`).
+    :class:`~pvq_nodes.core.inverter_reduced.ReducedPlantParams`); ``ac_only``: a reduced plant without an
+    array model, driven by its AC output alone.
 
     :raises PlantParameterError: unknown model or parameter, or a parameter out of range.
     """
@@ -28,4 +30,8 @@ def make_plant(model: str = "detailed", *, array: PvArray | None = None, **param
     if unknown:
         raise PlantParameterError(f"unknown parameter(s) {', '.join(unknown)} for model {model!r}; "
                                   f"known: {', '.join(sorted(known))}")
+    if ac_only:
+        if model != "reduced":
+            raise PlantParameterError(f"ac_only needs model 'reduced' (the {model} model drives a PV array)")
+        return ReducedPlant(ReducedPlantParams(**params), ac_only=True)
     return plant_cls(params_cls(**params), array=array)

@@ -240,9 +240,11 @@ class InverterNode(PacedNode):
         self._security = security_reporter(self)
         self._security.guard(topics.inverter_command(self._bus), [command_writer])
         self.telemetry_timer = self.create_timer(telemetry_period_s, self.on_telemetry_timer)
+        array = getattr(self._plant, "array", None)
+        source = "AC output from p_available_mw (no array model)" if array is None else f"array {array!r}"
         self.get_logger().info(
-            f"plant at bus {self._bus}: {model} model, S {self._s_rating_mva:g} MVA, array "
-            f"{getattr(self._plant, 'array', None)!r}; telemetry every {telemetry_period_s:g} s; fallback "
+            f"plant at bus {self._bus}: {model} model, S {self._s_rating_mva:g} MVA, {source}; telemetry every "
+            f"{telemetry_period_s:g} s; fallback "
             f"{spec.mode} after {spec.reversion_timeout_s:g} s (ramp {spec.ramp_time_s:g} s"
             f"{', from the start' if spec.start_in_fallback else ''}); command deadline "
             f"{deadline_s:g} s, lease {lease_s:g} s; {auth_text(verifier)}")
@@ -252,6 +254,8 @@ class InverterNode(PacedNode):
         if model == "reduced":
             params.update(p_time_constant_s=response_time_s, q_time_constant_s=response_time_s)
         try:
+            if self._p_available is not None:        # its AC output is given: no array, no pvlib to load
+                return make_plant(model, ac_only=True, **params)
             return make_plant(model, array=array_for_rating(p_rated_mw), **params)
         except PlantParameterError as exc:
             raise config_error(self, "model", f"{model!r} rejects the plant parameters: {exc}") from None

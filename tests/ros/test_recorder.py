@@ -544,3 +544,17 @@ def test_a_sigkilled_recorder_leaves_a_bag_that_pvq_reads_up_to_the_kill(process
                              "--out", str(png))
     assert plot.returncode == 0, plot.stderr
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_physics_injections_are_recorded_with_a_deep_queue() -> None:
+    """Every device process writes /physics/injections (in real time an entry per device and model step): the
+    recorder's queue for it is at least the physics readers' depth; other topics keep the base depth."""
+    from types import SimpleNamespace
+
+    from pvq_nodes.nodes.recorder_node import RECORD_QOS, recording_qos
+    from pvq_nodes.ros.qos import PHYSICS_INJECTIONS_DEPTH, PHYSICS_QOS, STATE_QOS
+
+    physics = recording_qos(RECORD_QOS, "/physics/injections", [SimpleNamespace(qos_profile=PHYSICS_QOS)] * 3)[0]
+    state = recording_qos(RECORD_QOS, "/grid/state", [SimpleNamespace(qos_profile=STATE_QOS)])[0]
+    assert physics.depth == PHYSICS_INJECTIONS_DEPTH > RECORD_QOS.depth == state.depth
+    assert physics.reliability.name == "RELIABLE"                  # adapted to the writers as before

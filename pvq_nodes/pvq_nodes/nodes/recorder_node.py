@@ -14,6 +14,7 @@ import functools
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -26,7 +27,7 @@ from pvq_nodes.ros.graph import GraphError, adapt_qos, expand_topic, message_cla
 from pvq_nodes.ros.node_main import NodeConfigError, run_node
 from pvq_nodes.ros.params import declare_double, declare_string, declare_string_array
 from pvq_nodes.ros.physics_plane import declare_plane_parameters, forget_plane, physics_plane
-from pvq_nodes.ros.qos import lean_subscription_events
+from pvq_nodes.ros.qos import PHYSICS_INJECTIONS_DEPTH, lean_subscription_events
 
 NODE_NAME = "recorder"
 SUBSCRIPTION_DEPTH = 100  # keep-last queue of each recording subscription (bursts must not be dropped)
@@ -40,6 +41,16 @@ LOCKSTEP_RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=LOCKSTEP
 NOT_RECORDED = {pvq_topics.PHYSICS_STEP, pvq_topics.PHYSICS_STEP_ACK}
 #: wall time between two wake-ups of a lock-step recorder's executor (s)
 LOCKSTEP_WAKE_GAP_S = 0.02
+
+
+def recording_qos(base: QoSProfile, topic: str, publishers: list[Any]) -> tuple[QoSProfile, list[str]]:
+    """The recording subscription's profile for ``topic``: ``base`` adapted to the publishers
+    (:func:`~pvq_nodes.ros.graph.adapt_qos`), with a queue of at least ``PHYSICS_INJECTIONS_DEPTH`` for
+    ``/physics/injections``, which every device process writes (in real time once per device and step)."""
+    qos, warnings = adapt_qos(base, publishers)
+    if topic == pvq_topics.PHYSICS_INJECTIONS:
+        qos.depth = max(qos.depth, PHYSICS_INJECTIONS_DEPTH)
+    return qos, warnings
 
 
 class RecorderNode(Node):
@@ -180,7 +191,7 @@ class RecorderNode(Node):
             self._skip(topic, f"its publishers' type hash {foreign[0]} differs from the local definition of "
                               f"{msgtype} ({local_hash})")
             return
-        qos, warnings = adapt_qos(self._base_qos, publishers)
+        qos, warnings = recording_qos(self._base_qos, topic, publishers)
         for warning in warnings:
             self.get_logger().warning(f"{topic}: {warning}")
         self._bag.add_topic(topic, msgtype, [p.qos_profile for p in publishers])

@@ -177,7 +177,8 @@ def test_variable_load_node_parameters(tmp_path):
         expect += [f"/inverter/bus{bus}/telemetry", f"/inverter/bus{bus}/q_cmd"]
     for bus in (2, 4, 6):
         expect += [f"/meter/bus{bus}/telemetry"]
-    assert params["recorder"] == {**COMMON, "output_dir": str((tmp_path / "bag").resolve()), "expect_topics": expect}
+    assert params["recorder"] == {**COMMON, "output_dir": str((tmp_path / "bag").resolve()), "expect_topics": expect,
+                                  "expect_injection_writers": 5}          # a process per device
 
 
 def _walk_values(value: Any):
@@ -220,7 +221,8 @@ def test_parameter_types_are_what_rclpy_infers(name):
 
 
 def test_recorder_output_dir_left_out_without_one():
-    assert {k: v for k, v in _params("objective")["recorder"].items() if k != "expect_topics"} == COMMON
+    recorder = _params("objective")["recorder"]
+    assert {k: v for k, v in recorder.items() if k not in ("expect_topics", "expect_injection_writers")} == COMMON
 
 
 def test_constant_q_parameters_say_disabled_and_profiles_are_single_points():

@@ -58,6 +58,15 @@ def test_grouped_devices_are_lean_unless_their_services_are_asked_for(tmp_path):
         assert all("--lean" not in spec.argv for spec in plan.specs if "--nodes" not in spec.argv)
 
 
+def test_the_recorder_expects_a_physics_writer_per_device_process():
+    from pvq_nodes.launch.node_params import injection_writers, node_parameters
+
+    assert injection_writers(load_scenario("variable_load")) == 5
+    grouped = load_scenario("variable_load", overrides={"processes.mode": "grouped", "processes.devices_per_process": 2})
+    assert injection_writers(grouped) == 3
+    assert node_parameters(grouped)["recorder"]["ros__parameters"]["expect_injection_writers"] == 3
+
+
 @pytest.mark.parametrize("overrides, field, words", [
     ({"processes.device_services": "no"}, "processes.device_services", "true or false|boolean"),
     ({"processes.realtime": "yes"}, "processes.realtime", "true or false|boolean"),

@@ -20,7 +20,8 @@ import yaml
 from pvq_nodes.core.auth import controller_device
 from pvq_nodes.core.faults import LinkFaultTable, LinkImpairment
 from pvq_nodes.core.names import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK,
-                                  NODE_STATE_ESTIMATOR, NODE_AGENT_SUBSTATION, agent_node_name)
+                                  NODE_STATE_ESTIMATOR, NODE_AGENT_SUBSTATION, agent_node_name, inverter_node_name,
+                                  meter_node_name)
 from pvq_nodes.core.profiles import profile_points
 from pvq_nodes.core.scenario import DispatchMode, Scenario
 from pvq_nodes.core.scenario.yaml_dialect import EXP_FLOAT_RE, ScenarioLoader
@@ -240,7 +241,8 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
                       if key not in ("bus", "monitored_loads", "staleness_limit_s", "link_faults")}
         _add_link_faults(substation, scenario.link_faults_for(NODE_AGENT_SUBSTATION))
         params[NODE_AGENT_SUBSTATION] = substation
-    recorder: dict[str, Any] = {**common, "expect_topics": recorded_topics(scenario)}
+    recorder: dict[str, Any] = {**common, "expect_topics": recorded_topics(scenario),
+                                "expect_injection_writers": injection_writers(scenario)}
     if scenario.bag_log_time != "receive":          # report.bag_log_time (the recorder's default: receive)
         recorder["log_time"] = scenario.bag_log_time
     if output_dir is not None:
@@ -255,6 +257,17 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
 
 #: String parameters that hold JSON (written single-quoted: no escapes, and never folded, as they hold no spaces).
 JSON_PARAMETERS = ("link_faults", "plant_fallbacks")
+
+
+def injection_writers(scenario: Scenario) -> int:
+    """How many processes write ``/physics/injections``: one per device, or per group of devices
+    (``processes.mode: grouped``; a device on a test host of its own keeps its process)."""
+    devices = [inverter_node_name(p.bus) for p in scenario.plants] + [meter_node_name(m.bus) for m in scenario.loads]
+    if not scenario.processes.grouped:
+        return len(devices)
+    hosts = set(scenario.network_faults.hosts)
+    alone = [d for d in devices if d in hosts]
+    return len(scenario.processes.groups([d for d in devices if d not in hosts])) + len(alone)
 
 
 def recorded_topics(scenario: Scenario) -> list[str]:

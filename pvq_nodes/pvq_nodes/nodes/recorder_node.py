@@ -25,7 +25,7 @@ from pvq_nodes.ros import topics as pvq_topics
 from pvq_nodes.ros.bag import BagError, BagWriter, cdr_leading_stamp_ns, leads_with_stamp, make_typestore
 from pvq_nodes.ros.graph import GraphError, adapt_qos, expand_topic, message_class
 from pvq_nodes.ros.node_main import NodeConfigError, run_node
-from pvq_nodes.ros.params import declare_double, declare_string, declare_string_array
+from pvq_nodes.ros.params import declare_double, declare_int, declare_string, declare_string_array
 from pvq_nodes.ros.physics_plane import declare_plane_parameters, forget_plane, physics_plane
 from pvq_nodes.ros.qos import PHYSICS_INJECTIONS_DEPTH, lean_subscription_events
 
@@ -64,6 +64,9 @@ class RecorderNode(Node):
         topics = declare_string_array(self, "topics", "topics to record; empty = every topic discovered")
         expect = declare_string_array(self, "expect_topics", "lock-step: topics the recorder must record before "
                                       "it reports ready for t = 0 (empty = none)")
+        self._injection_writers = declare_int(
+            self, "expect_injection_writers", 0, "the processes writing /physics/injections: the topic counts as "
+            "matched once that many are (0: one)", min_value=0, max_value=100_000)
         discovery_period_s = declare_double(
             self, "discovery_period_s", 0.5, "period of the search for new topics (steady clock)",
             min_value=0.01, max_value=60.0)
@@ -206,12 +209,14 @@ class RecorderNode(Node):
             f"recording {topic} [{msgtype}] ({qos.reliability.name.lower()}, {qos.durability.name.lower()})")
 
     def _report_matches(self) -> None:
-        """Log ``matched <topic>`` once per topic when DDS has matched its subscription to a publisher (the
+        """Log ``matched <topic>`` once per topic when DDS has matched its subscription to a publisher, or for
+        ``/physics/injections`` to ``expect_injection_writers`` of them: every device process writes it (the
         launcher waits for these lines before it starts the clock, so that nothing published from t = 0 on is
         missed). Polled from the discovery timer: a subscription's ``matched`` event callback, tried first,
         kept firing after a matched publisher's process was SIGKILLed and starved every other callback."""
         for topic, subscription in self._subscriptions_by_topic.items():
-            if topic not in self._matched_reported and subscription.get_publisher_count() > 0:
+            needed = max(1, self._injection_writers) if topic == pvq_topics.PHYSICS_INJECTIONS else 1
+            if topic not in self._matched_reported and subscription.get_publisher_count() >= needed:
                 self._matched_reported.add(topic)
                 self.get_logger().info(f"matched {topic}: {subscription.get_publisher_count()} publisher(s)")
 

@@ -62,7 +62,8 @@ def test_the_recorder_expects_a_physics_writer_per_device_process():
     from pvq_nodes.launch.node_params import injection_writers, node_parameters
 
     assert injection_writers(load_scenario("variable_load")) == 5
-    grouped = load_scenario("variable_load", overrides={"processes.mode": "grouped", "processes.devices_per_process": 2})
+    grouped = load_scenario("variable_load",
+                            overrides={"processes.mode": "grouped", "processes.devices_per_process": 2})
     assert injection_writers(grouped) == 3
     assert node_parameters(grouped)["recorder"]["ros__parameters"]["expect_injection_writers"] == 3
 

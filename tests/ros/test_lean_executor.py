@@ -119,6 +119,32 @@ def test_a_node_s_wake_gap_spaces_the_waits_and_loses_no_message(pair, monkeypat
     assert len(spacing) >= 3 and min(spacing) >= gap_s - 0.002, spacing
 
 
+def test_a_drained_subscription_gives_every_queued_message_before_the_timers_run(pair):
+    """A reader marked drain_each_wake (the physics plane's shared readers): one wake-up takes all that is
+    queued, so a timer of the same wake-up sees every sample; an unmarked reader gives one per wake-up."""
+    from pvq_nodes.ros.lean_executor import DRAIN_EACH_WAKE
+
+    peer, lean = pair
+    deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+    seen_by_timer: dict[str, list[int]] = {}
+    for name, drained in (("drained", True), ("plain", False)):
+        pub = peer.node.create_publisher(Int32, f"/lean/{name}", deep)
+        got: list[int] = []
+        sub = lean.node.create_subscription(Int32, f"/lean/{name}", lambda msg, got=got: got.append(msg.data), deep)
+        if drained:
+            setattr(sub, DRAIN_EACH_WAKE, True)
+        spin_both(peer, lean, lambda: pub.get_subscription_count() == 1, "the subscription to match")
+        for k in range(5):
+            pub.publish(Int32(data=k))
+        pub.wait_for_all_acked(Duration(seconds=TIMEOUT_S))
+        timer = lean.node.create_timer(0.0001, lambda got=got, name=name: seen_by_timer.setdefault(name, list(got)))
+        spin_both(peer, lean, lambda name=name: name in seen_by_timer, f"the {name} timer")
+        lean.node.destroy_timer(timer)
+    assert seen_by_timer["drained"] == [0, 1, 2, 3, 4]
+    assert len(seen_by_timer["plain"]) < 5
+
+
 def test_timers_run_with_timer_info_where_the_callback_asks_for_it(pair):
     peer, lean = pair
     plain: list[float] = []

@@ -54,6 +54,12 @@ def make_executor(environ: Mapping[str, str] | None = None) -> Executor:
     return LeanExecutor()
 
 
+#: A subscription with this attribute set true is drained at every wake-up, before the timers run (up to
+#: WAKE_GAP_TAKES messages): a topic that many writers share, such as the physics plane's injections, whose
+#: samples of one instant must all be taken before the timer that uses them (the feeder's solve) fires.
+DRAIN_EACH_WAKE = "drain_each_wake"
+
+
 #: Services and the QoS events of discovery (incompatible QoS or type, matched) are put in the wait set at most
 #: this often (wall time); a wait without them is cut to end by then, so they are served within this time (plus
 #: the callback running then). Everything else -- messages, timers, deadline and liveliness events -- is in
@@ -289,8 +295,10 @@ class LeanExecutor(SingleThreadedExecutor):
             sub = plan.subscriptions.get(pointer)
             if sub is not None:
                 # with a wake gap, more than one message may have come since the last wake-up: take them all
-                # (at most a reader queue's worth), or a topic faster than the gap would fill its queue
-                for _ in range(WAKE_GAP_TAKES if self.wake_gap_s > 0.0 else 1):
+                # (at most a reader queue's worth), or a topic faster than the gap would fill its queue; so too
+                # for a reader marked drain_each_wake (many writers' samples, all due before the timers run)
+                drain = self.wake_gap_s > 0.0 or getattr(sub, DRAIN_EACH_WAKE, False)
+                for _ in range(WAKE_GAP_TAKES if drain else 1):
                     if not self._run_subscription(sub):
                         break
         # Every timer is asked whether it is due, not only those the wait found due: a /clock message taken

@@ -32,6 +32,7 @@ from pvq_nodes.core.security_events import KIND_CLOCK_REFUSED
 
 from . import topics
 from .convert import ns_to_time_msg
+from .lean_executor import DRAIN_EACH_WAKE
 from .params import declare_int, declare_string
 from .qos import CLOCK_QOS, PHYSICS_QOS, TIME_BEACON_QOS, lean_publisher_events, lean_subscription_events
 from .security_events import security_reporter
@@ -184,6 +185,9 @@ class PhysicsPlane:
         else:
             sub = self.node.create_subscription(msg_type, topic, fan_out, qos,
                                                 event_callbacks=lean_subscription_events())
+            # many writers (the injections) or many readers behind it (a group's grid state): every queued
+            # sample is taken before the timers of the same wake-up run
+            setattr(sub, DRAIN_EACH_WAKE, True)
         self._shared[topic] = (sub, callbacks)
 
     def injections(self) -> "InjectionOutbox":

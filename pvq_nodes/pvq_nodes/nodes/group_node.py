@@ -8,7 +8,8 @@ Usage (the launcher builds this command for the scenario option ``processes``)::
 Every node keeps its class, name, topics and parameters; with ``--lean`` (``processes.device_services: false``,
 the default) the device nodes have no parameter or type-description services and no ``/rosout`` writer. Exit
 codes as :func:`pvq_nodes.ros.node_main.run_node` (2 on a configuration error of any node, printed as
-``<node>: error: ...``); a node that raises in a callback ends the whole group. Why and how the subscriptions and timers are shared: docs/rclpy.md.
+``<node>: error: ...``); a node that raises in a callback ends the whole group. Why and how the subscriptions
+and timers are shared: docs/rclpy.md.
 """
 
 from __future__ import annotations

@@ -46,6 +46,8 @@ def test_plan_orders_processes_and_counts_clock_subscribers(tmp_path):
     stepped = plan_run(load_scenario("variable_load", overrides={"pace": "lockstep"}), tmp_path / "run3",
                        domain_id=177)
     assert all(p.rt_priority == 0 and p.nice == 0 for p in stepped.specs)   # no member may starve the others
+    assert all(p.batch and p.environment({})["PVQ_SCHED_BATCH"] == "1" for p in stepped.specs)
+    assert not any(p.batch or "PVQ_SCHED_BATCH" in p.environment({}) for p in plan.specs + plain.specs)
     assert "/inverter/bus5/q_cmd" in plan.recorder_topics and "/meter/bus6/telemetry" in plan.recorder_topics
     assert "/clock" not in plan.recorder_topics  # its publisher starts last
     assert node_module("meter_bus12") == "pvq_nodes.nodes.load_meter_node"

@@ -133,6 +133,33 @@ def test_a_bad_or_refused_priority_is_named_and_the_node_runs_on(sup, tmp_path):
     assert "PVQ_RT_PRIORITY must be an integer in 0..99, got 'high'" in text and text.split()[-1] == "0"
 
 
+def test_a_lock_step_process_runs_under_sched_batch_and_so_do_the_threads_it_starts(sup, tmp_path):
+    with pytest.raises(ValueError, match="batch and rt_priority exclude each other"):
+        ProcessSpec("both", ("x",), tmp_path / "both.log", batch=True, rt_priority=5)
+    script = textwrap.dedent("""
+        import os, threading
+        from pvq_nodes.process.realtime import apply_batch_from_environment
+        print('before', os.sched_getscheduler(0) == os.SCHED_BATCH)
+        print('applied', apply_batch_from_environment('b'))
+        stop = threading.Event()
+        threading.Thread(target=lambda: stop.wait(30), daemon=True).start()   # like the DDS threads, made later
+        tids = os.listdir('/proc/self/task')
+        print('threads', len(tids), all(os.sched_getscheduler(int(t)) == os.SCHED_BATCH for t in tids), flush=True)
+        stop.set()
+    """)
+    sup.start(ProcessSpec("batch", (sys.executable, "-c", script), tmp_path / "batch.log", batch=True))
+    assert sup.wait_for_exit("batch", 20) == 0, (tmp_path / "batch.log").read_text()
+    assert (tmp_path / "batch.log").read_text().split() == ["before", "False", "applied", "True", "threads", "2",
+                                                            "True"]
+    bad = ProcessSpec("badbatch", (sys.executable, "-c", script), tmp_path / "badbatch.log",
+                      extra_env={"PVQ_SCHED_BATCH": "yes"})
+    sup.start(bad)
+    assert sup.wait_for_exit("badbatch", 20) == 0
+    text = (tmp_path / "badbatch.log").read_text()
+    assert "b: PVQ_SCHED_BATCH must be 0 or 1, got 'yes'; running at the default scheduling policy" in text
+    assert "applied False" in text
+
+
 def test_child_gets_environment_own_process_group_and_log(sup, tmp_path):
     script = "import os; print('domain', os.environ['ROS_DOMAIN_ID'], os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'])"
     proc = sup.start(spec(tmp_path, "envcheck", script))

@@ -325,8 +325,8 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
     actions = tuple(sorted(scenario.network_faults.actions, key=lambda a: float(a.at_s)))
     # + the launcher's own /clock subscription
     expected = len(sim_time_processes) + (1 if _watches_clock(events, actions) else 0)
-    # in lock-step no wall-clock deadline is the product's: every process keeps the default policy, so that no
-    # member (a SCHED_FIFO one least of all) can starve the others it waits for (docs/launcher.md)
+    # in lock-step no wall-clock deadline is the product's: no member takes SCHED_FIFO (it could starve the others
+    # it waits for); every one runs under SCHED_BATCH, which preempts less on a wake-up (docs/launcher.md)
     timed = not scenario.lockstep
     specs = []
     for name, hosted in processes:
@@ -343,7 +343,7 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
                                  nice=process_nice(name) if timed else 0, extra_env=PROCESS_ENV.get(name),
                                  rt_priority=process_rt_priority(name) if timed and scenario.processes.realtime
                                  else 0,
-                                 dumps_stacks=True))
+                                 batch=not timed, dumps_stacks=True))
     recorded = recorded_topics(scenario)
     # test hosts (faults.network.hosts): a namespace for each of them that runs (in mode local the dispatcher
     # does not; its actions are then skipped), and the namespaces' DDS settings for every process

@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Mapping, Sequence
 
-from pvq_nodes.process.contract import (LAUNCHER_PID_ENV, RT_PRIORITY_ENV, RT_PRIORITY_MAX, STACK_DUMP_SIGNAL,
-                                        STACK_DUMP_WAIT_S)
+from pvq_nodes.process.contract import (LAUNCHER_PID_ENV, RT_PRIORITY_ENV, RT_PRIORITY_MAX, SCHED_BATCH_ENV,
+                                        STACK_DUMP_SIGNAL, STACK_DUMP_WAIT_S)
 
 __all__ = [
     "ManagedProcess",
@@ -118,6 +118,7 @@ class ProcessSpec:
     nodes: tuple[str, ...] = ()          # the ROS nodes the process hosts (empty: one, called ``name``)
     nice: int = 0                        # scheduling niceness (negative = more CPU share; needs root, else kept 0)
     rt_priority: int = 0                 # SCHED_FIFO priority 1..99 the node takes once built (process/realtime.py)
+    batch: bool = False                  # runs under SCHED_BATCH from its start (a lock-step run's node processes)
     dumps_stacks: bool = False           # answers STACK_DUMP_SIGNAL with its threads' stacks (pvq node processes)
 
     @property
@@ -136,6 +137,8 @@ class ProcessSpec:
         if not 0 <= int(self.rt_priority) <= RT_PRIORITY_MAX:
             raise ValueError(f"ProcessSpec {self.name!r}: rt_priority must be within 0..{RT_PRIORITY_MAX}, "
                              f"got {self.rt_priority}")
+        if self.batch and self.rt_priority:
+            raise ValueError(f"ProcessSpec {self.name!r}: batch and rt_priority exclude each other")
 
     @property
     def command(self) -> tuple[str, ...]:
@@ -148,6 +151,8 @@ class ProcessSpec:
         env.update(self.extra_env or {})
         if self.rt_priority:
             env[RT_PRIORITY_ENV] = str(int(self.rt_priority))
+        if self.batch:
+            env[SCHED_BATCH_ENV] = "1"
         if self.dumps_stacks:        # a pvq node process: it ends with this launcher (process/contract.py)
             env[LAUNCHER_PID_ENV] = str(os.getpid())
         return env

@@ -30,6 +30,7 @@ from rclpy.timer import Timer
 from pvq_nodes.core.names import NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK
 from pvq_nodes.ros import topics
 from pvq_nodes.process.contract import use_pvq_profile
+from pvq_nodes.process.realtime import apply_batch_from_environment
 from pvq_nodes.ros.node_main import NodeConfigError, destroy_nodes, serve
 
 EXIT_OK = 0
@@ -220,6 +221,7 @@ def main(args: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"group_node: error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
+    apply_batch_from_environment("group_node")
     use_pvq_profile()
     try:
         rclpy.init(args=argv)

@@ -67,6 +67,21 @@ def requested_priority(env: Mapping[str, str] | None = None) -> int:
     return value
 
 
+# ----- batch scheduling --------------------------------------------------------------------------------------
+#: Environment variable asking a node process to run under SCHED_BATCH from its start ("1"; a lock-step run's).
+SCHED_BATCH_ENV = "PVQ_SCHED_BATCH"
+
+
+def batch_requested(env: Mapping[str, str] | None = None) -> bool:
+    """Whether :data:`SCHED_BATCH_ENV` asks for SCHED_BATCH (``"1"``; empty or ``"0"``: no).
+
+    :raises ValueError: any other value (the message names the variable and the value)."""
+    text = (os.environ if env is None else env).get(SCHED_BATCH_ENV, "").strip()
+    if text not in ("", "0", "1"):
+        raise ValueError(f"{SCHED_BATCH_ENV} must be 0 or 1, got {text!r}")
+    return text == "1"
+
+
 # ----- stack dumps and teardown ------------------------------------------------------------------------------
 #: The signal a pvq node process answers by writing the stack of each of its threads to its log (faulthandler,
 #: registered by :func:`pvq_nodes.ros.node_main.serve`; C-level, so it answers even while its main thread is

@@ -1,9 +1,11 @@
-"""A node process takes the SCHED_FIFO priority the launcher asked for once it is built, and leaves it.
+"""A node process takes the scheduling policy the launcher asked for: SCHED_FIFO once it is built (left before
+its teardown), or SCHED_BATCH from its start.
 
 The launcher puts the priority in the child's environment (:data:`~.contract.RT_PRIORITY_ENV`); the node
 process applies it to every thread once it is built, just before it spins, and leaves it before its teardown
 (docs/launcher.md, "Real-time priority"). Needs root or CAP_SYS_NICE; refused, the process keeps the default
-policy and says so on stderr once.
+policy and says so on stderr once. A lock-step run's processes take SCHED_BATCH (:data:`~.contract.SCHED_BATCH_ENV`)
+before rclpy starts, so that every DDS thread inherits it (docs/launcher.md, "Scheduling of the run's processes").
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from __future__ import annotations
 import os
 import sys
 
-from .contract import requested_priority
+from .contract import batch_requested, requested_priority
 
 
 def _set_every_thread(policy: int, priority: int) -> bool:
@@ -63,3 +65,19 @@ def apply_from_environment(name: str) -> int:
               f"default scheduling policy", file=sys.stderr)
         return 0
     return priority
+
+
+def apply_batch_from_environment(name: str) -> bool:
+    """Put every thread of this process under SCHED_BATCH when :data:`~.contract.SCHED_BATCH_ENV` asks for it;
+    returns whether it did. Called before rclpy starts: the threads created later inherit the policy. A bad value
+    or a refusal leaves the default policy and says so in one line on stderr naming ``name``."""
+    try:
+        if not batch_requested():
+            return False
+    except ValueError as exc:
+        print(f"{name}: {exc}; running at the default scheduling policy", file=sys.stderr)
+        return False
+    if not hasattr(os, "SCHED_BATCH") or not _set_every_thread(os.SCHED_BATCH, 0):
+        print(f"{name}: SCHED_BATCH refused; running at the default scheduling policy", file=sys.stderr)
+        return False
+    return True

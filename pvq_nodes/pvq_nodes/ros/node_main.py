@@ -12,6 +12,7 @@ import gc
 import signal
 import sys
 import traceback
+from pathlib import Path
 from typing import Callable, NoReturn, Sequence
 
 import rclpy
@@ -20,7 +21,7 @@ from rclpy.node import Node
 
 from pvq_nodes.process.contract import STACK_DUMP_SIGNAL, end_with_launcher, use_pvq_profile
 from pvq_nodes.process.leave import leave_process
-from pvq_nodes.process.realtime import apply_from_environment, leave_realtime
+from pvq_nodes.process.realtime import apply_batch_from_environment, apply_from_environment, leave_realtime
 from pvq_nodes.ros.lean_executor import make_executor
 
 
@@ -132,14 +133,15 @@ def serve(build: Callable[[], list[Node]], *, process_name: str | None = None, w
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
-    """Init rclpy (with pvq's DDS profile, :func:`~pvq_nodes.process.contract.use_pvq_profile`), build the node
-    and :func:`serve` it.
+    """Init rclpy (with pvq's DDS profile, :func:`~pvq_nodes.process.contract.use_pvq_profile`, under the
+    SCHED_BATCH policy where the launcher asks for it), build the node and :func:`serve` it.
 
     Returns only when rclpy cannot start (exit code 2: a command line or params file that rcl cannot parse,
     printed as one line); otherwise the process ends in :func:`serve` (0 on a normal end, 2 on a configuration
     error).
     A node ends its own run by calling ``rclpy.shutdown()`` from a callback (e.g. the clock at the end).
     """
+    apply_batch_from_environment(Path(sys.argv[0]).stem)
     use_pvq_profile()
     try:
         rclpy.init(args=args)

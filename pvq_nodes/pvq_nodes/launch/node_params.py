@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import yaml
 
@@ -259,15 +259,23 @@ def node_parameters(scenario: Scenario, *, output_dir: str | os.PathLike[str] | 
 JSON_PARAMETERS = ("link_faults", "plant_fallbacks")
 
 
-def injection_writers(scenario: Scenario) -> int:
-    """How many processes write ``/physics/injections``: one per device, or per group of devices
-    (``processes.mode: grouped``; a device on a test host of its own keeps its process)."""
-    devices = [inverter_node_name(p.bus) for p in scenario.plants] + [meter_node_name(m.bus) for m in scenario.loads]
+def device_processes(scenario: Scenario, devices: Sequence[str]) -> tuple[list[list[str]], list[str]]:
+    """The device nodes ``devices`` (in the order the launcher starts them) by process: the groups
+    (``processes.mode: grouped``, :meth:`~pvq_nodes.core.scenario.model.ProcessLayout.groups`) and the devices that
+    keep a process of their own (every device when not grouped; a device on a test host of its own,
+    ``faults.network.hosts``, always). The one rule the launcher's plan and :func:`injection_writers` share."""
     if not scenario.processes.grouped:
-        return len(devices)
+        return [], list(devices)
     hosts = set(scenario.network_faults.hosts)
-    alone = [d for d in devices if d in hosts]
-    return len(scenario.processes.groups([d for d in devices if d not in hosts])) + len(alone)
+    return (scenario.processes.groups([d for d in devices if d not in hosts]),
+            [d for d in devices if d in hosts])
+
+
+def injection_writers(scenario: Scenario) -> int:
+    """How many processes write ``/physics/injections``: one per device process (:func:`device_processes`)."""
+    devices = [inverter_node_name(p.bus) for p in scenario.plants] + [meter_node_name(m.bus) for m in scenario.loads]
+    groups, alone = device_processes(scenario, devices)
+    return len(groups) + len(alone)
 
 
 def recorded_topics(scenario: Scenario) -> list[str]:

@@ -281,7 +281,7 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
     :raises ValueError: a domain id outside 0..232.
     """
     from pvq_nodes.core.auth import new_session_id
-    from .node_params import node_parameters, recorded_topics
+    from .node_params import device_processes, node_parameters, recorded_topics
 
     check_pace(scenario)
     out = Path(out_dir).expanduser().resolve()
@@ -307,9 +307,7 @@ def plan_run(scenario: Scenario, out_dir: str | Path, *, domain_id: int | None =
     exe = python or sys.executable
     # grouped field devices (processes.mode grouped): one group_node process per group, one /clock subscription
     # each; a device on a test host of its own (faults.network.hosts) keeps its own process
-    hosts = set(scenario.network_faults.hosts)
-    devices = [n for n in names if (_INVERTER_NAME.match(n) or _METER_NAME.match(n)) and n not in hosts]
-    groups = scenario.processes.groups(devices) if scenario.processes.grouped else []
+    groups, _ = device_processes(scenario, [n for n in names if _INVERTER_NAME.match(n) or _METER_NAME.match(n)])
     grouped = {n for group in groups for n in group}
     group_of_first = {group[0]: k for k, group in enumerate(groups, 1)}
     processes: list[tuple[str, tuple[str, ...]]] = []          # (process name, ROS nodes hosted)

@@ -36,6 +36,8 @@ from pathlib import Path
 
 from benchlib import load_average, machine_info, publish
 
+from pvq_nodes.core.scenario.from_simbench import SIMBENCH_DEVICES_PER_PROCESS
+
 ROOT = Path(__file__).resolve().parents[1]
 PVQ = Path(sys.executable).parent / "pvq"
 SECTION_START = "<!-- day:start -->"
@@ -139,8 +141,9 @@ def report(rows: list[dict], before: str) -> str:
     lines = [SECTION_START, "## Real days on SimBench grids (issue 17)", "",
              f"`benchmarks/bench_day.py`, {now}, {info['cpu']}, {info['cores']} cores; load average before "
              f"{before}, after {load_average()}. pvq: `pvq run --pace lockstep`, every device its own DDS node "
-             f"(grouped 25 to a process); wall = start-up to the last message. Peer: pandapower `run_timeseries` "
-             f"(power flow only) over the same quarter-hour rows, in the same run of the script.", "",
+             f"(grouped at most {SIMBENCH_DEVICES_PER_PROCESS} to a process, in groups of balanced size); wall = "
+             f"start-up to the last message. Peer: pandapower `run_timeseries` (power flow only) over the same "
+             f"quarter-hour rows, in the same run of the script.", "",
              "| point | dispatch | devices | steps | pvq wall s | stepped s | ms / step (devices, grid phase) | "
              "peer steps | peer s | peer ms / step | losses pvq kWh | losses peer kWh | result |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]

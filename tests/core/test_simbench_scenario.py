@@ -43,7 +43,7 @@ def test_the_three_files_and_a_scenario_that_loads(lv):
     assert scenario.pace.value == "lockstep"
     assert scenario.dispatch.period_s == scenario.telemetry_period_s == scenario.solver_period_s == 60.0
     assert scenario.clock_step_s == 60.0
-    assert scenario.processes.mode == "grouped"
+    assert scenario.processes.mode == "grouped" and scenario.processes.devices_per_process == 100
     assert scenario.v_substation_pu == pytest.approx(float(net.ext_grid.vm_pu.iloc[0]))
     assert len(scenario.plants) == len(set(net.sgen.bus))             # every LV generator here is PV
     assert len(scenario.loads) == len(set(net.load.bus))

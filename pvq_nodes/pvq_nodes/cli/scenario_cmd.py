@@ -32,8 +32,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                           "with its profiles from --start)")
     gen.add_argument("--start", default=None, metavar="ISO-TIME",
                      help="simbench: start of the window in the profile year (e.g. 2016-06-21T00:00)")
-    gen.add_argument("--devices-per-process", type=int, default=25, metavar="N",
-                     help="field devices grouped into each process when there are more (default 25)")
+    gen.add_argument("--devices-per-process", type=int, default=None, metavar="N",
+                     help="field devices grouped into each process when there are more (default 25; simbench: "
+                          "100, in groups of balanced size)")
     gen.add_argument("--out", required=True, metavar="FILE.yaml", help="scenario file to write")
     gen.add_argument("--plants", default="inverters", metavar="RULE",
                      help="where the PV plants go (default: the case's inverter buses; simbench: which PV buses "
@@ -83,7 +84,7 @@ def run_generate(args: argparse.Namespace) -> int:
                         telemetry_period_s=_given(args.telemetry_period, 0.1),
                         solver_period_s=_given(args.solver_period, 0.1),
                         dispatch_period_s=_given(args.dispatch_period, 0.25), pace=args.pace,
-                        devices_per_process=args.devices_per_process)
+                        devices_per_process=_given(args.devices_per_process, 25))
     try:
         path = write_generated(spec, out)
     except GenerateError as exc:
@@ -96,7 +97,8 @@ def _given(value: float | None, default: float) -> float:
 
 
 def _run_generate_simbench(args: argparse.Namespace, out) -> int:
-    from pvq_nodes.core.scenario.from_simbench import SimbenchError, SimbenchSpec, write_simbench_scenario
+    from pvq_nodes.core.scenario.from_simbench import (SIMBENCH_DEVICES_PER_PROCESS, SimbenchError, SimbenchSpec,
+                                                       write_simbench_scenario)
 
     if args.start is None:
         raise CliError("--start: simbench:CODE needs the window's start in the profile year, e.g. "
@@ -112,7 +114,8 @@ def _run_generate_simbench(args: argparse.Namespace, out) -> int:
     spec = SimbenchSpec(code=args.case[len("simbench:"):], start=args.start,
                         duration_s=_given(args.duration, 86400.0), dispatch_period_s=_given(args.dispatch_period, 60.0),
                         telemetry_period_s=args.telemetry_period, solver_period_s=args.solver_period,
-                        devices_per_process=args.devices_per_process, plants=args.plants)
+                        devices_per_process=_given(args.devices_per_process, SIMBENCH_DEVICES_PER_PROCESS),
+                        plants=args.plants)
     try:
         path = write_simbench_scenario(spec, out)
     except SimbenchError as exc:

@@ -32,11 +32,16 @@ from .errors import ScenarioError
 from .generate import GenerateError, place_buses
 from .reader import load_scenario
 
-__all__ = ["PROFILE_STEP_S", "SIMBENCH_PREFIX", "SimbenchSpec", "simbench_codes", "write_simbench_scenario"]
+__all__ = ["PROFILE_STEP_S", "SIMBENCH_DEVICES_PER_PROCESS", "SIMBENCH_PREFIX", "SimbenchSpec", "simbench_codes",
+           "write_simbench_scenario"]
 
 SIMBENCH_PREFIX = "simbench:"
 #: SimBench's profile resolution: one value per quarter-hour
 PROFILE_STEP_S = 900.0
+#: Devices per group process of a generated SimBench scenario. Lock-step on two cores, few large groups beat many
+#: small ones: 1-MV-rural's 184 devices, 3 h at one-minute dispatch, took 20.9 s of wall time in two processes of
+#: 92 against 28.1 s in eight of 23 (six rounds; benchmarks/RESULTS.md, "Where a lock-step step's CPU goes").
+SIMBENCH_DEVICES_PER_PROCESS = 100
 _SIMBENCH_TIME_FORMAT = "%d.%m.%Y %H:%M"
 
 
@@ -54,7 +59,7 @@ class SimbenchSpec:
     dispatch_period_s: float = 60.0
     telemetry_period_s: float | None = None     # None: the dispatch period
     solver_period_s: float | None = None        # None: the dispatch period
-    devices_per_process: int = 25
+    devices_per_process: int = SIMBENCH_DEVICES_PER_PROCESS
     name: str | None = None
     plants: str = "inverters"           # placement rule over the PV buses: which become inverter plants
 

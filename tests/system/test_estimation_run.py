@@ -128,7 +128,9 @@ def test_a_spoofed_meter_that_authentication_did_not_stop_is_dropped_as_bad_data
                   result="degraded")
     estimates = messages(tmp_path / "fdi" / "bag", "/estimator/state")
     attacked = [e for e in estimates if 0.3 + 0.1 < _t(e.header.stamp) < 1.1]
-    assert len(attacked) >= 2 and all(e.success for e in attacked)
+    # at the pace of real time the ticks of a busy host merge: one clean-clone run had a single estimate (1.075 s)
+    # in this window instead of three
+    assert attacked and all(e.success for e in attacked)
     for e in attacked:
         q4 = dict(zip(e.load_bus, e.load_q_mvar))[4]
         assert q4 == pytest.approx(1.7, abs=0.5), (_t(e.header.stamp), q4, list(e.dropped))   # not the fake's -2.5

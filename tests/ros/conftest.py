@@ -1,8 +1,8 @@
 """Fixtures for tests that start DDS participants: an own ROS_DOMAIN_ID per test, process handling, waits.
 
-* ``ros_domain``: a ROS_DOMAIN_ID in 100..200 derived from the pid and a counter, set in this process'
-  environment (for in-process rclpy contexts created afterwards) and returned with the environment that
-  subprocesses get.
+* ``ros_domain``: a ROS_DOMAIN_ID in 100..200 derived from the pid and a counter and leased for the test (so
+  that no pvq run on this host takes it), set in this process' environment (for in-process rclpy contexts
+  created afterwards) and returned with the environment that subprocesses get.
 * ``processes``: starts ``python ...`` subprocesses in that environment, output to files, and ends every one
   of them at teardown (SIGINT, then SIGKILL after a timeout) by its own pid.
 * ``wait_until(predicate, timeout_s, what)`` (also as the ``wait_until`` fixture): polls (20 ms) until
@@ -22,9 +22,11 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, TypeVar
+from typing import Any, Callable, Iterator, TypeVar
 
 import pytest
+
+from pvq_nodes.launch.domain_lease import DomainBusy, DomainLease, claim
 
 T = TypeVar("T")
 
@@ -35,22 +37,30 @@ DOMAIN_MIN, DOMAIN_MAX = 100, 200
 DISCOVERY_TIMEOUT_S = 15.0  # generous: after a SIGKILLed participant, matching took ~3 s on these machines
 
 
-def next_domain_id() -> int:
-    """A domain id in 100..200 that differs between tests of this run and (likely) between parallel runs."""
+def next_domain_id() -> DomainLease:
+    """A lease on a domain id in 100..200 that differs between tests of this run and that no other run on this
+    host (another pytest run's included) holds (docs/launcher.md, "Domain leases")."""
     span = DOMAIN_MAX - DOMAIN_MIN + 1
-    return DOMAIN_MIN + (os.getpid() * 7 + next(_DOMAIN_COUNTER)) % span
+    for _ in range(span):
+        try:
+            return claim([DOMAIN_MIN + (os.getpid() * 7 + next(_DOMAIN_COUNTER)) % span])
+        except DomainBusy:
+            continue
+    pytest.fail(f"every ROS domain id in {DOMAIN_MIN}..{DOMAIN_MAX} is leased by other runs on this host")
 
 
 @pytest.fixture
-def ros_domain(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
-    """Set an own ROS_DOMAIN_ID for this test; returns the environment for subprocesses."""
-    domain = next_domain_id()
+def ros_domain(monkeypatch: pytest.MonkeyPatch) -> Iterator[dict[str, str]]:
+    """Set an own ROS_DOMAIN_ID for this test, leased for its length; yields the environment for subprocesses."""
+    lease = next_domain_id()
+    domain = lease.domain_ids[0]
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     env = dict(os.environ)
     env["ROS_DOMAIN_ID"] = str(domain)
     env["PYTHONUNBUFFERED"] = "1"
     env.pop("ROS_LOCALHOST_ONLY", None)
-    return env
+    with lease:
+        yield env
 
 
 def wait_until(predicate: Callable[[], T], timeout_s: float, what: str) -> T:

@@ -12,6 +12,7 @@ Every wait has a timeout; no fixed sleep synchronises anything. Each test run us
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
 import subprocess
@@ -38,6 +39,7 @@ from std_msgs.msg import Float64, Header  # noqa: E402
 from pvq_nodes.core.casefile import read_case  # noqa: E402
 from pvq_nodes.core.dispatch import DISPATCH_OPF_OPTIONS  # noqa: E402
 from pvq_nodes.core.opf import OpfProblem  # noqa: E402
+from pvq_nodes.launch.domain_lease import DomainBusy, DomainLease, claim  # noqa: E402
 from pvq_nodes.core.powerflow import PowerFlowSolver  # noqa: E402
 from pvq_nodes.ros import topics  # noqa: E402
 from pvq_nodes.process.contract import PROFILES_FILE_VAR  # noqa: E402
@@ -58,10 +60,22 @@ INJECT_AT_S = 0.6                 # sim time at which the probe sends the bus-3 
 INJECTED_FRAME_ID = "test_probe"
 
 
+@functools.cache
 def domain_id() -> int:
     """The module run's ROS_DOMAIN_ID: 215..232 (safe on Linux, and apart from tests/ros/conftest.py's
-    100..200, whose ``ros_domain`` fixture is per test and cannot serve a module-scoped run)."""
-    return 215 + os.getpid() % 18
+    100..200, whose ``ros_domain`` fixture is per test and cannot serve a module-scoped run), leased for the
+    rest of this pytest process (docs/launcher.md, "Domain leases")."""
+    for step in range(18):
+        domain = 215 + (os.getpid() + step) % 18
+        try:
+            _LEASES.append(claim([domain]))
+        except DomainBusy:
+            continue
+        return domain
+    pytest.fail("every ROS domain id in 215..232 is leased by other runs on this host")
+
+
+_LEASES: list[DomainLease] = []
 
 
 # ----- parameters: written by hand from docs/architecture.md ---------------------------------------------

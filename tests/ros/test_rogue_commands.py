@@ -630,9 +630,9 @@ def test_an_authenticated_run_has_every_command_accepted(tmp_path, ros_domain):
                           capture_output=True, text=True, timeout=60)
     assert made.returncode == 0, made.stderr
     out = tmp_path / "run"
+    # no --domain-id: the fixture's lease holds ROS_DOMAIN_ID, and the launcher picks a free one
     done = subprocess.run([*pvq, "run", "variable_load", "--keys", str(keystore), "--rtf", "0.5", "--out", str(out),
-                           "--domain-id", env["ROS_DOMAIN_ID"], "--no-plots"], env=env, capture_output=True,
-                          text=True, timeout=400)
+                           "--no-plots"], env=env, capture_output=True, text=True, timeout=400)
     assert done.returncode == 0, done.stderr
 
     params = read_params_file(out / "params.yaml")

@@ -21,6 +21,8 @@ from typing import Any, Callable, Iterator, TypeVar
 import yaml
 
 from pvq_nodes.core.scenario import shipped_scenarios
+from pvq_nodes.launch.domain_lease import is_free
+from pvq_nodes.process.contract import physics_domain_id
 from pvq_nodes.ros.bag import read_messages
 
 T = TypeVar("T")
@@ -60,8 +62,13 @@ def domain_ids(first: int, count: int, offset: int = 0) -> Callable[[], int]:
     calls = itertools.count()
 
     def domain_id() -> int:
-        """A ROS_DOMAIN_ID of its own for this run, in the picker's range."""
-        return first + (os.getpid() * 7 + offset + next(calls)) % count
+        """A ROS_DOMAIN_ID of its own for this run, in the picker's range: the next whose SCADA and physics
+        domains no run on this host leases (another pytest run's included; docs/launcher.md, "Domain leases")."""
+        for _ in range(count):
+            domain = first + (os.getpid() * 7 + offset + next(calls)) % count
+            if is_free((domain, physics_domain_id(domain))):
+                return domain
+        return domain       # all leased: the run names the holder
     return domain_id
 
 

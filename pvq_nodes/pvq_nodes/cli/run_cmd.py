@@ -50,7 +50,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     run.add_argument("--out", type=Path, default=None, metavar="DIR",
                      help="output folder (default runs/<scenario>-<YYYYmmdd-HHMMSS>)")
     run.add_argument("--domain-id", type=int, default=None, metavar="N",
-                     help="ROS_DOMAIN_ID of the run (default: derived from the pid, within 100..200)")
+                     help="ROS_DOMAIN_ID of the run (default: derived from the pid, within 100..200, one no "
+                          "other run on this host leases)")
     run.add_argument("--keys", default=None, metavar="FILE",
                      help="keystore of authenticated commands (overrides the scenario's security.keystore; "
                           "make one with `pvq keys create SCENARIO --out FILE`; default: the scenario's, else one "

@@ -21,11 +21,13 @@ from pvq_nodes.core.lockstep import SETTLE_LIMIT_S
 from pvq_nodes.core.names import (NODE_FEEDER_SOLVER, NODE_OPF_DISPATCHER, NODE_RECORDER, NODE_SCENARIO_CLOCK,
                                   inverter_node_name, meter_node_name)
 from pvq_nodes.core.scenario import DispatchMode, Scenario
+from pvq_nodes.process.contract import physics_domain_id
 from pvq_nodes.process.shm import remove_dead_segments
 from pvq_nodes.report.realtime_health import RESULT_DEGRADED, RESULT_OK
 from pvq_nodes.ros.topics import GRID_STATE, inverter_telemetry, meter_telemetry, on_physics_plane
 
 from .cpu_latency import CpuLatencyRequest
+from .domain_lease import DomainBusy, DomainLease, claim
 from .external_controller import wait_for_controller, write_contract
 from .graph_watcher import GRAPH_WATCHER_NAME, RemoteGraphWatcher
 from .netns import netns_unavailable_reason
@@ -192,8 +194,9 @@ def execute(plan: RunPlan, *, plots: bool = True, stream: TextIO | None = sys.st
     :param stream: where the progress line and notes go (``None`` = quiet).
     :param on_tick: called about every 50 ms during the run with the supervisor and the last sim time seen
         (for tests and tools that act on the running processes).
-    :raises RunError: the run folder cannot be prepared, a process event cannot be executed, or the run has
-        test hosts and network namespaces cannot be made here (nothing was started).
+    :raises RunError: the run folder cannot be prepared, a process event cannot be executed, another run on
+        this host leases the run's domain ids, or the run has test hosts and network namespaces cannot be made
+        here (nothing was started).
     """
     hosts = plan.test_hosts
     if hosts is not None:
@@ -202,13 +205,38 @@ def execute(plan: RunPlan, *, plots: bool = True, stream: TextIO | None = sys.st
             source = plan.scenario.source.name if plan.scenario.source is not None else plan.scenario.name
             raise RunError(f"{source}: faults.network.hosts ({', '.join(hosts.hosts)}) need network namespaces, "
                            f"which cannot be made here: {reason}")
+    lease = _lease_domains(plan)
+    try:
+        return _execute(plan, lease, plots=plots, stream=stream, interrupt_timeout_s=interrupt_timeout_s,
+                        terminate_timeout_s=terminate_timeout_s, on_tick=on_tick)
+    finally:
+        lease.close()
+
+
+def _lease_domains(plan: RunPlan) -> DomainLease:
+    """The run's leases on its SCADA and physics domains (docs/launcher.md, "Domain leases").
+
+    :raises RunError: another run on this host holds one (nothing was started)."""
+    domains = (plan.domain_id, physics_domain_id(plan.domain_id))
+    try:
+        return claim(domains)
+    except DomainBusy as exc:
+        plane = "SCADA" if exc.domain_id == plan.domain_id else "physics"
+        raise RunError(f"{exc}: it is this run's {plane} domain (ROS_DOMAIN_ID={plan.domain_id}, physics plane "
+                       f"{domains[1]}); give another --domain-id, or leave it out to have a free one "
+                       f"chosen") from None
+
+
+def _execute(plan: RunPlan, lease: DomainLease, *, plots: bool, stream: TextIO | None, interrupt_timeout_s: float,
+             terminate_timeout_s: float, on_tick: Callable[[Supervisor, float | None], None] | None) -> RunResult:
+    hosts = plan.test_hosts
     prepare(plan)
     remove_dead_segments()     # shared-memory files of earlier processes, which leave without DDS teardown
     schedule = event_schedule(plan)
     scenario = plan.scenario
     t_wall0 = time.monotonic()
     supervisor = Supervisor(env=plan.env, interrupt_timeout_s=interrupt_timeout_s,
-                            terminate_timeout_s=terminate_timeout_s)
+                            terminate_timeout_s=terminate_timeout_s, pass_fds=lease.fds())
     if threading.current_thread() is threading.main_thread():
         supervisor.install_signal_handlers()
     progress = _Progress(stream, scenario.duration_s, scenario.real_time_factor)

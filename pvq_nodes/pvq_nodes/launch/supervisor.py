@@ -18,7 +18,9 @@ from pathlib import Path
 from typing import Callable, Iterable, Mapping, Sequence
 
 from pvq_nodes.process.contract import (LAUNCHER_PID_ENV, RT_PRIORITY_ENV, RT_PRIORITY_MAX, SCHED_BATCH_ENV,
-                                        STACK_DUMP_SIGNAL, STACK_DUMP_WAIT_S)
+                                        STACK_DUMP_SIGNAL, STACK_DUMP_WAIT_S, physics_domain_id)
+
+from .domain_lease import is_free
 
 __all__ = [
     "ManagedProcess",
@@ -93,9 +95,17 @@ def describe_returncode(returncode: int | None) -> str:
 
 
 def default_domain_id(pid: int | None = None) -> int:
-    """A ROS_DOMAIN_ID in 100..200 derived from the launcher's pid, so that parallel runs do not cross-talk."""
+    """A ROS_DOMAIN_ID in 100..200 for a run, so that parallel runs do not cross-talk: the one derived from the
+    launcher's pid, or the next after it (wrapping) whose SCADA and physics domains no other run leases
+    (:mod:`.domain_lease`). When all are leased, the pid's: the run's own claim then names the holder."""
     low, high = DEFAULT_DOMAIN_RANGE
-    return low + (os.getpid() if pid is None else pid) % (high - low + 1)
+    span = high - low + 1
+    first = (os.getpid() if pid is None else pid) % span
+    for step in range(span):
+        domain = low + (first + step) % span
+        if is_free((domain, physics_domain_id(domain))):
+            return domain
+    return low + first
 
 
 @dataclass(frozen=True)
@@ -239,13 +249,15 @@ class Supervisor:
         :func:`~pvq_nodes.process.contract.launch_environment`).
     :param interrupt_timeout_s: how long a process gets to end after SIGINT before SIGTERM.
     :param terminate_timeout_s: how long after SIGTERM before SIGKILL.
+    :param pass_fds: descriptors every process inherits (the run's domain leases, :mod:`.domain_lease`).
     """
 
     def __init__(self, *, env: Mapping[str, str] | None = None, interrupt_timeout_s: float = 8.0,
-                 terminate_timeout_s: float = 4.0) -> None:
+                 terminate_timeout_s: float = 4.0, pass_fds: Sequence[int] = ()) -> None:
         if interrupt_timeout_s < 0 or terminate_timeout_s < 0:
             raise ValueError("stop timeouts must be >= 0")
         self._env = dict(os.environ if env is None else env)
+        self._pass_fds = tuple(pass_fds)
         self.interrupt_timeout_s = float(interrupt_timeout_s)
         self.terminate_timeout_s = float(terminate_timeout_s)
         self._processes: dict[str, ManagedProcess] = {}
@@ -281,7 +293,7 @@ class Supervisor:
             popen = subprocess.Popen(
                 list(spec.command), stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
                 env=spec.environment(self._env), cwd=None if spec.cwd is None else str(spec.cwd),
-                process_group=0, close_fds=True,
+                process_group=0, close_fds=True, pass_fds=self._pass_fds,
             )
         except OSError as exc:
             raise ProcessStartError(f"cannot start {spec.name} ({spec.command[0]}): {exc}") from None

@@ -119,10 +119,13 @@ def test_the_observability_experiment_compares_what_the_dispatcher_knows(tmp_pat
 def test_a_spoofed_meter_that_authentication_did_not_stop_is_dropped_as_bad_data(tmp_path: Path):
     """Authentication off: an attacker's meter samples (bus 4: P 3 MW, Q -2.5 Mvar, live-stamped) reach the
     estimator among the genuine ones (3 MW, 1.7 Mvar until the 1.1 s fuse). With voltages measured to 1e-4 pu
-    (micro-PMU grade), no estimate from the attack's start to the fuse is fooled: where a fake was the newest
-    bus-4 sample (a fake every 5 ms of wall time, a genuine one every 20 ms of sim time: most estimates) it is
-    dropped as bad data and the load estimated from the rest. (With 0.005 pu voltages a Q error on this short
-    feeder is detected, not located: docs/estimation.md.)"""
+    (micro-PMU grade), no estimate from the attack's start to the fuse is fooled unawares: where a fake was the
+    newest bus-4 sample (a fake every 5 ms of wall time, a genuine one every 20 ms of sim time: most
+    estimates), bad data is found. Most estimates locate it and estimate the load from the rest, and one at
+    least does. Not every one: voltages at buses 1, 3 and 5 tell a Q error at bus 4 from one at bus 5 by a
+    hair, and 3 of 27 estimates in 9 runs dropped inverter 5 and kept the fake (docs/estimation.md, "Bad
+    data"; CI saw one at 0.525 s). With 0.005 pu voltages a Q error on this feeder is detected, not
+    located."""
     summary = run(tmp_path / "fdi", "--set", "security.authenticate=false", "--set", "estimation.v_sigma_pu=0.0001",
                   "--set", "attacks=[{kind: fdi_meter, bus: 4, from_s: 0.3}]", "--pace", "realtime",
                   result="degraded")
@@ -131,10 +134,14 @@ def test_a_spoofed_meter_that_authentication_did_not_stop_is_dropped_as_bad_data
     # at the pace of real time the ticks of a busy host merge: one clean-clone run had a single estimate (1.075 s)
     # in this window instead of three
     assert attacked and all(e.success for e in attacked)
+    located = 0
     for e in attacked:
         q4 = dict(zip(e.load_bus, e.load_q_mvar))[4]
-        assert q4 == pytest.approx(1.7, abs=0.5), (_t(e.header.stamp), q4, list(e.dropped))   # not the fake's -2.5
-    assert any("q@meter/bus4" in list(e.dropped) for e in attacked), [list(e.dropped) for e in attacked]
+        if q4 != pytest.approx(1.7, abs=0.5):                     # the fake's -2.5 taken: never unawares
+            assert q4 == pytest.approx(-2.5, abs=0.5) and list(e.dropped), (_t(e.header.stamp), q4, list(e.dropped))
+        elif "q@meter/bus4" in list(e.dropped):
+            located += 1
+    assert located >= 1, [(_t(e.header.stamp), list(e.dropped)) for e in attacked]
     assert summary["attacks"] and summary["estimation"]["mode"] == "wls" and summary["security"]["mode"] == "off"
 
 

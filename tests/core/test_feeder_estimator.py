@@ -387,3 +387,51 @@ def test_a_real_time_budget_bounds_the_search_for_bad_data(feeder):
             assert out.estimate.dropped[0] == "p@meter/bus4" and not out.estimate.search_cut
     assert out.success and out.estimate.search_cut and out.estimate.dropped == ()
     assert "bad-data search cut short" in out.status
+
+
+FIRST_ESTIMATE_SCRIPT = """
+import json, sys
+from pvq_nodes.core.casefile import read_case
+from pvq_nodes.core.estimation import EstimationSpec, FeederEstimator, SubstationSample
+from pvq_nodes.core.powerflow import solve_power_flow
+p_inv, q_inv, loads = {3: 0.3, 5: 0.4}, {3: 0.2, 5: -0.1}, {2: (4.0, 1.5), 4: (2.5, 1.2), 6: (1.0, 0.4)}
+network = read_case("thesis")
+result = solve_power_flow(network, p_inv_mw=p_inv, q_inv_mvar=q_inv, loads=loads)
+v = {b: abs(result.v[k]) for k, b in enumerate(network.bus_numbers)}
+est = FeederEstimator(network, [3, 5], [2, 4, 6], EstimationSpec(mode="wls", noise=False, power_sigma_pct=1.0),
+                      staleness_limit_s=0.75, budget_s=float(sys.argv[1]))
+for bus in (3, 5):
+    est.book.record_inverter(bus, p_inv[bus], 1.0, q_mvar=q_inv[bus], v_pu=v[bus], control_mode=0, s_rating_mva=0.5)
+for bus in (2, 6):
+    est.book.record_meter(bus, *loads[bus], 1.0)
+est.book.record_meter(4, 0.5, 1.2, 1.0)
+est.record_substation(SubstationSample(result.p_substation_mw, result.q_substation_mvar, v[1]), 1.0)
+out = est.estimate(1.0)
+print(json.dumps({"cut": out.estimate.search_cut, "dropped": list(out.estimate.dropped),
+                  "stats": "scipy.stats" in sys.modules}))
+"""
+
+
+def test_the_first_estimate_of_a_process_searches_for_bad_data_within_a_real_time_budget():
+    """A fresh process (the estimator node's first estimate): the spoofed bus-4 meter is found within the
+    budget of a real-time tick (0.25 s, thesis dispatch period at real-time factor 1). Before, the chi-square
+    threshold imported scipy.stats there (0.59 s), the budget ran out before the search began, and the first
+    estimate after an attack kept the fake in every one of 3 real-time runs (docs/estimation.md)."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", FIRST_ESTIMATE_SCRIPT, "0.25"], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    assert not out["cut"] and out["dropped"][0] == "p@meter/bus4", out
+    assert not out["stats"]
+
+
+def test_the_chi_square_threshold_is_scipy_stats_quantile():
+    from scipy.stats import chi2
+
+    from pvq_nodes.core.state_estimation import CHI2_CONFIDENCE, _chi2_quantile
+
+    for dof in (1, 2, 7, 13, 250, 5000):
+        assert _chi2_quantile(dof) == pytest.approx(float(chi2.ppf(CHI2_CONFIDENCE, dof)), rel=1e-12)

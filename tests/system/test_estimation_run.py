@@ -124,13 +124,13 @@ def test_a_spoofed_meter_that_authentication_did_not_stop_is_dropped_as_bad_data
     estimates), bad data is found. Most estimates locate it and estimate the load from the rest, and one at
     least does. Not every one: voltages at buses 1, 3 and 5 tell a Q error at bus 4 from one at bus 5 by a
     hair, and 3 of 27 estimates in 9 runs dropped inverter 5 and kept the fake (docs/estimation.md, "Bad
-    data"; CI saw one at 0.525 s). With 0.005 pu voltages a Q error on this feeder is detected, not
-    located."""
+    data"; CI saw one at 0.525 s). The window holds the first estimate, which the import of scipy.stats once
+    kept from searching at all. With 0.005 pu voltages a Q error on this feeder is detected, not located."""
     summary = run(tmp_path / "fdi", "--set", "security.authenticate=false", "--set", "estimation.v_sigma_pu=0.0001",
-                  "--set", "attacks=[{kind: fdi_meter, bus: 4, from_s: 0.3}]", "--pace", "realtime",
+                  "--set", "attacks=[{kind: fdi_meter, bus: 4, from_s: 0.1}]", "--pace", "realtime",
                   result="degraded")
     estimates = messages(tmp_path / "fdi" / "bag", "/estimator/state")
-    attacked = [e for e in estimates if 0.3 + 0.1 < _t(e.header.stamp) < 1.1]
+    attacked = [e for e in estimates if 0.1 + 0.1 < _t(e.header.stamp) < 1.1]     # the first estimate on
     # at the pace of real time the ticks of a busy host merge: one clean-clone run had a single estimate (1.075 s)
     # in this window instead of three
     assert attacked and all(e.success for e in attacked)

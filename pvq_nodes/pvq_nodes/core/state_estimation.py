@@ -39,11 +39,14 @@ TOLERANCE = 1e-10          # largest state update (pu, rad) at convergence
 
 
 def _chi2_quantile(dof: int) -> float:
-    """The chi-square test's threshold for ``dof`` degrees of freedom (scipy.stats imported on first use: it
-    takes half a second, and every device process imports this module for its measurement noise)."""
-    from scipy.stats import chi2
+    """The chi-square test's threshold for ``dof`` degrees of freedom: ``chi2.ppf(CHI2_CONFIDENCE, dof)`` from
+    scipy.special's inverse survival function. Not scipy.stats: its import took 0.59 s, and where it first came
+    during an estimate the real-time bad-data budget (0.5 s) was spent before the search began, so the first
+    estimate after an attack kept the fake (docs/estimation.md, "Bad data"). scipy.special is imported on first
+    use (0.05 s): every device process imports this module for its measurement noise."""
+    from scipy.special import chdtri
 
-    return float(chi2.ppf(CHI2_CONFIDENCE, dof))
+    return float(chdtri(dof, 1.0 - CHI2_CONFIDENCE))
 
 
 class EstimationError(ValueError):
@@ -124,6 +127,7 @@ class StateEstimator:
         self._cf = sp.csr_matrix((np.ones(n_br), (k, self._f)), shape=(n_br, self._n))
         ct = sp.csr_matrix((np.ones(n_br), (k, self._t)), shape=(n_br, self._n))
         self._yf = (sp.diags(self._y_ff) @ self._cf + sp.diags(self._y_ft) @ ct).tocsr()   # I_from = Yf V
+        _chi2_quantile(1)       # the import now, not in the first estimate that tests for bad data
 
     # ----- measurement model ---------------------------------------------------------------------
     def _rows(self, measurements: Sequence[Measurement]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

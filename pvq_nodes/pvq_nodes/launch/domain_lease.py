@@ -10,6 +10,7 @@ Linux only, like the rest of the launcher.
 
 from __future__ import annotations
 
+import errno
 import os
 import socket
 from pathlib import Path
@@ -72,6 +73,7 @@ def claim(domain_ids: Iterable[int]) -> DomainLease:
     """Lease every id of ``domain_ids`` (duplicates once), or none of them.
 
     :raises DomainBusy: an id is leased already (by another process, or by this one under another lease).
+    :raises OSError: the socket cannot be made or bound for another reason.
     """
     sockets: dict[int, socket.socket] = {}
     try:
@@ -82,8 +84,10 @@ def claim(domain_ids: Iterable[int]) -> DomainLease:
             sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
             try:
                 sock.bind(_address(domain))
-            except OSError:
+            except OSError as exc:
                 sock.close()
+                if exc.errno != errno.EADDRINUSE:
+                    raise
                 raise DomainBusy(domain, holders(domain)) from None
             sock.set_inheritable(False)     # inherited only where a spawner names it (pass_fds)
             sockets[domain] = sock

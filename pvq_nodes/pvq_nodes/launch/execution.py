@@ -216,7 +216,7 @@ def execute(plan: RunPlan, *, plots: bool = True, stream: TextIO | None = sys.st
 def _lease_domains(plan: RunPlan) -> DomainLease:
     """The run's leases on its SCADA and physics domains (docs/launcher.md, "Domain leases").
 
-    :raises RunError: another run on this host holds one (nothing was started)."""
+    :raises RunError: another run on this host holds one, or a lease cannot be made (nothing was started)."""
     domains = (plan.domain_id, physics_domain_id(plan.domain_id))
     try:
         return claim(domains)
@@ -225,6 +225,9 @@ def _lease_domains(plan: RunPlan) -> DomainLease:
         raise RunError(f"{exc}: it is this run's {plane} domain (ROS_DOMAIN_ID={plan.domain_id}, physics plane "
                        f"{domains[1]}); give another --domain-id, or leave it out to have a free one "
                        f"chosen") from None
+    except OSError as exc:
+        raise RunError(f"cannot lease ROS domain ids {domains[0]} and {domains[1]} for the run "
+                       f"(docs/launcher.md, \"Domain leases\"): {exc}") from None
 
 
 def _execute(plan: RunPlan, lease: DomainLease, *, plots: bool, stream: TextIO | None, interrupt_timeout_s: float,

@@ -39,10 +39,10 @@ from std_msgs.msg import Float64, Header  # noqa: E402
 from pvq_nodes.core.casefile import read_case  # noqa: E402
 from pvq_nodes.core.dispatch import DISPATCH_OPF_OPTIONS  # noqa: E402
 from pvq_nodes.core.opf import OpfProblem  # noqa: E402
-from pvq_nodes.launch.domain_lease import DomainBusy, DomainLease, claim  # noqa: E402
 from pvq_nodes.core.powerflow import PowerFlowSolver  # noqa: E402
 from pvq_nodes.ros import topics  # noqa: E402
 from pvq_nodes.process.contract import PROFILES_FILE_VAR  # noqa: E402
+from pvq_nodes.launch.domain_lease import DomainBusy, DomainLease, claim  # noqa: E402
 from pvq_nodes.ros.qos import CLOCK_QOS, COMMAND_QOS, STATE_QOS, STATUS_QOS, TELEMETRY_QOS  # noqa: E402
 
 pytestmark = pytest.mark.ros

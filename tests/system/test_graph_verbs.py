@@ -32,10 +32,13 @@ def test_node_list_topic_info_and_parameters_of_a_running_run(tmp_path: Path, mo
     domain = domain_id()
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))        # the background echo below joins the run's domain
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    # long enough to outlast every call below (killed at the end): each call is a fresh participant taking 3-8 s
+    # on a busy host, and with 60 s of sim time the run had ended before the last ones came (3 of 5 runs here);
+    # the calls start with the clock, not at the first progress line (a quarter of the duration)
     run = Launched("run", "variable_load", "--domain-id", str(domain), "--out", str(tmp_path / "run"), "--no-plots",
-                   "--pace", "realtime", "--rtf", "1", "--set", "duration_s=60")
+                   "--pace", "realtime", "--rtf", "1", "--set", "duration_s=300")
     try:
-        run.wait_for_sim_time(1.0, RUN_TIMEOUT_S)
+        run.wait_for_line("starting the clock", RUN_TIMEOUT_S)
 
         def pvq(*args: str):
             return run_pvq(*args, timeout=CALL_TIMEOUT_S, env=env)
@@ -66,7 +69,7 @@ def test_node_list_topic_info_and_parameters_of_a_running_run(tmp_path: Path, mo
         assert buses.stdout == "[3, 5]\n", buses.stdout + buses.stderr
         unset = pvq("param", "get", "/opf_dispatcher", "no_such_parameter")
         assert unset.returncode == 1 and unset.stdout == "Parameter not set.\n"
-        services = pvq("service", "list", "-t")
+        services = pvq("service", "list", "-t", "--spin-time", "3")   # once seen with 1 of the 3 meters' services
         assert "/meter/bus4/operate_breaker [pvq_msgs/srv/OperateBreaker]" in services.stdout.splitlines()
         assert not [n for n in services.stdout.splitlines() if "/get_parameters" in n]
         called = pvq("service", "call", "/meter/bus4/operate_breaker", "pvq_msgs/srv/OperateBreaker",

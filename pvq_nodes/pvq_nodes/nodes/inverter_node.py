@@ -43,7 +43,7 @@ from pvq_nodes.ros import topics
 from pvq_nodes.ros.auth_params import declare_commander, declare_device_auth
 from pvq_nodes.ros.command_wire import command_from_msg, curve_from_msg
 from pvq_nodes.ros.convert import NS_PER_S, BusVoltageReader, inverter_telemetry_msg, power_injection_msg
-from pvq_nodes.ros.telemetry_wire import sign_inverter_msg
+from pvq_nodes.ros.telemetry_wire import TelemetryEncoder, sign_inverter_msg
 from pvq_nodes.ros.impaired import LinkFaultLayer, declare_link_faults
 from pvq_nodes.ros.lockstep import PacedNode
 from pvq_nodes.ros.node_main import run_node
@@ -207,6 +207,7 @@ class InverterNode(PacedNode):
                          with_deadline(TELEMETRY_QOS, telemetry_period_s / rtf, lease_s if lease_s > 0.0 else None))
         self._telemetry_pub = self.create_publisher(InverterTelemetry, topics.inverter_telemetry(self._bus),
                                                     telemetry_qos, event_callbacks=lean_publisher_events())
+        self._telemetry_encoder = TelemetryEncoder(InverterTelemetry)
         self._injections = self.physics.injections()
         # a zero Duration is the DDS default: no deadline, infinite lease
         command_qos = with_deadline(COMMAND_QOS, deadline_s, lease_s if lease_s > 0.0 else None)
@@ -382,8 +383,9 @@ class InverterNode(PacedNode):
         if self._noise is not None:      # the plant's own measurement error; the grid gets the exact injection
             p_meas, q_meas, v_meas = device_measurement(self._noise, self.get_name(), self._samples_published,
                                                         out.p_mw, out.q_mvar, self._v_pcc_pu)
+        stamp = now.to_msg()
         msg = inverter_telemetry_msg(
-            stamp=now.to_msg(), frame_id=self.get_name(), sequence=self._samples_published, bus=self._bus,
+            stamp=stamp, frame_id=self.get_name(), sequence=self._samples_published, bus=self._bus,
             p_mw=p_meas, q_mvar=q_meas, q_cmd_mvar=out.q_cmd_limited_mvar, s_rating_mva=out.s_rating_mva,
             q_available_mvar=out.q_available_mvar, v_pu=v_meas, irradiance_w_m2=irradiance,
             temperature_c=temperature, control_mode=decision.control_mode,
@@ -391,12 +393,12 @@ class InverterNode(PacedNode):
             commands_rejected=controller.commands_rejected, commands_clipped=controller.commands_clipped,
             last_rejection=controller.last_rejection,
             q_cmd_received_mvar=command.q_mvar if command is not None else math.nan,
-            command_latency_ms=self._latency_ms)
+            command_latency_ms=self._latency_ms, into=self._telemetry_encoder.blank())
         if self._signer is not None:
             sign_inverter_msg(self._signer, msg)
-        self._telemetry_pub.publish(msg)
+        self._telemetry_pub.publish(self._telemetry_encoder.encode(msg))
         self._injections.put(power_injection_msg(
-            stamp=now.to_msg(), frame_id=self.get_name(), sequence=self._samples_published, bus=self._bus,
+            stamp=stamp, frame_id=self.get_name(), sequence=self._samples_published, bus=self._bus,
             p_mw=out.p_mw, q_mvar=out.q_mvar), load=False)
         self._samples_published += 1
 

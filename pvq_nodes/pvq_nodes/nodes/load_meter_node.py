@@ -36,7 +36,7 @@ from pvq_nodes.ros.params import (config_error, declare_bool, declare_bool_array
                                   declare_string_array, profile_from_params, require_same_length)
 from pvq_nodes.ros.qos import STATE_QOS, TELEMETRY_QOS, lean_publisher_events, reliable, with_deadline
 from pvq_nodes.ros.security_events import security_reporter
-from pvq_nodes.ros.telemetry_wire import sign_meter_msg
+from pvq_nodes.ros.telemetry_wire import TelemetryEncoder, sign_meter_msg
 
 NODE_NAME = "meter"
 
@@ -85,6 +85,7 @@ class LoadMeterNode(PacedNode):
                          with_deadline(TELEMETRY_QOS, report_period_s / rtf, lease_s if lease_s > 0.0 else None))
         self._telemetry_pub = self.create_publisher(LoadMeterTelemetry, topics.meter_telemetry(self._bus),
                                                     telemetry_qos, event_callbacks=lean_publisher_events())
+        self._telemetry_encoder = TelemetryEncoder(LoadMeterTelemetry)
         self._injections = self.physics.injections()
         self.physics.subscribe(FeederState, topics.GRID_STATE, self.on_grid_state, STATE_QOS, phase=PHASE_DEVICES)
         self._service = self.create_service(OperateBreaker, topics.breaker_service(self._bus),
@@ -248,10 +249,12 @@ class LoadMeterNode(PacedNode):
     def publish_telemetry(self, report: bool = True) -> None:
         """Publish P, Q of the closed branches (or the profile, or the constant load) drawn on the physics plane
         and, with ``report``, as telemetry with the bus voltage and the breakers (the same sequence number)."""
+        now = self.get_clock().now()
+        stamp = now.to_msg()
         if self._panel.names:
             p_mw, q_mvar = self._panel.p_mw, self._panel.q_mvar
         elif self._profile is not None:
-            now_s = self.get_clock().now().nanoseconds / NS_PER_S
+            now_s = now.nanoseconds / NS_PER_S
             p_mw, q_mvar = self._profile[0].value(now_s), self._profile[1].value(now_s)
         else:
             p_mw, q_mvar = self._constant
@@ -261,13 +264,14 @@ class LoadMeterNode(PacedNode):
                 p_meas, q_meas, v_meas = device_measurement(self._noise, self.get_name(), self._samples_published,
                                                             p_mw, q_mvar, self._v_pu)
             msg = load_meter_msg(
-                stamp=self.get_clock().now().to_msg(), sequence=self._samples_published, bus=self._bus, p_mw=p_meas,
-                q_mvar=q_meas, v_pu=v_meas, breaker_names=self._panel.names, breaker_closed=self._panel.closed)
+                stamp=stamp, sequence=self._samples_published, bus=self._bus, p_mw=p_meas,
+                q_mvar=q_meas, v_pu=v_meas, breaker_names=self._panel.names, breaker_closed=self._panel.closed,
+                into=self._telemetry_encoder.blank())
             if self._signer is not None:
                 sign_meter_msg(self._signer, msg)
-            self._telemetry_pub.publish(msg)
+            self._telemetry_pub.publish(self._telemetry_encoder.encode(msg))
         self._injections.put(power_injection_msg(
-            stamp=self.get_clock().now().to_msg(), frame_id=self.get_name(), sequence=self._samples_published,
+            stamp=stamp, frame_id=self.get_name(), sequence=self._samples_published,
             bus=self._bus, p_mw=p_mw, q_mvar=q_mvar), load=True)
         self._samples_published += 1
 

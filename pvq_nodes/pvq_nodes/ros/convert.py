@@ -238,12 +238,15 @@ def _device_sample(msg: Any, stamp: TimeMsg, frame_id: str, sequence: int, bus: 
 
 
 def load_meter_msg(*, stamp: TimeMsg, sequence: int, bus: int, p_mw: float, q_mvar: float, v_pu: float,
-                   breaker_names: Sequence[str], breaker_closed: Sequence[bool]) -> LoadMeterTelemetry:
+                   breaker_names: Sequence[str], breaker_closed: Sequence[bool],
+                   into: Any = None) -> LoadMeterTelemetry:
     """``/meter/bus<N>/telemetry`` (load convention).
 
     :param sequence: the meter's sample count (0 for its first sample), stored modulo 2**32.
+    :param into: the message (or :mod:`~pvq_nodes.ros.cdr` record of one) to fill, every field but ``auth_tag``;
+        None: a new message.
     """
-    msg = LoadMeterTelemetry()
+    msg = LoadMeterTelemetry() if into is None else into
     msg.header.stamp = stamp
     msg.sequence = int(sequence) % _UINT32_MOD
     msg.bus = int(bus)
@@ -304,14 +307,17 @@ def inverter_telemetry_msg(*, stamp: TimeMsg, frame_id: str, sequence: int, bus:
                            command_age_s: float, link_state: int, commands_rejected: int,
                            commands_clipped: int = 0, last_rejection: str = "",
                            q_cmd_received_mvar: float = math.nan,
-                           command_latency_ms: float = -1.0) -> InverterTelemetry:
+                           command_latency_ms: float = -1.0, into: Any = None) -> InverterTelemetry:
     """``/inverter/bus<N>/telemetry`` (generator convention).
 
     :param sequence: the inverter's sample count (0 for its first sample), stored modulo 2**32.
     :param q_cmd_received_mvar: the last accepted command before clipping (NaN = none accepted).
     :param command_latency_ms: wall time from its publication to its reception (-1 = unknown).
+    :param into: the message (or :mod:`~pvq_nodes.ros.cdr` record of one) to fill, every field but ``auth_tag``;
+        None: a new message.
     """
-    msg = _device_sample(InverterTelemetry(), stamp, frame_id, sequence, bus, p_mw, q_mvar)
+    msg = _device_sample(InverterTelemetry() if into is None else into, stamp, frame_id, sequence, bus, p_mw,
+                         q_mvar)
     msg.q_cmd_mvar = float(q_cmd_mvar)
     msg.s_rating_mva = float(s_rating_mva)
     msg.q_available_mvar = float(q_available_mvar)

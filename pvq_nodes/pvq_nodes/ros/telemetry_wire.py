@@ -1,8 +1,9 @@
 """Telemetry tags on the wire: the fields of an ``InverterTelemetry`` / ``LoadMeterTelemetry`` message (or a
 :mod:`~pvq_nodes.ros.cdr` record of one) that its ``auth_tag`` covers (:mod:`pvq_nodes.core.auth.telemetry`).
 
-A device signs its message last (:func:`sign_inverter_msg`, :func:`sign_meter_msg`); the dispatcher checks it
-first (:func:`check_inverter_msg`, :func:`check_meter_msg`), before anything of it is booked.
+A device signs its message last (:func:`sign_inverter_msg`, :func:`sign_meter_msg`) and publishes it as
+:class:`TelemetryEncoder` gives it; the dispatcher checks it first (:func:`check_inverter_msg`,
+:func:`check_meter_msg`), before anything of it is booked.
 """
 
 from __future__ import annotations
@@ -10,8 +11,34 @@ from __future__ import annotations
 from typing import Any, Callable
 
 from pvq_nodes.core.auth.telemetry import TelemetrySigner, TelemetryVerifier
+from pvq_nodes.ros import cdr
 
-__all__ = ["check_inverter_msg", "check_meter_msg", "sign_inverter_msg", "sign_meter_msg", "verified_sample"]
+__all__ = ["TelemetryEncoder", "check_inverter_msg", "check_meter_msg", "sign_inverter_msg", "sign_meter_msg",
+           "verified_sample"]
+
+
+class TelemetryEncoder:
+    """One device's telemetry as its publisher takes it: CDR bytes (:mod:`pvq_nodes.ros.cdr`, the bytes rclpy
+    would send) from one record refilled for every sample, or the message itself when the codec does not compile
+    the type: rclpy's message construction and conversion were some 40 % of a telemetry publish's CPU
+    (docs/msgpath.md, "CDR codec")."""
+
+    def __init__(self, msg_type: Any) -> None:
+        self._type = msg_type
+        self._codec = cdr.codec_for(msg_type)
+        self._record = None if self._codec is None else self._codec.new()
+
+    def blank(self) -> Any:
+        """What to fill for the next sample: the record, its ``auth_tag`` emptied (the fill functions of
+        :mod:`pvq_nodes.ros.convert` set every other field), or a new message."""
+        if self._record is None:
+            return self._type()
+        self._record.auth_tag = b""
+        return self._record
+
+    def encode(self, msg: Any) -> Any:
+        """``msg`` (what :meth:`blank` gave, filled and signed) as its publisher takes it."""
+        return msg if self._codec is None else self._codec.encode(msg)
 
 
 def _inverter_fields(msg: Any) -> dict[str, Any]:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from pvq_nodes.launch.domain_lease import DomainBusy, claim, holders, is_free
+from pvq_nodes.launch.domain_lease import DomainBusy, claim, claim_first, holders, is_free
 from pvq_nodes.launch.supervisor import DEFAULT_DOMAIN_RANGE, default_domain_id
 from pvq_nodes.process.contract import physics_domain_id
 from tests.system.helpers import run_pvq
@@ -75,6 +75,15 @@ def test_a_lease_is_not_inherited_unless_handed_over():
     finally:
         child.kill()
         child.wait()
+
+
+def test_claim_first_leases_the_first_free_candidate_and_none_when_all_are_held():
+    with claim([BASE + 4]):
+        lease = claim_first([BASE + 4, BASE + 5, BASE + 6])
+        assert lease is not None and lease.domain_ids == (BASE + 5,)
+        with lease:
+            assert claim_first([BASE + 4, BASE + 5]) is None
+    assert is_free([BASE + 4, BASE + 5])
 
 
 def test_the_default_domain_steps_past_a_leased_one_and_its_physics_plane():

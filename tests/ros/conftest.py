@@ -26,7 +26,7 @@ from typing import Any, Callable, Iterator, TypeVar
 
 import pytest
 
-from pvq_nodes.launch.domain_lease import DomainBusy, DomainLease, claim
+from pvq_nodes.launch.domain_lease import DomainLease, claim_first
 
 T = TypeVar("T")
 
@@ -41,11 +41,9 @@ def next_domain_id() -> DomainLease:
     """A lease on a domain id in 100..200 that differs between tests of this run and that no other run on this
     host (another pytest run's included) holds (docs/launcher.md, "Domain leases")."""
     span = DOMAIN_MAX - DOMAIN_MIN + 1
-    for _ in range(span):
-        try:
-            return claim([DOMAIN_MIN + (os.getpid() * 7 + next(_DOMAIN_COUNTER)) % span])
-        except DomainBusy:
-            continue
+    lease = claim_first(DOMAIN_MIN + (os.getpid() * 7 + next(_DOMAIN_COUNTER)) % span for _ in range(span))
+    if lease is not None:
+        return lease
     pytest.fail(f"every ROS domain id in {DOMAIN_MIN}..{DOMAIN_MAX} is leased by other runs on this host")
 
 

@@ -42,7 +42,7 @@ from pvq_nodes.core.opf import OpfProblem  # noqa: E402
 from pvq_nodes.core.powerflow import PowerFlowSolver  # noqa: E402
 from pvq_nodes.ros import topics  # noqa: E402
 from pvq_nodes.process.contract import PROFILES_FILE_VAR  # noqa: E402
-from pvq_nodes.launch.domain_lease import DomainBusy, DomainLease, claim  # noqa: E402
+from pvq_nodes.launch.domain_lease import DomainLease, claim_first  # noqa: E402
 from pvq_nodes.ros.qos import CLOCK_QOS, COMMAND_QOS, STATE_QOS, STATUS_QOS, TELEMETRY_QOS  # noqa: E402
 
 pytestmark = pytest.mark.ros
@@ -65,13 +65,10 @@ def domain_id() -> int:
     """The module run's ROS_DOMAIN_ID: 215..232 (safe on Linux, and apart from tests/ros/conftest.py's
     100..200, whose ``ros_domain`` fixture is per test and cannot serve a module-scoped run), leased for the
     rest of this pytest process (docs/launcher.md, "Domain leases")."""
-    for step in range(18):
-        domain = 215 + (os.getpid() + step) % 18
-        try:
-            _LEASES.append(claim([domain]))
-        except DomainBusy:
-            continue
-        return domain
+    lease = claim_first(215 + (os.getpid() + step) % 18 for step in range(18))
+    if lease is not None:
+        _LEASES.append(lease)
+        return lease.domain_ids[0]
     pytest.fail("every ROS domain id in 215..232 is leased by other runs on this host")
 
 

@@ -21,8 +21,7 @@ from typing import Any, Callable, Iterator, TypeVar
 import yaml
 
 from pvq_nodes.core.scenario import shipped_scenarios
-from pvq_nodes.launch.domain_lease import is_free
-from pvq_nodes.process.contract import physics_domain_id
+from pvq_nodes.launch.domain_lease import first_free_run_domain
 from pvq_nodes.ros.bag import read_messages
 
 T = TypeVar("T")
@@ -64,11 +63,10 @@ def domain_ids(first: int, count: int, offset: int = 0) -> Callable[[], int]:
     def domain_id() -> int:
         """A ROS_DOMAIN_ID of its own for this run, in the picker's range: the next whose SCADA and physics
         domains no run on this host leases (another pytest run's included; docs/launcher.md, "Domain leases")."""
-        for _ in range(count):
-            domain = first + (os.getpid() * 7 + offset + next(calls)) % count
-            if is_free((domain, physics_domain_id(domain))):
-                return domain
-        return domain       # all leased: the run names the holder
+        def candidate() -> int:
+            return first + (os.getpid() * 7 + offset + next(calls)) % count
+        free = first_free_run_domain(candidate() for _ in range(count))
+        return candidate() if free is None else free      # all leased: the run names the holder
     return domain_id
 
 

@@ -16,7 +16,10 @@ import socket
 from pathlib import Path
 from typing import Iterable, Iterator
 
-__all__ = ["DomainBusy", "DomainLease", "LEASE_NAME_PREFIX", "claim", "holders", "is_free"]
+from pvq_nodes.process.contract import physics_domain_id
+
+__all__ = ["DomainBusy", "DomainLease", "LEASE_NAME_PREFIX", "claim", "claim_first", "first_free_run_domain",
+           "holders", "is_free"]
 
 #: The abstract socket name of domain ``d`` is this plus ``str(d)`` (``/proc/net/unix`` shows it after an ``@``).
 LEASE_NAME_PREFIX = "pvq-dds-domain-"
@@ -105,6 +108,24 @@ def is_free(domain_ids: Iterable[int]) -> bool:
     except DomainBusy:
         return False
     return True
+
+
+def claim_first(candidates: Iterable[int]) -> DomainLease | None:
+    """A lease on the first of ``candidates`` that no process holds (None: every one is held)."""
+    for domain in candidates:
+        try:
+            return claim([domain])
+        except DomainBusy:
+            continue
+    return None
+
+
+def first_free_run_domain(candidates: Iterable[int]) -> int | None:
+    """The first of ``candidates`` whose SCADA and physics domains no run leases (a probe; None: none is free)."""
+    for domain in candidates:
+        if is_free((domain, physics_domain_id(domain))):
+            return domain
+    return None
 
 
 def _socket_inodes(domain_id: int) -> set[str]:

@@ -18,9 +18,9 @@ from pathlib import Path
 from typing import Callable, Iterable, Mapping, Sequence
 
 from pvq_nodes.process.contract import (LAUNCHER_PID_ENV, RT_PRIORITY_ENV, RT_PRIORITY_MAX, SCHED_BATCH_ENV,
-                                        STACK_DUMP_SIGNAL, STACK_DUMP_WAIT_S, physics_domain_id)
+                                        STACK_DUMP_SIGNAL, STACK_DUMP_WAIT_S)
 
-from .domain_lease import is_free
+from .domain_lease import first_free_run_domain
 
 __all__ = [
     "ManagedProcess",
@@ -101,11 +101,8 @@ def default_domain_id(pid: int | None = None) -> int:
     low, high = DEFAULT_DOMAIN_RANGE
     span = high - low + 1
     first = (os.getpid() if pid is None else pid) % span
-    for step in range(span):
-        domain = low + (first + step) % span
-        if is_free((domain, physics_domain_id(domain))):
-            return domain
-    return low + first
+    free = first_free_run_domain(low + (first + step) % span for step in range(span))
+    return low + first if free is None else free
 
 
 @dataclass(frozen=True)
